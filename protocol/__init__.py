@@ -1,0 +1,1 @@
+"""The contract between eaog's processes: messages, key expressions, codec and schemas."""

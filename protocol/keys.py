@@ -1,0 +1,103 @@
+"""The key-expression table: the one place that says which key carries which message.
+
+Services build keys only through :func:`key`. Request/reply is carried as a *pair of
+pub/sub samples* (``…/req`` and ``…/rep``) rather than as Zenoh queries, because a Zenoh
+query and its reply are invisible to a subscriber on ``eaog/**``; as samples, the recorder
+sees every request and every reply (DESIGN.md §3).
+"""
+
+from __future__ import annotations
+
+import enum
+import re
+import string
+from dataclasses import dataclass
+
+import msgspec
+
+from eaog.protocol import messages as m
+
+ROOT = "eaog"
+
+
+class Pattern(enum.StrEnum):
+    PUBSUB = "pubsub"
+    REQUEST = "request"
+    REPLY = "reply"
+    LIVELINESS = "liveliness"
+
+
+@dataclass(frozen=True)
+class KeySpec:
+    """One entry of the table: a key template, what travels on it, and how."""
+
+    name: str
+    template: str
+    message: type[msgspec.Struct] | None
+    pattern: Pattern
+    doc: str
+
+    @property
+    def fields(self) -> tuple[str, ...]:
+        """The placeholders of the template, in order."""
+        return tuple(f for _, f, _, _ in string.Formatter().parse(self.template) if f)
+
+    def wildcard(self) -> str:
+        """The template with every placeholder replaced by ``*``: all keys it can produce."""
+        return self.template.format(**{f: "*" for f in self.fields})
+
+
+_SEGMENT = re.compile(r"^[A-Za-z0-9_.-]+$")
+
+TABLE: tuple[KeySpec, ...] = (
+    KeySpec("detections", "eaog/perception/detections", m.Detections, Pattern.PUBSUB,
+            "objects seen in the latest RGB-D frame"),
+    KeySpec("kb_snapshot", "eaog/kb/snapshot", m.KbSnapshot, Pattern.PUBSUB,
+            "the world model, published on every revision"),
+    KeySpec("kb_query_req", "eaog/kb/query/req", m.KbQuery, Pattern.REQUEST,
+            "ask for a snapshot at or after a revision"),
+    KeySpec("kb_query_rep", "eaog/kb/query/rep", m.KbSnapshot, Pattern.REPLY,
+            "the snapshot answering a query"),
+    KeySpec("kb_update_req", "eaog/kb/update/req", m.KbUpdate, Pattern.REQUEST,
+            "compare-and-set change of facts and poses"),
+    KeySpec("kb_update_rep", "eaog/kb/update/rep", m.KbUpdateResult, Pattern.REPLY,
+            "whether the change was applied, and the new revision"),
+    KeySpec("action_req", "eaog/tmpi/action/req", m.ActionRequest, Pattern.REQUEST,
+            "the actions of one hyper-arc, to ground, plan and execute"),
+    KeySpec("action_rep", "eaog/tmpi/action/rep", m.ActionResult, Pattern.REPLY,
+            "feasibility and execution outcome of a hyper-arc"),
+    KeySpec("plan_req", "eaog/mp/{agent}/plan/req", m.PlanRequest, Pattern.REQUEST,
+            "a motion planning problem for one agent"),
+    KeySpec("plan_rep", "eaog/mp/{agent}/plan/rep", m.PlanResult, Pattern.REPLY,
+            "the trajectory, or why there is none"),
+    KeySpec("execute_req", "eaog/robot/{agent}/execute/req", m.ExecuteRequest, Pattern.REQUEST,
+            "run a trajectory on the robot"),
+    KeySpec("execute_rep", "eaog/robot/{agent}/execute/rep", m.ExecuteAck, Pattern.REPLY,
+            "execution acknowledgement"),
+    KeySpec("joint_states", "eaog/robot/joint_states", m.JointStates, Pattern.PUBSUB,
+            "the robot's measured joint positions"),
+    KeySpec("planner_status", "eaog/tp/status", m.PlannerStatus, Pattern.PUBSUB,
+            "mission progress after every decision"),
+    KeySpec("health", "eaog/health/{service}", m.ServiceHealth, Pattern.PUBSUB,
+            "periodic state of each service"),
+    KeySpec("alive", "eaog/alive/{service}", None, Pattern.LIVELINESS,
+            "liveliness token: the service is up and ready"),
+)
+
+BY_NAME: dict[str, KeySpec] = {spec.name: spec for spec in TABLE}
+
+
+def key(name: str, **fields: str) -> str:
+    """Build a concrete key from the table, refusing unknown names or bad segment values."""
+    try:
+        spec = BY_NAME[name]
+    except KeyError:
+        raise KeyError(f"no key named {name!r} in the protocol table") from None
+    missing = set(spec.fields) - fields.keys()
+    extra = fields.keys() - set(spec.fields)
+    if missing or extra:
+        raise ValueError(f"key {name!r} takes {spec.fields}, got {sorted(fields)}")
+    for field, value in fields.items():
+        if not _SEGMENT.match(value):
+            raise ValueError(f"key {name!r}: {field}={value!r} is not a plain key segment")
+    return spec.template.format(**fields)

@@ -1,0 +1,385 @@
+"""The message catalogue: every value that crosses a process boundary in eaog.
+
+Wire rules (see DESIGN.md §2): a field added later gets a default, a field never changes its
+type, and wire types never forbid unknown fields, so an older decoder reads a newer message.
+Optional values are ``X | None``; enums are defined once, here. Times are ``Stamp`` (seconds
+and nanoseconds, as Foxglove expects) because int64 nanoseconds lose precision in JSON
+readers.
+"""
+
+from __future__ import annotations
+
+import enum
+
+import msgspec
+
+
+class Stamp(msgspec.Struct, frozen=True):
+    """A wall-clock time split like Foxglove's ``time`` type."""
+
+    sec: int
+    nsec: int = 0
+
+    @classmethod
+    def from_ns(cls, ns: int) -> Stamp:
+        return cls(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+
+    def to_ns(self) -> int:
+        return self.sec * 1_000_000_000 + self.nsec
+
+
+class Vec3(msgspec.Struct, frozen=True):
+    x: float
+    y: float
+    z: float
+
+
+class Quat(msgspec.Struct, frozen=True):
+    """A unit quaternion, scalar last (pybullet's order)."""
+
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+    w: float = 1.0
+
+
+class Pose(msgspec.Struct, frozen=True):
+    position: Vec3
+    orientation: Quat = Quat()
+    frame: str = "world"
+
+
+class Pose2D(msgspec.Struct, frozen=True):
+    """A mobile base pose on the floor plane."""
+
+    x: float
+    y: float
+    yaw: float
+
+
+# --- shared enums ---------------------------------------------------------------------------
+
+
+class AgentKind(enum.StrEnum):
+    """What sort of body an agent is: decides which actions it may carry out."""
+
+    ARM = "arm"
+    BASE = "base"
+    DEVICE = "device"
+
+
+class ActionKind(enum.StrEnum):
+    """Every symbolic action the TMP Interface can ground. Graph files may name only these."""
+
+    PICK = "pick"
+    PLACE = "place"
+    GIVE = "give"
+    TAKE = "take"
+    NAVIGATE = "navigate"
+    STERILISE = "sterilise"
+    INCUBATE = "incubate"
+
+
+class ActionSignature(msgspec.Struct, frozen=True):
+    """The named parameters an action takes and the kinds of agent that can perform it."""
+
+    params: tuple[str, ...]
+    agent_kinds: tuple[AgentKind, ...]
+
+
+ACTION_SIGNATURES: dict[ActionKind, ActionSignature] = {
+    ActionKind.PICK: ActionSignature(("object", "at"), (AgentKind.ARM,)),
+    ActionKind.PLACE: ActionSignature(("object", "at"), (AgentKind.ARM,)),
+    ActionKind.GIVE: ActionSignature(("object", "to"), (AgentKind.ARM,)),
+    ActionKind.TAKE: ActionSignature(("object", "from"), (AgentKind.ARM,)),
+    ActionKind.NAVIGATE: ActionSignature(("to",), (AgentKind.BASE,)),
+    ActionKind.STERILISE: ActionSignature(("object",), (AgentKind.DEVICE,)),
+    ActionKind.INCUBATE: ActionSignature(("object",), (AgentKind.DEVICE,)),
+}
+
+
+class Outcome(enum.StrEnum):
+    """How an attempt ended; shared by action, motion-plan and execution replies."""
+
+    SUCCEEDED = "succeeded"
+    INFEASIBLE = "infeasible"
+    FAILED = "failed"
+    REJECTED = "rejected"
+
+
+class FailureReason(enum.StrEnum):
+    """Why an attempt did not succeed, so the Task Planner can choose what to do next."""
+
+    NONE = "none"
+    NO_IK = "no_ik"
+    NO_PATH = "no_path"
+    START_IN_COLLISION = "start_in_collision"
+    GOAL_IN_COLLISION = "goal_in_collision"
+    TIMEOUT = "timeout"
+    UNKNOWN_OBJECT = "unknown_object"
+    NOT_HELD = "not_held"
+    EXECUTION_COLLISION = "execution_collision"
+    STALE_REVISION = "stale_revision"
+    INJECTED = "injected"
+    INVALID_REQUEST = "invalid_request"
+    DUPLICATE = "duplicate"
+
+
+class ServiceState(enum.StrEnum):
+    STARTING = "starting"
+    READY = "ready"
+    BUSY = "busy"
+    STOPPING = "stopping"
+    FAILED = "failed"
+
+
+# --- symbolic actions -----------------------------------------------------------------------
+
+
+class Action(msgspec.Struct, frozen=True):
+    """One grounded-by-name symbolic action of a hyper-arc, with the agent that performs it.
+
+    ``params`` holds the action's named arguments (object, at, to, ...) as the graph file
+    gives them after instantiation; the TMP Interface resolves them against the KB.
+    """
+
+    kind: ActionKind
+    agent: str
+    params: dict[str, str] = {}
+
+    def label(self) -> str:
+        """A stable, human-readable form, e.g. ``pick(at=rodA,object=disk1)@right_arm``."""
+        args = ",".join(f"{k}={v}" for k, v in sorted(self.params.items()))
+        return f"{self.kind.value}({args})@{self.agent}"
+
+
+# --- perception -----------------------------------------------------------------------------
+
+
+class Detection(msgspec.Struct, frozen=True):
+    """An object seen by Scene Perception, with its estimated pose and uncertainty."""
+
+    object_id: str
+    category: str
+    pose: Pose
+    size: Vec3
+    position_sigma_m: float
+    confidence: float = 1.0
+    points: int = 0
+
+
+class Detections(msgspec.Struct, frozen=True, tag="detections"):
+    stamp: Stamp
+    camera: str
+    detections: list[Detection] = []
+
+
+# --- knowledge base -------------------------------------------------------------------------
+
+
+class Fact(msgspec.Struct, frozen=True):
+    """A symbolic predicate that holds, e.g. ``on(disk1, rodA)``."""
+
+    predicate: str
+    args: list[str] = []
+
+
+class ObjectState(msgspec.Struct, frozen=True):
+    object_id: str
+    category: str
+    pose: Pose
+    size: Vec3
+    attached_to: str | None = None
+
+
+class RobotState(msgspec.Struct, frozen=True):
+    joint_names: list[str] = []
+    joint_positions: list[float] = []
+    base: Pose2D | None = None
+
+
+class KbSnapshot(msgspec.Struct, frozen=True, tag="kb_snapshot"):
+    """The whole model of the world at one revision; published on every change."""
+
+    revision: int
+    stamp: Stamp
+    facts: list[Fact] = []
+    objects: list[ObjectState] = []
+    robot: RobotState = RobotState()
+
+
+class KbQuery(msgspec.Struct, frozen=True, tag="kb_query"):
+    request_id: str
+    min_revision: int = 0
+
+
+class KbUpdate(msgspec.Struct, frozen=True, tag="kb_update"):
+    """A compare-and-set change: applied only if the KB is still at ``expected_revision``
+    (None applies unconditionally, for perception's own observations)."""
+
+    request_id: str
+    source: str
+    expected_revision: int | None = None
+    add_facts: list[Fact] = []
+    remove_facts: list[Fact] = []
+    objects: list[ObjectState] = []
+    robot: RobotState | None = None
+
+
+class KbUpdateResult(msgspec.Struct, frozen=True, tag="kb_update_result"):
+    request_id: str
+    outcome: Outcome
+    revision: int
+    reason: FailureReason = FailureReason.NONE
+
+
+# --- task planner -> TMP interface ----------------------------------------------------------
+
+
+class ActionRequest(msgspec.Struct, frozen=True, tag="action_request"):
+    """Ask the TMP Interface to ground, plan and (unless ``check_only``) execute the ordered
+    actions of one hyper-arc. Atomic: every action is planned before any is executed."""
+
+    request_id: str
+    graph_index: int
+    hyperarc: str
+    actions: list[Action]
+    check_only: bool = False
+    deadline_s: float = 60.0
+
+
+class ActionResult(msgspec.Struct, frozen=True, tag="action_result"):
+    request_id: str
+    outcome: Outcome
+    reason: FailureReason = FailureReason.NONE
+    failed_action: int | None = None
+    detail: str = ""
+    motion_planning_s: float = 0.0
+    attempts: int = 0
+
+
+# --- motion planning (one planner per agent) ------------------------------------------------
+
+
+class JointGoal(msgspec.Struct, frozen=True, tag="joint_goal"):
+    positions: list[float]
+
+
+class PoseGoal(msgspec.Struct, frozen=True, tag="pose_goal"):
+    """An end-effector (or base) target; the planner solves IK or samples goals itself."""
+
+    pose: Pose
+    position_tolerance_m: float = 0.005
+    orientation_tolerance_rad: float = 0.05
+
+
+class AttachedObject(msgspec.Struct, frozen=True):
+    """An object held by the agent, moving rigidly with its tool frame during planning."""
+
+    object_id: str
+    grasp: Pose
+
+
+class PlanRequest(msgspec.Struct, frozen=True, tag="plan_request"):
+    request_id: str
+    agent: str
+    start: list[float]
+    goal: JointGoal | PoseGoal
+    planner: str = "RRTConnect"
+    time_limit_s: float = 5.0
+    kb_revision: int = 0
+    attached: AttachedObject | None = None
+    seed: int | None = None
+
+
+class Trajectory(msgspec.Struct, frozen=True):
+    joint_names: list[str]
+    points: list[list[float]]
+    times_s: list[float] = []
+
+
+class PlanResult(msgspec.Struct, frozen=True, tag="plan_result"):
+    request_id: str
+    agent: str
+    outcome: Outcome
+    reason: FailureReason = FailureReason.NONE
+    trajectory: Trajectory | None = None
+    planning_s: float = 0.0
+    attempts: int = 1
+    planner: str = "RRTConnect"
+
+
+# --- robot ----------------------------------------------------------------------------------
+
+
+class GripperCommand(enum.StrEnum):
+    NONE = "none"
+    GRASP = "grasp"
+    RELEASE = "release"
+
+
+class ExecuteRequest(msgspec.Struct, frozen=True, tag="execute_request"):
+    """Run one trajectory on the robot. Executed at most once per ``request_id``."""
+
+    request_id: str
+    agent: str
+    trajectory: Trajectory
+    gripper_after: GripperCommand = GripperCommand.NONE
+    object_id: str | None = None
+
+
+class ExecuteAck(msgspec.Struct, frozen=True, tag="execute_ack"):
+    request_id: str
+    outcome: Outcome
+    reason: FailureReason = FailureReason.NONE
+    detail: str = ""
+
+
+class JointStates(msgspec.Struct, frozen=True, tag="joint_states"):
+    stamp: Stamp
+    names: list[str]
+    positions: list[float]
+
+
+# --- status and health ----------------------------------------------------------------------
+
+
+class PlannerStatus(msgspec.Struct, frozen=True, tag="planner_status"):
+    """Progress of the mission, published by the Task Planner after every decision."""
+
+    stamp: Stamp
+    mission: str
+    depth: int
+    graph_index: int
+    hyperarc: str | None = None
+    outcome: Outcome | None = None
+    actions_executed: int = 0
+    goal_reached: bool = False
+
+
+class ServiceHealth(msgspec.Struct, frozen=True, tag="service_health"):
+    stamp: Stamp
+    service: str
+    pid: int
+    state: ServiceState
+    agent: str | None = None
+    detail: str = ""
+
+
+#: Every message type that may be put on a key; the key table refers to these.
+WIRE_TYPES: tuple[type[msgspec.Struct], ...] = (
+    Detections,
+    KbSnapshot,
+    KbQuery,
+    KbUpdate,
+    KbUpdateResult,
+    ActionRequest,
+    ActionResult,
+    PlanRequest,
+    PlanResult,
+    ExecuteRequest,
+    ExecuteAck,
+    JointStates,
+    PlannerStatus,
+    ServiceHealth,
+)
