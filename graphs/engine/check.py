@@ -1,0 +1,178 @@
+"""``eaog graph check``: everything an expert's approval relies on, reported by line.
+
+A file passes when it parses, matches the schema, names only known agents and actions that
+the TMP Interface grounds, and, instantiated with its default parameters (and the domain's
+example stages), forms an acyclic AND/OR graph whose root is reachable from its leaves and
+in which every node lies on some path to the root.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from eaog.graphs.domains import DOMAINS
+from eaog.graphs.model import AndOrGraph, GraphError
+from eaog.graphs.spec import (
+    Diagnostic,
+    Instance,
+    Instantiator,
+    LoadedGraph,
+    SpecError,
+    load,
+    placeholders,
+)
+
+
+def check_file(path: str | Path) -> list[Diagnostic]:
+    """All problems found in one graph file (an empty list means it is valid)."""
+    try:
+        loaded = load(path)
+    except SpecError as error:
+        return error.diagnostics
+    problems = _check_header(loaded)
+    if problems:
+        return problems
+    instantiator = Instantiator(loaded)
+    params = instantiator.parameters()
+    bindings: list[dict[str, str]] = [{}]
+    domain_name = loaded.spec.task.domain
+    if domain_name is not None:
+        bindings = [dict(s.binding) for s in DOMAINS[domain_name].example_stages(params)]
+    for binding in bindings:
+        try:
+            instance = instantiator.instantiate(params, binding)
+        except SpecError as error:
+            return error.diagnostics
+        problems.extend(_check_structure(loaded, instance))
+        if problems:
+            break
+    return problems
+
+
+def _check_header(loaded: LoadedGraph) -> list[Diagnostic]:
+    spec, diag = loaded.spec, loaded.diagnostic
+    problems: list[Diagnostic] = []
+    domain = spec.task.domain
+    if domain is not None and domain not in DOMAINS:
+        problems.append(diag(("task", "domain"), f"unknown domain {domain!r} (known: "
+                             f"{', '.join(sorted(DOMAINS))})"))
+    if domain is not None and spec.stage is None:
+        problems.append(diag(("task", "domain"), "a task with a domain needs a [stage] table"))
+    if domain is None and spec.stage is not None:
+        problems.append(diag(("stage",), "a [stage] table needs `domain` in [task]"))
+    for name, p in spec.parameters.items():
+        if not p.min <= p.default <= p.max:
+            problems.append(diag(("parameters", name, "default"), f"default {p.default} of "
+                                 f"parameter {name!r} is outside {p.min}..{p.max}"))
+    if spec.stage is not None:
+        unknown = placeholders(spec.stage.doc) - set(spec.stage.bind) - set(spec.parameters)
+        if unknown:
+            problems.append(diag(("stage", "doc"), f"unknown placeholder(s) "
+                                 f"{', '.join(sorted(unknown))} in the stage doc"))
+    return problems
+
+
+def _check_structure(loaded: LoadedGraph, instance: Instance) -> list[Diagnostic]:
+    diag = loaded.diagnostic
+    problems: list[Diagnostic] = []
+
+    def at_node(name: str, field: str | None = None) -> tuple[str | int, ...]:
+        where: tuple[str | int, ...] = ("node", instance.node_origin[name])
+        return (*where, field) if field else where
+
+    def at_arc(name: str, field: str | None = None) -> tuple[str | int, ...]:
+        where: tuple[str | int, ...] = ("hyperarc", instance.arc_origin[name])
+        return (*where, field) if field else where
+
+    achieved: dict[str, list[str]] = {n.name: [] for n in instance.nodes}
+    for arc in instance.arcs:
+        achieved[arc.parent].append(arc.name)
+        if arc.parent in arc.children:
+            problems.append(diag(at_arc(arc.name, "children"), f"hyper-arc {arc.name!r} "
+                                 f"needs its own parent {arc.parent!r}"))
+    for node in instance.nodes:
+        if node.leaf and achieved[node.name]:
+            problems.append(diag(at_arc(achieved[node.name][0], "parent"), f"leaf "
+                                 f"{node.name!r} is the parent of a hyper-arc; leaves are "
+                                 "initial conditions"))
+        if not node.leaf and not achieved[node.name]:
+            problems.append(diag(at_node(node.name), f"node {node.name!r} is not a leaf and "
+                                 "no hyper-arc achieves it: it, and the root through it, "
+                                 "cannot be reached from the leaves"))
+    if not instance.leaves:
+        problems.append(diag(("node",), "the graph has no leaves: nothing states the "
+                             "initial conditions"))
+    if problems:
+        return problems
+    cycle = _find_cycle(instance)
+    if cycle:
+        first = cycle[0]
+        return [diag(at_arc(first), "cycle: " + " -> ".join(cycle) + " (an AND/OR graph "
+                     "must be acyclic)")]
+    try:
+        graph = AndOrGraph(instance.nodes, instance.root, instance.arcs, instance.leaves)
+    except GraphError as error:
+        return [diag(("node",), str(error))]
+    needed = _ancestors_of_root(instance)
+    for node in instance.nodes:
+        if node.name not in needed:
+            problems.append(diag(at_node(node.name), f"node {node.name!r} is dangling: it "
+                                 f"is on no path to the root {instance.root!r}"))
+    for searched in graph.nodes:
+        if math.isinf(searched.cost) and searched.name != instance.root \
+                and searched.name in needed:
+            problems.append(diag(at_node(searched.name), f"node {searched.name!r} can never be "
+                                 "reached from the leaves"))
+    if not graph.solvable:
+        problems.append(diag(at_node(instance.root), f"root {instance.root!r} cannot be "
+                             "reached from the leaves"))
+    return problems
+
+
+def _find_cycle(instance: Instance) -> list[str]:
+    """Hyper-arc names along one cycle (child -> parent direction), or []."""
+    out: dict[str, list[tuple[str, str]]] = {n.name: [] for n in instance.nodes}
+    for arc in instance.arcs:
+        for child in arc.children:
+            out[child].append((arc.name, arc.parent))
+    colour: dict[str, int] = dict.fromkeys(out, 0)
+    for start in out:
+        if colour[start]:
+            continue
+        stack: list[tuple[str, int]] = [(start, 0)]
+        trail: list[str] = []
+        colour[start] = 1
+        while stack:
+            node, i = stack[-1]
+            if i < len(out[node]):
+                stack[-1] = (node, i + 1)
+                via, nxt = out[node][i]
+                if colour[nxt] == 1:
+                    entry = [n for n, _ in stack].index(nxt)
+                    return [*trail[entry:], via]
+                if colour[nxt] == 0:
+                    colour[nxt] = 1
+                    trail.append(via)
+                    stack.append((nxt, 0))
+            else:
+                colour[node] = 2
+                stack.pop()
+                if trail and stack:
+                    trail.pop()
+    return []
+
+
+def _ancestors_of_root(instance: Instance) -> set[str]:
+    """The root and every node some hyper-arc below it needs, transitively."""
+    below: dict[str, list[str]] = {n.name: [] for n in instance.nodes}
+    for arc in instance.arcs:
+        below[arc.parent].extend(arc.children)
+    seen = {instance.root}
+    stack = [instance.root]
+    while stack:
+        for child in below[stack.pop()]:
+            if child not in seen:
+                seen.add(child)
+                stack.append(child)
+    return seen

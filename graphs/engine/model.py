@@ -1,0 +1,275 @@
+"""AND/OR graphs (paper, Definition 5) with incremental AO*-style Graph Net Search.
+
+Nodes are world states; a hyper-arc joins a set of child nodes (AND: all must hold) to one
+parent and carries an ordered action sequence; several hyper-arcs into one parent are OR
+alternatives. The root is the goal and true leaves are the initial state.
+
+Search keeps, for every node, ``cost`` = the cheapest cost of making it hold from what holds
+now (0 if it holds; the best hyper-arc's cost plus its children's costs otherwise; infinite
+if impossible) and its ``best`` hyper-arc. A change (a state reached, an action found
+infeasible) revises costs upwards only as far as they change, visiting nodes in topological
+order, so one update costs at most the size of the graph and usually far less. Prior art
+enumerates every solution path, which is exponential in the number of OR branches.
+"""
+
+from __future__ import annotations
+
+import enum
+import heapq
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+from eaog.protocol.messages import Action
+
+INF = math.inf
+
+
+class ArcStatus(enum.Enum):
+    PENDING = "pending"
+    DONE = "done"
+    INFEASIBLE = "infeasible"
+
+
+@dataclass
+class Node:
+    """A world state. ``doc`` is the expert-readable sentence from the graph file."""
+
+    index: int
+    name: str
+    doc: str = ""
+    leaf: bool = False
+    holds: bool = False
+    cost: float = INF
+    best: int | None = None
+    rank: int = 0
+    feeds: list[int] = field(default_factory=list)  # arcs that need this node as a child
+    achieved_by: list[int] = field(default_factory=list)  # arcs whose parent is this node
+
+
+@dataclass
+class HyperArc:
+    """Achieves ``parent`` from ``children`` (all of them) by running ``actions`` in order."""
+
+    index: int
+    name: str
+    parent: int
+    children: tuple[int, ...]
+    actions: tuple[Action, ...]
+    cost: float
+    doc: str = ""
+    consumes: tuple[int, ...] = ()
+    status: ArcStatus = ArcStatus.PENDING
+    reason: str = ""
+
+    @property
+    def agents(self) -> tuple[str, ...]:
+        """The agents of the action sequence, each once, in order of first appearance."""
+        return tuple(dict.fromkeys(a.agent for a in self.actions))
+
+
+@dataclass(frozen=True)
+class NodeData:
+    """A node as a graph file describes it, before search state is attached."""
+
+    name: str
+    doc: str = ""
+    leaf: bool = False
+
+
+@dataclass(frozen=True)
+class ArcData:
+    """A hyper-arc as a graph file describes it. ``consumes`` are children that stop holding
+    once the arc is done (a disk picked from a rod is no longer on it)."""
+
+    name: str
+    parent: str
+    children: tuple[str, ...]
+    actions: tuple[Action, ...]
+    cost: float = 1.0
+    doc: str = ""
+    consumes: tuple[str, ...] = ()
+
+
+class GraphError(ValueError):
+    """The graph's structure is not a valid AND/OR graph."""
+
+
+class AndOrGraph:
+    """One instantiated AND/OR graph with its search state."""
+
+    def __init__(self, nodes: Sequence[NodeData], root: str, arcs: Sequence[ArcData],
+                 holds: Iterable[str] = ()) -> None:
+        """``holds`` are the names of the states true now: the leaves' initial conditions,
+        or the states carried over from an earlier graph of the network."""
+        self.nodes: list[Node] = []
+        self.by_name: dict[str, int] = {}
+        for data in nodes:
+            if data.name in self.by_name:
+                raise GraphError(f"duplicate node {data.name!r}")
+            self.by_name[data.name] = len(self.nodes)
+            self.nodes.append(Node(len(self.nodes), data.name, data.doc, data.leaf))
+        self.arcs: list[HyperArc] = []
+        for spec in arcs:
+            if spec.cost < 0:
+                raise GraphError(f"hyper-arc {spec.name!r} has negative cost {spec.cost}")
+            arc = HyperArc(len(self.arcs), spec.name, self._index(spec.parent),
+                           tuple(self._index(c) for c in spec.children), spec.actions,
+                           spec.cost, spec.doc, tuple(self._index(c) for c in spec.consumes))
+            if not arc.children:
+                raise GraphError(f"hyper-arc {spec.name!r} has no children")
+            if arc.parent in arc.children:
+                raise GraphError(f"hyper-arc {spec.name!r} has its parent among its children")
+            if not set(arc.consumes) <= set(arc.children):
+                raise GraphError(f"hyper-arc {spec.name!r} consumes a node it does not need")
+            self.arcs.append(arc)
+            self.nodes[arc.parent].achieved_by.append(arc.index)
+            for child in arc.children:
+                self.nodes[child].feeds.append(arc.index)
+        self.root = self._index(root)
+        self._rank_topologically()
+        for name in holds:
+            self.nodes[self._index(name)].holds = True
+        self._recompute_all()
+
+    def _index(self, name: str) -> int:
+        try:
+            return self.by_name[name]
+        except KeyError:
+            raise GraphError(f"unknown node {name!r}") from None
+
+    def _rank_topologically(self) -> None:
+        """Rank nodes so every child ranks below its parents; reject cycles (Kahn)."""
+        pending = [len({c for a in n.achieved_by for c in self.arcs[a].children})
+                   for n in self.nodes]
+        ready = [n.index for n in self.nodes if pending[n.index] == 0]
+        order: list[int] = []
+        while ready:
+            index = ready.pop()
+            order.append(index)
+            for parent in {self.arcs[a].parent for a in self.nodes[index].feeds}:
+                pending[parent] -= 1
+                if pending[parent] == 0:
+                    ready.append(parent)
+        if len(order) != len(self.nodes):
+            cyclic = sorted(self.nodes[i].name for i in range(len(self.nodes)) if pending[i])
+            raise GraphError(f"cycle through {', '.join(cyclic)}")
+        for rank, index in enumerate(order):
+            self.nodes[index].rank = rank
+
+    # --- cost revision ----------------------------------------------------------------------
+
+    def _arc_cost(self, arc: HyperArc) -> float:
+        if arc.status is not ArcStatus.PENDING:  # infeasible, or done and not repeatable
+            return INF
+        return arc.cost + sum(self.nodes[c].cost for c in arc.children)
+
+    def _revise(self, node: Node) -> bool:
+        """Recompute one node from its hyper-arcs; return whether its cost or best changed."""
+        if node.holds:
+            cost, best = 0.0, node.best
+        else:
+            cost, best = INF, None
+            for a in node.achieved_by:
+                c = self._arc_cost(self.arcs[a])
+                if c < cost:
+                    cost, best = c, a
+        changed = cost != node.cost or best != node.best
+        node.cost, node.best = cost, best
+        return changed
+
+    def _recompute_all(self) -> None:
+        for node in sorted(self.nodes, key=lambda n: n.rank):
+            self._revise(node)
+
+    def _propagate(self, start: Iterable[int]) -> int:
+        """Revise ``start`` nodes and, while anything changes, their ancestors, lowest rank
+        first so each node is revised after all of its changed descendants. Returns how
+        many nodes were revised (the work done, for the linear-cost claim)."""
+        heap = [(self.nodes[i].rank, i) for i in set(start)]
+        heapq.heapify(heap)
+        queued = {i for _, i in heap}
+        revised = 0
+        while heap:
+            _, index = heapq.heappop(heap)
+            queued.discard(index)
+            revised += 1
+            if self._revise(self.nodes[index]):
+                for a in self.nodes[index].feeds:
+                    parent = self.arcs[a].parent
+                    if parent not in queued:
+                        queued.add(parent)
+                        heapq.heappush(heap, (self.nodes[parent].rank, parent))
+        return revised
+
+    # --- the search interface (Algorithm 1) -------------------------------------------------
+
+    @property
+    def goal_reached(self) -> bool:
+        return self.nodes[self.root].holds
+
+    @property
+    def solvable(self) -> bool:
+        """Whether some combination of pending hyper-arcs can still reach the root."""
+        return self.nodes[self.root].cost < INF
+
+    def is_ready(self, arc: HyperArc) -> bool:
+        """A hyper-arc can run now: pending, every child holds, and its parent does not."""
+        return (arc.status is ArcStatus.PENDING and not self.nodes[arc.parent].holds
+                and all(self.nodes[c].holds for c in arc.children))
+
+    def next_feasible(self) -> list[HyperArc]:
+        """NextFeasibleStates: every hyper-arc that can run now, in any solution."""
+        return [a for a in self.arcs if self.is_ready(a)]
+
+    def next_optimal(self) -> HyperArc | None:
+        """NextOptimalState: the cheapest ready hyper-arc of the best solution graph below
+        the root, or None when the root holds or cannot be reached any more."""
+        if self.goal_reached or not self.solvable:
+            return None
+        best: HyperArc | None = None
+        stack = [self.root]
+        seen: set[int] = set()
+        while stack:
+            index = stack.pop()
+            if index in seen:
+                continue
+            seen.add(index)
+            node = self.nodes[index]
+            if node.holds or node.best is None:
+                continue
+            arc = self.arcs[node.best]
+            if self.is_ready(arc):
+                if best is None or (arc.cost, arc.index) < (best.cost, best.index):
+                    best = arc
+            else:
+                stack.extend(c for c in arc.children if not self.nodes[c].holds)
+        return best
+
+    def mark_done(self, arc: HyperArc) -> int:
+        """The arc's actions were executed: its parent state now holds."""
+        if not self.is_ready(arc):
+            raise GraphError(f"hyper-arc {arc.name!r} is not ready to be marked done")
+        arc.status = ArcStatus.DONE
+        parent = self.nodes[arc.parent]
+        parent.holds = True
+        parent.best = arc.index
+        for consumed in arc.consumes:
+            self.nodes[consumed].holds = False
+        return self._propagate([arc.parent, *arc.consumes])
+
+    def mark_infeasible(self, arc: HyperArc, reason: str) -> int:
+        """An action of ``arc`` cannot be carried out: search turns to the alternatives."""
+        arc.status = ArcStatus.INFEASIBLE
+        arc.reason = reason
+        return self._propagate([arc.parent])
+
+    def holding(self) -> list[str]:
+        """Names of the states that hold now."""
+        return [n.name for n in self.nodes if n.holds]
+
+    def arc(self, name: str) -> HyperArc:
+        for arc in self.arcs:
+            if arc.name == name:
+                return arc
+        raise GraphError(f"unknown hyper-arc {name!r}")

@@ -1,0 +1,459 @@
+"""Graph files: their schema, where each element stands in the file, and instantiation.
+
+A graph file (TOML) is a *template*: node and hyper-arc ids and texts may hold placeholders
+``{name}`` filled from the file's parameters, from the stage binding of a staged task (one
+graph per stage, e.g. one per Hanoi move), and from ``foreach`` variables. ``foreach`` makes
+one copy of a node or hyper-arc per value (copies of a hyper-arc into one parent are OR
+alternatives); ``for_all`` expands the children that use a variable over all of its values
+(an AND over them). Every error carries the line it comes from.
+"""
+
+from __future__ import annotations
+
+import itertools
+import re
+import string
+import tomllib
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from eaog.graphs.model import ArcData, NodeData
+from eaog.protocol.messages import ACTION_SIGNATURES, Action, ActionKind, AgentKind
+
+#: Where the shipped graph files live: the ``graphs/`` folder around this package.
+GRAPHS_DIR = Path(__file__).resolve().parent.parent
+
+
+def resolve_graph(name_or_path: str) -> Path:
+    """A shipped graph by task name (``hanoi``), or a path to any graph file."""
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists():
+        return path
+    shipped = GRAPHS_DIR / f"{name_or_path}.toml"
+    if shipped.exists():
+        return shipped
+    known = ", ".join(sorted(p.stem for p in GRAPHS_DIR.glob("*.toml")))
+    raise FileNotFoundError(f"no graph named {name_or_path!r} (shipped: {known}; or give a "
+                            "path to a .toml file)")
+
+
+# --- schema (config files forbid unknown fields; wire types never do) -----------------------
+
+
+class _Spec(msgspec.Struct, forbid_unknown_fields=True):
+    pass
+
+
+class TaskHeader(_Spec):
+    name: str
+    title: str
+    description: str
+    goal: str
+    domain: str | None = None
+
+
+class ParameterSpec(_Spec):
+    default: int
+    doc: str
+    min: int = 0
+    max: int = 1_000
+
+
+class StageSpec(_Spec):
+    bind: list[str]
+    doc: str
+
+
+class AgentSpec(_Spec):
+    kind: AgentKind
+    doc: str
+
+
+ForEach = dict[str, str | list[str]]
+
+
+class NodeSpec(_Spec):
+    id: str
+    doc: str
+    leaf: bool = False
+    root: bool = False
+    foreach: ForEach = {}
+
+
+class HyperArcSpec(_Spec):
+    id: str
+    parent: str
+    children: list[str]
+    actions: list[dict[str, str]]
+    doc: str
+    cost: float = 1.0
+    consumes: list[str] = []
+    foreach: ForEach = {}
+    for_all: ForEach = {}
+
+
+class GraphFile(_Spec):
+    task: TaskHeader
+    agents: dict[str, AgentSpec]
+    node: list[NodeSpec]
+    hyperarc: list[HyperArcSpec]
+    parameters: dict[str, ParameterSpec] = {}
+    stage: StageSpec | None = None
+
+
+# --- diagnostics ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Diagnostic:
+    path: str
+    line: int
+    message: str
+
+    def __str__(self) -> str:
+        return f"{self.path}:{self.line}: {self.message}"
+
+
+class SpecError(Exception):
+    """One or more problems in a graph file, each with its line."""
+
+    def __init__(self, diagnostics: list[Diagnostic]) -> None:
+        super().__init__("\n".join(str(d) for d in diagnostics))
+        self.diagnostics = diagnostics
+
+
+Where = tuple[str | int, ...]
+_HEADER = re.compile(r"^\s*\[\[?\s*([A-Za-z0-9_.\-\"]+)\s*\]\]?")
+_KEY = re.compile(r"^\s*\"?([A-Za-z0-9_\-]+)\"?\s*=")
+
+
+class Locator:
+    """Maps a place in the parsed document, e.g. ``("hyperarc", 3, "cost")``, to its line.
+
+    TOML parsers give no positions for values, so this reads the table headers and keys
+    from the text: the k-th ``[[node]]`` header starts node k, and a key is found as the
+    first ``key =`` line of its block.
+    """
+
+    def __init__(self, text: str) -> None:
+        self.lines = text.splitlines()
+        self.blocks: list[tuple[str, int]] = []  # (header name, 0-based line) in order
+        for i, line in enumerate(self.lines):
+            match = _HEADER.match(line)
+            if match:
+                self.blocks.append((match.group(1).replace('"', ""), i))
+
+    def _block_end(self, start: int) -> int:
+        for _, i in self.blocks:
+            if i > start:
+                return i
+        return len(self.lines)
+
+    def _find_key(self, start: int, key: str) -> int | None:
+        for i in range(start, self._block_end(start)):
+            match = _KEY.match(self.lines[i])
+            if match and match.group(1) == key:
+                return i
+        return None
+
+    def line(self, where: Where) -> int:
+        """1-based line of ``where``, falling back to the nearest enclosing element."""
+        if not where:
+            return 1
+        head, rest = str(where[0]), where[1:]
+        if rest and isinstance(rest[0], int):
+            starts = [i for name, i in self.blocks if name == head]
+            if rest[0] < len(starts):
+                start = starts[rest[0]]
+                key = str(rest[1]) if len(rest) > 1 else "id"  # an element: its id line
+                found = self._find_key(start + 1, key)
+                return (found if found is not None else start) + 1
+        dotted = ".".join(str(p) for p in where)
+        for depth in range(len(where), 0, -1):
+            name = ".".join(str(p) for p in where[:depth])
+            for header, i in self.blocks:
+                if header == name:
+                    if depth < len(where):
+                        found = self._find_key(i + 1, str(where[depth]))
+                        return (found if found is not None else i) + 1
+                    return i + 1
+        for i, text in enumerate(self.lines):  # a top-level key such as `task = {...}`
+            match = _KEY.match(text)
+            if match and match.group(1) == head and not dotted.count("."):
+                return i + 1
+        return 1
+
+
+_MSGSPEC_PATH = re.compile(r"`\$((?:\.[A-Za-z0-9_\-]+|\[[0-9]+\]|\[\"[^\"]*\"\])*)`")
+_PATH_PART = re.compile(r"\.([A-Za-z0-9_\-]+)|\[([0-9]+)\]|\[\"([^\"]*)\"\]")
+_UNKNOWN_FIELD = re.compile(r"unknown field `([^`]+)`")
+
+
+def _where_from_msgspec(message: str) -> Where:
+    """Turn msgspec's ``- at `$.node[3].cost``` into ``("node", 3, "cost")``."""
+    match = _MSGSPEC_PATH.search(message)
+    parts: list[str | int] = []
+    if match:
+        for name, index, quoted in _PATH_PART.findall(match.group(1)):
+            parts.append(int(index) if index else (name or quoted))
+    unknown = _UNKNOWN_FIELD.search(message)
+    if unknown:
+        parts.append(unknown.group(1))
+    return tuple(parts)
+
+
+@dataclass
+class LoadedGraph:
+    """A parsed, schema-valid graph file and the means to point at its lines."""
+
+    path: str
+    spec: GraphFile
+    locator: Locator
+
+    def diagnostic(self, where: Where, message: str) -> Diagnostic:
+        return Diagnostic(self.path, self.locator.line(where), message)
+
+
+def load(path: str | Path) -> LoadedGraph:
+    """Parse and schema-check a graph file; raise :class:`SpecError` with lines on failure."""
+    name = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as error:
+        raise SpecError([Diagnostic(name, 1, f"cannot read the file: {error}")]) from None
+    return loads(text, name)
+
+
+def loads(text: str, name: str = "<graph>") -> LoadedGraph:
+    locator = Locator(text)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        match = re.search(r"line (\d+)", str(error))
+        line = int(match.group(1)) if match else 1
+        raise SpecError([Diagnostic(name, line, f"TOML syntax: {error}")]) from None
+    try:
+        spec = msgspec.convert(data, GraphFile)
+    except msgspec.ValidationError as error:
+        where = _where_from_msgspec(str(error))
+        raise SpecError([Diagnostic(name, locator.line(where), str(error))]) from None
+    return LoadedGraph(name, spec, locator)
+
+
+# --- instantiation --------------------------------------------------------------------------
+
+
+class _Strict(dict[str, str]):
+    def __missing__(self, key: str) -> str:
+        raise KeyError(key)
+
+
+def placeholders(template: str) -> set[str]:
+    return {f for _, f, _, _ in string.Formatter().parse(template) if f}
+
+
+def _fill(template: str, env: Mapping[str, str]) -> str:
+    return template.format_map(_Strict(env))
+
+
+@dataclass(frozen=True)
+class Instance:
+    """One graph instantiated from a file: plain data for :class:`AndOrGraph`, and the
+    index of the file element each node and hyper-arc came from."""
+
+    nodes: list[NodeData]
+    root: str
+    arcs: list[ArcData]
+    node_origin: dict[str, int]
+    arc_origin: dict[str, int]
+
+    @property
+    def leaves(self) -> list[str]:
+        return [n.name for n in self.nodes if n.leaf]
+
+
+class Instantiator:
+    """Fills a loaded template with parameters and a stage binding, reporting by line."""
+
+    def __init__(self, loaded: LoadedGraph) -> None:
+        self.loaded = loaded
+        self.spec = loaded.spec
+
+    def parameters(self, overrides: Mapping[str, int] | None = None) -> dict[str, int]:
+        """The file's defaults with ``overrides`` applied, each checked against its range."""
+        values = {name: p.default for name, p in self.spec.parameters.items()}
+        for name, value in (overrides or {}).items():
+            if name not in values:
+                known = ", ".join(sorted(values)) or "none"
+                raise ValueError(f"unknown parameter {name!r} (this graph takes: {known})")
+            values[name] = value
+        for name, value in values.items():
+            p = self.spec.parameters[name]
+            if not p.min <= value <= p.max:
+                raise ValueError(f"parameter {name}={value} is outside {p.min}..{p.max}")
+        return values
+
+    def _domain_of(self, spec: ForEach, env: Mapping[str, str], where: Where,
+                   errors: list[Diagnostic]) -> Iterator[dict[str, str]]:
+        """Every assignment of a ``foreach`` table: an int parameter ranges over 1..value."""
+        names = list(spec)
+        ranges: list[list[str]] = []
+        for name in names:
+            values = spec[name]
+            if isinstance(values, list):
+                ranges.append(list(values))
+            elif values in self.spec.parameters:
+                ranges.append([str(i) for i in range(1, int(env[values]) + 1)])
+            else:
+                errors.append(self.loaded.diagnostic(
+                    (*where, "foreach"), f"foreach {name} = {values!r}: not a parameter name "
+                    "or a list of values"))
+                return
+        for combo in itertools.product(*ranges):
+            yield dict(zip(names, combo, strict=True))
+
+    def instantiate(self, params: Mapping[str, int],
+                    binding: Mapping[str, str] | None = None) -> Instance:
+        """Build the instance; raise :class:`SpecError` listing every problem by line."""
+        errors: list[Diagnostic] = []
+        base = {k: str(v) for k, v in params.items()} | dict(binding or {})
+        diag = self.loaded.diagnostic
+
+        def fill(template: str, env: Mapping[str, str], where: Where) -> str | None:
+            try:
+                return _fill(template, env)
+            except KeyError as missing:
+                errors.append(diag(where, f"unknown placeholder {{{missing.args[0]}}} in "
+                                   f"{template!r}"))
+            except (ValueError, IndexError) as bad:
+                errors.append(diag(where, f"bad placeholder in {template!r}: {bad}"))
+            return None
+
+        nodes: list[NodeData] = []
+        node_origin: dict[str, int] = {}
+        roots: list[str] = []
+        for k, node in enumerate(self.spec.node):
+            for extra in self._domain_of(node.foreach, base, ("node", k), errors):
+                env = base | extra
+                name = fill(node.id, env, ("node", k, "id"))
+                doc = fill(node.doc, env, ("node", k, "doc"))
+                if name is None or doc is None:
+                    continue
+                if name in node_origin:
+                    first = self.loaded.locator.line(("node", node_origin[name]))
+                    errors.append(diag(("node", k, "id"), f"duplicate node id {name!r} (first "
+                                       f"at line {first})"))
+                    continue
+                if node.leaf and node.root:
+                    errors.append(diag(("node", k), f"node {name!r} cannot be both leaf and "
+                                       "root"))
+                node_origin[name] = k
+                nodes.append(NodeData(name, doc, node.leaf))
+                if node.root:
+                    roots.append(name)
+        if len(roots) != 1:
+            where: Where = ("node", node_origin[roots[1]]) if len(roots) > 1 else ("node",)
+            errors.append(diag(where, f"a graph has exactly one root, found {len(roots)}"
+                               + (f": {', '.join(roots)}" if roots else "")))
+
+        arcs: list[ArcData] = []
+        arc_origin: dict[str, int] = {}
+        for k, arc in enumerate(self.spec.hyperarc):
+            all_values = list(self._domain_of(arc.for_all, base, ("hyperarc", k), errors))
+            for extra in self._domain_of(arc.foreach, base, ("hyperarc", k), errors):
+                env = base | extra
+                built = self._build_arc(k, arc, env, all_values, fill, errors, node_origin)
+                if built is None:
+                    continue
+                if built.name in arc_origin:
+                    errors.append(diag(("hyperarc", k, "id"), f"duplicate hyper-arc id "
+                                       f"{built.name!r}: put every foreach variable in the id"))
+                    continue
+                arc_origin[built.name] = k
+                arcs.append(built)
+        if errors:
+            raise SpecError(errors)
+        return Instance(nodes, roots[0], arcs, node_origin, arc_origin)
+
+    def _build_arc(self, k: int, arc: HyperArcSpec, env: dict[str, str],
+                   all_values: list[dict[str, str]], fill: Any, errors: list[Diagnostic],
+                   node_origin: dict[str, int]) -> ArcData | None:
+        diag = self.loaded.diagnostic
+        where: Where = ("hyperarc", k)
+        name = fill(arc.id, env, (*where, "id"))
+        parent = fill(arc.parent, env, (*where, "parent"))
+        doc = fill(arc.doc, env, (*where, "doc"))
+        children: list[str] = []
+        for template in arc.children:
+            expand = all_values if placeholders(template) & arc.for_all.keys() else [{}]
+            for extra in expand:
+                child = fill(template, env | extra, (*where, "children"))
+                if child is not None and child not in children:
+                    children.append(child)
+        for node in ([parent] if parent else []) + children:
+            if node not in node_origin:
+                field = "parent" if node == parent else "children"
+                errors.append(diag((*where, field), f"unknown node {node!r}"))
+        actions: list[Action] = []
+        for raw in arc.actions:
+            action = self._build_action(raw, env, fill, where, errors)
+            if action is not None:
+                actions.append(action)
+        if not actions:
+            errors.append(diag((*where, "actions"), "a hyper-arc needs at least one action"))
+        if not children:
+            errors.append(diag((*where, "children"), "a hyper-arc needs at least one child"))
+        if arc.cost < 0:
+            errors.append(diag((*where, "cost"), f"cost {arc.cost} is negative"))
+        consumes: list[str] = []
+        for template in arc.consumes:
+            node = fill(template, env, (*where, "consumes"))
+            if node is not None and node not in children:
+                errors.append(diag((*where, "consumes"), f"consumes {node!r}, which is not "
+                                   "one of its children"))
+            elif node is not None:
+                consumes.append(node)
+        if name is None or parent is None or doc is None:
+            return None
+        return ArcData(name, parent, tuple(children), tuple(actions), arc.cost, doc,
+                       tuple(consumes))
+
+    def _build_action(self, raw: dict[str, str], env: dict[str, str], fill: Any, where: Where,
+                      errors: list[Diagnostic]) -> Action | None:
+        diag = self.loaded.diagnostic
+        fields = dict(raw)
+        kind_name, agent_t = fields.pop("do", None), fields.pop("agent", None)
+        if kind_name is None or agent_t is None:
+            errors.append(diag((*where, "actions"), f"action {raw} needs `do` and `agent`"))
+            return None
+        try:
+            kind = ActionKind(kind_name)
+        except ValueError:
+            known = ", ".join(k.value for k in ActionKind)
+            errors.append(diag((*where, "actions"), f"unknown action {kind_name!r} (the TMP "
+                               f"Interface grounds: {known})"))
+            return None
+        agent = fill(agent_t, env, (*where, "actions"))
+        if agent is None:
+            return None
+        agent_spec = self.spec.agents.get(agent)
+        signature = ACTION_SIGNATURES[kind]
+        if agent_spec is None:
+            errors.append(diag((*where, "actions"), f"unknown agent {agent!r} (declared: "
+                               f"{', '.join(sorted(self.spec.agents))})"))
+            return None
+        if agent_spec.kind not in signature.agent_kinds:
+            errors.append(diag((*where, "actions"), f"agent {agent!r} is a {agent_spec.kind} "
+                               f"and cannot {kind.value}"))
+        if set(fields) != set(signature.params):
+            errors.append(diag((*where, "actions"), f"{kind.value} takes "
+                               f"{', '.join(signature.params)}; got {', '.join(sorted(fields))}"))
+            return None
+        params = {key: fill(value, env, (*where, "actions")) for key, value in fields.items()}
+        if any(v is None for v in params.values()):
+            return None
+        return Action(kind=kind, agent=agent, params={k: str(v) for k, v in params.items()})
