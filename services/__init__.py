@@ -1,0 +1,1 @@
+"""One package per process of the TMP loop; domain logic here never imports zenoh."""

@@ -1,0 +1,244 @@
+"""The Task Planner's loop (paper, Algorithm 1): it owns the graph network and decides.
+
+It never touches geometry: each hyper-arc it chooses goes, as an ``ActionRequest``, to a
+``Feasibility`` (the TMP Interface, or the symbolic stand-in of ``--task-only``), and the
+``ActionResult`` decides what happens next: done -> the state holds and search goes on;
+infeasible -> the hyper-arc is struck out and search turns to the alternatives; no
+alternative left -> the failure node is reached and the network expands with a new graph.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from typing import Any, Protocol
+
+import msgspec
+
+from eaog.graphs.domains import DOMAINS, StagedDomain
+from eaog.graphs.model import HyperArc
+from eaog.graphs.network import AugmentedGraph, GraphNetwork
+from eaog.graphs.spec import Instance, Instantiator, LoadedGraph
+from eaog.protocol.messages import ActionRequest, ActionResult, Outcome
+
+
+class Feasibility(Protocol):
+    """Grounds, plans and executes the actions of one hyper-arc, or says why not."""
+
+    def attempt(self, request: ActionRequest) -> ActionResult: ...
+
+
+class ExecutedAction(msgspec.Struct, frozen=True):
+    graph: int
+    hyperarc: str
+    action: str
+    agent: str
+
+
+class StageRecord(msgspec.Struct, frozen=True):
+    """A stage whose graph reached its root, e.g. one Hanoi move, and who carried it out."""
+
+    graph: int
+    binding: dict[str, str]
+    agents: list[str]
+
+
+class Alternative(msgspec.Struct, frozen=True):
+    """A hyper-arc found infeasible, after which search turned to another one."""
+
+    graph: int
+    hyperarc: str
+    reason: str
+    detail: str = ""
+
+
+class Expansion(msgspec.Struct, frozen=True):
+    """A failure node reached, and the new graph attached for it."""
+
+    failed_graph: int
+    new_graph: int
+    reason: str
+    binding: dict[str, str] = {}
+
+
+class MissionReport(msgspec.Struct):
+    task: str
+    parameters: dict[str, int]
+    success: bool
+    depth: int
+    actions_executed: int
+    attempts: int
+    task_planning_s: float
+    expansion_s: float
+    search_s: float
+    wall_s: float
+    stages: list[StageRecord] = []
+    actions: list[ExecutedAction] = []
+    alternatives: list[Alternative] = []
+    expansions: list[Expansion] = []
+    message: str = ""
+
+
+class _Clock:
+    """Accumulates the planner's own time, separate from the time spent in feasibility."""
+
+    def __init__(self) -> None:
+        self.expansion_s = 0.0
+        self.search_s = 0.0
+        self.feasibility_s = 0.0
+
+
+class TaskPlanner:
+    """Runs one mission of a graph file to its goal, or to a bounded failure."""
+
+    def __init__(self, loaded: LoadedGraph, feasibility: Feasibility,
+                 parameters: Mapping[str, int] | None = None, max_depth: int | None = None,
+                 mission: str = "mission") -> None:
+        self.loaded = loaded
+        self.instantiator = Instantiator(loaded)
+        self.params = self.instantiator.parameters(parameters)
+        self.feasibility = feasibility
+        self.mission = mission
+        self.network = GraphNetwork()
+        self.clock = _Clock()
+        self.report = MissionReport(task=loaded.spec.task.name, parameters=self.params,
+                                    success=False, depth=0, actions_executed=0, attempts=0,
+                                    task_planning_s=0.0, expansion_s=0.0, search_s=0.0,
+                                    wall_s=0.0)
+        domain_name = loaded.spec.task.domain
+        self.domain: StagedDomain | None = None
+        if domain_name is not None:
+            if domain_name not in DOMAINS:
+                raise ValueError(f"unknown domain {domain_name!r}")
+            self.domain = DOMAINS[domain_name]
+        self.max_depth = max_depth if max_depth is not None else self._default_max_depth()
+        self._requests = 0
+
+    def _default_max_depth(self) -> int:
+        """A bound on the network's growth: ten times the failure-free depth, plus slack."""
+        if self.domain is None:
+            return 10
+        return 10 * self.domain.optimal_depth(self.params) + 10
+
+    def run(self) -> MissionReport:
+        start = time.perf_counter()
+        if self.domain is None:
+            self._run_single()
+        else:
+            self._run_staged(self.domain)
+        report = self.report
+        report.wall_s = time.perf_counter() - start
+        report.depth = self.network.depth
+        report.expansion_s = self.clock.expansion_s
+        report.search_s = self.clock.search_s
+        report.task_planning_s = report.wall_s - self.clock.feasibility_s
+        return report
+
+    # --- the two shapes of network ----------------------------------------------------------
+
+    def _run_staged(self, domain: StagedDomain) -> None:
+        """One graph per stage; a failed stage is excluded in that state and the network
+        expands with the next candidate (all excluded: they are tried again, bounded)."""
+        state = domain.initial(self.params)
+        excluded: set[Any] = set()
+        reason = ""
+        while not domain.goal_reached(state):
+            if self.network.depth >= self.max_depth:
+                self.report.message = f"gave up at network depth {self.network.depth}"
+                return
+            t0 = time.perf_counter()
+            options = [s for s in domain.candidates(state) if s.key not in excluded]
+            if not options:
+                excluded.clear()
+                options = list(domain.candidates(state))
+                if not options:
+                    self.report.message = f"no legal stage from {domain.describe(state)}"
+                    return
+            stage = options[0]
+            instance = self.instantiator.instantiate(self.params, stage.binding)
+            augmented = self._add_graph(instance, stage.binding, None, reason)
+            self.clock.expansion_s += time.perf_counter() - t0
+            if self._solve(augmented):
+                state = domain.advance(state, stage)
+                excluded.clear()
+                reason = ""
+            else:
+                excluded.add(stage.key)
+                reason = self._failure_reason(augmented)
+        self.report.success = True
+
+    def _run_single(self) -> None:
+        """One template for the whole task; on failure a new instance starts from the
+        states that hold, retrying what failed (new initial conditions), bounded."""
+        t0 = time.perf_counter()
+        instance = self.instantiator.instantiate(self.params)
+        holds: list[str] | None = None
+        reason = ""
+        self.clock.expansion_s += time.perf_counter() - t0
+        while self.network.depth < self.max_depth:
+            t0 = time.perf_counter()
+            augmented = self._add_graph(instance, {}, holds, reason)
+            self.clock.expansion_s += time.perf_counter() - t0
+            if self._solve(augmented):
+                self.report.success = True
+                return
+            holds = augmented.graph.holding()
+            reason = self._failure_reason(augmented)
+        self.report.message = f"gave up at network depth {self.network.depth}"
+
+    def _add_graph(self, instance: Instance, binding: Mapping[str, str],
+                   holds: list[str] | None, reason: str) -> AugmentedGraph:
+        failed = self.network.active
+        augmented = self.network.add_graph(instance, binding, holds, reason)
+        if failed is not None and failed.failure_reached:
+            self.report.expansions.append(Expansion(failed.index, augmented.index, reason,
+                                                    dict(binding)))
+        return augmented
+
+    @staticmethod
+    def _failure_reason(augmented: AugmentedGraph) -> str:
+        reasons = sorted({f"{a.name}: {a.reason}" for a in augmented.graph.arcs if a.reason})
+        return "; ".join(reasons) or "no alternative left"
+
+    # --- one graph: NextOptimalState, ask, mark -----------------------------------------------
+
+    def _solve(self, augmented: AugmentedGraph) -> bool:
+        """Drive one graph to its root (True) or to its failure node (False)."""
+        graph = augmented.graph
+        agents: list[str] = []
+        while True:
+            t0 = time.perf_counter()
+            arc = graph.next_optimal()
+            self.clock.search_s += time.perf_counter() - t0
+            if arc is None:
+                break
+            result = self._ask(augmented, arc)
+            t0 = time.perf_counter()
+            if result.outcome is Outcome.SUCCEEDED:
+                graph.mark_done(arc)
+                for action in arc.actions:
+                    self.report.actions.append(ExecutedAction(
+                        augmented.index, arc.name, action.label(), action.agent))
+                agents.extend(a for a in arc.agents if a not in agents)
+            else:
+                reason = result.reason.value + (f" ({result.detail})" if result.detail else "")
+                graph.mark_infeasible(arc, reason)
+                self.report.alternatives.append(Alternative(augmented.index, arc.name,
+                                                            result.reason.value, result.detail))
+            self.clock.search_s += time.perf_counter() - t0
+        self.report.actions_executed = len(self.report.actions)
+        if graph.goal_reached:
+            self.report.stages.append(StageRecord(augmented.index, augmented.binding, agents))
+            return True
+        return False
+
+    def _ask(self, augmented: AugmentedGraph, arc: HyperArc) -> ActionResult:
+        self._requests += 1
+        request = ActionRequest(request_id=f"{self.mission}-{self._requests}",
+                                graph_index=augmented.index, hyperarc=arc.name,
+                                actions=list(arc.actions))
+        t0 = time.perf_counter()
+        result = self.feasibility.attempt(request)
+        self.clock.feasibility_s += time.perf_counter() - t0
+        self.report.attempts += 1
+        return result
