@@ -1,0 +1,1 @@
+"""How eaog is run: the `eaog` command, setup and test scripts, benchmarks."""

@@ -1,0 +1,119 @@
+"""``eaog bench``: measurements written to files, never pass/fail tests.
+
+``task-planning`` times the AND/OR-graph task planner on symbolic Hanoi for several N and,
+in the same run, Fast Downward's optimal configuration on the same problem, so the two are
+compared as ratios from one machine state. Medians of ``runs`` runs are reported.
+
+What each figure includes:
+- ``eaog_plan_s``: :meth:`TaskPlanner.run` in this process (graph file already loaded):
+  network expansion, Graph Net Search and bookkeeping; the symbolic feasibility answers are
+  excluded (there are none to speak of).
+- ``eaog_cli_s``: the whole ``eaog plan hanoi --task-only --json`` process: interpreter
+  start-up, imports, loading and checking the graph file, planning, printing.
+- ``fd_solve_s``: UP's ``OneshotPlanner.solve()``: writing PDDL, FD's driver and translator
+  (two Python start-ups), the search (A* with LM-cut) and reading the plan back.
+- ``fd_total_s``: ``fd_solve_s`` plus building the UP problem and creating the planner.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from eaog.graphs.spec import load, resolve_graph
+from eaog.services.task_planner.planner import TaskPlanner
+from eaog.services.task_planner.symbolic import SymbolicFeasibility
+
+
+def _eaog_in_process(disks: int) -> dict[str, Any]:
+    loaded = load(resolve_graph("hanoi"))
+    report = TaskPlanner(loaded, SymbolicFeasibility(), {"disks": disks}).run()
+    if not report.success or len(report.stages) != 2**disks - 1:
+        raise RuntimeError(f"eaog did not find the optimal plan for {disks} disks")
+    return {"plan_s": report.task_planning_s, "expansion_s": report.expansion_s,
+            "search_s": report.search_s, "moves": len(report.stages)}
+
+
+def _eaog_cli(disks: int) -> float:
+    command = [sys.executable, "-m", "eaog.deploy.cli", "plan", "hanoi", "--task-only",
+               "--disks", str(disks), "--json"]
+    start = time.perf_counter()
+    done = subprocess.run(command, capture_output=True, timeout=600, check=False)
+    elapsed = time.perf_counter() - start
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(command)} failed: {done.stderr.decode()[-500:]}")
+    if len(json.loads(done.stdout)["moves"]) != 2**disks - 1:
+        raise RuntimeError(f"eaog CLI plan for {disks} disks is not optimal")
+    return elapsed
+
+
+def task_planning(disk_counts: list[int], runs: int, with_fd: bool, fd_timeout_s: float,
+                  out: Path) -> int:
+    """Measure, print a table as it goes, and write ``task-planning.{json,md}`` to ``out``."""
+    from eaog.deploy import fast_downward as fd
+
+    fd_ok = with_fd and fd.is_available()
+    if with_fd and not fd_ok:
+        print("Fast Downward is not installed (bash deploy/setup.sh --bench); measuring eaog "
+              "alone", file=sys.stderr)
+    rows: list[dict[str, Any]] = []
+    header = "| N | moves | eaog plan [s] | eaog CLI [s] | FD solve [s] | FD total [s] | " \
+             "FD solve / eaog CLI |"
+    print(header)
+    print("|---|---|---|---|---|---|---|")
+    for disks in disk_counts:
+        ours = [_eaog_in_process(disks) for _ in range(runs)]
+        cli = [_eaog_cli(disks) for _ in range(runs)]
+        row: dict[str, Any] = {
+            "disks": disks,
+            "moves": ours[0]["moves"],
+            "eaog_plan_s": statistics.median(r["plan_s"] for r in ours),
+            "eaog_expansion_s": statistics.median(r["expansion_s"] for r in ours),
+            "eaog_search_s": statistics.median(r["search_s"] for r in ours),
+            "eaog_cli_s": statistics.median(cli),
+        }
+        if fd_ok:
+            try:
+                results = [fd.solve_hanoi(disks, fd_timeout_s) for _ in range(runs)]
+            except (TimeoutError, RuntimeError) as error:
+                row["fd_error"] = str(error)
+            else:
+                if any(r.plan_length != 2**disks - 1 for r in results):
+                    raise RuntimeError(f"Fast Downward's plan for {disks} disks is not optimal")
+                row["fd_solve_s"] = statistics.median(r.solve_s for r in results)
+                row["fd_total_s"] = statistics.median(r.total_s for r in results)
+                row["fd_engine"] = results[0].engine
+        rows.append(row)
+        print(_markdown_row(row), flush=True)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {"runs": runs, "python": platform.python_version(), "machine": platform.machine(),
+            "cpus": _cpu_count(), "note": __doc__}
+    (out / "task-planning.json").write_text(json.dumps({"meta": meta, "rows": rows},
+                                                       indent=2) + "\n", encoding="utf-8")
+    table = [header, "|---|---|---|---|---|---|---|", *(_markdown_row(r) for r in rows)]
+    (out / "task-planning.md").write_text(
+        f"Medians of {runs} runs, {meta['cpus']} CPUs, Python {meta['python']}.\n\n"
+        + "\n".join(table) + "\n", encoding="utf-8")
+    print(f"wrote {out / 'task-planning.json'} and {out / 'task-planning.md'}")
+    return 0
+
+
+def _markdown_row(row: dict[str, Any]) -> str:
+    def cell(key: str) -> str:
+        return f"{row[key]:.4f}" if key in row else ("error" if "fd_error" in row else "-")
+
+    ratio = (f"{row['fd_solve_s'] / row['eaog_cli_s']:.1f}x" if "fd_solve_s" in row else "-")
+    return (f"| {row['disks']} | {row['moves']} | {cell('eaog_plan_s')} | {cell('eaog_cli_s')} "
+            f"| {cell('fd_solve_s')} | {cell('fd_total_s')} | {ratio} |")
+
+
+def _cpu_count() -> int:
+    import os
+
+    return len(os.sched_getaffinity(0))

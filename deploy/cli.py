@@ -1,0 +1,236 @@
+"""The ``eaog`` command. Parsing and validation are separate from running, so tests can call
+them without running anything; each verb is a small function over validated arguments."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+
+def _param(text: str) -> tuple[str, int]:
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected NAME=INT, got {text!r}")
+    try:
+        return name, int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"parameter {name!r}: {value!r} is not an integer") \
+            from None
+
+
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"{value} is not a probability in [0, 1)")
+    return value
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="eaog", description="Task and motion planning on expanding AND/OR graphs.")
+    verbs = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
+
+    graph = verbs.add_parser("graph", help="check and draw graph files")
+    graph_verbs = graph.add_subparsers(dest="graph_verb", required=True, metavar="ACTION")
+    check = graph_verbs.add_parser("check", help="validate graph files; FILE:LINE: on errors")
+    check.add_argument("paths", nargs="+", metavar="PATH",
+                       help="graph files, or folders searched for *.toml")
+    render = graph_verbs.add_parser("render", help="draw a graph file for review")
+    render.add_argument("path", metavar="FILE")
+    render.add_argument("-o", "--output", required=True, type=Path,
+                        help="picture to write: .svg, .png, .pdf (Graphviz), .dot or .mmd")
+    render.add_argument("--format", choices=("svg", "png", "pdf", "dot", "mmd"),
+                        help="override the format the suffix implies")
+    render.add_argument("--param", action="append", type=_param, default=[],
+                        metavar="NAME=INT", help="set a graph parameter (repeatable)")
+
+    plan = verbs.add_parser("plan", help="plan a mission on the AND/OR graph network")
+    plan.add_argument("task", help="a shipped graph (hanoi, habitat) or a graph file path")
+    plan.add_argument("--task-only", action="store_true",
+                      help="symbolic feasibility: no geometry, no motion planning")
+    plan.add_argument("--disks", type=_positive, help="shorthand for --param disks=N")
+    plan.add_argument("--param", action="append", type=_param, default=[],
+                      metavar="NAME=INT", help="set a graph parameter (repeatable)")
+    plan.add_argument("--json", nargs="?", const="-", metavar="FILE",
+                      help="write the report as JSON (to stdout without FILE)")
+    plan.add_argument("--infeasible-prob", type=_probability, default=0.0, metavar="P",
+                      help="each action is infeasible with probability P (seeded)")
+    plan.add_argument("--seed", type=int, default=0, help="seed of --infeasible-prob")
+    plan.add_argument("--fail", action="append", default=[], metavar="GLOB[#K]",
+                      help="make actions whose label matches GLOB infeasible (the first K "
+                      "times only with #K), e.g. 'place(*rodC*)@right_arm' (repeatable)")
+    plan.add_argument("--max-depth", type=_positive,
+                      help="give up when the network has this many graphs")
+
+    bench = verbs.add_parser("bench", help="measure, and write results to files")
+    bench_verbs = bench.add_subparsers(dest="bench_verb", required=True, metavar="BENCH")
+    tp = bench_verbs.add_parser("task-planning",
+                                help="Hanoi task planning vs Fast Downward (optimal)")
+    tp.add_argument("--disks", type=_positive, nargs="+", default=list(range(3, 11)),
+                    metavar="N")
+    tp.add_argument("--runs", type=_positive, default=3, help="runs per N (medians reported)")
+    tp.add_argument("--no-fast-downward", action="store_true",
+                    help="measure eaog alone")
+    tp.add_argument("--fd-timeout", type=float, default=600.0, metavar="S")
+    tp.add_argument("--out", type=Path, default=Path("bench-results"),
+                    help="folder for task-planning.json and task-planning.md")
+    return parser
+
+
+def parse(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.verb == "plan":
+        if args.disks is not None:
+            args.param.append(("disks", args.disks))
+        if not args.task_only:
+            parser.error("plan: only --task-only planning is available so far; geometry in "
+                         "the loop arrives with `eaog run`")
+    return args
+
+
+# --- verbs ----------------------------------------------------------------------------------
+
+
+def cmd_graph_check(args: argparse.Namespace) -> int:
+    from eaog.graphs.check import check_file
+
+    files: list[Path] = []
+    for raw in args.paths:
+        path = Path(raw)
+        if path.is_dir():
+            files.extend(sorted(path.rglob("*.toml")))
+        else:
+            files.append(path)
+    if not files:
+        print("eaog graph check: no graph files (*.toml) found in "
+              + ", ".join(args.paths), file=sys.stderr)
+        return 2
+    failed = 0
+    for path in files:
+        problems = check_file(path)
+        for problem in problems:
+            print(problem, file=sys.stderr)
+        if problems:
+            failed += 1
+        else:
+            print(f"{path}: ok")
+    if failed:
+        print(f"{failed} of {len(files)} graph file(s) invalid", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def cmd_graph_render(args: argparse.Namespace) -> int:
+    from eaog.graphs.check import check_file
+    from eaog.graphs.render import RenderError, render
+    from eaog.graphs.spec import load
+
+    problems = check_file(args.path)
+    if problems:
+        for problem in problems:
+            print(problem, file=sys.stderr)
+        return 1
+    try:
+        out = render(load(args.path), args.output, args.format, dict(args.param))
+    except (RenderError, ValueError, OSError) as error:
+        print(f"eaog graph render: {error}", file=sys.stderr)
+        return 1
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    from eaog.graphs.check import check_file
+    from eaog.graphs.spec import load, resolve_graph
+    from eaog.services.task_planner.planner import TaskPlanner
+    from eaog.services.task_planner.symbolic import FailRule, SymbolicFeasibility
+
+    try:
+        path = resolve_graph(args.task)
+        rules = [FailRule.parse(text) for text in args.fail]
+    except (FileNotFoundError, ValueError) as error:
+        print(f"eaog plan: {error}", file=sys.stderr)
+        return 2
+    problems = check_file(path)
+    if problems:
+        for problem in problems:
+            print(problem, file=sys.stderr)
+        return 2
+    loaded = load(path)
+    feasibility = SymbolicFeasibility(rules, args.infeasible_prob, args.seed)
+    try:
+        planner = TaskPlanner(loaded, feasibility, dict(args.param), args.max_depth)
+    except ValueError as error:
+        print(f"eaog plan: {error}", file=sys.stderr)
+        return 2
+    report = planner.run()
+    result: dict[str, Any] = msgspec.to_builtins(report)
+    if planner.domain is not None:
+        domain = planner.domain
+        result["moves"] = [domain.summarise(s.binding, s.agents) for s in report.stages]
+        result["optimal_depth"] = domain.optimal_depth(planner.params)
+    if args.json is not None:
+        text = json.dumps(result, indent=None if args.json == "-" else 2)
+        if args.json == "-":
+            print(text)
+        else:
+            Path(args.json).write_text(text + "\n", encoding="utf-8")
+    if args.json != "-":
+        _print_summary(result)
+    return 0 if report.success else 1
+
+
+def _print_summary(result: dict[str, Any]) -> None:
+    params = " ".join(f"{k}={v}" for k, v in result["parameters"].items())
+    verdict = "reached the goal" if result["success"] else f"FAILED: {result['message']}"
+    print(f"{result['task']} ({params}): {verdict}")
+    optimum = f" (optimum {result['optimal_depth']})" if "optimal_depth" in result else ""
+    print(f"  network depth {result['depth']}{optimum}, {result['actions_executed']} actions, "
+          f"{len(result['alternatives'])} alternatives taken, "
+          f"{len(result['expansions'])} expansions")
+    print(f"  task planning {result['task_planning_s'] * 1e3:.1f} ms (expansion "
+          f"{result['expansion_s'] * 1e3:.1f} ms, search {result['search_s'] * 1e3:.1f} ms)")
+    for i, move in enumerate(result.get("moves", [])[:20], 1):
+        print(f"  {i:3d}. disk {move['disk']} {move['from']} -> {move['to']}  "
+              f"by {' + '.join(move['agents'])}")
+    if len(result.get("moves", [])) > 20:
+        print(f"  ... {len(result['moves']) - 20} more moves")
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from eaog.deploy.bench import task_planning
+
+    return task_planning(args.disks, args.runs, not args.no_fast_downward, args.fd_timeout,
+                         args.out)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse(argv)
+    if args.verb == "graph":
+        return cmd_graph_check(args) if args.graph_verb == "check" else cmd_graph_render(args)
+    if args.verb == "plan":
+        return cmd_plan(args)
+    return cmd_bench(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,239 @@
+"""Fast Downward (optimal configuration) on symbolic Tower of Hanoi, as a benchmark peer.
+
+`eaog bench task-planning` compares our AND/OR-graph task planner with an established
+classical planner on the same symbolic problem. This module is that peer: it builds the
+standard typed Hanoi problem with `unified-planning` (UP) and solves it with the
+`fast-downward-opt` engine of `up-fast-downward` (A* with LM-cut, so plans are optimal).
+
+Both packages are optional (the `bench` extra), so they are imported lazily and
+`is_available()` lets the bench report the peer as unavailable instead of crashing.
+Nothing else from the project is imported, so this file also runs on its own:
+
+    python deploy/fast_downward.py 3 4 5
+
+Timing notes, so that the numbers are read honestly:
+
+* `solve_s` is the wall time of `OneshotPlanner.solve()` alone. UP writes PDDL files and runs
+  FD's driver in a subprocess (`sys.executable .../fast-downward.py`), which itself starts a
+  second Python for the translator and then the C++ search binary; so `solve_s` includes two
+  interpreter start-ups, PDDL writing, translation, search and plan parsing.
+* `total_s` adds building the UP problem, creating the planner and reading the moves back.
+* Neither includes importing `unified_planning` / `up_fast_downward` in this process.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import unified_planning.model
+    import unified_planning.plans
+
+ENGINE_NAME = "fast-downward-opt"
+"""UP factory name of Fast Downward's optimal engine (astar(lmcut())) in up-fast-downward."""
+
+RODS = ("A", "B", "C")
+"""Rod names, left to right; the tower starts on the first and must end on the last."""
+
+
+@dataclass(frozen=True)
+class FastDownwardResult:
+    """One solved Hanoi instance, in the terms the bench compares planners by."""
+
+    disks: int
+    plan_length: int  # number of move actions in the plan found
+    solve_s: float  # wall time of OneshotPlanner.solve() alone (FD translate + search subprocess)
+    total_s: float  # wall time including building the UP problem and creating the planner
+    engine: str  # engine name and optimality guarantee as UP reports it
+    moves: list[tuple[int, str, str]]  # (disk, from_rod, to_rod), disk 1 = smallest
+
+
+def is_available() -> bool:
+    """Tell whether the optional peer can run, so the bench can skip it instead of crashing."""
+    try:
+        import unified_planning.shortcuts as ups
+        import up_fast_downward  # noqa: F401  (registers the engine with UP's factory)
+    except ImportError:
+        return False
+    return ENGINE_NAME in ups.get_environment().factory.engines
+
+
+def _disk_name(size: int) -> str:
+    """Name disk objects by size so plans can be mapped back without a lookup table."""
+    return f"d{size}"
+
+
+def hanoi_problem(disks: int) -> unified_planning.model.Problem:
+    """Build the standard typed Hanoi problem: all disks on rod A, goal all on rod C.
+
+    Types: `disk` and `peg`, both subtypes of `place` (a disk sits on a place).
+    `smaller(p, d)` holds when disk `d` may be put on place `p` (every disk fits on a peg).
+    The problem minimises plan length so that UP can report the result as SOLVED_OPTIMALLY
+    (without a quality metric the optimal engine reports only SOLVED_SATISFICING).
+    """
+    if disks < 1:
+        raise ValueError(f"need at least one disk, got {disks}")
+    from unified_planning.model.metrics import MinimizeSequentialPlanLength
+    from unified_planning.shortcuts import (
+        And,
+        BoolType,
+        Fluent,
+        InstantaneousAction,
+        Object,
+        Problem,
+        UserType,
+    )
+
+    place = UserType("place")
+    disk = UserType("disk", place)
+    peg = UserType("peg", place)
+    on = Fluent("on", BoolType(), d=disk, p=place)
+    clear = Fluent("clear", BoolType(), p=place)
+    smaller = Fluent("smaller", BoolType(), p=place, d=disk)
+
+    move = InstantaneousAction("move", d=disk, src=place, dst=place)
+    d, src, dst = move.parameter("d"), move.parameter("src"), move.parameter("dst")
+    move.add_precondition(And(on(d, src), clear(d), clear(dst), smaller(dst, d)))
+    move.add_effect(on(d, dst), True)
+    move.add_effect(on(d, src), False)
+    move.add_effect(clear(src), True)
+    move.add_effect(clear(dst), False)
+
+    problem = Problem(f"hanoi-{disks}")
+    for fluent in (on, clear, smaller):
+        problem.add_fluent(fluent, default_initial_value=False)
+    problem.add_action(move)
+
+    pegs = [Object(name, peg) for name in RODS]
+    stack = [Object(_disk_name(size), disk) for size in range(1, disks + 1)]
+    problem.add_objects(pegs)
+    problem.add_objects(stack)
+
+    for i, small in enumerate(stack):
+        for p in pegs:
+            problem.set_initial_value(smaller(p, small), True)
+        for big in stack[i + 1 :]:
+            problem.set_initial_value(smaller(big, small), True)
+    # stack[i] rests on stack[i + 1]; the largest disk rests on the peg.
+    below_start = [*stack[1:], pegs[0]]
+    below_goal = [*stack[1:], pegs[-1]]
+    for small, below in zip(stack, below_start, strict=True):
+        problem.set_initial_value(on(small, below), True)
+    problem.set_initial_value(clear(stack[0]), True)
+    for p in pegs[1:]:
+        problem.set_initial_value(clear(p), True)
+    for small, below in zip(stack, below_goal, strict=True):
+        problem.add_goal(on(small, below))
+
+    problem.add_quality_metric(MinimizeSequentialPlanLength())
+    return problem
+
+
+def _moves_from_plan(
+    plan: unified_planning.plans.SequentialPlan, disks: int
+) -> list[tuple[int, str, str]]:
+    """Turn `move(d, src, dst)` actions into (disk, from_rod, to_rod).
+
+    In typed Hanoi `src`/`dst` may be disks rather than pegs, so the rods are found by
+    replaying the plan from the start state.
+    """
+    rod_of = {_disk_name(size): RODS[0] for size in range(1, disks + 1)}
+    moves: list[tuple[int, str, str]] = []
+    for action in plan.actions:
+        d, _src, dst = (str(p.object().name) for p in action.actual_parameters)
+        to_rod = dst if dst in RODS else rod_of[dst]
+        moves.append((int(d[1:]), rod_of[d], to_rod))
+        rod_of[d] = to_rod
+    return moves
+
+
+def solve_hanoi(disks: int, timeout_s: float = 600.0) -> FastDownwardResult:
+    """Solve Hanoi with FD's optimal engine and time it; raise if no optimal plan comes back.
+
+    Raises `TimeoutError` when FD hits `timeout_s` (UP then kills FD's whole process group)
+    and `RuntimeError` for any other non-optimal outcome, so the bench never records a
+    timing for a plan that was not proven optimal.
+
+    FD's driver writes its intermediate `output.sas` into the current directory (and leaves it
+    there if killed), so the call runs with a private temporary working directory that is
+    removed afterwards; that also lets concurrent runs from one directory not collide.
+    """
+    from unified_planning.engines import OptimalityGuarantee, PlanGenerationResultStatus
+    from unified_planning.shortcuts import OneshotPlanner, get_environment
+
+    get_environment().credits_stream = None  # UP prints engine credits to stdout otherwise
+    start = time.perf_counter()
+    problem = hanoi_problem(disks)
+    with (
+        tempfile.TemporaryDirectory(prefix="eaog-fd-") as workdir,
+        contextlib.chdir(workdir),
+        OneshotPlanner(
+            name=ENGINE_NAME,
+            problem_kind=problem.kind,
+            optimality_guarantee=OptimalityGuarantee.SOLVED_OPTIMALLY,
+        ) as planner,
+    ):
+        # With `name=` UP skips its own capability checks, so make them here.
+        if not planner.satisfies(OptimalityGuarantee.SOLVED_OPTIMALLY):
+            raise RuntimeError(f"{planner.name} gives no optimality guarantee")
+        if not planner.supports(problem.kind):
+            raise RuntimeError(f"{planner.name} does not support {problem.kind}")
+        solve_start = time.perf_counter()
+        with warnings.catch_warnings():
+            # On timeout UP (1.3) kills FD's process group but drops the Popen without
+            # waiting, which raises ResourceWarning (an error under pytest's -W error).
+            warnings.simplefilter("ignore", ResourceWarning)
+            result = planner.solve(problem, timeout=timeout_s)
+        solve_s = time.perf_counter() - solve_start
+
+    status = result.status
+    if status == PlanGenerationResultStatus.TIMEOUT:
+        raise TimeoutError(f"Fast Downward timed out after {timeout_s:g} s on {disks} disks")
+    if status != PlanGenerationResultStatus.SOLVED_OPTIMALLY or result.plan is None:
+        raise RuntimeError(f"Fast Downward returned {status.name} on {disks} disks")
+    moves = _moves_from_plan(result.plan, disks)
+    total_s = time.perf_counter() - start
+    return FastDownwardResult(
+        disks=disks,
+        plan_length=len(moves),
+        solve_s=solve_s,
+        total_s=total_s,
+        engine=f"{result.engine_name} [{status.name}]",
+        moves=moves,
+    )
+
+
+def main(argv: list[str]) -> int:
+    """Print one line per disk count given on the command line (default: 3 4 5)."""
+    if not is_available():
+        print("fast-downward: unavailable (pip install unified-planning up-fast-downward)")
+        return 1
+    for disks in [int(arg) for arg in argv] or [3, 4, 5]:
+        res = solve_hanoi(disks)
+        print(
+            f"N={res.disks} plan_length={res.plan_length} solve_s={res.solve_s:.3f} "
+            f"total_s={res.total_s:.3f} engine={res.engine}"
+        )
+    return 0
+
+
+def _unshadow_fast_downward() -> None:
+    """Drop this file's folder from `sys.path` when it is run as a script.
+
+    Otherwise this file, `fast_downward.py`, shadows the `fast_downward` package (from
+    `fast-downward.translate`) that `up_fast_downward` imports, and the import fails.
+    """
+    here = os.path.dirname(os.path.abspath(__file__))
+    sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != here]
+
+
+if __name__ == "__main__":
+    _unshadow_fast_downward()
+    sys.exit(main(sys.argv[1:]))
