@@ -1,0 +1,93 @@
+"""The `eaog` command as a user runs it: a real process, its exit code, its output."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from eaog.deploy.cli import parse
+from tests.conftest import GRAPHS, REPO
+from tests.services.test_task_planner import assert_legal_hanoi
+
+
+def eaog(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "eaog.deploy.cli", *args], cwd=REPO,
+                          capture_output=True, text=True, timeout=300, check=False)
+
+
+@pytest.mark.parametrize("disks", [1, 3, 6])
+def test_plan_hanoi_json_is_legal_and_optimal(disks: int) -> None:
+    done = eaog("plan", "hanoi", "--disks", str(disks), "--task-only", "--json")
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout)  # one JSON object, nothing else on stdout
+    moves = result["moves"]
+    assert len(moves) == 2**disks - 1 == result["depth"] == result["optimal_depth"]
+    assert all(isinstance(m["disk"], int) and m["agents"] for m in moves)
+    assert_legal_hanoi(disks, [(m["disk"], m["from"], m["to"]) for m in moves])
+    assert result["task_planning_s"] > 0
+
+
+def test_plan_reports_expansions_under_injected_infeasibility() -> None:
+    done = eaog("plan", "hanoi", "--disks", "4", "--task-only", "--json",
+                "--infeasible-prob", "0.4", "--seed", "3")
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout)
+    assert result["expansions"] and result["alternatives"]
+    assert result["depth"] == len(result["moves"]) + len(result["expansions"])
+    assert_legal_hanoi(4, [(m["disk"], m["from"], m["to"]) for m in result["moves"]])
+
+
+def test_plan_habitat_prints_actions_and_a_human_summary(tmp_path: Path) -> None:
+    out = tmp_path / "habitat.json"
+    done = eaog("plan", "habitat", "--task-only", "--json", str(out))
+    assert done.returncode == 0, done.stderr
+    assert "habitat (samples=2 glassware=1): reached the goal" in done.stdout
+    result = json.loads(out.read_text())
+    assert result["success"] and result["actions"][0]["action"].startswith("navigate")
+
+
+def test_graph_check_passes_the_shipped_graphs_and_fails_a_broken_copy(tmp_path: Path) -> None:
+    done = eaog("graph", "check", *sorted(str(p) for p in GRAPHS.iterdir()))
+    assert done.returncode == 0, done.stderr
+    broken = tmp_path / "hanoi.toml"
+    broken.write_text((GRAPHS / "hanoi.toml").read_text().replace('agent = "left_arm"',
+                                                                 'agent = "lefty"', 1))
+    done = eaog("graph", "check", str(broken))
+    assert done.returncode == 1
+    first = done.stderr.splitlines()[0]
+    path, line, message = first.split(":", 2)
+    assert path == str(broken) and line.isdigit() and "unknown agent 'lefty'" in message
+    assert 'agent = "lefty"' in broken.read_text().splitlines()[int(line) - 1]
+
+
+def test_graph_render_writes_a_file(tmp_path: Path) -> None:
+    done = eaog("graph", "render", str(GRAPHS / "hanoi.toml"), "-o", str(tmp_path / "h.dot"))
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "h.dot").read_text().startswith("digraph")
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["plan", "hanoi", "--disks", "3"], "only --task-only planning"),
+    (["plan", "hanoi", "--task-only", "--disks", "0"], "must be at least 1"),
+    (["plan", "hanoi", "--task-only", "--infeasible-prob", "1.5"], "not a probability"),
+    (["plan", "hanoi", "--task-only", "--param", "disks"], "expected NAME=INT"),
+])
+def test_bad_arguments_are_refused_before_anything_runs(argv: list[str], message: str,
+                                                        capsys: pytest.CaptureFixture[str]
+                                                        ) -> None:
+    with pytest.raises(SystemExit) as stop:
+        parse(argv)
+    assert stop.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_unknown_task_and_out_of_range_parameter_are_clear_errors() -> None:
+    done = eaog("plan", "towers", "--task-only")
+    assert done.returncode == 2 and "no graph named 'towers'" in done.stderr
+    assert "hanoi" in done.stderr
+    done = eaog("plan", "hanoi", "--task-only", "--disks", "13")
+    assert done.returncode == 2 and "outside 1..12" in done.stderr

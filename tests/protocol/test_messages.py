@@ -1,0 +1,111 @@
+"""Every wire message round-trips, evolves compatibly, and has a Foxglove-ready schema."""
+
+from __future__ import annotations
+
+import enum
+import types
+import typing
+from typing import Any
+
+import msgspec
+import pytest
+
+from eaog.protocol import codec
+from eaog.protocol import messages as m
+
+
+def _sample(tp: Any, depth: int = 0) -> Any:
+    """A non-default value of type ``tp``, built from its annotations (so a new message type
+    is covered without writing a sample by hand)."""
+    origin = typing.get_origin(tp)
+    if tp is int:
+        return 7
+    if tp is float:
+        return 0.25
+    if tp is str:
+        return "x-1"
+    if tp is bool:
+        return True
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        return list(tp)[-1]
+    if origin in (list, tuple):
+        (item, *_) = typing.get_args(tp)
+        return [_sample(item, depth + 1)]
+    if origin is dict:
+        key, value = typing.get_args(tp)
+        return {_sample(key, depth + 1): _sample(value, depth + 1)}
+    if origin in (typing.Union, types.UnionType):
+        options = [a for a in typing.get_args(tp) if a is not type(None)]
+        return _sample(options[-1], depth + 1)
+    if isinstance(tp, type) and issubclass(tp, msgspec.Struct):
+        hints = typing.get_type_hints(tp)
+        return tp(**{f: _sample(hints[f], depth + 1) for f in tp.__struct_fields__})
+    raise TypeError(f"no sample for {tp!r}")
+
+
+@pytest.mark.parametrize("message_type", m.WIRE_TYPES, ids=lambda t: t.__name__)
+def test_every_wire_message_round_trips(message_type: type[msgspec.Struct]) -> None:
+    message = _sample(message_type)
+    data = codec.encode(message)
+    assert codec.decode(data, message_type) == message
+    # Every field was given a non-default value, so the round trip checked all of them.
+    assert all(f in data.decode() for f in message_type.__struct_fields__)
+
+
+@pytest.mark.parametrize("message_type", m.WIRE_TYPES, ids=lambda t: t.__name__)
+def test_wire_types_accept_unknown_fields(message_type: type[msgspec.Struct]) -> None:
+    assert not message_type.__struct_config__.forbid_unknown_fields
+
+
+def test_an_older_decoder_reads_a_message_with_an_added_field() -> None:
+    class PlanResultV2(msgspec.Struct, frozen=True, tag="plan_result"):
+        request_id: str
+        agent: str
+        outcome: m.Outcome
+        path_length_rad: float = 0.0  # added in "v2"
+
+    newer = PlanResultV2("r1", "left_arm", m.Outcome.SUCCEEDED, path_length_rad=1.5)
+    older = codec.decode(codec.encode(newer), m.PlanResult)
+    assert older.request_id == "r1" and older.agent == "left_arm"
+    assert older.outcome is m.Outcome.SUCCEEDED
+    assert older.trajectory is None  # defaults fill what v2 did not send
+
+
+def test_a_newer_decoder_reads_an_older_message_through_defaults() -> None:
+    data = b'{"type":"plan_request","request_id":"r","agent":"base","start":[0,0,0],' \
+           b'"goal":{"type":"joint_goal","positions":[1,2,3]}}'
+    request = codec.decode(data, m.PlanRequest)
+    assert request.planner == "RRTConnect" and request.attached is None
+    assert isinstance(request.goal, m.JointGoal)
+
+
+def test_decoding_rejects_a_wrong_type_with_a_path() -> None:
+    with pytest.raises(msgspec.ValidationError, match=r"\$\.time_limit_s"):
+        codec.decode(b'{"type":"plan_request","request_id":"r","agent":"a","start":[],'
+                     b'"goal":{"type":"joint_goal","positions":[]},"time_limit_s":"soon"}',
+                     m.PlanRequest)
+
+
+@pytest.mark.parametrize("message_type", m.WIRE_TYPES, ids=lambda t: t.__name__)
+def test_schemas_have_an_object_root_and_resolve_their_refs(
+        message_type: type[msgspec.Struct]) -> None:
+    schema = codec.json_schema(message_type)
+    assert schema["type"] == "object"
+    assert "$ref" not in schema
+    text = msgspec.json.encode(schema).decode()
+    for ref in {part.split('"')[0] for part in text.split('"$ref":"#/$defs/')[1:]}:
+        assert ref in schema["$defs"], f"dangling $ref {ref}"
+
+
+def test_stamp_keeps_nanoseconds_exact() -> None:
+    ns = 1_765_000_000_123_456_789
+    assert m.Stamp.from_ns(ns).to_ns() == ns
+
+
+def test_action_labels_are_stable_and_sorted() -> None:
+    action = m.Action(m.ActionKind.PICK, "right_arm", {"object": "disk1", "at": "rodA"})
+    assert action.label() == "pick(at=rodA,object=disk1)@right_arm"
+
+
+def test_every_action_kind_has_a_signature() -> None:
+    assert set(m.ACTION_SIGNATURES) == set(m.ActionKind)

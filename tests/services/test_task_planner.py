@@ -1,0 +1,208 @@
+"""The Task Planner's loop on the shipped graphs with symbolic feasibility: optimal when
+all is feasible, and alternatives then expansions when it is not."""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Sequence
+
+import pytest
+
+from eaog.graphs.spec import load
+from eaog.services.task_planner.planner import MissionReport, TaskPlanner
+from eaog.services.task_planner.symbolic import FailRule, SymbolicFeasibility
+from tests.conftest import GRAPHS
+
+HANOI = load(GRAPHS / "hanoi.toml")
+HABITAT = load(GRAPHS / "habitat.toml")
+
+
+def assert_legal_hanoi(disks: int, moves: Sequence[tuple[int, str, str]]) -> None:
+    """Replay the moves on three stacks: only top disks move, never onto a smaller one, and
+    the tower ends on C."""
+    rods = {"A": list(range(disks, 0, -1)), "B": [], "C": []}
+    for disk, src, dst in moves:
+        assert rods[src] and rods[src][-1] == disk, f"disk {disk} is not on top of {src}"
+        assert not rods[dst] or rods[dst][-1] > disk, f"disk {disk} onto a smaller one"
+        rods[dst].append(rods[src].pop())
+    assert rods == {"A": [], "B": [], "C": list(range(disks, 0, -1))}
+
+
+def _moves(report: MissionReport) -> list[tuple[int, str, str]]:
+    return [(int(s.binding["disk"]), s.binding["src"], s.binding["dst"]) for s in report.stages]
+
+
+@pytest.mark.parametrize("disks", range(1, 13))
+def test_hanoi_is_legal_and_optimal_when_everything_is_feasible(disks: int) -> None:
+    report = TaskPlanner(HANOI, SymbolicFeasibility(), {"disks": disks}).run()
+    assert report.success
+    assert len(report.stages) == 2**disks - 1
+    assert report.depth == 2**disks - 1
+    assert not report.expansions and not report.alternatives
+    assert_legal_hanoi(disks, _moves(report))
+
+
+def test_a_failing_arm_makes_the_planner_hand_over_to_the_other() -> None:
+    rules = [FailRule.parse("place(*)@right_arm")]
+    report = TaskPlanner(HANOI, SymbolicFeasibility(rules), {"disks": 3}).run()
+    assert report.success and report.depth == 7 and not report.expansions
+    assert_legal_hanoi(3, _moves(report))
+    # The right arm picked each disk, could not place it, and passed it to the left arm.
+    assert {a.hyperarc for a in report.alternatives} == {"place_right"}
+    assert all(s.agents == ["right_arm", "left_arm"] for s in report.stages)
+    placed = [a.action for a in report.actions if a.action.startswith("place")]
+    assert placed and all(p.endswith("@left_arm") for p in placed)
+
+
+def test_an_arm_that_cannot_pick_leaves_the_work_to_the_other_arm() -> None:
+    rules = [FailRule.parse("pick(*)@right_arm")]
+    report = TaskPlanner(HANOI, SymbolicFeasibility(rules), {"disks": 2}).run()
+    assert report.success and all(s.agents == ["left_arm"] for s in report.stages)
+
+
+def test_an_impossible_move_expands_the_network_with_another_move() -> None:
+    # Disk 1 cannot leave rod A towards C the first time: both arms fail on the first move.
+    rules = [FailRule.parse("place(at=rodC,object=disk1)@*#2")]
+    report = TaskPlanner(HANOI, SymbolicFeasibility(rules), {"disks": 3}).run()
+    assert report.success
+    assert len(report.expansions) == 1
+    expansion = report.expansions[0]
+    assert expansion.failed_graph == 0 and expansion.new_graph == 1
+    assert expansion.binding != {"disk": "1", "src": "A", "dst": "C"}
+    assert report.depth == len(report.stages) + 1  # every graph is a move, or the failure
+    assert_legal_hanoi(3, _moves(report))
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_random_infeasibility_stays_legal_and_grows_the_network(seed: int) -> None:
+    feasibility = SymbolicFeasibility(infeasible_prob=0.3, seed=seed)
+    report = TaskPlanner(HANOI, feasibility, {"disks": 4}).run()
+    assert report.success, report.message
+    assert_legal_hanoi(4, _moves(report))
+    assert report.alternatives  # p = 0.3 over ~30 requests: some must have failed
+    assert report.depth == len(report.stages) + len(report.expansions)
+    assert report.depth >= 2**4 - 1
+
+
+def test_the_network_gives_up_at_its_depth_bound() -> None:
+    rules = [FailRule.parse("pick(*)@*")]
+    report = TaskPlanner(HANOI, SymbolicFeasibility(rules), {"disks": 2}, max_depth=5).run()
+    assert not report.success and report.depth == 5
+    assert "gave up" in report.message
+
+
+# --- habitat: an independent simulator decides what is legal --------------------------------
+
+AREA = {"workbench": "workbench", "side_table": "side_table", "steriliser": "lab",
+        "heater": "lab", "experiment_bench": "experiment_bench"}
+
+
+def _area(place: str) -> str:
+    return "workbench" if place.startswith("workbench") else AREA[place]
+
+
+def simulate_habitat(samples: int, glassware: int, labels: Sequence[str]) -> None:
+    """Replay action labels on a small world model and assert every precondition and the
+    goal. Written independently of the graph file on purpose."""
+    at = {f"container{s}": f"workbench_slot{s}" for s in range(1, samples + 1)}
+    at |= {f"sample{s}": f"workbench_slot{s}" for s in range(1, samples + 1)}
+    at |= {f"glass{g}": "side_table" for g in range(1, glassware + 1)}
+    home = {f"container{s}": f"workbench_slot{s}" for s in range(1, samples + 1)}
+    held: dict[str, str | None] = {"right_arm": None, "left_arm": None}
+    base = "start"
+    done: set[tuple[str, str]] = set()
+    for label in labels:
+        verb, rest = label.split("(", 1)
+        args_text, agent = rest.rsplit(")@", 1)
+        args = dict(kv.split("=") for kv in args_text.split(",") if kv)
+        if verb == "navigate":
+            base = args["to"]
+        elif verb == "pick":
+            obj, place = args["object"], args["at"]
+            assert held[agent] is None, f"{label}: {agent} already holds {held[agent]}"
+            assert at.get(obj) == place, f"{label}: {obj} is at {at.get(obj)}"
+            assert base == _area(place), f"{label}: base is at {base}"
+            if obj.startswith("sample"):
+                container = "container" + obj.removeprefix("sample")
+                assert at[container] != place, f"{label}: {obj} is still covered"
+            held[agent], at[obj] = obj, agent
+        elif verb == "place":
+            obj, place = args["object"], args["at"]
+            assert held[agent] == obj, f"{label}: {agent} does not hold {obj}"
+            assert base == _area(place), f"{label}: base is at {base}"
+            held[agent], at[obj] = None, place
+        elif verb == "sterilise":
+            assert at[args["object"]] == "steriliser", label
+            occupants = [o for o, p in at.items() if p == "steriliser"]
+            kinds = {o.rstrip("0123456789") for o in occupants}
+            assert len(kinds) == 1, f"{label}: samples and glassware together: {occupants}"
+            done.add(("sterile", args["object"]))
+        elif verb == "incubate":
+            assert at[args["object"]] == "heater", label
+            assert ("sterile", args["object"]) in done, f"{label}: not sterilised first"
+            done.add(("incubated", args["object"]))
+        else:
+            raise AssertionError(f"unknown action {label}")
+    for s in range(1, samples + 1):
+        assert at[f"sample{s}"] == "experiment_bench"
+        assert ("incubated", f"sample{s}") in done
+    for g in range(1, glassware + 1):
+        assert at[f"glass{g}"] == "experiment_bench"
+        assert ("sterile", f"glass{g}") in done
+    assert all(at[c] == place for c, place in home.items()), "containers not restored"
+    assert held == {"right_arm": None, "left_arm": None}
+
+
+@pytest.mark.parametrize(("samples", "glassware"), [(1, 1), (2, 1), (3, 2)])
+def test_habitat_plan_is_a_legal_action_sequence(samples: int, glassware: int) -> None:
+    params = {"samples": samples, "glassware": glassware}
+    report = TaskPlanner(HABITAT, SymbolicFeasibility(), params).run()
+    assert report.success and report.depth == 1
+    simulate_habitat(samples, glassware, [a.action for a in report.actions])
+
+
+def test_habitat_uses_the_other_arm_when_one_cannot_reach() -> None:
+    rules = [FailRule.parse("pick(*container1*)@right_arm")]
+    report = TaskPlanner(HABITAT, SymbolicFeasibility(rules)).run()
+    assert report.success and report.depth == 1
+    assert any(a.hyperarc == "move_aside/1/left_arm" for a in report.actions)
+    simulate_habitat(2, 1, [a.action for a in report.actions])
+
+
+def test_habitat_expands_when_a_step_has_no_alternative_left() -> None:
+    # The steriliser fails once on sample 1: it is the only agent that can, so the failure
+    # node is reached and a new graph starts from what already holds.
+    rules = [FailRule.parse("sterilise(object=sample1)@steriliser#1")]
+    report = TaskPlanner(HABITAT, SymbolicFeasibility(rules)).run()
+    assert report.success and report.depth == 2 and len(report.expansions) == 1
+    labels = [a.action for a in report.actions]
+    simulate_habitat(2, 1, labels)
+    first_graph = [a for a in report.actions if a.graph == 0]
+    assert first_graph and not any(a.hyperarc.startswith("move_aside/1") for a in report.actions
+                                   if a.graph == 1), "work done before the failure was redone"
+
+
+def test_results_are_reproducible_for_a_seed() -> None:
+    def run(seed: int) -> list[str]:
+        fz = SymbolicFeasibility(infeasible_prob=0.25, seed=seed)
+        return [a.action for a in TaskPlanner(HABITAT, fz).run().actions]
+
+    seed = random.randrange(1000)
+    assert run(seed) == run(seed)
+
+
+def test_bad_parameters_are_refused_with_the_range() -> None:
+    with pytest.raises(ValueError, match=r"outside 1\.\.12"):
+        TaskPlanner(HANOI, SymbolicFeasibility(), {"disks": 13})
+    with pytest.raises(ValueError, match="unknown parameter 'rods'"):
+        TaskPlanner(HANOI, SymbolicFeasibility(), {"rods": 4})
+
+
+def test_fail_rules_parse_and_count() -> None:
+    rule = FailRule.parse("pick(*)@left_arm#2")
+    assert rule.glob == "pick(*)@left_arm" and rule.times == 2
+    assert [rule.fires("pick(at=rodA,object=disk1)@left_arm") for _ in range(3)] == \
+        [True, True, False]
+    assert not FailRule.parse("pick(*)@left_arm").fires("pick(x)@right_arm")
+    with pytest.raises(ValueError, match="bad failure rule"):
+        FailRule.parse("#3")
