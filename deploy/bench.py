@@ -56,7 +56,7 @@ def _eaog_cli(disks: int) -> float:
 def task_planning(disk_counts: list[int], runs: int, with_fd: bool, fd_timeout_s: float,
                   out: Path) -> int:
     """Measure, print a table as it goes, and write ``task-planning.{json,md}`` to ``out``."""
-    from eaog.deploy import fast_downward as fd
+    from eaog.deploy import peer_fd as fd
 
     fd_ok = with_fd and fd.is_available()
     if with_fd and not fd_ok:

@@ -17,6 +17,7 @@ import tomllib
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import msgspec
@@ -265,15 +266,15 @@ class Instance:
     """One graph instantiated from a file: plain data for :class:`AndOrGraph`, and the
     index of the file element each node and hyper-arc came from."""
 
-    nodes: list[NodeData]
+    nodes: tuple[NodeData, ...]
     root: str
-    arcs: list[ArcData]
-    node_origin: dict[str, int]
-    arc_origin: dict[str, int]
+    arcs: tuple[ArcData, ...]
+    node_origin: Mapping[str, int]
+    arc_origin: Mapping[str, int]
 
     @property
-    def leaves(self) -> list[str]:
-        return [n.name for n in self.nodes if n.leaf]
+    def leaves(self) -> tuple[str, ...]:
+        return tuple(n.name for n in self.nodes if n.leaf)
 
 
 class Instantiator:
@@ -282,6 +283,7 @@ class Instantiator:
     def __init__(self, loaded: LoadedGraph) -> None:
         self.loaded = loaded
         self.spec = loaded.spec
+        self._cache: dict[tuple[Any, ...], Instance] = {}
 
     def parameters(self, overrides: Mapping[str, int] | None = None) -> dict[str, int]:
         """The file's defaults with ``overrides`` applied, each checked against its range."""
@@ -318,7 +320,18 @@ class Instantiator:
 
     def instantiate(self, params: Mapping[str, int],
                     binding: Mapping[str, str] | None = None) -> Instance:
-        """Build the instance; raise :class:`SpecError` listing every problem by line."""
+        """Build the instance; raise :class:`SpecError` listing every problem by line.
+
+        Instances are immutable and a staged task meets the same stage many times (Hanoi:
+        6N distinct moves in 2^N - 1), so they are kept by their parameters and binding."""
+        key = (tuple(sorted(params.items())), tuple(sorted((binding or {}).items())))
+        cached = self._cache.get(key)
+        if cached is None:
+            cached = self._cache[key] = self._instantiate(params, binding)
+        return cached
+
+    def _instantiate(self, params: Mapping[str, int],
+                     binding: Mapping[str, str] | None) -> Instance:
         errors: list[Diagnostic] = []
         base = {k: str(v) for k, v in params.items()} | dict(binding or {})
         diag = self.loaded.diagnostic
@@ -377,7 +390,8 @@ class Instantiator:
                 arcs.append(built)
         if errors:
             raise SpecError(errors)
-        return Instance(nodes, roots[0], arcs, node_origin, arc_origin)
+        return Instance(tuple(nodes), roots[0], tuple(arcs), MappingProxyType(node_origin),
+                        MappingProxyType(arc_origin))
 
     def _build_arc(self, k: int, arc: HyperArcSpec, env: dict[str, str],
                    all_values: list[dict[str, str]], fill: Any, errors: list[Diagnostic],

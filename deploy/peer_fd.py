@@ -9,7 +9,10 @@ Both packages are optional (the `bench` extra), so they are imported lazily and
 `is_available()` lets the bench report the peer as unavailable instead of crashing.
 Nothing else from the project is imported, so this file also runs on its own:
 
-    python deploy/fast_downward.py 3 4 5
+    python deploy/peer_fd.py 3 4 5
+
+(It is not named fast_downward.py: that name would shadow the `fast_downward` package that
+up-fast-downward imports, when run from this folder.)
 
 Timing notes, so that the numbers are read honestly:
 
@@ -24,7 +27,7 @@ Timing notes, so that the numbers are read honestly:
 from __future__ import annotations
 
 import contextlib
-import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -154,6 +157,26 @@ def _moves_from_plan(
     return moves
 
 
+def _reap_dropped_subprocesses(wait_s: float = 2.0) -> None:
+    """Reap the FD driver that UP killed on timeout, while ResourceWarning is silenced.
+
+    CPython keeps a dropped, still-running Popen in `subprocess._active` and reaps it (closing
+    its pipes, which warns) at the next Popen anywhere in the process; left alone, that
+    warning would surface in whatever code starts a subprocess next. Uses CPython internals,
+    so it does nothing where they are missing; bounded by `wait_s`.
+    """
+    cleanup = getattr(subprocess, "_cleanup", None)
+    active = getattr(subprocess, "_active", None)
+    if cleanup is None or active is None:
+        return
+    deadline = time.monotonic() + wait_s
+    while True:
+        cleanup()
+        if not active or time.monotonic() >= deadline:
+            return
+        time.sleep(0.02)
+
+
 def solve_hanoi(disks: int, timeout_s: float = 600.0) -> FastDownwardResult:
     """Solve Hanoi with FD's optimal engine and time it; raise if no optimal plan comes back.
 
@@ -161,9 +184,11 @@ def solve_hanoi(disks: int, timeout_s: float = 600.0) -> FastDownwardResult:
     and `RuntimeError` for any other non-optimal outcome, so the bench never records a
     timing for a plan that was not proven optimal.
 
-    FD's driver writes its intermediate `output.sas` into the current directory (and leaves it
-    there if killed), so the call runs with a private temporary working directory that is
-    removed afterwards; that also lets concurrent runs from one directory not collide.
+    The call runs in a private temporary working directory, removed afterwards, because FD
+    uses the current one: its driver writes `output.sas` there (left behind if killed, and
+    shared by concurrent runs), and its translator runs `python -m fast_downward.translate`,
+    which a `fast_downward.py` in that directory (this file, run from `deploy/`) would shadow.
+    `chdir` and `warnings.catch_warnings` are process-wide, so call this from one thread.
     """
     from unified_planning.engines import OptimalityGuarantee, PlanGenerationResultStatus
     from unified_planning.shortcuts import OneshotPlanner, get_environment
@@ -187,11 +212,13 @@ def solve_hanoi(disks: int, timeout_s: float = 600.0) -> FastDownwardResult:
             raise RuntimeError(f"{planner.name} does not support {problem.kind}")
         solve_start = time.perf_counter()
         with warnings.catch_warnings():
-            # On timeout UP (1.3) kills FD's process group but drops the Popen without
-            # waiting, which raises ResourceWarning (an error under pytest's -W error).
+            # On timeout UP (1.3) kills FD's process group but drops the Popen unreaped, which
+            # warns (ResourceWarning; an error under pytest's filterwarnings = error).
             warnings.simplefilter("ignore", ResourceWarning)
             result = planner.solve(problem, timeout=timeout_s)
-        solve_s = time.perf_counter() - solve_start
+            solve_s = time.perf_counter() - solve_start
+            if result.status == PlanGenerationResultStatus.TIMEOUT:
+                _reap_dropped_subprocesses()
 
     status = result.status
     if status == PlanGenerationResultStatus.TIMEOUT:
@@ -224,16 +251,5 @@ def main(argv: list[str]) -> int:
     return 0
 
 
-def _unshadow_fast_downward() -> None:
-    """Drop this file's folder from `sys.path` when it is run as a script.
-
-    Otherwise this file, `fast_downward.py`, shadows the `fast_downward` package (from
-    `fast-downward.translate`) that `up_fast_downward` imports, and the import fails.
-    """
-    here = os.path.dirname(os.path.abspath(__file__))
-    sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != here]
-
-
 if __name__ == "__main__":
-    _unshadow_fast_downward()
     sys.exit(main(sys.argv[1:]))
