@@ -184,12 +184,38 @@ class Fact(msgspec.Struct, frozen=True):
     args: list[str] = []
 
 
+class BoxShape(msgspec.Struct, frozen=True, tag="box"):
+    half_extents: Vec3
+
+
+class CylinderShape(msgspec.Struct, frozen=True, tag="cylinder"):
+    radius: float
+    height: float
+
+
+class RingShape(msgspec.Struct, frozen=True, tag="ring"):
+    """A flat ring around a hole (a Hanoi disk): it comes off its rod only when lifted over
+    the rod's top."""
+
+    inner_radius: float
+    outer_radius: float
+    thickness: float
+    segments: int = 12
+
+
+Shape = BoxShape | CylinderShape | RingShape
+
+
 class ObjectState(msgspec.Struct, frozen=True):
+    """An object of the world model; ``pose`` is the centre of its shape."""
+
     object_id: str
     category: str
     pose: Pose
     size: Vec3
     attached_to: str | None = None
+    shape: Shape | None = None
+    rgba: tuple[float, float, float, float] | None = None
 
 
 class RobotState(msgspec.Struct, frozen=True):
@@ -281,6 +307,11 @@ class AttachedObject(msgspec.Struct, frozen=True):
 
 
 class PlanRequest(msgspec.Struct, frozen=True, tag="plan_request"):
+    """Plan one motion of one agent in the world of KB revision ``kb_revision``, changed by
+    ``object_poses`` and ``joints`` (the state the motion starts from when earlier motions
+    of the same hyper-arc are planned but not yet executed: the other arm's configuration,
+    a disk already moved)."""
+
     request_id: str
     agent: str
     start: list[float]
@@ -290,6 +321,9 @@ class PlanRequest(msgspec.Struct, frozen=True, tag="plan_request"):
     kb_revision: int = 0
     attached: AttachedObject | None = None
     seed: int | None = None
+    object_poses: dict[str, Pose] = {}
+    joints: dict[str, float] = {}
+    simplify: bool = True
 
 
 class Trajectory(msgspec.Struct, frozen=True):

@@ -28,9 +28,10 @@ def _sample(tp: Any, depth: int = 0) -> Any:
         return True
     if isinstance(tp, type) and issubclass(tp, enum.Enum):
         return list(tp)[-1]
-    if origin in (list, tuple):
-        (item, *_) = typing.get_args(tp)
-        return [_sample(item, depth + 1)]
+    if origin is list or (origin is tuple and ... in typing.get_args(tp)):
+        return [_sample(typing.get_args(tp)[0], depth + 1)]
+    if origin is tuple:
+        return tuple(_sample(item, depth + 1) for item in typing.get_args(tp))
     if origin is dict:
         key, value = typing.get_args(tp)
         return {_sample(key, depth + 1): _sample(value, depth + 1)}

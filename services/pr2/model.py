@@ -1,0 +1,222 @@
+"""Loading the PR2 from ``example-robot-data`` and addressing its arms, tool frames and
+grippers by agent name (``right_arm``, ``left_arm``)."""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.metadata
+import math
+import os
+import re
+import sys
+from collections.abc import Iterator, Mapping, Sequence
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+
+ARM_AGENTS = ("right_arm", "left_arm")
+_PREFIX = {"right_arm": "r", "left_arm": "l"}
+_ARM_JOINTS = ("shoulder_pan_joint", "shoulder_lift_joint", "upper_arm_roll_joint",
+               "elbow_flex_joint", "forearm_roll_joint", "wrist_flex_joint", "wrist_roll_joint")
+_FINGERS = ("l_finger", "r_finger", "l_finger_tip", "r_finger_tip")
+TORSO_LIFT = 0.3
+#: Arms folded to the sides, out of the table's workspace.
+HOME: dict[str, tuple[float, ...]] = {
+    "right_arm": (-1.7, 1.2, -1.5, -2.0, 0.0, -0.6, 0.0),
+    "left_arm": (1.7, 1.2, 1.5, -2.0, 0.0, -0.6, 0.0),
+}
+#: Continuous joints are planned within +-pi.
+CONTINUOUS_RANGE = math.pi
+#: Widest fingertip gap (m) and the finger angle that gives it.
+MAX_GRIPPER_GAP = 0.09
+_MAX_FINGER_ANGLE = 0.548
+
+
+def prefix(agent: str) -> str:
+    try:
+        return _PREFIX[agent]
+    except KeyError:
+        raise ValueError(f"{agent!r} is not an arm of the PR2 ({', '.join(ARM_AGENTS)})") \
+            from None
+
+
+@cache
+def share_dir() -> Path:
+    """The ``share`` folder of example-robot-data: pybullet resolves ``package://`` from it."""
+    dist = importlib.metadata.distribution("example-robot-data")
+    return Path(str(dist.locate_file("cmeel.prefix/share")))
+
+
+def pr2_urdf() -> Path:
+    return share_dir() / "example-robot-data/robots/pr2_description/urdf/pr2.urdf"
+
+
+def pr2_srdf() -> Path:
+    return share_dir() / "example-robot-data/robots/pr2_description/srdf/pr2.srdf"
+
+
+@cache
+def srdf_disabled_pairs() -> tuple[tuple[str, str], ...]:
+    """Link pairs the SRDF excludes from self-collision (adjacent or never touching)."""
+    text = pr2_srdf().read_text(encoding="utf-8")
+    return tuple(re.findall(r'<disable_collisions link1="([^"]+)" link2="([^"]+)"', text))
+
+
+@contextlib.contextmanager
+def quiet() -> Iterator[None]:
+    """Silence pybullet's C-level output (build banner, inertia warnings on load)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 1)
+    os.dup2(null, 2)
+    try:
+        yield
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, null):
+            os.close(fd)
+
+
+def connect(gui: bool = False) -> int:
+    """A new physics client (DIRECT unless ``gui``) that can load the PR2."""
+    with quiet():
+        client = p.connect(p.GUI if gui else p.DIRECT)
+    if client < 0:
+        raise RuntimeError("pybullet could not open a " + ("GUI" if gui else "DIRECT") +
+                           " client" + (" (is there a display?)" if gui else ""))
+    p.setAdditionalSearchPath(str(share_dir()), physicsClientId=client)
+    return client
+
+
+def gripper_angle_for_gap(gap: float) -> float:
+    """Finger joint angle for a fingertip gap (m), fitted on the URDF: gap = 0.178 g - 0.0037."""
+    return float(np.clip((gap + 0.0037) / 0.178, 0.0, _MAX_FINGER_ANGLE))
+
+
+class Pr2:
+    """One PR2 body in one client: fixed base at the origin, torso up, arms at HOME."""
+
+    def __init__(self, client: int, self_collision: bool = True) -> None:
+        self.client = client
+        flags = p.URDF_USE_SELF_COLLISION if self_collision else 0
+        with quiet():
+            self.body = p.loadURDF(str(pr2_urdf()), useFixedBase=True, flags=flags,
+                                   physicsClientId=client)
+        self.num_joints = p.getNumJoints(self.body, physicsClientId=client)
+        self.joint: dict[str, int] = {}
+        self.link: dict[str, int] = {"base_footprint": -1}
+        self.parent_of: dict[int, int] = {}
+        self.movable: list[int] = []
+        self._limits: dict[int, tuple[float, float]] = {}
+        for j in range(self.num_joints):
+            info = p.getJointInfo(self.body, j, physicsClientId=client)
+            self.joint[info[1].decode()] = j
+            self.link[info[12].decode()] = j
+            self.parent_of[j] = info[16]
+            low, high = info[8], info[9]
+            if high < low:  # continuous joint
+                low, high = -CONTINUOUS_RANGE, CONTINUOUS_RANGE
+            self._limits[j] = (low, high)
+            if info[2] != p.JOINT_FIXED:
+                self.movable.append(j)
+        self.link_name = {v: k for k, v in self.link.items()}
+        self.joint_name = {v: k for k, v in self.joint.items()}
+        self.set_joints([self.joint["torso_lift_joint"]], [TORSO_LIFT])
+        for agent in ARM_AGENTS:
+            self.set_arm(agent, HOME[agent])
+
+    # --- arms -------------------------------------------------------------------------------
+
+    def arm_joint_names(self, agent: str) -> list[str]:
+        return [f"{prefix(agent)}_{name}" for name in _ARM_JOINTS]
+
+    def arm_joints(self, agent: str) -> list[int]:
+        return [self.joint[n] for n in self.arm_joint_names(agent)]
+
+    def tool_link(self, agent: str) -> int:
+        return self.link[f"{prefix(agent)}_gripper_tool_frame"]
+
+    def limits(self, agent: str) -> tuple[np.ndarray, np.ndarray]:
+        pairs = [self._limits[j] for j in self.arm_joints(agent)]
+        return np.array([lo for lo, _ in pairs]), np.array([hi for _, hi in pairs])
+
+    def is_continuous(self, joint: int) -> bool:
+        info = p.getJointInfo(self.body, joint, physicsClientId=self.client)
+        return bool(info[9] < info[8])
+
+    def set_joints(self, joints: Sequence[int], values: Sequence[float]) -> None:
+        p.resetJointStatesMultiDof(self.body, list(joints), [[float(v)] for v in values],
+                                   physicsClientId=self.client)
+
+    def set_arm(self, agent: str, q: Sequence[float]) -> None:
+        self.set_joints(self.arm_joints(agent), q)
+
+    def get_arm(self, agent: str) -> list[float]:
+        states = p.getJointStates(self.body, self.arm_joints(agent), physicsClientId=self.client)
+        return [float(s[0]) for s in states]
+
+    def link_pose(self, link: int) -> tuple[tuple[float, float, float],
+                                            tuple[float, float, float, float]]:
+        if link == -1:
+            pos, orn = p.getBasePositionAndOrientation(self.body, physicsClientId=self.client)
+        else:
+            state = p.getLinkState(self.body, link, computeForwardKinematics=True,
+                                   physicsClientId=self.client)
+            pos, orn = state[4], state[5]
+        return tuple(pos), tuple(orn)  # type: ignore[return-value]
+
+    def tool_pose(self, agent: str) -> tuple[tuple[float, float, float],
+                                             tuple[float, float, float, float]]:
+        return self.link_pose(self.tool_link(agent))
+
+    def descendants(self, joint: int) -> list[int]:
+        """``joint``'s link and every link below it (what moves when it moves)."""
+        moving = {joint}
+        for j in range(self.num_joints):
+            if self.parent_of[j] in moving:
+                moving.add(j)
+        return sorted(moving)
+
+    # --- grippers ---------------------------------------------------------------------------
+
+    def finger_joints(self, agent: str) -> list[int]:
+        return [self.joint[f"{prefix(agent)}_gripper_{f}_joint"] for f in _FINGERS]
+
+    def gripper_links(self, agent: str) -> list[int]:
+        """Links of the hand that touch a grasped object (excluded from its collisions)."""
+        names = ("gripper_palm_link", "gripper_l_finger_link", "gripper_r_finger_link",
+                 "gripper_l_finger_tip_link", "gripper_r_finger_tip_link",
+                 "gripper_motor_accelerometer_link")
+        return [self.link[f"{prefix(agent)}_{n}"] for n in names]
+
+    def set_gripper_gap(self, agent: str, gap: float) -> None:
+        """pybullet ignores URDF <mimic>, so all four finger joints are set alike."""
+        self.set_joints(self.finger_joints(agent), [gripper_angle_for_gap(gap)] * 4)
+
+    # --- whole-robot state --------------------------------------------------------------------
+
+    def joint_positions(self) -> dict[str, float]:
+        states = p.getJointStates(self.body, self.movable, physicsClientId=self.client)
+        return {self.joint_name[j]: float(s[0]) for j, s in zip(self.movable, states, strict=True)}
+
+    def set_joint_positions(self, positions: Mapping[str, float]) -> None:
+        known = [(self.joint[n], v) for n, v in positions.items() if n in self.joint]
+        if known:
+            self.set_joints([j for j, _ in known], [v for _, v in known])
+
+
+def disable_srdf_pairs(robot: Pr2) -> int:
+    """Exclude the SRDF's link pairs from self-collision in ``robot``'s client (affects
+    ``performCollisionDetection`` + ``getContactPoints``, not ``getClosestPoints``)."""
+    count = 0
+    for a, b in srdf_disabled_pairs():
+        if a in robot.link and b in robot.link:
+            p.setCollisionFilterPair(robot.body, robot.body, robot.link[a], robot.link[b], 0,
+                                     physicsClientId=robot.client)
+            count += 1
+    return count
