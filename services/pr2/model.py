@@ -90,7 +90,7 @@ def connect(gui: bool = False) -> int:
         raise RuntimeError("pybullet could not open a " + ("GUI" if gui else "DIRECT") +
                            " client" + (" (is there a display?)" if gui else ""))
     p.setAdditionalSearchPath(str(share_dir()), physicsClientId=client)
-    return client
+    return int(client)
 
 
 def gripper_angle_for_gap(gap: float) -> float:
@@ -168,7 +168,7 @@ class Pr2:
             state = p.getLinkState(self.body, link, computeForwardKinematics=True,
                                    physicsClientId=self.client)
             pos, orn = state[4], state[5]
-        return tuple(pos), tuple(orn)  # type: ignore[return-value]
+        return tuple(pos), tuple(orn)
 
     def tool_pose(self, agent: str) -> tuple[tuple[float, float, float],
                                              tuple[float, float, float, float]]:
