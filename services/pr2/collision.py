@@ -1,0 +1,264 @@
+"""Collision checking for one PR2 arm in its own pybullet DIRECT client, mirrored from a
+knowledge-base snapshot (never from the simulator's ground truth).
+
+Why it is built this way (measured in the geometry prototype):
+- one ``performCollisionDetection`` + ``getContactPoints`` per configuration is the fastest
+  correct check (~36 us): the SRDF's link pairs are filtered out, and collision groups keep
+  pybullet from testing pairs that cannot change while this arm moves. The links that move
+  with the arm, and an object the arm holds, are group 1 (mask 3: they meet everything);
+  the rest of the robot and every obstacle are group 2 (mask 1: they meet only group 1).
+- a contact counts only if it penetrates more than ``tolerance`` (1 mm), so touching (a ring
+  resting on the one below, fingertips on a wall) is not a collision.
+- a held object follows the tool (``resetBasePositionAndOrientation`` at tool * T) and its
+  pairs with the holding gripper's links are filtered. During a handover the other arm may
+  hold an object too: its pairs with the other gripper's links are filtered as well.
+
+pybullet's ``setCollisionFilterPair(..., 1)`` *forces* a pair on whatever the groups say, so
+filters are never "re-enabled" blindly: each pair is set to what the groups would decide.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from types import TracebackType
+
+import pybullet as p
+
+from eaog.protocol.messages import ObjectState, Pose
+from eaog.services.pr2.grasp import compose, invert
+from eaog.services.pr2.model import ARM_AGENTS, Pr2, connect, disable_srdf_pairs
+from eaog.services.pr2.scene import build_bodies, pose_tuple
+
+PoseT = tuple[tuple[float, float, float], tuple[float, float, float, float]]
+PoseLike = Pose | PoseT
+
+_MOVING_GROUP, _MOVING_MASK = 1, 3
+_STATIC_GROUP, _STATIC_MASK = 2, 1
+
+
+def _as_tuple(pose: PoseLike) -> PoseT:
+    if isinstance(pose, Pose):
+        return pose_tuple(pose)
+    (x, y, z), (qx, qy, qz, qw) = pose
+    return (float(x), float(y), float(z)), (float(qx), float(qy), float(qz), float(qw))
+
+
+class ArmChecker:
+    """Is ``agent``'s arm at ``q`` free of collisions with itself, the rest of the robot and
+    the world? ``objects`` are a KB snapshot's objects; ``joints`` set the rest of the robot
+    (torso, the other arm and its fingers). ``checks`` counts calls to ``valid``."""
+
+    def __init__(self, agent: str, objects: Sequence[ObjectState],
+                 joints: Mapping[str, float] | None = None, tolerance: float = 1e-3) -> None:
+        if agent not in ARM_AGENTS:
+            raise ValueError(f"{agent!r} is not an arm of the PR2 ({', '.join(ARM_AGENTS)})")
+        self.agent = agent
+        self.other = next(a for a in ARM_AGENTS if a != agent)
+        self.tolerance = tolerance
+        self.checks = 0
+        self.client = connect()
+        try:
+            self.robot = Pr2(self.client, self_collision=True)
+            disable_srdf_pairs(self.robot)
+            self.bodies: dict[str, int] = build_bodies(self.client, objects)
+        except Exception:
+            p.disconnect(physicsClientId=self.client)
+            raise
+        self._object_of = {body: oid for oid, body in self.bodies.items()}
+        self._arm = self.robot.arm_joints(agent)
+        self._tool = self.robot.tool_link(agent)
+        self.moving: list[int] = self.robot.descendants(self._arm[0])
+        moving = set(self.moving)
+        body, client = self.robot.body, self.client
+        for link in range(-1, self.robot.num_joints):
+            group, mask = ((_MOVING_GROUP, _MOVING_MASK) if link in moving
+                           else (_STATIC_GROUP, _STATIC_MASK))
+            p.setCollisionFilterGroupMask(body, link, group, mask, physicsClientId=client)
+        for obstacle in self.bodies.values():
+            p.setCollisionFilterGroupMask(obstacle, -1, _STATIC_GROUP, _STATIC_MASK,
+                                          physicsClientId=client)
+        self._gripper = self.robot.gripper_links(agent)
+        self._other_gripper = self.robot.gripper_links(self.other)
+        self._held: str | None = None
+        self._held_body = -1
+        self._tool_T_held: PoseT = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+        self._held_origin: PoseT = self._tool_T_held
+        self._other_held: str | None = None
+        if joints:
+            self.set_joints(joints)
+
+    # --- lifetime ---------------------------------------------------------------------------
+
+    def close(self) -> None:
+        if p.isConnected(physicsClientId=self.client):
+            p.disconnect(physicsClientId=self.client)
+
+    def __enter__(self) -> ArmChecker:
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, value: BaseException | None,
+                 trace: TracebackType | None) -> None:
+        self.close()
+
+    # --- the world --------------------------------------------------------------------------
+
+    @property
+    def held(self) -> str | None:
+        """The object this arm holds, if any."""
+        return self._held
+
+    @property
+    def other_held(self) -> str | None:
+        """The object the other arm holds, if any."""
+        return self._other_held
+
+    def body_of(self, object_id: str) -> int:
+        try:
+            return self.bodies[object_id]
+        except KeyError:
+            raise KeyError(f"no object {object_id!r} in this world "
+                           f"({', '.join(sorted(self.bodies))})") from None
+
+    def object_pose(self, object_id: str) -> PoseT:
+        pos, orn = p.getBasePositionAndOrientation(self.body_of(object_id),
+                                                   physicsClientId=self.client)
+        return _as_tuple((pos, orn))
+
+    def set_object_pose(self, object_id: str, pose: PoseLike) -> None:
+        """Move an obstacle (an object held by this arm moves with the tool instead)."""
+        if object_id == self._held:
+            raise ValueError(f"{object_id!r} is held by {self.agent}: it moves with the tool")
+        position, orientation = _as_tuple(pose)
+        p.resetBasePositionAndOrientation(self.body_of(object_id), position, orientation,
+                                          physicsClientId=self.client)
+
+    def set_joints(self, positions: Mapping[str, float]) -> None:
+        """Set joints of the robot by name (the other arm, its fingers, the torso...). This
+        arm's own joints may be given too; every check overwrites them."""
+        unknown = sorted(n for n in positions if n not in self.robot.joint)
+        if unknown:
+            raise ValueError(f"the PR2 has no joints {unknown}")
+        self.robot.set_joint_positions(positions)
+
+    def joint_positions(self, names: Sequence[str]) -> dict[str, float]:
+        if not names:
+            return {}
+        states = p.getJointStates(self.robot.body, [self.robot.joint[n] for n in names],
+                                  physicsClientId=self.client)
+        return {n: float(s[0]) for n, s in zip(names, states, strict=True)}
+
+    def set_gripper_gap(self, gap: float, agent: str | None = None) -> None:
+        """Open this arm's fingers (or ``agent``'s) to a fingertip gap in metres."""
+        self.robot.set_gripper_gap(agent or self.agent, gap)
+
+    # --- holding ----------------------------------------------------------------------------
+
+    def tool_pose(self, q: Sequence[float]) -> PoseT:
+        self.robot.set_arm(self.agent, q)
+        return _as_tuple(self.robot.tool_pose(self.agent))
+
+    def attach(self, object_id: str, q_grasp: Sequence[float]) -> PoseT:
+        """Hold ``object_id`` as it lies now, grasped with the arm at ``q_grasp``; returns the
+        object's pose in the tool frame."""
+        obj = self.object_pose(object_id)
+        tool_T_obj = compose(invert(self.tool_pose(q_grasp)), obj)
+        self.attach_with_transform(object_id, tool_T_obj)
+        return tool_T_obj
+
+    def attach_with_transform(self, object_id: str, tool_T_obj: PoseLike) -> None:
+        """Hold ``object_id`` rigidly at ``tool_T_obj`` (its pose in the tool frame). Detach
+        puts it back where it is now."""
+        body = self.body_of(object_id)
+        if self._held is not None:
+            self.detach()
+        self._held_origin = self.object_pose(object_id)
+        self._held, self._held_body = object_id, body
+        self._tool_T_held = _as_tuple(tool_T_obj)
+        p.setCollisionFilterGroupMask(body, -1, _MOVING_GROUP, _MOVING_MASK,
+                                      physicsClientId=self.client)
+        self._refresh_filters(object_id)
+
+    def detach(self) -> None:
+        """Let go of the held object, putting it back where it was when attached (checking
+        is hypothetical; the KB says where objects really are)."""
+        if self._held is None:
+            return
+        object_id, body = self._held, self._held_body
+        self._held, self._held_body = None, -1
+        p.resetBasePositionAndOrientation(body, *self._held_origin, physicsClientId=self.client)
+        p.setCollisionFilterGroupMask(body, -1, _STATIC_GROUP, _STATIC_MASK,
+                                      physicsClientId=self.client)
+        self._refresh_filters(object_id)
+
+    def set_other_held(self, object_id: str | None) -> None:
+        """Say which object the other arm's gripper holds (None: nothing), so that contacts
+        between the two are not collisions, even while this arm holds it too (handover)."""
+        if object_id is not None:
+            self.body_of(object_id)
+        previous, self._other_held = self._other_held, object_id
+        for oid in {previous, object_id}:
+            if oid is not None:
+                self._refresh_filters(oid)
+
+    def _refresh_filters(self, object_id: str) -> None:
+        """Set the object's pairs with both grippers to what its roles call for."""
+        body, client, robot = self.bodies[object_id], self.client, self.robot.body
+        mine = object_id == self._held
+        theirs = object_id == self._other_held
+        for link in self._gripper:  # moving links: the groups would test the pair
+            p.setCollisionFilterPair(robot, body, link, -1, int(not mine),
+                                     physicsClientId=client)
+        for link in self._other_gripper:  # static links: tested only against a moving object
+            p.setCollisionFilterPair(robot, body, link, -1, int(mine and not theirs),
+                                     physicsClientId=client)
+
+    # --- checking ---------------------------------------------------------------------------
+
+    def set_arm(self, q: Sequence[float]) -> None:
+        """Put the arm at ``q`` and the held object in the hand."""
+        p.resetJointStatesMultiDof(self.robot.body, self._arm, [[float(v)] for v in q],
+                                   physicsClientId=self.client)
+        if self._held is not None:
+            state = p.getLinkState(self.robot.body, self._tool, computeForwardKinematics=True,
+                                   physicsClientId=self.client)
+            position, orientation = p.multiplyTransforms(state[4], state[5],
+                                                         *self._tool_T_held)
+            p.resetBasePositionAndOrientation(self._held_body, position, orientation,
+                                              physicsClientId=self.client)
+
+    def valid(self, q: Sequence[float]) -> bool:
+        """True if the arm at ``q`` (and what it holds) penetrates nothing by more than the
+        tolerance. Joint limits are the planner's business."""
+        self.checks += 1
+        self.set_arm(q)
+        client = self.client
+        p.performCollisionDetection(physicsClientId=client)
+        depth = -self.tolerance
+        for contact in p.getContactPoints(bodyA=self.robot.body, physicsClientId=client):
+            if contact[8] < depth:
+                return False
+        if self._held is not None:
+            for contact in p.getContactPoints(bodyA=self._held_body, physicsClientId=client):
+                if contact[8] < depth:
+                    return False
+        return True
+
+    def colliding_pairs(self, q: Sequence[float]) -> list[tuple[str, str, float]]:
+        """What collides at ``q``: (link or object, link or object, penetration distance in m,
+        negative), deepest first, for error messages."""
+        self.set_arm(q)
+        p.performCollisionDetection(physicsClientId=self.client)
+        deepest: dict[tuple[str, str], float] = {}
+        bodies = [self.robot.body] + ([self._held_body] if self._held is not None else [])
+        for body in bodies:
+            for c in p.getContactPoints(bodyA=body, physicsClientId=self.client):
+                if c[8] < -self.tolerance:
+                    a, b = sorted((self._name(c[1], c[3]), self._name(c[2], c[4])))
+                    pair = (a, b)
+                    deepest[pair] = min(deepest.get(pair, 0.0), float(c[8]))
+        return sorted(((a, b, d) for (a, b), d in deepest.items()), key=lambda t: t[2])
+
+    def _name(self, body: int, link: int) -> str:
+        if body == self.robot.body:
+            return self.robot.link_name.get(link, f"link{link}")
+        return self._object_of.get(body, f"body{body}")
