@@ -1,0 +1,210 @@
+"""Joint-space motion planning with OMPL, independent of pybullet: the caller supplies the
+bounds and a validity predicate (e.g. ``ArmChecker.valid``).
+
+OMPL objects live only inside :func:`plan_joint_path`; the path comes back as plain tuples,
+because nanobind objects kept around leak at interpreter exit. ``solve`` holds the GIL for
+the whole planning time (one process per motion planner keeps that harmless).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from itertools import pairwise
+from types import MappingProxyType
+from typing import Any
+
+import ompl.base as ob
+import ompl.geometric as og
+import ompl.util as ou
+
+from eaog.protocol.messages import FailureReason
+
+Planner = Callable[[Any], Any]
+Validity = Callable[[Sequence[float]], bool]
+
+#: Planners by name. The optimising ones (RRTstar, PRMstar, BITstar...) use their whole time
+#: limit to improve the path; the others stop at the first solution.
+PLANNERS: Mapping[str, Planner] = MappingProxyType({
+    name: getattr(og, name) for name in (
+        "RRTConnect", "RRT", "RRTstar", "InformedRRTstar", "SORRTstar", "PRM", "PRMstar",
+        "KPIECE1", "BKPIECE1", "LBKPIECE1", "BITstar", "FMT", "BFMT", "AORRTC")
+})
+DEFAULT_PLANNER = "RRTConnect"
+#: Largest joint-space step (rad, Euclidean over the joints) between trajectory waypoints.
+DEFAULT_MAX_STEP = 0.05
+#: Time given to path simplification (s), on top of the planning time limit.
+SIMPLIFY_S = 1.0
+_BOUNDS_SLACK = 1e-9
+
+
+class UnknownPlanner(ValueError):
+    """A planner name outside :data:`PLANNERS`; the message lists the known names."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__(f"unknown planner {name!r}; known planners: {', '.join(PLANNERS)}")
+        self.name = name
+
+
+def planner_factory(name: str) -> Planner:
+    try:
+        return PLANNERS[name]
+    except KeyError:
+        raise UnknownPlanner(name) from None
+
+
+@dataclass(frozen=True)
+class JointPathResult:
+    """A collision-free joint path from start to goal, or the reason there is none."""
+
+    path: list[tuple[float, ...]] = field(default_factory=list)
+    reason: FailureReason = FailureReason.NONE
+    detail: str = ""
+    planner: str = DEFAULT_PLANNER
+    planning_s: float = 0.0
+    simplify_s: float = 0.0
+    raw_states: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return self.reason is FailureReason.NONE
+
+
+def _problem(lower: Sequence[float], upper: Sequence[float], start: Sequence[float],
+             goal: Sequence[float]) -> str:
+    """Why the request is malformed, or ''."""
+    n = len(lower)
+    if len(upper) != n or n == 0:
+        return f"bounds of different or zero dimension ({len(lower)} and {len(upper)})"
+    for name, q in (("start", start), ("goal", goal)):
+        if len(q) != n:
+            return f"{name} has {len(q)} joints, expected {n}"
+        if not all(math.isfinite(v) for v in q):
+            return f"{name} is not finite: {list(q)}"
+        outside = [i for i, (v, lo, hi) in enumerate(zip(q, lower, upper, strict=True))
+                   if not lo - _BOUNDS_SLACK <= v <= hi + _BOUNDS_SLACK]
+        if outside:
+            return f"{name} is outside the joint bounds at joints {outside}"
+    return ""
+
+
+def seed_ompl(seed: int) -> None:
+    """Seed OMPL's generator of RNG seeds, so every RNG created afterwards (samplers, the
+    simplifier) is reproducible. OMPL logs an error when random numbers were drawn before,
+    yet reseeds all the same (checked on 2.0.1), so its log is muted for the call."""
+    level = ou.getLogLevel()
+    ou.setLogLevel(ou.LOG_NONE)
+    try:
+        ou.RNG.setSeed(seed % 0xFFFF_FFFE + 1)  # OMPL seeds are uint32 and must not be 0
+    finally:
+        ou.setLogLevel(level)
+
+
+def plan_joint_path(lower: Sequence[float], upper: Sequence[float], start: Sequence[float],
+                    goal: Sequence[float], is_valid: Validity, planner: str = DEFAULT_PLANNER,
+                    time_limit_s: float = 5.0, resolution: float = 0.001,
+                    simplify: bool = True, seed: int | None = None,
+                    max_step: float = DEFAULT_MAX_STEP,
+                    try_direct: bool = True) -> JointPathResult:
+    """Plan from ``start`` to ``goal`` inside the box ``lower``..``upper``.
+
+    Motions are checked every ``resolution`` x the space's largest extent. With
+    ``try_direct`` the straight segment is checked first and returned if free (an easy arm
+    query then costs one motion check instead of planning plus a simplification ~6x longer).
+    Otherwise the planner runs and its path is simplified (unless ``simplify`` is False).
+    The path is interpolated so that no two waypoints are farther apart than ``max_step``.
+    ``seed`` makes a run reproducible as long as the planner finishes before its time limit.
+    Raises :class:`UnknownPlanner`.
+    """
+    allocate = planner_factory(planner)
+
+    def failed(reason: FailureReason, detail: str, planning_s: float = 0.0) -> JointPathResult:
+        return JointPathResult(reason=reason, detail=detail, planner=planner,
+                               planning_s=planning_s)
+
+    problem = _problem(lower, upper, start, goal)
+    if problem:
+        return failed(FailureReason.INVALID_REQUEST, problem)
+    if not time_limit_s > 0 or not 0 < resolution < 1 or not max_step > 0:
+        return failed(FailureReason.INVALID_REQUEST,
+                      f"time limit {time_limit_s}, resolution {resolution} and max step "
+                      f"{max_step} must be positive (resolution below 1)")
+    if not is_valid(start):
+        return failed(FailureReason.START_IN_COLLISION, "the start configuration collides")
+    if not is_valid(goal):
+        return failed(FailureReason.GOAL_IN_COLLISION, "the goal configuration collides")
+    ou.setLogLevel(ou.LOG_WARN)
+    if seed is not None:
+        seed_ompl(seed)
+    return _solve(lower, upper, start, goal, is_valid, planner, allocate, time_limit_s,
+                  resolution, simplify, max_step, try_direct)
+
+
+def _solve(lower: Sequence[float], upper: Sequence[float], start: Sequence[float],
+           goal: Sequence[float], is_valid: Validity, planner: str, allocate: Planner,
+           time_limit_s: float, resolution: float, simplify: bool, max_step: float,
+           try_direct: bool) -> JointPathResult:
+    n = len(lower)
+    space = ob.RealVectorStateSpace(n)
+    bounds = ob.RealVectorBounds(n)
+    for i, (lo, hi) in enumerate(zip(lower, upper, strict=True)):
+        bounds.setLow(i, float(lo))
+        bounds.setHigh(i, float(hi))
+    space.setBounds(bounds)
+    setup = og.SimpleSetup(space)
+    setup.setStateValidityChecker(lambda s: bool(is_valid(tuple(s[i] for i in range(n)))))
+    info = setup.getSpaceInformation()
+    info.setStateValidityCheckingResolution(resolution)
+    setup.setPlanner(allocate(info))
+    start_state, goal_state = space.allocState(), space.allocState()
+    for i in range(n):
+        start_state[i] = min(max(float(start[i]), float(lower[i])), float(upper[i]))
+        goal_state[i] = min(max(float(goal[i]), float(lower[i])), float(upper[i]))
+    setup.setStartAndGoalStates(start_state, goal_state)
+
+    began = time.perf_counter()
+    setup.setup()
+    if try_direct and info.checkMotion(start_state, goal_state):
+        corners = [tuple(float(s[i]) for i in range(n)) for s in (start_state, goal_state)]
+        return JointPathResult(path=densify(corners, max_step), planner=planner,
+                               planning_s=time.perf_counter() - began, raw_states=2,
+                               detail="straight line")
+    status = setup.solve(time_limit_s)
+    planning_s = time.perf_counter() - began
+    if not setup.haveExactSolutionPath():
+        kind = status.getStatus()
+        if kind in (ob.PlannerStatus.TIMEOUT, ob.PlannerStatus.APPROXIMATE_SOLUTION):
+            reason = FailureReason.TIMEOUT
+        else:
+            reason = FailureReason.NO_PATH
+        return JointPathResult(reason=reason, planner=planner, planning_s=planning_s,
+                               detail=f"{planner}: {status.asString()} after "
+                                      f"{planning_s:.2f} s")
+    raw_states = setup.getSolutionPath().getStateCount()
+    simplify_s = 0.0
+    if simplify:
+        began = time.perf_counter()
+        setup.simplifySolution(SIMPLIFY_S)
+        simplify_s = time.perf_counter() - began
+    path = setup.getSolutionPath()
+    corners = [tuple(float(s[i]) for i in range(n)) for s in path.getStates()]
+    # the ends are the start and goal states up to rounding in the simplifier: make them exact
+    corners[0] = tuple(float(start_state[i]) for i in range(n))
+    corners[-1] = tuple(float(goal_state[i]) for i in range(n))
+    return JointPathResult(path=densify(corners, max_step), planner=planner,
+                           planning_s=planning_s, simplify_s=simplify_s,
+                           raw_states=raw_states)
+
+
+def densify(path: Sequence[tuple[float, ...]], max_step: float) -> list[tuple[float, ...]]:
+    """``path`` with straight-line waypoints inserted so that consecutive waypoints are at
+    most ``max_step`` apart (the same straight lines OMPL checked)."""
+    out = list(path[:1])
+    for a, b in pairwise(path):
+        pieces = max(1, math.ceil(math.dist(a, b) / max_step))
+        out.extend(tuple(x + (y - x) * k / pieces for x, y in zip(a, b, strict=True))
+                   for k in range(1, pieces))
+        out.append(tuple(b))
+    return out

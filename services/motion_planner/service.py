@@ -1,0 +1,313 @@
+"""The motion planner service's domain core for one arm agent: plans joint-space motions in
+a collision world mirrored from the knowledge base (never from the simulator).
+
+What the service node will do with it (keys from ``eaog.protocol.keys``; this module does
+not import zenoh):
+
+- subscribes ``eaog/kb/snapshot`` (``KbSnapshot``) -> :meth:`MotionPlanner.update_world`;
+  at start-up it asks ``eaog/kb/query/req`` and reads the answer on ``eaog/kb/query/rep``.
+- serves ``eaog/mp/{agent}/plan/req`` (``PlanRequest``) -> :meth:`MotionPlanner.plan` ->
+  publishes ``eaog/mp/{agent}/plan/rep`` (``PlanResult``). Retries carry the same
+  request id and get the cached result: a request is planned at most once.
+- publishes ``eaog/health/{service}`` (``ServiceHealth``, with :attr:`MotionPlanner.stats`
+  in its detail) and holds the liveliness token ``eaog/alive/{service}`` once it has a world.
+
+Outcomes: SUCCEEDED with a trajectory; INFEASIBLE when the start or goal collides or no path
+was found in time (sampling planners cannot prove there is none, so TIMEOUT is infeasible
+too); REJECTED for requests that cannot be planned as asked (INVALID_REQUEST, UNKNOWN_OBJECT,
+STALE_REVISION, DUPLICATE); FAILED when planning itself broke. ``PlanResult`` has no text
+field, so the human-readable reason is kept and served by :meth:`MotionPlanner.explain`.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import OrderedDict
+from collections.abc import Iterator
+from contextlib import contextmanager
+from types import TracebackType
+
+import msgspec
+
+from eaog.protocol.messages import (
+    FailureReason,
+    JointGoal,
+    KbSnapshot,
+    Outcome,
+    PlanRequest,
+    PlanResult,
+    PoseGoal,
+    Trajectory,
+)
+from eaog.services.motion_planner.planning import (
+    DEFAULT_PLANNER,
+    PLANNERS,
+    UnknownPlanner,
+    plan_joint_path,
+)
+from eaog.services.pr2.collision import ArmChecker
+from eaog.services.pr2.model import ARM_AGENTS
+from eaog.services.pr2.scene import pose_tuple
+
+_log = logging.getLogger(__name__)
+
+
+class MotionPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The service's settings (a config file: unknown keys are errors)."""
+
+    #: Used when a request names no planner ("").
+    planner: str = DEFAULT_PLANNER
+    #: Motion checking step, as a fraction of the joint space's largest extent.
+    resolution: float = 0.001
+    #: Used when a request gives no positive time limit.
+    time_limit_s: float = 5.0
+    #: Requests may ask for less, never for more.
+    max_time_limit_s: float = 30.0
+    #: Off here turns simplification off for every request.
+    simplify: bool = True
+    #: Return the straight segment when it is free, before running the planner.
+    try_direct: bool = True
+    #: Largest joint-space step between trajectory waypoints (rad).
+    max_step: float = 0.05
+    #: Penetration below this depth (m) is contact, not collision.
+    tolerance_m: float = 0.001
+    #: How many results are kept for retried request ids.
+    cache_size: int = 1024
+
+    def __post_init__(self) -> None:
+        if self.planner not in PLANNERS:
+            raise ValueError(str(UnknownPlanner(self.planner)))
+        if not 0 < self.resolution < 1:
+            raise ValueError(f"resolution must be in (0, 1), got {self.resolution}")
+        if not 0 < self.time_limit_s <= self.max_time_limit_s:
+            raise ValueError("need 0 < time_limit_s <= max_time_limit_s")
+        if self.max_step <= 0 or self.tolerance_m < 0 or self.cache_size < 1:
+            raise ValueError("max_step and cache_size must be positive, tolerance_m >= 0")
+
+
+class PlannerStats(msgspec.Struct, frozen=True):
+    """What one agent's planner has done: ``attempts`` are requests that reached planning,
+    ``failures`` those of them without a path; ``planning_s`` sums their time."""
+
+    agent: str
+    requests: int = 0
+    attempts: int = 0
+    successes: int = 0
+    failures: int = 0
+    rejected: int = 0
+    duplicates: int = 0
+    planning_s: float = 0.0
+    reasons: dict[str, int] = {}
+
+
+class _Scenario(Exception):
+    """A request that cannot be set up in the world: becomes a REJECTED result."""
+
+    def __init__(self, reason: FailureReason, detail: str) -> None:
+        super().__init__(detail)
+        self.reason = reason
+        self.detail = detail
+
+
+class MotionPlanner:
+    """Plans ``agent``'s arm motions for ``PlanRequest``s in a world built from KB snapshots.
+
+    Each request plans in the KB's world changed by the request's ``object_poses``,
+    ``joints`` and ``attached`` object; the world is put back afterwards, so requests do not
+    leak into one another. ``request.attached`` alone says what this arm holds: a request
+    planned ahead of execution may start after a release the KB has not seen yet, so the
+    KB's ``attached_to`` this arm is only a pose. An object the KB says the *other* arm holds
+    keeps its contacts with that arm's gripper out of the checks (handovers).
+    """
+
+    def __init__(self, agent: str, config: MotionPlannerConfig | None = None) -> None:
+        if agent not in ARM_AGENTS:
+            raise ValueError(f"no motion planner for {agent!r}; arms: {', '.join(ARM_AGENTS)}")
+        self.agent = agent
+        self.config = config or MotionPlannerConfig()
+        self.revision = -1
+        self._world: ArmChecker | None = None
+        self._layout: tuple[tuple[str, object], ...] = ()
+        self._cache: OrderedDict[str, tuple[PlanRequest, PlanResult, str]] = OrderedDict()
+        self._stats = PlannerStats(agent=agent)
+
+    # --- lifetime ---------------------------------------------------------------------------
+
+    def close(self) -> None:
+        if self._world is not None:
+            self._world.close()
+            self._world = None
+
+    def __enter__(self) -> MotionPlanner:
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, value: BaseException | None,
+                 trace: TracebackType | None) -> None:
+        self.close()
+
+    # --- the world --------------------------------------------------------------------------
+
+    @property
+    def world(self) -> ArmChecker | None:
+        """The collision world (for inspection and tests; mutate it only through requests)."""
+        return self._world
+
+    @property
+    def stats(self) -> PlannerStats:
+        return self._stats
+
+    def update_world(self, snapshot: KbSnapshot) -> None:
+        """Mirror a KB snapshot: objects, robot joints and who holds what. Bodies are rebuilt
+        only when the set of objects or their shapes changed; otherwise they are moved.
+        Raises ValueError for joints the PR2 does not have."""
+        layout = tuple((o.object_id, o.shape) for o in snapshot.objects if o.shape is not None)
+        joints = dict(zip(snapshot.robot.joint_names, snapshot.robot.joint_positions,
+                          strict=True))
+        world = self._world
+        if world is None or layout != self._layout:
+            self.close()
+            world = ArmChecker(self.agent, snapshot.objects, tolerance=self.config.tolerance_m)
+            self._world, self._layout = world, layout
+        world.detach()
+        world.set_other_held(None)
+        for obj in snapshot.objects:
+            if obj.shape is not None:
+                world.set_object_pose(obj.object_id, obj.pose)
+        world.set_joints(joints)
+        for obj in snapshot.objects:
+            if obj.shape is not None and obj.attached_to == world.other:
+                world.set_other_held(obj.object_id)
+        self.revision = snapshot.revision
+
+    # --- planning ---------------------------------------------------------------------------
+
+    def explain(self, request_id: str) -> str:
+        """Why a request ended as it did, in words ('' for an unknown request id)."""
+        cached = self._cache.get(request_id)
+        return cached[2] if cached else ""
+
+    def plan(self, request: PlanRequest) -> PlanResult:
+        """Plan ``request``, once: a repeated request id returns the first result."""
+        cached = self._cache.get(request.request_id)
+        if cached is not None:
+            if cached[0] == request:
+                self._count(duplicates=1)
+                return cached[1]
+            self._count(requests=1, rejected=1, reason=FailureReason.DUPLICATE)
+            return self._result(request, Outcome.REJECTED, FailureReason.DUPLICATE)
+        result, detail = self._plan(request)
+        self._cache[request.request_id] = (request, result, detail)
+        while len(self._cache) > self.config.cache_size:
+            self._cache.popitem(last=False)
+        if result.outcome is not Outcome.SUCCEEDED:
+            _log.info("%s %s: %s %s: %s", self.agent, request.request_id, result.outcome,
+                      result.reason, detail)
+        return result
+
+    def _plan(self, request: PlanRequest) -> tuple[PlanResult, str]:
+        planner = request.planner or self.config.planner
+
+        def rejected(reason: FailureReason, detail: str) -> tuple[PlanResult, str]:
+            self._count(requests=1, rejected=1, reason=reason)
+            return self._result(request, Outcome.REJECTED, reason, planner=planner), detail
+
+        world = self._world
+        if request.agent != self.agent:
+            return rejected(FailureReason.INVALID_REQUEST,
+                            f"request for {request.agent!r} sent to the {self.agent} planner")
+        if world is None or request.kb_revision > self.revision:
+            return rejected(FailureReason.STALE_REVISION,
+                            f"the world is at KB revision {self.revision}, the request needs "
+                            f"{request.kb_revision}")
+        if isinstance(request.goal, PoseGoal):
+            return rejected(FailureReason.INVALID_REQUEST,
+                            "PoseGoal is not supported: the TMP Interface solves IK and sends "
+                            "a JointGoal")
+        if planner not in PLANNERS:
+            return rejected(FailureReason.INVALID_REQUEST, str(UnknownPlanner(planner)))
+        goal: JointGoal = request.goal
+        asked = request.time_limit_s if request.time_limit_s > 0 else self.config.time_limit_s
+        time_limit = min(asked, self.config.max_time_limit_s)
+        lower, upper = (v.tolist() for v in world.robot.limits(self.agent))
+        began = time.perf_counter()
+        try:
+            with self._scenario(world, request):
+                path = plan_joint_path(
+                    lower, upper, request.start, goal.positions, world.valid, planner=planner,
+                    time_limit_s=time_limit, resolution=self.config.resolution,
+                    simplify=self.config.simplify and request.simplify, seed=request.seed,
+                    max_step=self.config.max_step, try_direct=self.config.try_direct)
+                detail = path.detail
+                if path.reason is FailureReason.START_IN_COLLISION:
+                    detail += f": {world.colliding_pairs(request.start)[:4]}"
+                elif path.reason is FailureReason.GOAL_IN_COLLISION:
+                    detail += f": {world.colliding_pairs(goal.positions)[:4]}"
+        except _Scenario as bad:
+            return rejected(bad.reason, bad.detail)
+        except Exception as error:  # a broken request must not take the service down
+            _log.exception("%s %s: planning failed", self.agent, request.request_id)
+            self._count(requests=1, attempts=1, failures=1,
+                        planning_s=time.perf_counter() - began)
+            return (self._result(request, Outcome.FAILED, FailureReason.NONE, planner=planner),
+                    f"planning failed: {error!r}")
+        spent = path.planning_s + path.simplify_s
+        if path.reason is FailureReason.INVALID_REQUEST:
+            return rejected(path.reason, path.detail)
+        if not path.ok:
+            self._count(requests=1, attempts=1, failures=1, planning_s=spent, reason=path.reason)
+            return (self._result(request, Outcome.INFEASIBLE, path.reason, planner=planner,
+                                 planning_s=spent), detail)
+        self._count(requests=1, attempts=1, successes=1, planning_s=spent)
+        trajectory = Trajectory(joint_names=world.robot.arm_joint_names(self.agent),
+                                points=[list(q) for q in path.path])
+        return (self._result(request, Outcome.SUCCEEDED, FailureReason.NONE, planner=planner,
+                             planning_s=spent, trajectory=trajectory), path.detail)
+
+    @contextmanager
+    def _scenario(self, world: ArmChecker, request: PlanRequest) -> Iterator[None]:
+        """The KB's world as the request says the motion starts, restored on exit."""
+        for object_id in (*request.object_poses, *([request.attached.object_id]
+                                                   if request.attached else [])):
+            if object_id not in world.bodies:
+                raise _Scenario(FailureReason.UNKNOWN_OBJECT,
+                                f"no object {object_id!r} in the world at KB revision "
+                                f"{self.revision}")
+        unknown = sorted(n for n in request.joints if n not in world.robot.joint)
+        if unknown:
+            raise _Scenario(FailureReason.INVALID_REQUEST, f"the PR2 has no joints {unknown}")
+        saved_poses = {oid: world.object_pose(oid) for oid in request.object_poses}
+        saved_joints = world.joint_positions(list(request.joints))
+        try:
+            for object_id, pose in request.object_poses.items():
+                world.set_object_pose(object_id, pose)
+            world.set_joints(request.joints)
+            if request.attached is not None:
+                world.attach_with_transform(request.attached.object_id,
+                                            pose_tuple(request.attached.grasp))
+            yield
+        finally:
+            world.detach()
+            world.set_joints(saved_joints)
+            for object_id, saved in saved_poses.items():
+                world.set_object_pose(object_id, saved)
+
+    def _result(self, request: PlanRequest, outcome: Outcome, reason: FailureReason,
+                planner: str | None = None, planning_s: float = 0.0,
+                trajectory: Trajectory | None = None) -> PlanResult:
+        return PlanResult(request_id=request.request_id, agent=self.agent, outcome=outcome,
+                          reason=reason, trajectory=trajectory, planning_s=planning_s,
+                          planner=planner or request.planner)
+
+    def _count(self, requests: int = 0, attempts: int = 0, successes: int = 0,
+               failures: int = 0, rejected: int = 0, duplicates: int = 0,
+               planning_s: float = 0.0, reason: FailureReason | None = None) -> None:
+        s = self._stats
+        reasons = dict(s.reasons)
+        if reason is not None:
+            reasons[reason.value] = reasons.get(reason.value, 0) + 1
+        self._stats = msgspec.structs.replace(
+            s, requests=s.requests + requests, attempts=s.attempts + attempts,
+            successes=s.successes + successes, failures=s.failures + failures,
+            rejected=s.rejected + rejected, duplicates=s.duplicates + duplicates,
+            planning_s=s.planning_s + planning_s, reasons=reasons)

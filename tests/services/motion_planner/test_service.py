@@ -1,0 +1,252 @@
+"""The motion planner service's core with the real PR2, Hanoi scene and OMPL: plans are
+collision-free when re-checked densely in a world of their own, failures say why, and a
+request is planned at most once."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping, Sequence
+from itertools import pairwise
+
+import msgspec
+import numpy as np
+import pytest
+
+from eaog.protocol.messages import (
+    AttachedObject,
+    FailureReason,
+    KbSnapshot,
+    ObjectState,
+    Outcome,
+    PlanRequest,
+    Pose,
+    PoseGoal,
+    RobotState,
+    Stamp,
+    Vec3,
+)
+from eaog.services.motion_planner.service import MotionPlanner, MotionPlannerConfig
+from eaog.services.pr2 import grasp
+from eaog.services.pr2.collision import ArmChecker
+from eaog.services.pr2.ik import ArmIK, topdown_quat
+from eaog.services.pr2.model import HOME, gripper_angle_for_gap
+from eaog.services.pr2.scene import HanoiLayout, hanoi_objects, pose_from
+
+AGENT = "right_arm"
+LAYOUT = HanoiLayout(disks=3)
+OBJECTS = hanoi_objects(LAYOUT)
+TOP = LAYOUT.disk_center_on_rod("A", LAYOUT.disks - 1)
+OUTER, HOLE = LAYOUT.outer_radius(1), LAYOUT.hole_radius
+THETA = 5 * math.pi / 6
+FINGERS = [f"r_gripper_{f}_joint" for f in ("l_finger", "r_finger", "l_finger_tip",
+                                            "r_finger_tip")]
+
+
+def joints(gap: float) -> dict[str, float]:
+    return {**dict.fromkeys(FINGERS, gripper_angle_for_gap(gap)),
+            **dict(zip([f"r_{n}" for n in ("shoulder_pan_joint", "shoulder_lift_joint",
+                                           "upper_arm_roll_joint", "elbow_flex_joint",
+                                           "forearm_roll_joint", "wrist_flex_joint",
+                                           "wrist_roll_joint")], HOME[AGENT], strict=True))}
+
+
+OPEN = joints(grasp.open_gap(OUTER, HOLE))
+CLOSED = joints(grasp.closed_gap(OUTER, HOLE))
+
+
+def snapshot(revision: int, objects: Sequence[ObjectState] = OBJECTS,
+             robot: Mapping[str, float] = OPEN) -> KbSnapshot:
+    return KbSnapshot(revision=revision, stamp=Stamp(0), objects=list(objects),
+                      robot=RobotState(joint_names=list(robot),
+                                       joint_positions=list(robot.values())))
+
+
+def request(request_id: str, start: Sequence[float], goal: Sequence[float],
+            **fields: object) -> PlanRequest:
+    return msgspec.convert({"request_id": request_id, "agent": AGENT, "start": list(start),
+                            "goal": {"type": "joint_goal", "positions": list(goal)},
+                            "kb_revision": 1, "seed": 1, **fields}, PlanRequest,
+                           from_attributes=True)
+
+
+@pytest.fixture(scope="module")
+def planner() -> Iterator[MotionPlanner]:
+    with MotionPlanner(AGENT) as mp:
+        mp.update_world(snapshot(1))
+        yield mp
+
+
+@pytest.fixture(scope="module")
+def poses(planner: MotionPlanner) -> dict[str, list[float]]:
+    """Arm configurations found by IK in the planner's own world (fingers open)."""
+    world = planner.world
+    assert world is not None
+    ik = ArmIK(world.robot, AGENT, seed=3)
+    quat = grasp.rim_grasp(TOP, OUTER, HOLE, THETA)[1]
+    found = {
+        "pregrasp": ik.solve(grasp.pregrasp(TOP, OUTER, HOLE, THETA)[0], quat,
+                             check=world.valid, best_of=3),
+        "in_table": ik.solve((0.60, -0.15, LAYOUT.table_top - 0.02), topdown_quat(0.0)),
+    }
+    found["grasp"] = ik.solve(grasp.rim_grasp(TOP, OUTER, HOLE, THETA)[0], quat,
+                              seeds=[found["pregrasp"] or []], check=world.valid)
+    found["lift"] = ik.solve(
+        grasp.rim_grasp(TOP, OUTER, HOLE, THETA, dz=LAYOUT.clear_z - TOP[2])[0], quat,
+        seeds=[found["grasp"] or []])
+    found["sunk"] = ik.solve(grasp.rim_grasp(TOP, OUTER, HOLE, THETA, dz=-0.04)[0], quat,
+                             seeds=[found["grasp"] or []])
+    assert all(q is not None for q in found.values()), found
+    return {k: v for k, v in found.items() if v is not None}
+
+
+def assert_densely_valid(points: Sequence[Sequence[float]], robot: Mapping[str, float],
+                         attached: AttachedObject | None = None, step: float = 0.002) -> None:
+    """Re-check a trajectory every ``step`` rad in a checker of its own."""
+    with ArmChecker(AGENT, OBJECTS, joints=robot) as checker:
+        if attached is not None:
+            checker.attach_with_transform(attached.object_id, attached.grasp)
+        for a, b in pairwise(points):
+            n = max(1, math.ceil(float(np.max(np.abs(np.subtract(b, a)))) / step))
+            for k in range(n + 1):
+                q = [x + (y - x) * k / n for x, y in zip(a, b, strict=True)]
+                assert checker.valid(q), (q, checker.colliding_pairs(q))
+
+
+@pytest.mark.parametrize("try_direct", [True, False])
+def test_home_to_pregrasp_above_rod_a(poses: dict[str, list[float]], try_direct: bool) -> None:
+    config = MotionPlannerConfig(try_direct=try_direct)
+    with MotionPlanner(AGENT, config) as mp:
+        mp.update_world(snapshot(1))
+        result = mp.plan(request("home-pregrasp", HOME[AGENT], poses["pregrasp"]))
+        assert result.outcome is Outcome.SUCCEEDED, mp.explain("home-pregrasp")
+        assert result.reason is FailureReason.NONE and result.planner == "RRTConnect"
+        assert result.trajectory is not None
+        assert result.trajectory.joint_names == [n for n in OPEN if n not in FINGERS]
+        points = result.trajectory.points
+        assert points[0] == list(HOME[AGENT]) and points[-1] == poses["pregrasp"]
+        assert_densely_valid(points, OPEN)
+        assert mp.stats.attempts == 1 and mp.stats.successes == 1
+        assert mp.stats.planning_s == pytest.approx(result.planning_s)
+
+
+def test_lift_with_the_ring_attached(planner: MotionPlanner,
+                                     poses: dict[str, list[float]]) -> None:
+    world = planner.world
+    assert world is not None
+    ring_pose = world.object_pose("disk1")
+    held = AttachedObject("disk1", pose_from(*grasp.object_in_tool(
+        world.tool_pose(poses["grasp"]), ring_pose)))
+    closed = {n: v for n, v in CLOSED.items() if n in FINGERS}
+    lift = planner.plan(request("lift", poses["grasp"], poses["lift"], attached=held,
+                                joints=closed))
+    assert lift.outcome is Outcome.SUCCEEDED, planner.explain("lift")
+    assert lift.trajectory is not None
+    assert_densely_valid(lift.trajectory.points, CLOSED, attached=held)
+    # the ring is in the hand: lowered through the ring below, the goal collides
+    sunk = planner.plan(request("sunk", poses["grasp"], poses["sunk"], attached=held,
+                                joints=closed))
+    assert (sunk.outcome, sunk.reason) == (Outcome.INFEASIBLE, FailureReason.GOAL_IN_COLLISION)
+    assert "disk2" in planner.explain("sunk")
+    # and the world is the KB's again afterwards
+    assert world.held is None and world.object_pose("disk1") == ring_pose
+    assert world.joint_positions(FINGERS) == pytest.approx(
+        {n: OPEN[n] for n in FINGERS})
+
+
+def test_goal_and_start_in_collision(planner: MotionPlanner,
+                                     poses: dict[str, list[float]]) -> None:
+    goal = planner.plan(request("goal-in-table", HOME[AGENT], poses["in_table"]))
+    assert (goal.outcome, goal.reason) == (Outcome.INFEASIBLE, FailureReason.GOAL_IN_COLLISION)
+    assert goal.trajectory is None and "table" in planner.explain("goal-in-table")
+    start = planner.plan(request("start-in-table", poses["in_table"], HOME[AGENT]))
+    assert (start.outcome, start.reason) == (Outcome.INFEASIBLE,
+                                             FailureReason.START_IN_COLLISION)
+
+
+def test_request_changes_to_the_world_apply_and_are_undone(
+        planner: MotionPlanner, poses: dict[str, list[float]]) -> None:
+    world = planner.world
+    assert world is not None
+    rod = world.object_pose("rodB")
+    tool = world.tool_pose(poses["pregrasp"])
+    in_the_palm = Pose(Vec3(tool[0][0], tool[0][1], tool[0][2] + 0.10))
+    blocked = planner.plan(request("blocked", HOME[AGENT], poses["pregrasp"],
+                                   object_poses={"rodB": in_the_palm}))
+    assert blocked.reason is FailureReason.GOAL_IN_COLLISION
+    assert world.object_pose("rodB") == rod
+    free = planner.plan(request("free", HOME[AGENT], poses["pregrasp"]))
+    assert free.outcome is Outcome.SUCCEEDED
+    unknown = planner.plan(request("unknown", HOME[AGENT], poses["pregrasp"],
+                                   object_poses={"disk7": in_the_palm}))
+    assert (unknown.outcome, unknown.reason) == (Outcome.REJECTED,
+                                                 FailureReason.UNKNOWN_OBJECT)
+
+
+def test_a_request_id_is_planned_once(poses: dict[str, list[float]]) -> None:
+    with MotionPlanner(AGENT) as mp:
+        mp.update_world(snapshot(1))
+        assert mp.world is not None
+        first = mp.plan(request("once", HOME[AGENT], poses["pregrasp"]))
+        checks = mp.world.checks
+        again = mp.plan(request("once", HOME[AGENT], poses["pregrasp"]))
+        assert again == first and mp.world.checks == checks
+        assert (mp.stats.attempts, mp.stats.duplicates) == (1, 1)
+        other = mp.plan(request("once", HOME[AGENT], poses["lift"]))
+        assert (other.outcome, other.reason) == (Outcome.REJECTED, FailureReason.DUPLICATE)
+        assert mp.stats.attempts == 1
+
+
+def test_unknown_planner_is_an_invalid_request(planner: MotionPlanner,
+                                               poses: dict[str, list[float]]) -> None:
+    result = planner.plan(request("bad-planner", HOME[AGENT], poses["pregrasp"],
+                                  planner="RRTFast"))
+    assert (result.outcome, result.reason) == (Outcome.REJECTED, FailureReason.INVALID_REQUEST)
+    detail = planner.explain("bad-planner")
+    assert "RRTFast" in detail
+    for name in ("RRTConnect", "RRT", "RRTstar", "PRM", "KPIECE1", "BITstar"):
+        assert name in detail
+
+
+def test_requests_it_cannot_plan_are_rejected(planner: MotionPlanner) -> None:
+    pose_goal = PlanRequest(request_id="pose", agent=AGENT, start=list(HOME[AGENT]),
+                            goal=PoseGoal(Pose(Vec3(0.5, -0.3, 0.8))), kb_revision=1)
+    result = planner.plan(pose_goal)
+    assert (result.outcome, result.reason) == (Outcome.REJECTED, FailureReason.INVALID_REQUEST)
+    assert "JointGoal" in planner.explain("pose")
+    stale = planner.plan(request("stale", HOME[AGENT], HOME[AGENT], kb_revision=9))
+    assert stale.reason is FailureReason.STALE_REVISION
+    wrong = planner.plan(request("six", HOME[AGENT], HOME[AGENT][:6]))
+    assert wrong.reason is FailureReason.INVALID_REQUEST and "6 joints" in planner.explain("six")
+    other = planner.plan(request("left", HOME[AGENT], HOME[AGENT], agent="left_arm"))
+    assert other.reason is FailureReason.INVALID_REQUEST
+    with MotionPlanner(AGENT) as empty:  # no KB snapshot yet
+        assert empty.plan(request("early", HOME[AGENT], HOME[AGENT])).reason \
+            is FailureReason.STALE_REVISION
+
+
+def test_update_world_moves_bodies_and_tracks_who_holds_what() -> None:
+    with MotionPlanner(AGENT) as mp:
+        mp.update_world(snapshot(1))
+        world = mp.world
+        assert world is not None
+        moved = [o if o.object_id != "disk1" else msgspec.structs.replace(
+            o, pose=Pose(Vec3(0.5, 0.0, 0.9)), attached_to="left_arm") for o in OBJECTS]
+        mp.update_world(snapshot(2, moved))
+        assert mp.world is world and mp.revision == 2  # same bodies, moved
+        assert world.object_pose("disk1")[0] == pytest.approx((0.5, 0.0, 0.9))
+        assert (world.other_held, world.held) == ("disk1", None)
+        mine = [o if o.object_id != "disk1" else msgspec.structs.replace(
+            o, attached_to=AGENT) for o in moved]
+        mp.update_world(snapshot(3, mine))  # only a request's ``attached`` says what it holds
+        assert (world.other_held, world.held) == (None, None)
+        mp.update_world(snapshot(4, [o for o in OBJECTS if o.object_id != "disk1"]))
+        assert mp.world is not world and "disk1" not in mp.world.bodies  # rebuilt
+
+
+def test_config_is_strict() -> None:
+    with pytest.raises(msgspec.ValidationError, match="unknown field"):
+        msgspec.json.decode(b'{"planner": "RRT", "time_limt_s": 3}', type=MotionPlannerConfig)
+    with pytest.raises(msgspec.ValidationError, match="known planners"):
+        msgspec.json.decode(b'{"planner": "RRTFast"}', type=MotionPlannerConfig)
+    with pytest.raises(ValueError, match="no motion planner"):
+        MotionPlanner("base")
