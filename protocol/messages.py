@@ -360,6 +360,7 @@ class ExecuteRequest(msgspec.Struct, frozen=True, tag="execute_request"):
     trajectory: Trajectory
     gripper_after: GripperCommand = GripperCommand.NONE
     object_id: str | None = None
+    gripper_gap_m: float | None = None  # how wide RELEASE opens the fingers
 
 
 class ExecuteAck(msgspec.Struct, frozen=True, tag="execute_ack"):

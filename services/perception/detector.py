@@ -1,0 +1,250 @@
+"""Scene Perception's domain core: object poses, with their uncertainty, from one RGB-D frame.
+
+The catalogue says *what* to look for (ids, categories, shapes); where things are comes only
+from the frame: segmentation + depth -> 3-D points -> a fit of the known shape. Rings (Hanoi
+disks) are fitted as circles of known radius to their outer-wall points, because the plain
+centroid of what is visible is pulled towards the camera and towards the uncovered part of
+a partly hidden disk (8-80 mm off; the fit is within 0.2 mm on the simulator's frames). Rods
+are fitted the same way to their visible surface. Each detection's ``position_sigma_m`` comes
+from its own fit: the residuals over the point count, plus how much a circle of free radius
+disagrees with the known one, so a thin, partly hidden band of a disk says it is less certain
+than a fully visible one.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from eaog.protocol.messages import (
+    CylinderShape,
+    Detection,
+    Detections,
+    ObjectState,
+    Pose,
+    RingShape,
+    Stamp,
+    Vec3,
+)
+from eaog.services.robot.sim import CameraFrame
+
+Points = npt.NDArray[np.float64]
+
+#: Fewer wall points than this and the fit is not attempted: the object counts as unseen.
+MIN_WALL_POINTS = 8
+#: Points this far below the highest (top-face) level belong to a side wall (m).
+WALL_BELOW_TOP_M = 0.003
+#: Half-width of the band of heights taken as the top face (m).
+TOP_BAND_M = 0.004
+#: Angular bins for how much of the wall's circumference was seen.
+_COVERAGE_BINS = 36
+#: The most of a wall's circumference one camera sees (a little under half): confidence 1.
+_VISIBLE_FRACTION = 0.5
+_GN_ITERATIONS = 30
+
+
+def deproject(frame: CameraFrame, mask: npt.NDArray[np.bool_]) -> Points:
+    """World points (N, 3) of the pixels in ``mask``, from metric depth and the intrinsics
+    in the projection matrix (OpenGL camera: looks along -z, y up)."""
+    v, u = np.nonzero(mask)
+    d = frame.depth[v, u].astype(np.float64)
+    proj = frame.projection
+    du, dv = frame.sample_offset
+    x_ndc = 2.0 * (u + du) / frame.width - 1.0
+    y_ndc = 1.0 - 2.0 * (v + dv) / frame.height
+    camera = np.stack([(x_ndc + proj[0, 2]) * d / proj[0, 0],
+                       (y_ndc + proj[1, 2]) * d / proj[1, 1], -d, np.ones_like(d)])
+    world = np.linalg.inv(frame.view) @ camera
+    return np.asarray(world[:3].T, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class CircleFit:
+    """A known-radius circle fitted in the horizontal plane."""
+
+    center: npt.NDArray[np.float64]
+    #: Covariance of ``center`` from the residuals: s^2 (J^T J)^-1.
+    covariance: npt.NDArray[np.float64]
+    #: Points that took part: wall points kept, plus the ``inside`` points.
+    points: int
+    #: Fraction of the circumference the wall points cover.
+    coverage: float
+    cost: float
+    #: Radius of the best circle of free radius through the same points (m).
+    free_radius: float
+
+
+def fit_circle(wall: Points, radius: float, init: Sequence[float],
+               outer_only_beyond: float | None = None,
+               inside: Points | None = None, inside_bounds: tuple[float, float] = (0.0, math.inf)
+               ) -> CircleFit | None:
+    """Gauss-Newton fit of a circle of ``radius`` to the xy of ``wall`` points.
+
+    ``outer_only_beyond``: use only wall points farther than this from the current centre (a
+    ring's inner wall, seen through its hole, is not its outer wall). ``inside``: points
+    that must lie between ``inside_bounds`` radii (a ring's top face): they push the centre
+    only when they would fall outside, which keeps the fit from sliding along a short arc.
+    """
+    c = np.asarray(init, dtype=np.float64)[:2].copy()
+    wall_xy = wall[:, :2]
+    inside_xy = inside[:, :2] if inside is not None else np.empty((0, 2))
+    low, high = inside_bounds
+    used = np.zeros(len(wall_xy), dtype=bool)
+    jac = np.empty((0, 2))
+    res = np.empty(0)
+    for _ in range(_GN_ITERATIONS):
+        dv = wall_xy - c
+        rr = np.linalg.norm(dv, axis=1) + 1e-12
+        used = rr > outer_only_beyond if outer_only_beyond is not None else np.ones_like(rr, bool)
+        jac = -dv[used] / rr[used, None]
+        res = rr[used] - radius
+        if len(res) < MIN_WALL_POINTS:
+            return None
+        di = inside_xy - c
+        ri = np.linalg.norm(di, axis=1) + 1e-12
+        viol = np.where(ri > high, ri - high, np.where(ri < low, ri - low, 0.0))
+        sel = viol != 0.0
+        j_all = np.vstack([jac, -di[sel] / ri[sel, None]])
+        e_all = np.concatenate([res, viol[sel]])
+        step = np.linalg.lstsq(j_all, e_all, rcond=None)[0]
+        c -= step
+        if float(np.linalg.norm(step)) < 1e-7:
+            break
+    n = len(res)
+    dof = max(n - 2, 1)
+    s2 = float(res @ res) / dof
+    jtj = jac.T @ jac
+    cov = np.asarray(s2 * np.linalg.pinv(jtj), dtype=np.float64)
+    angles = np.arctan2(*(wall_xy[used] - c).T[::-1])
+    bins = np.unique(np.floor((angles + math.pi) / (2 * math.pi) * _COVERAGE_BINS))
+    di = inside_xy - c
+    ri = np.linalg.norm(di, axis=1)
+    viol = np.where(ri > high, ri - high, np.where(ri < low, ri - low, 0.0))
+    return CircleFit(center=c, covariance=cov, points=n + len(inside_xy),
+                     coverage=len(bins) / _COVERAGE_BINS,
+                     cost=float(res @ res + viol @ viol) / n,
+                     free_radius=_free_radius(wall_xy[used], c, radius))
+
+
+def _free_radius(xy: Points, center: npt.NDArray[np.float64], radius: float) -> float:
+    """Gauss-Newton on centre and radius: how far the points are from fitting ``radius``."""
+    c, r = center.copy(), radius
+    for _ in range(_GN_ITERATIONS):
+        dv = xy - c
+        rr = np.linalg.norm(dv, axis=1) + 1e-12
+        jac = np.column_stack([-dv / rr[:, None], -np.ones(len(rr))])
+        step = np.linalg.lstsq(jac, rr - r, rcond=None)[0]
+        c, r = c - step[:2], r - float(step[2])
+        if float(np.linalg.norm(step)) < 1e-7:
+            break
+    return r
+
+
+def _top_level(points: Points) -> float:
+    """Height of the highest horizontal face seen (robust to a few stray edge pixels)."""
+    z = points[:, 2]
+    top = np.percentile(z, 95)
+    return float(np.median(z[np.abs(z - top) < TOP_BAND_M]))
+
+
+class Perception:
+    """Finds the catalogue's rings and rods in camera frames; poses in the catalogue are
+    never read, so the detections are measurements, not echoes of the world model."""
+
+    def __init__(self, catalogue: Sequence[ObjectState]) -> None:
+        self._rods = [o for o in catalogue if isinstance(o.shape, CylinderShape)]
+        self._rings = [o for o in catalogue if isinstance(o.shape, RingShape)]
+
+    def detect(self, frame: CameraFrame, stamp: Stamp) -> Detections:
+        """Detections of every catalogued ring and rod visible in ``frame``."""
+        body_of = {oid: body for body, oid in frame.labels.items()}
+        eye = frame.camera_pose.position
+        camera_xy = np.array([eye.x, eye.y])
+        found: list[Detection] = []
+        for obj in self._rods:
+            points = self._points(frame, body_of.get(obj.object_id))
+            if points is not None:
+                det = self._rod(obj, points, camera_xy)
+                if det is not None:
+                    found.append(det)
+        axes = [np.array([d.pose.position.x, d.pose.position.y]) for d in found]
+        for obj in self._rings:
+            points = self._points(frame, body_of.get(obj.object_id))
+            if points is not None:
+                det = self._ring(obj, points, axes)
+                if det is not None:
+                    found.append(det)
+        return Detections(stamp=stamp, camera=frame.camera, detections=found)
+
+    @staticmethod
+    def _points(frame: CameraFrame, body: int | None) -> Points | None:
+        if body is None:
+            return None
+        mask = frame.segmentation == body
+        if int(mask.sum()) < MIN_WALL_POINTS:
+            return None
+        return deproject(frame, mask)
+
+    def _rod(self, obj: ObjectState, points: Points,
+             camera_xy: npt.NDArray[np.float64]) -> Detection | None:
+        shape = obj.shape
+        assert isinstance(shape, CylinderShape)
+        z_top = float(np.median(points[points[:, 2] > points[:, 2].max() - TOP_BAND_M, 2]))
+        wall = points[points[:, 2] < z_top - WALL_BELOW_TOP_M]
+        cap = points[points[:, 2] >= z_top - WALL_BELOW_TOP_M]
+        if len(wall) < MIN_WALL_POINTS:
+            return None
+        centroid = wall[:, :2].mean(axis=0)
+        away = centroid - camera_xy
+        init = centroid + shape.radius * away / np.linalg.norm(away)  # the far side is hidden
+        fit = fit_circle(wall, shape.radius, init, inside=cap,
+                         inside_bounds=(0.0, shape.radius))
+        if fit is None:
+            return None
+        z = z_top - shape.height / 2
+        sigma_z = float(np.std(cap[:, 2])) / math.sqrt(max(len(cap), 1))
+        return self._detection(obj, fit, shape.radius, z, sigma_z)
+
+    def _ring(self, obj: ObjectState, points: Points,
+              axes: Sequence[npt.NDArray[np.float64]]) -> Detection | None:
+        ring = obj.shape
+        assert isinstance(ring, RingShape)
+        z_top = _top_level(points)
+        top = points[np.abs(points[:, 2] - z_top) < TOP_BAND_M]
+        wall = points[points[:, 2] < z_top - WALL_BELOW_TOP_M]
+        # The wall is a regular polygon with its flats at the outer radius: the mean distance
+        # of its points from the centre is larger by this factor.
+        half = math.pi / ring.segments
+        radius = ring.outer_radius * math.log(math.tan(math.pi / 4 + half / 2)) / half
+        corner = ring.outer_radius / math.cos(half)
+        split = 0.5 * (ring.inner_radius + ring.outer_radius)
+        centroid = top[:, :2].mean(axis=0)
+        # Start from the top face's centroid and from any rod axis the ring may be threaded on
+        # (a lower disk shows only a thin front band, whose centroid is far off).
+        starts = [centroid, *(a for a in axes if np.linalg.norm(a - centroid) < corner)]
+        fits = [f for s in starts
+                if (f := fit_circle(wall, radius, s, outer_only_beyond=split, inside=top,
+                                    inside_bounds=(ring.inner_radius, corner))) is not None]
+        if not fits:
+            return None
+        fit = min(fits, key=lambda f: f.cost)
+        z = z_top - ring.thickness / 2
+        sigma_z = float(np.std(top[:, 2])) / math.sqrt(len(top))
+        return self._detection(obj, fit, radius, z, sigma_z)
+
+    @staticmethod
+    def _detection(obj: ObjectState, fit: CircleFit, radius: float, z: float,
+                   sigma_z: float) -> Detection:
+        # Statistical part from the residuals, plus the shape mismatch: if a free circle wants
+        # another radius, the known-radius centre is off by about that much along the view.
+        mismatch = fit.free_radius - radius
+        sigma = math.sqrt(float(np.trace(fit.covariance)) + mismatch**2 + sigma_z**2)
+        return Detection(
+            object_id=obj.object_id, category=obj.category,
+            pose=Pose(Vec3(float(fit.center[0]), float(fit.center[1]), z)),
+            size=obj.size, position_sigma_m=sigma,
+            confidence=min(1.0, fit.coverage / _VISIBLE_FRACTION), points=fit.points)

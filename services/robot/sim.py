@@ -1,0 +1,502 @@
+"""The simulated PR2 that stands in for the real robot: the ground-truth pybullet world.
+
+Every other process keeps only a mirror of the knowledge base; this world is the one that
+decides whether a motion collides, where a released disk ends up and what the head camera
+sees. Motion is kinematic (no dynamics are stepped): an arm follows its trajectory in steps
+of at most ``MAX_STEP_RAD`` and stops before the first step that penetrates anything by more
+than ``CONTACT_TOLERANCE_M``. A grasped object is rigidly attached to the tool frame; while it
+is held its body is given a mass, because Bullet computes no contacts between two static
+bodies (measured: a massless ring pushed into the table reports none).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import OrderedDict
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import pybullet as p
+
+from eaog.protocol.messages import (
+    BoxShape,
+    CylinderShape,
+    ExecuteAck,
+    ExecuteRequest,
+    FailureReason,
+    GripperCommand,
+    JointStates,
+    ObjectState,
+    Outcome,
+    Pose,
+    RingShape,
+    Shape,
+    Stamp,
+)
+from eaog.services.pr2.model import (
+    ARM_AGENTS,
+    MAX_GRIPPER_GAP,
+    Pr2,
+    connect,
+    disable_srdf_pairs,
+)
+from eaog.services.pr2.scene import HanoiLayout, build_bodies, hanoi_objects, pose_from
+
+#: Largest joint change between two collision checks (rad).
+MAX_STEP_RAD = 0.02
+#: Contacts shallower than this are touching, not colliding (m).
+CONTACT_TOLERANCE_M = 1e-3
+#: A grasp needs the object's surface this close to the tool frame (m).
+GRASP_REACH_M = 0.02
+#: An open gripper's fingertips clear the object's wall by this much in all (m).
+GRIP_CLEARANCE_M = 0.01
+#: Joint positions may exceed a limit by this much (planner round-off).
+LIMIT_TOLERANCE_RAD = 1e-4
+#: A disk is on a rod if its centre is this close to the rod axis...
+ON_ROD_RADIUS_M = 0.01
+#: ...and its bottom is this close to its support (table top, or the disk below). Released
+#: objects stay where they are (nothing falls), so a ring let go above its stack is not on it.
+REST_TOLERANCE_M = 0.01
+#: Categories that are part of the scene's furniture and cannot be grasped.
+FIXTURES = frozenset({"table", "rod"})
+#: Acks remembered for at-most-once execution; retries arrive long before this many others.
+ACK_MEMORY = 4096
+
+HEAD_PAN = 0.0
+#: Head tilt that puts the whole table, all three rods and the grippers over it in view.
+HEAD_TILT = 0.95
+CAMERA_LINK = "wide_stereo_optical_frame"
+CAMERA_WIDTH, CAMERA_HEIGHT = 320, 240
+CAMERA_FOV_DEG = 60.0
+CAMERA_NEAR, CAMERA_FAR = 0.1, 4.0
+#: Segmentation label of the robot's own pixels.
+ROBOT_LABEL = "pr2"
+
+_Transform = tuple[tuple[float, float, float], tuple[float, float, float, float]]
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    """One RGB-D frame of the head camera, as a depth camera with a perfect segmenter gives it.
+
+    ``segmentation`` holds the pybullet body id of each pixel (-1 = background) and
+    ``labels`` maps those ids to object ids (the robot is ``ROBOT_LABEL``): ids, not names, in
+    the image keeps it a plain int32 array. ``depth`` is metric, along the optical axis.
+    ``view`` and ``projection`` are ordinary row-major 4x4 matrices (OpenGL conventions:
+    ``projection @ view @ [x, y, z, 1]`` gives clip coordinates of a world point).
+    Pixel (row v, column u) shows the scene at normalised device coordinates
+    x = 2 (u + du) / width - 1, y = 1 - 2 (v + dv) / height with ``(du, dv) = sample_offset``:
+    the tiny renderer samples pixel corners, not centres (measured: with (0.5, 0.5) the table
+    top comes out 1.5 mm high and 2.5 mm to the side; with (0, 1) it is exact to 1 um).
+    """
+
+    rgb: npt.NDArray[np.uint8]
+    depth: npt.NDArray[np.float32]
+    segmentation: npt.NDArray[np.int32]
+    labels: Mapping[int, str]
+    view: npt.NDArray[np.float64]
+    projection: npt.NDArray[np.float64]
+    width: int
+    height: int
+    camera_pose: Pose
+    camera: str = CAMERA_LINK
+    near: float = CAMERA_NEAR
+    far: float = CAMERA_FAR
+    sample_offset: tuple[float, float] = (0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class _Grip:
+    object_id: str
+    tool_to_object: _Transform
+
+
+def _ack(request: ExecuteRequest, outcome: Outcome,
+         reason: FailureReason = FailureReason.NONE, detail: str = "") -> ExecuteAck:
+    return ExecuteAck(request_id=request.request_id, outcome=outcome, reason=reason,
+                      detail=detail)
+
+
+def _distance_to_shape(point: Sequence[float], shape: Shape) -> float:
+    """Distance (m) from a point in the object's frame to the solid (0 inside)."""
+    x, y, z = point
+    if isinstance(shape, RingShape):
+        r = math.hypot(x, y)
+        dr = max(shape.inner_radius - r, 0.0, r - shape.outer_radius)
+        return math.hypot(dr, max(abs(z) - shape.thickness / 2, 0.0))
+    if isinstance(shape, CylinderShape):
+        dr = max(math.hypot(x, y) - shape.radius, 0.0)
+        return math.hypot(dr, max(abs(z) - shape.height / 2, 0.0))
+    he = shape.half_extents
+    return math.dist((0.0, 0.0, 0.0), [max(abs(v) - h, 0.0)
+                                       for v, h in zip(point, (he.x, he.y, he.z), strict=True)])
+
+
+def _grip_width(shape: Shape) -> float:
+    """The fingertip gap that closes on the object: a ring is pinched across its wall."""
+    if isinstance(shape, RingShape):
+        return shape.outer_radius - shape.inner_radius
+    if isinstance(shape, CylinderShape):
+        return 2 * shape.radius
+    assert isinstance(shape, BoxShape)
+    return 2 * min(shape.half_extents.x, shape.half_extents.y)
+
+
+class RobotSim:
+    """The PR2 and the Hanoi scene in one physics client that belongs to this object."""
+
+    def __init__(self, layout: HanoiLayout, stacks: Mapping[str, Sequence[int]] | None = None,
+                 gui: bool = False) -> None:
+        self.layout = layout
+        self.client = connect(gui)
+        try:
+            self.robot = Pr2(self.client, self_collision=True)
+            disable_srdf_pairs(self.robot)
+            self.robot.set_joints([self.robot.joint["head_pan_joint"],
+                                   self.robot.joint["head_tilt_joint"]], [HEAD_PAN, HEAD_TILT])
+            self._objects = {o.object_id: o for o in hanoi_objects(layout, stacks)}
+            self._bodies = build_bodies(self.client, list(self._objects.values()))
+            #: Opening at start: wide enough for every graspable object.
+            self.open_gap = min(MAX_GRIPPER_GAP, max(
+                (_grip_width(o.shape) for o in self._objects.values()
+                 if o.shape is not None and o.category not in FIXTURES), default=0.0)
+                + GRIP_CLEARANCE_M)
+            for agent in ARM_AGENTS:
+                self.robot.set_gripper_gap(agent, self.open_gap)
+        except BaseException:
+            p.disconnect(physicsClientId=self.client)
+            raise
+        self._object_of = {b: o for o, b in self._bodies.items()}
+        self._labels = {**self._object_of, self.robot.body: ROBOT_LABEL}
+        #: What each arm holds, in grasp order (a handover briefly has both arms on one object).
+        self._grips: dict[str, _Grip] = {}
+        self._acks: OrderedDict[str, tuple[ExecuteRequest, ExecuteAck]] = OrderedDict()
+        self._moving = {a: frozenset(self.robot.descendants(self.robot.arm_joints(a)[0]))
+                        for a in ARM_AGENTS}
+        self._camera_link = self.robot.link[CAMERA_LINK]
+        self._closed = False
+
+    # --- lifecycle ------------------------------------------------------------------------
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            p.disconnect(physicsClientId=self.client)
+
+    def __enter__(self) -> RobotSim:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- state ----------------------------------------------------------------------------
+
+    def joint_states(self, stamp: Stamp | None = None) -> JointStates:
+        """Every movable joint (arms, fingers, torso, head...), stamped now unless told."""
+        positions = self.robot.joint_positions()
+        return JointStates(stamp=Stamp.from_ns(time.time_ns()) if stamp is None else stamp,
+                           names=list(positions), positions=list(positions.values()))
+
+    def arm_positions(self, agent: str) -> list[float]:
+        return self.robot.get_arm(agent)
+
+    def holding(self, agent: str) -> str | None:
+        grip = self._grips.get(agent)
+        return grip.object_id if grip else None
+
+    def ground_truth(self) -> list[ObjectState]:
+        """Every object where it really is. A held object is ``attached_to`` the arm that
+        grasped it last (during a handover, the one that is taking it)."""
+        holder = {g.object_id: agent for agent, g in self._grips.items()}
+        out = []
+        for oid, obj in self._objects.items():
+            pos, orn = p.getBasePositionAndOrientation(self._bodies[oid],
+                                                       physicsClientId=self.client)
+            out.append(ObjectState(object_id=oid, category=obj.category,
+                                   pose=pose_from(pos, orn), size=obj.size,
+                                   attached_to=holder.get(oid), shape=obj.shape, rgba=obj.rgba))
+        return out
+
+    def stacks(self) -> dict[str, list[int]]:
+        """Each rod's disks, bottom to top, from where the disks really are."""
+        held = {g.object_id for g in self._grips.values()}
+        thickness = self.layout.disk_thickness
+        out: dict[str, list[int]] = {}
+        for rod, (rx, ry) in self.layout.rods.items():
+            threaded = []
+            for oid, obj in self._objects.items():
+                if obj.category != "disk" or oid in held:
+                    continue
+                (x, y, z), _ = p.getBasePositionAndOrientation(self._bodies[oid],
+                                                               physicsClientId=self.client)
+                if math.hypot(x - rx, y - ry) <= ON_ROD_RADIUS_M:
+                    threaded.append((z, int(oid.removeprefix("disk"))))
+            stack: list[int] = []
+            support = self.layout.table_top
+            for z, disk in sorted(threaded):
+                if abs(z - thickness / 2 - support) > REST_TOLERANCE_M:
+                    break  # floating: neither it nor anything above rests on the stack
+                stack.append(disk)
+                support = z + thickness / 2
+            out[rod] = stack
+        return out
+
+    # --- execution ------------------------------------------------------------------------
+
+    def execute(self, request: ExecuteRequest) -> ExecuteAck:
+        """Run ``request`` once. A retry (same id, same request) gets the first ack back and
+        moves nothing; an id reused for a different request is rejected as a duplicate."""
+        seen = self._acks.get(request.request_id)
+        if seen is not None:
+            first, ack = seen
+            if first == request:
+                return ack
+            return _ack(request, Outcome.REJECTED, FailureReason.DUPLICATE,
+                        f"request id {request.request_id!r} was used for a different request")
+        ack = self._execute(request)
+        self._acks[request.request_id] = (request, ack)
+        if len(self._acks) > ACK_MEMORY:
+            self._acks.popitem(last=False)
+        return ack
+
+    def _execute(self, request: ExecuteRequest) -> ExecuteAck:
+        agent = request.agent
+        if agent not in ARM_AGENTS:
+            return _ack(request, Outcome.REJECTED, FailureReason.INVALID_REQUEST,
+                        f"{agent!r} is not an arm ({', '.join(ARM_AGENTS)})")
+        problem = self._check_trajectory(request) or self._check_gripper(request)
+        if problem is not None:
+            reason, detail = problem
+            return _ack(request, Outcome.REJECTED, reason, detail)
+        path = self._interpolate(agent, request)
+        grip = self._grips.get(agent)
+        if path and grip is not None and any(
+                a != agent and g.object_id == grip.object_id for a, g in self._grips.items()):
+            return _ack(request, Outcome.REJECTED, FailureReason.INVALID_REQUEST,
+                        f"{grip.object_id} is held by both arms: one must release it before "
+                        "either moves")
+        if request.gripper_after is GripperCommand.GRASP and grip is None:
+            assert request.object_id is not None
+            collision = self._preshape(agent, request.object_id)
+            if collision is not None:
+                return _ack(request, Outcome.FAILED, FailureReason.EXECUTION_COLLISION,
+                            f"opening the gripper: {collision}")
+        collision = self._move(agent, path)
+        if collision is not None:
+            return _ack(request, Outcome.FAILED, FailureReason.EXECUTION_COLLISION, collision)
+        if request.gripper_after is GripperCommand.GRASP:
+            assert request.object_id is not None
+            return self._grasp(request, agent, request.object_id)
+        if request.gripper_after is GripperCommand.RELEASE:
+            return self._release(request, agent)
+        return _ack(request, Outcome.SUCCEEDED)
+
+    def _check_trajectory(self, request: ExecuteRequest) -> tuple[FailureReason, str] | None:
+        names = self.robot.arm_joint_names(request.agent)
+        given = request.trajectory.joint_names
+        if sorted(given) != sorted(names):
+            return FailureReason.INVALID_REQUEST, (
+                f"trajectory joints {given} are not the 7 joints of {request.agent}")
+        low, high = self.robot.limits(request.agent)
+        order = [given.index(n) for n in names]
+        continuous = [self.robot.is_continuous(j) for j in self.robot.arm_joints(request.agent)]
+        for k, point in enumerate(request.trajectory.points):
+            if len(point) != len(names) or not all(map(math.isfinite, point)):
+                return FailureReason.INVALID_REQUEST, f"point {k} is not 7 finite positions"
+            for i, col in enumerate(order):
+                v = point[col]
+                if not continuous[i] and not (low[i] - LIMIT_TOLERANCE_RAD <= v
+                                              <= high[i] + LIMIT_TOLERANCE_RAD):
+                    return FailureReason.INVALID_REQUEST, (
+                        f"point {k}: {names[i]} = {v:.4f} outside [{low[i]:.4f}, {high[i]:.4f}]")
+        return None
+
+    def _check_gripper(self, request: ExecuteRequest) -> tuple[FailureReason, str] | None:
+        command, oid, gap = request.gripper_after, request.object_id, request.gripper_gap_m
+        if gap is not None and not 0.0 <= gap <= MAX_GRIPPER_GAP:
+            return FailureReason.INVALID_REQUEST, (
+                f"gripper gap {gap} m outside [0, {MAX_GRIPPER_GAP}]")
+        if command is not GripperCommand.GRASP:
+            return None
+        if oid is None:
+            return FailureReason.INVALID_REQUEST, "grasp without an object_id"
+        obj = self._objects.get(oid)
+        if obj is None:
+            return FailureReason.UNKNOWN_OBJECT, f"no object {oid!r} in the world"
+        if obj.category in FIXTURES or obj.shape is None:
+            return FailureReason.INVALID_REQUEST, f"{oid} ({obj.category}) cannot be grasped"
+        held = self.holding(request.agent)
+        if held is not None and held != oid:
+            return FailureReason.INVALID_REQUEST, f"{request.agent} already holds {held}"
+        return None
+
+    def _interpolate(self, agent: str, request: ExecuteRequest) -> list[list[float]]:
+        """Configurations from where the arm is through every point, no joint moving more than
+        ``MAX_STEP_RAD`` between two; the first point is reached from the current position
+        (a controller does not jump to it)."""
+        names = self.robot.arm_joint_names(agent)
+        order = [request.trajectory.joint_names.index(n) for n in names]
+        previous = np.array(self.robot.get_arm(agent))
+        path: list[list[float]] = []
+        for point in request.trajectory.points:
+            target = np.array([point[c] for c in order], dtype=float)
+            steps = math.ceil(float(np.max(np.abs(target - previous))) / MAX_STEP_RAD)
+            path.extend((previous + (target - previous) * (s / steps)).tolist()
+                        for s in range(1, steps + 1))
+            previous = target
+        return path
+
+    def _move(self, agent: str, path: Sequence[Sequence[float]]) -> str | None:
+        """Follow ``path``; on the first colliding step go back one step and say what hit."""
+        last = self.robot.get_arm(agent)
+        for k, q in enumerate(path):
+            self._set_arm(agent, q)
+            hit = self._collision(agent)
+            if hit is not None:
+                self._set_arm(agent, last)
+                return f"step {k + 1} of {len(path)}: {hit}; stopped at the step before"
+            last = list(q)
+        return None
+
+    def _set_arm(self, agent: str, q: Sequence[float]) -> None:
+        self.robot.set_arm(agent, q)
+        grip = self._grips.get(agent)
+        if grip is not None:
+            tool = self.robot.tool_pose(agent)
+            pos, orn = p.multiplyTransforms(*tool, *grip.tool_to_object)
+            p.resetBasePositionAndOrientation(self._bodies[grip.object_id], pos, orn,
+                                              physicsClientId=self.client)
+
+    def _name(self, body: int, link: int) -> str:
+        if body == self.robot.body:
+            return self.robot.link_name[link]
+        return self._object_of.get(body, f"body {body}")
+
+    def _collision(self, agent: str) -> str | None:
+        """The deepest contact that the moving arm or what it holds takes part in, if any.
+        Contacts elsewhere (resting disks, the other arm's own links) predate this motion."""
+        p.performCollisionDetection(physicsClientId=self.client)
+        moving = self._moving[agent]
+        grip = self._grips.get(agent)
+        held = self._bodies[grip.object_id] if grip else None
+        robot = self.robot.body
+        worst: tuple[float, str] | None = None
+        bodies = [robot] if held is None else [robot, held]
+        for body in bodies:
+            for c in p.getContactPoints(bodyA=body, physicsClientId=self.client):
+                depth = -float(c[8])
+                if depth <= CONTACT_TOLERANCE_M or (worst is not None and depth <= worst[0]):
+                    continue
+                a, b, la, lb = int(c[1]), int(c[2]), int(c[3]), int(c[4])
+                involved = (body == held or (a == robot and la in moving)
+                            or (b == robot and lb in moving))
+                if involved:
+                    worst = (depth, f"{self._name(a, la)} hit {self._name(b, lb)} "
+                                    f"({depth * 1e3:.1f} mm deep)")
+        return worst[1] if worst else None
+
+    # --- gripper --------------------------------------------------------------------------
+
+    def _grasp(self, request: ExecuteRequest, agent: str, oid: str) -> ExecuteAck:
+        if self.holding(agent) == oid:
+            return _ack(request, Outcome.SUCCEEDED, detail=f"{agent} already holds {oid}")
+        body = self._bodies[oid]
+        shape = self._objects[oid].shape
+        assert shape is not None
+        tool = self.robot.tool_pose(agent)
+        obj = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
+        inv_pos, inv_orn = p.invertTransform(*obj)
+        local, _ = p.multiplyTransforms(inv_pos, inv_orn, *tool)
+        gap = _distance_to_shape(local, shape)
+        if gap > GRASP_REACH_M:
+            return _ack(request, Outcome.FAILED, FailureReason.NOT_HELD,
+                        f"{oid} is {gap * 1e3:.0f} mm from the {agent} tool frame "
+                        f"(a grasp needs {GRASP_REACH_M * 1e3:.0f} mm)")
+        inv_pos, inv_orn = p.invertTransform(*tool)
+        rel_pos, rel_orn = p.multiplyTransforms(inv_pos, inv_orn, *obj)
+        self._grips[agent] = _Grip(oid, (tuple(rel_pos), tuple(rel_orn)))
+        self.robot.set_gripper_gap(agent, _grip_width(shape))
+        self._allow_gripper(agent, body, allow=False)
+        # Held, the object must collide with static bodies too (Bullet skips static pairs).
+        p.changeDynamics(body, -1, mass=0.1, physicsClientId=self.client)
+        return _ack(request, Outcome.SUCCEEDED)
+
+    def _open_gap(self, oid: str) -> float:
+        """Approach and release opening for ``oid``: its width plus the clearance. One opening
+        for every object would not do: at the widest wall's, the inner fingertip of a hand on
+        the smallest ring of a 5-disk tower hits the rod."""
+        shape = self._objects[oid].shape
+        assert shape is not None
+        return min(MAX_GRIPPER_GAP, _grip_width(shape) + GRIP_CLEARANCE_M)
+
+    def _set_fingers(self, agent: str, gap: float) -> str | None:
+        """Move the fingers to ``gap``, or leave them where they were if that collides."""
+        fingers = self.robot.finger_joints(agent)
+        before = [s[0] for s in p.getJointStates(self.robot.body, fingers,
+                                                 physicsClientId=self.client)]
+        self.robot.set_gripper_gap(agent, gap)
+        hit = self._collision(agent)
+        if hit is not None:
+            self.robot.set_joints(fingers, before)
+        return hit
+
+    def _preshape(self, agent: str, oid: str) -> str | None:
+        """Open the fingers for ``oid`` before approaching it, as a grasp controller does."""
+        return self._set_fingers(agent, self._open_gap(oid))
+
+    def _release(self, request: ExecuteRequest, agent: str) -> ExecuteAck:
+        grip = self._grips.get(agent)
+        if request.object_id is not None and (grip is None or grip.object_id != request.object_id):
+            return _ack(request, Outcome.FAILED, FailureReason.NOT_HELD,
+                        f"{agent} does not hold {request.object_id}")
+        gap = request.gripper_gap_m
+        if gap is None and grip is not None:
+            gap = self._open_gap(grip.object_id)
+        hit = None if gap is None else self._set_fingers(agent, gap)
+        if hit is not None:
+            return _ack(request, Outcome.FAILED, FailureReason.EXECUTION_COLLISION,
+                        f"opening the gripper: {hit}")
+        if grip is None:
+            return _ack(request, Outcome.SUCCEEDED, detail=f"{agent} held nothing")
+        del self._grips[agent]
+        body = self._bodies[grip.object_id]
+        self._allow_gripper(agent, body, allow=True)
+        if all(g.object_id != grip.object_id for g in self._grips.values()):
+            p.changeDynamics(body, -1, mass=0.0, physicsClientId=self.client)
+        return _ack(request, Outcome.SUCCEEDED)
+
+    def _allow_gripper(self, agent: str, body: int, allow: bool) -> None:
+        """Contacts of a held object with the hand that holds it are the grasp, not a hit."""
+        for link in self.robot.gripper_links(agent):
+            p.setCollisionFilterPair(self.robot.body, body, link, -1, int(allow),
+                                     physicsClientId=self.client)
+
+    # --- camera ---------------------------------------------------------------------------
+
+    def camera_frame(self) -> CameraFrame:
+        """Render the head camera (optical frame: z forward, y down) with the tiny renderer,
+        which needs no display and gives the same image in DIRECT and GUI clients."""
+        pos, orn = self.robot.link_pose(self._camera_link)
+        rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        eye = np.array(pos)
+        view = p.computeViewMatrix(eye.tolist(), (eye + rot[:, 2]).tolist(), (-rot[:, 1]).tolist(),
+                                   physicsClientId=self.client)
+        proj = p.computeProjectionMatrixFOV(CAMERA_FOV_DEG, CAMERA_WIDTH / CAMERA_HEIGHT,
+                                            CAMERA_NEAR, CAMERA_FAR, physicsClientId=self.client)
+        w, h, rgba, buffer, seg = p.getCameraImage(
+            CAMERA_WIDTH, CAMERA_HEIGHT, view, proj, renderer=p.ER_TINY_RENDERER,
+            physicsClientId=self.client)
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[:, :, :3].copy()
+        z = np.asarray(buffer, dtype=np.float64).reshape(h, w)
+        near, far = CAMERA_NEAR, CAMERA_FAR
+        depth = (far * near / (far - (far - near) * z)).astype(np.float32)
+        return CameraFrame(
+            rgb=rgb, depth=depth,
+            segmentation=np.asarray(seg, dtype=np.int32).reshape(h, w),
+            labels=dict(self._labels),
+            view=np.array(view, dtype=np.float64).reshape(4, 4, order="F"),
+            projection=np.array(proj, dtype=np.float64).reshape(4, 4, order="F"),
+            width=int(w), height=int(h), camera_pose=pose_from(pos, orn))

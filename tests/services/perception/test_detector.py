@@ -1,0 +1,100 @@
+"""Scene Perception against the ground truth of the simulated robot's head camera.
+
+Bounds come from measurement (320x240 tiny renderer, head tilt 0.95, 3- and 5-disk towers on
+rod A and disks spread over all rods): disk centres came out within 0.13 mm (z exact), rod
+axes within 1.3 mm. The rod error is the simulator's: pybullet draws a cylinder ~0.75 mm
+fatter and ~0.9 mm taller than its collision shape, which a camera cannot know. The bounds
+leave about 4x (disks) and 1.5x (rods) margin, still far under one pixel's footprint at the
+table (about 5 mm).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import msgspec
+import numpy as np
+import pytest
+
+from eaog.protocol.messages import Detection, ObjectState, Pose, Stamp, Vec3
+from eaog.services.perception.detector import Perception, deproject
+from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
+from eaog.services.robot.sim import RobotSim
+
+DISK_BOUND_M = 0.0005
+ROD_BOUND_M = 0.002
+STAMP = Stamp(sec=1, nsec=0)
+
+
+def errors(sim: RobotSim, found: Sequence[Detection]) -> dict[str, float]:
+    truth = {o.object_id: o.pose.position for o in sim.ground_truth()}
+    out = {}
+    for d in found:
+        t, e = truth[d.object_id], d.pose.position
+        out[d.object_id] = float(np.linalg.norm([e.x - t.x, e.y - t.y, e.z - t.z]))
+    return out
+
+
+@pytest.mark.parametrize(("disks", "stacks"), [
+    (3, None),
+    (5, None),
+    (5, {"A": [5, 4, 3], "B": [1], "C": [2]}),
+])
+def test_every_disk_and_rod_is_found_within_the_measured_error(
+        disks: int, stacks: Mapping[str, Sequence[int]] | None) -> None:
+    layout = HanoiLayout(disks)
+    with RobotSim(layout, stacks) as sim:
+        frame = sim.camera_frame()
+        found = Perception(hanoi_objects(layout)).detect(frame, STAMP).detections
+        err = errors(sim, found)
+    assert sorted(err) == sorted([f"disk{i}" for i in range(1, disks + 1)] +
+                                 ["rodA", "rodB", "rodC"])
+    body_of = {oid: b for b, oid in frame.labels.items()}
+    for d in found:
+        bound = DISK_BOUND_M if d.category == "disk" else ROD_BOUND_M
+        assert err[d.object_id] < bound, (d.object_id, err[d.object_id])
+        # The stated uncertainty covers the error actually made.
+        assert err[d.object_id] < 3 * d.position_sigma_m, (d.object_id, d.position_sigma_m)
+        assert 0 < d.points <= int((frame.segmentation == body_of[d.object_id]).sum())
+        assert 0.0 < d.confidence <= 1.0
+    assert len({round(d.position_sigma_m, 6) for d in found}) > 1  # measured, not a constant
+
+
+def test_poses_in_the_catalogue_are_not_used() -> None:
+    """Rods moved in the world, catalogue of the default layout with every pose at the
+    origin: the detections follow the world."""
+    moved = HanoiLayout(3, rods={"A": (0.50, -0.40), "B": (0.72, 0.08), "C": (0.48, 0.42)})
+    nowhere = Pose(Vec3(0.0, 0.0, 0.0))
+    catalogue = [msgspec.structs.replace(o, pose=nowhere) for o in hanoi_objects(HanoiLayout(3))]
+    with RobotSim(moved, {"A": [3], "B": [2], "C": [1]}) as sim:
+        found = Perception(catalogue).detect(sim.camera_frame(), STAMP).detections
+        err = errors(sim, found)
+    assert len(found) == 6
+    for d in found:
+        assert err[d.object_id] < (DISK_BOUND_M if d.category == "disk" else ROD_BOUND_M)
+
+
+def test_objects_not_in_view_are_omitted() -> None:
+    catalogue: list[ObjectState] = hanoi_objects(HanoiLayout(5))  # disks 4, 5 do not exist
+    with RobotSim(HanoiLayout(3)) as sim:
+        detections = Perception(catalogue).detect(sim.camera_frame(), STAMP)
+    assert detections.stamp == STAMP
+    assert detections.camera == "wide_stereo_optical_frame"
+    assert sorted(d.object_id for d in detections.detections) == [
+        "disk1", "disk2", "disk3", "rodA", "rodB", "rodC"]
+
+
+def test_depth_deprojects_onto_the_table_top() -> None:
+    layout = HanoiLayout(3)
+    with RobotSim(layout) as sim:
+        frame = sim.camera_frame()
+    table = next(b for b, oid in frame.labels.items() if oid == "table")
+    points = deproject(frame, frame.segmentation == table)
+    assert len(points) > 10_000
+    on_top = np.abs(points[:, 2] - layout.table_top) < 1e-4
+    assert on_top.mean() > 0.95  # the rest is the table's front face, seen from above
+    # Its left and right edges where they are: no half-pixel shift sideways.
+    y = points[on_top, 1]
+    half = layout.table_half[1]
+    assert float(y.min()) == pytest.approx(-half, abs=1e-3)
+    assert float(y.max()) == pytest.approx(half, abs=1e-3)
