@@ -81,6 +81,17 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--max-depth", type=_positive,
                       help="give up when the network has this many graphs")
 
+    run = verbs.add_parser("run", help="run a mission with geometry in the loop")
+    run.add_argument("task", choices=("hanoi",), help="the benchmark to run")
+    run.add_argument("--disks", type=_positive, default=3, help="number of disks (1-6)")
+    run.add_argument("--seed", type=int, default=0, help="seed of IK restarts and planners")
+    run.add_argument("--in-process", action="store_true",
+                     help="every part in this process (the default will be the service stack)")
+    run.add_argument("--gui", action="store_true", help="show the robot (needs a display)")
+    run.add_argument("--json", metavar="FILE", help="write the report as JSON to FILE ('-': "
+                     "stdout)")
+    run.add_argument("--quiet", action="store_true", help="no progress lines")
+
     bench = verbs.add_parser("bench", help="measure, and write results to files")
     bench_verbs = bench.add_subparsers(dest="bench_verb", required=True, metavar="BENCH")
     tp = bench_verbs.add_parser("task-planning",
@@ -99,6 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
 def parse(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.verb == "run" and not args.in_process:
+        parser.error("run: only --in-process is available so far; the service stack over "
+                     "Zenoh is being built")
     if args.verb == "plan":
         if args.disks is not None:
             args.param.append(("disks", args.disks))
@@ -216,6 +230,44 @@ def _print_summary(result: dict[str, Any]) -> None:
         print(f"  ... {len(result['moves']) - 20} more moves")
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    from eaog.deploy.mission import run_hanoi
+
+    try:
+        result = run_hanoi(args.disks, args.seed, args.gui,
+                           progress=None if args.quiet or args.json == "-" else sys.stderr)
+    except ValueError as error:  # e.g. more disks than the gripper can hold
+        print(f"eaog run: {error}", file=sys.stderr)
+        return 2
+    data = msgspec.to_builtins(result)
+    if args.json == "-":
+        print(json.dumps(data))
+    elif args.json:
+        Path(args.json).write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    if args.json != "-":
+        _print_run_summary(data)
+    return 0 if result.success and result.final_state_ok else 1
+
+
+def _print_run_summary(r: dict[str, Any]) -> None:
+    verdict = "SUCCESS" if r["success"] and r["final_state_ok"] else "FAILED"
+    print(f"hanoi N={r['disks']} seed={r['seed']}: {verdict} (ground truth: "
+          f"{' '.join(f'{k}:{v}' for k, v in r['final_stacks'].items())})")
+    print(f"  network depth {r['depth']} (optimum {r['optimal_depth']}), "
+          f"{len(r['moves'])} moves, {r['handovers']} handovers, "
+          f"{r['actions_executed']} actions, {len(r['expansions'])} expansions")
+    for agent, m in r["agents"].items():
+        print(f"  {agent}: motion planning {m['mp_time_s']:.2f} s, {m['mp_attempts']} attempts, "
+              f"{m['mp_failures']} failures")
+    print(f"  task planning {r['task_planning_s']:.3f} s, perception error "
+          f"{r['perception_error_mm']:.1f} mm (max {r['perception_error_max_mm']:.1f}), "
+          f"wall {r['wall_s']:.1f} s")
+    for e in r["expansions"]:
+        print(f"  expansion after graph {e['failed_graph']}: {e['reason']}")
+    if r["message"]:
+        print(f"  {r['message']}")
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from eaog.deploy.bench import task_planning
 
@@ -229,6 +281,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return cmd_graph_check(args) if args.graph_verb == "check" else cmd_graph_render(args)
     if args.verb == "plan":
         return cmd_plan(args)
+    if args.verb == "run":
+        return cmd_run(args)
     return cmd_bench(args)
 
 

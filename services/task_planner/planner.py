@@ -10,7 +10,7 @@ alternative left -> the failure node is reached and the network expands with a n
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, Protocol
 
 import msgspec
@@ -93,12 +93,14 @@ class TaskPlanner:
 
     def __init__(self, loaded: LoadedGraph, feasibility: Feasibility,
                  parameters: Mapping[str, int] | None = None, max_depth: int | None = None,
-                 mission: str = "mission") -> None:
+                 mission: str = "mission",
+                 progress: Callable[[ActionRequest, ActionResult], None] | None = None) -> None:
         self.loaded = loaded
         self.instantiator = Instantiator(loaded)
         self.params = self.instantiator.parameters(parameters)
         self.feasibility = feasibility
         self.mission = mission
+        self.progress = progress
         self.network = GraphNetwork()
         self.clock = _Clock()
         self.report = MissionReport(task=loaded.spec.task.name, parameters=self.params,
@@ -241,4 +243,6 @@ class TaskPlanner:
         result = self.feasibility.attempt(request)
         self.clock.feasibility_s += time.perf_counter() - t0
         self.report.attempts += 1
+        if self.progress is not None:
+            self.progress(request, result)
         return result

@@ -1,0 +1,214 @@
+"""A Hanoi mission with geometry in the loop, every part in this one process (``--in-process``).
+
+The parts are the services' cores and talk only through ``protocol`` messages: the Task
+Planner sends ``ActionRequest``s to the TMP Interface, which reads and updates the Knowledge
+Base, sends ``PlanRequest``s to one motion planner per arm and ``ExecuteRequest``s to the
+robot; after each executed hyper-arc the robot's head camera frame goes through Scene
+Perception into the KB. The motion planners see the world only through the KB.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+from typing import TextIO
+
+import msgspec
+
+from eaog.graphs.spec import load, resolve_graph
+from eaog.protocol.messages import (
+    ActionRequest,
+    ActionResult,
+    Detections,
+    Fact,
+    Outcome,
+    PlanRequest,
+    PlanResult,
+    RobotState,
+    Stamp,
+)
+from eaog.services.knowledge_base.kb import KnowledgeBase
+from eaog.services.motion_planner.service import MotionPlanner, MotionPlannerConfig
+from eaog.services.perception.detector import Perception
+from eaog.services.pr2.model import ARM_AGENTS
+from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
+from eaog.services.robot.sim import RobotSim
+from eaog.services.task_planner.planner import MissionReport, TaskPlanner
+from eaog.services.tmp_interface.interface import TmpConfig, TmpInterface
+
+PAPER_TABLE_1 = {  # Mastrogiovanni & Thomas, Table 1: mean figures per number of disks
+    3: {"d": 16.7, "tp_s": 0.78, "right_mp_s": 105.7, "right_attempts": 76.1,
+        "left_mp_s": 111.4, "left_attempts": 88.1},
+    4: {"d": 31.0, "tp_s": 3.27, "right_mp_s": 245.6, "right_attempts": 200.2,
+        "left_mp_s": 186.7, "left_attempts": 129.3},
+    5: {"d": 61.0, "tp_s": 15.2, "right_mp_s": 458.2, "right_attempts": 442.7,
+        "left_mp_s": 409.8, "left_attempts": 315.9},
+    6: {"d": 140.0, "tp_s": 59.7, "right_mp_s": 1017.3, "right_attempts": 854.2,
+        "left_mp_s": 678.7, "left_attempts": 475.5},
+}
+
+
+class AgentMetrics(msgspec.Struct):
+    mp_time_s: float
+    mp_attempts: int
+    mp_failures: int
+
+
+class HanoiRun(msgspec.Struct):
+    """The report of ``eaog run hanoi``."""
+
+    success: bool
+    final_state_ok: bool
+    disks: int
+    seed: int
+    depth: int
+    optimal_depth: int
+    actions_executed: int
+    handovers: int
+    task_planning_s: float
+    expansion_s: float
+    search_s: float
+    wall_s: float
+    agents: dict[str, AgentMetrics]
+    perception_error_mm: float
+    perception_error_max_mm: float
+    final_stacks: dict[str, list[int]]
+    moves: list[dict[str, object]]
+    expansions: list[dict[str, object]]
+    alternatives: list[dict[str, object]]
+    paper: dict[str, float] | None = None
+    message: str = ""
+
+
+class _MirroredPlanner:
+    """A motion planner that refreshes its world from the KB whenever the KB has changed:
+    what the motion planner service does when it receives ``eaog/kb/snapshot``."""
+
+    def __init__(self, planner: MotionPlanner, kb: KnowledgeBase) -> None:
+        self.planner = planner
+        self.kb = kb
+        self.revision = -1
+
+    def plan(self, request: PlanRequest) -> PlanResult:
+        if self.kb.revision != self.revision:
+            self.planner.update_world(self.kb.snapshot())
+            self.revision = self.kb.revision
+        return self.planner.plan(request)
+
+
+class _Robot:
+    """The robot as the TMP Interface sees it: execute, and report its measured joints."""
+
+    def __init__(self, sim: RobotSim) -> None:
+        self.sim = sim
+        self.execute = sim.execute
+
+    def measured_state(self) -> RobotState:
+        states = self.sim.joint_states()
+        return RobotState(joint_names=list(states.names), joint_positions=list(states.positions))
+
+
+class _Perceiver:
+    """Camera frame -> detections -> KB, measuring the error against the robot's ground truth
+    (which only this measurement ever looks at)."""
+
+    def __init__(self, sim: RobotSim, perception: Perception, kb: KnowledgeBase) -> None:
+        self.sim, self.perception, self.kb = sim, perception, kb
+        self.errors_mm: list[float] = []
+
+    def __call__(self) -> None:
+        detections = self.perception.detect(self.sim.camera_frame(),
+                                            Stamp.from_ns(time.time_ns()))
+        self._measure(detections)
+        self.kb.apply_detections(detections)
+
+    def _measure(self, detections: Detections) -> None:
+        """Euclidean error of every detected resting object, in mm."""
+        truth = {o.object_id: o for o in self.sim.ground_truth()}
+        for d in detections.detections:
+            t = truth.get(d.object_id)
+            if t is None or t.attached_to is not None:
+                continue
+            dx = d.pose.position.x - t.pose.position.x
+            dy = d.pose.position.y - t.pose.position.y
+            dz = d.pose.position.z - t.pose.position.z
+            self.errors_mm.append(1000.0 * (dx * dx + dy * dy + dz * dz) ** 0.5)
+
+
+def _initial_facts(stacks: dict[str, list[int]]) -> list[Fact]:
+    return [Fact("on", [f"disk{d}", f"rod{rod}"]) for rod, stack in stacks.items()
+            for d in stack]
+
+
+def run_hanoi(disks: int, seed: int = 0, gui: bool = False,
+              progress: TextIO | None = sys.stderr,
+              tmp_config: TmpConfig | None = None) -> HanoiRun:
+    """Run one mission to the goal (or to a bounded failure) and report it."""
+    start = time.perf_counter()
+    layout = HanoiLayout(disks)
+    stacks = {"A": list(range(disks, 0, -1)), "B": [], "C": []}
+    sim = RobotSim(layout, stacks, gui=gui)
+    robot = _Robot(sim)
+    catalogue = hanoi_objects(layout, stacks)
+    kb = KnowledgeBase(catalogue, _initial_facts(stacks), robot.measured_state())
+    perception = Perception([o for o in catalogue if o.category in ("disk", "rod")])
+    perceive = _Perceiver(sim, perception, kb)
+    perceive()
+    config = MotionPlannerConfig()
+    planners = {a: MotionPlanner(a, config) for a in ARM_AGENTS}
+    mirrored = {a: _MirroredPlanner(p, kb) for a, p in planners.items()}
+    tmpi = TmpInterface(layout, kb, mirrored, robot,
+                        tmp_config or TmpConfig(seed=seed), after_execution=perceive)
+    say = _progress_printer(progress, disks)
+    planner = TaskPlanner(load(resolve_graph("hanoi")), tmpi, {"disks": disks},
+                          mission=f"hanoi{disks}-s{seed}", progress=say)
+    try:
+        report = planner.run()
+        final = sim.stacks()
+    finally:
+        tmpi.close()
+        for p in planners.values():
+            p.close()
+        sim.close()
+    return _hanoi_report(report, planner, planners, tmpi, perceive, final, disks, seed,
+                         time.perf_counter() - start)
+
+
+def _progress_printer(stream: TextIO | None, disks: int
+                      ) -> Callable[[ActionRequest, ActionResult], None]:
+    def say(request: ActionRequest, result: ActionResult) -> None:
+        if stream is None:
+            return
+        verdict = "ok" if result.outcome is Outcome.SUCCEEDED else \
+            f"{result.outcome.value}: {result.reason.value} {result.detail}"
+        print(f"[graph {request.graph_index:3d}] {request.hyperarc:28s} {verdict} "
+              f"({result.motion_planning_s:.2f} s planning, {result.attempts} plans)",
+              file=stream, flush=True)
+    return say
+
+
+def _hanoi_report(report: MissionReport, planner: TaskPlanner,
+                  planners: dict[str, MotionPlanner], tmpi: TmpInterface,
+                  perceive: _Perceiver, final: dict[str, list[int]], disks: int, seed: int,
+                  wall_s: float) -> HanoiRun:
+    domain = planner.domain
+    assert domain is not None
+    target = {"A": [], "B": [], "C": list(range(disks, 0, -1))}
+    errors = perceive.errors_mm or [float("nan")]
+    agents = {}
+    for agent, mp in planners.items():
+        stats = mp.stats
+        agents[agent] = AgentMetrics(stats.planning_s, stats.attempts, stats.failures)
+    return HanoiRun(
+        success=report.success, final_state_ok=final == target, disks=disks, seed=seed,
+        depth=report.depth, optimal_depth=domain.optimal_depth(planner.params),
+        actions_executed=report.actions_executed, handovers=tmpi.handovers,
+        task_planning_s=report.task_planning_s, expansion_s=report.expansion_s,
+        search_s=report.search_s, wall_s=wall_s, agents=agents,
+        perception_error_mm=sum(errors) / len(errors), perception_error_max_mm=max(errors),
+        final_stacks=final,
+        moves=[domain.summarise(s.binding, s.agents) for s in report.stages],
+        expansions=[msgspec.to_builtins(e) for e in report.expansions],
+        alternatives=[msgspec.to_builtins(a) for a in report.alternatives],
+        paper=PAPER_TABLE_1.get(disks), message=report.message)

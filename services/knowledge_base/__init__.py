@@ -1,0 +1,1 @@
+"""The Knowledge Base: the robot's versioned model of the world."""

@@ -1,0 +1,126 @@
+"""The Knowledge Base's core: symbolic facts and geometric poses under one revision number.
+
+Every change bumps the revision; a change that names an ``expected_revision`` is applied only
+if the KB is still there (compare-and-set), so two writers cannot silently overwrite each
+other. Updates are idempotent per request id: a retried update gets its first answer.
+
+Serves (over Zenoh, from the next issue on): ``eaog/kb/query/req`` -> ``eaog/kb/query/rep``
+and ``eaog/kb/update/req`` -> ``eaog/kb/update/rep``; publishes ``eaog/kb/snapshot`` on every
+revision; subscribes to ``eaog/perception/detections``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Sequence
+
+import msgspec
+
+from eaog.protocol.messages import (
+    Detections,
+    Fact,
+    FailureReason,
+    KbQuery,
+    KbSnapshot,
+    KbUpdate,
+    KbUpdateResult,
+    ObjectState,
+    Outcome,
+    Pose,
+    RobotState,
+    Stamp,
+    Vec3,
+)
+
+
+def _fact_key(fact: Fact) -> tuple[str, tuple[str, ...]]:
+    return (fact.predicate, tuple(fact.args))
+
+
+class KnowledgeBase:
+    """World model: objects by id, a set of facts, the robot's joints; versioned."""
+
+    def __init__(self, objects: Sequence[ObjectState] = (), facts: Iterable[Fact] = (),
+                 robot: RobotState | None = None) -> None:
+        self.revision = 0
+        self._objects: dict[str, ObjectState] = {o.object_id: o for o in objects}
+        self._facts: dict[tuple[str, tuple[str, ...]], Fact] = {_fact_key(f): f for f in facts}
+        self._robot = robot or RobotState()
+        self._answers: dict[str, KbUpdateResult] = {}
+        self.perception_updates = 0
+        self.perception_rejected = 0
+        #: Detections farther than this from the KB's pose, or less sure, are not applied.
+        self.gate_m = 0.01
+        self.max_sigma_m = 0.005
+
+    # --- reading ----------------------------------------------------------------------------
+
+    def snapshot(self) -> KbSnapshot:
+        return KbSnapshot(revision=self.revision, stamp=Stamp.from_ns(time.time_ns()),
+                          facts=list(self._facts.values()), objects=list(self._objects.values()),
+                          robot=self._robot)
+
+    def query(self, request: KbQuery) -> KbSnapshot:
+        """The current snapshot (the caller retries if it needs a later revision)."""
+        return self.snapshot()
+
+    def object(self, object_id: str) -> ObjectState:
+        try:
+            return self._objects[object_id]
+        except KeyError:
+            raise KeyError(f"the knowledge base has no object {object_id!r}") from None
+
+    def facts(self, predicate: str) -> list[Fact]:
+        return [f for f in self._facts.values() if f.predicate == predicate]
+
+    def holds(self, predicate: str, *args: str) -> bool:
+        return (predicate, args) in self._facts
+
+    # --- writing ----------------------------------------------------------------------------
+
+    def update(self, request: KbUpdate) -> KbUpdateResult:
+        """Apply a compare-and-set change; the same request id is applied at most once."""
+        if request.request_id in self._answers:
+            return self._answers[request.request_id]
+        if request.expected_revision is not None and request.expected_revision != self.revision:
+            result = KbUpdateResult(request.request_id, Outcome.REJECTED, self.revision,
+                                    FailureReason.STALE_REVISION)
+        else:
+            for fact in request.remove_facts:
+                self._facts.pop(_fact_key(fact), None)
+            for fact in request.add_facts:
+                self._facts[_fact_key(fact)] = fact
+            for obj in request.objects:
+                self._objects[obj.object_id] = obj
+            if request.robot is not None:
+                self._robot = request.robot
+            self.revision += 1
+            result = KbUpdateResult(request.request_id, Outcome.SUCCEEDED, self.revision)
+        self._answers[request.request_id] = result
+        return result
+
+    def apply_detections(self, detections: Detections) -> int:
+        """Fold perception into the model: a resting object takes the detected horizontal
+        position when the detection is sure (sigma) and close to what the KB expects (gate);
+        its height stays the one its support implies (a ring cannot float). A detection
+        outside the gate is counted, not applied: a partly hidden ring can be fitted far
+        off, and one bad fit must not move a disk off its rod. Held objects are left to the
+        robot's kinematics. Returns the number of objects changed."""
+        changed: list[ObjectState] = []
+        for d in detections.detections:
+            current = self._objects.get(d.object_id)
+            if current is None or current.attached_to is not None:
+                continue
+            here = current.pose.position
+            dx, dy = d.pose.position.x - here.x, d.pose.position.y - here.y
+            if (dx * dx + dy * dy) ** 0.5 > self.gate_m or d.position_sigma_m > self.max_sigma_m:
+                self.perception_rejected += 1
+                continue
+            pose = Pose(Vec3(d.pose.position.x, d.pose.position.y, here.z),
+                        current.pose.orientation, current.pose.frame)
+            changed.append(msgspec.structs.replace(current, pose=pose))
+        if changed:
+            self.update(KbUpdate(request_id=f"perception-{detections.stamp.to_ns()}",
+                                 source="perception", objects=changed))
+            self.perception_updates += 1
+        return len(changed)

@@ -1,0 +1,1 @@
+"""The TMP Interface: from symbolic actions to planned, executed motions."""

@@ -1,0 +1,94 @@
+"""The world as the TMP Interface plans it: the KB snapshot, advanced motion by motion.
+
+A hyper-arc is planned whole before anything runs, so each motion must be planned in the
+world the previous ones leave behind: arms moved, fingers opened, a disk in a gripper or on
+another rod. ``PlanState`` is that world, kept as plain data; it also gives each motion
+planner the overrides (``joints``, ``object_poses``) that turn its KB mirror into it.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+from eaog.protocol.messages import KbSnapshot, ObjectState, Pose
+from eaog.services.pr2.grasp import Pose as GraspPose
+from eaog.services.pr2.model import ARM_AGENTS, HOME, gripper_angle_for_gap, prefix
+from eaog.services.pr2.scene import HanoiLayout, pose_from, pose_tuple
+
+Transform = GraspPose
+_FINGERS = ("l_finger", "r_finger", "l_finger_tip", "r_finger_tip")
+
+
+def yaw_rotation(yaw: float) -> tuple[float, float, float, float]:
+    """The quaternion of a turn by ``yaw`` about the vertical axis."""
+    return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+
+
+@dataclass
+class Held:
+    """An object in a gripper: which one, and where it sits in the tool frame."""
+
+    object_id: str
+    tool_t_object: Transform
+
+
+@dataclass
+class PlanState:
+    arms: dict[str, list[float]]
+    gaps: dict[str, float]
+    held: dict[str, Held]
+    poses: dict[str, Transform]
+    objects: dict[str, ObjectState]
+    joint_names: dict[str, list[str]] = field(default_factory=dict)
+
+    @classmethod
+    def from_snapshot(cls, snapshot: KbSnapshot, joint_names: Mapping[str, list[str]],
+                      gaps: Mapping[str, float]) -> PlanState:
+        joints = dict(zip(snapshot.robot.joint_names, snapshot.robot.joint_positions,
+                          strict=True))
+        arms = {a: [joints.get(n, HOME[a][i]) for i, n in enumerate(joint_names[a])]
+                for a in ARM_AGENTS}
+        objects = {o.object_id: o for o in snapshot.objects}
+        poses = {o.object_id: pose_tuple(o.pose) for o in snapshot.objects}
+        return cls(arms=arms, gaps=dict(gaps), held={}, poses=poses, objects=objects,
+                   joint_names={a: list(v) for a, v in joint_names.items()})
+
+    def copy(self) -> PlanState:
+        return copy.deepcopy(self)
+
+    def holder_of(self, object_id: str) -> str | None:
+        return next((a for a, h in self.held.items() if h.object_id == object_id), None)
+
+    def finger_joints(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for agent, gap in self.gaps.items():
+            angle = gripper_angle_for_gap(gap)
+            for finger in _FINGERS:
+                out[f"{prefix(agent)}_gripper_{finger}_joint"] = angle
+        return out
+
+    def overrides(self, agent: str) -> tuple[dict[str, float], dict[str, Pose]]:
+        """What the motion planner of ``agent`` must assume beyond its KB mirror: the other
+        arms' joints, every gripper's fingers, and where every object is now."""
+        joints = self.finger_joints()
+        for other in ARM_AGENTS:
+            if other != agent:
+                joints.update(zip(self.joint_names[other], self.arms[other], strict=True))
+        poses = {oid: pose_from(*t) for oid, t in self.poses.items()}
+        return joints, poses
+
+
+def stacks_of(state: PlanState, layout: HanoiLayout) -> dict[str, list[str]]:
+    """Disks resting on each rod, bottom to top, from their planned poses."""
+    stacks: dict[str, list[tuple[float, str]]] = {rod: [] for rod in layout.rods}
+    for oid, obj in state.objects.items():
+        if obj.category != "disk" or state.holder_of(oid) is not None:
+            continue
+        (x, y, z), _ = state.poses[oid]
+        for rod, (rx, ry) in layout.rods.items():
+            if (x - rx) ** 2 + (y - ry) ** 2 < 0.02**2:
+                stacks[rod].append((z, oid))
+    return {rod: [oid for _, oid in sorted(items)] for rod, items in stacks.items()}
