@@ -9,9 +9,10 @@ Perception into the KB. The motion planners see the world only through the KB.
 
 from __future__ import annotations
 
+import statistics
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import TextIO
 
 import msgspec
@@ -22,6 +23,7 @@ from eaog.protocol.messages import (
     ActionResult,
     Detections,
     Fact,
+    ObjectState,
     Outcome,
     PlanRequest,
     PlanResult,
@@ -71,8 +73,10 @@ class HanoiRun(msgspec.Struct):
     search_s: float
     wall_s: float
     agents: dict[str, AgentMetrics]
-    perception_error_mm: float
+    perception_error_mm: float  # mean over every detection of a resting object
+    perception_error_median_mm: float
     perception_error_max_mm: float
+    perception_rejected: int  # detections the KB's gate refused
     final_stacks: dict[str, list[int]]
     moves: list[dict[str, object]]
     expansions: list[dict[str, object]]
@@ -81,7 +85,7 @@ class HanoiRun(msgspec.Struct):
     message: str = ""
 
 
-class _MirroredPlanner:
+class MirroredPlanner:
     """A motion planner that refreshes its world from the KB whenever the KB has changed:
     what the motion planner service does when it receives ``eaog/kb/snapshot``."""
 
@@ -97,7 +101,7 @@ class _MirroredPlanner:
         return self.planner.plan(request)
 
 
-class _Robot:
+class RobotLink:
     """The robot as the TMP Interface sees it: execute, and report its measured joints."""
 
     def __init__(self, sim: RobotSim) -> None:
@@ -142,22 +146,23 @@ def _initial_facts(stacks: dict[str, list[int]]) -> list[Fact]:
 
 
 def run_hanoi(disks: int, seed: int = 0, gui: bool = False,
-              progress: TextIO | None = sys.stderr,
-              tmp_config: TmpConfig | None = None) -> HanoiRun:
-    """Run one mission to the goal (or to a bounded failure) and report it."""
+              progress: TextIO | None = sys.stderr, tmp_config: TmpConfig | None = None,
+              obstacles: Sequence[ObjectState] = ()) -> HanoiRun:
+    """Run one mission to the goal (or to a bounded failure) and report it. ``obstacles``
+    are extra fixed bodies, known to the KB as the robot's map of the room."""
     start = time.perf_counter()
     layout = HanoiLayout(disks)
     stacks = {"A": list(range(disks, 0, -1)), "B": [], "C": []}
-    sim = RobotSim(layout, stacks, gui=gui)
-    robot = _Robot(sim)
-    catalogue = hanoi_objects(layout, stacks)
+    sim = RobotSim(layout, stacks, gui=gui, obstacles=obstacles)
+    robot = RobotLink(sim)
+    catalogue = [*hanoi_objects(layout, stacks), *obstacles]
     kb = KnowledgeBase(catalogue, _initial_facts(stacks), robot.measured_state())
     perception = Perception([o for o in catalogue if o.category in ("disk", "rod")])
     perceive = _Perceiver(sim, perception, kb)
     perceive()
-    config = MotionPlannerConfig()
+    config = MotionPlannerConfig(resolution=0.0005)
     planners = {a: MotionPlanner(a, config) for a in ARM_AGENTS}
-    mirrored = {a: _MirroredPlanner(p, kb) for a, p in planners.items()}
+    mirrored = {a: MirroredPlanner(p, kb) for a, p in planners.items()}
     tmpi = TmpInterface(layout, kb, mirrored, robot,
                         tmp_config or TmpConfig(seed=seed), after_execution=perceive)
     say = _progress_printer(progress, disks)
@@ -206,7 +211,9 @@ def _hanoi_report(report: MissionReport, planner: TaskPlanner,
         actions_executed=report.actions_executed, handovers=tmpi.handovers,
         task_planning_s=report.task_planning_s, expansion_s=report.expansion_s,
         search_s=report.search_s, wall_s=wall_s, agents=agents,
-        perception_error_mm=sum(errors) / len(errors), perception_error_max_mm=max(errors),
+        perception_error_mm=sum(errors) / len(errors),
+        perception_error_median_mm=statistics.median(errors),
+        perception_error_max_mm=max(errors), perception_rejected=perceive.kb.perception_rejected,
         final_stacks=final,
         moves=[domain.summarise(s.binding, s.agents) for s in report.stages],
         expansions=[msgspec.to_builtins(e) for e in report.expansions],

@@ -61,7 +61,9 @@ ON_ROD_RADIUS_M = 0.01
 #: objects stay where they are (nothing falls), so a ring let go above its stack is not on it.
 REST_TOLERANCE_M = 0.01
 #: Categories that are part of the scene's furniture and cannot be grasped.
-FIXTURES = frozenset({"table", "rod"})
+#: Joint differences below this are rounding, not motion.
+STILL_RAD = 1e-6
+FIXTURES = frozenset({"table", "rod", "obstacle"})
 #: Acks remembered for at-most-once execution; retries arrive long before this many others.
 ACK_MEMORY = 4096
 
@@ -149,7 +151,8 @@ class RobotSim:
     """The PR2 and the Hanoi scene in one physics client that belongs to this object."""
 
     def __init__(self, layout: HanoiLayout, stacks: Mapping[str, Sequence[int]] | None = None,
-                 gui: bool = False) -> None:
+                 gui: bool = False, obstacles: Sequence[ObjectState] = ()) -> None:
+        """``obstacles`` are fixed bodies beyond the Hanoi scene (category ``obstacle``)."""
         self.layout = layout
         self.client = connect(gui)
         try:
@@ -157,7 +160,8 @@ class RobotSim:
             disable_srdf_pairs(self.robot)
             self.robot.set_joints([self.robot.joint["head_pan_joint"],
                                    self.robot.joint["head_tilt_joint"]], [HEAD_PAN, HEAD_TILT])
-            self._objects = {o.object_id: o for o in hanoi_objects(layout, stacks)}
+            self._objects = {o.object_id: o for o in [*hanoi_objects(layout, stacks),
+                                                      *obstacles]}
             self._bodies = build_bodies(self.client, list(self._objects.values()))
             #: Opening at start: wide enough for every graspable object.
             self.open_gap = min(MAX_GRIPPER_GAP, max(
@@ -343,7 +347,10 @@ class RobotSim:
         path: list[list[float]] = []
         for point in request.trajectory.points:
             target = np.array([point[c] for c in order], dtype=float)
-            steps = math.ceil(float(np.max(np.abs(target - previous))) / MAX_STEP_RAD)
+            delta = float(np.max(np.abs(target - previous)))
+            if delta < STILL_RAD:  # already there: a gripper command in place moves nothing
+                continue
+            steps = math.ceil(delta / MAX_STEP_RAD)
             path.extend((previous + (target - previous) * (s / steps)).tolist()
                         for s in range(1, steps + 1))
             previous = target

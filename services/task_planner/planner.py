@@ -18,7 +18,7 @@ import msgspec
 from eaog.graphs.domains import DOMAINS, StagedDomain
 from eaog.graphs.model import HyperArc
 from eaog.graphs.network import AugmentedGraph, GraphNetwork
-from eaog.graphs.spec import Instance, Instantiator, LoadedGraph
+from eaog.graphs.spec import Instance, Instantiator, LoadedGraph, placeholders
 from eaog.protocol.messages import ActionRequest, ActionResult, Outcome
 
 
@@ -144,30 +144,48 @@ class TaskPlanner:
         state = domain.initial(self.params)
         excluded: set[Any] = set()
         reason = ""
+        carried: list[str] = []  # intermediate states a failed stage left holding
+        same: dict[str, str] = {}  # ...and the binding a stage must share to continue them
         while not domain.goal_reached(state):
             if self.network.depth >= self.max_depth:
                 self.report.message = f"gave up at network depth {self.network.depth}"
                 return
             t0 = time.perf_counter()
-            options = [s for s in domain.candidates(state) if s.key not in excluded]
+            legal = [s for s in domain.candidates(state)
+                     if all(s.binding.get(k) == v for k, v in same.items())]
+            options = [s for s in legal if s.key not in excluded] or legal
             if not options:
-                excluded.clear()
-                options = list(domain.candidates(state))
-                if not options:
-                    self.report.message = f"no legal stage from {domain.describe(state)}"
-                    return
+                self.report.message = f"no legal stage from {domain.describe(state)}" + (
+                    f" continuing {', '.join(carried)}" if carried else "")
+                return
             stage = options[0]
             instance = self.instantiator.instantiate(self.params, stage.binding)
-            augmented = self._add_graph(instance, stage.binding, None, reason)
+            augmented = self._add_graph(instance, stage.binding, carried or None, reason)
             self.clock.expansion_s += time.perf_counter() - t0
             if self._solve(augmented):
                 state = domain.advance(state, stage)
                 excluded.clear()
-                reason = ""
+                reason, carried, same = "", [], {}
             else:
                 excluded.add(stage.key)
                 reason = self._failure_reason(augmented)
+                carried, same = self._partial_state(augmented)
         self.report.success = True
+
+    def _partial_state(self, augmented: AugmentedGraph) -> tuple[list[str], dict[str, str]]:
+        """A stage that failed after some of its actions ran (a disk already picked) cannot
+        be abandoned: the next graph continues from the intermediate states that hold, in a
+        stage that shares the bindings those states mention (the same disk, from the same
+        rod), with a new destination if there is one."""
+        graph = augmented.graph
+        reached = [n for n in graph.nodes if n.holds and not n.leaf]
+        if not reached:
+            return [], {}
+        templates = {n.id: placeholders(n.id) | placeholders(n.doc)
+                     for n in self.loaded.spec.node}
+        mentioned = {name: value for name, value in augmented.binding.items()
+                     if any(name in templates.get(n.name, set()) for n in reached)}
+        return [n.name for n in reached], mentioned
 
     def _run_single(self) -> None:
         """One template for the whole task; on failure a new instance starts from the

@@ -158,6 +158,7 @@ class TmpInterface:
         snapshot = self.kb.snapshot()
         state = PlanState.from_snapshot(snapshot, self.joint_names, self._initial_gaps(snapshot))
         self._adopt_held(snapshot, state)
+        executed = state.copy()  # advanced motion by motion as the robot acknowledges them
         motions: list[Motion] = []
         attempts = 0
         planning_s = 0.0
@@ -181,12 +182,14 @@ class TmpInterface:
                 trajectory=motion.trajectory, gripper_after=motion.gripper_after,
                 object_id=motion.object_id, gripper_gap_m=motion.gap))
             if ack.outcome is not Outcome.SUCCEEDED:
-                self._record(request.request_id, state, executed=False)
+                # What ran before the failure stays done: record that world, not the plan's.
+                self._record(request.request_id, executed)
                 return ActionResult(request.request_id, Outcome.FAILED, ack.reason, None,
                                     f"{motion.label}: {ack.detail}", planning_s, attempts)
+            self._advance(executed, motion)
         if any(a.kind is ActionKind.TAKE for a in request.actions):
             self.handovers += 1
-        self._record(request.request_id, state, executed=True)
+        self._record(request.request_id, executed)
         return ActionResult(request.request_id, Outcome.SUCCEEDED, attempts=attempts,
                             motion_planning_s=planning_s)
 
@@ -517,25 +520,29 @@ class TmpInterface:
                 ring = self._ring(state, obj.object_id)
                 state.gaps[obj.attached_to] = ring.outer_radius - ring.inner_radius
 
-    def _record(self, request_id: str, planned: PlanState, executed: bool) -> None:
-        """Write what was executed into the KB: measured joints, placed and held objects,
-        and the facts ``on(disk, rod)`` and ``holding(arm, disk)``."""
-        measured = self.robot.measured_state()
-        if not executed:
-            self.kb.update(KbUpdate(request_id=f"{request_id}/kb", source="tmp_interface",
-                                    robot=measured))
-            return
+    def _record(self, request_id: str, world: PlanState) -> None:
+        """Write what was executed into the KB: measured joints, moved and held objects, and
+        the facts ``on(disk, rod)`` and ``holding(arm, disk)``; then let perception look."""
         snapshot = self.kb.snapshot()
+        measured = self.robot.measured_state()
+        joints = dict(zip(measured.joint_names, measured.joint_positions, strict=True))
+        for agent in ARM_AGENTS:  # an arm stopped short of its goal: held objects with it
+            world.arms[agent] = [joints.get(n, v) for n, v in
+                                 zip(self.joint_names[agent], world.arms[agent], strict=True)]
+            held = world.held.get(agent)
+            if held is not None:
+                world.poses[held.object_id] = compose(self._tool(agent, world.arms[agent]),
+                                                      held.tool_t_object)
         objects: list[ObjectState] = []
         for obj in snapshot.objects:
-            if obj.object_id not in planned.poses or obj.category != "disk":
+            if obj.object_id not in world.poses or obj.category != "disk":
                 continue
-            holder = planned.holder_of(obj.object_id)
             objects.append(msgspec.structs.replace(
-                obj, pose=pose_from(*planned.poses[obj.object_id]), attached_to=holder))
+                obj, pose=pose_from(*world.poses[obj.object_id]),
+                attached_to=world.holder_of(obj.object_id)))
         old = [f for f in snapshot.facts if f.predicate in ("on", "holding")]
-        new = [Fact("holding", [agent, h.object_id]) for agent, h in planned.held.items()]
-        for rod, stack in stacks_of(planned, self.layout).items():
+        new = [Fact("holding", [agent, h.object_id]) for agent, h in world.held.items()]
+        for rod, stack in stacks_of(world, self.layout).items():
             new.extend(Fact("on", [oid, f"rod{rod}"]) for oid in stack)
         self.kb.update(KbUpdate(request_id=f"{request_id}/kb", source="tmp_interface",
                                 remove_facts=old, add_facts=new, objects=objects,

@@ -68,9 +68,13 @@ def test_an_impossible_move_expands_the_network_with_another_move() -> None:
     assert len(report.expansions) == 1
     expansion = report.expansions[0]
     assert expansion.failed_graph == 0 and expansion.new_graph == 1
-    assert expansion.binding != {"disk": "1", "src": "A", "dst": "C"}
     assert report.depth == len(report.stages) + 1  # every graph is a move, or the failure
     assert_legal_hanoi(3, _moves(report))
+    # The disk was already in the left hand when the move failed: the next graph continues
+    # from that state (same disk, same rod, another destination) instead of picking again.
+    assert expansion.binding == {"disk": "1", "src": "A", "dst": "B"}
+    second = [a.hyperarc for a in report.actions if a.graph == 1]
+    assert second == ["place_left_after_handover"]
 
 
 @pytest.mark.parametrize("seed", range(8))

@@ -1,0 +1,36 @@
+"""Whole Hanoi missions with geometry in the loop (`eaog run hanoi --in-process`), judged by
+the robot's ground truth."""
+
+from __future__ import annotations
+
+import pytest
+
+from eaog.deploy.mission import run_hanoi
+
+
+def test_one_disk_needs_a_handover_because_no_arm_reaches_both_side_rods() -> None:
+    result = run_hanoi(1, seed=0, progress=None)
+    assert result.success and result.final_state_ok
+    assert result.final_stacks == {"A": [], "B": [], "C": [1]}
+    assert result.handovers == 1
+    # The cheapest way (the right arm alone) failed on geometry, and said why.
+    assert any(a["hyperarc"] == "place_right" and a["reason"] == "no_ik"
+               for a in result.alternatives)
+    assert result.moves == [{"disk": 1, "from": "A", "to": "C",
+                             "agents": ["right_arm", "left_arm"]}]
+
+
+@pytest.mark.slow
+def test_three_disks_end_to_end() -> None:
+    result = run_hanoi(3, seed=0, progress=None)
+    assert result.success and result.final_state_ok, result.message
+    assert result.final_stacks["C"] == [3, 2, 1]
+    assert result.handovers >= 1
+    # Every graph beyond the optimum comes from an expansion that says why.
+    assert result.depth == result.optimal_depth + len(result.expansions) == len(result.moves) \
+        + len(result.expansions)
+    assert all(e["reason"] for e in result.expansions)
+    motions = sum(m.mp_attempts - m.mp_failures for m in result.agents.values())
+    attempts = sum(m.mp_attempts for m in result.agents.values())
+    assert motions > 0 and attempts / motions <= 3
+    assert result.perception_error_median_mm < 2.0

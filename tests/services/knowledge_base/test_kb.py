@@ -1,0 +1,60 @@
+"""The Knowledge Base: revisions, compare-and-set, idempotent updates, gated perception."""
+
+from __future__ import annotations
+
+from eaog.protocol.messages import (
+    Detection,
+    Detections,
+    Fact,
+    FailureReason,
+    KbUpdate,
+    Outcome,
+    Pose,
+    Stamp,
+    Vec3,
+)
+from eaog.services.knowledge_base.kb import KnowledgeBase
+from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
+
+
+def _kb() -> KnowledgeBase:
+    return KnowledgeBase(hanoi_objects(HanoiLayout(2)), [Fact("on", ["disk1", "rodA"])])
+
+
+def test_every_change_bumps_the_revision_and_compare_and_set_refuses_stale_writers() -> None:
+    kb = _kb()
+    assert kb.snapshot().revision == 0
+    first = kb.update(KbUpdate("u1", "test", expected_revision=0,
+                               add_facts=[Fact("holding", ["right_arm", "disk1"])],
+                               remove_facts=[Fact("on", ["disk1", "rodA"])]))
+    assert first.outcome is Outcome.SUCCEEDED and first.revision == 1
+    assert kb.holds("holding", "right_arm", "disk1") and not kb.holds("on", "disk1", "rodA")
+    stale = kb.update(KbUpdate("u2", "test", expected_revision=0,
+                               add_facts=[Fact("on", ["disk1", "rodB"])]))
+    assert stale.outcome is Outcome.REJECTED and stale.reason is FailureReason.STALE_REVISION
+    assert kb.revision == 1 and not kb.holds("on", "disk1", "rodB")
+
+
+def test_a_retried_update_is_applied_once() -> None:
+    kb = _kb()
+    update = KbUpdate("same", "test", add_facts=[Fact("clean", ["glass1"])])
+    assert kb.update(update) == kb.update(update)
+    assert kb.revision == 1
+
+
+def _seen(x: float, y: float, sigma: float = 0.001) -> Detections:
+    pose = Pose(Vec3(x, y, 0.9))  # the height is ignored: the support decides it
+    return Detections(Stamp(1, 2), "head", [Detection("disk1", "disk", pose, Vec3(0.2, 0.2, 0.03),
+                                                      sigma)])
+
+
+def test_perception_moves_resting_objects_within_the_gate_only() -> None:
+    kb = _kb()
+    before = kb.object("disk1").pose.position
+    assert kb.apply_detections(_seen(before.x + 0.004, before.y - 0.002)) == 1
+    after = kb.object("disk1").pose.position
+    assert (after.x, after.y, after.z) == (before.x + 0.004, before.y - 0.002, before.z)
+    assert kb.apply_detections(_seen(before.x + 0.05, before.y)) == 0  # outside the gate
+    assert kb.apply_detections(_seen(before.x, before.y, sigma=0.02)) == 0  # unsure
+    assert kb.perception_rejected == 2
+    assert kb.object("disk1").pose.position == after

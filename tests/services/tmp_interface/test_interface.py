@@ -1,0 +1,134 @@
+"""The TMP Interface on the real PR2: grounding, planning through the per-arm motion
+planners, execution on the ground-truth robot, and the reasons it gives when it cannot."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import pytest
+
+from eaog.deploy.mission import MirroredPlanner, RobotLink
+from eaog.protocol.messages import (
+    Action,
+    ActionKind,
+    ActionRequest,
+    BoxShape,
+    Fact,
+    FailureReason,
+    ObjectState,
+    Outcome,
+    Pose,
+    Vec3,
+)
+from eaog.services.knowledge_base.kb import KnowledgeBase
+from eaog.services.motion_planner.service import MotionPlanner, MotionPlannerConfig
+from eaog.services.pr2.model import ARM_AGENTS
+from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
+from eaog.services.robot.sim import RobotSim
+from eaog.services.tmp_interface.interface import TmpConfig, TmpInterface
+
+
+@dataclass
+class Loop:
+    sim: RobotSim
+    kb: KnowledgeBase
+    tmpi: TmpInterface
+    planners: dict[str, MotionPlanner]
+
+
+def _loop(obstacles: list[ObjectState]) -> Iterator[Loop]:
+    layout = HanoiLayout(1)
+    stacks = {"A": [1], "B": [], "C": []}
+    sim = RobotSim(layout, stacks, obstacles=obstacles)
+    robot = RobotLink(sim)
+    kb = KnowledgeBase([*hanoi_objects(layout, stacks), *obstacles],
+                       [Fact("on", ["disk1", "rodA"])], robot.measured_state())
+    planners = {a: MotionPlanner(a, MotionPlannerConfig(resolution=0.0005)) for a in ARM_AGENTS}
+    tmpi = TmpInterface(layout, kb, {a: MirroredPlanner(p, kb) for a, p in planners.items()},
+                        robot, TmpConfig(seed=1))
+    try:
+        yield Loop(sim, kb, tmpi, planners)
+    finally:
+        tmpi.close()
+        for planner in planners.values():
+            planner.close()
+        sim.close()
+
+
+@pytest.fixture
+def loop() -> Iterator[Loop]:
+    yield from _loop([])
+
+
+@pytest.fixture
+def covered_b() -> Iterator[Loop]:
+    """Rod B under a lid: a box just above its top, wide enough for no ring to go on it."""
+    layout = HanoiLayout(1)
+    x, y = layout.rods["B"]
+    z = layout.table_top + layout.rod_height + 0.012
+    lid = ObjectState("lid", "obstacle", Pose(Vec3(x, y, z)), Vec3(0.3, 0.3, 0.02),
+                      shape=BoxShape(Vec3(0.15, 0.15, 0.01)))
+    yield from _loop([lid])
+
+
+def _request(rid: str, kind: ActionKind, agent: str, **params: str) -> ActionRequest:
+    return ActionRequest(rid, 0, f"{kind.value}_{agent}", [Action(kind, agent, params)])
+
+
+def test_pick_and_place_moves_the_real_ring_and_updates_the_kb(loop: Loop) -> None:
+    picked = loop.tmpi.attempt(_request("p1", ActionKind.PICK, "right_arm", object="disk1",
+                                        at="rodA"))
+    assert picked.outcome is Outcome.SUCCEEDED, picked.detail
+    assert loop.sim.holding("right_arm") == "disk1"
+    assert loop.kb.holds("holding", "right_arm", "disk1")
+    placed = loop.tmpi.attempt(_request("p2", ActionKind.PLACE, "right_arm", object="disk1",
+                                        at="rodB"))
+    assert placed.outcome is Outcome.SUCCEEDED, placed.detail
+    assert loop.sim.stacks() == {"A": [], "B": [1], "C": []}
+    assert loop.kb.holds("on", "disk1", "rodB") and not loop.kb.facts("holding")
+    assert placed.attempts >= 1 and placed.motion_planning_s > 0
+
+
+def test_the_right_arm_cannot_place_on_the_far_rod_and_says_why(loop: Loop) -> None:
+    assert loop.tmpi.attempt(_request("p1", ActionKind.PICK, "right_arm", object="disk1",
+                                      at="rodA")).outcome is Outcome.SUCCEEDED
+    before = loop.sim.arm_positions("right_arm")
+    result = loop.tmpi.attempt(_request("p2", ActionKind.PLACE, "right_arm", object="disk1",
+                                        at="rodC"))
+    assert result.outcome is Outcome.INFEASIBLE and result.reason is FailureReason.NO_IK
+    assert result.failed_action == 0 and "right_arm" in result.detail
+    assert loop.sim.arm_positions("right_arm") == before  # nothing was executed
+    assert loop.sim.holding("right_arm") == "disk1"
+
+
+def test_a_covered_rod_is_refused_with_a_geometric_reason(covered_b: Loop) -> None:
+    loop = covered_b
+    assert loop.tmpi.attempt(_request("p1", ActionKind.PICK, "right_arm", object="disk1",
+                                      at="rodA")).outcome is Outcome.SUCCEEDED
+    result = loop.tmpi.attempt(_request("p2", ActionKind.PLACE, "right_arm", object="disk1",
+                                        at="rodB"))
+    assert result.outcome is Outcome.INFEASIBLE
+    assert result.reason in {FailureReason.NO_IK, FailureReason.NO_PATH,
+                             FailureReason.GOAL_IN_COLLISION}
+    assert loop.sim.stacks()["B"] == []
+
+
+def test_a_retried_request_is_not_executed_twice(loop: Loop) -> None:
+    request = _request("same", ActionKind.PICK, "right_arm", object="disk1", at="rodA")
+    first = loop.tmpi.attempt(request)
+    attempts = loop.planners["right_arm"].stats.attempts
+    assert loop.tmpi.attempt(request) == first
+    assert loop.planners["right_arm"].stats.attempts == attempts
+
+
+def test_a_handover_passes_the_ring_between_the_arms(loop: Loop) -> None:
+    assert loop.tmpi.attempt(_request("p1", ActionKind.PICK, "right_arm", object="disk1",
+                                      at="rodA")).outcome is Outcome.SUCCEEDED
+    handover = ActionRequest("h1", 0, "handover", [
+        Action(ActionKind.GIVE, "right_arm", {"object": "disk1", "to": "left_arm"}),
+        Action(ActionKind.TAKE, "left_arm", {"object": "disk1", "from": "right_arm"})])
+    result = loop.tmpi.attempt(handover)
+    assert result.outcome is Outcome.SUCCEEDED, result.detail
+    assert loop.sim.holding("left_arm") == "disk1" and loop.sim.holding("right_arm") is None
+    assert loop.tmpi.handovers == 1
