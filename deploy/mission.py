@@ -160,7 +160,7 @@ def run_hanoi(disks: int, seed: int = 0, gui: bool = False,
     perception = Perception([o for o in catalogue if o.category in ("disk", "rod")])
     perceive = _Perceiver(sim, perception, kb)
     perceive()
-    config = MotionPlannerConfig(resolution=0.0005)
+    config = MotionPlannerConfig()
     planners = {a: MotionPlanner(a, config) for a in ARM_AGENTS}
     mirrored = {a: MirroredPlanner(p, kb) for a, p in planners.items()}
     tmpi = TmpInterface(layout, kb, mirrored, robot,

@@ -21,6 +21,7 @@ import ompl.geometric as og
 import ompl.util as ou
 
 from eaog.protocol.messages import FailureReason
+from eaog.services.pr2.model import joint_steps
 
 Planner = Callable[[Any], Any]
 Validity = Callable[[Sequence[float]], bool]
@@ -166,11 +167,13 @@ def _solve(lower: Sequence[float], upper: Sequence[float], start: Sequence[float
 
     began = time.perf_counter()
     setup.setup()
-    if try_direct and info.checkMotion(start_state, goal_state):
+    if try_direct:  # checked at exactly the configurations the robot will pass through
         corners = [tuple(float(s[i]) for i in range(n)) for s in (start_state, goal_state)]
-        return JointPathResult(path=densify(corners, max_step), planner=planner,
-                               planning_s=time.perf_counter() - began, raw_states=2,
-                               detail="straight line")
+        direct = densify(corners, max_step)
+        if _executable(direct, is_valid):
+            return JointPathResult(path=direct, planner=planner,
+                                   planning_s=time.perf_counter() - began, raw_states=2,
+                                   detail="straight line")
     status = setup.solve(time_limit_s)
     planning_s = time.perf_counter() - began
     if not setup.haveExactSolutionPath():
@@ -193,9 +196,21 @@ def _solve(lower: Sequence[float], upper: Sequence[float], start: Sequence[float
     # the ends are the start and goal states up to rounding in the simplifier: make them exact
     corners[0] = tuple(float(start_state[i]) for i in range(n))
     corners[-1] = tuple(float(goal_state[i]) for i in range(n))
-    return JointPathResult(path=densify(corners, max_step), planner=planner,
-                           planning_s=planning_s, simplify_s=simplify_s,
-                           raw_states=raw_states)
+    path = densify(corners, max_step)
+    if not _executable(path, is_valid):
+        return JointPathResult(reason=FailureReason.NO_PATH, planner=planner,
+                               planning_s=time.perf_counter() - began,
+                               detail=f"{planner}: the path grazes an obstacle between the "
+                                      "states OMPL checked")
+    return JointPathResult(path=path, planner=planner, planning_s=planning_s,
+                           simplify_s=simplify_s, raw_states=raw_states)
+
+
+def _executable(path: Sequence[tuple[float, ...]], is_valid: Validity) -> bool:
+    """Whether every configuration the robot's controller will pass through on ``path`` is
+    valid: OMPL checks motions at its own resolution, the robot at ``joint_steps``, and a
+    graze between OMPL's samples would stop the robot."""
+    return all(is_valid(q) for q in joint_steps(path[0], path[1:]))
 
 
 def densify(path: Sequence[tuple[float, ...]], max_step: float) -> list[tuple[float, ...]]:

@@ -34,6 +34,31 @@ MAX_GRIPPER_GAP = 0.09
 _MAX_FINGER_ANGLE = 0.548
 
 
+#: The largest joint step (rad) between two configurations the robot passes through. The
+#: motion planner checks exactly these configurations, so what it validated is what runs.
+EXECUTION_STEP_RAD = 0.02
+#: Joint differences below this are rounding, not motion.
+STILL_RAD = 1e-6
+
+
+def joint_steps(start: Sequence[float], points: Sequence[Sequence[float]],
+                max_step: float = EXECUTION_STEP_RAD) -> list[list[float]]:
+    """The configurations a joint controller passes through from ``start`` along ``points``:
+    straight lines in joint space, no joint moving more than ``max_step`` between two."""
+    previous = np.asarray(start, dtype=float)
+    out: list[list[float]] = []
+    for point in points:
+        target = np.asarray(point, dtype=float)
+        delta = float(np.max(np.abs(target - previous)))
+        if delta < STILL_RAD:
+            continue
+        steps = math.ceil(delta / max_step)
+        out.extend((previous + (target - previous) * (s / steps)).tolist()
+                   for s in range(1, steps + 1))
+        previous = target
+    return out
+
+
 def prefix(agent: str) -> str:
     try:
         return _PREFIX[agent]

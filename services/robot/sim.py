@@ -38,15 +38,17 @@ from eaog.protocol.messages import (
 )
 from eaog.services.pr2.model import (
     ARM_AGENTS,
+    EXECUTION_STEP_RAD,
     MAX_GRIPPER_GAP,
     Pr2,
     connect,
     disable_srdf_pairs,
+    joint_steps,
 )
 from eaog.services.pr2.scene import HanoiLayout, build_bodies, hanoi_objects, pose_from
 
 #: Largest joint change between two collision checks (rad).
-MAX_STEP_RAD = 0.02
+MAX_STEP_RAD = EXECUTION_STEP_RAD
 #: Contacts shallower than this are touching, not colliding (m).
 CONTACT_TOLERANCE_M = 1e-3
 #: A grasp needs the object's surface this close to the tool frame (m).
@@ -61,8 +63,6 @@ ON_ROD_RADIUS_M = 0.01
 #: objects stay where they are (nothing falls), so a ring let go above its stack is not on it.
 REST_TOLERANCE_M = 0.01
 #: Categories that are part of the scene's furniture and cannot be grasped.
-#: Joint differences below this are rounding, not motion.
-STILL_RAD = 1e-6
 FIXTURES = frozenset({"table", "rod", "obstacle"})
 #: Acks remembered for at-most-once execution; retries arrive long before this many others.
 ACK_MEMORY = 4096
@@ -338,23 +338,12 @@ class RobotSim:
         return None
 
     def _interpolate(self, agent: str, request: ExecuteRequest) -> list[list[float]]:
-        """Configurations from where the arm is through every point, no joint moving more than
-        ``MAX_STEP_RAD`` between two; the first point is reached from the current position
-        (a controller does not jump to it)."""
+        """Configurations from where the arm is through every point (``joint_steps``); the
+        first point is reached from the current position (a controller does not jump)."""
         names = self.robot.arm_joint_names(agent)
         order = [request.trajectory.joint_names.index(n) for n in names]
-        previous = np.array(self.robot.get_arm(agent))
-        path: list[list[float]] = []
-        for point in request.trajectory.points:
-            target = np.array([point[c] for c in order], dtype=float)
-            delta = float(np.max(np.abs(target - previous)))
-            if delta < STILL_RAD:  # already there: a gripper command in place moves nothing
-                continue
-            steps = math.ceil(delta / MAX_STEP_RAD)
-            path.extend((previous + (target - previous) * (s / steps)).tolist()
-                        for s in range(1, steps + 1))
-            previous = target
-        return path
+        points = [[point[c] for c in order] for point in request.trajectory.points]
+        return joint_steps(self.robot.get_arm(agent), points, MAX_STEP_RAD)
 
     def _move(self, agent: str, path: Sequence[Sequence[float]]) -> str | None:
         """Follow ``path``; on the first colliding step go back one step and say what hit."""

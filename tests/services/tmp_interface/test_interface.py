@@ -44,7 +44,7 @@ def _loop(obstacles: list[ObjectState]) -> Iterator[Loop]:
     robot = RobotLink(sim)
     kb = KnowledgeBase([*hanoi_objects(layout, stacks), *obstacles],
                        [Fact("on", ["disk1", "rodA"])], robot.measured_state())
-    planners = {a: MotionPlanner(a, MotionPlannerConfig(resolution=0.0005)) for a in ARM_AGENTS}
+    planners = {a: MotionPlanner(a, MotionPlannerConfig()) for a in ARM_AGENTS}
     tmpi = TmpInterface(layout, kb, {a: MirroredPlanner(p, kb) for a, p in planners.items()},
                         robot, TmpConfig(seed=1))
     try:
