@@ -262,7 +262,8 @@ def _print_run_summary(r: dict[str, Any]) -> None:
     print(f"  task planning {r['task_planning_s']:.3f} s, perception error median "
           f"{r['perception_error_median_mm']:.1f} mm (mean {r['perception_error_mm']:.1f}, max "
           f"{r['perception_error_max_mm']:.1f}; {r['perception_rejected']} detections refused "
-          f"by the KB's gate), wall {r['wall_s']:.1f} s")
+          f"by the KB's gate, worst accepted {r['perception_accepted_max_mm']:.1f}), "
+          f"wall {r['wall_s']:.1f} s")
     for e in r["expansions"]:
         print(f"  expansion after graph {e['failed_graph']}: {e['reason']}")
     if r["message"]:

@@ -21,7 +21,6 @@ from eaog.graphs.spec import load, resolve_graph
 from eaog.protocol.messages import (
     ActionRequest,
     ActionResult,
-    Detections,
     Fact,
     ObjectState,
     Outcome,
@@ -77,6 +76,7 @@ class HanoiRun(msgspec.Struct):
     perception_error_median_mm: float
     perception_error_max_mm: float
     perception_rejected: int  # detections the KB's gate refused
+    perception_accepted_max_mm: float  # worst error that entered the world model
     final_stacks: dict[str, list[int]]
     moves: list[dict[str, object]]
     expansions: list[dict[str, object]]
@@ -114,21 +114,19 @@ class RobotLink:
 
 
 class _Perceiver:
-    """Camera frame -> detections -> KB, measuring the error against the robot's ground truth
-    (which only this measurement ever looks at)."""
+    """Camera frame -> detections -> KB, measuring each detection's error against the robot's
+    ground truth (which only this measurement ever looks at). A ring hidden behind an arm is
+    fitted with a large error *and* a large sigma; the KB's gate keeps it out."""
 
     def __init__(self, sim: RobotSim, perception: Perception, kb: KnowledgeBase) -> None:
         self.sim, self.perception, self.kb = sim, perception, kb
-        self.errors_mm: list[float] = []
+        self.errors_mm: list[float] = []  # every detection of a resting object
+        self.accepted_mm: list[float] = []  # those the KB took in
 
     def __call__(self) -> None:
         detections = self.perception.detect(self.sim.camera_frame(),
                                             Stamp.from_ns(time.time_ns()))
-        self._measure(detections)
-        self.kb.apply_detections(detections)
-
-    def _measure(self, detections: Detections) -> None:
-        """Euclidean error of every detected resting object, in mm."""
+        accepted = set(self.kb.apply_detections(detections))
         truth = {o.object_id: o for o in self.sim.ground_truth()}
         for d in detections.detections:
             t = truth.get(d.object_id)
@@ -137,7 +135,10 @@ class _Perceiver:
             dx = d.pose.position.x - t.pose.position.x
             dy = d.pose.position.y - t.pose.position.y
             dz = d.pose.position.z - t.pose.position.z
-            self.errors_mm.append(1000.0 * (dx * dx + dy * dy + dz * dz) ** 0.5)
+            error = 1000.0 * (dx * dx + dy * dy + dz * dz) ** 0.5
+            self.errors_mm.append(error)
+            if d.object_id in accepted:
+                self.accepted_mm.append(error)
 
 
 def _initial_facts(stacks: dict[str, list[int]]) -> list[Fact]:
@@ -214,6 +215,7 @@ def _hanoi_report(report: MissionReport, planner: TaskPlanner,
         perception_error_mm=sum(errors) / len(errors),
         perception_error_median_mm=statistics.median(errors),
         perception_error_max_mm=max(errors), perception_rejected=perceive.kb.perception_rejected,
+        perception_accepted_max_mm=max(perceive.accepted_mm or [float("nan")]),
         final_stacks=final,
         moves=[domain.summarise(s.binding, s.agents) for s in report.stages],
         expansions=[msgspec.to_builtins(e) for e in report.expansions],

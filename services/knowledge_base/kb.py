@@ -41,7 +41,11 @@ class KnowledgeBase:
     """World model: objects by id, a set of facts, the robot's joints; versioned."""
 
     def __init__(self, objects: Sequence[ObjectState] = (), facts: Iterable[Fact] = (),
-                 robot: RobotState | None = None) -> None:
+                 robot: RobotState | None = None,
+                 fixed_categories: Iterable[str] = ("table", "rod", "obstacle")) -> None:
+        """``fixed_categories`` are the map: perception never moves them (a rod seen past an
+        arm is fitted centimetres off, and a gate relative to the last pose would let such
+        errors walk it away)."""
         self.revision = 0
         self._objects: dict[str, ObjectState] = {o.object_id: o for o in objects}
         self._facts: dict[tuple[str, tuple[str, ...]], Fact] = {_fact_key(f): f for f in facts}
@@ -52,6 +56,7 @@ class KnowledgeBase:
         #: Detections farther than this from the KB's pose, or less sure, are not applied.
         self.gate_m = 0.01
         self.max_sigma_m = 0.005
+        self.fixed_categories = frozenset(fixed_categories)
 
     # --- reading ----------------------------------------------------------------------------
 
@@ -99,17 +104,18 @@ class KnowledgeBase:
         self._answers[request.request_id] = result
         return result
 
-    def apply_detections(self, detections: Detections) -> int:
+    def apply_detections(self, detections: Detections) -> list[str]:
         """Fold perception into the model: a resting object takes the detected horizontal
         position when the detection is sure (sigma) and close to what the KB expects (gate);
         its height stays the one its support implies (a ring cannot float). A detection
         outside the gate is counted, not applied: a partly hidden ring can be fitted far
         off, and one bad fit must not move a disk off its rod. Held objects are left to the
-        robot's kinematics. Returns the number of objects changed."""
+        robot's kinematics. Returns the ids of the objects changed."""
         changed: list[ObjectState] = []
         for d in detections.detections:
             current = self._objects.get(d.object_id)
-            if current is None or current.attached_to is not None:
+            if (current is None or current.attached_to is not None
+                    or current.category in self.fixed_categories):
                 continue
             here = current.pose.position
             dx, dy = d.pose.position.x - here.x, d.pose.position.y - here.y
@@ -123,4 +129,4 @@ class KnowledgeBase:
             self.update(KbUpdate(request_id=f"perception-{detections.stamp.to_ns()}",
                                  source="perception", objects=changed))
             self.perception_updates += 1
-        return len(changed)
+        return [o.object_id for o in changed]

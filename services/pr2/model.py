@@ -3,18 +3,17 @@ grippers by agent name (``right_arm``, ``left_arm``)."""
 
 from __future__ import annotations
 
-import contextlib
 import importlib.metadata
 import math
-import os
 import re
-import sys
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from functools import cache
 from pathlib import Path
 
 import numpy as np
 import pybullet as p
+
+from eaog.services.pr2 import quiet
 
 ARM_AGENTS = ("right_arm", "left_arm")
 _PREFIX = {"right_arm": "r", "left_arm": "l"}
@@ -87,24 +86,6 @@ def srdf_disabled_pairs() -> tuple[tuple[str, str], ...]:
     """Link pairs the SRDF excludes from self-collision (adjacent or never touching)."""
     text = pr2_srdf().read_text(encoding="utf-8")
     return tuple(re.findall(r'<disable_collisions link1="([^"]+)" link2="([^"]+)"', text))
-
-
-@contextlib.contextmanager
-def quiet() -> Iterator[None]:
-    """Silence pybullet's C-level output (build banner, inertia warnings on load)."""
-    sys.stdout.flush()
-    sys.stderr.flush()
-    saved = [os.dup(1), os.dup(2)]
-    null = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(null, 1)
-    os.dup2(null, 2)
-    try:
-        yield
-    finally:
-        os.dup2(saved[0], 1)
-        os.dup2(saved[1], 2)
-        for fd in (*saved, null):
-            os.close(fd)
 
 
 def connect(gui: bool = False) -> int:

@@ -51,10 +51,20 @@ def _seen(x: float, y: float, sigma: float = 0.001) -> Detections:
 def test_perception_moves_resting_objects_within_the_gate_only() -> None:
     kb = _kb()
     before = kb.object("disk1").pose.position
-    assert kb.apply_detections(_seen(before.x + 0.004, before.y - 0.002)) == 1
+    assert kb.apply_detections(_seen(before.x + 0.004, before.y - 0.002)) == ["disk1"]
     after = kb.object("disk1").pose.position
     assert (after.x, after.y, after.z) == (before.x + 0.004, before.y - 0.002, before.z)
-    assert kb.apply_detections(_seen(before.x + 0.05, before.y)) == 0  # outside the gate
-    assert kb.apply_detections(_seen(before.x, before.y, sigma=0.02)) == 0  # unsure
+    assert kb.apply_detections(_seen(before.x + 0.05, before.y)) == []  # outside the gate
+    assert kb.apply_detections(_seen(before.x, before.y, sigma=0.02)) == []  # unsure
     assert kb.perception_rejected == 2
     assert kb.object("disk1").pose.position == after
+
+
+def test_perception_never_moves_the_map() -> None:
+    kb = _kb()
+    rod = kb.object("rodA").pose.position
+    seen = Detections(Stamp(1, 3), "head", [Detection("rodA", "rod", Pose(Vec3(rod.x + 0.003,
+                                                                            rod.y, rod.z)),
+                                                      Vec3(0.02, 0.02, 0.1), 0.001)])
+    assert kb.apply_detections(seen) == []
+    assert kb.object("rodA").pose.position == rod
