@@ -92,6 +92,12 @@ def build_parser() -> argparse.ArgumentParser:
                      "stdout)")
     run.add_argument("--quiet", action="store_true", help="no progress lines")
 
+    inspect = verbs.add_parser("inspect", help="summarise an MCAP recording")
+    inspect.add_argument("path", type=Path, metavar="FILE.mcap")
+    recover = verbs.add_parser("recover", help="rewrite a cut-short MCAP file as a whole one")
+    recover.add_argument("source", type=Path, metavar="CUT.mcap")
+    recover.add_argument("target", type=Path, metavar="WHOLE.mcap")
+
     bench = verbs.add_parser("bench", help="measure, and write results to files")
     bench_verbs = bench.add_subparsers(dest="bench_verb", required=True, metavar="BENCH")
     tp = bench_verbs.add_parser("task-planning",
@@ -270,6 +276,33 @@ def _print_run_summary(r: dict[str, Any]) -> None:
         print(f"  {r['message']}")
 
 
+def cmd_inspect(args: argparse.Namespace) -> int:
+    from mcap.exceptions import McapError
+
+    from eaog.services.recorder.mcap_log import read_recording, summarise
+
+    try:
+        print(summarise(read_recording(args.path)))
+    except (OSError, ValueError, McapError) as error:
+        print(f"eaog inspect: {args.path}: {error}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    from mcap.exceptions import McapError
+
+    from eaog.services.recorder.mcap_log import recover
+
+    try:
+        count = recover(args.source, args.target)
+    except (OSError, ValueError, McapError) as error:
+        print(f"eaog recover: {error}", file=sys.stderr)
+        return 1
+    print(f"wrote {count} messages to {args.target}")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from eaog.deploy.bench import task_planning
 
@@ -285,6 +318,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return cmd_plan(args)
     if args.verb == "run":
         return cmd_run(args)
+    if args.verb == "inspect":
+        return cmd_inspect(args)
+    if args.verb == "recover":
+        return cmd_recover(args)
     return cmd_bench(args)
 
 

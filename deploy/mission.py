@@ -72,7 +72,7 @@ class HanoiRun(msgspec.Struct):
     search_s: float
     wall_s: float
     agents: dict[str, AgentMetrics]
-    perception_error_mm: float  # mean over every detection of a resting object
+    perception_error_mm: float  # mean over every detection
     perception_error_median_mm: float
     perception_error_max_mm: float
     perception_rejected: int  # detections the KB's gate refused
@@ -120,7 +120,7 @@ class _Perceiver:
 
     def __init__(self, sim: RobotSim, perception: Perception, kb: KnowledgeBase) -> None:
         self.sim, self.perception, self.kb = sim, perception, kb
-        self.errors_mm: list[float] = []  # every detection of a resting object
+        self.errors_mm: list[float] = []  # every detection
         self.accepted_mm: list[float] = []  # those the KB took in
 
     def __call__(self) -> None:
@@ -130,7 +130,7 @@ class _Perceiver:
         truth = {o.object_id: o for o in self.sim.ground_truth()}
         for d in detections.detections:
             t = truth.get(d.object_id)
-            if t is None or t.attached_to is not None:
+            if t is None:
                 continue
             dx = d.pose.position.x - t.pose.position.x
             dy = d.pose.position.y - t.pose.position.y

@@ -341,6 +341,7 @@ class PlanResult(msgspec.Struct, frozen=True, tag="plan_result"):
     planning_s: float = 0.0
     attempts: int = 1
     planner: str = "RRTConnect"
+    detail: str = ""
 
 
 # --- robot ----------------------------------------------------------------------------------

@@ -107,22 +107,24 @@ class KnowledgeBase:
     def apply_detections(self, detections: Detections) -> list[str]:
         """Fold perception into the model: a resting object takes the detected horizontal
         position when the detection is sure (sigma) and close to what the KB expects (gate);
-        its height stays the one its support implies (a ring cannot float). A detection
-        outside the gate is counted, not applied: a partly hidden ring can be fitted far
-        off, and one bad fit must not move a disk off its rod. Held objects are left to the
-        robot's kinematics. Returns the ids of the objects changed."""
+        its height stays the one its support implies (a ring cannot float); a held object
+        takes the detected position whole. A detection outside the gate is counted, not
+        applied: a partly hidden ring can be fitted far off, and one bad fit must not move a
+        disk off its rod. Returns the ids of the objects changed."""
         changed: list[ObjectState] = []
         for d in detections.detections:
             current = self._objects.get(d.object_id)
-            if (current is None or current.attached_to is not None
-                    or current.category in self.fixed_categories):
+            if current is None or current.category in self.fixed_categories:
                 continue
             here = current.pose.position
             dx, dy = d.pose.position.x - here.x, d.pose.position.y - here.y
             if (dx * dx + dy * dy) ** 0.5 > self.gate_m or d.position_sigma_m > self.max_sigma_m:
                 self.perception_rejected += 1
                 continue
-            pose = Pose(Vec3(d.pose.position.x, d.pose.position.y, here.z),
+            # A held object has no support: all of the detection is news (it is how the TMP
+            # Interface learns the true grasp); a resting one keeps its support's height.
+            z = d.pose.position.z if current.attached_to is not None else here.z
+            pose = Pose(Vec3(d.pose.position.x, d.pose.position.y, z),
                         current.pose.orientation, current.pose.frame)
             changed.append(msgspec.structs.replace(current, pose=pose))
         if changed:

@@ -197,6 +197,8 @@ class MotionPlanner:
             self._count(requests=1, rejected=1, reason=FailureReason.DUPLICATE)
             return self._result(request, Outcome.REJECTED, FailureReason.DUPLICATE)
         result, detail = self._plan(request)
+        if detail and result.outcome is not Outcome.SUCCEEDED:
+            result = msgspec.structs.replace(result, detail=detail)
         self._cache[request.request_id] = (request, result, detail)
         while len(self._cache) > self.config.cache_size:
             self._cache.popitem(last=False)

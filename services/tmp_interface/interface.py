@@ -92,6 +92,8 @@ class TmpConfig(msgspec.Struct, forbid_unknown_fields=True):
     ik_restarts: int = 15
     seed: int = 0
     home_after_place: bool = True
+    #: Penetration the IK checks accept, as the motion planners do.
+    tolerance_m: float = 0.001
 
 
 class Infeasible(Exception):
@@ -133,10 +135,12 @@ class TmpInterface:
         self._kin = Pr2(self._client, self_collision=False)  # IK and forward kinematics only
         self._ik = {a: ArmIK(self._kin, a, seed=self.config.seed + i)
                     for i, a in enumerate(ARM_AGENTS)}
-        self._checkers = {a: ArmChecker(a, snapshot.objects) for a in ARM_AGENTS}
+        self._checkers = {a: ArmChecker(a, snapshot.objects, tolerance=self.config.tolerance_m)
+                          for a in ARM_AGENTS}
         self.joint_names = {a: self._kin.arm_joint_names(a) for a in ARM_AGENTS}
         self.handovers = 0
         self.ik_failures = 0
+        self.back_offs = 0
 
     def close(self) -> None:
         for checker in self._checkers.values():
@@ -182,6 +186,8 @@ class TmpInterface:
                 trajectory=motion.trajectory, gripper_after=motion.gripper_after,
                 object_id=motion.object_id, gripper_gap_m=motion.gap))
             if ack.outcome is not Outcome.SUCCEEDED:
+                if ack.reason is FailureReason.EXECUTION_COLLISION:
+                    self._back_off(f"{request.request_id}/x{k}", motion)
                 # What ran before the failure stays done: record that world, not the plan's.
                 self._record(request.request_id, executed)
                 return ActionResult(request.request_id, Outcome.FAILED, ack.reason, None,
@@ -192,6 +198,21 @@ class TmpInterface:
         self._record(request.request_id, executed)
         return ActionResult(request.request_id, Outcome.SUCCEEDED, attempts=attempts,
                             motion_planning_s=planning_s)
+
+    def _back_off(self, request_id: str, motion: Motion) -> None:
+        """After the robot stopped short of a collision, retreat the way it came (through
+        configurations it has just passed), so the next attempt does not start touching."""
+        assert motion.trajectory is not None
+        measured = self.robot.measured_state()
+        joints = dict(zip(measured.joint_names, measured.joint_positions, strict=True))
+        here = np.array([joints[n] for n in self.joint_names[motion.agent]])
+        points = [np.array(pt) for pt in motion.trajectory.points]
+        nearest = int(np.argmin([np.max(np.abs(pt - here)) for pt in points]))
+        back = [pt.tolist() for pt in reversed(points[:nearest + 1])]
+        self.robot.execute(ExecuteRequest(
+            request_id=f"{request_id}/back", agent=motion.agent,
+            trajectory=Trajectory(self.joint_names[motion.agent], back)))
+        self.back_offs += 1
 
     # --- grounding each action --------------------------------------------------------------
 
@@ -219,7 +240,7 @@ class TmpInterface:
                 seconds += result.planning_s
                 if result.outcome is not Outcome.SUCCEEDED or result.trajectory is None:
                     last = Infeasible(result.reason, f"{action.label()}: {motion.label}: "
-                                      f"{result.reason.value}")
+                                      f"{result.detail or result.reason.value}")
                     ok = False
                     break
                 motion.trajectory = result.trajectory
