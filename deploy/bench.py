@@ -26,6 +26,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import msgspec
+
 from eaog.graphs.spec import load, resolve_graph
 from eaog.services.task_planner.planner import TaskPlanner
 from eaog.services.task_planner.symbolic import SymbolicFeasibility
@@ -117,3 +119,67 @@ def _cpu_count() -> int:
     import os
 
     return len(os.sched_getaffinity(0))
+
+
+def hanoi_missions(disk_counts: list[int], seeds: list[int], out: Path) -> int:
+    """``eaog bench hanoi``: whole missions with geometry in the loop, the paper's Table 1
+    columns (d, TP, MP time and attempts per arm) beside the paper's figures; medians over
+    the seeds. Writes ``hanoi.json`` and ``hanoi.md`` to ``out``."""
+    from eaog.deploy.mission import PAPER_TABLE_1, run_hanoi
+
+    rows: list[dict[str, Any]] = []
+    header = ("| N | runs ok | d (optimum) | TP [s] | right MP [s] / attempts | "
+              "left MP [s] / attempts | handovers | expansions | wall [s] | paper d | paper TP "
+              "[s] | paper right MP [s] / att. | paper left MP [s] / att. |")
+    lines = [header, "|" + "---|" * 13]
+    print(header)
+    for disks in disk_counts:
+        runs = [run_hanoi(disks, seed, progress=None) for seed in seeds]
+        ok = [r for r in runs if r.success and r.final_state_ok]
+
+        def med(values: list[float]) -> float:
+            return statistics.median(values) if values else float("nan")
+
+        row: dict[str, Any] = {
+            "disks": disks, "seeds": seeds, "succeeded": len(ok),
+            "depth": med([r.depth for r in runs]), "optimal_depth": runs[0].optimal_depth,
+            "task_planning_s": med([r.task_planning_s for r in runs]),
+            "handovers": med([r.handovers for r in runs]),
+            "expansions": med([len(r.expansions) for r in runs]),
+            "wall_s": med([r.wall_s for r in runs]),
+            "perception_error_median_mm": med([r.perception_error_median_mm for r in runs]),
+            "paper": PAPER_TABLE_1.get(disks),
+            "runs": [msgspec.to_builtins(r) for r in runs],
+        }
+        for agent in ("right_arm", "left_arm"):
+            row[f"{agent}_mp_s"] = med([r.agents[agent].mp_time_s for r in runs])
+            row[f"{agent}_attempts"] = med([r.agents[agent].mp_attempts for r in runs])
+            row[f"{agent}_failures"] = med([r.agents[agent].mp_failures for r in runs])
+        rows.append(row)
+        line = _hanoi_row(row)
+        lines.append(line)
+        print(line, flush=True)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "hanoi.json").write_text(json.dumps({"rows": rows}, indent=2) + "\n",
+                                    encoding="utf-8")
+    (out / "hanoi.md").write_text(
+        f"Medians over seeds {seeds}, {_cpu_count()} CPUs; MP = motion planning (OMPL) time "
+        "and attempts per arm, TP = task planning (network expansion + Graph Net Search).\n\n"
+        + "\n".join(lines) + "\n", encoding="utf-8")
+    print(f"wrote {out / 'hanoi.json'} and {out / 'hanoi.md'}")
+    return 0 if all(r["succeeded"] == len(seeds) for r in rows) else 1
+
+
+def _hanoi_row(row: dict[str, Any]) -> str:
+    paper = row["paper"] or {}
+
+    def p(key: str) -> str:
+        return f"{paper[key]:g}" if key in paper else "-"
+
+    return (f"| {row['disks']} | {row['succeeded']}/{len(row['seeds'])} | {row['depth']:g} "
+            f"({row['optimal_depth']}) | {row['task_planning_s']:.3f} | "
+            f"{row['right_arm_mp_s']:.2f} / {row['right_arm_attempts']:g} | "
+            f"{row['left_arm_mp_s']:.2f} / {row['left_arm_attempts']:g} | {row['handovers']:g} | "
+            f"{row['expansions']:g} | {row['wall_s']:.1f} | {p('d')} | {p('tp_s')} | "
+            f"{p('right_mp_s')} / {p('right_attempts')} | {p('left_mp_s')} / "
+            f"{p('left_attempts')} |")

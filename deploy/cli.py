@@ -110,6 +110,12 @@ def build_parser() -> argparse.ArgumentParser:
     tp.add_argument("--fd-timeout", type=float, default=600.0, metavar="S")
     tp.add_argument("--out", type=Path, default=Path("bench-results"),
                     help="folder for task-planning.json and task-planning.md")
+    missions = bench_verbs.add_parser("hanoi", help="Hanoi missions with geometry in the "
+                                      "loop, beside the paper's Table 1")
+    missions.add_argument("--disks", type=_positive, nargs="+", default=[3, 4, 5], metavar="N")
+    missions.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], metavar="S")
+    missions.add_argument("--out", type=Path, default=Path("bench-results"),
+                          help="folder for hanoi.json and hanoi.md")
     return parser
 
 
@@ -304,8 +310,10 @@ def cmd_recover(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from eaog.deploy.bench import task_planning
+    from eaog.deploy.bench import hanoi_missions, task_planning
 
+    if args.bench_verb == "hanoi":
+        return hanoi_missions(args.disks, args.seeds, args.out)
     return task_planning(args.disks, args.runs, not args.no_fast_downward, args.fd_timeout,
                          args.out)
 
