@@ -324,6 +324,7 @@ class PlanRequest(msgspec.Struct, frozen=True, tag="plan_request"):
     object_poses: dict[str, Pose] = {}
     joints: dict[str, float] = {}
     simplify: bool = True
+    clearance_m: float = 0.0  # distance to keep from objects (free-space transit motions)
 
 
 class Trajectory(msgspec.Struct, frozen=True):

@@ -280,6 +280,10 @@ class MotionPlanner:
             raise _Scenario(FailureReason.INVALID_REQUEST, f"the PR2 has no joints {unknown}")
         saved_poses = {oid: world.object_pose(oid) for oid in request.object_poses}
         saved_joints = world.joint_positions(list(request.joints))
+        if not 0.0 <= request.clearance_m <= 0.02:
+            raise _Scenario(FailureReason.INVALID_REQUEST, f"clearance {request.clearance_m} m "
+                            "outside [0, 0.02] (contacts are reported only that far)")
+        world.clearance = request.clearance_m
         try:
             for object_id, pose in request.object_poses.items():
                 world.set_object_pose(object_id, pose)
@@ -289,6 +293,7 @@ class MotionPlanner:
                                             pose_tuple(request.attached.grasp))
             yield
         finally:
+            world.clearance = 0.0
             world.detach()
             world.set_joints(saved_joints)
             for object_id, saved in saved_poses.items():

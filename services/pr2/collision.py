@@ -55,6 +55,8 @@ class ArmChecker:
         self.agent = agent
         self.other = next(a for a in ARM_AGENTS if a != agent)
         self.tolerance = tolerance
+        #: Distance (m) to keep from an object the other arm holds, in free-space motions.
+        self.clearance = 0.0
         self.checks = 0
         self.client = connect()
         try:
@@ -79,6 +81,7 @@ class ArmChecker:
                                           physicsClientId=client)
         self._gripper = self.robot.gripper_links(agent)
         self._other_gripper = self.robot.gripper_links(self.other)
+        self._other_gripper_set = frozenset(self._other_gripper)
         self._held: str | None = None
         self._held_body = -1
         self._tool_T_held: PoseT = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
@@ -240,6 +243,15 @@ class ArmChecker:
         if self._held is not None:
             for contact in p.getContactPoints(bodyA=self._held_body, physicsClientId=client):
                 if contact[8] < depth:
+                    return False
+        if self.clearance > 0 and self._other_held is not None:
+            # The object in the other hand is known only as well as that grasp is (about a
+            # millimetre): a transit motion keeps ``clearance`` from it, measured directly
+            # (contact points are not reported until bodies touch).
+            body = self.bodies[self._other_held]
+            for c in p.getClosestPoints(self.robot.body, body, self.clearance,
+                                        physicsClientId=client):
+                if c[3] not in self._other_gripper_set:
                     return False
         return True
 

@@ -94,6 +94,9 @@ class TmpConfig(msgspec.Struct, forbid_unknown_fields=True):
     home_after_place: bool = True
     #: Penetration the IK checks accept, as the motion planners do.
     tolerance_m: float = 0.001
+    #: Distance free-space motions keep from objects: a held ring's pose is known to about a
+    #: millimetre, and a plan that grazes it within the 1 mm tolerance stops the robot.
+    transit_clearance_m: float = 0.005
 
 
 class Infeasible(Exception):
@@ -113,6 +116,7 @@ class Motion:
     gripper_after: GripperCommand = GripperCommand.NONE
     object_id: str | None = None
     gap: float | None = None  # finger gap RELEASE opens to
+    transit: bool = False  # a free-space motion: keeps TmpConfig.transit_clearance_m
     trajectory: Trajectory | None = None
 
 
@@ -306,14 +310,14 @@ class TmpInterface:
                 pre = rim_grasp(center, ring.outer_radius, ring.inner_radius, theta,
                                 PREGRASP_DZ)
                 trial.gaps[agent] = _open_gap(wall)
-                q_pre = self._solve(agent, pre, trial, seeds=[trial.arms[agent]])
+                q_pre = self._solve(agent, pre, trial, seeds=[trial.arms[agent]], transit=True)
                 q_grasp = self._solve(agent, grasp, trial, seeds=[q_pre])
                 tool_t_obj = compose(invert(grasp), (center, orientation))
                 lifted = compose((lift_center, orientation), invert(tool_t_obj))
                 q_lift = self._solve(agent, lifted, trial, seeds=[q_grasp],
                                      holding=Held(obj_id, tool_t_obj), gap=wall)
                 return [Motion(agent, q_pre, f"approach {obj_id}", GripperCommand.RELEASE,
-                               gap=_open_gap(wall)),
+                               gap=_open_gap(wall), transit=True),
                         Motion(agent, q_grasp, f"descend to {obj_id}", GripperCommand.GRASP,
                                obj_id),
                         Motion(agent, q_lift, f"lift {obj_id} over {rod}")]
@@ -342,7 +346,7 @@ class TmpInterface:
                 tool_above = compose((above, turned), invert(held.tool_t_object))
                 tool_down = compose((target, turned), invert(held.tool_t_object))
                 q_above = self._solve(agent, tool_above, trial, seeds=[trial.arms[agent]],
-                                      holding=held, gap=wall)
+                                      holding=held, gap=wall, transit=True)
                 q_down = self._solve(agent, tool_down, trial, seeds=[q_above], holding=held,
                                      gap=wall)
                 retreat = ((tool_down[0][0], tool_down[0][1], tool_down[0][2] + PREGRASP_DZ),
@@ -352,12 +356,12 @@ class TmpInterface:
                 placed.poses[obj_id] = (target, turned)
                 placed.gaps[agent] = _open_gap(wall)
                 q_back = self._solve(agent, retreat, placed, seeds=[q_down])
-                out = [Motion(agent, q_above, f"carry {obj_id} over {rod}"),
+                out = [Motion(agent, q_above, f"carry {obj_id} over {rod}", transit=True),
                        Motion(agent, q_down, f"lower {obj_id} onto {rod}",
                               GripperCommand.RELEASE, obj_id, _open_gap(wall)),
                        Motion(agent, q_back, f"retreat from {rod}")]
                 if self.config.home_after_place:
-                    out.append(Motion(agent, list(HOME[agent]), "return home"))
+                    out.append(Motion(agent, list(HOME[agent]), "return home", transit=True))
                 return out
             return motions
 
@@ -382,8 +386,9 @@ class TmpInterface:
                 turned = _turn(orientation, yaw)
                 tool = compose((HANDOVER_CENTER, turned), invert(held.tool_t_object))
                 q = self._solve(agent, tool, trial, seeds=[trial.arms[agent]], holding=held,
-                                gap=wall)
-                return [Motion(agent, q, f"present {obj_id} at the handover pose")]
+                                gap=wall, transit=True)
+                return [Motion(agent, q, f"present {obj_id} at the handover pose",
+                               transit=True)]
             return motions
 
         def own_side(yaw: float) -> float:
@@ -414,7 +419,7 @@ class TmpInterface:
                 pre = rim_grasp(center, ring.outer_radius, ring.inner_radius, theta,
                                 PREGRASP_DZ)
                 trial.gaps[agent] = _open_gap(wall)
-                q_pre = self._solve(agent, pre, trial, seeds=[trial.arms[agent]])
+                q_pre = self._solve(agent, pre, trial, seeds=[trial.arms[agent]], transit=True)
                 q_grasp = self._solve(agent, grasp, trial, seeds=[q_pre])
                 taken = trial.copy()
                 taken.held.pop(giver)
@@ -427,12 +432,13 @@ class TmpInterface:
                         giver_tool[1])
                 q_back = self._solve(giver, back, taken, seeds=[giver_q])
                 return [Motion(agent, q_pre, f"approach {obj_id} in the {giver}'s hand",
-                               GripperCommand.RELEASE, gap=_open_gap(wall)),
+                               GripperCommand.RELEASE, gap=_open_gap(wall), transit=True),
                         Motion(agent, q_grasp, f"take {obj_id}", GripperCommand.GRASP, obj_id),
                         Motion(giver, list(giver_q), f"{giver} lets go of {obj_id}",
                                GripperCommand.RELEASE, obj_id, _open_gap(wall)),
                         Motion(giver, q_back, f"{giver} withdraws"),
-                        Motion(giver, list(HOME[giver]), f"{giver} returns home")]
+                        Motion(giver, list(HOME[giver]), f"{giver} returns home",
+                               transit=True)]
             return motions
 
         def apart(theta: float) -> float:
@@ -458,6 +464,8 @@ class TmpInterface:
         """Make ``agent``'s checker show ``state``, with ``holding`` in its hand."""
         checker = self._checkers[agent]
         checker.detach()
+        other = next(a for a in ARM_AGENTS if a != agent)
+        checker.set_other_held(state.held[other].object_id if other in state.held else None)
         joints, poses = state.overrides(agent)
         if gap is not None:
             joints.update({k: v for k, v in _fingers(agent, gap).items()})
@@ -470,13 +478,15 @@ class TmpInterface:
 
     def _solve(self, agent: str, target: Transform, state: PlanState,
                seeds: Sequence[Sequence[float]] = (), holding: Held | None = None,
-               gap: float | None = None) -> list[float]:
+               gap: float | None = None, transit: bool = False) -> list[float]:
         checker = self._sync(agent, state, holding, gap)
+        checker.clearance = self.config.transit_clearance_m if transit else 0.0
         self._kin.set_joint_positions(state.overrides(agent)[0])
         q = self._ik[agent].solve(target[0], target[1], seeds=[list(s) for s in seeds],
                                   restarts=self.config.ik_restarts, check=checker.valid,
                                   best_of=3)
         checker.detach()
+        checker.clearance = 0.0
         if q is None:
             raise Infeasible(FailureReason.NO_IK, f"{agent}: no collision-free IK solution "
                              f"at {np.round(target[0], 3).tolist()}")
@@ -502,7 +512,8 @@ class TmpInterface:
             request_id=plan_id, agent=motion.agent, start=start, goal=JointGoal(list(motion.goal)),
             planner=self.config.planner, time_limit_s=self.config.time_limit_s,
             kb_revision=revision, attached=attached, seed=self.config.seed + k,
-            object_poses=poses, joints=joints)
+            object_poses=poses, joints=joints,
+            clearance_m=self.config.transit_clearance_m if motion.transit else 0.0)
         return self.planners[motion.agent].plan(plan)
 
     def _advance(self, state: PlanState, motion: Motion) -> None:

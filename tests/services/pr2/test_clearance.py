@@ -1,0 +1,38 @@
+"""Transit clearance: a free-space motion keeps a distance from the object the other hand
+holds (known only as well as that grasp), while contact tolerance governs everything else."""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as p
+
+from eaog.protocol.messages import BoxShape, ObjectState, Pose, Vec3
+from eaog.services.pr2.collision import ArmChecker
+from eaog.services.pr2.model import HOME
+
+
+def test_clearance_is_kept_from_what_the_other_hand_holds() -> None:
+    box = ObjectState("box", "disk", Pose(Vec3(0.45, -0.45, 1.0)), Vec3(0.1, 0.1, 0.1),
+                      shape=BoxShape(Vec3(0.05, 0.05, 0.05)))
+    with ArmChecker("right_arm", [box]) as checker:
+        q = list(HOME["right_arm"])
+        checker.set_arm(q)
+        body = checker.bodies["box"]
+        closest = min(p.getClosestPoints(checker.robot.body, body, 1.0,
+                                         physicsClientId=checker.client), key=lambda c: c[8])
+        on_robot, on_box, distance = np.array(closest[5]), np.array(closest[6]), closest[8]
+        toward = (on_robot - on_box) / np.linalg.norm(on_robot - on_box)
+        position, orientation = p.getBasePositionAndOrientation(body,
+                                                                physicsClientId=checker.client)
+        moved = np.array(position) + toward * (distance - 0.003)  # 3 mm from the right arm
+        p.resetBasePositionAndOrientation(body, moved.tolist(), orientation,
+                                          physicsClientId=checker.client)
+        checker.set_other_held("box")
+        assert checker.valid(q)  # no clearance asked: 3 mm apart is free
+        checker.clearance = 0.005
+        assert not checker.valid(q)  # a transit motion keeps 5 mm
+        checker.clearance = 0.002
+        assert checker.valid(q)
+        checker.clearance = 0.005
+        checker.set_other_held(None)  # an object nobody holds: its pose is the KB's
+        assert checker.valid(q)
