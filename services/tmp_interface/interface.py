@@ -306,12 +306,7 @@ class TmpInterface:
 
         def build(theta: float) -> Callable[[PlanState], list[Motion]]:
             def motions(trial: PlanState) -> list[Motion]:
-                grasp = rim_grasp(center, ring.outer_radius, ring.inner_radius, theta)
-                pre = rim_grasp(center, ring.outer_radius, ring.inner_radius, theta,
-                                PREGRASP_DZ)
-                trial.gaps[agent] = _open_gap(wall)
-                q_pre = self._solve(agent, pre, trial, seeds=[trial.arms[agent]], transit=True)
-                q_grasp = self._solve(agent, grasp, trial, seeds=[q_pre])
+                grasp, q_pre, q_grasp = self._reach_rim(agent, center, ring, theta, trial)
                 tool_t_obj = compose(invert(grasp), (center, orientation))
                 lifted = compose((lift_center, orientation), invert(tool_t_obj))
                 q_lift = self._solve(agent, lifted, trial, seeds=[q_grasp],
@@ -415,12 +410,7 @@ class TmpInterface:
 
         def build(theta: float) -> Callable[[PlanState], list[Motion]]:
             def motions(trial: PlanState) -> list[Motion]:
-                grasp = rim_grasp(center, ring.outer_radius, ring.inner_radius, theta)
-                pre = rim_grasp(center, ring.outer_radius, ring.inner_radius, theta,
-                                PREGRASP_DZ)
-                trial.gaps[agent] = _open_gap(wall)
-                q_pre = self._solve(agent, pre, trial, seeds=[trial.arms[agent]], transit=True)
-                q_grasp = self._solve(agent, grasp, trial, seeds=[q_pre])
+                grasp, q_pre, q_grasp = self._reach_rim(agent, center, ring, theta, trial)
                 taken = trial.copy()
                 taken.held.pop(giver)
                 taken.held[agent] = Held(obj_id, compose(invert(grasp), (center, orientation)))
@@ -450,6 +440,16 @@ class TmpInterface:
         return [build(t) for t in thetas]
 
     # --- kinematics and checks --------------------------------------------------------------
+
+    def _reach_rim(self, agent: str, center: Sequence[float], ring: RingShape, theta: float,
+                   trial: PlanState) -> tuple[Transform, list[float], list[float]]:
+        """Open the fingers for the ring's wall, and solve the pre-grasp above the rim at
+        ``theta`` and the grasp itself: the grasp pose and both configurations."""
+        grasp = rim_grasp(center, ring.outer_radius, ring.inner_radius, theta)
+        pre = rim_grasp(center, ring.outer_radius, ring.inner_radius, theta, PREGRASP_DZ)
+        trial.gaps[agent] = _open_gap(ring.outer_radius - ring.inner_radius)
+        q_pre = self._solve(agent, pre, trial, seeds=[trial.arms[agent]], transit=True)
+        return grasp, q_pre, self._solve(agent, grasp, trial, seeds=[q_pre])
 
     def _tool(self, agent: str, q: Sequence[float]) -> Transform:
         self._kin.set_arm(agent, q)
