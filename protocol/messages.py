@@ -232,6 +232,7 @@ class KbSnapshot(msgspec.Struct, frozen=True, tag="kb_snapshot"):
     facts: list[Fact] = []
     objects: list[ObjectState] = []
     robot: RobotState = RobotState()
+    request_id: str = ""  # the KbQuery it answers; empty when published on change
 
 
 class KbQuery(msgspec.Struct, frozen=True, tag="kb_query"):

@@ -1,0 +1,107 @@
+"""The eaog Zenoh router: a Python zenoh session in router mode (no ``zenohd`` needed).
+
+Liveliness: declares ``eaog/alive/router`` once listening, so clients can wait for it.
+Publishes and subscribes to nothing itself; it routes every ``eaog/**`` sample between clients.
+
+    python -m eaog.services.transport.router --listen tcp/127.0.0.1:7447
+
+Runs until SIGINT or SIGTERM, then undeclares its token and closes the session explicitly
+(a session left open at interpreter exit can hang it, FACTS.md). Prints one ``ready`` line
+on stdout when listening, and one ``stopped`` line when closed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import msgspec
+import zenoh
+
+from eaog.protocol import keys
+from eaog.services.transport.config import TransportConfig, is_loopback_endpoint, to_zenoh
+
+ROUTER_SERVICE = "router"
+
+
+def run_router(cfg: TransportConfig, stop: threading.Event | None = None) -> None:
+    """Route until ``stop`` is set, or — when no event is given — until SIGINT/SIGTERM
+    (handlers are installed only then, which requires the main thread)."""
+    if cfg.mode != "router":
+        raise ValueError(f"run_router needs mode='router', got {cfg.mode!r}")
+    if stop is None:
+        stop = threading.Event()
+        event = stop
+
+        def on_signal(signum: int, frame: FrameType | None) -> None:
+            event.set()
+
+        signal.signal(signal.SIGINT, on_signal)
+        signal.signal(signal.SIGTERM, on_signal)
+    for endpoint in cfg.listen_endpoints:
+        if not is_loopback_endpoint(endpoint):
+            print(f"eaog router: warning: listening beyond loopback on {endpoint}",
+                  file=sys.stderr, flush=True)
+    # Any: zenoh's stubs leave close() and undeclare() unannotated.
+    session: Any = zenoh.open(to_zenoh(cfg))
+    try:
+        token: Any = session.liveliness().declare_token(keys.key("alive", service=ROUTER_SERVICE))
+        print(f"eaog router ready: listening on {' '.join(cfg.listen_endpoints)}", flush=True)
+        try:
+            while not stop.wait(timeout=1.0):
+                pass
+        finally:
+            token.undeclare()
+    finally:
+        session.close()
+    print("eaog router stopped", flush=True)
+
+
+def parse_args(argv: Sequence[str] | None = None) -> TransportConfig:
+    """The router's config: ``--config FILE`` (TOML, TransportConfig fields), then flags."""
+    parser = argparse.ArgumentParser(prog="python -m eaog.services.transport.router",
+                                     description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("--listen", action="append", metavar="ENDPOINT",
+                        help="endpoint to listen on, repeatable (default tcp/127.0.0.1:7447)")
+    parser.add_argument("--config", type=Path, metavar="FILE",
+                        help="TOML file of TransportConfig fields")
+    parser.add_argument("--lease-ms", type=int, help="lease announced to clients")
+    args = parser.parse_args(argv)
+    cfg = TransportConfig(mode="router")
+    if args.config is not None:
+        try:
+            cfg = msgspec.toml.decode(args.config.read_bytes(), type=TransportConfig)
+        except (OSError, msgspec.DecodeError, ValueError) as exc:
+            parser.error(f"{args.config}: {exc}")
+        if cfg.mode != "router":
+            cfg = msgspec.structs.replace(cfg, mode="router")
+    if args.listen:
+        cfg = msgspec.structs.replace(cfg, listen=tuple(args.listen))
+    if args.lease_ms is not None:
+        try:
+            cfg = msgspec.structs.replace(cfg, lease_ms=args.lease_ms)
+        except ValueError as exc:
+            parser.error(str(exc))
+    return cfg
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    cfg = parse_args(argv)
+    init_log: Any = zenoh.try_init_log_from_env  # honours RUST_LOG; unannotated in the stubs
+    init_log()
+    try:
+        run_router(cfg)
+    except zenoh.ZError as exc:
+        print(f"eaog router: cannot start: {exc}", file=sys.stderr, flush=True)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
