@@ -291,6 +291,10 @@ class MotionPlanner:
             if request.attached is not None:
                 world.attach_with_transform(request.attached.object_id,
                                             pose_tuple(request.attached.grasp))
+            if world.clearance > 0 and not world.valid(request.start):
+                # Already closer than the clearance (say, after a stopped execution): keep
+                # only the contact tolerance, or the arm could never move away.
+                world.clearance = 0.0
             yield
         finally:
             world.clearance = 0.0
