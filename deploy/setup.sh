@@ -35,10 +35,13 @@ if [ ! -x .venv/bin/python ]; then
 fi
 
 stamp=".venv/.eaog-installed"
-want="$(cat pyproject.toml | sha256sum | cut -c1-16) $extras"
-if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
-  echo "== installing eaog[$extras] into .venv"
-  .venv/bin/python -m pip install -q --upgrade pip
-  .venv/bin/python -m pip install -q -e ".[$extras]"
-  echo "$want" > "$stamp"
+hash="$(sha256sum < pyproject.toml | cut -c1-16)"
+have="$(cat "$stamp" 2>/dev/null || true)"
+# Up to date when pyproject.toml is unchanged and what is installed covers what is asked.
+if [ "$have" = "$hash $extras" ] || [ "$have" = "$hash dev,bench" ]; then
+  exit 0
 fi
+echo "== installing eaog[$extras] into .venv"
+.venv/bin/python -m pip install -q --upgrade pip
+.venv/bin/python -m pip install -q -e ".[$extras]"
+echo "$hash $extras" > "$stamp"
