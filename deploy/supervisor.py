@@ -1,0 +1,607 @@
+"""The stack's supervisor: starts the router, then every service of a profile, and keeps them up.
+
+    python -m eaog.deploy.supervisor --profile deploy/profiles/local.toml
+
+Readiness is a liveliness token (``eaog/alive/{token}``), never a sleep. Every child is its own
+command (``subprocess.Popen``: fork and exec in C, no Python runs in the child), because a
+process forked after ``zenoh.open`` hangs opening its own session (FACTS.md). Each child gets
+its own process group, so a terminal's Ctrl-C reaches only the supervisor, which then shuts
+the stack down in order: services in reverse order, the router last, each SIGINT -> SIGTERM ->
+SIGKILL with timeouts (as ``ros2 launch``). A crashed child is restarted with exponential
+back-off up to its limit. Every line a child writes (stdout and stderr) is printed as
+``[name] line``; the supervisor's own lines are ``[supervisor] …``.
+
+Liveliness: watches ``eaog/alive/*`` through one client :class:`Node`; declares nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import contextlib
+import os
+import queue
+import re
+import shlex
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from types import FrameType, TracebackType
+from typing import Final, TextIO
+
+import msgspec
+
+from eaog.protocol import keys
+from eaog.services.transport import Node, NodeClosed, ServicesMissing, TransportConfig
+
+ROUTER: Final = "router"
+SUPERVISOR: Final = "supervisor"
+DEFAULT_PROFILE: Final = Path(__file__).resolve().parent / "profiles" / "local.toml"
+
+#: A name is a key segment and an output prefix: no ``/``, wildcards or spaces.
+_NAME: Final = re.compile(r"[A-Za-z0-9_-]+\Z")
+#: Lines of each child's output kept for error messages.
+_TAIL_LINES: Final = 20
+#: Longest a wait sleeps before it rechecks stop requests, exits and due restarts.
+_SLICE_S: Final = 0.1
+#: How long to wait for a child after SIGKILL, and for its output to drain.
+_KILL_WAIT_S: Final = 10.0
+#: The line ``eaog.services.transport.router`` prints once it listens.
+_ROUTER_READY: Final = "eaog router ready"
+
+
+def _positive(**values: float) -> None:
+    for name, value in values.items():
+        if value <= 0:
+            raise ValueError(f"{name} must be positive, got {value}")
+
+
+class RestartSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """When a crashed child is started again: after ``backoff_initial_s``, doubling up to
+    ``backoff_max_s``, at most ``max_restarts`` times in a row (0: never restarted). A child
+    that ran ``reset_after_s`` before crashing starts a fresh series."""
+
+    max_restarts: int = 3
+    backoff_initial_s: float = 0.5
+    backoff_max_s: float = 10.0
+    reset_after_s: float = 60.0
+
+    def __post_init__(self) -> None:
+        if self.max_restarts < 0:
+            raise ValueError(f"max_restarts must be >= 0, got {self.max_restarts}")
+        if self.backoff_initial_s < 0:
+            raise ValueError(f"backoff_initial_s must be >= 0, got {self.backoff_initial_s}")
+        if self.backoff_max_s < self.backoff_initial_s:
+            raise ValueError("backoff_max_s must be >= backoff_initial_s")
+        _positive(reset_after_s=self.reset_after_s)
+
+    def delay_s(self, restarts_so_far: int) -> float:
+        """Back-off before the next restart."""
+        return float(min(self.backoff_initial_s * 2.0**restarts_so_far, self.backoff_max_s))
+
+
+class RouterSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """The Zenoh router (``python -m eaog.services.transport.router``)."""
+
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    #: The endpoint clients use (``{connect}``); default the first ``listen`` endpoint. Must
+    #: be set when the router listens on a wildcard address such as ``0.0.0.0``.
+    connect: str | None = None
+    #: Extra router arguments, e.g. ``["--lease-ms", "40000"]``.
+    args: tuple[str, ...] = ()
+    restart: RestartSpec = msgspec.field(default_factory=RestartSpec)
+    env: dict[str, str] = msgspec.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.listen:
+            raise ValueError("router.listen needs at least one endpoint")
+        if self.connect is None:
+            host = self.listen[0].partition("/")[2].rsplit(":", 1)[0].strip("[]")
+            if host in ("0.0.0.0", "::", ""):
+                raise ValueError(f"router listens on {self.listen[0]}: set router.connect "
+                                 "to the address clients should use")
+
+    @property
+    def endpoint(self) -> str:
+        """Where the supervisor and the services connect."""
+        return self.connect if self.connect is not None else self.listen[0]
+
+
+class ServiceSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """One service process. ``command`` is an argv list in which ``{python}`` becomes the
+    supervisor's interpreter and ``{connect}`` the router endpoint (also in ``env`` values)."""
+
+    name: str
+    command: tuple[str, ...]
+    #: The liveliness token that says the service is ready; default its name.
+    ready_token: str | None = None
+    #: Overrides the profile's ``ready_timeout_s`` (slow starters: motion planners).
+    ready_timeout_s: float | None = None
+    restart: RestartSpec = msgspec.field(default_factory=RestartSpec)
+    env: dict[str, str] = msgspec.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for what, value in (("name", self.name), ("ready_token", self.token)):
+            if not _NAME.match(value):
+                raise ValueError(f"service {what} {value!r}: use letters, digits, _ and -")
+        if not self.command:
+            raise ValueError(f"service {self.name!r} has an empty command")
+        if self.ready_timeout_s is not None:
+            _positive(ready_timeout_s=self.ready_timeout_s)
+
+    @property
+    def token(self) -> str:
+        return self.ready_token if self.ready_token is not None else self.name
+
+
+class ProfileSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """A whole stack: the router, the services in start order, and the supervisor's timeouts.
+    Unknown fields are refused so a typo in a profile fails loudly."""
+
+    router: RouterSpec = msgspec.field(default_factory=RouterSpec)
+    services: tuple[ServiceSpec, ...] = ()
+    #: How long each child may take to declare its token (at start and after a restart).
+    ready_timeout_s: float = 30.0
+    #: Shutdown: SIGINT, then SIGTERM after this long, then SIGKILL after ``sigterm_timeout_s``.
+    sigint_timeout_s: float = 10.0
+    sigterm_timeout_s: float = 5.0
+
+    def __post_init__(self) -> None:
+        _positive(ready_timeout_s=self.ready_timeout_s, sigint_timeout_s=self.sigint_timeout_s,
+                  sigterm_timeout_s=self.sigterm_timeout_s)
+        names: set[str] = {ROUTER, SUPERVISOR}
+        tokens: set[str] = {ROUTER}
+        for service in self.services:
+            if service.name in names:
+                raise ValueError(f"service name {service.name!r} is reserved or repeated")
+            if service.token in tokens:
+                raise ValueError(f"ready token {service.token!r} is used twice")
+            names.add(service.name)
+            tokens.add(service.token)
+
+
+class ProfileError(ValueError):
+    """A profile file that cannot be read or does not describe a valid stack."""
+
+
+def load_profile(path: str | Path) -> ProfileSpec:
+    """Decode a TOML profile, naming the file in every error."""
+    try:
+        return msgspec.toml.decode(Path(path).read_bytes(), type=ProfileSpec)
+    except (OSError, msgspec.DecodeError) as exc:
+        raise ProfileError(f"{path}: {exc}") from exc
+
+
+class StackFailed(RuntimeError):
+    """:meth:`Supervisor.start` could not bring the stack up (everything is stopped again).
+    ``failed`` names the children that did not come up."""
+
+    def __init__(self, message: str, failed: Sequence[str], *, interrupted: bool = False) -> None:
+        super().__init__(message)
+        self.failed = tuple(failed)
+        self.interrupted = interrupted
+
+
+class ServiceGaveUp(RuntimeError):
+    """A child crashed more often than its restart limit; it is no longer restarted."""
+
+    def __init__(self, message: str, name: str, restarts: int, returncode: int | None) -> None:
+        super().__init__(message)
+        self.name = name
+        self.restarts = restarts
+        self.returncode = returncode
+
+
+def _expand(text: str, endpoint: str) -> str:
+    # Plain replacement, not str.format: other braces in arguments stay as written.
+    return text.replace("{python}", sys.executable).replace("{connect}", endpoint)
+
+
+def _how(returncode: int) -> str:
+    if returncode < 0:
+        try:
+            return f"was killed by {signal.Signals(-returncode).name}"
+        except ValueError:
+            return f"was killed by signal {-returncode}"
+    return f"exited with code {returncode}"
+
+
+class _Child:
+    """One supervised process across its restarts (``generation`` counts the launches)."""
+
+    def __init__(self, name: str, argv: list[str], env: dict[str, str], token: str,
+                 restart: RestartSpec, ready_timeout_s: float, marker: str | None = None) -> None:
+        self.name = name
+        self.argv = argv
+        self.env = env
+        self.token = token
+        self.restart = restart
+        self.ready_timeout_s = ready_timeout_s
+        self.marker = marker
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.reader: threading.Thread | None = None
+        self.exited = threading.Event()
+        self.marker_seen = threading.Event()
+        self.tail: collections.deque[str] = collections.deque(maxlen=_TAIL_LINES)
+        self.generation = 0
+        self.restarts = 0
+        self.started_at = 0.0
+        self.restart_due: float | None = None
+        self.gave_up = False
+
+    def running(self) -> bool:
+        return self.proc is not None and not self.exited.is_set()
+
+    def last_output(self) -> str:
+        lines = list(self.tail)
+        if not lines:
+            return f"  ({self.name} printed nothing)"
+        return "\n".join([f"  last output of {self.name}:", *(f"    [{self.name}] {line}"
+                                                             for line in lines)])
+
+
+class Supervisor:
+    """Runs one profile's stack. ``start()`` brings it up or raises :class:`StackFailed`;
+    ``watch()`` restarts crashes; ``stop()`` shuts down in order. As a context manager it
+    starts on entry and stops on exit. Child output and the supervisor's own reports go to
+    ``output`` (default ``sys.stdout``)."""
+
+    def __init__(self, profile: ProfileSpec, *, output: TextIO | None = None) -> None:
+        self.profile = profile
+        self._out = output if output is not None else sys.stdout
+        self._out_lock = threading.Lock()
+        self._lock = threading.Lock()
+        self._events: queue.Queue[tuple[_Child, int, int]] = queue.Queue()
+        self._node: Node | None = None
+        self._started = False
+        self._stopping = False
+        self._stopped = False
+        #: Set from signal handlers: a plain flag, because taking a lock there can deadlock.
+        self._stop_requested = False
+        endpoint = profile.router.endpoint
+        router_argv = [sys.executable, "-m", "eaog.services.transport.router"]
+        for listen in profile.router.listen:
+            router_argv += ["--listen", listen]
+        self._router = _Child(ROUTER, router_argv + list(profile.router.args),
+                              self._env(ROUTER, profile.router.env), ROUTER,
+                              profile.router.restart, profile.ready_timeout_s, _ROUTER_READY)
+        self._services = [
+            _Child(s.name, [_expand(arg, endpoint) for arg in s.command],
+                   self._env(s.name, s.env), s.token, s.restart,
+                   s.ready_timeout_s or profile.ready_timeout_s)
+            for s in profile.services]
+
+    # --- public ---------------------------------------------------------------------------
+
+    def __enter__(self) -> Supervisor:
+        self.start()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.stop()
+
+    @property
+    def stop_requested(self) -> bool:
+        return self._stop_requested
+
+    def request_stop(self) -> None:
+        """Make ``start()`` fail and ``watch()`` return soon. Safe in a signal handler."""
+        self._stop_requested = True
+
+    def pids(self) -> dict[str, int]:
+        """The pid (also its process group id) of every running child, router included."""
+        return {c.name: c.proc.pid for c in (self._router, *self._services)
+                if c.proc is not None and c.running()}
+
+    def start(self) -> None:
+        """Router first (its ready line, then its token), then every service; returns once
+        every token is present. On any failure stops what runs and raises StackFailed."""
+        with self._lock:
+            if self._started:
+                raise RuntimeError("a Supervisor starts once")
+            self._started = True
+        try:
+            self._launch(self._router)
+            self._await_router_line()
+            self._node = self._open_node()
+            self._await_tokens([self._router])
+            for child in self._services:
+                self._launch(child)
+            self._await_tokens(self._services)
+        except BaseException:
+            self.stop()
+            raise
+        self.say(f"stack up: router and {len(self._services)} service(s) alive")
+
+    def watch(self, timeout_s: float | None = None,
+              until: Callable[[], bool] | None = None) -> None:
+        """Restart crashed children until ``request_stop()``, ``until()`` is true, or
+        ``timeout_s`` passes. Raises ServiceGaveUp when a child exceeds its restart limit;
+        calling ``watch()`` again keeps supervising the others."""
+        end = None if timeout_s is None else time.monotonic() + timeout_s
+        while not (self._stop_requested or self._stopping or (until is not None and until())):
+            now = time.monotonic()
+            if end is not None and now >= end:
+                return
+            self._restart_due_children(now)
+            try:
+                child, generation, returncode = self._events.get(timeout=_SLICE_S)
+            except queue.Empty:
+                continue
+            self._on_exit(child, generation, returncode)
+
+    def stop(self) -> None:
+        """Services in reverse start order, then the router; each SIGINT -> SIGTERM -> SIGKILL.
+        Idempotent; returns once every child is reaped."""
+        with self._lock:
+            if self._stopped:
+                return
+            self._stopping = self._stopped = True
+        node, self._node = self._node, None
+        if node is not None:
+            node.close()
+        for child in [*reversed(self._services), self._router]:
+            self._stop_child(child)
+
+    def say(self, text: str) -> None:
+        """One ``[supervisor]`` line on the output."""
+        self._emit(SUPERVISOR, text)
+
+    # --- starting -------------------------------------------------------------------------
+
+    def _env(self, name: str, extra: dict[str, str]) -> dict[str, str]:
+        endpoint = self.profile.router.endpoint
+        env = dict(os.environ)
+        env.update({key: _expand(value, endpoint) for key, value in extra.items()})
+        # Unbuffered: a child's lines reach the prefixer as they are written.
+        env.update(PYTHONUNBUFFERED="1", EAOG_CONNECT=endpoint, EAOG_SERVICE=name)
+        return env
+
+    def _launch(self, child: _Child) -> None:
+        """Spawn one generation of ``child`` with a reader (prefixing) and a reaper thread."""
+        exited, marker_seen = threading.Event(), threading.Event()
+        try:
+            proc = subprocess.Popen(child.argv, stdin=subprocess.DEVNULL,
+                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                    env=child.env, process_group=0)
+        except OSError as exc:
+            raise StackFailed(f"cannot start {child.name} ({shlex.join(child.argv)}): {exc}",
+                              [child.name]) from exc
+        child.generation += 1
+        child.proc, child.exited, child.marker_seen = proc, exited, marker_seen
+        child.started_at = time.monotonic()
+        child.reader = threading.Thread(target=self._pump, args=(child, proc, marker_seen),
+                                        name=f"supervisor:{child.name}:output", daemon=True)
+        child.reader.start()
+        threading.Thread(target=self._reap, args=(child, proc, child.generation, exited),
+                         name=f"supervisor:{child.name}:reaper", daemon=True).start()
+        self.say(f"started {child.name} (pid {proc.pid}): {shlex.join(child.argv)}")
+
+    def _await_router_line(self) -> None:
+        """The router's ready line, or its early exit (a taken port fails within a second)."""
+        router = self._router
+        deadline = time.monotonic() + router.ready_timeout_s
+        while not router.marker_seen.wait(_SLICE_S):
+            self._check_interrupted()
+            if router.exited.is_set():
+                if router.reader is not None:
+                    router.reader.join(_KILL_WAIT_S)  # its last words go in the message
+                raise StackFailed(self._failure(router, f"router {self._exit_text(router)} "
+                                                "before listening"), [ROUTER])
+            if time.monotonic() >= deadline:
+                raise StackFailed(self._failure(router, f"router not listening after "
+                                                f"{router.ready_timeout_s:g} s"), [ROUTER])
+
+    def _open_node(self) -> Node:
+        cfg = TransportConfig(connect=(self.profile.router.endpoint,),
+                              connect_timeout_ms=int(self._router.ready_timeout_s * 1000))
+        try:
+            return Node(cfg, name=SUPERVISOR)
+        except ConnectionError as exc:
+            raise StackFailed(self._failure(self._router, str(exc)), [ROUTER]) from exc
+
+    def _await_tokens(self, children: Sequence[_Child]) -> None:
+        """Every child's token, in slices so an exit or a stop request ends the wait early."""
+        assert self._node is not None
+        started = time.monotonic()
+        pending = {c.token: c for c in children}
+        while pending:
+            self._check_interrupted()
+            dead = [c for c in pending.values() if c.exited.is_set()]
+            now = time.monotonic()
+            late = [c for c in pending.values() if now >= started + c.ready_timeout_s]
+            if dead or late:
+                for c in dead:
+                    if c.reader is not None:
+                        c.reader.join(_KILL_WAIT_S)  # its last words belong in the message
+                reasons = [(c, f"{c.name} {self._exit_text(c)} before declaring "
+                            f"{self._token_key(c)}") for c in dead]
+                reasons += [(c, f"{c.name} did not declare {self._token_key(c)} within "
+                             f"{c.ready_timeout_s:g} s") for c in late if c not in dead]
+                text = "\n".join(self._failure(c, why) for c, why in reasons)
+                raise StackFailed(f"the stack did not come up:\n{text}",
+                                  [c.name for c, _ in reasons])
+            budget = min(started + c.ready_timeout_s for c in pending.values()) - now
+            try:
+                self._node.wait_for(list(pending), max(min(budget, 5 * _SLICE_S), 0.01))
+                pending.clear()
+            except ServicesMissing as exc:
+                pending = {token: pending[token] for token in exc.missing}
+        for child in children:
+            self.say(f"{child.name} ready ({self._token_key(child)})")
+
+    def _check_interrupted(self) -> None:
+        if self._stop_requested:
+            raise StackFailed("start interrupted by a stop request", [], interrupted=True)
+
+    # --- watching -------------------------------------------------------------------------
+
+    def _on_exit(self, child: _Child, generation: int, returncode: int) -> None:
+        if generation != child.generation or child.gave_up or self._stopping:
+            return  # an old generation, or an exit we caused
+        if time.monotonic() - child.started_at >= child.restart.reset_after_s:
+            child.restarts = 0
+        how = _how(returncode)
+        limit = child.restart.max_restarts
+        if child.restarts >= limit:
+            child.gave_up = True
+            if child.reader is not None:
+                child.reader.join(_KILL_WAIT_S)
+            message = (f"{child.name} {how} after {child.restarts} restart(s) (limit {limit}); "
+                       f"giving up on it\n{child.last_output()}")
+            self.say(message.splitlines()[0])
+            raise ServiceGaveUp(message, child.name, child.restarts, returncode)
+        delay = child.restart.delay_s(child.restarts)
+        child.restart_due = time.monotonic() + delay
+        self.say(f"{child.name} {how}; restart {child.restarts + 1} of {limit} in {delay:g} s")
+
+    def _restart_due_children(self, now: float) -> None:
+        for child in (self._router, *self._services):
+            if child.restart_due is None or now < child.restart_due:
+                continue
+            child.restart_due = None
+            child.restarts += 1
+            try:
+                self._launch(child)
+            except StackFailed as exc:
+                child.gave_up = True
+                raise ServiceGaveUp(str(exc), child.name, child.restarts, None) from exc
+            threading.Thread(target=self._confirm_ready, args=(child, child.generation),
+                             name=f"supervisor:{child.name}:ready", daemon=True).start()
+
+    def _confirm_ready(self, child: _Child, generation: int) -> None:
+        """After a restart: report the token, or kill a child that never declares it (its
+        exit then counts as a crash). Assumes the old token is gone by now: with SIGKILL or a
+        crash the router drops it as soon as the TCP connection closes."""
+        node = self._node
+        if node is None:
+            return
+        try:
+            node.wait_for([child.token], child.ready_timeout_s)
+            ready = True
+        except ServicesMissing:
+            ready = False
+        except NodeClosed:
+            return
+        if generation != child.generation or self._stopping:
+            return
+        if ready:
+            self.say(f"{child.name} ready again ({self._token_key(child)})")
+        elif child.proc is not None:
+            self.say(f"{child.name} did not declare {self._token_key(child)} within "
+                     f"{child.ready_timeout_s:g} s of its restart; killing it")
+            self._signal(child, signal.SIGKILL)
+
+    # --- stopping -------------------------------------------------------------------------
+
+    def _stop_child(self, child: _Child) -> None:
+        child.restart_due = None
+        if child.proc is not None and child.running():
+            stages = ((signal.SIGINT, self.profile.sigint_timeout_s),
+                      (signal.SIGTERM, self.profile.sigterm_timeout_s),
+                      (signal.SIGKILL, _KILL_WAIT_S))
+            for signum, timeout in stages:
+                self._signal(child, signum)
+                if child.exited.wait(timeout):
+                    break
+                self.say(f"{child.name} (pid {child.proc.pid}) still running {timeout:g} s "
+                         f"after {signum.name}")
+            if child.exited.is_set():
+                self.say(f"{child.name} stopped ({_how(child.proc.returncode)})")
+        if child.reader is not None:
+            child.reader.join(_KILL_WAIT_S)
+
+    @staticmethod
+    def _signal(child: _Child, signum: signal.Signals) -> None:
+        """Signal the child's whole process group (what a terminal would reach)."""
+        if child.proc is None or child.exited.is_set():
+            return
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(child.proc.pid, signum)
+
+    # --- threads and output ---------------------------------------------------------------
+
+    def _pump(self, child: _Child, proc: subprocess.Popen[bytes],
+              marker_seen: threading.Event) -> None:
+        assert proc.stdout is not None
+        with proc.stdout as stream:
+            for raw in stream:
+                line = raw.decode("utf-8", "replace").rstrip("\r\n")
+                child.tail.append(line)
+                if child.marker is not None and line.startswith(child.marker):
+                    marker_seen.set()
+                self._emit(child.name, line)
+
+    def _reap(self, child: _Child, proc: subprocess.Popen[bytes], generation: int,
+              exited: threading.Event) -> None:
+        returncode = proc.wait()
+        exited.set()
+        self._events.put((child, generation, returncode))
+
+    def _emit(self, name: str, line: str) -> None:
+        with self._out_lock, contextlib.suppress(ValueError, OSError):  # output closed
+            self._out.write(f"[{name}] {line}\n")
+            self._out.flush()
+
+    # --- messages -------------------------------------------------------------------------
+
+    @staticmethod
+    def _token_key(child: _Child) -> str:
+        return keys.key("alive", service=child.token)
+
+    @staticmethod
+    def _exit_text(child: _Child) -> str:
+        code = child.proc.returncode if child.proc is not None else None
+        return "exited" if code is None else _how(code)
+
+    @staticmethod
+    def _failure(child: _Child, why: str) -> str:
+        return f"{why}\n{child.last_output()}"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run a profile's stack until SIGINT/SIGTERM. Exit codes: 0 after a requested stop, 1 when
+    the stack cannot come up or a service exhausted its restarts, 2 for a bad profile, 130
+    when interrupted while starting."""
+    parser = argparse.ArgumentParser(prog="python -m eaog.deploy.supervisor",
+                                     description="Start and supervise the eaog stack.")
+    parser.add_argument("--profile", type=Path, default=DEFAULT_PROFILE, metavar="FILE",
+                        help=f"TOML profile (default {DEFAULT_PROFILE})")
+    args = parser.parse_args(argv)
+    try:
+        profile = load_profile(args.profile)
+    except ProfileError as exc:
+        print(f"eaog supervisor: bad profile: {exc}", file=sys.stderr, flush=True)
+        return 2
+    supervisor = Supervisor(profile)
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        supervisor.request_stop()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        try:
+            supervisor.start()
+        except StackFailed as exc:
+            print(f"eaog supervisor: {exc}", file=sys.stderr, flush=True)
+            return 130 if exc.interrupted else 1
+        while not supervisor.stop_requested:
+            try:
+                supervisor.watch()
+            except ServiceGaveUp as exc:
+                print(f"eaog supervisor: {exc}", file=sys.stderr, flush=True)
+                return 1
+        return 0
+    finally:
+        supervisor.stop()
+        supervisor.say("stopped")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

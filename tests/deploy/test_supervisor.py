@@ -1,0 +1,362 @@
+"""The supervisor with a real router and real dummy services on a free loopback port: coming
+up, prefixed output, restarts, giving up, a service that never gets ready, staged shutdown
+with no leftovers, and the command's exit codes. Waits are liveliness events or bounded
+polling, never fixed sleeps."""
+
+from __future__ import annotations
+
+import faulthandler
+import io
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+
+from eaog.deploy.supervisor import (
+    ProfileError,
+    ServiceGaveUp,
+    StackFailed,
+    Supervisor,
+    load_profile,
+)
+from eaog.services.transport import TransportConfig, to_zenoh
+
+pytestmark = pytest.mark.integration
+
+#: Bound on anything that should happen "soon" on a shared 2-core machine.
+BOUND_S = 30.0
+
+
+@pytest.fixture(autouse=True)
+def watchdog() -> Iterator[None]:
+    """Kill the test process with every thread's traceback if one test hangs."""
+    faulthandler.dump_traceback_later(180, exit=True)
+    yield
+    faulthandler.cancel_dump_traceback_later()
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        port: int = sock.getsockname()[1]
+        return port
+
+
+class Lines(io.TextIOBase):
+    """A thread-safe output sink tests can search."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._text: list[str] = []
+
+    def write(self, text: str) -> int:
+        with self._lock:
+            self._text.append(text)
+        return len(text)
+
+    def text(self) -> str:
+        with self._lock:
+            return "".join(self._text)
+
+
+def eventually(predicate: Callable[[], bool], timeout_s: float = BOUND_S) -> bool:
+    """Bounded polling for conditions that have no event to wait on."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return predicate()
+
+
+def gone(pid: int) -> bool:
+    """No process and no process group with this id any more."""
+    try:
+        os.killpg(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+def dummy(name: str, *extra: str, **fields: Any) -> str:
+    """A ``[[services]]`` table running ``eaog.deploy.dummy_service``."""
+    command = ["{python}", "-m", "eaog.deploy.dummy_service", "--connect", "{connect}",
+               "--name", name, *extra]
+    lines = [f"name = {json.dumps(name)}", f"command = {json.dumps(command)}"]
+    lines += [f"{key} = {value}" for key, value in fields.items()]
+    return "[[services]]\n" + "\n".join(lines) + "\n"
+
+
+def write_profile(tmp_path: Path, port: int, *services: str, top: str = "") -> Path:
+    path = tmp_path / "profile.toml"
+    path.write_text(f"ready_timeout_s = 20.0\nsigint_timeout_s = 5.0\nsigterm_timeout_s = 5.0\n"
+                    f"{top}\n[router]\nlisten = [\"tcp/127.0.0.1:{port}\"]\n\n"
+                    + "\n".join(services))
+    return path
+
+
+@pytest.fixture
+def port() -> int:
+    return free_port()
+
+
+@pytest.fixture
+def supervisors() -> Iterator[list[Supervisor]]:
+    """Supervisors made by a test, always stopped (which reaps every child)."""
+    made: list[Supervisor] = []
+    yield made
+    for supervisor in made:
+        supervisor.stop()
+
+
+class Tokens:
+    """A liveliness subscriber of the test's own (plain zenoh client), recording every
+    appearance and disappearance of ``eaog/alive/*``."""
+
+    def __init__(self, endpoint: str) -> None:
+        self._cond = threading.Condition()
+        self.events: list[tuple[str, str]] = []
+        cfg = TransportConfig(connect=(endpoint,))
+        self._session: Any = zenoh.open(to_zenoh(cfg))
+        self._subscriber: Any = self._session.liveliness().declare_subscriber(
+            "eaog/alive/*", self._on_sample, history=True)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        kind = "put" if sample.kind == zenoh.SampleKind.PUT else "delete"
+        with self._cond:
+            self.events.append((kind, str(sample.key_expr).rsplit("/", 1)[1]))
+            self._cond.notify_all()
+
+    def wait(self, predicate: Callable[[list[tuple[str, str]]], bool]) -> bool:
+        with self._cond:
+            return self._cond.wait_for(lambda: predicate(self.events), timeout=BOUND_S)
+
+    def close(self) -> None:
+        self._subscriber.undeclare()
+        self._session.close()
+
+
+def test_stack_comes_up_with_prefixed_output_and_stops_without_leftovers(
+        tmp_path: Path, port: int, supervisors: list[Supervisor]) -> None:
+    profile = load_profile(write_profile(tmp_path, port, dummy("alpha"),
+                                         dummy("beta", "--token", "beta_ready",
+                                               ready_token='"beta_ready"'),
+                                         dummy("gamma")))
+    out = Lines()
+    supervisor = Supervisor(profile, output=out)
+    supervisors.append(supervisor)
+    supervisor.start()
+    pids = supervisor.pids()
+    assert set(pids) == {"router", "alpha", "beta", "gamma"}
+    tokens = Tokens(f"tcp/127.0.0.1:{port}")
+    try:
+        assert tokens.wait(lambda ev: {n for k, n in ev if k == "put"}
+                           >= {"router", "alpha", "beta_ready", "gamma"})
+    finally:
+        tokens.close()
+    # stdout and stderr of each child, each line prefixed with its name.
+    assert eventually(lambda: all(f"[{n}] dummy {n} says hello on stderr" in out.text()
+                                  for n in ("alpha", "beta", "gamma")))
+    for name in ("alpha", "beta", "gamma"):
+        assert f"[{name}] dummy {name} up (pid {pids[name]})" in out.text()
+    assert "[router] eaog router ready" in out.text()
+    supervisor.stop()
+    assert supervisor.pids() == {}
+    assert all(gone(pid) for pid in pids.values())
+    text = out.text()
+    # Reverse order, router last, each on SIGINT.
+    order = [text.index(f"[{n}] dummy {n} stopping on SIGINT") for n in ("gamma", "beta",
+                                                                        "alpha")]
+    assert order == sorted(order)
+    assert text.index("[router] eaog router stopped") > order[-1]
+
+
+def test_killed_child_is_restarted_and_its_token_reappears(
+        tmp_path: Path, port: int, supervisors: list[Supervisor]) -> None:
+    profile = load_profile(write_profile(
+        tmp_path, port, dummy("steady"),
+        dummy("victim", restart="{ max_restarts = 2, backoff_initial_s = 0.2 }")))
+    out = Lines()
+    supervisor = Supervisor(profile, output=out)
+    supervisors.append(supervisor)
+    supervisor.start()
+    old = supervisor.pids()
+    tokens = Tokens(f"tcp/127.0.0.1:{port}")
+    try:
+        assert tokens.wait(lambda ev: ("put", "victim") in ev)
+        os.kill(old["victim"], signal.SIGKILL)
+        supervisor.watch(timeout_s=BOUND_S, until=lambda: "victim ready again" in out.text())
+        assert "victim ready again" in out.text()
+        assert tokens.wait(lambda ev: ev[ev.index(("delete", "victim")):].count(
+            ("put", "victim")) >= 1 if ("delete", "victim") in ev else False)
+    finally:
+        tokens.close()
+    new = supervisor.pids()
+    assert new["victim"] != old["victim"]
+    assert new["steady"] == old["steady"] and new["router"] == old["router"]
+    assert "[supervisor] victim was killed by SIGKILL; restart 1 of 2" in out.text()
+    supervisor.stop()
+    assert all(gone(pid) for pid in (*old.values(), *new.values()))
+
+
+def test_child_crashing_past_its_limit_makes_the_supervisor_give_up(
+        tmp_path: Path, port: int, supervisors: list[Supervisor]) -> None:
+    crash = tmp_path / "crash-now"
+    profile = load_profile(write_profile(
+        tmp_path, port, dummy("other"),
+        dummy("flaky", "--crash-file", str(crash), "--exit-code", "7",
+              restart="{ max_restarts = 2, backoff_initial_s = 0.1, backoff_max_s = 0.2 }")))
+    out = Lines()
+    supervisor = Supervisor(profile, output=out)
+    supervisors.append(supervisor)
+    supervisor.start()
+    crash.touch()  # every generation of flaky now crashes as soon as it is up
+    with pytest.raises(ServiceGaveUp) as caught:
+        supervisor.watch(timeout_s=2 * BOUND_S)
+    assert caught.value.name == "flaky"
+    assert caught.value.restarts == 2
+    assert caught.value.returncode == 7
+    assert "flaky exited with code 7 after 2 restart(s) (limit 2); giving up" in str(caught.value)
+    assert "[flaky] dummy flaky crashing with code 7" in str(caught.value)
+    assert "restart 2 of 2" in out.text()
+    # The others keep running and are still supervised.
+    assert set(supervisor.pids()) == {"router", "other"}
+    supervisor.watch(timeout_s=0.3)
+
+
+def test_service_that_never_declares_its_token_fails_start_naming_it(
+        tmp_path: Path, port: int, supervisors: list[Supervisor]) -> None:
+    profile = load_profile(write_profile(tmp_path, port, dummy("fine"),
+                                         dummy("mute", "--no-token", ready_timeout_s="3.0")))
+    out = Lines()
+    supervisor = Supervisor(profile, output=out)
+    supervisors.append(supervisor)
+    started = time.monotonic()
+    with pytest.raises(StackFailed) as caught:
+        supervisor.start()
+    assert time.monotonic() - started < BOUND_S
+    assert caught.value.failed == ("mute",)
+    message = str(caught.value)
+    assert "mute did not declare eaog/alive/mute within 3 s" in message
+    assert "[mute] dummy mute running without a token" in message
+    # start() stopped everything it had started.
+    assert supervisor.pids() == {}
+    pids = [int(line.rsplit("pid ", 1)[1].split(")")[0]) for line in out.text().splitlines()
+            if line.startswith("[supervisor] started ")]
+    assert len(pids) == 3
+    assert all(gone(pid) for pid in pids)
+
+
+def test_service_exiting_during_start_fails_start_at_once(
+        tmp_path: Path, port: int, supervisors: list[Supervisor]) -> None:
+    profile = load_profile(write_profile(
+        tmp_path, port, dummy("quitter", "--no-token", "--crash-after", "0", "--exit-code", "5")))
+    supervisor = Supervisor(profile, output=Lines())
+    supervisors.append(supervisor)
+    with pytest.raises(StackFailed, match="quitter exited with code 5 before declaring"):
+        supervisor.start()
+
+
+def test_stop_escalates_to_sigkill_for_a_child_ignoring_signals(
+        tmp_path: Path, port: int, supervisors: list[Supervisor]) -> None:
+    path = write_profile(tmp_path, port, dummy("stubborn", "--ignore", "INT", "--ignore", "TERM"))
+    path.write_text(path.read_text().replace("sigint_timeout_s = 5.0", "sigint_timeout_s = 0.5")
+                    .replace("sigterm_timeout_s = 5.0", "sigterm_timeout_s = 0.5"))
+    out = Lines()
+    supervisor = Supervisor(load_profile(path), output=out)
+    supervisors.append(supervisor)
+    supervisor.start()
+    pid = supervisor.pids()["stubborn"]
+    supervisor.stop()
+    assert gone(pid)
+    assert "stubborn (pid" in out.text() and "after SIGTERM" in out.text()
+    assert "stubborn stopped (was killed by SIGKILL)" in out.text()
+
+
+def test_cli_exits_nonzero_when_the_router_port_is_taken(tmp_path: Path) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        path = write_profile(tmp_path, taken.getsockname()[1], dummy("never"))
+        done = subprocess.run([sys.executable, "-m", "eaog.deploy.supervisor",
+                               "--profile", str(path)],
+                              capture_output=True, text=True, timeout=BOUND_S)
+    assert done.returncode == 1
+    assert "router exited with code 1 before listening" in done.stderr
+    assert "[router] eaog router: cannot start" in done.stderr
+    assert "started never" not in done.stdout
+
+
+def test_cli_runs_until_sigint_and_exits_zero(tmp_path: Path, port: int) -> None:
+    path = write_profile(tmp_path, port, dummy("solo"))
+    process = subprocess.Popen([sys.executable, "-m", "eaog.deploy.supervisor",
+                                "--profile", str(path)],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert process.stdout is not None
+        for line in process.stdout:  # bounded by the watchdog
+            if line.startswith("[supervisor] stack up"):
+                break
+        process.send_signal(signal.SIGINT)
+        rest, errors = process.communicate(timeout=BOUND_S)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate(timeout=BOUND_S)
+    assert process.returncode == 0, errors
+    assert "[solo] dummy solo stopping on SIGINT" in rest
+    assert rest.rstrip().endswith("[supervisor] stopped")
+
+
+def test_cli_and_loader_refuse_a_bad_profile(tmp_path: Path) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text('[router]\nlisten = ["tcp/127.0.0.1:1"]\nlisen = []\n')
+    with pytest.raises(ProfileError, match="lisen"):
+        load_profile(path)
+    path.write_text(dummy("router"))
+    with pytest.raises(ProfileError, match="reserved"):
+        load_profile(path)
+    done = subprocess.run([sys.executable, "-m", "eaog.deploy.supervisor",
+                           "--profile", str(path)],
+                          capture_output=True, text=True, timeout=BOUND_S)
+    assert done.returncode == 2
+    assert "bad profile" in done.stderr
+
+
+def test_shipped_profiles_load() -> None:
+    profiles = Path(__file__).resolve().parents[2] / "deploy" / "profiles"
+    local = load_profile(profiles / "local.toml")
+    assert local.router.endpoint == "tcp/127.0.0.1:7447"
+    assert load_profile(profiles / "multihost.toml").router.connect == "tcp/ROUTER_HOST:7447"
+
+
+def test_killed_router_is_restarted_and_services_reconnect(
+        tmp_path: Path, port: int, supervisors: list[Supervisor]) -> None:
+    path = write_profile(tmp_path, port, dummy("client"))
+    path.write_text(path.read_text().replace(
+        "[router]\n", "[router]\nrestart = { max_restarts = 1, backoff_initial_s = 0.2 }\n"))
+    out = Lines()
+    supervisor = Supervisor(load_profile(path), output=out)
+    supervisors.append(supervisor)
+    supervisor.start()
+    old = supervisor.pids()
+    os.kill(old["router"], signal.SIGKILL)
+    supervisor.watch(timeout_s=BOUND_S, until=lambda: "router ready again" in out.text())
+    assert "router ready again" in out.text()
+    # The untouched service reconnects on its own and its token is seen through the new router.
+    tokens = Tokens(f"tcp/127.0.0.1:{port}")
+    try:
+        assert tokens.wait(lambda ev: ("put", "client") in ev)
+    finally:
+        tokens.close()
+    assert supervisor.pids()["client"] == old["client"]
