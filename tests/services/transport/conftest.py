@@ -150,7 +150,7 @@ def wait_matching(session: zenoh.Session, key: str, timeout_s: float = 10.0) -> 
     matched = threading.Event()
     listener: Any = publisher.declare_matching_listener(
         lambda status: matched.set() if status.matching else None)
-    if publisher.matching_status:
+    if publisher.matching_status.matching:  # already matched before the listener existed
         matched.set()
     ok = matched.wait(timeout_s)
     listener.undeclare()
