@@ -183,3 +183,68 @@ def _hanoi_row(row: dict[str, Any]) -> str:
             f"{row['expansions']:g} | {row['wall_s']:.1f} | {p('d')} | {p('tp_s')} | "
             f"{p('right_mp_s')} / {p('right_attempts')} | {p('left_mp_s')} / "
             f"{p('left_attempts')} |")
+
+
+def request_reply(calls: int, delays_s: list[float], out: Path) -> int:
+    """``eaog bench rpc``: request/reply round trips through a real router on loopback, direct
+    and through the delay proxy (KbQuery -> KbSnapshot, the smallest call of the loop).
+    Writes ``rpc.json`` and ``rpc.md`` to ``out``."""
+    import socket
+
+    from eaog.deploy.delay_proxy import DelayProxy
+    from eaog.protocol.messages import KbQuery, KbSnapshot, Stamp
+    from eaog.services.transport import Node, TransportConfig
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = int(probe.getsockname()[1])
+    router = subprocess.Popen([sys.executable, "-m", "eaog.services.transport.router",
+                               "--listen", f"tcp/127.0.0.1:{port}"],
+                              stdout=subprocess.PIPE, text=True)
+    rows: list[dict[str, Any]] = []
+    try:
+        assert router.stdout is not None
+        if not router.stdout.readline().startswith("eaog router ready"):
+            raise RuntimeError("the router did not start")
+        with Node(TransportConfig(connect=(f"tcp/127.0.0.1:{port}",)), name="kb") as server:
+            def answer(query: KbQuery) -> KbSnapshot:
+                return KbSnapshot(revision=query.min_revision, stamp=Stamp(0))
+
+            server.serve("kb_query_req", answer)
+            server.declare_alive("kb")
+            links: list[tuple[str, float | None]] = [("direct", None)]
+            links += [(f"proxy {d:g} s one-way", d) for d in delays_s]
+            for label, delay in links:
+                n = calls if not delay else max(3, min(calls, 5))
+                if delay is None:
+                    rows.append(_round_trips(label, f"tcp/127.0.0.1:{port}", n))
+                    continue
+                with DelayProxy(("127.0.0.1", 0), ("127.0.0.1", port), delay_s=delay) as proxy:
+                    rows.append(_round_trips(label, f"tcp/127.0.0.1:{proxy.port}", n))
+    finally:
+        router.terminate()
+        router.wait(10)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "rpc.json").write_text(json.dumps({"rows": rows}, indent=2) + "\n", encoding="utf-8")
+    table = ["| link | calls | median [ms] | min [ms] | max [ms] |", "|---|---|---|---|---|"]
+    table += [f"| {r['link']} | {r['calls']} | {r['median_ms']:.2f} | {r['min_ms']:.2f} | "
+              f"{r['max_ms']:.2f} |" for r in rows]
+    (out / "rpc.md").write_text("\n".join(table) + "\n", encoding="utf-8")
+    print("\n".join(table))
+    return 0
+
+
+def _round_trips(label: str, endpoint: str, calls: int) -> dict[str, Any]:
+    from eaog.protocol.messages import KbQuery, KbSnapshot
+    from eaog.services.transport import Node, TransportConfig
+
+    with Node(TransportConfig(connect=(endpoint,)), name="client") as client:
+        client.wait_for(["kb"], 60)
+        times = []
+        for i in range(calls):
+            began = time.perf_counter()
+            client.call("kb_query_req", KbQuery(request_id=f"{label}-{i}"), KbSnapshot,
+                        deadline_s=30)
+            times.append(time.perf_counter() - began)
+    return {"link": label, "calls": calls, "median_ms": 1e3 * statistics.median(times),
+            "min_ms": 1e3 * min(times), "max_ms": 1e3 * max(times)}

@@ -116,6 +116,13 @@ def build_parser() -> argparse.ArgumentParser:
     missions.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], metavar="S")
     missions.add_argument("--out", type=Path, default=Path("bench-results"),
                           help="folder for hanoi.json and hanoi.md")
+    rpc = bench_verbs.add_parser("rpc", help="request/reply round trips over Zenoh on "
+                                 "loopback, direct and through the delay proxy")
+    rpc.add_argument("--calls", type=_positive, default=200)
+    rpc.add_argument("--delays", type=float, nargs="*", default=[0.0, 0.5, 1.0], metavar="S",
+                     help="one-way delays to add through the proxy")
+    rpc.add_argument("--out", type=Path, default=Path("bench-results"),
+                     help="folder for rpc.json and rpc.md")
     return parser
 
 
@@ -310,10 +317,12 @@ def cmd_recover(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from eaog.deploy.bench import hanoi_missions, task_planning
+    from eaog.deploy.bench import hanoi_missions, request_reply, task_planning
 
     if args.bench_verb == "hanoi":
         return hanoi_missions(args.disks, args.seeds, args.out)
+    if args.bench_verb == "rpc":
+        return request_reply(args.calls, args.delays, args.out)
     return task_planning(args.disks, args.runs, not args.no_fast_downward, args.fd_timeout,
                          args.out)
 
