@@ -91,3 +91,11 @@ def test_unknown_task_and_out_of_range_parameter_are_clear_errors() -> None:
     assert "hanoi" in done.stderr
     done = eaog("plan", "hanoi", "--task-only", "--disks", "13")
     assert done.returncode == 2 and "outside 1..12" in done.stderr
+
+
+def test_bench_rpc_writes_its_figures(tmp_path: Path) -> None:
+    done = eaog("bench", "rpc", "--calls", "5", "--delays", "--out", str(tmp_path))
+    assert done.returncode == 0, done.stderr
+    rows = json.loads((tmp_path / "rpc.json").read_text())["rows"]
+    assert [r["link"] for r in rows] == ["direct"] and rows[0]["calls"] == 5
+    assert 0 < rows[0]["min_ms"] <= rows[0]["median_ms"] <= rows[0]["max_ms"]
