@@ -21,12 +21,13 @@ import asyncio
 import contextlib
 import ipaddress
 import random
-import signal
 import sys
 import threading
 from collections.abc import Awaitable, Callable, Sequence
-from types import FrameType, TracebackType
+from types import TracebackType
 from typing import Final
+
+from eaog.services.transport.signals import stop_event
 
 Address = tuple[str, int]
 
@@ -301,13 +302,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         print(f"delay proxy: {exc}", file=sys.stderr)
         return 2
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = stop_event()
     with proxy:
         print(f"delay proxy ready: {proxy.listen[0]}:{proxy.port} -> "
               f"{proxy.target[0]}:{proxy.target[1]} delay {args.delay:g} s", flush=True)

@@ -30,13 +30,14 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from types import FrameType, TracebackType
+from types import TracebackType
 from typing import Final, TextIO
 
 import msgspec
 
 from eaog.protocol import keys
 from eaog.services.transport import Node, NodeClosed, ServicesMissing, TransportConfig
+from eaog.services.transport.signals import on_stop_signals
 
 ROUTER: Final = "router"
 SUPERVISOR: Final = "supervisor"
@@ -580,11 +581,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     supervisor = Supervisor(profile)
 
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        supervisor.request_stop()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    on_stop_signals(supervisor.request_stop)
     try:
         try:
             supervisor.start()

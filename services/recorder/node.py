@@ -22,13 +22,12 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-import signal
 import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from types import FrameType, TracebackType
+from types import TracebackType
 from typing import Any, Final
 
 import msgspec
@@ -37,6 +36,7 @@ import zenoh
 from eaog.protocol import keys
 from eaog.services.recorder.mcap_log import Compression, McapRecorder, match_key
 from eaog.services.transport.config import TransportConfig, to_zenoh
+from eaog.services.transport.signals import stop_event
 
 RECORDER_SERVICE: Final = "recorder"
 #: Everything the stack sends: one subscriber sees all keys of the table and any others.
@@ -228,13 +228,7 @@ def parse_args(argv: Sequence[str] | None = None) -> RecorderArgs:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = stop_event()
 
     def announce(node: RecorderNode) -> None:
         print(f"eaog recorder ready: recording {RECORD_KEY} to {args.output}", flush=True)

@@ -15,13 +15,11 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 import threading
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from types import FrameType
 from typing import Any, NamedTuple
 
 import msgspec
@@ -29,6 +27,7 @@ import zenoh
 
 from eaog.services.recorder.mcap_log import RecordedMessage, read_recording
 from eaog.services.transport.config import TransportConfig, to_zenoh
+from eaog.services.transport.signals import stop_event
 
 
 class Scheduled(NamedTuple):
@@ -218,13 +217,7 @@ def parse_args(argv: Sequence[str] | None = None) -> ReplayArgs:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    stop = stop_event()
     try:
         count = replay(args.path, args.transport, args.rate, args.topics, args.start_offset_s,
                        args.loop, stop, wait_matching_s=args.wait_matching_s)

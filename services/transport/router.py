@@ -13,12 +13,10 @@ on stdout when listening, and one ``stopped`` line when closed.
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import threading
 from collections.abc import Sequence
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import msgspec
@@ -26,6 +24,7 @@ import zenoh
 
 from eaog.protocol import keys
 from eaog.services.transport.config import TransportConfig, is_loopback_endpoint, to_zenoh
+from eaog.services.transport.signals import stop_event
 
 ROUTER_SERVICE = "router"
 
@@ -36,14 +35,7 @@ def run_router(cfg: TransportConfig, stop: threading.Event | None = None) -> Non
     if cfg.mode != "router":
         raise ValueError(f"run_router needs mode='router', got {cfg.mode!r}")
     if stop is None:
-        stop = threading.Event()
-        event = stop
-
-        def on_signal(signum: int, frame: FrameType | None) -> None:
-            event.set()
-
-        signal.signal(signal.SIGINT, on_signal)
-        signal.signal(signal.SIGTERM, on_signal)
+        stop = stop_event()
     for endpoint in cfg.listen_endpoints:
         if not is_loopback_endpoint(endpoint):
             print(f"eaog router: warning: listening beyond loopback on {endpoint}",
