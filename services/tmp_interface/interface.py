@@ -274,6 +274,15 @@ class TmpInterface:
             return self._take_candidates(agent, obj_id, action.params["from"], state)
         raise Infeasible(FailureReason.INVALID_REQUEST, f"the Hanoi PR2 cannot {kind.value}")
 
+    def _held_ring(self, state: PlanState, agent: str, obj_id: str
+                   ) -> tuple[Held, RingShape, float]:
+        """What ``agent`` holds, if it is ``obj_id``: the grasp, the ring and its wall."""
+        held = state.held.get(agent)
+        if held is None or held.object_id != obj_id:
+            raise Infeasible(FailureReason.NOT_HELD, f"{agent} does not hold {obj_id}")
+        ring = self._ring(state, obj_id)
+        return held, ring, ring.outer_radius - ring.inner_radius
+
     def _ring(self, state: PlanState, obj_id: str) -> RingShape:
         shape = state.objects[obj_id].shape
         if not isinstance(shape, RingShape):
@@ -322,11 +331,7 @@ class TmpInterface:
 
     def _place_candidates(self, agent: str, obj_id: str, rod: str, state: PlanState
                           ) -> list[Callable[[PlanState], list[Motion]]]:
-        held = state.held.get(agent)
-        if held is None or held.object_id != obj_id:
-            raise Infeasible(FailureReason.NOT_HELD, f"{agent} does not hold {obj_id}")
-        ring = self._ring(state, obj_id)
-        wall = ring.outer_radius - ring.inner_radius
+        held, _, wall = self._held_ring(state, agent, obj_id)
         rod_name = rod.removeprefix("rod")
         if rod_name not in self.layout.rods:
             raise Infeasible(FailureReason.UNKNOWN_OBJECT, f"no rod {rod!r}")
@@ -369,11 +374,7 @@ class TmpInterface:
 
     def _give_candidates(self, agent: str, obj_id: str, state: PlanState
                          ) -> list[Callable[[PlanState], list[Motion]]]:
-        held = state.held.get(agent)
-        if held is None or held.object_id != obj_id:
-            raise Infeasible(FailureReason.NOT_HELD, f"{agent} does not hold {obj_id}")
-        ring = self._ring(state, obj_id)
-        wall = ring.outer_radius - ring.inner_radius
+        held, _, wall = self._held_ring(state, agent, obj_id)
         _, orientation = state.poses[obj_id]
 
         def build(yaw: float) -> Callable[[PlanState], list[Motion]]:
@@ -396,14 +397,10 @@ class TmpInterface:
 
     def _take_candidates(self, agent: str, obj_id: str, giver: str, state: PlanState
                          ) -> list[Callable[[PlanState], list[Motion]]]:
-        held = state.held.get(giver)
-        if held is None or held.object_id != obj_id:
-            raise Infeasible(FailureReason.NOT_HELD, f"{giver} does not hold {obj_id}")
+        _, ring, wall = self._held_ring(state, giver, obj_id)
         if state.held.get(agent) is not None:
             raise Infeasible(FailureReason.INVALID_REQUEST, f"{agent} already holds "
                              f"{state.held[agent].object_id}")
-        ring = self._ring(state, obj_id)
-        wall = ring.outer_radius - ring.inner_radius
         center, orientation = state.poses[obj_id]
         giver_tool = self._tool(giver, state.arms[giver])
         giver_angle = math.atan2(giver_tool[0][1] - center[1], giver_tool[0][0] - center[0])
