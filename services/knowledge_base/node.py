@@ -1,0 +1,118 @@
+"""The Knowledge Base service: :class:`KnowledgeBase` served over Zenoh.
+
+- Publishes: ``kb_snapshot`` (``eaog/kb/snapshot``, ``KbSnapshot``) once at start and after
+  every revision change, so mirrors (motion planners) follow the world without polling.
+- Subscribes: ``detections`` (``eaog/perception/detections``, ``Detections``) ->
+  :meth:`KnowledgeBase.apply_detections`.
+- Serves: ``kb_query_req`` -> ``kb_query_rep`` (``KbQuery`` -> ``KbSnapshot``) and
+  ``kb_update_req`` -> ``kb_update_rep`` (``KbUpdate`` -> ``KbUpdateResult``).
+- Liveliness: ``eaog/alive/knowledge_base``, declared after everything above is served.
+
+    python -m eaog.services.knowledge_base --connect tcp/127.0.0.1:7447 --disks 3
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from typing import Final
+
+import msgspec
+
+from eaog.protocol.messages import (
+    Detections,
+    Fact,
+    KbQuery,
+    KbSnapshot,
+    KbUpdate,
+    KbUpdateResult,
+)
+from eaog.services.knowledge_base.kb import KnowledgeBase
+from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
+from eaog.services.transport import Node, TransportConfig
+
+SERVICE: Final = "knowledge_base"
+
+
+class KnowledgeBaseConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """What the service starts with (a config file: unknown keys are errors)."""
+
+    #: Hanoi disks, all on rod A at start (largest at the bottom).
+    disks: int = 3
+
+    def __post_init__(self) -> None:
+        HanoiLayout(self.disks)  # refuses disk counts the scene cannot build
+
+
+def hanoi_kb(disks: int) -> KnowledgeBase:
+    """The Hanoi world at start: the scene's objects, every disk ``on`` rod A. Robot joints
+    stay unknown until the robot reports them (mirrors keep the PR2 model's HOME pose)."""
+    layout = HanoiLayout(disks)
+    facts = [Fact("on", [f"disk{d}", "rodA"]) for d in range(disks, 0, -1)]
+    return KnowledgeBase(hanoi_objects(layout), facts)
+
+
+class KnowledgeBaseService:
+    """The KB behind a lock, with typed handlers that publish each new revision.
+
+    Node runs each key's handler on its own worker thread, so queries, updates and detections
+    may race: one lock serialises them. The snapshot is published *inside* the lock, so
+    snapshots leave in revision order (a mirror never sees the world go back in time).
+    """
+
+    def __init__(self, kb: KnowledgeBase, publish: Callable[[KbSnapshot], None]) -> None:
+        self._kb = kb
+        self._publish = publish
+        self._lock = threading.Lock()
+        self._published = -1
+
+    @property
+    def revision(self) -> int:
+        with self._lock:
+            return self._kb.revision
+
+    def publish_snapshot(self) -> None:
+        """Publish the current snapshot (at start, and whenever the revision moved)."""
+        with self._lock:
+            self._publish_locked()
+
+    def query(self, request: KbQuery) -> KbSnapshot:
+        with self._lock:
+            return self._kb.query(request)
+
+    def update(self, request: KbUpdate) -> KbUpdateResult:
+        with self._lock:
+            result = self._kb.update(request)
+            self._publish_if_changed()
+            return result
+
+    def on_detections(self, detections: Detections) -> None:
+        with self._lock:
+            self._kb.apply_detections(detections)
+            self._publish_if_changed()
+
+    def _publish_if_changed(self) -> None:
+        if self._kb.revision != self._published:
+            self._publish_locked()
+
+    def _publish_locked(self) -> None:
+        snapshot = self._kb.snapshot()
+        self._publish(snapshot)
+        self._published = snapshot.revision
+
+
+def run(config: KnowledgeBaseConfig, transport: TransportConfig, stop: threading.Event,
+        ready: Callable[[KnowledgeBaseService], None] | None = None) -> None:
+    """Serve the KB until ``stop`` is set; the Node is closed on every way out (an open
+    session hangs the interpreter's exit, FACTS.md)."""
+    with Node(transport, name=SERVICE) as node:
+        service = KnowledgeBaseService(
+            hanoi_kb(config.disks), lambda snapshot: node.publish("kb_snapshot", snapshot))
+        node.serve("kb_query_req", service.query)
+        node.serve("kb_update_req", service.update)
+        node.subscribe("detections", Detections, service.on_detections)
+        service.publish_snapshot()
+        node.declare_alive(SERVICE)
+        if ready is not None:
+            ready(service)
+        stop.wait()

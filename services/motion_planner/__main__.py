@@ -1,0 +1,49 @@
+"""``python -m eaog.services.motion_planner``: the command line only (see ``node.py``)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+import msgspec
+
+from eaog.services.motion_planner.node import (
+    MotionPlannerNodeConfig,
+    MotionPlannerService,
+    NoWorld,
+    run,
+)
+from eaog.services.pr2.model import ARM_AGENTS
+from eaog.services.transport import TransportConfig
+from eaog.services.transport.signals import stop_event
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m eaog.services.motion_planner",
+                                     description="The motion planner service of one arm.")
+    parser.add_argument("--agent", "--arm", required=True, choices=ARM_AGENTS)
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT",
+                        help="router endpoint, repeatable (default tcp/127.0.0.1:7447)")
+    args = parser.parse_args(argv)
+    config = MotionPlannerNodeConfig(agent=args.agent)
+    transport = TransportConfig()
+    if args.connect:
+        transport = msgspec.structs.replace(transport, connect=tuple(args.connect))
+    stop = stop_event()
+
+    def announce(service: MotionPlannerService) -> None:
+        print(f"eaog motion_planner {args.agent} ready at KB revision {service.revision}",
+              flush=True)
+
+    try:
+        run(config, transport, stop, ready=announce)
+    except (ConnectionError, NoWorld) as exc:
+        print(f"eaog motion_planner {args.agent}: {exc}", file=sys.stderr, flush=True)
+        return 1
+    print(f"eaog motion_planner {args.agent} stopped", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

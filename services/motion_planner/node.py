@@ -1,0 +1,132 @@
+"""The motion planner service of one arm: :class:`MotionPlanner` served over Zenoh.
+
+- Subscribes: ``kb_snapshot`` (``eaog/kb/snapshot``, ``KbSnapshot``) ->
+  :meth:`MotionPlanner.update_world` for each newer revision.
+- Calls: ``kb_query_req`` (``eaog/kb/query/req`` -> ``eaog/kb/query/rep``) once at start, so
+  the planner has a world before it serves (snapshots are published only on change).
+- Serves: ``plan_req`` -> ``plan_rep`` (``eaog/mp/{agent}/plan/req`` -> ``…/rep``,
+  ``PlanRequest`` -> ``PlanResult``); a retried request id gets the cached result.
+- Publishes: only the replies above.
+- Liveliness: ``eaog/alive/motion_planner_{agent}``, once it has a world and serves.
+
+    python -m eaog.services.motion_planner --agent right_arm --connect tcp/127.0.0.1:7447
+
+OMPL's ``solve`` holds the GIL (FACTS.md): while one request plans, this process's other
+Python threads wait. That is why each agent is its own process.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+import uuid
+from collections.abc import Callable
+
+import msgspec
+
+from eaog.protocol.messages import KbQuery, KbSnapshot, PlanRequest, PlanResult
+from eaog.services.motion_planner.service import MotionPlanner, MotionPlannerConfig
+from eaog.services.pr2.model import ARM_AGENTS
+from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
+
+log = logging.getLogger(__name__)
+
+
+def service_name(agent: str) -> str:
+    """The liveliness name of ``agent``'s planner (the profiles' ``ready_token``)."""
+    return f"motion_planner_{agent}"
+
+
+class MotionPlannerNodeConfig(msgspec.Struct, frozen=True, kw_only=True,
+                              forbid_unknown_fields=True):
+    """One planner process (a config file: unknown keys are errors)."""
+
+    agent: str
+    planner: MotionPlannerConfig = msgspec.field(default_factory=MotionPlannerConfig)
+    #: Deadline of each start-up KB query (retried with the same id inside it); short, as
+    #: SIGINT is noticed only between queries.
+    kb_deadline_s: float = 2.0
+    #: Give up if no KB answered within this long: the supervisor restarts us.
+    start_timeout_s: float = 60.0
+
+    def __post_init__(self) -> None:
+        if self.agent not in ARM_AGENTS:
+            raise ValueError(f"no motion planner for {self.agent!r}; arms: "
+                             f"{', '.join(ARM_AGENTS)}")
+        if self.kb_deadline_s <= 0 or self.start_timeout_s <= 0:
+            raise ValueError("kb_deadline_s and start_timeout_s must be positive")
+
+
+class NoWorld(RuntimeError):
+    """No knowledge base answered before the start-up timeout."""
+
+
+class MotionPlannerService:
+    """The planner behind a lock: snapshots (subscriber worker) and plan requests (server
+    worker) run on different threads, and a world must not change under a running plan."""
+
+    def __init__(self, planner: MotionPlanner) -> None:
+        self._planner = planner
+        self._lock = threading.Lock()
+        self._has_world = threading.Event()
+
+    @property
+    def revision(self) -> int:
+        """The KB revision mirrored (-1 before the first snapshot)."""
+        with self._lock:
+            return self._planner.revision
+
+    def wait_world(self, timeout_s: float) -> bool:
+        return self._has_world.wait(timeout_s)
+
+    def on_snapshot(self, snapshot: KbSnapshot) -> None:
+        """Mirror ``snapshot`` unless it is not newer (a query reply and a published
+        snapshot of one revision both arrive at start)."""
+        with self._lock:
+            if snapshot.revision <= self._planner.revision:
+                return
+            self._planner.update_world(snapshot)
+        self._has_world.set()
+
+    def plan(self, request: PlanRequest) -> PlanResult:
+        with self._lock:
+            return self._planner.plan(request)
+
+
+def fetch_world(node: Node, service: MotionPlannerService, config: MotionPlannerNodeConfig,
+                stop: threading.Event) -> None:
+    """Query the KB until the planner has a world, ``stop`` is set, or the start-up timeout
+    passes (NoWorld). The id is new per process: the KB caches replies by id, so a restarted
+    planner reusing an old id would be handed an old snapshot."""
+    request = KbQuery(request_id=f"{service_name(config.agent)}-{uuid.uuid4().hex[:12]}")
+    end = time.monotonic() + config.start_timeout_s
+    while not stop.is_set() and not service.wait_world(0):
+        if time.monotonic() >= end:
+            raise NoWorld(f"no knowledge base answered within {config.start_timeout_s:g} s")
+        try:
+            service.on_snapshot(node.call("kb_query_req", request, KbSnapshot,
+                                          deadline_s=config.kb_deadline_s))
+        except DeadlineExceeded:
+            log.info("knowledge base not answering yet; asking again")
+
+
+def run(config: MotionPlannerNodeConfig, transport: TransportConfig, stop: threading.Event,
+        ready: Callable[[MotionPlannerService], None] | None = None) -> bool:
+    """Serve ``config.agent``'s plans until ``stop``; False if stopped before a world came.
+    Node and pybullet client are closed on every way out."""
+    name = service_name(config.agent)
+    with MotionPlanner(config.agent, config.planner) as planner, \
+            Node(transport, name=name) as node:
+        service = MotionPlannerService(planner)
+        # Subscribe before asking, so no revision published in between is missed.
+        node.subscribe("kb_snapshot", KbSnapshot, service.on_snapshot)
+        fetch_world(node, service, config, stop)
+        if stop.is_set():
+            return False
+        node.serve("plan_req", service.plan, agent=config.agent)
+        node.declare_alive(name)
+        if ready is not None:
+            ready(service)
+        stop.wait()
+    return True
