@@ -12,6 +12,14 @@ from typing import Any
 
 import msgspec
 
+#: ``eaog service NAME``: the module whose ``main(argv)`` runs each process of the stack.
+SERVICES = {
+    "router": "eaog.services.transport.router",
+    "knowledge_base": "eaog.services.knowledge_base.__main__",
+    "motion_planner": "eaog.services.motion_planner.__main__",
+    "recorder": "eaog.services.recorder.node",
+}
+
 
 def _param(text: str) -> tuple[str, int]:
     name, sep, value = text.partition("=")
@@ -91,6 +99,16 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--json", metavar="FILE", help="write the report as JSON to FILE ('-': "
                      "stdout)")
     run.add_argument("--quiet", action="store_true", help="no progress lines")
+
+    service = verbs.add_parser("service", help="run one process of the stack (the rest of the "
+                               "command line is the service's own options)", add_help=False)
+    service.add_argument("name", choices=sorted(SERVICES), help="which service")
+    service.add_argument("service_args", nargs=argparse.REMAINDER,
+                         help="its options, e.g. --connect tcp/127.0.0.1:7447 (see NAME --help)")
+    up = verbs.add_parser("up", help="start the stack from a profile (the supervisor)",
+                          add_help=False)
+    up.add_argument("supervisor_args", nargs=argparse.REMAINDER,
+                    help="the supervisor's options, e.g. --profile deploy/profiles/local.toml")
 
     inspect = verbs.add_parser("inspect", help="summarise an MCAP recording")
     inspect.add_argument("path", type=Path, metavar="FILE.mcap")
@@ -327,8 +345,21 @@ def cmd_bench(args: argparse.Namespace) -> int:
                          args.out)
 
 
+def _module_main(module: str, argv: Sequence[str]) -> int:
+    import importlib
+
+    entry = importlib.import_module(module).main
+    return int(entry(list(argv)))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = parse(argv)
+    words = list(sys.argv[1:] if argv is None else argv)
+    # Pass-through verbs hand every option, --help included, to the process they start.
+    if words[:1] == ["up"]:
+        return _module_main("eaog.deploy.supervisor", words[1:])
+    if words[:1] == ["service"] and len(words) > 1 and words[1] in SERVICES:
+        return _module_main(SERVICES[words[1]], words[2:])
+    args = parse(words)
     if args.verb == "graph":
         return cmd_graph_check(args) if args.graph_verb == "check" else cmd_graph_render(args)
     if args.verb == "plan":

@@ -99,3 +99,12 @@ def test_bench_rpc_writes_its_figures(tmp_path: Path) -> None:
     rows = json.loads((tmp_path / "rpc.json").read_text())["rows"]
     assert [r["link"] for r in rows] == ["direct"] and rows[0]["calls"] == 5
     assert 0 < rows[0]["min_ms"] <= rows[0]["median_ms"] <= rows[0]["max_ms"]
+
+
+def test_service_and_up_pass_their_options_through(tmp_path: Path) -> None:
+    done = eaog("service", "knowledge_base", "--help")
+    assert done.returncode == 0 and "--connect" in done.stdout
+    done = eaog("service", "nope")
+    assert done.returncode == 2 and "invalid choice: 'nope'" in done.stderr
+    done = eaog("up", "--profile", str(tmp_path / "missing.toml"))
+    assert done.returncode == 2 and "missing.toml" in done.stderr
