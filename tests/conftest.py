@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import faulthandler
 import os
 import random
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -19,3 +21,13 @@ def rng(request: pytest.FixtureRequest) -> random.Random:
     seed = int(os.environ.get("EAOG_TEST_SEED", random.randrange(2**32)))
     print(f"{request.node.nodeid}: seed {seed}")
     return random.Random(seed)
+
+
+@pytest.fixture(autouse=True)
+def watchdog(request: pytest.FixtureRequest) -> Iterator[None]:
+    """Kill the run with every thread's traceback if one test hangs (processes, sockets and
+    zenoh sessions can); slow tests get longer."""
+    slow = request.node.get_closest_marker("slow") is not None
+    faulthandler.dump_traceback_later(600 if slow else 300, exit=True)
+    yield
+    faulthandler.cancel_dump_traceback_later()

@@ -4,7 +4,6 @@ half-close, loopback-only, and a clean stop (in-process and as a command)."""
 from __future__ import annotations
 
 import contextlib
-import faulthandler
 import queue
 import signal
 import socket
@@ -21,13 +20,6 @@ from eaog.deploy.delay_proxy import DelayProxy, parse_args
 
 TIMEOUT_S = 20.0
 
-
-@pytest.fixture(autouse=True)
-def watchdog() -> Iterator[None]:
-    """Kill the test process with every thread's traceback if one test hangs."""
-    faulthandler.dump_traceback_later(120, exit=True)
-    yield
-    faulthandler.cancel_dump_traceback_later()
 
 
 class _Echo(socketserver.BaseRequestHandler):

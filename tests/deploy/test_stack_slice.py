@@ -6,10 +6,8 @@ received (DESIGN.md §3: sent == recorded). Waits are liveliness or replies, nev
 
 from __future__ import annotations
 
-import faulthandler
 import io
 import itertools
-import socket
 import threading
 import time
 import uuid
@@ -40,6 +38,7 @@ from eaog.protocol.messages import (
 from eaog.services.pr2.model import HOME
 from eaog.services.recorder.mcap_log import read_recording
 from eaog.services.transport import Node, TransportConfig
+from tests.support import free_port
 
 pytestmark = pytest.mark.integration
 
@@ -58,19 +57,6 @@ OBSTACLE = ObjectState("obstacle", "obstacle", Pose(Vec3(0.356, -0.286, 0.996)),
                        Vec3(0.1, 0.1, 0.1), shape=BoxShape(Vec3(0.05, 0.05, 0.05)))
 
 
-@pytest.fixture(autouse=True)
-def watchdog() -> Iterator[None]:
-    """Kill the test process with every thread's traceback if the test hangs."""
-    faulthandler.dump_traceback_later(300, exit=True)
-    yield
-    faulthandler.cancel_dump_traceback_later()
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-        return port
 
 
 class Lines(io.StringIO):

@@ -5,7 +5,6 @@ polling, never fixed sleeps."""
 
 from __future__ import annotations
 
-import faulthandler
 import io
 import json
 import os
@@ -30,6 +29,7 @@ from eaog.deploy.supervisor import (
     load_profile,
 )
 from eaog.services.transport import TransportConfig, to_zenoh
+from tests.support import free_port
 
 pytestmark = pytest.mark.integration
 
@@ -37,19 +37,6 @@ pytestmark = pytest.mark.integration
 BOUND_S = 30.0
 
 
-@pytest.fixture(autouse=True)
-def watchdog() -> Iterator[None]:
-    """Kill the test process with every thread's traceback if one test hangs."""
-    faulthandler.dump_traceback_later(180, exit=True)
-    yield
-    faulthandler.cancel_dump_traceback_later()
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-        return port
 
 
 class Lines(io.TextIOBase):

@@ -5,7 +5,6 @@ file on disk is polled with a deadline, never waited on with a fixed sleep."""
 
 from __future__ import annotations
 
-import faulthandler
 import queue
 import signal
 import subprocess
@@ -30,6 +29,7 @@ from tests.services.transport.conftest import (
     client_config,
     start_router,
 )
+from tests.support import stop_process
 
 pytestmark = pytest.mark.integration
 
@@ -37,13 +37,6 @@ START_S = 30.0  # a spawned interpreter importing eaog on a loaded 2-core machin
 EXIT_S = 30.0
 CALL_DEADLINE_S = 30.0
 
-
-@pytest.fixture(autouse=True)
-def watchdog() -> Iterator[None]:
-    """Kill the test process with every thread's traceback if one test hangs."""
-    faulthandler.dump_traceback_later(240, exit=True)
-    yield
-    faulthandler.cancel_dump_traceback_later()
 
 
 @pytest.fixture
@@ -62,16 +55,7 @@ class RecorderProcess:
     path: Path
 
     def stop(self) -> None:
-        """Terminate, then kill; always reaps the process and closes its pipe."""
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(EXIT_S)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(EXIT_S)
-        if self.process.stdout is not None:
-            self.process.stdout.close()
+        stop_process(self.process, EXIT_S)
 
 
 @pytest.fixture

@@ -3,7 +3,6 @@ sequence in order with at least the recorded timing, from whole and cut-short fi
 
 from __future__ import annotations
 
-import faulthandler
 import shutil
 import subprocess
 import sys
@@ -107,14 +106,7 @@ def test_loop_needs_a_stop_event(tmp_path: Path) -> None:
 
 
 @pytest.fixture
-def watchdog() -> Iterator[None]:
-    faulthandler.dump_traceback_later(240, exit=True)
-    yield
-    faulthandler.cancel_dump_traceback_later()
-
-
-@pytest.fixture
-def router(watchdog: None) -> Iterator[RouterProcess]:
+def router() -> Iterator[RouterProcess]:
     router = start_router()
     try:
         yield router

@@ -6,9 +6,7 @@ subscriber), never a fixed sleep. Processes are spawned, never forked (FACTS.md)
 
 from __future__ import annotations
 
-import faulthandler
 import queue
-import socket
 import subprocess
 import sys
 import threading
@@ -20,26 +18,13 @@ import pytest
 import zenoh
 
 from eaog.services.transport import Node, TransportConfig, to_zenoh
+from tests.support import free_port, stop_process
 
 #: Bound on the router coming up (its ``ready`` line) and on it going down.
 ROUTER_START_S = 30.0
 ROUTER_STOP_S = 15.0
 
 
-@pytest.fixture(autouse=True)
-def watchdog(request: pytest.FixtureRequest) -> Iterator[None]:
-    """Kill the test process with every thread's traceback if one test hangs."""
-    slow = request.node.get_closest_marker("slow") is not None
-    faulthandler.dump_traceback_later(300 if slow else 120, exit=True)
-    yield
-    faulthandler.cancel_dump_traceback_later()
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-        return port
 
 
 def _lines(stream: IO[str]) -> queue.Queue[str | None]:
@@ -66,16 +51,7 @@ class RouterProcess:
         return f"tcp/127.0.0.1:{self.port}"
 
     def stop(self) -> None:
-        """Terminate, then kill; always reaps the process and closes its pipe."""
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(ROUTER_STOP_S)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(ROUTER_STOP_S)
-        if self.process.stdout is not None:
-            self.process.stdout.close()
+        stop_process(self.process, ROUTER_STOP_S)
 
 
 def start_router(*extra: str) -> RouterProcess:
