@@ -139,8 +139,9 @@ class TmpInterface:
         self._kin = Pr2(self._client, self_collision=False)  # IK and forward kinematics only
         self._ik = {a: ArmIK(self._kin, a, seed=self.config.seed + i)
                     for i, a in enumerate(ARM_AGENTS)}
-        self._checkers = {a: ArmChecker(a, snapshot.objects, tolerance=self.config.tolerance_m)
-                          for a in ARM_AGENTS}
+        self._layout: tuple[object, ...] = ()
+        self._checkers: dict[str, ArmChecker] = {}
+        self._mirror(snapshot)
         self.joint_names = {a: self._kin.arm_joint_names(a) for a in ARM_AGENTS}
         self.handovers = 0
         self.ik_failures = 0
@@ -162,8 +163,21 @@ class TmpInterface:
         self._answers[request.request_id] = result
         return result
 
+    def _mirror(self, snapshot: KbSnapshot) -> None:
+        """Rebuild the IK-check worlds when the KB's objects (not just their poses) changed,
+        e.g. an obstacle newly known."""
+        layout = tuple((o.object_id, o.shape) for o in snapshot.objects if o.shape is not None)
+        if layout == self._layout:
+            return
+        for checker in self._checkers.values():
+            checker.close()
+        self._checkers = {a: ArmChecker(a, snapshot.objects, tolerance=self.config.tolerance_m)
+                          for a in ARM_AGENTS}
+        self._layout = layout
+
     def _attempt(self, request: ActionRequest) -> ActionResult:
         snapshot = self.kb.snapshot()
+        self._mirror(snapshot)
         state = PlanState.from_snapshot(snapshot, self.joint_names, self._initial_gaps(snapshot))
         self._adopt_held(snapshot, state)
         executed = state.copy()  # advanced motion by motion as the robot acknowledges them

@@ -16,6 +16,7 @@ from eaog.protocol.messages import (
     BoxShape,
     Fact,
     FailureReason,
+    KbUpdate,
     ObjectState,
     Outcome,
     Pose,
@@ -37,12 +38,14 @@ class Loop:
     planners: dict[str, MotionPlanner]
 
 
-def _loop(obstacles: list[ObjectState]) -> Iterator[Loop]:
+def _loop(obstacles: list[ObjectState], known: bool = True) -> Iterator[Loop]:
+    """The loop on one disk; ``known=False`` leaves the obstacles out of the KB (the world
+    turns out different from the robot's model of it)."""
     layout = HanoiLayout(1)
     stacks = {"A": [1], "B": [], "C": []}
     sim = RobotSim(layout, stacks, obstacles=obstacles)
     robot = RobotLink(sim)
-    kb = KnowledgeBase([*hanoi_objects(layout, stacks), *obstacles],
+    kb = KnowledgeBase([*hanoi_objects(layout, stacks), *(obstacles if known else [])],
                        [Fact("on", ["disk1", "rodA"])], robot.measured_state())
     planners = {a: MotionPlanner(a, MotionPlannerConfig()) for a in ARM_AGENTS}
     tmpi = TmpInterface(layout, kb, {a: MirroredPlanner(p, kb) for a, p in planners.items()},
@@ -70,6 +73,14 @@ def covered_b() -> Iterator[Loop]:
     lid = ObjectState("lid", "obstacle", Pose(Vec3(x, y, z)), Vec3(0.3, 0.3, 0.02),
                       shape=BoxShape(Vec3(0.15, 0.15, 0.01)))
     yield from _loop([lid])
+
+
+@pytest.fixture
+def unseen_box() -> Iterator[Loop]:
+    """A box in the right arm's way to rod A that the KB does not know about."""
+    box = ObjectState("unseen", "obstacle", Pose(Vec3(0.45, -0.45, 0.85)), Vec3(0.08, 0.08, 0.08),
+                      shape=BoxShape(Vec3(0.04, 0.04, 0.04)))
+    yield from _loop([box], known=False)
 
 
 def _request(rid: str, kind: ActionKind, agent: str, **params: str) -> ActionRequest:
@@ -132,3 +143,26 @@ def test_a_handover_passes_the_ring_between_the_arms(loop: Loop) -> None:
     assert result.outcome is Outcome.SUCCEEDED, result.detail
     assert loop.sim.holding("left_arm") == "disk1" and loop.sim.holding("right_arm") is None
     assert loop.tmpi.handovers == 1
+
+
+def test_an_unknown_obstacle_stops_the_arm_which_backs_off_and_then_goes_around(
+        unseen_box: Loop) -> None:
+    loop = unseen_box
+    home = loop.sim.arm_positions("right_arm")
+    first = loop.tmpi.attempt(_request("p1", ActionKind.PICK, "right_arm", object="disk1",
+                                       at="rodA"))
+    assert first.outcome is Outcome.FAILED
+    assert first.reason is FailureReason.EXECUTION_COLLISION and "unseen" in first.detail
+    assert loop.tmpi.back_offs == 1
+    assert loop.sim.arm_positions("right_arm") == pytest.approx(home, abs=1e-6)
+    assert loop.sim.holding("right_arm") is None and loop.kb.holds("on", "disk1", "rodA")
+    # Once the KB knows the box (as perception of obstacles would tell it), the same action
+    # under a new request id is planned around it.
+    box = loop.sim.ground_truth()
+    seen = next(o for o in box if o.object_id == "unseen")
+    assert loop.kb.update(KbUpdate("learn", "test", objects=[seen])).outcome is \
+        Outcome.SUCCEEDED
+    second = loop.tmpi.attempt(_request("p2", ActionKind.PICK, "right_arm", object="disk1",
+                                        at="rodA"))
+    assert second.outcome is Outcome.SUCCEEDED, second.detail
+    assert loop.sim.holding("right_arm") == "disk1"
