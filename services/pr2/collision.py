@@ -249,9 +249,15 @@ class ArmChecker:
             # millimetre): a transit motion keeps ``clearance`` from it, measured directly
             # (contact points are not reported until bodies touch).
             body = self.bodies[self._other_held]
-            for c in p.getClosestPoints(self.robot.body, body, self.clearance,
-                                        physicsClientId=client):
-                if c[3] not in self._other_gripper_set:
+            margin = self.clearance
+            low, high = p.getAABB(body, -1, physicsClientId=client)
+            near = p.getOverlappingObjects([v - margin for v in low], [v + margin for v in high],
+                                           physicsClientId=client) or ()
+            # Only links whose bounding boxes come that close can be that close: the exact
+            # distance is asked of those alone (a broad-phase query is a few microseconds).
+            for link in {k for b, k in near if b == self.robot.body}:
+                if link not in self._other_gripper_set and p.getClosestPoints(
+                        self.robot.body, body, margin, linkIndexA=link, physicsClientId=client):
                     return False
         return True
 
