@@ -6,8 +6,6 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-import msgspec
-
 from eaog.services.motion_planner.node import (
     MotionPlannerNodeConfig,
     MotionPlannerService,
@@ -15,7 +13,7 @@ from eaog.services.motion_planner.node import (
     run,
 )
 from eaog.services.pr2.model import ARM_AGENTS
-from eaog.services.transport import TransportConfig
+from eaog.services.transport.config import add_transport_arguments, transport_from_args
 from eaog.services.transport.signals import stop_event
 
 
@@ -23,13 +21,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m eaog.services.motion_planner",
                                      description="The motion planner service of one arm.")
     parser.add_argument("--agent", "--arm", required=True, choices=ARM_AGENTS)
-    parser.add_argument("--connect", action="append", metavar="ENDPOINT",
-                        help="router endpoint, repeatable (default tcp/127.0.0.1:7447)")
+    add_transport_arguments(parser)
     args = parser.parse_args(argv)
     config = MotionPlannerNodeConfig(agent=args.agent)
-    transport = TransportConfig()
-    if args.connect:
-        transport = msgspec.structs.replace(transport, connect=tuple(args.connect))
+    transport = transport_from_args(parser, args)
     stop = stop_event()
 
     def announce(service: MotionPlannerService) -> None:

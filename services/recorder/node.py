@@ -35,7 +35,12 @@ import zenoh
 
 from eaog.protocol import keys
 from eaog.services.recorder.mcap_log import Compression, McapRecorder, match_key
-from eaog.services.transport.config import TransportConfig, to_zenoh
+from eaog.services.transport.config import (
+    TransportConfig,
+    add_transport_arguments,
+    to_zenoh,
+    transport_from_args,
+)
 from eaog.services.transport.signals import stop_event
 
 RECORDER_SERVICE: Final = "recorder"
@@ -200,23 +205,13 @@ def parse_args(argv: Sequence[str] | None = None) -> RecorderArgs:
                                      description=__doc__.splitlines()[0] if __doc__ else None)
     parser.add_argument("-o", "--output", type=Path, required=True, metavar="FILE.mcap",
                         help="recording to create (never overwritten)")
-    parser.add_argument("--connect", action="append", metavar="ENDPOINT",
-                        help="router endpoint, repeatable (default tcp/127.0.0.1:7447)")
-    parser.add_argument("--config", type=Path, metavar="FILE",
-                        help="TOML file of TransportConfig fields")
+    add_transport_arguments(parser)
     parser.add_argument("--compression-mode", choices=("zstd", "lz4", "none"), default="zstd")
     parser.add_argument("--chunk-size", type=int, default=64 * 1024, metavar="BYTES")
     parser.add_argument("--flush-interval", type=float, default=1.0, metavar="SECONDS",
                         help="close the open chunk at least this often (bounds crash loss)")
     args = parser.parse_args(argv)
-    transport = TransportConfig()
-    if args.config is not None:
-        try:
-            transport = msgspec.toml.decode(args.config.read_bytes(), type=TransportConfig)
-        except (OSError, msgspec.DecodeError, ValueError) as exc:
-            parser.error(f"{args.config}: {exc}")
-    if args.connect:
-        transport = msgspec.structs.replace(transport, connect=tuple(args.connect))
+    transport = transport_from_args(parser, args)
     if args.chunk_size <= 0 or args.flush_interval <= 0:
         parser.error("--chunk-size and --flush-interval must be positive")
     if args.output.exists():

@@ -26,7 +26,12 @@ import msgspec
 import zenoh
 
 from eaog.services.recorder.mcap_log import RecordedMessage, read_recording
-from eaog.services.transport.config import TransportConfig, to_zenoh
+from eaog.services.transport.config import (
+    TransportConfig,
+    add_transport_arguments,
+    to_zenoh,
+    transport_from_args,
+)
 from eaog.services.transport.signals import stop_event
 
 
@@ -184,10 +189,7 @@ def parse_args(argv: Sequence[str] | None = None) -> ReplayArgs:
     parser = argparse.ArgumentParser(prog="python -m eaog.services.recorder.replay",
                                      description=__doc__.splitlines()[0] if __doc__ else None)
     parser.add_argument("path", type=Path, metavar="FILE.mcap")
-    parser.add_argument("--connect", action="append", metavar="ENDPOINT",
-                        help="router endpoint, repeatable (default tcp/127.0.0.1:7447)")
-    parser.add_argument("--config", type=Path, metavar="FILE",
-                        help="TOML file of TransportConfig fields")
+    add_transport_arguments(parser)
     parser.add_argument("-r", "--rate", type=float, default=1.0, help="speed factor (> 0)")
     parser.add_argument("--topics", nargs="+", metavar="KEY",
                         help="keys or key expressions (* one segment, ** any) to replay")
@@ -201,14 +203,7 @@ def parse_args(argv: Sequence[str] | None = None) -> ReplayArgs:
         parser.error("--rate must be positive")
     if args.start_offset < 0 or args.wait_for_subscribers < 0:
         parser.error("--start-offset and --wait-for-subscribers must be >= 0")
-    transport = TransportConfig()
-    if args.config is not None:
-        try:
-            transport = msgspec.toml.decode(args.config.read_bytes(), type=TransportConfig)
-        except (OSError, msgspec.DecodeError, ValueError) as exc:
-            parser.error(f"{args.config}: {exc}")
-    if args.connect:
-        transport = msgspec.structs.replace(transport, connect=tuple(args.connect))
+    transport = transport_from_args(parser, args)
     return ReplayArgs(path=args.path, transport=transport, rate=args.rate,
                       topics=tuple(args.topics) if args.topics else None,
                       start_offset_s=args.start_offset, loop=args.loop,

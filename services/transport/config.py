@@ -7,8 +7,10 @@ the lease only holds when *both* ends announce it (FACTS.md).
 
 from __future__ import annotations
 
+import argparse
 import ipaddress
 import json
+from pathlib import Path
 from typing import Any, Literal
 
 import msgspec
@@ -147,3 +149,27 @@ def to_zenoh(cfg: TransportConfig) -> zenoh.Config:
     for path, value in settings.items():
         conf.insert_json5(path, json.dumps(value))
     return conf
+
+
+def add_transport_arguments(parser: argparse.ArgumentParser) -> None:
+    """The transport flags every client process takes, in one place: ``--config FILE`` (TOML
+    of TransportConfig fields) layered under ``--connect ENDPOINT`` (repeatable)."""
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT",
+                        help="router endpoint, repeatable (default tcp/127.0.0.1:7447)")
+    parser.add_argument("--config", type=Path, metavar="FILE",
+                        help="TOML file of TransportConfig fields")
+
+
+def transport_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace,
+                        base: TransportConfig | None = None) -> TransportConfig:
+    """The config the flags of :func:`add_transport_arguments` describe: file, then flags;
+    a bad file is a usage error naming it."""
+    config = base or TransportConfig()
+    if getattr(args, "config", None) is not None:
+        try:
+            config = msgspec.toml.decode(args.config.read_bytes(), type=TransportConfig)
+        except (OSError, msgspec.DecodeError, ValueError) as exc:
+            parser.error(f"{args.config}: {exc}")
+    if getattr(args, "connect", None):
+        config = msgspec.structs.replace(config, connect=tuple(args.connect))
+    return config

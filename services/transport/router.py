@@ -23,7 +23,12 @@ import msgspec
 import zenoh
 
 from eaog.protocol import keys
-from eaog.services.transport.config import TransportConfig, is_loopback_endpoint, to_zenoh
+from eaog.services.transport.config import (
+    TransportConfig,
+    is_loopback_endpoint,
+    to_zenoh,
+    transport_from_args,
+)
 from eaog.services.transport.signals import stop_event
 
 ROUTER_SERVICE = "router"
@@ -65,14 +70,9 @@ def parse_args(argv: Sequence[str] | None = None) -> TransportConfig:
                         help="TOML file of TransportConfig fields")
     parser.add_argument("--lease-ms", type=int, help="lease announced to clients")
     args = parser.parse_args(argv)
-    cfg = TransportConfig(mode="router")
-    if args.config is not None:
-        try:
-            cfg = msgspec.toml.decode(args.config.read_bytes(), type=TransportConfig)
-        except (OSError, msgspec.DecodeError, ValueError) as exc:
-            parser.error(f"{args.config}: {exc}")
-        if cfg.mode != "router":
-            cfg = msgspec.structs.replace(cfg, mode="router")
+    cfg = transport_from_args(parser, args, TransportConfig(mode="router"))
+    if cfg.mode != "router":
+        cfg = msgspec.structs.replace(cfg, mode="router")
     if args.listen:
         cfg = msgspec.structs.replace(cfg, listen=tuple(args.listen))
     if args.lease_ms is not None:
