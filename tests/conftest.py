@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.support import RouterProcess, start_router
+
 REPO = Path(__file__).resolve().parent.parent
 GRAPHS = REPO / "graphs"
 
@@ -31,3 +33,13 @@ def watchdog(request: pytest.FixtureRequest) -> Iterator[None]:
     faulthandler.dump_traceback_later(600 if slow else 300, exit=True)
     yield
     faulthandler.cancel_dump_traceback_later()
+
+
+@pytest.fixture
+def router() -> Iterator[RouterProcess]:
+    """A real zenoh router process on a free loopback port, stopped after the test."""
+    router = start_router()
+    try:
+        yield router
+    finally:
+        router.stop()

@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import queue
 import socket
 import subprocess
-from typing import Any
+import sys
+import threading
+from dataclasses import dataclass
+from typing import IO, Any
+
+from eaog.services.transport import TransportConfig
 
 
 def free_port() -> int:
@@ -26,3 +32,62 @@ def stop_process(process: subprocess.Popen[Any], timeout_s: float) -> None:
             process.wait(timeout_s)
     if process.stdout is not None:
         process.stdout.close()
+
+
+#: Bound on the router coming up (its ``ready`` line) and on it going down.
+ROUTER_START_S = 30.0
+ROUTER_STOP_S = 15.0
+
+
+
+
+def line_queue(stream: IO[str]) -> queue.Queue[str | None]:
+    """A queue fed with ``stream``'s lines by a daemon thread (None at EOF)."""
+    lines: queue.Queue[str | None] = queue.Queue()
+
+    def pump() -> None:
+        for line in stream:
+            lines.put(line)
+        lines.put(None)
+
+    threading.Thread(target=pump, daemon=True).start()
+    return lines
+
+
+@dataclass
+class RouterProcess:
+    process: subprocess.Popen[str]
+    port: int
+    lines: queue.Queue[str | None]
+
+    @property
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.port}"
+
+    def stop(self) -> None:
+        stop_process(self.process, ROUTER_STOP_S)
+
+
+def start_router(*extra: str) -> RouterProcess:
+    """Spawn ``python -m eaog.services.transport.router`` on a free port; returns once it
+    printed its ``ready`` line (retries another port if one was taken meanwhile)."""
+    for _ in range(3):
+        port = free_port()
+        process = subprocess.Popen(
+            [sys.executable, "-m", "eaog.services.transport.router",
+             "--listen", f"tcp/127.0.0.1:{port}", *extra],
+            stdout=subprocess.PIPE, text=True)
+        assert process.stdout is not None
+        router = RouterProcess(process, port, line_queue(process.stdout))
+        try:
+            line = router.lines.get(timeout=ROUTER_START_S)
+        except queue.Empty:
+            line = None
+        if line is not None and line.startswith("eaog router ready"):
+            return router
+        router.stop()
+    raise RuntimeError("the router did not start on three free ports")
+
+
+def client_config(endpoint: str, **overrides: Any) -> TransportConfig:
+    return TransportConfig(mode="client", connect=(endpoint,), **overrides)

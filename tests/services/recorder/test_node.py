@@ -23,13 +23,12 @@ from eaog.protocol import messages as m
 from eaog.services.recorder import Recording, read_recording
 from eaog.services.recorder.node import RecorderNode, parse_args, run_recorder
 from eaog.services.transport import Node
-from tests.services.transport.conftest import (
+from tests.support import (
     RouterProcess,
-    _lines,
     client_config,
-    start_router,
+    line_queue,
+    stop_process,
 )
-from tests.support import stop_process
 
 pytestmark = pytest.mark.integration
 
@@ -37,15 +36,6 @@ START_S = 30.0  # a spawned interpreter importing eaog on a loaded 2-core machin
 EXIT_S = 30.0
 CALL_DEADLINE_S = 30.0
 
-
-
-@pytest.fixture
-def router() -> Iterator[RouterProcess]:
-    router = start_router()
-    try:
-        yield router
-    finally:
-        router.stop()
 
 
 @dataclass
@@ -67,7 +57,7 @@ def recorder(router: RouterProcess, tmp_path: Path) -> Iterator[RecorderProcess]
          "-o", str(path), "--flush-interval", "0.2"],
         stdout=subprocess.PIPE, text=True)
     assert process.stdout is not None
-    rec = RecorderProcess(process, _lines(process.stdout), path)
+    rec = RecorderProcess(process, line_queue(process.stdout), path)
     try:
         line = rec.lines.get(timeout=START_S)
         assert line is not None and line.startswith("eaog recorder ready"), line

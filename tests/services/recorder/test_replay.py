@@ -20,7 +20,7 @@ from eaog.services.recorder.node import run_recorder
 from eaog.services.recorder.replay import key_matches, parse_args, replay, schedule
 from eaog.services.transport import to_zenoh
 from tests.services.recorder.traffic import sample
-from tests.services.transport.conftest import RouterProcess, client_config, start_router
+from tests.support import RouterProcess, client_config
 
 T0 = 1_700_000_000_000_000_000
 GAP_S = 0.05  # between recorded messages: 20 messages span 0.95 s
@@ -103,15 +103,6 @@ def test_loop_needs_a_stop_event(tmp_path: Path) -> None:
 
 
 # --- over a real router --------------------------------------------------------------------
-
-
-@pytest.fixture
-def router() -> Iterator[RouterProcess]:
-    router = start_router()
-    try:
-        yield router
-    finally:
-        router.stop()
 
 
 def write_recording(path: Path, recorded: list[RecordedMessage]) -> None:

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from eaog.services.transport.router import parse_args
-from tests.services.transport.conftest import RouterProcess, start_router
+from tests.support import RouterProcess, start_router
 
 pytestmark = pytest.mark.integration
 

@@ -15,7 +15,8 @@ import pytest
 from eaog.deploy.delay_proxy import DelayProxy
 from eaog.protocol.messages import Fact, KbQuery, KbSnapshot, Stamp
 from eaog.services.transport import Node
-from tests.services.transport.conftest import NodeFactory, RouterProcess
+from tests.services.transport.conftest import NodeFactory
+from tests.support import RouterProcess
 
 pytestmark = pytest.mark.integration
 
