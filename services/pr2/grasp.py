@@ -72,9 +72,13 @@ def closed_gap(disk_outer: float, hole: float) -> float:
 
 
 def open_gap(disk_outer: float, hole: float) -> float:
-    """The fingertip gap for approaching and releasing: the wall plus a margin, within what
-    the gripper can do."""
-    return min(wall_width(disk_outer, hole) + OPEN_MARGIN, MAX_GRIPPER_GAP)
+    """The fingertip gap for approaching and releasing the ring's wall."""
+    return opening_for_wall(wall_width(disk_outer, hole))
+
+
+def opening_for_wall(wall: float) -> float:
+    """The wall plus a margin, within what the gripper can do."""
+    return min(wall + OPEN_MARGIN, MAX_GRIPPER_GAP)
 
 
 # --- rigid transforms (x, y, z), (x, y, z, w) -------------------------------------------------

@@ -99,9 +99,18 @@ def connect(gui: bool = False) -> int:
     return int(client)
 
 
+#: Fingertip gap (m) against finger joint angle (rad), fitted on the URDF: gap = a g + b.
+_GAP_PER_RAD, _GAP_AT_ZERO = 0.178, -0.0037
+
+
 def gripper_angle_for_gap(gap: float) -> float:
-    """Finger joint angle for a fingertip gap (m), fitted on the URDF: gap = 0.178 g - 0.0037."""
-    return float(np.clip((gap + 0.0037) / 0.178, 0.0, _MAX_FINGER_ANGLE))
+    """Finger joint angle for a fingertip gap (m)."""
+    return float(np.clip((gap - _GAP_AT_ZERO) / _GAP_PER_RAD, 0.0, _MAX_FINGER_ANGLE))
+
+
+def gap_for_gripper_angle(angle: float) -> float:
+    """Fingertip gap (m) of a finger joint angle: the inverse of ``gripper_angle_for_gap``."""
+    return max(0.0, _GAP_PER_RAD * angle + _GAP_AT_ZERO)
 
 
 class Pr2:

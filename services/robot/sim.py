@@ -36,6 +36,7 @@ from eaog.protocol.messages import (
     Shape,
     Stamp,
 )
+from eaog.services.pr2.grasp import opening_for_wall
 from eaog.services.pr2.model import (
     ARM_AGENTS,
     EXECUTION_STEP_RAD,
@@ -53,8 +54,6 @@ MAX_STEP_RAD = EXECUTION_STEP_RAD
 CONTACT_TOLERANCE_M = 1e-3
 #: A grasp needs the object's surface this close to the tool frame (m).
 GRASP_REACH_M = 0.02
-#: An open gripper's fingertips clear the object's wall by this much in all (m).
-GRIP_CLEARANCE_M = 0.01
 #: Joint positions may exceed a limit by this much (planner round-off).
 LIMIT_TOLERANCE_RAD = 1e-4
 #: A disk is on a rod if its centre is this close to the rod axis...
@@ -164,10 +163,9 @@ class RobotSim:
                                                       *obstacles]}
             self._bodies = build_bodies(self.client, list(self._objects.values()))
             #: Opening at start: wide enough for every graspable object.
-            self.open_gap = min(MAX_GRIPPER_GAP, max(
+            self.open_gap = opening_for_wall(max(
                 (_grip_width(o.shape) for o in self._objects.values()
-                 if o.shape is not None and o.category not in FIXTURES), default=0.0)
-                + GRIP_CLEARANCE_M)
+                 if o.shape is not None and o.category not in FIXTURES), default=0.0))
             for agent in ARM_AGENTS:
                 self.robot.set_gripper_gap(agent, self.open_gap)
         except BaseException:
@@ -426,7 +424,7 @@ class RobotSim:
         the smallest ring of a 5-disk tower hits the rod."""
         shape = self._objects[oid].shape
         assert shape is not None
-        return min(MAX_GRIPPER_GAP, _grip_width(shape) + GRIP_CLEARANCE_M)
+        return opening_for_wall(_grip_width(shape))
 
     def _set_fingers(self, agent: str, gap: float) -> str | None:
         """Move the fingers to ``gap``, or leave them where they were if that collides."""

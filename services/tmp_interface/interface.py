@@ -46,15 +46,21 @@ from eaog.protocol.messages import (
     Trajectory,
 )
 from eaog.services.pr2.collision import ArmChecker
-from eaog.services.pr2.grasp import HANDOVER_CENTER, PREGRASP_DZ, compose, invert, rim_grasp
+from eaog.services.pr2.grasp import (
+    HANDOVER_CENTER,
+    PREGRASP_DZ,
+    compose,
+    invert,
+    opening_for_wall,
+    rim_grasp,
+)
 from eaog.services.pr2.ik import ArmIK
 from eaog.services.pr2.model import (
     ARM_AGENTS,
     HOME,
-    MAX_GRIPPER_GAP,
     Pr2,
     connect,
-    gripper_angle_for_gap,
+    gap_for_gripper_angle,
     prefix,
 )
 from eaog.services.pr2.scene import HanoiLayout, pose_from
@@ -62,6 +68,7 @@ from eaog.services.tmp_interface.state import (
     Held,
     PlanState,
     Transform,
+    finger_joints,
     stacks_of,
     yaw_rotation,
 )
@@ -335,7 +342,7 @@ class TmpInterface:
                 q_lift = self._solve(agent, lifted, trial, seeds=[q_grasp],
                                      holding=Held(obj_id, tool_t_obj), gap=wall)
                 return [Motion(agent, q_pre, f"approach {obj_id}", GripperCommand.RELEASE,
-                               gap=_open_gap(wall), transit=True),
+                               gap=opening_for_wall(wall), transit=True),
                         Motion(agent, q_grasp, f"descend to {obj_id}", GripperCommand.GRASP,
                                obj_id),
                         Motion(agent, q_lift, f"lift {obj_id} over {rod}")]
@@ -368,11 +375,11 @@ class TmpInterface:
                 placed = trial.copy()
                 placed.held.pop(agent)
                 placed.poses[obj_id] = (target, turned)
-                placed.gaps[agent] = _open_gap(wall)
+                placed.gaps[agent] = opening_for_wall(wall)
                 q_back = self._solve(agent, retreat, placed, seeds=[q_down])
                 out = [Motion(agent, q_above, f"carry {obj_id} over {rod}", transit=True),
                        Motion(agent, q_down, f"lower {obj_id} onto {rod}",
-                              GripperCommand.RELEASE, obj_id, _open_gap(wall)),
+                              GripperCommand.RELEASE, obj_id, opening_for_wall(wall)),
                        Motion(agent, q_back, f"retreat from {rod}")]
                 if self.config.home_after_place:
                     out.append(Motion(agent, list(HOME[agent]), "return home", transit=True))
@@ -427,16 +434,16 @@ class TmpInterface:
                 taken.held[agent] = Held(obj_id, compose(invert(grasp), (center, orientation)))
                 taken.arms[agent] = q_grasp
                 taken.gaps[agent] = wall
-                taken.gaps[giver] = _open_gap(wall)
+                taken.gaps[giver] = opening_for_wall(wall)
                 giver_q = trial.arms[giver]
                 back = ((giver_tool[0][0], giver_tool[0][1], giver_tool[0][2] + PREGRASP_DZ),
                         giver_tool[1])
                 q_back = self._solve(giver, back, taken, seeds=[giver_q])
                 return [Motion(agent, q_pre, f"approach {obj_id} in the {giver}'s hand",
-                               GripperCommand.RELEASE, gap=_open_gap(wall), transit=True),
+                               GripperCommand.RELEASE, gap=opening_for_wall(wall), transit=True),
                         Motion(agent, q_grasp, f"take {obj_id}", GripperCommand.GRASP, obj_id),
                         Motion(giver, list(giver_q), f"{giver} lets go of {obj_id}",
-                               GripperCommand.RELEASE, obj_id, _open_gap(wall)),
+                               GripperCommand.RELEASE, obj_id, opening_for_wall(wall)),
                         Motion(giver, q_back, f"{giver} withdraws"),
                         Motion(giver, list(HOME[giver]), f"{giver} returns home",
                                transit=True)]
@@ -458,7 +465,7 @@ class TmpInterface:
         ``theta`` and the grasp itself: the grasp pose and both configurations."""
         grasp = rim_grasp(center, ring.outer_radius, ring.inner_radius, theta)
         pre = rim_grasp(center, ring.outer_radius, ring.inner_radius, theta, PREGRASP_DZ)
-        trial.gaps[agent] = _open_gap(ring.outer_radius - ring.inner_radius)
+        trial.gaps[agent] = opening_for_wall(ring.outer_radius - ring.inner_radius)
         q_pre = self._solve(agent, pre, trial, seeds=[trial.arms[agent]], transit=True)
         return grasp, q_pre, self._solve(agent, grasp, trial, seeds=[q_pre])
 
@@ -471,28 +478,29 @@ class TmpInterface:
         return (position[0] - sx) ** 2 + (position[1] - sy) ** 2 + (position[2] - sz) ** 2
 
     def _sync(self, agent: str, state: PlanState, holding: Held | None, gap: float | None
-              ) -> ArmChecker:
-        """Make ``agent``'s checker show ``state``, with ``holding`` in its hand."""
+              ) -> tuple[ArmChecker, dict[str, float]]:
+        """Make ``agent``'s checker show ``state``, with ``holding`` in its hand; returns it
+        and the joints it assumed for the rest of the robot."""
         checker = self._checkers[agent]
         checker.detach()
         other = next(a for a in ARM_AGENTS if a != agent)
         checker.set_other_held(state.held[other].object_id if other in state.held else None)
         joints, poses = state.overrides(agent)
         if gap is not None:
-            joints.update({k: v for k, v in _fingers(agent, gap).items()})
+            joints.update(finger_joints(agent, gap))
         checker.set_joints(joints)
         for oid, pose in poses.items():
             checker.set_object_pose(oid, pose)
         if holding is not None:
             checker.attach_with_transform(holding.object_id, holding.tool_t_object)
-        return checker
+        return checker, joints
 
     def _solve(self, agent: str, target: Transform, state: PlanState,
                seeds: Sequence[Sequence[float]] = (), holding: Held | None = None,
                gap: float | None = None, transit: bool = False) -> list[float]:
-        checker = self._sync(agent, state, holding, gap)
+        checker, joints = self._sync(agent, state, holding, gap)
         checker.clearance = self.config.transit_clearance_m if transit else 0.0
-        self._kin.set_joint_positions(state.overrides(agent)[0])
+        self._kin.set_joint_positions(joints)
         q = self._ik[agent].solve(target[0], target[1], seeds=[list(s) for s in seeds],
                                   restarts=self.config.ik_restarts, check=checker.valid,
                                   best_of=3)
@@ -549,8 +557,8 @@ class TmpInterface:
         """Finger gaps as measured (inverse of ``gripper_angle_for_gap``)."""
         joints = dict(zip(snapshot.robot.joint_names, snapshot.robot.joint_positions,
                           strict=True))
-        return {a: max(0.0, 0.178 * joints.get(f"{prefix(a)}_gripper_l_finger_joint", 0.0)
-                       - 0.0037) for a in ARM_AGENTS}
+        return {a: gap_for_gripper_angle(joints.get(f"{prefix(a)}_gripper_l_finger_joint", 0.0))
+                for a in ARM_AGENTS}
 
     def _adopt_held(self, snapshot: KbSnapshot, state: PlanState) -> None:
         """Objects the KB says are in a gripper: recover their grasp from the arm's pose."""
@@ -592,16 +600,6 @@ class TmpInterface:
                                 robot=measured))
         if self.after_execution is not None:
             self.after_execution()
-
-
-def _open_gap(wall: float) -> float:
-    return min(wall + 0.01, MAX_GRIPPER_GAP)
-
-
-def _fingers(agent: str, gap: float) -> dict[str, float]:
-    angle = gripper_angle_for_gap(gap)
-    return {f"{prefix(agent)}_gripper_{f}_joint": angle
-            for f in ("l_finger", "r_finger", "l_finger_tip", "r_finger_tip")}
 
 
 def _turn(orientation: Sequence[float], yaw: float) -> tuple[float, float, float, float]:

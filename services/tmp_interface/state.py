@@ -27,6 +27,13 @@ def yaw_rotation(yaw: float) -> tuple[float, float, float, float]:
     return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
 
 
+def finger_joints(agent: str, gap: float) -> dict[str, float]:
+    """The four finger joints of ``agent``'s gripper at a fingertip gap (pybullet ignores
+    the URDF's mimic joints, so all are set alike)."""
+    angle = gripper_angle_for_gap(gap)
+    return {f"{prefix(agent)}_gripper_{finger}_joint": angle for finger in _FINGERS}
+
+
 @dataclass
 class Held:
     """An object in a gripper: which one, and where it sits in the tool frame."""
@@ -65,9 +72,7 @@ class PlanState:
     def finger_joints(self) -> dict[str, float]:
         out: dict[str, float] = {}
         for agent, gap in self.gaps.items():
-            angle = gripper_angle_for_gap(gap)
-            for finger in _FINGERS:
-                out[f"{prefix(agent)}_gripper_{finger}_joint"] = angle
+            out.update(finger_joints(agent, gap))
         return out
 
     def overrides(self, agent: str) -> tuple[dict[str, float], dict[str, Pose]]:
