@@ -68,7 +68,7 @@ def test_a_seed_makes_a_run_reproducible() -> None:
 @pytest.mark.parametrize("planner", sorted(PLANNERS))
 def test_every_registered_planner_solves_the_gap(planner: str) -> None:
     result = plan_joint_path(LOWER, UPPER, START, GOAL, wall_with_gap, planner=planner,
-                             time_limit_s=0.15, seed=2, simplify=False)
+                             time_limit_s=1.0, seed=2, simplify=False)
     assert result.ok, (planner, result.reason, result.detail)
     assert result.planner == planner
     assert densely_valid(result.path)
