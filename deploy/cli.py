@@ -15,9 +15,13 @@ import msgspec
 #: ``eaog service NAME``: the module whose ``main(argv)`` runs each process of the stack.
 SERVICES = {
     "router": "eaog.services.transport.router",
-    "knowledge_base": "eaog.services.knowledge_base.__main__",
-    "motion_planner": "eaog.services.motion_planner.__main__",
     "recorder": "eaog.services.recorder.node",
+    "knowledge_base": "eaog.services.knowledge_base.__main__",
+    "robot": "eaog.services.robot.node",
+    "motion_planner": "eaog.services.motion_planner.__main__",
+    "perception": "eaog.services.perception.node",
+    "tmp_interface": "eaog.services.tmp_interface.node",
+    "task_planner": "eaog.services.task_planner.node",
 }
 
 

@@ -22,6 +22,7 @@ from eaog.protocol.messages import (
     ActionRequest,
     ActionResult,
     Fact,
+    MissionReport,
     ObjectState,
     Outcome,
     PlanRequest,
@@ -35,7 +36,7 @@ from eaog.services.perception.detector import Perception
 from eaog.services.pr2.model import ARM_AGENTS
 from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
 from eaog.services.robot.sim import RobotSim
-from eaog.services.task_planner.planner import MissionReport, TaskPlanner
+from eaog.services.task_planner.planner import TaskPlanner
 from eaog.services.tmp_interface.interface import TmpConfig, TmpInterface
 
 PAPER_TABLE_1 = {  # Mastrogiovanni & Thomas, Table 1: mean figures per number of disks

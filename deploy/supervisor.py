@@ -28,7 +28,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Final, TextIO
@@ -124,6 +124,9 @@ class ServiceSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     ready_timeout_s: float | None = None
     restart: RestartSpec = msgspec.field(default_factory=RestartSpec)
     env: dict[str, str] = msgspec.field(default_factory=dict)
+    #: Start the services after this one only once it is ready (the recorder: so that it
+    #: records every message the others send, start-up included).
+    ready_before_next: bool = False
 
     def __post_init__(self) -> None:
         for what, value in (("name", self.name), ("ready_token", self.token)):
@@ -145,6 +148,9 @@ class ProfileSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
 
     router: RouterSpec = msgspec.field(default_factory=RouterSpec)
     services: tuple[ServiceSpec, ...] = ()
+    #: Defaults of the ``{name}`` placeholders of service commands (``--set NAME=VALUE``
+    #: overrides them); ``{timestamp}`` is always the supervisor's start time.
+    variables: dict[str, str] = msgspec.field(default_factory=dict)
     #: How long each child may take to declare its token (at start and after a restart).
     ready_timeout_s: float = 30.0
     #: Shutdown: SIGINT, then SIGTERM after this long, then SIGKILL after ``sigterm_timeout_s``.
@@ -197,9 +203,23 @@ class ServiceGaveUp(RuntimeError):
         self.returncode = returncode
 
 
-def _expand(text: str, endpoint: str) -> str:
-    # Plain replacement, not str.format: other braces in arguments stay as written.
-    return text.replace("{python}", sys.executable).replace("{connect}", endpoint)
+#: A placeholder in a service command: ``{name}``.
+_PLACEHOLDER: Final = re.compile(r"\{([A-Za-z_][A-Za-z0-9_]*)\}")
+
+
+def _expand(text: str, endpoint: str, variables: Mapping[str, str] | None = None) -> str:
+    """``{python}``, ``{connect}`` and the profile's variables replaced; any other ``{name}``
+    is an error naming it (a typo must not reach a service as a literal argument)."""
+    values = {**(variables or {}), "python": sys.executable, "connect": endpoint}
+
+    def replace(match: re.Match[str]) -> str:
+        name = match.group(1)
+        if name not in values:
+            raise ProfileError(f"unknown placeholder {{{name}}} in {text!r}: set it with "
+                               f"--set {name}=VALUE or in the profile's [variables]")
+        return values[name]
+
+    return _PLACEHOLDER.sub(replace, text)
 
 
 def _how(returncode: int) -> str:
@@ -251,8 +271,13 @@ class Supervisor:
     starts on entry and stops on exit. Child output and the supervisor's own reports go to
     ``output`` (default ``sys.stdout``)."""
 
-    def __init__(self, profile: ProfileSpec, *, output: TextIO | None = None) -> None:
+    def __init__(self, profile: ProfileSpec, *, output: TextIO | None = None,
+                 variables: Mapping[str, str] | None = None) -> None:
+        """``variables`` override the profile's; a placeholder left unset is a
+        :class:`ProfileError`."""
         self.profile = profile
+        self.variables = {"timestamp": time.strftime("%Y%m%d-%H%M%S"), **profile.variables,
+                          **(variables or {})}
         self._out = output if output is not None else sys.stdout
         self._out_lock = threading.Lock()
         self._lock = threading.Lock()
@@ -271,10 +296,11 @@ class Supervisor:
                               self._env(ROUTER, profile.router.env), ROUTER,
                               profile.router.restart, profile.ready_timeout_s, _ROUTER_READY)
         self._services = [
-            _Child(s.name, [_expand(arg, endpoint) for arg in s.command],
+            _Child(s.name, [_expand(arg, endpoint, self.variables) for arg in s.command],
                    self._env(s.name, s.env), s.token, s.restart,
                    s.ready_timeout_s or profile.ready_timeout_s)
             for s in profile.services]
+        self._waves = self._start_waves()
 
     # --- public ---------------------------------------------------------------------------
 
@@ -311,9 +337,10 @@ class Supervisor:
             self._await_router_line()
             self._node = self._open_node()
             self._await_tokens([self._router])
-            for child in self._services:
-                self._launch(child)
-            self._await_tokens(self._services)
+            for wave in self._waves:
+                for child in wave:
+                    self._launch(child)
+                self._await_tokens(wave)
         except BaseException:
             self.stop()
             raise
@@ -355,10 +382,21 @@ class Supervisor:
 
     # --- starting -------------------------------------------------------------------------
 
+    def _start_waves(self) -> list[list[_Child]]:
+        """Services started together, wave after wave: a wave ends after a service that
+        must be ready before the next ones (``ready_before_next``)."""
+        waves: list[list[_Child]] = [[]]
+        for spec, child in zip(self.profile.services, self._services, strict=True):
+            waves[-1].append(child)
+            if spec.ready_before_next:
+                waves.append([])
+        return [w for w in waves if w]
+
     def _env(self, name: str, extra: dict[str, str]) -> dict[str, str]:
         endpoint = self.profile.router.endpoint
         env = dict(os.environ)
-        env.update({key: _expand(value, endpoint) for key, value in extra.items()})
+        env.update({key: _expand(value, endpoint, self.variables)
+                    for key, value in extra.items()})
         # Unbuffered: a child's lines reach the prefixer as they are written.
         env.update(PYTHONUNBUFFERED="1", EAOG_CONNECT=endpoint, EAOG_SERVICE=name)
         return env
@@ -573,13 +611,21 @@ def main(argv: Sequence[str] | None = None) -> int:
                                      description="Start and supervise the eaog stack.")
     parser.add_argument("--profile", type=Path, default=DEFAULT_PROFILE, metavar="FILE",
                         help=f"TOML profile (default {DEFAULT_PROFILE})")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="a profile variable, e.g. --set disks=4 (repeatable)")
     args = parser.parse_args(argv)
+    variables: dict[str, str] = {}
+    for text in args.set:
+        name, sep, value = text.partition("=")
+        if not sep or not _PLACEHOLDER.fullmatch(f"{{{name}}}"):
+            parser.error(f"--set needs NAME=VALUE, got {text!r}")
+        variables[name] = value
     try:
         profile = load_profile(args.profile)
+        supervisor = Supervisor(profile, variables=variables)
     except ProfileError as exc:
         print(f"eaog supervisor: bad profile: {exc}", file=sys.stderr, flush=True)
         return 2
-    supervisor = Supervisor(profile)
 
     on_stop_signals(supervisor.request_stop)
     try:

@@ -169,9 +169,68 @@ class Detection(msgspec.Struct, frozen=True):
 
 
 class Detections(msgspec.Struct, frozen=True, tag="detections"):
+    """One frame's detections. ``stamp`` is the frame's; ``request_id`` is set when the
+    detections go to the KB as a request (``kb_detect``), so a retry is applied once."""
+
     stamp: Stamp
     camera: str
     detections: list[Detection] = []
+    request_id: str = ""
+
+
+class KbDetectResult(msgspec.Struct, frozen=True, tag="kb_detect_result"):
+    """What the KB's gate did with one frame's detections."""
+
+    request_id: str
+    revision: int
+    accepted: list[str] = []
+    rejected: list[str] = []
+
+
+class CameraRequest(msgspec.Struct, frozen=True, tag="camera_request"):
+    """Ask the robot for one frame of its head camera."""
+
+    request_id: str
+
+
+class CameraImage(msgspec.Struct, frozen=True, tag="camera_image"):
+    """One RGB-D frame, row-major, little-endian: ``rgb`` 3 bytes a pixel, ``depth`` float32
+    metres along the optical axis, ``segmentation`` int32 body ids (``labels`` names them;
+    -1 = background). ``view`` and ``projection`` are row-major 4x4 (OpenGL conventions).
+    Raw bytes travel as base64 in JSON: about 1.1 MB a frame at 320 x 240."""
+
+    request_id: str
+    stamp: Stamp
+    camera: str
+    width: int
+    height: int
+    rgb: bytes
+    depth: bytes
+    segmentation: bytes
+    labels: dict[str, str]
+    view: list[float]
+    projection: list[float]
+    camera_pose: Pose
+    near: float
+    far: float
+    sample_offset: tuple[float, float] = (0.0, 1.0)
+
+
+class PerceiveRequest(msgspec.Struct, frozen=True, tag="perceive_request"):
+    """Look now (a camera frame), detect, and hand the detections to the KB."""
+
+    request_id: str
+
+
+class PerceiveResult(msgspec.Struct, frozen=True, tag="perceive_result"):
+    request_id: str
+    outcome: Outcome
+    stamp: Stamp | None = None  # the frame's
+    detected: int = 0
+    accepted: int = 0
+    rejected: int = 0
+    kb_revision: int = 0
+    detail: str = ""
 
 
 # --- knowledge base -------------------------------------------------------------------------
@@ -379,6 +438,29 @@ class JointStates(msgspec.Struct, frozen=True, tag="joint_states"):
     positions: list[float]
 
 
+class RobotStateQuery(msgspec.Struct, frozen=True, tag="robot_state_query"):
+    """Ask the robot for its measured joints (answered with ``JointStates``)."""
+
+    request_id: str
+
+
+class TruthRequest(msgspec.Struct, frozen=True, tag="truth_request"):
+    """Evaluation only, answered by the simulator: where objects really were when the frame
+    stamped ``frame`` was taken (``None``: now). No service that decides ever asks it."""
+
+    request_id: str
+    frame: Stamp | None = None
+
+
+class GroundTruth(msgspec.Struct, frozen=True, tag="ground_truth"):
+    request_id: str
+    stamp: Stamp
+    frame: Stamp | None = None
+    objects: list[ObjectState] = []
+    stacks: dict[str, list[int]] = {}
+    found: bool = True  # False: the frame is older than the simulator remembers
+
+
 # --- status and health ----------------------------------------------------------------------
 
 
@@ -393,6 +475,107 @@ class PlannerStatus(msgspec.Struct, frozen=True, tag="planner_status"):
     outcome: Outcome | None = None
     actions_executed: int = 0
     goal_reached: bool = False
+    reason: FailureReason = FailureReason.NONE
+    detail: str = ""
+    motion_planning_s: float = 0.0
+    attempts: int = 0
+
+
+# --- missions -------------------------------------------------------------------------------
+
+
+class ExecutedAction(msgspec.Struct, frozen=True):
+    graph: int
+    hyperarc: str
+    action: str
+    agent: str
+
+
+class StageRecord(msgspec.Struct, frozen=True):
+    """A stage whose graph reached its root, e.g. one Hanoi move, and who carried it out."""
+
+    graph: int
+    binding: dict[str, str]
+    agents: list[str]
+
+
+class Alternative(msgspec.Struct, frozen=True):
+    """A hyper-arc found infeasible, after which search turned to another one."""
+
+    graph: int
+    hyperarc: str
+    reason: str
+    detail: str = ""
+
+
+class Expansion(msgspec.Struct, frozen=True):
+    """A failure node reached, and the new graph attached for it."""
+
+    failed_graph: int
+    new_graph: int
+    reason: str
+    binding: dict[str, str] = {}
+
+
+class MissionReport(msgspec.Struct):
+    """What the Task Planner did in one mission (Algorithm 1's outcome and its costs)."""
+
+    task: str
+    parameters: dict[str, int]
+    success: bool
+    depth: int
+    actions_executed: int
+    attempts: int
+    task_planning_s: float
+    expansion_s: float
+    search_s: float
+    wall_s: float
+    stages: list[StageRecord] = []
+    actions: list[ExecutedAction] = []
+    alternatives: list[Alternative] = []
+    expansions: list[Expansion] = []
+    message: str = ""
+
+
+class MissionRequest(msgspec.Struct, frozen=True, tag="mission_request"):
+    """Run a task (a shipped graph name) to its goal with these graph parameters."""
+
+    request_id: str
+    task: str
+    parameters: dict[str, int] = {}
+    mission: str = "mission"
+    max_depth: int | None = None
+
+
+class MissionResult(msgspec.Struct, frozen=True, tag="mission_result"):
+    request_id: str
+    outcome: Outcome
+    report: MissionReport | None = None
+    detail: str = ""
+
+
+class StatsRequest(msgspec.Struct, frozen=True, tag="stats_request"):
+    """Ask a service what it has sent. The recorder first waits (at most ``wait_s``) until it
+    has recorded ``expect_recorded`` messages besides its own replies, so a mission's last
+    messages are counted once they arrive."""
+
+    request_id: str
+    expect_recorded: int = 0
+    wait_s: float = 0.0
+
+
+class NodeStats(msgspec.Struct, frozen=True, tag="node_stats"):
+    """A service's own account. ``sent`` counts every message it put on Zenoh, this reply
+    included, except for the recorder, whose ``sent`` counts its earlier replies only (this
+    one is not yet recorded when it answers). ``recorded`` is the recorder's."""
+
+    request_id: str
+    service: str
+    pid: int
+    sent: int
+    received: int
+    recorded: int | None = None
+    detail: str = ""
 
 
 class ServiceHealth(msgspec.Struct, frozen=True, tag="service_health"):
@@ -407,6 +590,18 @@ class ServiceHealth(msgspec.Struct, frozen=True, tag="service_health"):
 #: Every message type that may be put on a key; the key table refers to these.
 WIRE_TYPES: tuple[type[msgspec.Struct], ...] = (
     Detections,
+    KbDetectResult,
+    CameraRequest,
+    CameraImage,
+    PerceiveRequest,
+    PerceiveResult,
+    RobotStateQuery,
+    TruthRequest,
+    GroundTruth,
+    MissionRequest,
+    MissionResult,
+    StatsRequest,
+    NodeStats,
     KbSnapshot,
     KbQuery,
     KbUpdate,

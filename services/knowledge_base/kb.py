@@ -53,6 +53,7 @@ class KnowledgeBase:
         self._answers: dict[str, KbUpdateResult] = {}
         self.perception_updates = 0
         self.perception_rejected = 0
+        self.last_rejected: list[str] = []  # ids the gate refused in the last frame
         #: Detections farther than this from the KB's pose, or less sure, are not applied.
         self.gate_m = 0.01
         self.max_sigma_m = 0.005
@@ -112,6 +113,7 @@ class KnowledgeBase:
         applied: a partly hidden ring can be fitted far off, and one bad fit must not move a
         disk off its rod. Returns the ids of the objects changed."""
         changed: list[ObjectState] = []
+        self.last_rejected = []
         for d in detections.detections:
             current = self._objects.get(d.object_id)
             if current is None or current.category in self.fixed_categories:
@@ -120,6 +122,7 @@ class KnowledgeBase:
             dx, dy = d.pose.position.x - here.x, d.pose.position.y - here.y
             if (dx * dx + dy * dy) ** 0.5 > self.gate_m or d.position_sigma_m > self.max_sigma_m:
                 self.perception_rejected += 1
+                self.last_rejected.append(d.object_id)
                 continue
             # A held object has no support: all of the detection is news (it is how the TMP
             # Interface learns the true grasp); a resting one keeps its support's height.

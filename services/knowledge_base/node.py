@@ -2,10 +2,10 @@
 
 - Publishes: ``kb_snapshot`` (``eaog/kb/snapshot``, ``KbSnapshot``) once at start and after
   every revision change, so mirrors (motion planners) follow the world without polling.
-- Subscribes: ``detections`` (``eaog/perception/detections``, ``Detections``) ->
-  :meth:`KnowledgeBase.apply_detections`.
-- Serves: ``kb_query_req`` -> ``kb_query_rep`` (``KbQuery`` -> ``KbSnapshot``) and
-  ``kb_update_req`` -> ``kb_update_rep`` (``KbUpdate`` -> ``KbUpdateResult``).
+- Serves: ``kb_query_req`` -> ``kb_query_rep`` (``KbQuery`` -> ``KbSnapshot``),
+  ``kb_update_req`` -> ``kb_update_rep`` (``KbUpdate`` -> ``KbUpdateResult``) and
+  ``kb_detect_req`` -> ``kb_detect_rep`` (``Detections`` -> ``KbDetectResult``): perception
+  through the gate, as a request so that whoever asked to look knows the KB has the result.
 - Liveliness: ``eaog/alive/knowledge_base``, declared after everything above is served.
 
     python -m eaog.services.knowledge_base --connect tcp/127.0.0.1:7447 --disks 3
@@ -22,6 +22,7 @@ import msgspec
 from eaog.protocol.messages import (
     Detections,
     Fact,
+    KbDetectResult,
     KbQuery,
     KbSnapshot,
     KbUpdate,
@@ -86,10 +87,13 @@ class KnowledgeBaseService:
             self._publish_if_changed()
             return result
 
-    def on_detections(self, detections: Detections) -> None:
+    def detect(self, detections: Detections) -> KbDetectResult:
         with self._lock:
-            self._kb.apply_detections(detections)
+            accepted = self._kb.apply_detections(detections)
             self._publish_if_changed()
+            return KbDetectResult(request_id=detections.request_id,
+                                  revision=self._kb.revision, accepted=accepted,
+                                  rejected=list(self._kb.last_rejected))
 
     def _publish_if_changed(self) -> None:
         if self._kb.revision != self._published:
@@ -110,7 +114,7 @@ def run(config: KnowledgeBaseConfig, transport: TransportConfig, stop: threading
             hanoi_kb(config.disks), lambda snapshot: node.publish("kb_snapshot", snapshot))
         node.serve("kb_query_req", service.query)
         node.serve("kb_update_req", service.update)
-        node.subscribe("detections", Detections, service.on_detections)
+        node.serve("kb_detect_req", service.detect)
         service.publish_snapshot()
         node.declare_alive(SERVICE)
         if ready is not None:

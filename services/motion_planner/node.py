@@ -49,6 +49,10 @@ class MotionPlannerNodeConfig(msgspec.Struct, frozen=True, kw_only=True,
     kb_deadline_s: float = 2.0
     #: Give up if no KB answered within this long: the supervisor restarts us.
     start_timeout_s: float = 60.0
+    #: A request may name a KB revision whose snapshot is still on its way (the TMP
+    #: Interface read it from the KB a moment ago): wait this long for it before refusing
+    #: with ``stale_revision``.
+    revision_wait_s: float = 10.0
 
     def __post_init__(self) -> None:
         if self.agent not in ARM_AGENTS:
@@ -66,10 +70,12 @@ class MotionPlannerService:
     """The planner behind a lock: snapshots (subscriber worker) and plan requests (server
     worker) run on different threads, and a world must not change under a running plan."""
 
-    def __init__(self, planner: MotionPlanner) -> None:
+    def __init__(self, planner: MotionPlanner, revision_wait_s: float = 10.0) -> None:
         self._planner = planner
         self._lock = threading.Lock()
+        self._newer = threading.Condition(self._lock)
         self._has_world = threading.Event()
+        self._revision_wait_s = revision_wait_s
 
     @property
     def revision(self) -> int:
@@ -87,10 +93,13 @@ class MotionPlannerService:
             if snapshot.revision <= self._planner.revision:
                 return
             self._planner.update_world(snapshot)
+            self._newer.notify_all()
         self._has_world.set()
 
     def plan(self, request: PlanRequest) -> PlanResult:
-        with self._lock:
+        with self._newer:
+            self._newer.wait_for(lambda: self._planner.revision >= request.kb_revision,
+                                 timeout=self._revision_wait_s)
             return self._planner.plan(request)
 
 
@@ -118,7 +127,7 @@ def run(config: MotionPlannerNodeConfig, transport: TransportConfig, stop: threa
     name = service_name(config.agent)
     with MotionPlanner(config.agent, config.planner) as planner, \
             Node(transport, name=name) as node:
-        service = MotionPlannerService(planner)
+        service = MotionPlannerService(planner, config.revision_wait_s)
         # Subscribe before asking, so no revision published in between is missed.
         node.subscribe("kb_snapshot", KbSnapshot, service.on_snapshot)
         fetch_world(node, service, config, stop)

@@ -3,7 +3,11 @@
 - Subscribes: ``eaog/**`` with one raw subscriber (not :class:`Node`, which decodes per key):
   each payload is stored byte for byte as received. Requests and replies travel as ``…/req``
   and ``…/rep`` samples, so they are recorded too (DESIGN.md §3).
-- Publishes, serves, calls: nothing.
+- Serves: ``stats_req`` -> ``stats_rep`` for ``eaog/stats/recorder`` (``StatsRequest`` ->
+  ``NodeStats`` with ``recorded``): after waiting (bounded) until it has recorded what the
+  asker says was sent, so ``sent == recorded`` is checked once the last messages arrived.
+  Its replies are recorded too (the session's own samples reach its ``eaog/**`` subscriber).
+- Publishes, calls: nothing else.
 - Liveliness: declares ``eaog/alive/recorder`` once subscribed, so a supervisor can start the
   other services only after recording has begun. Liveliness tokens are not samples and are
   never recorded (a sample on an ``alive`` key is skipped and counted, defensively).
@@ -21,7 +25,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import logging
 import os
+import queue
 import sys
 import threading
 import time
@@ -33,7 +39,8 @@ from typing import Any, Final
 import msgspec
 import zenoh
 
-from eaog.protocol import keys
+from eaog.protocol import codec, keys
+from eaog.protocol.messages import NodeStats, StatsRequest
 from eaog.services.recorder.mcap_log import Compression, McapRecorder, match_key
 from eaog.services.transport.config import (
     TransportConfig,
@@ -43,7 +50,11 @@ from eaog.services.transport.config import (
 )
 from eaog.services.transport.signals import stop_event
 
+log = logging.getLogger(__name__)
+
 RECORDER_SERVICE: Final = "recorder"
+#: Longest a stats request may make the recorder wait for the messages it expects.
+_STATS_WAIT_MAX_S: Final = 30.0
 #: Everything the stack sends: one subscriber sees all keys of the table and any others.
 RECORD_KEY: Final = f"{keys.ROOT}/**"
 
@@ -55,6 +66,10 @@ def _publish_time_ns(sample: zenoh.Sample) -> int | None:
         return None
     nanos: int = stamp.get_time_as_ntp64().as_nanos()
     return nanos if 0 <= nanos < 2**64 else None
+
+
+def _at_least(total: int) -> Callable[[dict[str, int]], bool]:
+    return lambda counts: sum(counts.values()) >= total
 
 
 class RecorderNode:
@@ -80,6 +95,9 @@ class RecorderNode:
         self._skipped = 0
         self._late = 0
         self._closed = False
+        self._path = str(path)
+        self._replies = 0  # stats replies sent (the recorder's own messages)
+        self._stats_queue: queue.Queue[StatsRequest | None] = queue.Queue(maxsize=64)
         try:
             # Any: zenoh's stubs leave close() and undeclare() unannotated.
             session: Any = zenoh.open(to_zenoh(config))
@@ -89,6 +107,15 @@ class RecorderNode:
         self._session = session
         try:
             self._subscriber: Any = session.declare_subscriber(RECORD_KEY, self._on_sample)
+            self._stats_reply: Any = session.declare_publisher(
+                keys.key("stats_rep", service=RECORDER_SERVICE),
+                reliability=zenoh.Reliability.RELIABLE,
+                congestion_control=zenoh.CongestionControl.BLOCK)
+            self._stats_worker = threading.Thread(target=self._serve_stats,
+                                                  name="recorder-stats", daemon=True)
+            self._stats_worker.start()
+            self._stats_subscriber: Any = session.declare_subscriber(
+                keys.key("stats_req", service=RECORDER_SERVICE), self._on_stats)
             # Declared after the subscriber: declarations travel in order, so whoever sees the
             # token knows the router already routes eaog/** to us.
             self._token: Any = session.liveliness().declare_token(
@@ -124,6 +151,32 @@ class RecorderNode:
         with self._cond:
             self._cond.notify_all()
 
+    def _on_stats(self, sample: zenoh.Sample) -> None:
+        """On zenoh's thread: decode and hand over (waiting here would stall the link)."""
+        try:
+            request = codec.decode(sample.payload.to_bytes(), StatsRequest)
+        except msgspec.DecodeError as exc:
+            log.warning("recorder: undecodable stats request: %s", exc)
+            return
+        with contextlib.suppress(queue.Full):
+            self._stats_queue.put_nowait(request)
+
+    def _serve_stats(self) -> None:
+        while (request := self._stats_queue.get()) is not None:
+            own = self._replies
+            wait_s = min(max(request.wait_s, 0.0), _STATS_WAIT_MAX_S)
+            self.wait_counts(_at_least(request.expect_recorded + own), wait_s)
+            reply = NodeStats(request_id=request.request_id, service=RECORDER_SERVICE,
+                              pid=os.getpid(), sent=own, received=0,
+                              recorded=sum(self.counts().values()), detail=self._path)
+            try:
+                self._stats_reply.put(codec.encode(reply),
+                                      attachment=request.request_id.encode())
+            except zenoh.ZError as exc:  # closing
+                log.info("recorder: stats reply not sent: %s", exc)
+                return
+            self._replies += 1
+
     def counts(self) -> dict[str, int]:
         """Messages recorded so far, per key: the recorder's side of ``sent == recorded``."""
         return self.recorder.counts()
@@ -152,7 +205,12 @@ class RecorderNode:
             return
         self._closed = True
         try:
-            for entity in (self._token, self._subscriber):
+            with contextlib.suppress(zenoh.ZError):
+                self._stats_subscriber.undeclare()
+            with contextlib.suppress(queue.Full):
+                self._stats_queue.put_nowait(None)
+            self._stats_worker.join(timeout=1.0)  # daemon: one mid-wait is abandoned
+            for entity in (self._token, self._subscriber, self._stats_reply):
                 with contextlib.suppress(zenoh.ZError):  # already gone with a lost session
                     entity.undeclare()
             self._session.close()

@@ -23,6 +23,7 @@ import pybullet as p
 
 from eaog.protocol.messages import (
     BoxShape,
+    CameraImage,
     CylinderShape,
     ExecuteAck,
     ExecuteRequest,
@@ -107,6 +108,42 @@ class CameraFrame:
     near: float = CAMERA_NEAR
     far: float = CAMERA_FAR
     sample_offset: tuple[float, float] = (0.0, 1.0)
+
+
+def frame_to_image(frame: CameraFrame, request_id: str, stamp: Stamp) -> CameraImage:
+    """The wire form of a frame (``CameraImage``): arrays as little-endian bytes."""
+    return CameraImage(
+        request_id=request_id, stamp=stamp, camera=frame.camera, width=frame.width,
+        height=frame.height, rgb=np.ascontiguousarray(frame.rgb, dtype=np.uint8).tobytes(),
+        depth=np.ascontiguousarray(frame.depth, dtype="<f4").tobytes(),
+        segmentation=np.ascontiguousarray(frame.segmentation, dtype="<i4").tobytes(),
+        labels={str(body): oid for body, oid in frame.labels.items()},
+        view=frame.view.reshape(-1).tolist(), projection=frame.projection.reshape(-1).tolist(),
+        camera_pose=frame.camera_pose, near=frame.near, far=frame.far,
+        sample_offset=frame.sample_offset)
+
+
+def image_to_frame(image: CameraImage) -> CameraFrame:
+    """A ``CameraImage`` back as the frame it was; sizes are checked, not trusted."""
+    h, w = image.height, image.width
+    sizes = {"rgb": (len(image.rgb), 3 * h * w), "depth": (len(image.depth), 4 * h * w),
+             "segmentation": (len(image.segmentation), 4 * h * w)}
+    for name, (got, want) in sizes.items():
+        if got != want:
+            raise ValueError(f"camera image {image.request_id!r}: {name} has {got} bytes, "
+                             f"{w}x{h} needs {want}")
+    if len(image.view) != 16 or len(image.projection) != 16:
+        raise ValueError(f"camera image {image.request_id!r}: view and projection need 16 "
+                         "numbers each")
+    return CameraFrame(
+        rgb=np.frombuffer(image.rgb, dtype=np.uint8).reshape(h, w, 3),
+        depth=np.frombuffer(image.depth, dtype="<f4").reshape(h, w),
+        segmentation=np.frombuffer(image.segmentation, dtype="<i4").reshape(h, w),
+        labels={int(body): oid for body, oid in image.labels.items()},
+        view=np.array(image.view, dtype=np.float64).reshape(4, 4),
+        projection=np.array(image.projection, dtype=np.float64).reshape(4, 4),
+        width=w, height=h, camera_pose=image.camera_pose, camera=image.camera,
+        near=image.near, far=image.far, sample_offset=image.sample_offset)
 
 
 @dataclass(frozen=True)

@@ -13,70 +13,26 @@ import time
 from collections.abc import Callable, Mapping
 from typing import Any, Protocol
 
-import msgspec
-
 from eaog.graphs.domains import DOMAINS, StagedDomain
 from eaog.graphs.model import HyperArc
 from eaog.graphs.network import AugmentedGraph, GraphNetwork
 from eaog.graphs.spec import Instance, Instantiator, LoadedGraph, placeholders
-from eaog.protocol.messages import ActionRequest, ActionResult, Outcome
+from eaog.protocol.messages import (
+    ActionRequest,
+    ActionResult,
+    Alternative,
+    ExecutedAction,
+    Expansion,
+    MissionReport,
+    Outcome,
+    StageRecord,
+)
 
 
 class Feasibility(Protocol):
     """Grounds, plans and executes the actions of one hyper-arc, or says why not."""
 
     def attempt(self, request: ActionRequest) -> ActionResult: ...
-
-
-class ExecutedAction(msgspec.Struct, frozen=True):
-    graph: int
-    hyperarc: str
-    action: str
-    agent: str
-
-
-class StageRecord(msgspec.Struct, frozen=True):
-    """A stage whose graph reached its root, e.g. one Hanoi move, and who carried it out."""
-
-    graph: int
-    binding: dict[str, str]
-    agents: list[str]
-
-
-class Alternative(msgspec.Struct, frozen=True):
-    """A hyper-arc found infeasible, after which search turned to another one."""
-
-    graph: int
-    hyperarc: str
-    reason: str
-    detail: str = ""
-
-
-class Expansion(msgspec.Struct, frozen=True):
-    """A failure node reached, and the new graph attached for it."""
-
-    failed_graph: int
-    new_graph: int
-    reason: str
-    binding: dict[str, str] = {}
-
-
-class MissionReport(msgspec.Struct):
-    task: str
-    parameters: dict[str, int]
-    success: bool
-    depth: int
-    actions_executed: int
-    attempts: int
-    task_planning_s: float
-    expansion_s: float
-    search_s: float
-    wall_s: float
-    stages: list[StageRecord] = []
-    actions: list[ExecutedAction] = []
-    alternatives: list[Alternative] = []
-    expansions: list[Expansion] = []
-    message: str = ""
 
 
 class _Clock:

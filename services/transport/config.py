@@ -31,6 +31,53 @@ _DEFAULT_CONNECT: dict[str, tuple[str, ...]] = {
 }
 
 
+class CallPolicy(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """How long one kind of request may take, and how often it is re-sent (same id) inside
+    that time: an attempt lasts ``deadline_s / (retries + 1)``."""
+
+    deadline_s: float
+    retries: int = 2
+
+    def __post_init__(self) -> None:
+        if self.deadline_s <= 0 or self.retries < 0:
+            raise ValueError(f"need deadline_s > 0 and retries >= 0, got {self.deadline_s}, "
+                             f"{self.retries}")
+
+
+class Deadlines(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Deadlines of every request kind. Each attempt must outlast one round trip plus the
+    work (at 1 s one-way delay a round trip is 2 s): planning is capped at 5 s a request by
+    the TMP Interface, so a plan attempt of 10 s holds; attempts are short enough that a
+    restarted service (a motion planner back after ~5 s) is asked again soon."""
+
+    kb: CallPolicy = CallPolicy(deadline_s=20.0, retries=3)
+    robot: CallPolicy = CallPolicy(deadline_s=20.0, retries=3)  # joints, ground truth
+    camera: CallPolicy = CallPolicy(deadline_s=30.0, retries=2)
+    plan: CallPolicy = CallPolicy(deadline_s=120.0, retries=11)
+    execute: CallPolicy = CallPolicy(deadline_s=120.0, retries=5)
+    perceive: CallPolicy = CallPolicy(deadline_s=60.0, retries=2)
+    #: One hyper-arc: every motion planned (several per action) and executed.
+    action: CallPolicy = CallPolicy(deadline_s=1800.0, retries=5)
+    mission: CallPolicy = CallPolicy(deadline_s=86400.0, retries=0)
+    stats: CallPolicy = CallPolicy(deadline_s=10.0, retries=4)
+
+    def policy(self, request_name: str) -> CallPolicy:
+        """The policy of a request key of the protocol table (``plan_req`` -> ``plan``)."""
+        kind = _POLICY_OF.get(request_name)
+        if kind is None:
+            raise KeyError(f"no deadline policy for request {request_name!r}")
+        policy: CallPolicy = getattr(self, kind)
+        return policy
+
+
+_POLICY_OF: dict[str, str] = {
+    "kb_query_req": "kb", "kb_update_req": "kb", "kb_detect_req": "kb",
+    "robot_state_req": "robot", "truth_req": "robot", "camera_req": "camera",
+    "plan_req": "plan", "execute_req": "execute", "perceive_req": "perceive",
+    "action_req": "action", "mission_req": "mission", "stats_req": "stats",
+}
+
+
 class TransportConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """How a process talks to the Zenoh network. Unknown fields are refused (a config file)."""
 
@@ -77,6 +124,8 @@ class TransportConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
     reply_cache_size: int = 1024
     #: Messages waiting per subscribed/served key before new ones are dropped and counted.
     queue_size: int = 256
+    #: Deadline and retries of each kind of request (``Node.ask``).
+    deadlines: Deadlines = Deadlines()
 
     def __post_init__(self) -> None:
         if self.mode not in _DEFAULT_LISTEN:

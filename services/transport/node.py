@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import queue
 import threading
 import time
@@ -41,6 +42,7 @@ import msgspec
 import zenoh
 
 from eaog.protocol import codec, keys
+from eaog.protocol import messages as m
 from eaog.services.transport.config import TransportConfig, to_zenoh
 
 log = logging.getLogger(__name__)
@@ -502,20 +504,40 @@ class Node:
         assert isinstance(reply, reply_type)
         return reply
 
+    def ask(self, req_name: str, request: msgspec.Struct, reply_type: type[R],
+            **fields: str) -> R:
+        """:meth:`call` with the deadline and retries the config gives this kind of request
+        (``TransportConfig.deadlines``): how services call each other."""
+        policy = self.config.deadlines.policy(req_name)
+        return self.call(req_name, request, reply_type, policy.deadline_s, policy.retries,
+                         **fields)
+
     # --- liveliness -----------------------------------------------------------------------
 
-    def declare_alive(self, service: str) -> None:
-        """Declare the token ``eaog/alive/{service}``. Call it last, after ``serve`` and
-        ``subscribe``: declarations travel in order, so whoever sees the token can already
-        reach the service's subscribers."""
+    def declare_alive(self, service: str, *, detail: str = "") -> None:
+        """Serve ``eaog/stats/{service}`` (this process's message counts and pid, the basis
+        of ``sent == recorded``), then declare the token ``eaog/alive/{service}``. Call it
+        last, after ``serve`` and ``subscribe``: declarations travel in order, so whoever
+        sees the token can already reach the service's subscribers."""
+
+        def stats(request: m.StatsRequest) -> m.NodeStats:
+            counters = self.counters()
+            return m.NodeStats(request_id=request.request_id, service=service,
+                               pid=os.getpid(), sent=sum(counters.sent.values()) + 1,
+                               received=sum(counters.received.values()), detail=detail)
+
+        self.serve("stats_req", stats, service=service)
         key = keys.key("alive", service=service)
         with self._lock:
             self._check_open()
             self._tokens.append(self._session.liveliness().declare_token(key))
 
-    def wait_for(self, services: Iterable[str], timeout_s: float) -> None:
-        """Return once every named service's token is present; raise :class:`ServicesMissing`
-        naming the absent ones after ``timeout_s``. Event-driven (history + changes)."""
+    def wait_for(self, services: Iterable[str], timeout_s: float,
+                 stop: threading.Event | None = None) -> bool:
+        """Return True once every named service's token is present; raise
+        :class:`ServicesMissing` naming the absent ones after ``timeout_s``; return False
+        early if ``stop`` is set (a process asked to stop while it waits for its peers).
+        Event-driven (history + changes)."""
         wanted = {keys.key("alive", service=s): s for s in services}
         present: set[str] = set()
         cond = threading.Condition()
@@ -534,15 +556,24 @@ class Node:
         self._check_open()
         subscriber = self._session.liveliness().declare_subscriber(
             keys.BY_NAME["alive"].wildcard(), on_token, history=True)
+        end = time.monotonic() + timeout_s
+        everyone = set(wanted.values())
         try:
             with cond:
-                everyone = set(wanted.values())
-                ok = cond.wait_for(lambda: present >= everyone, timeout=timeout_s)
+                while not present >= everyone:
+                    left = end - time.monotonic()
+                    if left <= 0 or (stop is not None and stop.is_set()):
+                        break
+                    # Wake now and then to notice ``stop`` (set from a signal handler).
+                    cond.wait(min(left, 0.2) if stop is not None else left)
                 missing = everyone - present
         finally:
             self._undeclare(subscriber)
-        if not ok:
-            raise ServicesMissing(missing, timeout_s)
+        if not missing:
+            return True
+        if stop is not None and stop.is_set():
+            return False
+        raise ServicesMissing(missing, timeout_s)
 
     # --- internals ------------------------------------------------------------------------
 

@@ -26,6 +26,8 @@ def _sample(tp: Any, depth: int = 0) -> Any:
         return "x-1"
     if tp is bool:
         return True
+    if tp is bytes:
+        return b"\x00\xffpixels"
     if isinstance(tp, type) and issubclass(tp, enum.Enum):
         return list(tp)[-1]
     if origin is list or (origin is tuple and ... in typing.get_args(tp)):

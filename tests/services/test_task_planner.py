@@ -9,7 +9,8 @@ from collections.abc import Sequence
 import pytest
 
 from eaog.graphs.spec import load
-from eaog.services.task_planner.planner import MissionReport, TaskPlanner
+from eaog.protocol.messages import MissionReport
+from eaog.services.task_planner.planner import TaskPlanner
 from eaog.services.task_planner.symbolic import FailRule, SymbolicFeasibility
 from tests.conftest import GRAPHS
 

@@ -41,7 +41,7 @@ def real_messages() -> list[tuple[str, m.PlanRequest | m.PlanResult | m.KbQuery 
         (keys.key("plan_rep", agent="right_arm"),
          m.PlanResult("r1", "right_arm", m.Outcome.INFEASIBLE, m.FailureReason.NO_IK)),
         (keys.key("kb_query_req"), m.KbQuery("q1", min_revision=4)),
-        (keys.key("detections"),
+        (keys.key("kb_detect_req"),
          m.Detections(m.Stamp(5, 6), "head", [m.Detection("disk1", "ring", pose,
                                                             m.Vec3(0.1, 0.1, 0.02), 0.004)])),
     ]

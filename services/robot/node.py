@@ -1,0 +1,153 @@
+"""The robot service: the simulated PR2 (:class:`RobotSim`) served over Zenoh.
+
+- Serves: ``execute_req`` -> ``execute_rep`` for each arm (``eaog/robot/{agent}/execute``,
+  ``ExecuteRequest`` -> ``ExecuteAck``; at most once per request id, a retry gets the first
+  ack), ``robot_state_req`` -> ``robot_state_rep`` (measured joints), ``camera_req`` ->
+  ``camera_rep`` (one head-camera frame) and, for evaluation only, ``truth_req`` ->
+  ``truth_rep`` (where the objects really were when a frame was taken; no deciding service
+  asks it).
+- Publishes: ``joint_states`` after every executed trajectory (event-driven, not periodic, so
+  a quiet stack is quiet and its messages can be counted).
+- Liveliness: ``eaog/alive/robot``.
+
+The simulator is one pybullet client, not thread-safe, and each served key has its own worker
+thread: one lock serialises every handler, so the two arms never move at the same time.
+
+    eaog service robot --connect tcp/127.0.0.1:7447 --disks 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
+from typing import Final
+
+import msgspec
+
+from eaog.protocol.messages import (
+    CameraImage,
+    CameraRequest,
+    ExecuteAck,
+    ExecuteRequest,
+    GroundTruth,
+    JointStates,
+    RobotStateQuery,
+    Stamp,
+    TruthRequest,
+)
+from eaog.services.pr2.model import ARM_AGENTS
+from eaog.services.pr2.scene import HanoiLayout
+from eaog.services.robot.sim import RobotSim, frame_to_image
+from eaog.services.transport import Node, TransportConfig
+from eaog.services.transport.config import add_transport_arguments, transport_from_args
+from eaog.services.transport.signals import stop_event
+
+SERVICE: Final = "robot"
+
+
+class RobotNodeConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    #: Hanoi disks, all on rod A at start.
+    disks: int = 3
+    #: Frames whose ground truth is kept for ``truth_req``.
+    frames_remembered: int = 512
+
+    def __post_init__(self) -> None:
+        HanoiLayout(self.disks)  # refuses disk counts the scene cannot build
+        if self.frames_remembered < 1:
+            raise ValueError("frames_remembered must be at least 1")
+
+
+class RobotService:
+    """The simulator behind one lock, with the handlers of every robot key."""
+
+    def __init__(self, sim: RobotSim, publish_joints: Callable[[JointStates], None],
+                 frames_remembered: int = 512) -> None:
+        self._sim = sim
+        self._publish_joints = publish_joints
+        self._lock = threading.Lock()
+        self._truth: OrderedDict[int, GroundTruth] = OrderedDict()
+        self._frames_remembered = frames_remembered
+
+    def execute(self, request: ExecuteRequest) -> ExecuteAck:
+        with self._lock:
+            ack = self._sim.execute(request)
+            self._publish_joints(self._sim.joint_states())
+            return ack
+
+    def state(self, request: RobotStateQuery) -> JointStates:
+        with self._lock:
+            return self._sim.joint_states()
+
+    def camera(self, request: CameraRequest) -> CameraImage:
+        with self._lock:
+            stamp = Stamp.from_ns(time.time_ns())
+            image = frame_to_image(self._sim.camera_frame(), request.request_id, stamp)
+            self._truth[stamp.to_ns()] = self._ground_truth("", stamp, stamp)
+            while len(self._truth) > self._frames_remembered:
+                self._truth.popitem(last=False)
+            return image
+
+    def truth(self, request: TruthRequest) -> GroundTruth:
+        with self._lock:
+            now = Stamp.from_ns(time.time_ns())
+            if request.frame is None:
+                return self._ground_truth(request.request_id, now, None)
+            seen = self._truth.get(request.frame.to_ns())
+            if seen is None:
+                return GroundTruth(request_id=request.request_id, stamp=now,
+                                   frame=request.frame, found=False)
+            return msgspec.structs.replace(seen, request_id=request.request_id)
+
+    def _ground_truth(self, request_id: str, stamp: Stamp, frame: Stamp | None) -> GroundTruth:
+        return GroundTruth(request_id=request_id, stamp=stamp, frame=frame,
+                           objects=self._sim.ground_truth(), stacks=self._sim.stacks())
+
+
+def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Event,
+        ready: Callable[[RobotService], None] | None = None) -> None:
+    """Serve the robot until ``stop``; node and physics client closed on every way out."""
+    layout = HanoiLayout(config.disks)
+    stacks = {"A": list(range(config.disks, 0, -1)), "B": [], "C": []}
+    with RobotSim(layout, stacks) as sim, Node(transport, name=SERVICE) as node:
+        service = RobotService(sim, lambda joints: node.publish("joint_states", joints),
+                               config.frames_remembered)
+        for agent in ARM_AGENTS:
+            node.serve("execute_req", service.execute, agent=agent)
+        node.serve("robot_state_req", service.state)
+        node.serve("camera_req", service.camera)
+        node.serve("truth_req", service.truth)
+        node.declare_alive(SERVICE, detail=f"disks={config.disks}")
+        if ready is not None:
+            ready(service)
+        stop.wait()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="eaog service robot",
+                                     description="The simulated PR2 and its Hanoi scene.")
+    parser.add_argument("--disks", type=int, default=3, help="Hanoi disks on rod A (1-6)")
+    add_transport_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        config = RobotNodeConfig(disks=args.disks)
+    except ValueError as exc:
+        parser.error(str(exc))
+    transport = transport_from_args(parser, args)
+    stop = stop_event()
+    try:
+        run(config, transport, stop,
+            ready=lambda _: print(f"eaog robot ready: {config.disks} disks on rod A",
+                                  flush=True))
+    except ConnectionError as exc:
+        print(f"eaog robot: {exc}", file=sys.stderr, flush=True)
+        return 1
+    print("eaog robot stopped", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,122 @@
+"""The Task Planner service: Algorithm 1 over the graph network, served over Zenoh.
+
+- Serves: ``mission_req`` -> ``mission_rep`` (``MissionRequest`` -> ``MissionResult``): run a
+  shipped task graph (``hanoi``, ``habitat``) or a graph file to its goal; one mission at a
+  time, a retried request id gets the first mission's result.
+- Calls: ``action_req`` (the TMP Interface) for every hyper-arc it chooses. A silent TMP
+  Interface past the action deadline counts as a failed hyper-arc (``timeout``).
+- Publishes: ``planner_status`` after every decision (mission progress).
+- Liveliness: ``eaog/alive/task_planner``, once the TMP Interface is up.
+
+    eaog service task_planner --connect tcp/127.0.0.1:7447
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from typing import Final
+
+from eaog.graphs.check import check_file
+from eaog.graphs.spec import load, resolve_graph
+from eaog.protocol.messages import (
+    ActionRequest,
+    ActionResult,
+    FailureReason,
+    MissionRequest,
+    MissionResult,
+    Outcome,
+    PlannerStatus,
+    Stamp,
+)
+from eaog.services.task_planner.planner import TaskPlanner
+from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
+from eaog.services.transport.config import add_transport_arguments, transport_from_args
+from eaog.services.transport.signals import stop_event
+
+SERVICE: Final = "task_planner"
+NEEDS: Final = ("tmp_interface",)
+
+
+class TmpInterfaceClient:
+    """The TMP Interface as the planner's ``Feasibility``, over Zenoh."""
+
+    def __init__(self, node: Node) -> None:
+        self._node = node
+
+    def attempt(self, request: ActionRequest) -> ActionResult:
+        try:
+            return self._node.ask("action_req", request, ActionResult)
+        except DeadlineExceeded as exc:
+            return ActionResult(request.request_id, Outcome.FAILED, FailureReason.TIMEOUT,
+                                detail=str(exc))
+
+
+class TaskPlannerService:
+    def __init__(self, node: Node) -> None:
+        self._node = node
+        self._feasibility = TmpInterfaceClient(node)
+
+    def mission(self, request: MissionRequest) -> MissionResult:
+        try:
+            path = resolve_graph(request.task)
+            problems = check_file(path)
+            if problems:
+                raise ValueError("; ".join(str(p) for p in problems))
+            planner = TaskPlanner(load(path), self._feasibility, request.parameters,
+                                  request.max_depth, mission=request.mission)
+        except (FileNotFoundError, ValueError) as exc:
+            return MissionResult(request.request_id, Outcome.REJECTED, detail=str(exc))
+        planner.progress = self._status_publisher(planner)
+        report = planner.run()
+        return MissionResult(request.request_id,
+                             Outcome.SUCCEEDED if report.success else Outcome.FAILED, report,
+                             report.message)
+
+    def _status_publisher(self, planner: TaskPlanner
+                          ) -> Callable[[ActionRequest, ActionResult], None]:
+        def publish(request: ActionRequest, result: ActionResult) -> None:
+            self._node.publish("planner_status", PlannerStatus(
+                stamp=Stamp.from_ns(time.time_ns()), mission=planner.mission,
+                depth=planner.network.depth, graph_index=request.graph_index,
+                hyperarc=request.hyperarc, outcome=result.outcome,
+                actions_executed=len(planner.report.actions), reason=result.reason,
+                detail=result.detail, motion_planning_s=result.motion_planning_s,
+                attempts=result.attempts))
+        return publish
+
+
+def run(transport: TransportConfig, stop: threading.Event, start_timeout_s: float = 240.0,
+        ready: Callable[[TaskPlannerService], None] | None = None) -> None:
+    with Node(transport, name=SERVICE) as node:
+        if not node.wait_for(NEEDS, start_timeout_s, stop):
+            return
+        service = TaskPlannerService(node)
+        node.serve("mission_req", service.mission)
+        node.declare_alive(SERVICE)
+        if ready is not None:
+            ready(service)
+        stop.wait()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="eaog service task_planner",
+                                     description="Runs missions on the AND/OR graph network.")
+    add_transport_arguments(parser)
+    args = parser.parse_args(argv)
+    transport = transport_from_args(parser, args)
+    stop = stop_event()
+    try:
+        run(transport, stop, ready=lambda _: print("eaog task_planner ready", flush=True))
+    except (ConnectionError, TimeoutError) as exc:
+        print(f"eaog task_planner: {exc}", file=sys.stderr, flush=True)
+        return 1
+    print("eaog task_planner stopped", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
