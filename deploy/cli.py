@@ -98,7 +98,16 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--disks", type=_positive, default=3, help="number of disks (1-6)")
     run.add_argument("--seed", type=int, default=0, help="seed of IK restarts and planners")
     run.add_argument("--in-process", action="store_true",
-                     help="every part in this process (the default will be the service stack)")
+                     help="every part in this process (default: the service stack, one "
+                     "process per service over Zenoh)")
+    run.add_argument("--connect", metavar="ENDPOINT",
+                     help="run on the stack whose router is at ENDPOINT (default: bring one "
+                     "up from --profile for this run and take it down after)")
+    run.add_argument("--profile", type=Path, metavar="FILE",
+                     help="stack profile to bring up (default deploy/profiles/local.toml)")
+    run.add_argument("--record", type=Path, metavar="FILE.mcap",
+                     help="where the stack brought up records (default "
+                     "recordings/hanoiN-sS-TIME.mcap; never overwritten)")
     run.add_argument("--gui", action="store_true", help="show the robot (needs a display)")
     run.add_argument("--json", metavar="FILE", help="write the report as JSON to FILE ('-': "
                      "stdout)")
@@ -151,9 +160,15 @@ def build_parser() -> argparse.ArgumentParser:
 def parse(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.verb == "run" and not args.in_process:
-        parser.error("run: only --in-process is available so far; the service stack over "
-                     "Zenoh is being built")
+    if args.verb == "run":
+        if args.in_process and (args.connect or args.profile or args.record):
+            parser.error("run: --connect, --profile and --record are for the stack, not "
+                         "--in-process")
+        if args.connect and (args.profile or args.record):
+            parser.error("run: with --connect the running stack records where it was told; "
+                         "--profile and --record apply to a stack brought up for the run")
+        if args.gui and not args.in_process:
+            parser.error("run: --gui needs --in-process (the stack's robot has no display)")
     if args.verb == "plan":
         if args.disks is not None:
             args.param.append(("disks", args.disks))
@@ -273,10 +288,23 @@ def _print_summary(result: dict[str, Any]) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from eaog.deploy.mission import run_hanoi
+    from eaog.services.pr2.scene import HanoiLayout
 
+    progress = None if args.quiet or args.json == "-" else sys.stderr
     try:
-        result = run_hanoi(args.disks, args.seed, args.gui,
-                           progress=None if args.quiet or args.json == "-" else sys.stderr)
+        HanoiLayout(args.disks)  # more disks than the gripper can hold: say so before anything
+        if args.in_process:
+            result = run_hanoi(args.disks, args.seed, args.gui, progress=progress)
+        else:
+            from eaog.deploy.stack_mission import StackError, StackFailed, run_hanoi_on_stack
+            from eaog.deploy.supervisor import DEFAULT_PROFILE, ProfileError
+            try:
+                result = run_hanoi_on_stack(args.disks, args.seed, connect=args.connect,
+                                            profile=args.profile or DEFAULT_PROFILE,
+                                            record=args.record, progress=progress)
+            except (StackError, StackFailed, ProfileError, ConnectionError) as error:
+                print(f"eaog run: {error}", file=sys.stderr)
+                return 1
     except ValueError as error:  # e.g. more disks than the gripper can hold
         print(f"eaog run: {error}", file=sys.stderr)
         return 2
@@ -305,6 +333,13 @@ def _print_run_summary(r: dict[str, Any]) -> None:
           f"{r['perception_error_max_mm']:.1f}; {r['perception_rejected']} detections refused "
           f"by the KB's gate, worst accepted {r['perception_accepted_max_mm']:.1f}), "
           f"wall {r['wall_s']:.1f} s")
+    if r["mode"] == "stack":
+        m = r["messages"]
+        verdict = "all recorded" if m["sent"] == m["recorded"] else "MISMATCH"
+        print(f"  stack: {len(r['services'])} service processes ("
+              + ", ".join(f"{s['name']} {s['pid']}" for s in r["services"]) + ")")
+        print(f"  messages: {m['sent']} sent, {m['recorded']} recorded ({verdict}) -> "
+              f"{r['recording']}")
     for e in r["expansions"]:
         print(f"  expansion after graph {e['failed_graph']}: {e['reason']}")
     if r["message"]:
@@ -314,10 +349,17 @@ def _print_run_summary(r: dict[str, Any]) -> None:
 def cmd_inspect(args: argparse.Namespace) -> int:
     from mcap.exceptions import McapError
 
-    from eaog.services.recorder.mcap_log import read_recording, summarise
+    from eaog.deploy.metrics import describe, from_recording
+    from eaog.services.recorder.mcap_log import decode_messages, read_recording, summarise
 
     try:
-        print(summarise(read_recording(args.path)))
+        recording = read_recording(args.path)
+        print(summarise(recording))
+        decoded = decode_messages(recording)
+        print(describe(from_recording((m.name, m.message) for m in decoded.messages)))
+        if decoded.invalid:
+            print("undecodable payloads: " + ", ".join(f"{k} {n}"
+                                                       for k, n in decoded.invalid.items()))
     except (OSError, ValueError, McapError) as error:
         print(f"eaog inspect: {args.path}: {error}", file=sys.stderr)
         return 1

@@ -17,6 +17,7 @@ from typing import TextIO
 
 import msgspec
 
+from eaog.deploy.metrics import AgentMetrics
 from eaog.graphs.spec import load, resolve_graph
 from eaog.protocol.messages import (
     ActionRequest,
@@ -51,10 +52,21 @@ PAPER_TABLE_1 = {  # Mastrogiovanni & Thomas, Table 1: mean figures per number o
 }
 
 
-class AgentMetrics(msgspec.Struct):
-    mp_time_s: float
-    mp_attempts: int
-    mp_failures: int
+class ServiceProcess(msgspec.Struct):
+    """One process of the stack, by its own account (its stats reply)."""
+
+    name: str
+    pid: int
+    sent: int
+
+
+class MessageAccount(msgspec.Struct):
+    """Every message the stack's processes say they sent, against what the recorder holds
+    (counted at the end of the mission, once the last ones arrived)."""
+
+    sent: int
+    recorded: int
+    by_service: dict[str, int]
 
 
 class HanoiRun(msgspec.Struct):
@@ -84,6 +96,10 @@ class HanoiRun(msgspec.Struct):
     alternatives: list[dict[str, object]]
     paper: dict[str, float] | None = None
     message: str = ""
+    mode: str = "in-process"  # or "stack"
+    messages: MessageAccount | None = None  # on the stack
+    services: list[ServiceProcess] = []  # on the stack
+    recording: str | None = None  # the stack's MCAP file, as its recorder names it
 
 
 class MirroredPlanner:

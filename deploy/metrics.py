@@ -1,0 +1,200 @@
+"""A mission's metrics rebuilt from its messages: one fold for the live run and the recording.
+
+``eaog run hanoi`` (on the stack) feeds it the messages it subscribes to while the mission
+runs; ``eaog inspect`` feeds it the messages of an MCAP file. Both get the same figures
+because both see the same messages: motion planning from the planners' replies, handovers
+from the TMP Interface's, perception error from the KB's detection requests against the
+simulator's ground truth at each frame, and the Task Planner's own report.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import threading
+from collections.abc import Iterable
+
+import msgspec
+
+from eaog.protocol.messages import (
+    ActionKind,
+    ActionRequest,
+    ActionResult,
+    Detections,
+    GroundTruth,
+    KbDetectResult,
+    MissionRequest,
+    MissionResult,
+    NodeStats,
+    Outcome,
+    PlanResult,
+)
+
+
+class AgentMetrics(msgspec.Struct):
+    mp_time_s: float
+    mp_attempts: int
+    mp_failures: int
+
+
+class PerceptionMetrics(msgspec.Struct):
+    detections: int
+    error_mean_mm: float
+    error_median_mm: float
+    error_max_mm: float
+    rejected: int  # detections the KB's gate refused
+    accepted_max_mm: float  # worst error that entered the world model
+    unmatched: int  # detections with no ground truth for their frame
+
+
+class MissionMetrics:
+    """Folds messages (by key-table name) into the figures of a Hanoi report. Thread-safe:
+    the live run feeds it from several subscriber threads. Retried requests and re-sent
+    replies are counted once, by request id."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.mission_request: MissionRequest | None = None
+        self.mission_result: MissionResult | None = None
+        self._plans: dict[str, dict[str, PlanResult]] = {}
+        self._actions: dict[str, ActionRequest] = {}
+        self._results: dict[str, ActionResult] = {}
+        self._frames: dict[int, Detections] = {}  # by frame stamp
+        self._gated: dict[str, KbDetectResult] = {}  # by the detection request's id
+        self._truth: dict[int, GroundTruth] = {}  # by frame stamp
+        self.final_truth: GroundTruth | None = None
+        self.stats: dict[str, NodeStats] = {}
+
+    def add(self, name: str, message: msgspec.Struct) -> None:
+        """One message as it travelled on the key-table entry ``name``."""
+        with self._lock:
+            self._add(name, message)
+
+    def add_all(self, messages: Iterable[tuple[str, msgspec.Struct]]) -> None:
+        with self._lock:
+            for name, message in messages:
+                self._add(name, message)
+
+    def _add(self, name: str, message: msgspec.Struct) -> None:
+        if isinstance(message, MissionRequest) and self.mission_request is None:
+            self.mission_request = message
+        elif isinstance(message, MissionResult):
+            if self.mission_request is None or \
+                    message.request_id == self.mission_request.request_id:
+                self.mission_result = message
+        elif isinstance(message, PlanResult):
+            self._plans.setdefault(message.agent, {})[message.request_id] = message
+        elif isinstance(message, ActionRequest):
+            self._actions[message.request_id] = message
+        elif isinstance(message, ActionResult):
+            self._results[message.request_id] = message
+        elif isinstance(message, Detections) and name == "kb_detect_req":
+            self._frames[message.stamp.to_ns()] = message
+        elif isinstance(message, KbDetectResult):
+            self._gated[message.request_id] = message
+        elif isinstance(message, GroundTruth):
+            if message.frame is None:
+                self.final_truth = message
+            elif message.found:
+                self._truth[message.frame.to_ns()] = message
+        elif isinstance(message, NodeStats):
+            self.stats[message.service] = message
+
+    # --- figures ----------------------------------------------------------------------------
+
+    def agents(self) -> dict[str, AgentMetrics]:
+        """Per arm, as the planner counts them: requests that reached planning (refusals
+        such as a stale revision are not attempts), those without a path, their time."""
+        with self._lock:
+            out = {}
+            for agent, results in sorted(self._plans.items()):
+                planned = [r for r in results.values() if r.outcome is not Outcome.REJECTED]
+                out[agent] = AgentMetrics(
+                    mp_time_s=sum(r.planning_s for r in planned), mp_attempts=len(planned),
+                    mp_failures=sum(r.outcome is not Outcome.SUCCEEDED for r in planned))
+            return out
+
+    def handovers(self) -> int:
+        """Executed hyper-arcs in which an arm took an object from the other."""
+        with self._lock:
+            return sum(
+                1 for rid, result in self._results.items()
+                if result.outcome is Outcome.SUCCEEDED and rid in self._actions
+                and any(a.kind is ActionKind.TAKE for a in self._actions[rid].actions))
+
+    def frames_without_truth(self) -> int:
+        with self._lock:
+            return sum(1 for stamp in self._frames if stamp not in self._truth)
+
+    def perception(self) -> PerceptionMetrics:
+        """Every detection's distance to where the object really was at its frame."""
+        with self._lock:
+            errors: list[float] = []
+            accepted_errors: list[float] = []
+            unmatched = rejected = 0
+            for stamp, frame in self._frames.items():
+                gated = self._gated.get(frame.request_id)
+                if gated is not None:
+                    rejected += len(gated.rejected)
+                truth = self._truth.get(stamp)
+                if truth is None:
+                    unmatched += len(frame.detections)
+                    continue
+                where = {o.object_id: o.pose.position for o in truth.objects}
+                for d in frame.detections:
+                    t = where.get(d.object_id)
+                    if t is None:
+                        unmatched += 1
+                        continue
+                    p = d.pose.position
+                    error = 1000.0 * math.dist((p.x, p.y, p.z), (t.x, t.y, t.z))
+                    errors.append(error)
+                    if gated is not None and d.object_id in gated.accepted:
+                        accepted_errors.append(error)
+            nan = float("nan")
+            return PerceptionMetrics(
+                detections=len(errors),
+                error_mean_mm=statistics.fmean(errors) if errors else nan,
+                error_median_mm=statistics.median(errors) if errors else nan,
+                error_max_mm=max(errors, default=nan), rejected=rejected,
+                accepted_max_mm=max(accepted_errors, default=nan), unmatched=unmatched)
+
+
+def from_recording(messages: Iterable[tuple[str, msgspec.Struct]]) -> MissionMetrics:
+    metrics = MissionMetrics()
+    metrics.add_all(messages)
+    return metrics
+
+
+def describe(metrics: MissionMetrics) -> str:
+    """The mission part of ``eaog inspect``: the figures of the run's report, rebuilt."""
+    request, result = metrics.mission_request, metrics.mission_result
+    if request is None:
+        return "no mission recorded (no MissionRequest on eaog/tp/mission/req)"
+    params = " ".join(f"{k}={v}" for k, v in request.parameters.items())
+    lines = [f"mission {request.mission} ({request.task} {params})"]
+    report = result.report if result is not None else None
+    if result is None:
+        lines.append("  no result recorded: the recording ends during the mission")
+    elif report is None:
+        lines.append(f"  {result.outcome}: {result.detail}")
+    else:
+        verdict = "reached the goal" if report.success else f"FAILED: {report.message}"
+        lines.append(f"  {verdict}: network depth {report.depth}, {report.actions_executed} "
+                     f"actions, {len(report.alternatives)} alternatives, "
+                     f"{len(report.expansions)} expansions, task planning "
+                     f"{report.task_planning_s:.3f} s")
+    lines.append(f"  handovers {metrics.handovers()}")
+    for agent, m in metrics.agents().items():
+        lines.append(f"  {agent}: motion planning {m.mp_time_s:.2f} s, {m.mp_attempts} "
+                     f"attempts, {m.mp_failures} failures")
+    seen = metrics.perception()
+    if seen.detections:
+        lines.append(f"  perception: {seen.detections} detections, error median "
+                     f"{seen.error_median_mm:.1f} mm (mean {seen.error_mean_mm:.1f}, max "
+                     f"{seen.error_max_mm:.1f}), {seen.rejected} refused by the KB's gate, "
+                     f"worst accepted {seen.accepted_max_mm:.1f} mm")
+    if metrics.final_truth is not None:
+        stacks = " ".join(f"{k}:{v}" for k, v in metrics.final_truth.stacks.items())
+        lines.append(f"  ground truth at the end: {stacks}")
+    return "\n".join(lines)
