@@ -123,7 +123,15 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("supervisor_args", nargs=argparse.REMAINDER,
                     help="the supervisor's options, e.g. --profile deploy/profiles/local.toml")
 
-    inspect = verbs.add_parser("inspect", help="summarise an MCAP recording")
+    replay = verbs.add_parser(
+        "replay", add_help=False,
+        help="republish a recording on Zenoh with its timing (--rate, --topics, "
+        "--start-offset, --loop), or with --redecide re-run the Task Planner against the "
+        "recorded feasibility answers and say whether every decision matches")
+    replay.add_argument("replay_args", nargs=argparse.REMAINDER,
+                        help="FILE.mcap and options (see eaog replay --help)")
+    inspect = verbs.add_parser("inspect", help="summarise an MCAP recording and rebuild "
+                               "its mission's metrics")
     inspect.add_argument("path", type=Path, metavar="FILE.mcap")
     recover = verbs.add_parser("recover", help="rewrite a cut-short MCAP file as a whole one")
     recover.add_argument("source", type=Path, metavar="CUT.mcap")
@@ -405,6 +413,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _module_main("eaog.deploy.supervisor", words[1:])
     if words[:1] == ["service"] and len(words) > 1 and words[1] in SERVICES:
         return _module_main(SERVICES[words[1]], words[2:])
+    if words[:1] == ["replay"]:
+        rest = words[1:]
+        if "--redecide" in rest:
+            rest.remove("--redecide")
+            return _module_main("eaog.deploy.redecide", rest)
+        return _module_main("eaog.services.recorder.replay", rest)
     args = parse(words)
     if args.verb == "graph":
         return cmd_graph_check(args) if args.graph_verb == "check" else cmd_graph_render(args)

@@ -254,22 +254,29 @@ def _status_printer(stream: TextIO) -> Callable[[PlannerStatus], None]:
 def _account(node: Node, ids: str) -> tuple[MessageAccount, list[ServiceProcess], str | None]:
     """Every service's count of what it sent (its reply included), then the recorder's count
     once it holds at least that many besides its own replies: ``sent == recorded`` unless a
-    message was lost (or sent before the recorder started, on a stack not brought up here)."""
+    message was lost, or a process restarted (its earlier count died with it), or the
+    recorder started after the others (a stack not brought up by this run)."""
     by_service: dict[str, int] = {}
     services: list[ServiceProcess] = []
     for name in STACK_SERVICES:
         if name == "recorder":
             continue
-        stats = node.ask("stats_req", StatsRequest(f"{ids}/stats-{name}"), NodeStats,
-                         service=name)
+        try:
+            stats = node.ask("stats_req", StatsRequest(f"{ids}/stats-{name}"), NodeStats,
+                             service=name)
+        except DeadlineExceeded:
+            continue  # gone: not in the list, its messages not in ``sent``
         by_service[name] = stats.sent
         services.append(ServiceProcess(name, stats.pid, stats.sent))
-    client = sum(node.counters().sent.values()) + 1  # + the recorder's stats request
-    by_service["eaog-run"] = client
+    by_service["eaog-run"] = sum(node.counters().sent.values()) + 1  # + the fence request
     fence = StatsRequest(f"{ids}/stats-recorder", expect_recorded=sum(by_service.values()),
                          wait_s=_FENCE_WAIT_S)
-    recorder = node.call("stats_req", fence, NodeStats, deadline_s=2 * _FENCE_WAIT_S,
-                         retries=0, service="recorder")
+    try:
+        recorder = node.call("stats_req", fence, NodeStats, deadline_s=2 * _FENCE_WAIT_S,
+                             retries=0, service="recorder")
+    except DeadlineExceeded:
+        return MessageAccount(sent=sum(by_service.values()), recorded=0,
+                              by_service=by_service), services, None
     by_service["recorder"] = recorder.sent
     services.insert(0, ServiceProcess("recorder", recorder.pid, recorder.sent))
     account = MessageAccount(sent=sum(by_service.values()), recorded=recorder.recorded or 0,

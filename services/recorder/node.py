@@ -246,6 +246,15 @@ def run_recorder(
 # --- command line ---------------------------------------------------------------------------
 
 
+def next_free_name(path: Path, limit: int = 1000) -> Path:
+    """``run.mcap`` -> ``run.1.mcap``, ``run.2.mcap``...: the first that does not exist."""
+    for n in range(1, limit + 1):
+        candidate = path.with_name(f"{path.stem}.{n}{path.suffix}")
+        if not candidate.exists():
+            return candidate
+    raise FileExistsError(f"{path}: {limit} numbered recordings exist already")
+
+
 class RecorderArgs(msgspec.Struct, frozen=True, kw_only=True):
     """What the command line asks for, validated; the CLI only runs it."""
 
@@ -268,10 +277,15 @@ def parse_args(argv: Sequence[str] | None = None) -> RecorderArgs:
     parser.add_argument("--chunk-size", type=int, default=64 * 1024, metavar="BYTES")
     parser.add_argument("--flush-interval", type=float, default=1.0, metavar="SECONDS",
                         help="close the open chunk at least this often (bounds crash loss)")
+    parser.add_argument("--new-name-if-exists", action="store_true",
+                        help="if FILE exists, record to FILE's stem + .1.mcap, .2.mcap, ... "
+                        "(a supervisor restarting a killed recorder keeps the cut file)")
     args = parser.parse_args(argv)
     transport = transport_from_args(parser, args)
     if args.chunk_size <= 0 or args.flush_interval <= 0:
         parser.error("--chunk-size and --flush-interval must be positive")
+    if args.output.exists() and args.new_name_if_exists:
+        args.output = next_free_name(args.output)
     if args.output.exists():
         parser.error(f"{args.output} exists; a recording is never overwritten")
     return RecorderArgs(output=args.output, transport=transport, chunk_size=args.chunk_size,

@@ -24,8 +24,9 @@ from typing import Any, NamedTuple
 
 import msgspec
 import zenoh
+from mcap.exceptions import McapError
 
-from eaog.services.recorder.mcap_log import RecordedMessage, read_recording
+from eaog.services.recorder.mcap_log import RecordedMessage, Recording, read_recording
 from eaog.services.transport.config import (
     TransportConfig,
     add_transport_arguments,
@@ -116,7 +117,7 @@ def _wait_matching(publishers: dict[str, Any], timeout_s: float) -> list[str]:
 
 
 def replay(
-    path: str | os.PathLike[str],
+    source: str | os.PathLike[str] | Recording,
     config: TransportConfig,
     rate: float = 1.0,
     topics: Iterable[str] | None = None,
@@ -126,7 +127,8 @@ def replay(
     *,
     wait_matching_s: float = 0.0,
 ) -> int:
-    """Republish the recording at ``path``; returns the number of messages published.
+    """Republish the recording (a file, or one already read); returns the number of
+    messages published. A cut-short file replays up to its last complete chunk.
 
     Timing follows the recorded log times scaled by ``rate`` against a monotonic clock, and
     never catches up by bursting more than the backlog (a late message goes out at once).
@@ -136,7 +138,7 @@ def replay(
     """
     if loop and stop is None:
         raise ValueError("loop=True replays until stop is set: pass a stop event")
-    recording = read_recording(path)
+    recording = source if isinstance(source, Recording) else read_recording(source)
     plan = schedule(recording.messages, rate, topics, start_offset_s)
     if not plan:
         return 0
@@ -186,8 +188,12 @@ class ReplayArgs(msgspec.Struct, frozen=True, kw_only=True):
 
 def parse_args(argv: Sequence[str] | None = None) -> ReplayArgs:
     """Flags of ``ros2 bag play``: ``--rate``, ``--topics``, ``--start-offset``, ``--loop``."""
-    parser = argparse.ArgumentParser(prog="python -m eaog.services.recorder.replay",
-                                     description=__doc__.splitlines()[0] if __doc__ else None)
+    parser = argparse.ArgumentParser(
+        prog="eaog replay", description=__doc__.splitlines()[0] if __doc__ else None,
+        epilog="eaog replay FILE.mcap --redecide [--mission ID] [--json]: no republishing; "
+        "the Task Planner alone re-decides the recorded mission against the recorded "
+        "feasibility answers and says whether every decision matches (exit 0), diverges "
+        "(1) or cannot be re-decided (2).")
     parser.add_argument("path", type=Path, metavar="FILE.mcap")
     add_transport_arguments(parser)
     parser.add_argument("-r", "--rate", type=float, default=1.0, help="speed factor (> 0)")
@@ -214,9 +220,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     stop = stop_event()
     try:
-        count = replay(args.path, args.transport, args.rate, args.topics, args.start_offset_s,
+        recording = read_recording(args.path)
+        if recording.truncated:
+            print(f"eaog replay: WARNING: {args.path} was {recording.note}; replaying its "
+                  f"{len(recording.messages)} messages up to the last complete chunk",
+                  file=sys.stderr, flush=True)
+        count = replay(recording, args.transport, args.rate, args.topics, args.start_offset_s,
                        args.loop, stop, wait_matching_s=args.wait_matching_s)
-    except (zenoh.ZError, OSError) as exc:
+    except (zenoh.ZError, OSError, ValueError, McapError) as exc:
         print(f"eaog replay: {exc}", file=sys.stderr, flush=True)
         return 1
     print(f"eaog replay: published {count} messages", flush=True)

@@ -1,0 +1,396 @@
+"""Re-decide a recorded mission offline: the Task Planner again, fed the recorded answers.
+
+A mission on the distributed stack leaves in its MCAP recording the ``MissionRequest``, every
+``ActionRequest`` the Task Planner sent and every ``ActionResult`` it got, and the
+``MissionResult``. :func:`redecide` runs a fresh :class:`TaskPlanner` on the same graph and
+parameters, without simulator, TMP Interface or motion planners: a
+:class:`RecordedFeasibility` answers the planner's n-th request with the recorded reply to the
+n-th recorded request, and checks on the way that the planner asks exactly what it asked
+then. Since the planner is deterministic given its answers, any difference means that the
+decisions changed (a graph file edited, the planner or the engine changed) or that the file
+is not what it claims; the first diverging request says where.
+
+Transport details the planner never saw are undone first: a retried request (same id) and a
+reply recorded twice count once, and a request whose reply was not recorded before the
+planner's next request (or not at all, in a whole file) is answered as the timeout the
+planner met at its deadline. Nothing here imports zenoh.
+
+    python -m eaog.deploy.redecide run.mcap [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Literal, NamedTuple
+
+import msgspec
+from mcap.exceptions import McapError
+
+from eaog.graphs.spec import SpecError, load, resolve_graph
+from eaog.protocol.keys import key
+from eaog.protocol.messages import (
+    ActionRequest,
+    ActionResult,
+    FailureReason,
+    MissionReport,
+    MissionRequest,
+    MissionResult,
+    Outcome,
+)
+from eaog.services.recorder.mcap_log import DecodedMessage, decode_messages, read_recording
+from eaog.services.task_planner.planner import TaskPlanner
+
+# What a fresh run must reproduce of the recorded report; timings are left out, they differ.
+COMPARED_FIELDS = ("task", "parameters", "success", "depth", "actions_executed", "attempts",
+                   "stages", "actions", "alternatives", "expansions", "message")
+
+
+class RedecideReport(msgspec.Struct, frozen=True):
+    """What a re-decision found. ``matches``: nothing diverged in what the recording holds;
+    ``complete``: the replay reached the recorded mission's end, so the comparison covered it
+    all (every request, their count and the mission report)."""
+
+    path: str
+    mission: str
+    mission_request_id: str
+    task: str
+    parameters: dict[str, int]
+    max_depth: int | None
+    chosen: str  # which recorded mission was re-decided, and why that one
+    recorded_requests: int  # distinct action requests of that mission in the file
+    decisions: int  # requests that matched the recording and got its answer
+    matches: bool
+    complete: bool
+    first_mismatch: str | None = None
+    mismatch_request: int | None = None  # 1-based position among the mission's requests
+    expected: ActionRequest | None = None
+    got: ActionRequest | None = None
+    report_differences: list[str] = []
+    truncated: bool = False
+    note: str = ""
+    replayed: MissionReport | None = None
+
+
+class RecordedCall(NamedTuple):
+    """One request as recorded, and the answer the planner got: ``None`` when the recording
+    ends before it; ``inferred_timeout`` when no reply arrived in time (see the module doc)."""
+
+    request: ActionRequest
+    result: ActionResult | None
+    inferred_timeout: bool = False
+
+
+StopKind = Literal["mismatch", "extra", "no_reply"]
+
+
+class ReplayStopped(Exception):
+    """Raised inside the planner's loop when the replay cannot go on faithfully."""
+
+    def __init__(self, kind: StopKind, index: int, got: ActionRequest) -> None:
+        super().__init__(f"{kind} at request {index + 1}")
+        self.kind: StopKind = kind
+        self.index = index
+        self.got = got
+
+
+class RecordedFeasibility:
+    """The planner's ``Feasibility`` from a recording: the n-th request gets the n-th
+    recorded answer, provided it is the n-th recorded request."""
+
+    def __init__(self, calls: Sequence[RecordedCall]) -> None:
+        self.calls = calls
+        self.asked = 0  # requests the planner made
+        self.answered = 0  # ...that matched the recording and got its answer
+
+    def attempt(self, request: ActionRequest) -> ActionResult:
+        index = self.asked
+        self.asked += 1
+        if index >= len(self.calls):
+            raise ReplayStopped("extra", index, request)
+        call = self.calls[index]
+        if not same_request(call.request, request):
+            raise ReplayStopped("mismatch", index, request)
+        if call.result is None:
+            raise ReplayStopped("no_reply", index, request)
+        self.answered += 1
+        return call.result
+
+
+def same_request(recorded: ActionRequest, asked: ActionRequest) -> bool:
+    """Equal in what the planner decides (not in transport settings such as the deadline)."""
+    return (recorded.request_id, recorded.graph_index, recorded.hyperarc, recorded.actions) == (
+        asked.request_id, asked.graph_index, asked.hyperarc, asked.actions)
+
+
+def describe(request: ActionRequest) -> str:
+    actions = ", ".join(action.label() for action in request.actions)
+    return f"{request.request_id} (graph {request.graph_index}, {request.hyperarc}: {actions})"
+
+
+# --- reading the mission out of the recording -----------------------------------------------
+
+
+class _Mission(NamedTuple):
+    request: MissionRequest
+    start_ns: int  # first copy of the request
+    result: MissionResult | None
+    end_ns: float  # first copy of the result; inf when unfinished
+
+
+def _missions(messages: Sequence[DecodedMessage]) -> list[_Mission]:
+    """Distinct mission requests in the order they were first recorded, with their results."""
+    requests: dict[str, tuple[MissionRequest, int]] = {}
+    results: dict[str, tuple[MissionResult, int]] = {}
+    for message in messages:
+        value = message.message
+        if isinstance(value, MissionRequest):
+            requests.setdefault(value.request_id, (value, message.log_time_ns))
+        elif isinstance(value, MissionResult) and value.request_id in requests:
+            results.setdefault(value.request_id, (value, message.log_time_ns))
+    missions = []
+    for request_id, (request, start_ns) in requests.items():
+        result, end_ns = results.get(request_id, (None, math.inf))
+        missions.append(_Mission(request, start_ns, result, end_ns))
+    return missions
+
+
+def _choose(missions: list[_Mission], request_id: str | None, path: Path
+            ) -> tuple[_Mission, str]:
+    """The mission asked for, else the first that ran to a report, else the last one."""
+    count = f"{len(missions)} mission requests" if len(missions) > 1 else ""
+    if request_id is not None:
+        for mission in missions:
+            if mission.request.request_id == request_id:
+                return mission, f"mission request {request_id!r}, as asked"
+        ids = ", ".join(repr(m.request.request_id) for m in missions)
+        raise ValueError(f"{path}: no mission request {request_id!r} recorded (there are {ids})")
+    if len(missions) == 1:
+        finished = "finished" if missions[0].result is not None else "unfinished"
+        return missions[0], f"the only mission recorded ({finished})"
+    for mission in missions:
+        if mission.result is not None and mission.result.report is not None:
+            return mission, f"the first of {count} with a recorded result"
+    return missions[-1], f"the last of {count}; none has a recorded result"
+
+
+def _recorded_calls(messages: Sequence[DecodedMessage], mission: _Mission, until_ns: float,
+                    next_mission_ns: float) -> tuple[list[RecordedCall], list[int]]:
+    """The mission's action requests (first copy of each id, between the mission request and
+    ``until_ns``) with the reply the planner used; the 1-based positions of inferred
+    timeouts. A reply counts if recorded before the planner's next request (before the next
+    mission, for the last request: missions with one name repeat request ids)."""
+    requests: list[tuple[ActionRequest, int]] = []
+    seen: set[str] = set()
+    replies: dict[str, list[tuple[ActionResult, int]]] = {}
+    for message in messages:
+        value = message.message
+        if (isinstance(value, ActionRequest) and value.request_id not in seen
+                and mission.start_ns <= message.log_time_ns < until_ns):
+            seen.add(value.request_id)
+            requests.append((value, message.log_time_ns))
+        elif isinstance(value, ActionResult):
+            replies.setdefault(value.request_id, []).append((value, message.log_time_ns))
+    recorded = mission.result.report if mission.result is not None else None
+    failures = 0  # answers other than success so far: the index into recorded alternatives
+    calls: list[RecordedCall] = []
+    timeouts: list[int] = []
+    for index, (request, sent_ns) in enumerate(requests):
+        last = index + 1 == len(requests)
+        moved_on = next_mission_ns if last else requests[index + 1][1]
+        in_time = [result for result, ns in replies.get(request.request_id, [])
+                   if sent_ns <= ns <= moved_on]
+        if in_time:
+            result: ActionResult | None = in_time[0]
+            timeout = False
+        elif not last or mission.result is not None:
+            result = _timeout(request, recorded, failures)
+            timeout = True
+            timeouts.append(index + 1)
+        else:
+            result, timeout = None, False
+        if result is not None and result.outcome is not Outcome.SUCCEEDED:
+            failures += 1
+        calls.append(RecordedCall(request, result, timeout))
+    return calls, timeouts
+
+
+def _timeout(request: ActionRequest, recorded: MissionReport | None,
+             failures: int) -> ActionResult:
+    """The answer the planner's client makes up at its deadline. Its detail names the
+    deadline, which only the recorded report still holds (as the alternative it led to)."""
+    detail = (f"{key('action_req')}: no reply to request {request.request_id!r} recorded "
+              "before the planner moved on")
+    if recorded is not None and failures < len(recorded.alternatives):
+        alternative = recorded.alternatives[failures]
+        if (alternative.graph, alternative.hyperarc, alternative.reason) == (
+                request.graph_index, request.hyperarc, FailureReason.TIMEOUT.value):
+            detail = alternative.detail
+    return ActionResult(request.request_id, Outcome.FAILED, FailureReason.TIMEOUT,
+                        detail=detail)
+
+
+# --- comparing ------------------------------------------------------------------------------
+
+
+def report_differences(recorded: MissionReport, replayed: MissionReport) -> list[str]:
+    """Every compared field that differs, with the first differing item of a list."""
+    differences = []
+    for name in COMPARED_FIELDS:
+        before, after = getattr(recorded, name), getattr(replayed, name)
+        if before == after:
+            continue
+        if isinstance(before, list) and isinstance(after, list):
+            first = next((i for i, (b, a) in enumerate(zip(before, after, strict=False))
+                          if b != a), min(len(before), len(after)))
+            was = before[first] if first < len(before) else "nothing"
+            now = after[first] if first < len(after) else "nothing"
+            differences.append(f"{name}: recorded {len(before)}, replayed {len(after)}; first "
+                               f"difference at #{first + 1}: recorded {was}, replayed {now}")
+        else:
+            differences.append(f"{name}: recorded {before!r}, replayed {after!r}")
+    return differences
+
+
+def _plural(count: int, word: str) -> str:
+    return f"{count} {word}{'' if count == 1 else 's'}"
+
+
+def redecide(path: str | os.PathLike[str], request_id: str | None = None) -> RedecideReport:
+    """Re-decide the mission recorded in ``path`` (the one with ``request_id`` if given).
+
+    Raises ValueError naming the file when it records no mission request, or when the
+    recorded task's graph cannot be found or loaded; McapError/OSError when it is not a
+    readable MCAP file. Divergence is reported, never raised.
+    """
+    path = Path(path)
+    recording = read_recording(path)
+    decoded = decode_messages(recording)
+    missions = _missions(decoded.messages)
+    if not missions:
+        cut = f" (the file was {recording.note})" if recording.truncated else ""
+        raise ValueError(f"{path}: no MissionRequest recorded on {key('mission_req')}{cut}")
+    mission, chosen = _choose(missions, request_id, path)
+    request = mission.request
+    next_mission_ns = min([m.start_ns for m in missions if m.start_ns > mission.start_ns],
+                          default=math.inf)
+    calls, timeouts = _recorded_calls(decoded.messages, mission,
+                                      min(mission.end_ns, next_mission_ns), next_mission_ns)
+
+    try:
+        loaded = load(resolve_graph(request.task))
+    except FileNotFoundError as exc:
+        raise ValueError(f"{path}: the recorded mission's task {request.task!r} is unknown: "
+                         f"{exc}") from None
+    except SpecError as exc:
+        raise ValueError(f"{path}: the recorded mission's graph {request.task!r} does not "
+                         f"load: {exc}") from None
+    feasibility = RecordedFeasibility(calls)
+    try:
+        planner = TaskPlanner(loaded, feasibility, request.parameters, request.max_depth,
+                              mission=request.mission)
+    except ValueError as exc:
+        raise ValueError(f"{path}: the recorded mission {request.request_id!r} cannot be "
+                         f"planned again: {exc}") from None
+
+    notes = []
+    if timeouts:
+        notes.append(f"no reply recorded in time to request{'s' if len(timeouts) > 1 else ''} "
+                     f"{', '.join(map(str, timeouts))}: answered as the planner's timeout")
+    if decoded.invalid:
+        notes.append("undecodable payloads: " + ", ".join(
+            f"{k} x{n}" for k, n in sorted(decoded.invalid.items())))
+    first_mismatch: str | None = None
+    mismatch_at: int | None = None
+    expected: ActionRequest | None = None
+    got: ActionRequest | None = None
+    differences: list[str] = []
+    complete = False
+    replayed: MissionReport | None = None
+    try:
+        replayed = planner.run()
+    except ReplayStopped as stop:
+        got = stop.got
+        if stop.kind == "mismatch":
+            mismatch_at, expected = stop.index + 1, calls[stop.index].request
+            first_mismatch = (f"request {mismatch_at}: the recording has {describe(expected)}, "
+                              f"the planner asked {describe(got)}")
+        elif stop.kind == "extra" and mission.result is not None:
+            mismatch_at = stop.index + 1
+            first_mismatch = (f"request {mismatch_at}: the planner asked {describe(got)}, but "
+                              f"the recorded mission made only {_plural(len(calls), 'request')}")
+        elif stop.kind == "extra":
+            notes.append(f"recording ends before request {stop.index + 1}")
+        else:
+            notes.append(f"recording ends before reply to request {stop.index + 1}")
+    else:
+        recorded = mission.result.report if mission.result is not None else None
+        if feasibility.asked < len(calls):
+            mismatch_at, expected = feasibility.asked + 1, calls[feasibility.asked].request
+            first_mismatch = (f"the planner finished after "
+                              f"{_plural(feasibility.asked, 'request')}; the recording has "
+                              f"{len(calls)} (the next: {describe(expected)})")
+        elif recorded is not None:
+            differences = report_differences(recorded, replayed)
+            complete = True
+        else:
+            notes.append("recording ends before the mission's result: the report was not "
+                         "compared")
+    if recording.truncated:
+        notes.append(f"file was {recording.note}")
+    return RedecideReport(
+        path=str(path), mission=request.mission, mission_request_id=request.request_id,
+        task=request.task, parameters=dict(planner.params), max_depth=request.max_depth,
+        chosen=chosen, recorded_requests=len(calls), decisions=feasibility.answered,
+        matches=first_mismatch is None and not differences, complete=complete,
+        first_mismatch=first_mismatch, mismatch_request=mismatch_at, expected=expected,
+        got=got if first_mismatch is not None else None, report_differences=differences,
+        truncated=recording.truncated, note="; ".join(notes), replayed=replayed)
+
+
+def format_redecide(report: RedecideReport) -> str:
+    """A few lines for a person: what was re-decided, and whether it matched."""
+    params = ", ".join(f"{k}={v}" for k, v in sorted(report.parameters.items()))
+    lines = [f"{report.path}: mission {report.mission!r} ({report.task}, {params}): "
+             f"{report.chosen}"]
+    decisions = _plural(report.decisions, "decision")
+    if report.first_mismatch is not None:
+        lines.append(f"{decisions} replayed; diverged: {report.first_mismatch}")
+    elif report.report_differences:
+        lines.append(f"{decisions} replayed and matched, but the mission report differs:")
+        lines.extend(f"  {difference}" for difference in report.report_differences)
+    elif report.complete:
+        lines.append(f"{decisions} replayed: all match the recording")
+    else:
+        lines.append(f"{decisions} replayed: all match the recording as far as it goes "
+                     f"({report.recorded_requests} requests recorded)")
+    if report.note:
+        lines.append(f"note: {report.note}")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Exit 0 when the recording's decisions are reproduced, 1 when they diverge, 2 when
+    the file cannot be re-decided."""
+    parser = argparse.ArgumentParser(prog="eaog replay --redecide",
+                                     description="Re-decide a recorded mission offline.")
+    parser.add_argument("path", type=Path, metavar="FILE.mcap")
+    parser.add_argument("--mission", metavar="REQUEST_ID",
+                        help="the mission request to re-decide (default: see the report)")
+    parser.add_argument("--json", action="store_true", help="print the report as JSON")
+    args = parser.parse_args(argv)
+    try:
+        report = redecide(args.path, args.mission)
+    except (OSError, ValueError, McapError) as error:
+        print(f"redecide: {error}", file=sys.stderr)
+        return 2
+    print(msgspec.json.encode(report).decode() if args.json else format_redecide(report))
+    return 0 if report.matches else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,214 @@
+"""The distributed stack for real: ``eaog run hanoi`` brings up the router and eight service
+processes (explicit loopback port, multicast scouting off), runs a mission over Zenoh,
+records every message, and takes the stack down. No fixed sleeps: every wait is on a line
+the processes print, bounded in time."""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import re
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from eaog.deploy.metrics import from_recording
+from eaog.deploy.stack_mission import STACK_SERVICES
+from eaog.deploy.supervisor import DEFAULT_PROFILE
+from eaog.services.recorder.mcap_log import decode_messages, read_recording
+from tests.support import free_port, line_queue, stop_process
+
+#: Bound on a whole N=2/3 mission with stack start and stop (about 15 s here).
+MISSION_S = 300.0
+
+pytestmark = pytest.mark.integration
+
+
+def _profile(tmp_path: Path) -> tuple[Path, int]:
+    """The shipped local profile on a free loopback port."""
+    port = free_port()
+    text = DEFAULT_PROFILE.read_text(encoding="utf-8")
+    assert "tcp/127.0.0.1:7447" in text
+    path = tmp_path / "profile.toml"
+    path.write_text(text.replace("tcp/127.0.0.1:7447", f"tcp/127.0.0.1:{port}"),
+                    encoding="utf-8")
+    return path, port
+
+
+@dataclass
+class Mission:
+    """``eaog run hanoi`` as a child process, its stderr read line by line."""
+
+    process: subprocess.Popen[str]
+    lines: queue.Queue[str | None]
+    seen: list[str] = field(default_factory=list)
+
+    def wait_line(self, pattern: str, timeout_s: float = MISSION_S) -> re.Match[str]:
+        regex = re.compile(pattern)
+        for line in self.seen:
+            if (match := regex.search(line)) is not None:
+                return match
+        end = time.monotonic() + timeout_s
+        while (left := end - time.monotonic()) > 0:
+            try:
+                line = self.lines.get(timeout=left)
+            except queue.Empty:
+                break
+            if line is None:
+                break
+            self.seen.append(line)
+            if (match := regex.search(line)) is not None:
+                return match
+        tail = "".join(self.seen[-30:])
+        raise AssertionError(f"no line matching {pattern!r}; last lines:\n{tail}")
+
+    def finish(self, timeout_s: float = MISSION_S) -> int:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            try:
+                line = self.lines.get(timeout=1.0)
+            except queue.Empty:
+                if self.process.poll() is not None:
+                    break
+                continue
+            if line is None:
+                break
+            self.seen.append(line)
+        return self.process.wait(max(1.0, end - time.monotonic()))
+
+    def close(self) -> None:
+        stop_process(self.process, 30)
+        if self.process.stderr is not None:
+            self.process.stderr.close()
+
+    def pid_of(self, service: str) -> int:
+        return int(self.wait_line(rf"\[supervisor\] started {service} \(pid (\d+)\)").group(1))
+
+
+def _start(tmp_path: Path, disks: int, *extra: str) -> tuple[Mission, Path, Path]:
+    profile, _ = _profile(tmp_path)
+    record, report = tmp_path / "run.mcap", tmp_path / "report.json"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    process = subprocess.Popen(
+        [sys.executable, "-m", "eaog.deploy.cli", "run", "hanoi", "--disks", str(disks),
+         "--profile", str(profile), "--record", str(record), "--json", str(report), *extra],
+        cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+    assert process.stderr is not None
+    return Mission(process, line_queue(process.stderr)), record, report
+
+
+def _run(tmp_path: Path, disks: int) -> tuple[Mission, int, Path, dict[str, Any]]:
+    mission, record, report = _start(tmp_path, disks)
+    try:
+        code = mission.finish()
+    finally:
+        mission.close()
+    return mission, code, record, json.loads(report.read_text(encoding="utf-8"))
+
+
+def test_mission_on_the_stack_is_recorded_whole_and_redecided(tmp_path: Path) -> None:
+    mission, code, record, report = _run(tmp_path, 3)
+    log = "".join(mission.seen)
+    assert code == 0, log[-4000:]
+    assert report["mode"] == "stack" and report["success"] and report["final_state_ok"]
+    assert report["depth"] == report["optimal_depth"] == 7
+    # One OS process per service, none of them this one or the run's.
+    pids = {s["name"]: s["pid"] for s in report["services"]}
+    assert sorted(pids) == sorted(STACK_SERVICES)
+    assert len(set(pids.values())) == len(pids)
+    assert os.getpid() not in pids.values() and mission.process.pid not in pids.values()
+    # Up and down cleanly: every child stopped on the first signal, with exit code 0.
+    for name in (*STACK_SERVICES, "router"):
+        assert f"[supervisor] {name} stopped (exited with code 0)" in log, name
+    assert "SIGKILL" not in log and "SIGTERM" not in log and "restarting" not in log
+    # Nothing lost: what the processes say they sent is what the recorder holds.
+    messages = report["messages"]
+    assert messages["sent"] == messages["recorded"] > 500
+    assert set(messages["by_service"]) == {*STACK_SERVICES, "eaog-run"}
+    # The file is whole and the report can be rebuilt from it alone.
+    recording = read_recording(record)
+    assert not recording.truncated
+    assert len(recording.messages) >= messages["recorded"]
+    rebuilt = from_recording((m.name, m.message)
+                             for m in decode_messages(recording).messages)
+    assert rebuilt.mission_result is not None and rebuilt.mission_result.report is not None
+    assert rebuilt.mission_result.report.depth == report["depth"]
+    assert rebuilt.handovers() == report["handovers"] > 0
+    agents = {a: [m.mp_attempts, m.mp_failures] for a, m in rebuilt.agents().items()}
+    assert agents == {a: [m["mp_attempts"], m["mp_failures"]]
+                      for a, m in report["agents"].items()}
+    assert rebuilt.perception().error_median_mm == pytest.approx(
+        report["perception_error_median_mm"])
+    inspect = subprocess.run([sys.executable, "-m", "eaog.deploy.cli", "inspect", str(record)],
+                             capture_output=True, text=True, timeout=120, check=False)
+    assert inspect.returncode == 0, inspect.stderr
+    assert "file is complete" in inspect.stdout
+    assert f"reached the goal: network depth {report['depth']}" in inspect.stdout
+    # Offline review: the Task Planner alone makes every recorded decision again.
+    redecided = subprocess.run(
+        [sys.executable, "-m", "eaog.deploy.cli", "replay", str(record), "--redecide"],
+        capture_output=True, text=True, timeout=120, check=False)
+    assert redecided.returncode == 0, redecided.stdout + redecided.stderr
+    assert "decisions replayed: all match the recording" in redecided.stdout
+
+
+def test_a_killed_motion_planner_is_restarted_and_the_mission_succeeds(
+        tmp_path: Path) -> None:
+    mission, _, report_path = _start(tmp_path, 2)
+    try:
+        first = mission.pid_of("motion_planner_left_arm")
+        # The right arm picks first; the left arm's planner dies before its first plan.
+        mission.wait_line(r"\[graph +0\] pick_right")
+        os.kill(first, signal.SIGKILL)
+        mission.wait_line(r"motion_planner_left_arm was killed by SIGKILL; restart 1 of")
+        again = int(mission.wait_line(
+            rf"started motion_planner_left_arm \(pid (?!{first}\))(\d+)\)").group(1))
+        code = mission.finish()
+    finally:
+        mission.close()
+    log = "".join(mission.seen)
+    assert code == 0, log[-4000:]
+    report = json.loads(report_path.read_text(encoding="utf-8"))
+    assert report["success"] and report["final_state_ok"]
+    pids = {s["name"]: s["pid"] for s in report["services"]}
+    assert pids["motion_planner_left_arm"] == again
+    # The killed planner's own count died with it; everything sent was still recorded.
+    assert report["messages"]["recorded"] >= report["messages"]["sent"]
+
+
+def test_a_killed_recorder_leaves_a_readable_cut_file(tmp_path: Path) -> None:
+    mission, record, report_path = _start(tmp_path, 2)
+    try:
+        recorder = mission.pid_of("recorder")
+        mission.wait_line(r"\[graph +1\] ")
+        os.kill(recorder, signal.SIGKILL)
+        mission.wait_line(rf"started recorder \(pid (?!{recorder}\))\d+\)")
+        code = mission.finish()
+    finally:
+        mission.close()
+    log = "".join(mission.seen)
+    assert code == 0, log[-4000:]
+    report = json.loads(report_path.read_text(encoding="utf-8"))
+    # The restarted recorder wrote a new file; its count is short of what was sent.
+    assert report["recording"].endswith("run.1.mcap")
+    assert report["messages"]["recorded"] < report["messages"]["sent"]
+    cut = read_recording(record)
+    assert cut.truncated and len(cut.messages) > 0
+    inspect = subprocess.run([sys.executable, "-m", "eaog.deploy.cli", "inspect", str(record)],
+                             capture_output=True, text=True, timeout=120, check=False)
+    assert inspect.returncode == 0, inspect.stderr
+    assert "WARNING: file was" in inspect.stdout
+    whole = tmp_path / "recovered.mcap"
+    recovered = subprocess.run(
+        [sys.executable, "-m", "eaog.deploy.cli", "recover", str(record), str(whole)],
+        capture_output=True, text=True, timeout=120, check=False)
+    assert recovered.returncode == 0, recovered.stderr
+    assert not read_recording(whole).truncated
+    assert len(read_recording(whole).messages) == len(cut.messages)
