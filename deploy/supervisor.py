@@ -8,8 +8,10 @@ process forked after ``zenoh.open`` hangs opening its own session (FACTS.md). Ea
 its own process group, so a terminal's Ctrl-C reaches only the supervisor, which then shuts
 the stack down in order: services in reverse order, the router last, each SIGINT -> SIGTERM ->
 SIGKILL with timeouts (as ``ros2 launch``). A crashed child is restarted with exponential
-back-off up to its limit. Every line a child writes (stdout and stderr) is printed as
-``[name] line``; the supervisor's own lines are ``[supervisor] …``.
+back-off up to its limit. With ``[router] external = true`` the router is another host's:
+the supervisor connects to ``router.connect`` and starts, restarts and stops only services.
+Every line a child writes (stdout and stderr) is printed as ``[name] line``; the supervisor's
+own lines are ``[supervisor] …``.
 
 Liveliness: watches ``eaog/alive/*`` through one client :class:`Node`; declares nothing.
 """
@@ -19,6 +21,7 @@ from __future__ import annotations
 import argparse
 import collections
 import contextlib
+import math
 import os
 import queue
 import re
@@ -49,6 +52,8 @@ _NAME: Final = re.compile(r"[A-Za-z0-9_-]+\Z")
 _TAIL_LINES: Final = 20
 #: Longest a wait sleeps before it rechecks stop requests, exits and due restarts.
 _SLICE_S: Final = 0.1
+#: Longest single attempt to open a session with an external router.
+_CONNECT_SLICE_S: Final = 1.0
 #: How long to wait for a child after SIGKILL, and for its output to drain.
 _KILL_WAIT_S: Final = 10.0
 #: The line ``eaog.services.transport.router`` prints once it listens.
@@ -86,18 +91,29 @@ class RestartSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
 
 
 class RouterSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """The Zenoh router (``python -m eaog.services.transport.router``)."""
+    """The Zenoh router (``python -m eaog.services.transport.router``), or with ``external``
+    one this supervisor neither starts nor stops (it runs on another host)."""
 
     listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     #: The endpoint clients use (``{connect}``); default the first ``listen`` endpoint. Must
-    #: be set when the router listens on a wildcard address such as ``0.0.0.0``.
+    #: be set when the router listens on a wildcard address such as ``0.0.0.0``, and with
+    #: ``external``.
     connect: str | None = None
+    #: The router is someone else's (another host's supervisor): start none, connect to
+    #: ``connect``, leave it running at shutdown. ``listen``, ``args``, ``restart`` and
+    #: ``env`` are then unused.
+    external: bool = False
     #: Extra router arguments, e.g. ``["--lease-ms", "40000"]``.
     args: tuple[str, ...] = ()
     restart: RestartSpec = msgspec.field(default_factory=RestartSpec)
     env: dict[str, str] = msgspec.field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if self.external:
+            if not self.connect:
+                raise ValueError("router.external needs router.connect: the endpoint of the "
+                                 "router to use, e.g. tcp/ROUTER_HOST:7447")
+            return
         if not self.listen:
             raise ValueError("router.listen needs at least one endpoint")
         if self.connect is None:
@@ -114,7 +130,8 @@ class RouterSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
 
 class ServiceSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """One service process. ``command`` is an argv list in which ``{python}`` becomes the
-    supervisor's interpreter and ``{connect}`` the router endpoint (also in ``env`` values)."""
+    supervisor's interpreter, ``{connect}`` the router endpoint and any other ``{name}`` a
+    variable of the profile (also in ``env`` values)."""
 
     name: str
     command: tuple[str, ...]
@@ -149,7 +166,8 @@ class ProfileSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     router: RouterSpec = msgspec.field(default_factory=RouterSpec)
     services: tuple[ServiceSpec, ...] = ()
     #: Defaults of the ``{name}`` placeholders of service commands (``--set NAME=VALUE``
-    #: overrides them); ``{timestamp}`` is always the supervisor's start time.
+    #: overrides them). ``{timestamp}`` is the supervisor's start time unless set here; a
+    #: value may itself use placeholders (``record = "runs/{timestamp}.mcap"``).
     variables: dict[str, str] = msgspec.field(default_factory=dict)
     #: How long each child may take to declare its token (at start and after a restart).
     ready_timeout_s: float = 30.0
@@ -207,19 +225,55 @@ class ServiceGaveUp(RuntimeError):
 _PLACEHOLDER: Final = re.compile(r"\{([A-Za-z_][A-Za-z0-9_]*)\}")
 
 
-def _expand(text: str, endpoint: str, variables: Mapping[str, str] | None = None) -> str:
-    """``{python}``, ``{connect}`` and the profile's variables replaced; any other ``{name}``
-    is an error naming it (a typo must not reach a service as a literal argument)."""
-    values = {**(variables or {}), "python": sys.executable, "connect": endpoint}
+def _unknown(name: str, text: str) -> ProfileError:
+    return ProfileError(f"unknown placeholder {{{name}}} in {text!r}: set it with "
+                        f"--set {name}=VALUE or in the profile's [variables]")
+
+
+def _expand(text: str, values: Mapping[str, str]) -> str:
+    """Every ``{name}`` of ``text`` replaced from ``values``; any other ``{name}`` is an
+    error naming it (a typo must not reach a service as a literal argument)."""
 
     def replace(match: re.Match[str]) -> str:
         name = match.group(1)
         if name not in values:
-            raise ProfileError(f"unknown placeholder {{{name}}} in {text!r}: set it with "
-                               f"--set {name}=VALUE or in the profile's [variables]")
+            raise _unknown(name, text)
         return values[name]
 
     return _PLACEHOLDER.sub(replace, text)
+
+
+def _resolve(variables: Mapping[str, str], built_in: Mapping[str, str]) -> dict[str, str]:
+    """The value of every placeholder: the built-ins, and each variable with the
+    placeholders in its own value replaced (other variables or built-ins; no cycles)."""
+    for name in built_in:
+        if name in variables:
+            raise ProfileError(f"{{{name}}} is built in and cannot be set as a variable")
+    values = dict(built_in)
+    resolving: list[str] = []
+
+    def resolve(name: str) -> str:
+        if name in values:
+            return values[name]
+        if name in resolving:
+            cycle = " -> ".join(f"{{{n}}}" for n in [*resolving[resolving.index(name):], name])
+            raise ProfileError(f"variables refer to each other in a cycle: {cycle}")
+        text = variables[name]
+        resolving.append(name)
+
+        def replace(match: re.Match[str]) -> str:
+            inner = match.group(1)
+            if inner not in values and inner not in variables:
+                raise _unknown(inner, text)
+            return resolve(inner)
+
+        values[name] = _PLACEHOLDER.sub(replace, text)
+        resolving.pop()
+        return values[name]
+
+    for name in variables:
+        resolve(name)
+    return values
 
 
 def _how(returncode: int) -> str:
@@ -269,7 +323,8 @@ class Supervisor:
     """Runs one profile's stack. ``start()`` brings it up or raises :class:`StackFailed`;
     ``watch()`` restarts crashes; ``stop()`` shuts down in order. As a context manager it
     starts on entry and stops on exit. Child output and the supervisor's own reports go to
-    ``output`` (default ``sys.stdout``)."""
+    ``output`` (default ``sys.stdout``). With an external router (``router.external``) it
+    starts, supervises and stops the services only."""
 
     def __init__(self, profile: ProfileSpec, *, output: TextIO | None = None,
                  variables: Mapping[str, str] | None = None) -> None:
@@ -278,6 +333,9 @@ class Supervisor:
         self.profile = profile
         self.variables = {"timestamp": time.strftime("%Y%m%d-%H%M%S"), **profile.variables,
                           **(variables or {})}
+        endpoint = profile.router.endpoint
+        #: Every placeholder's value: the variables resolved, ``{python}``, ``{connect}``.
+        self._values = _resolve(self.variables, {"python": sys.executable, "connect": endpoint})
         self._out = output if output is not None else sys.stdout
         self._out_lock = threading.Lock()
         self._lock = threading.Lock()
@@ -288,15 +346,18 @@ class Supervisor:
         self._stopped = False
         #: Set from signal handlers: a plain flag, because taking a lock there can deadlock.
         self._stop_requested = False
-        endpoint = profile.router.endpoint
-        router_argv = [sys.executable, "-m", "eaog.services.transport.router"]
-        for listen in profile.router.listen:
-            router_argv += ["--listen", listen]
-        self._router = _Child(ROUTER, router_argv + list(profile.router.args),
-                              self._env(ROUTER, profile.router.env), ROUTER,
-                              profile.router.restart, profile.ready_timeout_s, _ROUTER_READY)
+        #: None with an external router: nothing of ours to start, restart or stop.
+        self._router: _Child | None = None
+        if not profile.router.external:
+            router_argv = [sys.executable, "-m", "eaog.services.transport.router"]
+            for listen in profile.router.listen:
+                router_argv += ["--listen", listen]
+            self._router = _Child(ROUTER, router_argv + list(profile.router.args),
+                                  self._env(ROUTER, profile.router.env), ROUTER,
+                                  profile.router.restart, profile.ready_timeout_s,
+                                  _ROUTER_READY)
         self._services = [
-            _Child(s.name, [_expand(arg, endpoint, self.variables) for arg in s.command],
+            _Child(s.name, [_expand(arg, self._values) for arg in s.command],
                    self._env(s.name, s.env), s.token, s.restart,
                    s.ready_timeout_s or profile.ready_timeout_s)
             for s in profile.services]
@@ -321,22 +382,27 @@ class Supervisor:
         self._stop_requested = True
 
     def pids(self) -> dict[str, int]:
-        """The pid (also its process group id) of every running child, router included."""
-        return {c.name: c.proc.pid for c in (self._router, *self._services)
+        """The pid (also its process group id) of every running child: the router (unless
+        external) and the services."""
+        return {c.name: c.proc.pid for c in self._children()
                 if c.proc is not None and c.running()}
 
     def start(self) -> None:
-        """Router first (its ready line, then its token), then every service; returns once
-        every token is present. On any failure stops what runs and raises StackFailed."""
+        """Router first (its ready line, then its token) or, when external, a session with
+        it; then the services wave by wave; returns once every token is present. On any
+        failure stops what runs and raises StackFailed."""
         with self._lock:
             if self._started:
                 raise RuntimeError("a Supervisor starts once")
             self._started = True
         try:
-            self._launch(self._router)
-            self._await_router_line()
-            self._node = self._open_node()
-            self._await_tokens([self._router])
+            if self._router is None:
+                self._node = self._open_external_node()
+            else:
+                self._launch(self._router)
+                self._await_router_line(self._router)
+                self._node = self._open_node(self._router)
+                self._await_tokens([self._router])
             for wave in self._waves:
                 for child in wave:
                     self._launch(child)
@@ -344,7 +410,11 @@ class Supervisor:
         except BaseException:
             self.stop()
             raise
-        self.say(f"stack up: router and {len(self._services)} service(s) alive")
+        if self._router is None:
+            self.say(f"stack up: {len(self._services)} service(s) alive, external router at "
+                     f"{self.profile.router.endpoint}")
+        else:
+            self.say(f"stack up: router and {len(self._services)} service(s) alive")
 
     def watch(self, timeout_s: float | None = None,
               until: Callable[[], bool] | None = None) -> None:
@@ -373,7 +443,7 @@ class Supervisor:
         node, self._node = self._node, None
         if node is not None:
             node.close()
-        for child in [*reversed(self._services), self._router]:
+        for child in reversed(self._children()):
             self._stop_child(child)
 
     def say(self, text: str) -> None:
@@ -381,6 +451,10 @@ class Supervisor:
         self._emit(SUPERVISOR, text)
 
     # --- starting -------------------------------------------------------------------------
+
+    def _children(self) -> list[_Child]:
+        """In start order: the router (unless external), then the services."""
+        return ([] if self._router is None else [self._router]) + self._services
 
     def _start_waves(self) -> list[list[_Child]]:
         """Services started together, wave after wave: a wave ends after a service that
@@ -395,8 +469,7 @@ class Supervisor:
     def _env(self, name: str, extra: dict[str, str]) -> dict[str, str]:
         endpoint = self.profile.router.endpoint
         env = dict(os.environ)
-        env.update({key: _expand(value, endpoint, self.variables)
-                    for key, value in extra.items()})
+        env.update({key: _expand(value, self._values) for key, value in extra.items()})
         # Unbuffered: a child's lines reach the prefixer as they are written.
         env.update(PYTHONUNBUFFERED="1", EAOG_CONNECT=endpoint, EAOG_SERVICE=name)
         return env
@@ -421,9 +494,8 @@ class Supervisor:
                          name=f"supervisor:{child.name}:reaper", daemon=True).start()
         self.say(f"started {child.name} (pid {proc.pid}): {shlex.join(child.argv)}")
 
-    def _await_router_line(self) -> None:
+    def _await_router_line(self, router: _Child) -> None:
         """The router's ready line, or its early exit (a taken port fails within a second)."""
-        router = self._router
         deadline = time.monotonic() + router.ready_timeout_s
         while not router.marker_seen.wait(_SLICE_S):
             self._check_interrupted()
@@ -436,13 +508,49 @@ class Supervisor:
                 raise StackFailed(self._failure(router, f"router not listening after "
                                                 f"{router.ready_timeout_s:g} s"), [ROUTER])
 
-    def _open_node(self) -> Node:
+    def _open_node(self, router: _Child) -> Node:
         cfg = TransportConfig(connect=(self.profile.router.endpoint,),
-                              connect_timeout_ms=int(self._router.ready_timeout_s * 1000))
+                              connect_timeout_ms=int(router.ready_timeout_s * 1000))
         try:
             return Node(cfg, name=SUPERVISOR)
         except ConnectionError as exc:
-            raise StackFailed(self._failure(self._router, str(exc)), [ROUTER]) from exc
+            raise StackFailed(self._failure(router, str(exc)), [ROUTER]) from exc
+
+    def _open_external_node(self) -> Node:
+        """A session with the external router within ``ready_timeout_s``: attempts of at
+        most ``_CONNECT_SLICE_S`` each, so a stop request ends the wait early."""
+        endpoint = self.profile.router.endpoint
+        timeout_s = self.profile.ready_timeout_s
+        self.say(f"connecting to the external router at {endpoint}")
+        deadline = time.monotonic() + timeout_s
+        error: ConnectionError | None = None
+        # Each attempt takes a slice (waiting out the rest of one that failed at once, e.g.
+        # an unresolvable host), so the count bounds the loop as the deadline does.
+        for _ in range(math.ceil(timeout_s / _CONNECT_SLICE_S) + 1):
+            self._check_interrupted()
+            attempt_start = time.monotonic()
+            left_s = deadline - attempt_start
+            if left_s <= 0:
+                break
+            cfg = TransportConfig(
+                connect=(endpoint,),
+                connect_timeout_ms=max(int(min(left_s, _CONNECT_SLICE_S) * 1000), 1),
+                # A listener that never answers the handshake must not outlast the deadline.
+                open_timeout_ms=max(int(min(left_s, 30.0) * 1000), 1))
+            try:
+                node = Node(cfg, name=SUPERVISOR)
+            except ConnectionError as exc:
+                error = exc
+                rest_s = min(attempt_start + _CONNECT_SLICE_S, deadline) - time.monotonic()
+                if rest_s > 0:
+                    time.sleep(rest_s)
+                continue
+            self.say(f"router ready (external, {endpoint})")
+            return node
+        raise StackFailed(f"cannot reach the external router at {endpoint} within "
+                          f"{timeout_s:g} s (router.external: this supervisor does not "
+                          f"start it; is it up and reachable?)\n  last error: {error}",
+                          [ROUTER])
 
     def _await_tokens(self, children: Sequence[_Child]) -> None:
         """Every child's token, in slices so an exit or a stop request ends the wait early."""
@@ -500,7 +608,7 @@ class Supervisor:
         self.say(f"{child.name} {how}; restart {child.restarts + 1} of {limit} in {delay:g} s")
 
     def _restart_due_children(self, now: float) -> None:
-        for child in (self._router, *self._services):
+        for child in self._children():
             if child.restart_due is None or now < child.restart_due:
                 continue
             child.restart_due = None

@@ -29,14 +29,12 @@ from eaog.deploy.supervisor import (
     load_profile,
 )
 from eaog.services.transport import TransportConfig, to_zenoh
-from tests.support import free_port
+from tests.support import RouterProcess, free_port
 
 pytestmark = pytest.mark.integration
 
 #: Bound on anything that should happen "soon" on a shared 2-core machine.
 BOUND_S = 30.0
-
-
 
 
 class Lines(io.TextIOBase):
@@ -131,6 +129,14 @@ class Tokens:
     def close(self) -> None:
         self._subscriber.undeclare()
         self._session.close()
+
+
+def alive(events: list[tuple[str, str]]) -> set[str]:
+    """The tokens present after ``events``."""
+    present: set[str] = set()
+    for kind, name in events:
+        (present.add if kind == "put" else present.discard)(name)
+    return present
 
 
 def test_stack_comes_up_with_prefixed_output_and_stops_without_leftovers(
@@ -324,7 +330,118 @@ def test_shipped_profiles_load() -> None:
     profiles = Path(__file__).resolve().parents[2] / "deploy" / "profiles"
     local = load_profile(profiles / "local.toml")
     assert local.router.endpoint == "tcp/127.0.0.1:7447"
+    assert not local.router.external
     assert load_profile(profiles / "multihost.toml").router.connect == "tcp/ROUTER_HOST:7447"
+
+
+def test_multihost_profile_runs_robot_side_services_against_an_external_router() -> None:
+    multihost = load_profile(Path(__file__).resolve().parents[2] / "deploy" / "profiles"
+                             / "multihost.toml")
+    assert multihost.router.external
+    assert multihost.router.endpoint == "tcp/ROUTER_HOST:7447"
+    commands = {s.name: s.command for s in multihost.services}
+    assert commands == {
+        "robot": ("{python}", "-m", "eaog.deploy.cli", "service", "robot",
+                  "--connect", "{connect}", "--disks", "{disks}"),
+        "perception": ("{python}", "-m", "eaog.deploy.cli", "service", "perception",
+                       "--connect", "{connect}"),
+    }
+    # Expanded (constructing starts nothing): every service connects to the other host.
+    supervisor = Supervisor(multihost, output=Lines(), variables={"disks": "4"})
+    argv = {c.name: c.argv for c in supervisor._services}
+    assert argv["robot"][1:] == ["-m", "eaog.deploy.cli", "service", "robot",
+                                 "--connect", "tcp/ROUTER_HOST:7447", "--disks", "4"]
+    assert argv["perception"][-2:] == ["--connect", "tcp/ROUTER_HOST:7447"]
+    assert supervisor.pids() == {}
+
+
+def external_profile(tmp_path: Path, endpoint: str, *services: str,
+                     ready_timeout_s: float = 20.0) -> Path:
+    path = tmp_path / "external.toml"
+    path.write_text(f"ready_timeout_s = {ready_timeout_s}\nsigint_timeout_s = 5.0\n"
+                    f"sigterm_timeout_s = 5.0\n\n[router]\nexternal = true\n"
+                    f"connect = {json.dumps(endpoint)}\n\n" + "\n".join(services))
+    return path
+
+
+def test_external_router_needs_connect(tmp_path: Path) -> None:
+    path = tmp_path / "external.toml"
+    path.write_text("[router]\nexternal = true\n" + dummy("alpha"))
+    with pytest.raises(ProfileError, match=r"router\.external needs router\.connect"):
+        load_profile(path)
+    # listen does not matter for an external router, not even an empty one.
+    path.write_text('[router]\nexternal = true\nlisten = []\nconnect = "tcp/127.0.0.1:1"\n')
+    assert load_profile(path).router.endpoint == "tcp/127.0.0.1:1"
+
+
+def test_external_router_mode_supervises_only_the_services_and_leaves_the_router_running(
+        tmp_path: Path, router: RouterProcess, supervisors: list[Supervisor]) -> None:
+    profile = load_profile(external_profile(
+        tmp_path, router.endpoint, dummy("alpha"),
+        dummy("beta", restart="{ max_restarts = 1, backoff_initial_s = 0.2 }")))
+    out = Lines()
+    supervisor = Supervisor(profile, output=out)
+    supervisors.append(supervisor)
+    supervisor.start()
+    pids = supervisor.pids()
+    assert set(pids) == {"alpha", "beta"}
+    text = out.text()
+    assert "started router" not in text and "[router]" not in text
+    assert f"[supervisor] router ready (external, {router.endpoint})" in text
+    assert (f"[supervisor] stack up: 2 service(s) alive, external router at {router.endpoint}"
+            in text)
+    tokens = Tokens(router.endpoint)
+    try:
+        assert tokens.wait(lambda ev: alive(ev) >= {"alpha", "beta"})
+        # Crashes are still restarted, and the restart confirmed, through the external router.
+        os.kill(pids["beta"], signal.SIGKILL)
+        supervisor.watch(timeout_s=BOUND_S, until=lambda: "beta ready again" in out.text())
+        assert "beta ready again" in out.text()
+        new = supervisor.pids()
+        supervisor.stop()
+        assert tokens.wait(lambda ev: not alive(ev) & {"alpha", "beta"})
+    finally:
+        tokens.close()
+    assert supervisor.pids() == {}
+    assert all(gone(pid) for pid in (*pids.values(), *new.values()))
+    assert "[alpha] dummy alpha stopping on SIGINT" in out.text()
+    # The router is not ours: still running, and still routing for a new client.
+    assert router.process.poll() is None
+    again = Tokens(router.endpoint)
+    try:
+        assert again.wait(lambda ev: ("put", "router") in ev)
+    finally:
+        again.close()
+
+
+def test_external_router_that_is_not_there_fails_start_naming_the_endpoint(
+        tmp_path: Path, supervisors: list[Supervisor]) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    profile = load_profile(external_profile(tmp_path, endpoint, dummy("never"),
+                                            ready_timeout_s=2.0))
+    out = Lines()
+    supervisor = Supervisor(profile, output=out)
+    supervisors.append(supervisor)
+    started = time.monotonic()
+    with pytest.raises(StackFailed) as caught:
+        supervisor.start()
+    took = time.monotonic() - started
+    assert 1.5 <= took < BOUND_S
+    assert caught.value.failed == ("router",)
+    assert f"cannot reach the external router at {endpoint} within 2 s" in str(caught.value)
+    assert "started never" not in out.text()
+    assert supervisor.pids() == {}
+
+
+def test_cli_exits_1_naming_an_external_router_it_cannot_reach(tmp_path: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    path = external_profile(tmp_path, endpoint, dummy("never"), ready_timeout_s=2.0)
+    done = subprocess.run([sys.executable, "-m", "eaog.deploy.supervisor",
+                           "--profile", str(path)],
+                          capture_output=True, text=True, timeout=BOUND_S)
+    assert done.returncode == 1
+    assert f"cannot reach the external router at {endpoint} within 2 s" in done.stderr
+    assert "started never" not in done.stdout
 
 
 def test_killed_router_is_restarted_and_services_reconnect(
