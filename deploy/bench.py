@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import platform
+import socket
 import statistics
 import subprocess
 import sys
@@ -115,6 +116,14 @@ def _markdown_row(row: dict[str, Any]) -> str:
             f"| {cell('fd_solve_s')} | {cell('fd_total_s')} | {ratio} |")
 
 
+def _free_loopback_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now (benchmarks never use the
+    default 7447, so a stack someone is running is left alone)."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
 def _cpu_count() -> int:
     import os
 
@@ -189,15 +198,11 @@ def request_reply(calls: int, delays_s: list[float], out: Path) -> int:
     """``eaog bench rpc``: request/reply round trips through a real router on loopback, direct
     and through the delay proxy (KbQuery -> KbSnapshot, the smallest call of the loop).
     Writes ``rpc.json`` and ``rpc.md`` to ``out``."""
-    import socket
-
     from eaog.deploy.delay_proxy import DelayProxy
     from eaog.protocol.messages import KbQuery, KbSnapshot, Stamp
     from eaog.services.transport import Node, TransportConfig
 
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = int(probe.getsockname()[1])
+    port = _free_loopback_port()
     router = subprocess.Popen([sys.executable, "-m", "eaog.services.transport.router",
                                "--listen", f"tcp/127.0.0.1:{port}"],
                               stdout=subprocess.PIPE, text=True)
@@ -248,3 +253,75 @@ def _round_trips(label: str, endpoint: str, calls: int) -> dict[str, Any]:
             times.append(time.perf_counter() - began)
     return {"link": label, "calls": calls, "median_ms": 1e3 * statistics.median(times),
             "min_ms": 1e3 * min(times), "max_ms": 1e3 * max(times)}
+
+
+def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path) -> int:
+    """``eaog bench stack``: the same mission (same N, same seed) in one process and on the
+    stack (eight service processes over Zenoh, recorder on), alternating, ``runs`` times
+    each; medians and their ratio. Two figures per run: the Task Planner's mission time
+    (first decision to goal: what the distribution costs while it works) and the whole
+    command (start-up included: on the stack, bringing up and taking down every process).
+    Writes ``stack.json`` and ``stack.md`` to ``out``."""
+    import tempfile
+
+    from eaog.deploy.mission import run_hanoi
+    from eaog.deploy.stack_mission import run_hanoi_on_stack
+    from eaog.deploy.supervisor import DEFAULT_PROFILE
+
+    header = ("| N | runs ok (in-process / stack) | mission in-process [s] | mission stack [s] "
+              "| mission ratio | whole run in-process [s] | whole run stack [s] | whole ratio "
+              "| sent = recorded |")
+    lines = [header, "|" + "---|" * 9]
+    print(header)
+    rows: list[dict[str, Any]] = []
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as folder:
+        for disks in disk_counts:
+            local, stack = [], []
+            for k in range(runs):
+                local.append(run_hanoi(disks, seed, progress=None))
+                profile = Path(folder) / f"profile-{disks}-{k}.toml"
+                profile.write_text(DEFAULT_PROFILE.read_text(encoding="utf-8").replace(
+                    "tcp/127.0.0.1:7447", f"tcp/127.0.0.1:{_free_loopback_port()}"),
+                    encoding="utf-8")
+                stack.append(run_hanoi_on_stack(
+                    disks, seed, profile=profile, progress=None,
+                    record=Path(folder) / f"hanoi{disks}-{k}.mcap"))
+
+            def med(values: list[float]) -> float:
+                return statistics.median(values) if values else float("nan")
+
+            row: dict[str, Any] = {
+                "disks": disks, "seed": seed, "runs": runs,
+                "in_process_ok": sum(r.success and r.final_state_ok for r in local),
+                "stack_ok": sum(r.success and r.final_state_ok for r in stack),
+                "mission_in_process_s": med([r.mission_s for r in local]),
+                "mission_stack_s": med([r.mission_s for r in stack]),
+                "whole_in_process_s": med([r.wall_s for r in local]),
+                "whole_stack_s": med([r.wall_s for r in stack]),
+                "all_recorded": all(r.messages is not None
+                                    and r.messages.sent == r.messages.recorded for r in stack),
+                "in_process": [msgspec.to_builtins(r) for r in local],
+                "stack": [msgspec.to_builtins(r) for r in stack],
+            }
+            row["mission_ratio"] = row["mission_stack_s"] / row["mission_in_process_s"]
+            row["whole_ratio"] = row["whole_stack_s"] / row["whole_in_process_s"]
+            rows.append(row)
+            line = (f"| {disks} | {row['in_process_ok']}/{runs} / {row['stack_ok']}/{runs} | "
+                    f"{row['mission_in_process_s']:.2f} | {row['mission_stack_s']:.2f} | "
+                    f"{row['mission_ratio']:.3f} | {row['whole_in_process_s']:.2f} | "
+                    f"{row['whole_stack_s']:.2f} | {row['whole_ratio']:.3f} | "
+                    f"{'yes' if row['all_recorded'] else 'NO'} |")
+            lines.append(line)
+            print(line, flush=True)
+    (out / "stack.json").write_text(json.dumps({"rows": rows}, indent=2) + "\n",
+                                    encoding="utf-8")
+    (out / "stack.md").write_text(
+        f"Seed {seed}, medians of {runs} alternating runs each, {_cpu_count()} CPUs, "
+        f"{platform.python_implementation()} {platform.python_version()}. Mission = the Task "
+        "Planner's run from first decision to goal; whole run = the command, start-up and "
+        "(on the stack) bringing every process up and down included.\n\n"
+        + "\n".join(lines) + "\n", encoding="utf-8")
+    print(f"wrote {out / 'stack.json'} and {out / 'stack.md'}")
+    ok = all(r["in_process_ok"] == r["stack_ok"] == runs for r in rows)
+    return 0 if ok else 1

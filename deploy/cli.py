@@ -155,6 +155,13 @@ def build_parser() -> argparse.ArgumentParser:
     missions.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], metavar="S")
     missions.add_argument("--out", type=Path, default=Path("bench-results"),
                           help="folder for hanoi.json and hanoi.md")
+    stack = bench_verbs.add_parser("stack", help="the same Hanoi mission in one process and "
+                                   "on the service stack: wall times and their ratio")
+    stack.add_argument("--disks", type=_positive, nargs="+", default=[3, 4], metavar="N")
+    stack.add_argument("--seed", type=int, default=0)
+    stack.add_argument("--runs", type=_positive, default=3, help="runs per mode (medians)")
+    stack.add_argument("--out", type=Path, default=Path("bench-results"),
+                       help="folder for stack.json and stack.md")
     rpc = bench_verbs.add_parser("rpc", help="request/reply round trips over Zenoh on "
                                  "loopback, direct and through the delay proxy")
     rpc.add_argument("--calls", type=_positive, default=200)
@@ -389,8 +396,15 @@ def cmd_recover(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from eaog.deploy.bench import hanoi_missions, request_reply, task_planning
+    from eaog.deploy.bench import (
+        hanoi_missions,
+        request_reply,
+        stack_vs_in_process,
+        task_planning,
+    )
 
+    if args.bench_verb == "stack":
+        return stack_vs_in_process(args.disks, args.seed, args.runs, args.out)
     if args.bench_verb == "hanoi":
         return hanoi_missions(args.disks, args.seeds, args.out)
     if args.bench_verb == "rpc":

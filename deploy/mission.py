@@ -83,7 +83,7 @@ class HanoiRun(msgspec.Struct):
     task_planning_s: float
     expansion_s: float
     search_s: float
-    wall_s: float
+    wall_s: float  # the whole run: start-up (and, on the stack, bringing it up and down)
     agents: dict[str, AgentMetrics]
     perception_error_mm: float  # mean over every detection
     perception_error_median_mm: float
@@ -97,6 +97,7 @@ class HanoiRun(msgspec.Struct):
     paper: dict[str, float] | None = None
     message: str = ""
     mode: str = "in-process"  # or "stack"
+    mission_s: float = 0.0  # the Task Planner's run from first decision to goal
     messages: MessageAccount | None = None  # on the stack
     services: list[ServiceProcess] = []  # on the stack
     recording: str | None = None  # the stack's MCAP file, as its recorder names it
@@ -237,4 +238,4 @@ def _hanoi_report(report: MissionReport, planner: TaskPlanner,
         moves=[domain.summarise(s.binding, s.agents) for s in report.stages],
         expansions=[msgspec.to_builtins(e) for e in report.expansions],
         alternatives=[msgspec.to_builtins(a) for a in report.alternatives],
-        paper=PAPER_TABLE_1.get(disks), message=report.message)
+        paper=PAPER_TABLE_1.get(disks), message=report.message, mission_s=report.wall_s)

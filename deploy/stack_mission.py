@@ -309,7 +309,8 @@ def _report(metrics: MissionMetrics, result: MissionResult, final: GroundTruth, 
         moves=[domain.summarise(s.binding, s.agents) for s in report.stages] if report else [],
         expansions=[msgspec.to_builtins(e) for e in report.expansions] if report else [],
         alternatives=[msgspec.to_builtins(a) for a in report.alternatives] if report else [],
-        paper=PAPER_TABLE_1.get(disks), message=message, mode="stack", messages=account,
+        paper=PAPER_TABLE_1.get(disks), message=message, mode="stack",
+        mission_s=report.wall_s if report else 0.0, messages=account,
         services=services, recording=recording)
 
 
