@@ -256,72 +256,81 @@ def _round_trips(label: str, endpoint: str, calls: int) -> dict[str, Any]:
 
 
 def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path) -> int:
-    """``eaog bench stack``: the same mission (same N, same seed) in one process and on the
-    stack (eight service processes over Zenoh, recorder on), alternating, ``runs`` times
-    each; medians and their ratio. Two figures per run: the Task Planner's mission time
-    (first decision to goal: what the distribution costs while it works) and the whole
-    command (start-up included: on the stack, bringing up and taking down every process).
-    Writes ``stack.json`` and ``stack.md`` to ``out``."""
+    """``eaog bench stack``: the same mission (same N, same seed) in one process, on the
+    stack (eight service processes over Zenoh, recorder on) with every service pinned to
+    CPU 0 (as the shipped profile), and on the stack unpinned, in turn, ``runs`` times
+    each; medians and ratios to in-process.
+    Two figures per run: the Task Planner's mission time (first decision to goal: what the
+    distribution costs while it works) and the whole command (start-up included: on the
+    stack, bringing every process up and down). Writes ``stack.json`` and ``stack.md``."""
     import tempfile
 
-    from eaog.deploy.mission import run_hanoi
+    from eaog.deploy.mission import HanoiRun, run_hanoi
     from eaog.deploy.stack_mission import run_hanoi_on_stack
-    from eaog.deploy.supervisor import DEFAULT_PROFILE
+    from eaog.deploy.supervisor import DEFAULT_PROFILE, load_profile
 
-    header = ("| N | runs ok (in-process / stack) | mission in-process [s] | mission stack [s] "
-              "| mission ratio | whole run in-process [s] | whole run stack [s] | whole ratio "
+    base = load_profile(DEFAULT_PROFILE)
+    pinned = tuple(msgspec.structs.replace(s, cpus=(0,)) for s in base.services)
+    unpinned = tuple(msgspec.structs.replace(s, cpus=None) for s in base.services)
+    header = ("| N | runs ok (in-process / stack / unpinned) | mission in-process [s] | "
+              "mission stack [s] (ratio) | mission stack unpinned [s] (ratio) | whole run "
+              "in-process [s] | whole run stack [s] (ratio) | whole run unpinned [s] (ratio) "
               "| sent = recorded |")
     lines = [header, "|" + "---|" * 9]
     print(header)
     rows: list[dict[str, Any]] = []
     out.mkdir(parents=True, exist_ok=True)
+
+    def med(values: list[float]) -> float:
+        return statistics.median(values) if values else float("nan")
+
     with tempfile.TemporaryDirectory() as folder:
         for disks in disk_counts:
-            local, stack = [], []
+            results: dict[str, list[HanoiRun]] = {"in_process": [], "stack": [],
+                                                  "unpinned": []}
             for k in range(runs):
-                local.append(run_hanoi(disks, seed, progress=None))
-                profile = Path(folder) / f"profile-{disks}-{k}.toml"
-                profile.write_text(DEFAULT_PROFILE.read_text(encoding="utf-8").replace(
-                    "tcp/127.0.0.1:7447", f"tcp/127.0.0.1:{_free_loopback_port()}"),
-                    encoding="utf-8")
-                stack.append(run_hanoi_on_stack(
-                    disks, seed, profile=profile, progress=None,
-                    record=Path(folder) / f"hanoi{disks}-{k}.mcap"))
-
-            def med(values: list[float]) -> float:
-                return statistics.median(values) if values else float("nan")
-
-            row: dict[str, Any] = {
-                "disks": disks, "seed": seed, "runs": runs,
-                "in_process_ok": sum(r.success and r.final_state_ok for r in local),
-                "stack_ok": sum(r.success and r.final_state_ok for r in stack),
-                "mission_in_process_s": med([r.mission_s for r in local]),
-                "mission_stack_s": med([r.mission_s for r in stack]),
-                "whole_in_process_s": med([r.wall_s for r in local]),
-                "whole_stack_s": med([r.wall_s for r in stack]),
-                "all_recorded": all(r.messages is not None
-                                    and r.messages.sent == r.messages.recorded for r in stack),
-                "in_process": [msgspec.to_builtins(r) for r in local],
-                "stack": [msgspec.to_builtins(r) for r in stack],
-            }
-            row["mission_ratio"] = row["mission_stack_s"] / row["mission_in_process_s"]
-            row["whole_ratio"] = row["whole_stack_s"] / row["whole_in_process_s"]
+                results["in_process"].append(run_hanoi(disks, seed, progress=None))
+                for mode, services in (("stack", pinned), ("unpinned", unpinned)):
+                    router = msgspec.structs.replace(
+                        base.router, listen=(f"tcp/127.0.0.1:{_free_loopback_port()}",))
+                    spec = msgspec.structs.replace(base, router=router, services=services)
+                    results[mode].append(run_hanoi_on_stack(
+                        disks, seed, profile=spec, progress=None,
+                        record=Path(folder) / f"hanoi{disks}-{mode}-{k}.mcap"))
+            row: dict[str, Any] = {"disks": disks, "seed": seed, "runs": runs}
+            for mode, done in results.items():
+                row[f"{mode}_ok"] = sum(r.success and r.final_state_ok for r in done)
+                row[f"mission_{mode}_s"] = med([r.mission_s for r in done])
+                row[f"whole_{mode}_s"] = med([r.wall_s for r in done])
+                row[mode] = [msgspec.to_builtins(r) for r in done]
+            for mode in ("stack", "unpinned"):
+                row[f"mission_{mode}_ratio"] = (row[f"mission_{mode}_s"]
+                                                / row["mission_in_process_s"])
+                row[f"whole_{mode}_ratio"] = row[f"whole_{mode}_s"] / row["whole_in_process_s"]
+            row["all_recorded"] = all(
+                r.messages is not None and r.messages.sent == r.messages.recorded
+                for r in (*results["stack"], *results["unpinned"]))
             rows.append(row)
-            line = (f"| {disks} | {row['in_process_ok']}/{runs} / {row['stack_ok']}/{runs} | "
-                    f"{row['mission_in_process_s']:.2f} | {row['mission_stack_s']:.2f} | "
-                    f"{row['mission_ratio']:.3f} | {row['whole_in_process_s']:.2f} | "
-                    f"{row['whole_stack_s']:.2f} | {row['whole_ratio']:.3f} | "
+            line = (f"| {disks} | {row['in_process_ok']}/{runs} / {row['stack_ok']}/{runs} / "
+                    f"{row['unpinned_ok']}/{runs} | {row['mission_in_process_s']:.2f} | "
+                    f"{row['mission_stack_s']:.2f} ({row['mission_stack_ratio']:.3f}) | "
+                    f"{row['mission_unpinned_s']:.2f} ({row['mission_unpinned_ratio']:.3f}) | "
+                    f"{row['whole_in_process_s']:.2f} | {row['whole_stack_s']:.2f} "
+                    f"({row['whole_stack_ratio']:.3f}) | {row['whole_unpinned_s']:.2f} "
+                    f"({row['whole_unpinned_ratio']:.3f}) | "
                     f"{'yes' if row['all_recorded'] else 'NO'} |")
             lines.append(line)
             print(line, flush=True)
     (out / "stack.json").write_text(json.dumps({"rows": rows}, indent=2) + "\n",
                                     encoding="utf-8")
     (out / "stack.md").write_text(
-        f"Seed {seed}, medians of {runs} alternating runs each, {_cpu_count()} CPUs, "
+        f"Seed {seed}, medians of {runs} runs of each mode in turn, {_cpu_count()} CPUs, "
         f"{platform.python_implementation()} {platform.python_version()}. Mission = the Task "
         "Planner's run from first decision to goal; whole run = the command, start-up and "
-        "(on the stack) bringing every process up and down included.\n\n"
-        + "\n".join(lines) + "\n", encoding="utf-8")
+        "(on the stack) bringing every process up and down included; stack = every service "
+        "on CPU 0 as in the shipped profile (the router and this client free); unpinned = "
+        "the OS places every process.\n\n" + "\n".join(lines) + "\n",
+        encoding="utf-8")
     print(f"wrote {out / 'stack.json'} and {out / 'stack.md'}")
-    ok = all(r["in_process_ok"] == r["stack_ok"] == runs for r in rows)
+    ok = all(r["in_process_ok"] == r["stack_ok"] == r["unpinned_ok"] == runs for r in rows)
     return 0 if ok else 1

@@ -27,6 +27,7 @@ from eaog.deploy.metrics import MissionMetrics
 from eaog.deploy.mission import PAPER_TABLE_1, HanoiRun, MessageAccount, ServiceProcess
 from eaog.deploy.supervisor import (
     DEFAULT_PROFILE,
+    ProfileSpec,
     ServiceGaveUp,
     StackFailed,
     Supervisor,
@@ -73,7 +74,8 @@ def default_recording(disks: int, seed: int) -> Path:
 
 
 def run_hanoi_on_stack(disks: int, seed: int = 0, *, connect: str | None = None,
-                       profile: Path = DEFAULT_PROFILE, record: Path | None = None,
+                       profile: Path | ProfileSpec = DEFAULT_PROFILE,
+                       record: Path | None = None,
                        progress: TextIO | None = sys.stderr,
                        transport: TransportConfig | None = None) -> HanoiRun:
     """Run one mission on the stack at ``connect``, or on one brought up from ``profile``
@@ -82,7 +84,7 @@ def run_hanoi_on_stack(disks: int, seed: int = 0, *, connect: str | None = None,
     start = time.perf_counter()
     supervisor: Supervisor | None = None
     if connect is None:
-        spec = load_profile(profile)
+        spec = profile if isinstance(profile, ProfileSpec) else load_profile(profile)
         endpoint = spec.router.endpoint
         if _router_answers(endpoint):
             raise StackError(f"a router already answers at {endpoint}: to run on that stack "

@@ -6,10 +6,11 @@ Readiness is a liveliness token (``eaog/alive/{token}``), never a sleep. Every c
 command (``subprocess.Popen``: fork and exec in C, no Python runs in the child), because a
 process forked after ``zenoh.open`` hangs opening its own session (FACTS.md). Each child gets
 its own process group, so a terminal's Ctrl-C reaches only the supervisor, which then shuts
-the stack down in order: services in reverse order, the router last, each SIGINT -> SIGTERM ->
-SIGKILL with timeouts (as ``ros2 launch``). A crashed child is restarted with exponential
-back-off up to its limit. With ``[router] external = true`` the router is another host's:
-the supervisor connects to ``router.connect`` and starts, restarts and stops only services.
+the stack down in order: services wave by wave in reverse start order, the router last,
+each SIGINT -> SIGTERM -> SIGKILL with timeouts (as ``ros2 launch``). A crashed child is
+restarted with exponential back-off up to its limit. With ``[router] external = true`` the
+router is another host's: the supervisor connects to ``router.connect`` and starts,
+restarts and stops only services.
 Every line a child writes (stdout and stderr) is printed as ``[name] line``; the supervisor's
 own lines are ``[supervisor] …``.
 
@@ -144,6 +145,11 @@ class ServiceSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     #: Start the services after this one only once it is ready (the recorder: so that it
     #: records every message the others send, start-up included).
     ready_before_next: bool = False
+    #: CPUs the process may run on (``sched_setaffinity``, set right after the launch,
+    #: before the interpreter starts its threads); none: any. Processes that hand work to
+    #: each other in turn run faster on one core than bouncing between two (measured:
+    #: ``eaog bench stack``).
+    cpus: tuple[int, ...] | None = None
 
     def __post_init__(self) -> None:
         for what, value in (("name", self.name), ("ready_token", self.token)):
@@ -151,6 +157,8 @@ class ServiceSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
                 raise ValueError(f"service {what} {value!r}: use letters, digits, _ and -")
         if not self.command:
             raise ValueError(f"service {self.name!r} has an empty command")
+        if self.cpus is not None and (not self.cpus or min(self.cpus) < 0):
+            raise ValueError(f"service {self.name!r}: cpus must list CPU numbers >= 0")
         if self.ready_timeout_s is not None:
             _positive(ready_timeout_s=self.ready_timeout_s)
 
@@ -289,8 +297,10 @@ class _Child:
     """One supervised process across its restarts (``generation`` counts the launches)."""
 
     def __init__(self, name: str, argv: list[str], env: dict[str, str], token: str,
-                 restart: RestartSpec, ready_timeout_s: float, marker: str | None = None) -> None:
+                 restart: RestartSpec, ready_timeout_s: float, marker: str | None = None,
+                 cpus: tuple[int, ...] | None = None) -> None:
         self.name = name
+        self.cpus = cpus
         self.argv = argv
         self.env = env
         self.token = token
@@ -359,7 +369,7 @@ class Supervisor:
         self._services = [
             _Child(s.name, [_expand(arg, self._values) for arg in s.command],
                    self._env(s.name, s.env), s.token, s.restart,
-                   s.ready_timeout_s or profile.ready_timeout_s)
+                   s.ready_timeout_s or profile.ready_timeout_s, cpus=s.cpus)
             for s in profile.services]
         self._waves = self._start_waves()
 
@@ -434,8 +444,9 @@ class Supervisor:
             self._on_exit(child, generation, returncode)
 
     def stop(self) -> None:
-        """Services in reverse start order, then the router; each SIGINT -> SIGTERM -> SIGKILL.
-        Idempotent; returns once every child is reaped."""
+        """Services wave by wave in reverse start order (a wave's services together), then
+        the router; each SIGINT -> SIGTERM -> SIGKILL. Idempotent; returns once every child
+        is reaped."""
         with self._lock:
             if self._stopped:
                 return
@@ -443,8 +454,12 @@ class Supervisor:
         node, self._node = self._node, None
         if node is not None:
             node.close()
-        for child in reversed(self._children()):
-            self._stop_child(child)
+        # Waves start together, so they stop together, the last wave first; the recorder
+        # (its own wave) thus hears the others' last messages, and the router goes last.
+        for wave in reversed(self._waves):
+            self._stop_children(list(reversed(wave)))
+        if self._router is not None:
+            self._stop_children([self._router])
 
     def say(self, text: str) -> None:
         """One ``[supervisor]`` line on the output."""
@@ -484,6 +499,14 @@ class Supervisor:
         except OSError as exc:
             raise StackFailed(f"cannot start {child.name} ({shlex.join(child.argv)}): {exc}",
                               [child.name]) from exc
+        if child.cpus is not None:
+            try:
+                os.sched_setaffinity(proc.pid, child.cpus)
+            except OSError as exc:  # e.g. a CPU this machine does not have
+                proc.kill()
+                proc.wait()
+                raise StackFailed(f"cannot pin {child.name} to CPUs {list(child.cpus)}: {exc}",
+                                  [child.name]) from exc
         child.generation += 1
         child.proc, child.exited, child.marker_seen = proc, exited, marker_seen
         child.started_at = time.monotonic()
@@ -646,22 +669,35 @@ class Supervisor:
 
     # --- stopping -------------------------------------------------------------------------
 
-    def _stop_child(self, child: _Child) -> None:
-        child.restart_due = None
-        if child.proc is not None and child.running():
-            stages = ((signal.SIGINT, self.profile.sigint_timeout_s),
-                      (signal.SIGTERM, self.profile.sigterm_timeout_s),
-                      (signal.SIGKILL, _KILL_WAIT_S))
-            for signum, timeout in stages:
+    def _stop_children(self, children: Sequence[_Child]) -> None:
+        """SIGINT -> SIGTERM -> SIGKILL to all of ``children`` at once, each stage with its
+        timeout for all of them together."""
+        for child in children:
+            child.restart_due = None
+        running = [c for c in children if c.proc is not None and c.running()]
+        stages = ((signal.SIGINT, self.profile.sigint_timeout_s),
+                  (signal.SIGTERM, self.profile.sigterm_timeout_s),
+                  (signal.SIGKILL, _KILL_WAIT_S))
+        for signum, timeout in stages:
+            if not running:
+                break
+            for child in running:
                 self._signal(child, signum)
-                if child.exited.wait(timeout):
-                    break
-                self.say(f"{child.name} (pid {child.proc.pid}) still running {timeout:g} s "
-                         f"after {signum.name}")
-            if child.exited.is_set():
-                self.say(f"{child.name} stopped ({_how(child.proc.returncode)})")
-        if child.reader is not None:
-            child.reader.join(_KILL_WAIT_S)
+            end = time.monotonic() + timeout
+            for child in running:
+                child.exited.wait(max(0.0, end - time.monotonic()))
+            for child in running:
+                if child.exited.is_set():
+                    assert child.proc is not None
+                    self.say(f"{child.name} stopped ({_how(child.proc.returncode)})")
+                else:
+                    assert child.proc is not None
+                    self.say(f"{child.name} (pid {child.proc.pid}) still running {timeout:g} s "
+                             f"after {signum.name}")
+            running = [c for c in running if not c.exited.is_set()]
+        for child in children:
+            if child.reader is not None:
+                child.reader.join(_KILL_WAIT_S)
 
     @staticmethod
     def _signal(child: _Child, signum: signal.Signals) -> None:

@@ -288,6 +288,10 @@ def parse_args(argv: Sequence[str] | None = None) -> RecorderArgs:
         args.output = next_free_name(args.output)
     if args.output.exists():
         parser.error(f"{args.output} exists; a recording is never overwritten")
+    try:
+        args.output.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        parser.error(f"cannot create the folder of {args.output}: {exc}")
     return RecorderArgs(output=args.output, transport=transport, chunk_size=args.chunk_size,
                         flush_interval_s=args.flush_interval,
                         compression=args.compression_mode)

@@ -92,16 +92,22 @@ class Mission:
         return int(self.wait_line(rf"\[supervisor\] started {service} \(pid (\d+)\)").group(1))
 
 
-def _start(tmp_path: Path, disks: int, *extra: str) -> tuple[Mission, Path, Path]:
-    profile, _ = _profile(tmp_path)
-    record, report = tmp_path / "run.mcap", tmp_path / "report.json"
+def _popen(tmp_path: Path, args: list[str]
+           ) -> tuple[subprocess.Popen[str], queue.Queue[str | None]]:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     process = subprocess.Popen(
-        [sys.executable, "-m", "eaog.deploy.cli", "run", "hanoi", "--disks", str(disks),
-         "--profile", str(profile), "--record", str(record), "--json", str(report), *extra],
+        [sys.executable, "-m", "eaog.deploy.cli", "run", "hanoi", *args],
         cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
     assert process.stderr is not None
-    return Mission(process, line_queue(process.stderr)), record, report
+    return process, line_queue(process.stderr)
+
+
+def _start(tmp_path: Path, disks: int) -> tuple[Mission, Path, Path]:
+    profile, _ = _profile(tmp_path)
+    record, report = tmp_path / "run.mcap", tmp_path / "report.json"
+    mission = Mission(*_popen(tmp_path, ["--disks", str(disks), "--profile", str(profile),
+                                         "--record", str(record), "--json", str(report)]))
+    return mission, record, report
 
 
 def _run(tmp_path: Path, disks: int) -> tuple[Mission, int, Path, dict[str, Any]]:
@@ -212,3 +218,38 @@ def test_a_killed_recorder_leaves_a_readable_cut_file(tmp_path: Path) -> None:
     assert recovered.returncode == 0, recovered.stderr
     assert not read_recording(whole).truncated
     assert len(read_recording(whole).messages) == len(cut.messages)
+
+
+@pytest.mark.slow
+def test_a_mission_succeeds_with_the_robot_behind_a_slow_link(tmp_path: Path) -> None:
+    """The robot (as on a spacecraft) reaches the router through a link that delays each
+    direction by 0.2 s: every execution, camera frame and joint query pays 0.4 s more per
+    round trip, sessions hold, and nothing is executed twice or lost."""
+    from eaog.deploy.delay_proxy import DelayProxy
+
+    profile, port = _profile(tmp_path)
+    with DelayProxy(("127.0.0.1", 0), ("127.0.0.1", port), delay_s=0.2) as proxy:
+        text = profile.read_text(encoding="utf-8")
+        robot = ('"service", "robot", "--connect", "{connect}"')
+        assert robot in text
+        profile.write_text(text.replace(robot, '"service", "robot", "--connect", '
+                                        f'"tcp/127.0.0.1:{proxy.port}"'), encoding="utf-8")
+        record, report_path = tmp_path / "slow.mcap", tmp_path / "slow.json"
+        mission = Mission(*_popen(tmp_path, ["--disks", "2", "--profile", str(profile),
+                                             "--record", str(record),
+                                             "--json", str(report_path)]))
+        try:
+            code = mission.finish()
+        finally:
+            mission.close()
+    log = "".join(mission.seen)
+    assert code == 0, log[-4000:]
+    report = json.loads(report_path.read_text(encoding="utf-8"))
+    assert report["success"] and report["final_state_ok"]
+    assert report["messages"]["sent"] == report["messages"]["recorded"]
+    acks: dict[str, set[bytes]] = {}
+    for m in read_recording(record).messages:
+        if m.key.endswith("/execute/rep"):
+            acks.setdefault(json.loads(m.payload)["request_id"], set()).add(m.payload)
+    assert acks and all(len(payloads) == 1 for payloads in acks.values())
+    assert not any(b"duplicate" in p for payloads in acks.values() for p in payloads)

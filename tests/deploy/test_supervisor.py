@@ -167,11 +167,10 @@ def test_stack_comes_up_with_prefixed_output_and_stops_without_leftovers(
     assert supervisor.pids() == {}
     assert all(gone(pid) for pid in pids.values())
     text = out.text()
-    # Reverse order, router last, each on SIGINT.
-    order = [text.index(f"[{n}] dummy {n} stopping on SIGINT") for n in ("gamma", "beta",
-                                                                        "alpha")]
-    assert order == sorted(order)
-    assert text.index("[router] eaog router stopped") > order[-1]
+    # One wave, stopped together, each on SIGINT; the router after them.
+    stopping = [text.index(f"[{n}] dummy {n} stopping on SIGINT") for n in ("gamma", "beta",
+                                                                           "alpha")]
+    assert text.index("[router] eaog router stopped") > max(stopping)
 
 
 def test_killed_child_is_restarted_and_its_token_reappears(

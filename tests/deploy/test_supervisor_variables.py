@@ -239,6 +239,13 @@ def test_services_after_a_ready_before_next_one_start_once_it_is_ready(
     assert at["started second"] < at["started third"] < at["ready second"] < at["ready third"]
     assert at["ready third"] < at["started fourth"] < at["ready fourth"]
     assert set(supervisor.pids()) == {"router", "first", "second", "third", "fourth"}
+    # Waves stop in reverse: the last wave first, the first wave (a recorder) last.
+    supervisor.stop()
+    lines = supervisor_lines(out.text())
+    gone = {name: position(lines, f"{name} stopped ")
+            for name in ("first", "second", "third", "fourth", "router")}
+    assert gone["fourth"] < min(gone["second"], gone["third"])
+    assert max(gone["second"], gone["third"]) < gone["first"] < gone["router"]
 
 
 def test_without_ready_before_next_services_start_together(
