@@ -36,6 +36,9 @@ class KeySpec:
     message: type[msgspec.Struct] | None
     pattern: Pattern
     doc: str
+    #: The one service that serves (request, reply) or publishes (pub/sub) the key, by its
+    #: liveliness name; a template over the key's fields. Anyone may call or subscribe.
+    owner: str = "{service}"
 
     @property
     def fields(self) -> tuple[str, ...]:
@@ -51,55 +54,55 @@ _SEGMENT = re.compile(r"^[A-Za-z0-9_.-]+$")
 
 TABLE: tuple[KeySpec, ...] = (
     KeySpec("perceive_req", "eaog/perception/perceive/req", m.PerceiveRequest,
-            Pattern.REQUEST, "look now: camera frame, detections, into the KB"),
+            Pattern.REQUEST, "look now: camera frame, detections, into the KB", owner="perception"),
     KeySpec("perceive_rep", "eaog/perception/perceive/rep", m.PerceiveResult, Pattern.REPLY,
-            "what was seen and what the KB took in"),
+            "what was seen and what the KB took in", owner="perception"),
     KeySpec("kb_detect_req", "eaog/kb/detect/req", m.Detections, Pattern.REQUEST,
-            "one frame's detections, through the KB's gate"),
+            "one frame's detections, through the KB's gate", owner="knowledge_base"),
     KeySpec("kb_detect_rep", "eaog/kb/detect/rep", m.KbDetectResult, Pattern.REPLY,
-            "which detections the gate accepted"),
+            "which detections the gate accepted", owner="knowledge_base"),
     KeySpec("kb_snapshot", "eaog/kb/snapshot", m.KbSnapshot, Pattern.PUBSUB,
-            "the world model, published on every revision"),
+            "the world model, published on every revision", owner="knowledge_base"),
     KeySpec("kb_query_req", "eaog/kb/query/req", m.KbQuery, Pattern.REQUEST,
-            "ask for a snapshot at or after a revision"),
+            "ask for a snapshot at or after a revision", owner="knowledge_base"),
     KeySpec("kb_query_rep", "eaog/kb/query/rep", m.KbSnapshot, Pattern.REPLY,
-            "the snapshot answering a query"),
+            "the snapshot answering a query", owner="knowledge_base"),
     KeySpec("kb_update_req", "eaog/kb/update/req", m.KbUpdate, Pattern.REQUEST,
-            "compare-and-set change of facts and poses"),
+            "compare-and-set change of facts and poses", owner="knowledge_base"),
     KeySpec("kb_update_rep", "eaog/kb/update/rep", m.KbUpdateResult, Pattern.REPLY,
-            "whether the change was applied, and the new revision"),
+            "whether the change was applied, and the new revision", owner="knowledge_base"),
     KeySpec("action_req", "eaog/tmpi/action/req", m.ActionRequest, Pattern.REQUEST,
-            "the actions of one hyper-arc, to ground, plan and execute"),
+            "the actions of one hyper-arc, to ground, plan and execute", owner="tmp_interface"),
     KeySpec("action_rep", "eaog/tmpi/action/rep", m.ActionResult, Pattern.REPLY,
-            "feasibility and execution outcome of a hyper-arc"),
+            "feasibility and execution outcome of a hyper-arc", owner="tmp_interface"),
     KeySpec("plan_req", "eaog/mp/{agent}/plan/req", m.PlanRequest, Pattern.REQUEST,
-            "a motion planning problem for one agent"),
+            "a motion planning problem for one agent", owner="motion_planner_{agent}"),
     KeySpec("plan_rep", "eaog/mp/{agent}/plan/rep", m.PlanResult, Pattern.REPLY,
-            "the trajectory, or why there is none"),
+            "the trajectory, or why there is none", owner="motion_planner_{agent}"),
     KeySpec("execute_req", "eaog/robot/{agent}/execute/req", m.ExecuteRequest, Pattern.REQUEST,
-            "run a trajectory on the robot"),
+            "run a trajectory on the robot", owner="robot"),
     KeySpec("execute_rep", "eaog/robot/{agent}/execute/rep", m.ExecuteAck, Pattern.REPLY,
-            "execution acknowledgement"),
+            "execution acknowledgement", owner="robot"),
     KeySpec("camera_req", "eaog/robot/camera/req", m.CameraRequest, Pattern.REQUEST,
-            "take one head-camera RGB-D frame"),
+            "take one head-camera RGB-D frame", owner="robot"),
     KeySpec("camera_rep", "eaog/robot/camera/rep", m.CameraImage, Pattern.REPLY,
-            "the frame"),
+            "the frame", owner="robot"),
     KeySpec("robot_state_req", "eaog/robot/state/req", m.RobotStateQuery, Pattern.REQUEST,
-            "ask for the measured joints"),
+            "ask for the measured joints", owner="robot"),
     KeySpec("robot_state_rep", "eaog/robot/state/rep", m.JointStates, Pattern.REPLY,
-            "the measured joints"),
+            "the measured joints", owner="robot"),
     KeySpec("truth_req", "eaog/sim/truth/req", m.TruthRequest, Pattern.REQUEST,
-            "evaluation only: the simulator's ground truth at a frame"),
+            "evaluation only: the simulator's ground truth at a frame", owner="robot"),
     KeySpec("truth_rep", "eaog/sim/truth/rep", m.GroundTruth, Pattern.REPLY,
-            "where the objects really were"),
+            "where the objects really were", owner="robot"),
     KeySpec("joint_states", "eaog/robot/joint_states", m.JointStates, Pattern.PUBSUB,
-            "the robot's measured joint positions"),
+            "the robot's measured joint positions", owner="robot"),
     KeySpec("mission_req", "eaog/tp/mission/req", m.MissionRequest, Pattern.REQUEST,
-            "run a task to its goal"),
+            "run a task to its goal", owner="task_planner"),
     KeySpec("mission_rep", "eaog/tp/mission/rep", m.MissionResult, Pattern.REPLY,
-            "the mission's report"),
+            "the mission's report", owner="task_planner"),
     KeySpec("planner_status", "eaog/tp/status", m.PlannerStatus, Pattern.PUBSUB,
-            "mission progress after every decision"),
+            "mission progress after every decision", owner="task_planner"),
     KeySpec("stats_req", "eaog/stats/{service}/req", m.StatsRequest, Pattern.REQUEST,
             "ask a service for its message counts (every service answers its own)"),
     KeySpec("stats_rep", "eaog/stats/{service}/rep", m.NodeStats, Pattern.REPLY,
@@ -111,6 +114,22 @@ TABLE: tuple[KeySpec, ...] = (
 )
 
 BY_NAME: dict[str, KeySpec] = {spec.name: spec for spec in TABLE}
+
+#: The services of the stack, by liveliness name pattern (from the owners above).
+_SERVICE_NAMES = tuple(
+    re.compile(re.sub(r"\\\{\w+\\\}", "[A-Za-z0-9_.-]+", re.escape(spec.owner)) + r"\Z")
+    for spec in TABLE if spec.owner != "{service}")
+
+
+def is_service_name(name: str) -> bool:
+    """Whether ``name`` is one of the stack's services (the owner of some key)."""
+    return any(pattern.match(name) for pattern in _SERVICE_NAMES)
+
+
+def owner(name: str, **fields: str) -> str:
+    """The service the table gives the key ``name`` (with ``fields``) to."""
+    spec = BY_NAME[name]
+    return spec.owner.format(**{f: fields.get(f, "") for f in spec.fields})
 
 
 def key(name: str, **fields: str) -> str:

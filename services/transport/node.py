@@ -387,6 +387,8 @@ class Node:
         """Put ``message`` on the table key ``name``; its type must be the key's type."""
         spec = _spec(name, *_DATA_PATTERNS)
         _check_type(spec, type(message))
+        if spec.pattern is not keys.Pattern.REQUEST:
+            self._check_owner(name, fields)
         self._put(spec, keys.key(name, **fields), codec.encode(message))
 
     def subscribe(self, name: str, message_type: type[M], callback: Callable[[M], None],
@@ -421,6 +423,7 @@ class Node:
         rep_spec = _reply_spec(req_name)
         if spec.message is None or rep_spec.message is None:
             raise TypeError(f"key {req_name!r} has no message type")
+        self._check_owner(req_name, fields)
         req_key = keys.key(req_name, **fields)
         rep_key = keys.key(rep_spec.name, **fields)
         reply_type = rep_spec.message
@@ -576,6 +579,15 @@ class Node:
         raise ServicesMissing(missing, timeout_s)
 
     # --- internals ------------------------------------------------------------------------
+
+    def _check_owner(self, name: str, fields: dict[str, str]) -> None:
+        """A stack service serves and publishes only the keys the protocol table gives it
+        (other nodes, e.g. tools and tests, are not held to the table)."""
+        if keys.is_service_name(self.name):
+            owner = keys.owner(name, **fields)
+            if owner != self.name:
+                raise ValueError(f"{self.name} may not serve or publish {name!r}: the "
+                                 f"protocol table gives it to {owner}")
 
     def _check_open(self) -> None:
         if self._closed:

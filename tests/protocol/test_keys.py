@@ -47,3 +47,18 @@ def test_key_builds_and_validates() -> None:
         keys.key("plan_req")
     with pytest.raises(ValueError, match="plain key segment"):
         keys.key("plan_req", agent="a/**")
+
+
+def test_every_data_key_has_one_owning_service() -> None:
+    for spec in keys.TABLE:
+        if spec.pattern is keys.Pattern.REQUEST:
+            reply = keys.BY_NAME[spec.name.removesuffix("_req") + "_rep"]
+            assert reply.owner == spec.owner, spec.name  # who serves a request answers it
+    assert keys.owner("plan_req", agent="left_arm") == "motion_planner_left_arm"
+    assert keys.owner("stats_req", service="robot") == "robot"
+    assert keys.owner("kb_snapshot") == "knowledge_base"
+    for name in ("robot", "perception", "knowledge_base", "tmp_interface", "task_planner",
+                 "motion_planner_right_arm"):
+        assert keys.is_service_name(name), name
+    for name in ("kb", "robot2", "eaog-run", "motion_planner_"):
+        assert not keys.is_service_name(name), name

@@ -247,3 +247,18 @@ def test_closed_node_refuses_work_and_closes_twice(make_node: NodeFactory) -> No
     assert node.closed
     with pytest.raises(NodeClosed):
         node.publish("planner_status", status(0))
+
+
+def test_a_service_serves_and_publishes_only_what_the_table_gives_it(
+        make_node: NodeFactory) -> None:
+    robot = make_node("robot")
+    with pytest.raises(ValueError, match="gives it to motion_planner_left_arm"):
+        robot.serve("plan_req", lambda request: request, agent="left_arm")
+    with pytest.raises(ValueError, match="gives it to knowledge_base"):
+        robot.publish("kb_snapshot", KbSnapshot(revision=1, stamp=Stamp(0)))
+    robot.serve("robot_state_req", lambda request: request)  # its own: accepted
+    planner = make_node("motion_planner_left_arm")
+    with pytest.raises(ValueError, match="gives it to motion_planner_right_arm"):
+        planner.serve("plan_req", lambda request: request, agent="right_arm")
+    tool = make_node("bench-tool")  # not a stack service: not held to the table
+    tool.serve("plan_req", lambda request: request, agent="left_arm")
