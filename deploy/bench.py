@@ -256,27 +256,30 @@ def _round_trips(label: str, endpoint: str, calls: int) -> dict[str, Any]:
 
 
 def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path) -> int:
-    """``eaog bench stack``: the same mission (same N, same seed) in one process, on the
-    stack (eight service processes over Zenoh, recorder on) with every service pinned to
-    CPU 0 (as the shipped profile), and on the stack unpinned, in turn, ``runs`` times
-    each; medians and ratios to in-process.
-    Two figures per run: the Task Planner's mission time (first decision to goal: what the
-    distribution costs while it works) and the whole command (start-up included: on the
-    stack, bringing every process up and down). Writes ``stack.json`` and ``stack.md``."""
+    """``eaog bench stack``: the same mission (same N, same seed) in one process and on the
+    stack (eight service processes over Zenoh, recorder on), in turn, ``runs`` times each;
+    medians and ratios to in-process. Modes: ``in_process``; ``stack``, the shipped profile
+    (every service on CPU 0) brought up by the run and taken down after; ``connect``, the
+    same stack already up, the run connecting to it (the stack's start and stop not timed);
+    ``unpinned``, the stack with the OS placing every process. Two figures per run: the Task
+    Planner's mission time (first decision to goal) and the whole run (the command's work:
+    start-up, and for ``stack`` bringing every process up and down). Writes ``stack.json``
+    and ``stack.md`` to ``out``."""
+    import io
     import tempfile
 
     from eaog.deploy.mission import HanoiRun, run_hanoi
     from eaog.deploy.stack_mission import run_hanoi_on_stack
-    from eaog.deploy.supervisor import DEFAULT_PROFILE, load_profile
+    from eaog.deploy.supervisor import DEFAULT_PROFILE, ProfileSpec, Supervisor, load_profile
 
     base = load_profile(DEFAULT_PROFILE)
     pinned = tuple(msgspec.structs.replace(s, cpus=(0,)) for s in base.services)
     unpinned = tuple(msgspec.structs.replace(s, cpus=None) for s in base.services)
-    header = ("| N | runs ok (in-process / stack / unpinned) | mission in-process [s] | "
-              "mission stack [s] (ratio) | mission stack unpinned [s] (ratio) | whole run "
-              "in-process [s] | whole run stack [s] (ratio) | whole run unpinned [s] (ratio) "
-              "| sent = recorded |")
-    lines = [header, "|" + "---|" * 9]
+    modes = ("in_process", "stack", "connect", "unpinned")
+    header = ("| N | runs ok | mission [s]: in-process / stack / connect / unpinned | "
+              "mission ratio: stack / connect / unpinned | whole run [s]: in-process / stack "
+              "/ connect | whole ratio: stack / connect | sent = recorded |")
+    lines = [header, "|" + "---|" * 7]
     print(header)
     rows: list[dict[str, Any]] = []
     out.mkdir(parents=True, exist_ok=True)
@@ -284,41 +287,47 @@ def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path)
     def med(values: list[float]) -> float:
         return statistics.median(values) if values else float("nan")
 
+    def profile(services: tuple[Any, ...]) -> ProfileSpec:
+        router = msgspec.structs.replace(
+            base.router, listen=(f"tcp/127.0.0.1:{_free_loopback_port()}",))
+        return msgspec.structs.replace(base, router=router, services=services)
+
     with tempfile.TemporaryDirectory() as folder:
         for disks in disk_counts:
-            results: dict[str, list[HanoiRun]] = {"in_process": [], "stack": [],
-                                                  "unpinned": []}
+            results: dict[str, list[HanoiRun]] = {mode: [] for mode in modes}
             for k in range(runs):
                 results["in_process"].append(run_hanoi(disks, seed, progress=None))
                 for mode, services in (("stack", pinned), ("unpinned", unpinned)):
-                    router = msgspec.structs.replace(
-                        base.router, listen=(f"tcp/127.0.0.1:{_free_loopback_port()}",))
-                    spec = msgspec.structs.replace(base, router=router, services=services)
                     results[mode].append(run_hanoi_on_stack(
-                        disks, seed, profile=spec, progress=None,
+                        disks, seed, profile=profile(services), progress=None,
                         record=Path(folder) / f"hanoi{disks}-{mode}-{k}.mcap"))
+                spec = profile(pinned)
+                variables = {"disks": str(disks), "seed": str(seed),
+                             "record": str(Path(folder) / f"hanoi{disks}-connect-{k}.mcap")}
+                with Supervisor(spec, output=io.StringIO(), variables=variables):
+                    results["connect"].append(run_hanoi_on_stack(
+                        disks, seed, connect=spec.router.endpoint, progress=None))
             row: dict[str, Any] = {"disks": disks, "seed": seed, "runs": runs}
             for mode, done in results.items():
                 row[f"{mode}_ok"] = sum(r.success and r.final_state_ok for r in done)
                 row[f"mission_{mode}_s"] = med([r.mission_s for r in done])
                 row[f"whole_{mode}_s"] = med([r.wall_s for r in done])
                 row[mode] = [msgspec.to_builtins(r) for r in done]
-            for mode in ("stack", "unpinned"):
+            for mode in modes[1:]:
                 row[f"mission_{mode}_ratio"] = (row[f"mission_{mode}_s"]
                                                 / row["mission_in_process_s"])
                 row[f"whole_{mode}_ratio"] = row[f"whole_{mode}_s"] / row["whole_in_process_s"]
             row["all_recorded"] = all(
                 r.messages is not None and r.messages.sent == r.messages.recorded
-                for r in (*results["stack"], *results["unpinned"]))
+                for mode in modes[1:] for r in results[mode])
             rows.append(row)
-            line = (f"| {disks} | {row['in_process_ok']}/{runs} / {row['stack_ok']}/{runs} / "
-                    f"{row['unpinned_ok']}/{runs} | {row['mission_in_process_s']:.2f} | "
-                    f"{row['mission_stack_s']:.2f} ({row['mission_stack_ratio']:.3f}) | "
-                    f"{row['mission_unpinned_s']:.2f} ({row['mission_unpinned_ratio']:.3f}) | "
-                    f"{row['whole_in_process_s']:.2f} | {row['whole_stack_s']:.2f} "
-                    f"({row['whole_stack_ratio']:.3f}) | {row['whole_unpinned_s']:.2f} "
-                    f"({row['whole_unpinned_ratio']:.3f}) | "
-                    f"{'yes' if row['all_recorded'] else 'NO'} |")
+            line = (f"| {disks} | " + " / ".join(f"{row[f'{m}_ok']}" for m in modes)
+                    + f" of {runs} | "
+                    + " / ".join(f"{row[f'mission_{m}_s']:.2f}" for m in modes) + " | "
+                    + " / ".join(f"{row[f'mission_{m}_ratio']:.3f}" for m in modes[1:]) + " | "
+                    + " / ".join(f"{row[f'whole_{m}_s']:.2f}" for m in modes[:3]) + " | "
+                    + " / ".join(f"{row[f'whole_{m}_ratio']:.3f}" for m in modes[1:3])
+                    + f" | {'yes' if row['all_recorded'] else 'NO'} |")
             lines.append(line)
             print(line, flush=True)
     (out / "stack.json").write_text(json.dumps({"rows": rows}, indent=2) + "\n",
@@ -326,11 +335,11 @@ def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path)
     (out / "stack.md").write_text(
         f"Seed {seed}, medians of {runs} runs of each mode in turn, {_cpu_count()} CPUs, "
         f"{platform.python_implementation()} {platform.python_version()}. Mission = the Task "
-        "Planner's run from first decision to goal; whole run = the command, start-up and "
-        "(on the stack) bringing every process up and down included; stack = every service "
-        "on CPU 0 as in the shipped profile (the router and this client free); unpinned = "
-        "the OS places every process.\n\n" + "\n".join(lines) + "\n",
-        encoding="utf-8")
+        "Planner's run from first decision to goal; whole run = the command's work: start-up, "
+        "and for `stack` bringing every process up and down. stack = the shipped profile "
+        "(every service on CPU 0; the router and this client free), brought up by the run; "
+        "connect = the same, already up; unpinned = the OS places every process.\n\n"
+        + "\n".join(lines) + "\n", encoding="utf-8")
     print(f"wrote {out / 'stack.json'} and {out / 'stack.md'}")
-    ok = all(r["in_process_ok"] == r["stack_ok"] == r["unpinned_ok"] == runs for r in rows)
+    ok = all(r[f"{m}_ok"] == runs for r in rows for m in modes)
     return 0 if ok else 1

@@ -13,6 +13,7 @@ queries for the perception figures, the stats requests) is counted and recorded 
 from __future__ import annotations
 
 import io
+import socket
 import sys
 import threading
 import time
@@ -142,7 +143,16 @@ class _Watch:
 
 
 def _router_answers(endpoint: str) -> bool:
-    """Whether a Zenoh router accepts a session at ``endpoint`` within a second."""
+    """Whether a Zenoh router accepts a session at ``endpoint`` within a second. A refused
+    TCP connection answers at once (no waiting out zenoh's connect timeout)."""
+    proto, _, address = endpoint.partition("/")
+    host, _, port = address.rpartition(":")
+    if proto == "tcp" and port.isdigit():
+        try:
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=_PROBE_S):
+                pass
+        except OSError:
+            return False
     probe = TransportConfig(connect=(endpoint,), connect_timeout_ms=int(_PROBE_S * 1000))
     try:
         with Node(probe, name="eaog-run:probe"):
