@@ -385,7 +385,7 @@ def _salvage(f: IO[bytes], path: Path, reason: str) -> Recording:
     detail = f"; the last {lost} bytes were incomplete and dropped" if lost else ""
     error = f" ({type(damage).__name__}: {damage})" if damage is not None and str(damage) else ""
     note = (f"cut short: {reason}; salvaged {len(parts.messages)} messages from {chunks} "
-            f"complete chunks{detail}{error}")
+            f"complete chunk{'' if chunks == 1 else 's'}{detail}{error}")
     return parts.recording(path, truncated=True, note=note)
 
 

@@ -23,7 +23,7 @@ from eaog.deploy.metrics import from_recording
 from eaog.deploy.stack_mission import STACK_SERVICES
 from eaog.deploy.supervisor import DEFAULT_PROFILE
 from eaog.services.recorder.mcap_log import decode_messages, read_recording
-from tests.support import free_port, line_queue, stop_process
+from tests.support import RouterProcess, free_port, line_queue, stop_process
 
 #: Bound on a whole N=2/3 mission with stack start and stop (about 15 s here).
 MISSION_S = 300.0
@@ -189,7 +189,8 @@ def test_a_killed_motion_planner_is_restarted_and_the_mission_succeeds(
     assert report["messages"]["recorded"] >= report["messages"]["sent"]
 
 
-def test_a_killed_recorder_leaves_a_readable_cut_file(tmp_path: Path) -> None:
+def test_a_killed_recorder_leaves_a_readable_cut_file(tmp_path: Path,
+                                                     router: RouterProcess) -> None:
     mission, record, report_path = _start(tmp_path, 2)
     try:
         recorder = mission.pid_of("recorder")
@@ -210,7 +211,21 @@ def test_a_killed_recorder_leaves_a_readable_cut_file(tmp_path: Path) -> None:
     inspect = subprocess.run([sys.executable, "-m", "eaog.deploy.cli", "inspect", str(record)],
                              capture_output=True, text=True, timeout=120, check=False)
     assert inspect.returncode == 0, inspect.stderr
-    assert "WARNING: file was" in inspect.stdout
+    assert "WARNING: file was cut short" in inspect.stdout
+    # Replay reads it up to its last complete chunk, says so, and republishes all of that.
+    replayed = subprocess.run(
+        [sys.executable, "-m", "eaog.deploy.cli", "replay", str(record), "--connect",
+         router.endpoint, "--rate", "100"], capture_output=True, text=True, timeout=120,
+        check=False)
+    assert replayed.returncode == 0, replayed.stderr
+    assert "was cut short" in replayed.stderr
+    assert f"published {len(cut.messages)} messages" in replayed.stdout
+    # And the offline review goes as far as the file does.
+    redecided = subprocess.run(
+        [sys.executable, "-m", "eaog.deploy.cli", "replay", str(record), "--redecide"],
+        capture_output=True, text=True, timeout=120, check=False)
+    assert redecided.returncode == 0, redecided.stdout + redecided.stderr
+    assert "match the recording" in redecided.stdout
     whole = tmp_path / "recovered.mcap"
     recovered = subprocess.run(
         [sys.executable, "-m", "eaog.deploy.cli", "recover", str(record), str(whole)],
