@@ -96,7 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
     run = verbs.add_parser("run", help="run a mission with geometry in the loop")
     run.add_argument("task", choices=("hanoi",), help="the benchmark to run")
     run.add_argument("--disks", type=_positive, default=3, help="number of disks (1-6)")
-    run.add_argument("--seed", type=int, default=0, help="seed of IK restarts and planners")
+    run.add_argument("--seed", type=int, help="seed of IK restarts and planners (default 0; "
+                     "with --connect, the running stack's)")
     run.add_argument("--in-process", action="store_true",
                      help="every part in this process (default: the service stack, one "
                      "process per service over Zenoh)")
@@ -309,7 +310,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     try:
         HanoiLayout(args.disks)  # more disks than the gripper can hold: say so before anything
         if args.in_process:
-            result = run_hanoi(args.disks, args.seed, args.gui, progress=progress)
+            result = run_hanoi(args.disks, 0 if args.seed is None else args.seed, args.gui,
+                               progress=progress)
         else:
             from eaog.deploy.stack_mission import StackError, StackFailed, run_hanoi_on_stack
             from eaog.deploy.supervisor import DEFAULT_PROFILE, ProfileError

@@ -13,6 +13,7 @@ queries for the perception figures, the stats requests) is counted and recorded 
 from __future__ import annotations
 
 import io
+import re
 import socket
 import sys
 import threading
@@ -74,14 +75,17 @@ def default_recording(disks: int, seed: int) -> Path:
     return Path("recordings") / f"hanoi{disks}-s{seed}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
 
 
-def run_hanoi_on_stack(disks: int, seed: int = 0, *, connect: str | None = None,
+def run_hanoi_on_stack(disks: int, seed: int | None = None, *, connect: str | None = None,
                        profile: Path | ProfileSpec = DEFAULT_PROFILE,
                        record: Path | None = None,
                        progress: TextIO | None = sys.stderr,
                        transport: TransportConfig | None = None) -> HanoiRun:
     """Run one mission on the stack at ``connect``, or on one brought up from ``profile``
-    (its router's endpoint) and taken down after. Raises StackError / StackFailed when no
-    usable stack is there."""
+    (its router's endpoint) and taken down after. ``seed`` (IK restarts and planners) is
+    the TMP Interface's, fixed when the stack starts: 0 by default for a stack brought up
+    here; on a running stack, whatever it runs with unless ``seed`` says otherwise (then a
+    mismatch is a StackError). Raises StackError / StackFailed when no usable stack is
+    there."""
     start = time.perf_counter()
     supervisor: Supervisor | None = None
     if connect is None:
@@ -90,6 +94,7 @@ def run_hanoi_on_stack(disks: int, seed: int = 0, *, connect: str | None = None,
         if _router_answers(endpoint):
             raise StackError(f"a router already answers at {endpoint}: to run on that stack "
                              f"say --connect {endpoint}, or stop it first")
+        seed = 0 if seed is None else seed
         record = record or default_recording(disks, seed)
         if record.exists():
             raise StackError(f"{record} exists; a recording is never overwritten")
@@ -161,14 +166,15 @@ def _router_answers(endpoint: str) -> bool:
         return False
 
 
-def _mission(node: Node, disks: int, seed: int, progress: TextIO | None, start: float,
-             watching: _Watch) -> HanoiRun:
+def _mission(node: Node, disks: int, seed: int | None, progress: TextIO | None,
+             start: float, watching: _Watch) -> HanoiRun:
     try:
         node.wait_for(STACK_SERVICES, _SERVICES_S)
     except ServicesMissing as exc:
         raise StackError(f"the stack is incomplete: {exc}") from exc
     ids = f"eaog-run-{uuid.uuid4().hex[:8]}"
     _check_start(node, disks, ids)
+    seed = _check_seed(node, seed, ids)
     metrics = MissionMetrics()
     truth_calls = _subscribe(node, metrics, progress, ids)
     request = MissionRequest(request_id=f"{ids}/mission", task="hanoi",
@@ -198,6 +204,19 @@ def _check_start(node: Node, disks: int, ids: str) -> None:
     if on_a != set(have):
         raise StackError("the stack's world is not at the start of a Hanoi mission (a mission "
                          "already ran on it): restart the stack")
+
+
+def _check_seed(node: Node, wanted: int | None, ids: str) -> int:
+    """The seed the stack's TMP Interface runs with (it says so in its stats)."""
+    stats = node.ask("stats_req", StatsRequest(f"{ids}/seed"), NodeStats, service="tmp_interface")
+    found = re.search(r"\bseed=(-?\d+)", stats.detail)
+    if found is None:
+        raise StackError(f"the stack's tmp_interface does not say its seed ({stats.detail!r})")
+    seed = int(found.group(1))
+    if wanted is not None and wanted != seed:
+        raise StackError(f"the stack's TMP Interface runs with seed {seed}, not {wanted}: "
+                         f"bring up a stack with --set seed={wanted}, or leave --seed out")
+    return seed
 
 
 class _TruthCalls:

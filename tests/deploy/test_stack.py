@@ -268,3 +268,36 @@ def test_a_mission_succeeds_with_the_robot_behind_a_slow_link(tmp_path: Path) ->
             acks.setdefault(json.loads(m.payload)["request_id"], set()).add(m.payload)
     assert acks and all(len(payloads) == 1 for payloads in acks.values())
     assert not any(b"duplicate" in p for payloads in acks.values() for p in payloads)
+
+
+def test_run_connects_to_a_running_stack_and_refuses_one_it_cannot_use(
+        tmp_path: Path) -> None:
+    import io
+
+    from eaog.deploy.supervisor import Supervisor, load_profile
+
+    profile, port = _profile(tmp_path)
+    endpoint = f"tcp/127.0.0.1:{port}"
+    variables = {"disks": "1", "record": str(tmp_path / "up.mcap")}
+
+    def run(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, "-m", "eaog.deploy.cli", "run", "hanoi", *args],
+                              capture_output=True, text=True, timeout=MISSION_S, check=False,
+                              cwd=tmp_path)
+
+    with Supervisor(load_profile(profile), output=io.StringIO(), variables=variables):
+        wrong_seed = run("--disks", "1", "--connect", endpoint, "--seed", "5")
+        assert wrong_seed.returncode == 1
+        assert "runs with seed 0, not 5" in wrong_seed.stderr
+        wrong_disks = run("--disks", "2", "--connect", endpoint)
+        assert wrong_disks.returncode == 1 and "has 1 disks, not 2" in wrong_disks.stderr
+        taken = run("--disks", "1", "--profile", str(profile))
+        assert taken.returncode == 1
+        assert f"a router already answers at {endpoint}" in taken.stderr
+        done = run("--disks", "1", "--connect", endpoint, "--json", "-")
+        assert done.returncode == 0, done.stderr[-3000:]
+        report = json.loads(done.stdout)
+        assert report["mode"] == "stack" and report["success"] and report["seed"] == 0
+        assert report["recording"] == str(tmp_path / "up.mcap")
+        again = run("--disks", "1", "--connect", endpoint)
+        assert again.returncode == 1 and "a mission already ran on it" in again.stderr
