@@ -8,7 +8,7 @@ from collections.abc import Sequence
 
 from eaog.services.knowledge_base.node import KnowledgeBaseConfig, run
 from eaog.services.transport.config import add_transport_arguments, transport_from_args
-from eaog.services.transport.signals import stop_event
+from eaog.services.transport.signals import run_until_stopped
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -22,16 +22,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         parser.error(str(exc))
     transport = transport_from_args(parser, args)
-    stop = stop_event()
-    try:
-        run(config, transport, stop,
-            ready=lambda s: print(f"eaog knowledge_base ready at revision {s.revision}",
-                                  flush=True))
-    except ConnectionError as exc:
-        print(f"eaog knowledge_base: {exc}", file=sys.stderr, flush=True)
-        return 1
-    print("eaog knowledge_base stopped", flush=True)
-    return 0
+    return run_until_stopped("knowledge_base", lambda stop: run(
+        config, transport, stop,
+        ready=lambda s: print(f"eaog knowledge_base ready at revision {s.revision}",
+                              flush=True)))
 
 
 if __name__ == "__main__":

@@ -9,12 +9,11 @@ from collections.abc import Sequence
 from eaog.services.motion_planner.node import (
     MotionPlannerNodeConfig,
     MotionPlannerService,
-    NoWorld,
     run,
 )
 from eaog.services.pr2.model import ARM_AGENTS
 from eaog.services.transport.config import add_transport_arguments, transport_from_args
-from eaog.services.transport.signals import stop_event
+from eaog.services.transport.signals import run_until_stopped
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -25,19 +24,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     config = MotionPlannerNodeConfig(agent=args.agent)
     transport = transport_from_args(parser, args)
-    stop = stop_event()
 
     def announce(service: MotionPlannerService) -> None:
         print(f"eaog motion_planner {args.agent} ready at KB revision {service.revision}",
               flush=True)
 
-    try:
-        run(config, transport, stop, ready=announce)
-    except (ConnectionError, NoWorld) as exc:
-        print(f"eaog motion_planner {args.agent}: {exc}", file=sys.stderr, flush=True)
-        return 1
-    print(f"eaog motion_planner {args.agent} stopped", flush=True)
-    return 0
+    return run_until_stopped(f"motion_planner {args.agent}",
+                             lambda stop: run(config, transport, stop, ready=announce))
 
 
 if __name__ == "__main__":

@@ -62,7 +62,7 @@ class MotionPlannerNodeConfig(msgspec.Struct, frozen=True, kw_only=True,
             raise ValueError("kb_deadline_s and start_timeout_s must be positive")
 
 
-class NoWorld(RuntimeError):
+class NoWorld(TimeoutError):
     """No knowledge base answered before the start-up timeout."""
 
 

@@ -35,7 +35,7 @@ from eaog.services.perception.detector import Perception
 from eaog.services.robot.sim import image_to_frame
 from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
 from eaog.services.transport.config import add_transport_arguments, transport_from_args
-from eaog.services.transport.signals import stop_event
+from eaog.services.transport.signals import run_until_stopped
 
 SERVICE: Final = "perception"
 #: What perception asks for: the camera and the KB.
@@ -88,14 +88,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     add_transport_arguments(parser)
     args = parser.parse_args(argv)
     transport = transport_from_args(parser, args)
-    stop = stop_event()
-    try:
-        run(transport, stop, ready=lambda _: print("eaog perception ready", flush=True))
-    except (ConnectionError, TimeoutError) as exc:
-        print(f"eaog perception: {exc}", file=sys.stderr, flush=True)
-        return 1
-    print("eaog perception stopped", flush=True)
-    return 0
+    return run_until_stopped(SERVICE, lambda stop: run(
+        transport, stop, ready=lambda _: print("eaog perception ready", flush=True)))
 
 
 if __name__ == "__main__":

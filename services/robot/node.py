@@ -44,7 +44,7 @@ from eaog.services.pr2.scene import HanoiLayout
 from eaog.services.robot.sim import RobotSim, frame_to_image
 from eaog.services.transport import Node, TransportConfig
 from eaog.services.transport.config import add_transport_arguments, transport_from_args
-from eaog.services.transport.signals import stop_event
+from eaog.services.transport.signals import run_until_stopped
 
 SERVICE: Final = "robot"
 
@@ -137,16 +137,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         parser.error(str(exc))
     transport = transport_from_args(parser, args)
-    stop = stop_event()
-    try:
-        run(config, transport, stop,
-            ready=lambda _: print(f"eaog robot ready: {config.disks} disks on rod A",
-                                  flush=True))
-    except ConnectionError as exc:
-        print(f"eaog robot: {exc}", file=sys.stderr, flush=True)
-        return 1
-    print("eaog robot stopped", flush=True)
-    return 0
+    return run_until_stopped(SERVICE, lambda stop: run(
+        config, transport, stop,
+        ready=lambda _: print(f"eaog robot ready: {config.disks} disks on rod A", flush=True)))
 
 
 if __name__ == "__main__":

@@ -35,7 +35,7 @@ from eaog.protocol.messages import (
 from eaog.services.task_planner.planner import TaskPlanner
 from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
 from eaog.services.transport.config import add_transport_arguments, transport_from_args
-from eaog.services.transport.signals import stop_event
+from eaog.services.transport.signals import run_until_stopped
 
 SERVICE: Final = "task_planner"
 NEEDS: Final = ("tmp_interface",)
@@ -108,14 +108,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     add_transport_arguments(parser)
     args = parser.parse_args(argv)
     transport = transport_from_args(parser, args)
-    stop = stop_event()
-    try:
-        run(transport, stop, ready=lambda _: print("eaog task_planner ready", flush=True))
-    except (ConnectionError, TimeoutError) as exc:
-        print(f"eaog task_planner: {exc}", file=sys.stderr, flush=True)
-        return 1
-    print("eaog task_planner stopped", flush=True)
-    return 0
+    return run_until_stopped(SERVICE, lambda stop: run(
+        transport, stop, ready=lambda _: print("eaog task_planner ready", flush=True)))
 
 
 if __name__ == "__main__":

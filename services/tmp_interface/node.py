@@ -51,7 +51,7 @@ from eaog.services.pr2.scene import HanoiLayout
 from eaog.services.tmp_interface.interface import TmpConfig, TmpInterface
 from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
 from eaog.services.transport.config import add_transport_arguments, transport_from_args
-from eaog.services.transport.signals import stop_event
+from eaog.services.transport.signals import run_until_stopped
 
 SERVICE: Final = "tmp_interface"
 NEEDS: Final = ("robot", "knowledge_base", "perception",
@@ -172,15 +172,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         parser.error(str(exc))
     transport = transport_from_args(parser, args)
-    stop = stop_event()
-    try:
-        run(args.disks, TmpConfig(seed=args.seed), transport, stop,
-            ready=lambda _: print("eaog tmp_interface ready", flush=True))
-    except (ConnectionError, TimeoutError) as exc:
-        print(f"eaog tmp_interface: {exc}", file=sys.stderr, flush=True)
-        return 1
-    print("eaog tmp_interface stopped", flush=True)
-    return 0
+    return run_until_stopped(SERVICE, lambda stop: run(
+        args.disks, TmpConfig(seed=args.seed), transport, stop,
+        ready=lambda _: print("eaog tmp_interface ready", flush=True)))
 
 
 if __name__ == "__main__":

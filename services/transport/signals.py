@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 from collections.abc import Callable
 from types import FrameType
@@ -24,3 +25,17 @@ def stop_event() -> threading.Event:
     event = threading.Event()
     on_stop_signals(event.set)
     return event
+
+
+def run_until_stopped(name: str, body: Callable[[threading.Event], object]) -> int:
+    """Run a service's ``body(stop)`` until SIGINT or SIGTERM sets ``stop``. The exit status
+    every service shares: 0 after a clean stop, 1 with the reason on stderr when its router
+    or the peers it needs cannot be reached in time."""
+    stop = stop_event()
+    try:
+        body(stop)
+    except (ConnectionError, TimeoutError) as exc:
+        print(f"eaog {name}: {exc}", file=sys.stderr, flush=True)
+        return 1
+    print(f"eaog {name} stopped", flush=True)
+    return 0

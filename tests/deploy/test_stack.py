@@ -31,6 +31,12 @@ MISSION_S = 300.0
 pytestmark = pytest.mark.integration
 
 
+def _eaog(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    """One ``eaog`` command to its end (bounded), its output captured."""
+    return subprocess.run([sys.executable, "-m", "eaog.deploy.cli", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=MISSION_S, check=False)
+
+
 def _profile(tmp_path: Path) -> tuple[Path, int]:
     """The shipped local profile on a free loopback port."""
     port = free_port()
@@ -91,6 +97,25 @@ class Mission:
     def pid_of(self, service: str) -> int:
         return int(self.wait_line(rf"\[supervisor\] started {service} \(pid (\d+)\)").group(1))
 
+    def kill_midway(self, service: str, after: str) -> int:
+        """SIGKILL ``service`` once a line matching ``after`` appears; the restarted pid."""
+        first = self.pid_of(service)
+        self.wait_line(after)
+        os.kill(first, signal.SIGKILL)
+        self.wait_line(rf"{service} was killed by SIGKILL; restart 1 of")
+        return int(self.wait_line(rf"started {service} \(pid (?!{first}\))(\d+)\)").group(1))
+
+    def succeeded(self, report: Path) -> dict[str, Any]:
+        """Wait for the run's end: exit code 0, a successful mission; its report."""
+        try:
+            code = self.finish()
+        finally:
+            self.close()
+        assert code == 0, "".join(self.seen)[-4000:]
+        data: dict[str, Any] = json.loads(report.read_text(encoding="utf-8"))
+        assert data["success"] and data["final_state_ok"]
+        return data
+
 
 def _popen(tmp_path: Path, args: list[str]
            ) -> tuple[subprocess.Popen[str], queue.Queue[str | None]]:
@@ -110,20 +135,13 @@ def _start(tmp_path: Path, disks: int) -> tuple[Mission, Path, Path]:
     return mission, record, report
 
 
-def _run(tmp_path: Path, disks: int) -> tuple[Mission, int, Path, dict[str, Any]]:
-    mission, record, report = _start(tmp_path, disks)
-    try:
-        code = mission.finish()
-    finally:
-        mission.close()
-    return mission, code, record, json.loads(report.read_text(encoding="utf-8"))
 
 
 def test_mission_on_the_stack_is_recorded_whole_and_redecided(tmp_path: Path) -> None:
-    mission, code, record, report = _run(tmp_path, 3)
+    mission, record, report_path = _start(tmp_path, 3)
+    report = mission.succeeded(report_path)
     log = "".join(mission.seen)
-    assert code == 0, log[-4000:]
-    assert report["mode"] == "stack" and report["success"] and report["final_state_ok"]
+    assert report["mode"] == "stack"
     assert report["depth"] == report["optimal_depth"] == 7
     # One OS process per service, none of them this one or the run's.
     pids = {s["name"]: s["pid"] for s in report["services"]}
@@ -152,15 +170,12 @@ def test_mission_on_the_stack_is_recorded_whole_and_redecided(tmp_path: Path) ->
                       for a, m in report["agents"].items()}
     assert rebuilt.perception().error_median_mm == pytest.approx(
         report["perception_error_median_mm"])
-    inspect = subprocess.run([sys.executable, "-m", "eaog.deploy.cli", "inspect", str(record)],
-                             capture_output=True, text=True, timeout=120, check=False)
+    inspect = _eaog("inspect", str(record))
     assert inspect.returncode == 0, inspect.stderr
     assert "file is complete" in inspect.stdout
     assert f"reached the goal: network depth {report['depth']}" in inspect.stdout
     # Offline review: the Task Planner alone makes every recorded decision again.
-    redecided = subprocess.run(
-        [sys.executable, "-m", "eaog.deploy.cli", "replay", str(record), "--redecide"],
-        capture_output=True, text=True, timeout=120, check=False)
+    redecided = _eaog("replay", str(record), "--redecide")
     assert redecided.returncode == 0, redecided.stdout + redecided.stderr
     assert "decisions replayed: all match the recording" in redecided.stdout
 
@@ -169,20 +184,12 @@ def test_a_killed_motion_planner_is_restarted_and_the_mission_succeeds(
         tmp_path: Path) -> None:
     mission, _, report_path = _start(tmp_path, 2)
     try:
-        first = mission.pid_of("motion_planner_left_arm")
         # The right arm picks first; the left arm's planner dies before its first plan.
-        mission.wait_line(r"\[graph +0\] pick_right")
-        os.kill(first, signal.SIGKILL)
-        mission.wait_line(r"motion_planner_left_arm was killed by SIGKILL; restart 1 of")
-        again = int(mission.wait_line(
-            rf"started motion_planner_left_arm \(pid (?!{first}\))(\d+)\)").group(1))
-        code = mission.finish()
-    finally:
+        again = mission.kill_midway("motion_planner_left_arm", r"\[graph +0\] pick_right")
+    except BaseException:
         mission.close()
-    log = "".join(mission.seen)
-    assert code == 0, log[-4000:]
-    report = json.loads(report_path.read_text(encoding="utf-8"))
-    assert report["success"] and report["final_state_ok"]
+        raise
+    report = mission.succeeded(report_path)
     pids = {s["name"]: s["pid"] for s in report["services"]}
     assert pids["motion_planner_left_arm"] == again
     # The killed planner's own count died with it; everything sent was still recorded.
@@ -193,43 +200,30 @@ def test_a_killed_recorder_leaves_a_readable_cut_file(tmp_path: Path,
                                                      router: RouterProcess) -> None:
     mission, record, report_path = _start(tmp_path, 2)
     try:
-        recorder = mission.pid_of("recorder")
-        mission.wait_line(r"\[graph +1\] ")
-        os.kill(recorder, signal.SIGKILL)
-        mission.wait_line(rf"started recorder \(pid (?!{recorder}\))\d+\)")
-        code = mission.finish()
-    finally:
+        mission.kill_midway("recorder", r"\[graph +1\] ")
+    except BaseException:
         mission.close()
-    log = "".join(mission.seen)
-    assert code == 0, log[-4000:]
-    report = json.loads(report_path.read_text(encoding="utf-8"))
+        raise
+    report = mission.succeeded(report_path)
     # The restarted recorder wrote a new file; its count is short of what was sent.
     assert report["recording"].endswith("run.1.mcap")
     assert report["messages"]["recorded"] < report["messages"]["sent"]
     cut = read_recording(record)
     assert cut.truncated and len(cut.messages) > 0
-    inspect = subprocess.run([sys.executable, "-m", "eaog.deploy.cli", "inspect", str(record)],
-                             capture_output=True, text=True, timeout=120, check=False)
+    inspect = _eaog("inspect", str(record))
     assert inspect.returncode == 0, inspect.stderr
     assert "WARNING: file was cut short" in inspect.stdout
     # Replay reads it up to its last complete chunk, says so, and republishes all of that.
-    replayed = subprocess.run(
-        [sys.executable, "-m", "eaog.deploy.cli", "replay", str(record), "--connect",
-         router.endpoint, "--rate", "100"], capture_output=True, text=True, timeout=120,
-        check=False)
+    replayed = _eaog("replay", str(record), "--connect", router.endpoint, "--rate", "100")
     assert replayed.returncode == 0, replayed.stderr
     assert "was cut short" in replayed.stderr
     assert f"published {len(cut.messages)} messages" in replayed.stdout
     # And the offline review goes as far as the file does.
-    redecided = subprocess.run(
-        [sys.executable, "-m", "eaog.deploy.cli", "replay", str(record), "--redecide"],
-        capture_output=True, text=True, timeout=120, check=False)
+    redecided = _eaog("replay", str(record), "--redecide")
     assert redecided.returncode == 0, redecided.stdout + redecided.stderr
     assert "match the recording" in redecided.stdout
     whole = tmp_path / "recovered.mcap"
-    recovered = subprocess.run(
-        [sys.executable, "-m", "eaog.deploy.cli", "recover", str(record), str(whole)],
-        capture_output=True, text=True, timeout=120, check=False)
+    recovered = _eaog("recover", str(record), str(whole))
     assert recovered.returncode == 0, recovered.stderr
     assert not read_recording(whole).truncated
     assert len(read_recording(whole).messages) == len(cut.messages)
@@ -253,14 +247,7 @@ def test_a_mission_succeeds_with_the_robot_behind_a_slow_link(tmp_path: Path) ->
         mission = Mission(*_popen(tmp_path, ["--disks", "2", "--profile", str(profile),
                                              "--record", str(record),
                                              "--json", str(report_path)]))
-        try:
-            code = mission.finish()
-        finally:
-            mission.close()
-    log = "".join(mission.seen)
-    assert code == 0, log[-4000:]
-    report = json.loads(report_path.read_text(encoding="utf-8"))
-    assert report["success"] and report["final_state_ok"]
+        report = mission.succeeded(report_path)
     assert report["messages"]["sent"] == report["messages"]["recorded"]
     acks: dict[str, set[bytes]] = {}
     for m in read_recording(record).messages:
@@ -281,9 +268,7 @@ def test_run_connects_to_a_running_stack_and_refuses_one_it_cannot_use(
     variables = {"disks": "1", "record": str(tmp_path / "up.mcap")}
 
     def run(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run([sys.executable, "-m", "eaog.deploy.cli", "run", "hanoi", *args],
-                              capture_output=True, text=True, timeout=MISSION_S, check=False,
-                              cwd=tmp_path)
+        return _eaog("run", "hanoi", *args, cwd=tmp_path)
 
     with Supervisor(load_profile(profile), output=io.StringIO(), variables=variables):
         wrong_seed = run("--disks", "1", "--connect", endpoint, "--seed", "5")

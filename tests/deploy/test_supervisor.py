@@ -14,7 +14,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -89,19 +89,6 @@ def write_profile(tmp_path: Path, port: int, *services: str, top: str = "") -> P
                     + "\n".join(services))
     return path
 
-
-@pytest.fixture
-def port() -> int:
-    return free_port()
-
-
-@pytest.fixture
-def supervisors() -> Iterator[list[Supervisor]]:
-    """Supervisors made by a test, always stopped (which reaps every child)."""
-    made: list[Supervisor] = []
-    yield made
-    for supervisor in made:
-        supervisor.stop()
 
 
 class Tokens:

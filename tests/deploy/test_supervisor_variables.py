@@ -12,7 +12,6 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -52,19 +51,6 @@ def recorded(out: Path) -> dict[str, Any]:
 
 VARIABLES = '[variables]\nwho = "default"\nrun = "run-{who}-{timestamp}"\n'
 
-
-@pytest.fixture
-def port() -> int:
-    return free_port()
-
-
-@pytest.fixture
-def supervisors() -> Iterator[list[Supervisor]]:
-    """Supervisors made by a test, always stopped (which reaps every child)."""
-    made: list[Supervisor] = []
-    yield made
-    for supervisor in made:
-        supervisor.stop()
 
 
 def supervisor_cli(*args: str) -> list[str]:
