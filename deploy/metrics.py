@@ -28,6 +28,7 @@ from eaog.protocol.messages import (
     NodeStats,
     Outcome,
     PlanResult,
+    StatsRequest,
 )
 
 
@@ -64,6 +65,7 @@ class MissionMetrics:
         self._truth: dict[int, GroundTruth] = {}  # by frame stamp
         self.final_truth: GroundTruth | None = None
         self.stats: dict[str, NodeStats] = {}
+        self._fences: dict[str, StatsRequest] = {}  # stats requests that ask the recorder to wait
 
     def add(self, name: str, message: msgspec.Struct) -> None:
         """One message as it travelled on the key-table entry ``name``."""
@@ -99,8 +101,21 @@ class MissionMetrics:
                 self._truth[message.frame.to_ns()] = message
         elif isinstance(message, NodeStats):
             self.stats[message.service] = message
+        elif isinstance(message, StatsRequest) and message.expect_recorded:
+            self._fences[message.request_id] = message
 
     # --- figures ----------------------------------------------------------------------------
+
+    def account(self) -> tuple[int, int] | None:
+        """``(sent, recorded)`` as the run counted them at its end: what every process said
+        it sent (the run's own count rides in its request to the recorder) against what the
+        recorder held; None if the recording has no such count."""
+        with self._lock:
+            recorder = self.stats.get("recorder")
+            fence = None if recorder is None else self._fences.get(recorder.request_id)
+            if recorder is None or fence is None or recorder.recorded is None:
+                return None
+            return fence.expect_recorded + recorder.sent, recorder.recorded
 
     def agents(self) -> dict[str, AgentMetrics]:
         """Per arm, as the planner counts them: requests that reached planning (refusals
@@ -197,4 +212,10 @@ def describe(metrics: MissionMetrics) -> str:
     if metrics.final_truth is not None:
         stacks = " ".join(f"{k}:{v}" for k, v in metrics.final_truth.stacks.items())
         lines.append(f"  ground truth at the end: {stacks}")
+    account = metrics.account()
+    if account is not None:
+        sent, recorded = account
+        verdict = "all recorded" if sent == recorded else "MISMATCH"
+        lines.append(f"  messages at the end of the mission: {sent} sent by the stack's "
+                     f"processes, {recorded} recorded ({verdict})")
     return "\n".join(lines)

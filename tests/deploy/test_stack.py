@@ -174,6 +174,9 @@ def test_mission_on_the_stack_is_recorded_whole_and_redecided(tmp_path: Path) ->
     assert inspect.returncode == 0, inspect.stderr
     assert "file is complete" in inspect.stdout
     assert f"reached the goal: network depth {report['depth']}" in inspect.stdout
+    assert rebuilt.account() == (messages["sent"], messages["recorded"])
+    assert f"{messages['sent']} sent by the stack's processes, {messages['recorded']} " \
+        "recorded (all recorded)" in inspect.stdout
     # Offline review: the Task Planner alone makes every recorded decision again.
     redecided = _eaog("replay", str(record), "--redecide")
     assert redecided.returncode == 0, redecided.stdout + redecided.stderr
