@@ -87,6 +87,8 @@ TABLE: tuple[KeySpec, ...] = (
             "take one head-camera RGB-D frame", owner="robot"),
     KeySpec("camera_rep", "eaog/robot/camera/rep", m.CameraImage, Pattern.REPLY,
             "the frame", owner="robot"),
+    KeySpec("camera_image", "eaog/robot/camera/image", m.RawImage, Pattern.PUBSUB,
+            "each camera frame's colour image, for Foxglove's Image panel", owner="robot"),
     KeySpec("robot_state_req", "eaog/robot/state/req", m.RobotStateQuery, Pattern.REQUEST,
             "ask for the measured joints", owner="robot"),
     KeySpec("robot_state_rep", "eaog/robot/state/rep", m.JointStates, Pattern.REPLY,

@@ -10,6 +10,7 @@ readers.
 from __future__ import annotations
 
 import enum
+from typing import ClassVar
 
 import msgspec
 
@@ -214,6 +215,22 @@ class CameraImage(msgspec.Struct, frozen=True, tag="camera_image"):
     near: float
     far: float
     sample_offset: tuple[float, float] = (0.0, 1.0)
+
+
+class RawImage(msgspec.Struct, frozen=True):
+    """An image in Foxglove's ``foxglove.RawImage`` schema (same field names and types, no
+    tag), so Foxglove's Image panel shows the recording's camera: for people, not services."""
+
+    #: The schema name recordings give this type (Foxglove recognises it by name).
+    schema_name: ClassVar[str] = "foxglove.RawImage"
+
+    timestamp: Stamp
+    frame_id: str
+    width: int
+    height: int
+    encoding: str  # e.g. "rgb8"
+    step: int  # bytes per row
+    data: bytes
 
 
 class PerceiveRequest(msgspec.Struct, frozen=True, tag="perceive_request"):
@@ -593,6 +610,7 @@ WIRE_TYPES: tuple[type[msgspec.Struct], ...] = (
     KbDetectResult,
     CameraRequest,
     CameraImage,
+    RawImage,
     PerceiveRequest,
     PerceiveResult,
     RobotStateQuery,

@@ -215,7 +215,9 @@ class McapRecorder:
         if schema_id is None:
             data = msgspec.json.encode(codec.json_schema(spec.message))
             schema_id = int(
-                self._writer.register_schema(spec.message.__name__, SCHEMA_ENCODING, data)
+                self._writer.register_schema(
+                    getattr(spec.message, "schema_name", spec.message.__name__),
+                    SCHEMA_ENCODING, data)
             )
             self._schemas[spec.message] = schema_id
         return self._writer.register_channel(key, MESSAGE_ENCODING, schema_id, metadata)

@@ -7,7 +7,8 @@
   ``truth_rep`` (where the objects really were when a frame was taken; no deciding service
   asks it).
 - Publishes: ``joint_states`` after every executed trajectory (event-driven, not periodic, so
-  a quiet stack is quiet and its messages can be counted).
+  a quiet stack is quiet and its messages can be counted), and ``camera_image`` with every
+  frame taken (its colour image as ``foxglove.RawImage``, for viewing the recording).
 - Liveliness: ``eaog/alive/robot``.
 
 The simulator is one pybullet client, not thread-safe, and each served key has its own worker
@@ -35,6 +36,7 @@ from eaog.protocol.messages import (
     ExecuteRequest,
     GroundTruth,
     JointStates,
+    RawImage,
     RobotStateQuery,
     Stamp,
     TruthRequest,
@@ -65,9 +67,11 @@ class RobotService:
     """The simulator behind one lock, with the handlers of every robot key."""
 
     def __init__(self, sim: RobotSim, publish_joints: Callable[[JointStates], None],
-                 frames_remembered: int = 512) -> None:
+                 publish_image: Callable[[RawImage], None], frames_remembered: int = 512
+                 ) -> None:
         self._sim = sim
         self._publish_joints = publish_joints
+        self._publish_image = publish_image
         self._lock = threading.Lock()
         self._truth: OrderedDict[int, GroundTruth] = OrderedDict()
         self._frames_remembered = frames_remembered
@@ -85,7 +89,12 @@ class RobotService:
     def camera(self, request: CameraRequest) -> CameraImage:
         with self._lock:
             stamp = Stamp.from_ns(time.time_ns())
-            image = frame_to_image(self._sim.camera_frame(), request.request_id, stamp)
+            frame = self._sim.camera_frame()
+            image = frame_to_image(frame, request.request_id, stamp)
+            self._publish_image(RawImage(timestamp=stamp, frame_id=frame.camera,
+                                         width=frame.width, height=frame.height,
+                                         encoding="rgb8", step=3 * frame.width,
+                                         data=image.rgb))
             self._truth[stamp.to_ns()] = self._ground_truth("", stamp, stamp)
             while len(self._truth) > self._frames_remembered:
                 self._truth.popitem(last=False)
@@ -114,6 +123,7 @@ def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Eve
     stacks = {"A": list(range(config.disks, 0, -1)), "B": [], "C": []}
     with RobotSim(layout, stacks) as sim, Node(transport, name=SERVICE) as node:
         service = RobotService(sim, lambda joints: node.publish("joint_states", joints),
+                               lambda image: node.publish("camera_image", image),
                                config.frames_remembered)
         for agent in ARM_AGENTS:
             node.serve("execute_req", service.execute, agent=agent)

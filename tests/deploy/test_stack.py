@@ -5,6 +5,7 @@ the processes print, bounded in time."""
 
 from __future__ import annotations
 
+import base64
 import json
 import os
 import queue
@@ -159,6 +160,15 @@ def test_mission_on_the_stack_is_recorded_whole_and_redecided(tmp_path: Path) ->
     # The file is whole and the report can be rebuilt from it alone.
     recording = read_recording(record)
     assert not recording.truncated
+    # Every frame's colour image also travels as foxglove.RawImage, for Foxglove's Image panel.
+    channels = {c.topic: c for c in recording.channels}
+    image = channels["eaog/robot/camera/image"]
+    assert image.schema_name == "foxglove.RawImage"
+    assert image.count == channels["eaog/robot/camera/rep"].count > 0
+    first = next(json.loads(m.payload) for m in recording.messages
+                 if m.key == "eaog/robot/camera/image")
+    assert first["encoding"] == "rgb8" and first["step"] == 3 * first["width"]
+    assert len(base64.b64decode(first["data"])) == first["step"] * first["height"]
     assert len(recording.messages) >= messages["recorded"]
     rebuilt = from_recording((m.name, m.message)
                              for m in decode_messages(recording).messages)
