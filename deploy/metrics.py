@@ -48,6 +48,18 @@ class PerceptionMetrics(msgspec.Struct):
     unmatched: int  # detections with no ground truth for their frame
 
 
+def perception_figures(errors: list[float], accepted: list[float], rejected: int,
+                       unmatched: int = 0) -> PerceptionMetrics:
+    """The perception figures of a report from every detection's error [mm] and those of
+    the detections the KB took in (NaN where there are none)."""
+    nan = float("nan")
+    return PerceptionMetrics(
+        detections=len(errors), error_mean_mm=statistics.fmean(errors) if errors else nan,
+        error_median_mm=statistics.median(errors) if errors else nan,
+        error_max_mm=max(errors, default=nan), rejected=rejected,
+        accepted_max_mm=max(accepted, default=nan), unmatched=unmatched)
+
+
 class MissionMetrics:
     """Folds messages (by key-table name) into the figures of a Hanoi report. Thread-safe:
     the live run feeds it from several subscriber threads. Retried requests and re-sent
@@ -166,13 +178,7 @@ class MissionMetrics:
                     errors.append(error)
                     if gated is not None and d.object_id in gated.accepted:
                         accepted_errors.append(error)
-            nan = float("nan")
-            return PerceptionMetrics(
-                detections=len(errors),
-                error_mean_mm=statistics.fmean(errors) if errors else nan,
-                error_median_mm=statistics.median(errors) if errors else nan,
-                error_max_mm=max(errors, default=nan), rejected=rejected,
-                accepted_max_mm=max(accepted_errors, default=nan), unmatched=unmatched)
+            return perception_figures(errors, accepted_errors, rejected, unmatched)
 
 
 def from_recording(messages: Iterable[tuple[str, msgspec.Struct]]) -> MissionMetrics:

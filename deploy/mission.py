@@ -9,7 +9,6 @@ Perception into the KB. The motion planners see the world only through the KB.
 
 from __future__ import annotations
 
-import statistics
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -17,12 +16,14 @@ from typing import TextIO
 
 import msgspec
 
-from eaog.deploy.metrics import AgentMetrics
+from eaog.deploy.metrics import AgentMetrics, PerceptionMetrics, perception_figures
+from eaog.graphs.domains import DOMAINS
 from eaog.graphs.spec import load, resolve_graph
 from eaog.protocol.messages import (
     ActionRequest,
     ActionResult,
     Fact,
+    FailureReason,
     MissionReport,
     ObjectState,
     Outcome,
@@ -184,7 +185,7 @@ def run_hanoi(disks: int, seed: int = 0, gui: bool = False,
     mirrored = {a: MirroredPlanner(p, kb) for a, p in planners.items()}
     tmpi = TmpInterface(layout, kb, mirrored, robot,
                         tmp_config or TmpConfig(seed=seed), after_execution=perceive)
-    say = _progress_printer(progress, disks)
+    say = _progress_printer(progress)
     planner = TaskPlanner(load(resolve_graph("hanoi")), tmpi, {"disks": disks},
                           mission=f"hanoi{disks}-s{seed}", progress=say)
     try:
@@ -195,47 +196,59 @@ def run_hanoi(disks: int, seed: int = 0, gui: bool = False,
         for p in planners.values():
             p.close()
         sim.close()
-    return _hanoi_report(report, planner, planners, tmpi, perceive, final, disks, seed,
-                         time.perf_counter() - start)
+    agents = {agent: AgentMetrics(mp.stats.planning_s, mp.stats.attempts, mp.stats.failures)
+              for agent, mp in planners.items()}
+    seen = perception_figures(perceive.errors_mm, perceive.accepted_mm,
+                              kb.perception_rejected)
+    return hanoi_run(report, disks, seed, time.perf_counter() - start, final, agents,
+                     tmpi.handovers, seen, report.message)
 
 
-def _progress_printer(stream: TextIO | None, disks: int
+def progress_line(graph_index: int, hyperarc: str, outcome: Outcome | None,
+                  reason: FailureReason, detail: str, planning_s: float, attempts: int) -> str:
+    """The line ``eaog run`` prints for each hyper-arc tried (in one process or on the
+    stack, where it comes from the Task Planner's status)."""
+    verdict = "ok" if outcome is Outcome.SUCCEEDED else f"{outcome}: {reason.value} {detail}"
+    return (f"[graph {graph_index:3d}] {hyperarc:28s} {verdict} ({planning_s:.2f} s planning, "
+            f"{attempts} plans)")
+
+
+def _progress_printer(stream: TextIO | None
                       ) -> Callable[[ActionRequest, ActionResult], None]:
     def say(request: ActionRequest, result: ActionResult) -> None:
-        if stream is None:
-            return
-        verdict = "ok" if result.outcome is Outcome.SUCCEEDED else \
-            f"{result.outcome.value}: {result.reason.value} {result.detail}"
-        print(f"[graph {request.graph_index:3d}] {request.hyperarc:28s} {verdict} "
-              f"({result.motion_planning_s:.2f} s planning, {result.attempts} plans)",
-              file=stream, flush=True)
+        if stream is not None:
+            print(progress_line(request.graph_index, request.hyperarc, result.outcome,
+                                result.reason, result.detail, result.motion_planning_s,
+                                result.attempts), file=stream, flush=True)
     return say
 
 
-def _hanoi_report(report: MissionReport, planner: TaskPlanner,
-                  planners: dict[str, MotionPlanner], tmpi: TmpInterface,
-                  perceive: _Perceiver, final: dict[str, list[int]], disks: int, seed: int,
-                  wall_s: float) -> HanoiRun:
-    domain = planner.domain
-    assert domain is not None
+def hanoi_run(report: MissionReport | None, disks: int, seed: int, wall_s: float,
+              final_stacks: dict[str, list[int]], agents: dict[str, AgentMetrics],
+              handovers: int, perception: PerceptionMetrics, message: str, *,
+              mode: str = "in-process", messages: MessageAccount | None = None,
+              services: list[ServiceProcess] | None = None,
+              recording: str | None = None) -> HanoiRun:
+    """The report of a Hanoi run from the Task Planner's report (None: the mission gave no
+    report) and the figures measured beside it, in one process or on the stack."""
+    domain = DOMAINS["hanoi"]
     target = {"A": [], "B": [], "C": list(range(disks, 0, -1))}
-    errors = perceive.errors_mm or [float("nan")]
-    agents = {}
-    for agent, mp in planners.items():
-        stats = mp.stats
-        agents[agent] = AgentMetrics(stats.planning_s, stats.attempts, stats.failures)
     return HanoiRun(
-        success=report.success, final_state_ok=final == target, disks=disks, seed=seed,
-        depth=report.depth, optimal_depth=domain.optimal_depth(planner.params),
-        actions_executed=report.actions_executed, handovers=tmpi.handovers,
-        task_planning_s=report.task_planning_s, expansion_s=report.expansion_s,
-        search_s=report.search_s, wall_s=wall_s, agents=agents,
-        perception_error_mm=sum(errors) / len(errors),
-        perception_error_median_mm=statistics.median(errors),
-        perception_error_max_mm=max(errors), perception_rejected=perceive.kb.perception_rejected,
-        perception_accepted_max_mm=max(perceive.accepted_mm or [float("nan")]),
-        final_stacks=final,
-        moves=[domain.summarise(s.binding, s.agents) for s in report.stages],
-        expansions=[msgspec.to_builtins(e) for e in report.expansions],
-        alternatives=[msgspec.to_builtins(a) for a in report.alternatives],
-        paper=PAPER_TABLE_1.get(disks), message=report.message, mission_s=report.wall_s)
+        success=report is not None and report.success, final_state_ok=final_stacks == target,
+        disks=disks, seed=seed, depth=report.depth if report else 0,
+        optimal_depth=domain.optimal_depth({"disks": disks}),
+        actions_executed=report.actions_executed if report else 0, handovers=handovers,
+        task_planning_s=report.task_planning_s if report else 0.0,
+        expansion_s=report.expansion_s if report else 0.0,
+        search_s=report.search_s if report else 0.0, wall_s=wall_s, agents=agents,
+        perception_error_mm=perception.error_mean_mm,
+        perception_error_median_mm=perception.error_median_mm,
+        perception_error_max_mm=perception.error_max_mm,
+        perception_rejected=perception.rejected,
+        perception_accepted_max_mm=perception.accepted_max_mm, final_stacks=final_stacks,
+        moves=[domain.summarise(s.binding, s.agents) for s in report.stages] if report else [],
+        expansions=[msgspec.to_builtins(e) for e in report.expansions] if report else [],
+        alternatives=[msgspec.to_builtins(a) for a in report.alternatives] if report else [],
+        paper=PAPER_TABLE_1.get(disks), message=message,
+        mission_s=report.wall_s if report else 0.0, mode=mode, messages=messages,
+        services=services or [], recording=recording)

@@ -13,6 +13,7 @@ queries for the perception figures, the stats requests) is counted and recorded 
 from __future__ import annotations
 
 import io
+import itertools
 import re
 import socket
 import sys
@@ -26,7 +27,13 @@ from typing import Final, TextIO
 import msgspec
 
 from eaog.deploy.metrics import MissionMetrics
-from eaog.deploy.mission import PAPER_TABLE_1, HanoiRun, MessageAccount, ServiceProcess
+from eaog.deploy.mission import (
+    HanoiRun,
+    MessageAccount,
+    ServiceProcess,
+    hanoi_run,
+    progress_line,
+)
 from eaog.deploy.supervisor import (
     DEFAULT_PROFILE,
     ProfileSpec,
@@ -35,7 +42,6 @@ from eaog.deploy.supervisor import (
     Supervisor,
     load_profile,
 )
-from eaog.graphs.domains import DOMAINS
 from eaog.protocol.messages import (
     ActionRequest,
     ActionResult,
@@ -244,7 +250,7 @@ class _TruthCalls:
 def _subscribe(node: Node, metrics: MissionMetrics, progress: TextIO | None,
                ids: str) -> _TruthCalls:
     truth = _TruthCalls()
-    frames = iter(range(1, 1 << 62))
+    frames = itertools.count(1)
 
     def on_frame(detections: Detections) -> None:
         metrics.add("kb_detect_req", detections)
@@ -274,11 +280,9 @@ def _subscribe(node: Node, metrics: MissionMetrics, progress: TextIO | None,
 
 def _status_printer(stream: TextIO) -> Callable[[PlannerStatus], None]:
     def say(status: PlannerStatus) -> None:
-        verdict = "ok" if status.outcome is Outcome.SUCCEEDED else \
-            f"{status.outcome}: {status.reason.value} {status.detail}"
-        print(f"[graph {status.graph_index:3d}] {status.hyperarc or '':28s} {verdict} "
-              f"({status.motion_planning_s:.2f} s planning, {status.attempts} plans)",
-              file=stream, flush=True)
+        print(progress_line(status.graph_index, status.hyperarc or "", status.outcome,
+                            status.reason, status.detail, status.motion_planning_s,
+                            status.attempts), file=stream, flush=True)
     return say
 
 
@@ -318,31 +322,13 @@ def _account(node: Node, ids: str) -> tuple[MessageAccount, list[ServiceProcess]
 def _report(metrics: MissionMetrics, result: MissionResult, final: GroundTruth, disks: int,
             seed: int, wall_s: float, account: MessageAccount, services: list[ServiceProcess],
             recording: str | None, gave_up: str | None) -> HanoiRun:
-    domain = DOMAINS["hanoi"]
     report = result.report
-    target = {"A": [], "B": [], "C": list(range(disks, 0, -1))}
-    seen = metrics.perception()
     message = result.detail if report is None else report.message
     if gave_up:
         message = f"{message}; {gave_up}" if message else gave_up
-    return HanoiRun(
-        success=report is not None and report.success, final_state_ok=final.stacks == target,
-        disks=disks, seed=seed, depth=report.depth if report else 0,
-        optimal_depth=domain.optimal_depth({"disks": disks}),
-        actions_executed=report.actions_executed if report else 0,
-        handovers=metrics.handovers(),
-        task_planning_s=report.task_planning_s if report else 0.0,
-        expansion_s=report.expansion_s if report else 0.0,
-        search_s=report.search_s if report else 0.0, wall_s=wall_s, agents=metrics.agents(),
-        perception_error_mm=seen.error_mean_mm, perception_error_median_mm=seen.error_median_mm,
-        perception_error_max_mm=seen.error_max_mm, perception_rejected=seen.rejected,
-        perception_accepted_max_mm=seen.accepted_max_mm, final_stacks=final.stacks,
-        moves=[domain.summarise(s.binding, s.agents) for s in report.stages] if report else [],
-        expansions=[msgspec.to_builtins(e) for e in report.expansions] if report else [],
-        alternatives=[msgspec.to_builtins(a) for a in report.alternatives] if report else [],
-        paper=PAPER_TABLE_1.get(disks), message=message, mode="stack",
-        mission_s=report.wall_s if report else 0.0, messages=account,
-        services=services, recording=recording)
+    return hanoi_run(report, disks, seed, wall_s, final.stacks, metrics.agents(),
+                     metrics.handovers(), metrics.perception(), message, mode="stack",
+                     messages=account, services=services, recording=recording)
 
 
 __all__ = ["STACK_SERVICES", "StackError", "StackFailed", "default_recording",
