@@ -134,7 +134,8 @@ def hanoi_missions(disk_counts: list[int], seeds: list[int], out: Path) -> int:
     """``eaog bench hanoi``: whole missions with geometry in the loop, the paper's Table 1
     columns (d, TP, MP time and attempts per arm) beside the paper's figures; medians over
     the seeds. Writes ``hanoi.json`` and ``hanoi.md`` to ``out``."""
-    from eaog.deploy.mission import PAPER_TABLE_1, run_hanoi
+    from eaog.deploy.mission import run_hanoi
+    from eaog.deploy.report import PAPER_TABLE_1
 
     rows: list[dict[str, Any]] = []
     header = ("| N | runs ok | d (optimum) | TP [s] | right MP [s] / attempts | "
@@ -143,7 +144,7 @@ def hanoi_missions(disk_counts: list[int], seeds: list[int], out: Path) -> int:
     lines = [header, "|" + "---|" * 13]
     print(header)
     for disks in disk_counts:
-        runs = [run_hanoi(disks, seed, progress=None) for seed in seeds]
+        runs = [run_hanoi(disks, seed, in_process=True, progress=None) for seed in seeds]
         ok = [r for r in runs if r.success and r.final_state_ok]
 
         def med(values: list[float]) -> float:
@@ -199,6 +200,7 @@ def request_reply(calls: int, delays_s: list[float], out: Path) -> int:
     and through the delay proxy (KbQuery -> KbSnapshot, the smallest call of the loop).
     Writes ``rpc.json`` and ``rpc.md`` to ``out``."""
     from eaog.deploy.delay_proxy import DelayProxy
+    from eaog.protocol import keys
     from eaog.protocol.messages import KbQuery, KbSnapshot, Stamp
     from eaog.services.transport import Node, TransportConfig
 
@@ -215,7 +217,7 @@ def request_reply(calls: int, delays_s: list[float], out: Path) -> int:
             def answer(query: KbQuery) -> KbSnapshot:
                 return KbSnapshot(revision=query.min_revision, stamp=Stamp(0))
 
-            server.serve("kb_query_req", answer)
+            server.serve(keys.KB_QUERY, answer)
             server.declare_alive("kb")
             links: list[tuple[str, float | None]] = [("direct", None)]
             links += [(f"proxy {d:g} s one-way", d) for d in delays_s]
@@ -240,7 +242,9 @@ def request_reply(calls: int, delays_s: list[float], out: Path) -> int:
 
 
 def _round_trips(label: str, endpoint: str, calls: int) -> dict[str, Any]:
-    from eaog.protocol.messages import KbQuery, KbSnapshot
+    from eaog.protocol import keys
+    from eaog.protocol.keys import CallPolicy
+    from eaog.protocol.messages import KbQuery
     from eaog.services.transport import Node, TransportConfig
 
     with Node(TransportConfig(connect=(endpoint,)), name="client") as client:
@@ -248,8 +252,8 @@ def _round_trips(label: str, endpoint: str, calls: int) -> dict[str, Any]:
         times = []
         for i in range(calls):
             began = time.perf_counter()
-            client.call("kb_query_req", KbQuery(request_id=f"{label}-{i}"), KbSnapshot,
-                        deadline_s=30)
+            client.call(keys.KB_QUERY, KbQuery(request_id=f"{label}-{i}"),
+                        policy=CallPolicy(deadline_s=30))
             times.append(time.perf_counter() - began)
     return {"link": label, "calls": calls, "median_ms": 1e3 * statistics.median(times),
             "min_ms": 1e3 * min(times), "max_ms": 1e3 * max(times)}
@@ -268,8 +272,8 @@ def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path)
     import io
     import tempfile
 
-    from eaog.deploy.mission import HanoiRun, run_hanoi
-    from eaog.deploy.stack_mission import run_hanoi_on_stack
+    from eaog.deploy.mission import run_hanoi
+    from eaog.deploy.report import HanoiRun
     from eaog.deploy.supervisor import DEFAULT_PROFILE, ProfileSpec, Supervisor, load_profile
 
     base = load_profile(DEFAULT_PROFILE)
@@ -296,16 +300,17 @@ def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path)
         for disks in disk_counts:
             results: dict[str, list[HanoiRun]] = {mode: [] for mode in modes}
             for k in range(runs):
-                results["in_process"].append(run_hanoi(disks, seed, progress=None))
+                results["in_process"].append(run_hanoi(disks, seed, in_process=True,
+                                                       progress=None))
                 for mode, services in (("stack", pinned), ("unpinned", unpinned)):
-                    results[mode].append(run_hanoi_on_stack(
+                    results[mode].append(run_hanoi(
                         disks, seed, profile=profile(services), progress=None,
                         record=Path(folder) / f"hanoi{disks}-{mode}-{k}.mcap"))
                 spec = profile(pinned)
                 variables = {"disks": str(disks), "seed": str(seed),
                              "record": str(Path(folder) / f"hanoi{disks}-connect-{k}.mcap")}
                 with Supervisor(spec, output=io.StringIO(), variables=variables):
-                    results["connect"].append(run_hanoi_on_stack(
+                    results["connect"].append(run_hanoi(
                         disks, seed, connect=spec.router.endpoint, progress=None))
             row: dict[str, Any] = {"disks": disks, "seed": seed, "runs": runs}
             for mode, done in results.items():

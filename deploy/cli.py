@@ -12,17 +12,10 @@ from typing import Any
 
 import msgspec
 
-#: ``eaog service NAME``: the module whose ``main(argv)`` runs each process of the stack.
-SERVICES = {
-    "router": "eaog.services.transport.router",
-    "recorder": "eaog.services.recorder.node",
-    "knowledge_base": "eaog.services.knowledge_base.__main__",
-    "robot": "eaog.services.robot.node",
-    "motion_planner": "eaog.services.motion_planner.__main__",
-    "perception": "eaog.services.perception.node",
-    "tmp_interface": "eaog.services.tmp_interface.node",
-    "task_planner": "eaog.services.task_planner.node",
-}
+from eaog.services.program import SERVICE_PROGRAMS
+
+#: ``eaog service NAME``: the router, and every service program.
+SERVICES = ("router", *SERVICE_PROGRAMS)
 
 
 def _param(text: str) -> tuple[str, int]:
@@ -99,16 +92,19 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help="seed of IK restarts and planners (default 0; "
                      "with --connect, the running stack's)")
     run.add_argument("--in-process", action="store_true",
-                     help="every part in this process (default: the service stack, one "
-                     "process per service over Zenoh)")
+                     help="the profile's services composed in this process over an "
+                     "in-process network (default: the service stack, one process per "
+                     "service over Zenoh)")
     run.add_argument("--connect", metavar="ENDPOINT",
                      help="run on the stack whose router is at ENDPOINT (default: bring one "
                      "up from --profile for this run and take it down after)")
     run.add_argument("--profile", type=Path, metavar="FILE",
-                     help="stack profile to bring up (default deploy/profiles/local.toml)")
+                     help="the stack's services: brought up, composed with --in-process, or "
+                     "expected with --connect (default deploy/profiles/local.toml)")
     run.add_argument("--record", type=Path, metavar="FILE.mcap",
                      help="where the stack brought up records (default "
-                     "recordings/hanoiN-sS-TIME.mcap; never overwritten)")
+                     "recordings/hanoiN-sS-TIME.mcap; never overwritten); --in-process "
+                     "records only when given")
     run.add_argument("--gui", action="store_true", help="show the robot (needs a display)")
     run.add_argument("--json", metavar="FILE", help="write the report as JSON to FILE ('-': "
                      "stdout)")
@@ -177,12 +173,12 @@ def parse(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.verb == "run":
-        if args.in_process and (args.connect or args.profile or args.record):
-            parser.error("run: --connect, --profile and --record are for the stack, not "
-                         "--in-process")
-        if args.connect and (args.profile or args.record):
+        if args.in_process and args.connect:
+            parser.error("run: --connect runs on a running stack; --in-process composes the "
+                         "profile's services in this process: choose one")
+        if args.connect and args.record:
             parser.error("run: with --connect the running stack records where it was told; "
-                         "--profile and --record apply to a stack brought up for the run")
+                         "--record applies to a stack brought up for the run")
         if args.gui and not args.in_process:
             parser.error("run: --gui needs --in-process (the stack's robot has no display)")
     if args.verb == "plan":
@@ -303,25 +299,19 @@ def _print_summary(result: dict[str, Any]) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from eaog.deploy.mission import run_hanoi
+    from eaog.deploy.mission import StackError, StackFailed, run_hanoi
+    from eaog.deploy.supervisor import DEFAULT_PROFILE, ProfileError
     from eaog.services.pr2.scene import HanoiLayout
 
     progress = None if args.quiet or args.json == "-" else sys.stderr
     try:
         HanoiLayout(args.disks)  # more disks than the gripper can hold: say so before anything
-        if args.in_process:
-            result = run_hanoi(args.disks, 0 if args.seed is None else args.seed, args.gui,
-                               progress=progress)
-        else:
-            from eaog.deploy.stack_mission import StackError, StackFailed, run_hanoi_on_stack
-            from eaog.deploy.supervisor import DEFAULT_PROFILE, ProfileError
-            try:
-                result = run_hanoi_on_stack(args.disks, args.seed, connect=args.connect,
-                                            profile=args.profile or DEFAULT_PROFILE,
-                                            record=args.record, progress=progress)
-            except (StackError, StackFailed, ProfileError, ConnectionError) as error:
-                print(f"eaog run: {error}", file=sys.stderr)
-                return 1
+        result = run_hanoi(args.disks, args.seed, in_process=args.in_process,
+                           connect=args.connect, profile=args.profile or DEFAULT_PROFILE,
+                           record=args.record, progress=progress, gui=args.gui)
+    except (StackError, StackFailed, ProfileError, ConnectionError) as error:
+        print(f"eaog run: {error}", file=sys.stderr)
+        return 1
     except ValueError as error:  # e.g. more disks than the gripper can hold
         print(f"eaog run: {error}", file=sys.stderr)
         return 2
@@ -351,10 +341,13 @@ def _print_run_summary(r: dict[str, Any]) -> None:
           f"by the KB's gate, worst accepted {r['perception_accepted_max_mm']:.1f}), "
           f"wall {r['wall_s']:.1f} s")
     if r["mode"] == "stack":
-        m = r["messages"]
-        verdict = "all recorded" if m["sent"] == m["recorded"] else "MISMATCH"
         print(f"  stack: {len(r['services'])} service processes ("
               + ", ".join(f"{s['name']} {s['pid']}" for s in r["services"]) + ")")
+    else:
+        print(f"  in process: {len(r['services'])} services composed")
+    if r["messages"] is not None:
+        m = r["messages"]
+        verdict = "all recorded" if m["sent"] == m["recorded"] else "MISMATCH"
         print(f"  messages: {m['sent']} sent, {m['recorded']} recorded ({verdict}) -> "
               f"{r['recording']}")
     for e in r["expansions"]:
@@ -373,7 +366,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         recording = read_recording(args.path)
         print(summarise(recording))
         decoded = decode_messages(recording)
-        print(describe(from_recording((m.name, m.message) for m in decoded.messages)))
+        print(describe(from_recording(m.message for m in decoded.messages)))
         if decoded.invalid:
             print("undecodable payloads: " + ", ".join(f"{k} {n}"
                                                        for k, n in decoded.invalid.items()))
@@ -428,7 +421,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if words[:1] == ["up"]:
         return _module_main("eaog.deploy.supervisor", words[1:])
     if words[:1] == ["service"] and len(words) > 1 and words[1] in SERVICES:
-        return _module_main(SERVICES[words[1]], words[2:])
+        if words[1] == "router":
+            return _module_main("eaog.services.transport.router", words[2:])
+        from eaog.services.program import program
+        return program(words[1]).main(words[2:])
     if words[:1] == ["replay"]:
         rest = words[1:]
         if "--redecide" in rest:

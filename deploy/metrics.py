@@ -28,6 +28,7 @@ from eaog.protocol.messages import (
     NodeStats,
     Outcome,
     PlanResult,
+    Stamp,
     StatsRequest,
 )
 
@@ -79,42 +80,41 @@ class MissionMetrics:
         self.stats: dict[str, NodeStats] = {}
         self._fences: dict[str, StatsRequest] = {}  # stats requests that ask the recorder to wait
 
-    def add(self, name: str, message: msgspec.Struct) -> None:
-        """One message as it travelled on the key-table entry ``name``."""
+    def add(self, message: msgspec.Struct) -> None:
+        """One message as it travelled (each type the fold reads has one channel)."""
         with self._lock:
-            self._add(name, message)
+            self._add(message)
 
-    def add_all(self, messages: Iterable[tuple[str, msgspec.Struct]]) -> None:
+    def add_all(self, messages: Iterable[msgspec.Struct]) -> None:
         with self._lock:
-            for name, message in messages:
-                self._add(name, message)
+            for message in messages:
+                self._add(message)
 
-    def _add(self, name: str, message: msgspec.Struct) -> None:
-        if isinstance(message, MissionRequest) and self.mission_request is None:
-            self.mission_request = message
-        elif isinstance(message, MissionResult):
-            if self.mission_request is None or \
-                    message.request_id == self.mission_request.request_id:
+    def _add(self, message: msgspec.Struct) -> None:
+        match message:
+            case MissionRequest() if self.mission_request is None:
+                self.mission_request = message
+            case MissionResult() if (self.mission_request is None or message.request_id
+                                     == self.mission_request.request_id):
                 self.mission_result = message
-        elif isinstance(message, PlanResult):
-            self._plans.setdefault(message.agent, {})[message.request_id] = message
-        elif isinstance(message, ActionRequest):
-            self._actions[message.request_id] = message
-        elif isinstance(message, ActionResult):
-            self._results[message.request_id] = message
-        elif isinstance(message, Detections) and name == "kb_detect_req":
-            self._frames[message.stamp.to_ns()] = message
-        elif isinstance(message, KbDetectResult):
-            self._gated[message.request_id] = message
-        elif isinstance(message, GroundTruth):
-            if message.frame is None:
+            case PlanResult():
+                self._plans.setdefault(message.agent, {})[message.request_id] = message
+            case ActionRequest():
+                self._actions[message.request_id] = message
+            case ActionResult():
+                self._results[message.request_id] = message
+            case Detections():
+                self._frames[message.stamp.to_ns()] = message
+            case KbDetectResult():
+                self._gated[message.request_id] = message
+            case GroundTruth(frame=None):
                 self.final_truth = message
-            elif message.found:
-                self._truth[message.frame.to_ns()] = message
-        elif isinstance(message, NodeStats):
-            self.stats[message.service] = message
-        elif isinstance(message, StatsRequest) and message.expect_recorded:
-            self._fences[message.request_id] = message
+            case GroundTruth(found=True, frame=Stamp() as frame):
+                self._truth[frame.to_ns()] = message
+            case NodeStats():
+                self.stats[message.service] = message
+            case StatsRequest() if message.expect_recorded:
+                self._fences[message.request_id] = message
 
     # --- figures ----------------------------------------------------------------------------
 
@@ -149,10 +149,6 @@ class MissionMetrics:
                 if result.outcome is Outcome.SUCCEEDED and rid in self._actions
                 and any(a.kind is ActionKind.TAKE for a in self._actions[rid].actions))
 
-    def frames_without_truth(self) -> int:
-        with self._lock:
-            return sum(1 for stamp in self._frames if stamp not in self._truth)
-
     def perception(self) -> PerceptionMetrics:
         """Every detection's distance to where the object really was at its frame."""
         with self._lock:
@@ -181,7 +177,7 @@ class MissionMetrics:
             return perception_figures(errors, accepted_errors, rejected, unmatched)
 
 
-def from_recording(messages: Iterable[tuple[str, msgspec.Struct]]) -> MissionMetrics:
+def from_recording(messages: Iterable[msgspec.Struct]) -> MissionMetrics:
     metrics = MissionMetrics()
     metrics.add_all(messages)
     return metrics

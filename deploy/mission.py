@@ -1,254 +1,348 @@
-"""A Hanoi mission with geometry in the loop, every part in this one process (``--in-process``).
+"""A Hanoi mission, as the run's client sees it: on a stack it brings up, on a running stack,
+or on the same services composed in this process.
 
-The parts are the services' cores and talk only through ``protocol`` messages: the Task
-Planner sends ``ActionRequest``s to the TMP Interface, which reads and updates the Knowledge
-Base, sends ``PlanRequest``s to one motion planner per arm and ``ExecuteRequest``s to the
-robot; after each executed hyper-arc the robot's head camera frame goes through Scene
-Perception into the KB. The motion planners see the world only through the KB.
+``run_hanoi`` brings up the profile's stack with the supervisor for the duration of the run
+(recorder first, so every message is recorded), or connects to a running one, or composes
+the profile's services in this process over an in-process network (``in_process``). Then,
+the same way every time, it sends the Task Planner one ``MissionRequest`` and builds the
+report from the messages it sees (``deploy.metrics``), plus the stack's own account: each
+service's process id and messages sent, against what the recorder holds.
+
+The run's client is one more node; what it sends (the mission request, ground-truth queries
+for the perception figures, the stats requests) is counted and recorded like the rest.
 """
 
 from __future__ import annotations
 
+import io
+import itertools
+import socket
 import sys
+import threading
 import time
+import uuid
 from collections.abc import Callable, Sequence
-from typing import TextIO
+from pathlib import Path
+from typing import Final, TextIO
 
 import msgspec
 
-from eaog.deploy.metrics import AgentMetrics, PerceptionMetrics, perception_figures
-from eaog.graphs.domains import DOMAINS
-from eaog.graphs.spec import load, resolve_graph
-from eaog.protocol.messages import (
-    ActionRequest,
-    ActionResult,
-    Fact,
-    FailureReason,
-    MissionReport,
-    ObjectState,
-    Outcome,
-    PlanRequest,
-    PlanResult,
-    RobotState,
-    Stamp,
+from eaog.deploy.compose import Composition
+from eaog.deploy.metrics import MissionMetrics
+from eaog.deploy.report import (
+    HanoiRun,
+    MessageAccount,
+    ServiceProcess,
+    hanoi_run,
+    progress_line,
 )
-from eaog.services.knowledge_base.kb import KnowledgeBase
-from eaog.services.motion_planner.service import MotionPlanner, MotionPlannerConfig
-from eaog.services.perception.detector import Perception
+from eaog.deploy.supervisor import (
+    DEFAULT_PROFILE,
+    ProfileSpec,
+    ServiceGaveUp,
+    StackFailed,
+    Supervisor,
+    load_profile,
+)
+from eaog.protocol import keys
+from eaog.protocol.keys import CallPolicy
+from eaog.protocol.messages import (
+    Detections,
+    GroundTruth,
+    KbQuery,
+    MissionRequest,
+    MissionResult,
+    Outcome,
+    PlannerStatus,
+    StatsRequest,
+    TruthRequest,
+)
 from eaog.services.pr2.model import ARM_AGENTS
-from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
-from eaog.services.robot.sim import RobotSim
-from eaog.services.task_planner.planner import TaskPlanner
-from eaog.services.tmp_interface.interface import TmpConfig, TmpInterface
+from eaog.services.transport import DeadlineExceeded, Node, ServicesMissing, TransportConfig
 
-PAPER_TABLE_1 = {  # Mastrogiovanni & Thomas, Table 1: mean figures per number of disks
-    3: {"d": 16.7, "tp_s": 0.78, "right_mp_s": 105.7, "right_attempts": 76.1,
-        "left_mp_s": 111.4, "left_attempts": 88.1},
-    4: {"d": 31.0, "tp_s": 3.27, "right_mp_s": 245.6, "right_attempts": 200.2,
-        "left_mp_s": 186.7, "left_attempts": 129.3},
-    5: {"d": 61.0, "tp_s": 15.2, "right_mp_s": 458.2, "right_attempts": 442.7,
-        "left_mp_s": 409.8, "left_attempts": 315.9},
-    6: {"d": 140.0, "tp_s": 59.7, "right_mp_s": 1017.3, "right_attempts": 854.2,
-        "left_mp_s": 678.7, "left_attempts": 475.5},
-}
+#: The recorder's liveliness name; it is accounted apart from the other services.
+RECORDER: Final = "recorder"
+#: How long the run waits for a running stack's services, and for a router to answer.
+_PROBE_S: Final = 1.0
+_SERVICES_S: Final = 180.0
+#: How long the recorder may take to receive the mission's last messages.
+_FENCE_WAIT_S: Final = 10.0
 
 
-class ServiceProcess(msgspec.Struct):
-    """One process of the stack, by its own account (its stats reply)."""
-
-    name: str
-    pid: int
-    sent: int
+class StackError(RuntimeError):
+    """The stack is not there, not complete, or not at the start of this mission."""
 
 
-class MessageAccount(msgspec.Struct):
-    """Every message the stack's processes say they sent, against what the recorder holds
-    (counted at the end of the mission, once the last ones arrived)."""
-
-    sent: int
-    recorded: int
-    by_service: dict[str, int]
+def default_recording(disks: int, seed: int) -> Path:
+    return Path("recordings") / f"hanoi{disks}-s{seed}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
 
 
-class HanoiRun(msgspec.Struct):
-    """The report of ``eaog run hanoi``."""
+def run_hanoi(disks: int, seed: int | None = None, *, in_process: bool = False,
+              connect: str | None = None, profile: Path | ProfileSpec = DEFAULT_PROFILE,
+              record: Path | None = None, progress: TextIO | None = sys.stderr,
+              gui: bool = False, transport: TransportConfig | None = None) -> HanoiRun:
+    """Run one mission and report it. Three ways to have the stack:
 
-    success: bool
-    final_state_ok: bool
-    disks: int
-    seed: int
-    depth: int
-    optimal_depth: int
-    actions_executed: int
-    handovers: int
-    task_planning_s: float
-    expansion_s: float
-    search_s: float
-    wall_s: float  # the whole run: start-up (and, on the stack, bringing it up and down)
-    agents: dict[str, AgentMetrics]
-    perception_error_mm: float  # mean over every detection
-    perception_error_median_mm: float
-    perception_error_max_mm: float
-    perception_rejected: int  # detections the KB's gate refused
-    perception_accepted_max_mm: float  # worst error that entered the world model
-    final_stacks: dict[str, list[int]]
-    moves: list[dict[str, object]]
-    expansions: list[dict[str, object]]
-    alternatives: list[dict[str, object]]
-    paper: dict[str, float] | None = None
-    message: str = ""
-    mode: str = "in-process"  # or "stack"
-    mission_s: float = 0.0  # the Task Planner's run from first decision to goal
-    messages: MessageAccount | None = None  # on the stack
-    services: list[ServiceProcess] = []  # on the stack
-    recording: str | None = None  # the stack's MCAP file, as its recorder names it
+    - ``connect``: the running stack whose router is there (``profile``'s services, by
+      their liveliness tokens). ``seed`` (IK restarts and
+      planners, the TMP Interface's, fixed when the stack starts) is whatever it runs with
+      unless ``seed`` says otherwise (then a mismatch is a StackError).
+    - ``in_process``: ``profile``'s services composed in this process (no router, no zenoh);
+      recorded only to ``record`` if given; ``gui`` shows the robot.
+    - otherwise: ``profile``'s stack brought up for the run (recorder included, to
+      ``record`` or a new file under ``recordings/``) and taken down after.
 
-
-class MirroredPlanner:
-    """A motion planner that refreshes its world from the KB whenever the KB has changed:
-    what the motion planner service does when it receives ``eaog/kb/snapshot``."""
-
-    def __init__(self, planner: MotionPlanner, kb: KnowledgeBase) -> None:
-        self.planner = planner
-        self.kb = kb
-        self.revision = -1
-
-    def plan(self, request: PlanRequest) -> PlanResult:
-        if self.kb.revision != self.revision:
-            self.planner.update_world(self.kb.snapshot())
-            self.revision = self.kb.revision
-        return self.planner.plan(request)
-
-
-class RobotLink:
-    """The robot as the TMP Interface sees it: execute, and report its measured joints."""
-
-    def __init__(self, sim: RobotSim) -> None:
-        self.sim = sim
-        self.execute = sim.execute
-
-    def measured_state(self) -> RobotState:
-        states = self.sim.joint_states()
-        return RobotState(joint_names=list(states.names), joint_positions=list(states.positions))
-
-
-class _Perceiver:
-    """Camera frame -> detections -> KB, measuring each detection's error against the robot's
-    ground truth (which only this measurement ever looks at). A ring hidden behind an arm is
-    fitted with a large error *and* a large sigma; the KB's gate keeps it out."""
-
-    def __init__(self, sim: RobotSim, perception: Perception, kb: KnowledgeBase) -> None:
-        self.sim, self.perception, self.kb = sim, perception, kb
-        self.errors_mm: list[float] = []  # every detection
-        self.accepted_mm: list[float] = []  # those the KB took in
-
-    def __call__(self) -> None:
-        detections = self.perception.detect(self.sim.camera_frame(),
-                                            Stamp.from_ns(time.time_ns()))
-        accepted = set(self.kb.apply_detections(detections))
-        truth = {o.object_id: o for o in self.sim.ground_truth()}
-        for d in detections.detections:
-            t = truth.get(d.object_id)
-            if t is None:
-                continue
-            dx = d.pose.position.x - t.pose.position.x
-            dy = d.pose.position.y - t.pose.position.y
-            dz = d.pose.position.z - t.pose.position.z
-            error = 1000.0 * (dx * dx + dy * dy + dz * dz) ** 0.5
-            self.errors_mm.append(error)
-            if d.object_id in accepted:
-                self.accepted_mm.append(error)
-
-
-def _initial_facts(stacks: dict[str, list[int]]) -> list[Fact]:
-    return [Fact("on", [f"disk{d}", f"rod{rod}"]) for rod, stack in stacks.items()
-            for d in stack]
-
-
-def run_hanoi(disks: int, seed: int = 0, gui: bool = False,
-              progress: TextIO | None = sys.stderr, tmp_config: TmpConfig | None = None,
-              obstacles: Sequence[ObjectState] = ()) -> HanoiRun:
-    """Run one mission to the goal (or to a bounded failure) and report it. ``obstacles``
-    are extra fixed bodies, known to the KB as the robot's map of the room."""
+    Raises StackError / StackFailed when no usable stack is there."""
     start = time.perf_counter()
-    layout = HanoiLayout(disks)
-    stacks = {"A": list(range(disks, 0, -1)), "B": [], "C": []}
-    sim = RobotSim(layout, stacks, gui=gui, obstacles=obstacles)
-    robot = RobotLink(sim)
-    catalogue = [*hanoi_objects(layout, stacks), *obstacles]
-    kb = KnowledgeBase(catalogue, _initial_facts(stacks), robot.measured_state())
-    perception = Perception([o for o in catalogue if o.category in ("disk", "rod")])
-    perceive = _Perceiver(sim, perception, kb)
-    perceive()
-    config = MotionPlannerConfig()
-    planners = {a: MotionPlanner(a, config) for a in ARM_AGENTS}
-    mirrored = {a: MirroredPlanner(p, kb) for a, p in planners.items()}
-    tmpi = TmpInterface(layout, kb, mirrored, robot,
-                        tmp_config or TmpConfig(seed=seed), after_execution=perceive)
-    say = _progress_printer(progress)
-    planner = TaskPlanner(load(resolve_graph("hanoi")), tmpi, {"disks": disks},
-                          mission=f"hanoi{disks}-s{seed}", progress=say)
+    spec = profile if isinstance(profile, ProfileSpec) else load_profile(profile)
+    tokens = tuple(s.token for s in spec.services)
+    if connect is not None:
+        return _on(connect, tokens, disks, seed, progress, start, transport)
+    seed = 0 if seed is None else seed
+    variables = {"disks": str(disks), "seed": str(seed)}
+    if in_process:
+        record = _new_recording(record)
+        if record is not None:
+            variables["record"] = str(record)
+        with Composition(spec, variables, leave_out=() if record else (RECORDER,),
+                         extra_args={"robot": ["--gui"]} if gui else None) as stack:
+            return _on(stack.endpoint, stack.tokens, disks, seed, progress, start, transport,
+                       mode="in-process")
+    endpoint = spec.router.endpoint
+    if _router_answers(endpoint):
+        raise StackError(f"a router already answers at {endpoint}: to run on that stack "
+                         f"say --connect {endpoint}, or stop it first")
+    record = _new_recording(record or default_recording(disks, seed))
+    assert record is not None
+    supervisor = Supervisor(spec, output=progress if progress is not None else io.StringIO(),
+                            variables={**variables, "record": str(record)})
+    supervisor.start()
+    watching = _Watch(supervisor)
     try:
-        report = planner.run()
-        final = sim.stacks()
+        return _on(endpoint, tokens, disks, seed, progress, start, transport,
+                   watching=watching)
     finally:
-        tmpi.close()
-        for p in planners.values():
-            p.close()
-        sim.close()
-    agents = {agent: AgentMetrics(mp.stats.planning_s, mp.stats.attempts, mp.stats.failures)
-              for agent, mp in planners.items()}
-    seen = perception_figures(perceive.errors_mm, perceive.accepted_mm,
-                              kb.perception_rejected)
-    return hanoi_run(report, disks, seed, time.perf_counter() - start, final, agents,
-                     tmpi.handovers, seen, report.message)
+        watching.end()
+        supervisor.stop()
 
 
-def progress_line(graph_index: int, hyperarc: str, outcome: Outcome | None,
-                  reason: FailureReason, detail: str, planning_s: float, attempts: int) -> str:
-    """The line ``eaog run`` prints for each hyper-arc tried (in one process or on the
-    stack, where it comes from the Task Planner's status)."""
-    verdict = "ok" if outcome is Outcome.SUCCEEDED else f"{outcome}: {reason.value} {detail}"
-    return (f"[graph {graph_index:3d}] {hyperarc:28s} {verdict} ({planning_s:.2f} s planning, "
-            f"{attempts} plans)")
+def _new_recording(record: Path | None) -> Path | None:
+    if record is None:
+        return None
+    if record.exists():
+        raise StackError(f"{record} exists; a recording is never overwritten")
+    record.parent.mkdir(parents=True, exist_ok=True)
+    return record
 
 
-def _progress_printer(stream: TextIO | None
-                      ) -> Callable[[ActionRequest, ActionResult], None]:
-    def say(request: ActionRequest, result: ActionResult) -> None:
-        if stream is not None:
-            print(progress_line(request.graph_index, request.hyperarc, result.outcome,
-                                result.reason, result.detail, result.motion_planning_s,
-                                result.attempts), file=stream, flush=True)
+def _on(endpoint: str, services: Sequence[str], disks: int, seed: int | None,
+        progress: TextIO | None, start: float, transport: TransportConfig | None, *,
+        mode: str = "stack", watching: _Watch | None = None) -> HanoiRun:
+    """The mission on the stack at ``endpoint`` whose services are ``services`` (their
+    liveliness names)."""
+    config = msgspec.structs.replace(transport or TransportConfig(), connect=(endpoint,))
+    with Node(config, name="eaog-run") as node:
+        return _mission(node, services, disks, seed, progress, start, mode, watching)
+
+
+class _Watch:
+    """The supervisor keeps restarting crashed services while the mission runs."""
+
+    def __init__(self, supervisor: Supervisor) -> None:
+        self.supervisor = supervisor
+        self.done = threading.Event()
+        self.gave_up: str | None = None
+        self._thread = threading.Thread(target=self._run, name="eaog-run:watch", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self.done.is_set():
+            try:
+                self.supervisor.watch(until=self.done.is_set)
+            except ServiceGaveUp as exc:
+                self.gave_up = str(exc)
+
+    def end(self) -> None:
+        self.done.set()
+        self._thread.join(timeout=5.0)
+
+
+def _router_answers(endpoint: str) -> bool:
+    """Whether a Zenoh router accepts a session at ``endpoint`` within a second. A refused
+    TCP connection answers at once (no waiting out zenoh's connect timeout)."""
+    proto, _, address = endpoint.partition("/")
+    host, _, port = address.rpartition(":")
+    if proto == "tcp" and port.isdigit():
+        try:
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=_PROBE_S):
+                pass
+        except OSError:
+            return False
+    probe = TransportConfig(connect=(endpoint,), connect_timeout_ms=int(_PROBE_S * 1000))
+    try:
+        with Node(probe, name="eaog-run:probe"):
+            return True
+    except ConnectionError:
+        return False
+
+
+def _mission(node: Node, services: Sequence[str], disks: int, seed: int | None,
+             progress: TextIO | None, start: float, mode: str,
+             watching: _Watch | None) -> HanoiRun:
+    try:
+        node.wait_for(services, _SERVICES_S)
+    except ServicesMissing as exc:
+        raise StackError(f"the stack is incomplete: {exc}") from exc
+    ids = f"eaog-run-{uuid.uuid4().hex[:8]}"
+    _check_start(node, disks, ids)
+    seed = _check_seed(node, seed, ids)
+    metrics = MissionMetrics()
+    truth_calls = _subscribe(node, metrics, progress, ids)
+    request = MissionRequest(request_id=f"{ids}/mission", task="hanoi",
+                             parameters={"disks": disks}, mission=f"hanoi{disks}-s{seed}-{ids}")
+    metrics.add(request)
+    try:
+        result = node.call(keys.MISSION, request)
+    except DeadlineExceeded as exc:
+        result = MissionResult(request.request_id, Outcome.FAILED, detail=str(exc))
+    metrics.add(result)
+    final = node.call(keys.TRUTH, TruthRequest(f"{ids}/final"))
+    metrics.add(final)
+    truth_calls.drain(_FENCE_WAIT_S)
+    account, processes, recording = _account(node, services, ids)
+    return _report(metrics, result, final, disks, seed, time.perf_counter() - start, account,
+                   processes, recording, watching.gave_up if watching else None, mode)
+
+
+def _check_start(node: Node, disks: int, ids: str) -> None:
+    """The stack's world must be this mission's start: N disks, all on rod A."""
+    snapshot = node.call(keys.KB_QUERY, KbQuery(f"{ids}/start"))
+    have = sorted(o.object_id for o in snapshot.objects if o.category == "disk")
+    if len(have) != disks:
+        raise StackError(f"the stack's world has {len(have)} disks, not {disks}: bring up a "
+                         f"stack with --set disks={disks}")
+    on_a = {f.args[0] for f in snapshot.facts if f.predicate == "on" and f.args[1:] == ["rodA"]}
+    if on_a != set(have):
+        raise StackError("the stack's world is not at the start of a Hanoi mission (a mission "
+                         "already ran on it): restart the stack")
+
+
+def _check_seed(node: Node, wanted: int | None, ids: str) -> int:
+    """The seed the stack's TMP Interface runs with (it says so in its stats)."""
+    stats = node.call(keys.STATS, StatsRequest(f"{ids}/seed"), service="tmp_interface")
+    seed = stats.parameters.get("seed")
+    if seed is None:
+        raise StackError(f"the stack's tmp_interface does not say its seed ({stats})")
+    if wanted is not None and wanted != seed:
+        raise StackError(f"the stack's TMP Interface runs with seed {seed}, not {wanted}: "
+                         f"bring up a stack with --set seed={wanted}, or leave --seed out")
+    return seed
+
+
+class _TruthCalls:
+    """Asks the simulator where objects really were at each detection frame, off the
+    subscriber thread's back (bounded), and knows when all asked have been answered."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._pending = 0
+
+    def begin(self) -> None:
+        with self._cond:
+            self._pending += 1
+
+    def end(self) -> None:
+        with self._cond:
+            self._pending -= 1
+            self._cond.notify_all()
+
+    def drain(self, timeout_s: float) -> bool:
+        with self._cond:
+            return self._cond.wait_for(lambda: self._pending == 0, timeout=timeout_s)
+
+
+def _subscribe(node: Node, metrics: MissionMetrics, progress: TextIO | None,
+               ids: str) -> _TruthCalls:
+    truth = _TruthCalls()
+    frames = itertools.count(1)
+
+    def on_frame(detections: Detections) -> None:
+        metrics.add(detections)
+        truth.begin()
+        try:
+            metrics.add(node.call(
+                keys.TRUTH, TruthRequest(f"{ids}/frame{next(frames)}", detections.stamp)))
+        except DeadlineExceeded:
+            pass  # the frame stays unmatched and is counted as such
+        finally:
+            truth.end()
+
+    node.subscribe(keys.KB_DETECT.requests, on_frame)
+    node.subscribe(keys.KB_DETECT.replies, metrics.add)
+    node.subscribe(keys.ACTION.requests, metrics.add)
+    node.subscribe(keys.ACTION.replies, metrics.add)
+    for agent in ARM_AGENTS:
+        node.subscribe(keys.PLAN.replies, metrics.add, agent=agent)
+    if progress is not None:
+        node.subscribe(keys.PLANNER_STATUS, _status_printer(progress))
+    return truth
+
+
+def _status_printer(stream: TextIO) -> Callable[[PlannerStatus], None]:
+    def say(status: PlannerStatus) -> None:
+        print(progress_line(status.graph_index, status.hyperarc or "", status.outcome,
+                            status.reason, status.detail, status.motion_planning_s,
+                            status.attempts), file=stream, flush=True)
     return say
 
 
-def hanoi_run(report: MissionReport | None, disks: int, seed: int, wall_s: float,
-              final_stacks: dict[str, list[int]], agents: dict[str, AgentMetrics],
-              handovers: int, perception: PerceptionMetrics, message: str, *,
-              mode: str = "in-process", messages: MessageAccount | None = None,
-              services: list[ServiceProcess] | None = None,
-              recording: str | None = None) -> HanoiRun:
-    """The report of a Hanoi run from the Task Planner's report (None: the mission gave no
-    report) and the figures measured beside it, in one process or on the stack."""
-    domain = DOMAINS["hanoi"]
-    target = {"A": [], "B": [], "C": list(range(disks, 0, -1))}
-    return HanoiRun(
-        success=report is not None and report.success, final_state_ok=final_stacks == target,
-        disks=disks, seed=seed, depth=report.depth if report else 0,
-        optimal_depth=domain.optimal_depth({"disks": disks}),
-        actions_executed=report.actions_executed if report else 0, handovers=handovers,
-        task_planning_s=report.task_planning_s if report else 0.0,
-        expansion_s=report.expansion_s if report else 0.0,
-        search_s=report.search_s if report else 0.0, wall_s=wall_s, agents=agents,
-        perception_error_mm=perception.error_mean_mm,
-        perception_error_median_mm=perception.error_median_mm,
-        perception_error_max_mm=perception.error_max_mm,
-        perception_rejected=perception.rejected,
-        perception_accepted_max_mm=perception.accepted_max_mm, final_stacks=final_stacks,
-        moves=[domain.summarise(s.binding, s.agents) for s in report.stages] if report else [],
-        expansions=[msgspec.to_builtins(e) for e in report.expansions] if report else [],
-        alternatives=[msgspec.to_builtins(a) for a in report.alternatives] if report else [],
-        paper=PAPER_TABLE_1.get(disks), message=message,
-        mission_s=report.wall_s if report else 0.0, mode=mode, messages=messages,
-        services=services or [], recording=recording)
+def _account(node: Node, names: Sequence[str], ids: str
+             ) -> tuple[MessageAccount | None, list[ServiceProcess], str | None]:
+    """Every service's count of what it sent (its reply included), then the recorder's count
+    once it holds at least that many besides its own replies: ``sent == recorded`` unless a
+    message was lost, or a process restarted (its earlier count died with it), or the
+    recorder started after the others (a stack not brought up by this run). No account
+    without a recorder (an in-process run that records nothing)."""
+    by_service: dict[str, int] = {}
+    services: list[ServiceProcess] = []
+    for name in names:
+        if name == RECORDER:
+            continue
+        try:
+            stats = node.call(keys.STATS, StatsRequest(f"{ids}/stats-{name}"), service=name)
+        except DeadlineExceeded:
+            continue  # gone: not in the list, its messages not in ``sent``
+        by_service[name] = stats.sent
+        services.append(ServiceProcess(name, stats.pid, stats.sent))
+    if RECORDER not in names:
+        return None, services, None
+    by_service["eaog-run"] = sum(node.counters().sent.values()) + 1  # + the fence request
+    fence = StatsRequest(f"{ids}/stats-recorder", expect_recorded=sum(by_service.values()),
+                         wait_s=_FENCE_WAIT_S)
+    try:
+        recorder = node.call(keys.STATS, fence, service="recorder",
+                             policy=CallPolicy(deadline_s=2 * _FENCE_WAIT_S, retries=0))
+    except DeadlineExceeded:
+        return MessageAccount(sent=sum(by_service.values()), recorded=0,
+                              by_service=by_service), services, None
+    by_service["recorder"] = recorder.sent
+    services.insert(0, ServiceProcess("recorder", recorder.pid, recorder.sent))
+    account = MessageAccount(sent=sum(by_service.values()), recorded=recorder.recorded or 0,
+                             by_service=by_service)
+    return account, services, recorder.detail or None
+
+
+def _report(metrics: MissionMetrics, result: MissionResult, final: GroundTruth, disks: int,
+            seed: int, wall_s: float, account: MessageAccount | None,
+            services: list[ServiceProcess], recording: str | None, gave_up: str | None,
+            mode: str) -> HanoiRun:
+    report = result.report
+    message = result.detail if report is None else report.message
+    if gave_up:
+        message = f"{message}; {gave_up}" if message else gave_up
+    return hanoi_run(report, disks, seed, wall_s, final.stacks, metrics.agents(),
+                     metrics.handovers(), metrics.perception(), message, mode=mode,
+                     messages=account, services=services, recording=recording)
+
+
+__all__ = ["StackError", "StackFailed", "default_recording", "run_hanoi"]

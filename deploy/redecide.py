@@ -32,7 +32,7 @@ import msgspec
 from mcap.exceptions import McapError
 
 from eaog.graphs.spec import SpecError, load, resolve_graph
-from eaog.protocol.keys import key
+from eaog.protocol import keys
 from eaog.protocol.messages import (
     ActionRequest,
     ActionResult,
@@ -223,7 +223,8 @@ def _timeout(request: ActionRequest, recorded: MissionReport | None,
              failures: int) -> ActionResult:
     """The answer the planner's client makes up at its deadline. Its detail names the
     deadline, which only the recorded report still holds (as the alternative it led to)."""
-    detail = (f"{key('action_req')}: no reply to request {request.request_id!r} recorded "
+    detail = (f"{keys.ACTION.requests.template}: no reply to request "
+              f"{request.request_id!r} recorded "
               "before the planner moved on")
     if recorded is not None and failures < len(recorded.alternatives):
         alternative = recorded.alternatives[failures]
@@ -273,7 +274,8 @@ def redecide(path: str | os.PathLike[str], request_id: str | None = None) -> Red
     missions = _missions(decoded.messages)
     if not missions:
         cut = f" (the file was {recording.note})" if recording.truncated else ""
-        raise ValueError(f"{path}: no MissionRequest recorded on {key('mission_req')}{cut}")
+        raise ValueError(f"{path}: no MissionRequest recorded on "
+                         f"{keys.MISSION.requests.template}{cut}")
     mission, chosen = _choose(missions, request_id, path)
     request = mission.request
     next_mission_ns = min([m.start_ns for m in missions if m.start_ns > mission.start_ns],

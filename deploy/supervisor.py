@@ -284,6 +284,21 @@ def _resolve(variables: Mapping[str, str], built_in: Mapping[str, str]) -> dict[
     return values
 
 
+def placeholder_values(profile: ProfileSpec, variables: Mapping[str, str] | None,
+                       connect: str) -> dict[str, str]:
+    """Every placeholder's value for ``profile``: its variables overridden by
+    ``variables`` and resolved, ``{timestamp}`` (now, unless set), ``{python}`` and
+    ``{connect}``."""
+    merged = {"timestamp": time.strftime("%Y%m%d-%H%M%S"), **profile.variables,
+              **(variables or {})}
+    return _resolve(merged, {"python": sys.executable, "connect": connect})
+
+
+def service_commands(profile: ProfileSpec, values: Mapping[str, str]) -> list[list[str]]:
+    """The argv of each service of ``profile``, in start order, placeholders expanded."""
+    return [[_expand(arg, values) for arg in s.command] for s in profile.services]
+
+
 def _how(returncode: int) -> str:
     if returncode < 0:
         try:
@@ -341,11 +356,8 @@ class Supervisor:
         """``variables`` override the profile's; a placeholder left unset is a
         :class:`ProfileError`."""
         self.profile = profile
-        self.variables = {"timestamp": time.strftime("%Y%m%d-%H%M%S"), **profile.variables,
-                          **(variables or {})}
-        endpoint = profile.router.endpoint
         #: Every placeholder's value: the variables resolved, ``{python}``, ``{connect}``.
-        self._values = _resolve(self.variables, {"python": sys.executable, "connect": endpoint})
+        self._values = placeholder_values(profile, variables, profile.router.endpoint)
         self._out = output if output is not None else sys.stdout
         self._out_lock = threading.Lock()
         self._lock = threading.Lock()
@@ -367,10 +379,10 @@ class Supervisor:
                                   profile.router.restart, profile.ready_timeout_s,
                                   _ROUTER_READY)
         self._services = [
-            _Child(s.name, [_expand(arg, self._values) for arg in s.command],
-                   self._env(s.name, s.env), s.token, s.restart,
+            _Child(s.name, argv, self._env(s.name, s.env), s.token, s.restart,
                    s.ready_timeout_s or profile.ready_timeout_s, cpus=s.cpus)
-            for s in profile.services]
+            for s, argv in zip(profile.services, service_commands(profile, self._values),
+                               strict=True)]
         self._waves = self._start_waves()
 
     # --- public ---------------------------------------------------------------------------
@@ -735,7 +747,7 @@ class Supervisor:
 
     @staticmethod
     def _token_key(child: _Child) -> str:
-        return keys.key("alive", service=child.token)
+        return keys.ALIVE.key(service=child.token)
 
     @staticmethod
     def _exit_text(child: _Child) -> str:

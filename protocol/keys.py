@@ -1,9 +1,18 @@
 """The key-expression table: the one place that says which key carries which message.
 
-Services build keys only through :func:`key`. Request/reply is carried as a *pair of
-pub/sub samples* (``…/req`` and ``…/rep``) rather than as Zenoh queries, because a Zenoh
-query and its reply are invisible to a subscriber on ``eaog/**``; as samples, the recorder
-sees every request and every reply (DESIGN.md §3).
+Every entry is a typed object, and callers pass the object, never a name: mypy then checks
+that ``node.call(PLAN, request, agent=...)`` sends a ``PlanRequest`` and returns a
+``PlanResult``. Three kinds of entries:
+
+- :class:`Topic` — pub/sub: one message type, one publishing service.
+- :class:`Rpc` — request/reply, carried as a *pair of pub/sub channels* (``…/req`` and
+  ``…/rep``) rather than as Zenoh queries, because a Zenoh query and its reply are invisible
+  to a subscriber on ``eaog/**``; as samples, the recorder sees every request and every reply.
+  The entry carries its deadline policy and who calls it.
+- :class:`Liveliness` — a token per service (``eaog/alive/{service}``), never a sample.
+
+A :class:`Channel` is one concrete template with one message type (a topic, or either half of
+an Rpc): what a subscriber receives and what the recorder files a sample under.
 """
 
 from __future__ import annotations
@@ -11,140 +20,266 @@ from __future__ import annotations
 import enum
 import re
 import string
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any, Generic, TypeVar
 
 import msgspec
 
 from eaog.protocol import messages as m
 
 ROOT = "eaog"
+#: Every key the stack uses (what the recorder subscribes to).
+EVERYTHING = f"{ROOT}/**"
+
+M = TypeVar("M", bound=msgspec.Struct)
+Q = TypeVar("Q", bound=msgspec.Struct)
+R = TypeVar("R", bound=msgspec.Struct)
+
+_SEGMENT = re.compile(r"^[A-Za-z0-9_.-]+$")
 
 
 class Pattern(enum.StrEnum):
     PUBSUB = "pubsub"
     REQUEST = "request"
     REPLY = "reply"
-    LIVELINESS = "liveliness"
 
 
-@dataclass(frozen=True)
-class KeySpec:
-    """One entry of the table: a key template, what travels on it, and how."""
+class CallPolicy(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """How long one kind of request may take, and how often it is re-sent (same id) inside
+    that time: an attempt lasts ``deadline_s / (retries + 1)``."""
+
+    deadline_s: float
+    retries: int = 2
+
+    def __post_init__(self) -> None:
+        if not self.deadline_s > 0 or self.retries < 0:
+            raise ValueError(f"need deadline_s > 0 and retries >= 0, got {self.deadline_s}, "
+                             f"{self.retries}")
+
+
+def _fields(template: str) -> tuple[str, ...]:
+    return tuple(f for _, f, _, _ in string.Formatter().parse(template) if f)
+
+
+def _build(name: str, template: str, fields: dict[str, str]) -> str:
+    wanted = _fields(template)
+    if set(wanted) != fields.keys():
+        raise ValueError(f"key {name!r} takes {wanted}, got {tuple(sorted(fields))}")
+    for f, value in fields.items():
+        if not _SEGMENT.match(value):
+            raise ValueError(f"key {name!r}: {f}={value!r} is not a plain key segment")
+    return template.format(**fields)
+
+
+@dataclass(frozen=True, eq=False)
+class Channel(Generic[M]):
+    """One key template and the one message type that travels on it."""
 
     name: str
     template: str
-    message: type[msgspec.Struct] | None
+    message: type[M]
     pattern: Pattern
+    #: The one service that publishes on the channel (a topic, a reply) or serves it (a
+    #: request), by its liveliness name; a template over the key's fields.
+    owner: str
     doc: str
-    #: The one service that serves (request, reply) or publishes (pub/sub) the key, by its
-    #: liveliness name; a template over the key's fields. Anyone may call or subscribe.
-    owner: str = "{service}"
+    #: Congestion control DROP instead of BLOCK: a periodic stream in which the next sample
+    #: supersedes the last. Everything else back-pressures the sender rather than lose a
+    #: sample the recorder must count.
+    droppable: bool = False
 
     @property
     def fields(self) -> tuple[str, ...]:
         """The placeholders of the template, in order."""
-        return tuple(f for _, f, _, _ in string.Formatter().parse(self.template) if f)
+        return _fields(self.template)
+
+    def key(self, **fields: str) -> str:
+        """The concrete key, refusing missing or extra fields and values that are not one
+        plain key segment (``a/**`` would widen a subscription)."""
+        return _build(self.name, self.template, fields)
+
+    def owner_of(self, **fields: str) -> str:
+        return self.owner.format(**{f: fields.get(f, "") for f in _fields(self.owner)})
 
     def wildcard(self) -> str:
         """The template with every placeholder replaced by ``*``: all keys it can produce."""
         return self.template.format(**{f: "*" for f in self.fields})
 
+    def __repr__(self) -> str:
+        return f"<{self.pattern} {self.template}: {self.message.__name__}>"
 
-_SEGMENT = re.compile(r"^[A-Za-z0-9_.-]+$")
 
-TABLE: tuple[KeySpec, ...] = (
-    KeySpec("perceive_req", "eaog/perception/perceive/req", m.PerceiveRequest,
-            Pattern.REQUEST, "look now: camera frame, detections, into the KB", owner="perception"),
-    KeySpec("perceive_rep", "eaog/perception/perceive/rep", m.PerceiveResult, Pattern.REPLY,
-            "what was seen and what the KB took in", owner="perception"),
-    KeySpec("kb_detect_req", "eaog/kb/detect/req", m.Detections, Pattern.REQUEST,
-            "one frame's detections, through the KB's gate", owner="knowledge_base"),
-    KeySpec("kb_detect_rep", "eaog/kb/detect/rep", m.KbDetectResult, Pattern.REPLY,
-            "which detections the gate accepted", owner="knowledge_base"),
-    KeySpec("kb_snapshot", "eaog/kb/snapshot", m.KbSnapshot, Pattern.PUBSUB,
-            "the world model, published on every revision", owner="knowledge_base"),
-    KeySpec("kb_query_req", "eaog/kb/query/req", m.KbQuery, Pattern.REQUEST,
-            "ask for a snapshot at or after a revision", owner="knowledge_base"),
-    KeySpec("kb_query_rep", "eaog/kb/query/rep", m.KbSnapshot, Pattern.REPLY,
-            "the snapshot answering a query", owner="knowledge_base"),
-    KeySpec("kb_update_req", "eaog/kb/update/req", m.KbUpdate, Pattern.REQUEST,
-            "compare-and-set change of facts and poses", owner="knowledge_base"),
-    KeySpec("kb_update_rep", "eaog/kb/update/rep", m.KbUpdateResult, Pattern.REPLY,
-            "whether the change was applied, and the new revision", owner="knowledge_base"),
-    KeySpec("action_req", "eaog/tmpi/action/req", m.ActionRequest, Pattern.REQUEST,
-            "the actions of one hyper-arc, to ground, plan and execute", owner="tmp_interface"),
-    KeySpec("action_rep", "eaog/tmpi/action/rep", m.ActionResult, Pattern.REPLY,
-            "feasibility and execution outcome of a hyper-arc", owner="tmp_interface"),
-    KeySpec("plan_req", "eaog/mp/{agent}/plan/req", m.PlanRequest, Pattern.REQUEST,
-            "a motion planning problem for one agent", owner="motion_planner_{agent}"),
-    KeySpec("plan_rep", "eaog/mp/{agent}/plan/rep", m.PlanResult, Pattern.REPLY,
-            "the trajectory, or why there is none", owner="motion_planner_{agent}"),
-    KeySpec("execute_req", "eaog/robot/{agent}/execute/req", m.ExecuteRequest, Pattern.REQUEST,
-            "run a trajectory on the robot", owner="robot"),
-    KeySpec("execute_rep", "eaog/robot/{agent}/execute/rep", m.ExecuteAck, Pattern.REPLY,
-            "execution acknowledgement", owner="robot"),
-    KeySpec("camera_req", "eaog/robot/camera/req", m.CameraRequest, Pattern.REQUEST,
-            "take one head-camera RGB-D frame", owner="robot"),
-    KeySpec("camera_rep", "eaog/robot/camera/rep", m.CameraImage, Pattern.REPLY,
-            "the frame", owner="robot"),
-    KeySpec("camera_image", "eaog/robot/camera/image", m.RawImage, Pattern.PUBSUB,
-            "each camera frame's colour image, for Foxglove's Image panel", owner="robot"),
-    KeySpec("robot_state_req", "eaog/robot/state/req", m.RobotStateQuery, Pattern.REQUEST,
-            "ask for the measured joints", owner="robot"),
-    KeySpec("robot_state_rep", "eaog/robot/state/rep", m.JointStates, Pattern.REPLY,
-            "the measured joints", owner="robot"),
-    KeySpec("truth_req", "eaog/sim/truth/req", m.TruthRequest, Pattern.REQUEST,
-            "evaluation only: the simulator's ground truth at a frame", owner="robot"),
-    KeySpec("truth_rep", "eaog/sim/truth/rep", m.GroundTruth, Pattern.REPLY,
-            "where the objects really were", owner="robot"),
-    KeySpec("joint_states", "eaog/robot/joint_states", m.JointStates, Pattern.PUBSUB,
-            "the robot's measured joint positions", owner="robot"),
-    KeySpec("mission_req", "eaog/tp/mission/req", m.MissionRequest, Pattern.REQUEST,
-            "run a task to its goal", owner="task_planner"),
-    KeySpec("mission_rep", "eaog/tp/mission/rep", m.MissionResult, Pattern.REPLY,
-            "the mission's report", owner="task_planner"),
-    KeySpec("planner_status", "eaog/tp/status", m.PlannerStatus, Pattern.PUBSUB,
-            "mission progress after every decision", owner="task_planner"),
-    KeySpec("stats_req", "eaog/stats/{service}/req", m.StatsRequest, Pattern.REQUEST,
-            "ask a service for its message counts (every service answers its own)"),
-    KeySpec("stats_rep", "eaog/stats/{service}/rep", m.NodeStats, Pattern.REPLY,
-            "the service's counts and process id"),
-    KeySpec("health", "eaog/health/{service}", m.ServiceHealth, Pattern.PUBSUB,
-            "periodic state of each service"),
-    KeySpec("alive", "eaog/alive/{service}", None, Pattern.LIVELINESS,
-            "liveliness token: the service is up and ready"),
-)
+class Topic(Channel[M]):
+    """A pub/sub channel (the only kind :meth:`Node.publish` accepts)."""
 
-BY_NAME: dict[str, KeySpec] = {spec.name: spec for spec in TABLE}
+    def __init__(self, name: str, template: str, message: type[M], *, owner: str, doc: str,
+                 droppable: bool = False) -> None:
+        super().__init__(name, template, message, Pattern.PUBSUB, owner, doc, droppable)
 
-#: The services of the stack, by liveliness name pattern (from the owners above).
-_SERVICE_NAMES = tuple(
-    re.compile(re.sub(r"\\\{\w+\\\}", "[A-Za-z0-9_.-]+", re.escape(spec.owner)) + r"\Z")
-    for spec in TABLE if spec.owner != "{service}")
+
+@dataclass(frozen=True, eq=False)
+class Rpc(Generic[Q, R]):
+    """Request/reply: ``{template}/req`` carries ``request``, ``{template}/rep`` the reply
+    with the same request id. ``deadline`` is the default policy of every call (a process's
+    ``TransportConfig.deadlines`` may override it by ``name``)."""
+
+    name: str
+    template: str
+    request: type[Q]
+    reply: type[R]
+    owner: str
+    callers: tuple[str, ...]
+    deadline: CallPolicy
+    doc: str
+    requests: Channel[Q] = field(init=False, repr=False)
+    replies: Channel[R] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "requests", Channel(
+            f"{self.name}_req", f"{self.template}/req", self.request, Pattern.REQUEST,
+            self.owner, self.doc))
+        object.__setattr__(self, "replies", Channel(
+            f"{self.name}_rep", f"{self.template}/rep", self.reply, Pattern.REPLY,
+            self.owner, f"the answer: {self.doc}"))
+
+    @property
+    def fields(self) -> tuple[str, ...]:
+        return _fields(self.template)
+
+    def owner_of(self, **fields: str) -> str:
+        return self.requests.owner_of(**fields)
+
+    def __repr__(self) -> str:
+        return f"<rpc {self.template}: {self.request.__name__} -> {self.reply.__name__}>"
+
+
+@dataclass(frozen=True, eq=False)
+class Liveliness:
+    """A liveliness token per service: present while the service is up and ready."""
+
+    name: str
+    template: str
+    doc: str
+
+    def key(self, **fields: str) -> str:
+        return _build(self.name, self.template, fields)
+
+    def wildcard(self) -> str:
+        return self.template.format(**{f: "*" for f in _fields(self.template)})
+
+
+def _s(seconds: float, retries: int) -> CallPolicy:
+    return CallPolicy(deadline_s=seconds, retries=retries)
+
+
+# Deadlines: each attempt must outlast one round trip plus the work (at 1 s one-way delay a
+# round trip is 2 s): planning is capped at 5 s a request by the TMP Interface, so a plan
+# attempt of 10 s holds; attempts are short enough that a restarted service (a motion planner
+# back after ~5 s) is asked again soon.
+
+# --- perception and the knowledge base ------------------------------------------------------
+PERCEIVE: Rpc[m.PerceiveRequest, m.PerceiveResult] = Rpc(
+    "perceive", "eaog/perception/perceive", m.PerceiveRequest, m.PerceiveResult,
+    owner="perception", callers=("tmp_interface",), deadline=_s(60.0, 2),
+    doc="look now: camera frame, detections, into the KB; answered once the KB has them")
+KB_DETECT: Rpc[m.Detections, m.KbDetectResult] = Rpc(
+    "kb_detect", "eaog/kb/detect", m.Detections, m.KbDetectResult,
+    owner="knowledge_base", callers=("perception",), deadline=_s(20.0, 3),
+    doc="one frame's detections, through the KB's gate (which it accepted)")
+KB_QUERY: Rpc[m.KbQuery, m.KbSnapshot] = Rpc(
+    "kb_query", "eaog/kb/query", m.KbQuery, m.KbSnapshot,
+    owner="knowledge_base",
+    callers=("tmp_interface", "perception", "motion_planner_{agent}", "client"),
+    deadline=_s(20.0, 3), doc="a snapshot of the world model at or after a revision")
+KB_UPDATE: Rpc[m.KbUpdate, m.KbUpdateResult] = Rpc(
+    "kb_update", "eaog/kb/update", m.KbUpdate, m.KbUpdateResult,
+    owner="knowledge_base", callers=("tmp_interface",), deadline=_s(20.0, 3),
+    doc="compare-and-set change of facts and poses (applied or not, the new revision)")
+KB_SNAPSHOT: Topic[m.KbSnapshot] = Topic(
+    "kb_snapshot", "eaog/kb/snapshot", m.KbSnapshot, owner="knowledge_base",
+    doc="the world model, published on every revision")
+
+# --- the TMP Interface and the motion planners ----------------------------------------------
+ACTION: Rpc[m.ActionRequest, m.ActionResult] = Rpc(
+    "action", "eaog/tmpi/action", m.ActionRequest, m.ActionResult,
+    owner="tmp_interface", callers=("task_planner",), deadline=_s(1800.0, 5),
+    doc="the actions of one hyper-arc, to ground, plan and execute (feasibility, outcome)")
+PLAN: Rpc[m.PlanRequest, m.PlanResult] = Rpc(
+    "plan", "eaog/mp/{agent}/plan", m.PlanRequest, m.PlanResult,
+    owner="motion_planner_{agent}", callers=("tmp_interface",), deadline=_s(120.0, 11),
+    doc="a motion planning problem for one agent (the trajectory, or why there is none)")
+
+# --- the robot ------------------------------------------------------------------------------
+EXECUTE: Rpc[m.ExecuteRequest, m.ExecuteAck] = Rpc(
+    "execute", "eaog/robot/{agent}/execute", m.ExecuteRequest, m.ExecuteAck,
+    owner="robot", callers=("tmp_interface",), deadline=_s(120.0, 5),
+    doc="run a trajectory on the robot, at most once per request id")
+CAMERA: Rpc[m.CameraRequest, m.CameraImage] = Rpc(
+    "camera", "eaog/robot/camera", m.CameraRequest, m.CameraImage,
+    owner="robot", callers=("perception",), deadline=_s(30.0, 2),
+    doc="one head-camera RGB-D frame")
+ROBOT_STATE: Rpc[m.RobotStateQuery, m.JointStates] = Rpc(
+    "robot_state", "eaog/robot/state", m.RobotStateQuery, m.JointStates,
+    owner="robot", callers=("tmp_interface",), deadline=_s(20.0, 3),
+    doc="the measured joints")
+TRUTH: Rpc[m.TruthRequest, m.GroundTruth] = Rpc(
+    "truth", "eaog/sim/truth", m.TruthRequest, m.GroundTruth,
+    owner="robot", callers=("client",), deadline=_s(20.0, 3),
+    doc="evaluation only: where the objects really were at a frame (no deciding service)")
+CAMERA_IMAGE: Topic[m.RawImage] = Topic(
+    "camera_image", "eaog/robot/camera/image", m.RawImage, owner="robot",
+    doc="each camera frame's colour image, for Foxglove's Image panel")
+JOINT_STATES: Topic[m.JointStates] = Topic(
+    "joint_states", "eaog/robot/joint_states", m.JointStates, owner="robot", droppable=True,
+    doc="the robot's measured joint positions after every executed trajectory")
+
+# --- the Task Planner -----------------------------------------------------------------------
+MISSION: Rpc[m.MissionRequest, m.MissionResult] = Rpc(
+    "mission", "eaog/tp/mission", m.MissionRequest, m.MissionResult,
+    owner="task_planner", callers=("client",), deadline=_s(86400.0, 0),
+    doc="run a task to its goal (the mission's report)")
+PLANNER_STATUS: Topic[m.PlannerStatus] = Topic(
+    "planner_status", "eaog/tp/status", m.PlannerStatus, owner="task_planner",
+    doc="mission progress after every decision")
+
+# --- every service --------------------------------------------------------------------------
+STATS: Rpc[m.StatsRequest, m.NodeStats] = Rpc(
+    "stats", "eaog/stats/{service}", m.StatsRequest, m.NodeStats,
+    owner="{service}", callers=("client",), deadline=_s(10.0, 4),
+    doc="a service's message counts and process id (every service answers its own)")
+ALIVE = Liveliness("alive", "eaog/alive/{service}",
+                   "liveliness token: the service is up and ready")
+
+RPCS: tuple[Rpc[Any, Any], ...] = (PERCEIVE, KB_DETECT, KB_QUERY, KB_UPDATE, ACTION, PLAN,
+                                   EXECUTE, CAMERA, ROBOT_STATE, TRUTH, MISSION, STATS)
+TOPICS: tuple[Topic[Any], ...] = (KB_SNAPSHOT, CAMERA_IMAGE, JOINT_STATES, PLANNER_STATUS)
+#: Every channel a sample may travel on: each topic, and both halves of each Rpc.
+CHANNELS: tuple[Channel[Any], ...] = (
+    *TOPICS, *(c for rpc in RPCS for c in (rpc.requests, rpc.replies)))
+RPC_BY_NAME: dict[str, Rpc[Any, Any]] = {rpc.name: rpc for rpc in RPCS}
+
+# A placeholder stands for exactly one key segment, as Channel.key() enforces.
+_PLACEHOLDER = re.compile(r"\\\{[A-Za-z_][A-Za-z0-9_]*\\\}")
+
+
+def _template_regex(template: str) -> re.Pattern[str]:
+    return re.compile(_PLACEHOLDER.sub(_SEGMENT.pattern[1:-1], re.escape(template)) + r"\Z")
+
+
+_MATCHERS: tuple[tuple[re.Pattern[str], Channel[Any]], ...] = tuple(
+    (_template_regex(c.template), c) for c in CHANNELS)
+_SERVICE_NAMES = tuple(_template_regex(c.owner) for c in CHANNELS if c.owner != "{service}")
+
+
+def channel_of(key: str) -> Channel[Any] | None:
+    """The channel whose template produces ``key`` (``eaog/mp/right_arm/plan/req`` -> the
+    requests of :data:`PLAN`), or None for a key outside the table."""
+    for pattern, channel in _MATCHERS:
+        if pattern.match(key):
+            return channel
+    return None
 
 
 def is_service_name(name: str) -> bool:
     """Whether ``name`` is one of the stack's services (the owner of some key)."""
     return any(pattern.match(name) for pattern in _SERVICE_NAMES)
-
-
-def owner(name: str, **fields: str) -> str:
-    """The service the table gives the key ``name`` (with ``fields``) to."""
-    spec = BY_NAME[name]
-    return spec.owner.format(**{f: fields.get(f, "") for f in spec.fields})
-
-
-def key(name: str, **fields: str) -> str:
-    """Build a concrete key from the table, refusing unknown names or bad segment values."""
-    try:
-        spec = BY_NAME[name]
-    except KeyError:
-        raise KeyError(f"no key named {name!r} in the protocol table") from None
-    missing = set(spec.fields) - fields.keys()
-    extra = fields.keys() - set(spec.fields)
-    if missing or extra:
-        raise ValueError(f"key {name!r} takes {spec.fields}, got {sorted(fields)}")
-    for field, value in fields.items():
-        if not _SEGMENT.match(value):
-            raise ValueError(f"key {name!r}: {field}={value!r} is not a plain key segment")
-    return spec.template.format(**fields)

@@ -126,14 +126,6 @@ class FailureReason(enum.StrEnum):
     DUPLICATE = "duplicate"
 
 
-class ServiceState(enum.StrEnum):
-    STARTING = "starting"
-    READY = "ready"
-    BUSY = "busy"
-    STOPPING = "stopping"
-    FAILED = "failed"
-
-
 # --- symbolic actions -----------------------------------------------------------------------
 
 
@@ -340,15 +332,13 @@ class KbUpdateResult(msgspec.Struct, frozen=True, tag="kb_update_result"):
 
 
 class ActionRequest(msgspec.Struct, frozen=True, tag="action_request"):
-    """Ask the TMP Interface to ground, plan and (unless ``check_only``) execute the ordered
-    actions of one hyper-arc. Atomic: every action is planned before any is executed."""
+    """Ask the TMP Interface to ground, plan and execute the ordered actions of one
+    hyper-arc. Atomic: every action is planned before any is executed."""
 
     request_id: str
     graph_index: int
     hyperarc: str
     actions: list[Action]
-    check_only: bool = False
-    deadline_s: float = 60.0
 
 
 class ActionResult(msgspec.Struct, frozen=True, tag="action_result"):
@@ -407,7 +397,6 @@ class PlanRequest(msgspec.Struct, frozen=True, tag="plan_request"):
 class Trajectory(msgspec.Struct, frozen=True):
     joint_names: list[str]
     points: list[list[float]]
-    times_s: list[float] = []
 
 
 class PlanResult(msgspec.Struct, frozen=True, tag="plan_result"):
@@ -593,15 +582,8 @@ class NodeStats(msgspec.Struct, frozen=True, tag="node_stats"):
     received: int
     recorded: int | None = None
     detail: str = ""
-
-
-class ServiceHealth(msgspec.Struct, frozen=True, tag="service_health"):
-    stamp: Stamp
-    service: str
-    pid: int
-    state: ServiceState
-    agent: str | None = None
-    detail: str = ""
+    #: What the service was started with that a client must match (``disks``, ``seed``).
+    parameters: dict[str, int] = {}
 
 
 #: Every message type that may be put on a key; the key table refers to these.
@@ -632,5 +614,4 @@ WIRE_TYPES: tuple[type[msgspec.Struct], ...] = (
     ExecuteAck,
     JointStates,
     PlannerStatus,
-    ServiceHealth,
 )

@@ -8,17 +8,19 @@
   through the gate, as a request so that whoever asked to look knows the KB has the result.
 - Liveliness: ``eaog/alive/knowledge_base``, declared after everything above is served.
 
-    python -m eaog.services.knowledge_base --connect tcp/127.0.0.1:7447 --disks 3
+    eaog service knowledge_base --connect tcp/127.0.0.1:7447 --disks 3
 """
 
 from __future__ import annotations
 
+import argparse
 import threading
 from collections.abc import Callable
 from typing import Final
 
 import msgspec
 
+from eaog.protocol import keys
 from eaog.protocol.messages import (
     Detections,
     Fact,
@@ -30,6 +32,7 @@ from eaog.protocol.messages import (
 )
 from eaog.services.knowledge_base.kb import KnowledgeBase
 from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
+from eaog.services.program import Program
 from eaog.services.transport import Node, TransportConfig
 
 SERVICE: Final = "knowledge_base"
@@ -107,16 +110,26 @@ class KnowledgeBaseService:
 
 def run(config: KnowledgeBaseConfig, transport: TransportConfig, stop: threading.Event,
         ready: Callable[[KnowledgeBaseService], None] | None = None) -> None:
-    """Serve the KB until ``stop`` is set; the Node is closed on every way out (an open
-    session hangs the interpreter's exit, FACTS.md)."""
+    """Serve the KB until ``stop`` is set; the Node is closed on every way out (a process
+    that leaves a zenoh session open hangs at exit)."""
     with Node(transport, name=SERVICE) as node:
         service = KnowledgeBaseService(
-            hanoi_kb(config.disks), lambda snapshot: node.publish("kb_snapshot", snapshot))
-        node.serve("kb_query_req", service.query)
-        node.serve("kb_update_req", service.update)
-        node.serve("kb_detect_req", service.detect)
+            hanoi_kb(config.disks), lambda snapshot: node.publish(keys.KB_SNAPSHOT, snapshot))
+        node.serve(keys.KB_QUERY, service.query)
+        node.serve(keys.KB_UPDATE, service.update)
+        node.serve(keys.KB_DETECT, service.detect)
         service.publish_snapshot()
         node.declare_alive(SERVICE)
         if ready is not None:
             ready(service)
         stop.wait()
+
+
+def _arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--disks", type=int, default=3, help="Hanoi disks on rod A at start")
+
+
+PROGRAM = Program(
+    SERVICE, "The Knowledge Base: facts and poses under one revision, perception gated.",
+    _arguments, lambda args: KnowledgeBaseConfig(disks=args.disks), run,
+    lambda config, service: f"revision {service.revision}")

@@ -9,14 +9,15 @@
 - Publishes: only the replies above.
 - Liveliness: ``eaog/alive/motion_planner_{agent}``, once it has a world and serves.
 
-    python -m eaog.services.motion_planner --agent right_arm --connect tcp/127.0.0.1:7447
+    eaog service motion_planner --agent right_arm --connect tcp/127.0.0.1:7447
 
-OMPL's ``solve`` holds the GIL (FACTS.md): while one request plans, this process's other
-Python threads wait. That is why each agent is its own process.
+OMPL's ``solve`` holds the GIL (OMPL 2.0's Python bindings): while one request plans, this
+process's other Python threads wait. That is why each agent is its own process on the stack.
 """
 
 from __future__ import annotations
 
+import argparse
 import logging
 import threading
 import time
@@ -25,17 +26,15 @@ from collections.abc import Callable
 
 import msgspec
 
+from eaog.protocol import keys
+from eaog.protocol.keys import CallPolicy
 from eaog.protocol.messages import KbQuery, KbSnapshot, PlanRequest, PlanResult
 from eaog.services.motion_planner.service import MotionPlanner, MotionPlannerConfig
 from eaog.services.pr2.model import ARM_AGENTS
+from eaog.services.program import Program
 from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
 
 log = logging.getLogger(__name__)
-
-
-def service_name(agent: str) -> str:
-    """The liveliness name of ``agent``'s planner (the profiles' ``ready_token``)."""
-    return f"motion_planner_{agent}"
 
 
 class MotionPlannerNodeConfig(msgspec.Struct, frozen=True, kw_only=True,
@@ -108,14 +107,15 @@ def fetch_world(node: Node, service: MotionPlannerService, config: MotionPlanner
     """Query the KB until the planner has a world, ``stop`` is set, or the start-up timeout
     passes (NoWorld). The id is new per process: the KB caches replies by id, so a restarted
     planner reusing an old id would be handed an old snapshot."""
-    request = KbQuery(request_id=f"{service_name(config.agent)}-{uuid.uuid4().hex[:12]}")
+    name = keys.PLAN.owner_of(agent=config.agent)
+    request = KbQuery(request_id=f"{name}-{uuid.uuid4().hex[:12]}")
     end = time.monotonic() + config.start_timeout_s
     while not stop.is_set() and not service.wait_world(0):
         if time.monotonic() >= end:
             raise NoWorld(f"no knowledge base answered within {config.start_timeout_s:g} s")
         try:
-            service.on_snapshot(node.call("kb_query_req", request, KbSnapshot,
-                                          deadline_s=config.kb_deadline_s))
+            service.on_snapshot(node.call(keys.KB_QUERY, request,
+                                          policy=CallPolicy(deadline_s=config.kb_deadline_s)))
         except DeadlineExceeded:
             log.info("knowledge base not answering yet; asking again")
 
@@ -124,18 +124,29 @@ def run(config: MotionPlannerNodeConfig, transport: TransportConfig, stop: threa
         ready: Callable[[MotionPlannerService], None] | None = None) -> bool:
     """Serve ``config.agent``'s plans until ``stop``; False if stopped before a world came.
     Node and pybullet client are closed on every way out."""
-    name = service_name(config.agent)
+    name = keys.PLAN.owner_of(agent=config.agent)
     with MotionPlanner(config.agent, config.planner) as planner, \
             Node(transport, name=name) as node:
         service = MotionPlannerService(planner, config.revision_wait_s)
         # Subscribe before asking, so no revision published in between is missed.
-        node.subscribe("kb_snapshot", KbSnapshot, service.on_snapshot)
+        node.subscribe(keys.KB_SNAPSHOT, service.on_snapshot)
         fetch_world(node, service, config, stop)
         if stop.is_set():
             return False
-        node.serve("plan_req", service.plan, agent=config.agent)
+        node.serve(keys.PLAN, service.plan, agent=config.agent)
         node.declare_alive(name)
         if ready is not None:
             ready(service)
         stop.wait()
     return True
+
+
+def _arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--agent", "--arm", required=True, choices=ARM_AGENTS,
+                        help="the agent whose motions this process plans")
+
+
+PROGRAM = Program(
+    "motion_planner", "The motion planner of one agent (OMPL, collision checks in pybullet).",
+    _arguments, lambda args: MotionPlannerNodeConfig(agent=args.agent), run,
+    lambda config, service: f"{config.agent} at KB revision {service.revision}")

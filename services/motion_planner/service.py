@@ -1,29 +1,21 @@
 """The motion planner service's domain core for one arm agent: plans joint-space motions in
 a collision world mirrored from the knowledge base (never from the simulator).
 
-What the service node will do with it (keys from ``eaog.protocol.keys``; this module does
-not import zenoh):
-
-- subscribes ``eaog/kb/snapshot`` (``KbSnapshot``) -> :meth:`MotionPlanner.update_world`;
-  at start-up it asks ``eaog/kb/query/req`` and reads the answer on ``eaog/kb/query/rep``.
-- serves ``eaog/mp/{agent}/plan/req`` (``PlanRequest``) -> :meth:`MotionPlanner.plan` ->
-  publishes ``eaog/mp/{agent}/plan/rep`` (``PlanResult``). Retries carry the same
-  request id and get the cached result: a request is planned at most once.
-- publishes ``eaog/health/{service}`` (``ServiceHealth``, with :attr:`MotionPlanner.stats`
-  in its detail) and holds the liveliness token ``eaog/alive/{service}`` once it has a world.
+Its node (``node.py``) mirrors ``eaog/kb/snapshot`` into :meth:`MotionPlanner.update_world`
+and serves ``eaog/mp/{agent}/plan`` with :meth:`MotionPlanner.plan`; a retried request id
+is answered from the node's reply cache, so this core never sees it twice.
 
 Outcomes: SUCCEEDED with a trajectory; INFEASIBLE when the start or goal collides or no path
 was found in time (sampling planners cannot prove there is none, so TIMEOUT is infeasible
 too); REJECTED for requests that cannot be planned as asked (INVALID_REQUEST, UNKNOWN_OBJECT,
-STALE_REVISION, DUPLICATE); FAILED when planning itself broke. ``PlanResult`` has no text
-field, so the human-readable reason is kept and served by :meth:`MotionPlanner.explain`.
+STALE_REVISION); FAILED when planning itself broke. Every result that is not a success says
+why in words in its ``detail``.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from collections import OrderedDict
 from collections.abc import Iterator
 from contextlib import contextmanager
 from types import TracebackType
@@ -72,8 +64,6 @@ class MotionPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=Tru
     max_step: float = 0.05
     #: Penetration below this depth (m) is contact, not collision.
     tolerance_m: float = 0.001
-    #: How many results are kept for retried request ids.
-    cache_size: int = 1024
 
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
@@ -82,8 +72,8 @@ class MotionPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=Tru
             raise ValueError(f"resolution must be in (0, 1), got {self.resolution}")
         if not 0 < self.time_limit_s <= self.max_time_limit_s:
             raise ValueError("need 0 < time_limit_s <= max_time_limit_s")
-        if self.max_step <= 0 or self.tolerance_m < 0 or self.cache_size < 1:
-            raise ValueError("max_step and cache_size must be positive, tolerance_m >= 0")
+        if self.max_step <= 0 or self.tolerance_m < 0:
+            raise ValueError("max_step must be positive, tolerance_m >= 0")
 
 
 class PlannerStats(msgspec.Struct, frozen=True):
@@ -96,7 +86,6 @@ class PlannerStats(msgspec.Struct, frozen=True):
     successes: int = 0
     failures: int = 0
     rejected: int = 0
-    duplicates: int = 0
     planning_s: float = 0.0
     reasons: dict[str, int] = {}
 
@@ -129,7 +118,6 @@ class MotionPlanner:
         self.revision = -1
         self._world: ArmChecker | None = None
         self._layout: tuple[tuple[str, object], ...] = ()
-        self._cache: OrderedDict[str, tuple[PlanRequest, PlanResult, str]] = OrderedDict()
         self._stats = PlannerStats(agent=agent)
 
     # --- lifetime ---------------------------------------------------------------------------
@@ -182,26 +170,11 @@ class MotionPlanner:
 
     # --- planning ---------------------------------------------------------------------------
 
-    def explain(self, request_id: str) -> str:
-        """Why a request ended as it did, in words ('' for an unknown request id)."""
-        cached = self._cache.get(request_id)
-        return cached[2] if cached else ""
-
     def plan(self, request: PlanRequest) -> PlanResult:
-        """Plan ``request``, once: a repeated request id returns the first result."""
-        cached = self._cache.get(request.request_id)
-        if cached is not None:
-            if cached[0] == request:
-                self._count(duplicates=1)
-                return cached[1]
-            self._count(requests=1, rejected=1, reason=FailureReason.DUPLICATE)
-            return self._result(request, Outcome.REJECTED, FailureReason.DUPLICATE)
+        """Plan ``request``; a result that is not a success says why in its ``detail``."""
         result, detail = self._plan(request)
         if detail and result.outcome is not Outcome.SUCCEEDED:
             result = msgspec.structs.replace(result, detail=detail)
-        self._cache[request.request_id] = (request, result, detail)
-        while len(self._cache) > self.config.cache_size:
-            self._cache.popitem(last=False)
         if result.outcome is not Outcome.SUCCEEDED:
             _log.info("%s %s: %s %s: %s", self.agent, request.request_id, result.outcome,
                       result.reason, detail)
@@ -311,8 +284,8 @@ class MotionPlanner:
                           planner=planner or request.planner)
 
     def _count(self, requests: int = 0, attempts: int = 0, successes: int = 0,
-               failures: int = 0, rejected: int = 0, duplicates: int = 0,
-               planning_s: float = 0.0, reason: FailureReason | None = None) -> None:
+               failures: int = 0, rejected: int = 0, planning_s: float = 0.0,
+               reason: FailureReason | None = None) -> None:
         s = self._stats
         reasons = dict(s.reasons)
         if reason is not None:
@@ -320,5 +293,4 @@ class MotionPlanner:
         self._stats = msgspec.structs.replace(
             s, requests=s.requests + requests, attempts=s.attempts + attempts,
             successes=s.successes + successes, failures=s.failures + failures,
-            rejected=s.rejected + rejected, duplicates=s.duplicates + duplicates,
-            planning_s=s.planning_s + planning_s, reasons=reasons)
+            rejected=s.rejected + rejected, planning_s=s.planning_s + planning_s, reasons=reasons)

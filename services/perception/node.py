@@ -13,51 +13,46 @@
 
 from __future__ import annotations
 
-import argparse
-import sys
 import threading
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Final
 
+from eaog.protocol import keys
 from eaog.protocol.messages import (
-    CameraImage,
     CameraRequest,
     Detections,
-    KbDetectResult,
     KbQuery,
-    KbSnapshot,
     Outcome,
     PerceiveRequest,
     PerceiveResult,
 )
 from eaog.services.perception.detector import Perception
+from eaog.services.program import Program
 from eaog.services.robot.sim import image_to_frame
 from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
-from eaog.services.transport.config import add_transport_arguments, transport_from_args
-from eaog.services.transport.signals import run_until_stopped
 
 SERVICE: Final = "perception"
-#: What perception asks for: the camera and the KB.
-NEEDS: Final = ("robot", "knowledge_base")
+#: Whom it calls, from the key table: the camera (the robot) and the KB.
+NEEDS: Final = (keys.CAMERA.owner_of(), keys.KB_DETECT.owner_of())
 CATEGORIES: Final = ("disk", "rod")
 
 
 class PerceptionService:
-    def __init__(self, node: Node, perception: Perception) -> None:
+    def __init__(self, node: Node, perception: Perception, catalogued: int) -> None:
         self._node = node
         self._perception = perception
+        self.catalogued = catalogued
 
     def perceive(self, request: PerceiveRequest) -> PerceiveResult:
         rid = request.request_id
         try:
-            image = self._node.ask("camera_req", CameraRequest(f"{rid}/camera"), CameraImage)
+            image = self._node.call(keys.CAMERA, CameraRequest(f"{rid}/camera"))
             frame = image_to_frame(image)
             detections = self._perception.detect(frame, image.stamp)
-            gated = self._node.ask(
-                "kb_detect_req", Detections(detections.stamp, detections.camera,
-                                            detections.detections, request_id=f"{rid}/kb"),
-                KbDetectResult)
+            gated = self._node.call(
+                keys.KB_DETECT, Detections(detections.stamp, detections.camera,
+                                           detections.detections, request_id=f"{rid}/kb"))
         except (DeadlineExceeded, ValueError) as exc:
             return PerceiveResult(request_id=rid, outcome=Outcome.FAILED, detail=str(exc))
         return PerceiveResult(request_id=rid, outcome=Outcome.SUCCEEDED, stamp=image.stamp,
@@ -71,26 +66,18 @@ def run(transport: TransportConfig, stop: threading.Event, start_timeout_s: floa
     with Node(transport, name=SERVICE) as node:
         if not node.wait_for(NEEDS, start_timeout_s, stop):
             return
-        snapshot = node.ask("kb_query_req", KbQuery(f"{SERVICE}-{uuid.uuid4().hex[:12]}"),
-                            KbSnapshot)
+        snapshot = node.call(keys.KB_QUERY, KbQuery(f"{SERVICE}-{uuid.uuid4().hex[:12]}"))
         catalogue = [o for o in snapshot.objects if o.category in CATEGORIES]
-        service = PerceptionService(node, Perception(catalogue))
-        node.serve("perceive_req", service.perceive)
+        service = PerceptionService(node, Perception(catalogue), len(catalogue))
+        node.serve(keys.PERCEIVE, service.perceive)
         node.declare_alive(SERVICE, detail=f"{len(catalogue)} objects catalogued")
         if ready is not None:
             ready(service)
         stop.wait()
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="eaog service perception",
-                                     description="Scene perception from the head camera.")
-    add_transport_arguments(parser)
-    args = parser.parse_args(argv)
-    transport = transport_from_args(parser, args)
-    return run_until_stopped(SERVICE, lambda stop: run(
-        transport, stop, ready=lambda _: print("eaog perception ready", flush=True)))
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+PROGRAM = Program(
+    SERVICE, "Scene perception: head-camera RGB-D frames to detections, into the KB.",
+    lambda parser: None, lambda args: None,
+    lambda config, transport, stop, ready: run(transport, stop, ready=ready),
+    lambda config, service: f"{service.catalogued} objects catalogued")

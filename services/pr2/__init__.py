@@ -7,26 +7,43 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
+import threading
 from collections.abc import Iterator
+
+_quiet_lock = threading.Lock()
+_quiet_depth = 0
+_saved: list[int] = []
 
 
 @contextlib.contextmanager
 def quiet() -> Iterator[None]:
     """Silence C-level output (pybullet's build banner on import, inertia warnings on load),
-    so that a command's stdout stays what it promises, e.g. one JSON object."""
-    sys.stdout.flush()
-    sys.stderr.flush()
-    saved = [os.dup(1), os.dup(2)]
-    null = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(null, 1)
-    os.dup2(null, 2)
+    so that a command's stdout stays what it promises, e.g. one JSON object.
+
+    The file descriptors are the process's, shared by its threads (an in-process run loads
+    several worlds at once): the first thread in redirects them, the last one out restores
+    them. Whatever any thread prints meanwhile is lost too, so keep the block to loading."""
+    global _quiet_depth
+    with _quiet_lock:
+        if _quiet_depth == 0:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            _saved[:] = [os.dup(1), os.dup(2)]
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, 1)
+            os.dup2(null, 2)
+            os.close(null)
+        _quiet_depth += 1
     try:
         yield
     finally:
-        os.dup2(saved[0], 1)
-        os.dup2(saved[1], 2)
-        for fd in (*saved, null):
-            os.close(fd)
+        with _quiet_lock:
+            _quiet_depth -= 1
+            if _quiet_depth == 0:
+                os.dup2(_saved[0], 1)
+                os.dup2(_saved[1], 2)
+                for fd in _saved:
+                    os.close(fd)
 
 
 with quiet():

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import datetime as dt
 import os
-import re
 import socket
 import struct
 import threading
@@ -25,7 +24,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Literal, NamedTuple, Self
+from typing import IO, Any, Literal, NamedTuple, Self
 
 import msgspec
 import zstandard
@@ -35,8 +34,8 @@ from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
-from eaog.protocol import codec
-from eaog.protocol.keys import TABLE, KeySpec
+from eaog.protocol import codec, keys
+from eaog.protocol.keys import channel_of
 
 Compression = Literal["zstd", "lz4", "none"]
 
@@ -54,29 +53,6 @@ _COMPRESSION = {
 # What a cut-short or damaged tail raises inside mcap: a short read, a length field read from
 # garbage, a truncated zstd frame, a chunk CRC mismatch (a ValueError).
 _DAMAGE = (McapError, struct.error, ValueError, zstandard.ZstdError)
-# A placeholder stands for exactly one key segment, as protocol.keys.key() enforces.
-_PLACEHOLDER = re.compile(r"\\\{[A-Za-z_][A-Za-z0-9_]*\\\}")
-_SEGMENT = "[A-Za-z0-9_.-]+"
-
-
-def _template_regex(template: str) -> re.Pattern[str]:
-    return re.compile("^" + _PLACEHOLDER.sub(_SEGMENT, re.escape(template)) + "$")
-
-
-_MATCHERS: tuple[tuple[re.Pattern[str], KeySpec], ...] = tuple(
-    (_template_regex(spec.template), spec) for spec in TABLE
-)
-
-
-def match_key(key: str) -> KeySpec | None:
-    """The key-table entry whose template produces ``key`` (``eaog/mp/right_arm/plan/req`` ->
-    ``plan_req``), or None for a key outside the table."""
-    for pattern, spec in _MATCHERS:
-        if pattern.match(key):
-            return spec
-    return None
-
-
 # --- writing --------------------------------------------------------------------------------
 
 
@@ -205,12 +181,10 @@ class McapRecorder:
         self._last_flush = time.monotonic()
 
     def _register(self, key: str) -> int:
-        spec = match_key(key)
+        spec = channel_of(key)
         if spec is None:
             return self._writer.register_channel(key, MESSAGE_ENCODING, 0, {"eaog.key": ""})
         metadata = {"eaog.key": spec.name, "eaog.pattern": spec.pattern.value}
-        if spec.message is None:
-            return self._writer.register_channel(key, MESSAGE_ENCODING, 0, metadata)
         schema_id = self._schemas.get(spec.message)
         if schema_id is None:
             data = msgspec.json.encode(codec.json_schema(spec.message))
@@ -464,7 +438,7 @@ def _iso(ns: int) -> str:
 
 class DecodedMessage(NamedTuple):
     key: str
-    name: str  # the key-table entry, e.g. "plan_req"
+    channel: keys.Channel[Any]  # the key-table channel, e.g. keys.PLAN.requests
     log_time_ns: int
     message: msgspec.Struct
 
@@ -486,8 +460,8 @@ def decode_messages(recording: Recording) -> DecodedRecording:
     skipped: Counter[str] = Counter()
     invalid: Counter[str] = Counter()
     for message in recording.messages:
-        spec = match_key(message.key)
-        if spec is None or spec.message is None:
+        spec = channel_of(message.key)
+        if spec is None:
             skipped[message.key] += 1
             continue
         try:
@@ -495,5 +469,5 @@ def decode_messages(recording: Recording) -> DecodedRecording:
         except msgspec.DecodeError:  # ValidationError is a DecodeError
             invalid[message.key] += 1
             continue
-        decoded.append(DecodedMessage(message.key, spec.name, message.log_time_ns, value))
+        decoded.append(DecodedMessage(message.key, spec, message.log_time_ns, value))
     return DecodedRecording(tuple(decoded), dict(skipped), dict(invalid))

@@ -20,15 +20,15 @@ thread: one lock serialises every handler, so the two arms never move at the sam
 from __future__ import annotations
 
 import argparse
-import sys
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Final
 
 import msgspec
 
+from eaog.protocol import keys
 from eaog.protocol.messages import (
     CameraImage,
     CameraRequest,
@@ -43,10 +43,9 @@ from eaog.protocol.messages import (
 )
 from eaog.services.pr2.model import ARM_AGENTS
 from eaog.services.pr2.scene import HanoiLayout
+from eaog.services.program import Program
 from eaog.services.robot.sim import RobotSim, frame_to_image
 from eaog.services.transport import Node, TransportConfig
-from eaog.services.transport.config import add_transport_arguments, transport_from_args
-from eaog.services.transport.signals import run_until_stopped
 
 SERVICE: Final = "robot"
 
@@ -54,8 +53,10 @@ SERVICE: Final = "robot"
 class RobotNodeConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     #: Hanoi disks, all on rod A at start.
     disks: int = 3
-    #: Frames whose ground truth is kept for ``truth_req``.
+    #: Frames whose ground truth is kept for ground-truth requests.
     frames_remembered: int = 512
+    #: Show the simulation in a window (needs a display).
+    gui: bool = False
 
     def __post_init__(self) -> None:
         HanoiLayout(self.disks)  # refuses disk counts the scene cannot build
@@ -121,36 +122,28 @@ def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Eve
     """Serve the robot until ``stop``; node and physics client closed on every way out."""
     layout = HanoiLayout(config.disks)
     stacks = {"A": list(range(config.disks, 0, -1)), "B": [], "C": []}
-    with RobotSim(layout, stacks) as sim, Node(transport, name=SERVICE) as node:
-        service = RobotService(sim, lambda joints: node.publish("joint_states", joints),
-                               lambda image: node.publish("camera_image", image),
+    with RobotSim(layout, stacks, gui=config.gui) as sim, \
+            Node(transport, name=SERVICE) as node:
+        service = RobotService(sim, lambda joints: node.publish(keys.JOINT_STATES, joints),
+                               lambda image: node.publish(keys.CAMERA_IMAGE, image),
                                config.frames_remembered)
         for agent in ARM_AGENTS:
-            node.serve("execute_req", service.execute, agent=agent)
-        node.serve("robot_state_req", service.state)
-        node.serve("camera_req", service.camera)
-        node.serve("truth_req", service.truth)
-        node.declare_alive(SERVICE, detail=f"disks={config.disks}")
+            node.serve(keys.EXECUTE, service.execute, agent=agent)
+        node.serve(keys.ROBOT_STATE, service.state)
+        node.serve(keys.CAMERA, service.camera)
+        node.serve(keys.TRUTH, service.truth)
+        node.declare_alive(SERVICE, parameters={"disks": config.disks})
         if ready is not None:
             ready(service)
         stop.wait()
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="eaog service robot",
-                                     description="The simulated PR2 and its Hanoi scene.")
+def _arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--disks", type=int, default=3, help="Hanoi disks on rod A (1-6)")
-    add_transport_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        config = RobotNodeConfig(disks=args.disks)
-    except ValueError as exc:
-        parser.error(str(exc))
-    transport = transport_from_args(parser, args)
-    return run_until_stopped(SERVICE, lambda stop: run(
-        config, transport, stop,
-        ready=lambda _: print(f"eaog robot ready: {config.disks} disks on rod A", flush=True)))
+    parser.add_argument("--gui", action="store_true", help="show the simulation (a display)")
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+PROGRAM = Program(
+    SERVICE, "The simulated PR2 and its Hanoi scene (the ground truth).", _arguments,
+    lambda args: RobotNodeConfig(disks=args.disks, gui=args.gui), run,
+    lambda config, service: f"{config.disks} disks on rod A")

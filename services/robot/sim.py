@@ -286,8 +286,10 @@ class RobotSim:
     # --- execution ------------------------------------------------------------------------
 
     def execute(self, request: ExecuteRequest) -> ExecuteAck:
-        """Run ``request`` once. A retry (same id, same request) gets the first ack back and
-        moves nothing; an id reused for a different request is rejected as a duplicate."""
+        """Run ``request`` once. Not a reply cache (the node's answers retries): the robot's
+        own ledger of what it executed, so that no id moves the arm twice even past the
+        node cache's reach, and an id reused for a different trajectory is refused as a
+        duplicate instead of being mistaken for a retry."""
         seen = self._acks.get(request.request_id)
         if seen is not None:
             first, ack = seen

@@ -13,15 +13,14 @@
 
 from __future__ import annotations
 
-import argparse
-import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Final
 
 from eaog.graphs.check import check_file
 from eaog.graphs.spec import load, resolve_graph
+from eaog.protocol import keys
 from eaog.protocol.messages import (
     ActionRequest,
     ActionResult,
@@ -32,13 +31,13 @@ from eaog.protocol.messages import (
     PlannerStatus,
     Stamp,
 )
+from eaog.services.program import Program
 from eaog.services.task_planner.planner import TaskPlanner
 from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
-from eaog.services.transport.config import add_transport_arguments, transport_from_args
-from eaog.services.transport.signals import run_until_stopped
 
 SERVICE: Final = "task_planner"
-NEEDS: Final = ("tmp_interface",)
+#: Whom it calls, from the key table: the TMP Interface.
+NEEDS: Final = (keys.ACTION.owner_of(),)
 
 
 class TmpInterfaceClient:
@@ -49,7 +48,7 @@ class TmpInterfaceClient:
 
     def attempt(self, request: ActionRequest) -> ActionResult:
         try:
-            return self._node.ask("action_req", request, ActionResult)
+            return self._node.call(keys.ACTION, request)
         except DeadlineExceeded as exc:
             return ActionResult(request.request_id, Outcome.FAILED, FailureReason.TIMEOUT,
                                 detail=str(exc))
@@ -79,7 +78,7 @@ class TaskPlannerService:
     def _status_publisher(self, planner: TaskPlanner
                           ) -> Callable[[ActionRequest, ActionResult], None]:
         def publish(request: ActionRequest, result: ActionResult) -> None:
-            self._node.publish("planner_status", PlannerStatus(
+            self._node.publish(keys.PLANNER_STATUS, PlannerStatus(
                 stamp=Stamp.from_ns(time.time_ns()), mission=planner.mission,
                 depth=planner.network.depth, graph_index=request.graph_index,
                 hyperarc=request.hyperarc, outcome=result.outcome,
@@ -95,22 +94,14 @@ def run(transport: TransportConfig, stop: threading.Event, start_timeout_s: floa
         if not node.wait_for(NEEDS, start_timeout_s, stop):
             return
         service = TaskPlannerService(node)
-        node.serve("mission_req", service.mission)
+        node.serve(keys.MISSION, service.mission)
         node.declare_alive(SERVICE)
         if ready is not None:
             ready(service)
         stop.wait()
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="eaog service task_planner",
-                                     description="Runs missions on the AND/OR graph network.")
-    add_transport_arguments(parser)
-    args = parser.parse_args(argv)
-    transport = transport_from_args(parser, args)
-    return run_until_stopped(SERVICE, lambda stop: run(
-        transport, stop, ready=lambda _: print("eaog task_planner ready", flush=True)))
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+PROGRAM = Program(
+    SERVICE, "The Task Planner: missions on the AND/OR graph network.", lambda parser: None,
+    lambda args: None, lambda config, transport, stop, ready: run(transport, stop, ready=ready),
+    lambda config, service: "serving missions")

@@ -54,12 +54,8 @@ class SymbolicFeasibility:
         self.rules = rules or []
         self.infeasible_prob = infeasible_prob
         self.random = random.Random(seed)
-        self.seen: dict[str, ActionResult] = {}
 
     def attempt(self, request: ActionRequest) -> ActionResult:
-        """Idempotent per request id: a retried request gets the first answer again."""
-        if request.request_id in self.seen:
-            return self.seen[request.request_id]
         result = ActionResult(request_id=request.request_id, outcome=Outcome.SUCCEEDED,
                               attempts=len(request.actions))
         for index, action in enumerate(request.actions):
@@ -74,5 +70,4 @@ class SymbolicFeasibility:
                                       detail=f"{label} injected infeasible ({why})",
                                       attempts=index + 1)
                 break
-        self.seen[request.request_id] = result
         return result

@@ -140,7 +140,6 @@ class TmpInterface:
         self.robot = robot
         self.config = config or TmpConfig()
         self.after_execution = after_execution
-        self._answers: dict[str, ActionResult] = {}
         snapshot = kb.snapshot()
         self._client = connect()
         self._kin = Pr2(self._client, self_collision=False)  # IK and forward kinematics only
@@ -163,13 +162,6 @@ class TmpInterface:
 
     # --- the request ------------------------------------------------------------------------
 
-    def attempt(self, request: ActionRequest) -> ActionResult:
-        if request.request_id in self._answers:
-            return self._answers[request.request_id]
-        result = self._attempt(request)
-        self._answers[request.request_id] = result
-        return result
-
     def _mirror(self, snapshot: KbSnapshot) -> None:
         """Rebuild the IK-check worlds when the KB's objects (not just their poses) changed,
         e.g. an obstacle newly known."""
@@ -182,7 +174,9 @@ class TmpInterface:
                           for a in ARM_AGENTS}
         self._layout = layout
 
-    def _attempt(self, request: ActionRequest) -> ActionResult:
+    def attempt(self, request: ActionRequest) -> ActionResult:
+        """Ground and plan every action of the hyper-arc, then execute them (a retried
+        request id is answered from the node's reply cache and never reaches this)."""
         snapshot = self.kb.snapshot()
         self._mirror(snapshot)
         state = PlanState.from_snapshot(snapshot, self.joint_names, self._initial_gaps(snapshot))
@@ -201,9 +195,6 @@ class TmpInterface:
             motions.extend(planned)
             attempts += tries
             planning_s += seconds
-        if request.check_only:
-            return ActionResult(request.request_id, Outcome.SUCCEEDED, attempts=attempts,
-                                motion_planning_s=planning_s)
         for k, motion in enumerate(motions):
             assert motion.trajectory is not None
             ack = self.robot.execute(ExecuteRequest(

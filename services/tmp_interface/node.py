@@ -18,44 +18,41 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import sys
 import threading
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Final
 
 import msgspec
 
+from eaog.protocol import keys
 from eaog.protocol.messages import (
     ActionRequest,
     ActionResult,
     ExecuteAck,
     ExecuteRequest,
     FailureReason,
-    JointStates,
     KbQuery,
     KbSnapshot,
     KbUpdate,
     KbUpdateResult,
     Outcome,
     PerceiveRequest,
-    PerceiveResult,
     PlanRequest,
     PlanResult,
     RobotState,
     RobotStateQuery,
 )
-from eaog.services.motion_planner.node import service_name
 from eaog.services.pr2.model import ARM_AGENTS
 from eaog.services.pr2.scene import HanoiLayout
+from eaog.services.program import Program
 from eaog.services.tmp_interface.interface import TmpConfig, TmpInterface
 from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
-from eaog.services.transport.config import add_transport_arguments, transport_from_args
-from eaog.services.transport.signals import run_until_stopped
 
 SERVICE: Final = "tmp_interface"
-NEEDS: Final = ("robot", "knowledge_base", "perception",
-                *(service_name(a) for a in ARM_AGENTS))
+#: Whom it calls, from the key table: the robot, the KB, perception, each arm's planner.
+NEEDS: Final = (keys.EXECUTE.owner_of(), keys.KB_QUERY.owner_of(), keys.PERCEIVE.owner_of(),
+                *(keys.PLAN.owner_of(agent=a) for a in ARM_AGENTS))
 
 
 class _Ids:
@@ -76,10 +73,10 @@ class KbClient:
         self._node, self._ids = node, ids
 
     def snapshot(self) -> KbSnapshot:
-        return self._node.ask("kb_query_req", KbQuery(self._ids("q")), KbSnapshot)
+        return self._node.call(keys.KB_QUERY, KbQuery(self._ids("q")))
 
     def update(self, request: KbUpdate) -> KbUpdateResult:
-        return self._node.ask("kb_update_req", request, KbUpdateResult)
+        return self._node.call(keys.KB_UPDATE, request)
 
 
 class PlannerClient:
@@ -91,10 +88,10 @@ class PlannerClient:
         self._node, self._agent = node, agent
 
     def plan(self, request: PlanRequest) -> PlanResult:
-        result = self._node.ask("plan_req", request, PlanResult, agent=self._agent)
+        result = self._node.call(keys.PLAN, request, agent=self._agent)
         if result.reason is FailureReason.STALE_REVISION:
             again = msgspec.structs.replace(request, request_id=f"{request.request_id}~2")
-            result = self._node.ask("plan_req", again, PlanResult, agent=self._agent)
+            result = self._node.call(keys.PLAN, again, agent=self._agent)
         return result
 
 
@@ -103,10 +100,10 @@ class RobotClient:
         self._node, self._ids = node, ids
 
     def execute(self, request: ExecuteRequest) -> ExecuteAck:
-        return self._node.ask("execute_req", request, ExecuteAck, agent=request.agent)
+        return self._node.call(keys.EXECUTE, request, agent=request.agent)
 
     def measured_state(self) -> RobotState:
-        joints = self._node.ask("robot_state_req", RobotStateQuery(self._ids("s")), JointStates)
+        joints = self._node.call(keys.ROBOT_STATE, RobotStateQuery(self._ids("s")))
         return RobotState(joint_names=list(joints.names), joint_positions=list(joints.positions))
 
 
@@ -118,7 +115,7 @@ class Look:
         self._node, self._ids = node, ids
 
     def __call__(self) -> None:
-        self._node.ask("perceive_req", PerceiveRequest(self._ids("look")), PerceiveResult)
+        self._node.call(keys.PERCEIVE, PerceiveRequest(self._ids("look")))
 
 
 class TmpInterfaceService:
@@ -151,8 +148,8 @@ def run(disks: int, tmp_config: TmpConfig, transport: TransportConfig, stop: thr
         tmpi = TmpInterface(layout, kb, planners, robot, tmp_config, after_execution=look)
         try:
             service = TmpInterfaceService(tmpi)
-            node.serve("action_req", service.attempt)
-            node.declare_alive(SERVICE, detail=f"disks={disks} seed={tmp_config.seed}")
+            node.serve(keys.ACTION, service.attempt)
+            node.declare_alive(SERVICE, parameters={"disks": disks, "seed": tmp_config.seed})
             if ready is not None:
                 ready(service)
             stop.wait()
@@ -160,22 +157,18 @@ def run(disks: int, tmp_config: TmpConfig, transport: TransportConfig, stop: thr
             tmpi.close()
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="eaog service tmp_interface",
-                                     description="Grounds, plans and executes hyper-arcs.")
+def _arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--disks", type=int, default=3, help="Hanoi disks (the scene's layout)")
     parser.add_argument("--seed", type=int, default=0, help="seed of IK restarts and planners")
-    add_transport_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        HanoiLayout(args.disks)
-    except ValueError as exc:
-        parser.error(str(exc))
-    transport = transport_from_args(parser, args)
-    return run_until_stopped(SERVICE, lambda stop: run(
-        args.disks, TmpConfig(seed=args.seed), transport, stop,
-        ready=lambda _: print("eaog tmp_interface ready", flush=True)))
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+def _configure(args: argparse.Namespace) -> tuple[int, TmpConfig]:
+    HanoiLayout(args.disks)  # refuses disk counts the scene cannot build
+    return args.disks, TmpConfig(seed=args.seed)
+
+
+PROGRAM = Program(
+    SERVICE, "The TMP Interface: grounds, plans and executes hyper-arcs.", _arguments,
+    _configure, lambda config, transport, stop, ready: run(*config, transport, stop,
+                                                          ready=ready),
+    lambda config, service: f"disks={config[0]} seed={config[1].seed}")

@@ -1,8 +1,9 @@
 """Transport settings of one eaog process, and their translation into a ``zenoh.Config``.
 
-Every choice here serves one requirement (DESIGN.md §3): a link with 1 s one-way delay must
-open, keep and use its sessions. The defaults are the same for routers and clients because
-the lease only holds when *both* ends announce it (FACTS.md).
+Every choice here serves one requirement: a link with 1 s one-way delay must open, keep and
+use its sessions. The defaults are the same for routers and clients because the lease only
+holds when *both* ends announce it (zenoh keeps a session through a blackout shorter than the
+lease only if both ends announce the longer lease).
 """
 
 from __future__ import annotations
@@ -16,6 +17,9 @@ from typing import Any, Literal
 import msgspec
 import zenoh
 
+from eaog.protocol import keys
+from eaog.protocol.keys import CallPolicy, Rpc
+
 Mode = Literal["client", "peer", "router"]
 
 #: Where each mode listens / connects when the config says nothing: loopback only.
@@ -28,53 +32,6 @@ _DEFAULT_CONNECT: dict[str, tuple[str, ...]] = {
     "router": (),
     "peer": (),
     "client": ("tcp/127.0.0.1:7447",),
-}
-
-
-class CallPolicy(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """How long one kind of request may take, and how often it is re-sent (same id) inside
-    that time: an attempt lasts ``deadline_s / (retries + 1)``."""
-
-    deadline_s: float
-    retries: int = 2
-
-    def __post_init__(self) -> None:
-        if self.deadline_s <= 0 or self.retries < 0:
-            raise ValueError(f"need deadline_s > 0 and retries >= 0, got {self.deadline_s}, "
-                             f"{self.retries}")
-
-
-class Deadlines(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Deadlines of every request kind. Each attempt must outlast one round trip plus the
-    work (at 1 s one-way delay a round trip is 2 s): planning is capped at 5 s a request by
-    the TMP Interface, so a plan attempt of 10 s holds; attempts are short enough that a
-    restarted service (a motion planner back after ~5 s) is asked again soon."""
-
-    kb: CallPolicy = CallPolicy(deadline_s=20.0, retries=3)
-    robot: CallPolicy = CallPolicy(deadline_s=20.0, retries=3)  # joints, ground truth
-    camera: CallPolicy = CallPolicy(deadline_s=30.0, retries=2)
-    plan: CallPolicy = CallPolicy(deadline_s=120.0, retries=11)
-    execute: CallPolicy = CallPolicy(deadline_s=120.0, retries=5)
-    perceive: CallPolicy = CallPolicy(deadline_s=60.0, retries=2)
-    #: One hyper-arc: every motion planned (several per action) and executed.
-    action: CallPolicy = CallPolicy(deadline_s=1800.0, retries=5)
-    mission: CallPolicy = CallPolicy(deadline_s=86400.0, retries=0)
-    stats: CallPolicy = CallPolicy(deadline_s=10.0, retries=4)
-
-    def policy(self, request_name: str) -> CallPolicy:
-        """The policy of a request key of the protocol table (``plan_req`` -> ``plan``)."""
-        kind = _POLICY_OF.get(request_name)
-        if kind is None:
-            raise KeyError(f"no deadline policy for request {request_name!r}")
-        policy: CallPolicy = getattr(self, kind)
-        return policy
-
-
-_POLICY_OF: dict[str, str] = {
-    "kb_query_req": "kb", "kb_update_req": "kb", "kb_detect_req": "kb",
-    "robot_state_req": "robot", "truth_req": "robot", "camera_req": "camera",
-    "plan_req": "plan", "execute_req": "execute", "perceive_req": "perceive",
-    "action_req": "action", "mission_req": "mission", "stats_req": "stats",
 }
 
 
@@ -117,15 +74,13 @@ class TransportConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
     multicast_scouting: bool = False
     #: Off: gossip only helps peers find peers; services are clients of a known router.
     gossip: bool = False
-    #: Key-table names whose samples may be dropped under congestion (congestion control
-    #: DROP): periodic streams in which the next sample supersedes the last. All else BLOCKs.
-    drop_when_congested: tuple[str, ...] = ("joint_states", "health")
     #: Replies kept per served key for idempotent retries (oldest evicted first).
     reply_cache_size: int = 1024
     #: Messages waiting per subscribed/served key before new ones are dropped and counted.
     queue_size: int = 256
-    #: Deadline and retries of each kind of request (``Node.ask``).
-    deadlines: Deadlines = Deadlines()
+    #: Deadline and retries per request kind, by the key table's Rpc name (``plan``,
+    #: ``kb_query``...), overriding the table's own policy of that Rpc.
+    deadlines: dict[str, CallPolicy] = {}
 
     def __post_init__(self) -> None:
         if self.mode not in _DEFAULT_LISTEN:
@@ -145,6 +100,14 @@ class TransportConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
             raise ValueError("connect_timeout_ms must be -1 (forever) or >= 0")
         if self.connect_retry_max_ms < self.connect_retry_init_ms:
             raise ValueError("connect_retry_max_ms must be >= connect_retry_init_ms")
+        unknown = sorted(set(self.deadlines) - set(keys.RPC_BY_NAME))
+        if unknown:
+            raise ValueError(f"deadlines for unknown requests {unknown}; known: "
+                             f"{', '.join(sorted(keys.RPC_BY_NAME))}")
+
+    def policy(self, rpc: Rpc[Any, Any]) -> CallPolicy:
+        """How long a call of ``rpc`` may take: this config's override, else the table's."""
+        return self.deadlines.get(rpc.name, rpc.deadline)
 
     @property
     def listen_endpoints(self) -> tuple[str, ...]:

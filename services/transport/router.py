@@ -48,7 +48,7 @@ def run_router(cfg: TransportConfig, stop: threading.Event | None = None) -> Non
     # Any: zenoh's stubs leave close() and undeclare() unannotated.
     session: Any = zenoh.open(to_zenoh(cfg))
     try:
-        token: Any = session.liveliness().declare_token(keys.key("alive", service=ROUTER_SERVICE))
+        token: Any = session.liveliness().declare_token(keys.ALIVE.key(service=ROUTER_SERVICE))
         print(f"eaog router ready: listening on {' '.join(cfg.listen_endpoints)}", flush=True)
         try:
             while not stop.wait(timeout=1.0):

@@ -1,5 +1,5 @@
-"""Whole Hanoi missions with geometry in the loop (`eaog run hanoi --in-process`), judged by
-the robot's ground truth."""
+"""Whole Hanoi missions with geometry in the loop (`eaog run hanoi --in-process`: the
+profile's services composed in this process), judged by the robot's ground truth."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ from eaog.deploy.mission import run_hanoi
 
 
 def test_one_disk_needs_a_handover_because_no_arm_reaches_both_side_rods() -> None:
-    result = run_hanoi(1, seed=0, progress=None)
+    result = run_hanoi(1, seed=0, in_process=True, progress=None)
+    assert result.mode == "in-process" and result.messages is None  # nothing recorded
     assert result.success and result.final_state_ok
     assert result.final_stacks == {"A": [], "B": [], "C": [1]}
     assert result.handovers == 1
@@ -22,7 +23,7 @@ def test_one_disk_needs_a_handover_because_no_arm_reaches_both_side_rods() -> No
 
 @pytest.mark.slow
 def test_three_disks_end_to_end() -> None:
-    result = run_hanoi(3, seed=0, progress=None)
+    result = run_hanoi(3, seed=0, in_process=True, progress=None)
     assert result.success and result.final_state_ok, result.message
     assert result.final_stacks["C"] == [3, 2, 1]
     assert result.handovers >= 1

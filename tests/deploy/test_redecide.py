@@ -5,15 +5,15 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import msgspec
 import pytest
 
 from eaog.deploy.redecide import format_redecide, main, redecide
 from eaog.graphs.spec import load, resolve_graph
-from eaog.protocol import codec
-from eaog.protocol.keys import key
+from eaog.protocol import codec, keys
+from eaog.protocol.keys import Channel
 from eaog.protocol.messages import (
     ActionRequest,
     ActionResult,
@@ -27,7 +27,9 @@ from eaog.services.task_planner.planner import Feasibility, TaskPlanner
 from eaog.services.task_planner.symbolic import SymbolicFeasibility
 
 T0_NS = 1_700_000_000_000_000_000
-Event = tuple[str, msgspec.Struct]  # a key-table name and the message put on it
+Event = tuple[Channel[Any], msgspec.Struct]  # a key-table channel and the message put on it
+MISSION_REQ, MISSION_REP = keys.MISSION.requests, keys.MISSION.replies
+ACTION_REQ, ACTION_REP = keys.ACTION.requests, keys.ACTION.replies
 
 
 class Mission(NamedTuple):
@@ -67,11 +69,11 @@ def run_mission(mission: str = "m", disks: int = 3, prob: float = 0.3, seed: int
 
 
 def traffic(mission: Mission, *, finished: bool = True) -> list[Event]:
-    events: list[Event] = [("mission_req", mission.request)]
+    events: list[Event] = [(MISSION_REQ, mission.request)]
     for request, result in mission.calls:
-        events += [("action_req", request), ("action_rep", result)]
+        events += [(ACTION_REQ, request), (ACTION_REP, result)]
     if finished:
-        events.append(("mission_rep", mission.result))
+        events.append((MISSION_REP, mission.result))
     return events
 
 
@@ -81,8 +83,8 @@ def write(path: Path, events: Sequence[Event], flush_after: int | None = None,
     (what a recorder killed right after it leaves)."""
     size = None
     with McapRecorder(path, chunk_size=chunk_size, flush_interval_s=3600.0) as recorder:
-        for index, (name, message) in enumerate(events):
-            recorder.record(key(name), codec.encode(message), T0_NS + index * 1_000_000)
+        for index, (channel, message) in enumerate(events):
+            recorder.record(channel.key(), codec.encode(message), T0_NS + index * 1_000_000)
             if index == flush_after:
                 recorder.flush()
                 size = path.stat().st_size
@@ -142,7 +144,7 @@ def test_an_altered_answer_is_caught_at_the_first_request_that_changes(
     altered = ActionResult(request.request_id, Outcome.INFEASIBLE, FailureReason.NO_IK,
                            failed_action=0, detail="altered")
     events = traffic(mission)
-    events[events.index(("action_rep", result))] = ("action_rep", altered)
+    events[events.index((ACTION_REP, result))] = (ACTION_REP, altered)
     path = tmp_path / "altered.mcap"
     write(path, events)
     report = redecide(path)
@@ -162,7 +164,7 @@ def test_an_altered_detail_keeps_the_decisions_but_not_the_report(
     index, (_, result) = next((i, e) for i, e in enumerate(events) if isinstance(e[1], ActionResult)
                               and e[1].outcome is Outcome.INFEASIBLE)
     assert isinstance(result, ActionResult)
-    events[index] = ("action_rep", msgspec.structs.replace(result, detail="another reason"))
+    events[index] = (ACTION_REP, msgspec.structs.replace(result, detail="another reason"))
     path = tmp_path / "detail.mcap"
     write(path, events)
     report = redecide(path)
@@ -184,9 +186,9 @@ def test_asking_fewer_or_more_requests_than_recorded_is_a_mismatch(
     else:  # the recording says the planner asked once more
         last_request, last_reply = mission.calls[-1]
         extra = msgspec.structs.replace(last_request, request_id=f"m-{n + 1}")
-        events[-1:-1] = [("action_req", extra),
-                         ("action_rep", msgspec.structs.replace(last_reply,
-                                                                request_id=f"m-{n + 1}"))]
+        events[-1:-1] = [(ACTION_REQ, extra),
+                         (ACTION_REP, msgspec.structs.replace(last_reply,
+                                                              request_id=f"m-{n + 1}"))]
         expected_text = f"the planner finished after {n} requests; the recording has {n + 1}"
     path = tmp_path / "count.mcap"
     write(path, events)
@@ -201,7 +203,7 @@ def test_cut_right_after_a_request_ends_before_its_reply(
     events = traffic(mission)
     k = 5  # 0-based: the recorder dies after request k + 1 went out
     path = tmp_path / "full.mcap"
-    size = write(path, events, flush_after=events.index(("action_req", mission.calls[k][0])))
+    size = write(path, events, flush_after=events.index((ACTION_REQ, mission.calls[k][0])))
     assert size is not None
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(path.read_bytes()[: size + 40])  # a little of the next chunk, too
@@ -218,7 +220,7 @@ def test_cut_right_after_a_reply_ends_before_the_next_request(
     events = traffic(mission)
     k = 5
     path = tmp_path / "full.mcap"
-    size = write(path, events, flush_after=events.index(("action_rep", mission.calls[k][1])))
+    size = write(path, events, flush_after=events.index((ACTION_REP, mission.calls[k][1])))
     assert size is not None
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(path.read_bytes()[:size])
@@ -251,7 +253,8 @@ def test_a_file_cut_anywhere_is_reported_never_crashes(tmp_path: Path, mission: 
 def test_a_reply_missing_or_too_late_is_the_timeout_the_planner_met(
         tmp_path: Path, late: bool) -> None:
     timed_out = "t-4"
-    detail = f"{key('action_req')}: no reply to request {timed_out!r} within 60 s (3 attempts)"
+    detail = (f"{ACTION_REQ.key()}: no reply to request {timed_out!r} within 60 s "
+              "(3 attempts)")
 
     def deadline(request: ActionRequest) -> ActionResult | None:
         if request.request_id != timed_out:
@@ -267,7 +270,7 @@ def test_a_reply_missing_or_too_late_is_the_timeout_the_planner_met(
     del events[position]
     events[position - 1:position] = [events[position - 1]] * 3  # the client's retries
     if late:  # the TMP Interface answered after the planner had moved on
-        events.insert(position + 4, ("action_rep", ActionResult(timed_out, Outcome.SUCCEEDED)))
+        events.insert(position + 4, (ACTION_REP, ActionResult(timed_out, Outcome.SUCCEEDED)))
     path = tmp_path / "timeout.mcap"
     write(path, events)
     report = redecide(path)
@@ -322,7 +325,7 @@ def test_no_mission_request_or_unknown_task_names_the_file(
     with pytest.raises(ValueError, match=r"no_mission\.mcap: no MissionRequest recorded"):
         redecide(path)
     unknown = tmp_path / "unknown.mcap"
-    write(unknown, [("mission_req", MissionRequest("r", "juggling"))])
+    write(unknown, [(MISSION_REQ, MissionRequest("r", "juggling"))])
     with pytest.raises(ValueError, match=r"unknown\.mcap: .*task 'juggling' is unknown"):
         redecide(unknown)
 

@@ -21,8 +21,7 @@ from typing import Any
 import pytest
 
 from eaog.deploy.metrics import from_recording
-from eaog.deploy.stack_mission import STACK_SERVICES
-from eaog.deploy.supervisor import DEFAULT_PROFILE
+from eaog.deploy.supervisor import DEFAULT_PROFILE, load_profile
 from eaog.services.recorder.mcap_log import decode_messages, read_recording
 from tests.support import RouterProcess, free_port, line_queue, stop_process
 
@@ -30,6 +29,9 @@ from tests.support import RouterProcess, free_port, line_queue, stop_process
 MISSION_S = 300.0
 
 pytestmark = pytest.mark.integration
+
+#: The stack's services, by liveliness name: the profile's list.
+STACK_SERVICES = tuple(s.token for s in load_profile(DEFAULT_PROFILE).services)
 
 
 def _eaog(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
@@ -170,8 +172,7 @@ def test_mission_on_the_stack_is_recorded_whole_and_redecided(tmp_path: Path) ->
     assert first["encoding"] == "rgb8" and first["step"] == 3 * first["width"]
     assert len(base64.b64decode(first["data"])) == first["step"] * first["height"]
     assert len(recording.messages) >= messages["recorded"]
-    rebuilt = from_recording((m.name, m.message)
-                             for m in decode_messages(recording).messages)
+    rebuilt = from_recording(m.message for m in decode_messages(recording).messages)
     assert rebuilt.mission_result is not None and rebuilt.mission_result.report is not None
     assert rebuilt.mission_result.report.depth == report["depth"]
     assert rebuilt.handovers() == report["handovers"] > 0

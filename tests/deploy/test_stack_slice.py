@@ -14,12 +14,14 @@ import uuid
 from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import pytest
 
 from eaog.deploy.supervisor import Supervisor, load_profile
 from eaog.protocol import codec, keys
+from eaog.protocol.keys import CallPolicy, Channel, Rpc
 from eaog.protocol.messages import (
     BoxShape,
     FailureReason,
@@ -27,11 +29,9 @@ from eaog.protocol.messages import (
     KbQuery,
     KbSnapshot,
     KbUpdate,
-    KbUpdateResult,
     ObjectState,
     Outcome,
     PlanRequest,
-    PlanResult,
     Pose,
     Vec3,
 )
@@ -47,6 +47,7 @@ PROFILE = REPO / "deploy" / "profiles" / "stack-test.toml"
 AGENT = "right_arm"
 #: Bound on one call on a shared 2-core machine (a plan takes milliseconds to a second).
 CALL_S = 30.0
+CALL = CallPolicy(deadline_s=CALL_S)
 #: HOME with the shoulder pan 0.3 rad towards the table: free (checked against the Hanoi scene
 #: with the planner's own ArmChecker when this test was written).
 NEAR_HOME = [HOME[AGENT][0] + 0.3, *HOME[AGENT][1:]]
@@ -116,15 +117,14 @@ def test_stack_answers_and_records_everything(stack: Stack) -> None:
         return f"{name}-{run}"
 
     with Node(TransportConfig(connect=(stack.endpoint,)), name="test-client") as client:
-        snapshot = client.call("kb_query_req", KbQuery(rid("query")), KbSnapshot,
-                               deadline_s=CALL_S)
+        snapshot = client.call(keys.KB_QUERY, KbQuery(rid("query")), policy=CALL)
         by_category = Counter(o.category for o in snapshot.objects)
         assert by_category == {"table": 1, "rod": 3, "disk": 2}
         assert {(f.predicate, *f.args) for f in snapshot.facts} == {
             ("on", "disk1", "rodA"), ("on", "disk2", "rodA")}
 
         free = plan_request(rid("near-home"), NEAR_HOME, snapshot.revision)
-        first = client.call("plan_req", free, PlanResult, deadline_s=CALL_S, agent=AGENT)
+        first = client.call(keys.PLAN, free, policy=CALL, agent=AGENT)
         assert (first.outcome, first.reason) == (Outcome.SUCCEEDED, FailureReason.NONE), first
         assert first.trajectory is not None and len(first.trajectory.points) >= 2
         assert first.trajectory.points[0] == list(HOME[AGENT])
@@ -132,12 +132,11 @@ def test_stack_answers_and_records_everything(stack: Stack) -> None:
 
         # A retry of the same id is answered from the cache: the very same result, including
         # the time it took, so the planner did not plan again.
-        again = client.call("plan_req", free, PlanResult, deadline_s=CALL_S, agent=AGENT)
+        again = client.call(keys.PLAN, free, policy=CALL, agent=AGENT)
         assert again == first
 
-        sunk = client.call("plan_req", plan_request(rid("in-table"), IN_TABLE,
-                                                    snapshot.revision),
-                           PlanResult, deadline_s=CALL_S, agent=AGENT)
+        sunk = client.call(keys.PLAN, plan_request(rid("in-table"), IN_TABLE, snapshot.revision),
+                           policy=CALL, agent=AGENT)
         assert (sunk.outcome, sunk.reason) == (Outcome.INFEASIBLE,
                                                FailureReason.GOAL_IN_COLLISION), sunk
         assert sunk.trajectory is None and "table" in sunk.detail
@@ -151,21 +150,21 @@ def test_stack_answers_and_records_everything(stack: Stack) -> None:
             published.append(message)
             seen.set()
 
-        client.subscribe("kb_snapshot", KbSnapshot, on_snapshot)
+        client.subscribe(keys.KB_SNAPSHOT, on_snapshot)
         add = KbUpdate(rid("add-obstacle"), "test", expected_revision=snapshot.revision,
                        objects=[OBSTACLE])
-        added = client.call("kb_update_req", add, KbUpdateResult, deadline_s=CALL_S)
+        added = client.call(keys.KB_UPDATE, add, policy=CALL)
         assert (added.outcome, added.revision) == (Outcome.SUCCEEDED, snapshot.revision + 1)
-        stale = client.call("kb_update_req", msgspec.structs.replace(add, request_id=rid(
-            "stale")), KbUpdateResult, deadline_s=CALL_S)
+        stale = client.call(keys.KB_UPDATE, msgspec.structs.replace(add, request_id=rid(
+            "stale")), policy=CALL)
         assert (stale.outcome, stale.reason) == (Outcome.REJECTED, FailureReason.STALE_REVISION)
         assert seen.wait(CALL_S) and published[-1].revision == added.revision
         assert "obstacle" in {o.object_id for o in published[-1].objects}
         end = time.monotonic() + CALL_S
         for attempt in itertools.count():
-            blocked = client.call("plan_req", plan_request(rid(f"blocked-{attempt}"),
-                                                           NEAR_HOME, added.revision),
-                                  PlanResult, deadline_s=CALL_S, agent=AGENT)
+            blocked = client.call(keys.PLAN, plan_request(rid(f"blocked-{attempt}"),
+                                                          NEAR_HOME, added.revision),
+                                  policy=CALL, agent=AGENT)
             if blocked.reason is not FailureReason.STALE_REVISION or time.monotonic() > end:
                 break
         assert (blocked.outcome, blocked.reason) == (Outcome.INFEASIBLE,
@@ -177,25 +176,27 @@ def test_stack_answers_and_records_everything(stack: Stack) -> None:
     recording = read_recording(stack.recording)
     assert not recording.truncated, recording.note
     mine: Counter[str] = Counter()
-    types: dict[str, type[KbQuery | KbSnapshot | KbUpdate | KbUpdateResult | PlanRequest
-                          | PlanResult]] = {
-        "kb_query_req": KbQuery, "kb_query_rep": KbSnapshot, "kb_update_req": KbUpdate,
-        "kb_update_rep": KbUpdateResult, "plan_req": PlanRequest, "plan_rep": PlanResult}
+    # The concrete keys of the client's calls, and what travels on each.
+    channels: dict[str, Channel[Any]] = {
+        channel.key(**_fields(rpc)): channel
+        for rpc in (keys.KB_QUERY, keys.KB_UPDATE, keys.PLAN)
+        for channel in (rpc.requests, rpc.replies)}
     for message in recording.messages:
-        name = next((n for n, t in types.items()
-                     if message.key == keys.key(n, **_fields(n))), None)
-        if name is not None and codec.decode(message.payload, types[name]).request_id in ids:
+        channel = channels.get(message.key)
+        if channel is not None and codec.decode(message.payload,
+                                                channel.message).request_id in ids:
             mine[message.key] += 1
     sent = {k: v for k, v in counters.sent.items() if k.endswith("/req")}
     received = {k: v for k, v in counters.received.items() if k.endswith("/rep")}
     # At least one sample per call (more if a call retried): nothing else, and all recorded.
-    least = {"kb_query_req": 1, "kb_update_req": 2, "plan_req": 4}
-    for name, count in least.items():
-        req, rep = keys.key(name, **_fields(name)), keys.key(name[:-4] + "_rep", **_fields(name))
+    least: list[tuple[Rpc[Any, Any], int]] = [(keys.KB_QUERY, 1), (keys.KB_UPDATE, 2),
+                                             (keys.PLAN, 4)]
+    for rpc, count in least:
+        req, rep = rpc.requests.key(**_fields(rpc)), rpc.replies.key(**_fields(rpc))
         assert sent.get(req, 0) >= count and received.get(rep, 0) >= count, counters
     assert len(sent) == len(received) == len(least), counters
     assert mine == Counter({**sent, **received}), (mine, counters)
 
 
-def _fields(name: str) -> dict[str, str]:
-    return {"agent": AGENT} if name.startswith("plan") else {}
+def _fields(rpc: Rpc[Any, Any]) -> dict[str, str]:
+    return {"agent": AGENT} if rpc is keys.PLAN else {}

@@ -1,64 +1,178 @@
-"""The key-expression table: canonical templates, no accidental overlaps, strict building."""
+"""The key-expression table: canonical templates, no accidental overlaps, one owner per
+channel, strict building, and a valid default policy per request kind."""
 
 from __future__ import annotations
 
 import itertools
+import math
+import string
+from typing import Any
 
+import msgspec
 import pytest
 import zenoh
 
 from eaog.protocol import keys
+from eaog.protocol.keys import CallPolicy, Channel, Pattern, Rpc
 from eaog.protocol.messages import WIRE_TYPES
+from eaog.services.transport import TransportConfig
+
+#: Every key expression the table produces: each channel, and the liveliness tokens.
+TEMPLATES: list[tuple[str, str]] = [
+    *((c.name, c.wildcard()) for c in keys.CHANNELS), (keys.ALIVE.name, keys.ALIVE.wildcard())]
 
 
-@pytest.mark.parametrize("spec", keys.TABLE, ids=lambda s: s.name)
-def test_templates_are_canonical_key_expressions(spec: keys.KeySpec) -> None:
-    wildcard = spec.wildcard()
+def filled(channel: Channel[Any], value: str = "x") -> dict[str, str]:
+    return dict.fromkeys(channel.fields, value)
+
+
+@pytest.mark.parametrize(("name", "wildcard"), TEMPLATES, ids=[n for n, _ in TEMPLATES])
+def test_templates_are_canonical_key_expressions(name: str, wildcard: str) -> None:
     assert str(zenoh.KeyExpr.autocanonize(wildcard)) == wildcard
     assert wildcard.startswith(keys.ROOT + "/")
+    assert zenoh.KeyExpr(keys.EVERYTHING).includes(zenoh.KeyExpr(wildcard)), name
 
 
-def test_unrelated_entries_do_not_intersect() -> None:
-    for a, b in itertools.combinations(keys.TABLE, 2):
-        ka, kb = zenoh.KeyExpr(a.wildcard()), zenoh.KeyExpr(b.wildcard())
-        assert not ka.intersects(kb), f"{a.name} ({a.template}) overlaps {b.name} ({b.template})"
+def test_unrelated_channels_do_not_intersect() -> None:
+    for (a, wa), (b, wb) in itertools.combinations(TEMPLATES, 2):
+        assert not zenoh.KeyExpr(wa).intersects(zenoh.KeyExpr(wb)), (
+            f"{a} ({wa}) overlaps {b} ({wb})")
 
 
-def test_names_are_unique_and_every_request_has_its_reply() -> None:
-    names = [s.name for s in keys.TABLE]
+def test_channel_and_request_names_are_unique_and_complete() -> None:
+    names = [c.name for c in keys.CHANNELS] + [keys.ALIVE.name]
     assert len(names) == len(set(names))
-    for spec in keys.TABLE:
-        if spec.pattern is keys.Pattern.REQUEST:
-            reply = keys.BY_NAME[spec.name.removesuffix("_req") + "_rep"]
-            assert reply.pattern is keys.Pattern.REPLY
-            assert reply.fields == spec.fields
+    assert len(keys.CHANNELS) == len(keys.TOPICS) + 2 * len(keys.RPCS)
+    assert len({id(c) for c in keys.CHANNELS}) == len(keys.CHANNELS)
+    assert len(keys.RPC_BY_NAME) == len(keys.RPCS)
+    for rpc in keys.RPCS:
+        assert keys.RPC_BY_NAME[rpc.name] is rpc
+    assert {t.pattern for t in keys.TOPICS} == {Pattern.PUBSUB}
+    assert all(isinstance(t, keys.Topic) for t in keys.TOPICS)
 
 
-def test_every_wire_type_travels_on_some_key() -> None:
-    carried = {s.message for s in keys.TABLE}
-    assert set(WIRE_TYPES) <= carried
+@pytest.mark.parametrize("rpc", keys.RPCS, ids=lambda r: r.name)
+def test_every_rpc_pairs_its_request_and_reply_channels(rpc: Rpc[Any, Any]) -> None:
+    requests, replies = rpc.requests, rpc.replies
+    assert (requests.name, replies.name) == (f"{rpc.name}_req", f"{rpc.name}_rep")
+    assert (requests.template, replies.template) == (f"{rpc.template}/req",
+                                                     f"{rpc.template}/rep")
+    assert (requests.pattern, replies.pattern) == (Pattern.REQUEST, Pattern.REPLY)
+    assert (requests.message, replies.message) == (rpc.request, rpc.reply)
+    assert requests.fields == replies.fields == rpc.fields
+    # Who serves a request answers it.
+    assert requests.owner == replies.owner == rpc.owner
+    fields = filled(requests)
+    assert requests.owner_of(**fields) == replies.owner_of(**fields) == rpc.owner_of(**fields)
+    # Requests and replies are counted (sent == recorded) and retried by id: never dropped.
+    assert not requests.droppable and not replies.droppable
+    for caller in rpc.callers:
+        assert caller == "client" or keys.is_service_name(caller.format(agent="right_arm")), (
+            rpc.name, caller)
+
+
+def test_every_wire_type_travels_on_some_channel() -> None:
+    carried = {c.message for c in keys.CHANNELS}
+    # ServiceHealth was never published and is leaving the protocol.
+    expected = {t for t in WIRE_TYPES if t.__name__ != "ServiceHealth"}
+    assert expected <= carried
+    assert carried <= set(WIRE_TYPES)  # nothing travels that the protocol does not list
+    assert "ServiceHealth" not in {t.__name__ for t in carried}
+
+
+def test_only_periodic_streams_may_be_dropped() -> None:
+    assert keys.JOINT_STATES.droppable
+    assert [c for c in keys.CHANNELS if c.droppable] == [keys.JOINT_STATES]
 
 
 def test_key_builds_and_validates() -> None:
-    assert keys.key("plan_req", agent="right_arm") == "eaog/mp/right_arm/plan/req"
-    with pytest.raises(KeyError, match="no key named"):
-        keys.key("nope")
+    assert keys.PLAN.requests.key(agent="right_arm") == "eaog/mp/right_arm/plan/req"
+    assert keys.PLAN.replies.key(agent="left_arm") == "eaog/mp/left_arm/plan/rep"
+    assert keys.KB_SNAPSHOT.key() == "eaog/kb/snapshot"
+    assert keys.STATS.requests.key(service="robot") == "eaog/stats/robot/req"
+    assert keys.ALIVE.key(service="kb") == "eaog/alive/kb"
+    assert keys.ALIVE.wildcard() == "eaog/alive/*"
     with pytest.raises(ValueError, match="takes"):
-        keys.key("plan_req")
-    with pytest.raises(ValueError, match="plain key segment"):
-        keys.key("plan_req", agent="a/**")
+        keys.PLAN.requests.key()  # missing field
+    with pytest.raises(ValueError, match="takes"):
+        keys.KB_SNAPSHOT.key(agent="right_arm")  # extra field
+    with pytest.raises(ValueError, match="takes"):
+        keys.PLAN.requests.key(agent="right_arm", service="robot")
+    with pytest.raises(ValueError, match="takes"):
+        keys.ALIVE.key()
+    for bad in ("a/**", "**", "*", "", "a b", "right/arm"):
+        with pytest.raises(ValueError, match="plain key segment"):
+            keys.PLAN.requests.key(agent=bad)
+        with pytest.raises(ValueError, match="plain key segment"):
+            keys.ALIVE.key(service=bad)
 
 
-def test_every_data_key_has_one_owning_service() -> None:
-    for spec in keys.TABLE:
-        if spec.pattern is keys.Pattern.REQUEST:
-            reply = keys.BY_NAME[spec.name.removesuffix("_req") + "_rep"]
-            assert reply.owner == spec.owner, spec.name  # who serves a request answers it
-    assert keys.owner("plan_req", agent="left_arm") == "motion_planner_left_arm"
-    assert keys.owner("stats_req", service="robot") == "robot"
-    assert keys.owner("kb_snapshot") == "knowledge_base"
+def test_channel_of_finds_the_channel_of_every_key_it_builds() -> None:
+    for channel in keys.CHANNELS:
+        assert keys.channel_of(channel.key(**filled(channel))) is channel, channel
+        assert keys.channel_of(channel.key(**filled(channel, "motion_planner_2.a-b"))) \
+            is channel
+    assert keys.channel_of("eaog/mp/right_arm/plan/req") is keys.PLAN.requests
+    assert keys.channel_of("eaog/stats/kb/rep") is keys.STATS.replies
+    assert keys.channel_of("eaog/tp/status") is keys.PLANNER_STATUS
+    # A placeholder is exactly one segment; nothing outside the table matches.
+    assert keys.channel_of("eaog/mp/right/arm/plan/req") is None
+    assert keys.channel_of("eaog/mp//plan/req") is None
+    assert keys.channel_of("eaog/kb/snapshot/extra") is None
+    assert keys.channel_of("eaog/kb/query") is None
+    assert keys.channel_of("eaog/alive/kb") is None  # a token, never a sample
+    assert keys.channel_of("eaog/health/kb") is None  # gone from the table
+    assert keys.channel_of("other/kb/snapshot") is None
+
+
+def test_every_channel_has_one_owning_service() -> None:
+    assert keys.PLAN.owner_of(agent="left_arm") == "motion_planner_left_arm"
+    assert keys.PLAN.requests.owner_of(agent="right_arm") == "motion_planner_right_arm"
+    assert keys.STATS.owner_of(service="robot") == "robot"
+    assert keys.EXECUTE.owner_of(agent="left_arm") == "robot"
+    assert keys.KB_SNAPSHOT.owner_of() == "knowledge_base"
+    assert keys.KB_QUERY.owner_of() == "knowledge_base"
+    assert keys.MISSION.owner_of() == "task_planner"
+    for channel in keys.CHANNELS:
+        # The owner is named by the key alone: its placeholders are the key's fields.
+        owner_fields = {f for _, f, _, _ in string.Formatter().parse(channel.owner) if f}
+        assert owner_fields <= set(channel.fields), channel
+        owner = channel.owner_of(**filled(channel, "right_arm"))
+        assert channel.owner == "{service}" or keys.is_service_name(owner), (channel, owner)
+
+
+def test_service_names() -> None:
     for name in ("robot", "perception", "knowledge_base", "tmp_interface", "task_planner",
-                 "motion_planner_right_arm"):
+                 "motion_planner_right_arm", "motion_planner_left_arm"):
         assert keys.is_service_name(name), name
-    for name in ("kb", "robot2", "eaog-run", "motion_planner_"):
+    for name in ("kb", "robot2", "eaog-run", "motion_planner_", "client", "recorder", ""):
         assert not keys.is_service_name(name), name
+
+
+@pytest.mark.parametrize("rpc", keys.RPCS, ids=lambda r: r.name)
+def test_every_rpc_has_a_valid_default_policy(rpc: Rpc[Any, Any]) -> None:
+    policy = rpc.deadline
+    assert isinstance(policy, CallPolicy)
+    assert math.isfinite(policy.deadline_s) and policy.deadline_s > 0
+    assert isinstance(policy.retries, int) and policy.retries >= 0
+    # It survives the config file's validation too (a TOML override has the same shape).
+    assert msgspec.convert(msgspec.to_builtins(policy), CallPolicy) == policy
+    assert TransportConfig().policy(rpc) is policy
+
+
+def test_call_policy_refuses_impossible_values() -> None:
+    assert CallPolicy(deadline_s=5).retries == 2
+    for deadline_s, retries in ((0.0, 2), (-1.0, 2), (math.nan, 2), (1.0, -1)):
+        with pytest.raises(ValueError, match="deadline_s > 0"):
+            CallPolicy(deadline_s=deadline_s, retries=retries)
+
+
+def test_config_deadlines_are_checked_against_the_table() -> None:
+    override = CallPolicy(deadline_s=5)
+    config = TransportConfig(deadlines={"plan": override})
+    assert config.policy(keys.PLAN) == CallPolicy(deadline_s=5, retries=2)
+    assert config.policy(keys.KB_QUERY) is keys.KB_QUERY.deadline
+    with pytest.raises(ValueError, match="unknown requests"):
+        TransportConfig(deadlines={"nope": override})
+    with pytest.raises(ValueError, match="unknown requests"):
+        TransportConfig(deadlines={"plan_req": override})  # a channel's name, not the Rpc's

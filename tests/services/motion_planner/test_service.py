@@ -118,7 +118,7 @@ def test_home_to_pregrasp_above_rod_a(poses: dict[str, list[float]], try_direct:
     with MotionPlanner(AGENT, config) as mp:
         mp.update_world(snapshot(1))
         result = mp.plan(request("home-pregrasp", HOME[AGENT], poses["pregrasp"]))
-        assert result.outcome is Outcome.SUCCEEDED, mp.explain("home-pregrasp")
+        assert result.outcome is Outcome.SUCCEEDED, result.detail
         assert result.reason is FailureReason.NONE and result.planner == "RRTConnect"
         assert result.trajectory is not None
         assert result.trajectory.joint_names == [n for n in OPEN if n not in FINGERS]
@@ -139,14 +139,14 @@ def test_lift_with_the_ring_attached(planner: MotionPlanner,
     closed = {n: v for n, v in CLOSED.items() if n in FINGERS}
     lift = planner.plan(request("lift", poses["grasp"], poses["lift"], attached=held,
                                 joints=closed))
-    assert lift.outcome is Outcome.SUCCEEDED, planner.explain("lift")
+    assert lift.outcome is Outcome.SUCCEEDED, lift.detail
     assert lift.trajectory is not None
     assert_densely_valid(lift.trajectory.points, CLOSED, attached=held)
     # the ring is in the hand: lowered through the ring below, the goal collides
     sunk = planner.plan(request("sunk", poses["grasp"], poses["sunk"], attached=held,
                                 joints=closed))
     assert (sunk.outcome, sunk.reason) == (Outcome.INFEASIBLE, FailureReason.GOAL_IN_COLLISION)
-    assert "disk2" in planner.explain("sunk")
+    assert "disk2" in sunk.detail
     # and the world is the KB's again afterwards
     assert world.held is None and world.object_pose("disk1") == ring_pose
     assert world.joint_positions(FINGERS) == pytest.approx(
@@ -157,7 +157,7 @@ def test_goal_and_start_in_collision(planner: MotionPlanner,
                                      poses: dict[str, list[float]]) -> None:
     goal = planner.plan(request("goal-in-table", HOME[AGENT], poses["in_table"]))
     assert (goal.outcome, goal.reason) == (Outcome.INFEASIBLE, FailureReason.GOAL_IN_COLLISION)
-    assert goal.trajectory is None and "table" in planner.explain("goal-in-table")
+    assert goal.trajectory is None and "table" in goal.detail
     start = planner.plan(request("start-in-table", poses["in_table"], HOME[AGENT]))
     assert (start.outcome, start.reason) == (Outcome.INFEASIBLE,
                                              FailureReason.START_IN_COLLISION)
@@ -182,26 +182,12 @@ def test_request_changes_to_the_world_apply_and_are_undone(
                                                  FailureReason.UNKNOWN_OBJECT)
 
 
-def test_a_request_id_is_planned_once(poses: dict[str, list[float]]) -> None:
-    with MotionPlanner(AGENT) as mp:
-        mp.update_world(snapshot(1))
-        assert mp.world is not None
-        first = mp.plan(request("once", HOME[AGENT], poses["pregrasp"]))
-        checks = mp.world.checks
-        again = mp.plan(request("once", HOME[AGENT], poses["pregrasp"]))
-        assert again == first and mp.world.checks == checks
-        assert (mp.stats.attempts, mp.stats.duplicates) == (1, 1)
-        other = mp.plan(request("once", HOME[AGENT], poses["lift"]))
-        assert (other.outcome, other.reason) == (Outcome.REJECTED, FailureReason.DUPLICATE)
-        assert mp.stats.attempts == 1
-
-
 def test_unknown_planner_is_an_invalid_request(planner: MotionPlanner,
                                                poses: dict[str, list[float]]) -> None:
     result = planner.plan(request("bad-planner", HOME[AGENT], poses["pregrasp"],
                                   planner="RRTFast"))
     assert (result.outcome, result.reason) == (Outcome.REJECTED, FailureReason.INVALID_REQUEST)
-    detail = planner.explain("bad-planner")
+    detail = result.detail
     assert "RRTFast" in detail
     for name in ("RRTConnect", "RRT", "RRTstar", "PRM", "KPIECE1", "BITstar"):
         assert name in detail
@@ -212,11 +198,11 @@ def test_requests_it_cannot_plan_are_rejected(planner: MotionPlanner) -> None:
                             goal=PoseGoal(Pose(Vec3(0.5, -0.3, 0.8))), kb_revision=1)
     result = planner.plan(pose_goal)
     assert (result.outcome, result.reason) == (Outcome.REJECTED, FailureReason.INVALID_REQUEST)
-    assert "JointGoal" in planner.explain("pose")
+    assert "JointGoal" in result.detail
     stale = planner.plan(request("stale", HOME[AGENT], HOME[AGENT], kb_revision=9))
     assert stale.reason is FailureReason.STALE_REVISION
     wrong = planner.plan(request("six", HOME[AGENT], HOME[AGENT][:6]))
-    assert wrong.reason is FailureReason.INVALID_REQUEST and "6 joints" in planner.explain("six")
+    assert wrong.reason is FailureReason.INVALID_REQUEST and "6 joints" in wrong.detail
     other = planner.plan(request("left", HOME[AGENT], HOME[AGENT], agent="left_arm"))
     assert other.reason is FailureReason.INVALID_REQUEST
     with MotionPlanner(AGENT) as empty:  # no KB snapshot yet

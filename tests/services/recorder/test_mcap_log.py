@@ -21,7 +21,6 @@ from eaog.protocol import messages as m
 from eaog.services.recorder import (
     McapRecorder,
     decode_messages,
-    match_key,
     read_recording,
     recover,
     summarise,
@@ -31,32 +30,27 @@ from tests.services.recorder.traffic import Counter, record_forever, sample
 START_TIMEOUT_S = 30.0  # a spawned interpreter importing eaog on a loaded 2-core machine
 
 
-def real_messages() -> list[tuple[str, m.PlanRequest | m.PlanResult | m.KbQuery | m.Detections]]:
+def real_messages() -> list[tuple[keys.Channel[Any], str,
+                                   m.PlanRequest | m.PlanResult | m.KbQuery | m.Detections]]:
+    """Messages as they travel: the channel, the concrete key, the message."""
     pose = m.Pose(m.Vec3(0.6, -0.45, 0.8))
     return [
-        (keys.key("plan_req", agent="right_arm"),
+        (keys.PLAN.requests, keys.PLAN.requests.key(agent="right_arm"),
          m.PlanRequest("r1", "right_arm", [0.0] * 7, m.PoseGoal(pose), seed=3)),
-        (keys.key("plan_req", agent="left_arm"),
+        (keys.PLAN.requests, keys.PLAN.requests.key(agent="left_arm"),
          m.PlanRequest("r2", "left_arm", [0.1] * 7, m.JointGoal([0.2] * 7))),
-        (keys.key("plan_rep", agent="right_arm"),
+        (keys.PLAN.replies, keys.PLAN.replies.key(agent="right_arm"),
          m.PlanResult("r1", "right_arm", m.Outcome.INFEASIBLE, m.FailureReason.NO_IK)),
-        (keys.key("kb_query_req"), m.KbQuery("q1", min_revision=4)),
-        (keys.key("kb_detect_req"),
+        (keys.KB_QUERY.requests, keys.KB_QUERY.requests.key(), m.KbQuery("q1", min_revision=4)),
+        (keys.KB_DETECT.requests, keys.KB_DETECT.requests.key(),
          m.Detections(m.Stamp(5, 6), "head", [m.Detection("disk1", "ring", pose,
                                                             m.Vec3(0.1, 0.1, 0.02), 0.004)])),
     ]
 
 
-def test_match_key_fills_placeholders_with_one_segment() -> None:
-    assert (spec := match_key("eaog/mp/right_arm/plan/req")) and spec.name == "plan_req"
-    assert (spec := match_key("eaog/health/kb")) and spec.message is m.ServiceHealth
-    assert match_key("eaog/mp/right/arm/plan/req") is None
-    assert match_key("eaog/kb/snapshot/extra") is None
-
-
 def test_round_trip_keeps_bytes_and_gives_each_key_a_typed_channel(tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
-    sent = [(key, codec.encode(msg)) for key, msg in real_messages()]
+    sent = [(key, codec.encode(msg)) for _, key, msg in real_messages()]
     with McapRecorder(path) as rec:
         for t, (key, payload) in enumerate(sent):
             rec.record(key, payload, log_time_ns=1_000 + t, publish_time_ns=500 + t)
@@ -68,21 +62,26 @@ def test_round_trip_keeps_bytes_and_gives_each_key_a_typed_channel(tmp_path: Pat
         (1_000 + t, 500 + t) for t in range(len(sent))]
     by_topic = {info.topic: info for info in recording.channels}
     assert set(by_topic) == {key for key, _ in sent}
-    for key, msg in real_messages():
+    for channel, key, msg in real_messages():
         info = by_topic[key]
         assert (info.schema_name, info.count) == (type(msg).__name__, 1)
+        # Each MCAP channel names its key-table channel.
+        assert dict(info.metadata) == {"eaog.key": channel.name,
+                                       "eaog.pattern": channel.pattern.value}
         assert (info.message_encoding, info.schema_encoding) == ("json", "jsonschema")
         schema = json.loads(info.schema_data)
         assert schema["type"] == "object" and "properties" in schema
     decoded = decode_messages(recording)
-    assert [d.message for d in decoded.messages] == [msg for _, msg in real_messages()]
+    assert [(d.key, d.channel, d.message) for d in decoded.messages] == [
+        (key, channel, msg) for channel, key, msg in real_messages()]
+    assert [d.log_time_ns for d in decoded.messages] == [1_000 + t for t in range(len(sent))]
     assert decoded.skipped == {} and decoded.invalid == {}
 
 
 def test_file_opens_with_plain_mcap_reader_and_schemas_are_shared(tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
     with McapRecorder(path) as rec:
-        for t, (key, msg) in enumerate(real_messages()):
+        for t, (_, key, msg) in enumerate(real_messages()):
             rec.record(key, codec.encode(msg), t)
     with open(path, "rb") as f:
         reader = make_reader(f)
@@ -102,7 +101,7 @@ def test_key_outside_the_table_is_recorded_without_schema(tmp_path: Path) -> Non
     with McapRecorder(path) as rec:
         rec.record("eaog/experimental/thing", b'{"free": "form"}', 10)
         rec.record("eaog/experimental/thing", b"not even json", 11)
-        rec.record(keys.key("kb_query_req"), codec.encode(m.KbQuery("q")), 12)
+        rec.record(keys.KB_QUERY.requests.key(), codec.encode(m.KbQuery("q")), 12)
     recording = read_recording(path)
     info = next(c for c in recording.channels if c.topic == "eaog/experimental/thing")
     assert (info.schema_name, info.schema_data, info.count) == ("", b"", 2)
@@ -110,7 +109,8 @@ def test_key_outside_the_table_is_recorded_without_schema(tmp_path: Path) -> Non
                                                               b"not even json"]
     decoded = decode_messages(recording)
     assert decoded.skipped == {"eaog/experimental/thing": 2}
-    assert len(decoded.messages) == 1
+    assert [(d.key, d.channel) for d in decoded.messages] == [
+        ("eaog/kb/query/req", keys.KB_QUERY.requests)]
     with open(path, "rb") as f:
         channels = make_reader(f).get_summary().channels.values()  # type: ignore[union-attr]
         assert {c.topic: c.schema_id for c in channels}["eaog/experimental/thing"] == 0
@@ -120,15 +120,15 @@ def test_key_outside_the_table_is_recorded_without_schema(tmp_path: Path) -> Non
 def test_undecodable_payload_on_a_known_key_is_counted_not_raised(tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
     with McapRecorder(path) as rec:
-        rec.record(keys.key("kb_query_req"), b'{"type": "kb_query"}', 1)  # no request_id
+        rec.record(keys.KB_QUERY.requests.key(), b'{"type": "kb_query"}', 1)  # no request_id
     assert decode_messages(read_recording(path)).invalid == {"eaog/kb/query/req": 1}
 
 
 def test_counts_equal_sent_from_several_threads(tmp_path: Path) -> None:
     path = tmp_path / "run.mcap"
     per_thread = 2_000
-    thread_keys = [keys.key("health", service=f"svc{n}") for n in range(4)]
-    payload = codec.encode(m.ServiceHealth(m.Stamp(1), "svc", 1, m.ServiceState.READY))
+    thread_keys = [keys.STATS.replies.key(service=f"svc{n}") for n in range(4)]
+    payload = codec.encode(m.NodeStats("s-1", "svc", pid=1, sent=2, received=3))
     with McapRecorder(path, chunk_size=8 * 1024) as rec:
         def send(key: str) -> None:
             for _ in range(per_thread):

@@ -1,4 +1,5 @@
-"""The recorder node over a real router: sent == recorded per key, bytes as they travelled.
+"""The recorder node over a real router (and, where marked, an in-process network): sent ==
+recorded per key, bytes as they travelled.
 
 Readiness is always an event (a ``ready`` line, a liveliness token, a count reached); the
 file on disk is polled with a deadline, never waited on with a fixed sleep."""
@@ -11,6 +12,7 @@ import subprocess
 import sys
 import threading
 import time
+import uuid
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -20,9 +22,11 @@ import pytest
 
 from eaog.protocol import codec, keys
 from eaog.protocol import messages as m
+from eaog.protocol.keys import CallPolicy
 from eaog.services.recorder import Recording, read_recording
-from eaog.services.recorder.node import RecorderNode, parse_args, run_recorder
-from eaog.services.transport import Node
+from eaog.services.recorder.node import PROGRAM, RecorderConfig, RecorderNode, run_recorder
+from eaog.services.transport import INPROC, Node
+from eaog.services.transport.config import transport_from_args
 from tests.support import (
     RouterProcess,
     client_config,
@@ -36,6 +40,17 @@ START_S = 30.0  # a spawned interpreter importing eaog on a loaded 2-core machin
 EXIT_S = 30.0
 CALL_DEADLINE_S = 30.0
 
+#: Run a test once over zenoh (through the test router) and once on an in-process network.
+BOTH = pytest.mark.parametrize("endpoint", ["zenoh", "inproc"], indirect=True)
+
+
+@pytest.fixture
+def endpoint(request: pytest.FixtureRequest) -> str:
+    """The test router's endpoint, or an ``inproc/`` network of this test's own."""
+    if getattr(request, "param", "zenoh") == "zenoh":
+        router: RouterProcess = request.getfixturevalue("router")
+        return router.endpoint
+    return f"{INPROC}recorder-test-{uuid.uuid4().hex}"
 
 
 @dataclass
@@ -50,17 +65,17 @@ class RecorderProcess:
 
 @pytest.fixture
 def recorder(router: RouterProcess, tmp_path: Path) -> Iterator[RecorderProcess]:
-    """``python -m eaog.services.recorder.node`` on the test router, once it says ready."""
+    """``python -m eaog.services.recorder`` on the test router, once it says ready."""
     path = tmp_path / "run.mcap"
     process = subprocess.Popen(
-        [sys.executable, "-m", "eaog.services.recorder.node", "--connect", router.endpoint,
+        [sys.executable, "-m", "eaog.services.recorder", "--connect", router.endpoint,
          "-o", str(path), "--flush-interval", "0.2"],
         stdout=subprocess.PIPE, text=True)
     assert process.stdout is not None
     rec = RecorderProcess(process, line_queue(process.stdout), path)
     try:
         line = rec.lines.get(timeout=START_S)
-        assert line is not None and line.startswith("eaog recorder ready"), line
+        assert line == f"eaog recorder ready: recording eaog/** to {path}\n", line
         yield rec
     finally:
         rec.stop()
@@ -70,19 +85,19 @@ def exchange(server: Node, client: Node, n: int) -> dict[str, list[bytes]]:
     """Publish ``n`` status messages and make ``n`` KB queries (serve + call); the payloads
     that travelled, per key, in order."""
     sent: dict[str, list[bytes]] = {}
-    status_key, req_key, rep_key = (keys.key("planner_status"), keys.key("kb_query_req"),
-                                    keys.key("kb_query_rep"))
-    server.serve("kb_query_req",
+    status_key, req_key, rep_key = (keys.PLANNER_STATUS.key(), keys.KB_QUERY.requests.key(),
+                                    keys.KB_QUERY.replies.key())
+    server.serve(keys.KB_QUERY,
                  lambda q: m.KbSnapshot(revision=q.min_revision, stamp=m.Stamp(q.min_revision)))
     server.declare_alive("kb")  # a liveliness token during the recording: must not appear
     client.wait_for(["kb", "recorder"], START_S)
     for i in range(n):
         status = m.PlannerStatus(m.Stamp(i), "hanoi", 1, 0, actions_executed=i)
-        client.publish("planner_status", status)
+        client.publish(keys.PLANNER_STATUS, status)
         sent.setdefault(status_key, []).append(codec.encode(status))
         query = m.KbQuery(f"q-{i:04d}", min_revision=i)
-        reply = client.call("kb_query_req", query, m.KbSnapshot, deadline_s=CALL_DEADLINE_S,
-                            retries=0)
+        reply = client.call(keys.KB_QUERY, query,
+                            policy=CallPolicy(deadline_s=CALL_DEADLINE_S, retries=0))
         assert reply.revision == i
         sent.setdefault(req_key, []).append(codec.encode(query))
         sent.setdefault(rep_key, []).append(codec.encode(reply))
@@ -125,7 +140,7 @@ def test_cli_records_every_sample_byte_for_byte(router: RouterProcess, recorder:
         # The server counts a reply just after its put returns, which can be after the client
         # got it: wait for its counter rather than read it at once.
         assert server.wait_counters(
-            lambda c: c.sent.get(keys.key("kb_query_rep"), 0) >= 40, timeout_s=EXIT_S)
+            lambda c: c.sent.get(keys.KB_QUERY.replies.key(), 0) >= 40, timeout_s=EXIT_S)
         expected = sent_counts(server, client)
     assert expected == {key: len(payloads) for key, payloads in sent.items()}
     on_disk = wait_on_disk(recorder.path, expected, timeout_s=60)
@@ -137,8 +152,7 @@ def test_cli_records_every_sample_byte_for_byte(router: RouterProcess, recorder:
         assert recording.truncated  # no footer, yet every flushed chunk is there
     else:
         assert code == 0
-        assert recorder.lines.get(timeout=EXIT_S) == (
-            f"eaog recorder stopped: {sum(expected.values())} messages on 3 keys\n")
+        assert recorder.lines.get(timeout=EXIT_S) == "eaog recorder stopped\n"
         assert not recording.truncated, recording.note
     assert by_key(recording) == sent  # sent == recorded per key, same bytes, same order
     assert not any(message.key.startswith("eaog/alive/") for message in recording.messages)
@@ -146,8 +160,8 @@ def test_cli_records_every_sample_byte_for_byte(router: RouterProcess, recorder:
         assert message.publish_time_ns <= message.log_time_ns
 
 
-def test_run_recorder_in_a_thread_announces_and_stops(router: RouterProcess,
-                                                       tmp_path: Path) -> None:
+@BOTH
+def test_run_recorder_in_a_thread_announces_and_stops(endpoint: str, tmp_path: Path) -> None:
     """In a thread: ready is called once subscribed; stop closes everything; counts returned."""
     stop = threading.Event()
     ready = threading.Event()
@@ -155,14 +169,14 @@ def test_run_recorder_in_a_thread_announces_and_stops(router: RouterProcess,
     path = tmp_path / "thread.mcap"
 
     def run() -> None:
-        result.append(run_recorder(path, client_config(router.endpoint), stop,
+        result.append(run_recorder(path, client_config(endpoint), stop,
                                    ready=lambda node: ready.set(), flush_interval_s=0.2))
 
     thread = threading.Thread(target=run, daemon=True)
     thread.start()
     try:
         assert ready.wait(START_S)
-        with Node(client_config(router.endpoint), name="watcher") as watcher:
+        with Node(client_config(endpoint), name="watcher") as watcher:
             watcher.wait_for(["recorder"], START_S)
     finally:
         stop.set()
@@ -172,33 +186,43 @@ def test_run_recorder_in_a_thread_announces_and_stops(router: RouterProcess,
     assert read_recording(path).messages == ()
 
 
-def test_throughput_on_loopback(router: RouterProcess, tmp_path: Path) -> None:
-    """A burst of BLOCK-published messages is recorded in full; prints messages/s."""
+@BOTH
+def test_throughput_on_loopback(endpoint: str, tmp_path: Path) -> None:
+    """A burst of BLOCK-published messages is recorded in full, in order; prints
+    messages/s."""
     n = 3000
-    cfg = client_config(router.endpoint)
+    cfg = client_config(endpoint)
     with RecorderNode(tmp_path / "burst.mcap", cfg) as rec, Node(cfg, name="pub") as pub:
         pub.wait_for(["recorder"], START_S)
-        key = keys.key("planner_status")
+        key = keys.PLANNER_STATUS.key()
         start = time.perf_counter()
         for i in range(n):
-            pub.publish("planner_status", m.PlannerStatus(m.Stamp(i), "hanoi", 1, 0,
-                                                          actions_executed=i))
+            pub.publish(keys.PLANNER_STATUS, m.PlannerStatus(m.Stamp(i), "hanoi", 1, 0,
+                                                             actions_executed=i))
         assert rec.wait_counts(lambda counts: counts.get(key, 0) >= n, timeout_s=120)
         elapsed = time.perf_counter() - start
         assert rec.counts() == pub.counters().sent == {key: n}
-    print(f"recorded {n} messages in {elapsed:.3f} s: {n / elapsed:.0f} messages/s")
+    print(f"{endpoint}: recorded {n} messages in {elapsed:.3f} s: "
+          f"{n / elapsed:.0f} messages/s")
     recording = read_recording(tmp_path / "burst.mcap")
     assert [codec.decode(msg.payload, m.PlannerStatus).actions_executed
             for msg in recording.messages] == list(range(n))
 
 
-def test_parse_args(tmp_path: Path) -> None:
-    args = parse_args(["--connect", "tcp/127.0.0.1:9", "-o", str(tmp_path / "a.mcap"),
-                       "--flush-interval", "0.5", "--compression-mode", "lz4"])
-    assert args.transport.connect == ("tcp/127.0.0.1:9",)
-    assert (args.flush_interval_s, args.compression) == (0.5, "lz4")
+def test_command_line(tmp_path: Path) -> None:
+    config, _ = PROGRAM.prepare(["--connect", "tcp/127.0.0.1:9", "-o",
+                                 str(tmp_path / "a.mcap"), "--flush-interval", "0.5",
+                                 "--compression-mode", "lz4"], announce=False)
+    assert config == RecorderConfig(output=tmp_path / "a.mcap", flush_interval_s=0.5,
+                                    compression="lz4")
+    parser = PROGRAM.parser()
+    args = parser.parse_args(["--connect", "tcp/127.0.0.1:9", "-o", str(tmp_path / "a.mcap")])
+    assert transport_from_args(parser, args).connect == ("tcp/127.0.0.1:9",)
     (tmp_path / "b.mcap").write_bytes(b"")
-    for bad in (["-o", str(tmp_path / "b.mcap")],
+    for bad in (["-o", str(tmp_path / "b.mcap")],  # a recording is never overwritten
                 ["-o", str(tmp_path / "c.mcap"), "--flush-interval", "0"]):
         with pytest.raises(SystemExit):
-            parse_args(bad)
+            PROGRAM.prepare(bad, announce=False)
+    renamed, _ = PROGRAM.prepare(["-o", str(tmp_path / "b.mcap"), "--new-name-if-exists"],
+                                 announce=False)
+    assert renamed.output == tmp_path / "b.1.mcap"

@@ -57,13 +57,13 @@ def test_schedule_rate_scales_offsets() -> None:
 
 
 def test_schedule_topics_select_keys_and_keep_gaps() -> None:
-    recorded = messages(8)  # keys cycle plan_req, plan_rep, joint_states, health/knowledge_base
+    recorded = messages(8)  # keys cycle plan_req, plan_rep, joint_states, planner_status
     plan = schedule(recorded, topics=["eaog/robot/joint_states"])
     assert [p.key for p in plan] == ["eaog/robot/joint_states"] * 2
     assert [p.offset_s for p in plan] == pytest.approx([2 * GAP_S, 6 * GAP_S])
-    plan = schedule(recorded, topics=["eaog/mp/*/plan/**", "eaog/health/*"])
+    plan = schedule(recorded, topics=["eaog/mp/*/plan/**", "eaog/tp/*"])
     assert {p.key for p in plan} == {"eaog/mp/right_arm/plan/req", "eaog/mp/right_arm/plan/rep",
-                                     "eaog/health/knowledge_base"}
+                                     "eaog/tp/status"}
     assert len(plan) == 6
     assert schedule(recorded, topics=["eaog/nothing"]) == []
 

@@ -23,24 +23,25 @@ def sample(i: int) -> tuple[str, bytes]:
     match i % 4:
         case 0:
             pose = m.Pose(m.Vec3(_q(i, 1), _q(i, 2), _q(i, 3)), m.Quat(0.0, 0.7071, 0.0, 0.7071))
-            message: m.PlanRequest | m.PlanResult | m.JointStates | m.ServiceHealth = (
+            message: m.PlanRequest | m.PlanResult | m.JointStates | m.PlannerStatus = (
                 m.PlanRequest(request_id, "right_arm", [_q(i, j) for j in range(7)],
                               m.PoseGoal(pose), kb_revision=i, seed=i))
-            key = keys.key("plan_req", agent="right_arm")
+            key = keys.PLAN.requests.key(agent="right_arm")
         case 1:
             trajectory = m.Trajectory([f"r_j{j}" for j in range(3)],
                                       [[_q(i, k + j) for j in range(3)] for k in range(6)])
             message = m.PlanResult(request_id, "right_arm", m.Outcome.SUCCEEDED,
                                    trajectory=trajectory, planning_s=0.008)
-            key = keys.key("plan_rep", agent="right_arm")
+            key = keys.PLAN.replies.key(agent="right_arm")
         case 2:
             message = m.JointStates(stamp, [f"r_joint_{j}" for j in range(7)],
                                     [_q(i, j) for j in range(7)])
-            key = keys.key("joint_states")
+            key = keys.JOINT_STATES.key()
         case _:
-            message = m.ServiceHealth(stamp, "knowledge_base", 4242, m.ServiceState.READY,
+            message = m.PlannerStatus(stamp, "hanoi", i % 7, i % 3, hyperarc=f"h{i}",
+                                      outcome=m.Outcome.SUCCEEDED, actions_executed=i,
                                       detail=f"revision {i}; " + "ok " * 50)
-            key = keys.key("health", service="knowledge_base")
+            key = keys.PLANNER_STATUS.key()
     return key, codec.encode(message)
 
 

@@ -8,7 +8,6 @@ from dataclasses import dataclass
 
 import pytest
 
-from eaog.deploy.mission import MirroredPlanner, RobotLink
 from eaog.protocol.messages import (
     Action,
     ActionKind,
@@ -19,7 +18,10 @@ from eaog.protocol.messages import (
     KbUpdate,
     ObjectState,
     Outcome,
+    PlanRequest,
+    PlanResult,
     Pose,
+    RobotState,
     Vec3,
 )
 from eaog.services.knowledge_base.kb import KnowledgeBase
@@ -28,6 +30,32 @@ from eaog.services.pr2.model import ARM_AGENTS
 from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
 from eaog.services.robot.sim import RobotSim
 from eaog.services.tmp_interface.interface import TmpConfig, TmpInterface
+
+
+class MirroredPlanner:
+    """A motion planner core that refreshes its world from the KB whenever the KB has
+    changed (what the motion planner's node does on each ``eaog/kb/snapshot``)."""
+
+    def __init__(self, planner: MotionPlanner, kb: KnowledgeBase) -> None:
+        self.planner, self.kb, self.revision = planner, kb, -1
+
+    def plan(self, request: PlanRequest) -> PlanResult:
+        if self.kb.revision != self.revision:
+            self.planner.update_world(self.kb.snapshot())
+            self.revision = self.kb.revision
+        return self.planner.plan(request)
+
+
+class RobotLink:
+    """The robot core as the TMP Interface sees it: execute, and its measured joints."""
+
+    def __init__(self, sim: RobotSim) -> None:
+        self.sim = sim
+        self.execute = sim.execute
+
+    def measured_state(self) -> RobotState:
+        states = self.sim.joint_states()
+        return RobotState(joint_names=list(states.names), joint_positions=list(states.positions))
 
 
 @dataclass
@@ -123,14 +151,6 @@ def test_a_covered_rod_is_refused_with_a_geometric_reason(covered_b: Loop) -> No
     assert result.reason in {FailureReason.NO_IK, FailureReason.NO_PATH,
                              FailureReason.GOAL_IN_COLLISION}
     assert loop.sim.stacks()["B"] == []
-
-
-def test_a_retried_request_is_not_executed_twice(loop: Loop) -> None:
-    request = _request("same", ActionKind.PICK, "right_arm", object="disk1", at="rodA")
-    first = loop.tmpi.attempt(request)
-    attempts = loop.planners["right_arm"].stats.attempts
-    assert loop.tmpi.attempt(request) == first
-    assert loop.planners["right_arm"].stats.attempts == attempts
 
 
 def test_a_handover_passes_the_ring_between_the_arms(loop: Loop) -> None:

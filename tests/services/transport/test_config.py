@@ -7,6 +7,8 @@ import json
 import msgspec
 import pytest
 
+from eaog.protocol import keys
+from eaog.protocol.keys import CallPolicy
 from eaog.services.transport import TransportConfig, to_zenoh
 from eaog.services.transport.config import is_loopback_endpoint
 
@@ -62,6 +64,34 @@ def test_config_files_refuse_unknown_fields_and_bad_values() -> None:
     decoded = msgspec.toml.decode(b'mode = "router"\nlisten = ["tcp/127.0.0.1:1"]\n',
                                   type=TransportConfig)
     assert decoded.listen_endpoints == ("tcp/127.0.0.1:1",)
+
+
+def test_deadlines_override_the_tables_policy_by_request_name() -> None:
+    decoded = msgspec.toml.decode(
+        b'[deadlines.plan]\ndeadline_s = 5.0\n[deadlines.kb_query]\ndeadline_s = 2.0\n'
+        b'retries = 0\n', type=TransportConfig)
+    assert decoded.deadlines == {"plan": CallPolicy(deadline_s=5.0),
+                                 "kb_query": CallPolicy(deadline_s=2.0, retries=0)}
+    assert decoded.policy(keys.PLAN) == CallPolicy(deadline_s=5.0, retries=2)
+    assert decoded.policy(keys.KB_QUERY) == CallPolicy(deadline_s=2.0, retries=0)
+    for rpc in keys.RPCS:  # everything else keeps the table's policy
+        if rpc.name not in ("plan", "kb_query"):
+            assert decoded.policy(rpc) is rpc.deadline, rpc.name
+    assert TransportConfig().deadlines == {}
+
+
+def test_config_files_refuse_bad_deadlines_and_removed_fields() -> None:
+    with pytest.raises(msgspec.ValidationError, match="unknown requests"):
+        msgspec.toml.decode(b'[deadlines.nope]\ndeadline_s = 5.0\n', type=TransportConfig)
+    with pytest.raises(msgspec.ValidationError, match="deadline_s > 0"):
+        msgspec.toml.decode(b'[deadlines.plan]\ndeadline_s = 0.0\n', type=TransportConfig)
+    with pytest.raises(msgspec.ValidationError, match="unknown field"):
+        msgspec.toml.decode(b'[deadlines.plan]\ndeadline_s = 1.0\nattempts = 3\n',
+                            type=TransportConfig)
+    with pytest.raises(msgspec.ValidationError, match="unknown field"):  # now Topic.droppable
+        msgspec.toml.decode(b'drop_when_congested = ["joint_states"]\n', type=TransportConfig)
+    with pytest.raises(ValueError, match="unknown requests"):
+        TransportConfig(deadlines={"nope": CallPolicy(deadline_s=1.0)})
 
 
 @pytest.mark.parametrize(("endpoint", "loopback"), [

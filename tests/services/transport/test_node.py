@@ -1,33 +1,44 @@
-"""Node against a real router subprocess: pub/sub, idempotent request/reply, retries, late
-replies, liveliness, bad payloads, and the threading model."""
+"""Node on both networks (a real router subprocess, and the in-process network): pub/sub,
+idempotent request/reply, retries, late replies, deadline policies, liveliness, ownership and
+the threading model; on zenoh only, what takes a raw zenoh session (bad payloads)."""
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 import time
-from typing import Any
 
 import pytest
 import zenoh
 
 from eaog.protocol import codec, keys
+from eaog.protocol.keys import CallPolicy
 from eaog.protocol.messages import (
+    ExecuteAck,
+    ExecuteRequest,
     Fact,
+    JointGoal,
+    JointStates,
     KbQuery,
     KbSnapshot,
     KbUpdate,
     KbUpdateResult,
     Outcome,
     PlannerStatus,
+    PlanRequest,
+    PlanResult,
+    RobotStateQuery,
     Stamp,
+    StatsRequest,
 )
-from eaog.services.transport import DeadlineExceeded, Node, NodeClosed, ServicesMissing
-from tests.services.transport.conftest import NodeFactory, wait_matching
+from eaog.services.transport import DeadlineExceeded, Node, NodeClosed, Sample, ServicesMissing
+from tests.services.transport.conftest import BOTH, NodeFactory, Transport, wait_matching
 
 pytestmark = pytest.mark.integration
 
 WAIT_S = 10.0
+LONG = CallPolicy(deadline_s=WAIT_S)
 
 
 def status(depth: int) -> PlannerStatus:
@@ -39,36 +50,50 @@ def snapshot_for(query: KbQuery) -> KbSnapshot:
     return KbSnapshot(revision=query.min_revision, stamp=Stamp(sec=0))
 
 
+def plan_for(request: PlanRequest) -> PlanResult:
+    return PlanResult(request.request_id, request.agent, Outcome.SUCCEEDED)
+
+
+def joints_for(query: RobotStateQuery) -> JointStates:
+    return JointStates(Stamp(0), [], [])
+
+
+def ack_for(request: ExecuteRequest) -> ExecuteAck:
+    return ExecuteAck(request.request_id, Outcome.SUCCEEDED)
+
+
+@BOTH
 def test_pubsub_round_trip_of_a_protocol_message(make_node: NodeFactory) -> None:
     listener, talker = make_node("listener"), make_node("talker")
     got: queue.Queue[PlannerStatus] = queue.Queue()
-    listener.subscribe("planner_status", PlannerStatus, got.put)
+    listener.subscribe(keys.PLANNER_STATUS, got.put)
     listener.declare_alive("listener")
     talker.wait_for(["listener"], WAIT_S)
 
-    talker.publish("planner_status", status(3))
+    talker.publish(keys.PLANNER_STATUS, status(3))
 
     assert got.get(timeout=WAIT_S) == status(3)
-    key = keys.key("planner_status")
+    key = keys.PLANNER_STATUS.key()
     assert talker.counters().sent == {key: 1}
     assert listener.wait_counters(lambda c: c.received.get(key) == 1, WAIT_S)
 
 
-def test_request_reply_is_idempotent_and_fully_recorded(
-        make_node: NodeFactory, raw_session: zenoh.Session) -> None:
+@BOTH
+def test_request_reply_is_idempotent_and_fully_recorded(make_node: NodeFactory) -> None:
     """Two sends of one request id: the handler runs once, both get the same reply, and a
-    subscriber on ``eaog/**`` (the recorder's view) sees every request and reply."""
-    recorded: list[str] = []
+    raw subscriber on ``eaog/**`` (the recorder's view) sees every request and reply, each
+    carrying the request id as its attachment."""
+    recorded: list[tuple[str, bytes | None]] = []
     lock = threading.Condition()
 
-    def record(sample: zenoh.Sample) -> None:
+    def record(sample: Sample) -> None:
         with lock:
-            recorded.append(str(sample.key_expr))
+            recorded.append((sample.key, sample.attachment))
             lock.notify_all()
 
-    recorder: Any = raw_session.declare_subscriber("eaog/**", record)
-    recorder_token: Any = raw_session.liveliness().declare_token(
-        keys.key("alive", service="recorder"))
+    recorder = make_node("recorder")
+    recorder.subscribe_raw(keys.EVERYTHING, record)
+    recorder.declare_alive("recorder")
     server, client = make_node("kb"), make_node("client")
     calls: list[KbUpdate] = []
 
@@ -77,26 +102,28 @@ def test_request_reply_is_idempotent_and_fully_recorded(
         return KbUpdateResult(request_id=update.request_id, outcome=Outcome.SUCCEEDED,
                               revision=len(calls))
 
-    server.serve("kb_update_req", apply)
+    server.serve(keys.KB_UPDATE, apply)
     server.declare_alive("kb")
     client.wait_for(["kb", "recorder"], WAIT_S)
     update = KbUpdate(request_id="u-1", source="test", add_facts=[Fact("on", ["a", "b"])])
 
-    first = client.call("kb_update_req", update, KbUpdateResult, deadline_s=WAIT_S)
-    second = client.call("kb_update_req", update, KbUpdateResult, deadline_s=WAIT_S)
+    first = client.call(keys.KB_UPDATE, update, policy=LONG)
+    second = client.call(keys.KB_UPDATE, update, policy=LONG)
 
     assert first == second == KbUpdateResult("u-1", Outcome.SUCCEEDED, revision=1)
     assert calls == [update]
     assert server.counters().cached_replies == 1
+    assert server.wait_counters(lambda c: sum(c.sent.values()) == 2, WAIT_S)
     sent = sum(client.counters().sent.values()) + sum(server.counters().sent.values())
     assert sent == 4
     with lock:
         assert lock.wait_for(lambda: len(recorded) >= sent, WAIT_S)
-        assert sorted(recorded) == sorted(["eaog/kb/update/req", "eaog/kb/update/rep"] * 2)
-    recorder_token.undeclare()
-    recorder.undeclare()
+        assert sorted(recorded) == sorted(
+            [("eaog/kb/update/req", b"u-1"), ("eaog/kb/update/rep", b"u-1")] * 2)
+    assert recorder.counters().received == {"eaog/kb/update/req": 2, "eaog/kb/update/rep": 2}
 
 
+@BOTH
 def test_retry_carries_the_same_request_id(make_node: NodeFactory) -> None:
     """The first attempt's handler is held until the retry has been seen, so the call only
     succeeds if the retry carried the same id (the server answers it from its cache)."""
@@ -113,21 +140,23 @@ def test_retry_carries_the_same_request_id(make_node: NodeFactory) -> None:
         assert retried.wait(WAIT_S)
         return snapshot_for(query)
 
-    spy.subscribe("kb_query_req", KbQuery, watch)
+    spy.subscribe(keys.KB_QUERY.requests, watch)
     spy.declare_alive("spy")
-    server.serve("kb_query_req", slow_first)
+    server.serve(keys.KB_QUERY, slow_first)
     server.declare_alive("kb")
     client.wait_for(["kb", "spy"], WAIT_S)
 
-    reply = client.call("kb_query_req", KbQuery(request_id="q-7", min_revision=7), KbSnapshot,
-                        deadline_s=3.0, retries=2)
+    reply = client.call(keys.KB_QUERY, KbQuery(request_id="q-7", min_revision=7),
+                        policy=CallPolicy(deadline_s=3.0, retries=2))
 
     assert reply.revision == 7
+    assert reply.request_id == "q-7"  # stamped by serve: the handler left it empty
     assert len(seen) >= 2 and set(seen) == {"q-7"}
     assert client.counters().retries >= 1
     assert server.counters().handler_calls == 1
 
 
+@BOTH
 def test_reply_after_the_deadline_is_dropped_and_counted(make_node: NodeFactory) -> None:
     server, client = make_node("kb"), make_node("client")
     release = threading.Event()
@@ -136,46 +165,84 @@ def test_reply_after_the_deadline_is_dropped_and_counted(make_node: NodeFactory)
         release.wait(WAIT_S)
         return snapshot_for(query)
 
-    server.serve("kb_query_req", held)
+    server.serve(keys.KB_QUERY, held)
     server.declare_alive("kb")
     client.wait_for(["kb"], WAIT_S)
 
     started = time.monotonic()
     with pytest.raises(DeadlineExceeded) as raised:
-        client.call("kb_query_req", KbQuery(request_id="late", min_revision=1), KbSnapshot,
-                    deadline_s=0.5, retries=0)
+        client.call(keys.KB_QUERY, KbQuery(request_id="late", min_revision=1),
+                    policy=CallPolicy(deadline_s=0.5, retries=0))
     assert time.monotonic() - started >= 0.5
     assert raised.value.request_id == "late" and raised.value.attempts == 1
 
     release.set()
     assert client.wait_counters(lambda c: c.late_replies == 1, WAIT_S)
-    reply = client.call("kb_query_req", KbQuery(request_id="next", min_revision=2), KbSnapshot,
-                        deadline_s=WAIT_S)
+    reply = client.call(keys.KB_QUERY, KbQuery(request_id="next", min_revision=2), policy=LONG)
     assert reply.revision == 2  # its own reply, not the late one
     assert client.counters().late_replies == 1
 
 
-def test_wait_for_sees_tokens_and_names_the_missing(make_node: NodeFactory) -> None:
+@BOTH
+def test_a_call_without_policy_takes_the_configs_override(make_node: NodeFactory) -> None:
+    """Nobody serves: the call re-sends the same request ``retries`` times inside the
+    deadline the config gives ``kb_query``, then raises."""
+    client = make_node("client", deadlines={"kb_query": CallPolicy(deadline_s=0.6, retries=1)})
+    started = time.monotonic()
+    with pytest.raises(DeadlineExceeded) as raised:
+        client.call(keys.KB_QUERY, KbQuery(request_id="nobody"))
+    assert time.monotonic() - started >= 0.6
+    assert (raised.value.deadline_s, raised.value.attempts) == (0.6, 2)
+    assert raised.value.key == "eaog/kb/query/req"
+    counters = client.counters()
+    assert counters.sent == {"eaog/kb/query/req": 2} and counters.retries == 1
+
+
+@BOTH
+def test_wait_for_sees_tokens_and_names_the_missing(make_node: NodeFactory,
+                                                    transport: Transport) -> None:
     server, client = make_node("kb"), make_node("client")
     server.declare_alive("kb")
-    client.wait_for(["kb", "router"], WAIT_S)
+    # The router announces itself too; the in-process network has none.
+    assert client.wait_for(["kb", "router"] if transport.is_zenoh else ["kb"], WAIT_S)
 
     with pytest.raises(ServicesMissing) as raised:
         client.wait_for(["kb", "ghost", "phantom"], 0.3)
     assert raised.value.missing == ("ghost", "phantom")
     assert "ghost" in str(raised.value)
 
+    stop = threading.Event()
+    stop.set()
+    started = time.monotonic()
+    assert client.wait_for(["ghost"], WAIT_S, stop=stop) is False  # asked to stop: no raise
+    assert time.monotonic() - started < WAIT_S
+
     server.close()  # its token goes with its session
     with pytest.raises(ServicesMissing, match="kb"):
         client.wait_for(["kb"], 0.3)
 
 
+@BOTH
+def test_declare_alive_serves_the_nodes_stats(make_node: NodeFactory) -> None:
+    server, client = make_node("kb"), make_node("client")
+    server.declare_alive("kb", detail="revision 0", parameters={"disks": 3, "seed": 7})
+    client.wait_for(["kb"], WAIT_S)
+
+    stats = client.call(keys.STATS, StatsRequest("s-1"), policy=LONG, service="kb")
+
+    assert (stats.request_id, stats.service, stats.pid) == ("s-1", "kb", os.getpid())
+    assert (stats.detail, stats.parameters) == ("revision 0", {"disks": 3, "seed": 7})
+    assert (stats.sent, stats.received) == (1, 1)  # the reply itself, the request
+    assert server.wait_counters(lambda c: c.sent == {"eaog/stats/kb/rep": 1}, WAIT_S)
+
+
+@pytest.mark.parametrize("transport", ["zenoh"], indirect=True)
 def test_bad_payload_is_counted_not_raised(make_node: NodeFactory,
                                            raw_session: zenoh.Session) -> None:
     listener = make_node("listener")
     got: queue.Queue[PlannerStatus] = queue.Queue()
-    listener.subscribe("planner_status", PlannerStatus, got.put)
-    publisher = wait_matching(raw_session, keys.key("planner_status"))
+    listener.subscribe(keys.PLANNER_STATUS, got.put)
+    publisher = wait_matching(raw_session, keys.PLANNER_STATUS.key())
 
     publisher.put(b"{not json")
     publisher.put(codec.encode(KbQuery(request_id="wrong type")))
@@ -187,6 +254,7 @@ def test_bad_payload_is_counted_not_raised(make_node: NodeFactory,
     publisher.undeclare()
 
 
+@BOTH
 def test_a_blocked_handler_does_not_block_other_keys(make_node: NodeFactory) -> None:
     """One worker per key: while the KB-query handler is stuck, the same node still
     answers updates and delivers subscriptions."""
@@ -202,20 +270,19 @@ def test_a_blocked_handler_does_not_block_other_keys(make_node: NodeFactory) -> 
     def update(request: KbUpdate) -> KbUpdateResult:
         return KbUpdateResult(request.request_id, Outcome.SUCCEEDED, revision=5)
 
-    server.serve("kb_query_req", stuck)
-    server.serve("kb_update_req", update)
-    server.subscribe("planner_status", PlannerStatus, got.put)
+    server.serve(keys.KB_QUERY, stuck)
+    server.serve(keys.KB_UPDATE, update)
+    server.subscribe(keys.PLANNER_STATUS, got.put)
     server.declare_alive("kb")
     client.wait_for(["kb"], WAIT_S)
 
     caller = threading.Thread(target=lambda: client.call(
-        "kb_query_req", KbQuery(request_id="stuck"), KbSnapshot, deadline_s=WAIT_S))
+        keys.KB_QUERY, KbQuery(request_id="stuck"), policy=LONG))
     caller.start()
     try:
         assert entered.wait(WAIT_S)
-        result = client.call("kb_update_req", KbUpdate(request_id="u", source="t"),
-                             KbUpdateResult, deadline_s=WAIT_S)
-        client.publish("planner_status", status(2))
+        result = client.call(keys.KB_UPDATE, KbUpdate(request_id="u", source="t"), policy=LONG)
+        client.publish(keys.PLANNER_STATUS, status(2))
         assert result.revision == 5
         assert got.get(timeout=WAIT_S) == status(2)
     finally:
@@ -223,42 +290,82 @@ def test_a_blocked_handler_does_not_block_other_keys(make_node: NodeFactory) -> 
         caller.join(WAIT_S)
 
 
+@BOTH
 def test_wrong_types_and_keys_are_refused(make_node: NodeFactory) -> None:
+    """mypy refuses these; at run time the node still does, before anything is sent."""
     node = make_node("node")
     with pytest.raises(TypeError, match="carries PlannerStatus"):
-        node.publish("planner_status", KbQuery(request_id="x"))
+        node.publish(keys.PLANNER_STATUS, KbQuery(request_id="x"))  # type: ignore[arg-type]
     with pytest.raises(TypeError, match="carries KbQuery"):
-        node.subscribe("kb_query_req", KbSnapshot, lambda m: None)
-    with pytest.raises(TypeError, match="carries KbSnapshot"):
-        node.call("kb_query_req", KbQuery(request_id="x"), KbUpdateResult, deadline_s=1.0)
-    with pytest.raises(ValueError, match="liveliness"):
-        node.publish("alive", status(0), service="x")
-    with pytest.raises(KeyError, match="no key named"):
-        node.publish("nope", status(0))
+        node.call(keys.KB_QUERY, KbUpdate(request_id="x", source="t"),  # type: ignore[arg-type]
+                  policy=CallPolicy(deadline_s=1.0))
     with pytest.raises(TypeError, match="request_id"):
-        node.call("kb_query_req", KbQuery(request_id=""), KbSnapshot, deadline_s=1.0)
+        node.call(keys.KB_QUERY, KbQuery(request_id=""), policy=CallPolicy(deadline_s=1.0))
+    with pytest.raises(ValueError, match="takes"):
+        node.publish(keys.PLANNER_STATUS, status(0), agent="right_arm")
+    with pytest.raises(ValueError, match="takes"):  # the agent is missing
+        node.call(keys.PLAN, PlanRequest("p", "right_arm", [], JointGoal([])),
+                  policy=CallPolicy(deadline_s=1.0))
+    with pytest.raises(ValueError, match="plain key segment"):
+        node.subscribe(keys.PLAN.replies, lambda message: None, agent="**")
+    node.serve(keys.KB_QUERY, snapshot_for)
+    with pytest.raises(ValueError, match="already served"):
+        node.serve(keys.KB_QUERY, snapshot_for)
+    assert node.counters().sent == {}
 
 
+@BOTH
 def test_closed_node_refuses_work_and_closes_twice(make_node: NodeFactory) -> None:
     node: Node = make_node("node")
-    node.subscribe("planner_status", PlannerStatus, lambda m: None)
+    node.subscribe(keys.PLANNER_STATUS, lambda message: None)
     node.close()
     node.close()
     assert node.closed
     with pytest.raises(NodeClosed):
-        node.publish("planner_status", status(0))
+        node.publish(keys.PLANNER_STATUS, status(0))
+    with pytest.raises(NodeClosed):
+        node.subscribe(keys.KB_SNAPSHOT, lambda message: None)
+    with pytest.raises(NodeClosed):
+        node.call(keys.KB_QUERY, KbQuery(request_id="after"), policy=LONG)
 
 
+@BOTH
+def test_closing_a_node_ends_its_pending_call(make_node: NodeFactory) -> None:
+    node = make_node("client")
+    raised: list[BaseException] = []
+
+    def call() -> None:
+        try:
+            node.call(keys.KB_QUERY, KbQuery(request_id="pending"),
+                      policy=CallPolicy(deadline_s=60.0, retries=0))
+        except BaseException as exc:
+            raised.append(exc)
+
+    caller = threading.Thread(target=call)
+    caller.start()
+    assert node.wait_counters(lambda c: c.sent.get("eaog/kb/query/req") == 1, WAIT_S)
+    started = time.monotonic()
+    node.close()
+    caller.join(WAIT_S)
+    assert not caller.is_alive() and time.monotonic() - started < WAIT_S
+    assert len(raised) == 1 and isinstance(raised[0], NodeClosed), raised
+
+
+@BOTH
 def test_a_service_serves_and_publishes_only_what_the_table_gives_it(
         make_node: NodeFactory) -> None:
     robot = make_node("robot")
     with pytest.raises(ValueError, match="gives it to motion_planner_left_arm"):
-        robot.serve("plan_req", lambda request: request, agent="left_arm")
+        robot.serve(keys.PLAN, plan_for, agent="left_arm")
     with pytest.raises(ValueError, match="gives it to knowledge_base"):
-        robot.publish("kb_snapshot", KbSnapshot(revision=1, stamp=Stamp(0)))
-    robot.serve("robot_state_req", lambda request: request)  # its own: accepted
+        robot.publish(keys.KB_SNAPSHOT, KbSnapshot(revision=1, stamp=Stamp(0)))
+    robot.serve(keys.ROBOT_STATE, joints_for)  # its own: accepted
+    robot.serve(keys.EXECUTE, ack_for, agent="left_arm")  # every agent's: the one robot
+    robot.publish(keys.JOINT_STATES, JointStates(Stamp(0), [], []))
     planner = make_node("motion_planner_left_arm")
     with pytest.raises(ValueError, match="gives it to motion_planner_right_arm"):
-        planner.serve("plan_req", lambda request: request, agent="right_arm")
+        planner.serve(keys.PLAN, plan_for, agent="right_arm")
+    planner.serve(keys.PLAN, plan_for, agent="left_arm")
     tool = make_node("bench-tool")  # not a stack service: not held to the table
-    tool.serve("plan_req", lambda request: request, agent="left_arm")
+    tool.serve(keys.PLAN, plan_for, agent="right_arm")
+    tool.publish(keys.KB_SNAPSHOT, KbSnapshot(revision=1, stamp=Stamp(0)))

@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from eaog.services.transport.router import parse_args
+from tests.services.transport.conftest import BOTH, Transport
 from tests.support import RouterProcess, start_router
 
 pytestmark = pytest.mark.integration
@@ -20,17 +21,19 @@ EXIT_BOUND_S = 30.0
 
 NODE_SCRIPT = textwrap.dedent("""
     import sys
+    from eaog.protocol import keys
+    from eaog.protocol.keys import CallPolicy
     from eaog.protocol.messages import KbQuery, KbSnapshot, PlannerStatus, Stamp
     from eaog.services.transport import Node, TransportConfig
 
     cfg = TransportConfig(connect=(sys.argv[1],))
     with Node(cfg, name="server") as server, Node(cfg, name="client") as client:
-        server.subscribe("planner_status", PlannerStatus, lambda m: None)
-        server.serve("kb_query_req", lambda q: KbSnapshot(revision=1, stamp=Stamp(0)))
+        server.subscribe(keys.PLANNER_STATUS, lambda m: None)
+        server.serve(keys.KB_QUERY, lambda q: KbSnapshot(revision=1, stamp=Stamp(0)))
         server.declare_alive("kb")
         client.wait_for(["kb"], 10)
-        client.call("kb_query_req", KbQuery(request_id="r"), KbSnapshot, deadline_s=10)
-        client.publish("planner_status", PlannerStatus(Stamp(0), "m", 1, 0))
+        client.call(keys.KB_QUERY, KbQuery(request_id="r"), policy=CallPolicy(deadline_s=10))
+        client.publish(keys.PLANNER_STATUS, PlannerStatus(Stamp(0), "m", 1, 0))
     print("done", flush=True)
 """)
 
@@ -46,10 +49,12 @@ def test_router_stops_cleanly_on_signal(signum: signal.Signals) -> None:
         router.stop()
 
 
-def test_node_process_with_callbacks_exits_without_hanging(router: RouterProcess) -> None:
+@BOTH
+def test_node_process_with_callbacks_exits_without_hanging(transport: Transport) -> None:
     """A spawned process that opened two Nodes with callback subscribers, served, called and
-    published, then left its ``with`` block, must exit by itself."""
-    done = subprocess.run([sys.executable, "-c", NODE_SCRIPT, router.endpoint],
+    published, then left its ``with`` block, must exit by itself (on zenoh, through the
+    router; in process, on one ``inproc/`` network of its own)."""
+    done = subprocess.run([sys.executable, "-c", NODE_SCRIPT, transport.endpoint],
                           capture_output=True, text=True, timeout=EXIT_BOUND_S)
     assert done.returncode == 0, done.stderr
     assert done.stdout == "done\n"
@@ -60,11 +65,11 @@ def test_forgotten_node_does_not_hang_the_exit(router: RouterProcess) -> None:
     callback thread is joined before ``atexit``); Node's exit hook closes it first."""
     script = textwrap.dedent("""
         import sys
-        from eaog.protocol.messages import PlannerStatus
+        from eaog.protocol import keys
         from eaog.services.transport import Node, TransportConfig
 
         node = Node(TransportConfig(connect=(sys.argv[1],)), name="forgetful")
-        node.subscribe("planner_status", PlannerStatus, lambda m: None)
+        node.subscribe(keys.PLANNER_STATUS, lambda m: None)
         node.declare_alive("forgetful")
         print("leaving", flush=True)
     """)

@@ -13,6 +13,8 @@ from collections.abc import Iterator
 import pytest
 
 from eaog.deploy.delay_proxy import DelayProxy
+from eaog.protocol import keys
+from eaog.protocol.keys import CallPolicy
 from eaog.protocol.messages import Fact, KbQuery, KbSnapshot, Stamp
 from eaog.services.transport import Node
 from tests.services.transport.conftest import NodeFactory
@@ -29,7 +31,7 @@ def answer(query: KbQuery) -> KbSnapshot:
 
 def _serve_kb(make_node: NodeFactory) -> Node:
     server = make_node("kb")
-    server.serve("kb_query_req", answer)
+    server.serve(keys.KB_QUERY, answer)
     server.declare_alive("kb")
     return server
 
@@ -49,8 +51,8 @@ def test_call_over_half_second_link_takes_a_round_trip_and_the_session_survives(
 
     for i in range(3):
         started = time.monotonic()
-        reply = client.call("kb_query_req", KbQuery(request_id=f"q{i}", min_revision=i),
-                            KbSnapshot, deadline_s=10.0, retries=2)
+        reply = client.call(keys.KB_QUERY, KbQuery(request_id=f"q{i}", min_revision=i),
+                            policy=CallPolicy(deadline_s=10.0, retries=2))
         assert time.monotonic() - started >= 1.0  # 2 x 0.5 s one-way
         assert reply.revision == i and len(reply.facts) == len(BIG_FACTS)
 
@@ -73,8 +75,8 @@ def test_session_opens_and_call_succeeds_over_one_second_link(
         client.wait_for(["kb"], 30.0)
 
         started = time.monotonic()
-        reply = client.call("kb_query_req", KbQuery(request_id="far", min_revision=9),
-                            KbSnapshot, deadline_s=10.0, retries=2)
+        reply = client.call(keys.KB_QUERY, KbQuery(request_id="far", min_revision=9),
+                            policy=CallPolicy(deadline_s=10.0, retries=2))
 
         assert time.monotonic() - started >= 2.0
         assert reply.revision == 9

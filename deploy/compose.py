@@ -1,0 +1,129 @@
+"""The stack in one process: the profile's services as threads over an in-process network.
+
+``eaog run --in-process`` does not wire the parts by hand: it reads the same profile the
+supervisor starts (``deploy/profiles/local.toml``), takes each service's command line, and
+runs that service's :class:`~eaog.services.program.Program` in a thread of this process,
+connected to an in-process network (``inproc/NAME``) instead of the router. The nodes, keys,
+messages, request ids, retries and readiness tokens are the stack's own; only the bus under
+``Node`` differs (ROS 2's component composition, in spirit). Start order and readiness
+follow the profile: a service marked ``ready_before_next`` (the recorder) is alive before
+the next one starts.
+"""
+
+from __future__ import annotations
+
+import threading
+import uuid
+from collections.abc import Mapping, Sequence
+from typing import Final
+
+from eaog.deploy.supervisor import (
+    ProfileError,
+    ProfileSpec,
+    StackFailed,
+    placeholder_values,
+    service_commands,
+)
+from eaog.services.program import SERVICE_PROGRAMS, Body, program
+from eaog.services.transport import INPROC, Node, ServicesMissing, TransportConfig
+
+#: How long stopping waits for each service thread.
+_JOIN_S: Final = 15.0
+
+
+def program_argv(command: Sequence[str]) -> tuple[str, list[str]]:
+    """The service program and its arguments in a profile command:
+    ``… -m eaog.deploy.cli service NAME ARGS`` or ``… -m eaog.services.NAME ARGS``."""
+    words = list(command)
+    if "-m" in words:
+        module = words[words.index("-m") + 1]
+        rest = words[words.index("-m") + 2:]
+        if module == "eaog.deploy.cli" and rest[:1] == ["service"] and len(rest) > 1:
+            return rest[1], rest[2:]
+        prefix = "eaog.services."
+        if module.startswith(prefix) and module.removeprefix(prefix) in SERVICE_PROGRAMS:
+            return module.removeprefix(prefix), rest
+    raise ProfileError(f"cannot run {' '.join(command)!r} in process: not an eaog service "
+                       f"command (-m eaog.deploy.cli service NAME …)")
+
+
+class Composition:
+    """The services of ``profile`` (minus ``leave_out``), each in its own thread of this
+    process. ``extra_args`` appends arguments to a service's command (``{"robot":
+    ["--gui"]}``). ``endpoint`` is what a client node connects to."""
+
+    def __init__(self, profile: ProfileSpec, variables: Mapping[str, str] | None = None, *,
+                 leave_out: Sequence[str] = (),
+                 extra_args: Mapping[str, Sequence[str]] | None = None) -> None:
+        self.endpoint = f"{INPROC}{uuid.uuid4().hex[:12]}"
+        values = placeholder_values(profile, variables, self.endpoint)
+        self._transport = TransportConfig(connect=(self.endpoint,))
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._errors: dict[str, BaseException] = {}
+        self._lock = threading.Lock()
+        #: Per wave: each service's name, token, body, and how long it may take to be ready.
+        self._waves: list[list[tuple[str, str, Body, float]]] = [[]]
+        for spec, argv in zip(profile.services, service_commands(profile, values),
+                              strict=True):
+            if spec.name in leave_out:
+                continue
+            name, args = program_argv(argv)
+            args += list((extra_args or {}).get(spec.name, ()))
+            try:
+                _, body = program(name).prepare(args, self._transport, announce=False)
+            except SystemExit as exc:  # argparse has said why on stderr
+                raise ProfileError(f"{spec.name}: bad arguments {' '.join(args)}") from exc
+            ready_s = spec.ready_timeout_s or profile.ready_timeout_s
+            self._waves[-1].append((spec.name, spec.token, body, ready_s))
+            if spec.ready_before_next:
+                self._waves.append([])
+        self.tokens = tuple(token for wave in self._waves for _, token, _, _ in wave)
+
+    def __enter__(self) -> Composition:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def start(self) -> None:
+        """Start wave after wave; return once every service is alive, or stop them all and
+        raise StackFailed naming those that did not come up (with the error that ended a
+        service's thread, if one did)."""
+        try:
+            with Node(self._transport, name="composition") as watcher:
+                for wave in self._waves:
+                    for name, _, body, _ in wave:
+                        thread = threading.Thread(target=self._serve, args=(name, body),
+                                                  name=f"service:{name}", daemon=True)
+                        thread.start()
+                        self._threads.append(thread)
+                    try:
+                        watcher.wait_for([token for _, token, _, _ in wave],
+                                         max(ready_s for *_, ready_s in wave))
+                    except ServicesMissing as exc:
+                        why = "; ".join(f"{n}: {e}" for n, e in self._errors.items())
+                        raise StackFailed(f"in-process stack did not come up: {exc}"
+                                          + (f" ({why})" if why else ""), exc.missing) from exc
+        except BaseException:
+            self.stop()
+            raise
+
+    def _serve(self, name: str, body: Body) -> None:
+        try:
+            body(self._stop)
+        except BaseException as exc:  # reported by start() or stop(); the thread ends
+            with self._lock:
+                self._errors[name] = exc
+
+    def stop(self) -> None:
+        """Stop every service (they close their nodes) and wait for their threads."""
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(timeout=_JOIN_S)
+
+    def errors(self) -> dict[str, BaseException]:
+        """Services whose thread ended with an error, and the error."""
+        with self._lock:
+            return dict(self._errors)

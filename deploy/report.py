@@ -1,0 +1,116 @@
+"""The report of a Hanoi mission (``eaog run hanoi``), on the stack or in one process, and
+the paper's Table 1 it is compared with."""
+
+from __future__ import annotations
+
+import msgspec
+
+from eaog.deploy.metrics import AgentMetrics, PerceptionMetrics
+from eaog.graphs.domains import DOMAINS
+from eaog.protocol.messages import (
+    FailureReason,
+    MissionReport,
+    Outcome,
+)
+
+PAPER_TABLE_1 = {  # Mastrogiovanni & Thomas, Table 1: mean figures per number of disks
+    3: {"d": 16.7, "tp_s": 0.78, "right_mp_s": 105.7, "right_attempts": 76.1,
+        "left_mp_s": 111.4, "left_attempts": 88.1},
+    4: {"d": 31.0, "tp_s": 3.27, "right_mp_s": 245.6, "right_attempts": 200.2,
+        "left_mp_s": 186.7, "left_attempts": 129.3},
+    5: {"d": 61.0, "tp_s": 15.2, "right_mp_s": 458.2, "right_attempts": 442.7,
+        "left_mp_s": 409.8, "left_attempts": 315.9},
+    6: {"d": 140.0, "tp_s": 59.7, "right_mp_s": 1017.3, "right_attempts": 854.2,
+        "left_mp_s": 678.7, "left_attempts": 475.5},
+}
+
+
+class ServiceProcess(msgspec.Struct):
+    """One process of the stack, by its own account (its stats reply)."""
+
+    name: str
+    pid: int
+    sent: int
+
+
+class MessageAccount(msgspec.Struct):
+    """Every message the stack's processes say they sent, against what the recorder holds
+    (counted at the end of the mission, once the last ones arrived)."""
+
+    sent: int
+    recorded: int
+    by_service: dict[str, int]
+
+
+class HanoiRun(msgspec.Struct):
+    """The report of ``eaog run hanoi``."""
+
+    success: bool
+    final_state_ok: bool
+    disks: int
+    seed: int
+    depth: int
+    optimal_depth: int
+    actions_executed: int
+    handovers: int
+    task_planning_s: float
+    expansion_s: float
+    search_s: float
+    wall_s: float  # the whole run: start-up (and, on the stack, bringing it up and down)
+    agents: dict[str, AgentMetrics]
+    perception_error_mm: float  # mean over every detection
+    perception_error_median_mm: float
+    perception_error_max_mm: float
+    perception_rejected: int  # detections the KB's gate refused
+    perception_accepted_max_mm: float  # worst error that entered the world model
+    final_stacks: dict[str, list[int]]
+    moves: list[dict[str, object]]
+    expansions: list[dict[str, object]]
+    alternatives: list[dict[str, object]]
+    paper: dict[str, float] | None = None
+    message: str = ""
+    mode: str = "in-process"  # or "stack"
+    mission_s: float = 0.0  # the Task Planner's run from first decision to goal
+    messages: MessageAccount | None = None  # on the stack
+    services: list[ServiceProcess] = []  # on the stack
+    recording: str | None = None  # the stack's MCAP file, as its recorder names it
+
+
+def progress_line(graph_index: int, hyperarc: str, outcome: Outcome | None,
+                  reason: FailureReason, detail: str, planning_s: float, attempts: int) -> str:
+    """The line ``eaog run`` prints for each hyper-arc tried (in one process or on the
+    stack, where it comes from the Task Planner's status)."""
+    verdict = "ok" if outcome is Outcome.SUCCEEDED else f"{outcome}: {reason.value} {detail}"
+    return (f"[graph {graph_index:3d}] {hyperarc:28s} {verdict} ({planning_s:.2f} s planning, "
+            f"{attempts} plans)")
+
+
+def hanoi_run(report: MissionReport | None, disks: int, seed: int, wall_s: float,
+              final_stacks: dict[str, list[int]], agents: dict[str, AgentMetrics],
+              handovers: int, perception: PerceptionMetrics, message: str, *,
+              mode: str = "in-process", messages: MessageAccount | None = None,
+              services: list[ServiceProcess] | None = None,
+              recording: str | None = None) -> HanoiRun:
+    """The report of a Hanoi run from the Task Planner's report (None: the mission gave no
+    report) and the figures measured beside it, in one process or on the stack."""
+    domain = DOMAINS["hanoi"]
+    target = {"A": [], "B": [], "C": list(range(disks, 0, -1))}
+    return HanoiRun(
+        success=report is not None and report.success, final_state_ok=final_stacks == target,
+        disks=disks, seed=seed, depth=report.depth if report else 0,
+        optimal_depth=domain.optimal_depth({"disks": disks}),
+        actions_executed=report.actions_executed if report else 0, handovers=handovers,
+        task_planning_s=report.task_planning_s if report else 0.0,
+        expansion_s=report.expansion_s if report else 0.0,
+        search_s=report.search_s if report else 0.0, wall_s=wall_s, agents=agents,
+        perception_error_mm=perception.error_mean_mm,
+        perception_error_median_mm=perception.error_median_mm,
+        perception_error_max_mm=perception.error_max_mm,
+        perception_rejected=perception.rejected,
+        perception_accepted_max_mm=perception.accepted_max_mm, final_stacks=final_stacks,
+        moves=[domain.summarise(s.binding, s.agents) for s in report.stages] if report else [],
+        expansions=[msgspec.to_builtins(e) for e in report.expansions] if report else [],
+        alternatives=[msgspec.to_builtins(a) for a in report.alternatives] if report else [],
+        paper=PAPER_TABLE_1.get(disks), message=message,
+        mission_s=report.wall_s if report else 0.0, mode=mode, messages=messages,
+        services=services or [], recording=recording)

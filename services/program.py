@@ -1,0 +1,98 @@
+"""One skeleton for every service process: its command line, and how it runs until stopped.
+
+Each service package (``eaog.services.NAME``) has the same shape: a core that never imports
+zenoh, ``node.py`` binding it to a :class:`~eaog.services.transport.Node` with a ``run``
+function and a :class:`Program` named ``PROGRAM``, and ``__main__.py`` calling
+``PROGRAM.main()``. The same ``PROGRAM`` runs a service alone (``eaog service NAME``, one
+process on the stack) or as a thread of one process (``eaog run --in-process`` composes the
+profile's services over an in-process network), so there is one wiring.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Final, Generic, TypeVar
+
+from eaog.services.transport.config import (
+    TransportConfig,
+    add_transport_arguments,
+    transport_from_args,
+)
+from eaog.services.transport.signals import run_until_stopped
+
+C = TypeVar("C")
+
+#: The service programs, each the package ``eaog.services.NAME`` (``eaog service NAME``).
+SERVICE_PROGRAMS: Final = ("recorder", "knowledge_base", "robot", "motion_planner",
+                           "perception", "tmp_interface", "task_planner")
+
+Body = Callable[[threading.Event], object]
+
+
+@dataclass(frozen=True)
+class Program(Generic[C]):
+    """A service as a program. ``configure`` turns parsed arguments into the service's
+    config (a ValueError is a usage error, before anything starts); ``run(config, transport,
+    stop, ready)`` serves until ``stop`` is set and calls ``ready(service)`` once it serves;
+    ``announce(config, service)`` is the line printed then."""
+
+    name: str
+    description: str
+    arguments: Callable[[argparse.ArgumentParser], None]
+    configure: Callable[[argparse.Namespace], C]
+    run: Callable[[C, TransportConfig, threading.Event, Callable[[Any], None]], object]
+    announce: Callable[[C, Any], str]
+
+    def parser(self) -> argparse.ArgumentParser:
+        parser = argparse.ArgumentParser(
+            prog=f"eaog service {self.name}", description=self.description,
+            formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        self.arguments(parser)
+        add_transport_arguments(parser)
+        return parser
+
+    def prepare(self, argv: Sequence[str] | None = None,
+                transport: TransportConfig | None = None, *,
+                announce: bool = True) -> tuple[C, Body]:
+        """Parse and validate ``argv`` (exit 2 with the reason on a bad one) and return the
+        config and the body that serves until its stop event is set. ``transport`` is the
+        base the flags apply to (the in-process network, for a composed run); ``announce``
+        prints the ready line (a process's; a composed run keeps its output for progress)."""
+        parser = self.parser()
+        args = parser.parse_args(argv)
+        try:
+            config = self.configure(args)
+        except ValueError as exc:
+            parser.error(str(exc))
+        link = transport_from_args(parser, args, transport)
+
+        def ready(service: Any) -> None:
+            if announce:
+                print(f"eaog {self.name} ready: {self.announce(config, service)}", flush=True)
+
+        return config, lambda stop: self.run(config, link, stop, ready)
+
+    def main(self, argv: Sequence[str] | None = None) -> int:
+        """The process: serve until SIGINT or SIGTERM (exit 0), or exit 1 with the reason
+        when the router or the peers it needs cannot be reached in time."""
+        _, body = self.prepare(argv)
+        return run_until_stopped(self.name, body)
+
+
+def program(name: str) -> Program[Any]:
+    """The program of the service package ``name`` (imported on demand: each pulls in its
+    own heavy parts, pybullet or OMPL)."""
+    if name not in SERVICE_PROGRAMS:
+        raise KeyError(f"no service {name!r}; services: {', '.join(SERVICE_PROGRAMS)}")
+    found: Program[Any] = importlib.import_module(f"eaog.services.{name}.node").PROGRAM
+    return found
+
+
+def main_of(name: str) -> int:
+    """``python -m eaog.services.NAME``."""
+    return program(name).main(sys.argv[1:])

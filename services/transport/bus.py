@@ -1,0 +1,315 @@
+"""What :class:`~eaog.services.transport.node.Node` needs of a network, and two networks.
+
+A bus moves bytes: put a payload (with an optional attachment) on a key, subscribe to a key
+expression, declare and watch liveliness tokens. Everything eaog adds — typed messages,
+request/reply with ids, retries, caches, counters, worker threads — lives in ``Node``, above
+the bus, so the same code runs over either network:
+
+- :class:`ZenohBus`: one zenoh session (the stack: one process per service).
+- :class:`LocalBus`: a session on a :class:`LocalNetwork` inside this process (``inproc/NAME``
+  endpoints; ``eaog run --in-process``), in the spirit of ROS 2's intra-process composition:
+  the same nodes, the same keys, messages and request ids, no zenoh.
+
+Delivery semantics the local network keeps from zenoh: a subscriber's callback never runs
+twice at once (zenoh runs each callback entity on its own thread), samples of one publisher
+arrive in order, a node receives its own samples when it subscribes to them, and a
+liveliness watcher sees the tokens present when it starts and every change after.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, ClassVar, Final, NamedTuple, Protocol
+
+import zenoh
+
+from eaog.services.transport.config import TransportConfig, to_zenoh
+
+#: Endpoint scheme of in-process networks, after ZeroMQ's ``inproc://``.
+INPROC: Final = "inproc/"
+
+
+class Sample(NamedTuple):
+    key: str
+    payload: bytes
+    attachment: bytes | None
+    #: When the sample was published (the router's stamp on zenoh), Unix nanoseconds.
+    timestamp_ns: int | None
+
+
+class BusClosed(RuntimeError):
+    """The bus (or its network) was closed under a put or a declaration."""
+
+
+class Declared(Protocol):
+    def undeclare(self) -> None: ...
+
+
+class Bus(Protocol):
+    def put(self, key: str, payload: bytes, attachment: bytes | None, *,
+            droppable: bool) -> None: ...
+
+    def subscribe(self, key_expr: str, callback: Callable[[Sample], None]) -> Declared: ...
+
+    def declare_token(self, key: str) -> Declared: ...
+
+    def watch_tokens(self, key_expr: str,
+                     callback: Callable[[str, bool], None]) -> Declared:
+        """Call ``callback(key, present)`` for every token present now, then on each change."""
+        ...
+
+    def close(self) -> None: ...
+
+
+def open_bus(config: TransportConfig, name: str) -> Bus:
+    """The bus ``config`` names: ``inproc/NAME`` endpoints join an in-process network, all
+    else opens a zenoh session. Raises ConnectionError when no session can be had."""
+    endpoints = config.connect_endpoints
+    if endpoints and endpoints[0].startswith(INPROC):
+        return LocalBus(LocalNetwork.named(endpoints[0].removeprefix(INPROC)))
+    return ZenohBus(config, name)
+
+
+# --- zenoh ----------------------------------------------------------------------------------
+
+
+def _timestamp_ns(sample: zenoh.Sample) -> int | None:
+    stamp = sample.timestamp
+    if stamp is None:
+        return None
+    nanos: int = stamp.get_time_as_ntp64().as_nanos()
+    return nanos if 0 <= nanos < 2**64 else None
+
+
+class _Quiet:
+    """A zenoh entity whose undeclare tolerates a session already lost."""
+
+    def __init__(self, entity: Any) -> None:
+        self._entity = entity
+
+    def undeclare(self) -> None:
+        with contextlib.suppress(zenoh.ZError):
+            self._entity.undeclare()
+
+
+class ZenohBus:
+    """One zenoh session. Publishers are declared once per key and kept: RELIABLE always
+    (Python's default is BEST_EFFORT), BLOCK unless the channel is ``droppable``, default
+    priority (declarations travel at it too, and a higher priority could overtake the
+    declaration of a reply subscriber)."""
+
+    def __init__(self, config: TransportConfig, name: str) -> None:
+        try:
+            # Any: zenoh's stubs leave close() and undeclare() unannotated.
+            self._session: Any = zenoh.open(to_zenoh(config))
+        except zenoh.ZError as exc:
+            raise ConnectionError(f"{name}: cannot open a zenoh session "
+                                  f"(connect {list(config.connect_endpoints)}): {exc}") from exc
+        self._lock = threading.Lock()
+        self._publishers: dict[str, Any] = {}
+
+    def put(self, key: str, payload: bytes, attachment: bytes | None, *,
+            droppable: bool) -> None:
+        with self._lock:
+            publisher = self._publishers.get(key)
+            if publisher is None:
+                try:
+                    publisher = self._session.declare_publisher(
+                        key, reliability=zenoh.Reliability.RELIABLE,
+                        congestion_control=(zenoh.CongestionControl.DROP if droppable
+                                            else zenoh.CongestionControl.BLOCK))
+                except zenoh.ZError as exc:
+                    raise BusClosed(str(exc)) from exc
+                self._publishers[key] = publisher
+        try:
+            publisher.put(payload, attachment=attachment)
+        except zenoh.ZError as exc:
+            raise BusClosed(str(exc)) from exc
+
+    def subscribe(self, key_expr: str, callback: Callable[[Sample], None]) -> Declared:
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind != zenoh.SampleKind.PUT:
+                return
+            attachment = sample.attachment
+            callback(Sample(str(sample.key_expr), sample.payload.to_bytes(),
+                            None if attachment is None else attachment.to_bytes(),
+                            _timestamp_ns(sample)))
+
+        return _Quiet(self._session.declare_subscriber(key_expr, on_sample))
+
+    def declare_token(self, key: str) -> Declared:
+        return _Quiet(self._session.liveliness().declare_token(key))
+
+    def watch_tokens(self, key_expr: str, callback: Callable[[str, bool], None]) -> Declared:
+        def on_token(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        return _Quiet(self._session.liveliness().declare_subscriber(
+            key_expr, on_token, history=True))
+
+    def close(self) -> None:
+        for publisher in self._publishers.values():
+            _Quiet(publisher).undeclare()
+        self._session.close()
+
+
+# --- in process -----------------------------------------------------------------------------
+
+
+def matches(key_expr: str, key: str) -> bool:
+    """Whether the concrete ``key`` is in ``key_expr`` (``*``: one chunk, ``**``: any number
+    of chunks, as in zenoh)."""
+    return _match(key_expr.split("/"), key.split("/"))
+
+
+def _match(expr: list[str], key: list[str]) -> bool:
+    if not expr:
+        return not key
+    head, rest = expr[0], expr[1:]
+    if head == "**":
+        return any(_match(rest, key[i:]) for i in range(len(key) + 1))
+    return bool(key) and (head in ("*", key[0])) and _match(rest, key[1:])
+
+
+class _Subscription:
+    __slots__ = ("callback", "key_expr", "lock")
+
+    def __init__(self, key_expr: str, callback: Callable[..., None]) -> None:
+        self.key_expr = key_expr
+        self.callback = callback
+        self.lock = threading.Lock()  # one delivery at a time, as zenoh's callback thread
+
+
+class _Undeclare:
+    def __init__(self, undo: Callable[[], None]) -> None:
+        self._undo: Callable[[], None] | None = undo
+
+    def undeclare(self) -> None:
+        undo, self._undo = self._undo, None
+        if undo is not None:
+            undo()
+
+
+class LocalNetwork:
+    """Pub/sub and liveliness between the nodes of one process. Delivery is synchronous on
+    the publisher's thread; Node's callbacks only decode and enqueue, as on zenoh, so a put
+    never waits on a handler. A network lives while some bus is open on it.
+
+    A callback must not publish to a key its own subscription matches, nor a token watcher
+    declare a token: each runs under a lock it would take again (Node's never do)."""
+
+    _registry: ClassVar[dict[str, LocalNetwork]] = {}
+    _registry_lock: ClassVar[threading.Lock] = threading.Lock()
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self._lock = threading.Lock()
+        self._subscriptions: list[_Subscription] = []
+        self._watchers: list[_Subscription] = []
+        self._tokens: dict[str, int] = {}
+        self._buses = 0
+
+    @classmethod
+    def named(cls, name: str) -> LocalNetwork:
+        """The network called ``name`` in this process, created on first use."""
+        with cls._registry_lock:
+            network = cls._registry.get(name)
+            if network is None:
+                network = cls._registry[name] = cls(name)
+            network._buses += 1
+            return network
+
+    def _release(self) -> None:
+        with self._registry_lock:
+            self._buses -= 1
+            if self._buses == 0 and self._registry.get(self.name) is self:
+                del self._registry[self.name]
+
+    def put(self, key: str, payload: bytes, attachment: bytes | None) -> None:
+        sample = Sample(key, payload, attachment, time.time_ns())
+        with self._lock:
+            targets = [s for s in self._subscriptions if matches(s.key_expr, key)]
+        for target in targets:
+            with target.lock:
+                target.callback(sample)
+
+    def subscribe(self, key_expr: str, callback: Callable[[Sample], None]) -> Declared:
+        subscription = _Subscription(key_expr, callback)
+        with self._lock:
+            self._subscriptions.append(subscription)
+        return _Undeclare(lambda: self._remove(self._subscriptions, subscription))
+
+    def declare_token(self, key: str) -> Declared:
+        with self._lock:
+            self._tokens[key] = self._tokens.get(key, 0) + 1
+            if self._tokens[key] == 1:
+                self._notify(key, True)
+        return _Undeclare(lambda: self._drop_token(key))
+
+    def watch_tokens(self, key_expr: str, callback: Callable[[str, bool], None]) -> Declared:
+        watcher = _Subscription(key_expr, callback)
+        with self._lock:  # history and changes without a gap between them
+            for key in self._tokens:
+                if matches(key_expr, key):
+                    callback(key, True)
+            self._watchers.append(watcher)
+        return _Undeclare(lambda: self._remove(self._watchers, watcher))
+
+    def _drop_token(self, key: str) -> None:
+        with self._lock:
+            self._tokens[key] -= 1
+            if self._tokens[key] == 0:
+                del self._tokens[key]
+                self._notify(key, False)
+
+    def _notify(self, key: str, present: bool) -> None:
+        for watcher in self._watchers:
+            if matches(watcher.key_expr, key):
+                watcher.callback(key, present)
+
+    def _remove(self, entries: list[_Subscription], entry: _Subscription) -> None:
+        with self._lock:
+            if entry in entries:
+                entries.remove(entry)
+
+
+class LocalBus:
+    """One node's session on a :class:`LocalNetwork`; closing it undeclares what it left."""
+
+    def __init__(self, network: LocalNetwork) -> None:
+        self._network = network
+        self._declared: list[Declared] = []
+        self._closed = False
+
+    def put(self, key: str, payload: bytes, attachment: bytes | None, *,
+            droppable: bool) -> None:
+        if self._closed:
+            raise BusClosed(f"in-process session on {self._network.name} is closed")
+        self._network.put(key, payload, attachment)
+
+    def subscribe(self, key_expr: str, callback: Callable[[Sample], None]) -> Declared:
+        return self._keep(self._network.subscribe(key_expr, callback))
+
+    def declare_token(self, key: str) -> Declared:
+        return self._keep(self._network.declare_token(key))
+
+    def watch_tokens(self, key_expr: str, callback: Callable[[str, bool], None]) -> Declared:
+        return self._keep(self._network.watch_tokens(key_expr, callback))
+
+    def _keep(self, declared: Declared) -> Declared:
+        if self._closed:
+            declared.undeclare()
+            raise BusClosed(f"in-process session on {self._network.name} is closed")
+        self._declared.append(declared)
+        return declared
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for declared in reversed(self._declared):
+            declared.undeclare()
+        self._network._release()
