@@ -1,8 +1,14 @@
 """``eaog bench``: measurements written to files, never pass/fail tests.
 
+Every bench writes its ``.json`` and ``.md`` files after each row, so a run stopped (or
+failing) late keeps what it measured.
+
 ``task-planning`` times the AND/OR-graph task planner on symbolic Hanoi for several N and,
 in the same run, Fast Downward's optimal configuration on the same problem, so the two are
-compared as ratios from one machine state. Medians of ``runs`` runs are reported.
+compared as ratios from one machine state. Medians of ``runs`` runs are reported. Not a
+like-for-like search: eaog's Hanoi graph is staged (``graphs/engine/domains/hanoi.py`` picks
+each stage's move by an exact distance to the goal, so its first candidate is optimal by
+construction), while Fast Downward searches the PDDL problem domain-independently.
 
 What each figure includes:
 - ``eaog_plan_s``: :meth:`TaskPlanner.run` in this process (graph file already loaded):
@@ -19,7 +25,6 @@ from __future__ import annotations
 
 import json
 import platform
-import socket
 import statistics
 import subprocess
 import sys
@@ -94,17 +99,29 @@ def task_planning(disk_counts: list[int], runs: int, with_fd: bool, fd_timeout_s
                 row["fd_engine"] = results[0].engine
         rows.append(row)
         print(_markdown_row(row), flush=True)
-    out.mkdir(parents=True, exist_ok=True)
-    meta = {"runs": runs, "python": platform.python_version(), "machine": platform.machine(),
-            "cpus": _cpu_count(), "note": __doc__}
-    (out / "task-planning.json").write_text(json.dumps({"meta": meta, "rows": rows},
-                                                       indent=2) + "\n", encoding="utf-8")
-    table = [header, "|---|---|---|---|---|---|---|", *(_markdown_row(r) for r in rows)]
-    (out / "task-planning.md").write_text(
-        f"Medians of {runs} runs, {meta['cpus']} CPUs, Python {meta['python']}.\n\n"
-        + "\n".join(table) + "\n", encoding="utf-8")
+        _write(out, "task-planning", rows,
+               f"Medians of {runs} runs, {_cpu_count()} CPUs, Python "
+               f"{platform.python_version()}.\n\n{_NOTES}",
+               [header, "|---|---|---|---|---|---|---|", *(_markdown_row(r) for r in rows)])
     print(f"wrote {out / 'task-planning.json'} and {out / 'task-planning.md'}")
     return 0
+
+
+#: What the task-planning figures include, for the files (from this module's docstring).
+_NOTES = "`task-planning` " + (__doc__ or "").split("``task-planning``", 1)[1].strip() \
+    .replace("``", "`")
+
+
+def _write(out: Path, stem: str, rows: list[dict[str, Any]], preamble: str,
+           table: list[str]) -> None:
+    """``out/STEM.json`` (the rows, and the preamble as ``note``) and ``out/STEM.md``."""
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {"python": platform.python_version(), "machine": platform.machine(),
+            "cpus": _cpu_count(), "note": preamble}
+    (out / f"{stem}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2)
+                                      + "\n", encoding="utf-8")
+    (out / f"{stem}.md").write_text(preamble + "\n\n" + "\n".join(table) + "\n",
+                                    encoding="utf-8")
 
 
 def _markdown_row(row: dict[str, Any]) -> str:
@@ -114,14 +131,6 @@ def _markdown_row(row: dict[str, Any]) -> str:
     ratio = (f"{row['fd_solve_s'] / row['eaog_cli_s']:.1f}x" if "fd_solve_s" in row else "-")
     return (f"| {row['disks']} | {row['moves']} | {cell('eaog_plan_s')} | {cell('eaog_cli_s')} "
             f"| {cell('fd_solve_s')} | {cell('fd_total_s')} | {ratio} |")
-
-
-def _free_loopback_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now (benchmarks never use the
-    default 7447, so a stack someone is running is left alone)."""
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 def _cpu_count() -> int:
@@ -169,13 +178,15 @@ def hanoi_missions(disk_counts: list[int], seeds: list[int], out: Path) -> int:
         line = _hanoi_row(row)
         lines.append(line)
         print(line, flush=True)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "hanoi.json").write_text(json.dumps({"rows": rows}, indent=2) + "\n",
-                                    encoding="utf-8")
-    (out / "hanoi.md").write_text(
-        f"Medians over seeds {seeds}, {_cpu_count()} CPUs; MP = motion planning (OMPL) time "
-        "and attempts per arm, TP = task planning (network expansion + Graph Net Search).\n\n"
-        + "\n".join(lines) + "\n", encoding="utf-8")
+        _write(out, "hanoi", rows,
+               f"`eaog bench hanoi`: medians over seeds {seeds}, {_cpu_count()} CPUs, each "
+               "mission in process (the profile's services composed in one process over the "
+               "in-process network; `eaog bench stack` compares it with the stack). d = "
+               "network depth (the optimum 2^N - 1 in brackets); TP = task planning "
+               "(network expansion + Graph Net Search); MP = motion planning (OMPL solve and "
+               "path validation, summed over the planner's replies) and attempts (plan "
+               "requests that reached planning) per arm; wall = the whole run with start-up. "
+               "Paper = Mastrogiovanni & Thomas, Table 1.", lines)
     print(f"wrote {out / 'hanoi.json'} and {out / 'hanoi.md'}")
     return 0 if all(r["succeeded"] == len(seeds) for r in rows) else 1
 
@@ -200,11 +211,12 @@ def request_reply(calls: int, delays_s: list[float], out: Path) -> int:
     and through the delay proxy (KbQuery -> KbSnapshot, the smallest call of the loop).
     Writes ``rpc.json`` and ``rpc.md`` to ``out``."""
     from eaog.deploy.delay_proxy import DelayProxy
+    from eaog.deploy.supervisor import free_loopback_port
     from eaog.protocol import keys
     from eaog.protocol.messages import KbQuery, KbSnapshot, Stamp
     from eaog.services.transport import Node, TransportConfig
 
-    port = _free_loopback_port()
+    port = free_loopback_port()
     router = subprocess.Popen([sys.executable, "-m", "eaog.services.transport.router",
                                "--listen", f"tcp/127.0.0.1:{port}"],
                               stdout=subprocess.PIPE, text=True)
@@ -231,12 +243,13 @@ def request_reply(calls: int, delays_s: list[float], out: Path) -> int:
     finally:
         router.terminate()
         router.wait(10)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "rpc.json").write_text(json.dumps({"rows": rows}, indent=2) + "\n", encoding="utf-8")
     table = ["| link | calls | median [ms] | min [ms] | max [ms] |", "|---|---|---|---|---|"]
     table += [f"| {r['link']} | {r['calls']} | {r['median_ms']:.2f} | {r['min_ms']:.2f} | "
               f"{r['max_ms']:.2f} |" for r in rows]
-    (out / "rpc.md").write_text("\n".join(table) + "\n", encoding="utf-8")
+    _write(out, "rpc", rows, "`eaog bench rpc`: KbQuery -> KbSnapshot round trips (Node.call "
+           "to Node.serve, two processes' worth of sessions in this one) through a real "
+           "router on loopback, direct and through the delay proxy adding a one-way delay "
+           "each way; fewer calls through the proxy.", table)
     print("\n".join(table))
     return 0
 
@@ -274,7 +287,13 @@ def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path)
 
     from eaog.deploy.mission import run_hanoi
     from eaog.deploy.report import HanoiRun
-    from eaog.deploy.supervisor import DEFAULT_PROFILE, ProfileSpec, Supervisor, load_profile
+    from eaog.deploy.supervisor import (
+        DEFAULT_PROFILE,
+        ProfileSpec,
+        Supervisor,
+        free_loopback_port,
+        load_profile,
+    )
 
     base = load_profile(DEFAULT_PROFILE)
     pinned = tuple(msgspec.structs.replace(s, cpus=(0,)) for s in base.services)
@@ -293,7 +312,7 @@ def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path)
 
     def profile(services: tuple[Any, ...]) -> ProfileSpec:
         router = msgspec.structs.replace(
-            base.router, listen=(f"tcp/127.0.0.1:{_free_loopback_port()}",))
+            base.router, listen=(f"tcp/127.0.0.1:{free_loopback_port()}",))
         return msgspec.structs.replace(base, router=router, services=services)
 
     with tempfile.TemporaryDirectory() as folder:
@@ -335,16 +354,16 @@ def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path)
                     + f" | {'yes' if row['all_recorded'] else 'NO'} |")
             lines.append(line)
             print(line, flush=True)
-    (out / "stack.json").write_text(json.dumps({"rows": rows}, indent=2) + "\n",
-                                    encoding="utf-8")
-    (out / "stack.md").write_text(
-        f"Seed {seed}, medians of {runs} runs of each mode in turn, {_cpu_count()} CPUs, "
-        f"{platform.python_implementation()} {platform.python_version()}. Mission = the Task "
-        "Planner's run from first decision to goal; whole run = the command's work: start-up, "
-        "and for `stack` bringing every process up and down. stack = the shipped profile "
-        "(every service on CPU 0; the router and this client free), brought up by the run; "
-        "connect = the same, already up; unpinned = the OS places every process.\n\n"
-        + "\n".join(lines) + "\n", encoding="utf-8")
+            _write(out, "stack", rows,
+                   f"`eaog bench stack`: seed {seed}, medians of {runs} runs of each mode in "
+                   f"turn, {_cpu_count()} CPUs, {platform.python_implementation()} "
+                   f"{platform.python_version()}. Mission = the Task Planner's run from first "
+                   "decision to goal; whole run = the command's work: start-up, and for "
+                   "`stack` bringing every process up and down. in-process = the profile's "
+                   "services composed in one process over the in-process network (no "
+                   "recorder); stack = the shipped profile (every service on CPU 0; the router "
+                   "and this client free), brought up by the run; connect = the same, already "
+                   "up; unpinned = the OS places every process.", lines)
     print(f"wrote {out / 'stack.json'} and {out / 'stack.md'}")
     ok = all(r[f"{m}_ok"] == runs for r in rows for m in modes)
     return 0 if ok else 1

@@ -24,7 +24,7 @@ from eaog.deploy.supervisor import (
     placeholder_values,
     service_commands,
 )
-from eaog.services.program import SERVICE_PROGRAMS, Body, program
+from eaog.services.program import Body, program, program_of_command
 from eaog.services.transport import INPROC, Node, ServicesMissing, TransportConfig
 
 #: How long stopping waits for each service thread.
@@ -32,19 +32,13 @@ _JOIN_S: Final = 15.0
 
 
 def program_argv(command: Sequence[str]) -> tuple[str, list[str]]:
-    """The service program and its arguments in a profile command:
-    ``… -m eaog.deploy.cli service NAME ARGS`` or ``… -m eaog.services.NAME ARGS``."""
-    words = list(command)
-    if "-m" in words:
-        module = words[words.index("-m") + 1]
-        rest = words[words.index("-m") + 2:]
-        if module == "eaog.deploy.cli" and rest[:1] == ["service"] and len(rest) > 1:
-            return rest[1], rest[2:]
-        prefix = "eaog.services."
-        if module.startswith(prefix) and module.removeprefix(prefix) in SERVICE_PROGRAMS:
-            return module.removeprefix(prefix), rest
-    raise ProfileError(f"cannot run {' '.join(command)!r} in process: not an eaog service "
-                       f"command (-m eaog.deploy.cli service NAME …)")
+    """The service program and its arguments in a profile command (ProfileError if it is
+    not an eaog service's: only those run in process)."""
+    found = program_of_command(command)
+    if found is None:
+        raise ProfileError(f"cannot run {' '.join(command)!r} in process: not an eaog service "
+                           f"command (-m eaog.deploy.cli service NAME …)")
+    return found
 
 
 class Composition:

@@ -15,12 +15,11 @@ reply recorded twice count once, and a request whose reply was not recorded befo
 planner's next request (or not at all, in a whole file) is answered as the timeout the
 planner met at its deadline. Nothing here imports zenoh.
 
-    python -m eaog.deploy.redecide run.mcap [--json]
+    eaog replay run.mcap --redecide [--json]
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import sys
@@ -375,24 +374,13 @@ def format_redecide(report: RedecideReport) -> str:
     return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Exit 0 when the recording's decisions are reproduced, 1 when they diverge, 2 when
-    the file cannot be re-decided."""
-    parser = argparse.ArgumentParser(prog="eaog replay --redecide",
-                                     description="Re-decide a recorded mission offline.")
-    parser.add_argument("path", type=Path, metavar="FILE.mcap")
-    parser.add_argument("--mission", metavar="REQUEST_ID",
-                        help="the mission request to re-decide (default: see the report)")
-    parser.add_argument("--json", action="store_true", help="print the report as JSON")
-    args = parser.parse_args(argv)
+def run_redecide(path: Path, mission: str | None, as_json: bool) -> int:
+    """``eaog replay FILE --redecide``: exit 0 when the recording's decisions are
+    reproduced, 1 when they diverge, 2 when the file cannot be re-decided."""
     try:
-        report = redecide(args.path, args.mission)
+        report = redecide(path, mission)
     except (OSError, ValueError, McapError) as error:
-        print(f"redecide: {error}", file=sys.stderr)
+        print(f"eaog replay --redecide: {error}", file=sys.stderr)
         return 2
-    print(msgspec.json.encode(report).decode() if args.json else format_redecide(report))
+    print(msgspec.json.encode(report).decode() if as_json else format_redecide(report))
     return 0 if report.matches else 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

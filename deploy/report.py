@@ -58,6 +58,7 @@ class HanoiRun(msgspec.Struct):
     search_s: float
     wall_s: float  # the whole run: start-up (and, on the stack, bringing it up and down)
     agents: dict[str, AgentMetrics]
+    perception_detections: int  # every detection of a disk or a rod, matched to ground truth
     perception_error_mm: float  # mean over every detection
     perception_error_median_mm: float
     perception_error_max_mm: float
@@ -103,6 +104,7 @@ def hanoi_run(report: MissionReport | None, disks: int, seed: int, wall_s: float
         task_planning_s=report.task_planning_s if report else 0.0,
         expansion_s=report.expansion_s if report else 0.0,
         search_s=report.search_s if report else 0.0, wall_s=wall_s, agents=agents,
+        perception_detections=perception.detections,
         perception_error_mm=perception.error_mean_mm,
         perception_error_median_mm=perception.error_median_mm,
         perception_error_max_mm=perception.error_max_mm,

@@ -28,6 +28,7 @@ import queue
 import re
 import shlex
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -40,6 +41,7 @@ from typing import Final, TextIO
 import msgspec
 
 from eaog.protocol import keys
+from eaog.services.program import HelpFormatter, UsageError, program, program_of_command
 from eaog.services.transport import Node, NodeClosed, ServicesMissing, TransportConfig
 from eaog.services.transport.signals import on_stop_signals
 
@@ -199,6 +201,22 @@ class ProfileSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
 
 class ProfileError(ValueError):
     """A profile file that cannot be read or does not describe a valid stack."""
+
+
+def free_loopback_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port: int = probe.getsockname()[1]
+        return port
+
+
+def on_port(profile: ProfileSpec, port: int | None) -> ProfileSpec:
+    """``profile`` with its router on ``tcp/127.0.0.1:PORT`` (None: a free port), so that
+    two stacks on one machine do not collide."""
+    endpoint = f"tcp/127.0.0.1:{port or free_loopback_port()}"
+    router = msgspec.structs.replace(profile.router, listen=(endpoint,), connect=None)
+    return msgspec.structs.replace(profile, router=router)
 
 
 def load_profile(path: str | Path) -> ProfileSpec:
@@ -417,6 +435,7 @@ class Supervisor:
             if self._started:
                 raise RuntimeError("a Supervisor starts once")
             self._started = True
+        self._check_commands()
         try:
             if self._router is None:
                 self._node = self._open_external_node()
@@ -478,6 +497,23 @@ class Supervisor:
         self._emit(SUPERVISOR, text)
 
     # --- starting -------------------------------------------------------------------------
+
+    def _check_commands(self) -> None:
+        """Every eaog service's arguments, checked before anything starts: a refused one
+        is one clear reason (StackFailed), with nothing started and nothing created."""
+        refused: dict[str, list[str]] = {}
+        for child in self._services:
+            found = program_of_command(child.argv)
+            if found is None:
+                continue  # not an eaog service: only its start can tell
+            try:
+                program(found[0]).check(found[1])
+            except UsageError as exc:
+                refused.setdefault(str(exc), []).append(child.name)
+        if refused:
+            names = [name for group in refused.values() for name in group]
+            raise StackFailed("the stack cannot start: " + "; ".join(
+                f"{', '.join(group)}: {why}" for why, group in refused.items()), names)
 
     def _children(self) -> list[_Child]:
         """In start order: the router (unless external), then the services."""
@@ -759,17 +795,27 @@ class Supervisor:
         return f"{why}\n{child.last_output()}"
 
 
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``eaog up``."""
+    parser.add_argument("--profile", type=Path, default=DEFAULT_PROFILE, metavar="FILE",
+                        help="TOML profile of the stack")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                        help="a profile variable, e.g. --set disks=4 (repeatable)")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m eaog.deploy.supervisor``: ``eaog up``."""
+    parser = argparse.ArgumentParser(prog="eaog up", description="Start the stack from a "
+                                     "profile and supervise it until stopped.",
+                                     formatter_class=HelpFormatter)
+    add_arguments(parser)
+    return run(parser, parser.parse_args(argv))
+
+
+def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     """Run a profile's stack until SIGINT/SIGTERM. Exit codes: 0 after a requested stop, 1 when
     the stack cannot come up or a service exhausted its restarts, 2 for a bad profile, 130
     when interrupted while starting."""
-    parser = argparse.ArgumentParser(prog="python -m eaog.deploy.supervisor",
-                                     description="Start and supervise the eaog stack.")
-    parser.add_argument("--profile", type=Path, default=DEFAULT_PROFILE, metavar="FILE",
-                        help=f"TOML profile (default {DEFAULT_PROFILE})")
-    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                        help="a profile variable, e.g. --set disks=4 (repeatable)")
-    args = parser.parse_args(argv)
     variables: dict[str, str] = {}
     for text in args.set:
         name, sep, value = text.partition("=")

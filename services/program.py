@@ -16,7 +16,7 @@ import sys
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Final, Generic, TypeVar
+from typing import Any, Final, Generic, NoReturn, TypeVar
 
 from eaog.services.transport.config import (
     TransportConfig,
@@ -34,6 +34,26 @@ SERVICE_PROGRAMS: Final = ("recorder", "knowledge_base", "robot", "motion_planne
 Body = Callable[[threading.Event], object]
 
 
+class UsageError(ValueError):
+    """Arguments a service refuses (what argparse would print before exiting 2)."""
+
+
+class _RaisingParser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(message)
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Every option's default in ``--help``, except where there is none to say (None, a
+    flag that is off) or the help text already says it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if action.default in (None, False, argparse.SUPPRESS) or "default" in text:
+            return text
+        return super()._get_help_string(action) or text
+
+
 @dataclass(frozen=True)
 class Program(Generic[C]):
     """A service as a program. ``configure`` turns parsed arguments into the service's
@@ -48,10 +68,11 @@ class Program(Generic[C]):
     run: Callable[[C, TransportConfig, threading.Event, Callable[[Any], None]], object]
     announce: Callable[[C, Any], str]
 
-    def parser(self) -> argparse.ArgumentParser:
-        parser = argparse.ArgumentParser(
+    def parser(self, *, raising: bool = False) -> argparse.ArgumentParser:
+        """The service's command line; ``raising``: errors raise UsageError, no exit."""
+        parser = (_RaisingParser if raising else argparse.ArgumentParser)(
             prog=f"eaog service {self.name}", description=self.description,
-            formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+            formatter_class=HelpFormatter)
         self.arguments(parser)
         add_transport_arguments(parser)
         return parser
@@ -77,6 +98,17 @@ class Program(Generic[C]):
 
         return config, lambda stop: self.run(config, link, stop, ready)
 
+    def check(self, argv: Sequence[str]) -> None:
+        """Raise UsageError if ``argv`` would be refused, without running anything (the
+        supervisor checks a whole profile before it starts a process)."""
+        parser = self.parser(raising=True)
+        args = parser.parse_args(argv)
+        try:
+            self.configure(args)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from exc
+        transport_from_args(parser, args)
+
     def main(self, argv: Sequence[str] | None = None) -> int:
         """The process: serve until SIGINT or SIGTERM (exit 0), or exit 1 with the reason
         when the router or the peers it needs cannot be reached in time."""
@@ -91,6 +123,23 @@ def program(name: str) -> Program[Any]:
         raise KeyError(f"no service {name!r}; services: {', '.join(SERVICE_PROGRAMS)}")
     found: Program[Any] = importlib.import_module(f"eaog.services.{name}.node").PROGRAM
     return found
+
+
+def program_of_command(command: Sequence[str]) -> tuple[str, list[str]] | None:
+    """The service program and its arguments in a profile command:
+    ``… -m eaog.deploy.cli service NAME ARGS`` or ``… -m eaog.services.NAME ARGS``; None for
+    any other command."""
+    words = list(command)
+    if "-m" not in words[:-1]:
+        return None
+    module = words[words.index("-m") + 1]
+    rest = words[words.index("-m") + 2:]
+    if module == "eaog.deploy.cli" and rest[:1] == ["service"] and rest[1:2]:
+        return (rest[1], rest[2:]) if rest[1] in SERVICE_PROGRAMS else None
+    prefix = "eaog.services."
+    if module.startswith(prefix) and module.removeprefix(prefix) in SERVICE_PROGRAMS:
+        return module.removeprefix(prefix), rest
+    return None
 
 
 def main_of(name: str) -> int:

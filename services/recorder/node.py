@@ -202,10 +202,6 @@ def _configure(args: argparse.Namespace) -> RecorderConfig:
         output = next_free_name(output)
     if output.exists():
         raise ValueError(f"{output} exists; a recording is never overwritten")
-    try:
-        output.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ValueError(f"cannot create the folder of {output}: {exc}") from exc
     return RecorderConfig(output=output, chunk_size=args.chunk_size,
                           flush_interval_s=args.flush_interval,
                           compression=args.compression_mode)
@@ -213,6 +209,7 @@ def _configure(args: argparse.Namespace) -> RecorderConfig:
 
 def _run(config: RecorderConfig, transport: TransportConfig, stop: threading.Event,
          ready: Callable[[RecorderNode], None] | None = None) -> None:
+    config.output.parent.mkdir(parents=True, exist_ok=True)
     run_recorder(config.output, transport, stop, ready=ready, chunk_size=config.chunk_size,
                  flush_interval_s=config.flush_interval_s, compression=config.compression)
 

@@ -26,6 +26,7 @@ import msgspec
 import zenoh
 from mcap.exceptions import McapError
 
+from eaog.services.program import HelpFormatter
 from eaog.services.recorder.mcap_log import RecordedMessage, Recording, read_recording
 from eaog.services.transport.config import (
     TransportConfig,
@@ -186,14 +187,8 @@ class ReplayArgs(msgspec.Struct, frozen=True, kw_only=True):
     wait_matching_s: float = 0.0
 
 
-def parse_args(argv: Sequence[str] | None = None) -> ReplayArgs:
+def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``ros2 bag play``: ``--rate``, ``--topics``, ``--start-offset``, ``--loop``."""
-    parser = argparse.ArgumentParser(
-        prog="eaog replay", description=__doc__.splitlines()[0] if __doc__ else None,
-        epilog="eaog replay FILE.mcap --redecide [--mission ID] [--json]: no republishing; "
-        "the Task Planner alone re-decides the recorded mission against the recorded "
-        "feasibility answers and says whether every decision matches (exit 0), diverges "
-        "(1) or cannot be re-decided (2).")
     parser.add_argument("path", type=Path, metavar="FILE.mcap")
     add_transport_arguments(parser)
     parser.add_argument("-r", "--rate", type=float, default=1.0, help="speed factor (> 0)")
@@ -204,7 +199,18 @@ def parse_args(argv: Sequence[str] | None = None) -> ReplayArgs:
     parser.add_argument("-l", "--loop", action="store_true", help="repeat until interrupted")
     parser.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="SECONDS",
                         help="first wait up to this long for a subscriber on every key")
-    args = parser.parse_args(argv)
+
+
+def parse_args(argv: Sequence[str] | None = None) -> ReplayArgs:
+    """``eaog replay``'s republishing options, checked (``eaog replay --help`` lists them
+    with those of ``--redecide``)."""
+    parser = argparse.ArgumentParser(prog="eaog replay", formatter_class=HelpFormatter)
+    add_arguments(parser)
+    return options(parser, parser.parse_args(argv))
+
+
+def options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> ReplayArgs:
+    """What the parsed flags ask for; a bad value is a usage error."""
     if not args.rate > 0:
         parser.error("--rate must be positive")
     if args.start_offset < 0 or args.wait_for_subscribers < 0:
@@ -217,7 +223,11 @@ def parse_args(argv: Sequence[str] | None = None) -> ReplayArgs:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = parse_args(argv)
+    """``python -m eaog.services.recorder.replay``: ``eaog replay`` without ``--redecide``."""
+    return run(parse_args(argv))
+
+
+def run(args: ReplayArgs) -> int:
     stop = stop_event()
     try:
         recording = read_recording(args.path)

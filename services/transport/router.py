@@ -62,7 +62,7 @@ def run_router(cfg: TransportConfig, stop: threading.Event | None = None) -> Non
 
 def parse_args(argv: Sequence[str] | None = None) -> TransportConfig:
     """The router's config: ``--config FILE`` (TOML, TransportConfig fields), then flags."""
-    parser = argparse.ArgumentParser(prog="python -m eaog.services.transport.router",
+    parser = argparse.ArgumentParser(prog="eaog service router",
                                      description=__doc__.splitlines()[0] if __doc__ else None)
     parser.add_argument("--listen", action="append", metavar="ENDPOINT",
                         help="endpoint to listen on, repeatable (default tcp/127.0.0.1:7447)")

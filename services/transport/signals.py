@@ -30,11 +30,11 @@ def stop_event() -> threading.Event:
 def run_until_stopped(name: str, body: Callable[[threading.Event], object]) -> int:
     """Run a service's ``body(stop)`` until SIGINT or SIGTERM sets ``stop``. The exit status
     every service shares: 0 after a clean stop, 1 with the reason on stderr when its router
-    or the peers it needs cannot be reached in time."""
+    or the peers it needs cannot be reached in time, or a file it must write cannot be."""
     stop = stop_event()
     try:
         body(stop)
-    except (ConnectionError, TimeoutError) as exc:
+    except OSError as exc:  # ConnectionError and TimeoutError among them
         print(f"eaog {name}: {exc}", file=sys.stderr, flush=True)
         return 1
     print(f"eaog {name} stopped", flush=True)

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from eaog.deploy.cli import parse
+from eaog.deploy.cli.service import SERVICES
 from tests.conftest import GRAPHS, REPO
 from tests.services.test_task_planner import assert_legal_hanoi
 
@@ -71,7 +72,18 @@ def test_graph_render_writes_a_file(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(("argv", "message"), [
-    (["plan", "hanoi", "--disks", "3"], "only --task-only planning"),
+    (["plan", "hanoi", "--disks", "3"], "`eaog plan` needs --task-only"),
+    (["run", "hanoi", "--disks", "7"], "7 disks do not fit the PR2's gripper"),
+    (["run", "hanoi", "--gui"], "--gui needs --in-process"),
+    (["run", "hanoi", "--in-process", "--connect", "tcp/127.0.0.1:9"], "choose one"),
+    (["run", "hanoi", "--connect", "tcp/127.0.0.1:9", "--record", "x.mcap"], "--record"),
+    (["run", "hanoi", "--in-process", "--port", "9000"], "--port is the router"),
+    (["run", "hanoi", "--port", "70000"], "not a TCP port"),
+    (["bench", "hanoi", "--disks", "3", "7"], "7 disks do not fit"),
+    (["bench", "stack", "--runs", "0"], "must be at least 1"),
+    (["bench", "rpc", "--delays", "-1"], "--delays must be between 0 and 10 s"),
+    (["replay", "run.mcap", "--mission", "m1"], "--mission and --json go with --redecide"),
+    (["service", "nope"], "invalid choice: 'nope'"),
     (["plan", "hanoi", "--task-only", "--disks", "0"], "must be at least 1"),
     (["plan", "hanoi", "--task-only", "--infeasible-prob", "1.5"], "not a probability"),
     (["plan", "hanoi", "--task-only", "--param", "disks"], "expected NAME=INT"),
@@ -80,9 +92,52 @@ def test_bad_arguments_are_refused_before_anything_runs(argv: list[str], message
                                                         capsys: pytest.CaptureFixture[str]
                                                         ) -> None:
     with pytest.raises(SystemExit) as stop:
-        parse(argv)
+        args = parse(argv)
+        if argv[0] == "replay":  # checked where it runs: nothing is read before that
+            args.func(args)
     assert stop.value.code == 2
-    assert message in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert message in err
+    assert f"usage: eaog {argv[0]}" in err  # the program's own name, not python -m ...
+
+
+VERBS = [["graph"], ["graph", "check"], ["graph", "render"], ["plan"], ["run"], ["up"],
+         ["service"], ["replay"], ["inspect"], ["recover"], ["bench"],
+         ["bench", "task-planning"], ["bench", "hanoi"], ["bench", "stack"], ["bench", "rpc"]]
+
+
+@pytest.mark.parametrize("verb", VERBS, ids=" ".join)
+def test_every_verb_has_help_with_its_name_and_defaults(
+        verb: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as stop:
+        parse([*verb, "--help"])
+    assert stop.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"usage: eaog {' '.join(verb)}"), out[:80]
+    if verb[:2] == ["bench", "hanoi"]:
+        assert "(default: [3, 4, 5])" in out and "(default: bench-results)" in out
+    if verb == ["replay"]:
+        assert "--redecide" in out and "--mission" in out and "--json" in out
+
+
+@pytest.mark.parametrize("service", SERVICES)
+def test_every_service_says_its_own_name_and_options(service: str) -> None:
+    done = eaog("service", service, "--help")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith(f"usage: eaog service {service}"), done.stdout[:80]
+    assert ("--listen" if service == "router" else "--connect") in done.stdout
+
+
+def test_a_stack_with_a_refused_argument_says_why_once_and_creates_nothing(
+        tmp_path: Path) -> None:
+    done = subprocess.run([sys.executable, "-m", "eaog.deploy.cli", "up", "--set", "disks=7"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                          check=False)
+    assert done.returncode == 1
+    reasons = [line for line in done.stderr.splitlines() if "cannot start" in line]
+    assert len(reasons) == 1 and "knowledge_base, robot, tmp_interface: 7 disks" in reasons[0]
+    assert "Traceback" not in done.stdout + done.stderr
+    assert list(tmp_path.iterdir()) == []  # no recording, no folder
 
 
 def test_unknown_task_and_out_of_range_parameter_are_clear_errors() -> None:

@@ -10,7 +10,8 @@ from typing import Any, NamedTuple
 import msgspec
 import pytest
 
-from eaog.deploy.redecide import format_redecide, main, redecide
+from eaog.deploy.cli import main
+from eaog.deploy.redecide import format_redecide, redecide
 from eaog.graphs.spec import load, resolve_graph
 from eaog.protocol import codec, keys
 from eaog.protocol.keys import Channel
@@ -334,7 +335,7 @@ def test_main_exits_by_whether_the_decisions_match(
         tmp_path: Path, mission: Mission, capsys: pytest.CaptureFixture[str]) -> None:
     path = tmp_path / "run.mcap"
     write(path, traffic(mission))
-    assert main([str(path), "--json"]) == 0
+    assert main(["replay", str(path), "--redecide", "--json"]) == 0
     assert msgspec.json.decode(capsys.readouterr().out)["matches"] is True
-    assert main([str(tmp_path / "missing.mcap")]) == 2
+    assert main(["replay", str(tmp_path / "missing.mcap"), "--redecide"]) == 2
     assert "missing.mcap" in capsys.readouterr().err

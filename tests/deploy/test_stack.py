@@ -300,3 +300,28 @@ def test_run_connects_to_a_running_stack_and_refuses_one_it_cannot_use(
         assert report["recording"] == str(tmp_path / "up.mcap")
         again = run("--disks", "1", "--connect", endpoint)
         assert again.returncode == 1 and "a mission already ran on it" in again.stderr
+
+
+def test_two_runs_at_once_on_one_machine_each_bring_up_their_own_stack(
+        tmp_path: Path) -> None:
+    """Without --profile or --port, each run's router takes a free loopback port (7447 may
+    well be someone else's), and says which."""
+    runs = []
+    for name in ("one", "two"):
+        folder = tmp_path / name
+        folder.mkdir()
+        runs.append(subprocess.Popen(
+            [sys.executable, "-m", "eaog.deploy.cli", "run", "hanoi", "--disks", "1",
+             "--json", "report.json"], cwd=folder, stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, text=True))
+    outputs = [run.communicate(timeout=MISSION_S) for run in runs]
+    ports = set()
+    for (_, err), run, name in zip(outputs, runs, ("one", "two"), strict=True):
+        assert run.returncode == 0, err[-3000:]
+        report = json.loads((tmp_path / name / "report.json").read_text())
+        assert report["success"] and report["final_state_ok"]
+        assert report["messages"]["sent"] == report["messages"]["recorded"]
+        said = re.search(r"the stack's router listens on tcp/127\.0\.0\.1:(\d+)", err)
+        assert said is not None, err[:2000]
+        ports.add(said.group(1))
+    assert len(ports) == 2

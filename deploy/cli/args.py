@@ -1,0 +1,68 @@
+"""Argument types and the parser shape every verb shares."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from eaog.services.program import HelpFormatter
+
+
+def verb(verbs: Any, name: str, summary: str, **kwargs: Any) -> argparse.ArgumentParser:
+    """A verb's parser: ``summary`` in ``eaog --help`` and as its description, defaults shown
+    in its ``--help``. (``verbs`` is argparse's private subparsers action.)"""
+    parser: argparse.ArgumentParser = verbs.add_parser(
+        name, help=summary, description=kwargs.pop("description", summary),
+        formatter_class=HelpFormatter, **kwargs)
+    return parser
+
+
+def param(text: str) -> tuple[str, int]:
+    """``NAME=INT``: a graph parameter."""
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected NAME=INT, got {text!r}")
+    try:
+        return name, int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"parameter {name!r}: {value!r} is not an integer") \
+            from None
+
+
+def probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"{value} is not a probability in [0, 1)")
+    return value
+
+
+def positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    return value
+
+
+def port(text: str) -> int:
+    value = positive(text)
+    if value > 65535:
+        raise argparse.ArgumentTypeError(f"{value} is not a TCP port (1-65535)")
+    return value
+
+
+def disks(text: str) -> int:
+    """A number of Hanoi disks the scene can build (the gripper holds up to 6)."""
+    value = positive(text)
+    from eaog.services.pr2.scene import HanoiLayout
+
+    try:
+        HanoiLayout(value)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+    return value

@@ -1,0 +1,69 @@
+"""``eaog bench``: measure, and write the figures to files (never a timed test)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from eaog.deploy.cli.args import disks, positive, verb
+
+RESULTS = Path("bench-results")
+
+
+def add_parser(verbs: Any) -> None:
+    bench = verb(verbs, "bench", "measure, and write results to files")
+    kinds = bench.add_subparsers(dest="bench_verb", required=True, metavar="BENCH")
+    tp = verb(kinds, "task-planning", "symbolic Hanoi task planning: eaog's staged domain "
+              "beside Fast Downward's optimal search (needs setup.sh --bench)")
+    tp.add_argument("--disks", type=positive, nargs="+", default=list(range(3, 11)),
+                    metavar="N", help="numbers of disks")
+    tp.add_argument("--runs", type=positive, default=3, help="runs per N (medians reported)")
+    tp.add_argument("--no-fast-downward", action="store_true", help="measure eaog alone")
+    tp.add_argument("--fd-timeout", type=float, default=600.0, metavar="S",
+                    help="give Fast Downward up to this long per run")
+    tp.add_argument("--out", type=Path, default=RESULTS,
+                    help="folder for task-planning.json and task-planning.md")
+    tp.set_defaults(func=lambda args: _bench().task_planning(
+        args.disks, args.runs, not args.no_fast_downward, args.fd_timeout, args.out))
+    missions = verb(kinds, "hanoi", "Hanoi missions with geometry in the loop (in process), "
+                    "beside the paper's Table 1")
+    missions.add_argument("--disks", type=disks, nargs="+", default=[3, 4, 5], metavar="N",
+                          help="numbers of disks (1-6)")
+    missions.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], metavar="S",
+                          help="one mission per seed and N")
+    missions.add_argument("--out", type=Path, default=RESULTS,
+                          help="folder for hanoi.json and hanoi.md (rewritten after each N)")
+    missions.set_defaults(func=lambda args: _bench().hanoi_missions(args.disks, args.seeds,
+                                                                    args.out))
+    stack = verb(kinds, "stack", "the same Hanoi mission in one process and on the service "
+                 "stack: wall times and their ratio")
+    stack.add_argument("--disks", type=disks, nargs="+", default=[3, 4], metavar="N",
+                       help="numbers of disks (1-6)")
+    stack.add_argument("--seed", type=int, default=0, help="the seed of every mission")
+    stack.add_argument("--runs", type=positive, default=3, help="runs per mode (medians)")
+    stack.add_argument("--out", type=Path, default=RESULTS,
+                       help="folder for stack.json and stack.md (rewritten after each N)")
+    stack.set_defaults(func=lambda args: _bench().stack_vs_in_process(
+        args.disks, args.seed, args.runs, args.out))
+    rpc = verb(kinds, "rpc", "request/reply round trips over Zenoh on loopback, direct and "
+               "through the delay proxy")
+    rpc.add_argument("--calls", type=positive, default=200, help="round trips on the direct "
+                     "link (at most 5 through the proxy)")
+    rpc.add_argument("--delays", type=float, nargs="*", default=[0.0, 0.5, 1.0], metavar="S",
+                     help="one-way delays to add through the proxy")
+    rpc.add_argument("--out", type=Path, default=RESULTS, help="folder for rpc.json and rpc.md")
+    rpc.set_defaults(func=lambda args: _bench().request_reply(args.calls, args.delays,
+                                                              args.out),
+                     check=lambda args: _check_delays(rpc, args))
+
+
+def _check_delays(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    if any(not 0 <= d <= 10 for d in args.delays):
+        parser.error("--delays must be between 0 and 10 s")
+
+
+def _bench() -> Any:
+    from eaog.deploy import bench
+
+    return bench

@@ -1,0 +1,124 @@
+"""``eaog run``: a mission with geometry in the loop, on the service stack or in process."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from eaog.deploy.cli.args import disks, port, verb
+
+
+def add_parser(verbs: Any) -> None:
+    run = verb(verbs, "run", "run a mission with geometry in the loop")
+    run.add_argument("task", choices=("hanoi",), help="the benchmark to run")
+    run.add_argument("--disks", type=disks, default=3, help="number of disks (1-6)")
+    run.add_argument("--seed", type=int, help="seed of IK restarts and planners (default 0; "
+                     "with --connect, the running stack's)")
+    run.add_argument("--in-process", action="store_true",
+                     help="the profile's services composed in this process over an "
+                     "in-process network (default: the service stack, one process per "
+                     "service over Zenoh)")
+    run.add_argument("--connect", metavar="ENDPOINT",
+                     help="run on the stack whose router is at ENDPOINT (default: bring one "
+                     "up from --profile for this run and take it down after)")
+    run.add_argument("--port", type=port,
+                     help="loopback port of the router of the stack brought up (default: "
+                     "the --profile's; without --profile a free one, printed at start, so "
+                     "that two runs on one machine do not collide)")
+    run.add_argument("--profile", type=Path, metavar="FILE",
+                     help="the stack's services: brought up, composed with --in-process, or "
+                     "expected with --connect (default deploy/profiles/local.toml)")
+    run.add_argument("--record", type=Path, metavar="FILE.mcap",
+                     help="where the stack brought up records (default "
+                     "recordings/hanoiN-sS-TIME.mcap; never overwritten); --in-process "
+                     "records only when given")
+    run.add_argument("--gui", action="store_true",
+                     help="show the robot (needs --in-process and a display)")
+    run.add_argument("--json", metavar="FILE", help="write the report as JSON to FILE ('-': "
+                     "stdout, and nothing else there)")
+    run.add_argument("--quiet", action="store_true", help="no progress lines")
+    run.set_defaults(func=execute, check=lambda args: check(run, args))
+
+
+def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    if args.in_process and args.connect:
+        parser.error("--connect runs on a running stack; --in-process composes the profile's "
+                     "services in this process: choose one")
+    if args.connect and args.record:
+        parser.error("with --connect the running stack records where it was told; --record "
+                     "applies to a stack brought up for the run")
+    if args.port is not None and (args.connect or args.in_process):
+        parser.error("--port is the router of a stack brought up for the run (not with "
+                     "--connect or --in-process)")
+    if args.gui and not args.in_process:
+        parser.error("--gui needs --in-process (the stack's robot has no display)")
+
+
+def execute(args: argparse.Namespace) -> int:
+    from eaog.deploy.mission import StackError, StackFailed, run_hanoi
+    from eaog.deploy.supervisor import DEFAULT_PROFILE, ProfileError, load_profile, on_port
+
+    progress = None if args.quiet or args.json == "-" else sys.stderr
+    try:
+        profile = load_profile(args.profile or DEFAULT_PROFILE)
+        brought_up = not (args.connect or args.in_process or profile.router.external)
+        if brought_up and (args.port is not None or args.profile is None):
+            profile = on_port(profile, args.port)
+            if progress is not None:
+                print(f"eaog run: the stack's router listens on {profile.router.endpoint}",
+                      file=progress, flush=True)
+        result = run_hanoi(args.disks, args.seed, in_process=args.in_process,
+                           connect=args.connect, profile=profile, record=args.record,
+                           progress=progress, gui=args.gui)
+    except (StackError, StackFailed, ConnectionError) as error:
+        print(f"eaog run: {error}", file=sys.stderr)
+        return 1
+    except ProfileError as error:
+        print(f"eaog run: {error}", file=sys.stderr)
+        return 2
+    data = msgspec.to_builtins(result)
+    if args.json == "-":
+        print(json.dumps(data))
+    elif args.json:
+        Path(args.json).write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    if args.json != "-":
+        print_summary(data)
+    return 0 if result.success and result.final_state_ok else 1
+
+
+def print_summary(r: dict[str, Any]) -> None:
+    verdict = "SUCCESS" if r["success"] and r["final_state_ok"] else "FAILED"
+    print(f"hanoi N={r['disks']} seed={r['seed']}: {verdict} (ground truth: "
+          f"{' '.join(f'{k}:{v}' for k, v in r['final_stacks'].items())})")
+    print(f"  network depth {r['depth']} (optimum {r['optimal_depth']}), "
+          f"{len(r['moves'])} moves, {r['handovers']} handovers, "
+          f"{r['actions_executed']} actions, {len(r['expansions'])} expansions")
+    for agent, m in r["agents"].items():
+        print(f"  {agent}: motion planning {m['mp_time_s']:.2f} s, {m['mp_attempts']} attempts, "
+              f"{m['mp_failures']} failures")
+    print(f"  task planning {r['task_planning_s']:.3f} s, wall {r['wall_s']:.1f} s")
+    print(f"  perception: {r['perception_detections']} detections of disks and rods, error "
+          f"median {r['perception_error_median_mm']:.1f} mm (mean "
+          f"{r['perception_error_mm']:.1f} mm, max {r['perception_error_max_mm']:.1f} mm); "
+          f"the KB's gate refused {r['perception_rejected']}, the worst it took in was "
+          f"{r['perception_accepted_max_mm']:.1f} mm off (rods are the fixed map: measured, "
+          f"never moved)")
+    if r["mode"] == "stack":
+        print(f"  stack: {len(r['services'])} service processes ("
+              + ", ".join(f"{s['name']} {s['pid']}" for s in r["services"]) + ")")
+    else:
+        print(f"  in process: {len(r['services'])} services composed")
+    if r["messages"] is not None:
+        m = r["messages"]
+        verdict = "all recorded" if m["sent"] == m["recorded"] else "MISMATCH"
+        print(f"  messages: {m['sent']} sent, {m['recorded']} recorded ({verdict}) -> "
+              f"{r['recording']}")
+    for e in r["expansions"]:
+        print(f"  expansion after graph {e['failed_graph']}: {e['reason']}")
+    if r["message"]:
+        print(f"  {r['message']}")
