@@ -13,9 +13,11 @@ import math
 import statistics
 import threading
 from collections.abc import Iterable
+from typing import Any
 
 import msgspec
 
+from eaog.protocol import keys
 from eaog.protocol.messages import (
     ActionKind,
     ActionRequest,
@@ -59,6 +61,13 @@ def perception_figures(errors: list[float], accepted: list[float], rejected: int
         error_median_mm=statistics.median(errors) if errors else nan,
         error_max_mm=max(errors, default=nan), rejected=rejected,
         accepted_max_mm=max(accepted, default=nan), unmatched=unmatched)
+
+
+#: The channels the fold reads (``eaog inspect`` decodes only these: not the camera frames).
+READ_BY_METRICS: tuple[keys.Channel[Any], ...] = (
+    keys.MISSION.requests, keys.MISSION.replies, keys.PLAN.replies, keys.ACTION.requests,
+    keys.ACTION.replies, keys.KB_DETECT.requests, keys.KB_DETECT.replies, keys.TRUTH.replies,
+    keys.STATS.requests, keys.STATS.replies)
 
 
 class MissionMetrics:

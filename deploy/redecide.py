@@ -41,7 +41,7 @@ from eaog.protocol.messages import (
     MissionResult,
     Outcome,
 )
-from eaog.services.recorder.mcap_log import DecodedMessage, decode_messages, read_recording
+from eaog.services.recorder.recording import DecodedMessage, open_recording
 from eaog.services.task_planner.planner import TaskPlanner
 
 # What a fresh run must reproduce of the recorded report; timings are left out, they differ.
@@ -268,9 +268,11 @@ def redecide(path: str | os.PathLike[str], request_id: str | None = None) -> Red
     readable MCAP file. Divergence is reported, never raised.
     """
     path = Path(path)
-    recording = read_recording(path)
-    decoded = decode_messages(recording)
-    missions = _missions(decoded.messages)
+    recording = open_recording(path)
+    # Only the Task Planner's conversation: small, however long the mission's camera frames.
+    decoded = list(recording.decoded((keys.MISSION.requests, keys.MISSION.replies,
+                                      keys.ACTION.requests, keys.ACTION.replies)))
+    missions = _missions(decoded)
     if not missions:
         cut = f" (the file was {recording.note})" if recording.truncated else ""
         raise ValueError(f"{path}: no MissionRequest recorded on "
@@ -279,7 +281,7 @@ def redecide(path: str | os.PathLike[str], request_id: str | None = None) -> Red
     request = mission.request
     next_mission_ns = min([m.start_ns for m in missions if m.start_ns > mission.start_ns],
                           default=math.inf)
-    calls, timeouts = _recorded_calls(decoded.messages, mission,
+    calls, timeouts = _recorded_calls(decoded, mission,
                                       min(mission.end_ns, next_mission_ns), next_mission_ns)
 
     try:
@@ -302,9 +304,9 @@ def redecide(path: str | os.PathLike[str], request_id: str | None = None) -> Red
     if timeouts:
         notes.append(f"no reply recorded in time to request{'s' if len(timeouts) > 1 else ''} "
                      f"{', '.join(map(str, timeouts))}: answered as the planner's timeout")
-    if decoded.invalid:
+    if recording.invalid:
         notes.append("undecodable payloads: " + ", ".join(
-            f"{k} x{n}" for k, n in sorted(decoded.invalid.items())))
+            f"{k} x{n}" for k, n in sorted(recording.invalid.items())))
     first_mismatch: str | None = None
     mismatch_at: int | None = None
     expected: ActionRequest | None = None

@@ -31,6 +31,13 @@ def decode(data: bytes | bytearray | memoryview, message_type: type[T]) -> T:
     return result
 
 
+def schema_name(message_type: type[msgspec.Struct]) -> str:
+    """The name a recording gives the type's schema: Foxglove's well-known name where the
+    type has one (``foxglove.RawImage``), else the class name."""
+    name: str = getattr(message_type, "schema_name", message_type.__name__)
+    return name
+
+
 def json_schema(message_type: type[msgspec.Struct]) -> dict[str, Any]:
     """A self-contained JSON Schema whose root is ``"type": "object"`` (Foxglove needs that;
     msgspec puts the root behind a ``$ref``)."""

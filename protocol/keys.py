@@ -280,6 +280,21 @@ def channel_of(key: str) -> Channel[Any] | None:
     return None
 
 
+def includes(key_expr: str, key: str) -> bool:
+    """Whether the concrete ``key`` is in ``key_expr`` (``*``: one chunk, ``**``: any number
+    of chunks, as in zenoh)."""
+    return _includes(key_expr.split("/"), key.split("/"))
+
+
+def _includes(expr: list[str], key: list[str]) -> bool:
+    if not expr:
+        return not key
+    head, rest = expr[0], expr[1:]
+    if head == "**":
+        return any(_includes(rest, key[i:]) for i in range(len(key) + 1))
+    return bool(key) and head in ("*", key[0]) and _includes(rest, key[1:])
+
+
 def is_service_name(name: str) -> bool:
     """Whether ``name`` is one of the stack's services (the owner of some key)."""
     return any(pattern.match(name) for pattern in _SERVICE_NAMES)

@@ -20,17 +20,17 @@ def add_parser(verbs: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from mcap.exceptions import McapError
 
-    from eaog.deploy.metrics import describe, from_recording
-    from eaog.services.recorder.mcap_log import decode_messages, read_recording, summarise
+    from eaog.deploy.metrics import READ_BY_METRICS, describe, from_recording
+    from eaog.services.recorder.recording import open_recording, summarise
 
     try:
-        recording = read_recording(args.path)
+        recording = open_recording(args.path)
         print(summarise(recording))
-        decoded = decode_messages(recording)
-        print(describe(from_recording(m.message for m in decoded.messages)))
-        if decoded.invalid:
-            print("undecodable payloads: " + ", ".join(f"{k} {n}"
-                                                       for k, n in decoded.invalid.items()))
+        metrics = from_recording(m.message for m in recording.decoded(READ_BY_METRICS))
+        print(describe(metrics))
+        if recording.invalid:
+            print("undecodable payloads: " + ", ".join(
+                f"{k} {n}" for k, n in recording.invalid.items()))
     except (OSError, ValueError, McapError) as error:
         print(f"eaog inspect: {args.path}: {error}", file=sys.stderr)
         return 1

@@ -20,7 +20,7 @@ def add_parser(verbs: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from mcap.exceptions import McapError
 
-    from eaog.services.recorder.mcap_log import recover
+    from eaog.services.recorder.recording import recover
 
     try:
         count = recover(args.source, args.target)

@@ -1,19 +1,18 @@
-"""The recorder: every sample that crosses Zenoh, written to MCAP for Foxglove and replay.
+"""The recorder: every sample that crosses the network, written to MCAP for Foxglove and replay.
 
-Subscribes (through its node, bound later): ``eaog/**``; requests and replies travel as
-``…/req`` and ``…/rep`` samples, so the recorder sees them too. Publishes and serves nothing.
-The core here (``mcap_log``) never imports zenoh.
+Subscribes (through its node): ``eaog/**``; requests and replies travel as ``…/req`` and
+``…/rep`` samples, so the recorder sees them too. Publishes and serves nothing but its stats.
+Writing (``mcap_log``) and reading (``recording``) never import zenoh.
 """
 
-from eaog.services.recorder.mcap_log import (
+from eaog.services.recorder.mcap_log import McapRecorder
+from eaog.services.recorder.recording import (
     ChannelInfo,
     DecodedMessage,
-    DecodedRecording,
-    McapRecorder,
+    EaogDecoders,
     RecordedMessage,
     Recording,
-    decode_messages,
-    read_recording,
+    open_recording,
     recover,
     summarise,
 )
@@ -21,12 +20,11 @@ from eaog.services.recorder.mcap_log import (
 __all__ = [
     "ChannelInfo",
     "DecodedMessage",
-    "DecodedRecording",
+    "EaogDecoders",
     "McapRecorder",
     "RecordedMessage",
     "Recording",
-    "decode_messages",
-    "read_recording",
+    "open_recording",
     "recover",
     "summarise",
 ]

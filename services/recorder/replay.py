@@ -1,14 +1,15 @@
 """Replay: republish a recording's payloads on their keys with the original timing.
 
-- Publishes: every recorded key selected by ``--topics`` (default all), RELIABLE with
-  congestion control BLOCK (Python's default is BEST_EFFORT, FACTS.md), one publisher per key.
+- Publishes: every recorded key selected by ``--topics`` (default all), bytes as recorded,
+  through a :class:`Node` (reliable, back-pressured: nothing dropped).
 - Subscribes, serves, calls: nothing.
 
-The schedule (which messages, at which offsets) is plain data computed without zenoh
-(:func:`schedule`), so ``--rate``, ``--topics`` and ``--start-offset`` are tested offline. A
-cut-short recording (killed recorder) is replayed from what :func:`read_recording` salvages.
+The schedule (which messages, at which offsets) is computed without a network
+(:func:`schedule`), so ``--rate``, ``--topics`` and ``--start-offset`` are tested offline. The
+recording is streamed, message by message; a cut-short one (killed recorder) is replayed up
+to its last complete chunk.
 
-    python -m eaog.services.recorder.replay run.mcap --connect tcp/127.0.0.1:7447 --rate 2
+    eaog replay run.mcap --connect tcp/127.0.0.1:7447 --rate 2
 """
 
 from __future__ import annotations
@@ -18,22 +19,18 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import msgspec
-import zenoh
 from mcap.exceptions import McapError
 
+from eaog.protocol import keys
 from eaog.services.program import HelpFormatter
-from eaog.services.recorder.mcap_log import RecordedMessage, Recording, read_recording
-from eaog.services.transport.config import (
-    TransportConfig,
-    add_transport_arguments,
-    to_zenoh,
-    transport_from_args,
-)
+from eaog.services.recorder.recording import RecordedMessage, Recording, open_recording
+from eaog.services.transport import Node, TransportConfig
+from eaog.services.transport.config import add_transport_arguments, transport_from_args
 from eaog.services.transport.signals import stop_event
 
 
@@ -45,76 +42,43 @@ class Scheduled(NamedTuple):
     payload: bytes
 
 
-def key_matches(pattern: str, key: str) -> bool:
-    """Whether ``key`` is selected by ``pattern``: an exact key, or a key expression where
-    ``*`` is one segment and ``**`` any number of segments (zenoh's syntax, without zenoh)."""
-    def match(p: Sequence[str], k: Sequence[str]) -> bool:
-        if not p:
-            return not k
-        if p[0] == "**":
-            return any(match(p[1:], k[i:]) for i in range(len(k) + 1))
-        return bool(k) and (p[0] == "*" or p[0] == k[0]) and match(p[1:], k[1:])
-
-    return match(pattern.split("/"), key.split("/"))
-
-
 def schedule(
-    messages: Sequence[RecordedMessage],
+    messages: Iterable[RecordedMessage],
     rate: float = 1.0,
     topics: Iterable[str] | None = None,
     start_offset_s: float = 0.0,
-) -> list[Scheduled]:
-    """The messages to replay and when, as offsets from the replay's start.
+    *,
+    first_ns: int | None = None,
+) -> Iterator[Scheduled]:
+    """The messages to replay and when, as offsets from the replay's start, one at a time
+    (a recording is streamed, never loaded whole).
 
-    ``start_offset_s`` counts from the recording's first message (of any topic, as in
-    ``ros2 bag play``); messages before it are skipped and the first kept one defines offset 0
-    only if it falls exactly there, so gaps keep their length. ``rate`` divides every offset.
-    Messages keep their recorded (log time) order.
+    ``messages`` come in the recording's order (log time); ``first_ns`` is the recording's
+    first log time (default: the first message's). ``start_offset_s`` counts from it, as in
+    ``ros2 bag play``: messages before are skipped, and gaps keep their length. ``rate``
+    divides every offset. Raises ValueError on a bad rate or offset before yielding.
     """
     if not rate > 0:
         raise ValueError(f"rate must be positive, got {rate}")
     if start_offset_s < 0:
         raise ValueError(f"start offset must be >= 0, got {start_offset_s}")
     patterns = None if topics is None else tuple(topics)
-    if not messages:
-        return []
-    origin = min(message.log_time_ns for message in messages) + round(start_offset_s * 1e9)
-    ordered = sorted(messages, key=lambda message: message.log_time_ns)  # stable
-    return [
-        Scheduled((message.log_time_ns - origin) / 1e9 / rate, message.key, message.payload)
-        for message in ordered
-        if message.log_time_ns >= origin
-        and (patterns is None or any(key_matches(p, message.key) for p in patterns))
-    ]
+    return _scheduled(iter(messages), rate, patterns, start_offset_s, first_ns)
 
 
-def _wait_matching(publishers: dict[str, Any], timeout_s: float) -> list[str]:
-    """Wait until every publisher has a subscriber (an event, not a sleep); the keys still
-    unmatched after ``timeout_s``."""
-    cond = threading.Condition()
-    matched: set[str] = set()
-    listeners = []
-
-    def listen(key: str, publisher: Any) -> None:
-        def on_status(status: Any) -> None:
-            if status.matching:
-                with cond:
-                    matched.add(key)
-                    cond.notify_all()
-        listeners.append(publisher.declare_matching_listener(on_status))
-        if publisher.matching_status.matching:
-            with cond:
-                matched.add(key)
-
-    for key, publisher in publishers.items():
-        listen(key, publisher)
-    try:
-        with cond:
-            cond.wait_for(lambda: matched >= publishers.keys(), timeout=timeout_s)
-            return sorted(publishers.keys() - matched)
-    finally:
-        for listener in listeners:
-            listener.undeclare()
+def _scheduled(messages: Iterator[RecordedMessage], rate: float,
+               patterns: tuple[str, ...] | None, start_offset_s: float,
+               first_ns: int | None) -> Iterator[Scheduled]:
+    origin: int | None = None
+    for message in messages:
+        if origin is None:
+            origin = (message.log_time_ns if first_ns is None else first_ns) \
+                + round(start_offset_s * 1e9)
+        if message.log_time_ns < origin:
+            continue
+        if patterns is None or any(keys.includes(p, message.key) for p in patterns):
+            yield Scheduled((message.log_time_ns - origin) / 1e9 / rate, message.key,
+                            message.payload)
 
 
 def replay(
@@ -128,7 +92,7 @@ def replay(
     *,
     wait_matching_s: float = 0.0,
 ) -> int:
-    """Republish the recording (a file, or one already read); returns the number of
+    """Republish the recording (a file, or one already opened); returns the number of
     messages published. A cut-short file replays up to its last complete chunk.
 
     Timing follows the recorded log times scaled by ``rate`` against a monotonic clock, and
@@ -139,36 +103,28 @@ def replay(
     """
     if loop and stop is None:
         raise ValueError("loop=True replays until stop is set: pass a stop event")
-    recording = source if isinstance(source, Recording) else read_recording(source)
-    plan = schedule(recording.messages, rate, topics, start_offset_s)
-    if not plan:
+    schedule([], rate, topics, start_offset_s)  # refuse a bad rate or offset before opening
+    recording = source if isinstance(source, Recording) else open_recording(source)
+    wanted = [c.topic for c in recording.channels if c.count and (
+        topics is None or any(keys.includes(p, c.topic) for p in topics))]
+    if not wanted:
         return 0
     stop = stop or threading.Event()
-    session: Any = zenoh.open(to_zenoh(config))  # Any: close() is unannotated in the stubs
     published = 0
-    try:
-        publishers: dict[str, Any] = {}
-        for item in plan:
-            if item.key not in publishers:
-                publishers[item.key] = session.declare_publisher(
-                    item.key, reliability=zenoh.Reliability.RELIABLE,
-                    congestion_control=zenoh.CongestionControl.BLOCK)
+    with Node(config, name="replay") as node:
         if wait_matching_s > 0:
-            _wait_matching(publishers, wait_matching_s)
+            node.wait_subscribers(wanted, wait_matching_s)
         while not stop.is_set():
             start = time.monotonic()
-            for item in plan:
+            for item in schedule(recording.messages(wanted), rate, None, start_offset_s,
+                                 first_ns=recording.start_ns):
                 delay = start + item.offset_s - time.monotonic()
                 if (delay > 0 and stop.wait(delay)) or stop.is_set():
                     break
-                publishers[item.key].put(item.payload)
+                node.publish_raw(item.key, item.payload)
                 published += 1
             if not loop:
                 break
-        for publisher in publishers.values():
-            publisher.undeclare()
-    finally:
-        session.close()
     return published
 
 
@@ -230,14 +186,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 def run(args: ReplayArgs) -> int:
     stop = stop_event()
     try:
-        recording = read_recording(args.path)
+        recording = open_recording(args.path)
         if recording.truncated:
             print(f"eaog replay: WARNING: {args.path} was {recording.note}; replaying its "
-                  f"{len(recording.messages)} messages up to the last complete chunk",
+                  f"{recording.total} messages up to the last complete chunk",
                   file=sys.stderr, flush=True)
         count = replay(recording, args.transport, args.rate, args.topics, args.start_offset_s,
                        args.loop, stop, wait_matching_s=args.wait_matching_s)
-    except (zenoh.ZError, OSError, ValueError, McapError) as exc:
+    except (OSError, ValueError, McapError) as exc:
         print(f"eaog replay: {exc}", file=sys.stderr, flush=True)
         return 1
     print(f"eaog replay: published {count} messages", flush=True)

@@ -26,6 +26,7 @@ from typing import Any, ClassVar, Final, NamedTuple, Protocol
 
 import zenoh
 
+from eaog.protocol import keys
 from eaog.services.transport.config import TransportConfig, to_zenoh
 
 #: Endpoint scheme of in-process networks, after ZeroMQ's ``inproc://``.
@@ -59,6 +60,11 @@ class Bus(Protocol):
     def watch_tokens(self, key_expr: str,
                      callback: Callable[[str, bool], None]) -> Declared:
         """Call ``callback(key, present)`` for every token present now, then on each change."""
+        ...
+
+    def wait_matching(self, wanted: list[str], timeout_s: float) -> list[str]:
+        """Wait until a subscriber is known for every key (a sample put before the network
+        knows of a subscriber is lost for it); the keys still without one at the timeout."""
         ...
 
     def close(self) -> None: ...
@@ -113,6 +119,13 @@ class ZenohBus:
 
     def put(self, key: str, payload: bytes, attachment: bytes | None, *,
             droppable: bool) -> None:
+        publisher = self._publisher(key, droppable)
+        try:
+            publisher.put(payload, attachment=attachment)
+        except zenoh.ZError as exc:
+            raise BusClosed(str(exc)) from exc
+
+    def _publisher(self, key: str, droppable: bool) -> Any:
         with self._lock:
             publisher = self._publishers.get(key)
             if publisher is None:
@@ -124,10 +137,34 @@ class ZenohBus:
                 except zenoh.ZError as exc:
                     raise BusClosed(str(exc)) from exc
                 self._publishers[key] = publisher
+            return publisher
+
+    def wait_matching(self, wanted: list[str], timeout_s: float) -> list[str]:
+        """By each key's publisher's matching status (an event, not a sleep)."""
+        cond = threading.Condition()
+        matched: set[str] = set()
+        listeners = []
+
+        def listen(key: str, publisher: Any) -> None:
+            def on_status(status: Any) -> None:
+                if status.matching:
+                    with cond:
+                        matched.add(key)
+                        cond.notify_all()
+            listeners.append(publisher.declare_matching_listener(on_status))
+            if publisher.matching_status.matching:
+                with cond:
+                    matched.add(key)
+
+        for key in wanted:
+            listen(key, self._publisher(key, droppable=False))
         try:
-            publisher.put(payload, attachment=attachment)
-        except zenoh.ZError as exc:
-            raise BusClosed(str(exc)) from exc
+            with cond:
+                cond.wait_for(lambda: matched >= set(wanted), timeout=timeout_s)
+                return sorted(set(wanted) - matched)
+        finally:
+            for listener in listeners:
+                _Quiet(listener).undeclare()
 
     def subscribe(self, key_expr: str, callback: Callable[[Sample], None]) -> Declared:
         def on_sample(sample: zenoh.Sample) -> None:
@@ -157,21 +194,6 @@ class ZenohBus:
 
 
 # --- in process -----------------------------------------------------------------------------
-
-
-def matches(key_expr: str, key: str) -> bool:
-    """Whether the concrete ``key`` is in ``key_expr`` (``*``: one chunk, ``**``: any number
-    of chunks, as in zenoh)."""
-    return _match(key_expr.split("/"), key.split("/"))
-
-
-def _match(expr: list[str], key: list[str]) -> bool:
-    if not expr:
-        return not key
-    head, rest = expr[0], expr[1:]
-    if head == "**":
-        return any(_match(rest, key[i:]) for i in range(len(key) + 1))
-    return bool(key) and (head in ("*", key[0])) and _match(rest, key[1:])
 
 
 class _Subscription:
@@ -207,6 +229,7 @@ class LocalNetwork:
     def __init__(self, name: str) -> None:
         self.name = name
         self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)  # a subscription came or went
         self._subscriptions: list[_Subscription] = []
         self._watchers: list[_Subscription] = []
         self._tokens: dict[str, int] = {}
@@ -228,10 +251,19 @@ class LocalNetwork:
             if self._buses == 0 and self._registry.get(self.name) is self:
                 del self._registry[self.name]
 
+    def wait_matching(self, wanted: list[str], timeout_s: float) -> list[str]:
+        with self._changed:
+            self._changed.wait_for(lambda: not self._unmatched(wanted), timeout=timeout_s)
+            return self._unmatched(wanted)
+
+    def _unmatched(self, wanted: list[str]) -> list[str]:
+        return sorted(k for k in wanted
+                      if not any(keys.includes(s.key_expr, k) for s in self._subscriptions))
+
     def put(self, key: str, payload: bytes, attachment: bytes | None) -> None:
         sample = Sample(key, payload, attachment, time.time_ns())
         with self._lock:
-            targets = [s for s in self._subscriptions if matches(s.key_expr, key)]
+            targets = [s for s in self._subscriptions if keys.includes(s.key_expr, key)]
         for target in targets:
             with target.lock:
                 target.callback(sample)
@@ -240,6 +272,7 @@ class LocalNetwork:
         subscription = _Subscription(key_expr, callback)
         with self._lock:
             self._subscriptions.append(subscription)
+            self._changed.notify_all()
         return _Undeclare(lambda: self._remove(self._subscriptions, subscription))
 
     def declare_token(self, key: str) -> Declared:
@@ -253,7 +286,7 @@ class LocalNetwork:
         watcher = _Subscription(key_expr, callback)
         with self._lock:  # history and changes without a gap between them
             for key in self._tokens:
-                if matches(key_expr, key):
+                if keys.includes(key_expr, key):
                     callback(key, True)
             self._watchers.append(watcher)
         return _Undeclare(lambda: self._remove(self._watchers, watcher))
@@ -267,7 +300,7 @@ class LocalNetwork:
 
     def _notify(self, key: str, present: bool) -> None:
         for watcher in self._watchers:
-            if matches(watcher.key_expr, key):
+            if keys.includes(watcher.key_expr, key):
                 watcher.callback(key, present)
 
     def _remove(self, entries: list[_Subscription], entry: _Subscription) -> None:
@@ -298,6 +331,9 @@ class LocalBus:
 
     def watch_tokens(self, key_expr: str, callback: Callable[[str, bool], None]) -> Declared:
         return self._keep(self._network.watch_tokens(key_expr, callback))
+
+    def wait_matching(self, wanted: list[str], timeout_s: float) -> list[str]:
+        return self._network.wait_matching(wanted, timeout_s)
 
     def _keep(self, declared: Declared) -> Declared:
         if self._closed:

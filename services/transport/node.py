@@ -219,6 +219,19 @@ class Node:
 
         self._declare(lambda: self._bus.subscribe(key_expr, on_sample))
 
+    def publish_raw(self, key: str, payload: bytes) -> None:
+        """Put bytes as they are on any key (a replay republishing a recording). A stack
+        service may not: it publishes typed messages on the keys the table gives it."""
+        if keys.is_service_name(self.name):
+            raise ValueError(f"{self.name} is a stack service: it publishes typed messages")
+        channel = keys.channel_of(key)
+        self._put_raw(key, payload, droppable=channel is not None and channel.droppable)
+
+    def wait_subscribers(self, wanted: list[str], timeout_s: float) -> list[str]:
+        """Wait (bounded) until every key has a subscriber; the keys still without one."""
+        self._check_open()
+        return self._bus.wait_matching(list(wanted), timeout_s)
+
     # --- request/reply --------------------------------------------------------------------
 
     def serve(self, rpc: Rpc[Q, R], handler: Callable[[Q], R], **fields: str) -> None:
@@ -396,9 +409,13 @@ class Node:
              request_id: bytes | None = None) -> None:
         """Publish and count. Requests and replies also carry their request id as the
         sample's attachment, so replies whose type lacks the field can still be matched."""
+        self._put_raw(key, payload, droppable=channel.droppable, attachment=request_id)
+
+    def _put_raw(self, key: str, payload: bytes, *, droppable: bool,
+                 attachment: bytes | None = None) -> None:
         self._check_open()
         try:
-            self._bus.put(key, payload, request_id, droppable=channel.droppable)
+            self._bus.put(key, payload, attachment, droppable=droppable)
         except BusClosed as exc:
             if self._closed:
                 raise NodeClosed(f"{self.name}: closed while publishing on {key}") from exc

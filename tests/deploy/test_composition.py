@@ -12,14 +12,15 @@ from eaog.deploy.compose import Composition, program_argv
 from eaog.deploy.mission import run_hanoi
 from eaog.deploy.redecide import redecide
 from eaog.deploy.supervisor import DEFAULT_PROFILE, ProfileError, StackFailed, load_profile
+from eaog.protocol import keys
 from eaog.protocol.messages import ActionRequest, ActionResult
-from eaog.services.recorder.mcap_log import decode_messages, read_recording
+from eaog.services.recorder.recording import open_recording
 from tests.support import free_port
 
 
 def _actions(path: Path) -> list[tuple[str, str, str]]:
     """Every hyper-arc the Task Planner asked for, in order, with its outcome and reason."""
-    decoded = decode_messages(read_recording(path)).messages
+    decoded = list(open_recording(path).decoded((keys.ACTION.requests, keys.ACTION.replies)))
     asked = {m.message.request_id: m.message for m in decoded
              if isinstance(m.message, ActionRequest)}
     answers = [m.message for m in decoded if isinstance(m.message, ActionResult)]

@@ -22,7 +22,7 @@ import pytest
 
 from eaog.deploy.metrics import from_recording
 from eaog.deploy.supervisor import DEFAULT_PROFILE, load_profile
-from eaog.services.recorder.mcap_log import decode_messages, read_recording
+from eaog.services.recorder.recording import open_recording
 from tests.support import RouterProcess, free_port, line_queue, stop_process
 
 #: Bound on a whole N=2/3 mission with stack start and stop (about 15 s here).
@@ -160,19 +160,19 @@ def test_mission_on_the_stack_is_recorded_whole_and_redecided(tmp_path: Path) ->
     assert messages["sent"] == messages["recorded"] > 500
     assert set(messages["by_service"]) == {*STACK_SERVICES, "eaog-run"}
     # The file is whole and the report can be rebuilt from it alone.
-    recording = read_recording(record)
+    recording = open_recording(record)
     assert not recording.truncated
     # Every frame's colour image also travels as foxglove.RawImage, for Foxglove's Image panel.
     channels = {c.topic: c for c in recording.channels}
     image = channels["eaog/robot/camera/image"]
     assert image.schema_name == "foxglove.RawImage"
     assert image.count == channels["eaog/robot/camera/rep"].count > 0
-    first = next(json.loads(m.payload) for m in recording.messages
+    first = next(json.loads(m.payload) for m in recording.messages()
                  if m.key == "eaog/robot/camera/image")
     assert first["encoding"] == "rgb8" and first["step"] == 3 * first["width"]
     assert len(base64.b64decode(first["data"])) == first["step"] * first["height"]
-    assert len(recording.messages) >= messages["recorded"]
-    rebuilt = from_recording(m.message for m in decode_messages(recording).messages)
+    assert recording.total >= messages["recorded"]
+    rebuilt = from_recording(m.message for m in recording.decoded())
     assert rebuilt.mission_result is not None and rebuilt.mission_result.report is not None
     assert rebuilt.mission_result.report.depth == report["depth"]
     assert rebuilt.handovers() == report["handovers"] > 0
@@ -222,8 +222,8 @@ def test_a_killed_recorder_leaves_a_readable_cut_file(tmp_path: Path,
     # The restarted recorder wrote a new file; its count is short of what was sent.
     assert report["recording"].endswith("run.1.mcap")
     assert report["messages"]["recorded"] < report["messages"]["sent"]
-    cut = read_recording(record)
-    assert cut.truncated and len(cut.messages) > 0
+    cut = open_recording(record)
+    assert cut.truncated and cut.total > 0
     inspect = _eaog("inspect", str(record))
     assert inspect.returncode == 0, inspect.stderr
     assert "WARNING: file was cut short" in inspect.stdout
@@ -231,7 +231,7 @@ def test_a_killed_recorder_leaves_a_readable_cut_file(tmp_path: Path,
     replayed = _eaog("replay", str(record), "--connect", router.endpoint, "--rate", "100")
     assert replayed.returncode == 0, replayed.stderr
     assert "was cut short" in replayed.stderr
-    assert f"published {len(cut.messages)} messages" in replayed.stdout
+    assert f"published {cut.total} messages" in replayed.stdout
     # And the offline review goes as far as the file does.
     redecided = _eaog("replay", str(record), "--redecide")
     assert redecided.returncode == 0, redecided.stdout + redecided.stderr
@@ -239,8 +239,8 @@ def test_a_killed_recorder_leaves_a_readable_cut_file(tmp_path: Path,
     whole = tmp_path / "recovered.mcap"
     recovered = _eaog("recover", str(record), str(whole))
     assert recovered.returncode == 0, recovered.stderr
-    assert not read_recording(whole).truncated
-    assert len(read_recording(whole).messages) == len(cut.messages)
+    assert not open_recording(whole).truncated
+    assert open_recording(whole).total == cut.total
 
 
 @pytest.mark.slow
@@ -264,7 +264,7 @@ def test_a_mission_succeeds_with_the_robot_behind_a_slow_link(tmp_path: Path) ->
         report = mission.succeeded(report_path)
     assert report["messages"]["sent"] == report["messages"]["recorded"]
     acks: dict[str, set[bytes]] = {}
-    for m in read_recording(record).messages:
+    for m in open_recording(record).messages():
         if m.key.endswith("/execute/rep"):
             acks.setdefault(json.loads(m.payload)["request_id"], set()).add(m.payload)
     assert acks and all(len(payloads) == 1 for payloads in acks.values())

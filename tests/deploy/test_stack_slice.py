@@ -36,7 +36,7 @@ from eaog.protocol.messages import (
     Vec3,
 )
 from eaog.services.pr2.model import HOME
-from eaog.services.recorder.mcap_log import read_recording
+from eaog.services.recorder.recording import open_recording
 from eaog.services.transport import Node, TransportConfig
 from tests.support import free_port
 
@@ -173,7 +173,7 @@ def test_stack_answers_and_records_everything(stack: Stack) -> None:
         counters = client.counters()
 
     stack.supervisor.stop()
-    recording = read_recording(stack.recording)
+    recording = open_recording(stack.recording)
     assert not recording.truncated, recording.note
     mine: Counter[str] = Counter()
     # The concrete keys of the client's calls, and what travels on each.
@@ -181,7 +181,7 @@ def test_stack_answers_and_records_everything(stack: Stack) -> None:
         channel.key(**_fields(rpc)): channel
         for rpc in (keys.KB_QUERY, keys.KB_UPDATE, keys.PLAN)
         for channel in (rpc.requests, rpc.replies)}
-    for message in recording.messages:
+    for message in recording.messages():
         channel = channels.get(message.key)
         if channel is not None and codec.decode(message.payload,
                                                 channel.message).request_id in ids:

@@ -19,9 +19,9 @@ from mcap.reader import make_reader
 from eaog.protocol import codec, keys
 from eaog.protocol import messages as m
 from eaog.services.recorder import (
+    EaogDecoders,
     McapRecorder,
-    decode_messages,
-    read_recording,
+    open_recording,
     recover,
     summarise,
 )
@@ -54,11 +54,11 @@ def test_round_trip_keeps_bytes_and_gives_each_key_a_typed_channel(tmp_path: Pat
     with McapRecorder(path) as rec:
         for t, (key, payload) in enumerate(sent):
             rec.record(key, payload, log_time_ns=1_000 + t, publish_time_ns=500 + t)
-    recording = read_recording(path)
+    recording = open_recording(path)
 
     assert not recording.truncated
-    assert [(msg.key, msg.payload) for msg in recording.messages] == sent
-    assert [(msg.log_time_ns, msg.publish_time_ns) for msg in recording.messages] == [
+    assert [(msg.key, msg.payload) for msg in list(recording.messages())] == sent
+    assert [(msg.log_time_ns, msg.publish_time_ns) for msg in list(recording.messages())] == [
         (1_000 + t, 500 + t) for t in range(len(sent))]
     by_topic = {info.topic: info for info in recording.channels}
     assert set(by_topic) == {key for key, _ in sent}
@@ -71,11 +71,13 @@ def test_round_trip_keeps_bytes_and_gives_each_key_a_typed_channel(tmp_path: Pat
         assert (info.message_encoding, info.schema_encoding) == ("json", "jsonschema")
         schema = json.loads(info.schema_data)
         assert schema["type"] == "object" and "properties" in schema
-    decoded = decode_messages(recording)
-    assert [(d.key, d.channel, d.message) for d in decoded.messages] == [
+    decoded = list(recording.decoded())
+    assert [(d.key, d.channel, d.message) for d in decoded] == [
         (key, channel, msg) for channel, key, msg in real_messages()]
-    assert [d.log_time_ns for d in decoded.messages] == [1_000 + t for t in range(len(sent))]
-    assert decoded.skipped == {} and decoded.invalid == {}
+    assert [d.log_time_ns for d in decoded] == [1_000 + t for t in range(len(sent))]
+    assert recording.invalid == {}
+    assert (recording.total, recording.start_ns, recording.end_ns) == (
+        len(sent), 1_000, 1_000 + len(sent) - 1)  # from the summary, no message read
 
 
 def test_file_opens_with_plain_mcap_reader_and_schemas_are_shared(tmp_path: Path) -> None:
@@ -102,14 +104,14 @@ def test_key_outside_the_table_is_recorded_without_schema(tmp_path: Path) -> Non
         rec.record("eaog/experimental/thing", b'{"free": "form"}', 10)
         rec.record("eaog/experimental/thing", b"not even json", 11)
         rec.record(keys.KB_QUERY.requests.key(), codec.encode(m.KbQuery("q")), 12)
-    recording = read_recording(path)
+    recording = open_recording(path)
     info = next(c for c in recording.channels if c.topic == "eaog/experimental/thing")
     assert (info.schema_name, info.schema_data, info.count) == ("", b"", 2)
-    assert [msg.payload for msg in recording.messages][:2] == [b'{"free": "form"}',
+    assert [msg.payload for msg in list(recording.messages())][:2] == [b'{"free": "form"}',
                                                               b"not even json"]
-    decoded = decode_messages(recording)
-    assert decoded.skipped == {"eaog/experimental/thing": 2}
-    assert [(d.key, d.channel) for d in decoded.messages] == [
+    decoded = list(recording.decoded())  # keys outside the table are passed over
+    assert recording.invalid == {}
+    assert [(d.key, d.channel) for d in decoded] == [
         ("eaog/kb/query/req", keys.KB_QUERY.requests)]
     with open(path, "rb") as f:
         channels = make_reader(f).get_summary().channels.values()  # type: ignore[union-attr]
@@ -121,7 +123,9 @@ def test_undecodable_payload_on_a_known_key_is_counted_not_raised(tmp_path: Path
     path = tmp_path / "run.mcap"
     with McapRecorder(path) as rec:
         rec.record(keys.KB_QUERY.requests.key(), b'{"type": "kb_query"}', 1)  # no request_id
-    assert decode_messages(read_recording(path)).invalid == {"eaog/kb/query/req": 1}
+    recording = open_recording(path)
+    assert list(recording.decoded()) == []
+    assert recording.invalid == {"eaog/kb/query/req": 1}
 
 
 def test_counts_equal_sent_from_several_threads(tmp_path: Path) -> None:
@@ -141,10 +145,10 @@ def test_counts_equal_sent_from_several_threads(tmp_path: Path) -> None:
             thread.join(timeout=60)
         assert rec.counts() == dict.fromkeys(thread_keys, per_thread)
         assert rec.total == 4 * per_thread
-    recording = read_recording(path)
+    recording = open_recording(path)
     assert {c.topic: c.count for c in recording.channels} == dict.fromkeys(thread_keys,
                                                                           per_thread)
-    times = [msg.log_time_ns for msg in recording.messages]
+    times = [msg.log_time_ns for msg in list(recording.messages())]
     assert times == sorted(times)
 
 
@@ -161,7 +165,7 @@ def test_misuse_is_refused(tmp_path: Path) -> None:
         other.record("eaog/x", b"{}", -1)
     (tmp_path / "not.mcap").write_bytes(b"hello world, not mcap")
     with pytest.raises(Exception, match="not an MCAP file"):
-        read_recording(tmp_path / "not.mcap")
+        open_recording(tmp_path / "not.mcap")
 
 
 def test_salvage_at_every_cut_point_returns_a_prefix(tmp_path: Path) -> None:
@@ -176,9 +180,9 @@ def test_salvage_at_every_cut_point_returns_a_prefix(tmp_path: Path) -> None:
     seen_counts = set()
     for cut in range(0, len(data) - 1, 53):
         cut_path.write_bytes(data[:cut])
-        recording = read_recording(cut_path)
+        recording = open_recording(cut_path)
         assert recording.truncated and "cut short" in recording.note
-        got = [(msg.key, msg.payload) for msg in recording.messages]
+        got = [(msg.key, msg.payload) for msg in list(recording.messages())]
         assert got == sent[: len(got)]
         seen_counts.add(len(got))
     assert len(seen_counts) > 10 and max(seen_counts) >= 100
@@ -246,13 +250,13 @@ def test_kill_9_leaves_a_readable_prefix_and_recover_makes_it_whole(
     kill(proc)
     n_written, n_flushed = written.value, flushed.value
 
-    recording = read_recording(path)
+    recording = open_recording(path)
     assert recording.truncated
     assert "cut short" in recording.note and "cut short" in summarise(recording)
-    got = [(msg.key, msg.payload) for msg in recording.messages]
+    got = [(msg.key, msg.payload) for msg in list(recording.messages())]
     assert n_flushed <= len(got) <= n_written + 1  # +1: killed between record and count
     assert got == [sample(i) for i in range(len(got))]
-    times = [msg.log_time_ns for msg in recording.messages]
+    times = [msg.log_time_ns for msg in list(recording.messages())]
     assert times == sorted(times)
     print(f"written {n_written}, flushed {n_flushed}, salvaged {len(got)}")
 
@@ -262,9 +266,9 @@ def test_kill_9_leaves_a_readable_prefix_and_recover_makes_it_whole(
         summary = make_reader(f).get_summary()
         assert summary is not None and summary.statistics is not None
         assert summary.statistics.message_count == len(got)
-    again = read_recording(fixed)
+    again = open_recording(fixed)
     assert not again.truncated
-    assert again.messages == recording.messages
+    assert list(again.messages()) == list(recording.messages())
     assert {c.topic: c.schema_name for c in again.channels} == {
         c.topic: c.schema_name for c in recording.channels}
     assert "eaog.recovered" in again.metadata and "cut short" not in summarise(again)
@@ -283,11 +287,48 @@ def test_kill_9_loses_at_most_about_one_flush_interval(
     killed_at = time.time_ns()
     kill(proc)
 
-    recording = read_recording(path)
+    recording = open_recording(path)
     assert recording.truncated and recording.end_ns is not None
     assert written.value * 500 < chunk_size  # so no chunk was closed by size
-    got = [(msg.key, msg.payload) for msg in recording.messages]
+    got = [(msg.key, msg.payload) for msg in list(recording.messages())]
     assert got == [sample(i) for i in range(len(got))]
     newest_age_s = (killed_at - recording.end_ns) / 1e9
     print(f"written {written.value}, salvaged {len(got)}, newest {newest_age_s:.3f} s old")
     assert newest_age_s < interval_s + 1.0  # slack for a descheduled child
+
+
+def test_the_mcap_librarys_own_reader_decodes_eaog_recordings(tmp_path: Path) -> None:
+    """EaogDecoders is an mcap DecoderFactory: iter_decoded_messages gives protocol types;
+    a channel outside the table is left to other factories (none here: mcap says so)."""
+    from mcap.exceptions import DecoderNotFoundError
+
+    path = tmp_path / "run.mcap"
+    sent = [(keys.KB_QUERY.requests.key(), m.KbQuery("q1", min_revision=4)),
+            (keys.PLANNER_STATUS.key(), m.PlannerStatus(m.Stamp(1), "hanoi", 1, 0))]
+    with McapRecorder(path) as rec:
+        for t, (key, message) in enumerate(sent):
+            rec.record(key, codec.encode(message), 10 + t)
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[EaogDecoders()])
+        got = [(c.topic, value) for _, c, _, value in reader.iter_decoded_messages()]
+    assert got == sent
+    with McapRecorder(tmp_path / "other.mcap") as rec:
+        rec.record("eaog/experimental/thing", b"{}", 1)
+    with open(tmp_path / "other.mcap", "rb") as f, pytest.raises(DecoderNotFoundError):
+        list(make_reader(f, decoder_factories=[EaogDecoders()]).iter_decoded_messages())
+
+
+def test_messages_stream_and_filter_by_topic_and_channel(tmp_path: Path) -> None:
+    path = tmp_path / "run.mcap"
+    with McapRecorder(path) as rec:
+        for t in range(50):
+            rec.record(keys.KB_QUERY.requests.key(), codec.encode(m.KbQuery(f"q{t}")), 10 + t)
+            rec.record(keys.PLANNER_STATUS.key(),
+                       codec.encode(m.PlannerStatus(m.Stamp(t), "hanoi", 1, 0)), 10 + t)
+    recording = open_recording(path)
+    stream = recording.messages([keys.PLANNER_STATUS.key()])
+    first = next(stream)  # a generator: one message at a time
+    assert first.key == keys.PLANNER_STATUS.key() and len(list(stream)) == 49
+    queries = [d.message for d in recording.decoded([keys.KB_QUERY.requests])]
+    assert [q.request_id for q in queries] == [f"q{t}" for t in range(50)]
+    assert list(recording.messages([])) == []

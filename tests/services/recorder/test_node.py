@@ -23,7 +23,7 @@ import pytest
 from eaog.protocol import codec, keys
 from eaog.protocol import messages as m
 from eaog.protocol.keys import CallPolicy
-from eaog.services.recorder import Recording, read_recording
+from eaog.services.recorder import Recording, open_recording
 from eaog.services.recorder.node import PROGRAM, RecorderConfig, RecorderNode, run_recorder
 from eaog.services.transport import INPROC, Node
 from eaog.services.transport.config import transport_from_args
@@ -113,7 +113,7 @@ def sent_counts(*nodes: Node) -> dict[str, int]:
 
 def by_key(recording: Recording) -> dict[str, list[bytes]]:
     payloads: dict[str, list[bytes]] = {}
-    for message in recording.messages:
+    for message in recording.messages():
         payloads.setdefault(message.key, []).append(message.payload)
     return payloads
 
@@ -123,8 +123,8 @@ def wait_on_disk(path: Path, expected: dict[str, int], timeout_s: float) -> Reco
     recorder's flush timer puts a quiet stack's last messages on disk."""
     deadline = time.monotonic() + timeout_s
     while True:
-        recording = read_recording(path)
-        counts = Counter(message.key for message in recording.messages)
+        recording = open_recording(path)
+        counts = Counter(message.key for message in recording.messages())
         if counts == expected or time.monotonic() > deadline:
             return recording
         time.sleep(0.05)
@@ -144,10 +144,10 @@ def test_cli_records_every_sample_byte_for_byte(router: RouterProcess, recorder:
         expected = sent_counts(server, client)
     assert expected == {key: len(payloads) for key, payloads in sent.items()}
     on_disk = wait_on_disk(recorder.path, expected, timeout_s=60)
-    assert Counter(message.key for message in on_disk.messages) == expected
+    assert Counter(message.key for message in on_disk.messages()) == expected
     recorder.process.send_signal(signum)
     code = recorder.process.wait(EXIT_S)
-    recording = read_recording(recorder.path)
+    recording = open_recording(recorder.path)
     if signum == signal.SIGKILL:
         assert recording.truncated  # no footer, yet every flushed chunk is there
     else:
@@ -155,8 +155,8 @@ def test_cli_records_every_sample_byte_for_byte(router: RouterProcess, recorder:
         assert recorder.lines.get(timeout=EXIT_S) == "eaog recorder stopped\n"
         assert not recording.truncated, recording.note
     assert by_key(recording) == sent  # sent == recorded per key, same bytes, same order
-    assert not any(message.key.startswith("eaog/alive/") for message in recording.messages)
-    for message in recording.messages:  # the router stamps samples: publish <= receive
+    assert not any(message.key.startswith("eaog/alive/") for message in recording.messages())
+    for message in recording.messages():  # the router stamps samples: publish <= receive
         assert message.publish_time_ns <= message.log_time_ns
 
 
@@ -183,7 +183,7 @@ def test_run_recorder_in_a_thread_announces_and_stops(endpoint: str, tmp_path: P
         thread.join(EXIT_S)
     assert not thread.is_alive()
     assert result == [{}]
-    assert read_recording(path).messages == ()
+    assert list(open_recording(path).messages()) == []
 
 
 @BOTH
@@ -204,9 +204,9 @@ def test_throughput_on_loopback(endpoint: str, tmp_path: Path) -> None:
         assert rec.counts() == pub.counters().sent == {key: n}
     print(f"{endpoint}: recorded {n} messages in {elapsed:.3f} s: "
           f"{n / elapsed:.0f} messages/s")
-    recording = read_recording(tmp_path / "burst.mcap")
+    recording = open_recording(tmp_path / "burst.mcap")
     assert [codec.decode(msg.payload, m.PlannerStatus).actions_executed
-            for msg in recording.messages] == list(range(n))
+            for msg in recording.messages()] == list(range(n))
 
 
 def test_command_line(tmp_path: Path) -> None:

@@ -15,9 +15,10 @@ from typing import Any
 import pytest
 import zenoh
 
-from eaog.services.recorder import McapRecorder, RecordedMessage, read_recording
+from eaog.protocol import keys
+from eaog.services.recorder import McapRecorder, RecordedMessage, open_recording
 from eaog.services.recorder.node import run_recorder
-from eaog.services.recorder.replay import key_matches, parse_args, replay, schedule
+from eaog.services.recorder.replay import parse_args, replay, schedule
 from eaog.services.transport import to_zenoh
 from tests.services.recorder.traffic import sample
 from tests.support import RouterProcess, client_config
@@ -39,50 +40,57 @@ def messages(n: int, gap_s: float = GAP_S) -> list[RecordedMessage]:
     return out
 
 
+def plan(recorded: list[RecordedMessage], **kwargs: Any) -> list[Any]:
+    return list(schedule(recorded, **kwargs))
+
+
 def test_schedule_keeps_order_and_offsets() -> None:
     recorded = messages(8)
-    plan = schedule(list(reversed(recorded)))
-    assert [(p.key, p.payload) for p in plan] == [(r.key, r.payload) for r in recorded]
-    assert [p.offset_s for p in plan] == pytest.approx([i * GAP_S for i in range(8)])
+    got = plan(recorded)
+    assert [(p.key, p.payload) for p in got] == [(r.key, r.payload) for r in recorded]
+    assert [p.offset_s for p in got] == pytest.approx([i * GAP_S for i in range(8)])
+    # Offsets count from the recording's first message, whichever topics are kept.
+    later = plan(recorded[3:], first_ns=recorded[0].log_time_ns)
+    assert [p.offset_s for p in later] == pytest.approx([i * GAP_S for i in range(3, 8)])
 
 
 def test_schedule_rate_scales_offsets() -> None:
-    assert [p.offset_s for p in schedule(messages(5), rate=2.0)] == pytest.approx(
+    assert [p.offset_s for p in plan(messages(5), rate=2.0)] == pytest.approx(
         [i * GAP_S / 2 for i in range(5)])
-    assert [p.offset_s for p in schedule(messages(5), rate=0.5)] == pytest.approx(
+    assert [p.offset_s for p in plan(messages(5), rate=0.5)] == pytest.approx(
         [i * GAP_S * 2 for i in range(5)])
     for bad in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError):
-            schedule(messages(2), rate=bad)
+            schedule(messages(2), rate=bad)  # refused at once, before any message is read
 
 
 def test_schedule_topics_select_keys_and_keep_gaps() -> None:
     recorded = messages(8)  # keys cycle plan_req, plan_rep, joint_states, planner_status
-    plan = schedule(recorded, topics=["eaog/robot/joint_states"])
-    assert [p.key for p in plan] == ["eaog/robot/joint_states"] * 2
-    assert [p.offset_s for p in plan] == pytest.approx([2 * GAP_S, 6 * GAP_S])
-    plan = schedule(recorded, topics=["eaog/mp/*/plan/**", "eaog/tp/*"])
-    assert {p.key for p in plan} == {"eaog/mp/right_arm/plan/req", "eaog/mp/right_arm/plan/rep",
-                                     "eaog/tp/status"}
-    assert len(plan) == 6
-    assert schedule(recorded, topics=["eaog/nothing"]) == []
+    got = plan(recorded, topics=["eaog/robot/joint_states"])
+    assert [p.key for p in got] == ["eaog/robot/joint_states"] * 2
+    assert [p.offset_s for p in got] == pytest.approx([2 * GAP_S, 6 * GAP_S])
+    got = plan(recorded, topics=["eaog/mp/*/plan/**", "eaog/tp/*"])
+    assert {p.key for p in got} == {"eaog/mp/right_arm/plan/req", "eaog/mp/right_arm/plan/rep",
+                                    "eaog/tp/status"}
+    assert len(got) == 6
+    assert plan(recorded, topics=["eaog/nothing"]) == []
 
 
 def test_schedule_start_offset_skips_the_start() -> None:
-    plan = schedule(messages(10), start_offset_s=3.5 * GAP_S)
-    assert [p.payload for p in plan] == [r.payload for r in messages(10)[4:]]
-    assert [p.offset_s for p in plan] == pytest.approx([(i - 3.5) * GAP_S for i in range(4, 10)])
-    assert schedule(messages(10), start_offset_s=10.0) == []
+    got = plan(messages(10), start_offset_s=3.5 * GAP_S)
+    assert [p.payload for p in got] == [r.payload for r in messages(10)[4:]]
+    assert [p.offset_s for p in got] == pytest.approx([(i - 3.5) * GAP_S for i in range(4, 10)])
+    assert plan(messages(10), start_offset_s=10.0) == []
     with pytest.raises(ValueError):
         schedule(messages(2), start_offset_s=-1.0)
 
 
-def test_key_matches_like_zenoh() -> None:
-    assert key_matches("eaog/**", "eaog/a/b")
-    assert key_matches("eaog/**/rep", "eaog/rep")
-    assert key_matches("eaog/*/b", "eaog/a/b")
-    assert not key_matches("eaog/*", "eaog/a/b")
-    assert not key_matches("eaog/a", "eaog/a/b")
+def test_topics_match_like_zenoh() -> None:
+    assert keys.includes("eaog/**", "eaog/a/b")
+    assert keys.includes("eaog/**/rep", "eaog/rep")
+    assert keys.includes("eaog/*/b", "eaog/a/b")
+    assert not keys.includes("eaog/*", "eaog/a/b")
+    assert not keys.includes("eaog/a", "eaog/a/b")
 
 
 def test_parse_args() -> None:
@@ -184,7 +192,7 @@ def test_replay_of_a_cut_short_file_publishes_what_was_salvaged(
         shutil.copyfile(live, cut)  # what a SIGKILL leaves: flushed chunks, no footer
         for message in recorded[18:]:
             rec.record(message.key, message.payload, message.log_time_ns)
-    assert read_recording(cut).truncated
+    assert open_recording(cut).truncated
     sink = sink_factory(18)
     assert replay(cut, client_config(router.endpoint), wait_matching_s=START_S) == 18
     assert sink.done.wait(JOIN_S)
@@ -247,9 +255,9 @@ def test_replayed_run_recorded_again_is_the_same(router: RouterProcess, tmp_path
         stop.set()
         thread.join(JOIN_S)
     assert not thread.is_alive()
-    again = read_recording(second)
+    again = open_recording(second)
     assert not again.truncated
-    assert [(r.key, r.payload) for r in again.messages] == expected
+    assert [(r.key, r.payload) for r in again.messages()] == expected
 
 
 @pytest.mark.integration

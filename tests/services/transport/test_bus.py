@@ -24,7 +24,7 @@ from eaog.services.transport import (
     ServicesMissing,
     TransportConfig,
 )
-from eaog.services.transport.bus import Bus, BusClosed, LocalBus, matches, open_bus
+from eaog.services.transport.bus import Bus, BusClosed, LocalBus, open_bus
 from tests.services.transport.conftest import inproc_endpoint
 
 WAIT_S = 10.0
@@ -101,17 +101,17 @@ def nodes(endpoint: str) -> Iterator[NodeFactory]:
     ("other/**", "eaog/kb/snapshot", False),
 ])
 def test_matches_like_zenoh(expr: str, key: str, expected: bool) -> None:
-    assert matches(expr, key) is expected
+    assert keys.includes(expr, key) is expected
     assert zenoh.KeyExpr(expr).includes(zenoh.KeyExpr(key)) is expected  # the reference
 
 
 def test_each_channels_wildcard_matches_its_own_keys_only() -> None:
     for channel in keys.CHANNELS:
         key = channel.key(**dict.fromkeys(channel.fields, "right_arm"))
-        assert matches(keys.EVERYTHING, key)
-        assert [c for c in keys.CHANNELS if matches(c.wildcard(), key)] == [channel], key
-    assert matches(keys.ALIVE.wildcard(), keys.ALIVE.key(service="kb"))
-    assert not any(matches(c.wildcard(), keys.ALIVE.key(service="kb")) for c in keys.CHANNELS)
+        assert keys.includes(keys.EVERYTHING, key)
+        assert [c for c in keys.CHANNELS if keys.includes(c.wildcard(), key)] == [channel], key
+    assert keys.includes(keys.ALIVE.wildcard(), keys.ALIVE.key(service="kb"))
+    assert not any(keys.includes(c.wildcard(), keys.ALIVE.key(service="kb")) for c in keys.CHANNELS)
 
 
 # --- the bus --------------------------------------------------------------------------------

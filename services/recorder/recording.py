@@ -1,0 +1,380 @@
+"""Reading eaog recordings: streamed, typed, and whole even when the writer was killed.
+
+:func:`open_recording` reads what a recording holds (channels, counts, time span, whether it
+is whole) without loading its messages; :meth:`Recording.messages` and
+:meth:`Recording.decoded` then stream them one at a time, so a long mission with its ~1 MB
+camera frames is never in memory at once. A file without footer (a killed recorder) is
+salvaged: every complete chunk is read, the incomplete tail dropped, and the recording says
+so (``truncated``, ``note``); :func:`recover` rewrites it as a whole, indexed file.
+
+Decoding goes through :class:`EaogDecoders`, an ``mcap`` ``DecoderFactory``, so the ``mcap``
+library's own readers decode eaog recordings too::
+
+    make_reader(f, decoder_factories=[EaogDecoders()]).iter_decoded_messages()
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import os
+import struct
+from collections import Counter
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any, NamedTuple
+
+import msgspec
+import zstandard
+from mcap.decoder import DecoderFactory
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import CompressionType, Writer
+
+from eaog.protocol import codec, keys
+from eaog.services.recorder.mcap_log import (
+    LIBRARY,
+    MAGIC,
+    MESSAGE_ENCODING,
+    METADATA_NAME,
+    SCHEMA_ENCODING,
+)
+
+# What a cut-short or damaged tail raises inside mcap: a short read, a length field read from
+# garbage, a truncated zstd frame, a chunk CRC mismatch (a ValueError).
+_DAMAGE = (McapError, struct.error, ValueError, zstandard.ZstdError)
+
+
+class RecordedMessage(NamedTuple):
+    key: str
+    log_time_ns: int
+    publish_time_ns: int
+    payload: bytes
+
+
+class DecodedMessage(NamedTuple):
+    key: str
+    channel: keys.Channel[Any]  # the key-table channel, e.g. keys.PLAN.requests
+    log_time_ns: int
+    message: msgspec.Struct
+
+
+@dataclass(frozen=True, eq=False)
+class ChannelInfo:
+    """One channel of a recording, with what :func:`recover` needs to write it again."""
+
+    topic: str
+    schema_name: str  # "" for a channel without schema
+    count: int
+    message_encoding: str
+    schema_encoding: str = ""
+    schema_data: bytes = field(default=b"", repr=False)
+    metadata: Mapping[str, str] = field(default_factory=dict)
+
+
+#: Every protocol type by the schema name the recorder gives it.
+_TYPES: dict[str, type[msgspec.Struct]] = {
+    codec.schema_name(c.message): c.message for c in keys.CHANNELS}
+
+
+class EaogDecoders(DecoderFactory):
+    """Decodes eaog's channels (JSON, with the JSON Schema of a protocol type) into the
+    protocol's messages; anything else is left to other factories."""
+
+    def decoder_for(self, message_encoding: str, schema: Schema | None
+                    ) -> Callable[[bytes], Any] | None:
+        if message_encoding != MESSAGE_ENCODING or schema is None \
+                or schema.encoding != SCHEMA_ENCODING:
+            return None
+        message_type = _TYPES.get(schema.name)
+        if message_type is None:
+            return None
+        return lambda data: codec.decode(data, message_type)
+
+
+@dataclass(eq=False)
+class Recording:
+    """An opened recording: what it holds, its messages streamed on demand. ``truncated``
+    says the file was cut short (``note`` says how). ``invalid`` counts, per key, payloads
+    that :meth:`decoded` met and could not decode."""
+
+    path: Path
+    channels: tuple[ChannelInfo, ...]
+    start_ns: int | None
+    end_ns: int | None
+    truncated: bool = False
+    note: str = ""
+    library: str = ""
+    metadata: Mapping[str, Mapping[str, str]] = field(default_factory=dict)
+    invalid: Counter[str] = field(default_factory=Counter)
+    _schemas: dict[str, Schema | None] = field(default_factory=dict, repr=False)
+    _topics: dict[int, str] = field(default_factory=dict, repr=False)  # by channel id
+
+    @property
+    def total(self) -> int:
+        return sum(c.count for c in self.channels)
+
+    @property
+    def duration_s(self) -> float:
+        if self.start_ns is None or self.end_ns is None:
+            return 0.0
+        return (self.end_ns - self.start_ns) / 1e9
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[RecordedMessage]:
+        """Every message (or those on ``topics``), in log-time order for a whole file; a
+        salvaged one yields its complete chunks in file order (the recorder's receive order)."""
+        wanted = None if topics is None else set(topics)
+        if wanted is not None and not wanted:
+            return
+        with open(self.path, "rb") as f:
+            if self.truncated:
+                for record in _complete_records(f):
+                    if isinstance(record, Message):
+                        message = self._message(record)
+                        if message is not None and (wanted is None or message.key in wanted):
+                            yield message
+                return
+            reader = make_reader(f, validate_crcs=True)
+            for _, channel, record in reader.iter_messages(
+                    topics=None if wanted is None else sorted(wanted), log_time_order=True):
+                yield RecordedMessage(channel.topic, record.log_time, record.publish_time,
+                                      bytes(record.data))
+
+    def decoded(self, channels: Iterable[keys.Channel[Any]] | None = None
+                ) -> Iterator[DecodedMessage]:
+        """The messages of the key table's channels (or of ``channels``), typed through
+        :class:`EaogDecoders`. Keys outside the table are passed over; a payload that does
+        not decode is counted in ``invalid``, never raised."""
+        wanted = None if channels is None else set(channels)
+        topics = [c.topic for c in self.channels
+                  if (found := keys.channel_of(c.topic)) is not None
+                  and (wanted is None or found in wanted)]
+        factory = EaogDecoders()
+        decoders: dict[str, Callable[[bytes], Any] | None] = {}
+        encodings = {c.topic: c.message_encoding for c in self.channels}
+        for message in self.messages(topics):
+            if message.key not in decoders:
+                decoders[message.key] = factory.decoder_for(
+                    encodings[message.key], self._schemas.get(message.key))
+            decode = decoders[message.key]
+            channel = keys.channel_of(message.key)
+            if decode is None or channel is None:
+                self.invalid[message.key] += 1
+                continue
+            try:
+                value = decode(message.payload)
+            except msgspec.DecodeError:  # ValidationError is a DecodeError
+                self.invalid[message.key] += 1
+                continue
+            yield DecodedMessage(message.key, channel, message.log_time_ns, value)
+
+    def _message(self, record: Message) -> RecordedMessage | None:
+        topic = self._topics.get(record.channel_id)
+        if topic is None:
+            return None
+        return RecordedMessage(topic, record.log_time, record.publish_time, bytes(record.data))
+
+
+class _Scan:
+    """What one pass over a file learns, without keeping any message."""
+
+    def __init__(self) -> None:
+        self.library = ""
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.counts: Counter[int] = Counter()
+        self.start_ns: int | None = None
+        self.end_ns: int | None = None
+
+    def add(self, record: object) -> None:
+        match record:
+            case Header():
+                self.library = record.library
+            case Metadata():
+                self.metadata[record.name] = dict(record.metadata)
+            case Schema():
+                self.schemas[record.id] = record
+            case Channel():
+                self.channels[record.id] = record
+            case Message():
+                if record.channel_id not in self.channels:
+                    raise McapError(f"message on unknown channel {record.channel_id}")
+                self.counts[record.channel_id] += 1
+                t = record.log_time
+                self.start_ns = t if self.start_ns is None else min(self.start_ns, t)
+                self.end_ns = t if self.end_ns is None else max(self.end_ns, t)
+
+    def recording(self, path: Path, truncated: bool, note: str) -> Recording:
+        infos = []
+        schemas: dict[str, Schema | None] = {}
+        for channel_id, channel in self.channels.items():
+            schema = self.schemas.get(channel.schema_id)
+            schemas[channel.topic] = schema
+            infos.append(ChannelInfo(
+                topic=channel.topic, schema_name=schema.name if schema else "",
+                count=self.counts[channel_id], message_encoding=channel.message_encoding,
+                schema_encoding=schema.encoding if schema else "",
+                schema_data=bytes(schema.data) if schema else b"",
+                metadata=dict(channel.metadata)))
+        return Recording(path, tuple(infos), self.start_ns, self.end_ns, truncated, note,
+                         self.library, self.metadata, _schemas=schemas,
+                         _topics={i: c.topic for i, c in self.channels.items()})
+
+
+def open_recording(path: str | os.PathLike[str]) -> Recording:
+    """Open a recording; a file without footer (killed writer) is salvaged, not refused.
+
+    A whole file is described from its summary (counts and span without reading a message).
+    Otherwise one pass keeps every complete chunk's count, drops the incomplete tail, and
+    marks the recording ``truncated`` with a note saying what was lost. Raises McapError if
+    the file is not MCAP at all.
+    """
+    path = Path(path)
+    with open(path, "rb") as f:
+        head = f.read(len(MAGIC))
+        if head != MAGIC[: len(head)]:
+            raise McapError(f"{path} is not an MCAP file")
+        if len(head) < len(MAGIC):
+            return Recording(path, (), None, None, True,
+                             "cut short: the file ends before its header")
+        f.seek(-len(MAGIC), os.SEEK_END)
+        reason = "no footer (the recorder was killed or crashed before closing)"
+        if f.read() == MAGIC:
+            f.seek(0)
+            try:
+                return _from_summary(f, path)
+            except _DAMAGE as exc:
+                reason = f"the index could not be read ({type(exc).__name__}: {exc})"
+        f.seek(0)
+        return _salvage(f, path, reason)
+
+
+def _from_summary(f: IO[bytes], path: Path) -> Recording:
+    reader = make_reader(f, validate_crcs=True)
+    scan = _Scan()
+    scan.add(reader.get_header())
+    summary = reader.get_summary()
+    if summary is None or summary.statistics is None:
+        raise McapError("no summary statistics")
+    scan.schemas.update(summary.schemas)
+    scan.channels.update(summary.channels)
+    for metadata in reader.iter_metadata():
+        scan.add(metadata)
+    stats = summary.statistics
+    scan.counts.update(stats.channel_message_counts)
+    if stats.message_count:
+        scan.start_ns, scan.end_ns = stats.message_start_time, stats.message_end_time
+    return scan.recording(path, truncated=False, note="")
+
+
+def _complete_records(f: IO[bytes]) -> Iterator[object]:
+    """Every record of the file up to the first damage, chunks opened (each checked by its
+    CRC); the damage ends the iteration quietly."""
+    try:
+        for record in StreamReader(f, emit_chunks=True).records:
+            if isinstance(record, Chunk):
+                yield from breakup_chunk(record, validate_crc=True)
+            else:
+                yield record
+    except _DAMAGE:
+        return
+
+
+def _salvage(f: IO[bytes], path: Path, reason: str) -> Recording:
+    """One sequential pass (like ``NonSeekingReader``, but keeping header and metadata)."""
+    scan = _Scan()
+    chunks = 0
+    good_end = 0
+    damage: BaseException | None = None
+    try:
+        for record in StreamReader(f, emit_chunks=True).records:
+            if isinstance(record, Chunk):
+                inner = breakup_chunk(record, validate_crc=True)
+                for item in inner:
+                    scan.add(item)
+                chunks += 1
+            else:
+                scan.add(record)
+            good_end = f.tell()
+    except _DAMAGE as exc:
+        damage = exc
+    size = os.fstat(f.fileno()).st_size
+    lost = size - good_end if damage is not None else 0
+    detail = f"; the last {lost} bytes were incomplete and dropped" if lost else ""
+    error = f" ({type(damage).__name__}: {damage})" if damage is not None and str(damage) else ""
+    note = (f"cut short: {reason}; salvaged {sum(scan.counts.values())} messages from "
+            f"{chunks} complete chunk{'' if chunks == 1 else 's'}{detail}{error}")
+    return scan.recording(path, truncated=True, note=note)
+
+
+def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> int:
+    """Rewrite what :func:`open_recording` finds in ``src`` (salvaged or not) as a whole,
+    indexed MCAP at ``dst``, keeping channels, schemas and metadata as recorded, messages in
+    log-time order. Returns the number of messages written; ``dst`` must not exist."""
+    recording = open_recording(src)
+    with open(dst, "xb") as f:
+        writer = Writer(f, chunk_size=1024 * 1024, compression=CompressionType.ZSTD)
+        writer.start(library=recording.library or LIBRARY)
+        for name, values in recording.metadata.items():
+            writer.add_metadata(name, dict(values))
+        writer.add_metadata("eaog.recovered", {
+            "source": str(recording.path), "note": recording.note or "complete file",
+        })
+        channel_ids = _register_all(writer, recording.channels)
+        sequence: Counter[str] = Counter()
+        written = 0
+        for message in recording.messages():
+            sequence[message.key] += 1
+            writer.add_message(
+                channel_ids[message.key], log_time=message.log_time_ns, data=message.payload,
+                publish_time=message.publish_time_ns, sequence=sequence[message.key] % 2**32,
+            )
+            written += 1
+        writer.finish()  # type: ignore[no-untyped-call]
+    return written
+
+
+def _register_all(writer: Writer, channels: Iterable[ChannelInfo]) -> dict[str, int]:
+    schema_ids: dict[tuple[str, str, bytes], int] = {}
+    channel_ids: dict[str, int] = {}
+    for info in channels:
+        schema_id = 0
+        if info.schema_encoding or info.schema_name:
+            schema_key = (info.schema_name, info.schema_encoding, info.schema_data)
+            if schema_key not in schema_ids:
+                schema_ids[schema_key] = int(writer.register_schema(*schema_key))
+            schema_id = schema_ids[schema_key]
+        channel_ids[info.topic] = writer.register_channel(
+            info.topic, info.message_encoding, schema_id, dict(info.metadata))
+    return channel_ids
+
+
+def summarise(recording: Recording) -> str:
+    """The text of ``eaog inspect``: what was recorded, when, and whether the file is whole."""
+    lines = [f"{recording.path}: {recording.total} messages on {len(recording.channels)} "
+             "channels"]
+    if recording.start_ns is not None and recording.end_ns is not None:
+        lines.append(f"time span: {_iso(recording.start_ns)} -> {_iso(recording.end_ns)} "
+                     f"({recording.duration_s:.3f} s)")
+    started = recording.metadata.get(METADATA_NAME, {}).get("started_at")
+    if started:
+        lines.append(f"recorded by eaog ({recording.library}), started {started}")
+    if recording.truncated:
+        lines.append(f"WARNING: file was {recording.note}")
+        lines.append("  `recover` rewrites it as a whole, indexed file.")
+    else:
+        lines.append("file is complete (summary and index present)")
+    width = max([len(c.topic) for c in recording.channels] + [5])
+    lines.append(f"  {'topic':<{width}}  {'type':<16} {'count':>8}")
+    for info in sorted(recording.channels, key=lambda c: c.topic):
+        kind = info.schema_name or "(no schema)"
+        lines.append(f"  {info.topic:<{width}}  {kind:<16} {info.count:>8}")
+    lines.append(f"  {'total':<{width}}  {'':<16} {recording.total:>8}")
+    return "\n".join(lines)
+
+
+def _iso(ns: int) -> str:
+    return dt.datetime.fromtimestamp(ns / 1e9, dt.UTC).isoformat(timespec="milliseconds")
