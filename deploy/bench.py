@@ -211,7 +211,7 @@ def request_reply(calls: int, delays_s: list[float], out: Path) -> int:
     and through the delay proxy (KbQuery -> KbSnapshot, the smallest call of the loop).
     Writes ``rpc.json`` and ``rpc.md`` to ``out``."""
     from eaog.deploy.delay_proxy import DelayProxy
-    from eaog.deploy.supervisor import free_loopback_port
+    from eaog.deploy.profile import free_loopback_port
     from eaog.protocol import keys
     from eaog.protocol.messages import KbQuery, KbSnapshot, Stamp
     from eaog.services.transport import Node, TransportConfig
@@ -286,14 +286,9 @@ def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path)
     import tempfile
 
     from eaog.deploy.mission import run_hanoi
+    from eaog.deploy.profile import DEFAULT_PROFILE, ProfileSpec, free_loopback_port, load_profile
     from eaog.deploy.report import HanoiRun
-    from eaog.deploy.supervisor import (
-        DEFAULT_PROFILE,
-        ProfileSpec,
-        Supervisor,
-        free_loopback_port,
-        load_profile,
-    )
+    from eaog.deploy.supervisor import Supervisor
 
     base = load_profile(DEFAULT_PROFILE)
     pinned = tuple(msgspec.structs.replace(s, cpus=(0,)) for s in base.services)

@@ -17,13 +17,8 @@ import uuid
 from collections.abc import Mapping, Sequence
 from typing import Final
 
-from eaog.deploy.supervisor import (
-    ProfileError,
-    ProfileSpec,
-    StackFailed,
-    placeholder_values,
-    service_commands,
-)
+from eaog.deploy.profile import ProfileError, ProfileSpec, placeholder_values, service_commands
+from eaog.deploy.supervisor import StackFailed
 from eaog.services.program import Body, program, program_of_command
 from eaog.services.transport import INPROC, Node, ServicesMissing, TransportConfig
 

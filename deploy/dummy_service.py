@@ -8,7 +8,7 @@ nothing. Prints ``dummy NAME up (pid P)`` on stdout and one line on stderr once 
 tests can check both streams are prefixed. A crash (``--crash-after``, or ``--crash-file``
 existing) leaves with ``os._exit`` without closing the Node — abrupt like a real crash; the
 token vanishes when the router sees the connection close. SIGINT/SIGTERM close the Node and
-exit 0 (an explicit close: a process leaving a session open can hang at exit, FACTS.md).
+exit 0 (an explicit close: a process leaving a zenoh session open can hang at exit).
 """
 
 from __future__ import annotations

@@ -29,6 +29,7 @@ import msgspec
 
 from eaog.deploy.compose import Composition
 from eaog.deploy.metrics import MissionMetrics
+from eaog.deploy.profile import DEFAULT_PROFILE, ProfileSpec, load_profile
 from eaog.deploy.report import (
     HanoiRun,
     MessageAccount,
@@ -36,14 +37,7 @@ from eaog.deploy.report import (
     hanoi_run,
     progress_line,
 )
-from eaog.deploy.supervisor import (
-    DEFAULT_PROFILE,
-    ProfileSpec,
-    ServiceGaveUp,
-    StackFailed,
-    Supervisor,
-    load_profile,
-)
+from eaog.deploy.supervisor import ServiceGaveUp, StackFailed, Supervisor
 from eaog.protocol import keys
 from eaog.protocol.keys import CallPolicy
 from eaog.protocol.messages import (

@@ -1,12 +1,12 @@
 """The stack's supervisor: starts the router, then every service of a profile, and keeps them up.
 
-    python -m eaog.deploy.supervisor --profile deploy/profiles/local.toml
+    eaog up --profile deploy/profiles/local.toml
 
 Readiness is a liveliness token (``eaog/alive/{token}``), never a sleep. Every child is its own
 command (``subprocess.Popen``: fork and exec in C, no Python runs in the child), because a
-process forked after ``zenoh.open`` hangs opening its own session (FACTS.md). Each child gets
-its own process group, so a terminal's Ctrl-C reaches only the supervisor, which then shuts
-the stack down in order: services wave by wave in reverse start order, the router last,
+process forked after ``zenoh.open`` hangs opening its own session (seen with zenoh 1.x). Each
+child gets its own process group, so a terminal's Ctrl-C reaches only the supervisor, which
+then shuts the stack down in order: services wave by wave in reverse start order, the router last,
 each SIGINT -> SIGTERM -> SIGKILL with timeouts (as ``ros2 launch``). A crashed child is
 restarted with exponential back-off up to its limit. With ``[router] external = true`` the
 router is another host's: the supervisor connects to ``router.connect`` and starts,
@@ -19,38 +19,34 @@ Liveliness: watches ``eaog/alive/*`` through one client :class:`Node`; declares 
 
 from __future__ import annotations
 
-import argparse
 import collections
 import contextlib
 import math
 import os
 import queue
-import re
 import shlex
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from pathlib import Path
 from types import TracebackType
 from typing import Final, TextIO
 
-import msgspec
-
+from eaog.deploy.profile import (
+    ROUTER,
+    SUPERVISOR,
+    ProfileSpec,
+    RestartSpec,
+    expand,
+    placeholder_values,
+    service_commands,
+)
 from eaog.protocol import keys
-from eaog.services.program import HelpFormatter, UsageError, program, program_of_command
+from eaog.services.program import UsageError, program, program_of_command
 from eaog.services.transport import Node, NodeClosed, ServicesMissing, TransportConfig
-from eaog.services.transport.signals import on_stop_signals
 
-ROUTER: Final = "router"
-SUPERVISOR: Final = "supervisor"
-DEFAULT_PROFILE: Final = Path(__file__).resolve().parent / "profiles" / "local.toml"
-
-#: A name is a key segment and an output prefix: no ``/``, wildcards or spaces.
-_NAME: Final = re.compile(r"[A-Za-z0-9_-]+\Z")
 #: Lines of each child's output kept for error messages.
 _TAIL_LINES: Final = 20
 #: Longest a wait sleeps before it rechecks stop requests, exits and due restarts.
@@ -61,170 +57,6 @@ _CONNECT_SLICE_S: Final = 1.0
 _KILL_WAIT_S: Final = 10.0
 #: The line ``eaog.services.transport.router`` prints once it listens.
 _ROUTER_READY: Final = "eaog router ready"
-
-
-def _positive(**values: float) -> None:
-    for name, value in values.items():
-        if value <= 0:
-            raise ValueError(f"{name} must be positive, got {value}")
-
-
-class RestartSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """When a crashed child is started again: after ``backoff_initial_s``, doubling up to
-    ``backoff_max_s``, at most ``max_restarts`` times in a row (0: never restarted). A child
-    that ran ``reset_after_s`` before crashing starts a fresh series."""
-
-    max_restarts: int = 3
-    backoff_initial_s: float = 0.5
-    backoff_max_s: float = 10.0
-    reset_after_s: float = 60.0
-
-    def __post_init__(self) -> None:
-        if self.max_restarts < 0:
-            raise ValueError(f"max_restarts must be >= 0, got {self.max_restarts}")
-        if self.backoff_initial_s < 0:
-            raise ValueError(f"backoff_initial_s must be >= 0, got {self.backoff_initial_s}")
-        if self.backoff_max_s < self.backoff_initial_s:
-            raise ValueError("backoff_max_s must be >= backoff_initial_s")
-        _positive(reset_after_s=self.reset_after_s)
-
-    def delay_s(self, restarts_so_far: int) -> float:
-        """Back-off before the next restart."""
-        return float(min(self.backoff_initial_s * 2.0**restarts_so_far, self.backoff_max_s))
-
-
-class RouterSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """The Zenoh router (``python -m eaog.services.transport.router``), or with ``external``
-    one this supervisor neither starts nor stops (it runs on another host)."""
-
-    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
-    #: The endpoint clients use (``{connect}``); default the first ``listen`` endpoint. Must
-    #: be set when the router listens on a wildcard address such as ``0.0.0.0``, and with
-    #: ``external``.
-    connect: str | None = None
-    #: The router is someone else's (another host's supervisor): start none, connect to
-    #: ``connect``, leave it running at shutdown. ``listen``, ``args``, ``restart`` and
-    #: ``env`` are then unused.
-    external: bool = False
-    #: Extra router arguments, e.g. ``["--lease-ms", "40000"]``.
-    args: tuple[str, ...] = ()
-    restart: RestartSpec = msgspec.field(default_factory=RestartSpec)
-    env: dict[str, str] = msgspec.field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        if self.external:
-            if not self.connect:
-                raise ValueError("router.external needs router.connect: the endpoint of the "
-                                 "router to use, e.g. tcp/ROUTER_HOST:7447")
-            return
-        if not self.listen:
-            raise ValueError("router.listen needs at least one endpoint")
-        if self.connect is None:
-            host = self.listen[0].partition("/")[2].rsplit(":", 1)[0].strip("[]")
-            if host in ("0.0.0.0", "::", ""):
-                raise ValueError(f"router listens on {self.listen[0]}: set router.connect "
-                                 "to the address clients should use")
-
-    @property
-    def endpoint(self) -> str:
-        """Where the supervisor and the services connect."""
-        return self.connect if self.connect is not None else self.listen[0]
-
-
-class ServiceSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """One service process. ``command`` is an argv list in which ``{python}`` becomes the
-    supervisor's interpreter, ``{connect}`` the router endpoint and any other ``{name}`` a
-    variable of the profile (also in ``env`` values)."""
-
-    name: str
-    command: tuple[str, ...]
-    #: The liveliness token that says the service is ready; default its name.
-    ready_token: str | None = None
-    #: Overrides the profile's ``ready_timeout_s`` (slow starters: motion planners).
-    ready_timeout_s: float | None = None
-    restart: RestartSpec = msgspec.field(default_factory=RestartSpec)
-    env: dict[str, str] = msgspec.field(default_factory=dict)
-    #: Start the services after this one only once it is ready (the recorder: so that it
-    #: records every message the others send, start-up included).
-    ready_before_next: bool = False
-    #: CPUs the process may run on (``sched_setaffinity``, set right after the launch,
-    #: before the interpreter starts its threads); none: any. Processes that hand work to
-    #: each other in turn run faster on one core than bouncing between two (measured:
-    #: ``eaog bench stack``).
-    cpus: tuple[int, ...] | None = None
-
-    def __post_init__(self) -> None:
-        for what, value in (("name", self.name), ("ready_token", self.token)):
-            if not _NAME.match(value):
-                raise ValueError(f"service {what} {value!r}: use letters, digits, _ and -")
-        if not self.command:
-            raise ValueError(f"service {self.name!r} has an empty command")
-        if self.cpus is not None and (not self.cpus or min(self.cpus) < 0):
-            raise ValueError(f"service {self.name!r}: cpus must list CPU numbers >= 0")
-        if self.ready_timeout_s is not None:
-            _positive(ready_timeout_s=self.ready_timeout_s)
-
-    @property
-    def token(self) -> str:
-        return self.ready_token if self.ready_token is not None else self.name
-
-
-class ProfileSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """A whole stack: the router, the services in start order, and the supervisor's timeouts.
-    Unknown fields are refused so a typo in a profile fails loudly."""
-
-    router: RouterSpec = msgspec.field(default_factory=RouterSpec)
-    services: tuple[ServiceSpec, ...] = ()
-    #: Defaults of the ``{name}`` placeholders of service commands (``--set NAME=VALUE``
-    #: overrides them). ``{timestamp}`` is the supervisor's start time unless set here; a
-    #: value may itself use placeholders (``record = "runs/{timestamp}.mcap"``).
-    variables: dict[str, str] = msgspec.field(default_factory=dict)
-    #: How long each child may take to declare its token (at start and after a restart).
-    ready_timeout_s: float = 30.0
-    #: Shutdown: SIGINT, then SIGTERM after this long, then SIGKILL after ``sigterm_timeout_s``.
-    sigint_timeout_s: float = 10.0
-    sigterm_timeout_s: float = 5.0
-
-    def __post_init__(self) -> None:
-        _positive(ready_timeout_s=self.ready_timeout_s, sigint_timeout_s=self.sigint_timeout_s,
-                  sigterm_timeout_s=self.sigterm_timeout_s)
-        names: set[str] = {ROUTER, SUPERVISOR}
-        tokens: set[str] = {ROUTER}
-        for service in self.services:
-            if service.name in names:
-                raise ValueError(f"service name {service.name!r} is reserved or repeated")
-            if service.token in tokens:
-                raise ValueError(f"ready token {service.token!r} is used twice")
-            names.add(service.name)
-            tokens.add(service.token)
-
-
-class ProfileError(ValueError):
-    """A profile file that cannot be read or does not describe a valid stack."""
-
-
-def free_loopback_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on now."""
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port: int = probe.getsockname()[1]
-        return port
-
-
-def on_port(profile: ProfileSpec, port: int | None) -> ProfileSpec:
-    """``profile`` with its router on ``tcp/127.0.0.1:PORT`` (None: a free port), so that
-    two stacks on one machine do not collide."""
-    endpoint = f"tcp/127.0.0.1:{port or free_loopback_port()}"
-    router = msgspec.structs.replace(profile.router, listen=(endpoint,), connect=None)
-    return msgspec.structs.replace(profile, router=router)
-
-
-def load_profile(path: str | Path) -> ProfileSpec:
-    """Decode a TOML profile, naming the file in every error."""
-    try:
-        return msgspec.toml.decode(Path(path).read_bytes(), type=ProfileSpec)
-    except (OSError, msgspec.DecodeError) as exc:
-        raise ProfileError(f"{path}: {exc}") from exc
 
 
 class StackFailed(RuntimeError):
@@ -245,76 +77,6 @@ class ServiceGaveUp(RuntimeError):
         self.name = name
         self.restarts = restarts
         self.returncode = returncode
-
-
-#: A placeholder in a service command: ``{name}``.
-_PLACEHOLDER: Final = re.compile(r"\{([A-Za-z_][A-Za-z0-9_]*)\}")
-
-
-def _unknown(name: str, text: str) -> ProfileError:
-    return ProfileError(f"unknown placeholder {{{name}}} in {text!r}: set it with "
-                        f"--set {name}=VALUE or in the profile's [variables]")
-
-
-def _expand(text: str, values: Mapping[str, str]) -> str:
-    """Every ``{name}`` of ``text`` replaced from ``values``; any other ``{name}`` is an
-    error naming it (a typo must not reach a service as a literal argument)."""
-
-    def replace(match: re.Match[str]) -> str:
-        name = match.group(1)
-        if name not in values:
-            raise _unknown(name, text)
-        return values[name]
-
-    return _PLACEHOLDER.sub(replace, text)
-
-
-def _resolve(variables: Mapping[str, str], built_in: Mapping[str, str]) -> dict[str, str]:
-    """The value of every placeholder: the built-ins, and each variable with the
-    placeholders in its own value replaced (other variables or built-ins; no cycles)."""
-    for name in built_in:
-        if name in variables:
-            raise ProfileError(f"{{{name}}} is built in and cannot be set as a variable")
-    values = dict(built_in)
-    resolving: list[str] = []
-
-    def resolve(name: str) -> str:
-        if name in values:
-            return values[name]
-        if name in resolving:
-            cycle = " -> ".join(f"{{{n}}}" for n in [*resolving[resolving.index(name):], name])
-            raise ProfileError(f"variables refer to each other in a cycle: {cycle}")
-        text = variables[name]
-        resolving.append(name)
-
-        def replace(match: re.Match[str]) -> str:
-            inner = match.group(1)
-            if inner not in values and inner not in variables:
-                raise _unknown(inner, text)
-            return resolve(inner)
-
-        values[name] = _PLACEHOLDER.sub(replace, text)
-        resolving.pop()
-        return values[name]
-
-    for name in variables:
-        resolve(name)
-    return values
-
-
-def placeholder_values(profile: ProfileSpec, variables: Mapping[str, str] | None,
-                       connect: str) -> dict[str, str]:
-    """Every placeholder's value for ``profile``: its variables overridden by
-    ``variables`` and resolved, ``{timestamp}`` (now, unless set), ``{python}`` and
-    ``{connect}``."""
-    merged = {"timestamp": time.strftime("%Y%m%d-%H%M%S"), **profile.variables,
-              **(variables or {})}
-    return _resolve(merged, {"python": sys.executable, "connect": connect})
-
-
-def service_commands(profile: ProfileSpec, values: Mapping[str, str]) -> list[list[str]]:
-    """The argv of each service of ``profile``, in start order, placeholders expanded."""
-    return [[_expand(arg, values) for arg in s.command] for s in profile.services]
 
 
 def _how(returncode: int) -> str:
@@ -532,7 +294,7 @@ class Supervisor:
     def _env(self, name: str, extra: dict[str, str]) -> dict[str, str]:
         endpoint = self.profile.router.endpoint
         env = dict(os.environ)
-        env.update({key: _expand(value, self._values) for key, value in extra.items()})
+        env.update({key: expand(value, self._values) for key, value in extra.items()})
         # Unbuffered: a child's lines reach the prefixer as they are written.
         env.update(PYTHONUNBUFFERED="1", EAOG_CONNECT=endpoint, EAOG_SERVICE=name)
         return env
@@ -793,60 +555,3 @@ class Supervisor:
     @staticmethod
     def _failure(child: _Child, why: str) -> str:
         return f"{why}\n{child.last_output()}"
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options of ``eaog up``."""
-    parser.add_argument("--profile", type=Path, default=DEFAULT_PROFILE, metavar="FILE",
-                        help="TOML profile of the stack")
-    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                        help="a profile variable, e.g. --set disks=4 (repeatable)")
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m eaog.deploy.supervisor``: ``eaog up``."""
-    parser = argparse.ArgumentParser(prog="eaog up", description="Start the stack from a "
-                                     "profile and supervise it until stopped.",
-                                     formatter_class=HelpFormatter)
-    add_arguments(parser)
-    return run(parser, parser.parse_args(argv))
-
-
-def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
-    """Run a profile's stack until SIGINT/SIGTERM. Exit codes: 0 after a requested stop, 1 when
-    the stack cannot come up or a service exhausted its restarts, 2 for a bad profile, 130
-    when interrupted while starting."""
-    variables: dict[str, str] = {}
-    for text in args.set:
-        name, sep, value = text.partition("=")
-        if not sep or not _PLACEHOLDER.fullmatch(f"{{{name}}}"):
-            parser.error(f"--set needs NAME=VALUE, got {text!r}")
-        variables[name] = value
-    try:
-        profile = load_profile(args.profile)
-        supervisor = Supervisor(profile, variables=variables)
-    except ProfileError as exc:
-        print(f"eaog supervisor: bad profile: {exc}", file=sys.stderr, flush=True)
-        return 2
-
-    on_stop_signals(supervisor.request_stop)
-    try:
-        try:
-            supervisor.start()
-        except StackFailed as exc:
-            print(f"eaog supervisor: {exc}", file=sys.stderr, flush=True)
-            return 130 if exc.interrupted else 1
-        while not supervisor.stop_requested:
-            try:
-                supervisor.watch()
-            except ServiceGaveUp as exc:
-                print(f"eaog supervisor: {exc}", file=sys.stderr, flush=True)
-                return 1
-        return 0
-    finally:
-        supervisor.stop()
-        supervisor.say("stopped")
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,6 +1,6 @@
 """The message catalogue: every value that crosses a process boundary in eaog.
 
-Wire rules (see DESIGN.md §2): a field added later gets a default, a field never changes its
+Wire rules: a field added later gets a default, a field never changes its
 type, and wire types never forbid unknown fields, so an older decoder reads a newer message.
 Optional values are ``X | None``; enums are defined once, here. Times are ``Stamp`` (seconds
 and nanoseconds, as Foxglove expects) because int64 nanoseconds lose precision in JSON

@@ -61,7 +61,7 @@ def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
 
 def execute(args: argparse.Namespace) -> int:
     from eaog.deploy.mission import StackError, StackFailed, run_hanoi
-    from eaog.deploy.supervisor import DEFAULT_PROFILE, ProfileError, load_profile, on_port
+    from eaog.deploy.profile import DEFAULT_PROFILE, ProfileError, load_profile, on_port
 
     progress = None if args.quiet or args.json == "-" else sys.stderr
     try:

@@ -2,14 +2,60 @@
 
 from __future__ import annotations
 
+import argparse
+import sys
+from pathlib import Path
 from typing import Any
 
 from eaog.deploy.cli.args import verb
 
 
 def add_parser(verbs: Any) -> None:
-    from eaog.deploy import supervisor
+    from eaog.deploy.profile import DEFAULT_PROFILE
 
     up = verb(verbs, "up", "start the stack from a profile and supervise it until stopped")
-    supervisor.add_arguments(up)
-    up.set_defaults(func=lambda args: supervisor.run(up, args))
+    up.add_argument("--profile", type=Path, default=DEFAULT_PROFILE, metavar="FILE",
+                    help="TOML profile of the stack")
+    up.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="a profile variable, e.g. --set disks=4 (repeatable)")
+    up.set_defaults(func=lambda args: run(up, args))
+
+
+def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    """Run a profile's stack until SIGINT/SIGTERM. Exit codes: 0 after a requested stop, 1 when
+    the stack cannot come up or a service exhausted its restarts, 2 for a bad profile, 130
+    when interrupted while starting."""
+    from eaog.deploy.profile import PLACEHOLDER, ProfileError, load_profile
+    from eaog.deploy.supervisor import ServiceGaveUp, StackFailed, Supervisor
+    from eaog.services.transport.signals import on_stop_signals
+
+    variables: dict[str, str] = {}
+    for text in args.set:
+        name, sep, value = text.partition("=")
+        if not sep or not PLACEHOLDER.fullmatch(f"{{{name}}}"):
+            parser.error(f"--set needs NAME=VALUE, got {text!r}")
+        variables[name] = value
+    try:
+        profile = load_profile(args.profile)
+        supervisor = Supervisor(profile, variables=variables)
+    except ProfileError as exc:
+        print(f"eaog supervisor: bad profile: {exc}", file=sys.stderr, flush=True)
+        return 2
+
+    on_stop_signals(supervisor.request_stop)
+    try:
+        try:
+            supervisor.start()
+        except StackFailed as exc:
+            print(f"eaog supervisor: {exc}", file=sys.stderr, flush=True)
+            return 130 if exc.interrupted else 1
+        while not supervisor.stop_requested:
+            try:
+                supervisor.watch()
+            except ServiceGaveUp as exc:
+                print(f"eaog supervisor: {exc}", file=sys.stderr, flush=True)
+                return 1
+        return 0
+    finally:
+        supervisor.stop()
+        supervisor.say("stopped")

@@ -38,7 +38,7 @@ _DEFAULT_CONNECT: dict[str, tuple[str, ...]] = {
 class TransportConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """How a process talks to the Zenoh network. Unknown fields are refused (a config file)."""
 
-    #: Services are clients of one router (DESIGN.md §2); the router is a Python session.
+    #: Services are clients of one router; the router is a Python session in router mode.
     mode: Mode = "client"
     #: Endpoints to connect to. ``None``: a client connects to ``tcp/127.0.0.1:7447``.
     connect: tuple[str, ...] | None = None
@@ -68,7 +68,8 @@ class TransportConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
     #: closed by the lease instead.
     block_wait_before_close_ms: int = 30_000
     #: Off: on one host payloads >= ~3 KB would go through shared memory and bypass a TCP
-    #: delay proxy (FACTS.md), and the process set must not depend on a shared segment.
+    #: delay proxy (seen with zenoh 1.x on one host), and the process set must not depend on
+    #: a shared segment.
     shared_memory: bool = False
     #: Off: multicast scouting would let unrelated runs on one host find each other.
     multicast_scouting: bool = False

@@ -6,7 +6,7 @@ Publishes and subscribes to nothing itself; it routes every ``eaog/**`` sample b
     python -m eaog.services.transport.router --listen tcp/127.0.0.1:7447
 
 Runs until SIGINT or SIGTERM, then undeclares its token and closes the session explicitly
-(a session left open at interpreter exit can hang it, FACTS.md). Prints one ``ready`` line
+(a zenoh session left open at interpreter exit can hang it). Prints one ``ready`` line
 on stdout when listening, and one ``stopped`` line when closed.
 """
 

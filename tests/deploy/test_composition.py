@@ -10,8 +10,9 @@ import pytest
 
 from eaog.deploy.compose import Composition, program_argv
 from eaog.deploy.mission import run_hanoi
+from eaog.deploy.profile import DEFAULT_PROFILE, ProfileError, load_profile
 from eaog.deploy.redecide import redecide
-from eaog.deploy.supervisor import DEFAULT_PROFILE, ProfileError, StackFailed, load_profile
+from eaog.deploy.supervisor import StackFailed
 from eaog.protocol import keys
 from eaog.protocol.messages import ActionRequest, ActionResult
 from eaog.services.recorder.recording import open_recording

@@ -21,7 +21,7 @@ from typing import Any
 import pytest
 
 from eaog.deploy.metrics import from_recording
-from eaog.deploy.supervisor import DEFAULT_PROFILE, load_profile
+from eaog.deploy.profile import DEFAULT_PROFILE, load_profile
 from eaog.services.recorder.recording import open_recording
 from tests.support import RouterProcess, free_port, line_queue, stop_process
 
@@ -275,7 +275,8 @@ def test_run_connects_to_a_running_stack_and_refuses_one_it_cannot_use(
         tmp_path: Path) -> None:
     import io
 
-    from eaog.deploy.supervisor import Supervisor, load_profile
+    from eaog.deploy.profile import load_profile
+    from eaog.deploy.supervisor import Supervisor
 
     profile, port = _profile(tmp_path)
     endpoint = f"tcp/127.0.0.1:{port}"

@@ -2,7 +2,7 @@
 knowledge base and right-arm motion planner from the documented profile (on a free loopback
 port, recording into tmp_path); a client queries the KB, plans, retries a plan by id, asks for
 an impossible goal; then the recording must hold every request and reply the client sent and
-received (DESIGN.md §3: sent == recorded). Waits are liveliness or replies, never sleeps."""
+received (sent == recorded). Waits are liveliness or replies, never sleeps."""
 
 from __future__ import annotations
 
@@ -19,7 +19,8 @@ from typing import Any
 import msgspec
 import pytest
 
-from eaog.deploy.supervisor import Supervisor, load_profile
+from eaog.deploy.profile import load_profile
+from eaog.deploy.supervisor import Supervisor
 from eaog.protocol import codec, keys
 from eaog.protocol.keys import CallPolicy, Channel, Rpc
 from eaog.protocol.messages import (

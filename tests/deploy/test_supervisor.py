@@ -21,13 +21,8 @@ from typing import Any
 import pytest
 import zenoh
 
-from eaog.deploy.supervisor import (
-    ProfileError,
-    ServiceGaveUp,
-    StackFailed,
-    Supervisor,
-    load_profile,
-)
+from eaog.deploy.profile import ProfileError, load_profile
+from eaog.deploy.supervisor import ServiceGaveUp, StackFailed, Supervisor
 from eaog.services.transport import TransportConfig, to_zenoh
 from tests.support import RouterProcess, free_port
 
@@ -267,7 +262,7 @@ def test_cli_exits_nonzero_when_the_router_port_is_taken(tmp_path: Path) -> None
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         path = write_profile(tmp_path, taken.getsockname()[1], dummy("never"))
-        done = subprocess.run([sys.executable, "-m", "eaog.deploy.supervisor",
+        done = subprocess.run([sys.executable, "-m", "eaog.deploy.cli", "up",
                                "--profile", str(path)],
                               capture_output=True, text=True, timeout=BOUND_S)
     assert done.returncode == 1
@@ -278,7 +273,7 @@ def test_cli_exits_nonzero_when_the_router_port_is_taken(tmp_path: Path) -> None
 
 def test_cli_runs_until_sigint_and_exits_zero(tmp_path: Path, port: int) -> None:
     path = write_profile(tmp_path, port, dummy("solo"))
-    process = subprocess.Popen([sys.executable, "-m", "eaog.deploy.supervisor",
+    process = subprocess.Popen([sys.executable, "-m", "eaog.deploy.cli", "up",
                                 "--profile", str(path)],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -305,7 +300,7 @@ def test_cli_and_loader_refuse_a_bad_profile(tmp_path: Path) -> None:
     path.write_text(dummy("router"))
     with pytest.raises(ProfileError, match="reserved"):
         load_profile(path)
-    done = subprocess.run([sys.executable, "-m", "eaog.deploy.supervisor",
+    done = subprocess.run([sys.executable, "-m", "eaog.deploy.cli", "up",
                            "--profile", str(path)],
                           capture_output=True, text=True, timeout=BOUND_S)
     assert done.returncode == 2
@@ -422,7 +417,7 @@ def test_external_router_that_is_not_there_fails_start_naming_the_endpoint(
 def test_cli_exits_1_naming_an_external_router_it_cannot_reach(tmp_path: Path) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     path = external_profile(tmp_path, endpoint, dummy("never"), ready_timeout_s=2.0)
-    done = subprocess.run([sys.executable, "-m", "eaog.deploy.supervisor",
+    done = subprocess.run([sys.executable, "-m", "eaog.deploy.cli", "up",
                            "--profile", str(path)],
                           capture_output=True, text=True, timeout=BOUND_S)
     assert done.returncode == 1

@@ -17,7 +17,8 @@ from typing import Any
 
 import pytest
 
-from eaog.deploy.supervisor import ProfileError, StackFailed, Supervisor, load_profile
+from eaog.deploy.profile import ProfileError, load_profile
+from eaog.deploy.supervisor import StackFailed, Supervisor
 from tests.deploy.test_supervisor import BOUND_S, Lines, dummy, gone, write_profile
 from tests.support import free_port, line_queue, stop_process
 
@@ -54,7 +55,7 @@ VARIABLES = '[variables]\nwho = "default"\nrun = "run-{who}-{timestamp}"\n'
 
 
 def supervisor_cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "eaog.deploy.supervisor", *args]
+    return [sys.executable, "-m", "eaog.deploy.cli", "up", *args]
 
 
 def drain(lines: queue.Queue[str | None]) -> list[str]:

@@ -6,7 +6,8 @@ with :data:`BOTH`; in-process nodes of one test share an ``inproc/NAME`` endpoin
 other test uses, and need no router.
 
 Readiness is always an event (the router's ``ready`` line, a liveliness token, a matching
-subscriber), never a fixed sleep. Processes are spawned, never forked (FACTS.md)."""
+subscriber), never a fixed sleep. Processes are spawned, never forked (a process forked
+after ``zenoh.open`` hangs)."""
 
 from __future__ import annotations
 
