@@ -49,6 +49,10 @@ class HanoiLayout:
     hole_radius: float = 0.075
     smallest_outer_radius: float = 0.105
     radius_step: float = 0.01
+    #: How close to a rod's axis a disk's centre is when the disk is on the rod (m).
+    on_rod_m: float = 0.02
+    #: How close a disk's bottom is to its support when it rests on it (m).
+    rest_m: float = 0.01
 
     def __post_init__(self) -> None:
         if self.disks < 1:
@@ -77,6 +81,27 @@ class HanoiLayout:
         """Centre of the ring at stack position ``level`` (0 = on the table)."""
         x, y = self.rods[rod]
         return (x, y, self.table_top + self.disk_thickness * (level + 0.5))
+
+    def stacks(self, disks: Mapping[str, tuple[float, float, float]]) -> dict[str, list[str]]:
+        """Each rod's disks, bottom to top, from where ``disks`` (id -> centre; held ones left
+        out) are: a disk is on a rod if its centre is within ``on_rod_m`` of the axis and its
+        bottom within ``rest_m`` of its support (the table top, or the disk below). Released
+        objects stay where they are (nothing falls), so a ring let go above its stack is not
+        on it, nor is anything above it. One rule for the ground truth and the plans."""
+        out: dict[str, list[str]] = {}
+        half = self.disk_thickness / 2
+        for rod, (rx, ry) in self.rods.items():
+            threaded = sorted((z, oid) for oid, (x, y, z) in disks.items()
+                              if math.hypot(x - rx, y - ry) <= self.on_rod_m)
+            stack: list[str] = []
+            support = self.table_top
+            for z, oid in threaded:
+                if abs(z - half - support) > self.rest_m:
+                    break
+                stack.append(oid)
+                support = z + half
+            out[rod] = stack
+        return out
 
     @property
     def clear_z(self) -> float:

@@ -57,11 +57,6 @@ CONTACT_TOLERANCE_M = 1e-3
 GRASP_REACH_M = 0.02
 #: Joint positions may exceed a limit by this much (planner round-off).
 LIMIT_TOLERANCE_RAD = 1e-4
-#: A disk is on a rod if its centre is this close to the rod axis...
-ON_ROD_RADIUS_M = 0.01
-#: ...and its bottom is this close to its support (table top, or the disk below). Released
-#: objects stay where they are (nothing falls), so a ring let go above its stack is not on it.
-REST_TOLERANCE_M = 0.01
 #: Categories that are part of the scene's furniture and cannot be grasped.
 FIXTURES = frozenset({"table", "rod", "obstacle"})
 #: Acks remembered for at-most-once execution; retries arrive long before this many others.
@@ -260,28 +255,14 @@ class RobotSim:
         return out
 
     def stacks(self) -> dict[str, list[int]]:
-        """Each rod's disks, bottom to top, from where the disks really are."""
+        """Each rod's disks (numbers), bottom to top, from where the disks really are."""
         held = {g.object_id for g in self._grips.values()}
-        thickness = self.layout.disk_thickness
-        out: dict[str, list[int]] = {}
-        for rod, (rx, ry) in self.layout.rods.items():
-            threaded = []
-            for oid, obj in self._objects.items():
-                if obj.category != "disk" or oid in held:
-                    continue
-                (x, y, z), _ = p.getBasePositionAndOrientation(self._bodies[oid],
-                                                               physicsClientId=self.client)
-                if math.hypot(x - rx, y - ry) <= ON_ROD_RADIUS_M:
-                    threaded.append((z, int(oid.removeprefix("disk"))))
-            stack: list[int] = []
-            support = self.layout.table_top
-            for z, disk in sorted(threaded):
-                if abs(z - thickness / 2 - support) > REST_TOLERANCE_M:
-                    break  # floating: neither it nor anything above rests on the stack
-                stack.append(disk)
-                support = z + thickness / 2
-            out[rod] = stack
-        return out
+        where = {oid: p.getBasePositionAndOrientation(self._bodies[oid],
+                                                      physicsClientId=self.client)[0]
+                 for oid, obj in self._objects.items()
+                 if obj.category == "disk" and oid not in held}
+        return {rod: [int(oid.removeprefix("disk")) for oid in stack]
+                for rod, stack in self.layout.stacks(where).items()}
 
     # --- execution ------------------------------------------------------------------------
 

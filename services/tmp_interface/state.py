@@ -88,12 +88,5 @@ class PlanState:
 
 def stacks_of(state: PlanState, layout: HanoiLayout) -> dict[str, list[str]]:
     """Disks resting on each rod, bottom to top, from their planned poses."""
-    stacks: dict[str, list[tuple[float, str]]] = {rod: [] for rod in layout.rods}
-    for oid, obj in state.objects.items():
-        if obj.category != "disk" or state.holder_of(oid) is not None:
-            continue
-        (x, y, z), _ = state.poses[oid]
-        for rod, (rx, ry) in layout.rods.items():
-            if (x - rx) ** 2 + (y - ry) ** 2 < 0.02**2:
-                stacks[rod].append((z, oid))
-    return {rod: [oid for _, oid in sorted(items)] for rod, items in stacks.items()}
+    return layout.stacks({oid: state.poses[oid][0] for oid, obj in state.objects.items()
+                          if obj.category == "disk" and state.holder_of(oid) is None})
