@@ -32,6 +32,7 @@ from eaog.protocol.messages import (
     PoseGoal,
     Trajectory,
 )
+from eaog.services.failure import Refused
 from eaog.services.motion_planner.planning import (
     DEFAULT_PLANNER,
     PLANNERS,
@@ -88,15 +89,6 @@ class PlannerStats(msgspec.Struct, frozen=True):
     rejected: int = 0
     planning_s: float = 0.0
     reasons: dict[str, int] = {}
-
-
-class _Scenario(Exception):
-    """A request that cannot be set up in the world: becomes a REJECTED result."""
-
-    def __init__(self, reason: FailureReason, detail: str) -> None:
-        super().__init__(detail)
-        self.reason = reason
-        self.detail = detail
 
 
 class MotionPlanner:
@@ -218,7 +210,7 @@ class MotionPlanner:
                     detail += f": {world.colliding_pairs(request.start)[:4]}"
                 elif path.reason is FailureReason.GOAL_IN_COLLISION:
                     detail += f": {world.colliding_pairs(goal.positions)[:4]}"
-        except _Scenario as bad:
+        except Refused as bad:
             return rejected(bad.reason, bad.detail)
         except Exception as error:  # a broken request must not take the service down
             _log.exception("%s %s: planning failed", self.agent, request.request_id)
@@ -245,16 +237,16 @@ class MotionPlanner:
         for object_id in (*request.object_poses, *([request.attached.object_id]
                                                    if request.attached else [])):
             if object_id not in world.bodies:
-                raise _Scenario(FailureReason.UNKNOWN_OBJECT,
+                raise Refused(FailureReason.UNKNOWN_OBJECT,
                                 f"no object {object_id!r} in the world at KB revision "
                                 f"{self.revision}")
         unknown = sorted(n for n in request.joints if n not in world.robot.joint)
         if unknown:
-            raise _Scenario(FailureReason.INVALID_REQUEST, f"the PR2 has no joints {unknown}")
+            raise Refused(FailureReason.INVALID_REQUEST, f"the PR2 has no joints {unknown}")
         saved_poses = {oid: world.object_pose(oid) for oid in request.object_poses}
         saved_joints = world.joint_positions(list(request.joints))
         if not 0.0 <= request.clearance_m <= 0.02:
-            raise _Scenario(FailureReason.INVALID_REQUEST, f"clearance {request.clearance_m} m "
+            raise Refused(FailureReason.INVALID_REQUEST, f"clearance {request.clearance_m} m "
                             "outside [0, 0.02] (contacts are reported only that far)")
         world.clearance = request.clearance_m
         try:

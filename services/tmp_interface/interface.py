@@ -45,6 +45,7 @@ from eaog.protocol.messages import (
     RobotState,
     Trajectory,
 )
+from eaog.services.failure import Refused
 from eaog.services.pr2.collision import ArmChecker
 from eaog.services.pr2.grasp import (
     HANDOVER_CENTER,
@@ -104,13 +105,6 @@ class TmpConfig(msgspec.Struct, forbid_unknown_fields=True):
     #: Distance free-space motions keep from objects: a held ring's pose is known to about a
     #: millimetre, and a plan that grazes it within the 1 mm tolerance stops the robot.
     transit_clearance_m: float = 0.005
-
-
-class Infeasible(Exception):
-    def __init__(self, reason: FailureReason, detail: str) -> None:
-        super().__init__(detail)
-        self.reason = reason
-        self.detail = detail
 
 
 @dataclass
@@ -189,7 +183,7 @@ class TmpInterface:
             try:
                 planned, tries, seconds = self._ground_and_plan(request, index, action, state,
                                                                 snapshot.revision)
-            except Infeasible as failure:
+            except Refused as failure:
                 return ActionResult(request.request_id, Outcome.INFEASIBLE, failure.reason,
                                     index, failure.detail, planning_s, attempts)
             motions.extend(planned)
@@ -237,14 +231,14 @@ class TmpInterface:
         """Try the candidate groundings of one action, planning each, until one works."""
         candidates = self._candidates(action, state)
         attempts, seconds = 0, 0.0
-        last = Infeasible(FailureReason.NO_IK, f"{action.label()}: no grasp with a valid IK "
+        last = Refused(FailureReason.NO_IK, f"{action.label()}: no grasp with a valid IK "
                           "solution")
         tried = 0
         for build in candidates:
             trial = state.copy()
             try:
                 motions = build(trial)
-            except Infeasible as failure:
+            except Refused as failure:
                 self.ik_failures += 1
                 last = failure
                 continue
@@ -255,7 +249,7 @@ class TmpInterface:
                 attempts += result.attempts
                 seconds += result.planning_s
                 if result.outcome is not Outcome.SUCCEEDED or result.trajectory is None:
-                    last = Infeasible(result.reason, f"{action.label()}: {motion.label}: "
+                    last = Refused(result.reason, f"{action.label()}: {motion.label}: "
                                       f"{result.detail or result.reason.value}")
                     ok = False
                     break
@@ -272,10 +266,10 @@ class TmpInterface:
                     ) -> list[Callable[[PlanState], list[Motion]]]:
         kind, agent = action.kind, action.agent
         if agent not in ARM_AGENTS:
-            raise Infeasible(FailureReason.INVALID_REQUEST, f"{agent} is not an arm")
+            raise Refused(FailureReason.INVALID_REQUEST, f"{agent} is not an arm")
         obj_id = action.params.get("object", "")
         if obj_id not in state.objects:
-            raise Infeasible(FailureReason.UNKNOWN_OBJECT, f"no object {obj_id!r} in the KB")
+            raise Refused(FailureReason.UNKNOWN_OBJECT, f"no object {obj_id!r} in the KB")
         if kind is ActionKind.PICK:
             return self._pick_candidates(agent, obj_id, action.params["at"], state)
         if kind is ActionKind.PLACE:
@@ -284,21 +278,21 @@ class TmpInterface:
             return self._give_candidates(agent, obj_id, state)
         if kind is ActionKind.TAKE:
             return self._take_candidates(agent, obj_id, action.params["from"], state)
-        raise Infeasible(FailureReason.INVALID_REQUEST, f"the Hanoi PR2 cannot {kind.value}")
+        raise Refused(FailureReason.INVALID_REQUEST, f"the Hanoi PR2 cannot {kind.value}")
 
     def _held_ring(self, state: PlanState, agent: str, obj_id: str
                    ) -> tuple[Held, RingShape, float]:
         """What ``agent`` holds, if it is ``obj_id``: the grasp, the ring and its wall."""
         held = state.held.get(agent)
         if held is None or held.object_id != obj_id:
-            raise Infeasible(FailureReason.NOT_HELD, f"{agent} does not hold {obj_id}")
+            raise Refused(FailureReason.NOT_HELD, f"{agent} does not hold {obj_id}")
         ring = self._ring(state, obj_id)
         return held, ring, ring.outer_radius - ring.inner_radius
 
     def _ring(self, state: PlanState, obj_id: str) -> RingShape:
         shape = state.objects[obj_id].shape
         if not isinstance(shape, RingShape):
-            raise Infeasible(FailureReason.INVALID_REQUEST, f"{obj_id} is not a ring")
+            raise Refused(FailureReason.INVALID_REQUEST, f"{obj_id} is not a ring")
         return shape
 
     def _angles_near(self, agent: str, center: Sequence[float], radius: float) -> list[float]:
@@ -315,11 +309,11 @@ class TmpInterface:
     def _pick_candidates(self, agent: str, obj_id: str, rod: str, state: PlanState
                          ) -> list[Callable[[PlanState], list[Motion]]]:
         if state.held.get(agent) is not None:
-            raise Infeasible(FailureReason.INVALID_REQUEST, f"{agent} already holds "
+            raise Refused(FailureReason.INVALID_REQUEST, f"{agent} already holds "
                              f"{state.held[agent].object_id}")
         stack = stacks_of(state, self.layout).get(rod.removeprefix("rod"), [])
         if not stack or stack[-1] != obj_id:
-            raise Infeasible(FailureReason.INVALID_REQUEST, f"{obj_id} is not on top of {rod}")
+            raise Refused(FailureReason.INVALID_REQUEST, f"{obj_id} is not on top of {rod}")
         ring = self._ring(state, obj_id)
         center, orientation = state.poses[obj_id]
         wall = ring.outer_radius - ring.inner_radius
@@ -346,7 +340,7 @@ class TmpInterface:
         held, _, wall = self._held_ring(state, agent, obj_id)
         rod_name = rod.removeprefix("rod")
         if rod_name not in self.layout.rods:
-            raise Infeasible(FailureReason.UNKNOWN_OBJECT, f"no rod {rod!r}")
+            raise Refused(FailureReason.UNKNOWN_OBJECT, f"no rod {rod!r}")
         level = len(stacks_of(state, self.layout)[rod_name])
         target = self.layout.disk_center_on_rod(rod_name, level)
         above = (target[0], target[1], self.layout.clear_z)
@@ -411,7 +405,7 @@ class TmpInterface:
                          ) -> list[Callable[[PlanState], list[Motion]]]:
         _, ring, wall = self._held_ring(state, giver, obj_id)
         if state.held.get(agent) is not None:
-            raise Infeasible(FailureReason.INVALID_REQUEST, f"{agent} already holds "
+            raise Refused(FailureReason.INVALID_REQUEST, f"{agent} already holds "
                              f"{state.held[agent].object_id}")
         center, orientation = state.poses[obj_id]
         giver_tool = self._tool(giver, state.arms[giver])
@@ -498,7 +492,7 @@ class TmpInterface:
         checker.detach()
         checker.clearance = 0.0
         if q is None:
-            raise Infeasible(FailureReason.NO_IK, f"{agent}: no collision-free IK solution "
+            raise Refused(FailureReason.NO_IK, f"{agent}: no collision-free IK solution "
                              f"at {np.round(target[0], 3).tolist()}")
         return q
 
