@@ -467,7 +467,7 @@ class GroundTruth(msgspec.Struct, frozen=True, tag="ground_truth"):
     found: bool = True  # False: the frame is older than the simulator remembers
 
 
-# --- status and health ----------------------------------------------------------------------
+# --- status -------------------------------------------------------------------------------
 
 
 class PlannerStatus(msgspec.Struct, frozen=True, tag="planner_status"):

@@ -1,11 +1,11 @@
-"""The Knowledge Base service: :class:`KnowledgeBase` served over Zenoh.
+"""The Knowledge Base service: :class:`KnowledgeBase` served over a Node.
 
-- Publishes: ``kb_snapshot`` (``eaog/kb/snapshot``, ``KbSnapshot``) once at start and after
-  every revision change, so mirrors (motion planners) follow the world without polling.
-- Serves: ``kb_query_req`` -> ``kb_query_rep`` (``KbQuery`` -> ``KbSnapshot``),
-  ``kb_update_req`` -> ``kb_update_rep`` (``KbUpdate`` -> ``KbUpdateResult``) and
-  ``kb_detect_req`` -> ``kb_detect_rep`` (``Detections`` -> ``KbDetectResult``): perception
-  through the gate, as a request so that whoever asked to look knows the KB has the result.
+- Publishes: ``keys.KB_SNAPSHOT`` (``eaog/kb/snapshot``, ``KbSnapshot``) once at start and
+  after every revision change, so mirrors (motion planners) follow the world without polling.
+- Serves: ``keys.KB_QUERY`` (``KbQuery`` -> ``KbSnapshot``), ``keys.KB_UPDATE`` (``KbUpdate``
+  -> ``KbUpdateResult``) and ``keys.KB_DETECT`` (``Detections`` -> ``KbDetectResult``):
+  perception through the gate, as a request so that whoever asked to look knows the KB has
+  the result.
 - Liveliness: ``eaog/alive/knowledge_base``, declared after everything above is served.
 
     eaog service knowledge_base --connect tcp/127.0.0.1:7447 --disks 3

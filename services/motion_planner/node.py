@@ -1,11 +1,11 @@
-"""The motion planner service of one arm: :class:`MotionPlanner` served over Zenoh.
+"""The motion planner service of one arm: :class:`MotionPlanner` served over a Node.
 
-- Subscribes: ``kb_snapshot`` (``eaog/kb/snapshot``, ``KbSnapshot``) ->
+- Subscribes: ``keys.KB_SNAPSHOT`` (``eaog/kb/snapshot``, ``KbSnapshot``) ->
   :meth:`MotionPlanner.update_world` for each newer revision.
-- Calls: ``kb_query_req`` (``eaog/kb/query/req`` -> ``eaog/kb/query/rep``) once at start, so
-  the planner has a world before it serves (snapshots are published only on change).
-- Serves: ``plan_req`` -> ``plan_rep`` (``eaog/mp/{agent}/plan/req`` -> ``…/rep``,
-  ``PlanRequest`` -> ``PlanResult``); a retried request id gets the cached result.
+- Calls: ``keys.KB_QUERY`` once at start, so the planner has a world before it serves
+  (snapshots are published only on change).
+- Serves: ``keys.PLAN`` (``eaog/mp/{agent}/plan/req`` -> ``…/rep``, ``PlanRequest`` ->
+  ``PlanResult``); a retried request id gets the cached result.
 - Publishes: only the replies above.
 - Liveliness: ``eaog/alive/motion_planner_{agent}``, once it has a world and serves.
 

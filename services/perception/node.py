@@ -1,11 +1,11 @@
 """The perception service: looks through the robot's head camera and tells the KB what it saw.
 
-- Serves: ``perceive_req`` -> ``perceive_rep`` (``PerceiveRequest`` -> ``PerceiveResult``):
-  one frame, detections, through the KB's gate; the reply comes once the KB has applied
-  them, so whoever asked (the TMP Interface, after each executed hyper-arc) reads a world
-  model that includes what was just seen.
-- Calls: ``camera_req`` (robot), ``kb_detect_req`` and, once at start, ``kb_query_req`` for
-  the catalogue of rings and rods to look for (their shapes; poses are never read).
+- Serves: ``keys.PERCEIVE`` (``PerceiveRequest`` -> ``PerceiveResult``): one frame,
+  detections, through the KB's gate; the reply comes once the KB has applied them, so
+  whoever asked (the TMP Interface, after each executed hyper-arc) reads a world model that
+  includes what was just seen.
+- Calls: ``keys.CAMERA`` (robot), ``keys.KB_DETECT`` and, once at start, ``keys.KB_QUERY``
+  for the catalogue of rings and rods to look for (their shapes; poses are never read).
 - Liveliness: ``eaog/alive/perception``, once it knows the catalogue.
 
     eaog service perception --connect tcp/127.0.0.1:7447

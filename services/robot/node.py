@@ -1,14 +1,14 @@
-"""The robot service: the simulated PR2 (:class:`RobotSim`) served over Zenoh.
+"""The robot service: the simulated PR2 (:class:`RobotSim`) served over a Node.
 
-- Serves: ``execute_req`` -> ``execute_rep`` for each arm (``eaog/robot/{agent}/execute``,
-  ``ExecuteRequest`` -> ``ExecuteAck``; at most once per request id, a retry gets the first
-  ack), ``robot_state_req`` -> ``robot_state_rep`` (measured joints), ``camera_req`` ->
-  ``camera_rep`` (one head-camera frame) and, for evaluation only, ``truth_req`` ->
-  ``truth_rep`` (where the objects really were when a frame was taken; no deciding service
-  asks it).
-- Publishes: ``joint_states`` after every executed trajectory (event-driven, not periodic, so
-  a quiet stack is quiet and its messages can be counted), and ``camera_image`` with every
-  frame taken (its colour image as ``foxglove.RawImage``, for viewing the recording).
+- Serves: ``keys.EXECUTE`` for each arm (``eaog/robot/{agent}/execute``, ``ExecuteRequest`` ->
+  ``ExecuteAck``; at most once per request id, a retry gets the first ack),
+  ``keys.ROBOT_STATE`` (measured joints), ``keys.CAMERA`` (one head-camera frame) and, for
+  evaluation only, ``keys.TRUTH`` (where the objects really were when a frame was taken; no
+  deciding service asks it).
+- Publishes: ``keys.JOINT_STATES`` after every executed trajectory (event-driven, not
+  periodic, so a quiet stack is quiet and its messages can be counted), and
+  ``keys.CAMERA_IMAGE`` with every frame taken (its colour image as ``foxglove.RawImage``,
+  for viewing the recording).
 - Liveliness: ``eaog/alive/robot``.
 
 The simulator is one pybullet client, not thread-safe, and each served key has its own worker

@@ -1,11 +1,11 @@
-"""The Task Planner service: Algorithm 1 over the graph network, served over Zenoh.
+"""The Task Planner service: Algorithm 1 over the graph network, served over a Node.
 
-- Serves: ``mission_req`` -> ``mission_rep`` (``MissionRequest`` -> ``MissionResult``): run a
-  shipped task graph (``hanoi``, ``habitat``) or a graph file to its goal; one mission at a
-  time, a retried request id gets the first mission's result.
-- Calls: ``action_req`` (the TMP Interface) for every hyper-arc it chooses. A silent TMP
+- Serves: ``keys.MISSION`` (``MissionRequest`` -> ``MissionResult``): run a shipped task
+  graph (``hanoi``, ``habitat``) or a graph file to its goal; one mission at a time, a
+  retried request id gets the first mission's result.
+- Calls: ``keys.ACTION`` (the TMP Interface) for every hyper-arc it chooses. A silent TMP
   Interface past the action deadline counts as a failed hyper-arc (``timeout``).
-- Publishes: ``planner_status`` after every decision (mission progress).
+- Publishes: ``keys.PLANNER_STATUS`` after every decision (mission progress).
 - Liveliness: ``eaog/alive/task_planner``, once the TMP Interface is up.
 
     eaog service task_planner --connect tcp/127.0.0.1:7447

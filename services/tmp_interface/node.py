@@ -1,11 +1,12 @@
-"""The TMP Interface service: :class:`TmpInterface` served over Zenoh.
+"""The TMP Interface service: :class:`TmpInterface` served over a Node.
 
-- Serves: ``action_req`` -> ``action_rep`` (``ActionRequest`` -> ``ActionResult``): ground,
-  plan and execute one hyper-arc.
-- Calls: ``kb_query_req``/``kb_update_req`` (the world model), ``plan_req`` of each arm's
-  motion planner, ``execute_req`` and ``robot_state_req`` (robot), ``perceive_req``
-  (perception, after every executed hyper-arc). Each with the deadline and retries of
-  ``TransportConfig.deadlines``; a peer that stays silent past its deadline makes the
+- Serves: ``keys.ACTION`` (``ActionRequest`` -> ``ActionResult``): ground, plan and execute
+  one hyper-arc.
+- Calls: ``keys.KB_QUERY``/``keys.KB_UPDATE`` (the world model), ``keys.PLAN`` of each arm's
+  motion planner, ``keys.EXECUTE`` and ``keys.ROBOT_STATE`` (robot), ``keys.PERCEIVE``
+  (perception, after every executed hyper-arc). Each with the deadline and retries of its
+  key-table entry (or ``TransportConfig.deadlines``); a peer that stays silent past its
+  deadline makes the
   hyper-arc fail with ``timeout`` (the Task Planner then looks for another way) instead of
   leaving the caller waiting.
 - Liveliness: ``eaog/alive/tmp_interface``, after the KB holds the robot's measured joints
