@@ -6,9 +6,8 @@
   motion planner, ``keys.EXECUTE`` and ``keys.ROBOT_STATE`` (robot), ``keys.PERCEIVE``
   (perception, after every executed hyper-arc). Each with the deadline and retries of its
   key-table entry (or ``TransportConfig.deadlines``); a peer that stays silent past its
-  deadline makes the
-  hyper-arc fail with ``timeout`` (the Task Planner then looks for another way) instead of
-  leaving the caller waiting.
+  deadline makes the hyper-arc fail with ``timeout`` (the Task Planner then looks for
+  another way) instead of leaving the caller waiting.
 - Liveliness: ``eaog/alive/tmp_interface``, after the KB holds the robot's measured joints
   and a first look of perception (what ``eaog run --in-process`` does before planning).
 
