@@ -25,7 +25,12 @@ from eaog.graphs.spec import (
 
 
 def check_file(path: str | Path) -> list[Diagnostic]:
-    """All problems found in one graph file (an empty list means it is valid)."""
+    """All problems found in one graph file, or scene file (``*.scene.toml``); an empty
+    list means it is valid."""
+    if str(path).endswith(".scene.toml"):
+        from eaog.graphs.scene_check import check_scene
+
+        return check_scene(path)
     try:
         loaded = load(path)
     except SpecError as error:

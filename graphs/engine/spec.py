@@ -37,7 +37,8 @@ def resolve_graph(name_or_path: str) -> Path:
     shipped = GRAPHS_DIR / f"{name_or_path}.toml"
     if shipped.exists():
         return shipped
-    known = ", ".join(sorted(p.stem for p in GRAPHS_DIR.glob("*.toml")))
+    known = ", ".join(sorted(p.stem for p in GRAPHS_DIR.glob("*.toml")
+                             if not p.name.endswith(".scene.toml")))
     raise FileNotFoundError(f"no graph named {name_or_path!r} (shipped: {known}; or give a "
                             "path to a .toml file)")
 

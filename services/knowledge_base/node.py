@@ -20,10 +20,10 @@ from typing import Final
 
 import msgspec
 
+from eaog.graphs.scene import scene_of
 from eaog.protocol import keys
 from eaog.protocol.messages import (
     Detections,
-    Fact,
     KbDetectResult,
     KbQuery,
     KbSnapshot,
@@ -31,7 +31,7 @@ from eaog.protocol.messages import (
     KbUpdateResult,
 )
 from eaog.services.knowledge_base.kb import KnowledgeBase
-from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
+from eaog.services.pr2.scene import HanoiLayout
 from eaog.services.program import Program
 from eaog.services.transport import Node, TransportConfig
 
@@ -49,11 +49,11 @@ class KnowledgeBaseConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unkn
 
 
 def hanoi_kb(disks: int) -> KnowledgeBase:
-    """The Hanoi world at start: the scene's objects, every disk ``on`` rod A. Robot joints
-    stay unknown until the robot reports them (mirrors keep the PR2 model's HOME pose)."""
-    layout = HanoiLayout(disks)
-    facts = [Fact("on", [f"disk{d}", "rodA"]) for d in range(disks, 0, -1)]
-    return KnowledgeBase(hanoi_objects(layout), facts)
+    """The Hanoi world at start, from its scene file (``graphs/hanoi.scene.toml``): objects
+    and facts. Robot joints stay unknown until the robot reports them (mirrors keep the PR2
+    model's HOME pose)."""
+    scene = scene_of("hanoi", {"disks": disks})
+    return KnowledgeBase(list(scene.objects), list(scene.facts))
 
 
 class KnowledgeBaseService:

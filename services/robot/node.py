@@ -28,6 +28,7 @@ from typing import Final
 
 import msgspec
 
+from eaog.graphs.scene import scene_of
 from eaog.protocol import keys
 from eaog.protocol.messages import (
     CameraImage,
@@ -121,8 +122,8 @@ def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Eve
         ready: Callable[[RobotService], None] | None = None) -> None:
     """Serve the robot until ``stop``; node and physics client closed on every way out."""
     layout = HanoiLayout(config.disks)
-    stacks = {"A": list(range(config.disks, 0, -1)), "B": [], "C": []}
-    with RobotSim(layout, stacks, gui=config.gui) as sim, \
+    scene = scene_of("hanoi", {"disks": config.disks})
+    with RobotSim(layout, gui=config.gui, objects=scene.objects) as sim, \
             Node(transport, name=SERVICE) as node:
         service = RobotService(sim, lambda joints: node.publish(keys.JOINT_STATES, joints),
                                lambda image: node.publish(keys.CAMERA_IMAGE, image),

@@ -182,8 +182,10 @@ class RobotSim:
     """The PR2 and the Hanoi scene in one physics client that belongs to this object."""
 
     def __init__(self, layout: HanoiLayout, stacks: Mapping[str, Sequence[int]] | None = None,
-                 gui: bool = False, obstacles: Sequence[ObjectState] = ()) -> None:
-        """``obstacles`` are fixed bodies beyond the Hanoi scene (category ``obstacle``)."""
+                 gui: bool = False, obstacles: Sequence[ObjectState] = (), *,
+                 objects: Sequence[ObjectState] | None = None) -> None:
+        """The world is ``objects`` (a scene's, ``graphs/TASK.scene.toml``), or the Hanoi
+        scene with ``stacks``; ``obstacles`` are fixed bodies beyond it (``obstacle``)."""
         self.layout = layout
         self.client = connect(gui)
         try:
@@ -191,8 +193,8 @@ class RobotSim:
             disable_srdf_pairs(self.robot)
             self.robot.set_joints([self.robot.joint["head_pan_joint"],
                                    self.robot.joint["head_tilt_joint"]], [HEAD_PAN, HEAD_TILT])
-            self._objects = {o.object_id: o for o in [*hanoi_objects(layout, stacks),
-                                                      *obstacles]}
+            world = hanoi_objects(layout, stacks) if objects is None else list(objects)
+            self._objects = {o.object_id: o for o in [*world, *obstacles]}
             self._bodies = build_bodies(self.client, list(self._objects.values()))
             #: Opening at start: wide enough for every graspable object.
             self.open_gap = opening_for_wall(max(

@@ -1,0 +1,357 @@
+"""Scene files: the world of a task, as data beside its graph file (``graphs/TASK.scene.toml``).
+
+A scene is a template like a graph file, filled with the graph's parameters: ``[constants]``
+(numbers, or expressions over parameters and earlier constants), ``[[place]]`` (named
+points), ``[[object]]`` (a box, cylinder or ring with a category, a pose and a colour) and
+``[[fact]]`` (what holds at the start). ``foreach`` makes one copy per value (an int
+parameter ranges over 1..value, or a list of strings), ``{name}`` placeholders fill ids and
+arguments, and every number may be an expression: ``"table_top + disk_thickness * (disks -
+d + 0.5)"`` over constants, parameters, ``foreach`` variables and places (``rodA.x``).
+Expressions are arithmetic only (``+ - * / // % **``, ``min``, ``max``, ``abs``), parsed,
+never executed as code.
+
+Every part of the system that needs the task's world reads it from here: the Knowledge
+Base's start state, the robot's ground truth, the checker. Errors name the file and line.
+"""
+
+from __future__ import annotations
+
+import ast
+import itertools
+import math
+import operator
+import tomllib
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import msgspec
+
+from eaog.graphs.spec import (
+    GRAPHS_DIR,
+    Diagnostic,
+    ForEach,
+    LoadedGraph,
+    Locator,
+    SpecError,
+    Where,
+    _where_from_msgspec,
+)
+from eaog.protocol.messages import (
+    BoxShape,
+    CylinderShape,
+    Fact,
+    ObjectState,
+    Pose,
+    Quat,
+    RingShape,
+    Vec3,
+)
+
+Number = float | int | str
+
+
+class _Spec(msgspec.Struct, forbid_unknown_fields=True):
+    pass
+
+
+class SceneHeader(_Spec):
+    #: The graph this scene belongs to (``graphs/TASK.toml``).
+    task: str
+    title: str
+    doc: str
+
+
+class PlaceSpec(_Spec):
+    id: str
+    at: list[Number]
+    doc: str
+    foreach: ForEach = {}
+
+
+class ObjectSpec(_Spec):
+    id: str
+    category: str
+    at: list[Number]
+    doc: str
+    yaw: Number = 0.0
+    #: Exactly one shape: a box's full size, a cylinder's radius and height, a ring's inner
+    #: radius, outer radius and thickness (m).
+    box: list[Number] | None = None
+    cylinder: list[Number] | None = None
+    ring: list[Number] | None = None
+    #: A colour (r, g, b, a in [0, 1]); or a ``palette``: copy k of a ``foreach`` takes
+    #: colour k modulo its length.
+    rgba: list[Number] = msgspec.field(default_factory=lambda: [0.7, 0.7, 0.7, 1.0])
+    palette: list[list[Number]] = []
+    foreach: ForEach = {}
+
+
+class FactSpec(_Spec):
+    predicate: str
+    args: list[str]
+    doc: str = ""
+    foreach: ForEach = {}
+
+
+class SceneFile(_Spec):
+    scene: SceneHeader
+    constants: dict[str, Number] = {}
+    place: list[PlaceSpec] = []
+    object: list[ObjectSpec] = []
+    fact: list[FactSpec] = []
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One scene instantiated: the objects and facts of the task's start, the places."""
+
+    objects: tuple[ObjectState, ...]
+    facts: tuple[Fact, ...]
+    places: Mapping[str, tuple[float, float, float]]
+    constants: Mapping[str, float]
+
+
+@dataclass
+class LoadedScene:
+    path: str
+    spec: SceneFile
+    locator: Locator
+
+    def diagnostic(self, where: Where, message: str) -> Diagnostic:
+        return Diagnostic(self.path, self.locator.line(where), message)
+
+
+def scene_path(task: str) -> Path:
+    """The shipped scene of ``task`` (``graphs/TASK.scene.toml``), or a scene file path."""
+    path = Path(task)
+    if path.name.endswith(".scene.toml"):
+        return path
+    shipped = GRAPHS_DIR / f"{task}.scene.toml"
+    if not shipped.exists():
+        raise FileNotFoundError(f"task {task!r} has no scene ({shipped.name} in graphs/)")
+    return shipped
+
+
+def load_scene(path: str | Path) -> LoadedScene:
+    """Parse and schema-check a scene file; raise :class:`SpecError` with lines on failure."""
+    name = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as error:
+        raise SpecError([Diagnostic(name, 1, f"cannot read the file: {error}")]) from None
+    locator = Locator(text)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise SpecError([Diagnostic(name, getattr(error, "lineno", 1) or 1,
+                                    f"TOML syntax: {error}")]) from None
+    try:
+        spec = msgspec.convert(data, SceneFile)
+    except msgspec.ValidationError as error:
+        where = _where_from_msgspec(str(error))
+        raise SpecError([Diagnostic(name, locator.line(where), str(error))]) from None
+    return LoadedScene(name, spec, locator)
+
+
+# --- expressions ----------------------------------------------------------------------------
+
+_BINARY: dict[type[ast.operator], Callable[[float, float], float]] = {
+    ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
+    ast.Div: operator.truediv, ast.FloorDiv: operator.floordiv, ast.Mod: operator.mod,
+    ast.Pow: operator.pow}
+_FUNCTIONS: dict[str, Callable[..., float]] = {"min": min, "max": max, "abs": abs}
+
+
+class ExpressionError(ValueError):
+    pass
+
+
+def evaluate(text: Number, names: Mapping[str, Any]) -> float:
+    """A number, or an arithmetic expression over ``names`` (numbers, or places with
+    ``.x .y .z``). Raises ExpressionError saying what is wrong."""
+    if isinstance(text, int | float):
+        return float(text)
+    try:
+        tree = ast.parse(text, mode="eval")
+    except SyntaxError as error:
+        raise ExpressionError(f"{text!r} is not an arithmetic expression: {error.msg}") \
+            from None
+
+    def value(node: ast.AST) -> float:
+        match node:
+            case ast.Constant(value=int() | float() as number) if not isinstance(number, bool):
+                return float(number)
+            case ast.Name(id=name):
+                if name not in names:
+                    raise ExpressionError(f"{text!r}: unknown name {name!r}")
+                found = names[name]
+                if not isinstance(found, float | int):
+                    raise ExpressionError(f"{text!r}: {name!r} is a place; say {name}.x")
+                return float(found)
+            case ast.Attribute(value=ast.Name(id=name), attr=("x" | "y" | "z") as axis):
+                place = names.get(name)
+                if not isinstance(place, tuple):
+                    raise ExpressionError(f"{text!r}: no place {name!r}")
+                return float(place["xyz".index(axis)])
+            case ast.BinOp(left=left, op=op, right=right) if type(op) in _BINARY:
+                return _BINARY[type(op)](value(left), value(right))
+            case ast.UnaryOp(op=ast.USub(), operand=operand):
+                return -value(operand)
+            case ast.Call(func=ast.Name(id=fn), args=args, keywords=[]) if fn in _FUNCTIONS:
+                return float(_FUNCTIONS[fn](*(value(a) for a in args)))
+        raise ExpressionError(f"{text!r}: only numbers, names, places' .x .y .z, "
+                              f"+ - * / // % **, min, max and abs")
+
+    try:
+        result = value(tree.body)
+    except ZeroDivisionError:
+        raise ExpressionError(f"{text!r} divides by zero") from None
+    except OverflowError:
+        raise ExpressionError(f"{text!r} is too large") from None
+    if not math.isfinite(result):
+        raise ExpressionError(f"{text!r} is not a finite number")
+    return result
+
+
+# --- instantiation --------------------------------------------------------------------------
+
+
+def _copies(spec: ForEach, params: Mapping[str, int]) -> Iterator[dict[str, str]]:
+    names = list(spec)
+    ranges: list[list[str]] = []
+    for name in names:
+        values = spec[name]
+        if isinstance(values, list):
+            ranges.append(list(values))
+        elif values in params:
+            ranges.append([str(i) for i in range(1, params[values] + 1)])
+        else:
+            raise ExpressionError(f"foreach {name} = {values!r}: not a parameter name or a "
+                                  f"list of values")
+    for combo in itertools.product(*ranges):
+        yield dict(zip(names, combo, strict=True))
+
+
+def _numbers(env: Mapping[str, str]) -> dict[str, float]:
+    out = {}
+    for name, text in env.items():
+        try:
+            out[name] = float(text)
+        except ValueError:
+            continue
+    return out
+
+
+def instantiate(loaded: LoadedScene, params: Mapping[str, int]) -> Scene:
+    """The scene for ``params`` (the graph's parameters, defaults applied); raise
+    :class:`SpecError` listing every problem by line."""
+    spec, errors = loaded.spec, []
+    names: dict[str, Any] = {k: float(v) for k, v in params.items()}
+    for name, text in spec.constants.items():
+        try:
+            names[name] = evaluate(text, names)
+        except ExpressionError as error:
+            errors.append(loaded.diagnostic(("constants", name), str(error)))
+    places: dict[str, tuple[float, float, float]] = {}
+    objects: list[ObjectState] = []
+    facts: list[Fact] = []
+
+    def each(where: Where, foreach: ForEach) -> Iterator[tuple[int, dict[str, str]]]:
+        try:
+            yield from enumerate(_copies(foreach, params))
+        except ExpressionError as error:
+            errors.append(loaded.diagnostic((*where, "foreach"), str(error)))
+
+    for i, place in enumerate(spec.place):
+        for _, env in each(("place", i), place.foreach):
+            try:
+                xyz = _xyz(place.at, {**names, **_numbers(env)}, env)
+                places[place.id.format_map(env)] = xyz
+            except (ExpressionError, KeyError, ValueError) as error:
+                errors.append(loaded.diagnostic(("place", i, "at"), _why(error)))
+    names.update(places)
+    for i, obj in enumerate(spec.object):
+        for k, env in each(("object", i), obj.foreach):
+            try:
+                objects.append(_object(obj, k, env, {**names, **_numbers(env)}))
+            except (ExpressionError, KeyError, ValueError) as error:
+                errors.append(loaded.diagnostic(("object", i), f"{obj.id}: {_why(error)}"))
+    for i, fact in enumerate(spec.fact):
+        for _, env in each(("fact", i), fact.foreach):
+            try:
+                facts.append(Fact(fact.predicate, [a.format_map(env) for a in fact.args]))
+            except (KeyError, ValueError) as error:
+                errors.append(loaded.diagnostic(("fact", i, "args"), _why(error)))
+    if errors:
+        raise SpecError(errors)
+    return Scene(tuple(objects), tuple(facts), places,
+                 {k: v for k, v in names.items() if isinstance(v, float)})
+
+
+def _why(error: Exception) -> str:
+    if isinstance(error, KeyError):
+        return f"placeholder {{{error.args[0]}}} is not a foreach variable here"
+    return str(error)
+
+
+def _number(value: Number, names: Mapping[str, Any], env: Mapping[str, str]) -> float:
+    """``value`` with its ``{placeholders}`` filled from ``env``, evaluated."""
+    return evaluate(value.format_map(env) if isinstance(value, str) else value, names)
+
+
+def _xyz(values: list[Number], names: Mapping[str, Any],
+         env: Mapping[str, str]) -> tuple[float, float, float]:
+    if len(values) != 3:
+        raise ValueError(f"a position has 3 numbers (x, y, z), not {len(values)}")
+    x, y, z = (_number(v, names, env) for v in values)
+    return x, y, z
+
+
+def _object(spec: ObjectSpec, k: int, env: Mapping[str, str],
+            names: Mapping[str, Any]) -> ObjectState:
+    shapes = [(kind, values) for kind, values in
+              (("box", spec.box), ("cylinder", spec.cylinder), ("ring", spec.ring))
+              if values is not None]
+    if len(shapes) != 1:
+        raise ValueError("give exactly one of box, cylinder and ring")
+    kind, raw = shapes[0]
+    dims = [_number(v, names, env) for v in raw]
+    wanted = {"box": 3, "cylinder": 2, "ring": 3}[kind]
+    if len(dims) != wanted or min(dims) <= 0:
+        raise ValueError(f"a {kind} takes {wanted} positive sizes, got {dims}")
+    shape: BoxShape | CylinderShape | RingShape
+    if kind == "box":
+        shape, size = BoxShape(Vec3(*(d / 2 for d in dims))), Vec3(*dims)
+    elif kind == "cylinder":
+        shape, size = CylinderShape(dims[0], dims[1]), Vec3(2 * dims[0], 2 * dims[0], dims[1])
+    else:
+        if dims[0] >= dims[1]:
+            raise ValueError(f"a ring's inner radius {dims[0]} must be below its outer "
+                             f"{dims[1]}")
+        shape, size = RingShape(dims[0], dims[1], dims[2]), Vec3(2 * dims[1], 2 * dims[1],
+                                                                dims[2])
+    colour = spec.palette[k % len(spec.palette)] if spec.palette else spec.rgba
+    rgba = tuple(_number(c, names, env) for c in colour)
+    if len(rgba) != 4 or not all(0 <= c <= 1 for c in rgba):
+        raise ValueError(f"a colour is 4 numbers in [0, 1] (r, g, b, a), got {list(rgba)}")
+    yaw = _number(spec.yaw, names, env)
+    orientation = Quat() if yaw == 0 else Quat(0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+    return ObjectState(object_id=spec.id.format_map(env), category=spec.category,
+                       pose=Pose(Vec3(*_xyz(spec.at, names, env)), orientation), size=size,
+                       shape=shape, rgba=(rgba[0], rgba[1], rgba[2], rgba[3]))
+
+
+def scene_of(task: str | Path, params: Mapping[str, int]) -> Scene:
+    """The shipped scene of ``task`` (or a scene file) for ``params``."""
+    return instantiate(load_scene(scene_path(str(task))), params)
+
+
+def graph_of(loaded: LoadedScene) -> Path:
+    """The graph file the scene names: beside the scene file."""
+    return Path(loaded.path).with_name(f"{loaded.spec.scene.task}.toml")
+
+
+__all__ = ["ExpressionError", "LoadedGraph", "LoadedScene", "Scene", "evaluate",
+           "graph_of", "instantiate", "load_scene", "scene_of", "scene_path"]

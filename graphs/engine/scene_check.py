@@ -1,0 +1,89 @@
+"""``eaog graph check`` of a scene file: what the expert approves of the world, by line.
+
+A scene passes when it parses and matches the schema, names a graph file beside it, builds
+with the graph's default parameters (every expression, place and shape valid), holds no two
+initial objects inside each other (a ring threaded on a rod is not an overlap; touching is
+not either), and has an object for every ``object=`` that the graph's actions name.
+"""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+from eaog.graphs.domains import DOMAINS
+from eaog.graphs.scene import LoadedScene, Scene, graph_of, instantiate, load_scene
+from eaog.graphs.spec import Diagnostic, Instantiator, SpecError, load
+from eaog.protocol.messages import CylinderShape, ObjectState, RingShape
+
+#: Objects may touch (a disk on the table) within this much (m).
+_TOUCH_M = 1e-6
+
+
+def check_scene(path: str | Path) -> list[Diagnostic]:
+    try:
+        loaded = load_scene(path)
+    except SpecError as error:
+        return error.diagnostics
+    graph_path = graph_of(loaded)
+    if not graph_path.exists():
+        return [loaded.diagnostic(("scene", "task"), f"the scene's task "
+                                  f"{loaded.spec.scene.task!r} has no graph file "
+                                  f"{graph_path.name} beside it")]
+    try:
+        graph = Instantiator(load(graph_path))
+        params = graph.parameters()
+        scene = instantiate(loaded, params)
+    except SpecError as error:
+        return error.diagnostics
+    return [*_overlaps(loaded, scene), *_unknown_objects(loaded, scene, graph, params)]
+
+
+def _index_of(loaded: LoadedScene, object_id: str) -> int:
+    """The ``[[object]]`` element an instantiated object came from (by its id template)."""
+    for i, spec in enumerate(loaded.spec.object):
+        prefix = spec.id.split("{", 1)[0]
+        if object_id == spec.id or ("{" in spec.id and object_id.startswith(prefix)):
+            return i
+    return 0
+
+
+def _box(obj: ObjectState) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    p, s = obj.pose.position, obj.size
+    return ((p.x - s.x / 2, p.y - s.y / 2, p.z - s.z / 2),
+            (p.x + s.x / 2, p.y + s.y / 2, p.z + s.z / 2))
+
+
+def _overlaps(loaded: LoadedScene, scene: Scene) -> list[Diagnostic]:
+    """Axis-aligned boxes that interpenetrate; a ring around a cylinder is threaded."""
+    problems = []
+    for a, b in itertools.combinations(scene.objects, 2):
+        shapes = {type(a.shape), type(b.shape)}
+        if shapes == {RingShape, CylinderShape}:
+            continue
+        (alo, ahi), (blo, bhi) = _box(a), _box(b)
+        depth = min(min(ahi[k], bhi[k]) - max(alo[k], blo[k]) for k in range(3))
+        if depth > _TOUCH_M:
+            problems.append(loaded.diagnostic(
+                ("object", _index_of(loaded, b.object_id)),
+                f"{b.object_id} overlaps {a.object_id} by {depth * 1000:.1f} mm at the start"))
+    return problems
+
+
+def _unknown_objects(loaded: LoadedScene, scene: Scene, graph: Instantiator,
+                     params: dict[str, int]) -> list[Diagnostic]:
+    """Every ``object=`` of the graph's actions (default parameters, the domain's example
+    stages) must be an object of the scene."""
+    ids = {o.object_id for o in scene.objects}
+    domain = graph.spec.task.domain
+    bindings = ([dict(s.binding) for s in DOMAINS[domain].example_stages(params)]
+                if domain is not None else [{}])
+    missing: set[str] = set()
+    for binding in bindings:
+        for arc in graph.instantiate(params, binding).arcs:
+            missing |= {a.params["object"] for a in arc.actions
+                        if "object" in a.params and a.params["object"] not in ids}
+    if not missing:
+        return []
+    return [loaded.diagnostic(("scene", "task"), f"the graph's actions name objects the scene "
+                              f"does not have: {', '.join(sorted(missing))}")]

@@ -1,0 +1,97 @@
+"""Scene files: the shipped Hanoi scene is the world the services used to build in Python,
+and the checker names the file and line of every broken scene."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import msgspec
+import pytest
+
+from eaog.graphs.check import check_file
+from eaog.graphs.scene import ExpressionError, evaluate, scene_of
+from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
+from tests.conftest import GRAPHS
+
+SCENE = GRAPHS / "hanoi.scene.toml"
+
+
+@pytest.mark.parametrize("disks", range(1, 7))
+def test_the_hanoi_scene_file_builds_the_hanoi_world(disks: int) -> None:
+    scene = scene_of("hanoi", {"disks": disks})
+    built = {o.object_id: msgspec.to_builtins(o) for o in hanoi_objects(HanoiLayout(disks))}
+    read = {o.object_id: msgspec.to_builtins(o) for o in scene.objects}
+    assert read.keys() == built.keys()
+    for object_id, expected in built.items():
+        assert _close(read[object_id], expected), object_id
+    assert sorted((f.predicate, *f.args) for f in scene.facts) == sorted(
+        ("on", f"disk{d}", "rodA") for d in range(1, disks + 1))
+    assert scene.places["rodC"] == pytest.approx((0.55, 0.50, 0.55))
+
+
+def _close(a: object, b: object) -> bool:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k]) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_close(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float) and isinstance(b, float):
+        return abs(a - b) < 1e-12
+    return a == b
+
+
+def test_expressions_are_arithmetic_only() -> None:
+    names = {"d": 2.0, "rodA": (0.5, -0.5, 0.55)}
+    assert evaluate("0.1 + 0.01 * (d - 1)", names) == pytest.approx(0.11)
+    assert evaluate("rodA.y * 2", names) == pytest.approx(-1.0)
+    assert evaluate("max(d, 3) ** 2 % 5", names) == pytest.approx(4.0)
+    assert evaluate(-3, names) == -3.0
+    for bad, why in (("__import__('os')", "only numbers"), ("d.x", "no place"),
+                     ("rodA + 1", "is a place"), ("e", "unknown name 'e'"),
+                     ("1 / (d - 2)", "divides by zero"), ("1 +", "not an arithmetic"),
+                     ("10.0 ** 400", "too large")):
+        with pytest.raises(ExpressionError, match=why):
+            evaluate(bad, names)
+
+
+def test_the_shipped_scene_passes_the_check() -> None:
+    assert check_file(SCENE) == []
+
+
+def _broken(tmp_path: Path, old: str, new: str) -> list[str]:
+    text = SCENE.read_text(encoding="utf-8")
+    assert old in text
+    path = tmp_path / "hanoi.scene.toml"
+    path.write_text(text.replace(old, new, 1), encoding="utf-8")
+    (tmp_path / "hanoi.toml").write_text((GRAPHS / "hanoi.toml").read_text(), encoding="utf-8")
+    return [str(d) for d in check_file(path)]
+
+
+def _line_of(tmp_path: Path, needle: str) -> int:
+    lines = (tmp_path / "hanoi.scene.toml").read_text().splitlines()
+    return next(i for i, line in enumerate(lines, 1) if needle in line)
+
+
+@pytest.mark.parametrize(("old", "new", "line_of", "message"), [
+    ('at = [0.65, 0.0, "table_top"]', 'at = [0.55, -0.50, "table_top"]', 'id = "rod{r}"',
+     "rodB overlaps rodA"),
+    ('"smallest_outer_radius + radius_step * (d - 1)"', '"smallest + radius_step * (d - 1)"',
+     'id = "disk{d}"', "unknown name 'smallest'"),
+    ('id = "disk{d}"', 'id = "ring{d}"', "task = ", "does not have: disk1"),
+    ('category = "table"', 'category = "table"\ncolour = "brown"', 'colour = ',
+     "unknown field `colour`"),
+    ('cylinder = ["rod_radius", "rod_height"]',
+     'cylinder = ["rod_radius", "rod_height"]\nbox = [1, 1, 1]', 'id = "rod{r}"',
+     "exactly one of box, cylinder and ring"),
+    ('foreach = { d = "disks" }\ncategory', 'foreach = { d = "rings" }\ncategory',
+     'foreach = { d = "rings" }', "not a parameter name"),
+    ('task = "hanoi"', 'task = "juggling"', 'task = ', "no graph file juggling.toml"),
+    ('rod_height = "disks * disk_thickness + 0.04"', 'rod_height = "disks * thick"',
+     "rod_height = ", "unknown name 'thick'"),
+])
+def test_a_broken_scene_is_reported_by_file_and_line(tmp_path: Path, old: str, new: str,
+                                                      line_of: str, message: str) -> None:
+    problems = _broken(tmp_path, old, new)
+    assert problems, "the checker found nothing"
+    line = _line_of(tmp_path, line_of)
+    assert any(p.startswith(f"{tmp_path / 'hanoi.scene.toml'}:{line}: ") and message in p
+               for p in problems), problems
