@@ -59,10 +59,10 @@ def port(text: str) -> int:
 def disks(text: str) -> int:
     """A number of Hanoi disks the scene can build (the gripper holds up to 6)."""
     value = positive(text)
-    from eaog.services.pr2.scene import HanoiLayout
+    from eaog.services.pr2.scene import hanoi_layout
 
     try:
-        HanoiLayout(value)
+        hanoi_layout(value)
     except ValueError as error:
         raise argparse.ArgumentTypeError(str(error)) from None
     return value

@@ -31,7 +31,7 @@ from eaog.protocol.messages import (
     KbUpdateResult,
 )
 from eaog.services.knowledge_base.kb import KnowledgeBase
-from eaog.services.pr2.scene import HanoiLayout
+from eaog.services.pr2.scene import hanoi_layout
 from eaog.services.program import Program
 from eaog.services.transport import Node, TransportConfig
 
@@ -45,7 +45,7 @@ class KnowledgeBaseConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unkn
     disks: int = 3
 
     def __post_init__(self) -> None:
-        HanoiLayout(self.disks)  # refuses disk counts the scene cannot build
+        hanoi_layout(self.disks)  # refuses disk counts the scene cannot build
 
 
 def hanoi_kb(disks: int) -> KnowledgeBase:

@@ -109,6 +109,41 @@ class HanoiLayout:
         return self.table_top + self.rod_height + 0.02 + self.disk_thickness / 2
 
 
+def hanoi_layout(disks: int, objects: Sequence[ObjectState] | None = None) -> HanoiLayout:
+    """The layout of the Hanoi scene file (``graphs/hanoi.scene.toml``) for ``disks`` (or of
+    ``objects``, a scene's): rods, table and rings as the file has them, so the TMP
+    Interface grounds actions in the world the KB and the robot hold. Raises ValueError for
+    a scene that is not a Hanoi scene, or rings the gripper cannot hold."""
+    if objects is None:
+        from eaog.graphs.scene import scene_of
+
+        objects = scene_of("hanoi", {"disks": disks}).objects
+    by_id = {o.object_id: o for o in objects}
+    table = by_id.get("table")
+    rods = {o.object_id.removeprefix("rod"): o for o in objects if o.category == "rod"}
+    rings: list[tuple[int, RingShape]] = sorted(
+        (int(o.object_id.removeprefix("disk")), o.shape) for o in objects
+        if o.category == "disk" and isinstance(o.shape, RingShape))
+    if table is None or not isinstance(table.shape, BoxShape) or not rods or \
+            len(rings) != disks or any(not isinstance(r.shape, CylinderShape)
+                                       for r in rods.values()):
+        raise ValueError("a Hanoi scene has a box 'table', cylinder rods 'rodX' and "
+                         f"{disks} ring disks 'disk1'..'disk{disks}'")
+    first = rings[0][1]
+    step = ((rings[-1][1].outer_radius - first.outer_radius) / (disks - 1) if disks > 1
+            else HanoiLayout.radius_step)
+    rod_shape = next(iter(rods.values())).shape
+    assert isinstance(rod_shape, CylinderShape)
+    half = table.shape.half_extents
+    return HanoiLayout(
+        disks, rods={k: (o.pose.position.x, o.pose.position.y) for k, o in sorted(rods.items())},
+        table_center=(table.pose.position.x, table.pose.position.y),
+        table_half=(half.x, half.y), table_top=table.pose.position.z + half.z,
+        table_thickness=2 * half.z, rod_radius=rod_shape.radius,
+        disk_thickness=first.thickness, hole_radius=first.inner_radius,
+        smallest_outer_radius=first.outer_radius, radius_step=step)
+
+
 def _pose(xyz: tuple[float, float, float]) -> Pose:
     return Pose(Vec3(*xyz), Quat())
 

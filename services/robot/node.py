@@ -43,7 +43,7 @@ from eaog.protocol.messages import (
     TruthRequest,
 )
 from eaog.services.pr2.model import ARM_AGENTS
-from eaog.services.pr2.scene import HanoiLayout
+from eaog.services.pr2.scene import hanoi_layout
 from eaog.services.program import Program
 from eaog.services.robot.sim import RobotSim, frame_to_image
 from eaog.services.transport import Node, TransportConfig
@@ -60,7 +60,7 @@ class RobotNodeConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
     gui: bool = False
 
     def __post_init__(self) -> None:
-        HanoiLayout(self.disks)  # refuses disk counts the scene cannot build
+        hanoi_layout(self.disks)  # refuses disk counts the scene cannot build
         if self.frames_remembered < 1:
             raise ValueError("frames_remembered must be at least 1")
 
@@ -121,8 +121,8 @@ class RobotService:
 def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Event,
         ready: Callable[[RobotService], None] | None = None) -> None:
     """Serve the robot until ``stop``; node and physics client closed on every way out."""
-    layout = HanoiLayout(config.disks)
     scene = scene_of("hanoi", {"disks": config.disks})
+    layout = hanoi_layout(config.disks, scene.objects)
     with RobotSim(layout, gui=config.gui, objects=scene.objects) as sim, \
             Node(transport, name=SERVICE) as node:
         service = RobotService(sim, lambda joints: node.publish(keys.JOINT_STATES, joints),

@@ -44,7 +44,7 @@ from eaog.protocol.messages import (
     RobotStateQuery,
 )
 from eaog.services.pr2.model import ARM_AGENTS
-from eaog.services.pr2.scene import HanoiLayout
+from eaog.services.pr2.scene import hanoi_layout
 from eaog.services.program import Program
 from eaog.services.tmp_interface.interface import TmpConfig, TmpInterface
 from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
@@ -135,7 +135,7 @@ class TmpInterfaceService:
 def run(disks: int, tmp_config: TmpConfig, transport: TransportConfig, stop: threading.Event,
         start_timeout_s: float = 180.0,
         ready: Callable[[TmpInterfaceService], None] | None = None) -> None:
-    layout = HanoiLayout(disks)
+    layout = hanoi_layout(disks)  # the scene file's rods, table and rings
     with Node(transport, name=SERVICE) as node:
         if not node.wait_for(NEEDS, start_timeout_s, stop):
             return
@@ -163,7 +163,7 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _configure(args: argparse.Namespace) -> tuple[int, TmpConfig]:
-    HanoiLayout(args.disks)  # refuses disk counts the scene cannot build
+    hanoi_layout(args.disks)  # refuses disk counts the scene cannot build
     return args.disks, TmpConfig(seed=args.seed)
 
 

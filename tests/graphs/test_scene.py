@@ -95,3 +95,33 @@ def test_a_broken_scene_is_reported_by_file_and_line(tmp_path: Path, old: str, n
     line = _line_of(tmp_path, line_of)
     assert any(p.startswith(f"{tmp_path / 'hanoi.scene.toml'}:{line}: ") and message in p
                for p in problems), problems
+
+
+@pytest.mark.parametrize("disks", range(1, 7))
+def test_the_layout_the_tmp_interface_grounds_in_comes_from_the_scene(disks: int) -> None:
+    from dataclasses import astuple
+
+    from eaog.services.pr2.scene import hanoi_layout
+
+    assert _close(list(map(_plain, astuple(hanoi_layout(disks)))),
+                  list(map(_plain, astuple(HanoiLayout(disks)))))
+
+
+def test_a_rod_moved_in_the_scene_moves_where_the_tmp_interface_grounds() -> None:
+    import msgspec as ms
+
+    from eaog.protocol.messages import Vec3
+    from eaog.services.pr2.scene import hanoi_layout
+
+    objects = [ms.structs.replace(o, pose=ms.structs.replace(o.pose, position=Vec3(
+        0.60, 0.0, o.pose.position.z))) if o.object_id == "rodB" else o
+        for o in scene_of("hanoi", {"disks": 3}).objects]
+    assert hanoi_layout(3, objects).rods["B"] == pytest.approx((0.60, 0.0))
+    with pytest.raises(ValueError, match="a Hanoi scene has"):
+        hanoi_layout(3, [o for o in objects if o.object_id != "table"])
+
+
+def _plain(value: object) -> object:
+    if isinstance(value, dict):
+        return {k: list(v) for k, v in sorted(value.items())}
+    return list(value) if isinstance(value, tuple) else value
