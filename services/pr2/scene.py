@@ -150,8 +150,10 @@ def _pose(xyz: tuple[float, float, float]) -> Pose:
 
 def hanoi_objects(layout: HanoiLayout,
                   stacks: Mapping[str, Sequence[int]] | None = None) -> list[ObjectState]:
-    """The scene as world-model objects; ``stacks`` lists each rod's disks bottom to top
-    (default: every disk on rod A, largest at the bottom)."""
+    """The objects of any Hanoi layout with any ``stacks`` (each rod's disks bottom to top;
+    default: every disk on rod A, largest at the bottom): for tests that set up a world the
+    scene file does not start in. The services read ``graphs/hanoi.scene.toml``; a test
+    checks that the two agree on the start."""
     if stacks is None:
         stacks = {"A": list(range(layout.disks, 0, -1)), "B": [], "C": []}
     objects = [ObjectState(

@@ -123,7 +123,7 @@ def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Eve
     """Serve the robot until ``stop``; node and physics client closed on every way out."""
     scene = scene_of("hanoi", {"disks": config.disks})
     layout = hanoi_layout(config.disks, scene.objects)
-    with RobotSim(layout, gui=config.gui, objects=scene.objects) as sim, \
+    with RobotSim(layout, scene.objects, gui=config.gui) as sim, \
             Node(transport, name=SERVICE) as node:
         service = RobotService(sim, lambda joints: node.publish(keys.JOINT_STATES, joints),
                                lambda image: node.publish(keys.CAMERA_IMAGE, image),

@@ -47,7 +47,7 @@ from eaog.services.pr2.model import (
     disable_srdf_pairs,
     joint_steps,
 )
-from eaog.services.pr2.scene import HanoiLayout, build_bodies, hanoi_objects, pose_from
+from eaog.services.pr2.scene import HanoiLayout, build_bodies, pose_from
 
 #: Largest joint change between two collision checks (rad).
 MAX_STEP_RAD = EXECUTION_STEP_RAD
@@ -181,11 +181,10 @@ def _grip_width(shape: Shape) -> float:
 class RobotSim:
     """The PR2 and the Hanoi scene in one physics client that belongs to this object."""
 
-    def __init__(self, layout: HanoiLayout, stacks: Mapping[str, Sequence[int]] | None = None,
-                 gui: bool = False, obstacles: Sequence[ObjectState] = (), *,
-                 objects: Sequence[ObjectState] | None = None) -> None:
-        """The world is ``objects`` (a scene's, ``graphs/TASK.scene.toml``), or the Hanoi
-        scene with ``stacks``; ``obstacles`` are fixed bodies beyond it (``obstacle``)."""
+    def __init__(self, layout: HanoiLayout, objects: Sequence[ObjectState], gui: bool = False,
+                 obstacles: Sequence[ObjectState] = ()) -> None:
+        """The world is ``objects`` (the scene's, ``graphs/TASK.scene.toml``); ``obstacles``
+        are fixed bodies beyond it (category ``obstacle``)."""
         self.layout = layout
         self.client = connect(gui)
         try:
@@ -193,8 +192,7 @@ class RobotSim:
             disable_srdf_pairs(self.robot)
             self.robot.set_joints([self.robot.joint["head_pan_joint"],
                                    self.robot.joint["head_tilt_joint"]], [HEAD_PAN, HEAD_TILT])
-            world = hanoi_objects(layout, stacks) if objects is None else list(objects)
-            self._objects = {o.object_id: o for o in [*world, *obstacles]}
+            self._objects = {o.object_id: o for o in [*objects, *obstacles]}
             self._bodies = build_bodies(self.client, list(self._objects.values()))
             #: Opening at start: wide enough for every graspable object.
             self.open_gap = opening_for_wall(max(

@@ -20,7 +20,7 @@ from eaog.protocol.messages import (
     Trajectory,
 )
 from eaog.services.pr2.model import HOME, Pr2, connect, gripper_angle_for_gap
-from eaog.services.pr2.scene import HanoiLayout
+from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
 from eaog.services.robot.sim import RobotSim
 
 LAYOUT = HanoiLayout(3)
@@ -117,7 +117,7 @@ def ik_left() -> Iterator[ArmIK]:
 
 @pytest.fixture
 def sim() -> Iterator[RobotSim]:
-    with RobotSim(LAYOUT) as world:
+    with RobotSim(LAYOUT, hanoi_objects(LAYOUT)) as world:
         yield world
 
 

@@ -71,7 +71,7 @@ def _loop(obstacles: list[ObjectState], known: bool = True) -> Iterator[Loop]:
     turns out different from the robot's model of it)."""
     layout = HanoiLayout(1)
     stacks = {"A": [1], "B": [], "C": []}
-    sim = RobotSim(layout, stacks, obstacles=obstacles)
+    sim = RobotSim(layout, hanoi_objects(layout, stacks), obstacles=obstacles)
     robot = RobotLink(sim)
     kb = KnowledgeBase([*hanoi_objects(layout, stacks), *(obstacles if known else [])],
                        [Fact("on", ["disk1", "rodA"])], robot.measured_state())
