@@ -9,10 +9,21 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from eaog.deploy.cli import bench, graph, inspect, plan, recover, replay, run, service, up
+from eaog.deploy.cli import (
+    bench,
+    graph,
+    inspect,
+    plan,
+    recover,
+    replay,
+    run,
+    scene,
+    service,
+    up,
+)
 
 #: In the order ``eaog --help`` lists them.
-VERBS = (graph, plan, run, up, service, replay, inspect, recover, bench)
+VERBS = (graph, scene, plan, run, up, service, replay, inspect, recover, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

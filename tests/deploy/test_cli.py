@@ -101,7 +101,8 @@ def test_bad_arguments_are_refused_before_anything_runs(argv: list[str], message
     assert f"usage: eaog {argv[0]}" in err  # the program's own name, not python -m ...
 
 
-VERBS = [["graph"], ["graph", "check"], ["graph", "render"], ["plan"], ["run"], ["up"],
+VERBS = [["graph"], ["graph", "check"], ["graph", "render"], ["scene"], ["scene", "render"],
+         ["plan"], ["run"], ["up"],
          ["service"], ["replay"], ["inspect"], ["recover"], ["bench"],
          ["bench", "task-planning"], ["bench", "hanoi"], ["bench", "stack"], ["bench", "rpc"]]
 
