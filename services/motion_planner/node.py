@@ -1,4 +1,5 @@
-"""The motion planner service of one arm: :class:`MotionPlanner` served over a Node.
+"""The motion planner service of one agent: an arm's :class:`MotionPlanner` (joint space) or
+the base's :class:`BasePlanner` (SE(2)), served over a Node.
 
 - Subscribes: ``keys.KB_SNAPSHOT`` (``eaog/kb/snapshot``, ``KbSnapshot``) ->
   :meth:`MotionPlanner.update_world` for each newer revision.
@@ -23,18 +24,24 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
+from typing import Final, Protocol
 
 import msgspec
 
 from eaog.protocol import keys
 from eaog.protocol.keys import CallPolicy
 from eaog.protocol.messages import KbQuery, KbSnapshot, PlanRequest, PlanResult
+from eaog.services.motion_planner.base import AGENT as BASE_AGENT
+from eaog.services.motion_planner.base import BasePlanner, BasePlannerConfig
 from eaog.services.motion_planner.service import MotionPlanner, MotionPlannerConfig
 from eaog.services.pr2.model import ARM_AGENTS
 from eaog.services.program import Program
 from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
 
 log = logging.getLogger(__name__)
+
+#: The agents a motion planner process can plan for.
+AGENTS: Final = (*ARM_AGENTS, BASE_AGENT)
 
 
 class MotionPlannerNodeConfig(msgspec.Struct, frozen=True, kw_only=True,
@@ -43,6 +50,8 @@ class MotionPlannerNodeConfig(msgspec.Struct, frozen=True, kw_only=True,
 
     agent: str
     planner: MotionPlannerConfig = msgspec.field(default_factory=MotionPlannerConfig)
+    #: The base's planner (``agent = "base"``): its room and steps.
+    base: BasePlannerConfig = msgspec.field(default_factory=BasePlannerConfig)
     #: Deadline of each start-up KB query (retried with the same id inside it); short, as
     #: SIGINT is noticed only between queries.
     kb_deadline_s: float = 2.0
@@ -54,9 +63,9 @@ class MotionPlannerNodeConfig(msgspec.Struct, frozen=True, kw_only=True,
     revision_wait_s: float = 10.0
 
     def __post_init__(self) -> None:
-        if self.agent not in ARM_AGENTS:
-            raise ValueError(f"no motion planner for {self.agent!r}; arms: "
-                             f"{', '.join(ARM_AGENTS)}")
+        if self.agent not in AGENTS:
+            raise ValueError(f"no motion planner for {self.agent!r}; agents: "
+                             f"{', '.join(AGENTS)}")
         if self.kb_deadline_s <= 0 or self.start_timeout_s <= 0:
             raise ValueError("kb_deadline_s and start_timeout_s must be positive")
 
@@ -65,11 +74,22 @@ class NoWorld(TimeoutError):
     """No knowledge base answered before the start-up timeout."""
 
 
+class Planner(Protocol):
+    """What the node needs of a planner core: an arm's (``MotionPlanner``, joint space) or
+    the base's (``BasePlanner``, SE(2))."""
+
+    revision: int
+
+    def update_world(self, snapshot: KbSnapshot) -> None: ...
+
+    def plan(self, request: PlanRequest) -> PlanResult: ...
+
+
 class MotionPlannerService:
     """The planner behind a lock: snapshots (subscriber worker) and plan requests (server
     worker) run on different threads, and a world must not change under a running plan."""
 
-    def __init__(self, planner: MotionPlanner, revision_wait_s: float = 10.0) -> None:
+    def __init__(self, planner: Planner, revision_wait_s: float = 10.0) -> None:
         self._planner = planner
         self._lock = threading.Lock()
         self._newer = threading.Condition(self._lock)
@@ -125,8 +145,10 @@ def run(config: MotionPlannerNodeConfig, transport: TransportConfig, stop: threa
     """Serve ``config.agent``'s plans until ``stop``; False if stopped before a world came.
     Node and pybullet client are closed on every way out."""
     name = keys.PLAN.owner_of(agent=config.agent)
-    with MotionPlanner(config.agent, config.planner) as planner, \
-            Node(transport, name=name) as node:
+    core: BasePlanner | MotionPlanner = (
+        BasePlanner(config.base) if config.agent == BASE_AGENT
+        else MotionPlanner(config.agent, config.planner))
+    with core as planner, Node(transport, name=name) as node:
         service = MotionPlannerService(planner, config.revision_wait_s)
         # Subscribe before asking, so no revision published in between is missed.
         node.subscribe(keys.KB_SNAPSHOT, service.on_snapshot)
@@ -142,8 +164,9 @@ def run(config: MotionPlannerNodeConfig, transport: TransportConfig, stop: threa
 
 
 def _arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--agent", "--arm", required=True, choices=ARM_AGENTS,
-                        help="the agent whose motions this process plans")
+    parser.add_argument("--agent", "--arm", required=True, choices=AGENTS,
+                        help="the agent whose motions this process plans (an arm in joint "
+                        "space, the base in SE(2))")
 
 
 PROGRAM = Program(
