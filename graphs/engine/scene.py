@@ -20,7 +20,6 @@ import ast
 import itertools
 import math
 import operator
-import tomllib
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,13 +29,12 @@ import msgspec
 
 from eaog.graphs.spec import (
     GRAPHS_DIR,
-    Diagnostic,
     ForEach,
+    Loaded,
     LoadedGraph,
-    Locator,
     SpecError,
     Where,
-    _where_from_msgspec,
+    read_spec,
 )
 from eaog.protocol.messages import (
     BoxShape,
@@ -113,14 +111,7 @@ class Scene:
     constants: Mapping[str, float]
 
 
-@dataclass
-class LoadedScene:
-    path: str
-    spec: SceneFile
-    locator: Locator
-
-    def diagnostic(self, where: Where, message: str) -> Diagnostic:
-        return Diagnostic(self.path, self.locator.line(where), message)
+LoadedScene = Loaded[SceneFile]
 
 
 def scene_path(task: str) -> Path:
@@ -136,23 +127,7 @@ def scene_path(task: str) -> Path:
 
 def load_scene(path: str | Path) -> LoadedScene:
     """Parse and schema-check a scene file; raise :class:`SpecError` with lines on failure."""
-    name = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as error:
-        raise SpecError([Diagnostic(name, 1, f"cannot read the file: {error}")]) from None
-    locator = Locator(text)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as error:
-        raise SpecError([Diagnostic(name, getattr(error, "lineno", 1) or 1,
-                                    f"TOML syntax: {error}")]) from None
-    try:
-        spec = msgspec.convert(data, SceneFile)
-    except msgspec.ValidationError as error:
-        where = _where_from_msgspec(str(error))
-        raise SpecError([Diagnostic(name, locator.line(where), str(error))]) from None
-    return LoadedScene(name, spec, locator)
+    return read_spec(path, SceneFile)
 
 
 # --- expressions ----------------------------------------------------------------------------

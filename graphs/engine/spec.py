@@ -18,7 +18,7 @@ from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 import msgspec
 
@@ -208,29 +208,44 @@ def _where_from_msgspec(message: str) -> Where:
     return tuple(parts)
 
 
+S = TypeVar("S", bound=msgspec.Struct)
+
+
 @dataclass
-class LoadedGraph:
-    """A parsed, schema-valid graph file and the means to point at its lines."""
+class Loaded(Generic[S]):
+    """A parsed, schema-valid file (graph or scene) and the means to point at its lines."""
 
     path: str
-    spec: GraphFile
+    spec: S
     locator: Locator
 
     def diagnostic(self, where: Where, message: str) -> Diagnostic:
         return Diagnostic(self.path, self.locator.line(where), message)
 
 
+LoadedGraph = Loaded[GraphFile]
+
+
 def load(path: str | Path) -> LoadedGraph:
     """Parse and schema-check a graph file; raise :class:`SpecError` with lines on failure."""
+    return read_spec(path, GraphFile)
+
+
+def read_spec(path: str | Path, kind: type[S]) -> Loaded[S]:
+    """Parse and schema-check a file of ``kind``; :class:`SpecError` with lines on failure."""
     name = str(path)
     try:
         text = Path(path).read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as error:
         raise SpecError([Diagnostic(name, 1, f"cannot read the file: {error}")]) from None
-    return loads(text, name)
+    return parse_spec(text, name, kind)
 
 
 def loads(text: str, name: str = "<graph>") -> LoadedGraph:
+    return parse_spec(text, name, GraphFile)
+
+
+def parse_spec(text: str, name: str, kind: type[S]) -> Loaded[S]:
     locator = Locator(text)
     try:
         data = tomllib.loads(text)
@@ -239,11 +254,11 @@ def loads(text: str, name: str = "<graph>") -> LoadedGraph:
         line = int(match.group(1)) if match else 1
         raise SpecError([Diagnostic(name, line, f"TOML syntax: {error}")]) from None
     try:
-        spec = msgspec.convert(data, GraphFile)
+        spec = msgspec.convert(data, kind)
     except msgspec.ValidationError as error:
         where = _where_from_msgspec(str(error))
         raise SpecError([Diagnostic(name, locator.line(where), str(error))]) from None
-    return LoadedGraph(name, spec, locator)
+    return Loaded(name, spec, locator)
 
 
 # --- instantiation --------------------------------------------------------------------------
