@@ -313,7 +313,8 @@ def _salvage(f: IO[bytes], path: Path, reason: str) -> Recording:
 def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> int:
     """Rewrite what :func:`open_recording` finds in ``src`` (salvaged or not) as a whole,
     indexed MCAP at ``dst``, keeping channels, schemas and metadata as recorded, messages in
-    log-time order. Returns the number of messages written; ``dst`` must not exist."""
+    the order :meth:`Recording.messages` yields them. Returns the number of messages
+    written; ``dst`` must not exist."""
     recording = open_recording(src)
     with open(dst, "xb") as f:
         writer = Writer(f, chunk_size=1024 * 1024, compression=CompressionType.ZSTD)
