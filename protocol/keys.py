@@ -242,6 +242,12 @@ PLANNER_STATUS: Topic[m.PlannerStatus] = Topic(
     "planner_status", "eaog/tp/status", m.PlannerStatus, owner="task_planner",
     doc="mission progress after every decision")
 
+# --- devices ------------------------------------------------------------------------------
+DEVICE: Rpc[m.DeviceRequest, m.DeviceAck] = Rpc(
+    "device", "eaog/device/{agent}/cycle", m.DeviceRequest, m.DeviceAck,
+    owner="device_{agent}", callers=("tmp_interface", "client"), deadline=_s(20.0, 3),
+    doc="start a device's cycle on what is inside it, or ask how it is doing")
+
 # --- every service --------------------------------------------------------------------------
 STATS: Rpc[m.StatsRequest, m.NodeStats] = Rpc(
     "stats", "eaog/stats/{service}", m.StatsRequest, m.NodeStats,
@@ -251,7 +257,8 @@ ALIVE = Liveliness("alive", "eaog/alive/{service}",
                    "liveliness token: the service is up and ready")
 
 RPCS: tuple[Rpc[Any, Any], ...] = (PERCEIVE, KB_DETECT, KB_QUERY, KB_UPDATE, ACTION, PLAN,
-                                   EXECUTE, CAMERA, ROBOT_STATE, TRUTH, MISSION, STATS)
+                                   EXECUTE, CAMERA, ROBOT_STATE, TRUTH, MISSION, DEVICE,
+                                   STATS)
 TOPICS: tuple[Topic[Any], ...] = (KB_SNAPSHOT, CAMERA_IMAGE, JOINT_STATES, PLANNER_STATUS)
 #: Every channel a sample may travel on: each topic, and both halves of each Rpc.
 CHANNELS: tuple[Channel[Any], ...] = (

@@ -124,6 +124,9 @@ class FailureReason(enum.StrEnum):
     INJECTED = "injected"
     INVALID_REQUEST = "invalid_request"
     DUPLICATE = "duplicate"
+    DEVICE_BUSY = "device_busy"  # a cycle is running
+    DEVICE_EMPTY = "device_empty"  # nothing inside to work on
+    NOT_INSIDE = "not_inside"  # an object the action names is not in the device
 
 
 # --- symbolic actions -----------------------------------------------------------------------
@@ -467,6 +470,41 @@ class GroundTruth(msgspec.Struct, frozen=True, tag="ground_truth"):
     found: bool = True  # False: the frame is older than the simulator remembers
 
 
+# --- devices (lab equipment as agents) ------------------------------------------------------
+
+
+class DeviceCommand(enum.StrEnum):
+    START = "start"  # begin a cycle on what is inside; answered at once
+    STATUS = "status"  # is a cycle running, and what did the last one make true
+
+
+class DeviceRequest(msgspec.Struct, frozen=True, tag="device_request"):
+    """Ask a device to start its cycle (``action``, e.g. ``sterilise``, on ``objects``, each
+    of which must be inside it), or how it is doing."""
+
+    request_id: str
+    device: str
+    command: DeviceCommand
+    action: str = ""
+    objects: list[str] = []
+
+
+class DeviceAck(msgspec.Struct, frozen=True, tag="device_ack"):
+    """The device's answer. ``running``: a cycle is under way (``remaining_s`` left);
+    ``facts``: what the last finished cycle made true, in the KB at ``kb_revision``."""
+
+    request_id: str
+    device: str
+    outcome: Outcome
+    reason: FailureReason = FailureReason.NONE
+    detail: str = ""
+    running: bool = False
+    remaining_s: float = 0.0
+    cycles: int = 0
+    facts: list[Fact] = []
+    kb_revision: int = -1
+
+
 # --- status -------------------------------------------------------------------------------
 
 
@@ -614,4 +652,6 @@ WIRE_TYPES: tuple[type[msgspec.Struct], ...] = (
     ExecuteAck,
     JointStates,
     PlannerStatus,
+    DeviceRequest,
+    DeviceAck,
 )
