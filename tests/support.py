@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import socket
 import subprocess
 import sys
 import threading
+import uuid
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import IO, Any
 
@@ -91,3 +94,26 @@ def start_router(*extra: str) -> RouterProcess:
 
 def client_config(endpoint: str, **overrides: Any) -> TransportConfig:
     return TransportConfig(mode="client", connect=(endpoint,), **overrides)
+
+
+@contextlib.contextmanager
+def services_in_process(*services: tuple[str, list[str]]) -> Iterator[TransportConfig]:
+    """The named service programs (with their arguments), each in a thread over a fresh
+    in-process network, as ``eaog run --in-process`` composes them; stopped on the way out.
+    Yields the network's transport for the test's own node."""
+    from eaog.services.program import program
+
+    transport = TransportConfig(connect=(f"inproc/test-{uuid.uuid4().hex[:8]}",))
+    stop = threading.Event()
+    threads = []
+    for name, args in services:
+        _, body = program(name).prepare(args, transport, announce=False)
+        threads.append(threading.Thread(target=body, args=(stop,), daemon=True,
+                                        name=f"test:{name}"))
+        threads[-1].start()
+    try:
+        yield transport
+    finally:
+        stop.set()
+        for thread in threads:
+            thread.join(timeout=15)

@@ -17,7 +17,6 @@ Base's start state, the robot's ground truth, the checker. Errors name the file 
 from __future__ import annotations
 
 import ast
-import itertools
 import math
 import operator
 from collections.abc import Callable, Iterator, Mapping
@@ -34,6 +33,7 @@ from eaog.graphs.spec import (
     LoadedGraph,
     SpecError,
     Where,
+    foreach_values,
     read_spec,
 )
 from eaog.protocol.messages import (
@@ -193,22 +193,6 @@ def evaluate(text: Number, names: Mapping[str, Any]) -> float:
 # --- instantiation --------------------------------------------------------------------------
 
 
-def _copies(spec: ForEach, params: Mapping[str, int]) -> Iterator[dict[str, str]]:
-    names = list(spec)
-    ranges: list[list[str]] = []
-    for name in names:
-        values = spec[name]
-        if isinstance(values, list):
-            ranges.append(list(values))
-        elif values in params:
-            ranges.append([str(i) for i in range(1, params[values] + 1)])
-        else:
-            raise ExpressionError(f"foreach {name} = {values!r}: not a parameter name or a "
-                                  f"list of values")
-    for combo in itertools.product(*ranges):
-        yield dict(zip(names, combo, strict=True))
-
-
 def _numbers(env: Mapping[str, str]) -> dict[str, float]:
     out = {}
     for name, text in env.items():
@@ -235,8 +219,8 @@ def instantiate(loaded: LoadedScene, params: Mapping[str, int]) -> Scene:
 
     def each(where: Where, foreach: ForEach) -> Iterator[tuple[int, dict[str, str]]]:
         try:
-            yield from enumerate(_copies(foreach, params))
-        except ExpressionError as error:
+            yield from enumerate(foreach_values(foreach, params))
+        except ValueError as error:
             errors.append(loaded.diagnostic((*where, "foreach"), str(error)))
 
     for i, place in enumerate(spec.place):

@@ -264,6 +264,24 @@ def parse_spec(text: str, name: str, kind: type[S]) -> Loaded[S]:
 # --- instantiation --------------------------------------------------------------------------
 
 
+def foreach_values(spec: ForEach, params: Mapping[str, int]) -> Iterator[dict[str, str]]:
+    """Every assignment of a ``foreach`` table: a parameter's name ranges over 1..its value,
+    a list over its values. Raises ValueError (before yielding) for anything else."""
+    names = list(spec)
+    ranges: list[list[str]] = []
+    for name in names:
+        values = spec[name]
+        if isinstance(values, list):
+            ranges.append(list(values))
+        elif values in params:
+            ranges.append([str(i) for i in range(1, params[values] + 1)])
+        else:
+            raise ValueError(f"foreach {name} = {values!r}: not a parameter name or a list "
+                             "of values")
+    for combo in itertools.product(*ranges):
+        yield dict(zip(names, combo, strict=True))
+
+
 class _Strict(dict[str, str]):
     def __missing__(self, key: str) -> str:
         raise KeyError(key)
@@ -317,22 +335,12 @@ class Instantiator:
 
     def _domain_of(self, spec: ForEach, env: Mapping[str, str], where: Where,
                    errors: list[Diagnostic]) -> Iterator[dict[str, str]]:
-        """Every assignment of a ``foreach`` table: an int parameter ranges over 1..value."""
-        names = list(spec)
-        ranges: list[list[str]] = []
-        for name in names:
-            values = spec[name]
-            if isinstance(values, list):
-                ranges.append(list(values))
-            elif values in self.spec.parameters:
-                ranges.append([str(i) for i in range(1, int(env[values]) + 1)])
-            else:
-                errors.append(self.loaded.diagnostic(
-                    (*where, "foreach"), f"foreach {name} = {values!r}: not a parameter name "
-                    "or a list of values"))
-                return
-        for combo in itertools.product(*ranges):
-            yield dict(zip(names, combo, strict=True))
+        """Every assignment of a ``foreach`` table (see :func:`foreach_values`)."""
+        params = {name: int(env[name]) for name in self.spec.parameters}
+        try:
+            yield from foreach_values(spec, params)
+        except ValueError as error:
+            errors.append(self.loaded.diagnostic((*where, "foreach"), str(error)))
 
     def instantiate(self, params: Mapping[str, int],
                     binding: Mapping[str, str] | None = None) -> Instance:

@@ -4,7 +4,6 @@ with its reason, and the cycle's facts in the knowledge base when it ends."""
 from __future__ import annotations
 
 import threading
-import uuid
 
 import pytest
 
@@ -25,8 +24,8 @@ from eaog.protocol.messages import (
     Vec3,
 )
 from eaog.services.device.device import Device, DeviceConfig
-from eaog.services.program import program
-from eaog.services.transport import Node, TransportConfig
+from eaog.services.transport import Node
+from tests.support import services_in_process
 
 CONFIG = DeviceConfig(name="steriliser", action="sterilise", effect="sterilised", cycle_s=0.3)
 
@@ -90,39 +89,28 @@ def test_bad_device_configs_are_refused() -> None:
 
 def test_the_device_service_and_the_knowledge_base_over_a_node() -> None:
     """``eaog service device`` beside the real KB, composed over an in-process network."""
-    transport = TransportConfig(connect=(f"inproc/device-{uuid.uuid4().hex[:8]}",))
-    stop = threading.Event()
-    threads = []
-    for name, args in (("knowledge_base", ["--disks", "1"]),
-                       ("device", ["--agent", "steriliser", "--action", "sterilise",
-                                   "--effect", "sterilised", "--cycle-s", "0.2"])):
-        _, body = program(name).prepare(args, transport, announce=False)
-        threads.append(threading.Thread(target=body, args=(stop,), daemon=True))
-        threads[-1].start()
-    try:
-        with Node(transport, name="test") as client:
-            client.wait_for(["knowledge_base", "device_steriliser"], 60)
-            empty = client.call(keys.DEVICE, start("c0", "disk1"), agent="steriliser")
-            assert empty.reason is FailureReason.DEVICE_EMPTY
-            client.call(keys.KB_UPDATE, KbUpdate("put", "test",
-                                                 add_facts=[Fact("in", ["disk1", "steriliser"])]))
-            started = client.call(keys.DEVICE, start("c1", "disk1"), agent="steriliser")
-            assert started.outcome is Outcome.SUCCEEDED and started.running
-            busy = client.call(keys.DEVICE, start("c2", "disk1"), agent="steriliser")
-            assert busy.reason is FailureReason.DEVICE_BUSY
-            done = started
-            for k in range(200):  # bounded: the cycle lasts 0.2 s
-                done = client.call(keys.DEVICE, DeviceRequest(f"st{k}", "steriliser",
-                                                              DeviceCommand.STATUS),
-                                   agent="steriliser")
-                if not done.running:
-                    break
-                threading.Event().wait(0.05)
-            assert (done.running, done.cycles) == (False, 1)
-            snapshot = client.call(keys.KB_QUERY, KbQuery("after", min_revision=done.kb_revision))
-            assert Fact("sterilised", ["disk1"]) in snapshot.facts
-            assert snapshot.revision >= done.kb_revision > 0
-    finally:
-        stop.set()
-        for thread in threads:
-            thread.join(timeout=15)
+    device = ["--agent", "steriliser", "--action", "sterilise", "--effect", "sterilised",
+              "--cycle-s", "0.2"]
+    with services_in_process(("knowledge_base", ["--disks", "1"]), ("device", device)) \
+            as transport, Node(transport, name="test") as client:
+        client.wait_for(["knowledge_base", "device_steriliser"], 60)
+        empty = client.call(keys.DEVICE, start("c0", "disk1"), agent="steriliser")
+        assert empty.reason is FailureReason.DEVICE_EMPTY
+        client.call(keys.KB_UPDATE, KbUpdate("put", "test",
+                                             add_facts=[Fact("in", ["disk1", "steriliser"])]))
+        started = client.call(keys.DEVICE, start("c1", "disk1"), agent="steriliser")
+        assert started.outcome is Outcome.SUCCEEDED and started.running
+        busy = client.call(keys.DEVICE, start("c2", "disk1"), agent="steriliser")
+        assert busy.reason is FailureReason.DEVICE_BUSY
+        done = started
+        for k in range(200):  # bounded: the cycle lasts 0.2 s
+            done = client.call(keys.DEVICE, DeviceRequest(f"st{k}", "steriliser",
+                                                          DeviceCommand.STATUS),
+                               agent="steriliser")
+            if not done.running:
+                break
+            threading.Event().wait(0.05)
+        assert (done.running, done.cycles) == (False, 1)
+        snapshot = client.call(keys.KB_QUERY, KbQuery("after", min_revision=done.kb_revision))
+        assert Fact("sterilised", ["disk1"]) in snapshot.facts
+        assert snapshot.revision >= done.kb_revision > 0

@@ -101,34 +101,20 @@ def test_bad_config_is_refused() -> None:
 def test_the_base_planner_serves_over_a_node_with_the_knowledge_bases_world() -> None:
     """``eaog service motion_planner --agent base`` and the KB, composed over an in-process
     network: the base drives back from the Hanoi table; into the table it may not."""
-    import threading
-    import uuid
-
     from eaog.protocol import keys
-    from eaog.services.program import program
-    from eaog.services.transport import Node, TransportConfig
+    from eaog.services.transport import Node
+    from tests.support import services_in_process
 
-    transport = TransportConfig(connect=(f"inproc/base-{uuid.uuid4().hex[:8]}",))
-    stop = threading.Event()
-    threads = []
-    for name, args in (("knowledge_base", ["--disks", "1"]),
-                       ("motion_planner", ["--agent", "base"])):
-        _, body = program(name).prepare(args, transport, announce=False)
-        threads.append(threading.Thread(target=body, args=(stop,), daemon=True))
-        threads[-1].start()
-    try:
-        with Node(transport, name="test") as client:
-            client.wait_for(["knowledge_base", "motion_planner_base"], 60)
-            back = client.call(keys.PLAN, request("back", [0.0, 0.0, 0.0],
-                                                  [-1.0, 0.0, math.pi / 2], 0), agent="base")
-            assert back.outcome is Outcome.SUCCEEDED, back.detail
-            assert back.trajectory is not None and back.trajectory.points[-1][0] == -1.0
-            into = client.call(keys.PLAN, request("into", [0.0, 0.0, 0.0],
-                                                  [0.66, 0.0, 0.0], 0), agent="base")
-            assert (into.outcome, into.reason) == (Outcome.INFEASIBLE,
-                                                   FailureReason.GOAL_IN_COLLISION)
-            assert "table" in into.detail
-    finally:
-        stop.set()
-        for thread in threads:
-            thread.join(timeout=15)
+    with services_in_process(("knowledge_base", ["--disks", "1"]),
+                             ("motion_planner", ["--agent", "base"])) as transport, \
+            Node(transport, name="test") as client:
+        client.wait_for(["knowledge_base", "motion_planner_base"], 60)
+        back = client.call(keys.PLAN, request("back", [0.0, 0.0, 0.0],
+                                              [-1.0, 0.0, math.pi / 2], 0), agent="base")
+        assert back.outcome is Outcome.SUCCEEDED, back.detail
+        assert back.trajectory is not None and back.trajectory.points[-1][0] == -1.0
+        into = client.call(keys.PLAN, request("into", [0.0, 0.0, 0.0],
+                                              [0.66, 0.0, 0.0], 0), agent="base")
+        assert (into.outcome, into.reason) == (Outcome.INFEASIBLE,
+                                               FailureReason.GOAL_IN_COLLISION)
+        assert "table" in into.detail
