@@ -3,7 +3,8 @@
 A scene passes when it parses and matches the schema, names a graph file beside it, builds
 with the graph's default parameters (every expression, place and shape valid), holds no two
 initial objects inside each other (a ring threaded on a rod is not an overlap; touching is
-not either), and has an object for every ``object=`` that the graph's actions name.
+not either), and has an object for every ``object=`` and a place or object for every
+``at=`` that the graph's actions name.
 """
 
 from __future__ import annotations
@@ -73,17 +74,27 @@ def _overlaps(loaded: LoadedScene, scene: Scene) -> list[Diagnostic]:
 def _unknown_objects(loaded: LoadedScene, scene: Scene, graph: Instantiator,
                      params: dict[str, int]) -> list[Diagnostic]:
     """Every ``object=`` of the graph's actions (default parameters, the domain's example
-    stages) must be an object of the scene."""
+    stages) must be an object of the scene, every ``at=`` a place or an object."""
     ids = {o.object_id for o in scene.objects}
+    wheres = ids | set(scene.places)
     domain = graph.spec.task.domain
     bindings = ([dict(s.binding) for s in DOMAINS[domain].example_stages(params)]
                 if domain is not None else [{}])
     missing: set[str] = set()
+    nowhere: set[str] = set()
     for binding in bindings:
         for arc in graph.instantiate(params, binding).arcs:
-            missing |= {a.params["object"] for a in arc.actions
-                        if "object" in a.params and a.params["object"] not in ids}
-    if not missing:
-        return []
-    return [loaded.diagnostic(("scene", "task"), f"the graph's actions name objects the scene "
-                              f"does not have: {', '.join(sorted(missing))}")]
+            for action in arc.actions:
+                obj, at = action.params.get("object"), action.params.get("at")
+                if obj is not None and obj not in ids:
+                    missing.add(obj)
+                if at is not None and at not in wheres:
+                    nowhere.add(at)
+    problems = []
+    if missing:
+        problems.append(loaded.diagnostic(("scene", "task"), "the graph's actions name objects "
+                                          f"the scene does not have: {', '.join(sorted(missing))}"))
+    if nowhere:
+        problems.append(loaded.diagnostic(("scene", "task"), "the graph's actions name places "
+                                          f"the scene does not have: {', '.join(sorted(nowhere))}"))
+    return problems

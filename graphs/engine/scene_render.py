@@ -109,8 +109,9 @@ def draw(scene: Scene, title: str) -> tuple[int, int, list[Primitive]]:
             case RingShape(inner_radius=r_in, outer_radius=r_out):
                 out.append(Disc(centre, r_out * _SCALE, _rgb(obj), r_in * _SCALE))
     for obj in top:  # labels above every shape; a box's at its far left corner
-        if obj.category == "disk":
-            continue
+        part_of = obj.object_id.split("_")[0] if "_" in obj.object_id else None
+        if obj.category == "disk" or part_of in scene.places:
+            continue  # rings are listed below; a place's parts (heater_floor) go by its name
         p, size = obj.pose.position, obj.size
         if isinstance(obj.shape, BoxShape):
             x, y = view(p.x + size.x / 2, p.y + size.y / 2)

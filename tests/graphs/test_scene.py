@@ -125,3 +125,38 @@ def _plain(value: object) -> object:
     if isinstance(value, dict):
         return {k: list(v) for k, v in sorted(value.items())}
     return list(value) if isinstance(value, tuple) else value
+
+
+@pytest.mark.parametrize("params", [{}, {"samples": 1, "glassware": 1},
+                                    {"samples": 6, "glassware": 6}])
+def test_the_habitat_scene_holds_what_the_habitat_graph_names(params: dict[str, int]) -> None:
+    """Checked at the defaults by the checker; here across the parameters' range too."""
+    from eaog.graphs.scene import load_scene
+    from eaog.graphs.scene_check import check_scene
+    from eaog.graphs.spec import Instantiator, load
+
+    path = GRAPHS / "habitat.scene.toml"
+    assert check_scene(path) == []
+    values = Instantiator(load(GRAPHS / "habitat.toml")).parameters(params)
+    scene = scene_of("habitat", values)
+    ids = {o.object_id for o in scene.objects}
+    for s in range(1, values["samples"] + 1):
+        assert {f"sample{s}", f"container{s}"} <= ids
+        assert {f"workbench_slot{s}", f"workbench_aside{s}"} <= scene.places.keys()
+    assert {f"glass{g}" for g in range(1, values["glassware"] + 1)} <= ids
+    assert {"steriliser", "heater", "experiment_bench", "side_table"} <= scene.places.keys()
+    # Areas apart enough that the base must drive between them.
+    assert min(abs(a - b) for a, b in [(scene.places["workbench_slot1"][0],
+                                        scene.places["steriliser"][0])]) >= 1.5
+    from eaog.graphs.scene_check import _overlaps
+    assert _overlaps(load_scene(path), scene) == []
+
+
+def test_a_place_the_graph_names_must_be_in_the_scene(tmp_path: Path) -> None:
+    text = (GRAPHS / "habitat.scene.toml").read_text(encoding="utf-8")
+    assert 'id = "heater"' in text
+    (tmp_path / "habitat.scene.toml").write_text(text.replace('id = "heater"', 'id = "oven"'))
+    (tmp_path / "habitat.toml").write_text((GRAPHS / "habitat.toml").read_text())
+    problems = [str(d) for d in check_file(tmp_path / "habitat.scene.toml")]
+    assert any("actions name places the scene does not have: heater" in p for p in problems), \
+        problems
