@@ -20,7 +20,7 @@ import ast
 import math
 import operator
 from collections.abc import Callable, Iterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +59,21 @@ class SceneHeader(_Spec):
     task: str
     title: str
     doc: str
+    #: The room's floor, ``[x_min, x_max, y_min, y_max]`` (m): everything stands inside it,
+    #: and the base drives only inside it.
+    room: list[Number] | None = None
+
+
+class AreaSpec(_Spec):
+    """Where the base stands to serve a part of the room (``navigate(to=AREA)``): the
+    region of floor its centre may take, ``[x_min, x_max, y_min, y_max]``, and the heading
+    (rad) it faces there."""
+
+    id: str
+    region: list[Number]
+    doc: str
+    facing: Number = 0.0
+    foreach: ForEach = {}
 
 
 class PlaceSpec(_Spec):
@@ -96,6 +111,7 @@ class FactSpec(_Spec):
 class SceneFile(_Spec):
     scene: SceneHeader
     constants: dict[str, Number] = {}
+    area: list[AreaSpec] = []
     place: list[PlaceSpec] = []
     object: list[ObjectSpec] = []
     fact: list[FactSpec] = []
@@ -109,6 +125,15 @@ class Scene:
     facts: tuple[Fact, ...]
     places: Mapping[str, tuple[float, float, float]]
     constants: Mapping[str, float]
+    #: Each area's base region (x_min, x_max, y_min, y_max) and heading.
+    areas: Mapping[str, Area] = field(default_factory=dict)
+    room: tuple[float, float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class Area:
+    region: tuple[float, float, float, float]
+    facing: float
 
 
 LoadedScene = Loaded[SceneFile]
@@ -243,10 +268,36 @@ def instantiate(loaded: LoadedScene, params: Mapping[str, int]) -> Scene:
                 facts.append(Fact(fact.predicate, [a.format_map(env) for a in fact.args]))
             except (KeyError, ValueError) as error:
                 errors.append(loaded.diagnostic(("fact", i, "args"), _why(error)))
+    areas: dict[str, Area] = {}
+    for i, area in enumerate(spec.area):
+        for _, env in each(("area", i), area.foreach):
+            try:
+                areas[area.id.format_map(env)] = Area(
+                    _rectangle(area.region, {**names, **_numbers(env)}, env),
+                    _number(area.facing, names, env))
+            except (ExpressionError, KeyError, ValueError) as error:
+                errors.append(loaded.diagnostic(("area", i, "region"), _why(error)))
+    room = None
+    if spec.scene.room is not None:
+        try:
+            room = _rectangle(spec.scene.room, names, {})
+        except (ExpressionError, ValueError) as error:
+            errors.append(loaded.diagnostic(("scene", "room"), _why(error)))
     if errors:
         raise SpecError(errors)
     return Scene(tuple(objects), tuple(facts), places,
-                 {k: v for k, v in names.items() if isinstance(v, float)})
+                 {k: v for k, v in names.items() if isinstance(v, float)}, areas, room)
+
+
+def _rectangle(values: list[Number], names: Mapping[str, Any],
+               env: Mapping[str, str]) -> tuple[float, float, float, float]:
+    if len(values) != 4:
+        raise ValueError(f"a region is [x_min, x_max, y_min, y_max], not {len(values)} numbers")
+    x0, x1, y0, y1 = (_number(v, names, env) for v in values)
+    if not (x0 < x1 and y0 < y1):
+        raise ValueError(f"a region needs x_min < x_max and y_min < y_max, got "
+                         f"{[x0, x1, y0, y1]}")
+    return x0, x1, y0, y1
 
 
 def _why(error: Exception) -> str:

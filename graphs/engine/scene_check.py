@@ -15,7 +15,7 @@ from pathlib import Path
 from eaog.graphs.domains import DOMAINS
 from eaog.graphs.scene import LoadedScene, Scene, graph_of, instantiate, load_scene
 from eaog.graphs.spec import Diagnostic, Instantiator, SpecError, load
-from eaog.protocol.messages import CylinderShape, ObjectState, RingShape
+from eaog.protocol.messages import ActionKind, CylinderShape, ObjectState, RingShape
 
 #: Objects may touch (a disk on the table) within this much (m).
 _TOUCH_M = 1e-6
@@ -37,7 +37,45 @@ def check_scene(path: str | Path) -> list[Diagnostic]:
         scene = instantiate(loaded, params)
     except SpecError as error:
         return error.diagnostics
-    return [*_overlaps(loaded, scene), *_unknown_objects(loaded, scene, graph, params)]
+    return [*_outside(loaded, scene), *_overlaps(loaded, scene),
+            *_unknown_objects(loaded, scene, graph, params)]
+
+
+def _index(loaded: LoadedScene, kind: str, element_id: str) -> int:
+    """The ``[[kind]]`` element an instantiated place or area came from."""
+    ids = [e.id for e in (loaded.spec.place if kind == "place" else loaded.spec.area)]
+    for i, template in enumerate(ids):
+        if element_id == template or ("{" in template
+                                      and element_id.startswith(template.split("{", 1)[0])):
+            return i
+    return 0
+
+
+def _outside(loaded: LoadedScene, scene: Scene) -> list[Diagnostic]:
+    """Objects, places and areas that do not lie within the room's floor."""
+    if scene.room is None:
+        return []
+    x0, x1, y0, y1 = scene.room
+    problems = []
+
+    def within(lo: tuple[float, float], hi: tuple[float, float]) -> bool:
+        return x0 <= lo[0] and hi[0] <= x1 and y0 <= lo[1] and hi[1] <= y1
+
+    for obj in scene.objects:
+        lo, hi = _box(obj)
+        if not within(lo[:2], hi[:2]):
+            problems.append(loaded.diagnostic(("object", _index_of(loaded, obj.object_id)),
+                                              f"{obj.object_id} is outside the room"))
+    for name, (x, y, _) in scene.places.items():
+        if not within((x, y), (x, y)):
+            problems.append(loaded.diagnostic(("place", _index(loaded, "place", name)),
+                                              f"place {name} is outside the room"))
+    for name, area in scene.areas.items():
+        ax0, ax1, ay0, ay1 = area.region
+        if not within((ax0, ay0), (ax1, ay1)):
+            problems.append(loaded.diagnostic(("area", _index(loaded, "area", name)),
+                                              f"area {name} is outside the room"))
+    return problems
 
 
 def _index_of(loaded: LoadedScene, object_id: str) -> int:
@@ -82,6 +120,7 @@ def _unknown_objects(loaded: LoadedScene, scene: Scene, graph: Instantiator,
                 if domain is not None else [{}])
     missing: set[str] = set()
     nowhere: set[str] = set()
+    unreached: set[str] = set()
     for binding in bindings:
         for arc in graph.instantiate(params, binding).arcs:
             for action in arc.actions:
@@ -90,6 +129,9 @@ def _unknown_objects(loaded: LoadedScene, scene: Scene, graph: Instantiator,
                     missing.add(obj)
                 if at is not None and at not in wheres:
                     nowhere.add(at)
+                to = action.params.get("to")
+                if action.kind is ActionKind.NAVIGATE and to not in scene.areas:
+                    unreached.add(str(to))
     problems = []
     if missing:
         problems.append(loaded.diagnostic(("scene", "task"), "the graph's actions name objects "
@@ -97,4 +139,8 @@ def _unknown_objects(loaded: LoadedScene, scene: Scene, graph: Instantiator,
     if nowhere:
         problems.append(loaded.diagnostic(("scene", "task"), "the graph's actions name places "
                                           f"the scene does not have: {', '.join(sorted(nowhere))}"))
+    if unreached:
+        problems.append(loaded.diagnostic(("scene", "task"), "the graph's navigate actions "
+                                          f"name areas the scene does not have: "
+                                          f"{', '.join(sorted(unreached))}"))
     return problems

@@ -93,6 +93,12 @@ def draw(scene: Scene, title: str) -> tuple[int, int, list[Primitive]]:
                              for cx, cy in corners), (225, 225, 235)))
     out.append(Polygon((view(0.25, 0.0), view(0.05, 0.12), view(0.05, -0.12)), (120, 120, 160)))
     out.append(Label(view(-0.05, 0.12), "PR2 (+x forward)"))
+    for name, area in scene.areas.items():  # where the base's centre may stand
+        x0, x1, y0, y1 = area.region
+        out.append(Polygon((view(x1, y1), view(x1, y0), view(x0, y0), view(x0, y1)),
+                           (232, 244, 232), (90, 150, 90)))
+        u, v = view(x1, y1)
+        out.append(Label((u + 4, v + 14), f"area {name}", (40, 110, 40)))
     top = sorted(scene.objects, key=lambda o: o.pose.position.z + o.size.z / 2)
     for obj in top:
         p, q = obj.pose.position, obj.pose.orientation

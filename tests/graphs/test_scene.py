@@ -160,3 +160,32 @@ def test_a_place_the_graph_names_must_be_in_the_scene(tmp_path: Path) -> None:
     problems = [str(d) for d in check_file(tmp_path / "habitat.scene.toml")]
     assert any("actions name places the scene does not have: heater" in p for p in problems), \
         problems
+
+
+def _broken_habitat(tmp_path: Path, old: str, new: str) -> list[str]:
+    text = (GRAPHS / "habitat.scene.toml").read_text(encoding="utf-8")
+    assert old in text
+    path = tmp_path / "habitat.scene.toml"
+    path.write_text(text.replace(old, new, 1), encoding="utf-8")
+    (tmp_path / "habitat.toml").write_text((GRAPHS / "habitat.toml").read_text())
+    return [str(d) for d in check_file(path)]
+
+
+@pytest.mark.parametrize(("old", "new", "needle", "nth", "message"), [
+    ("region = [0.75, 1.05, -0.8, 0.8]", "region = [0.75, 3.05, -0.8, 0.8]",
+     'id = "workbench"', 0, "area workbench is outside the room"),
+    ("room = [-2.5, 2.5, -2.5, 2.5]", "room = [-2.0, 2.0, -2.5, 2.5]", 'id = "workbench"', 1,
+     "workbench is outside the room"),
+    ('id = "lab"', 'id = "devices"', "task = ", 0,
+     "navigate actions name areas the scene does not have: lab"),
+    ("region = [-0.5, 0.5, 0.75, 1.05]", "region = [0.5, -0.5, 0.75, 1.05]",
+     "region = [0.5, -0.5", 0, "x_min < x_max"),
+])
+def test_rooms_and_areas_are_checked_by_line(tmp_path: Path, old: str, new: str, needle: str,
+                                             nth: int, message: str) -> None:
+    """``nth``: which occurrence of ``needle`` is the line reported (an element's id line)."""
+    problems = _broken_habitat(tmp_path, old, new)
+    lines = (tmp_path / "habitat.scene.toml").read_text().splitlines()
+    line = [i for i, text in enumerate(lines, 1) if needle in text][nth]
+    assert any(f"habitat.scene.toml:{line}: " in p and message in p for p in problems), \
+        (problems, line)

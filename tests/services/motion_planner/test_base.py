@@ -118,3 +118,24 @@ def test_the_base_planner_serves_over_a_node_with_the_knowledge_bases_world() ->
         assert (into.outcome, into.reason) == (Outcome.INFEASIBLE,
                                                FailureReason.GOAL_IN_COLLISION)
         assert "table" in into.detail
+
+
+def test_the_base_stands_free_in_every_habitat_area_and_drives_between_them() -> None:
+    """The Habitat scene's areas are floor the PR2 fits on; a drive from the workbench to the
+    lab's devices goes through the room."""
+    from eaog.graphs.scene import scene_of
+
+    scene = scene_of("habitat", {"samples": 2, "glassware": 1})
+    assert scene.room is not None
+    with BasePlanner(BasePlannerConfig(bounds=scene.room)) as base:
+        base.update_world(KbSnapshot(revision=1, stamp=Stamp(0), objects=list(scene.objects)))
+        for name, area in scene.areas.items():
+            x0, x1, y0, y1 = area.region
+            for x, y in ((x0, y0), (x0, y1), (x1, y0), (x1, y1), ((x0 + x1) / 2,
+                                                                   (y0 + y1) / 2)):
+                assert base.in_the_way((x, y, area.facing)) is None, (name, x, y)
+        bench, lab = scene.areas["workbench"], scene.areas["lab"]
+        drive = base.plan(request("to-lab", [bench.region[0], 0.0, bench.facing],
+                                  [lab.region[1], 0.0, lab.facing]))
+        assert drive.outcome is Outcome.SUCCEEDED, drive.detail
+        assert drive.trajectory is not None and len(drive.trajectory.points) > 30
