@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import sys
+from collections.abc import Sequence
 from typing import Any
 
 from eaog.services.program import HelpFormatter
@@ -15,6 +17,13 @@ def verb(verbs: Any, name: str, summary: str, **kwargs: Any) -> argparse.Argumen
         name, help=summary, description=kwargs.pop("description", summary),
         formatter_class=HelpFormatter, **kwargs)
     return parser
+
+
+def print_problems(problems: Sequence[object]) -> bool:
+    """Print a checked file's problems (``FILE:LINE: …``) to stderr; whether there were any."""
+    for problem in problems:
+        print(problem, file=sys.stderr)
+    return bool(problems)
 
 
 def param(text: str) -> tuple[str, int]:

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from eaog.deploy.cli.args import param, verb
+from eaog.deploy.cli.args import param, print_problems, verb
 
 
 def add_parser(verbs: Any) -> None:
@@ -44,10 +44,7 @@ def run_check(args: argparse.Namespace) -> int:
         return 2
     failed = 0
     for path in files:
-        problems = check_file(path)
-        for problem in problems:
-            print(problem, file=sys.stderr)
-        if problems:
+        if print_problems(check_file(path)):
             failed += 1
         else:
             print(f"{path}: ok")
@@ -61,10 +58,7 @@ def run_render(args: argparse.Namespace) -> int:
     from eaog.graphs.render import RenderError, render
     from eaog.graphs.spec import load
 
-    problems = check_file(args.path)
-    if problems:
-        for problem in problems:
-            print(problem, file=sys.stderr)
+    if print_problems(check_file(args.path)):
         return 1
     try:
         out = render(load(args.path), args.output, args.format, dict(args.param))

@@ -10,7 +10,7 @@ from typing import Any
 
 import msgspec
 
-from eaog.deploy.cli.args import param, positive, probability, verb
+from eaog.deploy.cli.args import param, positive, print_problems, probability, verb
 
 
 def add_parser(verbs: Any) -> None:
@@ -55,10 +55,7 @@ def run(args: argparse.Namespace) -> int:
     except (FileNotFoundError, ValueError) as error:
         print(f"eaog plan: {error}", file=sys.stderr)
         return 2
-    problems = check_file(path)
-    if problems:
-        for problem in problems:
-            print(problem, file=sys.stderr)
+    if print_problems(check_file(path)):
         return 2
     feasibility = SymbolicFeasibility(rules, args.infeasible_prob, args.seed)
     try:

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from eaog.deploy.cli.args import param, verb
+from eaog.deploy.cli.args import param, print_problems, verb
 
 
 def add_parser(verbs: Any) -> None:
@@ -35,10 +35,7 @@ def run_render(args: argparse.Namespace) -> int:
     except FileNotFoundError as error:
         print(f"eaog scene render: {error}", file=sys.stderr)
         return 2
-    problems = check_file(path)
-    if problems:
-        for problem in problems:
-            print(problem, file=sys.stderr)
+    if print_problems(check_file(path)):
         return 1
     try:
         loaded = load_scene(path)

@@ -42,9 +42,12 @@ def check_scene(path: str | Path) -> list[Diagnostic]:
 
 
 def _index(loaded: LoadedScene, kind: str, element_id: str) -> int:
-    """The ``[[kind]]`` element an instantiated place or area came from."""
-    ids = [e.id for e in (loaded.spec.place if kind == "place" else loaded.spec.area)]
-    for i, template in enumerate(ids):
+    """The ``[[kind]]`` element (``object``, ``place``, ``area``) an instantiated id came
+    from, by its id template (its first element if none matches)."""
+    templates: dict[str, list[str]] = {
+        "object": [e.id for e in loaded.spec.object], "place": [e.id for e in loaded.spec.place],
+        "area": [e.id for e in loaded.spec.area]}
+    for i, template in enumerate(templates[kind]):
         if element_id == template or ("{" in template
                                       and element_id.startswith(template.split("{", 1)[0])):
             return i
@@ -64,7 +67,7 @@ def _outside(loaded: LoadedScene, scene: Scene) -> list[Diagnostic]:
     for obj in scene.objects:
         lo, hi = _box(obj)
         if not within(lo[:2], hi[:2]):
-            problems.append(loaded.diagnostic(("object", _index_of(loaded, obj.object_id)),
+            problems.append(loaded.diagnostic(("object", _index(loaded, "object", obj.object_id)),
                                               f"{obj.object_id} is outside the room"))
     for name, (x, y, _) in scene.places.items():
         if not within((x, y), (x, y)):
@@ -76,15 +79,6 @@ def _outside(loaded: LoadedScene, scene: Scene) -> list[Diagnostic]:
             problems.append(loaded.diagnostic(("area", _index(loaded, "area", name)),
                                               f"area {name} is outside the room"))
     return problems
-
-
-def _index_of(loaded: LoadedScene, object_id: str) -> int:
-    """The ``[[object]]`` element an instantiated object came from (by its id template)."""
-    for i, spec in enumerate(loaded.spec.object):
-        prefix = spec.id.split("{", 1)[0]
-        if object_id == spec.id or ("{" in spec.id and object_id.startswith(prefix)):
-            return i
-    return 0
 
 
 def _box(obj: ObjectState) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -104,7 +98,7 @@ def _overlaps(loaded: LoadedScene, scene: Scene) -> list[Diagnostic]:
         depth = min(min(ahi[k], bhi[k]) - max(alo[k], blo[k]) for k in range(3))
         if depth > _TOUCH_M:
             problems.append(loaded.diagnostic(
-                ("object", _index_of(loaded, b.object_id)),
+                ("object", _index(loaded, "object", b.object_id)),
                 f"{b.object_id} overlaps {a.object_id} by {depth * 1000:.1f} mm at the start"))
     return problems
 
