@@ -50,14 +50,6 @@ class Pose(msgspec.Struct, frozen=True):
     frame: str = "world"
 
 
-class Pose2D(msgspec.Struct, frozen=True):
-    """A mobile base pose on the floor plane."""
-
-    x: float
-    y: float
-    yaw: float
-
-
 # --- shared enums ---------------------------------------------------------------------------
 
 
@@ -290,9 +282,11 @@ class ObjectState(msgspec.Struct, frozen=True):
 
 
 class RobotState(msgspec.Struct, frozen=True):
+    """The robot's configuration: its joints by name, the base's pose among them as the
+    virtual joints ``base_x``, ``base_y`` (m) and ``base_yaw`` (rad)."""
+
     joint_names: list[str] = []
     joint_positions: list[float] = []
-    base: Pose2D | None = None
 
 
 class KbSnapshot(msgspec.Struct, frozen=True, tag="kb_snapshot"):

@@ -38,10 +38,9 @@ from eaog.protocol.messages import (
 from eaog.services.failure import Refused
 from eaog.services.motion_planner.planning import planner_factory, seed_ompl
 from eaog.services.pr2.footprint import BaseChecker
+from eaog.services.pr2.model import BASE_JOINTS
 
 AGENT = "base"
-#: The base's "joints" in trajectories: position on the floor and heading.
-BASE_JOINTS = ("base_x", "base_y", "base_yaw")
 
 
 class BasePlannerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

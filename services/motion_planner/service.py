@@ -240,7 +240,7 @@ class MotionPlanner:
                 raise Refused(FailureReason.UNKNOWN_OBJECT,
                                 f"no object {object_id!r} in the world at KB revision "
                                 f"{self.revision}")
-        unknown = sorted(n for n in request.joints if n not in world.robot.joint)
+        unknown = sorted(n for n in request.joints if not world.robot.has_joint(n))
         if unknown:
             raise Refused(FailureReason.INVALID_REQUEST, f"the PR2 has no joints {unknown}")
         saved_poses = {oid: world.object_pose(oid) for oid in request.object_poses}

@@ -138,17 +138,13 @@ class ArmChecker:
     def set_joints(self, positions: Mapping[str, float]) -> None:
         """Set joints of the robot by name (the other arm, its fingers, the torso...). This
         arm's own joints may be given too; every check overwrites them."""
-        unknown = sorted(n for n in positions if n not in self.robot.joint)
+        unknown = sorted(n for n in positions if not self.robot.has_joint(n))
         if unknown:
             raise ValueError(f"the PR2 has no joints {unknown}")
         self.robot.set_joint_positions(positions)
 
     def joint_positions(self, names: Sequence[str]) -> dict[str, float]:
-        if not names:
-            return {}
-        states = p.getJointStates(self.robot.body, [self.robot.joint[n] for n in names],
-                                  physicsClientId=self.client)
-        return {n: float(s[0]) for n, s in zip(names, states, strict=True)}
+        return self.robot.get_joint_positions(names)
 
     def set_gripper_gap(self, gap: float, agent: str | None = None) -> None:
         """Open this arm's fingers (or ``agent``'s) to a fingertip gap in metres."""

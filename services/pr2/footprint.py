@@ -50,16 +50,11 @@ class BaseChecker:
                     physicsClientId=self._client)
         joints = dict(zip(snapshot.robot.joint_names, snapshot.robot.joint_positions,
                           strict=True))
-        known = [(self._robot.joint[n], v) for n, v in joints.items() if n in self._robot.joint]
-        if known:
-            self._robot.set_joints([j for j, _ in known], [v for _, v in known])
+        self._robot.set_joint_positions(joints)
 
     def in_the_way(self, pose: Sequence[float]) -> str | None:
         """The first object the robot at ``(x, y, yaw)`` comes within the clearance of."""
-        x, y, yaw = pose
-        p.resetBasePositionAndOrientation(
-            self._robot.body, (x, y, 0.0), p.getQuaternionFromEuler((0.0, 0.0, yaw)),
-            physicsClientId=self._client)
+        self._robot.set_base(pose)
         for object_id, body in self._bodies.items():
             if p.getClosestPoints(self._robot.body, body, self.clearance_m,
                                   physicsClientId=self._client):

@@ -5,6 +5,10 @@ keeps the torso, the head, the other arm and the fingers where they are. It also
 joint limits and answers with a configuration whatever the residual, so every answer is
 wrapped (continuous joints to +-pi), checked against the limits and verified by forward
 kinematics before it counts. Random restarts make up for the local solver.
+
+Targets are given in the world frame. Given ``currentPositions``, pybullet takes the target
+in the base's frame instead (measured: a world target with the base moved to (1, 1, 90°) is
+never reached; the same target in the base frame is, to 1 um), so ``solve`` converts.
 """
 
 from __future__ import annotations
@@ -99,6 +103,9 @@ class ArmIK:
         saved = [current[i] for i in self._index]
         target_pos = [float(v) for v in position]
         target_quat = [float(v) for v in quaternion]
+        base_pos, base_quat = p.getBasePositionAndOrientation(body, physicsClientId=client)
+        inv_pos, inv_quat = p.invertTransform(base_pos, base_quat)
+        local_pos, local_quat = p.multiplyTransforms(inv_pos, inv_quat, target_pos, target_quat)
         starts: list[Sequence[float] | None] = [*seeds, *([None] * restarts)]
         found: list[list[float]] = []
         try:
@@ -110,7 +117,7 @@ class ArmIK:
                 for i, v in zip(self._index, start, strict=True):
                     guess[i] = float(v)
                 answer = p.calculateInverseKinematics(
-                    body, self._tool, target_pos, target_quat, jointDamping=self._damping,
+                    body, self._tool, local_pos, local_quat, jointDamping=self._damping,
                     currentPositions=guess, maxNumIterations=iterations,
                     residualThreshold=1e-6, physicsClientId=client)
                 q = self._admissible([float(answer[i]) for i in self._index])

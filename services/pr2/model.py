@@ -1,5 +1,11 @@
 """Loading the PR2 from ``example-robot-data`` and addressing its arms, tool frames and
-grippers by agent name (``right_arm``, ``left_arm``)."""
+grippers by agent name (``right_arm``, ``left_arm``), and its base's pose on the floor.
+
+The base's pose is three virtual joints, ``BASE_JOINTS`` (MoveIt models a mobile base the
+same way, with a planar joint between the world and the base): so the robot's whole
+configuration is one set of named joints, in joint states, in the KB, in the overrides a
+motion planner is given and in the base's own trajectories, and every pybullet mirror that
+sets a robot's joints by name puts its base where the robot stands."""
 
 from __future__ import annotations
 
@@ -16,6 +22,8 @@ import pybullet as p
 from eaog.services.pr2 import quiet
 
 ARM_AGENTS = ("right_arm", "left_arm")
+#: The base's pose as virtual joints: position on the floor (m) and heading (rad).
+BASE_JOINTS = ("base_x", "base_y", "base_yaw")
 _PREFIX = {"right_arm": "r", "left_arm": "l"}
 _ARM_JOINTS = ("shoulder_pan_joint", "shoulder_lift_joint", "upper_arm_roll_joint",
                "elbow_flex_joint", "forearm_roll_joint", "wrist_flex_joint", "wrist_roll_joint")
@@ -55,6 +63,34 @@ def joint_steps(start: Sequence[float], points: Sequence[Sequence[float]],
         out.extend((previous + (target - previous) * (s / steps)).tolist()
                    for s in range(1, steps + 1))
         previous = target
+    return out
+
+
+#: The largest base step between two configurations the robot passes through: along the
+#: floor (m) and in heading (rad). At arm's length (~0.8 m) a 0.01 rad turn moves a held
+#: object 8 mm, less than the devices' 10 mm walls.
+BASE_STEP_M = 0.01
+BASE_TURN_RAD = 0.01
+
+
+def base_steps(start: Sequence[float], points: Sequence[Sequence[float]],
+               step_m: float = BASE_STEP_M, turn_rad: float = BASE_TURN_RAD
+               ) -> list[list[float]]:
+    """The base poses ``(x, y, yaw)`` a drive passes through from ``start`` along ``points``:
+    straight lines, at most ``step_m`` along the floor and ``turn_rad`` in heading apart,
+    turning the short way round (headings are unwrapped against the previous pose)."""
+    x0, y0, yaw0 = (float(v) for v in start)
+    out: list[list[float]] = []
+    for point in points:
+        x1, y1 = float(point[0]), float(point[1])
+        yaw1 = yaw0 + math.remainder(float(point[2]) - yaw0, 2 * math.pi)
+        steps = math.ceil(max(math.hypot(x1 - x0, y1 - y0) / step_m,
+                              abs(yaw1 - yaw0) / turn_rad))
+        if steps == 0 or max(abs(x1 - x0), abs(y1 - y0), abs(yaw1 - yaw0)) < STILL_RAD:
+            continue
+        out.extend([x0 + (x1 - x0) * k / steps, y0 + (y1 - y0) * k / steps,
+                    yaw0 + (yaw1 - yaw0) * k / steps] for k in range(1, steps + 1))
+        x0, y0, yaw0 = x1, y1, yaw1
     return out
 
 
@@ -114,7 +150,8 @@ def gap_for_gripper_angle(angle: float) -> float:
 
 
 class Pr2:
-    """One PR2 body in one client: fixed base at the origin, torso up, arms at HOME."""
+    """One PR2 body in one client: base at the origin (moved by ``BASE_JOINTS``), torso up,
+    arms at HOME."""
 
     def __init__(self, client: int, self_collision: bool = True) -> None:
         self.client = client
@@ -141,6 +178,7 @@ class Pr2:
                 self.movable.append(j)
         self.link_name = {v: k for k, v in self.link.items()}
         self.joint_name = {v: k for k, v in self.joint.items()}
+        self._base = (0.0, 0.0, 0.0)
         self.set_joints([self.joint["torso_lift_joint"]], [TORSO_LIFT])
         for agent in ARM_AGENTS:
             self.set_arm(agent, HOME[agent])
@@ -213,16 +251,52 @@ class Pr2:
         """pybullet ignores URDF <mimic>, so all four finger joints are set alike."""
         self.set_joints(self.finger_joints(agent), [gripper_angle_for_gap(gap)] * 4)
 
+    # --- the base -----------------------------------------------------------------------------
+
+    @property
+    def base(self) -> tuple[float, float, float]:
+        """Where the base stands: ``(x, y, yaw)``."""
+        return self._base
+
+    def set_base(self, pose: Sequence[float]) -> None:
+        x, y, yaw = (float(v) for v in pose)
+        if (x, y, yaw) == self._base:
+            return
+        p.resetBasePositionAndOrientation(self.body, (x, y, 0.0),
+                                          (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)),
+                                          physicsClientId=self.client)
+        self._base = (x, y, yaw)
+
     # --- whole-robot state --------------------------------------------------------------------
 
+    def has_joint(self, name: str) -> bool:
+        return name in self.joint or name in BASE_JOINTS
+
     def joint_positions(self) -> dict[str, float]:
+        """Every movable joint and the base's virtual joints, by name."""
         states = p.getJointStates(self.body, self.movable, physicsClientId=self.client)
-        return {self.joint_name[j]: float(s[0]) for j, s in zip(self.movable, states, strict=True)}
+        out = {self.joint_name[j]: float(s[0]) for j, s in zip(self.movable, states, strict=True)}
+        out.update(zip(BASE_JOINTS, self._base, strict=True))
+        return out
+
+    def get_joint_positions(self, names: Sequence[str]) -> dict[str, float]:
+        base = dict(zip(BASE_JOINTS, self._base, strict=True))
+        joints = [n for n in names if n not in base]
+        states = p.getJointStates(self.body, [self.joint[n] for n in joints],
+                                  physicsClientId=self.client) if joints else []
+        out = {n: float(s[0]) for n, s in zip(joints, states, strict=True)}
+        out.update((n, base[n]) for n in names if n in base)
+        return out
 
     def set_joint_positions(self, positions: Mapping[str, float]) -> None:
+        """Set joints by name; base joints not given keep their value. Names the PR2 does
+        not have are ignored (callers that take names from outside check ``has_joint``)."""
         known = [(self.joint[n], v) for n, v in positions.items() if n in self.joint]
         if known:
             self.set_joints([j for j, _ in known], [v for _, v in known])
+        if any(n in positions for n in BASE_JOINTS):
+            self.set_base([positions.get(n, v) for n, v in zip(BASE_JOINTS, self._base,
+                                                               strict=True)])
 
 
 def disable_srdf_pairs(robot: Pr2) -> int:

@@ -42,10 +42,9 @@ from eaog.protocol.messages import (
     Stamp,
     TruthRequest,
 )
-from eaog.services.pr2.model import ARM_AGENTS
 from eaog.services.pr2.scene import hanoi_layout
 from eaog.services.program import Program
-from eaog.services.robot.sim import RobotSim, frame_to_image
+from eaog.services.robot.sim import AGENTS, RobotSim, frame_to_image
 from eaog.services.transport import Node, TransportConfig
 
 SERVICE: Final = "robot"
@@ -128,7 +127,7 @@ def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Eve
         service = RobotService(sim, lambda joints: node.publish(keys.JOINT_STATES, joints),
                                lambda image: node.publish(keys.CAMERA_IMAGE, image),
                                config.frames_remembered)
-        for agent in ARM_AGENTS:
+        for agent in AGENTS:
             node.serve(keys.EXECUTE, service.execute, agent=agent)
         node.serve(keys.ROBOT_STATE, service.state)
         node.serve(keys.CAMERA, service.camera)

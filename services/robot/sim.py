@@ -3,8 +3,10 @@
 Every other process keeps only a mirror of the knowledge base; this world is the one that
 decides whether a motion collides, where a released disk ends up and what the head camera
 sees. Motion is kinematic (no dynamics are stepped): an arm follows its trajectory in steps
-of at most ``MAX_STEP_RAD`` and stops before the first step that penetrates anything by more
-than ``CONTACT_TOLERANCE_M``. A grasped object is rigidly attached to the tool frame; while it
+of at most ``MAX_STEP_RAD``, the base its drive (``BASE_JOINTS``) in steps of at most
+``BASE_STEP_M`` and ``BASE_TURN_RAD``, and either stops before the first step that
+penetrates anything by more than ``CONTACT_TOLERANCE_M`` (the whole robot and everything it
+holds move with the base). A grasped object is rigidly attached to the tool frame; while it
 is held its body is given a mass, because Bullet computes no contacts between two static
 bodies (measured: a massless ring pushed into the table reports none).
 """
@@ -40,9 +42,11 @@ from eaog.protocol.messages import (
 from eaog.services.pr2.grasp import opening_for_wall
 from eaog.services.pr2.model import (
     ARM_AGENTS,
+    BASE_JOINTS,
     EXECUTION_STEP_RAD,
     MAX_GRIPPER_GAP,
     Pr2,
+    base_steps,
     connect,
     disable_srdf_pairs,
     joint_steps,
@@ -61,6 +65,9 @@ LIMIT_TOLERANCE_RAD = 1e-4
 FIXTURES = frozenset({"table", "rod", "obstacle"})
 #: Acks remembered for at-most-once execution; retries arrive long before this many others.
 ACK_MEMORY = 4096
+#: The agent that drives the base.
+BASE_AGENT = "base"
+AGENTS = (*ARM_AGENTS, BASE_AGENT)
 
 HEAD_PAN = 0.0
 #: Head tilt that puts the whole table, all three rods and the grippers over it in view.
@@ -210,6 +217,7 @@ class RobotSim:
         self._acks: OrderedDict[str, tuple[ExecuteRequest, ExecuteAck]] = OrderedDict()
         self._moving = {a: frozenset(self.robot.descendants(self.robot.arm_joints(a)[0]))
                         for a in ARM_AGENTS}
+        self._moving[BASE_AGENT] = frozenset(range(-1, self.robot.num_joints))
         self._camera_link = self.robot.link[CAMERA_LINK]
         self._closed = False
 
@@ -236,6 +244,11 @@ class RobotSim:
 
     def arm_positions(self, agent: str) -> list[float]:
         return self.robot.get_arm(agent)
+
+    @property
+    def base(self) -> tuple[float, float, float]:
+        """Where the base stands, ``(x, y, yaw)``."""
+        return self.robot.base
 
     def holding(self, agent: str) -> str | None:
         grip = self._grips.get(agent)
@@ -286,9 +299,11 @@ class RobotSim:
 
     def _execute(self, request: ExecuteRequest) -> ExecuteAck:
         agent = request.agent
+        if agent == BASE_AGENT:
+            return self._drive(request)
         if agent not in ARM_AGENTS:
             return _ack(request, Outcome.REJECTED, FailureReason.INVALID_REQUEST,
-                        f"{agent!r} is not an arm ({', '.join(ARM_AGENTS)})")
+                        f"{agent!r} is not an agent of the robot ({', '.join(AGENTS)})")
         problem = self._check_trajectory(request) or self._check_gripper(request)
         if problem is not None:
             reason, detail = problem
@@ -315,6 +330,37 @@ class RobotSim:
         if request.gripper_after is GripperCommand.RELEASE:
             return self._release(request, agent)
         return _ack(request, Outcome.SUCCEEDED)
+
+    def _drive(self, request: ExecuteRequest) -> ExecuteAck:
+        """Drive the base along the trajectory, carrying whatever the grippers hold; stop
+        before the first step that collides."""
+        given = request.trajectory.joint_names
+        if list(given) != list(BASE_JOINTS):
+            return _ack(request, Outcome.REJECTED, FailureReason.INVALID_REQUEST,
+                        f"base trajectory joints {given} are not {list(BASE_JOINTS)}")
+        if request.gripper_after is not GripperCommand.NONE:
+            return _ack(request, Outcome.REJECTED, FailureReason.INVALID_REQUEST,
+                        "the base has no gripper")
+        for k, point in enumerate(request.trajectory.points):
+            if len(point) != 3 or not all(map(math.isfinite, point)):
+                return _ack(request, Outcome.REJECTED, FailureReason.INVALID_REQUEST,
+                            f"point {k} is not 3 finite numbers (x, y, yaw)")
+        path = base_steps(self.robot.base, request.trajectory.points)
+        last = self.robot.base
+        for k, pose in enumerate(path):
+            self._set_base(pose)
+            hit = self._collision(BASE_AGENT)
+            if hit is not None:
+                self._set_base(last)
+                return _ack(request, Outcome.FAILED, FailureReason.EXECUTION_COLLISION,
+                            f"step {k + 1} of {len(path)}: {hit}; stopped at the step before")
+            last = (pose[0], pose[1], pose[2])
+        return _ack(request, Outcome.SUCCEEDED)
+
+    def _set_base(self, pose: Sequence[float]) -> None:
+        self.robot.set_base(pose)
+        for agent in self._grips:
+            self._carry(agent)
 
     def _check_trajectory(self, request: ExecuteRequest) -> tuple[FailureReason, str] | None:
         names = self.robot.arm_joint_names(request.agent)
@@ -377,6 +423,10 @@ class RobotSim:
 
     def _set_arm(self, agent: str, q: Sequence[float]) -> None:
         self.robot.set_arm(agent, q)
+        self._carry(agent)
+
+    def _carry(self, agent: str) -> None:
+        """Put what ``agent`` holds where its tool is now."""
         grip = self._grips.get(agent)
         if grip is not None:
             tool = self.robot.tool_pose(agent)
@@ -390,22 +440,22 @@ class RobotSim:
         return self._object_of.get(body, f"body {body}")
 
     def _collision(self, agent: str) -> str | None:
-        """The deepest contact that the moving arm or what it holds takes part in, if any.
-        Contacts elsewhere (resting disks, the other arm's own links) predate this motion."""
+        """The deepest contact that what moves (the arm, or for the base the whole robot)
+        or what it carries takes part in, if any. Contacts elsewhere (resting disks, the
+        other arm's own links) predate this motion."""
         p.performCollisionDetection(physicsClientId=self.client)
         moving = self._moving[agent]
-        grip = self._grips.get(agent)
-        held = self._bodies[grip.object_id] if grip else None
+        carriers = self._grips if agent == BASE_AGENT else (agent,)
+        held = {self._bodies[self._grips[a].object_id] for a in carriers if a in self._grips}
         robot = self.robot.body
         worst: tuple[float, str] | None = None
-        bodies = [robot] if held is None else [robot, held]
-        for body in bodies:
+        for body in [robot, *held]:
             for c in p.getContactPoints(bodyA=body, physicsClientId=self.client):
                 depth = -float(c[8])
                 if depth <= CONTACT_TOLERANCE_M or (worst is not None and depth <= worst[0]):
                     continue
                 a, b, la, lb = int(c[1]), int(c[2]), int(c[3]), int(c[4])
-                involved = (body == held or (a == robot and la in moving)
+                involved = (body in held or (a == robot and la in moving)
                             or (b == robot and lb in moving))
                 if involved:
                     worst = (depth, f"{self._name(a, la)} hit {self._name(b, lb)} "

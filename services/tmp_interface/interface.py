@@ -58,6 +58,7 @@ from eaog.services.pr2.grasp import (
 from eaog.services.pr2.ik import ArmIK
 from eaog.services.pr2.model import (
     ARM_AGENTS,
+    BASE_JOINTS,
     HOME,
     Pr2,
     connect,
@@ -408,7 +409,7 @@ class TmpInterface:
             raise Refused(FailureReason.INVALID_REQUEST, f"{agent} already holds "
                              f"{state.held[agent].object_id}")
         center, orientation = state.poses[obj_id]
-        giver_tool = self._tool(giver, state.arms[giver])
+        giver_tool = self._tool(giver, state.arms[giver], state.base)
         giver_angle = math.atan2(giver_tool[0][1] - center[1], giver_tool[0][0] - center[0])
 
         def build(theta: float) -> Callable[[PlanState], list[Motion]]:
@@ -454,7 +455,9 @@ class TmpInterface:
         q_pre = self._solve(agent, pre, trial, seeds=[trial.arms[agent]], transit=True)
         return grasp, q_pre, self._solve(agent, grasp, trial, seeds=[q_pre])
 
-    def _tool(self, agent: str, q: Sequence[float]) -> Transform:
+    def _tool(self, agent: str, q: Sequence[float], base: Sequence[float]) -> Transform:
+        """The tool pose of ``agent``'s arm at ``q`` with the base at ``base``."""
+        self._kin.set_base(base)
         self._kin.set_arm(agent, q)
         return self._kin.tool_pose(agent)
 
@@ -524,7 +527,7 @@ class TmpInterface:
         """The world after ``motion`` and its gripper command."""
         agent = motion.agent
         state.arms[agent] = list(motion.goal)
-        tool = self._tool(agent, motion.goal)
+        tool = self._tool(agent, motion.goal, state.base)
         held = state.held.get(agent)
         if held is not None:
             state.poses[held.object_id] = compose(tool, held.tool_t_object)
@@ -549,7 +552,7 @@ class TmpInterface:
         """Objects the KB says are in a gripper: recover their grasp from the arm's pose."""
         for obj in snapshot.objects:
             if obj.attached_to in ARM_AGENTS:
-                tool = self._tool(obj.attached_to, state.arms[obj.attached_to])
+                tool = self._tool(obj.attached_to, state.arms[obj.attached_to], state.base)
                 state.held[obj.attached_to] = Held(obj.object_id,
                                                    compose(invert(tool),
                                                            state.poses[obj.object_id]))
@@ -562,13 +565,14 @@ class TmpInterface:
         snapshot = self.kb.snapshot()
         measured = self.robot.measured_state()
         joints = dict(zip(measured.joint_names, measured.joint_positions, strict=True))
+        world.base = [joints.get(n, v) for n, v in zip(BASE_JOINTS, world.base, strict=True)]
         for agent in ARM_AGENTS:  # an arm stopped short of its goal: held objects with it
             world.arms[agent] = [joints.get(n, v) for n, v in
                                  zip(self.joint_names[agent], world.arms[agent], strict=True)]
             held = world.held.get(agent)
             if held is not None:
-                world.poses[held.object_id] = compose(self._tool(agent, world.arms[agent]),
-                                                      held.tool_t_object)
+                tool = self._tool(agent, world.arms[agent], world.base)
+                world.poses[held.object_id] = compose(tool, held.tool_t_object)
         objects: list[ObjectState] = []
         for obj in snapshot.objects:
             if obj.object_id not in world.poses or obj.category != "disk":

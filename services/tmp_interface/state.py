@@ -10,12 +10,19 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
-from eaog.protocol.messages import KbSnapshot, ObjectState, Pose
+from eaog.protocol.messages import GripperCommand, KbSnapshot, ObjectState, Pose, Trajectory
 from eaog.services.pr2.grasp import Pose as GraspPose
-from eaog.services.pr2.model import ARM_AGENTS, HOME, gripper_angle_for_gap, prefix
+from eaog.services.pr2.grasp import quat_multiply
+from eaog.services.pr2.model import (
+    ARM_AGENTS,
+    BASE_JOINTS,
+    HOME,
+    gripper_angle_for_gap,
+    prefix,
+)
 from eaog.services.pr2.scene import HanoiLayout, pose_from, pose_tuple
 
 Transform = GraspPose
@@ -27,11 +34,45 @@ def yaw_rotation(yaw: float) -> tuple[float, float, float, float]:
     return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
 
 
+def turn(orientation: Sequence[float], yaw: float) -> tuple[float, float, float, float]:
+    """``orientation`` turned by ``yaw`` about the world's vertical axis."""
+    return quat_multiply(yaw_rotation(yaw), orientation)
+
+
 def finger_joints(agent: str, gap: float) -> dict[str, float]:
     """The four finger joints of ``agent``'s gripper at a fingertip gap (pybullet ignores
     the URDF's mimic joints, so all are set alike)."""
     angle = gripper_angle_for_gap(gap)
     return {f"{prefix(agent)}_gripper_{finger}_joint": angle for finger in _FINGERS}
+
+
+@dataclass
+class Motion:
+    """One motion of an agent (an arm, or the base) to a joint goal, and what the gripper
+    does at its end."""
+
+    agent: str
+    goal: list[float]
+    label: str
+    gripper_after: GripperCommand = GripperCommand.NONE
+    object_id: str | None = None
+    gap: float | None = None  # finger gap RELEASE opens to
+    transit: bool = False  # a free-space motion: keeps TmpConfig.transit_clearance_m
+    trajectory: Trajectory | None = None
+
+
+@dataclass
+class DeviceStep:
+    """A device's action on objects inside it (``sterilise``, ``incubate``): no motion, run
+    when the steps before it have executed, done when the device's cycle has ended."""
+
+    agent: str
+    action: str
+    objects: list[str]
+    label: str
+
+
+Step = Motion | DeviceStep
 
 
 @dataclass
@@ -50,6 +91,8 @@ class PlanState:
     poses: dict[str, Transform]
     objects: dict[str, ObjectState]
     joint_names: dict[str, list[str]] = field(default_factory=dict)
+    #: Where the base stands, ``(x, y, yaw)``: every arm motion is planned from there.
+    base: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
 
     @classmethod
     def from_snapshot(cls, snapshot: KbSnapshot, joint_names: Mapping[str, list[str]],
@@ -61,7 +104,8 @@ class PlanState:
         objects = {o.object_id: o for o in snapshot.objects}
         poses = {o.object_id: pose_tuple(o.pose) for o in snapshot.objects}
         return cls(arms=arms, gaps=dict(gaps), held={}, poses=poses, objects=objects,
-                   joint_names={a: list(v) for a, v in joint_names.items()})
+                   joint_names={a: list(v) for a, v in joint_names.items()},
+                   base=[joints.get(n, 0.0) for n in BASE_JOINTS])
 
     def copy(self) -> PlanState:
         return copy.deepcopy(self)
@@ -76,9 +120,11 @@ class PlanState:
         return out
 
     def overrides(self, agent: str) -> tuple[dict[str, float], dict[str, Pose]]:
-        """What the motion planner of ``agent`` must assume beyond its KB mirror: the other
-        arms' joints, every gripper's fingers, and where every object is now."""
+        """What the motion planner of ``agent`` must assume beyond its KB mirror: where the
+        base stands, the other arms' joints, every gripper's fingers, and where every object
+        is now."""
         joints = self.finger_joints()
+        joints.update(zip(BASE_JOINTS, self.base, strict=True))
         for other in ARM_AGENTS:
             if other != agent:
                 joints.update(zip(self.joint_names[other], self.arms[other], strict=True))

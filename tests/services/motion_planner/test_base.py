@@ -22,7 +22,8 @@ from eaog.protocol.messages import (
     Stamp,
     Vec3,
 )
-from eaog.services.motion_planner.base import BASE_JOINTS, BasePlanner, BasePlannerConfig
+from eaog.services.motion_planner.base import BasePlanner, BasePlannerConfig
+from eaog.services.pr2.model import BASE_JOINTS
 
 #: A bench across the way: 2 m wide, from y = -1 to 1, at x = 1.2.
 BENCH = ObjectState(object_id="bench", category="table", pose=Pose(Vec3(1.2, 0.0, 0.4)),

@@ -10,6 +10,7 @@ import numpy as np
 import pybullet as p
 import pytest
 
+from eaog.protocol.messages import BoxShape, ObjectState, Pose, Vec3
 from eaog.services.pr2 import grasp
 from eaog.services.pr2.collision import ArmChecker
 from eaog.services.pr2.ik import ArmIK, quat_angle, topdown_quat
@@ -216,3 +217,19 @@ def test_handover_contacts_with_the_other_gripper_are_not_collisions() -> None:
         assert ck.valid(q_right) and brute_force_valid(ck, q_right)
         ck.set_other_held(None)
         assert ck.other_held is None
+
+
+def test_the_arm_is_checked_where_the_base_stands() -> None:
+    """The base's virtual joints move the whole robot in the checker's world."""
+    with ArmChecker("right_arm", []) as probe:
+        hand = probe.tool_pose(list(HOME["right_arm"]))[0]
+    # Where the right hand is at HOME when the base stands at (1, 1) facing +y.
+    x, y, z = 1.0 - hand[1], 1.0 + hand[0], hand[2]
+    post = ObjectState("post", "obstacle", Pose(Vec3(x, y, z)), Vec3(0.04, 0.04, 0.04),
+                       shape=BoxShape(Vec3(0.02, 0.02, 0.02)))
+    with ArmChecker("right_arm", [post]) as checker:
+        assert checker.valid(list(HOME["right_arm"]))
+        checker.set_joints({"base_x": 1.0, "base_y": 1.0, "base_yaw": math.pi / 2})
+        assert not checker.valid(list(HOME["right_arm"]))
+        assert any("post" in pair for pair in checker.colliding_pairs(list(HOME["right_arm"])))
+        assert checker.joint_positions(["base_yaw"]) == {"base_yaw": math.pi / 2}

@@ -42,6 +42,26 @@ def fk(robot: Pr2, agent: str, q: list[float]) -> tuple[tuple[float, ...], tuple
     return tuple(state[4]), tuple(state[5])
 
 
+def test_ik_targets_are_in_the_world_wherever_the_base_stands(robot: Pr2) -> None:
+    """pybullet takes IK targets in the base's frame; ArmIK converts from the world's."""
+    ik = ArmIK(robot, "right_arm", seed=4)
+    try:
+        robot.set_joint_positions({"base_x": 1.0, "base_y": 1.0, "base_yaw": math.pi / 2})
+        assert robot.joint_positions()["base_yaw"] == pytest.approx(math.pi / 2)
+        # 0.6 m ahead of the base and 0.2 m to its right: ahead is +y, right is +x here.
+        target = ((1.2, 1.6, 0.85), topdown_quat(math.pi / 2))
+        q = ik.solve(*target, restarts=20)
+        assert q is not None
+        reached, quat = fk(robot, "right_arm", q)
+        assert math.dist(reached, target[0]) < 1e-3
+        assert quat_angle(quat, target[1]) < 1e-2
+        # The same target seen from the origin is out of reach.
+        robot.set_base((0.0, 0.0, 0.0))
+        assert ik.solve(*target, restarts=5) is None
+    finally:
+        robot.set_base((0.0, 0.0, 0.0))
+
+
 @pytest.mark.parametrize("yaw", [-math.pi, -1.0, 0.0, 0.5, math.pi / 2, 2.5])
 def test_topdown_quat_points_the_tool_x_axis_down(yaw: float) -> None:
     expected = p.multiplyTransforms((0, 0, 0), p.getQuaternionFromEuler((0, 0, yaw)),

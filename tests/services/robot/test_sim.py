@@ -19,7 +19,7 @@ from eaog.protocol.messages import (
     Outcome,
     Trajectory,
 )
-from eaog.services.pr2.model import HOME, Pr2, connect, gripper_angle_for_gap
+from eaog.services.pr2.model import BASE_JOINTS, HOME, Pr2, connect, gripper_angle_for_gap
 from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
 from eaog.services.robot.sim import RobotSim
 
@@ -141,7 +141,8 @@ def test_short_trajectory_ends_at_its_last_point(sim: RobotSim) -> None:
     assert sim.arm_positions("right_arm") == pytest.approx(end, abs=1e-9)
     assert sim.arm_positions("left_arm") == left_before
     states = sim.joint_states()
-    assert len(states.names) == len(sim.robot.movable) == len(states.positions)
+    # Every movable joint, and the base's pose as its three virtual joints.
+    assert len(states.names) == len(sim.robot.movable) + 3 == len(states.positions)
     by_name = dict(zip(states.names, states.positions, strict=True))
     assert [by_name[n] for n in sim.robot.arm_joint_names("right_arm")] == pytest.approx(end)
 
@@ -280,6 +281,62 @@ def test_handover_from_the_right_hand_to_the_left(sim: RobotSim, ik_right: ArmIK
     assert held.attached_to == "left_arm"
     assert (held.pose.position.x, held.pose.position.y, held.pose.position.z) == \
         pytest.approx((meet[0], meet[1], meet[2] + 0.10), abs=1e-3)
+
+
+def drive(sim: RobotSim, request_id: str, points: Sequence[Sequence[float]]) -> ExecuteAck:
+    return sim.execute(ExecuteRequest(request_id, "base",
+                                      Trajectory(list(BASE_JOINTS), [list(q) for q in points])))
+
+
+def test_the_base_drives_and_carries_what_the_hands_hold(sim: RobotSim, ik_right: ArmIK
+                                                         ) -> None:
+    ring, grasp = grasp_top_ring(sim, ik_right)
+    lift = ik_right.solve(rim(ring, 1, THETA_A, dz=LAYOUT.clear_z - ring[2]), seed=grasp)
+    assert_ok(run(sim, "lift", "right_arm", [lift]))
+    before = sim.robot.tool_pose("right_arm")
+    ring_before = {o.object_id: o for o in sim.ground_truth()}["disk1"].pose.position
+    # Back away from the table, then turn a quarter left: the short way round from 0.
+    assert_ok(drive(sim, "away", [[-0.6, 0.0, 0.0], [-0.6, 0.2, math.pi / 2]]))
+    assert sim.base == pytest.approx((-0.6, 0.2, math.pi / 2))
+    states = dict(zip(*(lambda s: (s.names, s.positions))(sim.joint_states()), strict=True))
+    assert [states[n] for n in BASE_JOINTS] == pytest.approx([-0.6, 0.2, math.pi / 2])
+    # The hand went with the base: the tool's place relative to the base is unchanged.
+    x, y, z = before[0]
+    expected = (-0.6 - y, 0.2 + x, z)  # (x, y) turned by 90 degrees, then moved
+    tool = sim.robot.tool_pose("right_arm")[0]
+    assert tool == pytest.approx(expected, abs=1e-6)
+    held = {o.object_id: o for o in sim.ground_truth()}["disk1"]
+    assert held.attached_to == "right_arm"
+    center = (held.pose.position.x, held.pose.position.y, held.pose.position.z)
+    assert center == pytest.approx((-0.6 - ring_before.y, 0.2 + ring_before.x, ring_before.z),
+                                   abs=1e-6)  # in the hand, not left over the table
+
+
+def test_a_drive_into_the_table_stops_short_of_it(sim: RobotSim) -> None:
+    ack = drive(sim, "into", [[1.0, 0.0, 0.0]])
+    assert (ack.outcome, ack.reason) == (Outcome.FAILED, FailureReason.EXECUTION_COLLISION)
+    assert "table" in ack.detail, ack.detail
+    x, y, yaw = sim.base
+    assert 0.0 < x < 1.0 and (y, yaw) == (0.0, 0.0)
+    # Stopped at the last clear step: one more step forward collides.
+    assert drive(sim, "again", [[x + 0.01, 0.0, 0.0]]).reason is FailureReason.EXECUTION_COLLISION
+    assert sim.base[0] == x
+
+
+def test_malformed_drives_are_rejected_without_moving(sim: RobotSim) -> None:
+    right = sim.robot.arm_joint_names("right_arm")
+    bad = [
+        ExecuteRequest("arm-joints", "base", Trajectory(right, [list(HOME["right_arm"])])),
+        ExecuteRequest("two", "base", Trajectory(list(BASE_JOINTS), [[0.1, 0.0]])),
+        ExecuteRequest("inf", "base", Trajectory(list(BASE_JOINTS), [[math.inf, 0.0, 0.0]])),
+        ExecuteRequest("grip", "base", Trajectory(list(BASE_JOINTS), [[-0.1, 0.0, 0.0]]),
+                       GripperCommand.GRASP, "disk1"),
+    ]
+    for request in bad:
+        ack = sim.execute(request)
+        assert (ack.outcome, ack.reason) == (Outcome.REJECTED, FailureReason.INVALID_REQUEST), \
+            request.request_id
+    assert sim.base == (0.0, 0.0, 0.0)
 
 
 def test_camera_frame_has_metric_depth(sim: RobotSim) -> None:
