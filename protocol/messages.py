@@ -119,6 +119,7 @@ class FailureReason(enum.StrEnum):
     DEVICE_BUSY = "device_busy"  # a cycle is running
     DEVICE_EMPTY = "device_empty"  # nothing inside to work on
     NOT_INSIDE = "not_inside"  # an object the action names is not in the device
+    NO_ROOM = "no_room"  # no free spot at a place, or a receptacle is full
 
 
 # --- symbolic actions -----------------------------------------------------------------------
@@ -389,6 +390,8 @@ class PlanRequest(msgspec.Struct, frozen=True, tag="plan_request"):
     joints: dict[str, float] = {}
     simplify: bool = True
     clearance_m: float = 0.0  # distance to keep from objects (free-space transit motions)
+    #: For the base: what the hands hold, each pose in the base's frame (it moves with it).
+    carried: list[AttachedObject] = []
 
 
 class Trajectory(msgspec.Struct, frozen=True):

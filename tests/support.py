@@ -117,3 +117,107 @@ def services_in_process(*services: tuple[str, list[str]]) -> Iterator[TransportC
         stop.set()
         for thread in threads:
             thread.join(timeout=15)
+
+
+# --- a whole task world in one process: the robot, KB, planners and devices as cores ---------
+
+
+class MirroredPlanner:
+    """A motion planner core that refreshes its world from the KB whenever the KB has
+    changed (what the motion planner's node does on each ``eaog/kb/snapshot``)."""
+
+    def __init__(self, planner: Any, kb: Any) -> None:
+        self.planner, self.kb, self.revision = planner, kb, -1
+
+    def plan(self, request: Any) -> Any:
+        if self.kb.revision != self.revision:
+            self.planner.update_world(self.kb.snapshot())
+            self.revision = self.kb.revision
+        return self.planner.plan(request)
+
+
+class RobotLink:
+    """The robot core as the TMP Interface sees it: execute, and its measured joints."""
+
+    def __init__(self, sim: Any) -> None:
+        self.sim = sim
+        self.execute = sim.execute
+
+    def measured_state(self) -> Any:
+        from eaog.protocol.messages import RobotState
+
+        states = self.sim.joint_states()
+        return RobotState(joint_names=list(states.names), joint_positions=list(states.positions))
+
+
+class DeviceLink:
+    """Device cores answering the TMP Interface's commands with the KB as it is now; their
+    effects enter the KB directly."""
+
+    def __init__(self, kb: Any, devices: dict[str, tuple[str, str]], cycle_s: float) -> None:
+        from eaog.protocol.messages import KbUpdate
+        from eaog.services.device.device import Device, DeviceConfig
+
+        self.kb = kb
+
+        def commit(facts: list[Any], request_id: str) -> int:
+            return int(kb.update(KbUpdate(request_id=f"{request_id}/done", source="device",
+                                          add_facts=facts)).revision)
+
+        self.devices = {name: Device(DeviceConfig(name=name, action=action, effect=effect,
+                                                  cycle_s=cycle_s), commit)
+                        for name, (action, effect) in devices.items()}
+
+    def command(self, request: Any) -> Any:
+        return self.devices[request.device].handle(request, self.kb.snapshot())
+
+    def close(self) -> None:
+        for device in self.devices.values():
+            device.close()
+
+
+@dataclass
+class TaskWorld:
+    sim: Any
+    kb: Any
+    tmpi: Any
+    planners: dict[str, Any]
+    devices: DeviceLink
+    scene: Any
+
+
+HABITAT_DEVICES = {"steriliser": ("sterilise", "sterilised"), "heater": ("incubate", "incubated")}
+
+
+@contextlib.contextmanager
+def task_world(task: str, params: dict[str, int], *, seed: int = 1,
+               devices: dict[str, tuple[str, str]] | None = None,
+               cycle_s: float = 0.05) -> Iterator[TaskWorld]:
+    """A task's scene on the real PR2 with real planners (both arms and the base), the KB and
+    device cores, wired in one process: skills tested without the transport."""
+    from eaog.graphs.scene import scene_of
+    from eaog.services.knowledge_base.kb import KnowledgeBase
+    from eaog.services.motion_planner.base import BasePlanner, BasePlannerConfig
+    from eaog.services.motion_planner.service import MotionPlanner, MotionPlannerConfig
+    from eaog.services.pr2.model import ARM_AGENTS
+    from eaog.services.robot.sim import RobotSim
+    from eaog.services.tmp_interface.interface import TmpConfig, TmpInterface
+
+    scene = scene_of(task, params)
+    sim = RobotSim(None, scene.objects)
+    robot = RobotLink(sim)
+    kb = KnowledgeBase(list(scene.objects), scene.facts, robot.measured_state())
+    planners: dict[str, Any] = {a: MotionPlanner(a, MotionPlannerConfig()) for a in ARM_AGENTS}
+    room = scene.room or (-3.0, 3.0, -3.0, 3.0)
+    planners["base"] = BasePlanner(BasePlannerConfig(bounds=room))
+    link = DeviceLink(kb, HABITAT_DEVICES if devices is None else devices, cycle_s)
+    tmpi = TmpInterface(kb, {a: MirroredPlanner(p, kb) for a, p in planners.items()}, robot,
+                        TmpConfig(seed=seed), scene=scene, devices=link)
+    try:
+        yield TaskWorld(sim, kb, tmpi, planners, link, scene)
+    finally:
+        tmpi.close()
+        link.close()
+        for planner in planners.values():
+            planner.close()
+        sim.close()

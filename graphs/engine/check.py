@@ -22,6 +22,7 @@ from eaog.graphs.spec import (
     load,
     placeholders,
 )
+from eaog.protocol.messages import AgentKind
 
 
 def check_file(path: str | Path) -> list[Diagnostic]:
@@ -70,6 +71,13 @@ def _check_header(loaded: LoadedGraph) -> list[Diagnostic]:
         if not p.min <= p.default <= p.max:
             problems.append(diag(("parameters", name, "default"), f"default {p.default} of "
                                  f"parameter {name!r} is outside {p.min}..{p.max}"))
+    for name, agent in spec.agents.items():
+        if agent.kind is AgentKind.DEVICE and not agent.effect:
+            problems.append(diag(("agents", name), f"device {name!r} needs an `effect`: the "
+                                 "predicate its cycle makes true (e.g. \"sterilised\")"))
+        if agent.kind is not AgentKind.DEVICE and agent.effect is not None:
+            problems.append(diag(("agents", name, "effect"), f"only a device has an effect; "
+                                 f"{name!r} is a {agent.kind.value}"))
     if spec.stage is not None:
         unknown = placeholders(spec.stage.doc) - set(spec.stage.bind) - set(spec.parameters)
         if unknown:

@@ -77,9 +77,16 @@ class AreaSpec(_Spec):
 
 
 class PlaceSpec(_Spec):
+    """A named point where things are put (``at``: x, y and the height of the surface). With
+    a ``size`` ([x, y], m) it is a rectangle centred there, in which objects are set down
+    wherever they fit (a table top, a receptacle's floor seen through its open top); with a
+    ``capacity`` it holds at most that many objects."""
+
     id: str
     at: list[Number]
     doc: str
+    size: list[Number] | None = None
+    capacity: int | None = None
     foreach: ForEach = {}
 
 
@@ -128,6 +135,10 @@ class Scene:
     #: Each area's base region (x_min, x_max, y_min, y_max) and heading.
     areas: Mapping[str, Area] = field(default_factory=dict)
     room: tuple[float, float, float, float] | None = None
+    #: The places that are rectangles, as (x_min, x_max, y_min, y_max); and how many objects
+    #: the places with a capacity hold.
+    regions: Mapping[str, tuple[float, float, float, float]] = field(default_factory=dict)
+    capacities: Mapping[str, int] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -239,6 +250,8 @@ def instantiate(loaded: LoadedScene, params: Mapping[str, int]) -> Scene:
         except ExpressionError as error:
             errors.append(loaded.diagnostic(("constants", name), str(error)))
     places: dict[str, tuple[float, float, float]] = {}
+    regions: dict[str, tuple[float, float, float, float]] = {}
+    capacities: dict[str, int] = {}
     objects: list[ObjectState] = []
     facts: list[Fact] = []
 
@@ -255,6 +268,23 @@ def instantiate(loaded: LoadedScene, params: Mapping[str, int]) -> Scene:
                 places[place.id.format_map(env)] = xyz
             except (ExpressionError, KeyError, ValueError) as error:
                 errors.append(loaded.diagnostic(("place", i, "at"), _why(error)))
+                continue
+            pid = place.id.format_map(env)
+            names[pid] = xyz  # later places may be given relative to this one
+            if place.size is not None:
+                try:
+                    sx, sy = _size(place.size, {**names, **_numbers(env)}, env)
+                    regions[pid] = (xyz[0] - sx / 2, xyz[0] + sx / 2,
+                                    xyz[1] - sy / 2, xyz[1] + sy / 2)
+                except (ExpressionError, KeyError, ValueError) as error:
+                    errors.append(loaded.diagnostic(("place", i, "size"), _why(error)))
+            if place.capacity is not None:
+                if place.capacity < 1:
+                    errors.append(loaded.diagnostic(("place", i, "capacity"),
+                                                    f"capacity must be at least 1, got "
+                                                    f"{place.capacity}"))
+                else:
+                    capacities[pid] = place.capacity
     names.update(places)
     for i, obj in enumerate(spec.object):
         for k, env in each(("object", i), obj.foreach):
@@ -286,7 +316,18 @@ def instantiate(loaded: LoadedScene, params: Mapping[str, int]) -> Scene:
     if errors:
         raise SpecError(errors)
     return Scene(tuple(objects), tuple(facts), places,
-                 {k: v for k, v in names.items() if isinstance(v, float)}, areas, room)
+                 {k: v for k, v in names.items() if isinstance(v, float)}, areas, room,
+                 regions, capacities)
+
+
+def _size(values: list[Number], names: Mapping[str, Any],
+          env: Mapping[str, str]) -> tuple[float, float]:
+    if len(values) != 2:
+        raise ValueError(f"a place's size is [x, y], not {len(values)} numbers")
+    sx, sy = (_number(v, names, env) for v in values)
+    if not (sx > 0 and sy > 0):
+        raise ValueError(f"a place's size must be positive, got {[sx, sy]}")
+    return sx, sy
 
 
 def _rectangle(values: list[Number], names: Mapping[str, Any],

@@ -73,6 +73,9 @@ class StageSpec(_Spec):
 class AgentSpec(_Spec):
     kind: AgentKind
     doc: str
+    #: A device's: the predicate a cycle makes true of each object it ran on
+    #: (``sterilised``); its process enters it into the KB when the cycle ends.
+    effect: str | None = None
 
 
 ForEach = dict[str, str | list[str]]

@@ -105,18 +105,20 @@ class BasePlanner:
             start, goal = self._check(request)
         except Refused as refused:
             return self._result(request, Outcome.REJECTED, refused.reason, refused.detail)
-        for name, pose, reason in (("start", start, FailureReason.START_IN_COLLISION),
-                                   ("goal", goal, FailureReason.GOAL_IN_COLLISION)):
-            blocker = self.in_the_way(pose)
-            if blocker is not None:
-                return self._result(request, Outcome.INFEASIBLE, reason,
-                                    f"{name} {_fmt(pose)} is within "
-                                    f"{self.config.clearance_m} m of {blocker}")
-        if request.seed is not None:
-            seed_ompl(request.seed)
-        path, why = self._solve(start, goal, min(request.time_limit_s or
-                                                  self.config.time_limit_s,
-                                                  self.config.time_limit_s))
+        carried = {c.object_id: c.grasp for c in request.carried}
+        with self._world.scenario(request.joints, request.object_poses, carried):
+            for name, pose, reason in (("start", start, FailureReason.START_IN_COLLISION),
+                                       ("goal", goal, FailureReason.GOAL_IN_COLLISION)):
+                blocker = self.in_the_way(pose)
+                if blocker is not None:
+                    return self._result(request, Outcome.INFEASIBLE, reason,
+                                        f"{name} {_fmt(pose)} is within "
+                                        f"{self.config.clearance_m} m of {blocker}")
+            if request.seed is not None:
+                seed_ompl(request.seed)
+            path, why = self._solve(start, goal, min(request.time_limit_s or
+                                                      self.config.time_limit_s,
+                                                      self.config.time_limit_s))
         planning_s = time.perf_counter() - began
         if path is None:
             reason = FailureReason.TIMEOUT if "timeout" in why.lower() else FailureReason.NO_PATH
@@ -143,6 +145,14 @@ class BasePlanner:
                               f"the room {self.config.bounds}")
         if self.revision < 0:
             raise Refused(FailureReason.STALE_REVISION, "no world yet (no KB snapshot)")
+        unknown = self._world.unknown([*request.object_poses,
+                                       *(c.object_id for c in request.carried)])
+        if unknown:
+            raise Refused(FailureReason.UNKNOWN_OBJECT, f"no objects {unknown} in the world "
+                          f"at KB revision {self.revision}")
+        bad = sorted(n for n in request.joints if not self._world.has_joint(n))
+        if bad:
+            raise Refused(FailureReason.INVALID_REQUEST, f"the PR2 has no joints {bad}")
         return start, goal
 
     def _solve(self, start: tuple[float, ...], goal: tuple[float, ...], time_limit_s: float

@@ -2,19 +2,25 @@
 
 One pybullet client of its own (DIRECT), mirrored from the knowledge base: objects (bodies
 rebuilt only when the set of shapes changes) and the arms' joints, so the footprint is the
-robot as it is (arms tucked, or out holding something).
+robot as it is (arms tucked, or out holding something). A planning request may say how the
+world differs from the KB when the drive starts (``scenario``): arm joints, object poses,
+and objects the hands carry, which move with the base and must keep clear of the world
+too (their contact with the hand holding them is the grasp, not a collision).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from types import TracebackType
 
 import pybullet as p
 
-from eaog.protocol.messages import KbSnapshot
+from eaog.protocol.messages import KbSnapshot, Pose
 from eaog.services.pr2.model import Pr2, connect
-from eaog.services.pr2.scene import build_bodies
+from eaog.services.pr2.scene import build_bodies, pose_tuple
+
+_Transform = tuple[tuple[float, float, float], tuple[float, float, float, float]]
 
 
 class BaseChecker:
@@ -24,6 +30,8 @@ class BaseChecker:
         self._robot = Pr2(self._client, self_collision=False)
         self._bodies: dict[str, int] = {}
         self._layout: tuple[tuple[str, object], ...] = ()
+        #: Bodies carried with the base, and their poses in the base's frame.
+        self._carried: dict[int, _Transform] = {}
 
     def close(self) -> None:
         p.disconnect(self._client)
@@ -52,11 +60,57 @@ class BaseChecker:
                           strict=True))
         self._robot.set_joint_positions(joints)
 
+    def has_joint(self, name: str) -> bool:
+        return self._robot.has_joint(name)
+
+    def unknown(self, object_ids: Sequence[str]) -> list[str]:
+        return sorted(o for o in object_ids if o not in self._bodies)
+
+    @contextmanager
+    def scenario(self, joints: Mapping[str, float], poses: Mapping[str, Pose],
+                 carried: Mapping[str, Pose]) -> Iterator[None]:
+        """The world as a drive starts in it (see the module docstring), restored on exit."""
+        client = self._client
+        touched = {*poses, *carried}
+        saved_poses = {oid: p.getBasePositionAndOrientation(self._bodies[oid],
+                                                            physicsClientId=client)
+                       for oid in touched}
+        saved_joints = self._robot.get_joint_positions(
+            [n for n in joints if self._robot.has_joint(n)])
+        try:
+            for oid, pose in poses.items():
+                position, orientation = pose_tuple(pose)
+                p.resetBasePositionAndOrientation(self._bodies[oid], position, orientation,
+                                                  physicsClientId=client)
+            self._robot.set_joint_positions(joints)
+            self._carried = {self._bodies[oid]: pose_tuple(pose) for oid, pose in carried.items()}
+            yield
+        finally:
+            self._carried = {}
+            self._robot.set_joint_positions(saved_joints)
+            for oid, (position, orientation) in saved_poses.items():
+                p.resetBasePositionAndOrientation(self._bodies[oid], position, orientation,
+                                                  physicsClientId=client)
+
     def in_the_way(self, pose: Sequence[float]) -> str | None:
-        """The first object the robot at ``(x, y, yaw)`` comes within the clearance of."""
+        """The first object the robot at ``(x, y, yaw)``, or what it carries, comes within
+        the clearance of."""
+        client = self._client
         self._robot.set_base(pose)
+        if self._carried:
+            x, y, yaw = pose
+            base = ((x, y, 0.0), p.getQuaternionFromEuler((0.0, 0.0, yaw)))
+            for body, (position, orientation) in self._carried.items():
+                p.resetBasePositionAndOrientation(
+                    body, *p.multiplyTransforms(*base, position, orientation),
+                    physicsClientId=client)
         for object_id, body in self._bodies.items():
+            if body in self._carried:
+                continue
             if p.getClosestPoints(self._robot.body, body, self.clearance_m,
-                                  physicsClientId=self._client):
+                                  physicsClientId=client):
                 return object_id
+            for held in self._carried:
+                if p.getClosestPoints(held, body, self.clearance_m, physicsClientId=client):
+                    return f"{object_id} (with a carried object)"
         return None

@@ -15,6 +15,7 @@ import math
 from collections.abc import Mapping, Sequence
 from types import MappingProxyType
 
+from eaog.protocol.messages import BoxShape, CylinderShape, RingShape, Shape
 from eaog.services.pr2.ik import QuatT, Vec3T, topdown_quat
 from eaog.services.pr2.model import MAX_GRIPPER_GAP
 
@@ -74,6 +75,17 @@ def closed_gap(disk_outer: float, hole: float) -> float:
 def open_gap(disk_outer: float, hole: float) -> float:
     """The fingertip gap for approaching and releasing the ring's wall."""
     return opening_for_wall(wall_width(disk_outer, hole))
+
+
+def grip_width(shape: Shape) -> float:
+    """The fingertip gap that closes on an object: a ring is pinched across its wall, a
+    cylinder across its diameter, a box across its narrower side."""
+    if isinstance(shape, RingShape):
+        return shape.outer_radius - shape.inner_radius
+    if isinstance(shape, CylinderShape):
+        return 2 * shape.radius
+    assert isinstance(shape, BoxShape)
+    return 2 * min(shape.half_extents.x, shape.half_extents.y)
 
 
 def opening_for_wall(wall: float) -> float:

@@ -24,7 +24,6 @@ import numpy.typing as npt
 import pybullet as p
 
 from eaog.protocol.messages import (
-    BoxShape,
     CameraImage,
     CylinderShape,
     ExecuteAck,
@@ -39,7 +38,7 @@ from eaog.protocol.messages import (
     Shape,
     Stamp,
 )
-from eaog.services.pr2.grasp import opening_for_wall
+from eaog.services.pr2.grasp import grip_width, opening_for_wall
 from eaog.services.pr2.model import (
     ARM_AGENTS,
     BASE_JOINTS,
@@ -51,7 +50,7 @@ from eaog.services.pr2.model import (
     disable_srdf_pairs,
     joint_steps,
 )
-from eaog.services.pr2.scene import HanoiLayout, build_bodies, pose_from
+from eaog.services.pr2.scene import FIXTURES, HanoiLayout, build_bodies, pose_from
 
 #: Largest joint change between two collision checks (rad).
 MAX_STEP_RAD = EXECUTION_STEP_RAD
@@ -61,8 +60,6 @@ CONTACT_TOLERANCE_M = 1e-3
 GRASP_REACH_M = 0.02
 #: Joint positions may exceed a limit by this much (planner round-off).
 LIMIT_TOLERANCE_RAD = 1e-4
-#: Categories that are part of the scene's furniture and cannot be grasped.
-FIXTURES = frozenset({"table", "rod", "obstacle"})
 #: Acks remembered for at-most-once execution; retries arrive long before this many others.
 ACK_MEMORY = 4096
 #: The agent that drives the base.
@@ -175,23 +172,14 @@ def _distance_to_shape(point: Sequence[float], shape: Shape) -> float:
                                        for v, h in zip(point, (he.x, he.y, he.z), strict=True)])
 
 
-def _grip_width(shape: Shape) -> float:
-    """The fingertip gap that closes on the object: a ring is pinched across its wall."""
-    if isinstance(shape, RingShape):
-        return shape.outer_radius - shape.inner_radius
-    if isinstance(shape, CylinderShape):
-        return 2 * shape.radius
-    assert isinstance(shape, BoxShape)
-    return 2 * min(shape.half_extents.x, shape.half_extents.y)
-
-
 class RobotSim:
     """The PR2 and the Hanoi scene in one physics client that belongs to this object."""
 
-    def __init__(self, layout: HanoiLayout, objects: Sequence[ObjectState], gui: bool = False,
-                 obstacles: Sequence[ObjectState] = ()) -> None:
+    def __init__(self, layout: HanoiLayout | None, objects: Sequence[ObjectState],
+                 gui: bool = False, obstacles: Sequence[ObjectState] = ()) -> None:
         """The world is ``objects`` (the scene's, ``graphs/TASK.scene.toml``); ``obstacles``
-        are fixed bodies beyond it (category ``obstacle``)."""
+        are fixed bodies beyond it (category ``obstacle``); ``layout`` gives the rod stacks
+        of a Hanoi world."""
         self.layout = layout
         self.client = connect(gui)
         try:
@@ -203,7 +191,7 @@ class RobotSim:
             self._bodies = build_bodies(self.client, list(self._objects.values()))
             #: Opening at start: wide enough for every graspable object.
             self.open_gap = opening_for_wall(max(
-                (_grip_width(o.shape) for o in self._objects.values()
+                (grip_width(o.shape) for o in self._objects.values()
                  if o.shape is not None and o.category not in FIXTURES), default=0.0))
             for agent in ARM_AGENTS:
                 self.robot.set_gripper_gap(agent, self.open_gap)
@@ -268,7 +256,10 @@ class RobotSim:
         return out
 
     def stacks(self) -> dict[str, list[int]]:
-        """Each rod's disks (numbers), bottom to top, from where the disks really are."""
+        """Each rod's disks (numbers), bottom to top, from where the disks really are (none
+        in a world without rods)."""
+        if self.layout is None:
+            return {}
         held = {g.object_id for g in self._grips.values()}
         where = {oid: p.getBasePositionAndOrientation(self._bodies[oid],
                                                       physicsClientId=self.client)[0]
@@ -482,7 +473,7 @@ class RobotSim:
         inv_pos, inv_orn = p.invertTransform(*tool)
         rel_pos, rel_orn = p.multiplyTransforms(inv_pos, inv_orn, *obj)
         self._grips[agent] = _Grip(oid, (tuple(rel_pos), tuple(rel_orn)))
-        self.robot.set_gripper_gap(agent, _grip_width(shape))
+        self.robot.set_gripper_gap(agent, grip_width(shape))
         self._allow_gripper(agent, body, allow=False)
         # Held, the object must collide with static bodies too (Bullet skips static pairs).
         p.changeDynamics(body, -1, mass=0.1, physicsClientId=self.client)
@@ -494,7 +485,7 @@ class RobotSim:
         the smallest ring of a 5-disk tower hits the rod."""
         shape = self._objects[oid].shape
         assert shape is not None
-        return opening_for_wall(_grip_width(shape))
+        return opening_for_wall(grip_width(shape))
 
     def _set_fingers(self, agent: str, gap: float) -> str | None:
         """Move the fingers to ``gap``, or leave them where they were if that collides."""

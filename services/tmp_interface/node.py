@@ -145,7 +145,8 @@ def run(disks: int, tmp_config: TmpConfig, transport: TransportConfig, stop: thr
                            robot=robot.measured_state()))
         look()
         planners = {a: PlannerClient(node, a) for a in ARM_AGENTS}
-        tmpi = TmpInterface(layout, kb, planners, robot, tmp_config, after_execution=look)
+        tmpi = TmpInterface(kb, planners, robot, tmp_config, layout=layout,
+                            after_execution=look)
         try:
             service = TmpInterfaceService(tmpi)
             node.serve(keys.ACTION, service.attempt)

@@ -103,16 +103,16 @@ AREA = {"workbench": "workbench", "side_table": "side_table", "steriliser": "lab
 
 
 def _area(place: str) -> str:
-    return "workbench" if place.startswith("workbench") else AREA[place]
+    return "workbench" if place.startswith(("workbench", "container_home")) else AREA[place]
 
 
 def simulate_habitat(samples: int, glassware: int, labels: Sequence[str]) -> None:
     """Replay action labels on a small world model and assert every precondition and the
     goal. Written independently of the graph file on purpose."""
-    at = {f"container{s}": f"workbench_slot{s}" for s in range(1, samples + 1)}
+    at = {f"container{s}": f"container_home{s}" for s in range(1, samples + 1)}
     at |= {f"sample{s}": f"workbench_slot{s}" for s in range(1, samples + 1)}
     at |= {f"glass{g}": "side_table" for g in range(1, glassware + 1)}
-    home = {f"container{s}": f"workbench_slot{s}" for s in range(1, samples + 1)}
+    home = {f"container{s}": f"container_home{s}" for s in range(1, samples + 1)}
     held: dict[str, str | None] = {"right_arm": None, "left_arm": None}
     base = "start"
     done: set[tuple[str, str]] = set()
@@ -127,9 +127,9 @@ def simulate_habitat(samples: int, glassware: int, labels: Sequence[str]) -> Non
             assert held[agent] is None, f"{label}: {agent} already holds {held[agent]}"
             assert at.get(obj) == place, f"{label}: {obj} is at {at.get(obj)}"
             assert base == _area(place), f"{label}: base is at {base}"
-            if obj.startswith("sample"):
+            if obj.startswith("sample") and place.startswith("workbench_slot"):
                 container = "container" + obj.removeprefix("sample")
-                assert at[container] != place, f"{label}: {obj} is still covered"
+                assert at[container] != home[container], f"{label}: {obj} is still covered"
             held[agent], at[obj] = obj, agent
         elif verb == "place":
             obj, place = args["object"], args["at"]

@@ -18,10 +18,7 @@ from eaog.protocol.messages import (
     KbUpdate,
     ObjectState,
     Outcome,
-    PlanRequest,
-    PlanResult,
     Pose,
-    RobotState,
     Vec3,
 )
 from eaog.services.knowledge_base.kb import KnowledgeBase
@@ -30,32 +27,7 @@ from eaog.services.pr2.model import ARM_AGENTS
 from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
 from eaog.services.robot.sim import RobotSim
 from eaog.services.tmp_interface.interface import TmpConfig, TmpInterface
-
-
-class MirroredPlanner:
-    """A motion planner core that refreshes its world from the KB whenever the KB has
-    changed (what the motion planner's node does on each ``eaog/kb/snapshot``)."""
-
-    def __init__(self, planner: MotionPlanner, kb: KnowledgeBase) -> None:
-        self.planner, self.kb, self.revision = planner, kb, -1
-
-    def plan(self, request: PlanRequest) -> PlanResult:
-        if self.kb.revision != self.revision:
-            self.planner.update_world(self.kb.snapshot())
-            self.revision = self.kb.revision
-        return self.planner.plan(request)
-
-
-class RobotLink:
-    """The robot core as the TMP Interface sees it: execute, and its measured joints."""
-
-    def __init__(self, sim: RobotSim) -> None:
-        self.sim = sim
-        self.execute = sim.execute
-
-    def measured_state(self) -> RobotState:
-        states = self.sim.joint_states()
-        return RobotState(joint_names=list(states.names), joint_positions=list(states.positions))
+from tests.support import MirroredPlanner, RobotLink
 
 
 @dataclass
@@ -76,8 +48,8 @@ def _loop(obstacles: list[ObjectState], known: bool = True) -> Iterator[Loop]:
     kb = KnowledgeBase([*hanoi_objects(layout, stacks), *(obstacles if known else [])],
                        [Fact("on", ["disk1", "rodA"])], robot.measured_state())
     planners = {a: MotionPlanner(a, MotionPlannerConfig()) for a in ARM_AGENTS}
-    tmpi = TmpInterface(layout, kb, {a: MirroredPlanner(p, kb) for a, p in planners.items()},
-                        robot, TmpConfig(seed=1))
+    tmpi = TmpInterface(kb, {a: MirroredPlanner(p, kb) for a, p in planners.items()},
+                        robot, TmpConfig(seed=1), layout=layout)
     try:
         yield Loop(sim, kb, tmpi, planners)
     finally:

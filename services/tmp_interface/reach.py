@@ -1,0 +1,113 @@
+"""What every arm skill asks of the robot's geometry: where a tool is, and a collision-free
+IK solution for a tool pose, in the world as a hyper-arc leaves it (``PlanState``).
+
+One kinematics client (no collisions: IK and forward kinematics) and one collision world
+per arm, mirrored from the KB's objects and set to the planned state before every solve.
+The base stands where the state says, so arms reach from wherever a drive left them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import pybullet as p
+
+from eaog.protocol.messages import FailureReason, KbSnapshot
+from eaog.services.failure import Refused
+from eaog.services.pr2.collision import ArmChecker
+from eaog.services.pr2.grasp import rotate
+from eaog.services.pr2.ik import ArmIK
+from eaog.services.pr2.model import ARM_AGENTS, Pr2, connect
+from eaog.services.tmp_interface.state import Held, PlanState, Transform, finger_joints
+
+#: Where each arm's shoulder is in the base's frame: candidates are tried nearest first.
+SHOULDER = {"right_arm": (-0.05, -0.188, 1.09), "left_arm": (-0.05, 0.188, 1.09)}
+
+
+class Reach:
+    """IK and forward kinematics of both arms in collision worlds mirrored from the KB."""
+
+    def __init__(self, snapshot: KbSnapshot, *, seed: int, ik_restarts: int,
+                 tolerance_m: float, transit_clearance_m: float) -> None:
+        self.ik_restarts = ik_restarts
+        self.tolerance_m = tolerance_m
+        self.transit_clearance_m = transit_clearance_m
+        self._client = connect()
+        self._kin = Pr2(self._client, self_collision=False)
+        self._ik = {a: ArmIK(self._kin, a, seed=seed + i) for i, a in enumerate(ARM_AGENTS)}
+        self.joint_names = {a: self._kin.arm_joint_names(a) for a in ARM_AGENTS}
+        self._layout: tuple[object, ...] = ()
+        self._checkers: dict[str, ArmChecker] = {}
+        self.mirror(snapshot)
+
+    def close(self) -> None:
+        for checker in self._checkers.values():
+            checker.close()
+        p.disconnect(self._client)
+
+    def mirror(self, snapshot: KbSnapshot) -> None:
+        """Rebuild the collision worlds when the KB's objects (not just their poses) changed,
+        e.g. an obstacle newly known."""
+        layout = tuple((o.object_id, o.shape) for o in snapshot.objects if o.shape is not None)
+        if layout == self._layout:
+            return
+        for checker in self._checkers.values():
+            checker.close()
+        self._checkers = {a: ArmChecker(a, snapshot.objects, tolerance=self.tolerance_m)
+                          for a in ARM_AGENTS}
+        self._layout = layout
+
+    def tool(self, agent: str, q: Sequence[float], base: Sequence[float]) -> Transform:
+        """The tool pose of ``agent``'s arm at ``q`` with the base at ``base``."""
+        self._kin.set_base(base)
+        self._kin.set_arm(agent, q)
+        return self._kin.tool_pose(agent)
+
+    def shoulder(self, agent: str, base: Sequence[float]) -> tuple[float, float, float]:
+        """Where ``agent``'s shoulder is in the world with the base at ``base``."""
+        x, y, yaw = base
+        dx, dy, dz = rotate((0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)), SHOULDER[agent])
+        return x + dx, y + dy, dz
+
+    def reach_cost(self, agent: str, position: Sequence[float], base: Sequence[float]
+                   ) -> float:
+        """Squared distance from the shoulder: nearer targets are easier to reach."""
+        sx, sy, sz = self.shoulder(agent, base)
+        return (position[0] - sx) ** 2 + (position[1] - sy) ** 2 + (position[2] - sz) ** 2
+
+    def _sync(self, agent: str, state: PlanState, holding: Held | None, gap: float | None
+              ) -> tuple[ArmChecker, dict[str, float]]:
+        """Make ``agent``'s checker show ``state``, with ``holding`` in its hand; returns it
+        and the joints it assumed for the rest of the robot."""
+        checker = self._checkers[agent]
+        checker.detach()
+        other = next(a for a in ARM_AGENTS if a != agent)
+        checker.set_other_held(state.held[other].object_id if other in state.held else None)
+        joints, poses = state.overrides(agent)
+        if gap is not None:
+            joints.update(finger_joints(agent, gap))
+        checker.set_joints(joints)
+        for oid, pose in poses.items():
+            checker.set_object_pose(oid, pose)
+        if holding is not None:
+            checker.attach_with_transform(holding.object_id, holding.tool_t_object)
+        return checker, joints
+
+    def solve(self, agent: str, target: Transform, state: PlanState,
+              seeds: Sequence[Sequence[float]] = (), holding: Held | None = None,
+              gap: float | None = None, transit: bool = False) -> list[float]:
+        """A collision-free configuration of ``agent``'s arm putting its tool at ``target``
+        in ``state`` (holding ``holding``, fingers at ``gap``); raises NO_IK."""
+        checker, joints = self._sync(agent, state, holding, gap)
+        checker.clearance = self.transit_clearance_m if transit else 0.0
+        self._kin.set_joint_positions(joints)
+        q = self._ik[agent].solve(target[0], target[1], seeds=[list(s) for s in seeds],
+                                  restarts=self.ik_restarts, check=checker.valid, best_of=3)
+        checker.detach()
+        checker.clearance = 0.0
+        if q is None:
+            raise Refused(FailureReason.NO_IK, f"{agent}: no collision-free IK solution "
+                             f"at {np.round(target[0], 3).tolist()}")
+        return q

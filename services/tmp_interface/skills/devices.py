@@ -1,0 +1,56 @@
+"""Device actions (``sterilise``, ``incubate``): no motion, a cycle of the device agent.
+
+A device works on what is inside it: the scene's place named after the device (a
+receptacle). Grounding checks, in the world as the hyper-arc will have left it, that every
+object the action names is inside, and refuses with NOT_INSIDE otherwise, before anything
+runs; the device itself refuses what it cannot do when the step runs (busy, empty).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from eaog.graphs.scene import Scene
+from eaog.protocol.messages import Action, ActionKind, Fact, FailureReason, ObjectState
+from eaog.services.failure import Refused
+from eaog.services.tmp_interface.skills import Candidate
+from eaog.services.tmp_interface.skills.objects import half_height
+from eaog.services.tmp_interface.state import DeviceStep, PlanState, Step
+
+DEVICE_ACTIONS = frozenset({ActionKind.STERILISE, ActionKind.INCUBATE})
+
+
+class DeviceSkill:
+    def __init__(self, scene: Scene) -> None:
+        self.scene = scene
+
+    def handles(self, action: Action, state: PlanState) -> bool:
+        return action.kind in DEVICE_ACTIONS
+
+    def covers(self, obj: ObjectState) -> bool:
+        return False
+
+    def facts(self, world: PlanState) -> list[Fact]:
+        return []
+
+    def candidates(self, action: Action, state: PlanState, after: Sequence[Action]
+                   ) -> Sequence[Candidate]:
+        device, oid = action.agent, action.params["object"]
+        region = self.scene.regions.get(device)
+        if region is None or device not in self.scene.places:
+            raise Refused(FailureReason.INVALID_REQUEST,
+                          f"{device} has no place with a size in the scene (its inside)")
+        floor = self.scene.places[device][2]
+
+        def steps(trial: PlanState) -> list[Step]:
+            if oid not in trial.poses:
+                raise Refused(FailureReason.UNKNOWN_OBJECT, f"no object {oid!r} in the KB")
+            (x, y, z), _ = trial.poses[oid]
+            inside = (trial.holder_of(oid) is None and region[0] <= x <= region[1]
+                      and region[2] <= y <= region[3]
+                      and abs(z - half_height(trial.objects[oid]) - floor) < 0.02)
+            if not inside:
+                raise Refused(FailureReason.NOT_INSIDE, f"{oid} is not inside the {device}")
+            return [DeviceStep(device, action.kind.value, [oid], f"{action.kind.value} {oid}")]
+
+        return [steps]

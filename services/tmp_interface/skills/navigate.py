@@ -1,0 +1,158 @@
+"""The base's ``navigate(to=AREA)``: a drive to a base pose in the area's region.
+
+The scene gives each area a region of floor for the base's centre and the heading it faces
+there; the poses tried are sampled on a grid over that region and ordered by how well they
+serve the arm actions that follow in the same hyper-arc (until the next ``navigate``): each
+target (the object to pick, the place to put it) nearest to where that arm reaches best,
+``SWEET_SPOT`` in the base's frame. The loop plans the actions after the drive from each
+pose in turn, so a pose from which the pick that follows is infeasible is replaced by the
+next; nothing is hand-placed per object. With no arm action to serve, the pose nearest to
+where the base stands comes first (the current one if it is already in the area).
+
+Before a drive, an arm that holds nothing is tucked (``HOME``), as mobile manipulators
+drive, and an arm that holds something brings it close to the body (``CARRY``, the object
+kept upright as it was held); the base's planner checks the robot with its arms and their
+loads as they stand.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from eaog.graphs.scene import Scene
+from eaog.protocol.messages import Action, ActionKind, Fact, FailureReason, ObjectState
+from eaog.services.failure import Refused
+from eaog.services.pr2.model import ARM_AGENTS, HOME
+from eaog.services.tmp_interface.reach import Reach
+from eaog.services.tmp_interface.skills import Candidate
+from eaog.services.tmp_interface.state import Motion, PlanState, Step
+
+BASE = "base"
+#: Where each arm reaches best, in the base's frame (m): ahead of the base, on its side.
+SWEET_SPOT = {"right_arm": (0.60, -0.15), "left_arm": (0.60, 0.15)}
+#: Grid step over an area's region (m), and how far apart the poses tried are (m).
+GRID_M = 0.05
+APART_M = 0.10
+#: Where a held object's tool goes for a drive, in the base's frame (m): high and close.
+CARRY = {"right_arm": (0.40, -0.30, 1.05), "left_arm": (0.40, 0.30, 1.05)}
+#: A base within this of a pose (m, rad) is there already: no drive.
+THERE_M, THERE_RAD = 0.005, 0.01
+
+
+class NavigateSkill:
+    def __init__(self, reach: Reach, scene: Scene, poses: int = 8) -> None:
+        self.reach = reach
+        self.scene = scene
+        self.poses = poses
+
+    def handles(self, action: Action, state: PlanState) -> bool:
+        return action.kind is ActionKind.NAVIGATE
+
+    def covers(self, obj: ObjectState) -> bool:
+        return False
+
+    def facts(self, world: PlanState) -> list[Fact]:
+        return []
+
+    def candidates(self, action: Action, state: PlanState, after: Sequence[Action]
+                   ) -> Sequence[Candidate]:
+        if action.agent != BASE:
+            raise Refused(FailureReason.INVALID_REQUEST, f"{action.agent} is not the base")
+        to = action.params["to"]
+        area = self.scene.areas.get(to)
+        if area is None:
+            raise Refused(FailureReason.UNKNOWN_OBJECT,
+                          f"no area {to!r} in the scene ({', '.join(sorted(self.scene.areas))})")
+        targets = self._targets(after, state)
+        x0, x1, y0, y1 = area.region
+        nx, ny = max(1, round((x1 - x0) / GRID_M)), max(1, round((y1 - y0) / GRID_M))
+        grid = [(x0 + (x1 - x0) * i / nx, y0 + (y1 - y0) * j / ny)
+                for i in range(nx + 1) for j in range(ny + 1)]
+        here = (state.base[0], state.base[1])
+        facing = area.facing
+        in_area = (x0 <= here[0] <= x1 and y0 <= here[1] <= y1
+                   and abs(math.remainder(state.base[2] - facing, 2 * math.pi)) < THERE_RAD)
+        if in_area:
+            grid.append(here)
+
+        def cost(xy: tuple[float, float]) -> tuple[float, float]:
+            misfit = sum(self._misfit(xy, facing, arm, target) for arm, target in targets)
+            return misfit, math.dist(xy, here)
+
+        chosen: list[tuple[float, float]] = []
+        for xy in sorted(grid, key=cost):
+            if all(math.dist(xy, c) >= APART_M for c in chosen):
+                chosen.append(xy)
+            if len(chosen) >= self.poses:
+                break
+        return [self._drive(to, (x, y, facing)) for x, y in chosen]
+
+    def _drive(self, to: str, pose: tuple[float, float, float]) -> Candidate:
+        def steps(trial: PlanState) -> list[Step]:
+            x, y, yaw = trial.base
+            if (math.hypot(pose[0] - x, pose[1] - y) < THERE_M
+                    and abs(math.remainder(pose[2] - yaw, 2 * math.pi)) < THERE_RAD):
+                return []
+            goal = [pose[0], pose[1], yaw + math.remainder(pose[2] - yaw, 2 * math.pi)]
+            return [*self._stow(trial),
+                    Motion(BASE, goal, f"drive to {to} at ({pose[0]:.2f}, {pose[1]:.2f})",
+                           transit=True)]
+        return steps
+
+    def _stow(self, trial: PlanState) -> list[Step]:
+        """Arms tucked, or holding their load close, for the drive (see the docstring)."""
+        out: list[Step] = []
+        x, y, yaw = trial.base
+        ahead = trial.copy()  # each arm's stow is solved with the arms before it stowed
+        for arm in ARM_AGENTS:
+            held = ahead.held.get(arm)
+            if held is None:
+                if max(abs(a - b) for a, b in zip(ahead.arms[arm], HOME[arm], strict=True)) > 1e-6:
+                    out.append(Motion(arm, list(HOME[arm]), f"tuck the {arm}", transit=True))
+                    ahead.arms[arm] = list(HOME[arm])
+                continue
+            cx, cy, cz = CARRY[arm]
+            position = (x + cx * math.cos(yaw) - cy * math.sin(yaw),
+                        y + cx * math.sin(yaw) + cy * math.cos(yaw), cz)
+            _, orientation = self.reach.tool(arm, ahead.arms[arm], ahead.base)
+            q = self.reach.solve(arm, (position, orientation), ahead, seeds=[ahead.arms[arm]],
+                                 holding=held, gap=ahead.gaps[arm], transit=True)
+            out.append(Motion(arm, q, f"hold {held.object_id} close for the drive",
+                              transit=True))
+            ahead.arms[arm] = q
+        return out
+
+    def _targets(self, after: Sequence[Action], state: PlanState
+                 ) -> list[tuple[str, tuple[float, float]]]:
+        """The arm actions the drive serves and where each works on the floor plane."""
+        out = []
+        for action in after:
+            if action.kind is ActionKind.NAVIGATE:
+                break
+            if action.agent not in SWEET_SPOT:
+                continue
+            where: tuple[float, float] | None = None
+            if action.kind is ActionKind.PICK and action.params.get("object") in state.poses:
+                (x, y, _), _ = state.poses[action.params["object"]]
+                where = (x, y)
+            elif action.kind is ActionKind.PLACE and action.params.get("at") in self.scene.places:
+                region = self.scene.regions.get(action.params["at"])
+                if region is not None:
+                    where = ((region[0] + region[1]) / 2, (region[2] + region[3]) / 2)
+                else:
+                    where = self.scene.places[action.params["at"]][:2]
+            if where is not None:
+                out.append((action.agent, where))
+        return out
+
+    @staticmethod
+    def _misfit(xy: tuple[float, float], facing: float, arm: str,
+                target: tuple[float, float]) -> float:
+        """Squared distance between the target, seen from a base at ``xy`` facing
+        ``facing``, and where ``arm`` reaches best."""
+        dx, dy = target[0] - xy[0], target[1] - xy[1]
+        ahead = dx * math.cos(facing) + dy * math.sin(facing)
+        left = -dx * math.sin(facing) + dy * math.cos(facing)
+        sx, sy = SWEET_SPOT[arm]
+        return (ahead - sx) ** 2 + (left - sy) ** 2

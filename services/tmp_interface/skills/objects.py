@@ -1,0 +1,330 @@
+"""Boxes and cylinders: top grasps, and placement on a place or inside a receptacle.
+
+A pick closes the fingers across the object's narrower side (a box) or its diameter (a
+cylinder) from straight above, at most 3 cm below its top: the hand comes down from a
+pre-grasp 10 cm higher and lifts the object clear of whatever stands around it. Whether
+that is possible (a container in front of a sample, a wall of a device) is the business of
+IK and the motion planners, never of a rule here.
+
+A place is a point (``at``: where the object's bottom centre goes) or a rectangle (a scene
+place with a ``size``), sampled for free spots nearest the arm first. A place with a
+``capacity`` is a receptacle: it takes at most that many objects, reached through its open
+top (the object is carried above the walls around it, then lowered). Which place an object
+is at comes from where it is: inside a place's rectangle (or within 3 cm of its point) with
+its bottom on the place's surface. Those are the facts this skill writes into the KB:
+``in(OBJECT, RECEPTACLE)`` and ``on(OBJECT, PLACE)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from eaog.graphs.scene import Scene
+from eaog.protocol.messages import (
+    Action,
+    ActionKind,
+    BoxShape,
+    CylinderShape,
+    Fact,
+    FailureReason,
+    GripperCommand,
+    ObjectState,
+)
+from eaog.services.failure import Refused
+from eaog.services.pr2.grasp import (
+    OPEN_MARGIN,
+    PREGRASP_DZ,
+    compose,
+    grip_width,
+    invert,
+    opening_for_wall,
+)
+from eaog.services.pr2.ik import topdown_quat
+from eaog.services.pr2.model import ARM_AGENTS, HOME, MAX_GRIPPER_GAP
+from eaog.services.pr2.scene import FIXTURES
+from eaog.services.tmp_interface.reach import Reach
+from eaog.services.tmp_interface.skills import Candidate
+from eaog.services.tmp_interface.state import Held, Motion, PlanState, Step, Transform, turn
+
+#: The tool frame goes this far below the object's top, or to 5 mm above its middle for
+#: objects lower than that (the fingertips reach 18 mm below the tool frame).
+GRASP_BELOW_TOP_M = 0.03
+#: A picked object rises until its bottom is this far above anything around it (m), and at
+#: least ``MIN_LIFT_M``.
+LIFT_CLEARANCE_M = 0.03
+MIN_LIFT_M = 0.05
+#: Objects within this distance (m, centre to centre beyond both footprints) count as
+#: "around" a pick or a spot.
+AROUND_M = 0.12
+#: A carried object passes this far above the walls around a place (m).
+OVER_WALLS_M = 0.04
+#: An object is at a point place when its centre is within this of the point (m), and on a
+#: place when its bottom is within ``REST_M`` of the surface.
+AT_POINT_M = 0.03
+REST_M = 0.015
+#: Released this far above the surface (m): the robot's kinematic release leaves it there.
+DROP_M = 0.002
+#: Spots in a region: a grid this fine (m), objects kept this far apart (m), and at most
+#: this many spots tried per placement.
+SPOT_STEP_M = 0.03
+SPOT_GAP_M = 0.01
+MAX_SPOTS = 6
+#: Headings a placement tries for the object, relative to how it is held.
+PLACE_TURNS = (0.0, math.pi / 2, -math.pi / 2)
+
+
+def is_movable(obj: ObjectState) -> bool:
+    return obj.category not in FIXTURES and isinstance(obj.shape, BoxShape | CylinderShape)
+
+
+def half_height(obj: ObjectState) -> float:
+    shape = obj.shape
+    if isinstance(shape, BoxShape):
+        return shape.half_extents.z
+    assert isinstance(shape, CylinderShape)
+    return shape.height / 2
+
+
+def footprint(obj: ObjectState) -> float:
+    """The radius of the object's footprint on the floor plane (m)."""
+    shape = obj.shape
+    if isinstance(shape, BoxShape):
+        return math.hypot(shape.half_extents.x, shape.half_extents.y)
+    if isinstance(shape, CylinderShape):
+        return shape.radius
+    return max(obj.size.x, obj.size.y) / 2
+
+
+def top(obj: ObjectState, position: Sequence[float]) -> float:
+    return position[2] + obj.size.z / 2
+
+
+class ObjectSkill:
+    """Pick and place boxes and cylinders in the places of ``scene``."""
+
+    def __init__(self, reach: Reach, scene: Scene, home_after_place: bool = True) -> None:
+        self.reach = reach
+        self.scene = scene
+        self.home_after_place = home_after_place
+
+    def handles(self, action: Action, state: PlanState) -> bool:
+        obj = state.objects.get(action.params.get("object", ""))
+        return (action.kind in (ActionKind.PICK, ActionKind.PLACE) and obj is not None
+                and is_movable(obj))
+
+    def covers(self, obj: ObjectState) -> bool:
+        return is_movable(obj)
+
+    def facts(self, world: PlanState) -> list[Fact]:
+        out = []
+        for oid, obj in world.objects.items():
+            if not is_movable(obj) or world.holder_of(oid) is not None:
+                continue
+            place = self.where(world, oid)
+            if place is not None:
+                out.append(Fact("in" if place in self.scene.capacities else "on", [oid, place]))
+        return out
+
+    def where(self, state: PlanState, oid: str) -> str | None:
+        """The place ``oid`` stands at in ``state``, if any."""
+        obj = state.objects[oid]
+        (x, y, z), _ = state.poses[oid]
+        bottom = z - half_height(obj)
+        for place, (px, py, pz) in self.scene.places.items():
+            if abs(bottom - pz) > REST_M:
+                continue
+            region = self.scene.regions.get(place)
+            if region is not None:
+                if region[0] <= x <= region[1] and region[2] <= y <= region[3]:
+                    return place
+            elif math.hypot(x - px, y - py) <= AT_POINT_M:
+                return place
+        return None
+
+    def candidates(self, action: Action, state: PlanState, after: Sequence[Action]
+                   ) -> Sequence[Candidate]:
+        agent, oid = action.agent, action.params["object"]
+        if agent not in ARM_AGENTS:
+            raise Refused(FailureReason.INVALID_REQUEST, f"{agent} is not an arm")
+        place = action.params["at"]
+        if place not in self.scene.places:
+            raise Refused(FailureReason.UNKNOWN_OBJECT, f"no place {place!r} in the scene")
+        if action.kind is ActionKind.PICK:
+            return self._pick(agent, oid, place, state)
+        return self._place(agent, oid, place, state)
+
+    # --- pick -------------------------------------------------------------------------------
+
+    def _pick(self, agent: str, oid: str, place: str, state: PlanState) -> list[Candidate]:
+        if state.held.get(agent) is not None:
+            raise Refused(FailureReason.INVALID_REQUEST, f"{agent} already holds "
+                          f"{state.held[agent].object_id}")
+        holder = state.holder_of(oid)
+        if holder is not None:
+            raise Refused(FailureReason.INVALID_REQUEST, f"{oid} is in the {holder}'s hand")
+        at = self.where(state, oid)
+        if at != place:
+            raise Refused(FailureReason.INVALID_REQUEST,
+                          f"{oid} is not at {place} (it is {f'at {at}' if at else 'elsewhere'})")
+        obj = state.objects[oid]
+        assert obj.shape is not None
+        width = grip_width(obj.shape)
+        if width + OPEN_MARGIN > MAX_GRIPPER_GAP:
+            raise Refused(FailureReason.NO_IK, f"{oid} is {width * 100:.0f} cm across: wider "
+                          f"than the gripper opens ({MAX_GRIPPER_GAP * 100:.0f} cm with "
+                          f"{OPEN_MARGIN * 100:.0f} cm to spare)")
+        (x, y, z), orientation = state.poses[oid]
+        grasp_z = max(z + 0.005, top(obj, (x, y, z)) - GRASP_BELOW_TOP_M)
+        lift = max(MIN_LIFT_M, self._highest_around(state, oid, (x, y)) + LIFT_CLEARANCE_M
+                   - (z - half_height(obj)))
+        open_gap = opening_for_wall(width)
+
+        def build(yaw: float) -> Candidate:
+            def steps(trial: PlanState) -> list[Step]:
+                grasp: Transform = ((x, y, grasp_z), topdown_quat(yaw))
+                pre: Transform = ((x, y, grasp_z + PREGRASP_DZ), grasp[1])
+                lifted: Transform = ((x, y, grasp_z + lift), grasp[1])
+                # The approach runs with the fingers as they are; they open at its end.
+                q_pre = self.reach.solve(agent, pre, trial, seeds=[trial.arms[agent]],
+                                         transit=True)
+                q_grasp = self.reach.solve(agent, grasp, trial, seeds=[q_pre], gap=open_gap)
+                held = Held(oid, compose(invert(grasp), ((x, y, z), orientation)))
+                q_lift = self.reach.solve(agent, lifted, trial, seeds=[q_grasp], holding=held,
+                                          gap=width)
+                return [Motion(agent, q_pre, f"approach {oid}", GripperCommand.RELEASE,
+                               gap=open_gap, transit=True),
+                        Motion(agent, q_grasp, f"descend to {oid}", GripperCommand.GRASP, oid),
+                        Motion(agent, q_lift, f"lift {oid} off {place}")]
+            return steps
+
+        return [build(yaw) for yaw in self._grasp_yaws(agent, obj, state)]
+
+    def _grasp_yaws(self, agent: str, obj: ObjectState, state: PlanState) -> list[float]:
+        """Tool headings that close the fingers across the object, the most natural for the
+        arm first (the hand pointing away from the shoulder)."""
+        (x, y, _), orientation = state.poses[obj.object_id]
+        heading = 2 * math.atan2(orientation[2], orientation[3])  # the object's yaw
+        if isinstance(obj.shape, BoxShape):
+            he = obj.shape.half_extents
+            # topdown_quat(yaw) closes the fingers along yaw + pi/2: across the box's local
+            # y axis at yaw = heading, across its x axis at yaw = heading + pi/2.
+            base = heading if he.y <= he.x else heading + math.pi / 2
+            yaws = [base + k * math.pi for k in range(2)]
+            if math.isclose(he.x, he.y, rel_tol=1e-6):
+                yaws = [heading + k * math.pi / 2 for k in range(4)]
+        else:
+            yaws = [heading + k * math.pi / 4 for k in range(8)]
+        sx, sy, _ = self.reach.shoulder(agent, state.base)
+        natural = math.atan2(y - sy, x - sx) + math.pi / 2
+
+        def misfit(yaw: float) -> float:
+            return abs(math.remainder(yaw - natural, math.pi))
+
+        return sorted((math.remainder(yaw, 2 * math.pi) for yaw in yaws), key=misfit)
+
+    def _highest_around(self, state: PlanState, oid: str, xy: Sequence[float]) -> float:
+        """The highest top of the objects standing around ``xy``: walls, neighbours, and the
+        table under it (whose top is the surface, so it asks for no extra lift)."""
+        obj = state.objects[oid]
+        highest = -math.inf
+        for other_id, other in state.objects.items():
+            if other_id == oid or state.holder_of(other_id) is not None:
+                continue
+            (ox, oy, oz), _ = state.poses[other_id]
+            if _box_distance(xy, (ox, oy), other) <= footprint(obj) + AROUND_M:
+                highest = max(highest, top(other, (ox, oy, oz)))
+        return highest
+
+    # --- place ------------------------------------------------------------------------------
+
+    def _place(self, agent: str, oid: str, place: str, state: PlanState) -> list[Candidate]:
+        held = state.held.get(agent)
+        if held is None or held.object_id != oid:
+            raise Refused(FailureReason.NOT_HELD, f"{agent} does not hold {oid}")
+        capacity = self.scene.capacities.get(place)
+        inside = [o for o in state.objects if o != oid and state.holder_of(o) is None
+                  and is_movable(state.objects[o]) and self.where(state, o) == place]
+        if capacity is not None and len(inside) >= capacity:
+            raise Refused(FailureReason.NO_ROOM, f"{place} is full: it holds {capacity} "
+                          f"({', '.join(sorted(inside))})")
+        obj = state.objects[oid]
+        assert obj.shape is not None
+        width = grip_width(obj.shape)
+        spots = self._spots(agent, oid, place, state)
+        if not spots:
+            raise Refused(FailureReason.NO_ROOM, f"no free spot for {oid} at {place}")
+        _, orientation = state.poses[oid]
+
+        def build(spot: tuple[float, float, float], yaw: float) -> Candidate:
+            def steps(trial: PlanState) -> list[Step]:
+                turned = turn(orientation, yaw)
+                target = (spot[0], spot[1], spot[2] + half_height(obj) + DROP_M)
+                over = max(target[2] + PREGRASP_DZ,
+                           self._highest_around(trial, oid, spot) + half_height(obj)
+                           + OVER_WALLS_M)
+                tool_down = compose((target, turned), invert(held.tool_t_object))
+                tool_above = compose(((target[0], target[1], over), turned),
+                                     invert(held.tool_t_object))
+                q_above = self.reach.solve(agent, tool_above, trial, seeds=[trial.arms[agent]],
+                                           holding=held, gap=width, transit=True)
+                q_down = self.reach.solve(agent, tool_down, trial, seeds=[q_above],
+                                          holding=held, gap=width)
+                placed = trial.copy()
+                placed.held.pop(agent)
+                placed.poses[oid] = (target, turned)
+                placed.gaps[agent] = opening_for_wall(width)
+                retreat = ((tool_down[0][0], tool_down[0][1],
+                            tool_down[0][2] + (over - target[2])), tool_down[1])
+                q_back = self.reach.solve(agent, retreat, placed, seeds=[q_down])
+                out: list[Step] = [
+                    Motion(agent, q_above, f"carry {oid} over {place}", transit=True),
+                    Motion(agent, q_down, f"lower {oid} onto {place}", GripperCommand.RELEASE,
+                           oid, opening_for_wall(width)),
+                    Motion(agent, q_back, f"withdraw from {place}")]
+                if self.home_after_place:
+                    out.append(Motion(agent, list(HOME[agent]), "return home", transit=True))
+                return out
+            return steps
+
+        return [build(spot, yaw) for spot in spots for yaw in PLACE_TURNS]
+
+    def _spots(self, agent: str, oid: str, place: str, state: PlanState
+               ) -> list[tuple[float, float, float]]:
+        """Where ``oid``'s bottom centre may go at ``place``: the point, or free spots of the
+        rectangle (clear of the objects standing there), nearest the arm's shoulder first."""
+        px, py, pz = self.scene.places[place]
+        region = self.scene.regions.get(place)
+        obj = state.objects[oid]
+        radius = footprint(obj)
+        if region is None:
+            points = [(px, py)]
+        else:
+            x0, x1, y0, y1 = region
+            nx = max(0, math.floor((x1 - x0 - 2 * radius) / SPOT_STEP_M))
+            ny = max(0, math.floor((y1 - y0 - 2 * radius) / SPOT_STEP_M))
+            if x1 - x0 < 2 * radius or y1 - y0 < 2 * radius:
+                return []
+            points = [(x0 + radius + (x1 - x0 - 2 * radius) * (i / nx if nx else 0.5),
+                       y0 + radius + (y1 - y0 - 2 * radius) * (j / ny if ny else 0.5))
+                      for i in range(nx + 1) for j in range(ny + 1)]
+        others = [(state.poses[o][0], state.objects[o]) for o in state.objects
+                  if o != oid and state.holder_of(o) is None
+                  and state.objects[o].category not in FIXTURES]
+        height = obj.size.z
+        # Objects standing where the placed one would (their height range meets its range).
+        standing = [(pos, other) for pos, other in others
+                    if pos[2] - other.size.z / 2 < pz + height and pos[2] + other.size.z / 2 > pz]
+        free = [(x, y, pz) for x, y in points
+                if all(math.hypot(x - pos[0], y - pos[1]) >= radius + footprint(other)
+                       + SPOT_GAP_M for pos, other in standing)]
+        free.sort(key=lambda s: self.reach.reach_cost(agent, (s[0], s[1], s[2] + 0.05),
+                                                      state.base))
+        return free[:MAX_SPOTS]
+
+
+def _box_distance(xy: Sequence[float], center: Sequence[float], obj: ObjectState) -> float:
+    """Distance on the floor plane from ``xy`` to ``obj``'s axis-aligned footprint."""
+    dx = max(abs(xy[0] - center[0]) - obj.size.x / 2, 0.0)
+    dy = max(abs(xy[1] - center[1]) - obj.size.y / 2, 0.0)
+    return math.hypot(dx, dy)

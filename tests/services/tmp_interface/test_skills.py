@@ -1,0 +1,156 @@
+"""Skills on the real PR2 in the Habitat lab (graphs/habitat.scene.toml): boxes picked from
+above, a sample its container blocks, placement inside the steriliser through its open top,
+drives with a load in hand, base poses chosen for the pick that follows, and devices that
+refuse what is not inside them. Real IK, real OMPL planners (both arms and the base), the
+ground-truth simulator and device cores; only the transport is left out."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+
+import pytest
+
+from eaog.protocol.messages import (
+    Action,
+    ActionKind,
+    ActionRequest,
+    ExecuteRequest,
+    FailureReason,
+    KbUpdate,
+    Outcome,
+    Trajectory,
+)
+from eaog.services.pr2.model import BASE_JOINTS
+from tests.support import RobotLink, TaskWorld, task_world
+
+
+@pytest.fixture(scope="module")
+def lab() -> Iterator[TaskWorld]:
+    """One lab for the module's tests, which run in order as one experiment's steps."""
+    with task_world("habitat", {"samples": 1, "glassware": 1}, seed=1) as world:
+        yield world
+
+
+def act(kind: str, agent: str, **params: str) -> Action:
+    return Action(ActionKind(kind), agent, params)
+
+
+def attempt(world: TaskWorld, rid: str, *actions: Action) -> tuple[Outcome, FailureReason,
+                                                                    int | None, str]:
+    result = world.tmpi.attempt(ActionRequest(rid, 0, rid, list(actions)))
+    return result.outcome, result.reason, result.failed_action, result.detail
+
+
+def truth(world: TaskWorld, oid: str) -> tuple[float, float, float]:
+    pose = {o.object_id: o.pose for o in world.sim.ground_truth()}[oid]
+    return pose.position.x, pose.position.y, pose.position.z
+
+
+def test_a_sample_behind_its_container_cannot_be_taken_directly(lab: TaskWorld) -> None:
+    before = truth(lab, "sample1")
+    outcome, reason, failed, detail = attempt(
+        lab, "direct", act("navigate", "base", to="workbench"),
+        act("pick", "right_arm", object="sample1", at="workbench_slot1"))
+    # Refused by geometry (every base pose of the area tried), before anything moved.
+    assert (outcome, reason, failed) == (Outcome.INFEASIBLE, FailureReason.NO_IK, 1), detail
+    assert lab.sim.base == (0.0, 0.0, 0.0) and truth(lab, "sample1") == before
+
+
+def test_the_container_set_aside_uncovers_the_sample(lab: TaskWorld) -> None:
+    home = truth(lab, "container1")
+    outcome, _, _, detail = attempt(
+        lab, "aside", act("navigate", "base", to="workbench"),
+        act("pick", "right_arm", object="container1", at="container_home1"),
+        act("place", "right_arm", object="container1", at="workbench_aside1"))
+    assert outcome is Outcome.SUCCEEDED, detail
+    aside = lab.scene.places["workbench_aside1"]
+    x, y, _ = truth(lab, "container1")
+    assert math.hypot(x - aside[0], y - aside[1]) < 0.005 and math.dist(home, (x, y, 0)) > 0.5
+    assert lab.kb.holds("on", "container1", "workbench_aside1")
+    assert lab.sim.holding("right_arm") is None
+
+
+def test_the_uncovered_sample_goes_into_the_steriliser_through_its_top(lab: TaskWorld) -> None:
+    outcome, _, _, detail = attempt(
+        lab, "load", act("navigate", "base", to="workbench"),
+        act("pick", "right_arm", object="sample1", at="workbench_slot1"),
+        act("navigate", "base", to="lab"),
+        act("place", "right_arm", object="sample1", at="steriliser"))
+    assert outcome is Outcome.SUCCEEDED, detail
+    x0, x1, y0, y1 = lab.scene.regions["steriliser"]
+    x, y, z = truth(lab, "sample1")
+    assert x0 < x < x1 and y0 < y < y1
+    assert z == pytest.approx(lab.scene.places["steriliser"][2] + 0.025, abs=0.005)
+    assert lab.kb.holds("in", "sample1", "steriliser")
+    # The base drove, with the sample in hand, to the lab's area and faces the devices.
+    area = lab.scene.areas["lab"]
+    bx, by, byaw = lab.sim.base
+    assert area.region[0] <= bx <= area.region[1] and area.region[2] <= by <= area.region[3]
+    assert math.cos(byaw - area.facing) == pytest.approx(1.0)
+    assert lab.tmpi.navigations >= 2
+
+
+def test_a_device_refuses_what_is_not_inside_it_before_anything_runs(lab: TaskWorld) -> None:
+    cycles = lab.tmpi.device_cycles
+    outcome, reason, failed, detail = attempt(
+        lab, "glass-not-in", act("sterilise", "steriliser", object="glass1"))
+    assert (outcome, reason, failed) == (Outcome.INFEASIBLE, FailureReason.NOT_INSIDE, 0)
+    assert "glass1" in detail and lab.tmpi.device_cycles == cycles
+    assert not lab.kb.holds("sterilised", "glass1")
+
+
+def test_a_cycle_on_what_is_inside_enters_its_effect(lab: TaskWorld) -> None:
+    outcome, _, _, detail = attempt(lab, "sterilise",
+                                    act("sterilise", "steriliser", object="sample1"))
+    assert outcome is Outcome.SUCCEEDED, detail
+    assert lab.kb.holds("sterilised", "sample1")
+    # The sample is not in the heater: it cannot be asked to work on it.
+    outcome, reason, _, detail = attempt(lab, "not-in-heater",
+                                         act("incubate", "heater", object="sample1"))
+    assert (outcome, reason) == (Outcome.INFEASIBLE, FailureReason.NOT_INSIDE), detail
+
+
+def test_the_container_returns_where_it_started(lab: TaskWorld) -> None:
+    start = next(o for o in lab.scene.objects if o.object_id == "container1").pose.position
+    outcome, _, _, detail = attempt(
+        lab, "restore", act("navigate", "base", to="workbench"),
+        act("pick", "left_arm", object="container1", at="workbench_aside1"),
+        act("place", "left_arm", object="container1", at="container_home1"))
+    if outcome is not Outcome.SUCCEEDED:  # the left arm may not reach: the right one must
+        outcome, _, _, detail = attempt(
+            lab, "restore-right", act("navigate", "base", to="workbench"),
+            act("pick", "right_arm", object="container1", at="workbench_aside1"),
+            act("place", "right_arm", object="container1", at="container_home1"))
+    assert outcome is Outcome.SUCCEEDED, detail
+    assert math.dist(truth(lab, "container1"), (start.x, start.y, start.z)) < 0.01
+
+
+def test_a_base_pose_is_chosen_for_a_pick_the_area_centre_cannot_reach() -> None:
+    with task_world("habitat", {"samples": 1, "glassware": 1}, seed=2) as world:
+        outcome, _, _, detail = attempt(
+            world, "aside", act("navigate", "base", to="workbench"),
+            act("pick", "right_arm", object="container1", at="container_home1"),
+            act("place", "right_arm", object="container1", at="workbench_aside1"))
+        assert outcome is Outcome.SUCCEEDED, detail
+        # The robot stands in the middle of the workbench's area, facing the bench...
+        region = world.scene.areas["workbench"].region
+        centre = [(region[0] + region[1]) / 2, (region[2] + region[3]) / 2, 0.0]
+        drive = world.sim.execute(ExecuteRequest("to-centre", "base", Trajectory(
+            list(BASE_JOINTS), [centre])))
+        assert drive.outcome is Outcome.SUCCEEDED, drive.detail
+        world.kb.update(KbUpdate("at-centre", "test", robot=RobotLink(world.sim).measured_state()))
+        # ... from where the container, at the bench's end, is out of reach: IK says so.
+        outcome, reason, _, detail = attempt(
+            world, "from-centre", act("pick", "right_arm", object="container1",
+                                      at="workbench_aside1"))
+        assert (outcome, reason) == (Outcome.INFEASIBLE, FailureReason.NO_IK), detail
+        # Navigating first, the base goes to that end of the bench and the pick succeeds.
+        outcome, _, _, detail = attempt(
+            world, "served", act("navigate", "base", to="workbench"),
+            act("pick", "right_arm", object="container1", at="workbench_aside1"))
+        assert outcome is Outcome.SUCCEEDED, detail
+        aside = world.scene.places["workbench_aside1"]
+        bx, by, _ = world.sim.base
+        assert abs(by - aside[1]) < abs(centre[1] - aside[1]) - 0.3, (bx, by)
+        assert world.sim.holding("right_arm") == "container1"
