@@ -17,7 +17,13 @@ import uuid
 from collections.abc import Mapping, Sequence
 from typing import Final
 
-from eaog.deploy.profile import ProfileError, ProfileSpec, placeholder_values, service_commands
+from eaog.deploy.profile import (
+    ProfileError,
+    ProfileSpec,
+    for_task,
+    placeholder_values,
+    service_commands,
+)
 from eaog.deploy.supervisor import StackFailed
 from eaog.services.program import Body, program, program_of_command
 from eaog.services.transport import INPROC, Node, ServicesMissing, TransportConfig
@@ -46,6 +52,7 @@ class Composition:
                  extra_args: Mapping[str, Sequence[str]] | None = None) -> None:
         self.endpoint = f"{INPROC}{uuid.uuid4().hex[:12]}"
         values = placeholder_values(profile, variables, self.endpoint)
+        profile = for_task(profile, values)  # a service per agent of the task
         self._transport = TransportConfig(connect=(self.endpoint,))
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []

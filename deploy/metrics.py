@@ -158,6 +158,14 @@ class MissionMetrics:
                 if result.outcome is Outcome.SUCCEEDED and rid in self._actions
                 and any(a.kind is ActionKind.TAKE for a in self._actions[rid].actions))
 
+    def executed(self, *kinds: ActionKind) -> int:
+        """Actions of these kinds in executed hyper-arcs (navigations, device cycles)."""
+        with self._lock:
+            return sum(
+                1 for rid, result in self._results.items()
+                if result.outcome is Outcome.SUCCEEDED and rid in self._actions
+                for a in self._actions[rid].actions if a.kind in kinds)
+
     def perception(self) -> PerceptionMetrics:
         """Every detection's distance to where the object really was at its frame."""
         with self._lock:

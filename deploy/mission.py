@@ -1,9 +1,10 @@
-"""A Hanoi mission, as the run's client sees it: on a stack it brings up, on a running stack,
-or on the same services composed in this process.
+"""A mission, as the run's client sees it: on a stack it brings up, on a running stack, or
+on the same services composed in this process.
 
-``run_hanoi`` brings up the profile's stack with the supervisor for the duration of the run
-(recorder first, so every message is recorded), or connects to a running one, or composes
-the profile's services in this process over an in-process network (``in_process``). Then,
+``run_task`` (``run_hanoi`` for the Tower of Hanoi) brings up the profile's stack with the
+supervisor for the duration of the run (recorder first, so every message is recorded), or
+connects to a running one, or composes the profile's services in this process over an
+in-process network (``in_process``). Then,
 the same way every time, it sends the Task Planner one ``MissionRequest`` and builds the
 report from the messages it sees (``deploy.metrics``), plus the stack's own account: each
 service's process id and messages sent, against what the recorder holds.
@@ -23,24 +24,35 @@ import time
 import uuid
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Final, TextIO
+from typing import Any, Final, TextIO
 
 import msgspec
 
 from eaog.deploy.compose import Composition
 from eaog.deploy.metrics import MissionMetrics
-from eaog.deploy.profile import DEFAULT_PROFILE, ProfileSpec, load_profile
+from eaog.deploy.profile import (
+    DEFAULT_PROFILE,
+    ProfileSpec,
+    expanded,
+    load_profile,
+)
 from eaog.deploy.report import (
     HanoiRun,
     MessageAccount,
     ServiceProcess,
+    TaskRun,
+    final_checks,
     hanoi_run,
     progress_line,
+    task_run,
 )
 from eaog.deploy.supervisor import ServiceGaveUp, StackFailed, Supervisor
+from eaog.graphs.task import Task, format_params, load_task
 from eaog.protocol import keys
 from eaog.protocol.keys import CallPolicy
 from eaog.protocol.messages import (
+    ActionKind,
+    AgentKind,
     Detections,
     GroundTruth,
     KbQuery,
@@ -51,7 +63,6 @@ from eaog.protocol.messages import (
     StatsRequest,
     TruthRequest,
 )
-from eaog.services.pr2.model import ARM_AGENTS
 from eaog.services.transport import DeadlineExceeded, Node, ServicesMissing, TransportConfig
 
 #: The recorder's liveliness name; it is accounted apart from the other services.
@@ -67,15 +78,29 @@ class StackError(RuntimeError):
     """The stack is not there, not complete, or not at the start of this mission."""
 
 
-def default_recording(disks: int, seed: int) -> Path:
-    return Path("recordings") / f"hanoi{disks}-s{seed}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
+def default_recording(task: Task, seed: int) -> Path:
+    """``recordings/hanoi3-s0-TIME.mcap``, ``recordings/habitat-samples2-glassware1-s0-…``."""
+    params = "".join(str(v) for v in task.params.values()) if task.name == "hanoi" else \
+        "".join(f"-{k}{v}" for k, v in task.params.items())
+    return Path("recordings") / (f"{task.name}{params}-s{seed}-"
+                                 f"{time.strftime('%Y%m%d-%H%M%S')}.mcap")
 
 
-def run_hanoi(disks: int, seed: int | None = None, *, in_process: bool = False,
-              connect: str | None = None, profile: Path | ProfileSpec = DEFAULT_PROFILE,
-              record: Path | None = None, progress: TextIO | None = sys.stderr,
-              gui: bool = False, transport: TransportConfig | None = None) -> HanoiRun:
-    """Run one mission and report it. Three ways to have the stack:
+def run_hanoi(disks: int, seed: int | None = None, **how: Any) -> HanoiRun:
+    """A Hanoi mission with ``disks`` (see :func:`run_task`)."""
+    result = run_task("hanoi", {"disks": disks}, seed, **how)
+    assert isinstance(result, HanoiRun)
+    return result
+
+
+def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | None = None, *,
+             in_process: bool = False, connect: str | None = None,
+             profile: Path | ProfileSpec = DEFAULT_PROFILE, record: Path | None = None,
+             progress: TextIO | None = sys.stderr, gui: bool = False,
+             transport: TransportConfig | None = None) -> HanoiRun | TaskRun:
+    """Run one mission of the task (a graph and its scene) and report it. Raises
+    FileNotFoundError / ValueError for an unknown task or bad parameters, before anything
+    starts. Three ways to have the stack:
 
     - ``connect``: the running stack whose router is there (``profile``'s services, by
       their liveliness tokens). ``seed`` (IK restarts and
@@ -88,32 +113,37 @@ def run_hanoi(disks: int, seed: int | None = None, *, in_process: bool = False,
 
     Raises StackError / StackFailed when no usable stack is there."""
     start = time.perf_counter()
+    task = load_task(task_name, params or {})
     spec = profile if isinstance(profile, ProfileSpec) else load_profile(profile)
+    variables = {"task": task_name, "params": format_params(task.params),
+                 "seed": str(0 if seed is None else seed)}
+    if "disks" in task.params:  # the profiles' shorthand for Hanoi's parameter
+        variables["disks"] = str(task.params["disks"])
+    spec = expanded(spec, variables)
     tokens = tuple(s.token for s in spec.services)
     if connect is not None:
-        return _on(connect, tokens, disks, seed, progress, start, transport)
+        return _on(connect, tokens, task, seed, progress, start, transport)
     seed = 0 if seed is None else seed
-    variables = {"disks": str(disks), "seed": str(seed)}
     if in_process:
         record = _new_recording(record)
         if record is not None:
             variables["record"] = str(record)
         with Composition(spec, variables, leave_out=() if record else (RECORDER,),
                          extra_args={"robot": ["--gui"]} if gui else None) as stack:
-            return _on(stack.endpoint, stack.tokens, disks, seed, progress, start, transport,
+            return _on(stack.endpoint, stack.tokens, task, seed, progress, start, transport,
                        mode="in-process")
     endpoint = spec.router.endpoint
     if _router_answers(endpoint):
         raise StackError(f"a router already answers at {endpoint}: to run on that stack "
                          f"say --connect {endpoint}, or stop it first")
-    record = _new_recording(record or default_recording(disks, seed))
+    record = _new_recording(record or default_recording(task, seed))
     assert record is not None
     supervisor = Supervisor(spec, output=progress if progress is not None else io.StringIO(),
                             variables={**variables, "record": str(record)})
     supervisor.start()
     watching = _Watch(supervisor)
     try:
-        return _on(endpoint, tokens, disks, seed, progress, start, transport,
+        return _on(endpoint, tokens, task, seed, progress, start, transport,
                    watching=watching)
     finally:
         watching.end()
@@ -129,14 +159,14 @@ def _new_recording(record: Path | None) -> Path | None:
     return record
 
 
-def _on(endpoint: str, services: Sequence[str], disks: int, seed: int | None,
+def _on(endpoint: str, services: Sequence[str], task: Task, seed: int | None,
         progress: TextIO | None, start: float, transport: TransportConfig | None, *,
-        mode: str = "stack", watching: _Watch | None = None) -> HanoiRun:
+        mode: str = "stack", watching: _Watch | None = None) -> HanoiRun | TaskRun:
     """The mission on the stack at ``endpoint`` whose services are ``services`` (their
     liveliness names)."""
     config = msgspec.structs.replace(transport or TransportConfig(), connect=(endpoint,))
     with Node(config, name="eaog-run") as node:
-        return _mission(node, services, disks, seed, progress, start, mode, watching)
+        return _mission(node, services, task, seed, progress, start, mode, watching)
 
 
 class _Watch:
@@ -180,20 +210,23 @@ def _router_answers(endpoint: str) -> bool:
         return False
 
 
-def _mission(node: Node, services: Sequence[str], disks: int, seed: int | None,
+def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
              progress: TextIO | None, start: float, mode: str,
-             watching: _Watch | None) -> HanoiRun:
+             watching: _Watch | None) -> HanoiRun | TaskRun:
     try:
         node.wait_for(services, _SERVICES_S)
     except ServicesMissing as exc:
         raise StackError(f"the stack is incomplete: {exc}") from exc
     ids = f"eaog-run-{uuid.uuid4().hex[:8]}"
-    _check_start(node, disks, ids)
+    _check_start(node, task, ids)
     seed = _check_seed(node, seed, ids)
     metrics = MissionMetrics()
-    truth_calls = _subscribe(node, metrics, progress, ids)
-    request = MissionRequest(request_id=f"{ids}/mission", task="hanoi",
-                             parameters={"disks": disks}, mission=f"hanoi{disks}-s{seed}-{ids}")
+    truth_calls = _subscribe(node, metrics, progress, ids,
+                             task.agents_of(AgentKind.ARM, AgentKind.BASE))
+    params = "".join(str(v) for v in task.params.values())
+    request = MissionRequest(request_id=f"{ids}/mission", task=task.name,
+                             parameters=dict(task.params),
+                             mission=f"{task.name}{params}-s{seed}-{ids}")
     metrics.add(request)
     try:
         result = node.call(keys.MISSION, request)
@@ -202,23 +235,49 @@ def _mission(node: Node, services: Sequence[str], disks: int, seed: int | None,
     metrics.add(result)
     final = node.call(keys.TRUTH, TruthRequest(f"{ids}/final"))
     metrics.add(final)
+    believed = node.call(keys.KB_QUERY, KbQuery(f"{ids}/end"))
     truth_calls.drain(_FENCE_WAIT_S)
     account, processes, recording = _account(node, services, ids)
-    return _report(metrics, result, final, disks, seed, time.perf_counter() - start, account,
-                   processes, recording, watching.gave_up if watching else None, mode)
+    gave_up = watching.gave_up if watching else None
+    wall_s = time.perf_counter() - start
+    if task.name == "hanoi":
+        return _report(metrics, result, final, task.params["disks"], seed, wall_s, account,
+                       processes, recording, gave_up, mode)
+    report = result.report
+    message = result.detail if report is None else report.message
+    if gave_up:
+        message = f"{message}; {gave_up}" if message else gave_up
+    counts = {"navigations": metrics.executed(ActionKind.NAVIGATE),
+              "device_cycles": metrics.executed(ActionKind.STERILISE, ActionKind.INCUBATE),
+              "handovers": metrics.handovers()}
+    return task_run(task.name, dict(task.params), report, seed, wall_s,
+                    final_checks(task.scene, final.objects, believed.facts), metrics.agents(),
+                    counts, metrics.perception(), message, mode=mode, messages=account,
+                    services=processes, recording=recording)
 
 
-def _check_start(node: Node, disks: int, ids: str) -> None:
-    """The stack's world must be this mission's start: N disks, all on rod A."""
+def _check_start(node: Node, task: Task, ids: str) -> None:
+    """The stack's world must be this mission's start: the scene's objects, and its start
+    facts holding (no mission ran on it yet)."""
     snapshot = node.call(keys.KB_QUERY, KbQuery(f"{ids}/start"))
-    have = sorted(o.object_id for o in snapshot.objects if o.category == "disk")
-    if len(have) != disks:
-        raise StackError(f"the stack's world has {len(have)} disks, not {disks}: bring up a "
-                         f"stack with --set disks={disks}")
-    on_a = {f.args[0] for f in snapshot.facts if f.predicate == "on" and f.args[1:] == ["rodA"]}
-    if on_a != set(have):
-        raise StackError("the stack's world is not at the start of a Hanoi mission (a mission "
-                         "already ran on it): restart the stack")
+    if task.name == "hanoi":
+        disks = task.params["disks"]
+        have = sorted(o.object_id for o in snapshot.objects if o.category == "disk")
+        if len(have) != disks:
+            raise StackError(f"the stack's world has {len(have)} disks, not {disks}: bring up "
+                             f"a stack with --set disks={disks}")
+    wanted = {o.object_id for o in task.scene.objects}
+    have_ids = {o.object_id for o in snapshot.objects}
+    if not wanted <= have_ids:
+        raise StackError(f"the stack's world is not {task.name} with {dict(task.params)}: it "
+                         f"lacks {', '.join(sorted(wanted - have_ids))}; bring up a stack "
+                         f"with --set task={task.name} --set "
+                         f"params={format_params(task.params)}")
+    facts = {(f.predicate, tuple(f.args)) for f in snapshot.facts}
+    if any((f.predicate, tuple(f.args)) not in facts for f in task.scene.facts) or \
+            any(f.predicate == "holding" for f in snapshot.facts):
+        raise StackError(f"the stack's world is not at the start of a {task.name} mission (a "
+                         "mission already ran on it): restart the stack")
 
 
 def _check_seed(node: Node, wanted: int | None, ids: str) -> int:
@@ -256,7 +315,7 @@ class _TruthCalls:
 
 
 def _subscribe(node: Node, metrics: MissionMetrics, progress: TextIO | None,
-               ids: str) -> _TruthCalls:
+               ids: str, agents: Sequence[str]) -> _TruthCalls:
     truth = _TruthCalls()
     frames = itertools.count(1)
 
@@ -275,7 +334,7 @@ def _subscribe(node: Node, metrics: MissionMetrics, progress: TextIO | None,
     node.subscribe(keys.KB_DETECT.replies, metrics.add)
     node.subscribe(keys.ACTION.requests, metrics.add)
     node.subscribe(keys.ACTION.replies, metrics.add)
-    for agent in ARM_AGENTS:
+    for agent in agents:
         node.subscribe(keys.PLAN.replies, metrics.add, agent=agent)
     if progress is not None:
         node.subscribe(keys.PLANNER_STATUS, _status_printer(progress))
@@ -339,4 +398,4 @@ def _report(metrics: MissionMetrics, result: MissionResult, final: GroundTruth, 
                      messages=account, services=services, recording=recording)
 
 
-__all__ = ["StackError", "StackFailed", "default_recording", "run_hanoi"]
+__all__ = ["StackError", "StackFailed", "default_recording", "run_hanoi", "run_task"]

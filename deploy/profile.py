@@ -20,6 +20,8 @@ from typing import Final
 
 import msgspec
 
+from eaog.protocol.messages import AgentKind
+
 ROUTER: Final = "router"
 SUPERVISOR: Final = "supervisor"
 DEFAULT_PROFILE: Final = Path(__file__).resolve().parent / "profiles" / "local.toml"
@@ -117,9 +119,19 @@ class ServiceSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     #: each other in turn run faster on one core than bouncing between two (measured:
     #: ``eaog bench stack``).
     cpus: tuple[int, ...] | None = None
+    #: A template for one service per agent of the task's graph of these kinds (``arm``,
+    #: ``base``, ``device``): ``{agent}`` in the name, the command and the token is the
+    #: agent, and for a device ``{action}`` what its cycles do and ``{effect}`` what they
+    #: make true (both from the graph).
+    for_agents: tuple[AgentKind, ...] = ()
 
     def __post_init__(self) -> None:
         for what, value in (("name", self.name), ("ready_token", self.token)):
+            if self.for_agents:
+                if "{agent}" not in value:
+                    raise ValueError(f"service {what} {value!r}: a service for agents needs "
+                                     "{agent} in its name")
+                value = value.replace("{agent}", "agent")
             if not _NAME.match(value):
                 raise ValueError(f"service {what} {value!r}: use letters, digits, _ and -")
         if not self.command:
@@ -255,6 +267,50 @@ def placeholder_values(profile: ProfileSpec, variables: Mapping[str, str] | None
     merged = {"timestamp": time.strftime("%Y%m%d-%H%M%S"), **profile.variables,
               **(variables or {})}
     return _resolve(merged, {"python": sys.executable, "connect": connect})
+
+
+def for_task(profile: ProfileSpec, values: Mapping[str, str]) -> ProfileSpec:
+    """``profile`` with each service for agents (``for_agents``) made one service per agent
+    of the task ``{task}`` with ``{params}`` (from ``values``); ProfileError when the task
+    does not load. A profile without such services is returned as it is."""
+    if not any(s.for_agents for s in profile.services):
+        return profile
+    from eaog.graphs.task import load_task, parse_params
+
+    try:
+        task = load_task(values["task"], parse_params(values.get("params", "")))
+    except KeyError:
+        raise ProfileError("services for agents need a {task} variable") from None
+    except (OSError, ValueError) as exc:
+        raise ProfileError(str(exc)) from exc
+    services: list[ServiceSpec] = []
+    for service in profile.services:
+        if not service.for_agents:
+            services.append(service)
+            continue
+        for agent in task.agents_of(*service.for_agents):
+            spec = task.agents[agent]
+            fill = {"agent": agent, "action": ",".join(task.actions.get(agent, ())),
+                    "effect": spec.effect or ""}
+
+            def put(text: str, fill: Mapping[str, str] = fill) -> str:
+                for name, value in fill.items():
+                    text = text.replace("{" + name + "}", value)
+                return text
+
+            services.append(msgspec.structs.replace(
+                service, name=put(service.name), command=tuple(map(put, service.command)),
+                ready_token=None if service.ready_token is None else put(service.ready_token),
+                for_agents=()))
+    try:
+        return msgspec.structs.replace(profile, services=tuple(services))
+    except ValueError as exc:
+        raise ProfileError(str(exc)) from exc
+
+
+def expanded(profile: ProfileSpec, variables: Mapping[str, str] | None = None) -> ProfileSpec:
+    """``profile``'s services as they run with ``variables`` (see :func:`for_task`)."""
+    return for_task(profile, placeholder_values(profile, variables, profile.router.endpoint))
 
 
 def service_commands(profile: ProfileSpec, values: Mapping[str, str]) -> list[list[str]]:

@@ -1,15 +1,24 @@
-"""The report of a Hanoi mission (``eaog run hanoi``), on the stack or in one process, and
-the paper's Table 1 it is compared with."""
+"""The report of a mission (``eaog run TASK``), on the stack or in one process: a Hanoi run
+beside the paper's Table 1, any other task (the Habitat lab) beside its Table 2, judged by
+the scene's goals on the robot's ground truth."""
 
 from __future__ import annotations
+
+import math
+from collections.abc import Sequence
 
 import msgspec
 
 from eaog.deploy.metrics import AgentMetrics, PerceptionMetrics
 from eaog.graphs.domains import DOMAINS
+from eaog.graphs.scene import RESTORED_DEG, RESTORED_M, Scene, place_of
 from eaog.protocol.messages import (
+    BoxShape,
+    CylinderShape,
+    Fact,
     FailureReason,
     MissionReport,
+    ObjectState,
     Outcome,
 )
 
@@ -23,6 +32,12 @@ PAPER_TABLE_1 = {  # Mastrogiovanni & Thomas, Table 1: mean figures per number o
     6: {"d": 140.0, "tp_s": 59.7, "right_mp_s": 1017.3, "right_attempts": 854.2,
         "left_mp_s": 678.7, "left_attempts": 475.5},
 }
+
+
+#: Mastrogiovanni & Thomas, Table 2 (the Habitat lab): mean [std] seconds per module; their
+#: sum, 505 s, is what the targets are measured against.
+PAPER_TABLE_2 = {"expansion_s": 7.8, "search_s": 0.5, "right_arm_mp_s": 318.0,
+                 "left_arm_mp_s": 121.8, "base_mp_s": 56.9, "total_s": 505.0}
 
 
 class ServiceProcess(msgspec.Struct):
@@ -114,5 +129,147 @@ def hanoi_run(report: MissionReport | None, disks: int, seed: int, wall_s: float
         expansions=[msgspec.to_builtins(e) for e in report.expansions] if report else [],
         alternatives=[msgspec.to_builtins(a) for a in report.alternatives] if report else [],
         paper=PAPER_TABLE_1.get(disks), message=message,
+        mission_s=report.wall_s if report else 0.0, mode=mode, messages=messages,
+        services=services or [], recording=recording)
+
+
+class FinalCheck(msgspec.Struct):
+    """One goal of the scene, checked at the end: on ground truth (``at``, ``restored``,
+    with the measured error) or in the KB (a fact)."""
+
+    object: str
+    check: str  # "at PLACE", "restored", or a predicate such as "sterilised"
+    ok: bool
+    error_mm: float | None = None
+    error_deg: float | None = None
+    detail: str = ""
+
+
+class TaskRun(msgspec.Struct):
+    """The report of ``eaog run TASK`` for a task other than Hanoi."""
+
+    task: str
+    params: dict[str, int]
+    success: bool
+    final_state_ok: bool
+    checks: list[FinalCheck]
+    seed: int
+    depth: int
+    actions_executed: int
+    navigations: int
+    device_cycles: int
+    handovers: int
+    task_planning_s: float
+    expansion_s: float
+    search_s: float
+    wall_s: float
+    agents: dict[str, AgentMetrics]
+    perception_detections: int
+    perception_error_mm: float
+    perception_error_median_mm: float
+    perception_error_max_mm: float
+    perception_rejected: int
+    perception_accepted_max_mm: float
+    expansions: list[dict[str, object]]
+    alternatives: list[dict[str, object]]
+    #: Expansion, Graph Net Search and every agent's motion planning (s): what the paper's
+    #: Table 2 adds up to 505 s.
+    planning_total_s: float = 0.0
+    #: That total per executed action (s).
+    planning_per_action_s: float = 0.0
+    paper: dict[str, float] | None = None
+    message: str = ""
+    mode: str = "in-process"
+    mission_s: float = 0.0
+    messages: MessageAccount | None = None
+    services: list[ServiceProcess] = []
+    recording: str | None = None
+
+
+def _yaw(obj: ObjectState) -> float:
+    q = obj.pose.orientation
+    return math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+
+
+def _symmetry(obj: ObjectState) -> float:
+    """The turn that leaves the object's shape as it was (rad): a square box's quarter
+    turn, a box's half turn; a cylinder any (0: heading not compared)."""
+    shape = obj.shape
+    if isinstance(shape, CylinderShape) or shape is None:
+        return 0.0
+    if isinstance(shape, BoxShape) and math.isclose(shape.half_extents.x, shape.half_extents.y,
+                                                    rel_tol=1e-6):
+        return math.pi / 2
+    return math.pi
+
+
+def final_checks(scene: Scene, truth: Sequence[ObjectState], facts: Sequence[Fact]
+                 ) -> list[FinalCheck]:
+    """Every goal of the scene against where things really are and what the KB holds."""
+    where = {o.object_id: o for o in truth}
+    start = {o.object_id: o for o in scene.objects}
+    holds = {(f.predicate, tuple(f.args)) for f in facts}
+    out: list[FinalCheck] = []
+    for goal in scene.goals:
+        obj = where.get(goal.object)
+        if obj is None:
+            out.append(FinalCheck(goal.object, "exists", False, detail="not in the world"))
+            continue
+        p = obj.pose.position
+        if goal.at is not None:
+            at = place_of(scene, obj, (p.x, p.y, p.z)) if obj.attached_to is None else None
+            px, py, _ = scene.places[goal.at]
+            region = scene.regions.get(goal.at)
+            error = (0.0 if region is not None and at == goal.at
+                     else 1000 * math.hypot(p.x - px, p.y - py))
+            out.append(FinalCheck(goal.object, f"at {goal.at}", at == goal.at, error,
+                                  detail=f"at {at}" if at else
+                                  f"held by {obj.attached_to}" if obj.attached_to else
+                                  "at no place"))
+        for predicate in goal.facts:
+            ok = (predicate, (goal.object,)) in holds
+            out.append(FinalCheck(goal.object, predicate, ok,
+                                  detail="" if ok else "not in the KB"))
+        if goal.restored:
+            s = start[goal.object]
+            q = s.pose.position
+            error_m = math.dist((p.x, p.y, p.z), (q.x, q.y, q.z))
+            period = _symmetry(obj)
+            turn = (abs(math.remainder(_yaw(obj) - _yaw(s), period)) if period else 0.0)
+            out.append(FinalCheck(goal.object, "restored",
+                                  error_m <= RESTORED_M and math.degrees(turn) <= RESTORED_DEG,
+                                  1000 * error_m, math.degrees(turn)))
+    return out
+
+
+def task_run(task: str, params: dict[str, int], report: MissionReport | None, seed: int,
+             wall_s: float, checks: list[FinalCheck], agents: dict[str, AgentMetrics],
+             counts: dict[str, int], perception: PerceptionMetrics, message: str, *,
+             mode: str = "in-process", messages: MessageAccount | None = None,
+             services: list[ServiceProcess] | None = None,
+             recording: str | None = None) -> TaskRun:
+    """The report of a task's run; ``counts``: navigations, device_cycles, handovers."""
+    expansion_s = report.expansion_s if report else 0.0
+    search_s = report.search_s if report else 0.0
+    actions = report.actions_executed if report else 0
+    total = expansion_s + search_s + sum(a.mp_time_s for a in agents.values())
+    return TaskRun(
+        task=task, params=params, success=report is not None and report.success,
+        final_state_ok=bool(checks) and all(c.ok for c in checks), checks=checks, seed=seed,
+        depth=report.depth if report else 0, actions_executed=actions,
+        navigations=counts.get("navigations", 0), device_cycles=counts.get("device_cycles", 0),
+        handovers=counts.get("handovers", 0),
+        task_planning_s=report.task_planning_s if report else 0.0, expansion_s=expansion_s,
+        search_s=search_s, wall_s=wall_s, agents=agents,
+        perception_detections=perception.detections,
+        perception_error_mm=perception.error_mean_mm,
+        perception_error_median_mm=perception.error_median_mm,
+        perception_error_max_mm=perception.error_max_mm,
+        perception_rejected=perception.rejected,
+        perception_accepted_max_mm=perception.accepted_max_mm,
+        expansions=[msgspec.to_builtins(e) for e in report.expansions] if report else [],
+        alternatives=[msgspec.to_builtins(a) for a in report.alternatives] if report else [],
+        planning_total_s=total, planning_per_action_s=total / actions if actions else 0.0,
+        paper=PAPER_TABLE_2 if task == "habitat" else None, message=message,
         mission_s=report.wall_s if report else 0.0, mode=mode, messages=messages,
         services=services or [], recording=recording)

@@ -40,6 +40,7 @@ from eaog.deploy.profile import (
     ProfileSpec,
     RestartSpec,
     expand,
+    for_task,
     placeholder_values,
     service_commands,
 )
@@ -135,9 +136,10 @@ class Supervisor:
                  variables: Mapping[str, str] | None = None) -> None:
         """``variables`` override the profile's; a placeholder left unset is a
         :class:`ProfileError`."""
-        self.profile = profile
         #: Every placeholder's value: the variables resolved, ``{python}``, ``{connect}``.
         self._values = placeholder_values(profile, variables, profile.router.endpoint)
+        profile = for_task(profile, self._values)  # a service per agent of the task
+        self.profile = profile
         self._out = output if output is not None else sys.stdout
         self._out_lock = threading.Lock()
         self._lock = threading.Lock()

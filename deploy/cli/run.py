@@ -10,13 +10,17 @@ from typing import Any
 
 import msgspec
 
-from eaog.deploy.cli.args import disks, port, verb
+from eaog.deploy.cli.args import disks, param, port, verb
 
 
 def add_parser(verbs: Any) -> None:
     run = verb(verbs, "run", "run a mission with geometry in the loop")
-    run.add_argument("task", choices=("hanoi",), help="the benchmark to run")
-    run.add_argument("--disks", type=disks, default=3, help="number of disks (1-6)")
+    run.add_argument("task", help="a task: a shipped graph (hanoi, habitat) or a graph file, "
+                     "its scene (TASK.scene.toml) beside it")
+    run.add_argument("--param", action="append", type=param, default=[], metavar="NAME=INT",
+                     help="set a graph parameter (repeatable; the graph's defaults otherwise)")
+    run.add_argument("--disks", type=disks, help="Hanoi: shorthand for --param disks=N (1-6; "
+                     "default 3)")
     run.add_argument("--seed", type=int, help="seed of IK restarts and planners (default 0; "
                      "with --connect, the running stack's)")
     run.add_argument("--in-process", action="store_true",
@@ -46,6 +50,19 @@ def add_parser(verbs: Any) -> None:
 
 
 def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    from eaog.graphs.task import load_task
+
+    params = dict(args.param)
+    if args.disks is not None:
+        params["disks"] = args.disks
+    elif args.task == "hanoi":
+        params.setdefault("disks", 3)
+    try:
+        args.loaded = load_task(args.task, params)
+    except (FileNotFoundError, ValueError) as error:
+        parser.error(str(error))
+    if args.task == "hanoi":
+        disks(str(args.loaded.params["disks"]))  # what the gripper holds
     if args.in_process and args.connect:
         parser.error("--connect runs on a running stack; --in-process composes the profile's "
                      "services in this process: choose one")
@@ -60,7 +77,7 @@ def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
 
 
 def execute(args: argparse.Namespace) -> int:
-    from eaog.deploy.mission import StackError, StackFailed, run_hanoi
+    from eaog.deploy.mission import StackError, StackFailed, run_task
     from eaog.deploy.profile import DEFAULT_PROFILE, ProfileError, load_profile, on_port
 
     progress = None if args.quiet or args.json == "-" else sys.stderr
@@ -72,9 +89,9 @@ def execute(args: argparse.Namespace) -> int:
             if progress is not None:
                 print(f"eaog run: the stack's router listens on {profile.router.endpoint}",
                       file=progress, flush=True)
-        result = run_hanoi(args.disks, args.seed, in_process=args.in_process,
-                           connect=args.connect, profile=profile, record=args.record,
-                           progress=progress, gui=args.gui)
+        result = run_task(args.task, dict(args.loaded.params), args.seed,
+                          in_process=args.in_process, connect=args.connect, profile=profile,
+                          record=args.record, progress=progress, gui=args.gui)
     except (StackError, StackFailed, ConnectionError) as error:
         print(f"eaog run: {error}", file=sys.stderr)
         return 1
@@ -87,8 +104,61 @@ def execute(args: argparse.Namespace) -> int:
     elif args.json:
         Path(args.json).write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
     if args.json != "-":
-        print_summary(data)
+        (print_summary if "disks" in data else print_task_summary)(data)
     return 0 if result.success and result.final_state_ok else 1
+
+
+def print_task_summary(r: dict[str, Any]) -> None:
+    """The summary of a task's run other than Hanoi (the Habitat lab)."""
+    verdict = "SUCCESS" if r["success"] and r["final_state_ok"] else "FAILED"
+    params = " ".join(f"{k}={v}" for k, v in r["params"].items())
+    failed = [c for c in r["checks"] if not c["ok"]]
+    print(f"{r['task']} {params} seed={r['seed']}: {verdict} ({len(r['checks'])} final checks "
+          f"on ground truth, {len(failed)} failed)")
+    for c in r["checks"]:
+        error = "" if c["error_mm"] is None else f" {c['error_mm']:.1f} mm"
+        turn = "" if c["error_deg"] is None else f" {c['error_deg']:.1f} deg"
+        if not c["ok"] or c["check"] == "restored":
+            print(f"    {'ok  ' if c['ok'] else 'FAIL'} {c['object']} {c['check']}{error}{turn}"
+                  + (f" ({c['detail']})" if c["detail"] else ""))
+    print(f"  network depth {r['depth']}, {r['actions_executed']} actions, "
+          f"{r['navigations']} navigations, {r['device_cycles']} device cycles, "
+          f"{r['handovers']} handovers, {len(r['alternatives'])} alternatives, "
+          f"{len(r['expansions'])} expansions")
+    for agent, m in r["agents"].items():
+        print(f"  {agent}: motion planning {m['mp_time_s']:.2f} s, {m['mp_attempts']} attempts, "
+              f"{m['mp_failures']} failures")
+    print(f"  expansion {r['expansion_s']:.3f} s, search {r['search_s']:.3f} s, task planning "
+          f"{r['task_planning_s']:.3f} s; planning in all {r['planning_total_s']:.2f} s "
+          f"({r['planning_per_action_s']:.3f} s per action), wall {r['wall_s']:.1f} s")
+    if r["paper"]:
+        p = r["paper"]
+        print(f"  paper (Table 2): expansion {p['expansion_s']} s, search {p['search_s']} s, "
+              f"right arm {p['right_arm_mp_s']} s, left arm {p['left_arm_mp_s']} s, base "
+              f"{p['base_mp_s']} s: {p['total_s']} s in all")
+    if r["perception_detections"]:
+        print(f"  perception: {r['perception_detections']} detections, error median "
+              f"{r['perception_error_median_mm']:.1f} mm (max "
+              f"{r['perception_error_max_mm']:.1f} mm)")
+    else:
+        print("  perception: no detections of this task's objects")
+    for a in r["alternatives"]:
+        print(f"  alternative: graph {a['graph']} {a['hyperarc']} was {a['reason']}"
+              + (f" ({a['detail'][:120]})" if a['detail'] else ""))
+    for e in r["expansions"]:
+        print(f"  expansion after graph {e['failed_graph']}: {e['reason']}")
+    if r["mode"] == "stack":
+        print(f"  stack: {len(r['services'])} service processes ("
+              + ", ".join(f"{s['name']} {s['pid']}" for s in r["services"]) + ")")
+    else:
+        print(f"  in process: {len(r['services'])} services composed")
+    if r["messages"] is not None:
+        m = r["messages"]
+        verdict = "all recorded" if m["sent"] == m["recorded"] else "MISMATCH"
+        print(f"  messages: {m['sent']} sent, {m['recorded']} recorded ({verdict}) -> "
+              f"{r['recording']}")
+    if r["message"]:
+        print(f"  {r['message']}")
 
 
 def print_summary(r: dict[str, Any]) -> None:

@@ -108,6 +108,20 @@ class ObjectSpec(_Spec):
     foreach: ForEach = {}
 
 
+class GoalSpec(_Spec):
+    """What must hold of an object when the task is done, checked on the robot's ground
+    truth and the KB: it stands ``at`` a place, the ``facts`` (predicates of it) hold, and
+    if ``restored`` it is back where it started (within ``RESTORED_M`` and ``RESTORED_DEG``,
+    its heading compared modulo its shape's symmetry)."""
+
+    object: str
+    doc: str
+    at: str | None = None
+    facts: list[str] = []
+    restored: bool = False
+    foreach: ForEach = {}
+
+
 class FactSpec(_Spec):
     predicate: str
     args: list[str]
@@ -122,6 +136,7 @@ class SceneFile(_Spec):
     place: list[PlaceSpec] = []
     object: list[ObjectSpec] = []
     fact: list[FactSpec] = []
+    goal: list[GoalSpec] = []
 
 
 @dataclass(frozen=True)
@@ -139,6 +154,43 @@ class Scene:
     #: the places with a capacity hold.
     regions: Mapping[str, tuple[float, float, float, float]] = field(default_factory=dict)
     capacities: Mapping[str, int] = field(default_factory=dict)
+    #: What must hold at the end (``[[goal]]``), per object.
+    goals: tuple[Goal, ...] = ()
+
+
+@dataclass(frozen=True)
+class Goal:
+    object: str
+    at: str | None
+    facts: tuple[str, ...]
+    restored: bool
+
+
+#: A restored object is back within this distance (m) and turn (degrees) of its start.
+RESTORED_M = 0.01
+RESTORED_DEG = 5.0
+#: An object is at a point place when its centre is within this of the point (m), at a
+#: rectangle when its centre is inside it; and in both its bottom within ``REST_M`` (m) of
+#: the place's surface.
+AT_POINT_M = 0.03
+REST_M = 0.015
+
+
+def place_of(scene: Scene, obj: ObjectState, position: tuple[float, float, float]
+             ) -> str | None:
+    """The place an upright object whose centre is at ``position`` stands at, if any."""
+    x, y, z = position
+    bottom = z - obj.size.z / 2
+    for place, (px, py, pz) in scene.places.items():
+        if abs(bottom - pz) > REST_M:
+            continue
+        region = scene.regions.get(place)
+        if region is not None:
+            if region[0] <= x <= region[1] and region[2] <= y <= region[3]:
+                return place
+        elif math.hypot(x - px, y - py) <= AT_POINT_M:
+            return place
+    return None
 
 
 @dataclass(frozen=True)
@@ -298,6 +350,15 @@ def instantiate(loaded: LoadedScene, params: Mapping[str, int]) -> Scene:
                 facts.append(Fact(fact.predicate, [a.format_map(env) for a in fact.args]))
             except (KeyError, ValueError) as error:
                 errors.append(loaded.diagnostic(("fact", i, "args"), _why(error)))
+    goals: list[Goal] = []
+    for i, goal in enumerate(spec.goal):
+        for _, env in each(("goal", i), goal.foreach):
+            try:
+                goals.append(Goal(goal.object.format_map(env),
+                                  None if goal.at is None else goal.at.format_map(env),
+                                  tuple(goal.facts), goal.restored))
+            except (KeyError, ValueError) as error:
+                errors.append(loaded.diagnostic(("goal", i, "object"), _why(error)))
     areas: dict[str, Area] = {}
     for i, area in enumerate(spec.area):
         for _, env in each(("area", i), area.foreach):
@@ -317,7 +378,7 @@ def instantiate(loaded: LoadedScene, params: Mapping[str, int]) -> Scene:
         raise SpecError(errors)
     return Scene(tuple(objects), tuple(facts), places,
                  {k: v for k, v in names.items() if isinstance(v, float)}, areas, room,
-                 regions, capacities)
+                 regions, capacities, tuple(goals))
 
 
 def _size(values: list[Number], names: Mapping[str, Any],

@@ -15,7 +15,7 @@ from pathlib import Path
 from eaog.graphs.domains import DOMAINS
 from eaog.graphs.scene import LoadedScene, Scene, graph_of, instantiate, load_scene
 from eaog.graphs.spec import Diagnostic, Instantiator, SpecError, load
-from eaog.protocol.messages import ActionKind, CylinderShape, ObjectState, RingShape
+from eaog.protocol.messages import ActionKind, AgentKind, CylinderShape, ObjectState, RingShape
 
 #: Objects may touch (a disk on the table) within this much (m).
 _TOUCH_M = 1e-6
@@ -38,7 +38,36 @@ def check_scene(path: str | Path) -> list[Diagnostic]:
     except SpecError as error:
         return error.diagnostics
     return [*_outside(loaded, scene), *_overlaps(loaded, scene),
-            *_unknown_objects(loaded, scene, graph, params)]
+            *_unknown_objects(loaded, scene, graph, params), *_goals(loaded, scene),
+            *_devices(loaded, scene, graph)]
+
+
+def _goals(loaded: LoadedScene, scene: Scene) -> list[Diagnostic]:
+    """A goal names an object of the scene and, with ``at``, one of its places."""
+    ids = {o.object_id for o in scene.objects}
+    problems = []
+    for i, spec in enumerate(loaded.spec.goal):
+        names = [g for g in scene.goals if g.object.startswith(spec.object.split("{", 1)[0])]
+        for goal in names:
+            if goal.object not in ids:
+                problems.append(loaded.diagnostic(("goal", i, "object"),
+                                                  f"goal on {goal.object!r}: no such object"))
+            if goal.at is not None and goal.at not in scene.places:
+                problems.append(loaded.diagnostic(("goal", i, "at"),
+                                                  f"goal: {goal.object} at {goal.at!r}: no such "
+                                                  "place"))
+    return problems
+
+
+def _devices(loaded: LoadedScene, scene: Scene, graph: Instantiator) -> list[Diagnostic]:
+    """A device agent works on what is inside its place: one named after it, with a size."""
+    problems = []
+    for name, agent in graph.spec.agents.items():
+        if agent.kind is AgentKind.DEVICE and name not in scene.regions:
+            problems.append(loaded.diagnostic(("scene", "task"), f"device {name!r} of the "
+                                              f"graph has no place {name!r} with a size here "
+                                              "(its inside)"))
+    return problems
 
 
 def _index(loaded: LoadedScene, kind: str, element_id: str) -> int:

@@ -8,7 +8,7 @@
   the result.
 - Liveliness: ``eaog/alive/knowledge_base``, declared after everything above is served.
 
-    eaog service knowledge_base --connect tcp/127.0.0.1:7447 --disks 3
+    eaog service knowledge_base --connect tcp/127.0.0.1:7447 --task hanoi --params disks=3
 """
 
 from __future__ import annotations
@@ -18,9 +18,7 @@ import threading
 from collections.abc import Callable
 from typing import Final
 
-import msgspec
-
-from eaog.graphs.scene import scene_of
+from eaog.graphs.task import add_task_arguments, task_choice
 from eaog.protocol import keys
 from eaog.protocol.messages import (
     Detections,
@@ -31,28 +29,22 @@ from eaog.protocol.messages import (
     KbUpdateResult,
 )
 from eaog.services.knowledge_base.kb import KnowledgeBase
-from eaog.services.pr2.scene import hanoi_layout
+from eaog.services.pr2.scene import PR2Task
 from eaog.services.program import Program
 from eaog.services.transport import Node, TransportConfig
 
 SERVICE: Final = "knowledge_base"
 
 
-class KnowledgeBaseConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """What the service starts with (a config file: unknown keys are errors)."""
-
-    #: Hanoi disks, all on rod A at start (largest at the bottom).
-    disks: int = 3
-
-    def __post_init__(self) -> None:
-        hanoi_layout(self.disks)  # refuses disk counts the scene cannot build
+class KnowledgeBaseConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """What the service starts with: the task whose world it holds."""
 
 
-def hanoi_kb(disks: int) -> KnowledgeBase:
-    """The Hanoi world at start, from its scene file (``graphs/hanoi.scene.toml``): objects
+def task_kb(config: PR2Task) -> KnowledgeBase:
+    """The task's world at start, from its scene file (``graphs/TASK.scene.toml``): objects
     and facts. Robot joints stay unknown until the robot reports them (mirrors keep the PR2
-    model's HOME pose)."""
-    scene = scene_of("hanoi", {"disks": disks})
+    model's HOME pose at the origin)."""
+    scene = config.load().scene
     return KnowledgeBase(list(scene.objects), list(scene.facts))
 
 
@@ -114,7 +106,7 @@ def run(config: KnowledgeBaseConfig, transport: TransportConfig, stop: threading
     that leaves a zenoh session open hangs at exit)."""
     with Node(transport, name=SERVICE) as node:
         service = KnowledgeBaseService(
-            hanoi_kb(config.disks), lambda snapshot: node.publish(keys.KB_SNAPSHOT, snapshot))
+            task_kb(config), lambda snapshot: node.publish(keys.KB_SNAPSHOT, snapshot))
         node.serve(keys.KB_QUERY, service.query)
         node.serve(keys.KB_UPDATE, service.update)
         node.serve(keys.KB_DETECT, service.detect)
@@ -125,11 +117,13 @@ def run(config: KnowledgeBaseConfig, transport: TransportConfig, stop: threading
         stop.wait()
 
 
-def _arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--disks", type=int, default=3, help="Hanoi disks on rod A at start")
+def _configure(args: argparse.Namespace) -> KnowledgeBaseConfig:
+    task, params = task_choice(args)
+    return KnowledgeBaseConfig(task=task, params=params)
 
 
 PROGRAM = Program(
     SERVICE, "The Knowledge Base: facts and poses under one revision, perception gated.",
-    _arguments, lambda args: KnowledgeBaseConfig(disks=args.disks), run,
-    lambda config, service: f"revision {service.revision}")
+    add_task_arguments, _configure, run,
+    lambda config, service: f"{config.task} {config.load().params}, revision "
+                            f"{service.revision}")

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import pybullet as p
 
+from eaog.graphs.task import TaskChoice
 from eaog.protocol.messages import (
     BoxShape,
     CylinderShape,
@@ -147,6 +148,22 @@ def hanoi_layout(disks: int, objects: Sequence[ObjectState] | None = None) -> Ha
         table_thickness=2 * half.z, rod_radius=rod_shape.radius,
         disk_thickness=first.thickness, hole_radius=first.inner_radius,
         smallest_outer_radius=first.outer_radius, radius_step=step)
+
+
+class PR2Task(TaskChoice, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """A task whose world the PR2 can work in (the base of the configs of the services that
+    hold the world): refused at once when, say, its rings do not fit the gripper."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        rod_layout(self.load().scene.objects)
+
+
+def rod_layout(objects: Sequence[ObjectState]) -> HanoiLayout | None:
+    """The rods-and-rings layout of a scene's objects, or None for a scene without rings
+    (its rings are the ``disk`` objects; see :func:`hanoi_layout`)."""
+    rings = [o for o in objects if o.category == "disk" and isinstance(o.shape, RingShape)]
+    return hanoi_layout(len(rings), objects) if rings else None
 
 
 def _pose(xyz: tuple[float, float, float]) -> Pose:

@@ -14,7 +14,7 @@
 The simulator is one pybullet client, not thread-safe, and each served key has its own worker
 thread: one lock serialises every handler, so the two arms never move at the same time.
 
-    eaog service robot --connect tcp/127.0.0.1:7447 --disks 3
+    eaog service robot --connect tcp/127.0.0.1:7447 --task hanoi --params disks=3
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from typing import Final
 
 import msgspec
 
-from eaog.graphs.scene import scene_of
+from eaog.graphs.task import add_task_arguments, task_choice
 from eaog.protocol import keys
 from eaog.protocol.messages import (
     CameraImage,
@@ -42,7 +42,7 @@ from eaog.protocol.messages import (
     Stamp,
     TruthRequest,
 )
-from eaog.services.pr2.scene import hanoi_layout
+from eaog.services.pr2.scene import PR2Task, rod_layout
 from eaog.services.program import Program
 from eaog.services.robot.sim import AGENTS, RobotSim, frame_to_image
 from eaog.services.transport import Node, TransportConfig
@@ -50,16 +50,16 @@ from eaog.services.transport import Node, TransportConfig
 SERVICE: Final = "robot"
 
 
-class RobotNodeConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    #: Hanoi disks, all on rod A at start.
-    disks: int = 3
+class RobotNodeConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """The task whose world the simulator is (its scene's objects at their start)."""
+
     #: Frames whose ground truth is kept for ground-truth requests.
     frames_remembered: int = 512
     #: Show the simulation in a window (needs a display).
     gui: bool = False
 
     def __post_init__(self) -> None:
-        hanoi_layout(self.disks)  # refuses disk counts the scene cannot build
+        super().__post_init__()
         if self.frames_remembered < 1:
             raise ValueError("frames_remembered must be at least 1")
 
@@ -120,9 +120,8 @@ class RobotService:
 def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Event,
         ready: Callable[[RobotService], None] | None = None) -> None:
     """Serve the robot until ``stop``; node and physics client closed on every way out."""
-    scene = scene_of("hanoi", {"disks": config.disks})
-    layout = hanoi_layout(config.disks, scene.objects)
-    with RobotSim(layout, scene.objects, gui=config.gui) as sim, \
+    scene = config.load().scene
+    with RobotSim(rod_layout(scene.objects), scene.objects, gui=config.gui) as sim, \
             Node(transport, name=SERVICE) as node:
         service = RobotService(sim, lambda joints: node.publish(keys.JOINT_STATES, joints),
                                lambda image: node.publish(keys.CAMERA_IMAGE, image),
@@ -132,18 +131,23 @@ def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Eve
         node.serve(keys.ROBOT_STATE, service.state)
         node.serve(keys.CAMERA, service.camera)
         node.serve(keys.TRUTH, service.truth)
-        node.declare_alive(SERVICE, parameters={"disks": config.disks})
+        node.declare_alive(SERVICE, parameters=dict(config.load().params))
         if ready is not None:
             ready(service)
         stop.wait()
 
 
 def _arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--disks", type=int, default=3, help="Hanoi disks on rod A (1-6)")
+    add_task_arguments(parser)
     parser.add_argument("--gui", action="store_true", help="show the simulation (a display)")
 
 
+def _configure(args: argparse.Namespace) -> RobotNodeConfig:
+    task, params = task_choice(args)
+    return RobotNodeConfig(task=task, params=params, gui=args.gui)
+
+
 PROGRAM = Program(
-    SERVICE, "The simulated PR2 and its Hanoi scene (the ground truth).", _arguments,
-    lambda args: RobotNodeConfig(disks=args.disks, gui=args.gui), run,
-    lambda config, service: f"{config.disks} disks on rod A")
+    SERVICE, "The simulated PR2 and its task's scene (the ground truth).", _arguments,
+    _configure, run,
+    lambda config, service: f"{config.task} {dict(config.load().params)}")

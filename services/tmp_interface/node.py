@@ -2,8 +2,9 @@
 
 - Serves: ``keys.ACTION`` (``ActionRequest`` -> ``ActionResult``): ground, plan and execute
   one hyper-arc.
-- Calls: ``keys.KB_QUERY``/``keys.KB_UPDATE`` (the world model), ``keys.PLAN`` of each arm's
-  motion planner, ``keys.EXECUTE`` and ``keys.ROBOT_STATE`` (robot), ``keys.PERCEIVE``
+- Calls: ``keys.KB_QUERY``/``keys.KB_UPDATE`` (the world model), ``keys.PLAN`` of the
+  motion planner of each arm and base agent of the task's graph, ``keys.EXECUTE`` and
+  ``keys.ROBOT_STATE`` (robot), ``keys.DEVICE`` of each device agent, ``keys.PERCEIVE``
   (perception, after every executed hyper-arc). Each with the deadline and retries of its
   key-table entry (or ``TransportConfig.deadlines``); a peer that stays silent past its
   deadline makes the hyper-arc fail with ``timeout`` (the Task Planner then looks for
@@ -11,7 +12,7 @@
 - Liveliness: ``eaog/alive/tmp_interface``, after the KB holds the robot's measured joints
   and a first look of perception (what ``eaog run --in-process`` does before planning).
 
-    eaog service tmp_interface --connect tcp/127.0.0.1:7447 --disks 3 --seed 0
+    eaog service tmp_interface --connect tcp/127.0.0.1:7447 --task hanoi --params disks=3 --seed 0
 """
 
 from __future__ import annotations
@@ -25,10 +26,14 @@ from typing import Final
 
 import msgspec
 
+from eaog.graphs.task import add_task_arguments, task_choice
 from eaog.protocol import keys
 from eaog.protocol.messages import (
     ActionRequest,
     ActionResult,
+    AgentKind,
+    DeviceAck,
+    DeviceRequest,
     ExecuteAck,
     ExecuteRequest,
     FailureReason,
@@ -43,16 +48,30 @@ from eaog.protocol.messages import (
     RobotState,
     RobotStateQuery,
 )
-from eaog.services.pr2.model import ARM_AGENTS
-from eaog.services.pr2.scene import hanoi_layout
+from eaog.services.pr2.scene import PR2Task, rod_layout
 from eaog.services.program import Program
 from eaog.services.tmp_interface.interface import TmpConfig, TmpInterface
 from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
 
 SERVICE: Final = "tmp_interface"
-#: Whom it calls, from the key table: the robot, the KB, perception, each arm's planner.
-NEEDS: Final = (keys.EXECUTE.owner_of(), keys.KB_QUERY.owner_of(), keys.PERCEIVE.owner_of(),
-                *(keys.PLAN.owner_of(agent=a) for a in ARM_AGENTS))
+#: Whom it always calls, from the key table: the robot, the KB, perception; and per agent of
+#: the task (``needs``) its motion planner or its device.
+NEEDS: Final = (keys.EXECUTE.owner_of(), keys.KB_QUERY.owner_of(), keys.PERCEIVE.owner_of())
+
+
+class TmpNodeConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    tmp: TmpConfig = msgspec.field(default_factory=TmpConfig)
+
+    def moving_agents(self) -> list[str]:
+        """The agents with a motion planner: the graph's arms and base."""
+        return self.load().agents_of(AgentKind.ARM, AgentKind.BASE)
+
+    def devices(self) -> list[str]:
+        return self.load().agents_of(AgentKind.DEVICE)
+
+    def needs(self) -> tuple[str, ...]:
+        return (*NEEDS, *(keys.PLAN.owner_of(agent=a) for a in self.moving_agents()),
+                *(keys.DEVICE.owner_of(agent=d) for d in self.devices()))
 
 
 class _Ids:
@@ -95,6 +114,16 @@ class PlannerClient:
         return result
 
 
+class DeviceClient:
+    """The task's devices over Zenoh, each at its own key."""
+
+    def __init__(self, node: Node) -> None:
+        self._node = node
+
+    def command(self, request: DeviceRequest) -> DeviceAck:
+        return self._node.call(keys.DEVICE, request, agent=request.device)
+
+
 class RobotClient:
     def __init__(self, node: Node, ids: _Ids) -> None:
         self._node, self._ids = node, ids
@@ -132,25 +161,27 @@ class TmpInterfaceService:
                                 detail=str(exc))
 
 
-def run(disks: int, tmp_config: TmpConfig, transport: TransportConfig, stop: threading.Event,
+def run(config: TmpNodeConfig, transport: TransportConfig, stop: threading.Event,
         start_timeout_s: float = 180.0,
         ready: Callable[[TmpInterfaceService], None] | None = None) -> None:
-    layout = hanoi_layout(disks)  # the scene file's rods, table and rings
+    task = config.load()
     with Node(transport, name=SERVICE) as node:
-        if not node.wait_for(NEEDS, start_timeout_s, stop):
+        if not node.wait_for(config.needs(), start_timeout_s, stop):
             return
         ids = _Ids(SERVICE)
         kb, robot, look = KbClient(node, ids), RobotClient(node, ids), Look(node, ids)
         kb.update(KbUpdate(request_id=ids("init"), source=SERVICE,
                            robot=robot.measured_state()))
         look()
-        planners = {a: PlannerClient(node, a) for a in ARM_AGENTS}
-        tmpi = TmpInterface(kb, planners, robot, tmp_config, layout=layout,
+        planners = {a: PlannerClient(node, a) for a in config.moving_agents()}
+        tmpi = TmpInterface(kb, planners, robot, config.tmp,
+                            layout=rod_layout(task.scene.objects), scene=task.scene,
+                            devices=DeviceClient(node) if config.devices() else None,
                             after_execution=look)
         try:
             service = TmpInterfaceService(tmpi)
             node.serve(keys.ACTION, service.attempt)
-            node.declare_alive(SERVICE, parameters={"disks": disks, "seed": tmp_config.seed})
+            node.declare_alive(SERVICE, parameters={**task.params, "seed": config.tmp.seed})
             if ready is not None:
                 ready(service)
             stop.wait()
@@ -159,17 +190,18 @@ def run(disks: int, tmp_config: TmpConfig, transport: TransportConfig, stop: thr
 
 
 def _arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--disks", type=int, default=3, help="Hanoi disks (the scene's layout)")
+    add_task_arguments(parser)
     parser.add_argument("--seed", type=int, default=0, help="seed of IK restarts and planners")
 
 
-def _configure(args: argparse.Namespace) -> tuple[int, TmpConfig]:
-    hanoi_layout(args.disks)  # refuses disk counts the scene cannot build
-    return args.disks, TmpConfig(seed=args.seed)
+def _configure(args: argparse.Namespace) -> TmpNodeConfig:
+    task, params = task_choice(args)
+    return TmpNodeConfig(task=task, params=params, tmp=TmpConfig(seed=args.seed))
 
 
 PROGRAM = Program(
     SERVICE, "The TMP Interface: grounds, plans and executes hyper-arcs.", _arguments,
-    _configure, lambda config, transport, stop, ready: run(*config, transport, stop,
+    _configure, lambda config, transport, stop, ready: run(config, transport, stop,
                                                           ready=ready),
-    lambda config, service: f"disks={config[0]} seed={config[1].seed}")
+    lambda config, service: f"{config.task} {dict(config.load().params)} "
+                            f"seed={config.tmp.seed}")

@@ -10,7 +10,7 @@ import pytest
 
 from eaog.deploy.compose import Composition, program_argv
 from eaog.deploy.mission import run_hanoi
-from eaog.deploy.profile import DEFAULT_PROFILE, ProfileError, load_profile
+from eaog.deploy.profile import DEFAULT_PROFILE, ProfileError, expanded, load_profile
 from eaog.deploy.redecide import redecide
 from eaog.deploy.supervisor import StackFailed
 from eaog.protocol import keys
@@ -46,10 +46,11 @@ def test_in_process_and_stack_make_the_same_decisions(tmp_path: Path) -> None:
         assert run.success and run.final_state_ok, run.message
         assert run.messages is not None and run.messages.sent == run.messages.recorded > 100
     # The same services: every one of the profile's, each answering for itself.
+    services = expanded(profile, {"disks": "2"}).services
     assert {s.name for s in composed.services} == {s.name for s in stacked.services} \
-        == {s.token for s in profile.services}
+        == {s.token for s in services}
     assert len({s.pid for s in composed.services}) == 1  # all in this one process
-    assert len({s.pid for s in stacked.services}) == len(profile.services)
+    assert len({s.pid for s in stacked.services}) == len(services)
     # The same decisions, step by step, and the same geometry behind them.
     assert _actions(tmp_path / "in-process.mcap") == _actions(tmp_path / "stack.mcap")
     assert composed.moves == stacked.moves and composed.alternatives == stacked.alternatives
@@ -76,11 +77,15 @@ def test_the_default_profile_composes_every_service_and_refuses_a_bad_argument(
         tmp_path: Path) -> None:
     profile = load_profile(DEFAULT_PROFILE)
     every = Composition(profile, {"disks": "2", "record": str(tmp_path / "run.mcap")})
-    assert every.tokens == tuple(s.token for s in profile.services)
+    assert every.tokens == tuple(s.token for s in expanded(profile).services)
+    assert "motion_planner_right_arm" in every.tokens  # one per arm of the Hanoi graph
+    habitat = Composition(profile, {"task": "habitat", "params": "samples=1"},
+                          leave_out=("recorder",))
+    assert {"motion_planner_base", "device_steriliser", "device_heater"} <= set(habitat.tokens)
     assert every.endpoint.startswith("inproc/")
     without = Composition(profile, {"disks": "2"}, leave_out=("recorder",))
     assert "recorder" not in without.tokens
-    with pytest.raises(ProfileError, match=r"knowledge_base: bad arguments .*--disks 9"):
+    with pytest.raises(ProfileError, match=r"knowledge_base: bad arguments .*--params disks=9"):
         Composition(profile, {"disks": "9"}, leave_out=("recorder",))
 
 

@@ -21,7 +21,7 @@ from typing import Any
 import pytest
 
 from eaog.deploy.metrics import from_recording
-from eaog.deploy.profile import DEFAULT_PROFILE, load_profile
+from eaog.deploy.profile import DEFAULT_PROFILE, expanded, load_profile
 from eaog.services.recorder.recording import open_recording
 from tests.support import RouterProcess, free_port, line_queue, stop_process
 
@@ -30,8 +30,8 @@ MISSION_S = 300.0
 
 pytestmark = pytest.mark.integration
 
-#: The stack's services, by liveliness name: the profile's list.
-STACK_SERVICES = tuple(s.token for s in load_profile(DEFAULT_PROFILE).services)
+#: The stack's services, by liveliness name: the profile's list (for Hanoi: both arms).
+STACK_SERVICES = tuple(s.token for s in expanded(load_profile(DEFAULT_PROFILE)).services)
 
 
 def _eaog(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:

@@ -323,7 +323,7 @@ def test_multihost_profile_runs_robot_side_services_against_an_external_router()
     commands = {s.name: s.command for s in multihost.services}
     assert commands == {
         "robot": ("{python}", "-m", "eaog.deploy.cli", "service", "robot",
-                  "--connect", "{connect}", "--disks", "{disks}"),
+                  "--connect", "{connect}", "--task", "{task}", "--params", "{params}"),
         "perception": ("{python}", "-m", "eaog.deploy.cli", "service", "perception",
                        "--connect", "{connect}"),
     }
@@ -331,7 +331,8 @@ def test_multihost_profile_runs_robot_side_services_against_an_external_router()
     supervisor = Supervisor(multihost, output=Lines(), variables={"disks": "4"})
     argv = {c.name: c.argv for c in supervisor._services}
     assert argv["robot"][1:] == ["-m", "eaog.deploy.cli", "service", "robot",
-                                 "--connect", "tcp/ROUTER_HOST:7447", "--disks", "4"]
+                                 "--connect", "tcp/ROUTER_HOST:7447", "--task", "hanoi",
+                                 "--params", "disks=4"]
     assert argv["perception"][-2:] == ["--connect", "tcp/ROUTER_HOST:7447"]
     assert supervisor.pids() == {}
 

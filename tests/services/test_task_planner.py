@@ -127,9 +127,8 @@ def simulate_habitat(samples: int, glassware: int, labels: Sequence[str]) -> Non
             assert held[agent] is None, f"{label}: {agent} already holds {held[agent]}"
             assert at.get(obj) == place, f"{label}: {obj} is at {at.get(obj)}"
             assert base == _area(place), f"{label}: base is at {base}"
-            if obj.startswith("sample") and place.startswith("workbench_slot"):
-                container = "container" + obj.removeprefix("sample")
-                assert at[container] != home[container], f"{label}: {obj} is still covered"
+            # Whether a sample can be taken past its container is geometry's to say (the
+            # graph offers both ways); symbolically both are legal.
             held[agent], at[obj] = obj, agent
         elif verb == "place":
             obj, place = args["object"], args["at"]
@@ -167,10 +166,16 @@ def test_habitat_plan_is_a_legal_action_sequence(samples: int, glassware: int) -
 
 
 def test_habitat_uses_the_other_arm_when_one_cannot_reach() -> None:
-    rules = [FailRule.parse("pick(*container1*)@right_arm")]
+    # Sample 1 cannot be taken past its container by either arm (as geometry finds on the
+    # PR2), and the right arm cannot lift container 1.
+    rules = [FailRule.parse("pick(at=workbench_slot1,object=sample1)@*#2"),
+             FailRule.parse("pick(*container1*)@right_arm")]
     report = TaskPlanner(HABITAT, SymbolicFeasibility(rules)).run()
     assert report.success and report.depth == 1
+    assert [a.hyperarc for a in report.alternatives][:3] == [
+        "take_sample/1/right_arm", "take_sample/1/left_arm", "move_aside/1/right_arm"]
     assert any(a.hyperarc == "move_aside/1/left_arm" for a in report.actions)
+    assert any(a.hyperarc.startswith("restore_container/1/") for a in report.actions)
     simulate_habitat(2, 1, [a.action for a in report.actions])
 
 

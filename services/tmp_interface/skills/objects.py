@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from eaog.graphs.scene import Scene
+from eaog.graphs.scene import Scene, place_of
 from eaog.protocol.messages import (
     Action,
     ActionKind,
@@ -59,10 +59,6 @@ MIN_LIFT_M = 0.05
 AROUND_M = 0.12
 #: A carried object passes this far above the walls around a place (m).
 OVER_WALLS_M = 0.04
-#: An object is at a point place when its centre is within this of the point (m), and on a
-#: place when its bottom is within ``REST_M`` of the surface.
-AT_POINT_M = 0.03
-REST_M = 0.015
 #: Released this far above the surface (m): the robot's kinematic release leaves it there.
 DROP_M = 0.002
 #: Spots in a region: a grid this fine (m), objects kept this far apart (m), and at most
@@ -128,19 +124,7 @@ class ObjectSkill:
 
     def where(self, state: PlanState, oid: str) -> str | None:
         """The place ``oid`` stands at in ``state``, if any."""
-        obj = state.objects[oid]
-        (x, y, z), _ = state.poses[oid]
-        bottom = z - half_height(obj)
-        for place, (px, py, pz) in self.scene.places.items():
-            if abs(bottom - pz) > REST_M:
-                continue
-            region = self.scene.regions.get(place)
-            if region is not None:
-                if region[0] <= x <= region[1] and region[2] <= y <= region[3]:
-                    return place
-            elif math.hypot(x - px, y - py) <= AT_POINT_M:
-                return place
-        return None
+        return place_of(self.scene, state.objects[oid], state.poses[oid][0])
 
     def candidates(self, action: Action, state: PlanState, after: Sequence[Action]
                    ) -> Sequence[Candidate]:

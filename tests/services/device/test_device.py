@@ -91,7 +91,7 @@ def test_the_device_service_and_the_knowledge_base_over_a_node() -> None:
     """``eaog service device`` beside the real KB, composed over an in-process network."""
     device = ["--agent", "steriliser", "--action", "sterilise", "--effect", "sterilised",
               "--cycle-s", "0.2"]
-    with services_in_process(("knowledge_base", ["--disks", "1"]), ("device", device)) \
+    with services_in_process(("knowledge_base", ["--params", "disks=1"]), ("device", device)) \
             as transport, Node(transport, name="test") as client:
         client.wait_for(["knowledge_base", "device_steriliser"], 60)
         empty = client.call(keys.DEVICE, start("c0", "disk1"), agent="steriliser")

@@ -106,7 +106,7 @@ def test_the_base_planner_serves_over_a_node_with_the_knowledge_bases_world() ->
     from eaog.services.transport import Node
     from tests.support import services_in_process
 
-    with services_in_process(("knowledge_base", ["--disks", "1"]),
+    with services_in_process(("knowledge_base", ["--params", "disks=1"]),
                              ("motion_planner", ["--agent", "base"])) as transport, \
             Node(transport, name="test") as client:
         client.wait_for(["knowledge_base", "motion_planner_base"], 60)

@@ -1,0 +1,123 @@
+"""A task as the services run it: its graph file, its parameters, its agents and its scene.
+
+Every service that needs the task's world (the robot's ground truth, the knowledge base's
+start state, the TMP Interface's skills, the stack's per-agent processes) reads it through
+:func:`load_task`, so a task is added by writing ``graphs/TASK.toml`` and
+``graphs/TASK.scene.toml``, never Python. On the command line a task is ``--task NAME`` and
+``--params k=v,k=v`` (the graph's ``[parameters]``, each checked against its range).
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Mapping
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import msgspec
+
+from eaog.graphs.scene import Scene, instantiate, load_scene
+from eaog.graphs.spec import AgentSpec, Instantiator, SpecError, load, resolve_graph
+from eaog.protocol.messages import AgentKind
+
+
+@dataclass(frozen=True)
+class Task:
+    name: str
+    graph: Path
+    #: The graph's parameters: its defaults with the given ones applied, checked.
+    params: Mapping[str, int]
+    agents: Mapping[str, AgentSpec]
+    #: The graph's action kinds each agent performs (a device's: what its cycles do).
+    actions: Mapping[str, tuple[str, ...]]
+    scene: Scene
+
+    def agents_of(self, *kinds: AgentKind) -> list[str]:
+        """The agents of these kinds, in the graph's order."""
+        return [name for name, spec in self.agents.items() if spec.kind in kinds]
+
+
+def parse_params(text: str) -> dict[str, int]:
+    """``"samples=2,glassware=1"`` as a dict; raises ValueError saying what is wrong."""
+    out: dict[str, int] = {}
+    for item in filter(None, (part.strip() for part in text.split(","))):
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise ValueError(f"parameter {item!r}: write NAME=VALUE")
+        try:
+            out[name.strip()] = int(value)
+        except ValueError:
+            raise ValueError(f"parameter {item!r}: {value!r} is not a whole number") from None
+    return out
+
+
+def format_params(params: Mapping[str, int]) -> str:
+    return ",".join(f"{k}={v}" for k, v in params.items())
+
+
+def load_task(name: str, params: Mapping[str, int] | None = None) -> Task:
+    """The task ``name`` (a shipped graph, or a graph file's path) with ``params``; raises
+    FileNotFoundError for an unknown task and ValueError (naming the file) for parameters
+    out of range or a graph or scene that does not load."""
+    path = resolve_graph(name)
+    try:
+        loaded = load(path)
+    except SpecError as error:
+        raise ValueError(str(error)) from None
+    try:
+        values = Instantiator(loaded).parameters(params)
+    except ValueError as error:
+        raise ValueError(f"{path}: {error}") from None
+    actions: dict[str, list[str]] = {agent: [] for agent in loaded.spec.agents}
+    for arc in loaded.spec.hyperarc:
+        for action in arc.actions:
+            agent = action.get("agent", "")
+            kind = action.get("do", "")
+            if agent in actions and kind not in actions[agent]:
+                actions[agent].append(kind)
+    scene_file = path.with_name(path.stem + ".scene.toml")  # beside its graph file
+    if not scene_file.exists():
+        raise FileNotFoundError(f"task {name!r} has no scene: {scene_file} does not exist")
+    try:
+        scene = instantiate(load_scene(scene_file), values)
+    except SpecError as error:
+        raise ValueError(str(error)) from None
+    return Task(name=loaded.spec.task.name, graph=path, params=values,
+                agents=dict(loaded.spec.agents),
+                actions={a: tuple(kinds) for a, kinds in actions.items()}, scene=scene)
+
+
+@lru_cache(maxsize=32)
+def _cached(name: str, params: tuple[tuple[str, int], ...]) -> Task:
+    return load_task(name, dict(params))
+
+
+class TaskChoice(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Which task a service serves (a base of the services' configs): refused at once, with
+    the reason, when the task or its parameters are not right."""
+
+    task: str = "hanoi"
+    params: dict[str, int] = {}
+
+    def __post_init__(self) -> None:
+        self.load()
+
+    def load(self) -> Task:
+        try:
+            return _cached(self.task, tuple(sorted(self.params.items())))
+        except FileNotFoundError as error:
+            raise ValueError(str(error)) from None
+
+
+def add_task_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--task", default="hanoi",
+                        help="the task: a graph of graphs/ by name, or a graph file (its "
+                             "scene, TASK.scene.toml, beside it)")
+    parser.add_argument("--params", default="", metavar="NAME=VALUE,...",
+                        help="the graph's parameters (its defaults for any not given)")
+
+
+def task_choice(args: argparse.Namespace) -> tuple[str, dict[str, int]]:
+    """The task and parameters of parsed ``--task``/``--params`` (ValueError if bad)."""
+    return args.task, parse_params(args.params)
