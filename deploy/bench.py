@@ -113,13 +113,14 @@ _NOTES = "`task-planning` " + (__doc__ or "").split("``task-planning``", 1)[1].s
 
 
 def _write(out: Path, stem: str, rows: list[dict[str, Any]], preamble: str,
-           table: list[str]) -> None:
-    """``out/STEM.json`` (the rows, and the preamble as ``note``) and ``out/STEM.md``."""
+           table: list[str], extra: dict[str, Any] | None = None) -> None:
+    """``out/STEM.json`` (the rows, ``extra``, and the preamble as ``note``) and
+    ``out/STEM.md``."""
     out.mkdir(parents=True, exist_ok=True)
     meta = {"python": platform.python_version(), "machine": platform.machine(),
             "cpus": _cpu_count(), "note": preamble}
-    (out / f"{stem}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2)
-                                      + "\n", encoding="utf-8")
+    (out / f"{stem}.json").write_text(json.dumps({"meta": meta, **(extra or {}), "rows": rows},
+                                                 indent=2) + "\n", encoding="utf-8")
     (out / f"{stem}.md").write_text(preamble + "\n\n" + "\n".join(table) + "\n",
                                     encoding="utf-8")
 
@@ -204,6 +205,85 @@ def _hanoi_row(row: dict[str, Any]) -> str:
             f"{row['expansions']:g} | {row['wall_s']:.1f} | {p('d')} | {p('tp_s')} | "
             f"{p('right_mp_s')} / {p('right_attempts')} | {p('left_mp_s')} / "
             f"{p('left_attempts')} |")
+
+
+def habitat_missions(seeds: list[int], params: dict[str, int], out: Path) -> int:
+    """``eaog bench habitat``: whole Habitat missions (in process), the paper's Table 2
+    columns beside ours, one row per seed and the medians. Writes ``habitat.json`` and
+    ``habitat.md`` to ``out`` after each mission."""
+    from eaog.deploy.mission import run_task
+    from eaog.deploy.report import PAPER_TABLE_2, TaskRun
+
+    agents = ("right_arm", "left_arm", "base")
+    header = ("| seed | ok | final checks | expansion [s] | search [s] | right arm MP [s] / "
+              "att. | left arm MP [s] / att. | base MP [s] / att. | total [s] | per action "
+              "[s] | actions | navigations | alternatives | expansions | wall [s] |")
+    lines = [header, "|" + "---|" * 15]
+    print(header)
+    rows: list[dict[str, Any]] = []
+    for seed in seeds:
+        run = run_task("habitat", params, seed, in_process=True, progress=None)
+        assert isinstance(run, TaskRun)
+        mp = {a: run.agents.get(a) for a in agents}
+        row: dict[str, Any] = {
+            "seed": seed, "succeeded": run.success and run.final_state_ok,
+            "checks_ok": sum(c.ok for c in run.checks), "checks": len(run.checks),
+            "expansion_s": run.expansion_s, "search_s": run.search_s,
+            **{f"{a}_mp_s": m.mp_time_s if m else 0.0 for a, m in mp.items()},
+            **{f"{a}_attempts": m.mp_attempts if m else 0 for a, m in mp.items()},
+            "total_s": run.planning_total_s, "per_action_s": run.planning_per_action_s,
+            "actions": run.actions_executed, "navigations": run.navigations,
+            "alternatives": len(run.alternatives), "expansions": len(run.expansions),
+            "wall_s": run.wall_s, "run": msgspec.to_builtins(run)}
+        rows.append(row)
+        line = (f"| {seed} | {'yes' if row['succeeded'] else 'NO'} | {row['checks_ok']}/"
+                f"{row['checks']} | {row['expansion_s']:.3f} | {row['search_s']:.3f} | "
+                + " | ".join(f"{row[f'{a}_mp_s']:.2f} / {row[f'{a}_attempts']}" for a in agents)
+                + f" | {row['total_s']:.2f} | {row['per_action_s']:.3f} | {row['actions']} | "
+                f"{row['navigations']} | {row['alternatives']} | {row['expansions']} | "
+                f"{row['wall_s']:.1f} |")
+        lines.append(line)
+        print(line, flush=True)
+        summary = _habitat_summary(rows, PAPER_TABLE_2, agents)
+        _write(out, "habitat", rows,
+               f"`eaog bench habitat`: Habitat missions with {params or 'the defaults'}, one "
+               f"per seed, in process, {_cpu_count()} CPUs. MP = motion planning (OMPL solve "
+               "and path validation, summed over each planner's replies) and attempts (plan "
+               "requests that reached planning); total = expansion + Graph Net Search + every "
+               "agent's MP (what the paper's Table 2 adds up to 505 s); per action = total / "
+               "executed actions; final checks = the scene's goals on the robot's ground truth "
+               "and the KB. Paper = Mastrogiovanni & Thomas, Table 2 (means).",
+               [*lines, "", _habitat_median_line(summary, PAPER_TABLE_2, agents)],
+               {"params": params, "seeds": seeds, "paper": PAPER_TABLE_2, "median": summary})
+    print(_habitat_median_line(_habitat_summary(rows, PAPER_TABLE_2, agents), PAPER_TABLE_2,
+                               agents))
+    print(f"wrote {out / 'habitat.json'} and {out / 'habitat.md'}")
+    return 0 if all(r["succeeded"] for r in rows) else 1
+
+
+def _habitat_summary(rows: list[dict[str, Any]], paper: dict[str, float],
+                     agents: tuple[str, ...]) -> dict[str, Any]:
+    def med(key: str) -> float:
+        return float(statistics.median(r[key] for r in rows))
+
+    summary: dict[str, Any] = {
+        "succeeded": sum(r["succeeded"] for r in rows), "runs": len(rows),
+        **{k: med(k) for k in ("expansion_s", "search_s", "total_s", "per_action_s",
+                               "wall_s", *(f"{a}_mp_s" for a in agents))}}
+    summary["total_vs_paper"] = summary["total_s"] / paper["total_s"]
+    return summary
+
+
+def _habitat_median_line(summary: dict[str, Any], paper: dict[str, float],
+                         agents: tuple[str, ...]) -> str:
+    ours = ", ".join(f"{a} {summary[f'{a}_mp_s']:.2f} s (paper {paper[f'{a}_mp_s']} s)"
+                     for a in agents)
+    return (f"Medians: {summary['succeeded']}/{summary['runs']} succeeded on ground truth; "
+            f"expansion {summary['expansion_s']:.3f} s (paper {paper['expansion_s']} s), "
+            f"search {summary['search_s']:.3f} s (paper {paper['search_s']} s), motion "
+            f"planning {ours}; total {summary['total_s']:.2f} s = "
+            f"1/{1 / summary['total_vs_paper']:.0f} of the paper's {paper['total_s']:g} s; "
+            f"{summary['per_action_s']:.3f} s per executed action.")
 
 
 def request_reply(calls: int, delays_s: list[float], out: Path) -> int:

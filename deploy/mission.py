@@ -46,6 +46,7 @@ from eaog.deploy.report import (
     progress_line,
     task_run,
 )
+from eaog.deploy.snapshots import Snapshots
 from eaog.deploy.supervisor import ServiceGaveUp, StackFailed, Supervisor
 from eaog.graphs.task import Task, format_params, load_task
 from eaog.protocol import keys
@@ -97,7 +98,8 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
              in_process: bool = False, connect: str | None = None,
              profile: Path | ProfileSpec = DEFAULT_PROFILE, record: Path | None = None,
              progress: TextIO | None = sys.stderr, gui: bool = False,
-             transport: TransportConfig | None = None) -> HanoiRun | TaskRun:
+             transport: TransportConfig | None = None,
+             snapshots: Path | None = None) -> HanoiRun | TaskRun:
     """Run one mission of the task (a graph and its scene) and report it. Raises
     FileNotFoundError / ValueError for an unknown task or bad parameters, before anything
     starts. Three ways to have the stack:
@@ -111,7 +113,8 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     - otherwise: ``profile``'s stack brought up for the run (recorder included, to
       ``record`` or a new file under ``recordings/``) and taken down after.
 
-    Raises StackError / StackFailed when no usable stack is there."""
+    ``snapshots``: write a contact sheet of the head camera's view after each executed
+    hyper-arc there (PNG). Raises StackError / StackFailed when no usable stack is there."""
     start = time.perf_counter()
     task = load_task(task_name, params or {})
     spec = profile if isinstance(profile, ProfileSpec) else load_profile(profile)
@@ -122,7 +125,8 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     spec = expanded(spec, variables)
     tokens = tuple(s.token for s in spec.services)
     if connect is not None:
-        return _on(connect, tokens, task, seed, progress, start, transport)
+        return _on(connect, tokens, task, seed, progress, start, transport,
+                   snapshots=snapshots)
     seed = 0 if seed is None else seed
     if in_process:
         record = _new_recording(record)
@@ -131,7 +135,7 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
         with Composition(spec, variables, leave_out=() if record else (RECORDER,),
                          extra_args={"robot": ["--gui"]} if gui else None) as stack:
             return _on(stack.endpoint, stack.tokens, task, seed, progress, start, transport,
-                       mode="in-process")
+                       mode="in-process", snapshots=snapshots)
     endpoint = spec.router.endpoint
     if _router_answers(endpoint):
         raise StackError(f"a router already answers at {endpoint}: to run on that stack "
@@ -144,7 +148,7 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     watching = _Watch(supervisor)
     try:
         return _on(endpoint, tokens, task, seed, progress, start, transport,
-                   watching=watching)
+                   watching=watching, snapshots=snapshots)
     finally:
         watching.end()
         supervisor.stop()
@@ -161,12 +165,14 @@ def _new_recording(record: Path | None) -> Path | None:
 
 def _on(endpoint: str, services: Sequence[str], task: Task, seed: int | None,
         progress: TextIO | None, start: float, transport: TransportConfig | None, *,
-        mode: str = "stack", watching: _Watch | None = None) -> HanoiRun | TaskRun:
+        mode: str = "stack", watching: _Watch | None = None,
+        snapshots: Path | None = None) -> HanoiRun | TaskRun:
     """The mission on the stack at ``endpoint`` whose services are ``services`` (their
     liveliness names)."""
     config = msgspec.structs.replace(transport or TransportConfig(), connect=(endpoint,))
     with Node(config, name="eaog-run") as node:
-        return _mission(node, services, task, seed, progress, start, mode, watching)
+        return _mission(node, services, task, seed, progress, start, mode, watching,
+                        snapshots)
 
 
 class _Watch:
@@ -212,7 +218,7 @@ def _router_answers(endpoint: str) -> bool:
 
 def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
              progress: TextIO | None, start: float, mode: str,
-             watching: _Watch | None) -> HanoiRun | TaskRun:
+             watching: _Watch | None, snapshots: Path | None = None) -> HanoiRun | TaskRun:
     try:
         node.wait_for(services, _SERVICES_S)
     except ServicesMissing as exc:
@@ -223,6 +229,11 @@ def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
     metrics = MissionMetrics()
     truth_calls = _subscribe(node, metrics, progress, ids,
                              task.agents_of(AgentKind.ARM, AgentKind.BASE))
+    sheet = Snapshots() if snapshots is not None else None
+    if sheet is not None:
+        node.subscribe(keys.ACTION.requests, sheet.add_request)
+        node.subscribe(keys.ACTION.replies, sheet.add_result)
+        node.subscribe(keys.CAMERA_IMAGE, sheet.add_image)
     params = "".join(str(v) for v in task.params.values())
     request = MissionRequest(request_id=f"{ids}/mission", task=task.name,
                              parameters=dict(task.params),
@@ -237,6 +248,10 @@ def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
     metrics.add(final)
     believed = node.call(keys.KB_QUERY, KbQuery(f"{ids}/end"))
     truth_calls.drain(_FENCE_WAIT_S)
+    if sheet is not None and snapshots is not None:
+        panels = sheet.write(snapshots)
+        if progress is not None:
+            print(f"eaog run: {panels} camera views -> {snapshots}", file=progress, flush=True)
     account, processes, recording = _account(node, services, ids)
     gave_up = watching.gave_up if watching else None
     wall_s = time.perf_counter() - start

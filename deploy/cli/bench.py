@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from eaog.deploy.cli.args import disks, positive, verb
+from eaog.deploy.cli.args import disks, param, positive, verb
 
 RESULTS = Path("bench-results")
 
@@ -36,6 +36,17 @@ def add_parser(verbs: Any) -> None:
                           help="folder for hanoi.json and hanoi.md (rewritten after each N)")
     missions.set_defaults(func=lambda args: _bench().hanoi_missions(args.disks, args.seeds,
                                                                     args.out))
+    habitat = verb(kinds, "habitat", "Habitat missions with geometry in the loop (in "
+                   "process), beside the paper's Table 2")
+    habitat.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], metavar="S",
+                         help="one mission per seed")
+    habitat.add_argument("--param", action="append", type=param, default=[],
+                         metavar="NAME=INT", help="a graph parameter (default: the graph's)")
+    habitat.add_argument("--out", type=Path, default=RESULTS,
+                         help="folder for habitat.json and habitat.md (rewritten after each "
+                         "mission)")
+    habitat.set_defaults(func=lambda args: _bench().habitat_missions(
+        args.seeds, dict(args.param), args.out))
     stack = verb(kinds, "stack", "the same Hanoi mission in one process and on the service "
                  "stack: wall times and their ratio")
     stack.add_argument("--disks", type=disks, nargs="+", default=[3, 4], metavar="N",

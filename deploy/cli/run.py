@@ -43,6 +43,9 @@ def add_parser(verbs: Any) -> None:
                      "records only when given")
     run.add_argument("--gui", action="store_true",
                      help="show the robot (needs --in-process and a display)")
+    run.add_argument("--snapshots", type=Path, metavar="FILE.png",
+                     help="a contact sheet of the head camera's view after each executed "
+                     "hyper-arc (like the paper's Figure 3)")
     run.add_argument("--json", metavar="FILE", help="write the report as JSON to FILE ('-': "
                      "stdout, and nothing else there)")
     run.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -91,7 +94,8 @@ def execute(args: argparse.Namespace) -> int:
                       file=progress, flush=True)
         result = run_task(args.task, dict(args.loaded.params), args.seed,
                           in_process=args.in_process, connect=args.connect, profile=profile,
-                          record=args.record, progress=progress, gui=args.gui)
+                          record=args.record, progress=progress, gui=args.gui,
+                          snapshots=args.snapshots)
     except (StackError, StackFailed, ConnectionError) as error:
         print(f"eaog run: {error}", file=sys.stderr)
         return 1

@@ -444,8 +444,6 @@ class Instantiator:
             action = self._build_action(raw, env, fill, where, errors)
             if action is not None:
                 actions.append(action)
-        if not arc.actions:
-            errors.append(diag((*where, "actions"), "a hyper-arc needs at least one action"))
         if not children:
             errors.append(diag((*where, "children"), "a hyper-arc needs at least one child"))
         if arc.cost < 0:

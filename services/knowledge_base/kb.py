@@ -42,7 +42,8 @@ class KnowledgeBase:
 
     def __init__(self, objects: Sequence[ObjectState] = (), facts: Iterable[Fact] = (),
                  robot: RobotState | None = None,
-                 fixed_categories: Iterable[str] = ("table", "rod", "obstacle", "device")) -> None:
+                 fixed_categories: Iterable[str] = ("table", "rod", "obstacle", "device",
+                                                     "furniture")) -> None:
         """``fixed_categories`` are the map: perception never moves them (a rod seen past an
         arm is fitted centimetres off, and a gate relative to the last pose would let such
         errors walk it away)."""

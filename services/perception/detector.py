@@ -1,5 +1,9 @@
 """Scene Perception's domain core: object poses, with their uncertainty, from one RGB-D frame.
 
+Boxes (the Habitat lab's samples and containers) are found from their top face: its outline
+gives the heading, its edges and the known size the centre (from the far edge when
+something in front hides the near one).
+
 The catalogue says *what* to look for (ids, categories, shapes); where things are comes only
 from the frame: segmentation + depth -> 3-D points -> a fit of the known shape. Rings (Hanoi
 disks) are fitted as circles of known radius to their outer-wall points, because the plain
@@ -21,11 +25,13 @@ import numpy as np
 import numpy.typing as npt
 
 from eaog.protocol.messages import (
+    BoxShape,
     CylinderShape,
     Detection,
     Detections,
     ObjectState,
     Pose,
+    Quat,
     RingShape,
     Stamp,
     Vec3,
@@ -40,6 +46,13 @@ MIN_WALL_POINTS = 8
 WALL_BELOW_TOP_M = 0.003
 #: Half-width of the band of heights taken as the top face (m).
 TOP_BAND_M = 0.004
+#: What is not looked for: the furniture (tables, the devices' walls, fixed obstacles). Rods
+#: are fixed too, but measured: the figures compare them with the map.
+NOT_LOOKED_FOR = frozenset({"table", "device", "furniture", "obstacle"})
+#: A box's top face measured within this of its known size is taken as wholly seen (m),
+#: and one of which less than this fraction is seen counts as unseen.
+BOX_EDGE_M = 0.006
+MIN_BOX_FACE = 0.25
 #: Angular bins for how much of the wall's circumference was seen.
 _COVERAGE_BINS = 36
 #: The most of a wall's circumference one camera sees (a little under half): confidence 1.
@@ -151,16 +164,33 @@ def _top_level(points: Points) -> float:
     return float(np.median(z[np.abs(z - top) < TOP_BAND_M]))
 
 
+def _narrowest_heading(xy: Points) -> float:
+    """The heading in [0, pi/2) of the smallest-area rectangle around ``xy`` (coarse 1 degree
+    steps, then refined to 0.05 degrees): a box's top face, seen from above, is that."""
+    def area(angle: float) -> float:
+        c, s = math.cos(angle), math.sin(angle)
+        u = xy @ np.array([c, s])
+        v = xy @ np.array([-s, c])
+        return float(np.ptp(u) * np.ptp(v))
+
+    coarse = min((math.radians(a) for a in range(90)), key=area)
+    return min((coarse + math.radians(d / 20) for d in range(-20, 21)), key=area) % (math.pi / 2)
+
+
 class Perception:
-    """Finds the catalogue's rings and rods in camera frames; poses in the catalogue are
-    never read, so the detections are measurements, not echoes of the world model."""
+    """Finds the catalogue's rings, cylinders (rods, glassware) and boxes in camera frames;
+    poses in the catalogue are never read, so the detections are measurements, not echoes
+    of the world model."""
 
     def __init__(self, catalogue: Sequence[ObjectState]) -> None:
-        self._rods = [o for o in catalogue if isinstance(o.shape, CylinderShape)]
-        self._rings = [o for o in catalogue if isinstance(o.shape, RingShape)]
+        looked_for = [o for o in catalogue if o.category not in NOT_LOOKED_FOR]
+        self._rods = [o for o in looked_for if isinstance(o.shape, CylinderShape)]
+        self._rings = [o for o in looked_for if isinstance(o.shape, RingShape)]
+        self._boxes = [o for o in looked_for if isinstance(o.shape, BoxShape)]
+        self.catalogued = len(self._rods) + len(self._rings) + len(self._boxes)
 
     def detect(self, frame: CameraFrame, stamp: Stamp) -> Detections:
-        """Detections of every catalogued ring and rod visible in ``frame``."""
+        """Detections of every catalogued object visible in ``frame``."""
         body_of = {oid: body for body, oid in frame.labels.items()}
         eye = frame.camera_pose.position
         camera_xy = np.array([eye.x, eye.y])
@@ -176,6 +206,12 @@ class Perception:
             points = self._points(frame, body_of.get(obj.object_id))
             if points is not None:
                 det = self._ring(obj, points, axes)
+                if det is not None:
+                    found.append(det)
+        for obj in self._boxes:
+            points = self._points(frame, body_of.get(obj.object_id))
+            if points is not None:
+                det = self._box(obj, points, camera_xy)
                 if det is not None:
                     found.append(det)
         return Detections(stamp=stamp, camera=frame.camera, detections=found)
@@ -208,6 +244,62 @@ class Perception:
         z = z_top - shape.height / 2
         sigma_z = float(np.std(cap[:, 2])) / math.sqrt(max(len(cap), 1))
         return self._detection(obj, fit, shape.radius, z, sigma_z)
+
+    def _box(self, obj: ObjectState, points: Points,
+             camera_xy: npt.NDArray[np.float64]) -> Detection | None:
+        """An upright box from its top face: the heading from the face's outline (the
+        narrowest bounding rectangle), the centre from its edges and the known size. A face
+        cut short by something in front of it is measured from its far edge, which the
+        camera sees past the occluder."""
+        shape = obj.shape
+        assert isinstance(shape, BoxShape)
+        he = shape.half_extents
+        z_top = _top_level(points)
+        top = points[np.abs(points[:, 2] - z_top) < TOP_BAND_M]
+        if len(top) < MIN_WALL_POINTS:
+            return None
+        xy = top[:, :2]
+        heading = _narrowest_heading(xy)
+        full = (2 * he.x, 2 * he.y)
+        best: tuple[float, float, tuple[float, float]] | None = None
+        for turn in (0.0, math.pi / 2):  # which side of the face is the box's x side
+            yaw = heading + turn
+            u = np.array([math.cos(yaw), math.sin(yaw)])
+            v = np.array([-math.sin(yaw), math.cos(yaw)])
+            extent = (float(np.ptp(xy @ u)), float(np.ptp(xy @ v)))
+            misfit = sum(max(e - f, 0.0) for e, f in zip(extent, full, strict=True))
+            if best is None or misfit < best[0]:
+                best = (misfit, yaw, extent)
+        assert best is not None
+        _, yaw, _ = best
+        center = np.zeros(2)
+        seen = 1.0
+        cut = 0.0
+        for axis, size in ((np.array([math.cos(yaw), math.sin(yaw)]), full[0]),
+                           (np.array([-math.sin(yaw), math.cos(yaw)]), full[1])):
+            along = xy @ axis
+            lo, hi = float(along.min()), float(along.max())
+            if hi - lo >= size - BOX_EDGE_M:
+                mid = 0.5 * (lo + hi)
+            else:  # cut short: the edge farther from the camera is the true one
+                cut = max(cut, size - (hi - lo))
+                mid = hi - size / 2 if float(camera_xy @ axis) < lo else lo + size / 2
+            seen *= min(1.0, (hi - lo) / size)
+            center += mid * axis
+        if seen < MIN_BOX_FACE:
+            return None  # a sliver of the face: too little to place the box by
+        z = z_top - he.z
+        # Edges are found to about a point spacing (the visible face's area over its points);
+        # a centre taken from one edge and the known size is off by up to that spacing more.
+        spacing = math.sqrt(max(seen, 0.05) * full[0] * full[1] / len(top))
+        sigma = spacing * (1.0 if cut else 0.5)
+        yaw = math.remainder(yaw, math.pi / 2 if math.isclose(he.x, he.y, rel_tol=1e-6)
+                             else math.pi)
+        return Detection(
+            object_id=obj.object_id, category=obj.category,
+            pose=Pose(Vec3(float(center[0]), float(center[1]), z),
+                      Quat(0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))),
+            size=obj.size, position_sigma_m=sigma, confidence=seen, points=len(top))
 
     def _ring(self, obj: ObjectState, points: Points,
               axes: Sequence[npt.NDArray[np.float64]]) -> Detection | None:

@@ -35,7 +35,6 @@ from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
 SERVICE: Final = "perception"
 #: Whom it calls, from the key table: the camera (the robot) and the KB.
 NEEDS: Final = (keys.CAMERA.owner_of(), keys.KB_DETECT.owner_of())
-CATEGORIES: Final = ("disk", "rod")
 
 
 class PerceptionService:
@@ -67,10 +66,10 @@ def run(transport: TransportConfig, stop: threading.Event, start_timeout_s: floa
         if not node.wait_for(NEEDS, start_timeout_s, stop):
             return
         snapshot = node.call(keys.KB_QUERY, KbQuery(f"{SERVICE}-{uuid.uuid4().hex[:12]}"))
-        catalogue = [o for o in snapshot.objects if o.category in CATEGORIES]
-        service = PerceptionService(node, Perception(catalogue), len(catalogue))
+        perception = Perception(snapshot.objects)
+        service = PerceptionService(node, perception, perception.catalogued)
         node.serve(keys.PERCEIVE, service.perceive)
-        node.declare_alive(SERVICE, detail=f"{len(catalogue)} objects catalogued")
+        node.declare_alive(SERVICE, detail=f"{perception.catalogued} objects catalogued")
         if ready is not None:
             ready(service)
         stop.wait()

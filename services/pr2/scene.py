@@ -35,7 +35,7 @@ _DISK_COLOURS = ((0.90, 0.20, 0.20, 1.0), (0.20, 0.75, 0.20, 1.0), (0.20, 0.30, 
 
 #: Categories that are part of the scene's furniture (and the lab's equipment): they stay
 #: where they are and cannot be grasped.
-FIXTURES = frozenset({"table", "rod", "obstacle", "device"})
+FIXTURES = frozenset({"table", "rod", "obstacle", "device", "furniture"})
 
 
 def _rods() -> dict[str, tuple[float, float]]:

@@ -95,6 +95,15 @@ class Reach:
             checker.attach_with_transform(holding.object_id, holding.tool_t_object)
         return checker, joints
 
+    def free(self, agent: str, q: Sequence[float], state: PlanState,
+             gap: float | None = None) -> bool:
+        """Whether ``agent``'s arm at ``q`` (fingers at ``gap``) collides with nothing in
+        ``state`` (e.g. a hand opening around an object it has just set down)."""
+        checker, _ = self._sync(agent, state, None, gap)
+        ok = checker.valid(q)
+        checker.detach()
+        return ok
+
     def solve(self, agent: str, target: Transform, state: PlanState,
               seeds: Sequence[Sequence[float]] = (), holding: Held | None = None,
               gap: float | None = None, transit: bool = False) -> list[float]:

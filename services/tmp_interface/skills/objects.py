@@ -38,7 +38,6 @@ from eaog.services.pr2.grasp import (
     compose,
     grip_width,
     invert,
-    opening_for_wall,
 )
 from eaog.services.pr2.ik import topdown_quat
 from eaog.services.pr2.model import ARM_AGENTS, HOME, MAX_GRIPPER_GAP
@@ -61,13 +60,27 @@ AROUND_M = 0.12
 OVER_WALLS_M = 0.04
 #: Released this far above the surface (m): the robot's kinematic release leaves it there.
 DROP_M = 0.002
-#: Spots in a region: a grid this fine (m), objects kept this far apart (m), and at most
-#: this many spots tried per placement.
+#: Spots in a region: a grid this fine (m), objects kept this far apart (room for fingers,
+#: m), and at most this many spots tried per placement.
 SPOT_STEP_M = 0.03
-SPOT_GAP_M = 0.01
+SPOT_GAP_M = 0.02
+#: A fingertip's thickness (m), for the room fingers need beside an object.
+FINGER_M = 0.01
 MAX_SPOTS = 6
 #: Headings a placement tries for the object, relative to how it is held.
 PLACE_TURNS = (0.0, math.pi / 2, -math.pi / 2)
+
+
+#: The fingers open this much wider than the object on each side to approach and release
+#: it (m): what the KB believes of an object's pose is a few millimetres off (perception),
+#: and a hand withdrawing from an object released where the plan did not quite put it must
+#: not brush it (measured: 1.4 mm deep with 5 mm to spare, on the stack).
+SPARE_M = 0.015
+
+
+def spare_gap(width: float) -> float:
+    """The finger gap for approaching and releasing an object ``width`` across."""
+    return min(width + 2 * SPARE_M, MAX_GRIPPER_GAP)
 
 
 def is_movable(obj: ObjectState) -> bool:
@@ -162,7 +175,7 @@ class ObjectSkill:
         grasp_z = max(z + 0.005, top(obj, (x, y, z)) - GRASP_BELOW_TOP_M)
         lift = max(MIN_LIFT_M, self._highest_around(state, oid, (x, y)) + LIFT_CLEARANCE_M
                    - (z - half_height(obj)))
-        open_gap = opening_for_wall(width)
+        open_gap = spare_gap(width)
 
         def build(yaw: float) -> Candidate:
             def steps(trial: PlanState) -> list[Step]:
@@ -257,14 +270,17 @@ class ObjectSkill:
                 placed = trial.copy()
                 placed.held.pop(agent)
                 placed.poses[oid] = (target, turned)
-                placed.gaps[agent] = opening_for_wall(width)
+                placed.gaps[agent] = spare_gap(width)
+                if not self.reach.free(agent, q_down, placed, spare_gap(width)):
+                    raise Refused(FailureReason.NO_IK, f"{agent}: no room to open the fingers "
+                                  f"around {oid} at {place}")
                 retreat = ((tool_down[0][0], tool_down[0][1],
                             tool_down[0][2] + (over - target[2])), tool_down[1])
                 q_back = self.reach.solve(agent, retreat, placed, seeds=[q_down])
                 out: list[Step] = [
                     Motion(agent, q_above, f"carry {oid} over {place}", transit=True),
                     Motion(agent, q_down, f"lower {oid} onto {place}", GripperCommand.RELEASE,
-                           oid, opening_for_wall(width)),
+                           oid, spare_gap(width)),
                     Motion(agent, q_back, f"withdraw from {place}")]
                 if self.home_after_place:
                     out.append(Motion(agent, list(HOME[agent]), "return home", transit=True))
@@ -284,13 +300,16 @@ class ObjectSkill:
         if region is None:
             points = [(px, py)]
         else:
+            # Room for the object and for the fingers opening around it.
+            assert obj.shape is not None
+            room = max(radius, grip_width(obj.shape) / 2 + SPARE_M + FINGER_M)
             x0, x1, y0, y1 = region
-            nx = max(0, math.floor((x1 - x0 - 2 * radius) / SPOT_STEP_M))
-            ny = max(0, math.floor((y1 - y0 - 2 * radius) / SPOT_STEP_M))
-            if x1 - x0 < 2 * radius or y1 - y0 < 2 * radius:
+            if x1 - x0 < 2 * room or y1 - y0 < 2 * room:
                 return []
-            points = [(x0 + radius + (x1 - x0 - 2 * radius) * (i / nx if nx else 0.5),
-                       y0 + radius + (y1 - y0 - 2 * radius) * (j / ny if ny else 0.5))
+            nx = math.floor((x1 - x0 - 2 * room) / SPOT_STEP_M)
+            ny = math.floor((y1 - y0 - 2 * room) / SPOT_STEP_M)
+            points = [(x0 + room + (x1 - x0 - 2 * room) * (i / nx if nx else 0.5),
+                       y0 + room + (y1 - y0 - 2 * room) * (j / ny if ny else 0.5))
                       for i in range(nx + 1) for j in range(ny + 1)]
         others = [(state.poses[o][0], state.objects[o]) for o in state.objects
                   if o != oid and state.holder_of(o) is None

@@ -98,3 +98,53 @@ def test_depth_deprojects_onto_the_table_top() -> None:
     half = layout.table_half[1]
     assert float(y.min()) == pytest.approx(-half, abs=1e-3)
     assert float(y.max()) == pytest.approx(half, abs=1e-3)
+
+
+# --- boxes and glassware (the Habitat lab) ---------------------------------------------------
+
+#: Measured at the workbench and the side table (320x240, head tilt 0.95): box centres within
+#: 3.1 mm, headings exact; the glass (a cylinder) within 1.0 mm. A bound of about a pixel's
+#: footprint there (5 mm) leaves room without hiding a wrong fit (a box is 50-70 mm wide).
+BOX_BOUND_M = 0.005
+
+
+def _habitat_view(base: list[float]) -> tuple[RobotSim, Perception]:
+    from eaog.graphs.scene import scene_of
+    from eaog.protocol.messages import ExecuteRequest, Trajectory
+    from eaog.services.pr2.model import BASE_JOINTS
+
+    scene = scene_of("habitat", {"samples": 2, "glassware": 1})
+    sim = RobotSim(None, scene.objects)
+    drive = sim.execute(ExecuteRequest("there", "base", Trajectory(
+        list(BASE_JOINTS), [[0.0, 0.0, base[2]], base])))
+    assert drive.outcome == "succeeded", drive.detail
+    return sim, Perception([o for o in scene.objects if o.category not in ("table", "device")])
+
+
+def test_boxes_are_found_by_their_top_face_with_their_heading() -> None:
+    sim, perception = _habitat_view([0.9, -0.1, 0.0])  # at the workbench, facing it
+    try:
+        found = perception.detect(sim.camera_frame(), STAMP).detections
+        err = errors(sim, found)
+        # The containers stand in front: both seen, each within the bound, heading 0.
+        assert {"container1", "container2"} <= set(err)
+        assert max(err[c] for c in ("container1", "container2")) < BOX_BOUND_M, err
+        for d in found:
+            q = d.pose.orientation
+            assert abs(2 * np.arctan2(q.z, q.w)) < np.radians(2), d
+            assert d.position_sigma_m < 0.005 and 0.25 <= d.confidence <= 1.0
+        # The samples behind them show too little of their tops to be placed: not reported.
+        for d in found:
+            if d.object_id.startswith("sample"):
+                assert err[d.object_id] < BOX_BOUND_M
+    finally:
+        sim.close()
+
+
+def test_glassware_is_fitted_like_any_cylinder() -> None:
+    sim, perception = _habitat_view([0.0, 0.9, np.pi / 2])  # at the side table
+    try:
+        err = errors(sim, perception.detect(sim.camera_frame(), STAMP).detections)
+        assert set(err) == {"glass1"} and err["glass1"] < BOX_BOUND_M
+    finally:
+        sim.close()

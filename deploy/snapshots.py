@@ -1,0 +1,71 @@
+"""``eaog run ... --snapshots FILE.png``: a contact sheet of what the head camera saw after
+each executed hyper-arc, like the paper's Figure 3 panels (a)-(l).
+
+The robot publishes every frame it takes on ``eaog/robot/camera/image``: perception asks for
+one after each executed hyper-arc, before the TMP Interface answers the Task Planner. So the
+run's client labels each frame with the hyper-arc in flight when it came (failed: the look
+after an execution that stopped short), and lays them out in rows of four with a caption.
+"""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+from eaog.protocol.messages import ActionRequest, ActionResult, Outcome, RawImage
+
+COLUMNS = 4
+CAPTION_PX = 18
+
+
+class Snapshots:
+    """Frames and the executed hyper-arcs they follow, collected from subscriber threads."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._in_flight: dict[str, str] = {}  # action request id -> hyper-arc
+        self._current = "start"
+        self.frames: list[tuple[str, RawImage]] = []
+
+    def add_request(self, request: ActionRequest) -> None:
+        with self._lock:
+            self._in_flight[request.request_id] = self._current = request.hyperarc
+
+    def add_result(self, result: ActionResult) -> None:
+        with self._lock:
+            hyperarc = self._in_flight.pop(result.request_id, None)
+            if hyperarc is not None and result.outcome is not Outcome.SUCCEEDED:
+                self.frames = [(f"{label} (failed)" if label == hyperarc else label, image)
+                               for label, image in self.frames]
+
+    def add_image(self, image: RawImage) -> None:
+        with self._lock:
+            self.frames.append((self._current, image))
+
+    def write(self, path: Path) -> int:
+        """The sheet as PNG: the last frame after each executed hyper-arc (and the first at
+        the start), in order; returns how many panels."""
+        from PIL import Image, ImageDraw
+
+        with self._lock:
+            panels: list[tuple[str, RawImage]] = []
+            for label, image in self.frames:
+                if panels and panels[-1][0] == label:
+                    panels[-1] = (label, image)  # the latest look after the same hyper-arc
+                else:
+                    panels.append((label, image))
+        if not panels:
+            raise ValueError("no camera frames were seen during the run")
+        w, h = panels[0][1].width, panels[0][1].height
+        rows = (len(panels) + COLUMNS - 1) // COLUMNS
+        sheet = Image.new("RGB", (COLUMNS * w, rows * (h + CAPTION_PX)), "white")
+        draw = ImageDraw.Draw(sheet)
+        for k, (label, image) in enumerate(panels):
+            x, y = (k % COLUMNS) * w, (k // COLUMNS) * (h + CAPTION_PX)
+            frame = Image.frombytes("RGB", (image.width, image.height), bytes(image.data))
+            sheet.paste(frame.resize((w, h)), (x, y + CAPTION_PX))
+            draw.text((x + 4, y + 3), f"({chr(ord('a') + k) if k < 26 else k}) {label}",
+                      fill="black")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        sheet.save(path)
+        return len(panels)
