@@ -228,9 +228,13 @@ def describe(metrics: MissionMetrics) -> str:
                      f"{seen.error_median_mm:.1f} mm (mean {seen.error_mean_mm:.1f}, max "
                      f"{seen.error_max_mm:.1f}), {seen.rejected} refused by the KB's gate, "
                      f"worst accepted {seen.accepted_max_mm:.1f} mm")
-    if metrics.final_truth is not None:
+    if metrics.final_truth is not None and metrics.final_truth.stacks:
         stacks = " ".join(f"{k}:{v}" for k, v in metrics.final_truth.stacks.items())
         lines.append(f"  ground truth at the end: {stacks}")
+    navigations = metrics.executed(ActionKind.NAVIGATE)
+    cycles = metrics.executed(ActionKind.STERILISE, ActionKind.INCUBATE)
+    if navigations or cycles:
+        lines.append(f"  navigations {navigations}, device cycles {cycles}")
     account = metrics.account()
     if account is not None:
         sent, recorded = account

@@ -389,7 +389,10 @@ class PlanRequest(msgspec.Struct, frozen=True, tag="plan_request"):
     object_poses: dict[str, Pose] = {}
     joints: dict[str, float] = {}
     simplify: bool = True
-    clearance_m: float = 0.0  # distance to keep from objects (free-space transit motions)
+    #: Distance the arm keeps from what the other arm holds and from ``keep_clear`` (free
+    #: motions, and motions near objects whose poses perception measured to a few mm).
+    clearance_m: float = 0.0
+    keep_clear: list[str] = []
     #: For the base: what the hands hold, each pose in the base's frame (it moves with it).
     carried: list[AttachedObject] = []
 
@@ -428,7 +431,9 @@ class ExecuteRequest(msgspec.Struct, frozen=True, tag="execute_request"):
     trajectory: Trajectory
     gripper_after: GripperCommand = GripperCommand.NONE
     object_id: str | None = None
-    gripper_gap_m: float | None = None  # how wide RELEASE opens the fingers
+    #: How wide RELEASE opens the fingers, or GRASP opens them before the motion (default:
+    #: the object's width and a centimetre).
+    gripper_gap_m: float | None = None
 
 
 class ExecuteAck(msgspec.Struct, frozen=True, tag="execute_ack"):

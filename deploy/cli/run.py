@@ -143,7 +143,9 @@ def print_task_summary(r: dict[str, Any]) -> None:
     if r["perception_detections"]:
         print(f"  perception: {r['perception_detections']} detections, error median "
               f"{r['perception_error_median_mm']:.1f} mm (max "
-              f"{r['perception_error_max_mm']:.1f} mm)")
+              f"{r['perception_error_max_mm']:.1f} mm); the KB's gate refused "
+              f"{r['perception_rejected']}, the worst it took in was "
+              f"{r['perception_accepted_max_mm']:.1f} mm off")
     else:
         print("  perception: no detections of this task's objects")
     for a in r["alternatives"]:

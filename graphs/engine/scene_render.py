@@ -31,7 +31,7 @@ RGB = tuple[int, int, int]
 @dataclass(frozen=True)
 class Polygon:
     points: tuple[tuple[float, float], ...]
-    fill: RGB
+    fill: RGB | None  # None: the outline alone
     outline: RGB = (60, 60, 60)
 
 
@@ -129,6 +129,9 @@ def draw(scene: Scene, title: str) -> tuple[int, int, list[Primitive]]:
     if disks:
         names = ", ".join(o.object_id for o in sorted(disks, key=lambda o: o.object_id))
         out.append(Label((10, view.height - 10), f"rings, seen from above: {names}"))
+    for x0, x1, y0, y1 in scene.regions.values():  # where objects may be set down
+        out.append(Polygon((view(x1, y1), view(x1, y0), view(x0, y0), view(x0, y1)), None,
+                           (40, 40, 160)))
     ids = {o.object_id for o in scene.objects}
     for name, (x, y, _) in scene.places.items():
         u, v = view(x, y)
@@ -163,7 +166,8 @@ def _svg(width: int, height: int, primitives: list[Primitive]) -> str:
         match item:
             case Polygon(points=points, fill=fill, outline=outline):
                 pts = " ".join(f"{x:.1f},{y:.1f}" for x, y in points)
-                parts.append(f'<polygon points="{pts}" fill="{_hex(fill)}" '
+                paint = "none" if fill is None else _hex(fill)
+                parts.append(f'<polygon points="{pts}" fill="{paint}" '
                              f'stroke="{_hex(outline)}"/>')
             case Disc(center=(x, y), radius=r, fill=fill, inner=inner) if inner > 0:
                 parts.append(

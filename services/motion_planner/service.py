@@ -234,8 +234,8 @@ class MotionPlanner:
     @contextmanager
     def _scenario(self, world: ArmChecker, request: PlanRequest) -> Iterator[None]:
         """The KB's world as the request says the motion starts, restored on exit."""
-        for object_id in (*request.object_poses, *([request.attached.object_id]
-                                                   if request.attached else [])):
+        for object_id in (*request.object_poses, *request.keep_clear,
+                          *([request.attached.object_id] if request.attached else [])):
             if object_id not in world.bodies:
                 raise Refused(FailureReason.UNKNOWN_OBJECT,
                                 f"no object {object_id!r} in the world at KB revision "
@@ -249,6 +249,7 @@ class MotionPlanner:
             raise Refused(FailureReason.INVALID_REQUEST, f"clearance {request.clearance_m} m "
                             "outside [0, 0.02] (contacts are reported only that far)")
         world.clearance = request.clearance_m
+        world.keep_clear = frozenset(request.keep_clear)
         try:
             for object_id, pose in request.object_poses.items():
                 world.set_object_pose(object_id, pose)
@@ -263,6 +264,7 @@ class MotionPlanner:
             yield
         finally:
             world.clearance = 0.0
+            world.keep_clear = frozenset()
             world.detach()
             world.set_joints(saved_joints)
             for object_id, saved in saved_poses.items():

@@ -55,8 +55,10 @@ class ArmChecker:
         self.agent = agent
         self.other = next(a for a in ARM_AGENTS if a != agent)
         self.tolerance = tolerance
-        #: Distance (m) to keep from an object the other arm holds, in free-space motions.
+        #: Distance (m) to keep from an object the other arm holds, and from ``keep_clear``
+        #: (objects whose poses are known only to a few millimetres), in motions that ask.
         self.clearance = 0.0
+        self.keep_clear: frozenset[str] = frozenset()
         self.checks = 0
         self.client = connect()
         try:
@@ -240,21 +242,32 @@ class ArmChecker:
             for contact in p.getContactPoints(bodyA=self._held_body, physicsClientId=client):
                 if contact[8] < depth:
                     return False
-        if self.clearance > 0 and self._other_held is not None:
+        if self.clearance > 0:
             # The object in the other hand is known only as well as that grasp is (about a
-            # millimetre): a transit motion keeps ``clearance`` from it, measured directly
-            # (contact points are not reported until bodies touch).
-            body = self.bodies[self._other_held]
-            margin = self.clearance
-            low, high = p.getAABB(body, -1, physicsClientId=client)
-            near = p.getOverlappingObjects([v - margin for v in low], [v + margin for v in high],
-                                           physicsClientId=client) or ()
-            # Only links whose bounding boxes come that close can be that close: the exact
-            # distance is asked of those alone (a broad-phase query is a few microseconds).
-            for link in {k for b, k in near if b == self.robot.body}:
-                if link not in self._other_gripper_set and p.getClosestPoints(
-                        self.robot.body, body, margin, linkIndexA=link, physicsClientId=client):
+            # millimetre), an object perception placed to a few: a motion that asks keeps
+            # ``clearance`` from them, measured directly (contact points are not reported
+            # until bodies touch).
+            clear = set(self.keep_clear)
+            if self._other_held is not None:
+                clear.add(self._other_held)
+            clear.discard(self._held or "")
+            for oid in clear:
+                if not self._clear_of(oid):
                     return False
+        return True
+
+    def _clear_of(self, object_id: str) -> bool:
+        body, client, margin = self.bodies[object_id], self.client, self.clearance
+        low, high = p.getAABB(body, -1, physicsClientId=client)
+        near = p.getOverlappingObjects([v - margin for v in low], [v + margin for v in high],
+                                       physicsClientId=client) or ()
+        # Only links whose bounding boxes come that close can be that close: the exact
+        # distance is asked of those alone (a broad-phase query is a few microseconds).
+        skip = self._other_gripper_set if object_id == self._other_held else frozenset()
+        for link in {k for b, k in near if b == self.robot.body}:
+            if link not in skip and p.getClosestPoints(
+                    self.robot.body, body, margin, linkIndexA=link, physicsClientId=client):
+                return False
         return True
 
     def colliding_pairs(self, q: Sequence[float]) -> list[tuple[str, str, float]]:

@@ -308,7 +308,7 @@ class RobotSim:
                         "either moves")
         if request.gripper_after is GripperCommand.GRASP and grip is None:
             assert request.object_id is not None
-            collision = self._preshape(agent, request.object_id)
+            collision = self._preshape(agent, request.object_id, request.gripper_gap_m)
             if collision is not None:
                 return _ack(request, Outcome.FAILED, FailureReason.EXECUTION_COLLISION,
                             f"opening the gripper: {collision}")
@@ -498,9 +498,10 @@ class RobotSim:
             self.robot.set_joints(fingers, before)
         return hit
 
-    def _preshape(self, agent: str, oid: str) -> str | None:
-        """Open the fingers for ``oid`` before approaching it, as a grasp controller does."""
-        return self._set_fingers(agent, self._open_gap(oid))
+    def _preshape(self, agent: str, oid: str, gap: float | None = None) -> str | None:
+        """Open the fingers for ``oid`` (to ``gap`` if the request says how wide) before
+        approaching it, as a grasp controller does."""
+        return self._set_fingers(agent, self._open_gap(oid) if gap is None else gap)
 
     def _release(self, request: ExecuteRequest, agent: str) -> ExecuteAck:
         grip = self._grips.get(agent)

@@ -359,7 +359,8 @@ class TmpInterface:
             kb_revision=revision, attached=attached, carried=carried,
             seed=self.config.seed + int(plan_id.rsplit("/m", 1)[1]),
             object_poses=poses, joints=joints,
-            clearance_m=self.config.transit_clearance_m if motion.transit else 0.0)
+            clearance_m=(self.config.transit_clearance_m if motion.transit or motion.clear_of
+                         else 0.0), keep_clear=list(motion.clear_of))
         return planner.plan(plan)
 
     def _advance(self, state: PlanState, motion: Motion) -> None:

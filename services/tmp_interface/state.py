@@ -59,6 +59,8 @@ class Motion:
     gap: float | None = None  # finger gap RELEASE opens to
     transit: bool = False  # a free-space motion: keeps TmpConfig.transit_clearance_m
     trajectory: Trajectory | None = None
+    #: Objects the motion keeps ``TmpConfig.transit_clearance_m`` from (perceived poses).
+    clear_of: tuple[str, ...] = ()
 
 
 @dataclass

@@ -172,7 +172,7 @@ def _broken_habitat(tmp_path: Path, old: str, new: str) -> list[str]:
 
 
 @pytest.mark.parametrize(("old", "new", "needle", "nth", "message"), [
-    ("region = [0.75, 1.05, -0.8, 0.8]", "region = [0.75, 3.05, -0.8, 0.8]",
+    ("region = [0.75, 1.05, -0.45, 0.45]", "region = [0.75, 3.05, -0.45, 0.45]",
      'id = "workbench"', 0, "area workbench is outside the room"),
     ("room = [-2.5, 2.5, -2.5, 2.5]", "room = [-2.0, 2.0, -2.5, 2.5]", 'id = "workbench"', 1,
      "workbench is outside the room"),
@@ -180,6 +180,14 @@ def _broken_habitat(tmp_path: Path, old: str, new: str) -> list[str]:
      "navigate actions name areas the scene does not have: lab"),
     ("region = [-0.5, 0.5, 0.75, 1.05]", "region = [0.5, -0.5, 0.75, 1.05]",
      "region = [0.5, -0.5", 0, "x_min < x_max"),
+    ('object = "glass{g}"', 'object = "beaker{g}"', 'object = "beaker{g}"', 0,
+     "goal on 'beaker1': no such object"),
+    ('at = "container_home{s}"\nrestored', 'at = "shelf{s}"\nrestored', 'at = "shelf{s}"', 0,
+     "no such place"),
+    ('id = "heater"\nat', 'id = "oven"\nat', "task = ", 0,
+     "device 'heater' of the graph has no place 'heater' with a size"),
+    ("capacity = 2\ndoc = \"Inside the steriliser", "capacity = 0\ndoc = \"Inside the steriliser",
+     "capacity = 0", 0, "capacity must be at least 1"),
 ])
 def test_rooms_and_areas_are_checked_by_line(tmp_path: Path, old: str, new: str, needle: str,
                                              nth: int, message: str) -> None:

@@ -189,9 +189,12 @@ class ObjectSkill:
                 held = Held(oid, compose(invert(grasp), ((x, y, z), orientation)))
                 q_lift = self.reach.solve(agent, lifted, trial, seeds=[q_grasp], holding=held,
                                           gap=width)
+                # Its pose is perception's, to a few millimetres: the hand keeps clear of it
+                # until the fingers close.
                 return [Motion(agent, q_pre, f"approach {oid}", GripperCommand.RELEASE,
-                               gap=open_gap, transit=True),
-                        Motion(agent, q_grasp, f"descend to {oid}", GripperCommand.GRASP, oid),
+                               gap=open_gap, transit=True, clear_of=(oid,)),
+                        Motion(agent, q_grasp, f"descend to {oid}", GripperCommand.GRASP, oid,
+                               open_gap, clear_of=(oid,)),
                         Motion(agent, q_lift, f"lift {oid} off {place}")]
             return steps
 
@@ -281,7 +284,7 @@ class ObjectSkill:
                     Motion(agent, q_above, f"carry {oid} over {place}", transit=True),
                     Motion(agent, q_down, f"lower {oid} onto {place}", GripperCommand.RELEASE,
                            oid, spare_gap(width)),
-                    Motion(agent, q_back, f"withdraw from {place}")]
+                    Motion(agent, q_back, f"withdraw from {place}", clear_of=(oid,))]
                 if self.home_after_place:
                     out.append(Motion(agent, list(HOME[agent]), "return home", transit=True))
                 return out

@@ -154,3 +154,22 @@ def test_a_base_pose_is_chosen_for_a_pick_the_area_centre_cannot_reach() -> None
         bx, by, _ = world.sim.base
         assert abs(by - aside[1]) < abs(centre[1] - aside[1]) - 0.3, (bx, by)
         assert world.sim.holding("right_arm") == "container1"
+
+
+@pytest.mark.parametrize(("container", "only"), [("1", "right_arm"), ("2", "left_arm")])
+def test_each_end_of_the_workbench_is_reachable_by_one_arm_only(container: str,
+                                                                only: str) -> None:
+    """The aside spots lie at the bench's ends, beyond what the area lets the base come to:
+    container 1's (to the right) is the right arm's alone, container 2's the left's."""
+    outcomes = {}
+    for arm in ("right_arm", "left_arm"):
+        with task_world("habitat", {"samples": 2, "glassware": 1}, seed=1) as world:
+            outcomes[arm] = attempt(
+                world, f"aside-{arm}", act("navigate", "base", to="workbench"),
+                act("pick", arm, object=f"container{container}",
+                    at=f"container_home{container}"),
+                act("place", arm, object=f"container{container}",
+                    at=f"workbench_aside{container}"))
+    other = next(a for a in outcomes if a != only)
+    assert outcomes[only][0] is Outcome.SUCCEEDED, outcomes[only][3]
+    assert outcomes[other][:3] == (Outcome.INFEASIBLE, FailureReason.NO_IK, 2), outcomes[other]
