@@ -7,27 +7,70 @@ still have Foxglove decode it (it reads ``json`` + ``jsonschema``, not msgpack).
 from __future__ import annotations
 
 import functools
-from typing import Any, TypeVar
+from typing import Any, TypeVar, Union
 
 import msgspec
+
+from eaog.protocol.messages import Rejected
 
 T = TypeVar("T", bound=msgspec.Struct)
 
 _ENCODER = msgspec.json.Encoder()
 
 
+class _Absent(msgspec.Struct, tag="__absent__"):
+    """Never sent: in a union with a tagged type it makes msgspec require the ``type`` tag,
+    which it does not check when decoding one tagged type alone (a payload without its tag
+    was taken for whatever the key carries)."""
+
+
 def encode(message: msgspec.Struct) -> bytes:
     return _ENCODER.encode(message)
 
 
+def _tagged(message_type: type[Any]) -> bool:
+    config = getattr(message_type, "__struct_config__", None)
+    return config is not None and config.tag is not None
+
+
 @functools.cache
-def _decoder(message_type: type[Any]) -> msgspec.json.Decoder[Any]:
-    return msgspec.json.Decoder(message_type)
+def _decoder(message_type: type[msgspec.Struct], or_rejected: bool = False
+             ) -> msgspec.json.Decoder[Any]:
+    if not _tagged(message_type):
+        return msgspec.json.Decoder(message_type)
+    other = Rejected if or_rejected else _Absent
+    return msgspec.json.Decoder(Union[message_type, other])  # noqa: UP007 (a runtime type)
 
 
-def decode(data: bytes | bytearray | memoryview, message_type: type[T]) -> T:
-    """Decode ``data`` as ``message_type``; raises ``msgspec.ValidationError`` on bad input."""
-    result: T = _decoder(message_type).decode(data)
+def _decode(data: bytes | bytearray | memoryview, message_type: type[msgspec.Struct],
+            or_rejected: bool,
+            max_bytes: int | None) -> Any:
+    if max_bytes is not None and len(data) > max_bytes:
+        raise msgspec.DecodeError(f"payload of {len(data)} bytes is over the limit of "
+                                  f"{max_bytes}")
+    try:
+        result = _decoder(message_type, or_rejected).decode(data)
+    except RecursionError:
+        raise msgspec.DecodeError("payload nested too deeply") from None
+    if isinstance(result, _Absent):
+        raise msgspec.ValidationError(f"expected a {message_type.__name__}")
+    return result
+
+
+def decode(data: bytes | bytearray | memoryview, message_type: type[T],
+           max_bytes: int | None = None) -> T:
+    """Decode ``data`` as ``message_type`` (its ``type`` tag required); raises
+    ``msgspec.DecodeError`` (``ValidationError`` is one) on bad input, deep nesting and a
+    payload over ``max_bytes``."""
+    result: T = _decode(data, message_type, False, max_bytes)
+    return result
+
+
+def decode_reply(data: bytes | bytearray | memoryview, message_type: type[T],
+                 max_bytes: int | None = None) -> T | Rejected:
+    """A reply: ``message_type``, or the ``Rejected`` a server answers unreadable requests
+    with (see :func:`decode`)."""
+    result: T | Rejected = _decode(data, message_type, True, max_bytes)
     return result
 
 

@@ -122,6 +122,16 @@ class FailureReason(enum.StrEnum):
     NO_ROOM = "no_room"  # no free spot at a place, or a receptacle is full
 
 
+class Rejected(msgspec.Struct, frozen=True, tag="rejected"):
+    """The answer, on any reply key, to a request that could not be read (not JSON, no type
+    tag, the wrong fields, too big or too deep): which request (its id from the sample's
+    attachment) and what was wrong. ``Node.call`` raises ``RequestRejected`` on it."""
+
+    request_id: str
+    detail: str
+    reason: FailureReason = FailureReason.INVALID_REQUEST
+
+
 # --- symbolic actions -----------------------------------------------------------------------
 
 

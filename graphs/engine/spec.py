@@ -29,6 +29,11 @@ from eaog.protocol.messages import ACTION_SIGNATURES, Action, ActionKind, AgentK
 GRAPHS_DIR = Path(__file__).resolve().parent.parent
 
 
+def shipped_tasks() -> list[str]:
+    """The tasks of the graph folder, by name (``hanoi``, ``habitat``...)."""
+    return sorted(p.stem for p in GRAPHS_DIR.glob("*.toml") if not p.name.endswith(".scene.toml"))
+
+
 def resolve_graph(name_or_path: str) -> Path:
     """A shipped graph by task name (``hanoi``), or a path to any graph file."""
     path = Path(name_or_path)
@@ -37,8 +42,7 @@ def resolve_graph(name_or_path: str) -> Path:
     shipped = GRAPHS_DIR / f"{name_or_path}.toml"
     if shipped.exists():
         return shipped
-    known = ", ".join(sorted(p.stem for p in GRAPHS_DIR.glob("*.toml")
-                             if not p.name.endswith(".scene.toml")))
+    known = ", ".join(shipped_tasks())
     raise FileNotFoundError(f"no graph named {name_or_path!r} (shipped: {known}; or give a "
                             "path to a .toml file)")
 
@@ -256,8 +260,13 @@ def parse_spec(text: str, name: str, kind: type[S]) -> Loaded[S]:
         match = re.search(r"line (\d+)", str(error))
         line = int(match.group(1)) if match else 1
         raise SpecError([Diagnostic(name, line, f"TOML syntax: {error}")]) from None
+    except RecursionError:  # tomllib parses nested arrays recursively
+        line = next((i for i, row in enumerate(text.splitlines(), 1) if "[[[[" in row), 1)
+        raise SpecError([Diagnostic(name, line, "TOML nested too deeply")]) from None
     try:
         spec = msgspec.convert(data, kind)
+    except RecursionError:
+        raise SpecError([Diagnostic(name, 1, "nested too deeply")]) from None
     except msgspec.ValidationError as error:
         where = _where_from_msgspec(str(error))
         raise SpecError([Diagnostic(name, locator.line(where), str(error))]) from None

@@ -81,7 +81,9 @@ _TYPES: dict[str, type[msgspec.Struct]] = {
 
 class EaogDecoders(DecoderFactory):
     """Decodes eaog's channels (JSON, with the JSON Schema of a protocol type) into the
-    protocol's messages; anything else is left to other factories."""
+    protocol's messages; anything else is left to other factories. A payload that does not
+    decode raises ``msgspec.DecodeError`` (never a ``RecursionError``): ``decoded`` counts it
+    in ``invalid`` and goes on."""
 
     def decoder_for(self, message_encoding: str, schema: Schema | None
                     ) -> Callable[[bytes], Any] | None:
@@ -91,7 +93,8 @@ class EaogDecoders(DecoderFactory):
         message_type = _TYPES.get(schema.name)
         if message_type is None:
             return None
-        return lambda data: codec.decode(data, message_type)
+        # The type, or the ``Rejected`` a server answered an unreadable request with.
+        return lambda data: codec.decode_reply(data, message_type)
 
 
 @dataclass(eq=False)

@@ -19,7 +19,7 @@ from collections.abc import Callable
 from typing import Final
 
 from eaog.graphs.check import check_file
-from eaog.graphs.spec import load, resolve_graph
+from eaog.graphs.spec import load, resolve_graph, shipped_tasks
 from eaog.protocol import keys
 from eaog.protocol.messages import (
     ActionRequest,
@@ -60,6 +60,11 @@ class TaskPlannerService:
         self._feasibility = TmpInterfaceClient(node)
 
     def mission(self, request: MissionRequest) -> MissionResult:
+        known = shipped_tasks()
+        if request.task not in known:  # a name, never a path (replies must not probe files)
+            return MissionResult(request.request_id, Outcome.REJECTED,
+                                 detail=f"unknown task {request.task[:80]!r} (known: "
+                                 f"{', '.join(known)})")
         try:
             path = resolve_graph(request.task)
             problems = check_file(path)

@@ -13,6 +13,7 @@ from eaog.services.transport.node import (
     DeadlineExceeded,
     Node,
     NodeClosed,
+    RequestRejected,
     ServicesMissing,
 )
 from eaog.services.transport.plumbing import Counters
@@ -24,6 +25,7 @@ __all__ = [
     "LocalNetwork",
     "Node",
     "NodeClosed",
+    "RequestRejected",
     "Sample",
     "ServicesMissing",
     "TransportConfig",

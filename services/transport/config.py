@@ -75,10 +75,15 @@ class TransportConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
     multicast_scouting: bool = False
     #: Off: gossip only helps peers find peers; services are clients of a known router.
     gossip: bool = False
-    #: Replies kept per served key for idempotent retries (oldest evicted first).
+    #: Replies kept per served key for idempotent retries (oldest evicted first), at most
+    #: this many and this many bytes (a robot's camera replies are ~1 MB each).
     reply_cache_size: int = 1024
+    reply_cache_bytes: int = 64 * 1024 * 1024
     #: Messages waiting per subscribed/served key before new ones are dropped and counted.
     queue_size: int = 256
+    #: Larger payloads are not decoded: counted and, for a request, answered ``Rejected``
+    #: (a camera frame is ~1.1 MB; a 10 MB string is an attack, not a message).
+    max_payload_bytes: int = 4 * 1024 * 1024
     #: Deadline and retries per request kind, by the key table's Rpc name (``plan``,
     #: ``kb_query``...), overriding the table's own policy of that Rpc.
     deadlines: dict[str, CallPolicy] = {}
@@ -93,6 +98,8 @@ class TransportConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
             "connect_retry_max_ms": self.connect_retry_max_ms,
             "block_wait_before_close_ms": self.block_wait_before_close_ms,
             "reply_cache_size": self.reply_cache_size, "queue_size": self.queue_size,
+            "max_payload_bytes": self.max_payload_bytes,
+            "reply_cache_bytes": self.reply_cache_bytes,
         }
         for name, value in positive.items():
             if value <= 0:

@@ -51,6 +51,7 @@ from eaog.services.transport.plumbing import (
     CounterBook,
     Counters,
     Delivery,
+    QuietLog,
     ReplyDemux,
     Worker,
 )
@@ -91,6 +92,29 @@ class DeadlineExceeded(TimeoutError):
         self.request_id = request_id
         self.deadline_s = deadline_s
         self.attempts = attempts
+
+
+class RequestRejected(ValueError):
+    """The server could not read the request and said why (a ``Rejected`` reply)."""
+
+    def __init__(self, key: str, request_id: str, detail: str) -> None:
+        super().__init__(f"{key}: request {request_id!r} rejected: {detail}")
+        self.key, self.request_id, self.detail = key, request_id, detail
+
+
+#: A request id a server answers to: what a caller makes (``{prefix}-{hex}/{what}{n}``)
+#: fits easily; anything longer or with control characters is not worth an answer.
+MAX_REQUEST_ID = 256
+
+
+def _readable_id(raw: bytes | None) -> str | None:
+    if raw is None or not 0 < len(raw) <= MAX_REQUEST_ID:
+        return None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        return None
+    return text if text.isprintable() else None
 
 
 class ServicesMissing(TimeoutError):
@@ -135,6 +159,7 @@ class Node:
         self.config = config or TransportConfig()
         self.name = name
         self._counters = CounterBook()
+        self._quiet = QuietLog(log)
         self._lock = threading.Lock()
         self._closed = False
         self._declared: list[Declared] = []
@@ -219,13 +244,15 @@ class Node:
 
         self._declare(lambda: self._bus.subscribe(key_expr, on_sample))
 
-    def publish_raw(self, key: str, payload: bytes) -> None:
-        """Put bytes as they are on any key (a replay republishing a recording). A stack
+    def publish_raw(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
+        """Put bytes as they are on any key (a replay republishing a recording; a fuzzer),
+        with ``attachment`` as the sample's (callers put the request id there). A stack
         service may not: it publishes typed messages on the keys the table gives it."""
         if keys.is_service_name(self.name):
             raise ValueError(f"{self.name} is a stack service: it publishes typed messages")
         channel = keys.channel_of(key)
-        self._put_raw(key, payload, droppable=channel is not None and channel.droppable)
+        self._put_raw(key, payload, droppable=channel is not None and channel.droppable,
+                      attachment=attachment)
 
     def wait_subscribers(self, wanted: list[str], timeout_s: float) -> list[str]:
         """Wait (bounded) until every key has a subscriber; the keys still without one."""
@@ -253,9 +280,27 @@ class Node:
             self._served.add(req_key)
         cache: OrderedDict[str, bytes] = OrderedDict()
         cache_size = self.config.reply_cache_size
+        cache_bytes = [0]
+
+        def reject(sample: Sample, why: str) -> None:
+            """Answer an unreadable request whose id can be read (the sample's attachment)."""
+            request_id = _readable_id(sample.attachment)
+            if request_id is None:
+                self._counters.bump("unanswerable_requests")
+                return
+            self._counters.bump("rejected_requests")
+            self._put(rpc.replies, rep_key,
+                      codec.encode(m.Rejected(request_id, f"{req_key}: {why}")),
+                      request_id.encode())
 
         def run(request: Q) -> None:
-            request_id = _request_id(request)
+            request_id = getattr(request, "request_id", "")
+            if _readable_id(request_id.encode() if isinstance(request_id, str) else None) \
+                    is None:
+                self._counters.bump("unanswerable_requests")
+                self._quiet.warning(req_key, f"{self.name}: dropped a request on {req_key} "
+                                    "without a usable request id")
+                return
             tag = request_id.encode()
             payload = cache.get(request_id)
             if payload is not None:
@@ -281,11 +326,14 @@ class Node:
                           self.name, req_key, reply_type.__name__, request_id, reply)
                 return
             payload = cache[request_id] = codec.encode(reply)
-            if len(cache) > cache_size:
-                cache.popitem(last=False)
+            cache_bytes[0] += len(payload)
+            # Bounded in count and in bytes (camera frames are ~1 MB each).
+            while len(cache) > cache_size or (
+                    cache_bytes[0] > self.config.reply_cache_bytes and len(cache) > 1):
+                cache_bytes[0] -= len(cache.popitem(last=False)[1])
             self._put(rpc.replies, rep_key, payload, tag)
 
-        self._declare_worker_subscriber(req_key, rpc.request, run)
+        self._declare_worker_subscriber(req_key, rpc.request, run, on_invalid=reject)
 
     def call(self, rpc: Rpc[Q, R], request: Q, *, policy: CallPolicy | None = None,
              **fields: str) -> R:
@@ -320,6 +368,8 @@ class Node:
             if self._closed:
                 raise NodeClosed(f"{self.name}: closed while calling {req_key}")
             raise DeadlineExceeded(req_key, request_id, policy.deadline_s, attempts)
+        if isinstance(reply, m.Rejected):
+            raise RequestRejected(req_key, request_id, reply.detail)
         assert isinstance(reply, rpc.reply)
         return reply
 
@@ -428,16 +478,23 @@ class Node:
             self._declared.append(declare())
 
     def _declare_worker_subscriber(self, key: str, wire_type: type[msgspec.Struct],
-                                   run: Callable[[Any], None]) -> None:
+                                   run: Callable[[Any], None],
+                                   on_invalid: Callable[[Sample, str], None] | None = None
+                                   ) -> None:
         worker = Worker(f"{self.name}:{key}", self.config.queue_size, run)
 
         def on_sample(sample: Sample) -> None:
             self._counters.received(key)
             try:
-                message = codec.decode(sample.payload, wire_type)
+                message = codec.decode(sample.payload, wire_type,
+                                       self.config.max_payload_bytes)
             except msgspec.DecodeError as exc:
                 self._counters.bump("decode_errors")
-                log.warning("%s: dropped undecodable sample on %s: %s", self.name, key, exc)
+                why = str(exc)[:200]
+                self._quiet.warning(key, f"{self.name}: dropped undecodable sample on {key}: "
+                                    f"{why}")
+                if on_invalid is not None:
+                    on_invalid(sample, why)
                 return
             if not worker.submit(message):
                 self._counters.bump("backlog_drops")
@@ -463,20 +520,22 @@ class Node:
             def on_reply(sample: Sample) -> None:
                 self._counters.received(rep_key)
                 try:
-                    reply = codec.decode(sample.payload, reply_type)
+                    reply = codec.decode_reply(sample.payload, reply_type,
+                                               self.config.max_payload_bytes)
                 except msgspec.DecodeError as exc:
                     self._counters.bump("decode_errors")
-                    log.warning("%s: dropped undecodable reply on %s: %s", self.name, rep_key,
-                                exc)
+                    self._quiet.warning(rep_key, f"{self.name}: dropped undecodable reply on "
+                                        f"{rep_key}: {str(exc)[:200]}")
                     return
                 attachment = sample.attachment
-                request_id = (getattr(reply, "request_id", None) if carries_id
+                request_id = (getattr(reply, "request_id", None)
+                              if carries_id or isinstance(reply, m.Rejected)
                               else None if attachment is None
                               else attachment.decode("utf-8", "replace"))
                 if not request_id:
                     self._counters.bump("decode_errors")
-                    log.warning("%s: dropped reply without request id on %s", self.name,
-                                rep_key)
+                    self._quiet.warning(rep_key, f"{self.name}: dropped reply without request "
+                                        f"id on {rep_key}")
                     return
                 fate = demux.deliver(request_id, reply)
                 if fate is Delivery.LATE:

@@ -114,3 +114,10 @@ def test_at_least_ten_distinct_kinds_of_breakage_are_covered() -> None:
 def test_an_unreadable_file_is_reported(tmp_path: Path) -> None:
     problems = check_file(tmp_path / "missing.toml")
     assert problems and "cannot read" in problems[0].message
+
+
+def test_a_file_nested_too_deeply_is_reported_not_a_traceback(tmp_path: Path) -> None:
+    path = tmp_path / "deep.toml"
+    path.write_text("[task]\nname = 'x'\nvalue = " + "[" * 1000 + "]" * 1000 + "\n")
+    problems = [str(p) for p in check_file(path)]
+    assert problems == [f"{path}:3: TOML nested too deeply"]
