@@ -71,7 +71,14 @@ def _check_header(loaded: LoadedGraph) -> list[Diagnostic]:
         if not p.min <= p.default <= p.max:
             problems.append(diag(("parameters", name, "default"), f"default {p.default} of "
                                  f"parameter {name!r} is outside {p.min}..{p.max}"))
+    for kind, elements in (("node", spec.node), ("hyperarc", spec.hyperarc)):
+        for i, element in enumerate(elements):
+            if not element.doc.strip():
+                problems.append(diag((kind, i, "doc"), f"{element.id}: the doc is empty (say "
+                                     "what this is, for the reviewer)"))
     for name, agent in spec.agents.items():
+        if not agent.doc.strip():
+            problems.append(diag(("agents", name, "doc"), f"agent {name!r}: the doc is empty"))
         if agent.kind is AgentKind.DEVICE and not agent.effect:
             problems.append(diag(("agents", name), f"device {name!r} needs an `effect`: the "
                                  "predicate its cycle makes true (e.g. \"sterilised\")"))

@@ -11,6 +11,7 @@ alternatives); ``for_all`` expands the children that use a variable over all of 
 from __future__ import annotations
 
 import itertools
+import math
 import re
 import string
 import tomllib
@@ -202,6 +203,9 @@ _PATH_PART = re.compile(r"\.([A-Za-z0-9_\-]+)|\[([0-9]+)\]|\[\"([^\"]*)\"\]")
 _UNKNOWN_FIELD = re.compile(r"unknown field `([^`]+)`")
 
 
+_INVALID_VALUE = re.compile(r"Invalid (?:enum )?value '([^']+)'")
+
+
 def _where_from_msgspec(message: str) -> Where:
     """Turn msgspec's ``- at `$.node[3].cost``` into ``("node", 3, "cost")``."""
     match = _MSGSPEC_PATH.search(message)
@@ -269,7 +273,14 @@ def parse_spec(text: str, name: str, kind: type[S]) -> Loaded[S]:
         raise SpecError([Diagnostic(name, 1, "nested too deeply")]) from None
     except msgspec.ValidationError as error:
         where = _where_from_msgspec(str(error))
-        raise SpecError([Diagnostic(name, locator.line(where), str(error))]) from None
+        line = locator.line(where)
+        value = _INVALID_VALUE.search(str(error))
+        if "[...]" in str(error) and value is not None:
+            # A table's key is elided in msgspec's path (`$.agents[...].kind`): the line is
+            # the first that holds the refused value.
+            line = next((i for i, row in enumerate(text.splitlines(), 1)
+                         if f'"{value.group(1)}"' in row or f"'{value.group(1)}'" in row), line)
+        raise SpecError([Diagnostic(name, line, str(error))]) from None
     return Loaded(name, spec, locator)
 
 
@@ -424,8 +435,8 @@ class Instantiator:
                     continue
                 arc_origin[built.name] = k
                 arcs.append(built)
-        if errors:
-            raise SpecError(errors)
+        if errors:  # one line per problem, not one per foreach copy of it
+            raise SpecError(list(dict.fromkeys(errors)))
         return Instance(tuple(nodes), roots[0], tuple(arcs), MappingProxyType(node_origin),
                         MappingProxyType(arc_origin))
 
@@ -455,8 +466,9 @@ class Instantiator:
                 actions.append(action)
         if not children:
             errors.append(diag((*where, "children"), "a hyper-arc needs at least one child"))
-        if arc.cost < 0:
-            errors.append(diag((*where, "cost"), f"cost {arc.cost} is negative"))
+        if not math.isfinite(arc.cost) or arc.cost < 0:
+            errors.append(diag((*where, "cost"), f"cost {arc.cost} is not a finite number "
+                                                 ">= 0"))
         consumes: list[str] = []
         for template in arc.consumes:
             node = fill(template, env, (*where, "consumes"))

@@ -35,8 +35,10 @@ from eaog.protocol.messages import (
     CameraRequest,
     ExecuteAck,
     ExecuteRequest,
+    FailureReason,
     GroundTruth,
     JointStates,
+    Outcome,
     RawImage,
     RobotStateQuery,
     Stamp,
@@ -83,6 +85,17 @@ class RobotService:
             self._publish_joints(self._sim.joint_states())
             return ack
 
+    def execute_on(self, agent: str) -> Callable[[ExecuteRequest], ExecuteAck]:
+        """The handler of ``agent``'s execute key: a request for another agent that arrives
+        there is refused, never run (the key, not the body, says which agent may move)."""
+        def execute(request: ExecuteRequest) -> ExecuteAck:
+            if request.agent != agent:
+                return ExecuteAck(request.request_id, Outcome.REJECTED,
+                                  FailureReason.INVALID_REQUEST,
+                                  f"a request for {request.agent!r} on {agent}'s key")
+            return self.execute(request)
+        return execute
+
     def state(self, request: RobotStateQuery) -> JointStates:
         with self._lock:
             return self._sim.joint_states()
@@ -127,7 +140,7 @@ def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Eve
                                lambda image: node.publish(keys.CAMERA_IMAGE, image),
                                config.frames_remembered)
         for agent in AGENTS:
-            node.serve(keys.EXECUTE, service.execute, agent=agent)
+            node.serve(keys.EXECUTE, service.execute_on(agent), agent=agent)
         node.serve(keys.ROBOT_STATE, service.state)
         node.serve(keys.CAMERA, service.camera)
         node.serve(keys.TRUTH, service.truth)

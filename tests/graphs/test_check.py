@@ -83,6 +83,12 @@ BREAKAGES = [
              'children = ["held_left"]\nconsumes = ["held_left"]\nactions = [{ do = "place"',
              'children = ["held_left"]\nconsumes = ["free"]\nactions = [{ do = "place"',
              'consumes = ["free"]\nactions = [{ do = "place"', "not one of its children"),
+    Breakage("unknown agent kind", "habitat", 'kind = "base"', 'kind = "wheels"',
+             'kind = "wheels"', "Invalid enum value 'wheels'"),
+    Breakage("cost not a number", "tidy", "cost = 2\n", "cost = nan\n", "cost = nan",
+             "cost nan is not a finite number"),
+    Breakage("empty doc", "tidy", 'doc = "Box {b} is in the bin."', 'doc = ""', 'doc = ""',
+             "the doc is empty"),
 ]
 
 

@@ -12,7 +12,15 @@ import msgspec
 import pytest
 
 from eaog.protocol import codec, keys
-from eaog.protocol.messages import KbQuery, KbSnapshot, MissionRequest, Outcome, Rejected, Stamp
+from eaog.protocol.messages import (
+    FailureReason,
+    KbQuery,
+    KbSnapshot,
+    MissionRequest,
+    Outcome,
+    Rejected,
+    Stamp,
+)
 from eaog.services.recorder import McapRecorder
 from eaog.services.recorder.recording import open_recording
 from eaog.services.transport import RequestRejected, Sample
@@ -131,3 +139,31 @@ def test_a_recording_with_hostile_samples_stays_readable(tmp_path: Path) -> None
     values = [d.message for d in recording.decoded()]
     assert values == [KbQuery("ok"), KbQuery("ok")]
     assert recording.invalid[keys.KB_QUERY.requests.key()] == 2
+
+
+def test_the_robot_moves_only_the_agent_its_key_names() -> None:
+    """A body naming the left arm, sent on the right arm's execute key, is refused and
+    nothing moves (the key says which agent may move, not the body)."""
+    from eaog.protocol.messages import ExecuteRequest, RobotStateQuery, Trajectory
+    from eaog.services.pr2.model import HOME
+    from eaog.services.transport import Node
+    from tests.support import services_in_process
+
+    with services_in_process(("robot", ["--params", "disks=1"])) as transport, \
+            Node(transport, name="tmp_interface") as node:
+        node.wait_for(["robot"], WAIT_S)
+        before = node.call(keys.ROBOT_STATE, RobotStateQuery("s1"))
+        left = [f"l_{j}" for j in ("shoulder_pan_joint", "shoulder_lift_joint",
+                                   "upper_arm_roll_joint", "elbow_flex_joint",
+                                   "forearm_roll_joint", "wrist_flex_joint", "wrist_roll_joint")]
+        moved = [HOME["left_arm"][0] - 0.3, *HOME["left_arm"][1:]]
+        ack = node.call(keys.EXECUTE, ExecuteRequest("x1", "left_arm", Trajectory(left, [moved])),
+                        agent="right_arm")
+        assert (ack.outcome, ack.reason) == (Outcome.REJECTED, FailureReason.INVALID_REQUEST), ack
+        assert "right_arm's key" in ack.detail
+        after = node.call(keys.ROBOT_STATE, RobotStateQuery("s2"))
+        assert after.positions == before.positions
+        # On its own key the same body runs.
+        ok = node.call(keys.EXECUTE, ExecuteRequest("x2", "left_arm", Trajectory(left, [moved])),
+                       agent="left_arm")
+        assert ok.outcome is Outcome.SUCCEEDED, ok.detail
