@@ -71,11 +71,13 @@ def _check_header(loaded: LoadedGraph) -> list[Diagnostic]:
         if not p.min <= p.default <= p.max:
             problems.append(diag(("parameters", name, "default"), f"default {p.default} of "
                                  f"parameter {name!r} is outside {p.min}..{p.max}"))
-    for kind, elements in (("node", spec.node), ("hyperarc", spec.hyperarc)):
-        for i, element in enumerate(elements):
-            if not element.doc.strip():
-                problems.append(diag((kind, i, "doc"), f"{element.id}: the doc is empty (say "
-                                     "what this is, for the reviewer)"))
+    documented: list[tuple[str, int, str, str]] = [
+        *(("node", i, n.id, n.doc) for i, n in enumerate(spec.node)),
+        *(("hyperarc", i, a.id, a.doc) for i, a in enumerate(spec.hyperarc))]
+    for kind, i, element_id, doc in documented:
+        if not doc.strip():
+            problems.append(diag((kind, i, "doc"), f"{element_id}: the doc is empty (say "
+                                 "what this is, for the reviewer)"))
     for name, agent in spec.agents.items():
         if not agent.doc.strip():
             problems.append(diag(("agents", name, "doc"), f"agent {name!r}: the doc is empty"))
