@@ -217,9 +217,17 @@ def test_wait_for_sees_tokens_and_names_the_missing(make_node: NodeFactory,
     assert client.wait_for(["ghost"], WAIT_S, stop=stop) is False  # asked to stop: no raise
     assert time.monotonic() - started < WAIT_S
 
-    server.close()  # its token goes with its session
-    with pytest.raises(ServicesMissing, match="kb"):
-        client.wait_for(["kb"], 0.3)
+    server.close()  # its token goes with its session, once the router has passed that on
+    deadline = time.monotonic() + WAIT_S
+    for _ in range(100):  # bounded: the removal travels through the router (a loaded CI
+        try:               # machine once took longer than one 0.3 s look)
+            client.wait_for(["kb"], 0.3)
+        except ServicesMissing as gone:
+            assert "kb" in str(gone)
+            break
+        assert time.monotonic() < deadline, "the closed server's token never went away"
+    else:
+        raise AssertionError("the closed server's token never went away")
 
 
 @BOTH
