@@ -129,9 +129,7 @@ def print_task_summary(r: dict[str, Any]) -> None:
           f"{r['navigations']} navigations, {r['device_cycles']} device cycles, "
           f"{r['handovers']} handovers, {len(r['alternatives'])} alternatives, "
           f"{len(r['expansions'])} expansions")
-    for agent, m in r["agents"].items():
-        print(f"  {agent}: motion planning {m['mp_time_s']:.2f} s, {m['mp_attempts']} attempts, "
-              f"{m['mp_failures']} failures")
+    _print_agents(r)
     print(f"  expansion {r['expansion_s']:.3f} s, search {r['search_s']:.3f} s, task planning "
           f"{r['task_planning_s']:.3f} s; planning in all {r['planning_total_s']:.2f} s "
           f"({r['planning_per_action_s']:.3f} s per action), wall {r['wall_s']:.1f} s")
@@ -153,6 +151,19 @@ def print_task_summary(r: dict[str, Any]) -> None:
               + (f" ({a['detail'][:120]})" if a['detail'] else ""))
     for e in r["expansions"]:
         print(f"  expansion after graph {e['failed_graph']}: {e['reason']}")
+    _print_stack(r)
+    if r["message"]:
+        print(f"  {r['message']}")
+
+
+def _print_agents(r: dict[str, Any]) -> None:
+    for agent, m in r["agents"].items():
+        print(f"  {agent}: motion planning {m['mp_time_s']:.2f} s, {m['mp_attempts']} attempts, "
+              f"{m['mp_failures']} failures")
+
+
+def _print_stack(r: dict[str, Any]) -> None:
+    """Where the run's services ran, and the message account of a recorded run."""
     if r["mode"] == "stack":
         print(f"  stack: {len(r['services'])} service processes ("
               + ", ".join(f"{s['name']} {s['pid']}" for s in r["services"]) + ")")
@@ -163,8 +174,6 @@ def print_task_summary(r: dict[str, Any]) -> None:
         verdict = "all recorded" if m["sent"] == m["recorded"] else "MISMATCH"
         print(f"  messages: {m['sent']} sent, {m['recorded']} recorded ({verdict}) -> "
               f"{r['recording']}")
-    if r["message"]:
-        print(f"  {r['message']}")
 
 
 def print_summary(r: dict[str, Any]) -> None:
@@ -174,9 +183,7 @@ def print_summary(r: dict[str, Any]) -> None:
     print(f"  network depth {r['depth']} (optimum {r['optimal_depth']}), "
           f"{len(r['moves'])} moves, {r['handovers']} handovers, "
           f"{r['actions_executed']} actions, {len(r['expansions'])} expansions")
-    for agent, m in r["agents"].items():
-        print(f"  {agent}: motion planning {m['mp_time_s']:.2f} s, {m['mp_attempts']} attempts, "
-              f"{m['mp_failures']} failures")
+    _print_agents(r)
     print(f"  task planning {r['task_planning_s']:.3f} s, wall {r['wall_s']:.1f} s")
     print(f"  perception: {r['perception_detections']} detections of disks and rods, error "
           f"median {r['perception_error_median_mm']:.1f} mm (mean "
@@ -184,16 +191,7 @@ def print_summary(r: dict[str, Any]) -> None:
           f"the KB's gate refused {r['perception_rejected']}, the worst it took in was "
           f"{r['perception_accepted_max_mm']:.1f} mm off (rods are the fixed map: measured, "
           f"never moved)")
-    if r["mode"] == "stack":
-        print(f"  stack: {len(r['services'])} service processes ("
-              + ", ".join(f"{s['name']} {s['pid']}" for s in r["services"]) + ")")
-    else:
-        print(f"  in process: {len(r['services'])} services composed")
-    if r["messages"] is not None:
-        m = r["messages"]
-        verdict = "all recorded" if m["sent"] == m["recorded"] else "MISMATCH"
-        print(f"  messages: {m['sent']} sent, {m['recorded']} recorded ({verdict}) -> "
-              f"{r['recording']}")
+    _print_stack(r)
     for e in r["expansions"]:
         print(f"  expansion after graph {e['failed_graph']}: {e['reason']}")
     if r["message"]:

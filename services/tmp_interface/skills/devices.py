@@ -10,11 +10,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from eaog.graphs.scene import Scene
+from eaog.graphs.scene import Scene, place_of
 from eaog.protocol.messages import Action, ActionKind, Fact, FailureReason, ObjectState
 from eaog.services.failure import Refused
 from eaog.services.tmp_interface.skills import Candidate
-from eaog.services.tmp_interface.skills.objects import half_height
 from eaog.services.tmp_interface.state import DeviceStep, PlanState, Step
 
 DEVICE_ACTIONS = frozenset({ActionKind.STERILISE, ActionKind.INCUBATE})
@@ -36,19 +35,16 @@ class DeviceSkill:
     def candidates(self, action: Action, state: PlanState, after: Sequence[Action]
                    ) -> Sequence[Candidate]:
         device, oid = action.agent, action.params["object"]
-        region = self.scene.regions.get(device)
-        if region is None or device not in self.scene.places:
+        if device not in self.scene.regions:
             raise Refused(FailureReason.INVALID_REQUEST,
                           f"{device} has no place with a size in the scene (its inside)")
-        floor = self.scene.places[device][2]
 
         def steps(trial: PlanState) -> list[Step]:
             if oid not in trial.poses:
                 raise Refused(FailureReason.UNKNOWN_OBJECT, f"no object {oid!r} in the KB")
-            (x, y, z), _ = trial.poses[oid]
-            inside = (trial.holder_of(oid) is None and region[0] <= x <= region[1]
-                      and region[2] <= y <= region[3]
-                      and abs(z - half_height(trial.objects[oid]) - floor) < 0.02)
+            # Inside is standing at the device's place, as the KB's in(OBJECT, DEVICE) says.
+            inside = (trial.holder_of(oid) is None
+                      and place_of(self.scene, trial.objects[oid], trial.poses[oid][0]) == device)
             if not inside:
                 raise Refused(FailureReason.NOT_INSIDE, f"{oid} is not inside the {device}")
             return [DeviceStep(device, action.kind.value, [oid], f"{action.kind.value} {oid}")]
