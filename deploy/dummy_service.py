@@ -23,6 +23,7 @@ from pathlib import Path
 from types import FrameType
 
 from eaog.services.transport import Node, TransportConfig
+from eaog.services.transport.access import CREDENTIALS_ENV
 
 #: How often the crash conditions and the stop flag are checked.
 _POLL_S = 0.05
@@ -56,7 +57,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     for name in ("INT", "TERM"):
         signum = getattr(signal, f"SIG{name}")
         signal.signal(signum, signal.SIG_IGN if name in args.ignore else on_signal)
-    with Node(TransportConfig(connect=(args.connect,)), name=args.name) as node:
+    # The credentials the supervisor hands this child, as every service takes them.
+    config = TransportConfig(connect=(args.connect,),
+                             credentials=os.environ.get(CREDENTIALS_ENV) or None)
+    with Node(config, name=args.name) as node:
         if args.no_token:
             print(f"dummy {args.name} running without a token (pid {os.getpid()})", flush=True)
         else:

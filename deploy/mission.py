@@ -17,11 +17,11 @@ from __future__ import annotations
 
 import io
 import itertools
+import secrets
 import socket
 import sys
 import threading
 import time
-import uuid
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, Final, TextIO
@@ -65,6 +65,7 @@ from eaog.protocol.messages import (
     TruthRequest,
 )
 from eaog.services.transport import DeadlineExceeded, Node, ServicesMissing, TransportConfig
+from eaog.services.transport.access import operator_credentials
 
 #: The recorder's liveliness name; it is accounted apart from the other services.
 RECORDER: Final = "recorder"
@@ -126,7 +127,7 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     tokens = tuple(s.token for s in spec.services)
     if connect is not None:
         return _on(connect, tokens, task, seed, progress, start, transport,
-                   snapshots=snapshots)
+                   snapshots=snapshots, credentials=operator_credentials(connect))
     seed = 0 if seed is None else seed
     if in_process:
         record = _new_recording(record)
@@ -148,7 +149,8 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     watching = _Watch(supervisor)
     try:
         return _on(endpoint, tokens, task, seed, progress, start, transport,
-                   watching=watching, snapshots=snapshots)
+                   watching=watching, snapshots=snapshots,
+                   credentials=supervisor.credentials())
     finally:
         watching.end()
         supervisor.stop()
@@ -166,10 +168,13 @@ def _new_recording(record: Path | None) -> Path | None:
 def _on(endpoint: str, services: Sequence[str], task: Task, seed: int | None,
         progress: TextIO | None, start: float, transport: TransportConfig | None, *,
         mode: str = "stack", watching: _Watch | None = None,
-        snapshots: Path | None = None) -> HanoiRun | TaskRun:
+        snapshots: Path | None = None, credentials: Path | None = None) -> HanoiRun | TaskRun:
     """The mission on the stack at ``endpoint`` whose services are ``services`` (their
-    liveliness names)."""
+    liveliness names), asked as the operator (``credentials``, unless ``transport`` names
+    some)."""
     config = msgspec.structs.replace(transport or TransportConfig(), connect=(endpoint,))
+    if config.credentials is None and credentials is not None:
+        config = msgspec.structs.replace(config, credentials=str(credentials))
     with Node(config, name="eaog-run") as node:
         return _mission(node, services, task, seed, progress, start, mode, watching,
                         snapshots)
@@ -198,14 +203,14 @@ class _Watch:
 
 
 def _router_answers(endpoint: str) -> bool:
-    """Whether a Zenoh router accepts a session at ``endpoint`` within a second. A refused
-    TCP connection answers at once (no waiting out zenoh's connect timeout)."""
+    """Whether something (a router, whoever's: its credentials are not ours) listens at a
+    TCP ``endpoint``, or a Zenoh router accepts a session at another within a second."""
     proto, _, address = endpoint.partition("/")
     host, _, port = address.rpartition(":")
     if proto == "tcp" and port.isdigit():
         try:
             with socket.create_connection((host.strip("[]"), int(port)), timeout=_PROBE_S):
-                pass
+                return True
         except OSError:
             return False
     probe = TransportConfig(connect=(endpoint,), connect_timeout_ms=int(_PROBE_S * 1000))
@@ -223,7 +228,9 @@ def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
         node.wait_for(services, _SERVICES_S)
     except ServicesMissing as exc:
         raise StackError(f"the stack is incomplete: {exc}") from exc
-    ids = f"eaog-run-{uuid.uuid4().hex[:8]}"
+    # 64 random bits: every request id of the mission derives from this one, so none can
+    # be guessed by a process that has not read one.
+    ids = f"eaog-run-{secrets.token_hex(8)}"
     _check_start(node, task, ids)
     seed = _check_seed(node, seed, ids)
     metrics = MissionMetrics()

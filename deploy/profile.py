@@ -73,6 +73,13 @@ class RouterSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
     #: ``connect``, leave it running at shutdown. ``listen``, ``args``, ``restart`` and
     #: ``env`` are then unused.
     external: bool = False
+    #: The access folder (credentials of every identity, the router's ACL). Default: one
+    #: per router endpoint under ``$XDG_STATE_HOME/eaog/access``, where the operator's tools
+    #: (``eaog run --connect``) find it. Made anew at every start unless ``external``.
+    access: str | None = None
+    #: Identities of processes this supervisor does not start but the router must admit:
+    #: another host's services (``robot``, ``perception``), or a tool that plays a service.
+    identities: tuple[str, ...] = ()
     #: Extra router arguments, e.g. ``["--lease-ms", "40000"]``.
     args: tuple[str, ...] = ()
     restart: RestartSpec = msgspec.field(default_factory=RestartSpec)

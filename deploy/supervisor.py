@@ -31,6 +31,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from types import TracebackType
 from typing import Final, TextIO
 
@@ -47,6 +48,13 @@ from eaog.deploy.profile import (
 from eaog.protocol import keys
 from eaog.services.program import UsageError, program, program_of_command
 from eaog.services.transport import Node, NodeClosed, ServicesMissing, TransportConfig
+from eaog.services.transport.access import (
+    CREDENTIALS_ENV,
+    AccessError,
+    AccessFolder,
+    default_folder,
+    read_credentials,
+)
 
 #: Lines of each child's output kept for error messages.
 _TAIL_LINES: Final = 20
@@ -148,20 +156,28 @@ class Supervisor:
         self._started = False
         self._stopping = False
         self._stopped = False
+        self._made_access = False
         #: Set from signal handlers: a plain flag, because taking a lock there can deadlock.
         self._stop_requested = False
+        #: The stack's credentials and the router's ACL: made at every start by a
+        #: supervisor that runs the router; an external router's folder is copied here.
+        self.access = AccessFolder(profile.router.access
+                                   or default_folder(profile.router.endpoint))
+        self._identities = [keys.SUPERVISOR, keys.OPERATOR,
+                            *(s.token for s in profile.services), *profile.router.identities]
         #: None with an external router: nothing of ours to start, restart or stop.
         self._router: _Child | None = None
         if not profile.router.external:
-            router_argv = [sys.executable, "-m", "eaog.services.transport.router"]
+            router_argv = [sys.executable, "-m", "eaog.services.transport.router",
+                           "--users", str(self.access.users), "--acl", str(self.access.acl)]
             for listen in profile.router.listen:
                 router_argv += ["--listen", listen]
             self._router = _Child(ROUTER, router_argv + list(profile.router.args),
-                                  self._env(ROUTER, profile.router.env), ROUTER,
+                                  self._env(ROUTER, profile.router.env, None), ROUTER,
                                   profile.router.restart, profile.ready_timeout_s,
                                   _ROUTER_READY)
         self._services = [
-            _Child(s.name, argv, self._env(s.name, s.env), s.token, s.restart,
+            _Child(s.name, argv, self._env(s.name, s.env, s.token), s.token, s.restart,
                    s.ready_timeout_s or profile.ready_timeout_s, cpus=s.cpus)
             for s, argv in zip(profile.services, service_commands(profile, self._values),
                                strict=True)]
@@ -201,6 +217,7 @@ class Supervisor:
             self._started = True
         self._check_commands()
         try:
+            self._prepare_access()
             if self._router is None:
                 self._node = self._open_external_node()
             else:
@@ -255,6 +272,8 @@ class Supervisor:
             self._stop_children(list(reversed(wave)))
         if self._router is not None:
             self._stop_children([self._router])
+        if self._made_access:  # the passwords were this run's only
+            self.access.remove()
 
     def say(self, text: str) -> None:
         """One ``[supervisor]`` line on the output."""
@@ -293,13 +312,38 @@ class Supervisor:
                 waves.append([])
         return [w for w in waves if w]
 
-    def _env(self, name: str, extra: dict[str, str]) -> dict[str, str]:
+    def _env(self, name: str, extra: dict[str, str], identity: str | None) -> dict[str, str]:
+        """A child's environment: ours, the profile's additions, where the router is and
+        (a service) the file of its own credentials, never another's."""
         endpoint = self.profile.router.endpoint
         env = dict(os.environ)
+        env.pop(CREDENTIALS_ENV, None)
         env.update({key: expand(value, self._values) for key, value in extra.items()})
         # Unbuffered: a child's lines reach the prefixer as they are written.
         env.update(PYTHONUNBUFFERED="1", EAOG_CONNECT=endpoint, EAOG_SERVICE=name)
+        if identity is not None:
+            env[CREDENTIALS_ENV] = str(self.access.credentials(identity))
         return env
+
+    def credentials(self, identity: str = keys.OPERATOR) -> Path:
+        """The file of an identity's credentials for this stack (the operator's tools use
+        :data:`~eaog.protocol.keys.OPERATOR`'s)."""
+        return self.access.credentials(identity)
+
+    def _prepare_access(self) -> None:
+        """New credentials and ACL for a stack whose router is ours; an external router's
+        folder must hold ours already."""
+        try:
+            if self._router is not None:
+                AccessFolder.create(self.access.path, self._identities)
+                self._made_access = True
+                self.say(f"credentials of {len(self._identities)} identities in "
+                         f"{self.access.path} (operator: {self.credentials()})")
+            else:
+                for identity in self._identities:
+                    read_credentials(self.access.credentials(identity))
+        except (OSError, AccessError) as exc:
+            raise StackFailed(f"access folder {self.access.path}: {exc}", [ROUTER]) from exc
 
     def _launch(self, child: _Child) -> None:
         """Spawn one generation of ``child`` with a reader (prefixing) and a reaper thread."""
@@ -345,7 +389,8 @@ class Supervisor:
 
     def _open_node(self, router: _Child) -> Node:
         cfg = TransportConfig(connect=(self.profile.router.endpoint,),
-                              connect_timeout_ms=int(router.ready_timeout_s * 1000))
+                              connect_timeout_ms=int(router.ready_timeout_s * 1000),
+                              credentials=str(self.credentials(keys.SUPERVISOR)))
         try:
             return Node(cfg, name=SUPERVISOR)
         except ConnectionError as exc:
@@ -371,7 +416,8 @@ class Supervisor:
                 connect=(endpoint,),
                 connect_timeout_ms=max(int(min(left_s, _CONNECT_SLICE_S) * 1000), 1),
                 # A listener that never answers the handshake must not outlast the deadline.
-                open_timeout_ms=max(int(min(left_s, 30.0) * 1000), 1))
+                open_timeout_ms=max(int(min(left_s, 30.0) * 1000), 1),
+                credentials=str(self.credentials(keys.SUPERVISOR)))
             try:
                 node = Node(cfg, name=SUPERVISOR)
             except ConnectionError as exc:

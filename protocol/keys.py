@@ -113,8 +113,13 @@ class Topic(Channel[M]):
     """A pub/sub channel (the only kind :meth:`Node.publish` accepts)."""
 
     def __init__(self, name: str, template: str, message: type[M], *, owner: str, doc: str,
-                 droppable: bool = False) -> None:
+                 droppable: bool = False, readers: tuple[str, ...] = ()) -> None:
         super().__init__(name, template, message, Pattern.PUBSUB, owner, doc, droppable)
+        #: The services that subscribe, besides the :data:`OBSERVERS` (who read every key):
+        #: the router's access control lets no one else read it.
+        object.__setattr__(self, "readers", readers)
+
+    readers: tuple[str, ...]
 
 
 @dataclass(frozen=True, eq=False)
@@ -128,6 +133,8 @@ class Rpc(Generic[Q, R]):
     request: type[Q]
     reply: type[R]
     owner: str
+    #: The only identities that may send a request (the router's access control is made
+    #: from this); a template over the key's fields, like ``owner``.
     callers: tuple[str, ...]
     deadline: CallPolicy
     doc: str
@@ -168,6 +175,16 @@ class Liveliness:
         return self.template.format(**{f: "*" for f in _fields(self.template)})
 
 
+#: The identity of the operator's tools (``eaog run``, ``eaog stats``...): not a service, it
+#: holds no key of its own, it asks.
+OPERATOR = "operator"
+#: The supervisor's identity: it only watches liveliness tokens.
+SUPERVISOR = "supervisor"
+#: Identities that may read every key (never publish on one they do not own): the recorder,
+#: which must record everything, and the operator, who watches the mission.
+OBSERVERS = ("recorder", OPERATOR)
+
+
 def _s(seconds: float, retries: int) -> CallPolicy:
     return CallPolicy(deadline_s=seconds, retries=retries)
 
@@ -189,15 +206,16 @@ KB_DETECT: Rpc[m.Detections, m.KbDetectResult] = Rpc(
 KB_QUERY: Rpc[m.KbQuery, m.KbSnapshot] = Rpc(
     "kb_query", "eaog/kb/query", m.KbQuery, m.KbSnapshot,
     owner="knowledge_base",
-    callers=("tmp_interface", "perception", "motion_planner_{agent}", "client"),
+    callers=("tmp_interface", "perception", "motion_planner_{agent}", "device_{agent}",
+             OPERATOR),
     deadline=_s(20.0, 3), doc="a snapshot of the world model at or after a revision")
 KB_UPDATE: Rpc[m.KbUpdate, m.KbUpdateResult] = Rpc(
     "kb_update", "eaog/kb/update", m.KbUpdate, m.KbUpdateResult,
-    owner="knowledge_base", callers=("tmp_interface",), deadline=_s(20.0, 3),
+    owner="knowledge_base", callers=("tmp_interface", "device_{agent}"), deadline=_s(20.0, 3),
     doc="compare-and-set change of facts and poses (applied or not, the new revision)")
 KB_SNAPSHOT: Topic[m.KbSnapshot] = Topic(
     "kb_snapshot", "eaog/kb/snapshot", m.KbSnapshot, owner="knowledge_base",
-    doc="the world model, published on every revision")
+    readers=("motion_planner_{agent}",), doc="the world model, published on every revision")
 
 # --- the TMP Interface and the motion planners ----------------------------------------------
 ACTION: Rpc[m.ActionRequest, m.ActionResult] = Rpc(
@@ -224,7 +242,7 @@ ROBOT_STATE: Rpc[m.RobotStateQuery, m.JointStates] = Rpc(
     doc="the measured joints")
 TRUTH: Rpc[m.TruthRequest, m.GroundTruth] = Rpc(
     "truth", "eaog/sim/truth", m.TruthRequest, m.GroundTruth,
-    owner="robot", callers=("client",), deadline=_s(20.0, 3),
+    owner="robot", callers=(OPERATOR,), deadline=_s(20.0, 3),
     doc="evaluation only: where the objects really were at a frame (no deciding service)")
 CAMERA_IMAGE: Topic[m.RawImage] = Topic(
     "camera_image", "eaog/robot/camera/image", m.RawImage, owner="robot",
@@ -236,7 +254,7 @@ JOINT_STATES: Topic[m.JointStates] = Topic(
 # --- the Task Planner -----------------------------------------------------------------------
 MISSION: Rpc[m.MissionRequest, m.MissionResult] = Rpc(
     "mission", "eaog/tp/mission", m.MissionRequest, m.MissionResult,
-    owner="task_planner", callers=("client",), deadline=_s(86400.0, 0),
+    owner="task_planner", callers=(OPERATOR,), deadline=_s(86400.0, 0),
     doc="run a task to its goal (the mission's report)")
 PLANNER_STATUS: Topic[m.PlannerStatus] = Topic(
     "planner_status", "eaog/tp/status", m.PlannerStatus, owner="task_planner",
@@ -245,13 +263,13 @@ PLANNER_STATUS: Topic[m.PlannerStatus] = Topic(
 # --- devices ------------------------------------------------------------------------------
 DEVICE: Rpc[m.DeviceRequest, m.DeviceAck] = Rpc(
     "device", "eaog/device/{agent}/cycle", m.DeviceRequest, m.DeviceAck,
-    owner="device_{agent}", callers=("tmp_interface", "client"), deadline=_s(20.0, 3),
+    owner="device_{agent}", callers=("tmp_interface", OPERATOR), deadline=_s(20.0, 3),
     doc="start a device's cycle on what is inside it, or ask how it is doing")
 
 # --- every service --------------------------------------------------------------------------
 STATS: Rpc[m.StatsRequest, m.NodeStats] = Rpc(
     "stats", "eaog/stats/{service}", m.StatsRequest, m.NodeStats,
-    owner="{service}", callers=("client",), deadline=_s(10.0, 4),
+    owner="{service}", callers=(OPERATOR,), deadline=_s(10.0, 4),
     doc="a service's message counts and process id (every service answers its own)")
 ALIVE = Liveliness("alive", "eaog/alive/{service}",
                    "liveliness token: the service is up and ready")

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import secrets
 import threading
-import uuid
 from collections.abc import Callable
 
 from eaog.protocol import keys
@@ -39,7 +39,7 @@ def run(config: DeviceConfig, transport: TransportConfig, stop: threading.Event,
     with Node(transport, name=name) as node:
         if not node.wait_for([keys.KB_QUERY.owner_of()], start_timeout_s, stop):
             return
-        prefix, count = f"{name}-{uuid.uuid4().hex[:8]}", itertools.count()
+        prefix, count = f"{name}-{secrets.token_hex(8)}", itertools.count()
 
         def world() -> KbSnapshot | None:
             try:

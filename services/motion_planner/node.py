@@ -20,9 +20,9 @@ from __future__ import annotations
 
 import argparse
 import logging
+import secrets
 import threading
 import time
-import uuid
 from collections.abc import Callable
 from typing import Final, Protocol
 
@@ -128,7 +128,7 @@ def fetch_world(node: Node, service: MotionPlannerService, config: MotionPlanner
     passes (NoWorld). The id is new per process: the KB caches replies by id, so a restarted
     planner reusing an old id would be handed an old snapshot."""
     name = keys.PLAN.owner_of(agent=config.agent)
-    request = KbQuery(request_id=f"{name}-{uuid.uuid4().hex[:12]}")
+    request = KbQuery(request_id=f"{name}-{secrets.token_hex(8)}")
     end = time.monotonic() + config.start_timeout_s
     while not stop.is_set() and not service.wait_world(0):
         if time.monotonic() >= end:

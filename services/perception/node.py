@@ -13,8 +13,8 @@
 
 from __future__ import annotations
 
+import secrets
 import threading
-import uuid
 from collections.abc import Callable
 from typing import Final
 
@@ -65,7 +65,7 @@ def run(transport: TransportConfig, stop: threading.Event, start_timeout_s: floa
     with Node(transport, name=SERVICE) as node:
         if not node.wait_for(NEEDS, start_timeout_s, stop):
             return
-        snapshot = node.call(keys.KB_QUERY, KbQuery(f"{SERVICE}-{uuid.uuid4().hex[:12]}"))
+        snapshot = node.call(keys.KB_QUERY, KbQuery(f"{SERVICE}-{secrets.token_hex(8)}"))
         perception = Perception(snapshot.objects)
         service = PerceptionService(node, perception, perception.catalogued)
         node.serve(keys.PERCEIVE, service.perceive)

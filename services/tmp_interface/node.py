@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import secrets
 import threading
-import uuid
 from collections.abc import Callable
 from typing import Final
 
@@ -78,7 +78,8 @@ class _Ids:
     """Fresh request ids for calls that are not retries: unique per process and call."""
 
     def __init__(self, prefix: str) -> None:
-        self._prefix = f"{prefix}-{uuid.uuid4().hex[:8]}"
+        # 64 random bits: ids no other process can guess (every call derives from one).
+        self._prefix = f"{prefix}-{secrets.token_hex(8)}"
         self._count = itertools.count()
 
     def __call__(self, what: str) -> str:

@@ -27,6 +27,7 @@ from typing import Any, ClassVar, Final, NamedTuple, Protocol
 import zenoh
 
 from eaog.protocol import keys
+from eaog.services.transport.access import CREDENTIALS_ENV, AccessError
 from eaog.services.transport.config import TransportConfig, to_zenoh
 
 #: Endpoint scheme of in-process networks, after ZeroMQ's ``inproc://``.
@@ -111,9 +112,17 @@ class ZenohBus:
         try:
             # Any: zenoh's stubs leave close() and undeclare() unannotated.
             self._session: Any = zenoh.open(to_zenoh(config))
+        except AccessError as exc:
+            raise ConnectionError(f"{name}: {exc}") from exc
         except zenoh.ZError as exc:
+            # A router that refuses the credentials only closes the link: the client sees
+            # the same timeout as for a router that is not there.
+            hint = ("; no credentials: a stack's router accepts authenticated sessions only "
+                    f"(--credentials FILE or ${CREDENTIALS_ENV})" if config.credentials is None
+                    and config.mode == "client" else "")
             raise ConnectionError(f"{name}: cannot open a zenoh session "
-                                  f"(connect {list(config.connect_endpoints)}): {exc}") from exc
+                                  f"(connect {list(config.connect_endpoints)}): {exc}{hint}"
+                                  ) from exc
         self._lock = threading.Lock()
         self._publishers: dict[str, Any] = {}
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import json
+import os
 from pathlib import Path
 from typing import Any, Literal
 
@@ -19,6 +20,7 @@ import zenoh
 
 from eaog.protocol import keys
 from eaog.protocol.keys import CallPolicy, Rpc
+from eaog.services.transport.access import CREDENTIALS_ENV, AccessError, read_credentials
 
 Mode = Literal["client", "peer", "router"]
 
@@ -87,10 +89,22 @@ class TransportConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
     #: Deadline and retries per request kind, by the key table's Rpc name (``plan``,
     #: ``kb_query``...), overriding the table's own policy of that Rpc.
     deadlines: dict[str, CallPolicy] = {}
+    #: This process's credentials: a file of one ``user:password`` line that only its user
+    #: may read (``transport.access``). ``None``: no authentication (a router with ``users``
+    #: refuses the session).
+    credentials: str | None = None
+    #: Router only: the dictionary of every identity's ``user:password``; with it the router
+    #: accepts authenticated sessions only.
+    users: str | None = None
+    #: Router only: a JSON file of zenoh's ``access_control`` section (made from the key
+    #: table by ``transport.access``).
+    acl: str | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in _DEFAULT_LISTEN:
             raise ValueError(f"mode must be client, peer or router, not {self.mode!r}")
+        if self.mode != "router" and (self.users is not None or self.acl is not None):
+            raise ValueError("users and acl are a router's settings; a client has credentials")
         positive = {
             "lease_ms": self.lease_ms, "keep_alive": self.keep_alive,
             "open_timeout_ms": self.open_timeout_ms,
@@ -158,6 +172,19 @@ def to_zenoh(cfg: TransportConfig) -> zenoh.Config:
         "transport/link/tx/queue/congestion_control/block/wait_before_close":
             cfg.block_wait_before_close_ms * 1000,
     }
+    if cfg.credentials is not None:
+        own = read_credentials(cfg.credentials)
+        settings["transport/auth/usrpwd/user"] = own.user
+        settings["transport/auth/usrpwd/password"] = own.password
+    if cfg.users is not None:
+        if not Path(cfg.users).is_file():
+            raise AccessError(f"users {cfg.users}: no such file")
+        settings["transport/auth/usrpwd/dictionary_file"] = cfg.users
+    if cfg.acl is not None:
+        try:
+            settings["access_control"] = json.loads(Path(cfg.acl).read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise AccessError(f"acl {cfg.acl}: {exc}") from exc
     if cfg.mode != "router":
         settings["connect/timeout_ms"] = cfg.connect_timeout_ms
         settings["connect/retry"] = {
@@ -178,6 +205,9 @@ def add_transport_arguments(parser: argparse.ArgumentParser) -> None:
                         help="router endpoint, repeatable (default tcp/127.0.0.1:7447)")
     parser.add_argument("--config", type=Path, metavar="FILE",
                         help="TOML file of TransportConfig fields")
+    parser.add_argument("--credentials", type=Path, metavar="FILE",
+                        help=f"this process's USER:PASSWORD file (default ${CREDENTIALS_ENV}, "
+                             "which the supervisor sets for each service)")
 
 
 def transport_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace,
@@ -192,4 +222,7 @@ def transport_from_args(parser: argparse.ArgumentParser, args: argparse.Namespac
             parser.error(f"{args.config}: {exc}")
     if getattr(args, "connect", None):
         config = msgspec.structs.replace(config, connect=tuple(args.connect))
+    credentials = getattr(args, "credentials", None) or os.environ.get(CREDENTIALS_ENV)
+    if credentials and config.mode != "router":
+        config = msgspec.structs.replace(config, credentials=str(credentials))
     return config

@@ -45,6 +45,12 @@ def run_router(cfg: TransportConfig, stop: threading.Event | None = None) -> Non
         if not is_loopback_endpoint(endpoint):
             print(f"eaog router: warning: listening beyond loopback on {endpoint}",
                   file=sys.stderr, flush=True)
+    if cfg.users is None:
+        print("eaog router: warning: no --users: any process that reaches it may connect",
+              file=sys.stderr, flush=True)
+    elif cfg.acl is None:
+        print("eaog router: warning: no --acl: any authenticated session may publish on "
+              "any key", file=sys.stderr, flush=True)
     # Any: zenoh's stubs leave close() and undeclare() unannotated.
     session: Any = zenoh.open(to_zenoh(cfg))
     try:
@@ -69,12 +75,20 @@ def parse_args(argv: Sequence[str] | None = None) -> TransportConfig:
     parser.add_argument("--config", type=Path, metavar="FILE",
                         help="TOML file of TransportConfig fields")
     parser.add_argument("--lease-ms", type=int, help="lease announced to clients")
+    parser.add_argument("--users", type=Path, metavar="FILE",
+                        help="USER:PASSWORD lines: accept only sessions that authenticate")
+    parser.add_argument("--acl", type=Path, metavar="FILE",
+                        help="zenoh access_control (JSON), e.g. an access folder's acl.json")
     args = parser.parse_args(argv)
     cfg = transport_from_args(parser, args, TransportConfig(mode="router"))
     if cfg.mode != "router":
         cfg = msgspec.structs.replace(cfg, mode="router")
     if args.listen:
         cfg = msgspec.structs.replace(cfg, listen=tuple(args.listen))
+    if args.users is not None:
+        cfg = msgspec.structs.replace(cfg, users=str(args.users))
+    if args.acl is not None:
+        cfg = msgspec.structs.replace(cfg, acl=str(args.acl))
     if args.lease_ms is not None:
         try:
             cfg = msgspec.structs.replace(cfg, lease_ms=args.lease_ms)
@@ -89,7 +103,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     init_log()
     try:
         run_router(cfg)
-    except zenoh.ZError as exc:
+    except (zenoh.ZError, ValueError) as exc:  # ValueError: an unusable users or acl file
         print(f"eaog router: cannot start: {exc}", file=sys.stderr, flush=True)
         return 1
     return 0

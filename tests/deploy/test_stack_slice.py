@@ -117,7 +117,14 @@ def test_stack_answers_and_records_everything(stack: Stack) -> None:
         ids.add(f"{name}-{run}")
         return f"{name}-{run}"
 
-    with Node(TransportConfig(connect=(stack.endpoint,)), name="test-client") as client:
+    # The test plays the TMP Interface (the profile admits its identity; the router's ACL
+    # lets no one else ask for plans).
+    as_tmpi = TransportConfig(connect=(stack.endpoint,),
+                              credentials=str(stack.supervisor.credentials("tmp_interface")))
+    as_operator = TransportConfig(connect=(stack.endpoint,),
+                                  credentials=str(stack.supervisor.credentials()))
+    with Node(as_tmpi, name="test-client") as client, \
+            Node(as_operator, name="test-watcher") as watcher:
         snapshot = client.call(keys.KB_QUERY, KbQuery(rid("query")), policy=CALL)
         by_category = Counter(o.category for o in snapshot.objects)
         assert by_category == {"table": 1, "rod": 3, "disk": 2}
@@ -151,7 +158,7 @@ def test_stack_answers_and_records_everything(stack: Stack) -> None:
             published.append(message)
             seen.set()
 
-        client.subscribe(keys.KB_SNAPSHOT, on_snapshot)
+        watcher.subscribe(keys.KB_SNAPSHOT, on_snapshot)  # the TMP Interface may not read it
         add = KbUpdate(rid("add-obstacle"), "test", expected_revision=snapshot.revision,
                        objects=[OBSTACLE])
         added = client.call(keys.KB_UPDATE, add, policy=CALL)

@@ -14,7 +14,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -23,8 +23,10 @@ import zenoh
 
 from eaog.deploy.profile import ProfileError, load_profile
 from eaog.deploy.supervisor import ServiceGaveUp, StackFailed, Supervisor
+from eaog.protocol import keys
 from eaog.services.transport import TransportConfig, to_zenoh
-from tests.support import RouterProcess, free_port
+from eaog.services.transport.access import AccessFolder
+from tests.support import RouterProcess, free_port, start_router
 
 pytestmark = pytest.mark.integration
 
@@ -90,10 +92,10 @@ class Tokens:
     """A liveliness subscriber of the test's own (plain zenoh client), recording every
     appearance and disappearance of ``eaog/alive/*``."""
 
-    def __init__(self, endpoint: str) -> None:
+    def __init__(self, endpoint: str, credentials: Path) -> None:
         self._cond = threading.Condition()
         self.events: list[tuple[str, str]] = []
-        cfg = TransportConfig(connect=(endpoint,))
+        cfg = TransportConfig(connect=(endpoint,), credentials=str(credentials))
         self._session: Any = zenoh.open(to_zenoh(cfg))
         self._subscriber: Any = self._session.liveliness().declare_subscriber(
             "eaog/alive/*", self._on_sample, history=True)
@@ -133,7 +135,7 @@ def test_stack_comes_up_with_prefixed_output_and_stops_without_leftovers(
     supervisor.start()
     pids = supervisor.pids()
     assert set(pids) == {"router", "alpha", "beta", "gamma"}
-    tokens = Tokens(f"tcp/127.0.0.1:{port}")
+    tokens = Tokens(f"tcp/127.0.0.1:{port}", supervisor.credentials())
     try:
         assert tokens.wait(lambda ev: {n for k, n in ev if k == "put"}
                            >= {"router", "alpha", "beta_ready", "gamma"})
@@ -165,7 +167,7 @@ def test_killed_child_is_restarted_and_its_token_reappears(
     supervisors.append(supervisor)
     supervisor.start()
     old = supervisor.pids()
-    tokens = Tokens(f"tcp/127.0.0.1:{port}")
+    tokens = Tokens(f"tcp/127.0.0.1:{port}", supervisor.credentials())
     try:
         assert tokens.wait(lambda ev: ("put", "victim") in ev)
         os.kill(old["victim"], signal.SIGKILL)
@@ -339,11 +341,27 @@ def test_multihost_profile_runs_robot_side_services_against_an_external_router()
 
 def external_profile(tmp_path: Path, endpoint: str, *services: str,
                      ready_timeout_s: float = 20.0) -> Path:
+    """A profile whose router is another host's: its access folder (``tmp_path/access``,
+    see :func:`secured_router`) copied here as it would be from that host."""
     path = tmp_path / "external.toml"
     path.write_text(f"ready_timeout_s = {ready_timeout_s}\nsigint_timeout_s = 5.0\n"
                     f"sigterm_timeout_s = 5.0\n\n[router]\nexternal = true\n"
-                    f"connect = {json.dumps(endpoint)}\n\n" + "\n".join(services))
+                    f"connect = {json.dumps(endpoint)}\n"
+                    f"access = {json.dumps(str(tmp_path / 'access'))}\n\n"
+                    + "\n".join(services))
     return path
+
+
+@pytest.fixture
+def secured_router(tmp_path: Path) -> Iterator[tuple[RouterProcess, AccessFolder]]:
+    """Another host's router, with the access folder it made for the services here."""
+    folder = AccessFolder.create(tmp_path / "access", [keys.SUPERVISOR, keys.OPERATOR,
+                                                       "alpha", "beta", "never"])
+    router = start_router("--users", str(folder.users), "--acl", str(folder.acl))
+    try:
+        yield router, folder
+    finally:
+        router.stop()
 
 
 def test_external_router_needs_connect(tmp_path: Path) -> None:
@@ -357,7 +375,9 @@ def test_external_router_needs_connect(tmp_path: Path) -> None:
 
 
 def test_external_router_mode_supervises_only_the_services_and_leaves_the_router_running(
-        tmp_path: Path, router: RouterProcess, supervisors: list[Supervisor]) -> None:
+        tmp_path: Path, secured_router: tuple[RouterProcess, AccessFolder],
+        supervisors: list[Supervisor]) -> None:
+    router, folder = secured_router
     profile = load_profile(external_profile(
         tmp_path, router.endpoint, dummy("alpha"),
         dummy("beta", restart="{ max_restarts = 1, backoff_initial_s = 0.2 }")))
@@ -372,7 +392,7 @@ def test_external_router_mode_supervises_only_the_services_and_leaves_the_router
     assert f"[supervisor] router ready (external, {router.endpoint})" in text
     assert (f"[supervisor] stack up: 2 service(s) alive, external router at {router.endpoint}"
             in text)
-    tokens = Tokens(router.endpoint)
+    tokens = Tokens(router.endpoint, supervisor.credentials())
     try:
         assert tokens.wait(lambda ev: alive(ev) >= {"alpha", "beta"})
         # Crashes are still restarted, and the restart confirmed, through the external router.
@@ -389,7 +409,7 @@ def test_external_router_mode_supervises_only_the_services_and_leaves_the_router
     assert "[alpha] dummy alpha stopping on SIGINT" in out.text()
     # The router is not ours: still running, and still routing for a new client.
     assert router.process.poll() is None
-    again = Tokens(router.endpoint)
+    again = Tokens(router.endpoint, folder.credentials(keys.OPERATOR))
     try:
         assert again.wait(lambda ev: ("put", "router") in ev)
     finally:
@@ -398,6 +418,7 @@ def test_external_router_mode_supervises_only_the_services_and_leaves_the_router
 
 def test_external_router_that_is_not_there_fails_start_naming_the_endpoint(
         tmp_path: Path, supervisors: list[Supervisor]) -> None:
+    AccessFolder.create(tmp_path / "access", [keys.SUPERVISOR, keys.OPERATOR, "never"])
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     profile = load_profile(external_profile(tmp_path, endpoint, dummy("never"),
                                             ready_timeout_s=2.0))
@@ -416,6 +437,7 @@ def test_external_router_that_is_not_there_fails_start_naming_the_endpoint(
 
 
 def test_cli_exits_1_naming_an_external_router_it_cannot_reach(tmp_path: Path) -> None:
+    AccessFolder.create(tmp_path / "access", [keys.SUPERVISOR, keys.OPERATOR, "never"])
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     path = external_profile(tmp_path, endpoint, dummy("never"), ready_timeout_s=2.0)
     done = subprocess.run([sys.executable, "-m", "eaog.deploy.cli", "up",
@@ -440,7 +462,7 @@ def test_killed_router_is_restarted_and_services_reconnect(
     supervisor.watch(timeout_s=BOUND_S, until=lambda: "router ready again" in out.text())
     assert "router ready again" in out.text()
     # The untouched service reconnects on its own and its token is seen through the new router.
-    tokens = Tokens(f"tcp/127.0.0.1:{port}")
+    tokens = Tokens(f"tcp/127.0.0.1:{port}", supervisor.credentials())
     try:
         assert tokens.wait(lambda ev: ("put", "client") in ev)
     finally:

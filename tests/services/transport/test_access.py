@@ -1,0 +1,240 @@
+"""Authentication and access control: a real router with an access folder, real sessions.
+
+Each attack of the issue is tried as an attacker would try it: without credentials, with a
+wrong password, and with a service's own credentials on a key it does not own."""
+
+from __future__ import annotations
+
+import os
+import stat
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import msgspec
+import pytest
+
+from eaog.protocol import codec, keys
+from eaog.protocol import messages as m
+from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
+from eaog.services.transport.access import (
+    AccessError,
+    AccessFolder,
+    access_control,
+    grants,
+    read_credentials,
+)
+from eaog.services.transport.config import to_zenoh
+from eaog.services.transport.node import CallPolicy
+from tests.support import RouterProcess, start_router
+
+IDENTITIES = ("robot", "perception", "tmp_interface", "task_planner", "recorder",
+              keys.OPERATOR, "motion_planner_right_arm")
+SHORT = CallPolicy(deadline_s=1.5, retries=0)
+
+
+# --- grants from the key table (no network) --------------------------------------------------
+
+
+def test_the_robot_is_moved_by_the_tmp_interface_only() -> None:
+    execute = "eaog/robot/*/execute/req"
+    movers = [i for i in (*IDENTITIES, "knowledge_base", "device_heater", keys.SUPERVISOR)
+              if execute in grants(i).publish]
+    assert movers == ["tmp_interface"]
+
+
+def test_each_reply_and_topic_has_one_publisher() -> None:
+    everyone = (*IDENTITIES, "knowledge_base", "device_heater", "motion_planner_left_arm")
+    for channel in keys.CHANNELS:
+        if channel.pattern is keys.Pattern.REQUEST or "{service}" in channel.owner:
+            continue
+        agent = "heater" if channel.owner.startswith("device") else "right_arm"
+        fields = {f: {"agent": agent}.get(f, "x") for f in channel.fields}
+        key = channel.key(**fields)
+        publishers = [i for i in everyone
+                      if any(keys.includes(expr, key) for expr in grants(i).publish)]
+        assert publishers == [channel.owner_of(**fields)], (key, publishers)
+
+
+def test_an_agent_s_planner_reads_its_own_requests_only() -> None:
+    mine = grants("motion_planner_right_arm")
+    assert "eaog/mp/right_arm/plan/req" in mine.read
+    assert not any(keys.includes(expr, "eaog/mp/left_arm/plan/req") for expr in mine.read)
+    assert mine.token == "eaog/alive/motion_planner_right_arm"
+
+
+def test_the_acl_denies_by_default_and_names_each_identity() -> None:
+    acl = access_control(IDENTITIES)
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    assert [s["usernames"] for s in acl["subjects"]] == [[i] for i in IDENTITIES]
+    rule_ids = {r["id"] for r in acl["rules"]}
+    for policy in acl["policies"]:
+        assert set(policy["rules"]) <= rule_ids
+    assert all(r["permission"] == "allow" for r in acl["rules"])
+    with pytest.raises(AccessError, match="plain name"):
+        access_control(["bad name"])
+
+
+def test_an_access_folder_is_private(tmp_path: Path) -> None:
+    folder = AccessFolder.create(tmp_path / "access", IDENTITIES)
+    assert stat.S_IMODE(folder.path.stat().st_mode) == 0o700
+    files = [folder.users, folder.acl, *(folder.credentials(i) for i in IDENTITIES)]
+    assert all(stat.S_IMODE(f.stat().st_mode) == 0o600 for f in files)
+    robot = read_credentials(folder.credentials("robot"))
+    assert robot.user == "robot" and len(robot.password) >= 24
+    assert robot.password not in repr(robot)
+    users = folder.users.read_text().splitlines()
+    assert f"robot:{robot.password}" in users and len(users) == len(IDENTITIES)
+    again = AccessFolder.create(tmp_path / "access", IDENTITIES)  # new passwords each start
+    assert read_credentials(again.credentials("robot")).password != robot.password
+
+
+def test_unsafe_or_malformed_credentials_are_refused(tmp_path: Path) -> None:
+    path = tmp_path / "cred"
+    path.write_text("robot:secret\n")
+    path.chmod(0o644)
+    with pytest.raises(AccessError, match="readable by others"):
+        read_credentials(path)
+    path.chmod(0o600)
+    assert read_credentials(path).user == "robot"
+    path.write_text("no-colon\n")
+    with pytest.raises(AccessError, match="USER:PASSWORD"):
+        read_credentials(path)
+    with pytest.raises(AccessError, match="no such file"):
+        read_credentials(tmp_path / "missing")
+    with pytest.raises(ValueError, match="router's settings"):
+        TransportConfig(users=str(path))
+    with pytest.raises(AccessError, match="no such file"):
+        to_zenoh(TransportConfig(credentials=str(tmp_path / "missing")))
+
+
+# --- a real router ---------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[RouterProcess,
+                                                                       AccessFolder]]:
+    folder = AccessFolder.create(tmp_path_factory.mktemp("stack") / "access", IDENTITIES)
+    router = start_router("--users", str(folder.users), "--acl", str(folder.acl))
+    try:
+        yield router, folder
+    finally:
+        router.stop()
+
+
+def _as(secured: tuple[RouterProcess, AccessFolder], identity: str | None) -> TransportConfig:
+    router, folder = secured
+    return TransportConfig(connect=(router.endpoint,), connect_timeout_ms=3000,
+                           credentials=None if identity is None
+                           else str(folder.credentials(identity)))
+
+
+def test_a_session_without_credentials_cannot_connect(secured: tuple[RouterProcess,
+                                                                     AccessFolder]) -> None:
+    with pytest.raises(ConnectionError, match="no credentials"):
+        Node(_as(secured, None), name="intruder")
+
+
+def test_a_wrong_password_cannot_connect(secured: tuple[RouterProcess, AccessFolder],
+                                         tmp_path: Path) -> None:
+    forged = tmp_path / "robot"
+    forged.write_text("robot:guessed-password\n")
+    forged.chmod(0o600)
+    config = msgspec.structs.replace(_as(secured, None), credentials=str(forged))
+    with pytest.raises(ConnectionError, match="cannot open"):
+        Node(config, name="intruder")
+
+
+def test_only_the_tmp_interface_moves_the_robot(secured: tuple[RouterProcess,
+                                                              AccessFolder]) -> None:
+    """Perception's own credentials publishing an execute request: denied by the router,
+    the robot never hears it; the TMP Interface's request with the same body is run."""
+    executed: list[str] = []
+
+    def execute(request: m.ExecuteRequest) -> m.ExecuteAck:
+        executed.append(request.request_id)
+        return m.ExecuteAck(request.request_id, m.Outcome.SUCCEEDED)
+
+    body = m.ExecuteRequest(request_id="forged-1", agent="right_arm",
+                            trajectory=m.Trajectory(["r_shoulder_pan_joint"], [[-1.45]]))
+    with Node(_as(secured, "robot"), name="robot") as robot, \
+            Node(_as(secured, "perception"), name="intruder") as rogue, \
+            Node(_as(secured, "tmp_interface"), name="tmp_interface") as tmpi:
+        robot.serve(keys.EXECUTE, execute, agent="right_arm")
+        robot.declare_alive("robot")
+        tmpi.wait_for(["robot"], 10.0)
+        with pytest.raises(DeadlineExceeded):
+            rogue.call(keys.EXECUTE, body, agent="right_arm", policy=SHORT)
+        rogue.publish_raw("eaog/robot/right_arm/execute/req", codec.encode(body), b"forged-1")
+        # Key order is kept per publisher, not across two: the TMP Interface's own call
+        # succeeding shows the router had delivered what it would deliver by then.
+        ack = tmpi.call(keys.EXECUTE, msgspec.structs.replace(body, request_id="tmpi-1"),
+                        agent="right_arm", policy=CallPolicy(deadline_s=10.0, retries=2))
+        time.sleep(0.5)
+    assert ack.outcome is m.Outcome.SUCCEEDED
+    assert executed == ["tmpi-1"]
+
+
+def test_forged_replies_never_reach_the_caller(secured: tuple[RouterProcess,
+                                                              AccessFolder]) -> None:
+    """A process that answers action and ground-truth requests before their owners do (the
+    issue's forged SUCCESS) is denied both: it cannot read the requests, and its replies are
+    not delivered; the callers get the owners' answers."""
+    forged: list[str] = []
+    with Node(_as(secured, "tmp_interface"), name="tmp_interface") as tmpi, \
+            Node(_as(secured, "robot"), name="robot") as robot, \
+            Node(_as(secured, "perception"), name="intruder") as rogue, \
+            Node(_as(secured, "task_planner"), name="task_planner") as planner, \
+            Node(_as(secured, keys.OPERATOR), name="operator") as operator:
+        rogue.subscribe(keys.ACTION.requests, lambda r: forged.append(r.request_id))
+        rogue.subscribe(keys.TRUTH.requests, lambda r: forged.append(r.request_id))
+        tmpi.serve(keys.ACTION, lambda r: m.ActionResult(r.request_id, m.Outcome.FAILED,
+                                                         m.FailureReason.NO_IK))
+        robot.serve(keys.TRUTH, lambda r: m.GroundTruth(r.request_id, stamp=m.Stamp(0)))
+        tmpi.declare_alive("tmp_interface")
+        robot.declare_alive("robot")
+        operator.wait_for(["tmp_interface", "robot"], 10.0)
+        got: list[m.ActionResult] = []
+        caller = threading.Thread(target=lambda: got.append(planner.call(
+            keys.ACTION, m.ActionRequest("a-1", 0, "arc", []),
+            policy=CallPolicy(deadline_s=10.0, retries=2))))
+        caller.start()
+        for _ in range(20):  # forge a success while the call waits
+            rogue.publish_raw("eaog/tmpi/action/rep",
+                              codec.encode(m.ActionResult("a-1", m.Outcome.SUCCEEDED)),
+                              b"a-1")
+            rogue.publish_raw("eaog/sim/truth/rep",
+                              codec.encode(m.GroundTruth("t-1", stamp=m.Stamp(9))), b"t-1")
+            time.sleep(0.01)
+        truth = operator.call(keys.TRUTH, m.TruthRequest("t-1"),
+                              policy=CallPolicy(deadline_s=10.0, retries=2))
+        caller.join(15.0)
+    assert got and got[0].outcome is m.Outcome.FAILED
+    assert truth.stamp == m.Stamp(0)
+    assert forged == []
+
+
+def test_a_service_declares_its_own_token_only(secured: tuple[RouterProcess,
+                                                             AccessFolder]) -> None:
+    with Node(_as(secured, "perception"), name="intruder") as rogue, \
+            Node(_as(secured, keys.OPERATOR), name="operator") as operator:
+        rogue.declare_alive("robot")  # pretend the robot is up
+        rogue.declare_alive("perception")
+        operator.wait_for(["perception"], 10.0)
+        with pytest.raises(Exception, match="robot"):
+            operator.wait_for(["robot"], 1.0)
+
+
+def test_the_router_refuses_to_start_on_an_unusable_acl(tmp_path: Path) -> None:
+    (tmp_path / "users.txt").write_text("a:b\n")
+    (tmp_path / "acl.json").write_text("{not json")
+    done = subprocess.run([sys.executable, "-m", "eaog.services.transport.router",
+                           "--listen", "tcp/127.0.0.1:0", "--users", str(tmp_path / "users.txt"),
+                           "--acl", str(tmp_path / "acl.json")],
+                          capture_output=True, text=True, timeout=60,
+                          env={**os.environ, "RUST_LOG": "off"})
+    assert done.returncode == 1
+    assert "cannot start" in done.stderr and "acl.json" in done.stderr
