@@ -207,6 +207,10 @@ class Supervisor:
         return {c.name: c.proc.pid for c in self._children()
                 if c.proc is not None and c.running()}
 
+    def launches(self) -> dict[str, int]:
+        """How often each child was started (1 + its restarts), by name."""
+        return {c.name: c.generation for c in self._children()}
+
     def start(self) -> None:
         """Router first (its ready line, then its token) or, when external, a session with
         it; then the services wave by wave; returns once every token is present. On any

@@ -634,6 +634,14 @@ class NodeStats(msgspec.Struct, frozen=True, tag="node_stats"):
     detail: str = ""
     #: What the service was started with that a client must match (``disks``, ``seed``).
     parameters: dict[str, int] = {}
+    #: Payloads that did not decode; unreadable requests answered ``Rejected``, and those
+    #: without a readable id (counted only); samples dropped from a full queue; handlers
+    #: that raised. What a fuzzed service says it did.
+    decode_errors: int = 0
+    rejected_requests: int = 0
+    unanswerable_requests: int = 0
+    backlog_drops: int = 0
+    handler_errors: int = 0
 
 
 #: Every message type that may be put on a key; the key table refers to these.

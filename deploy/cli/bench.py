@@ -67,6 +67,22 @@ def add_parser(verbs: Any) -> None:
     rpc.set_defaults(func=lambda args: _bench().request_reply(args.calls, args.delays,
                                                               args.out),
                      check=lambda args: _check_delays(rpc, args))
+    fuzz = verb(kinds, "fuzz", "hostile payloads on every request key of a real stack "
+                "(authentication and ACL on), then a mission on it")
+    fuzz.add_argument("--per-endpoint", type=positive, default=1000, metavar="N",
+                      help="payloads per request key")
+    fuzz.add_argument("--seed", type=int, default=0, help="the corpus's and the mission's seed")
+    fuzz.add_argument("--disks", type=disks, default=3, help="the mission's disks (1-6)")
+    fuzz.add_argument("--out", type=Path, default=RESULTS,
+                      help="folder for fuzz.json, fuzz.md and the stack's recording")
+    fuzz.set_defaults(func=lambda args: _fuzz().fuzz_stack(
+        args.per_endpoint, args.out, seed=args.seed, disks=args.disks))
+
+
+def _fuzz() -> Any:
+    from eaog.deploy import fuzz
+
+    return fuzz
 
 
 def _check_delays(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:

@@ -70,6 +70,7 @@ class RecorderNode:
                                      flush_interval_s=flush_interval_s, compression=compression)
         self._cond = threading.Condition()
         self._late = 0
+        self._oversize = 0
         self._path = str(path)
         try:
             self._node = Node(config, name=RECORDER_SERVICE)
@@ -77,7 +78,11 @@ class RecorderNode:
             self.recorder.close()
             raise
         try:
-            self._node.subscribe_raw(keys.EVERYTHING, self._on_sample)
+            # A payload over the stack's limit is refused by every service: it is recorded
+            # as an empty message (key and time kept, counted), never copied whole (a 10 MB
+            # attack would cost the recorder its memory and the file its size).
+            self._node.subscribe_raw(keys.EVERYTHING, self._on_sample,
+                                     max_bytes=config.max_payload_bytes)
             # Declared after the subscription: declarations travel in order, so whoever sees
             # the token knows the router already routes eaog/** to us.
             self._node.declare_alive(RECORDER_SERVICE, stats=self._stats)
@@ -94,6 +99,9 @@ class RecorderNode:
 
     def _on_sample(self, sample: Sample) -> None:
         received = time.time_ns()
+        if sample.oversize:
+            with self._cond:
+                self._oversize += 1
         try:
             self.recorder.record(sample.key, sample.payload, received, sample.timestamp_ns)
         except RuntimeError:  # a callback already running when close() closed the file
@@ -110,7 +118,8 @@ class RecorderNode:
         self.wait_counts(_at_least(request.expect_recorded + own), wait_s)
         return NodeStats(request_id=request.request_id, service=RECORDER_SERVICE,
                          pid=os.getpid(), sent=own, received=0,
-                         recorded=sum(self.counts().values()), detail=self._path)
+                         recorded=sum(self.counts().values()), detail=self._path,
+                         **self._node.health())
 
     def counts(self) -> dict[str, int]:
         """Messages recorded so far, per key: the recorder's side of ``sent == recorded``."""

@@ -40,6 +40,9 @@ class Sample(NamedTuple):
     attachment: bytes | None
     #: When the sample was published (the router's stamp on zenoh), Unix nanoseconds.
     timestamp_ns: int | None
+    #: The payload's size when it was over the subscriber's ``max_bytes``: it is then not
+    #: copied out of zenoh at all (``payload`` is empty). A 10 MB attack costs nothing.
+    oversize: int = 0
 
 
 class BusClosed(RuntimeError):
@@ -54,7 +57,11 @@ class Bus(Protocol):
     def put(self, key: str, payload: bytes, attachment: bytes | None, *,
             droppable: bool) -> None: ...
 
-    def subscribe(self, key_expr: str, callback: Callable[[Sample], None]) -> Declared: ...
+    def subscribe(self, key_expr: str, callback: Callable[[Sample], None],
+                  max_bytes: int | None = None) -> Declared:
+        """``callback`` for every sample under ``key_expr``; one over ``max_bytes`` comes
+        with an empty payload and its size in ``oversize``."""
+        ...
 
     def declare_token(self, key: str) -> Declared: ...
 
@@ -175,13 +182,18 @@ class ZenohBus:
             for listener in listeners:
                 _Quiet(listener).undeclare()
 
-    def subscribe(self, key_expr: str, callback: Callable[[Sample], None]) -> Declared:
+    def subscribe(self, key_expr: str, callback: Callable[[Sample], None],
+                  max_bytes: int | None = None) -> Declared:
         def on_sample(sample: zenoh.Sample) -> None:
             if sample.kind != zenoh.SampleKind.PUT:
                 return
-            attachment = sample.attachment
-            callback(Sample(str(sample.key_expr), sample.payload.to_bytes(),
-                            None if attachment is None else attachment.to_bytes(),
+            attachment = None if sample.attachment is None else sample.attachment.to_bytes()
+            size = len(sample.payload)
+            if max_bytes is not None and size > max_bytes:
+                callback(Sample(str(sample.key_expr), b"", attachment, _timestamp_ns(sample),
+                                oversize=size))
+                return
+            callback(Sample(str(sample.key_expr), sample.payload.to_bytes(), attachment,
                             _timestamp_ns(sample)))
 
         return _Quiet(self._session.declare_subscriber(key_expr, on_sample))
@@ -332,8 +344,17 @@ class LocalBus:
             raise BusClosed(f"in-process session on {self._network.name} is closed")
         self._network.put(key, payload, attachment)
 
-    def subscribe(self, key_expr: str, callback: Callable[[Sample], None]) -> Declared:
-        return self._keep(self._network.subscribe(key_expr, callback))
+    def subscribe(self, key_expr: str, callback: Callable[[Sample], None],
+                  max_bytes: int | None = None) -> Declared:
+        if max_bytes is None:
+            return self._keep(self._network.subscribe(key_expr, callback))
+
+        def capped(sample: Sample) -> None:
+            size = len(sample.payload)
+            callback(sample._replace(payload=b"", oversize=size) if size > max_bytes
+                     else sample)
+
+        return self._keep(self._network.subscribe(key_expr, capped))
 
     def declare_token(self, key: str) -> Declared:
         return self._keep(self._network.declare_token(key))

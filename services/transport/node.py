@@ -142,6 +142,13 @@ def _carries_id(message_type: type[msgspec.Struct]) -> bool:
     return "request_id" in message_type.__struct_fields__
 
 
+def _check_size(sample: Sample, max_bytes: int) -> None:
+    """A sample the bus left in zenoh for its size fails as the codec fails one."""
+    if sample.oversize:
+        raise msgspec.DecodeError(f"payload of {sample.oversize} bytes is over the limit of "
+                                  f"{max_bytes} bytes")
+
+
 def _check_type(channel: Channel[Any], message: msgspec.Struct) -> None:
     """mypy checks this already; kept for callers outside type checking."""
     if type(message) is not channel.message:
@@ -203,6 +210,14 @@ class Node:
         """What this node has sent, received, dropped and retried so far."""
         return self._counters.snapshot()
 
+    def health(self) -> dict[str, Any]:
+        """The counts of :class:`~eaog.protocol.messages.NodeStats` that say what went
+        wrong (decode errors, rejected and unanswerable requests, drops, handler errors)."""
+        counters = self.counters()
+        return {name: getattr(counters, name) for name in (
+            "decode_errors", "rejected_requests", "unanswerable_requests", "backlog_drops",
+            "handler_errors")}
+
     def wait_counters(self, predicate: Callable[[Counters], bool], timeout_s: float) -> bool:
         """Block until ``predicate(counters)`` holds (True) or ``timeout_s`` passes (False);
         lets tests and supervisors wait on events instead of sleeping."""
@@ -235,14 +250,16 @@ class Node:
 
         self._declare_worker_subscriber(key, channel.message, run)
 
-    def subscribe_raw(self, key_expr: str, callback: Callable[[Sample], None]) -> None:
+    def subscribe_raw(self, key_expr: str, callback: Callable[[Sample], None],
+                      max_bytes: int | None = None) -> None:
         """Call ``callback`` *on the bus thread* with every sample under ``key_expr``, bytes
-        as they travelled (the recorder). It must not block: it holds up the link."""
+        as they travelled (the recorder); over ``max_bytes``, an empty payload and its size
+        in ``Sample.oversize``. It must not block: it holds up the link."""
         def on_sample(sample: Sample) -> None:
             self._counters.received(sample.key)
             callback(sample)
 
-        self._declare(lambda: self._bus.subscribe(key_expr, on_sample))
+        self._declare(lambda: self._bus.subscribe(key_expr, on_sample, max_bytes))
 
     def publish_raw(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
         """Put bytes as they are on any key (a replay republishing a recording; a fuzzer),
@@ -390,7 +407,7 @@ class Node:
             return m.NodeStats(request_id=request.request_id, service=service,
                                pid=os.getpid(), sent=sum(counters.sent.values()) + 1,
                                received=sum(counters.received.values()), detail=detail,
-                               parameters=dict(parameters or {}))
+                               parameters=dict(parameters or {}), **self.health())
 
         self.serve(keys.STATS, stats or own_stats, service=service)
         key = keys.ALIVE.key(service=service)
@@ -486,6 +503,7 @@ class Node:
         def on_sample(sample: Sample) -> None:
             self._counters.received(key)
             try:
+                _check_size(sample, self.config.max_payload_bytes)
                 message = codec.decode(sample.payload, wire_type,
                                        self.config.max_payload_bytes)
             except msgspec.DecodeError as exc:
@@ -503,7 +521,8 @@ class Node:
         with self._lock:
             self._check_open()
             self._workers.append(worker)
-            self._declared.append(self._bus.subscribe(key, on_sample))
+            self._declared.append(self._bus.subscribe(key, on_sample,
+                                                      self.config.max_payload_bytes))
 
     def _reply_demux(self, replies: Channel[Any], rep_key: str) -> ReplyDemux:
         """The demultiplexer of ``rep_key``, subscribing on first use (before the first
@@ -520,6 +539,7 @@ class Node:
             def on_reply(sample: Sample) -> None:
                 self._counters.received(rep_key)
                 try:
+                    _check_size(sample, self.config.max_payload_bytes)
                     reply = codec.decode_reply(sample.payload, reply_type,
                                                self.config.max_payload_bytes)
                 except msgspec.DecodeError as exc:
@@ -544,5 +564,6 @@ class Node:
                 elif fate is Delivery.DUPLICATE:
                     self._counters.bump("duplicate_replies")
 
-            self._declared.append(self._bus.subscribe(rep_key, on_reply))
+            self._declared.append(self._bus.subscribe(rep_key, on_reply,
+                                                      self.config.max_payload_bytes))
             return demux

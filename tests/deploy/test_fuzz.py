@@ -1,0 +1,58 @@
+"""The fuzzing bench: its corpus is hostile by construction, and a real stack survives it."""
+
+from __future__ import annotations
+
+import json
+import random
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import pytest
+
+from eaog.deploy import fuzz
+from eaog.protocol import codec, keys
+from eaog.protocol.keys import Rpc
+
+
+@pytest.mark.parametrize("rpc", keys.RPCS, ids=lambda rpc: rpc.name)
+def test_the_corpus_never_holds_a_request_that_decodes(rpc: Rpc[Any, Any]) -> None:
+    payloads = list(fuzz.corpus(rpc.request, 60, random.Random(7), huge=1))
+    assert len(payloads) == 60
+    assert set(Counter(p.kind for p in payloads)) == set(fuzz.KINDS)
+    for hostile in payloads:
+        with pytest.raises(msgspec.DecodeError):
+            codec.decode(hostile.payload, rpc.request, max_bytes=4 * 1024 * 1024)
+    answerable = [p for p in payloads if p.answerable]
+    assert 0 < len(answerable) < len(payloads)  # some ids cannot be read: counted only
+    assert max(len(p.payload) for p in payloads) > 4 * 1024 * 1024
+
+
+def test_every_request_key_of_a_stack_is_fuzzed_as_one_of_its_callers() -> None:
+    tokens = ["recorder", "knowledge_base", "robot", "motion_planner_right_arm",
+              "motion_planner_base", "device_heater", "perception", "tmp_interface",
+              "task_planner"]
+    found = {rpc.requests.key(**fields) for rpc, fields in fuzz.endpoints(tokens)}
+    assert {"eaog/mp/base/plan/req", "eaog/robot/base/execute/req",
+            "eaog/device/heater/cycle/req", "eaog/stats/device_heater/req",
+            "eaog/tp/mission/req"} <= found
+    assert len(found) == len(fuzz.endpoints(tokens))
+    assert fuzz.caller_of(keys.EXECUTE, tokens) == "tmp_interface"
+    assert fuzz.caller_of(keys.CAMERA, tokens) == "perception"
+    assert fuzz.caller_of(keys.MISSION, tokens) == keys.OPERATOR
+
+
+def test_a_fuzzed_stack_answers_everything_and_still_runs_a_mission(tmp_path: Path) -> None:
+    """The real stack (authentication and ACL on), every request key fuzzed, then a
+    mission on it: no crash, no restart, no traceback, every readable id answered."""
+    assert fuzz.fuzz_stack(20, tmp_path, disks=2) == 0
+    written = json.loads((tmp_path / "fuzz.json").read_text())
+    summary = written["summary"]
+    assert summary["endpoints"] >= 20 and summary["payloads"] == 20 * summary["endpoints"]
+    assert summary["unanswered"] == 0 and summary["rejected_replies"] == summary["answerable"]
+    assert summary["crashes_or_restarts"] == 0 and summary["tracebacks"] == 0
+    assert summary["mission_success"] and summary["all_recorded"]
+    robot = next(s for s in written["services"] if s["service"] == "robot")
+    assert robot["decode_errors"] >= 20 * 6 and robot["rejected_requests"] > 0
+    assert "answered Rejected" in (tmp_path / "fuzz.md").read_text()
