@@ -23,12 +23,14 @@ What each figure includes:
 
 from __future__ import annotations
 
+import contextlib
 import json
 import platform
 import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -287,61 +289,98 @@ def _habitat_median_line(summary: dict[str, Any], paper: dict[str, float],
 
 
 def request_reply(calls: int, delays_s: list[float], out: Path) -> int:
-    """``eaog bench rpc``: request/reply round trips through a real router on loopback, direct
-    and through the delay proxy (KbQuery -> KbSnapshot, the smallest call of the loop).
-    Writes ``rpc.json`` and ``rpc.md`` to ``out``."""
+    """``eaog bench rpc``: request/reply round trips through a real router on loopback (KbQuery
+    -> KbSnapshot, the smallest call of the loop): direct through a router as the stack runs
+    it (authentication and ACL on), direct through an open router (the cost of security, as
+    a ratio measured in the same run), and through the delay proxy. Writes ``rpc.json`` and
+    ``rpc.md`` to ``out``."""
+    import tempfile
+
     from eaog.deploy.delay_proxy import DelayProxy
-    from eaog.deploy.profile import free_loopback_port
     from eaog.protocol import keys
-    from eaog.protocol.messages import KbQuery, KbSnapshot, Stamp
-    from eaog.services.transport import Node, TransportConfig
+    from eaog.services.transport.access import AccessFolder
 
-    port = free_loopback_port()
-    router = subprocess.Popen([sys.executable, "-m", "eaog.services.transport.router",
-                               "--listen", f"tcp/127.0.0.1:{port}"],
-                              stdout=subprocess.PIPE, text=True)
     rows: list[dict[str, Any]] = []
-    try:
-        assert router.stdout is not None
-        if not router.stdout.readline().startswith("eaog router ready"):
-            raise RuntimeError("the router did not start")
-        with Node(TransportConfig(connect=(f"tcp/127.0.0.1:{port}",)), name="kb") as server:
-            def answer(query: KbQuery) -> KbSnapshot:
-                return KbSnapshot(revision=query.min_revision, stamp=Stamp(0))
-
-            server.serve(keys.KB_QUERY, answer)
-            server.declare_alive("kb")
-            links: list[tuple[str, float | None]] = [("direct", None)]
-            links += [(f"proxy {d:g} s one-way", d) for d in delays_s]
-            for label, delay in links:
-                n = calls if not delay else max(3, min(calls, 5))
-                if delay is None:
-                    rows.append(_round_trips(label, f"tcp/127.0.0.1:{port}", n))
-                    continue
+    with tempfile.TemporaryDirectory() as folder:
+        access = AccessFolder.create(Path(folder) / "access",
+                                     ["knowledge_base", keys.OPERATOR])
+        secured = ["--users", str(access.users), "--acl", str(access.acl)]
+        with _router(secured) as port, _kb_server(port, access) as _:
+            rows.append(_round_trips("direct, authenticated + ACL", port, calls, access))
+            for delay in delays_s:
                 with DelayProxy(("127.0.0.1", 0), ("127.0.0.1", port), delay_s=delay) as proxy:
-                    rows.append(_round_trips(label, f"tcp/127.0.0.1:{proxy.port}", n))
-    finally:
-        router.terminate()
-        router.wait(10)
-    table = ["| link | calls | median [ms] | min [ms] | max [ms] |", "|---|---|---|---|---|"]
+                    rows.append(_round_trips(f"proxy {delay:g} s one-way", proxy.port,
+                                             max(3, min(calls, 5)) if delay else calls,
+                                             access))
+        with _router([]) as port, _kb_server(port, None) as _:
+            rows.append(_round_trips("direct, open router", port, calls, None))
+    open_ms = rows[-1]["median_ms"]
+    for row in rows:
+        row["vs_open"] = row["median_ms"] / open_ms
+    table = ["| link | calls | median [ms] | min [ms] | max [ms] | median / open |",
+             "|---|---|---|---|---|---|"]
     table += [f"| {r['link']} | {r['calls']} | {r['median_ms']:.2f} | {r['min_ms']:.2f} | "
-              f"{r['max_ms']:.2f} |" for r in rows]
+              f"{r['max_ms']:.2f} | {r['vs_open']:.2f} |" for r in rows]
     _write(out, "rpc", rows, "`eaog bench rpc`: KbQuery -> KbSnapshot round trips (Node.call "
-           "to Node.serve, two processes' worth of sessions in this one) through a real "
-           "router on loopback, direct and through the delay proxy adding a one-way delay "
-           "each way; fewer calls through the proxy.", table)
+           "to Node.serve, two sessions in this one process) through a real router on "
+           "loopback: as the stack runs it (user/password authentication and the ACL made "
+           "from the key table), through the delay proxy adding a one-way delay each way "
+           "(fewer calls when delayed), and through an open router; ratios to the open "
+           "router's median, from the same run.", table)
     print("\n".join(table))
     return 0
 
 
-def _round_trips(label: str, endpoint: str, calls: int) -> dict[str, Any]:
+@contextlib.contextmanager
+def _router(args: list[str]) -> Iterator[int]:
+    """A router process on a free loopback port with ``args``; yields the port."""
+    from eaog.deploy.profile import free_loopback_port
+
+    port = free_loopback_port()
+    router = subprocess.Popen([sys.executable, "-m", "eaog.services.transport.router",
+                               "--listen", f"tcp/127.0.0.1:{port}", *args],
+                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        assert router.stdout is not None
+        if not router.stdout.readline().startswith("eaog router ready"):
+            raise RuntimeError("the router did not start")
+        yield port
+    finally:
+        router.terminate()
+        router.wait(10)
+
+
+def _config(port: int, access: Any, identity: str) -> Any:
+    from eaog.services.transport import TransportConfig
+
+    return TransportConfig(connect=(f"tcp/127.0.0.1:{port}",), credentials=None
+                           if access is None else str(access.credentials(identity)))
+
+
+@contextlib.contextmanager
+def _kb_server(port: int, access: Any) -> Iterator[Any]:
+    """A session serving KB queries as the knowledge base does (its identity)."""
+    from eaog.protocol import keys
+    from eaog.protocol.messages import KbQuery, KbSnapshot, Stamp
+    from eaog.services.transport import Node
+
+    with Node(_config(port, access, "knowledge_base"), name="knowledge_base") as server:
+        def answer(query: KbQuery) -> KbSnapshot:
+            return KbSnapshot(revision=query.min_revision, stamp=Stamp(0))
+
+        server.serve(keys.KB_QUERY, answer)
+        server.declare_alive("knowledge_base")
+        yield server
+
+
+def _round_trips(label: str, port: int, calls: int, access: Any) -> dict[str, Any]:
     from eaog.protocol import keys
     from eaog.protocol.keys import CallPolicy
     from eaog.protocol.messages import KbQuery
-    from eaog.services.transport import Node, TransportConfig
+    from eaog.services.transport import Node
 
-    with Node(TransportConfig(connect=(endpoint,)), name="client") as client:
-        client.wait_for(["kb"], 60)
+    with Node(_config(port, access, keys.OPERATOR), name="bench-client") as client:
+        client.wait_for(["knowledge_base"], 60)
         times = []
         for i in range(calls):
             began = time.perf_counter()
