@@ -50,7 +50,7 @@ from eaog.deploy.snapshots import Snapshots
 from eaog.deploy.supervisor import ServiceGaveUp, StackFailed, Supervisor
 from eaog.graphs.task import Task, format_params, load_task
 from eaog.protocol import keys
-from eaog.protocol.keys import CallPolicy
+from eaog.protocol.keys import OPERATOR, CallPolicy
 from eaog.protocol.messages import (
     ActionKind,
     AgentKind,
@@ -65,7 +65,7 @@ from eaog.protocol.messages import (
     TruthRequest,
 )
 from eaog.services.transport import DeadlineExceeded, Node, ServicesMissing, TransportConfig
-from eaog.services.transport.access import operator_credentials
+from eaog.services.transport.access import joining, operator_config
 
 #: The recorder's liveliness name; it is accounted apart from the other services.
 RECORDER: Final = "recorder"
@@ -126,8 +126,8 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     spec = expanded(spec, variables)
     tokens = tuple(s.token for s in spec.services)
     if connect is not None:
-        return _on(connect, tokens, task, seed, progress, start, transport,
-                   snapshots=snapshots, credentials=operator_credentials(connect))
+        return _on(operator_config(connect, transport), tokens, task, seed, progress, start,
+                   snapshots=snapshots)
     seed = 0 if seed is None else seed
     if in_process:
         record = _new_recording(record)
@@ -135,7 +135,9 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
             variables["record"] = str(record)
         with Composition(spec, variables, leave_out=() if record else (RECORDER,),
                          extra_args={"robot": ["--gui"]} if gui else None) as stack:
-            return _on(stack.endpoint, stack.tokens, task, seed, progress, start, transport,
+            inproc = msgspec.structs.replace(transport or TransportConfig(),
+                                             connect=(stack.endpoint,))
+            return _on(inproc, stack.tokens, task, seed, progress, start,
                        mode="in-process", snapshots=snapshots)
     endpoint = spec.router.endpoint
     if _router_answers(endpoint):
@@ -148,9 +150,11 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     supervisor.start()
     watching = _Watch(supervisor)
     try:
-        return _on(endpoint, tokens, task, seed, progress, start, transport,
-                   watching=watching, snapshots=snapshots,
-                   credentials=supervisor.credentials())
+        config = joining(msgspec.structs.replace(transport or TransportConfig(),
+                                                 connect=(endpoint,)),
+                         supervisor.access, OPERATOR)
+        return _on(config, tokens, task, seed, progress, start, watching=watching,
+                   snapshots=snapshots)
     finally:
         watching.end()
         supervisor.stop()
@@ -165,16 +169,11 @@ def _new_recording(record: Path | None) -> Path | None:
     return record
 
 
-def _on(endpoint: str, services: Sequence[str], task: Task, seed: int | None,
-        progress: TextIO | None, start: float, transport: TransportConfig | None, *,
-        mode: str = "stack", watching: _Watch | None = None,
-        snapshots: Path | None = None, credentials: Path | None = None) -> HanoiRun | TaskRun:
-    """The mission on the stack at ``endpoint`` whose services are ``services`` (their
-    liveliness names), asked as the operator (``credentials``, unless ``transport`` names
-    some)."""
-    config = msgspec.structs.replace(transport or TransportConfig(), connect=(endpoint,))
-    if config.credentials is None and credentials is not None:
-        config = msgspec.structs.replace(config, credentials=str(credentials))
+def _on(config: TransportConfig, services: Sequence[str], task: Task, seed: int | None,
+        progress: TextIO | None, start: float, *, mode: str = "stack",
+        watching: _Watch | None = None, snapshots: Path | None = None) -> HanoiRun | TaskRun:
+    """The mission on the stack ``config`` connects to (as the operator), whose services are
+    ``services`` (their liveliness names)."""
     with Node(config, name="eaog-run") as node:
         return _mission(node, services, task, seed, progress, start, mode, watching,
                         snapshots)
@@ -207,7 +206,7 @@ def _router_answers(endpoint: str) -> bool:
     TCP ``endpoint``, or a Zenoh router accepts a session at another within a second."""
     proto, _, address = endpoint.partition("/")
     host, _, port = address.rpartition(":")
-    if proto == "tcp" and port.isdigit():
+    if proto in ("tcp", "tls") and port.isdigit():  # TLS runs over TCP
         try:
             with socket.create_connection((host.strip("[]"), int(port)), timeout=_PROBE_S):
                 return True

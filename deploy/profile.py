@@ -73,9 +73,11 @@ class RouterSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
     #: ``connect``, leave it running at shutdown. ``listen``, ``args``, ``restart`` and
     #: ``env`` are then unused.
     external: bool = False
-    #: The access folder (credentials of every identity, the router's ACL). Default: one
-    #: per router endpoint under ``$XDG_STATE_HOME/eaog/access``, where the operator's tools
-    #: (``eaog run --connect``) find it. Made anew at every start unless ``external``.
+    #: The access folder (credentials of every identity, the router's ACL; its CA and
+    #: certificate with TLS). Default: one per router endpoint under
+    #: ``$XDG_STATE_HOME/eaog/access``, where the operator's tools (``eaog run --connect``)
+    #: find it, made anew at every start and removed at the stop. Named here: made at the
+    #: first start and kept (other hosts hold copies); with ``external``, the copy.
     access: str | None = None
     #: Identities of processes this supervisor does not start but the router must admit:
     #: another host's services (``robot``, ``perception``), or a tool that plays a service.

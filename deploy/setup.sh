@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Sets up eaog on a fresh Debian machine: system packages (Graphviz, for `eaog graph render`),
-# a virtual environment in .venv, and the project in it (editable, with the dev tools).
+# Sets up eaog on a fresh Debian machine: system packages (Graphviz, for `eaog graph render`;
+# OpenSSL's command, which makes a multi-host stack's TLS certificates), a virtual environment in .venv, and the project in it (editable, with the dev tools).
 # Idempotent and quick when nothing changed. Usage: bash deploy/setup.sh [--bench]
 #   --bench  also install the peer planner (Fast Downward) for `eaog bench task-planning`
 set -euo pipefail
@@ -14,17 +14,20 @@ for arg in "$@"; do
   esac
 done
 
-if ! command -v dot >/dev/null 2>&1; then
+missing=()
+command -v dot >/dev/null 2>&1 || missing+=(graphviz)
+command -v openssl >/dev/null 2>&1 || missing+=(openssl)
+if [ "${#missing[@]}" -gt 0 ]; then
   if [ "$(id -u)" = 0 ]; then
-    echo "== installing Graphviz (apt-get)"
+    echo "== installing ${missing[*]} (apt-get)"
     apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq graphviz >/dev/null
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null
   elif command -v sudo >/dev/null 2>&1; then
     sudo apt-get update -qq
-    sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq graphviz >/dev/null
+    sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null
   else
-    echo "setup.sh: Graphviz is missing and cannot be installed without root;" \
-         "graph rendering to SVG/PNG will not work (Mermaid and DOT output still do)" >&2
+    echo "setup.sh: ${missing[*]} missing and cannot be installed without root;" \
+         "graph rendering to SVG/PNG (graphviz) and TLS stacks (openssl) will not work" >&2
   fi
 fi
 

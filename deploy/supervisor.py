@@ -33,7 +33,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Final, TextIO
+from typing import Any, Final, TextIO
 
 from eaog.deploy.profile import (
     ROUTER,
@@ -50,9 +50,11 @@ from eaog.services.program import UsageError, program, program_of_command
 from eaog.services.transport import Node, NodeClosed, ServicesMissing, TransportConfig
 from eaog.services.transport.access import (
     CREDENTIALS_ENV,
+    TLS_ROOT_CA_ENV,
     AccessError,
     AccessFolder,
     default_folder,
+    joining,
     read_credentials,
 )
 
@@ -66,6 +68,11 @@ _CONNECT_SLICE_S: Final = 1.0
 _KILL_WAIT_S: Final = 10.0
 #: The line ``eaog.services.transport.router`` prints once it listens.
 _ROUTER_READY: Final = "eaog router ready"
+
+
+def _host(endpoint: str) -> str:
+    """``tls/192.168.10.2:7447`` -> ``192.168.10.2``."""
+    return endpoint.partition("/")[2].rsplit(":", 1)[0].strip("[]")
 
 
 class StackFailed(RuntimeError):
@@ -167,9 +174,14 @@ class Supervisor:
                             *(s.token for s in profile.services), *profile.router.identities]
         #: None with an external router: nothing of ours to start, restart or stop.
         self._router: _Child | None = None
+        #: The router's addresses on tls/ endpoints: the certificate made for it names them.
+        self._tls_hosts = [_host(e) for e in profile.router.listen if e.startswith("tls/")]
         if not profile.router.external:
             router_argv = [sys.executable, "-m", "eaog.services.transport.router",
                            "--users", str(self.access.users), "--acl", str(self.access.acl)]
+            if self._tls_hosts:
+                router_argv += ["--tls-certificate", str(self.access.router_certificate),
+                                "--tls-key", str(self.access.router_key)]
             for listen in profile.router.listen:
                 router_argv += ["--listen", listen]
             self._router = _Child(ROUTER, router_argv + list(profile.router.args),
@@ -322,12 +334,21 @@ class Supervisor:
         endpoint = self.profile.router.endpoint
         env = dict(os.environ)
         env.pop(CREDENTIALS_ENV, None)
+        env.pop(TLS_ROOT_CA_ENV, None)
         env.update({key: expand(value, self._values) for key, value in extra.items()})
         # Unbuffered: a child's lines reach the prefixer as they are written.
         env.update(PYTHONUNBUFFERED="1", EAOG_CONNECT=endpoint, EAOG_SERVICE=name)
         if identity is not None:
             env[CREDENTIALS_ENV] = str(self.access.credentials(identity))
+            if endpoint.startswith("tls/"):
+                env[TLS_ROOT_CA_ENV] = str(self.access.ca)
         return env
+
+    def client_config(self, identity: str = keys.OPERATOR, **settings: Any) -> TransportConfig:
+        """A session config for ``identity`` on this stack (its credentials and, over TLS,
+        the stack's CA): what the operator's tools and the supervisor itself connect with."""
+        return joining(TransportConfig(connect=(self.profile.router.endpoint,), **settings),
+                       self.access, identity)
 
     def credentials(self, identity: str = keys.OPERATOR) -> Path:
         """The file of an identity's credentials for this stack (the operator's tools use
@@ -338,14 +359,22 @@ class Supervisor:
         """New credentials and ACL for a stack whose router is ours; an external router's
         folder must hold ours already."""
         try:
-            if self._router is not None:
-                AccessFolder.create(self.access.path, self._identities)
+            if self._router is not None and self.profile.router.access is None:
+                AccessFolder.create(self.access.path, self._identities, self._tls_hosts)
                 self._made_access = True
                 self.say(f"credentials of {len(self._identities)} identities in "
                          f"{self.access.path} (operator: {self.credentials()})")
+            elif self._router is not None:  # named in the profile: kept for other hosts
+                _, made = AccessFolder.kept(self.access.path, self._identities,
+                                            self._tls_hosts)
+                self.say(f"{'made' if made else 'kept'} the access folder {self.access.path} "
+                         f"(operator: {self.credentials()})")
             else:
                 for identity in self._identities:
                     read_credentials(self.access.credentials(identity))
+                if self.profile.router.endpoint.startswith("tls/") and not self.access.ca.is_file():
+                    raise AccessError(f"no {self.access.ca}: the router host's access folder "
+                                      "holds the stack's CA; copy the folder whole")
         except (OSError, AccessError) as exc:
             raise StackFailed(f"access folder {self.access.path}: {exc}", [ROUTER]) from exc
 
@@ -392,9 +421,8 @@ class Supervisor:
                                                 f"{router.ready_timeout_s:g} s"), [ROUTER])
 
     def _open_node(self, router: _Child) -> Node:
-        cfg = TransportConfig(connect=(self.profile.router.endpoint,),
-                              connect_timeout_ms=int(router.ready_timeout_s * 1000),
-                              credentials=str(self.credentials(keys.SUPERVISOR)))
+        cfg = self.client_config(keys.SUPERVISOR,
+                                 connect_timeout_ms=int(router.ready_timeout_s * 1000))
         try:
             return Node(cfg, name=SUPERVISOR)
         except ConnectionError as exc:
@@ -416,12 +444,11 @@ class Supervisor:
             left_s = deadline - attempt_start
             if left_s <= 0:
                 break
-            cfg = TransportConfig(
-                connect=(endpoint,),
+            cfg = self.client_config(
+                keys.SUPERVISOR,
                 connect_timeout_ms=max(int(min(left_s, _CONNECT_SLICE_S) * 1000), 1),
                 # A listener that never answers the handshake must not outlast the deadline.
-                open_timeout_ms=max(int(min(left_s, 30.0) * 1000), 1),
-                credentials=str(self.credentials(keys.SUPERVISOR)))
+                open_timeout_ms=max(int(min(left_s, 30.0) * 1000), 1))
             try:
                 node = Node(cfg, name=SUPERVISOR)
             except ConnectionError as exc:

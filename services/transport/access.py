@@ -27,6 +27,7 @@ And the ACL acts in the router only: within one session nothing is filtered.
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import os
 import re
@@ -34,24 +35,38 @@ import secrets
 import shutil
 import stat
 import string
+import subprocess
+import tempfile
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Final
+from typing import TYPE_CHECKING, Any, Final
+
+import msgspec
 
 from eaog.protocol import keys
 from eaog.protocol.keys import Channel, Pattern
 
 #: Where a client's credentials file comes from when no ``--credentials`` flag names it.
 CREDENTIALS_ENV: Final = "EAOG_CREDENTIALS"
+#: Where a client's TLS root certificate comes from when no ``--tls-root-ca`` names it.
+TLS_ROOT_CA_ENV: Final = "EAOG_TLS_ROOT_CA"
 #: The router's files inside an access folder.
 USERS_FILE: Final = "users.txt"
 ACL_FILE: Final = "acl.json"
+CA_FILE: Final = "ca.pem"
+ROUTER_CERT: Final = "router.pem"
+ROUTER_KEY: Final = "router.key"
+#: How long the stack's certificates hold: a stack is restarted far more often.
+_CERT_DAYS: Final = 30
 _IDENTITIES: Final = "identities"
 #: An identity is a user name in zenoh's dictionary (``user:password`` lines) and a key
 #: segment: no ``:``, ``/``, wildcards or spaces.
 _IDENTITY: Final = re.compile(r"[A-Za-z0-9_-]+\Z")
 _ALL: Final = f"{keys.ROOT}/**"
+
+if TYPE_CHECKING:  # config imports this module: only the type here
+    from eaog.services.transport.config import TransportConfig
 
 
 class AccessError(ValueError):
@@ -216,8 +231,11 @@ class AccessFolder:
         self.path = Path(path)
 
     @classmethod
-    def create(cls, path: str | os.PathLike[str], identities: Iterable[str]) -> AccessFolder:
-        """New passwords for ``identities`` (replacing a previous folder's)."""
+    def create(cls, path: str | os.PathLike[str], identities: Iterable[str],
+               tls_hosts: Iterable[str] = ()) -> AccessFolder:
+        """New passwords for ``identities`` (replacing a previous folder's); with
+        ``tls_hosts`` (the router's addresses) a new CA and the router's certificate for
+        them as well."""
         folder = cls(path)
         names = list(dict.fromkeys(identities))
         for name in names:
@@ -234,7 +252,48 @@ class AccessFolder:
             _write_private(mine / name, f"{name}:{password}\n")
         _write_private(folder.users, "".join(f"{n}:{p}\n" for n, p in passwords.items()))
         _write_private(folder.acl, json.dumps(acl, indent=1) + "\n")
+        hosts = list(dict.fromkeys(tls_hosts))
+        for stale in (folder.ca, folder.router_certificate, folder.router_key):
+            stale.unlink(missing_ok=True)
+        if hosts:
+            _make_certificates(folder, hosts)
         return folder
+
+    @classmethod
+    def kept(cls, path: str | os.PathLike[str], identities: Iterable[str],
+             tls_hosts: Iterable[str] = ()) -> tuple[AccessFolder, bool]:
+        """The folder at ``path`` as it is (its ACL made anew from the key table) when it
+        admits every one of ``identities`` and, with ``tls_hosts``, holds the router's
+        certificate; a new one when there is none. Returns the folder and whether it was
+        made. A folder that lacks an identity is refused, never silently replaced: other
+        hosts hold copies of it."""
+        folder = cls(path)
+        if not folder.users.is_file():
+            return cls.create(path, identities, tls_hosts), True
+        have = [line.partition(":")[0] for line in
+                folder.users.read_text(encoding="utf-8").splitlines() if line.strip()]
+        missing = sorted(set(identities) - set(have))
+        if missing:
+            raise AccessError(f"{folder.path} admits no {', '.join(missing)}: delete it to "
+                              "make a new one (then copy it to the other hosts again)")
+        if list(tls_hosts) and not folder.router_certificate.is_file():
+            raise AccessError(f"{folder.path} holds no router certificate for TLS: delete it "
+                              "to make a new one (then copy it to the other hosts again)")
+        _write_private(folder.acl, json.dumps(access_control(have), indent=1) + "\n")
+        return folder, False
+
+    @property
+    def ca(self) -> Path:
+        """The stack's CA certificate (TLS): what every client verifies the router with."""
+        return self.path / CA_FILE
+
+    @property
+    def router_certificate(self) -> Path:
+        return self.path / ROUTER_CERT
+
+    @property
+    def router_key(self) -> Path:
+        return self.path / ROUTER_KEY
 
     @property
     def users(self) -> Path:
@@ -254,6 +313,57 @@ class AccessFolder:
         shutil.rmtree(self.path, ignore_errors=True)
 
 
+def _make_certificates(folder: AccessFolder, hosts: list[str]) -> None:
+    """A CA of the stack's own and the router's certificate for ``hosts`` (IP addresses or
+    names), made with the ``openssl`` command; the CA's key is destroyed once it signed, so
+    no further certificate can be made from this folder."""
+    openssl = shutil.which("openssl")
+    if openssl is None:
+        raise AccessError("TLS needs the openssl command (apt-get install openssl)")
+    names = []
+    for host in hosts:
+        try:
+            ipaddress.ip_address(host)
+            names.append(f"IP:{host}")
+        except ValueError:
+            names.append(f"DNS:{host}")
+    with tempfile.TemporaryDirectory(dir=folder.path) as work:
+        ca_key, csr, ext = Path(work) / "ca.key", Path(work) / "router.csr", Path(work) / "ext"
+        ext.write_text(f"subjectAltName={','.join(names)}\nbasicConstraints=CA:FALSE\n"
+                       "keyUsage=digitalSignature,keyEncipherment\n"
+                       "extendedKeyUsage=serverAuth\n", encoding="ascii")
+        ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+        steps = [
+            [openssl, "req", "-x509", *ec, "-keyout", str(ca_key), "-out", str(folder.ca),
+             "-days", str(_CERT_DAYS), "-subj", "/CN=eaog stack CA"],
+            [openssl, "req", *ec, "-keyout", str(folder.router_key), "-out", str(csr),
+             "-subj", "/CN=eaog router"],
+            [openssl, "x509", "-req", "-in", str(csr), "-CA", str(folder.ca), "-CAkey",
+             str(ca_key), "-CAserial", str(Path(work) / "ca.srl"), "-CAcreateserial",
+             "-out", str(folder.router_certificate), "-days", str(_CERT_DAYS),
+             "-extfile", str(ext)],
+        ]
+        old = os.umask(0o077)  # every key and certificate made 0600
+        try:
+            for step in steps:
+                done = subprocess.run(step, capture_output=True, text=True, timeout=60,
+                                      check=False)
+                if done.returncode != 0:
+                    raise AccessError(f"openssl failed making the stack's certificates: "
+                                      f"{done.stderr.strip()[-300:]}")
+        finally:
+            os.umask(old)
+
+
+def joining(config: TransportConfig, folder: AccessFolder, identity: str) -> TransportConfig:
+    """``config`` with what ``identity`` needs to join the stack of ``folder``: its
+    credentials, and the stack's CA when it connects over TLS."""
+    changes: dict[str, str] = {"credentials": str(folder.credentials(identity))}
+    if any(e.startswith("tls/") for e in config.connect_endpoints):
+        changes["tls_root_ca"] = str(folder.ca)
+    return msgspec.structs.replace(config, **changes)
+
+
 def default_folder(endpoint: str) -> Path:
     """Where ``eaog up`` keeps the access folder of a stack whose router is ``endpoint``,
     and where the operator's tools look for it: ``$XDG_STATE_HOME/eaog/access/HOST_PORT``
@@ -263,11 +373,20 @@ def default_folder(endpoint: str) -> Path:
     return Path(state) / "eaog" / "access" / name
 
 
-def operator_credentials(endpoint: str) -> Path | None:
-    """The operator's credentials for the stack at ``endpoint``: ``$EAOG_CREDENTIALS``,
-    else the stack's default access folder's, else None."""
+def operator_config(endpoint: str, base: TransportConfig | None = None) -> TransportConfig:
+    """How the operator's tools join the stack at ``endpoint``: ``base``'s credentials if it
+    has some, else ``$EAOG_CREDENTIALS`` (and ``$EAOG_TLS_ROOT_CA``), else the operator's in
+    the stack's default access folder (where ``eaog up`` made it), else none."""
+    from eaog.services.transport.config import TransportConfig
+
+    config = msgspec.structs.replace(base or TransportConfig(), connect=(endpoint,))
+    if config.credentials is not None:
+        return config
     named = os.environ.get(CREDENTIALS_ENV)
     if named:
-        return Path(named)
-    path = default_folder(endpoint) / _IDENTITIES / keys.OPERATOR
-    return path if path.is_file() else None
+        root_ca = os.environ.get(TLS_ROOT_CA_ENV) or config.tls_root_ca
+        return msgspec.structs.replace(config, credentials=named, tls_root_ca=root_ca)
+    folder = AccessFolder(default_folder(endpoint))
+    if folder.credentials(keys.OPERATOR).is_file():
+        return joining(config, folder, keys.OPERATOR)
+    return config

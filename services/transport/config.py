@@ -20,7 +20,12 @@ import zenoh
 
 from eaog.protocol import keys
 from eaog.protocol.keys import CallPolicy, Rpc
-from eaog.services.transport.access import CREDENTIALS_ENV, AccessError, read_credentials
+from eaog.services.transport.access import (
+    CREDENTIALS_ENV,
+    TLS_ROOT_CA_ENV,
+    AccessError,
+    read_credentials,
+)
 
 Mode = Literal["client", "peer", "router"]
 
@@ -99,12 +104,21 @@ class TransportConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
     #: Router only: a JSON file of zenoh's ``access_control`` section (made from the key
     #: table by ``transport.access``).
     acl: str | None = None
+    #: TLS (``tls/HOST:PORT`` endpoints, between hosts). A client verifies the router's
+    #: certificate against this CA (the stack's own, in its access folder: never the
+    #: system's); the router presents ``tls_certificate`` with ``tls_private_key``.
+    tls_root_ca: str | None = None
+    tls_certificate: str | None = None
+    tls_private_key: str | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in _DEFAULT_LISTEN:
             raise ValueError(f"mode must be client, peer or router, not {self.mode!r}")
         if self.mode != "router" and (self.users is not None or self.acl is not None):
             raise ValueError("users and acl are a router's settings; a client has credentials")
+        if (self.tls_certificate is None) != (self.tls_private_key is None):
+            raise ValueError("tls_certificate and tls_private_key go together")
+
         positive = {
             "lease_ms": self.lease_ms, "keep_alive": self.keep_alive,
             "open_timeout_ms": self.open_timeout_ms,
@@ -185,6 +199,17 @@ def to_zenoh(cfg: TransportConfig) -> zenoh.Config:
             settings["access_control"] = json.loads(Path(cfg.acl).read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:
             raise AccessError(f"acl {cfg.acl}: {exc}") from exc
+    if cfg.mode == "client" and cfg.tls_root_ca is None and any(
+            e.startswith("tls/") for e in cfg.connect_endpoints):
+        raise AccessError(f"a tls/ endpoint needs tls_root_ca (--tls-root-ca FILE or "
+                          f"${TLS_ROOT_CA_ENV}): the stack's CA, from its access folder")
+    tls = {"root_ca_certificate": cfg.tls_root_ca, "listen_certificate": cfg.tls_certificate,
+           "listen_private_key": cfg.tls_private_key}
+    for name, path in tls.items():
+        if path is not None:
+            if not Path(path).is_file():
+                raise AccessError(f"TLS {name} {path}: no such file")
+            settings[f"transport/link/tls/{name}"] = path
     if cfg.mode != "router":
         settings["connect/timeout_ms"] = cfg.connect_timeout_ms
         settings["connect/retry"] = {
@@ -208,6 +233,8 @@ def add_transport_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--credentials", type=Path, metavar="FILE",
                         help=f"this process's USER:PASSWORD file (default ${CREDENTIALS_ENV}, "
                              "which the supervisor sets for each service)")
+    parser.add_argument("--tls-root-ca", type=Path, metavar="FILE",
+                        help=f"the stack's CA, for tls/ endpoints (default ${TLS_ROOT_CA_ENV})")
 
 
 def transport_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace,
@@ -223,6 +250,12 @@ def transport_from_args(parser: argparse.ArgumentParser, args: argparse.Namespac
     if getattr(args, "connect", None):
         config = msgspec.structs.replace(config, connect=tuple(args.connect))
     credentials = getattr(args, "credentials", None) or os.environ.get(CREDENTIALS_ENV)
-    if credentials and config.mode != "router":
-        config = msgspec.structs.replace(config, credentials=str(credentials))
+    root_ca = getattr(args, "tls_root_ca", None) or os.environ.get(TLS_ROOT_CA_ENV)
+    try:
+        if credentials and config.mode != "router":
+            config = msgspec.structs.replace(config, credentials=str(credentials))
+        if root_ca and config.mode != "router":
+            config = msgspec.structs.replace(config, tls_root_ca=str(root_ca))
+    except ValueError as exc:
+        parser.error(str(exc))
     return config

@@ -45,6 +45,8 @@ def run_router(cfg: TransportConfig, stop: threading.Event | None = None) -> Non
         if not is_loopback_endpoint(endpoint):
             print(f"eaog router: warning: listening beyond loopback on {endpoint}",
                   file=sys.stderr, flush=True)
+    if any(e.startswith("tls/") for e in cfg.listen_endpoints) and cfg.tls_certificate is None:
+        raise ValueError("a tls/ endpoint needs --tls-certificate and --tls-key")
     if cfg.users is None:
         print("eaog router: warning: no --users: any process that reaches it may connect",
               file=sys.stderr, flush=True)
@@ -79,6 +81,10 @@ def parse_args(argv: Sequence[str] | None = None) -> TransportConfig:
                         help="USER:PASSWORD lines: accept only sessions that authenticate")
     parser.add_argument("--acl", type=Path, metavar="FILE",
                         help="zenoh access_control (JSON), e.g. an access folder's acl.json")
+    parser.add_argument("--tls-certificate", type=Path, metavar="FILE",
+                        help="certificate presented on tls/ endpoints (with --tls-key)")
+    parser.add_argument("--tls-key", type=Path, metavar="FILE",
+                        help="the private key of --tls-certificate")
     args = parser.parse_args(argv)
     cfg = transport_from_args(parser, args, TransportConfig(mode="router"))
     if cfg.mode != "router":
@@ -89,6 +95,11 @@ def parse_args(argv: Sequence[str] | None = None) -> TransportConfig:
         cfg = msgspec.structs.replace(cfg, users=str(args.users))
     if args.acl is not None:
         cfg = msgspec.structs.replace(cfg, acl=str(args.acl))
+    if (args.tls_certificate is None) != (args.tls_key is None):
+        parser.error("--tls-certificate and --tls-key go together")
+    if args.tls_certificate is not None:
+        cfg = msgspec.structs.replace(cfg, tls_certificate=str(args.tls_certificate),
+                                      tls_private_key=str(args.tls_key))
     if args.lease_ms is not None:
         try:
             cfg = msgspec.structs.replace(cfg, lease_ms=args.lease_ms)

@@ -153,8 +153,10 @@ def test_bench_rpc_writes_its_figures(tmp_path: Path) -> None:
     done = eaog("bench", "rpc", "--calls", "5", "--delays", "--out", str(tmp_path))
     assert done.returncode == 0, done.stderr
     rows = json.loads((tmp_path / "rpc.json").read_text())["rows"]
-    assert [r["link"] for r in rows] == ["direct"] and rows[0]["calls"] == 5
-    assert 0 < rows[0]["min_ms"] <= rows[0]["median_ms"] <= rows[0]["max_ms"]
+    assert [r["link"] for r in rows] == ["direct, authenticated + ACL", "direct, open router"]
+    assert all(r["calls"] == 5 and 0 < r["min_ms"] <= r["median_ms"] <= r["max_ms"]
+               for r in rows)
+    assert rows[1]["vs_open"] == 1.0 and rows[0]["vs_open"] > 0
 
 
 def test_service_and_up_pass_their_options_through(tmp_path: Path) -> None:

@@ -314,14 +314,18 @@ def test_shipped_profiles_load() -> None:
     local = load_profile(profiles / "local.toml")
     assert local.router.endpoint == "tcp/127.0.0.1:7447"
     assert not local.router.external
-    assert load_profile(profiles / "multihost.toml").router.connect == "tcp/ROUTER_HOST:7447"
+    assert load_profile(profiles / "multihost.toml").router.connect == "tls/ROUTER_HOST:7447"
+    planner = load_profile(profiles / "multihost-planner.toml")
+    assert planner.router.listen == ("tls/ROUTER_HOST:7447",)
+    assert set(planner.router.identities) == {"robot", "perception"}
+    assert not {"robot", "perception"} & {s.name for s in planner.services}
 
 
 def test_multihost_profile_runs_robot_side_services_against_an_external_router() -> None:
     multihost = load_profile(Path(__file__).resolve().parents[2] / "deploy" / "profiles"
                              / "multihost.toml")
     assert multihost.router.external
-    assert multihost.router.endpoint == "tcp/ROUTER_HOST:7447"
+    assert multihost.router.endpoint == "tls/ROUTER_HOST:7447"
     commands = {s.name: s.command for s in multihost.services}
     assert commands == {
         "robot": ("{python}", "-m", "eaog.deploy.cli", "service", "robot",
@@ -333,9 +337,9 @@ def test_multihost_profile_runs_robot_side_services_against_an_external_router()
     supervisor = Supervisor(multihost, output=Lines(), variables={"disks": "4"})
     argv = {c.name: c.argv for c in supervisor._services}
     assert argv["robot"][1:] == ["-m", "eaog.deploy.cli", "service", "robot",
-                                 "--connect", "tcp/ROUTER_HOST:7447", "--task", "hanoi",
+                                 "--connect", "tls/ROUTER_HOST:7447", "--task", "hanoi",
                                  "--params", "disks=4"]
-    assert argv["perception"][-2:] == ["--connect", "tcp/ROUTER_HOST:7447"]
+    assert argv["perception"][-2:] == ["--connect", "tls/ROUTER_HOST:7447"]
     assert supervisor.pids() == {}
 
 

@@ -25,6 +25,7 @@ from eaog.services.transport.access import (
     AccessFolder,
     access_control,
     grants,
+    joining,
     read_credentials,
 )
 from eaog.services.transport.config import to_zenoh
@@ -238,3 +239,63 @@ def test_the_router_refuses_to_start_on_an_unusable_acl(tmp_path: Path) -> None:
                           env={**os.environ, "RUST_LOG": "off"})
     assert done.returncode == 1
     assert "cannot start" in done.stderr and "acl.json" in done.stderr
+
+
+# --- TLS between hosts (loopback here) -------------------------------------------------------
+
+
+def test_a_tls_folder_holds_the_stack_s_ca_and_the_router_s_certificate(tmp_path: Path) -> None:
+    folder = AccessFolder.create(tmp_path / "access", IDENTITIES, tls_hosts=["127.0.0.1"])
+    made = {folder.ca, folder.router_certificate, folder.router_key}
+    assert all(stat.S_IMODE(f.stat().st_mode) == 0o600 for f in made)
+    assert not list(folder.path.rglob("ca.key"))  # nothing left to sign another certificate
+    shown = subprocess.run(["openssl", "x509", "-in", str(folder.router_certificate), "-noout",
+                            "-ext", "subjectAltName"], capture_output=True, text=True,
+                           check=True, timeout=30).stdout
+    assert "IP Address:127.0.0.1" in shown
+    plain = AccessFolder.create(tmp_path / "access", IDENTITIES)  # TLS off: no stale certs
+    assert not plain.ca.exists() and not plain.router_key.exists()
+
+
+def test_over_tls_only_the_stack_s_ca_and_credentials_get_in(tmp_path: Path) -> None:
+    folder = AccessFolder.create(tmp_path / "access", IDENTITIES, tls_hosts=["127.0.0.1"])
+    other = AccessFolder.create(tmp_path / "other", IDENTITIES, tls_hosts=["127.0.0.1"])
+    router = start_tls_router(folder)
+    try:
+        endpoint = router.endpoint.replace("tcp/", "tls/")
+        base = TransportConfig(connect=(endpoint,), connect_timeout_ms=3000)
+        with Node(joining(base, folder, "robot"), name="robot") as robot, \
+                Node(joining(base, folder, keys.OPERATOR), name="operator") as operator:
+            robot.declare_alive("robot")
+            operator.wait_for(["robot"], 10.0)
+        with pytest.raises(ConnectionError, match="tls_root_ca"):
+            Node(msgspec.structs.replace(base, credentials=str(folder.credentials("robot"))),
+                 name="no-ca")
+        wrong_ca = msgspec.structs.replace(joining(base, folder, "robot"),
+                                           tls_root_ca=str(other.ca))
+        with pytest.raises(ConnectionError, match="cannot open"):
+            Node(wrong_ca, name="wrong-ca")
+        plain_tcp = TransportConfig(connect=(router.endpoint,), connect_timeout_ms=2000,
+                                    credentials=str(folder.credentials("robot")))
+        with pytest.raises(ConnectionError, match="cannot open"):
+            Node(plain_tcp, name="plain-tcp")
+    finally:
+        router.stop()
+
+
+def start_tls_router(folder: AccessFolder) -> RouterProcess:
+    """A router listening on ``tls/127.0.0.1:PORT`` with the folder's certificate (the
+    ``endpoint`` property says ``tcp/``: the same port)."""
+    from tests.support import free_port, line_queue
+
+    port = free_port()
+    process = subprocess.Popen(
+        [sys.executable, "-m", "eaog.services.transport.router", "--listen",
+         f"tls/127.0.0.1:{port}", "--users", str(folder.users), "--acl", str(folder.acl),
+         "--tls-certificate", str(folder.router_certificate), "--tls-key",
+         str(folder.router_key)], stdout=subprocess.PIPE, text=True)
+    assert process.stdout is not None
+    router = RouterProcess(process, port, line_queue(process.stdout))
+    line = router.lines.get(timeout=30)
+    assert line is not None and line.startswith("eaog router ready"), line
+    return router
