@@ -295,9 +295,11 @@ class Node:
             if req_key in self._served:
                 raise ValueError(f"{req_key} is already served by this node")
             self._served.add(req_key)
-        cache: OrderedDict[str, bytes] = OrderedDict()
+        cache: OrderedDict[str, tuple[bytes, float]] = OrderedDict()
         cache_size = self.config.reply_cache_size
         cache_bytes = [0]
+        # Past twice the call's deadline no caller re-sends an id: its reply may go.
+        cache_age_s = 2.0 * self.config.policy(rpc).deadline_s
 
         def reject(sample: Sample, why: str) -> None:
             """Answer an unreadable request whose id can be read (the sample's attachment)."""
@@ -319,10 +321,10 @@ class Node:
                                     "without a usable request id")
                 return
             tag = request_id.encode()
-            payload = cache.get(request_id)
-            if payload is not None:
+            cached = cache.get(request_id)
+            if cached is not None:
                 self._counters.bump("cached_replies")
-                self._put(rpc.replies, rep_key, payload, tag)
+                self._put(rpc.replies, rep_key, cached[0], tag)
                 return
             self._counters.bump("handler_calls")
             try:
@@ -342,12 +344,15 @@ class Node:
                 log.error("%s: handler for %s must return %s with request_id %r, got %r",
                           self.name, req_key, reply_type.__name__, request_id, reply)
                 return
-            payload = cache[request_id] = codec.encode(reply)
+            payload = codec.encode(reply)
+            now = time.monotonic()
+            cache[request_id] = (payload, now)
             cache_bytes[0] += len(payload)
-            # Bounded in count and in bytes (camera frames are ~1 MB each).
+            # Bounded in count, in bytes (camera frames are ~1 MB each) and in age.
             while len(cache) > cache_size or (
-                    cache_bytes[0] > self.config.reply_cache_bytes and len(cache) > 1):
-                cache_bytes[0] -= len(cache.popitem(last=False)[1])
+                    cache_bytes[0] > self.config.reply_cache_bytes and len(cache) > 1) or (
+                    len(cache) > 1 and now - next(iter(cache.values()))[1] > cache_age_s):
+                cache_bytes[0] -= len(cache.popitem(last=False)[1][0])
             self._put(rpc.replies, rep_key, payload, tag)
 
         self._declare_worker_subscriber(req_key, rpc.request, run, on_invalid=reject)

@@ -124,6 +124,31 @@ def test_request_reply_is_idempotent_and_fully_recorded(make_node: NodeFactory) 
 
 
 @BOTH
+def test_a_cached_reply_is_forgotten_once_no_retry_can_come(make_node: NodeFactory) -> None:
+    """The reply cache keeps an id for twice its call's deadline (the longest a caller
+    re-sends it), then lets it go: bounded in age as in count and bytes."""
+    quick = {"kb_update": CallPolicy(deadline_s=0.2, retries=0)}
+    server, client = make_node("kb", deadlines=quick), make_node("client")
+    calls: list[str] = []
+
+    def apply(update: KbUpdate) -> KbUpdateResult:
+        calls.append(update.request_id)
+        return KbUpdateResult(request_id=update.request_id, outcome=Outcome.SUCCEEDED,
+                              revision=len(calls))
+
+    server.serve(keys.KB_UPDATE, apply)
+    server.declare_alive("kb")
+    client.wait_for(["kb"], WAIT_S)
+    for request_id in ("old", "old"):  # a retry within the window: served from the cache
+        client.call(keys.KB_UPDATE, KbUpdate(request_id, "test"), policy=LONG)
+    time.sleep(0.5)  # past 2 x 0.2 s
+    client.call(keys.KB_UPDATE, KbUpdate("new", "test"), policy=LONG)  # evicts "old"
+    client.call(keys.KB_UPDATE, KbUpdate("old", "test"), policy=LONG)
+    assert calls == ["old", "new", "old"]
+    assert server.counters().cached_replies == 1
+
+
+@BOTH
 def test_retry_carries_the_same_request_id(make_node: NodeFactory) -> None:
     """The first attempt's handler is held until the retry has been seen, so the call only
     succeeds if the retry carried the same id (the server answers it from its cache)."""
