@@ -65,7 +65,12 @@ from eaog.protocol.messages import (
     TruthRequest,
 )
 from eaog.services.transport import DeadlineExceeded, Node, ServicesMissing, TransportConfig
-from eaog.services.transport.access import joining, operator_config
+from eaog.services.transport.access import (
+    CREDENTIALS_ENV,
+    default_folder,
+    joining,
+    operator_config,
+)
 
 #: The recorder's liveliness name; it is accounted apart from the other services.
 RECORDER: Final = "recorder"
@@ -126,8 +131,13 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     spec = expanded(spec, variables)
     tokens = tuple(s.token for s in spec.services)
     if connect is not None:
-        return _on(operator_config(connect, transport), tokens, task, seed, progress, start,
-                   snapshots=snapshots)
+        config = operator_config(connect, transport)
+        if config.credentials is None:
+            raise StackError(
+                f"no operator credentials for the stack at {connect}: none in "
+                f"${CREDENTIALS_ENV}, none in {default_folder(connect)} (where `eaog up` "
+                "makes them); pass --credentials FILE")
+        return _on(config, tokens, task, seed, progress, start, snapshots=snapshots)
     seed = 0 if seed is None else seed
     if in_process:
         record = _new_recording(record)

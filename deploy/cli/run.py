@@ -30,6 +30,12 @@ def add_parser(verbs: Any) -> None:
     run.add_argument("--connect", metavar="ENDPOINT",
                      help="run on the stack whose router is at ENDPOINT (default: bring one "
                      "up from --profile for this run and take it down after)")
+    run.add_argument("--credentials", type=Path, metavar="FILE",
+                     help="with --connect: the operator's USER:PASSWORD file (default "
+                     "$EAOG_CREDENTIALS, else the one `eaog up` made for that endpoint)")
+    run.add_argument("--tls-root-ca", type=Path, metavar="FILE",
+                     help="with --connect to a tls/ endpoint: the stack's CA (default "
+                     "$EAOG_TLS_ROOT_CA, else the one beside the credentials `eaog up` made)")
     run.add_argument("--port", type=port,
                      help="loopback port of the router of the stack brought up (default: "
                      "the --profile's; without --profile a free one, printed at start, so "
@@ -72,6 +78,9 @@ def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     if args.connect and args.record:
         parser.error("with --connect the running stack records where it was told; --record "
                      "applies to a stack brought up for the run")
+    if (args.credentials or args.tls_root_ca) and not args.connect:
+        parser.error("--credentials and --tls-root-ca are for --connect (a stack brought up "
+                     "for the run makes its own)")
     if args.port is not None and (args.connect or args.in_process):
         parser.error("--port is the router of a stack brought up for the run (not with "
                      "--connect or --in-process)")
@@ -82,6 +91,7 @@ def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
 def execute(args: argparse.Namespace) -> int:
     from eaog.deploy.mission import StackError, StackFailed, run_task
     from eaog.deploy.profile import DEFAULT_PROFILE, ProfileError, load_profile, on_port
+    from eaog.services.transport import TransportConfig
 
     progress = None if args.quiet or args.json == "-" else sys.stderr
     try:
@@ -92,10 +102,15 @@ def execute(args: argparse.Namespace) -> int:
             if progress is not None:
                 print(f"eaog run: the stack's router listens on {profile.router.endpoint}",
                       file=progress, flush=True)
+        transport = None
+        if args.credentials or args.tls_root_ca:
+            transport = TransportConfig(
+                credentials=None if args.credentials is None else str(args.credentials),
+                tls_root_ca=None if args.tls_root_ca is None else str(args.tls_root_ca))
         result = run_task(args.task, dict(args.loaded.params), args.seed,
                           in_process=args.in_process, connect=args.connect, profile=profile,
                           record=args.record, progress=progress, gui=args.gui,
-                          snapshots=args.snapshots)
+                          snapshots=args.snapshots, transport=transport)
     except (StackError, StackFailed, ConnectionError) as error:
         print(f"eaog run: {error}", file=sys.stderr)
         return 1

@@ -78,6 +78,7 @@ def test_graph_render_writes_a_file(tmp_path: Path) -> None:
     (["run", "hanoi", "--in-process", "--connect", "tcp/127.0.0.1:9"], "choose one"),
     (["run", "hanoi", "--connect", "tcp/127.0.0.1:9", "--record", "x.mcap"], "--record"),
     (["run", "hanoi", "--in-process", "--port", "9000"], "--port is the router"),
+    (["run", "hanoi", "--credentials", "op"], "--credentials and --tls-root-ca are for"),
     (["run", "hanoi", "--port", "70000"], "not a TCP port"),
     (["bench", "hanoi", "--disks", "3", "7"], "7 disks do not fit"),
     (["bench", "stack", "--runs", "0"], "must be at least 1"),
@@ -147,6 +148,13 @@ def test_unknown_task_and_out_of_range_parameter_are_clear_errors() -> None:
     assert "hanoi" in done.stderr
     done = eaog("plan", "hanoi", "--task-only", "--disks", "13")
     assert done.returncode == 2 and "outside 1..12" in done.stderr
+
+
+def test_a_run_on_a_stack_without_credentials_says_where_it_looked(tmp_path: Path) -> None:
+    done = eaog("run", "hanoi", "--connect", "tcp/127.0.0.1:9")
+    assert done.returncode == 1
+    assert "no operator credentials for the stack at tcp/127.0.0.1:9" in done.stderr
+    assert "--credentials FILE" in done.stderr and "Traceback" not in done.stderr
 
 
 def test_bench_rpc_writes_its_figures(tmp_path: Path) -> None:
