@@ -305,8 +305,10 @@ class _Output(io.TextIOBase):
             return self.lines[start:]
 
 
-def fuzz_stack(per_endpoint: int, out: Path, *, seed: int = 0, disks: int = 3) -> int:
-    """Bring up the shipped stack (Hanoi, ``disks``), fuzz every request key with
+def fuzz_stack(per_endpoint: int, out: Path, *, seed: int = 0, task: str = "hanoi",
+               params: dict[str, int] | None = None) -> int:
+    """Bring up the shipped stack for ``task`` (a graph of graphs/ with ``params``; Hanoi's
+    devices-free stack, or Habitat's with a process per device), fuzz every request key with
     ``per_endpoint`` payloads, then run a mission on the same stack; write ``fuzz.json`` and
     ``fuzz.md`` to ``out``. 0 when nothing crashed or restarted, every payload with a
     readable id was answered, memory grew under 50 MB a service, and the mission succeeded
@@ -314,6 +316,7 @@ def fuzz_stack(per_endpoint: int, out: Path, *, seed: int = 0, disks: int = 3) -
     from eaog.deploy.mission import run_task
     from eaog.deploy.profile import DEFAULT_PROFILE, free_loopback_port, load_profile
     from eaog.deploy.supervisor import Supervisor
+    from eaog.graphs.task import format_params, load_task
     from eaog.protocol.messages import StatsRequest
     from eaog.services.transport import Node, TransportConfig
 
@@ -324,8 +327,12 @@ def fuzz_stack(per_endpoint: int, out: Path, *, seed: int = 0, disks: int = 3) -
     out.mkdir(parents=True, exist_ok=True)
     record = out / f"fuzz-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
     output = _Output()
-    supervisor = Supervisor(spec, output=cast(TextIO, output), variables={
-        "disks": str(disks), "seed": str(seed), "record": str(record)})
+    loaded = load_task(task, params or {})
+    variables = {"task": task, "params": format_params(loaded.params), "seed": str(seed),
+                 "record": str(record)}
+    if "disks" in loaded.params:
+        variables["disks"] = str(loaded.params["disks"])
+    supervisor = Supervisor(spec, output=cast(TextIO, output), variables=variables)
     supervisor.start()
     done = threading.Event()
     watcher = threading.Thread(target=lambda: supervisor.watch(until=done.is_set),
@@ -374,7 +381,7 @@ def fuzz_stack(per_endpoint: int, out: Path, *, seed: int = 0, disks: int = 3) -
                 stats[token] = msgspec.to_builtins(account.call(
                     keys.STATS, StatsRequest(f"fuzz-account-{token}"), service=token))
             fuzz_sent += sum(account.counters().sent.values())  # the bench's own requests
-        mission = run_task("hanoi", {"disks": disks}, seed, connect=endpoint, progress=None)
+        mission = run_task(task, dict(loaded.params), seed, connect=endpoint, progress=None)
         restarts = {name: supervisor.launches().get(name, 0) - n for name, n in launches.items()}
     finally:
         done.set()
@@ -434,7 +441,8 @@ def fuzz_stack(per_endpoint: int, out: Path, *, seed: int = 0, disks: int = 3) -
     _write(out, "fuzz", [msgspec.to_builtins(r) | {"unanswered": r.unanswered}
                          for r in results],
            f"`eaog bench fuzz --per-endpoint {per_endpoint}` (seed {seed}): the shipped stack "
-           f"(Hanoi, {disks} disks, authentication and ACL on); each request key gets hostile "
+           f"({task} {format_params(loaded.params)}, authentication and ACL on); each "
+           "request key gets hostile "
            f"payloads the codec refuses ({', '.join(KINDS)}), sent from a session with one "
            "of its callers' credentials, at most "
            f"{WINDOW} with readable ids in flight; then a mission on the same stack.\n\n"

@@ -72,17 +72,30 @@ def add_parser(verbs: Any) -> None:
     fuzz.add_argument("--per-endpoint", type=positive, default=1000, metavar="N",
                       help="payloads per request key")
     fuzz.add_argument("--seed", type=int, default=0, help="the corpus's and the mission's seed")
-    fuzz.add_argument("--disks", type=disks, default=3, help="the mission's disks (1-6)")
+    fuzz.add_argument("--task", default="hanoi", help="the stack's task, a graph of graphs/ "
+                      "(habitat: a process per device too)")
+    fuzz.add_argument("--param", action="append", type=param, default=[], metavar="NAME=INT",
+                      help="a graph parameter (default: the graph's; hanoi: disks=3)")
     fuzz.add_argument("--out", type=Path, default=RESULTS,
                       help="folder for fuzz.json, fuzz.md and the stack's recording")
     fuzz.set_defaults(func=lambda args: _fuzz().fuzz_stack(
-        args.per_endpoint, args.out, seed=args.seed, disks=args.disks))
+        args.per_endpoint, args.out, seed=args.seed, task=args.task,
+        params=dict(args.param)), check=lambda args: _check_task(fuzz, args))
 
 
 def _fuzz() -> Any:
     from eaog.deploy import fuzz
 
     return fuzz
+
+
+def _check_task(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    from eaog.graphs.task import load_task
+
+    try:
+        load_task(args.task, dict(args.param))
+    except (FileNotFoundError, ValueError) as error:
+        parser.error(str(error))
 
 
 def _check_delays(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:

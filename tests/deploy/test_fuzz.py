@@ -46,7 +46,7 @@ def test_every_request_key_of_a_stack_is_fuzzed_as_one_of_its_callers() -> None:
 def test_a_fuzzed_stack_answers_everything_and_still_runs_a_mission(tmp_path: Path) -> None:
     """The real stack (authentication and ACL on), every request key fuzzed, then a
     mission on it: no crash, no restart, no traceback, every readable id answered."""
-    assert fuzz.fuzz_stack(20, tmp_path, disks=2) == 0
+    assert fuzz.fuzz_stack(20, tmp_path, params={"disks": 2}) == 0
     written = json.loads((tmp_path / "fuzz.json").read_text())
     summary = written["summary"]
     assert summary["endpoints"] >= 20 and summary["payloads"] == 20 * summary["endpoints"]
