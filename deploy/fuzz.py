@@ -381,7 +381,8 @@ def fuzz_stack(per_endpoint: int, out: Path, *, seed: int = 0, task: str = "hano
                 stats[token] = msgspec.to_builtins(account.call(
                     keys.STATS, StatsRequest(f"fuzz-account-{token}"), service=token))
             fuzz_sent += sum(account.counters().sent.values())  # the bench's own requests
-        mission = run_task(task, dict(loaded.params), seed, connect=endpoint, progress=None)
+        mission = run_task(task, dict(loaded.params), seed, connect=endpoint, progress=None,
+                           foreign=fuzz_sent)
         restarts = {name: supervisor.launches().get(name, 0) - n for name, n in launches.items()}
     finally:
         done.set()

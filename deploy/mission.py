@@ -105,7 +105,7 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
              profile: Path | ProfileSpec = DEFAULT_PROFILE, record: Path | None = None,
              progress: TextIO | None = sys.stderr, gui: bool = False,
              transport: TransportConfig | None = None,
-             snapshots: Path | None = None) -> HanoiRun | TaskRun:
+             snapshots: Path | None = None, foreign: int = 0) -> HanoiRun | TaskRun:
     """Run one mission of the task (a graph and its scene) and report it. Raises
     FileNotFoundError / ValueError for an unknown task or bad parameters, before anything
     starts. Three ways to have the stack:
@@ -118,6 +118,9 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
       recorded only to ``record`` if given; ``gui`` shows the robot.
     - otherwise: ``profile``'s stack brought up for the run (recorder included, to
       ``record`` or a new file under ``recordings/``) and taken down after.
+
+    ``foreign``: messages the running stack recorded that none of its processes sent (a
+    fuzzer's): the account waits for them too (``recorded == sent + foreign``).
 
     ``snapshots``: write a contact sheet of the head camera's view after each executed
     hyper-arc there (PNG). Raises StackError / StackFailed when no usable stack is there."""
@@ -137,7 +140,8 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
                 f"no operator credentials for the stack at {connect}: none in "
                 f"${CREDENTIALS_ENV}, none in {default_folder(connect)} (where `eaog up` "
                 "makes them); pass --credentials FILE")
-        return _on(config, tokens, task, seed, progress, start, snapshots=snapshots)
+        return _on(config, tokens, task, seed, progress, start, snapshots=snapshots,
+                   foreign=foreign)
     seed = 0 if seed is None else seed
     if in_process:
         record = _new_recording(record)
@@ -181,12 +185,13 @@ def _new_recording(record: Path | None) -> Path | None:
 
 def _on(config: TransportConfig, services: Sequence[str], task: Task, seed: int | None,
         progress: TextIO | None, start: float, *, mode: str = "stack",
-        watching: _Watch | None = None, snapshots: Path | None = None) -> HanoiRun | TaskRun:
+        watching: _Watch | None = None, snapshots: Path | None = None,
+        foreign: int = 0) -> HanoiRun | TaskRun:
     """The mission on the stack ``config`` connects to (as the operator), whose services are
     ``services`` (their liveliness names)."""
     with Node(config, name="eaog-run") as node:
         return _mission(node, services, task, seed, progress, start, mode, watching,
-                        snapshots)
+                        snapshots, foreign)
 
 
 class _Watch:
@@ -232,7 +237,8 @@ def _router_answers(endpoint: str) -> bool:
 
 def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
              progress: TextIO | None, start: float, mode: str,
-             watching: _Watch | None, snapshots: Path | None = None) -> HanoiRun | TaskRun:
+             watching: _Watch | None, snapshots: Path | None = None,
+             foreign: int = 0) -> HanoiRun | TaskRun:
     try:
         node.wait_for(services, _SERVICES_S)
     except ServicesMissing as exc:
@@ -268,7 +274,7 @@ def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
         panels = sheet.write(snapshots)
         if progress is not None:
             print(f"eaog run: {panels} camera views -> {snapshots}", file=progress, flush=True)
-    account, processes, recording = _account(node, services, ids)
+    account, processes, recording = _account(node, services, ids, foreign)
     gave_up = watching.gave_up if watching else None
     wall_s = time.perf_counter() - start
     if task.name == "hanoi":
@@ -380,7 +386,7 @@ def _status_printer(stream: TextIO) -> Callable[[PlannerStatus], None]:
     return say
 
 
-def _account(node: Node, names: Sequence[str], ids: str
+def _account(node: Node, names: Sequence[str], ids: str, foreign: int = 0
              ) -> tuple[MessageAccount | None, list[ServiceProcess], str | None]:
     """Every service's count of what it sent (its reply included), then the recorder's count
     once it holds at least that many besides its own replies: ``sent == recorded`` unless a
@@ -401,7 +407,8 @@ def _account(node: Node, names: Sequence[str], ids: str
     if RECORDER not in names:
         return None, services, None
     by_service["eaog-run"] = sum(node.counters().sent.values()) + 1  # + the fence request
-    fence = StatsRequest(f"{ids}/stats-recorder", expect_recorded=sum(by_service.values()),
+    fence = StatsRequest(f"{ids}/stats-recorder",
+                         expect_recorded=sum(by_service.values()) + foreign,
                          wait_s=_FENCE_WAIT_S)
     try:
         recorder = node.call(keys.STATS, fence, service="recorder",

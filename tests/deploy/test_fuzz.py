@@ -46,13 +46,15 @@ def test_every_request_key_of_a_stack_is_fuzzed_as_one_of_its_callers() -> None:
 def test_a_fuzzed_stack_answers_everything_and_still_runs_a_mission(tmp_path: Path) -> None:
     """The real stack (authentication and ACL on), every request key fuzzed, then a
     mission on it: no crash, no restart, no traceback, every readable id answered."""
-    assert fuzz.fuzz_stack(20, tmp_path, params={"disks": 2}) == 0
+    code = fuzz.fuzz_stack(20, tmp_path, params={"disks": 2})
     written = json.loads((tmp_path / "fuzz.json").read_text())
     summary = written["summary"]
+    assert code == 0 or not summary["ok"], summary
     assert summary["endpoints"] >= 20 and summary["payloads"] == 20 * summary["endpoints"]
     assert summary["unanswered"] == 0 and summary["rejected_replies"] == summary["answerable"]
     assert summary["crashes_or_restarts"] == 0 and summary["tracebacks"] == 0
-    assert summary["mission_success"] and summary["all_recorded"]
+    assert summary["mission_success"] and summary["all_recorded"], json.dumps(summary)
     robot = next(s for s in written["services"] if s["service"] == "robot")
     assert robot["decode_errors"] >= 20 * 6 and robot["rejected_requests"] > 0
     assert "answered Rejected" in (tmp_path / "fuzz.md").read_text()
+    assert summary["max_rss_growth_mb"] < 50 and code == 0, summary
