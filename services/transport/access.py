@@ -57,8 +57,8 @@ ACL_FILE: Final = "acl.json"
 CA_FILE: Final = "ca.pem"
 ROUTER_CERT: Final = "router.pem"
 ROUTER_KEY: Final = "router.key"
-#: How long the stack's certificates hold: a stack is restarted far more often.
-_CERT_DAYS: Final = 30
+#: How long the stack's certificates hold (a kept folder's too): delete the folder to renew.
+_CERT_DAYS: Final = 365
 _IDENTITIES: Final = "identities"
 #: An identity is a user name in zenoh's dictionary (``user:password`` lines) and a key
 #: segment: no ``:``, ``/``, wildcards or spaces.
