@@ -25,6 +25,7 @@ import math
 import os
 import queue
 import shlex
+import shutil
 import signal
 import subprocess
 import sys
@@ -46,7 +47,7 @@ from eaog.deploy.profile import (
     service_commands,
 )
 from eaog.protocol import keys
-from eaog.services.program import UsageError, program, program_of_command
+from eaog.services.program import STATE_DIR_ENV, UsageError, program, program_of_command
 from eaog.services.transport import Node, NodeClosed, ServicesMissing, TransportConfig
 from eaog.services.transport.access import (
     CREDENTIALS_ENV,
@@ -164,12 +165,17 @@ class Supervisor:
         self._stopping = False
         self._stopped = False
         self._made_access = False
+        self._made_state = False
         #: Set from signal handlers: a plain flag, because taking a lock there can deadlock.
         self._stop_requested = False
         #: The stack's credentials and the router's ACL: made at every start by a
         #: supervisor that runs the router; an external router's folder is copied here.
         self.access = AccessFolder(profile.router.access
                                    or default_folder(profile.router.endpoint))
+        #: What the services keep for their restarts (the robot's world): one folder per
+        #: stack, made empty at the start, removed at the stop.
+        self.state_dir = default_folder(profile.router.endpoint).parent.parent / "state" / \
+            default_folder(profile.router.endpoint).name
         self._identities = [keys.SUPERVISOR, keys.OPERATOR,
                             *(s.token for s in profile.services), *profile.router.identities]
         #: None with an external router: nothing of ours to start, restart or stop.
@@ -234,6 +240,7 @@ class Supervisor:
         self._check_commands()
         try:
             self._prepare_access()
+            self._prepare_state()
             if self._router is None:
                 self._node = self._open_external_node()
             else:
@@ -290,6 +297,8 @@ class Supervisor:
             self._stop_children([self._router])
         if self._made_access:  # the passwords were this run's only
             self.access.remove()
+        if self._made_state:
+            shutil.rmtree(self.state_dir, ignore_errors=True)
 
     def say(self, text: str) -> None:
         """One ``[supervisor]`` line on the output."""
@@ -340,6 +349,7 @@ class Supervisor:
         env.update(PYTHONUNBUFFERED="1", EAOG_CONNECT=endpoint, EAOG_SERVICE=name)
         if identity is not None:
             env[CREDENTIALS_ENV] = str(self.access.credentials(identity))
+            env[STATE_DIR_ENV] = str(self.state_dir)
             if endpoint.startswith("tls/"):
                 env[TLS_ROOT_CA_ENV] = str(self.access.ca)
         return env
@@ -354,6 +364,13 @@ class Supervisor:
         """The file of an identity's credentials for this stack (the operator's tools use
         :data:`~eaog.protocol.keys.OPERATOR`'s)."""
         return self.access.credentials(identity)
+
+    def _prepare_state(self) -> None:
+        """An empty state folder: a new stack starts from its scene, never from what a
+        stack killed earlier on this endpoint left."""
+        shutil.rmtree(self.state_dir, ignore_errors=True)
+        self.state_dir.mkdir(mode=0o700, parents=True)
+        self._made_state = True
 
     def _prepare_access(self) -> None:
         """New credentials and ACL for a stack whose router is ours; an external router's

@@ -10,6 +10,12 @@
   ``keys.CAMERA_IMAGE`` with every frame taken (its colour image as ``foxglove.RawImage``,
   for viewing the recording).
 - Liveliness: ``eaog/alive/robot``.
+- State: with ``--state FILE`` (default ``$EAOG_STATE_DIR/robot.json``, a folder the
+  supervisor gives each stack) the world is saved atomically after every command and, when
+  the file exists at start, resumed: a restarted robot is where the killed one was, holding
+  what it held, and answers a retried command with its first ack instead of running it
+  again. A command cut short by the kill was not saved, so the world is as before it and
+  its retry runs it once.
 
 The simulator is one pybullet client, not thread-safe, and each served key has its own worker
 thread: one lock serialises every handler, so the two arms never move at the same time.
@@ -20,6 +26,7 @@ thread: one lock serialises every handler, so the two arms never move at the sam
 from __future__ import annotations
 
 import argparse
+import os
 import threading
 import time
 from collections import OrderedDict
@@ -45,8 +52,8 @@ from eaog.protocol.messages import (
     TruthRequest,
 )
 from eaog.services.pr2.scene import PR2Task, rod_layout
-from eaog.services.program import Program
-from eaog.services.robot.sim import AGENTS, RobotSim, frame_to_image
+from eaog.services.program import STATE_DIR_ENV, Program
+from eaog.services.robot.sim import AGENTS, RobotSim, frame_to_image, load_state, save_state
 from eaog.services.transport import Node, TransportConfig
 
 SERVICE: Final = "robot"
@@ -59,6 +66,9 @@ class RobotNodeConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=
     frames_remembered: int = 512
     #: Show the simulation in a window (needs a display).
     gui: bool = False
+    #: Where the world is saved after every command and resumed from at start (None: not
+    #: saved, a restart starts from the scene).
+    state_file: str | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -70,9 +80,10 @@ class RobotService:
     """The simulator behind one lock, with the handlers of every robot key."""
 
     def __init__(self, sim: RobotSim, publish_joints: Callable[[JointStates], None],
-                 publish_image: Callable[[RawImage], None], frames_remembered: int = 512
-                 ) -> None:
+                 publish_image: Callable[[RawImage], None], frames_remembered: int = 512,
+                 state_file: str | None = None) -> None:
         self._sim = sim
+        self._state_file = state_file
         self._publish_joints = publish_joints
         self._publish_image = publish_image
         self._lock = threading.Lock()
@@ -82,6 +93,8 @@ class RobotService:
     def execute(self, request: ExecuteRequest) -> ExecuteAck:
         with self._lock:
             ack = self._sim.execute(request)
+            if self._state_file is not None:  # before anyone hears of the command's end
+                save_state(self._state_file, self._sim.state())
             self._publish_joints(self._sim.joint_states())
             return ack
 
@@ -136,9 +149,13 @@ def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Eve
     scene = config.load().scene
     with RobotSim(rod_layout(scene.objects), scene.objects, gui=config.gui) as sim, \
             Node(transport, name=SERVICE) as node:
+        if config.state_file is not None and os.path.exists(config.state_file):
+            sim.restore(load_state(config.state_file))
+            print(f"eaog robot: resumed the world of {config.state_file} "
+                  f"({sim.executed()} commands executed before)", flush=True)
         service = RobotService(sim, lambda joints: node.publish(keys.JOINT_STATES, joints),
                                lambda image: node.publish(keys.CAMERA_IMAGE, image),
-                               config.frames_remembered)
+                               config.frames_remembered, config.state_file)
         for agent in AGENTS:
             node.serve(keys.EXECUTE, service.execute_on(agent), agent=agent)
         node.serve(keys.ROBOT_STATE, service.state)
@@ -153,11 +170,18 @@ def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Eve
 def _arguments(parser: argparse.ArgumentParser) -> None:
     add_task_arguments(parser)
     parser.add_argument("--gui", action="store_true", help="show the simulation (a display)")
+    parser.add_argument("--state", metavar="FILE",
+                        help=f"save the world here after every command and resume it at start "
+                        f"(default ${STATE_DIR_ENV}/robot.json when that is set, as the "
+                        "supervisor does)")
 
 
 def _configure(args: argparse.Namespace) -> RobotNodeConfig:
     task, params = task_choice(args)
-    return RobotNodeConfig(task=task, params=params, gui=args.gui)
+    state = args.state
+    if state is None and os.environ.get(STATE_DIR_ENV):
+        state = os.path.join(os.environ[STATE_DIR_ENV], "robot.json")
+    return RobotNodeConfig(task=task, params=params, gui=args.gui, state_file=state)
 
 
 PROGRAM = Program(

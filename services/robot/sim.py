@@ -13,12 +13,15 @@ bodies (measured: a massless ring pushed into the table reports none).
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
 import time
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 import numpy.typing as npt
 import pybullet as p
@@ -151,6 +154,46 @@ class _Grip:
     tool_to_object: _Transform
 
 
+class SimState(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """What the simulated world is, so that a restarted robot resumes it instead of starting
+    over: every joint (the base's too), every object's pose, what each arm holds and how,
+    and the ledger of executed request ids (so a retry after the restart gets its first
+    ack and nothing runs twice)."""
+
+    joints: dict[str, float]
+    #: Object id -> position and orientation (quaternion x, y, z, w).
+    objects: dict[str, tuple[tuple[float, float, float], tuple[float, float, float, float]]]
+    #: Agent -> held object, its pose in the tool frame (position, quaternion); grasp order.
+    grips: list[tuple[str, str, tuple[float, float, float], tuple[float, float, float, float]]]
+    #: Request id, SHA-256 of the request as encoded, and the ack it got; oldest first.
+    executed: list[tuple[str, str, ExecuteAck]]
+
+
+def save_state(path: str | os.PathLike[str], state: SimState) -> None:
+    """Write ``state`` to ``path`` atomically (a temporary file, fsync, rename): a robot
+    killed at any instant leaves the previous state or this one, never half of one."""
+    temporary = f"{os.fspath(path)}.tmp"
+    fd = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as out:
+        out.write(msgspec.json.encode(state))
+        out.flush()
+        os.fsync(out.fileno())
+    os.replace(temporary, path)
+
+
+def load_state(path: str | os.PathLike[str]) -> SimState:
+    """The state ``save_state`` wrote; ValueError naming the file when it is unreadable."""
+    try:
+        with open(path, "rb") as source:
+            return msgspec.json.decode(source.read(), type=SimState)
+    except (OSError, msgspec.DecodeError) as exc:
+        raise ValueError(f"robot state {os.fspath(path)}: {exc}") from exc
+
+
+def _digest(request: ExecuteRequest) -> str:
+    return hashlib.sha256(msgspec.json.encode(request)).hexdigest()
+
+
 def _ack(request: ExecuteRequest, outcome: Outcome,
          reason: FailureReason = FailureReason.NONE, detail: str = "") -> ExecuteAck:
     return ExecuteAck(request_id=request.request_id, outcome=outcome, reason=reason,
@@ -202,7 +245,9 @@ class RobotSim:
         self._labels = {**self._object_of, self.robot.body: ROBOT_LABEL}
         #: What each arm holds, in grasp order (a handover briefly has both arms on one object).
         self._grips: dict[str, _Grip] = {}
-        self._acks: OrderedDict[str, tuple[ExecuteRequest, ExecuteAck]] = OrderedDict()
+        #: Request id -> digest of the request and its ack (the digest tells a retry from an
+        #: id reused for another request, and is what a saved state keeps).
+        self._acks: OrderedDict[str, tuple[str, ExecuteAck]] = OrderedDict()
         self._moving = {a: frozenset(self.robot.descendants(self.robot.arm_joints(a)[0]))
                         for a in ARM_AGENTS}
         self._moving[BASE_AGENT] = frozenset(range(-1, self.robot.num_joints))
@@ -268,6 +313,47 @@ class RobotSim:
         return {rod: [int(oid.removeprefix("disk")) for oid in stack]
                 for rod, stack in self.layout.stacks(where).items()}
 
+    def executed(self) -> int:
+        """How many request ids the ledger holds (each ran once)."""
+        return len(self._acks)
+
+    def state(self) -> SimState:
+        """The world as it is now (see :class:`SimState`)."""
+        objects = {}
+        for oid, body in self._bodies.items():
+            pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
+            objects[oid] = (tuple(pos), tuple(orn))
+        return SimState(
+            joints=self.robot.joint_positions(), objects=objects,
+            grips=[(agent, g.object_id, *g.tool_to_object) for agent, g in self._grips.items()],
+            executed=[(rid, digest, ack) for rid, (digest, ack) in self._acks.items()])
+
+    def restore(self, state: SimState) -> None:
+        """Put the world back as ``state`` says (a state of this same scene: ValueError
+        naming what differs otherwise)."""
+        if set(state.objects) != set(self._bodies):
+            raise ValueError(f"a state of another world: its objects "
+                             f"{sorted(set(state.objects) ^ set(self._bodies))} differ")
+        unknown = [n for n in state.joints if not self.robot.has_joint(n)]
+        if unknown:
+            raise ValueError(f"a state of another robot: joints {unknown[:3]}")
+        for agent, grip in list(self._grips.items()):
+            self._allow_gripper(agent, self._bodies[grip.object_id], allow=True)
+        self._grips.clear()
+        self.robot.set_joint_positions(state.joints)
+        for oid, (pos, orn) in state.objects.items():
+            body = self._bodies[oid]
+            p.resetBasePositionAndOrientation(body, pos, orn, physicsClientId=self.client)
+            p.changeDynamics(body, -1, mass=0.0, physicsClientId=self.client)
+        for agent, oid, rel_pos, rel_orn in state.grips:
+            if agent not in ARM_AGENTS or oid not in self._bodies:
+                raise ValueError(f"a state of another world: {agent} holds {oid!r}")
+            self._grips[agent] = _Grip(oid, (rel_pos, rel_orn))
+            body = self._bodies[oid]
+            self._allow_gripper(agent, body, allow=False)
+            p.changeDynamics(body, -1, mass=0.1, physicsClientId=self.client)
+        self._acks = OrderedDict((rid, (digest, ack)) for rid, digest, ack in state.executed)
+
     # --- execution ------------------------------------------------------------------------
 
     def execute(self, request: ExecuteRequest) -> ExecuteAck:
@@ -275,15 +361,16 @@ class RobotSim:
         own ledger of what it executed, so that no id moves the arm twice even past the
         node cache's reach, and an id reused for a different trajectory is refused as a
         duplicate instead of being mistaken for a retry."""
+        digest = _digest(request)
         seen = self._acks.get(request.request_id)
         if seen is not None:
             first, ack = seen
-            if first == request:
+            if first == digest:
                 return ack
             return _ack(request, Outcome.REJECTED, FailureReason.DUPLICATE,
                         f"request id {request.request_id!r} was used for a different request")
         ack = self._execute(request)
-        self._acks[request.request_id] = (request, ack)
+        self._acks[request.request_id] = (digest, ack)
         if len(self._acks) > ACK_MEMORY:
             self._acks.popitem(last=False)
         return ack

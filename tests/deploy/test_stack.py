@@ -210,6 +210,29 @@ def test_a_killed_motion_planner_is_restarted_and_the_mission_succeeds(
     assert report["messages"]["recorded"] >= report["messages"]["sent"]
 
 
+def test_a_killed_robot_resumes_its_world_and_the_mission_succeeds(tmp_path: Path) -> None:
+    """SIGKILL of the simulator with a ring in its hand: the restarted one resumes the
+    saved world (not the scene's start, which made the mission fail), and no command runs
+    twice: every execute request id has one answer, however often it was asked."""
+    mission, record, report_path = _start(tmp_path, 2)
+    try:
+        again = mission.kill_midway("robot", r"\[graph +0\] pick_right")
+        resumed = mission.wait_line(r"\[robot\] eaog robot: resumed the world of \S+robot\.json"
+                                    r" \((\d+) commands executed before\)")
+    except BaseException:
+        mission.close()
+        raise
+    report = mission.succeeded(report_path)
+    assert int(resumed.group(1)) >= 2  # at least the approach and the grasp
+    assert {s["name"]: s["pid"] for s in report["services"]}["robot"] == again
+    acks: dict[str, set[bytes]] = {}
+    for message in open_recording(record).messages():
+        if message.key.startswith("eaog/robot/") and message.key.endswith("/execute/rep"):
+            request_id = json.loads(message.payload)["request_id"]
+            acks.setdefault(request_id, set()).add(message.payload)
+    assert acks and all(len(answers) == 1 for answers in acks.values())
+
+
 def test_a_killed_recorder_leaves_a_readable_cut_file(tmp_path: Path,
                                                      router: RouterProcess) -> None:
     mission, record, report_path = _start(tmp_path, 2)

@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator, Sequence
+from pathlib import Path
 
+import msgspec
 import numpy as np
 import pybullet as p
 import pytest
@@ -16,12 +18,13 @@ from eaog.protocol.messages import (
     ExecuteRequest,
     FailureReason,
     GripperCommand,
+    ObjectState,
     Outcome,
     Trajectory,
 )
 from eaog.services.pr2.model import BASE_JOINTS, HOME, Pr2, connect, gripper_angle_for_gap
 from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
-from eaog.services.robot.sim import RobotSim
+from eaog.services.robot.sim import RobotSim, load_state, save_state
 
 LAYOUT = HanoiLayout(3)
 #: Polar angle on the ring's rim where the right hand pinches the wall (towards the robot).
@@ -359,3 +362,54 @@ def test_camera_frame_has_metric_depth(sim: RobotSim) -> None:
     assert float(frame.depth[v, u]) == pytest.approx(along, abs=2e-4)
     background = frame.segmentation < 0
     assert background.any() and np.allclose(frame.depth[background], frame.far, rtol=1e-5)
+
+
+def test_a_saved_world_resumes_holding_what_it_held_and_never_runs_an_id_twice(
+        sim: RobotSim, ik_right: ArmIK, tmp_path: Path) -> None:
+    """A robot killed with a ring in its hand and restarted from its saved state: the new
+    simulator is where the old one was, carries the ring on, and answers a retried command
+    with the first ack instead of moving again."""
+    ring, grasp = grasp_top_ring(sim, ik_right)
+    lift = ik_right.solve(rim(ring, 1, THETA_A, dz=LAYOUT.clear_z - ring[2]), seed=grasp)
+    first = run(sim, "lift", "right_arm", [lift])
+    assert_ok(first)
+    save_state(tmp_path / "robot.json", sim.state())
+    assert not list(tmp_path.glob("*.tmp"))  # written whole, then renamed
+    with RobotSim(LAYOUT, hanoi_objects(LAYOUT)) as again:
+        assert again.holding("right_arm") is None  # a fresh world starts from the scene
+        again.restore(load_state(tmp_path / "robot.json"))
+        assert again.holding("right_arm") == "disk1" and again.executed() == sim.executed()
+        assert again.joint_states().positions == pytest.approx(sim.joint_states().positions)
+        for was, now in zip(sim.ground_truth(), again.ground_truth(), strict=True):
+            assert (now.object_id, now.attached_to) == (was.object_id, was.attached_to)
+            assert _pose(now) == pytest.approx(_pose(was), abs=1e-6)
+        assert again.stacks() == sim.stacks() == {"A": [3, 2], "B": [], "C": []}
+        assert run(again, "lift", "right_arm", [lift]) == first  # the retry: its first ack
+        assert again.arm_positions("right_arm") == pytest.approx(lift)
+        reused = run(again, "lift", "right_arm", [grasp])  # the id for another motion
+        assert reused.reason is FailureReason.DUPLICATE
+        # It carries on: the ring moves with the hand, and is released where it is put.
+        over_b = (*LAYOUT.rods["B"], LAYOUT.clear_z)
+        above_b = ik_right.solve(rim(over_b, 1, THETA_A), seed=lift)
+        on_b = LAYOUT.disk_center_on_rod("B", 0)
+        place = ik_right.solve(rim(on_b, 1, THETA_A, dz=0.002), seed=above_b)
+        assert_ok(run(again, "place", "right_arm", [above_b, place], GripperCommand.RELEASE,
+                      "disk1"))
+        assert again.stacks() == {"A": [3, 2], "B": [1], "C": []}
+
+
+def _pose(state: ObjectState) -> list[float]:
+    pose = state.pose
+    return [pose.position.x, pose.position.y, pose.position.z, pose.orientation.x,
+            pose.orientation.y, pose.orientation.z, pose.orientation.w]
+
+
+def test_a_state_of_another_world_is_refused(sim: RobotSim, tmp_path: Path) -> None:
+    state = sim.state()
+    other = msgspec.structs.replace(state, objects={**state.objects, "stranger": (
+        (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))})
+    with pytest.raises(ValueError, match="another world"):
+        sim.restore(other)
+    (tmp_path / "bad.json").write_text("{")
+    with pytest.raises(ValueError, match=r"bad\.json"):
+        load_state(tmp_path / "bad.json")
