@@ -142,6 +142,10 @@ def _carries_id(message_type: type[msgspec.Struct]) -> bool:
     return "request_id" in message_type.__struct_fields__
 
 
+#: How often a waiting call looks whether its callee restarted.
+_REBIRTH_POLL_S = 0.1
+
+
 def _check_size(sample: Sample, max_bytes: int) -> None:
     """A sample the bus left in zenoh for its size fails as the codec fails one."""
     if sample.oversize:
@@ -174,6 +178,10 @@ class Node:
         self._workers: list[Worker] = []
         self._served: set[str] = set()
         self._demuxes: dict[str, ReplyDemux] = {}
+        #: Service -> how often its token came back after this node saw it go (a restart),
+        #: watched from the first call on.
+        self._rebirths: dict[str, int] = {}
+        self._rebirths_watched = False
         self._bus: Bus = open_bus(self.config, name)
         _OPEN_NODES.add(self)
 
@@ -366,6 +374,10 @@ class Node:
         the *same* request (same id), which an idempotent server answers from its cache.
         Raises :class:`DeadlineExceeded` at the deadline; a reply that arrives after it is
         dropped and counted, never handed to a later call.
+
+        A callee that restarts meanwhile (its liveliness token gone, then back) is asked
+        again at once, not when the attempt ends: the new process never heard the request
+        (an attempt of a long call lasts minutes).
         """
         _check_type(rpc.requests, request)
         policy = policy or self.config.policy(rpc)
@@ -374,6 +386,8 @@ class Node:
         demux = self._reply_demux(rpc.replies, rpc.replies.key(**fields))
         payload = codec.encode(request)
         attempts = policy.retries + 1
+        callee = rpc.owner_of(**fields)
+        self._watch_rebirths()
         start = time.monotonic()
         slot = demux.register(request_id, start + policy.deadline_s)
         try:
@@ -382,7 +396,8 @@ class Node:
                     self._counters.bump("retries")
                 self._put(rpc.requests, req_key, payload, request_id.encode())
                 attempt_end = start + policy.deadline_s * (attempt + 1) / attempts
-                if slot.event.wait(max(0.0, attempt_end - time.monotonic())) or self._closed:
+                if self._await_reply(slot.event, attempt_end, callee, rpc.requests, req_key,
+                                     payload, request_id):
                     break
         finally:
             reply = demux.finish(request_id)
@@ -394,6 +409,46 @@ class Node:
             raise RequestRejected(req_key, request_id, reply.detail)
         assert isinstance(reply, rpc.reply)
         return reply
+
+    def _await_reply(self, replied: threading.Event, until: float, callee: str,
+                     channel: Channel[Any], req_key: str, payload: bytes,
+                     request_id: str) -> bool:
+        """Wait for the reply until ``until``; re-send at once each time ``callee``
+        restarts meanwhile. True when the reply came (or the node closed)."""
+        born = self._rebirths.get(callee, 0)
+        # Bounded: each pass waits a slice or ends the wait.
+        for _ in range(int(max(0.0, until - time.monotonic()) / _REBIRTH_POLL_S) + 2):
+            left = until - time.monotonic()
+            if replied.wait(max(0.0, min(left, _REBIRTH_POLL_S))) or self._closed:
+                return True
+            if left <= _REBIRTH_POLL_S:
+                return False
+            if self._rebirths.get(callee, 0) != born:
+                born = self._rebirths[callee]
+                self._counters.bump("restart_resends")
+                log.info("%s: %s restarted; asking it again for %r", self.name, callee,
+                         request_id)
+                self._put(channel, req_key, payload, request_id.encode())
+        return replied.is_set()
+
+    def _watch_rebirths(self) -> None:
+        """Count, per service, each return of its token after it went away."""
+        with self._lock:
+            if self._rebirths_watched:
+                return
+            self._check_open()
+            self._rebirths_watched = True
+            gone: set[str] = set()
+
+            def on_token(key: str, alive: bool) -> None:
+                service = key.rsplit("/", 1)[-1]
+                if not alive:
+                    gone.add(service)
+                elif service in gone:
+                    gone.discard(service)
+                    self._rebirths[service] = self._rebirths.get(service, 0) + 1
+
+            self._declared.append(self._bus.watch_tokens(keys.ALIVE.wildcard(), on_token))
 
     # --- liveliness -----------------------------------------------------------------------
 

@@ -76,6 +76,8 @@ class Counters(msgspec.Struct, frozen=True):
     backlog_drops: int = 0
     #: Requests re-published by :meth:`Node.call` after an attempt got no reply.
     retries: int = 0
+    #: ...and at once because the callee restarted (its token went and came back).
+    restart_resends: int = 0
     #: Unreadable requests answered ``Rejected``, and those without a readable request id
     #: (nobody to answer: counted only).
     rejected_requests: int = 0
@@ -89,10 +91,9 @@ class CounterBook:
         self._cond = threading.Condition()
         self._sent: dict[str, int] = {}
         self._received: dict[str, int] = {}
+        # Every count of Counters but the per-key ones, so no name is kept twice.
         self._scalars: dict[str, int] = dict.fromkeys(
-            ("late_replies", "duplicate_replies", "decode_errors", "handler_errors",
-             "handler_calls", "cached_replies", "backlog_drops", "retries",
-             "rejected_requests", "unanswerable_requests"), 0)
+            (f for f in Counters.__struct_fields__ if f not in ("sent", "received")), 0)
 
     def sent(self, key: str) -> None:
         with self._cond:

@@ -233,6 +233,21 @@ def test_a_killed_robot_resumes_its_world_and_the_mission_succeeds(tmp_path: Pat
     assert acks and all(len(answers) == 1 for answers in acks.values())
 
 
+def test_a_killed_tmp_interface_is_asked_again_at_once_and_the_mission_succeeds(
+        tmp_path: Path) -> None:
+    """The task planner's action call is re-sent to the restarted TMP Interface as soon as
+    its token is back, not after the attempt's 300 s (the issue measured 320 s)."""
+    mission, _, report_path = _start(tmp_path, 2)
+    try:
+        again = mission.kill_midway("tmp_interface", r"\[graph +0\] pick_right")
+    except BaseException:
+        mission.close()
+        raise
+    report = mission.succeeded(report_path)
+    assert {s["name"]: s["pid"] for s in report["services"]}["tmp_interface"] == again
+    assert report["mission_s"] < 300  # one attempt of the action call lasts 300 s
+
+
 def test_a_killed_recorder_leaves_a_readable_cut_file(tmp_path: Path,
                                                      router: RouterProcess) -> None:
     mission, record, report_path = _start(tmp_path, 2)

@@ -402,3 +402,36 @@ def test_a_service_serves_and_publishes_only_what_the_table_gives_it(
     tool = make_node("bench-tool")  # not a stack service: not held to the table
     tool.serve(keys.PLAN, plan_for, agent="right_arm")
     tool.publish(keys.KB_SNAPSHOT, KbSnapshot(revision=1, stamp=Stamp(0)))
+
+
+@BOTH
+def test_a_call_asks_a_restarted_callee_again_at_once(make_node: NodeFactory) -> None:
+    """The callee dies with the request in hand (its token goes) and a new one comes up:
+    the caller asks the new one at once, within the one attempt it has (retries=0), where
+    it used to wait the attempt out."""
+    started, release = threading.Event(), threading.Event()
+
+    def dying(update: KbUpdate) -> KbUpdateResult:
+        started.set()
+        release.wait(WAIT_S)
+        raise RuntimeError("killed before it could answer")
+
+    first, client = make_node("knowledge_base"), make_node("client")
+    first.serve(keys.KB_UPDATE, dying)
+    first.declare_alive("knowledge_base")
+    client.wait_for(["knowledge_base"], WAIT_S)
+    got: list[KbUpdateResult] = []
+    caller = threading.Thread(target=lambda: got.append(client.call(
+        keys.KB_UPDATE, KbUpdate("u-9", "test"), policy=CallPolicy(deadline_s=60.0, retries=0))))
+    caller.start()
+    assert started.wait(WAIT_S)
+    release.set()
+    first.close()
+    second = make_node("knowledge_base")
+    second.serve(keys.KB_UPDATE, lambda u: KbUpdateResult(u.request_id, Outcome.SUCCEEDED,
+                                                          revision=1))
+    second.declare_alive("knowledge_base")
+    caller.join(WAIT_S * 2)
+    assert got == [KbUpdateResult("u-9", Outcome.SUCCEEDED, revision=1)]
+    counters = client.counters()
+    assert counters.restart_resends == 1 and counters.retries == 0
