@@ -174,8 +174,7 @@ class Supervisor:
                                    or default_folder(profile.router.endpoint))
         #: What the services keep for their restarts (the robot's world): one folder per
         #: stack, made empty at the start, removed at the stop.
-        self.state_dir = default_folder(profile.router.endpoint).parent.parent / "state" / \
-            default_folder(profile.router.endpoint).name
+        self.state_dir = default_folder(profile.router.endpoint, "state")
         self._identities = [keys.SUPERVISOR, keys.OPERATOR,
                             *(s.token for s in profile.services), *profile.router.identities]
         #: None with an external router: nothing of ours to start, restart or stop.

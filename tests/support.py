@@ -71,14 +71,15 @@ class RouterProcess:
         stop_process(self.process, ROUTER_STOP_S)
 
 
-def start_router(*extra: str) -> RouterProcess:
-    """Spawn ``python -m eaog.services.transport.router`` on a free port; returns once it
-    printed its ``ready`` line (retries another port if one was taken meanwhile)."""
+def start_router(*extra: str, scheme: str = "tcp") -> RouterProcess:
+    """Spawn ``python -m eaog.services.transport.router`` on a free port (listening on
+    ``SCHEME/127.0.0.1:PORT``; ``endpoint`` still says ``tcp/``); returns once it printed
+    its ``ready`` line (retries another port if one was taken meanwhile)."""
     for _ in range(3):
         port = free_port()
         process = subprocess.Popen(
             [sys.executable, "-m", "eaog.services.transport.router",
-             "--listen", f"tcp/127.0.0.1:{port}", *extra],
+             "--listen", f"{scheme}/127.0.0.1:{port}", *extra],
             stdout=subprocess.PIPE, text=True)
         assert process.stdout is not None
         router = RouterProcess(process, port, line_queue(process.stdout))

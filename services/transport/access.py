@@ -364,13 +364,14 @@ def joining(config: TransportConfig, folder: AccessFolder, identity: str) -> Tra
     return msgspec.structs.replace(config, **changes)
 
 
-def default_folder(endpoint: str) -> Path:
-    """Where ``eaog up`` keeps the access folder of a stack whose router is ``endpoint``,
-    and where the operator's tools look for it: ``$XDG_STATE_HOME/eaog/access/HOST_PORT``
-    (``~/.local/state`` when unset)."""
+def default_folder(endpoint: str, kind: str = "access") -> Path:
+    """Where ``eaog up`` keeps a folder of the stack whose router is ``endpoint``:
+    ``$XDG_STATE_HOME/eaog/KIND/HOST_PORT`` (``~/.local/state`` when unset). ``access``
+    is where the operator's tools look for their credentials; ``state`` is what services
+    keep for their restarts."""
     state = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
     name = re.sub(r"[^A-Za-z0-9_.-]+", "_", endpoint.partition("/")[2] or endpoint)
-    return Path(state) / "eaog" / "access" / name
+    return Path(state) / "eaog" / kind / name
 
 
 def operator_config(endpoint: str, base: TransportConfig | None = None) -> TransportConfig:

@@ -140,6 +140,21 @@ def _start(tmp_path: Path, disks: int) -> tuple[Mission, Path, Path]:
 
 
 
+def _killed_midway(tmp_path: Path, service: str, after: str, *then: str
+                   ) -> tuple[dict[str, Any], Path, int, list[re.Match[str]]]:
+    """A 2-disk mission whose ``service`` is SIGKILLed once a line matching ``after``
+    appears: its report (the mission succeeded), its recording, the restarted pid, and the
+    lines matching ``then`` seen after the kill."""
+    mission, record, report_path = _start(tmp_path, 2)
+    try:
+        again = mission.kill_midway(service, after)
+        seen = [mission.wait_line(pattern) for pattern in then]
+    except BaseException:
+        mission.close()
+        raise
+    return mission.succeeded(report_path), record, again, seen
+
+
 def test_mission_on_the_stack_is_recorded_whole_and_redecided(tmp_path: Path) -> None:
     mission, record, report_path = _start(tmp_path, 3)
     report = mission.succeeded(report_path)
@@ -196,14 +211,9 @@ def test_mission_on_the_stack_is_recorded_whole_and_redecided(tmp_path: Path) ->
 
 def test_a_killed_motion_planner_is_restarted_and_the_mission_succeeds(
         tmp_path: Path) -> None:
-    mission, _, report_path = _start(tmp_path, 2)
-    try:
-        # The right arm picks first; the left arm's planner dies before its first plan.
-        again = mission.kill_midway("motion_planner_left_arm", r"\[graph +0\] pick_right")
-    except BaseException:
-        mission.close()
-        raise
-    report = mission.succeeded(report_path)
+    # The right arm picks first; the left arm's planner dies before its first plan.
+    report, _, again, _ = _killed_midway(tmp_path, "motion_planner_left_arm",
+                                         r"\[graph +0\] pick_right")
     pids = {s["name"]: s["pid"] for s in report["services"]}
     assert pids["motion_planner_left_arm"] == again
     # The killed planner's own count died with it; everything sent was still recorded.
@@ -214,15 +224,10 @@ def test_a_killed_robot_resumes_its_world_and_the_mission_succeeds(tmp_path: Pat
     """SIGKILL of the simulator with a ring in its hand: the restarted one resumes the
     saved world (not the scene's start, which made the mission fail), and no command runs
     twice: every execute request id has one answer, however often it was asked."""
-    mission, record, report_path = _start(tmp_path, 2)
-    try:
-        again = mission.kill_midway("robot", r"\[graph +0\] pick_right")
-        resumed = mission.wait_line(r"\[robot\] eaog robot: resumed the world of \S+robot\.json"
-                                    r" \((\d+) commands executed before\)")
-    except BaseException:
-        mission.close()
-        raise
-    report = mission.succeeded(report_path)
+    report, record, again, (resumed,) = _killed_midway(
+        tmp_path, "robot", r"\[graph +0\] pick_right",
+        r"\[robot\] eaog robot: resumed the world of \S+robot\.json"
+        r" \((\d+) commands executed before\)")
     assert int(resumed.group(1)) >= 2  # at least the approach and the grasp
     assert {s["name"]: s["pid"] for s in report["services"]}["robot"] == again
     acks: dict[str, set[bytes]] = {}
@@ -237,26 +242,14 @@ def test_a_killed_tmp_interface_is_asked_again_at_once_and_the_mission_succeeds(
         tmp_path: Path) -> None:
     """The task planner's action call is re-sent to the restarted TMP Interface as soon as
     its token is back, not after the attempt's 300 s (the issue measured 320 s)."""
-    mission, _, report_path = _start(tmp_path, 2)
-    try:
-        again = mission.kill_midway("tmp_interface", r"\[graph +0\] pick_right")
-    except BaseException:
-        mission.close()
-        raise
-    report = mission.succeeded(report_path)
+    report, _, again, _ = _killed_midway(tmp_path, "tmp_interface", r"\[graph +0\] pick_right")
     assert {s["name"]: s["pid"] for s in report["services"]}["tmp_interface"] == again
     assert report["mission_s"] < 300  # one attempt of the action call lasts 300 s
 
 
 def test_a_killed_recorder_leaves_a_readable_cut_file(tmp_path: Path,
                                                      router: RouterProcess) -> None:
-    mission, record, report_path = _start(tmp_path, 2)
-    try:
-        mission.kill_midway("recorder", r"\[graph +1\] ")
-    except BaseException:
-        mission.close()
-        raise
-    report = mission.succeeded(report_path)
+    report, record, _, _ = _killed_midway(tmp_path, "recorder", r"\[graph +1\] ")
     # The restarted recorder wrote a new file; its count is short of what was sent.
     assert report["recording"].endswith("run.1.mcap")
     assert report["messages"]["recorded"] < report["messages"]["sent"]

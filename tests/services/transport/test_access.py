@@ -286,16 +286,6 @@ def test_over_tls_only_the_stack_s_ca_and_credentials_get_in(tmp_path: Path) -> 
 def start_tls_router(folder: AccessFolder) -> RouterProcess:
     """A router listening on ``tls/127.0.0.1:PORT`` with the folder's certificate (the
     ``endpoint`` property says ``tcp/``: the same port)."""
-    from tests.support import free_port, line_queue
-
-    port = free_port()
-    process = subprocess.Popen(
-        [sys.executable, "-m", "eaog.services.transport.router", "--listen",
-         f"tls/127.0.0.1:{port}", "--users", str(folder.users), "--acl", str(folder.acl),
-         "--tls-certificate", str(folder.router_certificate), "--tls-key",
-         str(folder.router_key)], stdout=subprocess.PIPE, text=True)
-    assert process.stdout is not None
-    router = RouterProcess(process, port, line_queue(process.stdout))
-    line = router.lines.get(timeout=30)
-    assert line is not None and line.startswith("eaog router ready"), line
-    return router
+    return start_router("--users", str(folder.users), "--acl", str(folder.acl),
+                        "--tls-certificate", str(folder.router_certificate),
+                        "--tls-key", str(folder.router_key), scheme="tls")
