@@ -142,6 +142,11 @@ def _carries_id(message_type: type[msgspec.Struct]) -> bool:
     return "request_id" in message_type.__struct_fields__
 
 
+#: The counts a node reports in its NodeStats besides sent and received: the fields the two
+#: structs share, named once.
+_HEALTH = tuple(f for f in m.NodeStats.__struct_fields__
+                if f in Counters.__struct_fields__ and f not in ("sent", "received"))
+
 #: How often a waiting call looks whether its callee restarted.
 _REBIRTH_POLL_S = 0.1
 
@@ -222,9 +227,7 @@ class Node:
         """The counts of :class:`~eaog.protocol.messages.NodeStats` that say what went
         wrong (decode errors, rejected and unanswerable requests, drops, handler errors)."""
         counters = self.counters()
-        return {name: getattr(counters, name) for name in (
-            "decode_errors", "rejected_requests", "unanswerable_requests", "backlog_drops",
-            "handler_errors")}
+        return {name: getattr(counters, name) for name in _HEALTH}
 
     def wait_counters(self, predicate: Callable[[Counters], bool], timeout_s: float) -> bool:
         """Block until ``predicate(counters)`` holds (True) or ``timeout_s`` passes (False);
