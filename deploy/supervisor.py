@@ -47,7 +47,8 @@ from eaog.deploy.profile import (
     service_commands,
 )
 from eaog.protocol import keys
-from eaog.services.program import STATE_DIR_ENV, UsageError, program, program_of_command
+from eaog.services.persist import STATE_DIR_ENV
+from eaog.services.program import UsageError, program, program_of_command
 from eaog.services.transport import Node, NodeClosed, ServicesMissing, TransportConfig
 from eaog.services.transport.access import (
     CREDENTIALS_ENV,

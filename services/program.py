@@ -28,10 +28,6 @@ from eaog.services.transport.signals import run_until_stopped
 C = TypeVar("C")
 
 #: The service programs, each the package ``eaog.services.NAME`` (``eaog service NAME``).
-#: The folder where a stack's services keep what a restart must resume (the supervisor makes
-#: one per stack and sets it for each child; unset, as in one process, nothing is kept).
-STATE_DIR_ENV: Final = "EAOG_STATE_DIR"
-
 SERVICE_PROGRAMS: Final = ("recorder", "knowledge_base", "robot", "motion_planner",
                            "perception", "tmp_interface", "task_planner", "device")
 

@@ -26,7 +26,6 @@ thread: one lock serialises every handler, so the two arms never move at the sam
 from __future__ import annotations
 
 import argparse
-import os
 import threading
 import time
 from collections import OrderedDict
@@ -51,8 +50,9 @@ from eaog.protocol.messages import (
     Stamp,
     TruthRequest,
 )
+from eaog.services.persist import STATE_DIR_ENV, state_file
 from eaog.services.pr2.scene import PR2Task, rod_layout
-from eaog.services.program import STATE_DIR_ENV, Program
+from eaog.services.program import Program
 from eaog.services.robot.sim import AGENTS, RobotSim, frame_to_image, load_state, save_state
 from eaog.services.transport import Node, TransportConfig
 
@@ -149,8 +149,9 @@ def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Eve
     scene = config.load().scene
     with RobotSim(rod_layout(scene.objects), scene.objects, gui=config.gui) as sim, \
             Node(transport, name=SERVICE) as node:
-        if config.state_file is not None and os.path.exists(config.state_file):
-            sim.restore(load_state(config.state_file))
+        saved = None if config.state_file is None else load_state(config.state_file)
+        if saved is not None:
+            sim.restore(saved)
             print(f"eaog robot: resumed the world of {config.state_file} "
                   f"({sim.executed()} commands executed before)", flush=True)
         service = RobotService(sim, lambda joints: node.publish(keys.JOINT_STATES, joints),
@@ -178,10 +179,8 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
 
 def _configure(args: argparse.Namespace) -> RobotNodeConfig:
     task, params = task_choice(args)
-    state = args.state
-    if state is None and os.environ.get(STATE_DIR_ENV):
-        state = os.path.join(os.environ[STATE_DIR_ENV], "robot.json")
-    return RobotNodeConfig(task=task, params=params, gui=args.gui, state_file=state)
+    return RobotNodeConfig(task=task, params=params, gui=args.gui,
+                           state_file=state_file(args.state, "robot.json"))
 
 
 PROGRAM = Program(

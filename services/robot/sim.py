@@ -41,6 +41,7 @@ from eaog.protocol.messages import (
     Shape,
     Stamp,
 )
+from eaog.services.persist import read_state, write_atomic
 from eaog.services.pr2.grasp import grip_width, opening_for_wall
 from eaog.services.pr2.model import (
     ARM_AGENTS,
@@ -170,24 +171,15 @@ class SimState(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 
 def save_state(path: str | os.PathLike[str], state: SimState) -> None:
-    """Write ``state`` to ``path`` atomically (a temporary file, fsync, rename): a robot
-    killed at any instant leaves the previous state or this one, never half of one."""
-    temporary = f"{os.fspath(path)}.tmp"
-    fd = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "wb") as out:
-        out.write(msgspec.json.encode(state))
-        out.flush()
-        os.fsync(out.fileno())
-    os.replace(temporary, path)
+    """Write ``state`` to ``path`` atomically: a robot killed at any instant leaves the
+    previous state or this one, never half of one."""
+    write_atomic(path, msgspec.json.encode(state))
 
 
-def load_state(path: str | os.PathLike[str]) -> SimState:
-    """The state ``save_state`` wrote; ValueError naming the file when it is unreadable."""
-    try:
-        with open(path, "rb") as source:
-            return msgspec.json.decode(source.read(), type=SimState)
-    except (OSError, msgspec.DecodeError) as exc:
-        raise ValueError(f"robot state {os.fspath(path)}: {exc}") from exc
+def load_state(path: str | os.PathLike[str]) -> SimState | None:
+    """The state ``save_state`` wrote, None when there is none; ValueError naming the file
+    when it is unreadable."""
+    return read_state(path, SimState, "robot state")
 
 
 def _digest(request: ExecuteRequest) -> str:

@@ -7,15 +7,22 @@
   Interface past the action deadline counts as a failed hyper-arc (``timeout``).
 - Publishes: ``keys.PLANNER_STATUS`` after every decision (mission progress).
 - Liveliness: ``eaog/alive/task_planner``, once the TMP Interface is up.
+- State: with ``--journal FILE`` (default ``$EAOG_STATE_DIR/mission.jsonl``) every mission
+  is journaled (``journal.py``), and a restarted planner resumes the unfinished one at once,
+  without waiting to be asked: the robot goes on even when no operator is connected. The
+  run client's request, sent again when it sees the planner come back, gets that
+  mission's result.
 
     eaog service task_planner --connect tcp/127.0.0.1:7447
 """
 
 from __future__ import annotations
 
+import argparse
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import Future
 from typing import Final
 
 from eaog.graphs.check import check_file
@@ -31,8 +38,10 @@ from eaog.protocol.messages import (
     PlannerStatus,
     Stamp,
 )
+from eaog.services.persist import STATE_DIR_ENV, state_file
 from eaog.services.program import Program
-from eaog.services.task_planner.planner import TaskPlanner
+from eaog.services.task_planner.journal import Journaled, MissionJournal
+from eaog.services.task_planner.planner import Feasibility, TaskPlanner
 from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
 
 SERVICE: Final = "task_planner"
@@ -55,34 +64,99 @@ class TmpInterfaceClient:
 
 
 class TaskPlannerService:
-    def __init__(self, node: Node) -> None:
+    """Missions one at a time, each journaled when a journal is given, so that a restarted
+    planner resumes the mission the killed one was running (:meth:`resume`) and answers a
+    retried request id with that mission's result."""
+
+    def __init__(self, node: Node, journal: MissionJournal | None = None) -> None:
         self._node = node
-        self._feasibility = TmpInterfaceClient(node)
+        self._client = TmpInterfaceClient(node)
+        self._journal = journal
+        self._one_at_a_time = threading.Lock()
+        self._guard = threading.Lock()
+        #: The mission running now: its request id and where its result will be.
+        self._running: tuple[str, Future[MissionResult]] | None = None
+
+    def resume(self) -> str | None:
+        """Go on, in a thread of its own, with the journaled mission that did not end; its
+        mission name, or None when there is none."""
+        if self._journal is None:
+            return None
+        log = self._journal.read()
+        if log.began is None or log.ended is not None:
+            return None
+        began, done = log.began, log.results
+        future = self._claim(began.mission.request_id)
+        threading.Thread(target=self._run_into, args=(future, began.mission, done,
+                                                      began.started_ns),
+                         name="task_planner:resumed", daemon=True).start()
+        return f"{began.mission.mission} ({len(done)} hyper-arc request(s) answered before)"
 
     def mission(self, request: MissionRequest) -> MissionResult:
+        with self._guard:
+            running = self._running
+        if running is not None and running[0] == request.request_id:
+            return running[1].result()  # the resumed mission, asked for again
+        if self._journal is not None:
+            log = self._journal.read()
+            if (log.ended is not None and log.began is not None
+                    and log.began.mission.request_id == request.request_id):
+                return log.ended  # ended before a restart: the reply cache died with it
+        future = self._claim(request.request_id)
+        self._run_into(future, request, [], time.time_ns())
+        return future.result()
+
+    def _claim(self, request_id: str) -> Future[MissionResult]:
+        future: Future[MissionResult] = Future()
+        with self._guard:
+            self._running = (request_id, future)
+        return future
+
+    def _run_into(self, future: Future[MissionResult], request: MissionRequest,
+                  done: list[ActionResult], started_ns: int) -> None:
+        with self._one_at_a_time:
+            try:
+                result = self._run(request, done, started_ns)
+            except Exception as exc:  # a journal that does not fit the graph any more
+                result = MissionResult(request.request_id, Outcome.FAILED,
+                                       detail=f"cannot resume the mission: {exc}")
+            if self._journal is not None:
+                self._journal.ended(result)
+            future.set_result(result)
+
+    def _run(self, request: MissionRequest, done: list[ActionResult],
+             started_ns: int) -> MissionResult:
+        if self._journal is not None and not done:
+            self._journal.begin(request, started_ns)
         known = shipped_tasks()
         if request.task not in known:  # a name, never a path (replies must not probe files)
             return MissionResult(request.request_id, Outcome.REJECTED,
                                  detail=f"unknown task {request.task[:80]!r} (known: "
                                  f"{', '.join(known)})")
+        feasibility: Feasibility = self._client
+        if self._journal is not None:
+            feasibility = Journaled(self._client, self._journal, done)
         try:
             path = resolve_graph(request.task)
             problems = check_file(path)
             if problems:
                 raise ValueError("; ".join(str(p) for p in problems))
-            planner = TaskPlanner(load(path), self._feasibility, request.parameters,
+            planner = TaskPlanner(load(path), feasibility, request.parameters,
                                   request.max_depth, mission=request.mission)
         except (FileNotFoundError, ValueError) as exc:
             return MissionResult(request.request_id, Outcome.REJECTED, detail=str(exc))
-        planner.progress = self._status_publisher(planner)
+        planner.progress = self._status_publisher(planner, feasibility)
         report = planner.run()
+        report.wall_s = (time.time_ns() - started_ns) / 1e9  # across restarts
         return MissionResult(request.request_id,
                              Outcome.SUCCEEDED if report.success else Outcome.FAILED, report,
                              report.message)
 
-    def _status_publisher(self, planner: TaskPlanner
+    def _status_publisher(self, planner: TaskPlanner, feasibility: Feasibility
                           ) -> Callable[[ActionRequest, ActionResult], None]:
         def publish(request: ActionRequest, result: ActionResult) -> None:
+            if isinstance(feasibility, Journaled) and feasibility.last_replayed:
+                return  # published by the planner that ran it
             self._node.publish(keys.PLANNER_STATUS, PlannerStatus(
                 stamp=Stamp.from_ns(time.time_ns()), mission=planner.mission,
                 depth=planner.network.depth, graph_index=request.graph_index,
@@ -93,20 +167,32 @@ class TaskPlannerService:
         return publish
 
 
-def run(transport: TransportConfig, stop: threading.Event, start_timeout_s: float = 240.0,
+def run(journal: str | None, transport: TransportConfig, stop: threading.Event,
+        start_timeout_s: float = 240.0,
         ready: Callable[[TaskPlannerService], None] | None = None) -> None:
     with Node(transport, name=SERVICE) as node:
         if not node.wait_for(NEEDS, start_timeout_s, stop):
             return
-        service = TaskPlannerService(node)
+        service = TaskPlannerService(node, None if journal is None else MissionJournal(journal))
         node.serve(keys.MISSION, service.mission)
         node.declare_alive(SERVICE)
+        resumed = service.resume()
+        if resumed is not None:
+            print(f"eaog task_planner: resuming mission {resumed}", flush=True)
         if ready is not None:
             ready(service)
         stop.wait()
 
 
+def _arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--journal", metavar="FILE",
+                        help="journal each mission here and resume an unfinished one at start "
+                        f"(default ${STATE_DIR_ENV}/mission.jsonl when that is set, as the "
+                        "supervisor does)")
+
+
 PROGRAM = Program(
-    SERVICE, "The Task Planner: missions on the AND/OR graph network.", lambda parser: None,
-    lambda args: None, lambda config, transport, stop, ready: run(transport, stop, ready=ready),
-    lambda config, service: "serving missions")
+    SERVICE, "The Task Planner: missions on the AND/OR graph network.", _arguments,
+    lambda args: state_file(args.journal, "mission.jsonl"),
+    lambda journal, transport, stop, ready: run(journal, transport, stop, ready=ready),
+    lambda journal, service: "serving missions" + (f", journal {journal}" if journal else ""))

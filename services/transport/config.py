@@ -20,6 +20,7 @@ import zenoh
 
 from eaog.protocol import keys
 from eaog.protocol.keys import CallPolicy, Rpc
+from eaog.services.persist import STATE_DIR_ENV
 from eaog.services.transport.access import (
     CREDENTIALS_ENV,
     TLS_ROOT_CA_ENV,
@@ -110,6 +111,10 @@ class TransportConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
     tls_root_ca: str | None = None
     tls_certificate: str | None = None
     tls_private_key: str | None = None
+    #: A folder where a service keeps the count of what it sent (``sent.SERVICE``), so the
+    #: count goes on across its restarts and ``sent == recorded`` still holds after one.
+    #: Default ``$EAOG_STATE_DIR`` (the supervisor's state folder); ``None``: not kept.
+    state_dir: str | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in _DEFAULT_LISTEN:
@@ -251,6 +256,9 @@ def transport_from_args(parser: argparse.ArgumentParser, args: argparse.Namespac
         config = msgspec.structs.replace(config, connect=tuple(args.connect))
     credentials = getattr(args, "credentials", None) or os.environ.get(CREDENTIALS_ENV)
     root_ca = getattr(args, "tls_root_ca", None) or os.environ.get(TLS_ROOT_CA_ENV)
+    kept = os.environ.get(STATE_DIR_ENV)
+    if kept and config.state_dir is None and config.mode != "router":
+        config = msgspec.structs.replace(config, state_dir=kept)
     try:
         if credentials and config.mode != "router":
             config = msgspec.structs.replace(config, credentials=str(credentials))

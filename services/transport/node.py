@@ -45,6 +45,7 @@ import msgspec
 from eaog.protocol import codec, keys
 from eaog.protocol import messages as m
 from eaog.protocol.keys import CallPolicy, Channel, Rpc, Topic
+from eaog.services.persist import Tally
 from eaog.services.transport.bus import Bus, BusClosed, Declared, Sample, open_bus
 from eaog.services.transport.config import TransportConfig
 from eaog.services.transport.plumbing import (
@@ -187,6 +188,7 @@ class Node:
         #: watched from the first call on.
         self._rebirths: dict[str, int] = {}
         self._rebirths_watched = False
+        self._tallies: list[Tally] = []
         self._bus: Bus = open_bus(self.config, name)
         _OPEN_NODES.add(self)
 
@@ -214,6 +216,8 @@ class Node:
         for worker in self._workers:
             worker.stop()
         self._bus.close()
+        for tally in self._tallies:
+            tally.close()
 
     @property
     def closed(self) -> bool:
@@ -465,10 +469,12 @@ class Node:
         declarations travel in order, so whoever sees the token can already reach the
         service's subscribers."""
 
+        before = self._keep_sent(service)
+
         def own_stats(request: m.StatsRequest) -> m.NodeStats:
             counters = self.counters()
             return m.NodeStats(request_id=request.request_id, service=service,
-                               pid=os.getpid(), sent=sum(counters.sent.values()) + 1,
+                               pid=os.getpid(), sent=before + sum(counters.sent.values()) + 1,
                                received=sum(counters.received.values()), detail=detail,
                                parameters=dict(parameters or {}), **self.health())
 
@@ -477,6 +483,19 @@ class Node:
         with self._lock:
             self._check_open()
             self._tokens.append(self._bus.declare_token(key))
+
+    def _keep_sent(self, service: str) -> int:
+        """With a state folder, keep this service's count of sends in it (``sent.SERVICE``)
+        and return what its earlier processes sent: its stats then count across restarts.
+        The file is rewritten on every send (one ``pwrite``), never behind by more than the
+        send under way when a kill comes."""
+        if self.config.state_dir is None:
+            return 0
+        tally = Tally(os.path.join(self.config.state_dir, f"sent.{service}"))
+        before = tally.before
+        self._tallies.append(tally)
+        self._counters.keep_sent(lambda total: tally.write(before + total))
+        return before
 
     def wait_for(self, services: Iterable[str], timeout_s: float,
                  stop: threading.Event | None = None) -> bool:

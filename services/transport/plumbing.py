@@ -90,6 +90,9 @@ class CounterBook:
     def __init__(self) -> None:
         self._cond = threading.Condition()
         self._sent: dict[str, int] = {}
+        self._sent_total = 0
+        #: Called with the running total under the lock after each send (a Tally).
+        self._on_sent: Callable[[int], None] | None = None
         self._received: dict[str, int] = {}
         # Every count of Counters but the per-key ones, so no name is kept twice.
         self._scalars: dict[str, int] = dict.fromkeys(
@@ -98,7 +101,17 @@ class CounterBook:
     def sent(self, key: str) -> None:
         with self._cond:
             self._sent[key] = self._sent.get(key, 0) + 1
+            self._sent_total += 1
+            if self._on_sent is not None:
+                self._on_sent(self._sent_total)
             self._cond.notify_all()
+
+    def keep_sent(self, write: Callable[[int], None]) -> None:
+        """From now on hand ``write`` the running total of sends, in order (under the lock,
+        so two threads never write an older total after a newer one)."""
+        with self._cond:
+            self._on_sent = write
+            write(self._sent_total)
 
     def received(self, key: str) -> None:
         with self._cond:

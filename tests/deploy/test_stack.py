@@ -216,8 +216,8 @@ def test_a_killed_motion_planner_is_restarted_and_the_mission_succeeds(
                                          r"\[graph +0\] pick_right")
     pids = {s["name"]: s["pid"] for s in report["services"]}
     assert pids["motion_planner_left_arm"] == again
-    # The killed planner's own count died with it; everything sent was still recorded.
-    assert report["messages"]["recorded"] >= report["messages"]["sent"]
+    # The killed planner's count lives on in the state folder: nothing sent is unaccounted.
+    assert report["messages"]["recorded"] == report["messages"]["sent"]
 
 
 def test_a_killed_robot_resumes_its_world_and_the_mission_succeeds(tmp_path: Path) -> None:
@@ -236,6 +236,7 @@ def test_a_killed_robot_resumes_its_world_and_the_mission_succeeds(tmp_path: Pat
             request_id = json.loads(message.payload)["request_id"]
             acks.setdefault(request_id, set()).add(message.payload)
     assert acks and all(len(answers) == 1 for answers in acks.values())
+    assert report["messages"]["recorded"] == report["messages"]["sent"]
 
 
 def test_a_killed_tmp_interface_is_asked_again_at_once_and_the_mission_succeeds(
@@ -245,6 +246,27 @@ def test_a_killed_tmp_interface_is_asked_again_at_once_and_the_mission_succeeds(
     report, _, again, _ = _killed_midway(tmp_path, "tmp_interface", r"\[graph +0\] pick_right")
     assert {s["name"]: s["pid"] for s in report["services"]}["tmp_interface"] == again
     assert report["mission_s"] < 300  # one attempt of the action call lasts 300 s
+    assert report["messages"]["recorded"] == report["messages"]["sent"]
+
+
+def test_a_killed_task_planner_resumes_the_mission_from_its_journal(tmp_path: Path) -> None:
+    """SIGKILL of the task planner mid-mission: the restarted one resumes the journaled
+    mission on its own (before the run client asks again), the client's re-sent request
+    gets that mission's result, no hyper-arc runs twice, and the counts span the restart."""
+    report, record, again, (resumed,) = _killed_midway(
+        tmp_path, "task_planner", r"\[graph +1\] ",
+        r"\[task_planner\] eaog task_planner: resuming mission \S+ \((\d+) hyper-arc")
+    assert int(resumed.group(1)) >= 2
+    assert {s["name"]: s["pid"] for s in report["services"]}["task_planner"] == again
+    assert report["depth"] == report["optimal_depth"] == 3
+    requests: dict[str, set[bytes]] = {}
+    for message in open_recording(record).messages():
+        if message.key == "eaog/tmpi/action/rep":
+            requests.setdefault(json.loads(message.payload)["request_id"], set()).add(
+                message.payload)
+    assert requests and all(len(answers) == 1 for answers in requests.values())
+    messages = report["messages"]
+    assert messages["sent"] == messages["recorded"]
 
 
 def test_a_killed_recorder_leaves_a_readable_cut_file(tmp_path: Path,
