@@ -12,6 +12,7 @@ revision; subscribes to ``eaog/perception/detections``.
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from collections.abc import Iterable, Sequence
 
 import msgspec
@@ -32,6 +33,23 @@ from eaog.protocol.messages import (
     Vec3,
 )
 
+#: Update answers kept for retried request ids (oldest forgotten first): a retry comes
+#: within a call's deadline, long before this many other updates.
+ANSWERS_KEPT = 4096
+
+
+class KbState(msgspec.Struct, forbid_unknown_fields=True):
+    """Everything a restarted KB must resume: its revision (mirrors and compare-and-set
+    writers go by it), facts, objects, the robot, and the answers to recent update ids."""
+
+    revision: int
+    facts: list[Fact]
+    objects: list[ObjectState]
+    robot: RobotState
+    answers: list[KbUpdateResult]
+    perception_updates: int = 0
+    perception_rejected: int = 0
+
 
 def _fact_key(fact: Fact) -> tuple[str, tuple[str, ...]]:
     return (fact.predicate, tuple(fact.args))
@@ -51,7 +69,7 @@ class KnowledgeBase:
         self._objects: dict[str, ObjectState] = {o.object_id: o for o in objects}
         self._facts: dict[tuple[str, tuple[str, ...]], Fact] = {_fact_key(f): f for f in facts}
         self._robot = robot or RobotState()
-        self._answers: dict[str, KbUpdateResult] = {}
+        self._answers: OrderedDict[str, KbUpdateResult] = OrderedDict()
         self.perception_updates = 0
         self.perception_rejected = 0
         self.last_rejected: list[str] = []  # ids the gate refused in the last frame
@@ -59,6 +77,23 @@ class KnowledgeBase:
         self.gate_m = 0.01
         self.max_sigma_m = 0.005
         self.fixed_categories = frozenset(fixed_categories)
+
+    # --- keeping ----------------------------------------------------------------------------
+
+    def state(self) -> KbState:
+        return KbState(self.revision, list(self._facts.values()), list(self._objects.values()),
+                       self._robot, list(self._answers.values()), self.perception_updates,
+                       self.perception_rejected)
+
+    def restore(self, state: KbState) -> None:
+        """Take the saved state whole; the map (fixed categories, gates) stays this KB's."""
+        self.revision = state.revision
+        self._facts = {_fact_key(f): f for f in state.facts}
+        self._objects = {o.object_id: o for o in state.objects}
+        self._robot = state.robot
+        self._answers = OrderedDict((a.request_id, a) for a in state.answers)
+        self.perception_updates = state.perception_updates
+        self.perception_rejected = state.perception_rejected
 
     # --- reading ----------------------------------------------------------------------------
 
@@ -104,6 +139,8 @@ class KnowledgeBase:
             self.revision += 1
             result = KbUpdateResult(request.request_id, Outcome.SUCCEEDED, self.revision)
         self._answers[request.request_id] = result
+        while len(self._answers) > ANSWERS_KEPT:
+            self._answers.popitem(last=False)
         return result
 
     def apply_detections(self, detections: Detections) -> list[str]:

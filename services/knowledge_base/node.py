@@ -7,6 +7,10 @@
   perception through the gate, as a request so that whoever asked to look knows the KB has
   the result.
 - Liveliness: ``eaog/alive/knowledge_base``, declared after everything above is served.
+- State: with ``--state FILE`` (default ``$EAOG_STATE_DIR/knowledge_base.json``) the KB is
+  saved atomically at every new revision, before the snapshot goes out or the update is
+  answered, and resumed at start: a restarted KB goes on at its revision with its facts
+  (not the scene's start, which would tell the planners the rings are back on rod A).
 
     eaog service knowledge_base --connect tcp/127.0.0.1:7447 --task hanoi --params disks=3
 """
@@ -18,6 +22,8 @@ import threading
 from collections.abc import Callable
 from typing import Final
 
+import msgspec
+
 from eaog.graphs.task import add_task_arguments, task_choice
 from eaog.protocol import keys
 from eaog.protocol.messages import (
@@ -28,7 +34,8 @@ from eaog.protocol.messages import (
     KbUpdate,
     KbUpdateResult,
 )
-from eaog.services.knowledge_base.kb import KnowledgeBase
+from eaog.services.knowledge_base.kb import KbState, KnowledgeBase
+from eaog.services.persist import STATE_DIR_ENV, read_state, state_file, write_atomic
 from eaog.services.pr2.scene import PR2Task
 from eaog.services.program import Program
 from eaog.services.transport import Node, TransportConfig
@@ -37,7 +44,9 @@ SERVICE: Final = "knowledge_base"
 
 
 class KnowledgeBaseConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """What the service starts with: the task whose world it holds."""
+    """What the service starts with: the task whose world it holds, and where it keeps it."""
+
+    state_file: str | None = None
 
 
 def task_kb(config: PR2Task) -> KnowledgeBase:
@@ -56,8 +65,10 @@ class KnowledgeBaseService:
     snapshots leave in revision order (a mirror never sees the world go back in time).
     """
 
-    def __init__(self, kb: KnowledgeBase, publish: Callable[[KbSnapshot], None]) -> None:
+    def __init__(self, kb: KnowledgeBase, publish: Callable[[KbSnapshot], None],
+                 state_file: str | None = None) -> None:
         self._kb = kb
+        self._state_file = state_file
         self._publish = publish
         self._lock = threading.Lock()
         self._published = -1
@@ -95,6 +106,8 @@ class KnowledgeBaseService:
             self._publish_locked()
 
     def _publish_locked(self) -> None:
+        if self._state_file is not None:  # before anyone hears of the revision
+            write_atomic(self._state_file, msgspec.json.encode(self._kb.state()))
         snapshot = self._kb.snapshot()
         self._publish(snapshot)
         self._published = snapshot.revision
@@ -104,9 +117,16 @@ def run(config: KnowledgeBaseConfig, transport: TransportConfig, stop: threading
         ready: Callable[[KnowledgeBaseService], None] | None = None) -> None:
     """Serve the KB until ``stop`` is set; the Node is closed on every way out (a process
     that leaves a zenoh session open hangs at exit)."""
+    kb = task_kb(config)
+    saved = None if config.state_file is None else read_state(config.state_file, KbState,
+                                                              "knowledge base state")
+    if saved is not None:
+        kb.restore(saved)
+        print(f"eaog knowledge_base: resumed revision {kb.revision} of {config.state_file}",
+              flush=True)
     with Node(transport, name=SERVICE) as node:
         service = KnowledgeBaseService(
-            task_kb(config), lambda snapshot: node.publish(keys.KB_SNAPSHOT, snapshot))
+            kb, lambda snapshot: node.publish(keys.KB_SNAPSHOT, snapshot), config.state_file)
         node.serve(keys.KB_QUERY, service.query)
         node.serve(keys.KB_UPDATE, service.update)
         node.serve(keys.KB_DETECT, service.detect)
@@ -117,13 +137,22 @@ def run(config: KnowledgeBaseConfig, transport: TransportConfig, stop: threading
         stop.wait()
 
 
+def _arguments(parser: argparse.ArgumentParser) -> None:
+    add_task_arguments(parser)
+    parser.add_argument("--state", metavar="FILE",
+                        help="save the KB here at every revision and resume it at start "
+                        f"(default ${STATE_DIR_ENV}/knowledge_base.json when that is set, as "
+                        "the supervisor does)")
+
+
 def _configure(args: argparse.Namespace) -> KnowledgeBaseConfig:
     task, params = task_choice(args)
-    return KnowledgeBaseConfig(task=task, params=params)
+    return KnowledgeBaseConfig(task=task, params=params,
+                               state_file=state_file(args.state, "knowledge_base.json"))
 
 
 PROGRAM = Program(
     SERVICE, "The Knowledge Base: facts and poses under one revision, perception gated.",
-    add_task_arguments, _configure, run,
+    _arguments, _configure, run,
     lambda config, service: f"{config.task} {config.load().params}, revision "
                             f"{service.revision}")

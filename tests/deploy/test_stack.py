@@ -249,6 +249,24 @@ def test_a_killed_tmp_interface_is_asked_again_at_once_and_the_mission_succeeds(
     assert report["messages"]["recorded"] == report["messages"]["sent"]
 
 
+def test_a_killed_knowledge_base_resumes_its_revision_and_the_mission_succeeds(
+        tmp_path: Path) -> None:
+    """The restarted KB goes on at its revision with its facts, not the scene's start."""
+    report, _, again, (resumed,) = _killed_midway(
+        tmp_path, "knowledge_base", r"\[graph +1\] ",
+        r"\[knowledge_base\] eaog knowledge_base: resumed revision (\d+)")
+    assert int(resumed.group(1)) > 0
+    assert {s["name"]: s["pid"] for s in report["services"]}["knowledge_base"] == again
+    assert report["depth"] == report["optimal_depth"] == 3
+    assert report["messages"]["sent"] == report["messages"]["recorded"]
+
+
+def test_a_killed_perception_is_restarted_and_the_mission_succeeds(tmp_path: Path) -> None:
+    report, _, again, _ = _killed_midway(tmp_path, "perception", r"\[graph +1\] ")
+    assert {s["name"]: s["pid"] for s in report["services"]}["perception"] == again
+    assert report["messages"]["sent"] == report["messages"]["recorded"]
+
+
 def test_a_killed_task_planner_resumes_the_mission_from_its_journal(tmp_path: Path) -> None:
     """SIGKILL of the task planner mid-mission: the restarted one resumes the journaled
     mission on its own (before the run client asks again), the client's re-sent request

@@ -2,18 +2,25 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import pytest
+
 from eaog.protocol.messages import (
     Detection,
     Detections,
     Fact,
     FailureReason,
+    KbSnapshot,
     KbUpdate,
     Outcome,
     Pose,
     Stamp,
     Vec3,
 )
-from eaog.services.knowledge_base.kb import KnowledgeBase
+from eaog.services.knowledge_base.kb import ANSWERS_KEPT, KbState, KnowledgeBase
+from eaog.services.knowledge_base.node import KnowledgeBaseService
+from eaog.services.persist import read_state
 from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
 
 
@@ -68,3 +75,34 @@ def test_perception_never_moves_the_map() -> None:
                                                       Vec3(0.02, 0.02, 0.1), 0.001)])
     assert kb.apply_detections(seen) == []
     assert kb.object("rodA").pose.position == rod
+
+
+def test_a_restarted_kb_resumes_its_revision_facts_and_answers(tmp_path: Path) -> None:
+    """The service saves the KB at every revision; a new process resuming the file is the
+    same KB: revision, facts, poses, and a retried update answered, not applied again."""
+    state = tmp_path / "kb.json"
+    published: list[KbSnapshot] = []
+    service = KnowledgeBaseService(_kb(), published.append, str(state))
+    update = KbUpdate("u1", "test", add_facts=[Fact("holding", ["right_arm", "disk1"])],
+                      remove_facts=[Fact("on", ["disk1", "rodA"])])
+    first = service.update(update)
+    at = next(o for o in published[-1].objects if o.object_id == "disk1").pose.position
+    assert service.detect(_seen(at.x + 0.004, at.y)).accepted == ["disk1"]
+    saved = read_state(state, KbState, "kb")
+    assert saved is not None and saved.revision == published[-1].revision == 2
+    again = _kb()
+    again.restore(saved)
+    assert again.snapshot().facts == published[-1].facts
+    assert again.snapshot().objects == published[-1].objects
+    assert again.update(update) == first and again.revision == 2
+    state.write_text("{not json", encoding="utf-8")
+    with pytest.raises(ValueError, match=r"kb .*kb\.json"):
+        read_state(state, KbState, "kb")
+
+
+def test_update_answers_are_bounded() -> None:
+    kb = _kb()
+    for n in range(ANSWERS_KEPT + 10):
+        kb.update(KbUpdate(f"u{n}", "test", add_facts=[Fact("clean", [f"g{n}"])]))
+    assert len(kb.state().answers) == ANSWERS_KEPT
+    assert kb.state().answers[0].request_id == "u10"
