@@ -68,6 +68,11 @@ _SLICE_S: Final = 0.1
 _CONNECT_SLICE_S: Final = 1.0
 #: How long to wait for a child after SIGKILL, and for its output to drain.
 _KILL_WAIT_S: Final = 10.0
+#: A child whose token went while its process still runs is hung (SIGSTOP, a frozen
+#: process: the router drops a session only when its lease ran out without keep-alives)
+#: once this much longer has passed without its exit: a process that is ending on its own
+#: is reaped well within it.
+_HUNG_GRACE_S: Final = 2.0
 #: The line ``eaog.services.transport.router`` prints once it listens.
 _ROUTER_READY: Final = "eaog router ready"
 
@@ -130,6 +135,8 @@ class _Child:
         self.started_at = 0.0
         self.restart_due: float | None = None
         self.gave_up = False
+        #: When its token went while this generation ran (and which generation), if it did.
+        self.silent_since: tuple[float, int] | None = None
 
     def running(self) -> bool:
         return self.proc is not None and not self.exited.is_set()
@@ -200,6 +207,10 @@ class Supervisor:
             for s, argv in zip(profile.services, service_commands(profile, self._values),
                                strict=True)]
         self._waves = self._start_waves()
+        self._by_token = {c.token: c for c in self._services}
+        #: Whether the router's token is present: without the router every token is gone,
+        #: and that says nothing about the services.
+        self._router_present = True
 
     # --- public ---------------------------------------------------------------------------
 
@@ -255,6 +266,8 @@ class Supervisor:
         except BaseException:
             self.stop()
             raise
+        assert self._node is not None
+        self._node.watch_alive(self._on_token)
         if self._router is None:
             self.say(f"stack up: {len(self._services)} service(s) alive, external router at "
                      f"{self.profile.router.endpoint}")
@@ -272,6 +285,7 @@ class Supervisor:
             if end is not None and now >= end:
                 return
             self._restart_due_children(now)
+            self._kill_hung_children(now)
             try:
                 child, generation, returncode = self._events.get(timeout=_SLICE_S)
             except queue.Empty:
@@ -535,6 +549,40 @@ class Supervisor:
         delay = child.restart.delay_s(child.restarts)
         child.restart_due = time.monotonic() + delay
         self.say(f"{child.name} {how}; restart {child.restarts + 1} of {limit} in {delay:g} s")
+
+    def _on_token(self, token: str, present: bool) -> None:
+        """A service's token came or went (on the bus thread: notes only)."""
+        if token == ROUTER:
+            self._router_present = present
+            if not present:
+                for service in self._services:
+                    service.silent_since = None
+            return
+        child = self._by_token.get(token)
+        if child is None:
+            return
+        if present or not self._router_present:
+            child.silent_since = None
+        elif child.running():
+            child.silent_since = (time.monotonic(), child.generation)
+
+    def _kill_hung_children(self, now: float) -> None:
+        """SIGKILL a child whose process runs on without its token (its exit is then a
+        crash like any other, and it is restarted): the stack must not wait on a process
+        that no longer answers."""
+        for child in self._services:
+            silent = child.silent_since
+            if silent is None or now - silent[0] < _HUNG_GRACE_S:
+                continue
+            child.silent_since = None
+            if silent[1] != child.generation or not child.running() or not \
+                    self._router_present:
+                continue
+            pid = child.proc.pid if child.proc is not None else "?"
+            self.say(f"{child.name} (pid {pid}) runs without its token "
+                     f"{self._token_key(child)} for {now - silent[0]:.1f} s (stopped or hung: "
+                     "the router dropped its session when its lease ran out); killing it")
+            self._signal(child, signal.SIGKILL)
 
     def _restart_due_children(self, now: float) -> None:
         for child in self._children():

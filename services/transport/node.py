@@ -455,6 +455,7 @@ class Node:
                     gone.discard(service)
                     self._rebirths[service] = self._rebirths.get(service, 0) + 1
 
+            # Under the lock already: declared directly rather than through watch_alive.
             self._declared.append(self._bus.watch_tokens(keys.ALIVE.wildcard(), on_token))
 
     # --- liveliness -----------------------------------------------------------------------
@@ -496,6 +497,15 @@ class Node:
         self._tallies.append(tally)
         self._counters.keep_sent(lambda total: tally.write(before + total))
         return before
+
+    def watch_alive(self, on_change: Callable[[str, bool], None]) -> None:
+        """Call ``on_change(service, present)`` (on the bus thread: it must not block) for
+        every service token present now, then at each appearance and disappearance, until
+        the node closes."""
+        def on_token(key: str, alive: bool) -> None:
+            on_change(key.rsplit("/", 1)[-1], alive)
+
+        self._declare(lambda: self._bus.watch_tokens(keys.ALIVE.wildcard(), on_token))
 
     def wait_for(self, services: Iterable[str], timeout_s: float,
                  stop: threading.Event | None = None) -> bool:

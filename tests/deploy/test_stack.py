@@ -108,6 +108,16 @@ class Mission:
         self.wait_line(rf"{service} was killed by SIGKILL; restart 1 of")
         return int(self.wait_line(rf"started {service} \(pid (?!{first}\))(\d+)\)").group(1))
 
+    def stop_midway(self, service: str, after: str) -> int:
+        """SIGSTOP ``service`` once a line matching ``after`` appears (it hangs, its pid
+        alive); the pid the supervisor restarts it with once it notices."""
+        first = self.pid_of(service)
+        self.wait_line(after)
+        os.kill(first, signal.SIGSTOP)
+        self.wait_line(rf"{service} \(pid {first}\) runs without its token .*; killing it")
+        self.wait_line(rf"{service} was killed by SIGKILL; restart 1 of")
+        return int(self.wait_line(rf"started {service} \(pid (?!{first}\))(\d+)\)").group(1))
+
     def succeeded(self, report: Path) -> dict[str, Any]:
         """Wait for the run's end: exit code 0, a successful mission; its report."""
         try:
@@ -285,6 +295,22 @@ def test_a_killed_task_planner_resumes_the_mission_from_its_journal(tmp_path: Pa
     assert requests and all(len(answers) == 1 for answers in requests.values())
     messages = report["messages"]
     assert messages["sent"] == messages["recorded"]
+
+
+def test_a_hung_motion_planner_is_noticed_killed_and_restarted(tmp_path: Path) -> None:
+    """SIGSTOP: the process lives but answers nothing. Once the router drops its session
+    (the lease ran out) the supervisor sees its token gone with its process running, kills
+    it and restarts it; the TMP Interface asks the new one at once."""
+    mission, _, report_path = _start(tmp_path, 2)
+    try:
+        again = mission.stop_midway("motion_planner_right_arm", r"\[graph +0\] pick_right")
+    except BaseException:
+        mission.close()
+        raise
+    report = mission.succeeded(report_path)
+    assert {s["name"]: s["pid"] for s in report["services"]}[
+        "motion_planner_right_arm"] == again
+    assert report["messages"]["sent"] == report["messages"]["recorded"]
 
 
 def test_a_killed_recorder_leaves_a_readable_cut_file(tmp_path: Path,
