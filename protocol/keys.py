@@ -50,11 +50,15 @@ class CallPolicy(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
 
     deadline_s: float
     retries: int = 2
+    #: The call ends before its deadline once the callee's liveliness token has been gone
+    #: this long (a callee that died and is not coming back): a restart takes seconds, a
+    #: hung process is restarted by the supervisor within its lease plus a few seconds.
+    gone_s: float = 60.0
 
     def __post_init__(self) -> None:
-        if not self.deadline_s > 0 or self.retries < 0:
-            raise ValueError(f"need deadline_s > 0 and retries >= 0, got {self.deadline_s}, "
-                             f"{self.retries}")
+        if not self.deadline_s > 0 or self.retries < 0 or not self.gone_s > 0:
+            raise ValueError(f"need deadline_s > 0, retries >= 0 and gone_s > 0, got "
+                             f"{self.deadline_s}, {self.retries}, {self.gone_s}")
 
 
 def _fields(template: str) -> tuple[str, ...]:
@@ -252,9 +256,12 @@ JOINT_STATES: Topic[m.JointStates] = Topic(
     doc="the robot's measured joint positions after every executed trajectory")
 
 # --- the Task Planner -----------------------------------------------------------------------
+# A mission's own bounds are the planner's (network depth, each hyper-arc's action
+# deadline); a dead planner ends the call after gone_s, a restarted one resumes and is asked
+# again at once. This deadline is the backstop of a run nobody watches: 6 h.
 MISSION: Rpc[m.MissionRequest, m.MissionResult] = Rpc(
     "mission", "eaog/tp/mission", m.MissionRequest, m.MissionResult,
-    owner="task_planner", callers=(OPERATOR,), deadline=_s(86400.0, 0),
+    owner="task_planner", callers=(OPERATOR,), deadline=_s(6 * 3600.0, 0),
     doc="run a task to its goal (the mission's report)")
 PLANNER_STATUS: Topic[m.PlannerStatus] = Topic(
     "planner_status", "eaog/tp/status", m.PlannerStatus, owner="task_planner",

@@ -10,6 +10,7 @@ is the stack's router (not imported here, so ``python -m`` runs it without a dou
 from eaog.services.transport.bus import INPROC, LocalNetwork, Sample
 from eaog.services.transport.config import TransportConfig, to_zenoh
 from eaog.services.transport.node import (
+    CalleeGone,
     DeadlineExceeded,
     Node,
     NodeClosed,
@@ -20,6 +21,7 @@ from eaog.services.transport.plumbing import Counters
 
 __all__ = [
     "INPROC",
+    "CalleeGone",
     "Counters",
     "DeadlineExceeded",
     "LocalNetwork",

@@ -95,6 +95,19 @@ class DeadlineExceeded(TimeoutError):
         self.attempts = attempts
 
 
+class CalleeGone(DeadlineExceeded):
+    """The callee's liveliness token was gone for the policy's ``gone_s``: it died and did
+    not come back, so no reply can come."""
+
+    def __init__(self, key: str, request_id: str, callee: str, gone_s: float,
+                 attempts: int) -> None:
+        TimeoutError.__init__(self, f"{key}: {callee} is gone (no liveliness token for "
+                              f"{gone_s:g} s); request {request_id!r} unanswered")
+        self.key, self.request_id, self.deadline_s, self.attempts = (key, request_id, gone_s,
+                                                                     attempts)
+        self.callee = callee
+
+
 class RequestRejected(ValueError):
     """The server could not read the request and said why (a ``Rejected`` reply)."""
 
@@ -187,6 +200,8 @@ class Node:
         #: Service -> how often its token came back after this node saw it go (a restart),
         #: watched from the first call on.
         self._rebirths: dict[str, int] = {}
+        #: Service -> when its token went (monotonic), while it is gone.
+        self._gone_since: dict[str, float] = {}
         self._rebirths_watched = False
         self._tallies: list[Tally] = []
         self._bus: Bus = open_bus(self.config, name)
@@ -397,20 +412,25 @@ class Node:
         self._watch_rebirths()
         start = time.monotonic()
         slot = demux.register(request_id, start + policy.deadline_s)
+        gone = False
         try:
             for attempt in range(attempts):
                 if attempt:
                     self._counters.bump("retries")
                 self._put(rpc.requests, req_key, payload, request_id.encode())
                 attempt_end = start + policy.deadline_s * (attempt + 1) / attempts
-                if self._await_reply(slot.event, attempt_end, callee, rpc.requests, req_key,
-                                     payload, request_id):
+                waited = self._await_reply(slot.event, attempt_end, callee, policy.gone_s,
+                                           rpc.requests, req_key, payload, request_id)
+                if waited is not None:
+                    gone = not waited
                     break
         finally:
             reply = demux.finish(request_id)
         if reply is None:
             if self._closed:
                 raise NodeClosed(f"{self.name}: closed while calling {req_key}")
+            if gone:
+                raise CalleeGone(req_key, request_id, callee, policy.gone_s, attempt + 1)
             raise DeadlineExceeded(req_key, request_id, policy.deadline_s, attempts)
         if isinstance(reply, m.Rejected):
             raise RequestRejected(req_key, request_id, reply.detail)
@@ -418,10 +438,11 @@ class Node:
         return reply
 
     def _await_reply(self, replied: threading.Event, until: float, callee: str,
-                     channel: Channel[Any], req_key: str, payload: bytes,
-                     request_id: str) -> bool:
+                     gone_s: float, channel: Channel[Any], req_key: str, payload: bytes,
+                     request_id: str) -> bool | None:
         """Wait for the reply until ``until``; re-send at once each time ``callee``
-        restarts meanwhile. True when the reply came (or the node closed)."""
+        restarts meanwhile. True when the reply came (or the node closed), False when the
+        callee has been gone for ``gone_s``, None when the attempt ended."""
         born = self._rebirths.get(callee, 0)
         # Bounded: each pass waits a slice or ends the wait.
         for _ in range(int(max(0.0, until - time.monotonic()) / _REBIRTH_POLL_S) + 2):
@@ -429,6 +450,9 @@ class Node:
             if replied.wait(max(0.0, min(left, _REBIRTH_POLL_S))) or self._closed:
                 return True
             if left <= _REBIRTH_POLL_S:
+                return None
+            went = self._gone_since.get(callee)
+            if went is not None and time.monotonic() - went >= gone_s:
                 return False
             if self._rebirths.get(callee, 0) != born:
                 born = self._rebirths[callee]
@@ -436,10 +460,11 @@ class Node:
                 log.info("%s: %s restarted; asking it again for %r", self.name, callee,
                          request_id)
                 self._put(channel, req_key, payload, request_id.encode())
-        return replied.is_set()
+        return True if replied.is_set() else None
 
     def _watch_rebirths(self) -> None:
-        """Count, per service, each return of its token after it went away."""
+        """Count, per service, each return of its token after it went away, and note since
+        when a service is gone."""
         with self._lock:
             if self._rebirths_watched:
                 return
@@ -451,8 +476,10 @@ class Node:
                 service = key.rsplit("/", 1)[-1]
                 if not alive:
                     gone.add(service)
+                    self._gone_since.setdefault(service, time.monotonic())
                 elif service in gone:
                     gone.discard(service)
+                    self._gone_since.pop(service, None)
                     self._rebirths[service] = self._rebirths.get(service, 0) + 1
 
             # Under the lock already: declared directly rather than through watch_alive.

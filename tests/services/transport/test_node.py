@@ -32,7 +32,14 @@ from eaog.protocol.messages import (
     Stamp,
     StatsRequest,
 )
-from eaog.services.transport import DeadlineExceeded, Node, NodeClosed, Sample, ServicesMissing
+from eaog.services.transport import (
+    CalleeGone,
+    DeadlineExceeded,
+    Node,
+    NodeClosed,
+    Sample,
+    ServicesMissing,
+)
 from tests.services.transport.conftest import BOTH, NodeFactory, Transport, wait_matching
 
 pytestmark = pytest.mark.integration
@@ -435,3 +442,39 @@ def test_a_call_asks_a_restarted_callee_again_at_once(make_node: NodeFactory) ->
     assert got == [KbUpdateResult("u-9", Outcome.SUCCEEDED, revision=1)]
     counters = client.counters()
     assert counters.restart_resends == 1 and counters.retries == 0
+
+
+@BOTH
+def test_a_call_to_a_callee_gone_for_good_ends_before_its_deadline(
+        make_node: NodeFactory) -> None:
+    """The callee dies and nothing comes back: the call ends ``gone_s`` after its token
+    went, not at its deadline (a mission's is hours); a later call to it ends at once."""
+    started = threading.Event()
+
+    def dying(update: KbUpdate) -> KbUpdateResult:
+        started.set()
+        raise RuntimeError("killed before it could answer")
+
+    callee, client = make_node("knowledge_base"), make_node("client")
+    callee.serve(keys.KB_UPDATE, dying)
+    callee.declare_alive("knowledge_base")
+    client.wait_for(["knowledge_base"], WAIT_S)
+    policy = CallPolicy(deadline_s=600.0, retries=0, gone_s=1.0)
+    errors: list[BaseException] = []
+
+    def call() -> None:
+        try:
+            client.call(keys.KB_UPDATE, KbUpdate("u-1", "test"), policy=policy)
+        except BaseException as exc:
+            errors.append(exc)
+
+    caller = threading.Thread(target=call)
+    caller.start()
+    assert started.wait(WAIT_S)
+    callee.close()
+    caller.join(WAIT_S * 2)
+    assert not caller.is_alive()
+    assert len(errors) == 1 and isinstance(errors[0], CalleeGone)
+    assert "knowledge_base is gone" in str(errors[0])
+    with pytest.raises(CalleeGone):  # still gone: no new wait of gone_s
+        client.call(keys.KB_UPDATE, KbUpdate("u-2", "test"), policy=policy)
