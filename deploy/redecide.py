@@ -13,7 +13,9 @@ is not what it claims; the first diverging request says where.
 Transport details the planner never saw are undone first: a retried request (same id) and a
 reply recorded twice count once, and a request whose reply was not recorded before the
 planner's next request (or not at all, in a whole file) is answered as the timeout the
-planner met at its deadline. Nothing here imports zenoh.
+planner met at its deadline. "Before" goes by the publishers' timestamps, not by when the
+recorder wrote a message: a reply a restarted recorder recovered late was still published
+in time. Nothing here imports zenoh.
 
     eaog replay run.mcap --redecide [--json]
 """
@@ -148,9 +150,9 @@ def _missions(messages: Sequence[DecodedMessage]) -> list[_Mission]:
     for message in messages:
         value = message.message
         if isinstance(value, MissionRequest):
-            requests.setdefault(value.request_id, (value, message.log_time_ns))
+            requests.setdefault(value.request_id, (value, message.publish_time_ns))
         elif isinstance(value, MissionResult) and value.request_id in requests:
-            results.setdefault(value.request_id, (value, message.log_time_ns))
+            results.setdefault(value.request_id, (value, message.publish_time_ns))
     missions = []
     for request_id, (request, start_ns) in requests.items():
         result, end_ns = results.get(request_id, (None, math.inf))
@@ -189,11 +191,11 @@ def _recorded_calls(messages: Sequence[DecodedMessage], mission: _Mission, until
     for message in messages:
         value = message.message
         if (isinstance(value, ActionRequest) and value.request_id not in seen
-                and mission.start_ns <= message.log_time_ns < until_ns):
+                and mission.start_ns <= message.publish_time_ns < until_ns):
             seen.add(value.request_id)
-            requests.append((value, message.log_time_ns))
+            requests.append((value, message.publish_time_ns))
         elif isinstance(value, ActionResult):
-            replies.setdefault(value.request_id, []).append((value, message.log_time_ns))
+            replies.setdefault(value.request_id, []).append((value, message.publish_time_ns))
     recorded = mission.result.report if mission.result is not None else None
     failures = 0  # answers other than success so far: the index into recorded alternatives
     calls: list[RecordedCall] = []

@@ -75,6 +75,10 @@ def _build(name: str, template: str, fields: dict[str, str]) -> str:
     return template.format(**fields)
 
 
+#: Samples a publisher keeps per key for recovery, unless its channel says otherwise.
+HISTORY = 128
+
+
 @dataclass(frozen=True, eq=False)
 class Channel(Generic[M]):
     """One key template and the one message type that travels on it."""
@@ -91,6 +95,10 @@ class Channel(Generic[M]):
     #: supersedes the last. Everything else back-pressures the sender rather than lose a
     #: sample the recorder must count.
     droppable: bool = False
+    #: How many of its latest samples a publisher of the channel keeps for a recorder that
+    #: missed them (restarted, or cut off with the router) to fetch again: enough for a
+    #: few seconds of any channel's traffic; fewer for the ~1 MB camera frames.
+    history: int = HISTORY
 
     @property
     def fields(self) -> tuple[str, ...]:
@@ -117,8 +125,10 @@ class Topic(Channel[M]):
     """A pub/sub channel (the only kind :meth:`Node.publish` accepts)."""
 
     def __init__(self, name: str, template: str, message: type[M], *, owner: str, doc: str,
-                 droppable: bool = False, readers: tuple[str, ...] = ()) -> None:
-        super().__init__(name, template, message, Pattern.PUBSUB, owner, doc, droppable)
+                 droppable: bool = False, readers: tuple[str, ...] = (),
+                 history: int = HISTORY) -> None:
+        super().__init__(name, template, message, Pattern.PUBSUB, owner, doc, droppable,
+                         history)
         #: The services that subscribe, besides the :data:`OBSERVERS` (who read every key):
         #: the router's access control lets no one else read it.
         object.__setattr__(self, "readers", readers)
@@ -142,16 +152,18 @@ class Rpc(Generic[Q, R]):
     callers: tuple[str, ...]
     deadline: CallPolicy
     doc: str
+    #: :attr:`Channel.history` of both halves.
+    history: int = HISTORY
     requests: Channel[Q] = field(init=False, repr=False)
     replies: Channel[R] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "requests", Channel(
             f"{self.name}_req", f"{self.template}/req", self.request, Pattern.REQUEST,
-            self.owner, self.doc))
+            self.owner, self.doc, history=self.history))
         object.__setattr__(self, "replies", Channel(
             f"{self.name}_rep", f"{self.template}/rep", self.reply, Pattern.REPLY,
-            self.owner, f"the answer: {self.doc}"))
+            self.owner, f"the answer: {self.doc}", history=self.history))
 
     @property
     def fields(self) -> tuple[str, ...]:
@@ -239,7 +251,7 @@ EXECUTE: Rpc[m.ExecuteRequest, m.ExecuteAck] = Rpc(
 CAMERA: Rpc[m.CameraRequest, m.CameraImage] = Rpc(
     "camera", "eaog/robot/camera", m.CameraRequest, m.CameraImage,
     owner="robot", callers=("perception",), deadline=_s(30.0, 2),
-    doc="one head-camera RGB-D frame")
+    doc="one head-camera RGB-D frame", history=8)
 ROBOT_STATE: Rpc[m.RobotStateQuery, m.JointStates] = Rpc(
     "robot_state", "eaog/robot/state", m.RobotStateQuery, m.JointStates,
     owner="robot", callers=("tmp_interface",), deadline=_s(20.0, 3),
@@ -250,7 +262,7 @@ TRUTH: Rpc[m.TruthRequest, m.GroundTruth] = Rpc(
     doc="evaluation only: where the objects really were at a frame (no deciding service)")
 CAMERA_IMAGE: Topic[m.RawImage] = Topic(
     "camera_image", "eaog/robot/camera/image", m.RawImage, owner="robot",
-    doc="each camera frame's colour image, for Foxglove's Image panel")
+    doc="each camera frame's colour image, for Foxglove's Image panel", history=8)
 JOINT_STATES: Topic[m.JointStates] = Topic(
     "joint_states", "eaog/robot/joint_states", m.JointStates, owner="robot", droppable=True,
     doc="the robot's measured joint positions after every executed trajectory")

@@ -32,6 +32,8 @@ Compression = Literal["zstd", "lz4", "none"]
 
 LIBRARY = f"eaog-recorder; {LIBRARY_IDENTIFIER}"
 METADATA_NAME = "eaog"
+#: The metadata key a continuing file names the recording's first file by.
+CONTINUES = "continues"
 MESSAGE_ENCODING = "json"
 SCHEMA_ENCODING = "jsonschema"
 
@@ -62,7 +64,10 @@ class McapRecorder:
         chunk_size: int = 64 * 1024,
         flush_interval_s: float = 1.0,
         compression: Compression = "zstd",
+        continues: str | None = None,
     ) -> None:
+        """``continues``: the name of the recording's first file when this file goes on
+        with it (a restarted recorder); readers then open the two as one."""
         if chunk_size <= 0 or flush_interval_s <= 0:
             raise ValueError("chunk_size and flush_interval_s must be positive")
         try:
@@ -83,6 +88,7 @@ class McapRecorder:
                 "started_at_ns": str(now),
                 "host": socket.gethostname(),
                 "pid": str(os.getpid()),
+                **({CONTINUES: continues} if continues else {}),
             })
             self._writer.flush()  # type: ignore[no-untyped-call]
         except BaseException:

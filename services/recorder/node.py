@@ -24,10 +24,12 @@ with the count after the file is closed.
 from __future__ import annotations
 
 import argparse
+import collections
+import hashlib
 import os
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Final
@@ -36,8 +38,10 @@ import msgspec
 
 from eaog.protocol import keys
 from eaog.protocol.messages import NodeStats, StatsRequest
+from eaog.services.persist import read_state, state_file, write_atomic
 from eaog.services.program import Program
 from eaog.services.recorder.mcap_log import Compression, McapRecorder
+from eaog.services.recorder.recording import open_recording
 from eaog.services.transport import Node, Sample, TransportConfig
 
 RECORDER_SERVICE: Final = "recorder"
@@ -45,8 +49,17 @@ RECORDER_SERVICE: Final = "recorder"
 _STATS_WAIT_MAX_S: Final = 30.0
 
 
-def _at_least(total: int) -> Callable[[dict[str, int]], bool]:
-    return lambda counts: sum(counts.values()) >= total
+#: Identities of the latest messages kept to tell a recovered copy from a new message: far
+#: more than the publishers' histories hold (128 per key).
+_SEEN_KEPT: Final = 1 << 18
+
+Identity = tuple[str, int | None, bytes]
+
+
+def identity(key: str, publish_time_ns: int | None, payload: bytes) -> Identity:
+    """What makes a message itself: its key, its publisher's timestamp, its payload (a
+    digest). A copy recovered from a publisher's history has all three of the original."""
+    return key, publish_time_ns, hashlib.blake2b(payload, digest_size=8).digest()
 
 
 class RecorderNode:
@@ -65,12 +78,26 @@ class RecorderNode:
         chunk_size: int = 64 * 1024,
         flush_interval_s: float = 1.0,
         compression: Compression = "zstd",
+        earlier: Sequence[Path] = (),
     ) -> None:
-        self.recorder = McapRecorder(path, chunk_size=chunk_size,
-                                     flush_interval_s=flush_interval_s, compression=compression)
+        """``earlier``: the files this recording already has (a restarted recorder's
+        predecessors, first to last): what they hold is not recorded again, and counts."""
         self._cond = threading.Condition()
+        self._seen: set[Identity] = set()
+        self._order: collections.deque[Identity] = collections.deque()
+        self._before = 0
+        for file in earlier:
+            for message in open_recording(file).messages():
+                self._remember(identity(message.key, message.publish_time_ns,
+                                        message.payload))
+                self._before += 1
+        self.recorder = McapRecorder(path, chunk_size=chunk_size,
+                                     flush_interval_s=flush_interval_s, compression=compression,
+                                     continues=earlier[0].name if earlier else None)
         self._late = 0
         self._oversize = 0
+        #: Copies of messages already recorded that recovery brought again (not recorded).
+        self.duplicates = 0
         self._path = str(path)
         try:
             self._node = Node(config, name=RECORDER_SERVICE)
@@ -81,8 +108,10 @@ class RecorderNode:
             # A payload over the stack's limit is refused by every service: it is recorded
             # as an empty message (key and time kept, counted), never copied whole (a 10 MB
             # attack would cost the recorder its memory and the file its size).
+            # Recovering: what the publishers still hold from before (a restarted recorder),
+            # and what goes missing later (samples published while the router was away).
             self._node.subscribe_raw(keys.EVERYTHING, self._on_sample,
-                                     max_bytes=config.max_payload_bytes)
+                                     max_bytes=config.max_payload_bytes, recover=True)
             # Declared after the subscription: declarations travel in order, so whoever sees
             # the token knows the router already routes eaog/** to us.
             self._node.declare_alive(RECORDER_SERVICE, stats=self._stats)
@@ -97,10 +126,23 @@ class RecorderNode:
                  tb: TracebackType | None) -> None:
         self.close()
 
+    def _remember(self, seen: Identity) -> bool:
+        """Note ``seen``; False when it was noted already. Under ``_cond`` (or at start)."""
+        if seen in self._seen:
+            return False
+        self._seen.add(seen)
+        self._order.append(seen)
+        if len(self._order) > _SEEN_KEPT:
+            self._seen.discard(self._order.popleft())
+        return True
+
     def _on_sample(self, sample: Sample) -> None:
         received = time.time_ns()
-        if sample.oversize:
-            with self._cond:
+        with self._cond:
+            if not self._remember(identity(sample.key, sample.timestamp_ns, sample.payload)):
+                self.duplicates += 1
+                return
+            if sample.oversize:
                 self._oversize += 1
         try:
             self.recorder.record(sample.key, sample.payload, received, sample.timestamp_ns)
@@ -113,22 +155,28 @@ class RecorderNode:
 
     def _stats(self, request: StatsRequest) -> NodeStats:
         """``sent`` counts the recorder's earlier replies (this one is not recorded yet)."""
-        own = sum(self._node.counters().sent.values())
+        own = self._node.sent_total()
         wait_s = min(max(request.wait_s, 0.0), _STATS_WAIT_MAX_S)
-        self.wait_counts(_at_least(request.expect_recorded + own), wait_s)
+        self.wait_recorded(request.expect_recorded + own, wait_s)
         return NodeStats(request_id=request.request_id, service=RECORDER_SERVICE,
                          pid=os.getpid(), sent=own, received=0,
-                         recorded=sum(self.counts().values()), detail=self._path,
+                         recorded=self.recorded(), detail=self._path,
                          **self._node.health())
 
     def counts(self) -> dict[str, int]:
-        """Messages recorded so far, per key: the recorder's side of ``sent == recorded``."""
+        """Messages recorded so far in this process's file, per key."""
         return self.recorder.counts()
 
-    def wait_counts(self, predicate: Callable[[dict[str, int]], bool], timeout_s: float) -> bool:
-        """Block until ``predicate(counts)`` holds (True) or ``timeout_s`` passes (False)."""
+    def recorded(self) -> int:
+        """Messages of the recording, in every file of it: the recorder's side of
+        ``sent == recorded``."""
+        return self._before + self.recorder.total
+
+    def wait_recorded(self, total: int, timeout_s: float) -> bool:
+        """Block until the recording holds ``total`` messages (True) or ``timeout_s``
+        passes (False)."""
         with self._cond:
-            return self._cond.wait_for(lambda: predicate(self.counts()), timeout=timeout_s)
+            return self._cond.wait_for(lambda: self.recorded() >= total, timeout=timeout_s)
 
     def flush_if_due(self) -> None:
         """Close the chunk in progress if due: called from a timer so that the last messages
@@ -153,6 +201,7 @@ def run_recorder(
     chunk_size: int = 64 * 1024,
     flush_interval_s: float = 1.0,
     compression: Compression = "zstd",
+    earlier: Sequence[Path] = (),
 ) -> dict[str, int]:
     """Record ``eaog/**`` to ``path`` until ``stop`` is set; returns the counts per key.
 
@@ -160,7 +209,7 @@ def run_recorder(
     flush timer (every half interval), so a quiet stack still gets its last chunk on disk.
     """
     with RecorderNode(path, config, chunk_size=chunk_size, flush_interval_s=flush_interval_s,
-                      compression=compression) as node:
+                      compression=compression, earlier=earlier) as node:
         if ready is not None:
             ready(node)
         while not stop.wait(timeout=flush_interval_s / 2):
@@ -188,6 +237,16 @@ class RecorderConfig(msgspec.Struct, frozen=True, kw_only=True):
     chunk_size: int = 64 * 1024
     flush_interval_s: float = 1.0
     compression: Compression = "zstd"
+    #: The files of this recording before ``output`` (this recorder was restarted).
+    earlier: tuple[Path, ...] = ()
+    #: Where the recording's files are listed, so that a restart continues it.
+    state_file: str | None = None
+
+
+class RecordingFiles(msgspec.Struct, forbid_unknown_fields=True):
+    """The recorder's state: the files of the recording so far, first to last."""
+
+    files: list[str]
 
 
 def _arguments(parser: argparse.ArgumentParser) -> None:
@@ -206,21 +265,36 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
 def _configure(args: argparse.Namespace) -> RecorderConfig:
     if args.chunk_size <= 0 or args.flush_interval <= 0:
         raise ValueError("--chunk-size and --flush-interval must be positive")
-    output: Path = args.output
+    requested: Path = args.output
+    output = requested
     if output.exists() and args.new_name_if_exists:
         output = next_free_name(output)
     if output.exists():
         raise ValueError(f"{output} exists; a recording is never overwritten")
+    state = state_file(None, "recorder.json")
+    saved = None if state is None else read_state(state, RecordingFiles, "recorder state")
+    # A restart of this stack's recorder: the files it wrote to the same recording before.
+    earlier = tuple(Path(f) for f in saved.files) if saved is not None and saved.files and \
+        Path(saved.files[0]) == requested.resolve() else ()
     return RecorderConfig(output=output, chunk_size=args.chunk_size,
                           flush_interval_s=args.flush_interval,
-                          compression=args.compression_mode)
+                          compression=args.compression_mode, earlier=earlier,
+                          state_file=state)
 
 
 def _run(config: RecorderConfig, transport: TransportConfig, stop: threading.Event,
          ready: Callable[[RecorderNode], None] | None = None) -> None:
     config.output.parent.mkdir(parents=True, exist_ok=True)
+    if config.state_file is not None:
+        files = [*config.earlier, config.output.resolve()]
+        write_atomic(config.state_file,
+                     msgspec.json.encode(RecordingFiles([str(f) for f in files])))
+    if config.earlier:
+        print(f"eaog recorder: continuing the recording of {config.earlier[0]} in "
+              f"{config.output}", flush=True)
     run_recorder(config.output, transport, stop, ready=ready, chunk_size=config.chunk_size,
-                 flush_interval_s=config.flush_interval_s, compression=config.compression)
+                 flush_interval_s=config.flush_interval_s, compression=config.compression,
+                 earlier=config.earlier)
 
 
 PROGRAM = Program(

@@ -35,6 +35,7 @@ from mcap.writer import CompressionType, Writer
 
 from eaog.protocol import codec, keys
 from eaog.services.recorder.mcap_log import (
+    CONTINUES,
     LIBRARY,
     MAGIC,
     MESSAGE_ENCODING,
@@ -59,6 +60,9 @@ class DecodedMessage(NamedTuple):
     channel: keys.Channel[Any]  # the key-table channel, e.g. keys.PLAN.requests
     log_time_ns: int
     message: msgspec.Struct
+    #: The publisher's timestamp: the order in which things happened, also for a message
+    #: a restarted recorder recovered late (its log time is when it was fetched again).
+    publish_time_ns: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,6 +116,10 @@ class Recording:
     library: str = ""
     metadata: Mapping[str, Mapping[str, str]] = field(default_factory=dict)
     invalid: Counter[str] = field(default_factory=Counter)
+    #: The files of a recording that a restarted recorder continued (``run.mcap``,
+    #: ``run.1.mcap``...), first to last; empty for a recording of one file. The recording
+    #: is then their union: its messages are theirs, one file after the other.
+    parts: tuple[Recording, ...] = ()
     _schemas: dict[str, Schema | None] = field(default_factory=dict, repr=False)
     _topics: dict[int, str] = field(default_factory=dict, repr=False)  # by channel id
 
@@ -130,6 +138,10 @@ class Recording:
         salvaged one yields its complete chunks in file order (the recorder's receive order)."""
         wanted = None if topics is None else set(topics)
         if wanted is not None and not wanted:
+            return
+        if self.parts:
+            for part in self.parts:
+                yield from part.messages(wanted)
             return
         with open(self.path, "rb") as f:
             if self.truncated:
@@ -171,7 +183,8 @@ class Recording:
             except msgspec.DecodeError:  # ValidationError is a DecodeError
                 self.invalid[message.key] += 1
                 continue
-            yield DecodedMessage(message.key, channel, message.log_time_ns, value)
+            yield DecodedMessage(message.key, channel, message.log_time_ns, value,
+                                 message.publish_time_ns)
 
     def _message(self, record: Message) -> RecordedMessage | None:
         topic = self._topics.get(record.channel_id)
@@ -228,14 +241,71 @@ class _Scan:
 
 
 def open_recording(path: str | os.PathLike[str]) -> Recording:
-    """Open a recording; a file without footer (killed writer) is salvaged, not refused.
+    """Open a recording: the file, and the files that continue it (``NAME.1.mcap``... whose
+    metadata says they continue ``NAME.mcap``: a restarted recorder's), as one.
 
-    A whole file is described from its summary (counts and span without reading a message).
-    Otherwise one pass keeps every complete chunk's count, drops the incomplete tail, and
-    marks the recording ``truncated`` with a note saying what was lost. Raises McapError if
-    the file is not MCAP at all.
+    A file without footer (killed writer) is salvaged, not refused. A whole file is
+    described from its summary (counts and span without reading a message). Otherwise one
+    pass keeps every complete chunk's count, drops the incomplete tail, and marks it
+    ``truncated`` with a note saying what was lost. Raises McapError if the file is not
+    MCAP at all.
     """
-    path = Path(path)
+    first = _open_file(Path(path))
+    following = list(_continuations(first.path))
+    return _joined([first, *following]) if following else first
+
+
+def continuation_files(path: Path, limit: int = 1000) -> Iterator[Path]:
+    """``NAME.1.mcap``, ``NAME.2.mcap``... as long as they exist (any of them may be
+    another recording that took the next free name)."""
+    for n in range(1, limit + 1):
+        candidate = path.with_name(f"{path.stem}.{n}{path.suffix}")
+        if not candidate.exists():
+            return
+        yield candidate
+
+
+def _continuations(path: Path) -> Iterator[Recording]:
+    for candidate in continuation_files(path):
+        try:
+            part = _open_file(candidate)
+        except (OSError, McapError):
+            continue
+        if part.metadata.get(METADATA_NAME, {}).get(CONTINUES) == path.name:
+            yield part
+
+
+def _joined(parts: list[Recording]) -> Recording:
+    """One recording of several files: channels summed by key, the span of all; cut short
+    if its last file is (an earlier one's tail was recovered into the next)."""
+    infos: dict[str, ChannelInfo] = {}
+    schemas: dict[str, Schema | None] = {}
+    for part in parts:
+        schemas = {**part._schemas, **schemas}
+        for info in part.channels:
+            known = infos.get(info.topic)
+            infos[info.topic] = info if known is None else ChannelInfo(
+                topic=info.topic, schema_name=known.schema_name or info.schema_name,
+                count=known.count + info.count, message_encoding=known.message_encoding,
+                schema_encoding=known.schema_encoding or info.schema_encoding,
+                schema_data=known.schema_data or info.schema_data,
+                metadata={**info.metadata, **known.metadata})
+    starts = [p.start_ns for p in parts if p.start_ns is not None]
+    ends = [p.end_ns for p in parts if p.end_ns is not None]
+    names = ", ".join(p.path.name for p in parts[1:])
+    cut = [p.path.name for p in parts[:-1] if p.truncated]
+    note = f"continued in {names} by a restarted recorder" + (
+        f" ({', '.join(cut)} cut short, what the publishers still held recovered)"
+        if cut else "")
+    if parts[-1].truncated:
+        note += f"; {parts[-1].path.name}: {parts[-1].note}"
+    return Recording(parts[0].path, tuple(infos.values()),
+                     min(starts) if starts else None, max(ends) if ends else None,
+                     parts[-1].truncated, note, parts[0].library, parts[0].metadata,
+                     parts=tuple(parts), _schemas=schemas)
+
+
+def _open_file(path: Path) -> Recording:
     with open(path, "rb") as f:
         head = f.read(len(MAGIC))
         if head != MAGIC[: len(head)]:
@@ -366,11 +436,19 @@ def summarise(recording: Recording) -> str:
     started = recording.metadata.get(METADATA_NAME, {}).get("started_at")
     if started:
         lines.append(f"recorded by eaog ({recording.library}), started {started}")
-    if recording.truncated:
+    if recording.parts:
+        lines.append(f"{len(recording.parts)} files: {recording.note}")
+        for part in recording.parts:
+            state = f"cut short: {part.note}" if part.truncated else "complete"
+            lines.append(f"  {part.path.name}: {part.total} messages, {state}")
+    if recording.truncated and not recording.parts:
         lines.append(f"WARNING: file was {recording.note}")
         lines.append("  `recover` rewrites it as a whole, indexed file.")
+    elif recording.truncated:
+        lines.append(f"WARNING: its last file, {recording.parts[-1].path.name}, was cut short")
     else:
-        lines.append("file is complete (summary and index present)")
+        lines.append("file is complete (summary and index present)" if not recording.parts
+                     else "recording is complete (its last file has summary and index)")
     width = max([len(c.topic) for c in recording.channels] + [5])
     lines.append(f"  {'topic':<{width}}  {'type':<16} {'count':>8}")
     for info in sorted(recording.channels, key=lambda c: c.topic):

@@ -138,6 +138,11 @@ def grants(identity: str) -> Grants:
                   keys.ALIVE.key(service=identity))
 
 
+#: The key suffixes of zenoh.ext's advanced publishers (history, tokens, heartbeats).
+_ADV = "@adv/**"
+_ADV_PUB = "@adv/pub/**"
+
+
 def access_control(identities: Iterable[str]) -> dict[str, Any]:
     """Zenoh's ``access_control`` section for a stack of ``identities`` (default deny)."""
     rules: list[dict[str, Any]] = [
@@ -155,10 +160,32 @@ def access_control(identities: Iterable[str]) -> dict[str, Any]:
         own = [_rule(f"{identity}:token", "ingress", ["liveliness_token"], [grant.token])]
         if grant.publish:
             own += [_rule(f"{identity}:publish", "ingress", ["put"], list(grant.publish))]
+        if grant.publish:
+            # Its publishers' history (zenoh.ext): each keeps its last samples behind a
+            # queryable and a token on KEY/@adv/pub/ZID/EID/_, says on the same key what it
+            # published (heartbeats), and answers the recorder's queries with the samples,
+            # which travel on their own keys: all of it on its own keys only.
+            history = [f"{key}/{_ADV_PUB}" for key in grant.publish]
+            own += [_rule(f"{identity}:history", "ingress",
+                          ["declare_queryable", "liveliness_token", "put"], history),
+                    _rule(f"{identity}:history-asked", "egress", ["query"],
+                          [f"{key}/{_ADV}" for key in grant.publish]),
+                    _rule(f"{identity}:history-answers", "ingress", ["reply"],
+                          list(grant.publish))]
         if grant.read:
             own += [_rule(f"{identity}:subscribe", "ingress", ["declare_subscriber"],
                           list(grant.read)),
                     _rule(f"{identity}:receive", "egress", ["put"], list(grant.read))]
+        if identity in keys.OBSERVERS:
+            # It recovers what it missed: asks every publisher's history, watches the
+            # publishers' tokens and heartbeats, receives the samples they answer with.
+            adv = [f"{_ALL}/{_ADV}"]
+            own += [_rule(f"{identity}:recover", "ingress",
+                          ["query", "declare_liveliness_subscriber", "liveliness_query",
+                           "declare_subscriber"], adv),
+                    _rule(f"{identity}:recovered", "egress",
+                          ["liveliness_token", "put", "reply"], adv),
+                    _rule(f"{identity}:recovered-samples", "egress", ["reply"], [_ALL])]
         rules += own
         subjects.append({"id": identity, "usernames": [identity]})
         policies.append({"id": identity, "subjects": [identity],

@@ -25,10 +25,14 @@ from collections.abc import Callable
 from typing import Any, ClassVar, Final, NamedTuple, Protocol
 
 import zenoh
+import zenoh.ext as zenoh_ext
 
 from eaog.protocol import keys
 from eaog.services.transport.access import CREDENTIALS_ENV, AccessError
 from eaog.services.transport.config import TransportConfig, to_zenoh
+
+#: How often a publisher that published says so (its last sequence number), at most.
+_HEARTBEAT_S: Final = 1.0
 
 #: Endpoint scheme of in-process networks, after ZeroMQ's ``inproc://``.
 INPROC: Final = "inproc/"
@@ -38,7 +42,8 @@ class Sample(NamedTuple):
     key: str
     payload: bytes
     attachment: bytes | None
-    #: When the sample was published (the router's stamp on zenoh), Unix nanoseconds.
+    #: When the sample was published (the publisher's clock, an HLC timestamp on zenoh that
+    #: a recovered copy keeps), Unix nanoseconds.
     timestamp_ns: int | None
     #: The payload's size when it was over the subscriber's ``max_bytes``: it is then not
     #: copied out of zenoh at all (``payload`` is empty). A 10 MB attack costs nothing.
@@ -55,12 +60,18 @@ class Declared(Protocol):
 
 class Bus(Protocol):
     def put(self, key: str, payload: bytes, attachment: bytes | None, *,
-            droppable: bool) -> None: ...
+            droppable: bool, history: int = keys.HISTORY) -> None:
+        """Publish; the publisher of ``key`` keeps its last ``history`` samples for a
+        recovering subscriber."""
+        ...
 
     def subscribe(self, key_expr: str, callback: Callable[[Sample], None],
-                  max_bytes: int | None = None) -> Declared:
+                  max_bytes: int | None = None, *, recover: bool = False) -> Declared:
         """``callback`` for every sample under ``key_expr``; one over ``max_bytes`` comes
-        with an empty payload and its size in ``oversize``."""
+        with an empty payload and its size in ``oversize``. ``recover``: also fetch what
+        the publishers still hold from before the subscription, and what it missed since
+        (a sample may then come twice: the caller tells them apart by key, timestamp and
+        payload)."""
         ...
 
     def declare_token(self, key: str) -> Declared: ...
@@ -113,7 +124,16 @@ class ZenohBus:
     """One zenoh session. Publishers are declared once per key and kept: RELIABLE always
     (Python's default is BEST_EFFORT), BLOCK unless the channel is ``droppable``, default
     priority (declarations travel at it too, and a higher priority could overtake the
-    declaration of a reply subscriber)."""
+    declaration of a reply subscriber).
+
+    Every publisher is an advanced one (``zenoh.ext``): it keeps its last ``history``
+    samples, numbers them, and says every second when it published since (a sporadic
+    heartbeat), so a recovering subscriber (the recorder) can fetch what it has not seen:
+    at its start (a restarted recorder), for a publisher that appears later, and after a
+    gap in the numbers (samples lost while the router was away). Each sample carries the
+    publisher's own HLC timestamp: a recovered copy has the same one as the original
+    (zenoh would otherwise stamp only the live copy, at the router), so duplicates can be
+    told apart."""
 
     def __init__(self, config: TransportConfig, name: str) -> None:
         try:
@@ -134,22 +154,27 @@ class ZenohBus:
         self._publishers: dict[str, Any] = {}
 
     def put(self, key: str, payload: bytes, attachment: bytes | None, *,
-            droppable: bool) -> None:
-        publisher = self._publisher(key, droppable)
+            droppable: bool, history: int = keys.HISTORY) -> None:
+        publisher = self._publisher(key, droppable, history)
         try:
-            publisher.put(payload, attachment=attachment)
+            publisher.put(payload, attachment=attachment,
+                          timestamp=self._session.new_timestamp())
         except zenoh.ZError as exc:
             raise BusClosed(str(exc)) from exc
 
-    def _publisher(self, key: str, droppable: bool) -> Any:
+    def _publisher(self, key: str, droppable: bool, history: int) -> Any:
         with self._lock:
             publisher = self._publishers.get(key)
             if publisher is None:
                 try:
-                    publisher = self._session.declare_publisher(
-                        key, reliability=zenoh.Reliability.RELIABLE,
+                    publisher = zenoh_ext.declare_advanced_publisher(
+                        self._session, key, reliability=zenoh.Reliability.RELIABLE,
                         congestion_control=(zenoh.CongestionControl.DROP if droppable
-                                            else zenoh.CongestionControl.BLOCK))
+                                            else zenoh.CongestionControl.BLOCK),
+                        cache=zenoh_ext.CacheConfig(max_samples=history),
+                        sample_miss_detection=zenoh_ext.MissDetectionConfig(
+                            heartbeat=None, sporadic_heartbeat=_HEARTBEAT_S),
+                        publisher_detection=True)
                 except zenoh.ZError as exc:
                     raise BusClosed(str(exc)) from exc
                 self._publishers[key] = publisher
@@ -172,18 +197,24 @@ class ZenohBus:
                 with cond:
                     matched.add(key)
 
+        # An advanced publisher has no matching status: a plain one per key, for the wait.
+        probes = []
         for key in wanted:
-            listen(key, self._publisher(key, droppable=False))
+            try:
+                probes.append(self._session.declare_publisher(key))
+            except zenoh.ZError as exc:
+                raise BusClosed(str(exc)) from exc
+            listen(key, probes[-1])
         try:
             with cond:
                 cond.wait_for(lambda: matched >= set(wanted), timeout=timeout_s)
                 return sorted(set(wanted) - matched)
         finally:
-            for listener in listeners:
-                _Quiet(listener).undeclare()
+            for entity in [*listeners, *probes]:
+                _Quiet(entity).undeclare()
 
     def subscribe(self, key_expr: str, callback: Callable[[Sample], None],
-                  max_bytes: int | None = None) -> Declared:
+                  max_bytes: int | None = None, *, recover: bool = False) -> Declared:
         def on_sample(sample: zenoh.Sample) -> None:
             if sample.kind != zenoh.SampleKind.PUT:
                 return
@@ -196,6 +227,11 @@ class ZenohBus:
             callback(Sample(str(sample.key_expr), sample.payload.to_bytes(), attachment,
                             _timestamp_ns(sample)))
 
+        if recover:
+            return _Quiet(zenoh_ext.declare_advanced_subscriber(
+                self._session, key_expr, on_sample,
+                history=zenoh_ext.HistoryConfig(detect_late_publishers=True),
+                recovery=zenoh_ext.RecoveryConfig(periodic_queries=None, heartbeat=True)))
         return _Quiet(self._session.declare_subscriber(key_expr, on_sample))
 
     def declare_token(self, key: str) -> Declared:
@@ -339,13 +375,14 @@ class LocalBus:
         self._closed = False
 
     def put(self, key: str, payload: bytes, attachment: bytes | None, *,
-            droppable: bool) -> None:
+            droppable: bool, history: int = keys.HISTORY) -> None:
+        """In one process nothing restarts: ``history`` is not needed."""
         if self._closed:
             raise BusClosed(f"in-process session on {self._network.name} is closed")
         self._network.put(key, payload, attachment)
 
     def subscribe(self, key_expr: str, callback: Callable[[Sample], None],
-                  max_bytes: int | None = None) -> Declared:
+                  max_bytes: int | None = None, *, recover: bool = False) -> Declared:
         if max_bytes is None:
             return self._keep(self._network.subscribe(key_expr, callback))
 

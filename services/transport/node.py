@@ -204,6 +204,7 @@ class Node:
         self._gone_since: dict[str, float] = {}
         self._rebirths_watched = False
         self._tallies: list[Tally] = []
+        self._sent_before = 0
         self._bus: Bus = open_bus(self.config, name)
         _OPEN_NODES.add(self)
 
@@ -241,6 +242,11 @@ class Node:
     def counters(self) -> Counters:
         """What this node has sent, received, dropped and retried so far."""
         return self._counters.snapshot()
+
+    def sent_total(self) -> int:
+        """What this node sent, and, for a service with a state folder, what the earlier
+        processes of the service sent (see :meth:`declare_alive`)."""
+        return self._sent_before + sum(self.counters().sent.values())
 
     def health(self) -> dict[str, Any]:
         """The counts of :class:`~eaog.protocol.messages.NodeStats` that say what went
@@ -281,15 +287,18 @@ class Node:
         self._declare_worker_subscriber(key, channel.message, run)
 
     def subscribe_raw(self, key_expr: str, callback: Callable[[Sample], None],
-                      max_bytes: int | None = None) -> None:
+                      max_bytes: int | None = None, *, recover: bool = False) -> None:
         """Call ``callback`` *on the bus thread* with every sample under ``key_expr``, bytes
         as they travelled (the recorder); over ``max_bytes``, an empty payload and its size
-        in ``Sample.oversize``. It must not block: it holds up the link."""
+        in ``Sample.oversize``. It must not block: it holds up the link. ``recover``: also
+        what the publishers still hold that this subscription missed (see
+        ``ZenohBus``), some samples then twice."""
         def on_sample(sample: Sample) -> None:
             self._counters.received(sample.key)
             callback(sample)
 
-        self._declare(lambda: self._bus.subscribe(key_expr, on_sample, max_bytes))
+        self._declare(lambda: self._bus.subscribe(key_expr, on_sample, max_bytes,
+                                                  recover=recover))
 
     def publish_raw(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
         """Put bytes as they are on any key (a replay republishing a recording; a fuzzer),
@@ -299,7 +308,8 @@ class Node:
             raise ValueError(f"{self.name} is a stack service: it publishes typed messages")
         channel = keys.channel_of(key)
         self._put_raw(key, payload, droppable=channel is not None and channel.droppable,
-                      attachment=attachment)
+                      attachment=attachment,
+                      history=keys.HISTORY if channel is None else channel.history)
 
     def wait_subscribers(self, wanted: list[str], timeout_s: float) -> list[str]:
         """Wait (bounded) until every key has a subscriber; the keys still without one."""
@@ -497,12 +507,12 @@ class Node:
         declarations travel in order, so whoever sees the token can already reach the
         service's subscribers."""
 
-        before = self._keep_sent(service)
+        self._sent_before = self._keep_sent(service)
 
         def own_stats(request: m.StatsRequest) -> m.NodeStats:
             counters = self.counters()
             return m.NodeStats(request_id=request.request_id, service=service,
-                               pid=os.getpid(), sent=before + sum(counters.sent.values()) + 1,
+                               pid=os.getpid(), sent=self.sent_total() + 1,
                                received=sum(counters.received.values()), detail=detail,
                                parameters=dict(parameters or {}), **self.health())
 
@@ -595,13 +605,14 @@ class Node:
              request_id: bytes | None = None) -> None:
         """Publish and count. Requests and replies also carry their request id as the
         sample's attachment, so replies whose type lacks the field can still be matched."""
-        self._put_raw(key, payload, droppable=channel.droppable, attachment=request_id)
+        self._put_raw(key, payload, droppable=channel.droppable, attachment=request_id,
+                      history=channel.history)
 
     def _put_raw(self, key: str, payload: bytes, *, droppable: bool,
-                 attachment: bytes | None = None) -> None:
+                 attachment: bytes | None = None, history: int = keys.HISTORY) -> None:
         self._check_open()
         try:
-            self._bus.put(key, payload, attachment, droppable=droppable)
+            self._bus.put(key, payload, attachment, droppable=droppable, history=history)
         except BusClosed as exc:
             if self._closed:
                 raise NodeClosed(f"{self.name}: closed while publishing on {key}") from exc

@@ -22,6 +22,7 @@ import pytest
 
 from eaog.deploy.metrics import from_recording
 from eaog.deploy.profile import DEFAULT_PROFILE, expanded, load_profile
+from eaog.services.recorder.node import identity
 from eaog.services.recorder.recording import open_recording
 from tests.support import RouterProcess, free_port, line_queue, stop_process
 
@@ -219,15 +220,26 @@ def test_mission_on_the_stack_is_recorded_whole_and_redecided(tmp_path: Path) ->
     assert "decisions replayed: all match the recording" in redecided.stdout
 
 
+@pytest.mark.parametrize("arm", ["left_arm", "right_arm"])
 def test_a_killed_motion_planner_is_restarted_and_the_mission_succeeds(
-        tmp_path: Path) -> None:
-    # The right arm picks first; the left arm's planner dies before its first plan.
-    report, _, again, _ = _killed_midway(tmp_path, "motion_planner_left_arm",
+        tmp_path: Path, arm: str) -> None:
+    # The right arm picks first: its planner dies with work in hand, the left arm's before
+    # its first plan.
+    report, _, again, _ = _killed_midway(tmp_path, f"motion_planner_{arm}",
                                          r"\[graph +0\] pick_right")
     pids = {s["name"]: s["pid"] for s in report["services"]}
-    assert pids["motion_planner_left_arm"] == again
+    assert pids[f"motion_planner_{arm}"] == again
     # The killed planner's count lives on in the state folder: nothing sent is unaccounted.
     assert report["messages"]["recorded"] == report["messages"]["sent"]
+
+
+def test_a_killed_router_is_restarted_and_nothing_is_lost(tmp_path: Path) -> None:
+    """Every session loses the router at once: the clients reconnect to the new one on
+    their own, calls in flight are asked again, and what was published while it was away
+    is fetched by the recorder from the publishers' histories."""
+    report, _, _, _ = _killed_midway(tmp_path, "router", r"\[graph +1\] ")
+    assert report["depth"] == report["optimal_depth"] == 3
+    assert report["messages"]["sent"] == report["messages"]["recorded"]
 
 
 def test_a_killed_robot_resumes_its_world_and_the_mission_succeeds(tmp_path: Path) -> None:
@@ -313,31 +325,39 @@ def test_a_hung_motion_planner_is_noticed_killed_and_restarted(tmp_path: Path) -
     assert report["messages"]["sent"] == report["messages"]["recorded"]
 
 
-def test_a_killed_recorder_leaves_a_readable_cut_file(tmp_path: Path,
-                                                     router: RouterProcess) -> None:
-    report, record, _, _ = _killed_midway(tmp_path, "recorder", r"\[graph +1\] ")
-    # The restarted recorder wrote a new file; its count is short of what was sent.
-    assert report["recording"].endswith("run.1.mcap")
-    assert report["messages"]["recorded"] < report["messages"]["sent"]
-    cut = open_recording(record)
-    assert cut.truncated and cut.total > 0
+def test_a_killed_recorder_loses_nothing(tmp_path: Path, router: RouterProcess) -> None:
+    """SIGKILL of the recorder mid-mission: the restarted one continues the recording in
+    run.1.mcap and fetches from the publishers' histories what the killed one never wrote
+    (its open chunk, and the samples of its downtime); the two files read as one recording
+    with every message once."""
+    report, record, _, (continuing,) = _killed_midway(
+        tmp_path, "recorder", r"\[graph +1\] ",
+        r"\[recorder\] eaog recorder: continuing the recording of (\S+) in (\S+)")
+    assert continuing.group(1).endswith("run.mcap") and report["recording"].endswith(
+        "run.1.mcap") and continuing.group(2) == report["recording"]
+    messages = report["messages"]
+    assert messages["sent"] == messages["recorded"]
+    whole = open_recording(record)
+    assert [part.path.name for part in whole.parts] == ["run.mcap", "run.1.mcap"]
+    assert whole.parts[0].truncated and not whole.truncated
+    assert whole.total >= messages["recorded"]
+    seen = [identity(m.key, m.publish_time_ns, m.payload) for m in whole.messages()]
+    assert len(set(seen)) == len(seen) == whole.total
     inspect = _eaog("inspect", str(record))
     assert inspect.returncode == 0, inspect.stderr
-    assert "WARNING: file was cut short" in inspect.stdout
-    # Replay reads it up to its last complete chunk, says so, and republishes all of that.
+    assert "2 files: continued in run.1.mcap by a restarted recorder" in inspect.stdout
+    assert "recording is complete" in inspect.stdout
+    # Replay and the offline review take the two files as one.
     replayed = _eaog("replay", str(record), "--connect", router.endpoint, "--rate", "100")
     assert replayed.returncode == 0, replayed.stderr
-    assert "was cut short" in replayed.stderr
-    assert f"published {cut.total} messages" in replayed.stdout
-    # And the offline review goes as far as the file does.
+    assert f"published {whole.total} messages" in replayed.stdout
     redecided = _eaog("replay", str(record), "--redecide")
     assert redecided.returncode == 0, redecided.stdout + redecided.stderr
     assert "match the recording" in redecided.stdout
-    whole = tmp_path / "recovered.mcap"
-    recovered = _eaog("recover", str(record), str(whole))
+    joined = tmp_path / "joined.mcap"
+    recovered = _eaog("recover", str(record), str(joined))
     assert recovered.returncode == 0, recovered.stderr
-    assert not open_recording(whole).truncated
-    assert open_recording(whole).total == cut.total
+    assert not open_recording(joined).truncated and open_recording(joined).total == whole.total
 
 
 @pytest.mark.slow

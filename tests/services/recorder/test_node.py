@@ -199,7 +199,7 @@ def test_throughput_on_loopback(endpoint: str, tmp_path: Path) -> None:
         for i in range(n):
             pub.publish(keys.PLANNER_STATUS, m.PlannerStatus(m.Stamp(i), "hanoi", 1, 0,
                                                              actions_executed=i))
-        assert rec.wait_counts(lambda counts: counts.get(key, 0) >= n, timeout_s=120)
+        assert rec.wait_recorded(n, timeout_s=120)
         elapsed = time.perf_counter() - start
         assert rec.counts() == pub.counters().sent == {key: n}
     print(f"{endpoint}: recorded {n} messages in {elapsed:.3f} s: "
@@ -226,3 +226,29 @@ def test_command_line(tmp_path: Path) -> None:
     renamed, _ = PROGRAM.prepare(["-o", str(tmp_path / "b.mcap"), "--new-name-if-exists"],
                                  announce=False)
     assert renamed.output == tmp_path / "b.1.mcap"
+
+
+def test_a_late_recorder_fetches_what_the_publishers_still_hold_once(
+        router: RouterProcess, tmp_path: Path) -> None:
+    """Published before any recorder ran: a recorder that starts later fetches it from the
+    publisher's history; one that continues a recording holding part of it (``earlier``)
+    records only the rest, so the two files hold each message once."""
+    cfg = client_config(router.endpoint)
+    statuses = [m.PlannerStatus(m.Stamp(i), "hanoi", 1, 0, actions_executed=i)
+                for i in range(20)]
+    key = keys.PLANNER_STATUS.key()
+    with Node(cfg, name="pub") as pub:
+        for status in statuses[:10]:
+            pub.publish(keys.PLANNER_STATUS, status)
+        with RecorderNode(tmp_path / "first.mcap", cfg) as first:
+            assert first.wait_recorded(10, timeout_s=CALL_DEADLINE_S)
+        for status in statuses[10:]:
+            pub.publish(keys.PLANNER_STATUS, status)
+        with RecorderNode(tmp_path / "first.1.mcap", cfg,
+                          earlier=[tmp_path / "first.mcap"]) as second:
+            assert second.wait_recorded(20, timeout_s=CALL_DEADLINE_S)
+            assert second.counts() == {key: 10} and second.duplicates == 10
+    whole = open_recording(tmp_path / "first.mcap")
+    assert [p.path.name for p in whole.parts] == ["first.mcap", "first.1.mcap"]
+    payloads = [codec.decode(msg.payload, m.PlannerStatus) for msg in whole.messages()]
+    assert sorted(payloads, key=lambda s: s.actions_executed) == statuses

@@ -250,7 +250,7 @@ def test_replayed_run_recorded_again_is_the_same(router: RouterProcess, tmp_path
         sent = replay(first, cfg, rate=2.0, topics=topics, start_offset_s=0.055,
                       wait_matching_s=START_S)
         assert sent == len(expected)
-        assert nodes[0].wait_counts(lambda c: sum(c.values()) >= sent, timeout_s=JOIN_S)
+        assert nodes[0].wait_recorded(sent, timeout_s=JOIN_S)
     finally:
         stop.set()
         thread.join(JOIN_S)
