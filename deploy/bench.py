@@ -101,7 +101,7 @@ def task_planning(disk_counts: list[int], runs: int, with_fd: bool, fd_timeout_s
                 row["fd_engine"] = results[0].engine
         rows.append(row)
         print(_markdown_row(row), flush=True)
-        _write(out, "task-planning", rows,
+        write_results(out, "task-planning", rows,
                f"Medians of {runs} runs, {_cpu_count()} CPUs, Python "
                f"{platform.python_version()}.\n\n{_NOTES}",
                [header, "|---|---|---|---|---|---|---|", *(_markdown_row(r) for r in rows)])
@@ -114,7 +114,7 @@ _NOTES = "`task-planning` " + (__doc__ or "").split("``task-planning``", 1)[1].s
     .replace("``", "`")
 
 
-def _write(out: Path, stem: str, rows: list[dict[str, Any]], preamble: str,
+def write_results(out: Path, stem: str, rows: list[dict[str, Any]], preamble: str,
            table: list[str], extra: dict[str, Any] | None = None) -> None:
     """``out/STEM.json`` (the rows, ``extra``, and the preamble as ``note``) and
     ``out/STEM.md``."""
@@ -181,7 +181,7 @@ def hanoi_missions(disk_counts: list[int], seeds: list[int], out: Path) -> int:
         line = _hanoi_row(row)
         lines.append(line)
         print(line, flush=True)
-        _write(out, "hanoi", rows,
+        write_results(out, "hanoi", rows,
                f"`eaog bench hanoi`: medians over seeds {seeds}, {_cpu_count()} CPUs, each "
                "mission in process (the profile's services composed in one process over the "
                "in-process network; `eaog bench stack` compares it with the stack). d = "
@@ -247,7 +247,7 @@ def habitat_missions(seeds: list[int], params: dict[str, int], out: Path) -> int
         lines.append(line)
         print(line, flush=True)
         summary = _habitat_summary(rows, PAPER_TABLE_2, agents)
-        _write(out, "habitat", rows,
+        write_results(out, "habitat", rows,
                f"`eaog bench habitat`: Habitat missions with {params or 'the defaults'}, one "
                f"per seed, in process, {_cpu_count()} CPUs. MP = motion planning (OMPL solve "
                "and path validation, summed over each planner's replies) and attempts (plan "
@@ -321,12 +321,13 @@ def request_reply(calls: int, delays_s: list[float], out: Path) -> int:
              "|---|---|---|---|---|---|"]
     table += [f"| {r['link']} | {r['calls']} | {r['median_ms']:.2f} | {r['min_ms']:.2f} | "
               f"{r['max_ms']:.2f} | {r['vs_open']:.2f} |" for r in rows]
-    _write(out, "rpc", rows, "`eaog bench rpc`: KbQuery -> KbSnapshot round trips (Node.call "
-           "to Node.serve, two sessions in this one process) through a real router on "
-           "loopback: as the stack runs it (user/password authentication and the ACL made "
-           "from the key table), through the delay proxy adding a one-way delay each way "
-           "(fewer calls when delayed), and through an open router; ratios to the open "
-           "router's median, from the same run.", table)
+    write_results(
+        out, "rpc", rows, "`eaog bench rpc`: KbQuery -> KbSnapshot round trips (Node.call "
+        "to Node.serve, two sessions in this one process) through a real router on "
+        "loopback: as the stack runs it (user/password authentication and the ACL made "
+        "from the key table), through the delay proxy adding a one-way delay each way "
+        "(fewer calls when delayed), and through an open router; ratios to the open "
+        "router's median, from the same run.", table)
     print("\n".join(table))
     return 0
 
@@ -468,7 +469,7 @@ def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path)
                     + f" | {'yes' if row['all_recorded'] else 'NO'} |")
             lines.append(line)
             print(line, flush=True)
-            _write(out, "stack", rows,
+            write_results(out, "stack", rows,
                    f"`eaog bench stack`: seed {seed}, medians of {runs} runs of each mode in "
                    f"turn, {_cpu_count()} CPUs, {platform.python_implementation()} "
                    f"{platform.python_version()}. Mission = the Task Planner's run from first "

@@ -437,9 +437,9 @@ def fuzz_stack(per_endpoint: int, out: Path, *, seed: int = 0, task: str = "hano
                f"the stack + {fuzz_sent} fuzz payloads: "
                f"{'yes' if summary['all_recorded'] else 'NO'}.")
     print("\n".join(["", *service_table, "", verdict]), flush=True)
-    from eaog.deploy.bench import _write
+    from eaog.deploy.bench import write_results
 
-    _write(out, "fuzz", [msgspec.to_builtins(r) | {"unanswered": r.unanswered}
+    write_results(out, "fuzz", [msgspec.to_builtins(r) | {"unanswered": r.unanswered}
                          for r in results],
            f"`eaog bench fuzz --per-endpoint {per_endpoint}` (seed {seed}): the shipped stack "
            f"({task} {format_params(loaded.params)}, authentication and ACL on); each "

@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import io
 import itertools
+import os
 import secrets
 import socket
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Final, TextIO
 
@@ -64,7 +65,14 @@ from eaog.protocol.messages import (
     StatsRequest,
     TruthRequest,
 )
-from eaog.services.transport import DeadlineExceeded, Node, ServicesMissing, TransportConfig
+from eaog.services.persist import read_tally
+from eaog.services.transport import (
+    INPROC,
+    DeadlineExceeded,
+    Node,
+    ServicesMissing,
+    TransportConfig,
+)
 from eaog.services.transport.access import (
     CREDENTIALS_ENV,
     default_folder,
@@ -105,7 +113,8 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
              profile: Path | ProfileSpec = DEFAULT_PROFILE, record: Path | None = None,
              progress: TextIO | None = sys.stderr, gui: bool = False,
              transport: TransportConfig | None = None,
-             snapshots: Path | None = None, foreign: int = 0) -> HanoiRun | TaskRun:
+             snapshots: Path | None = None, foreign: int = 0,
+             delays: Mapping[str, float] | None = None) -> HanoiRun | TaskRun:
     """Run one mission of the task (a graph and its scene) and report it. Raises
     FileNotFoundError / ValueError for an unknown task or bad parameters, before anything
     starts. Three ways to have the stack:
@@ -118,6 +127,9 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
       recorded only to ``record`` if given; ``gui`` shows the robot.
     - otherwise: ``profile``'s stack brought up for the run (recorder included, to
       ``record`` or a new file under ``recordings/``) and taken down after.
+
+    ``delays``: one-way delays by service name for the stack brought up (each such service
+    reaches the router through a loopback delay proxy).
 
     ``foreign``: messages the running stack recorded that none of its processes sent (a
     fuzzer's): the account waits for them too (``recorded == sent + foreign``).
@@ -160,7 +172,7 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     record = _new_recording(record or default_recording(task, seed))
     assert record is not None
     supervisor = Supervisor(spec, output=progress if progress is not None else io.StringIO(),
-                            variables={**variables, "record": str(record)})
+                            variables={**variables, "record": str(record)}, delays=delays)
     supervisor.start()
     watching = _Watch(supervisor)
     try:
@@ -191,7 +203,22 @@ def _on(config: TransportConfig, services: Sequence[str], task: Task, seed: int 
     ``services`` (their liveliness names)."""
     with Node(config, name="eaog-run") as node:
         return _mission(node, services, task, seed, progress, start, mode, watching,
-                        snapshots, foreign)
+                        snapshots, foreign, _keep_operator_count(node, config))
+
+
+def _keep_operator_count(node: Node, config: TransportConfig) -> int:
+    """On a stack of this host, keep this run's count of sends in its state folder
+    (``sent.operator.PID``) and return what earlier runs on it sent: a stack that takes
+    missions one after another still accounts for every message it recorded."""
+    endpoints = config.connect_endpoints
+    if not endpoints or endpoints[0].startswith(INPROC):
+        return 0
+    folder = default_folder(endpoints[0], "state")
+    if not folder.is_dir():
+        return 0
+    own = folder / f"sent.{OPERATOR}.{os.getpid()}"
+    node.keep_sent(own)
+    return sum(read_tally(path) for path in folder.glob(f"sent.{OPERATOR}.*") if path != own)
 
 
 class _Watch:
@@ -238,7 +265,7 @@ def _router_answers(endpoint: str) -> bool:
 def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
              progress: TextIO | None, start: float, mode: str,
              watching: _Watch | None, snapshots: Path | None = None,
-             foreign: int = 0) -> HanoiRun | TaskRun:
+             foreign: int = 0, earlier_runs: int = 0) -> HanoiRun | TaskRun:
     try:
         node.wait_for(services, _SERVICES_S)
     except ServicesMissing as exc:
@@ -274,7 +301,7 @@ def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
         panels = sheet.write(snapshots)
         if progress is not None:
             print(f"eaog run: {panels} camera views -> {snapshots}", file=progress, flush=True)
-    account, processes, recording = _account(node, services, ids, foreign)
+    account, processes, recording = _account(node, services, ids, foreign, earlier_runs)
     gave_up = watching.gave_up if watching else None
     wall_s = time.perf_counter() - start
     if task.name == "hanoi":
@@ -314,7 +341,7 @@ def _check_start(node: Node, task: Task, ids: str) -> None:
     if any((f.predicate, tuple(f.args)) not in facts for f in task.scene.facts) or \
             any(f.predicate == "holding" for f in snapshot.facts):
         raise StackError(f"the stack's world is not at the start of a {task.name} mission (a "
-                         "mission already ran on it): restart the stack")
+                         "mission already ran on it): `eaog reset` puts it back")
 
 
 def _check_seed(node: Node, wanted: int | None, ids: str) -> int:
@@ -386,13 +413,15 @@ def _status_printer(stream: TextIO) -> Callable[[PlannerStatus], None]:
     return say
 
 
-def _account(node: Node, names: Sequence[str], ids: str, foreign: int = 0
+def _account(node: Node, names: Sequence[str], ids: str, foreign: int = 0,
+             earlier_runs: int = 0
              ) -> tuple[MessageAccount | None, list[ServiceProcess], str | None]:
-    """Every service's count of what it sent (its reply included), then the recorder's count
-    once it holds at least that many besides its own replies: ``sent == recorded`` unless a
-    message was lost, or a process restarted (its earlier count died with it), or the
-    recorder started after the others (a stack not brought up by this run). No account
-    without a recorder (an in-process run that records nothing)."""
+    """Every service's count of what it sent (its reply included; across its restarts), what
+    earlier runs on the stack sent (``earlier_runs``), then the recorder's count once it
+    holds at least that many besides its own replies: ``sent == recorded`` unless a message
+    was lost, or the recorder started after the others (a stack not brought up by this
+    run), or earlier runs were on another host. No account without a recorder (an
+    in-process run that records nothing)."""
     by_service: dict[str, int] = {}
     services: list[ServiceProcess] = []
     for name in names:
@@ -407,6 +436,8 @@ def _account(node: Node, names: Sequence[str], ids: str, foreign: int = 0
     if RECORDER not in names:
         return None, services, None
     by_service["eaog-run"] = sum(node.counters().sent.values()) + 1  # + the fence request
+    if earlier_runs:
+        by_service["earlier runs"] = earlier_runs
     fence = StatsRequest(f"{ids}/stats-recorder",
                          expect_recorded=sum(by_service.values()) + foreign,
                          wait_s=_FENCE_WAIT_S)

@@ -26,6 +26,10 @@ ROUTER: Final = "router"
 SUPERVISOR: Final = "supervisor"
 DEFAULT_PROFILE: Final = Path(__file__).resolve().parent / "profiles" / "local.toml"
 
+#: The longest one-way delay a service's link may be given (the sessions' settings hold
+#: to about 7 s: see ``TransportConfig.open_timeout_ms``).
+MAX_DELAY_S: Final = 5.0
+
 #: A name is a key segment and an output prefix: no ``/``, wildcards or spaces.
 _NAME: Final = re.compile(r"[A-Za-z0-9_-]+\Z")
 
@@ -133,8 +137,15 @@ class ServiceSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     #: agent, and for a device ``{action}`` what its cycles do and ``{effect}`` what they
     #: make true (both from the graph).
     for_agents: tuple[AgentKind, ...] = ()
+    #: A slow link between this service and the router: the supervisor puts it behind a
+    #: loopback delay proxy that holds every byte this long in each direction (seconds;
+    #: ``eaog up --delay NAME=S`` sets it from the command line). 0: a direct link.
+    delay_s: float = 0.0
 
     def __post_init__(self) -> None:
+        if not 0 <= self.delay_s <= MAX_DELAY_S:
+            raise ValueError(f"service {self.name!r}: delay_s must be between 0 and "
+                             f"{MAX_DELAY_S:g} s, got {self.delay_s}")
         for what, value in (("name", self.name), ("ready_token", self.token)):
             if self.for_agents:
                 if "{agent}" not in value:
@@ -320,6 +331,22 @@ def for_task(profile: ProfileSpec, values: Mapping[str, str]) -> ProfileSpec:
 def expanded(profile: ProfileSpec, variables: Mapping[str, str] | None = None) -> ProfileSpec:
     """``profile``'s services as they run with ``variables`` (see :func:`for_task`)."""
     return for_task(profile, placeholder_values(profile, variables, profile.router.endpoint))
+
+
+def with_delays(profile: ProfileSpec, delays: Mapping[str, float]) -> ProfileSpec:
+    """``profile`` with these services' ``delay_s`` set (by service name, as expanded for
+    the task); ProfileError for a name the profile has not, or a delay out of range."""
+    names = {s.name for s in profile.services}
+    unknown = sorted(set(delays) - names)
+    if unknown:
+        raise ProfileError(f"--delay: no service {', '.join(map(repr, unknown))} in the "
+                           f"profile (its services: {', '.join(sorted(names))})")
+    try:
+        return msgspec.structs.replace(profile, services=tuple(
+            msgspec.structs.replace(s, delay_s=delays[s.name]) if s.name in delays else s
+            for s in profile.services))
+    except ValueError as exc:
+        raise ProfileError(f"--delay: {exc}") from exc
 
 
 def service_commands(profile: ProfileSpec, values: Mapping[str, str]) -> list[list[str]]:

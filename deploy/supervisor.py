@@ -36,18 +36,24 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, Final, TextIO
 
+import msgspec
+
+from eaog.deploy.delay_proxy import DelayProxy
 from eaog.deploy.profile import (
     ROUTER,
     SUPERVISOR,
+    ProfileError,
     ProfileSpec,
     RestartSpec,
     expand,
     for_task,
+    free_loopback_port,
     placeholder_values,
     service_commands,
+    with_delays,
 )
 from eaog.protocol import keys
-from eaog.services.persist import STATE_DIR_ENV
+from eaog.services.persist import STATE_DIR_ENV, Tally
 from eaog.services.program import UsageError, program, program_of_command
 from eaog.services.transport import Node, NodeClosed, ServicesMissing, TransportConfig
 from eaog.services.transport.access import (
@@ -73,6 +79,11 @@ _KILL_WAIT_S: Final = 10.0
 #: once this much longer has passed without its exit: a process that is ending on its own
 #: is reaped well within it.
 _HUNG_GRACE_S: Final = 2.0
+#: The recorder's token: a reset leaves it running (the recording goes on).
+_RECORDER: Final = "recorder"
+#: Files of the state folder: the supervisor's pid, and how many resets it has done.
+SUPERVISOR_PID: Final = "supervisor.pid"
+RESETS: Final = "resets"
 #: The line ``eaog.services.transport.router`` prints once it listens.
 _ROUTER_READY: Final = "eaog router ready"
 
@@ -157,12 +168,15 @@ class Supervisor:
     starts, supervises and stops the services only."""
 
     def __init__(self, profile: ProfileSpec, *, output: TextIO | None = None,
-                 variables: Mapping[str, str] | None = None) -> None:
+                 variables: Mapping[str, str] | None = None,
+                 delays: Mapping[str, float] | None = None) -> None:
         """``variables`` override the profile's; a placeholder left unset is a
-        :class:`ProfileError`."""
+        :class:`ProfileError`. ``delays``: one-way delays by service name, overriding the
+        profile's ``delay_s``."""
         #: Every placeholder's value: the variables resolved, ``{python}``, ``{connect}``.
         self._values = placeholder_values(profile, variables, profile.router.endpoint)
         profile = for_task(profile, self._values)  # a service per agent of the task
+        profile = with_delays(profile, delays or {})
         self.profile = profile
         self._out = output if output is not None else sys.stdout
         self._out_lock = threading.Lock()
@@ -174,8 +188,11 @@ class Supervisor:
         self._stopped = False
         self._made_access = False
         self._made_state = False
-        #: Set from signal handlers: a plain flag, because taking a lock there can deadlock.
+        #: Set from signal handlers: plain flags, because taking a lock there can deadlock.
         self._stop_requested = False
+        self._reset_requested = False
+        self._reset_count = 0
+        self._resets: Tally | None = None
         #: The stack's credentials and the router's ACL: made at every start by a
         #: supervisor that runs the router; an external router's folder is copied here.
         self.access = AccessFolder(profile.router.access
@@ -201,16 +218,43 @@ class Supervisor:
                                   self._env(ROUTER, profile.router.env, None), ROUTER,
                                   profile.router.restart, profile.ready_timeout_s,
                                   _ROUTER_READY)
+        #: A loopback delay proxy in front of the router for each service with a delay.
+        self._proxies = {s.name: self._delay_proxy(s.delay_s)
+                         for s in profile.services if s.delay_s > 0}
         self._services = [
             _Child(s.name, argv, self._env(s.name, s.env, s.token), s.token, s.restart,
                    s.ready_timeout_s or profile.ready_timeout_s, cpus=s.cpus)
-            for s, argv in zip(profile.services, service_commands(profile, self._values),
-                               strict=True)]
+            for s, argv in zip(profile.services, self._commands(profile), strict=True)]
         self._waves = self._start_waves()
         self._by_token = {c.token: c for c in self._services}
         #: Whether the router's token is present: without the router every token is gone,
         #: and that says nothing about the services.
         self._router_present = True
+
+    def _delay_proxy(self, delay_s: float) -> DelayProxy:
+        """A proxy (not started) from a free loopback port to the router."""
+        endpoint = self.profile.router.endpoint
+        scheme, _, address = endpoint.partition("/")
+        host, _, port = address.rpartition(":")
+        if scheme != "tcp" or not port.isdigit():
+            raise ProfileError(f"a delayed service needs the router on a tcp/HOST:PORT "
+                               f"endpoint, not {endpoint}")
+        try:
+            return DelayProxy(("127.0.0.1", free_loopback_port()), (host, int(port)),
+                              delay_s)
+        except ValueError as exc:
+            raise ProfileError(f"a delayed service: {exc}") from exc
+
+    def _commands(self, profile: ProfileSpec) -> list[list[str]]:
+        """Each service's argv; a delayed one connects to its proxy instead of the router."""
+        commands = service_commands(profile, self._values)
+        for index, service in enumerate(profile.services):
+            proxy = self._proxies.get(service.name)
+            if proxy is not None:
+                values = {**self._values, "connect": f"tcp/127.0.0.1:{proxy.port}"}
+                commands[index] = service_commands(
+                    msgspec.structs.replace(profile, services=(service,)), values)[0]
+        return commands
 
     # --- public ---------------------------------------------------------------------------
 
@@ -259,6 +303,10 @@ class Supervisor:
                 self._await_router_line(self._router)
                 self._node = self._open_node(self._router)
                 self._await_tokens([self._router])
+            for name, proxy in self._proxies.items():
+                proxy.start()
+                self.say(f"{name} reaches the router through a delay proxy: "
+                         f"{proxy.delay_s:g} s each way (127.0.0.1:{proxy.port})")
             for wave in self._waves:
                 for child in wave:
                     self._launch(child)
@@ -274,6 +322,38 @@ class Supervisor:
         else:
             self.say(f"stack up: router and {len(self._services)} service(s) alive")
 
+    def request_reset(self) -> None:
+        """Ask for :meth:`reset` (safe from a signal handler: ``eaog reset`` sends SIGHUP);
+        :meth:`watch` does it."""
+        self._reset_requested = True
+
+    def reset(self) -> None:
+        """Every service but the recorder starts over from its task's start, for the next
+        mission: stopped (the last wave first), its state files removed from the state
+        folder, started again wave by wave; returns once every token is back. The counts
+        of what each service sent (``sent.*``) and the recorder's state are kept: the
+        recording and its accounting go on. Counted in ``resets`` in the state folder."""
+        again = [[c for c in wave if c.token != _RECORDER] for wave in self._waves]
+        self.say("reset: every service but the recorder starts over from the task's start")
+        for wave in reversed(again):
+            self._stop_children(list(reversed(wave)))
+        for path in self.state_dir.iterdir():
+            if not path.name.startswith(("sent.", _RECORDER, RESETS)):
+                path.unlink()
+        try:
+            for wave in again:
+                for child in wave:
+                    child.restarts = 0
+                    self._launch(child)
+                self._await_tokens(wave)
+        except StackFailed as exc:
+            raise ServiceGaveUp(f"reset: {exc}", exc.failed[0] if exc.failed else "", 0,
+                                None) from exc
+        self._reset_count += 1
+        if self._resets is not None:
+            self._resets.write(self._reset_count)
+        self.say("reset: done, every service is back")
+
     def watch(self, timeout_s: float | None = None,
               until: Callable[[], bool] | None = None) -> None:
         """Restart crashed children until ``request_stop()``, ``until()`` is true, or
@@ -284,6 +364,9 @@ class Supervisor:
             now = time.monotonic()
             if end is not None and now >= end:
                 return
+            if self._reset_requested:
+                self._reset_requested = False
+                self.reset()
             self._restart_due_children(now)
             self._kill_hung_children(now)
             try:
@@ -307,10 +390,18 @@ class Supervisor:
         # (its own wave) thus hears the others' last messages, and the router goes last.
         for wave in reversed(self._waves):
             self._stop_children(list(reversed(wave)))
+        for name, proxy in self._proxies.items():
+            try:
+                proxy.close()
+            except (RuntimeError, TimeoutError) as exc:
+                self.say(f"{name}'s delay proxy: {exc}")
         if self._router is not None:
             self._stop_children([self._router])
         if self._made_access:  # the passwords were this run's only
             self.access.remove()
+        if self._resets is not None:
+            self._resets.close()
+            self._resets = None
         if self._made_state:
             shutil.rmtree(self.state_dir, ignore_errors=True)
 
@@ -385,6 +476,9 @@ class Supervisor:
         shutil.rmtree(self.state_dir, ignore_errors=True)
         self.state_dir.mkdir(mode=0o700, parents=True)
         self._made_state = True
+        # Where `eaog reset` finds whom to ask, and sees its reset done.
+        (self.state_dir / SUPERVISOR_PID).write_text(f"{os.getpid()}\n", encoding="utf-8")
+        self._resets = Tally(self.state_dir / RESETS)
 
     def _prepare_access(self) -> None:
         """New credentials and ACL for a stack whose router is ours; an external router's

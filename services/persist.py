@@ -121,6 +121,15 @@ class Journal(Generic[T]):
                 os.close(fd)
 
 
+def read_tally(path: str | os.PathLike[str]) -> int:
+    """The count a :class:`Tally` wrote at ``path`` (0 when there is none)."""
+    try:
+        text = Path(path).read_bytes().strip()
+    except OSError:
+        return 0
+    return int(text) if text.isdigit() else 0
+
+
 class Tally:
     """A count that outlives the process: it starts from what the file says and writes each
     new value in place (a fixed-width decimal, so a rewrite never leaves a longer old tail)."""

@@ -16,6 +16,7 @@ from eaog.deploy.cli import (
     plan,
     recover,
     replay,
+    reset,
     run,
     scene,
     service,
@@ -23,7 +24,7 @@ from eaog.deploy.cli import (
 )
 
 #: In the order ``eaog --help`` lists them.
-VERBS = (graph, scene, plan, run, up, service, replay, inspect, recover, bench)
+VERBS = (graph, scene, plan, run, up, reset, service, replay, inspect, recover, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -38,6 +38,24 @@ def param(text: str) -> tuple[str, int]:
             from None
 
 
+def delay(text: str) -> tuple[str, float]:
+    """``SERVICE=SECONDS``: a service behind a slow link (one way, each direction)."""
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected SERVICE=SECONDS, got {text!r}")
+    try:
+        seconds = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--delay {name}: {value!r} is not a number of "
+                                         "seconds") from None
+    from eaog.deploy.profile import MAX_DELAY_S
+
+    if not 0 <= seconds <= MAX_DELAY_S:
+        raise argparse.ArgumentTypeError(f"--delay {name}: {seconds:g} s is not between 0 "
+                                         f"and {MAX_DELAY_S:g} s")
+    return name, seconds
+
+
 def probability(text: str) -> float:
     try:
         value = float(text)

@@ -82,6 +82,65 @@ def add_parser(verbs: Any) -> None:
         args.per_endpoint, args.out, seed=args.seed, task=args.task,
         params=dict(args.param)), check=lambda args: _check_task(fuzz, args))
 
+    faults = verb(kinds, "faults", "Hanoi missions on the stack with each process SIGKILLed "
+                  "once mid-mission, and one hung by SIGSTOP: what each costs")
+    faults.add_argument("--disks", type=disks, default=3, metavar="N", help="disks (1-6)")
+    faults.add_argument("--seed", type=int, default=0, help="the seed of every mission")
+    faults.add_argument("--kill", nargs="*", default=None, metavar="PROCESS",
+                        help="the processes to kill, one mission each (default: all nine: "
+                        "the router and every service)")
+    faults.add_argument("--stop", default=None, metavar="SERVICE",
+                        help="the service to hang with SIGSTOP (default "
+                        "motion_planner_right_arm; 'none': no such mission)")
+    faults.add_argument("--after", type=positive, default=3, metavar="K",
+                        help="do the fault once the run printed its K-th decision")
+    faults.add_argument("--out", type=Path, default=RESULTS,
+                        help="folder for faults.json, faults.md and the missions' files")
+    faults.set_defaults(func=lambda args: _faults().faults(
+        args.disks, args.seed, _targets(args.kill), _hung(args.stop), args.after, args.out),
+        check=lambda args: _check_targets(faults, args))
+    delay = verb(kinds, "delay", "Hanoi missions on the stack with one service behind the "
+                 "loopback delay proxy, per one-way delay")
+    delay.add_argument("--link", default="robot", metavar="SERVICE",
+                       help="the service behind the slow link")
+    delay.add_argument("--delays", type=float, nargs="+", default=[0.0, 0.1, 0.5, 1.0],
+                       metavar="S", help="one-way delays (each direction); the first is the "
+                       "reference of the ratios")
+    delay.add_argument("--disks", type=disks, default=3, metavar="N", help="disks (1-6)")
+    delay.add_argument("--seed", type=int, default=0, help="the seed of every mission")
+    delay.add_argument("--out", type=Path, default=RESULTS,
+                       help="folder for delay.json, delay.md and the missions' files")
+    delay.set_defaults(func=lambda args: _faults().delays(
+        args.link, args.delays, args.disks, args.seed, args.out),
+        check=lambda args: _check_delays(delay, args, most=5.0))
+
+
+def _faults() -> Any:
+    from eaog.deploy import faults
+
+    return faults
+
+
+def _targets(kill: list[str] | None) -> list[str]:
+    from eaog.deploy.faults import TARGETS
+
+    return list(TARGETS) if kill is None else kill
+
+
+def _hung(stop: str | None) -> str | None:
+    from eaog.deploy.faults import HUNG
+
+    return HUNG if stop is None else None if stop == "none" else stop
+
+
+def _check_targets(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    from eaog.deploy.faults import TARGETS
+
+    unknown = sorted({*_targets(args.kill), *filter(None, [_hung(args.stop)])} - set(TARGETS))
+    if unknown:
+        parser.error(f"no process {', '.join(map(repr, unknown))} in a Hanoi stack (its "
+                     f"processes: {', '.join(TARGETS)})")
+
 
 def _fuzz() -> Any:
     from eaog.deploy import fuzz
@@ -98,9 +157,10 @@ def _check_task(parser: argparse.ArgumentParser, args: argparse.Namespace) -> No
         parser.error(str(error))
 
 
-def _check_delays(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    if any(not 0 <= d <= 10 for d in args.delays):
-        parser.error("--delays must be between 0 and 10 s")
+def _check_delays(parser: argparse.ArgumentParser, args: argparse.Namespace,
+                  most: float = 10.0) -> None:
+    if any(not 0 <= d <= most for d in args.delays):
+        parser.error(f"--delays must be between 0 and {most:g} s")
 
 
 def _bench() -> Any:

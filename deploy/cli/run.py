@@ -10,7 +10,7 @@ from typing import Any
 
 import msgspec
 
-from eaog.deploy.cli.args import disks, param, port, verb
+from eaog.deploy.cli.args import delay, disks, param, port, verb
 
 
 def add_parser(verbs: Any) -> None:
@@ -47,6 +47,10 @@ def add_parser(verbs: Any) -> None:
                      help="where the stack brought up records (default "
                      "recordings/hanoiN-sS-TIME.mcap; never overwritten); --in-process "
                      "records only when given")
+    run.add_argument("--delay", action="append", type=delay, default=[],
+                     metavar="SERVICE=SECONDS", help="in the stack brought up, put SERVICE "
+                     "behind a loopback link that delays each direction this long, e.g. "
+                     "--delay robot=1.0 (repeatable)")
     run.add_argument("--gui", action="store_true",
                      help="show the robot (needs --in-process and a display)")
     run.add_argument("--snapshots", type=Path, metavar="FILE.png",
@@ -75,6 +79,9 @@ def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     if args.in_process and args.connect:
         parser.error("--connect runs on a running stack; --in-process composes the profile's "
                      "services in this process: choose one")
+    if args.delay and (args.connect or args.in_process):
+        parser.error("--delay applies to a stack brought up for the run (the running "
+                     "stack's links are its own; in one process there are none)")
     if args.connect and args.record:
         parser.error("with --connect the running stack records where it was told; --record "
                      "applies to a stack brought up for the run")
@@ -110,7 +117,8 @@ def execute(args: argparse.Namespace) -> int:
         result = run_task(args.task, dict(args.loaded.params), args.seed,
                           in_process=args.in_process, connect=args.connect, profile=profile,
                           record=args.record, progress=progress, gui=args.gui,
-                          snapshots=args.snapshots, transport=transport)
+                          snapshots=args.snapshots, transport=transport,
+                          delays=dict(args.delay))
     except (StackError, StackFailed, ConnectionError) as error:
         print(f"eaog run: {error}", file=sys.stderr)
         return 1

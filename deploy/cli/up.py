@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 from typing import Any
 
-from eaog.deploy.cli.args import verb
+from eaog.deploy.cli.args import delay, verb
 
 
 def add_parser(verbs: Any) -> None:
@@ -18,6 +19,9 @@ def add_parser(verbs: Any) -> None:
                     help="TOML profile of the stack")
     up.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="a profile variable, e.g. --set disks=4 (repeatable)")
+    up.add_argument("--delay", action="append", type=delay, default=[],
+                    metavar="SERVICE=SECONDS", help="put SERVICE behind a loopback link that "
+                    "delays each direction this long, e.g. --delay robot=1.0 (repeatable)")
     up.set_defaults(func=lambda args: run(up, args))
 
 
@@ -37,12 +41,14 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         variables[name] = value
     try:
         profile = load_profile(args.profile)
-        supervisor = Supervisor(profile, variables=variables)
+        supervisor = Supervisor(profile, variables=variables, delays=dict(args.delay))
     except ProfileError as exc:
         print(f"eaog supervisor: bad profile: {exc}", file=sys.stderr, flush=True)
         return 2
 
     on_stop_signals(supervisor.request_stop)
+    # `eaog reset`: every service but the recorder starts over, for the next mission.
+    signal.signal(signal.SIGHUP, lambda signum, frame: supervisor.request_reset())
     try:
         try:
             supervisor.start()

@@ -507,7 +507,9 @@ class Node:
         declarations travel in order, so whoever sees the token can already reach the
         service's subscribers."""
 
-        self._sent_before = self._keep_sent(service)
+        if self.config.state_dir is not None:
+            self._sent_before = self.keep_sent(os.path.join(self.config.state_dir,
+                                                            f"sent.{service}"))
 
         def own_stats(request: m.StatsRequest) -> m.NodeStats:
             counters = self.counters()
@@ -522,14 +524,13 @@ class Node:
             self._check_open()
             self._tokens.append(self._bus.declare_token(key))
 
-    def _keep_sent(self, service: str) -> int:
-        """With a state folder, keep this service's count of sends in it (``sent.SERVICE``)
-        and return what its earlier processes sent: its stats then count across restarts.
-        The file is rewritten on every send (one ``pwrite``), never behind by more than the
-        send under way when a kill comes."""
-        if self.config.state_dir is None:
-            return 0
-        tally = Tally(os.path.join(self.config.state_dir, f"sent.{service}"))
+    def keep_sent(self, path: str | os.PathLike[str]) -> int:
+        """Keep this node's count of sends in the tally file ``path``, on top of what it
+        holds already, and return that (what earlier processes of the same name sent). A
+        service with a state folder keeps ``sent.SERVICE`` there, so its stats count
+        across its restarts. The file is rewritten on every send (one ``pwrite``), never
+        behind by more than the send under way when a kill comes."""
+        tally = Tally(path)
         before = tally.before
         self._tallies.append(tally)
         self._counters.keep_sent(lambda total: tally.write(before + total))

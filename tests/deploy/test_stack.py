@@ -363,22 +363,19 @@ def test_a_killed_recorder_loses_nothing(tmp_path: Path, router: RouterProcess) 
 @pytest.mark.slow
 def test_a_mission_succeeds_with_the_robot_behind_a_slow_link(tmp_path: Path) -> None:
     """The robot (as on a spacecraft) reaches the router through a link that delays each
-    direction by 0.2 s: every execution, camera frame and joint query pays 0.4 s more per
-    round trip, sessions hold, and nothing is executed twice or lost."""
-    from eaog.deploy.delay_proxy import DelayProxy
-
-    profile, port = _profile(tmp_path)
-    with DelayProxy(("127.0.0.1", 0), ("127.0.0.1", port), delay_s=0.2) as proxy:
-        text = profile.read_text(encoding="utf-8")
-        robot = ('"service", "robot", "--connect", "{connect}"')
-        assert robot in text
-        profile.write_text(text.replace(robot, '"service", "robot", "--connect", '
-                                        f'"tcp/127.0.0.1:{proxy.port}"'), encoding="utf-8")
-        record, report_path = tmp_path / "slow.mcap", tmp_path / "slow.json"
-        mission = Mission(*_popen(tmp_path, ["--disks", "2", "--profile", str(profile),
-                                             "--record", str(record),
-                                             "--json", str(report_path)]))
-        report = mission.succeeded(report_path)
+    direction by 0.2 s (`eaog run --delay robot=0.2`: the supervisor runs the proxy):
+    every execution, camera frame and joint query pays 0.4 s more per round trip, sessions
+    hold, and nothing is executed twice or lost."""
+    profile, _ = _profile(tmp_path)
+    record, report_path = tmp_path / "slow.mcap", tmp_path / "slow.json"
+    mission = Mission(*_popen(tmp_path, ["--disks", "2", "--profile", str(profile),
+                                         "--record", str(record), "--json", str(report_path),
+                                         "--delay", "robot=0.2"]))
+    proxy = mission.wait_line(r"\[supervisor\] robot reaches the router through a delay "
+                              r"proxy: 0\.2 s each way \(127\.0\.0\.1:(\d+)\)")
+    assert f"--connect tcp/127.0.0.1:{proxy.group(1)}" in mission.wait_line(
+        r"\[supervisor\] started robot \(pid \d+\): .*").group(0)
+    report = mission.succeeded(report_path)
     assert report["messages"]["sent"] == report["messages"]["recorded"]
     acks: dict[str, set[bytes]] = {}
     for m in open_recording(record).messages():
@@ -418,6 +415,49 @@ def test_run_connects_to_a_running_stack_and_refuses_one_it_cannot_use(
         assert report["recording"] == str(tmp_path / "up.mcap")
         again = run("--disks", "1", "--connect", endpoint)
         assert again.returncode == 1 and "a mission already ran on it" in again.stderr
+
+
+def test_a_stack_takes_missions_one_after_another_reset_between(tmp_path: Path) -> None:
+    """`eaog up` keeps its stack: a mission, a second refused (the world is not at the
+    start), `eaog reset`, a mission again; each accounts for every message recorded,
+    those of the earlier runs included."""
+    profile, port = _profile(tmp_path)
+    endpoint = f"tcp/127.0.0.1:{port}"
+    up = subprocess.Popen(
+        [sys.executable, "-m", "eaog.deploy.cli", "up", "--profile", str(profile), "--set",
+         "disks=1", "--set", f"record={tmp_path / 'up.mcap'}"], cwd=tmp_path,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert up.stdout is not None
+    stack = Mission(up, line_queue(up.stdout))
+    try:
+        stack.wait_line(r"\[supervisor\] stack up")
+
+        def mission() -> dict[str, Any]:
+            done = _eaog("run", "hanoi", "--disks", "1", "--connect", endpoint, "--json", "-",
+                         cwd=tmp_path)
+            assert done.returncode == 0, done.stderr[-3000:]
+            report: dict[str, Any] = json.loads(done.stdout)
+            assert report["success"] and report["final_state_ok"]
+            assert report["messages"]["sent"] == report["messages"]["recorded"]
+            return report
+
+        first = mission()
+        refused = _eaog("run", "hanoi", "--disks", "1", "--connect", endpoint, cwd=tmp_path)
+        assert refused.returncode == 1 and "`eaog reset` puts it back" in refused.stderr
+        reset = _eaog("reset", "--connect", endpoint)
+        assert reset.returncode == 0, reset.stderr
+        assert "is back at its task's start" in reset.stdout
+        stack.wait_line(r"\[supervisor\] reset: done, every service is back")
+        second = mission()
+        assert second["messages"]["by_service"]["earlier runs"] > 0
+        assert second["messages"]["recorded"] > first["messages"]["recorded"]
+        # The recorder ran on: one recording of both missions.
+        assert second["recording"] == first["recording"] == str(tmp_path / "up.mcap")
+    finally:
+        up.send_signal(signal.SIGINT)
+        stop_process(up, 60.0)
+    nobody = _eaog("reset", "--connect", endpoint)
+    assert nobody.returncode == 1 and "no stack of `eaog up`" in nobody.stderr
 
 
 def test_two_runs_at_once_on_one_machine_each_bring_up_their_own_stack(

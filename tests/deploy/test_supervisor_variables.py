@@ -266,3 +266,29 @@ def test_a_ready_before_next_service_that_never_gets_ready_keeps_the_next_unstar
             for line in supervisor_lines(out.text()) if line.startswith("started ")]
     assert len(pids) == 2  # router and gate
     assert all(gone(pid) for pid in pids)
+
+
+def test_a_delayed_service_connects_to_its_delay_proxy_and_others_to_the_router(
+        tmp_path: Path) -> None:
+    """``delays`` (``--delay NAME=S``) or a profile's ``delay_s``: the service's
+    ``{connect}`` becomes a loopback proxy of its own; the others keep the router's. Bad
+    names and delays are profile errors naming them, before anything starts."""
+    port = free_port()
+    path = write_profile(tmp_path, port, dummy("alpha"), dummy("beta", delay_s=0.3))
+    supervisor = Supervisor(load_profile(path), output=Lines(), delays={"alpha": 1.0})
+    argv = {child.name: child.argv for child in supervisor._services}
+    proxies = supervisor._proxies
+    assert sorted(proxies) == ["alpha", "beta"]
+    assert (proxies["alpha"].delay_s, proxies["beta"].delay_s) == (1.0, 0.3)
+    for name in ("alpha", "beta"):
+        connect = argv[name][argv[name].index("--connect") + 1]
+        assert connect == f"tcp/127.0.0.1:{proxies[name].port}" != f"tcp/127.0.0.1:{port}"
+        assert proxies[name].target == ("127.0.0.1", port)
+    (tmp_path / "plain").mkdir()
+    plain = Supervisor(load_profile(write_profile(tmp_path / "plain", port, dummy("gamma"))),
+                       output=Lines())._services[0].argv
+    assert plain[plain.index("--connect") + 1] == f"tcp/127.0.0.1:{port}"
+    with pytest.raises(ProfileError, match="no service 'delta' in the profile"):
+        Supervisor(load_profile(path), output=Lines(), delays={"delta": 1.0})
+    with pytest.raises(ProfileError, match="delay_s must be between 0 and 5 s"):
+        Supervisor(load_profile(path), output=Lines(), delays={"alpha": 9.0})

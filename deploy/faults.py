@@ -1,0 +1,256 @@
+"""``eaog bench faults`` and ``eaog bench delay``: Hanoi missions on the stack with one
+process killed or hung mid-mission, or with one service behind a slow link, and what each
+costs against the same mission undisturbed.
+
+Each mission is ``eaog run hanoi`` in a process of its own, as a user runs it, on a stack
+of its own (a free loopback port): the fault is done from outside, by signal, to the pid
+the supervisor printed, once the run has printed its ``after``-th decision. Figures come
+from the run's JSON report (success on ground truth, wall and mission time, ``sent`` and
+``recorded``) and from its recording (answers that differ for one request id: a command
+executed twice would answer twice differently; requests sent more than once).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Final, Literal
+
+from eaog.deploy.bench import write_results
+from eaog.deploy.profile import ROUTER
+from eaog.services.recorder.recording import open_recording
+
+#: Every process of a Hanoi stack, the router first.
+TARGETS: Final = (ROUTER, "recorder", "knowledge_base", "robot", "motion_planner_left_arm",
+                  "motion_planner_right_arm", "perception", "tmp_interface", "task_planner")
+#: The service a SIGSTOP hangs by default: the planner of the arm that moves first.
+HUNG: Final = "motion_planner_right_arm"
+#: Longest one mission may take, whatever happens to it.
+_MISSION_LIMIT_S: Final = 900.0
+_STATUS = re.compile(r"\[graph +\d+\] ")
+_STARTED = re.compile(r"\[supervisor\] started (\S+) \(pid (\d+)\)")
+_RESTART = re.compile(r"restart \d+ of \d+")
+
+Fault = Literal["none", "kill", "stop"]
+
+
+@dataclass
+class MissionFigures:
+    """One mission under one fault (or delay), as the bench's files hold it."""
+
+    fault: str
+    target: str
+    success: bool
+    final_state_ok: bool
+    wall_s: float
+    mission_s: float
+    restarts: int
+    #: Request ids answered with two different payloads (an answer that changed: a
+    #: command run twice), over the execute and action keys.
+    differing_answers: int
+    #: Copies of requests beyond the first per id (retries and restart resends).
+    resent_requests: int
+    sent: int
+    recorded: int
+    detail: str = ""
+    delay_s: float = 0.0
+
+
+def _lines(stream: object) -> queue.Queue[str | None]:
+    lines: queue.Queue[str | None] = queue.Queue()
+
+    def pump() -> None:
+        for line in stream:  # type: ignore[attr-defined]
+            lines.put(line)
+        lines.put(None)
+
+    threading.Thread(target=pump, daemon=True).start()
+    return lines
+
+
+def _recorded_figures(record: Path) -> tuple[int, int]:
+    """(request ids answered differently twice, extra copies of requests)."""
+    answers: dict[tuple[str, str], set[bytes]] = {}
+    requests: dict[tuple[str, str], int] = {}
+    try:
+        recording = open_recording(record)
+    except (OSError, ValueError):
+        return 0, 0
+    for message in recording.messages():
+        if not message.key.endswith(("/req", "/rep")):
+            continue
+        try:
+            request_id = json.loads(message.payload).get("request_id", "")
+        except (ValueError, AttributeError):
+            continue
+        if message.key.endswith("/req"):
+            requests[(message.key, request_id)] = requests.get((message.key, request_id), 0) + 1
+        elif message.key.endswith(("/execute/rep", "eaog/tmpi/action/rep")):
+            answers.setdefault((message.key, request_id), set()).add(message.payload)
+    differing = sum(1 for payloads in answers.values() if len(payloads) > 1)
+    return differing, sum(n - 1 for n in requests.values())
+
+
+def mission(out: Path, name: str, disks: int, seed: int, fault: Fault = "none",
+            target: str = "", after: int = 3, delay: tuple[str, float] | None = None
+            ) -> MissionFigures:
+    """Run one mission, doing ``fault`` to ``target`` after the ``after``-th decision."""
+    out.mkdir(parents=True, exist_ok=True)
+    report, record = out / f"{name}.json", out / f"{name}.mcap"
+    for stale in (report, *out.glob(f"{name}*.mcap")):
+        stale.unlink(missing_ok=True)
+    argv = [sys.executable, "-m", "eaog.deploy.cli", "run", "hanoi", "--disks", str(disks),
+            "--seed", str(seed), "--json", str(report), "--record", str(record)]
+    if delay is not None:
+        argv += ["--delay", f"{delay[0]}={delay[1]:g}"]
+    process = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                               text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                               start_new_session=True)
+    lines = _lines(process.stderr)
+    pids: dict[str, int] = {}
+    decisions = restarts = 0
+    done = fault == "none"
+    log: list[str] = []
+    end = time.monotonic() + _MISSION_LIMIT_S
+    for line in _until(lines, end):
+        log.append(line)
+        if (started := _STARTED.search(line)) is not None:
+            pids[started.group(1)] = int(started.group(2))
+        restarts += bool(_RESTART.search(line))
+        if _STATUS.search(line):
+            decisions += 1
+        if not done and decisions >= after and target in pids:
+            os.kill(pids[target], signal.SIGKILL if fault == "kill" else signal.SIGSTOP)
+            done = True
+    try:
+        code = process.wait(timeout=max(1.0, end - time.monotonic()))
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        code = process.wait()
+    figures = json.loads(report.read_text(encoding="utf-8")) if report.exists() else {}
+    messages = figures.get("messages") or {}
+    differing, resent = _recorded_figures(record) if record.exists() else (0, 0)
+    detail = "" if code == 0 else f"exit code {code}: {''.join(log[-3:]).strip()[-300:]}"
+    if not done:
+        detail = f"the fault was not done (only {decisions} decisions); {detail}"
+    return MissionFigures(
+        fault, target, bool(figures.get("success")), bool(figures.get("final_state_ok")),
+        float(figures.get("wall_s", 0.0)), float(figures.get("mission_s", 0.0)), restarts,
+        differing, resent, int(messages.get("sent", 0)), int(messages.get("recorded", 0)),
+        detail, delay[1] if delay else 0.0)
+
+
+def _until(lines: queue.Queue[str | None], end: float) -> Iterator[str]:
+    """The run's lines until it closes its stderr or ``end`` passes."""
+    while (left := end - time.monotonic()) > 0:
+        try:
+            line = lines.get(timeout=left)
+        except queue.Empty:
+            return
+        if line is None:
+            return
+        yield line
+
+
+def faults(disks: int, seed: int, targets: list[str], hung: str | None, after: int,
+           out: Path) -> int:
+    """One undisturbed mission, one with each target SIGKILLed, one with ``hung``
+    SIGSTOPped; ``faults.json`` and ``faults.md`` in ``out``. Exit code 0 when every mission
+    succeeded with nothing executed twice and nothing lost."""
+    plan: list[tuple[Fault, str]] = [("none", ""), *(("kill", t) for t in targets)]
+    if hung:
+        plan.append(("stop", hung))
+    rows: list[MissionFigures] = []
+    for fault, target in plan:
+        name = f"faults-{fault}-{target or 'none'}"
+        rows.append(mission(out / "faults", name, disks, seed, fault, target, after))
+        print(_fault_line(rows[-1], rows[0]), flush=True)
+        _write_faults(rows, disks, seed, after, out)
+    return 0 if all(_clean(r) for r in rows) else 1
+
+
+def _clean(row: MissionFigures) -> bool:
+    return (row.success and row.final_state_ok and row.differing_answers == 0
+            and row.sent == row.recorded)
+
+
+def _fault_line(row: MissionFigures, base: MissionFigures) -> str:
+    what = "no fault" if row.fault == "none" else f"{row.fault} {row.target}"
+    return (f"{what}: {'success' if row.success else 'FAILED'}, mission {row.mission_s:.1f} s "
+            f"({row.mission_s - base.mission_s:+.1f} s), {row.restarts} restart(s), "
+            f"{row.differing_answers} differing answers, sent {row.sent} recorded "
+            f"{row.recorded}" + (f"; {row.detail}" if row.detail else ""))
+
+
+def _write_faults(rows: list[MissionFigures], disks: int, seed: int, after: int,
+                  out: Path) -> None:
+    base = rows[0]
+    preamble = (
+        f"`eaog bench faults --disks {disks} --seed {seed} --after {after}`: Hanoi N={disks} "
+        "on the service stack (one process per service, a stack per mission), one mission "
+        f"undisturbed, then one per fault done once the run printed decision {after}: "
+        "SIGKILL of the process (the supervisor restarts it), or SIGSTOP (hung: the "
+        "supervisor notices once the router dropped its session at the end of its 20 s "
+        "lease, and kills and "
+        "restarts it). *Extra* is the mission time beyond the undisturbed one, from the same "
+        "run of the bench. *Differing answers*: request ids of the execute and action keys "
+        "answered twice with different payloads (a command run twice); *resent*: copies of "
+        "requests beyond the first (retries and resends to a restarted callee).")
+    table = ["| fault | process | mission | final state | mission [s] | extra [s] | restarts "
+             "| differing answers | resent | sent | recorded | lost |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        table.append(
+            f"| {r.fault} | {r.target or '-'} | {'success' if r.success else 'FAILED'} | "
+            f"{'right' if r.final_state_ok else 'WRONG'} | {r.mission_s:.1f} | "
+            f"{r.mission_s - base.mission_s:+.1f} | {r.restarts} | {r.differing_answers} | "
+            f"{r.resent_requests} | {r.sent} | {r.recorded} | {r.sent - r.recorded} |")
+    notes = [r for r in rows if r.detail]
+    table += [""] + [f"- {r.fault} {r.target}: {r.detail}" for r in notes] if notes else []
+    write_results(out, "faults", [asdict(r) for r in rows], preamble, table)
+
+
+def delays(link: str, delays_s: list[float], disks: int, seed: int, out: Path) -> int:
+    """The mission with ``link`` behind the delay proxy at each one-way delay;
+    ``delay.json`` and ``delay.md`` in ``out``."""
+    rows: list[MissionFigures] = []
+    for delay in delays_s:
+        name = f"delay-{link}-{delay:g}"
+        rows.append(mission(out / "delay", name, disks, seed,
+                            delay=(link, delay) if delay > 0 else None))
+        rows[-1].target = link
+        base = rows[0]
+        ratio = rows[-1].mission_s / base.mission_s if base.mission_s else 0.0
+        print(f"{link} {delay:g} s one way: {'success' if rows[-1].success else 'FAILED'}, "
+              f"mission {rows[-1].mission_s:.1f} s ({ratio:.2f}x)", flush=True)
+        _write_delays(rows, link, disks, seed, out)
+    return 0 if all(_clean(r) for r in rows) else 1
+
+
+def _write_delays(rows: list[MissionFigures], link: str, disks: int, seed: int,
+                  out: Path) -> None:
+    base = rows[0]
+    delays_text = " ".join(f"{r.delay_s:g}" for r in rows)
+    preamble = (
+        f"`eaog bench delay --link {link} --delays {delays_text} --disks {disks} --seed "
+        f"{seed}`: Hanoi N={disks} on the service stack with `{link}` reaching the router "
+        "through the loopback delay proxy (`eaog run --delay`), the given one-way delay in "
+        "each direction; ratios to the first row, from the same run of the bench.")
+    table = ["| one-way delay [s] | mission | mission [s] | ratio | resent | differing "
+             "answers | sent | recorded |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        ratio = r.mission_s / base.mission_s if base.mission_s else 0.0
+        table.append(f"| {r.delay_s:g} | {'success' if r.success else 'FAILED'} | "
+                     f"{r.mission_s:.1f} | {ratio:.2f} | {r.resent_requests} | "
+                     f"{r.differing_answers} | {r.sent} | {r.recorded} |")
+    write_results(out, "delay", [asdict(r) for r in rows], preamble, table)
