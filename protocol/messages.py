@@ -446,17 +446,21 @@ class ExecuteRequest(msgspec.Struct, frozen=True, tag="execute_request"):
     gripper_gap_m: float | None = None
 
 
+class JointStates(msgspec.Struct, frozen=True, tag="joint_states"):
+    stamp: Stamp
+    names: list[str]
+    positions: list[float]
+
+
 class ExecuteAck(msgspec.Struct, frozen=True, tag="execute_ack"):
     request_id: str
     outcome: Outcome
     reason: FailureReason = FailureReason.NONE
     detail: str = ""
-
-
-class JointStates(msgspec.Struct, frozen=True, tag="joint_states"):
-    stamp: Stamp
-    names: list[str]
-    positions: list[float]
+    #: The joints measured once the command ended (done or stopped short), so the caller
+    #: need not ask for them: on a slow link every round trip to the robot counts. None
+    #: from a robot that restarted since (its ledger keeps the ack without them).
+    joints: JointStates | None = None
 
 
 class RobotStateQuery(msgspec.Struct, frozen=True, tag="robot_state_query"):

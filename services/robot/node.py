@@ -95,8 +95,9 @@ class RobotService:
             ack = self._sim.execute(request)
             if self._state_file is not None:  # before anyone hears of the command's end
                 save_state(self._state_file, self._sim.state())
-            self._publish_joints(self._sim.joint_states())
-            return ack
+            joints = self._sim.joint_states()
+            self._publish_joints(joints)
+            return msgspec.structs.replace(ack, joints=joints)
 
     def execute_on(self, agent: str) -> Callable[[ExecuteRequest], ExecuteAck]:
         """The handler of ``agent``'s execute key: a request for another agent that arrives

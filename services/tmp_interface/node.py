@@ -37,6 +37,7 @@ from eaog.protocol.messages import (
     ExecuteAck,
     ExecuteRequest,
     FailureReason,
+    JointStates,
     KbQuery,
     KbSnapshot,
     KbUpdate,
@@ -126,14 +127,24 @@ class DeviceClient:
 
 
 class RobotClient:
+    """The robot over Zenoh. The joints an execute ack carries are the robot's measured
+    state until the next command (only this service moves the robot), so asking for them
+    costs a round trip only when no ack brought them: a slow link pays per round trip."""
+
     def __init__(self, node: Node, ids: _Ids) -> None:
         self._node, self._ids = node, ids
+        self._joints: JointStates | None = None
 
     def execute(self, request: ExecuteRequest) -> ExecuteAck:
-        return self._node.call(keys.EXECUTE, request, agent=request.agent)
+        self._joints = None
+        ack = self._node.call(keys.EXECUTE, request, agent=request.agent)
+        self._joints = ack.joints
+        return ack
 
     def measured_state(self) -> RobotState:
-        joints = self._node.call(keys.ROBOT_STATE, RobotStateQuery(self._ids("s")))
+        joints = self._joints
+        if joints is None:
+            joints = self._node.call(keys.ROBOT_STATE, RobotStateQuery(self._ids("s")))
         return RobotState(joint_names=list(joints.names), joint_positions=list(joints.positions))
 
 
