@@ -9,7 +9,14 @@ Each chunk read from one side is stamped ``now + delay (+ jitter)`` and written 
 side no earlier than that. Release times never decrease, so jitter cannot reorder bytes. The
 queue of each direction is bounded: when it is full the proxy stops reading that side and
 TCP's own flow control pushes back on the sender. Loopback addresses only — it is a test
-instrument, not a relay.
+instrument, not a relay — except for a target in a private range from inside a network
+namespace of its own (``deploy/twohost.py`` creates two, joined by a veth pair: nothing
+else is reachable from there).
+
+A blackout (:meth:`DelayProxy.blackout`, or SIGUSR1 with ``--blackout SECONDS``) holds every
+byte of every connection, and every new connection, until it ends: a link that is down, as
+TCP sees it (zenoh then drops its session once its lease runs out, and opens a new one
+after).
 
 Publishes, subscribes and serves nothing (it does not speak Zenoh; it forwards bytes).
 """
@@ -20,10 +27,14 @@ import argparse
 import asyncio
 import contextlib
 import ipaddress
+import os
 import random
+import signal
 import sys
 import threading
+import time
 from collections.abc import Awaitable, Callable, Sequence
+from pathlib import Path
 from types import TracebackType
 from typing import Final
 
@@ -38,6 +49,29 @@ QUEUE_CHUNKS: Final = 256
 _SETTLE_TURNS: Final = 20
 #: Bound on starting and stopping the background loop.
 _THREAD_TIMEOUT_S: Final = 10.0
+
+
+def in_own_network_namespace() -> bool:
+    """Whether this process runs in a network namespace eaog made (``ip netns add
+    eaog-…``, bind-mounted under /run/netns): one that reaches nothing but its veth peer."""
+    try:
+        own = os.stat("/proc/self/ns/net")
+        named = [os.stat(path) for path in Path("/run/netns").glob("eaog-*")]
+    except OSError:
+        return False
+    return any((n.st_dev, n.st_ino) == (own.st_dev, own.st_ino) for n in named)
+
+
+def _target(address: Address) -> Address:
+    """A loopback target, or a private one from inside a namespace of our own."""
+    host, port = address
+    with contextlib.suppress(ValueError):
+        ip = ipaddress.ip_address(host)
+        if ip.is_private and not ip.is_loopback and in_own_network_namespace():
+            if not 0 <= port <= 65535:
+                raise ValueError(f"delay proxy target port {port} is out of range")
+            return host, port
+    return _loopback(address, "target")
 
 
 def _loopback(address: Address, role: str) -> Address:
@@ -94,7 +128,7 @@ class DelayProxy:
         if delay_s < 0 or jitter_s < 0:
             raise ValueError(f"delay and jitter must be >= 0, got {delay_s}, {jitter_s}")
         self.listen = _loopback(listen, "listen address")
-        self.target = _loopback(target, "target")
+        self.target = _target(target)
         self.delay_s = delay_s
         self.jitter_s = jitter_s
         self._rng = random.Random(seed)
@@ -109,6 +143,22 @@ class DelayProxy:
         self._tasks: set[asyncio.Task[None]] = set()
         self._transports: set[asyncio.BaseTransport] = set()
         self._failure: list[BaseException] = []
+        #: Until when (the loop's monotonic clock) nothing passes: a blackout.
+        self._dark_until = 0.0
+
+    def blackout(self, seconds: float) -> None:
+        """Hold every byte, and every new connection, for ``seconds`` from now (any thread,
+        or a signal handler: one float is set)."""
+        self._dark_until = time.monotonic() + seconds
+
+    async def _light(self) -> None:
+        """Wait out a blackout (bounded by its length, checked again after each wait)."""
+        loop = asyncio.get_running_loop()
+        for _ in range(1000):
+            dark = self._dark_until - loop.time()
+            if dark <= 0:
+                return
+            await asyncio.sleep(dark)
 
     # --- background-thread use ------------------------------------------------------------
 
@@ -195,6 +245,7 @@ class DelayProxy:
         self.connections += 1
         writers = [client_w]
         try:
+            await self._light()
             target_r, target_w = await self._connect_target()
             writers.append(target_w)
             await asyncio.gather(self._pipe(client_r, target_w, up=True),
@@ -243,6 +294,7 @@ class DelayProxy:
                 wait = release - loop.time()
                 if wait > 0:
                     await asyncio.sleep(wait)
+                await self._light()
                 if not data:
                     if writer.can_write_eof():
                         with contextlib.suppress(OSError):
@@ -292,6 +344,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--jitter", type=float, default=0.0, metavar="SECONDS",
                         help="uniform +/- jitter on each chunk's delay (order is kept)")
     parser.add_argument("--seed", type=int, default=None, help="seed of the jitter")
+    parser.add_argument("--blackout", type=float, default=0.0, metavar="SECONDS",
+                        help="on SIGUSR1, hold everything this long (a link that is down)")
     return parser.parse_args(argv)
 
 
@@ -303,6 +357,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"delay proxy: {exc}", file=sys.stderr)
         return 2
     stop = stop_event()
+    if args.blackout > 0:
+        signal.signal(signal.SIGUSR1, lambda signum, frame: proxy.blackout(args.blackout))
     with proxy:
         print(f"delay proxy ready: {proxy.listen[0]}:{proxy.port} -> "
               f"{proxy.target[0]}:{proxy.target[1]} delay {args.delay:g} s", flush=True)

@@ -254,3 +254,46 @@ def _write_delays(rows: list[MissionFigures], link: str, disks: int, seed: int,
                      f"{r.mission_s:.1f} | {ratio:.2f} | {r.resent_requests} | "
                      f"{r.differing_answers} | {r.sent} | {r.recorded} |")
     write_results(out, "delay", [asdict(r) for r in rows], preamble, table)
+
+
+def two_host_delays(delays_s: list[float], disks: int, seed: int, blackout_s: float,
+                    out: Path) -> int:
+    """``bench delay --profile two-host``: the mission from the ground station per one-way
+    delay of the ground<->robot link; ``delay-two-host.json`` and ``.md`` in ``out``."""
+    from eaog.deploy import twohost
+
+    why = twohost.unavailable()
+    if why is not None:
+        print(f"eaog bench delay --profile two-host: {why}", file=sys.stderr)
+        return 1
+    rows: list[dict[str, object]] = []
+    runs = []
+    for delay in delays_s:
+        run = twohost.mission(disks, seed, delay, out / "two-host" / f"{delay:g}",
+                              blackout_s=blackout_s, log=None)
+        runs.append(run)
+        print(twohost.summary(run), flush=True)
+        rows.append({k: v for k, v in asdict(run).items() if k != "report"})
+        base = runs[0]
+        table = ["| one-way delay [s] | blackout [s] | mission | mission [s] | ratio | "
+                 "operator's run [s] | sent | recorded | ground recording | missing on the "
+                 "ground |", "|---|---|---|---|---|---|---|---|---|---|"]
+        for r in runs:
+            ratio = r.mission_s / base.mission_s if base.mission_s else 0.0
+            table.append(f"| {r.delay_s:g} | {r.blackout_s:g} | "
+                         f"{'success' if r.success and r.final_state_ok else 'FAILED'} | "
+                         f"{r.mission_s:.1f} | {ratio:.2f} | {r.wall_s:.1f} | {r.sent} | "
+                         f"{r.recorded} | {r.ground_recorded} | {r.ground_missing} |")
+        delays_text = " ".join(f"{d:g}" for d in delays_s)
+        preamble = (
+            f"`eaog bench delay --profile two-host --delays {delays_text} --disks {disks} "
+            f"--seed {seed}" + (f" --blackout {blackout_s:g}" if blackout_s else "") + "`: "
+            f"Hanoi N={disks} run from a ground station (`eaog twohost`): the robot's stack "
+            "and the ground's (router, recorder, the operator's run) each in a network "
+            "namespace of its own, only the link between them delayed. *Mission* is the "
+            "mission request's time as the planner reports it; the operator's run adds its "
+            "checks and accounting over the link; ratios to the first row of the same run. "
+            "*Missing on the ground*: messages of the robot's recording the ground's lacks.")
+        write_results(out, "delay-two-host", rows, preamble, table)
+    return 0 if all(r.success and r.final_state_ok and not r.ground_missing
+                    and r.sent == r.recorded for r in runs) else 1

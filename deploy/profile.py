@@ -86,7 +86,12 @@ class RouterSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
     #: Identities of processes this supervisor does not start but the router must admit:
     #: another host's services (``robot``, ``perception``), or a tool that plays a service.
     identities: tuple[str, ...] = ()
-    #: Extra router arguments, e.g. ``["--lease-ms", "40000"]``.
+    #: Off: the router authenticates every session but filters nothing (a ground
+    #: station's, whose clients are one trust domain and whose link to the robot's router
+    #: is filtered there, by that router's access control).
+    access_control: bool = True
+    #: Extra router arguments, e.g. ``["--lease-ms", "40000"]``, placeholders expanded as in
+    #: service commands (``["--link", "{link}"]``).
     args: tuple[str, ...] = ()
     restart: RestartSpec = msgspec.field(default_factory=RestartSpec)
     env: dict[str, str] = msgspec.field(default_factory=dict)

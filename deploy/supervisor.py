@@ -208,13 +208,16 @@ class Supervisor:
         self._tls_hosts = [_host(e) for e in profile.router.listen if e.startswith("tls/")]
         if not profile.router.external:
             router_argv = [sys.executable, "-m", "eaog.services.transport.router",
-                           "--users", str(self.access.users), "--acl", str(self.access.acl)]
+                           "--users", str(self.access.users)]
+            if profile.router.access_control:
+                router_argv += ["--acl", str(self.access.acl)]
             if self._tls_hosts:
                 router_argv += ["--tls-certificate", str(self.access.router_certificate),
                                 "--tls-key", str(self.access.router_key)]
             for listen in profile.router.listen:
                 router_argv += ["--listen", listen]
-            self._router = _Child(ROUTER, router_argv + list(profile.router.args),
+            args = [expand(arg, self._values) for arg in profile.router.args]
+            self._router = _Child(ROUTER, router_argv + args,
                                   self._env(ROUTER, profile.router.env, None), ROUTER,
                                   profile.router.restart, profile.ready_timeout_s,
                                   _ROUTER_READY)

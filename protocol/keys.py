@@ -288,7 +288,7 @@ DEVICE: Rpc[m.DeviceRequest, m.DeviceAck] = Rpc(
 # --- every service --------------------------------------------------------------------------
 STATS: Rpc[m.StatsRequest, m.NodeStats] = Rpc(
     "stats", "eaog/stats/{service}", m.StatsRequest, m.NodeStats,
-    owner="{service}", callers=(OPERATOR,), deadline=_s(10.0, 4),
+    owner="{service}", callers=(OPERATOR,), deadline=_s(20.0, 3),
     doc="a service's message counts and process id (every service answers its own)")
 ALIVE = Liveliness("alive", "eaog/alive/{service}",
                    "liveliness token: the service is up and ready")

@@ -20,11 +20,13 @@ from eaog.deploy.cli import (
     run,
     scene,
     service,
+    twohost,
     up,
 )
 
 #: In the order ``eaog --help`` lists them.
-VERBS = (graph, scene, plan, run, up, reset, service, replay, inspect, recover, bench)
+VERBS = (graph, scene, plan, run, up, reset, twohost, service, replay, inspect, recover,
+         bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

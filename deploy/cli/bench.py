@@ -108,10 +108,19 @@ def add_parser(verbs: Any) -> None:
                        "reference of the ratios")
     delay.add_argument("--disks", type=disks, default=3, metavar="N", help="disks (1-6)")
     delay.add_argument("--seed", type=int, default=0, help="the seed of every mission")
+    delay.add_argument("--profile", choices=("local", "two-host"), default="local",
+                       help="local: --link behind the proxy on one stack; two-host: the "
+                       "ground station's link to the robot's stack, each side in a network "
+                       "namespace of its own (eaog twohost; needs root)")
+    delay.add_argument("--blackout", type=float, default=0.0, metavar="S",
+                       help="two-host: the link is also down this long mid-mission")
     delay.add_argument("--out", type=Path, default=RESULTS,
-                       help="folder for delay.json, delay.md and the missions' files")
+                       help="folder for delay.json, delay.md (delay-two-host.*) and the "
+                       "missions' files")
     delay.set_defaults(func=lambda args: _faults().delays(
-        args.link, args.delays, args.disks, args.seed, args.out),
+        args.link, args.delays, args.disks, args.seed, args.out)
+        if args.profile == "local" else _faults().two_host_delays(
+            args.delays, args.disks, args.seed, args.blackout, args.out),
         check=lambda args: _check_delays(delay, args, most=5.0))
 
 

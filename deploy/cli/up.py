@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import msgspec
+
 from eaog.deploy.cli.args import delay, verb
 
 
@@ -19,6 +21,14 @@ def add_parser(verbs: Any) -> None:
                     help="TOML profile of the stack")
     up.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="a profile variable, e.g. --set disks=4 (repeatable)")
+    up.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                    help="where the router listens, instead of the profile's (repeatable; "
+                    "the first is where the services connect), e.g. --listen "
+                    "tcp/127.0.0.1:7447 --listen tcp/10.0.0.5:7447 to take a link from "
+                    "another host too")
+    up.add_argument("--access", type=Path, metavar="FOLDER",
+                    help="the access folder, instead of the profile's: made at the first "
+                    "start and kept, to copy to another host")
     up.add_argument("--delay", action="append", type=delay, default=[],
                     metavar="SERVICE=SECONDS", help="put SERVICE behind a loopback link that "
                     "delays each direction this long, e.g. --delay robot=1.0 (repeatable)")
@@ -41,8 +51,16 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         variables[name] = value
     try:
         profile = load_profile(args.profile)
+        if args.listen or args.access:
+            router = profile.router
+            if args.listen:
+                router = msgspec.structs.replace(router, listen=tuple(args.listen),
+                                                 connect=args.listen[0])
+            if args.access:
+                router = msgspec.structs.replace(router, access=str(args.access))
+            profile = msgspec.structs.replace(profile, router=router)
         supervisor = Supervisor(profile, variables=variables, delays=dict(args.delay))
-    except ProfileError as exc:
+    except (ProfileError, ValueError) as exc:
         print(f"eaog supervisor: bad profile: {exc}", file=sys.stderr, flush=True)
         return 2
 

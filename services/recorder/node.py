@@ -27,6 +27,7 @@ import argparse
 import collections
 import hashlib
 import os
+import re
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -79,9 +80,13 @@ class RecorderNode:
         flush_interval_s: float = 1.0,
         compression: Compression = "zstd",
         earlier: Sequence[Path] = (),
+        service: str = RECORDER_SERVICE,
     ) -> None:
         """``earlier``: the files this recording already has (a restarted recorder's
-        predecessors, first to last): what they hold is not recorded again, and counts."""
+        predecessors, first to last): what they hold is not recorded again, and counts.
+        ``service``: its liveliness name (a second recorder beside the stack's, as a ground
+        station's, needs its own)."""
+        self.service = service
         self._cond = threading.Condition()
         self._seen: set[Identity] = set()
         self._order: collections.deque[Identity] = collections.deque()
@@ -100,7 +105,7 @@ class RecorderNode:
         self.duplicates = 0
         self._path = str(path)
         try:
-            self._node = Node(config, name=RECORDER_SERVICE)
+            self._node = Node(config, name=service)
         except BaseException:
             self.recorder.close()
             raise
@@ -114,7 +119,7 @@ class RecorderNode:
                                      max_bytes=config.max_payload_bytes, recover=True)
             # Declared after the subscription: declarations travel in order, so whoever sees
             # the token knows the router already routes eaog/** to us.
-            self._node.declare_alive(RECORDER_SERVICE, stats=self._stats)
+            self._node.declare_alive(service, stats=self._stats)
         except BaseException:
             self.close()
             raise
@@ -158,7 +163,7 @@ class RecorderNode:
         own = self._node.sent_total()
         wait_s = min(max(request.wait_s, 0.0), _STATS_WAIT_MAX_S)
         self.wait_recorded(request.expect_recorded + own, wait_s)
-        return NodeStats(request_id=request.request_id, service=RECORDER_SERVICE,
+        return NodeStats(request_id=request.request_id, service=self.service,
                          pid=os.getpid(), sent=own, received=0,
                          recorded=self.recorded(), detail=self._path,
                          **self._node.health())
@@ -202,6 +207,7 @@ def run_recorder(
     flush_interval_s: float = 1.0,
     compression: Compression = "zstd",
     earlier: Sequence[Path] = (),
+    service: str = RECORDER_SERVICE,
 ) -> dict[str, int]:
     """Record ``eaog/**`` to ``path`` until ``stop`` is set; returns the counts per key.
 
@@ -209,7 +215,7 @@ def run_recorder(
     flush timer (every half interval), so a quiet stack still gets its last chunk on disk.
     """
     with RecorderNode(path, config, chunk_size=chunk_size, flush_interval_s=flush_interval_s,
-                      compression=compression, earlier=earlier) as node:
+                      compression=compression, earlier=earlier, service=service) as node:
         if ready is not None:
             ready(node)
         while not stop.wait(timeout=flush_interval_s / 2):
@@ -241,6 +247,7 @@ class RecorderConfig(msgspec.Struct, frozen=True, kw_only=True):
     earlier: tuple[Path, ...] = ()
     #: Where the recording's files are listed, so that a restart continues it.
     state_file: str | None = None
+    service: str = RECORDER_SERVICE
 
 
 class RecordingFiles(msgspec.Struct, forbid_unknown_fields=True):
@@ -257,6 +264,9 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--chunk-size", type=int, default=64 * 1024, metavar="BYTES")
     parser.add_argument("--flush-interval", type=float, default=1.0, metavar="SECONDS",
                         help="close the open chunk at least this often (bounds crash loss)")
+    parser.add_argument("--name", default=RECORDER_SERVICE, metavar="SERVICE",
+                        help="its liveliness name: a second recorder on the same network "
+                        "(a ground station's) needs its own")
     parser.add_argument("--new-name-if-exists", action="store_true",
                         help="if FILE exists, record to FILE's stem + .1.mcap, .2.mcap, ... "
                         "(a supervisor restarting a killed recorder keeps the cut file)")
@@ -271,7 +281,9 @@ def _configure(args: argparse.Namespace) -> RecorderConfig:
         output = next_free_name(output)
     if output.exists():
         raise ValueError(f"{output} exists; a recording is never overwritten")
-    state = state_file(None, "recorder.json")
+    if not re.fullmatch(r"[A-Za-z0-9_-]+", args.name):
+        raise ValueError(f"--name {args.name!r}: use letters, digits, _ and -")
+    state = state_file(None, f"{args.name}.json")
     saved = None if state is None else read_state(state, RecordingFiles, "recorder state")
     # A restart of this stack's recorder: the files it wrote to the same recording before.
     earlier = tuple(Path(f) for f in saved.files) if saved is not None and saved.files and \
@@ -279,7 +291,7 @@ def _configure(args: argparse.Namespace) -> RecorderConfig:
     return RecorderConfig(output=output, chunk_size=args.chunk_size,
                           flush_interval_s=args.flush_interval,
                           compression=args.compression_mode, earlier=earlier,
-                          state_file=state)
+                          state_file=state, service=args.name)
 
 
 def _run(config: RecorderConfig, transport: TransportConfig, stop: threading.Event,
@@ -294,7 +306,7 @@ def _run(config: RecorderConfig, transport: TransportConfig, stop: threading.Eve
               f"{config.output}", flush=True)
     run_recorder(config.output, transport, stop, ready=ready, chunk_size=config.chunk_size,
                  flush_interval_s=config.flush_interval_s, compression=config.compression,
-                 earlier=config.earlier)
+                 earlier=config.earlier, service=config.service)
 
 
 PROGRAM = Program(

@@ -183,8 +183,10 @@ def access_control(identities: Iterable[str]) -> dict[str, Any]:
             own += [_rule(f"{identity}:recover", "ingress",
                           ["query", "declare_liveliness_subscriber", "liveliness_query",
                            "declare_subscriber"], adv),
+                    # ...and, when it is a router's link (a ground station), hears of the
+                    # histories (queryables) so that its queries are routed to them.
                     _rule(f"{identity}:recovered", "egress",
-                          ["liveliness_token", "put", "reply"], adv),
+                          ["liveliness_token", "put", "reply", "declare_queryable"], adv),
                     _rule(f"{identity}:recovered-samples", "egress", ["reply"], [_ALL])]
         rules += own
         subjects.append({"id": identity, "usernames": [identity]})

@@ -81,6 +81,11 @@ def parse_args(argv: Sequence[str] | None = None) -> TransportConfig:
                         help="USER:PASSWORD lines: accept only sessions that authenticate")
     parser.add_argument("--acl", type=Path, metavar="FILE",
                         help="zenoh access_control (JSON), e.g. an access folder's acl.json")
+    parser.add_argument("--link", action="append", metavar="ENDPOINT",
+                        help="another router to join, repeatable (a ground station's router "
+                        "joining the robot's: their clients then reach each other)")
+    parser.add_argument("--link-credentials", type=Path, metavar="FILE",
+                        help="USER:PASSWORD this router presents to the routers of --link")
     parser.add_argument("--tls-certificate", type=Path, metavar="FILE",
                         help="certificate presented on tls/ endpoints (with --tls-key)")
     parser.add_argument("--tls-key", type=Path, metavar="FILE",
@@ -91,6 +96,10 @@ def parse_args(argv: Sequence[str] | None = None) -> TransportConfig:
         cfg = msgspec.structs.replace(cfg, mode="router")
     if args.listen:
         cfg = msgspec.structs.replace(cfg, listen=tuple(args.listen))
+    if args.link:
+        cfg = msgspec.structs.replace(cfg, connect=tuple(args.link))
+    if args.link_credentials is not None:
+        cfg = msgspec.structs.replace(cfg, credentials=str(args.link_credentials))
     if args.users is not None:
         cfg = msgspec.structs.replace(cfg, users=str(args.users))
     if args.acl is not None:

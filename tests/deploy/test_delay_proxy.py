@@ -68,6 +68,26 @@ def test_adds_the_delay_in_each_direction(echo_port: int) -> None:
         assert proxy.bytes_up == proxy.bytes_down == 4
 
 
+def test_a_blackout_holds_every_byte_and_new_connections_until_it_ends(
+        echo_port: int) -> None:
+    """Nothing passes while the link is down, in either direction, on a connection that
+    was open or one opened meanwhile; everything passes after, in order."""
+    with DelayProxy(("127.0.0.1", 0), ("127.0.0.1", echo_port), delay_s=0.0) as proxy, \
+            _connect(proxy.port) as sock:
+        sock.sendall(b"before")
+        assert _recv_exactly(sock, 6) == b"before"
+        proxy.blackout(1.0)
+        started = time.monotonic()
+        sock.sendall(b"during")
+        with _connect(proxy.port) as late:
+            late.sendall(b"late")
+            assert _recv_exactly(late, 4) == b"late"
+            assert time.monotonic() - started >= 0.9
+        assert _recv_exactly(sock, 6) == b"during"
+        sock.sendall(b"after")
+        assert _recv_exactly(sock, 5) == b"after"
+
+
 def test_keeps_byte_order_under_jitter(echo_port: int) -> None:
     payload = b"".join(i.to_bytes(4, "big") for i in range(20_000))
     with DelayProxy(("127.0.0.1", 0), ("127.0.0.1", echo_port), delay_s=0.02,
