@@ -24,6 +24,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Final, TextIO
 
@@ -70,6 +71,7 @@ from eaog.services.transport import (
     INPROC,
     DeadlineExceeded,
     Node,
+    NodeClosed,
     ServicesMissing,
     TransportConfig,
 )
@@ -297,6 +299,7 @@ def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
     metrics.add(final)
     believed = node.call(keys.KB_QUERY, KbQuery(f"{ids}/end"))
     truth_calls.drain(_FENCE_WAIT_S)
+    truth_calls.close()
     if sheet is not None and snapshots is not None:
         panels = sheet.write(snapshots)
         if progress is not None:
@@ -357,25 +360,37 @@ def _check_seed(node: Node, wanted: int | None, ids: str) -> int:
 
 
 class _TruthCalls:
-    """Asks the simulator where objects really were at each detection frame, off the
-    subscriber thread's back (bounded), and knows when all asked have been answered."""
+    """Asks the simulator where objects really were at each detection frame, on threads of
+    its own: on the subscriber's thread the frames would queue behind each other's round
+    trips (on a 1 s link, 2 s each), and the account would be taken while they still
+    wait. Knows when all asked have been answered."""
 
     def __init__(self) -> None:
         self._cond = threading.Condition()
         self._pending = 0
+        self._pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix="eaog-run:truth")
 
-    def begin(self) -> None:
+    def ask(self, call: Callable[[], None]) -> None:
         with self._cond:
             self._pending += 1
+        self._pool.submit(self._run, call)
 
-    def end(self) -> None:
-        with self._cond:
-            self._pending -= 1
-            self._cond.notify_all()
+    def _run(self, call: Callable[[], None]) -> None:
+        try:
+            call()
+        except (DeadlineExceeded, NodeClosed):
+            pass  # the frame stays unmatched and is counted as such
+        finally:
+            with self._cond:
+                self._pending -= 1
+                self._cond.notify_all()
 
     def drain(self, timeout_s: float) -> bool:
         with self._cond:
             return self._cond.wait_for(lambda: self._pending == 0, timeout=timeout_s)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
 
 
 def _subscribe(node: Node, metrics: MissionMetrics, progress: TextIO | None,
@@ -385,14 +400,8 @@ def _subscribe(node: Node, metrics: MissionMetrics, progress: TextIO | None,
 
     def on_frame(detections: Detections) -> None:
         metrics.add(detections)
-        truth.begin()
-        try:
-            metrics.add(node.call(
-                keys.TRUTH, TruthRequest(f"{ids}/frame{next(frames)}", detections.stamp)))
-        except DeadlineExceeded:
-            pass  # the frame stays unmatched and is counted as such
-        finally:
-            truth.end()
+        request = TruthRequest(f"{ids}/frame{next(frames)}", detections.stamp)
+        truth.ask(lambda: metrics.add(node.call(keys.TRUTH, request)))
 
     node.subscribe(keys.KB_DETECT.requests, on_frame)
     node.subscribe(keys.KB_DETECT.replies, metrics.add)

@@ -17,6 +17,7 @@ done
 missing=()
 command -v dot >/dev/null 2>&1 || missing+=(graphviz)
 command -v openssl >/dev/null 2>&1 || missing+=(openssl)
+command -v ip >/dev/null 2>&1 || missing+=(iproute2)
 if [ "${#missing[@]}" -gt 0 ]; then
   if [ "$(id -u)" = 0 ]; then
     echo "== installing ${missing[*]} (apt-get)"
@@ -27,7 +28,7 @@ if [ "${#missing[@]}" -gt 0 ]; then
     sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null
   else
     echo "setup.sh: ${missing[*]} missing and cannot be installed without root;" \
-         "graph rendering to SVG/PNG (graphviz) and TLS stacks (openssl) will not work" >&2
+         "graph rendering to SVG/PNG (graphviz), TLS stacks (openssl) and eaog twohost (iproute2) will not work" >&2
   fi
 fi
 

@@ -96,8 +96,9 @@ class Channel(Generic[M]):
     #: sample the recorder must count.
     droppable: bool = False
     #: How many of its latest samples a publisher of the channel keeps for a recorder that
-    #: missed them (restarted, or cut off with the router) to fetch again: enough for a
-    #: few seconds of any channel's traffic; fewer for the ~1 MB camera frames.
+    #: missed them (restarted, cut off with the router, or beyond a link that was down)
+    #: to fetch again: 128, more than any channel carries in 30 s of a mission; 64 camera
+    #: frames (~1.4 MB each with the image: ~90 MB), about 30 s of looking.
     history: int = HISTORY
 
     @property
@@ -152,7 +153,7 @@ class Rpc(Generic[Q, R]):
     callers: tuple[str, ...]
     deadline: CallPolicy
     doc: str
-    #: :attr:`Channel.history` of both halves.
+    #: :attr:`Channel.history` of the replies (requests are small: they keep the default).
     history: int = HISTORY
     requests: Channel[Q] = field(init=False, repr=False)
     replies: Channel[R] = field(init=False, repr=False)
@@ -160,7 +161,7 @@ class Rpc(Generic[Q, R]):
     def __post_init__(self) -> None:
         object.__setattr__(self, "requests", Channel(
             f"{self.name}_req", f"{self.template}/req", self.request, Pattern.REQUEST,
-            self.owner, self.doc, history=self.history))
+            self.owner, self.doc))
         object.__setattr__(self, "replies", Channel(
             f"{self.name}_rep", f"{self.template}/rep", self.reply, Pattern.REPLY,
             self.owner, f"the answer: {self.doc}", history=self.history))
@@ -251,7 +252,7 @@ EXECUTE: Rpc[m.ExecuteRequest, m.ExecuteAck] = Rpc(
 CAMERA: Rpc[m.CameraRequest, m.CameraImage] = Rpc(
     "camera", "eaog/robot/camera", m.CameraRequest, m.CameraImage,
     owner="robot", callers=("perception",), deadline=_s(30.0, 2),
-    doc="one head-camera RGB-D frame", history=8)
+    doc="one head-camera RGB-D frame", history=64)
 ROBOT_STATE: Rpc[m.RobotStateQuery, m.JointStates] = Rpc(
     "robot_state", "eaog/robot/state", m.RobotStateQuery, m.JointStates,
     owner="robot", callers=("tmp_interface",), deadline=_s(20.0, 3),
@@ -262,7 +263,7 @@ TRUTH: Rpc[m.TruthRequest, m.GroundTruth] = Rpc(
     doc="evaluation only: where the objects really were at a frame (no deciding service)")
 CAMERA_IMAGE: Topic[m.RawImage] = Topic(
     "camera_image", "eaog/robot/camera/image", m.RawImage, owner="robot",
-    doc="each camera frame's colour image, for Foxglove's Image panel", history=8)
+    doc="each camera frame's colour image, for Foxglove's Image panel", history=64)
 JOINT_STATES: Topic[m.JointStates] = Topic(
     "joint_states", "eaog/robot/joint_states", m.JointStates, owner="robot", droppable=True,
     doc="the robot's measured joint positions after every executed trajectory")

@@ -26,6 +26,7 @@ from eaog.protocol.messages import (
     KbSnapshot,
     Outcome,
 )
+from eaog.services.persist import read_state, write_atomic
 
 
 class DeviceConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -47,21 +48,72 @@ class DeviceConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
             raise ValueError(f"cycle_s must be within 0..3600 s, got {self.cycle_s}")
 
 
+class Cycle(msgspec.Struct, forbid_unknown_fields=True):
+    """A cycle under way: on what, for which request, until when (Unix ns: it must mean
+    the same to the process that resumes it)."""
+
+    targets: list[str]
+    request_id: str
+    ends_at_ns: int
+
+
+class DeviceState(msgspec.Struct, forbid_unknown_fields=True):
+    """What a restarted device resumes: its count, its last cycle's facts, and the cycle
+    under way (which then ends when it would have)."""
+
+    cycles: int
+    last: list[Fact]
+    revision: int
+    running: Cycle | None = None
+
+
 class Device:
     """A device between requests: at most one cycle at a time, ended by a timer that enters
-    its facts into the KB through ``commit`` (returns the new KB revision)."""
+    its facts into the KB through ``commit`` (returns the new KB revision). With a
+    ``state_file`` it is saved at each start and end of a cycle and resumed at start: a
+    cycle cut short by a kill still ends, and its facts enter the KB once (the commit's
+    request id is the cycle's)."""
 
     def __init__(self, config: DeviceConfig,
-                 commit: Callable[[list[Fact], str], int]) -> None:
+                 commit: Callable[[list[Fact], str], int],
+                 state_file: str | None = None) -> None:
         self.config = config
         self._commit = commit
+        self._state_file = state_file
         self._lock = threading.Lock()
         self._idle = threading.Condition(self._lock)
         self._ends_at: float | None = None
         self._timer: threading.Timer | None = None
+        self._cycle: Cycle | None = None
         self._cycles = 0
         self._last: list[Fact] = []
         self._revision = -1
+        saved = None if state_file is None else read_state(state_file, DeviceState,
+                                                           "device state")
+        if saved is not None:
+            self._cycles, self._last, self._revision = saved.cycles, saved.last, saved.revision
+            if saved.running is not None:
+                left = max(0.0, (saved.running.ends_at_ns - time.time_ns()) / 1e9)
+                self._begin(saved.running, left)
+
+    @property
+    def resumed_cycle(self) -> bool:
+        """Whether a cycle of an earlier process goes on."""
+        return self._cycle is not None
+
+    def _begin(self, cycle: Cycle, seconds: float) -> None:
+        """Start the timer of ``cycle`` (under the lock, or before the device is shared)."""
+        self._cycle = cycle
+        self._ends_at = time.monotonic() + seconds
+        self._timer = threading.Timer(seconds, self._finish,
+                                      args=(cycle.targets, cycle.request_id))
+        self._timer.daemon = True
+        self._timer.start()
+
+    def _save_locked(self) -> None:
+        if self._state_file is not None:
+            write_atomic(self._state_file, msgspec.json.encode(DeviceState(
+                self._cycles, self._last, self._revision, self._cycle)))
 
     def handle(self, request: DeviceRequest, world: KbSnapshot | None) -> DeviceAck:
         """Answer ``request``; ``world`` is the KB as it is now (needed to start a cycle)."""
@@ -102,11 +154,10 @@ class Device:
                                         f"{', '.join(outside)} not in {name} (inside: "
                                         f"{', '.join(sorted(inside))})")
             targets = list(request.objects) or sorted(inside)
-            self._ends_at = time.monotonic() + self.config.cycle_s
-            self._timer = threading.Timer(self.config.cycle_s, self._finish,
-                                          args=(targets, request.request_id))
-            self._timer.daemon = True
-            self._timer.start()
+            self._begin(Cycle(targets, request.request_id,
+                              time.time_ns() + int(self.config.cycle_s * 1e9)),
+                        self.config.cycle_s)
+            self._save_locked()
             return self._ack_locked(request, Outcome.SUCCEEDED,
                                     detail=f"{self.config.action} {', '.join(targets)}: "
                                     f"{self.config.cycle_s:g} s")
@@ -119,9 +170,10 @@ class Device:
             revision = -1
             facts = []
         with self._lock:
-            self._ends_at, self._timer = None, None
+            self._ends_at, self._timer, self._cycle = None, None, None
             self._cycles += 1
             self._last, self._revision = facts, revision
+            self._save_locked()
             self._idle.notify_all()
 
     def wait_idle(self, timeout_s: float) -> bool:

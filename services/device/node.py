@@ -29,6 +29,7 @@ from eaog.protocol.messages import (
     KbUpdate,
 )
 from eaog.services.device.device import Device, DeviceConfig
+from eaog.services.persist import state_file
 from eaog.services.program import Program
 from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
 
@@ -52,7 +53,10 @@ def run(config: DeviceConfig, transport: TransportConfig, stop: threading.Event,
                                                       source=name, add_facts=facts))
             return done.revision
 
-        device = Device(config, commit)
+        state = state_file(None, f"{name}.json")
+        device = Device(config, commit, state)
+        if device.resumed_cycle:
+            print(f"eaog device: resumed the cycle of {state} under way", flush=True)
 
         def handle(request: DeviceRequest) -> DeviceAck:
             return device.handle(request, world() if request.command is DeviceCommand.START

@@ -4,6 +4,7 @@ with its reason, and the cycle's facts in the knowledge base when it ends."""
 from __future__ import annotations
 
 import threading
+from pathlib import Path
 
 import pytest
 
@@ -59,6 +60,27 @@ def test_a_cycle_runs_then_its_facts_enter_the_kb() -> None:
     assert done.facts == [Fact("sterilised", ["sample1"])]  # only what it was started on
     assert committed == [([Fact("sterilised", ["sample1"])], "s1")]
 
+
+
+def test_a_cycle_cut_short_by_a_kill_ends_in_the_restarted_device(tmp_path: Path) -> None:
+    """Killed mid-cycle (its timer never fires), the device's successor resumes the cycle
+    from the state file: it ends when it would have, its facts are committed once under
+    the cycle's request id, and the count goes on."""
+    state = str(tmp_path / "steriliser.json")
+    first_commits: list[str] = []
+    first = Device(CONFIG, lambda facts, rid: first_commits.append(rid) or 1, state)
+    assert first.handle(start("s-1", "sample1"), world("sample1")).outcome is \
+        Outcome.SUCCEEDED
+    first.close()  # the kill: the cycle's timer dies with the process
+    committed: list[tuple[list[Fact], str]] = []
+    second = Device(CONFIG, lambda facts, rid: committed.append((facts, rid)) or 9, state)
+    assert second.resumed_cycle
+    assert second.wait_idle(10.0)
+    assert not first_commits and committed == [([Fact("sterilised", ["sample1"])], "s-1")]
+    status = second.handle(DeviceRequest("s-2", "steriliser", DeviceCommand.STATUS), None)
+    assert status.cycles == 1 and status.kb_revision == 9 and not status.running
+    third = Device(CONFIG, lambda facts, rid: 0, state)
+    assert not third.resumed_cycle  # the ended cycle is not run again
 
 @pytest.mark.parametrize(("request_", "inside", "outcome", "reason", "words"), [
     (start("e", "sample1"), (), Outcome.INFEASIBLE, FailureReason.DEVICE_EMPTY, "is empty"),
