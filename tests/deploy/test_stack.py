@@ -151,6 +151,14 @@ def _start(tmp_path: Path, disks: int) -> tuple[Mission, Path, Path]:
 
 
 
+def _nothing_lost(report: dict[str, Any]) -> None:
+    """Every message sent was recorded. A process killed between a put and its count of it
+    (microseconds, and SIGKILL cannot wait) leaves that one message recorded but not
+    counted: recorded may exceed sent by one, never the other way."""
+    messages = report["messages"]
+    assert 0 <= messages["recorded"] - messages["sent"] <= 1, messages
+
+
 def _killed_midway(tmp_path: Path, service: str, after: str, *then: str
                    ) -> tuple[dict[str, Any], Path, int, list[re.Match[str]]]:
     """A 2-disk mission whose ``service`` is SIGKILLed once a line matching ``after``
@@ -230,7 +238,7 @@ def test_a_killed_motion_planner_is_restarted_and_the_mission_succeeds(
     pids = {s["name"]: s["pid"] for s in report["services"]}
     assert pids[f"motion_planner_{arm}"] == again
     # The killed planner's count lives on in the state folder: nothing sent is unaccounted.
-    assert report["messages"]["recorded"] == report["messages"]["sent"]
+    _nothing_lost(report)
 
 
 def test_a_killed_router_is_restarted_and_nothing_is_lost(tmp_path: Path) -> None:
@@ -258,7 +266,7 @@ def test_a_killed_robot_resumes_its_world_and_the_mission_succeeds(tmp_path: Pat
             request_id = json.loads(message.payload)["request_id"]
             acks.setdefault(request_id, set()).add(message.payload)
     assert acks and all(len(answers) == 1 for answers in acks.values())
-    assert report["messages"]["recorded"] == report["messages"]["sent"]
+    _nothing_lost(report)
 
 
 def test_a_killed_tmp_interface_is_asked_again_at_once_and_the_mission_succeeds(
@@ -268,7 +276,7 @@ def test_a_killed_tmp_interface_is_asked_again_at_once_and_the_mission_succeeds(
     report, _, again, _ = _killed_midway(tmp_path, "tmp_interface", r"\[graph +0\] pick_right")
     assert {s["name"]: s["pid"] for s in report["services"]}["tmp_interface"] == again
     assert report["mission_s"] < 300  # one attempt of the action call lasts 300 s
-    assert report["messages"]["recorded"] == report["messages"]["sent"]
+    _nothing_lost(report)
 
 
 def test_a_killed_knowledge_base_resumes_its_revision_and_the_mission_succeeds(
@@ -280,13 +288,13 @@ def test_a_killed_knowledge_base_resumes_its_revision_and_the_mission_succeeds(
     assert int(resumed.group(1)) > 0
     assert {s["name"]: s["pid"] for s in report["services"]}["knowledge_base"] == again
     assert report["depth"] == report["optimal_depth"] == 3
-    assert report["messages"]["sent"] == report["messages"]["recorded"]
+    _nothing_lost(report)
 
 
 def test_a_killed_perception_is_restarted_and_the_mission_succeeds(tmp_path: Path) -> None:
     report, _, again, _ = _killed_midway(tmp_path, "perception", r"\[graph +1\] ")
     assert {s["name"]: s["pid"] for s in report["services"]}["perception"] == again
-    assert report["messages"]["sent"] == report["messages"]["recorded"]
+    _nothing_lost(report)
 
 
 def test_a_killed_task_planner_resumes_the_mission_from_its_journal(tmp_path: Path) -> None:
@@ -305,8 +313,7 @@ def test_a_killed_task_planner_resumes_the_mission_from_its_journal(tmp_path: Pa
             requests.setdefault(json.loads(message.payload)["request_id"], set()).add(
                 message.payload)
     assert requests and all(len(answers) == 1 for answers in requests.values())
-    messages = report["messages"]
-    assert messages["sent"] == messages["recorded"]
+    _nothing_lost(report)
 
 
 def test_a_hung_motion_planner_is_noticed_killed_and_restarted(tmp_path: Path) -> None:
@@ -322,7 +329,7 @@ def test_a_hung_motion_planner_is_noticed_killed_and_restarted(tmp_path: Path) -
     report = mission.succeeded(report_path)
     assert {s["name"]: s["pid"] for s in report["services"]}[
         "motion_planner_right_arm"] == again
-    assert report["messages"]["sent"] == report["messages"]["recorded"]
+    _nothing_lost(report)
 
 
 def test_a_killed_recorder_loses_nothing(tmp_path: Path, router: RouterProcess) -> None:
