@@ -212,15 +212,21 @@ def mission(disks: int, seed: int, delay_s: float, out: Path, *, blackout_s: flo
     (and, with ``blackout_s``, a link down that long once the run printed decision
     ``blackout_after``)."""
     out = out.resolve()
+    if out.exists() and any(out.iterdir()) and not (out / "twohost.json").exists():
+        raise ValueError(f"{out} holds files that are not an earlier `eaog twohost` run's: "
+                         "give an empty or new folder")
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     python = sys.executable
     cli = [python, "-m", "eaog.deploy.cli"]
-    port = random.randrange(20000, 29000) * 2  # the folders of both sides are per port
+    # Each side's access and state folders are per endpoint: a port of its own keeps them
+    # apart from any other stack's on this machine.
+    port = random.randrange(20000, 60000, 2)
     robot_ep, ground_ep = f"tcp/127.0.0.1:{port}", f"tcp/127.0.0.1:{port + 1}"
     access = out / "robot-access"
     report_path = out / "report.json"
     children: list[_Process] = []
+    start: float | None = None
     with Namespaces() as ns:
         try:
             robot = _Process("robot-side", ns.argv("robot", [
@@ -261,7 +267,7 @@ def mission(disks: int, seed: int, delay_s: float, out: Path, *, blackout_s: flo
         else:
             detail = ""
         finally:
-            wall_s = time.monotonic() - start if "start" in locals() else 0.0
+            wall_s = 0.0 if start is None else time.monotonic() - start
             for child in reversed(children):
                 child.stop()
     return _figures(out, report_path, delay_s, blackout_s, wall_s, detail)

@@ -26,7 +26,7 @@ def add_parser(verbs: Any) -> None:
     two.add_argument("--blackout-after", type=positive, default=3, metavar="K")
     two.add_argument("--out", type=Path, default=Path("twohost"),
                      help="folder for both sides' recordings, the report and twohost.json "
-                     "(emptied first)")
+                     "(new, empty, or an earlier run's: emptied first)")
     two.set_defaults(func=run, check=lambda args: check(two, args))
 
 
@@ -46,8 +46,12 @@ def run(args: argparse.Namespace) -> int:
     if why is not None:
         print(f"eaog twohost: {why}", file=sys.stderr)
         return 1
-    result = twohost.mission(args.disks, args.seed, args.delay, args.out,
-                             blackout_s=args.blackout, blackout_after=args.blackout_after)
+    try:
+        result = twohost.mission(args.disks, args.seed, args.delay, args.out,
+                                 blackout_s=args.blackout, blackout_after=args.blackout_after)
+    except ValueError as exc:
+        print(f"eaog twohost: {exc}", file=sys.stderr)
+        return 2
     print(twohost.summary(result))
     print(json.dumps({k: v for k, v in asdict(result).items() if k != "report"}),
           file=sys.stderr)
