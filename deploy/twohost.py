@@ -82,6 +82,8 @@ class Namespaces:
         tag = secrets.token_hex(3)
         self.robot, self.ground = f"eaog-r-{tag}", f"eaog-g-{tag}"
         self._veth = (f"vr-{tag}", f"vg-{tag}")
+        #: The robot's end of the link: its router drops rather than blocks there.
+        self.robot_link = self._veth[0]
         subnet = random.randrange(256)
         self.robot_ip, self.ground_ip = f"10.77.{subnet}.1", f"10.77.{subnet}.2"
 
@@ -231,7 +233,8 @@ def mission(disks: int, seed: int, delay_s: float, out: Path, *, blackout_s: flo
         try:
             robot = _Process("robot-side", ns.argv("robot", [
                 *cli, "up", "--listen", robot_ep, "--listen", f"tcp/{ns.robot_ip}:{port}",
-                "--access", str(access), "--set", f"disks={disks}", "--set", f"seed={seed}",
+                "--access", str(access), "--slow-link", ns.robot_link,
+                "--set", f"disks={disks}", "--set", f"seed={seed}",
                 "--set", f"record={out / 'robot.mcap'}"]), log)
             children.append(robot)
             robot.wait_for(r"\[supervisor\] stack up", _UP_S)

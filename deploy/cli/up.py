@@ -29,6 +29,10 @@ def add_parser(verbs: Any) -> None:
     up.add_argument("--access", type=Path, metavar="FOLDER",
                     help="the access folder, instead of the profile's: made at the first "
                     "start and kept, to copy to another host")
+    up.add_argument("--slow-link", action="append", default=[], metavar="INTERFACE",
+                    help="the network interface of a slow link to another host (a ground "
+                    "station's): what the router forwards there is dropped when it is "
+                    "congested or down, never holding back the stack's own traffic")
     up.add_argument("--delay", action="append", type=delay, default=[],
                     metavar="SERVICE=SECONDS", help="put SERVICE behind a loopback link that "
                     "delays each direction this long, e.g. --delay robot=1.0 (repeatable)")
@@ -51,13 +55,16 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         variables[name] = value
     try:
         profile = load_profile(args.profile)
-        if args.listen or args.access:
+        if args.listen or args.access or args.slow_link:
             router = profile.router
             if args.listen:
                 router = msgspec.structs.replace(router, listen=tuple(args.listen),
                                                  connect=args.listen[0])
             if args.access:
                 router = msgspec.structs.replace(router, access=str(args.access))
+            for interface in args.slow_link:
+                router = msgspec.structs.replace(
+                    router, args=(*router.args, "--slow-link", interface))
             profile = msgspec.structs.replace(profile, router=router)
         supervisor = Supervisor(profile, variables=variables, delays=dict(args.delay))
     except (ProfileError, ValueError) as exc:

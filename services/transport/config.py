@@ -111,6 +111,12 @@ class TransportConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
     tls_root_ca: str | None = None
     tls_certificate: str | None = None
     tls_private_key: str | None = None
+    #: Router only: network interfaces of slow links (a ground station's) on which what
+    #: this router forwards is dropped when the link is congested or down, instead of
+    #: blocking until it drains: a link that is down must not hold back the robot's own
+    #: traffic (the samples dropped there are fetched again by a recovering subscriber,
+    #: and requests and replies are asked again).
+    slow_links: tuple[str, ...] = ()
     #: A folder where a service keeps the count of what it sent (``sent.SERVICE``), so the
     #: count goes on across its restarts and ``sent == recorded`` still holds after one.
     #: Default ``$EAOG_STATE_DIR`` (the supervisor's state folder); ``None``: not kept.
@@ -119,8 +125,10 @@ class TransportConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
     def __post_init__(self) -> None:
         if self.mode not in _DEFAULT_LISTEN:
             raise ValueError(f"mode must be client, peer or router, not {self.mode!r}")
-        if self.mode != "router" and (self.users is not None or self.acl is not None):
-            raise ValueError("users and acl are a router's settings; a client has credentials")
+        if self.mode != "router" and (self.users is not None or self.acl is not None
+                                      or self.slow_links):
+            raise ValueError("users, acl and slow_links are a router's settings; a client "
+                             "has credentials")
         if (self.tls_certificate is None) != (self.tls_private_key is None):
             raise ValueError("tls_certificate and tls_private_key go together")
 
@@ -191,6 +199,11 @@ def to_zenoh(cfg: TransportConfig) -> zenoh.Config:
         "transport/link/tx/queue/congestion_control/block/wait_before_close":
             cfg.block_wait_before_close_ms * 1000,
     }
+    if cfg.slow_links:
+        settings["qos/network"] = [{
+            "id": "slow-links", "interfaces": list(cfg.slow_links),
+            "messages": ["put", "delete"], "flows": ["egress"],
+            "overwrite": {"congestion_control": "drop"}}]
     if cfg.credentials is not None:
         own = read_credentials(cfg.credentials)
         settings["transport/auth/usrpwd/user"] = own.user

@@ -86,6 +86,10 @@ def parse_args(argv: Sequence[str] | None = None) -> TransportConfig:
                         "joining the robot's: their clients then reach each other)")
     parser.add_argument("--link-credentials", type=Path, metavar="FILE",
                         help="USER:PASSWORD this router presents to the routers of --link")
+    parser.add_argument("--slow-link", action="append", metavar="INTERFACE",
+                        help="a network interface of a slow link (a ground station's): what "
+                        "is forwarded on it is dropped when it is congested or down rather "
+                        "than holding back everything else (repeatable)")
     parser.add_argument("--tls-certificate", type=Path, metavar="FILE",
                         help="certificate presented on tls/ endpoints (with --tls-key)")
     parser.add_argument("--tls-key", type=Path, metavar="FILE",
@@ -98,6 +102,8 @@ def parse_args(argv: Sequence[str] | None = None) -> TransportConfig:
         cfg = msgspec.structs.replace(cfg, listen=tuple(args.listen))
     if args.link:
         cfg = msgspec.structs.replace(cfg, connect=tuple(args.link))
+    if args.slow_link:
+        cfg = msgspec.structs.replace(cfg, slow_links=tuple(args.slow_link))
     if args.link_credentials is not None:
         cfg = msgspec.structs.replace(cfg, credentials=str(args.link_credentials))
     if args.users is not None:

@@ -101,3 +101,16 @@ def test_config_files_refuse_bad_deadlines_and_removed_fields() -> None:
 ])
 def test_is_loopback_endpoint(endpoint: str, loopback: bool) -> None:
     assert is_loopback_endpoint(endpoint) is loopback
+
+
+def test_a_routers_slow_links_drop_rather_than_block_and_a_client_has_none() -> None:
+    """What the router forwards on a slow link's interface is dropped when the link is
+    congested or down (recovered later), so it never holds back the stack's own traffic."""
+    config = to_zenoh(TransportConfig(mode="router", slow_links=("vr-1a2b3c",)))
+    (rule,) = json.loads(config.get_json("qos/network"))
+    assert rule["interfaces"] == ["vr-1a2b3c"] and rule["flows"] == ["egress"]
+    assert rule["overwrite"]["congestion_control"] == "drop"
+    assert set(rule["messages"]) == {"put", "delete"}
+    assert json.loads(to_zenoh(TransportConfig(mode="router")).get_json("qos/network")) == []
+    with pytest.raises(ValueError, match="slow_links are a router's settings"):
+        TransportConfig(slow_links=("eth0",))
