@@ -23,7 +23,8 @@ def add_parser(verbs: Any) -> None:
     two.add_argument("--blackout", type=float, default=0.0, metavar="SECONDS",
                      help="the link is down this long once the run printed decision "
                      "--blackout-after")
-    two.add_argument("--blackout-after", type=positive, default=3, metavar="K")
+    two.add_argument("--blackout-after", type=positive, default=3, metavar="K",
+                     help="the decision after which the link goes down")
     two.add_argument("--out", type=Path, default=Path("twohost"),
                      help="folder for both sides' recordings, the report and twohost.json "
                      "(new, empty, or an earlier run's: emptied first)")
