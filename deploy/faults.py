@@ -14,19 +14,15 @@ from __future__ import annotations
 
 import json
 import os
-import queue
 import re
 import signal
-import subprocess
 import sys
-import threading
-import time
-from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Final, Literal
 
 from eaog.deploy.bench import write_results
+from eaog.deploy.children import Child
 from eaog.deploy.profile import ROUTER
 from eaog.services.recorder.recording import open_recording
 
@@ -66,18 +62,6 @@ class MissionFigures:
     delay_s: float = 0.0
 
 
-def _lines(stream: object) -> queue.Queue[str | None]:
-    lines: queue.Queue[str | None] = queue.Queue()
-
-    def pump() -> None:
-        for line in stream:  # type: ignore[attr-defined]
-            lines.put(line)
-        lines.put(None)
-
-    threading.Thread(target=pump, daemon=True).start()
-    return lines
-
-
 def _recorded_figures(record: Path) -> tuple[int, int]:
     """(request ids answered differently twice, extra copies of requests)."""
     answers: dict[tuple[str, str], set[bytes]] = {}
@@ -113,34 +97,30 @@ def mission(out: Path, name: str, disks: int, seed: int, fault: Fault = "none",
             "--seed", str(seed), "--json", str(report), "--record", str(record)]
     if delay is not None:
         argv += ["--delay", f"{delay[0]}={delay[1]:g}"]
-    process = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                               text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
-                               start_new_session=True)
-    lines = _lines(process.stderr)
+    run = Child(name, argv, None)
     pids: dict[str, int] = {}
     decisions = restarts = 0
     done = fault == "none"
-    log: list[str] = []
-    end = time.monotonic() + _MISSION_LIMIT_S
-    for line in _until(lines, end):
-        log.append(line)
-        if (started := _STARTED.search(line)) is not None:
-            pids[started.group(1)] = int(started.group(2))
-        restarts += bool(_RESTART.search(line))
-        if _STATUS.search(line):
-            decisions += 1
-        if not done and decisions >= after and target in pids:
-            os.kill(pids[target], signal.SIGKILL if fault == "kill" else signal.SIGSTOP)
-            done = True
+    detail = ""
     try:
-        code = process.wait(timeout=max(1.0, end - time.monotonic()))
-    except subprocess.TimeoutExpired:
-        os.killpg(process.pid, signal.SIGKILL)
-        code = process.wait()
+        for line in run.until(None, _MISSION_LIMIT_S):
+            if (started := _STARTED.search(line)) is not None:
+                pids[started.group(1)] = int(started.group(2))
+            restarts += bool(_RESTART.search(line))
+            if _STATUS.search(line):
+                decisions += 1
+            if not done and decisions >= after and target in pids:
+                os.kill(pids[target], signal.SIGKILL if fault == "kill" else signal.SIGSTOP)
+                done = True
+    except RuntimeError as exc:  # not over within the limit
+        detail = str(exc).splitlines()[0]
+    code = run.stop()
     figures = json.loads(report.read_text(encoding="utf-8")) if report.exists() else {}
     messages = figures.get("messages") or {}
     differing, resent = _recorded_figures(record) if record.exists() else (0, 0)
-    detail = "" if code == 0 else f"exit code {code}: {''.join(log[-3:]).strip()[-300:]}"
+    if code != 0:
+        last = "".join(run.seen[-3:]).strip()[-300:]
+        detail = "; ".join(filter(None, [f"exit code {code}: {last}", detail]))
     if not done:
         detail = f"the fault was not done (only {decisions} decisions); {detail}"
     return MissionFigures(
@@ -148,18 +128,6 @@ def mission(out: Path, name: str, disks: int, seed: int, fault: Fault = "none",
         float(figures.get("wall_s", 0.0)), float(figures.get("mission_s", 0.0)), restarts,
         differing, resent, int(messages.get("sent", 0)), int(messages.get("recorded", 0)),
         detail, delay[1] if delay else 0.0)
-
-
-def _until(lines: queue.Queue[str | None], end: float) -> Iterator[str]:
-    """The run's lines until it closes its stderr or ``end`` passes."""
-    while (left := end - time.monotonic()) > 0:
-        try:
-            line = lines.get(timeout=left)
-        except queue.Empty:
-            return
-        if line is None:
-            return
-        yield line
 
 
 def faults(disks: int, seed: int, targets: list[str], hung: str | None, after: int,

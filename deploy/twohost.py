@@ -25,7 +25,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import queue
 import random
 import re
 import secrets
@@ -33,14 +32,14 @@ import shutil
 import signal
 import subprocess
 import sys
-import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Final
 
+from eaog.deploy.children import Child
 from eaog.deploy.profile import DEFAULT_PROFILE
 from eaog.services.recorder.node import identity
 from eaog.services.recorder.recording import open_recording
@@ -51,7 +50,6 @@ _LINK_PORT: Final = 17447
 #: Longest a side may take to come up, and a mission to end.
 _UP_S: Final = 300.0
 _MISSION_S: Final = 1800.0
-_STOP_S: Final = 60.0
 _STATUS = re.compile(r"\[graph +\d+\] ")
 
 
@@ -126,68 +124,6 @@ class Namespaces:
         return ["ip", "netns", "exec", self.robot if side == "robot" else self.ground, *argv]
 
 
-class _Process:
-    """A child whose output lines are read on a thread, so it never blocks on a pipe."""
-
-    def __init__(self, name: str, argv: list[str], log: IO[str] | None) -> None:
-        self.name = name
-        self.lines: queue.Queue[str | None] = queue.Queue()
-        self.seen: list[str] = []
-        self.process = subprocess.Popen(argv, stdout=subprocess.PIPE,
-                                        stderr=subprocess.STDOUT, text=True,
-                                        env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        self._reader = threading.Thread(target=self._pump, args=(log,), daemon=True)
-        self._reader.start()
-
-    def _pump(self, log: IO[str] | None) -> None:
-        assert self.process.stdout is not None
-        for line in self.process.stdout:
-            if log is not None:
-                log.write(f"[{self.name}] {line}")
-                log.flush()
-            self.lines.put(line)
-        self.lines.put(None)
-
-    def until(self, pattern: str | None, timeout_s: float) -> Iterator[str]:
-        """Lines until one matches ``pattern`` (None: until the output ends); RuntimeError
-        when it ends first or ``timeout_s`` passes."""
-        regex = None if pattern is None else re.compile(pattern)
-        end = time.monotonic() + timeout_s
-        while (left := end - time.monotonic()) > 0:
-            try:
-                line = self.lines.get(timeout=left)
-            except queue.Empty:
-                break
-            if line is None:
-                if regex is None:
-                    return
-                raise RuntimeError(f"{self.name} ended before {pattern!r}:\n"
-                                   + "".join(self.seen[-15:]))
-            self.seen.append(line)
-            yield line
-            if regex is not None and regex.search(line):
-                return
-        raise RuntimeError(f"{self.name}: no {pattern!r} within {timeout_s:g} s:\n"
-                           + "".join(self.seen[-15:]))
-
-    def wait_for(self, pattern: str, timeout_s: float) -> None:
-        for _ in self.until(pattern, timeout_s):
-            pass
-
-    def stop(self) -> int | None:
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGINT)
-            try:
-                self.process.wait(_STOP_S)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(_STOP_S)
-        self._reader.join(_STOP_S)  # its output drained to the end
-        if self.process.stdout is not None:
-            self.process.stdout.close()
-        return self.process.returncode
-
-
 @dataclass
 class TwoHostRun:
     """One mission across the two hosts, and what each side's recording holds."""
@@ -227,24 +163,24 @@ def mission(disks: int, seed: int, delay_s: float, out: Path, *, blackout_s: flo
     robot_ep, ground_ep = f"tcp/127.0.0.1:{port}", f"tcp/127.0.0.1:{port + 1}"
     access = out / "robot-access"
     report_path = out / "report.json"
-    children: list[_Process] = []
+    children: list[Child] = []
     start: float | None = None
     with Namespaces() as ns:
         try:
-            robot = _Process("robot-side", ns.argv("robot", [
+            robot = Child("robot-side", ns.argv("robot", [
                 *cli, "up", "--listen", robot_ep, "--listen", f"tcp/{ns.robot_ip}:{port}",
                 "--access", str(access), "--slow-link", ns.robot_link,
                 "--set", f"disks={disks}", "--set", f"seed={seed}",
                 "--set", f"record={out / 'robot.mcap'}"]), log)
             children.append(robot)
             robot.wait_for(r"\[supervisor\] stack up", _UP_S)
-            proxy = _Process("link", ns.argv("ground", [
+            proxy = Child("link", ns.argv("ground", [
                 python, "-m", "eaog.deploy.delay_proxy", "--listen",
                 f"127.0.0.1:{_LINK_PORT}", "--target", f"{ns.robot_ip}:{port}", "--delay",
                 f"{delay_s:g}", "--blackout", f"{blackout_s:g}"]), log)
             children.append(proxy)
             proxy.wait_for(r"delay proxy ready", _UP_S)
-            ground = _Process("ground-side", ns.argv("ground", [
+            ground = Child("ground-side", ns.argv("ground", [
                 *cli, "up", "--profile", str(GROUND_PROFILE), "--listen", ground_ep,
                 "--set", f"link=tcp/127.0.0.1:{_LINK_PORT}",
                 "--set", f"link_credentials={access / 'identities' / 'operator'}",
@@ -252,7 +188,7 @@ def mission(disks: int, seed: int, delay_s: float, out: Path, *, blackout_s: flo
             children.append(ground)
             ground.wait_for(r"\[supervisor\] stack up", _UP_S)
             start = time.monotonic()
-            run = _Process("operator", ns.argv("ground", [
+            run = Child("operator", ns.argv("ground", [
                 *cli, "run", "hanoi", "--disks", str(disks), "--seed", str(seed),
                 "--connect", ground_ep, "--json", str(report_path)]), log)
             children.append(run)

@@ -28,6 +28,7 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     until it has counted the reset done. Exit 0 when done, 1 when there is no such stack or
     the reset did not finish in time."""
     from eaog.deploy.supervisor import RESETS, SUPERVISOR_PID
+    from eaog.services.persist import read_tally
     from eaog.services.transport.access import default_folder
 
     folder = default_folder(args.connect, "state")
@@ -37,7 +38,7 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         print(f"eaog reset: no stack of `eaog up` at {args.connect} on this host (no "
               f"{folder / SUPERVISOR_PID})", file=sys.stderr)
         return 1
-    done = _resets(folder / RESETS)
+    done = read_tally(folder / RESETS)
     try:
         os.kill(pid, signal.SIGHUP)
     except ProcessLookupError:
@@ -45,7 +46,7 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
         return 1
     end = time.monotonic() + _RESET_LIMIT_S
     while time.monotonic() < end:
-        if _resets(folder / RESETS) > done:
+        if read_tally(folder / RESETS) > done:
             print(f"eaog reset: the stack at {args.connect} is back at its task's start")
             return 0
         time.sleep(0.2)
@@ -53,10 +54,3 @@ def run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
           file=sys.stderr)
     return 1
 
-
-def _resets(path: Any) -> int:
-    try:
-        text = path.read_text(encoding="utf-8").strip()
-    except OSError:
-        return 0
-    return int(text) if text.isdigit() else 0
