@@ -478,22 +478,15 @@ class Node:
         with self._lock:
             if self._rebirths_watched:
                 return
-            self._check_open()
             self._rebirths_watched = True
-            gone: set[str] = set()
 
-            def on_token(key: str, alive: bool) -> None:
-                service = key.rsplit("/", 1)[-1]
-                if not alive:
-                    gone.add(service)
-                    self._gone_since.setdefault(service, time.monotonic())
-                elif service in gone:
-                    gone.discard(service)
-                    self._gone_since.pop(service, None)
-                    self._rebirths[service] = self._rebirths.get(service, 0) + 1
+        def on_token(service: str, alive: bool) -> None:
+            if not alive:
+                self._gone_since.setdefault(service, time.monotonic())
+            elif self._gone_since.pop(service, None) is not None:
+                self._rebirths[service] = self._rebirths.get(service, 0) + 1
 
-            # Under the lock already: declared directly rather than through watch_alive.
-            self._declared.append(self._bus.watch_tokens(keys.ALIVE.wildcard(), on_token))
+        self.watch_alive(on_token)
 
     # --- liveliness -----------------------------------------------------------------------
 
