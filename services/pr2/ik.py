@@ -1,14 +1,16 @@
-"""Inverse kinematics for one PR2 arm with pybullet's damped least squares.
+"""Inverse kinematics for one PR2 arm: damped least squares on the arm's own chain.
 
-pybullet's IK moves every joint of the body; damping every DOF but the arm's seven with 1e6
-keeps the torso, the head, the other arm and the fingers where they are. It also ignores
-joint limits and answers with a configuration whatever the residual, so every answer is
-wrapped (continuous joints to +-pi), checked against the limits and verified by forward
-kinematics before it counts. Random restarts make up for the local solver.
+The seven joints from the torso to the tool frame are read from the URDF
+(``chain.ArmChain``) and solved from every start at once (the seeds given, then uniform
+random restarts, which make up for a local solver), joint limits held at every step. This
+replaced pybullet's ``calculateInverseKinematics``, which differentiates the whole robot at
+each of its 100 iterations (3.8 ms a start against about 4 ms for three answers from
+eighteen starts here). Every answer is still verified by pybullet's forward kinematics in
+the robot's client before it counts, so the answer fits the robot as it stands there (the
+torso's height, the base's pose) whatever the chain assumed.
 
-Targets are given in the world frame. Given ``currentPositions``, pybullet takes the target
-in the base's frame instead (measured: a world target with the base moved to (1, 1, 90°) is
-never reached; the same target in the base frame is, to 1 um), so ``solve`` converts.
+Targets are given in the world frame; ``solve`` takes them into the frame of the torso
+link the arm hangs from, as pybullet places it.
 """
 
 from __future__ import annotations
@@ -19,14 +21,15 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import pybullet as p
 
-from eaog.services.pr2.model import Pr2
+from eaog.services.pr2.chain import ArmChain
+from eaog.services.pr2.model import Pr2, pr2_urdf
 
 Vec3T = tuple[float, float, float]
 QuatT = tuple[float, float, float, float]
 
-_ARM_DAMPING = 0.1
-_FROZEN_DAMPING = 1e6
 _LIMIT_SLACK = 1e-6
+#: The link every arm hangs from: the chain's root.
+_ROOT_LINK = "torso_lift_link"
 
 
 def topdown_quat(yaw: float) -> QuatT:
@@ -62,8 +65,12 @@ class ArmIK:
         self._index = [robot.movable.index(j) for j in self._arm]
         self._lower, self._upper = robot.limits(agent)
         self._continuous = [robot.is_continuous(j) for j in self._arm]
-        self._damping = [_ARM_DAMPING if j in self._arm else _FROZEN_DAMPING
-                         for j in robot.movable]
+        self._chain = ArmChain.from_urdf(pr2_urdf(), _ROOT_LINK,
+                                         robot.link_name[self._tool])
+        if list(self._chain.joints) != robot.arm_joint_names(agent):
+            raise ValueError(f"the URDF's chain to {robot.link_name[self._tool]} is "
+                             f"{self._chain.joints}, not {agent}'s joints")
+        self._root = robot.link[_ROOT_LINK]
         self._rng = np.random.default_rng(seed)
 
     @property
@@ -91,50 +98,62 @@ class ArmIK:
               iterations: int = 100) -> list[float] | None:
         """A joint configuration putting the tool at ``position``/``quaternion``, or None.
 
-        ``seeds`` are tried first, then ``restarts`` uniform random starts. A solution must be
-        within the limits, within ``pos_tol`` (m) and ``ang_tol`` (rad) by FK, and pass
+        ``seeds`` come first, then ``restarts`` uniform random starts, all iterated
+        together; converged starts are taken in that order. A solution must be within the
+        limits, within ``pos_tol`` (m) and ``ang_tol`` (rad) by pybullet's FK, and pass
         ``check`` (e.g. collision-free). With ``best_of`` > 1 up to that many solutions are
         collected and the one farthest from the joint limits is returned.
         """
         self.calls += 1
-        client, body = self.robot.client, self.robot.body
-        current = [float(s[0]) for s in p.getJointStates(body, self.robot.movable,
-                                                           physicsClientId=client)]
-        saved = [current[i] for i in self._index]
+        saved = self.robot.get_arm(self.agent)
+        root_pos, root_quat = self.robot.link_pose(self._root)
+        inv_pos, inv_quat = p.invertTransform(root_pos, root_quat)
         target_pos = [float(v) for v in position]
         target_quat = [float(v) for v in quaternion]
-        base_pos, base_quat = p.getBasePositionAndOrientation(body, physicsClientId=client)
-        inv_pos, inv_quat = p.invertTransform(base_pos, base_quat)
-        local_pos, local_quat = p.multiplyTransforms(inv_pos, inv_quat, target_pos, target_quat)
-        starts: list[Sequence[float] | None] = [*seeds, *([None] * restarts)]
+        local = _matrix(*p.multiplyTransforms(inv_pos, inv_quat, target_pos, target_quat))
+        lower, upper = np.asarray(self._lower, float), np.asarray(self._upper, float)
+        continuous = np.asarray(self._continuous)
+        given = np.array([list(s) for s in seeds], dtype=float).reshape(-1, len(self._arm))
+        starts = np.concatenate([given, self._rng.uniform(lower, upper,
+                                                          size=(restarts, len(self._arm)))])
+        self.attempts += len(starts)
         found: list[list[float]] = []
+        rows = np.arange(len(starts))  # starts still being iterated, in order
+        spent = 0
         try:
-            for start in starts:
-                self.attempts += 1
-                if start is None:
-                    start = self._rng.uniform(self._lower, self._upper).tolist()
-                guess = list(current)
-                for i, v in zip(self._index, start, strict=True):
-                    guess[i] = float(v)
-                answer = p.calculateInverseKinematics(
-                    body, self._tool, local_pos, local_quat, jointDamping=self._damping,
-                    currentPositions=guess, maxNumIterations=iterations,
-                    residualThreshold=1e-6, physicsClientId=client)
-                q = self._admissible([float(answer[i]) for i in self._index])
-                if q is None:
-                    continue
-                reached_pos, reached_quat = self.fk(q)
-                if (math.dist(reached_pos, target_pos) > pos_tol
-                        or quat_angle(reached_quat, target_quat) > ang_tol):
-                    continue
-                if check is not None and not check(q):
-                    continue
-                found.append(q)
-                if len(found) >= best_of:
-                    break
+            while rows.size and spent < iterations and len(found) < best_of:
+                q, converged, going, steps = self._chain.solve(
+                    starts[rows], local, lower, upper, continuous, iterations - spent,
+                    enough=best_of - len(found))
+                spent += steps + 1
+                for row in np.flatnonzero(converged):
+                    answer = self._verified(q[row].tolist(), target_pos, target_quat,
+                                            pos_tol, ang_tol, check)
+                    if answer is not None:
+                        found.append(answer)
+                        if len(found) >= best_of:
+                            break
+                starts[rows] = q
+                rows = rows[going]
         finally:
             self.robot.set_arm(self.agent, saved)
         return max(found, key=self.limit_margin) if found else None
+
+    def _verified(self, q: list[float], position: list[float], quaternion: list[float],
+                  pos_tol: float, ang_tol: float,
+                  check: Callable[[list[float]], bool] | None) -> list[float] | None:
+        """``q`` if it is within the limits, puts the tool at the target by pybullet's FK
+        and passes ``check``; else None."""
+        admissible = self._admissible(q)
+        if admissible is None:
+            return None
+        reached_pos, reached_quat = self.fk(admissible)
+        if (math.dist(reached_pos, position) > pos_tol
+                or quat_angle(reached_quat, quaternion) > ang_tol):
+            return None
+        if check is not None and not check(admissible):
+            return None
+        return admissible
 
     def _admissible(self, q: list[float]) -> list[float] | None:
         """``q`` with continuous joints wrapped to +-pi, or None if a joint is out of range."""
@@ -146,3 +165,10 @@ class ArmIK:
                 return None
             out.append(min(max(v, float(lo)), float(hi)))
         return out
+
+
+def _matrix(position: Sequence[float], quaternion: Sequence[float]) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = np.array(p.getMatrixFromQuaternion(quaternion)).reshape(3, 3)
+    out[:3, 3] = position
+    return out
