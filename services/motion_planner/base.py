@@ -36,7 +36,7 @@ from eaog.protocol.messages import (
     Trajectory,
 )
 from eaog.services.failure import Refused
-from eaog.services.motion_planner.planning import planner_factory, seed_ompl
+from eaog.services.motion_planner.planning import planner_factory, seed_ompl, simplify_path
 from eaog.services.pr2.footprint import BaseChecker
 from eaog.services.pr2.model import BASE_JOINTS
 
@@ -184,7 +184,7 @@ class BasePlanner:
         status = setup.solve(time_limit_s)
         if not setup.haveExactSolutionPath():
             return None, f"{self.config.planner}: {status.asString()}"
-        setup.simplifySolution(1.0)
+        simplify_path(setup)
         corners = [(s.getX(), s.getY(), s.getYaw()) for s in setup.getSolutionPath().getStates()]
         corners[0], corners[-1] = (start[0], start[1], start[2]), (goal[0], goal[1], goal[2])
         path = self._densify(corners)

@@ -21,7 +21,7 @@ import ompl.geometric as og
 import ompl.util as ou
 
 from eaog.protocol.messages import FailureReason
-from eaog.services.pr2.model import joint_steps
+from eaog.services.pr2.model import EXECUTION_STEP_RAD, joint_steps
 
 Planner = Callable[[Any], Any]
 Validity = Callable[[Sequence[float]], bool]
@@ -36,8 +36,6 @@ PLANNERS: Mapping[str, Planner] = MappingProxyType({
 DEFAULT_PLANNER = "RRTConnect"
 #: Largest joint-space step (rad, Euclidean over the joints) between trajectory waypoints.
 DEFAULT_MAX_STEP = 0.05
-#: Time given to path simplification (s), on top of the planning time limit.
-SIMPLIFY_S = 1.0
 _BOUNDS_SLACK = 1e-9
 
 
@@ -105,13 +103,17 @@ def seed_ompl(seed: int) -> None:
 
 def plan_joint_path(lower: Sequence[float], upper: Sequence[float], start: Sequence[float],
                     goal: Sequence[float], is_valid: Validity, planner: str = DEFAULT_PLANNER,
-                    time_limit_s: float = 5.0, resolution: float = 0.001,
+                    time_limit_s: float = 5.0, check_step: float = EXECUTION_STEP_RAD,
                     simplify: bool = True, seed: int | None = None,
                     max_step: float = DEFAULT_MAX_STEP,
                     try_direct: bool = True) -> JointPathResult:
     """Plan from ``start`` to ``goal`` inside the box ``lower``..``upper``.
 
-    Motions are checked every ``resolution`` x the space's largest extent. With
+    Motions are checked at states ``check_step`` apart (Euclidean, rad): by default the
+    largest joint step the robot takes (``EXECUTION_STEP_RAD``), because the path that comes
+    back is checked again at exactly the robot's configurations; checking OMPL's motions
+    more finely than that only slows the search (it did: 0.011 rad, with the checks half of
+    an arm planner's time). With
     ``try_direct`` the straight segment is checked first and returned if free (an easy arm
     query then costs one motion check instead of planning plus a simplification ~6x longer).
     Otherwise the planner runs and its path is simplified (unless ``simplify`` is False).
@@ -128,10 +130,10 @@ def plan_joint_path(lower: Sequence[float], upper: Sequence[float], start: Seque
     problem = _problem(lower, upper, start, goal)
     if problem:
         return failed(FailureReason.INVALID_REQUEST, problem)
-    if not time_limit_s > 0 or not 0 < resolution < 1 or not max_step > 0:
+    if not time_limit_s > 0 or not check_step > 0 or not max_step > 0:
         return failed(FailureReason.INVALID_REQUEST,
-                      f"time limit {time_limit_s}, resolution {resolution} and max step "
-                      f"{max_step} must be positive (resolution below 1)")
+                      f"time limit {time_limit_s}, check step {check_step} and max step "
+                      f"{max_step} must be positive")
     if not is_valid(start):
         return failed(FailureReason.START_IN_COLLISION, "the start configuration collides")
     if not is_valid(goal):
@@ -140,12 +142,12 @@ def plan_joint_path(lower: Sequence[float], upper: Sequence[float], start: Seque
     if seed is not None:
         seed_ompl(seed)
     return _solve(lower, upper, start, goal, is_valid, planner, allocate, time_limit_s,
-                  resolution, simplify, max_step, try_direct)
+                  check_step, simplify, max_step, try_direct)
 
 
 def _solve(lower: Sequence[float], upper: Sequence[float], start: Sequence[float],
            goal: Sequence[float], is_valid: Validity, planner: str, allocate: Planner,
-           time_limit_s: float, resolution: float, simplify: bool, max_step: float,
+           time_limit_s: float, check_step: float, simplify: bool, max_step: float,
            try_direct: bool) -> JointPathResult:
     n = len(lower)
     space = ob.RealVectorStateSpace(n)
@@ -157,7 +159,8 @@ def _solve(lower: Sequence[float], upper: Sequence[float], start: Sequence[float
     setup = og.SimpleSetup(space)
     setup.setStateValidityChecker(lambda s: bool(is_valid(tuple(s[i] for i in range(n)))))
     info = setup.getSpaceInformation()
-    info.setStateValidityCheckingResolution(resolution)
+    # OMPL's resolution is a fraction of the space's largest extent.
+    info.setStateValidityCheckingResolution(min(0.5, check_step / space.getMaximumExtent()))
     setup.setPlanner(allocate(info))
     start_state, goal_state = space.allocState(), space.allocState()
     for i in range(n):
@@ -189,7 +192,7 @@ def _solve(lower: Sequence[float], upper: Sequence[float], start: Sequence[float
     simplify_s = 0.0
     if simplify:
         began = time.perf_counter()
-        setup.simplifySolution(SIMPLIFY_S)
+        simplify_path(setup)
         simplify_s = time.perf_counter() - began
     path = setup.getSolutionPath()
     corners = [tuple(float(s[i]) for i in range(n)) for s in path.getStates()]
@@ -204,6 +207,18 @@ def _solve(lower: Sequence[float], upper: Sequence[float], start: Sequence[float
                                       "states OMPL checked")
     return JointPathResult(path=path, planner=planner, planning_s=planning_s,
                            simplify_s=simplify_s, raw_states=raw_states)
+
+
+def simplify_path(setup: Any) -> None:
+    """Shorten ``setup``'s solution path in place: drop the vertices it can do without, then
+    OMPL 2's rope shortcutting. Measured on the motions of a Hanoi mission (N=4, 25 planned
+    paths): 1.15 s in all for a mean length of 4.05 rad, against 4.40 s and 4.08 rad for
+    ``simplifySolution`` (1 s budget), whose B-spline smoothing and random shortcuts re-check
+    the path many times over; the robot runs straight joint segments either way."""
+    path = setup.getSolutionPath()
+    simplifier = og.PathSimplifier(setup.getSpaceInformation())
+    simplifier.reduceVertices(path)
+    simplifier.ropeShortcutPath(path)
 
 
 def _executable(path: Sequence[tuple[float, ...]], is_valid: Validity) -> bool:

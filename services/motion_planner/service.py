@@ -40,7 +40,7 @@ from eaog.services.motion_planner.planning import (
     plan_joint_path,
 )
 from eaog.services.pr2.collision import ArmChecker
-from eaog.services.pr2.model import ARM_AGENTS
+from eaog.services.pr2.model import ARM_AGENTS, EXECUTION_STEP_RAD
 from eaog.services.pr2.scene import pose_tuple
 
 _log = logging.getLogger(__name__)
@@ -51,8 +51,8 @@ class MotionPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=Tru
 
     #: Used when a request names no planner ("").
     planner: str = DEFAULT_PLANNER
-    #: Motion checking step, as a fraction of the joint space's largest extent.
-    resolution: float = 0.001
+    #: Motion checking step (rad): the robot's own step, see ``plan_joint_path``.
+    check_step_rad: float = EXECUTION_STEP_RAD
     #: Used when a request gives no positive time limit.
     time_limit_s: float = 5.0
     #: Requests may ask for less, never for more.
@@ -69,8 +69,8 @@ class MotionPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=Tru
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
             raise ValueError(str(UnknownPlanner(self.planner)))
-        if not 0 < self.resolution < 1:
-            raise ValueError(f"resolution must be in (0, 1), got {self.resolution}")
+        if not 0 < self.check_step_rad <= 0.2:
+            raise ValueError(f"check_step_rad must be in (0, 0.2], got {self.check_step_rad}")
         if not 0 < self.time_limit_s <= self.max_time_limit_s:
             raise ValueError("need 0 < time_limit_s <= max_time_limit_s")
         if self.max_step <= 0 or self.tolerance_m < 0:
@@ -202,7 +202,7 @@ class MotionPlanner:
             with self._scenario(world, request):
                 path = plan_joint_path(
                     lower, upper, request.start, goal.positions, world.valid, planner=planner,
-                    time_limit_s=time_limit, resolution=self.config.resolution,
+                    time_limit_s=time_limit, check_step=self.config.check_step_rad,
                     simplify=self.config.simplify and request.simplify, seed=request.seed,
                     max_step=self.config.max_step, try_direct=self.config.try_direct)
                 detail = path.detail

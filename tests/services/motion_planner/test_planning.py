@@ -6,12 +6,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from itertools import pairwise
+from typing import Any
 
 import pytest
 
 from eaog.protocol.messages import FailureReason
 from eaog.services.motion_planner.planning import (
     PLANNERS,
+    JointPathResult,
     UnknownPlanner,
     densify,
     plan_joint_path,
@@ -30,10 +32,14 @@ def solid_wall(q: Sequence[float]) -> bool:
     return abs(q[0]) >= 0.2
 
 
-#: OMPL checks a motion at discrete states ``resolution`` x the extent apart (0.001 x 2 by
-#: default here): between two of them a segment may cut a wall's corner, never deeper than
-#: about that spacing. A path is valid to the checker's resolution when it goes no deeper.
+#: OMPL checks a motion at discrete states ``check_step`` apart (this, in every plan here):
+#: between two of them a segment may cut a wall's corner, never deeper than about that
+#: spacing. A path is valid to the checker's resolution when it goes no deeper.
 CHECK_SPACING = 0.002
+
+
+def plan(*args: Any, **kwargs: Any) -> JointPathResult:
+    return plan_joint_path(*args, check_step=CHECK_SPACING, **kwargs)
 
 
 def penetration(q: Sequence[float]) -> float:
@@ -52,7 +58,7 @@ def densely_valid(path: Sequence[Sequence[float]], step: float = 0.0005) -> bool
 
 
 def test_rrtconnect_goes_through_the_gap() -> None:
-    result = plan_joint_path(LOWER, UPPER, START, GOAL, wall_with_gap, seed=1,
+    result = plan(LOWER, UPPER, START, GOAL, wall_with_gap, seed=1,
                              time_limit_s=2.0, max_step=0.05)
     assert result.ok, result
     assert result.planner == "RRTConnect"
@@ -64,13 +70,13 @@ def test_rrtconnect_goes_through_the_gap() -> None:
 
 
 def test_a_free_straight_line_is_taken_without_planning() -> None:
-    result = plan_joint_path(LOWER, UPPER, [-0.8, 0.8], [0.8, 0.8], wall_with_gap, seed=1)
+    result = plan(LOWER, UPPER, [-0.8, 0.8], [0.8, 0.8], wall_with_gap, seed=1)
     assert result.ok and result.detail == "straight line" and result.raw_states == 2
     assert len(result.path) == math.ceil(1.6 / 0.05) + 1
 
 
 def test_a_seed_makes_a_run_reproducible() -> None:
-    runs = [plan_joint_path(LOWER, UPPER, START, GOAL, wall_with_gap, planner="RRT", seed=s)
+    runs = [plan(LOWER, UPPER, START, GOAL, wall_with_gap, planner="RRT", seed=s)
             for s in (5, 5, 6)]
     assert all(r.ok for r in runs)
     assert runs[0].path == runs[1].path
@@ -79,7 +85,7 @@ def test_a_seed_makes_a_run_reproducible() -> None:
 
 @pytest.mark.parametrize("planner", sorted(PLANNERS))
 def test_every_registered_planner_solves_the_gap(planner: str) -> None:
-    result = plan_joint_path(LOWER, UPPER, START, GOAL, wall_with_gap, planner=planner,
+    result = plan(LOWER, UPPER, START, GOAL, wall_with_gap, planner=planner,
                              time_limit_s=1.0, seed=2, simplify=False)
     assert result.ok, (planner, result.reason, result.detail)
     assert result.planner == planner
@@ -87,14 +93,14 @@ def test_every_registered_planner_solves_the_gap(planner: str) -> None:
 
 
 def test_start_and_goal_in_collision_are_reported() -> None:
-    start_bad = plan_joint_path(LOWER, UPPER, [0.0, 0.0], GOAL, wall_with_gap)
+    start_bad = plan(LOWER, UPPER, [0.0, 0.0], GOAL, wall_with_gap)
     assert start_bad.reason is FailureReason.START_IN_COLLISION and not start_bad.path
-    goal_bad = plan_joint_path(LOWER, UPPER, START, [0.1, -0.5], wall_with_gap)
+    goal_bad = plan(LOWER, UPPER, START, [0.1, -0.5], wall_with_gap)
     assert goal_bad.reason is FailureReason.GOAL_IN_COLLISION and not goal_bad.ok
 
 
 def test_no_path_within_the_time_limit_is_a_timeout() -> None:
-    result = plan_joint_path(LOWER, UPPER, START, GOAL, solid_wall, time_limit_s=0.2, seed=3)
+    result = plan(LOWER, UPPER, START, GOAL, solid_wall, time_limit_s=0.2, seed=3)
     assert result.reason is FailureReason.TIMEOUT and not result.path
     assert "RRTConnect" in result.detail
 
@@ -106,14 +112,14 @@ def test_no_path_within_the_time_limit_is_a_timeout() -> None:
 ])
 def test_malformed_requests_are_invalid(start: list[float], goal: list[float],
                                         words: str) -> None:
-    result = plan_joint_path(LOWER, UPPER, start, goal, wall_with_gap)
+    result = plan(LOWER, UPPER, start, goal, wall_with_gap)
     assert result.reason is FailureReason.INVALID_REQUEST
     assert words in result.detail
 
 
 def test_an_unknown_planner_lists_the_known_ones() -> None:
     with pytest.raises(UnknownPlanner) as error:
-        plan_joint_path(LOWER, UPPER, START, GOAL, wall_with_gap, planner="RRTFast")
+        plan(LOWER, UPPER, START, GOAL, wall_with_gap, planner="RRTFast")
     for name in ("RRTConnect", "RRT", "RRTstar", "PRM", "KPIECE1", "BITstar"):
         assert name in str(error.value)
 
@@ -124,7 +130,7 @@ def test_seven_joints_in_a_box() -> None:
     def outside_the_ball(q: Sequence[float]) -> bool:
         return math.dist(q, [0.0] * 7) > 1.0
 
-    result = plan_joint_path(lower, upper, [-2.0] + [0.0] * 6, [2.0] + [0.0] * 6,
+    result = plan(lower, upper, [-2.0] + [0.0] * 6, [2.0] + [0.0] * 6,
                              outside_the_ball, seed=4, time_limit_s=2.0)
     assert result.ok, result
     assert all(outside_the_ball(q) for q in result.path)
