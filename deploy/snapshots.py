@@ -9,10 +9,13 @@ after an execution that stopped short), and lays them out in rows of four with a
 
 from __future__ import annotations
 
+import io
 import threading
 from pathlib import Path
 
-from eaog.protocol.messages import ActionRequest, ActionResult, Outcome, RawImage
+import PIL.Image
+
+from eaog.protocol.messages import ActionRequest, ActionResult, CompressedImage, Outcome
 
 COLUMNS = 4
 CAPTION_PX = 18
@@ -25,7 +28,7 @@ class Snapshots:
         self._lock = threading.Lock()
         self._in_flight: dict[str, str] = {}  # action request id -> hyper-arc
         self._current = "start"
-        self.frames: list[tuple[str, RawImage]] = []
+        self.frames: list[tuple[str, CompressedImage]] = []
 
     def add_request(self, request: ActionRequest) -> None:
         with self._lock:
@@ -38,7 +41,7 @@ class Snapshots:
                 self.frames = [(f"{label} (failed)" if label == hyperarc else label, image)
                                for label, image in self.frames]
 
-    def add_image(self, image: RawImage) -> None:
+    def add_image(self, image: CompressedImage) -> None:
         with self._lock:
             self.frames.append((self._current, image))
 
@@ -48,7 +51,7 @@ class Snapshots:
         from PIL import Image, ImageDraw
 
         with self._lock:
-            panels: list[tuple[str, RawImage]] = []
+            panels: list[tuple[str, CompressedImage]] = []
             for label, image in self.frames:
                 if panels and panels[-1][0] == label:
                     panels[-1] = (label, image)  # the latest look after the same hyper-arc
@@ -56,16 +59,27 @@ class Snapshots:
                     panels.append((label, image))
         if not panels:
             raise ValueError("no camera frames were seen during the run")
-        w, h = panels[0][1].width, panels[0][1].height
+        frames = [(label, _decoded(image)) for label, image in panels]
+        w, h = frames[0][1].size
         rows = (len(panels) + COLUMNS - 1) // COLUMNS
         sheet = Image.new("RGB", (COLUMNS * w, rows * (h + CAPTION_PX)), "white")
         draw = ImageDraw.Draw(sheet)
-        for k, (label, image) in enumerate(panels):
+        for k, (label, frame) in enumerate(frames):
             x, y = (k % COLUMNS) * w, (k // COLUMNS) * (h + CAPTION_PX)
-            frame = Image.frombytes("RGB", (image.width, image.height), bytes(image.data))
             sheet.paste(frame.resize((w, h)), (x, y + CAPTION_PX))
             draw.text((x + 4, y + 3), f"({chr(ord('a') + k) if k < 26 else k}) {label}",
                       fill="black")
         path.parent.mkdir(parents=True, exist_ok=True)
         sheet.save(path)
         return len(panels)
+
+
+def _decoded(image: CompressedImage) -> PIL.Image.Image:
+    """The frame's picture (a PNG the robot made); ValueError for anything else."""
+    from PIL import Image
+
+    if image.format != "png":
+        raise ValueError(f"camera image at {image.timestamp}: format {image.format!r}, "
+                         "not png")
+    with Image.open(io.BytesIO(image.data), formats=["PNG"]) as png:
+        return png.convert("RGB")

@@ -76,7 +76,7 @@ def decode_reply(data: bytes | bytearray | memoryview, message_type: type[T],
 
 def schema_name(message_type: type[msgspec.Struct]) -> str:
     """The name a recording gives the type's schema: Foxglove's well-known name where the
-    type has one (``foxglove.RawImage``), else the class name."""
+    type has one (``foxglove.CompressedImage``), else the class name."""
     name: str = getattr(message_type, "schema_name", message_type.__name__)
     return name
 

@@ -261,9 +261,9 @@ TRUTH: Rpc[m.TruthRequest, m.GroundTruth] = Rpc(
     "truth", "eaog/sim/truth", m.TruthRequest, m.GroundTruth,
     owner="robot", callers=(OPERATOR,), deadline=_s(20.0, 3),
     doc="evaluation only: where the objects really were at a frame (no deciding service)")
-CAMERA_IMAGE: Topic[m.RawImage] = Topic(
-    "camera_image", "eaog/robot/camera/image", m.RawImage, owner="robot",
-    doc="each camera frame's colour image, for Foxglove's Image panel", history=64)
+CAMERA_IMAGE: Topic[m.CompressedImage] = Topic(
+    "camera_image", "eaog/robot/camera/image", m.CompressedImage, owner="robot",
+    doc="each camera frame's colour image (PNG), for Foxglove's Image panel", history=64)
 JOINT_STATES: Topic[m.JointStates] = Topic(
     "joint_states", "eaog/robot/joint_states", m.JointStates, owner="robot", droppable=True,
     doc="the robot's measured joint positions after every executed trajectory")

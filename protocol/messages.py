@@ -193,10 +193,11 @@ class CameraRequest(msgspec.Struct, frozen=True, tag="camera_request"):
 
 
 class CameraImage(msgspec.Struct, frozen=True, tag="camera_image"):
-    """One RGB-D frame, row-major, little-endian: ``rgb`` 3 bytes a pixel, ``depth`` float32
-    metres along the optical axis, ``segmentation`` int32 body ids (``labels`` names them;
-    -1 = background). ``view`` and ``projection`` are row-major 4x4 (OpenGL conventions).
-    Raw bytes travel as base64 in JSON: about 1.1 MB a frame at 320 x 240."""
+    """One RGB-D frame as three PNG images of ``width`` x ``height``: ``rgb`` 8-bit RGB,
+    ``depth`` 16-bit grey in tenths of a millimetre along the optical axis, ``segmentation``
+    16-bit grey holding the pybullet body id + 1 (``labels`` names the ids; 0 = background).
+    ``view`` and ``projection`` are row-major 4x4 (OpenGL conventions). About 28 kB a frame
+    at 320 x 240 (base64 in JSON), where raw float32 and int32 arrays made 1.1 MB."""
 
     request_id: str
     stamp: Stamp
@@ -215,20 +216,18 @@ class CameraImage(msgspec.Struct, frozen=True, tag="camera_image"):
     sample_offset: tuple[float, float] = (0.0, 1.0)
 
 
-class RawImage(msgspec.Struct, frozen=True):
-    """An image in Foxglove's ``foxglove.RawImage`` schema (same field names and types, no
-    tag), so Foxglove's Image panel shows the recording's camera: for people, not services."""
+class CompressedImage(msgspec.Struct, frozen=True):
+    """An image in Foxglove's ``foxglove.CompressedImage`` schema (same field names and
+    types, no tag), so Foxglove's Image panel shows the recording's camera: for people, not
+    services. ``data`` is the camera frame's own PNG, ``format`` ``"png"``."""
 
     #: The schema name recordings give this type (Foxglove recognises it by name).
-    schema_name: ClassVar[str] = "foxglove.RawImage"
+    schema_name: ClassVar[str] = "foxglove.CompressedImage"
 
     timestamp: Stamp
     frame_id: str
-    width: int
-    height: int
-    encoding: str  # e.g. "rgb8"
-    step: int  # bytes per row
     data: bytes
+    format: str
 
 
 class PerceiveRequest(msgspec.Struct, frozen=True, tag="perceive_request"):
@@ -654,7 +653,7 @@ WIRE_TYPES: tuple[type[msgspec.Struct], ...] = (
     KbDetectResult,
     CameraRequest,
     CameraImage,
-    RawImage,
+    CompressedImage,
     PerceiveRequest,
     PerceiveResult,
     RobotStateQuery,

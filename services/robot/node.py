@@ -7,8 +7,9 @@
   deciding service asks it).
 - Publishes: ``keys.JOINT_STATES`` after every executed trajectory (event-driven, not
   periodic, so a quiet stack is quiet and its messages can be counted), and
-  ``keys.CAMERA_IMAGE`` with every frame taken (its colour image as ``foxglove.RawImage``,
-  for viewing the recording).
+  ``keys.CAMERA_IMAGE`` with every frame taken (its colour PNG as
+  ``foxglove.CompressedImage``, the very bytes of the frame's ``rgb``, for viewing the
+  recording).
 - Liveliness: ``eaog/alive/robot``.
 - State: with ``--state FILE`` (default ``$EAOG_STATE_DIR/robot.json``, a folder the
   supervisor gives each stack) the world is saved atomically after every command and, when
@@ -39,13 +40,13 @@ from eaog.protocol import keys
 from eaog.protocol.messages import (
     CameraImage,
     CameraRequest,
+    CompressedImage,
     ExecuteAck,
     ExecuteRequest,
     FailureReason,
     GroundTruth,
     JointStates,
     Outcome,
-    RawImage,
     RobotStateQuery,
     Stamp,
     TruthRequest,
@@ -80,7 +81,7 @@ class RobotService:
     """The simulator behind one lock, with the handlers of every robot key."""
 
     def __init__(self, sim: RobotSim, publish_joints: Callable[[JointStates], None],
-                 publish_image: Callable[[RawImage], None], frames_remembered: int = 512,
+                 publish_image: Callable[[CompressedImage], None], frames_remembered: int = 512,
                  state_file: str | None = None) -> None:
         self._sim = sim
         self._state_file = state_file
@@ -119,10 +120,8 @@ class RobotService:
             stamp = Stamp.from_ns(time.time_ns())
             frame = self._sim.camera_frame()
             image = frame_to_image(frame, request.request_id, stamp)
-            self._publish_image(RawImage(timestamp=stamp, frame_id=frame.camera,
-                                         width=frame.width, height=frame.height,
-                                         encoding="rgb8", step=3 * frame.width,
-                                         data=image.rgb))
+            self._publish_image(CompressedImage(timestamp=stamp, frame_id=frame.camera,
+                                                data=image.rgb, format="png"))
             self._truth[stamp.to_ns()] = self._ground_truth("", stamp, stamp)
             while len(self._truth) > self._frames_remembered:
                 self._truth.popitem(last=False)

@@ -14,17 +14,20 @@ bodies (measured: a massless ring pushed into the table reports none).
 from __future__ import annotations
 
 import hashlib
+import io
 import math
 import os
 import time
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import msgspec
 import numpy as np
 import numpy.typing as npt
 import pybullet as p
+from PIL import Image
 
 from eaog.protocol.messages import (
     CameraImage,
@@ -77,6 +80,10 @@ CAMERA_LINK = "wide_stereo_optical_frame"
 CAMERA_WIDTH, CAMERA_HEIGHT = 320, 240
 CAMERA_FOV_DEG = 60.0
 CAMERA_NEAR, CAMERA_FAR = 0.1, 4.0
+#: Depth travels as 16-bit PNG in tenths of a millimetre: 0 to 6.55 m, beyond the far plane.
+DEPTH_UNIT_M = 1e-4
+#: The largest image side a camera image may claim (a bound before any decoding).
+MAX_IMAGE_SIDE = 4096
 #: Segmentation label of the robot's own pixels.
 ROBOT_LABEL = "pr2"
 
@@ -114,12 +121,16 @@ class CameraFrame:
 
 
 def frame_to_image(frame: CameraFrame, request_id: str, stamp: Stamp) -> CameraImage:
-    """The wire form of a frame (``CameraImage``): arrays as little-endian bytes."""
+    """The wire form of a frame (``CameraImage``): three PNG images."""
+    depth = np.clip(np.rint(np.asarray(frame.depth, dtype=np.float64) / DEPTH_UNIT_M),
+                    0, 65535).astype(np.uint16)
+    labels = np.asarray(frame.segmentation, dtype=np.int64) + 1
+    if labels.size and (labels.min() < 0 or labels.max() > 65535):
+        raise ValueError("segmentation ids must lie in -1..65534 to travel as 16-bit PNG")
     return CameraImage(
         request_id=request_id, stamp=stamp, camera=frame.camera, width=frame.width,
-        height=frame.height, rgb=np.ascontiguousarray(frame.rgb, dtype=np.uint8).tobytes(),
-        depth=np.ascontiguousarray(frame.depth, dtype="<f4").tobytes(),
-        segmentation=np.ascontiguousarray(frame.segmentation, dtype="<i4").tobytes(),
+        height=frame.height, rgb=_png(np.ascontiguousarray(frame.rgb, dtype=np.uint8)),
+        depth=_png(depth), segmentation=_png(labels.astype(np.uint16)),
         labels={str(body): oid for body, oid in frame.labels.items()},
         view=frame.view.reshape(-1).tolist(), projection=frame.projection.reshape(-1).tolist(),
         camera_pose=frame.camera_pose, near=frame.near, far=frame.far,
@@ -127,26 +138,49 @@ def frame_to_image(frame: CameraFrame, request_id: str, stamp: Stamp) -> CameraI
 
 
 def image_to_frame(image: CameraImage) -> CameraFrame:
-    """A ``CameraImage`` back as the frame it was; sizes are checked, not trusted."""
+    """A ``CameraImage`` back as the frame it was; sizes and formats are checked, not
+    trusted (ValueError)."""
     h, w = image.height, image.width
-    sizes = {"rgb": (len(image.rgb), 3 * h * w), "depth": (len(image.depth), 4 * h * w),
-             "segmentation": (len(image.segmentation), 4 * h * w)}
-    for name, (got, want) in sizes.items():
-        if got != want:
-            raise ValueError(f"camera image {image.request_id!r}: {name} has {got} bytes, "
-                             f"{w}x{h} needs {want}")
+    if not (0 < w <= MAX_IMAGE_SIDE and 0 < h <= MAX_IMAGE_SIDE):
+        raise ValueError(f"camera image {image.request_id!r}: {w}x{h} pixels is not a frame "
+                         f"(1 to {MAX_IMAGE_SIDE} a side)")
     if len(image.view) != 16 or len(image.projection) != 16:
         raise ValueError(f"camera image {image.request_id!r}: view and projection need 16 "
                          "numbers each")
+    rgb = _unpng(image, "rgb", image.rgb, "RGB")
+    depth = _unpng(image, "depth", image.depth, "I;16").astype(np.float32) * DEPTH_UNIT_M
+    segmentation = _unpng(image, "segmentation", image.segmentation,
+                          "I;16").astype(np.int32) - 1
     return CameraFrame(
-        rgb=np.frombuffer(image.rgb, dtype=np.uint8).reshape(h, w, 3),
-        depth=np.frombuffer(image.depth, dtype="<f4").reshape(h, w),
-        segmentation=np.frombuffer(image.segmentation, dtype="<i4").reshape(h, w),
+        rgb=rgb, depth=depth, segmentation=segmentation,
         labels={int(body): oid for body, oid in image.labels.items()},
         view=np.array(image.view, dtype=np.float64).reshape(4, 4),
         projection=np.array(image.projection, dtype=np.float64).reshape(4, 4),
         width=w, height=h, camera_pose=image.camera_pose, camera=image.camera,
         near=image.near, far=image.far, sample_offset=image.sample_offset)
+
+
+def _png(pixels: npt.NDArray[Any]) -> bytes:
+    """``pixels`` (h x w x 3 uint8, or h x w uint16) as a PNG (zlib level 1: a frame is made
+    and read once, and level 1 keeps most of the gain for a fraction of the time)."""
+    out = io.BytesIO()
+    Image.fromarray(pixels).save(out, format="PNG", compress_level=1)
+    return out.getvalue()
+
+
+def _unpng(image: CameraImage, name: str, data: bytes, mode: str) -> npt.NDArray[Any]:
+    """The pixels of one of ``image``'s PNGs, which must be ``mode`` and the frame's size."""
+    try:
+        with Image.open(io.BytesIO(data), formats=["PNG"]) as png:
+            if png.mode != mode or png.size != (image.width, image.height):
+                raise ValueError(f"is {png.mode} {png.size[0]}x{png.size[1]}, the frame "
+                                 f"needs {mode} {image.width}x{image.height}")
+            return np.asarray(png)
+    except ValueError as error:
+        raise ValueError(f"camera image {image.request_id!r}: {name}: {error}") from None
+    except (OSError, SyntaxError, Image.DecompressionBombError) as error:
+        raise ValueError(f"camera image {image.request_id!r}: {name} is not a PNG "
+                         f"({error})") from None
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,7 @@ the processes print, bounded in time."""
 from __future__ import annotations
 
 import base64
+import io
 import json
 import os
 import queue
@@ -18,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import PIL.Image
 import pytest
 
 from eaog.deploy.metrics import from_recording
@@ -196,15 +198,20 @@ def test_mission_on_the_stack_is_recorded_whole_and_redecided(tmp_path: Path) ->
     # The file is whole and the report can be rebuilt from it alone.
     recording = open_recording(record)
     assert not recording.truncated
-    # Every frame's colour image also travels as foxglove.RawImage, for Foxglove's Image panel.
+    # Every frame's colour image also travels as foxglove.CompressedImage (the frame's own
+    # PNG), for Foxglove's Image panel.
     channels = {c.topic: c for c in recording.channels}
     image = channels["eaog/robot/camera/image"]
-    assert image.schema_name == "foxglove.RawImage"
+    assert image.schema_name == "foxglove.CompressedImage"
     assert image.count == channels["eaog/robot/camera/rep"].count > 0
     first = next(json.loads(m.payload) for m in recording.messages()
                  if m.key == "eaog/robot/camera/image")
-    assert first["encoding"] == "rgb8" and first["step"] == 3 * first["width"]
-    assert len(base64.b64decode(first["data"])) == first["step"] * first["height"]
+    reply = next(r for r in (json.loads(m.payload) for m in recording.messages()
+                             if m.key == "eaog/robot/camera/rep")
+                 if r["stamp"] == first["timestamp"])
+    assert first["format"] == "png" and first["data"] == reply["rgb"]
+    with PIL.Image.open(io.BytesIO(base64.b64decode(first["data"]))) as png:
+        assert png.mode == "RGB" and png.size == (reply["width"], reply["height"])
     assert recording.total >= messages["recorded"]
     rebuilt = from_recording(m.message for m in recording.decoded())
     assert rebuilt.mission_result is not None and rebuilt.mission_result.report is not None
