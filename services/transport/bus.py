@@ -33,6 +33,10 @@ from eaog.services.transport.config import TransportConfig, to_zenoh
 
 #: How often a publisher that published says so (its last sequence number), at most.
 _HEARTBEAT_S: Final = 1.0
+#: A recovering subscriber asks every history once, this long after it is declared...
+_HISTORY_CATCH_UP_S: Final = 2.0
+#: ...and waits this long for the answers.
+_HISTORY_QUERY_S: Final = 10.0
 
 #: Endpoint scheme of in-process networks, after ZeroMQ's ``inproc://``.
 INPROC: Final = "inproc/"
@@ -107,6 +111,17 @@ def _timestamp_ns(sample: zenoh.Sample) -> int | None:
         return None
     nanos: int = stamp.get_time_as_ntp64().as_nanos()
     return nanos if 0 <= nanos < 2**64 else None
+
+
+class _Recovering:
+    """A recovering subscription and the timer of its one catch-up query."""
+
+    def __init__(self, subscriber: Declared, timer: threading.Timer) -> None:
+        self._subscriber, self._timer = subscriber, timer
+
+    def undeclare(self) -> None:
+        self._timer.cancel()
+        self._subscriber.undeclare()
 
 
 class _Quiet:
@@ -228,11 +243,50 @@ class ZenohBus:
                             _timestamp_ns(sample)))
 
         if recover:
-            return _Quiet(zenoh_ext.declare_advanced_subscriber(
+            subscriber = _Quiet(zenoh_ext.declare_advanced_subscriber(
                 self._session, key_expr, on_sample,
                 history=zenoh_ext.HistoryConfig(detect_late_publishers=True),
                 recovery=zenoh_ext.RecoveryConfig(periodic_queries=None, heartbeat=True)))
+            # zenoh.ext takes a publisher it first meets through a live sample from that
+            # sample on: the publisher's token, seen a moment later, asks only for what came
+            # after. And its own first query, on eaog/**/@adv/..., is refused by the stack's
+            # ACL (each history may be asked on its own key only). So samples published
+            # while this subscriber was starting (a recorder's restart) were lost, in half
+            # the runs of a kill test. Once the subscription is surely routed (after
+            # _HISTORY_CATCH_UP_S), each publisher's history is asked, on its own key, for
+            # whatever it holds: what came before is there, what came after arrived live (a
+            # copy twice is the subscriber's to drop, as for any recovery).
+            def catch_up() -> None:
+                with contextlib.suppress(zenoh.ZError):  # closing: nothing to record into
+                    for history in self._histories(key_expr):
+                        for reply in self._session.get(
+                                f"{history}/**", target=zenoh.QueryTarget.ALL,
+                                consolidation=zenoh.ConsolidationMode.NONE,
+                                accept_replies=zenoh.ReplyKeyExpr.ANY,
+                                timeout=_HISTORY_QUERY_S):
+                            if reply.ok is not None:
+                                on_sample(reply.ok)
+
+            timer = threading.Timer(_HISTORY_CATCH_UP_S, catch_up)
+            timer.daemon = True
+            timer.start()
+            return _Recovering(subscriber, timer)
         return _Quiet(self._session.declare_subscriber(key_expr, on_sample))
+
+    def _histories(self, key_expr: str) -> list[str]:
+        """The histories of the advanced publishers under ``key_expr``, by their tokens
+        (``KEY/@adv/pub/ZID/EID/META``): each as ``KEY/@adv/pub/ZID/EID``."""
+        found = []
+        for reply in self._session.liveliness().get(f"{key_expr}/@adv/pub/**",
+                                                    timeout=_HISTORY_QUERY_S):
+            if reply.ok is None:
+                continue
+            key, _, rest = str(reply.ok.key_expr).partition("/@adv/pub/")
+            zid, _, tail = rest.partition("/")
+            eid = tail.partition("/")[0]
+            if key and zid and eid:
+                found.append(f"{key}/@adv/pub/{zid}/{eid}")
+        return found
 
     def declare_token(self, key: str) -> Declared:
         return _Quiet(self._session.liveliness().declare_token(key))
