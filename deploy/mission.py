@@ -116,7 +116,8 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
              progress: TextIO | None = sys.stderr, gui: bool = False,
              transport: TransportConfig | None = None,
              snapshots: Path | None = None, foreign: int = 0,
-             delays: Mapping[str, float] | None = None) -> HanoiRun | TaskRun:
+             delays: Mapping[str, float] | None = None,
+             sequential: bool = False) -> HanoiRun | TaskRun:
     """Run one mission of the task (a graph and its scene) and report it. Raises
     FileNotFoundError / ValueError for an unknown task or bad parameters, before anything
     starts. Three ways to have the stack:
@@ -133,6 +134,10 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     ``delays``: one-way delays by service name for the stack brought up (each such service
     reaches the router through a loopback delay proxy).
 
+    ``sequential``: the TMP Interface asks each motion when deciding reaches it instead of
+    planning ahead (the profile's ``{plan_ahead}`` variable; not with ``connect``, where the
+    stack runs as it was started).
+
     ``foreign``: messages the running stack recorded that none of its processes sent (a
     fuzzer's): the account waits for them too (``recorded == sent + foreign``).
 
@@ -143,6 +148,12 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     spec = profile if isinstance(profile, ProfileSpec) else load_profile(profile)
     variables = {"task": task_name, "params": format_params(task.params),
                  "seed": str(0 if seed is None else seed)}
+    if sequential:
+        if connect is not None or not any("{plan_ahead}" in arg for s in spec.services
+                                          for arg in s.command):
+            raise StackError("--sequential needs a stack brought up for the run from a "
+                             "profile whose tmp_interface takes --plan-ahead {plan_ahead}")
+        variables["plan_ahead"] = "off"
     if "disks" in task.params:  # the profiles' shorthand for Hanoi's parameter
         variables["disks"] = str(task.params["disks"])
     spec = expanded(spec, variables)

@@ -51,6 +51,10 @@ def add_parser(verbs: Any) -> None:
                      metavar="SERVICE=SECONDS", help="in the stack brought up, put SERVICE "
                      "behind a loopback link that delays each direction this long, e.g. "
                      "--delay robot=1.0 (repeatable)")
+    run.add_argument("--sequential", action="store_true",
+                     help="the TMP Interface asks each motion when deciding reaches it, "
+                     "instead of sending a hyper-arc's first choices to the planners ahead "
+                     "(the decisions are the same; for comparing both ways)")
     run.add_argument("--gui", action="store_true",
                      help="show the robot (needs --in-process and a display)")
     run.add_argument("--snapshots", type=Path, metavar="FILE.png",
@@ -118,7 +122,7 @@ def execute(args: argparse.Namespace) -> int:
                           in_process=args.in_process, connect=args.connect, profile=profile,
                           record=args.record, progress=progress, gui=args.gui,
                           snapshots=args.snapshots, transport=transport,
-                          delays=dict(args.delay))
+                          delays=dict(args.delay), sequential=args.sequential)
     except (StackError, StackFailed, ConnectionError) as error:
         print(f"eaog run: {error}", file=sys.stderr)
         return 1

@@ -15,6 +15,7 @@ link the arm hangs from, as pybullet places it.
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections.abc import Callable, Sequence
 
@@ -53,6 +54,11 @@ class ArmIK:
     The other joints are read from the client at every call, so the answer fits the robot as
     it stands there (torso height, the other arm). The arm is put back as it was after each
     call. ``calls`` and ``attempts`` (IK runs, one per seed or restart) count the work done.
+
+    The random restarts of a solve are drawn from a generator seeded by ``seed`` and the
+    question itself (the target and the seeds given), not from one running stream: the same
+    question gets the same answer whatever was asked before, so a hyper-arc grounded ahead
+    of time (``TmpInterface``'s plan-ahead) or after a restart meets the same choices.
     """
 
     def __init__(self, robot: Pr2, agent: str, seed: int = 0) -> None:
@@ -71,7 +77,7 @@ class ArmIK:
             raise ValueError(f"the URDF's chain to {robot.link_name[self._tool]} is "
                              f"{self._chain.joints}, not {agent}'s joints")
         self._root = robot.link[_ROOT_LINK]
-        self._rng = np.random.default_rng(seed)
+        self._seed = seed
 
     @property
     def limits(self) -> tuple[list[float], list[float]]:
@@ -114,8 +120,9 @@ class ArmIK:
         lower, upper = np.asarray(self._lower, float), np.asarray(self._upper, float)
         continuous = np.asarray(self._continuous)
         given = np.array([list(s) for s in seeds], dtype=float).reshape(-1, len(self._arm))
-        starts = np.concatenate([given, self._rng.uniform(lower, upper,
-                                                          size=(restarts, len(self._arm)))])
+        rng = np.random.default_rng(_question_seed(self._seed, target_pos, target_quat, given))
+        starts = np.concatenate([given, rng.uniform(lower, upper,
+                                                    size=(restarts, len(self._arm)))])
         self.attempts += len(starts)
         found: list[list[float]] = []
         rows = np.arange(len(starts))  # starts still being iterated, in order
@@ -165,6 +172,14 @@ class ArmIK:
                 return None
             out.append(min(max(v, float(lo)), float(hi)))
         return out
+
+
+def _question_seed(seed: int, position: Sequence[float], quaternion: Sequence[float],
+                   given: np.ndarray) -> list[int]:
+    """Entropy for one question's restarts: the solver's seed and the question's numbers."""
+    digest = hashlib.blake2b(np.asarray([*position, *quaternion], dtype=float).tobytes()
+                             + given.tobytes(), digest_size=16).digest()
+    return [seed & 0xFFFF_FFFF, *np.frombuffer(digest, dtype=np.uint32).tolist()]
 
 
 def _matrix(position: Sequence[float], quaternion: Sequence[float]) -> np.ndarray:

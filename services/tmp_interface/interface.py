@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import Protocol
 
 import msgspec
@@ -107,6 +109,9 @@ class TmpConfig(msgspec.Struct, forbid_unknown_fields=True):
     #: it reported the TMP Interface waits before the action fails (s).
     device_poll_s: float = 0.05
     device_grace_s: float = 10.0
+    #: Ground the hyper-arc's first choices and send their motions to the planners before
+    #: deciding in order (see ``TmpInterface``); off: each motion is asked when reached.
+    plan_ahead: bool = True
 
 
 @dataclass
@@ -122,6 +127,19 @@ class TmpInterface:
 
     ``layout`` brings the ring skill (the Hanoi rods); ``scene`` the places, regions and
     areas of boxes, cylinders and the base; ``devices`` the lab equipment's cycles.
+
+    Plan-ahead (``TmpConfig.plan_ahead``): the motion planners are separate processes, one
+    per agent, yet deciding in order asks them one motion at a time. So before deciding,
+    the hyper-arc is grounded along its first choices (the first candidate of each action
+    that has an IK solution) and every motion of that chain is sent to its agent's planner
+    at once, the next action grounded while they plan; the right arm's and the left arm's
+    motions are planned side by side, and the TMP Interface's IK overlaps both. Deciding
+    then goes exactly as before, in cost order, each motion's answer taken from what was
+    sent ahead when the very same request was sent (same id, start, goal and world), else
+    asked then. IK answers depend only on the question (``ArmIK``) and are remembered per
+    hyper-arc (``Reach``), motion plans only on the request and its seed, so the decisions
+    are those of the sequential order; a first choice that fails costs the planning sent
+    ahead after it, nothing else.
     """
 
     def __init__(self, kb: KnowledgeBase, planners: Mapping[str, MotionPlanning], robot: Robot,
@@ -146,6 +164,7 @@ class TmpInterface:
             skills += [ObjectSkill(self.reach, scene, self.config.home_after_place),
                        NavigateSkill(self.reach, scene), DeviceSkill(scene)]
         self.skills = skills
+        self._ahead = _PlanAhead(self.planners) if self.config.plan_ahead else None
         self.handovers = 0
         self.ik_failures = 0
         self.back_offs = 0
@@ -153,6 +172,8 @@ class TmpInterface:
         self.device_cycles = 0
 
     def close(self) -> None:
+        if self._ahead is not None:
+            self._ahead.close()
         self.reach.close()
 
     # --- the request ------------------------------------------------------------------------
@@ -162,16 +183,22 @@ class TmpInterface:
         request id is answered from the node's reply cache and never reaches this)."""
         snapshot = self.kb.snapshot()
         self.reach.mirror(snapshot)
+        self.reach.forget()
         state = PlanState.from_snapshot(snapshot, self.joint_names, self._initial_gaps(snapshot))
         self._adopt_held(snapshot, state)
         executed = state.copy()  # advanced step by step as the robot acknowledges them
         self._planning_s, self._attempts = 0.0, 0
         try:
+            if self._ahead is not None:
+                self._send_ahead(request, state.copy(), snapshot.revision)
             steps = self._plan_from(request, 0, state, snapshot.revision, "")
         except _Failure as failure:
             return ActionResult(request.request_id, Outcome.INFEASIBLE, failure.refused.reason,
                                 failure.index, failure.refused.detail, self._planning_s,
                                 self._attempts)
+        finally:
+            if self._ahead is not None:
+                self._ahead.settle()
         for k, step in enumerate(steps):
             step_id = f"{request.request_id}/x{k}"
             if isinstance(step, DeviceStep):
@@ -213,8 +240,11 @@ class TmpInterface:
         names = motion.trajectory.joint_names
         here = np.array([joints[n] for n in names])
         points = [np.array(pt) for pt in motion.trajectory.points]
-        nearest = int(np.argmin([np.max(np.abs(pt - here)) for pt in points]))
-        back = [pt.tolist() for pt in reversed(points[:nearest + 1])]
+        # The segment the arm stopped on, and from its first waypoint back to the start: the
+        # nearest waypoint may lie past the stop, toward what it touched.
+        segment = int(np.argmin([_to_segment(here, a, b)
+                                 for a, b in pairwise(points)] or [0.0]))
+        back = [here.tolist()] + [pt.tolist() for pt in reversed(points[:segment + 1])]
         self.robot.execute(ExecuteRequest(
             request_id=f"{request_id}/back", agent=motion.agent,
             trajectory=Trajectory(list(names), back)))
@@ -326,16 +356,56 @@ class TmpInterface:
 
     # --- planning and bookkeeping -----------------------------------------------------------
 
+    def _send_ahead(self, request: ActionRequest, state: PlanState, revision: int) -> None:
+        """Ground the hyper-arc along its first choices and send each motion to its planner
+        as soon as its action is grounded (see the class docstring). Stops where a first
+        choice cannot be grounded; what it grounds, ``Reach`` remembers."""
+        assert self._ahead is not None
+        for index, action in enumerate(request.actions):
+            try:
+                candidates = self._skill(action, state).candidates(
+                    action, state, request.actions[index + 1:])
+            except Refused:
+                return
+            for build in candidates:
+                trial = state.copy()
+                try:
+                    steps = build(trial)
+                except Refused:
+                    continue  # the decided order tries the next candidate too
+                for k, step in enumerate(steps):
+                    if isinstance(step, DeviceStep):
+                        continue
+                    plan = self._plan_request(f"{request.request_id}/a{index}/c1/m{k}", step,
+                                              trial, revision)
+                    if isinstance(plan, PlanRequest):
+                        self._ahead.send(plan)
+                    self._advance(trial, step)
+                state = trial
+                break
+            else:
+                return
+
     def _plan(self, plan_id: str, motion: Motion, state: PlanState, revision: int,
               label: str) -> PlanResult:
+        plan = self._plan_request(plan_id, motion, state, revision)
+        if isinstance(plan, PlanResult):
+            return plan
+        if self._ahead is not None:
+            return self._ahead.plan(plan)
+        return self.planners[motion.agent].plan(plan)
+
+    def _plan_request(self, plan_id: str, motion: Motion, state: PlanState, revision: int
+                      ) -> PlanRequest | PlanResult:
+        """What ``motion``'s planner is asked from ``state``, or the answer when there is
+        nothing to ask (a gripper command in place, an agent without a planner)."""
         agent = motion.agent
         start = list(state.base) if agent == BASE else list(state.arms[agent])
         names = list(BASE_JOINTS) if agent == BASE else self.joint_names[agent]
         if np.allclose(start, motion.goal, atol=1e-9):  # a gripper command in place
             return PlanResult(plan_id, agent, Outcome.SUCCEEDED, attempts=0,
                               trajectory=Trajectory(names, [start, list(motion.goal)]))
-        planner = self.planners.get(agent)
-        if planner is None:
+        if agent not in self.planners:
             return PlanResult(plan_id, agent, Outcome.REJECTED, FailureReason.INVALID_REQUEST,
                               attempts=0, detail=f"no motion planner for {agent} (is "
                               f"'motion_planner --agent {agent}' in the stack?)")
@@ -353,7 +423,7 @@ class TmpInterface:
             if held is not None:
                 attached = AttachedObject(held.object_id, pose_from(*held.tool_t_object))
                 poses.pop(held.object_id, None)
-        plan = PlanRequest(
+        return PlanRequest(
             request_id=plan_id, agent=agent, start=start, goal=JointGoal(list(motion.goal)),
             planner=self.config.planner, time_limit_s=self.config.time_limit_s,
             kb_revision=revision, attached=attached, carried=carried,
@@ -361,7 +431,6 @@ class TmpInterface:
             object_poses=poses, joints=joints,
             clearance_m=(self.config.transit_clearance_m if motion.transit or motion.clear_of
                          else 0.0), keep_clear=list(motion.clear_of))
-        return planner.plan(plan)
 
     def _advance(self, state: PlanState, motion: Motion) -> None:
         """The world after ``motion`` and its gripper command."""
@@ -440,6 +509,54 @@ class TmpInterface:
                                 objects=objects, robot=measured))
         if look and self.after_execution is not None:
             self.after_execution()
+
+
+class _PlanAhead:
+    """Motion plan requests sent before they are decided on, one thread per agent (each
+    agent's planner answers one request at a time, in the order sent), and their answers
+    handed out to the identical request when deciding reaches it."""
+
+    def __init__(self, planners: Mapping[str, MotionPlanning]) -> None:
+        self._planners = planners
+        self._pools = {agent: ThreadPoolExecutor(1, thread_name_prefix=f"ahead-{agent}")
+                       for agent in planners}
+        self._sent: dict[bytes, Future[PlanResult]] = {}
+        self.sent = 0  # requests sent ahead...
+        self.used = 0  # ...and those whose answer was used
+
+    def send(self, request: PlanRequest) -> None:
+        key = msgspec.json.encode(request)
+        if key not in self._sent:
+            self._sent[key] = self._pools[request.agent].submit(
+                self._planners[request.agent].plan, request)
+            self.sent += 1
+
+    def plan(self, request: PlanRequest) -> PlanResult:
+        """The answer to ``request``: the one sent ahead if it was, else asked now (after
+        what is sent ahead to that agent, which its planner is busy with anyway)."""
+        sent = self._sent.pop(msgspec.json.encode(request), None)
+        if sent is not None:
+            self.used += 1
+            return sent.result()
+        return self._pools[request.agent].submit(self._planners[request.agent].plan,
+                                                 request).result()
+
+    def settle(self) -> None:
+        """Wait out what was sent ahead and not used (a failed first choice's later
+        motions), so that nothing of this hyper-arc is still planning during the next."""
+        wait(list(self._sent.values()))  # an unused answer's failure is no one's business
+        self._sent.clear()
+
+    def close(self) -> None:
+        for pool in self._pools.values():
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _to_segment(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """The distance from ``q`` to the segment from ``a`` to ``b``."""
+    ab = b - a
+    t = float(np.clip(np.dot(q - a, ab) / max(float(np.dot(ab, ab)), 1e-18), 0.0, 1.0))
+    return float(np.linalg.norm(q - (a + t * ab)))
 
 
 def _next_navigate(actions: Sequence[Action], index: int) -> int:

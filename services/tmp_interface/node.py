@@ -204,11 +204,16 @@ def run(config: TmpNodeConfig, transport: TransportConfig, stop: threading.Event
 def _arguments(parser: argparse.ArgumentParser) -> None:
     add_task_arguments(parser)
     parser.add_argument("--seed", type=int, default=0, help="seed of IK restarts and planners")
+    parser.add_argument("--plan-ahead", choices=("on", "off"), default="on",
+                        help="send a hyper-arc's first-choice motions to the planners before "
+                        "deciding in order (on, the default), or ask each motion when "
+                        "reached (off); the decisions are the same")
 
 
 def _configure(args: argparse.Namespace) -> TmpNodeConfig:
     task, params = task_choice(args)
-    return TmpNodeConfig(task=task, params=params, tmp=TmpConfig(seed=args.seed))
+    return TmpNodeConfig(task=task, params=params,
+                         tmp=TmpConfig(seed=args.seed, plan_ahead=args.plan_ahead == "on"))
 
 
 PROGRAM = Program(

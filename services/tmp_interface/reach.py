@@ -40,12 +40,19 @@ class Reach:
         self.joint_names = {a: self._kin.arm_joint_names(a) for a in ARM_AGENTS}
         self._layout: tuple[object, ...] = ()
         self._checkers: dict[str, ArmChecker] = {}
+        #: Answers of this hyper-arc's solves by question: grounding ahead of planning and
+        #: grounding in the decided order ask the same questions (``forget`` between arcs).
+        self._answers: dict[str, list[float] | Refused] = {}
         self.mirror(snapshot)
 
     def close(self) -> None:
         for checker in self._checkers.values():
             checker.close()
         p.disconnect(self._client)
+
+    def forget(self) -> None:
+        """Drop the remembered answers (the world may have changed since)."""
+        self._answers.clear()
 
     def mirror(self, snapshot: KbSnapshot) -> None:
         """Rebuild the collision worlds when the KB's objects (not just their poses) changed,
@@ -108,7 +115,28 @@ class Reach:
               seeds: Sequence[Sequence[float]] = (), holding: Held | None = None,
               gap: float | None = None, transit: bool = False) -> list[float]:
         """A collision-free configuration of ``agent``'s arm putting its tool at ``target``
-        in ``state`` (holding ``holding``, fingers at ``gap``); raises NO_IK."""
+        in ``state`` (holding ``holding``, fingers at ``gap``); raises NO_IK. The same
+        question (target, seeds, what the checker would see) is answered once per
+        hyper-arc."""
+        joints_then, poses_then = state.overrides(agent)
+        other = next(a for a in ARM_AGENTS if a != agent)
+        question = repr((agent, target, [list(s) for s in seeds], holding, gap, transit,
+                         sorted(joints_then.items()), sorted(poses_then.items()),
+                         state.held[other].object_id if other in state.held else None))
+        known = self._answers.get(question)
+        if known is None:
+            try:
+                known = self._solve(agent, target, state, seeds, holding, gap, transit)
+            except Refused as refused:
+                known = refused
+            self._answers[question] = known
+        if isinstance(known, Refused):
+            raise known
+        return list(known)
+
+    def _solve(self, agent: str, target: Transform, state: PlanState,
+               seeds: Sequence[Sequence[float]], holding: Held | None, gap: float | None,
+               transit: bool) -> list[float]:
         checker, joints = self._sync(agent, state, holding, gap)
         checker.clearance = self.transit_clearance_m if transit else 0.0
         self._kin.set_joint_positions(joints)
