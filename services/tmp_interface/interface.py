@@ -168,6 +168,7 @@ class TmpInterface:
         self.handovers = 0
         self.ik_failures = 0
         self.back_offs = 0
+        self.stopped_after_effect = 0  # hyper-arcs done though a retreat after them stopped
         self.navigations = 0
         self.device_cycles = 0
 
@@ -219,6 +220,17 @@ class TmpInterface:
                     self._back_off(step_id, step)
                 # What ran before the failure stays done: record that world, not the plan's.
                 self._record(request.request_id, executed)
+                if ack.reason is FailureReason.EXECUTION_COLLISION and all(
+                        isinstance(rest, Motion) and rest.after_effect for rest in steps[k:]):
+                    # Only moving away was left: the objects are where the hyper-arc puts
+                    # them (the KB now says so), and the next plan starts where the arm
+                    # stopped. Failing here had the Task Planner continue a state that no
+                    # longer held (a ring "still held" after it was let go), for ever.
+                    self.stopped_after_effect += 1
+                    return ActionResult(request.request_id, Outcome.SUCCEEDED,
+                                        detail=f"{step.label} stopped short, after the "
+                                        f"effect: {ack.detail}", attempts=self._attempts,
+                                        motion_planning_s=self._planning_s)
                 return ActionResult(request.request_id, Outcome.FAILED, ack.reason, None,
                                     f"{step.label}: {ack.detail}", self._planning_s,
                                     self._attempts)

@@ -61,6 +61,9 @@ class Motion:
     trajectory: Trajectory | None = None
     #: Objects the motion keeps ``TmpConfig.transit_clearance_m`` from (perceived poses).
     clear_of: tuple[str, ...] = ()
+    #: Moving away once the action's effect holds (a retreat or a return home after letting
+    #: go): stopped short of a collision at the end of a hyper-arc, the hyper-arc is done.
+    after_effect: bool = False
 
 
 @dataclass

@@ -284,9 +284,11 @@ class ObjectSkill:
                     Motion(agent, q_above, f"carry {oid} over {place}", transit=True),
                     Motion(agent, q_down, f"lower {oid} onto {place}", GripperCommand.RELEASE,
                            oid, spare_gap(width)),
-                    Motion(agent, q_back, f"withdraw from {place}", clear_of=(oid,))]
+                    Motion(agent, q_back, f"withdraw from {place}", clear_of=(oid,),
+                           after_effect=True)]
                 if self.home_after_place:
-                    out.append(Motion(agent, list(HOME[agent]), "return home", transit=True))
+                    out.append(Motion(agent, list(HOME[agent]), "return home", transit=True,
+                                      after_effect=True))
                 return out
             return steps
 

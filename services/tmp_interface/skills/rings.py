@@ -144,9 +144,10 @@ class RingSkill:
                     Motion(agent, q_above, f"carry {obj_id} over {rod}", transit=True),
                     Motion(agent, q_down, f"lower {obj_id} onto {rod}",
                            GripperCommand.RELEASE, obj_id, opening_for_wall(wall)),
-                    Motion(agent, q_back, f"retreat from {rod}")]
+                    Motion(agent, q_back, f"retreat from {rod}", after_effect=True)]
                 if self.home_after_place:
-                    out.append(Motion(agent, list(HOME[agent]), "return home", transit=True))
+                    out.append(Motion(agent, list(HOME[agent]), "return home", transit=True,
+                                      after_effect=True))
                 return out
             return steps
 
@@ -206,8 +207,8 @@ class RingSkill:
                         Motion(agent, q_grasp, f"take {obj_id}", GripperCommand.GRASP, obj_id),
                         Motion(giver, list(giver_q), f"{giver} lets go of {obj_id}",
                                GripperCommand.RELEASE, obj_id, opening_for_wall(wall)),
-                        Motion(giver, q_back, f"{giver} withdraws"),
-                        Motion(giver, list(HOME[giver]), f"{giver} returns home",
+                        Motion(giver, q_back, f"{giver} withdraws", after_effect=True),
+                        Motion(giver, list(HOME[giver]), f"{giver} returns home", after_effect=True,
                                transit=True)]
             return steps
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import dataclass
 
+import msgspec
 import pytest
 
 from eaog.protocol.messages import (
@@ -13,6 +14,8 @@ from eaog.protocol.messages import (
     ActionKind,
     ActionRequest,
     BoxShape,
+    ExecuteAck,
+    ExecuteRequest,
     Fact,
     FailureReason,
     KbUpdate,
@@ -157,4 +160,57 @@ def test_an_unknown_obstacle_stops_the_arm_which_backs_off_and_then_goes_around(
     second = loop.tmpi.attempt(_request("p2", ActionKind.PICK, "right_arm", object="disk1",
                                         at="rodA"))
     assert second.outcome is Outcome.SUCCEEDED, second.detail
+    assert loop.sim.holding("right_arm") == "disk1"
+
+
+def test_a_return_home_stopped_short_after_the_ring_is_placed_leaves_the_place_done(
+        loop: Loop) -> None:
+    """A collision while moving away after letting go (here the robot stops halfway home, as
+    when a finger grazes the ring it let go) leaves the ring where the place put it: the
+    place is done, and the next action plans from where the arm stopped."""
+    assert loop.tmpi.attempt(_request("p1", ActionKind.PICK, "right_arm", object="disk1",
+                                      at="rodA")).outcome is Outcome.SUCCEEDED
+    real = loop.tmpi.robot.execute
+
+    def stop_halfway_home(request: ExecuteRequest) -> ExecuteAck:
+        if not request.request_id.endswith("p2/x3"):  # carry, lower, retreat, return home
+            return real(request)
+        points = request.trajectory.points
+        half = msgspec.structs.replace(request, trajectory=msgspec.structs.replace(
+            request.trajectory, points=points[:len(points) // 2]))
+        assert real(half).outcome is Outcome.SUCCEEDED
+        return ExecuteAck(request.request_id, Outcome.FAILED, FailureReason.EXECUTION_COLLISION,
+                          "r_gripper_l_finger_tip_link hit something; stopped at the step "
+                          "before")
+
+    loop.tmpi.robot.execute = stop_halfway_home
+    placed = loop.tmpi.attempt(_request("p2", ActionKind.PLACE, "right_arm", object="disk1",
+                                        at="rodB"))
+    assert placed.outcome is Outcome.SUCCEEDED, placed.detail
+    assert "return home stopped short, after the effect" in placed.detail
+    assert loop.tmpi.stopped_after_effect == 1 and loop.tmpi.back_offs == 1
+    assert loop.sim.stacks() == {"A": [], "B": [1], "C": []}
+    assert loop.kb.holds("on", "disk1", "rodB") and not loop.kb.facts("holding")
+    loop.tmpi.robot.execute = real
+    again = loop.tmpi.attempt(_request("p3", ActionKind.PICK, "right_arm", object="disk1",
+                                       at="rodB"))
+    assert again.outcome is Outcome.SUCCEEDED, again.detail
+    assert loop.sim.holding("right_arm") == "disk1"
+
+
+def test_a_collision_before_the_ring_is_let_go_still_fails_the_place(loop: Loop) -> None:
+    assert loop.tmpi.attempt(_request("p1", ActionKind.PICK, "right_arm", object="disk1",
+                                      at="rodA")).outcome is Outcome.SUCCEEDED
+    real = loop.tmpi.robot.execute
+
+    def stop_carrying(request: ExecuteRequest) -> ExecuteAck:
+        if request.request_id.endswith("p2/x0"):  # carry
+            return ExecuteAck(request.request_id, Outcome.FAILED,
+                              FailureReason.EXECUTION_COLLISION, "stopped at the first step")
+        return real(request)
+
+    loop.tmpi.robot.execute = stop_carrying
+    placed = loop.tmpi.attempt(_request("p2", ActionKind.PLACE, "right_arm", object="disk1",
+                                        at="rodB"))
+    assert placed.outcome is Outcome.FAILED and loop.tmpi.stopped_after_effect == 0
     assert loop.sim.holding("right_arm") == "disk1"
