@@ -84,12 +84,14 @@ def port(text: str) -> int:
 
 
 def disks(text: str) -> int:
-    """A number of Hanoi disks the scene can build (the gripper holds up to 6)."""
+    """A number of Hanoi disks the graph allows and the scene can build (rings the gripper
+    can hold)."""
     value = positive(text)
+    from eaog.graphs.task import load_task
     from eaog.services.pr2.scene import hanoi_layout
 
     try:
-        hanoi_layout(value)
+        hanoi_layout(value, load_task("hanoi", {"disks": value}).scene.objects)
     except ValueError as error:
         raise argparse.ArgumentTypeError(str(error)) from None
     return value

@@ -19,7 +19,7 @@ def add_parser(verbs: Any) -> None:
                      "its scene (TASK.scene.toml) beside it")
     run.add_argument("--param", action="append", type=param, default=[], metavar="NAME=INT",
                      help="set a graph parameter (repeatable; the graph's defaults otherwise)")
-    run.add_argument("--disks", type=disks, help="Hanoi: shorthand for --param disks=N (1-6; "
+    run.add_argument("--disks", type=disks, help="Hanoi: shorthand for --param disks=N (1-12; "
                      "default 3)")
     run.add_argument("--seed", type=int, help="seed of IK restarts and planners (default 0; "
                      "with --connect, the running stack's)")

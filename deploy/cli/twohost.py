@@ -16,7 +16,7 @@ def add_parser(verbs: Any) -> None:
     two = verb(verbs, "twohost", "a Hanoi mission run from a ground station, the robot's "
                "stack and the ground's each in a network namespace of its own, joined by a "
                "slow link (needs root)")
-    two.add_argument("--disks", type=disks, default=3, metavar="N", help="disks (1-6)")
+    two.add_argument("--disks", type=disks, default=3, metavar="N", help="disks (1-12)")
     two.add_argument("--seed", type=int, default=0, help="the stack's seed")
     two.add_argument("--delay", type=float, default=1.0, metavar="SECONDS",
                      help="one-way delay of the ground<->robot link, each direction")

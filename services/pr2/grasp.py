@@ -5,7 +5,8 @@ A rim grasp is top-down (the tool's x axis points down) with the fingers closing
 across the ring wall at polar angle ``theta`` around the ring's centre: the two fingertips
 sit on either side of the wall, so the ring comes up with the hand and never touches the
 rod. The tool point is at mid-wall, ``GRASP_DZ`` above the ring's mid-plane (the fingertips
-reach 18 mm below the tool frame, so they cover the 3 cm thick wall). Candidate angles are
+reach 18 mm below the tool frame, so they cover a 3 cm thick wall); a thinner ring is held
+higher, so that the fingertips stay ``TIP_CLEARANCE`` above the ring below it. Candidate angles are
 the centres of the ring's flat segments, where the fingers meet two parallel faces.
 """
 
@@ -19,8 +20,12 @@ from eaog.protocol.messages import BoxShape, CylinderShape, RingShape, Shape
 from eaog.services.pr2.ik import QuatT, Vec3T, topdown_quat
 from eaog.services.pr2.model import MAX_GRIPPER_GAP
 
-#: Tool frame height above the ring's mid-plane when pinching the wall (m).
+#: Tool frame height above the ring's mid-plane when pinching the wall (m)...
 GRASP_DZ = 0.005
+#: ...the fingertips' reach below the tool frame, and the room they keep above the bottom
+#: of a ring thinner than 3 cm (the top of the ring below) (m).
+FINGERTIP_REACH = 0.018
+TIP_CLEARANCE = 0.002
 #: Pre-grasp (and post-release) tool height above the grasp (m): the fingers clear the ring.
 PREGRASP_DZ = 0.10
 #: Extra opening beyond the wall width when approaching or releasing (m).
@@ -35,12 +40,15 @@ Pose = tuple[Vec3T, QuatT]
 
 
 def rim_grasp(center: Sequence[float], disk_outer: float, hole: float, theta: float,
-              dz: float = 0.0) -> Pose:
+              dz: float = 0.0, thickness: float | None = None) -> Pose:
     """Tool pose pinching the wall of the ring centred at ``center`` (its mid-plane) at polar
-    angle ``theta``; ``dz`` raises it (pre-grasp, lift)."""
+    angle ``theta``; ``dz`` raises it (pre-grasp, lift); a ring's ``thickness`` raises it
+    enough for the fingertips to clear what is below the ring."""
     cx, cy, cz = (float(v) for v in center)
     mid = 0.5 * (hole + disk_outer)
-    position = (cx + mid * math.cos(theta), cy + mid * math.sin(theta), cz + GRASP_DZ + dz)
+    above = GRASP_DZ if thickness is None else max(
+        GRASP_DZ, FINGERTIP_REACH + TIP_CLEARANCE - thickness / 2)
+    position = (cx + mid * math.cos(theta), cy + mid * math.sin(theta), cz + above + dz)
     return position, topdown_quat(theta - math.pi / 2)
 
 

@@ -73,14 +73,14 @@ def test_graph_render_writes_a_file(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(("argv", "message"), [
     (["plan", "hanoi", "--disks", "3"], "`eaog plan` needs --task-only"),
-    (["run", "hanoi", "--disks", "7"], "7 disks do not fit the PR2's gripper"),
+    (["run", "hanoi", "--disks", "13"], "parameter disks=13 is outside 1..12"),
     (["run", "hanoi", "--gui"], "--gui needs --in-process"),
     (["run", "hanoi", "--in-process", "--connect", "tcp/127.0.0.1:9"], "choose one"),
     (["run", "hanoi", "--connect", "tcp/127.0.0.1:9", "--record", "x.mcap"], "--record"),
     (["run", "hanoi", "--in-process", "--port", "9000"], "--port is the router"),
     (["run", "hanoi", "--credentials", "op"], "--credentials and --tls-root-ca are for"),
     (["run", "hanoi", "--port", "70000"], "not a TCP port"),
-    (["bench", "hanoi", "--disks", "3", "7"], "7 disks do not fit"),
+    (["bench", "hanoi", "--disks", "3", "13"], "disks=13 is outside 1..12"),
     (["bench", "stack", "--runs", "0"], "must be at least 1"),
     (["bench", "rpc", "--delays", "-1"], "--delays must be between 0 and 10 s"),
     (["replay", "run.mcap", "--mission", "m1"], "--mission and --json go with --redecide"),
@@ -132,12 +132,13 @@ def test_every_service_says_its_own_name_and_options(service: str) -> None:
 
 def test_a_stack_with_a_refused_argument_says_why_once_and_creates_nothing(
         tmp_path: Path) -> None:
-    done = subprocess.run([sys.executable, "-m", "eaog.deploy.cli", "up", "--set", "disks=7"],
+    done = subprocess.run([sys.executable, "-m", "eaog.deploy.cli", "up", "--set", "seed=x"],
                           cwd=tmp_path, capture_output=True, text=True, timeout=300,
                           check=False)
     assert done.returncode == 1
     reasons = [line for line in done.stderr.splitlines() if "cannot start" in line]
-    assert len(reasons) == 1 and "knowledge_base, robot, tmp_interface: 7 disks" in reasons[0]
+    assert len(reasons) == 1 and "tmp_interface: argument --seed: invalid int value: 'x'" \
+        in reasons[0]
     assert "Traceback" not in done.stdout + done.stderr
     assert list(tmp_path.iterdir()) == []  # no recording, no folder
 

@@ -85,8 +85,8 @@ def test_the_default_profile_composes_every_service_and_refuses_a_bad_argument(
     assert every.endpoint.startswith("inproc/")
     without = Composition(profile, {"disks": "2"}, leave_out=("recorder",))
     assert "recorder" not in without.tokens
-    with pytest.raises(ProfileError, match=r"knowledge_base: bad arguments .*--params disks=9"):
-        Composition(profile, {"disks": "9"}, leave_out=("recorder",))
+    with pytest.raises(ProfileError, match=r"tmp_interface: bad arguments .*--seed x"):
+        Composition(profile, {"disks": "2", "seed": "x"}, leave_out=("recorder",))
 
 
 def test_a_service_that_cannot_start_names_itself_and_stops_the_rest() -> None:

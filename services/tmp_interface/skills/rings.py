@@ -243,8 +243,10 @@ class RingSkill:
                    trial: PlanState) -> tuple[Transform, list[float], list[float]]:
         """Open the fingers for the ring's wall, and solve the pre-grasp above the rim at
         ``theta`` and the grasp itself: the grasp pose and both configurations."""
-        grasp = rim_grasp(center, ring.outer_radius, ring.inner_radius, theta)
-        pre = rim_grasp(center, ring.outer_radius, ring.inner_radius, theta, PREGRASP_DZ)
+        grasp = rim_grasp(center, ring.outer_radius, ring.inner_radius, theta,
+                          thickness=ring.thickness)
+        pre = rim_grasp(center, ring.outer_radius, ring.inner_radius, theta, PREGRASP_DZ,
+                        thickness=ring.thickness)
         trial.gaps[agent] = opening_for_wall(ring.outer_radius - ring.inner_radius)
         q_pre = self.reach.solve(agent, pre, trial, seeds=[trial.arms[agent]], transit=True)
         return grasp, q_pre, self.reach.solve(agent, grasp, trial, seeds=[q_pre])
