@@ -142,12 +142,103 @@ def _cpu_count() -> int:
     return len(os.sched_getaffinity(0))
 
 
-def hanoi_missions(disk_counts: list[int], seeds: list[int], out: Path) -> int:
-    """``eaog bench hanoi``: whole missions with geometry in the loop, the paper's Table 1
-    columns (d, TP, MP time and attempts per arm) beside the paper's figures; medians over
-    the seeds. Writes ``hanoi.json`` and ``hanoi.md`` to ``out``."""
+def _machine() -> str:
+    """The machine, as a results file names it: CPUs, their model, Python."""
+    model = ""
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = f" ({line.split(':', 1)[1].strip()})"
+                break
+    return (f"{_cpu_count()} CPUs{model}, {platform.python_implementation()} "
+            f"{platform.python_version()}")
+
+
+def _pyplot() -> Any:
+    """matplotlib's pyplot without a display, or None (then a bench writes no picture)."""
+    try:
+        import matplotlib
+    except ImportError:
+        print("no picture: matplotlib is not installed (bash deploy/setup.sh installs it)",
+              file=sys.stderr)
+        return None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _plot_hanoi(path: Path, rows: list[dict[str, Any]], mode: str) -> None:
+    """Motion-planning time per arm against N, eaog's medians beside the paper's Table 1,
+    on a log scale (``eaog bench hanoi``)."""
+    plt = _pyplot()
+    if plt is None:
+        return
+    figure, axes = plt.subplots(figsize=(7.5, 4.2))
+    disks = [r["disks"] for r in rows]
+    for agent, colour in (("right_arm", "tab:blue"), ("left_arm", "tab:orange")):
+        side = agent.split("_")[0]
+        axes.plot(disks, [r[f"{agent}_mp_s"] for r in rows], "o-", color=colour,
+                  label=f"eaog, {side} arm")
+        paper = [(r["disks"], r["paper"][f"{side}_mp_s"]) for r in rows if r["paper"]]
+        if paper:
+            axes.plot(*zip(*paper, strict=True), "s--", color=colour, alpha=0.6,
+                      label=f"paper, {side} arm")
+    axes.set_yscale("log")
+    axes.set_xticks(disks)
+    axes.set_xlabel("disks N")
+    axes.set_ylabel("motion planning per mission [s]")
+    axes.set_title(f"Hanoi motion planning per arm ({mode}, medians of seeds "
+                   f"{' '.join(map(str, rows[0]['seeds']))})")
+    axes.legend(fontsize="small")
+    axes.grid(which="both", alpha=0.3)
+    figure.text(0.01, 0.01, _machine(), fontsize="x-small", color="grey")
+    figure.tight_layout(rect=(0, 0.03, 1, 1))
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
+def _plot_stack(path: Path, rows: list[dict[str, Any]], modes: tuple[str, ...]) -> None:
+    """Mission wall time per N and mode, bars side by side (``eaog bench stack``)."""
+    plt = _pyplot()
+    if plt is None:
+        return
+    figure, axes = plt.subplots(figsize=(7.5, 4.2))
+    width = 0.8 / len(modes)
+    for k, mode in enumerate(modes):
+        xs = [i + (k - (len(modes) - 1) / 2) * width for i in range(len(rows))]
+        axes.bar(xs, [r[f"mission_{mode}_s"] for r in rows], width, label=mode.replace("_", "-"))
+    axes.set_xticks(range(len(rows)), [f"N = {r['disks']}" for r in rows])
+    axes.set_ylabel("mission wall time [s] (median)")
+    axes.set_title(f"Hanoi on the stack and in one process, seed {rows[0]['seed']}, "
+                   f"{rows[0]['runs']} runs each")
+    axes.legend(fontsize="small")
+    axes.grid(axis="y", alpha=0.3)
+    figure.text(0.01, 0.01, _machine(), fontsize="x-small", color="grey")
+    figure.tight_layout(rect=(0, 0.03, 1, 1))
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
+def hanoi_missions(disk_counts: list[int], seeds: list[int], out: Path,
+                   stack: bool = False) -> int:
+    """``eaog bench hanoi``: whole missions with geometry in the loop, in process or (with
+    ``stack``) each on a stack brought up for it; the paper's Table 1 columns (d, TP, MP time
+    and attempts per arm) beside the paper's figures; medians over the seeds. Writes
+    ``hanoi.json``, ``hanoi.md`` and ``hanoi.png`` to ``out``."""
+    import tempfile
+
     from eaog.deploy.mission import run_hanoi
     from eaog.deploy.report import PAPER_TABLE_1
+
+    folder = tempfile.TemporaryDirectory()
+    mode = "stack" if stack else "in-process"
+
+    def mission(disks: int, seed: int) -> Any:
+        if not stack:
+            return run_hanoi(disks, seed, in_process=True, progress=None)
+        return run_hanoi(disks, seed, progress=None,
+                         record=Path(folder.name) / f"hanoi{disks}-s{seed}.mcap")
 
     rows: list[dict[str, Any]] = []
     header = ("| N | runs ok | d (optimum) | TP [s] | right MP [s] / attempts | "
@@ -156,14 +247,15 @@ def hanoi_missions(disk_counts: list[int], seeds: list[int], out: Path) -> int:
     lines = [header, "|" + "---|" * 13]
     print(header)
     for disks in disk_counts:
-        runs = [run_hanoi(disks, seed, in_process=True, progress=None) for seed in seeds]
+        runs = [mission(disks, seed) for seed in seeds]
         ok = [r for r in runs if r.success and r.final_state_ok]
 
         def med(values: list[float]) -> float:
             return statistics.median(values) if values else float("nan")
 
         row: dict[str, Any] = {
-            "disks": disks, "seeds": seeds, "succeeded": len(ok),
+            "disks": disks, "seeds": seeds, "succeeded": len(ok), "mode": mode,
+            "mission_s": med([r.mission_s for r in runs]),
             "depth": med([r.depth for r in runs]), "optimal_depth": runs[0].optimal_depth,
             "task_planning_s": med([r.task_planning_s for r in runs]),
             "handovers": med([r.handovers for r in runs]),
@@ -181,16 +273,23 @@ def hanoi_missions(disk_counts: list[int], seeds: list[int], out: Path) -> int:
         line = _hanoi_row(row)
         lines.append(line)
         print(line, flush=True)
+        where = ("on the service stack (the shipped profile, brought up for each mission, "
+                 "recorder on)" if stack else "in process (the profile's services composed in "
+                 "one process over the in-process network; `eaog bench stack` compares it "
+                 "with the stack)")
         write_results(out, "hanoi", rows,
-               f"`eaog bench hanoi`: medians over seeds {seeds}, {_cpu_count()} CPUs, each "
-               "mission in process (the profile's services composed in one process over the "
-               "in-process network; `eaog bench stack` compares it with the stack). d = "
+               f"`eaog bench hanoi --disks {' '.join(map(str, disk_counts))} --seeds "
+               f"{' '.join(map(str, seeds))}{' --stack' if stack else ''}`: medians over the "
+               f"seeds, {_machine()}, each mission {where}. d = "
                "network depth (the optimum 2^N - 1 in brackets); TP = task planning "
                "(network expansion + Graph Net Search); MP = motion planning (OMPL solve and "
                "path validation, summed over the planner's replies) and attempts (plan "
-               "requests that reached planning) per arm; wall = the whole run with start-up. "
+               "requests that reached planning) per arm; wall = the whole run with start-up "
+               "(mission = the Task Planner's run from first decision to goal, in the json). "
                "Paper = Mastrogiovanni & Thomas, Table 1.", lines)
-    print(f"wrote {out / 'hanoi.json'} and {out / 'hanoi.md'}")
+        _plot_hanoi(out / "hanoi.png", rows, mode)
+    folder.cleanup()
+    print(f"wrote {out / 'hanoi.json'}, {out / 'hanoi.md'} and {out / 'hanoi.png'}")
     return 0 if all(r["succeeded"] == len(seeds) for r in rows) else 1
 
 
@@ -396,12 +495,15 @@ def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path)
     """``eaog bench stack``: the same mission (same N, same seed) in one process and on the
     stack (eight service processes over Zenoh, recorder on), in turn, ``runs`` times each;
     medians and ratios to in-process. Modes: ``in_process``; ``stack``, the shipped profile
-    (every service on CPU 0) brought up by the run and taken down after; ``connect``, the
-    same stack already up, the run connecting to it (the stack's start and stop not timed);
-    ``unpinned``, the stack with the OS placing every process. Two figures per run: the Task
-    Planner's mission time (first decision to goal) and the whole run (the command's work:
-    start-up, and for ``stack`` bringing every process up and down). Writes ``stack.json``
-    and ``stack.md`` to ``out``."""
+    (the OS places every process; the TMP Interface plans ahead) brought up by the run and
+    taken down after; ``sequential``, the same with plan-ahead off (``eaog run
+    --sequential``); ``pinned``, the same with every service on CPU 0; ``connect``, the
+    shipped stack already up, the run connecting to it (its start and stop not timed). Two
+    figures per run: the Task Planner's mission time (first decision to goal) and the whole
+    run (the command's work: start-up, and for ``stack`` bringing every process up and
+    down). And whether every run of every mode made the same decisions (executed actions and
+    failed alternatives, in order). Writes ``stack.json``, ``stack.md`` and ``stack.png``
+    to ``out``."""
     import io
     import tempfile
 
@@ -412,11 +514,10 @@ def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path)
 
     base = load_profile(DEFAULT_PROFILE)
     pinned = tuple(msgspec.structs.replace(s, cpus=(0,)) for s in base.services)
-    unpinned = tuple(msgspec.structs.replace(s, cpus=None) for s in base.services)
-    modes = ("in_process", "stack", "connect", "unpinned")
-    header = ("| N | runs ok | mission [s]: in-process / stack / connect / unpinned | "
-              "mission ratio: stack / connect / unpinned | whole run [s]: in-process / stack "
-              "/ connect | whole ratio: stack / connect | sent = recorded |")
+    modes = ("in_process", "stack", "sequential", "pinned", "connect")
+    header = ("| N | runs ok | mission [s]: in-process / stack / sequential / pinned / connect | "
+              "mission ratio to in-process: stack / sequential / pinned / connect | whole run "
+              "[s]: in-process / stack / connect | same decisions | sent = recorded |")
     lines = [header, "|" + "---|" * 7]
     print(header)
     rows: list[dict[str, Any]] = []
@@ -430,17 +531,25 @@ def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path)
             base.router, listen=(f"tcp/127.0.0.1:{free_loopback_port()}",))
         return msgspec.structs.replace(base, router=router, services=services)
 
+    def decisions(run: HanoiRun) -> str:
+        return json.dumps([run.moves, run.expansions,
+                           [(a["graph"], a["hyperarc"], a["reason"]) for a in run.alternatives]],
+                          sort_keys=True)
+
     with tempfile.TemporaryDirectory() as folder:
         for disks in disk_counts:
             results: dict[str, list[HanoiRun]] = {mode: [] for mode in modes}
             for k in range(runs):
                 results["in_process"].append(run_hanoi(disks, seed, in_process=True,
                                                        progress=None))
-                for mode, services in (("stack", pinned), ("unpinned", unpinned)):
+                for mode, services, sequential in (("stack", base.services, False),
+                                                   ("sequential", base.services, True),
+                                                   ("pinned", pinned, False)):
                     results[mode].append(run_hanoi(
                         disks, seed, profile=profile(services), progress=None,
-                        record=Path(folder) / f"hanoi{disks}-{mode}-{k}.mcap"))
-                spec = profile(pinned)
+                        record=Path(folder) / f"hanoi{disks}-{mode}-{k}.mcap",
+                        sequential=sequential))
+                spec = profile(base.services)
                 variables = {"disks": str(disks), "seed": str(seed),
                              "record": str(Path(folder) / f"hanoi{disks}-connect-{k}.mcap")}
                 with Supervisor(spec, output=io.StringIO(), variables=variables):
@@ -456,6 +565,8 @@ def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path)
                 row[f"mission_{mode}_ratio"] = (row[f"mission_{mode}_s"]
                                                 / row["mission_in_process_s"])
                 row[f"whole_{mode}_ratio"] = row[f"whole_{mode}_s"] / row["whole_in_process_s"]
+            row["same_decisions"] = len({decisions(r) for done in results.values()
+                                         for r in done}) == 1
             row["all_recorded"] = all(
                 r.messages is not None and r.messages.sent == r.messages.recorded
                 for mode in modes[1:] for r in results[mode])
@@ -464,21 +575,26 @@ def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path)
                     + f" of {runs} | "
                     + " / ".join(f"{row[f'mission_{m}_s']:.2f}" for m in modes) + " | "
                     + " / ".join(f"{row[f'mission_{m}_ratio']:.3f}" for m in modes[1:]) + " | "
-                    + " / ".join(f"{row[f'whole_{m}_s']:.2f}" for m in modes[:3]) + " | "
-                    + " / ".join(f"{row[f'whole_{m}_ratio']:.3f}" for m in modes[1:3])
+                    + " / ".join(f"{row[f'whole_{m}_s']:.2f}"
+                                 for m in ("in_process", "stack", "connect"))
+                    + f" | {'yes' if row['same_decisions'] else 'NO'}"
                     + f" | {'yes' if row['all_recorded'] else 'NO'} |")
             lines.append(line)
             print(line, flush=True)
             write_results(out, "stack", rows,
-                   f"`eaog bench stack`: seed {seed}, medians of {runs} runs of each mode in "
-                   f"turn, {_cpu_count()} CPUs, {platform.python_implementation()} "
-                   f"{platform.python_version()}. Mission = the Task Planner's run from first "
-                   "decision to goal; whole run = the command's work: start-up, and for "
-                   "`stack` bringing every process up and down. in-process = the profile's "
-                   "services composed in one process over the in-process network (no "
-                   "recorder); stack = the shipped profile (every service on CPU 0; the router "
-                   "and this client free), brought up by the run; connect = the same, already "
-                   "up; unpinned = the OS places every process.", lines)
-    print(f"wrote {out / 'stack.json'} and {out / 'stack.md'}")
+                   f"`eaog bench stack --disks {' '.join(map(str, disk_counts))} --seed {seed} "
+                   f"--runs {runs}`: medians of {runs} runs of each mode in turn, "
+                   f"{_machine()}. Mission = the Task Planner's run from first decision to "
+                   "goal; whole run = the command's work: start-up, and for `stack` bringing "
+                   "every process up and down. in-process = the profile's services composed "
+                   "in one process over the in-process network (no recorder); stack = the "
+                   "shipped profile (the OS places every process, the TMP Interface plans "
+                   "ahead), brought up by the run; sequential = the same with plan-ahead off "
+                   "(`eaog run --sequential`); pinned = the same with every service on CPU 0; "
+                   "connect = the shipped stack already up. Same decisions = every run of "
+                   "every mode executed the same actions and struck out the same "
+                   "alternatives, in the same order.", lines)
+            _plot_stack(out / "stack.png", rows, modes)
+    print(f"wrote {out / 'stack.json'}, {out / 'stack.md'} and {out / 'stack.png'}")
     ok = all(r[f"{m}_ok"] == runs for r in rows for m in modes)
     return 0 if ok else 1

@@ -26,16 +26,20 @@ def add_parser(verbs: Any) -> None:
                     help="folder for task-planning.json and task-planning.md")
     tp.set_defaults(func=lambda args: _bench().task_planning(
         args.disks, args.runs, not args.no_fast_downward, args.fd_timeout, args.out))
-    missions = verb(kinds, "hanoi", "Hanoi missions with geometry in the loop (in process), "
-                    "beside the paper's Table 1")
+    missions = verb(kinds, "hanoi", "Hanoi missions with geometry in the loop (in process, or "
+                    "--stack), beside the paper's Table 1")
     missions.add_argument("--disks", type=disks, nargs="+", default=[3, 4, 5], metavar="N",
-                          help="numbers of disks (1-6)")
+                          help="numbers of disks (1-8)")
+    missions.add_argument("--stack", action="store_true",
+                          help="each mission on the service stack, brought up for it (default: "
+                          "the profile's services composed in this process)")
     missions.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], metavar="S",
                           help="one mission per seed and N")
     missions.add_argument("--out", type=Path, default=RESULTS,
-                          help="folder for hanoi.json and hanoi.md (rewritten after each N)")
+                          help="folder for hanoi.json, hanoi.md and hanoi.png (rewritten after "
+                          "each N)")
     missions.set_defaults(func=lambda args: _bench().hanoi_missions(args.disks, args.seeds,
-                                                                    args.out))
+                                                                    args.out, args.stack))
     habitat = verb(kinds, "habitat", "Habitat missions with geometry in the loop (in "
                    "process), beside the paper's Table 2")
     habitat.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], metavar="S",
@@ -50,7 +54,7 @@ def add_parser(verbs: Any) -> None:
     stack = verb(kinds, "stack", "the same Hanoi mission in one process and on the service "
                  "stack: wall times and their ratio")
     stack.add_argument("--disks", type=disks, nargs="+", default=[3, 4], metavar="N",
-                       help="numbers of disks (1-6)")
+                       help="numbers of disks (1-12; beyond 6 the scene makes the rings thinner)")
     stack.add_argument("--seed", type=int, default=0, help="the seed of every mission")
     stack.add_argument("--runs", type=positive, default=3, help="runs per mode (medians)")
     stack.add_argument("--out", type=Path, default=RESULTS,
@@ -84,7 +88,7 @@ def add_parser(verbs: Any) -> None:
 
     faults = verb(kinds, "faults", "Hanoi missions on the stack with each process SIGKILLed "
                   "once mid-mission, and one hung by SIGSTOP: what each costs")
-    faults.add_argument("--disks", type=disks, default=3, metavar="N", help="disks (1-6)")
+    faults.add_argument("--disks", type=disks, default=3, metavar="N", help="disks (1-12)")
     faults.add_argument("--seed", type=int, default=0, help="the seed of every mission")
     faults.add_argument("--kill", nargs="*", default=None, metavar="PROCESS",
                         help="the processes to kill, one mission each (default: all nine: "
@@ -106,7 +110,7 @@ def add_parser(verbs: Any) -> None:
     delay.add_argument("--delays", type=float, nargs="+", default=[0.0, 0.1, 0.5, 1.0],
                        metavar="S", help="one-way delays (each direction); the first is the "
                        "reference of the ratios")
-    delay.add_argument("--disks", type=disks, default=3, metavar="N", help="disks (1-6)")
+    delay.add_argument("--disks", type=disks, default=3, metavar="N", help="disks (1-12)")
     delay.add_argument("--seed", type=int, default=0, help="the seed of every mission")
     delay.add_argument("--profile", choices=("local", "two-host"), default="local",
                        help="local: --link behind the proxy on one stack; two-host: the "
