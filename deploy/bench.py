@@ -102,10 +102,13 @@ def task_planning(disk_counts: list[int], runs: int, with_fd: bool, fd_timeout_s
         rows.append(row)
         print(_markdown_row(row), flush=True)
         write_results(out, "task-planning", rows,
-               f"Medians of {runs} runs, {_cpu_count()} CPUs, Python "
-               f"{platform.python_version()}.\n\n{_NOTES}",
+               f"`eaog bench task-planning --disks {' '.join(map(str, disk_counts))} --runs "
+               f"{runs}{'' if with_fd else ' --no-fast-downward'}`: medians of {runs} runs, "
+               f"symbolic (no geometry), {_machine()}.\n\n{_NOTES}",
                [header, "|---|---|---|---|---|---|---|", *(_markdown_row(r) for r in rows)])
-    print(f"wrote {out / 'task-planning.json'} and {out / 'task-planning.md'}")
+        _plot_task_planning(out / "task-planning.png", rows)
+    print(f"wrote {out / 'task-planning.json'}, {out / 'task-planning.md'} and "
+          f"{out / 'task-planning.png'}")
     return 0
 
 
@@ -166,6 +169,34 @@ def _pyplot() -> Any:
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def _plot_task_planning(path: Path, rows: list[dict[str, Any]]) -> None:
+    """Task-planning time against plan length, eaog beside Fast Downward, log-log
+    (``eaog bench task-planning``)."""
+    plt = _pyplot()
+    if plt is None:
+        return
+    figure, axes = plt.subplots(figsize=(7.5, 4.2))
+    moves = [r["moves"] for r in rows]
+    for key, label, style in (("eaog_plan_s", "eaog, planning in process", "o-"),
+                              ("eaog_cli_s", "eaog, whole `eaog plan` command", "o--"),
+                              ("fd_solve_s", "Fast Downward (A*, LM-cut), solve", "s-"),
+                              ("fd_total_s", "Fast Downward, with problem building", "s--")):
+        points = [(m, r[key]) for m, r in zip(moves, rows, strict=True) if key in r]
+        if points:
+            axes.plot(*zip(*points, strict=True), style, label=label)
+    axes.set_xscale("log")
+    axes.set_yscale("log")
+    axes.set_xlabel("plan length (moves, 2^N - 1)")
+    axes.set_ylabel("time [s] (median)")
+    axes.set_title("Symbolic Hanoi: eaog's staged graph (exact distance) and Fast Downward")
+    axes.legend(fontsize="small")
+    axes.grid(which="both", alpha=0.3)
+    figure.text(0.01, 0.01, _machine(), fontsize="x-small", color="grey")
+    figure.tight_layout(rect=(0, 0.03, 1, 1))
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
 
 
 def _plot_hanoi(path: Path, rows: list[dict[str, Any]], mode: str) -> None:

@@ -23,7 +23,7 @@ def add_parser(verbs: Any) -> None:
     tp.add_argument("--fd-timeout", type=float, default=600.0, metavar="S",
                     help="give Fast Downward up to this long per run")
     tp.add_argument("--out", type=Path, default=RESULTS,
-                    help="folder for task-planning.json and task-planning.md")
+                    help="folder for task-planning.json, .md and .png")
     tp.set_defaults(func=lambda args: _bench().task_planning(
         args.disks, args.runs, not args.no_fast_downward, args.fd_timeout, args.out))
     missions = verb(kinds, "hanoi", "Hanoi missions with geometry in the loop (in process, or "
