@@ -171,6 +171,14 @@ def _pyplot() -> Any:
     return plt
 
 
+def _save(plt: Any, figure: Any, path: Path) -> None:
+    """Write a bench's picture, the machine named at its foot."""
+    figure.text(0.01, 0.01, _machine(), fontsize="x-small", color="grey")
+    figure.tight_layout(rect=(0, 0.03, 1, 1))
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
 def _plot_task_planning(path: Path, rows: list[dict[str, Any]]) -> None:
     """Task-planning time against plan length, eaog beside Fast Downward, log-log
     (``eaog bench task-planning``)."""
@@ -193,10 +201,7 @@ def _plot_task_planning(path: Path, rows: list[dict[str, Any]]) -> None:
     axes.set_title("Symbolic Hanoi: eaog's staged graph (exact distance) and Fast Downward")
     axes.legend(fontsize="small")
     axes.grid(which="both", alpha=0.3)
-    figure.text(0.01, 0.01, _machine(), fontsize="x-small", color="grey")
-    figure.tight_layout(rect=(0, 0.03, 1, 1))
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
+    _save(plt, figure, path)
 
 
 def _plot_hanoi(path: Path, rows: list[dict[str, Any]], mode: str) -> None:
@@ -223,10 +228,7 @@ def _plot_hanoi(path: Path, rows: list[dict[str, Any]], mode: str) -> None:
                    f"{' '.join(map(str, rows[0]['seeds']))})")
     axes.legend(fontsize="small")
     axes.grid(which="both", alpha=0.3)
-    figure.text(0.01, 0.01, _machine(), fontsize="x-small", color="grey")
-    figure.tight_layout(rect=(0, 0.03, 1, 1))
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
+    _save(plt, figure, path)
 
 
 def _plot_stack(path: Path, rows: list[dict[str, Any]], modes: tuple[str, ...]) -> None:
@@ -245,10 +247,7 @@ def _plot_stack(path: Path, rows: list[dict[str, Any]], modes: tuple[str, ...]) 
                    f"{rows[0]['runs']} runs each")
     axes.legend(fontsize="small")
     axes.grid(axis="y", alpha=0.3)
-    figure.text(0.01, 0.01, _machine(), fontsize="x-small", color="grey")
-    figure.tight_layout(rect=(0, 0.03, 1, 1))
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
+    _save(plt, figure, path)
 
 
 def hanoi_missions(disk_counts: list[int], seeds: list[int], out: Path,

@@ -68,7 +68,6 @@ class ArmIK:
         self.attempts = 0
         self._arm = robot.arm_joints(agent)
         self._tool = robot.tool_link(agent)
-        self._index = [robot.movable.index(j) for j in self._arm]
         self._lower, self._upper = robot.limits(agent)
         self._continuous = [robot.is_continuous(j) for j in self._arm]
         self._chain = ArmChain.from_urdf(pr2_urdf(), _ROOT_LINK,

@@ -355,7 +355,7 @@ class TmpInterface:
         for k, step in enumerate(steps):
             if isinstance(step, DeviceStep):
                 continue
-            plan_id = f"{request.request_id}{branch}/a{index}/c{trial_no}/m{k}"
+            plan_id = _plan_id(request.request_id, branch, index, trial_no, k)
             result = self._plan(plan_id, step, trial, revision, request.actions[index].label())
             self._attempts += result.attempts
             self._planning_s += result.planning_s
@@ -388,8 +388,8 @@ class TmpInterface:
                 for k, step in enumerate(steps):
                     if isinstance(step, DeviceStep):
                         continue
-                    plan = self._plan_request(f"{request.request_id}/a{index}/c1/m{k}", step,
-                                              trial, revision)
+                    plan = self._plan_request(_plan_id(request.request_id, "", index, 1, k),
+                                              step, trial, revision)
                     if isinstance(plan, PlanRequest):
                         self._ahead.send(plan)
                     self._advance(trial, step)
@@ -562,6 +562,13 @@ class _PlanAhead:
     def close(self) -> None:
         for pool in self._pools.values():
             pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _plan_id(request_id: str, branch: str, index: int, candidate: int, motion: int) -> str:
+    """The id of a motion's plan request: grounding ahead and deciding must name the same
+    motion alike, or an answer sent ahead is never used. The motion's number also seeds its
+    planner (``_plan_request``)."""
+    return f"{request_id}{branch}/a{index}/c{candidate}/m{motion}"
 
 
 def _to_segment(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
