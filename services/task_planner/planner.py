@@ -14,7 +14,7 @@ from collections.abc import Callable, Mapping
 from typing import Any, Protocol
 
 from eaog.graphs.domains import DOMAINS, StagedDomain
-from eaog.graphs.model import HyperArc
+from eaog.graphs.model import ArcStatus, HyperArc
 from eaog.graphs.network import AugmentedGraph, GraphNetwork
 from eaog.graphs.spec import Instance, Instantiator, LoadedGraph, placeholders
 from eaog.protocol.messages import (
@@ -96,12 +96,20 @@ class TaskPlanner:
 
     def _run_staged(self, domain: StagedDomain) -> None:
         """One graph per stage; a failed stage is excluded in that state and the network
-        expands with the next candidate (all excluded: they are tried again, bounded)."""
+        expands with the next candidate (all excluded: they are tried again, bounded).
+
+        A stage that failed holding something (a disk picked, then nowhere to put it) is
+        continued by a stage with the same bindings; when every such stage has failed, the
+        domain's put-back stage returns what is held to where it came from. The hyper-arcs
+        that led into that dead end are struck out of the next graphs of the same bindings
+        in the same state, so the next try takes another way (the other arm) instead of
+        meeting the same dead end again."""
         state = domain.initial(self.params)
         excluded: set[Any] = set()
         reason = ""
         carried: list[str] = []  # intermediate states a failed stage left holding
         same: dict[str, str] = {}  # ...and the binding a stage must share to continue them
+        dead: dict[frozenset[tuple[str, str]], dict[str, int]] = {}  # ...: arc -> graph
         while not domain.goal_reached(state):
             if self.network.depth >= self.max_depth:
                 self.report.message = f"gave up at network depth {self.network.depth}"
@@ -109,7 +117,11 @@ class TaskPlanner:
             t0 = time.perf_counter()
             legal = [s for s in domain.candidates(state)
                      if all(s.binding.get(k) == v for k, v in same.items())]
-            options = [s for s in legal if s.key not in excluded] or legal
+            options = [s for s in legal if s.key not in excluded]
+            if not options and carried:
+                back = domain.put_back(state, same)
+                options = [back] if back is not None and back.key not in excluded else []
+            options = options or legal
             if not options:
                 self.report.message = f"no legal stage from {domain.describe(state)}" + (
                     f" continuing {', '.join(carried)}" if carried else "")
@@ -117,16 +129,43 @@ class TaskPlanner:
             stage = options[0]
             instance = self.instantiator.instantiate(self.params, stage.binding)
             augmented = self._add_graph(instance, stage.binding, carried or None, reason)
+            if not carried:
+                self._strike_dead_ends(augmented, dead)
             self.clock.expansion_s += time.perf_counter() - t0
             if self._solve(augmented):
-                state = domain.advance(state, stage)
+                after = domain.advance(state, stage)
+                if after != state:
+                    dead.clear()
+                state = after
                 excluded.clear()
                 reason, carried, same = "", [], {}
             else:
                 excluded.add(stage.key)
                 reason = self._failure_reason(augmented)
                 carried, same = self._partial_state(augmented)
+                if carried:
+                    done = dead.setdefault(frozenset(same.items()), {})
+                    done.update({a.name: augmented.index for a in augmented.graph.arcs
+                                 if a.status is ArcStatus.DONE})
         self.report.success = True
+
+    def _strike_dead_ends(self, augmented: AugmentedGraph,
+                          dead: Mapping[frozenset[tuple[str, str]], Mapping[str, int]]) -> None:
+        """Mark infeasible, before search, the hyper-arcs that led a graph of the same
+        bindings into a dead end in this state (recorded as alternatives, with the graph)."""
+        binding = augmented.binding
+        for shared, arcs in dead.items():
+            if not all(binding.get(k) == v for k, v in shared):
+                continue
+            for name, graph in arcs.items():
+                arc = augmented.graph.arc(name)
+                if arc.status is ArcStatus.INFEASIBLE:
+                    continue
+                detail = (f"in graph {graph} it led to holding what no hyper-arc could then "
+                          "put down, and what was held was put back")
+                augmented.graph.mark_infeasible(arc, f"dead_end ({detail})")
+                self.report.alternatives.append(Alternative(augmented.index, name,
+                                                            "dead_end", detail))
 
     def _partial_state(self, augmented: AugmentedGraph) -> tuple[list[str], dict[str, str]]:
         """A stage that failed after some of its actions ran (a disk already picked) cannot

@@ -50,3 +50,15 @@ def test_illegal_moves_are_refused() -> None:
     state = hanoi.apply(state, 1, "A", "B")
     with pytest.raises(ValueError, match="smaller disk"):
         hanoi.apply(state, 2, "A", "B")
+
+
+def test_put_back_lowers_the_top_disk_onto_its_own_rod_and_changes_nothing() -> None:
+    domain = hanoi.HanoiDomain()
+    state = hanoi.apply(hanoi.initial({"disks": 3}), 1, "A", "C")
+    back = domain.put_back(state, {"disk": "2", "src": "A", "dst": "B"})
+    assert back is not None and (back.disk, back.src, back.dst) == (2, "A", "A")
+    assert back.cost_to_go == 1 + hanoi.remaining_moves(state)
+    assert domain.advance(state, back) == state
+    # Only a top disk can have been lifted, and a binding without the rod names no place.
+    assert domain.put_back(state, {"disk": "3", "src": "A"}) is None
+    assert domain.put_back(state, {"disk": "2"}) is None

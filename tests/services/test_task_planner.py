@@ -20,10 +20,12 @@ HABITAT = load(GRAPHS / "habitat.toml")
 
 def assert_legal_hanoi(disks: int, moves: Sequence[tuple[int, str, str]]) -> None:
     """Replay the moves on three stacks: only top disks move, never onto a smaller one, and
-    the tower ends on C."""
+    the tower ends on C. A put-back (``src == dst``) lifts a top disk and leaves it there."""
     rods = {"A": list(range(disks, 0, -1)), "B": [], "C": []}
     for disk, src, dst in moves:
         assert rods[src] and rods[src][-1] == disk, f"disk {disk} is not on top of {src}"
+        if src == dst:
+            continue
         assert not rods[dst] or rods[dst][-1] > disk, f"disk {disk} onto a smaller one"
         rods[dst].append(rods[src].pop())
     assert rods == {"A": [], "B": [], "C": list(range(disks, 0, -1))}
@@ -76,6 +78,39 @@ def test_an_impossible_move_expands_the_network_with_another_move() -> None:
     assert expansion.binding == {"disk": "1", "src": "A", "dst": "B"}
     second = [a.hyperarc for a in report.actions if a.graph == 1]
     assert second == ["place_left_after_handover"]
+
+
+def test_a_disk_picked_into_a_dead_end_is_put_back_and_moved_by_the_other_arm() -> None:
+    # The right arm can pick anywhere, but it can put a disk down only where it lifted it
+    # from, and never hand it over: each disk it picks can go nowhere else.
+    rules = [FailRule.parse("place(at=rod[BC],*)@right_arm"),
+             FailRule.parse("place(at=rodA,*)@right_arm#0"),
+             FailRule.parse("give(*)@right_arm")]
+    report = TaskPlanner(HANOI, SymbolicFeasibility(rules), {"disks": 2}).run()
+    assert report.success, report.message
+    stages = _moves(report)
+    put_back = [m for m in stages if m[1] == m[2]]
+    assert_legal_hanoi(2, stages)
+    # Disk 1 first: lifted from A by the right arm, stuck (B and C refuse it, no handover),
+    # lowered back onto A; the next graph of that move strikes pick_right and the left arm
+    # makes it.
+    assert put_back[0] == (1, "A", "A")
+    first = next(s for s in report.stages if s.binding["dst"] != s.binding["src"])
+    assert first.agents == ["left_arm"]
+    dead = [a for a in report.alternatives if a.reason == "dead_end"]
+    assert dead and all(a.hyperarc == "pick_right" for a in dead)
+    assert dead[0].graph == first.graph
+    assert report.depth == len(report.stages) + len(report.expansions)
+
+
+def test_a_disk_no_arm_can_put_anywhere_but_back_ends_in_a_bounded_failure() -> None:
+    rules = [FailRule.parse("place(at=rod[BC],*)@*"), FailRule.parse("give(*)@*")]
+    report = TaskPlanner(HANOI, SymbolicFeasibility(rules), {"disks": 2}, max_depth=30).run()
+    assert not report.success and "gave up" in report.message
+    # Both picks are struck after their put-backs: the move fails at once, without actions.
+    assert {a.hyperarc for a in report.alternatives if a.reason == "dead_end"} == \
+        {"pick_right", "pick_left"}
+    assert all(a.action.startswith(("pick", "place(at=rodA")) for a in report.actions)
 
 
 @pytest.mark.parametrize("seed", range(8))

@@ -61,11 +61,14 @@ def remaining_moves(state: Configuration, target: str = TARGET) -> int:
 
 
 def apply(state: Configuration, disk: int, src: str, dst: str) -> Configuration:
-    """The configuration after a legal move; raises ValueError on an illegal one."""
+    """The configuration after a legal move (``dst == src``: a disk put back where it was
+    lifted from); raises ValueError on an illegal one."""
     stacks = [list(s) for s in state]
     s, d = RODS.index(src), RODS.index(dst)
     if not stacks[s] or stacks[s][-1] != disk:
         raise ValueError(f"disk {disk} is not on top of rod {src}")
+    if s == d:
+        return state
     if stacks[d] and stacks[d][-1] < disk:
         raise ValueError(f"disk {disk} cannot go on the smaller disk {stacks[d][-1]}")
     stacks[d].append(stacks[s].pop())
@@ -99,6 +102,18 @@ class HanoiDomain:
 
     def candidates(self, state: Configuration) -> list[Move]:
         return candidates(state)
+
+    def put_back(self, state: Configuration, binding: Mapping[str, str]) -> Move | None:
+        """The stage that lowers a lifted disk back onto its own rod (``dst = src``), for
+        a disk that was picked and then could be neither placed nor handed over: the state
+        stays as it was, at the cost of one move."""
+        if "disk" not in binding or "src" not in binding:
+            return None
+        disk, src = int(binding["disk"]), binding["src"]
+        stack = state[RODS.index(src)]
+        if not stack or stack[-1] != disk:
+            return None
+        return Move(disk, src, src, 1 + remaining_moves(state))
 
     def advance(self, state: Configuration, stage: Move) -> Configuration:
         return apply(state, stage.disk, stage.src, stage.dst)
