@@ -23,6 +23,7 @@ from eaog.protocol.messages import (
     ActionRequest,
     ActionResult,
     Detections,
+    ExecuteRequest,
     GroundTruth,
     KbDetectResult,
     MissionRequest,
@@ -39,6 +40,14 @@ class AgentMetrics(msgspec.Struct):
     mp_time_s: float
     mp_attempts: int
     mp_failures: int
+    #: Trajectories the robot was asked to run for this agent (planned ones, straight
+    #: approaches, back-offs): the ratio ``mp_attempts / motions_executed`` is what planning
+    #: cost per motion the robot made, speculative plans sent ahead and failures included.
+    motions_executed: int = 0
+
+    @property
+    def attempts_per_motion(self) -> float:
+        return self.mp_attempts / self.motions_executed if self.motions_executed else math.nan
 
 
 class PerceptionMetrics(msgspec.Struct):
@@ -65,9 +74,9 @@ def perception_figures(errors: list[float], accepted: list[float], rejected: int
 
 #: The channels the fold reads (``eaog inspect`` decodes only these: not the camera frames).
 READ_BY_METRICS: tuple[keys.Channel[Any], ...] = (
-    keys.MISSION.requests, keys.MISSION.replies, keys.PLAN.replies, keys.ACTION.requests,
-    keys.ACTION.replies, keys.KB_DETECT.requests, keys.KB_DETECT.replies, keys.TRUTH.replies,
-    keys.STATS.requests, keys.STATS.replies)
+    keys.MISSION.requests, keys.MISSION.replies, keys.PLAN.replies, keys.EXECUTE.requests,
+    keys.ACTION.requests, keys.ACTION.replies, keys.KB_DETECT.requests,
+    keys.KB_DETECT.replies, keys.TRUTH.replies, keys.STATS.requests, keys.STATS.replies)
 
 
 class MissionMetrics:
@@ -80,6 +89,7 @@ class MissionMetrics:
         self.mission_request: MissionRequest | None = None
         self.mission_result: MissionResult | None = None
         self._plans: dict[str, dict[str, PlanResult]] = {}
+        self._executions: dict[str, set[str]] = {}  # agent -> execute request ids
         self._actions: dict[str, ActionRequest] = {}
         self._results: dict[str, ActionResult] = {}
         self._frames: dict[int, Detections] = {}  # by frame stamp
@@ -108,6 +118,8 @@ class MissionMetrics:
                 self.mission_result = message
             case PlanResult():
                 self._plans.setdefault(message.agent, {})[message.request_id] = message
+            case ExecuteRequest():
+                self._executions.setdefault(message.agent, set()).add(message.request_id)
             case ActionRequest():
                 self._actions[message.request_id] = message
             case ActionResult():
@@ -139,15 +151,17 @@ class MissionMetrics:
             return fence.expect_recorded + recorder.sent, recorder.recorded
 
     def agents(self) -> dict[str, AgentMetrics]:
-        """Per arm, as the planner counts them: requests that reached planning (refusals
-        such as a stale revision are not attempts), those without a path, their time."""
+        """Per agent, as the planner counts them: requests that reached planning (refusals
+        such as a stale revision are not attempts), those without a path, their time; and the
+        trajectories the robot was asked to run (a re-sent request counted once)."""
         with self._lock:
             out = {}
             for agent, results in sorted(self._plans.items()):
                 planned = [r for r in results.values() if r.outcome is not Outcome.REJECTED]
                 out[agent] = AgentMetrics(
                     mp_time_s=sum(r.planning_s for r in planned), mp_attempts=len(planned),
-                    mp_failures=sum(r.outcome is not Outcome.SUCCEEDED for r in planned))
+                    mp_failures=sum(r.outcome is not Outcome.SUCCEEDED for r in planned),
+                    motions_executed=len(self._executions.get(agent, ())))
             return out
 
     def handovers(self) -> int:
@@ -221,7 +235,8 @@ def describe(metrics: MissionMetrics) -> str:
     lines.append(f"  handovers {metrics.handovers()}")
     for agent, m in metrics.agents().items():
         lines.append(f"  {agent}: motion planning {m.mp_time_s:.2f} s, {m.mp_attempts} "
-                     f"attempts, {m.mp_failures} failures")
+                     f"attempts, {m.mp_failures} failures, {m.motions_executed} motions "
+                     f"executed ({m.attempts_per_motion:.2f} attempts a motion)")
     seen = metrics.perception()
     if seen.detections:
         lines.append(f"  perception: {seen.detections} detections, error median "

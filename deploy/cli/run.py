@@ -185,8 +185,10 @@ def print_task_summary(r: dict[str, Any]) -> None:
 
 def _print_agents(r: dict[str, Any]) -> None:
     for agent, m in r["agents"].items():
+        motions = m.get("motions_executed", 0)
+        per = f" ({m['mp_attempts'] / motions:.2f} a motion)" if motions else ""
         print(f"  {agent}: motion planning {m['mp_time_s']:.2f} s, {m['mp_attempts']} attempts, "
-              f"{m['mp_failures']} failures")
+              f"{m['mp_failures']} failures, {motions} motions executed{per}")
 
 
 def _print_stack(r: dict[str, Any]) -> None:

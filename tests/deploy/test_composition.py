@@ -54,8 +54,10 @@ def test_in_process_and_stack_make_the_same_decisions(tmp_path: Path) -> None:
     # The same decisions, step by step, and the same geometry behind them.
     assert _actions(tmp_path / "in-process.mcap") == _actions(tmp_path / "stack.mcap")
     assert composed.moves == stacked.moves and composed.alternatives == stacked.alternatives
-    assert {a: (m.mp_attempts, m.mp_failures) for a, m in composed.agents.items()} == \
-        {a: (m.mp_attempts, m.mp_failures) for a, m in stacked.agents.items()}
+    assert {a: (m.mp_attempts, m.mp_failures, m.motions_executed)
+            for a, m in composed.agents.items()} == \
+        {a: (m.mp_attempts, m.mp_failures, m.motions_executed)
+         for a, m in stacked.agents.items()}
     # Each recording re-decides to the end with the other's decisions.
     for path in ("in-process.mcap", "stack.mcap"):
         verdict = redecide(tmp_path / path)

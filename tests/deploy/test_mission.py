@@ -19,6 +19,9 @@ def test_one_disk_needs_a_handover_because_no_arm_reaches_both_side_rods() -> No
                for a in result.alternatives)
     assert result.moves == [{"disk": 1, "from": "A", "to": "C",
                              "agents": ["right_arm", "left_arm"]}]
+    # Both arms moved: the robot was asked for trajectories of each (pick, give; take,
+    # place), at least one per planned motion the hyper-arcs used.
+    assert all(m.motions_executed >= 4 for m in result.agents.values()), result.agents
 
 
 @pytest.mark.slow
@@ -31,7 +34,7 @@ def test_three_disks_end_to_end() -> None:
     assert result.depth == result.optimal_depth + len(result.expansions) == len(result.moves) \
         + len(result.expansions)
     assert all(e["reason"] for e in result.expansions)
-    motions = sum(m.mp_attempts - m.mp_failures for m in result.agents.values())
+    motions = sum(m.motions_executed for m in result.agents.values())
     attempts = sum(m.mp_attempts for m in result.agents.values())
     assert motions > 0 and attempts / motions <= 3
     assert result.perception_error_median_mm < 2.0

@@ -217,9 +217,11 @@ def test_mission_on_the_stack_is_recorded_whole_and_redecided(tmp_path: Path) ->
     assert rebuilt.mission_result is not None and rebuilt.mission_result.report is not None
     assert rebuilt.mission_result.report.depth == report["depth"]
     assert rebuilt.handovers() == report["handovers"] > 0
-    agents = {a: [m.mp_attempts, m.mp_failures] for a, m in rebuilt.agents().items()}
-    assert agents == {a: [m["mp_attempts"], m["mp_failures"]]
+    agents = {a: [m.mp_attempts, m.mp_failures, m.motions_executed]
+              for a, m in rebuilt.agents().items()}
+    assert agents == {a: [m["mp_attempts"], m["mp_failures"], m["motions_executed"]]
                       for a, m in report["agents"].items()}
+    assert all(m["motions_executed"] > 0 for m in report["agents"].values())
     assert rebuilt.perception().error_median_mm == pytest.approx(
         report["perception_error_median_mm"])
     inspect = _eaog("inspect", str(record))
