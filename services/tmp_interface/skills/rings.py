@@ -241,15 +241,18 @@ class RingSkill:
 
     def _reach_rim(self, agent: str, center: Sequence[float], ring: RingShape, theta: float,
                    trial: PlanState) -> tuple[Transform, list[float], list[float]]:
-        """Open the fingers for the ring's wall, and solve the pre-grasp above the rim at
-        ``theta`` and the grasp itself: the grasp pose and both configurations."""
+        """Solve the pre-grasp above the rim at ``theta`` and the grasp itself: the grasp
+        pose and both configurations. The approach runs with the fingers as they are (the
+        robot opens them for the wall at its end, as ``_advance`` and the robot both say), so
+        only the grasp is solved with them open: planning the approach with fingers the
+        robot does not have let it graze a ring held at the handover."""
         grasp = rim_grasp(center, ring.outer_radius, ring.inner_radius, theta,
                           thickness=ring.thickness)
         pre = rim_grasp(center, ring.outer_radius, ring.inner_radius, theta, PREGRASP_DZ,
                         thickness=ring.thickness)
-        trial.gaps[agent] = opening_for_wall(ring.outer_radius - ring.inner_radius)
         q_pre = self.reach.solve(agent, pre, trial, seeds=[trial.arms[agent]], transit=True)
-        return grasp, q_pre, self.reach.solve(agent, grasp, trial, seeds=[q_pre])
+        opening = opening_for_wall(ring.outer_radius - ring.inner_radius)
+        return grasp, q_pre, self.reach.solve(agent, grasp, trial, seeds=[q_pre], gap=opening)
 
 
 def _ring(state: PlanState, obj_id: str) -> RingShape:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import msgspec
 import pytest
@@ -21,6 +22,8 @@ from eaog.protocol.messages import (
     KbUpdate,
     ObjectState,
     Outcome,
+    PlanRequest,
+    PlanResult,
     Pose,
     Vec3,
 )
@@ -41,15 +44,16 @@ class Loop:
     planners: dict[str, MotionPlanner]
 
 
-def _loop(obstacles: list[ObjectState], known: bool = True) -> Iterator[Loop]:
-    """The loop on one disk; ``known=False`` leaves the obstacles out of the KB (the world
-    turns out different from the robot's model of it)."""
-    layout = HanoiLayout(1)
-    stacks = {"A": [1], "B": [], "C": []}
+def _loop(obstacles: list[ObjectState], known: bool = True, disks: int = 1) -> Iterator[Loop]:
+    """The loop on ``disks`` disks on rod A; ``known=False`` leaves the obstacles out of the
+    KB (the world turns out different from the robot's model of it)."""
+    layout = HanoiLayout(disks)
+    stacks = {"A": list(range(disks, 0, -1)), "B": [], "C": []}
     sim = RobotSim(layout, hanoi_objects(layout, stacks), obstacles=obstacles)
     robot = RobotLink(sim)
     kb = KnowledgeBase([*hanoi_objects(layout, stacks), *(obstacles if known else [])],
-                       [Fact("on", ["disk1", "rodA"])], robot.measured_state())
+                       [Fact("on", [f"disk{d}", "rodA"]) for d in stacks["A"]],
+                       robot.measured_state())
     planners = {a: MotionPlanner(a, MotionPlannerConfig()) for a in ARM_AGENTS}
     tmpi = TmpInterface(kb, {a: MirroredPlanner(p, kb) for a, p in planners.items()},
                         robot, TmpConfig(seed=1), layout=layout)
@@ -65,6 +69,12 @@ def _loop(obstacles: list[ObjectState], known: bool = True) -> Iterator[Loop]:
 @pytest.fixture
 def loop() -> Iterator[Loop]:
     yield from _loop([])
+
+
+@pytest.fixture
+def two_disks() -> Iterator[Loop]:
+    """Disk 1 on disk 2: the fingers start open for disk 2, wider than disk 1 needs."""
+    yield from _loop([], disks=2)
 
 
 @pytest.fixture
@@ -138,6 +148,49 @@ def test_a_handover_passes_the_ring_between_the_arms(loop: Loop) -> None:
     assert result.outcome is Outcome.SUCCEEDED, result.detail
     assert loop.sim.holding("left_arm") == "disk1" and loop.sim.holding("right_arm") is None
     assert loop.tmpi.handovers == 1
+
+
+def test_every_motion_is_planned_with_the_fingers_the_robot_has_when_it_starts(
+        two_disks: Loop) -> None:
+    """A pick and a handover of disk 1, the fingers open for disk 2 at first: each executed
+    trajectory that a planner planned was planned with the agent's fingers where the
+    robot's were as it began (the approach runs with them as they are; they open for disk
+    1 at its end). Planning an approach with the fingers already at disk 1's opening let
+    the taker graze the ring in the giver's hand (Hanoi N=8)."""
+    loop = two_disks
+    planned: list[tuple[PlanRequest, PlanResult]] = []
+    executed: list[tuple[ExecuteRequest, dict[str, float]]] = []
+    for wrapper in loop.tmpi.planners.values():
+        def plan(request: PlanRequest, inner: Any = wrapper.plan) -> PlanResult:
+            result = inner(request)
+            planned.append((request, result))
+            return result
+        wrapper.plan = plan  # type: ignore[method-assign]
+
+    def execute(request: ExecuteRequest, inner: Any = loop.tmpi.robot.execute) -> ExecuteAck:
+        states = loop.sim.joint_states()
+        executed.append((request, dict(zip(states.names, states.positions, strict=True))))
+        return inner(request)
+    loop.tmpi.robot.execute = execute
+    assert loop.tmpi.attempt(_request("p1", ActionKind.PICK, "right_arm", object="disk1",
+                                      at="rodA")).outcome is Outcome.SUCCEEDED
+    handover = ActionRequest("h1", 0, "handover", [
+        Action(ActionKind.GIVE, "right_arm", {"object": "disk1", "to": "left_arm"}),
+        Action(ActionKind.TAKE, "left_arm", {"object": "disk1", "from": "right_arm"})])
+    assert loop.tmpi.attempt(handover).outcome is Outcome.SUCCEEDED
+    checked = 0
+    for request, fingers in executed:
+        plan = next((q for q, r in planned if r.trajectory is not None
+                     and r.trajectory.points == request.trajectory.points), None)
+        if plan is None or len(request.trajectory.points) < 2:
+            continue
+        prefix = "r_gripper" if request.agent == "right_arm" else "l_gripper"
+        for name, angle in plan.joints.items():
+            if name.startswith(prefix) and name in fingers:
+                assert angle == pytest.approx(fingers[name], abs=1e-3), \
+                    f"{request.request_id}: planned {name} at {angle}, robot {fingers[name]}"
+        checked += 1
+    assert checked >= 5  # the pick's approach and descent, and the taker's approach
 
 
 def test_an_unknown_obstacle_stops_the_arm_which_backs_off_and_then_goes_around(
