@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Final, Literal
 
+from eaog.deploy import pictures
 from eaog.deploy.bench import write_results
 from eaog.deploy.children import Child
 from eaog.deploy.profile import ROUTER
@@ -133,7 +134,7 @@ def mission(out: Path, name: str, disks: int, seed: int, fault: Fault = "none",
 def faults(disks: int, seed: int, targets: list[str], hung: str | None, after: int,
            out: Path) -> int:
     """One undisturbed mission, one with each target SIGKILLed, one with ``hung``
-    SIGSTOPped; ``faults.json`` and ``faults.md`` in ``out``. Exit code 0 when every mission
+    SIGSTOPped; ``faults.{json,md,png}`` in ``out``. Exit code 0 when every mission
     succeeded with nothing executed twice and nothing lost."""
     plan: list[tuple[Fault, str]] = [("none", ""), *(("kill", t) for t in targets)]
     if hung:
@@ -186,11 +187,36 @@ def _write_faults(rows: list[MissionFigures], disks: int, seed: int, after: int,
     notes = [r for r in rows if r.detail]
     table += [""] + [f"- {r.fault} {r.target}: {r.detail}" for r in notes] if notes else []
     write_results(out, "faults", [asdict(r) for r in rows], preamble, table)
+    _plot_faults(out / "faults.png", rows, disks, seed)
+
+
+def _plot_faults(path: Path, rows: list[MissionFigures], disks: int, seed: int) -> None:
+    """Mission time per fault beside the undisturbed one; a failed or wrong mission in
+    red, each bar labelled with its restarts."""
+    plt = pictures.pyplot()
+    if plt is None:
+        return
+    figure, axes = plt.subplots(figsize=(8.5, 4.2))
+    labels = ["none" if r.fault == "none" else f"{r.fault}\n{r.target}" for r in rows]
+    colours = ["tab:grey" if r.fault == "none" else "tab:blue" if _clean(r) else "tab:red"
+               for r in rows]
+    bars = axes.bar(range(len(rows)), [r.mission_s for r in rows], color=colours)
+    for bar, r in zip(bars, rows, strict=True):
+        axes.annotate(f"{r.restarts} restart{'s' if r.restarts != 1 else ''}",
+                      (bar.get_x() + bar.get_width() / 2, bar.get_height()),
+                      ha="center", va="bottom", fontsize="x-small")
+    axes.axhline(rows[0].mission_s, color="tab:grey", linestyle="--", linewidth=0.8)
+    axes.set_xticks(range(len(rows)), labels, fontsize="x-small", rotation=30, ha="right")
+    axes.set_ylabel("mission [s]")
+    axes.set_title(f"Hanoi N={disks} seed {seed} on the stack, one fault per mission "
+                   "(red: failed, wrong or lost messages)")
+    axes.grid(axis="y", alpha=0.3)
+    pictures.save(plt, figure, path)
 
 
 def delays(link: str, delays_s: list[float], disks: int, seed: int, out: Path) -> int:
     """The mission with ``link`` behind the delay proxy at each one-way delay;
-    ``delay.json`` and ``delay.md`` in ``out``."""
+    ``delay.{json,md,png}`` in ``out``."""
     rows: list[MissionFigures] = []
     for delay in delays_s:
         name = f"delay-{link}-{delay:g}"
@@ -222,12 +248,41 @@ def _write_delays(rows: list[MissionFigures], link: str, disks: int, seed: int,
                      f"{r.mission_s:.1f} | {ratio:.2f} | {r.resent_requests} | "
                      f"{r.differing_answers} | {r.sent} | {r.recorded} |")
     write_results(out, "delay", [asdict(r) for r in rows], preamble, table)
+    _plot_delays(out / "delay.png", [(r.delay_s, r.mission_s, _clean(r)) for r in rows],
+                 f"Hanoi N={disks} seed {seed}, {link} behind the delay proxy (stack)")
+
+
+def _plot_delays(path: Path, points: list[tuple[float, float, bool]], title: str) -> None:
+    """Mission time against the one-way delay, with the ratio to the first row; a mission
+    that failed (or lost messages) as a red cross."""
+    plt = pictures.pyplot()
+    if plt is None:
+        return
+    figure, axes = plt.subplots(figsize=(7.5, 4.2))
+    axes.plot([d for d, _, _ in points], [m for _, m, _ in points], "o-", color="tab:blue")
+    failed = [(d, m) for d, m, ok in points if not ok]
+    if failed:
+        axes.plot(*zip(*failed, strict=True), "x", color="tab:red", markersize=12,
+                  label="failed")
+        axes.legend(fontsize="small")
+    base = points[0][1]
+    for delay, mission_s, _ in points:
+        if base:
+            axes.annotate(f"{mission_s / base:.2f}x", (delay, mission_s),
+                          textcoords="offset points", xytext=(0, 6), ha="center",
+                          fontsize="x-small")
+    axes.set_xlabel("one-way delay [s] (each direction)")
+    axes.set_ylabel("mission [s]")
+    axes.set_title(title)
+    axes.set_ylim(bottom=0)
+    axes.grid(alpha=0.3)
+    pictures.save(plt, figure, path)
 
 
 def two_host_delays(delays_s: list[float], disks: int, seed: int, blackout_s: float,
                     out: Path) -> int:
     """``bench delay --profile two-host``: the mission from the ground station per one-way
-    delay of the ground<->robot link; ``delay-two-host.json`` and ``.md`` in ``out``."""
+    delay of the ground<->robot link; ``delay-two-host.{json,md,png}`` in ``out``."""
     from eaog.deploy import twohost
 
     why = twohost.unavailable()
@@ -263,5 +318,10 @@ def two_host_delays(delays_s: list[float], disks: int, seed: int, blackout_s: fl
             "checks and accounting over the link; ratios to the first row of the same run. "
             "*Missing on the ground*: messages of the robot's recording the ground's lacks.")
         write_results(out, "delay-two-host", rows, preamble, table)
+        _plot_delays(out / "delay-two-host.png",
+                     [(r.delay_s, r.mission_s, r.success and r.final_state_ok
+                       and not r.ground_missing and r.sent == r.recorded) for r in runs],
+                     f"Hanoi N={disks} seed {seed} from a ground station, the link delayed"
+                     + (f", down {blackout_s:g} s mid-mission" if blackout_s else ""))
     return 0 if all(r.success and r.final_state_ok and not r.ground_missing
                     and r.sent == r.recorded for r in runs) else 1

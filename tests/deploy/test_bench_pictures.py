@@ -1,0 +1,48 @@
+"""Each bench draws its picture from its rows: a PNG that opens, of the size drawn, and
+nothing at all (only the tables) when matplotlib is missing."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from PIL import Image
+
+from eaog.deploy import faults
+
+pytest.importorskip("matplotlib")
+
+
+def _row(fault: str, target: str, mission_s: float, success: bool = True,
+         delay_s: float = 0.0) -> faults.MissionFigures:
+    return faults.MissionFigures(fault, target, success, success, wall_s=mission_s + 3,
+                                 mission_s=mission_s, restarts=int(fault != "none"),
+                                 differing_answers=0, resent_requests=0, sent=10,
+                                 recorded=10, delay_s=delay_s)
+
+
+def _opens(path: Path) -> tuple[int, int]:
+    with Image.open(path) as image:
+        image.verify()
+    with Image.open(path) as image:
+        return image.size
+
+
+def test_faults_draws_one_bar_per_mission(tmp_path: Path) -> None:
+    rows = [_row("none", "", 9.0), _row("kill", "robot", 11.0),
+            _row("stop", "motion_planner_right_arm", 30.0, success=False)]
+    faults._plot_faults(tmp_path / "faults.png", rows, disks=3, seed=0)
+    assert _opens(tmp_path / "faults.png") == (935, 462)
+
+
+def test_delay_draws_mission_time_against_the_delay(tmp_path: Path) -> None:
+    points = [(0.0, 9.0, True), (0.5, 100.0, True), (1.0, 190.0, False)]
+    faults._plot_delays(tmp_path / "delay.png", points, "robot behind the proxy")
+    assert _opens(tmp_path / "delay.png") == (825, 462)
+
+
+def test_without_matplotlib_no_picture_is_drawn(tmp_path: Path,
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(faults.pictures, "pyplot", lambda: None)
+    faults._plot_delays(tmp_path / "delay.png", [(0.0, 9.0, True)], "t")
+    assert not (tmp_path / "delay.png").exists()
