@@ -100,14 +100,17 @@ class ArmIK:
               seeds: Sequence[Sequence[float]] = (), restarts: int = 20,
               check: Callable[[list[float]], bool] | None = None, best_of: int = 1,
               pos_tol: float = 0.01, ang_tol: float = 0.05,
-              iterations: int = 100) -> list[float] | None:
+              iterations: int = 100, near: Sequence[float] | None = None
+              ) -> list[float] | None:
         """A joint configuration putting the tool at ``position``/``quaternion``, or None.
 
         ``seeds`` come first, then ``restarts`` uniform random starts, all iterated
         together; converged starts are taken in that order. A solution must be within the
         limits, within ``pos_tol`` (m) and ``ang_tol`` (rad) by pybullet's FK, and pass
         ``check`` (e.g. collision-free). With ``best_of`` > 1 up to that many solutions are
-        collected and the one farthest from the joint limits is returned.
+        collected and the one farthest from the joint limits is returned, or, given
+        ``near``, the one nearest it: the end of a short move (a descent, a lift) must not
+        be a far configuration the arm swings to past what it is reaching for.
         """
         self.calls += 1
         saved = self.robot.get_arm(self.agent)
@@ -143,7 +146,31 @@ class ArmIK:
                 rows = rows[going]
         finally:
             self.robot.set_arm(self.agent, saved)
-        return max(found, key=self.limit_margin) if found else None
+        if not found:
+            return None
+        if near is not None:
+            best = min(found, key=lambda q: self.joint_distance(q, near))
+        else:
+            best = max(found, key=self.limit_margin)
+        anchor = near if near is not None else (given[0] if len(given) else None)
+        return best if anchor is None else self.unwrapped(best, anchor)
+
+    def unwrapped(self, q: Sequence[float], anchor: Sequence[float]) -> list[float]:
+        """``q`` with each continuous joint turned by whole turns to lie within half a turn
+        of ``anchor``: the same pose, without a motion that spins the wrist a full turn (an
+        answer from a random start can be 2 pi away, and the planner would sweep the
+        fingers round through what they reach for)."""
+        out = np.asarray(q, float).copy()
+        near = np.asarray(anchor, float)
+        cont = np.asarray(self._continuous)
+        out[cont] = near[cont] + (out[cont] - near[cont] + np.pi) % (2 * np.pi) - np.pi
+        return [float(v) for v in out]
+
+    def joint_distance(self, a: Sequence[float], b: Sequence[float]) -> float:
+        """Euclidean distance in joint space, continuous joints the short way round."""
+        d = np.asarray(a, float) - np.asarray(b, float)
+        d = np.where(self._continuous, (d + np.pi) % (2 * np.pi) - np.pi, d)
+        return float(np.linalg.norm(d))
 
     def _verified(self, q: list[float], position: list[float], quaternion: list[float],
                   pos_tol: float, ang_tol: float,

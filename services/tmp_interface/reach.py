@@ -140,8 +140,12 @@ class Reach:
         checker, joints = self._sync(agent, state, holding, gap)
         checker.clearance = self.transit_clearance_m if transit else 0.0
         self._kin.set_joint_positions(joints)
+        # A free-space goal is chosen for its room to move; the end of a contact move (a
+        # descent, a lift, a withdrawal) is the answer nearest where the move starts.
+        near = list(seeds[0]) if seeds and not transit else None
         q = self._ik[agent].solve(target[0], target[1], seeds=[list(s) for s in seeds],
-                                  restarts=self.ik_restarts, check=checker.valid, best_of=3)
+                                  restarts=self.ik_restarts, check=checker.valid, best_of=3,
+                                  near=near)
         checker.detach()
         checker.clearance = 0.0
         if q is None:

@@ -139,3 +139,43 @@ def test_rim_grasp_geometry() -> None:
     ring = (center, (0.0, 0.0, 0.0, 1.0))
     back = grasp.compose(tool, grasp.object_in_tool(tool, ring))
     assert np.allclose(back[0], center) and quat_angle(back[1], ring[1]) < 1e-6
+
+
+def test_near_picks_the_answer_nearest_the_start_of_a_short_move(robot: Pr2) -> None:
+    """The end of a descent is the answer next to where it starts, not the one farthest
+    from the limits (which may be the arm folded the other way round the target)."""
+    ik = ArmIK(robot, "right_arm", seed=2)
+    center = LAYOUT.disk_center_on_rod("A", LAYOUT.disks - 1)
+    pre = grasp.rim_grasp(center, LAYOUT.outer_radius(1), LAYOUT.hole_radius, math.pi, 0.05)
+    low = grasp.rim_grasp(center, LAYOUT.outer_radius(1), LAYOUT.hole_radius, math.pi)
+    q_pre = ik.solve(*pre, restarts=20)
+    assert q_pre is not None
+    answers = [ik.solve(*low, seeds=[q_pre], restarts=40, best_of=b, near=q_pre)
+               for b in (3, 6)]
+    farthest = ik.solve(*low, seeds=[q_pre], restarts=40, best_of=6)
+    assert all(q is not None for q in answers) and farthest is not None
+    nearest = [ik.joint_distance(q, q_pre) for q in answers if q is not None]
+    # Collecting more answers can only bring the nearest one closer; the limit-margin
+    # choice among the same six is no nearer than it.
+    assert nearest[1] <= nearest[0] + 1e-9
+    assert nearest[1] <= ik.joint_distance(farthest, q_pre) + 1e-9
+    assert nearest[1] < 0.5  # a 5 cm descent is a small move of the joints
+    # ... and the wrist does not get there the long way round: no whole turns in between.
+    assert all(math.dist(q, q_pre) == pytest.approx(d) for q, d in zip(answers, nearest,
+                                                                      strict=True))
+    for q in answers:
+        assert q is not None
+        reached, _ = fk(robot, "right_arm", q)
+        assert math.dist(reached, low[0]) < 1e-2
+
+
+def test_an_answer_is_turned_to_the_nearest_whole_turn_of_its_seed(robot: Pr2) -> None:
+    ik = ArmIK(robot, "left_arm", seed=0)
+    continuous = [robot.is_continuous(j) for j in robot.arm_joints("left_arm")]
+    assert any(continuous)  # forearm and wrist roll
+    q = list(HOME["left_arm"])
+    spun = [v + 2 * math.pi * (3 if c else 0) for v, c in zip(q, continuous, strict=True)]
+    assert ik.unwrapped(spun, q) == pytest.approx(q)
+    target = fk(robot, "left_arm", q)
+    answer = ik.solve(*target, seeds=[spun], restarts=0)
+    assert answer is not None and math.dist(answer, spun) < 1e-3
