@@ -157,13 +157,18 @@ class ArmIK:
 
     def unwrapped(self, q: Sequence[float], anchor: Sequence[float]) -> list[float]:
         """``q`` with each continuous joint turned by whole turns to lie within half a turn
-        of ``anchor``: the same pose, without a motion that spins the wrist a full turn (an
-        answer from a random start can be 2 pi away, and the planner would sweep the
-        fingers round through what they reach for)."""
+        of ``anchor`` (and within the joint's planning range): the same pose, without a
+        motion that spins the wrist a full turn (answers are wrapped to +-pi, so a wrist
+        near pi would otherwise go round the long way, sweeping the fingers through what
+        they reach for)."""
         out = np.asarray(q, float).copy()
         near = np.asarray(anchor, float)
         cont = np.asarray(self._continuous)
         out[cont] = near[cont] + (out[cont] - near[cont] + np.pi) % (2 * np.pi) - np.pi
+        # Within the planner's two turns (CONTINUOUS_RANGE): past them, a turn back.
+        high = np.asarray(self._upper, float)
+        out = np.where(cont & (out > high), out - 2 * np.pi, out)
+        out = np.where(cont & (out < -high), out + 2 * np.pi, out)
         return [float(v) for v in out]
 
     def joint_distance(self, a: Sequence[float], b: Sequence[float]) -> float:

@@ -34,8 +34,10 @@ HOME: dict[str, tuple[float, ...]] = {
     "right_arm": (-1.7, 1.2, -1.5, -2.0, 0.0, -0.6, 0.0),
     "left_arm": (1.7, 1.2, 1.5, -2.0, 0.0, -0.6, 0.0),
 }
-#: Continuous joints are planned within +-pi.
-CONTINUOUS_RANGE = math.pi
+#: Continuous joints (forearm and wrist roll) are planned within two turns, +-2 pi: a move
+#: that crosses +-pi then goes the short way round (IK answers are turned to the whole turn
+#: of where the move starts) instead of spinning the wrist a full turn back.
+CONTINUOUS_RANGE = 2 * math.pi
 #: Widest fingertip gap (m) and the finger angle that gives it.
 MAX_GRIPPER_GAP = 0.09
 _MAX_FINGER_ANGLE = 0.548

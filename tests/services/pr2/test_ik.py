@@ -174,8 +174,14 @@ def test_an_answer_is_turned_to_the_nearest_whole_turn_of_its_seed(robot: Pr2) -
     continuous = [robot.is_continuous(j) for j in robot.arm_joints("left_arm")]
     assert any(continuous)  # forearm and wrist roll
     q = list(HOME["left_arm"])
-    spun = [v + 2 * math.pi * (3 if c else 0) for v, c in zip(q, continuous, strict=True)]
-    assert ik.unwrapped(spun, q) == pytest.approx(q)
+    turned = [v + (2 * math.pi if c else 0) for v, c in zip(q, continuous, strict=True)]
+    assert ik.unwrapped(turned, q) == pytest.approx(q)
     target = fk(robot, "left_arm", q)
-    answer = ik.solve(*target, seeds=[spun], restarts=0)
-    assert answer is not None and math.dist(answer, spun) < 1e-3
+    # Seeded a turn away, the answer is that turn (answers are wrapped to +-pi first)...
+    answer = ik.solve(*target, seeds=[turned], restarts=0)
+    assert answer is not None and math.dist(answer, turned) < 1e-3
+    # ...but never past the two turns the planner plans within.
+    far = [v + (4 * math.pi if c else 0) for v, c in zip(q, continuous, strict=True)]
+    _, upper = ik.limits
+    assert all(abs(v) <= hi + 1e-9 for v, hi, c in zip(ik.unwrapped(q, far), upper, continuous,
+                                                        strict=True) if c)

@@ -63,7 +63,11 @@ class ArmIK:
         self.index = [self.robot.movable.index(j) for j in arm]
         self.damping = [0.1 if j in arm else 1e6 for j in self.robot.movable]
         self.continuous = [self.robot.is_continuous(j) for j in arm]
-        self.low, self.high = self.robot.limits(agent)
+        low, high = self.robot.limits(agent)
+        # Answers are wrapped to +-pi below, and restarts drawn there too (the planner's
+        # range for continuous joints is wider, two turns).
+        self.low = np.where(self.continuous, -math.pi, low)
+        self.high = np.where(self.continuous, math.pi, high)
         self.rng = np.random.default_rng(seed)
 
     def solve(self, pose: tuple[Vec, Quat], seed: Sequence[float] | None = None,
