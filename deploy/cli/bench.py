@@ -14,18 +14,24 @@ RESULTS = Path("bench-results")
 def add_parser(verbs: Any) -> None:
     bench = verb(verbs, "bench", "measure, and write results to files")
     kinds = bench.add_subparsers(dest="bench_verb", required=True, metavar="BENCH")
-    tp = verb(kinds, "task-planning", "symbolic Hanoi task planning: eaog's staged domain "
-              "beside Fast Downward's optimal search (needs setup.sh --bench)")
-    tp.add_argument("--disks", type=positive, nargs="+", default=list(range(3, 11)),
-                    metavar="N", help="numbers of disks")
-    tp.add_argument("--runs", type=positive, default=3, help="runs per N (medians reported)")
+    tp = verb(kinds, "task-planning", "symbolic task planning, eaog beside Fast Downward "
+              "(needs setup.sh --bench): Hanoi (staged domain, FD optimal) or Habitat (graph, "
+              "FD optimal and satisficing, plan lengths checked)")
+    tp.add_argument("--task", choices=("hanoi", "habitat"), default="hanoi",
+                    help="hanoi: task-planning.*; habitat: task-planning-habitat.*")
+    tp.add_argument("--disks", type=positive, nargs="+", default=None, metavar="N",
+                    help="hanoi: numbers of disks (default: 3 to 10)")
+    tp.add_argument("--sizes", type=habitat_size, nargs="+", default=None, metavar="K",
+                    help="habitat: samples = glassware = K, each 1-6 (default: 1 to 6)")
+    tp.add_argument("--runs", type=positive, default=3,
+                    help="runs per N or K (medians reported)")
     tp.add_argument("--no-fast-downward", action="store_true", help="measure eaog alone")
     tp.add_argument("--fd-timeout", type=float, default=600.0, metavar="S",
-                    help="give Fast Downward up to this long per run")
+                    help="give Fast Downward up to this long per run (habitat: an engine that "
+                    "times out is not tried on larger K)")
     tp.add_argument("--out", type=Path, default=RESULTS,
-                    help="folder for task-planning.json, .md and .png")
-    tp.set_defaults(func=lambda args: _bench().task_planning(
-        args.disks, args.runs, not args.no_fast_downward, args.fd_timeout, args.out))
+                    help="folder for task-planning[-habitat].json, .md and .png")
+    tp.set_defaults(func=_task_planning, check=lambda args: _check_task_planning(tp, args))
     missions = verb(kinds, "hanoi", "Hanoi missions with geometry in the loop (in process, or "
                     "--stack), beside the paper's Table 1")
     missions.add_argument("--disks", type=disks, nargs="+", default=[3, 4, 5], metavar="N",
@@ -126,6 +132,32 @@ def add_parser(verbs: Any) -> None:
         if args.profile == "local" else _faults().two_host_delays(
             args.delays, args.disks, args.seed, args.blackout, args.out),
         check=lambda args: _check_delays(delay, args, most=5.0))
+
+
+def _task_planning(args: argparse.Namespace) -> int:
+    fd = not args.no_fast_downward
+    if args.task == "habitat":
+        return int(_bench().task_planning_habitat(args.sizes or list(range(1, 7)), args.runs,
+                                                  fd, args.fd_timeout, args.out))
+    return int(_bench().task_planning(args.disks or list(range(3, 11)), args.runs, fd,
+                                      args.fd_timeout, args.out))
+
+
+def _check_task_planning(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """--disks is Hanoi's, --sizes Habitat's: the other task's option would be ignored."""
+    wrong = {"hanoi": ("--sizes", args.sizes), "habitat": ("--disks", args.disks)}[args.task]
+    if wrong[1] is not None:
+        parser.error(f"{wrong[0]} is not an option of --task {args.task}")
+    if args.fd_timeout <= 0:
+        parser.error("--fd-timeout must be positive")
+
+
+def habitat_size(text: str) -> int:
+    """K, the samples and the glassware of a Habitat bench row: 1-6, as the graph allows."""
+    value = positive(text)
+    if value > 6:
+        raise argparse.ArgumentTypeError(f"{value} is outside 1..6 (graphs/habitat.toml)")
+    return value
 
 
 def _faults() -> Any:

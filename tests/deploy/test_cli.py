@@ -175,3 +175,17 @@ def test_service_and_up_pass_their_options_through(tmp_path: Path) -> None:
     assert done.returncode == 2 and "invalid choice: 'nope'" in done.stderr
     done = eaog("up", "--profile", str(tmp_path / "missing.toml"))
     assert done.returncode == 2 and "missing.toml" in done.stderr
+
+
+def test_bench_task_planning_habitat_writes_its_three_files(tmp_path: Path) -> None:
+    done = eaog("bench", "task-planning", "--task", "habitat", "--sizes", "1", "--runs", "1",
+                "--out", str(tmp_path))
+    assert done.returncode == 0, done.stderr
+    rows = json.loads((tmp_path / "task-planning-habitat.json").read_text())["rows"]
+    assert [(r["size"], r["eaog_actions"], r["eaog_noop_drives"]) for r in rows] == [(1, 24, 3)]
+    md = (tmp_path / "task-planning-habitat.md").read_text()
+    assert md.startswith("`eaog bench task-planning --task habitat --sizes 1 --runs 1")
+    assert "symbolic (no geometry)" in md and "CPUs" in md and "| 1 | 24 (23) |" in md
+    assert (tmp_path / "task-planning-habitat.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    done = eaog("bench", "task-planning", "--task", "habitat", "--disks", "3")
+    assert done.returncode == 2 and "--disks is not an option of --task habitat" in done.stderr
