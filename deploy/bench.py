@@ -43,6 +43,7 @@ from typing import Any
 
 import msgspec
 
+from eaog.deploy import pictures
 from eaog.graphs.model import HyperArc
 from eaog.graphs.spec import load, resolve_graph
 from eaog.services.task_planner.planner import TaskPlanner
@@ -113,7 +114,7 @@ def task_planning(disk_counts: list[int], runs: int, with_fd: bool, fd_timeout_s
         print(_markdown_row(row), flush=True)
         write_results(out, "task-planning", rows,
                f"`{command}`: medians of {runs} runs, "
-               f"symbolic (no geometry), {_machine()}.\n\n{_NOTES}",
+               f"symbolic (no geometry), {pictures.machine()}.\n\n{_NOTES}",
                [header, "|---|---|---|---|---|---|---|", *(_markdown_row(r) for r in rows)])
         _plot_task_planning(out / "task-planning.png", rows, command)
     print(f"wrote {out / 'task-planning.json'}, {out / 'task-planning.md'} and "
@@ -132,7 +133,7 @@ def write_results(out: Path, stem: str, rows: list[dict[str, Any]], preamble: st
     ``out/STEM.md``."""
     out.mkdir(parents=True, exist_ok=True)
     meta = {"python": platform.python_version(), "machine": platform.machine(),
-            "cpus": _cpu_count(), "note": preamble}
+            "cpus": pictures.cpu_count(), "note": preamble}
     (out / f"{stem}.json").write_text(json.dumps({"meta": meta, **(extra or {}), "rows": rows},
                                                  indent=2) + "\n", encoding="utf-8")
     (out / f"{stem}.md").write_text(preamble + "\n\n" + "\n".join(table) + "\n",
@@ -148,50 +149,10 @@ def _markdown_row(row: dict[str, Any]) -> str:
             f"| {cell('fd_solve_s')} | {cell('fd_total_s')} | {ratio} |")
 
 
-def _cpu_count() -> int:
-    import os
-
-    return len(os.sched_getaffinity(0))
-
-
-def _machine() -> str:
-    """The machine, as a results file names it: CPUs, their model, Python."""
-    model = ""
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = f" ({line.split(':', 1)[1].strip()})"
-                break
-    return (f"{_cpu_count()} CPUs{model}, {platform.python_implementation()} "
-            f"{platform.python_version()}")
-
-
-def _pyplot() -> Any:
-    """matplotlib's pyplot without a display, or None (then a bench writes no picture)."""
-    try:
-        import matplotlib
-    except ImportError:
-        print("no picture: matplotlib is not installed (bash deploy/setup.sh installs it)",
-              file=sys.stderr)
-        return None
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(plt: Any, figure: Any, path: Path) -> None:
-    """Write a bench's picture, the machine named at its foot."""
-    figure.text(0.01, 0.01, _machine(), fontsize="x-small", color="grey")
-    figure.tight_layout(rect=(0, 0.03, 1, 1))
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
-
-
 def _plot_task_planning(path: Path, rows: list[dict[str, Any]], command: str) -> None:
     """Task-planning time against plan length, eaog beside Fast Downward, log-log
     (``eaog bench task-planning``), the command under the title."""
-    plt = _pyplot()
+    plt = pictures.pyplot()
     if plt is None:
         return
     figure, axes = plt.subplots(figsize=(7.5, 4.2))
@@ -211,7 +172,7 @@ def _plot_task_planning(path: Path, rows: list[dict[str, Any]], command: str) ->
                    f"\n`{command}`", fontsize="small")
     axes.legend(fontsize="small")
     axes.grid(which="both", alpha=0.3)
-    _save(plt, figure, path)
+    pictures.save(plt, figure, path)
 
 
 
@@ -368,7 +329,7 @@ def task_planning_habitat(sizes: list[int], runs: int, with_fd: bool, fd_timeout
         print(_habitat_row(row), flush=True)
         write_results(out, "task-planning-habitat", rows,
                       f"`{command}`: medians of {runs} runs, symbolic (no geometry), "
-                      f"{_machine()}.\n\n{_HABITAT_NOTES}",
+                      f"{pictures.machine()}.\n\n{_HABITAT_NOTES}",
                       [*_HABITAT_HEADER, *(_habitat_row(r) for r in rows), "",
                        "Plan lengths (actions; cost = actions - K, eaog's graph cost also counts "
                        "its no-op drives):", "", *_HABITAT_CHECK_HEADER,
@@ -479,7 +440,7 @@ def _habitat_check_row(row: dict[str, Any]) -> str:
 def _plot_task_planning_habitat(path: Path, rows: list[dict[str, Any]], command: str) -> None:
     """Task-planning time against plan length on Habitat, eaog beside Fast Downward's optimal
     and satisficing engines, log-log; a timeout is drawn at the timeout, as an x."""
-    plt = _pyplot()
+    plt = pictures.pyplot()
     if plt is None:
         return
     figure, axes = plt.subplots(figsize=(7.5, 4.6))
@@ -513,7 +474,7 @@ def _plot_task_planning_habitat(path: Path, rows: list[dict[str, Any]], command:
                    f"Downward\n`{command}`", fontsize="small")
     axes.legend(fontsize="x-small")
     axes.grid(which="both", alpha=0.3)
-    _save(plt, figure, path)
+    pictures.save(plt, figure, path)
 
 
 def _timeout_s(error: str) -> float:
@@ -523,7 +484,7 @@ def _timeout_s(error: str) -> float:
 def _plot_hanoi(path: Path, rows: list[dict[str, Any]], mode: str) -> None:
     """Motion-planning time per arm against N, eaog's medians beside the paper's Table 1,
     on a log scale (``eaog bench hanoi``)."""
-    plt = _pyplot()
+    plt = pictures.pyplot()
     if plt is None:
         return
     figure, axes = plt.subplots(figsize=(7.5, 4.2))
@@ -544,12 +505,12 @@ def _plot_hanoi(path: Path, rows: list[dict[str, Any]], mode: str) -> None:
                    f"{' '.join(map(str, rows[0]['seeds']))})")
     axes.legend(fontsize="small")
     axes.grid(which="both", alpha=0.3)
-    _save(plt, figure, path)
+    pictures.save(plt, figure, path)
 
 
 def _plot_stack(path: Path, rows: list[dict[str, Any]], modes: tuple[str, ...]) -> None:
     """Mission wall time per N and mode, bars side by side (``eaog bench stack``)."""
-    plt = _pyplot()
+    plt = pictures.pyplot()
     if plt is None:
         return
     figure, axes = plt.subplots(figsize=(7.5, 4.2))
@@ -563,7 +524,7 @@ def _plot_stack(path: Path, rows: list[dict[str, Any]], modes: tuple[str, ...]) 
                    f"{rows[0]['runs']} runs each")
     axes.legend(fontsize="small")
     axes.grid(axis="y", alpha=0.3)
-    _save(plt, figure, path)
+    pictures.save(plt, figure, path)
 
 
 def hanoi_missions(disk_counts: list[int], seeds: list[int], out: Path,
@@ -626,7 +587,7 @@ def hanoi_missions(disk_counts: list[int], seeds: list[int], out: Path,
         write_results(out, "hanoi", rows,
                f"`eaog bench hanoi --disks {' '.join(map(str, disk_counts))} --seeds "
                f"{' '.join(map(str, seeds))}{' --stack' if stack else ''}`: medians over the "
-               f"seeds, {_machine()}, each mission {where}. d = "
+               f"seeds, {pictures.machine()}, each mission {where}. d = "
                "network depth (the optimum 2^N - 1 in brackets); TP = task planning "
                "(network expansion + Graph Net Search); MP = motion planning (OMPL solve and "
                "path validation, summed over the planner's replies) and attempts (plan "
@@ -656,8 +617,8 @@ def _hanoi_row(row: dict[str, Any]) -> str:
 
 def habitat_missions(seeds: list[int], params: dict[str, int], out: Path) -> int:
     """``eaog bench habitat``: whole Habitat missions (in process), the paper's Table 2
-    columns beside ours, one row per seed and the medians. Writes ``habitat.json`` and
-    ``habitat.md`` to ``out`` after each mission."""
+    columns beside ours, one row per seed and the medians. Writes ``habitat.{json,md,png}``
+    to ``out`` after each mission."""
     from eaog.deploy.mission import run_task
     from eaog.deploy.report import PAPER_TABLE_2, TaskRun
 
@@ -693,8 +654,10 @@ def habitat_missions(seeds: list[int], params: dict[str, int], out: Path) -> int
         print(line, flush=True)
         summary = _habitat_summary(rows, PAPER_TABLE_2, agents)
         write_results(out, "habitat", rows,
-               f"`eaog bench habitat`: Habitat missions with {params or 'the defaults'}, one "
-               f"per seed, in process, {_cpu_count()} CPUs. MP = motion planning (OMPL solve "
+               f"`eaog bench habitat --seeds {' '.join(map(str, seeds))}"
+               + "".join(f" --param {k}={v}" for k, v in params.items())
+               + f"`: Habitat missions with {params or 'the defaults'}, one "
+               f"per seed, in process, {pictures.machine()}. MP = motion planning (OMPL solve "
                "and path validation, summed over each planner's replies) and attempts (plan "
                "requests that reached planning); total = expansion + Graph Net Search + every "
                "agent's MP (what the paper's Table 2 adds up to 505 s); per action = total / "
@@ -702,10 +665,37 @@ def habitat_missions(seeds: list[int], params: dict[str, int], out: Path) -> int
                "and the KB. Paper = Mastrogiovanni & Thomas, Table 2 (means).",
                [*lines, "", _habitat_median_line(summary, PAPER_TABLE_2, agents)],
                {"params": params, "seeds": seeds, "paper": PAPER_TABLE_2, "median": summary})
+        _plot_habitat(out / "habitat.png", summary, PAPER_TABLE_2, agents, len(rows))
     print(_habitat_median_line(_habitat_summary(rows, PAPER_TABLE_2, agents), PAPER_TABLE_2,
                                agents))
-    print(f"wrote {out / 'habitat.json'} and {out / 'habitat.md'}")
+    print(f"wrote {out / 'habitat.json'}, {out / 'habitat.md'} and {out / 'habitat.png'}")
     return 0 if all(r["succeeded"] for r in rows) else 1
+
+
+def _plot_habitat(path: Path, summary: dict[str, Any], paper: dict[str, float],
+                  agents: tuple[str, ...], runs: int) -> None:
+    """The paper's Table 2 components beside eaog's medians, log scale (``bench habitat``)."""
+    plt = pictures.pyplot()
+    if plt is None:
+        return
+    keys = ["expansion_s", "search_s", *(f"{a}_mp_s" for a in agents), "total_s"]
+    labels = ["expansion", "graph search", *(f"{a.replace('_', ' ')} MP" for a in agents),
+              "total"]
+    figure, axes = plt.subplots(figsize=(8.5, 4.2))
+    xs = range(len(keys))
+    floor = 1e-4  # a zero (nothing to plan) drawn at the axis' foot, not lost on a log scale
+    axes.bar([x - 0.2 for x in xs], [max(summary[k], floor) for k in keys], 0.4,
+             label=f"eaog (median of {runs}, in process)")
+    axes.bar([x + 0.2 for x in xs], [paper[k] for k in keys], 0.4, label="paper, Table 2",
+             alpha=0.7)
+    axes.set_yscale("log")
+    axes.set_xticks(list(xs), labels, fontsize="small")
+    axes.set_ylabel("time per mission [s]")
+    axes.set_title(f"Habitat lab: planning time by part ({summary['succeeded']} of {runs} "
+                   "missions right on ground truth)")
+    axes.legend(fontsize="small")
+    axes.grid(axis="y", which="both", alpha=0.3)
+    pictures.save(plt, figure, path)
 
 
 def _habitat_summary(rows: list[dict[str, Any]], paper: dict[str, float],
@@ -737,8 +727,8 @@ def request_reply(calls: int, delays_s: list[float], out: Path) -> int:
     """``eaog bench rpc``: request/reply round trips through a real router on loopback (KbQuery
     -> KbSnapshot, the smallest call of the loop): direct through a router as the stack runs
     it (authentication and ACL on), direct through an open router (the cost of security, as
-    a ratio measured in the same run), and through the delay proxy. Writes ``rpc.json`` and
-    ``rpc.md`` to ``out``."""
+    a ratio measured in the same run), and through the delay proxy. Writes
+    ``rpc.{json,md,png}`` to ``out``."""
     import tempfile
 
     from eaog.deploy.delay_proxy import DelayProxy
@@ -766,15 +756,41 @@ def request_reply(calls: int, delays_s: list[float], out: Path) -> int:
              "|---|---|---|---|---|---|"]
     table += [f"| {r['link']} | {r['calls']} | {r['median_ms']:.2f} | {r['min_ms']:.2f} | "
               f"{r['max_ms']:.2f} | {r['vs_open']:.2f} |" for r in rows]
+    command = f"eaog bench rpc --calls {calls} --delays {' '.join(f'{d:g}' for d in delays_s)}"
     write_results(
-        out, "rpc", rows, "`eaog bench rpc`: KbQuery -> KbSnapshot round trips (Node.call "
+        out, "rpc", rows, f"`{command}`, {pictures.machine()}: KbQuery -> KbSnapshot round "
+        "trips (Node.call "
         "to Node.serve, two sessions in this one process) through a real router on "
         "loopback: as the stack runs it (user/password authentication and the ACL made "
         "from the key table), through the delay proxy adding a one-way delay each way "
         "(fewer calls when delayed), and through an open router; ratios to the open "
         "router's median, from the same run.", table)
+    _plot_rpc(out / "rpc.png", rows, command)
     print("\n".join(table))
     return 0
+
+
+def _plot_rpc(path: Path, rows: list[dict[str, Any]], command: str) -> None:
+    """Median round trip per link with its range, log scale (``eaog bench rpc``)."""
+    plt = pictures.pyplot()
+    if plt is None:
+        return
+    figure, axes = plt.subplots(figsize=(8.5, 4.2))
+    medians = [r["median_ms"] for r in rows]
+    low = [r["median_ms"] - r["min_ms"] for r in rows]
+    high = [r["max_ms"] - r["median_ms"] for r in rows]
+    axes.bar(range(len(rows)), medians, yerr=[low, high], capsize=4, color="tab:blue")
+    for x, median in enumerate(medians):
+        axes.annotate(f"{median:.2f} ms", (x, median), textcoords="offset points",
+                      xytext=(8, 2), fontsize="x-small")
+    axes.set_yscale("log")
+    axes.set_xticks(range(len(rows)), [r["link"].replace(", ", ",\n") for r in rows],
+                    fontsize="x-small")
+    axes.set_ylabel("round trip [ms] (median; bar: min to max)")
+    axes.set_title(f"Request/reply on loopback through the router\n`{command}`",
+                   fontsize="small")
+    axes.grid(axis="y", which="both", alpha=0.3)
+    pictures.save(plt, figure, path)
 
 
 @contextlib.contextmanager
@@ -930,7 +946,7 @@ def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path)
             write_results(out, "stack", rows,
                    f"`eaog bench stack --disks {' '.join(map(str, disk_counts))} --seed {seed} "
                    f"--runs {runs}`: medians of {runs} runs of each mode in turn, "
-                   f"{_machine()}. Mission = the Task Planner's run from first decision to "
+                   f"{pictures.machine()}. Mission = the Task Planner's run from first decision to "
                    "goal; whole run = the command's work: start-up, and for `stack` bringing "
                    "every process up and down. in-process = the profile's services composed "
                    "in one process over the in-process network (no recorder); stack = the "

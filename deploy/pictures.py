@@ -14,6 +14,11 @@ from pathlib import Path
 from typing import Any
 
 
+def cpu_count() -> int:
+    """The CPUs this process may run on (what a 2-core CI machine or a taskset allows)."""
+    return len(os.sched_getaffinity(0))
+
+
 def machine() -> str:
     """The machine, as a results file names it: CPUs, their model, Python."""
     model = ""
@@ -22,7 +27,7 @@ def machine() -> str:
             if line.startswith("model name"):
                 model = f" ({line.split(':', 1)[1].strip()})"
                 break
-    return (f"{len(os.sched_getaffinity(0))} CPUs{model}, {platform.python_implementation()} "
+    return (f"{cpu_count()} CPUs{model}, {platform.python_implementation()} "
             f"{platform.python_version()}")
 
 

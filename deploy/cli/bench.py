@@ -53,7 +53,7 @@ def add_parser(verbs: Any) -> None:
     habitat.add_argument("--param", action="append", type=param, default=[],
                          metavar="NAME=INT", help="a graph parameter (default: the graph's)")
     habitat.add_argument("--out", type=Path, default=RESULTS,
-                         help="folder for habitat.json and habitat.md (rewritten after each "
+                         help="folder for habitat.json, .md and .png (rewritten after each "
                          "mission)")
     habitat.set_defaults(func=lambda args: _bench().habitat_missions(
         args.seeds, dict(args.param), args.out))
@@ -64,7 +64,7 @@ def add_parser(verbs: Any) -> None:
     stack.add_argument("--seed", type=int, default=0, help="the seed of every mission")
     stack.add_argument("--runs", type=positive, default=3, help="runs per mode (medians)")
     stack.add_argument("--out", type=Path, default=RESULTS,
-                       help="folder for stack.json and stack.md (rewritten after each N)")
+                       help="folder for stack.json, .md and .png (rewritten after each N)")
     stack.set_defaults(func=lambda args: _bench().stack_vs_in_process(
         args.disks, args.seed, args.runs, args.out))
     rpc = verb(kinds, "rpc", "request/reply round trips over Zenoh on loopback, direct and "
@@ -73,7 +73,7 @@ def add_parser(verbs: Any) -> None:
                      "link (at most 5 through the proxy)")
     rpc.add_argument("--delays", type=float, nargs="*", default=[0.0, 0.5, 1.0], metavar="S",
                      help="one-way delays to add through the proxy")
-    rpc.add_argument("--out", type=Path, default=RESULTS, help="folder for rpc.json and rpc.md")
+    rpc.add_argument("--out", type=Path, default=RESULTS, help="folder for rpc.json, .md and .png")
     rpc.set_defaults(func=lambda args: _bench().request_reply(args.calls, args.delays,
                                                               args.out),
                      check=lambda args: _check_delays(rpc, args))
@@ -105,7 +105,7 @@ def add_parser(verbs: Any) -> None:
     faults.add_argument("--after", type=positive, default=3, metavar="K",
                         help="do the fault once the run printed its K-th decision")
     faults.add_argument("--out", type=Path, default=RESULTS,
-                        help="folder for faults.json, faults.md and the missions' files")
+                        help="folder for faults.json, .md, .png and the missions' files")
     faults.set_defaults(func=lambda args: _faults().faults(
         args.disks, args.seed, _targets(args.kill), _hung(args.stop), args.after, args.out),
         check=lambda args: _check_targets(faults, args))
@@ -125,7 +125,7 @@ def add_parser(verbs: Any) -> None:
     delay.add_argument("--blackout", type=float, default=0.0, metavar="S",
                        help="two-host: the link is also down this long mid-mission")
     delay.add_argument("--out", type=Path, default=RESULTS,
-                       help="folder for delay.json, delay.md (delay-two-host.*) and the "
+                       help="folder for delay.json, .md, .png (delay-two-host.*) and the "
                        "missions' files")
     delay.set_defaults(func=lambda args: _faults().delays(
         args.link, args.delays, args.disks, args.seed, args.out)

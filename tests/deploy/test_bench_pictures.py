@@ -46,3 +46,24 @@ def test_without_matplotlib_no_picture_is_drawn(tmp_path: Path,
     monkeypatch.setattr(faults.pictures, "pyplot", lambda: None)
     faults._plot_delays(tmp_path / "delay.png", [(0.0, 9.0, True)], "t")
     assert not (tmp_path / "delay.png").exists()
+
+
+def test_rpc_draws_a_bar_per_link(tmp_path: Path) -> None:
+    from eaog.deploy import bench
+
+    rows = [{"link": "direct, open router", "median_ms": 0.2, "min_ms": 0.1, "max_ms": 3.0},
+            {"link": "proxy 1 s one-way", "median_ms": 2004.0, "min_ms": 2003.0,
+             "max_ms": 2006.0}]
+    bench._plot_rpc(tmp_path / "rpc.png", rows, "eaog bench rpc")
+    assert _opens(tmp_path / "rpc.png") == (935, 462)
+
+
+def test_habitat_draws_each_part_beside_the_paper(tmp_path: Path) -> None:
+    from eaog.deploy import bench
+    from eaog.deploy.report import PAPER_TABLE_2
+
+    agents = ("right_arm", "left_arm", "base")
+    summary = {"succeeded": 1, "expansion_s": 0.01, "search_s": 0.002, "right_arm_mp_s": 2.0,
+               "left_arm_mp_s": 0.0, "base_mp_s": 0.5, "total_s": 2.5}
+    bench._plot_habitat(tmp_path / "habitat.png", summary, PAPER_TABLE_2, agents, runs=1)
+    assert _opens(tmp_path / "habitat.png") == (935, 462)
