@@ -28,6 +28,7 @@ from typing import Any, Final, TextIO, cast
 
 import msgspec
 
+from eaog.deploy import pictures
 from eaog.protocol import codec, keys
 from eaog.protocol.keys import Rpc
 from eaog.protocol.messages import Rejected
@@ -449,8 +450,46 @@ def fuzz_stack(per_endpoint: int, out: Path, *, seed: int = 0, task: str = "hano
            f"{WINDOW} with readable ids in flight; then a mission on the same stack.\n\n"
            + verdict, [*table, "", *service_table],
            extra={"summary": summary, "services": services})
-    print(f"wrote {out / 'fuzz.json'} and {out / 'fuzz.md'}")
+    _plot_fuzz(out / "fuzz.png", results, services, per_endpoint, ok)
+    print(f"wrote {out / 'fuzz.json'}, {out / 'fuzz.md'} and {out / 'fuzz.png'}")
     return 0 if ok else 1
+
+
+def _plot_fuzz(path: Path, results: Sequence[KeyResult], services: Sequence[dict[str, Any]],
+               per_endpoint: int, ok: bool) -> None:
+    """Per request key, the payloads sent, those with a readable id and those answered
+    ``Rejected``; beside it, each service's memory before and after."""
+    plt = pictures.pyplot()
+    if plt is None:
+        return
+    figure, (keys_axes, memory) = plt.subplots(1, 2, figsize=(10, 4.6),
+                                               gridspec_kw={"width_ratios": [3, 2]})
+    ys = range(len(results))
+    for offset, attribute, label in ((-0.27, "payloads", "payloads sent"),
+                                     (0.0, "answerable", "with a readable id"),
+                                     (0.27, "rejected_replies", "answered Rejected")):
+        keys_axes.barh([y + offset for y in ys], [getattr(r, attribute) for r in results],
+                       0.27, label=label)
+    keys_axes.set_yticks(list(ys), [r.key.removeprefix("eaog/").removesuffix("/req")
+                                    for r in results], fontsize="x-small")
+    keys_axes.invert_yaxis()
+    keys_axes.set_xlabel("payloads")
+    keys_axes.legend(fontsize="x-small", loc="upper center", bbox_to_anchor=(0.5, -0.12),
+                     ncol=3)
+    named = [s for s in services if s.get("rss_before_mb") is not None
+             and s.get("rss_after_mb") is not None]
+    my = range(len(named))
+    memory.barh([y - 0.2 for y in my], [s["rss_before_mb"] for s in named], 0.4,
+                label="before")
+    memory.barh([y + 0.2 for y in my], [s["rss_after_mb"] for s in named], 0.4, label="after")
+    memory.set_yticks(list(my), [s["service"] for s in named], fontsize="x-small")
+    memory.invert_yaxis()
+    memory.set_xlabel("resident memory [MB]")
+    memory.legend(fontsize="x-small")
+    figure.suptitle(f"eaog bench fuzz --per-endpoint {per_endpoint}: hostile payloads per "
+                    f"request key, then a mission ({'all clean' if ok else 'NOT clean'})",
+                    fontsize="small")
+    pictures.save(plt, figure, path)
 
 
 _COUNTED: Final = ("sent", "received", "decode_errors", "rejected_requests",

@@ -87,7 +87,7 @@ def add_parser(verbs: Any) -> None:
     fuzz.add_argument("--param", action="append", type=param, default=[], metavar="NAME=INT",
                       help="a graph parameter (default: the graph's; hanoi: disks=3)")
     fuzz.add_argument("--out", type=Path, default=RESULTS,
-                      help="folder for fuzz.json, fuzz.md and the stack's recording")
+                      help="folder for fuzz.json, .md, .png and the stack's recording")
     fuzz.set_defaults(func=lambda args: _fuzz().fuzz_stack(
         args.per_endpoint, args.out, seed=args.seed, task=args.task,
         params=dict(args.param)), check=lambda args: _check_task(fuzz, args))

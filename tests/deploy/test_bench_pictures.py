@@ -67,3 +67,16 @@ def test_habitat_draws_each_part_beside_the_paper(tmp_path: Path) -> None:
                "left_arm_mp_s": 0.0, "base_mp_s": 0.5, "total_s": 2.5}
     bench._plot_habitat(tmp_path / "habitat.png", summary, PAPER_TABLE_2, agents, runs=1)
     assert _opens(tmp_path / "habitat.png") == (935, 462)
+
+
+def test_fuzz_draws_each_key_and_each_services_memory(tmp_path: Path) -> None:
+    from eaog.deploy import fuzz
+
+    rows = [fuzz.KeyResult("eaog/kb/query/req", "knowledge_base", "perception", payloads=100,
+                           answerable=85, rejected_replies=85),
+            fuzz.KeyResult("eaog/tmpi/action/req", "tmp_interface", "task_planner",
+                           payloads=100, answerable=85, rejected_replies=80)]
+    services = [{"service": "knowledge_base", "rss_before_mb": 50.0, "rss_after_mb": 52.0},
+                {"service": "router", "rss_before_mb": None, "rss_after_mb": None}]
+    fuzz._plot_fuzz(tmp_path / "fuzz.png", rows, services, per_endpoint=100, ok=False)
+    assert _opens(tmp_path / "fuzz.png") == (1100, 506)
