@@ -60,16 +60,23 @@ def _eaog_in_process(disks: int) -> dict[str, Any]:
 
 
 def _eaog_cli(disks: int) -> float:
-    command = [sys.executable, "-m", "eaog.deploy.cli", "plan", "hanoi", "--task-only",
-               "--disks", str(disks), "--json"]
+    elapsed, result = _timed_plan_cli("hanoi", "--disks", str(disks))
+    if len(result["moves"]) != 2**disks - 1:
+        raise RuntimeError(f"eaog CLI plan for {disks} disks is not optimal")
+    return elapsed
+
+
+def _timed_plan_cli(task: str, *args: str) -> tuple[float, dict[str, Any]]:
+    """The whole ``eaog plan TASK --task-only ... --json`` process: its wall time and its
+    JSON report (a failed command raises, with the end of what it printed)."""
+    command = [sys.executable, "-m", "eaog.deploy.cli", "plan", task, "--task-only", *args,
+               "--json"]
     start = time.perf_counter()
     done = subprocess.run(command, capture_output=True, timeout=600, check=False)
     elapsed = time.perf_counter() - start
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(command)} failed: {done.stderr.decode()[-500:]}")
-    if len(json.loads(done.stdout)["moves"]) != 2**disks - 1:
-        raise RuntimeError(f"eaog CLI plan for {disks} disks is not optimal")
-    return elapsed
+    return elapsed, json.loads(done.stdout)
 
 
 def task_planning(disk_counts: list[int], runs: int, with_fd: bool, fd_timeout_s: float,
@@ -248,14 +255,9 @@ def _eaog_habitat(size: int) -> dict[str, Any]:
 
 
 def _eaog_habitat_cli(size: int, actions: int) -> float:
-    command = [sys.executable, "-m", "eaog.deploy.cli", "plan", "habitat", "--task-only",
-               "--param", f"samples={size}", "--param", f"glassware={size}", "--json"]
-    start = time.perf_counter()
-    done = subprocess.run(command, capture_output=True, timeout=600, check=False)
-    elapsed = time.perf_counter() - start
-    if done.returncode != 0:
-        raise RuntimeError(f"{' '.join(command)} failed: {done.stderr.decode()[-500:]}")
-    if json.loads(done.stdout)["actions_executed"] != actions:
+    elapsed, result = _timed_plan_cli("habitat", "--param", f"samples={size}", "--param",
+                                      f"glassware={size}")
+    if result["actions_executed"] != actions:
         raise RuntimeError(f"eaog CLI's Habitat plan for K={size} differs from in-process")
     return elapsed
 
