@@ -18,8 +18,12 @@ import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
+
+#: A joint value or an array of them.
+Angles = TypeVar("Angles", float, np.ndarray)
 
 #: Damping of the least squares (m or rad): large enough to cross singularities (the PR2's
 #: wrist, a straight elbow) without stalling, small enough to converge in tens of steps.
@@ -163,9 +167,14 @@ class ArmChain:
             largest = np.max(np.abs(step), axis=1, keepdims=True)
             step *= np.minimum(1.0, MAX_STEP_RAD / np.maximum(largest, 1e-12))
             moved = q[rows] + step
-            q[rows] = np.where(continuous, (moved + math.pi) % (2 * math.pi) - math.pi,
-                               np.clip(moved, lower, upper))
+            q[rows] = np.where(continuous, half_turn(moved), np.clip(moved, lower, upper))
         return q, converged, _going(len(q), rows), iterations
+
+
+def half_turn(angle: Angles) -> Angles:
+    """Angles (a number or an array) moved by whole turns into [-pi, pi): what a continuous
+    joint's value, or the difference of two, is worth."""
+    return (angle + math.pi) % (2 * math.pi) - math.pi
 
 
 def _going(size: int, rows: np.ndarray) -> np.ndarray:

@@ -22,7 +22,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import pybullet as p
 
-from eaog.services.pr2.chain import ArmChain
+from eaog.services.pr2.chain import ArmChain, half_turn
 from eaog.services.pr2.model import Pr2, pr2_urdf
 
 Vec3T = tuple[float, float, float]
@@ -164,7 +164,7 @@ class ArmIK:
         out = np.asarray(q, float).copy()
         near = np.asarray(anchor, float)
         cont = np.asarray(self._continuous)
-        out[cont] = near[cont] + (out[cont] - near[cont] + np.pi) % (2 * np.pi) - np.pi
+        out[cont] = near[cont] + half_turn(out[cont] - near[cont])
         # Within the planner's two turns (CONTINUOUS_RANGE): past them, a turn back.
         high = np.asarray(self._upper, float)
         out = np.where(cont & (out > high), out - 2 * np.pi, out)
@@ -174,7 +174,7 @@ class ArmIK:
     def joint_distance(self, a: Sequence[float], b: Sequence[float]) -> float:
         """Euclidean distance in joint space, continuous joints the short way round."""
         d = np.asarray(a, float) - np.asarray(b, float)
-        d = np.where(self._continuous, (d + np.pi) % (2 * np.pi) - np.pi, d)
+        d = np.where(self._continuous, half_turn(d), d)
         return float(np.linalg.norm(d))
 
     def _verified(self, q: list[float], position: list[float], quaternion: list[float],
@@ -198,7 +198,7 @@ class ArmIK:
         out = []
         for v, lo, hi, cont in zip(q, self._lower, self._upper, self._continuous, strict=True):
             if cont:
-                v = (v + math.pi) % (2 * math.pi) - math.pi
+                v = half_turn(v)
             elif not lo - _LIMIT_SLACK <= v <= hi + _LIMIT_SLACK:
                 return None
             out.append(min(max(v, float(lo)), float(hi)))
