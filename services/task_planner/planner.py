@@ -10,7 +10,7 @@ alternative left -> the failure node is reached and the network expands with a n
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any, Protocol
 
 from eaog.graphs.domains import DOMAINS, StagedDomain
@@ -115,8 +115,7 @@ class TaskPlanner:
                 self.report.message = f"gave up at network depth {self.network.depth}"
                 return
             t0 = time.perf_counter()
-            legal = [s for s in domain.candidates(state)
-                     if all(s.binding.get(k) == v for k, v in same.items())]
+            legal = [s for s in domain.candidates(state) if _shares(s.binding, same.items())]
             options = [s for s in legal if s.key not in excluded]
             if not options and carried:
                 back = domain.put_back(state, same)
@@ -155,7 +154,7 @@ class TaskPlanner:
         bindings into a dead end in this state (recorded as alternatives, with the graph)."""
         binding = augmented.binding
         for shared, arcs in dead.items():
-            if not all(binding.get(k) == v for k, v in shared):
+            if not _shares(binding, shared):
                 continue
             for name, graph in arcs.items():
                 arc = augmented.graph.arc(name)
@@ -259,3 +258,8 @@ class TaskPlanner:
         if self.progress is not None:
             self.progress(request, result)
         return result
+
+
+def _shares(binding: Mapping[str, str], values: Iterable[tuple[str, str]]) -> bool:
+    """Whether ``binding`` gives every placeholder of ``values`` the same value."""
+    return all(binding.get(name) == value for name, value in values)
