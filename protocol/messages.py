@@ -338,6 +338,21 @@ class KbUpdateResult(msgspec.Struct, frozen=True, tag="kb_update_result"):
 # --- task planner -> TMP interface ----------------------------------------------------------
 
 
+#: Requests an ``ActionRequest`` may name ahead (more is refused as input).
+MAX_NEXT = 2
+
+
+class NextRequest(msgspec.Struct, frozen=True):
+    """A request the Task Planner will send after the current one: its id and hyper-arc,
+    a hint the TMP Interface grounds and plans while the robot executes the current one.
+    Nothing is ever executed from a hint."""
+
+    request_id: str
+    graph_index: int
+    hyperarc: str
+    actions: list[Action]
+
+
 class ActionRequest(msgspec.Struct, frozen=True, tag="action_request"):
     """Ask the TMP Interface to ground, plan and execute the ordered actions of one
     hyper-arc. Atomic: every action is planned before any is executed."""
@@ -346,6 +361,10 @@ class ActionRequest(msgspec.Struct, frozen=True, tag="action_request"):
     graph_index: int
     hyperarc: str
     actions: list[Action]
+    #: The requests that follow if this one succeeds, in order: the next one, then the one
+    #: the planner turns to should that one be infeasible (a place out of reach, then the
+    #: handover). At most ``MAX_NEXT``.
+    next: list[NextRequest] = []
 
 
 class ActionResult(msgspec.Struct, frozen=True, tag="action_result"):
@@ -404,6 +423,10 @@ class PlanRequest(msgspec.Struct, frozen=True, tag="plan_request"):
     keep_clear: list[str] = []
     #: For the base: what the hands hold, each pose in the base's frame (it moves with it).
     carried: list[AttachedObject] = []
+    #: What the other arm holds when the motion starts (its contacts with that arm's
+    #: gripper are the other arm's business): the plan's state says, not the KB, which has
+    #: not seen the grasps and releases planned before this motion.
+    other_held: str | None = None
 
 
 class Trajectory(msgspec.Struct, frozen=True):

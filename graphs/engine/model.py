@@ -14,6 +14,7 @@ enumerates every solution path, which is exponential in the number of OR branche
 
 from __future__ import annotations
 
+import copy
 import enum
 import heapq
 import math
@@ -257,6 +258,13 @@ class AndOrGraph:
         for consumed in arc.consumes:
             self.nodes[consumed].holds = False
         return self._propagate([arc.parent, *arc.consumes])
+
+    def after_done(self, arc: HyperArc) -> AndOrGraph:
+        """A copy of this graph with ``arc`` done (this one unchanged): where search goes
+        if ``arc`` succeeds, so the next request can be named before the answer comes."""
+        after = copy.deepcopy(self)
+        after.mark_done(after.arcs[arc.index])
+        return after
 
     def mark_infeasible(self, arc: HyperArc, reason: str) -> int:
         """An action of ``arc`` cannot be carried out: search turns to the alternatives."""

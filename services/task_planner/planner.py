@@ -14,16 +14,18 @@ from collections.abc import Callable, Iterable, Mapping
 from typing import Any, Protocol
 
 from eaog.graphs.domains import DOMAINS, StagedDomain
-from eaog.graphs.model import ArcStatus, HyperArc
+from eaog.graphs.model import AndOrGraph, ArcStatus, HyperArc
 from eaog.graphs.network import AugmentedGraph, GraphNetwork
 from eaog.graphs.spec import Instance, Instantiator, LoadedGraph, placeholders
 from eaog.protocol.messages import (
+    MAX_NEXT,
     ActionRequest,
     ActionResult,
     Alternative,
     ExecutedAction,
     Expansion,
     MissionReport,
+    NextRequest,
     Outcome,
     StageRecord,
 )
@@ -70,7 +72,14 @@ class TaskPlanner:
                 raise ValueError(f"unknown domain {domain_name!r}")
             self.domain = DOMAINS[domain_name]
         self.max_depth = max_depth if max_depth is not None else self._default_max_depth()
-        self._requests = 0
+        #: Request ids issued or named so far: an id names one hyper-arc request only, so a
+        #: named request that never comes leaves its id unused, never given to another.
+        self._ids = 0
+        #: What the last successful request named, still to come in this order.
+        self._named: list[NextRequest] = []
+        #: The graph that follows the active one when it reaches its goal, and its index
+        #: (set by the staged loop; None: nothing follows).
+        self._following: Callable[[], tuple[int, AndOrGraph] | None] = lambda: None
 
     def _default_max_depth(self) -> int:
         """A bound on the network's growth: ten times the failure-free depth, plus slack."""
@@ -126,6 +135,7 @@ class TaskPlanner:
                     f" continuing {', '.join(carried)}" if carried else "")
                 return
             stage = options[0]
+            self._following = self._next_stage(domain, state, stage, bool(dead))
             instance = self.instantiator.instantiate(self.params, stage.binding)
             augmented = self._add_graph(instance, stage.binding, carried or None, reason)
             if not carried:
@@ -147,6 +157,23 @@ class TaskPlanner:
                     done.update({a.name: augmented.index for a in augmented.graph.arcs
                                  if a.status is ArcStatus.DONE})
         self.report.success = True
+
+    def _next_stage(self, domain: StagedDomain, state: Any, stage: Any, dead_ends: bool
+                    ) -> Callable[[], tuple[int, AndOrGraph] | None]:
+        """What ``_run_staged`` does once ``stage`` succeeds: the graph of its next stage,
+        as it will add it. Not named when dead ends would strike arcs of that graph first
+        (a put-back left the state as it was)."""
+        def following() -> tuple[int, AndOrGraph] | None:
+            after = domain.advance(state, stage)
+            if domain.goal_reached(after) or (dead_ends and after == state):
+                return None
+            options = domain.candidates(after)
+            if not options:
+                return None
+            instance = self.instantiator.instantiate(self.params, options[0].binding)
+            graph = AndOrGraph(instance.nodes, instance.root, instance.arcs, instance.leaves)
+            return self.network.depth, graph
+        return following
 
     def _strike_dead_ends(self, augmented: AugmentedGraph,
                           dead: Mapping[frozenset[tuple[str, str]], Mapping[str, int]]) -> None:
@@ -247,17 +274,50 @@ class TaskPlanner:
         return False
 
     def _ask(self, augmented: AugmentedGraph, arc: HyperArc) -> ActionResult:
-        self._requests += 1
-        request = ActionRequest(request_id=f"{self.mission}-{self._requests}",
-                                graph_index=augmented.index, hyperarc=arc.name,
-                                actions=list(arc.actions))
+        named = self._named[0] if self._named else None
+        if named is not None and (named.graph_index, named.hyperarc) == (augmented.index,
+                                                                           arc.name):
+            request_id = named.request_id
+            self._named.pop(0)
+        else:
+            request_id = self._new_id()
+            self._named = []
+        request = ActionRequest(request_id=request_id, graph_index=augmented.index,
+                                hyperarc=arc.name, actions=list(arc.actions),
+                                next=self._next_requests(augmented, arc))
         t0 = time.perf_counter()
         result = self.feasibility.attempt(request)
         self.clock.feasibility_s += time.perf_counter() - t0
+        if result.outcome is Outcome.SUCCEEDED:
+            self._named = list(request.next)
         self.report.attempts += 1
         if self.progress is not None:
             self.progress(request, result)
         return result
+
+    def _next_requests(self, augmented: AugmentedGraph, arc: HyperArc) -> list[NextRequest]:
+        """The requests that follow if ``arc`` succeeds (the TMP Interface plans them while
+        the robot executes this one): the next optimal hyper-arc (of this graph, or of the
+        graph that follows when this one reaches its goal), then the one search turns to
+        should that one be infeasible."""
+        t0 = time.perf_counter()
+        index, graph = augmented.index, augmented.graph.after_done(arc)
+        if graph.goal_reached:
+            index, graph = self._following() or (index, graph)
+        named: list[NextRequest] = []
+        for _ in range(MAX_NEXT):
+            following = graph.next_optimal()
+            if following is None:
+                break
+            named.append(NextRequest(self._new_id(), index, following.name,
+                                     list(following.actions)))
+            graph.mark_infeasible(following, "named ahead")
+        self.clock.search_s += time.perf_counter() - t0
+        return named
+
+    def _new_id(self) -> str:
+        self._ids += 1
+        return f"{self.mission}-{self._ids}"
 
 
 def _shares(binding: Mapping[str, str], values: Iterable[tuple[str, str]]) -> bool:

@@ -153,9 +153,10 @@ def test_an_altered_answer_is_caught_at_the_first_request_that_changes(
     assert report.decisions == k + 1
     assert report.mismatch_request == k + 2
     assert report.expected == calls[k + 1][0] and report.got is not None
-    assert report.got != report.expected and report.got.request_id == f"m-{k + 2}"
+    assert report.got != report.expected
     assert report.first_mismatch is not None
-    assert report.first_mismatch.startswith(f"request {k + 2}: the recording has m-{k + 2}")
+    assert report.first_mismatch.startswith(
+        f"request {k + 2}: the recording has {calls[k + 1][0].request_id}")
     assert "diverged: request" in format_redecide(report)
 
 
@@ -183,13 +184,13 @@ def test_asking_fewer_or_more_requests_than_recorded_is_a_mismatch(
     n = len(mission.calls)
     if change == "request dropped":  # the planner will ask request n, which is not there
         del events[-3:-1]
-        expected_text = f"request {n}: the planner asked m-{n}"
+        expected_text = f"request {n}: the planner asked {mission.calls[-1][0].request_id}"
     else:  # the recording says the planner asked once more
         last_request, last_reply = mission.calls[-1]
-        extra = msgspec.structs.replace(last_request, request_id=f"m-{n + 1}")
+        extra = msgspec.structs.replace(last_request, request_id="m-extra")
         events[-1:-1] = [(ACTION_REQ, extra),
                          (ACTION_REP, msgspec.structs.replace(last_reply,
-                                                              request_id=f"m-{n + 1}"))]
+                                                              request_id="m-extra"))]
         expected_text = f"the planner finished after {n} requests; the recording has {n + 1}"
     path = tmp_path / "count.mcap"
     write(path, events)
@@ -253,17 +254,18 @@ def test_a_file_cut_anywhere_is_reported_never_crashes(tmp_path: Path, mission: 
 @pytest.mark.parametrize("late", [False, True])
 def test_a_reply_missing_or_too_late_is_the_timeout_the_planner_met(
         tmp_path: Path, late: bool) -> None:
-    timed_out = "t-4"
-    detail = (f"{ACTION_REQ.key()}: no reply to request {timed_out!r} within 60 s "
-              "(3 attempts)")
+    asked: list[str] = []
 
     def deadline(request: ActionRequest) -> ActionResult | None:
-        if request.request_id != timed_out:
+        asked.append(request.request_id)
+        if len(asked) != 4:  # the fourth request times out
             return None
         return ActionResult(request.request_id, Outcome.FAILED, FailureReason.TIMEOUT,
-                            detail=detail)
+                            detail=f"{ACTION_REQ.key()}: no reply to request "
+                            f"{request.request_id!r} within 60 s (3 attempts)")
 
     recorded = run_mission("t", override=deadline)
+    timed_out = asked[3]
     events = traffic(recorded)
     reply = next(e for e in events if isinstance(e[1], ActionResult)
                  and e[1].request_id == timed_out)

@@ -47,18 +47,20 @@ def _mission(path: Path, feasibility: Recorder, done: list[ActionResult] | None 
 
 
 def test_a_resumed_mission_decides_as_the_uninterrupted_one(tmp_path: Path) -> None:
-    whole = _mission(tmp_path / "whole.jsonl", Recorder()).run()
+    uncut = Recorder()
+    whole = _mission(tmp_path / "whole.jsonl", uncut).run()
+    whole_asked = uncut.asked
     first = Recorder(die_at=9)
     with pytest.raises(Killed):
         _mission(tmp_path / "cut.jsonl", first).run()
     log = MissionJournal(tmp_path / "cut.jsonl").read()
     assert log.began is not None and log.ended is None
     assert len(log.results) == 8 and log.pending is not None
-    assert log.pending.request_id == first.asked[-1] == "m-9"
+    assert log.pending.request_id == first.asked[-1] == whole_asked[8]
     second = Recorder()
     resumed = _mission(tmp_path / "cut.jsonl", second, log.results).run()
     # The new planner asked nothing already answered: the pending request (same id) first.
-    assert second.asked[0] == "m-9" and not set(second.asked) & set(first.asked[:-1])
+    assert second.asked[0] == first.asked[-1] and not set(second.asked) & set(first.asked[:-1])
     assert resumed.success and whole.success
     assert [a.action for a in resumed.actions] == [a.action for a in whole.actions]
     assert resumed.alternatives == whole.alternatives and resumed.stages == whole.stages

@@ -4,12 +4,18 @@ all is feasible, and alternatives then expansions when it is not."""
 from __future__ import annotations
 
 import random
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import pytest
 
-from eaog.graphs.spec import load
-from eaog.protocol.messages import MissionReport
+from eaog.graphs.spec import LoadedGraph, load
+from eaog.protocol.messages import (
+    MAX_NEXT,
+    ActionRequest,
+    ActionResult,
+    MissionReport,
+    Outcome,
+)
 from eaog.services.task_planner.planner import TaskPlanner
 from eaog.services.task_planner.symbolic import FailRule, SymbolicFeasibility
 from tests.conftest import GRAPHS
@@ -129,6 +135,64 @@ def test_the_network_gives_up_at_its_depth_bound() -> None:
     report = TaskPlanner(HANOI, SymbolicFeasibility(rules), {"disks": 2}, max_depth=5).run()
     assert not report.success and report.depth == 5
     assert "gave up" in report.message
+
+
+class _Asked:
+    """Symbolic feasibility that keeps every request and its answer."""
+
+    def __init__(self, inner: SymbolicFeasibility) -> None:
+        self.inner = inner
+        self.log: list[tuple[ActionRequest, ActionResult]] = []
+
+    def attempt(self, request: ActionRequest) -> ActionResult:
+        result = self.inner.attempt(request)
+        self.log.append((request, result))
+        return result
+
+
+@pytest.mark.parametrize(("graph", "parameters", "feasibility"), [
+    (HANOI, {"disks": 4}, lambda: SymbolicFeasibility()),
+    (HANOI, {"disks": 4}, lambda: SymbolicFeasibility(infeasible_prob=0.3, seed=3)),
+    (HANOI, {"disks": 3}, lambda: SymbolicFeasibility([FailRule.parse("place(*)@right_arm")])),
+    (HANOI, {"disks": 2}, lambda: SymbolicFeasibility([
+        FailRule.parse("place(at=rod[BC],*)@right_arm"),
+        FailRule.parse("place(at=rodA,*)@right_arm#0"), FailRule.parse("give(*)@right_arm")])),
+    (HABITAT, {"samples": 2, "glassware": 2}, lambda: SymbolicFeasibility()),
+    (HABITAT, {"samples": 2, "glassware": 2},
+     lambda: SymbolicFeasibility(infeasible_prob=0.2, seed=1)),
+], ids=["hanoi", "hanoi-random-failures", "hanoi-handovers", "hanoi-put-back", "habitat",
+        "habitat-failures"])
+def test_each_request_names_the_ones_that_follow_if_it_succeeds(
+        graph: LoadedGraph, parameters: dict[str, int],
+        feasibility: Callable[[], SymbolicFeasibility]) -> None:
+    """The TMP Interface plans the named requests while the robot executes: after a success
+    the planner must ask exactly the first (id, graph, hyper-arc, actions), and, should that
+    one fail, the second; or have named none."""
+    asked = _Asked(feasibility())
+    report = TaskPlanner(graph, asked, parameters).run()
+    assert report.success, report.message
+    log = asked.log
+    named = seconds = 0
+    for k, (request, result) in enumerate(log[:-1]):
+        if result.outcome is not Outcome.SUCCEEDED or not request.next:
+            continue
+        named += 1
+        assert len(request.next) <= MAX_NEXT
+        for hint, (following, answer) in zip(request.next, log[k + 1:], strict=False):
+            assert (hint.request_id, hint.graph_index, hint.hyperarc, hint.actions) == (
+                following.request_id, following.graph_index, following.hyperarc,
+                following.actions)
+            if answer.outcome is Outcome.SUCCEEDED:
+                break
+            seconds += hint is not request.next[-1]
+    succeeded = sum(r.outcome is Outcome.SUCCEEDED for _, r in log)
+    if not report.alternatives:
+        assert named == succeeded - 1
+    else:  # unnamed: a stage whose graph strikes dead ends first (after a put-back)
+        assert named >= 0.6 * (succeeded - 1)
+        if graph is HANOI:
+            assert seconds  # an infeasible named request, and the one after it named too
+    assert not log[-1][0].next  # the goal follows the last one
 
 
 # --- habitat: an independent simulator decides what is legal --------------------------------
