@@ -76,6 +76,12 @@ class KnowledgeBase:
         #: Detections farther than this from the KB's pose, or less sure, are not applied.
         self.gate_m = 0.01
         self.max_sigma_m = 0.005
+        #: Detections nearer than this to the KB's pose confirm it instead of replacing it
+        #: (a deadband): a ring's fit scatters by a few tenths of a millimetre from frame to
+        #: frame, and a belief rewritten by every frame is a world the TMP Interface could
+        #: never predict, so a hyper-arc planned while the robot executes the one before
+        #: would always be planned again. Well under the planners' 1 mm contact tolerance.
+        self.confirm_m = 0.0005
         self.fixed_categories = frozenset(fixed_categories)
 
     # --- keeping ----------------------------------------------------------------------------
@@ -147,7 +153,8 @@ class KnowledgeBase:
         """Fold perception into the model: a resting object takes the detected horizontal
         position when the detection is sure (sigma) and close to what the KB expects (gate);
         its height stays the one its support implies (a ring cannot float); a held object
-        takes the detected position whole. A detection outside the gate is counted, not
+        takes the detected position whole. A detection within ``confirm_m`` of the belief
+        confirms it and changes nothing. A detection outside the gate is counted, not
         applied: a partly hidden ring can be fitted far off, and one bad fit must not move a
         disk off its rod. Returns the ids of the objects changed."""
         changed: list[ObjectState] = []
@@ -164,7 +171,11 @@ class KnowledgeBase:
                 continue
             # A held object has no support: all of the detection is news (it is how the TMP
             # Interface learns the true grasp); a resting one keeps its support's height.
-            z = d.pose.position.z if current.attached_to is not None else here.z
+            held = current.attached_to is not None
+            dz = d.pose.position.z - here.z if held else 0.0
+            if (dx * dx + dy * dy + dz * dz) ** 0.5 <= self.confirm_m:
+                continue  # confirmed
+            z = d.pose.position.z if held else here.z
             pose = Pose(Vec3(d.pose.position.x, d.pose.position.y, z),
                         current.pose.orientation, current.pose.frame)
             changed.append(msgspec.structs.replace(current, pose=pose))

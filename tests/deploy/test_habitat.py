@@ -56,7 +56,8 @@ def test_habitat_with_one_sample_and_one_glass_on_the_stack(tmp_path: Path) -> N
     # Boxes and glassware seen by the head camera at each area; a part-hidden one may be
     # fitted far off, but what the KB took in is within its gate (1 cm).
     assert r["perception_detections"] > 0 and r["perception_error_median_mm"] < 3.0
-    assert r["perception_accepted_max_mm"] < 10.0
+    worst = r["perception_accepted_max_mm"]  # null: every detection confirmed the belief
+    assert worst is None or worst < 10.0
     assert r["paper"]["total_s"] == 505.0
     assert r["messages"]["sent"] == r["messages"]["recorded"]
     assert "SUCCESS" in done.stdout and "restored" in done.stdout

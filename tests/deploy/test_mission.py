@@ -38,4 +38,6 @@ def test_three_disks_end_to_end() -> None:
     attempts = sum(m.mp_attempts for m in result.agents.values())
     assert motions > 0 and attempts / motions <= 3
     assert result.perception_error_median_mm < 2.0
-    assert result.perception_accepted_max_mm < 5.0  # what entered the world model
+    # What entered the world model (NaN: every detection confirmed the belief within the
+    # KB's 0.5 mm deadband, and none changed it).
+    assert not result.perception_accepted_max_mm >= 5.0

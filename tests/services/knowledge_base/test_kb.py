@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from eaog.protocol.messages import (
@@ -49,10 +50,10 @@ def test_a_retried_update_is_applied_once() -> None:
     assert kb.revision == 1
 
 
-def _seen(x: float, y: float, sigma: float = 0.001) -> Detections:
+def _seen(x: float, y: float, sigma: float = 0.001, frame: int = 2) -> Detections:
     pose = Pose(Vec3(x, y, 0.9))  # the height is ignored: the support decides it
-    return Detections(Stamp(1, 2), "head", [Detection("disk1", "disk", pose, Vec3(0.2, 0.2, 0.03),
-                                                      sigma)])
+    return Detections(Stamp(1, frame), "head",
+                      [Detection("disk1", "disk", pose, Vec3(0.2, 0.2, 0.03), sigma)])
 
 
 def test_perception_moves_resting_objects_within_the_gate_only() -> None:
@@ -65,6 +66,22 @@ def test_perception_moves_resting_objects_within_the_gate_only() -> None:
     assert kb.apply_detections(_seen(before.x, before.y, sigma=0.02)) == []  # unsure
     assert kb.perception_rejected == 2
     assert kb.object("disk1").pose.position == after
+
+
+def test_a_detection_within_the_deadband_confirms_the_belief_and_changes_nothing() -> None:
+    """A fit scattering by tenths of a millimetre must not rewrite the world each frame
+    (the TMP Interface plans the next hyper-arc against the world it predicts)."""
+    kb = _kb()
+    at = kb.object("disk1").pose.position
+    revision = kb.revision
+    assert kb.apply_detections(_seen(at.x + 0.0003, at.y - 0.0003)) == []  # 0.42 mm off
+    assert kb.revision == revision and kb.object("disk1").pose.position == at
+    assert kb.apply_detections(_seen(at.x + 0.0004, at.y - 0.0004, frame=3)) == ["disk1"]
+    held = msgspec.structs.replace(kb.object("disk1"), attached_to="right_arm")
+    kb.update(KbUpdate("grasp", "test", objects=[held]))
+    at = kb.object("disk1").pose.position
+    assert kb.apply_detections(_seen(at.x, at.y, frame=4)) == ["disk1"]  # 0.3 m higher
+    assert kb.object("disk1").pose.position.z == 0.9
 
 
 def test_perception_never_moves_the_map() -> None:
