@@ -96,10 +96,11 @@ class MotionPlanner:
 
     Each request plans in the KB's world changed by the request's ``object_poses``,
     ``joints`` and ``attached`` object; the world is put back afterwards, so requests do not
-    leak into one another. ``request.attached`` alone says what this arm holds: a request
-    planned ahead of execution may start after a release the KB has not seen yet, so the
-    KB's ``attached_to`` this arm is only a pose. An object the KB says the *other* arm holds
-    keeps its contacts with that arm's gripper out of the checks (handovers).
+    leak into one another. The request alone says what the hands hold (``attached`` for this
+    arm, ``other_held`` for the other, whose contacts with what it holds are not
+    collisions): a request planned ahead of execution may start after a grasp or a release
+    the KB has not seen yet, so the KB's ``attached_to`` is only a pose. That also makes the
+    answer a function of the request, so a plan made ahead is the plan asked later.
     """
 
     def __init__(self, agent: str, config: MotionPlannerConfig | None = None) -> None:
@@ -138,7 +139,8 @@ class MotionPlanner:
         return self._stats
 
     def update_world(self, snapshot: KbSnapshot) -> None:
-        """Mirror a KB snapshot: objects, robot joints and who holds what. Bodies are rebuilt
+        """Mirror a KB snapshot: objects and robot joints (who holds what comes with each
+        request). Bodies are rebuilt
         only when the set of objects or their shapes changed; otherwise they are moved.
         Raises ValueError for joints the PR2 does not have."""
         layout = tuple((o.object_id, o.shape) for o in snapshot.objects if o.shape is not None)
@@ -155,9 +157,6 @@ class MotionPlanner:
             if obj.shape is not None:
                 world.set_object_pose(obj.object_id, obj.pose)
         world.set_joints(joints)
-        for obj in snapshot.objects:
-            if obj.shape is not None and obj.attached_to == world.other:
-                world.set_other_held(obj.object_id)
         self.revision = snapshot.revision
 
     # --- planning ---------------------------------------------------------------------------
@@ -235,7 +234,8 @@ class MotionPlanner:
     def _scenario(self, world: ArmChecker, request: PlanRequest) -> Iterator[None]:
         """The KB's world as the request says the motion starts, restored on exit."""
         for object_id in (*request.object_poses, *request.keep_clear,
-                          *([request.attached.object_id] if request.attached else [])):
+                          *([request.attached.object_id] if request.attached else []),
+                          *([request.other_held] if request.other_held else [])):
             if object_id not in world.bodies:
                 raise Refused(FailureReason.UNKNOWN_OBJECT,
                                 f"no object {object_id!r} in the world at KB revision "
@@ -250,6 +250,7 @@ class MotionPlanner:
                             "outside [0, 0.02] (contacts are reported only that far)")
         world.clearance = request.clearance_m
         world.keep_clear = frozenset(request.keep_clear)
+        world.set_other_held(request.other_held)
         try:
             for object_id, pose in request.object_poses.items():
                 world.set_object_pose(object_id, pose)
@@ -265,6 +266,7 @@ class MotionPlanner:
         finally:
             world.clearance = 0.0
             world.keep_clear = frozenset()
+            world.set_other_held(None)
             world.detach()
             world.set_joints(saved_joints)
             for object_id, saved in saved_poses.items():

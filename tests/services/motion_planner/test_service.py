@@ -210,7 +210,7 @@ def test_requests_it_cannot_plan_are_rejected(planner: MotionPlanner) -> None:
             is FailureReason.STALE_REVISION
 
 
-def test_update_world_moves_bodies_and_tracks_who_holds_what() -> None:
+def test_update_world_moves_bodies_and_leaves_who_holds_what_to_the_requests() -> None:
     with MotionPlanner(AGENT) as mp:
         mp.update_world(snapshot(1))
         world = mp.world
@@ -220,10 +220,7 @@ def test_update_world_moves_bodies_and_tracks_who_holds_what() -> None:
         mp.update_world(snapshot(2, moved))
         assert mp.world is world and mp.revision == 2  # same bodies, moved
         assert world.object_pose("disk1")[0] == pytest.approx((0.5, 0.0, 0.9))
-        assert (world.other_held, world.held) == ("disk1", None)
-        mine = [o if o.object_id != "disk1" else msgspec.structs.replace(
-            o, attached_to=AGENT) for o in moved]
-        mp.update_world(snapshot(3, mine))  # only a request's ``attached`` says what it holds
+        # Only a request says what the hands hold (``attached``, ``other_held``).
         assert (world.other_held, world.held) == (None, None)
         mp.update_world(snapshot(4, [o for o in OBJECTS if o.object_id != "disk1"]))
         assert mp.world is not world and "disk1" not in mp.world.bodies  # rebuilt
@@ -236,3 +233,39 @@ def test_config_is_strict() -> None:
         msgspec.json.decode(b'{"planner": "RRTFast"}', type=MotionPlannerConfig)
     with pytest.raises(ValueError, match="no motion planner"):
         MotionPlanner("base")
+
+
+def test_the_request_says_what_the_other_hand_holds() -> None:
+    """Both hands pinch disk 1 in a handover, the right one holding it: its contacts with
+    the left gripper are collisions unless the request says the left hand holds it too
+    (the KB has not seen that grasp when the motion is planned ahead)."""
+    center = grasp.HANDOVER_CENTER
+    squeeze = grasp.closed_gap(OUTER, HOLE) - 0.004
+    left_names = [f"l_{n}" for n in ("shoulder_pan_joint", "shoulder_lift_joint",
+                                      "upper_arm_roll_joint", "elbow_flex_joint",
+                                      "forearm_roll_joint", "wrist_flex_joint",
+                                      "wrist_roll_joint")]
+    with ArmChecker(AGENT, OBJECTS) as ck:
+        ck.set_object_pose("disk1", (center, (0.0, 0.0, 0.0, 1.0)))
+        q_left = ArmIK(ck.robot, "left_arm", seed=9).solve(
+            *grasp.rim_grasp(center, OUTER, HOLE, grasp.HANDOVER_THETA["left_arm"]), best_of=3)
+        q_right = ArmIK(ck.robot, AGENT, seed=10).solve(
+            *grasp.rim_grasp(center, OUTER, HOLE, grasp.HANDOVER_THETA[AGENT]), best_of=3)
+        assert q_left is not None and q_right is not None
+        in_hand = ck.attach("disk1", q_right)
+    fingers = {f"{side}_gripper_{f}_joint": gripper_angle_for_gap(squeeze)
+               for side in "lr" for f in ("l_finger", "r_finger", "l_finger_tip",
+                                          "r_finger_tip")}
+    with MotionPlanner(AGENT) as mp:
+        mp.update_world(snapshot(1))
+        asked = request("handover", q_right, q_right, object_poses={
+            "disk1": pose_from(center, (0.0, 0.0, 0.0, 1.0))},
+            joints={**fingers, **dict(zip(left_names, q_left, strict=True))},
+            attached=AttachedObject("disk1", pose_from(*in_hand)))
+        alone = mp.plan(asked)
+        assert alone.reason is FailureReason.START_IN_COLLISION, alone
+        shared = mp.plan(msgspec.structs.replace(asked, other_held="disk1"))
+        assert shared.outcome is Outcome.SUCCEEDED, shared.detail
+        unknown = mp.plan(msgspec.structs.replace(asked, other_held="disk9"))
+        assert unknown.reason is FailureReason.UNKNOWN_OBJECT
+        assert mp.world is not None and mp.world.other_held is None  # put back after
