@@ -858,10 +858,12 @@ def _round_trips(label: str, port: int, calls: int, access: Any) -> dict[str, An
 def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path) -> int:
     """``eaog bench stack``: the same mission (same N, same seed) in one process and on the
     stack (eight service processes over Zenoh, recorder on), in turn, ``runs`` times each;
-    medians and ratios to in-process. Modes: ``in_process``; ``stack``, the shipped profile
-    (the OS places every process; the TMP Interface plans ahead) brought up by the run and
-    taken down after; ``sequential``, the same with plan-ahead off (``eaog run
-    --sequential``); ``pinned``, the same with every service on CPU 0; ``connect``, the
+    medians and ratios to in-process. Modes: ``in_process`` (the TMP Interface plans each
+    hyper-arc ahead); ``stack``, the shipped profile (the OS places every process; the TMP
+    Interface also plans the hyper-arcs named next while the robot executes) brought up by
+    the run and taken down after; ``hyperarc``, the same planning only each hyper-arc ahead
+    (``eaog run --plan-ahead hyperarc``); ``sequential``, the same with plan-ahead off
+    (``--plan-ahead off``); ``pinned``, the same with every service on CPU 0; ``connect``, the
     shipped stack already up, the run connecting to it (its start and stop not timed). Two
     figures per run: the Task Planner's mission time (first decision to goal) and the whole
     run (the command's work: start-up, and for ``stack`` bringing every process up and
@@ -878,10 +880,11 @@ def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path)
 
     base = load_profile(DEFAULT_PROFILE)
     pinned = tuple(msgspec.structs.replace(s, cpus=(0,)) for s in base.services)
-    modes = ("in_process", "stack", "sequential", "pinned", "connect")
-    header = ("| N | runs ok | mission [s]: in-process / stack / sequential / pinned / connect | "
-              "mission ratio to in-process: stack / sequential / pinned / connect | whole run "
-              "[s]: in-process / stack / connect | same decisions | sent = recorded |")
+    modes = ("in_process", "stack", "hyperarc", "sequential", "pinned", "connect")
+    header = ("| N | runs ok | mission [s]: in-process / stack / hyperarc / sequential / pinned "
+              "/ connect | mission ratio to in-process: stack / hyperarc / sequential / pinned "
+              "/ connect | whole run [s]: in-process / stack / connect | same decisions | "
+              "sent = recorded |")
     lines = [header, "|" + "---|" * 7]
     print(header)
     rows: list[dict[str, Any]] = []
@@ -906,13 +909,14 @@ def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path)
             for k in range(runs):
                 results["in_process"].append(run_hanoi(disks, seed, in_process=True,
                                                        progress=None))
-                for mode, services, sequential in (("stack", base.services, False),
-                                                   ("sequential", base.services, True),
-                                                   ("pinned", pinned, False)):
+                for mode, services, ahead in (("stack", base.services, None),
+                                              ("hyperarc", base.services, "hyperarc"),
+                                              ("sequential", base.services, "off"),
+                                              ("pinned", pinned, None)):
                     results[mode].append(run_hanoi(
                         disks, seed, profile=profile(services), progress=None,
                         record=Path(folder) / f"hanoi{disks}-{mode}-{k}.mcap",
-                        sequential=sequential))
+                        plan_ahead=ahead))
                 spec = profile(base.services)
                 variables = {"disks": str(disks), "seed": str(seed),
                              "record": str(Path(folder) / f"hanoi{disks}-connect-{k}.mcap")}
@@ -951,10 +955,13 @@ def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path)
                    f"{pictures.machine()}. Mission = the Task Planner's run from first decision to "
                    "goal; whole run = the command's work: start-up, and for `stack` bringing "
                    "every process up and down. in-process = the profile's services composed "
-                   "in one process over the in-process network (no recorder); stack = the "
-                   "shipped profile (the OS places every process, the TMP Interface plans "
-                   "ahead), brought up by the run; sequential = the same with plan-ahead off "
-                   "(`eaog run --sequential`); pinned = the same with every service on CPU 0; "
+                   "in one process over the in-process network (no recorder; the TMP "
+                   "Interface plans each hyper-arc ahead); stack = the shipped profile (the OS "
+                   "places every process, the TMP Interface also plans the hyper-arcs named "
+                   "next while the robot executes), brought up by the run; hyperarc = the same "
+                   "planning only each hyper-arc ahead (`eaog run --plan-ahead hyperarc`); "
+                   "sequential = the same with plan-ahead off (`--plan-ahead off`); pinned = "
+                   "the same with every service on CPU 0; "
                    "connect = the shipped stack already up. Same decisions = every run of "
                    "every mode executed the same actions and struck out the same "
                    "alternatives, in the same order.", lines)

@@ -42,8 +42,12 @@ class AgentMetrics(msgspec.Struct):
     mp_failures: int
     #: Trajectories the robot was asked to run for this agent (planned ones, straight
     #: approaches, back-offs): the ratio ``mp_attempts / motions_executed`` is what planning
-    #: cost per motion the robot made, speculative plans sent ahead and failures included.
+    #: cost per motion the robot made, plans sent ahead and failures included.
     motions_executed: int = 0
+    #: Plans made ahead for hyper-arcs that were named next but never asked (the handover
+    #: after a place that turned out feasible): not in the figures above.
+    mp_unasked: int = 0
+    mp_unasked_s: float = 0.0
 
     @property
     def attempts_per_motion(self) -> float:
@@ -153,15 +157,19 @@ class MissionMetrics:
     def agents(self) -> dict[str, AgentMetrics]:
         """Per agent, as the planner counts them: requests that reached planning (refusals
         such as a stale revision are not attempts), those without a path, their time; and the
-        trajectories the robot was asked to run (a re-sent request counted once)."""
+        trajectories the robot was asked to run (a re-sent request counted once). Plans for
+        hyper-arcs that were named next but never asked are counted apart."""
         with self._lock:
             out = {}
             for agent, results in sorted(self._plans.items()):
-                planned = [r for r in results.values() if r.outcome is not Outcome.REJECTED]
+                made = [r for r in results.values() if r.outcome is not Outcome.REJECTED]
+                planned = [r for r in made if r.request_id.split("/", 1)[0] in self._actions]
+                unasked = [r for r in made if r.request_id.split("/", 1)[0] not in self._actions]
                 out[agent] = AgentMetrics(
                     mp_time_s=sum(r.planning_s for r in planned), mp_attempts=len(planned),
                     mp_failures=sum(r.outcome is not Outcome.SUCCEEDED for r in planned),
-                    motions_executed=len(self._executions.get(agent, ())))
+                    motions_executed=len(self._executions.get(agent, ())),
+                    mp_unasked=len(unasked), mp_unasked_s=sum(r.planning_s for r in unasked))
             return out
 
     def handovers(self) -> int:
@@ -236,7 +244,9 @@ def describe(metrics: MissionMetrics) -> str:
     for agent, m in metrics.agents().items():
         lines.append(f"  {agent}: motion planning {m.mp_time_s:.2f} s, {m.mp_attempts} "
                      f"attempts, {m.mp_failures} failures, {m.motions_executed} motions "
-                     f"executed ({m.attempts_per_motion:.2f} attempts a motion)")
+                     f"executed ({m.attempts_per_motion:.2f} attempts a motion)"
+                     + (f"; {m.mp_unasked} planned ahead for hyper-arcs not asked after all "
+                        f"({m.mp_unasked_s:.2f} s)" if m.mp_unasked else ""))
     seen = metrics.perception()
     if seen.detections:
         lines.append(f"  perception: {seen.detections} detections, error median "

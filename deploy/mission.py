@@ -67,6 +67,7 @@ from eaog.protocol.messages import (
     TruthRequest,
 )
 from eaog.services.persist import read_tally
+from eaog.services.tmp_interface import PlanAhead
 from eaog.services.transport import (
     INPROC,
     DeadlineExceeded,
@@ -117,7 +118,7 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
              transport: TransportConfig | None = None,
              snapshots: Path | None = None, foreign: int = 0,
              delays: Mapping[str, float] | None = None,
-             sequential: bool = False) -> HanoiRun | TaskRun:
+             plan_ahead: PlanAhead | None = None) -> HanoiRun | TaskRun:
     """Run one mission of the task (a graph and its scene) and report it. Raises
     FileNotFoundError / ValueError for an unknown task or bad parameters, before anything
     starts. Three ways to have the stack:
@@ -134,9 +135,9 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     ``delays``: one-way delays by service name for the stack brought up (each such service
     reaches the router through a loopback delay proxy).
 
-    ``sequential``: the TMP Interface asks each motion when deciding reaches it instead of
-    planning ahead (the profile's ``{plan_ahead}`` variable; not with ``connect``, where the
-    stack runs as it was started).
+    ``plan_ahead``: how far ahead the TMP Interface plans (``TmpConfig.plan_ahead``; the
+    profile's ``{plan_ahead}`` variable; not with ``connect``, where the stack runs as it
+    was started). By default the profile's on a stack, and ``hyperarc`` in process.
 
     ``foreign``: messages the running stack recorded that none of its processes sent (a
     fuzzer's): the account waits for them too (``recorded == sent + foreign``).
@@ -148,12 +149,18 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     spec = profile if isinstance(profile, ProfileSpec) else load_profile(profile)
     variables = {"task": task_name, "params": format_params(task.params),
                  "seed": str(0 if seed is None else seed)}
-    if sequential:
-        if connect is not None or not any("{plan_ahead}" in arg for s in spec.services
-                                          for arg in s.command):
-            raise StackError("--sequential needs a stack brought up for the run from a "
+    takes_plan_ahead = any("{plan_ahead}" in arg for s in spec.services for arg in s.command)
+    if plan_ahead is not None:
+        if connect is not None or not takes_plan_ahead:
+            raise StackError("--plan-ahead needs a stack brought up for the run from a "
                              "profile whose tmp_interface takes --plan-ahead {plan_ahead}")
-        variables["plan_ahead"] = "off"
+        variables["plan_ahead"] = plan_ahead
+    elif in_process and takes_plan_ahead:
+        # In one process a planner holds the GIL while it plans (OMPL's solve), so planning
+        # the next hyper-arcs while the robot executes only competes with the robot (Hanoi
+        # N=5 seed 0 in process, two runs each: 14.2 and 16.3 s planning each hyper-arc
+        # ahead, 16.2 and 16.5 s planning the next ones too).
+        variables["plan_ahead"] = "hyperarc"
     if "disks" in task.params:  # the profiles' shorthand for Hanoi's parameter
         variables["disks"] = str(task.params["disks"])
     spec = expanded(spec, variables)

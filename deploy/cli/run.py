@@ -6,11 +6,12 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 import msgspec
 
 from eaog.deploy.cli.args import delay, disks, param, port, verb
+from eaog.services.tmp_interface import PlanAhead
 
 
 def add_parser(verbs: Any) -> None:
@@ -51,10 +52,12 @@ def add_parser(verbs: Any) -> None:
                      metavar="SERVICE=SECONDS", help="in the stack brought up, put SERVICE "
                      "behind a loopback link that delays each direction this long, e.g. "
                      "--delay robot=1.0 (repeatable)")
-    run.add_argument("--sequential", action="store_true",
-                     help="the TMP Interface asks each motion when deciding reaches it, "
-                     "instead of sending a hyper-arc's first choices to the planners ahead "
-                     "(the decisions are the same; for comparing both ways)")
+    run.add_argument("--plan-ahead", choices=get_args(PlanAhead),
+                     help="how far ahead of deciding the TMP Interface plans: next (the "
+                     "stack's default) sends a hyper-arc's first choices to the planners "
+                     "before deciding and plans the hyper-arcs named next while the robot "
+                     "executes; hyperarc (the default in process) only the first; off asks "
+                     "each motion when reached. The decisions are the same (for comparing)")
     run.add_argument("--gui", action="store_true",
                      help="show the robot (needs --in-process and a display)")
     run.add_argument("--snapshots", type=Path, metavar="FILE.png",
@@ -122,7 +125,7 @@ def execute(args: argparse.Namespace) -> int:
                           in_process=args.in_process, connect=args.connect, profile=profile,
                           record=args.record, progress=progress, gui=args.gui,
                           snapshots=args.snapshots, transport=transport,
-                          delays=dict(args.delay), sequential=args.sequential)
+                          delays=dict(args.delay), plan_ahead=args.plan_ahead)
     except (StackError, StackFailed, ConnectionError) as error:
         print(f"eaog run: {error}", file=sys.stderr)
         return 1
@@ -169,8 +172,7 @@ def print_task_summary(r: dict[str, Any]) -> None:
         print(f"  perception: {r['perception_detections']} detections, error median "
               f"{r['perception_error_median_mm']:.1f} mm (max "
               f"{r['perception_error_max_mm']:.1f} mm); the KB's gate refused "
-              f"{r['perception_rejected']}, the worst it took in was "
-              f"{r['perception_accepted_max_mm']:.1f} mm off")
+              f"{r['perception_rejected']}, {_taken_in(r)}")
     else:
         print("  perception: no detections of this task's objects")
     for a in r["alternatives"]:
@@ -183,12 +185,23 @@ def print_task_summary(r: dict[str, Any]) -> None:
         print(f"  {r['message']}")
 
 
+def _taken_in(r: dict[str, Any]) -> str:
+    """What perception changed in the world model (within 0.5 mm it only confirms it)."""
+    worst = r["perception_accepted_max_mm"]
+    if worst is None or worst != worst:  # NaN (None once through JSON)
+        return "every other detection confirmed the belief (within the KB's 0.5 mm deadband)"
+    return f"the worst it took in was {worst:.1f} mm off"
+
+
 def _print_agents(r: dict[str, Any]) -> None:
     for agent, m in r["agents"].items():
         motions = m.get("motions_executed", 0)
         per = f" ({m['mp_attempts'] / motions:.2f} a motion)" if motions else ""
+        unasked = m.get("mp_unasked", 0)
+        ahead = (f"; {unasked} planned ahead for hyper-arcs not asked after all "
+                 f"({m.get('mp_unasked_s', 0.0):.2f} s)") if unasked else ""
         print(f"  {agent}: motion planning {m['mp_time_s']:.2f} s, {m['mp_attempts']} attempts, "
-              f"{m['mp_failures']} failures, {motions} motions executed{per}")
+              f"{m['mp_failures']} failures, {motions} motions executed{per}{ahead}")
 
 
 def _print_stack(r: dict[str, Any]) -> None:
@@ -217,9 +230,8 @@ def print_summary(r: dict[str, Any]) -> None:
     print(f"  perception: {r['perception_detections']} detections of disks and rods, error "
           f"median {r['perception_error_median_mm']:.1f} mm (mean "
           f"{r['perception_error_mm']:.1f} mm, max {r['perception_error_max_mm']:.1f} mm); "
-          f"the KB's gate refused {r['perception_rejected']}, the worst it took in was "
-          f"{r['perception_accepted_max_mm']:.1f} mm off (rods are the fixed map: measured, "
-          f"never moved)")
+          f"the KB's gate refused {r['perception_rejected']}, {_taken_in(r)} (rods are the "
+          "fixed map: measured, never moved)")
     _print_stack(r)
     for e in r["expansions"]:
         print(f"  expansion after graph {e['failed_graph']}: {e['reason']}")

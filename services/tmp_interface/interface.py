@@ -20,6 +20,8 @@ Calls: ``eaog/kb/query``, ``eaog/kb/update``, ``eaog/mp/{agent}/plan``,
 
 from __future__ import annotations
 
+import logging
+import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor, wait
@@ -32,6 +34,7 @@ import numpy as np
 
 from eaog.graphs.scene import Scene
 from eaog.protocol.messages import (
+    MAX_NEXT,
     Action,
     ActionKind,
     ActionRequest,
@@ -49,6 +52,7 @@ from eaog.protocol.messages import (
     KbSnapshot,
     KbUpdate,
     KbUpdateResult,
+    NextRequest,
     ObjectState,
     Outcome,
     PlanRequest,
@@ -60,6 +64,7 @@ from eaog.services.failure import Refused
 from eaog.services.pr2.grasp import compose, grip_width, invert
 from eaog.services.pr2.model import ARM_AGENTS, BASE_JOINTS, gap_for_gripper_angle, prefix
 from eaog.services.pr2.scene import HanoiLayout, pose_from
+from eaog.services.tmp_interface import PlanAhead
 from eaog.services.tmp_interface.reach import Reach
 from eaog.services.tmp_interface.skills import Skill
 from eaog.services.tmp_interface.skills.devices import DeviceSkill
@@ -67,6 +72,8 @@ from eaog.services.tmp_interface.skills.navigate import BASE, NavigateSkill
 from eaog.services.tmp_interface.skills.objects import ObjectSkill
 from eaog.services.tmp_interface.skills.rings import RingSkill
 from eaog.services.tmp_interface.state import DeviceStep, Held, Motion, PlanState, Step
+
+_log = logging.getLogger("eaog.tmp_interface")
 
 #: Facts about where movable objects are: rewritten from the executed world after each
 #: hyper-arc (the devices' own facts, such as ``sterilised``, are theirs to write).
@@ -109,9 +116,11 @@ class TmpConfig(msgspec.Struct, forbid_unknown_fields=True):
     #: it reported the TMP Interface waits before the action fails (s).
     device_poll_s: float = 0.05
     device_grace_s: float = 10.0
-    #: Ground the hyper-arc's first choices and send their motions to the planners before
-    #: deciding in order (see ``TmpInterface``); off: each motion is asked when reached.
-    plan_ahead: bool = True
+    #: ``hyperarc``: ground the hyper-arc's first choices and send their motions to the
+    #: planners before deciding in order; ``next``: and do the same for the requests the
+    #: Task Planner names next while the robot executes (see ``TmpInterface``); ``off``:
+    #: each motion is asked when reached. The decisions are the same.
+    plan_ahead: PlanAhead = "next"
 
 
 @dataclass
@@ -140,6 +149,18 @@ class TmpInterface:
     hyper-arc (``Reach``), motion plans only on the request and its seed, so the decisions
     are those of the sequential order; a first choice that fails costs the planning sent
     ahead after it, nothing else.
+
+    The next hyper-arcs, too: a request names those the Task Planner will send if it
+    succeeds (``ActionRequest.next``: the next, and the one after it should that one be
+    infeasible). Once the request is planned, they are grounded the same way, in a thread
+    of its own, in the world the plan predicts, and their motions are sent to the planners
+    while the robot executes and perception looks. When one comes,
+    the world it starts from is that prediction after nearly every hyper-arc (the robot
+    ends where it was sent, and the KB keeps a belief its detections confirm), so its
+    questions are those asked ahead and their answers are taken; where anything differs,
+    the requests differ and are asked anew. A planning request's answer depends on the
+    request alone (the planner's KB revision is not part of it), which is what makes an
+    answer planned ahead the one asked later.
     """
 
     def __init__(self, kb: KnowledgeBase, planners: Mapping[str, MotionPlanning], robot: Robot,
@@ -164,7 +185,16 @@ class TmpInterface:
             skills += [ObjectSkill(self.reach, scene, self.config.home_after_place),
                        NavigateSkill(self.reach, scene), DeviceSkill(scene)]
         self.skills = skills
-        self._ahead = _PlanAhead(self.planners) if self.config.plan_ahead else None
+        self._ahead = _PlanAhead(self.planners) if self.config.plan_ahead != "off" else None
+        #: The next hyper-arcs grounded while this one executes: the thread, what stops it,
+        #: the requests not yet asked and the world they were grounded in.
+        self._next: tuple[threading.Thread, threading.Event, list[NextRequest],
+                          PlanState] | None = None
+        #: The world as the last hyper-arc left it, as far as the TMP Interface knows: the
+        #: next one starts from the KB's, with this one's values where they agree.
+        self._world: PlanState | None = None
+        self.planned_while_executing = 0  # hyper-arcs grounded while the one before ran...
+        self.taken_as_planned = 0  # ...and those that came as named, in the world predicted
         self.handovers = 0
         self.ik_failures = 0
         self.back_offs = 0
@@ -173,6 +203,7 @@ class TmpInterface:
         self.device_cycles = 0
 
     def close(self) -> None:
+        self._join_next(None, None)
         if self._ahead is not None:
             self._ahead.close()
         self.reach.close()
@@ -183,10 +214,13 @@ class TmpInterface:
         """Ground and plan every action of the hyper-arc, then execute them (a retried
         request id is answered from the node's reply cache and never reaches this)."""
         snapshot = self.kb.snapshot()
-        self.reach.mirror(snapshot)
-        self.reach.forget()
         state = PlanState.from_snapshot(snapshot, self.joint_names, self._initial_gaps(snapshot))
         self._adopt_held(snapshot, state)
+        if self._world is not None:
+            state.take_round_off_from(self._world)
+        self._join_next(request, state)
+        self.reach.mirror(snapshot)
+        self.reach.forget()
         executed = state.copy()  # advanced step by step as the robot acknowledges them
         self._planning_s, self._attempts = 0.0, 0
         try:
@@ -199,7 +233,18 @@ class TmpInterface:
                                 self._attempts)
         finally:
             if self._ahead is not None:
-                self._ahead.settle()
+                self._ahead.settle(request.request_id)
+        if self._next is not None:  # named after one this request follows: the world moves
+            self._forget_named()
+        if self._ahead is not None and request.next and self.config.plan_ahead == "next":
+            # The world as executing every step will leave it (the skills' own view of a
+            # placement may differ from it in the last bits).
+            predicted = executed.copy()
+            for step in steps:
+                if isinstance(step, Motion):
+                    self._advance(predicted, step)
+            self._carry_held(predicted)
+            self._ground_next(request.next, predicted, snapshot.revision)
         for k, step in enumerate(steps):
             step_id = f"{request.request_id}/x{k}"
             if isinstance(step, DeviceStep):
@@ -368,12 +413,70 @@ class TmpInterface:
 
     # --- planning and bookkeeping -----------------------------------------------------------
 
-    def _send_ahead(self, request: ActionRequest, state: PlanState, revision: int) -> None:
+    def _ground_next(self, following: Sequence[NextRequest], predicted: PlanState,
+                     revision: int) -> None:
+        """Ground and send ahead, in a thread, the hyper-arcs the Task Planner names next,
+        in the world this one's plan predicts (see the class docstring)."""
+        stop = threading.Event()
+        named = list(following[:MAX_NEXT])
+
+        def ground() -> None:
+            for hint in named:
+                request = ActionRequest(hint.request_id, hint.graph_index, hint.hyperarc,
+                                        hint.actions)
+                try:
+                    self._send_ahead(request, predicted.copy(), revision, stop)
+                except Exception:  # a hint gone wrong costs its planning, never the mission
+                    _log.exception("grounding %s ahead failed", hint.request_id)
+
+        thread = threading.Thread(target=ground, name="tmpi-next", daemon=True)
+        self._next = (thread, stop, named, predicted)
+        self.planned_while_executing += len(named)
+        thread.start()
+
+    def _join_next(self, request: ActionRequest | None, state: PlanState | None) -> None:
+        """Before ``request`` touches ``Reach``: wait for the grounding done ahead, stopped
+        first when ``request`` is none of those named, and drop what was sent ahead when
+        the world is not the one it was grounded in (those requests can no longer be
+        asked, and would only hold up the planners)."""
+        if self._next is None:
+            return
+        thread, stop, named, world = self._next
+        self._next = None
+        position = None if request is None else next(
+            (k for k, hint in enumerate(named) if (
+                hint.request_id, hint.graph_index, hint.hyperarc, hint.actions) == (
+                request.request_id, request.graph_index, request.hyperarc, request.actions)),
+            None)
+        if position is None:
+            stop.set()
+        thread.join()
+        if position is not None and state is not None:
+            state.take_round_off_from(world)  # e.g. a joint measured 1e-18 off its goal
+            if world.same_world(state):
+                self.taken_as_planned += 1
+                rest = named[position + 1:]  # asked if this one turns out infeasible
+                self._next = (thread, stop, rest, world) if rest else None
+                return
+        self._forget_named()
+
+    def _forget_named(self) -> None:
+        """Drop what was sent ahead for requests named earlier (they can no longer come in
+        the world they were planned for)."""
+        self._next = None
+        if self._ahead is not None:
+            self._ahead.drop()
+
+    def _send_ahead(self, request: ActionRequest, state: PlanState, revision: int,
+                    stop: threading.Event | None = None) -> None:
         """Ground the hyper-arc along its first choices and send each motion to its planner
         as soon as its action is grounded (see the class docstring). Stops where a first
-        choice cannot be grounded; what it grounds, ``Reach`` remembers."""
+        choice cannot be grounded, or when ``stop`` is set; what it grounds, ``Reach``
+        remembers."""
         assert self._ahead is not None
         for index, action in enumerate(request.actions):
+            if stop is not None and stop.is_set():
+                return
             try:
                 candidates = self._skill(action, state).candidates(
                     action, state, request.actions[index + 1:])
@@ -422,7 +525,7 @@ class TmpInterface:
                               attempts=0, detail=f"no motion planner for {agent} (is "
                               f"'motion_planner --agent {agent}' in the stack?)")
         joints, poses = state.overrides(agent)
-        attached, carried = None, []
+        attached, carried, other_held = None, [], None
         if agent == BASE:
             for arm, in_hand in state.held.items():
                 tool = self.reach.tool(arm, state.arms[arm], state.base)
@@ -435,6 +538,8 @@ class TmpInterface:
             if held is not None:
                 attached = AttachedObject(held.object_id, pose_from(*held.tool_t_object))
                 poses.pop(held.object_id, None)
+            other = state.held.get(next(a for a in ARM_AGENTS if a != agent))
+            other_held = None if other is None else other.object_id
         return PlanRequest(
             request_id=plan_id, agent=agent, start=start, goal=JointGoal(list(motion.goal)),
             planner=self.config.planner, time_limit_s=self.config.time_limit_s,
@@ -442,7 +547,7 @@ class TmpInterface:
             seed=self.config.seed + int(plan_id.rsplit("/m", 1)[1]),
             object_poses=poses, joints=joints,
             clearance_m=(self.config.transit_clearance_m if motion.transit or motion.clear_of
-                         else 0.0), keep_clear=list(motion.clear_of))
+                         else 0.0), keep_clear=list(motion.clear_of), other_held=other_held)
 
     def _advance(self, state: PlanState, motion: Motion) -> None:
         """The world after ``motion`` and its gripper command."""
@@ -468,6 +573,12 @@ class TmpInterface:
             state.held.pop(agent, None)
             if motion.gap is not None:
                 state.gaps[agent] = motion.gap
+
+    def _carry_held(self, world: PlanState) -> None:
+        """Put every held object where its hand is now."""
+        for agent, held in world.held.items():
+            tool = self.reach.tool(agent, world.arms[agent], world.base)
+            world.poses[held.object_id] = compose(tool, held.tool_t_object)
 
     def _initial_gaps(self, snapshot: KbSnapshot) -> dict[str, float]:
         """Finger gaps as measured (inverse of ``gripper_angle_for_gap``)."""
@@ -502,10 +613,7 @@ class TmpInterface:
         for agent in ARM_AGENTS:  # an arm stopped short of its goal: held objects with it
             world.arms[agent] = [joints.get(n, v) for n, v in
                                  zip(self.joint_names[agent], world.arms[agent], strict=True)]
-            held = world.held.get(agent)
-            if held is not None:
-                tool = self.reach.tool(agent, world.arms[agent], world.base)
-                world.poses[held.object_id] = compose(tool, held.tool_t_object)
+        self._carry_held(world)
         movable = {o.object_id for o in snapshot.objects if self._covered(o)}
         objects = [msgspec.structs.replace(obj, pose=pose_from(*world.poses[obj.object_id]),
                                            attached_to=world.holder_of(obj.object_id))
@@ -519,6 +627,7 @@ class TmpInterface:
         self.kb.update(KbUpdate(request_id=f"{request_id}/kb",
                                 source="tmp_interface", remove_facts=old, add_facts=new,
                                 objects=objects, robot=measured))
+        self._world = world.copy()
         if look and self.after_execution is not None:
             self.after_execution()
 
@@ -532,36 +641,59 @@ class _PlanAhead:
         self._planners = planners
         self._pools = {agent: ThreadPoolExecutor(1, thread_name_prefix=f"ahead-{agent}")
                        for agent in planners}
-        self._sent: dict[bytes, Future[PlanResult]] = {}
+        #: By question (``_key``): the hyper-arc request it was sent for, and its answer.
+        self._sent: dict[bytes, tuple[str, Future[PlanResult]]] = {}
         self.sent = 0  # requests sent ahead...
         self.used = 0  # ...and those whose answer was used
 
     def send(self, request: PlanRequest) -> None:
-        key = msgspec.json.encode(request)
+        key = _key(request)
         if key not in self._sent:
-            self._sent[key] = self._pools[request.agent].submit(
-                self._planners[request.agent].plan, request)
+            self._sent[key] = (_hyperarc_of(request.request_id), self._pools[
+                request.agent].submit(self._planners[request.agent].plan, request))
             self.sent += 1
 
     def plan(self, request: PlanRequest) -> PlanResult:
         """The answer to ``request``: the one sent ahead if it was, else asked now (after
         what is sent ahead to that agent, which its planner is busy with anyway)."""
-        sent = self._sent.pop(msgspec.json.encode(request), None)
+        sent = self._sent.pop(_key(request), None)
         if sent is not None:
             self.used += 1
-            return sent.result()
+            return sent[1].result()
         return self._pools[request.agent].submit(self._planners[request.agent].plan,
                                                  request).result()
 
-    def settle(self) -> None:
-        """Wait out what was sent ahead and not used (a failed first choice's later
-        motions), so that nothing of this hyper-arc is still planning during the next."""
-        wait(list(self._sent.values()))  # an unused answer's failure is no one's business
+    def settle(self, request_id: str) -> None:
+        """Wait out what was sent ahead for hyper-arc ``request_id`` and not used (a failed
+        first choice's later motions), so that none of it is still planning during the
+        next; what was sent for the requests named after it stays."""
+        mine = [key for key, (owner, _) in self._sent.items() if owner == request_id]
+        wait([self._sent[key][1] for key in mine])  # an unused answer is no one's business
+        for key in mine:
+            del self._sent[key]
+
+    def drop(self) -> None:
+        """Forget all that was sent ahead: what has not started is never asked; what has
+        runs out in its planner (the answer is thrown away)."""
+        for _, future in self._sent.values():
+            future.cancel()
         self._sent.clear()
 
     def close(self) -> None:
         for pool in self._pools.values():
             pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _key(request: PlanRequest) -> bytes:
+    """What makes two plan requests the same question: all but the KB revision they name,
+    which only says how recent a mirror the planner must have (every pose and joint the
+    motion depends on is in the request)."""
+    return msgspec.json.encode(msgspec.structs.replace(request, kb_revision=0))
+
+
+def _hyperarc_of(plan_id: str) -> str:
+    """The hyper-arc request a plan request's id belongs to (``_plan_id``)."""
+    return plan_id.split("/", 1)[0]
 
 
 def _plan_id(request_id: str, branch: str, index: int, candidate: int, motion: int) -> str:

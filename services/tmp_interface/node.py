@@ -22,7 +22,7 @@ import itertools
 import secrets
 import threading
 from collections.abc import Callable
-from typing import Final
+from typing import Final, get_args
 
 import msgspec
 
@@ -51,6 +51,7 @@ from eaog.protocol.messages import (
 )
 from eaog.services.pr2.scene import PR2Task, rod_layout
 from eaog.services.program import Program
+from eaog.services.tmp_interface import PlanAhead
 from eaog.services.tmp_interface.interface import TmpConfig, TmpInterface
 from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
 
@@ -204,16 +205,17 @@ def run(config: TmpNodeConfig, transport: TransportConfig, stop: threading.Event
 def _arguments(parser: argparse.ArgumentParser) -> None:
     add_task_arguments(parser)
     parser.add_argument("--seed", type=int, default=0, help="seed of IK restarts and planners")
-    parser.add_argument("--plan-ahead", choices=("on", "off"), default="on",
-                        help="send a hyper-arc's first-choice motions to the planners before "
-                        "deciding in order (on, the default), or ask each motion when "
-                        "reached (off); the decisions are the same")
+    parser.add_argument("--plan-ahead", choices=get_args(PlanAhead), default="next",
+                        help="hyperarc: send a hyper-arc's first-choice motions to the "
+                        "planners before deciding in order; next (the default): and plan the "
+                        "hyper-arcs the Task Planner names next while the robot executes; "
+                        "off: ask each motion when reached. The decisions are the same")
 
 
 def _configure(args: argparse.Namespace) -> TmpNodeConfig:
     task, params = task_choice(args)
     return TmpNodeConfig(task=task, params=params,
-                         tmp=TmpConfig(seed=args.seed, plan_ahead=args.plan_ahead == "on"))
+                         tmp=TmpConfig(seed=args.seed, plan_ahead=args.plan_ahead))
 
 
 PROGRAM = Program(

@@ -4,11 +4,16 @@ IK solution for a tool pose, in the world as a hyper-arc leaves it (``PlanState`
 One kinematics client (no collisions: IK and forward kinematics) and one collision world
 per arm, mirrored from the KB's objects and set to the planned state before every solve.
 The base stands where the state says, so arms reach from wherever a drive left them.
+The clients hold state between calls, so each call holds a lock: the next hyper-arc is
+grounded in a thread of its own while the robot executes the current one. Forward
+kinematics has a client of its own, so that following the executed motions never waits for
+an IK solve of the next hyper-arc.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
 
 import numpy as np
@@ -36,41 +41,54 @@ class Reach:
         self.transit_clearance_m = transit_clearance_m
         self._client = connect()
         self._kin = Pr2(self._client, self_collision=False)
+        self._fk_client = connect()
+        self._fk = Pr2(self._fk_client, self_collision=False)
+        self._fk_lock = threading.Lock()
         self._ik = {a: ArmIK(self._kin, a, seed=seed + i) for i, a in enumerate(ARM_AGENTS)}
         self.joint_names = {a: self._kin.arm_joint_names(a) for a in ARM_AGENTS}
         self._layout: tuple[object, ...] = ()
         self._checkers: dict[str, ArmChecker] = {}
-        #: Answers of this hyper-arc's solves by question: grounding ahead of planning and
-        #: grounding in the decided order ask the same questions (``forget`` between arcs).
+        #: Answers of solves by question (which holds all the solve depends on): grounding
+        #: ahead of planning, grounding the next hyper-arc while the robot executes and
+        #: grounding in the decided order ask the same questions. Two generations are
+        #: kept (``forget``): the hyper-arc's, and those grounded for it during the last.
         self._answers: dict[str, list[float] | Refused] = {}
+        self._older: dict[str, list[float] | Refused] = {}
+        self._lock = threading.RLock()
         self.mirror(snapshot)
 
     def close(self) -> None:
         for checker in self._checkers.values():
             checker.close()
         p.disconnect(self._client)
+        p.disconnect(self._fk_client)
 
     def forget(self) -> None:
-        """Drop the remembered answers (the world may have changed since)."""
-        self._answers.clear()
+        """Start a new generation of answers, dropping the one before the last (answers are
+        kept to the hyper-arc after the one that asked, so memory stays bounded)."""
+        with self._lock:
+            self._older, self._answers = self._answers, {}
 
     def mirror(self, snapshot: KbSnapshot) -> None:
         """Rebuild the collision worlds when the KB's objects (not just their poses) changed,
-        e.g. an obstacle newly known."""
+        e.g. an obstacle newly known; the answers found in the old ones go with them."""
         layout = tuple((o.object_id, o.shape) for o in snapshot.objects if o.shape is not None)
-        if layout == self._layout:
-            return
-        for checker in self._checkers.values():
-            checker.close()
-        self._checkers = {a: ArmChecker(a, snapshot.objects, tolerance=self.tolerance_m)
-                          for a in ARM_AGENTS}
-        self._layout = layout
+        with self._lock:
+            if layout == self._layout:
+                return
+            for checker in self._checkers.values():
+                checker.close()
+            self._checkers = {a: ArmChecker(a, snapshot.objects, tolerance=self.tolerance_m)
+                              for a in ARM_AGENTS}
+            self._layout = layout
+            self._answers, self._older = {}, {}
 
     def tool(self, agent: str, q: Sequence[float], base: Sequence[float]) -> Transform:
         """The tool pose of ``agent``'s arm at ``q`` with the base at ``base``."""
-        self._kin.set_base(base)
-        self._kin.set_arm(agent, q)
-        return self._kin.tool_pose(agent)
+        with self._fk_lock:
+            self._fk.set_base(base)
+            self._fk.set_arm(agent, q)
+            return self._fk.tool_pose(agent)
 
     def shoulder(self, agent: str, base: Sequence[float]) -> tuple[float, float, float]:
         """Where ``agent``'s shoulder is in the world with the base at ``base``."""
@@ -106,29 +124,30 @@ class Reach:
              gap: float | None = None) -> bool:
         """Whether ``agent``'s arm at ``q`` (fingers at ``gap``) collides with nothing in
         ``state`` (e.g. a hand opening around an object it has just set down)."""
-        checker, _ = self._sync(agent, state, None, gap)
-        ok = checker.valid(q)
-        checker.detach()
-        return ok
+        with self._lock:
+            checker, _ = self._sync(agent, state, None, gap)
+            ok = checker.valid(q)
+            checker.detach()
+            return ok
 
     def solve(self, agent: str, target: Transform, state: PlanState,
               seeds: Sequence[Sequence[float]] = (), holding: Held | None = None,
               gap: float | None = None, transit: bool = False) -> list[float]:
         """A collision-free configuration of ``agent``'s arm putting its tool at ``target``
         in ``state`` (holding ``holding``, fingers at ``gap``); raises NO_IK. The same
-        question (target, seeds, what the checker would see) is answered once per
-        hyper-arc."""
+        question (target, seeds, what the checker would see) is answered once."""
         joints_then, poses_then = state.overrides(agent)
         other = next(a for a in ARM_AGENTS if a != agent)
         question = repr((agent, target, [list(s) for s in seeds], holding, gap, transit,
                          sorted(joints_then.items()), sorted(poses_then.items()),
                          state.held[other].object_id if other in state.held else None))
-        known = self._answers.get(question)
-        if known is None:
-            try:
-                known = self._solve(agent, target, state, seeds, holding, gap, transit)
-            except Refused as refused:
-                known = refused
+        with self._lock:
+            known = self._answers.get(question, self._older.get(question))
+            if known is None:
+                try:
+                    known = self._solve(agent, target, state, seeds, holding, gap, transit)
+                except Refused as refused:
+                    known = refused
             self._answers[question] = known
         if isinstance(known, Refused):
             raise known

@@ -115,6 +115,40 @@ class PlanState:
     def copy(self) -> PlanState:
         return copy.deepcopy(self)
 
+    def take_round_off_from(self, carried: PlanState, atol: float = 1e-6) -> None:
+        """Take ``carried``'s values wherever this world agrees with them within ``atol``:
+        a pose that went through forward kinematics and back (pybullet's quaternions are
+        unit to about 1e-8) is the same pose, and round-off must not make the world the
+        TMP Interface carried over from its last hyper-arc look changed."""
+        def close(a: Sequence[float], b: Sequence[float]) -> bool:
+            return len(a) == len(b) and all(abs(x - y) <= atol for x, y in zip(a, b, strict=True))
+
+        def close_pose(a: Transform, b: Transform) -> bool:
+            return close(a[0], b[0]) and close(a[1], b[1])
+
+        for agent, q in self.arms.items():
+            if agent in carried.arms and close(q, carried.arms[agent]):
+                self.arms[agent] = list(carried.arms[agent])
+        for agent, gap in self.gaps.items():
+            if agent in carried.gaps and abs(gap - carried.gaps[agent]) <= atol:
+                self.gaps[agent] = carried.gaps[agent]
+        if close(self.base, carried.base):
+            self.base = list(carried.base)
+        for oid, pose in self.poses.items():
+            if oid in carried.poses and close_pose(pose, carried.poses[oid]):
+                self.poses[oid] = carried.poses[oid]
+        for agent, held in self.held.items():
+            then = carried.held.get(agent)
+            if (then is not None and then.object_id == held.object_id
+                    and close_pose(held.tool_t_object, then.tool_t_object)):
+                self.held[agent] = Held(held.object_id, then.tool_t_object)
+
+    def same_world(self, other: PlanState) -> bool:
+        """Whether ``other`` is this world exactly: arms, fingers, base, what is held and
+        where every object is (what grounding and planning depend on)."""
+        return (self.arms, self.gaps, self.base, self.held, self.poses) == (
+            other.arms, other.gaps, other.base, other.held, other.poses)
+
     def holder_of(self, object_id: str) -> str | None:
         return next((a for a, h in self.held.items() if h.object_id == object_id), None)
 

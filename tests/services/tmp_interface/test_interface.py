@@ -20,6 +20,7 @@ from eaog.protocol.messages import (
     Fact,
     FailureReason,
     KbUpdate,
+    NextRequest,
     ObjectState,
     Outcome,
     PlanRequest,
@@ -32,6 +33,7 @@ from eaog.services.motion_planner.service import MotionPlanner, MotionPlannerCon
 from eaog.services.pr2.model import ARM_AGENTS
 from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
 from eaog.services.robot.sim import RobotSim
+from eaog.services.tmp_interface import PlanAhead
 from eaog.services.tmp_interface.interface import TmpConfig, TmpInterface
 from tests.support import MirroredPlanner, RobotLink
 
@@ -44,7 +46,8 @@ class Loop:
     planners: dict[str, MotionPlanner]
 
 
-def _loop(obstacles: list[ObjectState], known: bool = True, disks: int = 1) -> Iterator[Loop]:
+def _loop(obstacles: list[ObjectState], known: bool = True, disks: int = 1,
+          plan_ahead: PlanAhead = "next") -> Iterator[Loop]:
     """The loop on ``disks`` disks on rod A; ``known=False`` leaves the obstacles out of the
     KB (the world turns out different from the robot's model of it)."""
     layout = HanoiLayout(disks)
@@ -56,7 +59,7 @@ def _loop(obstacles: list[ObjectState], known: bool = True, disks: int = 1) -> I
                        robot.measured_state())
     planners = {a: MotionPlanner(a, MotionPlannerConfig()) for a in ARM_AGENTS}
     tmpi = TmpInterface(kb, {a: MirroredPlanner(p, kb) for a, p in planners.items()},
-                        robot, TmpConfig(seed=1), layout=layout)
+                        robot, TmpConfig(seed=1, plan_ahead=plan_ahead), layout=layout)
     try:
         yield Loop(sim, kb, tmpi, planners)
     finally:
@@ -267,3 +270,94 @@ def test_a_collision_before_the_ring_is_let_go_still_fails_the_place(loop: Loop)
                                         at="rodB"))
     assert placed.outcome is Outcome.FAILED and loop.tmpi.stopped_after_effect == 0
     assert loop.sim.holding("right_arm") == "disk1"
+
+
+# --- planning the next hyper-arcs while the robot executes --------------------------------
+
+FAR_BOX = ObjectState("far_box", "obstacle", Pose(Vec3(-1.5, 0.0, 0.05)), Vec3(0.1, 0.1, 0.1),
+                      shape=BoxShape(Vec3(0.05, 0.05, 0.05)))
+
+
+def _next(rid: str, kind: ActionKind, agent: str, **params: str) -> NextRequest:
+    request = _request(rid, kind, agent, **params)
+    return NextRequest(rid, request.graph_index, request.hyperarc, request.actions)
+
+
+def _pick_then_place(plan_ahead: PlanAhead, place_named: str, move_box: bool = False
+                     ) -> tuple[list[ExecuteRequest], list[tuple[str, int]], TmpInterface]:
+    """Pick disk 1 naming two requests next (a place on ``place_named``, then a handover),
+    then place it on rod B. Returns what the robot executed, each plan request's id with
+    the number of hyper-arc requests the TMP Interface had been asked when it was sent,
+    and the TMP Interface (closed). ``move_box``: the KB's far box moves 1 cm in between,
+    as perception could have it."""
+    gen = _loop([FAR_BOX], plan_ahead=plan_ahead)
+    loop = next(gen)
+    executed: list[ExecuteRequest] = []
+    planned: list[tuple[str, int]] = []
+    asked = [0]
+    for wrapper in loop.tmpi.planners.values():
+        def plan(request: PlanRequest, inner: Any = wrapper.plan) -> PlanResult:
+            planned.append((request.request_id, asked[0]))
+            return inner(request)
+        wrapper.plan = plan  # type: ignore[method-assign]
+
+    def execute(request: ExecuteRequest, inner: Any = loop.tmpi.robot.execute) -> ExecuteAck:
+        executed.append(request)
+        return inner(request)
+    loop.tmpi.robot.execute = execute
+    pick = msgspec.structs.replace(
+        _request("p1", ActionKind.PICK, "right_arm", object="disk1", at="rodA"),
+        next=[_next("p2", ActionKind.PLACE, "right_arm", object="disk1", at=place_named),
+              NextRequest("p3", 0, "handover", [
+                  Action(ActionKind.GIVE, "right_arm", {"object": "disk1", "to": "left_arm"}),
+                  Action(ActionKind.TAKE, "left_arm", {"object": "disk1",
+                                                       "from": "right_arm"})])])
+    asked[0] = 1
+    assert loop.tmpi.attempt(pick).outcome is Outcome.SUCCEEDED
+    if loop.tmpi._next is not None:  # let the grounding ahead end before the place is asked
+        loop.tmpi._next[0].join(60.0)
+    if move_box:
+        box = loop.kb.object("far_box")
+        moved = msgspec.structs.replace(box, pose=Pose(Vec3(box.pose.position.x + 0.01,
+                                                            box.pose.position.y, 0.05)))
+        loop.kb.update(KbUpdate("perceived", "perception", objects=[moved]))
+    asked[0] = 2
+    placed = loop.tmpi.attempt(_request("p2", ActionKind.PLACE, "right_arm", object="disk1",
+                                        at="rodB"))
+    assert placed.outcome is Outcome.SUCCEEDED, placed.detail
+    assert loop.sim.stacks() == {"A": [], "B": [1], "C": []}
+    tmpi = loop.tmpi
+    gen.close()
+    return executed, planned, tmpi
+
+
+def _trajectories(executed: list[ExecuteRequest]) -> list[tuple[str, list[list[float]]]]:
+    return [(e.request_id, e.trajectory.points) for e in executed]
+
+
+def test_the_named_next_hyperarc_is_planned_while_the_robot_executes_and_taken() -> None:
+    """The place is grounded and sent to the planner while the pick executes; when it
+    comes, its plans are those answers, and the robot does exactly what it does when
+    every motion is asked when reached."""
+    executed, planned, tmpi = _pick_then_place("next", "rodB")
+    place = [rid for rid, _ in planned if rid.startswith("p2/")]
+    assert next(asked for rid, asked in planned if rid.startswith("p2/")) == 1, \
+        "nothing of the place was planned before it was asked"
+    assert len(place) == len(set(place)) >= 3  # each of its motions planned once: ahead
+    assert tmpi.taken_as_planned == 1 and tmpi.planned_while_executing == 2
+    reference, _, _ = _pick_then_place("off", "rodB")
+    assert _trajectories(executed) == _trajectories(reference)
+
+
+@pytest.mark.parametrize(("place_named", "move_box"), [("rodC", False), ("rodB", True)],
+                         ids=["another-request", "the-world-moved"])
+def test_a_named_request_that_does_not_come_as_planned_is_planned_again(
+        place_named: str, move_box: bool) -> None:
+    """Named ahead: a place on C, but B is asked; or the place on B is asked, but the KB
+    moved an object since. What was planned ahead is not taken, and the robot still does
+    what it does without planning ahead."""
+    executed, planned, tmpi = _pick_then_place("next", place_named, move_box)
+    assert tmpi.taken_as_planned == 0
+    assert [rid for rid, asked in planned if rid.startswith("p2/") and asked == 2]
+    reference, _, _ = _pick_then_place("off", "rodB", move_box)
+    assert _trajectories(executed) == _trajectories(reference)
