@@ -20,6 +20,7 @@ Calls: ``eaog/kb/query``, ``eaog/kb/update``, ``eaog/mp/{agent}/plan``,
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import threading
 import time
@@ -540,7 +541,7 @@ class TmpInterface:
                 poses.pop(held.object_id, None)
             other = state.held.get(next(a for a in ARM_AGENTS if a != agent))
             other_held = None if other is None else other.object_id
-        return PlanRequest(
+        request = PlanRequest(
             request_id=plan_id, agent=agent, start=start, goal=JointGoal(list(motion.goal)),
             planner=self.config.planner, time_limit_s=self.config.time_limit_s,
             kb_revision=revision, attached=attached, carried=carried,
@@ -548,6 +549,12 @@ class TmpInterface:
             object_poses=poses, joints=joints,
             clearance_m=(self.config.transit_clearance_m if motion.transit or motion.clear_of
                          else 0.0), keep_clear=list(motion.clear_of), other_held=other_held)
+        # The same motion asked from another world (after another candidate before it, or
+        # of a hyper-arc planned ahead in a world that did not come) is another question:
+        # its id must differ, or the planner's reply cache, which goes by id, would answer
+        # it with the first question's path.
+        question = hashlib.sha256(_key(request))
+        return msgspec.structs.replace(request, request_id=f"{plan_id}#{question.hexdigest()[:16]}")
 
     def _advance(self, state: PlanState, motion: Motion) -> None:
         """The world after ``motion`` and its gripper command."""
@@ -692,7 +699,8 @@ def _key(request: PlanRequest) -> bytes:
 
 
 def _hyperarc_of(plan_id: str) -> str:
-    """The hyper-arc request a plan request's id belongs to (``_plan_id``)."""
+    """The hyper-arc request a plan request's id belongs to (``_plan_id``, then ``#`` and
+    what the question is)."""
     return plan_id.split("/", 1)[0]
 
 

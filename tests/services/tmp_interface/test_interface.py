@@ -358,6 +358,10 @@ def test_a_named_request_that_does_not_come_as_planned_is_planned_again(
     what it does without planning ahead."""
     executed, planned, tmpi = _pick_then_place("next", place_named, move_box)
     assert tmpi.taken_as_planned == 0
-    assert [rid for rid, asked in planned if rid.startswith("p2/") and asked == 2]
+    ahead = {rid for rid, asked in planned if rid.startswith("p2/") and asked == 1}
+    again = {rid for rid, asked in planned if rid.startswith("p2/") and asked == 2}
+    # Asked again from another world, a motion is another question with another id: the
+    # planner's reply cache goes by id and would hand back the first world's path.
+    assert again and not ahead & again
     reference, _, _ = _pick_then_place("off", "rodB", move_box)
     assert _trajectories(executed) == _trajectories(reference)
