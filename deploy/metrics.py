@@ -26,6 +26,7 @@ from eaog.protocol.messages import (
     ExecuteRequest,
     GroundTruth,
     KbDetectResult,
+    MissionGraph,
     MissionRequest,
     MissionResult,
     NodeStats,
@@ -80,7 +81,8 @@ def perception_figures(errors: list[float], accepted: list[float], rejected: int
 READ_BY_METRICS: tuple[keys.Channel[Any], ...] = (
     keys.MISSION.requests, keys.MISSION.replies, keys.PLAN.replies, keys.EXECUTE.requests,
     keys.ACTION.requests, keys.ACTION.replies, keys.KB_DETECT.requests,
-    keys.KB_DETECT.replies, keys.TRUTH.replies, keys.STATS.requests, keys.STATS.replies)
+    keys.KB_DETECT.replies, keys.TRUTH.replies, keys.STATS.requests, keys.STATS.replies,
+    keys.MISSION_GRAPH)
 
 
 class MissionMetrics:
@@ -92,6 +94,7 @@ class MissionMetrics:
         self._lock = threading.Lock()
         self.mission_request: MissionRequest | None = None
         self.mission_result: MissionResult | None = None
+        self.rules: MissionGraph | None = None  # the graph and scene the mission ran by
         self._plans: dict[str, dict[str, PlanResult]] = {}
         self._executions: dict[str, set[str]] = {}  # agent -> execute request ids
         self._actions: dict[str, ActionRequest] = {}
@@ -120,6 +123,8 @@ class MissionMetrics:
             case MissionResult() if (self.mission_request is None or message.request_id
                                      == self.mission_request.request_id):
                 self.mission_result = message
+            case MissionGraph():
+                self.rules = message
             case PlanResult():
                 self._plans.setdefault(message.agent, {})[message.request_id] = message
             case ExecuteRequest():
@@ -240,6 +245,11 @@ def describe(metrics: MissionMetrics) -> str:
                      f"actions, {len(report.alternatives)} alternatives, "
                      f"{len(report.expansions)} expansions, task planning "
                      f"{report.task_planning_s:.3f} s")
+    if metrics.rules is not None:
+        rules = metrics.rules
+        lines.append(f"  graph {rules.graph_file} (sha256 {rules.graph_sha256[:12]}…)"
+                     + (f" and {rules.scene_file}" if rules.scene_file else "")
+                     + f": {rules.approval}")
     lines.append(f"  handovers {metrics.handovers()}")
     for agent, m in metrics.agents().items():
         lines.append(f"  {agent}: motion planning {m.mp_time_s:.2f} s, {m.mp_attempts} "

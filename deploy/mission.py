@@ -118,7 +118,8 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
              transport: TransportConfig | None = None,
              snapshots: Path | None = None, foreign: int = 0,
              delays: Mapping[str, float] | None = None,
-             plan_ahead: PlanAhead | None = None) -> HanoiRun | TaskRun:
+             plan_ahead: PlanAhead | None = None,
+             unapproved: bool = False) -> HanoiRun | TaskRun:
     """Run one mission of the task (a graph and its scene) and report it. Raises
     FileNotFoundError / ValueError for an unknown task or bad parameters, before anything
     starts. Three ways to have the stack:
@@ -139,6 +140,9 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     profile's ``{plan_ahead}`` variable; not with ``connect``, where the stack runs as it
     was started). By default the profile's on a stack, and ``hyperarc`` in process.
 
+    ``unapproved``: the Task Planner runs the graph though no approval matches it (the
+    profile's ``{approval}`` variable; development only: the report says so).
+
     ``foreign``: messages the running stack recorded that none of its processes sent (a
     fuzzer's): the account waits for them too (``recorded == sent + foreign``).
 
@@ -155,7 +159,12 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
             raise StackError("--plan-ahead needs a stack brought up for the run from a "
                              "profile whose tmp_interface takes --plan-ahead {plan_ahead}")
         variables["plan_ahead"] = plan_ahead
-    elif in_process and takes_plan_ahead:
+    if unapproved:
+        if connect is not None:
+            raise StackError("--unapproved applies to a stack brought up for the run; a "
+                             "running stack's Task Planner decides for itself")
+        variables["approval"] = "unapproved"
+    if plan_ahead is None and in_process and takes_plan_ahead:
         # In one process a planner holds the GIL while it plans (OMPL's solve), so planning
         # the next hyper-arcs while the robot executes only competes with the robot (Hanoi
         # N=5 seed 0 in process, two runs each: 14.2 and 16.3 s planning each hyper-arc

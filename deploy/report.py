@@ -90,6 +90,8 @@ class HanoiRun(msgspec.Struct):
     messages: MessageAccount | None = None  # on the stack
     services: list[ServiceProcess] = []  # on the stack
     recording: str | None = None  # the stack's MCAP file, as its recorder names it
+    approval: str = ""  # who approved the graph run and its scene, or why it ran unapproved
+    graph_sha256: str = ""
 
 
 def progress_line(graph_index: int, hyperarc: str, outcome: Outcome | None,
@@ -128,6 +130,8 @@ def hanoi_run(report: MissionReport | None, disks: int, seed: int, wall_s: float
         moves=[domain.summarise(s.binding, s.agents) for s in report.stages] if report else [],
         expansions=[msgspec.to_builtins(e) for e in report.expansions] if report else [],
         alternatives=[msgspec.to_builtins(a) for a in report.alternatives] if report else [],
+        approval=report.approval if report else "", graph_sha256=report.graph_sha256 if report
+        else "",
         paper=PAPER_TABLE_1.get(disks), message=message,
         mission_s=report.wall_s if report else 0.0, mode=mode, messages=messages,
         services=services or [], recording=recording)
@@ -184,6 +188,8 @@ class TaskRun(msgspec.Struct):
     messages: MessageAccount | None = None
     services: list[ServiceProcess] = []
     recording: str | None = None
+    approval: str = ""  # who approved the graph run and its scene, or why it ran unapproved
+    graph_sha256: str = ""
 
 
 def _yaw(obj: ObjectState) -> float:
@@ -269,6 +275,8 @@ def task_run(task: str, params: dict[str, int], report: MissionReport | None, se
         perception_accepted_max_mm=perception.accepted_max_mm,
         expansions=[msgspec.to_builtins(e) for e in report.expansions] if report else [],
         alternatives=[msgspec.to_builtins(a) for a in report.alternatives] if report else [],
+        approval=report.approval if report else "", graph_sha256=report.graph_sha256 if report
+        else "",
         planning_total_s=total, planning_per_action_s=total / actions if actions else 0.0,
         paper=PAPER_TABLE_2 if task == "habitat" else None, message=message,
         mission_s=report.wall_s if report else 0.0, mode=mode, messages=messages,

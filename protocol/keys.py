@@ -279,6 +279,9 @@ MISSION: Rpc[m.MissionRequest, m.MissionResult] = Rpc(
 PLANNER_STATUS: Topic[m.PlannerStatus] = Topic(
     "planner_status", "eaog/tp/status", m.PlannerStatus, owner="task_planner",
     doc="mission progress after every decision")
+MISSION_GRAPH: Topic[m.MissionGraph] = Topic(
+    "mission_graph", "eaog/tp/graph", m.MissionGraph, owner="task_planner",
+    doc="the graph and scene a mission runs by, as they are, with their approval")
 
 # --- devices ------------------------------------------------------------------------------
 DEVICE: Rpc[m.DeviceRequest, m.DeviceAck] = Rpc(
@@ -297,7 +300,8 @@ ALIVE = Liveliness("alive", "eaog/alive/{service}",
 RPCS: tuple[Rpc[Any, Any], ...] = (PERCEIVE, KB_DETECT, KB_QUERY, KB_UPDATE, ACTION, PLAN,
                                    EXECUTE, CAMERA, ROBOT_STATE, TRUTH, MISSION, DEVICE,
                                    STATS)
-TOPICS: tuple[Topic[Any], ...] = (KB_SNAPSHOT, CAMERA_IMAGE, JOINT_STATES, PLANNER_STATUS)
+TOPICS: tuple[Topic[Any], ...] = (KB_SNAPSHOT, CAMERA_IMAGE, JOINT_STATES, PLANNER_STATUS,
+                                   MISSION_GRAPH)
 #: Every channel a sample may travel on: each topic, and both halves of each Rpc.
 CHANNELS: tuple[Channel[Any], ...] = (
     *TOPICS, *(c for rpc in RPCS for c in (rpc.requests, rpc.replies)))

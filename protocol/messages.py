@@ -365,6 +365,9 @@ class ActionRequest(msgspec.Struct, frozen=True, tag="action_request"):
     #: the planner turns to should that one be infeasible (a place out of reach, then the
     #: handover). At most ``MAX_NEXT``.
     next: list[NextRequest] = []
+    #: The SHA-256 of the graph file the hyper-arc comes from (its approval is on
+    #: ``MissionGraph``).
+    graph_sha256: str = ""
 
 
 class ActionResult(msgspec.Struct, frozen=True, tag="action_result"):
@@ -546,6 +549,24 @@ class DeviceAck(msgspec.Struct, frozen=True, tag="device_ack"):
 # --- status -------------------------------------------------------------------------------
 
 
+class MissionGraph(msgspec.Struct, frozen=True, tag="mission_graph"):
+    """The rules a mission runs by, published by the Task Planner as it starts one: the
+    graph and scene files as they are, their SHA-256, and who approved them (or why they
+    run unapproved), so a recording shows afterwards exactly what the robot followed."""
+
+    stamp: Stamp
+    mission: str
+    task: str
+    graph_file: str
+    graph_sha256: str
+    graph_text: str
+    approval: str
+    approved: bool
+    scene_file: str | None = None
+    scene_sha256: str | None = None
+    scene_text: str | None = None
+
+
 class PlannerStatus(msgspec.Struct, frozen=True, tag="planner_status"):
     """Progress of the mission, published by the Task Planner after every decision."""
 
@@ -617,6 +638,10 @@ class MissionReport(msgspec.Struct):
     alternatives: list[Alternative] = []
     expansions: list[Expansion] = []
     message: str = ""
+    #: The graph file run (SHA-256 of its bytes) and who approved it with its scene, or
+    #: why it ran unapproved (development).
+    graph_sha256: str = ""
+    approval: str = ""
 
 
 class MissionRequest(msgspec.Struct, frozen=True, tag="mission_request"):
@@ -698,6 +723,7 @@ WIRE_TYPES: tuple[type[msgspec.Struct], ...] = (
     ExecuteAck,
     JointStates,
     PlannerStatus,
+    MissionGraph,
     DeviceRequest,
     DeviceAck,
 )

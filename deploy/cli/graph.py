@@ -26,6 +26,14 @@ def add_parser(verbs: Any) -> None:
     render.add_argument("--param", action="append", type=param, default=[],
                         metavar="NAME=INT", help="set a graph parameter (repeatable)")
     render.set_defaults(func=run_render)
+    approve = verb(actions, "approve", "record an expert's approval of a graph and its scene "
+                   "as they are (after `eaog graph check` passes); the Task Planner runs only "
+                   "approved graphs")
+    approve.add_argument("path", metavar="FILE", type=Path, help="the graph file")
+    approve.add_argument("--scene", type=Path, metavar="FILE",
+                         help="its scene (default: NAME.scene.toml beside it, if any)")
+    approve.add_argument("--by", required=True, metavar="NAME", help="who approves")
+    approve.set_defaults(func=run_approve)
 
 
 def run_check(args: argparse.Namespace) -> int:
@@ -47,10 +55,53 @@ def run_check(args: argparse.Namespace) -> int:
         if print_problems(check_file(path)):
             failed += 1
         else:
-            print(f"{path}: ok")
+            print(f"{path}: ok{_approval_status(path)}")
     if failed:
         print(f"{failed} of {len(files)} graph file(s) invalid", file=sys.stderr)
     return 1 if failed else 0
+
+
+def _approval_status(path: Path) -> str:
+    """How a graph that checks stands with its folder's approvals (scenes go with theirs)."""
+    from eaog.graphs.approval import NotApproved, scene_of, verify
+
+    if path.name.endswith(".scene.toml"):
+        return ""
+    try:
+        return f" ({verify(path, scene_of(path)).describe()})"
+    except (NotApproved, ValueError) as error:
+        return f" (NOT APPROVED: {error})"
+
+
+def run_approve(args: argparse.Namespace) -> int:
+    from eaog.graphs.approval import approve, scene_of
+    from eaog.graphs.check import check_file
+
+    graph: Path = args.path
+    if not graph.is_file():
+        print(f"eaog graph approve: no graph file {graph}", file=sys.stderr)
+        return 2
+    scene = args.scene if args.scene is not None else scene_of(graph)
+    if scene is not None and not scene.is_file():
+        print(f"eaog graph approve: no scene file {scene}", file=sys.stderr)
+        return 2
+    files = [graph] + ([scene] if scene is not None else [])
+    problems = [p for file in files for p in check_file(file)]
+    if print_problems(problems):
+        print(f"eaog graph approve: not approved: `eaog graph check` found {len(problems)} "
+              "problem(s)", file=sys.stderr)
+        return 1
+    try:
+        approval = approve(graph, scene, args.by, "eaog graph check: no problems in "
+                           + ", ".join(f.name for f in files))
+    except (ValueError, OSError) as error:
+        print(f"eaog graph approve: {error}", file=sys.stderr)
+        return 1
+    print(f"approved {graph} (sha256 {approval.graph_sha256[:12]}…)"
+          + (f" with {scene} (sha256 {approval.scene_sha256[:12]}…)"
+             if scene is not None and approval.scene_sha256 else "")
+          + f", {approval.describe()}")
+    return 0
 
 
 def run_render(args: argparse.Namespace) -> int:

@@ -58,6 +58,10 @@ def add_parser(verbs: Any) -> None:
                      "before deciding and plans the hyper-arcs named next while the robot "
                      "executes; hyperarc (the default in process) only the first; off asks "
                      "each motion when reached. The decisions are the same (for comparing)")
+    run.add_argument("--unapproved", action="store_true",
+                     help="run the graph though no approval in graphs/approvals.json matches "
+                     "it as it is (development only: the report says so; `eaog graph "
+                     "approve` records an approval)")
     run.add_argument("--gui", action="store_true",
                      help="show the robot (needs --in-process and a display)")
     run.add_argument("--snapshots", type=Path, metavar="FILE.png",
@@ -125,7 +129,8 @@ def execute(args: argparse.Namespace) -> int:
                           in_process=args.in_process, connect=args.connect, profile=profile,
                           record=args.record, progress=progress, gui=args.gui,
                           snapshots=args.snapshots, transport=transport,
-                          delays=dict(args.delay), plan_ahead=args.plan_ahead)
+                          delays=dict(args.delay), plan_ahead=args.plan_ahead,
+                          unapproved=args.unapproved)
     except (StackError, StackFailed, ConnectionError) as error:
         print(f"eaog run: {error}", file=sys.stderr)
         return 1
@@ -159,6 +164,7 @@ def print_task_summary(r: dict[str, Any]) -> None:
           f"{r['navigations']} navigations, {r['device_cycles']} device cycles, "
           f"{r['handovers']} handovers, {len(r['alternatives'])} alternatives, "
           f"{len(r['expansions'])} expansions")
+    _print_approval(r)
     _print_agents(r)
     print(f"  expansion {r['expansion_s']:.3f} s, search {r['search_s']:.3f} s, task planning "
           f"{r['task_planning_s']:.3f} s; planning in all {r['planning_total_s']:.2f} s "
@@ -193,6 +199,11 @@ def _taken_in(r: dict[str, Any]) -> str:
     return f"the worst it took in was {worst:.1f} mm off"
 
 
+def _print_approval(r: dict[str, Any]) -> None:
+    if r["approval"]:
+        print(f"  graph sha256 {r['graph_sha256'][:12]}…, {r['approval']}")
+
+
 def _print_agents(r: dict[str, Any]) -> None:
     for agent, m in r["agents"].items():
         motions = m.get("motions_executed", 0)
@@ -225,6 +236,7 @@ def print_summary(r: dict[str, Any]) -> None:
     print(f"  network depth {r['depth']} (optimum {r['optimal_depth']}), "
           f"{len(r['moves'])} moves, {r['handovers']} handovers, "
           f"{r['actions_executed']} actions, {len(r['expansions'])} expansions")
+    _print_approval(r)
     _print_agents(r)
     print(f"  task planning {r['task_planning_s']:.3f} s, wall {r['wall_s']:.1f} s")
     print(f"  perception: {r['perception_detections']} detections of disks and rods, error "

@@ -19,12 +19,17 @@
 from __future__ import annotations
 
 import argparse
+import hashlib
 import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future
-from typing import Final
+from pathlib import Path
+from typing import Final, Literal, get_args
 
+import msgspec
+
+from eaog.graphs.approval import NotApproved, scene_of, verify
 from eaog.graphs.check import check_file
 from eaog.graphs.spec import load, resolve_graph, shipped_tasks
 from eaog.protocol import keys
@@ -32,6 +37,7 @@ from eaog.protocol.messages import (
     ActionRequest,
     ActionResult,
     FailureReason,
+    MissionGraph,
     MissionRequest,
     MissionResult,
     Outcome,
@@ -45,6 +51,9 @@ from eaog.services.task_planner.planner import Feasibility, TaskPlanner
 from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
 
 SERVICE: Final = "task_planner"
+#: Whether missions need their graph approved (``required``) or only report that it is not
+#: (``unapproved``: development).
+Approval = Literal["required", "unapproved"]
 #: Whom it calls, from the key table: the TMP Interface.
 NEEDS: Final = (keys.ACTION.owner_of(),)
 
@@ -68,8 +77,11 @@ class TaskPlannerService:
     planner resumes the mission the killed one was running (:meth:`resume`) and answers a
     retried request id with that mission's result."""
 
-    def __init__(self, node: Node, journal: MissionJournal | None = None) -> None:
+    def __init__(self, node: Node, journal: MissionJournal | None = None,
+                 approval: Approval = "required", approvals: Path | None = None) -> None:
         self._node = node
+        self._approval = approval
+        self._approvals = approvals  # None: the graph folder's own
         self._client = TmpInterfaceClient(node)
         self._journal = journal
         self._one_at_a_time = threading.Lock()
@@ -141,16 +153,46 @@ class TaskPlannerService:
             problems = check_file(path)
             if problems:
                 raise ValueError("; ".join(str(p) for p in problems))
+            approved = self._approved(path)
+            rules = self._rules(request, path, approved)
             planner = TaskPlanner(load(path), feasibility, request.parameters,
-                                  request.max_depth, mission=request.mission)
-        except (FileNotFoundError, ValueError) as exc:
+                                  request.max_depth, mission=request.mission,
+                                  graph_sha256=rules.graph_sha256)
+        except (FileNotFoundError, ValueError, NotApproved) as exc:
             return MissionResult(request.request_id, Outcome.REJECTED, detail=str(exc))
+        self._node.publish(keys.MISSION_GRAPH, rules)
         planner.progress = self._status_publisher(planner, feasibility)
         report = planner.run()
         report.wall_s = (time.time_ns() - started_ns) / 1e9  # across restarts
+        report.graph_sha256, report.approval = rules.graph_sha256, approved
         return MissionResult(request.request_id,
                              Outcome.SUCCEEDED if report.success else Outcome.FAILED, report,
                              report.message)
+
+    @staticmethod
+    def _rules(request: MissionRequest, path: Path, approval: str) -> MissionGraph:
+        """The graph and scene the mission runs by, as they are now (for the recording)."""
+        scene = scene_of(path)
+        graph_bytes = path.read_bytes()
+        scene_bytes = scene.read_bytes() if scene is not None else None
+        return MissionGraph(
+            stamp=Stamp.from_ns(time.time_ns()), mission=request.mission, task=request.task,
+            graph_file=path.name, graph_sha256=hashlib.sha256(graph_bytes).hexdigest(),
+            graph_text=graph_bytes.decode("utf-8"), approval=approval,
+            approved=not approval.startswith("UNAPPROVED"),
+            scene_file=scene.name if scene is not None else None,
+            scene_sha256=hashlib.sha256(scene_bytes).hexdigest() if scene_bytes else None,
+            scene_text=scene_bytes.decode("utf-8") if scene_bytes is not None else None)
+
+    def _approved(self, path: Path) -> str:
+        """Who approved the graph and its scene as they are; raises NotApproved, unless
+        this planner runs unapproved graphs (development), which every report says."""
+        try:
+            return verify(path, scene_of(path), self._approvals).describe()
+        except NotApproved as error:
+            if self._approval == "required":
+                raise
+            return f"UNAPPROVED (the Task Planner runs with --approval unapproved): {error}"
 
     def _status_publisher(self, planner: TaskPlanner, feasibility: Feasibility
                           ) -> Callable[[ActionRequest, ActionResult], None]:
@@ -167,13 +209,20 @@ class TaskPlannerService:
         return publish
 
 
-def run(journal: str | None, transport: TransportConfig, stop: threading.Event,
+class TaskPlannerConfig(msgspec.Struct, frozen=True):
+    journal: str | None = None
+    approval: Approval = "required"
+
+
+def run(config: TaskPlannerConfig, transport: TransportConfig, stop: threading.Event,
         start_timeout_s: float = 240.0,
         ready: Callable[[TaskPlannerService], None] | None = None) -> None:
     with Node(transport, name=SERVICE) as node:
         if not node.wait_for(NEEDS, start_timeout_s, stop):
             return
-        service = TaskPlannerService(node, None if journal is None else MissionJournal(journal))
+        journal = config.journal
+        service = TaskPlannerService(node, None if journal is None else MissionJournal(journal),
+                                     config.approval)
         node.serve(keys.MISSION, service.mission)
         node.declare_alive(SERVICE)
         resumed = service.resume()
@@ -189,10 +238,17 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
                         help="journal each mission here and resume an unfinished one at start "
                         f"(default ${STATE_DIR_ENV}/mission.jsonl when that is set, as the "
                         "supervisor does)")
+    parser.add_argument("--approval", choices=get_args(Approval), default="required",
+                        help="required (the default): run only graphs whose file and scene "
+                        "an approval in the graph folder's approvals.json matches as they "
+                        "are (`eaog graph approve`); unapproved: run any, for development, "
+                        "saying so in every report")
 
 
 PROGRAM = Program(
     SERVICE, "The Task Planner: missions on the AND/OR graph network.", _arguments,
-    lambda args: state_file(args.journal, "mission.jsonl"),
-    lambda journal, transport, stop, ready: run(journal, transport, stop, ready=ready),
-    lambda journal, service: "serving missions" + (f", journal {journal}" if journal else ""))
+    lambda args: TaskPlannerConfig(state_file(args.journal, "mission.jsonl"), args.approval),
+    lambda config, transport, stop, ready: run(config, transport, stop, ready=ready),
+    lambda config, service: "serving missions" + (f", journal {config.journal}"
+                                                  if config.journal else "")
+    + ("" if config.approval == "required" else ", UNAPPROVED graphs allowed"))

@@ -52,12 +52,14 @@ class TaskPlanner:
     def __init__(self, loaded: LoadedGraph, feasibility: Feasibility,
                  parameters: Mapping[str, int] | None = None, max_depth: int | None = None,
                  mission: str = "mission",
-                 progress: Callable[[ActionRequest, ActionResult], None] | None = None) -> None:
+                 progress: Callable[[ActionRequest, ActionResult], None] | None = None,
+                 graph_sha256: str = "") -> None:
         self.loaded = loaded
         self.instantiator = Instantiator(loaded)
         self.params = self.instantiator.parameters(parameters)
         self.feasibility = feasibility
         self.mission = mission
+        self.graph_sha256 = graph_sha256  # named in every request (its approval is known)
         self.progress = progress
         self.network = GraphNetwork()
         self.clock = _Clock()
@@ -284,7 +286,8 @@ class TaskPlanner:
             self._named = []
         request = ActionRequest(request_id=request_id, graph_index=augmented.index,
                                 hyperarc=arc.name, actions=list(arc.actions),
-                                next=self._next_requests(augmented, arc))
+                                next=self._next_requests(augmented, arc),
+                                graph_sha256=self.graph_sha256)
         t0 = time.perf_counter()
         result = self.feasibility.attempt(request)
         self.clock.feasibility_s += time.perf_counter() - t0

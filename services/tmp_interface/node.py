@@ -22,10 +22,12 @@ import itertools
 import secrets
 import threading
 from collections.abc import Callable
-from typing import Final, get_args
+from typing import Final, Literal, get_args
 
 import msgspec
 
+from eaog.graphs.approval import GraphRules
+from eaog.graphs.spec import resolve_graph
 from eaog.graphs.task import add_task_arguments, task_choice
 from eaog.protocol import keys
 from eaog.protocol.messages import (
@@ -63,6 +65,9 @@ NEEDS: Final = (keys.EXECUTE.owner_of(), keys.KB_QUERY.owner_of(), keys.PERCEIVE
 
 class TmpNodeConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=True):
     tmp: TmpConfig = msgspec.field(default_factory=TmpConfig)
+    #: ``required``: act only on hyper-arcs of the task's graph as approved (refused at
+    #: start when no approval matches it); ``unapproved``: of the graph as it is.
+    approval: Literal["required", "unapproved"] = "required"
 
     def moving_agents(self) -> list[str]:
         """The agents with a motion planner: the graph's arms and base."""
@@ -161,12 +166,22 @@ class Look:
 
 
 class TmpInterfaceService:
-    """The handler: a peer silent past its deadline fails the hyper-arc with ``timeout``."""
+    """The handler: a request that names another graph than the task's approved one, or a
+    hyper-arc that graph does not contain, is refused before anything moves; a peer silent
+    past its deadline fails the hyper-arc with ``timeout``."""
 
-    def __init__(self, tmpi: TmpInterface) -> None:
+    def __init__(self, tmpi: TmpInterface, rules: GraphRules | None = None) -> None:
         self.tmpi = tmpi
+        self.rules = rules
 
     def attempt(self, request: ActionRequest) -> ActionResult:
+        if self.rules is not None:
+            refused = self.rules.refusal(request.graph_sha256, request.hyperarc,
+                                         request.actions)
+            if refused is not None:
+                return ActionResult(request.request_id, Outcome.REJECTED,
+                                    FailureReason.INVALID_REQUEST,
+                                    detail=f"outside the approved graph: {refused}")
         try:
             return self.tmpi.attempt(request)
         except DeadlineExceeded as exc:
@@ -178,6 +193,7 @@ def run(config: TmpNodeConfig, transport: TransportConfig, stop: threading.Event
         start_timeout_s: float = 180.0,
         ready: Callable[[TmpInterfaceService], None] | None = None) -> None:
     task = config.load()
+    rules = GraphRules(resolve_graph(config.task), task.params, config.approval)
     with Node(transport, name=SERVICE) as node:
         if not node.wait_for(config.needs(), start_timeout_s, stop):
             return
@@ -192,7 +208,7 @@ def run(config: TmpNodeConfig, transport: TransportConfig, stop: threading.Event
                             devices=DeviceClient(node) if config.devices() else None,
                             after_execution=look)
         try:
-            service = TmpInterfaceService(tmpi)
+            service = TmpInterfaceService(tmpi, rules)
             node.serve(keys.ACTION, service.attempt)
             node.declare_alive(SERVICE, parameters={**task.params, "seed": config.tmp.seed})
             if ready is not None:
@@ -210,11 +226,16 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
                         "planners before deciding in order; next (the default): and plan the "
                         "hyper-arcs the Task Planner names next while the robot executes; "
                         "off: ask each motion when reached. The decisions are the same")
+    parser.add_argument("--approval", choices=("required", "unapproved"), default="required",
+                        help="required (the default): act only on hyper-arcs of the task's "
+                        "graph as an approval in graphs/approvals.json has it, and refuse to "
+                        "start otherwise; unapproved: of the graph file as it is "
+                        "(development)")
 
 
 def _configure(args: argparse.Namespace) -> TmpNodeConfig:
     task, params = task_choice(args)
-    return TmpNodeConfig(task=task, params=params,
+    return TmpNodeConfig(task=task, params=params, approval=args.approval,
                          tmp=TmpConfig(seed=args.seed, plan_ahead=args.plan_ahead))
 
 

@@ -3,9 +3,13 @@ profile's services composed in this process), judged by the robot's ground truth
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from eaog.deploy.mission import run_hanoi
+from eaog.graphs.approval import digest
+from tests.conftest import GRAPHS
 
 
 def test_one_disk_needs_a_handover_because_no_arm_reaches_both_side_rods() -> None:
@@ -22,6 +26,25 @@ def test_one_disk_needs_a_handover_because_no_arm_reaches_both_side_rods() -> No
     # Both arms moved: the robot was asked for trajectories of each (pick, give; take,
     # place), at least one per planned motion the hyper-arcs used.
     assert all(m.motions_executed >= 4 for m in result.agents.values()), result.agents
+    # The shipped graph ran as approved, and the report says by whom.
+    assert result.approval.startswith("approved by ")
+    assert result.graph_sha256 == digest(GRAPHS / "hanoi.toml")
+
+
+def test_an_unapproved_graph_runs_only_when_asked_and_says_so(tmp_path: Path,
+                                                            monkeypatch: pytest.MonkeyPatch
+                                                            ) -> None:
+    """With no approval of Hanoi's graph (an approvals file that has none), the mission is
+    refused before anything moves; with ``--unapproved`` it runs, and its report says so."""
+    import eaog.graphs.approval as approval
+
+    monkeypatch.setattr(approval, "APPROVALS_FILE", str(tmp_path / "none.json"))
+    refused = run_hanoi(1, seed=0, in_process=True, progress=None)
+    assert not refused.success and "never been approved" in refused.message
+    assert sum(m.motions_executed for m in refused.agents.values()) == 0
+    allowed = run_hanoi(1, seed=0, in_process=True, progress=None, unapproved=True)
+    assert allowed.success and allowed.final_state_ok
+    assert allowed.approval.startswith("UNAPPROVED")
 
 
 @pytest.mark.slow

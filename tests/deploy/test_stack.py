@@ -23,9 +23,11 @@ import PIL.Image
 import pytest
 
 from eaog.deploy.metrics import from_recording
+from eaog.protocol.messages import ActionRequest
 from eaog.deploy.profile import DEFAULT_PROFILE, expanded, load_profile
 from eaog.services.recorder.node import identity
 from eaog.services.recorder.recording import open_recording
+from tests.conftest import GRAPHS
 from tests.support import RouterProcess, free_port, line_queue, stop_process
 
 #: Bound on a whole N=2/3 mission with stack start and stop (about 15 s here).
@@ -224,9 +226,19 @@ def test_mission_on_the_stack_is_recorded_whole_and_redecided(tmp_path: Path) ->
     assert all(m["motions_executed"] > 0 for m in report["agents"].values())
     assert rebuilt.perception().error_median_mm == pytest.approx(
         report["perception_error_median_mm"])
+    # The rules the robot followed: the graph and scene as run, with their approval, and
+    # every hyper-arc request naming that graph.
+    assert rebuilt.rules is not None and rebuilt.rules.approved
+    assert rebuilt.rules.graph_text == (GRAPHS / "hanoi.toml").read_text()
+    assert rebuilt.rules.scene_text == (GRAPHS / "hanoi.scene.toml").read_text()
+    assert rebuilt.rules.graph_sha256 == report["graph_sha256"]
+    assert report["approval"] == rebuilt.rules.approval and "approved by" in report["approval"]
+    requests = [m.message for m in recording.decoded() if isinstance(m.message, ActionRequest)]
+    assert requests and {r.graph_sha256 for r in requests} == {report["graph_sha256"]}
     inspect = _eaog("inspect", str(record))
     assert inspect.returncode == 0, inspect.stderr
     assert "file is complete" in inspect.stdout
+    assert f"graph hanoi.toml (sha256 {report['graph_sha256'][:12]}" in inspect.stdout
     assert f"reached the goal: network depth {report['depth']}" in inspect.stdout
     assert rebuilt.account() == (messages["sent"], messages["recorded"])
     assert f"{messages['sent']} sent by the stack's processes, {messages['recorded']} " \

@@ -127,6 +127,23 @@ def test_a_mission_names_a_task_never_a_path(make_node: NodeFactory) -> None:
         assert "Errno" not in result.detail and "TOML" not in result.detail
 
 
+def test_a_mission_on_a_graph_no_approval_matches_is_refused(make_node: NodeFactory,
+                                                              tmp_path: Path) -> None:
+    from eaog.graphs.spec import resolve_graph
+    from eaog.services.task_planner.node import TaskPlannerService
+
+    approvals = tmp_path / "approvals.json"  # none: nothing approved
+    node = make_node("task_planner")
+    service = TaskPlannerService(node, approvals=approvals)
+    result = service.mission(MissionRequest("m-1", "hanoi", {"disks": 2}))
+    assert result.outcome is Outcome.REJECTED
+    assert "hanoi.toml has never been approved" in result.detail
+    assert "eaog graph approve" in result.detail
+    relaxed = TaskPlannerService(node, approval="unapproved", approvals=approvals)
+    assert relaxed._approved(resolve_graph("hanoi")).startswith(
+        "UNAPPROVED (the Task Planner runs with --approval unapproved): ")
+
+
 def test_a_recording_with_hostile_samples_stays_readable(tmp_path: Path) -> None:
     path = tmp_path / "hostile.mcap"
     good = codec.encode(KbQuery("ok"))

@@ -1,0 +1,154 @@
+"""Approvals: a graph runs only as it was approved, with its scene; any edit needs a new
+approval, and the refusal says which file changed since whose approval."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from datetime import UTC, datetime
+from pathlib import Path
+
+import pytest
+
+from eaog.graphs.approval import (
+    APPROVALS_FILE,
+    GraphRules,
+    NotApproved,
+    approve,
+    digest,
+    read_approvals,
+    scene_of,
+    verify,
+)
+from eaog.graphs.spec import load, shipped_tasks
+from eaog.protocol.messages import Action, ActionKind, ActionRequest, ActionResult
+from eaog.services.task_planner.planner import TaskPlanner
+from eaog.services.task_planner.symbolic import SymbolicFeasibility
+from tests.conftest import GRAPHS
+
+WHEN = datetime(2026, 12, 15, 9, 30, tzinfo=UTC)
+
+
+@pytest.fixture
+def folder(tmp_path: Path) -> Path:
+    """A graph folder with Hanoi's graph and scene, not yet approved."""
+    for name in ("hanoi.toml", "hanoi.scene.toml"):
+        shutil.copy(GRAPHS / name, tmp_path / name)
+    return tmp_path
+
+
+@pytest.mark.parametrize("task", shipped_tasks())
+def test_every_shipped_graph_is_approved_as_it_is_with_its_scene(task: str) -> None:
+    graph = GRAPHS / f"{task}.toml"
+    approval = verify(graph, scene_of(graph))
+    assert approval.scene == f"{task}.scene.toml" and approval.by.strip()
+    assert "no problems" in approval.check
+
+
+def test_an_edited_graph_is_refused_until_approved_again(folder: Path) -> None:
+    graph = folder / "hanoi.toml"
+    with pytest.raises(NotApproved, match="never been approved"):
+        verify(graph, scene_of(graph))
+    first = approve(graph, scene_of(graph), "Ada", "checked", now=WHEN)
+    assert verify(graph, scene_of(graph)) == first
+    graph.write_text(graph.read_text() + "\n# a comment is an edit too\n")
+    with pytest.raises(NotApproved) as refused:
+        verify(graph, scene_of(graph))
+    message = str(refused.value)
+    assert f"{graph} is not approved as it is" in message
+    assert "approved by Ada at 2026-12-15T09:30:00Z" in message
+    assert first.graph_sha256[:12] in message and "scene" not in message.split(": ", 1)[1]
+    second = approve(graph, scene_of(graph), "Grace", "checked again")
+    assert verify(graph, scene_of(graph)) == second
+    assert [a.by for a in read_approvals(folder / APPROVALS_FILE).approvals] == ["Ada", "Grace"]
+
+
+def test_an_edited_scene_is_refused_and_named(folder: Path) -> None:
+    graph, scene = folder / "hanoi.toml", folder / "hanoi.scene.toml"
+    approve(graph, scene, "Ada", "checked", now=WHEN)
+    scene.write_text(scene.read_text() + "\n")
+    with pytest.raises(NotApproved, match=r"hanoi\.scene\.toml \(sha256 .* then, .* now\)"):
+        verify(graph, scene)
+    with pytest.raises(NotApproved, match=r"its scene \(hanoi\.scene\.toml then, none now\)"):
+        verify(graph, None)
+
+
+@pytest.mark.parametrize(("text", "why"), [
+    ("{not json", "not an approvals file"),
+    ('{"approvals": [{"graph": "hanoi.toml"}]}', "not an approvals file"),
+    ('{"approvals": [{"graph": "hanoi.toml", "graph_sha256": "abc", "scene": null, '
+     '"scene_sha256": null, "by": "x", "at": "now", "check": "ok"}]}', "is not a SHA-256"),
+    ('{"approvals": [], "approved_by_everyone": true}', "not an approvals file"),
+])
+def test_a_broken_approvals_file_is_an_error_naming_it(folder: Path, text: str,
+                                                         why: str) -> None:
+    (folder / APPROVALS_FILE).write_text(text)
+    with pytest.raises(ValueError, match=why) as error:
+        verify(folder / "hanoi.toml", None)
+    assert str(folder / APPROVALS_FILE) in str(error.value)
+
+
+def _eaog(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "eaog.deploy.cli", *args], text=True,
+                          capture_output=True, timeout=120, check=False)
+
+
+def test_the_command_approves_only_what_checks(folder: Path) -> None:
+    graph = folder / "hanoi.toml"
+    done = _eaog("graph", "approve", str(graph), "--by", "Ada")
+    assert done.returncode == 0, done.stderr
+    assert "hanoi.scene.toml" in done.stdout and "approved by Ada" in done.stdout
+    assert "approved by Ada" in _eaog("graph", "check", str(graph)).stdout
+    graph.write_text(graph.read_text().replace('root = ', 'root = "no_such_node" #', 1))
+    refused = _eaog("graph", "approve", str(graph), "--by", "Ada")
+    assert refused.returncode == 1 and "not approved" in refused.stderr
+    assert len(read_approvals(folder / APPROVALS_FILE).approvals) == 1  # nothing written
+    assert _eaog("graph", "approve", str(graph)).returncode == 2  # who approves is required
+    missing = _eaog("graph", "approve", str(folder / "none.toml"), "--by", "Ada")
+    assert missing.returncode == 2 and "no graph file" in missing.stderr
+
+
+class _Checked:
+    """Symbolic feasibility that asks the TMP Interface's rules about every request."""
+
+    def __init__(self, rules: GraphRules) -> None:
+        self.rules, self.inner, self.checked = rules, SymbolicFeasibility(), 0
+
+    def attempt(self, request: ActionRequest) -> ActionResult:
+        refused = self.rules.refusal(request.graph_sha256, request.hyperarc, request.actions)
+        assert refused is None, refused
+        self.checked += 1
+        return self.inner.attempt(request)
+
+
+@pytest.mark.parametrize(("task", "parameters"), [("hanoi", {"disks": 3}),
+                                                  ("habitat", {"samples": 2, "glassware": 2})])
+def test_the_tmp_interface_lets_through_every_request_of_the_approved_graph(
+        task: str, parameters: dict[str, int]) -> None:
+    graph = GRAPHS / f"{task}.toml"
+    rules = GraphRules(graph, parameters)
+    assert rules.not_approved is None and rules.approval.startswith("approved by")
+    checked = _Checked(rules)
+    report = TaskPlanner(load(graph), checked, parameters, graph_sha256=digest(graph)).run()
+    assert report.success and checked.checked == report.attempts > 5
+
+
+def test_the_tmp_interface_refuses_what_no_approved_hyperarc_contains(folder: Path) -> None:
+    graph = folder / "hanoi.toml"
+    sha = digest(GRAPHS / "hanoi.toml")
+    rules = GraphRules(GRAPHS / "hanoi.toml", {"disks": 3})
+    pick = [Action(ActionKind.PICK, "right_arm", {"object": "disk2", "at": "rodA"})]
+    assert rules.refusal(sha, "pick_right", pick) is None
+    assert "not from hanoi.toml" in (rules.refusal("0" * 64, "pick_right", pick) or "")
+    assert "no hyper-arc" in (rules.refusal(sha, "pick_anything", pick) or "")
+    wrong_arm = [Action(ActionKind.PICK, "left_arm", {"object": "disk2", "at": "rodA"})]
+    assert rules.refusal(sha, "pick_right", wrong_arm) is not None  # {arm} bound once
+    thrown = [Action(ActionKind.PLACE, "right_arm", {"object": "disk2", "at": "rodA"})]
+    assert rules.refusal(sha, "pick_right", thrown) is not None
+    # An unapproved copy: every request refused with the reason, unless in development.
+    strict = GraphRules(graph, {"disks": 3})
+    assert "never been approved" in (strict.refusal(digest(graph), "pick_right", pick) or "")
+    relaxed = GraphRules(graph, {"disks": 3}, approval="unapproved")
+    assert relaxed.refusal(digest(graph), "pick_right", pick) is None
+    assert relaxed.approval.startswith("UNAPPROVED")
