@@ -37,6 +37,7 @@ def add_parser(verbs: Any) -> None:
 
 
 def run_check(args: argparse.Namespace) -> int:
+    from eaog.graphs.approval import APPROVALS_FILE, read_approvals
     from eaog.graphs.check import check_file
 
     files: list[Path] = []
@@ -52,6 +53,15 @@ def run_check(args: argparse.Namespace) -> int:
         return 2
     failed = 0
     for path in files:
+        if path.name == APPROVALS_FILE:  # not a graph: its graphs' approvals
+            try:
+                count = len(read_approvals(path).approvals)
+            except ValueError as error:
+                print(error, file=sys.stderr)
+                failed += 1
+            else:
+                print(f"{path}: ok ({count} approvals)")
+            continue
         if print_problems(check_file(path)):
             failed += 1
         else:

@@ -23,8 +23,8 @@ import PIL.Image
 import pytest
 
 from eaog.deploy.metrics import from_recording
-from eaog.protocol.messages import ActionRequest
 from eaog.deploy.profile import DEFAULT_PROFILE, expanded, load_profile
+from eaog.protocol.messages import ActionRequest
 from eaog.services.recorder.node import identity
 from eaog.services.recorder.recording import open_recording
 from tests.conftest import GRAPHS
