@@ -162,9 +162,7 @@ class GraphRules:
         self._params = {k: str(v) for k, v in
                         Instantiator(loaded).parameters(parameters).items()}
         self._arcs: list[tuple[re.Pattern[str], dict[str, set[str]]]] = []
-        for arc in loaded.spec.hyperarc:
-            if not arc.actions:
-                continue
+        for arc in loaded.spec.hyperarc:  # a join's (no actions) too: the planner asks it
             allowed: dict[str, set[str]] = {}
             for domain in (arc.foreach, arc.for_all):
                 for values in foreach_values(domain, {k: int(v) for k, v in

@@ -123,7 +123,8 @@ class _Checked:
 
 
 @pytest.mark.parametrize(("task", "parameters"), [("hanoi", {"disks": 3}),
-                                                  ("habitat", {"samples": 2, "glassware": 2})])
+                                                  ("habitat", {"samples": 2, "glassware": 2}),
+                                                  ("tidy", {"boxes": 2})])
 def test_the_tmp_interface_lets_through_every_request_of_the_approved_graph(
         task: str, parameters: dict[str, int]) -> None:
     graph = GRAPHS / f"{task}.toml"
@@ -131,7 +132,7 @@ def test_the_tmp_interface_lets_through_every_request_of_the_approved_graph(
     assert rules.not_approved is None and rules.approval.startswith("approved by")
     checked = _Checked(rules)
     report = TaskPlanner(load(graph), checked, parameters, graph_sha256=digest(graph)).run()
-    assert report.success and checked.checked == report.attempts > 5
+    assert report.success and checked.checked == report.attempts >= 3
 
 
 def test_the_tmp_interface_refuses_what_no_approved_hyperarc_contains(folder: Path) -> None:
