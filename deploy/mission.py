@@ -167,8 +167,8 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     if plan_ahead is None and in_process and takes_plan_ahead:
         # In one process a planner holds the GIL while it plans (OMPL's solve), so planning
         # the next hyper-arcs while the robot executes only competes with the robot (Hanoi
-        # N=5 seed 0 in process, two runs each: 14.2 and 16.3 s planning each hyper-arc
-        # ahead, 16.2 and 16.5 s planning the next ones too).
+        # N=5 seed 0 in process: 30.3 and 25.5 s planning the next ones too, against 17.1
+        # and 16.6 s, runs in turn, for the code before it, which planned each hyper-arc).
         variables["plan_ahead"] = "hyperarc"
     if "disks" in task.params:  # the profiles' shorthand for Hanoi's parameter
         variables["disks"] = str(task.params["disks"])
