@@ -417,7 +417,10 @@ class TmpInterface:
     def _ground_next(self, following: Sequence[NextRequest], predicted: PlanState,
                      revision: int) -> None:
         """Ground and send ahead, in a thread, the hyper-arcs the Task Planner names next,
-        in the world this one's plan predicts (see the class docstring)."""
+        in the world this one's plan predicts (see the class docstring). A later one (asked
+        if the one before is infeasible) only when the one before could not be grounded
+        along its first choices: the place out of reach, then the handover; otherwise it
+        would mostly be planned for nothing (Hanoi N=8: 717 plans, 20 s of planning)."""
         stop = threading.Event()
         named = list(following[:MAX_NEXT])
 
@@ -426,7 +429,8 @@ class TmpInterface:
                 request = ActionRequest(hint.request_id, hint.graph_index, hint.hyperarc,
                                         hint.actions)
                 try:
-                    self._send_ahead(request, predicted.copy(), revision, stop)
+                    if self._send_ahead(request, predicted.copy(), revision, stop):
+                        return
                 except Exception:  # a hint gone wrong costs its planning, never the mission
                     _log.exception("grounding %s ahead failed", hint.request_id)
 
@@ -469,20 +473,20 @@ class TmpInterface:
             self._ahead.drop()
 
     def _send_ahead(self, request: ActionRequest, state: PlanState, revision: int,
-                    stop: threading.Event | None = None) -> None:
+                    stop: threading.Event | None = None) -> bool:
         """Ground the hyper-arc along its first choices and send each motion to its planner
         as soon as its action is grounded (see the class docstring). Stops where a first
         choice cannot be grounded, or when ``stop`` is set; what it grounds, ``Reach``
-        remembers."""
+        remembers. Whether every action was grounded."""
         assert self._ahead is not None
         for index, action in enumerate(request.actions):
             if stop is not None and stop.is_set():
-                return
+                return False
             try:
                 candidates = self._skill(action, state).candidates(
                     action, state, request.actions[index + 1:])
             except Refused:
-                return
+                return False
             for build in candidates:
                 trial = state.copy()
                 try:
@@ -500,7 +504,8 @@ class TmpInterface:
                 state = trial
                 break
             else:
-                return
+                return False
+        return True
 
     def _plan(self, plan_id: str, motion: Motion, state: PlanState, revision: int,
               label: str) -> PlanResult:
