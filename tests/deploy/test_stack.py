@@ -156,11 +156,14 @@ def _start(tmp_path: Path, disks: int) -> tuple[Mission, Path, Path]:
 
 
 def _nothing_lost(report: dict[str, Any]) -> None:
-    """Every message sent was recorded. A process killed between a put and its count of it
-    (microseconds, and SIGKILL cannot wait) leaves that one message recorded but not
-    counted: recorded may exceed sent by one, never the other way."""
+    """Every message sent was recorded, up to the one a SIGKILL can catch in flight. zenoh's
+    ``put`` returns once the sample is queued, and its own thread writes it to the socket
+    microseconds later: a process killed between the put and its count leaves that message
+    recorded but not counted; one killed between the count and the write leaves it counted
+    but never sent (the restarted service sends again what it needs). SIGKILL cannot wait,
+    so one message either way is the bound, never more."""
     messages = report["messages"]
-    assert 0 <= messages["recorded"] - messages["sent"] <= 1, messages
+    assert abs(messages["recorded"] - messages["sent"]) <= 1, messages
 
 
 def _killed_midway(tmp_path: Path, service: str, after: str, *then: str
