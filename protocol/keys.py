@@ -235,6 +235,10 @@ KB_SNAPSHOT: Topic[m.KbSnapshot] = Topic(
     readers=("motion_planner_{agent}",), doc="the world model, published on every revision")
 
 # --- the TMP Interface and the motion planners ----------------------------------------------
+SAFE_STOP: Rpc[m.SafeStopRequest, m.SafeStopResult] = Rpc(
+    "safe_stop", "eaog/tmpi/safe_stop", m.SafeStopRequest, m.SafeStopResult,
+    owner="tmp_interface", callers=("task_planner",), deadline=_s(600.0, 3),
+    doc="stop between hyper-arcs: keep what is held, bring the arms to their safe pose")
 ACTION: Rpc[m.ActionRequest, m.ActionResult] = Rpc(
     "action", "eaog/tmpi/action", m.ActionRequest, m.ActionResult,
     owner="tmp_interface", callers=("task_planner",), deadline=_s(1800.0, 5),
@@ -279,6 +283,16 @@ MISSION: Rpc[m.MissionRequest, m.MissionResult] = Rpc(
 PLANNER_STATUS: Topic[m.PlannerStatus] = Topic(
     "planner_status", "eaog/tp/status", m.PlannerStatus, owner="task_planner",
     doc="mission progress after every decision")
+PENDING_DECISION: Topic[m.PendingDecision] = Topic(
+    "pending_decision", "eaog/tp/decision/pending", m.PendingDecision, owner="task_planner",
+    doc="a decision the planner waits for an operator to take (operator mode)")
+DECISION_TAKEN: Topic[m.DecisionTaken] = Topic(
+    "decision_taken", "eaog/tp/decision/taken", m.DecisionTaken, owner="task_planner",
+    doc="how each pending decision ended: the operator's verdict or the timeout policy")
+DECIDE: Rpc[m.OperatorDecision, m.DecisionAck] = Rpc(
+    "decide", "eaog/tp/decide", m.OperatorDecision, m.DecisionAck,
+    owner="task_planner", callers=(OPERATOR,), deadline=_s(20.0, 3),
+    doc="an operator's verdict on a pending decision (taken, or why not)")
 MISSION_GRAPH: Topic[m.MissionGraph] = Topic(
     "mission_graph", "eaog/tp/graph", m.MissionGraph, owner="task_planner",
     doc="the graph and scene a mission runs by, as they are, with their approval")
@@ -299,9 +313,9 @@ ALIVE = Liveliness("alive", "eaog/alive/{service}",
 
 RPCS: tuple[Rpc[Any, Any], ...] = (PERCEIVE, KB_DETECT, KB_QUERY, KB_UPDATE, ACTION, PLAN,
                                    EXECUTE, CAMERA, ROBOT_STATE, TRUTH, MISSION, DEVICE,
-                                   STATS)
+                                   STATS, SAFE_STOP, DECIDE)
 TOPICS: tuple[Topic[Any], ...] = (KB_SNAPSHOT, CAMERA_IMAGE, JOINT_STATES, PLANNER_STATUS,
-                                   MISSION_GRAPH)
+                                   MISSION_GRAPH, PENDING_DECISION, DECISION_TAKEN)
 #: Every channel a sample may travel on: each topic, and both halves of each Rpc.
 CHANNELS: tuple[Channel[Any], ...] = (
     *TOPICS, *(c for rpc in RPCS for c in (rpc.requests, rpc.replies)))

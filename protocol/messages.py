@@ -587,6 +587,176 @@ class PlannerStatus(msgspec.Struct, frozen=True, tag="planner_status"):
 # --- missions -------------------------------------------------------------------------------
 
 
+class Budgets(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """A mission's limits (bounded flexibility): when one is reached the mission stops
+    safely between hyper-arcs, never inside one. None: no limit of that kind. The graph's
+    ``[task.budgets]`` gives them, the command line overrides each (``Budgets.over``)."""
+
+    #: Graphs attached at a failure node (the network's expansions).
+    expansions: int | None = None
+    #: Times one hyper-arc (by name, across the network's graphs) may be asked.
+    attempts_per_action: int | None = None
+    #: Hyper-arc requests of the mission (every attempt, done or not).
+    attempts: int | None = None
+    #: Actions executed.
+    actions: int | None = None
+    #: Motion planning time the TMP Interface reports, summed.
+    motion_planning_s: float | None = None
+    #: The mission's wall time (across restarts of the planner).
+    wall_s: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in self.__struct_fields__:
+            value = getattr(self, name)
+            if value is not None and not value >= 0:
+                raise ValueError(f"budget {name} must be >= 0, got {value!r}")
+
+    def over(self, base: Budgets | None) -> Budgets:
+        """These limits where set, ``base``'s elsewhere (the command line over the graph)."""
+        if base is None:
+            return self
+        return Budgets(**{n: getattr(self, n) if getattr(self, n) is not None
+                          else getattr(base, n) for n in self.__struct_fields__})
+
+    def describe(self) -> str:
+        set_ = [f"{n}={getattr(self, n):g}" for n in self.__struct_fields__
+                if getattr(self, n) is not None]
+        return ", ".join(set_) or "none"
+
+
+class SafeStopRequest(msgspec.Struct, frozen=True, tag="safe_stop_request"):
+    """Stop safely now, between hyper-arcs: keep what is held (the graph says where it may
+    go, and no hyper-arc may run any more) and bring every arm to its tucked pose."""
+
+    request_id: str
+    reason: str
+
+
+class SafeStopResult(msgspec.Struct, frozen=True, tag="safe_stop_result"):
+    request_id: str
+    outcome: Outcome
+    #: What each agent holds after the stop (agent -> object).
+    held: dict[str, str] = {}
+    #: The agents brought to their safe pose, and those that stayed (with why).
+    retreated: list[str] = []
+    stayed: dict[str, str] = {}
+    detail: str = ""
+
+
+class SafeStop(msgspec.Struct, frozen=True):
+    """Why and where a mission stopped before its goal, and how it left the world."""
+
+    #: What ran out (a Budgets field name), or ``operator`` (a stop decision) or
+    #: ``decision_timeout`` (a pending decision whose timeout policy is stop).
+    cause: str
+    detail: str
+    #: The graph and hyper-arc the mission would have asked next (None: between graphs).
+    graph: int | None = None
+    hyperarc: str | None = None
+    limit: float | None = None
+    used: float | None = None
+    #: The states that held in the active graph when it stopped (its world, symbolically).
+    holds: list[str] = []
+    held: dict[str, str] = {}
+    retreated: list[str] = []
+    stayed: dict[str, str] = {}
+
+
+class DecisionKind(enum.StrEnum):
+    """What an operator can be asked to decide (``OperatorMode.kinds``)."""
+
+    #: The network is about to expand with a new graph (the proposal names it).
+    EXPANSION = "expansion"
+    #: Search turns to another hyper-arc after one was found infeasible.
+    ALTERNATIVE = "alternative"
+
+
+class Verdict(enum.StrEnum):
+    APPROVE = "approve"
+    #: Not this one: an expansion's next candidate is proposed (none left: the mission
+    #: stops), an alternative hyper-arc is struck out and search turns to the next.
+    VETO = "veto"
+    #: Stop the mission safely now.
+    STOP = "stop"
+
+
+class TimeoutPolicy(enum.StrEnum):
+    """What a pending decision becomes when no operator answers in time (the link is
+    down, nobody watches): go on within the budgets, or stop safely."""
+
+    CONTINUE = "continue"
+    STOP = "stop"
+
+
+class OperatorMode(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """A mission whose decisions of these kinds wait for a human."""
+
+    kinds: list[DecisionKind] = msgspec.field(
+        default_factory=lambda: [DecisionKind.EXPANSION])
+    timeout_s: float = 120.0
+    on_timeout: TimeoutPolicy = TimeoutPolicy.STOP
+
+    def __post_init__(self) -> None:
+        if not self.timeout_s > 0:
+            raise ValueError(f"operator timeout_s must be > 0, got {self.timeout_s!r}")
+
+
+class PendingDecision(msgspec.Struct, frozen=True, tag="pending_decision"):
+    """A decision the Task Planner waits for, published when it starts waiting (and again
+    every few seconds while it waits, for a console that connects late)."""
+
+    stamp: Stamp
+    mission: str
+    decision_id: str
+    kind: DecisionKind
+    #: The graph it concerns (the failed graph of an expansion, the active one otherwise).
+    graph_index: int
+    #: What the planner would do: the new graph's stage (``move disk 2 A->C``) or the
+    #: hyper-arc it turns to.
+    proposal: str
+    #: Why it is asked: the failure that led here.
+    reason: str
+    #: What a veto turns to next, in order (empty: a veto stops the mission).
+    alternatives: list[str] = []
+    timeout_s: float = 0.0
+    on_timeout: TimeoutPolicy = TimeoutPolicy.STOP
+
+
+class OperatorDecision(msgspec.Struct, frozen=True, tag="operator_decision"):
+    """An operator's answer to a pending decision (``eaog approve``, the console)."""
+
+    request_id: str
+    mission: str
+    decision_id: str
+    verdict: Verdict
+    by: str
+    note: str = ""
+
+
+class DecisionAck(msgspec.Struct, frozen=True, tag="decision_ack"):
+    """Whether the planner took the decision (it names a pending one of the running
+    mission), or why not."""
+
+    request_id: str
+    accepted: bool
+    detail: str = ""
+
+
+class DecisionTaken(msgspec.Struct, frozen=True, tag="decision_taken"):
+    """How a pending decision ended: the operator's verdict, or the timeout policy's (the
+    record ``--redecide`` replays)."""
+
+    stamp: Stamp
+    mission: str
+    decision_id: str
+    kind: DecisionKind
+    proposal: str
+    verdict: Verdict
+    #: ``operator NAME`` or ``timeout (POLICY)``.
+    by: str
+    note: str = ""
+
+
 class ExecutedAction(msgspec.Struct, frozen=True):
     graph: int
     hyperarc: str
@@ -642,6 +812,11 @@ class MissionReport(msgspec.Struct):
     #: why it ran unapproved (development).
     graph_sha256: str = ""
     approval: str = ""
+    #: The limits it ran under, and why and how it stopped before its goal (None: it did
+    #: not stop early).
+    budgets: Budgets | None = None
+    stopped: SafeStop | None = None
+    decisions: list[DecisionTaken] = []
 
 
 class MissionRequest(msgspec.Struct, frozen=True, tag="mission_request"):
@@ -652,6 +827,10 @@ class MissionRequest(msgspec.Struct, frozen=True, tag="mission_request"):
     parameters: dict[str, int] = {}
     mission: str = "mission"
     max_depth: int | None = None
+    #: Over the graph's own ``[task.budgets]``, field by field.
+    budgets: Budgets | None = None
+    #: None: the planner decides alone.
+    operator: OperatorMode | None = None
 
 
 class MissionResult(msgspec.Struct, frozen=True, tag="mission_result"):
@@ -726,4 +905,10 @@ WIRE_TYPES: tuple[type[msgspec.Struct], ...] = (
     MissionGraph,
     DeviceRequest,
     DeviceAck,
+    SafeStopRequest,
+    SafeStopResult,
+    PendingDecision,
+    OperatorDecision,
+    DecisionAck,
+    DecisionTaken,
 )
