@@ -197,9 +197,15 @@ class Liveliness:
 OPERATOR = "operator"
 #: The supervisor's identity: it only watches liveliness tokens.
 SUPERVISOR = "supervisor"
+#: The operator console's (``services/console``): a stack service that shows the mission
+#: on a web page and sends the operator's verdicts. Its own identity rather than the
+#: operator's, because a process that answers a browser should hold no more than it needs:
+#: it may decide, and cannot start a mission, ask the simulator or run a device.
+CONSOLE = "console"
 #: Identities that may read every key (never publish on one they do not own): the recorder,
-#: which must record everything, and the operator, who watches the mission.
-OBSERVERS = ("recorder", OPERATOR)
+#: which must record everything, and the operator and the console, who watch the mission
+#: (and, like the recorder, fetch what they missed from the publishers' histories).
+OBSERVERS = ("recorder", OPERATOR, CONSOLE)
 
 
 def _s(seconds: float, retries: int) -> CallPolicy:
@@ -291,7 +297,7 @@ DECISION_TAKEN: Topic[m.DecisionTaken] = Topic(
     doc="how each pending decision ended: the operator's verdict or the timeout policy")
 DECIDE: Rpc[m.OperatorDecision, m.DecisionAck] = Rpc(
     "decide", "eaog/tp/decide", m.OperatorDecision, m.DecisionAck,
-    owner="task_planner", callers=(OPERATOR,), deadline=_s(20.0, 3),
+    owner="task_planner", callers=(OPERATOR, CONSOLE), deadline=_s(20.0, 3),
     doc="an operator's verdict on a pending decision (taken, or why not)")
 MISSION_GRAPH: Topic[m.MissionGraph] = Topic(
     "mission_graph", "eaog/tp/graph", m.MissionGraph, owner="task_planner",
