@@ -90,7 +90,7 @@ def run(config: ConsoleConfig, transport: TransportConfig, stop: threading.Event
             graph = None if name is None else state.graph_of(name)
             if graph is None:
                 return None
-            params = state.view(name)["mission"]["parameters"]
+            params: dict[str, int] = state.view(name)["mission"]["parameters"]
             return pictures.svg(graph.graph_sha256, graph.graph_text, params)
 
         server = ConsoleServer(config.port, state.view, decide, graph_svg)

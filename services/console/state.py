@@ -147,18 +147,18 @@ class ConsoleState:
                 mission.taken[message.decision_id] = message
                 mission.pending.pop(message.decision_id, None)
             case ActionRequest():
-                mission = self._owner(message.request_id)
-                if mission is None:
+                owner = self._owner(message.request_id)
+                if owner is None:
                     return
-                attempt = mission.attempts.setdefault(message.request_id, _Attempt(
+                attempt = owner.attempts.setdefault(message.request_id, _Attempt(
                     message.request_id, message.graph_index, message.hyperarc,
                     [a.label() for a in message.actions], stamp_s))
                 result = self._results.pop(message.request_id, None)
                 if result is not None:
                     _finish(attempt, result)
             case ActionResult():
-                mission = self._owner(message.request_id)
-                found = None if mission is None else mission.attempts.get(message.request_id)
+                owner = self._owner(message.request_id)
+                found = None if owner is None else owner.attempts.get(message.request_id)
                 if found is None:
                     self._results[message.request_id] = message
                     if len(self._results) > 256:
@@ -288,7 +288,8 @@ def _graphs(mission: _Mission, attempts: list[_Attempt]) -> list[dict[str, Any]]
     by_graph: dict[int, list[_Attempt]] = {}
     for attempt in attempts:
         by_graph.setdefault(attempt.graph, []).append(attempt)
-    depth = max([*by_graph, status.graph_index if status else 0, 0])
+    depth = max([*by_graph, *mission.decision_graph.values(),
+                 status.graph_index if status else 0, 0])
     if report is not None:
         depth = max(depth, report.depth)
     rooted = {s.graph for s in report.stages} if report is not None else set()

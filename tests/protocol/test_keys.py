@@ -67,7 +67,8 @@ def test_every_rpc_pairs_its_request_and_reply_channels(rpc: Rpc[Any, Any]) -> N
     # Requests and replies are counted (sent == recorded) and retried by id: never dropped.
     assert not requests.droppable and not replies.droppable
     for caller in rpc.callers:
-        assert caller in (keys.OPERATOR, keys.CONSOLE) or keys.is_service_name(caller.format(agent="right_arm")), (
+        assert caller in (keys.OPERATOR, keys.CONSOLE) or keys.is_service_name(
+            caller.format(agent="right_arm")), (
             rpc.name, caller)
 
 
