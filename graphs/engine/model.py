@@ -266,6 +266,13 @@ class AndOrGraph:
         after.mark_done(after.arcs[arc.index])
         return after
 
+    def after_infeasible(self, arc: HyperArc) -> AndOrGraph:
+        """A copy of this graph with ``arc`` struck out: where search turns if it is
+        vetoed or found infeasible (this one unchanged)."""
+        after = copy.deepcopy(self)
+        after.mark_infeasible(after.arcs[arc.index], "named ahead")
+        return after
+
     def mark_infeasible(self, arc: HyperArc, reason: str) -> int:
         """An action of ``arc`` cannot be carried out: search turns to the alternatives."""
         arc.status = ArcStatus.INFEASIBLE

@@ -24,7 +24,7 @@ from typing import Any, Generic, TypeVar
 import msgspec
 
 from eaog.graphs.model import ArcData, NodeData
-from eaog.protocol.messages import ACTION_SIGNATURES, Action, ActionKind, AgentKind
+from eaog.protocol.messages import ACTION_SIGNATURES, Action, ActionKind, AgentKind, Budgets
 
 #: Where the shipped graph files live: the ``graphs/`` folder around this package.
 GRAPHS_DIR = Path(__file__).resolve().parent.parent
@@ -61,6 +61,8 @@ class TaskHeader(_Spec):
     description: str
     goal: str
     domain: str | None = None
+    #: The mission's limits (``[task.budgets]``); the command line overrides each.
+    budgets: Budgets | None = None
 
 
 class ParameterSpec(_Spec):

@@ -1,9 +1,10 @@
 """The mission journal: what a restarted task planner needs to go on where the last one was.
 
 The planner's decisions are a function of the mission request and the results of the action
-requests it sent (the property ``eaog replay --redecide`` checks), so the journal holds only
-those: the request that began the mission, each action request before it is sent, each
-result as it arrives, and the mission's result. A restarted planner builds the same graph
+requests it sent, and of the operator's decisions (the property ``eaog replay --redecide``
+checks), so the journal holds only those: the request that began the mission, each action
+request before it is sent, each result as it arrives, each decision taken, and the
+mission's result. A restarted planner builds the same graph
 network again by feeding the journaled results to a new planner in order
 (:class:`Replayed`); the request that was in flight is then sent again with its id, and the
 TMP Interface answers it from its reply cache (or, having never received it, runs it): no
@@ -17,7 +18,13 @@ from pathlib import Path
 
 import msgspec
 
-from eaog.protocol.messages import ActionRequest, ActionResult, MissionRequest, MissionResult
+from eaog.protocol.messages import (
+    ActionRequest,
+    ActionResult,
+    DecisionTaken,
+    MissionRequest,
+    MissionResult,
+)
 from eaog.services.persist import Journal
 from eaog.services.task_planner.planner import Feasibility
 
@@ -40,7 +47,11 @@ class Ended(msgspec.Struct, tag="ended"):
     result: MissionResult
 
 
-Entry = Began | Sent | Answered | Ended
+class Decided(msgspec.Struct, tag="decided"):
+    taken: DecisionTaken
+
+
+Entry = Began | Sent | Answered | Ended | Decided
 
 
 @dataclass
@@ -51,6 +62,7 @@ class MissionLog:
     results: list[ActionResult] = field(default_factory=list)
     pending: ActionRequest | None = None
     ended: MissionResult | None = None
+    decisions: list[DecisionTaken] = field(default_factory=list)
 
 
 class MissionJournal:
@@ -76,6 +88,8 @@ class MissionJournal:
                                      "answers no pending request")
                 log.results.append(entry.result)
                 log.pending = None
+            elif isinstance(entry, Decided):
+                log.decisions.append(entry.taken)
             else:
                 log.ended = entry.result
         return log
@@ -88,6 +102,9 @@ class MissionJournal:
 
     def answered(self, result: ActionResult) -> None:
         self._journal.append(Answered(result))
+
+    def decided(self, taken: DecisionTaken) -> None:
+        self._journal.append(Decided(taken))
 
     def ended(self, result: MissionResult) -> None:
         self._journal.append(Ended(result))

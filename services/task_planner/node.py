@@ -3,9 +3,14 @@
 - Serves: ``keys.MISSION`` (``MissionRequest`` -> ``MissionResult``): run a shipped task
   graph (``hanoi``, ``habitat``) or a graph file to its goal; one mission at a time, a
   retried request id gets the first mission's result.
+- Serves: ``keys.DECIDE`` (``OperatorDecision`` -> ``DecisionAck``): an operator's verdict
+  on the decision the running mission waits for (operator mode).
 - Calls: ``keys.ACTION`` (the TMP Interface) for every hyper-arc it chooses. A silent TMP
   Interface past the action deadline counts as a failed hyper-arc (``timeout``).
-- Publishes: ``keys.PLANNER_STATUS`` after every decision (mission progress).
+  ``keys.SAFE_STOP`` when a budget runs out or an operator says stop.
+- Publishes: ``keys.PLANNER_STATUS`` after every decision (mission progress),
+  ``keys.MISSION_GRAPH`` as a mission starts, ``keys.PENDING_DECISION`` while a decision
+  waits for an operator (again every ``REPEAT_PENDING_S``) and ``keys.DECISION_TAKEN``.
 - Liveliness: ``eaog/alive/task_planner``, once the TMP Interface is up.
 - State: with ``--journal FILE`` (default ``$EAOG_STATE_DIR/mission.jsonl``) every mission
   is journaled (``journal.py``), and a restarted planner resumes the unfinished one at once,
@@ -36,13 +41,21 @@ from eaog.protocol import keys
 from eaog.protocol.messages import (
     ActionRequest,
     ActionResult,
+    DecisionAck,
+    DecisionTaken,
     FailureReason,
     MissionGraph,
     MissionRequest,
     MissionResult,
+    OperatorDecision,
     Outcome,
+    PendingDecision,
     PlannerStatus,
+    SafeStopRequest,
+    SafeStopResult,
     Stamp,
+    TimeoutPolicy,
+    Verdict,
 )
 from eaog.services.persist import STATE_DIR_ENV, state_file
 from eaog.services.program import Program
@@ -72,6 +85,91 @@ class TmpInterfaceClient:
                                 detail=str(exc))
 
 
+#: How often a pending decision is published again while it waits (a console that
+#: connects late, or whose link came back, sees it within this).
+REPEAT_PENDING_S: Final = 2.0
+
+
+class OperatorDesk:
+    """The decision the running mission waits for, and the operators' verdicts on it.
+
+    The planner's thread waits in :meth:`decide`; :meth:`take` (``keys.DECIDE``, on the
+    node's worker) hands it a verdict. A verdict for a mission that is not running, or for
+    a decision that is not the pending one, is refused with what is pending instead."""
+
+    def __init__(self, node: Node) -> None:
+        self._node = node
+        self._cond = threading.Condition()
+        self._running: str | None = None
+        self._ended: list[str] = []  # the latest first
+        self._pending: PendingDecision | None = None
+        self._verdict: OperatorDecision | None = None
+
+    def mission_started(self, mission: str) -> None:
+        with self._cond:
+            self._running = mission
+
+    def mission_ended(self, mission: str) -> None:
+        with self._cond:
+            self._running, self._pending = None, None
+            self._ended = [mission, *self._ended[:15]]
+
+    def decide(self, pending: PendingDecision) -> DecisionTaken:
+        with self._cond:
+            self._pending, self._verdict = pending, None
+        deadline = time.monotonic() + pending.timeout_s
+        verdict: OperatorDecision | None = None
+        while verdict is None:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            self._node.publish(keys.PENDING_DECISION, msgspec.structs.replace(
+                pending, stamp=Stamp.from_ns(time.time_ns())))
+            with self._cond:
+                self._cond.wait_for(lambda: self._verdict is not None,
+                                    timeout=min(REPEAT_PENDING_S, left))
+                verdict = self._verdict
+        with self._cond:
+            self._pending, self._verdict = None, None
+        if verdict is not None:
+            outcome, by, note = verdict.verdict, f"operator {verdict.by}", verdict.note
+        else:
+            outcome = (Verdict.APPROVE if pending.on_timeout is TimeoutPolicy.CONTINUE
+                       else Verdict.STOP)
+            by, note = f"timeout ({pending.on_timeout.value})", (
+                f"no operator answered within {pending.timeout_s:g} s")
+        taken = DecisionTaken(stamp=Stamp.from_ns(time.time_ns()), mission=pending.mission,
+                              decision_id=pending.decision_id, kind=pending.kind,
+                              proposal=pending.proposal, verdict=outcome, by=by, note=note)
+        self._node.publish(keys.DECISION_TAKEN, taken)
+        return taken
+
+    def take(self, decision: OperatorDecision) -> DecisionAck:
+        def refuse(why: str) -> DecisionAck:
+            return DecisionAck(decision.request_id, False, why)
+        if not decision.by.strip():
+            return refuse("a decision must say who takes it (by)")
+        with self._cond:
+            pending, running = self._pending, self._running
+            if decision.mission != running:
+                if decision.mission in self._ended:
+                    return refuse(f"mission {decision.mission[:80]!r} has ended")
+                return refuse(f"no mission {decision.mission[:80]!r} is running" + (
+                    f" (running: {running!r})" if running else " (none is)"))
+            if pending is None:
+                return refuse(f"mission {running!r} waits for no decision now")
+            if decision.decision_id != pending.decision_id:
+                return refuse(f"decision {decision.decision_id[:80]!r} is not pending "
+                              f"(pending: {pending.decision_id!r}, {pending.proposal})")
+            if self._verdict is not None:
+                return refuse(f"decision {pending.decision_id!r} is already taken "
+                              f"({self._verdict.verdict.value} by {self._verdict.by})")
+            self._verdict = decision
+            self._cond.notify_all()
+        return DecisionAck(decision.request_id, True,
+                           f"{decision.verdict.value} {pending.proposal}")
+
+
 class TaskPlannerService:
     """Missions one at a time, each journaled when a journal is given, so that a restarted
     planner resumes the mission the killed one was running (:meth:`resume`) and answers a
@@ -83,6 +181,7 @@ class TaskPlannerService:
         self._approval = approval
         self._approvals = approvals  # None: the graph folder's own
         self._client = TmpInterfaceClient(node)
+        self.desk = OperatorDesk(node)
         self._journal = journal
         self._one_at_a_time = threading.Lock()
         self._guard = threading.Lock()
@@ -100,7 +199,7 @@ class TaskPlannerService:
         began, done = log.began, log.results
         future = self._claim(began.mission.request_id)
         threading.Thread(target=self._run_into, args=(future, began.mission, done,
-                                                      began.started_ns),
+                                                      began.started_ns, log.decisions),
                          name="task_planner:resumed", daemon=True).start()
         return f"{began.mission.mission} ({len(done)} hyper-arc request(s) answered before)"
 
@@ -125,10 +224,11 @@ class TaskPlannerService:
         return future
 
     def _run_into(self, future: Future[MissionResult], request: MissionRequest,
-                  done: list[ActionResult], started_ns: int) -> None:
+                  done: list[ActionResult], started_ns: int,
+                  decisions: list[DecisionTaken] | None = None) -> None:
         with self._one_at_a_time:
             try:
-                result = self._run(request, done, started_ns)
+                result = self._run(request, done, started_ns, decisions or [])
             except Exception as exc:  # a journal that does not fit the graph any more
                 result = MissionResult(request.request_id, Outcome.FAILED,
                                        detail=f"cannot resume the mission: {exc}")
@@ -136,8 +236,8 @@ class TaskPlannerService:
                 self._journal.ended(result)
             future.set_result(result)
 
-    def _run(self, request: MissionRequest, done: list[ActionResult],
-             started_ns: int) -> MissionResult:
+    def _run(self, request: MissionRequest, done: list[ActionResult], started_ns: int,
+             replayed_decisions: list[DecisionTaken]) -> MissionResult:
         if self._journal is not None and not done:
             self._journal.begin(request, started_ns)
         known = shipped_tasks()
@@ -157,17 +257,54 @@ class TaskPlannerService:
             rules = self._rules(request, path, approved)
             planner = TaskPlanner(load(path), feasibility, request.parameters,
                                   request.max_depth, mission=request.mission,
-                                  graph_sha256=rules.graph_sha256)
+                                  graph_sha256=rules.graph_sha256, budgets=request.budgets,
+                                  operator=request.operator,
+                                  decider=self._decider(replayed_decisions),
+                                  stopper=self._stopper(request),
+                                  elapsed=lambda: (time.time_ns() - started_ns) / 1e9)
         except (FileNotFoundError, ValueError, NotApproved) as exc:
             return MissionResult(request.request_id, Outcome.REJECTED, detail=str(exc))
         self._node.publish(keys.MISSION_GRAPH, rules)
         planner.progress = self._status_publisher(planner, feasibility)
-        report = planner.run()
+        self.desk.mission_started(request.mission)
+        try:
+            report = planner.run()
+        finally:
+            self.desk.mission_ended(request.mission)
         report.wall_s = (time.time_ns() - started_ns) / 1e9  # across restarts
         report.graph_sha256, report.approval = rules.graph_sha256, approved
         return MissionResult(request.request_id,
                              Outcome.SUCCEEDED if report.success else Outcome.FAILED, report,
                              report.message)
+
+    def _decider(self, replayed: list[DecisionTaken]
+                 ) -> Callable[[PendingDecision], DecisionTaken]:
+        """The operator desk, journaled; a resumed mission's first decisions are those the
+        journal holds (taken before the restart), in order."""
+        left = list(replayed)
+
+        def decide(pending: PendingDecision) -> DecisionTaken:
+            if left:
+                taken = left.pop(0)
+                if taken.decision_id != pending.decision_id:
+                    raise ValueError(f"the resumed mission waits for {pending.decision_id!r} "
+                                     f"where the journal has {taken.decision_id!r}")
+                return taken
+            taken = self.desk.decide(pending)
+            if self._journal is not None:
+                self._journal.decided(taken)
+            return taken
+        return decide
+
+    def _stopper(self, request: MissionRequest) -> Callable[[str], SafeStopResult]:
+        def stop(reason: str) -> SafeStopResult:
+            try:
+                return self._node.call(keys.SAFE_STOP, SafeStopRequest(
+                    f"{request.mission}-stop", reason))
+            except DeadlineExceeded as exc:
+                return SafeStopResult(f"{request.mission}-stop", Outcome.FAILED,
+                                      detail=f"the TMP Interface did not answer: {exc}")
+        return stop
 
     @staticmethod
     def _rules(request: MissionRequest, path: Path, approval: str) -> MissionGraph:
@@ -224,6 +361,7 @@ def run(config: TaskPlannerConfig, transport: TransportConfig, stop: threading.E
         service = TaskPlannerService(node, None if journal is None else MissionJournal(journal),
                                      config.approval)
         node.serve(keys.MISSION, service.mission)
+        node.serve(keys.DECIDE, service.desk.take)
         node.declare_alive(SERVICE)
         resumed = service.resume()
         if resumed is not None:

@@ -5,13 +5,23 @@ It never touches geometry: each hyper-arc it chooses goes, as an ``ActionRequest
 ``ActionResult`` decides what happens next: done -> the state holds and search goes on;
 infeasible -> the hyper-arc is struck out and search turns to the alternatives; no
 alternative left -> the failure node is reached and the network expands with a new graph.
+
+Bounded flexibility: a mission runs under ``Budgets`` (expansions, attempts, actions,
+motion planning time, wall time), checked before each request and each expansion, so one
+that runs out stops *between* hyper-arcs, never inside one; the ``Stopper`` then brings
+the robot to a safe pose and the report says what ran out, where, and what held. With an
+``OperatorMode``, each expansion (and, if asked, each turn to an alternative) first waits
+for a ``Decider``: approve, veto (the next candidate; none left: stop) or stop.
 """
 
 from __future__ import annotations
 
 import time
+from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any, Protocol
+
+import msgspec
 
 from eaog.graphs.domains import DOMAINS, StagedDomain
 from eaog.graphs.model import AndOrGraph, ArcStatus, HyperArc
@@ -22,12 +32,21 @@ from eaog.protocol.messages import (
     ActionRequest,
     ActionResult,
     Alternative,
+    Budgets,
+    DecisionKind,
+    DecisionTaken,
     ExecutedAction,
     Expansion,
     MissionReport,
     NextRequest,
+    OperatorMode,
     Outcome,
+    PendingDecision,
+    SafeStop,
+    SafeStopResult,
     StageRecord,
+    Stamp,
+    Verdict,
 )
 
 
@@ -35,6 +54,21 @@ class Feasibility(Protocol):
     """Grounds, plans and executes the actions of one hyper-arc, or says why not."""
 
     def attempt(self, request: ActionRequest) -> ActionResult: ...
+
+
+#: Brings the robot to a safe pose between hyper-arcs (the TMP Interface's ``SAFE_STOP``),
+#: given why; None when there is no robot (``--task-only``).
+Stopper = Callable[[str], SafeStopResult]
+#: Waits for an operator's verdict on a pending decision, or its timeout policy's.
+Decider = Callable[[PendingDecision], DecisionTaken]
+
+
+class _Stopped(Exception):
+    """The mission stops before its goal (a budget ran out, an operator said stop)."""
+
+    def __init__(self, stop: SafeStop) -> None:
+        super().__init__(stop.detail)
+        self.stop = stop
 
 
 class _Clock:
@@ -53,7 +87,12 @@ class TaskPlanner:
                  parameters: Mapping[str, int] | None = None, max_depth: int | None = None,
                  mission: str = "mission",
                  progress: Callable[[ActionRequest, ActionResult], None] | None = None,
-                 graph_sha256: str = "") -> None:
+                 graph_sha256: str = "", budgets: Budgets | None = None,
+                 operator: OperatorMode | None = None, decider: Decider | None = None,
+                 stopper: Stopper | None = None,
+                 elapsed: Callable[[], float] | None = None) -> None:
+        if operator is not None and decider is None:
+            raise ValueError("an operator mode needs a decider (who asks the operator)")
         self.loaded = loaded
         self.instantiator = Instantiator(loaded)
         self.params = self.instantiator.parameters(parameters)
@@ -63,10 +102,21 @@ class TaskPlanner:
         self.progress = progress
         self.network = GraphNetwork()
         self.clock = _Clock()
+        #: The graph's own limits, overridden field by field by the request's.
+        self.budgets = (budgets or Budgets()).over(loaded.spec.task.budgets)
+        self.operator = operator
+        self.decider = decider
+        self.stopper = stopper
+        started = time.perf_counter()
+        #: The mission's time so far (the node's spans restarts).
+        self.elapsed = elapsed or (lambda: time.perf_counter() - started)
         self.report = MissionReport(task=loaded.spec.task.name, parameters=self.params,
                                     success=False, depth=0, actions_executed=0, attempts=0,
                                     task_planning_s=0.0, expansion_s=0.0, search_s=0.0,
-                                    wall_s=0.0)
+                                    wall_s=0.0, budgets=self.budgets)
+        self._asked: Counter[str] = Counter()  # requests per hyper-arc name
+        self._motion_planning_s = 0.0
+        self._decisions = 0
         domain_name = loaded.spec.task.domain
         self.domain: StagedDomain | None = None
         if domain_name is not None:
@@ -91,10 +141,13 @@ class TaskPlanner:
 
     def run(self) -> MissionReport:
         start = time.perf_counter()
-        if self.domain is None:
-            self._run_single()
-        else:
-            self._run_staged(self.domain)
+        try:
+            if self.domain is None:
+                self._run_single()
+            else:
+                self._run_staged(self.domain)
+        except _Stopped as stopped:
+            self._stop(stopped.stop)
         report = self.report
         report.wall_s = time.perf_counter() - start
         report.depth = self.network.depth
@@ -136,7 +189,12 @@ class TaskPlanner:
                 self.report.message = f"no legal stage from {domain.describe(state)}" + (
                     f" continuing {', '.join(carried)}" if carried else "")
                 return
-            stage = options[0]
+            if self._expanding():
+                self._within_expansions()
+                stage = self._approved_expansion(options, reason, lambda o: _binding(
+                    o.binding))
+            else:
+                stage = options[0]
             self._following = self._next_stage(domain, state, stage, bool(dead))
             instance = self.instantiator.instantiate(self.params, stage.binding)
             augmented = self._add_graph(instance, stage.binding, carried or None, reason)
@@ -219,6 +277,10 @@ class TaskPlanner:
         reason = ""
         self.clock.expansion_s += time.perf_counter() - t0
         while self.network.depth < self.max_depth:
+            if self._expanding():
+                self._within_expansions()
+                again = f"the task's graph again, from {', '.join(holds or []) or 'its leaves'}"
+                self._approved_expansion([again], reason, str)
             t0 = time.perf_counter()
             augmented = self._add_graph(instance, {}, holds, reason)
             self.clock.expansion_s += time.perf_counter() - t0
@@ -238,6 +300,103 @@ class TaskPlanner:
                                                     dict(binding)))
         return augmented
 
+    # --- budgets, decisions and the safe stop --------------------------------------------
+
+    def _expanding(self) -> bool:
+        """Whether the next graph is an expansion (the active one reached its failure)."""
+        active = self.network.active
+        return active is not None and active.failure_reached
+
+    def _within_expansions(self) -> None:
+        limit = self.budgets.expansions
+        if limit is not None and len(self.report.expansions) >= limit:
+            failed = self.network.active
+            raise _Stopped(SafeStop(
+                "expansions", f"the expansion budget ({limit}) ran out: graph "
+                f"{failed.index if failed else '?'} reached its failure node again",
+                graph=failed.index if failed else None, limit=limit,
+                used=len(self.report.expansions)))
+
+    def _within_budgets(self, augmented: AugmentedGraph, arc: HyperArc) -> None:
+        """Before a request: stop if it would go past a limit (it is not sent)."""
+        b, report = self.budgets, self.report
+        where = f"before {arc.name} of graph {augmented.index}"
+        checks: list[tuple[str, float | None, float, str]] = [
+            ("attempts", b.attempts, report.attempts, "hyper-arc requests"),
+            ("attempts_per_action", b.attempts_per_action, self._asked[arc.name],
+             f"requests of {arc.name}"),
+            ("actions", b.actions, len(report.actions) + len(arc.actions),
+             "actions executed with this hyper-arc's"),
+            ("motion_planning_s", b.motion_planning_s, self._motion_planning_s,
+             "s of motion planning"),
+            ("wall_s", b.wall_s, self.elapsed(), "s of mission time"),
+        ]
+        for name, limit, used, what in checks:
+            if limit is not None and (used > limit if name == "actions" else used >= limit):
+                raise _Stopped(SafeStop(
+                    name, f"the {name} budget ({limit:g}) ran out {where}: {used:g} {what}",
+                    graph=augmented.index, hyperarc=arc.name, limit=limit, used=used))
+
+    def _approved_expansion(self, options: list[Any], reason: str,
+                            describe: Callable[[Any], str]) -> Any:
+        """The first candidate of the next graph the operator approves (all of them
+        without an operator mode for expansions); every one vetoed: stop."""
+        if not self._asks(DecisionKind.EXPANSION):
+            return options[0]
+        failed = self.network.active
+        assert failed is not None
+        for k, option in enumerate(options):
+            proposal = f"graph {self.network.depth} for {describe(option)}"
+            taken = self._decide(DecisionKind.EXPANSION, failed.index, proposal, reason,
+                                 [f"graph {self.network.depth} for {describe(o)}"
+                                  for o in options[k + 1:]])
+            if taken.verdict is Verdict.APPROVE:
+                return option
+        raise _Stopped(SafeStop("operator", "every candidate of the next graph was vetoed",
+                                graph=failed.index))
+
+    def _asks(self, kind: DecisionKind) -> bool:
+        return self.operator is not None and kind in self.operator.kinds
+
+    def _decide(self, kind: DecisionKind, graph: int, proposal: str, reason: str,
+                alternatives: list[str]) -> DecisionTaken:
+        """Ask the operator (through the decider) and record the answer; stop on stop."""
+        assert self.operator is not None and self.decider is not None
+        self._decisions += 1
+        pending = PendingDecision(
+            stamp=Stamp.from_ns(time.time_ns()), mission=self.mission,
+            decision_id=f"{self.mission}-d{self._decisions}", kind=kind, graph_index=graph,
+            proposal=proposal, reason=reason, alternatives=alternatives,
+            timeout_s=self.operator.timeout_s, on_timeout=self.operator.on_timeout)
+        t0 = time.perf_counter()
+        taken = self.decider(pending)
+        self.clock.feasibility_s += time.perf_counter() - t0  # waiting, not planning
+        self.report.decisions.append(taken)
+        if taken.verdict is Verdict.STOP:
+            cause = "decision_timeout" if taken.by.startswith("timeout") else "operator"
+            raise _Stopped(SafeStop(cause, f"{taken.by} said stop at {pending.decision_id} "
+                                    f"({proposal})", graph=graph))
+        return taken
+
+    def _stop(self, stop: SafeStop) -> None:
+        """Bring the robot to rest and say how the mission left the world."""
+        active = self.network.active
+        holds = active.graph.holding() if active is not None else []
+        result = self.stopper(stop.detail) if self.stopper is not None else None
+        if result is not None:
+            stop = msgspec.structs.replace(stop, held=dict(result.held),
+                                           retreated=list(result.retreated),
+                                           stayed=dict(result.stayed))
+        stop = msgspec.structs.replace(stop, holds=list(holds))
+        self.report.stopped = stop
+        self.report.success = False
+        self.report.actions_executed = len(self.report.actions)
+        held = ", ".join(f"{o} in the {a}" for a, o in stop.held.items())
+        stayed = "; ".join(f"{a} ({why})" for a, why in stop.stayed.items())
+        self.report.message = (f"stopped safely: {stop.detail}"
+                               + (f"; holding {held}" if held else "")
+                               + (f"; stayed: {stayed}" if stayed else ""))
+
     @staticmethod
     def _failure_reason(augmented: AugmentedGraph) -> str:
         reasons = sorted({f"{a.name}: {a.reason}" for a in augmented.graph.arcs if a.reason})
@@ -249,12 +408,22 @@ class TaskPlanner:
         """Drive one graph to its root (True) or to its failure node (False)."""
         graph = augmented.graph
         agents: list[str] = []
+        failed = ""  # the last hyper-arc struck out, and why: what follows is an alternative
         while True:
             t0 = time.perf_counter()
             arc = graph.next_optimal()
             self.clock.search_s += time.perf_counter() - t0
             if arc is None:
                 break
+            if failed and self._asks(DecisionKind.ALTERNATIVE):
+                taken = self._decide(DecisionKind.ALTERNATIVE, augmented.index, arc.name,
+                                     failed, _following(graph, arc))
+                if taken.verdict is Verdict.VETO:
+                    graph.mark_infeasible(arc, f"vetoed by {taken.by}")
+                    self.report.alternatives.append(Alternative(
+                        augmented.index, arc.name, "vetoed", taken.by))
+                    failed = f"{arc.name}: vetoed by {taken.by}"
+                    continue
             result = self._ask(augmented, arc)
             t0 = time.perf_counter()
             if result.outcome is Outcome.SUCCEEDED:
@@ -263,9 +432,11 @@ class TaskPlanner:
                     self.report.actions.append(ExecutedAction(
                         augmented.index, arc.name, action.label(), action.agent))
                 agents.extend(a for a in arc.agents if a not in agents)
+                failed = ""
             else:
                 reason = result.reason.value + (f" ({result.detail})" if result.detail else "")
                 graph.mark_infeasible(arc, reason)
+                failed = f"{arc.name}: {reason}"
                 self.report.alternatives.append(Alternative(augmented.index, arc.name,
                                                             result.reason.value, result.detail))
             self.clock.search_s += time.perf_counter() - t0
@@ -284,6 +455,7 @@ class TaskPlanner:
         else:
             request_id = self._new_id()
             self._named = []
+        self._within_budgets(augmented, arc)
         request = ActionRequest(request_id=request_id, graph_index=augmented.index,
                                 hyperarc=arc.name, actions=list(arc.actions),
                                 next=self._next_requests(augmented, arc),
@@ -294,6 +466,8 @@ class TaskPlanner:
         if result.outcome is Outcome.SUCCEEDED:
             self._named = list(request.next)
         self.report.attempts += 1
+        self._asked[arc.name] += 1
+        self._motion_planning_s += result.motion_planning_s
         if self.progress is not None:
             self.progress(request, result)
         return result
@@ -321,6 +495,20 @@ class TaskPlanner:
     def _new_id(self) -> str:
         self._ids += 1
         return f"{self.mission}-{self._ids}"
+
+
+def _binding(binding: Mapping[str, str]) -> str:
+    return ", ".join(f"{k}={v}" for k, v in binding.items()) or "no bindings"
+
+
+def _following(graph: AndOrGraph, arc: HyperArc) -> list[str]:
+    """The hyper-arcs search turns to, in order, should ``arc`` be vetoed too."""
+    ahead = graph.after_infeasible(arc)
+    names: list[str] = []
+    while (following := ahead.next_optimal()) is not None:
+        names.append(following.name)
+        ahead.mark_infeasible(following, "named ahead")
+    return names
 
 
 def _shares(binding: Mapping[str, str], values: Iterable[tuple[str, str]]) -> bool:

@@ -59,11 +59,19 @@ from eaog.protocol.messages import (
     PlanRequest,
     PlanResult,
     RobotState,
+    SafeStopRequest,
+    SafeStopResult,
     Trajectory,
 )
 from eaog.services.failure import Refused
 from eaog.services.pr2.grasp import compose, grip_width, invert
-from eaog.services.pr2.model import ARM_AGENTS, BASE_JOINTS, gap_for_gripper_angle, prefix
+from eaog.services.pr2.model import (
+    ARM_AGENTS,
+    BASE_JOINTS,
+    HOME,
+    gap_for_gripper_angle,
+    prefix,
+)
 from eaog.services.pr2.scene import HanoiLayout, pose_from
 from eaog.services.tmp_interface import PlanAhead
 from eaog.services.tmp_interface.reach import Reach
@@ -288,6 +296,48 @@ class TmpInterface:
         self._record(request.request_id, executed)
         return ActionResult(request.request_id, Outcome.SUCCEEDED, attempts=self._attempts,
                             motion_planning_s=self._planning_s)
+
+    def safe_stop(self, request: SafeStopRequest) -> SafeStopResult:
+        """Stop between hyper-arcs (a budget ran out, an operator said stop): what was
+        planned ahead is dropped, and every arm with a planner goes to its tucked pose
+        (``HOME``) along a planned, collision-checked path, keeping what it holds. A hand's
+        load is never let go here: where it may go down is the graph's to say, and no
+        hyper-arc runs any more. An arm without a path stays where it is, and the result
+        says why."""
+        self._join_next(None, None)
+        if self._ahead is not None:
+            self._ahead.drop()
+        snapshot = self.kb.snapshot()
+        state = PlanState.from_snapshot(snapshot, self.joint_names, self._initial_gaps(snapshot))
+        self._adopt_held(snapshot, state)
+        if self._world is not None:
+            state.take_round_off_from(self._world)
+        self.reach.mirror(snapshot)
+        retreated: list[str] = []
+        stayed: dict[str, str] = {}
+        for k, arm in enumerate(a for a in ARM_AGENTS if a in self.planners):
+            motion = Motion(arm, list(HOME[arm]), f"retreat the {arm} to its safe pose",
+                            transit=True)
+            plan = self._plan(f"{request.request_id}/safe/m{k}", motion, state,
+                              snapshot.revision, motion.label)
+            if plan.outcome is not Outcome.SUCCEEDED or plan.trajectory is None:
+                stayed[arm] = f"no path to its safe pose ({plan.reason.value}: {plan.detail})"
+                continue
+            if len(plan.trajectory.points) > 1:
+                ack = self.robot.execute(ExecuteRequest(
+                    request_id=f"{request.request_id}/safe/x{k}", agent=arm,
+                    trajectory=plan.trajectory))
+                if ack.outcome is not Outcome.SUCCEEDED:
+                    stayed[arm] = f"stopped on the way ({ack.reason.value}: {ack.detail})"
+                    self._record(request.request_id, state, look=False)
+                    continue
+            self._advance(state, motion)
+            retreated.append(arm)
+        self._record(request.request_id, state, look=False)
+        held = {agent: h.object_id for agent, h in sorted(state.held.items())}
+        return SafeStopResult(request.request_id,
+                              Outcome.SUCCEEDED if not stayed else Outcome.FAILED, held,
+                              retreated, stayed)
 
     def _back_off(self, request_id: str, motion: Motion) -> None:
         """After the robot stopped short of a collision, retreat the way it came (through

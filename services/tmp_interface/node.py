@@ -1,7 +1,7 @@
 """The TMP Interface service: :class:`TmpInterface` served over a Node.
 
 - Serves: ``keys.ACTION`` (``ActionRequest`` -> ``ActionResult``): ground, plan and execute
-  one hyper-arc.
+  one hyper-arc; ``keys.SAFE_STOP``: stop between hyper-arcs, arms to their safe pose.
 - Calls: ``keys.KB_QUERY``/``keys.KB_UPDATE`` (the world model), ``keys.PLAN`` of the
   motion planner of each arm and base agent of the task's graph, ``keys.EXECUTE`` and
   ``keys.ROBOT_STATE`` (robot), ``keys.DEVICE`` of each device agent, ``keys.PERCEIVE``
@@ -50,6 +50,8 @@ from eaog.protocol.messages import (
     PlanResult,
     RobotState,
     RobotStateQuery,
+    SafeStopRequest,
+    SafeStopResult,
 )
 from eaog.services.pr2.scene import PR2Task, rod_layout
 from eaog.services.program import Program
@@ -173,8 +175,21 @@ class TmpInterfaceService:
     def __init__(self, tmpi: TmpInterface, rules: GraphRules | None = None) -> None:
         self.tmpi = tmpi
         self.rules = rules
+        #: A hyper-arc and a safe stop never run at once (each key has its own worker).
+        self._one_at_a_time = threading.Lock()
 
     def attempt(self, request: ActionRequest) -> ActionResult:
+        with self._one_at_a_time:
+            return self._attempt(request)
+
+    def safe_stop(self, request: SafeStopRequest) -> SafeStopResult:
+        with self._one_at_a_time:
+            try:
+                return self.tmpi.safe_stop(request)
+            except DeadlineExceeded as exc:
+                return SafeStopResult(request.request_id, Outcome.FAILED, detail=str(exc))
+
+    def _attempt(self, request: ActionRequest) -> ActionResult:
         if self.rules is not None:
             refused = self.rules.refusal(request.graph_sha256, request.hyperarc,
                                          request.actions)
@@ -210,6 +225,7 @@ def run(config: TmpNodeConfig, transport: TransportConfig, stop: threading.Event
         try:
             service = TmpInterfaceService(tmpi, rules)
             node.serve(keys.ACTION, service.attempt)
+            node.serve(keys.SAFE_STOP, service.safe_stop)
             node.declare_alive(SERVICE, parameters={**task.params, "seed": config.tmp.seed})
             if ready is not None:
                 ready(service)
