@@ -98,6 +98,7 @@ def test_the_expansion_budget_stops_at_the_failure_node() -> None:
     planner, asked, stops = _run(Budgets(expansions=0), [EXPANDS])
     report = planner.report
     assert report.stopped is not None and report.stopped.cause == "expansions"
+    assert len(stops.reasons) == 1 and asked.requests[-1].graph_index == 0
     assert not report.expansions and report.depth == 1
     assert report.stopped.graph == 0 and report.stopped.hyperarc is None
     # The failed graph's states that hold are the world it left (disk 1 passed on).
@@ -231,6 +232,7 @@ def test_a_stop_verdict_stops_the_mission_safely() -> None:
     planner, asked = _operated(Operator(Verdict.STOP), [DecisionKind.EXPANSION], [EXPANDS])
     report = planner.report
     assert report.stopped is not None and report.stopped.cause == "operator"
+    assert all(r.graph_index == 0 for r in asked.requests)  # nothing after the stop
     assert len(report.decisions) == 1 and report.decisions[0].verdict is Verdict.STOP
     assert not report.expansions
 
