@@ -25,6 +25,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final, TextIO
 
@@ -56,11 +57,13 @@ from eaog.protocol.keys import OPERATOR, CallPolicy
 from eaog.protocol.messages import (
     ActionKind,
     AgentKind,
+    Budgets,
     Detections,
     GroundTruth,
     KbQuery,
     MissionRequest,
     MissionResult,
+    OperatorMode,
     Outcome,
     PlannerStatus,
     StatsRequest,
@@ -119,7 +122,8 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
              snapshots: Path | None = None, foreign: int = 0,
              delays: Mapping[str, float] | None = None,
              plan_ahead: PlanAhead | None = None,
-             unapproved: bool = False) -> HanoiRun | TaskRun:
+             unapproved: bool = False, budgets: Budgets | None = None,
+             operator: OperatorMode | None = None) -> HanoiRun | TaskRun:
     """Run one mission of the task (a graph and its scene) and report it. Raises
     FileNotFoundError / ValueError for an unknown task or bad parameters, before anything
     starts. Three ways to have the stack:
@@ -143,6 +147,11 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     ``unapproved``: the Task Planner runs the graph though no approval matches it (the
     profile's ``{approval}`` variable; development only: the report says so).
 
+    ``budgets``: the mission's limits over the graph's ``[task.budgets]`` (one that runs
+    out stops the mission safely; the report's ``stopped`` says which, where and how).
+    ``operator``: expansions (and alternatives, if asked) wait for an operator's decision
+    (``eaog approve``, the console) or the timeout policy.
+
     ``foreign``: messages the running stack recorded that none of its processes sent (a
     fuzzer's): the account waits for them too (``recorded == sent + foreign``).
 
@@ -150,6 +159,7 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     hyper-arc there (PNG). Raises StackError / StackFailed when no usable stack is there."""
     start = time.perf_counter()
     task = load_task(task_name, params or {})
+    ask = _Ask(budgets, operator)
     spec = profile if isinstance(profile, ProfileSpec) else load_profile(profile)
     variables = {"task": task_name, "params": format_params(task.params),
                  "seed": str(0 if seed is None else seed)}
@@ -182,7 +192,7 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
                 f"${CREDENTIALS_ENV}, none in {default_folder(connect)} (where `eaog up` "
                 "makes them); pass --credentials FILE")
         return _on(config, tokens, task, seed, progress, start, snapshots=snapshots,
-                   foreign=foreign)
+                   foreign=foreign, ask=ask)
     seed = 0 if seed is None else seed
     if in_process:
         record = _new_recording(record)
@@ -193,7 +203,7 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
             inproc = msgspec.structs.replace(transport or TransportConfig(),
                                              connect=(stack.endpoint,))
             return _on(inproc, stack.tokens, task, seed, progress, start,
-                       mode="in-process", snapshots=snapshots)
+                       mode="in-process", snapshots=snapshots, ask=ask)
     endpoint = spec.router.endpoint
     if _router_answers(endpoint):
         raise StackError(f"a router already answers at {endpoint}: to run on that stack "
@@ -209,7 +219,7 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
                                                  connect=(endpoint,)),
                          supervisor.access, OPERATOR)
         return _on(config, tokens, task, seed, progress, start, watching=watching,
-                   snapshots=snapshots)
+                   snapshots=snapshots, ask=ask)
     finally:
         watching.end()
         supervisor.stop()
@@ -224,15 +234,23 @@ def _new_recording(record: Path | None) -> Path | None:
     return record
 
 
+@dataclass(frozen=True)
+class _Ask:
+    """What the mission request asks besides the task: its limits and operator mode."""
+
+    budgets: Budgets | None = None
+    operator: OperatorMode | None = None
+
+
 def _on(config: TransportConfig, services: Sequence[str], task: Task, seed: int | None,
         progress: TextIO | None, start: float, *, mode: str = "stack",
         watching: _Watch | None = None, snapshots: Path | None = None,
-        foreign: int = 0) -> HanoiRun | TaskRun:
+        foreign: int = 0, ask: _Ask = _Ask()) -> HanoiRun | TaskRun:
     """The mission on the stack ``config`` connects to (as the operator), whose services are
     ``services`` (their liveliness names)."""
     with Node(config, name="eaog-run") as node:
         return _mission(node, services, task, seed, progress, start, mode, watching,
-                        snapshots, foreign, _keep_operator_count(node, config))
+                        snapshots, foreign, _keep_operator_count(node, config), ask)
 
 
 def _keep_operator_count(node: Node, config: TransportConfig) -> int:
@@ -294,7 +312,8 @@ def _router_answers(endpoint: str) -> bool:
 def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
              progress: TextIO | None, start: float, mode: str,
              watching: _Watch | None, snapshots: Path | None = None,
-             foreign: int = 0, earlier_runs: int = 0) -> HanoiRun | TaskRun:
+             foreign: int = 0, earlier_runs: int = 0, ask: _Ask = _Ask()
+             ) -> HanoiRun | TaskRun:
     try:
         node.wait_for(services, _SERVICES_S)
     except ServicesMissing as exc:
@@ -315,7 +334,13 @@ def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
     params = "".join(str(v) for v in task.params.values())
     request = MissionRequest(request_id=f"{ids}/mission", task=task.name,
                              parameters=dict(task.params),
-                             mission=f"{task.name}{params}-s{seed}-{ids}")
+                             mission=f"{task.name}{params}-s{seed}-{ids}",
+                             budgets=ask.budgets, operator=ask.operator)
+    if progress is not None and ask.operator is not None:
+        kinds = " and ".join(k.value + "s" for k in ask.operator.kinds)
+        print(f"eaog run: operator mode: {kinds} wait for `eaog approve` or the console "
+              f"(mission {request.mission}; {ask.operator.timeout_s:g} s, then "
+              f"{ask.operator.on_timeout.value})", file=progress, flush=True)
     metrics.add(request)
     try:
         result = node.call(keys.MISSION, request)

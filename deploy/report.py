@@ -14,12 +14,15 @@ from eaog.graphs.domains import DOMAINS
 from eaog.graphs.scene import RESTORED_DEG, RESTORED_M, Scene, place_of
 from eaog.protocol.messages import (
     BoxShape,
+    Budgets,
     CylinderShape,
+    DecisionTaken,
     Fact,
     FailureReason,
     MissionReport,
     ObjectState,
     Outcome,
+    SafeStop,
 )
 
 PAPER_TABLE_1 = {  # Mastrogiovanni & Thomas, Table 1: mean figures per number of disks
@@ -92,6 +95,9 @@ class HanoiRun(msgspec.Struct):
     recording: str | None = None  # the stack's MCAP file, as its recorder names it
     approval: str = ""  # who approved the graph run and its scene, or why it ran unapproved
     graph_sha256: str = ""
+    budgets: Budgets | None = None  # the limits the mission ran under
+    stopped: SafeStop | None = None  # why and how it stopped before its goal
+    decisions: list[DecisionTaken] = []  # the operator's (operator mode)
 
 
 def progress_line(graph_index: int, hyperarc: str, outcome: Outcome | None,
@@ -131,7 +137,9 @@ def hanoi_run(report: MissionReport | None, disks: int, seed: int, wall_s: float
         expansions=[msgspec.to_builtins(e) for e in report.expansions] if report else [],
         alternatives=[msgspec.to_builtins(a) for a in report.alternatives] if report else [],
         approval=report.approval if report else "", graph_sha256=report.graph_sha256 if report
-        else "",
+        else "", budgets=report.budgets if report else None,
+        stopped=report.stopped if report else None,
+        decisions=list(report.decisions) if report else [],
         paper=PAPER_TABLE_1.get(disks), message=message,
         mission_s=report.wall_s if report else 0.0, mode=mode, messages=messages,
         services=services or [], recording=recording)
@@ -190,6 +198,9 @@ class TaskRun(msgspec.Struct):
     recording: str | None = None
     approval: str = ""  # who approved the graph run and its scene, or why it ran unapproved
     graph_sha256: str = ""
+    budgets: Budgets | None = None  # the limits the mission ran under
+    stopped: SafeStop | None = None  # why and how it stopped before its goal
+    decisions: list[DecisionTaken] = []  # the operator's (operator mode)
 
 
 def _yaw(obj: ObjectState) -> float:
@@ -276,7 +287,9 @@ def task_run(task: str, params: dict[str, int], report: MissionReport | None, se
         expansions=[msgspec.to_builtins(e) for e in report.expansions] if report else [],
         alternatives=[msgspec.to_builtins(a) for a in report.alternatives] if report else [],
         approval=report.approval if report else "", graph_sha256=report.graph_sha256 if report
-        else "",
+        else "", budgets=report.budgets if report else None,
+        stopped=report.stopped if report else None,
+        decisions=list(report.decisions) if report else [],
         planning_total_s=total, planning_per_action_s=total / actions if actions else 0.0,
         paper=PAPER_TABLE_2 if task == "habitat" else None, message=message,
         mission_s=report.wall_s if report else 0.0, mode=mode, messages=messages,

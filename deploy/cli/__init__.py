@@ -10,6 +10,7 @@ import sys
 from collections.abc import Sequence
 
 from eaog.deploy.cli import (
+    approve,
     bench,
     graph,
     inspect,
@@ -25,8 +26,8 @@ from eaog.deploy.cli import (
 )
 
 #: In the order ``eaog --help`` lists them.
-VERBS = (graph, scene, plan, run, up, reset, twohost, service, replay, inspect, recover,
-         bench)
+VERBS = (graph, scene, plan, run, approve, up, reset, twohost, service, replay, inspect,
+         recover, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

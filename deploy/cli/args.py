@@ -38,6 +38,26 @@ def param(text: str) -> tuple[str, int]:
             from None
 
 
+def budget(text: str) -> tuple[str, float]:
+    """``NAME=NUMBER``: one of a mission's limits (``Budgets``' fields)."""
+    from eaog.protocol.messages import Budgets
+
+    name, sep, value = text.partition("=")
+    known = ", ".join(Budgets.__struct_fields__)
+    if not sep or name not in Budgets.__struct_fields__:
+        raise argparse.ArgumentTypeError(f"expected NAME=NUMBER with NAME one of {known}, got "
+                                         f"{text!r}")
+    try:
+        number = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"budget {name}: {value!r} is not a number") from None
+    if name not in ("motion_planning_s", "wall_s") and not number.is_integer():
+        raise argparse.ArgumentTypeError(f"budget {name}: {value!r} is not a whole number")
+    if not number >= 0:
+        raise argparse.ArgumentTypeError(f"budget {name}: {value!r} must be >= 0")
+    return name, number
+
+
 def delay(text: str) -> tuple[str, float]:
     """``SERVICE=SECONDS``: a service behind a slow link (one way, each direction)."""
     name, sep, value = text.partition("=")

@@ -10,7 +10,7 @@ from typing import Any, get_args
 
 import msgspec
 
-from eaog.deploy.cli.args import delay, disks, param, port, verb
+from eaog.deploy.cli.args import budget, delay, disks, param, port, verb
 from eaog.services.tmp_interface import PlanAhead
 
 
@@ -62,6 +62,21 @@ def add_parser(verbs: Any) -> None:
                      help="run the graph though no approval in graphs/approvals.json matches "
                      "it as it is (development only: the report says so; `eaog graph "
                      "approve` records an approval)")
+    run.add_argument("--budget", action="append", type=budget, default=[],
+                     metavar="NAME=NUMBER",
+                     help="a limit of the mission, over the graph's [task.budgets] "
+                     "(repeatable): expansions, attempts_per_action, attempts, actions, "
+                     "motion_planning_s, wall_s. One that runs out stops the mission safely "
+                     f"between hyper-arcs (exit status {STOPPED_EXIT})")
+    run.add_argument("--operator", nargs="?", const="expansion", metavar="KINDS",
+                     help="operator mode: each expansion (KINDS: expansion, alternative, or "
+                     "expansion,alternative) waits for a decision by `eaog approve` or the "
+                     "console")
+    run.add_argument("--decision-timeout", type=float, default=120.0, metavar="SECONDS",
+                     help="with --operator: how long a decision waits for an operator")
+    run.add_argument("--on-timeout", choices=("stop", "continue"), default="stop",
+                     help="with --operator: what a decision nobody took in time becomes: "
+                     "stop the mission safely, or continue within the budgets")
     run.add_argument("--gui", action="store_true",
                      help="show the robot (needs --in-process and a display)")
     run.add_argument("--snapshots", type=Path, metavar="FILE.png",
@@ -73,8 +88,33 @@ def add_parser(verbs: Any) -> None:
     run.set_defaults(func=execute, check=lambda args: check(run, args))
 
 
+#: ``eaog run``'s exit status for a mission that stopped safely before its goal (a budget
+#: ran out, an operator said stop); 1 is a failed mission, 2 a bad profile.
+STOPPED_EXIT = 3
+
+
 def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     from eaog.graphs.task import load_task
+    from eaog.protocol.messages import Budgets, DecisionKind, OperatorMode
+
+    try:
+        args.budgets = Budgets(**{name: int(v) if name not in ("motion_planning_s", "wall_s")
+                                  else v for name, v in args.budget}) if args.budget else None
+        args.operator_mode = None
+        if args.operator is not None:
+            kinds = [k.strip() for k in args.operator.split(",")]
+            known = [k.value for k in DecisionKind]
+            unknown = [k for k in kinds if k not in known]
+            if unknown:
+                parser.error(f"--operator {args.operator}: {', '.join(unknown)} is not a kind "
+                             f"of decision (known: {', '.join(known)})")
+            args.operator_mode = OperatorMode(kinds=[DecisionKind(k) for k in kinds],
+                                              timeout_s=args.decision_timeout,
+                                              on_timeout=args.on_timeout)
+        elif args.decision_timeout != 120.0 or args.on_timeout != "stop":
+            parser.error("--decision-timeout and --on-timeout need --operator")
+    except ValueError as error:
+        parser.error(str(error))
 
     params = dict(args.param)
     if args.disks is not None:
@@ -130,7 +170,8 @@ def execute(args: argparse.Namespace) -> int:
                           record=args.record, progress=progress, gui=args.gui,
                           snapshots=args.snapshots, transport=transport,
                           delays=dict(args.delay), plan_ahead=args.plan_ahead,
-                          unapproved=args.unapproved)
+                          unapproved=args.unapproved, budgets=args.budgets,
+                          operator=args.operator_mode)
     except (StackError, StackFailed, ConnectionError) as error:
         print(f"eaog run: {error}", file=sys.stderr)
         return 1
@@ -144,12 +185,15 @@ def execute(args: argparse.Namespace) -> int:
         Path(args.json).write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
     if args.json != "-":
         (print_summary if "disks" in data else print_task_summary)(data)
-    return 0 if result.success and result.final_state_ok else 1
+    if result.success and result.final_state_ok:
+        return 0
+    return STOPPED_EXIT if result.stopped is not None else 1
 
 
 def print_task_summary(r: dict[str, Any]) -> None:
     """The summary of a task's run other than Hanoi (the Habitat lab)."""
-    verdict = "SUCCESS" if r["success"] and r["final_state_ok"] else "FAILED"
+    verdict = ("SUCCESS" if r["success"] and r["final_state_ok"]
+               else "STOPPED" if r.get("stopped") else "FAILED")
     params = " ".join(f"{k}={v}" for k, v in r["params"].items())
     failed = [c for c in r["checks"] if not c["ok"]]
     print(f"{r['task']} {params} seed={r['seed']}: {verdict} ({len(r['checks'])} final checks "
@@ -200,8 +244,24 @@ def _taken_in(r: dict[str, Any]) -> str:
 
 
 def _print_approval(r: dict[str, Any]) -> None:
+    """The rules the mission ran by: the approved graph, its limits and the decisions."""
     if r["approval"]:
         print(f"  graph sha256 {r['graph_sha256'][:12]}…, {r['approval']}")
+    budgets = {k: v for k, v in (r.get("budgets") or {}).items() if v is not None}
+    if budgets:
+        print("  budgets: " + ", ".join(f"{k}={v:g}" for k, v in budgets.items()))
+    for d in r.get("decisions", []):
+        print(f"  decision {d['decision_id']} ({d['kind']}: {d['proposal']}): {d['verdict']} "
+              f"by {d['by']}" + (f" ({d['note']})" if d["note"] else ""))
+    stop = r.get("stopped")
+    if stop:
+        print(f"  STOPPED SAFELY ({stop['cause']}): {stop['detail']}")
+        held = ", ".join(f"{o} in the {a}" for a, o in stop["held"].items()) or "nothing"
+        print(f"    holding {held}; arms at their safe pose: "
+              f"{', '.join(stop['retreated']) or 'none'}"
+              + "".join(f"; {a} stayed: {why}" for a, why in stop["stayed"].items()))
+        if stop["holds"]:
+            print(f"    the active graph's states that held: {', '.join(stop['holds'])}")
 
 
 def _print_agents(r: dict[str, Any]) -> None:
@@ -230,7 +290,8 @@ def _print_stack(r: dict[str, Any]) -> None:
 
 
 def print_summary(r: dict[str, Any]) -> None:
-    verdict = "SUCCESS" if r["success"] and r["final_state_ok"] else "FAILED"
+    verdict = ("SUCCESS" if r["success"] and r["final_state_ok"]
+               else "STOPPED" if r.get("stopped") else "FAILED")
     print(f"hanoi N={r['disks']} seed={r['seed']}: {verdict} (ground truth: "
           f"{' '.join(f'{k}:{v}' for k, v in r['final_stacks'].items())})")
     print(f"  network depth {r['depth']} (optimum {r['optimal_depth']}), "

@@ -326,7 +326,7 @@ class TaskPlanner:
             ("attempts_per_action", b.attempts_per_action, self._asked[arc.name],
              f"requests of {arc.name}"),
             ("actions", b.actions, len(report.actions) + len(arc.actions),
-             "actions executed with this hyper-arc's"),
+             "actions with this hyper-arc's"),
             ("motion_planning_s", b.motion_planning_s, self._motion_planning_s,
              "s of motion planning"),
             ("wall_s", b.wall_s, self.elapsed(), "s of mission time"),
