@@ -75,6 +75,9 @@ class Composition:
             if spec.ready_before_next:
                 self._waves.append([])
         self.tokens = tuple(token for wave in self._waves for _, token, _, _ in wave)
+        #: Services nothing waits for (the console): started, never awaited.
+        self.optional = tuple(s.token for s in profile.services
+                              if s.optional and s.name not in leave_out)
 
     def __enter__(self) -> Composition:
         self.start()
@@ -96,7 +99,8 @@ class Composition:
                         thread.start()
                         self._threads.append(thread)
                     try:
-                        watcher.wait_for([token for _, token, _, _ in wave],
+                        watcher.wait_for([token for _, token, _, _ in wave
+                                          if token not in self.optional],
                                          max(ready_s for *_, ready_s in wave))
                     except ServicesMissing as exc:
                         why = "; ".join(f"{n}: {e}" for n, e in self._errors.items())

@@ -123,7 +123,8 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
              delays: Mapping[str, float] | None = None,
              plan_ahead: PlanAhead | None = None,
              unapproved: bool = False, budgets: Budgets | None = None,
-             operator: OperatorMode | None = None) -> HanoiRun | TaskRun:
+             operator: OperatorMode | None = None,
+             console: int | None = None) -> HanoiRun | TaskRun:
     """Run one mission of the task (a graph and its scene) and report it. Raises
     FileNotFoundError / ValueError for an unknown task or bad parameters, before anything
     starts. Three ways to have the stack:
@@ -152,6 +153,9 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     ``operator``: expansions (and alternatives, if asked) wait for an operator's decision
     (``eaog approve``, the console) or the timeout policy.
 
+    ``console``: also bring up the operator console on this loopback port (0: a free one;
+    the profile's ``{console}`` variable; not with ``connect``); the run prints its URL.
+
     ``foreign``: messages the running stack recorded that none of its processes sent (a
     fuzzer's): the account waits for them too (``recorded == sent + foreign``).
 
@@ -174,6 +178,11 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
             raise StackError("--unapproved applies to a stack brought up for the run; a "
                              "running stack's Task Planner decides for itself")
         variables["approval"] = "unapproved"
+    if console is not None:
+        if connect is not None:
+            raise StackError("--console applies to a stack brought up for the run; a "
+                             "running stack has its own (eaog up --set console=PORT)")
+        variables["console"] = str(console)
     if plan_ahead is None and in_process and takes_plan_ahead:
         # In one process a planner holds the GIL while it plans (OMPL's solve), so planning
         # the next hyper-arcs while the robot executes only competes with the robot (Hanoi
@@ -184,6 +193,7 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
         variables["disks"] = str(task.params["disks"])
     spec = expanded(spec, variables)
     tokens = tuple(s.token for s in spec.services)
+    optional = tuple(s.token for s in spec.services if s.optional)
     if connect is not None:
         config = operator_config(connect, transport)
         if config.credentials is None:
@@ -192,7 +202,7 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
                 f"${CREDENTIALS_ENV}, none in {default_folder(connect)} (where `eaog up` "
                 "makes them); pass --credentials FILE")
         return _on(config, tokens, task, seed, progress, start, snapshots=snapshots,
-                   foreign=foreign, ask=ask)
+                   foreign=foreign, ask=ask, optional=optional)
     seed = 0 if seed is None else seed
     if in_process:
         record = _new_recording(record)
@@ -203,7 +213,8 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
             inproc = msgspec.structs.replace(transport or TransportConfig(),
                                              connect=(stack.endpoint,))
             return _on(inproc, stack.tokens, task, seed, progress, start,
-                       mode="in-process", snapshots=snapshots, ask=ask)
+                       mode="in-process", snapshots=snapshots, ask=ask,
+                       optional=stack.optional)
     endpoint = spec.router.endpoint
     if _router_answers(endpoint):
         raise StackError(f"a router already answers at {endpoint}: to run on that stack "
@@ -219,7 +230,7 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
                                                  connect=(endpoint,)),
                          supervisor.access, OPERATOR)
         return _on(config, tokens, task, seed, progress, start, watching=watching,
-                   snapshots=snapshots, ask=ask)
+                   snapshots=snapshots, ask=ask, optional=optional)
     finally:
         watching.end()
         supervisor.stop()
@@ -245,12 +256,15 @@ class _Ask:
 def _on(config: TransportConfig, services: Sequence[str], task: Task, seed: int | None,
         progress: TextIO | None, start: float, *, mode: str = "stack",
         watching: _Watch | None = None, snapshots: Path | None = None,
-        foreign: int = 0, ask: _Ask = _Ask()) -> HanoiRun | TaskRun:
+        foreign: int = 0, ask: _Ask = _Ask(), optional: Sequence[str] = ()
+        ) -> HanoiRun | TaskRun:
     """The mission on the stack ``config`` connects to (as the operator), whose services are
-    ``services`` (their liveliness names)."""
+    ``services`` (their liveliness names; ``optional`` ones, the console, are not waited
+    for)."""
     with Node(config, name="eaog-run") as node:
         return _mission(node, services, task, seed, progress, start, mode, watching,
-                        snapshots, foreign, _keep_operator_count(node, config), ask)
+                        snapshots, foreign, _keep_operator_count(node, config), ask,
+                        optional)
 
 
 def _keep_operator_count(node: Node, config: TransportConfig) -> int:
@@ -312,12 +326,40 @@ def _router_answers(endpoint: str) -> bool:
 def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
              progress: TextIO | None, start: float, mode: str,
              watching: _Watch | None, snapshots: Path | None = None,
-             foreign: int = 0, earlier_runs: int = 0, ask: _Ask = _Ask()
-             ) -> HanoiRun | TaskRun:
+             foreign: int = 0, earlier_runs: int = 0, ask: _Ask = _Ask(),
+             optional: Sequence[str] = ()) -> HanoiRun | TaskRun:
     try:
-        node.wait_for(services, _SERVICES_S)
+        node.wait_for([s for s in services if s not in optional], _SERVICES_S)
     except ServicesMissing as exc:
         raise StackError(f"the stack is incomplete: {exc}") from exc
+    ended = threading.Event()
+    if keys.CONSOLE in optional and progress is not None:
+        threading.Thread(target=_announce_console, args=(node, progress, ended),
+                         name="eaog-run:console", daemon=True).start()
+    try:
+        return _run_mission(node, services, task, seed, progress, start, mode, watching,
+                            snapshots, foreign, earlier_runs, ask, optional)
+    finally:
+        ended.set()
+
+
+def _announce_console(node: Node, progress: TextIO, ended: threading.Event) -> None:
+    """Say where the operator console's page is once it is up (it may come after the
+    mission started: nothing waits for it)."""
+    try:
+        if not node.wait_for([keys.CONSOLE], _SERVICES_S, ended):
+            return
+        stats = node.call(keys.STATS, StatsRequest(f"eaog-run-{secrets.token_hex(8)}/console"),
+                          service=keys.CONSOLE, policy=CallPolicy(deadline_s=10.0, retries=1))
+    except (ServicesMissing, DeadlineExceeded, NodeClosed):
+        return
+    print(f"eaog run: the operator console is at {stats.detail}", file=progress, flush=True)
+
+
+def _run_mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
+                 progress: TextIO | None, start: float, mode: str,
+                 watching: _Watch | None, snapshots: Path | None, foreign: int,
+                 earlier_runs: int, ask: _Ask, optional: Sequence[str]) -> HanoiRun | TaskRun:
     # 64 random bits: every request id of the mission derives from this one, so none can
     # be guessed by a process that has not read one.
     ids = f"eaog-run-{secrets.token_hex(8)}"
@@ -356,7 +398,8 @@ def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
         panels = sheet.write(snapshots)
         if progress is not None:
             print(f"eaog run: {panels} camera views -> {snapshots}", file=progress, flush=True)
-    account, processes, recording = _account(node, services, ids, foreign, earlier_runs)
+    account, processes, recording = _account(node, services, ids, foreign, earlier_runs,
+                                             optional)
     gave_up = watching.gave_up if watching else None
     wall_s = time.perf_counter() - start
     if task.name == "hanoi":
@@ -476,7 +519,7 @@ def _status_printer(stream: TextIO) -> Callable[[PlannerStatus], None]:
 
 
 def _account(node: Node, names: Sequence[str], ids: str, foreign: int = 0,
-             earlier_runs: int = 0
+             earlier_runs: int = 0, optional: Sequence[str] = ()
              ) -> tuple[MessageAccount | None, list[ServiceProcess], str | None]:
     """Every service's count of what it sent (its reply included; across its restarts), what
     earlier runs on the stack sent (``earlier_runs``), then the recorder's count once it
@@ -487,7 +530,7 @@ def _account(node: Node, names: Sequence[str], ids: str, foreign: int = 0,
     by_service: dict[str, int] = {}
     services: list[ServiceProcess] = []
     for name in names:
-        if name == RECORDER:
+        if name == RECORDER or (name in optional and not _alive(node, name)):
             continue
         try:
             stats = node.call(keys.STATS, StatsRequest(f"{ids}/stats-{name}"), service=name)
@@ -514,6 +557,14 @@ def _account(node: Node, names: Sequence[str], ids: str, foreign: int = 0,
     account = MessageAccount(sent=sum(by_service.values()), recorded=recorder.recorded or 0,
                              by_service=by_service)
     return account, services, recorder.detail or None
+
+
+def _alive(node: Node, name: str) -> bool:
+    """Whether an optional service is up now (one that is not was never asked)."""
+    try:
+        return node.wait_for([name], _PROBE_S)
+    except ServicesMissing:
+        return False
 
 
 def _report(metrics: MissionMetrics, result: MissionResult, final: GroundTruth, disks: int,

@@ -146,6 +146,13 @@ class ServiceSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     #: loopback delay proxy that holds every byte this long in each direction (seconds;
     #: ``eaog up --delay NAME=S`` sets it from the command line). 0: a direct link.
     delay_s: float = 0.0
+    #: Nothing depends on it (the operator console): the stack's start does not wait for
+    #: it, a crash past its restart limit is reported and never stops the stack, and a
+    #: mission neither waits for it nor counts on it.
+    optional: bool = False
+    #: The variable that turns it off: the service runs unless ``{switch}`` is ``off``
+    #: (``--set console=off``).
+    switch: str | None = None
 
     def __post_init__(self) -> None:
         if not 0 <= self.delay_s <= MAX_DELAY_S:
@@ -294,10 +301,28 @@ def placeholder_values(profile: ProfileSpec, variables: Mapping[str, str] | None
     return _resolve(merged, {"python": sys.executable, "connect": connect})
 
 
+#: The value of a service's ``switch`` variable that leaves it out.
+OFF: Final = "off"
+
+
+def switched(profile: ProfileSpec, values: Mapping[str, str]) -> ProfileSpec:
+    """``profile`` without the services whose ``switch`` variable is ``off``."""
+    for service in profile.services:
+        if service.switch is not None and service.switch not in values:
+            raise _unknown(service.switch, f"switch = {service.switch!r}")
+    kept = tuple(s for s in profile.services
+                 if s.switch is None or values[s.switch].strip().lower() != OFF)
+    if len(kept) == len(profile.services):
+        return profile
+    return msgspec.structs.replace(profile, services=kept)
+
+
 def for_task(profile: ProfileSpec, values: Mapping[str, str]) -> ProfileSpec:
     """``profile`` with each service for agents (``for_agents``) made one service per agent
     of the task ``{task}`` with ``{params}`` (from ``values``); ProfileError when the task
-    does not load. A profile without such services is returned as it is."""
+    does not load. Services switched off (``switch``) are left out first. A profile
+    without either is returned as it is."""
+    profile = switched(profile, values)
     if not any(s.for_agents for s in profile.services):
         return profile
     from eaog.graphs.task import load_task, parse_params

@@ -127,8 +127,10 @@ class _Child:
 
     def __init__(self, name: str, argv: list[str], env: dict[str, str], token: str,
                  restart: RestartSpec, ready_timeout_s: float, marker: str | None = None,
-                 cpus: tuple[int, ...] | None = None) -> None:
+                 cpus: tuple[int, ...] | None = None, optional: bool = False) -> None:
         self.name = name
+        #: Nothing waits for it, and its failure never stops the stack (the console).
+        self.optional = optional
         self.cpus = cpus
         self.argv = argv
         self.env = env
@@ -226,7 +228,8 @@ class Supervisor:
                          for s in profile.services if s.delay_s > 0}
         self._services = [
             _Child(s.name, argv, self._env(s.name, s.env, s.token), s.token, s.restart,
-                   s.ready_timeout_s or profile.ready_timeout_s, cpus=s.cpus)
+                   s.ready_timeout_s or profile.ready_timeout_s, cpus=s.cpus,
+                   optional=s.optional)
             for s, argv in zip(profile.services, self._commands(profile), strict=True)]
         self._waves = self._start_waves()
         self._by_token = {c.token: c for c in self._services}
@@ -313,7 +316,7 @@ class Supervisor:
             for wave in self._waves:
                 for child in wave:
                     self._launch(child)
-                self._await_tokens(wave)
+                self._await_required(wave)
         except BaseException:
             self.stop()
             raise
@@ -348,7 +351,7 @@ class Supervisor:
                 for child in wave:
                     child.restarts = 0
                     self._launch(child)
-                self._await_tokens(wave)
+                self._await_required(wave)
         except StackFailed as exc:
             raise ServiceGaveUp(f"reset: {exc}", exc.failed[0] if exc.failed else "", 0,
                                 None) from exc
@@ -622,6 +625,16 @@ class Supervisor:
         for child in children:
             self.say(f"{child.name} ready ({self._token_key(child)})")
 
+    def _await_required(self, wave: Sequence[_Child]) -> None:
+        """The wave's tokens; an optional child's readiness is only reported, when it comes
+        (a console that cannot start must not keep the stack down)."""
+        self._await_tokens([c for c in wave if not c.optional])
+        for child in wave:
+            if child.optional:
+                threading.Thread(target=self._confirm_ready,
+                                 args=(child, child.generation, False),
+                                 name=f"supervisor:{child.name}:ready", daemon=True).start()
+
     def _check_interrupted(self) -> None:
         if self._stop_requested:
             raise StackFailed("start interrupted by a stop request", [], interrupted=True)
@@ -642,6 +655,9 @@ class Supervisor:
             message = (f"{child.name} {how} after {child.restarts} restart(s) (limit {limit}); "
                        f"giving up on it\n{child.last_output()}")
             self.say(message.splitlines()[0])
+            if child.optional:  # nothing depends on it: the stack goes on without it
+                self.say(f"{child.name} is optional: the stack goes on without it")
+                return
             raise ServiceGaveUp(message, child.name, child.restarts, returncode)
         delay = child.restart.delay_s(child.restarts)
         child.restart_due = time.monotonic() + delay
@@ -691,11 +707,14 @@ class Supervisor:
                 self._launch(child)
             except StackFailed as exc:
                 child.gave_up = True
+                if child.optional:
+                    self.say(f"{exc}; {child.name} is optional: the stack goes on without it")
+                    continue
                 raise ServiceGaveUp(str(exc), child.name, child.restarts, None) from exc
             threading.Thread(target=self._confirm_ready, args=(child, child.generation),
                              name=f"supervisor:{child.name}:ready", daemon=True).start()
 
-    def _confirm_ready(self, child: _Child, generation: int) -> None:
+    def _confirm_ready(self, child: _Child, generation: int, again: bool = True) -> None:
         """After a restart: report the token, or kill a child that never declares it (its
         exit then counts as a crash). Assumes the old token is gone by now: with SIGKILL or a
         crash the router drops it as soon as the TCP connection closes."""
@@ -712,10 +731,12 @@ class Supervisor:
         if generation != child.generation or self._stopping:
             return
         if ready:
-            self.say(f"{child.name} ready again ({self._token_key(child)})")
+            self.say(f"{child.name} ready{' again' if again else ''} "
+                     f"({self._token_key(child)})")
         elif child.proc is not None:
             self.say(f"{child.name} did not declare {self._token_key(child)} within "
-                     f"{child.ready_timeout_s:g} s of its restart; killing it")
+                     f"{child.ready_timeout_s:g} s of its {'restart' if again else 'start'}; "
+                     "killing it")
             self._signal(child, signal.SIGKILL)
 
     # --- stopping -------------------------------------------------------------------------

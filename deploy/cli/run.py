@@ -77,6 +77,11 @@ def add_parser(verbs: Any) -> None:
     run.add_argument("--on-timeout", choices=("stop", "continue"), default="stop",
                      help="with --operator: what a decision nobody took in time becomes: "
                      "stop the mission safely, or continue within the budgets")
+    run.add_argument("--console", nargs="?", type=port, const=0, metavar="PORT",
+                     help="also bring up the operator console, a web page on 127.0.0.1:PORT "
+                     "(default a free port; the run prints its URL): the live graph network, "
+                     "the budgets, and the pending decisions of --operator with "
+                     "approve/veto/stop buttons")
     run.add_argument("--gui", action="store_true",
                      help="show the robot (needs --in-process and a display)")
     run.add_argument("--snapshots", type=Path, metavar="FILE.png",
@@ -142,6 +147,9 @@ def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     if args.port is not None and (args.connect or args.in_process):
         parser.error("--port is the router of a stack brought up for the run (not with "
                      "--connect or --in-process)")
+    if args.console is not None and args.connect:
+        parser.error("--console brings a console up with the stack of the run; a running "
+                     "stack has its own (eaog up --set console=PORT)")
     if args.gui and not args.in_process:
         parser.error("--gui needs --in-process (the stack's robot has no display)")
 
@@ -171,6 +179,7 @@ def execute(args: argparse.Namespace) -> int:
                           snapshots=args.snapshots, transport=transport,
                           delays=dict(args.delay), plan_ahead=args.plan_ahead,
                           unapproved=args.unapproved, budgets=args.budgets,
+                          console=args.console,
                           operator=args.operator_mode)
     except (StackError, StackFailed, ConnectionError) as error:
         print(f"eaog run: {error}", file=sys.stderr)
