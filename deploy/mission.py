@@ -250,22 +250,24 @@ def _on(config: TransportConfig, services: Sequence[str], task: Task, seed: int 
     ``services`` (their liveliness names)."""
     with Node(config, name="eaog-run") as node:
         return _mission(node, services, task, seed, progress, start, mode, watching,
-                        snapshots, foreign, _keep_operator_count(node, config), ask)
+                        snapshots, foreign, keep_operator_count(node, config), ask)
 
 
-def _keep_operator_count(node: Node, config: TransportConfig) -> int:
-    """On a stack of this host, keep this run's count of sends in its state folder
-    (``sent.operator.PID``) and return what earlier runs on it sent: a stack that takes
-    missions one after another still accounts for every message it recorded."""
+def keep_operator_count(node: Node, config: TransportConfig) -> Callable[[], int]:
+    """On a stack of this host, keep this operator tool's count of sends in the stack's
+    state folder (``sent.operator.PID``), and return how to read what the other operator
+    tools sent (earlier runs, ``eaog approve``): a stack that takes missions one after
+    another, and operators' verdicts, still accounts for every message it recorded."""
     endpoints = config.connect_endpoints
     if not endpoints or endpoints[0].startswith(INPROC):
-        return 0
+        return lambda: 0
     folder = default_folder(endpoints[0], "state")
     if not folder.is_dir():
-        return 0
+        return lambda: 0
     own = folder / f"sent.{OPERATOR}.{os.getpid()}"
     node.keep_sent(own)
-    return sum(read_tally(path) for path in folder.glob(f"sent.{OPERATOR}.*") if path != own)
+    return lambda: sum(read_tally(path) for path in folder.glob(f"sent.{OPERATOR}.*")
+                       if path != own)
 
 
 class _Watch:
@@ -312,8 +314,8 @@ def _router_answers(endpoint: str) -> bool:
 def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
              progress: TextIO | None, start: float, mode: str,
              watching: _Watch | None, snapshots: Path | None = None,
-             foreign: int = 0, earlier_runs: int = 0, ask: _Ask = _Ask()
-             ) -> HanoiRun | TaskRun:
+             foreign: int = 0, other_tools: Callable[[], int] = lambda: 0,
+             ask: _Ask = _Ask()) -> HanoiRun | TaskRun:
     try:
         node.wait_for(services, _SERVICES_S)
     except ServicesMissing as exc:
@@ -356,7 +358,7 @@ def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
         panels = sheet.write(snapshots)
         if progress is not None:
             print(f"eaog run: {panels} camera views -> {snapshots}", file=progress, flush=True)
-    account, processes, recording = _account(node, services, ids, foreign, earlier_runs)
+    account, processes, recording = _account(node, services, ids, foreign, other_tools())
     gave_up = watching.gave_up if watching else None
     wall_s = time.perf_counter() - start
     if task.name == "hanoi":
@@ -476,10 +478,11 @@ def _status_printer(stream: TextIO) -> Callable[[PlannerStatus], None]:
 
 
 def _account(node: Node, names: Sequence[str], ids: str, foreign: int = 0,
-             earlier_runs: int = 0
+             other_tools: int = 0
              ) -> tuple[MessageAccount | None, list[ServiceProcess], str | None]:
     """Every service's count of what it sent (its reply included; across its restarts), what
-    earlier runs on the stack sent (``earlier_runs``), then the recorder's count once it
+    the other operator tools on the stack sent (``other_tools``: earlier runs, ``eaog
+    approve``), then the recorder's count once it
     holds at least that many besides its own replies: ``sent == recorded`` unless a message
     was lost, or the recorder started after the others (a stack not brought up by this
     run), or earlier runs were on another host. No account without a recorder (an
@@ -498,8 +501,8 @@ def _account(node: Node, names: Sequence[str], ids: str, foreign: int = 0,
     if RECORDER not in names:
         return None, services, None
     by_service["eaog-run"] = sum(node.counters().sent.values()) + 1  # + the fence request
-    if earlier_runs:
-        by_service["earlier runs"] = earlier_runs
+    if other_tools:
+        by_service["other operator tools"] = other_tools
     fence = StatsRequest(f"{ids}/stats-recorder",
                          expect_recorded=sum(by_service.values()) + foreign,
                          wait_s=_FENCE_WAIT_S)

@@ -2,8 +2,11 @@
 
 A mission on the distributed stack leaves in its MCAP recording the ``MissionRequest``, every
 ``ActionRequest`` the Task Planner sent and every ``ActionResult`` it got, and the
-``MissionResult``. :func:`redecide` runs a fresh :class:`TaskPlanner` on the same graph and
-parameters, without simulator, TMP Interface or motion planners: a
+``MissionResult``, and, in operator mode, every decision taken (``DecisionTaken``) and a
+safe stop's answer. :func:`redecide` runs a fresh :class:`TaskPlanner` on the same graph,
+parameters, budgets and operator mode, without simulator, TMP Interface, motion planners or
+operator: the recorded decisions answer its pending ones in order, a wall-time budget is
+read on the recorded clock (the time each request was sent), and a
 :class:`RecordedFeasibility` answers the planner's n-th request with the recorded reply to the
 n-th recorded request, and checks on the way that the planner asks exactly what it asked
 then. Since the planner is deterministic given its answers, any difference means that the
@@ -37,18 +40,22 @@ from eaog.protocol import keys
 from eaog.protocol.messages import (
     ActionRequest,
     ActionResult,
+    DecisionTaken,
     FailureReason,
     MissionReport,
     MissionRequest,
     MissionResult,
     Outcome,
+    PendingDecision,
+    SafeStopResult,
 )
 from eaog.services.recorder.recording import DecodedMessage, open_recording
 from eaog.services.task_planner.planner import TaskPlanner
 
 # What a fresh run must reproduce of the recorded report; timings are left out, they differ.
 COMPARED_FIELDS = ("task", "parameters", "success", "depth", "actions_executed", "attempts",
-                   "stages", "actions", "alternatives", "expansions", "message")
+                   "stages", "actions", "alternatives", "expansions", "message", "stopped",
+                   "decisions")
 
 
 class RedecideReport(msgspec.Struct, frozen=True):
@@ -79,11 +86,13 @@ class RedecideReport(msgspec.Struct, frozen=True):
 
 class RecordedCall(NamedTuple):
     """One request as recorded, and the answer the planner got: ``None`` when the recording
-    ends before it; ``inferred_timeout`` when no reply arrived in time (see the module doc)."""
+    ends before it; ``inferred_timeout`` when no reply arrived in time (see the module doc).
+    ``sent_ns``: when it was first published."""
 
     request: ActionRequest
     result: ActionResult | None
     inferred_timeout: bool = False
+    sent_ns: int = 0
 
 
 StopKind = Literal["mismatch", "extra", "no_reply"]
@@ -120,6 +129,35 @@ class RecordedFeasibility:
             raise ReplayStopped("no_reply", index, request)
         self.answered += 1
         return call.result
+
+
+class DecisionDiverged(Exception):
+    """The planner waits for another decision than the recording's next one."""
+
+
+class RecordedDecisions:
+    """The operator, from a recording: the n-th pending decision gets the n-th decision
+    taken, provided it is the same decision (id, kind and proposal)."""
+
+    def __init__(self, taken: Sequence[DecisionTaken]) -> None:
+        self.taken = list(taken)
+        self.asked = 0
+
+    def __call__(self, pending: PendingDecision) -> DecisionTaken:
+        index = self.asked
+        self.asked += 1
+        if index >= len(self.taken):
+            raise DecisionDiverged(f"decision {index + 1}: the planner waits for "
+                                   f"{pending.decision_id} ({pending.proposal}), but the "
+                                   f"recording holds only {len(self.taken)} decisions")
+        taken = self.taken[index]
+        if (taken.decision_id, taken.kind, taken.proposal) != (
+                pending.decision_id, pending.kind, pending.proposal):
+            raise DecisionDiverged(f"decision {index + 1}: the recording has "
+                                   f"{taken.decision_id} ({taken.kind.value}: {taken.proposal}), "
+                                   f"the planner waits for {pending.decision_id} "
+                                   f"({pending.kind.value}: {pending.proposal})")
+        return taken
 
 
 def same_request(recorded: ActionRequest, asked: ActionRequest) -> bool:
@@ -216,7 +254,7 @@ def _recorded_calls(messages: Sequence[DecodedMessage], mission: _Mission, until
             result, timeout = None, False
         if result is not None and result.outcome is not Outcome.SUCCEEDED:
             failures += 1
-        calls.append(RecordedCall(request, result, timeout))
+        calls.append(RecordedCall(request, result, timeout, sent_ns))
     return calls, timeouts
 
 
@@ -273,7 +311,8 @@ def redecide(path: str | os.PathLike[str], request_id: str | None = None) -> Red
     recording = open_recording(path)
     # Only the Task Planner's conversation: small, however long the mission's camera frames.
     decoded = list(recording.decoded((keys.MISSION.requests, keys.MISSION.replies,
-                                      keys.ACTION.requests, keys.ACTION.replies)))
+                                      keys.ACTION.requests, keys.ACTION.replies,
+                                      keys.DECISION_TAKEN, keys.SAFE_STOP.replies)))
     missions = _missions(decoded)
     if not missions:
         cut = f" (the file was {recording.note})" if recording.truncated else ""
@@ -295,9 +334,29 @@ def redecide(path: str | os.PathLike[str], request_id: str | None = None) -> Red
         raise ValueError(f"{path}: the recorded mission's graph {request.task!r} does not "
                          f"load: {exc}") from None
     feasibility = RecordedFeasibility(calls)
+    window = (mission.start_ns, min(mission.end_ns, next_mission_ns))
+    taken = [m.message for m in decoded if isinstance(m.message, DecisionTaken)
+             and m.message.mission == request.mission
+             and window[0] <= m.publish_time_ns <= window[1]]
+    taken = list({d.decision_id: d for d in reversed(taken)}.values())[::-1]  # once each
+    stops = [m.message for m in decoded if isinstance(m.message, SafeStopResult)
+             and m.message.request_id == f"{request.mission}-stop"]
+    sent_ns = [c.sent_ns for c in calls]
+    end_ns = mission.end_ns if mission.end_ns != math.inf else (
+        sent_ns[-1] if sent_ns else mission.start_ns)
+
+    def recorded_clock() -> float:
+        """The mission's time when the planner checks its budget before request n: when
+        the n-th request was sent (after the last one: when the mission ended)."""
+        at = sent_ns[feasibility.asked] if feasibility.asked < len(sent_ns) else end_ns
+        return (at - mission.start_ns) / 1e9
     try:
         planner = TaskPlanner(loaded, feasibility, request.parameters, request.max_depth,
-                              mission=request.mission)
+                              mission=request.mission, budgets=request.budgets,
+                              operator=request.operator,
+                              decider=RecordedDecisions(taken) if request.operator else None,
+                              stopper=(lambda _: stops[0]) if stops else None,
+                              elapsed=recorded_clock)
     except ValueError as exc:
         raise ValueError(f"{path}: the recorded mission {request.request_id!r} cannot be "
                          f"planned again: {exc}") from None
@@ -318,6 +377,8 @@ def redecide(path: str | os.PathLike[str], request_id: str | None = None) -> Red
     replayed: MissionReport | None = None
     try:
         replayed = planner.run()
+    except DecisionDiverged as diverged:
+        first_mismatch = str(diverged)
     except ReplayStopped as stop:
         got = stop.got
         if stop.kind == "mismatch":

@@ -54,6 +54,7 @@ def _check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from eaog.deploy.mission import keep_operator_count
     from eaog.protocol import keys
     from eaog.protocol.messages import OperatorDecision, PendingDecision, Verdict
     from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
@@ -67,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"eaog approve: {error}", file=sys.stderr)
         return 1
     with node:
+        keep_operator_count(node, node.config)  # in the stack's account of messages
         pending: PendingDecision | None = None
         if args.decision is None or args.mission is None:
             seen = threading.Event()

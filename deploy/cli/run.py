@@ -95,7 +95,7 @@ STOPPED_EXIT = 3
 
 def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     from eaog.graphs.task import load_task
-    from eaog.protocol.messages import Budgets, DecisionKind, OperatorMode
+    from eaog.protocol.messages import Budgets, DecisionKind, OperatorMode, TimeoutPolicy
 
     try:
         args.budgets = Budgets(**{name: int(v) if name not in ("motion_planning_s", "wall_s")
@@ -110,7 +110,7 @@ def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
                              f"of decision (known: {', '.join(known)})")
             args.operator_mode = OperatorMode(kinds=[DecisionKind(k) for k in kinds],
                                               timeout_s=args.decision_timeout,
-                                              on_timeout=args.on_timeout)
+                                              on_timeout=TimeoutPolicy(args.on_timeout))
         elif args.decision_timeout != 120.0 or args.on_timeout != "stop":
             parser.error("--decision-timeout and --on-timeout need --operator")
     except ValueError as error:

@@ -333,9 +333,14 @@ class TaskPlanner:
         ]
         for name, limit, used, what in checks:
             if limit is not None and (used > limit if name == "actions" else used >= limit):
+                # The clock's reading is left out of the report: re-deciding the recording
+                # reads the recorded clock, a few ms off the live one.
+                clock = name == "wall_s"
                 raise _Stopped(SafeStop(
-                    name, f"the {name} budget ({limit:g}) ran out {where}: {used:g} {what}",
-                    graph=augmented.index, hyperarc=arc.name, limit=limit, used=used))
+                    name, f"the {name} budget ({limit:g}) ran out {where}"
+                    + ("" if clock else f": {used:g} {what}"),
+                    graph=augmented.index, hyperarc=arc.name, limit=limit,
+                    used=None if clock else used))
 
     def _approved_expansion(self, options: list[Any], reason: str,
                             describe: Callable[[Any], str]) -> Any:

@@ -480,7 +480,7 @@ def test_a_stack_takes_missions_one_after_another_reset_between(tmp_path: Path) 
         assert "is back at its task's start" in reset.stdout
         stack.wait_line(r"\[supervisor\] reset: done, every service is back")
         second = mission()
-        assert second["messages"]["by_service"]["earlier runs"] > 0
+        assert second["messages"]["by_service"]["other operator tools"] > 0
         assert second["messages"]["recorded"] > first["messages"]["recorded"]
         # The recorder ran on: one recording of both missions.
         assert second["recording"] == first["recording"] == str(tmp_path / "up.mcap")
