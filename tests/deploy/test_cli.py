@@ -88,6 +88,15 @@ def test_graph_render_writes_a_file(tmp_path: Path) -> None:
     (["plan", "hanoi", "--task-only", "--disks", "0"], "must be at least 1"),
     (["plan", "hanoi", "--task-only", "--infeasible-prob", "1.5"], "not a probability"),
     (["plan", "hanoi", "--task-only", "--param", "disks"], "expected NAME=INT"),
+    (["run", "hanoi", "--budget", "retries=3"], "NAME one of expansions, attempts_per_action"),
+    (["run", "hanoi", "--budget", "actions=many"], "budget actions: 'many' is not a number"),
+    (["run", "hanoi", "--budget", "actions=2.5"], "is not a whole number"),
+    (["run", "hanoi", "--budget", "wall_s=-1"], "must be >= 0"),
+    (["run", "hanoi", "--operator", "everything"], "everything is not a kind of decision"),
+    (["run", "hanoi", "--operator", "--decision-timeout", "0"], "timeout_s must be > 0"),
+    (["run", "hanoi", "--on-timeout", "continue"], "need --operator"),
+    (["approve", "--connect", "tcp/127.0.0.1:9"], "say who decides: --by NAME"),
+    (["approve", "--connect", "tcp/127.0.0.1:9", "--by", "a", "--wait", "0"], "between 0"),
 ])
 def test_bad_arguments_are_refused_before_anything_runs(argv: list[str], message: str,
                                                         capsys: pytest.CaptureFixture[str]
@@ -103,7 +112,7 @@ def test_bad_arguments_are_refused_before_anything_runs(argv: list[str], message
 
 
 VERBS = [["graph"], ["graph", "check"], ["graph", "render"], ["scene"], ["scene", "render"],
-         ["plan"], ["run"], ["up"],
+         ["plan"], ["run"], ["approve"], ["up"],
          ["service"], ["replay"], ["inspect"], ["recover"], ["bench"],
          ["bench", "task-planning"], ["bench", "hanoi"], ["bench", "stack"], ["bench", "rpc"]]
 

@@ -8,6 +8,7 @@ import threading
 import time
 import uuid
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
@@ -15,13 +16,15 @@ from eaog.protocol import keys
 from eaog.protocol.messages import (
     DecisionKind,
     DecisionTaken,
+    MissionRequest,
     OperatorDecision,
     PendingDecision,
     Stamp,
     TimeoutPolicy,
     Verdict,
 )
-from eaog.services.task_planner.node import OperatorDesk
+from eaog.services.task_planner.journal import MissionJournal
+from eaog.services.task_planner.node import OperatorDesk, TaskPlannerService
 from eaog.services.transport import INPROC, Node
 from tests.support import client_config
 
@@ -114,3 +117,23 @@ def test_a_decision_nobody_takes_follows_its_timeout_policy(
     assert time.monotonic() - t0 >= 0.5
     assert taken.verdict is verdict and taken.by == f"timeout ({policy.value})"
     assert "no operator answered within 0.5 s" in taken.note
+
+
+def test_decisions_are_journaled_and_a_resumed_mission_takes_them_without_asking(
+        nodes: tuple[Node, Node], tmp_path: Path) -> None:
+    planner, _ = nodes
+    journal = MissionJournal(tmp_path / "mission.jsonl")
+    journal.begin(MissionRequest("r/mission", "hanoi", {"disks": 3}, mission="m1"), 1)
+    service = TaskPlannerService(planner, journal)
+    service.desk.mission_started("m1")
+    first = service._decider([])(_pending("m1-d1", 0.2, TimeoutPolicy.CONTINUE))
+    assert first.verdict is Verdict.APPROVE and first.by == "timeout (continue)"
+    log = journal.read()
+    assert log.decisions == [first]
+    # The restarted planner's decider answers from the journal at once, in order, and
+    # refuses a journal whose next decision is another one.
+    t0 = time.monotonic()
+    again = service._decider(log.decisions)(_pending("m1-d1", 30.0, TimeoutPolicy.STOP))
+    assert again == first and time.monotonic() - t0 < 5.0
+    with pytest.raises(ValueError, match="waits for 'm1-d2' where the journal has 'm1-d1'"):
+        service._decider(log.decisions)(_pending("m1-d2", 30.0, TimeoutPolicy.STOP))
