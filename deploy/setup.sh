@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Sets up eaog on a fresh Debian machine: system packages (Graphviz, for `eaog graph render`;
-# OpenSSL's command, which makes a multi-host stack's TLS certificates), a virtual environment in .venv, and the project in it (editable, with the dev tools).
+# OpenSSL's command, which makes a multi-host stack's TLS certificates; iproute2; Chromium, the
+# headless browser of the operator console's tests), a virtual environment in .venv, and the project in it (editable, with the dev tools).
 # Idempotent and quick when nothing changed. Usage: bash deploy/setup.sh [--bench]
 #   --bench  also install the peer planner (Fast Downward) for `eaog bench task-planning`
 set -euo pipefail
@@ -18,6 +19,8 @@ missing=()
 command -v dot >/dev/null 2>&1 || missing+=(graphviz)
 command -v openssl >/dev/null 2>&1 || missing+=(openssl)
 command -v ip >/dev/null 2>&1 || missing+=(iproute2)
+# The operator console's tests drive the page in a real headless browser.
+command -v chromium >/dev/null 2>&1 || missing+=(chromium)
 if [ "${#missing[@]}" -gt 0 ]; then
   if [ "$(id -u)" = 0 ]; then
     echo "== installing ${missing[*]} (apt-get)"
@@ -28,7 +31,7 @@ if [ "${#missing[@]}" -gt 0 ]; then
     sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null
   else
     echo "setup.sh: ${missing[*]} missing and cannot be installed without root;" \
-         "graph rendering to SVG/PNG (graphviz), TLS stacks (openssl) and eaog twohost (iproute2) will not work" >&2
+         "graph rendering to SVG/PNG (graphviz), TLS stacks (openssl), eaog twohost (iproute2) and the console's browser tests (chromium) will not work" >&2
   fi
 fi
 

@@ -35,7 +35,7 @@ function fill(id, ...children) {
 
 function num(v, unit) {
   if (v === null || v === undefined) return "-";
-  const text = Number.isInteger(v) ? String(v) : v.toFixed(unit === "s" ? 1 : 2);
+  const text = Number.isInteger(v) ? String(v) : v.toFixed(unit === "s" && v >= 10 ? 1 : 3);
   return unit ? text + " " + unit : text;
 }
 

@@ -258,16 +258,17 @@ def _limits(mission: _Mission) -> Budgets | None:
     return None if mission.request is None else mission.request.budgets
 
 
-def _budgets(mission: _Mission, attempts: list[_Attempt], now: float) -> list[dict[str, Any]]:
-    """Each budget's limit (None: no limit) beside what the mission used of it so far."""
+def _budgets(mission: _Mission, attempts: list[_Attempt], graphs: list[dict[str, Any]],
+             now: float) -> list[dict[str, Any]]:
+    """Each budget's limit (None: no limit) beside what the mission used of it so far (an
+    expansion: a graph that reached its failure node, a new one attached for it)."""
     limits = _limits(mission) or Budgets()
     status, result = mission.status, mission.result
     report = result.report if result is not None else None
     per_action = Counter(a.hyperarc for a in attempts)
     used: dict[str, float] = {
         "expansions": len(report.expansions) if report is not None else
-        sum(1 for t in mission.taken.values() if t.kind.value == "expansion"
-            and t.verdict.value == "approve"),
+        sum(1 for g in graphs if g["outcome"] == "failure"),
         "attempts_per_action": max(per_action.values(), default=0),
         "attempts": report.attempts if report is not None else len(attempts),
         "actions": report.actions_executed if report is not None else
@@ -288,10 +289,15 @@ def _graphs(mission: _Mission, attempts: list[_Attempt]) -> list[dict[str, Any]]
     by_graph: dict[int, list[_Attempt]] = {}
     for attempt in attempts:
         by_graph.setdefault(attempt.graph, []).append(attempt)
-    depth = max([*by_graph, *mission.decision_graph.values(),
-                 status.graph_index if status else 0, 0])
-    if report is not None:
-        depth = max(depth, report.depth)
+    # Graphs are numbered from 0 (the network's first graph) up to its depth - 1.
+    seen = {*by_graph, *mission.decision_graph.values()}
+    if status is not None:
+        seen.add(status.graph_index)
+    if report is not None and report.depth:
+        seen.add(report.depth - 1)
+    if not seen:
+        return []
+    last = max(seen)
     rooted = {s.graph for s in report.stages} if report is not None else set()
     failed = {e.failed_graph for e in report.expansions} if report is not None else set()
     vetoed: dict[int, list[dict[str, Any]]] = {}
@@ -299,16 +305,16 @@ def _graphs(mission: _Mission, attempts: list[_Attempt]) -> list[dict[str, Any]]
         vetoed.setdefault(veto["graph"], []).append(veto)
     active = status.graph_index if status is not None else None
     out = []
-    for index in range(1, depth + 1):
+    for index in range(min(0, *seen), last + 1):
         tried = by_graph.get(index, [])
-        if index in rooted or (report is not None and report.success and index == depth):
+        if index in rooted or (report is not None and report.success and index == last):
             outcome = "root"
         elif index in failed:
             outcome = "failure"
         elif result is not None:
-            outcome = "stopped" if index == depth else (
+            outcome = "stopped" if index == last else (
                 "root" if tried and tried[-1].outcome == Outcome.SUCCEEDED.value else "failure")
-        elif index == (active or depth):
+        elif index == (last if active is None else active):
             outcome = "active"
         elif tried and tried[-1].outcome == Outcome.SUCCEEDED.value:
             outcome = "root"
@@ -344,6 +350,7 @@ def _mission_view(mission: _Mission, now: float) -> dict[str, Any]:
     attempts = sorted(mission.attempts.values(),
                       key=lambda a: (a.sent_s or 0.0, a.graph, a.request_id))
     trying = next((a for a in reversed(attempts) if a.outcome is None), None)
+    graphs = _graphs(mission, attempts)
     pending = []
     for decision in sorted(mission.pending.values(), key=lambda d: d.stamp.to_ns()):
         since = mission.pending_since.get(decision.decision_id, now)
@@ -369,7 +376,7 @@ def _mission_view(mission: _Mission, now: float) -> dict[str, Any]:
             "reason": status.reason.value, "detail": status.detail,
             "actions_executed": status.actions_executed, "goal_reached": status.goal_reached},
         "trying": None if trying is None else _attempt_view(trying),
-        "graphs": _graphs(mission, attempts),
+        "graphs": graphs,
         "alternatives": [_attempt_view(a) for a in attempts
                          if a.outcome not in (None, Outcome.SUCCEEDED.value)]
         + _vetoes(mission),
@@ -377,7 +384,7 @@ def _mission_view(mission: _Mission, now: float) -> dict[str, Any]:
         "executed": sum(1 for a in attempts if a.outcome == Outcome.SUCCEEDED.value),
         "actions_executed": report.actions_executed if report is not None else
         (status.actions_executed if status is not None else 0),
-        "budgets": _budgets(mission, attempts, now),
+        "budgets": _budgets(mission, attempts, graphs, now),
         "pending": pending,
         "taken": [msgspec.to_builtins(t) for t in taken],
         "acks": list(reversed(mission.acks)),

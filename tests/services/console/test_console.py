@@ -34,13 +34,13 @@ def _now() -> m.Stamp:
 
 
 def _pending(n: int = 1, proposal: str = "handover_right_to_left") -> m.PendingDecision:
-    return m.PendingDecision(_now(), MISSION, f"{MISSION}-d{n}", m.DecisionKind.ALTERNATIVE, 1,
+    return m.PendingDecision(_now(), MISSION, f"{MISSION}-d{n}", m.DecisionKind.ALTERNATIVE, 0,
                              proposal, "place_right: no_ik (out of reach)", [], 60.0,
                              m.TimeoutPolicy.STOP)
 
 
 def _request(rid: str, arc: str) -> m.ActionRequest:
-    return m.ActionRequest(rid, 1, arc, [m.Action(m.ActionKind.PICK, "right_arm",
+    return m.ActionRequest(rid, 0, arc, [m.Action(m.ActionKind.PICK, "right_arm",
                                                   {"object": "disk1", "at": "rodA"})])
 
 
@@ -70,7 +70,7 @@ def test_a_taken_decision_is_never_pending_again_whatever_the_order() -> None:
     # The struck-out alternative is listed with who struck it, under its graph.
     assert view["alternatives"] == [{
         "hyperarc": "handover_right_to_left", "outcome": "vetoed", "reason": "vetoed",
-        "detail": "operator ada", "graph": 1, "actions": []}]
+        "detail": "operator ada", "graph": 0, "actions": []}]
     assert view["graphs"][0]["vetoed"][0]["hyperarc"] == "handover_right_to_left"
 
 
@@ -233,7 +233,7 @@ class FakePlanner:
                 rid, outcome, reason, detail="out of reach" if reason.value != "none" else "",
                 motion_planning_s=0.3)), rid.encode())
             self.node.publish(keys.PLANNER_STATUS, m.PlannerStatus(
-                _now(), MISSION, 1, 1, arc, outcome, actions_executed=1, reason=reason))
+                _now(), MISSION, 1, 0, arc, outcome, actions_executed=1, reason=reason))
 
     def ask(self, decision: m.PendingDecision) -> None:
         self.pending[decision.decision_id] = decision
