@@ -55,7 +55,11 @@ class ConsoleServer:
         class Handler(_Handler):
             server_console = console
 
-        self._http = ThreadingHTTPServer((LOOPBACK, port), Handler)
+        try:
+            self._http = ThreadingHTTPServer((LOOPBACK, port), Handler)
+        except OSError as exc:
+            raise OSError(exc.errno, f"cannot serve the page on {LOOPBACK}:{port}: "
+                          f"{exc.strerror}") from exc
         self._http.daemon_threads = True
         self._thread: threading.Thread | None = None
 

@@ -1,0 +1,67 @@
+"""Optional services (the operator console): switched on and off by a variable, never waited
+for, and never a reason for the stack to stop."""
+
+from __future__ import annotations
+
+import socket
+from pathlib import Path
+
+import pytest
+
+from eaog.deploy.profile import DEFAULT_PROFILE, ProfileError, expanded, load_profile
+from eaog.deploy.supervisor import Supervisor
+from tests.deploy.test_supervisor import BOUND_S, Lines, dummy, eventually, write_profile
+
+
+def test_the_shipped_console_is_off_unless_asked_and_optional_when_on() -> None:
+    profile = load_profile(DEFAULT_PROFILE)
+    assert "console" not in {s.name for s in expanded(profile).services}
+    on = {s.name: s for s in expanded(profile, {"console": "0"}).services}
+    assert on["console"].optional
+    assert "--port" in on["console"].command
+    assert not any(s.optional for name, s in on.items() if name != "console")
+
+
+def test_a_switch_names_a_variable(tmp_path: Path) -> None:
+    profile = load_profile(write_profile(tmp_path, 7447, dummy("x", switch='"nowhere"')))
+    with pytest.raises(ProfileError, match=r"unknown placeholder \{nowhere\}"):
+        expanded(profile)
+
+
+@pytest.mark.integration
+def test_an_optional_service_that_cannot_start_never_stops_the_stack(
+        tmp_path: Path, port: int, supervisors: list[Supervisor]) -> None:
+    """The console's port is taken: it exits at once, is restarted up to its limit, then
+    given up on; the stack came up without waiting for it and keeps being supervised."""
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        console_port = taken.getsockname()[1]
+        console = ("[[services]]\nname = \"console\"\noptional = true\n"
+                   "switch = \"console\"\nrestart = { max_restarts = 1, "
+                   "backoff_initial_s = 0.1, backoff_max_s = 0.1 }\n"
+                   "command = [\"{python}\", \"-m\", \"eaog.deploy.cli\", \"service\", "
+                   "\"console\", \"--connect\", \"{connect}\", \"--port\", \"{console}\"]\n")
+        profile = load_profile(write_profile(
+            tmp_path, port, dummy("needed"), console,
+            top=f"[variables]\nconsole = \"{console_port}\"\n"))
+        out = Lines()
+        supervisor = Supervisor(profile, output=out)
+        supervisors.append(supervisor)
+        supervisor.start()
+        assert "needed" in supervisor.pids()
+        supervisor.watch(until=lambda: "the stack goes on without it" in out.text(),
+                         timeout_s=2 * BOUND_S)
+        assert "console is optional: the stack goes on without it" in out.text(), out.text()
+        assert "Address already in use" in out.text()
+        assert set(supervisor.pids()) == {"router", "needed"}
+        supervisor.watch(timeout_s=0.3)  # still supervising, nothing raised
+        assert eventually(lambda: "needed" in supervisor.pids())
+
+
+def test_a_console_switched_off_is_left_out(tmp_path: Path) -> None:
+    profile = load_profile(write_profile(
+        tmp_path, 7447, dummy("a"), dummy("console", switch='"console"', optional="true"),
+        top="[variables]\nconsole = \"off\"\n"))
+    assert [s.name for s in expanded(profile).services] == ["a"]
+    assert [s.name for s in expanded(profile, {"console": "8470"}).services] == ["a", "console"]
