@@ -372,3 +372,32 @@ def test_a_veto_clicked_in_a_real_browser_reaches_the_planner_and_the_page_shows
             "document.querySelector('#last-ack').textContent")
         shot = browser.screenshot(tmp_path / "console.png")
     assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_console_started_late_shows_the_mission_from_its_start(
+        secured: tuple[RouterProcess, AccessFolder]) -> None:
+    """What the planner published before the console came up (the graph, the hyper-arcs,
+    the decision it waits for) comes from the publishers' histories."""
+    planner = FakePlanner(_as(secured, "task_planner"), _as(secured, "tmp_interface"))
+    stop = threading.Event()
+    thread: threading.Thread | None = None
+    try:
+        planner.start_mission()
+        planner.ask(_pending())
+        time.sleep(0.5)  # published, to nobody but the histories
+        _, body = console_node.PROGRAM.prepare([], _as(secured, keys.CONSOLE), announce=False)
+        thread = threading.Thread(target=body, args=(stop,), daemon=True)
+        thread.start()
+        with Node(_as(secured, keys.OPERATOR), name="eaog-run") as operator:
+            operator.wait_for([keys.CONSOLE], 30.0)
+            url = operator.call(keys.STATS, m.StatsRequest("t/late"),
+                                service=keys.CONSOLE).detail
+        view = _until(lambda: (v := _state(_Url(url))["mission"]) and v["graph"]
+                      and v["pending"] and len(v["graphs"][0]["hyperarcs"]) == 2 and v)
+        assert view["name"] == MISSION
+        assert view["pending"][0]["decision_id"] == f"{MISSION}-d1"
+    finally:
+        stop.set()
+        if thread is not None:
+            thread.join(timeout=15)
+        planner.close()
