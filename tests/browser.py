@@ -224,13 +224,21 @@ class Browser:
 
     def screenshot(self, path: Path, full_page: bool = True) -> Path:
         """A PNG of the page (the whole page, beyond the window, with ``full_page``)."""
-        params: dict[str, Any] = {"format": "png"}
-        if full_page:
-            params["captureBeyondViewport"] = True
-            metrics = self.call("Page.getLayoutMetrics")
-            size = metrics.get("cssContentSize") or metrics["contentSize"]
-            params["clip"] = {"x": 0, "y": 0, "width": size["width"],
-                              "height": size["height"], "scale": 1}
-        data = self.call("Page.captureScreenshot", **params)["data"]
+        if not full_page:
+            data = self.call("Page.captureScreenshot", format="png")["data"]
+            path.write_bytes(base64.b64decode(data))
+            return path
+        # A window as tall as the page (no scrollbar, nothing cut at its edges), then back.
+        width = self.evaluate("window.innerWidth")
+        for _ in range(3):  # the page may grow once the scrollbar is gone
+            height = self.evaluate("document.documentElement.scrollHeight")
+            self.call("Emulation.setDeviceMetricsOverride", width=width, height=height,
+                      deviceScaleFactor=1, mobile=False)
+            if self.evaluate("document.documentElement.scrollHeight") <= height:
+                break
+        try:
+            data = self.call("Page.captureScreenshot", format="png")["data"]
+        finally:
+            self.call("Emulation.clearDeviceMetricsOverride")
         path.write_bytes(base64.b64decode(data))
         return path
