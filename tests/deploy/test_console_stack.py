@@ -113,3 +113,23 @@ def test_a_veto_clicked_on_the_console_changes_what_the_robot_does(tmp_path: Pat
     # The console's messages (its verdicts, its stats) are in the stack's account.
     _nothing_lost(report)
     assert "console" in {s["name"] for s in report["services"]}
+
+
+def test_a_console_killed_mid_mission_never_stops_it(tmp_path: Path) -> None:
+    """SIGKILL the console while the robot works: the supervisor restarts it, the mission
+    goes on undisturbed to its goal, and every message is accounted for."""
+    profile, _ = _profile(tmp_path)
+    report_path = tmp_path / "report.json"
+    mission = Mission(*_popen(tmp_path, [
+        "--disks", "2", "--profile", str(profile), "--record", str(tmp_path / "run.mcap"),
+        "--json", str(report_path), "--console"]))
+    try:
+        mission.wait_line(r"the operator console is at http://127\.0\.0\.1:\d+/")
+        again = mission.kill_midway("console", r"\[graph +1\]")
+        mission.wait_line(r"console ready again")
+    except BaseException:
+        mission.close()
+        raise
+    report = mission.succeeded(report_path)
+    assert {s["name"]: s["pid"] for s in report["services"]}["console"] == again
+    _nothing_lost(report)
