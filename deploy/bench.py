@@ -855,6 +855,66 @@ def _round_trips(label: str, port: int, calls: int, access: Any) -> dict[str, An
             "min_ms": 1e3 * min(times), "max_ms": 1e3 * max(times)}
 
 
+def viewer_cost(disks: int, seed: int, runs: int, out: Path) -> int:
+    """``eaog bench viewer``: the same Hanoi mission on the shipped stack with its viewer and
+    on the same stack without it, in turn, ``runs`` times each: the mission's and the whole
+    run's medians and their ratio (the viewer only subscribes, so the ratio should be 1
+    within the machine's noise), and the messages the viewer published. Writes
+    ``viewer.json`` and ``viewer.md`` to ``out``."""
+    import tempfile
+
+    from eaog.deploy.mission import VIEWER, run_hanoi
+    from eaog.deploy.profile import DEFAULT_PROFILE, free_loopback_port, load_profile
+    from eaog.deploy.report import HanoiRun
+
+    base = load_profile(DEFAULT_PROFILE)
+    without = tuple(s for s in base.services if s.name != VIEWER)
+    results: dict[str, list[HanoiRun]] = {"viewer": [], "no_viewer": []}
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as folder:
+        for k in range(runs):
+            for mode, services in (("viewer", base.services), ("no_viewer", without)):
+                router = msgspec.structs.replace(
+                    base.router, listen=(f"tcp/127.0.0.1:{free_loopback_port()}",))
+                variables = dict(base.variables, viewer_port=str(free_loopback_port()))
+                spec = msgspec.structs.replace(base, router=router, services=services,
+                                               variables=variables)
+                results[mode].append(run_hanoi(
+                    disks, seed, profile=spec, progress=None,
+                    record=Path(folder) / f"hanoi{disks}-{mode}-{k}.mcap"))
+    row: dict[str, Any] = {"disks": disks, "seed": seed, "runs": runs}
+    for mode, done in results.items():
+        row[f"{mode}_ok"] = sum(r.success and r.final_state_ok for r in done)
+        row[f"mission_{mode}_s"] = statistics.median(r.mission_s for r in done)
+        row[f"whole_{mode}_s"] = statistics.median(r.wall_s for r in done)
+        row[f"mission_{mode}_all_s"] = [r.mission_s for r in done]
+        row[f"{mode}_all_recorded"] = all(r.messages is not None
+                                          and r.messages.sent == r.messages.recorded
+                                          for r in done)
+    row["mission_ratio"] = row["mission_viewer_s"] / row["mission_no_viewer_s"]
+    row["whole_ratio"] = row["whole_viewer_s"] / row["whole_no_viewer_s"]
+    row["viewer_sent"] = statistics.median(
+        (r.messages.by_service.get(VIEWER, 0) if r.messages else 0) for r in results["viewer"])
+    header = ("| N | runs ok: viewer / none | mission [s]: viewer / none | ratio | whole run "
+              "[s]: viewer / none | ratio | viewer's messages | sent = recorded |")
+    line = (f"| {disks} | {row['viewer_ok']} / {row['no_viewer_ok']} of {runs} | "
+            f"{row['mission_viewer_s']:.2f} / {row['mission_no_viewer_s']:.2f} | "
+            f"{row['mission_ratio']:.3f} | {row['whole_viewer_s']:.2f} / "
+            f"{row['whole_no_viewer_s']:.2f} | {row['whole_ratio']:.3f} | "
+            f"{row['viewer_sent']:.0f} | "
+            f"{'yes' if row['viewer_all_recorded'] and row['no_viewer_all_recorded'] else 'NO'} |")
+    print(header)
+    print(line)
+    write_results(out, "viewer", [row],
+                  f"`eaog bench viewer --disks {disks} --seed {seed} --runs {runs}`: medians "
+                  f"of {runs} runs of each, in turn, {pictures.machine()}. viewer = the shipped "
+                  "stack (its viewer publishing the robot, the world, the motions and the "
+                  "network for Foxglove); none = the same stack without the viewer.",
+                  [header, "|" + "---|" * 8, line])
+    print(f"wrote {out / 'viewer.json'} and {out / 'viewer.md'}")
+    return 0 if row["viewer_ok"] == row["no_viewer_ok"] == runs else 1
+
+
 def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path) -> int:
     """``eaog bench stack``: the same mission (same N, same seed) in one process and on the
     stack (eight service processes over Zenoh, recorder on), in turn, ``runs`` times each;

@@ -88,6 +88,7 @@ from eaog.services.transport.access import (
 
 #: The recorder's liveliness name; it is accounted apart from the other services.
 RECORDER: Final = "recorder"
+VIEWER: Final = "viewer"
 #: How long the run waits for a running stack's services, and for a router to answer.
 _PROBE_S: Final = 1.0
 _SERVICES_S: Final = 180.0
@@ -198,7 +199,10 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
         record = _new_recording(record)
         if record is not None:
             variables["record"] = str(record)
-        with Composition(spec, variables, leave_out=() if record else (RECORDER,),
+        # In one process the viewer would hold the GIL beside the robot (its forward
+        # kinematics and drawings): it is for watching a stack, and is left out here.
+        leave_out = (VIEWER,) if record else (RECORDER, VIEWER)
+        with Composition(spec, variables, leave_out=leave_out,
                          extra_args={"robot": ["--gui"]} if gui else None) as stack:
             inproc = msgspec.structs.replace(transport or TransportConfig(),
                                              connect=(stack.endpoint,))

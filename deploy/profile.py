@@ -214,11 +214,15 @@ def free_loopback_port() -> int:
 
 
 def on_port(profile: ProfileSpec, port: int | None) -> ProfileSpec:
-    """``profile`` with its router on ``tcp/127.0.0.1:PORT`` (None: a free port), so that
-    two stacks on one machine do not collide."""
+    """``profile`` with its router on ``tcp/127.0.0.1:PORT`` (None: a free port), and its
+    viewer's live WebSocket on a free port, so that two stacks on one machine do not
+    collide."""
     endpoint = f"tcp/127.0.0.1:{port or free_loopback_port()}"
     router = msgspec.structs.replace(profile.router, listen=(endpoint,), connect=None)
-    return msgspec.structs.replace(profile, router=router)
+    variables = dict(profile.variables)
+    if "viewer_port" in variables:  # the live view too
+        variables["viewer_port"] = str(free_loopback_port())
+    return msgspec.structs.replace(profile, router=router, variables=variables)
 
 
 def load_profile(path: str | Path) -> ProfileSpec:

@@ -198,8 +198,9 @@ OPERATOR = "operator"
 #: The supervisor's identity: it only watches liveliness tokens.
 SUPERVISOR = "supervisor"
 #: Identities that may read every key (never publish on one they do not own): the recorder,
-#: which must record everything, and the operator, who watches the mission.
-OBSERVERS = ("recorder", OPERATOR)
+#: which must record everything, the operator, who watches the mission, and the viewer,
+#: which draws it for people.
+OBSERVERS = ("recorder", OPERATOR, "viewer")
 
 
 def _s(seconds: float, retries: int) -> CallPolicy:
@@ -263,7 +264,7 @@ ROBOT_STATE: Rpc[m.RobotStateQuery, m.JointStates] = Rpc(
     doc="the measured joints")
 TRUTH: Rpc[m.TruthRequest, m.GroundTruth] = Rpc(
     "truth", "eaog/sim/truth", m.TruthRequest, m.GroundTruth,
-    owner="robot", callers=(OPERATOR,), deadline=_s(20.0, 3),
+    owner="robot", callers=(OPERATOR, "viewer"), deadline=_s(20.0, 3),
     doc="evaluation only: where the objects really were at a frame (no deciding service)")
 CAMERA_IMAGE: Topic[m.CompressedImage] = Topic(
     "camera_image", "eaog/robot/camera/image", m.CompressedImage, owner="robot",
@@ -297,6 +298,26 @@ MISSION_GRAPH: Topic[m.MissionGraph] = Topic(
     "mission_graph", "eaog/tp/graph", m.MissionGraph, owner="task_planner",
     doc="the graph and scene a mission runs by, as they are, with their approval")
 
+# --- the viewer: the mission drawn for people (Foxglove), live and in the recording -------
+VIEW_ROBOT: Topic[m.SceneUpdate] = Topic(
+    "view_robot", "eaog/view/robot", m.SceneUpdate, owner="viewer", history=2,
+    doc="the PR2's meshes, one entity per link frame (published once: the frames move)")
+VIEW_TF: Topic[m.FrameTransforms] = Topic(
+    "view_tf", "eaog/view/tf", m.FrameTransforms, owner="viewer",
+    doc="every PR2 link's frame in the world, after each executed trajectory")
+VIEW_BELIEF: Topic[m.SceneUpdate] = Topic(
+    "view_belief", "eaog/view/belief", m.SceneUpdate, owner="viewer",
+    doc="every object where the knowledge base believes it is")
+VIEW_TRUTH: Topic[m.SceneUpdate] = Topic(
+    "view_truth", "eaog/view/truth", m.SceneUpdate, owner="viewer",
+    doc="every object where the simulator has it (ground truth, drawn as wireframes)")
+VIEW_MOTIONS: Topic[m.SceneUpdate] = Topic(
+    "view_motions", "eaog/view/motions", m.SceneUpdate, owner="viewer",
+    doc="each planned motion's gripper path, infeasible goals in red with their reason")
+VIEW_NETWORK: Topic[m.CompressedImage] = Topic(
+    "view_network", "eaog/view/network", m.CompressedImage, owner="viewer",
+    doc="the graph network drawn after every decision (the hyper-arc being tried in bold)")
+
 # --- devices ------------------------------------------------------------------------------
 DEVICE: Rpc[m.DeviceRequest, m.DeviceAck] = Rpc(
     "device", "eaog/device/{agent}/cycle", m.DeviceRequest, m.DeviceAck,
@@ -315,7 +336,9 @@ RPCS: tuple[Rpc[Any, Any], ...] = (PERCEIVE, KB_DETECT, KB_QUERY, KB_UPDATE, ACT
                                    EXECUTE, CAMERA, ROBOT_STATE, TRUTH, MISSION, DEVICE,
                                    STATS, SAFE_STOP, DECIDE)
 TOPICS: tuple[Topic[Any], ...] = (KB_SNAPSHOT, CAMERA_IMAGE, JOINT_STATES, PLANNER_STATUS,
-                                   MISSION_GRAPH, PENDING_DECISION, DECISION_TAKEN)
+                                   MISSION_GRAPH, PENDING_DECISION, DECISION_TAKEN,
+                                   VIEW_ROBOT, VIEW_TF, VIEW_BELIEF, VIEW_TRUTH,
+                                   VIEW_MOTIONS, VIEW_NETWORK)
 #: Every channel a sample may travel on: each topic, and both halves of each Rpc.
 CHANNELS: tuple[Channel[Any], ...] = (
     *TOPICS, *(c for rpc in RPCS for c in (rpc.requests, rpc.replies)))

@@ -29,7 +29,7 @@ C = TypeVar("C")
 
 #: The service programs, each the package ``eaog.services.NAME`` (``eaog service NAME``).
 SERVICE_PROGRAMS: Final = ("recorder", "knowledge_base", "robot", "motion_planner",
-                           "perception", "tmp_interface", "task_planner", "device")
+                           "perception", "tmp_interface", "task_planner", "device", "viewer")
 
 Body = Callable[[threading.Event], object]
 

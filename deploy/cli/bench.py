@@ -67,6 +67,15 @@ def add_parser(verbs: Any) -> None:
                        help="folder for stack.json, .md and .png (rewritten after each N)")
     stack.set_defaults(func=lambda args: _bench().stack_vs_in_process(
         args.disks, args.seed, args.runs, args.out))
+    viewer = verb(kinds, "viewer", "the same Hanoi mission on the stack with and without "
+                  "its viewer: what watching costs")
+    viewer.add_argument("--disks", type=disks, default=4, metavar="N", help="number of disks")
+    viewer.add_argument("--seed", type=int, default=0, help="the seed of every mission")
+    viewer.add_argument("--runs", type=positive, default=3, help="runs of each (medians)")
+    viewer.add_argument("--out", type=Path, default=RESULTS,
+                        help="folder for viewer.json and .md")
+    viewer.set_defaults(func=lambda args: _bench().viewer_cost(args.disks, args.seed,
+                                                               args.runs, args.out))
     rpc = verb(kinds, "rpc", "request/reply round trips over Zenoh on loopback, direct and "
                "through the delay proxy")
     rpc.add_argument("--calls", type=positive, default=200, help="round trips on the direct "

@@ -492,10 +492,13 @@ class Node:
 
     def declare_alive(self, service: str, *, detail: str = "",
                       parameters: dict[str, int] | None = None,
-                      stats: Callable[[m.StatsRequest], m.NodeStats] | None = None) -> None:
+                      stats: Callable[[m.StatsRequest], m.NodeStats] | None = None,
+                      settle: Callable[[], None] | None = None) -> None:
         """Serve ``eaog/stats/{service}`` (this process's message counts and pid, the basis
         of ``sent == recorded``, with the ``parameters`` it runs with; ``stats`` replaces that
-        answer), then declare the token
+        answer; ``settle`` runs before the count, for a service whose work trails what it
+        reacts to, so that what it sends for the mission's last messages is counted), then
+        declare the token
         ``eaog/alive/{service}``. Call it last, after ``serve`` and ``subscribe``:
         declarations travel in order, so whoever sees the token can already reach the
         service's subscribers."""
@@ -505,6 +508,8 @@ class Node:
                                                             f"sent.{service}"))
 
         def own_stats(request: m.StatsRequest) -> m.NodeStats:
+            if settle is not None:
+                settle()
             counters = self.counters()
             return m.NodeStats(request_id=request.request_id, service=service,
                                pid=os.getpid(), sent=self.sent_total() + 1,

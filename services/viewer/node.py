@@ -1,0 +1,343 @@
+"""The viewer service: the mission drawn for people, live in Foxglove and in the recording.
+
+- Reads (an observer, like the recorder): ``keys.JOINT_STATES``, ``keys.KB_SNAPSHOT``, each
+  agent's ``keys.PLAN`` requests and replies, ``keys.PLANNER_STATUS`` and the operator
+  decisions. It only subscribes: no service waits for it, so it costs the mission nothing
+  but the machine's cycles, and its absence or crash changes nothing.
+- Calls: ``keys.TRUTH`` after each executed trajectory (evaluation only; at most one in
+  flight), for the ground truth drawn beside the belief.
+- Publishes (``draw.py``): ``keys.VIEW_ROBOT`` once, then ``keys.VIEW_TF``,
+  ``keys.VIEW_BELIEF``, ``keys.VIEW_TRUTH``, ``keys.VIEW_MOTIONS``, ``keys.VIEW_NETWORK``.
+  They are recorded like every message, with Foxglove's well-known schema names, so a
+  recording opened in Foxglove draws the scene as it was.
+- Serves Foxglove's WebSocket protocol on loopback (``foxglove-sdk``): those channels and
+  the status, decision and camera topics as they travel; a client that subscribes late gets
+  the latest message of each (the protocol does not keep them).
+- Liveliness: ``eaog/alive/viewer``.
+
+    eaog service viewer --connect tcp/127.0.0.1:7447 --task hanoi --port 8765
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import secrets
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from typing import Any, Final
+
+import msgspec
+
+from eaog.graphs.task import TaskChoice, add_task_arguments, task_choice
+from eaog.protocol import codec, keys
+from eaog.protocol.keys import Channel
+from eaog.protocol.messages import (
+    AgentKind,
+    CompressedImage,
+    DecisionTaken,
+    JointStates,
+    KbSnapshot,
+    PendingDecision,
+    PlannerStatus,
+    PlanRequest,
+    PlanResult,
+    SceneUpdate,
+    Stamp,
+    TruthRequest,
+)
+from eaog.services.program import Program
+from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
+from eaog.services.viewer.draw import (
+    Kinematics,
+    NetworkView,
+    motion_entity,
+    network_image,
+    objects_update,
+    robot_model,
+)
+
+SERVICE: Final = "viewer"
+#: Foxglove's own default port (its "Open connection" dialog proposes ws://localhost:8765).
+DEFAULT_PORT: Final = 8765
+LOOPBACK: Final = ("127.0.0.1", "::1", "localhost")
+#: Plan requests remembered until their reply comes (the oldest forgotten beyond this).
+_PENDING_PLANS: Final = 512
+
+
+class ViewerConfig(TaskChoice, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    host: str = "127.0.0.1"
+    #: 0: any free port (printed at start).
+    port: int = DEFAULT_PORT
+    #: Serve the live WebSocket (False: only publish the channels the recorder records).
+    live: bool = True
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.host not in LOOPBACK:
+            raise ValueError(f"--host {self.host}: the viewer serves loopback only "
+                             f"({', '.join(LOOPBACK)}); reach it from elsewhere through an SSH "
+                             "tunnel")
+        if not 0 <= self.port <= 65535:
+            raise ValueError(f"--port {self.port} is not a TCP port")
+
+
+class Live:
+    """Foxglove's WebSocket server with one channel per key, fed the bytes the stack carries;
+    a late subscriber is sent the latest message of its channel."""
+
+    def __init__(self, host: str, port: int, channels: list[Channel[Any]]) -> None:
+        import foxglove
+        from foxglove.websocket import ServerListener
+
+        self._channels: dict[str, Any] = {}
+        self._latest: dict[str, bytes] = {}
+        self._lock = threading.Lock()
+        for channel in channels:
+            schema = foxglove.Schema(name=codec.schema_name(channel.message),
+                                     encoding="jsonschema",
+                                     data=msgspec.json.encode(codec.json_schema(
+                                         channel.message)))
+            self._channels[channel.template] = foxglove.Channel(
+                channel.template, schema=schema, message_encoding="json")
+        live = self
+
+        class Listener(ServerListener):
+            def on_subscribe(self, client: Any, channel: Any) -> None:
+                with live._lock:
+                    latest = live._latest.get(channel.topic)
+                if latest is not None:
+                    live._channels[channel.topic].log(latest, log_time=time.time_ns())
+
+        self.server = foxglove.start_server(name="eaog", host=host, port=port,
+                                            server_listener=Listener())
+        self.port: int = self.server.port
+
+    def log(self, key: str, payload: bytes) -> None:
+        channel = self._channels.get(key)
+        if channel is None:
+            return
+        with self._lock:
+            self._latest[key] = payload
+        channel.log(payload, log_time=time.time_ns())
+
+    def close(self) -> None:
+        self.server.stop()
+
+
+class Viewer:
+    """Turns what the stack says into what people see (see the module docstring)."""
+
+    def __init__(self, node: Node, live: Live | None) -> None:
+        self._node = node
+        self._live = live
+        self._kinematics = Kinematics()
+        self._lock = threading.Lock()  # one pybullet client, many subscriber threads
+        self._plans: OrderedDict[str, PlanRequest] = OrderedDict()
+        self._network = NetworkView()
+        self._truth_busy = threading.Event()
+        self._truth_again = threading.Event()
+        self._ids = f"{SERVICE}-{secrets.token_hex(8)}"
+        self._count = itertools.count()
+        self._robot = robot_model(_now())
+        self._activity = threading.Lock()
+        self._running = 0
+        self._last_done = time.monotonic()
+
+    def close(self) -> None:
+        self._kinematics.close()
+
+    def tracked(self, handler: Callable[[Any], None]) -> Callable[[Any], None]:
+        """``handler``, counted while it runs (see :meth:`settle`)."""
+        def run(message: Any) -> None:
+            with self._activity:
+                self._running += 1
+            try:
+                handler(message)
+            finally:
+                with self._activity:
+                    self._running -= 1
+                    self._last_done = time.monotonic()
+        return run
+
+    def settle(self, quiet_s: float = 0.15, bound_s: float = 3.0) -> None:
+        """Return once nothing has come to draw for ``quiet_s`` (or after ``bound_s``): the
+        viewer draws after the fact, so its count of sends waits for its last drawings."""
+        end = time.monotonic() + bound_s
+        while time.monotonic() < end:
+            with self._activity:
+                idle = (self._running == 0 and not self._truth_busy.is_set()
+                        and time.monotonic() - self._last_done >= quiet_s)
+            if idle:
+                return
+            time.sleep(0.02)
+
+    def _publish(self, topic: keys.Topic[Any], message: msgspec.Struct) -> None:
+        self._node.publish(topic, message)
+        if self._live is not None:
+            self._live.log(topic.template, codec.encode(message))
+
+    def start(self) -> None:
+        self._publish(keys.VIEW_ROBOT, self._robot)
+
+    def forward(self, channel: Channel[Any]) -> Callable[[Any], None]:
+        """Pass a topic on to the live view as it travels (status, decisions, camera)."""
+        def on(message: Any) -> None:
+            if self._live is not None:
+                self._live.log(channel.template, codec.encode(message))
+        return on
+
+    def on_joints(self, joints: JointStates) -> None:
+        with self._lock:
+            self._kinematics.set(joints.names, joints.positions)
+            transforms = self._kinematics.transforms(joints.stamp)
+        self._publish(keys.VIEW_TF, transforms)
+        self._ask_truth()
+
+    def on_snapshot(self, snapshot: KbSnapshot) -> None:
+        if snapshot.robot.joint_names:
+            with self._lock:
+                self._kinematics.set(snapshot.robot.joint_names,
+                                     snapshot.robot.joint_positions)
+                transforms = self._kinematics.transforms(snapshot.stamp)
+            self._publish(keys.VIEW_TF, transforms)
+        self._publish(keys.VIEW_BELIEF, objects_update(snapshot.stamp, snapshot.objects,
+                                                       truth=False))
+
+    def on_plan_request(self, request: PlanRequest) -> None:
+        with self._lock:
+            self._plans[request.request_id] = request
+            while len(self._plans) > _PENDING_PLANS:
+                self._plans.popitem(last=False)
+
+    def on_plan_result(self, result: PlanResult) -> None:
+        with self._lock:
+            request = self._plans.pop(result.request_id, None)
+            if request is None:
+                return
+            entity = motion_entity(_now(), request, result, self._kinematics)
+        self._publish(keys.VIEW_MOTIONS, SceneUpdate(deletions=[], entities=[entity]))
+
+    def on_status(self, status: PlannerStatus) -> None:
+        self._network.add(status)
+        self._draw_network()
+        if self._live is not None:
+            self._live.log(keys.PLANNER_STATUS.template, codec.encode(status))
+
+    def on_pending(self, pending: PendingDecision) -> None:
+        text = f"{pending.kind.value} {pending.proposal} ({pending.decision_id})"
+        if self._network.pending != text:
+            self._network.pending = text
+            self._draw_network()
+
+    def on_taken(self, taken: DecisionTaken) -> None:
+        self._network.pending = ""
+        self._draw_network()
+
+    def _draw_network(self) -> None:
+        image: CompressedImage = network_image(_now(), self._network)
+        self._publish(keys.VIEW_NETWORK, image)
+
+    def _ask_truth(self) -> None:
+        """Ground truth after an execution: one call at a time, the last one asked again
+        when executions came while it was out (it says where things are now)."""
+        if self._truth_busy.is_set():
+            self._truth_again.set()
+            return
+        self._truth_busy.set()
+        threading.Thread(target=self._truth_loop, name="viewer:truth", daemon=True).start()
+
+    def _truth_loop(self) -> None:
+        try:
+            while True:
+                self._truth_again.clear()
+                try:
+                    truth = self._node.call(keys.TRUTH, TruthRequest(
+                        f"{self._ids}/t{next(self._count)}"))
+                except DeadlineExceeded:
+                    return
+                except Exception:  # the node closing under us at the end
+                    return
+                self._publish(keys.VIEW_TRUTH, objects_update(truth.stamp, truth.objects,
+                                                              truth=True))
+                if not self._truth_again.is_set():
+                    return
+        finally:
+            self._truth_busy.clear()
+
+
+def _now() -> Stamp:
+    return Stamp.from_ns(time.time_ns())
+
+
+#: What the live view passes on as it travels, besides the viewer's own channels.
+FORWARDED: Final = (keys.PLANNER_STATUS, keys.PENDING_DECISION, keys.DECISION_TAKEN,
+                    keys.CAMERA_IMAGE, keys.MISSION_GRAPH)
+OWN: Final = (keys.VIEW_ROBOT, keys.VIEW_TF, keys.VIEW_BELIEF, keys.VIEW_TRUTH,
+              keys.VIEW_MOTIONS, keys.VIEW_NETWORK)
+
+
+def run(config: ViewerConfig, transport: TransportConfig, stop: threading.Event,
+        ready: Callable[[Viewer], None] | None = None) -> None:
+    agents = config.load().agents_of(AgentKind.ARM, AgentKind.BASE)
+    live = Live(config.host, config.port, [*OWN, *FORWARDED]) if config.live else None
+    try:
+        with Node(transport, name=SERVICE) as node:
+            viewer = Viewer(node, live)
+            try:
+                track = viewer.tracked
+                node.subscribe(keys.JOINT_STATES, track(viewer.on_joints))
+                node.subscribe(keys.KB_SNAPSHOT, track(viewer.on_snapshot))
+                for agent in agents:
+                    node.subscribe(keys.PLAN.requests, track(viewer.on_plan_request),
+                                   agent=agent)
+                    node.subscribe(keys.PLAN.replies, track(viewer.on_plan_result),
+                                   agent=agent)
+                node.subscribe(keys.PLANNER_STATUS, track(viewer.on_status))
+                node.subscribe(keys.PENDING_DECISION, track(viewer.on_pending))
+                node.subscribe(keys.DECISION_TAKEN, track(viewer.on_taken))
+                forwarded: tuple[Channel[Any], ...] = (
+                    keys.PENDING_DECISION, keys.DECISION_TAKEN, keys.CAMERA_IMAGE,
+                    keys.MISSION_GRAPH)
+                for channel in forwarded:
+                    node.subscribe(channel, viewer.forward(channel))
+                viewer.start()
+                url = f"ws://{config.host}:{live.port}" if live is not None else "off"
+                if live is not None:
+                    print(f"eaog viewer: Foxglove live view at {url} (Open connection -> "
+                          "Foxglove WebSocket)", flush=True)
+                node.declare_alive(SERVICE, detail=url, settle=viewer.settle)
+                if ready is not None:
+                    ready(viewer)
+                stop.wait()
+            finally:
+                viewer.close()
+    finally:
+        if live is not None:
+            live.close()
+
+
+def _arguments(parser: argparse.ArgumentParser) -> None:
+    add_task_arguments(parser)
+    parser.add_argument("--host", default="127.0.0.1",
+                        help="the loopback address the live WebSocket binds (loopback only)")
+    parser.add_argument("--port", type=int, default=DEFAULT_PORT,
+                        help="the live WebSocket's port (0: any free one, printed)")
+    parser.add_argument("--no-live", action="store_true",
+                        help="only publish the view channels (the recorder keeps them)")
+
+
+def _configure(args: argparse.Namespace) -> ViewerConfig:
+    task, params = task_choice(args)
+    return ViewerConfig(task=task, params=params, host=args.host, port=args.port,
+                        live=not args.no_live)
+
+
+PROGRAM = Program(
+    SERVICE, "The viewer: the mission drawn for Foxglove, live and in the recording.",
+    _arguments, _configure, lambda config, transport, stop, ready: run(config, transport,
+                                                                        stop, ready=ready),
+    lambda config, viewer: f"{config.task}, live "
+    + (f"ws://{config.host}:{config.port}" if config.live else "off"))

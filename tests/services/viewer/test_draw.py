@@ -1,0 +1,161 @@
+"""What the viewer draws, checked against Foxglove's own JSON schemas (strict: no field
+they do not name) and against the geometry it stands for."""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+
+import msgspec
+import pytest
+
+from eaog.graphs.task import load_task
+from eaog.protocol import codec
+from eaog.protocol.messages import (
+    FailureReason,
+    JointGoal,
+    ObjectState,
+    Outcome,
+    PlannerStatus,
+    PlanRequest,
+    PlanResult,
+    Pose,
+    RingShape,
+    SceneEntity,
+    SceneUpdate,
+    Stamp,
+    Trajectory,
+    Vec3,
+)
+from eaog.services.pr2.model import HOME, Pr2, connect
+from eaog.services.viewer.draw import (
+    Kinematics,
+    NetworkView,
+    motion_entity,
+    network_image,
+    objects_update,
+    pr2_visuals,
+    ring_stl,
+    robot_model,
+)
+from tests.foxglove import problems
+
+STAMP = Stamp(1797350000, 5)
+
+
+def _valid(message: msgspec.Struct) -> dict[str, object]:
+    data = json.loads(codec.encode(message))
+    found = problems(codec.schema_name(type(message)), data)
+    assert not found, found[:5]
+    return data
+
+
+@pytest.fixture(scope="module")
+def kinematics() -> Kinematics:
+    return Kinematics()
+
+
+def test_the_robot_is_every_visual_of_the_urdf_in_its_link_frame() -> None:
+    model = _valid(robot_model(STAMP))
+    entities = model["entities"]
+    meshes = [v for v in pr2_visuals() if v.mesh is not None]
+    assert len(meshes) > 30 and all(v.mesh.is_file() for v in meshes)
+    assert {e["frame_id"] for e in entities} == {v.link for v in pr2_visuals()}
+    models = [m for e in entities for m in e["models"]]
+    assert len(models) == len(meshes)
+    assert all(m["media_type"] == "model/stl" and m["data"] for m in models)
+
+
+def test_link_frames_follow_the_joints_as_pybullet_has_them(kinematics: Kinematics) -> None:
+    reference = Pr2(connect(), self_collision=False)
+    q = [0.3, 0.2, -0.5, -1.2, 0.4, -0.6, 1.0]
+    reference.set_arm("right_arm", q)
+    reference.set_base((0.4, -0.2, 0.5))
+    names = [*reference.arm_joint_names("right_arm"), "base_x", "base_y", "base_yaw"]
+    kinematics.set(names, [*q, 0.4, -0.2, 0.5])
+    data = _valid(kinematics.transforms(STAMP))
+    frames = {t["child_frame_id"]: t for t in data["transforms"]}
+    assert set(kinematics.links) <= set(frames)
+    tool = frames["r_gripper_palm_link"]["translation"]
+    expected, _ = reference.link_pose(reference.link["r_gripper_palm_link"])
+    assert math.dist((tool["x"], tool["y"], tool["z"]), expected) < 1e-9
+    kinematics.set(names, [*HOME["right_arm"], 0.0, 0.0, 0.0])
+
+
+def test_objects_are_solids_where_believed_and_wireframes_where_they_are() -> None:
+    task = load_task("hanoi", {"disks": 3})
+    objects = list(task.scene.objects)
+    belief = _valid(objects_update(STAMP, objects, truth=False))
+    truth = _valid(objects_update(STAMP, objects, truth=True))
+    assert belief["deletions"][0]["type"] == 1  # the topic's entities are replaced
+    assert len(belief["entities"]) == len(truth["entities"]) == len(objects)
+    rings = [e for e in belief["entities"] if e["models"]]
+    assert len(rings) == 3 and all(e["texts"] for e in belief["entities"])
+    assert all(e["lines"] and not e["models"] and not e["cubes"]
+               for e in truth["entities"])
+
+
+def test_a_ring_mesh_is_a_closed_tube_between_its_radii() -> None:
+    inner, outer, thickness, n = 0.075, 0.105, 0.03, 48
+    data = ring_stl(inner, outer, thickness, n)
+    (count,) = struct.unpack_from("<I", data, 80)
+    assert count == 8 * n and len(data) == 84 + 50 * count
+    edges: dict[tuple[tuple[float, ...], tuple[float, ...]], int] = {}
+    for k in range(count):
+        values = struct.unpack_from("<12f", data, 84 + 50 * k)
+        vertices = [tuple(round(v, 5) for v in values[3 + 3 * i: 6 + 3 * i]) for i in range(3)]
+        for x, y, z in vertices:
+            assert inner - 1e-5 <= math.hypot(x, y) <= outer + 1e-5
+            assert abs(z) <= thickness / 2 + 1e-6
+        for a, b in ((0, 1), (1, 2), (2, 0)):
+            edge = tuple(sorted((vertices[a], vertices[b])))
+            edges[edge] = edges.get(edge, 0) + 1  # type: ignore[index]
+    assert set(edges.values()) == {2}  # every edge shared by two triangles: closed
+
+
+def test_a_planned_motion_is_the_grippers_path_and_a_failure_a_red_reason(
+        kinematics: Kinematics) -> None:
+    start, goal = list(HOME["right_arm"]), [0.2, 0.1, -0.4, -1.0, 0.2, -0.5, 0.3]
+    request = PlanRequest("h-1/a0/c0/m0#00ff", "right_arm", start, JointGoal(goal))
+    names = Pr2(connect(), self_collision=False).arm_joint_names("right_arm")
+    ok = PlanResult(request.request_id, "right_arm", Outcome.SUCCEEDED,
+                    trajectory=Trajectory(names, [start, goal]))
+    entity = _valid(_update(motion_entity(STAMP, request, ok, kinematics)))["entities"][0]
+    assert entity["id"] == "motion/right_arm/h-1/a0/c0/m0" and len(entity["lines"]) == 1
+    assert len(entity["lines"][0]["points"]) == 2 and not entity["texts"]
+    failed = PlanResult(request.request_id, "right_arm", Outcome.INFEASIBLE,
+                        FailureReason.NO_PATH, detail="no path within 5 s")
+    entity = msgspec.json.decode(codec.encode(motion_entity(STAMP, request, failed,
+                                                            kinematics)))
+    assert not entity["lines"] and entity["spheres"][0]["color"]["r"] > 0.9
+    assert entity["texts"][0]["text"] == "right_arm: no_path (no path within 5 s)"
+    assert kinematics.arm("right_arm") == pytest.approx(start)  # left as it was
+
+
+def _update(entity: SceneEntity) -> SceneUpdate:
+    return SceneUpdate(deletions=[], entities=[entity])
+
+
+def test_the_network_image_is_a_png_of_every_graph_tried() -> None:
+    view = NetworkView()
+    for graph, arc, outcome in [(0, "pick_right", Outcome.SUCCEEDED),
+                                (0, "place_right", Outcome.INFEASIBLE),
+                                (1, "handover_right_to_left", Outcome.SUCCEEDED)]:
+        view.add(PlannerStatus(stamp=STAMP, mission="m", depth=graph + 1, graph_index=graph,
+                               hyperarc=arc, outcome=outcome))
+    assert view.graphs == {0: [("pick_right", "succeeded"), ("place_right", "infeasible")],
+                           1: [("handover_right_to_left", "succeeded")]}
+    image = _valid(network_image(STAMP, view))
+    assert image["format"] == "png"
+    png = msgspec.json.decode(codec.encode(network_image(STAMP, view)), type=dict)
+    assert png["frame_id"] == "network"
+
+
+def test_an_object_without_a_shape_is_its_box() -> None:
+    obj = ObjectState("crate", "box", Pose(Vec3(1, 2, 0.5)), Vec3(0.2, 0.3, 0.4))
+    entity = _valid(objects_update(STAMP, [obj], truth=False))["entities"][0]
+    assert entity["cubes"][0]["size"] == {"x": 0.2, "y": 0.3, "z": 0.4}
+    ring = ObjectState("d1", "disk", Pose(Vec3(0, 0, 0)), Vec3(0.2, 0.2, 0.03),
+                       shape=RingShape(0.075, 0.1, 0.03))
+    assert _valid(objects_update(STAMP, [ring], truth=True))["entities"][0]["lines"]
