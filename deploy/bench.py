@@ -888,6 +888,9 @@ def viewer_cost(disks: int, seed: int, runs: int, out: Path) -> int:
         row[f"mission_{mode}_s"] = statistics.median(r.mission_s for r in done)
         row[f"whole_{mode}_s"] = statistics.median(r.wall_s for r in done)
         row[f"mission_{mode}_all_s"] = [r.mission_s for r in done]
+        row[f"whole_{mode}_all_s"] = [r.wall_s for r in done]
+        row[f"{mode}_messages"] = [[r.messages.sent, r.messages.recorded] if r.messages
+                                   else None for r in done]
         row[f"{mode}_all_recorded"] = all(r.messages is not None
                                           and r.messages.sent == r.messages.recorded
                                           for r in done)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import os
 import secrets
 import threading
 import time
@@ -65,6 +66,11 @@ DEFAULT_PORT: Final = 8765
 LOOPBACK: Final = ("127.0.0.1", "::1", "localhost")
 #: Plan requests remembered until their reply comes (the oldest forgotten beyond this).
 _PENDING_PLANS: Final = 512
+#: The network image is drawn at most this often (s).
+NETWORK_EVERY_S: Final = 0.5
+#: The viewer's CPU priority (``nice``): it draws with what the mission leaves of the
+#: machine (measured: ``eaog bench viewer``).
+NICE: Final = 10
 
 
 class ViewerConfig(TaskChoice, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -73,6 +79,7 @@ class ViewerConfig(TaskChoice, frozen=True, kw_only=True, forbid_unknown_fields=
     port: int = DEFAULT_PORT
     #: Serve the live WebSocket (False: only publish the channels the recorder records).
     live: bool = True
+    nice: int = NICE
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -142,15 +149,26 @@ class Viewer:
         self._ids = f"{SERVICE}-{secrets.token_hex(8)}"
         self._count = itertools.count()
         self._robot = robot_model(_now())
+        self._believed: list[Any] = []
+        self._truth: list[Any] = []
+        self._posed: dict[str, float] = {}
+        self._drawn_at = 0.0
+        self._draw_due = threading.Event()
         self._activity = threading.Lock()
         self._running = 0
+        self._handled = 0
+        self._followed: list[str] = []  # the keys subscribed to
         self._last_done = time.monotonic()
 
     def close(self) -> None:
         self._kinematics.close()
 
-    def tracked(self, handler: Callable[[Any], None]) -> Callable[[Any], None]:
-        """``handler``, counted while it runs (see :meth:`settle`)."""
+    def follow(self, channel: Channel[Any], handler: Callable[[Any], None],
+               **fields: str) -> None:
+        """Subscribe ``handler`` to ``channel``, counted while it runs and once done (see
+        :meth:`settle`): every subscription of the viewer is one."""
+        self._followed.append(channel.key(**fields))
+
         def run(message: Any) -> None:
             with self._activity:
                 self._running += 1
@@ -159,16 +177,22 @@ class Viewer:
             finally:
                 with self._activity:
                     self._running -= 1
+                    self._handled += 1
                     self._last_done = time.monotonic()
-        return run
+        self._node.subscribe(channel, run, **fields)
 
-    def settle(self, quiet_s: float = 0.15, bound_s: float = 3.0) -> None:
-        """Return once nothing has come to draw for ``quiet_s`` (or after ``bound_s``): the
-        viewer draws after the fact, so its count of sends waits for its last drawings."""
+    def settle(self, quiet_s: float = 0.1, bound_s: float = 10.0) -> None:
+        """Return once every message received is drawn and nothing came for ``quiet_s`` (or
+        after ``bound_s``): the viewer draws after the fact, at a low priority, so its count
+        of sends waits for the drawings of the mission's last messages."""
         end = time.monotonic() + bound_s
         while time.monotonic() < end:
+            counters = self._node.counters()
+            received = (sum(counters.received.get(key, 0) for key in self._followed)
+                        - counters.backlog_drops - counters.decode_errors)  # never handled
             with self._activity:
                 idle = (self._running == 0 and not self._truth_busy.is_set()
+                        and not self._draw_due.is_set() and self._handled >= received
                         and time.monotonic() - self._last_done >= quiet_s)
             if idle:
                 return
@@ -190,21 +214,35 @@ class Viewer:
         return on
 
     def on_joints(self, joints: JointStates) -> None:
-        with self._lock:
-            self._kinematics.set(joints.names, joints.positions)
-            transforms = self._kinematics.transforms(joints.stamp)
-        self._publish(keys.VIEW_TF, transforms)
-        self._ask_truth()
+        self._joints(joints.names, joints.positions, joints.stamp)
 
     def on_snapshot(self, snapshot: KbSnapshot) -> None:
+        """A KB revision: the robot as the KB has it, and the objects if they moved (most
+        revisions only confirm them: perception's deadband)."""
         if snapshot.robot.joint_names:
-            with self._lock:
-                self._kinematics.set(snapshot.robot.joint_names,
-                                     snapshot.robot.joint_positions)
-                transforms = self._kinematics.transforms(snapshot.stamp)
-            self._publish(keys.VIEW_TF, transforms)
-        self._publish(keys.VIEW_BELIEF, objects_update(snapshot.stamp, snapshot.objects,
-                                                       truth=False))
+            self._joints(snapshot.robot.joint_names, snapshot.robot.joint_positions,
+                         snapshot.stamp)
+        if snapshot.objects != self._believed:
+            self._believed = list(snapshot.objects)
+            self._publish(keys.VIEW_BELIEF, objects_update(snapshot.stamp, snapshot.objects,
+                                                           truth=False))
+
+    def on_look(self, image: CompressedImage) -> None:
+        """After each camera frame (perception looks after every hyper-arc): the truth, and
+        the frame passed on to the live view."""
+        if self._live is not None:
+            self._live.log(keys.CAMERA_IMAGE.template, codec.encode(image))
+        self._ask_truth()
+
+    def _joints(self, names: list[str], positions: list[float], stamp: Stamp) -> None:
+        joints = dict(zip(names, positions, strict=True))
+        with self._lock:
+            if joints.items() <= self._posed.items():
+                return  # nothing moved since the last frames sent
+            self._posed.update(joints)
+            self._kinematics.set(names, positions)
+            transforms = self._kinematics.transforms(stamp)
+        self._publish(keys.VIEW_TF, transforms)
 
     def on_plan_request(self, request: PlanRequest) -> None:
         with self._lock:
@@ -227,18 +265,44 @@ class Viewer:
             self._live.log(keys.PLANNER_STATUS.template, codec.encode(status))
 
     def on_pending(self, pending: PendingDecision) -> None:
+        self.forward(keys.PENDING_DECISION)(pending)
         text = f"{pending.kind.value} {pending.proposal} ({pending.decision_id})"
         if self._network.pending != text:
             self._network.pending = text
             self._draw_network()
 
     def on_taken(self, taken: DecisionTaken) -> None:
+        self.forward(keys.DECISION_TAKEN)(taken)
         self._network.pending = ""
         self._draw_network()
 
     def _draw_network(self) -> None:
+        """Draw the network at most every ``NETWORK_EVERY_S`` (a mission decides faster than
+        a person reads): a change within that is drawn once it is over, with what came."""
+        if time.monotonic() - self._drawn_at < NETWORK_EVERY_S:
+            if not self._draw_due.is_set():
+                self._draw_due.set()
+                timer = threading.Timer(NETWORK_EVERY_S, self._draw_late)
+                timer.daemon = True  # never what keeps the process from its exit
+                timer.start()
+            return
+        self._drawn_at = time.monotonic()
         image: CompressedImage = network_image(_now(), self._network)
         self._publish(keys.VIEW_NETWORK, image)
+
+    def _draw_late(self) -> None:
+        with self._activity:
+            self._running += 1
+        try:
+            self._draw_due.clear()
+            self._drawn_at = 0.0
+            self._draw_network()
+        except Exception:  # the node closed at the end: nothing left to draw for
+            pass
+        finally:
+            with self._activity:
+                self._running -= 1
+                self._last_done = time.monotonic()
 
     def _ask_truth(self) -> None:
         """Ground truth after an execution: one call at a time, the last one asked again
@@ -260,8 +324,10 @@ class Viewer:
                     return
                 except Exception:  # the node closing under us at the end
                     return
-                self._publish(keys.VIEW_TRUTH, objects_update(truth.stamp, truth.objects,
-                                                              truth=True))
+                if truth.objects != self._truth:
+                    self._truth = list(truth.objects)
+                    self._publish(keys.VIEW_TRUTH, objects_update(truth.stamp, truth.objects,
+                                                                  truth=True))
                 if not self._truth_again.is_set():
                     return
         finally:
@@ -281,28 +347,25 @@ OWN: Final = (keys.VIEW_ROBOT, keys.VIEW_TF, keys.VIEW_BELIEF, keys.VIEW_TRUTH,
 
 def run(config: ViewerConfig, transport: TransportConfig, stop: threading.Event,
         ready: Callable[[Viewer], None] | None = None) -> None:
+    if config.nice and threading.current_thread() is threading.main_thread():
+        os.nice(config.nice)  # a process of its own (not a composed run's thread)
     agents = config.load().agents_of(AgentKind.ARM, AgentKind.BASE)
     live = Live(config.host, config.port, [*OWN, *FORWARDED]) if config.live else None
     try:
         with Node(transport, name=SERVICE) as node:
             viewer = Viewer(node, live)
             try:
-                track = viewer.tracked
-                node.subscribe(keys.JOINT_STATES, track(viewer.on_joints))
-                node.subscribe(keys.KB_SNAPSHOT, track(viewer.on_snapshot))
+                follow = viewer.follow
+                follow(keys.JOINT_STATES, viewer.on_joints)
+                follow(keys.KB_SNAPSHOT, viewer.on_snapshot)
                 for agent in agents:
-                    node.subscribe(keys.PLAN.requests, track(viewer.on_plan_request),
-                                   agent=agent)
-                    node.subscribe(keys.PLAN.replies, track(viewer.on_plan_result),
-                                   agent=agent)
-                node.subscribe(keys.PLANNER_STATUS, track(viewer.on_status))
-                node.subscribe(keys.PENDING_DECISION, track(viewer.on_pending))
-                node.subscribe(keys.DECISION_TAKEN, track(viewer.on_taken))
-                forwarded: tuple[Channel[Any], ...] = (
-                    keys.PENDING_DECISION, keys.DECISION_TAKEN, keys.CAMERA_IMAGE,
-                    keys.MISSION_GRAPH)
-                for channel in forwarded:
-                    node.subscribe(channel, viewer.forward(channel))
+                    follow(keys.PLAN.requests, viewer.on_plan_request, agent=agent)
+                    follow(keys.PLAN.replies, viewer.on_plan_result, agent=agent)
+                follow(keys.PLANNER_STATUS, viewer.on_status)
+                follow(keys.PENDING_DECISION, viewer.on_pending)
+                follow(keys.DECISION_TAKEN, viewer.on_taken)
+                follow(keys.CAMERA_IMAGE, viewer.on_look)
+                follow(keys.MISSION_GRAPH, viewer.forward(keys.MISSION_GRAPH))
                 viewer.start()
                 url = f"ws://{config.host}:{live.port}" if live is not None else "off"
                 if live is not None:
@@ -327,12 +390,15 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
                         help="the live WebSocket's port (0: any free one, printed)")
     parser.add_argument("--no-live", action="store_true",
                         help="only publish the view channels (the recorder keeps them)")
+    parser.add_argument("--nice", type=int, default=NICE, choices=range(20), metavar="0-19",
+                        help="CPU priority given up (the viewer draws with what the mission "
+                        "leaves)")
 
 
 def _configure(args: argparse.Namespace) -> ViewerConfig:
     task, params = task_choice(args)
     return ViewerConfig(task=task, params=params, host=args.host, port=args.port,
-                        live=not args.no_live)
+                        live=not args.no_live, nice=args.nice)
 
 
 PROGRAM = Program(

@@ -114,7 +114,8 @@ def test_bad_arguments_are_refused_before_anything_runs(argv: list[str], message
 VERBS = [["graph"], ["graph", "check"], ["graph", "render"], ["scene"], ["scene", "render"],
          ["plan"], ["run"], ["approve"], ["up"],
          ["service"], ["replay"], ["inspect"], ["recover"], ["bench"],
-         ["bench", "task-planning"], ["bench", "hanoi"], ["bench", "stack"], ["bench", "rpc"]]
+         ["bench", "task-planning"], ["bench", "hanoi"], ["bench", "stack"], ["bench", "rpc"],
+         ["bench", "viewer"]]
 
 
 @pytest.mark.parametrize("verb", VERBS, ids=" ".join)
