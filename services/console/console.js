@@ -6,7 +6,10 @@
 const TOKEN = document.querySelector('meta[name="console-token"]').content;
 let shownPending = "";
 let shownGraph = "";
+let shownMissions = "";
 let lastState = null;
+// The mission shown: null follows the newest (a stack that runs one after another).
+let chosen = null;
 
 function el(tag, attrs, ...children) {
   const node = document.createElement(tag);
@@ -39,7 +42,7 @@ function num(v, unit) {
   return unit ? text + " " + unit : text;
 }
 
-async function decide(mission, decision, verdict, buttons) {
+async function decide(mission, decision, verdict, buttons, note) {
   buttons.forEach((b) => (b.disabled = true));
   const ack = document.getElementById("last-ack");
   ack.textContent = `sending ${verdict} on ${decision}...`;
@@ -48,7 +51,7 @@ async function decide(mission, decision, verdict, buttons) {
     const response = await fetch("/api/decide", {
       method: "POST",
       headers: { "Content-Type": "application/json", "X-Console-Token": TOKEN },
-      body: JSON.stringify({ mission, decision_id: decision, verdict }),
+      body: JSON.stringify({ mission, decision_id: decision, verdict, note: note.value }),
     });
     answer = await response.json();
   } catch (error) {
@@ -69,8 +72,10 @@ function drawPending(m, now) {
     const list = pending.map((p) => {
       const buttons = ["approve", "veto", "stop"].map((v) =>
         el("button", { class: v, "data-verdict": v, "data-decision": p.decision_id }, v));
+      const note = el("input", { class: "note", type: "text", maxLength: 500,
+        placeholder: "note (optional, recorded with the verdict)" });
       buttons.forEach((b) => b.addEventListener("click",
-        () => decide(m.name, p.decision_id, b.dataset.verdict, buttons)));
+        () => decide(m.name, p.decision_id, b.dataset.verdict, buttons, note)));
       const onVeto = p.alternatives.length ? p.alternatives.join(", then ")
         : (p.kind === "alternative" ? "the failure node (the network expands)"
           : "the mission stops");
@@ -82,7 +87,7 @@ function drawPending(m, now) {
         el("div", {}, "no answer in ", el("span", { class: "countdown",
           "data-deadline": p.deadline_s === null ? "" : String(p.deadline_s) }, ""),
           ` → ${p.on_timeout}`),
-        el("div", {}, ...buttons));
+        el("div", {}, ...buttons, note));
     });
     fill("pending-list", ...list);
     if (!list.length) fill("pending-list", "none").classList.add("none");
@@ -185,8 +190,21 @@ async function drawGraph(m) {
   mark(m.pending.length ? m.pending[0].proposal : null, "proposed");
 }
 
+function drawMissions(data) {
+  const key = JSON.stringify(data.missions.map((x) => [x.name, x.state])) + chosen;
+  if (key === shownMissions) return;
+  shownMissions = key;
+  const select = document.getElementById("missions");
+  const options = [el("option", { value: "" }, "the newest mission")].concat(
+    data.missions.map((x) => el("option", { value: x.name, selected: x.name === chosen },
+      `${x.name} (${x.state})`)));
+  select.replaceChildren(...options);
+  select.style.display = data.missions.length > 1 ? "" : "none";
+}
+
 function draw(data) {
   const m = data.mission;
+  drawMissions(data);
   document.getElementById("mission").textContent = m ? m.name : "no mission yet";
   const state = document.getElementById("state");
   state.textContent = m ? m.state : "idle";
@@ -204,7 +222,8 @@ function draw(data) {
 async function poll() {
   const banner = document.getElementById("banner");
   try {
-    const response = await fetch("/api/state", { cache: "no-store" });
+    const query = chosen ? "?mission=" + encodeURIComponent(chosen) : "";
+    const response = await fetch("/api/state" + query, { cache: "no-store" });
     lastState = await response.json();
     banner.style.display = "none";
     draw(lastState);
@@ -215,4 +234,8 @@ async function poll() {
   setTimeout(poll, 500);
 }
 
+document.getElementById("missions").addEventListener("change", (event) => {
+  chosen = event.target.value || null;
+  shownPending = "";
+});
 poll();

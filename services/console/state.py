@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import threading
 import time
+import tomllib
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -71,6 +72,8 @@ class _Mission:
     #: When each pending decision was first published (its timeout counts from there).
     pending_since: dict[str, float] = field(default_factory=dict)
     taken: dict[str, DecisionTaken] = field(default_factory=dict)
+    #: The graph's own limits (its ``[task.budgets]``), once its text came.
+    graph_budgets: Budgets | None = None
     #: The graph each decision concerned (from its pending samples).
     decision_graph: dict[str, int] = field(default_factory=dict)
     acks: list[dict[str, Any]] = field(default_factory=list)
@@ -128,7 +131,9 @@ class ConsoleState:
             case MissionRequest():
                 self._mission(message.mission, stamp_s).request = message
             case MissionGraph():
-                self._mission(message.mission, _s(message.stamp.to_ns())).graph = message
+                mission = self._mission(message.mission, _s(message.stamp.to_ns()))
+                mission.graph = message
+                mission.graph_budgets = _graph_budgets(message.graph_text)
             case PlannerStatus():
                 mission = self._mission(message.mission, _s(message.stamp.to_ns()))
                 if mission.status is None or \
@@ -249,13 +254,26 @@ def _state(mission: _Mission) -> str:
     return "running"
 
 
+def _graph_budgets(text: str) -> Budgets | None:
+    """A graph file's ``[task.budgets]`` (None: none, or a file that does not say them
+    plainly: the planner's report gives the limits at the end anyway)."""
+    try:
+        table = tomllib.loads(text).get("task", {}).get("budgets")
+        return None if table is None else msgspec.convert(table, Budgets)
+    except (tomllib.TOMLDecodeError, msgspec.ValidationError, AttributeError, ValueError):
+        return None
+
+
 def _limits(mission: _Mission) -> Budgets | None:
-    """The mission's limits: the planner's (the graph's, overridden by the request's) once
-    it reported, the request's until then."""
+    """The mission's limits as the planner takes them: the planner's own once it reported;
+    until then the request's over the graph's ``[task.budgets]``, field by field."""
     result = mission.result
     if result is not None and result.report is not None and result.report.budgets is not None:
         return result.report.budgets
-    return None if mission.request is None else mission.request.budgets
+    asked = None if mission.request is None else mission.request.budgets
+    if asked is None:
+        return mission.graph_budgets
+    return asked.over(mission.graph_budgets)
 
 
 def _budgets(mission: _Mission, attempts: list[_Attempt], graphs: list[dict[str, Any]],

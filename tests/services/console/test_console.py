@@ -97,6 +97,19 @@ def test_hyper_arcs_are_matched_to_their_mission_and_result_in_any_order() -> No
     assert budgets["wall_s"] == {"name": "wall_s", "limit": 600.0, "used": 10.0}
 
 
+def test_the_limits_are_the_request_s_over_the_graph_s() -> None:
+    state = ConsoleState()
+    state.add(_mission_request())  # expansions=2, wall_s=600
+    # The graph's own [task.budgets]: the request overrides expansions, keeps attempts.
+    text = GRAPH.read_text().replace("[parameters.disks]", "[task.budgets]\nexpansions = 5\n"
+                                     "attempts = 40\n\n[parameters.disks]", 1)
+    state.add(m.MissionGraph(_now(), MISSION, "hanoi", "graphs/hanoi.toml", "0" * 64, text,
+                             "approved", True))
+    budgets = {b["name"]: b["limit"] for b in state.view()["mission"]["budgets"]}
+    assert budgets["expansions"] == 2 and budgets["attempts"] == 40
+    assert budgets["wall_s"] == 600.0 and budgets["actions"] is None
+
+
 def test_the_result_ends_the_mission_and_its_pending_decisions() -> None:
     state = ConsoleState()
     state.add(_mission_request())
@@ -352,10 +365,12 @@ def test_a_veto_clicked_in_a_real_browser_reaches_the_planner_and_the_page_shows
         first = browser.evaluate("document.querySelector('#pending .countdown').textContent")
         browser.wait_for(f"document.querySelector('#pending .countdown').textContent"
                          f" !== {json.dumps(first)}")
+        browser.evaluate("document.querySelector('#pending input.note').value = "
+                         "'not the handover'")
         browser.click(veto)
         _until(lambda: planner.decisions)
-        assert [(d.decision_id, d.verdict, d.by) for d in planner.decisions] == [
-            (f"{MISSION}-d1", m.Verdict.VETO, "ada")]
+        assert [(d.decision_id, d.verdict, d.by, d.note) for d in planner.decisions] == [
+            (f"{MISSION}-d1", m.Verdict.VETO, "ada", "not the handover")]
         browser.wait_for("document.querySelector('#last-ack').dataset.accepted === 'yes'")
         browser.wait_for("document.querySelector('#taken').innerText.includes('veto')")
         browser.wait_for("document.querySelector('#pending-list').innerText === 'none'")
@@ -401,3 +416,24 @@ def test_a_console_started_late_shows_the_mission_from_its_start(
         if thread is not None:
             thread.join(timeout=15)
         planner.close()
+
+
+@pytest.mark.skipif(chromium() is None, reason="no chromium (deploy/setup.sh installs it)")
+def test_the_page_follows_the_newest_mission_unless_one_is_chosen(
+        stack: tuple[Any, FakePlanner, Node]) -> None:
+    console, planner, _ = stack
+    planner.start_mission()
+    time.sleep(0.05)
+    planner.node.publish(keys.MISSION_GRAPH, m.MissionGraph(
+        _now(), "later-mission", "hanoi", "graphs/hanoi.toml", "1" * 64, GRAPH.read_text(),
+        "approved", True))
+    with Browser() as browser:
+        browser.open(console.url)
+        browser.wait_for("document.querySelector('#mission').textContent === 'later-mission'")
+        browser.wait_for("document.querySelectorAll('#missions option').length === 3")
+        browser.evaluate(f"(() => {{ const s = document.querySelector('#missions');"
+                         f" s.value = {json.dumps(MISSION)};"
+                         " s.dispatchEvent(new Event('change')); })()")
+        browser.wait_for(f"document.querySelector('#mission').textContent === '{MISSION}'")
+        assert "place_right" in browser.evaluate(
+            "document.querySelector('#network').innerText")
