@@ -204,6 +204,12 @@ class Supervisor:
         self.state_dir = default_folder(profile.router.endpoint, "state")
         self._identities = [keys.SUPERVISOR, keys.OPERATOR,
                             *(s.token for s in profile.services), *profile.router.identities]
+        if profile.router.access is None and not profile.router.external and \
+                keys.CONSOLE not in self._identities:
+            # Passwords new at every start: the operator may start a console by hand on a
+            # stack brought up without one (a kept folder admits its profile's only: other
+            # hosts hold copies of it).
+            self._identities.append(keys.CONSOLE)
         #: None with an external router: nothing of ours to start, restart or stop.
         self._router: _Child | None = None
         #: The router's addresses on tls/ endpoints: the certificate made for it names them.

@@ -4,12 +4,17 @@ for, and never a reason for the stack to stop."""
 from __future__ import annotations
 
 import socket
+import threading
 from pathlib import Path
 
 import pytest
 
 from eaog.deploy.profile import DEFAULT_PROFILE, ProfileError, expanded, load_profile
 from eaog.deploy.supervisor import Supervisor
+from eaog.protocol import keys
+from eaog.protocol.messages import StatsRequest
+from eaog.services.console import node as console_node
+from eaog.services.transport import Node
 from tests.deploy.test_supervisor import BOUND_S, Lines, dummy, eventually, write_profile
 
 
@@ -65,3 +70,27 @@ def test_a_console_switched_off_is_left_out(tmp_path: Path) -> None:
         top="[variables]\nconsole = \"off\"\n"))
     assert [s.name for s in expanded(profile).services] == ["a"]
     assert [s.name for s in expanded(profile, {"console": "8470"}).services] == ["a", "console"]
+
+
+@pytest.mark.integration
+def test_a_console_can_join_by_hand_a_stack_brought_up_without_one(
+        tmp_path: Path, port: int, supervisors: list[Supervisor]) -> None:
+    """``eaog up`` without the console still makes the console's credentials (new at every
+    start), so the operator can start one later; it joins as itself."""
+    supervisor = Supervisor(load_profile(write_profile(tmp_path, port, dummy("a"))),
+                            output=Lines())
+    supervisors.append(supervisor)
+    supervisor.start()
+    _, body = console_node.PROGRAM.prepare(
+        [], supervisor.client_config(keys.CONSOLE), announce=False)
+    stop = threading.Event()
+    thread = threading.Thread(target=body, args=(stop,), daemon=True)
+    thread.start()
+    try:
+        with Node(supervisor.client_config(), name="eaog-run") as operator:
+            assert operator.wait_for([keys.CONSOLE], BOUND_S)
+            stats = operator.call(keys.STATS, StatsRequest("t/by-hand"), service=keys.CONSOLE)
+        assert stats.detail.startswith("http://127.0.0.1:")
+    finally:
+        stop.set()
+        thread.join(timeout=15)
