@@ -87,8 +87,10 @@ class ConsoleState:
         self._clock = clock
         self._lock = threading.Lock()
         self._missions: dict[str, _Mission] = {}
-        #: Attempts whose request came before (or without) their mission's first sample.
+        #: Results whose request has not come yet, and requests whose mission has not
+        #: (samples of different keys, and histories fetched late, come in any order).
         self._results: dict[str, ActionResult] = {}
+        self._orphans: dict[str, tuple[ActionRequest, float | None]] = {}
         self._kb: KbSnapshot | None = None
         self._alive: set[str] = set()
 
@@ -121,6 +123,10 @@ class ConsoleState:
             while len(self._missions) > _MISSIONS_KEPT:
                 oldest = min(self._missions.values(), key=lambda m: m.started_s or 0.0)
                 del self._missions[oldest.name]
+            for request_id, (request, sent_s) in list(self._orphans.items()):
+                if self._owner(request_id) is mission:
+                    del self._orphans[request_id]
+                    self._attempt(mission, request, sent_s)
         if stamp_s is not None and (mission.started_s is None or stamp_s < mission.started_s):
             mission.started_s = stamp_s
         return mission
@@ -154,13 +160,11 @@ class ConsoleState:
             case ActionRequest():
                 owner = self._owner(message.request_id)
                 if owner is None:
+                    self._orphans[message.request_id] = (message, stamp_s)
+                    if len(self._orphans) > 256:
+                        self._orphans.pop(next(iter(self._orphans)))
                     return
-                attempt = owner.attempts.setdefault(message.request_id, _Attempt(
-                    message.request_id, message.graph_index, message.hyperarc,
-                    [a.label() for a in message.actions], stamp_s))
-                result = self._results.pop(message.request_id, None)
-                if result is not None:
-                    _finish(attempt, result)
+                self._attempt(owner, message, stamp_s)
             case ActionResult():
                 owner = self._owner(message.request_id)
                 found = None if owner is None else owner.attempts.get(message.request_id)
@@ -181,6 +185,15 @@ class ConsoleState:
                     self._kb = message
             case _:
                 pass
+
+    def _attempt(self, mission: _Mission, request: ActionRequest,
+                 sent_s: float | None) -> None:
+        attempt = mission.attempts.setdefault(request.request_id, _Attempt(
+            request.request_id, request.graph_index, request.hyperarc,
+            [a.label() for a in request.actions], sent_s))
+        result = self._results.pop(request.request_id, None)
+        if result is not None:
+            _finish(attempt, result)
 
     def _owner(self, request_id: str) -> _Mission | None:
         """The mission a hyper-arc request belongs to: the planner names them

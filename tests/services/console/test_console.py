@@ -83,6 +83,11 @@ def test_hyper_arcs_are_matched_to_their_mission_and_result_in_any_order() -> No
     state.add(_request(f"{MISSION}-2", "place_right"))
     state.add(_request("another-mission-1", "pick_left"))  # not this mission's
     state.add(_request(f"{MISSION}-3", "handover_right_to_left"))
+    # A request that comes before its mission's first sample waits for it.
+    state.add(_request("late-1", "pick_left"))
+    state.add(m.ActionResult("late-1", m.Outcome.SUCCEEDED))
+    state.add(m.MissionRequest("run-2/mission", "hanoi", mission="late"))
+    assert state.view("late")["mission"]["graphs"][0]["hyperarcs"][0]["outcome"] == "succeeded"
     view = state.view()["mission"]
     arcs = view["graphs"][0]["hyperarcs"]
     assert [(a["hyperarc"], a["outcome"]) for a in arcs] == [
