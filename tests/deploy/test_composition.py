@@ -9,7 +9,7 @@ import msgspec
 import pytest
 
 from eaog.deploy.compose import Composition, program_argv
-from eaog.deploy.mission import run_hanoi
+from eaog.deploy.mission import VIEWER, run_hanoi
 from eaog.deploy.profile import DEFAULT_PROFILE, ProfileError, expanded, load_profile
 from eaog.deploy.redecide import redecide
 from eaog.deploy.supervisor import StackFailed
@@ -45,10 +45,12 @@ def test_in_process_and_stack_make_the_same_decisions(tmp_path: Path) -> None:
     for run in (composed, stacked):
         assert run.success and run.final_state_ok, run.message
         assert run.messages is not None and run.messages.sent == run.messages.recorded > 100
-    # The same services: every one of the profile's, each answering for itself.
+    # The same services: every one of the profile's, each answering for itself (but the
+    # viewer, left out in one process: there it would hold the GIL beside the robot).
     services = expanded(profile, {"disks": "2"}).services
-    assert {s.name for s in composed.services} == {s.name for s in stacked.services} \
+    assert {s.name for s in composed.services} | {VIEWER} == {s.name for s in stacked.services} \
         == {s.token for s in services}
+    assert VIEWER not in {s.name for s in composed.services}
     assert len({s.pid for s in composed.services}) == 1  # all in this one process
     assert len({s.pid for s in stacked.services}) == len(services)
     # The same decisions, step by step, and the same geometry behind them.

@@ -4,7 +4,7 @@ pending decision; a click on veto strikes the handover out, the move's graph rea
 failure node and the network expands (the robot does something else), and the page shows
 it; every later decision is approved on the page. The mission still ends right.
 
-``EAOG_CONSOLE_SCREENSHOT=docs/console.png`` also keeps the page's picture there (the
+``EAOG_CONSOLE_SCREENSHOT=deploy/screenshots/console.png`` also keeps the page's picture there (the
 README's)."""
 
 from __future__ import annotations

@@ -33,7 +33,7 @@ from eaog.services.transport.node import CallPolicy
 from tests.support import RouterProcess, start_router
 
 IDENTITIES = ("robot", "perception", "tmp_interface", "task_planner", "recorder",
-              keys.OPERATOR, "motion_planner_right_arm")
+              keys.OPERATOR, "motion_planner_right_arm", "viewer")
 SHORT = CallPolicy(deadline_s=1.5, retries=0)
 
 
