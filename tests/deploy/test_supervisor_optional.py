@@ -24,7 +24,8 @@ def test_the_shipped_console_is_off_unless_asked_and_optional_when_on() -> None:
     on = {s.name: s for s in expanded(profile, {"console": "0"}).services}
     assert on["console"].optional
     assert "--port" in on["console"].command
-    assert not any(s.optional for name, s in on.items() if name != "console")
+    # Optional: the console and the viewer (for people); every other service is needed.
+    assert {name for name, s in on.items() if s.optional} == {"console", "viewer"}
 
 
 def test_a_switch_names_a_variable(tmp_path: Path) -> None:
