@@ -167,17 +167,25 @@ class ZenohBus:
                                   ) from exc
         self._lock = threading.Lock()
         self._publishers: dict[str, Any] = {}
+        self._in_order: dict[str, threading.Lock] = {}  # one put at a time per key
 
     def put(self, key: str, payload: bytes, attachment: bytes | None, *,
             droppable: bool, history: int = keys.HISTORY) -> None:
-        publisher = self._publisher(key, droppable, history)
-        try:
-            publisher.put(payload, attachment=attachment,
-                          timestamp=self._session.new_timestamp())
-        except zenoh.ZError as exc:
-            raise BusClosed(str(exc)) from exc
+        publisher, in_order = self._publisher(key, droppable, history)
+        # One put at a time per key, its timestamp taken inside: two threads publishing on
+        # one key (the viewer's frames, from the robot's joints and from the KB) could
+        # otherwise send their samples in the other order than their sequence numbers and
+        # timestamps, and a subscriber that detects misses (the recorder's) drops the one
+        # that comes second as out of date: measured, 1 sample in ~5 missions lost.
+        with in_order:
+            try:
+                publisher.put(payload, attachment=attachment,
+                              timestamp=self._session.new_timestamp())
+            except zenoh.ZError as exc:
+                raise BusClosed(str(exc)) from exc
 
-    def _publisher(self, key: str, droppable: bool, history: int) -> Any:
+    def _publisher(self, key: str, droppable: bool, history: int
+                   ) -> tuple[Any, threading.Lock]:
         with self._lock:
             publisher = self._publishers.get(key)
             if publisher is None:
@@ -193,7 +201,8 @@ class ZenohBus:
                 except zenoh.ZError as exc:
                     raise BusClosed(str(exc)) from exc
                 self._publishers[key] = publisher
-            return publisher
+                self._in_order[key] = threading.Lock()
+            return publisher, self._in_order[key]
 
     def wait_matching(self, wanted: list[str], timeout_s: float) -> list[str]:
         """By each key's publisher's matching status (an event, not a sleep)."""

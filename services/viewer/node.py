@@ -375,6 +375,9 @@ def run(config: ViewerConfig, transport: TransportConfig, stop: threading.Event,
                 if ready is not None:
                     ready(viewer)
                 stop.wait()
+                sent = node.counters().sent
+                print("eaog viewer: sent " + ", ".join(f"{k} {v}" for k, v in sorted(sent.items())),
+                      flush=True)
             finally:
                 viewer.close()
     finally:
