@@ -63,10 +63,13 @@ class PerceptionMetrics(msgspec.Struct):
     rejected: int  # detections the KB's gate refused
     accepted_max_mm: float  # worst error that entered the world model
     unmatched: int  # detections with no ground truth for their frame
+    relocated: int = 0  # objects the KB moved past its gate on two agreeing frames
+    frames: int = 0  # camera frames perception looked at
 
 
 def perception_figures(errors: list[float], accepted: list[float], rejected: int,
-                       unmatched: int = 0) -> PerceptionMetrics:
+                       unmatched: int = 0, relocated: int = 0, frames: int = 0
+                       ) -> PerceptionMetrics:
     """The perception figures of a report from every detection's error [mm] and those of
     the detections the KB took in (NaN where there are none)."""
     nan = float("nan")
@@ -74,7 +77,8 @@ def perception_figures(errors: list[float], accepted: list[float], rejected: int
         detections=len(errors), error_mean_mm=statistics.fmean(errors) if errors else nan,
         error_median_mm=statistics.median(errors) if errors else nan,
         error_max_mm=max(errors, default=nan), rejected=rejected,
-        accepted_max_mm=max(accepted, default=nan), unmatched=unmatched)
+        accepted_max_mm=max(accepted, default=nan), unmatched=unmatched,
+        relocated=relocated, frames=frames)
 
 
 #: The channels the fold reads (``eaog inspect`` decodes only these: not the camera frames).
@@ -198,11 +202,12 @@ class MissionMetrics:
         with self._lock:
             errors: list[float] = []
             accepted_errors: list[float] = []
-            unmatched = rejected = 0
+            unmatched = rejected = relocated = 0
             for stamp, frame in self._frames.items():
                 gated = self._gated.get(frame.request_id)
                 if gated is not None:
                     rejected += len(gated.rejected)
+                    relocated += len(gated.relocated)
                 truth = self._truth.get(stamp)
                 if truth is None:
                     unmatched += len(frame.detections)
@@ -218,7 +223,8 @@ class MissionMetrics:
                     errors.append(error)
                     if gated is not None and d.object_id in gated.accepted:
                         accepted_errors.append(error)
-            return perception_figures(errors, accepted_errors, rejected, unmatched)
+            return perception_figures(errors, accepted_errors, rejected, unmatched, relocated,
+                                      len(self._frames))
 
 
 def from_recording(messages: Iterable[msgspec.Struct]) -> MissionMetrics:

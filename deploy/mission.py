@@ -21,12 +21,13 @@ import os
 import secrets
 import socket
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
-from typing import Any, Final, TextIO
+from typing import Any, Final, TextIO, TypeVar
 
 import msgspec
 
@@ -67,6 +68,7 @@ from eaog.protocol.messages import (
     TruthRequest,
 )
 from eaog.services.persist import read_tally
+from eaog.services.robot.disturb import DisturbancePlan, encode_plan
 from eaog.services.tmp_interface import PlanAhead
 from eaog.services.transport import (
     INPROC,
@@ -119,7 +121,8 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
              snapshots: Path | None = None, foreign: int = 0,
              delays: Mapping[str, float] | None = None,
              plan_ahead: PlanAhead | None = None,
-             unapproved: bool = False) -> HanoiRun | TaskRun:
+             unapproved: bool = False,
+             disturb: DisturbancePlan | None = None) -> HanoiRun | TaskRun:
     """Run one mission of the task (a graph and its scene) and report it. Raises
     FileNotFoundError / ValueError for an unknown task or bad parameters, before anything
     starts. Three ways to have the stack:
@@ -143,6 +146,11 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     ``unapproved``: the Task Planner runs the graph though no approval matches it (the
     profile's ``{approval}`` variable; development only: the report says so).
 
+    ``disturb``: what the world does unplanned (``services/robot/disturb.py``), given to the
+    robot and perception through the profile's ``{disturb}`` variable; its objects are
+    checked against the task's scene first (ValueError, nothing started). Not with
+    ``connect``. The report lists what was applied, and when.
+
     ``foreign``: messages the running stack recorded that none of its processes sent (a
     fuzzer's): the account waits for them too (``recorded == sent + foreign``).
 
@@ -164,6 +172,8 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
             raise StackError("--unapproved applies to a stack brought up for the run; a "
                              "running stack's Task Planner decides for itself")
         variables["approval"] = "unapproved"
+    if disturb is not None and not disturb.empty:
+        variables["disturb"] = _disturbance_file(disturb, task, spec, connect)
     if plan_ahead is None and in_process and takes_plan_ahead:
         # In one process a planner holds the GIL while it plans (OMPL's solve), so planning
         # the next hyper-arcs while the robot executes only competes with the robot (Hanoi
@@ -324,6 +334,10 @@ def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
     metrics.add(result)
     final = node.call(keys.TRUTH, TruthRequest(f"{ids}/final"))
     metrics.add(final)
+    if progress is not None:
+        for applied in final.disturbances:
+            print(f"eaog run: disturbance {applied.when}: {applied.kind}: {applied.detail}",
+                  file=progress, flush=True)
     believed = node.call(keys.KB_QUERY, KbQuery(f"{ids}/end"))
     truth_calls.drain(_FENCE_WAIT_S)
     truth_calls.close()
@@ -335,8 +349,8 @@ def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
     gave_up = watching.gave_up if watching else None
     wall_s = time.perf_counter() - start
     if task.name == "hanoi":
-        return _report(metrics, result, final, task.params["disks"], seed, wall_s, account,
-                       processes, recording, gave_up, mode)
+        return _disturbed(_report(metrics, result, final, task.params["disks"], seed, wall_s,
+                                  account, processes, recording, gave_up, mode), final, metrics)
     report = result.report
     message = result.detail if report is None else report.message
     if gave_up:
@@ -344,10 +358,39 @@ def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
     counts = {"navigations": metrics.executed(ActionKind.NAVIGATE),
               "device_cycles": metrics.executed(ActionKind.STERILISE, ActionKind.INCUBATE),
               "handovers": metrics.handovers()}
-    return task_run(task.name, dict(task.params), report, seed, wall_s,
-                    final_checks(task.scene, final.objects, believed.facts), metrics.agents(),
-                    counts, metrics.perception(), message, mode=mode, messages=account,
-                    services=processes, recording=recording)
+    return _disturbed(task_run(
+        task.name, dict(task.params), report, seed, wall_s,
+        final_checks(task.scene, final.objects, believed.facts), metrics.agents(), counts,
+        metrics.perception(), message, mode=mode, messages=account, services=processes,
+        recording=recording), final, metrics)
+
+
+R = TypeVar("R", HanoiRun, TaskRun)
+#: Plan files written for runs of this process (removed when it exits).
+_PLANS: list[tempfile.TemporaryDirectory[str]] = []
+
+
+def _disturbance_file(plan: DisturbancePlan, task: Task, spec: ProfileSpec,
+                      connect: str | None) -> str:
+    """Check ``plan`` against the task's scene, then write it where the profile's robot and
+    perception read it (``{disturb}``); ValueError / StackError before anything starts."""
+    plan.check(task.scene.objects)
+    takes = {s.name for s in spec.services if any("{disturb}" in a for a in s.command)}
+    if connect is not None or "robot" not in takes:
+        raise StackError("--disturb needs a stack brought up for the run (or --in-process) "
+                         "from a profile whose robot takes --disturb {disturb}")
+    if not _PLANS:
+        _PLANS.append(tempfile.TemporaryDirectory(prefix="eaog-disturb-"))
+    path = Path(_PLANS[0].name) / f"plan-{secrets.token_hex(4)}.json"
+    path.write_bytes(encode_plan(plan))
+    return str(path)
+
+
+def _disturbed(run: R, final: GroundTruth, metrics: MissionMetrics) -> R:
+    """``run`` with what the simulator applied, and the KB's relocations."""
+    seen = metrics.perception()
+    return msgspec.structs.replace(run, disturbances=list(final.disturbances),
+                                   relocated=seen.relocated, looks=seen.frames)
 
 
 def _check_start(node: Node, task: Task, ids: str) -> None:

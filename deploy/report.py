@@ -13,6 +13,7 @@ from eaog.deploy.metrics import AgentMetrics, PerceptionMetrics
 from eaog.graphs.domains import DOMAINS
 from eaog.graphs.scene import RESTORED_DEG, RESTORED_M, Scene, place_of
 from eaog.protocol.messages import (
+    AppliedDisturbance,
     BoxShape,
     CylinderShape,
     Fact,
@@ -92,6 +93,12 @@ class HanoiRun(msgspec.Struct):
     recording: str | None = None  # the stack's MCAP file, as its recorder names it
     approval: str = ""  # who approved the graph run and its scene, or why it ran unapproved
     graph_sha256: str = ""
+    #: The disturbance plan run with (one line per disturbance) and what the simulator
+    #: applied, when (``eaog run --disturb``).
+    disturbance_plan: list[str] = []
+    disturbances: list[AppliedDisturbance] = []
+    relocated: int = 0  # objects the KB moved past its gate (two agreeing sure frames)
+    looks: int = 0  # camera frames perception looked at (what ``move`` counts as looks)
 
 
 def progress_line(graph_index: int, hyperarc: str, outcome: Outcome | None,
@@ -190,6 +197,12 @@ class TaskRun(msgspec.Struct):
     recording: str | None = None
     approval: str = ""  # who approved the graph run and its scene, or why it ran unapproved
     graph_sha256: str = ""
+    #: The disturbance plan run with (one line per disturbance) and what the simulator
+    #: applied, when (``eaog run --disturb``).
+    disturbance_plan: list[str] = []
+    disturbances: list[AppliedDisturbance] = []
+    relocated: int = 0  # objects the KB moved past its gate (two agreeing sure frames)
+    looks: int = 0  # camera frames perception looked at (what ``move`` counts as looks)
 
 
 def _yaw(obj: ObjectState) -> float:

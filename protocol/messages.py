@@ -184,6 +184,11 @@ class KbDetectResult(msgspec.Struct, frozen=True, tag="kb_detect_result"):
     revision: int
     accepted: list[str] = []
     rejected: list[str] = []
+    #: Of ``rejected``, the sure detections outside the gate: a second frame that agrees
+    #: moves the belief there (the object was moved), so perception looks once more.
+    pending: list[str] = []
+    #: Of ``accepted``, the objects moved past the gate on two agreeing frames.
+    relocated: list[str] = []
 
 
 class CameraRequest(msgspec.Struct, frozen=True, tag="camera_request"):
@@ -502,6 +507,16 @@ class TruthRequest(msgspec.Struct, frozen=True, tag="truth_request"):
     frame: Stamp | None = None
 
 
+class AppliedDisturbance(msgspec.Struct, frozen=True):
+    """A disturbance the simulator applied to the ground truth (``services/robot/disturb``):
+    its kind, the object, when (``after look 3``, ``grasp 5``, ``at the start``) and what."""
+
+    kind: str
+    object: str
+    when: str
+    detail: str = ""
+
+
 class GroundTruth(msgspec.Struct, frozen=True, tag="ground_truth"):
     request_id: str
     stamp: Stamp
@@ -509,6 +524,8 @@ class GroundTruth(msgspec.Struct, frozen=True, tag="ground_truth"):
     objects: list[ObjectState] = []
     stacks: dict[str, list[int]] = {}
     found: bool = True  # False: the frame is older than the simulator remembers
+    #: Every disturbance applied so far (evaluation only, like the rest of the truth).
+    disturbances: list[AppliedDisturbance] = []
 
 
 # --- devices (lab equipment as agents) ------------------------------------------------------

@@ -92,6 +92,30 @@ def add_parser(verbs: Any) -> None:
         args.per_endpoint, args.out, seed=args.seed, task=args.task,
         params=dict(args.param)), check=lambda args: _check_task(fuzz, args))
 
+    robust = verb(kinds, "robustness", "missions under disturbances (objects moved, "
+                  "misplaced, grasps slipping, perception noise) per level: success rate, "
+                  "wrong final states, the cost of recovery")
+    robust.add_argument("--task", choices=("hanoi", "habitat"), default="hanoi",
+                        help="the task (hanoi: --disks, default 3; habitat: the graph's "
+                        "defaults, or --param)")
+    robust.add_argument("--disks", type=disks, default=None, metavar="N", help="hanoi: disks")
+    robust.add_argument("--param", action="append", type=param, default=[],
+                        metavar="NAME=INT", help="a graph parameter")
+    robust.add_argument("--disturb", required=True, choices=("move", "slip", "noise",
+                                                              "misplaced"),
+                        help="move: an object shifted after a look drawn per seed; "
+                        "misplaced: shifted at the start; slip: each grasp slips; noise: "
+                        "detections off")
+    robust.add_argument("--levels", type=float, nargs="+", required=True, metavar="L",
+                        help="sizes: move and misplaced a shift in metres, slip a "
+                        "probability, noise sigma in millimetres")
+    robust.add_argument("--seeds", type=seed_range, nargs="+", default=[[0, 1, 2]],
+                        metavar="S", help="seeds, e.g. 0 1 2 or 0..19")
+    robust.add_argument("--out", type=Path, default=RESULTS,
+                        help="folder for robustness-TASK-KIND.json, .md and .png (rewritten "
+                        "after each level)")
+    robust.set_defaults(func=_robustness, check=lambda args: _check_robustness(robust, args))
+
     faults = verb(kinds, "faults", "Hanoi missions on the stack with each process SIGKILLed "
                   "once mid-mission, and one hung by SIGSTOP: what each costs")
     faults.add_argument("--disks", type=disks, default=3, metavar="N", help="disks (1-12)")
@@ -132,6 +156,44 @@ def add_parser(verbs: Any) -> None:
         if args.profile == "local" else _faults().two_host_delays(
             args.delays, args.disks, args.seed, args.blackout, args.out),
         check=lambda args: _check_delays(delay, args, most=5.0))
+
+
+def seed_range(text: str) -> list[int]:
+    """``S`` or ``A..B`` (both included): one or more seeds."""
+    first, sep, last = text.partition("..")
+    try:
+        low, high = int(first), int(last) if sep else int(first)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a seed nor A..B") from None
+    if high < low:
+        raise argparse.ArgumentTypeError(f"{text!r}: the range is empty")
+    return list(range(low, high + 1))
+
+
+def _robustness_params(args: argparse.Namespace) -> dict[str, int]:
+    params = dict(args.param)
+    if args.task == "hanoi":
+        params["disks"] = args.disks or params.get("disks", 3)
+    return params
+
+
+def _check_robustness(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    from eaog.deploy.robustness import check
+
+    if args.disks is not None and args.task != "hanoi":
+        parser.error("--disks is Hanoi's (--param for other tasks)")
+    args.seeds = sorted({s for group in args.seeds for s in group})
+    try:
+        check(args.disturb, args.levels, args.task, _robustness_params(args))
+    except (FileNotFoundError, ValueError) as error:
+        parser.error(str(error))
+
+
+def _robustness(args: argparse.Namespace) -> int:
+    from eaog.deploy.robustness import robustness
+
+    return robustness(args.task, _robustness_params(args), args.disturb, args.levels,
+                      args.seeds, args.out)
 
 
 def _task_planning(args: argparse.Namespace) -> int:

@@ -62,6 +62,10 @@ def add_parser(verbs: Any) -> None:
                      help="run the graph though no approval in graphs/approvals.json matches "
                      "it as it is (development only: the report says so; `eaog graph "
                      "approve` records an approval)")
+    run.add_argument("--disturb", type=Path, metavar="FILE",
+                     help="a disturbance plan (TOML or JSON): objects moved after the K-th "
+                     "look, misplaced at the start, grasps that slip, perception noise "
+                     "(README: Disturbances); checked against the scene before anything runs")
     run.add_argument("--gui", action="store_true",
                      help="show the robot (needs --in-process and a display)")
     run.add_argument("--snapshots", type=Path, metavar="FILE.png",
@@ -104,6 +108,19 @@ def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
                      "--connect or --in-process)")
     if args.gui and not args.in_process:
         parser.error("--gui needs --in-process (the stack's robot has no display)")
+    args.plan = None
+    if args.disturb is not None:
+        from eaog.services.robot.disturb import load_plan
+
+        if args.connect:
+            parser.error("--disturb applies to a stack brought up for the run, or "
+                         "--in-process (a running stack's robot was started as it was)")
+        try:
+            args.plan = load_plan(args.disturb)
+            if args.plan is not None:
+                args.plan.check(args.loaded.scene.objects)
+        except ValueError as error:
+            parser.error(str(error))
 
 
 def execute(args: argparse.Namespace) -> int:
@@ -130,7 +147,9 @@ def execute(args: argparse.Namespace) -> int:
                           record=args.record, progress=progress, gui=args.gui,
                           snapshots=args.snapshots, transport=transport,
                           delays=dict(args.delay), plan_ahead=args.plan_ahead,
-                          unapproved=args.unapproved)
+                          unapproved=args.unapproved, disturb=args.plan)
+        if args.plan is not None:
+            result = msgspec.structs.replace(result, disturbance_plan=args.plan.describe())
     except (StackError, StackFailed, ConnectionError) as error:
         print(f"eaog run: {error}", file=sys.stderr)
         return 1
@@ -187,6 +206,7 @@ def print_task_summary(r: dict[str, Any]) -> None:
     for e in r["expansions"]:
         print(f"  expansion after graph {e['failed_graph']}: {e['reason']}")
     _print_stack(r)
+    _print_disturbances(r)
     if r["message"]:
         print(f"  {r['message']}")
 
@@ -247,5 +267,17 @@ def print_summary(r: dict[str, Any]) -> None:
     _print_stack(r)
     for e in r["expansions"]:
         print(f"  expansion after graph {e['failed_graph']}: {e['reason']}")
+    _print_disturbances(r)
     if r["message"]:
         print(f"  {r['message']}")
+
+
+def _print_disturbances(r: dict[str, Any]) -> None:
+    """What the run was disturbed with, what the simulator applied, and what noticed it."""
+    for line in r.get("disturbance_plan", []):
+        print(f"  disturbance planned: {line}")
+    for d in r.get("disturbances", []):
+        print(f"  disturbance applied {d['when']}: {d['detail']}")
+    if r.get("disturbance_plan") or r.get("relocated"):
+        print(f"  the KB moved {r.get('relocated', 0)} objects past its gate (two agreeing "
+              "frames)")

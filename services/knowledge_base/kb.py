@@ -11,6 +11,7 @@ revision; subscribes to ``eaog/perception/detections``.
 
 from __future__ import annotations
 
+import math
 import time
 from collections import OrderedDict
 from collections.abc import Iterable, Sequence
@@ -82,6 +83,16 @@ class KnowledgeBase:
         #: never predict, so a hyper-arc planned while the robot executes the one before
         #: would always be planned again. Well under the planners' 1 mm contact tolerance.
         self.confirm_m = 0.0005
+        #: A sure detection outside the gate is held, not applied; the next sure one of the
+        #: same object within this of it moves the belief there whole (the object was moved:
+        #: a disturbance, a slip). Bad fits are unsure (sigma over ``max_sigma_m``: the
+        #: 23-47 mm ones measured in undisturbed Hanoi and Habitat runs were 6-41 mm), so
+        #: they never get this far.
+        self.relocate_agree_m = 0.003
+        self._pending: dict[str, Vec3] = {}
+        self.last_pending: list[str] = []
+        self.last_relocated: list[str] = []
+        self.relocations = 0
         self.fixed_categories = frozenset(fixed_categories)
 
     # --- keeping ----------------------------------------------------------------------------
@@ -158,14 +169,34 @@ class KnowledgeBase:
         applied: a partly hidden ring can be fitted far off, and one bad fit must not move a
         disk off its rod. Returns the ids of the objects changed."""
         changed: list[ObjectState] = []
-        self.last_rejected = []
+        self.last_rejected, self.last_pending, self.last_relocated = [], [], []
         for d in detections.detections:
             current = self._objects.get(d.object_id)
             if current is None or current.category in self.fixed_categories:
                 continue
             here = current.pose.position
             dx, dy = d.pose.position.x - here.x, d.pose.position.y - here.y
-            if (dx * dx + dy * dy) ** 0.5 > self.gate_m or d.position_sigma_m > self.max_sigma_m:
+            sure = d.position_sigma_m <= self.max_sigma_m
+            if sure and (dx * dx + dy * dy) ** 0.5 > self.gate_m:
+                seen = d.pose.position
+                before = self._pending.pop(d.object_id, None)
+                if before is None or math.hypot(seen.x - before.x,
+                                                seen.y - before.y) > self.relocate_agree_m:
+                    self._pending[d.object_id] = seen
+                    self.perception_rejected += 1
+                    self.last_rejected.append(d.object_id)
+                    self.last_pending.append(d.object_id)
+                    continue
+                # Two sure frames agree: the object is elsewhere. Its support is unknown
+                # here, so it takes the detected height too.
+                self.relocations += 1
+                self.last_relocated.append(d.object_id)
+                changed.append(msgspec.structs.replace(current, pose=Pose(
+                    Vec3(seen.x, seen.y, seen.z), current.pose.orientation,
+                    current.pose.frame)))
+                continue
+            self._pending.pop(d.object_id, None)
+            if not sure:
                 self.perception_rejected += 1
                 self.last_rejected.append(d.object_id)
                 continue

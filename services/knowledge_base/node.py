@@ -99,7 +99,9 @@ class KnowledgeBaseService:
             self._publish_if_changed()
             return KbDetectResult(request_id=detections.request_id,
                                   revision=self._kb.revision, accepted=accepted,
-                                  rejected=list(self._kb.last_rejected))
+                                  rejected=list(self._kb.last_rejected),
+                                  pending=list(self._kb.last_pending),
+                                  relocated=list(self._kb.last_relocated))
 
     def _publish_if_changed(self) -> None:
         if self._kb.revision != self._published:

@@ -10,6 +10,9 @@
   ``keys.CAMERA_IMAGE`` with every frame taken (its colour PNG as
   ``foxglove.CompressedImage``, the very bytes of the frame's ``rgb``, for viewing the
   recording).
+- Disturbances: with ``--disturb FILE`` (a ``DisturbancePlan``, ``services/robot/disturb.py``)
+  the simulator moves, misplaces and lets slip what the plan says, checked against the
+  scene before anything is served; the ground-truth answers list what was applied.
 - Liveliness: ``eaog/alive/robot``.
 - State: with ``--state FILE`` (default ``$EAOG_STATE_DIR/robot.json``, a folder the
   supervisor gives each stack) the world is saved atomically after every command and, when
@@ -54,6 +57,7 @@ from eaog.protocol.messages import (
 from eaog.services.persist import STATE_DIR_ENV, state_file
 from eaog.services.pr2.scene import PR2Task, rod_layout
 from eaog.services.program import Program
+from eaog.services.robot.disturb import NONE, DisturbancePlan, load_plan
 from eaog.services.robot.sim import AGENTS, RobotSim, frame_to_image, load_state, save_state
 from eaog.services.transport import Node, TransportConfig
 
@@ -70,11 +74,19 @@ class RobotNodeConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=
     #: Where the world is saved after every command and resumed from at start (None: not
     #: saved, a restart starts from the scene).
     state_file: str | None = None
+    #: A disturbance plan file (TOML or JSON; None: the world does only what it is told).
+    disturb: str | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.frames_remembered < 1:
             raise ValueError("frames_remembered must be at least 1")
+        plan = self.disturbance_plan()
+        if plan is not None:  # an object the scene has not: refused before anything runs
+            plan.check(self.load().scene.objects)
+
+    def disturbance_plan(self) -> DisturbancePlan | None:
+        return load_plan(self.disturb)
 
 
 class RobotService:
@@ -125,6 +137,9 @@ class RobotService:
             self._truth[stamp.to_ns()] = self._ground_truth("", stamp, stamp)
             while len(self._truth) > self._frames_remembered:
                 self._truth.popitem(last=False)
+            self._sim.looked()  # after the frame's truth: a move due now is the next frame's
+            if self._state_file is not None and not self._sim.disturber.plan.empty:
+                save_state(self._state_file, self._sim.state())  # the looks counted
             return image
 
     def truth(self, request: TruthRequest) -> GroundTruth:
@@ -140,15 +155,19 @@ class RobotService:
 
     def _ground_truth(self, request_id: str, stamp: Stamp, frame: Stamp | None) -> GroundTruth:
         return GroundTruth(request_id=request_id, stamp=stamp, frame=frame,
-                           objects=self._sim.ground_truth(), stacks=self._sim.stacks())
+                           objects=self._sim.ground_truth(), stacks=self._sim.stacks(),
+                           disturbances=list(self._sim.disturber.applied))
 
 
 def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Event,
         ready: Callable[[RobotService], None] | None = None) -> None:
     """Serve the robot until ``stop``; node and physics client closed on every way out."""
     scene = config.load().scene
-    with RobotSim(rod_layout(scene.objects), scene.objects, gui=config.gui) as sim, \
-            Node(transport, name=SERVICE) as node:
+    plan = config.disturbance_plan()
+    with RobotSim(rod_layout(scene.objects), scene.objects, gui=config.gui,
+                  disturb=plan) as sim, Node(transport, name=SERVICE) as node:
+        if plan is not None and not plan.empty:
+            print("eaog robot: disturbances planned: " + "; ".join(plan.describe()), flush=True)
         saved = None if config.state_file is None else load_state(config.state_file)
         if saved is not None:
             sim.restore(saved)
@@ -175,12 +194,17 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"save the world here after every command and resume it at start "
                         f"(default ${STATE_DIR_ENV}/robot.json when that is set, as the "
                         "supervisor does)")
+    parser.add_argument("--disturb", metavar="FILE", default=NONE,
+                        help="a disturbance plan (TOML or JSON: objects moved, misplaced at "
+                        "the start, grasps that slip; see services/robot/disturb.py), or "
+                        f"'{NONE}'")
 
 
 def _configure(args: argparse.Namespace) -> RobotNodeConfig:
     task, params = task_choice(args)
     return RobotNodeConfig(task=task, params=params, gui=args.gui,
-                           state_file=state_file(args.state, "robot.json"))
+                           state_file=state_file(args.state, "robot.json"),
+                           disturb=None if args.disturb == NONE else args.disturb)
 
 
 PROGRAM = Program(

@@ -30,6 +30,7 @@ import pybullet as p
 from PIL import Image
 
 from eaog.protocol.messages import (
+    AppliedDisturbance,
     CameraImage,
     CylinderShape,
     ExecuteAck,
@@ -58,6 +59,7 @@ from eaog.services.pr2.model import (
     joint_steps,
 )
 from eaog.services.pr2.scene import FIXTURES, HanoiLayout, build_bodies, pose_from
+from eaog.services.robot.disturb import DisturbancePlan, Disturber
 
 #: Largest joint change between two collision checks (rad).
 MAX_STEP_RAD = EXECUTION_STEP_RAD
@@ -67,6 +69,8 @@ CONTACT_TOLERANCE_M = 1e-3
 GRASP_REACH_M = 0.02
 #: Joint positions may exceed a limit by this much (planner round-off).
 LIMIT_TOLERANCE_RAD = 1e-4
+#: A disturbance's push advances in steps of this, stopping before the first that penetrates.
+SHIFT_STEP_M = 0.001
 #: Acks remembered for at-most-once execution; retries arrive long before this many others.
 ACK_MEMORY = 4096
 #: The agent that drives the base.
@@ -202,6 +206,11 @@ class SimState(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     grips: list[tuple[str, str, tuple[float, float, float], tuple[float, float, float, float]]]
     #: Request id, SHA-256 of the request as encoded, and the ack it got; oldest first.
     executed: list[tuple[str, str, ExecuteAck]]
+    #: The disturbance plan's progress: events counted, what was applied, and which of the
+    #: plan's moves are done (so a restarted robot applies none twice).
+    disturbance_counts: dict[str, int] = {}
+    disturbances: list[AppliedDisturbance] = []
+    disturbances_done: list[int] = []
 
 
 def save_state(path: str | os.PathLike[str], state: SimState) -> None:
@@ -245,10 +254,12 @@ class RobotSim:
     """The PR2 and the Hanoi scene in one physics client that belongs to this object."""
 
     def __init__(self, layout: HanoiLayout | None, objects: Sequence[ObjectState],
-                 gui: bool = False, obstacles: Sequence[ObjectState] = ()) -> None:
+                 gui: bool = False, obstacles: Sequence[ObjectState] = (),
+                 disturb: DisturbancePlan | None = None) -> None:
         """The world is ``objects`` (the scene's, ``graphs/TASK.scene.toml``); ``obstacles``
         are fixed bodies beyond it (category ``obstacle``); ``layout`` gives the rod stacks
-        of a Hanoi world."""
+        of a Hanoi world; ``disturb`` what happens to it unplanned
+        (``services/robot/disturb.py``: its ``misplaced`` objects are displaced at once)."""
         self.layout = layout
         self.client = connect(gui)
         try:
@@ -279,6 +290,10 @@ class RobotSim:
         self._moving[BASE_AGENT] = frozenset(range(-1, self.robot.num_joints))
         self._camera_link = self.robot.link[CAMERA_LINK]
         self._closed = False
+        if disturb is not None:
+            disturb.check(list(self._objects.values()))
+        self.disturber = Disturber(disturb)
+        self.disturber.at_start(self._shift)
 
     # --- lifecycle ------------------------------------------------------------------------
 
@@ -352,7 +367,10 @@ class RobotSim:
         return SimState(
             joints=self.robot.joint_positions(), objects=objects,
             grips=[(agent, g.object_id, *g.tool_to_object) for agent, g in self._grips.items()],
-            executed=[(rid, digest, ack) for rid, (digest, ack) in self._acks.items()])
+            executed=[(rid, digest, ack) for rid, (digest, ack) in self._acks.items()],
+            disturbance_counts=dict(self.disturber.counts),
+            disturbances=list(self.disturber.applied),
+            disturbances_done=self.disturber.done)
 
     def restore(self, state: SimState) -> None:
         """Put the world back as ``state`` says (a state of this same scene: ValueError
@@ -379,6 +397,8 @@ class RobotSim:
             self._allow_gripper(agent, body, allow=False)
             p.changeDynamics(body, -1, mass=0.1, physicsClientId=self.client)
         self._acks = OrderedDict((rid, (digest, ack)) for rid, digest, ack in state.executed)
+        self.disturber.restore(state.disturbance_counts, state.disturbances,
+                               state.disturbances_done)
 
     # --- execution ------------------------------------------------------------------------
 
@@ -399,7 +419,51 @@ class RobotSim:
         self._acks[request.request_id] = (digest, ack)
         if len(self._acks) > ACK_MEMORY:
             self._acks.popitem(last=False)
+        if ack.outcome is Outcome.SUCCEEDED:
+            self.disturber.event("trajectories", self._shift, self._held)
         return ack
+
+    # --- disturbances ---------------------------------------------------------------------
+
+    def looked(self) -> None:
+        """A camera frame was taken (and its ground truth kept): the disturbance plan's
+        ``looks`` count one more, and the moves due after it happen now."""
+        self.disturber.event("looks", self._shift, self._held)
+
+    def _held(self, oid: str) -> bool:
+        return any(g.object_id == oid for g in self._grips.values())
+
+    def _shift(self, oid: str, dx: float, dy: float) -> str | None:
+        """Push ``oid`` in the plane by (dx, dy) (a disturbance), in millimetre steps, as far
+        as it goes without penetrating anything (a push stops at what it meets: a hand, a
+        rod, another object); what stopped it short, if anything."""
+        body = self._bodies[oid]
+        pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
+        length = math.hypot(dx, dy)
+        steps = max(1, math.ceil(length / SHIFT_STEP_M))
+        reached = 0
+        for k in range(1, steps + 1):
+            p.resetBasePositionAndOrientation(
+                body, (pos[0] + dx * k / steps, pos[1] + dy * k / steps, pos[2]), orn,
+                physicsClientId=self.client)
+            hit = self._penetrated(body)
+            if hit is not None:
+                back = (pos[0] + dx * reached / steps, pos[1] + dy * reached / steps, pos[2])
+                p.resetBasePositionAndOrientation(body, back, orn, physicsClientId=self.client)
+                return (f"stopped after {length * reached / steps * 1e3:.1f} of "
+                        f"{length * 1e3:.1f} mm against {hit}")
+            reached = k
+        return None
+
+    def _penetrated(self, body: int) -> str | None:
+        """What ``body`` penetrates deeper than the contact tolerance (static pairs too)."""
+        for other in [self.robot.body, *self._bodies.values()]:
+            if other == body:
+                continue
+            for c in p.getClosestPoints(body, other, 0.0, physicsClientId=self.client):
+                if -float(c[8]) > CONTACT_TOLERANCE_M:
+                    return self._name(int(c[2]), int(c[4]))
+        return None
 
     def _execute(self, request: ExecuteRequest) -> ExecuteAck:
         agent = request.agent
@@ -583,6 +647,10 @@ class RobotSim:
             return _ack(request, Outcome.FAILED, FailureReason.NOT_HELD,
                         f"{oid} is {gap * 1e3:.0f} mm from the {agent} tool frame "
                         f"(a grasp needs {GRASP_REACH_M * 1e3:.0f} mm)")
+        if self.disturber.slips(oid):
+            return _ack(request, Outcome.FAILED, FailureReason.NOT_HELD,
+                        f"the grasp of {oid} slipped: the fingers closed on nothing "
+                        "(a disturbance) and stay open")
         inv_pos, inv_orn = p.invertTransform(*tool)
         rel_pos, rel_orn = p.multiplyTransforms(inv_pos, inv_orn, *obj)
         self._grips[agent] = _Grip(oid, (tuple(rel_pos), tuple(rel_orn)))
