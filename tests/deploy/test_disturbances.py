@@ -1,0 +1,91 @@
+"""Missions under disturbances (``services/robot/disturb.py``), with the real simulator,
+perception, KB and planners composed in process: a disturbed mission ends right on ground
+truth or says it failed, never a success claimed on a wrong world."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from eaog.deploy.mission import run_hanoi
+from eaog.deploy.robustness import robustness
+from eaog.services.program import UsageError
+from eaog.services.robot.disturb import DisturbancePlan, Move, Slip
+from eaog.services.robot.node import PROGRAM as ROBOT
+from tests.conftest import REPO
+
+
+def test_a_disk_moved_between_moves_is_noticed_and_the_mission_recovers_on_ground_truth(
+        ) -> None:
+    """disk2 is pushed 1.6 cm after the robot's 4th look (the end of the first move's
+    handover): the next hyper-arc, planned on the belief from before, touches it and
+    fails; the look after it sees disk2 elsewhere twice, the KB moves it past its gate,
+    and the planner's alternative and expansion finish the tower from where disk2 is."""
+    plan = DisturbancePlan(0, [Move("disk2", 0.015, 0.005, after=4)])
+    result = run_hanoi(3, seed=0, in_process=True, progress=None, disturb=plan)
+    assert [(d.kind, d.object, d.when) for d in result.disturbances] == [
+        ("move", "disk2", "after look 4")]
+    assert "stopped" not in result.disturbances[0].detail  # pushed the whole way
+    assert result.relocated >= 1  # the KB took the new pose
+    assert result.success and result.final_state_ok, result.message
+    assert result.final_stacks == {"A": [], "B": [], "C": [3, 2, 1]}
+    # Recovery is visible: the failed move's graph expanded (saying why: the collision with
+    # disk2 where the belief did not have it), and the move taken instead costs moves.
+    assert result.expansions and all(e["reason"] for e in result.expansions)
+    assert "disk2" in result.expansions[0]["reason"]
+    assert result.depth == len(result.moves) + len(result.expansions) > result.optimal_depth
+
+
+def test_a_grasp_that_slips_fails_its_hyper_arc_and_the_mission_ends_right_or_says_so(
+        ) -> None:
+    """Half of the grasps slip (seeded): each slip is the robot's ``not_held``, the Task
+    Planner takes the alternative or expands, and the mission's claim matches the ground
+    truth either way."""
+    plan = DisturbancePlan(1, [Slip(p=0.5)])
+    result = run_hanoi(2, seed=0, in_process=True, progress=None, disturb=plan)
+    slips = [d for d in result.disturbances if d.kind == "slip"]
+    assert slips, result.disturbances
+    assert any("slipped" in str(a["detail"]) for a in result.alternatives)
+    assert result.success == result.final_state_ok, result.message
+    if not result.success:
+        assert result.message  # it says why
+
+
+def test_a_plan_naming_an_unknown_object_is_refused_before_anything_runs(tmp_path: Path
+                                                                         ) -> None:
+    plan = DisturbancePlan(0, [Move("disk7", 0.01, 0.0)])
+    with pytest.raises(ValueError, match="'disk7' is not in the scene; the scene's movable "
+                       "objects are disk1, disk2, disk3"):
+        run_hanoi(3, seed=0, in_process=True, progress=None, disturb=plan)
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[disturbance]]\nkind = "move"\nobject = "disk7"\ndx = 0.01\ndy = 0.0\n')
+    done = subprocess.run([sys.executable, "-m", "eaog.deploy.cli", "run", "hanoi",
+                           "--in-process", "--disturb", str(bad)], cwd=REPO,
+                          capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 2 and "'disk7' is not in the scene" in done.stderr
+    assert "[graph" not in done.stderr  # no hyper-arc was tried
+    # The robot service refuses it too (what the supervisor checks before starting any).
+    with pytest.raises(UsageError, match="'disk7' is not in the scene"):
+        ROBOT.check(["--task", "hanoi", "--params", "disks=3", "--disturb", str(bad)])
+
+
+def test_the_robustness_bench_reports_every_level(tmp_path: Path) -> None:
+    code = robustness("hanoi", {"disks": 2}, "move", [0.01], [0], tmp_path)
+    data = json.loads((tmp_path / "robustness-hanoi-move.json").read_text())
+    assert code == 0
+    assert data["kind"] == "move" and data["seeds"] == [0] and data["mode"] == "in-process"
+    reference, level = data["rows"]
+    assert reference["level"] is None and level["level"] == 0.01
+    for key in ("success_rate", "wrong_final_states", "said_failed", "expansions_median",
+                "extra_actions_median", "mission_s_median", "extra_mission_s_median",
+                "relocated", "applied", "errors"):
+        assert key in level, key
+    assert level["wrong_final_states"] == 0 and level["errors"] == 0
+    run = level["runs_detail"][0]
+    assert run["plan"] and run["plan"][0].startswith("move disk")
+    table = (tmp_path / "robustness-hanoi-move.md").read_text()
+    assert "| none |" in table and "| 0.01 |" in table
