@@ -262,7 +262,9 @@ class TmpInterface:
                 gripper_after=step.gripper_after, object_id=step.object_id,
                 gripper_gap_m=step.gap))
             if ack.outcome is not Outcome.SUCCEEDED:
-                if ack.reason is FailureReason.EXECUTION_COLLISION:
+                if ack.reason in (FailureReason.EXECUTION_COLLISION, FailureReason.NOT_HELD):
+                    # Stopped short, or closed on nothing (a grasp that slipped, an object
+                    # not where it was believed): retreat, so the next try starts clear.
                     self._back_off(step_id, step)
                 # What ran before the failure stays done: record that world, not the plan's.
                 self._record(request.request_id, executed)
