@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from eaog.deploy.mission import run_hanoi
+from eaog.deploy.mission import StackError, run_hanoi
 from eaog.deploy.robustness import robustness
 from eaog.services.program import UsageError
 from eaog.services.robot.disturb import DisturbancePlan, Move, Slip
@@ -71,6 +71,10 @@ def test_a_plan_naming_an_unknown_object_is_refused_before_anything_runs(tmp_pat
     # The robot service refuses it too (what the supervisor checks before starting any).
     with pytest.raises(UsageError, match="'disk7' is not in the scene"):
         ROBOT.check(["--task", "hanoi", "--params", "disks=3", "--disturb", str(bad)])
+    # A running stack's robot was started as it was: a plan for it is refused, not ignored.
+    with pytest.raises(StackError, match="--disturb needs a stack brought up"):
+        run_hanoi(3, connect="tcp/127.0.0.1:9", progress=None,
+                  disturb=DisturbancePlan(0, [Move("disk1", 0.01, 0.0)]))
 
 
 def test_the_robustness_bench_reports_every_level(tmp_path: Path) -> None:
