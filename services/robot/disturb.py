@@ -194,6 +194,9 @@ def encode_plan(plan: DisturbancePlan) -> bytes:
     return msgspec.json.encode(plan)
 
 
+_ONE: Final = {"looks": "look", "trajectories": "trajectory"}
+
+
 class Disturber:
     """The simulator's side of a plan: counts the events, says when a move is due and
     whether a grasp slips, and keeps what was applied (the report's record). Its counts
@@ -231,7 +234,7 @@ class Disturber:
         for k, d in enumerate(self.plan.disturbance):
             if (isinstance(d, Move) and k not in self._done
                     and self.counts[d.count] >= d.after and not held(d.object)):
-                self._apply(k, d.object, d.dx, d.dy, f"after {d.count[:-1]} "
+                self._apply(k, d.object, d.dx, d.dy, f"after {_ONE[d.count]} "
                             f"{self.counts[d.count]}", shift)
 
     def slips(self, object_id: str) -> bool:

@@ -10,6 +10,7 @@ import pytest
 from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
 from eaog.services.robot.disturb import (
     DisturbancePlan,
+    Disturber,
     Misplaced,
     Move,
     NoiseSource,
@@ -136,3 +137,22 @@ def test_noise_is_seeded_and_only_there_when_planned() -> None:
     assert draws == [two.offset() for _ in range(200)]
     spread = (sum(dx * dx + dy * dy for dx, dy in draws) / (2 * len(draws))) ** 0.5
     assert 0.0016 < spread < 0.0024  # sigma 2 mm
+
+
+def test_a_move_counts_its_own_events_and_waits_for_the_object_to_be_let_go() -> None:
+    disturber = Disturber(DisturbancePlan(0, [Move("disk1", 0.01, 0.0, after=2,
+                                                   count="trajectories")]))
+    shifted: list[tuple[str, float, float]] = []
+
+    def shift(oid: str, dx: float, dy: float) -> None:
+        shifted.append((oid, dx, dy))
+
+    disturber.event("looks", shift, lambda oid: False)
+    disturber.event("trajectories", shift, lambda oid: False)
+    assert shifted == []  # one trajectory: not yet, and looks are not its count
+    disturber.event("trajectories", shift, lambda oid: True)
+    assert shifted == []  # due, but held
+    disturber.event("trajectories", shift, lambda oid: False)
+    disturber.event("trajectories", shift, lambda oid: False)
+    assert shifted == [("disk1", 0.01, 0.0)]
+    assert [a.when for a in disturber.applied] == ["after trajectory 3"]
