@@ -438,12 +438,15 @@ class _TruthCalls:
     def __init__(self) -> None:
         self._cond = threading.Condition()
         self._pending = 0
+        self._closed = False
         self._pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix="eaog-run:truth")
 
     def ask(self, call: Callable[[], None]) -> None:
         with self._cond:
+            if self._closed:  # a frame heard after the account was taken stays unmatched
+                return
             self._pending += 1
-        self._pool.submit(self._run, call)
+            self._pool.submit(self._run, call)
 
     def _run(self, call: Callable[[], None]) -> None:
         try:
@@ -460,7 +463,9 @@ class _TruthCalls:
             return self._cond.wait_for(lambda: self._pending == 0, timeout=timeout_s)
 
     def close(self) -> None:
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        with self._cond:
+            self._closed = True
+            self._pool.shutdown(wait=False, cancel_futures=True)
 
 
 def _subscribe(node: Node, metrics: MissionMetrics, progress: TextIO | None,
