@@ -83,11 +83,14 @@ class KnowledgeBase:
         #: never predict, so a hyper-arc planned while the robot executes the one before
         #: would always be planned again. Well under the planners' 1 mm contact tolerance.
         self.confirm_m = 0.0005
-        #: A sure detection outside the gate is held, not applied; the next sure one of the
-        #: same object within this of it moves the belief there whole (the object was moved:
-        #: a disturbance, a slip). Bad fits are unsure (sigma over ``max_sigma_m``: the
-        #: 23-47 mm ones measured in undisturbed Hanoi and Habitat runs were 6-41 mm), so
-        #: they never get this far.
+        #: A sharp detection outside the gate (sigma at most ``relocate_sigma_m``) is held,
+        #: not applied; the next sharp one of the same object within ``relocate_agree_m`` of
+        #: it moves the belief there whole (the object was moved: a disturbance). Measured:
+        #: the bad fits of undisturbed runs were 23-47 mm off with sigma 4.5-41 mm (4.5: a
+        #: Habitat container's top face cut short by what stood before it, taken in at the
+        #: 5 mm of ``max_sigma_m`` it moved the container 27 mm off); the moved objects were
+        #: seen with 0.3 mm (a ring) and 2.1 mm (a wholly seen container's face).
+        self.relocate_sigma_m = 0.0025
         self.relocate_agree_m = 0.003
         self._pending: dict[str, Vec3] = {}
         self.last_pending: list[str] = []
@@ -167,7 +170,8 @@ class KnowledgeBase:
         takes the detected position whole. A detection within ``confirm_m`` of the belief
         confirms it and changes nothing. A detection outside the gate is counted, not
         applied: a partly hidden ring can be fitted far off, and one bad fit must not move a
-        disk off its rod. Returns the ids of the objects changed."""
+        disk off its rod; only two sharp ones that agree move it (``relocate_sigma_m``).
+        Returns the ids of the objects changed."""
         changed: list[ObjectState] = []
         self.last_rejected, self.last_pending, self.last_relocated = [], [], []
         for d in detections.detections:
@@ -177,7 +181,8 @@ class KnowledgeBase:
             here = current.pose.position
             dx, dy = d.pose.position.x - here.x, d.pose.position.y - here.y
             sure = d.position_sigma_m <= self.max_sigma_m
-            if sure and (dx * dx + dy * dy) ** 0.5 > self.gate_m:
+            far = (dx * dx + dy * dy) ** 0.5 > self.gate_m
+            if far and d.position_sigma_m <= self.relocate_sigma_m:
                 seen = d.pose.position
                 before = self._pending.pop(d.object_id, None)
                 if before is None or math.hypot(seen.x - before.x,
@@ -187,7 +192,7 @@ class KnowledgeBase:
                     self.last_rejected.append(d.object_id)
                     self.last_pending.append(d.object_id)
                     continue
-                # Two sure frames agree: the object is elsewhere. Its support is unknown
+                # Two sharp frames agree: the object is elsewhere. Its support is unknown
                 # here, so it takes the detected height too.
                 self.relocations += 1
                 self.last_relocated.append(d.object_id)
@@ -196,7 +201,7 @@ class KnowledgeBase:
                     current.pose.frame)))
                 continue
             self._pending.pop(d.object_id, None)
-            if not sure:
+            if far or not sure:
                 self.perception_rejected += 1
                 self.last_rejected.append(d.object_id)
                 continue

@@ -126,17 +126,17 @@ def test_update_answers_are_bounded() -> None:
 
 
 def test_an_object_seen_elsewhere_on_two_agreeing_frames_is_moved_there() -> None:
-    """A disturbance moves an object past the gate: the first sure detection there is held
-    (``pending``), the next that agrees within 3 mm moves the belief whole; one that does
-    not agree, or an unsure one, moves nothing."""
+    """A disturbance moves an object past the gate: the first sharp detection there (sigma
+    at most 2.5 mm) is held (``pending``), the next that agrees within 3 mm moves the belief
+    whole; one that does not agree, or a less sharp one, moves nothing."""
     kb = _kb()
     at = kb.object("disk1").pose.position
     assert kb.apply_detections(_seen(at.x + 0.03, at.y)) == []
     assert kb.last_pending == ["disk1"] and kb.last_rejected == ["disk1"]
     assert kb.apply_detections(_seen(at.x + 0.03, at.y + 0.01, frame=3)) == []  # 1 cm apart
     assert kb.object("disk1").pose.position == at
-    assert kb.apply_detections(_seen(at.x + 0.03, at.y + 0.012, sigma=0.02, frame=4)) == []
-    assert kb.last_pending == []  # unsure: not even held
+    assert kb.apply_detections(_seen(at.x + 0.03, at.y + 0.012, sigma=0.004, frame=4)) == []
+    assert kb.last_pending == [] and kb.last_rejected == ["disk1"]  # sure, not sharp: refused
     assert kb.apply_detections(_seen(at.x + 0.03, at.y + 0.011, frame=5)) == []
     assert kb.apply_detections(_seen(at.x + 0.031, at.y + 0.012, frame=6)) == ["disk1"]
     assert kb.last_relocated == ["disk1"] and kb.relocations == 1
