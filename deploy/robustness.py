@@ -106,6 +106,9 @@ def _mission(task: str, params: dict[str, int], seed: int,
         "relocated": run.relocated, "perception_rejected": run.perception_rejected,
         "plan": plan.describe() if plan else [],
         "applied": data["disturbances"], "message": run.message,
+        "last_refusal": (f"{run.alternatives[-1]['hyperarc']}: {run.alternatives[-1]['reason']}"
+                         f" {str(run.alternatives[-1].get('detail', ''))[:160]}"
+                         if run.alternatives else ""),
         "depth": run.depth}
 
 
