@@ -13,6 +13,7 @@ from eaog.deploy.metrics import AgentMetrics, PerceptionMetrics
 from eaog.graphs.domains import DOMAINS
 from eaog.graphs.scene import RESTORED_DEG, RESTORED_M, Scene, place_of
 from eaog.protocol.messages import (
+    AppliedDisturbance,
     BoxShape,
     Budgets,
     CylinderShape,
@@ -98,6 +99,12 @@ class HanoiRun(msgspec.Struct):
     budgets: Budgets | None = None  # the limits the mission ran under
     stopped: SafeStop | None = None  # why and how it stopped before its goal
     decisions: list[DecisionTaken] = []  # the operator's (operator mode)
+    #: The disturbance plan run with (one line per disturbance) and what the simulator
+    #: applied, when (``eaog run --disturb``).
+    disturbance_plan: list[str] = []
+    disturbances: list[AppliedDisturbance] = []
+    relocated: int = 0  # objects the KB moved past its gate (two agreeing sure frames)
+    looks: int = 0  # camera frames perception looked at (what ``move`` counts as looks)
 
 
 def progress_line(graph_index: int, hyperarc: str, outcome: Outcome | None,
@@ -201,6 +208,12 @@ class TaskRun(msgspec.Struct):
     budgets: Budgets | None = None  # the limits the mission ran under
     stopped: SafeStop | None = None  # why and how it stopped before its goal
     decisions: list[DecisionTaken] = []  # the operator's (operator mode)
+    #: The disturbance plan run with (one line per disturbance) and what the simulator
+    #: applied, when (``eaog run --disturb``).
+    disturbance_plan: list[str] = []
+    disturbances: list[AppliedDisturbance] = []
+    relocated: int = 0  # objects the KB moved past its gate (two agreeing sure frames)
+    looks: int = 0  # camera frames perception looked at (what ``move`` counts as looks)
 
 
 def _yaw(obj: ObjectState) -> float:
