@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import msgspec
 
@@ -116,6 +117,20 @@ def progress_line(graph_index: int, hyperarc: str, outcome: Outcome | None,
             f"{attempts} plans)")
 
 
+def _decided(report: MissionReport | None) -> dict[str, Any]:
+    """What every run's report takes from the Task Planner's as it is: the expansions and
+    alternatives, the rules it ran by (graph, approval, budgets), how it stopped, the
+    operator's decisions and the mission's time (None: the mission gave no report)."""
+    if report is None:
+        return {"expansions": [], "alternatives": [], "approval": "", "graph_sha256": "",
+                "budgets": None, "stopped": None, "decisions": [], "mission_s": 0.0}
+    return {"expansions": [msgspec.to_builtins(e) for e in report.expansions],
+            "alternatives": [msgspec.to_builtins(a) for a in report.alternatives],
+            "approval": report.approval, "graph_sha256": report.graph_sha256,
+            "budgets": report.budgets, "stopped": report.stopped,
+            "decisions": list(report.decisions), "mission_s": report.wall_s}
+
+
 def hanoi_run(report: MissionReport | None, disks: int, seed: int, wall_s: float,
               final_stacks: dict[str, list[int]], agents: dict[str, AgentMetrics],
               handovers: int, perception: PerceptionMetrics, message: str, *,
@@ -141,15 +156,9 @@ def hanoi_run(report: MissionReport | None, disks: int, seed: int, wall_s: float
         perception_rejected=perception.rejected,
         perception_accepted_max_mm=perception.accepted_max_mm, final_stacks=final_stacks,
         moves=[domain.summarise(s.binding, s.agents) for s in report.stages] if report else [],
-        expansions=[msgspec.to_builtins(e) for e in report.expansions] if report else [],
-        alternatives=[msgspec.to_builtins(a) for a in report.alternatives] if report else [],
-        approval=report.approval if report else "", graph_sha256=report.graph_sha256 if report
-        else "", budgets=report.budgets if report else None,
-        stopped=report.stopped if report else None,
-        decisions=list(report.decisions) if report else [],
+        **_decided(report),
         paper=PAPER_TABLE_1.get(disks), message=message,
-        mission_s=report.wall_s if report else 0.0, mode=mode, messages=messages,
-        services=services or [], recording=recording)
+        mode=mode, messages=messages, services=services or [], recording=recording)
 
 
 class FinalCheck(msgspec.Struct):
@@ -297,13 +306,7 @@ def task_run(task: str, params: dict[str, int], report: MissionReport | None, se
         perception_error_max_mm=perception.error_max_mm,
         perception_rejected=perception.rejected,
         perception_accepted_max_mm=perception.accepted_max_mm,
-        expansions=[msgspec.to_builtins(e) for e in report.expansions] if report else [],
-        alternatives=[msgspec.to_builtins(a) for a in report.alternatives] if report else [],
-        approval=report.approval if report else "", graph_sha256=report.graph_sha256 if report
-        else "", budgets=report.budgets if report else None,
-        stopped=report.stopped if report else None,
-        decisions=list(report.decisions) if report else [],
+        **_decided(report),
         planning_total_s=total, planning_per_action_s=total / actions if actions else 0.0,
         paper=PAPER_TABLE_2 if task == "habitat" else None, message=message,
-        mission_s=report.wall_s if report else 0.0, mode=mode, messages=messages,
-        services=services or [], recording=recording)
+        mode=mode, messages=messages, services=services or [], recording=recording)

@@ -56,13 +56,13 @@ from eaog.protocol.messages import (
     Vec3,
 )
 from eaog.services.pr2.model import Pr2, connect, pr2_urdf, share_dir
+from eaog.services.tmp_interface.skills.navigate import BASE
 
 WORLD = "world"
 GREY = FoxColor(0.75, 0.75, 0.78, 1.0)
 GREEN = FoxColor(0.1, 0.8, 0.2, 1.0)
 RED = FoxColor(0.95, 0.1, 0.1, 1.0)
 TRUTH = FoxColor(1.0, 1.0, 1.0, 0.9)
-BASE_AGENT = "base"
 
 
 def _pose(xyz: Sequence[float] = (0.0, 0.0, 0.0),
@@ -333,7 +333,7 @@ def motion_entity(stamp: Stamp, request: PlanRequest, result: PlanResult,
     there is none, a red marker at the goal with the reason. Kinematics is left as it was."""
     agent = request.agent
     entity_id = f"motion/{agent}/{request.request_id.split('#', 1)[0]}"
-    if agent == BASE_AGENT:
+    if agent == BASE:
         path = [pt for pt in (result.trajectory.points if result.trajectory else [])]
         goal = request.goal.positions if hasattr(request.goal, "positions") else request.start
         points = [Vec3(q[0], q[1], 0.02) for q in path] or [Vec3(goal[0], goal[1], 0.02)]
