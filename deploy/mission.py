@@ -45,13 +45,13 @@ from eaog.deploy.report import (
     MessageAccount,
     ServiceProcess,
     TaskRun,
-    final_checks,
     hanoi_run,
     progress_line,
     task_run,
 )
 from eaog.deploy.snapshots import Snapshots
 from eaog.deploy.supervisor import ServiceGaveUp, StackFailed, Supervisor
+from eaog.graphs.scene import goal_checks
 from eaog.graphs.task import Task, format_params, load_task
 from eaog.protocol import keys
 from eaog.protocol.keys import OPERATOR, CallPolicy
@@ -435,7 +435,7 @@ def _run_mission(node: Node, services: Sequence[str], task: Task, seed: int | No
               "handovers": metrics.handovers()}
     return _disturbed(task_run(
         task.name, dict(task.params), report, seed, wall_s,
-        final_checks(task.scene, final.objects, believed.facts), metrics.agents(), counts,
+        goal_checks(task.scene, final.objects, believed.facts), metrics.agents(), counts,
         metrics.perception(), message, mode=mode, messages=account, services=processes,
         recording=recording), final, metrics)
 

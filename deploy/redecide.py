@@ -42,6 +42,7 @@ from eaog.protocol.messages import (
     ActionResult,
     DecisionTaken,
     FailureReason,
+    GoalVerification,
     MissionReport,
     MissionRequest,
     MissionResult,
@@ -55,7 +56,7 @@ from eaog.services.task_planner.planner import TaskPlanner
 # What a fresh run must reproduce of the recorded report; timings are left out, they differ.
 COMPARED_FIELDS = ("task", "parameters", "success", "depth", "actions_executed", "attempts",
                    "stages", "actions", "alternatives", "expansions", "message", "stopped",
-                   "decisions")
+                   "decisions", "verification")
 
 
 class RedecideReport(msgspec.Struct, frozen=True):
@@ -312,7 +313,8 @@ def redecide(path: str | os.PathLike[str], request_id: str | None = None) -> Red
     # Only the Task Planner's conversation: small, however long the mission's camera frames.
     decoded = list(recording.decoded((keys.MISSION.requests, keys.MISSION.replies,
                                       keys.ACTION.requests, keys.ACTION.replies,
-                                      keys.DECISION_TAKEN, keys.SAFE_STOP.replies)))
+                                      keys.DECISION_TAKEN, keys.SAFE_STOP.replies,
+                                      keys.VERIFY.replies)))
     missions = _missions(decoded)
     if not missions:
         cut = f" (the file was {recording.note})" if recording.truncated else ""
@@ -341,6 +343,8 @@ def redecide(path: str | os.PathLike[str], request_id: str | None = None) -> Red
     taken = list({d.decision_id: d for d in reversed(taken)}.values())[::-1]  # once each
     stops = [m.message for m in decoded if isinstance(m.message, SafeStopResult)
              and m.message.request_id == f"{request.mission}-stop"]
+    looks = [m.message for m in decoded if isinstance(m.message, GoalVerification)
+             and m.message.request_id == f"{request.mission}-verify"]
     sent_ns = [c.sent_ns for c in calls]
     end_ns = mission.end_ns if mission.end_ns != math.inf else (
         sent_ns[-1] if sent_ns else mission.start_ns)
@@ -356,6 +360,7 @@ def redecide(path: str | os.PathLike[str], request_id: str | None = None) -> Red
                               operator=request.operator,
                               decider=RecordedDecisions(taken) if request.operator else None,
                               stopper=(lambda _: stops[0]) if stops else None,
+                              verifier=(lambda _: looks[0]) if looks else None,
                               elapsed=recorded_clock)
     except ValueError as exc:
         raise ValueError(f"{path}: the recorded mission {request.request_id!r} cannot be "

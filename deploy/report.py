@@ -4,25 +4,20 @@ the scene's goals on the robot's ground truth."""
 
 from __future__ import annotations
 
-import math
-from collections.abc import Sequence
 from typing import Any
 
 import msgspec
 
 from eaog.deploy.metrics import AgentMetrics, PerceptionMetrics
 from eaog.graphs.domains import DOMAINS
-from eaog.graphs.scene import RESTORED_DEG, RESTORED_M, Scene, place_of
 from eaog.protocol.messages import (
     AppliedDisturbance,
-    BoxShape,
     Budgets,
-    CylinderShape,
     DecisionTaken,
-    Fact,
     FailureReason,
+    GoalCheck,
+    GoalVerification,
     MissionReport,
-    ObjectState,
     Outcome,
     SafeStop,
 )
@@ -100,6 +95,8 @@ class HanoiRun(msgspec.Struct):
     budgets: Budgets | None = None  # the limits the mission ran under
     stopped: SafeStop | None = None  # why and how it stopped before its goal
     decisions: list[DecisionTaken] = []  # the operator's (operator mode)
+    #: The Task Planner's look at the goal once the graph reached it (its success needs it).
+    verification: GoalVerification | None = None
     #: The disturbance plan run with (one line per disturbance) and what the simulator
     #: applied, when (``eaog run --disturb``).
     disturbance_plan: list[str] = []
@@ -120,15 +117,18 @@ def progress_line(graph_index: int, hyperarc: str, outcome: Outcome | None,
 def _decided(report: MissionReport | None) -> dict[str, Any]:
     """What every run's report takes from the Task Planner's as it is: the expansions and
     alternatives, the rules it ran by (graph, approval, budgets), how it stopped, the
-    operator's decisions and the mission's time (None: the mission gave no report)."""
+    operator's decisions, the look at the goal and the mission's time (None: the mission
+    gave no report)."""
     if report is None:
         return {"expansions": [], "alternatives": [], "approval": "", "graph_sha256": "",
-                "budgets": None, "stopped": None, "decisions": [], "mission_s": 0.0}
+                "budgets": None, "stopped": None, "decisions": [], "verification": None,
+                "mission_s": 0.0}
     return {"expansions": [msgspec.to_builtins(e) for e in report.expansions],
             "alternatives": [msgspec.to_builtins(a) for a in report.alternatives],
             "approval": report.approval, "graph_sha256": report.graph_sha256,
             "budgets": report.budgets, "stopped": report.stopped,
-            "decisions": list(report.decisions), "mission_s": report.wall_s}
+            "decisions": list(report.decisions), "verification": report.verification,
+            "mission_s": report.wall_s}
 
 
 def hanoi_run(report: MissionReport | None, disks: int, seed: int, wall_s: float,
@@ -161,18 +161,6 @@ def hanoi_run(report: MissionReport | None, disks: int, seed: int, wall_s: float
         mode=mode, messages=messages, services=services or [], recording=recording)
 
 
-class FinalCheck(msgspec.Struct):
-    """One goal of the scene, checked at the end: on ground truth (``at``, ``restored``,
-    with the measured error) or in the KB (a fact)."""
-
-    object: str
-    check: str  # "at PLACE", "restored", or a predicate such as "sterilised"
-    ok: bool
-    error_mm: float | None = None
-    error_deg: float | None = None
-    detail: str = ""
-
-
 class TaskRun(msgspec.Struct):
     """The report of ``eaog run TASK`` for a task other than Hanoi."""
 
@@ -180,7 +168,7 @@ class TaskRun(msgspec.Struct):
     params: dict[str, int]
     success: bool
     final_state_ok: bool
-    checks: list[FinalCheck]
+    checks: list[GoalCheck]
     seed: int
     depth: int
     actions_executed: int
@@ -217,6 +205,8 @@ class TaskRun(msgspec.Struct):
     budgets: Budgets | None = None  # the limits the mission ran under
     stopped: SafeStop | None = None  # why and how it stopped before its goal
     decisions: list[DecisionTaken] = []  # the operator's (operator mode)
+    #: The Task Planner's look at the goal once the graph reached it (its success needs it).
+    verification: GoalVerification | None = None
     #: The disturbance plan run with (one line per disturbance) and what the simulator
     #: applied, when (``eaog run --disturb``).
     disturbance_plan: list[str] = []
@@ -225,64 +215,8 @@ class TaskRun(msgspec.Struct):
     looks: int = 0  # camera frames perception looked at (what ``move`` counts as looks)
 
 
-def _yaw(obj: ObjectState) -> float:
-    q = obj.pose.orientation
-    return math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
-
-
-def _symmetry(obj: ObjectState) -> float:
-    """The turn that leaves the object's shape as it was (rad): a square box's quarter
-    turn, a box's half turn; a cylinder any (0: heading not compared)."""
-    shape = obj.shape
-    if isinstance(shape, CylinderShape) or shape is None:
-        return 0.0
-    if isinstance(shape, BoxShape) and math.isclose(shape.half_extents.x, shape.half_extents.y,
-                                                    rel_tol=1e-6):
-        return math.pi / 2
-    return math.pi
-
-
-def final_checks(scene: Scene, truth: Sequence[ObjectState], facts: Sequence[Fact]
-                 ) -> list[FinalCheck]:
-    """Every goal of the scene against where things really are and what the KB holds."""
-    where = {o.object_id: o for o in truth}
-    start = {o.object_id: o for o in scene.objects}
-    holds = {(f.predicate, tuple(f.args)) for f in facts}
-    out: list[FinalCheck] = []
-    for goal in scene.goals:
-        obj = where.get(goal.object)
-        if obj is None:
-            out.append(FinalCheck(goal.object, "exists", False, detail="not in the world"))
-            continue
-        p = obj.pose.position
-        if goal.at is not None:
-            at = place_of(scene, obj, (p.x, p.y, p.z)) if obj.attached_to is None else None
-            px, py, _ = scene.places[goal.at]
-            region = scene.regions.get(goal.at)
-            error = (0.0 if region is not None and at == goal.at
-                     else 1000 * math.hypot(p.x - px, p.y - py))
-            out.append(FinalCheck(goal.object, f"at {goal.at}", at == goal.at, error,
-                                  detail=f"at {at}" if at else
-                                  f"held by {obj.attached_to}" if obj.attached_to else
-                                  "at no place"))
-        for predicate in goal.facts:
-            ok = (predicate, (goal.object,)) in holds
-            out.append(FinalCheck(goal.object, predicate, ok,
-                                  detail="" if ok else "not in the KB"))
-        if goal.restored:
-            s = start[goal.object]
-            q = s.pose.position
-            error_m = math.dist((p.x, p.y, p.z), (q.x, q.y, q.z))
-            period = _symmetry(obj)
-            turn = (abs(math.remainder(_yaw(obj) - _yaw(s), period)) if period else 0.0)
-            out.append(FinalCheck(goal.object, "restored",
-                                  error_m <= RESTORED_M and math.degrees(turn) <= RESTORED_DEG,
-                                  1000 * error_m, math.degrees(turn)))
-    return out
-
-
 def task_run(task: str, params: dict[str, int], report: MissionReport | None, seed: int,
-             wall_s: float, checks: list[FinalCheck], agents: dict[str, AgentMetrics],
+             wall_s: float, checks: list[GoalCheck], agents: dict[str, AgentMetrics],
              counts: dict[str, int], perception: PerceptionMetrics, message: str, *,
              mode: str = "in-process", messages: MessageAccount | None = None,
              services: list[ServiceProcess] | None = None,

@@ -246,6 +246,10 @@ SAFE_STOP: Rpc[m.SafeStopRequest, m.SafeStopResult] = Rpc(
     "safe_stop", "eaog/tmpi/safe_stop", m.SafeStopRequest, m.SafeStopResult,
     owner="tmp_interface", callers=("task_planner",), deadline=_s(600.0, 3),
     doc="stop between hyper-arcs: keep what is held, bring the arms to their safe pose")
+VERIFY: Rpc[m.VerifyRequest, m.GoalVerification] = Rpc(
+    "verify", "eaog/tmpi/verify", m.VerifyRequest, m.GoalVerification,
+    owner="tmp_interface", callers=("task_planner",), deadline=_s(600.0, 3),
+    doc="the graph reached its goal: look at every goal of the scene again and check it")
 ACTION: Rpc[m.ActionRequest, m.ActionResult] = Rpc(
     "action", "eaog/tmpi/action", m.ActionRequest, m.ActionResult,
     owner="tmp_interface", callers=("task_planner",), deadline=_s(1800.0, 5),
@@ -340,7 +344,7 @@ ALIVE = Liveliness("alive", "eaog/alive/{service}",
 
 RPCS: tuple[Rpc[Any, Any], ...] = (PERCEIVE, KB_DETECT, KB_QUERY, KB_UPDATE, ACTION, PLAN,
                                    EXECUTE, CAMERA, ROBOT_STATE, TRUTH, MISSION, DEVICE,
-                                   STATS, SAFE_STOP, DECIDE)
+                                   STATS, SAFE_STOP, VERIFY, DECIDE)
 TOPICS: tuple[Topic[Any], ...] = (KB_SNAPSHOT, CAMERA_IMAGE, JOINT_STATES, PLANNER_STATUS,
                                    MISSION_GRAPH, PENDING_DECISION, DECISION_TAKEN,
                                    VIEW_ROBOT, VIEW_TF, VIEW_BELIEF, VIEW_TRUTH,

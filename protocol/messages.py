@@ -189,6 +189,9 @@ class KbDetectResult(msgspec.Struct, frozen=True, tag="kb_detect_result"):
     pending: list[str] = []
     #: Of ``accepted``, the objects moved past the gate on two agreeing frames.
     relocated: list[str] = []
+    #: Of ``rejected``, those detected outside the gate, sure or not: where the KB holds
+    #: them is in doubt (the goal's verification does not take their belief as seen).
+    disputed: list[str] = []
 
 
 class CameraRequest(msgspec.Struct, frozen=True, tag="camera_request"):
@@ -250,6 +253,10 @@ class PerceiveResult(msgspec.Struct, frozen=True, tag="perceive_result"):
     rejected: int = 0
     kb_revision: int = 0
     detail: str = ""
+    #: The objects the (last) frame detected, and those of them it saw outside the KB's
+    #: gate (``KbDetectResult.disputed``).
+    seen: list[str] = []
+    disputed: list[str] = []
 
 
 # --- knowledge base -------------------------------------------------------------------------
@@ -660,6 +667,59 @@ class SafeStopResult(msgspec.Struct, frozen=True, tag="safe_stop_result"):
     detail: str = ""
 
 
+class GoalCheck(msgspec.Struct, frozen=True):
+    """One goal of the scene checked against a model of the world: the KB's belief (the
+    TMP Interface's verification at the goal) or the robot's ground truth (a run's report).
+    ``at`` and ``restored`` carry the error measured in that model."""
+
+    object: str
+    check: str  # "at PLACE", "restored", or a predicate such as "sterilised"
+    ok: bool
+    error_mm: float | None = None
+    error_deg: float | None = None
+    detail: str = ""
+
+
+class VerifyRequest(msgspec.Struct, frozen=True, tag="verify_request"):
+    """The graph reached its goal, symbolically: look at every goal of the scene once more
+    and check it on what perception then makes of the world."""
+
+    request_id: str
+    graph_sha256: str = ""
+
+
+class GoalVerification(msgspec.Struct, frozen=True, tag="goal_verification"):
+    """The answer to a ``VerifyRequest``. SUCCEEDED: every goal holds on the belief after
+    the looks; FAILED: one does not (``checks`` say which) or a look could not be taken
+    (``detail`` says why)."""
+
+    request_id: str
+    outcome: Outcome
+    checks: list[GoalCheck] = []
+    #: Where the looks were taken from: the areas the base drove to ("" for where it
+    #: stood), in order.
+    looked_from: list[str] = []
+    kb_revision: int = 0
+    motion_planning_s: float = 0.0
+    detail: str = ""
+
+    def failed(self) -> list[GoalCheck]:
+        return [c for c in self.checks if not c.ok]
+
+    def describe(self) -> str:
+        """One line: what was seen from where, or what does not hold."""
+        where = ", ".join(a or "where it stood" for a in self.looked_from) or "nowhere"
+        if self.outcome is Outcome.SUCCEEDED:
+            return f"goal verified: {len(self.checks)} checks hold, looked from {where}"
+        wrong = "; ".join(
+            f"{c.object} {c.check}"
+            + (f" ({c.error_mm:.1f} mm" + (f", {c.error_deg:.1f} deg" if c.error_deg and c.error_deg >= 0.05 else "")
+               + ")" if c.error_mm is not None else "")
+            + (f": {c.detail}" if c.detail else "") for c in self.failed())
+        return (f"goal not verified: {wrong or self.detail}"
+                + (f" (looked from {where})" if self.looked_from else ""))
+
+
 class SafeStop(msgspec.Struct, frozen=True):
     """Why and where a mission stopped before its goal, and how it left the world."""
 
@@ -834,6 +894,9 @@ class MissionReport(msgspec.Struct):
     budgets: Budgets | None = None
     stopped: SafeStop | None = None
     decisions: list[DecisionTaken] = []
+    #: The look at the goal after the graph reached it (None: not reached, or the Task
+    #: Planner ran without a verifier); success needs it to hold.
+    verification: GoalVerification | None = None
 
 
 class MissionRequest(msgspec.Struct, frozen=True, tag="mission_request"):
@@ -1071,6 +1134,8 @@ WIRE_TYPES: tuple[type[msgspec.Struct], ...] = (
     DeviceAck,
     SafeStopRequest,
     SafeStopResult,
+    VerifyRequest,
+    GoalVerification,
     PendingDecision,
     OperatorDecision,
     DecisionAck,

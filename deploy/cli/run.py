@@ -11,6 +11,7 @@ from typing import Any, get_args
 import msgspec
 
 from eaog.deploy.cli.args import budget, delay, disks, param, port, verb
+from eaog.protocol.messages import GoalVerification, Outcome
 from eaog.services.tmp_interface import PlanAhead
 
 
@@ -237,6 +238,7 @@ def print_task_summary(r: dict[str, Any]) -> None:
           f"{r['handovers']} handovers, {len(r['alternatives'])} alternatives, "
           f"{len(r['expansions'])} expansions")
     _print_approval(r)
+    _print_verification(r)
     _print_agents(r)
     print(f"  expansion {r['expansion_s']:.3f} s, search {r['search_s']:.3f} s, task planning "
           f"{r['task_planning_s']:.3f} s; planning in all {r['planning_total_s']:.2f} s "
@@ -293,6 +295,15 @@ def _print_approval(r: dict[str, Any]) -> None:
             print(f"    the active graph's states that held: {', '.join(stop['holds'])}")
 
 
+def _print_verification(r: dict[str, Any]) -> None:
+    """The Task Planner's look at the goal: what its success rests on, beside the
+    ground truth's checks."""
+    if r.get("verification") is not None:
+        look = msgspec.convert(r["verification"], GoalVerification)
+        print(f"  {'' if look.outcome is Outcome.SUCCEEDED else 'NOT VERIFIED: '}"
+              f"{look.describe()} (KB revision {look.kb_revision})")
+
+
 def _print_agents(r: dict[str, Any]) -> None:
     for agent, m in r["agents"].items():
         motions = m.get("motions_executed", 0)
@@ -327,6 +338,7 @@ def print_summary(r: dict[str, Any]) -> None:
           f"{len(r['moves'])} moves, {r['handovers']} handovers, "
           f"{r['actions_executed']} actions, {len(r['expansions'])} expansions")
     _print_approval(r)
+    _print_verification(r)
     _print_agents(r)
     print(f"  task planning {r['task_planning_s']:.3f} s, wall {r['wall_s']:.1f} s")
     print(f"  perception: {r['perception_detections']} detections of disks and rods, error "

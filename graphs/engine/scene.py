@@ -19,7 +19,7 @@ from __future__ import annotations
 import ast
 import math
 import operator
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,6 +40,7 @@ from eaog.protocol.messages import (
     BoxShape,
     CylinderShape,
     Fact,
+    GoalCheck,
     ObjectState,
     Pose,
     Quat,
@@ -465,5 +466,62 @@ def graph_of(loaded: LoadedScene) -> Path:
     return Path(loaded.path).with_name(f"{loaded.spec.scene.task}.toml")
 
 
+def _yaw(obj: ObjectState) -> float:
+    q = obj.pose.orientation
+    return math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+
+
+def _symmetry(obj: ObjectState) -> float:
+    """The turn that leaves the object's shape as it was (rad): a square box's quarter
+    turn, a box's half turn; a cylinder any (0: heading not compared)."""
+    shape = obj.shape
+    if isinstance(shape, CylinderShape) or shape is None:
+        return 0.0
+    if isinstance(shape, BoxShape) and math.isclose(shape.half_extents.x, shape.half_extents.y,
+                                                    rel_tol=1e-6):
+        return math.pi / 2
+    return math.pi
+
+
+def goal_checks(scene: Scene, world: Sequence[ObjectState], facts: Sequence[Fact]
+                ) -> list[GoalCheck]:
+    """Every goal of the scene against one model of the world: where its objects are
+    (the KB's belief, or the robot's ground truth) and the facts that hold."""
+    where = {o.object_id: o for o in world}
+    start = {o.object_id: o for o in scene.objects}
+    holds = {(f.predicate, tuple(f.args)) for f in facts}
+    out: list[GoalCheck] = []
+    for goal in scene.goals:
+        obj = where.get(goal.object)
+        if obj is None:
+            out.append(GoalCheck(goal.object, "exists", False, detail="not in the world"))
+            continue
+        p = obj.pose.position
+        if goal.at is not None:
+            at = place_of(scene, obj, (p.x, p.y, p.z)) if obj.attached_to is None else None
+            px, py, _ = scene.places[goal.at]
+            region = scene.regions.get(goal.at)
+            error = (0.0 if region is not None and at == goal.at
+                     else 1000 * math.hypot(p.x - px, p.y - py))
+            out.append(GoalCheck(goal.object, f"at {goal.at}", at == goal.at, error,
+                                  detail=f"at {at}" if at else
+                                  f"held by {obj.attached_to}" if obj.attached_to else
+                                  "at no place"))
+        for predicate in goal.facts:
+            ok = (predicate, (goal.object,)) in holds
+            out.append(GoalCheck(goal.object, predicate, ok,
+                                  detail="" if ok else "not in the KB"))
+        if goal.restored:
+            s = start[goal.object]
+            q = s.pose.position
+            error_m = math.dist((p.x, p.y, p.z), (q.x, q.y, q.z))
+            period = _symmetry(obj)
+            turn = (abs(math.remainder(_yaw(obj) - _yaw(s), period)) if period else 0.0)
+            out.append(GoalCheck(goal.object, "restored",
+                                  error_m <= RESTORED_M and math.degrees(turn) <= RESTORED_DEG,
+                                  1000 * error_m, math.degrees(turn)))
+    return out
+
+
 __all__ = ["ExpressionError", "LoadedGraph", "LoadedScene", "Scene", "evaluate",
-           "graph_of", "instantiate", "load_scene", "scene_of", "scene_path"]
+           "goal_checks", "graph_of", "instantiate", "load_scene", "scene_of", "scene_path"]

@@ -94,6 +94,7 @@ class KnowledgeBase:
         self.relocate_agree_m = 0.003
         self._pending: dict[str, Vec3] = {}
         self.last_pending: list[str] = []
+        self.last_disputed: list[str] = []  # detected outside the gate in the last frame
         self.last_relocated: list[str] = []
         self.relocations = 0
         self.fixed_categories = frozenset(fixed_categories)
@@ -174,6 +175,7 @@ class KnowledgeBase:
         Returns the ids of the objects changed."""
         changed: list[ObjectState] = []
         self.last_rejected, self.last_pending, self.last_relocated = [], [], []
+        self.last_disputed = []
         for d in detections.detections:
             current = self._objects.get(d.object_id)
             if current is None or current.category in self.fixed_categories:
@@ -191,6 +193,7 @@ class KnowledgeBase:
                     self.perception_rejected += 1
                     self.last_rejected.append(d.object_id)
                     self.last_pending.append(d.object_id)
+                    self.last_disputed.append(d.object_id)
                     continue
                 # Two sharp frames agree: the object is elsewhere. Its support is unknown
                 # here, so it takes the detected height too.
@@ -204,6 +207,8 @@ class KnowledgeBase:
             if far or not sure:
                 self.perception_rejected += 1
                 self.last_rejected.append(d.object_id)
+                if far:
+                    self.last_disputed.append(d.object_id)
                 continue
             # A held object has no support: all of the detection is news (it is how the TMP
             # Interface learns the true grasp); a resting one keeps its support's height.

@@ -101,7 +101,8 @@ class KnowledgeBaseService:
                                   revision=self._kb.revision, accepted=accepted,
                                   rejected=list(self._kb.last_rejected),
                                   pending=list(self._kb.last_pending),
-                                  relocated=list(self._kb.last_relocated))
+                                  relocated=list(self._kb.last_relocated),
+                                  disputed=list(self._kb.last_disputed))
 
     def _publish_if_changed(self) -> None:
         if self._kb.revision != self._published:

@@ -70,18 +70,19 @@ class PerceptionService:
     def perceive(self, request: PerceiveRequest) -> PerceiveResult:
         rid = request.request_id
         try:
-            stamp, detected, gated = self._look(rid)
+            stamp, seen, gated = self._look(rid)
             if gated.pending:  # a sure detection the gate holds: the second frame decides
-                stamp, detected, again = self._look(f"{rid}/again")
+                stamp, seen, again = self._look(f"{rid}/again")
                 gated = msgspec.structs.replace(
                     again, accepted=sorted({*gated.accepted, *again.accepted}))
         except (DeadlineExceeded, ValueError) as exc:
             return PerceiveResult(request_id=rid, outcome=Outcome.FAILED, detail=str(exc))
         return PerceiveResult(request_id=rid, outcome=Outcome.SUCCEEDED, stamp=stamp,
-                              detected=detected, accepted=len(gated.accepted),
-                              rejected=len(gated.rejected), kb_revision=gated.revision)
+                              detected=len(seen), accepted=len(gated.accepted),
+                              rejected=len(gated.rejected), kb_revision=gated.revision,
+                              seen=seen, disputed=list(gated.disputed))
 
-    def _look(self, rid: str) -> tuple[Stamp, int, KbDetectResult]:
+    def _look(self, rid: str) -> tuple[Stamp, list[str], KbDetectResult]:
         image = self._node.call(keys.CAMERA, CameraRequest(f"{rid}/camera"))
         frame = image_to_frame(image)
         detections = self._perception.detect(frame, image.stamp)
@@ -92,7 +93,7 @@ class PerceptionService:
         gated = self._node.call(
             keys.KB_DETECT, Detections(detections.stamp, detections.camera, found,
                                        request_id=f"{rid}/kb"))
-        return image.stamp, len(found), gated
+        return image.stamp, sorted(d.object_id for d in found), gated
 
 
 def _offset(d: Detection, dx: float, dy: float) -> Detection:

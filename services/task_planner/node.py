@@ -7,7 +7,8 @@
   on the decision the running mission waits for (operator mode).
 - Calls: ``keys.ACTION`` (the TMP Interface) for every hyper-arc it chooses. A silent TMP
   Interface past the action deadline counts as a failed hyper-arc (``timeout``).
-  ``keys.SAFE_STOP`` when a budget runs out or an operator says stop.
+  ``keys.SAFE_STOP`` when a budget runs out or an operator says stop, ``keys.VERIFY`` when
+  the graph network reaches the task's goal (success needs that look to agree).
 - Publishes: ``keys.PLANNER_STATUS`` after every decision (mission progress),
   ``keys.MISSION_GRAPH`` as a mission starts, ``keys.PENDING_DECISION`` while a decision
   waits for an operator (again every ``REPEAT_PENDING_S``) and ``keys.DECISION_TAKEN``.
@@ -44,6 +45,7 @@ from eaog.protocol.messages import (
     DecisionAck,
     DecisionTaken,
     FailureReason,
+    GoalVerification,
     MissionGraph,
     MissionRequest,
     MissionResult,
@@ -56,6 +58,7 @@ from eaog.protocol.messages import (
     Stamp,
     TimeoutPolicy,
     Verdict,
+    VerifyRequest,
 )
 from eaog.services.persist import STATE_DIR_ENV, state_file
 from eaog.services.program import Program
@@ -261,6 +264,7 @@ class TaskPlannerService:
                                   operator=request.operator,
                                   decider=self._decider(replayed_decisions),
                                   stopper=self._stopper(request),
+                                  verifier=self._verifier(rules.graph_sha256),
                                   elapsed=lambda: (time.time_ns() - started_ns) / 1e9)
         except (FileNotFoundError, ValueError, NotApproved) as exc:
             return MissionResult(request.request_id, Outcome.REJECTED, detail=str(exc))
@@ -305,6 +309,15 @@ class TaskPlannerService:
                 return SafeStopResult(f"{request.mission}-stop", Outcome.FAILED,
                                       detail=f"the TMP Interface did not answer: {exc}")
         return stop
+
+    def _verifier(self, graph_sha256: str) -> Callable[[str], GoalVerification]:
+        def verify(request_id: str) -> GoalVerification:
+            try:
+                return self._node.call(keys.VERIFY, VerifyRequest(request_id, graph_sha256))
+            except DeadlineExceeded as exc:
+                return GoalVerification(request_id, Outcome.FAILED,
+                                        detail=f"the TMP Interface did not answer: {exc}")
+        return verify
 
     @staticmethod
     def _rules(request: MissionRequest, path: Path, approval: str) -> MissionGraph:

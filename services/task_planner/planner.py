@@ -37,6 +37,7 @@ from eaog.protocol.messages import (
     DecisionTaken,
     ExecutedAction,
     Expansion,
+    GoalVerification,
     MissionReport,
     NextRequest,
     OperatorMode,
@@ -61,6 +62,9 @@ class Feasibility(Protocol):
 Stopper = Callable[[str], SafeStopResult]
 #: Waits for an operator's verdict on a pending decision, or its timeout policy's.
 Decider = Callable[[PendingDecision], DecisionTaken]
+#: Looks at the goal once the network reached it symbolically (the TMP Interface's
+#: ``VERIFY``), given the request id; None when there is no robot (``--task-only``).
+Verifier = Callable[[str], GoalVerification]
 
 
 class _Stopped(Exception):
@@ -89,7 +93,7 @@ class TaskPlanner:
                  progress: Callable[[ActionRequest, ActionResult], None] | None = None,
                  graph_sha256: str = "", budgets: Budgets | None = None,
                  operator: OperatorMode | None = None, decider: Decider | None = None,
-                 stopper: Stopper | None = None,
+                 stopper: Stopper | None = None, verifier: Verifier | None = None,
                  elapsed: Callable[[], float] | None = None) -> None:
         if operator is not None and decider is None:
             raise ValueError("an operator mode needs a decider (who asks the operator)")
@@ -107,6 +111,7 @@ class TaskPlanner:
         self.operator = operator
         self.decider = decider
         self.stopper = stopper
+        self.verifier = verifier
         started = time.perf_counter()
         #: The mission's time so far (the node's spans restarts).
         self.elapsed = elapsed or (lambda: time.perf_counter() - started)
@@ -216,7 +221,24 @@ class TaskPlanner:
                     done = dead.setdefault(frozenset(same.items()), {})
                     done.update({a.name: augmented.index for a in augmented.graph.arcs
                                  if a.status is ArcStatus.DONE})
-        self.report.success = True
+        self._reached_goal()
+
+    def _reached_goal(self) -> None:
+        """The network reached the task's goal, symbolically: every hyper-arc succeeded on
+        the world as it was seen after it. Success only when the verifier's fresh look at
+        the scene's goals agrees (a push after the last look at an object is seen there);
+        without a verifier (no robot) the symbolic goal is the success."""
+        if self.verifier is None:
+            self.report.success = True
+            return
+        t0 = time.perf_counter()
+        verification = self.verifier(f"{self.mission}-verify")
+        self.clock.feasibility_s += time.perf_counter() - t0  # waiting, not planning
+        self._motion_planning_s += verification.motion_planning_s
+        self.report.verification = verification
+        self.report.success = verification.outcome is Outcome.SUCCEEDED
+        if not self.report.success:
+            self.report.message = verification.describe()
 
     def _next_stage(self, domain: StagedDomain, state: Any, stage: Any, dead_ends: bool
                     ) -> Callable[[], tuple[int, AndOrGraph] | None]:
@@ -285,7 +307,7 @@ class TaskPlanner:
             augmented = self._add_graph(instance, {}, holds, reason)
             self.clock.expansion_s += time.perf_counter() - t0
             if self._solve(augmented):
-                self.report.success = True
+                self._reached_goal()
                 return
             holds = augmented.graph.holding()
             reason = self._failure_reason(augmented)

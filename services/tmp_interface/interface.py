@@ -33,7 +33,7 @@ from typing import Protocol
 import msgspec
 import numpy as np
 
-from eaog.graphs.scene import Scene
+from eaog.graphs.scene import Scene, goal_checks
 from eaog.protocol.messages import (
     MAX_NEXT,
     Action,
@@ -48,6 +48,8 @@ from eaog.protocol.messages import (
     ExecuteRequest,
     Fact,
     FailureReason,
+    GoalCheck,
+    GoalVerification,
     GripperCommand,
     JointGoal,
     KbSnapshot,
@@ -56,12 +58,14 @@ from eaog.protocol.messages import (
     NextRequest,
     ObjectState,
     Outcome,
+    PerceiveResult,
     PlanRequest,
     PlanResult,
     RobotState,
     SafeStopRequest,
     SafeStopResult,
     Trajectory,
+    VerifyRequest,
 )
 from eaog.services.failure import Refused
 from eaog.services.pr2.grasp import compose, grip_width, invert
@@ -77,7 +81,12 @@ from eaog.services.tmp_interface import PlanAhead
 from eaog.services.tmp_interface.reach import Reach
 from eaog.services.tmp_interface.skills import Skill
 from eaog.services.tmp_interface.skills.devices import DeviceSkill
-from eaog.services.tmp_interface.skills.navigate import BASE, NavigateSkill
+from eaog.services.tmp_interface.skills.navigate import (
+    BASE,
+    NavigateSkill,
+    seen_from,
+    stands_in,
+)
 from eaog.services.tmp_interface.skills.objects import ObjectSkill
 from eaog.services.tmp_interface.skills.rings import RingSkill
 from eaog.services.tmp_interface.state import DeviceStep, Held, Motion, PlanState, Step
@@ -175,8 +184,10 @@ class TmpInterface:
     def __init__(self, kb: KnowledgeBase, planners: Mapping[str, MotionPlanning], robot: Robot,
                  config: TmpConfig | None = None, *, layout: HanoiLayout | None = None,
                  scene: Scene | None = None, devices: Devices | None = None,
-                 after_execution: Callable[[], None] | None = None) -> None:
+                 after_execution: Callable[[], PerceiveResult | None] | None = None
+                 ) -> None:
         self.kb = kb
+        self.scene = scene
         self.planners = dict(planners)
         self.robot = robot
         self.devices = devices
@@ -210,6 +221,7 @@ class TmpInterface:
         self.stopped_after_effect = 0  # hyper-arcs done though a retreat after them stopped
         self.navigations = 0
         self.device_cycles = 0
+        self.last_look: PerceiveResult | None = None  # what perception saw last
 
     def close(self) -> None:
         self._join_next(None, None)
@@ -340,6 +352,110 @@ class TmpInterface:
         return SafeStopResult(request.request_id,
                               Outcome.SUCCEEDED if not stayed else Outcome.FAILED, held,
                               retreated, stayed)
+
+    def verify(self, request: VerifyRequest) -> GoalVerification:
+        """The graph reached its goal, but symbolically: every action succeeded as the KB
+        saw the world after it, and the world may have changed since the last look at an
+        object (pushed by someone, after the robot left its area). So each area whose
+        places the scene's goals name is looked at once more: from where the base stands
+        if it is there, else after a drive there (a planned, collision-checked navigate,
+        the only motion this makes: nothing is touched). Then every goal is checked on
+        the belief those looks leave (``goal_checks``: where objects are, within the
+        tolerances a run's report uses on ground truth, and the KB's facts).
+
+        A drive outside every hyper-arc, like the safe stop's retreat: the scene's areas
+        are where the approved graph's own navigate actions go, and looking is not
+        acting."""
+        scene = self.scene
+        if scene is None or not scene.goals:
+            return GoalVerification(request.request_id, Outcome.SUCCEEDED,
+                                    detail="the scene names no goals to look at")
+        self._join_next(None, None)
+        if self._ahead is not None:
+            self._ahead.drop()
+        areas: list[str] = []
+        for goal in scene.goals:
+            area = seen_from(scene, goal.at) if goal.at is not None else None
+            if area is not None and area not in areas:
+                areas.append(area)
+        snapshot = self.kb.snapshot()
+        joints = dict(zip(snapshot.robot.joint_names, snapshot.robot.joint_positions,
+                          strict=True))
+        here = [joints.get(n, 0.0) for n in BASE_JOINTS]
+        areas.sort(key=lambda a: not stands_in(scene.areas[a], here))  # where it is, first
+        looked: list[str] = []
+        seen: dict[str, bool] = {}  # object -> seen where the KB holds it (the last look)
+        planning_s = 0.0
+        drives = BASE in self.planners
+
+        def saw(where: str) -> None:
+            looked.append(where)
+            look = self.last_look
+            if look is None or look.outcome is not Outcome.SUCCEEDED:
+                return
+            for oid in look.seen:
+                seen[oid] = oid not in look.disputed
+
+        if not areas:  # no areas to drive to: what it sees from where it stands
+            self._look()
+            saw("")
+        for k, area in enumerate(areas):
+            if stands_in(scene.areas[area], here):
+                self._look()
+                saw(area)
+                continue
+            if not drives:
+                continue  # no base to move: checked on the last look at it
+            there = ",".join(g.object for g in scene.goals
+                             if g.at is not None and seen_from(scene, g.at) == area)
+            drive = ActionRequest(f"{request.request_id}/look{k}", -1, f"look at {area}",
+                                  [Action(ActionKind.NAVIGATE, BASE,
+                                          {"to": area, "look_at": there})],
+                                  graph_sha256=request.graph_sha256)
+            self.last_look = None
+            result = self.attempt(drive)  # executes, records, then perception looks
+            planning_s += result.motion_planning_s
+            if result.outcome is not Outcome.SUCCEEDED:
+                return GoalVerification(
+                    request.request_id, Outcome.FAILED, looked_from=looked,
+                    motion_planning_s=planning_s,
+                    detail=f"could not drive to {area} to look ({result.reason.value}: "
+                           f"{result.detail})")
+            saw(area)
+            measured = self.robot.measured_state()
+            joints = dict(zip(measured.joint_names, measured.joint_positions, strict=True))
+            here = [joints.get(n, v) for n, v in zip(BASE_JOINTS, here, strict=True)]
+        snapshot = self.kb.snapshot()
+        checks = [self._as_seen(c, seen, bool(looked)) for c in
+                  goal_checks(scene, snapshot.objects, snapshot.facts)]
+        unseen = [a for a in areas if a not in looked]
+        return GoalVerification(
+            request.request_id,
+            Outcome.SUCCEEDED if all(c.ok for c in checks) else Outcome.FAILED, checks,
+            looked, snapshot.revision, planning_s,
+            detail=f"not looked at again (no base to drive): {', '.join(unseen)}"
+            if unseen else "")
+
+    @staticmethod
+    def _as_seen(check: GoalCheck, seen: Mapping[str, bool], looked: bool) -> GoalCheck:
+        """A pose check holds on the belief only if the last look that saw the object saw
+        it where the KB holds it: one seen outside the KB's gate (a push the KB does not
+        take in on one frame) is in doubt, and so is the goal. Facts are the KB's own."""
+        if not check.ok or not looked or not (check.check == "restored"
+                                             or check.check.startswith("at ")):
+            return check
+        if check.object not in seen:
+            return msgspec.structs.replace(check, ok=False,
+                                           detail="not seen by the looks at the goal")
+        if not seen[check.object]:
+            return msgspec.structs.replace(
+                check, ok=False, detail="seen outside the KB's gate: not where it is believed")
+        return check
+
+    def _look(self) -> None:
+        """Let perception look (``after_execution``); what it saw is kept for ``verify``."""
+        if self.after_execution is not None:
+            self.last_look = self.after_execution()
 
     def _back_off(self, request_id: str, motion: Motion) -> None:
         """After the robot stopped short of a collision, retreat the way it came (through
@@ -692,8 +808,8 @@ class TmpInterface:
                                 source="tmp_interface", remove_facts=old, add_facts=new,
                                 objects=objects, robot=measured))
         self._world = world.copy()
-        if look and self.after_execution is not None:
-            self.after_execution()
+        if look:
+            self._look()
 
 
 class _PlanAhead:

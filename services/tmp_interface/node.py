@@ -1,7 +1,8 @@
 """The TMP Interface service: :class:`TmpInterface` served over a Node.
 
 - Serves: ``keys.ACTION`` (``ActionRequest`` -> ``ActionResult``): ground, plan and execute
-  one hyper-arc; ``keys.SAFE_STOP``: stop between hyper-arcs, arms to their safe pose.
+  one hyper-arc; ``keys.SAFE_STOP``: stop between hyper-arcs, arms to their safe pose;
+  ``keys.VERIFY``: at the goal, look at every goal of the scene again and check it.
 - Calls: ``keys.KB_QUERY``/``keys.KB_UPDATE`` (the world model), ``keys.PLAN`` of the
   motion planner of each arm and base agent of the task's graph, ``keys.EXECUTE`` and
   ``keys.ROBOT_STATE`` (robot), ``keys.DEVICE`` of each device agent, ``keys.PERCEIVE``
@@ -39,6 +40,7 @@ from eaog.protocol.messages import (
     ExecuteAck,
     ExecuteRequest,
     FailureReason,
+    GoalVerification,
     JointStates,
     KbQuery,
     KbSnapshot,
@@ -46,12 +48,14 @@ from eaog.protocol.messages import (
     KbUpdateResult,
     Outcome,
     PerceiveRequest,
+    PerceiveResult,
     PlanRequest,
     PlanResult,
     RobotState,
     RobotStateQuery,
     SafeStopRequest,
     SafeStopResult,
+    VerifyRequest,
 )
 from eaog.services.pr2.scene import PR2Task, rod_layout
 from eaog.services.program import Program
@@ -163,8 +167,8 @@ class Look:
     def __init__(self, node: Node, ids: _Ids) -> None:
         self._node, self._ids = node, ids
 
-    def __call__(self) -> None:
-        self._node.call(keys.PERCEIVE, PerceiveRequest(self._ids("look")))
+    def __call__(self) -> PerceiveResult:
+        return self._node.call(keys.PERCEIVE, PerceiveRequest(self._ids("look")))
 
 
 class TmpInterfaceService:
@@ -188,6 +192,14 @@ class TmpInterfaceService:
                 return self.tmpi.safe_stop(request)
             except DeadlineExceeded as exc:
                 return SafeStopResult(request.request_id, Outcome.FAILED, detail=str(exc))
+
+    def verify(self, request: VerifyRequest) -> GoalVerification:
+        with self._one_at_a_time:
+            try:
+                return self.tmpi.verify(request)
+            except DeadlineExceeded as exc:
+                return GoalVerification(request.request_id, Outcome.FAILED,
+                                        detail=f"a peer did not answer: {exc}")
 
     def _attempt(self, request: ActionRequest) -> ActionResult:
         if self.rules is not None:
@@ -226,6 +238,7 @@ def run(config: TmpNodeConfig, transport: TransportConfig, stop: threading.Event
             service = TmpInterfaceService(tmpi, rules)
             node.serve(keys.ACTION, service.attempt)
             node.serve(keys.SAFE_STOP, service.safe_stop)
+            node.serve(keys.VERIFY, service.verify)
             node.declare_alive(SERVICE, parameters={**task.params, "seed": config.tmp.seed})
             if ready is not None:
                 ready(service)

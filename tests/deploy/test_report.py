@@ -8,9 +8,8 @@ import math
 import msgspec
 import pytest
 
-from eaog.deploy.report import FinalCheck, final_checks
-from eaog.graphs.scene import scene_of
-from eaog.protocol.messages import Fact, ObjectState, Pose, Quat, Vec3
+from eaog.graphs.scene import goal_checks, scene_of
+from eaog.protocol.messages import Fact, GoalCheck, ObjectState, Pose, Quat, Vec3
 
 SCENE = scene_of("habitat", {"samples": 1, "glassware": 1})
 
@@ -23,8 +22,8 @@ def moved(obj: ObjectState, dx: float = 0.0, dy: float = 0.0, z: float | None = 
         Quat(0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))))
 
 
-def checks(truth: list[ObjectState], facts: list[Fact]) -> dict[tuple[str, str], FinalCheck]:
-    return {(c.object, c.check): c for c in final_checks(SCENE, truth, facts)}
+def checks(truth: list[ObjectState], facts: list[Fact]) -> dict[tuple[str, str], GoalCheck]:
+    return {(c.object, c.check): c for c in goal_checks(SCENE, truth, facts)}
 
 
 def test_the_start_is_not_the_goal_but_the_container_is_home() -> None:
@@ -45,7 +44,7 @@ def test_every_goal_met() -> None:
                            bench[1] - obj.pose.position.y + dy, z=bench[2] + obj.size.z / 2))
     facts = [Fact("sterilised", ["sample1"]), Fact("incubated", ["sample1"]),
              Fact("sterilised", ["glass1"])]
-    assert all(c.ok for c in final_checks(SCENE, truth, facts))
+    assert all(c.ok for c in goal_checks(SCENE, truth, facts))
 
 
 @pytest.mark.parametrize(("dx", "yaw_deg", "ok"), [

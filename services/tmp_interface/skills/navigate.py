@@ -7,7 +7,9 @@ target (the object to pick, the place to put it) nearest to where that arm reach
 ``SWEET_SPOT`` in the base's frame. The loop plans the actions after the drive from each
 pose in turn, so a pose from which the pick that follows is infeasible is replaced by the
 next; nothing is hand-placed per object. With no arm action to serve, the pose nearest to
-where the base stands comes first (the current one if it is already in the area).
+where the base stands comes first (the current one if it is already in the area). A drive
+to look (the TMP Interface's verification at the goal: ``look_at`` = object ids, comma
+separated) puts those objects at the head camera's ``LOOK_SPOT`` instead.
 
 Before a drive, an arm that holds nothing is tucked (``HOME``), as mobile manipulators
 drive, and an arm that holds something brings it close to the body (``CARRY``, the object
@@ -20,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from eaog.graphs.scene import Scene
+from eaog.graphs.scene import Area, Scene
 from eaog.protocol.messages import Action, ActionKind, Fact, FailureReason, ObjectState
 from eaog.services.failure import Refused
 from eaog.services.pr2.model import ARM_AGENTS, HOME
@@ -31,6 +33,10 @@ from eaog.services.tmp_interface.state import Motion, PlanState, Step
 BASE = "base"
 #: Where each arm reaches best, in the base's frame (m): ahead of the base, on its side.
 SWEET_SPOT = {"right_arm": (0.60, -0.15), "left_arm": (0.60, 0.15)}
+#: Where the head camera sees best (``look_at``), in the base's frame (m): ahead, centred,
+#: at the arms' working distance.
+HEAD = "head"
+LOOK_SPOT = (0.65, 0.0)
 #: Grid step over an area's region (m), and how far apart the poses tried are (m).
 GRID_M = 0.05
 APART_M = 0.10
@@ -65,15 +71,16 @@ class NavigateSkill:
             raise Refused(FailureReason.UNKNOWN_OBJECT,
                           f"no area {to!r} in the scene ({', '.join(sorted(self.scene.areas))})")
         targets = self._targets(after, state)
+        for oid in filter(None, action.params.get("look_at", "").split(",")):
+            if oid in state.poses:  # a drive to look: those objects centred before the head
+                targets.append((HEAD, state.poses[oid][0][:2]))
         x0, x1, y0, y1 = area.region
         nx, ny = max(1, round((x1 - x0) / GRID_M)), max(1, round((y1 - y0) / GRID_M))
         grid = [(x0 + (x1 - x0) * i / nx, y0 + (y1 - y0) * j / ny)
                 for i in range(nx + 1) for j in range(ny + 1)]
         here = (state.base[0], state.base[1])
         facing = area.facing
-        in_area = (x0 <= here[0] <= x1 and y0 <= here[1] <= y1
-                   and abs(math.remainder(state.base[2] - facing, 2 * math.pi)) < THERE_RAD)
-        if in_area:
+        if stands_in(area, state.base):
             grid.append(here)
 
         def cost(xy: tuple[float, float]) -> tuple[float, float]:
@@ -154,5 +161,25 @@ class NavigateSkill:
         dx, dy = target[0] - xy[0], target[1] - xy[1]
         ahead = dx * math.cos(facing) + dy * math.sin(facing)
         left = -dx * math.sin(facing) + dy * math.cos(facing)
-        sx, sy = SWEET_SPOT[arm]
+        sx, sy = LOOK_SPOT if arm == HEAD else SWEET_SPOT[arm]
         return (ahead - sx) ** 2 + (left - sy) ** 2
+
+
+def stands_in(area: Area, base: Sequence[float]) -> bool:
+    """The base (x, y, yaw) is in the area's region, facing its way."""
+    x0, x1, y0, y1 = area.region
+    return (x0 <= base[0] <= x1 and y0 <= base[1] <= y1
+            and abs(math.remainder(base[2] - area.facing, 2 * math.pi)) < THERE_RAD)
+
+
+def seen_from(scene: Scene, place: str) -> str | None:
+    """The area from which the base sees (and the arms work) a place: the one whose
+    region's centre is nearest to it (None: the scene has no areas)."""
+    if not scene.areas:
+        return None
+    px, py, _ = scene.places[place]
+
+    def distance(name: str) -> float:
+        x0, x1, y0, y1 = scene.areas[name].region
+        return math.hypot((x0 + x1) / 2 - px, (y0 + y1) / 2 - py)
+    return min(sorted(scene.areas), key=distance)
