@@ -12,6 +12,8 @@ probability of each grasp slipping, ``noise`` sigma in millimetres. Missions run
 Per level: the success rate (the Task Planner's success and the ground truth right), the
 missions that said they failed, and the *wrong final states*: success claimed on a ground
 truth that is not the goal. That figure must be 0: a mission ends right or says it did not.
+Of those that said they failed, the *goal not verified* reached the graph's goal but the
+look at the goal refused it (a push after the last look at an object).
 Beside them the cost of recovery: expansions, alternatives, extra actions and extra
 mission time against the same seed undisturbed (medians over the seeds).
 """
@@ -30,6 +32,7 @@ import msgspec
 
 from eaog.deploy import pictures
 from eaog.graphs.task import load_task
+from eaog.protocol.messages import Outcome
 from eaog.services.pr2.scene import FIXTURES
 from eaog.services.robot.disturb import (
     Disturbance,
@@ -100,6 +103,8 @@ def _mission(task: str, params: dict[str, int], seed: int,
     data = msgspec.to_builtins(run)
     return {
         "seed": seed, "claimed": run.success, "truth_ok": run.final_state_ok,
+        "not_verified": run.verification is not None
+        and run.verification.outcome is not Outcome.SUCCEEDED,
         "ok": run.success and run.final_state_ok, "actions": run.actions_executed,
         "expansions": len(run.expansions), "alternatives": len(run.alternatives),
         "mission_s": run.mission_s, "wall_s": run.wall_s, "looks": run.looks,
@@ -124,6 +129,7 @@ def _row(level: float | None, runs: list[dict[str, Any]],
         "level": level, "runs": len(runs), "succeeded": sum(r["ok"] for r in runs),
         "success_rate": sum(r["ok"] for r in runs) / len(runs) if runs else float("nan"),
         "said_failed": sum(not r["claimed"] and "error" not in r for r in runs),
+        "not_verified": sum(bool(r.get("not_verified")) for r in runs),
         "wrong_final_states": sum(r["claimed"] and not r["ok"] for r in runs),
         "errors": sum("error" in r for r in runs),
         "applied": sum(bool(r.get("applied")) for r in done),
@@ -142,16 +148,17 @@ def _row(level: float | None, runs: list[dict[str, Any]],
     }
 
 
-HEADER: Final = ("| level | runs ok (rate) | said failed | wrong final states | disturbance "
-                 "applied | KB relocations | expansions median (mean) | alternatives median | "
-                 "extra actions median (mean) | mission [s] median | extra mission [s] median |"
-                 " errors |")
+HEADER: Final = ("| level | runs ok (rate) | said failed (goal not verified) | wrong final "
+                 "states | disturbance applied | KB relocations | expansions median (mean) | "
+                 "alternatives median | extra actions median (mean) | mission [s] median | "
+                 "extra mission [s] median | errors |")
 
 
 def _line(row: dict[str, Any]) -> str:
     level = "none" if row["level"] is None else f"{row['level']:g}"
     return (f"| {level} | {row['succeeded']}/{row['runs']} ({row['success_rate']:.0%}) | "
-            f"{row['said_failed']} | {row['wrong_final_states']} | {row['applied']} | "
+            f"{row['said_failed']} ({row['not_verified']}) | {row['wrong_final_states']} | "
+            f"{row['applied']} | "
             f"{row['relocated']} | {row['expansions_median']:g} ({row['expansions_mean']:.2f}) | "
             f"{row['alternatives_median']:g} | {row['extra_actions_median']:g} "
             f"({row['extra_actions_mean']:.1f}) | {row['mission_s_median']:.2f} | "
@@ -175,7 +182,8 @@ def robustness(task: str, params: dict[str, int], kind: str, levels: list[float]
             f"level, in process (the profile's services composed), {pictures.machine()}. "
             f"Level = {UNITS[kind]}; the first row is the same seeds undisturbed, the "
             "reference of the extra figures. ok = the Task Planner's success and the ground "
-            "truth right; said failed = missions that reported failure; wrong final states = "
+            "truth right; said failed = missions that reported failure (in brackets: those "
+            "whose look at the goal refused the graph's success); wrong final states = "
             "success claimed on a wrong ground truth (must be 0); disturbance applied = "
             "missions in which the simulator (or perception, for noise: every detection) "
             "applied it; KB relocations = objects the KB moved past its gate on two agreeing "

@@ -177,21 +177,25 @@ AT_POINT_M = 0.03
 REST_M = 0.015
 
 
+def stands_at(scene: Scene, place: str, obj: ObjectState,
+              position: tuple[float, float, float]) -> bool:
+    """An upright object whose centre is at ``position`` stands at ``place``."""
+    x, y, z = position
+    px, py, pz = scene.places[place]
+    if abs(z - obj.size.z / 2 - pz) > REST_M:
+        return False
+    region = scene.regions.get(place)
+    if region is not None:
+        return region[0] <= x <= region[1] and region[2] <= y <= region[3]
+    return math.hypot(x - px, y - py) <= AT_POINT_M
+
+
 def place_of(scene: Scene, obj: ObjectState, position: tuple[float, float, float]
              ) -> str | None:
-    """The place an upright object whose centre is at ``position`` stands at, if any."""
-    x, y, z = position
-    bottom = z - obj.size.z / 2
-    for place, (px, py, pz) in scene.places.items():
-        if abs(bottom - pz) > REST_M:
-            continue
-        region = scene.regions.get(place)
-        if region is not None:
-            if region[0] <= x <= region[1] and region[2] <= y <= region[3]:
-                return place
-        elif math.hypot(x - px, y - py) <= AT_POINT_M:
-            return place
-    return None
+    """The place an upright object whose centre is at ``position`` stands at, if any (the
+    first the scene lists: a rod's foot and the tower's lowest level are one spot)."""
+    return next((place for place in scene.places if stands_at(scene, place, obj, position)),
+                None)
 
 
 @dataclass(frozen=True)
@@ -498,13 +502,14 @@ def goal_checks(scene: Scene, world: Sequence[ObjectState], facts: Sequence[Fact
             continue
         p = obj.pose.position
         if goal.at is not None:
+            there = obj.attached_to is None and stands_at(scene, goal.at, obj, (p.x, p.y, p.z))
             at = place_of(scene, obj, (p.x, p.y, p.z)) if obj.attached_to is None else None
             px, py, _ = scene.places[goal.at]
             region = scene.regions.get(goal.at)
-            error = (0.0 if region is not None and at == goal.at
+            error = (0.0 if region is not None and there
                      else 1000 * math.hypot(p.x - px, p.y - py))
-            out.append(GoalCheck(goal.object, f"at {goal.at}", at == goal.at, error,
-                                  detail=f"at {at}" if at else
+            out.append(GoalCheck(goal.object, f"at {goal.at}", there, error,
+                                  detail="" if there else f"at {at}" if at else
                                   f"held by {obj.attached_to}" if obj.attached_to else
                                   "at no place"))
         for predicate in goal.facts:

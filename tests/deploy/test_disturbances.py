@@ -11,8 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from eaog.deploy.mission import StackError, run_hanoi
+from eaog.deploy.mission import StackError, run_hanoi, run_task
 from eaog.deploy.robustness import robustness
+from eaog.protocol.messages import Outcome
 from eaog.services.program import UsageError
 from eaog.services.robot.disturb import DisturbancePlan, Move, Slip
 from eaog.services.robot.node import PROGRAM as ROBOT
@@ -55,6 +56,27 @@ def test_a_grasp_that_slips_fails_its_hyper_arc_and_the_mission_ends_right_or_sa
         assert result.message  # it says why
 
 
+def test_a_container_pushed_after_its_last_look_is_seen_at_the_goal_and_the_mission_fails(
+        ) -> None:
+    """Container 2 is pushed 2 cm after the mission's last look at it (it stands restored
+    at the workbench; the robot is at the experiment bench): every hyper-arc succeeds, so
+    the graph's goal is reached symbolically. The look at the goal drives back to the
+    workbench, sees the container off its place twice, and the mission says it failed,
+    naming the goal; never a success claimed on a world no one looked at."""
+    plan = DisturbancePlan(17, [Move("container2", 0.0128, 0.0154, after=16)])
+    result = run_task("habitat", {}, seed=17, in_process=True, progress=None, disturb=plan)
+    assert [(d.kind, d.object) for d in result.disturbances] == [("move", "container2")]
+    truth = {(c.object, c.check): c for c in result.checks}
+    assert not truth[("container2", "restored")].ok  # the push did undo the goal
+    assert result.verification is not None
+    assert result.verification.outcome is Outcome.FAILED
+    assert result.verification.looked_from == ["experiment_bench", "workbench"]
+    failed = [(c.object, c.check) for c in result.verification.failed()]
+    assert failed == [("container2", "restored")]
+    assert not result.success and result.relocated >= 1  # seen, and taken in, at the look
+    assert result.message.startswith("goal not verified: container2 restored (")
+
+
 def test_a_plan_naming_an_unknown_object_is_refused_before_anything_runs(tmp_path: Path
                                                                          ) -> None:
     plan = DisturbancePlan(0, [Move("disk7", 0.01, 0.0)])
@@ -84,9 +106,9 @@ def test_the_robustness_bench_reports_every_level(tmp_path: Path) -> None:
     assert data["kind"] == "move" and data["seeds"] == [0] and data["mode"] == "in-process"
     reference, level = data["rows"]
     assert reference["level"] is None and level["level"] == 0.01
-    for key in ("success_rate", "wrong_final_states", "said_failed", "expansions_median",
-                "extra_actions_median", "mission_s_median", "extra_mission_s_median",
-                "relocated", "applied", "errors"):
+    for key in ("success_rate", "wrong_final_states", "said_failed", "not_verified",
+                "expansions_median", "extra_actions_median", "mission_s_median",
+                "extra_mission_s_median", "relocated", "applied", "errors"):
         assert key in level, key
     assert level["wrong_final_states"] == 0 and level["errors"] == 0
     run = level["runs_detail"][0]

@@ -61,6 +61,14 @@ def test_habitat_with_one_sample_and_one_glass_on_the_stack(tmp_path: Path) -> N
     assert r["paper"]["total_s"] == 505.0
     assert r["messages"]["sent"] == r["messages"]["recorded"]
     assert "SUCCESS" in done.stdout and "restored" in done.stdout
+    # Its success rests on a last look at every goal: at the experiment bench where the
+    # mission ends, and at the workbench where the container stands, after a drive back.
+    look = r["verification"]
+    assert look["outcome"] == "succeeded" and look["looked_from"] == ["experiment_bench",
+                                                                      "workbench"]
+    assert {(c["object"], c["check"]) for c in look["checks"]} == set(checks)
+    assert all(c["ok"] for c in look["checks"]) and look["motion_planning_s"] > 0
+    assert "goal verified" in done.stdout
 
 
 def test_a_task_of_a_graph_and_a_scene_alone_runs(tmp_path: Path) -> None:

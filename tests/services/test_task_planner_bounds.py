@@ -18,6 +18,8 @@ from eaog.protocol.messages import (
     Budgets,
     DecisionKind,
     DecisionTaken,
+    GoalCheck,
+    GoalVerification,
     OperatorMode,
     Outcome,
     PendingDecision,
@@ -244,3 +246,47 @@ def test_an_operator_mode_needs_someone_to_ask() -> None:
         msgspec.convert({"timeout_s": 0, "on_timeout": "continue"}, OperatorMode)
     assert msgspec.convert({"on_timeout": "continue"}, OperatorMode).on_timeout is (
         TimeoutPolicy.CONTINUE)
+
+
+# --- the look at the goal -------------------------------------------------------------------
+
+
+def _verification(ok: bool) -> GoalVerification:
+    checks = [GoalCheck("disk1", "at rodC", True, 0.4),
+              GoalCheck("disk2", "at rodC", ok, 0.3 if ok else 18.2,
+                        detail="" if ok else "seen outside the KB's gate")]
+    return GoalVerification("m-verify", Outcome.SUCCEEDED if ok else Outcome.FAILED, checks,
+                            ["", "workbench"], kb_revision=42)
+
+
+@pytest.mark.parametrize("ok", [True, False])
+def test_success_at_the_goal_needs_the_verifiers_look_to_agree(ok: bool) -> None:
+    """The network reaches its goal symbolically; the verifier is asked once, after the
+    last hyper-arc, and a goal it cannot confirm turns the success into a failure that
+    names the goal, instead of a success claimed on a world no one looked at."""
+    feasibility = Asked()
+    asked: list[tuple[str, int]] = []
+
+    def verifier(request_id: str) -> GoalVerification:
+        asked.append((request_id, len(feasibility.requests)))
+        return _verification(ok)
+
+    report = TaskPlanner(HANOI, feasibility, {"disks": 2}, mission="m",
+                         verifier=verifier).run()
+    assert asked == [("m-verify", 6)]  # once, after the last of six hyper-arcs
+    assert report.actions_executed == 6 and report.verification == _verification(ok)
+    assert report.success is ok
+    if ok:
+        assert report.message == ""
+    else:
+        assert report.message == ("goal not verified: disk2 at rodC (18.2 mm): seen outside "
+                                  "the KB's gate (looked from where it stood, workbench)")
+
+
+def test_a_mission_that_does_not_reach_its_goal_is_not_verified() -> None:
+    asked: list[str] = []
+    report = TaskPlanner(HANOI, Asked(), {"disks": 2}, budgets=Budgets(actions=1),
+                         stopper=Stops(), verifier=lambda r: asked.append(r) or _verification(
+                             True)).run()
+    assert report.stopped is not None and not report.success
+    assert asked == [] and report.verification is None

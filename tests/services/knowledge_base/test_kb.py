@@ -142,3 +142,20 @@ def test_an_object_seen_elsewhere_on_two_agreeing_frames_is_moved_there() -> Non
     assert kb.last_relocated == ["disk1"] and kb.relocations == 1
     moved = kb.object("disk1").pose.position
     assert (moved.x, moved.y, moved.z) == (at.x + 0.031, at.y + 0.012, 0.9)  # height too
+
+
+def test_a_detection_outside_the_gate_disputes_the_belief_sure_or_not() -> None:
+    """What the goal's verification reads: an object seen outside the gate is in doubt,
+    whether the detection was sharp (pending), merely sure, or not sure at all; one seen
+    within the gate, even unsure, is not; nor is one the KB just moved there."""
+    kb = _kb()
+    at = kb.object("disk1").pose.position
+    for sigma in (0.002, 0.004, 0.02):
+        kb.apply_detections(_seen(at.x + 0.03, at.y, sigma=sigma))
+        assert kb.last_disputed == ["disk1"], sigma
+        kb.apply_detections(_seen(at.x, at.y, frame=9))  # seen home again: clears pending
+    kb.apply_detections(_seen(at.x + 0.004, at.y, sigma=0.02, frame=10))  # near, unsure
+    assert kb.last_rejected == ["disk1"] and kb.last_disputed == []
+    kb.apply_detections(_seen(at.x + 0.03, at.y, frame=11))
+    kb.apply_detections(_seen(at.x + 0.03, at.y, frame=12))  # two agreeing sharp frames
+    assert kb.last_relocated == ["disk1"] and kb.last_disputed == []
