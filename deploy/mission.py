@@ -24,6 +24,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -584,6 +585,7 @@ def _account(node: Node, names: Sequence[str], ids: str, foreign: int = 0,
     run), or earlier runs were on another host. No account without a recorder (an
     in-process run that records nothing)."""
     by_service: dict[str, int] = {}
+    by_key: Counter[str] = Counter()
     services: list[ServiceProcess] = []
     for name in names:
         if name == RECORDER or (name in optional and not _alive(node, name)):
@@ -593,10 +595,13 @@ def _account(node: Node, names: Sequence[str], ids: str, foreign: int = 0,
         except DeadlineExceeded:
             continue  # gone: not in the list, its messages not in ``sent``
         by_service[name] = stats.sent
+        by_key.update(stats.sent_by_key)
         services.append(ServiceProcess(name, stats.pid, stats.sent))
     if RECORDER not in names:
         return None, services, None
     by_service["eaog-run"] = sum(node.counters().sent.values()) + 1  # + the fence request
+    by_key.update(node.counters().sent)
+    by_key[keys.STATS.requests.key(service="recorder")] += 1
     if other_tools:
         by_service["other operator tools"] = other_tools
     fence = StatsRequest(f"{ids}/stats-recorder",
@@ -609,9 +614,15 @@ def _account(node: Node, names: Sequence[str], ids: str, foreign: int = 0,
         return MessageAccount(sent=sum(by_service.values()), recorded=0,
                               by_service=by_service), services, None
     by_service["recorder"] = recorder.sent
+    by_key.update(recorder.sent_by_key)
     services.insert(0, ServiceProcess("recorder", recorder.pid, recorder.sent))
     account = MessageAccount(sent=sum(by_service.values()), recorded=recorder.recorded or 0,
                              by_service=by_service)
+    if account.sent != account.recorded:
+        recorded = recorder.recorded_by_key
+        account.differing = {key: [by_key[key], recorded.get(key, 0)]
+                             for key in sorted(set(by_key) | set(recorded))
+                             if by_key[key] != recorded.get(key, 0)}
     return account, services, recorder.detail or None
 
 

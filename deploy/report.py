@@ -55,6 +55,10 @@ class MessageAccount(msgspec.Struct):
     sent: int
     recorded: int
     by_service: dict[str, int]
+    #: When the two differ: the keys whose counts differ, key -> [sent, recorded] (what the
+    #: services sent on each, by their own counts, against the recorder's; tools that give
+    #: no count per key, and a restarted service's earlier processes, are not in it).
+    differing: dict[str, list[int]] = {}
 
 
 class HanoiRun(msgspec.Struct):

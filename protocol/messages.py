@@ -680,6 +680,14 @@ class GoalCheck(msgspec.Struct, frozen=True):
     detail: str = ""
 
 
+def _described(check: GoalCheck) -> str:
+    """``container2 restored (19.9 mm, 7.0 deg): detail``."""
+    errors = [f"{v:.1f} {unit}" for v, unit in ((check.error_mm, "mm"), (check.error_deg, "deg"))
+              if v is not None and (unit == "mm" or v >= 0.05)]
+    return (f"{check.object} {check.check}" + (f" ({', '.join(errors)})" if errors else "")
+            + (f": {check.detail}" if check.detail else ""))
+
+
 class VerifyRequest(msgspec.Struct, frozen=True, tag="verify_request"):
     """The graph reached its goal, symbolically: look at every goal of the scene once more
     and check it on what perception then makes of the world."""
@@ -702,6 +710,7 @@ class GoalVerification(msgspec.Struct, frozen=True, tag="goal_verification"):
     kb_revision: int = 0
     motion_planning_s: float = 0.0
     detail: str = ""
+    wall_s: float = 0.0  # the drives and looks, as the TMP Interface timed them
 
     def failed(self) -> list[GoalCheck]:
         return [c for c in self.checks if not c.ok]
@@ -711,11 +720,7 @@ class GoalVerification(msgspec.Struct, frozen=True, tag="goal_verification"):
         where = ", ".join(a or "where it stood" for a in self.looked_from) or "nowhere"
         if self.outcome is Outcome.SUCCEEDED:
             return f"goal verified: {len(self.checks)} checks hold, looked from {where}"
-        wrong = "; ".join(
-            f"{c.object} {c.check}"
-            + (f" ({c.error_mm:.1f} mm" + (f", {c.error_deg:.1f} deg" if c.error_deg and c.error_deg >= 0.05 else "")
-               + ")" if c.error_mm is not None else "")
-            + (f": {c.detail}" if c.detail else "") for c in self.failed())
+        wrong = "; ".join(_described(c) for c in self.failed())
         return (f"goal not verified: {wrong or self.detail}"
                 + (f" (looked from {where})" if self.looked_from else ""))
 
@@ -952,6 +957,11 @@ class NodeStats(msgspec.Struct, frozen=True, tag="node_stats"):
     unanswerable_requests: int = 0
     backlog_drops: int = 0
     handler_errors: int = 0
+    #: ``sent`` per key, this process's alone (and the recorder's ``recorded`` per key): so
+    #: that a run whose account does not balance can say on which key a message went
+    #: missing.
+    sent_by_key: dict[str, int] = {}
+    recorded_by_key: dict[str, int] = {}
 
 
 # --- views for people: Foxglove's well-known schemas ----------------------------------------

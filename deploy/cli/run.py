@@ -301,7 +301,7 @@ def _print_verification(r: dict[str, Any]) -> None:
     if r.get("verification") is not None:
         look = msgspec.convert(r["verification"], GoalVerification)
         print(f"  {'' if look.outcome is Outcome.SUCCEEDED else 'NOT VERIFIED: '}"
-              f"{look.describe()} (KB revision {look.kb_revision})")
+              f"{look.describe()} ({look.wall_s:.1f} s, KB revision {look.kb_revision})")
 
 
 def _print_agents(r: dict[str, Any]) -> None:
@@ -327,6 +327,8 @@ def _print_stack(r: dict[str, Any]) -> None:
         verdict = "all recorded" if m["sent"] == m["recorded"] else "MISMATCH"
         print(f"  messages: {m['sent']} sent, {m['recorded']} recorded ({verdict}) -> "
               f"{r['recording']}")
+        for key, (sent, recorded) in list(m.get("differing", {}).items())[:8]:
+            print(f"    {key}: {sent} sent, {recorded} recorded")
 
 
 def print_summary(r: dict[str, Any]) -> None:

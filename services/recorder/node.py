@@ -166,7 +166,8 @@ class RecorderNode:
         return NodeStats(request_id=request.request_id, service=self.service,
                          pid=os.getpid(), sent=own, received=0,
                          recorded=self.recorded(), detail=self._path,
-                         **self._node.health())
+                         **self._node.health(), sent_by_key=dict(self._node.counters().sent),
+                         recorded_by_key=self.recorder.counts())
 
     def counts(self) -> dict[str, int]:
         """Messages recorded so far in this process's file, per key."""

@@ -366,6 +366,7 @@ class TmpInterface:
         A drive outside every hyper-arc, like the safe stop's retreat: the scene's areas
         are where the approved graph's own navigate actions go, and looking is not
         acting."""
+        started = time.perf_counter()
         scene = self.scene
         if scene is None or not scene.goals:
             return GoalVerification(request.request_id, Outcome.SUCCEEDED,
@@ -420,7 +421,7 @@ class TmpInterface:
                     request.request_id, Outcome.FAILED, looked_from=looked,
                     motion_planning_s=planning_s,
                     detail=f"could not drive to {area} to look ({result.reason.value}: "
-                           f"{result.detail})")
+                           f"{result.detail})", wall_s=time.perf_counter() - started)
             saw(area)
             measured = self.robot.measured_state()
             joints = dict(zip(measured.joint_names, measured.joint_positions, strict=True))
@@ -434,7 +435,7 @@ class TmpInterface:
             Outcome.SUCCEEDED if all(c.ok for c in checks) else Outcome.FAILED, checks,
             looked, snapshot.revision, planning_s,
             detail=f"not looked at again (no base to drive): {', '.join(unseen)}"
-            if unseen else "")
+            if unseen else "", wall_s=time.perf_counter() - started)
 
     @staticmethod
     def _as_seen(check: GoalCheck, seen: Mapping[str, bool], looked: bool) -> GoalCheck:

@@ -511,10 +511,14 @@ class Node:
             if settle is not None:
                 settle()
             counters = self.counters()
+            by_key = dict(counters.sent)
+            reply = keys.STATS.replies.key(service=service)
+            by_key[reply] = by_key.get(reply, 0) + 1  # this reply
             return m.NodeStats(request_id=request.request_id, service=service,
                                pid=os.getpid(), sent=self.sent_total() + 1,
                                received=sum(counters.received.values()), detail=detail,
-                               parameters=dict(parameters or {}), **self.health())
+                               parameters=dict(parameters or {}), **self.health(),
+                               sent_by_key=by_key)
 
         self.serve(keys.STATS, stats or own_stats, service=service)
         key = keys.ALIVE.key(service=service)

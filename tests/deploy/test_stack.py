@@ -198,7 +198,8 @@ def test_mission_on_the_stack_is_recorded_whole_and_redecided(tmp_path: Path) ->
     assert "SIGKILL" not in log and "SIGTERM" not in log and "restarting" not in log
     # Nothing lost: what the processes say they sent is what the recorder holds.
     messages = report["messages"]
-    assert messages["sent"] == messages["recorded"] > 500
+    assert messages["sent"] == messages["recorded"] > 500, messages["differing"]  # which key
+    assert messages["differing"] == {}
     assert set(messages["by_service"]) == {*STACK_SERVICES, "eaog-run"}
     # The file is whole and the report can be rebuilt from it alone.
     recording = open_recording(record)

@@ -273,6 +273,7 @@ def test_declare_alive_serves_the_nodes_stats(make_node: NodeFactory) -> None:
     assert (stats.request_id, stats.service, stats.pid) == ("s-1", "kb", os.getpid())
     assert (stats.detail, stats.parameters) == ("revision 0", {"disks": 3, "seed": 7})
     assert (stats.sent, stats.received) == (1, 1)  # the reply itself, the request
+    assert stats.sent_by_key == {"eaog/stats/kb/rep": 1}  # what ``sent`` counts, by key
     assert server.wait_counters(lambda c: c.sent == {"eaog/stats/kb/rep": 1}, WAIT_S)
 
 
