@@ -224,17 +224,22 @@ def _recorded_calls(messages: Sequence[DecodedMessage], mission: _Mission, until
     ``until_ns``) with the reply the planner used; the 1-based positions of inferred
     timeouts. A reply counts if recorded before the planner's next request (before the next
     mission, for the last request: missions with one name repeat request ids)."""
-    requests: list[tuple[ActionRequest, int]] = []
-    seen: set[str] = set()
+    first: dict[str, tuple[ActionRequest, int]] = {}
     replies: dict[str, list[tuple[ActionResult, int]]] = {}
     for message in messages:
         value = message.message
-        if (isinstance(value, ActionRequest) and value.request_id not in seen
-                and mission.start_ns <= message.publish_time_ns < until_ns):
-            seen.add(value.request_id)
-            requests.append((value, message.publish_time_ns))
+        ns = message.publish_time_ns
+        if isinstance(value, ActionRequest) and mission.start_ns <= ns < until_ns:
+            if value.request_id not in first or ns < first[value.request_id][1]:
+                first[value.request_id] = (value, ns)
         elif isinstance(value, ActionResult):
-            replies.setdefault(value.request_id, []).append((value, message.publish_time_ns))
+            replies.setdefault(value.request_id, []).append((value, ns))
+    # In the order they were sent, not recorded: a restarted recorder writes what it fetched
+    # from the publishers' histories (its predecessor's lost chunk, its own downtime) after
+    # what it received live since, so a request can come later in the file than the next.
+    requests = sorted(first.values(), key=lambda sent: sent[1])
+    for answers in replies.values():
+        answers.sort(key=lambda answer: answer[1])
     recorded = mission.result.report if mission.result is not None else None
     failures = 0  # answers other than success so far: the index into recorded alternatives
     calls: list[RecordedCall] = []

@@ -134,6 +134,28 @@ def test_retried_requests_and_replies_recorded_twice_count_once(
     assert report.decisions == report.recorded_requests == len(mission.calls)
 
 
+def test_a_request_recorded_late_is_taken_in_the_order_it_was_sent(
+        tmp_path: Path, mission: Mission) -> None:
+    """A restarted recorder writes what it fetched from the publishers' histories (its
+    predecessor's lost chunk) after what it received live since: the 4th request and its
+    reply come in the file after the 6th's, with their own publish times. Re-deciding goes
+    by when each was sent, and matches."""
+    events = list(enumerate(traffic(mission)))  # (publish order, event)
+    late = [e for e in events if e[0] in (7, 8)]  # the 4th request and its reply
+    assert late[0][1][0] is ACTION_REQ and late[1][1][0] is ACTION_REP
+    rest = [e for e in events if e[0] not in (7, 8)]
+    at = next(i for i, e in enumerate(rest) if e[0] == 12) + 1  # after the 6th's reply
+    order = rest[:at] + late + rest[at:]
+    path = tmp_path / "late.mcap"
+    with McapRecorder(path, flush_interval_s=3600.0) as recorder:
+        for logged, (sent, (channel, message)) in enumerate(order):
+            recorder.record(channel.key(), codec.encode(message), T0_NS + logged * 1_000_000,
+                            T0_NS + sent * 1_000_000)
+    report = redecide(path)
+    assert report.matches and report.complete, report.first_mismatch
+    assert report.decisions == report.recorded_requests == len(mission.calls)
+
+
 def test_an_altered_answer_is_caught_at_the_first_request_that_changes(
         tmp_path: Path, mission: Mission) -> None:
     calls = mission.calls
