@@ -91,9 +91,13 @@ class Channel(Generic[M]):
     #: request), by its liveliness name; a template over the key's fields.
     owner: str
     doc: str
-    #: Congestion control DROP instead of BLOCK: a periodic stream in which the next sample
-    #: supersedes the last. Everything else back-pressures the sender rather than lose a
-    #: sample the recorder must count.
+    #: Congestion control DROP instead of BLOCK: for a periodic stream in which the next
+    #: sample supersedes the last, and whose losses the recorder's account would then have
+    #: to forgive. None is: everything back-pressures the sender rather than lose a sample
+    #: the recorder must count. (Joint states were droppable, though they are sent once per
+    #: executed trajectory: a stack's account came up one short in about 1 run in 6 with
+    #: two stacks and their consoles at once, the missing sample always on
+    #: ``eaog/robot/joint_states``, and not recovered from the history before the count.)
     droppable: bool = False
     #: How many of its latest samples a publisher of the channel keeps for a recorder that
     #: missed them (restarted, cut off with the router, or beyond a link that was down)
@@ -280,7 +284,7 @@ CAMERA_IMAGE: Topic[m.CompressedImage] = Topic(
     "camera_image", "eaog/robot/camera/image", m.CompressedImage, owner="robot",
     doc="each camera frame's colour image (PNG), for Foxglove's Image panel", history=64)
 JOINT_STATES: Topic[m.JointStates] = Topic(
-    "joint_states", "eaog/robot/joint_states", m.JointStates, owner="robot", droppable=True,
+    "joint_states", "eaog/robot/joint_states", m.JointStates, owner="robot",
     doc="the robot's measured joint positions after every executed trajectory")
 
 # --- the Task Planner -----------------------------------------------------------------------

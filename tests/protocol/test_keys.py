@@ -81,9 +81,10 @@ def test_every_wire_type_travels_on_some_channel() -> None:
     assert "ServiceHealth" not in {t.__name__ for t in carried}
 
 
-def test_only_periodic_streams_may_be_dropped() -> None:
-    assert keys.JOINT_STATES.droppable
-    assert [c for c in keys.CHANNELS if c.droppable] == [keys.JOINT_STATES]
+def test_no_channel_may_drop_what_the_recorder_counts() -> None:
+    # Joint states come once per executed trajectory: each counts, none supersedes another.
+    assert not keys.JOINT_STATES.droppable
+    assert [c for c in keys.CHANNELS if c.droppable] == []
 
 
 def test_key_builds_and_validates() -> None:
