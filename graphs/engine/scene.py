@@ -81,13 +81,15 @@ class PlaceSpec(_Spec):
     """A named point where things are put (``at``: x, y and the height of the surface). With
     a ``size`` ([x, y], m) it is a rectangle centred there, in which objects are set down
     wherever they fit (a table top, a receptacle's floor seen through its open top); with a
-    ``capacity`` it holds at most that many objects."""
+    ``capacity`` it holds at most that many objects. Without a size, an object is at the
+    point when its centre is ``within`` that distance of it (m; default ``AT_POINT_M``)."""
 
     id: str
     at: list[Number]
     doc: str
     size: list[Number] | None = None
     capacity: int | None = None
+    within: Number | None = None
     foreach: ForEach = {}
 
 
@@ -157,6 +159,9 @@ class Scene:
     capacities: Mapping[str, int] = field(default_factory=dict)
     #: What must hold at the end (``[[goal]]``), per object.
     goals: tuple[Goal, ...] = ()
+    #: The point places with their own ``within`` (m): how near an object's centre is when
+    #: it stands there (the others: ``AT_POINT_M``).
+    within: Mapping[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -187,7 +192,7 @@ def stands_at(scene: Scene, place: str, obj: ObjectState,
     region = scene.regions.get(place)
     if region is not None:
         return region[0] <= x <= region[1] and region[2] <= y <= region[3]
-    return math.hypot(x - px, y - py) <= AT_POINT_M
+    return math.hypot(x - px, y - py) <= scene.within.get(place, AT_POINT_M)
 
 
 def place_of(scene: Scene, obj: ObjectState, position: tuple[float, float, float]
@@ -309,6 +314,7 @@ def instantiate(loaded: LoadedScene, params: Mapping[str, int]) -> Scene:
     places: dict[str, tuple[float, float, float]] = {}
     regions: dict[str, tuple[float, float, float, float]] = {}
     capacities: dict[str, int] = {}
+    within: dict[str, float] = {}
     objects: list[ObjectState] = []
     facts: list[Fact] = []
 
@@ -335,6 +341,17 @@ def instantiate(loaded: LoadedScene, params: Mapping[str, int]) -> Scene:
                                     xyz[1] - sy / 2, xyz[1] + sy / 2)
                 except (ExpressionError, KeyError, ValueError) as error:
                     errors.append(loaded.diagnostic(("place", i, "size"), _why(error)))
+            if place.within is not None:
+                try:
+                    if place.size is not None:
+                        raise ValueError("a place with a size has no 'within': an object is "
+                                         "at it when its centre is inside the rectangle")
+                    radius = _number(place.within, {**names, **_numbers(env)}, env)
+                    if not radius > 0:
+                        raise ValueError(f"'within' must be positive, got {radius}")
+                    within[pid] = radius
+                except (ExpressionError, KeyError, ValueError) as error:
+                    errors.append(loaded.diagnostic(("place", i, "within"), _why(error)))
             if place.capacity is not None:
                 if place.capacity < 1:
                     errors.append(loaded.diagnostic(("place", i, "capacity"),
@@ -383,7 +400,7 @@ def instantiate(loaded: LoadedScene, params: Mapping[str, int]) -> Scene:
         raise SpecError(errors)
     return Scene(tuple(objects), tuple(facts), places,
                  {k: v for k, v in names.items() if isinstance(v, float)}, areas, room,
-                 regions, capacities, tuple(goals))
+                 regions, capacities, tuple(goals), within)
 
 
 def _size(values: list[Number], names: Mapping[str, Any],

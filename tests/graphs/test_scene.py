@@ -9,7 +9,8 @@ import msgspec
 import pytest
 
 from eaog.graphs.check import check_file
-from eaog.graphs.scene import ExpressionError, evaluate, scene_of
+from eaog.graphs.scene import ExpressionError, evaluate, goal_checks, scene_of
+from eaog.protocol.messages import Pose, Vec3
 from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
 from tests.conftest import GRAPHS
 
@@ -188,6 +189,12 @@ def _broken_habitat(tmp_path: Path, old: str, new: str) -> list[str]:
      "device 'heater' of the graph has no place 'heater' with a size"),
     ("capacity = 2\ndoc = \"Inside the steriliser", "capacity = 0\ndoc = \"Inside the steriliser",
      "capacity = 0", 0, "capacity must be at least 1"),
+    ("capacity = 2\ndoc = \"Inside the steriliser",
+     "capacity = 2\nwithin = 0.02\ndoc = \"Inside the steriliser", "within = 0.02", 0,
+     "a place with a size has no 'within'"),
+    ('doc = "Where sample {s} lies on the workbench."',
+     'within = "-sample"\ndoc = "Where sample {s} lies on the workbench."', "within = ", 0,
+     "'within' must be positive"),
 ])
 def test_rooms_and_areas_are_checked_by_line(tmp_path: Path, old: str, new: str, needle: str,
                                              nth: int, message: str) -> None:
@@ -197,3 +204,20 @@ def test_rooms_and_areas_are_checked_by_line(tmp_path: Path, old: str, new: str,
     line = [i for i, text in enumerate(lines, 1) if needle in text][nth]
     assert any(f"habitat.scene.toml:{line}: " in p and message in p for p in problems), \
         (problems, line)
+
+
+def test_a_disk_is_at_its_tower_level_within_its_rods_2_cm() -> None:
+    """Hanoi's goal places are the tower's levels on rod C, each ``within = 0.02``: a ring
+    whose centre strays farther from the rod's axis is off the rod (the ground truth's
+    rule), though 3 cm would do for a point place without a radius of its own."""
+    scene = scene_of("hanoi", {"disks": 3})
+    assert [g.at for g in scene.goals] == ["towerC1", "towerC2", "towerC3"]
+    assert scene.within == {"towerC1": 0.02, "towerC2": 0.02, "towerC3": 0.02}
+    x, y, z = scene.places["towerC3"]
+    disk3 = next(o for o in scene.objects if o.object_id == "disk3")
+
+    def at(dx: float) -> bool:
+        moved = msgspec.structs.replace(disk3, pose=Pose(Vec3(x + dx, y, z + 0.015)))
+        (check,) = [c for c in goal_checks(scene, [moved], []) if c.object == "disk3"]
+        return check.ok
+    assert at(0.0) and at(0.019) and not at(0.025)
