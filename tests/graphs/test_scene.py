@@ -207,17 +207,21 @@ def test_rooms_and_areas_are_checked_by_line(tmp_path: Path, old: str, new: str,
 
 
 def test_a_disk_is_at_its_tower_level_within_its_rods_2_cm() -> None:
-    """Hanoi's goal places are the tower's levels on rod C, each ``within = 0.02``: a ring
-    whose centre strays farther from the rod's axis is off the rod (the ground truth's
-    rule), though 3 cm would do for a point place without a radius of its own."""
+    """Hanoi's goal places are the tower's levels on rod C, each (and each rod's foot)
+    ``within = 0.02``: a ring whose centre strays farther from the rod's axis is off the rod
+    (the ground truth's rule), though 3 cm would do for a point place without a radius of
+    its own."""
     scene = scene_of("hanoi", {"disks": 3})
     assert [g.at for g in scene.goals] == ["towerC1", "towerC2", "towerC3"]
-    assert scene.within == {"towerC1": 0.02, "towerC2": 0.02, "towerC3": 0.02}
+    assert scene.within == {p: 0.02 for p in ("rodA", "rodB", "rodC", "towerC1", "towerC2",
+                                              "towerC3")}
     x, y, z = scene.places["towerC3"]
     disk3 = next(o for o in scene.objects if o.object_id == "disk3")
 
-    def at(dx: float) -> bool:
+    def at(dx: float) -> tuple[bool, str]:
         moved = msgspec.structs.replace(disk3, pose=Pose(Vec3(x + dx, y, z + 0.015)))
         (check,) = [c for c in goal_checks(scene, [moved], []) if c.object == "disk3"]
-        return check.ok
-    assert at(0.0) and at(0.019) and not at(0.025)
+        return check.ok, check.detail
+    assert at(0.0) == at(0.019) == (True, "")
+    # Off the rod, not "at rodC" (the rod's foot is the same spot, and as near as its level).
+    assert at(0.025) == (False, "at no place")
