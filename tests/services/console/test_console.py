@@ -344,12 +344,13 @@ def test_the_console_shows_a_pending_decision_and_sends_the_verdict(
                          b"run-1/mission")
     planner.start_mission()
     planner.ask(_pending())
+    # The replies come from another node than the requests: a request may be shown, still
+    # "trying", before its reply arrives; wait for both outcomes.
     view = _until(lambda: (v := _state(console)["mission"]) and v["pending"] and v["graph"]
-                  and len(v["graphs"][0]["hyperarcs"]) == 2 and v)
+                  and [a["outcome"] for a in v["graphs"][0]["hyperarcs"]] == [
+                      "succeeded", "infeasible"] and v)
     assert view["name"] == MISSION and view["operator"]["kinds"] == ["alternative"]
     assert view["pending"][0]["proposal"] == "handover_right_to_left"
-    assert [a["outcome"] for a in view["graphs"][0]["hyperarcs"]] == ["succeeded",
-                                                                      "infeasible"]
 
 
 @pytest.mark.skipif(chromium() is None, reason="no chromium (deploy/setup.sh installs it)")
