@@ -234,7 +234,6 @@ class TaskPlanner:
         t0 = time.perf_counter()
         verification = self.verifier(f"{self.mission}-verify")
         self.clock.feasibility_s += time.perf_counter() - t0  # waiting, not planning
-        self._motion_planning_s += verification.motion_planning_s
         self.report.verification = verification
         self.report.success = verification.outcome is Outcome.SUCCEEDED
         if not self.report.success:

@@ -374,11 +374,12 @@ class TmpInterface:
         self._join_next(None, None)
         if self._ahead is not None:
             self._ahead.drop()
-        areas: list[str] = []
+        objects: dict[str, list[str]] = {}  # area -> the goal objects seen from it
         for goal in scene.goals:
             area = seen_from(scene, goal.at) if goal.at is not None else None
-            if area is not None and area not in areas:
-                areas.append(area)
+            if area is not None:
+                objects.setdefault(area, []).append(goal.object)
+        areas = list(objects)
         snapshot = self.kb.snapshot()
         joints = dict(zip(snapshot.robot.joint_names, snapshot.robot.joint_positions,
                           strict=True))
@@ -407,11 +408,9 @@ class TmpInterface:
                 continue
             if not drives:
                 continue  # no base to move: checked on the last look at it
-            there = ",".join(g.object for g in scene.goals
-                             if g.at is not None and seen_from(scene, g.at) == area)
             drive = ActionRequest(f"{request.request_id}/look{k}", -1, f"look at {area}",
                                   [Action(ActionKind.NAVIGATE, BASE,
-                                          {"to": area, "look_at": there})],
+                                          {"to": area, "look_at": ",".join(objects[area])})],
                                   graph_sha256=request.graph_sha256)
             self.last_look = None
             result = self.attempt(drive)  # executes, records, then perception looks
@@ -423,9 +422,8 @@ class TmpInterface:
                     detail=f"could not drive to {area} to look ({result.reason.value}: "
                            f"{result.detail})", wall_s=time.perf_counter() - started)
             saw(area)
-            measured = self.robot.measured_state()
-            joints = dict(zip(measured.joint_names, measured.joint_positions, strict=True))
-            here = [joints.get(n, v) for n, v in zip(BASE_JOINTS, here, strict=True)]
+            assert self._world is not None  # recorded by the drive, with the measured base
+            here = list(self._world.base)
         snapshot = self.kb.snapshot()
         checks = [self._as_seen(c, seen, bool(looked)) for c in
                   goal_checks(scene, snapshot.objects, snapshot.facts)]
