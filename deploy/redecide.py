@@ -183,7 +183,7 @@ class _Mission(NamedTuple):
 
 
 def _missions(messages: Sequence[DecodedMessage]) -> list[_Mission]:
-    """Distinct mission requests in the order they were first recorded, with their results."""
+    """Distinct mission requests in the order they were first sent, with their results."""
     requests: dict[str, tuple[MissionRequest, int]] = {}
     results: dict[str, tuple[MissionResult, int]] = {}
     for message in messages:
@@ -224,22 +224,17 @@ def _recorded_calls(messages: Sequence[DecodedMessage], mission: _Mission, until
     ``until_ns``) with the reply the planner used; the 1-based positions of inferred
     timeouts. A reply counts if recorded before the planner's next request (before the next
     mission, for the last request: missions with one name repeat request ids)."""
-    first: dict[str, tuple[ActionRequest, int]] = {}
+    requests: list[tuple[ActionRequest, int]] = []
+    seen: set[str] = set()
     replies: dict[str, list[tuple[ActionResult, int]]] = {}
     for message in messages:
         value = message.message
-        ns = message.publish_time_ns
-        if isinstance(value, ActionRequest) and mission.start_ns <= ns < until_ns:
-            if value.request_id not in first or ns < first[value.request_id][1]:
-                first[value.request_id] = (value, ns)
+        if (isinstance(value, ActionRequest) and value.request_id not in seen
+                and mission.start_ns <= message.publish_time_ns < until_ns):
+            seen.add(value.request_id)
+            requests.append((value, message.publish_time_ns))
         elif isinstance(value, ActionResult):
-            replies.setdefault(value.request_id, []).append((value, ns))
-    # In the order they were sent, not recorded: a restarted recorder writes what it fetched
-    # from the publishers' histories (its predecessor's lost chunk, its own downtime) after
-    # what it received live since, so a request can come later in the file than the next.
-    requests = sorted(first.values(), key=lambda sent: sent[1])
-    for answers in replies.values():
-        answers.sort(key=lambda answer: answer[1])
+            replies.setdefault(value.request_id, []).append((value, message.publish_time_ns))
     recorded = mission.result.report if mission.result is not None else None
     failures = 0  # answers other than success so far: the index into recorded alternatives
     calls: list[RecordedCall] = []
@@ -320,6 +315,11 @@ def redecide(path: str | os.PathLike[str], request_id: str | None = None) -> Red
                                       keys.ACTION.requests, keys.ACTION.replies,
                                       keys.DECISION_TAKEN, keys.SAFE_STOP.replies,
                                       keys.VERIFY.replies)))
+    # In the order things were sent, not recorded: a restarted recorder writes what it
+    # fetched from the publishers' histories (its predecessor's lost chunk, its own
+    # downtime) after what it received live since, so a request can come later in the file
+    # than the next one.
+    decoded.sort(key=lambda m: m.publish_time_ns)
     missions = _missions(decoded)
     if not missions:
         cut = f" (the file was {recording.note})" if recording.truncated else ""
