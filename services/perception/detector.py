@@ -91,7 +91,7 @@ class CircleFit:
     free_radius: float
 
 
-def fit_circle(wall: Points, radius: float, init: Sequence[float],
+def fit_circle(wall: Points, radius: float, init: npt.ArrayLike,
                outer_only_beyond: float | None = None,
                inside: Points | None = None, inside_bounds: tuple[float, float] = (0.0, math.inf)
                ) -> CircleFit | None:

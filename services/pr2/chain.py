@@ -174,7 +174,8 @@ class ArmChain:
 def half_turn(angle: Angles) -> Angles:
     """Angles (a number or an array) moved by whole turns into [-pi, pi): what a continuous
     joint's value, or the difference of two, is worth."""
-    return (angle + math.pi) % (2 * math.pi) - math.pi
+    turned: Angles = (angle + math.pi) % (2 * math.pi) - math.pi
+    return turned
 
 
 def _going(size: int, rows: np.ndarray) -> np.ndarray:
@@ -232,4 +233,5 @@ def _rotation_vector(r: np.ndarray) -> np.ndarray:
     # Near 0 the ratio angle / (2 sin) tends to 1/2; near pi the skew part vanishes and the
     # step still turns the tool (the diagonal's sign would be needed for its exact axis).
     scale = np.where(sin > 1e-6, angle / (2.0 * np.maximum(sin, 1e-12)), 0.5)
-    return skew * scale[:, None]
+    vectors: np.ndarray = skew * scale[:, None]
+    return vectors
