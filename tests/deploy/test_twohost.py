@@ -34,6 +34,7 @@ def test_a_mission_from_the_ground_across_a_1_s_link(tmp_path: Path) -> None:
     assert _no_namespaces_left()
 
 
+@pytest.mark.slow
 def test_a_30_s_blackout_of_the_link_does_not_stop_the_mission(tmp_path: Path) -> None:
     """The link is down for 30 s (longer than the 20 s lease: the routers drop their
     session) once the first decision is made. The robot's side goes on alone; the ground
