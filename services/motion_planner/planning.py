@@ -106,7 +106,7 @@ def plan_joint_path(lower: Sequence[float], upper: Sequence[float], start: Seque
                     time_limit_s: float = 5.0, check_step: float = EXECUTION_STEP_RAD,
                     simplify: bool = True, seed: int | None = None,
                     max_step: float = DEFAULT_MAX_STEP,
-                    try_direct: bool = True) -> JointPathResult:
+                    try_direct: bool = True, first_solution: bool = False) -> JointPathResult:
     """Plan from ``start`` to ``goal`` inside the box ``lower``..``upper``.
 
     Motions are checked at states ``check_step`` apart (Euclidean, rad): by default the
@@ -119,6 +119,9 @@ def plan_joint_path(lower: Sequence[float], upper: Sequence[float], start: Seque
     Otherwise the planner runs and its path is simplified (unless ``simplify`` is False).
     The path is interpolated so that no two waypoints are farther apart than ``max_step``.
     ``seed`` makes a run reproducible as long as the planner finishes before its time limit.
+    With ``first_solution`` an optimising planner stops at its first path, as the others do,
+    instead of improving it until the time limit: the limit then only bounds a search that
+    finds nothing, and what comes back does not depend on how fast the machine is.
     Raises :class:`UnknownPlanner`.
     """
     allocate = planner_factory(planner)
@@ -142,13 +145,13 @@ def plan_joint_path(lower: Sequence[float], upper: Sequence[float], start: Seque
     if seed is not None:
         seed_ompl(seed)
     return _solve(lower, upper, start, goal, is_valid, planner, allocate, time_limit_s,
-                  check_step, simplify, max_step, try_direct)
+                  check_step, simplify, max_step, try_direct, first_solution)
 
 
 def _solve(lower: Sequence[float], upper: Sequence[float], start: Sequence[float],
            goal: Sequence[float], is_valid: Validity, planner: str, allocate: Planner,
            time_limit_s: float, check_step: float, simplify: bool, max_step: float,
-           try_direct: bool) -> JointPathResult:
+           try_direct: bool, first_solution: bool) -> JointPathResult:
     n = len(lower)
     space = ob.RealVectorStateSpace(n)
     bounds = ob.RealVectorBounds(n)
@@ -161,6 +164,13 @@ def _solve(lower: Sequence[float], upper: Sequence[float], start: Sequence[float
     info = setup.getSpaceInformation()
     # OMPL's resolution is a fraction of the space's largest extent.
     info.setStateValidityCheckingResolution(min(0.5, check_step / space.getMaximumExtent()))
+    # The optimising planners stop once their objective is satisfied, which any path's length
+    # is when the threshold is infinite; AORRTC asks no objective, but records each path it
+    # finds as it goes, which the termination condition below sees.
+    if first_solution:
+        objective = ob.PathLengthOptimizationObjective(info)
+        objective.setCostThreshold(ob.Cost(math.inf))
+        setup.setOptimizationObjective(objective)
     setup.setPlanner(allocate(info))
     start_state, goal_state = space.allocState(), space.allocState()
     for i in range(n):
@@ -177,7 +187,12 @@ def _solve(lower: Sequence[float], upper: Sequence[float], start: Sequence[float
             return JointPathResult(path=direct, planner=planner,
                                    planning_s=time.perf_counter() - began, raw_states=2,
                                    detail="straight line")
-    status = setup.solve(time_limit_s)
+    if first_solution:
+        status = setup.solve(ob.plannerOrTerminationCondition(
+            ob.timedPlannerTerminationCondition(time_limit_s),
+            ob.exactSolnPlannerTerminationCondition(setup.getProblemDefinition())))
+    else:
+        status = setup.solve(time_limit_s)
     planning_s = time.perf_counter() - began
     if not setup.haveExactSolutionPath():
         kind = status.getStatus()

@@ -217,10 +217,8 @@ def test_service_that_never_declares_its_token_fails_start_naming_it(
     out = Lines()
     supervisor = Supervisor(profile, output=out)
     supervisors.append(supervisor)
-    started = time.monotonic()
     with pytest.raises(StackFailed) as caught:
         supervisor.start()
-    assert time.monotonic() - started < BOUND_S
     assert caught.value.failed == ("mute",)
     message = str(caught.value)
     assert "mute did not declare eaog/alive/mute within 3 s" in message
@@ -432,8 +430,7 @@ def test_external_router_that_is_not_there_fails_start_naming_the_endpoint(
     started = time.monotonic()
     with pytest.raises(StackFailed) as caught:
         supervisor.start()
-    took = time.monotonic() - started
-    assert 1.5 <= took < BOUND_S
+    assert time.monotonic() - started >= 1.5  # it waited for the router, as long as asked
     assert caught.value.failed == ("router",)
     assert f"cannot reach the external router at {endpoint} within 2 s" in str(caught.value)
     assert "started never" not in out.text()

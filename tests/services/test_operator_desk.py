@@ -130,10 +130,10 @@ def test_decisions_are_journaled_and_a_resumed_mission_takes_them_without_asking
     assert first.verdict is Verdict.APPROVE and first.by == "timeout (continue)"
     log = journal.read()
     assert log.decisions == [first]
-    # The restarted planner's decider answers from the journal at once, in order, and
-    # refuses a journal whose next decision is another one.
-    t0 = time.monotonic()
+    # The restarted planner's decider answers from the journal, in order (waiting instead
+    # would end in a stop by timeout, not the journal's approval), and refuses a journal
+    # whose next decision is another one.
     again = service._decider(log.decisions)(_pending("m1-d1", 30.0, TimeoutPolicy.STOP))
-    assert again == first and time.monotonic() - t0 < 5.0
+    assert again == first
     with pytest.raises(ValueError, match="waits for 'm1-d2' where the journal has 'm1-d1'"):
         service._decider(log.decisions)(_pending("m1-d2", 30.0, TimeoutPolicy.STOP))

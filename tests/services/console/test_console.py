@@ -404,8 +404,7 @@ def test_a_console_started_late_shows_the_mission_from_its_start(
     thread: threading.Thread | None = None
     try:
         planner.start_mission()
-        planner.ask(_pending())
-        time.sleep(0.5)  # published, to nobody but the histories
+        planner.ask(_pending())  # published before any console subscribed: in histories only
         _, body = console_node.PROGRAM.prepare([], _as(secured, keys.CONSOLE), announce=False)
         thread = threading.Thread(target=body, args=(stop,), daemon=True)
         thread.start()
@@ -428,8 +427,7 @@ def test_a_console_started_late_shows_the_mission_from_its_start(
 def test_the_page_follows_the_newest_mission_unless_one_is_chosen(
         stack: tuple[Any, FakePlanner, Node]) -> None:
     console, planner, _ = stack
-    planner.start_mission()
-    time.sleep(0.05)
+    planner.start_mission()  # the same publisher, so the later mission arrives later
     planner.node.publish(keys.MISSION_GRAPH, m.MissionGraph(
         _now(), "later-mission", "hanoi", "graphs/hanoi.toml", "1" * 64, GRAPH.read_text(),
         "approved", True))

@@ -85,8 +85,10 @@ def test_a_seed_makes_a_run_reproducible() -> None:
 
 @pytest.mark.parametrize("planner", sorted(PLANNERS))
 def test_every_registered_planner_solves_the_gap(planner: str) -> None:
+    # The first path of each, so a loaded machine only makes the test slower: with a
+    # 1 s limit PRMstar once found none under load.
     result = plan(LOWER, UPPER, START, GOAL, wall_with_gap, planner=planner,
-                             time_limit_s=1.0, seed=2, simplify=False)
+                  time_limit_s=60.0, seed=2, simplify=False, first_solution=True)
     assert result.ok, (planner, result.reason, result.detail)
     assert result.planner == planner
     assert densely_valid(result.path)

@@ -277,12 +277,16 @@ def test_kill_9_leaves_a_readable_prefix_and_recover_makes_it_whole(
 def test_kill_9_loses_at_most_about_one_flush_interval(
     tmp_path: Path, spawn: Callable[..., tuple[BaseProcess, Counter, Counter]]
 ) -> None:
-    """Chunks too big to fill by size: only the timer in record() puts messages on disk."""
+    """Chunks too big to fill by size: only the timer in record() puts messages on disk, and
+    each time it does, it writes every message recorded before."""
     path = tmp_path / "killed.mcap"
     interval_s, chunk_size = 0.1, 8 * 1024 * 1024
     proc, written, _ = spawn(path, chunk_size=chunk_size, flush_interval_s=interval_s,
                              flush_every=0, pace_s=0.001)
     wait_for_size(path, proc, 24 * 1024)
+    # The file grows again only by a later timer flush, which holds all of these.
+    recorded_before, size_then = written.value, path.stat().st_size
+    wait_for_size(path, proc, size_then)
     wait_for_more(written, proc, 50)  # about half an interval at ~1 kHz
     killed_at = time.time_ns()
     kill(proc)
@@ -294,7 +298,7 @@ def test_kill_9_loses_at_most_about_one_flush_interval(
     assert got == [sample(i) for i in range(len(got))]
     newest_age_s = (killed_at - recording.end_ns) / 1e9
     print(f"written {written.value}, salvaged {len(got)}, newest {newest_age_s:.3f} s old")
-    assert newest_age_s < interval_s + 1.0  # slack for a descheduled child
+    assert len(got) >= recorded_before
 
 
 def test_the_mcap_librarys_own_reader_decodes_eaog_recordings(tmp_path: Path) -> None:

@@ -40,6 +40,7 @@ from eaog.services.transport import (
     Sample,
     ServicesMissing,
 )
+from eaog.services.transport import node as node_module
 from tests.services.transport.conftest import BOTH, NodeFactory, Transport, wait_matching
 
 pytestmark = pytest.mark.integration
@@ -130,10 +131,27 @@ def test_request_reply_is_idempotent_and_fully_recorded(make_node: NodeFactory) 
     assert recorder.counters().received == {"eaog/kb/update/req": 2, "eaog/kb/update/rep": 2}
 
 
+class _SkewedClock:
+    """The time module with a monotonic clock that can be moved on, so a test passes a
+    cache's age limit at once and no machine's stall can pass it early."""
+
+    def __init__(self) -> None:
+        self.skew_s = 0.0
+
+    def monotonic(self) -> float:
+        return time.monotonic() + self.skew_s
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(time, name)
+
+
 @BOTH
-def test_a_cached_reply_is_forgotten_once_no_retry_can_come(make_node: NodeFactory) -> None:
+def test_a_cached_reply_is_forgotten_once_no_retry_can_come(
+        make_node: NodeFactory, monkeypatch: pytest.MonkeyPatch) -> None:
     """The reply cache keeps an id for twice its call's deadline (the longest a caller
     re-sends it), then lets it go: bounded in age as in count and bytes."""
+    clock = _SkewedClock()
+    monkeypatch.setattr(node_module, "time", clock)
     quick = {"kb_update": CallPolicy(deadline_s=0.2, retries=0)}
     server, client = make_node("kb", deadlines=quick), make_node("client")
     calls: list[str] = []
@@ -148,7 +166,7 @@ def test_a_cached_reply_is_forgotten_once_no_retry_can_come(make_node: NodeFacto
     client.wait_for(["kb"], WAIT_S)
     for request_id in ("old", "old"):  # a retry within the window: served from the cache
         client.call(keys.KB_UPDATE, KbUpdate(request_id, "test"), policy=LONG)
-    time.sleep(0.5)  # past 2 x 0.2 s
+    clock.skew_s = 0.5  # past 2 x 0.2 s
     client.call(keys.KB_UPDATE, KbUpdate("new", "test"), policy=LONG)  # evicts "old"
     client.call(keys.KB_UPDATE, KbUpdate("old", "test"), policy=LONG)
     assert calls == ["old", "new", "old"]
@@ -245,9 +263,8 @@ def test_wait_for_sees_tokens_and_names_the_missing(make_node: NodeFactory,
 
     stop = threading.Event()
     stop.set()
-    started = time.monotonic()
-    assert client.wait_for(["ghost"], WAIT_S, stop=stop) is False  # asked to stop: no raise
-    assert time.monotonic() - started < WAIT_S
+    # Asked to stop: no raise (waiting would raise ServicesMissing after WAIT_S).
+    assert client.wait_for(["ghost"], WAIT_S, stop=stop) is False
 
     server.close()  # its token goes with its session, once the router has passed that on
     deadline = time.monotonic() + WAIT_S
@@ -385,10 +402,9 @@ def test_closing_a_node_ends_its_pending_call(make_node: NodeFactory) -> None:
     caller = threading.Thread(target=call)
     caller.start()
     assert node.wait_counters(lambda c: c.sent.get("eaog/kb/query/req") == 1, WAIT_S)
-    started = time.monotonic()
     node.close()
-    caller.join(WAIT_S)
-    assert not caller.is_alive() and time.monotonic() - started < WAIT_S
+    caller.join(WAIT_S)  # far inside the call's 60 s deadline: only close() ends it
+    assert not caller.is_alive()
     assert len(raised) == 1 and isinstance(raised[0], NodeClosed), raised
 
 
