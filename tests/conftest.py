@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import faulthandler
 import os
 import random
 from collections.abc import Iterator
@@ -39,14 +38,13 @@ def private_state(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
         os.environ["XDG_STATE_HOME"] = before
 
 
-@pytest.fixture(autouse=True)
-def watchdog(request: pytest.FixtureRequest) -> Iterator[None]:
-    """Kill the run with every thread's traceback if one test hangs (processes, sockets and
-    zenoh sessions can); slow tests get longer."""
-    slow = request.node.get_closest_marker("slow") is not None
-    faulthandler.dump_traceback_later(600 if slow else 300, exit=True)
-    yield
-    faulthandler.cancel_dump_traceback_later()
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Slow tests get twice the timeout of the others (pyproject.toml's ``timeout``: a hung
+    test fails with every thread's stack, and the run goes on)."""
+    for item in items:
+        if item.get_closest_marker("slow") is not None and \
+                item.get_closest_marker("timeout") is None:
+            item.add_marker(pytest.mark.timeout(600))
 
 
 @pytest.fixture

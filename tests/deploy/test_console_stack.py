@@ -115,6 +115,7 @@ def test_a_veto_clicked_on_the_console_changes_what_the_robot_does(tmp_path: Pat
     assert "console" in {s["name"] for s in report["services"]}
 
 
+@pytest.mark.slow
 def test_a_console_killed_mid_mission_never_stops_it(tmp_path: Path) -> None:
     """SIGKILL the console while the robot works: the supervisor restarts it, the mission
     goes on undisturbed to its goal, and every message is accounted for."""

@@ -41,6 +41,7 @@ def test_a_disk_moved_between_moves_is_noticed_and_the_mission_recovers_on_groun
     assert result.depth == len(result.moves) + len(result.expansions) > result.optimal_depth
 
 
+@pytest.mark.slow
 def test_a_grasp_that_slips_fails_its_hyper_arc_and_the_mission_ends_right_or_says_so(
         ) -> None:
     """Half of the grasps slip (seeded): each slip is the robot's ``not_held``, the Task
@@ -56,6 +57,7 @@ def test_a_grasp_that_slips_fails_its_hyper_arc_and_the_mission_ends_right_or_sa
         assert result.message  # it says why
 
 
+@pytest.mark.slow
 def test_a_container_pushed_after_its_last_look_is_seen_at_the_goal_and_the_mission_fails(
         ) -> None:
     """Container 2 is pushed 2 cm after the mission's last look at it (it stands restored

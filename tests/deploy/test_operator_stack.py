@@ -24,6 +24,7 @@ def _approve(port: int, *args: str) -> subprocess.CompletedProcess[str]:
                           timeout=120, check=False)
 
 
+@pytest.mark.slow
 def test_an_operator_veto_on_the_stack_changes_what_the_robot_does(tmp_path: Path) -> None:
     """Hanoi N=3: the right arm cannot place disk 1 on C, so search turns to the handover;
     in operator mode that turn waits for a decision. Vetoed, the handover is struck out,

@@ -253,6 +253,7 @@ def test_mission_on_the_stack_is_recorded_whole_and_redecided(tmp_path: Path) ->
     assert "decisions replayed: all match the recording" in redecided.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("arm", ["left_arm", "right_arm"])
 def test_a_killed_motion_planner_is_restarted_and_the_mission_succeeds(
         tmp_path: Path, arm: str) -> None:
@@ -266,6 +267,7 @@ def test_a_killed_motion_planner_is_restarted_and_the_mission_succeeds(
     _nothing_lost(report)
 
 
+@pytest.mark.slow
 def test_a_killed_router_is_restarted_and_nothing_is_lost(tmp_path: Path) -> None:
     """Every session loses the router at once: the clients reconnect to the new one on
     their own, calls in flight are asked again, and what was published while it was away
@@ -294,6 +296,7 @@ def test_a_killed_robot_resumes_its_world_and_the_mission_succeeds(tmp_path: Pat
     _nothing_lost(report)
 
 
+@pytest.mark.slow
 def test_a_killed_tmp_interface_is_asked_again_at_once_and_the_mission_succeeds(
         tmp_path: Path) -> None:
     """The task planner's action call is re-sent to the restarted TMP Interface as soon as
@@ -304,6 +307,7 @@ def test_a_killed_tmp_interface_is_asked_again_at_once_and_the_mission_succeeds(
     _nothing_lost(report)
 
 
+@pytest.mark.slow
 def test_a_killed_knowledge_base_resumes_its_revision_and_the_mission_succeeds(
         tmp_path: Path) -> None:
     """The restarted KB goes on at its revision with its facts, not the scene's start."""
@@ -316,6 +320,7 @@ def test_a_killed_knowledge_base_resumes_its_revision_and_the_mission_succeeds(
     _nothing_lost(report)
 
 
+@pytest.mark.slow
 def test_a_killed_perception_is_restarted_and_the_mission_succeeds(tmp_path: Path) -> None:
     report, _, again, _ = _killed_midway(tmp_path, "perception", r"\[graph +1\] ")
     assert {s["name"]: s["pid"] for s in report["services"]}["perception"] == again
@@ -341,6 +346,7 @@ def test_a_killed_task_planner_resumes_the_mission_from_its_journal(tmp_path: Pa
     _nothing_lost(report)
 
 
+@pytest.mark.slow
 def test_a_hung_motion_planner_is_noticed_killed_and_restarted(tmp_path: Path) -> None:
     """SIGSTOP: the process lives but answers nothing. Once the router drops its session
     (the lease ran out) the supervisor sees its token gone with its process running, kills
@@ -492,6 +498,7 @@ def test_a_stack_takes_missions_one_after_another_reset_between(tmp_path: Path) 
     assert nobody.returncode == 1 and "no stack of `eaog up`" in nobody.stderr
 
 
+@pytest.mark.slow
 def test_two_runs_at_once_on_one_machine_each_bring_up_their_own_stack(
         tmp_path: Path) -> None:
     """Without --profile or --port, each run's router takes a free loopback port (7447 may

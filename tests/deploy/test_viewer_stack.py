@@ -84,6 +84,7 @@ def test_a_foxglove_client_watches_a_live_mission_and_the_recording_draws_it(
     assert all(names[topic] == schema for topic, schema in VIEWS.items())
 
 
+@pytest.mark.slow
 def test_a_killed_viewer_changes_nothing_for_the_mission(tmp_path: Path) -> None:
     mission, _, report_path = _start(tmp_path, 2)
     try:

@@ -41,7 +41,8 @@ def _moves(report: MissionReport) -> list[tuple[int, str, str]]:
     return [(int(s.binding["disk"]), s.binding["src"], s.binding["dst"]) for s in report.stages]
 
 
-@pytest.mark.parametrize("disks", range(1, 13))
+@pytest.mark.parametrize("disks", [*range(1, 11), *(pytest.param(n, marks=pytest.mark.slow)
+                                                   for n in (11, 12))])
 def test_hanoi_is_legal_and_optimal_when_everything_is_feasible(disks: int) -> None:
     report = TaskPlanner(HANOI, SymbolicFeasibility(), {"disks": disks}).run()
     assert report.success
