@@ -33,9 +33,8 @@ from eaog.services.transport.config import TransportConfig, to_zenoh
 
 #: How often a publisher that published says so (its last sequence number), at most.
 _HEARTBEAT_S: Final = 1.0
-#: A recovering subscriber asks every history once, this long after it is declared...
-_HISTORY_CATCH_UP_S: Final = 2.0
-#: ...and waits this long for the answers.
+#: How long a recovering subscriber waits for a history's answers (a round trip of a slow
+#: link and the samples it holds).
 _HISTORY_QUERY_S: Final = 10.0
 
 #: Endpoint scheme of in-process networks, after ZeroMQ's ``inproc://``.
@@ -113,14 +112,24 @@ def _timestamp_ns(sample: zenoh.Sample) -> int | None:
     return nanos if 0 <= nanos < 2**64 else None
 
 
-class _Recovering:
-    """A recovering subscription and the timer of its one catch-up query."""
+def _history_of(token_key: str) -> str | None:
+    """The history of the advanced publisher whose token is ``token_key``
+    (``KEY/@adv/pub/ZID/EID/META``): ``KEY/@adv/pub/ZID/EID``; None for another key."""
+    key, _, rest = token_key.partition("/@adv/pub/")
+    zid, _, tail = rest.partition("/")
+    eid = tail.partition("/")[0]
+    return f"{key}/@adv/pub/{zid}/{eid}" if key and zid and eid else None
 
-    def __init__(self, subscriber: Declared, timer: threading.Timer) -> None:
-        self._subscriber, self._timer = subscriber, timer
+
+class _Recovering:
+    """A recovering subscription and the watcher of the publishers' tokens that fetches
+    their histories."""
+
+    def __init__(self, subscriber: Declared, watcher: Declared) -> None:
+        self._subscriber, self._watcher = subscriber, watcher
 
     def undeclare(self) -> None:
-        self._timer.cancel()
+        self._watcher.undeclare()
         self._subscriber.undeclare()
 
 
@@ -239,63 +248,66 @@ class ZenohBus:
 
     def subscribe(self, key_expr: str, callback: Callable[[Sample], None],
                   max_bytes: int | None = None, *, recover: bool = False) -> Declared:
+        # One delivery at a time also when history replies (their own zenoh callbacks, one
+        # per query) come while live samples do.
+        delivering = threading.Lock()
+
         def on_sample(sample: zenoh.Sample) -> None:
             if sample.kind != zenoh.SampleKind.PUT:
                 return
             attachment = None if sample.attachment is None else sample.attachment.to_bytes()
             size = len(sample.payload)
-            if max_bytes is not None and size > max_bytes:
-                callback(Sample(str(sample.key_expr), b"", attachment, _timestamp_ns(sample),
-                                oversize=size))
+            with delivering:
+                if max_bytes is not None and size > max_bytes:
+                    callback(Sample(str(sample.key_expr), b"", attachment,
+                                    _timestamp_ns(sample), oversize=size))
+                    return
+                callback(Sample(str(sample.key_expr), sample.payload.to_bytes(), attachment,
+                                _timestamp_ns(sample)))
+
+        if not recover:
+            return _Quiet(self._session.declare_subscriber(key_expr, on_sample))
+        # zenoh.ext recovers a gap in a publisher's numbers (its heartbeats, asked on the
+        # publisher's own key). Its own history queries are not used: the first, on
+        # eaog/**/@adv/**, is refused by the stack's ACL (each history may be asked on its
+        # own key only) or, across a router's link (a ground station), answered empty before
+        # the link brought the robot's histories; and the one it asks when it sees a
+        # publisher's token drops every answer older than a live sample of that publisher
+        # that came first (zenoh_ext handle_sample: sn <= last delivered). The ground's
+        # recorder so lost the robot's first knowledge-base replies in about 1 run in 4 of
+        # the blackout test (its operator's first query, answered live, came back with the
+        # history's answers).
+        subscriber = _Quiet(zenoh_ext.declare_advanced_subscriber(
+            self._session, key_expr, on_sample,
+            recovery=zenoh_ext.RecoveryConfig(periodic_queries=None, heartbeat=True)))
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                on_sample(reply.ok)
+
+        # Instead, each time a publisher's token appears (present at the start, a publisher
+        # declared later, all of them again once a lost link or router is back), its history
+        # is asked on its own key for whatever it holds, the answers delivered as they are:
+        # what was published before the token reached us is in it; what came after arrives
+        # live (the token answers our watcher's interest, which travelled behind our
+        # subscription). A copy twice is the subscriber's to drop, as for any recovery.
+        def on_token(token: zenoh.Sample) -> None:
+            history = _history_of(str(token.key_expr))
+            if token.kind != zenoh.SampleKind.PUT or history is None:
                 return
-            callback(Sample(str(sample.key_expr), sample.payload.to_bytes(), attachment,
-                            _timestamp_ns(sample)))
+            with contextlib.suppress(zenoh.ZError):  # closing: nothing to record into
+                self._session.get(f"{history}/**", on_reply, target=zenoh.QueryTarget.ALL,
+                                  consolidation=zenoh.ConsolidationMode.NONE,
+                                  accept_replies=zenoh.ReplyKeyExpr.ANY,
+                                  timeout=_HISTORY_QUERY_S)
 
-        if recover:
-            subscriber = _Quiet(zenoh_ext.declare_advanced_subscriber(
-                self._session, key_expr, on_sample,
-                history=zenoh_ext.HistoryConfig(detect_late_publishers=True),
-                recovery=zenoh_ext.RecoveryConfig(periodic_queries=None, heartbeat=True)))
-            # zenoh.ext takes a publisher it first meets through a live sample from that
-            # sample on: the publisher's token, seen a moment later, asks only for what came
-            # after. And its own first query, on eaog/**/@adv/..., is refused by the stack's
-            # ACL (each history may be asked on its own key only). So samples published
-            # while this subscriber was starting (a recorder's restart) were lost, in half
-            # the runs of a kill test. Once the subscription is surely routed (after
-            # _HISTORY_CATCH_UP_S), each publisher's history is asked, on its own key, for
-            # whatever it holds: what came before is there, what came after arrived live (a
-            # copy twice is the subscriber's to drop, as for any recovery).
-            def catch_up() -> None:
-                with contextlib.suppress(zenoh.ZError):  # closing: nothing to record into
-                    for history in self._histories(key_expr):
-                        for reply in self._session.get(
-                                f"{history}/**", target=zenoh.QueryTarget.ALL,
-                                consolidation=zenoh.ConsolidationMode.NONE,
-                                accept_replies=zenoh.ReplyKeyExpr.ANY,
-                                timeout=_HISTORY_QUERY_S):
-                            if reply.ok is not None:
-                                on_sample(reply.ok)
-
-            timer = threading.Timer(_HISTORY_CATCH_UP_S, catch_up)
-            timer.daemon = True
-            timer.start()
-            return _Recovering(subscriber, timer)
-        return _Quiet(self._session.declare_subscriber(key_expr, on_sample))
-
-    def _histories(self, key_expr: str) -> list[str]:
-        """The histories of the advanced publishers under ``key_expr``, by their tokens
-        (``KEY/@adv/pub/ZID/EID/META``): each as ``KEY/@adv/pub/ZID/EID``."""
-        found = []
-        for reply in self._session.liveliness().get(f"{key_expr}/@adv/pub/**",
-                                                    timeout=_HISTORY_QUERY_S):
-            if reply.ok is None:
-                continue
-            key, _, rest = str(reply.ok.key_expr).partition("/@adv/pub/")
-            zid, _, tail = rest.partition("/")
-            eid = tail.partition("/")[0]
-            if key and zid and eid:
-                found.append(f"{key}/@adv/pub/{zid}/{eid}")
-        return found
+        try:
+            watcher = _Quiet(self._session.liveliness().declare_subscriber(
+                f"{key_expr}/@adv/pub/**", on_token, history=True))
+        except BaseException:
+            subscriber.undeclare()
+            raise
+        return _Recovering(subscriber, watcher)
 
     def declare_token(self, key: str) -> Declared:
         return _Quiet(self._session.liveliness().declare_token(key))
