@@ -54,7 +54,7 @@ want="$(pins "$lock") $lock"
 bench="$(pins deploy/requirements-bench.lock) deploy/requirements-bench.lock"
 dev="$(pins deploy/requirements.lock) deploy/requirements.lock"
 project="$(sha256sum < pyproject.toml | cut -c1-16)"
-read -r have_pins have_lock have_project < "$stamp" 2>/dev/null || true
+[ -f "$stamp" ] && read -r have_pins have_lock have_project < "$stamp" || true
 have="${have_pins:-} ${have_lock:-}"
 # The bench lock holds the dev lock's versions and more, so it covers both.
 if [ "$have" = "$want" ] || [ "$have" = "$bench" ]; then
