@@ -46,6 +46,7 @@ from eaog.deploy.report import (
     MessageAccount,
     ServiceProcess,
     TaskRun,
+    failure_kind,
     hanoi_run,
     progress_line,
     task_run,
@@ -53,6 +54,7 @@ from eaog.deploy.report import (
 from eaog.deploy.snapshots import Snapshots
 from eaog.deploy.supervisor import ServiceGaveUp, StackFailed, Supervisor
 from eaog.graphs.scene import goal_checks
+from eaog.graphs.spec import GRAPHS_DIR
 from eaog.graphs.task import Task, format_params, load_task
 from eaog.protocol import keys
 from eaog.protocol.keys import OPERATOR, CallPolicy
@@ -175,7 +177,10 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     task = load_task(task_name, params or {})
     ask = _Ask(budgets, operator)
     spec = profile if isinstance(profile, ProfileSpec) else load_profile(profile)
-    variables = {"task": task_name, "params": format_params(task.params),
+    # A graph file goes to the services as an absolute path: their working folder is the
+    # supervisor's, not necessarily the user's.
+    served = task_name if task.graph.parent == GRAPHS_DIR else str(task.graph.resolve())
+    variables = {"task": served, "params": format_params(task.params),
                  "seed": str(0 if seed is None else seed)}
     takes_plan_ahead = any("{plan_ahead}" in arg for s in spec.services for arg in s.command)
     if plan_ahead is not None:
@@ -426,7 +431,8 @@ def _run_mission(node: Node, services: Sequence[str], task: Task, seed: int | No
     wall_s = time.perf_counter() - start
     if task.name == "hanoi":
         return _disturbed(_report(metrics, result, final, task.params["disks"], seed, wall_s,
-                                  account, processes, recording, gave_up, mode), final, metrics)
+                                  account, processes, recording, gave_up, mode), final, metrics,
+                          result, gave_up)
     report = result.report
     message = result.detail if report is None else report.message
     if gave_up:
@@ -438,7 +444,7 @@ def _run_mission(node: Node, services: Sequence[str], task: Task, seed: int | No
         task.name, dict(task.params), report, seed, wall_s,
         goal_checks(task.scene, final.objects, believed.facts), metrics.agents(), counts,
         metrics.perception(), message, mode=mode, messages=account, services=processes,
-        recording=recording), final, metrics)
+        recording=recording), final, metrics, result, gave_up)
 
 
 R = TypeVar("R", HanoiRun, TaskRun)
@@ -462,11 +468,15 @@ def _disturbance_file(plan: DisturbancePlan, task: Task, spec: ProfileSpec,
     return str(path)
 
 
-def _disturbed(run: R, final: GroundTruth, metrics: MissionMetrics) -> R:
-    """``run`` with what the simulator applied, and the KB's relocations."""
+def _disturbed(run: R, final: GroundTruth, metrics: MissionMetrics, result: MissionResult,
+               gave_up: str | None) -> R:
+    """``run`` with what the simulator applied, the KB's relocations and why it failed."""
     seen = metrics.perception()
+    failure = None if run.success and run.final_state_ok else \
+        failure_kind(result, run.final_state_ok, gave_up) or "final_state"
     return msgspec.structs.replace(run, disturbances=list(final.disturbances),
-                                   relocated=seen.relocated, looks=seen.frames)
+                                   relocated=seen.relocated, looks=seen.frames,
+                                   failure=failure)
 
 
 def _check_start(node: Node, task: Task, ids: str) -> None:

@@ -35,7 +35,7 @@ from typing import Literal, NamedTuple
 import msgspec
 from mcap.exceptions import McapError
 
-from eaog.graphs.spec import SpecError, load, resolve_graph
+from eaog.graphs.spec import SpecError, load, loads, resolve_graph
 from eaog.protocol import keys
 from eaog.protocol.messages import (
     ActionRequest,
@@ -43,6 +43,7 @@ from eaog.protocol.messages import (
     DecisionTaken,
     FailureReason,
     GoalVerification,
+    MissionGraph,
     MissionReport,
     MissionRequest,
     MissionResult,
@@ -314,7 +315,7 @@ def redecide(path: str | os.PathLike[str], request_id: str | None = None) -> Red
     decoded = list(recording.decoded((keys.MISSION.requests, keys.MISSION.replies,
                                       keys.ACTION.requests, keys.ACTION.replies,
                                       keys.DECISION_TAKEN, keys.SAFE_STOP.replies,
-                                      keys.VERIFY.replies)))
+                                      keys.VERIFY.replies, keys.MISSION_GRAPH)))
     # In the order things were sent, not recorded: a restarted recorder writes what it
     # fetched from the publishers' histories (its predecessor's lost chunk, its own
     # downtime) after what it received live since, so a request can come later in the file
@@ -332,8 +333,13 @@ def redecide(path: str | os.PathLike[str], request_id: str | None = None) -> Red
     calls, timeouts = _recorded_calls(decoded, mission,
                                       min(mission.end_ns, next_mission_ns), next_mission_ns)
 
+    # The graph the mission ran by, as recorded (a task from a user's folder, or a graph
+    # file edited since, re-decides the same); a recording without it: the task's file.
+    graphs = [m.message for m in decoded if isinstance(m.message, MissionGraph)
+                and m.message.mission == request.mission]
     try:
-        loaded = load(resolve_graph(request.task))
+        loaded = (loads(graphs[-1].graph_text, graphs[-1].graph_file) if graphs
+                  else load(resolve_graph(request.task)))
     except FileNotFoundError as exc:
         raise ValueError(f"{path}: the recorded mission's task {request.task!r} is unknown: "
                          f"{exc}") from None

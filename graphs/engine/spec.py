@@ -35,6 +35,11 @@ def shipped_tasks() -> list[str]:
     return sorted(p.stem for p in GRAPHS_DIR.glob("*.toml") if not p.name.endswith(".scene.toml"))
 
 
+def served_tasks() -> dict[str, Path]:
+    """The shipped tasks' graph files, by task name."""
+    return {name: GRAPHS_DIR / f"{name}.toml" for name in shipped_tasks()}
+
+
 def resolve_graph(name_or_path: str) -> Path:
     """A shipped graph by task name (``hanoi``), or a path to any graph file."""
     path = Path(name_or_path)

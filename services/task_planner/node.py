@@ -1,8 +1,10 @@
 """The Task Planner service: Algorithm 1 over the graph network, served over a Node.
 
-- Serves: ``keys.MISSION`` (``MissionRequest`` -> ``MissionResult``): run a shipped task
-  graph (``hanoi``, ``habitat``) or a graph file to its goal; one mission at a time, a
-  retried request id gets the first mission's result.
+- Serves: ``keys.MISSION`` (``MissionRequest`` -> ``MissionResult``): run a task it serves
+  to its goal, named by its graph's ``[task].name``: the stack's task (``--task``, a
+  shipped graph's name or any graph file, its scene beside it), or without ``--task`` the
+  shipped ones (``hanoi``, ``habitat``, ``tidy``); one mission at a time, a retried request
+  id gets the first mission's result.
 - Serves: ``keys.DECIDE`` (``OperatorDecision`` -> ``DecisionAck``): an operator's verdict
   on the decision the running mission waits for (operator mode).
 - Calls: ``keys.ACTION`` (the TMP Interface) for every hyper-arc it chooses. A silent TMP
@@ -28,7 +30,7 @@ import argparse
 import hashlib
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from concurrent.futures import Future
 from pathlib import Path
 from typing import Final, Literal, get_args
@@ -37,7 +39,7 @@ import msgspec
 
 from eaog.graphs.approval import NotApproved, scene_of, verify
 from eaog.graphs.check import check_file
-from eaog.graphs.spec import load, resolve_graph, shipped_tasks
+from eaog.graphs.spec import SpecError, load, resolve_graph, served_tasks
 from eaog.protocol import keys
 from eaog.protocol.messages import (
     ActionRequest,
@@ -179,8 +181,12 @@ class TaskPlannerService:
     retried request id with that mission's result."""
 
     def __init__(self, node: Node, journal: MissionJournal | None = None,
-                 approval: Approval = "required", approvals: Path | None = None) -> None:
+                 approval: Approval = "required", approvals: Path | None = None,
+                 tasks: Mapping[str, Path] | None = None) -> None:
         self._node = node
+        #: The graph file of each task served, by name: a request names one, never a path
+        #: (a request must not make the planner read a file of its choosing).
+        self._tasks = dict(served_tasks() if tasks is None else tasks)
         self._approval = approval
         self._approvals = approvals  # None: the graph folder's own
         self._client = TmpInterfaceClient(node)
@@ -243,16 +249,15 @@ class TaskPlannerService:
              replayed_decisions: list[DecisionTaken]) -> MissionResult:
         if self._journal is not None and not done:
             self._journal.begin(request, started_ns)
-        known = shipped_tasks()
-        if request.task not in known:  # a name, never a path (replies must not probe files)
+        path = self._tasks.get(request.task)
+        if path is None:
             return MissionResult(request.request_id, Outcome.REJECTED,
-                                 detail=f"unknown task {request.task[:80]!r} (known: "
-                                 f"{', '.join(known)})")
+                                 detail=f"unknown task {request.task[:80]!r} (this planner "
+                                 f"serves: {', '.join(self._tasks)})")
         feasibility: Feasibility = self._client
         if self._journal is not None:
             feasibility = Journaled(self._client, self._journal, done)
         try:
-            path = resolve_graph(request.task)
             problems = check_file(path)
             if problems:
                 raise ValueError("; ".join(str(p) for p in problems))
@@ -362,6 +367,22 @@ class TaskPlannerService:
 class TaskPlannerConfig(msgspec.Struct, frozen=True):
     journal: str | None = None
     approval: Approval = "required"
+    #: The task served (a shipped graph's name or a graph file); None: the shipped ones.
+    task: str | None = None
+
+    def __post_init__(self) -> None:
+        self.tasks()  # a task that does not load is refused before anything starts
+
+    def tasks(self) -> dict[str, Path]:
+        """The graph file of each task served, by name; ValueError for a task that does
+        not load."""
+        if self.task is None:
+            return served_tasks()
+        try:
+            path = resolve_graph(self.task)
+            return {load(path).spec.task.name: path}
+        except (FileNotFoundError, SpecError) as error:
+            raise ValueError(str(error)) from None
 
 
 def run(config: TaskPlannerConfig, transport: TransportConfig, stop: threading.Event,
@@ -372,7 +393,7 @@ def run(config: TaskPlannerConfig, transport: TransportConfig, stop: threading.E
             return
         journal = config.journal
         service = TaskPlannerService(node, None if journal is None else MissionJournal(journal),
-                                     config.approval)
+                                     config.approval, tasks=config.tasks())
         node.serve(keys.MISSION, service.mission)
         node.serve(keys.DECIDE, service.desk.take)
         node.declare_alive(SERVICE)
@@ -385,6 +406,9 @@ def run(config: TaskPlannerConfig, transport: TransportConfig, stop: threading.E
 
 
 def _arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--task", help="the task served: a shipped graph's name or a graph "
+                        "file, its scene TASK.scene.toml beside it (default: the shipped "
+                        "tasks)")
     parser.add_argument("--journal", metavar="FILE",
                         help="journal each mission here and resume an unfinished one at start "
                         f"(default ${STATE_DIR_ENV}/mission.jsonl when that is set, as the "
@@ -398,7 +422,8 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
 
 PROGRAM = Program(
     SERVICE, "The Task Planner: missions on the AND/OR graph network.", _arguments,
-    lambda args: TaskPlannerConfig(state_file(args.journal, "mission.jsonl"), args.approval),
+    lambda args: TaskPlannerConfig(state_file(args.journal, "mission.jsonl"), args.approval,
+                                   args.task),
     lambda config, transport, stop, ready: run(config, transport, stop, ready=ready),
     lambda config, service: "serving missions" + (f", journal {config.journal}"
                                                   if config.journal else "")

@@ -122,9 +122,30 @@ def test_a_mission_names_a_task_never_a_path(make_node: NodeFactory) -> None:
     for task in ("/etc/hostname", "../graphs/hanoi", "graphs/hanoi.toml", "towers"):
         result = service.mission(MissionRequest(f"m-{task}", task))
         assert result.outcome is Outcome.REJECTED, task
-        assert result.detail.startswith(f"unknown task {task!r} (known: ")
+        assert result.detail.startswith(f"unknown task {task!r} (this planner serves: ")
         assert "habitat" in result.detail and "hanoi" in result.detail
         assert "Errno" not in result.detail and "TOML" not in result.detail
+
+
+def test_the_task_planner_serves_the_task_it_was_started_with(make_node: NodeFactory,
+                                                              tmp_path: Path) -> None:
+    """A stack started for a user's task (a graph file of theirs) serves it by its name,
+    and no other."""
+    import shutil
+
+    from eaog.services.task_planner.node import TaskPlannerConfig, TaskPlannerService
+
+    example = Path(__file__).resolve().parents[3] / "docs" / "examples" / "pantry"
+    for name in ("pantry.toml", "pantry.scene.toml"):
+        shutil.copy(example / name, tmp_path / name)
+    config = TaskPlannerConfig(task=str(tmp_path / "pantry.toml"))
+    assert config.tasks() == {"pantry": tmp_path / "pantry.toml"}
+    service = TaskPlannerService(make_node("task_planner"), tasks=config.tasks())
+    refused = service.mission(MissionRequest("m-1", "hanoi", {"disks": 1}))
+    assert refused.outcome is Outcome.REJECTED
+    assert refused.detail == "unknown task 'hanoi' (this planner serves: pantry)"
+    with pytest.raises(ValueError, match="no graph named 'nowhere'"):
+        TaskPlannerConfig(task="nowhere")
 
 
 def test_a_mission_on_a_graph_no_approval_matches_is_refused(make_node: NodeFactory,
