@@ -18,6 +18,7 @@ from eaog.protocol.messages import (
     GoalCheck,
     GoalVerification,
     MissionReport,
+    MissionResult,
     Outcome,
     SafeStop,
 )
@@ -107,6 +108,32 @@ class HanoiRun(msgspec.Struct):
     disturbances: list[AppliedDisturbance] = []
     relocated: int = 0  # objects the KB moved past its gate (two agreeing sure frames)
     looks: int = 0  # camera frames perception looked at (what ``move`` counts as looks)
+    #: Why a run that did not succeed on ground truth did not (``FAILURE_KINDS``; None: it
+    #: succeeded).
+    failure: str | None = None
+
+
+#: Why a run failed: its ``input`` was refused (unknown task, unapproved or broken files,
+#: bad parameters: fix the files, exit 2), the task was ``infeasible`` (the graph network
+#: ran out of feasible hyper-arcs), a ``budget`` ran out or an ``operator`` stopped it (a
+#: safe stop, exit 3), a ``fault`` of the stack (a service gave up or did not answer), or
+#: the graph reached its goal but the ``final_state`` on ground truth disagrees.
+FAILURE_KINDS = ("input", "infeasible", "budget", "operator", "fault", "final_state")
+
+
+def failure_kind(result: MissionResult, final_state_ok: bool, gave_up: str | None
+                 ) -> str | None:
+    """The kind of failure (``FAILURE_KINDS``) of a mission's result, or None."""
+    report = result.report
+    if result.outcome is Outcome.REJECTED:
+        return "input"
+    if gave_up is not None or report is None:
+        return "fault"
+    if report.stopped is not None:
+        return "budget" if report.stopped.cause in Budgets.__struct_fields__ else "operator"
+    if not report.success:
+        return "infeasible"
+    return None if final_state_ok else "final_state"
 
 
 def progress_line(graph_index: int, hyperarc: str, outcome: Outcome | None,
@@ -217,6 +244,9 @@ class TaskRun(msgspec.Struct):
     disturbances: list[AppliedDisturbance] = []
     relocated: int = 0  # objects the KB moved past its gate (two agreeing sure frames)
     looks: int = 0  # camera frames perception looked at (what ``move`` counts as looks)
+    #: Why a run that did not succeed on ground truth did not (``FAILURE_KINDS``; None: it
+    #: succeeded).
+    failure: str | None = None
 
 
 def task_run(task: str, params: dict[str, int], report: MissionReport | None, seed: int,

@@ -5,9 +5,12 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from eaog.deploy.cli.args import param, print_problems, verb
+
+if TYPE_CHECKING:
+    from eaog.graphs.spec import Diagnostic
 
 
 def add_parser(verbs: Any) -> None:
@@ -38,7 +41,6 @@ def add_parser(verbs: Any) -> None:
 
 def run_check(args: argparse.Namespace) -> int:
     from eaog.graphs.approval import APPROVALS_FILE, read_approvals
-    from eaog.graphs.check import check_file
 
     files: list[Path] = []
     for raw in args.paths:
@@ -62,13 +64,24 @@ def run_check(args: argparse.Namespace) -> int:
             else:
                 print(f"{path}: ok ({count} approvals)")
             continue
-        if print_problems(check_file(path)):
+        if print_problems(_problems(path)):
             failed += 1
         else:
             print(f"{path}: ok{_approval_status(path)}")
     if failed:
         print(f"{failed} of {len(files)} graph file(s) invalid", file=sys.stderr)
     return 1 if failed else 0
+
+
+def _problems(path: Path) -> list[Diagnostic]:
+    """A graph or scene file's problems; a scene's also what the skills cannot do there."""
+    from eaog.graphs.check import check_file
+    from eaog.services.tmp_interface.preflight import unfit
+
+    problems = check_file(path)
+    if not problems and path.name.endswith(".scene.toml"):
+        problems = unfit(path)
+    return problems
 
 
 def _approval_status(path: Path) -> str:
@@ -85,7 +98,6 @@ def _approval_status(path: Path) -> str:
 
 def run_approve(args: argparse.Namespace) -> int:
     from eaog.graphs.approval import approve, scene_of
-    from eaog.graphs.check import check_file
 
     graph: Path = args.path
     if not graph.is_file():
@@ -96,7 +108,7 @@ def run_approve(args: argparse.Namespace) -> int:
         print(f"eaog graph approve: no scene file {scene}", file=sys.stderr)
         return 2
     files = [graph] + ([scene] if scene is not None else [])
-    problems = [p for file in files for p in check_file(file)]
+    problems = [p for file in files for p in _problems(file)]
     if print_problems(problems):
         print(f"eaog graph approve: not approved: `eaog graph check` found {len(problems)} "
               "problem(s)", file=sys.stderr)

@@ -99,13 +99,18 @@ def add_parser(verbs: Any) -> None:
 
 
 #: ``eaog run``'s exit status for a mission that stopped safely before its goal (a budget
-#: ran out, an operator said stop); 1 is a failed mission, 2 a bad profile.
+#: ran out, an operator said stop); 1 is a failed mission (infeasible, a fault, a final state
+#: that disagrees), 2 an input refused (the task's files, its parameters or approval, a bad
+#: profile), before anything started or by the stack's Task Planner.
 STOPPED_EXIT = 3
 
 
 def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    from eaog.graphs.approval import NotApproved, scene_of, verify
+    from eaog.graphs.spec import resolve_graph
     from eaog.graphs.task import load_task
     from eaog.protocol.messages import Budgets, DecisionKind, OperatorMode, TimeoutPolicy
+    from eaog.services.tmp_interface.preflight import check_task
 
     try:
         args.budgets = Budgets(**{name: int(v) if name not in ("motion_planning_s", "wall_s")
@@ -132,9 +137,22 @@ def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     elif args.task == "hanoi":
         params.setdefault("disks", 3)
     try:
+        problems = check_task(resolve_graph(args.task), params)
+    except (FileNotFoundError, ValueError) as error:
+        parser.error(str(error))
+    if problems:  # the files' errors, and what the robot cannot do there: nothing started
+        parser.exit(2, "".join(f"{p}\n" for p in problems) + f"eaog run: {args.task}: "
+                    f"{len(problems)} problem(s) in the task's files; nothing was started\n")
+    try:
         args.loaded = load_task(args.task, params)
     except (FileNotFoundError, ValueError) as error:
         parser.error(str(error))
+    if not (args.unapproved or args.connect):  # a running stack's planner has its own
+        try:
+            verify(args.loaded.graph, scene_of(args.loaded.graph))
+        except (NotApproved, ValueError) as error:
+            parser.exit(2, f"eaog run: {error}; or run it unapproved (development) with "
+                        "--unapproved; nothing was started\n")
     if args.task == "hanoi":
         disks(str(args.loaded.params["disks"]))  # what the gripper holds
     if args.in_process and args.connect:
@@ -208,6 +226,8 @@ def execute(args: argparse.Namespace) -> int:
         print(f"eaog run: {error}", file=sys.stderr)
         return 2
     data = msgspec.to_builtins(result)
+    if result.failure == "input":  # the cause first, not under the final state's checks
+        print(f"eaog run: the stack refused the mission: {result.message}", file=sys.stderr)
     if args.json == "-":
         print(json.dumps(data))
     elif args.json:
@@ -216,6 +236,8 @@ def execute(args: argparse.Namespace) -> int:
         (print_summary if "disks" in data else print_task_summary)(data)
     if result.success and result.final_state_ok:
         return 0
+    if result.failure == "input":
+        return 2
     return STOPPED_EXIT if result.stopped is not None else 1
 
 

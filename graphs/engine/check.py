@@ -37,6 +37,12 @@ def check_file(path: str | Path) -> list[Diagnostic]:
     except SpecError as error:
         return error.diagnostics
     problems = _check_header(loaded)
+    if loaded.spec.task.name != Path(path).stem:
+        problems.append(loaded.diagnostic(("task", "name"), f"the task is "
+                                          f"{loaded.spec.task.name!r} but its file is "
+                                          f"{Path(path).name}: a task's graph is TASK.toml "
+                                          "(the name its missions, recordings and scene go "
+                                          "by)"))
     if problems:
         return problems
     instantiator = Instantiator(loaded)

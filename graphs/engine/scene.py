@@ -333,6 +333,14 @@ def instantiate(loaded: LoadedScene, params: Mapping[str, int]) -> Scene:
                 errors.append(loaded.diagnostic(("place", i, "at"), _why(error)))
                 continue
             pid = place.id.format_map(env)
+            try:
+                _plausible(xyz, None)
+            except ValueError as error:  # reported; the place stays, for what refers to it
+                errors.append(loaded.diagnostic(("place", i, "at"), f"place {pid}: {error}"))
+            if pid in names:  # a constant, a parameter or an earlier place
+                errors.append(loaded.diagnostic(("place", i, "id"), f"place {pid!r}: the "
+                                                "name is taken (by a place, a constant or a "
+                                                "parameter)"))
             names[pid] = xyz  # later places may be given relative to this one
             if place.size is not None:
                 try:
@@ -360,12 +368,25 @@ def instantiate(loaded: LoadedScene, params: Mapping[str, int]) -> Scene:
                 else:
                     capacities[pid] = place.capacity
     names.update(places)
+    ids: set[str] = set()
     for i, obj in enumerate(spec.object):
         for k, env in each(("object", i), obj.foreach):
             try:
-                objects.append(_object(obj, k, env, {**names, **_numbers(env)}))
+                made = _object(obj, k, env, {**names, **_numbers(env)})
             except (ExpressionError, KeyError, ValueError) as error:
                 errors.append(loaded.diagnostic(("object", i), f"{obj.id}: {_why(error)}"))
+                continue
+            try:
+                p = made.pose.position
+                _plausible((p.x, p.y, p.z), made.size)
+            except ValueError as error:
+                errors.append(loaded.diagnostic(("object", i), f"{made.object_id}: {error}"))
+            if made.object_id in ids:
+                errors.append(loaded.diagnostic(("object", i, "id"), f"object "
+                                                f"{made.object_id!r}: another object has "
+                                                "this id (the world would hold only one)"))
+            ids.add(made.object_id)
+            objects.append(made)
     for i, fact in enumerate(spec.fact):
         for _, env in each(("fact", i), fact.foreach):
             try:
@@ -385,6 +406,10 @@ def instantiate(loaded: LoadedScene, params: Mapping[str, int]) -> Scene:
     for i, area in enumerate(spec.area):
         for _, env in each(("area", i), area.foreach):
             try:
+                if area.id.format_map(env) in areas:
+                    errors.append(loaded.diagnostic(("area", i, "id"), f"area "
+                                                    f"{area.id.format_map(env)!r}: another "
+                                                    "area has this id"))
                 areas[area.id.format_map(env)] = Area(
                     _rectangle(area.region, {**names, **_numbers(env)}, env),
                     _number(area.facing, names, env))
@@ -401,6 +426,34 @@ def instantiate(loaded: LoadedScene, params: Mapping[str, int]) -> Scene:
     return Scene(tuple(objects), tuple(facts), places,
                  {k: v for k, v in names.items() if isinstance(v, float)}, areas, room,
                  regions, capacities, tuple(goals), within)
+
+
+#: What a room holds, at most: a scene is a room of a building, a habitat's module or a
+#: lab, whose objects stand on its floor within these (m). A value past them is a typo or a
+#: unit mistake (mm for m), caught where it is written, not after the stack started.
+MAX_EXTENT_M = 100.0
+MAX_HEIGHT_M = 5.0
+#: An object may sink this far into the floor (rounding), no further (m).
+FLOOR_SLACK_M = 1e-3
+
+
+def _plausible(xyz: tuple[float, float, float], size: Vec3 | None) -> None:
+    """Raise ValueError for a position or size no room holds."""
+    x, y, z = xyz
+    if max(abs(x), abs(y)) > MAX_EXTENT_M:
+        raise ValueError(f"({x:g}, {y:g}) is more than {MAX_EXTENT_M:g} m from the origin: "
+                         "no room is that large")
+    if size is None:
+        if not -FLOOR_SLACK_M <= z <= MAX_HEIGHT_M:
+            raise ValueError(f"height {z:g} m is not between the floor and "
+                             f"{MAX_HEIGHT_M:g} m")
+        return
+    if max(size.x, size.y) > MAX_EXTENT_M or size.z > MAX_HEIGHT_M:
+        raise ValueError(f"{size.x:g} x {size.y:g} x {size.z:g} m is larger than any room "
+                         f"holds ({MAX_EXTENT_M:g} m across, {MAX_HEIGHT_M:g} m high)")
+    if z - size.z / 2 < -FLOOR_SLACK_M or z + size.z / 2 > MAX_HEIGHT_M:
+        raise ValueError(f"it reaches from {z - size.z / 2:g} to {z + size.z / 2:g} m high: "
+                         f"not between the floor and {MAX_HEIGHT_M:g} m")
 
 
 def _size(values: list[Number], names: Mapping[str, Any],

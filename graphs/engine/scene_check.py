@@ -10,22 +10,39 @@ not either), and has an object for every ``object=`` and a place or object for e
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 from eaog.graphs.domains import DOMAINS
 from eaog.graphs.scene import LoadedScene, Scene, graph_of, instantiate, load_scene
 from eaog.graphs.spec import Diagnostic, Instantiator, SpecError, load
-from eaog.protocol.messages import ActionKind, AgentKind, CylinderShape, ObjectState, RingShape
+from eaog.protocol.messages import (
+    Action,
+    ActionKind,
+    AgentKind,
+    CylinderShape,
+    ObjectState,
+    RingShape,
+)
 
 #: Objects may touch (a disk on the table) within this much (m).
 _TOUCH_M = 1e-6
 
 
-def check_scene(path: str | Path) -> list[Diagnostic]:
+def check_scene(path: str | Path, params: Mapping[str, int] | None = None
+                ) -> list[Diagnostic]:
+    """Every problem of the scene with the graph's ``params`` (its defaults for any not
+    given; ValueError for a parameter out of its range)."""
     try:
         loaded = load_scene(path)
     except SpecError as error:
         return error.diagnostics
+    named = Path(path).name.removesuffix(".scene.toml")
+    if loaded.spec.scene.task != named:
+        return [loaded.diagnostic(("scene", "task"), f"the scene's task is "
+                                  f"{loaded.spec.scene.task!r} but its file is "
+                                  f"{Path(path).name}: a task's scene is TASK.scene.toml, "
+                                  "beside TASK.toml")]
     graph_path = graph_of(loaded)
     if not graph_path.exists():
         return [loaded.diagnostic(("scene", "task"), f"the scene's task "
@@ -33,13 +50,24 @@ def check_scene(path: str | Path) -> list[Diagnostic]:
                                   f"{graph_path.name} beside it")]
     try:
         graph = Instantiator(load(graph_path))
-        params = graph.parameters()
-        scene = instantiate(loaded, params)
+    except SpecError:
+        return [_graph_broken(loaded, graph_path)]
+    values = graph.parameters(params)
+    try:
+        scene = instantiate(loaded, values)
     except SpecError as error:
         return error.diagnostics
-    return [*_outside(loaded, scene), *_overlaps(loaded, scene),
-            *_unknown_objects(loaded, scene, graph, params), *_goals(loaded, scene),
-            *_devices(loaded, scene, graph)]
+    try:
+        unknown = _unknown_objects(loaded, scene, graph, values)
+    except SpecError:  # the graph's own check says what (eaog graph check GRAPH)
+        return [_graph_broken(loaded, graph_path)]
+    return [*_outside(loaded, scene), *_overlaps(loaded, scene), *unknown,
+            *_goals(loaded, scene), *_devices(loaded, scene, graph)]
+
+
+def _graph_broken(loaded: LoadedScene, graph: Path) -> Diagnostic:
+    return loaded.diagnostic(("scene", "task"), f"not checked against {graph.name}: that "
+                             f"graph has errors of its own (`eaog graph check {graph}`)")
 
 
 def _goals(loaded: LoadedScene, scene: Scene) -> list[Diagnostic]:
@@ -70,7 +98,7 @@ def _devices(loaded: LoadedScene, scene: Scene, graph: Instantiator) -> list[Dia
     return problems
 
 
-def _index(loaded: LoadedScene, kind: str, element_id: str) -> int:
+def element_index(loaded: LoadedScene, kind: str, element_id: str) -> int:
     """The ``[[kind]]`` element (``object``, ``place``, ``area``) an instantiated id came
     from, by its id template (its first element if none matches)."""
     templates: dict[str, list[str]] = {
@@ -96,16 +124,16 @@ def _outside(loaded: LoadedScene, scene: Scene) -> list[Diagnostic]:
     for obj in scene.objects:
         lo, hi = _box(obj)
         if not within(lo[:2], hi[:2]):
-            problems.append(loaded.diagnostic(("object", _index(loaded, "object", obj.object_id)),
-                                              f"{obj.object_id} is outside the room"))
+            where = ("object", element_index(loaded, "object", obj.object_id))
+            problems.append(loaded.diagnostic(where, f"{obj.object_id} is outside the room"))
     for name, (x, y, _) in scene.places.items():
         if not within((x, y), (x, y)):
-            problems.append(loaded.diagnostic(("place", _index(loaded, "place", name)),
+            problems.append(loaded.diagnostic(("place", element_index(loaded, "place", name)),
                                               f"place {name} is outside the room"))
     for name, area in scene.areas.items():
         ax0, ax1, ay0, ay1 = area.region
         if not within((ax0, ay0), (ax1, ay1)):
-            problems.append(loaded.diagnostic(("area", _index(loaded, "area", name)),
+            problems.append(loaded.diagnostic(("area", element_index(loaded, "area", name)),
                                               f"area {name} is outside the room"))
     return problems
 
@@ -127,34 +155,40 @@ def _overlaps(loaded: LoadedScene, scene: Scene) -> list[Diagnostic]:
         depth = min(min(ahi[k], bhi[k]) - max(alo[k], blo[k]) for k in range(3))
         if depth > _TOUCH_M:
             problems.append(loaded.diagnostic(
-                ("object", _index(loaded, "object", b.object_id)),
+                ("object", element_index(loaded, "object", b.object_id)),
                 f"{b.object_id} overlaps {a.object_id} by {depth * 1000:.1f} mm at the start"))
     return problems
 
 
+def graph_actions(graph: Instantiator, params: Mapping[str, int]) -> Iterator[Action]:
+    """Every action of the graph's hyper-arcs with ``params`` (a staged task's: in the
+    domain's example stages); SpecError when the graph does not instantiate."""
+    domain = graph.spec.task.domain
+    bindings = ([dict(s.binding) for s in DOMAINS[domain].example_stages(params)]
+                if domain is not None else [{}])
+    for binding in bindings:
+        for arc in graph.instantiate(params, binding).arcs:
+            yield from arc.actions
+
+
 def _unknown_objects(loaded: LoadedScene, scene: Scene, graph: Instantiator,
-                     params: dict[str, int]) -> list[Diagnostic]:
+                     params: Mapping[str, int]) -> list[Diagnostic]:
     """Every ``object=`` of the graph's actions (default parameters, the domain's example
     stages) must be an object of the scene, every ``at=`` a place or an object."""
     ids = {o.object_id for o in scene.objects}
     wheres = ids | set(scene.places)
-    domain = graph.spec.task.domain
-    bindings = ([dict(s.binding) for s in DOMAINS[domain].example_stages(params)]
-                if domain is not None else [{}])
     missing: set[str] = set()
     nowhere: set[str] = set()
     unreached: set[str] = set()
-    for binding in bindings:
-        for arc in graph.instantiate(params, binding).arcs:
-            for action in arc.actions:
-                obj, at = action.params.get("object"), action.params.get("at")
-                if obj is not None and obj not in ids:
-                    missing.add(obj)
-                if at is not None and at not in wheres:
-                    nowhere.add(at)
-                to = action.params.get("to")
-                if action.kind is ActionKind.NAVIGATE and to not in scene.areas:
-                    unreached.add(str(to))
+    for action in graph_actions(graph, params):
+        obj, at = action.params.get("object"), action.params.get("at")
+        if obj is not None and obj not in ids:
+            missing.add(obj)
+        if at is not None and at not in wheres:
+            nowhere.add(at)
+        to = action.params.get("to")
+        if action.kind is ActionKind.NAVIGATE and to not in scene.areas:
+            unreached.add(str(to))
     problems = []
     if missing:
         problems.append(loaded.diagnostic(("scene", "task"), "the graph's actions name objects "

@@ -58,3 +58,31 @@ def test_a_container_is_restored_within_1_cm_and_5_degrees(dx: float, yaw_deg: f
     restored = checks(truth, [])[("container1", "restored")]
     assert restored.ok is ok
     assert restored.error_mm == pytest.approx(1000 * dx, abs=1e-6)
+
+
+def test_a_failed_run_says_which_kind_of_failure_it_was() -> None:
+    """What ``eaog run`` exits with and its JSON report's ``failure`` come from this."""
+    from eaog.deploy.report import FAILURE_KINDS, failure_kind
+    from eaog.protocol.messages import MissionReport, MissionResult, Outcome, SafeStop
+
+    def report(success: bool, stopped: SafeStop | None = None) -> MissionReport:
+        return MissionReport("tidy", {}, success, 1, 2, 2, 0.0, 0.0, 0.0, 1.0, stopped=stopped)
+
+    def result(outcome: Outcome, mission: MissionReport | None) -> MissionResult:
+        return MissionResult("m", outcome, mission, "why")
+
+    kinds = [
+        failure_kind(result(Outcome.REJECTED, None), False, None),
+        failure_kind(result(Outcome.FAILED, report(False)), False, None),
+        failure_kind(result(Outcome.FAILED, report(False, SafeStop("wall_s", "out"))), False,
+                     None),
+        failure_kind(result(Outcome.FAILED, report(False, SafeStop("operator", "stop"))),
+                     False, None),
+        failure_kind(result(Outcome.FAILED, None), False, None),  # the planner never answered
+        failure_kind(result(Outcome.SUCCEEDED, report(True)), False, None),
+    ]
+    assert kinds == ["input", "infeasible", "budget", "operator", "fault", "final_state"]
+    assert set(kinds) == set(FAILURE_KINDS)
+    assert failure_kind(result(Outcome.SUCCEEDED, report(True)), True, None) is None
+    assert failure_kind(result(Outcome.SUCCEEDED, report(True)), True, "robot gave up") == \
+        "fault"

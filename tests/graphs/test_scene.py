@@ -85,7 +85,7 @@ def _line_of(tmp_path: Path, needle: str) -> int:
      "exactly one of box, cylinder and ring"),
     ('foreach = { d = "disks" }\ncategory', 'foreach = { d = "rings" }\ncategory',
      'foreach = { d = "rings" }', "not a parameter name"),
-    ('task = "hanoi"', 'task = "juggling"', 'task = ', "no graph file juggling.toml"),
+    ('task = "hanoi"', 'task = "juggling"', 'task = ', "its file is hanoi.scene.toml"),
     ('rod_height = "disks * disk_thickness + 0.04"', 'rod_height = "disks * thick"',
      "rod_height = ", "unknown name 'thick'"),
 ])

@@ -1,0 +1,78 @@
+"""What the TMP Interface can tell of a task from its files alone, before anything starts.
+
+``eaog graph check`` finds what the files say wrong; this adds what the robot and the
+skills cannot do with them, which would otherwise surface after the stack started, as
+hyper-arcs failing one by one and expansions that cannot help: an object the graph's
+actions pick that no skill acts on (fixed furniture, a shape no skill grasps) or that is
+wider than the gripper opens. Each problem names the scene's line of the object.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+from eaog.graphs.check import check_file
+from eaog.graphs.scene import instantiate, load_scene
+from eaog.graphs.scene_check import check_scene, element_index, graph_actions
+from eaog.graphs.spec import Diagnostic, Instantiator, SpecError, load
+from eaog.protocol.messages import ActionKind, BoxShape, CylinderShape, ObjectState, RingShape
+from eaog.services.pr2.grasp import OPEN_MARGIN, grip_width
+from eaog.services.pr2.model import MAX_GRIPPER_GAP
+from eaog.services.pr2.scene import FIXTURES
+
+#: The actions that hold an object in a gripper.
+_HELD = frozenset({ActionKind.PICK, ActionKind.PLACE, ActionKind.GIVE, ActionKind.TAKE})
+
+
+def check_task(graph: Path, params: Mapping[str, int] | None = None) -> list[Diagnostic]:
+    """Every problem of the task ``graph`` (its scene beside it) with ``params``: the graph
+    file's, its scene's, and what the skills cannot do there. ValueError for parameters
+    out of their range."""
+    problems = check_file(graph)
+    scene_file = graph.with_name(graph.stem + ".scene.toml")
+    if problems or not scene_file.exists():
+        return problems + ([] if scene_file.exists() else [Diagnostic(
+            str(graph), 1, f"the task has no scene: {scene_file.name} is not beside it")])
+    problems = check_scene(scene_file, params)
+    return problems or unfit(scene_file, params)
+
+
+def unfit(scene_file: Path, params: Mapping[str, int] | None = None) -> list[Diagnostic]:
+    """The objects the graph's actions hold that the skills cannot act on, by the scene's
+    line; a scene that does not build is :func:`check_scene`'s to report (nothing here)."""
+    try:
+        loaded = load_scene(scene_file)
+        graph = Instantiator(load(scene_file.with_name(
+            scene_file.name.removesuffix(".scene.toml") + ".toml")))
+        values = graph.parameters(params)
+        scene = instantiate(loaded, values)
+        held = {a.params["object"] for a in graph_actions(graph, values)
+                if a.kind in _HELD and "object" in a.params}
+    except (SpecError, ValueError, OSError):
+        return []
+    problems = []
+    for obj in scene.objects:
+        if obj.object_id not in held:
+            continue
+        why = _why_unfit(obj)
+        if why is not None:
+            where = ("object", element_index(loaded, "object", obj.object_id))
+            problems.append(loaded.diagnostic(where, f"{obj.object_id}: {why}"))
+    return problems
+
+
+def _why_unfit(obj: ObjectState) -> str | None:
+    """Why no skill can hold ``obj`` in a gripper, or None when one can."""
+    if obj.category in FIXTURES:
+        return (f"the graph's actions pick it up, but a {obj.category!r} is fixed furniture "
+                f"(categories {', '.join(sorted(FIXTURES))} never move)")
+    if not isinstance(obj.shape, BoxShape | CylinderShape | RingShape):
+        return "the graph's actions pick it up, but no skill grasps its shape"
+    width = grip_width(obj.shape)
+    if width + OPEN_MARGIN > MAX_GRIPPER_GAP:
+        held = "its wall is" if isinstance(obj.shape, RingShape) else "it is"
+        return (f"{held} {width * 100:.1f} cm across where the fingers close: wider than the "
+                f"gripper opens ({MAX_GRIPPER_GAP * 100:.0f} cm, {OPEN_MARGIN * 100:.0f} cm of "
+                "it to spare around the object)")
+    return None
