@@ -436,6 +436,9 @@ class PlanRequest(msgspec.Struct, frozen=True, tag="plan_request"):
     #: motions, and motions near objects whose poses perception measured to a few mm).
     clearance_m: float = 0.0
     keep_clear: list[str] = []
+    #: Distance the attached object keeps from every other object (a box or cylinder
+    #: carried past its neighbours, whose poses perception measured to within the KB's gate).
+    held_clearance_m: float = 0.0
     #: For the base: what the hands hold, each pose in the base's frame (it moves with it).
     carried: list[AttachedObject] = []
     #: What the other arm holds when the motion starts (its contacts with that arm's

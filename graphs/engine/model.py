@@ -105,6 +105,8 @@ class AndOrGraph:
         or the states carried over from an earlier graph of the network."""
         self.nodes: list[Node] = []
         self.by_name: dict[str, int] = {}
+        #: Hyper-arcs put off until the graph makes progress (:meth:`defer`).
+        self.deferred: set[int] = set()
         for data in nodes:
             if data.name in self.by_name:
                 raise GraphError(f"duplicate node {data.name!r}")
@@ -170,11 +172,13 @@ class AndOrGraph:
         if node.holds:
             cost, best = 0.0, node.best
         else:
-            cost, best = INF, None
+            # The cheapest hyper-arc, one that is not put off before one that is.
+            cost, best, waits = INF, None, True
             for a in node.achieved_by:
                 c = self._arc_cost(self.arcs[a])
-                if c < cost:
-                    cost, best = c, a
+                deferred = a in self.deferred
+                if c < INF and (waits, cost) > (deferred, c):
+                    cost, best, waits = c, a, deferred
         changed = cost != node.cost or best != node.best
         node.cost, node.best = cost, best
         return changed
@@ -216,7 +220,8 @@ class AndOrGraph:
 
     def is_ready(self, arc: HyperArc) -> bool:
         """A hyper-arc can run now: pending, every child holds, and its parent does not."""
-        return (arc.status is ArcStatus.PENDING and not self.nodes[arc.parent].holds
+        return (arc.status is ArcStatus.PENDING and arc.index not in self.deferred
+                and not self.nodes[arc.parent].holds
                 and all(self.nodes[c].holds for c in arc.children))
 
     def next_feasible(self) -> list[HyperArc]:
@@ -252,12 +257,14 @@ class AndOrGraph:
         if not self.is_ready(arc):
             raise GraphError(f"hyper-arc {arc.name!r} is not ready to be marked done")
         arc.status = ArcStatus.DONE
+        waiting = [self.arcs[a].parent for a in self.deferred]
+        self.deferred.clear()  # what waited for the world to change may run now
         parent = self.nodes[arc.parent]
         parent.holds = True
         parent.best = arc.index
         for consumed in arc.consumes:
             self.nodes[consumed].holds = False
-        return self._propagate([arc.parent, *arc.consumes])
+        return self._propagate([arc.parent, *arc.consumes, *waiting])
 
     def after_done(self, arc: HyperArc) -> AndOrGraph:
         """A copy of this graph with ``arc`` done (this one unchanged): where search goes
@@ -272,6 +279,22 @@ class AndOrGraph:
         after = copy.deepcopy(self)
         after.mark_infeasible(after.arcs[arc.index], "named ahead")
         return after
+
+    def defer(self, arc: HyperArc, reason: str) -> None:
+        """``arc`` cannot run in the world as it is now, but may once another hyper-arc has
+        changed it (a receptacle full until something is taken out): it stays in the
+        solution (after its alternatives that are not put off), and search turns to the
+        other ready hyper-arcs until one is done. When only deferred ones are left, none is
+        ready: :meth:`fail_deferred` then strikes them out."""
+        arc.reason = reason
+        self.deferred.add(arc.index)
+        self._propagate([arc.parent])  # an alternative that can run now comes first
+
+    def fail_deferred(self) -> None:
+        """Nothing left can change the world for the deferred hyper-arcs: they fail."""
+        for index in sorted(self.deferred):
+            self.deferred.discard(index)
+            self.mark_infeasible(self.arcs[index], self.arcs[index].reason)
 
     def mark_infeasible(self, arc: HyperArc, reason: str) -> int:
         """An action of ``arc`` cannot be carried out: search turns to the alternatives."""

@@ -248,7 +248,11 @@ class MotionPlanner:
         if not 0.0 <= request.clearance_m <= 0.02:
             raise Refused(FailureReason.INVALID_REQUEST, f"clearance {request.clearance_m} m "
                             "outside [0, 0.02] (contacts are reported only that far)")
+        if not 0.0 <= request.held_clearance_m <= 0.02:
+            raise Refused(FailureReason.INVALID_REQUEST, f"held clearance "
+                          f"{request.held_clearance_m} m outside [0, 0.02]")
         world.clearance = request.clearance_m
+        world.held_clearance = request.held_clearance_m
         world.keep_clear = frozenset(request.keep_clear)
         world.set_other_held(request.other_held)
         try:
@@ -258,13 +262,14 @@ class MotionPlanner:
             if request.attached is not None:
                 world.attach_with_transform(request.attached.object_id,
                                             pose_tuple(request.attached.grasp))
-            if world.clearance > 0 and not world.valid(request.start):
+            if (world.clearance > 0 or world.held_clearance > 0) and \
+                    not world.valid(request.start):
                 # Already closer than the clearance (say, after a stopped execution): keep
                 # only the contact tolerance, or the arm could never move away.
-                world.clearance = 0.0
+                world.clearance = world.held_clearance = 0.0
             yield
         finally:
-            world.clearance = 0.0
+            world.clearance = world.held_clearance = 0.0
             world.keep_clear = frozenset()
             world.set_other_held(None)
             world.detach()

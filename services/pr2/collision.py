@@ -58,6 +58,8 @@ class ArmChecker:
         #: Distance (m) to keep from an object the other arm holds, and from ``keep_clear``
         #: (objects whose poses are known only to a few millimetres), in motions that ask.
         self.clearance = 0.0
+        #: Distance (m) the held object keeps from every other object, in motions that ask.
+        self.held_clearance = 0.0
         self.keep_clear: frozenset[str] = frozenset()
         self.checks = 0
         self.client = connect()
@@ -254,6 +256,19 @@ class ArmChecker:
             for oid in clear:
                 if not self._clear_of(oid):
                     return False
+        return self.held_clearance <= 0 or self._held is None or self._held_clear()
+
+    def _held_clear(self) -> bool:
+        """The held object is ``held_clearance`` from every other object (broad phase on
+        its grown bounding box, then the exact distance to those that come that close)."""
+        client, margin, held = self.client, self.held_clearance, self._held_body
+        low, high = p.getAABB(held, -1, physicsClientId=client)
+        near = p.getOverlappingObjects([v - margin for v in low], [v + margin for v in high],
+                                       physicsClientId=client) or ()
+        for body in {b for b, _ in near if b not in (held, self.robot.body)}:
+            if body in self._object_of and p.getClosestPoints(held, body, margin,
+                                                              physicsClientId=client):
+                return False
         return True
 
     def _clear_of(self, object_id: str) -> bool:

@@ -37,6 +37,7 @@ from eaog.protocol.messages import (
     DecisionTaken,
     ExecutedAction,
     Expansion,
+    FailureReason,
     GoalVerification,
     MissionReport,
     NextRequest,
@@ -438,6 +439,9 @@ class TaskPlanner:
         while True:
             t0 = time.perf_counter()
             arc = graph.next_optimal()
+            if arc is None and graph.deferred:  # only what waits for room is left
+                graph.fail_deferred()
+                arc = graph.next_optimal()
             self.clock.search_s += time.perf_counter() - t0
             if arc is None:
                 break
@@ -461,7 +465,10 @@ class TaskPlanner:
                 failed = ""
             else:
                 reason = result.reason.value + (f" ({result.detail})" if result.detail else "")
-                graph.mark_infeasible(arc, reason)
+                if result.reason is FailureReason.NO_ROOM:  # full now; may not be later
+                    graph.defer(arc, reason)
+                else:
+                    graph.mark_infeasible(arc, reason)
                 failed = f"{arc.name}: {reason}"
                 self.report.alternatives.append(Alternative(augmented.index, arc.name,
                                                             result.reason.value, result.detail))

@@ -202,8 +202,9 @@ class TmpInterface:
         if layout is not None:
             skills.append(RingSkill(self.reach, layout, self.config.home_after_place))
         if scene is not None:
-            skills += [ObjectSkill(self.reach, scene, self.config.home_after_place),
-                       NavigateSkill(self.reach, scene), DeviceSkill(scene)]
+            objects = ObjectSkill(self.reach, scene, self.config.home_after_place)
+            skills += [objects, NavigateSkill(self.reach, scene, spot=objects.nearest_spot),
+                       DeviceSkill(scene)]
         self.skills = skills
         self._ahead = _PlanAhead(self.planners) if self.config.plan_ahead != "off" else None
         #: The next hyper-arcs grounded while this one executes: the thread, what stops it,
@@ -402,28 +403,36 @@ class TmpInterface:
             self._look()
             saw("")
         for k, area in enumerate(areas):
-            if stands_in(scene.areas[area], here):
-                self._look()
+            # Each area once; then, once more, centred on what that look saw outside the
+            # KB's gate (a container at the end of a row of six, seen past its neighbours,
+            # is fitted centimetres off: from in front of it, it is not).
+            for again in (False, True):
+                look_at = [o for o in objects[area] if not again or seen.get(o) is False]
+                if again and not look_at:
+                    break
+                if not again and stands_in(scene.areas[area], here):
+                    self._look()
+                    saw(area)
+                    continue
+                if not drives:
+                    break  # no base to move: checked on the last look at it
+                drive = ActionRequest(f"{request.request_id}/look{k}" + ".2" * again, -1,
+                                      f"look at {area}",
+                                      [Action(ActionKind.NAVIGATE, BASE,
+                                              {"to": area, "look_at": ",".join(look_at)})],
+                                      graph_sha256=request.graph_sha256)
+                self.last_look = None
+                result = self.attempt(drive)  # executes, records, then perception looks
+                planning_s += result.motion_planning_s
+                if result.outcome is not Outcome.SUCCEEDED:
+                    return GoalVerification(
+                        request.request_id, Outcome.FAILED, looked_from=looked,
+                        motion_planning_s=planning_s,
+                        detail=f"could not drive to {area} to look ({result.reason.value}: "
+                               f"{result.detail})", wall_s=time.perf_counter() - started)
                 saw(area)
-                continue
-            if not drives:
-                continue  # no base to move: checked on the last look at it
-            drive = ActionRequest(f"{request.request_id}/look{k}", -1, f"look at {area}",
-                                  [Action(ActionKind.NAVIGATE, BASE,
-                                          {"to": area, "look_at": ",".join(objects[area])})],
-                                  graph_sha256=request.graph_sha256)
-            self.last_look = None
-            result = self.attempt(drive)  # executes, records, then perception looks
-            planning_s += result.motion_planning_s
-            if result.outcome is not Outcome.SUCCEEDED:
-                return GoalVerification(
-                    request.request_id, Outcome.FAILED, looked_from=looked,
-                    motion_planning_s=planning_s,
-                    detail=f"could not drive to {area} to look ({result.reason.value}: "
-                           f"{result.detail})", wall_s=time.perf_counter() - started)
-            saw(area)
-            assert self._world is not None  # recorded by the drive, with the measured base
-            here = list(self._world.base)
+                assert self._world is not None  # recorded by the drive, with the measured base
+                here = list(self._world.base)
         snapshot = self.kb.snapshot()
         checks = [self._as_seen(c, seen, bool(looked)) for c in
                   goal_checks(scene, snapshot.objects, snapshot.facts)]
@@ -720,7 +729,8 @@ class TmpInterface:
             seed=self.config.seed + int(plan_id.rsplit("/m", 1)[1]),
             object_poses=poses, joints=joints,
             clearance_m=(self.config.transit_clearance_m if motion.transit or motion.clear_of
-                         else 0.0), keep_clear=list(motion.clear_of), other_held=other_held)
+                         else 0.0), keep_clear=list(motion.clear_of), other_held=other_held,
+            held_clearance_m=motion.held_clearance_m)
         # The same motion asked from another world (after another candidate before it, or
         # of a hyper-arc planned ahead in a world that did not come) is another question:
         # its id must differ, or the planner's reply cache, which goes by id, would answer

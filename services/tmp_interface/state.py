@@ -46,6 +46,13 @@ def finger_joints(agent: str, gap: float) -> dict[str, float]:
     return {f"{prefix(agent)}_gripper_{finger}_joint": angle for finger in _FINGERS}
 
 
+#: How far a carried object passes what stands around in a free-space motion (m): the KB
+#: holds each object within its 1 cm gate of where perception saw it, and carries planned
+#: to pass by the 5 mm of other free-space motions hit what they passed (a container carried
+#: over the next one, a sample drawn out of the heater: 1.3 and 1.4 mm deep, in process).
+CARRY_CLEARANCE_M = 0.015
+
+
 @dataclass
 class Motion:
     """One motion of an agent (an arm, or the base) to a joint goal, and what the gripper
@@ -58,6 +65,8 @@ class Motion:
     object_id: str | None = None
     gap: float | None = None  # finger gap RELEASE opens to
     transit: bool = False  # a free-space motion: keeps TmpConfig.transit_clearance_m
+    #: How far what the agent holds keeps from every other object in this motion (m).
+    held_clearance_m: float = 0.0
     trajectory: Trajectory | None = None
     #: Objects the motion keeps ``TmpConfig.transit_clearance_m`` from (perceived poses).
     clear_of: tuple[str, ...] = ()

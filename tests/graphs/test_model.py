@@ -55,6 +55,39 @@ def test_infeasible_arc_turns_search_to_the_alternative_then_to_failure() -> Non
     assert g.next_optimal() is None and not g.solvable and not g.goal_reached
 
 
+def test_a_deferred_arc_waits_for_progress_and_stays_in_the_solution() -> None:
+    """A receptacle full now (``no_room``): the hyper-arc is put off, search turns to the
+    other ready ones, and it is ready again once one of them is done; with only deferred
+    ones left nothing is ready, and the graph reaches its failure."""
+    g = _graph([("in1", "a", ("x",), 1), ("in2", "b", ("x",), 2), ("out1", "c", ("a",), 3),
+                ("done", "goal", ("b", "c"), 0)], leaves=("x",))
+    first = g.next_optimal()
+    assert first is not None and first.name == "in1"
+    g.mark_done(first)
+    full = g.next_optimal()
+    assert full is not None and full.name == "in2"
+    g.defer(full, "no_room (full)")
+    assert g.solvable and g.nodes[g.root].cost < INF  # still the way to the goal
+    freeing = g.next_optimal()
+    assert freeing is not None and freeing.name == "out1"
+    g.mark_done(freeing)
+    again = g.next_optimal()
+    assert again is not None and again.name == "in2"
+    g.defer(again, "no_room (full)")
+    assert g.next_optimal() is None and g.solvable and not g.goal_reached
+    g.fail_deferred()
+    assert not g.solvable and again.status is ArcStatus.INFEASIBLE
+
+
+def test_an_alternative_that_can_run_comes_before_a_deferred_arc() -> None:
+    g = _graph([("right", "goal", ("x",), 1), ("left", "goal", ("x",), 2)], leaves=("x",))
+    right = g.next_optimal()
+    assert right is not None and right.name == "right"
+    g.defer(right, "no_room (nothing within the right arm's reach)")
+    left = g.next_optimal()
+    assert left is not None and left.name == "left"
+
+
 def test_feasible_states_are_the_ready_arcs_of_any_solution() -> None:
     g = _graph([("via_a", "goal", ("a",), 1), ("via_b", "goal", ("b",), 1),
                 ("make_a", "a", ("x",), 1), ("make_b", "b", ("y",), 1)], leaves=("x",))

@@ -9,7 +9,7 @@ import msgspec
 import pytest
 
 from eaog.graphs.check import check_file
-from eaog.graphs.scene import ExpressionError, evaluate, goal_checks, scene_of
+from eaog.graphs.scene import ExpressionError, evaluate, goal_checks, place_of, scene_of
 from eaog.protocol.messages import Pose, Vec3
 from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
 from tests.conftest import GRAPHS
@@ -143,7 +143,15 @@ def test_the_habitat_scene_holds_what_the_habitat_graph_names(params: dict[str, 
     ids = {o.object_id for o in scene.objects}
     for s in range(1, values["samples"] + 1):
         assert {f"sample{s}", f"container{s}"} <= ids
-        assert {f"workbench_slot{s}", f"workbench_aside{s}"} <= scene.places.keys()
+        assert {f"workbench_slot{s}", f"container_home{s}"} <= scene.places.keys()
+        # Every container's home lies in the row where containers are set aside, listed
+        # before it: a container at home is at its home, not aside.
+        x0, x1, y0, y1 = scene.regions["workbench_aside"]
+        hx, hy, _ = scene.places[f"container_home{s}"]
+        assert x0 < hx < x1 and y0 < hy < y1
+        container = next(o for o in scene.objects if o.object_id == f"container{s}")
+        p = container.pose.position
+        assert place_of(scene, container, (p.x, p.y, p.z)) == f"container_home{s}"
     assert {f"glass{g}" for g in range(1, values["glassware"] + 1)} <= ids
     assert {"steriliser", "heater", "experiment_bench", "side_table"} <= scene.places.keys()
     # Areas apart enough that the base must drive between them.

@@ -20,7 +20,7 @@ loads as they stand.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from eaog.graphs.scene import Area, Scene
 from eaog.protocol.messages import Action, ActionKind, Fact, FailureReason, ObjectState
@@ -28,7 +28,7 @@ from eaog.services.failure import Refused
 from eaog.services.pr2.model import ARM_AGENTS, HOME
 from eaog.services.tmp_interface.reach import Reach
 from eaog.services.tmp_interface.skills import Candidate
-from eaog.services.tmp_interface.state import Motion, PlanState, Step
+from eaog.services.tmp_interface.state import CARRY_CLEARANCE_M, Motion, PlanState, Step
 
 BASE = "base"
 #: Where each arm reaches best, in the base's frame (m): ahead of the base, on its side.
@@ -46,11 +46,18 @@ CARRY = {"right_arm": (0.40, -0.30, 1.05), "left_arm": (0.40, 0.30, 1.05)}
 THERE_M, THERE_RAD = 0.005, 0.01
 
 
+#: Where an object would be set down in a rectangle place: (object, place, world, near
+#: x-y) -> the free spot nearest, or None (the object skill's ``nearest_spot``).
+SpotFinder = Callable[[str, str, PlanState, Sequence[float]], "tuple[float, float] | None"]
+
+
 class NavigateSkill:
-    def __init__(self, reach: Reach, scene: Scene, poses: int = 8) -> None:
+    def __init__(self, reach: Reach, scene: Scene, poses: int = 8,
+                 spot: SpotFinder | None = None) -> None:
         self.reach = reach
         self.scene = scene
         self.poses = poses
+        self.spot = spot
 
     def handles(self, action: Action, state: PlanState) -> bool:
         return action.kind is ActionKind.NAVIGATE
@@ -126,7 +133,7 @@ class NavigateSkill:
             q = self.reach.solve(arm, (position, orientation), ahead, seeds=[ahead.arms[arm]],
                                  holding=held, gap=ahead.gaps[arm], transit=True)
             out.append(Motion(arm, q, f"hold {held.object_id} close for the drive",
-                              transit=True))
+                              transit=True, held_clearance_m=CARRY_CLEARANCE_M))
             ahead.arms[arm] = q
         return out
 
@@ -140,15 +147,22 @@ class NavigateSkill:
             if action.agent not in SWEET_SPOT:
                 continue
             where: tuple[float, float] | None = None
-            if action.kind is ActionKind.PICK and action.params.get("object") in state.poses:
-                (x, y, _), _ = state.poses[action.params["object"]]
+            oid = action.params.get("object", "")
+            if action.kind is ActionKind.PICK and oid in state.poses:
+                (x, y, _), _ = state.poses[oid]
                 where = (x, y)
             elif action.kind is ActionKind.PLACE and action.params.get("at") in self.scene.places:
-                region = self.scene.regions.get(action.params["at"])
+                place = action.params["at"]
+                region = self.scene.regions.get(place)
                 if region is not None:
-                    where = ((region[0] + region[1]) / 2, (region[2] + region[3]) / 2)
+                    # Set down in a rectangle: at its free spot nearest where the object is
+                    # (a container beside its home, not across the bench), else its centre.
+                    near = state.poses[oid][0][:2] if oid in state.poses else None
+                    spot = None if self.spot is None or near is None else \
+                        self.spot(oid, place, state, near)
+                    where = spot or ((region[0] + region[1]) / 2, (region[2] + region[3]) / 2)
                 else:
-                    where = self.scene.places[action.params["at"]][:2]
+                    where = self.scene.places[place][:2]
             if where is not None:
                 out.append((action.agent, where))
         return out

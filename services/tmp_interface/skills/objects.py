@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from eaog.graphs.scene import Scene, place_of
+from eaog.graphs.scene import REST_M, Scene, place_of
 from eaog.protocol.messages import (
     Action,
     ActionKind,
@@ -44,7 +44,15 @@ from eaog.services.pr2.model import ARM_AGENTS, HOME, MAX_GRIPPER_GAP
 from eaog.services.pr2.scene import FIXTURES
 from eaog.services.tmp_interface.reach import Reach
 from eaog.services.tmp_interface.skills import Candidate
-from eaog.services.tmp_interface.state import Held, Motion, PlanState, Step, Transform, turn
+from eaog.services.tmp_interface.state import (
+    CARRY_CLEARANCE_M,
+    Held,
+    Motion,
+    PlanState,
+    Step,
+    Transform,
+    turn,
+)
 
 #: The tool frame goes this far below the object's top, or to 5 mm above its middle for
 #: objects lower than that (the fingertips reach 18 mm below the tool frame).
@@ -67,6 +75,9 @@ SPOT_GAP_M = 0.02
 #: A fingertip's thickness (m), for the room fingers need beside an object.
 FINGER_M = 0.01
 MAX_SPOTS = 6
+#: The room a hand and forearm take beside a spot the scene names, kept free of objects
+#: set down in a rectangle around it (m).
+ARM_ROOM_M = 0.08
 #: Headings a placement tries for the object, relative to how it is held.
 PLACE_TURNS = (0.0, math.pi / 2, -math.pi / 2)
 
@@ -281,7 +292,8 @@ class ObjectSkill:
                             tool_down[0][2] + (over - target[2])), tool_down[1])
                 q_back = self.reach.solve(agent, retreat, placed, seeds=[q_down])
                 out: list[Step] = [
-                    Motion(agent, q_above, f"carry {oid} over {place}", transit=True),
+                    Motion(agent, q_above, f"carry {oid} over {place}", transit=True,
+                           held_clearance_m=CARRY_CLEARANCE_M),
                     Motion(agent, q_down, f"lower {oid} onto {place}", GripperCommand.RELEASE,
                            oid, spare_gap(width)),
                     Motion(agent, q_back, f"withdraw from {place}", clear_of=(oid,),
@@ -292,12 +304,49 @@ class ObjectSkill:
                 return out
             return steps
 
-        return [build(spot, yaw) for spot in spots for yaw in PLACE_TURNS]
+        if place not in self.scene.regions:
+            return [build(spot, yaw) for spot in spots for yaw in PLACE_TURNS]
+
+        def in_region(spot: tuple[float, float, float], yaw: float) -> Candidate:
+            # A free spot of a surface that the arm cannot reach from here: there is no
+            # room for it within reach now, which other hyper-arcs may change (the Task
+            # Planner puts it off: taking something away, or driving elsewhere, frees one).
+            steps = build(spot, yaw)
+
+            def reached(trial: PlanState) -> list[Step]:
+                try:
+                    return steps(trial)
+                except Refused as refused:
+                    if refused.reason is not FailureReason.NO_IK:
+                        raise
+                    raise Refused(FailureReason.NO_ROOM, f"no free spot of {place} within "
+                                  f"{agent}'s reach for {oid}: {refused.detail}") from None
+            return reached
+
+        return [in_region(spot, yaw) for spot in spots for yaw in PLACE_TURNS]
 
     def _spots(self, agent: str, oid: str, place: str, state: PlanState
                ) -> list[tuple[float, float, float]]:
         """Where ``oid``'s bottom centre may go at ``place``: the point, or free spots of the
         rectangle (clear of the objects standing there), nearest the arm's shoulder first."""
+        free = self.free_spots(oid, place, state)
+        free.sort(key=lambda s: self.reach.reach_cost(agent, (s[0], s[1], s[2] + 0.05),
+                                                      state.base))
+        return free[:MAX_SPOTS]
+
+    def nearest_spot(self, oid: str, place: str, state: PlanState,
+                     near: Sequence[float]) -> tuple[float, float] | None:
+        """The free spot of ``place`` nearest ``near`` (x, y) for ``oid``: where a drive
+        should bring the base to set it down there (None: no free spot)."""
+        free = self.free_spots(oid, place, state)
+        if not free:
+            return None
+        x, y, _ = min(free, key=lambda s: math.hypot(s[0] - near[0], s[1] - near[1]))
+        return x, y
+
+    def free_spots(self, oid: str, place: str, state: PlanState
+                   ) -> list[tuple[float, float, float]]:
+        """Every spot of ``place`` where ``oid``'s bottom centre may go (see ``_spots``)."""
         px, py, pz = self.scene.places[place]
         region = self.scene.regions.get(place)
         obj = state.objects[oid]
@@ -323,12 +372,20 @@ class ObjectSkill:
         # Objects standing where the placed one would (their height range meets its range).
         standing = [(pos, other) for pos, other in others
                     if pos[2] - other.size.z / 2 < pz + height and pos[2] + other.size.z / 2 > pz]
+        # The points the scene names on this surface (an object's home, a slot) stay free
+        # for what goes there and for the hand that works there, as if an object like this
+        # one stood at each with an arm's room beside it: a container set aside must not
+        # take another's home, which it comes back to, nor stand where the hand reaching
+        # for a sample would meet it.
+        named = [] if region is None else [
+            (qx, qy) for name, (qx, qy, qz) in self.scene.places.items()
+            if name != place and name not in self.scene.regions and abs(qz - pz) <= REST_M]
         free = [(x, y, pz) for x, y in points
                 if all(math.hypot(x - pos[0], y - pos[1]) >= radius + footprint(other)
-                       + SPOT_GAP_M for pos, other in standing)]
-        free.sort(key=lambda s: self.reach.reach_cost(agent, (s[0], s[1], s[2] + 0.05),
-                                                      state.base))
-        return free[:MAX_SPOTS]
+                       + SPOT_GAP_M for pos, other in standing)
+                and all(math.hypot(x - qx, y - qy) >= 2 * radius + SPOT_GAP_M + ARM_ROOM_M
+                        for qx, qy in named)]
+        return free
 
 
 def _box_distance(xy: Sequence[float], center: Sequence[float], obj: ObjectState) -> float:

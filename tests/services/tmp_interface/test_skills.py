@@ -57,17 +57,29 @@ def test_a_sample_behind_its_container_cannot_be_taken_directly(lab: TaskWorld) 
     assert lab.sim.base == (0.0, 0.0, 0.0) and truth(lab, "sample1") == before
 
 
+def _aside_ok(world: TaskWorld, oid: str) -> None:
+    """``oid`` stands in the aside row, off every spot the scene names (the homes it and
+    the others come back to, the samples' slots) by an object's width and 2 cm."""
+    x0, x1, y0, y1 = world.scene.regions["workbench_aside"]
+    x, y, _ = truth(world, oid)
+    assert x0 < x < x1 and y0 < y < y1, (x, y)
+    width = max(o.size.x for o in world.scene.objects if o.object_id == oid)
+    for name, (px, py, _) in world.scene.places.items():
+        if name.startswith(("container_home", "workbench_slot")):
+            assert math.hypot(x - px, y - py) >= width * math.sqrt(2) + 0.02 - 1e-3, name
+    assert world.kb.holds("on", oid, "workbench_aside")
+
+
 def test_the_container_set_aside_uncovers_the_sample(lab: TaskWorld) -> None:
     home = truth(lab, "container1")
     outcome, _, _, detail = attempt(
         lab, "aside", act("navigate", "base", to="workbench"),
         act("pick", "right_arm", object="container1", at="container_home1"),
-        act("place", "right_arm", object="container1", at="workbench_aside1"))
+        act("place", "right_arm", object="container1", at="workbench_aside"))
     assert outcome is Outcome.SUCCEEDED, detail
-    aside = lab.scene.places["workbench_aside1"]
+    _aside_ok(lab, "container1")
     x, y, _ = truth(lab, "container1")
-    assert math.hypot(x - aside[0], y - aside[1]) < 0.005 and math.dist(home, (x, y, 0)) > 0.5
-    assert lab.kb.holds("on", "container1", "workbench_aside1")
+    assert math.dist(home[:2], (x, y)) > 0.1
     assert lab.sim.holding("right_arm") is None
 
 
@@ -115,24 +127,28 @@ def test_the_container_returns_where_it_started(lab: TaskWorld) -> None:
     start = next(o for o in lab.scene.objects if o.object_id == "container1").pose.position
     outcome, _, _, detail = attempt(
         lab, "restore", act("navigate", "base", to="workbench"),
-        act("pick", "left_arm", object="container1", at="workbench_aside1"),
+        act("pick", "left_arm", object="container1", at="workbench_aside"),
         act("place", "left_arm", object="container1", at="container_home1"))
     if outcome is not Outcome.SUCCEEDED:  # the left arm may not reach: the right one must
         outcome, _, _, detail = attempt(
             lab, "restore-right", act("navigate", "base", to="workbench"),
-            act("pick", "right_arm", object="container1", at="workbench_aside1"),
+            act("pick", "right_arm", object="container1", at="workbench_aside"),
             act("place", "right_arm", object="container1", at="container_home1"))
     assert outcome is Outcome.SUCCEEDED, detail
     assert math.dist(truth(lab, "container1"), (start.x, start.y, start.z)) < 0.01
 
 
 def test_a_base_pose_is_chosen_for_a_pick_the_area_centre_cannot_reach() -> None:
-    with task_world("habitat", {"samples": 1, "glassware": 1}, seed=2) as world:
+    """With six containers in the row, one set aside goes to an end of the bench: beyond
+    what the right arm reaches from the middle of the area, within what it reaches from
+    the pose the drive chooses for that pick."""
+    with task_world("habitat", {"samples": 6, "glassware": 1}, seed=2) as world:
         outcome, _, _, detail = attempt(
             world, "aside", act("navigate", "base", to="workbench"),
             act("pick", "right_arm", object="container1", at="container_home1"),
-            act("place", "right_arm", object="container1", at="workbench_aside1"))
+            act("place", "right_arm", object="container1", at="workbench_aside"))
         assert outcome is Outcome.SUCCEEDED, detail
+        _aside_ok(world, "container1")
         # The robot stands in the middle of the workbench's area, facing the bench...
         region = world.scene.areas["workbench"].region
         centre = [(region[0] + region[1]) / 2, (region[2] + region[3]) / 2, 0.0]
@@ -143,33 +159,42 @@ def test_a_base_pose_is_chosen_for_a_pick_the_area_centre_cannot_reach() -> None
         # ... from where the container, at the bench's end, is out of reach: IK says so.
         outcome, reason, _, detail = attempt(
             world, "from-centre", act("pick", "right_arm", object="container1",
-                                      at="workbench_aside1"))
+                                      at="workbench_aside"))
         assert (outcome, reason) == (Outcome.INFEASIBLE, FailureReason.NO_IK), detail
-        # Navigating first, the base goes to that end of the bench and the pick succeeds.
+        # Navigating first, the base goes towards that end of the bench and the pick succeeds.
+        _, y, _ = truth(world, "container1")
         outcome, _, _, detail = attempt(
             world, "served", act("navigate", "base", to="workbench"),
-            act("pick", "right_arm", object="container1", at="workbench_aside1"))
+            act("pick", "right_arm", object="container1", at="workbench_aside"))
         assert outcome is Outcome.SUCCEEDED, detail
-        aside = world.scene.places["workbench_aside1"]
         bx, by, _ = world.sim.base
-        assert abs(by - aside[1]) < abs(centre[1] - aside[1]) - 0.3, (bx, by)
+        assert abs(by - y) < abs(centre[1] - y) - 0.2, (bx, by, y)
         assert world.sim.holding("right_arm") == "container1"
 
 
-@pytest.mark.parametrize(("container", "only"), [("1", "right_arm"), ("2", "left_arm")])
-def test_each_end_of_the_workbench_is_reachable_by_one_arm_only(container: str,
-                                                                only: str) -> None:
-    """The aside spots lie at the bench's ends, beyond what the area lets the base come to:
-    container 1's (to the right) is the right arm's alone, container 2's the left's."""
-    outcomes = {}
+def _either_arm(world: TaskWorld, rid: str, oid: str, start: str, end: str
+                ) -> tuple[Outcome, FailureReason, int | None, str]:
+    """Drive to the workbench, pick ``oid`` at ``start`` and place it at ``end`` with the
+    right arm, or else the left (the graph's two alternatives)."""
+    result = None
     for arm in ("right_arm", "left_arm"):
-        with task_world("habitat", {"samples": 2, "glassware": 1}, seed=1) as world:
-            outcomes[arm] = attempt(
-                world, f"aside-{arm}", act("navigate", "base", to="workbench"),
-                act("pick", arm, object=f"container{container}",
-                    at=f"container_home{container}"),
-                act("place", arm, object=f"container{container}",
-                    at=f"workbench_aside{container}"))
-    other = next(a for a in outcomes if a != only)
-    assert outcomes[only][0] is Outcome.SUCCEEDED, outcomes[only][3]
-    assert outcomes[other][:3] == (Outcome.INFEASIBLE, FailureReason.NO_IK, 2), outcomes[other]
+        result = attempt(world, f"{rid}-{arm}", act("navigate", "base", to="workbench"),
+                         act("pick", arm, object=oid, at=start),
+                         act("place", arm, object=oid, at=end))
+        if result[0] is Outcome.SUCCEEDED:
+            break
+    assert result is not None
+    return result
+
+
+def test_every_container_is_set_aside_by_geometry() -> None:
+    """Three samples (the rule the aside spots once came from sent container 3 where the
+    arm holding it could not reach): each container goes aside with whichever arm can, to
+    a spot the placement finds off the others' homes (the way back home, once the sample
+    has left, is the lab's restore test and every Habitat mission's)."""
+    with task_world("habitat", {"samples": 3, "glassware": 1}, seed=7) as world:
+        for s in (1, 2, 3):
+            result = _either_arm(world, f"aside{s}", f"container{s}", f"container_home{s}",
+                                 "workbench_aside")
+            assert result[0] is Outcome.SUCCEEDED, result
+            _aside_ok(world, f"container{s}")
