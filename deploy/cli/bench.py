@@ -48,15 +48,20 @@ def add_parser(verbs: Any) -> None:
                                                                     args.out, args.stack))
     habitat = verb(kinds, "habitat", "Habitat missions with geometry in the loop (in "
                    "process), beside the paper's Table 2")
-    habitat.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], metavar="S",
-                         help="one mission per seed")
+    habitat.add_argument("--seeds", type=int, nargs="+", default=None, metavar="S",
+                         help="one mission per seed (default 0-4; with --sweep 0-2)")
+    habitat.add_argument("--sweep", action="store_true",
+                         help="over the graph's declared range instead: every --grid cell "
+                         "with every seed, to habitat-sweep.json and .md")
+    habitat.add_argument("--grid", type=habitat_cell, nargs="+", default=None,
+                         metavar="S,G", help="with --sweep: (samples, glassware) cells, each "
+                         "1-6 (default: the corners 1,1 2,1 3,2 4,3 6,1 1,6 6,6)")
     habitat.add_argument("--param", action="append", type=param, default=[],
                          metavar="NAME=INT", help="a graph parameter (default: the graph's)")
     habitat.add_argument("--out", type=Path, default=RESULTS,
                          help="folder for habitat.json, .md and .png (rewritten after each "
                          "mission)")
-    habitat.set_defaults(func=lambda args: _bench().habitat_missions(
-        args.seeds, dict(args.param), args.out))
+    habitat.set_defaults(func=_habitat, check=lambda args: _check_habitat(habitat, args))
     stack = verb(kinds, "stack", "the same Hanoi mission in one process and on the service "
                  "stack: wall times and their ratio")
     stack.add_argument("--disks", type=disks, nargs="+", default=[3, 4], metavar="N",
@@ -221,6 +226,30 @@ def _check_task_planning(parser: argparse.ArgumentParser, args: argparse.Namespa
         parser.error(f"{wrong[0]} is not an option of --task {args.task}")
     if args.fd_timeout <= 0:
         parser.error("--fd-timeout must be positive")
+
+
+def _check_habitat(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    if not args.sweep and args.grid is not None:
+        parser.error("--grid needs --sweep")
+    if args.sweep and args.param:
+        parser.error("--sweep sets the parameters (--grid), not --param")
+
+
+def _habitat(args: argparse.Namespace) -> int:
+    if args.sweep:
+        from eaog.deploy.habitat_sweep import CORNERS, sweep
+
+        return sweep(args.grid or CORNERS, args.seeds or [0, 1, 2], args.out)
+    return int(_bench().habitat_missions(args.seeds or [0, 1, 2, 3, 4], dict(args.param),
+                                         args.out))
+
+
+def habitat_cell(text: str) -> tuple[int, int]:
+    """``S,G``: a (samples, glassware) cell of the Habitat graph's range."""
+    samples, sep, glassware = text.partition(",")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"{text!r}: write SAMPLES,GLASSWARE (e.g. 3,2)")
+    return habitat_size(samples), habitat_size(glassware)
 
 
 def habitat_size(text: str) -> int:
