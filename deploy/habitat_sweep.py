@@ -28,11 +28,17 @@ CORNERS: tuple[tuple[int, int], ...] = ((1, 1), (2, 1), (3, 2), (4, 3), (6, 1), 
 AGENTS = ("right_arm", "left_arm", "base")
 
 
-def sweep(grid: Sequence[tuple[int, int]], seeds: Sequence[int], out: Path) -> int:
-    """Run every (samples, glassware) of ``grid`` with every seed; 0 when all succeeded
+def sweep(grid: Sequence[tuple[int, int]], seeds: Sequence[int], out: Path,
+          stack: bool = False) -> int:
+    """Run every (samples, glassware) of ``grid`` with every seed, in process or (``stack``)
+    each on a stack brought up for it, recorded to a scratch folder; 0 when all succeeded
     on ground truth. The files are rewritten after each mission."""
+    import tempfile
+
     from eaog.deploy.mission import run_task
     from eaog.deploy.report import TaskRun
+
+    scratch = tempfile.TemporaryDirectory(prefix="eaog-sweep-")
 
     header = ("| samples | glassware | seed | ok | final checks | depth | actions | "
               "expansions | right arm MP [s] | left arm MP [s] | base MP [s] | planning "
@@ -43,8 +49,11 @@ def sweep(grid: Sequence[tuple[int, int]], seeds: Sequence[int], out: Path) -> i
     for samples, glassware in grid:
         for seed in seeds:
             started = time.perf_counter()
-            run = run_task("habitat", {"samples": samples, "glassware": glassware}, seed,
-                           in_process=True, progress=None)
+            params = {"samples": samples, "glassware": glassware}
+            run = run_task("habitat", params, seed, progress=None, in_process=True) \
+                if not stack else run_task(
+                    "habitat", params, seed, progress=None,
+                    record=Path(scratch.name) / f"habitat{samples}{glassware}-s{seed}.mcap")
             assert isinstance(run, TaskRun)
             mp = {a: run.agents[a].mp_time_s if a in run.agents else 0.0 for a in AGENTS}
             row = {"samples": samples, "glassware": glassware, "seed": seed,
@@ -63,7 +72,8 @@ def sweep(grid: Sequence[tuple[int, int]], seeds: Sequence[int], out: Path) -> i
                     + f" | {row['planning_s']:.2f} | {row['wall_s']:.1f} |")
             lines.append(line)
             print(line, flush=True)
-            _write(out, grid, seeds, rows, lines)
+            _write(out, grid, seeds, rows, lines, stack)
+    scratch.cleanup()
     ok = sum(r["succeeded"] for r in rows)
     print(f"{ok}/{len(rows)} succeeded on ground truth; wrote {out / 'habitat-sweep.json'} "
           f"and {out / 'habitat-sweep.md'}")
@@ -89,7 +99,7 @@ def per_cell(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def _write(out: Path, grid: Sequence[tuple[int, int]], seeds: Sequence[int],
-           rows: list[dict[str, Any]], lines: list[str]) -> None:
+           rows: list[dict[str, Any]], lines: list[str], stack: bool) -> None:
     cells = per_cell(rows)
     summary = ["", "| samples | glassware | succeeded | median planning [s] | per object [s] "
                "| median actions | median wall [s] |", "|" + "---|" * 7]
@@ -98,9 +108,10 @@ def _write(out: Path, grid: Sequence[tuple[int, int]], seeds: Sequence[int],
                 f"{c['actions']:g} | {c['wall_s']:.1f} |" for c in cells]
     command = ("`eaog bench habitat --sweep --grid "
                + " ".join(f"{s},{g}" for s, g in grid)
-               + f" --seeds {' '.join(map(str, seeds))}`")
+               + f" --seeds {' '.join(map(str, seeds))}" + " --stack" * stack + "`")
+    where = "each on the service stack brought up for it" if stack else "in process"
     write_results(out, "habitat-sweep", rows,
-                  f"{command}: whole Habitat missions in process over the graph's declared "
+                  f"{command}: whole Habitat missions {where} over the graph's declared "
                   f"range, {pictures.machine()}. ok = success on the robot's ground truth "
                   "(every final check of the scene's goals); MP = each agent's motion "
                   "planning; planning = expansion + Graph Net Search + every agent's MP; "

@@ -56,6 +56,9 @@ def add_parser(verbs: Any) -> None:
     habitat.add_argument("--grid", type=habitat_cell, nargs="+", default=None,
                          metavar="S,G", help="with --sweep: (samples, glassware) cells, each "
                          "1-6 (default: the corners 1,1 2,1 3,2 4,3 6,1 1,6 6,6)")
+    habitat.add_argument("--stack", action="store_true",
+                         help="with --sweep: each mission on the service stack, brought up for "
+                         "it (default: in process)")
     habitat.add_argument("--param", action="append", type=param, default=[],
                          metavar="NAME=INT", help="a graph parameter (default: the graph's)")
     habitat.add_argument("--out", type=Path, default=RESULTS,
@@ -229,8 +232,8 @@ def _check_task_planning(parser: argparse.ArgumentParser, args: argparse.Namespa
 
 
 def _check_habitat(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    if not args.sweep and args.grid is not None:
-        parser.error("--grid needs --sweep")
+    if not args.sweep and (args.grid is not None or args.stack):
+        parser.error("--grid and --stack need --sweep")
     if args.sweep and args.param:
         parser.error("--sweep sets the parameters (--grid), not --param")
 
@@ -239,7 +242,7 @@ def _habitat(args: argparse.Namespace) -> int:
     if args.sweep:
         from eaog.deploy.habitat_sweep import CORNERS, sweep
 
-        return sweep(args.grid or CORNERS, args.seeds or [0, 1, 2], args.out)
+        return sweep(args.grid or CORNERS, args.seeds or [0, 1, 2], args.out, args.stack)
     return int(_bench().habitat_missions(args.seeds or [0, 1, 2, 3, 4], dict(args.param),
                                          args.out))
 

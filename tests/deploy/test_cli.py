@@ -187,6 +187,28 @@ def test_service_and_up_pass_their_options_through(tmp_path: Path) -> None:
     assert done.returncode == 2 and "missing.toml" in done.stderr
 
 
+def test_bench_habitat_sweep_runs_each_cell_on_ground_truth_and_writes_its_table(
+        tmp_path: Path) -> None:
+    """One cell, one seed, in process: the real mission, judged on the robot's ground truth."""
+    done = eaog("bench", "habitat", "--sweep", "--grid", "1,2", "--seeds", "3", "--out",
+                str(tmp_path))
+    assert done.returncode == 0, done.stderr[-2000:]
+    data = json.loads((tmp_path / "habitat-sweep.json").read_text())
+    [row] = data["rows"]
+    assert (row["samples"], row["glassware"], row["seed"]) == (1, 2, 3)
+    assert row["succeeded"] and row["checks_ok"] == row["checks"] == 9  # 3 + 2 + 2 x 2
+    assert row["actions"] > 0 and row["planning_s"] > 0
+    assert data["cells"][0]["planning_per_object_s"] == pytest.approx(row["planning_s"] / 3)
+    md = (tmp_path / "habitat-sweep.md").read_text()
+    assert md.startswith("`eaog bench habitat --sweep --grid 1,2 --seeds 3`")
+    assert "| 1 | 2 | 3 | yes | 9/9 |" in md
+    for wrong, message in ((["--grid", "1,1"], "--grid and --stack need --sweep"),
+                           (["--sweep", "--grid", "7,1"], "7 is outside 1..6"),
+                           (["--sweep", "--grid", "3"], "write SAMPLES,GLASSWARE")):
+        refused = eaog("bench", "habitat", *wrong)
+        assert refused.returncode == 2 and message in refused.stderr, refused.stderr
+
+
 def test_bench_task_planning_habitat_writes_its_three_files(tmp_path: Path) -> None:
     done = eaog("bench", "task-planning", "--task", "habitat", "--sizes", "1", "--runs", "1",
                 "--out", str(tmp_path))
