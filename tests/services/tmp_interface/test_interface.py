@@ -3,8 +3,8 @@ planners, execution on the ground-truth robot, and the reasons it gives when it 
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterator
+from concurrent.futures import wait
 from dataclasses import dataclass
 from typing import Any
 
@@ -317,11 +317,8 @@ def _pick_then_place(plan_ahead: PlanAhead, place_named: str, move_box: bool = F
     assert loop.tmpi.attempt(pick).outcome is Outcome.SUCCEEDED
     if loop.tmpi._next is not None:  # let the grounding ahead end before the place is asked
         loop.tmpi._next[0].join(60.0)
-    if plan_ahead == "next":  # and its plan requests reach the planners' threads
-        deadline = time.monotonic() + 60.0
-        while not any(rid.startswith("p2/") for rid, _ in planned) and \
-                time.monotonic() < deadline:
-            time.sleep(0.01)
+    if loop.tmpi._ahead is not None:  # and the planners' threads answer what it sent
+        wait([future for _, future in loop.tmpi._ahead._sent.values()], timeout=60.0)
     if move_box:
         box = loop.kb.object("far_box")
         moved = msgspec.structs.replace(box, pose=Pose(Vec3(box.pose.position.x + 0.01,
