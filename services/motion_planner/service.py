@@ -262,6 +262,8 @@ class MotionPlanner:
             if request.attached is not None:
                 world.attach_with_transform(request.attached.object_id,
                                             pose_tuple(request.attached.grasp))
+            if world.held_clearance > 0:
+                world.held_touching = world.touching_held(request.start)
             if (world.clearance > 0 or world.held_clearance > 0) and \
                     not world.valid(request.start):
                 # Already closer than the clearance (say, after a stopped execution): keep
@@ -270,6 +272,7 @@ class MotionPlanner:
             yield
         finally:
             world.clearance = world.held_clearance = 0.0
+            world.held_touching = frozenset()
             world.keep_clear = frozenset()
             world.set_other_held(None)
             world.detach()

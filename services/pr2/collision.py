@@ -58,8 +58,10 @@ class ArmChecker:
         #: Distance (m) to keep from an object the other arm holds, and from ``keep_clear``
         #: (objects whose poses are known only to a few millimetres), in motions that ask.
         self.clearance = 0.0
-        #: Distance (m) the held object keeps from every other object, in motions that ask.
+        #: Distance (m) the held object keeps from every other object, in motions that ask,
+        #: but those it touches where the motion starts (what it stands on, as it is lifted).
         self.held_clearance = 0.0
+        self.held_touching: frozenset[int] = frozenset()
         self.keep_clear: frozenset[str] = frozenset()
         self.checks = 0
         self.client = connect()
@@ -265,11 +267,24 @@ class ArmChecker:
         low, high = p.getAABB(held, -1, physicsClientId=client)
         near = p.getOverlappingObjects([v - margin for v in low], [v + margin for v in high],
                                        physicsClientId=client) or ()
-        for body in {b for b, _ in near if b not in (held, self.robot.body)}:
+        skip = {held, self.robot.body, *self.held_touching}
+        for body in {b for b, _ in near if b not in skip}:
             if body in self._object_of and p.getClosestPoints(held, body, margin,
                                                               physicsClientId=client):
                 return False
         return True
+
+    def touching_held(self, q: Sequence[float]) -> frozenset[int]:
+        """The objects the held object touches (within the contact tolerance) at ``q``."""
+        if self._held is None:
+            return frozenset()
+        self.set_arm(q)
+        found = set()
+        for body in self._object_of:
+            if body != self._held_body and p.getClosestPoints(
+                    self._held_body, body, self.tolerance, physicsClientId=self.client):
+                found.add(body)
+        return frozenset(found)
 
     def _clear_of(self, object_id: str) -> bool:
         body, client, margin = self.bodies[object_id], self.client, self.clearance

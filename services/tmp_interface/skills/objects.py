@@ -75,6 +75,9 @@ SPOT_GAP_M = 0.02
 #: A fingertip's thickness (m), for the room fingers need beside an object.
 FINGER_M = 0.01
 MAX_SPOTS = 6
+#: How far an object being lifted passes what stands beside it (m), what it stands on
+#: apart: a container lifted 1 cm from the sample behind it hit it by 1.1 mm, in process.
+LIFT_PASS_M = 0.005
 #: The room a hand and forearm take beside a spot the scene names, kept free of objects
 #: set down in a rectangle around it (m).
 ARM_ROOM_M = 0.08
@@ -206,7 +209,8 @@ class ObjectSkill:
                                gap=open_gap, transit=True, clear_of=(oid,)),
                         Motion(agent, q_grasp, f"descend to {oid}", GripperCommand.GRASP, oid,
                                open_gap, clear_of=(oid,)),
-                        Motion(agent, q_lift, f"lift {oid} off {place}")]
+                        Motion(agent, q_lift, f"lift {oid} off {place}",
+                               held_clearance_m=LIFT_PASS_M)]
             return steps
 
         return [build(yaw) for yaw in self._grasp_yaws(agent, obj, state)]
