@@ -41,6 +41,11 @@ CONTINUOUS_RANGE = 2 * math.pi
 #: Widest fingertip gap (m) and the finger angle that gives it.
 MAX_GRIPPER_GAP = 0.09
 _MAX_FINGER_ANGLE = 0.548
+#: Heights (m) the tool reaches pointing down, the torso at ``TORSO_LIFT``: measured with
+#: this package's IK 0.45-0.6 m ahead of the base, beside the shoulder (0.35-1.25 m; 0.75-
+#: 1.05 m at 0.75 m ahead). A grasp or a release outside them is out of reach whatever the
+#: base does.
+TOPDOWN_REACH_Z = (0.35, 1.25)
 
 
 #: The largest joint step (rad) between two configurations the robot passes through. The

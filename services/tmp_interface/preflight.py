@@ -18,8 +18,9 @@ from eaog.graphs.scene_check import check_scene, element_index, graph_actions
 from eaog.graphs.spec import Diagnostic, Instantiator, SpecError, load
 from eaog.protocol.messages import ActionKind, BoxShape, CylinderShape, ObjectState, RingShape
 from eaog.services.pr2.grasp import OPEN_MARGIN, grip_width
-from eaog.services.pr2.model import MAX_GRIPPER_GAP
+from eaog.services.pr2.model import MAX_GRIPPER_GAP, TOPDOWN_REACH_Z
 from eaog.services.pr2.scene import FIXTURES
+from eaog.services.tmp_interface.skills.objects import GRASP_BELOW_TOP_M
 
 #: The actions that hold an object in a gripper.
 _HELD = frozenset({ActionKind.PICK, ActionKind.PLACE, ActionKind.GIVE, ActionKind.TAKE})
@@ -47,19 +48,43 @@ def unfit(scene_file: Path, params: Mapping[str, int] | None = None) -> list[Dia
             scene_file.name.removesuffix(".scene.toml") + ".toml")))
         values = graph.parameters(params)
         scene = instantiate(loaded, values)
-        held = {a.params["object"] for a in graph_actions(graph, values)
-                if a.kind in _HELD and "object" in a.params}
+        actions = list(graph_actions(graph, values))
     except (SpecError, ValueError, OSError):
         return []
+    held = {a.params["object"] for a in actions if a.kind in _HELD and "object" in a.params}
+    by_id = {o.object_id: o for o in scene.objects}
     problems = []
     for obj in scene.objects:
         if obj.object_id not in held:
             continue
-        why = _why_unfit(obj)
+        why = _why_unfit(obj) or _out_of_reach(obj, obj.pose.position.z - obj.size.z / 2,
+                                               "where it stands")
         if why is not None:
             where = ("object", element_index(loaded, "object", obj.object_id))
             problems.append(loaded.diagnostic(where, f"{obj.object_id}: {why}"))
+    placed = {(a.params["object"], a.params["at"]) for a in actions
+              if a.kind is ActionKind.PLACE and {"object", "at"} <= a.params.keys()}
+    for oid, at in sorted(placed):
+        target = by_id.get(oid)
+        if target is None or at not in scene.places or _why_unfit(target) is not None:
+            continue
+        why = _out_of_reach(target, scene.places[at][2], f"at {at}")
+        if why is not None:
+            where = ("place", element_index(loaded, "place", at))
+            problems.append(loaded.diagnostic(where, f"place {at}: {oid} {why}"))
     return problems
+
+
+def _out_of_reach(obj: ObjectState, bottom: float, where: str) -> str | None:
+    """Why ``obj`` standing on a surface at height ``bottom`` cannot be held from above
+    there (its grasp height outside the tool's reach), or None."""
+    low, high = TOPDOWN_REACH_Z
+    grasp = bottom + obj.size.z - (obj.size.z / 2 if isinstance(obj.shape, RingShape)
+                                   else min(GRASP_BELOW_TOP_M, obj.size.z / 2))
+    if low <= grasp <= high:
+        return None
+    return (f"is grasped {grasp:.2f} m high {where}: out of reach (the hand reaches "
+            f"{low:g}-{high:g} m pointing down)")
 
 
 def _why_unfit(obj: ObjectState) -> str | None:

@@ -27,6 +27,23 @@ def _run(tmp_path: Path, *args: str) -> subprocess.CompletedProcess[str]:
                           check=False)
 
 
+@pytest.mark.slow
+def test_habitat_past_its_defaults_on_the_stack(tmp_path: Path) -> None:
+    """Three samples and two glasses, seed 7: where the aside spots of a fixed rule sent
+    container 3 out of the arm's reach (FAILED after 9 expansions, all no_ik). Each
+    container goes aside where the arm that holds it reaches, and comes back."""
+    report = tmp_path / "habitat.json"
+    done = _run(tmp_path, "habitat", "--param", "samples=3", "--param", "glassware=2",
+                "--seed", "7", "--port", str(free_port()), "--json", str(report))
+    assert done.returncode == 0, done.stderr[-4000:]
+    r: dict[str, Any] = json.loads(report.read_text(encoding="utf-8"))
+    assert r["success"] and r["final_state_ok"] and r["failure"] is None
+    assert len(r["checks"]) == 19 and all(c["ok"] for c in r["checks"])
+    restored = [c for c in r["checks"] if c["check"] == "restored"]
+    assert len(restored) == 3 and all(c["error_mm"] < 10.0 for c in restored)
+    assert r["messages"]["sent"] == r["messages"]["recorded"]
+
+
 @pytest.mark.integration
 def test_habitat_with_one_sample_and_one_glass_on_the_stack(tmp_path: Path) -> None:
     report = tmp_path / "habitat.json"

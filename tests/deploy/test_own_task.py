@@ -81,6 +81,9 @@ MUTATIONS = [
     pytest.param("pantry.toml", 'name = "pantry"', 'name = "stocking"', 'name = "stocking"',
                  "the task is 'stocking' but its file is pantry.toml",
                  id="a graph named other than its file"),
+    pytest.param("pantry.scene.toml", "top = 0.55", "top = 1.6", 'id = "can{c}"',
+                 "can1: is grasped 1.67 m high where it stands: out of reach (the hand "
+                 "reaches 0.35-1.25 m pointing down)", id="a table above the arms' reach"),
     pytest.param("pantry.scene.toml", "can_r = 0.025", "can_r = 0.045", 'id = "can{c}"',
                  "can1: it is 9.0 cm across where the fingers close: wider than the gripper "
                  "opens (9 cm", id="a can wider than the gripper opens"),
