@@ -112,6 +112,14 @@ def _timestamp_ns(sample: zenoh.Sample) -> int | None:
     return nanos if 0 <= nanos < 2**64 else None
 
 
+def _source_of(sample: zenoh.Sample) -> tuple[str, int] | None:
+    """The sample's publisher (``ZID/EID``, as in its token's key) and sequence number."""
+    info = sample.source_info
+    if info is None or info.source_sn is None:
+        return None
+    return f"{info.source_id.zid}/{info.source_id.eid}", int(info.source_sn)
+
+
 def _history_of(token_key: str) -> str | None:
     """The history of the advanced publisher whose token is ``token_key``
     (``KEY/@adv/pub/ZID/EID/META``): ``KEY/@adv/pub/ZID/EID``; None for another key."""
@@ -277,23 +285,47 @@ class ZenohBus:
         # recorder so lost the robot's first knowledge-base replies in about 1 run in 4 of
         # the blackout test (its operator's first query, answered live, came back with the
         # history's answers).
+        # Per publisher (its ZID/EID), the number of the first sample that came live since
+        # its token last went away: what its history holds from before that was missed.
+        first_live: dict[str, int] = {}
+        guard = threading.Lock()
+
+        def on_live(sample: zenoh.Sample) -> None:
+            source = _source_of(sample)
+            if source is not None:
+                with guard:
+                    first_live.setdefault(source[0], source[1])
+            on_sample(sample)
+
         subscriber = _Quiet(zenoh_ext.declare_advanced_subscriber(
-            self._session, key_expr, on_sample,
+            self._session, key_expr, on_live,
             recovery=zenoh_ext.RecoveryConfig(periodic_queries=None, heartbeat=True)))
 
         def on_reply(reply: zenoh.Reply) -> None:
-            if reply.ok is not None:
-                on_sample(reply.ok)
+            sample = reply.ok
+            if sample is None:
+                return
+            source = _source_of(sample)
+            with guard:
+                missed = source is None or source[1] < first_live.get(source[0], 2**64)
+            if missed:  # what came live, and what comes after it, the live path delivers
+                on_sample(sample)
 
         # Instead, each time a publisher's token appears (present at the start, a publisher
         # declared later, all of them again once a lost link or router is back), its history
-        # is asked on its own key for whatever it holds, the answers delivered as they are:
-        # what was published before the token reached us is in it; what came after arrives
-        # live (the token answers our watcher's interest, which travelled behind our
-        # subscription). A copy twice is the subscriber's to drop, as for any recovery.
+        # is asked on its own key for whatever it holds, and what it held from before the
+        # first sample that came live is delivered: what was published before the token
+        # reached us (or while the link was down). Not the rest: it came, or comes, live, in
+        # order (history answers overtook live samples still in flight, and a burst was
+        # recorded out of order in 1 run in 2). A copy twice is the subscriber's to drop, as
+        # for any recovery.
         def on_token(token: zenoh.Sample) -> None:
             history = _history_of(str(token.key_expr))
-            if token.kind != zenoh.SampleKind.PUT or history is None:
+            if history is None:
+                return
+            if token.kind != zenoh.SampleKind.PUT:  # gone, or its link: start over
+                with guard:
+                    first_live.pop(history.rpartition("/@adv/pub/")[2], None)
                 return
             with contextlib.suppress(zenoh.ZError):  # closing: nothing to record into
                 self._session.get(f"{history}/**", on_reply, target=zenoh.QueryTarget.ALL,
