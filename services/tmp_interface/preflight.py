@@ -30,6 +30,8 @@ def check_task(graph: Path, params: Mapping[str, int] | None = None) -> list[Dia
     """Every problem of the task ``graph`` (its scene beside it) with ``params``: the graph
     file's, its scene's, and what the skills cannot do there. ValueError for parameters
     out of their range."""
+    if not graph.is_file():
+        return [Diagnostic(str(graph), 1, "no such graph file")]
     problems = check_file(graph)
     scene_file = graph.with_name(graph.stem + ".scene.toml")
     if problems or not scene_file.exists():
