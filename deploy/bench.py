@@ -538,6 +538,7 @@ def hanoi_missions(disk_counts: list[int], seeds: list[int], out: Path,
     import tempfile
 
     from eaog.deploy.mission import run_hanoi
+    from eaog.deploy.profile import DEFAULT_PROFILE, load_profile, on_port
     from eaog.deploy.report import PAPER_TABLE_1
 
     folder = tempfile.TemporaryDirectory()
@@ -546,7 +547,8 @@ def hanoi_missions(disk_counts: list[int], seeds: list[int], out: Path,
     def mission(disks: int, seed: int) -> Any:
         if not stack:
             return run_hanoi(disks, seed, in_process=True, progress=None)
-        return run_hanoi(disks, seed, progress=None,
+        return run_hanoi(disks, seed, progress=None,  # on free ports, as eaog run's stack
+                         profile=on_port(load_profile(DEFAULT_PROFILE), None),
                          record=Path(folder.name) / f"hanoi{disks}-s{seed}.mcap")
 
     rows: list[dict[str, Any]] = []

@@ -36,6 +36,7 @@ def sweep(grid: Sequence[tuple[int, int]], seeds: Sequence[int], out: Path,
     import tempfile
 
     from eaog.deploy.mission import run_task
+    from eaog.deploy.profile import DEFAULT_PROFILE, load_profile, on_port
     from eaog.deploy.report import TaskRun
 
     scratch = tempfile.TemporaryDirectory(prefix="eaog-sweep-")
@@ -50,9 +51,12 @@ def sweep(grid: Sequence[tuple[int, int]], seeds: Sequence[int], out: Path,
         for seed in seeds:
             started = time.perf_counter()
             params = {"samples": samples, "glassware": glassware}
+            # A stack's router and live view on free ports: nothing else on the machine (a
+            # stack of its own, a test suite) is in the way, and nothing is in theirs.
             run = run_task("habitat", params, seed, progress=None, in_process=True) \
                 if not stack else run_task(
                     "habitat", params, seed, progress=None,
+                    profile=on_port(load_profile(DEFAULT_PROFILE), None),
                     record=Path(scratch.name) / f"habitat{samples}{glassware}-s{seed}.mcap")
             assert isinstance(run, TaskRun)
             mp = {a: run.agents[a].mp_time_s if a in run.agents else 0.0 for a in AGENTS}
