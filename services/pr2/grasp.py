@@ -96,6 +96,12 @@ def grip_width(shape: Shape) -> float:
     return 2 * min(shape.half_extents.x, shape.half_extents.y)
 
 
+def fits_gripper(shape: Shape) -> bool:
+    """The gripper opens across ``shape`` where the fingers close, with ``OPEN_MARGIN``
+    to spare (what the object skill picks, and what ``eaog run`` checks before a start)."""
+    return grip_width(shape) + OPEN_MARGIN <= MAX_GRIPPER_GAP
+
+
 def opening_for_wall(wall: float) -> float:
     """The wall plus a margin, within what the gripper can do."""
     return min(wall + OPEN_MARGIN, MAX_GRIPPER_GAP)

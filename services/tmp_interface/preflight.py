@@ -17,7 +17,7 @@ from eaog.graphs.scene import instantiate, load_scene
 from eaog.graphs.scene_check import check_scene, element_index, graph_actions
 from eaog.graphs.spec import Diagnostic, Instantiator, SpecError, load
 from eaog.protocol.messages import ActionKind, BoxShape, CylinderShape, ObjectState, RingShape
-from eaog.services.pr2.grasp import OPEN_MARGIN, grip_width
+from eaog.services.pr2.grasp import OPEN_MARGIN, fits_gripper, grip_width
 from eaog.services.pr2.model import MAX_GRIPPER_GAP, TOPDOWN_REACH_Z
 from eaog.services.pr2.scene import FIXTURES
 from eaog.services.tmp_interface.skills.objects import GRASP_BELOW_TOP_M
@@ -34,9 +34,11 @@ def check_task(graph: Path, params: Mapping[str, int] | None = None) -> list[Dia
         return [Diagnostic(str(graph), 1, "no such graph file")]
     problems = check_file(graph)
     scene_file = graph.with_name(graph.stem + ".scene.toml")
-    if problems or not scene_file.exists():
-        return problems + ([] if scene_file.exists() else [Diagnostic(
-            str(graph), 1, f"the task has no scene: {scene_file.name} is not beside it")])
+    if not scene_file.exists():
+        problems.append(Diagnostic(str(graph), 1, f"the task has no scene: "
+                                   f"{scene_file.name} is not beside it"))
+    if problems:
+        return problems
     problems = check_scene(scene_file, params)
     return problems or unfit(scene_file, params)
 
@@ -96,8 +98,8 @@ def _why_unfit(obj: ObjectState) -> str | None:
                 f"(categories {', '.join(sorted(FIXTURES))} never move)")
     if not isinstance(obj.shape, BoxShape | CylinderShape | RingShape):
         return "the graph's actions pick it up, but no skill grasps its shape"
-    width = grip_width(obj.shape)
-    if width + OPEN_MARGIN > MAX_GRIPPER_GAP:
+    if not fits_gripper(obj.shape):
+        width = grip_width(obj.shape)
         held = "its wall is" if isinstance(obj.shape, RingShape) else "it is"
         return (f"{held} {width * 100:.1f} cm across where the fingers close: wider than the "
                 f"gripper opens ({MAX_GRIPPER_GAP * 100:.0f} cm, {OPEN_MARGIN * 100:.0f} cm of "

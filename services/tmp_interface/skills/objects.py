@@ -36,6 +36,7 @@ from eaog.services.pr2.grasp import (
     OPEN_MARGIN,
     PREGRASP_DZ,
     compose,
+    fits_gripper,
     grip_width,
     invert,
 )
@@ -181,7 +182,7 @@ class ObjectSkill:
         obj = state.objects[oid]
         assert obj.shape is not None
         width = grip_width(obj.shape)
-        if width + OPEN_MARGIN > MAX_GRIPPER_GAP:
+        if not fits_gripper(obj.shape):
             raise Refused(FailureReason.NO_IK, f"{oid} is {width * 100:.0f} cm across: wider "
                           f"than the gripper opens ({MAX_GRIPPER_GAP * 100:.0f} cm with "
                           f"{OPEN_MARGIN * 100:.0f} cm to spare)")
