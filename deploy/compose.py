@@ -12,6 +12,7 @@ the next one starts.
 
 from __future__ import annotations
 
+import os
 import threading
 import uuid
 from collections.abc import Mapping, Sequence
@@ -25,6 +26,7 @@ from eaog.deploy.profile import (
     service_commands,
 )
 from eaog.deploy.supervisor import StackFailed
+from eaog.services.persist import STATE_DIR_ENV
 from eaog.services.program import Body, program, program_of_command
 from eaog.services.transport import INPROC, Node, ServicesMissing, TransportConfig
 
@@ -51,6 +53,18 @@ class Composition:
                  leave_out: Sequence[str] = (),
                  extra_args: Mapping[str, Sequence[str]] | None = None) -> None:
         self.endpoint = f"{INPROC}{uuid.uuid4().hex[:12]}"
+        # One process keeps nothing for a restart (there is none): a $EAOG_STATE_DIR in the
+        # environment would have its services resume from, and write to, a stack's folder.
+        self._state_dir = os.environ.pop(STATE_DIR_ENV, None)
+        try:
+            self._prepare(profile, variables, leave_out, extra_args)
+        except BaseException:
+            self._restore_state_dir()
+            raise
+
+    def _prepare(self, profile: ProfileSpec, variables: Mapping[str, str] | None,
+                 leave_out: Sequence[str], extra_args: Mapping[str, Sequence[str]] | None
+                 ) -> None:
         values = placeholder_values(profile, variables, self.endpoint)
         profile = for_task(profile, values)  # a service per agent of the task
         self._transport = TransportConfig(connect=(self.endpoint,))
@@ -122,6 +136,12 @@ class Composition:
         self._stop.set()
         for thread in self._threads:
             thread.join(timeout=_JOIN_S)
+        self._restore_state_dir()
+
+    def _restore_state_dir(self) -> None:
+        if self._state_dir is not None:
+            os.environ[STATE_DIR_ENV] = self._state_dir
+            self._state_dir = None
 
     def errors(self) -> dict[str, BaseException]:
         """Services whose thread ended with an error, and the error."""

@@ -131,8 +131,10 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
              unapproved: bool = False, budgets: Budgets | None = None,
              operator: OperatorMode | None = None,
              console: int | None = None,
-             disturb: DisturbancePlan | None = None) -> HanoiRun | TaskRun:
-    """Run one mission of the task (a graph and its scene) and report it. Raises
+             disturb: DisturbancePlan | None = None,
+             scene: Path | None = None) -> HanoiRun | TaskRun:
+    """Run one mission of the task (a graph and its scene: ``scene``, or the one beside the
+    graph) and report it. Raises
     FileNotFoundError / ValueError for an unknown task or bad parameters, before anything
     starts. Three ways to have the stack:
 
@@ -174,13 +176,14 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     ``snapshots``: write a contact sheet of the head camera's view after each executed
     hyper-arc there (PNG). Raises StackError / StackFailed when no usable stack is there."""
     start = time.perf_counter()
-    task = load_task(task_name, params or {})
+    task = load_task(task_name, params or {}, scene)
     ask = _Ask(budgets, operator)
     spec = profile if isinstance(profile, ProfileSpec) else load_profile(profile)
     # A graph file goes to the services as an absolute path: their working folder is the
     # supervisor's, not necessarily the user's.
     served = task_name if task.graph.parent == GRAPHS_DIR else str(task.graph.resolve())
     variables = {"task": served, "params": format_params(task.params),
+                 "scene": "" if scene is None else str(task.scene_file.resolve()),
                  "seed": str(0 if seed is None else seed)}
     takes_plan_ahead = any("{plan_ahead}" in arg for s in spec.services for arg in s.command)
     if plan_ahead is not None:

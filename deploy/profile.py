@@ -332,7 +332,8 @@ def for_task(profile: ProfileSpec, values: Mapping[str, str]) -> ProfileSpec:
     from eaog.graphs.task import load_task, parse_params
 
     try:
-        task = load_task(values["task"], parse_params(values.get("params", "")))
+        task = load_task(values["task"], parse_params(values.get("params", "")),
+                         values.get("scene") or None)
     except KeyError:
         raise ProfileError("services for agents need a {task} variable") from None
     except (OSError, ValueError) as exc:

@@ -97,6 +97,8 @@ class HanoiRun(msgspec.Struct):
     recording: str | None = None  # the stack's MCAP file, as its recorder names it
     approval: str = ""  # who approved the graph run and its scene, or why it ran unapproved
     graph_sha256: str = ""
+    scene: str = ""  # the scene file run by, and its SHA-256
+    scene_sha256: str = ""
     budgets: Budgets | None = None  # the limits the mission ran under
     stopped: SafeStop | None = None  # why and how it stopped before its goal
     decisions: list[DecisionTaken] = []  # the operator's (operator mode)
@@ -152,11 +154,13 @@ def _decided(report: MissionReport | None) -> dict[str, Any]:
     gave no report)."""
     if report is None:
         return {"expansions": [], "alternatives": [], "approval": "", "graph_sha256": "",
+                "scene": "", "scene_sha256": "",
                 "budgets": None, "stopped": None, "decisions": [], "verification": None,
                 "mission_s": 0.0}
     return {"expansions": [msgspec.to_builtins(e) for e in report.expansions],
             "alternatives": [msgspec.to_builtins(a) for a in report.alternatives],
             "approval": report.approval, "graph_sha256": report.graph_sha256,
+            "scene": report.scene, "scene_sha256": report.scene_sha256,
             "budgets": report.budgets, "stopped": report.stopped,
             "decisions": list(report.decisions), "verification": report.verification,
             "mission_s": report.wall_s}
@@ -233,6 +237,8 @@ class TaskRun(msgspec.Struct):
     recording: str | None = None
     approval: str = ""  # who approved the graph run and its scene, or why it ran unapproved
     graph_sha256: str = ""
+    scene: str = ""  # the scene file run by, and its SHA-256
+    scene_sha256: str = ""
     budgets: Budgets | None = None  # the limits the mission ran under
     stopped: SafeStop | None = None  # why and how it stopped before its goal
     decisions: list[DecisionTaken] = []  # the operator's (operator mode)

@@ -894,9 +894,11 @@ class MissionReport(msgspec.Struct):
     expansions: list[Expansion] = []
     message: str = ""
     #: The graph file run (SHA-256 of its bytes) and who approved it with its scene, or
-    #: why it ran unapproved (development).
+    #: why it ran unapproved (development); the scene file run by (its name, SHA-256).
     graph_sha256: str = ""
     approval: str = ""
+    scene: str = ""
+    scene_sha256: str = ""
     #: The limits it ran under, and why and how it stopped before its goal (None: it did
     #: not stop early).
     budgets: Budgets | None = None

@@ -34,7 +34,9 @@ def add_parser(verbs: Any) -> None:
                    "approved graphs")
     approve.add_argument("path", metavar="FILE", type=Path, help="the graph file")
     approve.add_argument("--scene", type=Path, metavar="FILE",
-                         help="its scene (default: NAME.scene.toml beside it, if any)")
+                         help="its scene (default: NAME.scene.toml beside it, if any), in "
+                         "the same folder: approvals are kept beside the files they approve; "
+                         "`eaog run GRAPH --scene FILE` runs that pair")
     approve.add_argument("--by", required=True, metavar="NAME", help="who approves")
     approve.set_defaults(func=run_approve)
 
@@ -108,7 +110,12 @@ def run_approve(args: argparse.Namespace) -> int:
         print(f"eaog graph approve: no scene file {scene}", file=sys.stderr)
         return 2
     files = [graph] + ([scene] if scene is not None else [])
-    problems = [p for file in files for p in _problems(file)]
+    if args.scene is not None:  # a scene of another name: checked as this graph's
+        from eaog.services.tmp_interface.preflight import check_task
+
+        problems = check_task(graph, None, scene)
+    else:
+        problems = [p for file in files for p in _problems(file)]
     if print_problems(problems):
         print(f"eaog graph approve: not approved: `eaog graph check` found {len(problems)} "
               "problem(s)", file=sys.stderr)

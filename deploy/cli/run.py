@@ -18,7 +18,11 @@ from eaog.services.tmp_interface import PlanAhead
 def add_parser(verbs: Any) -> None:
     run = verb(verbs, "run", "run a mission with geometry in the loop")
     run.add_argument("task", help="a task: a shipped graph (hanoi, habitat) or a graph file, "
-                     "its scene (TASK.scene.toml) beside it")
+                     "its scene (TASK.scene.toml) beside it or --scene")
+    run.add_argument("--scene", type=Path, metavar="FILE",
+                     help="the task's scene, any file whose [scene].task is the graph's task "
+                     "(default TASK.scene.toml beside the graph); approved with the graph "
+                     "when both are in one folder (`eaog graph approve GRAPH --scene FILE`)")
     run.add_argument("--param", action="append", type=param, default=[], metavar="NAME=INT",
                      help="set a graph parameter (repeatable; the graph's defaults otherwise)")
     run.add_argument("--disks", type=disks, help="Hanoi: shorthand for --param disks=N (1-12; "
@@ -106,7 +110,7 @@ STOPPED_EXIT = 3
 
 
 def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    from eaog.graphs.approval import NotApproved, scene_of, verify
+    from eaog.graphs.approval import NotApproved, verify
     from eaog.graphs.spec import resolve_graph
     from eaog.graphs.task import load_task
     from eaog.protocol.messages import Budgets, DecisionKind, OperatorMode, TimeoutPolicy
@@ -137,19 +141,19 @@ def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     elif args.task == "hanoi":
         params.setdefault("disks", 3)
     try:
-        problems = check_task(resolve_graph(args.task), params)
+        problems = check_task(resolve_graph(args.task), params, args.scene)
     except (FileNotFoundError, ValueError) as error:
         parser.error(str(error))
     if problems:  # the files' errors, and what the robot cannot do there: nothing started
         parser.exit(2, "".join(f"{p}\n" for p in problems) + f"eaog run: {args.task}: "
                     f"{len(problems)} problem(s) in the task's files; nothing was started\n")
     try:
-        args.loaded = load_task(args.task, params)
+        args.loaded = load_task(args.task, params, args.scene)
     except (FileNotFoundError, ValueError) as error:
         parser.error(str(error))
     if not (args.unapproved or args.connect):  # a running stack's planner has its own
         try:
-            verify(args.loaded.graph, scene_of(args.loaded.graph))
+            verify(args.loaded.graph, args.loaded.scene_file)
         except (NotApproved, ValueError) as error:
             parser.exit(2, f"eaog run: {error}; or run it unapproved (development) with "
                         "--unapproved; nothing was started\n")
@@ -216,7 +220,7 @@ def execute(args: argparse.Namespace) -> int:
                           delays=dict(args.delay), plan_ahead=args.plan_ahead,
                           unapproved=args.unapproved, budgets=args.budgets,
                           console=args.console, operator=args.operator_mode,
-                          disturb=args.plan)
+                          disturb=args.plan, scene=args.scene)
         if args.plan is not None:
             result = msgspec.structs.replace(result, disturbance_plan=args.plan.describe())
     except (StackError, StackFailed, ConnectionError) as error:
@@ -299,7 +303,9 @@ def _taken_in(r: dict[str, Any]) -> str:
 def _print_approval(r: dict[str, Any]) -> None:
     """The rules the mission ran by: the approved graph, its limits and the decisions."""
     if r["approval"]:
-        print(f"  graph sha256 {r['graph_sha256'][:12]}…, {r['approval']}")
+        print(f"  graph sha256 {r['graph_sha256'][:12]}…"
+              + (f", scene {r['scene']} (sha256 {r['scene_sha256'][:12]}…)"
+                 if r.get("scene") else "") + f", {r['approval']}")
     budgets = {k: v for k, v in (r.get("budgets") or {}).items() if v is not None}
     if budgets:
         print("  budgets: " + ", ".join(f"{k}={v:g}" for k, v in budgets.items()))

@@ -146,13 +146,14 @@ class GraphRules:
     the disk and rods of a Hanoi move, are the domain's to choose)."""
 
     def __init__(self, graph: Path, parameters: Mapping[str, int] | None = None,
-                 approval: str = "required", approvals_path: Path | None = None) -> None:
+                 approval: str = "required", approvals_path: Path | None = None,
+                 scene: Path | None = None) -> None:
         from eaog.graphs.spec import Instantiator, foreach_values, load
 
         self.graph = graph
         self.not_approved: str | None = None  # why nothing may run
         try:
-            self.approval = verify(graph, scene_of(graph), approvals_path).describe()
+            self.approval = verify(graph, scene or scene_of(graph), approvals_path).describe()
         except NotApproved as error:
             self.approval = f"UNAPPROVED: {error}"
             if approval == "required":

@@ -29,21 +29,23 @@ from eaog.protocol.messages import (
 _TOUCH_M = 1e-6
 
 
-def check_scene(path: str | Path, params: Mapping[str, int] | None = None
-                ) -> list[Diagnostic]:
+def check_scene(path: str | Path, params: Mapping[str, int] | None = None,
+                graph_file: Path | None = None) -> list[Diagnostic]:
     """Every problem of the scene with the graph's ``params`` (its defaults for any not
-    given; ValueError for a parameter out of its range)."""
+    given; ValueError for a parameter out of its range). ``graph_file``: the graph the
+    scene is for (a scene chosen with ``--scene``, any name, anywhere: its ``[scene].task``
+    is that graph's ``[task].name``); default ``TASK.toml`` beside ``TASK.scene.toml``."""
     try:
         loaded = load_scene(path)
     except SpecError as error:
         return error.diagnostics
     named = Path(path).name.removesuffix(".scene.toml")
-    if loaded.spec.scene.task != named:
+    if graph_file is None and loaded.spec.scene.task != named:
         return [loaded.diagnostic(("scene", "task"), f"the scene's task is "
                                   f"{loaded.spec.scene.task!r} but its file is "
                                   f"{Path(path).name}: a task's scene is TASK.scene.toml, "
-                                  "beside TASK.toml")]
-    graph_path = graph_of(loaded)
+                                  "beside TASK.toml (or name it with --scene)")]
+    graph_path = graph_file or graph_of(loaded)
     if not graph_path.exists():
         return [loaded.diagnostic(("scene", "task"), f"the scene's task "
                                   f"{loaded.spec.scene.task!r} has no graph file "
@@ -52,6 +54,10 @@ def check_scene(path: str | Path, params: Mapping[str, int] | None = None
         graph = Instantiator(load(graph_path))
     except SpecError:
         return [_graph_broken(loaded, graph_path)]
+    if loaded.spec.scene.task != graph.spec.task.name:
+        return [loaded.diagnostic(("scene", "task"), f"the scene's task is "
+                                  f"{loaded.spec.scene.task!r}, not {graph_path.name}'s "
+                                  f"{graph.spec.task.name!r}")]
     values = graph.parameters(params)
     try:
         scene = instantiate(loaded, values)

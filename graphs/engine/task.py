@@ -4,7 +4,8 @@ Every service that needs the task's world (the robot's ground truth, the knowled
 start state, the TMP Interface's skills, the stack's per-agent processes) reads it through
 :func:`load_task`, so a task is added by writing ``graphs/TASK.toml`` and
 ``graphs/TASK.scene.toml``, never Python. On the command line a task is ``--task NAME`` and
-``--params k=v,k=v`` (the graph's ``[parameters]``, each checked against its range).
+``--params k=v,k=v`` (the graph's ``[parameters]``, each checked against its range), with
+``--scene FILE`` for a scene other than the one beside the graph.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import msgspec
 
@@ -32,6 +34,8 @@ class Task:
     #: The graph's action kinds each agent performs (a device's: what its cycles do).
     actions: Mapping[str, tuple[str, ...]]
     scene: Scene
+    #: The scene file the world was built from (beside the graph, or the one chosen).
+    scene_file: Path
 
     def agents_of(self, *kinds: AgentKind) -> list[str]:
         """The agents of these kinds, in the graph's order."""
@@ -56,10 +60,20 @@ def format_params(params: Mapping[str, int]) -> str:
     return ",".join(f"{k}={v}" for k, v in params.items())
 
 
-def load_task(name: str, params: Mapping[str, int] | None = None) -> Task:
-    """The task ``name`` (a shipped graph, or a graph file's path) with ``params``; raises
-    FileNotFoundError for an unknown task and ValueError (naming the file) for parameters
-    out of range or a graph or scene that does not load."""
+def scene_file_of(graph: Path, scene: str | Path | None = None) -> Path:
+    """The scene of the task ``graph``: ``scene`` when given, else ``TASK.scene.toml``
+    beside the graph file."""
+    if scene is not None:
+        return Path(scene)
+    return graph.with_name(graph.stem + ".scene.toml")
+
+
+def load_task(name: str, params: Mapping[str, int] | None = None,
+              scene: str | Path | None = None) -> Task:
+    """The task ``name`` (a shipped graph, or a graph file's path) with ``params`` in
+    ``scene`` (default: the one beside the graph); raises FileNotFoundError for an unknown
+    task or a missing scene and ValueError (naming the file) for parameters out of range,
+    a graph or scene that does not load, or a scene of another task."""
     path = resolve_graph(name)
     try:
         loaded = load(path)
@@ -76,21 +90,26 @@ def load_task(name: str, params: Mapping[str, int] | None = None) -> Task:
             kind = action.get("do", "")
             if agent in actions and kind not in actions[agent]:
                 actions[agent].append(kind)
-    scene_file = path.with_name(path.stem + ".scene.toml")  # beside its graph file
-    if not scene_file.exists():
+    scene_file = scene_file_of(path, scene)
+    if not scene_file.is_file():
         raise FileNotFoundError(f"task {name!r} has no scene: {scene_file} does not exist")
     try:
-        scene = instantiate(load_scene(scene_file), values)
+        spec = load_scene(scene_file)
+        built = instantiate(spec, values)
     except SpecError as error:
         raise ValueError(str(error)) from None
+    if spec.spec.scene.task != loaded.spec.task.name:
+        raise ValueError(f"{scene_file}: a scene of task {spec.spec.scene.task!r}, not of "
+                         f"{loaded.spec.task.name!r} ({path})")
     return Task(name=loaded.spec.task.name, graph=path, params=values,
                 agents=dict(loaded.spec.agents),
-                actions={a: tuple(kinds) for a, kinds in actions.items()}, scene=scene)
+                actions={a: tuple(kinds) for a, kinds in actions.items()}, scene=built,
+                scene_file=scene_file)
 
 
 @lru_cache(maxsize=32)
-def _cached(name: str, params: tuple[tuple[str, int], ...]) -> Task:
-    return load_task(name, dict(params))
+def _cached(name: str, params: tuple[tuple[str, int], ...], scene: str | None) -> Task:
+    return load_task(name, dict(params), scene)
 
 
 class TaskChoice(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -99,13 +118,15 @@ class TaskChoice(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
 
     task: str = "hanoi"
     params: dict[str, int] = {}
+    #: The scene file; None: the one beside the graph.
+    scene: str | None = None
 
     def __post_init__(self) -> None:
         self.load()
 
     def load(self) -> Task:
         try:
-            return _cached(self.task, tuple(sorted(self.params.items())))
+            return _cached(self.task, tuple(sorted(self.params.items())), self.scene)
         except FileNotFoundError as error:
             raise ValueError(str(error)) from None
 
@@ -116,8 +137,13 @@ def add_task_arguments(parser: argparse.ArgumentParser) -> None:
                              "scene, TASK.scene.toml, beside it)")
     parser.add_argument("--params", default="", metavar="NAME=VALUE,...",
                         help="the graph's parameters (its defaults for any not given)")
+    parser.add_argument("--scene", default="", metavar="FILE",
+                        help="the task's scene file (default, or empty: TASK.scene.toml "
+                             "beside the graph)")
 
 
-def task_choice(args: argparse.Namespace) -> tuple[str, dict[str, int]]:
-    """The task and parameters of parsed ``--task``/``--params`` (ValueError if bad)."""
-    return args.task, parse_params(args.params)
+def task_choice(args: argparse.Namespace) -> dict[str, Any]:
+    """The task, parameters and scene of parsed ``--task``/``--params``/``--scene``, as a
+    :class:`TaskChoice`'s fields (ValueError if bad)."""
+    return {"task": args.task, "params": parse_params(args.params),
+            "scene": args.scene or None}

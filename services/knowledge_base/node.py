@@ -149,8 +149,7 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _configure(args: argparse.Namespace) -> KnowledgeBaseConfig:
-    task, params = task_choice(args)
-    return KnowledgeBaseConfig(task=task, params=params,
+    return KnowledgeBaseConfig(**task_choice(args),
                                state_file=state_file(args.state, "knowledge_base.json"))
 
 

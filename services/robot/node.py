@@ -201,8 +201,7 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _configure(args: argparse.Namespace) -> RobotNodeConfig:
-    task, params = task_choice(args)
-    return RobotNodeConfig(task=task, params=params, gui=args.gui,
+    return RobotNodeConfig(**task_choice(args), gui=args.gui,
                            state_file=state_file(args.state, "robot.json"),
                            disturb=None if args.disturb == NONE else args.disturb)
 

@@ -2,9 +2,9 @@
 
 - Serves: ``keys.MISSION`` (``MissionRequest`` -> ``MissionResult``): run a task it serves
   to its goal, named by its graph's ``[task].name``: the stack's task (``--task``, a
-  shipped graph's name or any graph file, its scene beside it), or without ``--task`` the
-  shipped ones (``hanoi``, ``habitat``, ``tidy``); one mission at a time, a retried request
-  id gets the first mission's result.
+  shipped graph's name or any graph file, its scene beside it or ``--scene``), or without
+  ``--task`` the shipped ones (``hanoi``, ``habitat``, ``tidy``); one mission at a time, a
+  retried request id gets the first mission's result.
 - Serves: ``keys.DECIDE`` (``OperatorDecision`` -> ``DecisionAck``): an operator's verdict
   on the decision the running mission waits for (operator mode).
 - Calls: ``keys.ACTION`` (the TMP Interface) for every hyper-arc it chooses. A silent TMP
@@ -182,11 +182,14 @@ class TaskPlannerService:
 
     def __init__(self, node: Node, journal: MissionJournal | None = None,
                  approval: Approval = "required", approvals: Path | None = None,
-                 tasks: Mapping[str, Path] | None = None) -> None:
+                 tasks: Mapping[str, Path] | None = None,
+                 scenes: Mapping[str, Path] | None = None) -> None:
         self._node = node
         #: The graph file of each task served, by name: a request names one, never a path
         #: (a request must not make the planner read a file of its choosing).
         self._tasks = dict(served_tasks() if tasks is None else tasks)
+        #: A task's scene file when it is not the one beside its graph, by name.
+        self._scenes = dict(scenes or {})
         self._approval = approval
         self._approvals = approvals  # None: the graph folder's own
         self._client = TmpInterfaceClient(node)
@@ -261,8 +264,9 @@ class TaskPlannerService:
             problems = check_file(path)
             if problems:
                 raise ValueError("; ".join(str(p) for p in problems))
-            approved = self._approved(path)
-            rules = self._rules(request, path, approved)
+            scene = self._scenes.get(request.task) or scene_of(path)
+            approved = self._approved(path, scene)
+            rules = self._rules(request, path, scene, approved)
             planner = TaskPlanner(load(path), feasibility, request.parameters,
                                   request.max_depth, mission=request.mission,
                                   graph_sha256=rules.graph_sha256, budgets=request.budgets,
@@ -282,6 +286,7 @@ class TaskPlannerService:
             self.desk.mission_ended(request.mission)
         report.wall_s = (time.time_ns() - started_ns) / 1e9  # across restarts
         report.graph_sha256, report.approval = rules.graph_sha256, approved
+        report.scene, report.scene_sha256 = rules.scene_file or "", rules.scene_sha256 or ""
         return MissionResult(request.request_id,
                              Outcome.SUCCEEDED if report.success else Outcome.FAILED, report,
                              report.message)
@@ -325,9 +330,9 @@ class TaskPlannerService:
         return verify
 
     @staticmethod
-    def _rules(request: MissionRequest, path: Path, approval: str) -> MissionGraph:
+    def _rules(request: MissionRequest, path: Path, scene: Path | None, approval: str
+               ) -> MissionGraph:
         """The graph and scene the mission runs by, as they are now (for the recording)."""
-        scene = scene_of(path)
         graph_bytes = path.read_bytes()
         scene_bytes = scene.read_bytes() if scene is not None else None
         return MissionGraph(
@@ -339,11 +344,11 @@ class TaskPlannerService:
             scene_sha256=hashlib.sha256(scene_bytes).hexdigest() if scene_bytes else None,
             scene_text=scene_bytes.decode("utf-8") if scene_bytes is not None else None)
 
-    def _approved(self, path: Path) -> str:
+    def _approved(self, path: Path, scene: Path | None) -> str:
         """Who approved the graph and its scene as they are; raises NotApproved, unless
         this planner runs unapproved graphs (development), which every report says."""
         try:
-            return verify(path, scene_of(path), self._approvals).describe()
+            return verify(path, scene, self._approvals).describe()
         except NotApproved as error:
             if self._approval == "required":
                 raise
@@ -369,9 +374,13 @@ class TaskPlannerConfig(msgspec.Struct, frozen=True):
     approval: Approval = "required"
     #: The task served (a shipped graph's name or a graph file); None: the shipped ones.
     task: str | None = None
+    #: Its scene file; None: the one beside its graph.
+    scene: str | None = None
 
     def __post_init__(self) -> None:
         self.tasks()  # a task that does not load is refused before anything starts
+        if self.scene is not None and self.task is None:
+            raise ValueError("--scene is the scene of the --task served: give both")
 
     def tasks(self) -> dict[str, Path]:
         """The graph file of each task served, by name; ValueError for a task that does
@@ -384,6 +393,10 @@ class TaskPlannerConfig(msgspec.Struct, frozen=True):
         except (FileNotFoundError, SpecError) as error:
             raise ValueError(str(error)) from None
 
+    def scenes(self) -> dict[str, Path]:
+        """The scene file of the task served when it is not the one beside its graph."""
+        return {} if self.scene is None else {name: Path(self.scene) for name in self.tasks()}
+
 
 def run(config: TaskPlannerConfig, transport: TransportConfig, stop: threading.Event,
         start_timeout_s: float = 240.0,
@@ -393,7 +406,8 @@ def run(config: TaskPlannerConfig, transport: TransportConfig, stop: threading.E
             return
         journal = config.journal
         service = TaskPlannerService(node, None if journal is None else MissionJournal(journal),
-                                     config.approval, tasks=config.tasks())
+                                     config.approval, tasks=config.tasks(),
+                                     scenes=config.scenes())
         node.serve(keys.MISSION, service.mission)
         node.serve(keys.DECIDE, service.desk.take)
         node.declare_alive(SERVICE)
@@ -409,6 +423,9 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", help="the task served: a shipped graph's name or a graph "
                         "file, its scene TASK.scene.toml beside it (default: the shipped "
                         "tasks)")
+    parser.add_argument("--scene", default="", metavar="FILE",
+                        help="the scene of the --task served (default, or empty: "
+                        "TASK.scene.toml beside its graph)")
     parser.add_argument("--journal", metavar="FILE",
                         help="journal each mission here and resume an unfinished one at start "
                         f"(default ${STATE_DIR_ENV}/mission.jsonl when that is set, as the "
@@ -423,7 +440,7 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
 PROGRAM = Program(
     SERVICE, "The Task Planner: missions on the AND/OR graph network.", _arguments,
     lambda args: TaskPlannerConfig(state_file(args.journal, "mission.jsonl"), args.approval,
-                                   args.task),
+                                   args.task, args.scene or None),
     lambda config, transport, stop, ready: run(config, transport, stop, ready=ready),
     lambda config, service: "serving missions" + (f", journal {config.journal}"
                                                   if config.journal else "")

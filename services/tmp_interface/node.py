@@ -28,7 +28,6 @@ from typing import Final, Literal, get_args
 import msgspec
 
 from eaog.graphs.approval import GraphRules
-from eaog.graphs.spec import resolve_graph
 from eaog.graphs.task import add_task_arguments, task_choice
 from eaog.protocol import keys
 from eaog.protocol.messages import (
@@ -220,7 +219,7 @@ def run(config: TmpNodeConfig, transport: TransportConfig, stop: threading.Event
         start_timeout_s: float = 180.0,
         ready: Callable[[TmpInterfaceService], None] | None = None) -> None:
     task = config.load()
-    rules = GraphRules(resolve_graph(config.task), task.params, config.approval)
+    rules = GraphRules(task.graph, task.params, config.approval, scene=task.scene_file)
     with Node(transport, name=SERVICE) as node:
         if not node.wait_for(config.needs(), start_timeout_s, stop):
             return
@@ -263,8 +262,7 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _configure(args: argparse.Namespace) -> TmpNodeConfig:
-    task, params = task_choice(args)
-    return TmpNodeConfig(task=task, params=params, approval=args.approval,
+    return TmpNodeConfig(**task_choice(args), approval=args.approval,
                          tmp=TmpConfig(seed=args.seed, plan_ahead=args.plan_ahead))
 
 

@@ -13,9 +13,10 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from eaog.graphs.check import check_file
-from eaog.graphs.scene import instantiate, load_scene
+from eaog.graphs.scene import graph_of, instantiate, load_scene
 from eaog.graphs.scene_check import check_scene, element_index, graph_actions
 from eaog.graphs.spec import Diagnostic, Instantiator, SpecError, load
+from eaog.graphs.task import scene_file_of
 from eaog.protocol.messages import ActionKind, BoxShape, CylinderShape, ObjectState, RingShape
 from eaog.services.pr2.grasp import OPEN_MARGIN, fits_gripper, grip_width
 from eaog.services.pr2.model import MAX_GRIPPER_GAP, TOPDOWN_REACH_Z
@@ -26,30 +27,35 @@ from eaog.services.tmp_interface.skills.objects import GRASP_BELOW_TOP_M
 _HELD = frozenset({ActionKind.PICK, ActionKind.PLACE, ActionKind.GIVE, ActionKind.TAKE})
 
 
-def check_task(graph: Path, params: Mapping[str, int] | None = None) -> list[Diagnostic]:
-    """Every problem of the task ``graph`` (its scene beside it) with ``params``: the graph
-    file's, its scene's, and what the skills cannot do there. ValueError for parameters
-    out of their range."""
+def check_task(graph: Path, params: Mapping[str, int] | None = None,
+               scene: Path | None = None) -> list[Diagnostic]:
+    """Every problem of the task ``graph`` in ``scene`` (default: the one beside it) with
+    ``params``: the graph file's, its scene's, and what the skills cannot do there.
+    ValueError for parameters out of their range."""
     if not graph.is_file():
         return [Diagnostic(str(graph), 1, "no such graph file")]
     problems = check_file(graph)
-    scene_file = graph.with_name(graph.stem + ".scene.toml")
-    if not scene_file.exists():
+    scene_file = scene_file_of(graph, scene)
+    if scene is not None and not scene.is_file():
+        problems.append(Diagnostic(str(scene), 1, "no such scene file"))
+    elif not scene_file.exists():
         problems.append(Diagnostic(str(graph), 1, f"the task has no scene: "
                                    f"{scene_file.name} is not beside it"))
     if problems:
         return problems
-    problems = check_scene(scene_file, params)
-    return problems or unfit(scene_file, params)
+    chosen = None if scene is None else graph  # beside it: named TASK.scene.toml
+    problems = check_scene(scene_file, params, chosen)
+    return problems or unfit(scene_file, params, chosen)
 
 
-def unfit(scene_file: Path, params: Mapping[str, int] | None = None) -> list[Diagnostic]:
+def unfit(scene_file: Path, params: Mapping[str, int] | None = None,
+          graph_file: Path | None = None) -> list[Diagnostic]:
     """The objects the graph's actions hold that the skills cannot act on, by the scene's
-    line; a scene that does not build is :func:`check_scene`'s to report (nothing here)."""
+    line; a scene that does not build is :func:`check_scene`'s to report (nothing here).
+    ``graph_file``: the scene's graph (default: ``TASK.toml`` beside the scene)."""
     try:
         loaded = load_scene(scene_file)
-        graph = Instantiator(load(scene_file.with_name(
-            scene_file.name.removesuffix(".scene.toml") + ".toml")))
+        graph = Instantiator(load(graph_file or graph_of(loaded)))
         values = graph.parameters(params)
         scene = instantiate(loaded, values)
         actions = list(graph_actions(graph, values))

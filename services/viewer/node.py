@@ -399,8 +399,7 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _configure(args: argparse.Namespace) -> ViewerConfig:
-    task, params = task_choice(args)
-    return ViewerConfig(task=task, params=params, host=args.host, port=args.port,
+    return ViewerConfig(**task_choice(args), host=args.host, port=args.port,
                         live=not args.no_live, nice=args.nice)
 
 

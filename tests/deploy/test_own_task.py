@@ -136,3 +136,40 @@ def test_parameters_outside_their_range_and_unapproved_files_are_refused_at_the_
     assert exited.value.code == 2
     err = capsys.readouterr().err
     assert f"{graph} is not approved as it is" in err and "nothing was started" in err
+
+
+def test_a_second_scene_of_the_task_runs_with_scene_once_approved_with_the_graph(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``--scene FILE``: the same graph in another world. The pair is refused until approved
+    together; a scene of another task is refused by line; once approved, the mission runs
+    in that world (the tray moved left, so the left arm stocks it) and the report names the
+    scene it ran by."""
+    graph = _own_task(tmp_path)
+    text = (tmp_path / "pantry.scene.toml").read_text(encoding="utf-8")
+    assert "tray_x = 0.58" in text and "tray_y = 0.20" in text
+    left = tmp_path / "left.scene.toml"
+    left.write_text(text.replace("tray_x = 0.58", "tray_x = 0.62")
+                    .replace("tray_y = 0.20", "tray_y = 0.24"), encoding="utf-8")
+    with pytest.raises(SystemExit) as exited:
+        parse(["run", str(graph), "--scene", str(left), "--in-process"])
+    assert exited.value.code == 2
+    err = capsys.readouterr().err
+    assert "its scene (pantry.scene.toml then, left.scene.toml now)" in err, err
+    hanoi = Path(__file__).resolve().parents[2] / "graphs" / "hanoi.scene.toml"
+    with pytest.raises(SystemExit) as exited:
+        parse(["run", str(graph), "--scene", str(hanoi), "--unapproved"])
+    assert exited.value.code == 2
+    err = capsys.readouterr().err
+    assert f"{hanoi}:" in err and "the scene's task is 'hanoi', not pantry.toml's" in err, err
+    approved = _eaog(tmp_path, "graph", "approve", "pantry.toml", "--scene", "left.scene.toml",
+                     "--by", "a tester")
+    assert approved.returncode == 0, approved.stderr
+    run = _eaog(tmp_path, "run", "pantry.toml", "--scene", "left.scene.toml", "--in-process",
+                "--json", "r.json", "--quiet")
+    assert run.returncode == 0, run.stderr[-3000:]
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["success"] and report["final_state_ok"]
+    assert report["scene"] == "left.scene.toml"
+    assert report["scene_sha256"] != "" and report["approval"].startswith("approved by")
+    by_arm = report["agents"]
+    assert by_arm["left_arm"]["motions_executed"] > by_arm["right_arm"]["motions_executed"]

@@ -327,7 +327,8 @@ def test_multihost_profile_runs_robot_side_services_against_an_external_router()
     commands = {s.name: s.command for s in multihost.services}
     assert commands == {
         "robot": ("{python}", "-m", "eaog.deploy.cli", "service", "robot",
-                  "--connect", "{connect}", "--task", "{task}", "--params", "{params}"),
+                  "--connect", "{connect}", "--task", "{task}", "--scene", "{scene}",
+                  "--params", "{params}"),
         "perception": ("{python}", "-m", "eaog.deploy.cli", "service", "perception",
                        "--connect", "{connect}"),
     }
@@ -336,7 +337,7 @@ def test_multihost_profile_runs_robot_side_services_against_an_external_router()
     argv = {c.name: c.argv for c in supervisor._services}
     assert argv["robot"][1:] == ["-m", "eaog.deploy.cli", "service", "robot",
                                  "--connect", "tls/ROUTER_HOST:7447", "--task", "hanoi",
-                                 "--params", "disks=4"]
+                                 "--scene", "", "--params", "disks=4"]
     assert argv["perception"][-2:] == ["--connect", "tls/ROUTER_HOST:7447"]
     assert supervisor.pids() == {}
 

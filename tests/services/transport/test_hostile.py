@@ -150,6 +150,7 @@ def test_the_task_planner_serves_the_task_it_was_started_with(make_node: NodeFac
 
 def test_a_mission_on_a_graph_no_approval_matches_is_refused(make_node: NodeFactory,
                                                               tmp_path: Path) -> None:
+    from eaog.graphs.approval import scene_of
     from eaog.graphs.spec import resolve_graph
     from eaog.services.task_planner.node import TaskPlannerService
 
@@ -161,7 +162,8 @@ def test_a_mission_on_a_graph_no_approval_matches_is_refused(make_node: NodeFact
     assert "hanoi.toml has never been approved" in result.detail
     assert "eaog graph approve" in result.detail
     relaxed = TaskPlannerService(node, approval="unapproved", approvals=approvals)
-    assert relaxed._approved(resolve_graph("hanoi")).startswith(
+    hanoi = resolve_graph("hanoi")
+    assert relaxed._approved(hanoi, scene_of(hanoi)).startswith(
         "UNAPPROVED (the Task Planner runs with --approval unapproved): ")
 
 
