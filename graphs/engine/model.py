@@ -21,7 +21,7 @@ import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
-from eaog.protocol.messages import Action
+from eaog.protocol.messages import Action, ActionKind
 
 INF = math.inf
 
@@ -105,8 +105,11 @@ class AndOrGraph:
         or the states carried over from an earlier graph of the network."""
         self.nodes: list[Node] = []
         self.by_name: dict[str, int] = {}
-        #: Hyper-arcs put off until the graph makes progress (:meth:`defer`).
-        self.deferred: set[int] = set()
+        #: Hyper-arcs put off for want of room (:meth:`defer`), each with the place it
+        #: waits for (None: any progress); and those put off while the world changed
+        #: elsewhere (asked again when nothing else can run: :meth:`retry_stale`).
+        self.deferred: dict[int, str | None] = {}
+        self.stale: set[int] = set()
         for data in nodes:
             if data.name in self.by_name:
                 raise GraphError(f"duplicate node {data.name!r}")
@@ -257,8 +260,15 @@ class AndOrGraph:
         if not self.is_ready(arc):
             raise GraphError(f"hyper-arc {arc.name!r} is not ready to be marked done")
         arc.status = ArcStatus.DONE
-        waiting = [self.arcs[a].parent for a in self.deferred]
-        self.deferred.clear()  # what waited for the world to change may run now
+        # What waited for room where this arc took something from may run now; asking the
+        # others after every success would make a task's planning grow with its square.
+        freed = {a.params.get("at") for a in arc.actions if a.kind is ActionKind.PICK}
+        released = [a for a, place in self.deferred.items() if place is None or place in freed]
+        for a in released:
+            del self.deferred[a]
+            self.stale.discard(a)
+        self.stale.update(self.deferred)
+        waiting = [self.arcs[a].parent for a in released]
         parent = self.nodes[arc.parent]
         parent.holds = True
         parent.best = arc.index
@@ -280,21 +290,37 @@ class AndOrGraph:
         after.mark_infeasible(after.arcs[arc.index], "named ahead")
         return after
 
-    def defer(self, arc: HyperArc, reason: str) -> None:
+    def defer(self, arc: HyperArc, reason: str, place: str | None = None) -> None:
         """``arc`` cannot run in the world as it is now, but may once another hyper-arc has
-        changed it (a receptacle full until something is taken out): it stays in the
+        changed it (``place`` full until something is taken out of it): it stays in the
         solution (after its alternatives that are not put off), and search turns to the
-        other ready hyper-arcs until one is done. When only deferred ones are left, none is
-        ready: :meth:`fail_deferred` then strikes them out."""
+        other ready hyper-arcs until one that picks something from ``place`` is done (any
+        one, without a place). When only deferred ones are left, none is ready:
+        :meth:`retry_stale`, then :meth:`fail_deferred`."""
         arc.reason = reason
-        self.deferred.add(arc.index)
+        self.deferred[arc.index] = place
+        self.stale.discard(arc.index)
         self._propagate([arc.parent])  # an alternative that can run now comes first
+
+    def retry_stale(self) -> bool:
+        """Make ready again the deferred hyper-arcs put off before the world last changed
+        (elsewhere than at their place, but a change all the same); False: there were none,
+        nothing has changed for those that wait."""
+        if not self.stale:
+            return False
+        for index in self.stale:
+            del self.deferred[index]
+        waiting = [self.arcs[a].parent for a in self.stale]
+        self.stale.clear()
+        self._propagate(waiting)
+        return True
 
     def fail_deferred(self) -> None:
         """Nothing left can change the world for the deferred hyper-arcs: they fail."""
         for index in sorted(self.deferred):
-            self.deferred.discard(index)
+            del self.deferred[index]
             self.mark_infeasible(self.arcs[index], self.arcs[index].reason)
+        self.stale.clear()
 
     def mark_infeasible(self, arc: HyperArc, reason: str) -> int:
         """An action of ``arc`` cannot be carried out: search turns to the alternatives."""

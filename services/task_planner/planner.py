@@ -440,7 +440,8 @@ class TaskPlanner:
             t0 = time.perf_counter()
             arc = graph.next_optimal()
             if arc is None and graph.deferred:  # only what waits for room is left
-                graph.fail_deferred()
+                if not graph.retry_stale():
+                    graph.fail_deferred()
                 arc = graph.next_optimal()
             self.clock.search_s += time.perf_counter() - t0
             if arc is None:
@@ -466,7 +467,7 @@ class TaskPlanner:
             else:
                 reason = result.reason.value + (f" ({result.detail})" if result.detail else "")
                 if result.reason is FailureReason.NO_ROOM:  # full now; may not be later
-                    graph.defer(arc, reason)
+                    graph.defer(arc, reason, _place_of(arc, result.failed_action))
                 else:
                     graph.mark_infeasible(arc, reason)
                 failed = f"{arc.name}: {reason}"
@@ -532,6 +533,13 @@ class TaskPlanner:
 
 def _binding(binding: Mapping[str, str]) -> str:
     return ", ".join(f"{k}={v}" for k, v in binding.items()) or "no bindings"
+
+
+def _place_of(arc: HyperArc, failed_action: int | None) -> str | None:
+    """The place a hyper-arc found no room at: its failed action's ``at`` (None: unknown)."""
+    if failed_action is None or not 0 <= failed_action < len(arc.actions):
+        return None
+    return arc.actions[failed_action].params.get("at")
 
 
 def _following(graph: AndOrGraph, arc: HyperArc) -> list[str]:

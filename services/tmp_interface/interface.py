@@ -199,6 +199,7 @@ class TmpInterface:
                            transit_clearance_m=self.config.transit_clearance_m)
         self.joint_names = self.reach.joint_names
         skills: list[Skill] = []
+        objects: ObjectSkill | None = None
         if layout is not None:
             skills.append(RingSkill(self.reach, layout, self.config.home_after_place))
         if scene is not None:
@@ -206,6 +207,7 @@ class TmpInterface:
             skills += [objects, NavigateSkill(self.reach, scene, spot=objects.nearest_spot),
                        DeviceSkill(scene)]
         self.skills = skills
+        self._objects = objects
         self._ahead = _PlanAhead(self.planners) if self.config.plan_ahead != "off" else None
         #: The next hyper-arcs grounded while this one executes: the thread, what stops it,
         #: the requests not yet asked and the world they were grounded in.
@@ -527,6 +529,10 @@ class TmpInterface:
         actions = request.actions
         if index == len(actions):
             return []
+        if index == 0 and self._objects is not None:
+            full = self._objects.first_full(actions, state)
+            if full is not None:
+                raise _Failure(*full)
         action = actions[index]
         try:
             skill = self._skill(action, state)

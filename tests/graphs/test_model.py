@@ -79,6 +79,51 @@ def test_a_deferred_arc_waits_for_progress_and_stays_in_the_solution() -> None:
     assert not g.solvable and again.status is ArcStatus.INFEASIBLE
 
 
+def test_a_deferred_arc_waits_for_something_taken_from_its_place() -> None:
+    """Put off for room at a place, a hyper-arc is asked again when one that picks from
+    that place is done, not after every success (that would make planning grow with the
+    square of a task's size); when nothing else can run, once more if the world changed
+    elsewhere since; then it fails."""
+    def arc(name: str, parent: str, children: tuple[str, ...], kind: ActionKind, at: str,
+            cost: float) -> ArcData:
+        return ArcData(name, parent, children,
+                       (Action(kind, "right_arm", {"object": name, "at": at}),), cost)
+
+    names = ["x", "in", "elsewhere", "out", "goal"]
+    nodes = [NodeData(n, leaf=n == "x") for n in names]
+    g = AndOrGraph(nodes, "goal", [
+        arc("put", "in", ("x",), ActionKind.PLACE, "box", 1),
+        arc("shelf", "elsewhere", ("x",), ActionKind.PICK, "shelf", 2),
+        arc("take", "out", ("elsewhere",), ActionKind.PICK, "box", 3),
+        ArcData("done", "goal", ("in", "out"), (), 0)], holds=("x",))
+    put = g.next_optimal()
+    assert put is not None and put.name == "put"
+    g.defer(put, "no_room (box is full)", "box")
+    shelf = g.next_optimal()
+    assert shelf is not None and shelf.name == "shelf"
+    g.mark_done(shelf)  # took nothing from the box
+    take = g.next_optimal()
+    assert take is not None and take.name == "take" and not g.is_ready(put)
+    g.mark_done(take)  # took something from the box
+    assert g.next_optimal() is put and g.is_ready(put)
+
+    g = AndOrGraph(nodes, "goal", [
+        arc("put", "in", ("x",), ActionKind.PLACE, "box", 1),
+        arc("shelf", "out", ("x",), ActionKind.PICK, "shelf", 2),
+        ArcData("done", "goal", ("in", "out"), (), 0)], holds=("x",))
+    put = g.next_optimal()
+    assert put is not None
+    g.defer(put, "no_room (box is full)", "box")
+    shelf = g.next_optimal()
+    assert shelf is not None and shelf.name == "shelf"
+    g.mark_done(shelf)
+    assert g.next_optimal() is None and g.retry_stale() and g.next_optimal() is put
+    g.defer(put, "no_room (box is full)", "box")
+    assert g.next_optimal() is None and not g.retry_stale()
+    g.fail_deferred()
+    assert not g.solvable and put.status is ArcStatus.INFEASIBLE
+
+
 def test_an_alternative_that_can_run_comes_before_a_deferred_arc() -> None:
     g = _graph([("right", "goal", ("x",), 1), ("left", "goal", ("x",), 2)], leaves=("x",))
     right = g.next_optimal()

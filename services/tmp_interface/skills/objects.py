@@ -254,16 +254,45 @@ class ObjectSkill:
 
     # --- place ------------------------------------------------------------------------------
 
+    def first_full(self, actions: Sequence[Action], state: PlanState
+                   ) -> tuple[int, Refused] | None:
+        """The first action of a hyper-arc that places an object where no room will be left
+        (a receptacle at its capacity when that action comes, the arc's own picks and
+        places counted), and why: found before any of the arc is planned, so a hyper-arc
+        the Task Planner puts off for room costs no motion planning."""
+        inside = {place: self._inside(state, place) for place in self.scene.capacities}
+        for index, action in enumerate(actions):
+            oid, place = action.params.get("object"), action.params.get("at")
+            if oid is None or place is None or not self.handles(action, state):
+                continue
+            for there in inside.values():
+                there.discard(oid)  # picked, or placed again: it leaves where it was
+            if action.kind is ActionKind.PLACE and place in inside:
+                full = self._full(place, inside[place])
+                if full is not None:
+                    return index, full
+                inside[place].add(oid)
+        return None
+
+    def _inside(self, state: PlanState, place: str) -> set[str]:
+        """The movable objects standing at ``place`` now (none held)."""
+        return {o for o in state.objects if state.holder_of(o) is None
+                and is_movable(state.objects[o]) and self.where(state, o) == place}
+
+    def _full(self, place: str, inside: set[str]) -> Refused | None:
+        capacity = self.scene.capacities.get(place)
+        if capacity is None or len(inside) < capacity:
+            return None
+        return Refused(FailureReason.NO_ROOM, f"{place} is full: it holds {capacity} "
+                       f"({', '.join(sorted(inside))})")
+
     def _place(self, agent: str, oid: str, place: str, state: PlanState) -> list[Candidate]:
         held = state.held.get(agent)
         if held is None or held.object_id != oid:
             raise Refused(FailureReason.NOT_HELD, f"{agent} does not hold {oid}")
-        capacity = self.scene.capacities.get(place)
-        inside = [o for o in state.objects if o != oid and state.holder_of(o) is None
-                  and is_movable(state.objects[o]) and self.where(state, o) == place]
-        if capacity is not None and len(inside) >= capacity:
-            raise Refused(FailureReason.NO_ROOM, f"{place} is full: it holds {capacity} "
-                          f"({', '.join(sorted(inside))})")
+        full = self._full(place, {o for o in self._inside(state, place) if o != oid})
+        if full is not None:
+            raise full
         obj = state.objects[oid]
         assert obj.shape is not None
         width = grip_width(obj.shape)

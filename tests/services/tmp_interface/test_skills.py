@@ -103,6 +103,25 @@ def test_the_uncovered_sample_goes_into_the_steriliser_through_its_top(lab: Task
     assert lab.tmpi.navigations >= 2
 
 
+def test_a_hyper_arc_into_a_full_receptacle_is_refused_before_any_planning(
+        lab: TaskWorld, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The steriliser made to hold one (sample1 is in it): a hyper-arc that would place a
+    second there is refused for room at that place action, before one motion is planned or
+    the base moves (the Task Planner puts such an arc off, often, as a task grows)."""
+    assert lab.kb.holds("in", "sample1", "steriliser")
+    monkeypatch.setitem(lab.scene.capacities, "steriliser", 1)
+    base = lab.sim.base
+    result = lab.tmpi.attempt(ActionRequest("full", 0, "full", [
+        act("navigate", "base", to="side_table"),
+        act("pick", "left_arm", object="glass1", at="side_table"),
+        act("navigate", "base", to="lab"),
+        act("place", "left_arm", object="glass1", at="steriliser")]))
+    assert (result.outcome, result.reason, result.failed_action) == (
+        Outcome.INFEASIBLE, FailureReason.NO_ROOM, 3), result.detail
+    assert "steriliser is full: it holds 1 (sample1)" in result.detail
+    assert result.attempts == 0 and lab.sim.base == base
+
+
 def test_a_device_refuses_what_is_not_inside_it_before_anything_runs(lab: TaskWorld) -> None:
     cycles = lab.tmpi.device_cycles
     outcome, reason, failed, detail = attempt(
