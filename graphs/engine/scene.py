@@ -109,6 +109,9 @@ class ObjectSpec(_Spec):
     rgba: list[Number] = msgspec.field(default_factory=lambda: [0.7, 0.7, 0.7, 1.0])
     palette: list[list[Number]] = []
     foreach: ForEach = {}
+    #: What it weighs (kg), if known: an object the graph's actions pick up is checked
+    #: against what the robot's arm lifts before a run.
+    mass: float | None = None
 
 
 class GoalSpec(_Spec):
@@ -381,6 +384,9 @@ def instantiate(loaded: LoadedScene, params: Mapping[str, int]) -> Scene:
                 _plausible((p.x, p.y, p.z), made.size)
             except ValueError as error:
                 errors.append(loaded.diagnostic(("object", i), f"{made.object_id}: {error}"))
+            if obj.mass is not None and not 0 < obj.mass < math.inf:
+                errors.append(loaded.diagnostic(("object", i, "mass"), f"{made.object_id}: "
+                                                f"a mass is positive (kg), got {obj.mass}"))
             if made.object_id in ids:
                 errors.append(loaded.diagnostic(("object", i, "id"), f"object "
                                                 f"{made.object_id!r}: another object has "

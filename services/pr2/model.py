@@ -46,6 +46,10 @@ _MAX_FINGER_ANGLE = 0.548
 #: 1.05 m at 0.75 m ahead). A grasp or a release outside them is out of reach whatever the
 #: base does.
 TOPDOWN_REACH_Z = (0.35, 1.25)
+#: What one arm lifts (kg): the PR2's payload, as Willow Garage specified it. The simulation
+#: carries a held object kinematically, so a heavier one would be "lifted" there: the check
+#: before a run refuses it instead.
+PAYLOAD_KG = 1.8
 
 
 #: The largest joint step (rad) between two configurations the robot passes through. The

@@ -19,7 +19,7 @@ from eaog.graphs.spec import Diagnostic, Instantiator, SpecError, load
 from eaog.graphs.task import scene_file_of
 from eaog.protocol.messages import ActionKind, BoxShape, CylinderShape, ObjectState, RingShape
 from eaog.services.pr2.grasp import OPEN_MARGIN, fits_gripper, grip_width
-from eaog.services.pr2.model import MAX_GRIPPER_GAP, TOPDOWN_REACH_Z
+from eaog.services.pr2.model import MAX_GRIPPER_GAP, PAYLOAD_KG, TOPDOWN_REACH_Z
 from eaog.services.pr2.scene import FIXTURES
 from eaog.services.tmp_interface.skills.objects import GRASP_BELOW_TOP_M
 
@@ -67,10 +67,10 @@ def unfit(scene_file: Path, params: Mapping[str, int] | None = None,
     for obj in scene.objects:
         if obj.object_id not in held:
             continue
-        why = _why_unfit(obj) or _out_of_reach(obj, obj.pose.position.z - obj.size.z / 2,
-                                               "where it stands")
+        where = ("object", element_index(loaded, "object", obj.object_id))
+        why = _why_unfit(obj) or _too_heavy(loaded.spec.object[where[1]].mass) \
+            or _out_of_reach(obj, obj.pose.position.z - obj.size.z / 2, "where it stands")
         if why is not None:
-            where = ("object", element_index(loaded, "object", obj.object_id))
             problems.append(loaded.diagnostic(where, f"{obj.object_id}: {why}"))
     placed = {(a.params["object"], a.params["at"]) for a in actions
               if a.kind is ActionKind.PLACE and {"object", "at"} <= a.params.keys()}
@@ -95,6 +95,14 @@ def _out_of_reach(obj: ObjectState, bottom: float, where: str) -> str | None:
         return None
     return (f"is grasped {grasp:.2f} m high {where}: out of reach (the hand reaches "
             f"{low:g}-{high:g} m pointing down)")
+
+
+def _too_heavy(mass: float | None) -> str | None:
+    """Why an object of ``mass`` (kg; None: not given) cannot be lifted, or None."""
+    if mass is None or mass <= PAYLOAD_KG:  # a mass not positive: the scene's check
+        return None
+    return (f"the graph's actions pick it up, but it weighs {mass:g} kg: more than an arm "
+            f"lifts ({PAYLOAD_KG:g} kg)")
 
 
 def _why_unfit(obj: ObjectState) -> str | None:

@@ -87,6 +87,11 @@ MUTATIONS = [
     pytest.param("pantry.scene.toml", "can_r = 0.025", "can_r = 0.045", 'id = "can{c}"',
                  "can1: it is 9.0 cm across where the fingers close: wider than the gripper "
                  "opens (9 cm", id="a can wider than the gripper opens"),
+    pytest.param("pantry.scene.toml", "mass = 0.4", "mass = 4.0", 'id = "can{c}"',
+                 "can1: the graph's actions pick it up, but it weighs 4 kg: more than an arm "
+                 "lifts (1.8 kg)", id="a can heavier than the arm lifts"),
+    pytest.param("pantry.scene.toml", "mass = 0.4", "mass = -1.0", "mass = -1.0",
+                 "can1: a mass is positive (kg), got -1.0", id="a mass below zero"),
     pytest.param("pantry.scene.toml", 'category = "can"', 'category = "furniture"',
                  'id = "can{c}"', "a 'furniture' is fixed furniture",
                  id="furniture to pick up"),
