@@ -10,16 +10,56 @@ readers.
 from __future__ import annotations
 
 import enum
-from typing import ClassVar
+from typing import Annotated, ClassVar, Final
 
 import msgspec
+from msgspec import Meta
+
+# --- bounds ---------------------------------------------------------------------------------
+#
+# Every number and string a service reads from another is bounded here, once: decoding
+# refuses what is out of bounds (a typed ``Rejected`` answer), so no service code ever sees a
+# NaN, an infinity, a 10 km goal or a control character in an id. A scene's room is at most
+# 100 m across (``eaog graph check``), so coordinates within 1 km leave every room a margin;
+# what only a service knows (this room, this robot's joint limits) it checks itself.
+
+#: Coordinates (m) on the wire.
+MAX_COORD_M: Final = 1000.0
+#: Sizes (m): extents, radii, heights.
+MAX_SIZE_M: Final = 100.0
+#: Joint positions (rad, or m for prismatic and base joints).
+MAX_JOINT: Final = 1000.0
+#: Items of one list (facts, objects, detections, actions...), and of a trajectory.
+MAX_ITEMS: Final = 10_000
+MAX_POINTS: Final = 20_000
+#: Joints of one configuration.
+MAX_JOINTS: Final = 256
+#: Characters of an id (object, request, agent, frame...) and of a free text.
+MAX_ID: Final = 256
+MAX_TEXT: Final = 65_536
+
+Coord = Annotated[float, Meta(ge=-MAX_COORD_M, le=MAX_COORD_M)]
+#: A unit quaternion's component (with room for rounding).
+Component = Annotated[float, Meta(ge=-1.0 - 1e-6, le=1.0 + 1e-6)]
+Extent = Annotated[float, Meta(ge=0.0, le=MAX_SIZE_M)]
+JointValue = Annotated[float, Meta(ge=-MAX_JOINT, le=MAX_JOINT)]
+Fraction = Annotated[float, Meta(ge=0.0, le=1.0)]
+#: A distance kept or tolerated (m).
+Clearance = Annotated[float, Meta(ge=0.0, le=1.0)]
+Seconds = Annotated[float, Meta(ge=0.0, le=86_400.0)]
+Count = Annotated[int, Meta(ge=0, le=10**9)]
+#: An id: printable ASCII, no control characters, bounded.
+Id = Annotated[str, Meta(max_length=MAX_ID, pattern=r"^[\x20-\x7e]*$")]
+Text = Annotated[str, Meta(max_length=MAX_TEXT)]
+Ids = Annotated[list[Id], Meta(max_length=MAX_ITEMS)]
+Configuration = Annotated[list[JointValue], Meta(max_length=MAX_JOINTS)]
 
 
 class Stamp(msgspec.Struct, frozen=True):
     """A wall-clock time split like Foxglove's ``time`` type."""
 
-    sec: int
-    nsec: int = 0
+    sec: Annotated[int, Meta(ge=0, le=2**40)]
+    nsec: Annotated[int, Meta(ge=0, le=999_999_999)] = 0
 
     @classmethod
     def from_ns(cls, ns: int) -> Stamp:
@@ -30,24 +70,28 @@ class Stamp(msgspec.Struct, frozen=True):
 
 
 class Vec3(msgspec.Struct, frozen=True):
-    x: float
-    y: float
-    z: float
+    x: Coord
+    y: Coord
+    z: Coord
+
+    def nonnegative(self) -> bool:
+        """Whether it can be a size (no component below zero)."""
+        return min(self.x, self.y, self.z) >= 0.0
 
 
 class Quat(msgspec.Struct, frozen=True):
     """A unit quaternion, scalar last (pybullet's order)."""
 
-    x: float = 0.0
-    y: float = 0.0
-    z: float = 0.0
-    w: float = 1.0
+    x: Component = 0.0
+    y: Component = 0.0
+    z: Component = 0.0
+    w: Component = 1.0
 
 
 class Pose(msgspec.Struct, frozen=True):
     position: Vec3
     orientation: Quat = Quat()
-    frame: str = "world"
+    frame: Id = "world"
 
 
 # --- shared enums ---------------------------------------------------------------------------
@@ -143,8 +187,8 @@ class Action(msgspec.Struct, frozen=True):
     """
 
     kind: ActionKind
-    agent: str
-    params: dict[str, str] = {}
+    agent: Id
+    params: Annotated[dict[Id, Id], Meta(max_length=32)] = {}
 
     def label(self) -> str:
         """A stable, human-readable form, e.g. ``pick(at=rodA,object=disk1)@right_arm``."""
@@ -158,13 +202,17 @@ class Action(msgspec.Struct, frozen=True):
 class Detection(msgspec.Struct, frozen=True):
     """An object seen by Scene Perception, with its estimated pose and uncertainty."""
 
-    object_id: str
-    category: str
+    object_id: Id
+    category: Id
     pose: Pose
     size: Vec3
-    position_sigma_m: float
-    confidence: float = 1.0
-    points: int = 0
+    position_sigma_m: Annotated[float, Meta(gt=0.0, le=MAX_SIZE_M)]
+    confidence: Fraction = 1.0
+    points: Count = 0
+
+    def __post_init__(self) -> None:
+        if not self.size.nonnegative():
+            raise ValueError(f"a size is not negative: {self.size}")
 
 
 class Detections(msgspec.Struct, frozen=True, tag="detections"):
@@ -172,9 +220,9 @@ class Detections(msgspec.Struct, frozen=True, tag="detections"):
     detections go to the KB as a request (``kb_detect``), so a retry is applied once."""
 
     stamp: Stamp
-    camera: str
-    detections: list[Detection] = []
-    request_id: str = ""
+    camera: Id
+    detections: Annotated[list[Detection], Meta(max_length=MAX_ITEMS)] = []
+    request_id: Id = ""
 
 
 class KbDetectResult(msgspec.Struct, frozen=True, tag="kb_detect_result"):
@@ -192,6 +240,9 @@ class KbDetectResult(msgspec.Struct, frozen=True, tag="kb_detect_result"):
     #: Of ``rejected``, those detected outside the gate, sure or not: where the KB holds
     #: them is in doubt (the goal's verification does not take their belief as seen).
     disputed: list[str] = []
+    #: Why each of ``rejected`` was refused (outside the room, a jump no disturbance makes,
+    #: outside the gate, not sure enough).
+    why: dict[str, str] = {}
 
 
 class CameraRequest(msgspec.Struct, frozen=True, tag="camera_request"):
@@ -265,8 +316,8 @@ class PerceiveResult(msgspec.Struct, frozen=True, tag="perceive_result"):
 class Fact(msgspec.Struct, frozen=True):
     """A symbolic predicate that holds, e.g. ``on(disk1, rodA)``."""
 
-    predicate: str
-    args: list[str] = []
+    predicate: Id
+    args: Annotated[list[Id], Meta(max_length=16)] = []
 
 
 class BoxShape(msgspec.Struct, frozen=True, tag="box"):
@@ -274,18 +325,18 @@ class BoxShape(msgspec.Struct, frozen=True, tag="box"):
 
 
 class CylinderShape(msgspec.Struct, frozen=True, tag="cylinder"):
-    radius: float
-    height: float
+    radius: Extent
+    height: Extent
 
 
 class RingShape(msgspec.Struct, frozen=True, tag="ring"):
     """A flat ring around a hole (a Hanoi disk): it comes off its rod only when lifted over
     the rod's top."""
 
-    inner_radius: float
-    outer_radius: float
-    thickness: float
-    segments: int = 12
+    inner_radius: Extent
+    outer_radius: Extent
+    thickness: Extent
+    segments: Annotated[int, Meta(ge=3, le=256)] = 12
 
 
 Shape = BoxShape | CylinderShape | RingShape
@@ -294,21 +345,27 @@ Shape = BoxShape | CylinderShape | RingShape
 class ObjectState(msgspec.Struct, frozen=True):
     """An object of the world model; ``pose`` is the centre of its shape."""
 
-    object_id: str
-    category: str
+    object_id: Id
+    category: Id
     pose: Pose
     size: Vec3
-    attached_to: str | None = None
+    attached_to: Id | None = None
     shape: Shape | None = None
-    rgba: tuple[float, float, float, float] | None = None
+    rgba: tuple[Fraction, Fraction, Fraction, Fraction] | None = None
+
+    def __post_init__(self) -> None:
+        if not self.size.nonnegative():
+            raise ValueError(f"a size is not negative: {self.size}")
+        if isinstance(self.shape, BoxShape) and not self.shape.half_extents.nonnegative():
+            raise ValueError(f"a box's half extents are not negative: {self.shape}")
 
 
 class RobotState(msgspec.Struct, frozen=True):
     """The robot's configuration: its joints by name, the base's pose among them as the
     virtual joints ``base_x``, ``base_y`` (m) and ``base_yaw`` (rad)."""
 
-    joint_names: list[str] = []
-    joint_positions: list[float] = []
+    joint_names: Annotated[list[Id], Meta(max_length=MAX_JOINTS)] = []
+    joint_positions: Configuration = []
 
 
 class KbSnapshot(msgspec.Struct, frozen=True, tag="kb_snapshot"):
@@ -331,12 +388,12 @@ class KbUpdate(msgspec.Struct, frozen=True, tag="kb_update"):
     """A compare-and-set change: applied only if the KB is still at ``expected_revision``
     (None applies unconditionally, for perception's own observations)."""
 
-    request_id: str
-    source: str
-    expected_revision: int | None = None
-    add_facts: list[Fact] = []
-    remove_facts: list[Fact] = []
-    objects: list[ObjectState] = []
+    request_id: Id
+    source: Id
+    expected_revision: Count | None = None
+    add_facts: Annotated[list[Fact], Meta(max_length=MAX_ITEMS)] = []
+    remove_facts: Annotated[list[Fact], Meta(max_length=MAX_ITEMS)] = []
+    objects: Annotated[list[ObjectState], Meta(max_length=MAX_ITEMS)] = []
     robot: RobotState | None = None
 
 
@@ -359,20 +416,20 @@ class NextRequest(msgspec.Struct, frozen=True):
     a hint the TMP Interface grounds and plans while the robot executes the current one.
     Nothing is ever executed from a hint."""
 
-    request_id: str
-    graph_index: int
-    hyperarc: str
-    actions: list[Action]
+    request_id: Id
+    graph_index: Count
+    hyperarc: Id
+    actions: Annotated[list[Action], Meta(max_length=64)]
 
 
 class ActionRequest(msgspec.Struct, frozen=True, tag="action_request"):
     """Ask the TMP Interface to ground, plan and execute the ordered actions of one
     hyper-arc. Atomic: every action is planned before any is executed."""
 
-    request_id: str
-    graph_index: int
-    hyperarc: str
-    actions: list[Action]
+    request_id: Id
+    graph_index: Count
+    hyperarc: Id
+    actions: Annotated[list[Action], Meta(max_length=64)]
     #: The requests that follow if this one succeeds, in order: the next one, then the one
     #: the planner turns to should that one be infeasible (a place out of reach, then the
     #: handover). At most ``MAX_NEXT``.
@@ -396,21 +453,21 @@ class ActionResult(msgspec.Struct, frozen=True, tag="action_result"):
 
 
 class JointGoal(msgspec.Struct, frozen=True, tag="joint_goal"):
-    positions: list[float]
+    positions: Configuration
 
 
 class PoseGoal(msgspec.Struct, frozen=True, tag="pose_goal"):
     """An end-effector (or base) target; the planner solves IK or samples goals itself."""
 
     pose: Pose
-    position_tolerance_m: float = 0.005
-    orientation_tolerance_rad: float = 0.05
+    position_tolerance_m: Annotated[float, Meta(gt=0.0, le=1.0)] = 0.005
+    orientation_tolerance_rad: Annotated[float, Meta(gt=0.0, le=3.15)] = 0.05
 
 
 class AttachedObject(msgspec.Struct, frozen=True):
     """An object held by the agent, moving rigidly with its tool frame during planning."""
 
-    object_id: str
+    object_id: Id
     grasp: Pose
 
 
@@ -420,36 +477,37 @@ class PlanRequest(msgspec.Struct, frozen=True, tag="plan_request"):
     of the same hyper-arc are planned but not yet executed: the other arm's configuration,
     a disk already moved)."""
 
-    request_id: str
-    agent: str
-    start: list[float]
+    request_id: Id
+    agent: Id
+    start: Configuration
     goal: JointGoal | PoseGoal
-    planner: str = "RRTConnect"
-    time_limit_s: float = 5.0
-    kb_revision: int = 0
+    planner: Id = "RRTConnect"
+    #: What one request may cost a planner (s): its work is bounded per request.
+    time_limit_s: Annotated[float, Meta(gt=0.0, le=120.0)] = 5.0
+    kb_revision: Count = 0
     attached: AttachedObject | None = None
-    seed: int | None = None
-    object_poses: dict[str, Pose] = {}
-    joints: dict[str, float] = {}
+    seed: Annotated[int, Meta(ge=0, le=2**32 - 1)] | None = None
+    object_poses: Annotated[dict[Id, Pose], Meta(max_length=MAX_ITEMS)] = {}
+    joints: Annotated[dict[Id, JointValue], Meta(max_length=MAX_JOINTS)] = {}
     simplify: bool = True
     #: Distance the arm keeps from what the other arm holds and from ``keep_clear`` (free
     #: motions, and motions near objects whose poses perception measured to a few mm).
-    clearance_m: float = 0.0
-    keep_clear: list[str] = []
+    clearance_m: Clearance = 0.0
+    keep_clear: Ids = []
     #: Distance the attached object keeps from every other object (a box or cylinder
     #: carried past its neighbours, whose poses perception measured to within the KB's gate).
-    held_clearance_m: float = 0.0
+    held_clearance_m: Clearance = 0.0
     #: For the base: what the hands hold, each pose in the base's frame (it moves with it).
-    carried: list[AttachedObject] = []
+    carried: Annotated[list[AttachedObject], Meta(max_length=8)] = []
     #: What the other arm holds when the motion starts (its contacts with that arm's
     #: gripper are the other arm's business): the plan's state says, not the KB, which has
     #: not seen the grasps and releases planned before this motion.
-    other_held: str | None = None
+    other_held: Id | None = None
 
 
 class Trajectory(msgspec.Struct, frozen=True):
-    joint_names: list[str]
-    points: list[list[float]]
+    joint_names: Annotated[list[Id], Meta(max_length=MAX_JOINTS)]
+    points: Annotated[list[Configuration], Meta(max_length=MAX_POINTS)]
 
 
 class PlanResult(msgspec.Struct, frozen=True, tag="plan_result"):
@@ -476,14 +534,14 @@ class GripperCommand(enum.StrEnum):
 class ExecuteRequest(msgspec.Struct, frozen=True, tag="execute_request"):
     """Run one trajectory on the robot. Executed at most once per ``request_id``."""
 
-    request_id: str
-    agent: str
+    request_id: Id
+    agent: Id
     trajectory: Trajectory
     gripper_after: GripperCommand = GripperCommand.NONE
-    object_id: str | None = None
+    object_id: Id | None = None
     #: How wide RELEASE opens the fingers, or GRASP opens them before the motion (default:
     #: the object's width and a centimetre).
-    gripper_gap_m: float | None = None
+    gripper_gap_m: Clearance | None = None
 
 
 class JointStates(msgspec.Struct, frozen=True, tag="joint_states"):
@@ -550,11 +608,11 @@ class DeviceRequest(msgspec.Struct, frozen=True, tag="device_request"):
     """Ask a device to start its cycle (``action``, e.g. ``sterilise``, on ``objects``, each
     of which must be inside it), or how it is doing."""
 
-    request_id: str
-    device: str
+    request_id: Id
+    device: Id
     command: DeviceCommand
-    action: str = ""
-    objects: list[str] = []
+    action: Id = ""
+    objects: Annotated[list[Id], Meta(max_length=64)] = []
 
 
 class DeviceAck(msgspec.Struct, frozen=True, tag="device_ack"):
@@ -912,11 +970,12 @@ class MissionReport(msgspec.Struct):
 class MissionRequest(msgspec.Struct, frozen=True, tag="mission_request"):
     """Run a task (a shipped graph name) to its goal with these graph parameters."""
 
-    request_id: str
-    task: str
-    parameters: dict[str, int] = {}
-    mission: str = "mission"
-    max_depth: int | None = None
+    request_id: Id
+    task: Id
+    parameters: Annotated[dict[Id, Annotated[int, Meta(ge=-10**6, le=10**6)]],
+                          Meta(max_length=64)] = {}
+    mission: Id = "mission"
+    max_depth: Annotated[int, Meta(ge=0, le=10_000)] | None = None
     #: Over the graph's own ``[task.budgets]``, field by field.
     budgets: Budgets | None = None
     #: None: the planner decides alone.

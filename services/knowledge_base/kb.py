@@ -37,6 +37,14 @@ from eaog.protocol.messages import (
 #: Update answers kept for retried request ids (oldest forgotten first): a retry comes
 #: within a call's deadline, long before this many other updates.
 ANSWERS_KEPT = 4096
+#: How far one detection may put an object from where the KB holds it (m): farther, it is
+#: not that object moving (a fit on another one, a faulty or forged camera), however many
+#: frames agree. A disturbance pushes things centimetres; what the robot carries the KB
+#: follows through the TMP Interface's updates, not through the camera.
+JUMP_M = 0.5
+#: Heights (m) an object's centre may be seen at: the scene check's rooms are at most 5 m
+#: high.
+SEEN_Z_M = (-0.1, 5.0)
 
 
 class KbState(msgspec.Struct, forbid_unknown_fields=True):
@@ -62,10 +70,12 @@ class KnowledgeBase:
     def __init__(self, objects: Sequence[ObjectState] = (), facts: Iterable[Fact] = (),
                  robot: RobotState | None = None,
                  fixed_categories: Iterable[str] = ("table", "rod", "obstacle", "device",
-                                                     "furniture")) -> None:
+                                                     "furniture"),
+                 room: Sequence[float] | None = None) -> None:
         """``fixed_categories`` are the map: perception never moves them (a rod seen past an
         arm is fitted centimetres off, and a gate relative to the last pose would let such
-        errors walk it away)."""
+        errors walk it away). ``room``: the floor ``[x_min, x_max, y_min, y_max]`` (m) no
+        detection outside of which is believed."""
         self.revision = 0
         self._objects: dict[str, ObjectState] = {o.object_id: o for o in objects}
         self._facts: dict[tuple[str, tuple[str, ...]], Fact] = {_fact_key(f): f for f in facts}
@@ -98,6 +108,9 @@ class KnowledgeBase:
         self.last_relocated: list[str] = []
         self.relocations = 0
         self.fixed_categories = frozenset(fixed_categories)
+        self.room = None if room is None else tuple(room)
+        #: Why each detection of the last frame was refused, by object id.
+        self.last_why: dict[str, str] = {}
 
     # --- keeping ----------------------------------------------------------------------------
 
@@ -164,6 +177,22 @@ class KnowledgeBase:
             self._answers.popitem(last=False)
         return result
 
+    def _implausible(self, seen: Vec3, belief: Vec3) -> str | None:
+        """Why an object cannot be where a detection puts it, or None: outside the room, or
+        farther from its belief than any disturbance moves a thing (``JUMP_M``)."""
+        if self.room is not None:
+            x0, x1, y0, y1 = self.room
+            if not (x0 <= seen.x <= x1 and y0 <= seen.y <= y1):
+                return (f"seen at ({seen.x:.3g}, {seen.y:.3g}) m: outside the room "
+                        f"[{x0:g}, {x1:g}] x [{y0:g}, {y1:g}]")
+        if not SEEN_Z_M[0] <= seen.z <= SEEN_Z_M[1]:
+            return f"seen {seen.z:.3g} m high: no room is ({SEEN_Z_M[0]:g}-{SEEN_Z_M[1]:g} m)"
+        jump = math.dist((seen.x, seen.y, seen.z), (belief.x, belief.y, belief.z))
+        if jump > JUMP_M:
+            return (f"seen {jump:.3g} m from where it is held: farther than a disturbance "
+                    f"moves a thing ({JUMP_M:g} m)")
+        return None
+
     def apply_detections(self, detections: Detections) -> list[str]:
         """Fold perception into the model: a resting object takes the detected horizontal
         position when the detection is sure (sigma) and close to what the KB expects (gate);
@@ -175,12 +204,20 @@ class KnowledgeBase:
         Returns the ids of the objects changed."""
         changed: list[ObjectState] = []
         self.last_rejected, self.last_pending, self.last_relocated = [], [], []
-        self.last_disputed = []
+        self.last_disputed, self.last_why = [], {}
         for d in detections.detections:
             current = self._objects.get(d.object_id)
             if current is None or current.category in self.fixed_categories:
                 continue
             here = current.pose.position
+            implausible = self._implausible(d.pose.position, here)
+            if implausible is not None:  # never held as pending: no frame makes it so
+                self._pending.pop(d.object_id, None)
+                self.perception_rejected += 1
+                self.last_rejected.append(d.object_id)
+                self.last_disputed.append(d.object_id)
+                self.last_why[d.object_id] = implausible
+                continue
             dx, dy = d.pose.position.x - here.x, d.pose.position.y - here.y
             sure = d.position_sigma_m <= self.max_sigma_m
             far = (dx * dx + dy * dy) ** 0.5 > self.gate_m
@@ -194,6 +231,9 @@ class KnowledgeBase:
                     self.last_rejected.append(d.object_id)
                     self.last_pending.append(d.object_id)
                     self.last_disputed.append(d.object_id)
+                    self.last_why[d.object_id] = (f"outside the {self.gate_m * 1000:g} mm "
+                                                  "gate: held until a second sharp frame "
+                                                  "agrees")
                     continue
                 # Two sharp frames agree: the object is elsewhere. Its support is unknown
                 # here, so it takes the detected height too.
@@ -209,6 +249,10 @@ class KnowledgeBase:
                 self.last_rejected.append(d.object_id)
                 if far:
                     self.last_disputed.append(d.object_id)
+                self.last_why[d.object_id] = (
+                    f"outside the {self.gate_m * 1000:g} mm gate and not sharp enough to "
+                    "move it" if far else f"not sure enough (sigma "
+                    f"{d.position_sigma_m * 1000:.1f} mm over {self.max_sigma_m * 1000:g} mm)")
                 continue
             # A held object has no support: all of the detection is news (it is how the TMP
             # Interface learns the true grasp); a resting one keeps its support's height.

@@ -54,7 +54,7 @@ def task_kb(config: PR2Task) -> KnowledgeBase:
     and facts. Robot joints stay unknown until the robot reports them (mirrors keep the PR2
     model's HOME pose at the origin)."""
     scene = config.load().scene
-    return KnowledgeBase(list(scene.objects), list(scene.facts))
+    return KnowledgeBase(list(scene.objects), list(scene.facts), room=scene.room)
 
 
 class KnowledgeBaseService:
@@ -102,7 +102,8 @@ class KnowledgeBaseService:
                                   rejected=list(self._kb.last_rejected),
                                   pending=list(self._kb.last_pending),
                                   relocated=list(self._kb.last_relocated),
-                                  disputed=list(self._kb.last_disputed))
+                                  disputed=list(self._kb.last_disputed),
+                                  why=dict(self._kb.last_why))
 
     def _publish_if_changed(self) -> None:
         if self._kb.revision != self._published:

@@ -84,19 +84,27 @@ BASE_STEP_M = 0.01
 BASE_TURN_RAD = 0.01
 
 
+#: The most steps one drive may take (at ``BASE_STEP_M``, 500 m of floor: five times across
+#: the largest room a scene may have): a longer one is refused before a step is allocated.
+MAX_DRIVE_STEPS = 50_000
+
+
 def base_steps(start: Sequence[float], points: Sequence[Sequence[float]],
-               step_m: float = BASE_STEP_M, turn_rad: float = BASE_TURN_RAD
-               ) -> list[list[float]]:
+               step_m: float = BASE_STEP_M, turn_rad: float = BASE_TURN_RAD,
+               max_steps: int = MAX_DRIVE_STEPS) -> list[list[float]]:
     """The base poses ``(x, y, yaw)`` a drive passes through from ``start`` along ``points``:
     straight lines, at most ``step_m`` along the floor and ``turn_rad`` in heading apart,
-    turning the short way round (headings are unwrapped against the previous pose)."""
+    turning the short way round (headings are unwrapped against the previous pose).
+    ValueError, before anything is allocated, for a drive of more than ``max_steps``."""
     x0, y0, yaw0 = (float(v) for v in start)
     out: list[list[float]] = []
     for point in points:
         x1, y1 = float(point[0]), float(point[1])
         yaw1 = yaw0 + math.remainder(float(point[2]) - yaw0, 2 * math.pi)
-        steps = math.ceil(max(math.hypot(x1 - x0, y1 - y0) / step_m,
-                              abs(yaw1 - yaw0) / turn_rad))
+        length = max(math.hypot(x1 - x0, y1 - y0) / step_m, abs(yaw1 - yaw0) / turn_rad)
+        if not len(out) + length <= max_steps:  # NaN too
+            raise ValueError(f"a drive of more than {max_steps} steps of {step_m * 100:g} cm")
+        steps = math.ceil(length)
         if steps == 0 or max(abs(x1 - x0), abs(y1 - y0), abs(yaw1 - yaw0)) < STILL_RAD:
             continue
         out.extend([x0 + (x1 - x0) * k / steps, y0 + (y1 - y0) * k / steps,

@@ -165,7 +165,7 @@ def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Eve
     scene = config.load().scene
     plan = config.disturbance_plan()
     with RobotSim(rod_layout(scene.objects), scene.objects, gui=config.gui,
-                  disturb=plan) as sim, Node(transport, name=SERVICE) as node:
+                  disturb=plan, room=scene.room) as sim, Node(transport, name=SERVICE) as node:
         if plan is not None and not plan.empty:
             print("eaog robot: disturbances planned: " + "; ".join(plan.describe()), flush=True)
         saved = None if config.state_file is None else load_state(config.state_file)

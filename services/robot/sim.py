@@ -50,6 +50,7 @@ from eaog.services.pr2.grasp import grip_width, opening_for_wall
 from eaog.services.pr2.model import (
     ARM_AGENTS,
     BASE_JOINTS,
+    CONTINUOUS_RANGE,
     EXECUTION_STEP_RAD,
     MAX_GRIPPER_GAP,
     Pr2,
@@ -255,12 +256,15 @@ class RobotSim:
 
     def __init__(self, layout: HanoiLayout | None, objects: Sequence[ObjectState],
                  gui: bool = False, obstacles: Sequence[ObjectState] = (),
-                 disturb: DisturbancePlan | None = None) -> None:
+                 disturb: DisturbancePlan | None = None,
+                 room: Sequence[float] | None = None) -> None:
         """The world is ``objects`` (the scene's, ``graphs/TASK.scene.toml``); ``obstacles``
         are fixed bodies beyond it (category ``obstacle``); ``layout`` gives the rod stacks
         of a Hanoi world; ``disturb`` what happens to it unplanned
-        (``services/robot/disturb.py``: its ``misplaced`` objects are displaced at once)."""
+        (``services/robot/disturb.py``: its ``misplaced`` objects are displaced at once);
+        ``room`` the floor ``[x_min, x_max, y_min, y_max]`` the base never leaves."""
         self.layout = layout
+        self.room = None if room is None else tuple(room)
         self.client = connect(gui)
         try:
             self.robot = Pr2(self.client, self_collision=True)
@@ -513,7 +517,15 @@ class RobotSim:
             if len(point) != 3 or not all(map(math.isfinite, point)):
                 return _ack(request, Outcome.REJECTED, FailureReason.INVALID_REQUEST,
                             f"point {k} is not 3 finite numbers (x, y, yaw)")
-        path = base_steps(self.robot.base, request.trajectory.points)
+            if self.room is not None and not (self.room[0] <= point[0] <= self.room[1]
+                                              and self.room[2] <= point[1] <= self.room[3]):
+                return _ack(request, Outcome.REJECTED, FailureReason.INVALID_REQUEST,
+                            f"point {k} ({point[0]:.4g}, {point[1]:.4g}) is outside the "
+                            f"room {list(self.room)}")
+        try:
+            path = base_steps(self.robot.base, request.trajectory.points)
+        except ValueError as error:
+            return _ack(request, Outcome.REJECTED, FailureReason.INVALID_REQUEST, str(error))
         last = self.robot.base
         for k, pose in enumerate(path):
             self._set_base(pose)
@@ -544,10 +556,13 @@ class RobotSim:
                 return FailureReason.INVALID_REQUEST, f"point {k} is not 7 finite positions"
             for i, col in enumerate(order):
                 v = point[col]
-                if not continuous[i] and not (low[i] - LIMIT_TOLERANCE_RAD <= v
-                                              <= high[i] + LIMIT_TOLERANCE_RAD):
+                if continuous[i]:  # planned within two turns (CONTINUOUS_RANGE)
+                    low_i, high_i = -CONTINUOUS_RANGE, CONTINUOUS_RANGE
+                else:
+                    low_i, high_i = low[i], high[i]
+                if not low_i - LIMIT_TOLERANCE_RAD <= v <= high_i + LIMIT_TOLERANCE_RAD:
                     return FailureReason.INVALID_REQUEST, (
-                        f"point {k}: {names[i]} = {v:.4f} outside [{low[i]:.4f}, {high[i]:.4f}]")
+                        f"point {k}: {names[i]} = {v:.4f} outside [{low_i:.4f}, {high_i:.4f}]")
         return None
 
     def _check_gripper(self, request: ExecuteRequest) -> tuple[FailureReason, str] | None:

@@ -38,6 +38,7 @@ from eaog.protocol.messages import (
     FoxPose,
     FrameTransform,
     FrameTransforms,
+    JointGoal,
     LinePrimitive,
     ModelPrimitive,
     ObjectState,
@@ -55,7 +56,7 @@ from eaog.protocol.messages import (
     TextPrimitive,
     Vec3,
 )
-from eaog.services.pr2.model import Pr2, connect, pr2_urdf, share_dir
+from eaog.services.pr2.model import ARM_AGENTS, BASE_JOINTS, Pr2, connect, pr2_urdf, share_dir
 from eaog.services.tmp_interface.skills.navigate import BASE
 
 WORLD = "world"
@@ -327,10 +328,29 @@ def _normal(a: Sequence[float], b: Sequence[float], c: Sequence[float]
 # --- motions -----------------------------------------------------------------------------------
 
 
+def undrawable(request: PlanRequest, result: PlanResult) -> str | None:
+    """Why a planning request and its answer cannot be drawn (an agent the robot has not, a
+    configuration of the wrong length: what only a forged request holds), or None."""
+    agent = request.agent
+    if agent == BASE:
+        length = len(BASE_JOINTS)
+    elif agent in ARM_AGENTS:
+        length = 7
+    else:
+        return f"no agent {agent[:40]!r} to draw"
+    configurations = [request.start, *(result.trajectory.points if result.trajectory else [])]
+    if isinstance(request.goal, JointGoal):
+        configurations.append(request.goal.positions)
+    if any(len(q) != length for q in configurations):
+        return f"a configuration of {agent} is not {length} numbers"
+    return None
+
+
 def motion_entity(stamp: Stamp, request: PlanRequest, result: PlanResult,
                   kinematics: Kinematics) -> SceneEntity:
-    """One planning request's answer: the gripper's (or the base's) path, green; or, when
-    there is none, a red marker at the goal with the reason. Kinematics is left as it was."""
+    """One planning request's answer (one :func:`undrawable` passed): the gripper's (or the
+    base's) path, green; or, when there is none, a red marker at the goal with the reason.
+    Kinematics is left as it was."""
     agent = request.agent
     entity_id = f"motion/{agent}/{request.request_id.split('#', 1)[0]}"
     if agent == BASE:

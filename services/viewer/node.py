@@ -58,6 +58,7 @@ from eaog.services.viewer.draw import (
     network_image,
     objects_update,
     robot_model,
+    undrawable,
 )
 
 SERVICE: Final = "viewer"
@@ -253,7 +254,7 @@ class Viewer:
     def on_plan_result(self, result: PlanResult) -> None:
         with self._lock:
             request = self._plans.pop(result.request_id, None)
-            if request is None:
+            if request is None or undrawable(request, result) is not None:
                 return
             entity = motion_entity(_now(), request, result, self._kinematics)
         self._publish(keys.VIEW_MOTIONS, SceneUpdate(deletions=[], entities=[entity]))

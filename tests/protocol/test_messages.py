@@ -112,3 +112,32 @@ def test_action_labels_are_stable_and_sorted() -> None:
 
 def test_every_action_kind_has_a_signature() -> None:
     assert set(m.ACTION_SIGNATURES) == set(m.ActionKind)
+
+
+@pytest.mark.parametrize(("message", "field", "value"), [
+    (m.ExecuteRequest("e", "base", m.Trajectory(["base_x", "base_y", "base_yaw"],
+                                                [[0.5, 0.0, 0.0]])), "0.5", "1e308"),
+    (m.PlanRequest("p", "base", [0.0, 0.0, 0.0], m.JointGoal([0.25, 0.0, 0.0])),
+     "0.25", "-1e5"),
+    (m.PlanRequest("p", "right_arm", [0.0], m.JointGoal([0.0]), time_limit_s=5.0),
+     '"time_limit_s":5.0', '"time_limit_s":1e9'),
+    (m.KbUpdate("u", "tmp_interface", objects=[m.ObjectState(
+        "box", "box", m.Pose(m.Vec3(0.5, 0.0, 0.5)), m.Vec3(0.1, 0.1, 0.1))]),
+     '"size":{"x":0.1', '"size":{"x":-0.1'),
+    (m.KbUpdate("u", "tmp_interface", objects=[m.ObjectState(
+        "box", "box", m.Pose(m.Vec3(0.5, 0.0, 0.5), m.Quat(0.0, 0.0, 0.0, 1.0)),
+        m.Vec3(0.1, 0.1, 0.1))]), '"w":1.0', '"w":7.0'),
+    (m.MissionRequest("r", "hanoi", {"disks": 3}), '"task":"hanoi"', '"task":"hanoi\\u0000"'),
+    (m.Detections(m.Stamp(1, 0), "head"), '"sec":1', '"sec":-1'),
+])
+def test_well_formed_values_no_world_holds_do_not_decode(message: msgspec.Struct, field: str,
+                                                         value: str) -> None:
+    """Bounds live in the catalogue: a coordinate of 1e308, a joint 100 km along, a planning
+    time of 30 years, a negative size, a quaternion component of 7, a NUL in an id, a time
+    before 1970 are refused while decoding, with the field's path."""
+    good = codec.encode(message)
+    assert type(codec.decode(good, type(message))) is type(message)
+    bad = good.replace(field.encode(), value.encode(), 1)
+    assert bad != good
+    with pytest.raises(msgspec.ValidationError, match=r"\$"):
+        codec.decode(bad, type(message))

@@ -159,3 +159,42 @@ def test_a_detection_outside_the_gate_disputes_the_belief_sure_or_not() -> None:
     kb.apply_detections(_seen(at.x + 0.03, at.y, frame=11))
     kb.apply_detections(_seen(at.x + 0.03, at.y, frame=12))  # two agreeing sharp frames
     assert kb.last_relocated == ["disk1"] and kb.last_disputed == []
+
+
+def test_a_camera_that_repeats_an_impossible_frame_never_moves_the_belief() -> None:
+    """What a faulty or forged camera sends, frame after frame, sharp and agreeing: an
+    object outside the room, or a jump no disturbance makes, is refused every time with
+    the reason, and never held as pending (so no second frame can make it so)."""
+    kb = KnowledgeBase(hanoi_objects(HanoiLayout(2)), room=(-1.0, 1.5, -1.5, 1.5))
+    at = kb.object("disk1").pose.position
+    for x, y, why in ((at.x + 50.0, at.y, "outside the room"),
+                      (at.x + 0.6, at.y, "farther than a disturbance moves a thing")):
+        for frame in range(5):
+            assert kb.apply_detections(_seen(x, y, sigma=0.0001, frame=frame)) == []
+            assert kb.last_rejected == ["disk1"] and kb.last_pending == []
+            assert why in kb.last_why["disk1"], kb.last_why
+        assert kb.object("disk1").pose.position == at and kb.relocations == 0
+    # Within reason, two agreeing sharp frames still move it (a disturbance).
+    kb.apply_detections(_seen(at.x + 0.2, at.y, frame=7))
+    assert kb.last_why["disk1"].startswith("outside the 10 mm gate: held")
+    assert kb.apply_detections(_seen(at.x + 0.2, at.y, frame=8)) == ["disk1"]
+
+
+def test_the_wire_refuses_what_no_world_holds() -> None:
+    """The frame the hostile tester sent (a pose of 1e308, size -1, sigma -5) does not
+    decode: no service sees it."""
+    from eaog.protocol import codec
+
+    good = _seen(0.5, 0.0)
+    codec.decode(codec.encode(good), Detections)
+    for bad in (b'"x":1e308', b'"position_sigma_m":-5', b'"x":-1.0,"y":0.2,"z":0.03}'):
+        text = codec.encode(good)
+        if bad.startswith(b'"x":1e308'):
+            text = text.replace(b'"x":0.5', bad, 1)
+        elif bad.startswith(b'"position_sigma_m"'):
+            text = text.replace(b'"position_sigma_m":0.001', bad, 1)
+        else:
+            text = text.replace(b'"x":0.2,"y":0.2,"z":0.03}', bad, 1)
+        assert text != codec.encode(good), bad
+        with pytest.raises(msgspec.ValidationError):
+            codec.decode(text, Detections)

@@ -346,6 +346,22 @@ def test_malformed_drives_are_rejected_without_moving(sim: RobotSim) -> None:
     assert sim.base == (0.0, 0.0, 0.0)
 
 
+def test_a_drive_out_of_the_room_or_far_beyond_it_is_refused_before_a_step(
+        sim: RobotSim) -> None:
+    """What a forged base goal asks, within the wire's bounds: a point past the room's
+    floor, refused by the robot that knows its room; without one, a drive of 900 m, refused
+    before its 90 000 steps are made (one base point of 1e4 m took 1.0 s and 250 MB)."""
+    ack = drive(sim, "far", [[900.0, 0.0, 0.0]])
+    assert (ack.outcome, ack.reason) == (Outcome.REJECTED, FailureReason.INVALID_REQUEST)
+    assert "a drive of more than 50000 steps" in ack.detail, ack.detail
+    with RobotSim(LAYOUT, hanoi_objects(LAYOUT), room=(-1.0, 1.5, -1.5, 1.5)) as roomed:
+        ack = drive(roomed, "out", [[-0.5, 0.0, 0.0], [-1.2, 0.0, 0.0]])
+        assert (ack.outcome, ack.reason) == (Outcome.REJECTED, FailureReason.INVALID_REQUEST)
+        assert "point 1 (-1.2, 0) is outside the room" in ack.detail, ack.detail
+        assert roomed.base == (0.0, 0.0, 0.0)
+    assert sim.base == (0.0, 0.0, 0.0)
+
+
 def test_camera_frame_has_metric_depth(sim: RobotSim) -> None:
     frame = sim.camera_frame()
     h, w = frame.height, frame.width

@@ -38,6 +38,7 @@ from eaog.services.viewer.draw import (
     pr2_visuals,
     ring_stl,
     robot_model,
+    undrawable,
 )
 from tests.foxglove import problems
 
@@ -131,6 +132,24 @@ def test_a_planned_motion_is_the_grippers_path_and_a_failure_a_red_reason(
     assert not entity["lines"] and entity["spheres"][0]["color"]["r"] > 0.9
     assert entity["texts"][0]["text"] == "right_arm: no_path (no path within 5 s)"
     assert kinematics.arm("right_arm") == pytest.approx(start)  # left as it was
+
+
+def test_a_forged_plan_request_is_not_drawn() -> None:
+    """What only a forged request holds (well-formed: the wire lets it through) is refused
+    before it reaches pybullet: an agent the robot has not, configurations of the wrong
+    length (the hostile tester's made 17 pybullet errors in the viewer)."""
+    start, goal = list(HOME["right_arm"]), [0.2, 0.1, -0.4, -1.0, 0.2, -0.5, 0.3]
+    ok = PlanResult("r", "right_arm", Outcome.SUCCEEDED)
+    assert undrawable(PlanRequest("r", "right_arm", start, JointGoal(goal)), ok) is None
+    forged = [PlanRequest("r", "tentacle", start, JointGoal(goal)),
+              PlanRequest("r", "right_arm", start[:3], JointGoal(goal)),
+              PlanRequest("r", "right_arm", start, JointGoal([])),
+              PlanRequest("r", "base", [0.0, 0.0], JointGoal([1.0, 0.0, 0.0]))]
+    for request in forged:
+        assert undrawable(request, ok) is not None, request
+    long = PlanResult("r", "right_arm", Outcome.SUCCEEDED,
+                      trajectory=Trajectory(["a"], [start, [0.0] * 200]))
+    assert undrawable(PlanRequest("r", "right_arm", start, JointGoal(goal)), long)
 
 
 def _update(entity: SceneEntity) -> SceneUpdate:
