@@ -23,6 +23,7 @@ from eaog.protocol.messages import (
     ActionRequest,
     ActionResult,
     Detections,
+    ExecuteAck,
     ExecuteRequest,
     GroundTruth,
     KbDetectResult,
@@ -84,7 +85,7 @@ def perception_figures(errors: list[float], accepted: list[float], rejected: int
 #: The channels the fold reads (``eaog inspect`` decodes only these: not the camera frames).
 READ_BY_METRICS: tuple[keys.Channel[Any], ...] = (
     keys.MISSION.requests, keys.MISSION.replies, keys.PLAN.replies, keys.EXECUTE.requests,
-    keys.ACTION.requests, keys.ACTION.replies, keys.KB_DETECT.requests,
+    keys.EXECUTE.replies, keys.ACTION.requests, keys.ACTION.replies, keys.KB_DETECT.requests,
     keys.KB_DETECT.replies, keys.TRUTH.replies, keys.STATS.requests, keys.STATS.replies,
     keys.MISSION_GRAPH)
 
@@ -101,6 +102,11 @@ class MissionMetrics:
         self.rules: MissionGraph | None = None  # the graph and scene the mission ran by
         self._plans: dict[str, dict[str, PlanResult]] = {}
         self._executions: dict[str, set[str]] = {}  # agent -> execute request ids
+        self._refused: set[str] = set()  # execute request ids the robot refused (REJECTED)
+        #: Every mission asked; the one reported is the one the Task Planner ran (its
+        #: ``MissionGraph``), not the first request anyone sent.
+        self._requests: dict[str, MissionRequest] = {}
+        self._mission_results: dict[str, MissionResult] = {}
         self._actions: dict[str, ActionRequest] = {}
         self._results: dict[str, ActionResult] = {}
         self._frames: dict[int, Detections] = {}  # by frame stamp
@@ -122,13 +128,17 @@ class MissionMetrics:
 
     def _add(self, message: msgspec.Struct) -> None:
         match message:
-            case MissionRequest() if self.mission_request is None:
-                self.mission_request = message
-            case MissionResult() if (self.mission_request is None or message.request_id
-                                     == self.mission_request.request_id):
-                self.mission_result = message
+            case MissionRequest():
+                self._requests.setdefault(message.request_id, message)
+                self._choose()
+            case MissionResult():
+                self._mission_results[message.request_id] = message
+                self._choose()
             case MissionGraph():
                 self.rules = message
+                self._choose()
+            case ExecuteAck() if message.outcome is Outcome.REJECTED:
+                self._refused.add(message.request_id)
             case PlanResult():
                 self._plans.setdefault(message.agent, {})[message.request_id] = message
             case ExecuteRequest():
@@ -149,6 +159,20 @@ class MissionMetrics:
                 self.stats[message.service] = message
             case StatsRequest() if message.expect_recorded:
                 self._fences[message.request_id] = message
+
+    def _choose(self) -> None:
+        """The mission of the report: the request whose mission the Task Planner ran (its
+        ``MissionGraph``); before one is recorded, the first request it did not refuse,
+        else the first request."""
+        ran = [r for r in self._requests.values()
+               if self.rules is not None and r.mission == self.rules.mission]
+        not_refused = [r for r in self._requests.values()
+                       if (res := self._mission_results.get(r.request_id)) is None
+                       or res.outcome is not Outcome.REJECTED]
+        chosen = next(iter(ran or not_refused or self._requests.values()), None)
+        self.mission_request = chosen
+        self.mission_result = (None if chosen is None
+                               else self._mission_results.get(chosen.request_id))
 
     # --- figures ----------------------------------------------------------------------------
 
@@ -177,7 +201,8 @@ class MissionMetrics:
                 out[agent] = AgentMetrics(
                     mp_time_s=sum(r.planning_s for r in planned), mp_attempts=len(planned),
                     mp_failures=sum(r.outcome is not Outcome.SUCCEEDED for r in planned),
-                    motions_executed=len(self._executions.get(agent, ())),
+                    motions_executed=len(self._executions.get(agent, set())
+                                         - self._refused),
                     mp_unasked=len(unasked), mp_unasked_s=sum(r.planning_s for r in unasked))
             return out
 
@@ -233,6 +258,13 @@ def from_recording(messages: Iterable[msgspec.Struct]) -> MissionMetrics:
     return metrics
 
 
+def printable(text: str) -> str:
+    """``text`` with every character a terminal would act on (a NUL, an escape sequence, a
+    carriage return) written as its escape: a recording's strings come from whoever sent
+    them."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 def describe(metrics: MissionMetrics) -> str:
     """The mission part of ``eaog inspect``: the figures of the run's report, rebuilt."""
     request, result = metrics.mission_request, metrics.mission_result
@@ -282,4 +314,4 @@ def describe(metrics: MissionMetrics) -> str:
         verdict = "all recorded" if sent == recorded else "MISMATCH"
         lines.append(f"  messages at the end of the mission: {sent} sent by the stack's "
                      f"processes, {recorded} recorded ({verdict})")
-    return "\n".join(lines)
+    return "\n".join(map(printable, lines))

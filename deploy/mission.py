@@ -574,6 +574,7 @@ def _subscribe(node: Node, metrics: MissionMetrics, progress: TextIO | None,
     for agent in agents:
         node.subscribe(keys.PLAN.replies, metrics.add, agent=agent)
         node.subscribe(keys.EXECUTE.requests, metrics.add, agent=agent)
+        node.subscribe(keys.EXECUTE.replies, metrics.add, agent=agent)
     if progress is not None:
         node.subscribe(keys.PLANNER_STATUS, _status_printer(progress))
     return truth

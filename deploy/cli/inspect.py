@@ -20,12 +20,12 @@ def add_parser(verbs: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from mcap.exceptions import McapError
 
-    from eaog.deploy.metrics import READ_BY_METRICS, describe, from_recording
+    from eaog.deploy.metrics import READ_BY_METRICS, describe, from_recording, printable
     from eaog.services.recorder.recording import open_recording, summarise
 
     try:
         recording = open_recording(args.path)
-        print(summarise(recording))
+        print("\n".join(map(printable, summarise(recording).split("\n"))))
         metrics = from_recording(m.message for m in recording.decoded(READ_BY_METRICS))
         print(describe(metrics))
         if recording.invalid:
