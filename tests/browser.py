@@ -190,6 +190,22 @@ class Browser:
         self.call("Page.navigate", url=url)
         self.wait_for("document.readyState === 'complete'")
 
+    def sign_in(self, login_file: Path) -> None:
+        """Open the operator console's login page (a file only its user reads): it posts
+        its key and lands on the console's page, signed in."""
+        self.call("Page.navigate", url=login_file.as_uri())
+        end = time.monotonic() + self.timeout_s
+        while True:  # two navigations: the page, then its form's; evaluating may hit either
+            try:
+                if self.evaluate("location.protocol === 'http:' && document.readyState === "
+                                 "'complete' && document.querySelector('#mission') !== null"):
+                    return
+            except RuntimeError:
+                pass  # the document went away between two polls
+            if time.monotonic() > end:
+                raise TimeoutError(f"signing in with {login_file} never showed the console")
+            time.sleep(0.1)
+
     def evaluate(self, expression: str) -> Any:
         """The expression's value in the page (a promise is awaited)."""
         result = self.call("Runtime.evaluate", expression=expression, returnByValue=True,

@@ -3,7 +3,6 @@
 // the console's own Graphviz SVG.
 "use strict";
 
-const TOKEN = document.querySelector('meta[name="console-token"]').content;
 let shownPending = "";
 let shownGraph = "";
 let shownMissions = "";
@@ -50,7 +49,7 @@ async function decide(mission, decision, verdict, buttons, note) {
   try {
     const response = await fetch("/api/decide", {
       method: "POST",
-      headers: { "Content-Type": "application/json", "X-Console-Token": TOKEN },
+      headers: { "Content-Type": "application/json", "X-Console": "1" },
       body: JSON.stringify({ mission, decision_id: decision, verdict, note: note.value }),
     });
     answer = await response.json();

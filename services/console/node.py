@@ -34,6 +34,7 @@ from eaog.protocol.messages import DecisionAck, OperatorDecision, Verdict
 from eaog.services.console.graph import GraphPictures
 from eaog.services.console.state import ConsoleState
 from eaog.services.console.web import ConsoleServer
+from eaog.services.persist import state_dir
 from eaog.services.program import Program
 from eaog.services.transport import DeadlineExceeded, Node, NodeClosed, Sample, TransportConfig
 from eaog.services.transport.node import RequestRejected
@@ -93,7 +94,7 @@ def run(config: ConsoleConfig, transport: TransportConfig, stop: threading.Event
             params: dict[str, int] = state.view(name)["mission"]["parameters"]
             return pictures.svg(graph.graph_sha256, graph.graph_text, params)
 
-        server = ConsoleServer(config.port, state.view, decide, graph_svg)
+        server = ConsoleServer(config.port, state.view, decide, graph_svg, state_dir())
         try:
             on_sample = _decoder(state)
             for key in _HEARD:
@@ -101,7 +102,8 @@ def run(config: ConsoleConfig, transport: TransportConfig, stop: threading.Event
             node.subscribe(keys.KB_SNAPSHOT, state.add)
             node.watch_alive(state.alive)
             server.start()
-            node.declare_alive(SERVICE, detail=server.url)
+            node.declare_alive(SERVICE, detail=f"{server.url} (sign in: open "
+                               f"{server.login_file}, which only this user can read)")
             if ready is not None:
                 ready(server)
             stop.wait()

@@ -1,23 +1,34 @@
 """The console's web server: one page, its script, a JSON state the page polls, and the one
 POST that sends an operator's verdict.
 
-Loopback only, and no open door into an authenticated stack: it binds 127.0.0.1 and
-nothing else; every request must name it in its ``Host`` header (a page of another site
-that rebinds its name to 127.0.0.1 is refused); a verdict must carry the random token the
-page was served with (another site's page cannot read it) as a header (which a cross-site
-form cannot set), in JSON, from no foreign ``Origin``. The page may not be framed.
+Loopback only, and only for the Unix user who started it. Any user of the machine can
+reach 127.0.0.1, so reaching it proves nothing: what does is a key only that user can read.
+The key is drawn at start and written into a login page, a file of its own in a 0700
+folder (0600), never into a page, a URL, a command line or a recording. Opening that file
+posts the key to ``/login``, which answers with a session cookie (HttpOnly, SameSite=Lax);
+the mission's state, its graph and every verdict need that cookie (401 without). This is
+how Jupyter keeps a notebook server its user's, without the key in a URL another user could
+read in ``/proc``. Besides: every request must name the console in its ``Host`` header (a
+page of another site that rebinds its name to 127.0.0.1 is refused); a verdict comes as
+JSON with the ``X-Console`` header (which a cross-site form cannot set), from no foreign
+``Origin``. The page may not be framed.
 """
 
 from __future__ import annotations
 
 import hmac
+import html
 import json
+import os
 import secrets
+import tempfile
 import threading
 from collections.abc import Callable
 from http import HTTPStatus
+from http.cookies import CookieError, SimpleCookie
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from importlib import resources
+from pathlib import Path
 from typing import Any, Final
 from urllib.parse import parse_qs, urlsplit
 
@@ -27,9 +38,13 @@ from eaog.protocol.messages import DecisionAck, Verdict
 
 #: Only this address is ever bound.
 LOOPBACK: Final = "127.0.0.1"
-#: Largest verdict body read.
+#: Largest verdict (or login) body read.
 _MAX_BODY: Final = 4096
-TOKEN_HEADER: Final = "X-Console-Token"
+#: The header every verdict carries: a cross-site form cannot set one.
+CSRF_HEADER: Final = "X-Console"
+#: The session cookie's name, and the login page's file name.
+COOKIE: Final = "eaog_console"
+LOGIN_FILE: Final = "console-login.html"
 
 #: Sends a verdict (mission, decision id, verdict, note) and returns the planner's ack.
 Decide = Callable[[str, str, Verdict, str], DecisionAck]
@@ -43,10 +58,17 @@ class ConsoleServer:
     """The HTTP server, on its own thread once :meth:`start` ed."""
 
     def __init__(self, port: int, view: Callable[[str | None], dict[str, Any]],
-                 decide: Decide, graph_svg: Callable[[str | None], str | None]) -> None:
+                 decide: Decide, graph_svg: Callable[[str | None], str | None],
+                 folder: Path | None = None) -> None:
+        """``folder``: where the login page is written (a private one, 0700; default a new
+        temporary one)."""
         if not 0 <= port <= 65535:
             raise ValueError(f"port {port} is not a TCP port")
-        self.token = secrets.token_urlsafe(32)
+        self._key = secrets.token_urlsafe(32)
+        self._session = secrets.token_urlsafe(32)
+        self._folder = folder
+        self._made: Path | None = None  # the temporary folder made for the login page
+        self.login_file: Path | None = None
         self._view, self._decide, self._graph_svg = view, decide, graph_svg
         self._page = _asset("page.html")
         self._script = _asset("console.js")
@@ -73,6 +95,7 @@ class ConsoleServer:
         return f"http://{LOOPBACK}:{self.port}/"
 
     def start(self) -> None:
+        self.login_file = self._write_login()
         self._thread = threading.Thread(target=self._http.serve_forever, name="console:http",
                                         daemon=True)
         self._thread.start()
@@ -82,12 +105,53 @@ class ConsoleServer:
             self._http.shutdown()
             self._thread.join(timeout=5.0)
         self._http.server_close()
+        if self.login_file is not None:
+            self.login_file.unlink(missing_ok=True)  # the key is worth nothing now
+        if self._made is not None:
+            self._made.rmdir()
+
+    def _write_login(self) -> Path:
+        """The login page: opened in the browser, it posts the key to ``/login``."""
+        if self._folder is None:
+            self._made = folder = Path(tempfile.mkdtemp(prefix="eaog-console-"))  # 0700
+        else:
+            folder = self._folder
+            folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+        if os.stat(folder).st_mode & 0o077:
+            raise PermissionError(f"{folder} is open to other users: the console's login "
+                                  "page goes only into a folder of its user's (chmod 700)")
+        path = folder / LOGIN_FILE
+        page = (f'<!doctype html><meta charset="utf-8"><title>eaog console login</title>'
+                f'<form method="post" action="{html.escape(self.url)}login">'
+                f'<input type="hidden" name="key" value="{html.escape(self._key)}">'
+                '<noscript><button>Open the console</button></noscript></form>'
+                '<script>document.forms[0].submit()</script>\n')
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w", encoding="utf-8") as out:
+            out.write(page)
+        return path
+
+    def key_ok(self, key: str) -> bool:
+        return hmac.compare_digest(key.encode(), self._key.encode())
+
+    def session_ok(self, cookie_header: str | None) -> bool:
+        if not cookie_header:
+            return False
+        try:
+            morsel = SimpleCookie(cookie_header).get(COOKIE)
+        except CookieError:
+            return False
+        return morsel is not None and hmac.compare_digest(morsel.value.encode(),
+                                                          self._session.encode())
+
+    def session_cookie(self) -> str:
+        return f"{COOKIE}={self._session}; HttpOnly; SameSite=Lax; Path=/"
 
     def hosts(self) -> set[str]:
         return {f"{LOOPBACK}:{self.port}", f"localhost:{self.port}"}
 
     def page(self) -> bytes:
-        return self._page.replace(b"{{TOKEN}}", self.token.encode("ascii"))
+        return self._page
 
 
 class _Handler(BaseHTTPRequestHandler):
@@ -107,14 +171,22 @@ class _Handler(BaseHTTPRequestHandler):
                    + self.server_console.url.encode() + b"\n", "text/plain")
         return False
 
+    def _signed_in(self) -> bool:
+        if self.server_console.session_ok(self.headers.get("Cookie")):
+            return True
+        self._refuse(HTTPStatus.UNAUTHORIZED, "not signed in: open the console's login page "
+                     "(`eaog run --console` prints where it is; only its user can read it)")
+        return False
+
     def _post_ok(self) -> bool:
         console = self.server_console
         origin = self.headers.get("Origin")
         if origin is not None and origin.removeprefix("http://") not in console.hosts():
             return self._refuse(HTTPStatus.FORBIDDEN, f"foreign origin {origin}")
-        token = self.headers.get(TOKEN_HEADER, "")
-        if not hmac.compare_digest(token.encode(), console.token.encode()):
-            return self._refuse(HTTPStatus.FORBIDDEN, "missing or wrong console token")
+        if not self._signed_in():
+            return False
+        if CSRF_HEADER not in self.headers:
+            return self._refuse(HTTPStatus.FORBIDDEN, f"a verdict carries {CSRF_HEADER}")
         if self.headers.get_content_type() != "application/json":
             return self._refuse(HTTPStatus.UNSUPPORTED_MEDIA_TYPE, "send application/json")
         return True
@@ -149,10 +221,12 @@ class _Handler(BaseHTTPRequestHandler):
         url = urlsplit(self.path)
         mission = parse_qs(url.query).get("mission", [None])[0]
         console = self.server_console
-        if url.path == "/":
-            self._send(HTTPStatus.OK, console.page(), "text/html; charset=utf-8")
-        elif url.path == "/console.js":
+        if url.path == "/console.js":
             self._send(HTTPStatus.OK, console._script, "text/javascript; charset=utf-8")
+        elif url.path in ("/", "/api/state", "/api/graph.svg") and not self._signed_in():
+            return
+        elif url.path == "/":
+            self._send(HTTPStatus.OK, console.page(), "text/html; charset=utf-8")
         elif url.path == "/api/state":
             self._json(console._view(mission))
         elif url.path == "/api/graph.svg":
@@ -167,7 +241,12 @@ class _Handler(BaseHTTPRequestHandler):
     do_HEAD = do_GET
 
     def do_POST(self) -> None:
-        if not self._host_ok() or not self._post_ok():
+        if not self._host_ok():
+            return
+        if urlsplit(self.path).path == "/login":
+            self._login()
+            return
+        if not self._post_ok():
             return
         if urlsplit(self.path).path != "/api/decide":
             self._refuse(HTTPStatus.NOT_FOUND, "POST /api/decide only")
@@ -187,6 +266,28 @@ class _Handler(BaseHTTPRequestHandler):
         ack = self.server_console._decide(body.mission, body.decision_id, body.verdict,
                                           body.note)
         self._json({"accepted": ack.accepted, "detail": ack.detail})
+
+
+    def _login(self) -> None:
+        """The login page's form (its ``Origin`` is ``null``: a file): the key, then a
+        session cookie and the page; a wrong key gets nothing."""
+        try:
+            length = int(self.headers.get("Content-Length", "0"))
+        except ValueError:
+            length = -1
+        if not 0 < length <= _MAX_BODY:
+            self._refuse(HTTPStatus.BAD_REQUEST, f"a body of 1 to {_MAX_BODY} bytes")
+            return
+        key = parse_qs(self.rfile.read(length).decode("ascii", "replace")).get("key", [""])[0]
+        if not self.server_console.key_ok(key):
+            self._refuse(HTTPStatus.FORBIDDEN, "wrong key")
+            return
+        self.send_response(HTTPStatus.SEE_OTHER)
+        self.send_header("Location", "/")
+        self.send_header("Set-Cookie", self.server_console.session_cookie())
+        self.send_header("Content-Length", "0")
+        self.send_header("Cache-Control", "no-store")
+        self.end_headers()
 
 
 class _Verdict(msgspec.Struct, frozen=True, forbid_unknown_fields=True):

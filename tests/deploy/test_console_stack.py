@@ -46,9 +46,10 @@ def test_a_veto_clicked_on_the_console_changes_what_the_robot_does(tmp_path: Pat
         "--console"]))
     clicked: list[str] = []
     try:
-        url = mission.wait_line(r"the operator console is at (http://127\.0\.0\.1:\d+/)")[1]
+        login = mission.wait_line(r"the operator console is at http://127\.0\.0\.1:\d+/ "
+                                  r"\(sign in: open (\S+), which only this user can read\)")[1]
         with Browser(width=1280, height=1500, timeout_s=PAGE_S) as browser:
-            browser.open(url)
+            browser.sign_in(Path(login))
             # The first decision: the right arm cannot place disk 1 on C, so search would
             # turn to the handover; the page shows it, with its countdown and buttons.
             veto = browser.wait_for("""(() => { const b = document.querySelector(

@@ -6,6 +6,11 @@ from __future__ import annotations
 
 import http.client
 import json
+import os
+import re
+import shutil
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -19,7 +24,7 @@ from eaog.protocol import messages as m
 from eaog.protocol.keys import CallPolicy
 from eaog.services.console import node as console_node
 from eaog.services.console.state import ConsoleState
-from eaog.services.console.web import TOKEN_HEADER, ConsoleServer
+from eaog.services.console.web import CSRF_HEADER, ConsoleServer
 from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
 from eaog.services.transport.access import AccessFolder
 from tests.browser import Browser, chromium
@@ -149,12 +154,36 @@ def server() -> Iterator[tuple[ConsoleServer, list[tuple[str, str, m.Verdict, st
         console.close()
 
 
+def _login_key(login_file: Path) -> str:
+    found = re.search(r'name="key" value="([^"]+)"', login_file.read_text(encoding="utf-8"))
+    assert found is not None
+    return found.group(1)
+
+
+def _sign_in(port: int, login_file: Path, key: str | None = None
+             ) -> tuple[int, str | None]:
+    """What the login page's form does: post the key; the status and the session cookie."""
+    connection = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+    connection.request("POST", "/login", f"key={key or _login_key(login_file)}",
+                       {"Host": f"127.0.0.1:{port}", "Origin": "null",
+                        "Content-Type": "application/x-www-form-urlencoded"})
+    answer = connection.getresponse()
+    answer.read()
+    cookie = answer.getheader("Set-Cookie")
+    connection.close()
+    return answer.status, None if cookie is None else cookie.split(";", 1)[0]
+
+
 def _http(console: ConsoleServer, method: str, path: str, body: Any = None,
-          headers: dict[str, str] | None = None) -> tuple[int, bytes]:
+          headers: dict[str, str] | None = None, signed_in: bool = True) -> tuple[int, bytes]:
+    cookie = None
+    if signed_in:
+        assert console.login_file is not None
+        cookie = _sign_in(console.port, console.login_file)[1]
     connection = http.client.HTTPConnection("127.0.0.1", console.port, timeout=10)
     data = None if body is None else json.dumps(body).encode()
     wanted = {"Host": f"127.0.0.1:{console.port}", "Content-Type": "application/json",
-              TOKEN_HEADER: console.token, **(headers or {})}
+              CSRF_HEADER: "1", "Cookie": cookie or "", **(headers or {})}
     connection.request(method, path, data, {k: v for k, v in wanted.items() if v})
     answer = connection.getresponse()
     status, payload = answer.status, answer.read()
@@ -167,18 +196,39 @@ def test_the_console_binds_loopback_and_answers_its_own_name_only(
     console, _ = server
     assert console._http.server_address[0] == "127.0.0.1"
     status, page = _http(console, "GET", "/")
-    assert status == 200 and console.token.encode() in page
+    assert status == 200 and b"eaog operator console" in page
     # A page of another site whose name was rebound to 127.0.0.1 names its own host.
     assert _http(console, "GET", "/api/state", headers={"Host": "evil.example:80"})[0] == 421
     assert _http(console, "GET", "/", headers={"Host": f"10.0.0.1:{console.port}"})[0] == 421
 
 
-def test_a_verdict_needs_the_page_s_token_json_and_no_foreign_origin(
+def test_only_the_key_in_the_users_own_login_page_signs_in(
+        server: tuple[ConsoleServer, list[Any]]) -> None:
+    """The key is in a 0600 file of a 0700 folder and nowhere else: not in the page, not in
+    the URL; without the session it gives, no state, no graph, no page, no verdict."""
+    console, sent = server
+    login = console.login_file
+    assert login is not None and login.stat().st_mode & 0o777 == 0o600
+    assert login.parent.stat().st_mode & 0o777 == 0o700
+    key = _login_key(login)
+    for path in ("/", "/api/state", "/api/graph.svg"):
+        status, body = _http(console, "GET", path, signed_in=False)
+        assert status == 401 and key.encode() not in body, path
+    assert _http(console, "POST", "/api/decide", {"mission": MISSION, "decision_id": "d1",
+                                                   "verdict": "stop"}, signed_in=False)[0] == 401
+    assert _sign_in(console.port, login, "guess") == (403, None)
+    status, cookie = _sign_in(console.port, login)
+    assert status == 303 and cookie is not None and key not in cookie
+    page = _http(console, "GET", "/")[1]
+    assert key.encode() not in page and sent == []
+
+
+def test_a_verdict_needs_the_session_json_the_header_and_no_foreign_origin(
         server: tuple[ConsoleServer, list[Any]]) -> None:
     console, sent = server
     verdict = {"mission": MISSION, "decision_id": "d1", "verdict": "veto"}
-    assert _http(console, "POST", "/api/decide", verdict, {TOKEN_HEADER: ""})[0] == 403
-    assert _http(console, "POST", "/api/decide", verdict, {TOKEN_HEADER: "guess"})[0] == 403
+    assert _http(console, "POST", "/api/decide", verdict, signed_in=False)[0] == 401
+    assert _http(console, "POST", "/api/decide", verdict, {CSRF_HEADER: ""})[0] == 403
     assert _http(console, "POST", "/api/decide", verdict,
                  {"Origin": "http://evil.example"})[0] == 403
     assert _http(console, "POST", "/api/decide", verdict,
@@ -290,16 +340,21 @@ def stack(secured: tuple[RouterProcess, AccessFolder]) -> Iterator[tuple[Any, Fa
 
 
 class _Url:
-    """What the tests need of a console they did not construct: its URL and port."""
+    """What the tests need of a console they did not construct, from what it announces:
+    its URL, port, login page, and a session."""
 
-    def __init__(self, url: str) -> None:
-        self.url = url
-        self.port = int(url.rstrip("/").rsplit(":", 1)[1])
+    def __init__(self, detail: str) -> None:
+        found = re.fullmatch(r"(http://127\.0\.0\.1:(\d+)/) \(sign in: open (\S+), which "
+                             r"only this user can read\)", detail)
+        assert found is not None, detail
+        self.url, self.port, self.login_file = found[1], int(found[2]), Path(found[3])
+        self.cookie = _sign_in(self.port, self.login_file)[1]
 
 
 def _state(console: Any) -> dict[str, Any]:
     connection = http.client.HTTPConnection("127.0.0.1", console.port, timeout=10)
-    connection.request("GET", "/api/state", headers={"Host": f"127.0.0.1:{console.port}"})
+    connection.request("GET", "/api/state", headers={"Host": f"127.0.0.1:{console.port}",
+                                                     "Cookie": console.cookie})
     data: dict[str, Any] = json.loads(connection.getresponse().read())
     connection.close()
     return data
@@ -361,7 +416,7 @@ def test_a_veto_clicked_in_a_real_browser_reaches_the_planner_and_the_page_shows
                          b"run-1/mission")
     planner.start_mission()
     with Browser() as browser:
-        browser.open(console.url)
+        browser.sign_in(console.login_file)
         planner.ask(_pending())
         veto = f'button[data-verdict="veto"][data-decision="{MISSION}-d1"]'
         browser.wait_for(f"document.querySelector('{veto}') !== null")
@@ -432,7 +487,7 @@ def test_the_page_follows_the_newest_mission_unless_one_is_chosen(
         _now(), "later-mission", "hanoi", "graphs/hanoi.toml", "1" * 64, GRAPH.read_text(),
         "approved", True))
     with Browser() as browser:
-        browser.open(console.url)
+        browser.sign_in(console.login_file)
         browser.wait_for("document.querySelector('#mission').textContent === 'later-mission'")
         browser.wait_for("document.querySelectorAll('#missions option').length === 3")
         browser.evaluate(f"(() => {{ const s = document.querySelector('#missions');"
@@ -441,3 +496,57 @@ def test_the_page_follows_the_newest_mission_unless_one_is_chosen(
         browser.wait_for(f"document.querySelector('#mission').textContent === '{MISSION}'")
         assert "place_right" in browser.evaluate(
             "document.querySelector('#network').innerText")
+
+
+_SECOND_USER = r'''
+import http.client, json, os, pathlib, sys
+port, login, key = int(sys.argv[1]), pathlib.Path(sys.argv[2]), sys.stdin.read().strip()
+out = {}
+for method, path, body in (("GET", "/", None), ("GET", "/api/state", None),
+                           ("GET", "/api/graph.svg", None),
+                           ("POST", "/api/decide", '{"mission":"m","decision_id":"d1",'
+                                                   '"verdict":"stop"}')):
+    c = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+    c.request(method, path, body, {"Host": f"127.0.0.1:{port}", "X-Console": "1",
+                                   "Content-Type": "application/json"})
+    r = c.getresponse()
+    out[f"{method} {path}"] = [r.status, key in r.read().decode("utf-8", "replace")]
+try:
+    login.read_text()
+    out["login file"] = "read"
+except PermissionError:
+    out["login file"] = "refused"
+seen = []
+for cmdline in pathlib.Path("/proc").glob("[0-9]*/cmdline"):
+    try:
+        if key.encode() in cmdline.read_bytes():
+            seen.append(str(cmdline))
+    except OSError:
+        pass
+out["key on a command line"] = seen
+out["uid"] = os.geteuid()
+print(json.dumps(out))
+'''
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or shutil.which("setpriv") is None,
+                    reason="needs root to become a second Unix user (setpriv)")
+def test_a_second_unix_user_gets_no_state_and_no_decision(
+        server: tuple[ConsoleServer, list[Any]]) -> None:
+    """Another user of the machine (``nobody``) reaches 127.0.0.1 like anyone: it gets 401
+    for the page, the state, the graph and a verdict, cannot read the login page, and finds
+    the key on no process's command line."""
+    console, sent = server
+    assert console.login_file is not None
+    key = _login_key(console.login_file)
+    probe = subprocess.run(
+        ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups",
+         "/usr/bin/python3" if Path("/usr/bin/python3").exists() else sys.executable,
+         "-I", "-c", _SECOND_USER, str(console.port), str(console.login_file)],
+        input=key, capture_output=True, text=True, timeout=60, cwd="/")
+    assert probe.returncode == 0, probe.stderr
+    seen = json.loads(probe.stdout)
+    assert seen == {"GET /": [401, False], "GET /api/state": [401, False],
+                    "GET /api/graph.svg": [401, False], "POST /api/decide": [401, False],
+                    "login file": "refused", "key on a command line": [], "uid": 65534}, seen
+    assert sent == []
