@@ -35,7 +35,7 @@ def sweep(grid: Sequence[tuple[int, int]], seeds: Sequence[int], out: Path,
     on ground truth. The files are rewritten after each mission."""
     import tempfile
 
-    from eaog.deploy.mission import run_task
+    from eaog.deploy.mission import StackError, StackFailed, run_task
     from eaog.deploy.profile import DEFAULT_PROFILE, load_profile, on_port
     from eaog.deploy.report import TaskRun
 
@@ -53,21 +53,32 @@ def sweep(grid: Sequence[tuple[int, int]], seeds: Sequence[int], out: Path,
             params = {"samples": samples, "glassware": glassware}
             # A stack's router and live view on free ports: nothing else on the machine (a
             # stack of its own, a test suite) is in the way, and nothing is in theirs.
-            run = run_task("habitat", params, seed, progress=None, in_process=True) \
-                if not stack else run_task(
-                    "habitat", params, seed, progress=None,
-                    profile=on_port(load_profile(DEFAULT_PROFILE), None),
-                    record=Path(scratch.name) / f"habitat{samples}{glassware}-s{seed}.mcap")
-            assert isinstance(run, TaskRun)
-            mp = {a: run.agents[a].mp_time_s if a in run.agents else 0.0 for a in AGENTS}
+            fault = ""
+            try:
+                run = run_task("habitat", params, seed, progress=None, in_process=True) \
+                    if not stack else run_task(
+                        "habitat", params, seed, progress=None,
+                        profile=on_port(load_profile(DEFAULT_PROFILE), None),
+                        record=Path(scratch.name) / f"habitat{samples}{glassware}-s{seed}.mcap")
+            except (StackError, StackFailed) as error:  # a row that failed, not the bench
+                run, fault = None, str(error)
+                print(f"habitat {params} seed {seed}: {fault}", flush=True)
+            assert run is None or isinstance(run, TaskRun)
+            mp = {a: run.agents[a].mp_time_s if run is not None and a in run.agents else 0.0
+                  for a in AGENTS}
             row = {"samples": samples, "glassware": glassware, "seed": seed,
-                   "succeeded": run.success and run.final_state_ok,
-                   "checks_ok": sum(c.ok for c in run.checks), "checks": len(run.checks),
-                   "depth": run.depth, "actions": run.actions_executed,
-                   "expansions": len(run.expansions), **{f"{a}_mp_s": v for a, v in mp.items()},
-                   "planning_s": run.planning_total_s,
-                   "wall_s": time.perf_counter() - started, "failure": run.failure,
-                   "message": run.message, "run": msgspec.to_builtins(run)}
+                   "succeeded": run is not None and run.success and run.final_state_ok,
+                   "checks_ok": 0 if run is None else sum(c.ok for c in run.checks),
+                   "checks": 0 if run is None else len(run.checks),
+                   "depth": 0 if run is None else run.depth,
+                   "actions": 0 if run is None else run.actions_executed,
+                   "expansions": 0 if run is None else len(run.expansions),
+                   **{f"{a}_mp_s": v for a, v in mp.items()},
+                   "planning_s": 0.0 if run is None else run.planning_total_s,
+                   "wall_s": time.perf_counter() - started,
+                   "failure": "fault" if run is None else run.failure,
+                   "message": fault if run is None else run.message,
+                   "run": None if run is None else msgspec.to_builtins(run)}
             rows.append(row)
             line = (f"| {samples} | {glassware} | {seed} | "
                     f"{'yes' if row['succeeded'] else 'NO'} | {row['checks_ok']}/{row['checks']}"

@@ -132,7 +132,7 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
              operator: OperatorMode | None = None,
              console: int | None = None,
              disturb: DisturbancePlan | None = None,
-             scene: Path | None = None) -> HanoiRun | TaskRun:
+             scene: Path | None = None, view: bool = False) -> HanoiRun | TaskRun:
     """Run one mission of the task (a graph and its scene: ``scene``, or the one beside the
     graph) and report it. Raises
     FileNotFoundError / ValueError for an unknown task or bad parameters, before anything
@@ -161,6 +161,9 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     out stops the mission safely; the report's ``stopped`` says which, where and how).
     ``operator``: expansions (and alternatives, if asked) wait for an operator's decision
     (``eaog approve``, the console) or the timeout policy.
+
+    ``view``: the viewer serves its live Foxglove WebSocket (the profile's ``{view}``
+    variable; open to every user of the machine while on).
 
     ``console``: also bring up the operator console on this loopback port (0: a free one;
     the profile's ``{console}`` variable; not with ``connect``); the run prints its URL.
@@ -196,6 +199,11 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
             raise StackError("--unapproved applies to a stack brought up for the run; a "
                              "running stack's Task Planner decides for itself")
         variables["approval"] = "unapproved"
+    if view:
+        if connect is not None:
+            raise StackError("--view applies to a stack brought up for the run; a running "
+                             "stack has its own (eaog up --set view=on)")
+        variables["view"] = "on"
     if console is not None:
         if connect is not None:
             raise StackError("--console applies to a stack brought up for the run; a "

@@ -91,6 +91,10 @@ def add_parser(verbs: Any) -> None:
                      help="a disturbance plan (TOML or JSON): objects moved after the K-th "
                      "look, misplaced at the start, grasps that slip, perception noise "
                      "(README: Disturbances); checked against the scene before anything runs")
+    run.add_argument("--view", action="store_true",
+                     help="serve the viewer's live Foxglove WebSocket on 127.0.0.1 (printed): "
+                     "every user of this machine can connect to it, as Foxglove's protocol "
+                     "has no authentication; without it the view is in the recording only")
     run.add_argument("--gui", action="store_true",
                      help="show the robot (needs --in-process and a display)")
     run.add_argument("--snapshots", type=Path, metavar="FILE.png",
@@ -220,7 +224,7 @@ def execute(args: argparse.Namespace) -> int:
                           delays=dict(args.delay), plan_ahead=args.plan_ahead,
                           unapproved=args.unapproved, budgets=args.budgets,
                           console=args.console, operator=args.operator_mode,
-                          disturb=args.plan, scene=args.scene)
+                          disturb=args.plan, scene=args.scene, view=args.view)
         if args.plan is not None:
             result = msgspec.structs.replace(result, disturbance_plan=args.plan.describe())
     except (StackError, StackFailed, ConnectionError) as error:

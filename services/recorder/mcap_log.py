@@ -35,6 +35,9 @@ METADATA_NAME = "eaog"
 #: The metadata key a continuing file names the recording's first file by.
 CONTINUES = "continues"
 MESSAGE_ENCODING = "json"
+#: Recordings are their user's alone (umask aside): they hold the ground truth, the camera
+#: and every decision of a mission.
+RECORDING_MODE = 0o600
 SCHEMA_ENCODING = "jsonschema"
 
 #: The first and last bytes of an MCAP file.
@@ -77,7 +80,8 @@ class McapRecorder:
         self.path = Path(path)
         self.flush_interval_s = flush_interval_s
         self._lock = threading.Lock()
-        self._file: IO[bytes] = open(self.path, "xb")  # noqa: SIM115 (closed in close())
+        fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, RECORDING_MODE)
+        self._file: IO[bytes] = os.fdopen(fd, "wb")
         try:
             self._writer = Writer(self._file, chunk_size=chunk_size, compression=mode)
             self._writer.start(library=LIBRARY)

@@ -40,6 +40,7 @@ from eaog.services.recorder.mcap_log import (
     MAGIC,
     MESSAGE_ENCODING,
     METADATA_NAME,
+    RECORDING_MODE,
     SCHEMA_ENCODING,
 )
 
@@ -389,7 +390,8 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> int:
     the order :meth:`Recording.messages` yields them. Returns the number of messages
     written; ``dst`` must not exist."""
     recording = open_recording(src)
-    with open(dst, "xb") as f:
+    fd = os.open(dst, os.O_WRONLY | os.O_CREAT | os.O_EXCL, RECORDING_MODE)
+    with os.fdopen(fd, "wb") as f:
         writer = Writer(f, chunk_size=1024 * 1024, compression=CompressionType.ZSTD)
         writer.start(library=recording.library or LIBRARY)
         for name, values in recording.metadata.items():

@@ -392,8 +392,11 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
                         help="the loopback address the live WebSocket binds (loopback only)")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT,
                         help="the live WebSocket's port (0: any free one, printed)")
-    parser.add_argument("--no-live", action="store_true",
-                        help="only publish the view channels (the recorder keeps them)")
+    parser.add_argument("--live", choices=("on", "off"), default="off",
+                        help="serve the live Foxglove WebSocket (on), or only publish the view "
+                        "channels the recorder keeps (off, the default): Foxglove's protocol "
+                        "has no authentication, so every user of the machine could watch a "
+                        "live view, the ground truth and the camera included")
     parser.add_argument("--nice", type=int, default=NICE, choices=range(20), metavar="0-19",
                         help="CPU priority given up (the viewer draws with what the mission "
                         "leaves)")
@@ -401,7 +404,7 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
 
 def _configure(args: argparse.Namespace) -> ViewerConfig:
     return ViewerConfig(**task_choice(args), host=args.host, port=args.port,
-                        live=not args.no_live, nice=args.nice)
+                        live=args.live == "on", nice=args.nice)
 
 
 PROGRAM = Program(

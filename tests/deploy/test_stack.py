@@ -46,12 +46,13 @@ def _eaog(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[st
 
 
 def _profile(tmp_path: Path) -> tuple[Path, int]:
-    """The shipped local profile on a free loopback port."""
+    """The shipped local profile on a free loopback port (its live view's too)."""
     port = free_port()
     text = DEFAULT_PROFILE.read_text(encoding="utf-8")
-    assert "tcp/127.0.0.1:7447" in text
+    assert "tcp/127.0.0.1:7447" in text and 'viewer_port = "8765"' in text
     path = tmp_path / "profile.toml"
-    path.write_text(text.replace("tcp/127.0.0.1:7447", f"tcp/127.0.0.1:{port}"),
+    path.write_text(text.replace("tcp/127.0.0.1:7447", f"tcp/127.0.0.1:{port}")
+                    .replace('viewer_port = "8765"', f'viewer_port = "{free_port()}"'),
                     encoding="utf-8")
     return path, port
 
@@ -145,11 +146,12 @@ def _popen(tmp_path: Path, args: list[str]
     return process, line_queue(process.stderr)
 
 
-def _start(tmp_path: Path, disks: int) -> tuple[Mission, Path, Path]:
+def _start(tmp_path: Path, disks: int, *extra: str) -> tuple[Mission, Path, Path]:
     profile, _ = _profile(tmp_path)
     record, report = tmp_path / "run.mcap", tmp_path / "report.json"
     mission = Mission(*_popen(tmp_path, ["--disks", str(disks), "--profile", str(profile),
-                                         "--record", str(record), "--json", str(report)]))
+                                         "--record", str(record), "--json", str(report),
+                                         *extra]))
     return mission, record, report
 
 

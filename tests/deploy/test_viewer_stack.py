@@ -47,7 +47,7 @@ def test_a_foxglove_client_watches_a_live_mission_and_the_recording_draws_it(
         tmp_path: Path) -> None:
     links = set(Kinematics().links)
     objects = {o.object_id for o in load_task("hanoi", {"disks": 2}).scene.objects}
-    mission, record, report_path = _start(tmp_path, 2)
+    mission, record, report_path = _start(tmp_path, 2, "--view")
     result: dict[str, Any] = {}
     try:
         url = mission.wait_line(r"eaog viewer: Foxglove live view at (ws://\S+)").group(1)

@@ -96,6 +96,15 @@ def test_file_opens_with_plain_mcap_reader_and_schemas_are_shared(tmp_path: Path
         assert "eaog-recorder" in reader.get_header().library
         metadata = {md.name: md.metadata for md in reader.iter_metadata()}
     assert metadata["eaog"]["recorder"] == "eaog" and metadata["eaog"]["started_at_ns"]
+    # Its user's only, whatever the umask lets others have.
+    old = os.umask(0o002)
+    try:
+        with McapRecorder(tmp_path / "open.mcap"):
+            pass
+    finally:
+        os.umask(old)
+    assert path.stat().st_mode & 0o777 == 0o600
+    assert (tmp_path / "open.mcap").stat().st_mode & 0o777 == 0o600
 
 
 def test_key_outside_the_table_is_recorded_without_schema(tmp_path: Path) -> None:
