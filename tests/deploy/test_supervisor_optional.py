@@ -95,3 +95,17 @@ def test_a_console_can_join_by_hand_a_stack_brought_up_without_one(
     finally:
         stop.set()
         thread.join(timeout=15)
+
+
+def test_the_live_view_is_off_unless_asked() -> None:
+    """Foxglove's WebSocket has no authentication: every user of the machine could watch a
+    live view, so neither the shipped stack nor the viewer alone serves one unless asked."""
+    from eaog.services.viewer import node as viewer_node
+
+    profile = load_profile(DEFAULT_PROFILE)
+    viewer = next(s for s in profile.services if s.name == "viewer")
+    at = viewer.command.index("--live")
+    assert viewer.command[at + 1] == "{view}" and profile.variables["view"] == "off"
+    parser = viewer_node.PROGRAM.parser()
+    assert not viewer_node._configure(parser.parse_args([])).live
+    assert viewer_node._configure(parser.parse_args(["--live", "on"])).live
