@@ -10,6 +10,7 @@ readers.
 from __future__ import annotations
 
 import enum
+import math
 from typing import Annotated, ClassVar, Final
 
 import msgspec
@@ -55,6 +56,15 @@ Ids = Annotated[list[Id], Meta(max_length=MAX_ITEMS)]
 Configuration = Annotated[list[JointValue], Meta(max_length=MAX_JOINTS)]
 
 
+def _named_positions(names: list[str], positions: list[float]) -> None:
+    """A configuration names each joint once and gives each a position (every reader zips
+    the two)."""
+    if len(names) != len(positions):
+        raise ValueError(f"{len(names)} joint names for {len(positions)} positions")
+    if len(set(names)) != len(names):
+        raise ValueError("a joint named twice")
+
+
 class Stamp(msgspec.Struct, frozen=True):
     """A wall-clock time split like Foxglove's ``time`` type."""
 
@@ -86,6 +96,12 @@ class Quat(msgspec.Struct, frozen=True):
     y: Component = 0.0
     z: Component = 0.0
     w: Component = 1.0
+
+    def __post_init__(self) -> None:
+        # A rotation is a unit quaternion: one of norm 0 (all -0.0) or 2 is none.
+        norm = math.sqrt(self.x * self.x + self.y * self.y + self.z * self.z + self.w * self.w)
+        if not abs(norm - 1.0) <= 1e-3:
+            raise ValueError(f"a rotation is a unit quaternion, this one's norm is {norm:.6g}")
 
 
 class Pose(msgspec.Struct, frozen=True):
@@ -367,6 +383,9 @@ class RobotState(msgspec.Struct, frozen=True):
     joint_names: Annotated[list[Id], Meta(max_length=MAX_JOINTS)] = []
     joint_positions: Configuration = []
 
+    def __post_init__(self) -> None:
+        _named_positions(self.joint_names, self.joint_positions)
+
 
 class KbSnapshot(msgspec.Struct, frozen=True, tag="kb_snapshot"):
     """The whole model of the world at one revision; published on every change."""
@@ -402,6 +421,7 @@ class KbUpdateResult(msgspec.Struct, frozen=True, tag="kb_update_result"):
     outcome: Outcome
     revision: int
     reason: FailureReason = FailureReason.NONE
+    detail: str = ""  # why it was refused
 
 
 # --- task planner -> TMP interface ----------------------------------------------------------
@@ -546,8 +566,12 @@ class ExecuteRequest(msgspec.Struct, frozen=True, tag="execute_request"):
 
 class JointStates(msgspec.Struct, frozen=True, tag="joint_states"):
     stamp: Stamp
-    names: list[str]
-    positions: list[float]
+    names: Annotated[list[Id], Meta(max_length=MAX_JOINTS)]
+    positions: Configuration
+
+    def __post_init__(self) -> None:
+        _named_positions(self.names, self.positions)
+
 
 
 class ExecuteAck(msgspec.Struct, frozen=True, tag="execute_ack"):
@@ -836,7 +860,8 @@ class OperatorMode(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
 
     kinds: list[DecisionKind] = msgspec.field(
         default_factory=lambda: [DecisionKind.EXPANSION])
-    timeout_s: float = 120.0
+    #: At most an hour: a decision nobody takes within it is the timeout policy's.
+    timeout_s: Annotated[float, Meta(le=3600.0)] = 120.0
     on_timeout: TimeoutPolicy = TimeoutPolicy.STOP
 
     def __post_init__(self) -> None:

@@ -158,9 +158,13 @@ class KnowledgeBase:
         """Apply a compare-and-set change; the same request id is applied at most once."""
         if request.request_id in self._answers:
             return self._answers[request.request_id]
+        wrong = self._unworldly(request.objects) or self._not_the_robot(request.robot)
         if request.expected_revision is not None and request.expected_revision != self.revision:
             result = KbUpdateResult(request.request_id, Outcome.REJECTED, self.revision,
                                     FailureReason.STALE_REVISION)
+        elif wrong is not None:
+            result = KbUpdateResult(request.request_id, Outcome.REJECTED, self.revision,
+                                    FailureReason.INVALID_REQUEST, wrong)
         else:
             for fact in request.remove_facts:
                 self._facts.pop(_fact_key(fact), None)
@@ -177,9 +181,37 @@ class KnowledgeBase:
             self._answers.popitem(last=False)
         return result
 
-    def _implausible(self, seen: Vec3, belief: Vec3) -> str | None:
-        """Why an object cannot be where a detection puts it, or None: outside the room, or
-        farther from its belief than any disturbance moves a thing (``JUMP_M``)."""
+    def _unworldly(self, objects: Sequence[ObjectState]) -> str | None:
+        """Why an update's objects cannot be the world's, or None: the world holds the
+        scene's objects, each of its shape and size, and obstacles found on the way, all in
+        the room."""
+        for obj in objects:
+            known = self._objects.get(obj.object_id)
+            if known is None and obj.category != "obstacle":
+                return (f"no object {obj.object_id[:80]!r} in this world (only an obstacle "
+                        "found on the way may be added)")
+            if known is not None and (obj.category, obj.size, obj.shape) != (
+                    known.category, known.size, known.shape):
+                return f"{obj.object_id}: its category, size or shape is not this world's"
+            where = self._outside(obj.pose.position)
+            if where is not None:
+                return f"{obj.object_id}: {where}"
+        return None
+
+    def _not_the_robot(self, robot: RobotState | None) -> str | None:
+        """Why a robot state is not this robot's, or None: once the KB knows the robot's
+        joints (its first report), every state names the same ones (a robot does not grow
+        a joint)."""
+        if robot is None or not self._robot.joint_names:
+            return None
+        if set(robot.joint_names) != set(self._robot.joint_names):
+            return (f"the robot's joints are {len(self._robot.joint_names)} known ones; this "
+                    f"state names {len(robot.joint_names)} others")
+        return None
+
+    def _outside(self, seen: Vec3) -> str | None:
+        """Why a point cannot hold an object's centre (off the room's floor, or at a height
+        no room has), or None."""
         if self.room is not None:
             x0, x1, y0, y1 = self.room
             if not (x0 <= seen.x <= x1 and y0 <= seen.y <= y1):
@@ -187,6 +219,14 @@ class KnowledgeBase:
                         f"[{x0:g}, {x1:g}] x [{y0:g}, {y1:g}]")
         if not SEEN_Z_M[0] <= seen.z <= SEEN_Z_M[1]:
             return f"seen {seen.z:.3g} m high: no room is ({SEEN_Z_M[0]:g}-{SEEN_Z_M[1]:g} m)"
+        return None
+
+    def _implausible(self, seen: Vec3, belief: Vec3) -> str | None:
+        """Why an object cannot be where a detection puts it, or None: outside the room, or
+        farther from its belief than any disturbance moves a thing (``JUMP_M``)."""
+        outside = self._outside(seen)
+        if outside is not None:
+            return outside
         jump = math.dist((seen.x, seen.y, seen.z), (belief.x, belief.y, belief.z))
         if jump > JUMP_M:
             return (f"seen {jump:.3g} m from where it is held: farther than a disturbance "

@@ -113,6 +113,11 @@ def base_steps(start: Sequence[float], points: Sequence[Sequence[float]],
     return out
 
 
+def arm_joint_names(agent: str) -> list[str]:
+    """The seven joints of an arm, shoulder to wrist (no physics client needed)."""
+    return [f"{prefix(agent)}_{name}" for name in _ARM_JOINTS]
+
+
 def prefix(agent: str) -> str:
     try:
         return _PREFIX[agent]
@@ -205,7 +210,7 @@ class Pr2:
     # --- arms -------------------------------------------------------------------------------
 
     def arm_joint_names(self, agent: str) -> list[str]:
-        return [f"{prefix(agent)}_{name}" for name in _ARM_JOINTS]
+        return arm_joint_names(agent)
 
     def arm_joints(self, agent: str) -> list[int]:
         return [self.joint[n] for n in self.arm_joint_names(agent)]

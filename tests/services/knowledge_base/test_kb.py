@@ -16,6 +16,7 @@ from eaog.protocol.messages import (
     KbUpdate,
     Outcome,
     Pose,
+    RobotState,
     Stamp,
     Vec3,
 )
@@ -198,3 +199,37 @@ def test_the_wire_refuses_what_no_world_holds() -> None:
         assert text != codec.encode(good), bad
         with pytest.raises(msgspec.ValidationError):
             codec.decode(text, Detections)
+
+
+def test_an_update_holds_this_worlds_objects_in_this_room_only() -> None:
+    """What a writer with the right credentials may still not write: an object moved off the
+    room's floor, one resized, one no scene holds (an obstacle found on the way may come)."""
+    kb = KnowledgeBase(hanoi_objects(HanoiLayout(2)), room=(-1.0, 1.5, -1.5, 1.5))
+    disk = kb.object("disk1")
+    at = disk.pose.position
+    wrong = {
+        "outside the room": msgspec.structs.replace(disk, pose=Pose(Vec3(-900.0, at.y, at.z))),
+        "not this world's": msgspec.structs.replace(disk, size=Vec3(9.0, 9.0, 9.0)),
+        "no object 'ghost' in this world": msgspec.structs.replace(disk, object_id="ghost"),
+    }
+    for why, obj in wrong.items():
+        result = kb.update(KbUpdate(f"u-{why}", "tmp_interface", objects=[obj]))
+        assert (result.outcome, result.reason) == (Outcome.REJECTED,
+                                                   FailureReason.INVALID_REQUEST), why
+        assert why in result.detail, result.detail
+    assert kb.revision == 0 and kb.object("disk1") == disk
+    box = msgspec.structs.replace(disk, object_id="box", category="obstacle")
+    assert kb.update(KbUpdate("u-box", "tmp_interface", objects=[box])).outcome is \
+        Outcome.SUCCEEDED
+
+
+def test_a_robot_state_names_the_robots_own_joints() -> None:
+    kb = _kb()
+    first = RobotState(["r_a", "r_b"], [0.0, 0.1])
+    assert kb.update(KbUpdate("joints", "tmp_interface", robot=first)).outcome is \
+        Outcome.SUCCEEDED
+    ghost = RobotState(["r_a", "ghost"], [0.0, 0.1])
+    result = kb.update(KbUpdate("ghost", "tmp_interface", robot=ghost))
+    assert (result.outcome, result.reason) == (Outcome.REJECTED, FailureReason.INVALID_REQUEST)
+    assert "the robot's joints are 2 known ones" in result.detail
+    assert kb.snapshot().robot == first
