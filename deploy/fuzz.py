@@ -16,6 +16,7 @@ non-finite numbers, nesting 1 000 to 100 000 deep, and strings over the size cap
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import random
@@ -306,27 +307,37 @@ class _Output(io.TextIOBase):
             return self.lines[start:]
 
 
-def fuzz_stack(per_endpoint: int, out: Path, *, seed: int = 0, task: str = "hanoi",
-               params: dict[str, int] | None = None) -> int:
-    """Bring up the shipped stack for ``task`` (a graph of graphs/ with ``params``; Hanoi's
-    devices-free stack, or Habitat's with a process per device), fuzz every request key with
-    ``per_endpoint`` payloads, then run a mission on the same stack; write ``fuzz.json`` and
-    ``fuzz.md`` to ``out``. 0 when nothing crashed or restarted, every payload with a
-    readable id was answered, memory grew under 50 MB a service, and the mission succeeded
-    with every message recorded (the fuzz payloads counted apart)."""
-    from eaog.deploy.mission import run_task
+@dataclass
+class FuzzedStack:
+    """The shipped stack brought up for a fuzz bench: its supervisor, router, output (kept
+    to count tracebacks), task and recording."""
+
+    supervisor: Any
+    endpoint: str
+    output: _Output
+    task: Any
+    record: Path
+
+    def tokens(self) -> list[str]:
+        return [s.token for s in self.supervisor.profile.services]
+
+
+@contextlib.contextmanager
+def fuzzed_stack(out: Path, stem: str, seed: int, task: str,
+                 params: dict[str, int] | None) -> Iterator[FuzzedStack]:
+    """The shipped stack for ``task`` (a graph of graphs/ with ``params``) on a free
+    loopback port, recording to ``out/STEM-TIME.mcap``, watched (a crashed service is
+    restarted and counted) until the block ends; then stopped."""
     from eaog.deploy.profile import DEFAULT_PROFILE, free_loopback_port, load_profile
     from eaog.deploy.supervisor import Supervisor
     from eaog.graphs.task import format_params, load_task
-    from eaog.protocol.messages import StatsRequest
-    from eaog.services.transport import Node, TransportConfig
 
     base = load_profile(DEFAULT_PROFILE)
     endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
     spec = msgspec.structs.replace(base, router=msgspec.structs.replace(base.router,
                                                                          listen=(endpoint,)))
     out.mkdir(parents=True, exist_ok=True)
-    record = out / f"fuzz-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
+    record = out / f"{stem}-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
     output = _Output()
     loaded = load_task(task, params or {})
     variables = {"task": task, "params": format_params(loaded.params), "seed": str(seed),
@@ -337,16 +348,39 @@ def fuzz_stack(per_endpoint: int, out: Path, *, seed: int = 0, task: str = "hano
     supervisor.start()
     done = threading.Event()
     watcher = threading.Thread(target=lambda: supervisor.watch(until=done.is_set),
-                               name="fuzz:watch", daemon=True)
+                               name=f"{stem}:watch", daemon=True)
     watcher.start()
+    try:
+        yield FuzzedStack(supervisor, endpoint, output, loaded, record)
+    finally:
+        done.set()
+        watcher.join(10.0)
+        supervisor.stop()
+
+
+def fuzz_stack(per_endpoint: int, out: Path, *, seed: int = 0, task: str = "hanoi",
+               params: dict[str, int] | None = None) -> int:
+    """Bring up the shipped stack for ``task`` (a graph of graphs/ with ``params``; Hanoi's
+    devices-free stack, or Habitat's with a process per device), fuzz every request key with
+    ``per_endpoint`` payloads, then run a mission on the same stack; write ``fuzz.json`` and
+    ``fuzz.md`` to ``out``. 0 when nothing crashed or restarted, every payload with a
+    readable id was answered, memory grew under 50 MB a service, and the mission succeeded
+    with every message recorded (the fuzz payloads counted apart)."""
+    from eaog.deploy.mission import run_task
+    from eaog.graphs.task import format_params
+    from eaog.protocol.messages import StatsRequest
+    from eaog.services.transport import Node, TransportConfig
+
     rng = random.Random(seed)
     results: list[KeyResult] = []
     table = ["| key | service | as | payloads | readable id | Rejected replies | unanswered "
              "| s |", "|---|---|---|---|---|---|---|---|"]
     print(table[0], flush=True)
     print(table[1], flush=True)
-    try:
-        tokens = [s.token for s in supervisor.profile.services]
+    with fuzzed_stack(out, "fuzz", seed, task, params) as stack:
+        supervisor, endpoint, output = stack.supervisor, stack.endpoint, stack.output
+        loaded, record = stack.task, stack.record
+        tokens = stack.tokens()
         pids = supervisor.pids()
         launches = supervisor.launches()
         before = {name: _rss_mb(pid) for name, pid in pids.items()}
@@ -385,10 +419,6 @@ def fuzz_stack(per_endpoint: int, out: Path, *, seed: int = 0, task: str = "hano
         mission = run_task(task, dict(loaded.params), seed, connect=endpoint, progress=None,
                            foreign=fuzz_sent)
         restarts = {name: supervisor.launches().get(name, 0) - n for name, n in launches.items()}
-    finally:
-        done.set()
-        watcher.join(10.0)
-        supervisor.stop()
     services = []
     for name, pid in pids.items():
         was, now = before[name], after[name]

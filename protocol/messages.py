@@ -52,6 +52,11 @@ Count = Annotated[int, Meta(ge=0, le=10**9)]
 #: An id: printable ASCII, no control characters, bounded.
 Id = Annotated[str, Meta(max_length=MAX_ID, pattern=r"^[\x20-\x7e]*$")]
 Text = Annotated[str, Meta(max_length=MAX_TEXT)]
+#: The ids others derive theirs from, shorter so that every derived id stays an ``Id``: a
+#: mission's name and request (its hyper-arc requests are ``MISSION-N``), and a hyper-arc's
+#: request (its plans' ids add some 40 characters, their executions a few more).
+RootId = Annotated[str, Meta(max_length=MAX_ID // 2, pattern=r"^[\x20-\x7e]*$")]
+ActionId = Annotated[str, Meta(max_length=3 * MAX_ID // 4, pattern=r"^[\x20-\x7e]*$")]
 Ids = Annotated[list[Id], Meta(max_length=MAX_ITEMS)]
 Configuration = Annotated[list[JointValue], Meta(max_length=MAX_JOINTS)]
 
@@ -436,7 +441,7 @@ class NextRequest(msgspec.Struct, frozen=True):
     a hint the TMP Interface grounds and plans while the robot executes the current one.
     Nothing is ever executed from a hint."""
 
-    request_id: Id
+    request_id: ActionId
     graph_index: Count
     hyperarc: Id
     actions: Annotated[list[Action], Meta(max_length=64)]
@@ -446,7 +451,7 @@ class ActionRequest(msgspec.Struct, frozen=True, tag="action_request"):
     """Ask the TMP Interface to ground, plan and execute the ordered actions of one
     hyper-arc. Atomic: every action is planned before any is executed."""
 
-    request_id: Id
+    request_id: ActionId
     graph_index: Count
     hyperarc: Id
     actions: Annotated[list[Action], Meta(max_length=64)]
@@ -995,11 +1000,11 @@ class MissionReport(msgspec.Struct):
 class MissionRequest(msgspec.Struct, frozen=True, tag="mission_request"):
     """Run a task (a shipped graph name) to its goal with these graph parameters."""
 
-    request_id: Id
+    request_id: RootId
     task: Id
     parameters: Annotated[dict[Id, Annotated[int, Meta(ge=-10**6, le=10**6)]],
                           Meta(max_length=64)] = {}
-    mission: Id = "mission"
+    mission: RootId = "mission"
     max_depth: Annotated[int, Meta(ge=0, le=10_000)] | None = None
     #: Over the graph's own ``[task.budgets]``, field by field.
     budgets: Budgets | None = None

@@ -103,9 +103,16 @@ def add_parser(verbs: Any) -> None:
                       "(habitat: a process per device too)")
     fuzz.add_argument("--param", action="append", type=param, default=[], metavar="NAME=INT",
                       help="a graph parameter (default: the graph's; hanoi: disks=3)")
+    fuzz.add_argument("--semantic", action="store_true",
+                      help="well-formed payloads instead: plausible requests of the task, "
+                      "each with one value at an extreme of its schema (a bound, just past "
+                      "it, 1e308, -0.0, the longest list and id, a NUL, an unknown id), from "
+                      "the rightful caller; then the world checked, the stack reset and a "
+                      "mission run (fuzz-semantic.json, .md); --per-endpoint caps the probes")
     fuzz.add_argument("--out", type=Path, default=RESULTS,
                       help="folder for fuzz.json, .md, .png and the stack's recording")
-    fuzz.set_defaults(func=lambda args: _fuzz().fuzz_stack(
+    fuzz.set_defaults(func=lambda args: (
+        _fuzz_semantic().semantic_stack if args.semantic else _fuzz().fuzz_stack)(
         args.per_endpoint, args.out, seed=args.seed, task=args.task,
         params=dict(args.param)), check=lambda args: _check_task(fuzz, args))
 
@@ -288,6 +295,12 @@ def _check_targets(parser: argparse.ArgumentParser, args: argparse.Namespace) ->
     if unknown:
         parser.error(f"no process {', '.join(map(repr, unknown))} in a Hanoi stack (its "
                      f"processes: {', '.join(TARGETS)})")
+
+
+def _fuzz_semantic() -> Any:
+    from eaog.deploy import fuzz_semantic
+
+    return fuzz_semantic
 
 
 def _fuzz() -> Any:

@@ -66,7 +66,7 @@ from eaog.services.persist import STATE_DIR_ENV, state_file
 from eaog.services.program import Program
 from eaog.services.task_planner.journal import Journaled, MissionJournal
 from eaog.services.task_planner.planner import Feasibility, TaskPlanner
-from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
+from eaog.services.transport import DeadlineExceeded, Node, RequestRejected, TransportConfig
 
 SERVICE: Final = "task_planner"
 #: Whether missions need their graph approved (``required``) or only report that it is not
@@ -315,18 +315,18 @@ class TaskPlannerService:
             try:
                 return self._node.call(keys.SAFE_STOP, SafeStopRequest(
                     f"{request.mission}-stop", reason))
-            except DeadlineExceeded as exc:
+            except (DeadlineExceeded, RequestRejected) as exc:
                 return SafeStopResult(f"{request.mission}-stop", Outcome.FAILED,
-                                      detail=f"the TMP Interface did not answer: {exc}")
+                                      detail=f"the TMP Interface did not stop: {exc}")
         return stop
 
     def _verifier(self, graph_sha256: str) -> Callable[[str], GoalVerification]:
         def verify(request_id: str) -> GoalVerification:
             try:
                 return self._node.call(keys.VERIFY, VerifyRequest(request_id, graph_sha256))
-            except DeadlineExceeded as exc:
+            except (DeadlineExceeded, RequestRejected) as exc:
                 return GoalVerification(request_id, Outcome.FAILED,
-                                        detail=f"the TMP Interface did not answer: {exc}")
+                                        detail=f"the TMP Interface did not verify: {exc}")
         return verify
 
     @staticmethod
