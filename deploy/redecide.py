@@ -463,5 +463,8 @@ def run_redecide(path: Path, mission: str | None, as_json: bool) -> int:
     except (OSError, ValueError, McapError) as error:
         print(f"eaog replay --redecide: {error}", file=sys.stderr)
         return 2
-    print(msgspec.json.encode(report).decode() if as_json else format_redecide(report))
+    from eaog.deploy.metrics import printable
+
+    print(msgspec.json.encode(report).decode() if as_json
+          else "\n".join(map(printable, format_redecide(report).split("\n"))))
     return 0 if report.matches else 1
