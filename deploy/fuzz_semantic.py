@@ -393,7 +393,8 @@ def _refusal(reply: Any) -> str | None:
     accepted = getattr(reply, "accepted", None)
     gated = getattr(reply, "why", None)  # the KB's gate on detections
     if isinstance(gated, dict) and gated:
-        return "gate: " + next(iter(gated.values())).split(":")[0]
+        first: str = str(next(iter(gated.values())))
+        return "gate: " + first.split(":")[0]
     if outcome is not None and outcome is not Outcome.SUCCEEDED:
         reason = getattr(reply, "reason", None)
         return f"{outcome.value}: {getattr(reason, 'value', reason) or '-'}"
