@@ -1,8 +1,8 @@
-"""``eaog bench faults`` and ``eaog bench delay``: Hanoi missions on the stack with one
-process killed or hung mid-mission, or with one service behind a slow link, and what each
-costs against the same mission undisturbed.
+"""``eaog bench faults`` and ``eaog bench delay``: missions on the stack (Hanoi, Habitat, any
+shipped task) with one process killed or hung mid-mission, or with one service behind a
+slow link, and what each costs against the same mission undisturbed.
 
-Each mission is ``eaog run hanoi`` in a process of its own, as a user runs it, on a stack
+Each mission is ``eaog run TASK`` in a process of its own, as a user runs it, on a stack
 of its own (a free loopback port): the fault is done from outside, by signal, to the pid
 the supervisor printed, once the run has printed its ``after``-th decision. Figures come
 from the run's JSON report (success on ground truth, wall and mission time, ``sent`` and
@@ -17,6 +17,7 @@ import os
 import re
 import signal
 import sys
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Final, Literal
@@ -27,9 +28,22 @@ from eaog.deploy.children import Child
 from eaog.deploy.profile import ROUTER
 from eaog.services.recorder.recording import open_recording
 
-#: Every process of a Hanoi stack, the router first.
-TARGETS: Final = (ROUTER, "recorder", "knowledge_base", "robot", "motion_planner_left_arm",
-                  "motion_planner_right_arm", "perception", "tmp_interface", "task_planner")
+
+def targets_of(task: str, params: Mapping[str, int]) -> tuple[str, ...]:
+    """Every process of the shipped stack for ``task``, as the profile makes them: the
+    router, then each service in start order (the recorder, the viewer, a planner per
+    agent, a process per device...)."""
+    from eaog.deploy.profile import DEFAULT_PROFILE, expanded, load_profile
+    from eaog.graphs.task import format_params, load_task
+
+    loaded = load_task(task, params)
+    variables = {"task": task, "params": format_params(loaded.params)}
+    if "disks" in loaded.params:
+        variables["disks"] = str(loaded.params["disks"])
+    profile = expanded(load_profile(DEFAULT_PROFILE), variables)
+    return (ROUTER, *(s.name for s in profile.services))
+
+
 #: The service a SIGSTOP hangs by default: the planner of the arm that moves first.
 HUNG: Final = "motion_planner_right_arm"
 #: Longest one mission may take, whatever happens to it.
@@ -86,15 +100,16 @@ def _recorded_figures(record: Path) -> tuple[int, int]:
     return differing, sum(n - 1 for n in requests.values())
 
 
-def mission(out: Path, name: str, disks: int, seed: int, fault: Fault = "none",
-            target: str = "", after: int = 3, delay: tuple[str, float] | None = None
-            ) -> MissionFigures:
+def mission(out: Path, name: str, task: str, params: Mapping[str, int], seed: int,
+            fault: Fault = "none", target: str = "", after: int = 3,
+            delay: tuple[str, float] | None = None) -> MissionFigures:
     """Run one mission, doing ``fault`` to ``target`` after the ``after``-th decision."""
     out.mkdir(parents=True, exist_ok=True)
     report, record = out / f"{name}.json", out / f"{name}.mcap"
     for stale in (report, *out.glob(f"{name}*.mcap")):
         stale.unlink(missing_ok=True)
-    argv = [sys.executable, "-m", "eaog.deploy.cli", "run", "hanoi", "--disks", str(disks),
+    argv = [sys.executable, "-m", "eaog.deploy.cli", "run", task,
+            *(f"--param={k}={v}" for k, v in params.items()),
             "--seed", str(seed), "--json", str(report), "--record", str(record)]
     if delay is not None:
         argv += ["--delay", f"{delay[0]}={delay[1]:g}"]
@@ -131,20 +146,22 @@ def mission(out: Path, name: str, disks: int, seed: int, fault: Fault = "none",
         detail, delay[1] if delay else 0.0)
 
 
-def faults(disks: int, seed: int, targets: list[str], hung: str | None, after: int,
-           out: Path) -> int:
-    """One undisturbed mission, one with each target SIGKILLed, one with ``hung``
-    SIGSTOPped; ``faults.{json,md,png}`` in ``out``. Exit code 0 when every mission
-    succeeded with nothing executed twice and nothing lost."""
-    plan: list[tuple[Fault, str]] = [("none", ""), *(("kill", t) for t in targets)]
+def faults(task: str, params: Mapping[str, int], seed: int, targets: list[str] | None,
+           hung: str | None, after: int, out: Path) -> int:
+    """One undisturbed mission, one with each target SIGKILLed (default: every process of
+    the task's stack), one with ``hung`` SIGSTOPped; ``faults.{json,md,png}`` in ``out``.
+    Exit code 0 when every mission succeeded with nothing executed twice and nothing
+    lost."""
+    chosen = list(targets_of(task, params)) if targets is None else targets
+    plan: list[tuple[Fault, str]] = [("none", ""), *(("kill", t) for t in chosen)]
     if hung:
         plan.append(("stop", hung))
     rows: list[MissionFigures] = []
     for fault, target in plan:
         name = f"faults-{fault}-{target or 'none'}"
-        rows.append(mission(out / "faults", name, disks, seed, fault, target, after))
+        rows.append(mission(out / "faults", name, task, params, seed, fault, target, after))
         print(_fault_line(rows[-1], rows[0]), flush=True)
-        _write_faults(rows, disks, seed, after, out)
+        _write_faults(rows, task, params, seed, after, out)
     return 0 if all(_clean(r) for r in rows) else 1
 
 
@@ -161,11 +178,13 @@ def _fault_line(row: MissionFigures, base: MissionFigures) -> str:
             f"{row.recorded}" + (f"; {row.detail}" if row.detail else ""))
 
 
-def _write_faults(rows: list[MissionFigures], disks: int, seed: int, after: int,
-                  out: Path) -> None:
+def _write_faults(rows: list[MissionFigures], task: str, params: Mapping[str, int],
+                  seed: int, after: int, out: Path) -> None:
     base = rows[0]
+    given = " ".join(f"--param {k}={v}" for k, v in params.items())
+    what = f"{task} {', '.join(f'{k}={v}' for k, v in params.items())}".strip()
     preamble = (
-        f"`eaog bench faults --disks {disks} --seed {seed} --after {after}`: Hanoi N={disks} "
+        f"`eaog bench faults --task {task} {given} --seed {seed} --after {after}`: {what} "
         "on the service stack (one process per service, a stack per mission), one mission "
         f"undisturbed, then one per fault done once the run printed decision {after}: "
         "SIGKILL of the process (the supervisor restarts it), or SIGSTOP (hung: the "
@@ -187,10 +206,10 @@ def _write_faults(rows: list[MissionFigures], disks: int, seed: int, after: int,
     notes = [r for r in rows if r.detail]
     table += [""] + [f"- {r.fault} {r.target}: {r.detail}" for r in notes] if notes else []
     write_results(out, "faults", [asdict(r) for r in rows], preamble, table)
-    _plot_faults(out / "faults.png", rows, disks, seed)
+    _plot_faults(out / "faults.png", rows, what, seed)
 
 
-def _plot_faults(path: Path, rows: list[MissionFigures], disks: int, seed: int) -> None:
+def _plot_faults(path: Path, rows: list[MissionFigures], what: str, seed: int) -> None:
     """Mission time per fault beside the undisturbed one; a failed or wrong mission in
     red, each bar labelled with its restarts."""
     plt = pictures.pyplot()
@@ -208,7 +227,7 @@ def _plot_faults(path: Path, rows: list[MissionFigures], disks: int, seed: int) 
     axes.axhline(rows[0].mission_s, color="tab:grey", linestyle="--", linewidth=0.8)
     axes.set_xticks(range(len(rows)), labels, fontsize="x-small", rotation=30, ha="right")
     axes.set_ylabel("mission [s]")
-    axes.set_title(f"Hanoi N={disks} seed {seed} on the stack, one fault per mission "
+    axes.set_title(f"{what} seed {seed} on the stack, one fault per mission "
                    "(red: failed, wrong or lost messages)")
     axes.grid(axis="y", alpha=0.3)
     pictures.save(plt, figure, path)
@@ -220,7 +239,7 @@ def delays(link: str, delays_s: list[float], disks: int, seed: int, out: Path) -
     rows: list[MissionFigures] = []
     for delay in delays_s:
         name = f"delay-{link}-{delay:g}"
-        rows.append(mission(out / "delay", name, disks, seed,
+        rows.append(mission(out / "delay", name, "hanoi", {"disks": disks}, seed,
                             delay=(link, delay) if delay > 0 else None))
         rows[-1].target = link
         base = rows[0]

@@ -140,13 +140,18 @@ def add_parser(verbs: Any) -> None:
                         "after each level)")
     robust.set_defaults(func=_robustness, check=lambda args: _check_robustness(robust, args))
 
-    faults = verb(kinds, "faults", "Hanoi missions on the stack with each process SIGKILLed "
-                  "once mid-mission, and one hung by SIGSTOP: what each costs")
-    faults.add_argument("--disks", type=disks, default=3, metavar="N", help="disks (1-12)")
+    faults = verb(kinds, "faults", "missions on the stack with each process SIGKILLed once "
+                  "mid-mission, and one hung by SIGSTOP: what each costs")
+    faults.add_argument("--task", default="hanoi", help="the stack's task, a graph of graphs/")
+    faults.add_argument("--param", action="append", type=param, default=[], metavar="NAME=INT",
+                        help="a graph parameter (default: the graph's)")
+    faults.add_argument("--disks", type=disks, default=None, metavar="N",
+                        help="Hanoi: shorthand for --param disks=N (default 3)")
     faults.add_argument("--seed", type=int, default=0, help="the seed of every mission")
     faults.add_argument("--kill", nargs="*", default=None, metavar="PROCESS",
-                        help="the processes to kill, one mission each (default: all nine: "
-                        "the router and every service)")
+                        help="the processes to kill, one mission each (default: every "
+                        "process of the task's stack, the router, the viewer and each device "
+                        "included)")
     faults.add_argument("--stop", default=None, metavar="SERVICE",
                         help="the service to hang with SIGSTOP (default "
                         "motion_planner_right_arm; 'none': no such mission)")
@@ -155,8 +160,9 @@ def add_parser(verbs: Any) -> None:
     faults.add_argument("--out", type=Path, default=RESULTS,
                         help="folder for faults.json, .md, .png and the missions' files")
     faults.set_defaults(func=lambda args: _faults().faults(
-        args.disks, args.seed, _targets(args.kill), _hung(args.stop), args.after, args.out),
-        check=lambda args: _check_targets(faults, args))
+        args.task, _fault_params(args), args.seed,
+        args.kill, _hung(args.stop), args.after,
+        args.out), check=lambda args: _check_targets(faults, args))
     delay = verb(kinds, "delay", "Hanoi missions on the stack with one service behind the "
                  "loopback delay proxy, per one-way delay")
     delay.add_argument("--link", default="robot", metavar="SERVICE",
@@ -276,25 +282,34 @@ def _faults() -> Any:
     return faults
 
 
-def _targets(kill: list[str] | None) -> list[str]:
-    from eaog.deploy.faults import TARGETS
-
-    return list(TARGETS) if kill is None else kill
-
-
 def _hung(stop: str | None) -> str | None:
     from eaog.deploy.faults import HUNG
 
     return HUNG if stop is None else None if stop == "none" else stop
 
 
-def _check_targets(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    from eaog.deploy.faults import TARGETS
+def _fault_params(args: argparse.Namespace) -> dict[str, int]:
+    params = dict(args.param)
+    if args.disks is not None:
+        params["disks"] = args.disks
+    elif args.task == "hanoi":
+        params.setdefault("disks", 3)
+    return params
 
-    unknown = sorted({*_targets(args.kill), *filter(None, [_hung(args.stop)])} - set(TARGETS))
+
+def _check_targets(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    from eaog.deploy.faults import targets_of
+
+    try:
+        targets = targets_of(args.task, _fault_params(args))
+    except (FileNotFoundError, ValueError) as error:
+        parser.error(str(error))
+    asked = {*(args.kill or ()),
+             *filter(None, [_hung(args.stop)])}
+    unknown = sorted(asked - set(targets))
     if unknown:
-        parser.error(f"no process {', '.join(map(repr, unknown))} in a Hanoi stack (its "
-                     f"processes: {', '.join(TARGETS)})")
+        parser.error(f"no process {', '.join(map(repr, unknown))} in a {args.task} stack "
+                     f"(its processes: {', '.join(targets)})")
 
 
 def _fuzz_semantic() -> Any:

@@ -221,3 +221,23 @@ def test_bench_task_planning_habitat_writes_its_three_files(tmp_path: Path) -> N
     assert (tmp_path / "task-planning-habitat.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     done = eaog("bench", "task-planning", "--task", "habitat", "--disks", "3")
     assert done.returncode == 2 and "--disks is not an option of --task habitat" in done.stderr
+
+
+def test_bench_faults_covers_every_process_of_the_tasks_profile(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """The processes a fault bench kills come from the profile, per task: Habitat's stack
+    has its base planner and a process per device besides Hanoi's; a process the stack has
+    not is refused, naming those it has."""
+    from eaog.deploy.faults import targets_of
+
+    hanoi = targets_of("hanoi", {"disks": 3})
+    habitat = targets_of("habitat", {})
+    assert hanoi[0] == "router" and {"recorder", "viewer", "task_planner"} <= set(hanoi)
+    assert set(habitat) - set(hanoi) == {"motion_planner_base", "device_steriliser",
+                                         "device_heater"}
+    with pytest.raises(SystemExit) as stop:
+        parse(["bench", "faults", "--kill", "device_heater"])
+    assert stop.value.code == 2
+    assert "no process 'device_heater' in a hanoi stack" in capsys.readouterr().err
+    args = parse(["bench", "faults", "--task", "habitat", "--kill", "device_heater"])
+    assert args.kill == ["device_heater"]
