@@ -79,6 +79,11 @@ _KILL_WAIT_S: Final = 10.0
 #: once this much longer has passed without its exit: a process that is ending on its own
 #: is reaped well within it.
 _HUNG_GRACE_S: Final = 2.0
+#: A child the kernel holds stopped (SIGSTOP: state ``T`` in ``/proc/PID/stat``) this long
+#: is frozen, not busy: a process working, however hard, is running or sleeping. It is
+#: killed and restarted at once, not after its session's 20 s lease. (A process stopped
+#: under a debugger, state ``t``, is left alone.)
+_STOPPED_GRACE_S: Final = 1.0
 #: The recorder's token: a reset leaves it running (the recording goes on).
 _RECORDER: Final = "recorder"
 #: Files of the state folder: the supervisor's pid, and how many resets it has done.
@@ -150,6 +155,8 @@ class _Child:
         self.gave_up = False
         #: When its token went while this generation ran (and which generation), if it did.
         self.silent_since: tuple[float, int] | None = None
+        #: When the kernel was first seen holding this generation stopped, if it is.
+        self.stopped_since: tuple[float, int] | None = None
 
     def running(self) -> bool:
         return self.proc is not None and not self.exited.is_set()
@@ -381,6 +388,7 @@ class Supervisor:
                 self.reset()
             self._restart_due_children(now)
             self._kill_hung_children(now)
+            self._kill_stopped_children(now)
             try:
                 child, generation, returncode = self._events.get(timeout=_SLICE_S)
             except queue.Empty:
@@ -703,6 +711,26 @@ class Supervisor:
                      "the router dropped its session when its lease ran out); killing it")
             self._signal(child, signal.SIGKILL)
 
+    def _kill_stopped_children(self, now: float) -> None:
+        """SIGKILL a child the kernel has held stopped for ``_STOPPED_GRACE_S`` (its exit is
+        then a crash like any other, and it is restarted): found in about a second, where
+        its missing keep-alives would take the router its whole lease."""
+        for child in self._children():
+            pid = child.proc.pid if child.proc is not None and child.running() else None
+            if pid is None or _process_state(pid) != "T":
+                child.stopped_since = None
+                continue
+            since = child.stopped_since
+            if since is None or since[1] != child.generation:
+                child.stopped_since = (now, child.generation)
+                continue
+            if now - since[0] < _STOPPED_GRACE_S:
+                continue
+            child.stopped_since = None
+            self.say(f"{child.name} (pid {pid}) has been stopped (SIGSTOP) for "
+                     f"{now - since[0]:.1f} s: frozen, not busy; killing it")
+            self._signal(child, signal.SIGKILL)
+
     def _restart_due_children(self, now: float) -> None:
         for child in self._children():
             if child.restart_due is None or now < child.restart_due:
@@ -823,3 +851,15 @@ class Supervisor:
     @staticmethod
     def _failure(child: _Child, why: str) -> str:
         return f"{why}\n{child.last_output()}"
+
+
+def _process_state(pid: int) -> str | None:
+    """The kernel's one-letter state of ``pid`` (``R`` running, ``S`` sleeping, ``T``
+    stopped...), None when it is gone or this is not Linux."""
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii", errors="replace") as stat:
+            text = stat.read()
+    except OSError:
+        return None
+    rest = text[text.rfind(")") + 1:].split()  # the name, in parentheses, may hold spaces
+    return rest[0] if rest else None

@@ -120,7 +120,8 @@ class Mission:
         first = self.pid_of(service)
         self.wait_line(after)
         os.kill(first, signal.SIGSTOP)
-        self.wait_line(rf"{service} \(pid {first}\) runs without its token .*; killing it")
+        self.wait_line(rf"{service} \(pid {first}\) has been stopped \(SIGSTOP\) for "
+                       r"1\.\d s: frozen, not busy; killing it")
         self.wait_line(rf"{service} was killed by SIGKILL; restart 1 of")
         return int(self.wait_line(rf"started {service} \(pid (?!{first}\))(\d+)\)").group(1))
 
@@ -350,9 +351,9 @@ def test_a_killed_task_planner_resumes_the_mission_from_its_journal(tmp_path: Pa
 
 @pytest.mark.slow
 def test_a_hung_motion_planner_is_noticed_killed_and_restarted(tmp_path: Path) -> None:
-    """SIGSTOP: the process lives but answers nothing. Once the router drops its session
-    (the lease ran out) the supervisor sees its token gone with its process running, kills
-    it and restarts it; the TMP Interface asks the new one at once."""
+    """SIGSTOP: the process lives but answers nothing. The supervisor sees the kernel hold it
+    stopped, kills it after a second (not after the router's 20 s lease) and restarts it;
+    the TMP Interface asks the new one at once."""
     mission, _, report_path = _start(tmp_path, 2)
     try:
         again = mission.stop_midway("motion_planner_right_arm", r"\[graph +0\] pick_right")

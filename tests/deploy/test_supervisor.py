@@ -185,6 +185,38 @@ def test_killed_child_is_restarted_and_its_token_reappears(
     assert all(gone(pid) for pid in (*old.values(), *new.values()))
 
 
+def test_a_stopped_child_is_found_by_its_state_killed_and_restarted(
+        tmp_path: Path, port: int, supervisors: list[Supervisor]) -> None:
+    """SIGSTOP: the kernel holds the process stopped (its session lives on until the
+    router's 20 s lease runs out); the supervisor reads that state, kills the child and
+    restarts it, and a child stopped for a moment only is left alone."""
+    from eaog.deploy.supervisor import _process_state
+
+    profile = load_profile(write_profile(
+        tmp_path, port, dummy("steady"),
+        dummy("frozen", restart="{ max_restarts = 2, backoff_initial_s = 0.2 }")))
+    out = Lines()
+    supervisor = Supervisor(profile, output=out)
+    supervisors.append(supervisor)
+    supervisor.start()
+    old = supervisor.pids()
+    assert _process_state(old["frozen"]) in ("R", "S")
+    os.kill(old["steady"], signal.SIGSTOP)  # a moment only: well under a second
+    assert eventually(lambda: _process_state(old["steady"]) == "T")
+    supervisor.watch(timeout_s=0.3)
+    os.kill(old["steady"], signal.SIGCONT)
+    os.kill(old["frozen"], signal.SIGSTOP)
+    supervisor.watch(timeout_s=BOUND_S, until=lambda: "frozen ready again" in out.text())
+    text = out.text()
+    assert (f"[supervisor] frozen (pid {old['frozen']}) has been stopped (SIGSTOP) for "
+            in text and "frozen, not busy; killing it" in text)
+    assert "frozen ready again" in text
+    assert f"steady (pid {old['steady']}) has been stopped" not in text
+    new = supervisor.pids()
+    assert new["frozen"] != old["frozen"] and new["steady"] == old["steady"]
+    supervisor.stop()
+
+
 def test_child_crashing_past_its_limit_makes_the_supervisor_give_up(
         tmp_path: Path, port: int, supervisors: list[Supervisor]) -> None:
     crash = tmp_path / "crash-now"
