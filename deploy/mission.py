@@ -254,16 +254,18 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     assert record is not None
     supervisor = Supervisor(spec, output=progress if progress is not None else io.StringIO(),
                             variables={**variables, "record": str(record)}, delays=delays)
-    supervisor.start()
-    watching = _Watch(supervisor)
-    try:
-        config = joining(msgspec.structs.replace(transport or TransportConfig(),
-                                                 connect=(endpoint,)),
-                         supervisor.access, OPERATOR)
-        return _on(config, tokens, task, seed, progress, start, watching=watching,
-                   snapshots=snapshots, ask=ask, optional=optional)
+    try:  # stopped however it ends: a failure, Ctrl-C, SIGTERM, even while it starts
+        supervisor.start()
+        watching = _Watch(supervisor)
+        try:
+            config = joining(msgspec.structs.replace(transport or TransportConfig(),
+                                                     connect=(endpoint,)),
+                             supervisor.access, OPERATOR)
+            return _on(config, tokens, task, seed, progress, start, watching=watching,
+                       snapshots=snapshots, ask=ask, optional=optional)
+        finally:
+            watching.end()
     finally:
-        watching.end()
         supervisor.stop()
 
 

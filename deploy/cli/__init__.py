@@ -6,6 +6,7 @@ are separate from running, so tests call :func:`parse` without running anything.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -50,5 +51,13 @@ def parse(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse(sys.argv[1:] if argv is None else argv)
+    # SIGTERM ends a command as Ctrl-C does, through its `finally`s: a run, a bench or a fuzz
+    # then stops the stack it brought up instead of leaving its processes behind (Python's
+    # default for SIGTERM is to die at once). `eaog up` and the services set their own.
+    signal.signal(signal.SIGTERM, _terminated)
     code: int = args.func(args)
     return code
+
+
+def _terminated(signum: int, frame: object) -> None:
+    raise SystemExit(128 + signum)

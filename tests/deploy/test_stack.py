@@ -525,3 +525,29 @@ def test_two_runs_at_once_on_one_machine_each_bring_up_their_own_stack(
         assert said is not None, err[:2000]
         ports.add(said.group(1))
     assert len(ports) == 2
+
+
+def test_a_run_ended_by_sigterm_takes_its_stack_down(tmp_path: Path) -> None:
+    """SIGTERM (what a CI runner or a process manager sends) ends `eaog run` as Ctrl-C
+    does: the stack it brought up is stopped, and none of its processes is left behind."""
+    mission, _, _ = _start(tmp_path, 2)
+    try:
+        pids = [int(mission.wait_line(rf"\[supervisor\] started {name} \(pid (\d+)\)")
+                    .group(1)) for name in ("router", "robot", "task_planner")]
+        mission.wait_line(r"\[graph +0\] ")
+        mission.process.send_signal(signal.SIGTERM)
+        assert mission.finish() == 128 + signal.SIGTERM
+    finally:
+        mission.close()
+    end = time.monotonic() + 30.0
+    while time.monotonic() < end and not all(_gone(pid) for pid in pids):
+        time.sleep(0.1)
+    assert all(_gone(pid) for pid in pids), pids
+
+
+def _gone(pid: int) -> bool:
+    try:
+        os.killpg(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
