@@ -251,15 +251,11 @@ class _Handler(BaseHTTPRequestHandler):
         if urlsplit(self.path).path != "/api/decide":
             self._refuse(HTTPStatus.NOT_FOUND, "POST /api/decide only")
             return
-        try:
-            length = int(self.headers.get("Content-Length", "0"))
-        except ValueError:
-            length = -1
-        if not 0 < length <= _MAX_BODY:
-            self._refuse(HTTPStatus.BAD_REQUEST, f"a body of 1 to {_MAX_BODY} bytes")
+        data = self._body()
+        if data is None:
             return
         try:
-            body = msgspec.json.decode(self.rfile.read(length), type=_Verdict)
+            body = msgspec.json.decode(data, type=_Verdict)
         except msgspec.DecodeError as exc:
             self._refuse(HTTPStatus.BAD_REQUEST, f"not a verdict: {exc}")
             return
@@ -267,18 +263,24 @@ class _Handler(BaseHTTPRequestHandler):
                                           body.note)
         self._json({"accepted": ack.accepted, "detail": ack.detail})
 
-
-    def _login(self) -> None:
-        """The login page's form (its ``Origin`` is ``null``: a file): the key, then a
-        session cookie and the page; a wrong key gets nothing."""
+    def _body(self) -> bytes | None:
+        """The request's body, 1 to ``_MAX_BODY`` bytes; None (refused) otherwise."""
         try:
             length = int(self.headers.get("Content-Length", "0"))
         except ValueError:
             length = -1
         if not 0 < length <= _MAX_BODY:
             self._refuse(HTTPStatus.BAD_REQUEST, f"a body of 1 to {_MAX_BODY} bytes")
+            return None
+        return self.rfile.read(length)
+
+    def _login(self) -> None:
+        """The login page's form (its ``Origin`` is ``null``: a file): the key, then a
+        session cookie and the page; a wrong key gets nothing."""
+        data = self._body()
+        if data is None:
             return
-        key = parse_qs(self.rfile.read(length).decode("ascii", "replace")).get("key", [""])[0]
+        key = parse_qs(data.decode("ascii", "replace")).get("key", [""])[0]
         if not self.server_console.key_ok(key):
             self._refuse(HTTPStatus.FORBIDDEN, "wrong key")
             return
