@@ -317,9 +317,31 @@ class FuzzedStack:
     output: _Output
     task: Any
     record: Path
+    stem: str
+    #: A session per identity the bench borrows, opened on first use.
+    sessions: dict[str, Any] = field(default_factory=dict)
 
     def tokens(self) -> list[str]:
         return [s.token for s in self.supervisor.profile.services]
+
+    def session(self, caller: str) -> Any:
+        """A session with ``caller``'s credentials (what that caller, broken or
+        compromised, could send)."""
+        from eaog.services.transport import Node, TransportConfig
+
+        if caller not in self.sessions:
+            self.sessions[caller] = Node(TransportConfig(
+                connect=(self.endpoint,), credentials=str(self.supervisor.credentials(caller))),
+                name=f"{self.stem}-{caller}")
+        return self.sessions[caller]
+
+    def close_sessions(self) -> int:
+        """Close the sessions; the messages they sent (the account counts them apart)."""
+        sent = sum(sum(n.counters().sent.values()) for n in self.sessions.values())
+        for node in self.sessions.values():
+            node.close()
+        self.sessions.clear()
+        return sent
 
 
 @contextlib.contextmanager
@@ -351,7 +373,11 @@ def fuzzed_stack(out: Path, stem: str, seed: int, task: str,
                                name=f"{stem}:watch", daemon=True)
     watcher.start()
     try:
-        yield FuzzedStack(supervisor, endpoint, output, loaded, record)
+        stack = FuzzedStack(supervisor, endpoint, output, loaded, record, stem)
+        try:
+            yield stack
+        finally:
+            stack.close_sessions()
     finally:
         done.set()
         watcher.join(10.0)
@@ -385,26 +411,18 @@ def fuzz_stack(per_endpoint: int, out: Path, *, seed: int = 0, task: str = "hano
         launches = supervisor.launches()
         before = {name: _rss_mb(pid) for name, pid in pids.items()}
         fuzz_from = len(output.lines)
-        nodes: dict[str, Node] = {}
         cap = TransportConfig().max_payload_bytes
-        try:
-            for rpc, fields in endpoints(tokens):
-                caller = caller_of(rpc, tokens)
-                if caller not in nodes:
-                    nodes[caller] = Node(TransportConfig(
-                        connect=(endpoint,), credentials=str(supervisor.credentials(caller))),
-                        name=f"fuzzer-{caller}")
-                result = fuzz_key(nodes[caller], rpc, fields, per_endpoint, rng, caller, cap)
-                results.append(result)
-                row = (f"| `{result.key}` | {result.owner} | {caller} | {result.payloads} | "
-                       f"{result.answerable} | {result.rejected_replies} | "
-                       f"{result.unanswered} | {result.seconds:.1f} |")
-                table.append(row)
-                print(row, flush=True)
-            fuzz_sent = sum(sum(n.counters().sent.values()) for n in nodes.values())
-        finally:
-            for node in nodes.values():
-                node.close()
+        for rpc, fields in endpoints(tokens):
+            caller = caller_of(rpc, tokens)
+            result = fuzz_key(stack.session(caller), rpc, fields, per_endpoint, rng, caller,
+                              cap)
+            results.append(result)
+            row = (f"| `{result.key}` | {result.owner} | {caller} | {result.payloads} | "
+                   f"{result.answerable} | {result.rejected_replies} | "
+                   f"{result.unanswered} | {result.seconds:.1f} |")
+            table.append(row)
+            print(row, flush=True)
+        fuzz_sent = stack.close_sessions()
         fuzz_lines = output.since(fuzz_from)
         time.sleep(1.0)  # let the last replies' buffers go before measuring memory
         after = {name: _rss_mb(pid) for name, pid in pids.items()}

@@ -34,7 +34,7 @@ import msgspec.inspect as mi
 
 from eaog.protocol import codec, keys
 from eaog.protocol.keys import Rpc
-from eaog.protocol.messages import Rejected
+from eaog.protocol.messages import Outcome, Rejected
 
 #: The longest list a probe materialises (a trajectory's 20 000 points of 7 joints is 1.4 MB
 #: of JSON): longer bounds are probed at their length and one past it only if within this.
@@ -387,8 +387,6 @@ def semantic_key(node: Any, rpc: Rpc[Any, Any], fields: dict[str, str], world: W
 
 def _refusal(reply: Any) -> str | None:
     """Why a typed reply says no, or None when it did what was asked."""
-    from eaog.protocol.messages import Outcome
-
     outcome = getattr(reply, "outcome", None)
     accepted = getattr(reply, "accepted", None)
     gated = getattr(reply, "why", None)  # the KB's gate on detections
@@ -419,9 +417,9 @@ def task_world(task: Any, agent: str | None) -> World:
     domain = graph.spec.task.domain
     binding = (dict(DOMAINS[domain].example_stages(task.params)[0].binding)
                if domain is not None else {})
-    first = graph.instantiate(task.params, binding).arcs[0]
-    picks = [a for arc in graph.instantiate(task.params, binding).arcs for a in arc.actions
-             if a.kind is ActionKind.PICK]
+    arcs = graph.instantiate(task.params, binding).arcs
+    first = arcs[0]
+    picks = [a for arc in arcs for a in arc.actions if a.kind is ActionKind.PICK]
     arms = task.agents_of(AgentKind.ARM)
     held = next((o for o in task.scene.objects if picks
                  and o.object_id == picks[0].params.get("object")), None)
@@ -486,28 +484,19 @@ def semantic_stack(per_endpoint: int, out: Path, *, seed: int = 0, task: str = "
         launches = supervisor.launches()
         before = {name: _rss_mb(pid) for name, pid in pids.items()}
         fuzz_from = len(stack.output.lines)
-        nodes: dict[str, Node] = {}
-        try:
-            for rpc, fields in endpoints(tokens):
-                caller = caller_of(rpc, tokens)
-                if caller not in nodes:
-                    nodes[caller] = Node(TransportConfig(
-                        connect=(endpoint,), credentials=str(supervisor.credentials(caller))),
-                        name=f"semantic-{caller}")
-                world = task_world(stack.task, fields.get("agent"))
-                result = semantic_key(nodes[caller], rpc, fields, world, per_endpoint, rng,
-                                      caller)
-                results.append(result)
-                row = (f"| `{result.key}` | {caller} | {result.probes} | {result.in_bounds} | "
-                       f"{result.rejected} | {result.refused} | {result.accepted} | "
-                       f"{result.accepted_out_of_bounds} | {result.unanswered} | "
-                       f"{result.seconds:.1f} |")
-                table.append(row)
-                print(row, flush=True)
-            fuzz_sent = sum(sum(n.counters().sent.values()) for n in nodes.values())
-        finally:
-            for node in nodes.values():
-                node.close()
+        for rpc, fields in endpoints(tokens):
+            caller = caller_of(rpc, tokens)
+            world = task_world(stack.task, fields.get("agent"))
+            result = semantic_key(stack.session(caller), rpc, fields, world, per_endpoint,
+                                  rng, caller)
+            results.append(result)
+            row = (f"| `{result.key}` | {caller} | {result.probes} | {result.in_bounds} | "
+                   f"{result.rejected} | {result.refused} | {result.accepted} | "
+                   f"{result.accepted_out_of_bounds} | {result.unanswered} | "
+                   f"{result.seconds:.1f} |")
+            table.append(row)
+            print(row, flush=True)
+        fuzz_sent = stack.close_sessions()
         lines = stack.output.since(fuzz_from)
         time.sleep(1.0)  # the last replies' buffers go before memory is measured
         after = {name: _rss_mb(pid) for name, pid in pids.items()}
