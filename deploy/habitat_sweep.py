@@ -64,21 +64,10 @@ def sweep(grid: Sequence[tuple[int, int]], seeds: Sequence[int], out: Path,
                 run, fault = None, str(error)
                 print(f"habitat {params} seed {seed}: {fault}", flush=True)
             assert run is None or isinstance(run, TaskRun)
-            mp = {a: run.agents[a].mp_time_s if run is not None and a in run.agents else 0.0
-                  for a in AGENTS}
             row = {"samples": samples, "glassware": glassware, "seed": seed,
-                   "succeeded": run is not None and run.success and run.final_state_ok,
-                   "checks_ok": 0 if run is None else sum(c.ok for c in run.checks),
-                   "checks": 0 if run is None else len(run.checks),
-                   "depth": 0 if run is None else run.depth,
-                   "actions": 0 if run is None else run.actions_executed,
-                   "expansions": 0 if run is None else len(run.expansions),
-                   **{f"{a}_mp_s": v for a, v in mp.items()},
-                   "planning_s": 0.0 if run is None else run.planning_total_s,
-                   "wall_s": time.perf_counter() - started,
-                   "failure": "fault" if run is None else run.failure,
-                   "message": fault if run is None else run.message,
-                   "run": None if run is None else msgspec.to_builtins(run)}
+                   **(_figures(run) if run is not None else _no_run(fault)),
+                   "wall_s": time.perf_counter() - started}
+            mp = {a: row[f"{a}_mp_s"] for a in AGENTS}
             rows.append(row)
             line = (f"| {samples} | {glassware} | {seed} | "
                     f"{'yes' if row['succeeded'] else 'NO'} | {row['checks_ok']}/{row['checks']}"
@@ -111,6 +100,26 @@ def per_cell(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                     "actions": statistics.median(r["actions"] for r in runs),
                     "wall_s": statistics.median(r["wall_s"] for r in runs)})
     return out
+
+
+def _figures(run: Any) -> dict[str, Any]:
+    """A mission's row: its success on ground truth, checks, depth, actions, expansions,
+    each agent's motion planning, planning in all, and the report itself."""
+    return {"succeeded": run.success and run.final_state_ok,
+            "checks_ok": sum(c.ok for c in run.checks), "checks": len(run.checks),
+            "depth": run.depth, "actions": run.actions_executed,
+            "expansions": len(run.expansions),
+            **{f"{a}_mp_s": run.agents[a].mp_time_s if a in run.agents else 0.0
+               for a in AGENTS},
+            "planning_s": run.planning_total_s, "failure": run.failure,
+            "message": run.message, "run": msgspec.to_builtins(run)}
+
+
+def _no_run(fault: str) -> dict[str, Any]:
+    """The row of a mission whose stack never came up (``fault`` says why)."""
+    return {"succeeded": False, "checks_ok": 0, "checks": 0, "depth": 0, "actions": 0,
+            "expansions": 0, **{f"{a}_mp_s": 0.0 for a in AGENTS}, "planning_s": 0.0,
+            "failure": "fault", "message": fault, "run": None}
 
 
 def _write(out: Path, grid: Sequence[tuple[int, int]], seeds: Sequence[int],

@@ -50,13 +50,14 @@ Clearance = Annotated[float, Meta(ge=0.0, le=1.0)]
 Seconds = Annotated[float, Meta(ge=0.0, le=86_400.0)]
 Count = Annotated[int, Meta(ge=0, le=10**9)]
 #: An id: printable ASCII, no control characters, bounded.
-Id = Annotated[str, Meta(max_length=MAX_ID, pattern=r"^[\x20-\x7e]*$")]
+_PRINTABLE: Final = r"^[\x20-\x7e]*$"
+Id = Annotated[str, Meta(max_length=MAX_ID, pattern=_PRINTABLE)]
 Text = Annotated[str, Meta(max_length=MAX_TEXT)]
 #: The ids others derive theirs from, shorter so that every derived id stays an ``Id``: a
 #: mission's name and request (its hyper-arc requests are ``MISSION-N``), and a hyper-arc's
 #: request (its plans' ids add some 40 characters, their executions a few more).
-RootId = Annotated[str, Meta(max_length=MAX_ID // 2, pattern=r"^[\x20-\x7e]*$")]
-ActionId = Annotated[str, Meta(max_length=3 * MAX_ID // 4, pattern=r"^[\x20-\x7e]*$")]
+RootId = Annotated[str, Meta(max_length=MAX_ID // 2, pattern=_PRINTABLE)]
+ActionId = Annotated[str, Meta(max_length=3 * MAX_ID // 4, pattern=_PRINTABLE)]
 Ids = Annotated[list[Id], Meta(max_length=MAX_ITEMS)]
 Configuration = Annotated[list[JointValue], Meta(max_length=MAX_JOINTS)]
 

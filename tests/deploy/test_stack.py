@@ -28,6 +28,7 @@ from eaog.protocol.messages import ActionRequest
 from eaog.services.recorder.node import identity
 from eaog.services.recorder.recording import open_recording
 from tests.conftest import GRAPHS
+from tests.deploy.test_supervisor import gone
 from tests.support import RouterProcess, free_port, line_queue, stop_process
 
 #: Bound on a whole N=2/3 mission with stack start and stop (about 15 s here).
@@ -540,14 +541,6 @@ def test_a_run_ended_by_sigterm_takes_its_stack_down(tmp_path: Path) -> None:
     finally:
         mission.close()
     end = time.monotonic() + 30.0
-    while time.monotonic() < end and not all(_gone(pid) for pid in pids):
+    while time.monotonic() < end and not all(gone(pid) for pid in pids):
         time.sleep(0.1)
-    assert all(_gone(pid) for pid in pids), pids
-
-
-def _gone(pid: int) -> bool:
-    try:
-        os.killpg(pid, 0)
-    except ProcessLookupError:
-        return True
-    return False
+    assert all(gone(pid) for pid in pids), pids
