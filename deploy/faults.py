@@ -12,13 +12,16 @@ executed twice would answer twice differently; requests sent more than once).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
 import signal
 import sys
-from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Final, Literal
 
@@ -51,6 +54,9 @@ _MISSION_LIMIT_S: Final = 900.0
 _STATUS = re.compile(r"\[graph +\d+\] ")
 _STARTED = re.compile(r"\[supervisor\] started (\S+) \(pid (\d+)\)")
 _RESTART = re.compile(r"restart \d+ of \d+")
+#: The supervisor's word on each process it stopped at the end.
+_ENDED = re.compile(r"\[supervisor\] (\S+) (?:stopped \((.*)\)|\(pid \d+\) still running)")
+_CLEAN_END = "exited with code 0"
 
 Fault = Literal["none", "kill", "stop"]
 
@@ -75,16 +81,26 @@ class MissionFigures:
     recorded: int
     detail: str = ""
     delay_s: float = 0.0
+    #: Messages missing from their publishers' sequences in the recording.
+    gaps: int = 0
+    #: The processes the faults were done to (a fault due after the mission ended is not).
+    faults_done: list[str] = field(default_factory=list)
+    depth: int = 0
+    actions: int = 0
+    expansions: int = 0
+    #: Processes that did not exit 0 when the stack stopped, or were left running.
+    unclean_ends: int = 0
 
 
-def _recorded_figures(record: Path) -> tuple[int, int]:
-    """(request ids answered differently twice, extra copies of requests)."""
+def _recorded_figures(record: Path) -> tuple[int, int, int]:
+    """(request ids answered differently twice, extra copies of requests, messages missing
+    from their publishers' sequences)."""
     answers: dict[tuple[str, str], set[bytes]] = {}
     requests: dict[tuple[str, str], int] = {}
     try:
         recording = open_recording(record)
     except (OSError, ValueError):
-        return 0, 0
+        return 0, 0, 0
     for message in recording.messages():
         if not message.key.endswith(("/req", "/rep")):
             continue
@@ -97,13 +113,91 @@ def _recorded_figures(record: Path) -> tuple[int, int]:
         elif message.key.endswith(("/execute/rep", "eaog/tmpi/action/rep")):
             answers.setdefault((message.key, request_id), set()).add(message.payload)
     differing = sum(1 for payloads in answers.values() if len(payloads) > 1)
-    return differing, sum(n - 1 for n in requests.values())
+    gaps = sum(gap.missing for gap in recording.gaps())
+    return differing, sum(n - 1 for n in requests.values()), gaps
+
+
+@dataclass(frozen=True)
+class FaultStep:
+    """One fault done to a process of a running mission, from outside, by signal."""
+
+    kind: Literal["kill", "stop"]
+    target: str
+    #: Done once the run printed this many decisions...
+    after: int = 3
+    #: ...and this many seconds passed since its first decision.
+    at_s: float = 0.0
+    #: ``stop``: SIGCONT after this long, if the supervisor has not killed it by then
+    #: (0: never).
+    hold_s: float = 0.0
+
+
+class _Schedule:
+    """The steps of one mission, each done on a thread of its own at its moment (a hung
+    service can hold back the run's output, and one step's hold must not delay another)."""
+
+    def __init__(self, steps: Sequence[FaultStep]) -> None:
+        self._pids: dict[str, int] = {}
+        self._cond = threading.Condition()
+        self._decisions = 0
+        self._first: float | None = None
+        self._ended = False
+        self.done: list[FaultStep] = []
+        self._threads = [threading.Thread(target=self._do, args=(step,), daemon=True)
+                         for step in steps]
+        for thread in self._threads:
+            thread.start()
+
+    def started(self, process: str, pid: int) -> None:
+        """``process`` started (again) as ``pid``: the one its next fault goes to."""
+        with self._cond:
+            self._pids[process] = pid
+            self._cond.notify_all()
+
+    def decided(self) -> None:
+        with self._cond:
+            self._decisions += 1
+            if self._first is None:
+                self._first = time.monotonic()
+            self._cond.notify_all()
+
+    def end(self) -> None:
+        """No more steps: those not yet due are not done."""
+        with self._cond:
+            self._ended = True
+            self._cond.notify_all()
+        for thread in self._threads:
+            thread.join(_MISSION_LIMIT_S)
+
+    def _due(self, step: FaultStep) -> float | None:
+        """Seconds until ``step`` is due (0: now); None while its decision has not come or
+        its process has not started."""
+        if self._first is None or self._decisions < step.after or step.target not in self._pids:
+            return None
+        return max(0.0, self._first + step.at_s - time.monotonic())
+
+    def _do(self, step: FaultStep) -> None:
+        with self._cond:
+            while not self._ended and (left := self._due(step)) != 0.0:
+                self._cond.wait(left)
+            if self._ended:
+                return
+            pid = self._pids[step.target]
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL if step.kind == "kill" else signal.SIGSTOP)
+                self.done.append(step)
+        if step.kind == "stop" and step.hold_s > 0:
+            with self._cond:
+                self._cond.wait_for(lambda: self._ended, step.hold_s)
+            with contextlib.suppress(ProcessLookupError):  # killed and restarted by now
+                os.kill(pid, signal.SIGCONT)
 
 
 def mission(out: Path, name: str, task: str, params: Mapping[str, int], seed: int,
-            fault: Fault = "none", target: str = "", after: int = 3,
-            delay: tuple[str, float] | None = None) -> MissionFigures:
-    """Run one mission, doing ``fault`` to ``target`` after the ``after``-th decision."""
+            steps: Sequence[FaultStep] = (), delay: tuple[str, float] | None = None,
+            disturb: Path | None = None) -> MissionFigures:
+    """Run one mission and do ``steps`` to it; ``delay``: one service behind a slow link;
+    ``disturb``: a disturbance plan file."""
     out.mkdir(parents=True, exist_ok=True)
     report, record = out / f"{name}.json", out / f"{name}.mcap"
     for stale in (report, *out.glob(f"{name}*.mcap")):
@@ -113,37 +207,70 @@ def mission(out: Path, name: str, task: str, params: Mapping[str, int], seed: in
             "--seed", str(seed), "--json", str(report), "--record", str(record)]
     if delay is not None:
         argv += ["--delay", f"{delay[0]}={delay[1]:g}"]
+    if disturb is not None:
+        argv += ["--disturb", str(disturb)]
     run = Child(name, argv, None)
-    pids: dict[str, int] = {}
+    schedule = _Schedule(steps)
     decisions = restarts = 0
-    done = fault == "none"
     detail = ""
+    unclean: list[str] = []
     try:
         for line in run.until(None, _MISSION_LIMIT_S):
             if (started := _STARTED.search(line)) is not None:
-                pids[started.group(1)] = int(started.group(2))
+                schedule.started(started.group(1), int(started.group(2)))
             restarts += bool(_RESTART.search(line))
+            if (ended := _ENDED.search(line)) is not None and ended.group(2) != _CLEAN_END:
+                unclean.append(f"{ended.group(1)} {ended.group(2) or 'still running'}")
             if _STATUS.search(line):
                 decisions += 1
-            if not done and decisions >= after and target in pids:
-                os.kill(pids[target], signal.SIGKILL if fault == "kill" else signal.SIGSTOP)
-                done = True
+                schedule.decided()
     except RuntimeError as exc:  # not over within the limit
         detail = str(exc).splitlines()[0]
+    finally:
+        schedule.end()
     code = run.stop()
+    left = _left_behind(run.process.pid)
     figures = json.loads(report.read_text(encoding="utf-8")) if report.exists() else {}
     messages = figures.get("messages") or {}
-    differing, resent = _recorded_figures(record) if record.exists() else (0, 0)
+    differing, resent, gaps = _recorded_figures(record) if record.exists() else (0, 0, 0)
     if code != 0:
         last = "".join(run.seen[-3:]).strip()[-300:]
         detail = "; ".join(filter(None, [f"exit code {code}: {last}", detail]))
-    if not done:
-        detail = f"the fault was not done (only {decisions} decisions); {detail}"
+    if unclean or left:
+        detail = "; ".join(filter(None, [
+            f"unclean ends: {', '.join(unclean)}" if unclean else "",
+            f"left running: {', '.join(left)}" if left else "", detail]))
+    if len(schedule.done) < len(steps):
+        detail = (f"{len(steps) - len(schedule.done)} of {len(steps)} faults not done (the "
+                  f"mission ended first, after {decisions} decisions); {detail}")
     return MissionFigures(
-        fault, target, bool(figures.get("success")), bool(figures.get("final_state_ok")),
+        "+".join(s.kind for s in steps) or "none", "+".join(s.target for s in steps),
+        bool(figures.get("success")), bool(figures.get("final_state_ok")),
         float(figures.get("wall_s", 0.0)), float(figures.get("mission_s", 0.0)), restarts,
         differing, resent, int(messages.get("sent", 0)), int(messages.get("recorded", 0)),
-        detail, delay[1] if delay else 0.0)
+        detail.rstrip("; "), delay[1] if delay else 0.0, gaps=gaps,
+        faults_done=[step.target for step in schedule.done], depth=int(figures.get("depth", 0)),
+        actions=int(figures.get("actions_executed", 0)),
+        expansions=len(figures.get("expansions") or ()),
+        unclean_ends=len(unclean) + len(left))
+
+
+def _left_behind(session: int) -> list[str]:
+    """The processes still alive in the run's session (it was started in one of its own):
+    what a stop that left something behind would show; pid and command."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        fields = stat.rpartition(")")[2].split()
+        if len(fields) > 3 and int(fields[3]) == session and fields[0] != "Z":
+            found.append(f"{entry.name} {cmdline.strip()[:80]}")
+    return found
 
 
 def faults(task: str, params: Mapping[str, int], seed: int, targets: list[str] | None,
@@ -159,7 +286,8 @@ def faults(task: str, params: Mapping[str, int], seed: int, targets: list[str] |
     rows: list[MissionFigures] = []
     for fault, target in plan:
         name = f"faults-{fault}-{target or 'none'}"
-        rows.append(mission(out / "faults", name, task, params, seed, fault, target, after))
+        steps = [] if fault == "none" else [FaultStep(fault, target, after)]
+        rows.append(mission(out / "faults", name, task, params, seed, steps))
         print(_fault_line(rows[-1], rows[0]), flush=True)
         _write_faults(rows, task, params, seed, after, out)
     return 0 if all(_clean(r) for r in rows) else 1
@@ -167,7 +295,7 @@ def faults(task: str, params: Mapping[str, int], seed: int, targets: list[str] |
 
 def _clean(row: MissionFigures) -> bool:
     return (row.success and row.final_state_ok and row.differing_answers == 0
-            and row.sent == row.recorded)
+            and row.sent == row.recorded and row.gaps == 0 and row.unclean_ends == 0)
 
 
 def _fault_line(row: MissionFigures, base: MissionFigures) -> str:

@@ -163,6 +163,16 @@ def add_parser(verbs: Any) -> None:
         args.task, _fault_params(args), args.seed,
         args.kill, _hung(args.stop), args.after,
         args.out), check=lambda args: _check_targets(faults, args))
+    chaos = verb(kinds, "chaos", "missions on the stack (Hanoi and Habitat in turn) under "
+                 "random faults at random moments, recorder kills on top: what is lost, "
+                 "duplicated, wrong or decided otherwise")
+    chaos.add_argument("--missions", type=positive, default=30, metavar="N",
+                       help="missions under faults (besides one control per task)")
+    chaos.add_argument("--seed", type=int, default=0,
+                       help="the seed of the faults drawn and of every mission")
+    chaos.add_argument("--out", type=Path, default=RESULTS,
+                       help="folder for chaos.json, .md, .png and the missions' files")
+    chaos.set_defaults(func=lambda args: _chaos().chaos(args.missions, args.seed, args.out))
     delay = verb(kinds, "delay", "Hanoi missions on the stack with one service behind the "
                  "loopback delay proxy, per one-way delay")
     delay.add_argument("--link", default="robot", metavar="SERVICE",
@@ -310,6 +320,12 @@ def _check_targets(parser: argparse.ArgumentParser, args: argparse.Namespace) ->
     if unknown:
         parser.error(f"no process {', '.join(map(repr, unknown))} in a {args.task} stack "
                      f"(its processes: {', '.join(targets)})")
+
+
+def _chaos() -> Any:
+    from eaog.deploy import chaos
+
+    return chaos
 
 
 def _fuzz_semantic() -> Any:

@@ -1,7 +1,9 @@
 """Writing eaog traffic to MCAP (reading it back: ``recording.py``).
 
 The recorder stores each payload byte for byte as it travelled, one MCAP channel per concrete
-key, with the JSON Schema of the key table's message type so Foxglove decodes it. MCAP keeps
+key and publisher, with the JSON Schema of the key table's message type so Foxglove decodes
+it, and the publisher's own numbering of its messages as their MCAP ``sequence`` (MCAP's
+"counter assigned by publisher"): what a reader needs to prove nothing is missing. MCAP keeps
 the open chunk in memory, so a killed writer loses that chunk: the recorder closes the chunk at
 least every ``flush_interval_s`` (and a chunk fills at ``chunk_size``), which bounds the loss.
 A killed file has no footer; ``recording.open_recording`` then salvages every complete chunk.
@@ -35,6 +37,9 @@ METADATA_NAME = "eaog"
 #: The metadata key a continuing file names the recording's first file by.
 CONTINUES = "continues"
 MESSAGE_ENCODING = "json"
+#: The channel metadata naming the publisher (zenoh ``ZID/EID``) whose messages the channel
+#: holds, numbered 0, 1, 2... in their MCAP ``sequence``: one channel per key and publisher.
+PUBLISHER = "eaog.publisher"
 #: Recordings are their user's alone (umask aside): they hold the ground truth, the camera
 #: and every decision of a mission.
 RECORDING_MODE = 0o600
@@ -99,7 +104,7 @@ class McapRecorder:
             self._file.close()
             raise
         self._schemas: dict[type[msgspec.Struct], int] = {}
-        self._channels: dict[str, int] = {}
+        self._channels: dict[tuple[str, str], int] = {}  # by key and publisher
         self._counts: Counter[str] = Counter()
         self._last_flush = time.monotonic()
         self._closed = False
@@ -116,25 +121,31 @@ class McapRecorder:
         self.close()
 
     def record(
-        self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int | None = None
+        self, key: str, payload: bytes, log_time_ns: int, publish_time_ns: int | None = None,
+        origin: tuple[str, int] | None = None,
     ) -> None:
         """Append one sample as it travelled. ``publish_time_ns`` defaults to the log time.
+        ``origin``: its publisher and number in that publisher's sequence; the message then
+        goes on the key's channel of that publisher (:data:`PUBLISHER`) with the number as
+        its MCAP ``sequence``, so a reader can prove that no message is missing. Without,
+        the key's own channel numbers its messages in the order they came.
         Raises RuntimeError after :meth:`close` (undeclare the subscriber first)."""
         publish = log_time_ns if publish_time_ns is None else publish_time_ns
         if not (0 <= log_time_ns < 2**64 and 0 <= publish < 2**64):
             raise ValueError(f"times must be uint64 nanoseconds, got {log_time_ns}, {publish}")
+        publisher = "" if origin is None else origin[0]
         with self._lock:
             if self._closed:
                 raise RuntimeError(f"recorder for {self.path} is closed")
-            channel_id = self._channels.get(key)
+            channel_id = self._channels.get((key, publisher))
             if channel_id is None:
-                channel_id = self._channels[key] = self._register(key)
-            sequence = self._counts[key] + 1
+                channel_id = self._channels[(key, publisher)] = self._register(key, publisher)
+            count = self._counts[key] + 1
             self._writer.add_message(
                 channel_id, log_time=log_time_ns, data=payload, publish_time=publish,
-                sequence=sequence % 2**32,
+                sequence=(count if origin is None else origin[1]) % 2**32,
             )
-            self._counts[key] = sequence
+            self._counts[key] = count
             self._flush_if_due_locked()
 
     def flush_if_due(self) -> None:
@@ -179,11 +190,13 @@ class McapRecorder:
         self._writer.flush()  # type: ignore[no-untyped-call]
         self._last_flush = time.monotonic()
 
-    def _register(self, key: str) -> int:
+    def _register(self, key: str, publisher: str) -> int:
         spec = channel_of(key)
+        by = {PUBLISHER: publisher} if publisher else {}
         if spec is None:
-            return self._writer.register_channel(key, MESSAGE_ENCODING, 0, {"eaog.key": ""})
-        metadata = {"eaog.key": spec.name, "eaog.pattern": spec.pattern.value}
+            return self._writer.register_channel(key, MESSAGE_ENCODING, 0,
+                                                 {"eaog.key": "", **by})
+        metadata = {"eaog.key": spec.name, "eaog.pattern": spec.pattern.value, **by}
         schema_id = self._schemas.get(spec.message)
         if schema_id is None:
             data = msgspec.json.encode(codec.json_schema(spec.message))

@@ -90,12 +90,13 @@ class RecorderNode:
         self._cond = threading.Condition()
         self._seen: set[Identity] = set()
         self._order: collections.deque[Identity] = collections.deque()
-        self._before = 0
-        for file in earlier:
-            for message in open_recording(file).messages():
-                self._remember(identity(message.key, message.publish_time_ns,
-                                        message.payload))
-                self._before += 1
+        #: What the recording's earlier files hold, per key.
+        self._before: collections.Counter[str] = collections.Counter()
+        # The first file opens with those that continue it: the whole recording so far (each
+        # earlier file opened on its own as well counted the later ones twice).
+        for message in open_recording(earlier[0]).messages() if earlier else ():
+            self._remember(identity(message.key, message.publish_time_ns, message.payload))
+            self._before[message.key] += 1
         self.recorder = McapRecorder(path, chunk_size=chunk_size,
                                      flush_interval_s=flush_interval_s, compression=compression,
                                      continues=earlier[0].name if earlier else None)
@@ -150,7 +151,8 @@ class RecorderNode:
             if sample.oversize:
                 self._oversize += 1
         try:
-            self.recorder.record(sample.key, sample.payload, received, sample.timestamp_ns)
+            self.recorder.record(sample.key, sample.payload, received, sample.timestamp_ns,
+                                 sample.origin)
         except RuntimeError:  # a callback already running when close() closed the file
             with self._cond:
                 self._late += 1
@@ -167,7 +169,8 @@ class RecorderNode:
                          pid=os.getpid(), sent=own, received=0,
                          recorded=self.recorded(), detail=self._path,
                          **self._node.health(), sent_by_key=dict(self._node.counters().sent),
-                         recorded_by_key=self.recorder.counts())
+                         recorded_by_key=dict(self._before + collections.Counter(
+                             self.recorder.counts())))
 
     def counts(self) -> dict[str, int]:
         """Messages recorded so far in this process's file, per key."""
@@ -176,7 +179,7 @@ class RecorderNode:
     def recorded(self) -> int:
         """Messages of the recording, in every file of it: the recorder's side of
         ``sent == recorded``."""
-        return self._before + self.recorder.total
+        return self._before.total() + self.recorder.total
 
     def wait_recorded(self, total: int, timeout_s: float) -> bool:
         """Block until the recording holds ``total`` messages (True) or ``timeout_s``

@@ -40,6 +40,7 @@ from eaog.services.recorder.mcap_log import (
     MAGIC,
     MESSAGE_ENCODING,
     METADATA_NAME,
+    PUBLISHER,
     RECORDING_MODE,
     SCHEMA_ENCODING,
 )
@@ -54,6 +55,24 @@ class RecordedMessage(NamedTuple):
     log_time_ns: int
     publish_time_ns: int
     payload: bytes
+    #: Who published it (zenoh ``ZID/EID``; "" in process) and its number in that
+    #: publisher's sequence (for "": the recorder's count on the key).
+    publisher: str = ""
+    sequence: int = 0
+
+
+class Gap(NamedTuple):
+    """Messages of one publisher on one key that the recording does not hold: the numbers
+    ``first``..``last`` of its sequence, between two it holds."""
+
+    key: str
+    publisher: str
+    first: int
+    last: int
+
+    @property
+    def missing(self) -> int:
+        return self.last - self.first + 1
 
 
 class DecodedMessage(NamedTuple):
@@ -122,7 +141,7 @@ class Recording:
     #: is then their union: its messages are theirs, one file after the other.
     parts: tuple[Recording, ...] = ()
     _schemas: dict[str, Schema | None] = field(default_factory=dict, repr=False)
-    _topics: dict[int, str] = field(default_factory=dict, repr=False)  # by channel id
+    _channels: dict[int, Channel] = field(default_factory=dict, repr=False)  # by id
 
     @property
     def total(self) -> int:
@@ -155,8 +174,26 @@ class Recording:
             reader = make_reader(f, validate_crcs=True)
             for _, channel, record in reader.iter_messages(
                     topics=None if wanted is None else sorted(wanted), log_time_order=True):
-                yield RecordedMessage(channel.topic, record.log_time, record.publish_time,
-                                      bytes(record.data))
+                yield _recorded(channel, record)
+
+    def gaps(self) -> list[Gap]:
+        """What is missing from each publisher's sequence on each key, in every file of the
+        recording: the proof that nothing was lost (an empty list) or the name of what was.
+        A publisher's numbers start at 0, so a loss before its first recorded message
+        counts too; one after its last is seen only by ``sent == recorded``."""
+        numbers: dict[tuple[str, str], set[int]] = {}
+        for message in self.messages():
+            if message.publisher:
+                numbers.setdefault((message.key, message.publisher), set()).add(
+                    message.sequence)
+        found = []
+        for (key, publisher), held in sorted(numbers.items()):
+            expected = 0
+            for n in sorted(held):
+                if n > expected:
+                    found.append(Gap(key, publisher, expected, n - 1))
+                expected = n + 1
+        return found
 
     def decoded(self, channels: Iterable[keys.Channel[Any]] | None = None
                 ) -> Iterator[DecodedMessage]:
@@ -188,10 +225,14 @@ class Recording:
                                  message.publish_time_ns)
 
     def _message(self, record: Message) -> RecordedMessage | None:
-        topic = self._topics.get(record.channel_id)
-        if topic is None:
-            return None
-        return RecordedMessage(topic, record.log_time, record.publish_time, bytes(record.data))
+        channel = self._channels.get(record.channel_id)
+        return None if channel is None else _recorded(channel, record)
+
+
+def _recorded(channel: Channel, record: Message) -> RecordedMessage:
+    publisher = channel.metadata.get(PUBLISHER, "")
+    return RecordedMessage(channel.topic, record.log_time, record.publish_time,
+                           bytes(record.data), publisher, record.sequence)
 
 
 class _Scan:
@@ -225,20 +266,23 @@ class _Scan:
                 self.end_ns = t if self.end_ns is None else max(self.end_ns, t)
 
     def recording(self, path: Path, truncated: bool, note: str) -> Recording:
-        infos = []
+        """Channels by key: a key's channels of several publishers are one, counts summed."""
+        infos: dict[str, ChannelInfo] = {}
         schemas: dict[str, Schema | None] = {}
         for channel_id, channel in self.channels.items():
             schema = self.schemas.get(channel.schema_id)
             schemas[channel.topic] = schema
-            infos.append(ChannelInfo(
+            known = infos.get(channel.topic)
+            infos[channel.topic] = ChannelInfo(
                 topic=channel.topic, schema_name=schema.name if schema else "",
-                count=self.counts[channel_id], message_encoding=channel.message_encoding,
+                count=self.counts[channel_id] + (known.count if known else 0),
+                message_encoding=channel.message_encoding,
                 schema_encoding=schema.encoding if schema else "",
                 schema_data=bytes(schema.data) if schema else b"",
-                metadata=dict(channel.metadata)))
-        return Recording(path, tuple(infos), self.start_ns, self.end_ns, truncated, note,
-                         self.library, self.metadata, _schemas=schemas,
-                         _topics={i: c.topic for i, c in self.channels.items()})
+                metadata={k: v for k, v in channel.metadata.items() if k != PUBLISHER})
+        return Recording(path, tuple(infos.values()), self.start_ns, self.end_ns, truncated,
+                         note, self.library, self.metadata, _schemas=schemas,
+                         _channels=dict(self.channels))
 
 
 def open_recording(path: str | os.PathLike[str]) -> Recording:
@@ -399,33 +443,47 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> int:
         writer.add_metadata("eaog.recovered", {
             "source": str(recording.path), "note": recording.note or "complete file",
         })
-        channel_ids = _register_all(writer, recording.channels)
-        sequence: Counter[str] = Counter()
+        register = _registrar(writer, recording.channels)
         written = 0
         for message in recording.messages():
-            sequence[message.key] += 1
             writer.add_message(
-                channel_ids[message.key], log_time=message.log_time_ns, data=message.payload,
-                publish_time=message.publish_time_ns, sequence=sequence[message.key] % 2**32,
+                register(message.key, message.publisher), log_time=message.log_time_ns,
+                data=message.payload, publish_time=message.publish_time_ns,
+                sequence=message.sequence % 2**32,
             )
             written += 1
         writer.finish()  # type: ignore[no-untyped-call]
     return written
 
 
-def _register_all(writer: Writer, channels: Iterable[ChannelInfo]) -> dict[str, int]:
+def _registrar(writer: Writer, channels: Iterable[ChannelInfo]) -> Callable[[str, str], int]:
+    """The channel id of (key, publisher) in ``writer``, registered on first use as
+    recorded (schema, encoding, metadata), so each publisher keeps its own numbering."""
+    infos = {info.topic: info for info in channels}
     schema_ids: dict[tuple[str, str, bytes], int] = {}
-    channel_ids: dict[str, int] = {}
-    for info in channels:
+    channel_ids: dict[tuple[str, str], int] = {}
+
+    def register(topic: str, publisher: str) -> int:
+        found = channel_ids.get((topic, publisher))
+        if found is not None:
+            return found
+        info = infos[topic]
         schema_id = 0
         if info.schema_encoding or info.schema_name:
             schema_key = (info.schema_name, info.schema_encoding, info.schema_data)
             if schema_key not in schema_ids:
                 schema_ids[schema_key] = int(writer.register_schema(*schema_key))
             schema_id = schema_ids[schema_key]
-        channel_ids[info.topic] = writer.register_channel(
-            info.topic, info.message_encoding, schema_id, dict(info.metadata))
-    return channel_ids
+        metadata = {**info.metadata, **({PUBLISHER: publisher} if publisher else {})}
+        channel_ids[(topic, publisher)] = found = writer.register_channel(
+            topic, info.message_encoding, schema_id, metadata)
+        return found
+
+    return register
+
+
+#: Gaps ``eaog inspect`` lists one by one.
+_GAPS_LISTED = 20
 
 
 def summarise(recording: Recording) -> str:
@@ -451,6 +509,16 @@ def summarise(recording: Recording) -> str:
     else:
         lines.append("file is complete (summary and index present)" if not recording.parts
                      else "recording is complete (its last file has summary and index)")
+    gaps = recording.gaps()
+    if gaps:
+        lines.append(f"MISSING: {sum(g.missing for g in gaps)} messages in "
+                     f"{len(gaps)} gaps of their publishers' sequences:")
+        lines += [f"  {g.key} from {g.publisher}: numbers {g.first}-{g.last}"
+                  for g in gaps[:_GAPS_LISTED]]
+        if len(gaps) > _GAPS_LISTED:
+            lines.append(f"  ... and {len(gaps) - _GAPS_LISTED} more")
+    else:
+        lines.append("no gap in any publisher's sequence")
     width = max([len(c.topic) for c in recording.channels] + [5])
     lines.append(f"  {'topic':<{width}}  {'type':<16} {'count':>8}")
     for info in sorted(recording.channels, key=lambda c: c.topic):

@@ -51,6 +51,9 @@ class Sample(NamedTuple):
     #: The payload's size when it was over the subscriber's ``max_bytes``: it is then not
     #: copied out of zenoh at all (``payload`` is empty). A 10 MB attack costs nothing.
     oversize: int = 0
+    #: The publisher (``ZID/EID``) and the sample's number in its sequence (0, 1, 2...),
+    #: on zenoh; None in process, where nothing restarts and nothing is lost.
+    origin: tuple[str, int] | None = None
 
 
 class BusClosed(RuntimeError):
@@ -265,13 +268,12 @@ class ZenohBus:
                 return
             attachment = None if sample.attachment is None else sample.attachment.to_bytes()
             size = len(sample.payload)
+            oversize = max_bytes is not None and size > max_bytes
             with delivering:
-                if max_bytes is not None and size > max_bytes:
-                    callback(Sample(str(sample.key_expr), b"", attachment,
-                                    _timestamp_ns(sample), oversize=size))
-                    return
-                callback(Sample(str(sample.key_expr), sample.payload.to_bytes(), attachment,
-                                _timestamp_ns(sample)))
+                callback(Sample(str(sample.key_expr),
+                                b"" if oversize else sample.payload.to_bytes(), attachment,
+                                _timestamp_ns(sample), oversize=size if oversize else 0,
+                                origin=_source_of(sample)))
 
         if not recover:
             return _Quiet(self._session.declare_subscriber(key_expr, on_sample))

@@ -345,3 +345,32 @@ def test_messages_stream_and_filter_by_topic_and_channel(tmp_path: Path) -> None
     queries = [d.message for d in recording.decoded([keys.KB_QUERY.requests])]
     assert [q.request_id for q in queries] == [f"q{t}" for t in range(50)]
     assert list(recording.messages([])) == []
+
+
+def test_gaps_in_a_publishers_sequence_are_named_and_survive_recover(tmp_path: Path) -> None:
+    """Each publisher's messages go on a channel of their own, numbered as it numbered them:
+    a reader names what is missing (before the first too), per key and publisher, and a
+    recovered file keeps channels and numbers as they were."""
+    key = keys.PLANNER_STATUS.key()
+    other = keys.KB_SNAPSHOT.key()
+    path = tmp_path / "gaps.mcap"
+    with McapRecorder(path) as rec:
+        for n in (0, 1, 2, 5, 6):
+            rec.record(key, b"{}", 10 + n, origin=("aaaa/1", n))
+        for n in (2, 3):
+            rec.record(key, b"{}", 30 + n, origin=("bbbb/7", n))
+        rec.record(other, b"{}", 40, origin=("aaaa/2", 0))
+        rec.record(other, b"{}", 41)  # in process: no publisher, nothing to prove
+    recording = open_recording(path)
+    assert [(c.topic, c.count) for c in sorted(recording.channels, key=lambda c: c.topic)] \
+        == [(other, 2), (key, 7)]
+    gaps = recording.gaps()
+    assert [(g.publisher, g.first, g.last, g.missing) for g in gaps] == [
+        ("aaaa/1", 3, 4, 2), ("bbbb/7", 0, 1, 2)]
+    text = summarise(recording)
+    assert "MISSING: 4 messages in 2 gaps" in text and "aaaa/1: numbers 3-4" in text
+    again = tmp_path / "again.mcap"
+    assert recover(path, again) == 9
+    assert open_recording(again).gaps() == gaps
+    assert sorted((msg.publisher, msg.sequence) for msg in open_recording(again).messages()) \
+        == sorted((msg.publisher, msg.sequence) for msg in recording.messages())

@@ -231,24 +231,36 @@ def test_command_line(tmp_path: Path) -> None:
 def test_a_late_recorder_fetches_what_the_publishers_still_hold_once(
         router: RouterProcess, tmp_path: Path) -> None:
     """Published before any recorder ran: a recorder that starts later fetches it from the
-    publisher's history; one that continues a recording holding part of it (``earlier``)
-    records only the rest, so the two files hold each message once."""
+    publisher's history; each that continues a recording holding part of it (``earlier``)
+    records only the rest and counts the earlier files once, so the files hold each message
+    once, numbered by its publisher without a gap."""
     cfg = client_config(router.endpoint)
     statuses = [m.PlannerStatus(m.Stamp(i), "hanoi", 1, 0, actions_executed=i)
-                for i in range(20)]
+                for i in range(30)]
     key = keys.PLANNER_STATUS.key()
+    files = [tmp_path / "first.mcap", tmp_path / "first.1.mcap", tmp_path / "first.2.mcap"]
     with Node(cfg, name="pub") as pub:
         for status in statuses[:10]:
             pub.publish(keys.PLANNER_STATUS, status)
-        with RecorderNode(tmp_path / "first.mcap", cfg) as first:
+        with RecorderNode(files[0], cfg) as first:
             assert first.wait_recorded(10, timeout_s=CALL_DEADLINE_S)
-        for status in statuses[10:]:
+        for status in statuses[10:20]:
             pub.publish(keys.PLANNER_STATUS, status)
-        with RecorderNode(tmp_path / "first.1.mcap", cfg,
-                          earlier=[tmp_path / "first.mcap"]) as second:
+        with RecorderNode(files[1], cfg, earlier=files[:1]) as second:
             assert second.wait_recorded(20, timeout_s=CALL_DEADLINE_S)
             assert second.counts() == {key: 10} and second.duplicates == 10
-    whole = open_recording(tmp_path / "first.mcap")
-    assert [p.path.name for p in whole.parts] == ["first.mcap", "first.1.mcap"]
+        for status in statuses[20:]:
+            pub.publish(keys.PLANNER_STATUS, status)
+        with RecorderNode(files[2], cfg, earlier=files[:2]) as third:
+            assert third.wait_recorded(30, timeout_s=CALL_DEADLINE_S)
+            assert third.counts() == {key: 10} and third.recorded() == 30
+            stats = third._stats(m.StatsRequest("s"))
+            assert stats.recorded_by_key[key] == 30
+    whole = open_recording(files[0])
+    assert [p.path.name for p in whole.parts] == [f.name for f in files]
     payloads = [codec.decode(msg.payload, m.PlannerStatus) for msg in whole.messages()]
     assert sorted(payloads, key=lambda s: s.actions_executed) == statuses
+    publishers = {msg.publisher for msg in whole.messages()}
+    assert len(publishers) == 1 and "" not in publishers
+    assert sorted(msg.sequence for msg in whole.messages()) == list(range(30))
+    assert whole.gaps() == []
