@@ -55,7 +55,7 @@ from eaog.deploy.profile import (
 from eaog.protocol import keys
 from eaog.services.persist import STATE_DIR_ENV, Tally
 from eaog.services.program import UsageError, program, program_of_command
-from eaog.services.transport import Node, NodeClosed, ServicesMissing, TransportConfig
+from eaog.services.transport import Node, NodeClosed, ServicesMissing, TransportConfig, heartbeat
 from eaog.services.transport.access import (
     CREDENTIALS_ENV,
     TLS_ROOT_CA_ENV,
@@ -151,6 +151,9 @@ class _Child:
         self.generation = 0
         self.restarts = 0
         self.started_at = 0.0
+        #: The generation whose readiness was seen: only a ready process is judged by its
+        #: heartbeat (starting, it may load meshes for seconds holding the GIL).
+        self.ready_generation = 0
         self.restart_due: float | None = None
         self.gave_up = False
         #: When its token went while this generation ran (and which generation), if it did.
@@ -389,6 +392,7 @@ class Supervisor:
             self._restart_due_children(now)
             self._kill_hung_children(now)
             self._kill_stopped_children(now)
+            self._kill_silent_children()
             try:
                 child, generation, returncode = self._events.get(timeout=_SLICE_S)
             except queue.Empty:
@@ -472,6 +476,7 @@ class Supervisor:
         env.update({key: expand(value, self._values) for key, value in extra.items()})
         # Unbuffered: a child's lines reach the prefixer as they are written.
         env.update(PYTHONUNBUFFERED="1", EAOG_CONNECT=endpoint, EAOG_SERVICE=name)
+        env[heartbeat.HEARTBEAT_ENV] = str(self._heartbeat_file(name))
         if identity is not None:
             env[CREDENTIALS_ENV] = str(self.access.credentials(identity))
             env[STATE_DIR_ENV] = str(self.state_dir)
@@ -526,6 +531,8 @@ class Supervisor:
     def _launch(self, child: _Child) -> None:
         """Spawn one generation of ``child`` with a reader (prefixing) and a reaper thread."""
         exited, marker_seen = threading.Event(), threading.Event()
+        # The last generation's beats are not this one's.
+        self._heartbeat_file(child.name).unlink(missing_ok=True)
         try:
             proc = subprocess.Popen(child.argv, stdin=subprocess.DEVNULL,
                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -637,6 +644,7 @@ class Supervisor:
             except ServicesMissing as exc:
                 pending = {token: pending[token] for token in exc.missing}
         for child in children:
+            child.ready_generation = child.generation
             self.say(f"{child.name} ready ({self._token_key(child)})")
 
     def _await_required(self, wave: Sequence[_Child]) -> None:
@@ -731,6 +739,26 @@ class Supervisor:
                      f"{now - since[0]:.1f} s: frozen, not busy; killing it")
             self._signal(child, signal.SIGKILL)
 
+    def _heartbeat_file(self, name: str) -> Path:
+        return self.state_dir / f"{name}.heartbeat"
+
+    def _kill_silent_children(self) -> None:
+        """SIGKILL a ready child whose heartbeat has been still for ``heartbeat.SILENT_S``:
+        it runs no Python, or a piece of its work is past its limit (it said which). A child
+        that never beat (not an eaog process) is never judged."""
+        now = time.time()
+        for child in self._children():
+            if child.proc is None or not child.running() or \
+                    child.ready_generation != child.generation:
+                continue
+            still = heartbeat.still_for(self._heartbeat_file(child.name), now)
+            if still is None or still < heartbeat.SILENT_S:
+                continue
+            self.say(f"{child.name} (pid {child.proc.pid}) has not beaten for {still:.1f} s: "
+                     "hung, not busy; killing it")
+            child.ready_generation = 0  # judged once: its exit is a crash like any other
+            self._signal(child, signal.SIGKILL)
+
     def _restart_due_children(self, now: float) -> None:
         for child in self._children():
             if child.restart_due is None or now < child.restart_due:
@@ -765,6 +793,7 @@ class Supervisor:
         if generation != child.generation or self._stopping:
             return
         if ready:
+            child.ready_generation = generation
             self.say(f"{child.name} ready{' again' if again else ''} "
                      f"({self._token_key(child)})")
         elif child.proc is not None:

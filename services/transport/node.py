@@ -395,7 +395,10 @@ class Node:
                 cache_bytes[0] -= len(cache.popitem(last=False)[1][0])
             self._put(rpc.replies, rep_key, payload, tag)
 
-        self._declare_worker_subscriber(req_key, rpc.request, run, on_invalid=reject)
+        # A handler past twice the deadline answers no caller any more: stuck (its process
+        # stops beating, and a supervisor restarts it).
+        self._declare_worker_subscriber(req_key, rpc.request, run, on_invalid=reject,
+                                        limit_s=cache_age_s)
 
     def call(self, rpc: Rpc[Q, R], request: Q, *, policy: CallPolicy | None = None,
              **fields: str) -> R:
@@ -629,9 +632,9 @@ class Node:
 
     def _declare_worker_subscriber(self, key: str, wire_type: type[msgspec.Struct],
                                    run: Callable[[Any], None],
-                                   on_invalid: Callable[[Sample, str], None] | None = None
-                                   ) -> None:
-        worker = Worker(f"{self.name}:{key}", self.config.queue_size, run)
+                                   on_invalid: Callable[[Sample, str], None] | None = None,
+                                   limit_s: float | None = None) -> None:
+        worker = Worker(f"{self.name}:{key}", self.config.queue_size, run, limit_s)
 
         def on_sample(sample: Sample) -> None:
             self._counters.received(key)

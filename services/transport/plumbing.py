@@ -15,6 +15,8 @@ from typing import Any, Final
 
 import msgspec
 
+from eaog.services.transport import heartbeat
+
 log = logging.getLogger(__name__)
 
 #: Request ids remembered after their call ended, to tell late replies from foreign ones.
@@ -140,11 +142,26 @@ class Worker:
 
     _STOP: Final = object()
 
-    def __init__(self, name: str, size: int, run: Callable[[Any], None]) -> None:
+    def __init__(self, name: str, size: int, run: Callable[[Any], None],
+                 limit_s: float | None = None) -> None:
+        """``limit_s``: the longest one item may take; past it the process is hung (its
+        heartbeat stops, see ``heartbeat``)."""
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=size)
         self._run = run
+        self._limit_s = limit_s
+        self._busy_since: float | None = None
         self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
         self._thread.start()
+        if limit_s is not None:
+            heartbeat.watch(self)
+
+    def overdue(self) -> str | None:
+        since = self._busy_since
+        if self._limit_s is None or since is None:
+            return None
+        busy = time.monotonic() - since
+        return (f"{self._thread.name} busy with one item for {busy:.0f} s, limit "
+                f"{self._limit_s:g} s" if busy > self._limit_s else None)
 
     def submit(self, item: Any) -> bool:
         """Enqueue without blocking (called on zenoh's thread); False when the queue is full."""
@@ -156,10 +173,13 @@ class Worker:
 
     def _loop(self) -> None:
         while (item := self._queue.get()) is not self._STOP:
+            self._busy_since = time.monotonic()
             try:
                 self._run(item)
             except Exception:  # keep the key served; ``run`` counts what it can
                 log.exception("worker %s: unhandled error", self._thread.name)
+            finally:
+                self._busy_since = None
 
     def stop(self) -> None:
         """Discard what is still queued (the subscriber is already undeclared, so nothing

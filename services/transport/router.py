@@ -23,6 +23,7 @@ import msgspec
 import zenoh
 
 from eaog.protocol import keys
+from eaog.services.transport import heartbeat
 from eaog.services.transport.config import (
     TransportConfig,
     is_loopback_endpoint,
@@ -127,11 +128,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     cfg = parse_args(argv)
     init_log: Any = zenoh.try_init_log_from_env  # honours RUST_LOG; unannotated in the stubs
     init_log()
+    end_beating = heartbeat.start_beating("router")
     try:
         run_router(cfg)
     except (zenoh.ZError, ValueError) as exc:  # ValueError: an unusable users or acl file
         print(f"eaog router: cannot start: {exc}", file=sys.stderr, flush=True)
         return 1
+    finally:
+        end_beating()
     return 0
 
 

@@ -8,6 +8,8 @@ import threading
 from collections.abc import Callable
 from types import FrameType
 
+from eaog.services.transport import heartbeat
+
 
 def on_stop_signals(callback: Callable[[], None]) -> None:
     """Call ``callback`` on SIGINT or SIGTERM (from the main thread's signal handler, so it
@@ -32,10 +34,13 @@ def run_until_stopped(name: str, body: Callable[[threading.Event], object]) -> i
     every service shares: 0 after a clean stop, 1 with the reason on stderr when its router
     or the peers it needs cannot be reached in time, or a file it must write cannot be."""
     stop = stop_event()
+    end_beating = heartbeat.start_beating(name)
     try:
         body(stop)
     except OSError as exc:  # ConnectionError and TimeoutError among them
         print(f"eaog {name}: {exc}", file=sys.stderr, flush=True)
         return 1
+    finally:
+        end_beating()
     print(f"eaog {name} stopped", flush=True)
     return 0

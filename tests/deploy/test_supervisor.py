@@ -217,6 +217,38 @@ def test_a_stopped_child_is_found_by_its_state_killed_and_restarted(
     supervisor.stop()
 
 
+def test_a_hung_child_is_found_by_its_silent_heartbeat_killed_and_restarted(
+        tmp_path: Path, port: int, supervisors: list[Supervisor]) -> None:
+    """A child that runs but runs no Python (one C call holding the GIL): its session lives
+    and the kernel says it is running, but its heartbeat stops; the supervisor kills it
+    after ``SILENT_S`` and restarts it, and leaves a busy neighbour alone."""
+    from eaog.services.transport.heartbeat import SILENT_S
+
+    hang = tmp_path / "hang-now"
+    profile = load_profile(write_profile(
+        tmp_path, port, dummy("steady"),
+        dummy("stuck", "--hang-file", str(hang),
+              restart="{ max_restarts = 2, backoff_initial_s = 0.2 }")))
+    out = Lines()
+    supervisor = Supervisor(profile, output=out)
+    supervisors.append(supervisor)
+    supervisor.start()
+    old = supervisor.pids()
+    supervisor.watch(timeout_s=2 * SILENT_S)  # beating: nobody is judged hung
+    assert "has not beaten" not in out.text()
+    hang.touch()
+    supervisor.watch(timeout_s=BOUND_S, until=lambda: "dummy stuck hanging" in out.text())
+    hang.unlink()  # the restarted one runs on
+    supervisor.watch(timeout_s=BOUND_S, until=lambda: "stuck ready again" in out.text())
+    text = out.text()
+    assert (f"[supervisor] stuck (pid {old['stuck']}) has not beaten for " in text
+            and "hung, not busy; killing it" in text)
+    assert float(text.split("has not beaten for ")[1].split(" s")[0]) >= SILENT_S
+    new = supervisor.pids()
+    assert new["stuck"] != old["stuck"] and new["steady"] == old["steady"]
+    supervisor.stop()
+
+
 def test_child_crashing_past_its_limit_makes_the_supervisor_give_up(
         tmp_path: Path, port: int, supervisors: list[Supervisor]) -> None:
     crash = tmp_path / "crash-now"
