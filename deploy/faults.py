@@ -200,7 +200,7 @@ def mission(out: Path, name: str, task: str, params: Mapping[str, int], seed: in
     ``disturb``: a disturbance plan file."""
     out.mkdir(parents=True, exist_ok=True)
     report, record = out / f"{name}.json", out / f"{name}.mcap"
-    for stale in (report, *out.glob(f"{name}*.mcap")):
+    for stale in (report, *out.glob(f"{name}.*mcap")):
         stale.unlink(missing_ok=True)
     argv = [sys.executable, "-m", "eaog.deploy.cli", "run", task,
             *(f"--param={k}={v}" for k, v in params.items()),
@@ -209,7 +209,8 @@ def mission(out: Path, name: str, task: str, params: Mapping[str, int], seed: in
         argv += ["--delay", f"{delay[0]}={delay[1]:g}"]
     if disturb is not None:
         argv += ["--disturb", str(disturb)]
-    run = Child(name, argv, None)
+    log = (out / f"{name}.log").open("w", encoding="utf-8")
+    run = Child(name, argv, log)
     schedule = _Schedule(steps)
     decisions = restarts = 0
     detail = ""
@@ -229,6 +230,7 @@ def mission(out: Path, name: str, task: str, params: Mapping[str, int], seed: in
     finally:
         schedule.end()
     code = run.stop()
+    log.close()
     left = _left_behind(run.process.pid)
     figures = json.loads(report.read_text(encoding="utf-8")) if report.exists() else {}
     messages = figures.get("messages") or {}

@@ -78,6 +78,7 @@ from eaog.services.pr2.model import (
 )
 from eaog.services.pr2.scene import HanoiLayout, pose_from
 from eaog.services.tmp_interface import PlanAhead
+from eaog.services.tmp_interface.journal import ActionJournal
 from eaog.services.tmp_interface.reach import Reach
 from eaog.services.tmp_interface.skills import Skill
 from eaog.services.tmp_interface.skills.devices import DeviceSkill
@@ -184,9 +185,12 @@ class TmpInterface:
     def __init__(self, kb: KnowledgeBase, planners: Mapping[str, MotionPlanning], robot: Robot,
                  config: TmpConfig | None = None, *, layout: HanoiLayout | None = None,
                  scene: Scene | None = None, devices: Devices | None = None,
-                 after_execution: Callable[[], PerceiveResult | None] | None = None
-                 ) -> None:
+                 after_execution: Callable[[], PerceiveResult | None] | None = None,
+                 journal: ActionJournal | None = None) -> None:
+        """``journal``: where the hyper-arc under way is kept for a restart (None: in
+        process, where nothing restarts)."""
         self.kb = kb
+        self.journal = journal
         self.scene = scene
         self.planners = dict(planners)
         self.robot = robot
@@ -224,6 +228,7 @@ class TmpInterface:
         self.stopped_after_effect = 0  # hyper-arcs done though a retreat after them stopped
         self.navigations = 0
         self.device_cycles = 0
+        self.resumed = 0  # hyper-arcs a restarted process finished from the journal
         self.last_look: PerceiveResult | None = None  # what perception saw last
 
     def close(self) -> None:
@@ -236,7 +241,21 @@ class TmpInterface:
 
     def attempt(self, request: ActionRequest) -> ActionResult:
         """Ground and plan every action of the hyper-arc, then execute them (a retried
-        request id is answered from the node's reply cache and never reaches this)."""
+        request id is answered from the node's reply cache and never reaches this; one
+        asked again of a restarted process is resumed or answered from the journal)."""
+        if self.journal is not None:
+            answered = self.journal.answered(request.request_id)
+            if answered is not None:
+                return answered
+            unfinished = self.journal.unfinished(request.request_id)
+            if unfinished is not None:
+                self.resumed += 1
+                _log.warning("resuming %s after a restart: %d steps, as planned",
+                         request.request_id, len(unfinished[1]))
+                self.reach.mirror(self.kb.snapshot())
+                self.reach.forget()
+                self._planning_s, self._attempts = 0.0, 0
+                return self._answer(self._execute(request, *unfinished))
         snapshot = self.kb.snapshot()
         state = PlanState.from_snapshot(snapshot, self.joint_names, self._initial_gaps(snapshot))
         self._adopt_held(snapshot, state)
@@ -269,6 +288,20 @@ class TmpInterface:
                     self._advance(predicted, step)
             self._carry_held(predicted)
             self._ground_next(request.next, predicted, snapshot.revision)
+        if self.journal is not None:
+            self.journal.begin(request.request_id, executed, steps)
+        return self._answer(self._execute(request, executed, steps))
+
+    def _answer(self, result: ActionResult) -> ActionResult:
+        if self.journal is not None:
+            self.journal.finish(result)
+        return result
+
+    def _execute(self, request: ActionRequest, executed: PlanState, steps: list[Step]
+                 ) -> ActionResult:
+        """Run the planned steps in order from ``executed`` (advanced as the robot
+        acknowledges each): step ``k`` is request ``ID/xK`` whenever it is sent, so one sent
+        again after a restart is answered by the robot, not run twice."""
         for k, step in enumerate(steps):
             step_id = f"{request.request_id}/x{k}"
             if isinstance(step, DeviceStep):

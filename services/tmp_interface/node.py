@@ -56,13 +56,17 @@ from eaog.protocol.messages import (
     SafeStopResult,
     VerifyRequest,
 )
+from eaog.services.persist import state_file
 from eaog.services.pr2.scene import PR2Task, rod_layout
 from eaog.services.program import Program
 from eaog.services.tmp_interface import PlanAhead
 from eaog.services.tmp_interface.interface import TmpConfig, TmpInterface
+from eaog.services.tmp_interface.journal import ActionJournal
 from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
 
 SERVICE: Final = "tmp_interface"
+#: The hyper-arc under way, in the state folder (see ``journal``).
+JOURNAL: Final = "tmp_interface.journal.json"
 #: Whom it always calls, from the key table: the robot, the KB, perception; and per agent of
 #: the task (``needs``) its motion planner or its device.
 NEEDS: Final = (keys.EXECUTE.owner_of(), keys.KB_QUERY.owner_of(), keys.PERCEIVE.owner_of())
@@ -229,10 +233,12 @@ def run(config: TmpNodeConfig, transport: TransportConfig, stop: threading.Event
                            robot=robot.measured_state()))
         look()
         planners = {a: PlannerClient(node, a) for a in config.moving_agents()}
+        journal = state_file(None, JOURNAL)
         tmpi = TmpInterface(kb, planners, robot, config.tmp,
                             layout=rod_layout(task.scene.objects), scene=task.scene,
                             devices=DeviceClient(node) if config.devices() else None,
-                            after_execution=look)
+                            after_execution=look,
+                            journal=None if journal is None else ActionJournal(journal))
         try:
             service = TmpInterfaceService(tmpi, rules)
             node.serve(keys.ACTION, service.attempt)

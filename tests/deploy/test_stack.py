@@ -27,6 +27,8 @@ from eaog.deploy.profile import DEFAULT_PROFILE, expanded, load_profile
 from eaog.protocol.messages import ActionRequest
 from eaog.services.recorder.node import identity
 from eaog.services.recorder.recording import open_recording
+from eaog.services.tmp_interface.node import JOURNAL
+from eaog.services.transport.access import default_folder
 from tests.conftest import GRAPHS
 from tests.deploy.test_supervisor import gone
 from tests.support import RouterProcess, free_port, line_queue, stop_process
@@ -309,6 +311,48 @@ def test_a_killed_tmp_interface_is_asked_again_at_once_and_the_mission_succeeds(
     assert {s["name"]: s["pid"] for s in report["services"]}["tmp_interface"] == again
     assert report["mission_s"] < 300  # one attempt of the action call lasts 300 s
     _nothing_lost(report)
+
+
+def test_a_tmp_interface_killed_mid_hyper_arc_finishes_it_once_restarted(
+        tmp_path: Path) -> None:
+    """SIGKILL of the TMP Interface between a hyper-arc's first motion and its answer (its
+    journal says it began and has no result): the restarted one, asked the same id again,
+    resumes the journalled steps instead of planning from a world the robot has left, and
+    the mission ends as undisturbed (the optimal 3 moves, no expansion), every motion run
+    once."""
+    profile, port = _profile(tmp_path)
+    record, report_path = tmp_path / "run.mcap", tmp_path / "report.json"
+    mission = Mission(*_popen(tmp_path, ["--disks", "2", "--profile", str(profile),
+                                         "--record", str(record), "--json", str(report_path)]))
+    try:
+        first = mission.pid_of("tmp_interface")
+        mission.wait_line(r"\[graph +0\] pick_right +ok")
+        journal = default_folder(f"tcp/127.0.0.1:{port}", "state") / JOURNAL
+        end = time.monotonic() + MISSION_S
+        while time.monotonic() < end and '"result":null' not in _text_of(journal):
+            time.sleep(0.005)
+        os.kill(first, signal.SIGKILL)
+        mission.wait_line(r"tmp_interface was killed by SIGKILL; restart 1 of")
+        mission.wait_line(r"resuming \S+ after a restart: \d+ steps, as planned")
+    except BaseException:
+        mission.close()
+        raise
+    report = mission.succeeded(report_path)
+    assert report["depth"] == report["optimal_depth"] == 3 and not report["expansions"]
+    executions: dict[str, set[bytes]] = {}
+    for message in open_recording(record).messages():
+        if message.key.endswith("/execute/rep"):
+            executions.setdefault(json.loads(message.payload)["request_id"], set()).add(
+                message.payload)
+    assert executions and all(len(acks) == 1 for acks in executions.values())
+    _nothing_lost(report)
+
+
+def _text_of(path: Path) -> str:
+    try:
+        return path.read_text(encoding="utf-8")
+    except OSError:
+        return ""
 
 
 @pytest.mark.slow
