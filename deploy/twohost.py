@@ -51,6 +51,8 @@ _LINK_PORT: Final = 17447
 _UP_S: Final = 300.0
 _MISSION_S: Final = 1800.0
 _STATUS = re.compile(r"\[graph +\d+\] ")
+#: Messages missing on the ground that the detail names one by one.
+_MISSING_NAMED: Final = 12
 
 
 def _ip(*args: str) -> None:
@@ -212,10 +214,12 @@ def mission(disks: int, seed: int, delay_s: float, out: Path, *, blackout_s: flo
     return _figures(out, report_path, delay_s, blackout_s, wall_s, detail)
 
 
-def _identities(path: Path) -> set[tuple[str, int | None, bytes]]:
+def _identities(path: Path) -> dict[tuple[str, int | None, bytes], tuple[str, int]]:
+    """Each message of the recording at ``path`` by its identity: its key and publisher's
+    sequence number."""
     if not path.exists():
-        return set()
-    return {identity(m.key, m.publish_time_ns, m.payload)
+        return {}
+    return {identity(m.key, m.publish_time_ns, m.payload): (m.key, m.sequence)
             for m in open_recording(path).messages()}
 
 
@@ -226,12 +230,17 @@ def _figures(out: Path, report_path: Path, delay_s: float, blackout_s: float,
     messages = report.get("messages") or {}
     assert isinstance(messages, dict)
     robot, ground = _identities(out / "robot.mcap"), _identities(out / "ground.mcap")
+    missing = sorted(robot[i] for i in robot.keys() - ground.keys())
+    if missing:  # which: the key and each message's number in its publisher's sequence
+        named = ", ".join(f"{key} #{n}" for key, n in missing[:_MISSING_NAMED])
+        detail = "; ".join(filter(None, [detail, f"missing on the ground: {named}"
+                                         + (" ..." if len(missing) > _MISSING_NAMED else "")]))
     mission_s = report.get("mission_s", 0.0)
     run = TwoHostRun(delay_s, blackout_s, bool(report.get("success")),
                      bool(report.get("final_state_ok")), wall_s,
                      float(mission_s) if isinstance(mission_s, (int, float)) else 0.0,
                      int(messages.get("sent", 0)), int(messages.get("recorded", 0)),
-                     len(robot), len(robot - ground), len(ground), report,
+                     len(robot), len(missing), len(ground), report,
                      detail or ("" if report else "no report"))
     (out / "twohost.json").write_text(json.dumps(asdict(run), indent=2) + "\n",
                                       encoding="utf-8")

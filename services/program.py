@@ -23,7 +23,7 @@ from eaog.services.transport.config import (
     add_transport_arguments,
     transport_from_args,
 )
-from eaog.services.transport.signals import run_until_stopped
+from eaog.services.transport.signals import exit_now, run_until_stopped
 
 C = TypeVar("C")
 
@@ -143,6 +143,6 @@ def program_of_command(command: Sequence[str]) -> tuple[str, list[str]] | None:
     return None
 
 
-def main_of(name: str) -> int:
-    """``python -m eaog.services.NAME``."""
-    return program(name).main(sys.argv[1:])
+def main_of(name: str) -> NoReturn:
+    """``python -m eaog.services.NAME``: the process ends with the service (``exit_now``)."""
+    exit_now(program(name).main(sys.argv[1:]))

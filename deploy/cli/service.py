@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
-from typing import Any
+from typing import Any, NoReturn
 
 from eaog.deploy.cli.args import verb
 from eaog.services.program import SERVICE_PROGRAMS
@@ -22,11 +22,13 @@ def add_parser(verbs: Any) -> None:
     service.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> NoReturn:
+    """The process is the service: it ends with it (``exit_now``)."""
+    from eaog.services.transport.signals import exit_now
+
     if args.name == "router":
         router = importlib.import_module("eaog.services.transport.router")
-        code: int = router.main(args.service_args)
-        return code
+        exit_now(router.main(args.service_args))
     from eaog.services.program import program
 
-    return program(args.name).main(args.service_args)
+    exit_now(program(args.name).main(args.service_args))

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
+import logging
+import os
 import signal
 import sys
 import threading
 from collections.abc import Callable
 from types import FrameType
+from typing import NoReturn
 
 from eaog.services.transport import heartbeat
 
@@ -44,3 +48,17 @@ def run_until_stopped(name: str, body: Callable[[threading.Event], object]) -> i
         end_beating()
     print(f"eaog {name} stopped", flush=True)
     return 0
+
+
+def exit_now(code: int) -> NoReturn:
+    """End a service's process with ``code`` once its work is closed, without the
+    interpreter's finalization: that stops each daemon thread that still wants the GIL by
+    unwinding its stack, and one of zenoh's, calling into Python at that moment, aborts the
+    process through its Rust frames (seen at a stack's stop: ``FATAL: exception not
+    rethrown``, SIGABRT, after a restart). What must reach the disk is closed by then
+    (sessions, recordings, state files); the output is flushed here."""
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):  # a closed pipe: nothing more to say
+            stream.flush()
+    os._exit(code)
