@@ -426,14 +426,18 @@ class Node:
         start = time.monotonic()
         slot = demux.register(request_id, start + policy.deadline_s)
         gone = False
+        paused = 0.0  # how long the callee was away: not counted against the deadline
         try:
             for attempt in range(attempts):
                 if attempt:
                     self._counters.bump("retries")
                 self._put(rpc.requests, req_key, payload, request_id.encode())
-                attempt_end = start + policy.deadline_s * (attempt + 1) / attempts
-                waited = self._await_reply(slot.event, attempt_end, callee, policy.gone_s,
-                                           rpc.requests, req_key, payload, request_id)
+                attempt_end = start + paused + policy.deadline_s * (attempt + 1) / attempts
+                waited, away = self._await_reply(slot.event, attempt_end, callee,
+                                                 policy.gone_s, rpc.requests, req_key,
+                                                 payload, request_id)
+                paused += away
+                demux.extend(request_id, away)
                 if waited is not None:
                     gone = not waited
                     break
@@ -452,28 +456,38 @@ class Node:
 
     def _await_reply(self, replied: threading.Event, until: float, callee: str,
                      gone_s: float, channel: Channel[Any], req_key: str, payload: bytes,
-                     request_id: str) -> bool | None:
+                     request_id: str) -> tuple[bool | None, float]:
         """Wait for the reply until ``until``; re-send at once each time ``callee``
-        restarts meanwhile. True when the reply came (or the node closed), False when the
-        callee has been gone for ``gone_s``, None when the attempt ended."""
+        restarts meanwhile. While the callee is gone (its token away: killed, hung and
+        being restarted) the attempt's clock stands still, so a restart never uses up a
+        call's deadline: the hyper-arc a request serves fails for the world or the plan,
+        not for the plumbing. Returns True when the reply came (or the node closed), False
+        when the callee has been gone for ``gone_s``, None when the attempt ended; and the
+        seconds the clock stood still."""
         born = self._rebirths.get(callee, 0)
-        # Bounded: each pass waits a slice or ends the wait.
-        for _ in range(int(max(0.0, until - time.monotonic()) / _REBIRTH_POLL_S) + 2):
-            left = until - time.monotonic()
+        paused = 0.0
+        last = time.monotonic()
+        # Bounded: each pass waits a slice or ends the wait; a pause lasts gone_s at most.
+        for _ in range(int((max(0.0, until - last) + gone_s) / _REBIRTH_POLL_S) + 2):
+            left = until + paused - time.monotonic()
             if replied.wait(max(0.0, min(left, _REBIRTH_POLL_S))) or self._closed:
-                return True
-            if left <= _REBIRTH_POLL_S:
-                return None
+                return True, paused
+            now = time.monotonic()
             went = self._gone_since.get(callee)
-            if went is not None and time.monotonic() - went >= gone_s:
-                return False
+            if went is not None:
+                if now - went >= gone_s:
+                    return False, paused
+                paused += now - last
+            last = now
+            if until + paused - now <= 0:
+                return None, paused
             if self._rebirths.get(callee, 0) != born:
                 born = self._rebirths[callee]
                 self._counters.bump("restart_resends")
                 log.info("%s: %s restarted; asking it again for %r", self.name, callee,
                          request_id)
                 self._put(channel, req_key, payload, request_id.encode())
-        return True if replied.is_set() else None
+        return (True if replied.is_set() else None), paused
 
     def _watch_rebirths(self) -> None:
         """Count, per service, each return of its token after it went away, and note since

@@ -225,6 +225,14 @@ class ReplyDemux:
             slot = self.pending[request_id] = Pending(deadline)
             return slot
 
+    def extend(self, request_id: str, seconds: float) -> None:
+        """Move a waiting call's deadline ``seconds`` later (its callee was away)."""
+        if seconds > 0:
+            with self.lock:
+                slot = self.pending.get(request_id)
+                if slot is not None:
+                    slot.deadline += seconds
+
     def finish(self, request_id: str) -> msgspec.Struct | None:
         """End a call: its reply (or None), and remember the id for later stragglers."""
         with self.lock:

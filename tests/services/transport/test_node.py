@@ -462,6 +462,48 @@ def test_a_call_asks_a_restarted_callee_again_at_once(make_node: NodeFactory) ->
 
 
 @BOTH
+def test_a_callee_away_longer_than_the_deadline_is_waited_for_not_given_up_on(
+        make_node: NodeFactory) -> None:
+    """The callee dies with the request in hand and its restart takes longer than the
+    call's whole deadline: the clock stands still while it is away, so the call gets its
+    answer from the new one instead of failing for the restart (a hyper-arc would have
+    failed and been re-planned for a fault of the plumbing)."""
+    started, release = threading.Event(), threading.Event()
+
+    def dying(update: KbUpdate) -> KbUpdateResult:
+        started.set()
+        release.wait(WAIT_S)
+        raise RuntimeError("killed before it could answer")
+
+    first, client = make_node("knowledge_base"), make_node("client")
+    first.serve(keys.KB_UPDATE, dying)
+    first.declare_alive("knowledge_base")
+    client.wait_for(["knowledge_base"], WAIT_S)
+    policy = CallPolicy(deadline_s=1.0, retries=1, gone_s=30.0)
+    got: list[object] = []
+
+    def call() -> None:
+        try:
+            got.append(client.call(keys.KB_UPDATE, KbUpdate("u-7", "test"), policy=policy))
+        except BaseException as exc:
+            got.append(exc)
+
+    caller = threading.Thread(target=call)
+    caller.start()
+    assert started.wait(WAIT_S)
+    release.set()
+    first.close()
+    time.sleep(3 * policy.deadline_s)  # away three deadlines long
+    assert got == []
+    second = make_node("knowledge_base")
+    second.serve(keys.KB_UPDATE, lambda u: KbUpdateResult(u.request_id, Outcome.SUCCEEDED,
+                                                          revision=1))
+    second.declare_alive("knowledge_base")
+    caller.join(WAIT_S * 2)
+    assert got == [KbUpdateResult("u-7", Outcome.SUCCEEDED, revision=1)]
+
+
+@BOTH
 def test_a_call_to_a_callee_gone_for_good_ends_before_its_deadline(
         make_node: NodeFactory) -> None:
     """The callee dies and nothing comes back: the call ends ``gone_s`` after its token
