@@ -39,13 +39,18 @@ import msgspec
 
 from eaog.protocol import keys
 from eaog.protocol.messages import NodeStats, StatsRequest
-from eaog.services.persist import read_state, state_file, write_atomic
+from eaog.services.persist import read_state, state_dir, state_file, write_atomic
 from eaog.services.program import Program
 from eaog.services.recorder.mcap_log import Compression, McapRecorder
 from eaog.services.recorder.recording import open_recording
 from eaog.services.transport import Node, Sample, TransportConfig
+from eaog.services.transport.outbox import read_outboxes
 
 RECORDER_SERVICE: Final = "recorder"
+#: How far before the latest message of the earlier files the outboxes are read: what the
+#: killed recorder had received but not yet written (its open chunk, a second at most) and
+#: what the publishers sent just before, with room for clocks a little apart.
+_OUTBOX_MARGIN_NS: Final = 30 * 10**9
 #: Longest a stats request may make the recorder wait for the messages it expects.
 _STATS_WAIT_MAX_S: Final = 30.0
 
@@ -81,9 +86,12 @@ class RecorderNode:
         compression: Compression = "zstd",
         earlier: Sequence[Path] = (),
         service: str = RECORDER_SERVICE,
+        outboxes: Path | None = None,
     ) -> None:
         """``earlier``: the files this recording already has (a restarted recorder's
-        predecessors, first to last): what they hold is not recorded again, and counts.
+        predecessors, first to last): what they hold is not recorded again, and counts;
+        what the stack's ``outboxes`` (its state folder) hold that they lack is recorded
+        first.
         ``service``: its liveliness name (a second recorder beside the stack's, as a ground
         station's, needs its own)."""
         self.service = service
@@ -94,12 +102,19 @@ class RecorderNode:
         self._before: collections.Counter[str] = collections.Counter()
         # The first file opens with those that continue it: the whole recording so far (each
         # earlier file opened on its own as well counted the later ones twice).
+        latest = 0
         for message in open_recording(earlier[0]).messages() if earlier else ():
             self._remember(identity(message.key, message.publish_time_ns, message.payload))
             self._before[message.key] += 1
+            latest = max(latest, message.publish_time_ns)
         self.recorder = McapRecorder(path, chunk_size=chunk_size,
                                      flush_interval_s=flush_interval_s, compression=compression,
                                      continues=earlier[0].name if earlier else None)
+        #: Messages recorded from the stack's outboxes: sent while this recorder's
+        #: predecessor was down (or lost in its last chunk), their publisher gone since.
+        self.from_outboxes = 0
+        if earlier and outboxes is not None:
+            self._record_outboxes(outboxes, latest - _OUTBOX_MARGIN_NS)
         self._late = 0
         self._oversize = 0
         #: Copies of messages already recorded that recovery brought again (not recorded).
@@ -131,6 +146,18 @@ class RecorderNode:
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.close()
+
+    def _record_outboxes(self, folder: Path, since_ns: int) -> None:
+        """What the stack's processes wrote in their outboxes since ``since_ns`` and the
+        recording lacks; before the live subscription, whose recovery brings the rest."""
+        for sent in read_outboxes(folder, since_ns):
+            if self._remember(identity(sent.key, sent.timestamp_ns, sent.payload)):
+                self.recorder.record(sent.key, sent.payload, time.time_ns(), sent.timestamp_ns,
+                                     (sent.publisher, sent.sequence))
+                self.from_outboxes += 1
+        if self.from_outboxes:
+            print(f"eaog recorder: {self.from_outboxes} messages the recording lacked "
+                  f"recorded from the outboxes in {folder}", flush=True)
 
     def _remember(self, seen: Identity) -> bool:
         """Note ``seen``; False when it was noted already. Under ``_cond`` (or at start)."""
@@ -212,6 +239,7 @@ def run_recorder(
     compression: Compression = "zstd",
     earlier: Sequence[Path] = (),
     service: str = RECORDER_SERVICE,
+    outboxes: Path | None = None,
 ) -> dict[str, int]:
     """Record ``eaog/**`` to ``path`` until ``stop`` is set; returns the counts per key.
 
@@ -219,7 +247,8 @@ def run_recorder(
     flush timer (every half interval), so a quiet stack still gets its last chunk on disk.
     """
     with RecorderNode(path, config, chunk_size=chunk_size, flush_interval_s=flush_interval_s,
-                      compression=compression, earlier=earlier, service=service) as node:
+                      compression=compression, earlier=earlier, service=service,
+                      outboxes=outboxes) as node:
         if ready is not None:
             ready(node)
         while not stop.wait(timeout=flush_interval_s / 2):
@@ -252,6 +281,8 @@ class RecorderConfig(msgspec.Struct, frozen=True, kw_only=True):
     #: Where the recording's files are listed, so that a restart continues it.
     state_file: str | None = None
     service: str = RECORDER_SERVICE
+    #: The stack's state folder, where its processes keep their outboxes.
+    outboxes: Path | None = None
 
 
 class RecordingFiles(msgspec.Struct, forbid_unknown_fields=True):
@@ -295,7 +326,7 @@ def _configure(args: argparse.Namespace) -> RecorderConfig:
     return RecorderConfig(output=output, chunk_size=args.chunk_size,
                           flush_interval_s=args.flush_interval,
                           compression=args.compression_mode, earlier=earlier,
-                          state_file=state, service=args.name)
+                          state_file=state, service=args.name, outboxes=state_dir())
 
 
 def _run(config: RecorderConfig, transport: TransportConfig, stop: threading.Event,
@@ -310,7 +341,7 @@ def _run(config: RecorderConfig, transport: TransportConfig, stop: threading.Eve
               f"{config.output}", flush=True)
     run_recorder(config.output, transport, stop, ready=ready, chunk_size=config.chunk_size,
                  flush_interval_s=config.flush_interval_s, compression=config.compression,
-                 earlier=config.earlier, service=config.service)
+                 earlier=config.earlier, service=config.service, outboxes=config.outboxes)
 
 
 PROGRAM = Program(

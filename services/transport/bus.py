@@ -19,6 +19,7 @@ liveliness watcher sees the tokens present when it starts and every change after
 from __future__ import annotations
 
 import contextlib
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -30,6 +31,9 @@ import zenoh.ext as zenoh_ext
 from eaog.protocol import keys
 from eaog.services.transport.access import CREDENTIALS_ENV, AccessError
 from eaog.services.transport.config import TransportConfig, to_zenoh
+from eaog.services.transport.outbox import Outbox, Sent
+
+log = logging.getLogger(__name__)
 
 #: How often a publisher that published says so (its last sequence number), at most.
 _HEARTBEAT_S: Final = 1.0
@@ -188,6 +192,15 @@ class ZenohBus:
         self._lock = threading.Lock()
         self._publishers: dict[str, Any] = {}
         self._in_order: dict[str, threading.Lock] = {}  # one put at a time per key
+        #: Per key: its publisher's id (``ZID/EID``) and the number its next sample gets
+        #: (the advanced publisher numbers its puts 0, 1, 2...), for the outbox.
+        self._numbering: dict[str, list[Any]] = {}
+        self._outbox: Outbox | None = None
+        if config.state_dir is not None:
+            try:
+                self._outbox = Outbox(config.state_dir, name)
+            except OSError as exc:  # no state folder (yet): nothing to keep
+                log.warning("%s: no outbox in %s: %s", name, config.state_dir, exc)
 
     def put(self, key: str, payload: bytes, attachment: bytes | None, *,
             droppable: bool, history: int = keys.HISTORY) -> None:
@@ -198,11 +211,16 @@ class ZenohBus:
         # timestamps, and a subscriber that detects misses (the recorder's) drops the one
         # that comes second as out of date: measured, 1 sample in ~5 missions lost.
         with in_order:
+            stamp = self._session.new_timestamp()
+            numbering = self._numbering[key]
+            if self._outbox is not None:  # written first: what is sent is written down
+                self._outbox.write(Sent(key, stamp.get_time_as_ntp64().as_nanos(),
+                                        numbering[0], numbering[1], attachment, payload))
             try:
-                publisher.put(payload, attachment=attachment,
-                              timestamp=self._session.new_timestamp())
+                publisher.put(payload, attachment=attachment, timestamp=stamp)
             except zenoh.ZError as exc:
                 raise BusClosed(str(exc)) from exc
+            numbering[1] += 1
 
     def _publisher(self, key: str, droppable: bool, history: int
                    ) -> tuple[Any, threading.Lock]:
@@ -222,6 +240,7 @@ class ZenohBus:
                     raise BusClosed(str(exc)) from exc
                 self._publishers[key] = publisher
                 self._in_order[key] = threading.Lock()
+                self._numbering[key] = [f"{publisher.id.zid}/{publisher.id.eid}", 0]
             return publisher, self._in_order[key]
 
     def wait_matching(self, wanted: list[str], timeout_s: float) -> list[str]:
@@ -357,6 +376,8 @@ class ZenohBus:
         for publisher in self._publishers.values():
             _Quiet(publisher).undeclare()
         self._session.close()
+        if self._outbox is not None:
+            self._outbox.close()
 
 
 # --- in process -----------------------------------------------------------------------------

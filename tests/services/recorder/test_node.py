@@ -18,6 +18,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from eaog.protocol import codec, keys
@@ -264,3 +265,32 @@ def test_a_late_recorder_fetches_what_the_publishers_still_hold_once(
     assert len(publishers) == 1 and "" not in publishers
     assert sorted(msg.sequence for msg in whole.messages()) == list(range(30))
     assert whole.gaps() == []
+
+
+def test_a_restarted_recorder_takes_from_the_outboxes_what_a_dead_publisher_sent_meanwhile(
+        router: RouterProcess, tmp_path: Path) -> None:
+    """The recorder is down while a publisher sends, and the publisher dies before the
+    recorder is back (its history with it): the restarted recorder records those messages
+    from the publisher's outbox in the stack's state folder, numbered as they were sent,
+    so the recording is whole and proves it."""
+    state = tmp_path / "state"
+    state.mkdir()
+    cfg = client_config(router.endpoint)
+    statuses = [m.PlannerStatus(m.Stamp(i), "hanoi", 1, 0, actions_executed=i)
+                for i in range(20)]
+    files = [tmp_path / "run.mcap", tmp_path / "run.1.mcap"]
+    with RecorderNode(files[0], cfg) as first, \
+            Node(msgspec.structs.replace(cfg, state_dir=str(state)), name="pub") as pub:
+        for status in statuses[:10]:
+            pub.publish(keys.PLANNER_STATUS, status)
+        assert first.wait_recorded(10, timeout_s=CALL_DEADLINE_S)
+        first.close()
+        for status in statuses[10:]:
+            pub.publish(keys.PLANNER_STATUS, status)
+    with RecorderNode(files[1], cfg, earlier=files[:1], outboxes=state) as second:
+        assert second.from_outboxes == 10 and second.recorded() == 20
+    whole = open_recording(files[0])
+    payloads = [codec.decode(msg.payload, m.PlannerStatus) for msg in whole.messages()]
+    assert sorted(payloads, key=lambda s: s.actions_executed) == statuses
+    assert sorted(msg.sequence for msg in whole.messages()) == list(range(20))
+    assert whole.gaps() == [] and len({msg.publisher for msg in whole.messages()}) == 1
