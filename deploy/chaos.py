@@ -120,6 +120,13 @@ def chaos(missions: int, seed: int, out: Path) -> int:
     return 0 if all(_clean(r) for r in rows) else 1
 
 
+def _worst_hang(rows: list[ChaosRow]) -> str:
+    hangs = [h for r in rows for h in r.figures.hangs_s]
+    if not hangs:
+        return "-"
+    return "not back" if min(hangs) < 0 else f"{max(hangs):.1f}"
+
+
 def _step_text(step: FaultStep) -> str:
     hold = f" {step.hold_s:.0f} s" if step.kind == "stop" else ""
     return f"{step.kind}{hold} {step.target} at +{step.at_s:.1f} s"
@@ -154,10 +161,12 @@ def _write(rows: list[ChaosRow], missions: int, seed: int, out: Path) -> None:
         "claimed on a wrong ground truth. *Decision changed*: depth, actions or expansions "
         "other than the control's. *Unclean ends*: processes that did not exit 0 when the "
         "stack stopped, or were left running. *Extra*: mission time beyond the control's "
-        "(same run).")
+        "(same run; single missions spread by a few seconds). *Hung to ready again*: from "
+        "the SIGSTOP to the supervisor's line that the restarted process is ready.")
     table = ["| kind | missions | success on ground truth | wrong | duplicated | lost "
-             "| decisions changed | unclean ends | extra [s], median | extra [s], max |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| decisions changed | unclean ends | extra [s], median | extra [s], max "
+             "| hung to ready again [s], max |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for kind in (*KINDS, "all"):
         chosen = [r for r in rows if kind in ("all", r.kind)]
         if not chosen:
@@ -170,7 +179,8 @@ def _write(rows: list[ChaosRow], missions: int, seed: int, out: Path) -> None:
             f"{sum(r.figures.differing_answers for r in chosen)} | "
             f"{sum(r.lost for r in chosen)} | {sum(r.decision_changed for r in chosen)} | "
             f"{sum(r.figures.unclean_ends for r in chosen)} | "
-            f"{statistics.median(extra):+.1f} | {max(extra):+.1f} |")
+            f"{statistics.median(extra):+.1f} | {max(extra):+.1f} | "
+            f"{_worst_hang(chosen)} |")
     kills = sum(r.figures.faults_done.count(RECORDER) for r in rows)
     table += ["", f"Recorder kills: {kills}; messages lost over them: "
               f"{sum(r.lost for r in rows)}.", "",

@@ -57,6 +57,7 @@ _RESTART = re.compile(r"restart \d+ of \d+")
 #: The supervisor's word on each process it stopped at the end.
 _ENDED = re.compile(r"\[supervisor\] (\S+) (?:stopped \((.*)\)|\(pid \d+\) still running)")
 _CLEAN_END = "exited with code 0"
+_READY_AGAIN = re.compile(r"\[supervisor\] (\S+) ready again")
 
 Fault = Literal["none", "kill", "stop"]
 
@@ -90,6 +91,9 @@ class MissionFigures:
     expansions: int = 0
     #: Processes that did not exit 0 when the stack stopped, or were left running.
     unclean_ends: int = 0
+    #: Per SIGSTOP done: seconds until the supervisor had the process ready again (found
+    #: hung, killed, restarted); -1 when it was not back before the run ended.
+    hangs_s: list[float] = field(default_factory=list)
 
 
 def _recorded_figures(record: Path) -> tuple[int, int, int]:
@@ -143,6 +147,8 @@ class _Schedule:
         self._first: float | None = None
         self._ended = False
         self.done: list[FaultStep] = []
+        #: When each step of ``done`` was done (monotonic seconds).
+        self.done_at: list[float] = []
         self._threads = [threading.Thread(target=self._do, args=(step,), daemon=True)
                          for step in steps]
         for thread in self._threads:
@@ -186,6 +192,7 @@ class _Schedule:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL if step.kind == "kill" else signal.SIGSTOP)
                 self.done.append(step)
+                self.done_at.append(time.monotonic())
         if step.kind == "stop" and step.hold_s > 0:
             with self._cond:
                 self._cond.wait_for(lambda: self._ended, step.hold_s)
@@ -215,11 +222,14 @@ def mission(out: Path, name: str, task: str, params: Mapping[str, int], seed: in
     decisions = restarts = 0
     detail = ""
     unclean: list[str] = []
+    back: list[tuple[float, str]] = []  # when each restarted process was ready again
     try:
         for line in run.until(None, _MISSION_LIMIT_S):
             if (started := _STARTED.search(line)) is not None:
                 schedule.started(started.group(1), int(started.group(2)))
             restarts += bool(_RESTART.search(line))
+            if (again := _READY_AGAIN.search(line)) is not None:
+                back.append((time.monotonic(), again.group(1)))
             if (ended := _ENDED.search(line)) is not None and ended.group(2) != _CLEAN_END:
                 unclean.append(f"{ended.group(1)} {ended.group(2) or 'still running'}")
             if _STATUS.search(line):
@@ -254,7 +264,10 @@ def mission(out: Path, name: str, task: str, params: Mapping[str, int], seed: in
         faults_done=[step.target for step in schedule.done], depth=int(figures.get("depth", 0)),
         actions=int(figures.get("actions_executed", 0)),
         expansions=len(figures.get("expansions") or ()),
-        unclean_ends=len(unclean) + len(left))
+        unclean_ends=len(unclean) + len(left),
+        hangs_s=[next((t - at for t, who in back if who == step.target and t > at), -1.0)
+                 for step, at in zip(schedule.done, schedule.done_at, strict=True)
+                 if step.kind == "stop"])
 
 
 def _left_behind(session: int) -> list[str]:
