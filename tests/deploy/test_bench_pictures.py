@@ -80,3 +80,14 @@ def test_fuzz_draws_each_key_and_each_services_memory(tmp_path: Path) -> None:
                 {"service": "router", "rss_before_mb": None, "rss_after_mb": None}]
     fuzz._plot_fuzz(tmp_path / "fuzz.png", rows, services, per_endpoint=100, ok=False)
     assert _opens(tmp_path / "fuzz.png") == (1100, 506)
+
+
+def test_chaos_draws_each_missions_extra_time_by_kind(tmp_path: Path) -> None:
+    from eaog.deploy import chaos
+
+    rows = [chaos.ChaosRow(i, "hanoi", kind, "kill recorder", False,
+                           _row("kill", "recorder", 9.0 + i, success=i != 2), 8.0, 0,
+                           False, False, 1.0 + i)
+            for i, kind in enumerate(chaos.KINDS)]
+    chaos._plot(tmp_path / "chaos.png", rows)
+    assert _opens(tmp_path / "chaos.png") == (935, 462)
