@@ -90,7 +90,7 @@ def add_parser(verbs: Any) -> None:
     run.add_argument("--disturb", type=Path, metavar="FILE",
                      help="a disturbance plan (TOML or JSON): objects moved after the K-th "
                      "look, misplaced at the start, grasps that slip, perception noise "
-                     "(README: Disturbances); checked against the scene before anything runs")
+                     "(docs/disturbances.md); checked against the scene before anything runs")
     run.add_argument("--view", action="store_true",
                      help="serve the viewer's live Foxglove WebSocket on 127.0.0.1 (printed): "
                      "every user of this machine can connect to it, as Foxglove's protocol "
