@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 from pathlib import Path
 from typing import Any
 
@@ -44,8 +45,8 @@ def add_parser(verbs: Any) -> None:
     missions.add_argument("--out", type=Path, default=RESULTS,
                           help="folder for hanoi.json, hanoi.md and hanoi.png (rewritten after "
                           "each N)")
-    missions.set_defaults(func=lambda args: _bench().hanoi_missions(args.disks, args.seeds,
-                                                                    args.out, args.stack))
+    missions.set_defaults(func=lambda args: _bench("missions").hanoi_missions(
+        args.disks, args.seeds, args.out, args.stack))
     habitat = verb(kinds, "habitat", "Habitat missions with geometry in the loop (in "
                    "process), beside the paper's Table 2")
     habitat.add_argument("--seeds", type=int, nargs="+", default=None, metavar="S",
@@ -73,7 +74,7 @@ def add_parser(verbs: Any) -> None:
     stack.add_argument("--runs", type=positive, default=3, help="runs per mode (medians)")
     stack.add_argument("--out", type=Path, default=RESULTS,
                        help="folder for stack.json, .md and .png (rewritten after each N)")
-    stack.set_defaults(func=lambda args: _bench().stack_vs_in_process(
+    stack.set_defaults(func=lambda args: _bench("missions").stack_vs_in_process(
         args.disks, args.seed, args.runs, args.out))
     viewer = verb(kinds, "viewer", "the same Hanoi mission on the stack with and without "
                   "its viewer: what watching costs")
@@ -82,7 +83,7 @@ def add_parser(verbs: Any) -> None:
     viewer.add_argument("--runs", type=positive, default=3, help="runs of each (medians)")
     viewer.add_argument("--out", type=Path, default=RESULTS,
                         help="folder for viewer.json and .md")
-    viewer.set_defaults(func=lambda args: _bench().viewer_cost(args.disks, args.seed,
+    viewer.set_defaults(func=lambda args: _bench("missions").viewer_cost(args.disks, args.seed,
                                                                args.runs, args.out))
     rpc = verb(kinds, "rpc", "request/reply round trips over Zenoh on loopback, direct and "
                "through the delay proxy")
@@ -91,7 +92,7 @@ def add_parser(verbs: Any) -> None:
     rpc.add_argument("--delays", type=float, nargs="*", default=[0.0, 0.5, 1.0], metavar="S",
                      help="one-way delays to add through the proxy")
     rpc.add_argument("--out", type=Path, default=RESULTS, help="folder for rpc.json, .md and .png")
-    rpc.set_defaults(func=lambda args: _bench().request_reply(args.calls, args.delays,
+    rpc.set_defaults(func=lambda args: _bench("rpc").request_reply(args.calls, args.delays,
                                                               args.out),
                      check=lambda args: _check_delays(rpc, args))
     fuzz = verb(kinds, "fuzz", "hostile payloads on every request key of a real stack "
@@ -112,7 +113,7 @@ def add_parser(verbs: Any) -> None:
     fuzz.add_argument("--out", type=Path, default=RESULTS,
                       help="folder for fuzz.json, .md, .png and the stack's recording")
     fuzz.set_defaults(func=lambda args: (
-        _fuzz_semantic().semantic_stack if args.semantic else _fuzz().fuzz_stack)(
+        _bench("fuzz_semantic").semantic_stack if args.semantic else _bench("fuzz").fuzz_stack)(
         args.per_endpoint, args.out, seed=args.seed, task=args.task,
         params=dict(args.param)), check=lambda args: _check_task(fuzz, args))
 
@@ -159,7 +160,7 @@ def add_parser(verbs: Any) -> None:
                         help="do the fault once the run printed its K-th decision")
     faults.add_argument("--out", type=Path, default=RESULTS,
                         help="folder for faults.json, .md, .png and the missions' files")
-    faults.set_defaults(func=lambda args: _faults().faults(
+    faults.set_defaults(func=lambda args: _bench("faults").faults(
         args.task, _fault_params(args), args.seed,
         args.kill, _hung(args.stop), args.after,
         args.out), check=lambda args: _check_targets(faults, args))
@@ -172,7 +173,7 @@ def add_parser(verbs: Any) -> None:
                        help="the seed of the faults drawn and of every mission")
     chaos.add_argument("--out", type=Path, default=RESULTS,
                        help="folder for chaos.json, .md, .png and the missions' files")
-    chaos.set_defaults(func=lambda args: _chaos().chaos(args.missions, args.seed, args.out))
+    chaos.set_defaults(func=lambda args: _bench("chaos").chaos(args.missions, args.seed, args.out))
     delay = verb(kinds, "delay", "Hanoi missions on the stack with one service behind the "
                  "loopback delay proxy, per one-way delay")
     delay.add_argument("--link", default="robot", metavar="SERVICE",
@@ -191,9 +192,9 @@ def add_parser(verbs: Any) -> None:
     delay.add_argument("--out", type=Path, default=RESULTS,
                        help="folder for delay.json, .md, .png (delay-two-host.*) and the "
                        "missions' files")
-    delay.set_defaults(func=lambda args: _faults().delays(
+    delay.set_defaults(func=lambda args: _bench("faults").delays(
         args.link, args.delays, args.disks, args.seed, args.out)
-        if args.profile == "local" else _faults().two_host_delays(
+        if args.profile == "local" else _bench("faults").two_host_delays(
             args.delays, args.disks, args.seed, args.blackout, args.out),
         check=lambda args: _check_delays(delay, args, most=5.0))
 
@@ -218,7 +219,7 @@ def _robustness_params(args: argparse.Namespace) -> dict[str, int]:
 
 
 def _check_robustness(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    from eaog.deploy.robustness import check
+    from eaog.deploy.bench.robustness import check
 
     if args.disks is not None and args.task != "hanoi":
         parser.error("--disks is Hanoi's (--param for other tasks)")
@@ -230,7 +231,7 @@ def _check_robustness(parser: argparse.ArgumentParser, args: argparse.Namespace)
 
 
 def _robustness(args: argparse.Namespace) -> int:
-    from eaog.deploy.robustness import robustness
+    from eaog.deploy.bench.robustness import robustness
 
     return robustness(args.task, _robustness_params(args), args.disturb, args.levels,
                       args.seeds, args.out)
@@ -239,10 +240,10 @@ def _robustness(args: argparse.Namespace) -> int:
 def _task_planning(args: argparse.Namespace) -> int:
     fd = not args.no_fast_downward
     if args.task == "habitat":
-        return int(_bench().task_planning_habitat(args.sizes or list(range(1, 7)), args.runs,
-                                                  fd, args.fd_timeout, args.out))
-    return int(_bench().task_planning(args.disks or list(range(3, 11)), args.runs, fd,
-                                      args.fd_timeout, args.out))
+        return int(_bench("task_planning").task_planning_habitat(
+            args.sizes or list(range(1, 7)), args.runs, fd, args.fd_timeout, args.out))
+    return int(_bench("task_planning").task_planning(
+        args.disks or list(range(3, 11)), args.runs, fd, args.fd_timeout, args.out))
 
 
 def _check_task_planning(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
@@ -263,10 +264,10 @@ def _check_habitat(parser: argparse.ArgumentParser, args: argparse.Namespace) ->
 
 def _habitat(args: argparse.Namespace) -> int:
     if args.sweep:
-        from eaog.deploy.habitat_sweep import CORNERS, sweep
+        from eaog.deploy.bench.habitat_sweep import CORNERS, sweep
 
         return sweep(args.grid or CORNERS, args.seeds or [0, 1, 2], args.out, args.stack)
-    return int(_bench().habitat_missions(args.seeds or [0, 1, 2, 3, 4], dict(args.param),
+    return int(_bench("missions").habitat_missions(args.seeds or [0, 1, 2, 3, 4], dict(args.param),
                                          args.out))
 
 
@@ -286,14 +287,9 @@ def habitat_size(text: str) -> int:
     return value
 
 
-def _faults() -> Any:
-    from eaog.deploy import faults
-
-    return faults
-
 
 def _hung(stop: str | None) -> str | None:
-    from eaog.deploy.faults import HUNG
+    from eaog.deploy.bench.faults import HUNG
 
     return HUNG if stop is None else None if stop == "none" else stop
 
@@ -308,7 +304,7 @@ def _fault_params(args: argparse.Namespace) -> dict[str, int]:
 
 
 def _check_targets(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    from eaog.deploy.faults import targets_of
+    from eaog.deploy.bench.faults import targets_of
 
     try:
         targets = targets_of(args.task, _fault_params(args))
@@ -322,22 +318,7 @@ def _check_targets(parser: argparse.ArgumentParser, args: argparse.Namespace) ->
                      f"(its processes: {', '.join(targets)})")
 
 
-def _chaos() -> Any:
-    from eaog.deploy import chaos
 
-    return chaos
-
-
-def _fuzz_semantic() -> Any:
-    from eaog.deploy import fuzz_semantic
-
-    return fuzz_semantic
-
-
-def _fuzz() -> Any:
-    from eaog.deploy import fuzz
-
-    return fuzz
 
 
 def _check_task(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
@@ -355,7 +336,7 @@ def _check_delays(parser: argparse.ArgumentParser, args: argparse.Namespace,
         parser.error(f"--delays must be between 0 and {most:g} s")
 
 
-def _bench() -> Any:
-    from eaog.deploy import bench
-
-    return bench
+def _bench(name: str) -> Any:
+    """The bench module ``name`` of ``eaog.deploy.bench``, imported when its verb runs (each
+    pulls in its own heavy parts: matplotlib, Fast Downward, the stack)."""
+    return importlib.import_module(f"eaog.deploy.bench.{name}")

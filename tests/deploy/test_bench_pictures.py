@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from PIL import Image
 
-from eaog.deploy import faults
+from eaog.deploy.bench import faults
 
 pytest.importorskip("matplotlib")
 
@@ -49,28 +49,28 @@ def test_without_matplotlib_no_picture_is_drawn(tmp_path: Path,
 
 
 def test_rpc_draws_a_bar_per_link(tmp_path: Path) -> None:
-    from eaog.deploy import bench
+    from eaog.deploy.bench import rpc
 
     rows = [{"link": "direct, open router", "median_ms": 0.2, "min_ms": 0.1, "max_ms": 3.0},
             {"link": "proxy 1 s one-way", "median_ms": 2004.0, "min_ms": 2003.0,
              "max_ms": 2006.0}]
-    bench._plot_rpc(tmp_path / "rpc.png", rows, "eaog bench rpc")
+    rpc._plot_rpc(tmp_path / "rpc.png", rows, "eaog bench rpc")
     assert _opens(tmp_path / "rpc.png") == (935, 462)
 
 
 def test_habitat_draws_each_part_beside_the_paper(tmp_path: Path) -> None:
-    from eaog.deploy import bench
+    from eaog.deploy.bench import missions
     from eaog.deploy.report import PAPER_TABLE_2
 
     agents = ("right_arm", "left_arm", "base")
     summary = {"succeeded": 1, "expansion_s": 0.01, "search_s": 0.002, "right_arm_mp_s": 2.0,
                "left_arm_mp_s": 0.0, "base_mp_s": 0.5, "total_s": 2.5}
-    bench._plot_habitat(tmp_path / "habitat.png", summary, PAPER_TABLE_2, agents, runs=1)
+    missions._plot_habitat(tmp_path / "habitat.png", summary, PAPER_TABLE_2, agents, runs=1)
     assert _opens(tmp_path / "habitat.png") == (935, 462)
 
 
 def test_fuzz_draws_each_key_and_each_services_memory(tmp_path: Path) -> None:
-    from eaog.deploy import fuzz
+    from eaog.deploy.bench import fuzz
 
     rows = [fuzz.KeyResult("eaog/kb/query/req", "knowledge_base", "perception", payloads=100,
                            answerable=85, rejected_replies=85),
@@ -83,7 +83,7 @@ def test_fuzz_draws_each_key_and_each_services_memory(tmp_path: Path) -> None:
 
 
 def test_chaos_draws_each_missions_extra_time_by_kind(tmp_path: Path) -> None:
-    from eaog.deploy import chaos
+    from eaog.deploy.bench import chaos
 
     rows = [chaos.ChaosRow(i, "hanoi", kind, "kill recorder", False,
                            _row("kill", "recorder", 9.0 + i, success=i != 2), 8.0, 0,

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from eaog.deploy import chaos, faults
-from eaog.deploy.faults import FaultStep
+from eaog.deploy.bench import chaos, faults
+from eaog.deploy.bench.faults import FaultStep
 
 
 def test_faults_are_drawn_by_kind_in_turn_within_the_missions_span() -> None:

@@ -228,7 +228,7 @@ def test_bench_faults_covers_every_process_of_the_tasks_profile(
     """The processes a fault bench kills come from the profile, per task: Habitat's stack
     has its base planner and a process per device besides Hanoi's; a process the stack has
     not is refused, naming those it has."""
-    from eaog.deploy.faults import targets_of
+    from eaog.deploy.bench.faults import targets_of
 
     hanoi = targets_of("hanoi", {"disks": 3})
     habitat = targets_of("habitat", {})

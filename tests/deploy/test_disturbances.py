@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from eaog.deploy.bench.robustness import robustness
 from eaog.deploy.mission import StackError, run_hanoi, run_task
-from eaog.deploy.robustness import robustness
 from eaog.protocol.messages import Outcome
 from eaog.services.program import UsageError
 from eaog.services.robot.disturb import DisturbancePlan, Move, Slip

@@ -11,7 +11,7 @@ from typing import Any
 import msgspec
 import pytest
 
-from eaog.deploy import fuzz
+from eaog.deploy.bench import fuzz
 from eaog.protocol import codec, keys
 from eaog.protocol.keys import Rpc
 

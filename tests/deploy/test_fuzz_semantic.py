@@ -7,7 +7,7 @@ import json
 import random
 from pathlib import Path
 
-from eaog.deploy.fuzz_semantic import probes, task_world
+from eaog.deploy.bench.fuzz_semantic import probes, task_world
 from eaog.graphs.task import load_task
 from eaog.protocol import codec, keys
 
@@ -62,7 +62,7 @@ def test_well_formed_extremes_on_the_stack_break_nothing_and_a_mission_follows(
     """``eaog bench fuzz --semantic`` at a sample of its probes (60 a key): no traceback, no
     crash, no value the schema refuses taken in, the world and the KB in the room, and after
     a reset a mission succeeds on ground truth with every message recorded."""
-    from eaog.deploy.fuzz_semantic import semantic_stack
+    from eaog.deploy.bench.fuzz_semantic import semantic_stack
 
     assert semantic_stack(60, tmp_path, seed=3) == 0
     summary = json.loads((tmp_path / "fuzz-semantic.json").read_text())["summary"]

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from eaog.deploy import bench
-from eaog.deploy import peer_fd as fd
+from eaog.deploy.bench import task_planning
+from eaog.deploy.bench import peer_fd as fd
 from eaog.graphs.spec import Instantiator, load, resolve_graph
 from tests.services.test_task_planner import assert_legal_hanoi
 
@@ -39,8 +39,8 @@ def test_habitat_optimal_plan_is_valid_and_as_long_as_the_explanation_says() -> 
     assert optimal.counts == {"navigate": 4, "pick": 5, "place": 5, "sterilise": 2,
                               "incubate": 1}
     rules = fd.solve_habitat(1, 1, graph_rules=True, timeout_s=120)
-    ours = bench._eaog_habitat(1)
-    check = bench._check_habitat_plans(1, ours, {"fd_opt": optimal, "fd_rules": rules})
+    ours = task_planning._eaog_habitat(1)
+    check = task_planning._check_habitat_plans(1, ours, {"fd_opt": optimal, "fd_rules": rules})
     assert (ours["actions"], ours["cost"]) == (24, 23)
     assert check == {"eaog_noop_drives": 3, "eaog_real_actions": 21, "eaog_real_drives": 8,
                      "non_drive_actions": 13, "order_drives": 1, "graph_rules_drives": 3}
@@ -52,7 +52,7 @@ def test_habitat_optimal_plan_is_valid_and_as_long_as_the_explanation_says() -> 
 def test_habitat_validator_refuses_a_plan_the_graph_would_not_run() -> None:
     """The check has teeth: eaog's plan is valid, but not without a sterilisation cycle, and
     the two-armed optimum breaks the graph's rules."""
-    ours = bench._eaog_habitat(2)
+    ours = task_planning._eaog_habitat(2)
     problem = fd.habitat_problem(2, 2)
     plan, noops = fd.habitat_plan_from_graph(problem, ours["executed"])
     assert fd.validate_habitat_plan(problem, plan) == "" and noops == 3

@@ -11,8 +11,8 @@ Both packages are optional (the `bench` extra), so they are imported lazily and
 `is_available()` lets the bench report the peer as unavailable instead of crashing.
 Nothing else from the project is imported, so this file also runs on its own:
 
-    python deploy/peer_fd.py 3 4 5          # Hanoi, disks
-    python deploy/peer_fd.py habitat 1 2    # Habitat, samples = glassware = K
+    python deploy/bench/peer_fd.py 3 4 5       # Hanoi, disks
+    python deploy/bench/peer_fd.py habitat 1 2   # Habitat, samples = glassware = K
 
 (It is not named fast_downward.py: that name would shadow the `fast_downward` package that
 up-fast-downward imports, when run from this folder.)

@@ -30,7 +30,7 @@ from typing import Any, Final
 
 import msgspec
 
-from eaog.deploy import pictures
+from eaog.deploy.bench import pictures
 from eaog.graphs.task import load_task
 from eaog.protocol.messages import Outcome
 from eaog.services.pr2.scene import FIXTURES

@@ -19,8 +19,7 @@ from typing import Any
 
 import msgspec
 
-from eaog.deploy import pictures
-from eaog.deploy.bench import write_results
+from eaog.deploy.bench import pictures, write_results
 
 #: The grid's default: the range's corners and a walk through its middle.
 CORNERS: tuple[tuple[int, int], ...] = ((1, 1), (2, 1), (3, 2), (4, 3), (6, 1), (1, 6),

@@ -25,8 +25,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Final, Literal
 
-from eaog.deploy import pictures
-from eaog.deploy.bench import write_results
+from eaog.deploy.bench import pictures, write_results
 from eaog.deploy.children import Child
 from eaog.deploy.profile import ROUTER
 from eaog.services.recorder.recording import open_recording

@@ -29,7 +29,7 @@ from typing import Any, Final, TextIO, cast
 
 import msgspec
 
-from eaog.deploy import pictures
+from eaog.deploy.bench import pictures
 from eaog.protocol import codec, keys
 from eaog.protocol.keys import Rpc
 from eaog.protocol.messages import Rejected

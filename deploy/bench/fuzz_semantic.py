@@ -458,7 +458,7 @@ def semantic_stack(per_endpoint: int, out: Path, *, seed: int = 0, task: str = "
     no out-of-bounds value accepted, memory grew under 50 MB a service, the world stayed in
     the room, and the mission succeeded on ground truth with every message recorded."""
     from eaog.deploy.bench import write_results
-    from eaog.deploy.fuzz import (
+    from eaog.deploy.bench.fuzz import (
         _COUNTED,
         _rss_mb,
         caller_of,

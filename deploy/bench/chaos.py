@@ -22,9 +22,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Final
 
-from eaog.deploy import pictures
-from eaog.deploy.bench import write_results
-from eaog.deploy.faults import FaultStep, MissionFigures, mission, targets_of
+from eaog.deploy.bench import pictures, write_results
+from eaog.deploy.bench.faults import FaultStep, MissionFigures, mission, targets_of
 from eaog.deploy.profile import ROUTER
 from eaog.services.robot.disturb import DisturbancePlan, Slip, encode_plan
 
