@@ -73,8 +73,8 @@ from eaog.protocol.messages import (
     StatsRequest,
     TruthRequest,
 )
+from eaog.services.disturb import DisturbancePlan, encode_plan
 from eaog.services.persist import read_tally
-from eaog.services.robot.disturb import DisturbancePlan, encode_plan
 from eaog.services.tmp_interface import PlanAhead
 from eaog.services.transport import (
     INPROC,
@@ -168,7 +168,7 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     ``console``: also bring up the operator console on this loopback port (0: a free one;
     the profile's ``{console}`` variable; not with ``connect``); the run prints its URL.
 
-    ``disturb``: what the world does unplanned (``services/robot/disturb.py``), given to the
+    ``disturb``: what the world does unplanned (``services/disturb.py``), given to the
     robot and perception through the profile's ``{disturb}`` variable; its objects are
     checked against the task's scene first (ValueError, nothing started). Not with
     ``connect``. The report lists what was applied, and when.

@@ -606,7 +606,7 @@ class TruthRequest(msgspec.Struct, frozen=True, tag="truth_request"):
 
 
 class AppliedDisturbance(msgspec.Struct, frozen=True):
-    """A disturbance the simulator applied to the ground truth (``services/robot/disturb``):
+    """A disturbance the simulator applied to the ground truth (``services/disturb``):
     its kind, the object, when (``after look 3``, ``grasp 5``, ``at the start``) and what."""
 
     kind: str

@@ -25,7 +25,7 @@ from typing import Final
 from eaog.deploy.bench import pictures, write_results
 from eaog.deploy.bench.faults import FaultStep, MissionFigures, mission, targets_of
 from eaog.deploy.profile import ROUTER
-from eaog.services.robot.disturb import DisturbancePlan, Slip, encode_plan
+from eaog.services.disturb import DisturbancePlan, Slip, encode_plan
 
 #: The tasks missions take in turn: small enough that 30 missions fit a bench run.
 TASKS: Final = (("hanoi", {"disks": 4}), ("habitat", {"samples": 2, "glassware": 1}))

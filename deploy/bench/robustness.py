@@ -33,8 +33,7 @@ import msgspec
 from eaog.deploy.bench import pictures
 from eaog.graphs.task import load_task
 from eaog.protocol.messages import Outcome
-from eaog.services.pr2.scene import FIXTURES
-from eaog.services.robot.disturb import (
+from eaog.services.disturb import (
     Disturbance,
     DisturbancePlan,
     Misplaced,
@@ -42,6 +41,7 @@ from eaog.services.robot.disturb import (
     Noise,
     Slip,
 )
+from eaog.services.pr2.scene import FIXTURES
 
 KINDS: Final = ("move", "slip", "noise", "misplaced")
 #: What a level is, per kind (for the files' headers).

@@ -185,7 +185,7 @@ def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
         parser.error("--gui needs --in-process (the stack's robot has no display)")
     args.plan = None
     if args.disturb is not None:
-        from eaog.services.robot.disturb import load_plan
+        from eaog.services.disturb import load_plan
 
         if args.connect:
             parser.error("--disturb applies to a stack brought up for the run, or "

@@ -38,9 +38,7 @@ from eaog.protocol.messages import (
 from eaog.services.failure import Refused
 from eaog.services.motion_planner.planning import planner_factory, seed_ompl, simplify_path
 from eaog.services.pr2.footprint import BaseChecker
-from eaog.services.pr2.model import BASE_JOINTS
-
-AGENT = "base"
+from eaog.services.pr2.model import BASE_AGENT, BASE_JOINTS
 
 
 class BasePlannerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -74,7 +72,7 @@ class BasePlanner:
 
     def __init__(self, config: BasePlannerConfig | None = None) -> None:
         self.config = config or BasePlannerConfig()
-        self.agent = AGENT
+        self.agent = BASE_AGENT
         self.revision = -1
         self._world = BaseChecker(self.config.clearance_m)
 
@@ -123,12 +121,13 @@ class BasePlanner:
         if path is None:
             reason = FailureReason.TIMEOUT if "timeout" in why.lower() else FailureReason.NO_PATH
             return self._result(request, Outcome.INFEASIBLE, reason, why, planning_s)
-        return PlanResult(request_id=request.request_id, agent=AGENT, outcome=Outcome.SUCCEEDED,
+        return PlanResult(request_id=request.request_id, agent=BASE_AGENT,
+                          outcome=Outcome.SUCCEEDED,
                           trajectory=Trajectory(list(BASE_JOINTS), [list(q) for q in path]),
                           planning_s=planning_s, planner=self.config.planner)
 
     def _check(self, request: PlanRequest) -> tuple[tuple[float, ...], tuple[float, ...]]:
-        if request.agent != AGENT:
+        if request.agent != BASE_AGENT:
             raise Refused(FailureReason.INVALID_REQUEST, f"this planner drives the base, not "
                           f"{request.agent}")
         if not isinstance(request.goal, JointGoal):
@@ -210,7 +209,7 @@ class BasePlanner:
 
     def _result(self, request: PlanRequest, outcome: Outcome, reason: FailureReason,
                 detail: str, planning_s: float = 0.0) -> PlanResult:
-        return PlanResult(request_id=request.request_id, agent=AGENT, outcome=outcome,
+        return PlanResult(request_id=request.request_id, agent=BASE_AGENT, outcome=outcome,
                           reason=reason, planning_s=planning_s, planner=self.config.planner,
                           detail=detail)
 

@@ -24,24 +24,22 @@ import secrets
 import threading
 import time
 from collections.abc import Callable
-from typing import Final, Protocol
+from typing import Protocol
 
 import msgspec
 
 from eaog.protocol import keys
 from eaog.protocol.keys import CallPolicy
 from eaog.protocol.messages import KbQuery, KbSnapshot, PlanRequest, PlanResult
-from eaog.services.motion_planner.base import AGENT as BASE_AGENT
 from eaog.services.motion_planner.base import BasePlanner, BasePlannerConfig
 from eaog.services.motion_planner.service import MotionPlanner, MotionPlannerConfig
-from eaog.services.pr2.model import ARM_AGENTS
+from eaog.services.pr2.model import AGENTS, BASE_AGENT
 from eaog.services.program import Program
 from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
 
 log = logging.getLogger(__name__)
 
 #: The agents a motion planner process can plan for.
-AGENTS: Final = (*ARM_AGENTS, BASE_AGENT)
 
 
 class MotionPlannerNodeConfig(msgspec.Struct, frozen=True, kw_only=True,

@@ -36,7 +36,7 @@ from eaog.protocol.messages import (
     Stamp,
     Vec3,
 )
-from eaog.services.robot.sim import CameraFrame
+from eaog.services.pr2.camera import CameraFrame
 
 Points = npt.NDArray[np.float64]
 

@@ -9,7 +9,7 @@
 - Looks twice when the KB holds a sure detection outside its gate (``pending``): a second
   frame that agrees moves the belief (an object was moved), so the world model has it
   before the next hyper-arc is planned rather than after it.
-- Disturbances: ``--disturb FILE`` (the robot's plan, ``services/robot/disturb.py``) adds its
+- Disturbances: ``--disturb FILE`` (the robot's plan, ``services/disturb.py``) adds its
   ``noise`` to every detection; the other kinds are the robot's.
 - Liveliness: ``eaog/alive/perception``, once it knows the catalogue.
 
@@ -41,10 +41,10 @@ from eaog.protocol.messages import (
     Stamp,
     Vec3,
 )
+from eaog.services.disturb import NONE, NoiseSource, load_plan
 from eaog.services.perception.detector import Perception
+from eaog.services.pr2.camera import image_to_frame
 from eaog.services.program import Program
-from eaog.services.robot.disturb import NONE, NoiseSource, load_plan
-from eaog.services.robot.sim import image_to_frame
 from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
 
 SERVICE: Final = "perception"
@@ -125,7 +125,7 @@ def run(transport: TransportConfig, stop: threading.Event, start_timeout_s: floa
 
 def _arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--disturb", metavar="FILE", default=NONE,
-                        help="a disturbance plan (services/robot/disturb.py) whose noise is "
+                        help="a disturbance plan (services/disturb.py) whose noise is "
                         f"added to every detection, or '{NONE}'")
 
 

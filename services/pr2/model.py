@@ -22,6 +22,10 @@ import pybullet as p
 from eaog.services.pr2 import quiet
 
 ARM_AGENTS = ("right_arm", "left_arm")
+#: The holonomic base, an agent of its own (SE(2) drives).
+BASE_AGENT = "base"
+#: Every agent of the PR2: what its robot executes and a motion planner may plan for.
+AGENTS = (*ARM_AGENTS, BASE_AGENT)
 #: The base's pose as virtual joints: position on the floor (m) and heading (rad).
 BASE_JOINTS = ("base_x", "base_y", "base_yaw")
 _PREFIX = {"right_arm": "r", "left_arm": "l"}

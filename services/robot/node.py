@@ -10,7 +10,7 @@
   ``keys.CAMERA_IMAGE`` with every frame taken (its colour PNG as
   ``foxglove.CompressedImage``, the very bytes of the frame's ``rgb``, for viewing the
   recording).
-- Disturbances: with ``--disturb FILE`` (a ``DisturbancePlan``, ``services/robot/disturb.py``)
+- Disturbances: with ``--disturb FILE`` (a ``DisturbancePlan``, ``services/disturb.py``)
   the simulator moves, misplaces and lets slip what the plan says, checked against the
   scene before anything is served; the ground-truth answers list what was applied.
 - Liveliness: ``eaog/alive/robot``.
@@ -54,11 +54,13 @@ from eaog.protocol.messages import (
     Stamp,
     TruthRequest,
 )
+from eaog.services.disturb import NONE, DisturbancePlan, load_plan
 from eaog.services.persist import STATE_DIR_ENV, state_file
+from eaog.services.pr2.camera import frame_to_image
+from eaog.services.pr2.model import AGENTS
 from eaog.services.pr2.scene import PR2Task, rod_layout
 from eaog.services.program import Program
-from eaog.services.robot.disturb import NONE, DisturbancePlan, load_plan
-from eaog.services.robot.sim import AGENTS, RobotSim, frame_to_image, load_state, save_state
+from eaog.services.robot.sim import RobotSim, load_state, save_state
 from eaog.services.transport import Node, TransportConfig
 
 SERVICE: Final = "robot"
@@ -196,7 +198,7 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
                         "supervisor does)")
     parser.add_argument("--disturb", metavar="FILE", default=NONE,
                         help="a disturbance plan (TOML or JSON: objects moved, misplaced at "
-                        "the start, grasps that slip; see services/robot/disturb.py), or "
+                        "the start, grasps that slip; see services/disturb.py), or "
                         f"'{NONE}'")
 
 

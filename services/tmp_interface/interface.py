@@ -71,6 +71,7 @@ from eaog.services.failure import Refused
 from eaog.services.pr2.grasp import compose, grip_width, invert
 from eaog.services.pr2.model import (
     ARM_AGENTS,
+    BASE_AGENT,
     BASE_JOINTS,
     HOME,
     gap_for_gripper_angle,
@@ -83,7 +84,6 @@ from eaog.services.tmp_interface.reach import Reach
 from eaog.services.tmp_interface.skills import Skill
 from eaog.services.tmp_interface.skills.devices import DeviceSkill
 from eaog.services.tmp_interface.skills.navigate import (
-    BASE,
     NavigateSkill,
     seen_from,
     stands_in,
@@ -338,7 +338,7 @@ class TmpInterface:
                 return ActionResult(request.request_id, Outcome.FAILED, ack.reason, None,
                                     f"{step.label}: {ack.detail}", self._planning_s,
                                     self._attempts)
-            if step.agent == BASE and len(step.trajectory.points) > 1:
+            if step.agent == BASE_AGENT and len(step.trajectory.points) > 1:
                 self.navigations += 1
             self._advance(executed, step)
         if any(a.kind is ActionKind.TAKE for a in request.actions):
@@ -424,7 +424,7 @@ class TmpInterface:
         looked: list[str] = []
         seen: dict[str, bool] = {}  # object -> seen where the KB holds it (the last look)
         planning_s = 0.0
-        drives = BASE in self.planners
+        drives = BASE_AGENT in self.planners
 
         def saw(where: str) -> None:
             looked.append(where)
@@ -453,7 +453,7 @@ class TmpInterface:
                     break  # no base to move: checked on the last look at it
                 drive = ActionRequest(f"{request.request_id}/look{k}" + ".2" * again, -1,
                                       f"look at {area}",
-                                      [Action(ActionKind.NAVIGATE, BASE,
+                                      [Action(ActionKind.NAVIGATE, BASE_AGENT,
                                               {"to": area, "look_at": ",".join(look_at)})],
                                       graph_sha256=request.graph_sha256)
                 self.last_look = None
@@ -736,8 +736,8 @@ class TmpInterface:
         """What ``motion``'s planner is asked from ``state``, or the answer when there is
         nothing to ask (a gripper command in place, an agent without a planner)."""
         agent = motion.agent
-        start = list(state.base) if agent == BASE else list(state.arms[agent])
-        names = list(BASE_JOINTS) if agent == BASE else self.joint_names[agent]
+        start = list(state.base) if agent == BASE_AGENT else list(state.arms[agent])
+        names = list(BASE_JOINTS) if agent == BASE_AGENT else self.joint_names[agent]
         if np.allclose(start, motion.goal, atol=1e-9):  # a gripper command in place
             return PlanResult(plan_id, agent, Outcome.SUCCEEDED, attempts=0,
                               trajectory=Trajectory(names, [start, list(motion.goal)]))
@@ -747,7 +747,7 @@ class TmpInterface:
                               f"'motion_planner --agent {agent}' in the stack?)")
         joints, poses = state.overrides(agent)
         attached, carried, other_held = None, [], None
-        if agent == BASE:
+        if agent == BASE_AGENT:
             for arm, in_hand in state.held.items():
                 tool = self.reach.tool(arm, state.arms[arm], state.base)
                 base_t_obj = compose(invert(_base_pose(state.base)),
@@ -780,7 +780,7 @@ class TmpInterface:
     def _advance(self, state: PlanState, motion: Motion) -> None:
         """The world after ``motion`` and its gripper command."""
         agent = motion.agent
-        if agent == BASE:
+        if agent == BASE_AGENT:
             state.base = list(motion.goal)
             for arm, in_hand in state.held.items():
                 tool = self.reach.tool(arm, state.arms[arm], state.base)

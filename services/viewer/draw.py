@@ -56,8 +56,15 @@ from eaog.protocol.messages import (
     TextPrimitive,
     Vec3,
 )
-from eaog.services.pr2.model import ARM_AGENTS, BASE_JOINTS, Pr2, connect, pr2_urdf, share_dir
-from eaog.services.tmp_interface.skills.navigate import BASE
+from eaog.services.pr2.model import (
+    ARM_AGENTS,
+    BASE_AGENT,
+    BASE_JOINTS,
+    Pr2,
+    connect,
+    pr2_urdf,
+    share_dir,
+)
 
 WORLD = "world"
 GREY = FoxColor(0.75, 0.75, 0.78, 1.0)
@@ -332,7 +339,7 @@ def undrawable(request: PlanRequest, result: PlanResult) -> str | None:
     """Why a planning request and its answer cannot be drawn (an agent the robot has not, a
     configuration of the wrong length: what only a forged request holds), or None."""
     agent = request.agent
-    if agent == BASE:
+    if agent == BASE_AGENT:
         length = len(BASE_JOINTS)
     elif agent in ARM_AGENTS:
         length = 7
@@ -353,7 +360,7 @@ def motion_entity(stamp: Stamp, request: PlanRequest, result: PlanResult,
     Kinematics is left as it was."""
     agent = request.agent
     entity_id = f"motion/{agent}/{request.request_id.split('#', 1)[0]}"
-    if agent == BASE:
+    if agent == BASE_AGENT:
         path = [pt for pt in (result.trajectory.points if result.trajectory else [])]
         goal = request.goal.positions if hasattr(request.goal, "positions") else request.start
         points = [Vec3(q[0], q[1], 0.02) for q in path] or [Vec3(goal[0], goal[1], 0.02)]

@@ -1,4 +1,4 @@
-"""Missions under disturbances (``services/robot/disturb.py``), with the real simulator,
+"""Missions under disturbances (``services/disturb.py``), with the real simulator,
 perception, KB and planners composed in process: a disturbed mission ends right on ground
 truth or says it failed, never a success claimed on a wrong world."""
 
@@ -14,8 +14,8 @@ import pytest
 from eaog.deploy.bench.robustness import robustness
 from eaog.deploy.mission import StackError, run_hanoi, run_task
 from eaog.protocol.messages import Outcome
+from eaog.services.disturb import DisturbancePlan, Move, Slip
 from eaog.services.program import UsageError
-from eaog.services.robot.disturb import DisturbancePlan, Move, Slip
 from eaog.services.robot.node import PROGRAM as ROBOT
 from tests.conftest import REPO
 

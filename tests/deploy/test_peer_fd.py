@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from eaog.deploy.bench import task_planning
 from eaog.deploy.bench import peer_fd as fd
+from eaog.deploy.bench import task_planning
 from eaog.graphs.spec import Instantiator, load, resolve_graph
 from tests.services.test_task_planner import assert_legal_hanoi
 

@@ -25,12 +25,11 @@ from collections.abc import Callable, Sequence
 from eaog.graphs.scene import Area, Scene
 from eaog.protocol.messages import Action, ActionKind, Fact, FailureReason, ObjectState
 from eaog.services.failure import Refused
-from eaog.services.pr2.model import ARM_AGENTS, HOME
+from eaog.services.pr2.model import ARM_AGENTS, BASE_AGENT, HOME
 from eaog.services.tmp_interface.reach import Reach
 from eaog.services.tmp_interface.skills import Candidate
 from eaog.services.tmp_interface.state import CARRY_CLEARANCE_M, Motion, PlanState, Step
 
-BASE = "base"
 #: Where each arm reaches best, in the base's frame (m): ahead of the base, on its side.
 SWEET_SPOT = {"right_arm": (0.60, -0.15), "left_arm": (0.60, 0.15)}
 #: Where the head camera sees best (``look_at``), in the base's frame (m): ahead, centred,
@@ -70,7 +69,7 @@ class NavigateSkill:
 
     def candidates(self, action: Action, state: PlanState, after: Sequence[Action]
                    ) -> Sequence[Candidate]:
-        if action.agent != BASE:
+        if action.agent != BASE_AGENT:
             raise Refused(FailureReason.INVALID_REQUEST, f"{action.agent} is not the base")
         to = action.params["to"]
         area = self.scene.areas.get(to)
@@ -110,7 +109,7 @@ class NavigateSkill:
                 return []
             goal = [pose[0], pose[1], yaw + math.remainder(pose[2] - yaw, 2 * math.pi)]
             return [*self._stow(trial),
-                    Motion(BASE, goal, f"drive to {to} at ({pose[0]:.2f}, {pose[1]:.2f})",
+                    Motion(BASE_AGENT, goal, f"drive to {to} at ({pose[0]:.2f}, {pose[1]:.2f})",
                            transit=True)]
         return steps
 

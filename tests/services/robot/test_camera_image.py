@@ -14,14 +14,9 @@ from PIL import Image
 
 from eaog.protocol import codec
 from eaog.protocol.messages import CameraImage, Stamp
+from eaog.services.pr2.camera import DEPTH_UNIT_M, CameraFrame, frame_to_image, image_to_frame
 from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
-from eaog.services.robot.sim import (
-    DEPTH_UNIT_M,
-    CameraFrame,
-    RobotSim,
-    frame_to_image,
-    image_to_frame,
-)
+from eaog.services.robot.sim import RobotSim
 
 
 @pytest.fixture(scope="module")

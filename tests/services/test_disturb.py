@@ -7,8 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
-from eaog.services.robot.disturb import (
+from eaog.services.disturb import (
     DisturbancePlan,
     Disturber,
     Misplaced,
@@ -17,6 +16,7 @@ from eaog.services.robot.disturb import (
     load_plan,
     parse_plan,
 )
+from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
 from eaog.services.robot.sim import RobotSim
 
 LAYOUT = HanoiLayout(3)
