@@ -21,6 +21,7 @@ from typing import Final
 import msgspec
 
 from eaog.protocol.messages import AgentKind
+from eaog.services.transport.config import DEFAULT_ENDPOINT
 
 ROUTER: Final = "router"
 SUPERVISOR: Final = "supervisor"
@@ -68,7 +69,7 @@ class RouterSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
     """The Zenoh router (``python -m eaog.services.transport.router``), or with ``external``
     one this supervisor neither starts nor stops (it runs on another host)."""
 
-    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    listen: tuple[str, ...] = (DEFAULT_ENDPOINT,)
     #: The endpoint clients use (``{connect}``); default the first ``listen`` endpoint. Must
     #: be set when the router listens on a wildcard address such as ``0.0.0.0``, and with
     #: ``external``.

@@ -10,6 +10,7 @@ import time
 from typing import Any
 
 from eaog.deploy.cli.args import verb
+from eaog.services.transport.config import DEFAULT_ENDPOINT
 
 #: Longest a reset may take: every service stopped and started again.
 _RESET_LIMIT_S = 180.0
@@ -18,7 +19,7 @@ _RESET_LIMIT_S = 180.0
 def add_parser(verbs: Any) -> None:
     reset = verb(verbs, "reset", "put a running stack (`eaog up`) back at its task's start, "
                  "for the next mission: every service but the recorder starts over")
-    reset.add_argument("--connect", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
+    reset.add_argument("--connect", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
                        help="the stack's router (its supervisor runs on this host)")
     reset.set_defaults(func=lambda args: run(reset, args))
 

@@ -30,16 +30,18 @@ from eaog.services.transport.access import (
 
 Mode = Literal["client", "peer", "router"]
 
+#: The router's endpoint when nothing says otherwise (zenoh's port, on loopback only).
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 #: Where each mode listens / connects when the config says nothing: loopback only.
 _DEFAULT_LISTEN: dict[str, tuple[str, ...]] = {
-    "router": ("tcp/127.0.0.1:7447",),
+    "router": (DEFAULT_ENDPOINT,),
     "peer": ("tcp/127.0.0.1:0",),
     "client": (),
 }
 _DEFAULT_CONNECT: dict[str, tuple[str, ...]] = {
     "router": (),
     "peer": (),
-    "client": ("tcp/127.0.0.1:7447",),
+    "client": (DEFAULT_ENDPOINT,),
 }
 
 
@@ -48,9 +50,9 @@ class TransportConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
 
     #: Services are clients of one router; the router is a Python session in router mode.
     mode: Mode = "client"
-    #: Endpoints to connect to. ``None``: a client connects to ``tcp/127.0.0.1:7447``.
+    #: Endpoints to connect to. ``None``: a client connects to ``DEFAULT_ENDPOINT``.
     connect: tuple[str, ...] | None = None
-    #: Endpoints to listen on. ``None``: a router listens on ``tcp/127.0.0.1:7447``, a peer on
+    #: Endpoints to listen on. ``None``: a router listens on ``DEFAULT_ENDPOINT``, a peer on
     #: an ephemeral loopback port, a client nowhere. Never ``0.0.0.0`` unless written here.
     listen: tuple[str, ...] | None = None
     #: Lease announced to the other end (both ends use it). 20 s rather than zenoh's 10 s: a
@@ -245,7 +247,7 @@ def add_transport_arguments(parser: argparse.ArgumentParser) -> None:
     """The transport flags every client process takes, in one place: ``--config FILE`` (TOML
     of TransportConfig fields) layered under ``--connect ENDPOINT`` (repeatable)."""
     parser.add_argument("--connect", action="append", metavar="ENDPOINT",
-                        help="router endpoint, repeatable (default tcp/127.0.0.1:7447)")
+                        help=f"router endpoint, repeatable (default {DEFAULT_ENDPOINT})")
     parser.add_argument("--config", type=Path, metavar="FILE",
                         help="TOML file of TransportConfig fields")
     parser.add_argument("--credentials", type=Path, metavar="FILE",

@@ -25,6 +25,7 @@ import zenoh
 from eaog.protocol import keys
 from eaog.services.transport import heartbeat
 from eaog.services.transport.config import (
+    DEFAULT_ENDPOINT,
     TransportConfig,
     is_loopback_endpoint,
     to_zenoh,
@@ -74,7 +75,7 @@ def parse_args(argv: Sequence[str] | None = None) -> TransportConfig:
     parser = argparse.ArgumentParser(prog="eaog service router",
                                      description=__doc__.splitlines()[0] if __doc__ else None)
     parser.add_argument("--listen", action="append", metavar="ENDPOINT",
-                        help="endpoint to listen on, repeatable (default tcp/127.0.0.1:7447)")
+                        help=f"endpoint to listen on, repeatable (default {DEFAULT_ENDPOINT})")
     parser.add_argument("--config", type=Path, metavar="FILE",
                         help="TOML file of TransportConfig fields")
     parser.add_argument("--lease-ms", type=int, help="lease announced to clients")
