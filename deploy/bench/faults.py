@@ -28,6 +28,7 @@ from typing import Final, Literal
 from eaog.deploy.bench import pictures, write_results
 from eaog.deploy.children import Child
 from eaog.deploy.profile import ROUTER
+from eaog.protocol import keys
 from eaog.services.recorder.recording import open_recording
 
 
@@ -95,6 +96,10 @@ class MissionFigures:
     hangs_s: list[float] = field(default_factory=list)
 
 
+#: The answers of requests that act on the world: one answered twice differently was run twice.
+_COMMANDED: Final = (keys.EXECUTE.replies, keys.ACTION.replies)
+
+
 def _recorded_figures(record: Path) -> tuple[int, int, int]:
     """(request ids answered differently twice, extra copies of requests, messages missing
     from their publishers' sequences)."""
@@ -105,15 +110,16 @@ def _recorded_figures(record: Path) -> tuple[int, int, int]:
     except (OSError, ValueError):
         return 0, 0, 0
     for message in recording.messages():
-        if not message.key.endswith(("/req", "/rep")):
+        channel = keys.channel_of(message.key)
+        if channel is None or channel.pattern is keys.Pattern.PUBSUB:
             continue
         try:
             request_id = json.loads(message.payload).get("request_id", "")
         except (ValueError, AttributeError):
             continue
-        if message.key.endswith("/req"):
+        if channel.pattern is keys.Pattern.REQUEST:
             requests[(message.key, request_id)] = requests.get((message.key, request_id), 0) + 1
-        elif message.key.endswith(("/execute/rep", "eaog/tmpi/action/rep")):
+        elif channel in _COMMANDED:
             answers.setdefault((message.key, request_id), set()).add(message.payload)
     differing = sum(1 for payloads in answers.values() if len(payloads) > 1)
     gaps = sum(gap.missing for gap in recording.gaps())
