@@ -62,15 +62,13 @@ class MessageAccount(msgspec.Struct):
     differing: dict[str, list[int]] = {}
 
 
-class HanoiRun(msgspec.Struct):
-    """The report of ``eaog run hanoi``."""
+class RunReport(msgspec.Struct, kw_only=True):
+    """What the report of every ``eaog run`` holds, whatever the task."""
 
     success: bool
     final_state_ok: bool
-    disks: int
     seed: int
     depth: int
-    optimal_depth: int
     actions_executed: int
     handovers: int
     task_planning_s: float
@@ -78,14 +76,12 @@ class HanoiRun(msgspec.Struct):
     search_s: float
     wall_s: float  # the whole run: start-up (and, on the stack, bringing it up and down)
     agents: dict[str, AgentMetrics]
-    perception_detections: int  # every detection of a disk or a rod, matched to ground truth
+    perception_detections: int  # every detection matched to ground truth
     perception_error_mm: float  # mean over every detection
     perception_error_median_mm: float
     perception_error_max_mm: float
     perception_rejected: int  # detections the KB's gate refused
     perception_accepted_max_mm: float  # worst error that entered the world model
-    final_stacks: dict[str, list[int]]
-    moves: list[dict[str, object]]
     expansions: list[dict[str, object]]
     alternatives: list[dict[str, object]]
     paper: dict[str, float] | None = None
@@ -113,6 +109,15 @@ class HanoiRun(msgspec.Struct):
     #: Why a run that did not succeed on ground truth did not (``FAILURE_KINDS``; None: it
     #: succeeded).
     failure: str | None = None
+
+
+class HanoiRun(RunReport, kw_only=True):
+    """The report of ``eaog run hanoi``."""
+
+    disks: int
+    optimal_depth: int
+    final_stacks: dict[str, list[int]]
+    moves: list[dict[str, object]]
 
 
 #: Why a run failed: its ``input`` was refused (unknown task, unapproved or broken files,
@@ -166,6 +171,28 @@ def _decided(report: MissionReport | None) -> dict[str, Any]:
             "mission_s": report.wall_s}
 
 
+def _common(report: MissionReport | None, seed: int, wall_s: float,
+            agents: dict[str, AgentMetrics], handovers: int, perception: PerceptionMetrics,
+            message: str, mode: str, messages: MessageAccount | None,
+            services: list[ServiceProcess] | None, recording: str | None) -> dict[str, Any]:
+    """The fields of ``RunReport`` every run's report fills alike."""
+    return {
+        "success": report is not None and report.success, "seed": seed,
+        "depth": report.depth if report else 0,
+        "actions_executed": report.actions_executed if report else 0, "handovers": handovers,
+        "task_planning_s": report.task_planning_s if report else 0.0,
+        "expansion_s": report.expansion_s if report else 0.0,
+        "search_s": report.search_s if report else 0.0, "wall_s": wall_s, "agents": agents,
+        "perception_detections": perception.detections,
+        "perception_error_mm": perception.error_mean_mm,
+        "perception_error_median_mm": perception.error_median_mm,
+        "perception_error_max_mm": perception.error_max_mm,
+        "perception_rejected": perception.rejected,
+        "perception_accepted_max_mm": perception.accepted_max_mm,
+        **_decided(report), "message": message, "mode": mode, "messages": messages,
+        "services": services or [], "recording": recording}
+
+
 def hanoi_run(report: MissionReport | None, disks: int, seed: int, wall_s: float,
               final_stacks: dict[str, list[int]], agents: dict[str, AgentMetrics],
               handovers: int, perception: PerceptionMetrics, message: str, *,
@@ -177,82 +204,27 @@ def hanoi_run(report: MissionReport | None, disks: int, seed: int, wall_s: float
     domain = DOMAINS["hanoi"]
     target = {"A": [], "B": [], "C": list(range(disks, 0, -1))}
     return HanoiRun(
-        success=report is not None and report.success, final_state_ok=final_stacks == target,
-        disks=disks, seed=seed, depth=report.depth if report else 0,
-        optimal_depth=domain.optimal_depth({"disks": disks}),
-        actions_executed=report.actions_executed if report else 0, handovers=handovers,
-        task_planning_s=report.task_planning_s if report else 0.0,
-        expansion_s=report.expansion_s if report else 0.0,
-        search_s=report.search_s if report else 0.0, wall_s=wall_s, agents=agents,
-        perception_detections=perception.detections,
-        perception_error_mm=perception.error_mean_mm,
-        perception_error_median_mm=perception.error_median_mm,
-        perception_error_max_mm=perception.error_max_mm,
-        perception_rejected=perception.rejected,
-        perception_accepted_max_mm=perception.accepted_max_mm, final_stacks=final_stacks,
+        **_common(report, seed, wall_s, agents, handovers, perception, message, mode,
+                  messages, services, recording),
+        final_state_ok=final_stacks == target, disks=disks,
+        optimal_depth=domain.optimal_depth({"disks": disks}), final_stacks=final_stacks,
         moves=[domain.summarise(s.binding, s.agents) for s in report.stages] if report else [],
-        **_decided(report),
-        paper=PAPER_TABLE_1.get(disks), message=message,
-        mode=mode, messages=messages, services=services or [], recording=recording)
+        paper=PAPER_TABLE_1.get(disks))
 
 
-class TaskRun(msgspec.Struct):
+class TaskRun(RunReport, kw_only=True):
     """The report of ``eaog run TASK`` for a task other than Hanoi."""
 
     task: str
     params: dict[str, int]
-    success: bool
-    final_state_ok: bool
     checks: list[GoalCheck]
-    seed: int
-    depth: int
-    actions_executed: int
     navigations: int
     device_cycles: int
-    handovers: int
-    task_planning_s: float
-    expansion_s: float
-    search_s: float
-    wall_s: float
-    agents: dict[str, AgentMetrics]
-    perception_detections: int
-    perception_error_mm: float
-    perception_error_median_mm: float
-    perception_error_max_mm: float
-    perception_rejected: int
-    perception_accepted_max_mm: float
-    expansions: list[dict[str, object]]
-    alternatives: list[dict[str, object]]
     #: Expansion, Graph Net Search and every agent's motion planning (s): what the paper's
     #: Table 2 adds up to 505 s.
     planning_total_s: float = 0.0
     #: That total per executed action (s).
     planning_per_action_s: float = 0.0
-    paper: dict[str, float] | None = None
-    message: str = ""
-    mode: str = "in-process"
-    mission_s: float = 0.0
-    messages: MessageAccount | None = None
-    services: list[ServiceProcess] = []
-    recording: str | None = None
-    approval: str = ""  # who approved the graph run and its scene, or why it ran unapproved
-    graph_sha256: str = ""
-    scene: str = ""  # the scene file run by, and its SHA-256
-    scene_sha256: str = ""
-    budgets: Budgets | None = None  # the limits the mission ran under
-    stopped: SafeStop | None = None  # why and how it stopped before its goal
-    decisions: list[DecisionTaken] = []  # the operator's (operator mode)
-    #: The Task Planner's look at the goal once the graph reached it (its success needs it).
-    verification: GoalVerification | None = None
-    #: The disturbance plan run with (one line per disturbance) and what the simulator
-    #: applied, when (``eaog run --disturb``).
-    disturbance_plan: list[str] = []
-    disturbances: list[AppliedDisturbance] = []
-    relocated: int = 0  # objects the KB moved past its gate (two agreeing sure frames)
-    looks: int = 0  # camera frames perception looked at (what ``move`` counts as looks)
-    #: Why a run that did not succeed on ground truth did not (``FAILURE_KINDS``; None: it
-    #: succeeded).
-    failure: str | None = None
 
 
 def task_run(task: str, params: dict[str, int], report: MissionReport | None, seed: int,
@@ -262,25 +234,14 @@ def task_run(task: str, params: dict[str, int], report: MissionReport | None, se
              services: list[ServiceProcess] | None = None,
              recording: str | None = None) -> TaskRun:
     """The report of a task's run; ``counts``: navigations, device_cycles, handovers."""
-    expansion_s = report.expansion_s if report else 0.0
-    search_s = report.search_s if report else 0.0
-    actions = report.actions_executed if report else 0
-    total = expansion_s + search_s + sum(a.mp_time_s for a in agents.values())
+    common = _common(report, seed, wall_s, agents, counts.get("handovers", 0), perception,
+                     message, mode, messages, services, recording)
+    actions = common["actions_executed"]
+    total = (common["expansion_s"] + common["search_s"]
+             + sum(a.mp_time_s for a in agents.values()))
     return TaskRun(
-        task=task, params=params, success=report is not None and report.success,
-        final_state_ok=bool(checks) and all(c.ok for c in checks), checks=checks, seed=seed,
-        depth=report.depth if report else 0, actions_executed=actions,
+        **common, task=task, params=params,
+        final_state_ok=bool(checks) and all(c.ok for c in checks), checks=checks,
         navigations=counts.get("navigations", 0), device_cycles=counts.get("device_cycles", 0),
-        handovers=counts.get("handovers", 0),
-        task_planning_s=report.task_planning_s if report else 0.0, expansion_s=expansion_s,
-        search_s=search_s, wall_s=wall_s, agents=agents,
-        perception_detections=perception.detections,
-        perception_error_mm=perception.error_mean_mm,
-        perception_error_median_mm=perception.error_median_mm,
-        perception_error_max_mm=perception.error_max_mm,
-        perception_rejected=perception.rejected,
-        perception_accepted_max_mm=perception.accepted_max_mm,
-        **_decided(report),
         planning_total_s=total, planning_per_action_s=total / actions if actions else 0.0,
-        paper=PAPER_TABLE_2 if task == "habitat" else None, message=message,
-        mode=mode, messages=messages, services=services or [], recording=recording)
+        paper=PAPER_TABLE_2 if task == "habitat" else None)
