@@ -4,9 +4,9 @@ Every change bumps the revision; a change that names an ``expected_revision`` is
 if the KB is still there (compare-and-set), so two writers cannot silently overwrite each
 other. Updates are idempotent per request id: a retried update gets its first answer.
 
-Serves (over Zenoh, from the next issue on): ``eaog/kb/query/req`` -> ``eaog/kb/query/rep``
-and ``eaog/kb/update/req`` -> ``eaog/kb/update/rep``; publishes ``eaog/kb/snapshot`` on every
-revision; subscribes to ``eaog/perception/detections``.
+No transport here: ``node.py`` serves it (``keys.KB_QUERY``, ``keys.KB_UPDATE`` and
+``keys.KB_DETECT``, perception's detections through the gate) and publishes
+``keys.KB_SNAPSHOT`` at every revision.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
-"""The Hanoi scene: a table, three rods in a triangle and ring-shaped disks, described as
-``ObjectState``s (so the KB can hold it and every mirror can rebuild it) and built as
-pybullet bodies.
+"""Scene objects as pybullet bodies (``build_body``: boxes, cylinders, rings), from the
+``ObjectState``s a scene file describes (so the KB can hold them and every mirror rebuild
+them), and the Hanoi layout: a table, three rods in a triangle and ring-shaped disks.
 
 Rod A stands on the right arm's side, rod C on the left arm's side and rod B at the back of
 the triangle, between them. The sizes come from measuring the PR2's gripper on this model:

@@ -152,7 +152,7 @@ def _distance_to_shape(point: Sequence[float], shape: Shape) -> float:
 
 
 class RobotSim:
-    """The PR2 and the Hanoi scene in one physics client that belongs to this object."""
+    """The PR2 and a task's scene in one physics client that belongs to this object."""
 
     def __init__(self, layout: HanoiLayout | None, objects: Sequence[ObjectState],
                  gui: bool = False, obstacles: Sequence[ObjectState] = (),
