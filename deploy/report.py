@@ -10,6 +10,7 @@ import msgspec
 
 from eaog.deploy.metrics import AgentMetrics, PerceptionMetrics
 from eaog.graphs.domains import DOMAINS
+from eaog.graphs.domains.hanoi import TARGET, tower_on
 from eaog.protocol.messages import (
     AppliedDisturbance,
     Budgets,
@@ -202,7 +203,7 @@ def hanoi_run(report: MissionReport | None, disks: int, seed: int, wall_s: float
     """The report of a Hanoi run from the Task Planner's report (None: the mission gave no
     report) and the figures measured beside it, in one process or on the stack."""
     domain = DOMAINS["hanoi"]
-    target = {"A": [], "B": [], "C": list(range(disks, 0, -1))}
+    target = tower_on(TARGET, disks)
     return HanoiRun(
         **_common(report, seed, wall_s, agents, handovers, perception, message, mode,
                   messages, services, recording),

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import pybullet as p
 
+from eaog.graphs.domains.hanoi import START, tower_on
 from eaog.graphs.task import TaskChoice
 from eaog.protocol.messages import (
     AgentKind,
@@ -188,7 +189,7 @@ def hanoi_objects(layout: HanoiLayout,
     scene file does not start in. The services read ``graphs/hanoi.scene.toml``; a test
     checks that the two agree on the start."""
     if stacks is None:
-        stacks = {"A": list(range(layout.disks, 0, -1)), "B": [], "C": []}
+        stacks = tower_on(START, layout.disks)
     objects = [ObjectState(
         object_id="table", category="table",
         pose=_pose((*layout.table_center, layout.table_top - layout.table_thickness / 2)),

@@ -34,9 +34,15 @@ class Move:
         return (self.disk, self.src, self.dst)
 
 
+def tower_on(rod: str, disks: int) -> dict[str, list[int]]:
+    """Every rod's disks, bottom to top, with the whole tower on ``rod``: the start
+    (``START``) and the goal (``TARGET``) of the task, in one place."""
+    return {r: list(range(disks, 0, -1)) if r == rod else [] for r in RODS}
+
+
 def initial(params: Mapping[str, int]) -> Configuration:
-    disks = params["disks"]
-    return (tuple(range(disks, 0, -1)), (), ())
+    a, b, c = (tuple(stack) for stack in tower_on(START, params["disks"]).values())
+    return (a, b, c)
 
 
 def goal_reached(state: Configuration) -> bool:
