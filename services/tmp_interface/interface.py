@@ -25,7 +25,6 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from itertools import pairwise
 from typing import Protocol
@@ -80,6 +79,7 @@ from eaog.services.pr2.model import (
 from eaog.services.pr2.scene import HanoiLayout, pose_from
 from eaog.services.tmp_interface import PlanAhead
 from eaog.services.tmp_interface.journal import ActionJournal
+from eaog.services.tmp_interface.plan_ahead import MotionPlanning, SentAhead, question_of
 from eaog.services.tmp_interface.reach import Reach
 from eaog.services.tmp_interface.skills import Skill
 from eaog.services.tmp_interface.skills.devices import DeviceSkill
@@ -97,10 +97,6 @@ _log = logging.getLogger("eaog.tmp_interface")
 #: Facts about where movable objects are: rewritten from the executed world after each
 #: hyper-arc (the devices' own facts, such as ``sterilised``, are theirs to write).
 PLACEMENT_PREDICATES = frozenset({"on", "in", "holding"})
-
-
-class MotionPlanning(Protocol):
-    def plan(self, request: PlanRequest) -> PlanResult: ...
 
 
 class Robot(Protocol):
@@ -212,7 +208,7 @@ class TmpInterface:
                        DeviceSkill(scene)]
         self.skills = skills
         self._objects = objects
-        self._ahead = _PlanAhead(self.planners) if self.config.plan_ahead != "off" else None
+        self._ahead = SentAhead(self.planners) if self.config.plan_ahead != "off" else None
         #: The next hyper-arcs grounded while this one executes: the thread, what stops it,
         #: the requests not yet asked and the world they were grounded in.
         self._next: tuple[threading.Thread, threading.Event, list[NextRequest],
@@ -774,7 +770,7 @@ class TmpInterface:
         # of a hyper-arc planned ahead in a world that did not come) is another question:
         # its id must differ, or the planner's reply cache, which goes by id, would answer
         # it with the first question's path.
-        question = hashlib.sha256(_key(request))
+        question = hashlib.sha256(question_of(request))
         return msgspec.structs.replace(request, request_id=f"{plan_id}#{question.hexdigest()[:16]}")
 
     def _advance(self, state: PlanState, motion: Motion) -> None:
@@ -858,71 +854,6 @@ class TmpInterface:
         self._world = world.copy()
         if look:
             self._look()
-
-
-class _PlanAhead:
-    """Motion plan requests sent before they are decided on, one thread per agent (each
-    agent's planner answers one request at a time, in the order sent), and their answers
-    handed out to the identical request when deciding reaches it."""
-
-    def __init__(self, planners: Mapping[str, MotionPlanning]) -> None:
-        self._planners = planners
-        self._pools = {agent: ThreadPoolExecutor(1, thread_name_prefix=f"ahead-{agent}")
-                       for agent in planners}
-        #: By question (``_key``): the hyper-arc request it was sent for, and its answer.
-        self._sent: dict[bytes, tuple[str, Future[PlanResult]]] = {}
-        self.sent = 0  # requests sent ahead...
-        self.used = 0  # ...and those whose answer was used
-
-    def send(self, request: PlanRequest) -> None:
-        key = _key(request)
-        if key not in self._sent:
-            self._sent[key] = (_hyperarc_of(request.request_id), self._pools[
-                request.agent].submit(self._planners[request.agent].plan, request))
-            self.sent += 1
-
-    def plan(self, request: PlanRequest) -> PlanResult:
-        """The answer to ``request``: the one sent ahead if it was, else asked now (after
-        what is sent ahead to that agent, which its planner is busy with anyway)."""
-        sent = self._sent.pop(_key(request), None)
-        if sent is not None:
-            self.used += 1
-            return sent[1].result()
-        return self._pools[request.agent].submit(self._planners[request.agent].plan,
-                                                 request).result()
-
-    def settle(self, request_id: str) -> None:
-        """Wait out what was sent ahead for hyper-arc ``request_id`` and not used (a failed
-        first choice's later motions), so that none of it is still planning during the
-        next; what was sent for the requests named after it stays."""
-        mine = [key for key, (owner, _) in self._sent.items() if owner == request_id]
-        wait([self._sent[key][1] for key in mine])  # an unused answer is no one's business
-        for key in mine:
-            del self._sent[key]
-
-    def drop(self) -> None:
-        """Forget all that was sent ahead: what has not started is never asked; what has
-        runs out in its planner (the answer is thrown away)."""
-        for _, future in self._sent.values():
-            future.cancel()
-        self._sent.clear()
-
-    def close(self) -> None:
-        for pool in self._pools.values():
-            pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _key(request: PlanRequest) -> bytes:
-    """What makes two plan requests the same question: all but the KB revision they name,
-    which only says how recent a mirror the planner must have (every pose and joint the
-    motion depends on is in the request)."""
-    return msgspec.json.encode(msgspec.structs.replace(request, kb_revision=0))
-
-
-def _hyperarc_of(plan_id: str) -> str:
-    """The hyper-arc request a plan request's id belongs to (``_plan_id``, then ``#`` and
-    what the question is)."""
-    return plan_id.split("/", 1)[0]
 
 
 def _plan_id(request_id: str, branch: str, index: int, candidate: int, motion: int) -> str:
