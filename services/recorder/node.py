@@ -113,6 +113,7 @@ class RecorderNode:
         #: Messages recorded from the stack's outboxes: sent while this recorder's
         #: predecessor was down (or lost in its last chunk), their publisher gone since.
         self.from_outboxes = 0
+        self._outboxes = outboxes
         if earlier and outboxes is not None:
             self._record_outboxes(outboxes, latest - _OUTBOX_MARGIN_NS)
         self._late = 0
@@ -149,15 +150,20 @@ class RecorderNode:
 
     def _record_outboxes(self, folder: Path, since_ns: int) -> None:
         """What the stack's processes wrote in their outboxes since ``since_ns`` and the
-        recording lacks; before the live subscription, whose recovery brings the rest."""
+        recording lacks (at the start, before the live subscription whose recovery brings
+        the rest; or when a count comes up short)."""
+        found = 0
         for sent in read_outboxes(folder, since_ns):
-            if self._remember(identity(sent.key, sent.timestamp_ns, sent.payload)):
-                self.recorder.record(sent.key, sent.payload, time.time_ns(), sent.timestamp_ns,
-                                     (sent.publisher, sent.sequence))
+            with self._cond:
+                if not self._remember(identity(sent.key, sent.timestamp_ns, sent.payload)):
+                    continue
                 self.from_outboxes += 1
-        if self.from_outboxes:
-            print(f"eaog recorder: {self.from_outboxes} messages the recording lacked "
-                  f"recorded from the outboxes in {folder}", flush=True)
+            self.recorder.record(sent.key, sent.payload, time.time_ns(), sent.timestamp_ns,
+                                 (sent.publisher, sent.sequence))
+            found += 1
+        if found:
+            print(f"eaog recorder: {found} messages the recording lacked recorded from the "
+                  f"outboxes in {folder}", flush=True)
 
     def _remember(self, seen: Identity) -> bool:
         """Note ``seen``; False when it was noted already. Under ``_cond`` (or at start)."""
@@ -191,7 +197,11 @@ class RecorderNode:
         """``sent`` counts the recorder's earlier replies (this one is not recorded yet)."""
         own = self._node.sent_total()
         wait_s = min(max(request.wait_s, 0.0), _STATS_WAIT_MAX_S)
-        self.wait_recorded(request.expect_recorded + own, wait_s)
+        if not self.wait_recorded(request.expect_recorded + own, wait_s) and \
+                self._outboxes is not None:
+            # Short of what was sent: a process killed between counting a message and
+            # putting it on the wire wrote it in its outbox first.
+            self._record_outboxes(self._outboxes, 0)
         return NodeStats(request_id=request.request_id, service=self.service,
                          pid=os.getpid(), sent=own, received=0,
                          recorded=self.recorded(), detail=self._path,

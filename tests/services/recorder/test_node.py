@@ -294,3 +294,27 @@ def test_a_restarted_recorder_takes_from_the_outboxes_what_a_dead_publisher_sent
     assert sorted(payloads, key=lambda s: s.actions_executed) == statuses
     assert sorted(msg.sequence for msg in whole.messages()) == list(range(20))
     assert whole.gaps() == [] and len({msg.publisher for msg in whole.messages()}) == 1
+
+
+def test_a_count_that_comes_up_short_is_made_up_from_the_outboxes(
+        router: RouterProcess, tmp_path: Path) -> None:
+    """A process killed between counting a message and putting it on the wire wrote it in
+    its outbox first: when the stats fence finds the recording short of what was sent, the
+    recorder takes it from there, with its publisher's number."""
+    from eaog.services.transport.outbox import Outbox, Sent
+
+    state = tmp_path / "state"
+    state.mkdir()
+    status = m.PlannerStatus(m.Stamp(7), "hanoi", 1, 0, actions_executed=7)
+    ghost = Outbox(state, "task_planner")
+    ghost.write(Sent(keys.PLANNER_STATUS.key(), 1_000, "dead/5", 0, None, codec.encode(status)))
+    ghost.close()
+    with RecorderNode(tmp_path / "run.mcap", client_config(router.endpoint),
+                      outboxes=state) as recorder:
+        stats = recorder._stats(m.StatsRequest("fence", expect_recorded=1, wait_s=0.2))
+        assert stats.recorded == 1 and recorder.from_outboxes == 1
+        again = recorder._stats(m.StatsRequest("fence-2", expect_recorded=1, wait_s=0.2))
+        assert again.recorded == 1  # each message once
+    (message,) = open_recording(tmp_path / "run.mcap").messages()
+    assert (message.publisher, message.sequence) == ("dead/5", 0)
+    assert codec.decode(message.payload, m.PlannerStatus) == status
