@@ -5,12 +5,17 @@
   samples, so they are recorded too.
 - Serves: the stats of ``eaog/stats/recorder`` (``StatsRequest`` -> ``NodeStats`` with
   ``recorded``): after waiting (bounded) until it has recorded what the asker says was sent,
-  so ``sent == recorded`` is checked once the last messages arrived. Its replies are recorded
-  too (a node's own samples reach its ``eaog/**`` subscription).
+  so ``sent == recorded`` is checked once the last messages arrived (when it falls short, it
+  takes what the stack's outboxes hold and it lacks). Its replies are recorded too (a
+  node's own samples reach its ``eaog/**`` subscription).
 - Publishes, calls: nothing else.
 - Liveliness: declares ``eaog/alive/recorder`` once subscribed, so a supervisor can start the
   other services only after recording has begun. Liveliness tokens are not samples and are
   never recorded.
+
+A restarted recorder first records what the stack's outboxes (``transport/outbox.py``, in
+the state folder) hold and its earlier files lack: what a publisher killed while no
+recorder ran had sent.
 
 Log time is the receive time; publish time is the sample's timestamp (the router stamps
 samples on zenoh; the in-process network at the put), else the receive time.
@@ -111,7 +116,8 @@ class RecorderNode:
                                      flush_interval_s=flush_interval_s, compression=compression,
                                      continues=earlier[0].name if earlier else None)
         #: Messages recorded from the stack's outboxes: sent while this recorder's
-        #: predecessor was down (or lost in its last chunk), their publisher gone since.
+        #: predecessor was down (or lost in its last chunk) by a publisher gone since, or
+        #: counted by one killed before they left it.
         self.from_outboxes = 0
         self._outboxes = outboxes
         if earlier and outboxes is not None:
