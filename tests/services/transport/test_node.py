@@ -428,11 +428,10 @@ def test_a_service_serves_and_publishes_only_what_the_table_gives_it(
     tool.publish(keys.KB_SNAPSHOT, KbSnapshot(revision=1, stamp=Stamp(0)))
 
 
-@BOTH
-def test_a_call_asks_a_restarted_callee_again_at_once(make_node: NodeFactory) -> None:
-    """The callee dies with the request in hand (its token goes) and a new one comes up:
-    the caller asks the new one at once, within the one attempt it has (retries=0), where
-    it used to wait the attempt out."""
+def _dying_callee(make_node: NodeFactory
+                  ) -> tuple[Node, Node, threading.Event, threading.Event]:
+    """A knowledge base that takes a request and dies with it in hand once ``release`` is
+    set (``started``: it has the request), and a client that sees it alive."""
     started, release = threading.Event(), threading.Event()
 
     def dying(update: KbUpdate) -> KbUpdateResult:
@@ -444,6 +443,23 @@ def test_a_call_asks_a_restarted_callee_again_at_once(make_node: NodeFactory) ->
     first.serve(keys.KB_UPDATE, dying)
     first.declare_alive("knowledge_base")
     client.wait_for(["knowledge_base"], WAIT_S)
+    return first, client, started, release
+
+
+def _answering_callee(make_node: NodeFactory) -> None:
+    """The knowledge base come back: it answers every update."""
+    second = make_node("knowledge_base")
+    second.serve(keys.KB_UPDATE, lambda u: KbUpdateResult(u.request_id, Outcome.SUCCEEDED,
+                                                          revision=1))
+    second.declare_alive("knowledge_base")
+
+
+@BOTH
+def test_a_call_asks_a_restarted_callee_again_at_once(make_node: NodeFactory) -> None:
+    """The callee dies with the request in hand (its token goes) and a new one comes up:
+    the caller asks the new one at once, within the one attempt it has (retries=0), where
+    it used to wait the attempt out."""
+    first, client, started, release = _dying_callee(make_node)
     got: list[KbUpdateResult] = []
     caller = threading.Thread(target=lambda: got.append(client.call(
         keys.KB_UPDATE, KbUpdate("u-9", "test"), policy=CallPolicy(deadline_s=60.0, retries=0))))
@@ -451,10 +467,7 @@ def test_a_call_asks_a_restarted_callee_again_at_once(make_node: NodeFactory) ->
     assert started.wait(WAIT_S)
     release.set()
     first.close()
-    second = make_node("knowledge_base")
-    second.serve(keys.KB_UPDATE, lambda u: KbUpdateResult(u.request_id, Outcome.SUCCEEDED,
-                                                          revision=1))
-    second.declare_alive("knowledge_base")
+    _answering_callee(make_node)
     caller.join(WAIT_S * 2)
     assert got == [KbUpdateResult("u-9", Outcome.SUCCEEDED, revision=1)]
     counters = client.counters()
@@ -468,17 +481,7 @@ def test_a_callee_away_longer_than_the_deadline_is_waited_for_not_given_up_on(
     call's whole deadline: the clock stands still while it is away, so the call gets its
     answer from the new one instead of failing for the restart (a hyper-arc would have
     failed and been re-planned for a fault of the plumbing)."""
-    started, release = threading.Event(), threading.Event()
-
-    def dying(update: KbUpdate) -> KbUpdateResult:
-        started.set()
-        release.wait(WAIT_S)
-        raise RuntimeError("killed before it could answer")
-
-    first, client = make_node("knowledge_base"), make_node("client")
-    first.serve(keys.KB_UPDATE, dying)
-    first.declare_alive("knowledge_base")
-    client.wait_for(["knowledge_base"], WAIT_S)
+    first, client, started, release = _dying_callee(make_node)
     policy = CallPolicy(deadline_s=1.0, retries=1, gone_s=30.0)
     got: list[object] = []
 
@@ -495,10 +498,7 @@ def test_a_callee_away_longer_than_the_deadline_is_waited_for_not_given_up_on(
     first.close()
     time.sleep(3 * policy.deadline_s)  # away three deadlines long
     assert got == []
-    second = make_node("knowledge_base")
-    second.serve(keys.KB_UPDATE, lambda u: KbUpdateResult(u.request_id, Outcome.SUCCEEDED,
-                                                          revision=1))
-    second.declare_alive("knowledge_base")
+    _answering_callee(make_node)
     caller.join(WAIT_S * 2)
     assert got == [KbUpdateResult("u-7", Outcome.SUCCEEDED, revision=1)]
 
