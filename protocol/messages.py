@@ -186,6 +186,7 @@ class FailureReason(enum.StrEnum):
     DEVICE_EMPTY = "device_empty"  # nothing inside to work on
     NOT_INSIDE = "not_inside"  # an object the action names is not in the device
     NO_ROOM = "no_room"  # no free spot at a place, or a receptacle is full
+    INTERNAL_ERROR = "internal_error"  # the callee's handler failed (a bug): see its log
 
 
 class Rejected(msgspec.Struct, frozen=True, tag="rejected"):

@@ -128,7 +128,17 @@ def rotate(q: Sequence[float], v: Sequence[float]) -> Vec3T:
 def compose(a: Pose, b: Pose) -> Pose:
     """``a * b``: the pose ``b`` given in frame ``a``, expressed where ``a`` is given."""
     r = rotate(a[1], b[0])
-    return (a[0][0] + r[0], a[0][1] + r[1], a[0][2] + r[2]), quat_multiply(a[1], b[1])
+    return (a[0][0] + r[0], a[0][1] + r[1], a[0][2] + r[2]), unit(quat_multiply(a[1], b[1]))
+
+
+def unit(q: Sequence[float]) -> QuatT:
+    """``q`` scaled to norm 1: products of unit quaternions drift off it in the last bits,
+    and over a mission's grasps and placements far enough (a component of -1.0000015) for
+    the protocol to refuse the pose (``Quat`` components lie in [-1, 1])."""
+    norm = math.sqrt(sum(c * c for c in q))
+    if norm == 0.0:
+        raise ValueError("a zero quaternion is no rotation")
+    return (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
 
 
 def invert(a: Pose) -> Pose:

@@ -29,6 +29,7 @@ from eaog.protocol.messages import (
     RingShape,
     Vec3,
 )
+from eaog.services.pr2.grasp import unit
 from eaog.services.pr2.model import ARM_AGENTS
 
 _DISK_COLOURS = ((0.90, 0.20, 0.20, 1.0), (0.20, 0.75, 0.20, 1.0), (0.20, 0.30, 0.90, 1.0),
@@ -271,4 +272,5 @@ def pose_tuple(pose: Pose) -> tuple[tuple[float, float, float],
 
 
 def pose_from(position: Sequence[float], orientation: Sequence[float]) -> Pose:
-    return Pose(Vec3(*map(float, position)), Quat(*map(float, orientation)))
+    """The protocol's pose, its quaternion scaled to norm 1 (see ``grasp.unit``)."""
+    return Pose(Vec3(*map(float, position)), Quat(*unit(orientation)))

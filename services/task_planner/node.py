@@ -88,6 +88,9 @@ class TmpInterfaceClient:
         except DeadlineExceeded as exc:
             return ActionResult(request.request_id, Outcome.FAILED, FailureReason.TIMEOUT,
                                 detail=str(exc))
+        except RequestRejected as exc:  # the TMP Interface failed on it: strike it, go on
+            return ActionResult(request.request_id, Outcome.REJECTED, exc.reason,
+                                detail=str(exc))
 
 
 #: How often a pending decision is published again while it waits (a console that

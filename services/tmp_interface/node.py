@@ -62,7 +62,7 @@ from eaog.services.program import Program
 from eaog.services.tmp_interface import PlanAhead
 from eaog.services.tmp_interface.interface import TmpConfig, TmpInterface
 from eaog.services.tmp_interface.journal import ActionJournal
-from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
+from eaog.services.transport import DeadlineExceeded, Node, RequestRejected, TransportConfig
 
 SERVICE: Final = "tmp_interface"
 #: The hyper-arc under way, in the state folder (see ``journal``).
@@ -216,6 +216,9 @@ class TmpInterfaceService:
             return self.tmpi.attempt(request)
         except DeadlineExceeded as exc:
             return ActionResult(request.request_id, Outcome.FAILED, FailureReason.TIMEOUT,
+                                detail=str(exc))
+        except RequestRejected as exc:  # a peer refused what this asked (a bug here)
+            return ActionResult(request.request_id, Outcome.FAILED, exc.reason,
                                 detail=str(exc))
 
 

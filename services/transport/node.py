@@ -111,9 +111,12 @@ class CalleeGone(DeadlineExceeded):
 class RequestRejected(ValueError):
     """The server could not read the request and said why (a ``Rejected`` reply)."""
 
-    def __init__(self, key: str, request_id: str, detail: str) -> None:
+    def __init__(self, key: str, request_id: str, detail: str,
+                 reason: m.FailureReason = m.FailureReason.INVALID_REQUEST) -> None:
         super().__init__(f"{key}: request {request_id!r} rejected: {detail}")
         self.key, self.request_id, self.detail = key, request_id, detail
+        #: ``invalid_request`` (unreadable) or ``internal_error`` (its handler failed).
+        self.reason = reason
 
 
 #: A request id a server answers to: what a caller makes (``{prefix}-{hex}/{what}{n}``)
@@ -369,9 +372,15 @@ class Node:
             self._counters.bump("handler_calls")
             try:
                 reply = handler(request)
-            except Exception:
+            except Exception as error:
+                # Answered, not dropped: a caller left without a reply re-sends until its
+                # deadline, and the handler raises again each time (a mission stood still
+                # for minutes on a pose the planners refused). Not cached: a retry runs it.
                 self._counters.bump("handler_errors")
                 log.exception("%s: handler for %s raised on %r", self.name, req_key, request_id)
+                self._put(rpc.replies, rep_key, codec.encode(m.Rejected(
+                    request_id, f"{req_key}: the handler failed: {type(error).__name__}: "
+                    f"{error}"[:2000], m.FailureReason.INTERNAL_ERROR)), tag)
                 return
             if (carries_id and isinstance(reply, reply_type)
                     and not getattr(reply, "request_id", "")):
@@ -450,7 +459,7 @@ class Node:
                 raise CalleeGone(req_key, request_id, callee, policy.gone_s, attempt + 1)
             raise DeadlineExceeded(req_key, request_id, policy.deadline_s, attempts)
         if isinstance(reply, m.Rejected):
-            raise RequestRejected(req_key, request_id, reply.detail)
+            raise RequestRejected(req_key, request_id, reply.detail, reply.reason)
         assert isinstance(reply, rpc.reply)
         return reply
 

@@ -18,6 +18,7 @@ from eaog.protocol.messages import (
     ExecuteAck,
     ExecuteRequest,
     Fact,
+    FailureReason,
     JointGoal,
     JointStates,
     KbQuery,
@@ -37,6 +38,7 @@ from eaog.services.transport import (
     DeadlineExceeded,
     Node,
     NodeClosed,
+    RequestRejected,
     Sample,
     ServicesMissing,
 )
@@ -204,6 +206,29 @@ def test_retry_carries_the_same_request_id(make_node: NodeFactory) -> None:
     assert len(seen) >= 2 and set(seen) == {"q-7"}
     assert client.counters().retries >= 1
     assert server.counters().handler_calls == 1
+
+
+@BOTH
+def test_a_handler_that_raises_answers_at_once_with_its_error(make_node: NodeFactory) -> None:
+    """A handler bug is answered, not dropped: the caller hears why on the first attempt,
+    instead of re-sending to a handler that raises again until its deadline."""
+    server, client = make_node("kb"), make_node("client")
+    calls: list[str] = []
+
+    def broken(query: KbQuery) -> KbSnapshot:
+        calls.append(query.request_id)
+        raise ZeroDivisionError("a bug in the handler")
+
+    server.serve(keys.KB_QUERY, broken)
+    server.declare_alive("kb")
+    client.wait_for(["kb"], WAIT_S)
+    with pytest.raises(RequestRejected) as raised:
+        client.call(keys.KB_QUERY, KbQuery(request_id="q-8"),
+                    policy=CallPolicy(deadline_s=WAIT_S, retries=3))
+    assert raised.value.reason is FailureReason.INTERNAL_ERROR
+    assert "ZeroDivisionError: a bug in the handler" in raised.value.detail
+    assert calls == ["q-8"]  # one attempt: no retry was needed to learn it
+    assert server.counters().handler_errors == 1
 
 
 @BOTH
