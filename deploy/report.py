@@ -21,6 +21,7 @@ from eaog.protocol.messages import (
     MissionReport,
     MissionResult,
     Outcome,
+    Recovery,
     SafeStop,
 )
 
@@ -101,6 +102,8 @@ class RunReport(msgspec.Struct, kw_only=True):
     decisions: list[DecisionTaken] = []  # the operator's (operator mode)
     #: The Task Planner's look at the goal once the graph reached it (its success needs it).
     verification: GoalVerification | None = None
+    #: The recovery graphs attached for objects seen off their places, and how they ended.
+    recoveries: list[Recovery] = []
     #: The disturbance plan run with (one line per disturbance) and what the simulator
     #: applied, when (``eaog run --disturb``).
     disturbance_plan: list[str] = []
@@ -162,14 +165,14 @@ def _decided(report: MissionReport | None) -> dict[str, Any]:
         return {"expansions": [], "alternatives": [], "approval": "", "graph_sha256": "",
                 "scene": "", "scene_sha256": "",
                 "budgets": None, "stopped": None, "decisions": [], "verification": None,
-                "mission_s": 0.0}
+                "recoveries": [], "mission_s": 0.0}
     return {"expansions": [msgspec.to_builtins(e) for e in report.expansions],
             "alternatives": [msgspec.to_builtins(a) for a in report.alternatives],
             "approval": report.approval, "graph_sha256": report.graph_sha256,
             "scene": report.scene, "scene_sha256": report.scene_sha256,
             "budgets": report.budgets, "stopped": report.stopped,
             "decisions": list(report.decisions), "verification": report.verification,
-            "mission_s": report.wall_s}
+            "recoveries": list(report.recoveries), "mission_s": report.wall_s}
 
 
 def _common(report: MissionReport | None, seed: int, wall_s: float,

@@ -466,6 +466,21 @@ class ActionRequest(msgspec.Struct, frozen=True, tag="action_request"):
     graph_sha256: str = ""
 
 
+class Displaced(msgspec.Struct, frozen=True):
+    """An object seen off the place the symbolic state holds it at: the KB's placement fact
+    says ``place``, and its perceived pose stands ``off_m`` from where that place puts it
+    (a ring off its rod's axis, a container pushed off its home). What the graph's
+    ``[[recovery]]`` hyper-arcs of its ``category`` answer."""
+
+    object: Id
+    category: str
+    place: Id
+    off_m: float
+
+    def describe(self) -> str:
+        return f"{self.object} seen {self.off_m * 1000:.0f} mm off {self.place}"
+
+
 class ActionResult(msgspec.Struct, frozen=True, tag="action_result"):
     request_id: str
     outcome: Outcome
@@ -474,6 +489,8 @@ class ActionResult(msgspec.Struct, frozen=True, tag="action_result"):
     detail: str = ""
     motion_planning_s: float = 0.0
     attempts: int = 0
+    #: What the looks after the hyper-arc found off its place (see ``Displaced``).
+    displaced: list[Displaced] = []
 
 
 # --- motion planning (one planner per agent) ------------------------------------------------
@@ -803,6 +820,8 @@ class GoalVerification(msgspec.Struct, frozen=True, tag="goal_verification"):
     motion_planning_s: float = 0.0
     detail: str = ""
     wall_s: float = 0.0  # the drives and looks, as the TMP Interface timed them
+    #: What the looks found off its place: a failed goal the graph's recoveries may mend.
+    displaced: list[Displaced] = []
 
     def failed(self) -> list[GoalCheck]:
         return [c for c in self.checks if not c.ok]
@@ -965,6 +984,16 @@ class Expansion(msgspec.Struct, frozen=True):
     binding: dict[str, str] = {}
 
 
+class Recovery(msgspec.Struct, frozen=True):
+    """A recovery graph attached for an object seen off its place, and how it ended."""
+
+    graph: int
+    seen: Displaced
+    succeeded: bool
+    #: When: ``mission`` (seen after a hyper-arc) or ``goal`` (by the look at the goal).
+    at: str = "mission"
+
+
 class MissionReport(msgspec.Struct):
     """What the Task Planner did in one mission (Algorithm 1's outcome and its costs)."""
 
@@ -997,6 +1026,8 @@ class MissionReport(msgspec.Struct):
     #: The look at the goal after the graph reached it (None: not reached, or the Task
     #: Planner ran without a verifier); success needs it to hold.
     verification: GoalVerification | None = None
+    #: Recovery graphs attached for objects seen off their places, in order.
+    recoveries: list[Recovery] = []
 
 
 class MissionRequest(msgspec.Struct, frozen=True, tag="mission_request"):

@@ -171,6 +171,13 @@ class GraphRules:
                     for name, value in values.items():
                         allowed.setdefault(name, set()).add(value)
             self._arcs.append((_arc_pattern(arc.id, arc.actions), allowed))
+        for recovery in loaded.spec.recovery:  # {object} and {place} are what was seen
+            allowed = {}
+            for values in foreach_values(recovery.foreach, {k: int(v) for k, v in
+                                                            self._params.items()}):
+                for name, value in values.items():
+                    allowed.setdefault(name, set()).add(value)
+            self._arcs.append((_arc_pattern(recovery.id, recovery.actions), allowed))
 
     def refusal(self, graph_sha256: str, hyperarc: str, actions: Sequence[Action]
                 ) -> str | None:

@@ -59,7 +59,31 @@ def check_file(path: str | Path) -> list[Diagnostic]:
         problems.extend(_check_structure(loaded, instance))
         if problems:
             break
-    return problems
+    return problems or _check_recoveries(loaded, instantiator, params)
+
+
+def _check_recoveries(loaded: LoadedGraph, instantiator: Instantiator,
+                      params: dict[str, int]) -> list[Diagnostic]:
+    """Each ``[[recovery]]`` instantiates for each of its categories (placeholders, agents,
+    actions as for hyper-arcs), names a category, and acts on ``{object}``."""
+    problems: list[Diagnostic] = []
+    for k, spec in enumerate(loaded.spec.recovery):
+        if not spec.category:
+            problems.append(loaded.diagnostic(("recovery", k, "category"), f"recovery "
+                                              f"{spec.id!r} names no category of object"))
+        if not spec.doc.strip():
+            problems.append(loaded.diagnostic(("recovery", k, "doc"), f"{spec.id}: the doc is "
+                                              "empty (say what this is, for the reviewer)"))
+        if not any("{object}" in value for action in spec.actions for value in action.values()):
+            problems.append(loaded.diagnostic(("recovery", k, "actions"), f"recovery "
+                                              f"{spec.id!r}: no action names {{object}}, the "
+                                              "object seen off its place"))
+    for category in sorted({c for spec in loaded.spec.recovery for c in spec.category}):
+        try:
+            instantiator.recovery(params, f"{category}1", category, "place")
+        except SpecError as error:
+            problems.extend(error.diagnostics)
+    return list(dict.fromkeys(problems))
 
 
 def _check_header(loaded: LoadedGraph) -> list[Diagnostic]:

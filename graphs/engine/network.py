@@ -22,6 +22,7 @@ class Transition(enum.StrEnum):
     START = "start"
     ADVANCE = "advance"  # the previous graph's root was reached
     EXPAND = "expand"  # the previous graph's failure node was reached
+    RECOVER = "recover"  # an object was seen off its place: the file's recovery graph
 
 
 @dataclass
@@ -65,13 +66,17 @@ class GraphNetwork:
         return [g for g in self.graphs if g.entered_by is Transition.EXPAND]
 
     def add_graph(self, instance: Instance, binding: Mapping[str, str],
-                  holds: Iterable[str] | None = None, reason: str = "") -> AugmentedGraph:
+                  holds: Iterable[str] | None = None, reason: str = "",
+                  recovery: bool = False) -> AugmentedGraph:
         """AddNewGraph: attach a graph at the active graph's virtual node. ``holds`` are the
-        new initial conditions (by default the instance's leaves)."""
+        new initial conditions (by default the instance's leaves); ``recovery``: a graph of
+        the file's recovery hyper-arcs, attached from what perception saw."""
         previous = self.active
         if previous is not None and not previous.virtual_reached:
             raise RuntimeError("the active graph has not reached its virtual node yet")
-        if previous is None:
+        if recovery:
+            entered_by = Transition.RECOVER
+        elif previous is None:
             entered_by = Transition.START
         elif previous.graph.goal_reached:
             entered_by = Transition.ADVANCE

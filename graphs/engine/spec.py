@@ -113,6 +113,26 @@ class HyperArcSpec(_Spec):
     for_all: ForEach = {}
 
 
+class RecoverySpec(_Spec):
+    """A hyper-arc the expert approves for when perception sees an object of ``category``
+    off the place the symbolic state holds it at (a disk off its rod's axis, a container
+    pushed off its home). ``{object}`` and ``{place}`` are that object and that place; the
+    recovery graph made of these hyper-arcs starts from ``displaced/{object}`` and reaches
+    ``recovered/{object}``, then the task's own hyper-arcs go on. An object no recovery
+    applies to ends the mission safely."""
+
+    id: str
+    category: list[str]
+    actions: list[dict[str, str]]
+    doc: str
+    cost: float = 1.0
+    foreach: ForEach = {}
+
+
+#: What a recovery hyper-arc's placeholders are bound to beside parameters and foreach.
+RECOVERY_BINDS = ("object", "place")
+
+
 class GraphFile(_Spec):
     task: TaskHeader
     agents: dict[str, AgentSpec]
@@ -120,6 +140,7 @@ class GraphFile(_Spec):
     hyperarc: list[HyperArcSpec]
     parameters: dict[str, ParameterSpec] = {}
     stage: StageSpec | None = None
+    recovery: list[RecoverySpec] = []
 
 
 # --- diagnostics ----------------------------------------------------------------------------
@@ -446,6 +467,74 @@ class Instantiator:
             raise SpecError(list(dict.fromkeys(errors)))
         return Instance(tuple(nodes), roots[0], tuple(arcs), MappingProxyType(node_origin),
                         MappingProxyType(arc_origin))
+
+    def recovers(self, category: str) -> bool:
+        """Whether some recovery hyper-arc of the file applies to objects of ``category``."""
+        return any(category in r.category for r in self.spec.recovery)
+
+    def recovery(self, params: Mapping[str, int], obj: str, category: str, place: str
+                 ) -> Instance | None:
+        """The recovery graph for ``obj`` (of ``category``) seen off ``place``: leaf
+        ``displaced/OBJ``, root ``recovered/OBJ``, and an OR of every recovery hyper-arc
+        of that category (None: the file approves none). :class:`SpecError` by line."""
+        key = ("recovery", tuple(sorted(params.items())), obj, category, place)
+        cached = self._cache.get(key)
+        if cached is not None:
+            return cached
+        errors: list[Diagnostic] = []
+        base = {k: str(v) for k, v in params.items()} | {"object": obj, "place": place}
+        leaf, root = f"displaced/{obj}", f"recovered/{obj}"
+        nodes = (NodeData(leaf, f"{obj} is seen off {place}, where the state holds it", True),
+                 NodeData(root, f"{obj} stands at {place} again", False))
+
+        def fill(template: str, env: Mapping[str, str], where: Where) -> str | None:
+            try:
+                return _fill(template, env)
+            except KeyError as missing:
+                errors.append(self.loaded.diagnostic(
+                    where, f"unknown placeholder {{{missing.args[0]}}} in {template!r} (a "
+                    f"recovery knows {', '.join(RECOVERY_BINDS)}, the parameters and its "
+                    "foreach)"))
+            except (ValueError, IndexError) as bad:
+                errors.append(self.loaded.diagnostic(where, f"bad placeholder in "
+                                                     f"{template!r}: {bad}"))
+            return None
+
+        arcs: list[ArcData] = []
+        arc_origin: dict[str, int] = {}
+        for k, spec in enumerate(self.spec.recovery):
+            if category not in spec.category:
+                continue
+            where: Where = ("recovery", k)
+            for extra in self._domain_of(spec.foreach, base, where, errors):
+                env = base | extra
+                name, doc = fill(spec.id, env, (*where, "id")), fill(spec.doc, env, (*where, "doc"))
+                actions = [a for raw in spec.actions
+                           if (a := self._build_action(raw, env, fill, where, errors))]
+                if name is None or doc is None:
+                    continue
+                if name in arc_origin:
+                    errors.append(self.loaded.diagnostic((*where, "id"), f"duplicate recovery "
+                                                         f"id {name!r}: put every foreach "
+                                                         "variable in the id"))
+                    continue
+                if not actions and not errors:
+                    errors.append(self.loaded.diagnostic((*where, "actions"), "a recovery "
+                                                         "needs at least one action"))
+                if not math.isfinite(spec.cost) or spec.cost < 0:
+                    errors.append(self.loaded.diagnostic((*where, "cost"), f"cost {spec.cost} "
+                                                         "is not a finite number >= 0"))
+                arc_origin[name] = k
+                arcs.append(ArcData(name, root, (leaf,), tuple(actions), spec.cost, doc,
+                                    (leaf,)))
+        if errors:
+            raise SpecError(list(dict.fromkeys(errors)))
+        if not arcs:
+            return None
+        instance = Instance(nodes, root, tuple(arcs), MappingProxyType({}),
+                            MappingProxyType(arc_origin))
+        self._cache[key] = instance
+        return instance
 
     def _build_arc(self, k: int, arc: HyperArcSpec, env: dict[str, str],
                    all_values: list[dict[str, str]], fill: Any, errors: list[Diagnostic],

@@ -92,17 +92,26 @@ class HanoiLayout:
         x, y = self.rods[rod]
         return (x, y, self.table_top + self.disk_thickness * (level + 0.5))
 
-    def stacks(self, disks: Mapping[str, tuple[float, float, float]]) -> dict[str, list[str]]:
+    @property
+    def threaded_m(self) -> float:
+        """How far off its rod's axis a ring's centre may be while the rod still passes
+        through its hole (m): pushed, it stays on the rod, only unseated."""
+        return self.hole_radius - self.rod_radius
+
+    def stacks(self, disks: Mapping[str, tuple[float, float, float]],
+               within: float | None = None) -> dict[str, list[str]]:
         """Each rod's disks, bottom to top, from where ``disks`` (id -> centre; held ones left
-        out) are: a disk is on a rod if its centre is within ``on_rod_m`` of the axis and its
-        bottom within ``rest_m`` of its support (the table top, or the disk below). Released
-        objects stay where they are (nothing falls), so a ring let go above its stack is not
-        on it, nor is anything above it. One rule for the ground truth and the plans."""
+        out) are: a disk is on a rod if its centre is within ``within`` (``on_rod_m``, seated,
+        unless said) of the axis and its bottom within ``rest_m`` of its support (the table
+        top, or the disk below). Released objects stay where they are (nothing falls), so a
+        ring let go above its stack is not on it, nor is anything above it. The ground truth
+        is judged seated; plans count threaded rings (``threaded_m``)."""
         out: dict[str, list[str]] = {}
         half = self.disk_thickness / 2
+        reach = self.on_rod_m if within is None else within
         for rod, (rx, ry) in self.rods.items():
             threaded = sorted((z, oid) for oid, (x, y, z) in disks.items()
-                              if math.hypot(x - rx, y - ry) <= self.on_rod_m)
+                              if math.hypot(x - rx, y - ry) <= reach)
             stack: list[str] = []
             support = self.table_top
             for z, oid in threaded:

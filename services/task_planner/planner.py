@@ -19,6 +19,7 @@ from __future__ import annotations
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
+from pathlib import Path
 from typing import Any, Protocol
 
 import msgspec
@@ -35,6 +36,7 @@ from eaog.protocol.messages import (
     Budgets,
     DecisionKind,
     DecisionTaken,
+    Displaced,
     ExecutedAction,
     Expansion,
     FailureReason,
@@ -44,12 +46,17 @@ from eaog.protocol.messages import (
     OperatorMode,
     Outcome,
     PendingDecision,
+    Recovery,
     SafeStop,
     SafeStopResult,
     StageRecord,
     Stamp,
     Verdict,
 )
+
+#: Looks at the goal a mission takes at most: the first, and one after each round of
+#: recoveries of what a look saw off its place.
+GOAL_LOOKS = 3
 
 
 class Feasibility(Protocol):
@@ -138,6 +145,9 @@ class TaskPlanner:
         #: The graph that follows the active one when it reaches its goal, and its index
         #: (set by the staged loop; None: nothing follows).
         self._following: Callable[[], tuple[int, AndOrGraph] | None] = lambda: None
+        #: What the last answer (a hyper-arc's, or the goal look's) saw off its place.
+        self._displaced: list[Displaced] = []
+        self._looks = 0  # looks at the goal so far
 
     def _default_max_depth(self) -> int:
         """A bound on the network's growth: ten times the failure-free depth, plus slack."""
@@ -180,12 +190,23 @@ class TaskPlanner:
         carried: list[str] = []  # intermediate states a failed stage left holding
         same: dict[str, str] = {}  # ...and the binding a stage must share to continue them
         dead: dict[frozenset[tuple[str, str]], dict[str, int]] = {}  # ...: arc -> graph
-        while not domain.goal_reached(state):
+        looks = 0
+        while True:
+            state = self._observed(domain, state)
+            if domain.goal_reached(state):
+                looks += 1
+                if self._reached_goal() or not self._goal_look_again(looks):
+                    return
+                state = self._observed(domain, state)
+                if domain.goal_reached(state):  # nothing it can mend was seen
+                    self.report.success = False
+                    return
             if self.network.depth >= self.max_depth:
                 self.report.message = f"gave up at network depth {self.network.depth}"
                 return
             t0 = time.perf_counter()
-            legal = [s for s in domain.candidates(state) if _shares(s.binding, same.items())]
+            legal = [s for s in domain.candidates(state) if _shares(s.binding, same.items())
+                     and (s.recovers is None or self.instantiator.recovers(s.recovers))]
             options = [s for s in legal if s.key not in excluded]
             if not options and carried:
                 back = domain.put_back(state, same)
@@ -202,12 +223,18 @@ class TaskPlanner:
             else:
                 stage = options[0]
             self._following = self._next_stage(domain, state, stage, bool(dead))
-            instance = self.instantiator.instantiate(self.params, stage.binding)
-            augmented = self._add_graph(instance, stage.binding, carried or None, reason)
+            seen = self._seen(stage)
+            augmented = self._add_graph(self._instance(stage), stage.binding, carried or None,
+                                        seen.describe() if seen is not None else reason,
+                                        recovery=seen is not None)
             if not carried:
                 self._strike_dead_ends(augmented, dead)
             self.clock.expansion_s += time.perf_counter() - t0
-            if self._solve(augmented):
+            solved = self._solve(augmented)
+            if seen is not None:
+                self.report.recoveries.append(Recovery(augmented.index, seen, solved,
+                                                       "goal" if looks else "mission"))
+            if solved:
                 after = domain.advance(state, stage)
                 if after != state:
                     dead.clear()
@@ -222,23 +249,92 @@ class TaskPlanner:
                     done = dead.setdefault(frozenset(same.items()), {})
                     done.update({a.name: augmented.index for a in augmented.graph.arcs
                                  if a.status is ArcStatus.DONE})
-        self._reached_goal()
 
-    def _reached_goal(self) -> None:
+    # --- what perception saw: recoveries ----------------------------------------------------
+
+    def _observed(self, domain: StagedDomain, state: Any) -> Any:
+        """The domain's state as the last answer saw the world: the objects seen off their
+        places that the file approves a recovery for (the others are left to the goal look,
+        which says why it cannot mend them)."""
+        return domain.observe(state, {d.object: d.place for d in self._displaced
+                                      if self.instantiator.recovers(d.category)})
+
+    def _seen(self, stage: Any) -> Displaced | None:
+        """What a recovery stage mends, as it was seen (None: a stage of the task's own)."""
+        if stage.recovers is None:
+            return None
+        obj = stage.binding["object"]
+        return next((d for d in self._displaced if d.object == obj),
+                    Displaced(obj, stage.recovers, stage.binding["place"], 0.0))
+
+    def _instance(self, stage: Any) -> Instance:
+        """The graph of a stage: the task's template, or for a recovery stage the file's
+        recovery hyper-arcs for what it mends."""
+        if stage.recovers is None:
+            return self.instantiator.instantiate(self.params, stage.binding)
+        instance = self.instantiator.recovery(self.params, stage.binding["object"],
+                                              stage.recovers, stage.binding["place"])
+        assert instance is not None  # candidates without an approved recovery are dropped
+        return instance
+
+    def _goal_look_again(self, looks: int) -> bool:
+        """After a goal look that failed: whether to mend what it saw off its place and look
+        again (at most ``GOAL_LOOKS`` looks, within the budgets). The objects no recovery of
+        the file applies to end the mission, and the message says so."""
+        verification = self.report.verification
+        seen = list(verification.displaced) if verification is not None else []
+        self._displaced = seen
+        unmended = sorted({d.category for d in seen if not self.instantiator.recovers(d.category)})
+        if unmended:
+            self.report.message += (f"; {Path(self.loaded.path).name} approves no "
+                                    f"recovery for a {' or a '.join(unmended)} ([[recovery]]): "
+                                    "the mission ends here")
+            return False
+        if not seen or looks >= GOAL_LOOKS:
+            if seen:
+                self.report.message += f"; still off their places after {looks} looks"
+            return False
+        return True
+
+    def _recover_at_goal(self) -> bool:
+        """A single-graph task's goal look saw objects off their places: attach the file's
+        recovery graph for each and solve it. Whether every one succeeded."""
+        for seen in list(self._displaced):
+            instance = self.instantiator.recovery(self.params, seen.object, seen.category,
+                                                  seen.place)
+            assert instance is not None  # ``_goal_look_again`` let only these through
+            if self._expanding():
+                self._within_expansions()
+            augmented = self._add_graph(instance, {"object": seen.object,
+                                                   "place": seen.place}, None,
+                                        seen.describe(), recovery=True)
+            solved = self._solve(augmented)
+            self.report.recoveries.append(Recovery(augmented.index, seen, solved, "goal"))
+            if not solved:
+                self.report.message = (f"the recovery of {seen.describe()} failed: "
+                                       f"{self._failure_reason(augmented)}")
+                return False
+        return True
+
+    def _reached_goal(self) -> bool:
         """The network reached the task's goal, symbolically: every hyper-arc succeeded on
         the world as it was seen after it. Success only when the verifier's fresh look at
         the scene's goals agrees (a push after the last look at an object is seen there);
-        without a verifier (no robot) the symbolic goal is the success."""
+        without a verifier (no robot) the symbolic goal is the success. Whether it
+        succeeded."""
         if self.verifier is None:
             self.report.success = True
-            return
+            return True
         t0 = time.perf_counter()
-        verification = self.verifier(f"{self.mission}-verify")
+        self._looks += 1  # each look its own request id: a reply cache answers ids
+        verification = self.verifier(f"{self.mission}-verify"
+                                     + (f"{self._looks}" if self._looks > 1 else ""))
         self.clock.feasibility_s += time.perf_counter() - t0  # waiting, not planning
         self.report.verification = verification
         self.report.success = verification.outcome is Outcome.SUCCEEDED
         if not self.report.success:
             self.report.message = verification.describe()
+        return self.report.success
 
     def _next_stage(self, domain: StagedDomain, state: Any, stage: Any, dead_ends: bool
                     ) -> Callable[[], tuple[int, AndOrGraph] | None]:
@@ -249,10 +345,11 @@ class TaskPlanner:
             after = domain.advance(state, stage)
             if domain.goal_reached(after) or (dead_ends and after == state):
                 return None
-            options = domain.candidates(after)
+            options = [o for o in domain.candidates(after)
+                       if o.recovers is None or self.instantiator.recovers(o.recovers)]
             if not options:
                 return None
-            instance = self.instantiator.instantiate(self.params, options[0].binding)
+            instance = self._instance(options[0])
             graph = AndOrGraph(instance.nodes, instance.root, instance.arcs, instance.leaves)
             return self.network.depth, graph
         return following
@@ -307,16 +404,20 @@ class TaskPlanner:
             augmented = self._add_graph(instance, {}, holds, reason)
             self.clock.expansion_s += time.perf_counter() - t0
             if self._solve(augmented):
-                self._reached_goal()
+                for looks in range(1, GOAL_LOOKS + 1):
+                    if (self._reached_goal() or not self._goal_look_again(looks)
+                            or not self._recover_at_goal()):
+                        return
                 return
             holds = augmented.graph.holding()
             reason = self._failure_reason(augmented)
         self.report.message = f"gave up at network depth {self.network.depth}"
 
     def _add_graph(self, instance: Instance, binding: Mapping[str, str],
-                   holds: list[str] | None, reason: str) -> AugmentedGraph:
+                   holds: list[str] | None, reason: str, recovery: bool = False
+                   ) -> AugmentedGraph:
         failed = self.network.active
-        augmented = self.network.add_graph(instance, binding, holds, reason)
+        augmented = self.network.add_graph(instance, binding, holds, reason, recovery)
         if failed is not None and failed.failure_reached:
             self.report.expansions.append(Expansion(failed.index, augmented.index, reason,
                                                     dict(binding)))
@@ -499,6 +600,7 @@ class TaskPlanner:
         self.clock.feasibility_s += time.perf_counter() - t0
         if result.outcome is Outcome.SUCCEEDED:
             self._named = list(request.next)
+        self._displaced = list(result.displaced)
         self.report.attempts += 1
         self._asked[arc.name] += 1
         self._motion_planning_s += result.motion_planning_s

@@ -32,7 +32,7 @@ from typing import Protocol
 import msgspec
 import numpy as np
 
-from eaog.graphs.scene import Scene, goal_checks
+from eaog.graphs.scene import Scene, goal_checks, place_of
 from eaog.protocol.messages import (
     MAX_NEXT,
     Action,
@@ -43,6 +43,7 @@ from eaog.protocol.messages import (
     DeviceAck,
     DeviceCommand,
     DeviceRequest,
+    Displaced,
     ExecuteAck,
     ExecuteRequest,
     Fact,
@@ -238,7 +239,29 @@ class TmpInterface:
     def attempt(self, request: ActionRequest) -> ActionResult:
         """Ground and plan every action of the hyper-arc, then execute them (a retried
         request id is answered from the node's reply cache and never reaches this; one
-        asked again of a restarted process is resumed or answered from the journal)."""
+        asked again of a restarted process is resumed or answered from the journal). The
+        answer says what the looks then found off its place (``displaced``)."""
+        result = self._attempt(request)
+        displaced = self.displaced()
+        return msgspec.structs.replace(result, displaced=displaced) if displaced else result
+
+    def displaced(self, snapshot: KbSnapshot | None = None) -> list[Displaced]:
+        """The objects the KB now sees off the place its placement facts hold them at (each
+        judged by the skill that moves it): what the Task Planner's recoveries mend."""
+        snapshot = snapshot or self.kb.snapshot()
+        world = PlanState.from_snapshot(snapshot, self.joint_names, {})
+        out: list[Displaced] = []
+        for oid, place in sorted(world.believed.items()):
+            obj = world.objects.get(oid)
+            if obj is None or obj.attached_to is not None:
+                continue
+            skill = next((k for k in self.skills if k.covers(obj)), None)
+            off = None if skill is None else skill.off_place(world, oid, place)
+            if off is not None:
+                out.append(Displaced(oid, obj.category, place, round(off, 4)))
+        return out
+
+    def _attempt(self, request: ActionRequest) -> ActionResult:
         if self.journal is not None:
             answered = self.journal.answered(request.request_id)
             if answered is not None:
@@ -473,7 +496,37 @@ class TmpInterface:
             Outcome.SUCCEEDED if all(c.ok for c in checks) else Outcome.FAILED, checks,
             looked, snapshot.revision, planning_s,
             detail=f"not looked at again (no base to drive): {', '.join(unseen)}"
-            if unseen else "", wall_s=time.perf_counter() - started)
+            if unseen else "", wall_s=time.perf_counter() - started,
+            displaced=self._off_goal(scene, snapshot, checks))
+
+    def _off_goal(self, scene: Scene, snapshot: KbSnapshot, checks: Sequence[GoalCheck]
+                  ) -> list[Displaced]:
+        """What the goal look found off its place: the objects off their believed place,
+        and those whose goal pose fails on the KB's belief (a container pushed a centimetre
+        at its home is still at it, but not restored): displaced from the goal's place (for
+        ``restored``, the place it started at). Not one only seen outside the KB's gate:
+        where it is, the KB does not know yet."""
+        out = {d.object: d for d in self.displaced(snapshot)}
+        objects = {o.object_id: o for o in snapshot.objects}
+        start = {o.object_id: o for o in scene.objects}
+        goals = {g.object: g for g in scene.goals}
+        for check in checks:
+            obj = objects.get(check.object)
+            if (check.ok or obj is None or obj.attached_to is not None or check.object in out
+                    or check.detail.startswith(("seen outside", "not seen"))):
+                continue
+            if check.check.startswith("at "):
+                place: str | None = check.check.removeprefix("at ")
+            elif check.check == "restored" and goals[check.object].restored:
+                first = start[check.object]
+                q = first.pose.position
+                place = place_of(scene, first, (q.x, q.y, q.z))
+            else:
+                continue
+            if place is not None:
+                out[check.object] = Displaced(check.object, obj.category, place,
+                                              round((check.error_mm or 1.0) / 1000, 4))
+        return sorted(out.values(), key=lambda d: d.object)
 
     @staticmethod
     def _as_seen(check: GoalCheck, seen: Mapping[str, bool], looked: bool) -> GoalCheck:
@@ -789,6 +842,7 @@ class TmpInterface:
             state.poses[held.object_id] = compose(tool, held.tool_t_object)
         if motion.gripper_after is GripperCommand.GRASP and motion.object_id is not None:
             obj = motion.object_id
+            state.believed.pop(obj, None)  # taken: where it rests next is what counts
             state.held[agent] = Held(obj, compose(invert(tool), state.poses[obj]))
             shape = state.objects[obj].shape
             if shape is not None:
@@ -848,6 +902,12 @@ class TmpInterface:
         new = [Fact("holding", [agent, h.object_id]) for agent, h in world.held.items()]
         for skill in self.skills:
             new.extend(skill.facts(world))
+        # An object the hyper-arc left standing at no place was pushed there (nothing is
+        # set down outside a place): the state still holds it where it was, and it is
+        # displaced from there (``displaced``) until a recovery or the task moves it.
+        placed = {f.args[0] for f in new if f.args}
+        new.extend(f for f in old if f.predicate != "holding" and f.args
+                   and f.args[0] not in placed and world.holder_of(f.args[0]) is None)
         self.kb.update(KbUpdate(request_id=f"{request_id}/kb",
                                 source="tmp_interface", remove_facts=old, add_facts=new,
                                 objects=objects, robot=measured))

@@ -97,6 +97,10 @@ class Held:
     tool_t_object: Transform
 
 
+#: The facts that say where an object rests: ``on(OBJECT, PLACE)``, ``in(OBJECT, PLACE)``.
+PLACED = frozenset({"on", "in"})
+
+
 @dataclass
 class PlanState:
     arms: dict[str, list[float]]
@@ -107,6 +111,10 @@ class PlanState:
     joint_names: dict[str, list[str]] = field(default_factory=dict)
     #: Where the base stands, ``(x, y, yaw)``: every arm motion is planned from there.
     base: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    #: The place the KB's placement fact (``on``, ``in``) holds each object at: the
+    #: symbolic state. An object pushed off it is still believed there, so a pick "at" that
+    #: place takes it from where it is seen (a recovery, or the task's own next pick).
+    believed: dict[str, str] = field(default_factory=dict)
 
     @classmethod
     def from_snapshot(cls, snapshot: KbSnapshot, joint_names: Mapping[str, list[str]],
@@ -117,9 +125,11 @@ class PlanState:
                 for a in ARM_AGENTS}
         objects = {o.object_id: o for o in snapshot.objects}
         poses = {o.object_id: pose_tuple(o.pose) for o in snapshot.objects}
+        believed = {f.args[0]: f.args[1] for f in snapshot.facts
+                    if f.predicate in PLACED and len(f.args) == 2}
         return cls(arms=arms, gaps=dict(gaps), held={}, poses=poses, objects=objects,
                    joint_names={a: list(v) for a, v in joint_names.items()},
-                   base=[joints.get(n, 0.0) for n in BASE_JOINTS])
+                   base=[joints.get(n, 0.0) for n in BASE_JOINTS], believed=believed)
 
     def copy(self) -> PlanState:
         return copy.deepcopy(self)
@@ -181,6 +191,9 @@ class PlanState:
 
 
 def stacks_of(state: PlanState, layout: HanoiLayout) -> dict[str, list[str]]:
-    """Disks resting on each rod, bottom to top, from their planned poses."""
+    """Disks threaded on each rod, bottom to top, from their planned poses: a disk pushed
+    off its rod's axis is still on it (the rod passes through its hole), only not seated
+    (``RingSkill.off_place``), and what rests on it rests on the rod."""
     return layout.stacks({oid: state.poses[oid][0] for oid, obj in state.objects.items()
-                          if obj.category == "disk" and state.holder_of(oid) is None})
+                          if obj.category == "disk" and state.holder_of(oid) is None},
+                         within=layout.threaded_m)

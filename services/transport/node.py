@@ -30,6 +30,7 @@ inside a handler without deadlock.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import threading
@@ -378,9 +379,10 @@ class Node:
                 # for minutes on a pose the planners refused). Not cached: a retry runs it.
                 self._counters.bump("handler_errors")
                 log.exception("%s: handler for %s raised on %r", self.name, req_key, request_id)
-                self._put(rpc.replies, rep_key, codec.encode(m.Rejected(
-                    request_id, f"{req_key}: the handler failed: {type(error).__name__}: "
-                    f"{error}"[:2000], m.FailureReason.INTERNAL_ERROR)), tag)
+                with contextlib.suppress(NodeClosed):  # closed meanwhile: no one to tell
+                    self._put(rpc.replies, rep_key, codec.encode(m.Rejected(
+                        request_id, f"{req_key}: the handler failed: {type(error).__name__}: "
+                        f"{error}"[:2000], m.FailureReason.INTERNAL_ERROR)), tag)
                 return
             if (carries_id and isinstance(reply, reply_type)
                     and not getattr(reply, "request_id", "")):

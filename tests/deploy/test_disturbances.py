@@ -41,6 +41,25 @@ def test_a_disk_moved_between_moves_is_noticed_and_the_mission_recovers_on_groun
     assert result.depth == len(result.moves) + len(result.expansions) > result.optimal_depth
 
 
+def test_a_disk_pushed_under_the_finished_tower_is_uncovered_reseated_and_restacked(
+        ) -> None:
+    """disk3, at the bottom of the tower on rod C, is pushed 3 cm off the rod's axis after
+    the 17th look (seed 6 of the robustness bench, which ended "at no place" before the
+    file had a recovery): threaded on the rod still, it is seen off its axis; the hanoi
+    domain takes disks 2 and 1 off it, the file's recovery re-seats it from where it is
+    seen, and the tower is rebuilt, judged right on ground truth."""
+    plan = DisturbancePlan(6, [Move("disk3", -0.0068, -0.0292, after=17)])
+    result = run_hanoi(3, seed=6, in_process=True, progress=None, disturb=plan)
+    assert [(d.kind, d.object) for d in result.disturbances] == [("move", "disk3")]
+    assert result.success and result.final_state_ok, result.message
+    assert result.final_stacks == {"A": [], "B": [], "C": [3, 2, 1]}
+    reseats = [m for m in result.moves if m.get("reseat")]
+    assert [(m["disk"], m["to"]) for m in reseats] == [(3, "C")]
+    assert [(r.seen.object, r.seen.place, r.succeeded) for r in result.recoveries] == [
+        ("disk3", "rodC", True)]
+    assert result.recoveries[0].seen.off_m > 0.02
+
+
 @pytest.mark.slow
 def test_a_grasp_that_slips_fails_its_hyper_arc_and_the_mission_ends_right_or_says_so(
         ) -> None:

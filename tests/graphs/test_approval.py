@@ -153,3 +153,17 @@ def test_the_tmp_interface_refuses_what_no_approved_hyperarc_contains(folder: Pa
     relaxed = GraphRules(graph, {"disks": 3}, approval="unapproved")
     assert relaxed.refusal(digest(graph), "pick_right", pick) is None
     assert relaxed.approval.startswith("UNAPPROVED")
+
+
+def test_a_recovery_hyperarc_of_the_approved_graph_is_let_through_and_no_other() -> None:
+    """The re-seat the file approves runs for any disk seen off any rod; the same name
+    with other actions, or another arm, is refused like any hyper-arc outside the graph."""
+    sha = digest(GRAPHS / "hanoi.toml")
+    rules = GraphRules(GRAPHS / "hanoi.toml", {"disks": 3})
+    reseat = [Action(ActionKind.PICK, "left_arm", {"object": "disk2", "at": "rodC"}),
+              Action(ActionKind.PLACE, "left_arm", {"object": "disk2", "at": "rodC"})]
+    assert rules.refusal(sha, "reseat/disk2/left_arm", reseat) is None
+    elsewhere = [reseat[0], Action(ActionKind.PLACE, "left_arm",
+                                   {"object": "disk2", "at": "rodB"})]
+    assert rules.refusal(sha, "reseat/disk2/left_arm", elsewhere) is not None  # {place} once
+    assert rules.refusal(sha, "reseat/disk2/tail", reseat) is not None

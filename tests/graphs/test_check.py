@@ -34,6 +34,9 @@ class Breakage:
     also: str | None = None  # another acceptable line marker (cycles have two ends)
 
 
+#: Where a recovery's actions start: problems in them are reported there, as for hyper-arcs.
+RECOVERY_ACTIONS = 'actions = [\n    { do = "pick", agent = "{arm}", object = "{object}"'
+
 BREAKAGES = [
     Breakage("toml syntax", "hanoi", "cost = 2\ndoc = \"The right arm presents",
              "cost = = 2\ndoc = \"The right arm presents", "cost = = 2", "TOML syntax"),
@@ -89,6 +92,21 @@ BREAKAGES = [
              "cost nan is not a finite number"),
     Breakage("empty doc", "tidy", 'doc = "Box {b} is in the bin."', 'doc = ""', 'doc = ""',
              "the doc is empty"),
+    Breakage("recovery with an unknown placeholder", "hanoi",
+             'at = "{place}" },\n]\ncost = 2', 'at = "{rod}" },\n]\ncost = 2', RECOVERY_ACTIONS,
+             "unknown placeholder {rod}"),
+    Breakage("recovery by an unknown agent", "hanoi",
+             'foreach = { arm = ["right_arm", "left_arm"] }\ncategory',
+             'foreach = { arm = ["right_arm", "tail"] }\ncategory', RECOVERY_ACTIONS,
+             "unknown agent 'tail'"),
+    Breakage("recovery of no category", "hanoi", 'category = ["disk"]', "category = []",
+             "category = []", "names no category"),
+    Breakage("recovery that does not touch the object", "hanoi",
+             'object = "{object}", at = "{place}" },\n    { do = "place", agent = "{arm}", '
+             'object = "{object}"',
+             'object = "disk1", at = "{place}" },\n    { do = "place", agent = "{arm}", '
+             'object = "disk1"', 'actions = [\n    { do = "pick", agent = "{arm}", '
+             'object = "disk1"', "no action names"),
 ]
 
 

@@ -24,6 +24,8 @@ class Move:
     src: str
     dst: str
     cost_to_go: int
+    #: A move of the task's own graph, not a recovery (see ``Reseat``).
+    recovers = None
 
     @property
     def binding(self) -> dict[str, str]:
@@ -32,6 +34,35 @@ class Move:
     @property
     def key(self) -> tuple[int, str, str]:
         return (self.disk, self.src, self.dst)
+
+
+@dataclass(frozen=True)
+class Reseat:
+    """A recovery stage: the top disk of ``rod``, seen off the rod's axis, lifted from where
+    it is and lowered back onto the rod, centred (the graph's ``[[recovery]]`` hyper-arcs
+    for a disk)."""
+
+    disk: int
+    rod: str
+    cost_to_go: int
+    recovers = "disk"
+
+    @property
+    def binding(self) -> dict[str, str]:
+        return {"object": f"disk{self.disk}", "place": f"rod{self.rod}"}
+
+    @property
+    def key(self) -> tuple[str, int, str]:
+        return ("reseat", self.disk, self.rod)
+
+
+@dataclass(frozen=True)
+class HanoiState:
+    """What the task planner knows of the tower: the configuration, and the disks seen off
+    their rod's axis (threaded on it, but no tower can stand straight on them)."""
+
+    config: Configuration
+    unseated: frozenset[int] = frozenset()
 
 
 def tower_on(rod: str, disks: int) -> dict[str, list[int]]:
@@ -53,17 +84,47 @@ def _rod_of(state: Configuration) -> dict[int, str]:
     return {disk: RODS[r] for r, stack in enumerate(state) for disk in stack}
 
 
-def remaining_moves(state: Configuration, target: str = TARGET) -> int:
-    """Fewest moves that gather every disk on ``target``: walking from the largest disk
-    down, a disk off the current target costs 2^(k-1) and sends the smaller disks to the
-    third rod."""
+def remaining_moves(state: Configuration, target: str = TARGET,
+                    unseated: frozenset[int] = frozenset()) -> int:
+    """Fewest moves that gather every disk on ``target``, each seated on its rod's axis
+    (``unseated``: disks pushed off it, re-seated by a move of their own): walking from the
+    largest disk down, a disk off the current target costs 2^(k-1) and sends the smaller
+    disks to the third rod; an unseated disk on the target costs the same, the smaller
+    disks going to the cheaper of the two other rods while it is re-seated."""
     where = _rod_of(state)
+    return _gather(sorted(where, reverse=True), where, target, unseated)
+
+
+def _gather(disks: list[int], where: dict[int, str], target: str,
+            unseated: frozenset[int]) -> int:
+    """``remaining_moves`` for ``disks`` (largest first). Once a larger disk moves, the
+    smaller ones move on after it as a whole tower, which seats them all: from there,
+    seating does not count."""
     total = 0
-    for disk in sorted(where, reverse=True):
+    for k, disk in enumerate(disks):
+        if where[disk] == target and disk not in unseated:
+            continue
         if where[disk] != target:
             total += 1 << (disk - 1)
-            target = next(r for r in RODS if r not in (where[disk], target))
+            target = _third(where[disk], target)
+            unseated = frozenset()
+            continue
+        # Unseated on the target: re-seated once nothing smaller is on the target.
+        rest = disks[k + 1:]
+        if not rest:
+            return total + 1
+        if where[rest[0]] != target:  # the next disk moves onto it anyway: seat it first
+            return total + 1 + _gather(rest, where, target, frozenset())
+        # The next disk rests on it: off to another rod (the smaller ones on the third),
+        # the re-seat, and back; then the smaller ones follow as a tower.
+        return total + 2 + (1 << (rest[0] - 1)) + min(
+            _gather(rest[1:], where, _third(other, target), frozenset())
+            for other in RODS if other != target)
     return total
+
+
+def _third(a: str, b: str) -> str:
+    return next(r for r in RODS if r not in (a, b))
 
 
 def apply(state: Configuration, disk: int, src: str, dst: str) -> Configuration:
@@ -95,37 +156,73 @@ def candidates(state: Configuration) -> list[Move]:
     return sorted(moves, key=lambda m: (m.cost_to_go, m.disk, m.src, m.dst))
 
 
+def _stages(state: HanoiState) -> list[Move | Reseat]:
+    """The legal moves and the re-seats of unseated top disks, cheapest total first."""
+    out: list[Move | Reseat] = []
+    for move in candidates(state.config):
+        after = advance(state, move)
+        out.append(Move(move.disk, move.src, move.dst,
+                        1 + remaining_moves(after.config, unseated=after.unseated)))
+    for r, rod in enumerate(RODS):
+        stack = state.config[r]
+        if stack and stack[-1] in state.unseated:
+            after = HanoiState(state.config, state.unseated - {stack[-1]})
+            out.append(Reseat(stack[-1], rod, 1 + remaining_moves(after.config,
+                                                                  unseated=after.unseated)))
+    return sorted(out, key=lambda m: (m.cost_to_go, isinstance(m, Reseat), m.disk,
+                                      m.src if isinstance(m, Move) else m.rod))
+
+
+def advance(state: HanoiState, stage: Move | Reseat) -> HanoiState:
+    """The state after a stage: a disk moved (or put back) or re-seated rests centred."""
+    if isinstance(stage, Reseat):
+        return HanoiState(state.config, state.unseated - {stage.disk})
+    return HanoiState(apply(state.config, stage.disk, stage.src, stage.dst),
+                      state.unseated - {stage.disk})
+
+
 class HanoiDomain:
     """The hanoi state model in the shape the task planner drives (see ``StagedDomain``)."""
 
     name = "hanoi"
 
-    def initial(self, params: Mapping[str, int]) -> Configuration:
-        return initial(params)
+    def initial(self, params: Mapping[str, int]) -> HanoiState:
+        return HanoiState(initial(params))
 
-    def goal_reached(self, state: Configuration) -> bool:
-        return goal_reached(state)
+    def goal_reached(self, state: HanoiState) -> bool:
+        return goal_reached(state.config) and not state.unseated
 
-    def candidates(self, state: Configuration) -> list[Move]:
-        return candidates(state)
+    def candidates(self, state: HanoiState) -> list[Move | Reseat]:
+        return _stages(state)
 
-    def put_back(self, state: Configuration, binding: Mapping[str, str]) -> Move | None:
+    def observe(self, state: HanoiState, displaced: Mapping[str, str]) -> HanoiState:
+        """The state as perception has it: ``displaced`` (object -> the place it is seen off)
+        names the unseated disks. Where a disk is stays the configuration's: a ring pushed
+        on its rod stays threaded on it."""
+        unseated = frozenset(int(oid.removeprefix("disk")) for oid in displaced
+                             if oid.startswith("disk") and oid[4:].isdigit())
+        return HanoiState(state.config, unseated & set(_rod_of(state.config)))
+
+    def put_back(self, state: HanoiState, binding: Mapping[str, str]) -> Move | None:
         """The stage that lowers a lifted disk back onto its own rod (``dst = src``), for
         a disk that was picked and then could be neither placed nor handed over: the state
         stays as it was, at the cost of one move."""
         if "disk" not in binding or "src" not in binding:
             return None
         disk, src = int(binding["disk"]), binding["src"]
-        stack = state[RODS.index(src)]
+        stack = state.config[RODS.index(src)]
         if not stack or stack[-1] != disk:
             return None
-        return Move(disk, src, src, 1 + remaining_moves(state))
+        after = state.unseated - {disk}
+        return Move(disk, src, src, 1 + remaining_moves(state.config, unseated=after))
 
-    def advance(self, state: Configuration, stage: Move) -> Configuration:
-        return apply(state, stage.disk, stage.src, stage.dst)
+    def advance(self, state: HanoiState, stage: Move | Reseat) -> HanoiState:
+        return advance(state, stage)
 
-    def describe(self, state: Configuration) -> str:
-        return " ".join(f"{rod}:{list(stack)}" for rod, stack in zip(RODS, state, strict=True))
+    def describe(self, state: HanoiState) -> str:
+        rods = " ".join(f"{rod}:{list(stack)}" for rod, stack in
+                        zip(RODS, state.config, strict=True))
+        return rods + (f" unseated:{sorted(state.unseated)}" if state.unseated else "")
 
     def example_stages(self, params: Mapping[str, int]) -> list[Move]:
         """Stages a checker instantiates to validate the template: the first move."""
@@ -136,6 +233,11 @@ class HanoiDomain:
         return remaining_moves(initial(params))
 
     def summarise(self, binding: Mapping[str, str], agents: list[str]) -> dict[str, object]:
-        """One entry of the report's ``moves``: ``{disk, from, to, agents}``."""
+        """One entry of the report's ``moves``: ``{disk, from, to, agents}`` (a re-seat:
+        from and to its rod)."""
+        if "object" in binding:
+            rod = binding["place"].removeprefix("rod")
+            return {"disk": int(binding["object"].removeprefix("disk")), "from": rod,
+                    "to": rod, "agents": agents, "reseat": True}
         return {"disk": int(binding["disk"]), "from": binding["src"], "to": binding["dst"],
                 "agents": agents}

@@ -46,3 +46,8 @@ class Skill(Protocol):
     def facts(self, world: PlanState) -> list[Fact]:
         """The placement facts about its objects that hold in ``world``."""
         ...
+
+    def off_place(self, world: PlanState, oid: str, place: str) -> float | None:
+        """How far (m) ``oid``, one of its objects, stands off ``place``, where the symbolic
+        state holds it; None when it stands there (or ``place`` is none of this skill's)."""
+        ...

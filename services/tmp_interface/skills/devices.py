@@ -29,6 +29,9 @@ class DeviceSkill:
     def covers(self, obj: ObjectState) -> bool:
         return False
 
+    def off_place(self, world: PlanState, oid: str, place: str) -> float | None:
+        return None  # it moves no objects
+
     def facts(self, world: PlanState) -> list[Fact]:
         return []
 

@@ -64,6 +64,9 @@ class NavigateSkill:
     def covers(self, obj: ObjectState) -> bool:
         return False
 
+    def off_place(self, world: PlanState, oid: str, place: str) -> float | None:
+        return None  # it moves no objects
+
     def facts(self, world: PlanState) -> list[Fact]:
         return []
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from eaog.graphs.scene import REST_M, Scene, place_of
+from eaog.graphs.scene import REST_M, Scene, place_of, stands_at
 from eaog.protocol.messages import (
     Action,
     ActionKind,
@@ -150,6 +150,23 @@ class ObjectSkill:
                 out.append(Fact("in" if place in self.scene.capacities else "on", [oid, place]))
         return out
 
+    def off_place(self, world: PlanState, oid: str, place: str) -> float | None:
+        """How far ``oid`` stands outside ``place`` (its rectangle, or its point's 3 cm), or
+        above or below its surface."""
+        if place not in self.scene.places or world.holder_of(oid) is not None:
+            return None
+        obj, (x, y, z) = world.objects[oid], world.poses[oid][0]
+        if stands_at(self.scene, place, obj, (x, y, z)):
+            return None
+        px, py, pz = self.scene.places[place]
+        region = self.scene.regions.get(place)
+        if region is not None:
+            flat = math.hypot(max(region[0] - x, 0.0, x - region[1]),
+                              max(region[2] - y, 0.0, y - region[3]))
+        else:
+            flat = math.hypot(x - px, y - py)
+        return max(flat, abs(z - obj.size.z / 2 - pz), 1e-3)
+
     def where(self, state: PlanState, oid: str) -> str | None:
         """The place ``oid`` stands at in ``state``, if any."""
         return place_of(self.scene, state.objects[oid], state.poses[oid][0])
@@ -176,7 +193,9 @@ class ObjectSkill:
         if holder is not None:
             raise Refused(FailureReason.INVALID_REQUEST, f"{oid} is in the {holder}'s hand")
         at = self.where(state, oid)
-        if at != place:
+        if at != place and state.believed.get(oid) != place:
+            # Neither there nor believed there (pushed off it: then it is taken from where
+            # it is seen).
             raise Refused(FailureReason.INVALID_REQUEST,
                           f"{oid} is not at {place} (it is {f'at {at}' if at else 'elsewhere'})")
         obj = state.objects[oid]

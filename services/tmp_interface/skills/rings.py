@@ -69,6 +69,16 @@ class RingSkill:
         return [Fact("on", [oid, f"rod{rod}"])
                 for rod, stack in stacks_of(world, self.layout).items() for oid in stack]
 
+    def off_place(self, world: PlanState, oid: str, place: str) -> float | None:
+        """How far a ring rests off the axis of rod ``place``, past ``on_rod_m``: threaded on
+        the rod (its stack counts it), but no tower stands straight on it."""
+        rod = self.layout.rods.get(place.removeprefix("rod"))
+        if rod is None or world.holder_of(oid) is not None:
+            return None
+        x, y, _ = world.poses[oid][0]
+        off = math.hypot(x - rod[0], y - rod[1])
+        return off if off > self.layout.on_rod_m else None
+
     def candidates(self, action: Action, state: PlanState, after: Sequence[Action]
                    ) -> Sequence[Candidate]:
         agent, obj_id = action.agent, action.params["object"]

@@ -462,6 +462,7 @@ def _dying_callee(make_node: NodeFactory
     def dying(update: KbUpdate) -> KbUpdateResult:
         started.set()
         release.wait(WAIT_S)
+        first.close()  # dies: a handler that raises in a live node answers its error
         raise RuntimeError("killed before it could answer")
 
     first, client = make_node("knowledge_base"), make_node("client")
@@ -537,6 +538,7 @@ def test_a_call_to_a_callee_gone_for_good_ends_before_its_deadline(
 
     def dying(update: KbUpdate) -> KbUpdateResult:
         started.set()
+        callee.close()  # dies: a handler that raises in a live node answers its error
         raise RuntimeError("killed before it could answer")
 
     callee, client = make_node("knowledge_base"), make_node("client")
