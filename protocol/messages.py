@@ -476,9 +476,17 @@ class Displaced(msgspec.Struct, frozen=True):
     category: str
     place: Id
     off_m: float
+    #: The place it stands at now, where a recovery picks it from: ``place`` itself when it
+    #: stands at no other (a ring is still on its rod; a box at no place is still believed
+    #: at its own).
+    seen_at: Id = ""
+    #: The scene's area from which the base works ``place`` ("" in a scene without areas):
+    #: where a recovery drives first.
+    area: Id = ""
 
     def describe(self) -> str:
-        return f"{self.object} seen {self.off_m * 1000:.0f} mm off {self.place}"
+        where = f" (at {self.seen_at})" if self.seen_at and self.seen_at != self.place else ""
+        return f"{self.object} seen {self.off_m * 1000:.0f} mm off {self.place}{where}"
 
 
 class ActionResult(msgspec.Struct, frozen=True, tag="action_result"):

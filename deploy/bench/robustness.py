@@ -90,12 +90,12 @@ def check(kind: str, levels: list[float], task: str, params: dict[str, int]) -> 
 
 
 def _mission(task: str, params: dict[str, int], seed: int,
-             plan: DisturbancePlan | None) -> dict[str, Any]:
+             plan: DisturbancePlan | None, stack: bool = False) -> dict[str, Any]:
     from eaog.deploy.mission import run_task
 
     t0 = time.perf_counter()
     try:
-        run = run_task(task, params, seed, in_process=True, progress=None, disturb=plan)
+        run = run_task(task, params, seed, in_process=not stack, progress=None, disturb=plan)
     except Exception as error:  # a run that breaks is counted, and the bench goes on
         return {"seed": seed, "error": f"{type(error).__name__}: {error}",
                 "trace": traceback.format_exc(limit=5), "claimed": False, "ok": False,
@@ -109,6 +109,8 @@ def _mission(task: str, params: dict[str, int], seed: int,
         "expansions": len(run.expansions), "alternatives": len(run.alternatives),
         "mission_s": run.mission_s, "wall_s": run.wall_s, "looks": run.looks,
         "relocated": run.relocated, "perception_rejected": run.perception_rejected,
+        "recoveries": len(run.recoveries),
+        "recovered": sum(r.succeeded for r in run.recoveries),
         "plan": plan.describe() if plan else [],
         "applied": data["disturbances"], "message": run.message,
         "last_refusal": (f"{run.alternatives[-1]['hyperarc']}: {run.alternatives[-1]['reason']}"
@@ -134,6 +136,8 @@ def _row(level: float | None, runs: list[dict[str, Any]],
         "errors": sum("error" in r for r in runs),
         "applied": sum(bool(r.get("applied")) for r in done),
         "relocated": sum(r["relocated"] for r in done),
+        "recoveries": sum(r["recoveries"] for r in done),
+        "recovered": sum(r["recovered"] for r in done),
         "expansions_median": _median([r["expansions"] for r in done]),
         "expansions_mean": statistics.fmean([r["expansions"] for r in done]) if done else
         float("nan"),
@@ -149,9 +153,11 @@ def _row(level: float | None, runs: list[dict[str, Any]],
 
 
 HEADER: Final = ("| level | runs ok (rate) | said failed (goal not verified) | wrong final "
-                 "states | disturbance applied | KB relocations | expansions median (mean) | "
+                 "states | disturbance applied | KB relocations | recoveries (succeeded) | "
+                 "expansions median (mean) | "
                  "alternatives median | extra actions median (mean) | mission [s] median | "
                  "extra mission [s] median | errors |")
+COLUMNS: Final = HEADER.count("|") - 1
 
 
 def _line(row: dict[str, Any]) -> str:
@@ -159,27 +165,33 @@ def _line(row: dict[str, Any]) -> str:
     return (f"| {level} | {row['succeeded']}/{row['runs']} ({row['success_rate']:.0%}) | "
             f"{row['said_failed']} ({row['not_verified']}) | {row['wrong_final_states']} | "
             f"{row['applied']} | "
-            f"{row['relocated']} | {row['expansions_median']:g} ({row['expansions_mean']:.2f}) | "
+            f"{row['relocated']} | {row['recoveries']} ({row['recovered']}) | "
+            f"{row['expansions_median']:g} ({row['expansions_mean']:.2f}) | "
             f"{row['alternatives_median']:g} | {row['extra_actions_median']:g} "
             f"({row['extra_actions_mean']:.1f}) | {row['mission_s_median']:.2f} | "
             f"{row['extra_mission_s_median']:+.2f} | {row['errors']} |")
 
 
 def robustness(task: str, params: dict[str, int], kind: str, levels: list[float],
-               seeds: list[int], out: Path) -> int:
+               seeds: list[int], out: Path, stack: bool = False) -> int:
     """``eaog bench robustness``: see the module docstring. Writes
-    ``robustness-TASK-KIND.{json,md,png}`` to ``out`` after every level; exit 1 when a
-    mission claimed success on a wrong ground truth (or broke), else 0."""
+    ``robustness-TASK-KIND[-stack].{json,md,png}`` to ``out`` after every level; exit 1
+    when a mission claimed success on a wrong ground truth (or broke), else 0. ``stack``:
+    each mission on the service stack, brought up for it."""
     from eaog.deploy.bench import write_results
 
     check(kind, levels, task, params)
     movable = movable_objects(task, params)
-    stem = f"robustness-{task}-{kind}"
+    mode = "stack" if stack else "in-process"
+    stem = f"robustness-{task}-{kind}" + ("-stack" if stack else "")
     command = (f"eaog bench robustness --task {task} --disturb {kind} --levels "
                f"{' '.join(f'{v:g}' for v in levels)} --seeds {_seeds_text(seeds)}"
-               + "".join(f" --param {k}={v}" for k, v in params.items()))
+               + "".join(f" --param {k}={v}" for k, v in params.items())
+               + (" --stack" if stack else ""))
+    where = ("on the service stack (brought up for each mission: separate processes over "
+             "zenoh)" if stack else "in process (the profile's services composed)")
     note = (f"`{command}`: {task} {params or '(the graph defaults)'}, one mission per seed and "
-            f"level, in process (the profile's services composed), {pictures.machine()}. "
+            f"level, {where}, {pictures.machine()}. "
             f"Level = {UNITS[kind]}; the first row is the same seeds undisturbed, the "
             "reference of the extra figures. ok = the Task Planner's success and the ground "
             "truth right; said failed = missions that reported failure (in brackets: those "
@@ -187,11 +199,13 @@ def robustness(task: str, params: dict[str, int], kind: str, levels: list[float]
             "success claimed on a wrong ground truth (must be 0); disturbance applied = "
             "missions in which the simulator (or perception, for noise: every detection) "
             "applied it; KB relocations = objects the KB moved past its gate on two agreeing "
-            "frames; extra = against the same seed undisturbed; mission = the Task Planner's "
+            "frames; recoveries = recovery graphs made from the graph file's [[recovery]] "
+            "for objects seen off their places (in brackets: those that succeeded); extra = "
+            "against the same seed undisturbed; mission = the Task Planner's "
             "run. Each mission's plan, what was applied and when, and its message are in the "
             "json.")
     print(HEADER)
-    reference_runs = [_mission(task, params, seed, None) for seed in seeds]
+    reference_runs = [_mission(task, params, seed, None, stack) for seed in seeds]
     reference = {r["seed"]: r for r in reference_runs}
     rows = [_row(None, reference_runs, reference)]
     print(_line(rows[0]), flush=True)
@@ -200,22 +214,22 @@ def robustness(task: str, params: dict[str, int], kind: str, levels: list[float]
         for seed in seeds:
             looks = reference[seed].get("looks") or 10
             plan = plan_for(kind, level, seed, movable, looks)
-            run = _mission(task, params, seed, plan)
+            run = _mission(task, params, seed, plan, stack)
             if kind == "noise" and "error" not in run:
                 run["applied"] = [{"kind": "noise", "object": "*", "when": "every detection",
                                    "detail": f"sigma {level:g} mm"}] if level > 0 else []
             runs.append(run)
         rows.append(_row(level, runs, reference))
         print(_line(rows[-1]), flush=True)
-        write_results(out, stem, rows, note, [HEADER, "|" + "---|" * 12,
+        write_results(out, stem, rows, note, [HEADER, "|" + "---|" * COLUMNS,
                                               *(_line(r) for r in rows)],
                       {"task": task, "params": params, "kind": kind, "levels": levels,
-                       "seeds": seeds, "mode": "in-process"})
+                       "seeds": seeds, "mode": mode})
         _plot(out / f"{stem}.png", rows, kind, task)
     if not levels:
-        write_results(out, stem, rows, note, [HEADER, "|" + "---|" * 12, _line(rows[0])],
+        write_results(out, stem, rows, note, [HEADER, "|" + "---|" * COLUMNS, _line(rows[0])],
                       {"task": task, "params": params, "kind": kind, "levels": levels,
-                       "seeds": seeds, "mode": "in-process"})
+                       "seeds": seeds, "mode": mode})
     print(f"wrote {out / (stem + '.json')}, {out / (stem + '.md')}")
     wrong = sum(r["wrong_final_states"] + r["errors"] for r in rows)
     return 1 if wrong else 0

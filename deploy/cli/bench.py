@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from eaog.deploy.cli.args import disks, param, positive, verb
+from eaog.graphs.spec import shipped_tasks
 
 RESULTS = Path("bench-results")
 
@@ -120,9 +121,12 @@ def add_parser(verbs: Any) -> None:
     robust = verb(kinds, "robustness", "missions under disturbances (objects moved, "
                   "misplaced, grasps slipping, perception noise) per level: success rate, "
                   "wrong final states, the cost of recovery")
-    robust.add_argument("--task", choices=("hanoi", "habitat"), default="hanoi",
-                        help="the task (hanoi: --disks, default 3; habitat: the graph's "
+    robust.add_argument("--task", choices=shipped_tasks(), default="hanoi",
+                        help="the task (hanoi: --disks, default 3; the others: the graph's "
                         "defaults, or --param)")
+    robust.add_argument("--stack", action="store_true",
+                        help="each mission on the service stack (brought up for it), not in "
+                        "process")
     robust.add_argument("--disks", type=disks, default=None, metavar="N", help="hanoi: disks")
     robust.add_argument("--param", action="append", type=param, default=[],
                         metavar="NAME=INT", help="a graph parameter")
@@ -234,7 +238,7 @@ def _robustness(args: argparse.Namespace) -> int:
     from eaog.deploy.bench.robustness import robustness
 
     return robustness(args.task, _robustness_params(args), args.disturb, args.levels,
-                      args.seeds, args.out)
+                      args.seeds, args.out, stack=args.stack)
 
 
 def _task_planning(args: argparse.Namespace) -> int:

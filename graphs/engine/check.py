@@ -80,7 +80,7 @@ def _check_recoveries(loaded: LoadedGraph, instantiator: Instantiator,
                                               "object seen off its place"))
     for category in sorted({c for spec in loaded.spec.recovery for c in spec.category}):
         try:
-            instantiator.recovery(params, f"{category}1", category, "place")
+            instantiator.recovery(params, f"{category}1", category, "place", "place", "area")
         except SpecError as error:
             problems.extend(error.diagnostics)
     return list(dict.fromkeys(problems))

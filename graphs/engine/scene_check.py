@@ -68,7 +68,21 @@ def check_scene(path: str | Path, params: Mapping[str, int] | None = None,
     except SpecError:  # the graph's own check says what (eaog graph check GRAPH)
         return [_graph_broken(loaded, graph_path)]
     return [*_outside(loaded, scene), *_overlaps(loaded, scene), *unknown,
-            *_goals(loaded, scene), *_devices(loaded, scene, graph)]
+            *_goals(loaded, scene), *_devices(loaded, scene, graph),
+            *_recoveries(loaded, scene, graph)]
+
+
+def _recoveries(loaded: LoadedScene, scene: Scene, graph: Instantiator) -> list[Diagnostic]:
+    """Each category a ``[[recovery]]`` of the graph mends is one of the scene's objects'
+    (a misspelt one would never apply, and a push would end the mission)."""
+    have = {o.category for o in scene.objects}
+    named = {c for r in graph.spec.recovery for c in r.category}
+    missing = sorted(named - have)
+    if not missing:
+        return []
+    return [loaded.diagnostic(("scene", "task"), "the graph's recoveries mend categories no "
+                              f"object of the scene has: {', '.join(missing)} (the scene's: "
+                              f"{', '.join(sorted(have))})")]
 
 
 def _graph_broken(loaded: LoadedScene, graph: Path) -> Diagnostic:

@@ -116,8 +116,10 @@ class HyperArcSpec(_Spec):
 class RecoverySpec(_Spec):
     """A hyper-arc the expert approves for when perception sees an object of ``category``
     off the place the symbolic state holds it at (a disk off its rod's axis, a container
-    pushed off its home). ``{object}`` and ``{place}`` are that object and that place; the
-    recovery graph made of these hyper-arcs starts from ``displaced/{object}`` and reaches
+    pushed off its home). ``{object}`` and ``{place}`` are that object and that place, and
+    ``{seen_at}`` the place it stands at now (``{place}`` when at no other), ``{area}``
+    the scene's area from which ``{place}`` is worked (where a base drives); the recovery
+    graph made of these hyper-arcs starts from ``displaced/{object}`` and reaches
     ``recovered/{object}``, then the task's own hyper-arcs go on. An object no recovery
     applies to ends the mission safely."""
 
@@ -130,7 +132,7 @@ class RecoverySpec(_Spec):
 
 
 #: What a recovery hyper-arc's placeholders are bound to beside parameters and foreach.
-RECOVERY_BINDS = ("object", "place")
+RECOVERY_BINDS = ("object", "place", "seen_at", "area")
 
 
 class GraphFile(_Spec):
@@ -472,17 +474,20 @@ class Instantiator:
         """Whether some recovery hyper-arc of the file applies to objects of ``category``."""
         return any(category in r.category for r in self.spec.recovery)
 
-    def recovery(self, params: Mapping[str, int], obj: str, category: str, place: str
-                 ) -> Instance | None:
-        """The recovery graph for ``obj`` (of ``category``) seen off ``place``: leaf
-        ``displaced/OBJ``, root ``recovered/OBJ``, and an OR of every recovery hyper-arc
-        of that category (None: the file approves none). :class:`SpecError` by line."""
-        key = ("recovery", tuple(sorted(params.items())), obj, category, place)
+    def recovery(self, params: Mapping[str, int], obj: str, category: str, place: str,
+                 seen_at: str = "", area: str = "") -> Instance | None:
+        """The recovery graph for ``obj`` (of ``category``) seen off ``place``, standing at
+        ``seen_at`` (default: ``place``): leaf ``displaced/OBJ``, root ``recovered/OBJ``,
+        and an OR of every recovery hyper-arc of that category (None: the file approves
+        none). :class:`SpecError` by line."""
+        seen_at = seen_at or place
+        key = ("recovery", tuple(sorted(params.items())), obj, category, place, seen_at, area)
         cached = self._cache.get(key)
         if cached is not None:
             return cached
         errors: list[Diagnostic] = []
-        base = {k: str(v) for k, v in params.items()} | {"object": obj, "place": place}
+        base = {k: str(v) for k, v in params.items()} | {"object": obj, "place": place,
+                                                          "seen_at": seen_at, "area": area}
         leaf, root = f"displaced/{obj}", f"recovered/{obj}"
         nodes = (NodeData(leaf, f"{obj} is seen off {place}, where the state holds it", True),
                  NodeData(root, f"{obj} stands at {place} again", False))

@@ -273,7 +273,8 @@ class TaskPlanner:
         if stage.recovers is None:
             return self.instantiator.instantiate(self.params, stage.binding)
         instance = self.instantiator.recovery(self.params, stage.binding["object"],
-                                              stage.recovers, stage.binding["place"])
+                                              stage.recovers, stage.binding["place"],
+                                              stage.binding.get("seen_at", ""))
         assert instance is not None  # candidates without an approved recovery are dropped
         return instance
 
@@ -301,13 +302,12 @@ class TaskPlanner:
         recovery graph for each and solve it. Whether every one succeeded."""
         for seen in list(self._displaced):
             instance = self.instantiator.recovery(self.params, seen.object, seen.category,
-                                                  seen.place)
+                                                  seen.place, seen.seen_at, seen.area)
             assert instance is not None  # ``_goal_look_again`` let only these through
-            if self._expanding():
-                self._within_expansions()
-            augmented = self._add_graph(instance, {"object": seen.object,
-                                                   "place": seen.place}, None,
-                                        seen.describe(), recovery=True)
+            augmented = self._add_graph(instance, {"object": seen.object, "place": seen.place,
+                                                   "seen_at": seen.seen_at or seen.place,
+                                                   "area": seen.area},
+                                        None, seen.describe(), recovery=True)
             solved = self._solve(augmented)
             self.report.recoveries.append(Recovery(augmented.index, seen, solved, "goal"))
             if not solved:
@@ -332,8 +332,8 @@ class TaskPlanner:
         self.clock.feasibility_s += time.perf_counter() - t0  # waiting, not planning
         self.report.verification = verification
         self.report.success = verification.outcome is Outcome.SUCCEEDED
-        if not self.report.success:
-            self.report.message = verification.describe()
+        # A look after recoveries replaces what the one before said.
+        self.report.message = "" if self.report.success else verification.describe()
         return self.report.success
 
     def _next_stage(self, domain: StagedDomain, state: Any, stage: Any, dead_ends: bool

@@ -91,7 +91,14 @@ from eaog.services.tmp_interface.skills.navigate import (
 )
 from eaog.services.tmp_interface.skills.objects import ObjectSkill
 from eaog.services.tmp_interface.skills.rings import RingSkill
-from eaog.services.tmp_interface.state import DeviceStep, Held, Motion, PlanState, Step
+from eaog.services.tmp_interface.state import (
+    PLACED,
+    DeviceStep,
+    Held,
+    Motion,
+    PlanState,
+    Step,
+)
 
 _log = logging.getLogger("eaog.tmp_interface")
 
@@ -258,8 +265,22 @@ class TmpInterface:
             skill = next((k for k in self.skills if k.covers(obj)), None)
             off = None if skill is None else skill.off_place(world, oid, place)
             if off is not None:
-                out.append(Displaced(oid, obj.category, place, round(off, 4)))
+                out.append(Displaced(oid, obj.category, place, round(off, 4),
+                                     self._standing_at(obj) or place, self._area_of(place)))
         return out
+
+    def _area_of(self, place: str) -> str:
+        """The area the base works ``place`` from ("" without a scene with areas)."""
+        if self.scene is None or place not in self.scene.places:
+            return ""
+        return seen_from(self.scene, place) or ""
+
+    def _standing_at(self, obj: ObjectState) -> str | None:
+        """The scene's place ``obj`` stands at now (None: none, or no scene)."""
+        if self.scene is None:
+            return None
+        p = obj.pose.position
+        return place_of(self.scene, obj, (p.x, p.y, p.z))
 
     def _attempt(self, request: ActionRequest) -> ActionResult:
         if self.journal is not None:
@@ -524,8 +545,12 @@ class TmpInterface:
             else:
                 continue
             if place is not None:
+                believed = next((f.args[1] for f in snapshot.facts if f.predicate in PLACED
+                                 and len(f.args) == 2 and f.args[0] == check.object), place)
                 out[check.object] = Displaced(check.object, obj.category, place,
-                                              round((check.error_mm or 1.0) / 1000, 4))
+                                              round((check.error_mm or 1.0) / 1000, 4),
+                                              self._standing_at(obj) or believed,
+                                              self._area_of(place))
         return sorted(out.values(), key=lambda d: d.object)
 
     @staticmethod

@@ -77,25 +77,20 @@ def test_a_grasp_that_slips_fails_its_hyper_arc_and_the_mission_ends_right_or_sa
 
 
 @pytest.mark.slow
-def test_a_container_pushed_after_its_last_look_is_seen_at_the_goal_and_the_mission_fails(
+def test_a_container_pushed_after_its_last_look_is_seen_at_the_goal_and_put_back(
         ) -> None:
     """Container 2 is pushed 2 cm after the mission's last look at it (it stands restored
     at the workbench; the robot is at the experiment bench): every hyper-arc succeeds, so
     the graph's goal is reached symbolically. The look at the goal drives back to the
-    workbench, sees the container off its place twice, and the mission says it failed,
-    naming the goal; never a success claimed on a world no one looked at."""
+    workbench and sees the container off its place; the file's recovery takes it from
+    where it is seen and sets it back, and the next look holds: right on ground truth."""
     plan = DisturbancePlan(17, [Move("container2", 0.0128, 0.0154, after=16)])
     result = run_task("habitat", {}, seed=17, in_process=True, progress=None, disturb=plan)
     assert [(d.kind, d.object) for d in result.disturbances] == [("move", "container2")]
-    truth = {(c.object, c.check): c for c in result.checks}
-    assert not truth[("container2", "restored")].ok  # the push did undo the goal
-    assert result.verification is not None
-    assert result.verification.outcome is Outcome.FAILED
-    assert result.verification.looked_from == ["experiment_bench", "workbench"]
-    failed = [(c.object, c.check) for c in result.verification.failed()]
-    assert failed == [("container2", "restored")]
-    assert not result.success and result.relocated >= 1  # seen, and taken in, at the look
-    assert result.message.startswith("goal not verified: container2 restored (")
+    assert result.success and result.final_state_ok, result.message
+    assert [(r.seen.object, r.seen.place, r.at, r.succeeded) for r in result.recoveries] == [
+        ("container2", "container_home2", "goal", True)]
+    assert result.verification is not None and result.verification.outcome is Outcome.SUCCEEDED
 
 
 def test_a_plan_naming_an_unknown_object_is_refused_before_anything_runs(tmp_path: Path

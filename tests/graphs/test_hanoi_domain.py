@@ -105,8 +105,8 @@ def test_a_top_disk_off_its_axis_is_reseated_and_one_under_others_uncovered_firs
     top = domain.observe(done, {"disk1": "rodC"})
     assert not domain.goal_reached(top) and domain.goal_reached(done)
     first = domain.candidates(top)[0]
-    assert isinstance(first, hanoi.Reseat) and first.binding == {"object": "disk1",
-                                                                  "place": "rodC"}
+    assert isinstance(first, hanoi.Reseat)
+    assert first.binding == {"object": "disk1", "place": "rodC", "seen_at": "rodC"}
     assert first.recovers == "disk" and domain.advance(top, first) == done
     under = domain.observe(done, {"disk3": "rodC"})
     # 1 and 2 off to A and B, the re-seat, 2 and 1 back: five stages.

@@ -63,7 +63,8 @@ def test_a_disk_pushed_off_the_tower_is_reseated_uncovered_first_if_need_be(
     reseat = report.recoveries[0].graph
     arcs = [r.hyperarc for r in feasibility.requests if r.graph_index == reseat]
     assert arcs == ["reseat/disk2/right_arm"]
-    assert report.stages[reseat].binding == {"object": "disk2", "place": "rodC"}
+    assert report.stages[reseat].binding == {"object": "disk2", "place": "rodC",
+                                              "seen_at": "rodC"}
     assert len(report.stages) == 7 + extra
     assert not feasibility.off
 
@@ -98,7 +99,7 @@ def test_the_goal_look_re_plans_from_what_it_saw() -> None:
     assert report.success, report.message
     assert looks == ["m-verify", "m-verify2"]  # a request id per look (replies are cached)
     assert [(r.seen, r.at) for r in report.recoveries] == [(seen[0], "goal")]
-    assert report.stages[-1].binding == {"object": "disk1", "place": "rodC"}
+    assert report.stages[-1].binding == {"object": "disk1", "place": "rodC", "seen_at": "rodC"}
 
 
 def test_a_look_that_keeps_seeing_it_off_ends_bounded() -> None:

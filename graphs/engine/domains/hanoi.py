@@ -49,7 +49,8 @@ class Reseat:
 
     @property
     def binding(self) -> dict[str, str]:
-        return {"object": f"disk{self.disk}", "place": f"rod{self.rod}"}
+        rod = f"rod{self.rod}"
+        return {"object": f"disk{self.disk}", "place": rod, "seen_at": rod}
 
     @property
     def key(self) -> tuple[str, int, str]:
