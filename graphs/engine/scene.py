@@ -183,19 +183,27 @@ RESTORED_DEG = 5.0
 #: the place's surface.
 AT_POINT_M = 0.03
 REST_M = 0.015
+#: How far inside a pose goal's tolerance the KB's belief must be for the goal to hold on
+#: it (m): perception sees an object whole to about 2 mm (rings 0.3, a container's face
+#: 2.1), so a belief 19.9 mm off a rod's axis was 20.02 mm off on the ground truth, past
+#: its 2 cm, and the mission claimed success (Hanoi under a 2 cm push, 2 of 10). Beliefs
+#: this close to a tolerance count as off their place, and are mended.
+BELIEF_MARGIN_M = 0.005
 
 
 def stands_at(scene: Scene, place: str, obj: ObjectState,
-              position: tuple[float, float, float]) -> bool:
-    """An upright object whose centre is at ``position`` stands at ``place``."""
+              position: tuple[float, float, float], margin_m: float = 0.0) -> bool:
+    """An upright object whose centre is at ``position`` stands at ``place`` (``margin_m``
+    inside its rectangle or radius: on a belief, ``BELIEF_MARGIN_M``)."""
     x, y, z = position
     px, py, pz = scene.places[place]
     if abs(z - obj.size.z / 2 - pz) > REST_M:
         return False
     region = scene.regions.get(place)
     if region is not None:
-        return region[0] <= x <= region[1] and region[2] <= y <= region[3]
-    return math.hypot(x - px, y - py) <= scene.within.get(place, AT_POINT_M)
+        return (region[0] + margin_m <= x <= region[1] - margin_m
+                and region[2] + margin_m <= y <= region[3] - margin_m)
+    return math.hypot(x - px, y - py) <= scene.within.get(place, AT_POINT_M) - margin_m
 
 
 def place_of(scene: Scene, obj: ObjectState, position: tuple[float, float, float]
@@ -563,10 +571,12 @@ def _symmetry(obj: ObjectState) -> float:
     return math.pi
 
 
-def goal_checks(scene: Scene, world: Sequence[ObjectState], facts: Sequence[Fact]
-                ) -> list[GoalCheck]:
+def goal_checks(scene: Scene, world: Sequence[ObjectState], facts: Sequence[Fact],
+                margin_m: float = 0.0) -> list[GoalCheck]:
     """Every goal of the scene against one model of the world: where its objects are
-    (the KB's belief, or the robot's ground truth) and the facts that hold."""
+    (the KB's belief, or the robot's ground truth) and the facts that hold. ``margin_m``:
+    how far inside each pose tolerance the model must be (``BELIEF_MARGIN_M`` on a belief,
+    0 on the ground truth)."""
     where = {o.object_id: o for o in world}
     start = {o.object_id: o for o in scene.objects}
     holds = {(f.predicate, tuple(f.args)) for f in facts}
@@ -578,7 +588,8 @@ def goal_checks(scene: Scene, world: Sequence[ObjectState], facts: Sequence[Fact
             continue
         p = obj.pose.position
         if goal.at is not None:
-            there = obj.attached_to is None and stands_at(scene, goal.at, obj, (p.x, p.y, p.z))
+            there = obj.attached_to is None and stands_at(scene, goal.at, obj, (p.x, p.y, p.z),
+                                                          margin_m)
             at = place_of(scene, obj, (p.x, p.y, p.z)) if obj.attached_to is None else None
             px, py, _ = scene.places[goal.at]
             region = scene.regions.get(goal.at)
@@ -599,7 +610,8 @@ def goal_checks(scene: Scene, world: Sequence[ObjectState], facts: Sequence[Fact
             period = _symmetry(obj)
             turn = (abs(math.remainder(_yaw(obj) - _yaw(s), period)) if period else 0.0)
             out.append(GoalCheck(goal.object, "restored",
-                                  error_m <= RESTORED_M and math.degrees(turn) <= RESTORED_DEG,
+                                  error_m <= RESTORED_M - margin_m
+                                  and math.degrees(turn) <= RESTORED_DEG,
                                   1000 * error_m, math.degrees(turn)))
     return out
 

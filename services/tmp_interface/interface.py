@@ -32,7 +32,7 @@ from typing import Protocol
 import msgspec
 import numpy as np
 
-from eaog.graphs.scene import Scene, goal_checks, place_of
+from eaog.graphs.scene import BELIEF_MARGIN_M, Scene, goal_checks, place_of
 from eaog.protocol.messages import (
     MAX_NEXT,
     Action,
@@ -510,7 +510,7 @@ class TmpInterface:
                 here = list(self._world.base)
         snapshot = self.kb.snapshot()
         checks = [self._as_seen(c, seen, bool(looked)) for c in
-                  goal_checks(scene, snapshot.objects, snapshot.facts)]
+                  goal_checks(scene, snapshot.objects, snapshot.facts, BELIEF_MARGIN_M)]
         unseen = [a for a in areas if a not in looked]
         return GoalVerification(
             request.request_id,

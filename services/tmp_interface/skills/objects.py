@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from eaog.graphs.scene import REST_M, Scene, place_of, stands_at
+from eaog.graphs.scene import BELIEF_MARGIN_M, REST_M, Scene, place_of, stands_at
 from eaog.protocol.messages import (
     Action,
     ActionKind,
@@ -151,12 +151,12 @@ class ObjectSkill:
         return out
 
     def off_place(self, world: PlanState, oid: str, place: str) -> float | None:
-        """How far ``oid`` stands outside ``place`` (its rectangle, or its point's 3 cm), or
-        above or below its surface."""
+        """How far ``oid`` stands outside ``place`` (its rectangle, or its point's 3 cm, by
+        the belief's margin), or above or below its surface."""
         if place not in self.scene.places or world.holder_of(oid) is not None:
             return None
         obj, (x, y, z) = world.objects[oid], world.poses[oid][0]
-        if stands_at(self.scene, place, obj, (x, y, z)):
+        if stands_at(self.scene, place, obj, (x, y, z), BELIEF_MARGIN_M):
             return None
         px, py, pz = self.scene.places[place]
         region = self.scene.regions.get(place)

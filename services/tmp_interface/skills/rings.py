@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+from eaog.graphs.scene import BELIEF_MARGIN_M
 from eaog.protocol.messages import (
     Action,
     ActionKind,
@@ -70,14 +71,15 @@ class RingSkill:
                 for rod, stack in stacks_of(world, self.layout).items() for oid in stack]
 
     def off_place(self, world: PlanState, oid: str, place: str) -> float | None:
-        """How far a ring rests off the axis of rod ``place``, past ``on_rod_m``: threaded on
-        the rod (its stack counts it), but no tower stands straight on it."""
+        """How far a ring rests off the axis of rod ``place``, past ``on_rod_m`` less the
+        belief's margin: threaded on the rod (its stack counts it), but no tower stands
+        straight on it."""
         rod = self.layout.rods.get(place.removeprefix("rod"))
         if rod is None or world.holder_of(oid) is not None:
             return None
         x, y, _ = world.poses[oid][0]
         off = math.hypot(x - rod[0], y - rod[1])
-        return off if off > self.layout.on_rod_m else None
+        return off if off > self.layout.on_rod_m - BELIEF_MARGIN_M else None
 
     def candidates(self, action: Action, state: PlanState, after: Sequence[Action]
                    ) -> Sequence[Candidate]:
