@@ -171,13 +171,28 @@ class GraphRules:
                     for name, value in values.items():
                         allowed.setdefault(name, set()).add(value)
             self._arcs.append((_arc_pattern(arc.id, arc.actions), allowed))
-        for recovery in loaded.spec.recovery:  # {object} and {place} are what was seen
+        categories = self._categories(scene or scene_of(graph), parameters or {}) \
+            if loaded.spec.recovery else {}
+        for recovery in loaded.spec.recovery:  # {place}, {seen_at}, {area}: what was seen
             allowed = {}
             for values in foreach_values(recovery.foreach, {k: int(v) for k, v in
                                                             self._params.items()}):
                 for name, value in values.items():
                     allowed.setdefault(name, set()).add(value)
+            # ...but {object} only an object of the scene of a category it mends.
+            allowed["object"] = {oid for oid, category in categories.items()
+                                 if category in recovery.category}
             self._arcs.append((_arc_pattern(recovery.id, recovery.actions), allowed))
+
+    def _categories(self, scene: Path | None, parameters: Mapping[str, int]
+                    ) -> dict[str, str]:
+        """The scene's objects and their categories (none without a scene)."""
+        if scene is None:
+            return {}
+        from eaog.graphs.scene import instantiate, load_scene
+
+        values = {k: int(v) for k, v in self._params.items()} | dict(parameters)
+        return {o.object_id: o.category for o in instantiate(load_scene(scene), values).objects}
 
     def refusal(self, graph_sha256: str, hyperarc: str, actions: Sequence[Action]
                 ) -> str | None:

@@ -22,7 +22,15 @@ from eaog.graphs.approval import (
     verify,
 )
 from eaog.graphs.spec import load, shipped_tasks
-from eaog.protocol.messages import Action, ActionKind, ActionRequest, ActionResult
+from eaog.protocol.messages import (
+    Action,
+    ActionKind,
+    ActionRequest,
+    ActionResult,
+    Displaced,
+    GoalVerification,
+    Outcome,
+)
 from eaog.services.task_planner.planner import TaskPlanner
 from eaog.services.task_planner.symbolic import SymbolicFeasibility
 from tests.conftest import GRAPHS
@@ -167,3 +175,35 @@ def test_a_recovery_hyperarc_of_the_approved_graph_is_let_through_and_no_other()
                                    {"object": "disk2", "at": "rodB"})]
     assert rules.refusal(sha, "reseat/disk2/left_arm", elsewhere) is not None  # {place} once
     assert rules.refusal(sha, "reseat/disk2/tail", reseat) is not None
+    # Only an object of the scene of a category the recovery mends: not a rod, not disk 9.
+    for obj in ("rodB", "disk9"):
+        other = [Action(a.kind, a.agent, {**a.params, "object": obj}) for a in reseat]
+        assert rules.refusal(sha, f"reseat/{obj}/left_arm", other) is not None, obj
+
+
+@pytest.mark.parametrize(("task", "parameters", "seen"), [
+    ("habitat", {"samples": 2, "glassware": 1},
+     Displaced("container2", "container", "container_home2", 0.03, "workbench_aside",
+               "workbench")),
+    ("tidy", {"boxes": 2}, Displaced("box1", "box", "bin", 0.02, "bin")),
+])
+def test_the_recoveries_the_planner_makes_at_the_goal_are_within_the_approval(
+        task: str, parameters: dict[str, int], seen: Displaced) -> None:
+    """The goal look sees an object off its place: every request of the recovery graph the
+    Task Planner attaches passes the TMP Interface's rules for the approved file."""
+    graph = GRAPHS / f"{task}.toml"
+    rules = GraphRules(graph, parameters)
+    checked = _Checked(rules)
+    looks: list[str] = []
+
+    def verifier(request_id: str) -> GoalVerification:
+        looks.append(request_id)
+        off = [seen] if len(looks) == 1 else []
+        return GoalVerification(request_id, Outcome.FAILED if off else Outcome.SUCCEEDED,
+                                displaced=off)
+
+    report = TaskPlanner(load(graph), checked, parameters, graph_sha256=digest(graph),
+                         verifier=verifier).run()
+    assert report.success, report.message
+    assert [r.seen.object for r in report.recoveries] == [seen.object] and len(looks) == 2
+    assert checked.checked == report.attempts
