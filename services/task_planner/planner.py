@@ -6,6 +6,13 @@ It never touches geometry: each hyper-arc it chooses goes, as an ``ActionRequest
 infeasible -> the hyper-arc is struck out and search turns to the alternatives; no
 alternative left -> the failure node is reached and the network expands with a new graph.
 
+When the world moves: every answer says what the TMP Interface's looks saw off its place
+(``displaced``). A staged domain folds it into its state and offers the graph file's
+``[[recovery]]`` hyper-arcs as a stage where that is the cheapest way on; any task's look at
+the goal re-plans, attaching a recovery graph for what it saw and looking again (at most
+``GOAL_LOOKS`` looks). Nothing is recovered that the file does not approve: an object of a
+category without a recovery ends the mission at the goal look, saying so.
+
 Bounded flexibility: a mission runs under ``Budgets`` (expansions, attempts, actions,
 motion planning time, wall time), checked before each request and each expansion, so one
 that runs out stops *between* hyper-arcs, never inside one; the ``Stopper`` then brings

@@ -12,7 +12,10 @@ next base pose of the area is tried, so the pose serves the manipulation that fo
 why (``no_ik``, ``no_path``, ``goal_in_collision``, ``device_busy``...), so the Task Planner
 can choose an alternative or expand the network. Afterwards the KB is updated from the
 robot's measured joints, the executed placements and the facts the skills read off that
-world; perception refines poses.
+world; perception refines poses. Every answer says what is then seen off the place the
+KB's facts hold it at (``displaced``: a ring off its rod's axis, a box pushed off its spot),
+judged by the skill that moves it, for the Task Planner's recoveries; a pick "at" a place
+takes an object believed there from wherever it is seen.
 
 Calls: ``eaog/kb/query``, ``eaog/kb/update``, ``eaog/mp/{agent}/plan``,
 ``eaog/robot/{agent}/execute``, ``eaog/device/{agent}/cycle``; serves ``eaog/tmpi/action``.
@@ -32,7 +35,7 @@ from typing import Protocol
 import msgspec
 import numpy as np
 
-from eaog.graphs.scene import BELIEF_MARGIN_M, Scene, goal_checks, place_of
+from eaog.graphs.scene import Scene
 from eaog.protocol.messages import (
     MAX_NEXT,
     Action,
@@ -48,7 +51,6 @@ from eaog.protocol.messages import (
     ExecuteRequest,
     Fact,
     FailureReason,
-    GoalCheck,
     GoalVerification,
     GripperCommand,
     JointGoal,
@@ -78,7 +80,7 @@ from eaog.services.pr2.model import (
     prefix,
 )
 from eaog.services.pr2.scene import HanoiLayout, pose_from
-from eaog.services.tmp_interface import PlanAhead
+from eaog.services.tmp_interface import PlanAhead, looks
 from eaog.services.tmp_interface.journal import ActionJournal
 from eaog.services.tmp_interface.plan_ahead import MotionPlanning, SentAhead, question_of
 from eaog.services.tmp_interface.reach import Reach
@@ -86,13 +88,10 @@ from eaog.services.tmp_interface.skills import Skill
 from eaog.services.tmp_interface.skills.devices import DeviceSkill
 from eaog.services.tmp_interface.skills.navigate import (
     NavigateSkill,
-    seen_from,
-    stands_in,
 )
 from eaog.services.tmp_interface.skills.objects import ObjectSkill
 from eaog.services.tmp_interface.skills.rings import RingSkill
 from eaog.services.tmp_interface.state import (
-    PLACED,
     DeviceStep,
     Held,
     Motion,
@@ -253,34 +252,8 @@ class TmpInterface:
         return msgspec.structs.replace(result, displaced=displaced) if displaced else result
 
     def displaced(self, snapshot: KbSnapshot | None = None) -> list[Displaced]:
-        """The objects the KB now sees off the place its placement facts hold them at (each
-        judged by the skill that moves it): what the Task Planner's recoveries mend."""
-        snapshot = snapshot or self.kb.snapshot()
-        world = PlanState.from_snapshot(snapshot, self.joint_names, {})
-        out: list[Displaced] = []
-        for oid, place in sorted(world.believed.items()):
-            obj = world.objects.get(oid)
-            if obj is None or obj.attached_to is not None:
-                continue
-            skill = next((k for k in self.skills if k.covers(obj)), None)
-            off = None if skill is None else skill.off_place(world, oid, place)
-            if off is not None:
-                out.append(Displaced(oid, obj.category, place, round(off, 4),
-                                     self._standing_at(obj) or place, self._area_of(place)))
-        return out
-
-    def _area_of(self, place: str) -> str:
-        """The area the base works ``place`` from ("" without a scene with areas)."""
-        if self.scene is None or place not in self.scene.places:
-            return ""
-        return seen_from(self.scene, place) or ""
-
-    def _standing_at(self, obj: ObjectState) -> str | None:
-        """The scene's place ``obj`` stands at now (None: none, or no scene)."""
-        if self.scene is None:
-            return None
-        p = obj.pose.position
-        return place_of(self.scene, obj, (p.x, p.y, p.z))
+        """What the KB now sees off the place its facts hold it at (``looks.displaced``)."""
+        return looks.displaced(self, snapshot)
 
     def _attempt(self, request: ActionRequest) -> ActionResult:
         if self.journal is not None:
@@ -394,9 +367,7 @@ class TmpInterface:
         load is never let go here: where it may go down is the graph's to say, and no
         hyper-arc runs any more. An arm without a path stays where it is, and the result
         says why."""
-        self._join_next(None, None)
-        if self._ahead is not None:
-            self._ahead.drop()
+        self.drop_ahead()
         snapshot = self.kb.snapshot()
         state = PlanState.from_snapshot(snapshot, self.joint_names, self._initial_gaps(snapshot))
         self._adopt_held(snapshot, state)
@@ -430,149 +401,25 @@ class TmpInterface:
                               retreated, stayed)
 
     def verify(self, request: VerifyRequest) -> GoalVerification:
-        """The graph reached its goal, but symbolically: every action succeeded as the KB
-        saw the world after it, and the world may have changed since the last look at an
-        object (pushed by someone, after the robot left its area). So each area whose
-        places the scene's goals name is looked at once more: from where the base stands
-        if it is there, else after a drive there (a planned, collision-checked navigate,
-        the only motion this makes: nothing is touched). Then every goal is checked on
-        the belief those looks leave (``goal_checks``: where objects are, within the
-        tolerances a run's report uses on ground truth, and the KB's facts).
+        """The look at the goal once the graph reached it (``looks.verify``)."""
+        return looks.verify(self, request)
 
-        A drive outside every hyper-arc, like the safe stop's retreat: the scene's areas
-        are where the approved graph's own navigate actions go, and looking is not
-        acting."""
-        started = time.perf_counter()
-        scene = self.scene
-        if scene is None or not scene.goals:
-            return GoalVerification(request.request_id, Outcome.SUCCEEDED,
-                                    detail="the scene names no goals to look at")
-        self._join_next(None, None)
-        if self._ahead is not None:
-            self._ahead.drop()
-        objects: dict[str, list[str]] = {}  # area -> the goal objects seen from it
-        for goal in scene.goals:
-            area = seen_from(scene, goal.at) if goal.at is not None else None
-            if area is not None:
-                objects.setdefault(area, []).append(goal.object)
-        areas = list(objects)
-        snapshot = self.kb.snapshot()
-        joints = dict(zip(snapshot.robot.joint_names, snapshot.robot.joint_positions,
-                          strict=True))
-        here = [joints.get(n, 0.0) for n in BASE_JOINTS]
-        areas.sort(key=lambda a: not stands_in(scene.areas[a], here))  # where it is, first
-        looked: list[str] = []
-        seen: dict[str, bool] = {}  # object -> seen where the KB holds it (the last look)
-        planning_s = 0.0
-        drives = BASE_AGENT in self.planners
-
-        def saw(where: str) -> None:
-            looked.append(where)
-            look = self.last_look
-            if look is None or look.outcome is not Outcome.SUCCEEDED:
-                return
-            for oid in look.seen:
-                seen[oid] = oid not in look.disputed
-
-        if not areas:  # no areas to drive to: what it sees from where it stands
-            self._look()
-            saw("")
-        for k, area in enumerate(areas):
-            # Each area once; then, once more, centred on what that look saw outside the
-            # KB's gate (a container at the end of a row of six, seen past its neighbours,
-            # is fitted centimetres off: from in front of it, it is not).
-            for again in (False, True):
-                look_at = [o for o in objects[area] if not again or seen.get(o) is False]
-                if again and not look_at:
-                    break
-                if not again and stands_in(scene.areas[area], here):
-                    self._look()
-                    saw(area)
-                    continue
-                if not drives:
-                    break  # no base to move: checked on the last look at it
-                drive = ActionRequest(f"{request.request_id}/look{k}" + ".2" * again, -1,
-                                      f"look at {area}",
-                                      [Action(ActionKind.NAVIGATE, BASE_AGENT,
-                                              {"to": area, "look_at": ",".join(look_at)})],
-                                      graph_sha256=request.graph_sha256)
-                self.last_look = None
-                result = self.attempt(drive)  # executes, records, then perception looks
-                planning_s += result.motion_planning_s
-                if result.outcome is not Outcome.SUCCEEDED:
-                    return GoalVerification(
-                        request.request_id, Outcome.FAILED, looked_from=looked,
-                        motion_planning_s=planning_s,
-                        detail=f"could not drive to {area} to look ({result.reason.value}: "
-                               f"{result.detail})", wall_s=time.perf_counter() - started)
-                saw(area)
-                assert self._world is not None  # recorded by the drive, with the measured base
-                here = list(self._world.base)
-        snapshot = self.kb.snapshot()
-        checks = [self._as_seen(c, seen, bool(looked)) for c in
-                  goal_checks(scene, snapshot.objects, snapshot.facts, BELIEF_MARGIN_M)]
-        unseen = [a for a in areas if a not in looked]
-        return GoalVerification(
-            request.request_id,
-            Outcome.SUCCEEDED if all(c.ok for c in checks) else Outcome.FAILED, checks,
-            looked, snapshot.revision, planning_s,
-            detail=f"not looked at again (no base to drive): {', '.join(unseen)}"
-            if unseen else "", wall_s=time.perf_counter() - started,
-            displaced=self._off_goal(scene, snapshot, checks))
-
-    def _off_goal(self, scene: Scene, snapshot: KbSnapshot, checks: Sequence[GoalCheck]
-                  ) -> list[Displaced]:
-        """What the goal look found off its place: the objects off their believed place,
-        and those whose goal pose fails on the KB's belief (a container pushed a centimetre
-        at its home is still at it, but not restored): displaced from the goal's place (for
-        ``restored``, the place it started at). Not one only seen outside the KB's gate:
-        where it is, the KB does not know yet."""
-        out = {d.object: d for d in self.displaced(snapshot)}
-        objects = {o.object_id: o for o in snapshot.objects}
-        start = {o.object_id: o for o in scene.objects}
-        goals = {g.object: g for g in scene.goals}
-        for check in checks:
-            obj = objects.get(check.object)
-            if (check.ok or obj is None or obj.attached_to is not None or check.object in out
-                    or check.detail.startswith(("seen outside", "not seen"))):
-                continue
-            if check.check.startswith("at "):
-                place: str | None = check.check.removeprefix("at ")
-            elif check.check == "restored" and goals[check.object].restored:
-                first = start[check.object]
-                q = first.pose.position
-                place = place_of(scene, first, (q.x, q.y, q.z))
-            else:
-                continue
-            if place is not None:
-                believed = next((f.args[1] for f in snapshot.facts if f.predicate in PLACED
-                                 and len(f.args) == 2 and f.args[0] == check.object), place)
-                out[check.object] = Displaced(check.object, obj.category, place,
-                                              round((check.error_mm or 1.0) / 1000, 4),
-                                              self._standing_at(obj) or believed,
-                                              self._area_of(place))
-        return sorted(out.values(), key=lambda d: d.object)
-
-    @staticmethod
-    def _as_seen(check: GoalCheck, seen: Mapping[str, bool], looked: bool) -> GoalCheck:
-        """A pose check holds on the belief only if the last look that saw the object saw
-        it where the KB holds it: one seen outside the KB's gate (a push the KB does not
-        take in on one frame) is in doubt, and so is the goal. Facts are the KB's own."""
-        if not check.ok or not looked or not (check.check == "restored"
-                                             or check.check.startswith("at ")):
-            return check
-        if check.object not in seen:
-            return msgspec.structs.replace(check, ok=False,
-                                           detail="not seen by the looks at the goal")
-        if not seen[check.object]:
-            return msgspec.structs.replace(
-                check, ok=False, detail="seen outside the KB's gate: not where it is believed")
-        return check
-
-    def _look(self) -> None:
+    def look(self) -> None:
         """Let perception look (``after_execution``); what it saw is kept for ``verify``."""
         if self.after_execution is not None:
             self.last_look = self.after_execution()
+
+    def drop_ahead(self) -> None:
+        """Stop grounding ahead and drop what was sent ahead: what comes next (a stop, the
+        look at the goal) is none of the hyper-arcs it was for."""
+        self._join_next(None, None)
+        if self._ahead is not None:
+            self._ahead.drop()
+
+    @property
+    def world(self) -> PlanState | None:
+        """The world as the last hyper-arc left it (None: none ran yet)."""
+        return self._world
 
     def _back_off(self, request_id: str, motion: Motion) -> None:
         """After the robot stopped short of a collision, retreat the way it came (through
@@ -938,7 +785,7 @@ class TmpInterface:
                                 objects=objects, robot=measured))
         self._world = world.copy()
         if look:
-            self._look()
+            self.look()
 
 
 def _plan_id(request_id: str, branch: str, index: int, candidate: int, motion: int) -> str:

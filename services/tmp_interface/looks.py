@@ -1,0 +1,211 @@
+"""What the TMP Interface sees: objects off the place the KB's facts hold them at, and the
+look at the goal once the graph network reached it.
+
+``displaced`` judges each object by the skill that moves it (a ring off its rod's axis, a
+box off its spot's 3 cm, both by the belief's margin) and says where it stands now and
+from which area its place is worked: what the Task Planner's recoveries are bound to.
+``verify`` drives to and looks at every area the scene's goals name, then checks the goals
+on the belief those looks leave, and reports what it saw off its place, for the Task
+Planner to mend and look again.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING
+
+import msgspec
+
+from eaog.graphs.scene import BELIEF_MARGIN_M, Scene, goal_checks, place_of
+from eaog.protocol.messages import (
+    Action,
+    ActionKind,
+    ActionRequest,
+    Displaced,
+    GoalCheck,
+    GoalVerification,
+    KbSnapshot,
+    ObjectState,
+    Outcome,
+    VerifyRequest,
+)
+from eaog.services.pr2.model import BASE_AGENT, BASE_JOINTS
+from eaog.services.tmp_interface.skills.navigate import seen_from, stands_in
+from eaog.services.tmp_interface.state import PLACED, PlanState
+
+if TYPE_CHECKING:
+    from eaog.services.tmp_interface.interface import TmpInterface
+
+
+def displaced(tmpi: TmpInterface, snapshot: KbSnapshot | None = None) -> list[Displaced]:
+    """The objects the KB now sees off the place its placement facts hold them at (each
+    judged by the skill that moves it): what the Task Planner's recoveries mend."""
+    snapshot = snapshot or tmpi.kb.snapshot()
+    world = PlanState.from_snapshot(snapshot, tmpi.joint_names, {})
+    out: list[Displaced] = []
+    for oid, place in sorted(world.believed.items()):
+        obj = world.objects.get(oid)
+        if obj is None or obj.attached_to is not None:
+            continue
+        skill = next((k for k in tmpi.skills if k.covers(obj)), None)
+        off = None if skill is None else skill.off_place(world, oid, place)
+        if off is not None:
+            out.append(Displaced(oid, obj.category, place, round(off, 4),
+                                 _standing_at(tmpi, obj) or place, _area_of(tmpi, place)))
+    return out
+
+
+def _area_of(tmpi: TmpInterface, place: str) -> str:
+    """The area the base works ``place`` from ("" without a scene with areas)."""
+    if tmpi.scene is None or place not in tmpi.scene.places:
+        return ""
+    return seen_from(tmpi.scene, place) or ""
+
+
+def _standing_at(tmpi: TmpInterface, obj: ObjectState) -> str | None:
+    """The scene's place ``obj`` stands at now (None: none, or no scene)."""
+    if tmpi.scene is None:
+        return None
+    p = obj.pose.position
+    return place_of(tmpi.scene, obj, (p.x, p.y, p.z))
+
+
+def verify(tmpi: TmpInterface, request: VerifyRequest) -> GoalVerification:
+    """The graph reached its goal, but symbolically: every action succeeded as the KB
+    saw the world after it, and the world may have changed since the last look at an
+    object (pushed by someone, after the robot left its area). So each area whose
+    places the scene's goals name is looked at once more: from where the base stands
+    if it is there, else after a drive there (a planned, collision-checked navigate,
+    the only motion this makes: nothing is touched). Then every goal is checked on
+    the belief those looks leave (``goal_checks``: where objects are, within the
+    tolerances a run's report uses on ground truth, and the KB's facts).
+
+    A drive outside every hyper-arc, like the safe stop's retreat: the scene's areas
+    are where the approved graph's own navigate actions go, and looking is not
+    acting."""
+    started = time.perf_counter()
+    scene = tmpi.scene
+    if scene is None or not scene.goals:
+        return GoalVerification(request.request_id, Outcome.SUCCEEDED,
+                                detail="the scene names no goals to look at")
+    tmpi.drop_ahead()
+    objects: dict[str, list[str]] = {}  # area -> the goal objects seen from it
+    for goal in scene.goals:
+        area = seen_from(scene, goal.at) if goal.at is not None else None
+        if area is not None:
+            objects.setdefault(area, []).append(goal.object)
+    areas = list(objects)
+    snapshot = tmpi.kb.snapshot()
+    joints = dict(zip(snapshot.robot.joint_names, snapshot.robot.joint_positions,
+                      strict=True))
+    here = [joints.get(n, 0.0) for n in BASE_JOINTS]
+    areas.sort(key=lambda a: not stands_in(scene.areas[a], here))  # where it is, first
+    looked: list[str] = []
+    seen: dict[str, bool] = {}  # object -> seen where the KB holds it (the last look)
+    planning_s = 0.0
+    drives = BASE_AGENT in tmpi.planners
+
+    def saw(where: str) -> None:
+        looked.append(where)
+        look = tmpi.last_look
+        if look is None or look.outcome is not Outcome.SUCCEEDED:
+            return
+        for oid in look.seen:
+            seen[oid] = oid not in look.disputed
+
+    if not areas:  # no areas to drive to: what it sees from where it stands
+        tmpi.look()
+        saw("")
+    for k, area in enumerate(areas):
+        # Each area once; then, once more, centred on what that look saw outside the
+        # KB's gate (a container at the end of a row of six, seen past its neighbours,
+        # is fitted centimetres off: from in front of it, it is not).
+        for again in (False, True):
+            look_at = [o for o in objects[area] if not again or seen.get(o) is False]
+            if again and not look_at:
+                break
+            if not again and stands_in(scene.areas[area], here):
+                tmpi.look()
+                saw(area)
+                continue
+            if not drives:
+                break  # no base to move: checked on the last look at it
+            drive = ActionRequest(f"{request.request_id}/look{k}" + ".2" * again, -1,
+                                  f"look at {area}",
+                                  [Action(ActionKind.NAVIGATE, BASE_AGENT,
+                                          {"to": area, "look_at": ",".join(look_at)})],
+                                  graph_sha256=request.graph_sha256)
+            tmpi.last_look = None
+            result = tmpi.attempt(drive)  # executes, records, then perception looks
+            planning_s += result.motion_planning_s
+            if result.outcome is not Outcome.SUCCEEDED:
+                return GoalVerification(
+                    request.request_id, Outcome.FAILED, looked_from=looked,
+                    motion_planning_s=planning_s,
+                    detail=f"could not drive to {area} to look ({result.reason.value}: "
+                           f"{result.detail})", wall_s=time.perf_counter() - started)
+            saw(area)
+            assert tmpi.world is not None  # recorded by the drive, with the measured base
+            here = list(tmpi.world.base)
+    snapshot = tmpi.kb.snapshot()
+    checks = [_as_seen(c, seen, bool(looked)) for c in
+              goal_checks(scene, snapshot.objects, snapshot.facts, BELIEF_MARGIN_M)]
+    unseen = [a for a in areas if a not in looked]
+    return GoalVerification(
+        request.request_id,
+        Outcome.SUCCEEDED if all(c.ok for c in checks) else Outcome.FAILED, checks,
+        looked, snapshot.revision, planning_s,
+        detail=f"not looked at again (no base to drive): {', '.join(unseen)}"
+        if unseen else "", wall_s=time.perf_counter() - started,
+        displaced=_off_goal(tmpi, scene, snapshot, checks))
+
+
+def _off_goal(tmpi: TmpInterface, scene: Scene, snapshot: KbSnapshot, checks: Sequence[GoalCheck]
+              ) -> list[Displaced]:
+    """What the goal look found off its place: the objects off their believed place,
+    and those whose goal pose fails on the KB's belief (a container pushed a centimetre
+    at its home is still at it, but not restored): displaced from the goal's place (for
+    ``restored``, the place it started at). Not one only seen outside the KB's gate:
+    where it is, the KB does not know yet."""
+    out = {d.object: d for d in displaced(tmpi, snapshot)}
+    objects = {o.object_id: o for o in snapshot.objects}
+    start = {o.object_id: o for o in scene.objects}
+    goals = {g.object: g for g in scene.goals}
+    for check in checks:
+        obj = objects.get(check.object)
+        if (check.ok or obj is None or obj.attached_to is not None or check.object in out
+                or check.detail.startswith(("seen outside", "not seen"))):
+            continue
+        if check.check.startswith("at "):
+            place: str | None = check.check.removeprefix("at ")
+        elif check.check == "restored" and goals[check.object].restored:
+            first = start[check.object]
+            q = first.pose.position
+            place = place_of(scene, first, (q.x, q.y, q.z))
+        else:
+            continue
+        if place is not None:
+            believed = next((f.args[1] for f in snapshot.facts if f.predicate in PLACED
+                             and len(f.args) == 2 and f.args[0] == check.object), place)
+            out[check.object] = Displaced(check.object, obj.category, place,
+                                          round((check.error_mm or 1.0) / 1000, 4),
+                                          _standing_at(tmpi, obj) or believed,
+                                          _area_of(tmpi, place))
+    return sorted(out.values(), key=lambda d: d.object)
+
+
+def _as_seen(check: GoalCheck, seen: Mapping[str, bool], looked: bool) -> GoalCheck:
+    """A pose check holds on the belief only if the last look that saw the object saw
+    it where the KB holds it: one seen outside the KB's gate (a push the KB does not
+    take in on one frame) is in doubt, and so is the goal. Facts are the KB's own."""
+    if not check.ok or not looked or not (check.check == "restored"
+                                         or check.check.startswith("at ")):
+        return check
+    if check.object not in seen:
+        return msgspec.structs.replace(check, ok=False,
+                                       detail="not seen by the looks at the goal")
+    if not seen[check.object]:
+        return msgspec.structs.replace(
+            check, ok=False, detail="seen outside the KB's gate: not where it is believed")
+    return check
