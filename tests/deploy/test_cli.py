@@ -12,7 +12,7 @@ import pytest
 from eaog.deploy.cli import parse
 from eaog.deploy.cli.service import SERVICES
 from tests.conftest import GRAPHS, REPO
-from tests.services.test_task_planner import assert_legal_hanoi
+from tests.services.task_planner.test_planner import assert_legal_hanoi
 
 
 def eaog(*args: str) -> subprocess.CompletedProcess[str]:

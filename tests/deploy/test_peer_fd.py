@@ -8,7 +8,7 @@ import pytest
 from eaog.deploy.bench import peer_fd as fd
 from eaog.deploy.bench import task_planning
 from eaog.graphs.spec import Instantiator, load, resolve_graph
-from tests.services.test_task_planner import assert_legal_hanoi
+from tests.services.task_planner.test_planner import assert_legal_hanoi
 
 needs_fd = pytest.mark.skipif(not fd.is_available(),
                               reason="Fast Downward not installed (setup.sh --bench)")
