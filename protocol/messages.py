@@ -421,6 +421,9 @@ class KbUpdate(msgspec.Struct, frozen=True, tag="kb_update"):
     remove_facts: Annotated[list[Fact], Meta(max_length=MAX_ITEMS)] = []
     objects: Annotated[list[ObjectState], Meta(max_length=MAX_ITEMS)] = []
     robot: RobotState | None = None
+    #: Objects an execution found not where the belief has them (the fingers closing
+    #: around one hit it): a detection need not be as sharp to move them (``KnowledgeBase``).
+    contradicted: Annotated[list[Id], Meta(max_length=MAX_ITEMS)] = []
 
 
 class KbUpdateResult(msgspec.Struct, frozen=True, tag="kb_update_result"):

@@ -58,6 +58,7 @@ class KbState(msgspec.Struct, forbid_unknown_fields=True):
     answers: list[KbUpdateResult]
     perception_updates: int = 0
     perception_rejected: int = 0
+    contradicted: list[str] = []
 
 
 def _fact_key(fact: Fact) -> tuple[str, tuple[str, ...]]:
@@ -103,6 +104,11 @@ class KnowledgeBase:
         self.relocate_sigma_m = 0.0025
         self.relocate_agree_m = 0.003
         self._pending: dict[str, Vec3] = {}
+        #: Objects an execution found not where they are believed (``KbUpdate.contradicted``):
+        #: two agreeing detections move them at ``max_sigma_m``, the gate's own bar, not only
+        #: at ``relocate_sigma_m``. A sample pushed inside the steriliser is seen through its
+        #: open top at sigma 4 mm, never sharper, and the hand hit it at each try.
+        self._contradicted: set[str] = set()
         self.last_pending: list[str] = []
         self.last_disputed: list[str] = []  # detected outside the gate in the last frame
         self.last_relocated: list[str] = []
@@ -117,7 +123,7 @@ class KnowledgeBase:
     def state(self) -> KbState:
         return KbState(self.revision, list(self._facts.values()), list(self._objects.values()),
                        self._robot, list(self._answers.values()), self.perception_updates,
-                       self.perception_rejected)
+                       self.perception_rejected, sorted(self._contradicted))
 
     def restore(self, state: KbState) -> None:
         """Take the saved state whole; the map (fixed categories, gates) stays this KB's."""
@@ -128,6 +134,7 @@ class KnowledgeBase:
         self._answers = OrderedDict((a.request_id, a) for a in state.answers)
         self.perception_updates = state.perception_updates
         self.perception_rejected = state.perception_rejected
+        self._contradicted = set(state.contradicted)
 
     # --- reading ----------------------------------------------------------------------------
 
@@ -172,6 +179,7 @@ class KnowledgeBase:
                 self._facts[_fact_key(fact)] = fact
             for obj in request.objects:
                 self._objects[obj.object_id] = obj
+            self._contradicted.update(o for o in request.contradicted if o in self._objects)
             if request.robot is not None:
                 self._robot = request.robot
             self.revision += 1
@@ -261,7 +269,9 @@ class KnowledgeBase:
             dx, dy = d.pose.position.x - here.x, d.pose.position.y - here.y
             sure = d.position_sigma_m <= self.max_sigma_m
             far = (dx * dx + dy * dy) ** 0.5 > self.gate_m
-            if far and d.position_sigma_m <= self.relocate_sigma_m:
+            sharp = (self.max_sigma_m if d.object_id in self._contradicted
+                     else self.relocate_sigma_m)
+            if far and d.position_sigma_m <= sharp:
                 seen = d.pose.position
                 before = self._pending.pop(d.object_id, None)
                 if before is None or math.hypot(seen.x - before.x,
@@ -278,6 +288,7 @@ class KnowledgeBase:
                 # Two sharp frames agree: the object is elsewhere. Its support is unknown
                 # here, so it takes the detected height too.
                 self.relocations += 1
+                self._contradicted.discard(d.object_id)
                 self.last_relocated.append(d.object_id)
                 changed.append(msgspec.structs.replace(current, pose=Pose(
                     Vec3(seen.x, seen.y, seen.z), current.pose.orientation,

@@ -335,8 +335,14 @@ class TmpInterface:
                     # Stopped short, or closed on nothing (a grasp that slipped, an object
                     # not where it was believed): retreat, so the next try starts clear.
                     self._back_off(step_id, step)
+                # The hand hit what it was closing around: it is not where it is believed.
+                touched = (step.object_id is not None
+                           and ack.reason is FailureReason.EXECUTION_COLLISION
+                           and (f" hit {step.object_id} (" in ack.detail
+                                or f" {step.object_id} hit " in ack.detail))
                 # What ran before the failure stays done: record that world, not the plan's.
-                self._record(request.request_id, executed)
+                self._record(request.request_id, executed,
+                             contradicted=[step.object_id] if touched and step.object_id else [])
                 if ack.reason is FailureReason.EXECUTION_COLLISION and all(
                         isinstance(rest, Motion) and rest.after_effect for rest in steps[k:]):
                     # Only moving away was left: the objects are where the hyper-arc puts
@@ -752,7 +758,8 @@ class TmpInterface:
     def _covered(self, obj: ObjectState) -> bool:
         return any(skill.covers(obj) for skill in self.skills)
 
-    def _record(self, request_id: str, world: PlanState, look: bool = True) -> None:
+    def _record(self, request_id: str, world: PlanState, look: bool = True,
+                contradicted: Sequence[str] = ()) -> None:
         """Write what was executed into the KB: measured joints, moved and held objects, and
         the placement facts the skills read off that world (``on``, ``in``, ``holding``);
         then let perception look."""
@@ -782,7 +789,8 @@ class TmpInterface:
                    and f.args[0] not in placed and world.holder_of(f.args[0]) is None)
         self.kb.update(KbUpdate(request_id=f"{request_id}/kb",
                                 source="tmp_interface", remove_facts=old, add_facts=new,
-                                objects=objects, robot=measured))
+                                objects=objects, robot=measured,
+                                contradicted=list(contradicted)))
         self._world = world.copy()
         if look:
             self.look()

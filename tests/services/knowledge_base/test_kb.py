@@ -145,6 +145,28 @@ def test_an_object_seen_elsewhere_on_two_agreeing_frames_is_moved_there() -> Non
     assert (moved.x, moved.y, moved.z) == (at.x + 0.031, at.y + 0.012, 0.9)  # height too
 
 
+def test_an_object_the_hand_found_elsewhere_moves_on_detections_only_sure_not_sharp(
+        ) -> None:
+    """Contact contradicts the belief (``KbUpdate.contradicted``: the fingers hit the object
+    they closed around): two agreeing detections at sigma 4 mm, past the relocation's 2.5 mm
+    bar but within the gate's 5 mm, move it, once; uncontradicted, they move nothing."""
+    kb = _kb()
+    at = kb.object("disk1").pose.position
+    for frame in (2, 3):
+        assert kb.apply_detections(_seen(at.x + 0.022, at.y, sigma=0.004, frame=frame)) == []
+    assert kb.object("disk1").pose.position == at
+    kb.update(KbUpdate("touched", "tmp_interface", contradicted=["disk1", "ghost"]))
+    assert kb.state().contradicted == ["disk1"]  # an object it holds only; kept on restart
+    assert kb.apply_detections(_seen(at.x + 0.022, at.y, sigma=0.004, frame=4)) == []
+    assert kb.last_pending == ["disk1"]
+    assert kb.apply_detections(_seen(at.x + 0.0225, at.y, sigma=0.004, frame=5)) == ["disk1"]
+    assert kb.object("disk1").pose.position.x == pytest.approx(at.x + 0.0225)
+    assert kb.state().contradicted == []  # taken in: the sharp bar holds again
+    assert kb.apply_detections(_seen(at.x + 0.05, at.y, sigma=0.004, frame=6)) == []
+    assert kb.apply_detections(_seen(at.x + 0.05, at.y, sigma=0.004, frame=7)) == []
+    assert kb.object("disk1").pose.position.x == pytest.approx(at.x + 0.0225)
+
+
 def test_a_detection_outside_the_gate_disputes_the_belief_sure_or_not() -> None:
     """What the goal's verification reads: an object seen outside the gate is in doubt,
     whether the detection was sharp (pending), merely sure, or not sure at all; one seen
