@@ -290,10 +290,22 @@ def print_task_summary(r: dict[str, Any]) -> None:
               + (f" ({a['detail'][:120]})" if a['detail'] else ""))
     for e in r["expansions"]:
         print(f"  expansion after graph {e['failed_graph']}: {e['reason']}")
+    _print_recoveries(r)
     _print_stack(r)
     _print_disturbances(r)
     if r["message"]:
         print(f"  {r['message']}")
+
+
+def _print_recoveries(r: dict[str, Any]) -> None:
+    """The recovery graphs the graph file's [[recovery]] made for what was seen off its
+    place, and how they ended."""
+    for k in r.get("recoveries", []):
+        seen = k["seen"]
+        where = f" (at {seen['seen_at']})" if seen["seen_at"] not in ("", seen["place"]) else ""
+        print(f"  recovery in graph {k['graph']} ({k['at']}): {seen['object']} seen "
+              f"{seen['off_m'] * 1000:.0f} mm off {seen['place']}{where}: "
+              + ("mended" if k["succeeded"] else "FAILED"))
 
 
 def _taken_in(r: dict[str, Any]) -> str:
@@ -383,6 +395,7 @@ def print_summary(r: dict[str, Any]) -> None:
     _print_stack(r)
     for e in r["expansions"]:
         print(f"  expansion after graph {e['failed_graph']}: {e['reason']}")
+    _print_recoveries(r)
     _print_disturbances(r)
     if r["message"]:
         print(f"  {r['message']}")
