@@ -30,6 +30,9 @@ from eaog.protocol import messages as m
 ROOT = "eaog"
 #: Every key the stack uses (what the recorder subscribes to).
 EVERYTHING = f"{ROOT}/**"
+#: What an operator's console hears: all the Task Planner says (``eaog/tp/...``), and every
+#: hyper-arc request and its answer (``ACTION``'s keys).
+CONSOLE_HEARS = (f"{ROOT}/tp/**", f"{ROOT}/tmpi/action/**")
 
 M = TypeVar("M", bound=msgspec.Struct)
 Q = TypeVar("Q", bound=msgspec.Struct)

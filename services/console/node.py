@@ -40,8 +40,6 @@ from eaog.services.transport import DeadlineExceeded, Node, NodeClosed, Sample, 
 from eaog.services.transport.node import RequestRejected
 
 SERVICE: Final = keys.CONSOLE
-#: What it listens to, each recovering what the publishers still hold.
-_HEARD: Final = ("eaog/tp/**", "eaog/tmpi/action/**")
 #: Largest sample decoded (a mission graph's text and scene are tens of kB).
 _MAX_BYTES: Final = 4 * 1024 * 1024
 
@@ -97,7 +95,7 @@ def run(config: ConsoleConfig, transport: TransportConfig, stop: threading.Event
         server = ConsoleServer(config.port, state.view, decide, graph_svg, state_dir())
         try:
             on_sample = _decoder(state)
-            for key in _HEARD:
+            for key in keys.CONSOLE_HEARS:  # each recovering what the publishers still hold
                 node.subscribe_raw(key, on_sample, _MAX_BYTES, recover=True)
             node.subscribe(keys.KB_SNAPSHOT, state.add)
             node.watch_alive(state.alive)

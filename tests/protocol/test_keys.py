@@ -178,3 +178,16 @@ def test_config_deadlines_are_checked_against_the_table() -> None:
         TransportConfig(deadlines={"nope": override})
     with pytest.raises(ValueError, match="unknown requests"):
         TransportConfig(deadlines={"plan_req": override})  # a channel's name, not the Rpc's
+
+
+def test_what_the_console_hears_covers_the_planners_keys_and_the_hyper_arcs() -> None:
+    """Every Task Planner key and both of the action RPC's are in what the console hears;
+    nothing of the motion planners' or the robot's."""
+    heard = keys.CONSOLE_HEARS
+    for entry in (keys.PLANNER_STATUS, keys.PENDING_DECISION, keys.DECISION_TAKEN,
+                  keys.MISSION_GRAPH):
+        assert any(keys.includes(h, entry.template) for h in heard), entry.template
+    for key in (keys.ACTION.requests.template, keys.ACTION.replies.template,
+                keys.MISSION.requests.template):
+        assert any(keys.includes(h, key) for h in heard), key
+    assert not any(keys.includes(h, keys.PLAN.requests.key(agent="base")) for h in heard)
