@@ -331,6 +331,9 @@ class PerceiveResult(msgspec.Struct, frozen=True, tag="perceive_result"):
     #: gate (``KbDetectResult.disputed``).
     seen: list[str] = []
     disputed: list[str] = []
+    #: Where the frame saw each disputed object (its detected centre): a goal may hold
+    #: wherever it is, inside a bin it was pushed across.
+    disputed_at: Annotated[dict[Id, Vec3], Meta(max_length=MAX_ITEMS)] = {}
 
 
 # --- knowledge base -------------------------------------------------------------------------

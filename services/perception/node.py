@@ -66,6 +66,7 @@ class PerceptionService:
         self.catalogued = catalogued
         self._noise = noise if noise else None
         self._lock = threading.Lock()  # the noise's draws, in the order frames are taken
+        self._last: list[Detection] = []  # the last frame's detections
 
     def perceive(self, request: PerceiveRequest) -> PerceiveResult:
         rid = request.request_id
@@ -77,10 +78,12 @@ class PerceptionService:
                     again, accepted=sorted({*gated.accepted, *again.accepted}))
         except (DeadlineExceeded, ValueError) as exc:
             return PerceiveResult(request_id=rid, outcome=Outcome.FAILED, detail=str(exc))
+        at = {d.object_id: d.pose.position for d in self._last}
         return PerceiveResult(request_id=rid, outcome=Outcome.SUCCEEDED, stamp=stamp,
                               detected=len(seen), accepted=len(gated.accepted),
                               rejected=len(gated.rejected), kb_revision=gated.revision,
-                              seen=seen, disputed=list(gated.disputed))
+                              seen=seen, disputed=list(gated.disputed),
+                              disputed_at={o: at[o] for o in gated.disputed if o in at})
 
     def _look(self, rid: str) -> tuple[Stamp, list[str], KbDetectResult]:
         image = self._node.call(keys.CAMERA, CameraRequest(f"{rid}/camera"))
@@ -93,6 +96,7 @@ class PerceptionService:
         gated = self._node.call(
             keys.KB_DETECT, Detections(detections.stamp, detections.camera, found,
                                        request_id=f"{rid}/kb"))
+        self._last = found
         return image.stamp, sorted(d.object_id for d in found), gated
 
 

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 
 import msgspec
 
-from eaog.graphs.scene import BELIEF_MARGIN_M, Scene, goal_checks, place_of
+from eaog.graphs.scene import BELIEF_MARGIN_M, Scene, goal_checks, place_of, stands_at
 from eaog.protocol.messages import (
     Action,
     ActionKind,
@@ -28,6 +28,7 @@ from eaog.protocol.messages import (
     KbSnapshot,
     ObjectState,
     Outcome,
+    Vec3,
     VerifyRequest,
 )
 from eaog.services.pr2.model import BASE_AGENT, BASE_JOINTS
@@ -103,6 +104,7 @@ def verify(tmpi: TmpInterface, request: VerifyRequest) -> GoalVerification:
     areas.sort(key=lambda a: not stands_in(scene.areas[a], here))  # where it is, first
     looked: list[str] = []
     seen: dict[str, bool] = {}  # object -> seen where the KB holds it (the last look)
+    elsewhere: dict[str, Vec3] = {}  # ...and where that look saw it when not there
     planning_s = 0.0
     drives = BASE_AGENT in tmpi.planners
 
@@ -113,6 +115,10 @@ def verify(tmpi: TmpInterface, request: VerifyRequest) -> GoalVerification:
             return
         for oid in look.seen:
             seen[oid] = oid not in look.disputed
+            if oid in look.disputed_at:
+                elsewhere[oid] = look.disputed_at[oid]
+            else:
+                elsewhere.pop(oid, None)
 
     if not areas:  # no areas to drive to: what it sees from where it stands
         tmpi.look()
@@ -149,7 +155,8 @@ def verify(tmpi: TmpInterface, request: VerifyRequest) -> GoalVerification:
             assert tmpi.world is not None  # recorded by the drive, with the measured base
             here = list(tmpi.world.base)
     snapshot = tmpi.kb.snapshot()
-    checks = [_as_seen(c, seen, bool(looked)) for c in
+    belief = {o.object_id: o for o in snapshot.objects}
+    checks = [_as_seen(c, seen, bool(looked), scene, belief, elsewhere) for c in
               goal_checks(scene, snapshot.objects, snapshot.facts, BELIEF_MARGIN_M)]
     unseen = [a for a in areas if a not in looked]
     return GoalVerification(
@@ -195,10 +202,14 @@ def _off_goal(tmpi: TmpInterface, scene: Scene, snapshot: KbSnapshot, checks: Se
     return sorted(out.values(), key=lambda d: d.object)
 
 
-def _as_seen(check: GoalCheck, seen: Mapping[str, bool], looked: bool) -> GoalCheck:
+def _as_seen(check: GoalCheck, seen: Mapping[str, bool], looked: bool, scene: Scene,
+             objects: Mapping[str, ObjectState], elsewhere: Mapping[str, Vec3]) -> GoalCheck:
     """A pose check holds on the belief only if the last look that saw the object saw
     it where the KB holds it: one seen outside the KB's gate (a push the KB does not
-    take in on one frame) is in doubt, and so is the goal. Facts are the KB's own."""
+    take in on one frame) is in doubt, and so is the goal, unless the goal is a place
+    it stands in wherever it was seen (a box pushed across the bin it must be in: seen
+    through the bin's walls, it is never sharp enough to be moved). Facts are the KB's
+    own."""
     if not check.ok or not looked or not (check.check == "restored"
                                          or check.check.startswith("at ")):
         return check
@@ -206,6 +217,15 @@ def _as_seen(check: GoalCheck, seen: Mapping[str, bool], looked: bool) -> GoalCh
         return msgspec.structs.replace(check, ok=False,
                                        detail="not seen by the looks at the goal")
     if not seen[check.object]:
+        at = elsewhere.get(check.object)
+        obj = objects.get(check.object)
+        place = check.check.removeprefix("at ") if check.check.startswith("at ") else None
+        if (at is not None and obj is not None and place is not None
+                and place in scene.regions
+                and stands_at(scene, place, obj, (at.x, at.y, obj.pose.position.z),
+                              BELIEF_MARGIN_M)):
+            return msgspec.structs.replace(
+                check, detail="seen elsewhere in it than believed: in it either way")
         return msgspec.structs.replace(
             check, ok=False, detail="seen outside the KB's gate: not where it is believed")
     return check

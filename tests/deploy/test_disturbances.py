@@ -60,6 +60,20 @@ def test_a_disk_pushed_under_the_finished_tower_is_uncovered_reseated_and_restac
     assert result.recoveries[0].seen.off_m > 0.02
 
 
+def test_a_box_pushed_across_the_bin_is_still_in_it_at_the_goal_look() -> None:
+    """tidy: box1 is pushed 2 cm inside the bin after it was put there. Seen through the
+    bin's walls the box is never sharp enough for the KB to move it, so the look at the
+    goal sees it outside the KB's gate; where it was seen is still in the bin, so the goal
+    holds either way, and the ground truth agrees."""
+    plan = DisturbancePlan(1, [Move("box1", -0.02, -0.0005, after=2)])
+    result = run_task("tidy", {}, seed=1, in_process=True, progress=None, disturb=plan)
+    assert [(d.kind, d.object) for d in result.disturbances] == [("move", "box1")]
+    assert result.success and result.final_state_ok, result.message
+    assert result.verification is not None
+    box = next(c for c in result.verification.checks if c.object == "box1")
+    assert box.ok and box.detail == "seen elsewhere in it than believed: in it either way"
+
+
 @pytest.mark.slow
 def test_a_grasp_that_slips_fails_its_hyper_arc_and_the_mission_ends_right_or_says_so(
         ) -> None:
