@@ -26,6 +26,7 @@ from eaog.protocol.messages import (
     GoalCheck,
     GoalVerification,
     KbSnapshot,
+    KbUpdate,
     ObjectState,
     Outcome,
     Vec3,
@@ -154,10 +155,25 @@ def verify(tmpi: TmpInterface, request: VerifyRequest) -> GoalVerification:
             saw(area)
             assert tmpi.world is not None  # recorded by the drive, with the measured base
             here = list(tmpi.world.base)
-    snapshot = tmpi.kb.snapshot()
-    belief = {o.object_id: o for o in snapshot.objects}
-    checks = [_as_seen(c, seen, bool(looked), scene, belief, elsewhere) for c in
-              goal_checks(scene, snapshot.objects, snapshot.facts, BELIEF_MARGIN_M)]
+    def judged() -> tuple[KbSnapshot, list[GoalCheck]]:
+        snapshot = tmpi.kb.snapshot()
+        belief = {o.object_id: o for o in snapshot.objects}
+        return snapshot, [_as_seen(c, seen, bool(looked), scene, belief, elsewhere) for c in
+                          goal_checks(scene, snapshot.objects, snapshot.facts,
+                                      BELIEF_MARGIN_M)]
+
+    snapshot, checks = judged()
+    doubted = [c.object for c in checks if not c.ok and c.detail.startswith("seen outside")]
+    if doubted:
+        # A goal hangs on what the look saw outside the KB's gate: the belief is in doubt,
+        # so the KB may take a less sharp sight of it (``KbUpdate.contradicted``), and one
+        # more look from here decides: where the KB then has it is what the goal is
+        # checked on, and what a recovery starts from (a ring under another is never sharp).
+        tmpi.kb.update(KbUpdate(f"{request.request_id}/doubt", "tmp_interface",
+                                contradicted=doubted))
+        tmpi.look()
+        saw(looked[-1] if looked else "")
+        snapshot, checks = judged()
     unseen = [a for a in areas if a not in looked]
     return GoalVerification(
         request.request_id,
