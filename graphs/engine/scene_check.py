@@ -30,11 +30,14 @@ _TOUCH_M = 1e-6
 
 
 def check_scene(path: str | Path, params: Mapping[str, int] | None = None,
-                graph_file: Path | None = None) -> list[Diagnostic]:
+                graph_file: Path | None = None, recoveries: bool = True) -> list[Diagnostic]:
     """Every problem of the scene with the graph's ``params`` (its defaults for any not
     given; ValueError for a parameter out of its range). ``graph_file``: the graph the
     scene is for (a scene chosen with ``--scene``, any name, anywhere: its ``[scene].task``
-    is that graph's ``[task].name``); default ``TASK.toml`` beside ``TASK.scene.toml``."""
+    is that graph's ``[task].name``); default ``TASK.toml`` beside ``TASK.scene.toml``.
+    ``recoveries``: also the recoveries' categories, once all else holds (the TMP
+    Interface's preflight asks for them last: an object of the wrong category is better
+    named by what cannot be done with it)."""
     try:
         loaded = load_scene(path)
     except SpecError as error:
@@ -67,9 +70,9 @@ def check_scene(path: str | Path, params: Mapping[str, int] | None = None,
         unknown = _unknown_objects(loaded, scene, graph, values)
     except SpecError:  # the graph's own check says what (eaog graph check GRAPH)
         return [_graph_broken(loaded, graph_path)]
-    return [*_outside(loaded, scene), *_overlaps(loaded, scene), *unknown,
-            *_goals(loaded, scene), *_devices(loaded, scene, graph),
-            *_recoveries(loaded, scene, graph)]
+    problems = [*_outside(loaded, scene), *_overlaps(loaded, scene), *unknown,
+                *_goals(loaded, scene), *_devices(loaded, scene, graph)]
+    return problems or (_recoveries(loaded, scene, graph) if recoveries else [])
 
 
 def _recoveries(loaded: LoadedScene, scene: Scene, graph: Instantiator) -> list[Diagnostic]:

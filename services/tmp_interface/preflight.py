@@ -44,8 +44,9 @@ def check_task(graph: Path, params: Mapping[str, int] | None = None,
     if problems:
         return problems
     chosen = None if scene is None else graph  # beside it: named TASK.scene.toml
-    problems = check_scene(scene_file, params, chosen)
-    return problems or unfit(scene_file, params, chosen)
+    problems = check_scene(scene_file, params, chosen, recoveries=False)
+    return problems or unfit(scene_file, params, chosen) or check_scene(scene_file, params,
+                                                                        chosen)
 
 
 def unfit(scene_file: Path, params: Mapping[str, int] | None = None,

@@ -145,3 +145,15 @@ def test_a_file_nested_too_deeply_is_reported_not_a_traceback(tmp_path: Path) ->
     path.write_text("[task]\nname = 'x'\nvalue = " + "[" * 1000 + "]" * 1000 + "\n")
     problems = [str(p) for p in check_file(path)]
     assert problems == [f"{path}:3: TOML nested too deeply"]
+
+
+def test_a_recovery_of_a_category_the_scene_has_not_is_reported(tmp_path: Path) -> None:
+    """A misspelt category would never apply: a push would end the mission instead."""
+    graph = (GRAPHS / "tidy.toml").read_text().replace('category = ["box"]',
+                                                        'category = ["boxes"]')
+    (tmp_path / "tidy.toml").write_text(graph)
+    (tmp_path / "tidy.scene.toml").write_text((GRAPHS / "tidy.scene.toml").read_text())
+    assert check_file(tmp_path / "tidy.toml") == []  # the graph alone is fine
+    problems = [p.message for p in check_file(tmp_path / "tidy.scene.toml")]
+    assert problems == ["the graph's recoveries mend categories no object of the scene has: "
+                        "boxes (the scene's: box, furniture, table)"]
