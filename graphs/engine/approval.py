@@ -148,7 +148,7 @@ class GraphRules:
     def __init__(self, graph: Path, parameters: Mapping[str, int] | None = None,
                  approval: str = "required", approvals_path: Path | None = None,
                  scene: Path | None = None) -> None:
-        from eaog.graphs.spec import Instantiator, foreach_values, load
+        from eaog.graphs.spec import ForEach, Instantiator, foreach_values, load
 
         self.graph = graph
         self.not_approved: str | None = None  # why nothing may run
@@ -163,26 +163,28 @@ class GraphRules:
         self._params = {k: str(v) for k, v in
                         Instantiator(loaded).parameters(parameters).items()}
         self._arcs: list[tuple[re.Pattern[str], dict[str, set[str]]]] = []
-        for arc in loaded.spec.hyperarc:  # a join's (no actions) too: the planner asks it
-            allowed: dict[str, set[str]] = {}
-            for domain in (arc.foreach, arc.for_all):
-                for values in foreach_values(domain, {k: int(v) for k, v in
-                                                      self._params.items()}):
+        numbers = {k: int(v) for k, v in self._params.items()}
+
+        def allowed(*tables: ForEach) -> dict[str, set[str]]:
+            """Each foreach/for_all variable's values."""
+            out: dict[str, set[str]] = {}
+            for table in tables:
+                for values in foreach_values(table, numbers):
                     for name, value in values.items():
-                        allowed.setdefault(name, set()).add(value)
-            self._arcs.append((_arc_pattern(arc.id, arc.actions), allowed))
+                        out.setdefault(name, set()).add(value)
+            return out
+
+        for arc in loaded.spec.hyperarc:  # a join's (no actions) too: the planner asks it
+            self._arcs.append((_arc_pattern(arc.id, arc.actions),
+                               allowed(arc.foreach, arc.for_all)))
         categories = self._categories(scene or scene_of(graph), parameters or {}) \
             if loaded.spec.recovery else {}
         for recovery in loaded.spec.recovery:  # {place}, {seen_at}, {area}: what was seen
-            allowed = {}
-            for values in foreach_values(recovery.foreach, {k: int(v) for k, v in
-                                                            self._params.items()}):
-                for name, value in values.items():
-                    allowed.setdefault(name, set()).add(value)
             # ...but {object} only an object of the scene of a category it mends.
-            allowed["object"] = {oid for oid, category in categories.items()
-                                 if category in recovery.category}
-            self._arcs.append((_arc_pattern(recovery.id, recovery.actions), allowed))
+            objects = {oid for oid, category in categories.items()
+                       if category in recovery.category}
+            self._arcs.append((_arc_pattern(recovery.id, recovery.actions),
+                               allowed(recovery.foreach) | {"object": objects}))
 
     def _categories(self, scene: Path | None, parameters: Mapping[str, int]
                     ) -> dict[str, str]:

@@ -15,7 +15,7 @@ import math
 import re
 import string
 import tomllib
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
@@ -413,15 +413,7 @@ class Instantiator:
         base = {k: str(v) for k, v in params.items()} | dict(binding or {})
         diag = self.loaded.diagnostic
 
-        def fill(template: str, env: Mapping[str, str], where: Where) -> str | None:
-            try:
-                return _fill(template, env)
-            except KeyError as missing:
-                errors.append(diag(where, f"unknown placeholder {{{missing.args[0]}}} in "
-                                   f"{template!r}"))
-            except (ValueError, IndexError) as bad:
-                errors.append(diag(where, f"bad placeholder in {template!r}: {bad}"))
-            return None
+        fill = self._filler(errors)
 
         nodes: list[NodeData] = []
         node_origin: dict[str, int] = {}
@@ -470,6 +462,22 @@ class Instantiator:
         return Instance(tuple(nodes), roots[0], tuple(arcs), MappingProxyType(node_origin),
                         MappingProxyType(arc_origin))
 
+    def _filler(self, errors: list[Diagnostic], known: str = ""
+                ) -> Callable[[str, Mapping[str, str], Where], str | None]:
+        """Fills a template, or records why not at its line in ``errors`` (None then);
+        ``known`` says, after an unknown placeholder, which ones there are."""
+        def fill(template: str, env: Mapping[str, str], where: Where) -> str | None:
+            try:
+                return _fill(template, env)
+            except KeyError as missing:
+                errors.append(self.loaded.diagnostic(
+                    where, f"unknown placeholder {{{missing.args[0]}}} in {template!r}{known}"))
+            except (ValueError, IndexError) as bad:
+                errors.append(self.loaded.diagnostic(where, f"bad placeholder in {template!r}: "
+                                                     f"{bad}"))
+            return None
+        return fill
+
     def recovers(self, category: str) -> bool:
         """Whether some recovery hyper-arc of the file applies to objects of ``category``."""
         return any(category in r.category for r in self.spec.recovery)
@@ -492,18 +500,8 @@ class Instantiator:
         nodes = (NodeData(leaf, f"{obj} is seen off {place}, where the state holds it", True),
                  NodeData(root, f"{obj} stands at {place} again", False))
 
-        def fill(template: str, env: Mapping[str, str], where: Where) -> str | None:
-            try:
-                return _fill(template, env)
-            except KeyError as missing:
-                errors.append(self.loaded.diagnostic(
-                    where, f"unknown placeholder {{{missing.args[0]}}} in {template!r} (a "
-                    f"recovery knows {', '.join(RECOVERY_BINDS)}, the parameters and its "
-                    "foreach)"))
-            except (ValueError, IndexError) as bad:
-                errors.append(self.loaded.diagnostic(where, f"bad placeholder in "
-                                                     f"{template!r}: {bad}"))
-            return None
+        fill = self._filler(errors, f" (a recovery knows {', '.join(RECOVERY_BINDS)}, the "
+                                    "parameters and its foreach)")
 
         arcs: list[ArcData] = []
         arc_origin: dict[str, int] = {}

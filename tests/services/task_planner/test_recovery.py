@@ -9,7 +9,7 @@ from pathlib import Path
 import msgspec
 import pytest
 
-from eaog.graphs.spec import load, loads
+from eaog.graphs.spec import loads
 from eaog.protocol.messages import (
     ActionRequest,
     ActionResult,
@@ -21,9 +21,7 @@ from eaog.protocol.messages import (
 from eaog.services.task_planner.planner import GOAL_LOOKS, TaskPlanner
 from eaog.services.task_planner.symbolic import SymbolicFeasibility
 from tests.conftest import GRAPHS
-
-HANOI = load(GRAPHS / "hanoi.toml")
-HABITAT = load(GRAPHS / "habitat.toml")
+from tests.services.task_planner.test_planner import HABITAT, HANOI
 
 
 class Pushes(SymbolicFeasibility):
