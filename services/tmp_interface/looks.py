@@ -34,7 +34,7 @@ from eaog.protocol.messages import (
 )
 from eaog.services.pr2.model import BASE_AGENT, BASE_JOINTS
 from eaog.services.tmp_interface.skills.navigate import seen_from, stands_in
-from eaog.services.tmp_interface.state import PLACED, PlanState
+from eaog.services.tmp_interface.state import PlanState, believed_places
 
 if TYPE_CHECKING:
     from eaog.services.tmp_interface.interface import TmpInterface
@@ -209,8 +209,7 @@ def _off_goal(tmpi: TmpInterface, scene: Scene, snapshot: KbSnapshot, checks: Se
         else:
             continue
         if place is not None:
-            believed = next((f.args[1] for f in snapshot.facts if f.predicate in PLACED
-                             and len(f.args) == 2 and f.args[0] == check.object), place)
+            believed = believed_places(snapshot.facts).get(check.object, place)
             out[check.object] = Displaced(check.object, obj.category, place,
                                           round((check.error_mm or 1.0) / 1000, 4),
                                           _standing_at(tmpi, obj) or believed,

@@ -13,7 +13,14 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
-from eaog.protocol.messages import GripperCommand, KbSnapshot, ObjectState, Pose, Trajectory
+from eaog.protocol.messages import (
+    Fact,
+    GripperCommand,
+    KbSnapshot,
+    ObjectState,
+    Pose,
+    Trajectory,
+)
 from eaog.services.pr2.grasp import Pose as GraspPose
 from eaog.services.pr2.grasp import quat_multiply
 from eaog.services.pr2.model import (
@@ -101,6 +108,11 @@ class Held:
 PLACED = frozenset({"on", "in"})
 
 
+def believed_places(facts: Sequence[Fact]) -> dict[str, str]:
+    """Object -> the place its placement fact (``PLACED``) holds it at."""
+    return {f.args[0]: f.args[1] for f in facts if f.predicate in PLACED and len(f.args) == 2}
+
+
 @dataclass
 class PlanState:
     arms: dict[str, list[float]]
@@ -125,8 +137,7 @@ class PlanState:
                 for a in ARM_AGENTS}
         objects = {o.object_id: o for o in snapshot.objects}
         poses = {o.object_id: pose_tuple(o.pose) for o in snapshot.objects}
-        believed = {f.args[0]: f.args[1] for f in snapshot.facts
-                    if f.predicate in PLACED and len(f.args) == 2}
+        believed = believed_places(snapshot.facts)
         return cls(arms=arms, gaps=dict(gaps), held={}, poses=poses, objects=objects,
                    joint_names={a: list(v) for a, v in joint_names.items()},
                    base=[joints.get(n, 0.0) for n in BASE_JOINTS], believed=believed)
