@@ -165,9 +165,25 @@ class Reach:
         q = self._ik[agent].solve(target[0], target[1], seeds=[list(s) for s in seeds],
                                   restarts=self.ik_restarts, check=checker.valid, best_of=3,
                                   near=near)
+        why = "" if q is not None else self._why_not(agent, target, seeds, checker)
         checker.detach()
         checker.clearance = 0.0
         if q is None:
             raise Refused(FailureReason.NO_IK, f"{agent}: no collision-free IK solution "
-                             f"at {np.round(target[0], 3).tolist()}")
+                             f"at {np.round(target[0], 3).tolist()}{why}")
         return q
+
+    def _why_not(self, agent: str, target: Transform, seeds: Sequence[Sequence[float]],
+                 checker: ArmChecker) -> str:
+        """Why no collision-free solution was found, for the refusal: out of reach, or what
+        the arm hits where it does reach (a sample pushed against a wall is told apart from
+        one pushed out of the arm's reach). Asked only once a question failed."""
+        q = self._ik[agent].solve(target[0], target[1], seeds=[list(s) for s in seeds],
+                                  restarts=self.ik_restarts)
+        if q is None:
+            return ": out of reach"
+        pairs = checker.colliding_pairs(q)
+        if not pairs:
+            return f": reached only within {checker.clearance * 100:.0f} cm of something"
+        hits = ", ".join(f"{a} / {b} ({-d * 1000:.0f} mm)" for a, b, d in pairs[:2])
+        return f": where it reaches, {hits}"
