@@ -92,6 +92,7 @@ from eaog.services.tmp_interface.skills.navigate import (
 from eaog.services.tmp_interface.skills.objects import ObjectSkill
 from eaog.services.tmp_interface.skills.rings import RingSkill
 from eaog.services.tmp_interface.state import (
+    TAKEN_FROM,
     DeviceStep,
     Held,
     Motion,
@@ -103,7 +104,7 @@ _log = logging.getLogger("eaog.tmp_interface")
 
 #: Facts about where movable objects are: rewritten from the executed world after each
 #: hyper-arc (the devices' own facts, such as ``sterilised``, are theirs to write).
-PLACEMENT_PREDICATES = frozenset({"on", "in", "holding"})
+PLACEMENT_PREDICATES = frozenset({"on", "in", "holding", TAKEN_FROM})
 
 
 class Robot(Protocol):
@@ -341,7 +342,9 @@ class TmpInterface:
                            and (f" hit {step.object_id} (" in ack.detail
                                 or f" {step.object_id} hit " in ack.detail))
                 # What ran before the failure stays done: record that world, not the plan's.
-                self._record(request.request_id, executed,
+                taken = {a.params["object"]: a.params["at"] for a in request.actions
+                         if a.kind is ActionKind.PICK and {"object", "at"} <= a.params.keys()}
+                self._record(request.request_id, executed, taken=taken,
                              contradicted=[step.object_id] if touched and step.object_id else [])
                 if ack.reason is FailureReason.EXECUTION_COLLISION and all(
                         isinstance(rest, Motion) and rest.after_effect for rest in steps[k:]):
@@ -759,10 +762,13 @@ class TmpInterface:
         return any(skill.covers(obj) for skill in self.skills)
 
     def _record(self, request_id: str, world: PlanState, look: bool = True,
-                contradicted: Sequence[str] = ()) -> None:
+                contradicted: Sequence[str] = (), taken: Mapping[str, str] | None = None
+                ) -> None:
         """Write what was executed into the KB: measured joints, moved and held objects, and
         the placement facts the skills read off that world (``on``, ``in``, ``holding``);
-        then let perception look."""
+        then let perception look. ``taken``: what a hyper-arc that failed picked, and where
+        from; while it stays in the hand, the symbolic state holds it there
+        (``TAKEN_FROM``)."""
         snapshot = self.kb.snapshot()
         measured = self.robot.measured_state()
         joints = dict(zip(measured.joint_names, measured.joint_positions, strict=True))
@@ -787,6 +793,11 @@ class TmpInterface:
         placed = {f.args[0] for f in new if f.args}
         new.extend(f for f in old if f.predicate != "holding" and f.args
                    and f.args[0] not in placed and world.holder_of(f.args[0]) is None)
+        still = {f.args[0]: f.args[1] for f in old if f.predicate == TAKEN_FROM
+                 and len(f.args) == 2}
+        for oid, place in {**(taken or {}), **still}.items():
+            if world.holder_of(oid) is not None:
+                new.append(Fact(TAKEN_FROM, [oid, place]))
         self.kb.update(KbUpdate(request_id=f"{request_id}/kb",
                                 source="tmp_interface", remove_facts=old, add_facts=new,
                                 objects=objects, robot=measured,

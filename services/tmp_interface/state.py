@@ -106,11 +106,19 @@ class Held:
 
 #: The facts that say where an object rests: ``on(OBJECT, PLACE)``, ``in(OBJECT, PLACE)``.
 PLACED = frozenset({"on", "in"})
+#: ``taken_from(OBJECT, PLACE)``: a hyper-arc that failed after its pick left OBJECT in a
+#: hand, and the symbolic state (the graph's node before that hyper-arc) still holds it at
+#: PLACE. The pick "at" PLACE of the hand that holds it is then already done
+#: (``ObjectSkill``): retrying the hyper-arc goes on from its next action. Before, every
+#: later try was refused (``sample2 is in the right_arm's hand``) until the depth bound.
+TAKEN_FROM = "taken_from"
 
 
 def believed_places(facts: Sequence[Fact]) -> dict[str, str]:
-    """Object -> the place its placement fact (``PLACED``) holds it at."""
-    return {f.args[0]: f.args[1] for f in facts if f.predicate in PLACED and len(f.args) == 2}
+    """Object -> the place the symbolic state holds it at: its placement fact (``PLACED``),
+    or where a failed hyper-arc took it from (``TAKEN_FROM``)."""
+    return {f.args[0]: f.args[1] for f in facts
+            if f.predicate in PLACED | {TAKEN_FROM} and len(f.args) == 2}
 
 
 @dataclass
@@ -123,9 +131,10 @@ class PlanState:
     joint_names: dict[str, list[str]] = field(default_factory=dict)
     #: Where the base stands, ``(x, y, yaw)``: every arm motion is planned from there.
     base: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    #: The place the KB's placement fact (``on``, ``in``) holds each object at: the
-    #: symbolic state. An object pushed off it is still believed there, so a pick "at" that
-    #: place takes it from where it is seen (a recovery, or the task's own next pick).
+    #: The place the KB's placement fact (``on``, ``in``, ``taken_from``) holds each object
+    #: at: the symbolic state. An object pushed off it is still believed there, so a pick
+    #: "at" that place takes it from where it is seen (a recovery, or the task's own next
+    #: pick).
     believed: dict[str, str] = field(default_factory=dict)
 
     @classmethod

@@ -84,6 +84,13 @@ LIFT_PASS_M = 0.005
 ARM_ROOM_M = 0.08
 #: Headings a placement tries for the object, relative to how it is held.
 PLACE_TURNS = (0.0, math.pi / 2, -math.pi / 2)
+#: Inside a receptacle, a spot is set down with this much room (m, centre to the walls on
+#: both sides along one axis) when the receptacle has it: the PR2's open fingers spread
+#: 86 mm from a 5 cm cube's centre (measured with the collision checker), and what may be
+#: pushed 5 cm must still leave one way to close the fingers across it. Spots nearest the
+#: shoulder had put samples 5 cm from the steriliser's front wall, where a push into its
+#: corner left no grasp (``no_ik``: the fingers in the wall) until the depth bound.
+ROOMY_M = 0.14
 
 
 #: The fingers open this much wider than the object on each side to approach and release
@@ -186,7 +193,12 @@ class ObjectSkill:
     # --- pick -------------------------------------------------------------------------------
 
     def _pick(self, agent: str, oid: str, place: str, state: PlanState) -> list[Candidate]:
-        if state.held.get(agent) is not None:
+        held = state.held.get(agent)
+        if held is not None and held.object_id == oid and state.believed.get(oid) == place:
+            # A hyper-arc failed after this hand took it from there (``TAKEN_FROM``): the
+            # pick is done, and the hyper-arc goes on from its next action.
+            return [lambda trial: []]
+        if held is not None:
             raise Refused(FailureReason.INVALID_REQUEST, f"{agent} already holds "
                           f"{state.held[agent].object_id}")
         holder = state.holder_of(oid)
@@ -381,10 +393,20 @@ class ObjectSkill:
     def _spots(self, agent: str, oid: str, place: str, state: PlanState
                ) -> list[tuple[float, float, float]]:
         """Where ``oid``'s bottom centre may go at ``place``: the point, or free spots of the
-        rectangle (clear of the objects standing there), nearest the arm's shoulder first."""
+        rectangle (clear of the objects standing there), nearest the arm's shoulder first;
+        in a receptacle, those with a hand's room to the walls (``ROOMY_M``) before them."""
         free = self.free_spots(oid, place, state)
-        free.sort(key=lambda s: self.reach.reach_cost(agent, (s[0], s[1], s[2] + 0.05),
-                                                      state.base))
+        region = self.scene.regions.get(place) if place in self.scene.capacities else None
+
+        def cramped(spot: tuple[float, float, float]) -> float:
+            if region is None:
+                return 0.0
+            x0, x1, y0, y1 = region
+            room = max(min(spot[0] - x0, x1 - spot[0]), min(spot[1] - y0, y1 - spot[1]))
+            return round(max(0.0, ROOMY_M - room), 2)
+
+        free.sort(key=lambda s: (cramped(s), self.reach.reach_cost(
+            agent, (s[0], s[1], s[2] + 0.05), state.base)))
         return free[:MAX_SPOTS]
 
     def nearest_spot(self, oid: str, place: str, state: PlanState,

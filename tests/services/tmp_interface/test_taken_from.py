@@ -1,0 +1,107 @@
+"""What a failed hyper-arc leaves in a hand (graphs/habitat.scene.toml, real PR2, real
+planners): the symbolic state still holds the object where it was taken from
+(``taken_from``), so the same hyper-arc asked again goes on from its next action instead of
+being refused for ever (``container1 is in the right_arm's hand``); a receptacle is filled
+from its roomy middle, where a push still leaves a grasp."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+
+import pytest
+
+from eaog.protocol.messages import (
+    Action,
+    ActionKind,
+    ActionRequest,
+    ExecuteAck,
+    ExecuteRequest,
+    FailureReason,
+    Outcome,
+)
+from eaog.services.tmp_interface.skills.objects import ROOMY_M
+from tests.support import TaskWorld, task_world
+
+
+@pytest.fixture(scope="module")
+def lab() -> Iterator[TaskWorld]:
+    with task_world("habitat", {"samples": 1, "glassware": 1}, seed=3) as world:
+        yield world
+
+
+def act(kind: str, agent: str, **params: str) -> Action:
+    return Action(ActionKind(kind), agent, params)
+
+
+def aside(arm: str) -> list[Action]:
+    return [act("navigate", "base", to="workbench"),
+            act("pick", arm, object="container1", at="container_home1"),
+            act("place", arm, object="container1", at="workbench_aside")]
+
+
+def test_a_refused_ik_says_what_the_arm_would_hit(lab: TaskWorld) -> None:
+    """The sample behind its container: the arm reaches it, through the container."""
+    result = lab.tmpi.attempt(ActionRequest("direct", 0, "direct", [
+        act("navigate", "base", to="workbench"),
+        act("pick", "right_arm", object="sample1", at="workbench_slot1")]))
+    assert (result.outcome, result.reason) == (Outcome.INFEASIBLE, FailureReason.NO_IK)
+    assert "where it reaches, container1 / r_" in result.detail, result.detail
+
+
+def test_a_hyper_arc_stopped_after_its_pick_is_resumed_from_its_place(lab: TaskWorld) -> None:
+    execute = lab.tmpi.robot.execute
+    stopped: list[str] = []
+
+    def stop_after_the_grasp(request: ExecuteRequest) -> ExecuteAck:
+        if lab.sim.holding("right_arm") == "container1" and not stopped:
+            stopped.append(request.request_id)  # the first motion with the container in hand
+            return ExecuteAck(request.request_id, Outcome.FAILED,
+                              FailureReason.EXECUTION_COLLISION, "stopped (injected)")
+        return execute(request)
+
+    lab.tmpi.robot.execute = stop_after_the_grasp
+    try:
+        first = lab.tmpi.attempt(ActionRequest("aside", 0, "aside", aside("right_arm")))
+    finally:
+        lab.tmpi.robot.execute = execute
+    assert first.outcome is Outcome.FAILED and stopped, first.detail
+    assert lab.sim.holding("right_arm") == "container1"
+    assert lab.kb.holds("holding", "right_arm", "container1")
+    assert lab.kb.holds("taken_from", "container1", "container_home1")
+    assert not lab.kb.holds("on", "container1", "container_home1")
+
+    other = lab.tmpi.attempt(ActionRequest("aside-left", 0, "aside", aside("left_arm")))
+    assert (other.outcome, other.reason) == (Outcome.INFEASIBLE, FailureReason.INVALID_REQUEST)
+    assert "in the right_arm's hand" in other.detail
+
+    again = lab.tmpi.attempt(ActionRequest("aside-again", 0, "aside", aside("right_arm")))
+    assert again.outcome is Outcome.SUCCEEDED, again.detail
+    assert lab.sim.holding("right_arm") is None
+    assert lab.kb.holds("on", "container1", "workbench_aside")
+    assert not any(f.predicate == "taken_from" for f in lab.kb.snapshot().facts)
+
+
+def test_a_receptacle_is_filled_from_where_a_hand_has_room(lab: TaskWorld) -> None:
+    outcome = lab.tmpi.attempt(ActionRequest("load", 0, "load", [
+        act("navigate", "base", to="workbench"),
+        act("pick", "right_arm", object="sample1", at="workbench_slot1"),
+        act("navigate", "base", to="lab"),
+        act("place", "right_arm", object="sample1", at="steriliser")]))
+    assert outcome.outcome is Outcome.SUCCEEDED, outcome.detail
+    x0, x1, y0, y1 = lab.scene.regions["steriliser"]
+    pos = {o.object_id: o.pose.position for o in lab.sim.ground_truth()}["sample1"]
+    room = max(min(pos.x - x0, x1 - pos.x), min(pos.y - y0, y1 - pos.y))
+    # The spot nearest the shoulder was 5 cm from the front wall; a roomy one has ROOMY_M
+    # to the walls on both sides along one axis (a spot of the 3 cm grid: to 1.5 cm).
+    assert room >= ROOMY_M - 0.015, (pos, room)
+    assert math.isclose(pos.z, lab.scene.places["steriliser"][2] + 0.025, abs_tol=0.005)
+
+
+def test_a_refused_ik_says_out_of_reach(lab: TaskWorld) -> None:
+    """From the workbench, the sample in the steriliser behind the robot."""
+    result = lab.tmpi.attempt(ActionRequest("far", 0, "far", [
+        act("navigate", "base", to="workbench"),
+        act("pick", "left_arm", object="sample1", at="steriliser")]))
+    assert (result.outcome, result.reason) == (Outcome.INFEASIBLE, FailureReason.NO_IK)
+    assert result.detail.endswith(": out of reach"), result.detail
