@@ -621,6 +621,9 @@ class ExecuteAck(msgspec.Struct, frozen=True, tag="execute_ack"):
     #: need not ask for them: on a slow link every round trip to the robot counts. None
     #: from a robot that restarted since (its ledger keeps the ack without them).
     joints: JointStates | None = None
+    #: What a motion stopped short hit: the two links or objects of its deepest contact
+    #: (a finger and the object it was closing around: the belief of it is wrong).
+    hit: Annotated[list[Id], Meta(max_length=2)] = []
 
 
 class RobotStateQuery(msgspec.Struct, frozen=True, tag="robot_state_query"):

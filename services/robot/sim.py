@@ -20,6 +20,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import msgspec
 import numpy as np
@@ -131,9 +132,20 @@ def _digest(request: ExecuteRequest) -> str:
 
 
 def _ack(request: ExecuteRequest, outcome: Outcome,
-         reason: FailureReason = FailureReason.NONE, detail: str = "") -> ExecuteAck:
+         reason: FailureReason = FailureReason.NONE, detail: str = "",
+         hit: Contact | None = None) -> ExecuteAck:
     return ExecuteAck(request_id=request.request_id, outcome=outcome, reason=reason,
-                      detail=detail)
+                      detail=detail, hit=list(hit.between) if hit is not None else [])
+
+
+class Contact(NamedTuple):
+    """The deepest contact a motion made: the two links or objects, and how deep (m)."""
+
+    between: tuple[str, str]
+    depth_m: float
+
+    def __str__(self) -> str:
+        return f"{self.between[0]} hit {self.between[1]} ({self.depth_m * 1e3:.1f} mm deep)"
 
 
 def _distance_to_shape(point: Sequence[float], shape: Shape) -> float:
@@ -392,10 +404,12 @@ class RobotSim:
             collision = self._preshape(agent, request.object_id, request.gripper_gap_m)
             if collision is not None:
                 return _ack(request, Outcome.FAILED, FailureReason.EXECUTION_COLLISION,
-                            f"opening the gripper: {collision}")
-        collision = self._move(agent, path)
-        if collision is not None:
-            return _ack(request, Outcome.FAILED, FailureReason.EXECUTION_COLLISION, collision)
+                            f"opening the gripper: {collision}", collision)
+        stopped = self._move(agent, path)
+        if stopped is not None:
+            where, contact = stopped
+            return _ack(request, Outcome.FAILED, FailureReason.EXECUTION_COLLISION,
+                        f"{where}: {contact}; stopped at the step before", contact)
         if request.gripper_after is GripperCommand.GRASP:
             assert request.object_id is not None
             return self._grasp(request, agent, request.object_id)
@@ -433,7 +447,8 @@ class RobotSim:
             if hit is not None:
                 self._set_base(last)
                 return _ack(request, Outcome.FAILED, FailureReason.EXECUTION_COLLISION,
-                            f"step {k + 1} of {len(path)}: {hit}; stopped at the step before")
+                            f"step {k + 1} of {len(path)}: {hit}; stopped at the step before",
+                            hit)
             last = (pose[0], pose[1], pose[2])
         return _ack(request, Outcome.SUCCEEDED)
 
@@ -492,15 +507,16 @@ class RobotSim:
         points = [[point[c] for c in order] for point in request.trajectory.points]
         return joint_steps(self.robot.get_arm(agent), points, MAX_STEP_RAD)
 
-    def _move(self, agent: str, path: Sequence[Sequence[float]]) -> str | None:
-        """Follow ``path``; on the first colliding step go back one step and say what hit."""
+    def _move(self, agent: str, path: Sequence[Sequence[float]]) -> tuple[str, Contact] | None:
+        """Follow ``path``; on the first colliding step go back one step and say which step
+        and what hit."""
         last = self.robot.get_arm(agent)
         for k, q in enumerate(path):
             self._set_arm(agent, q)
             hit = self._collision(agent)
             if hit is not None:
                 self._set_arm(agent, last)
-                return f"step {k + 1} of {len(path)}: {hit}; stopped at the step before"
+                return f"step {k + 1} of {len(path)}", hit
             last = list(q)
         return None
 
@@ -522,7 +538,7 @@ class RobotSim:
             return self.robot.link_name[link]
         return self._object_of.get(body, f"body {body}")
 
-    def _collision(self, agent: str) -> str | None:
+    def _collision(self, agent: str) -> Contact | None:
         """The deepest contact that what moves (the arm, or for the base the whole robot)
         or what it carries takes part in, if any. Contacts elsewhere (resting disks, the
         other arm's own links) predate this motion."""
@@ -531,19 +547,19 @@ class RobotSim:
         carriers = self._grips if agent == BASE_AGENT else (agent,)
         held = {self._bodies[self._grips[a].object_id] for a in carriers if a in self._grips}
         robot = self.robot.body
-        worst: tuple[float, str] | None = None
+        worst: Contact | None = None
         for body in [robot, *held]:
             for c in p.getContactPoints(bodyA=body, physicsClientId=self.client):
                 depth = -float(c[8])
-                if depth <= CONTACT_TOLERANCE_M or (worst is not None and depth <= worst[0]):
+                if depth <= CONTACT_TOLERANCE_M or (worst is not None
+                                                    and depth <= worst.depth_m):
                     continue
                 a, b, la, lb = int(c[1]), int(c[2]), int(c[3]), int(c[4])
                 involved = (body in held or (a == robot and la in moving)
                             or (b == robot and lb in moving))
                 if involved:
-                    worst = (depth, f"{self._name(a, la)} hit {self._name(b, lb)} "
-                                    f"({depth * 1e3:.1f} mm deep)")
-        return worst[1] if worst else None
+                    worst = Contact((self._name(a, la), self._name(b, lb)), depth)
+        return worst
 
     # --- gripper --------------------------------------------------------------------------
 
@@ -583,7 +599,7 @@ class RobotSim:
         assert shape is not None
         return opening_for_wall(grip_width(shape))
 
-    def _set_fingers(self, agent: str, gap: float) -> str | None:
+    def _set_fingers(self, agent: str, gap: float) -> Contact | None:
         """Move the fingers to ``gap``, or leave them where they were if that collides."""
         fingers = self.robot.finger_joints(agent)
         before = [s[0] for s in p.getJointStates(self.robot.body, fingers,
@@ -594,7 +610,7 @@ class RobotSim:
             self.robot.set_joints(fingers, before)
         return hit
 
-    def _preshape(self, agent: str, oid: str, gap: float | None = None) -> str | None:
+    def _preshape(self, agent: str, oid: str, gap: float | None = None) -> Contact | None:
         """Open the fingers for ``oid`` (to ``gap`` if the request says how wide) before
         approaching it, as a grasp controller does."""
         return self._set_fingers(agent, self._open_gap(oid) if gap is None else gap)
@@ -610,7 +626,7 @@ class RobotSim:
         hit = None if gap is None else self._set_fingers(agent, gap)
         if hit is not None:
             return _ack(request, Outcome.FAILED, FailureReason.EXECUTION_COLLISION,
-                        f"opening the gripper: {hit}")
+                        f"opening the gripper: {hit}", hit)
         if grip is None:
             return _ack(request, Outcome.SUCCEEDED, detail=f"{agent} held nothing")
         del self._grips[agent]

@@ -161,6 +161,9 @@ def test_hand_driven_into_the_table_stops_there(sim: RobotSim, ik_right: ArmIK) 
     ack = run(sim, "into", "right_arm", [below])
     assert (ack.outcome, ack.reason) == (Outcome.FAILED, FailureReason.EXECUTION_COLLISION)
     assert "table" in ack.detail and "r_gripper" in ack.detail, ack.detail
+    # What it hit, named apart from the text (the TMP Interface reads whether the hand hit
+    # the object it was closing around from it).
+    assert "table" in ack.hit and any(n.startswith("r_gripper") for n in ack.hit), ack.hit
     # Stopped at the last step that was clear: the fingertips (18 mm below the tool frame)
     # at most touch the table top.
     tool_z = sim.robot.tool_pose("right_arm")[0][2]
@@ -257,6 +260,7 @@ def test_a_held_ring_hits_its_rod_when_dragged_sideways(sim: RobotSim, ik_right:
     ack = run(sim, "drag", "right_arm", [ik_right.solve(rim(aside, 1, THETA_A), seed=grasp)])
     assert (ack.outcome, ack.reason) == (Outcome.FAILED, FailureReason.EXECUTION_COLLISION)
     assert "disk1" in ack.detail and "rodA" in ack.detail, ack.detail
+    assert sorted(ack.hit) == ["disk1", "rodA"]
 
 
 def test_handover_from_the_right_hand_to_the_left(sim: RobotSim, ik_right: ArmIK,
@@ -322,7 +326,7 @@ def test_the_base_drives_and_carries_what_the_hands_hold(sim: RobotSim, ik_right
 def test_a_drive_into_the_table_stops_short_of_it(sim: RobotSim) -> None:
     ack = drive(sim, "into", [[1.0, 0.0, 0.0]])
     assert (ack.outcome, ack.reason) == (Outcome.FAILED, FailureReason.EXECUTION_COLLISION)
-    assert "table" in ack.detail, ack.detail
+    assert "table" in ack.detail and "table" in ack.hit, ack.detail
     x, y, yaw = sim.base
     assert 0.0 < x < 1.0 and (y, yaw) == (0.0, 0.0)
     # Stopped at the last clear step: one more step forward collides.
