@@ -106,9 +106,13 @@ class KnowledgeBase:
         self._pending: dict[str, Vec3] = {}
         #: Objects an execution found not where they are believed (``KbUpdate.contradicted``):
         #: two agreeing detections move them at ``max_sigma_m``, the gate's own bar, not only
-        #: at ``relocate_sigma_m``. A sample pushed inside the steriliser is seen through its
-        #: open top at sigma 4 mm, never sharper, and the hand hit it at each try.
+        #: at ``relocate_sigma_m``, or at a sigma ``contradicted_sigmas`` times smaller than
+        #: the distance they move it. A sample pushed inside the steriliser is seen through
+        #: its open top at sigma 4 mm, never sharper, and the hand hit it at each try; a box
+        #: taken from a belief 44 mm off, held that far off in the fingers, is seen at
+        #: 5.1 mm, and every placement planned from the belief hit the bin's wall.
         self._contradicted: set[str] = set()
+        self.contradicted_sigmas = 6.0
         self.last_pending: list[str] = []
         self.last_disputed: list[str] = []  # detected outside the gate in the last frame
         self.last_relocated: list[str] = []
@@ -269,8 +273,8 @@ class KnowledgeBase:
             dx, dy = d.pose.position.x - here.x, d.pose.position.y - here.y
             sure = d.position_sigma_m <= self.max_sigma_m
             far = (dx * dx + dy * dy) ** 0.5 > self.gate_m
-            sharp = (self.max_sigma_m if d.object_id in self._contradicted
-                     else self.relocate_sigma_m)
+            sharp = (max(self.max_sigma_m, math.hypot(dx, dy) / self.contradicted_sigmas)
+                     if d.object_id in self._contradicted else self.relocate_sigma_m)
             if far and d.position_sigma_m <= sharp:
                 seen = d.pose.position
                 before = self._pending.pop(d.object_id, None)

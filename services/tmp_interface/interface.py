@@ -336,16 +336,18 @@ class TmpInterface:
                     # Stopped short, or closed on nothing (a grasp that slipped, an object
                     # not where it was believed): retreat, so the next try starts clear.
                     self._back_off(step_id, step)
-                # The hand hit what it was closing around: it is not where it is believed.
-                touched = (step.object_id is not None
-                           and ack.reason is FailureReason.EXECUTION_COLLISION
-                           and (f" hit {step.object_id} (" in ack.detail
-                                or f" {step.object_id} hit " in ack.detail))
+                # The hand hit what it was closing around, or what it carries hit something:
+                # that object is not where it is believed (in the hand, too: a box taken
+                # from a belief 4 cm off sits 4 cm off in the fingers, and every placement
+                # planned from the belief hit the bin's wall).
+                carried = executed.held.get(step.agent)
+                touched = [oid for oid in {step.object_id, carried and carried.object_id}
+                           if oid is not None and oid in ack.hit
+                           and ack.reason is FailureReason.EXECUTION_COLLISION]
                 # What ran before the failure stays done: record that world, not the plan's.
                 taken = {a.params["object"]: a.params["at"] for a in request.actions
                          if a.kind is ActionKind.PICK and {"object", "at"} <= a.params.keys()}
-                self._record(request.request_id, executed, taken=taken,
-                             contradicted=[step.object_id] if touched and step.object_id else [])
+                self._record(request.request_id, executed, taken=taken, contradicted=touched)
                 if ack.reason is FailureReason.EXECUTION_COLLISION and all(
                         isinstance(rest, Motion) and rest.after_effect for rest in steps[k:]):
                     # Only moving away was left: the objects are where the hyper-arc puts

@@ -167,6 +167,21 @@ def test_an_object_the_hand_found_elsewhere_moves_on_detections_only_sure_not_sh
     assert kb.object("disk1").pose.position.x == pytest.approx(at.x + 0.0225)
 
 
+def test_a_contradicted_belief_far_off_moves_on_detections_a_sixth_as_unsure() -> None:
+    """A box taken from a belief 44 mm off sits that far off in the fingers, seen at 5.1 mm
+    (the hand hides it): contradicted, two agreeing detections move it, since the move is
+    over six sigmas; seen at 9 mm, they do not."""
+    kb = _kb()
+    at = kb.object("disk1").pose.position
+    kb.update(KbUpdate("touched", "tmp_interface", contradicted=["disk1"]))
+    for frame in (2, 3):
+        assert kb.apply_detections(_seen(at.x + 0.044, at.y, sigma=0.009, frame=frame)) == []
+    assert kb.object("disk1").pose.position == at
+    assert kb.apply_detections(_seen(at.x + 0.044, at.y, sigma=0.0051, frame=4)) == []
+    assert kb.apply_detections(_seen(at.x + 0.044, at.y, sigma=0.0051, frame=5)) == ["disk1"]
+    assert kb.object("disk1").pose.position.x == pytest.approx(at.x + 0.044)
+
+
 def test_a_detection_outside_the_gate_disputes_the_belief_sure_or_not() -> None:
     """What the goal's verification reads: an object seen outside the gate is in doubt,
     whether the detection was sharp (pending), merely sure, or not sure at all; one seen

@@ -1,8 +1,9 @@
 """What a failed hyper-arc leaves in a hand (graphs/habitat.scene.toml, real PR2, real
 planners): the symbolic state still holds the object where it was taken from
 (``taken_from``), so the same hyper-arc asked again goes on from its next action instead of
-being refused for ever (``container1 is in the right_arm's hand``); a receptacle is filled
-from its roomy middle, where a push still leaves a grasp."""
+being refused for ever (``container1 is in the right_arm's hand``); what the hand carried hit
+something, so the KB may take a less sharp sight of it; a receptacle is filled from its
+roomy middle, where a push still leaves a grasp; a refused IK says why."""
 
 from __future__ import annotations
 
@@ -57,7 +58,8 @@ def test_a_hyper_arc_stopped_after_its_pick_is_resumed_from_its_place(lab: TaskW
         if lab.sim.holding("right_arm") == "container1" and not stopped:
             stopped.append(request.request_id)  # the first motion with the container in hand
             return ExecuteAck(request.request_id, Outcome.FAILED,
-                              FailureReason.EXECUTION_COLLISION, "stopped (injected)")
+                              FailureReason.EXECUTION_COLLISION, "stopped (injected)",
+                              hit=["container1", "workbench"])
         return execute(request)
 
     lab.tmpi.robot.execute = stop_after_the_grasp
@@ -70,6 +72,8 @@ def test_a_hyper_arc_stopped_after_its_pick_is_resumed_from_its_place(lab: TaskW
     assert lab.kb.holds("holding", "right_arm", "container1")
     assert lab.kb.holds("taken_from", "container1", "container_home1")
     assert not lab.kb.holds("on", "container1", "container_home1")
+    # What the hand carried hit something: it is not where it is believed in the hand.
+    assert lab.kb.state().contradicted == ["container1"]
 
     other = lab.tmpi.attempt(ActionRequest("aside-left", 0, "aside", aside("left_arm")))
     assert (other.outcome, other.reason) == (Outcome.INFEASIBLE, FailureReason.INVALID_REQUEST)
