@@ -347,6 +347,19 @@ class TmpInterface:
                 # What ran before the failure stays done: record that world, not the plan's.
                 taken = {a.params["object"]: a.params["at"] for a in request.actions
                          if a.kind is ActionKind.PICK and {"object", "at"} <= a.params.keys()}
+                if (step.agent in ARM_AGENTS and step.agent in self.planners
+                        and step.agent not in executed.held):
+                    # Out of the way of the camera and of the other arm before the look:
+                    # an arm backed off to above what it reached for hid it from the look
+                    # that would have found it, and stood where the other arm would reach.
+                    # (A loaded hand stays: its tucked pose tilts what it holds, and a
+                    # placement keeps the object's orientation in the hand.)
+                    # (Each record its own id: the KB answers an update id it has seen
+                    # from its reply cache, and the second would be lost.)
+                    self._record(f"{request.request_id}/stopped", executed, taken=taken,
+                                 contradicted=touched, look=False)
+                    self._retreat(f"{request.request_id}/clear", 0, step.agent, executed,
+                                  self.kb.snapshot().revision)
                 self._record(request.request_id, executed, taken=taken, contradicted=touched)
                 if ack.reason is FailureReason.EXECUTION_COLLISION and all(
                         isinstance(rest, Motion) and rest.after_effect for rest in steps[k:]):
@@ -388,28 +401,34 @@ class TmpInterface:
         retreated: list[str] = []
         stayed: dict[str, str] = {}
         for k, arm in enumerate(a for a in ARM_AGENTS if a in self.planners):
-            motion = Motion(arm, list(HOME[arm]), f"retreat the {arm} to its safe pose",
-                            transit=True)
-            plan = self._plan(f"{request.request_id}/safe/m{k}", motion, state,
-                              snapshot.revision, motion.label)
-            if plan.outcome is not Outcome.SUCCEEDED or plan.trajectory is None:
-                stayed[arm] = f"no path to its safe pose ({plan.reason.value}: {plan.detail})"
-                continue
-            if len(plan.trajectory.points) > 1:
-                ack = self.robot.execute(ExecuteRequest(
-                    request_id=f"{request.request_id}/safe/x{k}", agent=arm,
-                    trajectory=plan.trajectory))
-                if ack.outcome is not Outcome.SUCCEEDED:
-                    stayed[arm] = f"stopped on the way ({ack.reason.value}: {ack.detail})"
-                    self._record(request.request_id, state, look=False)
-                    continue
-            self._advance(state, motion)
-            retreated.append(arm)
+            why = self._retreat(f"{request.request_id}/safe", k, arm, state, snapshot.revision)
+            if why is None:
+                retreated.append(arm)
+            else:
+                stayed[arm] = why
         self._record(request.request_id, state, look=False)
         held = {agent: h.object_id for agent, h in sorted(state.held.items())}
         return SafeStopResult(request.request_id,
                               Outcome.SUCCEEDED if not stayed else Outcome.FAILED, held,
                               retreated, stayed)
+
+    def _retreat(self, prefix: str, k: int, arm: str, state: PlanState, revision: int
+                 ) -> str | None:
+        """Take ``arm`` to its tucked pose (``HOME``) along a planned, collision-checked
+        path, keeping what it holds (``state`` advanced); why it stayed, if it did."""
+        motion = Motion(arm, list(HOME[arm]), f"retreat the {arm} to its safe pose",
+                        transit=True)
+        plan = self._plan(f"{prefix}/m{k}", motion, state, revision, motion.label)
+        if plan.outcome is not Outcome.SUCCEEDED or plan.trajectory is None:
+            return f"no path to its safe pose ({plan.reason.value}: {plan.detail})"
+        if len(plan.trajectory.points) > 1:
+            ack = self.robot.execute(ExecuteRequest(request_id=f"{prefix}/x{k}", agent=arm,
+                                                    trajectory=plan.trajectory))
+            if ack.outcome is not Outcome.SUCCEEDED:
+                self._record(prefix, state, look=False)
+                return f"stopped on the way ({ack.reason.value}: {ack.detail})"
+        self._advance(state, motion)
+        return None
 
     def verify(self, request: VerifyRequest) -> GoalVerification:
         """The look at the goal once the graph reached it (``looks.verify``)."""

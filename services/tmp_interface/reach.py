@@ -181,7 +181,7 @@ class Reach:
         q = self._ik[agent].solve(target[0], target[1], seeds=[list(s) for s in seeds],
                                   restarts=self.ik_restarts)
         if q is None:
-            return ": out of reach"
+            return ": none even ignoring collisions (out of reach)"
         pairs = checker.colliding_pairs(q)
         if not pairs:
             return f": reached only within {checker.clearance * 100:.0f} cm of something"

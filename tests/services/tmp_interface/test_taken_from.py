@@ -19,8 +19,10 @@ from eaog.protocol.messages import (
     ExecuteAck,
     ExecuteRequest,
     FailureReason,
+    GripperCommand,
     Outcome,
 )
+from eaog.services.pr2.model import HOME
 from eaog.services.tmp_interface.skills.objects import ROOMY_M
 from tests.support import TaskWorld, task_world
 
@@ -108,4 +110,31 @@ def test_a_refused_ik_says_out_of_reach(lab: TaskWorld) -> None:
         act("navigate", "base", to="workbench"),
         act("pick", "left_arm", object="sample1", at="steriliser")]))
     assert (result.outcome, result.reason) == (Outcome.INFEASIBLE, FailureReason.NO_IK)
-    assert result.detail.endswith(": out of reach"), result.detail
+    assert result.detail.endswith(": none even ignoring collisions (out of reach)"), \
+        result.detail
+
+
+def test_an_empty_hand_that_failed_is_tucked_away_before_the_look(lab: TaskWorld) -> None:
+    """Backed off to above what it reached for, the arm would hide it from the look that
+    follows (and stand where the other arm reaches): an empty hand goes home first."""
+    execute = lab.tmpi.robot.execute
+
+    def stop_the_descent(request: ExecuteRequest) -> ExecuteAck:
+        if request.gripper_after is GripperCommand.GRASP:
+            return ExecuteAck(request.request_id, Outcome.FAILED,
+                              FailureReason.EXECUTION_COLLISION, "stopped (injected)",
+                              hit=["r_gripper_r_finger_tip_link", "container1"])
+        return execute(request)
+
+    lab.tmpi.robot.execute = stop_the_descent
+    try:
+        result = lab.tmpi.attempt(ActionRequest("touch", 0, "touch", [
+            act("navigate", "base", to="workbench"),
+            act("pick", "right_arm", object="container1", at="workbench_aside")]))
+    finally:
+        lab.tmpi.robot.execute = execute
+    assert result.outcome is Outcome.FAILED, result.detail
+    assert lab.sim.holding("right_arm") is None
+    assert lab.sim.arm_positions("right_arm") == pytest.approx(list(HOME["right_arm"]),
+                                                               abs=1e-3)
+    assert lab.kb.state().contradicted == ["container1"]
