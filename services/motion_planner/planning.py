@@ -16,6 +16,7 @@ from itertools import pairwise
 from types import MappingProxyType
 from typing import Any
 
+import numpy as np
 import ompl.base as ob
 import ompl.geometric as og
 import ompl.util as ou
@@ -99,6 +100,26 @@ def seed_ompl(seed: int) -> None:
         ou.RNG.setSeed(seed % 0xFFFF_FFFE + 1)  # OMPL seeds are uint32 and must not be 0
     finally:
         ou.setLogLevel(level)
+
+
+def free_start(start: Sequence[float], lower: Sequence[float], upper: Sequence[float],
+               is_valid: Validity, jiggle_rad: float, seed: int | None,
+               samples: int = 60) -> tuple[float, ...] | None:
+    """A valid configuration near ``start`` (each joint within ``jiggle_rad``, inside the
+    limits), the nearest of those sampled in growing shells, or None: what a motion starts
+    from when its measured start is believed a hair inside something (MoveIt's
+    FixStartStateCollision). Reproducible for a ``seed``."""
+    rng = np.random.default_rng(0 if seed is None else seed)
+    q0 = np.asarray(start, dtype=float)
+    lo, hi = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+    for shell in (0.25, 0.5, 1.0):
+        tries = np.clip(q0 + rng.uniform(-1.0, 1.0, size=(samples, len(q0)))
+                        * jiggle_rad * shell, lo, hi)
+        free = [q for q in tries if is_valid([float(v) for v in q])]
+        if free:
+            best = min(free, key=lambda q: float(np.linalg.norm(q - q0)))
+            return tuple(float(v) for v in best)
+    return None
 
 
 def plan_joint_path(lower: Sequence[float], upper: Sequence[float], start: Sequence[float],

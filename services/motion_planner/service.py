@@ -14,6 +14,7 @@ why in words in its ``detail``.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import Iterator
@@ -37,6 +38,7 @@ from eaog.services.motion_planner.planning import (
     DEFAULT_PLANNER,
     PLANNERS,
     UnknownPlanner,
+    free_start,
     plan_joint_path,
 )
 from eaog.services.pr2.collision import ArmChecker
@@ -65,6 +67,13 @@ class MotionPlannerConfig(msgspec.Struct, frozen=True, forbid_unknown_fields=Tru
     max_step: float = 0.05
     #: Penetration below this depth (m) is contact, not collision.
     tolerance_m: float = 0.001
+    #: A start this shallow in collision (m) is left for a free configuration nearby,
+    #: searched within ``start_jiggle_rad`` per joint (``free_start``): a disk pushed
+    #: against a hand is believed a millimetre inside its finger, and every plan of that
+    #: arm failed ``start_in_collision`` until the depth bound (MoveIt's planning adapter
+    #: FixStartStateCollision does the same). 0: never.
+    start_slack_m: float = 0.003
+    start_jiggle_rad: float = 0.05
 
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
@@ -206,7 +215,25 @@ class MotionPlanner:
                     max_step=self.config.max_step, try_direct=self.config.try_direct)
                 detail = path.detail
                 if path.reason is FailureReason.START_IN_COLLISION:
-                    detail += f": {world.colliding_pairs(request.start)[:4]}"
+                    pairs = world.colliding_pairs(request.start)
+                    detail += f": {pairs[:4]}"
+                    free = (free_start(request.start, lower, upper, world.valid,
+                                       self.config.start_jiggle_rad, request.seed)
+                            if pairs and -pairs[0][2] <= self.config.start_slack_m else None)
+                    if free is not None:
+                        path = plan_joint_path(
+                            lower, upper, free, goal.positions, world.valid, planner=planner,
+                            time_limit_s=time_limit, check_step=self.config.check_step_rad,
+                            simplify=self.config.simplify and request.simplify,
+                            seed=request.seed, max_step=self.config.max_step,
+                            try_direct=self.config.try_direct)
+                        if path.ok:
+                            path = dataclasses.replace(
+                                path, path=[tuple(request.start), *path.path],
+                                detail=f"started {-pairs[0][2] * 1000:.1f} mm into "
+                                       f"{pairs[0][0]} / {pairs[0][1]}: left it for a "
+                                       "free configuration nearby")
+                        detail = path.detail
                 elif path.reason is FailureReason.GOAL_IN_COLLISION:
                     detail += f": {world.colliding_pairs(goal.positions)[:4]}"
         except Refused as bad:

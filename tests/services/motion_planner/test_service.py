@@ -269,3 +269,34 @@ def test_the_request_says_what_the_other_hand_holds() -> None:
         unknown = mp.plan(msgspec.structs.replace(asked, other_held="disk9"))
         assert unknown.reason is FailureReason.UNKNOWN_OBJECT
         assert mp.world is not None and mp.world.other_held is None  # put back after
+
+
+def test_a_start_a_hair_inside_something_is_left_for_a_free_one_nearby(
+        planner: MotionPlanner, poses: dict[str, list[float]]) -> None:
+    """A disk pushed against the hand is believed a millimetre inside its finger: the plan
+    leaves that start for a free configuration within a few hundredths of a radian (its
+    first waypoint is still the measured start) instead of failing for ever; a start well
+    inside something still fails, naming it."""
+    world = planner.world
+    assert world is not None
+    ik = ArmIK(world.robot, AGENT, seed=3)
+    quat = topdown_quat(0.0)
+    grazing, seed = None, poses["pregrasp"]
+    for mm in range(0, 60):  # the tool lowered onto the table until its fingers graze it
+        q = ik.solve((0.60, -0.15, LAYOUT.table_top + 0.06 - mm / 1000), quat, seeds=[seed])
+        if q is None:
+            continue
+        seed = q
+        pairs = world.colliding_pairs(q)
+        if pairs and 0.0015 <= -pairs[0][2] <= 0.0028:
+            grazing = q
+            break
+    assert grazing is not None
+    result = planner.plan(request("graze", grazing, poses["pregrasp"]))
+    assert result.outcome is Outcome.SUCCEEDED, result.detail
+    assert result.trajectory is not None and result.trajectory.points[0] == grazing
+    first = result.trajectory.points[1]
+    assert max(abs(a - b) for a, b in zip(first, grazing, strict=True)) <= 0.05 + 1e-9
+    assert_densely_valid(result.trajectory.points[1:], OPEN)
+    deep = planner.plan(request("deep", poses["in_table"], poses["pregrasp"]))
+    assert deep.reason is FailureReason.START_IN_COLLISION and "table" in deep.detail
