@@ -219,7 +219,8 @@ class MotionPlanner:
                     detail += f": {pairs[:4]}"
                     free = (free_start(request.start, lower, upper, world.valid,
                                        self.config.start_jiggle_rad, request.seed)
-                            if pairs and -pairs[0][2] <= self.config.start_slack_m else None)
+                            if pairs and -pairs[0][2] <= self.config.start_slack_m
+                            and world.valid(goal.positions) else None)
                     if free is not None:
                         path = plan_joint_path(
                             lower, upper, free, goal.positions, world.valid, planner=planner,
