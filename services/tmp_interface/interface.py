@@ -336,14 +336,7 @@ class TmpInterface:
                     # Stopped short, or closed on nothing (a grasp that slipped, an object
                     # not where it was believed): retreat, so the next try starts clear.
                     self._back_off(step_id, step)
-                # The hand hit what it was closing around, or what it carries hit something:
-                # that object is not where it is believed (in the hand, too: a box taken
-                # from a belief 4 cm off sits 4 cm off in the fingers, and every placement
-                # planned from the belief hit the bin's wall).
-                carried = executed.held.get(step.agent)
-                touched = [oid for oid in {step.object_id, carried and carried.object_id}
-                           if oid is not None and oid in ack.hit
-                           and ack.reason is FailureReason.EXECUTION_COLLISION]
+                touched = self._contradicted_by(ack, executed, step.agent)
                 # What ran before the failure stays done: record that world, not the plan's.
                 taken = {a.params["object"]: a.params["at"] for a in request.actions
                          if a.kind is ActionKind.PICK and {"object", "at"} <= a.params.keys()}
@@ -450,6 +443,25 @@ class TmpInterface:
     def world(self) -> PlanState | None:
         """The world as the last hyper-arc left it (None: none ran yet)."""
         return self._world
+
+    def _contradicted_by(self, ack: ExecuteAck, executed: PlanState, agent: str) -> list[str]:
+        """The objects a motion stopped by contact shows are not where they are believed:
+        a movable one the hand or its load hit (a sample the fingers closing around hit, a
+        misplaced one a lifted container hit), and the load itself when what it hit cannot
+        move (a box taken from a belief 4 cm off sits 4 cm off in the fingers, and every
+        placement planned from the belief hit the bin's wall). A load that hit something
+        movable is not in doubt: a partly hidden load's fit is often centimetres off, and
+        taking it in made every plan from that grasp hit the bench."""
+        if ack.reason is not FailureReason.EXECUTION_COLLISION or len(ack.hit) != 2:
+            return []
+        carried = executed.held.get(agent)
+        load = carried.object_id if carried is not None else None
+        movable = {oid for oid, obj in executed.objects.items() if self._covered(obj)}
+        out = [oid for oid in ack.hit if oid in movable and oid != load]
+        if load in ack.hit and not out and any(
+                oid in executed.objects and oid not in movable for oid in ack.hit):
+            out.append(load)
+        return out
 
     def _back_off(self, request_id: str, motion: Motion) -> None:
         """After the robot stopped short of a collision, retreat the way it came (through

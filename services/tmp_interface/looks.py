@@ -195,9 +195,15 @@ def _off_goal(tmpi: TmpInterface, scene: Scene, snapshot: KbSnapshot, checks: Se
     objects = {o.object_id: o for o in snapshot.objects}
     start = {o.object_id: o for o in scene.objects}
     goals = {g.object: g for g in scene.goals}
+    believed = believed_places(snapshot.facts)
     for check in checks:
         obj = objects.get(check.object)
-        if (check.ok or obj is None or obj.attached_to is not None or check.object in out
+        # One still in a hand is displaced only when a failed hyper-arc left it there
+        # (``TAKEN_FROM``): the graph went on without it, and its recovery's pick "at"
+        # where it was taken from is then done already.
+        held = obj is not None and obj.attached_to is not None
+        if (check.ok or obj is None or (held and check.object not in believed)
+                or check.object in out
                 or check.detail.startswith(("seen outside", "not seen"))):
             continue
         if check.check.startswith("at "):
@@ -209,10 +215,10 @@ def _off_goal(tmpi: TmpInterface, scene: Scene, snapshot: KbSnapshot, checks: Se
         else:
             continue
         if place is not None:
-            believed = believed_places(snapshot.facts).get(check.object, place)
+            there = believed.get(check.object, place)
             out[check.object] = Displaced(check.object, obj.category, place,
                                           round((check.error_mm or 1.0) / 1000, 4),
-                                          _standing_at(tmpi, obj) or believed,
+                                          there if held else _standing_at(tmpi, obj) or there,
                                           _area_of(tmpi, place))
     return sorted(out.values(), key=lambda d: d.object)
 

@@ -150,6 +150,8 @@ class NavigateSkill:
                 continue
             where: tuple[float, float] | None = None
             oid = action.params.get("object", "")
+            if action.kind is ActionKind.PICK and state.holder_of(oid) == action.agent:
+                continue  # in that hand already (``TAKEN_FROM``): the pick is done
             if action.kind is ActionKind.PICK and oid in state.poses:
                 (x, y, _), _ = state.poses[oid]
                 where = (x, y)

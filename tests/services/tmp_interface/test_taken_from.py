@@ -21,9 +21,12 @@ from eaog.protocol.messages import (
     FailureReason,
     GripperCommand,
     Outcome,
+    VerifyRequest,
 )
 from eaog.services.pr2.model import HOME
+from eaog.services.tmp_interface.skills.navigate import NavigateSkill
 from eaog.services.tmp_interface.skills.objects import ROOMY_M
+from eaog.services.tmp_interface.state import Held, PlanState
 from tests.support import TaskWorld, task_world
 
 
@@ -76,6 +79,18 @@ def test_a_hyper_arc_stopped_after_its_pick_is_resumed_from_its_place(lab: TaskW
     assert not lab.kb.holds("on", "container1", "container_home1")
     # What the hand carried hit something: it is not where it is believed in the hand.
     assert lab.kb.state().contradicted == ["container1"]
+
+    # Had the graph gone on without it, the look at the goal would give it to a recovery,
+    # whose pick "at" where it was taken from is done already: it drives for the place.
+    seen = {d.object: d for d in lab.tmpi.verify(VerifyRequest("look")).displaced}
+    assert (seen["container1"].place, seen["container1"].seen_at) == ("container_home1",
+                                                                      "container_home1")
+    world = PlanState.from_snapshot(lab.kb.snapshot(), lab.tmpi.joint_names, {})
+    lab.tmpi._adopt_held(lab.kb.snapshot(), world)
+    drive = next(k for k in lab.tmpi.skills if isinstance(k, NavigateSkill))
+    assert drive._targets(aside("right_arm")[1:], world) == [
+        ("right_arm", pytest.approx(drive.spot("container1", "workbench_aside", world,
+                                               world.poses["container1"][0][:2])))]
 
     other = lab.tmpi.attempt(ActionRequest("aside-left", 0, "aside", aside("left_arm")))
     assert (other.outcome, other.reason) == (Outcome.INFEASIBLE, FailureReason.INVALID_REQUEST)
@@ -138,3 +153,22 @@ def test_an_empty_hand_that_failed_is_tucked_away_before_the_look(lab: TaskWorld
     assert lab.sim.arm_positions("right_arm") == pytest.approx(list(HOME["right_arm"]),
                                                                abs=1e-3)
     assert lab.kb.state().contradicted == ["container1"]
+
+
+def test_what_a_stopped_motion_puts_in_doubt(lab: TaskWorld) -> None:
+    """The movable object the hand or its load hit; the load only when what it hit cannot
+    move (a partly hidden load's fit is often centimetres off: in doubt, it was taken in)."""
+    world = PlanState.from_snapshot(lab.kb.snapshot(), lab.tmpi.joint_names, {})
+    world.held["right_arm"] = Held("container1", ((0.0, 0.0, 0.1), (0.0, 0.0, 0.0, 1.0)))
+
+    def doubted(*hit: str, reason: FailureReason = FailureReason.EXECUTION_COLLISION
+                ) -> list[str]:
+        ack = ExecuteAck("x", Outcome.FAILED, reason, hit=list(hit))
+        return lab.tmpi._contradicted_by(ack, world, "right_arm")
+
+    assert doubted("container1", "sample1") == ["sample1"]
+    assert doubted("container1", "workbench") == ["container1"]
+    assert doubted("r_gripper_l_finger_tip_link", "glass1") == ["glass1"]
+    assert doubted("container1", "l_gripper_palm_link") == []
+    assert doubted("r_gripper_palm_link", "workbench") == []
+    assert doubted("container1", "workbench", reason=FailureReason.NOT_HELD) == []
