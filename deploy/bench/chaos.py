@@ -3,8 +3,10 @@
 Each mission (Hanoi and Habitat in turn, each on a stack of its own) gets one fault of a kind
 taken in turn — a process SIGKILLed, a service SIGSTOPped for 1-60 s, the router SIGKILLed,
 a service behind a link of 0-1 s one way — and, on top, one or two SIGKILLs of the recorder,
-and in one mission of three grasps that slip (p = 0.1). Process and moment are drawn from the
-bench's seed; the moments fall within the mission as long as its undisturbed control took.
+in one mission of three grasps that slip (p = 0.1), and with ``--move M`` in another of three
+an object pushed M metres after a look (the robustness bench's draw): the world moving and the
+processes failing in one mission. Process and moment are drawn from the bench's seed; the
+moments fall within the mission as long as its undisturbed control took.
 
 Every mission is judged against its control (the same task, seed and disturbances, no
 fault) on what a fault must never cost: success on the robot's ground truth, a *wrong*
@@ -24,6 +26,7 @@ from typing import Final
 
 from eaog.deploy.bench import pictures, write_results
 from eaog.deploy.bench.faults import FaultStep, MissionFigures, mission, targets_of
+from eaog.deploy.bench.robustness import movable_objects, plan_for
 from eaog.deploy.profile import ROUTER
 from eaog.services.disturb import DisturbancePlan, Slip, encode_plan
 
@@ -35,6 +38,9 @@ RECORDER: Final = "recorder"
 _HOLD_S: Final = (1.0, 60.0)
 _DELAY_S: Final = 1.0
 SLIP_P: Final = 0.1
+#: The push of ``--move`` comes after one of the first looks of this many (every task's
+#: control looks more often).
+MOVE_LOOKS: Final = 10
 
 
 @dataclass
@@ -45,7 +51,8 @@ class ChaosRow:
     task: str
     kind: str
     faults: str
-    slip: bool
+    #: The world's own disturbance besides the faults: "", "slips" or "move 5 cm".
+    disturbance: str
     figures: MissionFigures
     control_mission_s: float
     lost: int
@@ -79,43 +86,59 @@ def _plan(index: int, rng: random.Random, task: str, params: dict[str, int],
     return kind, steps, delay
 
 
-def chaos(missions: int, seed: int, out: Path) -> int:
+def _disturbances(folder: Path, seed: int, move_m: float) -> dict[tuple[str, str], Path]:
+    """The plan files of the world's disturbances, by (task, name): slips for every task,
+    and with ``move_m`` a push of one of its objects."""
+    files: dict[tuple[str, str], Path] = {}
+    for task, params in TASKS:
+        slip = folder / f"slip-{task}.json"
+        slip.write_bytes(encode_plan(DisturbancePlan(seed=seed,
+                                                     disturbance=[Slip(p=SLIP_P)])))
+        files[(task, "slips")] = slip
+        if move_m > 0:
+            move = folder / f"move-{task}.json"
+            move.write_bytes(encode_plan(plan_for("move", move_m, seed,
+                                                  movable_objects(task, params), MOVE_LOOKS)))
+            files[(task, f"move {move_m * 100:g} cm")] = move
+    return files
+
+
+def chaos(missions: int, seed: int, out: Path, move_m: float = 0.0) -> int:
     """``missions`` missions under random faults; ``chaos.{json,md,png}`` in ``out``. Exit
     code 0 when nothing was lost, duplicated or wrong."""
     rng = random.Random(f"chaos/{seed}")
     folder = out / "chaos"
     folder.mkdir(parents=True, exist_ok=True)
-    slip_file = folder / "slip.json"
-    slip_file.write_bytes(encode_plan(DisturbancePlan(seed=seed,
-                                                      disturbance=[Slip(p=SLIP_P)])))
-    controls: dict[tuple[str, bool], MissionFigures] = {}
+    plans = _disturbances(folder, seed, move_m)
+    controls: dict[tuple[str, str], MissionFigures] = {}
     rows: list[ChaosRow] = []
     for index in range(missions):
         task, params = TASKS[index % len(TASKS)]
-        slip = index % 3 == 2
-        disturb = slip_file if slip else None
-        if (task, slip) not in controls:
-            controls[(task, slip)] = control = mission(
-                folder, f"control-{task}{'-slip' if slip else ''}", task, params, seed,
-                disturb=disturb)
-            print(f"control {task}{' with slips' if slip else ''}: "
+        name = {2: "slips", 1: f"move {move_m * 100:g} cm" if move_m > 0 else ""}.get(
+            index % 3, "")
+        disturb = plans.get((task, name))
+        if (task, name) not in controls:
+            controls[(task, name)] = control = mission(
+                folder, f"control-{task}{'-' + name.replace(' ', '') if name else ''}", task,
+                params, seed, disturb=disturb)
+            print(f"control {task}{' with ' + name if name else ''}: "
                   f"{'success' if control.success else 'FAILED'}, mission "
                   f"{control.mission_s:.1f} s, depth {control.depth}, {control.actions} "
                   "actions", flush=True)
-        control = controls[(task, slip)]
+        control = controls[(task, name)]
         kind, steps, delay = _plan(index, rng, task, params, control.mission_s)
         figures = mission(folder, f"mission-{index:02d}", task, params, seed, steps, delay,
                           disturb)
         lost = max(figures.sent - figures.recorded, 0) + figures.gaps
         rows.append(ChaosRow(
             index, task, kind, ", ".join(_step_text(s) for s in steps)
-            + (f", delay {delay[0]}={delay[1]:g} s" if delay else ""), slip, figures,
+            + (f", delay {delay[0]}={delay[1]:g} s" if delay else ""), name, figures,
             control.mission_s, lost, figures.success and not figures.final_state_ok,
             (figures.depth, figures.actions, figures.expansions)
             != (control.depth, control.actions, control.expansions),
             figures.mission_s - control.mission_s))
         print(_line(rows[-1]), flush=True)
-        _write(rows, missions, seed, out)
+        _write(rows, missions, seed, move_m, out)
     return 0 if all(_clean(r) for r in rows) else 1
 
 
@@ -140,21 +163,26 @@ def _clean(row: ChaosRow) -> bool:
 def _line(row: ChaosRow) -> str:
     f = row.figures
     return (f"mission {row.mission} {row.task} [{row.faults}"
-            f"{', slips' if row.slip else ''}]: {'success' if f.success else 'FAILED'}"
+            f"{', ' + row.disturbance if row.disturbance else ''}]: "
+            f"{'success' if f.success else 'FAILED'}"
             f"{'' if f.final_state_ok else ' (ground truth WRONG)'}, {row.extra_s:+.1f} s, "
             f"{f.restarts} restarts, lost {row.lost}, differing {f.differing_answers}"
             f"{', decision changed' if row.decision_changed else ''}"
             + (f"; {f.detail}" if f.detail else ""))
 
 
-def _write(rows: list[ChaosRow], missions: int, seed: int, out: Path) -> None:
+def _write(rows: list[ChaosRow], missions: int, seed: int, move_m: float, out: Path) -> None:
+    moved = (f", and an object pushed {move_m * 100:g} cm after one of its first "
+             f"{MOVE_LOOKS} looks in another of three (the same push in its control)"
+             if move_m > 0 else "")
     preamble = (
-        f"`eaog bench chaos --missions {missions} --seed {seed}`: {len(rows)} missions on "
+        f"`eaog bench chaos --missions {missions} --seed {seed}"
+        f"{f' --move {move_m:g}' if move_m > 0 else ''}`: {len(rows)} missions on "
         "the service stack, Hanoi (4 disks) and Habitat (2 samples, 1 glassware) in turn, "
         "each on a stack of its own with one fault of the kind in turn (SIGKILL of a random "
         "process; SIGSTOP of one for 1-60 s, then SIGCONT; SIGKILL of the router; one "
         "service behind a 0-1 s link), one or two SIGKILLs of the recorder on top, and "
-        f"grasps that slip (p = {SLIP_P:g}) in one mission of three; moments at random "
+        f"grasps that slip (p = {SLIP_P:g}) in one mission of three{moved}; moments at random "
         "within the undisturbed mission's span. *Lost*: sent - recorded plus the messages "
         "missing from their publishers' sequences in the recording. *Wrong*: success "
         "claimed on a wrong ground truth. *Decision changed*: depth, actions or expansions "
@@ -185,7 +213,8 @@ def _write(rows: list[ChaosRow], missions: int, seed: int, out: Path) -> None:
               f"{sum(r.lost for r in rows)}.", "",
               "| # | task | faults | mission | extra [s] | restarts | lost | detail |",
               "|---|---|---|---|---|---|---|---|"]
-    table += [f"| {r.mission} | {r.task} | {r.faults}{', slips' if r.slip else ''} | "
+    table += [f"| {r.mission} | {r.task} | {r.faults}"
+              f"{', ' + r.disturbance if r.disturbance else ''} | "
               f"{'success' if r.figures.success else 'FAILED'}"
               f"{'' if r.figures.final_state_ok else ' (WRONG)'} | {r.extra_s:+.1f} | "
               f"{r.figures.restarts} | {r.lost} | {r.figures.detail[:120]} |" for r in rows]

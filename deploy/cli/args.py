@@ -86,6 +86,19 @@ def probability(text: str) -> float:
     return value
 
 
+def shift(text: str) -> float:
+    """A push in metres, as a disturbance plan allows one (0: none)."""
+    from eaog.services.disturb import MAX_SHIFT_M
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of metres") from None
+    if not 0.0 <= value <= MAX_SHIFT_M:
+        raise argparse.ArgumentTypeError(f"{value:g} m is not between 0 and {MAX_SHIFT_M:g} m")
+    return value
+
+
 def positive(text: str) -> int:
     try:
         value = int(text)

@@ -7,7 +7,7 @@ import importlib
 from pathlib import Path
 from typing import Any
 
-from eaog.deploy.cli.args import disks, param, positive, verb
+from eaog.deploy.cli.args import disks, param, positive, shift, verb
 from eaog.graphs.spec import shipped_tasks
 
 RESULTS = Path("bench-results")
@@ -177,7 +177,11 @@ def add_parser(verbs: Any) -> None:
                        help="the seed of the faults drawn and of every mission")
     chaos.add_argument("--out", type=Path, default=RESULTS,
                        help="folder for chaos.json, .md, .png and the missions' files")
-    chaos.set_defaults(func=lambda args: _bench("chaos").chaos(args.missions, args.seed, args.out))
+    chaos.add_argument("--move", type=shift, default=0.0, metavar="M",
+                       help="in one mission of three also push an object M metres after a "
+                       "look (0: no push)")
+    chaos.set_defaults(func=lambda args: _bench("chaos").chaos(args.missions, args.seed,
+                                                               args.out, args.move))
     delay = verb(kinds, "delay", "Hanoi missions on the stack with one service behind the "
                  "loopback delay proxy, per one-way delay")
     delay.add_argument("--link", default="robot", metavar="SERVICE",

@@ -3,6 +3,7 @@ processes by signal, and how it tells a clean end of a stack from one that left 
 
 from __future__ import annotations
 
+import math
 import random
 import subprocess
 import time
@@ -10,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from eaog.deploy.bench import chaos, faults
+from eaog.deploy.bench import chaos, faults, robustness
 from eaog.deploy.bench.faults import FaultStep
 
 
@@ -99,6 +100,28 @@ def test_a_stack_end_is_clean_only_when_every_process_exited_0_and_none_is_left(
 def test_a_mission_is_clean_only_with_nothing_lost(lost: int) -> None:
     figures = faults.MissionFigures("kill", "recorder", True, True, 10.0, 8.0, 1, 0, 0, 100,
                                     100 - lost)
-    row = chaos.ChaosRow(0, "hanoi", "kill", "kill recorder", False, figures, 8.0, lost,
+    row = chaos.ChaosRow(0, "hanoi", "kill", "kill recorder", "", figures, 8.0, lost,
                          False, False, 0.0)
     assert chaos._clean(row) == (lost == 0)
+
+
+def test_the_world_moves_in_the_missions_of_one_kind(tmp_path: Path) -> None:
+    """``--move``: besides the slips, a push of one of each task's movable objects after one
+    of its first looks, the same plan for a mission and its control; without it, none."""
+    from eaog.services.disturb import Move, Slip, load_plan
+
+    plans = chaos._disturbances(tmp_path, 7, 0.05)
+    assert set(plans) == {(t, n) for t, _ in chaos.TASKS for n in ("slips", "move 5 cm")}
+    for (task, name), path in plans.items():
+        plan = load_plan(path)
+        assert plan is not None
+        (disturbance,) = plan.disturbance
+        if name == "slips":
+            assert isinstance(disturbance, Slip) and disturbance.p == chaos.SLIP_P
+            continue
+        assert isinstance(disturbance, Move), disturbance
+        assert math.hypot(disturbance.dx, disturbance.dy) == pytest.approx(0.05)
+        assert 1 <= disturbance.after <= chaos.MOVE_LOOKS
+        params = dict(chaos.TASKS)[task]
+        assert disturbance.object in robustness.movable_objects(task, params)
+    assert {n for _, n in chaos._disturbances(tmp_path, 7, 0.0)} == {"slips"}
