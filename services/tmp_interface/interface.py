@@ -332,42 +332,7 @@ class TmpInterface:
                 gripper_after=step.gripper_after, object_id=step.object_id,
                 gripper_gap_m=step.gap))
             if ack.outcome is not Outcome.SUCCEEDED:
-                if ack.reason in (FailureReason.EXECUTION_COLLISION, FailureReason.NOT_HELD):
-                    # Stopped short, or closed on nothing (a grasp that slipped, an object
-                    # not where it was believed): retreat, so the next try starts clear.
-                    self._back_off(step_id, step)
-                touched = self._contradicted_by(ack, executed, step.agent)
-                # What ran before the failure stays done: record that world, not the plan's.
-                taken = {a.params["object"]: a.params["at"] for a in request.actions
-                         if a.kind is ActionKind.PICK and {"object", "at"} <= a.params.keys()}
-                if (step.agent in ARM_AGENTS and step.agent in self.planners
-                        and step.agent not in executed.held):
-                    # Out of the way of the camera and of the other arm before the look:
-                    # an arm backed off to above what it reached for hid it from the look
-                    # that would have found it, and stood where the other arm would reach.
-                    # (A loaded hand stays: its tucked pose tilts what it holds, and a
-                    # placement keeps the object's orientation in the hand.)
-                    # (Each record its own id: the KB answers an update id it has seen
-                    # from its reply cache, and the second would be lost.)
-                    self._record(f"{request.request_id}/stopped", executed, taken=taken,
-                                 contradicted=touched, look=False)
-                    self._retreat(f"{request.request_id}/clear", 0, step.agent, executed,
-                                  self.kb.snapshot().revision)
-                self._record(request.request_id, executed, taken=taken, contradicted=touched)
-                if ack.reason is FailureReason.EXECUTION_COLLISION and all(
-                        isinstance(rest, Motion) and rest.after_effect for rest in steps[k:]):
-                    # Only moving away was left: the objects are where the hyper-arc puts
-                    # them (the KB now says so), and the next plan starts where the arm
-                    # stopped. Failing here had the Task Planner continue a state that no
-                    # longer held (a ring "still held" after it was let go), for ever.
-                    self.stopped_after_effect += 1
-                    return ActionResult(request.request_id, Outcome.SUCCEEDED,
-                                        detail=f"{step.label} stopped short, after the "
-                                        f"effect: {ack.detail}", attempts=self._attempts,
-                                        motion_planning_s=self._planning_s)
-                return ActionResult(request.request_id, Outcome.FAILED, ack.reason, None,
-                                    f"{step.label}: {ack.detail}", self._planning_s,
-                                    self._attempts)
+                return self._stopped(request, step_id, step, ack, executed, steps[k:])
             if step.agent == BASE_AGENT and len(step.trajectory.points) > 1:
                 self.navigations += 1
             self._advance(executed, step)
@@ -376,6 +341,45 @@ class TmpInterface:
         self._record(request.request_id, executed)
         return ActionResult(request.request_id, Outcome.SUCCEEDED, attempts=self._attempts,
                             motion_planning_s=self._planning_s)
+
+    def _stopped(self, request: ActionRequest, step_id: str, step: Motion, ack: ExecuteAck,
+                 executed: PlanState, rest: Sequence[Step]) -> ActionResult:
+        """The robot stopped ``step`` short (``rest``: it and the steps after it): back off,
+        record the world as executed, tuck an empty hand away, and say how it ended."""
+        if ack.reason in (FailureReason.EXECUTION_COLLISION, FailureReason.NOT_HELD):
+            # Stopped short, or closed on nothing (a grasp that slipped, an object not
+            # where it was believed): retreat, so the next try starts clear.
+            self._back_off(step_id, step)
+        touched = self._contradicted_by(ack, executed, step.agent)
+        # What ran before the failure stays done: record that world, not the plan's.
+        taken = {a.params["object"]: a.params["at"] for a in request.actions
+                 if a.kind is ActionKind.PICK and {"object", "at"} <= a.params.keys()}
+        if (step.agent in ARM_AGENTS and step.agent in self.planners
+                and step.agent not in executed.held):
+            # Out of the way of the camera and of the other arm before the look: an arm
+            # backed off to above what it reached for hid it from the look that would have
+            # found it, and stood where the other arm would reach. A loaded hand stays:
+            # its tucked pose tilts what it holds, and a placement keeps the object's
+            # orientation in the hand. Each record has its own id: the KB answers an update
+            # id it has seen from its reply cache, and the second would be lost.
+            self._record(f"{request.request_id}/stopped", executed, taken=taken,
+                         contradicted=touched, look=False)
+            self._retreat(f"{request.request_id}/clear", 0, step.agent, executed,
+                          self.kb.snapshot().revision)
+        self._record(request.request_id, executed, taken=taken, contradicted=touched)
+        if ack.reason is FailureReason.EXECUTION_COLLISION and all(
+                isinstance(then, Motion) and then.after_effect for then in rest):
+            # Only moving away was left: the objects are where the hyper-arc puts them (the
+            # KB now says so), and the next plan starts where the arm stopped. Failing here
+            # had the Task Planner continue a state that no longer held (a ring "still
+            # held" after it was let go), for ever.
+            self.stopped_after_effect += 1
+            return ActionResult(request.request_id, Outcome.SUCCEEDED,
+                                detail=f"{step.label} stopped short, after the effect: "
+                                f"{ack.detail}", attempts=self._attempts,
+                                motion_planning_s=self._planning_s)
+        return ActionResult(request.request_id, Outcome.FAILED, ack.reason, None,
+                            f"{step.label}: {ack.detail}", self._planning_s, self._attempts)
 
     def safe_stop(self, request: SafeStopRequest) -> SafeStopResult:
         """Stop between hyper-arcs (a budget ran out, an operator said stop): what was
