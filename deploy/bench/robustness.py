@@ -92,10 +92,16 @@ def check(kind: str, levels: list[float], task: str, params: dict[str, int]) -> 
 def _mission(task: str, params: dict[str, int], seed: int,
              plan: DisturbancePlan | None, stack: bool = False) -> dict[str, Any]:
     from eaog.deploy.mission import run_task
+    from eaog.deploy.profile import DEFAULT_PROFILE, load_profile, on_port
 
     t0 = time.perf_counter()
     try:
-        run = run_task(task, params, seed, in_process=not stack, progress=None, disturb=plan)
+        # On the stack, its router on a free port, as `eaog run` brings one up: two benches
+        # on one machine collided on the profile's port, and every mission of the second
+        # failed before it started (`Address already in use`).
+        profile = on_port(load_profile(DEFAULT_PROFILE), None) if stack else DEFAULT_PROFILE
+        run = run_task(task, params, seed, in_process=not stack, progress=None, disturb=plan,
+                       profile=profile)
     except Exception as error:  # a run that breaks is counted, and the bench goes on
         return {"seed": seed, "error": f"{type(error).__name__}: {error}",
                 "trace": traceback.format_exc(limit=5), "claimed": False, "ok": False,

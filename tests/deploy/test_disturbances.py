@@ -145,3 +145,28 @@ def test_the_robustness_bench_reports_every_level(tmp_path: Path) -> None:
     assert run["plan"] and run["plan"][0].startswith("move disk")
     table = (tmp_path / "robustness-hanoi-move.md").read_text()
     assert "| none |" in table and "| 0.01 |" in table
+
+
+def test_a_stack_mission_of_the_bench_brings_its_router_up_on_a_free_port(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two benches on one machine collided on the profile's port: every mission of the
+    second failed before it started. Each stack mission takes a free loopback port, as
+    `eaog run` does; in process there is no router to place."""
+    from eaog.deploy import mission
+    from eaog.deploy.bench import robustness as bench
+    from eaog.deploy.profile import DEFAULT_PROFILE, load_profile
+
+    asked: list[object] = []
+
+    def fake_run(*args: object, profile: object, **kwargs: object) -> object:
+        asked.append(profile)
+        raise RuntimeError("not run")  # counted as an error by the bench
+
+    monkeypatch.setattr(mission, "run_task", fake_run)
+    for stack in (True, True, False):
+        assert "not run" in bench._mission("hanoi", {"disks": 2}, 0, None, stack)["error"]
+    default = load_profile(DEFAULT_PROFILE).router.endpoint
+    first, second, in_process = asked
+    endpoints = [p.router.endpoint for p in (first, second)]  # type: ignore[attr-defined]
+    assert all(e.startswith("tcp/127.0.0.1:") and e != default for e in endpoints)
+    assert in_process == DEFAULT_PROFILE
