@@ -72,13 +72,10 @@ def plan_for(kind: str, level: float, seed: int, movable: list[str], looks: int
 
 
 def movable_objects(task: str, params: dict[str, int]) -> list[str]:
-    """What a ``move`` or ``misplaced`` may pick: Hanoi's disks, or every object of the
-    scene that is not a fixture."""
+    """What a ``move`` or ``misplaced`` may pick: every object of the task's scene that is
+    not a fixture (Hanoi's disks: its table and rods are fixtures)."""
     scene = load_task(task, params).scene
-    wanted = [o for o in scene.objects if o.category not in FIXTURES]
-    if task == "hanoi":
-        wanted = [o for o in wanted if o.category == "disk"]
-    return sorted(o.object_id for o in wanted)
+    return sorted(o.object_id for o in scene.objects if o.category not in FIXTURES)
 
 
 def check(kind: str, levels: list[float], task: str, params: dict[str, int]) -> None:
