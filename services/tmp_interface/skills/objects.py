@@ -84,12 +84,14 @@ LIFT_PASS_M = 0.005
 ARM_ROOM_M = 0.08
 #: Headings a placement tries for the object, relative to how it is held.
 PLACE_TURNS = (0.0, math.pi / 2, -math.pi / 2)
-#: Inside a receptacle, a spot is set down with this much room (m, centre to the walls on
-#: both sides along one axis) when the receptacle has it: the PR2's open fingers spread
+#: Inside a receptacle, a spot is set down with this much room to every wall (m, from its
+#: centre) when the receptacle has it, else with the most: the PR2's open fingers spread
 #: 86 mm from a 5 cm cube's centre (measured with the collision checker), and what may be
-#: pushed 5 cm must still leave one way to close the fingers across it. Spots nearest the
-#: shoulder had put samples 5 cm from the steriliser's front wall, where a push into its
-#: corner left no grasp (``no_ik``: the fingers in the wall) until the depth bound.
+#: pushed 5 cm must still leave a grasp, and be seen. Spots nearest the shoulder had put
+#: samples 5 cm from the steriliser's front wall, where a push into its corner left no
+#: grasp (``no_ik``: the fingers in the wall); one with room along one axis only put a
+#: sample 46 mm from the heater's front wall, which hid it from the camera once pushed 2 cm
+#: nearer, and the fingers hit it at every try.
 ROOMY_M = 0.14
 
 
@@ -394,7 +396,8 @@ class ObjectSkill:
                ) -> list[tuple[float, float, float]]:
         """Where ``oid``'s bottom centre may go at ``place``: the point, or free spots of the
         rectangle (clear of the objects standing there), nearest the arm's shoulder first;
-        in a receptacle, those with a hand's room to the walls (``ROOMY_M``) before them."""
+        in a receptacle, the roomiest (up to a hand's room to every wall, ``ROOMY_M``)
+        before them."""
         free = self.free_spots(oid, place, state)
         region = self.scene.regions.get(place) if place in self.scene.capacities else None
 
@@ -402,7 +405,7 @@ class ObjectSkill:
             if region is None:
                 return 0.0
             x0, x1, y0, y1 = region
-            room = max(min(spot[0] - x0, x1 - spot[0]), min(spot[1] - y0, y1 - spot[1]))
+            room = min(spot[0] - x0, x1 - spot[0], spot[1] - y0, y1 - spot[1])
             return round(max(0.0, ROOMY_M - room), 2)
 
         free.sort(key=lambda s: (cramped(s), self.reach.reach_cost(

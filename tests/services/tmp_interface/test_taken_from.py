@@ -112,9 +112,9 @@ def test_a_receptacle_is_filled_from_where_a_hand_has_room(lab: TaskWorld) -> No
     assert outcome.outcome is Outcome.SUCCEEDED, outcome.detail
     x0, x1, y0, y1 = lab.scene.regions["steriliser"]
     pos = {o.object_id: o.pose.position for o in lab.sim.ground_truth()}["sample1"]
-    room = max(min(pos.x - x0, x1 - pos.x), min(pos.y - y0, y1 - pos.y))
+    room = min(pos.x - x0, x1 - pos.x, pos.y - y0, y1 - pos.y)
     # The spot nearest the shoulder was 5 cm from the front wall; a roomy one has ROOMY_M
-    # to the walls on both sides along one axis (a spot of the 3 cm grid: to 1.5 cm).
+    # to every wall (a spot of the 3 cm grid: to 1.5 cm).
     assert room >= ROOMY_M - 0.015, (pos, room)
     assert math.isclose(pos.z, lab.scene.places["steriliser"][2] + 0.025, abs_tol=0.005)
 
