@@ -396,10 +396,16 @@ class ObjectSkill:
                ) -> list[tuple[float, float, float]]:
         """Where ``oid``'s bottom centre may go at ``place``: the point, or free spots of the
         rectangle (clear of the objects standing there), nearest the arm's shoulder first;
-        in a receptacle, the roomiest (up to a hand's room to every wall, ``ROOMY_M``)
-        before them."""
+        in a receptacle wide enough for a hand's room to every wall (``ROOMY_M``), the
+        roomiest before them."""
         free = self.free_spots(oid, place, state)
         region = self.scene.regions.get(place) if place in self.scene.capacities else None
+        if region is not None and min(region[1] - region[0],
+                                      region[3] - region[2]) < 2 * ROOMY_M - 1e-9:
+            # No hand's room to every wall anywhere inside: its middle first would only take
+            # the room the next object needs (tidy's bin, 24 cm: the second box was left the
+            # corners, out of the right arm's reach).
+            region = None
 
         def cramped(spot: tuple[float, float, float]) -> float:
             if region is None:
