@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from types import TracebackType
 
@@ -37,6 +37,7 @@ from eaog.services.failure import Refused
 from eaog.services.motion_planner.planning import (
     DEFAULT_PLANNER,
     PLANNERS,
+    JointPathResult,
     UnknownPlanner,
     free_start,
     plan_joint_path,
@@ -206,13 +207,17 @@ class MotionPlanner:
         time_limit = min(asked, self.config.max_time_limit_s)
         lower, upper = (v.tolist() for v in world.robot.limits(self.agent))
         began = time.perf_counter()
+
+        def plan_from(start: Sequence[float]) -> JointPathResult:
+            return plan_joint_path(
+                lower, upper, start, goal.positions, world.valid, planner=planner,
+                time_limit_s=time_limit, check_step=self.config.check_step_rad,
+                simplify=self.config.simplify and request.simplify, seed=request.seed,
+                max_step=self.config.max_step, try_direct=self.config.try_direct)
+
         try:
             with self._scenario(world, request):
-                path = plan_joint_path(
-                    lower, upper, request.start, goal.positions, world.valid, planner=planner,
-                    time_limit_s=time_limit, check_step=self.config.check_step_rad,
-                    simplify=self.config.simplify and request.simplify, seed=request.seed,
-                    max_step=self.config.max_step, try_direct=self.config.try_direct)
+                path = plan_from(request.start)
                 detail = path.detail
                 if path.reason is FailureReason.START_IN_COLLISION:
                     pairs = world.colliding_pairs(request.start)
@@ -222,12 +227,7 @@ class MotionPlanner:
                             if pairs and -pairs[0][2] <= self.config.start_slack_m
                             and world.valid(goal.positions) else None)
                     if free is not None:
-                        path = plan_joint_path(
-                            lower, upper, free, goal.positions, world.valid, planner=planner,
-                            time_limit_s=time_limit, check_step=self.config.check_step_rad,
-                            simplify=self.config.simplify and request.simplify,
-                            seed=request.seed, max_step=self.config.max_step,
-                            try_direct=self.config.try_direct)
+                        path = plan_from(free)
                         if path.ok:
                             path = dataclasses.replace(
                                 path, path=[tuple(request.start), *path.path],
