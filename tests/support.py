@@ -187,6 +187,37 @@ class TaskWorld:
     scene: Any
 
 
+def act(kind: str, agent: str, **params: str) -> Any:
+    """An ``Action`` of ``kind`` ("pick", "navigate", ...) for ``agent``."""
+    from eaog.protocol.messages import Action, ActionKind
+
+    return Action(ActionKind(kind), agent, params)
+
+
+@contextlib.contextmanager
+def robot_stops(world: TaskWorld, when: Any, hit: list[str]) -> Iterator[list[str]]:
+    """The robot stops, as on contact with ``hit``, the first motion for which ``when``
+    (an ``ExecuteRequest`` -> bool) holds; the ids it stopped are yielded. Everything else
+    it executes."""
+    from eaog.protocol.messages import ExecuteAck, FailureReason, Outcome
+
+    execute = world.tmpi.robot.execute
+    stopped: list[str] = []
+
+    def stopping(request: Any) -> Any:
+        if not stopped and when(request):
+            stopped.append(request.request_id)
+            return ExecuteAck(request.request_id, Outcome.FAILED,
+                              FailureReason.EXECUTION_COLLISION, "stopped (injected)", hit=hit)
+        return execute(request)
+
+    world.tmpi.robot.execute = stopping
+    try:
+        yield stopped
+    finally:
+        world.tmpi.robot.execute = execute
+
+
 HABITAT_DEVICES = {"steriliser": ("sterilise", "sterilised"), "heater": ("incubate", "incubated")}
 
 

@@ -13,7 +13,6 @@ import pytest
 
 from eaog.protocol.messages import (
     Action,
-    ActionKind,
     ActionRequest,
     ExecuteRequest,
     FailureReason,
@@ -22,7 +21,7 @@ from eaog.protocol.messages import (
     Trajectory,
 )
 from eaog.services.pr2.model import BASE_JOINTS
-from tests.support import RobotLink, TaskWorld, task_world
+from tests.support import RobotLink, TaskWorld, act, task_world
 
 
 @pytest.fixture(scope="module")
@@ -30,10 +29,6 @@ def lab() -> Iterator[TaskWorld]:
     """One lab for the module's tests, which run in order as one experiment's steps."""
     with task_world("habitat", {"samples": 1, "glassware": 1}, seed=1) as world:
         yield world
-
-
-def act(kind: str, agent: str, **params: str) -> Action:
-    return Action(ActionKind(kind), agent, params)
 
 
 def attempt(world: TaskWorld, rid: str, *actions: Action) -> tuple[Outcome, FailureReason,

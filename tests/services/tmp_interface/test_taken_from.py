@@ -14,10 +14,8 @@ import pytest
 
 from eaog.protocol.messages import (
     Action,
-    ActionKind,
     ActionRequest,
     ExecuteAck,
-    ExecuteRequest,
     FailureReason,
     GripperCommand,
     Outcome,
@@ -27,17 +25,13 @@ from eaog.services.pr2.model import HOME
 from eaog.services.tmp_interface.skills.navigate import NavigateSkill
 from eaog.services.tmp_interface.skills.objects import ROOMY_M
 from eaog.services.tmp_interface.state import Held, PlanState
-from tests.support import TaskWorld, task_world
+from tests.support import TaskWorld, act, robot_stops, task_world
 
 
 @pytest.fixture(scope="module")
 def lab() -> Iterator[TaskWorld]:
     with task_world("habitat", {"samples": 1, "glassware": 1}, seed=3) as world:
         yield world
-
-
-def act(kind: str, agent: str, **params: str) -> Action:
-    return Action(ActionKind(kind), agent, params)
 
 
 def aside(arm: str) -> list[Action]:
@@ -56,22 +50,10 @@ def test_a_refused_ik_says_what_the_arm_would_hit(lab: TaskWorld) -> None:
 
 
 def test_a_hyper_arc_stopped_after_its_pick_is_resumed_from_its_place(lab: TaskWorld) -> None:
-    execute = lab.tmpi.robot.execute
-    stopped: list[str] = []
-
-    def stop_after_the_grasp(request: ExecuteRequest) -> ExecuteAck:
-        if lab.sim.holding("right_arm") == "container1" and not stopped:
-            stopped.append(request.request_id)  # the first motion with the container in hand
-            return ExecuteAck(request.request_id, Outcome.FAILED,
-                              FailureReason.EXECUTION_COLLISION, "stopped (injected)",
-                              hit=["container1", "workbench"])
-        return execute(request)
-
-    lab.tmpi.robot.execute = stop_after_the_grasp
-    try:
+    # The first motion with the container in hand stops.
+    with robot_stops(lab, lambda _: lab.sim.holding("right_arm") == "container1",
+                     ["container1", "workbench"]) as stopped:
         first = lab.tmpi.attempt(ActionRequest("aside", 0, "aside", aside("right_arm")))
-    finally:
-        lab.tmpi.robot.execute = execute
     assert first.outcome is Outcome.FAILED and stopped, first.detail
     assert lab.sim.holding("right_arm") == "container1"
     assert lab.kb.holds("holding", "right_arm", "container1")
@@ -132,22 +114,12 @@ def test_a_refused_ik_says_out_of_reach(lab: TaskWorld) -> None:
 def test_an_empty_hand_that_failed_is_tucked_away_before_the_look(lab: TaskWorld) -> None:
     """Backed off to above what it reached for, the arm would hide it from the look that
     follows (and stand where the other arm reaches): an empty hand goes home first."""
-    execute = lab.tmpi.robot.execute
-
-    def stop_the_descent(request: ExecuteRequest) -> ExecuteAck:
-        if request.gripper_after is GripperCommand.GRASP:
-            return ExecuteAck(request.request_id, Outcome.FAILED,
-                              FailureReason.EXECUTION_COLLISION, "stopped (injected)",
-                              hit=["r_gripper_r_finger_tip_link", "container1"])
-        return execute(request)
-
-    lab.tmpi.robot.execute = stop_the_descent
-    try:
+    with robot_stops(lab, lambda r: r.gripper_after is GripperCommand.GRASP,
+                     ["r_gripper_r_finger_tip_link", "container1"]) as stopped:
         result = lab.tmpi.attempt(ActionRequest("touch", 0, "touch", [
             act("navigate", "base", to="workbench"),
             act("pick", "right_arm", object="container1", at="workbench_aside")]))
-    finally:
-        lab.tmpi.robot.execute = execute
+    assert stopped
     assert result.outcome is Outcome.FAILED, result.detail
     assert lab.sim.holding("right_arm") is None
     assert lab.sim.arm_positions("right_arm") == pytest.approx(list(HOME["right_arm"]),
