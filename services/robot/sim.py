@@ -18,7 +18,7 @@ import math
 import os
 import time
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -441,9 +441,10 @@ class RobotSim:
         except ValueError as error:
             return _ack(request, Outcome.REJECTED, FailureReason.INVALID_REQUEST, str(error))
         last = self.robot.base
+        before = self._contacts(BASE_AGENT)
         for k, pose in enumerate(path):
             self._set_base(pose)
-            hit = self._collision(BASE_AGENT)
+            hit = self._collision(BASE_AGENT, before)
             if hit is not None:
                 self._set_base(last)
                 return _ack(request, Outcome.FAILED, FailureReason.EXECUTION_COLLISION,
@@ -511,9 +512,10 @@ class RobotSim:
         """Follow ``path``; on the first colliding step go back one step and say which step
         and what hit."""
         last = self.robot.get_arm(agent)
+        before = self._contacts(agent)
         for k, q in enumerate(path):
             self._set_arm(agent, q)
-            hit = self._collision(agent)
+            hit = self._collision(agent, before)
             if hit is not None:
                 self._set_arm(agent, last)
                 return f"step {k + 1} of {len(path)}", hit
@@ -538,27 +540,38 @@ class RobotSim:
             return self.robot.link_name[link]
         return self._object_of.get(body, f"body {body}")
 
-    def _collision(self, agent: str) -> Contact | None:
-        """The deepest contact that what moves (the arm, or for the base the whole robot)
-        or what it carries takes part in, if any. Contacts elsewhere (resting disks, the
-        other arm's own links) predate this motion."""
+    def _contacts(self, agent: str) -> dict[tuple[str, str], float]:
+        """How deep each pair that what moves (the arm, or for the base the whole robot) or
+        what it carries takes part in penetrates. Contacts elsewhere (resting disks, the
+        other arm's own links) are not this motion's."""
         p.performCollisionDetection(physicsClientId=self.client)
         moving = self._moving[agent]
         carriers = self._grips if agent == BASE_AGENT else (agent,)
         held = {self._bodies[self._grips[a].object_id] for a in carriers if a in self._grips}
         robot = self.robot.body
-        worst: Contact | None = None
+        deepest: dict[tuple[str, str], float] = {}
         for body in [robot, *held]:
             for c in p.getContactPoints(bodyA=body, physicsClientId=self.client):
                 depth = -float(c[8])
-                if depth <= CONTACT_TOLERANCE_M or (worst is not None
-                                                    and depth <= worst.depth_m):
+                if depth <= 0.0:
                     continue
                 a, b, la, lb = int(c[1]), int(c[2]), int(c[3]), int(c[4])
-                involved = (body in held or (a == robot and la in moving)
-                            or (b == robot and lb in moving))
-                if involved:
-                    worst = Contact((self._name(a, la), self._name(b, lb)), depth)
+                if body in held or (a == robot and la in moving) or (b == robot and lb in moving):
+                    pair = (self._name(a, la), self._name(b, lb))
+                    deepest[pair] = max(depth, deepest.get(pair, 0.0))
+        return deepest
+
+    def _collision(self, agent: str, before: Mapping[tuple[str, str], float] | None = None
+                   ) -> Contact | None:
+        """The deepest contact of what moves that is a hit: deeper than touching, and for a
+        pair already in contact when the motion began (``before``), deeper than it was by
+        more than touching. A sample pushed against the heater's wall is lifted along it,
+        as a real hand slides it; one driven into the wall still stops."""
+        worst: Contact | None = None
+        for pair, depth in self._contacts(agent).items():
+            allowed = (before or {}).get(pair, 0.0) + CONTACT_TOLERANCE_M
+            if depth > allowed and (worst is None or depth > worst.depth_m):
+                worst = Contact(pair, depth)
         return worst
 
     # --- gripper --------------------------------------------------------------------------

@@ -171,6 +171,29 @@ def test_hand_driven_into_the_table_stops_there(sim: RobotSim, ik_right: ArmIK) 
     assert sim.arm_positions("right_arm") != pytest.approx(below, abs=1e-3)
 
 
+def test_a_hand_that_starts_a_hair_in_the_table_leaves_along_it_but_not_into_it(
+        sim: RobotSim, ik_right: ArmIK) -> None:
+    """A contact a motion starts in (a sample pushed against a wall, then grasped) is a hit
+    only if the motion goes deeper into it than it was, by more than touching: a real hand
+    slides the sample up along the wall; the simulator stopped every lift at its first step."""
+    low, high = LAYOUT.table_top, LAYOUT.table_top + 0.05
+    for _ in range(30):  # the tool height at which the fingertips are 1.5 mm in the table
+        z = 0.5 * (low + high)
+        sim.robot.set_arm("right_arm", ik_right.solve(((0.5, -0.25, z), topdown(0.0))))
+        depth = max((d for pair, d in sim._contacts("right_arm").items() if "table" in pair),
+                    default=0.0)
+        low, high = (z, high) if depth > 0.0015 else (low, z)
+    start = sim.arm_positions("right_arm")
+    assert 0.001 < depth < 0.002, depth  # beyond touching: any step from here was a hit
+    up = ik_right.solve(((0.5, -0.25, z + 0.05), topdown(0.0)), seed=start)
+    assert_ok(run(sim, "up", "right_arm", [up]))
+    sim.robot.set_arm("right_arm", start)
+    down = ik_right.solve(((0.5, -0.25, z - 0.01), topdown(0.0)), seed=start)
+    ack = run(sim, "down", "right_arm", [down])
+    assert (ack.outcome, ack.reason) == (Outcome.FAILED, FailureReason.EXECUTION_COLLISION)
+    assert "table" in ack.hit, ack.detail
+
+
 def test_a_repeated_request_id_is_not_executed_again(sim: RobotSim) -> None:
     home = list(HOME["right_arm"])
     moved = [home[0] + 0.3, *home[1:]]
