@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -177,6 +178,38 @@ class DeviceLink:
             device.close()
 
 
+class Eyes:
+    """Perception's real service looking through the simulator's camera into the KB's gate,
+    its calls answered in process (what ``keys.CAMERA`` and ``keys.KB_DETECT`` serve)."""
+
+    def __init__(self, sim: Any, kb: Any) -> None:
+        from eaog.services.knowledge_base.node import KnowledgeBaseService
+        from eaog.services.perception.detector import Perception
+        from eaog.services.perception.node import PerceptionService
+
+        self.sim, self.looks = sim, 0
+        self.gate = KnowledgeBaseService(kb, lambda _: None)
+        catalogue = Perception(kb.snapshot().objects)
+        self.service = PerceptionService(self, catalogue, 0)  # type: ignore[arg-type]
+
+    def call(self, key: Any, request: Any) -> Any:
+        from eaog.protocol import keys
+        from eaog.protocol.messages import Stamp
+        from eaog.services.pr2.camera import frame_to_image
+
+        if key == keys.CAMERA:
+            return frame_to_image(self.sim.camera_frame(), request.request_id,
+                                  Stamp.from_ns(time.time_ns()))
+        assert key == keys.KB_DETECT, key
+        return self.gate.detect(request)
+
+    def __call__(self) -> Any:
+        from eaog.protocol.messages import PerceiveRequest
+
+        self.looks += 1
+        return self.service.perceive(PerceiveRequest(f"look{self.looks}"))
+
+
 @dataclass
 class TaskWorld:
     sim: Any
@@ -224,9 +257,10 @@ HABITAT_DEVICES = {"steriliser": ("sterilise", "sterilised"), "heater": ("incuba
 @contextlib.contextmanager
 def task_world(task: str, params: dict[str, int], *, seed: int = 1,
                devices: dict[str, tuple[str, str]] | None = None,
-               cycle_s: float = 0.05) -> Iterator[TaskWorld]:
+               cycle_s: float = 0.05, eyes: bool = False) -> Iterator[TaskWorld]:
     """A task's scene on the real PR2 with real planners (both arms and the base), the KB and
-    device cores, wired in one process: skills tested without the transport."""
+    device cores, wired in one process: skills tested without the transport. ``eyes``:
+    perception looks after every hyper-arc (``Eyes``), as on the stack."""
     from eaog.graphs.scene import scene_of
     from eaog.services.knowledge_base.kb import KnowledgeBase
     from eaog.services.motion_planner.base import BasePlanner, BasePlannerConfig
@@ -244,7 +278,8 @@ def task_world(task: str, params: dict[str, int], *, seed: int = 1,
     planners["base"] = BasePlanner(BasePlannerConfig(bounds=room))
     link = DeviceLink(kb, HABITAT_DEVICES if devices is None else devices, cycle_s)
     tmpi = TmpInterface(kb, {a: MirroredPlanner(p, kb) for a, p in planners.items()}, robot,
-                        TmpConfig(seed=seed), scene=scene, devices=link)
+                        TmpConfig(seed=seed), scene=scene, devices=link,
+                        after_execution=Eyes(sim, kb) if eyes else None)
     try:
         yield TaskWorld(sim, kb, tmpi, planners, link, scene)
     finally:

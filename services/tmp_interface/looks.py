@@ -127,9 +127,11 @@ def verify(tmpi: TmpInterface, request: VerifyRequest) -> GoalVerification:
     for k, area in enumerate(areas):
         # Each area once; then, once more, centred on what that look saw outside the
         # KB's gate (a container at the end of a row of six, seen past its neighbours,
-        # is fitted centimetres off: from in front of it, it is not).
+        # is fitted centimetres off: from in front of it, it is not) or did not see (the
+        # base stood where a recovery left it, in front of another container, and this
+        # one was outside the camera's view).
         for again in (False, True):
-            look_at = [o for o in objects[area] if not again or seen.get(o) is False]
+            look_at = [o for o in objects[area] if not again or not seen.get(o, False)]
             if again and not look_at:
                 break
             if not again and stands_in(scene.areas[area], here):
