@@ -29,7 +29,7 @@ from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Final, TextIO, TypeVar
+from typing import Any, Final, TextIO
 
 import msgspec
 
@@ -42,17 +42,16 @@ from eaog.deploy.profile import (
     load_profile,
 )
 from eaog.deploy.report import (
-    HanoiRun,
     MessageAccount,
     ServiceProcess,
     TaskRun,
     failure_kind,
-    hanoi_run,
     progress_line,
     task_run,
 )
 from eaog.deploy.snapshots import Snapshots
 from eaog.deploy.supervisor import ServiceGaveUp, StackFailed, Supervisor
+from eaog.graphs.domains import DOMAINS
 from eaog.graphs.scene import goal_checks
 from eaog.graphs.spec import GRAPHS_DIR
 from eaog.graphs.task import Task, format_params, load_task
@@ -105,19 +104,21 @@ class StackError(RuntimeError):
     """The stack is not there, not complete, or not at the start of this mission."""
 
 
+def mission_label(task: Task, seed: int) -> str:
+    """``hanoi-disks3-s0``, ``habitat-samples2-glassware1-s0``: what names a mission and its
+    recording."""
+    return task.name + "".join(f"-{k}{v}" for k, v in task.params.items()) + f"-s{seed}"
+
+
 def default_recording(task: Task, seed: int) -> Path:
-    """``recordings/hanoi3-s0-TIME.mcap``, ``recordings/habitat-samples2-glassware1-s0-…``."""
-    params = "".join(str(v) for v in task.params.values()) if task.name == "hanoi" else \
-        "".join(f"-{k}{v}" for k, v in task.params.items())
-    return Path("recordings") / (f"{task.name}{params}-s{seed}-"
-                                 f"{time.strftime('%Y%m%d-%H%M%S')}.mcap")
+    """``recordings/hanoi-disks3-s0-TIME.mcap`` (``mission_label``)."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path("recordings") / f"{mission_label(task, seed)}-{stamp}.mcap"
 
 
-def run_hanoi(disks: int, seed: int | None = None, **how: Any) -> HanoiRun:
+def run_hanoi(disks: int, seed: int | None = None, **how: Any) -> TaskRun:
     """A Hanoi mission with ``disks`` (see :func:`run_task`)."""
-    result = run_task("hanoi", {"disks": disks}, seed, **how)
-    assert isinstance(result, HanoiRun)
-    return result
+    return run_task("hanoi", {"disks": disks}, seed, **how)
 
 
 def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | None = None, *,
@@ -132,7 +133,7 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
              operator: OperatorMode | None = None,
              console: int | None = None,
              disturb: DisturbancePlan | None = None,
-             scene: Path | None = None, view: bool = False) -> HanoiRun | TaskRun:
+             scene: Path | None = None, view: bool = False) -> TaskRun:
     """Run one mission of the task (a graph and its scene: ``scene``, or the one beside the
     graph) and report it. Raises
     FileNotFoundError / ValueError for an unknown task or bad parameters, before anything
@@ -290,7 +291,7 @@ def _on(config: TransportConfig, services: Sequence[str], task: Task, seed: int 
         progress: TextIO | None, start: float, *, mode: str = "stack",
         watching: _Watch | None = None, snapshots: Path | None = None,
         foreign: int = 0, ask: _Ask = _Ask(), optional: Sequence[str] = ()
-        ) -> HanoiRun | TaskRun:
+        ) -> TaskRun:
     """The mission on the stack ``config`` connects to (as the operator), whose services are
     ``services`` (their liveliness names; ``optional`` ones, the console, are not waited
     for)."""
@@ -362,7 +363,7 @@ def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
              progress: TextIO | None, start: float, mode: str,
              watching: _Watch | None, snapshots: Path | None = None,
              foreign: int = 0, other_tools: Callable[[], int] = lambda: 0,
-             ask: _Ask = _Ask(), optional: Sequence[str] = ()) -> HanoiRun | TaskRun:
+             ask: _Ask = _Ask(), optional: Sequence[str] = ()) -> TaskRun:
     try:
         node.wait_for([s for s in services if s not in optional], _SERVICES_S)
     except ServicesMissing as exc:
@@ -395,7 +396,7 @@ def _run_mission(node: Node, services: Sequence[str], task: Task, seed: int | No
                  progress: TextIO | None, start: float, mode: str,
                  watching: _Watch | None, snapshots: Path | None, foreign: int,
                  other_tools: Callable[[], int], ask: _Ask, optional: Sequence[str]
-                 ) -> HanoiRun | TaskRun:
+                 ) -> TaskRun:
     # 64 random bits: every request id of the mission derives from this one, so none can
     # be guessed by a process that has not read one.
     ids = f"eaog-run-{secrets.token_hex(8)}"
@@ -409,10 +410,9 @@ def _run_mission(node: Node, services: Sequence[str], task: Task, seed: int | No
         node.subscribe(keys.ACTION.requests, sheet.add_request)
         node.subscribe(keys.ACTION.replies, sheet.add_result)
         node.subscribe(keys.CAMERA_IMAGE, sheet.add_image)
-    params = "".join(str(v) for v in task.params.values())
     request = MissionRequest(request_id=f"{ids}/mission", task=task.name,
                              parameters=dict(task.params),
-                             mission=f"{task.name}{params}-s{seed}-{ids}",
+                             mission=f"{mission_label(task, seed)}-{ids}",
                              budgets=ask.budgets, operator=ask.operator)
     if progress is not None and ask.operator is not None:
         kinds = " and ".join(k.value + "s" for k in ask.operator.kinds)
@@ -442,10 +442,6 @@ def _run_mission(node: Node, services: Sequence[str], task: Task, seed: int | No
                                              optional)
     gave_up = watching.gave_up if watching else None
     wall_s = time.perf_counter() - start
-    if task.name == "hanoi":
-        return _disturbed(_report(metrics, result, final, task.params["disks"], seed, wall_s,
-                                  account, processes, recording, gave_up, mode), final, metrics,
-                          result, gave_up)
     report = result.report
     message = result.detail if report is None else report.message
     if gave_up:
@@ -456,11 +452,11 @@ def _run_mission(node: Node, services: Sequence[str], task: Task, seed: int | No
     return _disturbed(task_run(
         task.name, dict(task.params), report, seed, wall_s,
         goal_checks(task.scene, final.objects, believed.facts), metrics.agents(), counts,
-        metrics.perception(), message, mode=mode, messages=account, services=processes,
+        metrics.perception(), message, domain=DOMAINS.get(task.domain or ""),
+        stacks=final.stacks, mode=mode, messages=account, services=processes,
         recording=recording), final, metrics, result, gave_up)
 
 
-R = TypeVar("R", HanoiRun, TaskRun)
 #: Plan files written for runs of this process (removed when it exits).
 _PLANS: list[tempfile.TemporaryDirectory[str]] = []
 
@@ -481,8 +477,8 @@ def _disturbance_file(plan: DisturbancePlan, task: Task, spec: ProfileSpec,
     return str(path)
 
 
-def _disturbed(run: R, final: GroundTruth, metrics: MissionMetrics, result: MissionResult,
-               gave_up: str | None) -> R:
+def _disturbed(run: TaskRun, final: GroundTruth, metrics: MissionMetrics,
+               result: MissionResult, gave_up: str | None) -> TaskRun:
     """``run`` with what the simulator applied, the KB's relocations and why it failed."""
     seen = metrics.perception()
     failure = None if run.success and run.final_state_ok else \
@@ -496,18 +492,14 @@ def _check_start(node: Node, task: Task, ids: str) -> None:
     """The stack's world must be this mission's start: the scene's objects, and its start
     facts holding (no mission ran on it yet)."""
     snapshot = node.call(keys.KB_QUERY, KbQuery(f"{ids}/start"))
-    if task.name == "hanoi":
-        disks = task.params["disks"]
-        have = sorted(o.object_id for o in snapshot.objects if o.category == "disk")
-        if len(have) != disks:
-            raise StackError(f"the stack's world has {len(have)} disks, not {disks}: bring up "
-                             f"a stack with --set disks={disks}")
     wanted = {o.object_id for o in task.scene.objects}
     have_ids = {o.object_id for o in snapshot.objects}
-    if not wanted <= have_ids:
-        raise StackError(f"the stack's world is not {task.name} with {dict(task.params)}: it "
-                         f"lacks {', '.join(sorted(wanted - have_ids))}; bring up a stack "
-                         f"with --set task={task.name} --set "
+    if wanted != have_ids:
+        lacks, extra = sorted(wanted - have_ids), sorted(have_ids - wanted)
+        differs = "; ".join([*([f"it lacks {', '.join(lacks)}"] if lacks else []),
+                             *([f"it has {', '.join(extra)} too"] if extra else [])])
+        raise StackError(f"the stack's world is not {task.name} with {dict(task.params)}: "
+                         f"{differs}; bring up a stack with --set task={task.name} --set "
                          f"params={format_params(task.params)}")
     facts = {(f.predicate, tuple(f.args)) for f in snapshot.facts}
     if any((f.predicate, tuple(f.args)) not in facts for f in task.scene.facts) or \
@@ -658,17 +650,5 @@ def _alive(node: Node, name: str) -> bool:
         return False
 
 
-def _report(metrics: MissionMetrics, result: MissionResult, final: GroundTruth, disks: int,
-            seed: int, wall_s: float, account: MessageAccount | None,
-            services: list[ServiceProcess], recording: str | None, gave_up: str | None,
-            mode: str) -> HanoiRun:
-    report = result.report
-    message = result.detail if report is None else report.message
-    if gave_up:
-        message = f"{message}; {gave_up}" if message else gave_up
-    return hanoi_run(report, disks, seed, wall_s, final.stacks, metrics.agents(),
-                     metrics.handovers(), metrics.perception(), message, mode=mode,
-                     messages=account, services=services, recording=recording)
-
-
-__all__ = ["StackError", "StackFailed", "default_recording", "run_hanoi", "run_task"]
+__all__ = ["StackError", "StackFailed", "default_recording", "mission_label", "run_hanoi",
+           "run_task"]

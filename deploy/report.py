@@ -1,6 +1,6 @@
-"""The report of a mission (``eaog run TASK``), on the stack or in one process: a Hanoi run
-beside the paper's Table 1, any other task (the Habitat lab) beside its Table 2, judged by
-the scene's goals on the robot's ground truth."""
+"""The report of a mission (``eaog run TASK``), on the stack or in one process, one type for
+every task: judged by the scene's goals on the robot's ground truth, the paper's two
+benchmarks beside its Tables 1 (Hanoi) and 2 (the Habitat lab)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,7 @@ from typing import Any
 import msgspec
 
 from eaog.deploy.metrics import AgentMetrics, PerceptionMetrics
-from eaog.graphs.domains import DOMAINS
-from eaog.graphs.domains.hanoi import TARGET, tower_on
+from eaog.graphs.domains import StagedDomain
 from eaog.protocol.messages import (
     AppliedDisturbance,
     Budgets,
@@ -115,15 +114,6 @@ class RunReport(msgspec.Struct, kw_only=True):
     failure: str | None = None
 
 
-class HanoiRun(RunReport, kw_only=True):
-    """The report of ``eaog run hanoi``."""
-
-    disks: int
-    optimal_depth: int
-    final_stacks: dict[str, list[int]]
-    moves: list[dict[str, object]]
-
-
 #: Why a run failed: its ``input`` was refused (unknown task, unapproved or broken files,
 #: bad parameters: fix the files, exit 2), the task was ``infeasible`` (the graph network
 #: ran out of feasible hyper-arcs), a ``budget`` ran out or an ``operator`` stopped it (a
@@ -197,27 +187,9 @@ def _common(report: MissionReport | None, seed: int, wall_s: float,
         "services": services or [], "recording": recording}
 
 
-def hanoi_run(report: MissionReport | None, disks: int, seed: int, wall_s: float,
-              final_stacks: dict[str, list[int]], agents: dict[str, AgentMetrics],
-              handovers: int, perception: PerceptionMetrics, message: str, *,
-              mode: str = "in-process", messages: MessageAccount | None = None,
-              services: list[ServiceProcess] | None = None,
-              recording: str | None = None) -> HanoiRun:
-    """The report of a Hanoi run from the Task Planner's report (None: the mission gave no
-    report) and the figures measured beside it, in one process or on the stack."""
-    domain = DOMAINS["hanoi"]
-    target = tower_on(TARGET, disks)
-    return HanoiRun(
-        **_common(report, seed, wall_s, agents, handovers, perception, message, mode,
-                  messages, services, recording),
-        final_state_ok=final_stacks == target, disks=disks,
-        optimal_depth=domain.optimal_depth({"disks": disks}), final_stacks=final_stacks,
-        moves=[domain.summarise(s.binding, s.agents) for s in report.stages] if report else [],
-        paper=PAPER_TABLE_1.get(disks))
-
-
 class TaskRun(RunReport, kw_only=True):
-    """The report of ``eaog run TASK`` for a task other than Hanoi."""
+    """The report of ``eaog run TASK``, whatever the task: judged by the scene's goals on the
+    robot's ground truth (``checks``)."""
 
     task: str
     params: dict[str, int]
@@ -229,23 +201,42 @@ class TaskRun(RunReport, kw_only=True):
     planning_total_s: float = 0.0
     #: That total per executed action (s).
     planning_per_action_s: float = 0.0
+    #: A staged domain's (the graph's ``domain``): the depth of its optimal plan, and its
+    #: summary of each stage executed (Hanoi: which disk from which rod to which).
+    optimal_depth: int | None = None
+    moves: list[dict[str, object]] = []
+    #: Which disks each rod holds on ground truth, bottom first (a world with rods).
+    final_stacks: dict[str, list[int]] = {}
+
+
+def paper_figures(task: str, params: dict[str, int]) -> dict[str, float] | None:
+    """The paper's figures for a run of one of its two benchmarks (None: another task, or a
+    size it did not run)."""
+    tables = {"hanoi": PAPER_TABLE_1.get(params.get("disks", 0)), "habitat": PAPER_TABLE_2}
+    return tables.get(task)
 
 
 def task_run(task: str, params: dict[str, int], report: MissionReport | None, seed: int,
              wall_s: float, checks: list[GoalCheck], agents: dict[str, AgentMetrics],
              counts: dict[str, int], perception: PerceptionMetrics, message: str, *,
+             domain: StagedDomain | None = None, stacks: dict[str, list[int]] | None = None,
              mode: str = "in-process", messages: MessageAccount | None = None,
              services: list[ServiceProcess] | None = None,
              recording: str | None = None) -> TaskRun:
-    """The report of a task's run; ``counts``: navigations, device_cycles, handovers."""
+    """The report of a task's run from the Task Planner's report (None: the mission gave no
+    report) and the figures measured beside it, in one process or on the stack; ``counts``:
+    navigations, device_cycles, handovers."""
     common = _common(report, seed, wall_s, agents, counts.get("handovers", 0), perception,
                      message, mode, messages, services, recording)
     actions = common["actions_executed"]
     total = (common["expansion_s"] + common["search_s"]
              + sum(a.mp_time_s for a in agents.values()))
+    moves = [] if domain is None or report is None else \
+        [domain.summarise(s.binding, s.agents) for s in report.stages]
     return TaskRun(
         **common, task=task, params=params,
         final_state_ok=bool(checks) and all(c.ok for c in checks), checks=checks,
         navigations=counts.get("navigations", 0), device_cycles=counts.get("device_cycles", 0),
         planning_total_s=total, planning_per_action_s=total / actions if actions else 0.0,
-        paper=PAPER_TABLE_2 if task == "habitat" else None)
+        optimal_depth=None if domain is None else domain.optimal_depth(params), moves=moves,
+        final_stacks=stacks or {}, paper=paper_figures(task, params))

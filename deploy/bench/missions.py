@@ -267,11 +267,11 @@ def viewer_cost(disks: int, seed: int, runs: int, out: Path) -> int:
 
     from eaog.deploy.mission import VIEWER, run_hanoi
     from eaog.deploy.profile import DEFAULT_PROFILE, free_loopback_port, load_profile
-    from eaog.deploy.report import HanoiRun
+    from eaog.deploy.report import TaskRun
 
     base = load_profile(DEFAULT_PROFILE)
     without = tuple(s for s in base.services if s.name != VIEWER)
-    results: dict[str, list[HanoiRun]] = {"viewer": [], "no_viewer": []}
+    results: dict[str, list[TaskRun]] = {"viewer": [], "no_viewer": []}
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as folder:
         for k in range(runs):
@@ -340,7 +340,7 @@ def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path)
 
     from eaog.deploy.mission import run_hanoi
     from eaog.deploy.profile import DEFAULT_PROFILE, ProfileSpec, free_loopback_port, load_profile
-    from eaog.deploy.report import HanoiRun
+    from eaog.deploy.report import TaskRun
     from eaog.deploy.supervisor import Supervisor
 
     base = load_profile(DEFAULT_PROFILE)
@@ -363,14 +363,14 @@ def stack_vs_in_process(disk_counts: list[int], seed: int, runs: int, out: Path)
             base.router, listen=(f"tcp/127.0.0.1:{free_loopback_port()}",))
         return msgspec.structs.replace(base, router=router, services=services)
 
-    def decisions(run: HanoiRun) -> str:
+    def decisions(run: TaskRun) -> str:
         return json.dumps([run.moves, run.expansions,
                            [(a["graph"], a["hyperarc"], a["reason"]) for a in run.alternatives]],
                           sort_keys=True)
 
     with tempfile.TemporaryDirectory() as folder:
         for disks in disk_counts:
-            results: dict[str, list[HanoiRun]] = {mode: [] for mode in modes}
+            results: dict[str, list[TaskRun]] = {mode: [] for mode in modes}
             for k in range(runs):
                 results["in_process"].append(run_hanoi(disks, seed, in_process=True,
                                                        progress=None))

@@ -165,7 +165,7 @@ def add_parser(verbs: Any) -> None:
     faults.add_argument("--out", type=Path, default=RESULTS,
                         help="folder for faults.json, .md, .png and the missions' files")
     faults.set_defaults(func=lambda args: _bench("faults").faults(
-        args.task, _fault_params(args), args.seed,
+        args.task, _task_params(args), args.seed,
         args.kill, _hung(args.stop), args.after,
         args.out), check=lambda args: _check_targets(faults, args))
     chaos = verb(kinds, "chaos", "missions on the stack (Hanoi and Habitat in turn) under "
@@ -219,21 +219,23 @@ def seed_range(text: str) -> list[int]:
     return list(range(low, high + 1))
 
 
-def _robustness_params(args: argparse.Namespace) -> dict[str, int]:
+def _task_params(args: argparse.Namespace) -> dict[str, int]:
+    """The bench's task parameters: ``--param``'s, ``--disks N`` as ``disks=N``, the graph's
+    defaults for the rest (ValueError for one the graph does not take, or out of range)."""
+    from eaog.graphs.task import load_task
+
     params = dict(args.param)
-    if args.task == "hanoi":
-        params["disks"] = args.disks or params.get("disks", 3)
-    return params
+    if args.disks is not None:
+        params["disks"] = args.disks
+    return dict(load_task(args.task, params).params)
 
 
 def _check_robustness(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     from eaog.deploy.bench.robustness import check
 
-    if args.disks is not None and args.task != "hanoi":
-        parser.error("--disks is Hanoi's (--param for other tasks)")
     args.seeds = sorted({s for group in args.seeds for s in group})
     try:
-        check(args.disturb, args.levels, args.task, _robustness_params(args))
+        check(args.disturb, args.levels, args.task, _task_params(args))
     except (FileNotFoundError, ValueError) as error:
         parser.error(str(error))
 
@@ -241,7 +243,7 @@ def _check_robustness(parser: argparse.ArgumentParser, args: argparse.Namespace)
 def _robustness(args: argparse.Namespace) -> int:
     from eaog.deploy.bench.robustness import robustness
 
-    return robustness(args.task, _robustness_params(args), args.disturb, args.levels,
+    return robustness(args.task, _task_params(args), args.disturb, args.levels,
                       args.seeds, args.out, stack=args.stack)
 
 
@@ -302,20 +304,11 @@ def _hung(stop: str | None) -> str | None:
     return HUNG if stop is None else None if stop == "none" else stop
 
 
-def _fault_params(args: argparse.Namespace) -> dict[str, int]:
-    params = dict(args.param)
-    if args.disks is not None:
-        params["disks"] = args.disks
-    elif args.task == "hanoi":
-        params.setdefault("disks", 3)
-    return params
-
-
 def _check_targets(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     from eaog.deploy.bench.faults import targets_of
 
     try:
-        targets = targets_of(args.task, _fault_params(args))
+        targets = targets_of(args.task, _task_params(args))
     except (FileNotFoundError, ValueError) as error:
         parser.error(str(error))
     asked = {*(args.kill or ()),

@@ -51,7 +51,7 @@ def add_parser(verbs: Any) -> None:
                      "expected with --connect (default deploy/profiles/local.toml)")
     run.add_argument("--record", type=Path, metavar="FILE.mcap",
                      help="where the stack brought up records (default "
-                     "recordings/hanoiN-sS-TIME.mcap; never overwritten); --in-process "
+                     "recordings/TASK-PARAMS-sSEED-TIME.mcap; never overwritten); --in-process "
                      "records only when given")
     run.add_argument("--delay", action="append", type=delay, default=[],
                      metavar="SERVICE=SECONDS", help="in the stack brought up, put SERVICE "
@@ -142,8 +142,6 @@ def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     params = dict(args.param)
     if args.disks is not None:
         params["disks"] = args.disks
-    elif args.task == "hanoi":
-        params.setdefault("disks", 3)
     try:
         problems = check_task(resolve_graph(args.task), params, args.scene)
     except (FileNotFoundError, ValueError) as error:
@@ -161,8 +159,6 @@ def check(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
         except (NotApproved, ValueError) as error:
             parser.exit(2, f"eaog run: {error}; or run it unapproved (development) with "
                         "--unapproved; nothing was started\n")
-    if args.task == "hanoi":
-        disks(str(args.loaded.params["disks"]))  # what the gripper holds
     if args.in_process and args.connect:
         parser.error("--connect runs on a running stack; --in-process composes the profile's "
                      "services in this process: choose one")
@@ -241,7 +237,7 @@ def execute(args: argparse.Namespace) -> int:
     elif args.json:
         Path(args.json).write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
     if args.json != "-":
-        (print_summary if "disks" in data else print_task_summary)(data)
+        print_summary(data)
     if result.success and result.final_state_ok:
         return 0
     if result.failure == "input":
@@ -249,35 +245,36 @@ def execute(args: argparse.Namespace) -> int:
     return STOPPED_EXIT if result.stopped is not None else 1
 
 
-def print_task_summary(r: dict[str, Any]) -> None:
-    """The summary of a task's run other than Hanoi (the Habitat lab)."""
+def print_summary(r: dict[str, Any]) -> None:
+    """The summary of a run, whatever the task: its verdict on ground truth, then how."""
     verdict = ("SUCCESS" if r["success"] and r["final_state_ok"]
                else "STOPPED" if r.get("stopped") else "FAILED")
     params = " ".join(f"{k}={v}" for k, v in r["params"].items())
     failed = [c for c in r["checks"] if not c["ok"]]
+    rods = " ".join(f"{k}:{v}" for k, v in r.get("final_stacks", {}).items())
     print(f"{r['task']} {params} seed={r['seed']}: {verdict} ({len(r['checks'])} final checks "
-          f"on ground truth, {len(failed)} failed)")
+          f"on ground truth, {len(failed)} failed" + (f"; rods {rods}" if rods else "") + ")")
     for c in r["checks"]:
         error = "" if c["error_mm"] is None else f" {c['error_mm']:.1f} mm"
         turn = "" if c["error_deg"] is None else f" {c['error_deg']:.1f} deg"
         if not c["ok"] or c["check"] == "restored":
             print(f"    {'ok  ' if c['ok'] else 'FAIL'} {c['object']} {c['check']}{error}{turn}"
                   + (f" ({c['detail']})" if c["detail"] else ""))
-    print(f"  network depth {r['depth']}, {r['actions_executed']} actions, "
-          f"{r['navigations']} navigations, {r['device_cycles']} device cycles, "
-          f"{r['handovers']} handovers, {len(r['alternatives'])} alternatives, "
-          f"{len(r['expansions'])} expansions")
+    optimum = "" if r.get("optimal_depth") is None else f" (optimum {r['optimal_depth']})"
+    counts = [f"{len(r['moves'])} moves" if r.get("moves") else "",
+              f"{r['actions_executed']} actions",
+              f"{r['navigations']} navigations" if r["navigations"] else "",
+              f"{r['device_cycles']} device cycles" if r["device_cycles"] else "",
+              f"{r['handovers']} handovers", f"{len(r['alternatives'])} alternatives",
+              f"{len(r['expansions'])} expansions"]
+    print(f"  network depth {r['depth']}{optimum}, " + ", ".join(filter(None, counts)))
     _print_approval(r)
     _print_verification(r)
     _print_agents(r)
     print(f"  expansion {r['expansion_s']:.3f} s, search {r['search_s']:.3f} s, task planning "
           f"{r['task_planning_s']:.3f} s; planning in all {r['planning_total_s']:.2f} s "
           f"({r['planning_per_action_s']:.3f} s per action), wall {r['wall_s']:.1f} s")
-    if r["paper"]:
-        p = r["paper"]
-        print(f"  paper (Table 2): expansion {p['expansion_s']} s, search {p['search_s']} s, "
-              f"right arm {p['right_arm_mp_s']} s, left arm {p['left_arm_mp_s']} s, base "
-              f"{p['base_mp_s']} s: {p['total_s']} s in all")
+    _print_paper(r)
     if r["perception_detections"]:
         print(f"  perception: {r['perception_detections']} detections, error median "
               f"{r['perception_error_median_mm']:.1f} mm (max "
@@ -295,6 +292,22 @@ def print_task_summary(r: dict[str, Any]) -> None:
     _print_disturbances(r)
     if r["message"]:
         print(f"  {r['message']}")
+
+
+def _print_paper(r: dict[str, Any]) -> None:
+    """The paper's figures for its benchmark, beside the run's (Table 1: Hanoi's mean
+    figures at this size; Table 2: the Habitat lab's seconds per module)."""
+    p = r.get("paper")
+    if not p:
+        return
+    if "total_s" in p:
+        print(f"  paper (Table 2): expansion {p['expansion_s']} s, search {p['search_s']} s, "
+              f"right arm {p['right_arm_mp_s']} s, left arm {p['left_arm_mp_s']} s, base "
+              f"{p['base_mp_s']} s: {p['total_s']} s in all")
+    else:
+        print(f"  paper (Table 1): depth {p['d']}, task planning {p['tp_s']} s, right arm "
+              f"{p['right_mp_s']} s ({p['right_attempts']} attempts), left arm "
+              f"{p['left_mp_s']} s ({p['left_attempts']} attempts)")
 
 
 def _print_recoveries(r: dict[str, Any]) -> None:
@@ -373,32 +386,6 @@ def _print_stack(r: dict[str, Any]) -> None:
               f"{r['recording']}")
         for key, (sent, recorded) in list(m.get("differing", {}).items())[:8]:
             print(f"    {key}: {sent} sent, {recorded} recorded")
-
-
-def print_summary(r: dict[str, Any]) -> None:
-    verdict = ("SUCCESS" if r["success"] and r["final_state_ok"]
-               else "STOPPED" if r.get("stopped") else "FAILED")
-    print(f"hanoi N={r['disks']} seed={r['seed']}: {verdict} (ground truth: "
-          f"{' '.join(f'{k}:{v}' for k, v in r['final_stacks'].items())})")
-    print(f"  network depth {r['depth']} (optimum {r['optimal_depth']}), "
-          f"{len(r['moves'])} moves, {r['handovers']} handovers, "
-          f"{r['actions_executed']} actions, {len(r['expansions'])} expansions")
-    _print_approval(r)
-    _print_verification(r)
-    _print_agents(r)
-    print(f"  task planning {r['task_planning_s']:.3f} s, wall {r['wall_s']:.1f} s")
-    print(f"  perception: {r['perception_detections']} detections of disks and rods, error "
-          f"median {r['perception_error_median_mm']:.1f} mm (mean "
-          f"{r['perception_error_mm']:.1f} mm, max {r['perception_error_max_mm']:.1f} mm); "
-          f"the KB's gate refused {r['perception_rejected']}, {_taken_in(r)} (rods are the "
-          "fixed map: measured, never moved)")
-    _print_stack(r)
-    for e in r["expansions"]:
-        print(f"  expansion after graph {e['failed_graph']}: {e['reason']}")
-    _print_recoveries(r)
-    _print_disturbances(r)
-    if r["message"]:
-        print(f"  {r['message']}")
 
 
 def _print_disturbances(r: dict[str, Any]) -> None:

@@ -36,6 +36,8 @@ class Task:
     scene: Scene
     #: The scene file the world was built from (beside the graph, or the one chosen).
     scene_file: Path
+    #: The staged domain the graph's stages come from (``[task] domain``; None: none).
+    domain: str | None = None
 
     def agents_of(self, *kinds: AgentKind) -> list[str]:
         """The agents of these kinds, in the graph's order."""
@@ -104,7 +106,7 @@ def load_task(name: str, params: Mapping[str, int] | None = None,
     return Task(name=loaded.spec.task.name, graph=path, params=values,
                 agents=dict(loaded.spec.agents),
                 actions={a: tuple(kinds) for a, kinds in actions.items()}, scene=built,
-                scene_file=scene_file)
+                scene_file=scene_file, domain=loaded.spec.task.domain)
 
 
 @lru_cache(maxsize=32)

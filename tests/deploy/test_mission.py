@@ -17,6 +17,10 @@ def test_one_disk_needs_a_handover_because_no_arm_reaches_both_side_rods() -> No
     assert result.mode == "in-process" and result.messages is None  # nothing recorded
     assert result.success and result.final_state_ok
     assert result.final_stacks == {"A": [], "B": [], "C": [1]}
+    # One report for every task: judged by the scene's goals on ground truth.
+    assert (result.task, result.params) == ("hanoi", {"disks": 1})
+    assert [(c.object, c.check, c.ok) for c in result.checks] == [("disk1", "at towerC1", True)]
+    assert result.optimal_depth == 1
     assert result.handovers == 1
     # The cheapest way (the right arm alone) failed on geometry, and said why.
     assert any(a["hyperarc"] == "place_right" and a["reason"] == "no_ik"

@@ -490,7 +490,8 @@ def test_run_connects_to_a_running_stack_and_refuses_one_it_cannot_use(
         assert wrong_seed.returncode == 1
         assert "runs with seed 0, not 5" in wrong_seed.stderr
         wrong_disks = run("--disks", "2", "--connect", endpoint)
-        assert wrong_disks.returncode == 1 and "has 1 disks, not 2" in wrong_disks.stderr
+        assert wrong_disks.returncode == 1 and "it lacks disk2" in wrong_disks.stderr
+        assert "--set params=disks=2" in wrong_disks.stderr
         taken = run("--disks", "1", "--profile", str(profile))
         assert taken.returncode == 1
         assert f"a router already answers at {endpoint}" in taken.stderr
