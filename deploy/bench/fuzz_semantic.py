@@ -4,7 +4,7 @@ running stack, from the rightful caller, and what each service made of them.
 ``eaog bench fuzz`` sends what the codec refuses; this sends what it may accept. Each probe
 is a plausible request of the running task (the robot's home configuration, an object of
 the scene, the graph's first hyper-arc, a mission with a budget of no action) with one value
-set to an extreme the schema's bounds name (``protocol/messages.py``): a bound, the number
+set to an extreme the schema's bounds name (``protocol/messages/core.py``): a bound, the number
 just past it, 1e308, -0.0, the smallest float, an empty list and the longest one allowed
 and one longer, the longest id and one longer, a NUL, an escape sequence, an id no world
 holds. The codec decides which probes are in bounds (they decode); the others must come
