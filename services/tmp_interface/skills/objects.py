@@ -397,7 +397,8 @@ class ObjectSkill:
         """Where ``oid``'s bottom centre may go at ``place``: the point, or free spots of the
         rectangle (clear of the objects standing there), nearest the arm's shoulder first;
         in a receptacle wide enough for a hand's room to every wall (``ROOMY_M``), the
-        roomiest before them."""
+        roomiest before them: first those with a hand's room on both sides along one axis
+        (what a grasp closing along it needs), then by the room to every wall."""
         free = self.free_spots(oid, place, state)
         region = self.scene.regions.get(place) if place in self.scene.capacities else None
         if region is not None and min(region[1] - region[0],
@@ -407,14 +408,20 @@ class ObjectSkill:
             # corners, out of the right arm's reach).
             region = None
 
-        def cramped(spot: tuple[float, float, float]) -> float:
+        def cramped(spot: tuple[float, float, float]) -> tuple[float, float]:
+            """How much room a grasp lacks along the roomier axis, then to every wall."""
             if region is None:
-                return 0.0
+                return 0.0, 0.0
             x0, x1, y0, y1 = region
-            room = min(spot[0] - x0, x1 - spot[0], spot[1] - y0, y1 - spot[1])
-            return round(max(0.0, ROOMY_M - room), 2)
+            along_x, along_y = min(spot[0] - x0, x1 - spot[0]), min(spot[1] - y0, y1 - spot[1])
+            # The second sample in the heater went where the first left most room to every
+            # wall, 7 cm on a diagonal: room for a grasp along neither axis (Habitat (3,2),
+            # misplaced 5 cm, seeds 1, 2 and 4; noise 2 mm), not 4 cm beside it on the
+            # middle line, with 14 cm along it.
+            return (round(max(0.0, ROOMY_M - max(along_x, along_y)), 2),
+                    round(max(0.0, ROOMY_M - min(along_x, along_y)), 2))
 
-        free.sort(key=lambda s: (cramped(s), self.reach.reach_cost(
+        free.sort(key=lambda s: (*cramped(s), self.reach.reach_cost(
             agent, (s[0], s[1], s[2] + 0.05), state.base)))
         return free[:MAX_SPOTS]
 
