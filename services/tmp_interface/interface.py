@@ -92,6 +92,7 @@ from eaog.services.tmp_interface.skills.navigate import (
 from eaog.services.tmp_interface.skills.objects import ObjectSkill
 from eaog.services.tmp_interface.skills.rings import RingSkill
 from eaog.services.tmp_interface.state import (
+    PLACED,
     TAKEN_FROM,
     DeviceStep,
     Held,
@@ -234,6 +235,28 @@ class TmpInterface:
         self.device_cycles = 0
         self.resumed = 0  # hyper-arcs a restarted process finished from the journal
         self.last_look: PerceiveResult | None = None  # what perception saw last
+        if scene is not None:
+            self._start_places(scene)
+
+    def _start_places(self, scene: Scene) -> None:
+        """The symbolic state starts where the scene puts things: the placement facts the
+        skills read off the scene's start world, for each object the KB holds none of (a
+        restarted process adds none: what it holds since is the KB's). Read off the world
+        as first seen, a container misplaced into the row containers are set aside in
+        would be believed set aside already."""
+        snapshot = self.kb.snapshot()
+        start = {o.object_id: o for o in scene.objects}
+        world = PlanState.from_snapshot(
+            msgspec.structs.replace(snapshot, objects=[start.get(o.object_id, o)
+                                                       for o in snapshot.objects]),
+            self.joint_names, {})
+        known = {f.args[0] for f in snapshot.facts
+                 if f.predicate in PLACEMENT_PREDICATES and f.args}
+        facts = [f for skill in self.skills for f in skill.facts(world)
+                 if f.args and f.args[0] not in known]
+        if facts:
+            self.kb.update(KbUpdate(request_id=f"tmp_interface/start-places/{snapshot.revision}",
+                                    source="tmp_interface", add_facts=facts))
 
     def close(self) -> None:
         self._join_next(None, None)
@@ -766,7 +789,9 @@ class TmpInterface:
             if shape is not None:
                 state.gaps[agent] = grip_width(shape)
         elif motion.gripper_after is GripperCommand.RELEASE:
-            state.held.pop(agent, None)
+            released = state.held.pop(agent, None)
+            if released is not None:  # set down (taken by an earlier try, too): where it
+                state.believed.pop(released.object_id, None)  # rests is what counts
             if motion.gap is not None:
                 state.gaps[agent] = motion.gap
 
@@ -822,8 +847,17 @@ class TmpInterface:
         old = [f for f in snapshot.facts if f.predicate in PLACEMENT_PREDICATES
                and movable.intersection(f.args)]
         new = [Fact("holding", [agent, h.object_id]) for agent, h in world.held.items()]
+        # Only what a hand took moves in the symbolic state (a grasp drops the object's
+        # belief): one no hand took keeps its placement fact wherever it is seen, and is
+        # displaced from it (``displaced``). A container misplaced 5 cm towards the row it
+        # is set aside in stood in that row's region, so the facts read off the world put
+        # it there, and its own pick "at" its home was refused until the depth bound
+        # (Habitat (3,2), misplaced 5 cm, seed 9).
+        kept = {oid for oid in world.believed if world.holder_of(oid) is None}
         for skill in self.skills:
-            new.extend(skill.facts(world))
+            new.extend(f for f in skill.facts(world)
+                       if not (f.predicate in PLACED and f.args and f.args[0] in kept))
+        new.extend(f for f in old if f.predicate in PLACED and f.args and f.args[0] in kept)
         # An object the hyper-arc left standing at no place was pushed there (nothing is
         # set down outside a place): the state still holds it where it was, and it is
         # displaced from there (``displaced``) until a recovery or the task moves it.
