@@ -92,79 +92,11 @@ def verify(tmpi: TmpInterface, request: VerifyRequest) -> GoalVerification:
         return GoalVerification(request.request_id, Outcome.SUCCEEDED,
                                 detail="the scene names no goals to look at")
     tmpi.drop_ahead()
-    objects: dict[str, list[str]] = {}  # area -> the goal objects seen from it
-    for goal in scene.goals:
-        area = seen_from(scene, goal.at) if goal.at is not None else None
-        if area is not None:
-            objects.setdefault(area, []).append(goal.object)
-    areas = list(objects)
-    snapshot = tmpi.kb.snapshot()
-    joints = dict(zip(snapshot.robot.joint_names, snapshot.robot.joint_positions,
-                      strict=True))
-    here = [joints.get(n, 0.0) for n in BASE_JOINTS]
-    areas.sort(key=lambda a: not stands_in(scene.areas[a], here))  # where it is, first
-    looked: list[str] = []
-    seen: dict[str, bool] = {}  # object -> seen where the KB holds it (the last look)
-    elsewhere: dict[str, Vec3] = {}  # ...and where that look saw it when not there
-    planning_s = 0.0
-    drives = BASE_AGENT in tmpi.planners
-
-    def saw(where: str) -> None:
-        looked.append(where)
-        look = tmpi.last_look
-        if look is None or look.outcome is not Outcome.SUCCEEDED:
-            return
-        for oid in look.seen:
-            seen[oid] = oid not in look.disputed
-            if oid in look.disputed_at:
-                elsewhere[oid] = look.disputed_at[oid]
-            else:
-                elsewhere.pop(oid, None)
-
-    if not areas:  # no areas to drive to: what it sees from where it stands
-        tmpi.look()
-        saw("")
-    for k, area in enumerate(areas):
-        # Each area once; then, once more, centred on what that look saw outside the
-        # KB's gate (a container at the end of a row of six, seen past its neighbours,
-        # is fitted centimetres off: from in front of it, it is not) or did not see (the
-        # base stood where a recovery left it, in front of another container, and this
-        # one was outside the camera's view).
-        for again in (False, True):
-            look_at = [o for o in objects[area] if not again or not seen.get(o, False)]
-            if again and not look_at:
-                break
-            if not again and stands_in(scene.areas[area], here):
-                tmpi.look()
-                saw(area)
-                continue
-            if not drives:
-                break  # no base to move: checked on the last look at it
-            drive = ActionRequest(f"{request.request_id}/look{k}" + ".2" * again, -1,
-                                  f"look at {area}",
-                                  [Action(ActionKind.NAVIGATE, BASE_AGENT,
-                                          {"to": area, "look_at": ",".join(look_at)})],
-                                  graph_sha256=request.graph_sha256)
-            tmpi.last_look = None
-            result = tmpi.attempt(drive)  # executes, records, then perception looks
-            planning_s += result.motion_planning_s
-            if result.outcome is not Outcome.SUCCEEDED:
-                return GoalVerification(
-                    request.request_id, Outcome.FAILED, looked_from=looked,
-                    motion_planning_s=planning_s,
-                    detail=f"could not drive to {area} to look ({result.reason.value}: "
-                           f"{result.detail})", wall_s=time.perf_counter() - started)
-            saw(area)
-            assert tmpi.world is not None  # recorded by the drive, with the measured base
-            here = list(tmpi.world.base)
-    def judged() -> tuple[KbSnapshot, list[GoalCheck]]:
-        snapshot = tmpi.kb.snapshot()
-        belief = {o.object_id: o for o in snapshot.objects}
-        return snapshot, [_as_seen(c, seen, bool(looked), scene, belief, elsewhere) for c in
-                          goal_checks(scene, snapshot.objects, snapshot.facts,
-                                      BELIEF_MARGIN_M)]
-
-    snapshot, checks = judged()
+    goal_look = _GoalLook(tmpi, scene, request)
+    failed = goal_look.look_around()
+    if failed is not None:
+        return msgspec.structs.replace(failed, wall_s=time.perf_counter() - started)
+    snapshot, checks = goal_look.judged()
     doubted = [c.object for c in checks if not c.ok and c.detail.startswith("seen outside")]
     if doubted:
         # A goal hangs on what the look saw outside the KB's gate: the belief is in doubt,
@@ -174,16 +106,111 @@ def verify(tmpi: TmpInterface, request: VerifyRequest) -> GoalVerification:
         tmpi.kb.update(KbUpdate(f"{request.request_id}/doubt", "tmp_interface",
                                 contradicted=doubted))
         tmpi.look()
-        saw(looked[-1] if looked else "")
-        snapshot, checks = judged()
-    unseen = [a for a in areas if a not in looked]
+        goal_look.saw(goal_look.looked[-1] if goal_look.looked else "")
+        snapshot, checks = goal_look.judged()
+    unseen = [a for a in goal_look.areas if a not in goal_look.looked]
     return GoalVerification(
         request.request_id,
         Outcome.SUCCEEDED if all(c.ok for c in checks) else Outcome.FAILED, checks,
-        looked, snapshot.revision, planning_s,
+        goal_look.looked, snapshot.revision, goal_look.planning_s,
         detail=f"not looked at again (no base to drive): {', '.join(unseen)}"
         if unseen else "", wall_s=time.perf_counter() - started,
         displaced=_off_goal(tmpi, scene, snapshot, checks))
+
+
+class _GoalLook:
+    """The looks at the goal's areas, and what they saw: each goal is judged on the last
+    look that saw its object."""
+
+    def __init__(self, tmpi: TmpInterface, scene: Scene, request: VerifyRequest) -> None:
+        self.tmpi, self.scene, self.request = tmpi, scene, request
+        self.objects: dict[str, list[str]] = {}  # area -> the goal objects seen from it
+        for goal in scene.goals:
+            area = seen_from(scene, goal.at) if goal.at is not None else None
+            if area is not None:
+                self.objects.setdefault(area, []).append(goal.object)
+        snapshot = tmpi.kb.snapshot()
+        joints = dict(zip(snapshot.robot.joint_names, snapshot.robot.joint_positions,
+                          strict=True))
+        self.here = [joints.get(n, 0.0) for n in BASE_JOINTS]
+        self.areas = sorted(self.objects,  # where it is, first
+                            key=lambda a: not stands_in(scene.areas[a], self.here))
+        self.looked: list[str] = []
+        self.seen: dict[str, bool] = {}  # object -> seen where the KB holds it (last look)
+        self.elsewhere: dict[str, Vec3] = {}  # ...and where that look saw it when not there
+        self.planning_s = 0.0
+
+    def saw(self, where: str) -> None:
+        """Take in the last look, from ``where``."""
+        self.looked.append(where)
+        look = self.tmpi.last_look
+        if look is None or look.outcome is not Outcome.SUCCEEDED:
+            return
+        for oid in look.seen:
+            self.seen[oid] = oid not in look.disputed
+            if oid in look.disputed_at:
+                self.elsewhere[oid] = look.disputed_at[oid]
+            else:
+                self.elsewhere.pop(oid, None)
+
+    def look_around(self) -> GoalVerification | None:
+        """Look at every area; the failed verification if a drive to one failed."""
+        if not self.areas:  # no areas to drive to: what it sees from where it stands
+            self.tmpi.look()
+            self.saw("")
+        drives = BASE_AGENT in self.tmpi.planners
+        for k, area in enumerate(self.areas):
+            # Each area once; then, once more, centred on what that look saw outside the
+            # KB's gate (a container at the end of a row of six, seen past its neighbours,
+            # is fitted centimetres off: from in front of it, it is not) or did not see
+            # (the base stood where a recovery left it, in front of another container,
+            # and this one was outside the camera's view).
+            for again in (False, True):
+                look_at = [o for o in self.objects[area]
+                           if not again or not self.seen.get(o, False)]
+                if again and not look_at:
+                    break
+                if not again and stands_in(self.scene.areas[area], self.here):
+                    self.tmpi.look()
+                    self.saw(area)
+                    continue
+                if not drives:
+                    break  # no base to move: checked on the last look at it
+                failed = self._drive(k, area, look_at, again)
+                if failed is not None:
+                    return failed
+        return None
+
+    def _drive(self, k: int, area: str, look_at: list[str], again: bool
+               ) -> GoalVerification | None:
+        """Drive to ``area`` facing ``look_at``, and look (the failure, if it failed)."""
+        rid = self.request.request_id
+        drive = ActionRequest(f"{rid}/look{k}" + ".2" * again, -1, f"look at {area}",
+                              [Action(ActionKind.NAVIGATE, BASE_AGENT,
+                                      {"to": area, "look_at": ",".join(look_at)})],
+                              graph_sha256=self.request.graph_sha256)
+        self.tmpi.last_look = None
+        result = self.tmpi.attempt(drive)  # executes, records, then perception looks
+        self.planning_s += result.motion_planning_s
+        if result.outcome is not Outcome.SUCCEEDED:
+            return GoalVerification(
+                rid, Outcome.FAILED, looked_from=self.looked,
+                motion_planning_s=self.planning_s,
+                detail=f"could not drive to {area} to look ({result.reason.value}: "
+                       f"{result.detail})")
+        self.saw(area)
+        assert self.tmpi.world is not None  # recorded by the drive, with the measured base
+        self.here = list(self.tmpi.world.base)
+        return None
+
+    def judged(self) -> tuple[KbSnapshot, list[GoalCheck]]:
+        """The KB as the looks left it, and every goal checked on it as seen."""
+        snapshot = self.tmpi.kb.snapshot()
+        belief = {o.object_id: o for o in snapshot.objects}
+        return snapshot, [_as_seen(c, self.seen, bool(self.looked), self.scene, belief,
+                                   self.elsewhere)
+                          for c in goal_checks(self.scene, snapshot.objects, snapshot.facts,
+                                               BELIEF_MARGIN_M)]
 
 
 def _off_goal(tmpi: TmpInterface, scene: Scene, snapshot: KbSnapshot, checks: Sequence[GoalCheck]
