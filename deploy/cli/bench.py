@@ -14,8 +14,15 @@ RESULTS = Path("bench-results")
 
 
 def add_parser(verbs: Any) -> None:
+    """``eaog bench BENCH``: one sub-command per bench, each added by its own function."""
     bench = verb(verbs, "bench", "measure, and write results to files")
     kinds = bench.add_subparsers(dest="bench_verb", required=True, metavar="BENCH")
+    for add in (_add_task_planning, _add_hanoi, _add_habitat, _add_stack, _add_viewer,
+                _add_rpc, _add_fuzz, _add_robustness, _add_faults, _add_chaos, _add_delay):
+        add(kinds)
+
+
+def _add_task_planning(kinds: Any) -> None:
     tp = verb(kinds, "task-planning", "symbolic task planning, eaog beside Fast Downward "
               "(needs setup.sh --bench): Hanoi (staged domain, FD optimal) or Habitat (graph, "
               "FD optimal and satisficing, plan lengths checked)")
@@ -34,6 +41,9 @@ def add_parser(verbs: Any) -> None:
     tp.add_argument("--out", type=Path, default=RESULTS,
                     help="folder for task-planning[-habitat].json, .md and .png")
     tp.set_defaults(func=_task_planning, check=lambda args: _check_task_planning(tp, args))
+
+
+def _add_hanoi(kinds: Any) -> None:
     missions = verb(kinds, "hanoi", "Hanoi missions with geometry in the loop (in process, or "
                     "--stack), beside the paper's Table 1")
     missions.add_argument("--disks", type=disks, nargs="+", default=[3, 4, 5], metavar="N",
@@ -48,6 +58,9 @@ def add_parser(verbs: Any) -> None:
                           "each N)")
     missions.set_defaults(func=lambda args: _bench("missions").hanoi_missions(
         args.disks, args.seeds, args.out, args.stack))
+
+
+def _add_habitat(kinds: Any) -> None:
     habitat = verb(kinds, "habitat", "Habitat missions with geometry in the loop (in "
                    "process), beside the paper's Table 2")
     habitat.add_argument("--seeds", type=int, nargs="+", default=None, metavar="S",
@@ -67,6 +80,9 @@ def add_parser(verbs: Any) -> None:
                          help="folder for habitat.json, .md and .png (rewritten after each "
                          "mission)")
     habitat.set_defaults(func=_habitat, check=lambda args: _check_habitat(habitat, args))
+
+
+def _add_stack(kinds: Any) -> None:
     stack = verb(kinds, "stack", "the same Hanoi mission in one process and on the service "
                  "stack: wall times and their ratio")
     stack.add_argument("--disks", type=disks, nargs="+", default=[3, 4], metavar="N",
@@ -77,6 +93,9 @@ def add_parser(verbs: Any) -> None:
                        help="folder for stack.json, .md and .png (rewritten after each N)")
     stack.set_defaults(func=lambda args: _bench("missions").stack_vs_in_process(
         args.disks, args.seed, args.runs, args.out))
+
+
+def _add_viewer(kinds: Any) -> None:
     viewer = verb(kinds, "viewer", "the same Hanoi mission on the stack with and without "
                   "its viewer: what watching costs")
     viewer.add_argument("--disks", type=disks, default=4, metavar="N", help="number of disks")
@@ -86,6 +105,9 @@ def add_parser(verbs: Any) -> None:
                         help="folder for viewer.json and .md")
     viewer.set_defaults(func=lambda args: _bench("missions").viewer_cost(args.disks, args.seed,
                                                                args.runs, args.out))
+
+
+def _add_rpc(kinds: Any) -> None:
     rpc = verb(kinds, "rpc", "request/reply round trips over Zenoh on loopback, direct and "
                "through the delay proxy")
     rpc.add_argument("--calls", type=positive, default=200, help="round trips on the direct "
@@ -96,6 +118,9 @@ def add_parser(verbs: Any) -> None:
     rpc.set_defaults(func=lambda args: _bench("rpc").request_reply(args.calls, args.delays,
                                                               args.out),
                      check=lambda args: _check_delays(rpc, args))
+
+
+def _add_fuzz(kinds: Any) -> None:
     fuzz = verb(kinds, "fuzz", "hostile payloads on every request key of a real stack "
                 "(authentication and ACL on), then a mission on it")
     fuzz.add_argument("--per-endpoint", type=positive, default=1000, metavar="N",
@@ -118,6 +143,8 @@ def add_parser(verbs: Any) -> None:
         args.per_endpoint, args.out, seed=args.seed, task=args.task,
         params=dict(args.param)), check=lambda args: _check_task(fuzz, args))
 
+
+def _add_robustness(kinds: Any) -> None:
     robust = verb(kinds, "robustness", "missions under disturbances (objects moved, "
                   "misplaced, grasps slipping, perception noise) per level: success rate, "
                   "wrong final states, the cost of recovery")
@@ -145,6 +172,8 @@ def add_parser(verbs: Any) -> None:
                         "after each level)")
     robust.set_defaults(func=_robustness, check=lambda args: _check_robustness(robust, args))
 
+
+def _add_faults(kinds: Any) -> None:
     faults = verb(kinds, "faults", "missions on the stack with each process SIGKILLed once "
                   "mid-mission, and one hung by SIGSTOP: what each costs")
     faults.add_argument("--task", default="hanoi", help="the stack's task, a graph of graphs/")
@@ -168,6 +197,9 @@ def add_parser(verbs: Any) -> None:
         args.task, _task_params(args), args.seed,
         args.kill, _hung(args.stop), args.after,
         args.out), check=lambda args: _check_targets(faults, args))
+
+
+def _add_chaos(kinds: Any) -> None:
     chaos = verb(kinds, "chaos", "missions on the stack (Hanoi and Habitat in turn) under "
                  "random faults at random moments, recorder kills on top: what is lost, "
                  "duplicated, wrong or decided otherwise")
@@ -182,6 +214,9 @@ def add_parser(verbs: Any) -> None:
                        "look (0: no push)")
     chaos.set_defaults(func=lambda args: _bench("chaos").chaos(args.missions, args.seed,
                                                                args.out, args.move))
+
+
+def _add_delay(kinds: Any) -> None:
     delay = verb(kinds, "delay", "Hanoi missions on the stack with one service behind the "
                  "loopback delay proxy, per one-way delay")
     delay.add_argument("--link", default="robot", metavar="SERVICE",
