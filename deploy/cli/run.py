@@ -16,94 +16,111 @@ from eaog.services.tmp_interface import PlanAhead
 
 
 def add_parser(verbs: Any) -> None:
+    """``eaog run TASK``, its arguments in four groups (--help lists them so)."""
     run = verb(verbs, "run", "run a mission with geometry in the loop")
-    run.add_argument("task", help="a task: a shipped graph (hanoi, habitat) or a graph file, "
-                     "its scene (TASK.scene.toml) beside it or --scene")
-    run.add_argument("--scene", type=Path, metavar="FILE",
-                     help="the task's scene, any file whose [scene].task is the graph's task "
-                     "(default TASK.scene.toml beside the graph); approved with the graph "
-                     "when both are in one folder (`eaog graph approve GRAPH --scene FILE`)")
-    run.add_argument("--param", action="append", type=param, default=[], metavar="NAME=INT",
-                     help="set a graph parameter (repeatable; the graph's defaults otherwise)")
-    run.add_argument("--disks", type=disks, help="Hanoi: shorthand for --param disks=N (1-12; "
-                     "default 3)")
-    run.add_argument("--seed", type=int, help="seed of IK restarts and planners (default 0; "
-                     "with --connect, the running stack's)")
-    run.add_argument("--in-process", action="store_true",
-                     help="the profile's services composed in this process over an "
-                     "in-process network (default: the service stack, one process per "
-                     "service over Zenoh)")
-    run.add_argument("--connect", metavar="ENDPOINT",
-                     help="run on the stack whose router is at ENDPOINT (default: bring one "
-                     "up from --profile for this run and take it down after)")
-    run.add_argument("--credentials", type=Path, metavar="FILE",
-                     help="with --connect: the operator's USER:PASSWORD file (default "
-                     "$EAOG_CREDENTIALS, else the one `eaog up` made for that endpoint)")
-    run.add_argument("--tls-root-ca", type=Path, metavar="FILE",
-                     help="with --connect to a tls/ endpoint: the stack's CA (default "
-                     "$EAOG_TLS_ROOT_CA, else the one beside the credentials `eaog up` made)")
-    run.add_argument("--port", type=port,
-                     help="loopback port of the router of the stack brought up (default: "
-                     "the --profile's; without --profile a free one, printed at start, so "
-                     "that two runs on one machine do not collide)")
-    run.add_argument("--profile", type=Path, metavar="FILE",
-                     help="the stack's services: brought up, composed with --in-process, or "
-                     "expected with --connect (default deploy/profiles/local.toml)")
-    run.add_argument("--record", type=Path, metavar="FILE.mcap",
-                     help="where the stack brought up records (default "
-                     "recordings/TASK-PARAMS-sSEED-TIME.mcap; never overwritten); --in-process "
-                     "records only when given")
-    run.add_argument("--delay", action="append", type=delay, default=[],
-                     metavar="SERVICE=SECONDS", help="in the stack brought up, put SERVICE "
-                     "behind a loopback link that delays each direction this long, e.g. "
-                     "--delay robot=1.0 (repeatable)")
-    run.add_argument("--plan-ahead", choices=get_args(PlanAhead),
-                     help="how far ahead of deciding the TMP Interface plans: next (the "
-                     "stack's default) sends a hyper-arc's first choices to the planners "
-                     "before deciding and plans the hyper-arcs named next while the robot "
-                     "executes; hyperarc (the default in process) only the first; off asks "
-                     "each motion when reached. The decisions are the same (for comparing)")
-    run.add_argument("--unapproved", action="store_true",
-                     help="run the graph though no approval in graphs/approvals.json matches "
-                     "it as it is (development only: the report says so; `eaog graph "
-                     "approve` records an approval)")
-    run.add_argument("--budget", action="append", type=budget, default=[],
-                     metavar="NAME=NUMBER",
-                     help="a limit of the mission, over the graph's [task.budgets] "
-                     "(repeatable): expansions, attempts_per_action, attempts, actions, "
-                     "motion_planning_s, wall_s. One that runs out stops the mission safely "
-                     f"between hyper-arcs (exit status {STOPPED_EXIT})")
-    run.add_argument("--operator", nargs="?", const="expansion", metavar="KINDS",
-                     help="operator mode: each expansion (KINDS: expansion, alternative, or "
-                     "expansion,alternative) waits for a decision by `eaog approve` or the "
-                     "console")
-    run.add_argument("--decision-timeout", type=float, default=120.0, metavar="SECONDS",
-                     help="with --operator: how long a decision waits for an operator")
-    run.add_argument("--on-timeout", choices=("stop", "continue"), default="stop",
-                     help="with --operator: what a decision nobody took in time becomes: "
-                     "stop the mission safely, or continue within the budgets")
-    run.add_argument("--console", nargs="?", type=port, const=0, metavar="PORT",
-                     help="also bring up the operator console, a web page on 127.0.0.1:PORT "
-                     "(default a free port; the run prints its URL): the live graph network, "
-                     "the budgets, and the pending decisions of --operator with "
-                     "approve/veto/stop buttons")
-    run.add_argument("--disturb", type=Path, metavar="FILE",
-                     help="a disturbance plan (TOML or JSON): objects moved after the K-th "
-                     "look, misplaced at the start, grasps that slip, perception noise "
-                     "(docs/disturbances.md); checked against the scene before anything runs")
-    run.add_argument("--view", action="store_true",
-                     help="serve the viewer's live Foxglove WebSocket on 127.0.0.1 (printed): "
-                     "every user of this machine can connect to it, as Foxglove's protocol "
-                     "has no authentication; without it the view is in the recording only")
-    run.add_argument("--gui", action="store_true",
-                     help="show the robot (needs --in-process and a display)")
-    run.add_argument("--snapshots", type=Path, metavar="FILE.png",
-                     help="a contact sheet of the head camera's view after each executed "
-                     "hyper-arc (like the paper's Figure 3)")
-    run.add_argument("--json", metavar="FILE", help="write the report as JSON to FILE ('-': "
-                     "stdout, and nothing else there)")
-    run.add_argument("--quiet", action="store_true", help="no progress lines")
+    _task_arguments(run.add_argument_group("the task"))
+    _where_arguments(run.add_argument_group("where it runs"))
+    _rule_arguments(run.add_argument_group("the mission's rules"))
+    _shown_arguments(run.add_argument_group("what it shows"))
     run.set_defaults(func=execute, check=lambda args: check(run, args))
+
+
+def _task_arguments(group: argparse._ArgumentGroup) -> None:
+    group.add_argument("task", help="a task: a shipped graph (hanoi, habitat) or a graph file, "
+                       "its scene (TASK.scene.toml) beside it or --scene")
+    group.add_argument("--scene", type=Path, metavar="FILE",
+                       help="the task's scene, any file whose [scene].task is the graph's task "
+                       "(default TASK.scene.toml beside the graph); approved with the graph "
+                       "when both are in one folder (`eaog graph approve GRAPH --scene FILE`)")
+    group.add_argument("--param", action="append", type=param, default=[], metavar="NAME=INT",
+                       help="set a graph parameter (repeatable; the graph's defaults otherwise)")
+    group.add_argument("--disks", type=disks, help="Hanoi: shorthand for --param disks=N (1-12; "
+                       "default 3)")
+    group.add_argument("--seed", type=int, help="seed of IK restarts and planners (default 0; "
+                       "with --connect, the running stack's)")
+
+
+def _where_arguments(group: argparse._ArgumentGroup) -> None:
+    group.add_argument("--in-process", action="store_true",
+                       help="the profile's services composed in this process over an "
+                       "in-process network (default: the service stack, one process per "
+                       "service over Zenoh)")
+    group.add_argument("--connect", metavar="ENDPOINT",
+                       help="run on the stack whose router is at ENDPOINT (default: bring one "
+                       "up from --profile for this run and take it down after)")
+    group.add_argument("--credentials", type=Path, metavar="FILE",
+                       help="with --connect: the operator's USER:PASSWORD file (default "
+                       "$EAOG_CREDENTIALS, else the one `eaog up` made for that endpoint)")
+    group.add_argument("--tls-root-ca", type=Path, metavar="FILE",
+                       help="with --connect to a tls/ endpoint: the stack's CA (default "
+                       "$EAOG_TLS_ROOT_CA, else the one beside the credentials `eaog up` made)")
+    group.add_argument("--port", type=port,
+                       help="loopback port of the router of the stack brought up (default: "
+                       "the --profile's; without --profile a free one, printed at start, so "
+                       "that two runs on one machine do not collide)")
+    group.add_argument("--profile", type=Path, metavar="FILE",
+                       help="the stack's services: brought up, composed with --in-process, or "
+                       "expected with --connect (default deploy/profiles/local.toml)")
+    group.add_argument("--record", type=Path, metavar="FILE.mcap",
+                       help="where the stack brought up records (default "
+                       "recordings/TASK-PARAMS-sSEED-TIME.mcap; never overwritten); --in-process "
+                       "records only when given")
+    group.add_argument("--delay", action="append", type=delay, default=[],
+                       metavar="SERVICE=SECONDS", help="in the stack brought up, put SERVICE "
+                       "behind a loopback link that delays each direction this long, e.g. "
+                       "--delay robot=1.0 (repeatable)")
+    group.add_argument("--plan-ahead", choices=get_args(PlanAhead),
+                       help="how far ahead of deciding the TMP Interface plans: next (the "
+                       "stack's default) sends a hyper-arc's first choices to the planners "
+                       "before deciding and plans the hyper-arcs named next while the robot "
+                       "executes; hyperarc (the default in process) only the first; off asks "
+                       "each motion when reached. The decisions are the same (for comparing)")
+
+
+def _rule_arguments(group: argparse._ArgumentGroup) -> None:
+    group.add_argument("--unapproved", action="store_true",
+                       help="run the graph though no approval in graphs/approvals.json matches "
+                       "it as it is (development only: the report says so; `eaog graph "
+                       "approve` records an approval)")
+    group.add_argument("--budget", action="append", type=budget, default=[],
+                       metavar="NAME=NUMBER",
+                       help="a limit of the mission, over the graph's [task.budgets] "
+                       "(repeatable): expansions, attempts_per_action, attempts, actions, "
+                       "motion_planning_s, wall_s. One that runs out stops the mission safely "
+                       f"between hyper-arcs (exit status {STOPPED_EXIT})")
+    group.add_argument("--operator", nargs="?", const="expansion", metavar="KINDS",
+                       help="operator mode: each expansion (KINDS: expansion, alternative, or "
+                       "expansion,alternative) waits for a decision by `eaog approve` or the "
+                       "console")
+    group.add_argument("--decision-timeout", type=float, default=120.0, metavar="SECONDS",
+                       help="with --operator: how long a decision waits for an operator")
+    group.add_argument("--on-timeout", choices=("stop", "continue"), default="stop",
+                       help="with --operator: what a decision nobody took in time becomes: "
+                       "stop the mission safely, or continue within the budgets")
+    group.add_argument("--console", nargs="?", type=port, const=0, metavar="PORT",
+                       help="also bring up the operator console, a web page on 127.0.0.1:PORT "
+                       "(default a free port; the run prints its URL): the live graph network, "
+                       "the budgets, and the pending decisions of --operator with "
+                       "approve/veto/stop buttons")
+    group.add_argument("--disturb", type=Path, metavar="FILE",
+                       help="a disturbance plan (TOML or JSON): objects moved after the K-th "
+                       "look, misplaced at the start, grasps that slip, perception noise "
+                       "(docs/disturbances.md); checked against the scene before anything runs")
+
+
+def _shown_arguments(group: argparse._ArgumentGroup) -> None:
+    group.add_argument("--view", action="store_true",
+                       help="serve the viewer's live Foxglove WebSocket on 127.0.0.1 (printed): "
+                       "every user of this machine can connect to it, as Foxglove's protocol "
+                       "has no authentication; without it the view is in the recording only")
+    group.add_argument("--gui", action="store_true",
+                       help="show the robot (needs --in-process and a display)")
+    group.add_argument("--snapshots", type=Path, metavar="FILE.png",
+                       help="a contact sheet of the head camera's view after each executed "
+                       "hyper-arc (like the paper's Figure 3)")
+    group.add_argument("--json", metavar="FILE", help="write the report as JSON to FILE ('-': "
+                       "stdout, and nothing else there)")
+    group.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
 #: ``eaog run``'s exit status for a mission that stopped safely before its goal (a budget
