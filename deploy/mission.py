@@ -183,43 +183,9 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     task = load_task(task_name, params or {}, scene)
     ask = _Ask(budgets, operator)
     spec = profile if isinstance(profile, ProfileSpec) else load_profile(profile)
-    # A graph file goes to the services as an absolute path: their working folder is the
-    # supervisor's, not necessarily the user's.
-    served = task_name if task.graph.parent == GRAPHS_DIR else str(task.graph.resolve())
-    variables = {"task": served, "params": format_params(task.params),
-                 "scene": "" if scene is None else str(task.scene_file.resolve()),
-                 "seed": str(0 if seed is None else seed)}
-    takes_plan_ahead = any("{plan_ahead}" in arg for s in spec.services for arg in s.command)
-    if plan_ahead is not None:
-        if connect is not None or not takes_plan_ahead:
-            raise StackError("--plan-ahead needs a stack brought up for the run from a "
-                             "profile whose tmp_interface takes --plan-ahead {plan_ahead}")
-        variables["plan_ahead"] = plan_ahead
-    if unapproved:
-        if connect is not None:
-            raise StackError("--unapproved applies to a stack brought up for the run; a "
-                             "running stack's Task Planner decides for itself")
-        variables["approval"] = "unapproved"
-    if view:
-        if connect is not None:
-            raise StackError("--view applies to a stack brought up for the run; a running "
-                             "stack has its own (eaog up --set view=on)")
-        variables["view"] = "on"
-    if console is not None:
-        if connect is not None:
-            raise StackError("--console applies to a stack brought up for the run; a "
-                             "running stack has its own (eaog up --set console=PORT)")
-        variables["console"] = str(console)
-    if disturb is not None and not disturb.empty:
-        variables["disturb"] = _disturbance_file(disturb, task, spec, connect)
-    if plan_ahead is None and in_process and takes_plan_ahead:
-        # In one process a planner holds the GIL while it plans (OMPL's solve), so planning
-        # the next hyper-arcs while the robot executes only competes with the robot (Hanoi
-        # N=5 seed 0 in process: 30.3 and 25.5 s planning the next ones too, against 17.1
-        # and 16.6 s, runs in turn, for the code before it, which planned each hyper-arc).
-        variables["plan_ahead"] = "hyperarc"
-    if "disks" in task.params:  # the profiles' shorthand for Hanoi's parameter
-        variables["disks"] = str(task.params["disks"])
+    variables = _variables(task, spec, seed, connect=connect, in_process=in_process,
+                           plan_ahead=plan_ahead, unapproved=unapproved, view=view,
+                           console=console, disturb=disturb, scene=scene)
     spec = expanded(spec, variables)
     tokens = tuple(s.token for s in spec.services)
     optional = tuple(s.token for s in spec.services if s.optional)
@@ -247,27 +213,8 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
             return _on(inproc, stack.tokens, task, seed, progress, start,
                        mode="in-process", snapshots=snapshots, ask=ask,
                        optional=stack.optional)
-    endpoint = spec.router.endpoint
-    if _router_answers(endpoint):
-        raise StackError(f"a router already answers at {endpoint}: to run on that stack "
-                         f"say --connect {endpoint}, or stop it first")
-    record = _new_recording(record or default_recording(task, seed))
-    assert record is not None
-    supervisor = Supervisor(spec, output=progress if progress is not None else io.StringIO(),
-                            variables={**variables, "record": str(record)}, delays=delays)
-    try:  # stopped however it ends: a failure, Ctrl-C, SIGTERM, even while it starts
-        supervisor.start()
-        watching = _Watch(supervisor)
-        try:
-            config = joining(msgspec.structs.replace(transport or TransportConfig(),
-                                                     connect=(endpoint,)),
-                             supervisor.access, OPERATOR)
-            return _on(config, tokens, task, seed, progress, start, watching=watching,
-                       snapshots=snapshots, ask=ask, optional=optional)
-        finally:
-            watching.end()
-    finally:
-        supervisor.stop()
+    return _brought_up(spec, variables, tokens, optional, task, seed, record, progress,
+                       start, transport, delays, snapshots, ask)
 
 
 def _new_recording(record: Path | None) -> Path | None:
@@ -455,6 +402,83 @@ def _run_mission(node: Node, services: Sequence[str], task: Task, seed: int | No
         metrics.perception(), message, domain=DOMAINS.get(task.domain or ""),
         stacks=final.stacks, mode=mode, messages=account, services=processes,
         recording=recording), final, metrics, result, gave_up)
+
+
+def _variables(task: Task, spec: ProfileSpec, seed: int | None, *, connect: str | None,
+               in_process: bool, plan_ahead: PlanAhead | None, unapproved: bool, view: bool,
+               console: int | None, disturb: DisturbancePlan | None, scene: Path | None
+               ) -> dict[str, str]:
+    """The profile's variables for this mission (see :func:`run_task`); StackError for an
+    option the stack cannot take (one brought up for the run only, or a profile without
+    the variable)."""
+    # A graph file goes to the services as an absolute path: their working folder is the
+    # supervisor's, not necessarily the user's.
+    served = task.graph.stem if task.graph.parent == GRAPHS_DIR else str(task.graph.resolve())
+    variables = {"task": served, "params": format_params(task.params),
+                 "scene": "" if scene is None else str(task.scene_file.resolve()),
+                 "seed": str(0 if seed is None else seed)}
+    takes_plan_ahead = any("{plan_ahead}" in arg for s in spec.services for arg in s.command)
+    if plan_ahead is not None:
+        if connect is not None or not takes_plan_ahead:
+            raise StackError("--plan-ahead needs a stack brought up for the run from a "
+                             "profile whose tmp_interface takes --plan-ahead {plan_ahead}")
+        variables["plan_ahead"] = plan_ahead
+    if unapproved:
+        if connect is not None:
+            raise StackError("--unapproved applies to a stack brought up for the run; a "
+                             "running stack's Task Planner decides for itself")
+        variables["approval"] = "unapproved"
+    if view:
+        if connect is not None:
+            raise StackError("--view applies to a stack brought up for the run; a running "
+                             "stack has its own (eaog up --set view=on)")
+        variables["view"] = "on"
+    if console is not None:
+        if connect is not None:
+            raise StackError("--console applies to a stack brought up for the run; a "
+                             "running stack has its own (eaog up --set console=PORT)")
+        variables["console"] = str(console)
+    if disturb is not None and not disturb.empty:
+        variables["disturb"] = _disturbance_file(disturb, task, spec, connect)
+    if plan_ahead is None and in_process and takes_plan_ahead:
+        # In one process a planner holds the GIL while it plans (OMPL's solve), so planning
+        # the next hyper-arcs while the robot executes only competes with the robot (Hanoi
+        # N=5 seed 0 in process: 30.3 and 25.5 s planning the next ones too, against 17.1
+        # and 16.6 s, runs in turn, for the code before it, which planned each hyper-arc).
+        variables["plan_ahead"] = "hyperarc"
+    if "disks" in task.params:  # the profiles' shorthand for Hanoi's parameter
+        variables["disks"] = str(task.params["disks"])
+    return variables
+
+
+def _brought_up(spec: ProfileSpec, variables: dict[str, str], tokens: tuple[str, ...],
+                optional: tuple[str, ...], task: Task, seed: int, record: Path | None,
+                progress: TextIO | None, start: float, transport: TransportConfig | None,
+                delays: Mapping[str, float] | None, snapshots: Path | None, ask: _Ask
+                ) -> TaskRun:
+    """The mission on ``spec``'s stack brought up for it (recorded) and taken down after,
+    however it ends."""
+    endpoint = spec.router.endpoint
+    if _router_answers(endpoint):
+        raise StackError(f"a router already answers at {endpoint}: to run on that stack "
+                         f"say --connect {endpoint}, or stop it first")
+    record = _new_recording(record or default_recording(task, seed))
+    assert record is not None
+    supervisor = Supervisor(spec, output=progress if progress is not None else io.StringIO(),
+                            variables={**variables, "record": str(record)}, delays=delays)
+    try:  # stopped however it ends: a failure, Ctrl-C, SIGTERM, even while it starts
+        supervisor.start()
+        watching = _Watch(supervisor)
+        try:
+            config = joining(msgspec.structs.replace(transport or TransportConfig(),
+                                                     connect=(endpoint,)),
+                             supervisor.access, OPERATOR)
+            return _on(config, tokens, task, seed, progress, start, watching=watching,
+                       snapshots=snapshots, ask=ask, optional=optional)
+        finally:
+            watching.end()
+    finally:
+        supervisor.stop()
 
 
 #: Plan files written for runs of this process (removed when it exits).
