@@ -29,7 +29,6 @@ import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from itertools import pairwise
 from typing import Protocol
 
 import msgspec
@@ -75,12 +74,11 @@ from eaog.services.pr2.model import (
     ARM_AGENTS,
     BASE_AGENT,
     BASE_JOINTS,
-    HOME,
     gap_for_gripper_angle,
     prefix,
 )
 from eaog.services.pr2.scene import HanoiLayout, pose_from
-from eaog.services.tmp_interface import PlanAhead, looks
+from eaog.services.tmp_interface import PlanAhead, looks, stops
 from eaog.services.tmp_interface.journal import ActionJournal
 from eaog.services.tmp_interface.plan_ahead import MotionPlanning, SentAhead, question_of
 from eaog.services.tmp_interface.reach import Reach
@@ -355,7 +353,7 @@ class TmpInterface:
                 gripper_after=step.gripper_after, object_id=step.object_id,
                 gripper_gap_m=step.gap))
             if ack.outcome is not Outcome.SUCCEEDED:
-                return self._stopped(request, step_id, step, ack, executed, steps[k:])
+                return stops.stopped(self, request, step_id, step, ack, executed, steps[k:])
             if step.agent == BASE_AGENT and len(step.trajectory.points) > 1:
                 self.navigations += 1
             self._advance(executed, step)
@@ -365,90 +363,9 @@ class TmpInterface:
         return ActionResult(request.request_id, Outcome.SUCCEEDED, attempts=self._attempts,
                             motion_planning_s=self._planning_s)
 
-    def _stopped(self, request: ActionRequest, step_id: str, step: Motion, ack: ExecuteAck,
-                 executed: PlanState, rest: Sequence[Step]) -> ActionResult:
-        """The robot stopped ``step`` short (``rest``: it and the steps after it): back off,
-        record the world as executed, tuck an empty hand away, and say how it ended."""
-        if ack.reason in (FailureReason.EXECUTION_COLLISION, FailureReason.NOT_HELD):
-            # Stopped short, or closed on nothing (a grasp that slipped, an object not
-            # where it was believed): retreat, so the next try starts clear.
-            self._back_off(step_id, step)
-        touched = self._contradicted_by(ack, executed, step.agent)
-        # What ran before the failure stays done: record that world, not the plan's.
-        taken = {a.params["object"]: a.params["at"] for a in request.actions
-                 if a.kind is ActionKind.PICK and {"object", "at"} <= a.params.keys()}
-        if (step.agent in ARM_AGENTS and step.agent in self.planners
-                and step.agent not in executed.held):
-            # Out of the way of the camera and of the other arm before the look: an arm
-            # backed off to above what it reached for hid it from the look that would have
-            # found it, and stood where the other arm would reach. A loaded hand stays:
-            # its tucked pose tilts what it holds, and a placement keeps the object's
-            # orientation in the hand. Each record has its own id: the KB answers an update
-            # id it has seen from its reply cache, and the second would be lost.
-            self._record(f"{request.request_id}/stopped", executed, taken=taken,
-                         contradicted=touched, look=False)
-            self._retreat(f"{request.request_id}/clear", 0, step.agent, executed,
-                          self.kb.snapshot().revision)
-        self._record(request.request_id, executed, taken=taken, contradicted=touched)
-        if ack.reason is FailureReason.EXECUTION_COLLISION and all(
-                isinstance(then, Motion) and then.after_effect for then in rest):
-            # Only moving away was left: the objects are where the hyper-arc puts them (the
-            # KB now says so), and the next plan starts where the arm stopped. Failing here
-            # had the Task Planner continue a state that no longer held (a ring "still
-            # held" after it was let go), for ever.
-            self.stopped_after_effect += 1
-            return ActionResult(request.request_id, Outcome.SUCCEEDED,
-                                detail=f"{step.label} stopped short, after the effect: "
-                                f"{ack.detail}", attempts=self._attempts,
-                                motion_planning_s=self._planning_s)
-        return ActionResult(request.request_id, Outcome.FAILED, ack.reason, None,
-                            f"{step.label}: {ack.detail}", self._planning_s, self._attempts)
-
     def safe_stop(self, request: SafeStopRequest) -> SafeStopResult:
-        """Stop between hyper-arcs (a budget ran out, an operator said stop): what was
-        planned ahead is dropped, and every arm with a planner goes to its tucked pose
-        (``HOME``) along a planned, collision-checked path, keeping what it holds. A hand's
-        load is never let go here: where it may go down is the graph's to say, and no
-        hyper-arc runs any more. An arm without a path stays where it is, and the result
-        says why."""
-        self.drop_ahead()
-        snapshot = self.kb.snapshot()
-        state = PlanState.from_snapshot(snapshot, self.joint_names, self._initial_gaps(snapshot))
-        self._adopt_held(snapshot, state)
-        if self._world is not None:
-            state.take_round_off_from(self._world)
-        self.reach.mirror(snapshot)
-        retreated: list[str] = []
-        stayed: dict[str, str] = {}
-        for k, arm in enumerate(a for a in ARM_AGENTS if a in self.planners):
-            why = self._retreat(f"{request.request_id}/safe", k, arm, state, snapshot.revision)
-            if why is None:
-                retreated.append(arm)
-            else:
-                stayed[arm] = why
-        self._record(request.request_id, state, look=False)
-        held = {agent: h.object_id for agent, h in sorted(state.held.items())}
-        return SafeStopResult(request.request_id,
-                              Outcome.SUCCEEDED if not stayed else Outcome.FAILED, held,
-                              retreated, stayed)
-
-    def _retreat(self, prefix: str, k: int, arm: str, state: PlanState, revision: int
-                 ) -> str | None:
-        """Take ``arm`` to its tucked pose (``HOME``) along a planned, collision-checked
-        path, keeping what it holds (``state`` advanced); why it stayed, if it did."""
-        motion = Motion(arm, list(HOME[arm]), f"retreat the {arm} to its safe pose",
-                        transit=True)
-        plan = self._plan(f"{prefix}/m{k}", motion, state, revision, motion.label)
-        if plan.outcome is not Outcome.SUCCEEDED or plan.trajectory is None:
-            return f"no path to its safe pose ({plan.reason.value}: {plan.detail})"
-        if len(plan.trajectory.points) > 1:
-            ack = self.robot.execute(ExecuteRequest(request_id=f"{prefix}/x{k}", agent=arm,
-                                                    trajectory=plan.trajectory))
-            if ack.outcome is not Outcome.SUCCEEDED:
-                self._record(prefix, state, look=False)
-                return f"stopped on the way ({ack.reason.value}: {ack.detail})"
-        self._advance(state, motion)
-        return None
+        """Stop between hyper-arcs, every arm tucked away (``stops.safe_stop``)."""
+        return stops.safe_stop(self, request)
 
     def verify(self, request: VerifyRequest) -> GoalVerification:
         """The look at the goal once the graph reached it (``looks.verify``)."""
@@ -470,44 +387,6 @@ class TmpInterface:
     def world(self) -> PlanState | None:
         """The world as the last hyper-arc left it (None: none ran yet)."""
         return self._world
-
-    def _contradicted_by(self, ack: ExecuteAck, executed: PlanState, agent: str) -> list[str]:
-        """The objects a motion stopped by contact shows are not where they are believed:
-        a movable one the hand or its load hit (a sample the fingers closing around hit, a
-        misplaced one a lifted container hit), and the load itself when what it hit cannot
-        move (a box taken from a belief 4 cm off sits 4 cm off in the fingers, and every
-        placement planned from the belief hit the bin's wall). A load that hit something
-        movable is not in doubt: a partly hidden load's fit is often centimetres off, and
-        taking it in made every plan from that grasp hit the bench."""
-        if ack.reason is not FailureReason.EXECUTION_COLLISION or len(ack.hit) != 2:
-            return []
-        carried = executed.held.get(agent)
-        load = carried.object_id if carried is not None else None
-        movable = {oid for oid, obj in executed.objects.items() if self._covered(obj)}
-        out = [oid for oid in ack.hit if oid in movable and oid != load]
-        if load in ack.hit and not out and any(
-                oid in executed.objects and oid not in movable for oid in ack.hit):
-            out.append(load)
-        return out
-
-    def _back_off(self, request_id: str, motion: Motion) -> None:
-        """After the robot stopped short of a collision, retreat the way it came (through
-        configurations it has just passed), so the next attempt does not start touching."""
-        assert motion.trajectory is not None
-        measured = self.robot.measured_state()
-        joints = dict(zip(measured.joint_names, measured.joint_positions, strict=True))
-        names = motion.trajectory.joint_names
-        here = np.array([joints[n] for n in names])
-        points = [np.array(pt) for pt in motion.trajectory.points]
-        # The segment the arm stopped on, and from its first waypoint back to the start: the
-        # nearest waypoint may lie past the stop, toward what it touched.
-        segment = int(np.argmin([_to_segment(here, a, b)
-                                 for a, b in pairwise(points)] or [0.0]))
-        back = [here.tolist()] + [pt.tolist() for pt in reversed(points[:segment + 1])]
-        self.robot.execute(ExecuteRequest(
-            request_id=f"{request_id}/back", agent=motion.agent,
-            trajectory=Trajectory(list(names), back)))
-        self.back_offs += 1
 
     def _run_device(self, step_id: str, step: DeviceStep) -> Refused | None:
         """Start the device's cycle and wait for its end (its facts enter the KB then)."""
@@ -883,13 +762,6 @@ def _plan_id(request_id: str, branch: str, index: int, candidate: int, motion: i
     motion alike, or an answer sent ahead is never used. The motion's number also seeds its
     planner (``_plan_request``)."""
     return f"{request_id}{branch}/a{index}/c{candidate}/m{motion}"
-
-
-def _to_segment(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    """The distance from ``q`` to the segment from ``a`` to ``b``."""
-    ab = b - a
-    t = float(np.clip(np.dot(q - a, ab) / max(float(np.dot(ab, ab)), 1e-18), 0.0, 1.0))
-    return float(np.linalg.norm(q - (a + t * ab)))
 
 
 def _next_navigate(actions: Sequence[Action], index: int) -> int:

@@ -22,6 +22,7 @@ from eaog.protocol.messages import (
     VerifyRequest,
 )
 from eaog.services.pr2.model import HOME
+from eaog.services.tmp_interface import stops
 from eaog.services.tmp_interface.skills.navigate import NavigateSkill
 from eaog.services.tmp_interface.skills.objects import ROOMY_M
 from eaog.services.tmp_interface.state import Held, PlanState
@@ -136,7 +137,7 @@ def test_what_a_stopped_motion_puts_in_doubt(lab: TaskWorld) -> None:
     def doubted(*hit: str, reason: FailureReason = FailureReason.EXECUTION_COLLISION
                 ) -> list[str]:
         ack = ExecuteAck("x", Outcome.FAILED, reason, hit=list(hit))
-        return lab.tmpi._contradicted_by(ack, world, "right_arm")
+        return stops.contradicted_by(lab.tmpi, ack, world, "right_arm")
 
     assert doubted("container1", "sample1") == ["sample1"]
     assert doubted("container1", "workbench") == ["container1"]
