@@ -16,6 +16,7 @@ import sys
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Final, Generic, NoReturn, TypeVar
 
 from eaog.services.transport.config import (
@@ -27,10 +28,11 @@ from eaog.services.transport.signals import exit_now, run_until_stopped
 
 C = TypeVar("C")
 
-#: The service programs, each the package ``eaog.services.NAME`` (``eaog service NAME``).
-SERVICE_PROGRAMS: Final = ("recorder", "knowledge_base", "robot", "motion_planner",
-                           "perception", "tmp_interface", "task_planner", "device", "viewer",
-                           "console")
+#: The service programs (``eaog service NAME``): found, not listed, as the packages
+#: ``eaog.services.NAME`` that run as a program (their ``__main__.py``); the transport and
+#: the PR2 model are libraries.
+SERVICE_PROGRAMS: Final = tuple(sorted(main.parent.name for main in
+                                       Path(__file__).parent.glob("*/__main__.py")))
 
 Body = Callable[[threading.Event], object]
 
