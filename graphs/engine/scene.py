@@ -28,6 +28,7 @@ import msgspec
 
 from eaog.graphs.spec import (
     GRAPHS_DIR,
+    Diagnostic,
     ForEach,
     Loaded,
     LoadedGraph,
@@ -315,131 +316,174 @@ def _numbers(env: Mapping[str, str]) -> dict[str, float]:
 def instantiate(loaded: LoadedScene, params: Mapping[str, int]) -> Scene:
     """The scene for ``params`` (the graph's parameters, defaults applied); raise
     :class:`SpecError` listing every problem by line."""
-    spec, errors = loaded.spec, []
-    names: dict[str, Any] = {k: float(v) for k, v in params.items()}
-    for name, text in spec.constants.items():
-        try:
-            names[name] = evaluate(text, names)
-        except ExpressionError as error:
-            errors.append(loaded.diagnostic(("constants", name), str(error)))
-    places: dict[str, tuple[float, float, float]] = {}
-    regions: dict[str, tuple[float, float, float, float]] = {}
-    capacities: dict[str, int] = {}
-    within: dict[str, float] = {}
-    objects: list[ObjectState] = []
-    facts: list[Fact] = []
+    return _Instantiation(loaded, params).scene()
 
-    def each(where: Where, foreach: ForEach) -> Iterator[tuple[int, dict[str, str]]]:
+
+class _Instantiation:
+    """One scene file instantiated: section by section, every problem kept by its line."""
+
+    def __init__(self, loaded: LoadedScene, params: Mapping[str, int]) -> None:
+        self.loaded, self.spec, self.params = loaded, loaded.spec, params
+        self.errors: list[Diagnostic] = []
+        self.names: dict[str, Any] = {k: float(v) for k, v in params.items()}
+        self.places: dict[str, tuple[float, float, float]] = {}
+        self.regions: dict[str, tuple[float, float, float, float]] = {}
+        self.capacities: dict[str, int] = {}
+        self.within: dict[str, float] = {}
+        self.objects: list[ObjectState] = []
+        self.facts: list[Fact] = []
+
+    def scene(self) -> Scene:
+        self._constants()
+        self._places()
+        self.names.update(self.places)
+        self._objects()
+        self._facts()
+        goals, areas, room = self._goals(), self._areas(), self._room()
+        if self.errors:
+            raise SpecError(self.errors)
+        return Scene(tuple(self.objects), tuple(self.facts), self.places,
+                     {k: v for k, v in self.names.items() if isinstance(v, float)}, areas,
+                     room, self.regions, self.capacities, tuple(goals), self.within)
+
+    def error(self, where: Where, text: str) -> None:
+        self.errors.append(self.loaded.diagnostic(where, text))
+
+    def each(self, where: Where, foreach: ForEach) -> Iterator[tuple[int, dict[str, str]]]:
         try:
-            yield from enumerate(foreach_values(foreach, params))
+            yield from enumerate(foreach_values(foreach, self.params))
         except ValueError as error:
-            errors.append(loaded.diagnostic((*where, "foreach"), str(error)))
+            self.error((*where, "foreach"), str(error))
 
-    for i, place in enumerate(spec.place):
-        for _, env in each(("place", i), place.foreach):
+    def _constants(self) -> None:
+        """The scene's constants, each from the parameters and those before it."""
+        for name, text in self.spec.constants.items():
             try:
-                xyz = _xyz(place.at, {**names, **_numbers(env)}, env)
-                places[place.id.format_map(env)] = xyz
-            except (ExpressionError, KeyError, ValueError) as error:
-                errors.append(loaded.diagnostic(("place", i, "at"), _why(error)))
-                continue
-            pid = place.id.format_map(env)
-            try:
-                _plausible(xyz, None)
-            except ValueError as error:  # reported; the place stays, for what refers to it
-                errors.append(loaded.diagnostic(("place", i, "at"), f"place {pid}: {error}"))
-            if pid in names:  # a constant, a parameter or an earlier place
-                errors.append(loaded.diagnostic(("place", i, "id"), f"place {pid!r}: the "
-                                                "name is taken (by a place, a constant or a "
-                                                "parameter)"))
-            names[pid] = xyz  # later places may be given relative to this one
-            if place.size is not None:
+                self.names[name] = evaluate(text, self.names)
+            except ExpressionError as error:
+                self.error(("constants", name), str(error))
+
+    def _places(self) -> None:
+        """The places: points, their rectangles, radii and capacities (a place may be given
+        relative to one before it)."""
+        for i, place in enumerate(self.spec.place):
+            for _, env in self.each(("place", i), place.foreach):
                 try:
-                    sx, sy = _size(place.size, {**names, **_numbers(env)}, env)
-                    regions[pid] = (xyz[0] - sx / 2, xyz[0] + sx / 2,
-                                    xyz[1] - sy / 2, xyz[1] + sy / 2)
+                    xyz = _xyz(place.at, {**self.names, **_numbers(env)}, env)
+                    self.places[place.id.format_map(env)] = xyz
                 except (ExpressionError, KeyError, ValueError) as error:
-                    errors.append(loaded.diagnostic(("place", i, "size"), _why(error)))
-            if place.within is not None:
+                    self.error(("place", i, "at"), _why(error))
+                    continue
+                pid = place.id.format_map(env)
                 try:
-                    if place.size is not None:
-                        raise ValueError("a place with a size has no 'within': an object is "
-                                         "at it when its centre is inside the rectangle")
-                    radius = _number(place.within, {**names, **_numbers(env)}, env)
-                    if not radius > 0:
-                        raise ValueError(f"'within' must be positive, got {radius}")
-                    within[pid] = radius
+                    _plausible(xyz, None)
+                except ValueError as error:  # reported; the place stays, for what refers to it
+                    self.error(("place", i, "at"), f"place {pid}: {error}")
+                if pid in self.names:  # a constant, a parameter or an earlier place
+                    self.error(("place", i, "id"), f"place {pid!r}: the "
+                               "name is taken (by a place, a constant or a "
+                               "parameter)")
+                self.names[pid] = xyz  # later places may be given relative to this one
+                if place.size is not None:
+                    try:
+                        sx, sy = _size(place.size, {**self.names, **_numbers(env)}, env)
+                        self.regions[pid] = (xyz[0] - sx / 2, xyz[0] + sx / 2,
+                                             xyz[1] - sy / 2, xyz[1] + sy / 2)
+                    except (ExpressionError, KeyError, ValueError) as error:
+                        self.error(("place", i, "size"), _why(error))
+                if place.within is not None:
+                    try:
+                        if place.size is not None:
+                            raise ValueError("a place with a size has no 'within': an object is "
+                                             "at it when its centre is inside the rectangle")
+                        radius = _number(place.within, {**self.names, **_numbers(env)}, env)
+                        if not radius > 0:
+                            raise ValueError(f"'within' must be positive, got {radius}")
+                        self.within[pid] = radius
+                    except (ExpressionError, KeyError, ValueError) as error:
+                        self.error(("place", i, "within"), _why(error))
+                if place.capacity is not None:
+                    if place.capacity < 1:
+                        self.error(("place", i, "capacity"),
+                                   f"capacity must be at least 1, got "
+                                   f"{place.capacity}")
+                    else:
+                        self.capacities[pid] = place.capacity
+
+    def _objects(self) -> None:
+        """The objects, each checked plausible and its id unique."""
+        ids: set[str] = set()
+        for i, obj in enumerate(self.spec.object):
+            for k, env in self.each(("object", i), obj.foreach):
+                try:
+                    made = _object(obj, k, env, {**self.names, **_numbers(env)})
                 except (ExpressionError, KeyError, ValueError) as error:
-                    errors.append(loaded.diagnostic(("place", i, "within"), _why(error)))
-            if place.capacity is not None:
-                if place.capacity < 1:
-                    errors.append(loaded.diagnostic(("place", i, "capacity"),
-                                                    f"capacity must be at least 1, got "
-                                                    f"{place.capacity}"))
-                else:
-                    capacities[pid] = place.capacity
-    names.update(places)
-    ids: set[str] = set()
-    for i, obj in enumerate(spec.object):
-        for k, env in each(("object", i), obj.foreach):
+                    self.error(("object", i), f"{obj.id}: {_why(error)}")
+                    continue
+                try:
+                    p = made.pose.position
+                    _plausible((p.x, p.y, p.z), made.size)
+                except ValueError as error:
+                    self.error(("object", i), f"{made.object_id}: {error}")
+                if obj.mass is not None and not 0 < obj.mass < math.inf:
+                    self.error(("object", i, "mass"), f"{made.object_id}: "
+                               f"a mass is positive (kg), got {obj.mass}")
+                if made.object_id in ids:
+                    self.error(("object", i, "id"), f"object "
+                               f"{made.object_id!r}: another object has "
+                               "this id (the world would hold only one)")
+                ids.add(made.object_id)
+                self.objects.append(made)
+
+    def _facts(self) -> None:
+        """The start facts the file states."""
+        for i, fact in enumerate(self.spec.fact):
+            for _, env in self.each(("fact", i), fact.foreach):
+                try:
+                    self.facts.append(Fact(fact.predicate, [a.format_map(env) for a in fact.args]))
+                except (KeyError, ValueError) as error:
+                    self.error(("fact", i, "args"), _why(error))
+
+    def _goals(self) -> list[Goal]:
+        """The goals."""
+        goals: list[Goal] = []
+        for i, goal in enumerate(self.spec.goal):
+            for _, env in self.each(("goal", i), goal.foreach):
+                try:
+                    goals.append(Goal(goal.object.format_map(env),
+                                      None if goal.at is None else goal.at.format_map(env),
+                                      tuple(goal.facts), goal.restored))
+                except (KeyError, ValueError) as error:
+                    self.error(("goal", i, "object"), _why(error))
+        return goals
+
+    def _areas(self) -> dict[str, Area]:
+        """The areas the base works from."""
+        areas: dict[str, Area] = {}
+        for i, area in enumerate(self.spec.area):
+            for _, env in self.each(("area", i), area.foreach):
+                try:
+                    if area.id.format_map(env) in areas:
+                        self.error(("area", i, "id"), f"area "
+                                   f"{area.id.format_map(env)!r}: another "
+                                   "area has this id")
+                    areas[area.id.format_map(env)] = Area(
+                        _rectangle(area.region, {**self.names, **_numbers(env)}, env),
+                        _number(area.facing, self.names, env))
+                except (ExpressionError, KeyError, ValueError) as error:
+                    self.error(("area", i, "region"), _why(error))
+        return areas
+
+    def _room(self) -> tuple[float, float, float, float] | None:
+        """The room's rectangle, if the file gives one."""
+        room = None
+        if self.spec.scene.room is not None:
             try:
-                made = _object(obj, k, env, {**names, **_numbers(env)})
-            except (ExpressionError, KeyError, ValueError) as error:
-                errors.append(loaded.diagnostic(("object", i), f"{obj.id}: {_why(error)}"))
-                continue
-            try:
-                p = made.pose.position
-                _plausible((p.x, p.y, p.z), made.size)
-            except ValueError as error:
-                errors.append(loaded.diagnostic(("object", i), f"{made.object_id}: {error}"))
-            if obj.mass is not None and not 0 < obj.mass < math.inf:
-                errors.append(loaded.diagnostic(("object", i, "mass"), f"{made.object_id}: "
-                                                f"a mass is positive (kg), got {obj.mass}"))
-            if made.object_id in ids:
-                errors.append(loaded.diagnostic(("object", i, "id"), f"object "
-                                                f"{made.object_id!r}: another object has "
-                                                "this id (the world would hold only one)"))
-            ids.add(made.object_id)
-            objects.append(made)
-    for i, fact in enumerate(spec.fact):
-        for _, env in each(("fact", i), fact.foreach):
-            try:
-                facts.append(Fact(fact.predicate, [a.format_map(env) for a in fact.args]))
-            except (KeyError, ValueError) as error:
-                errors.append(loaded.diagnostic(("fact", i, "args"), _why(error)))
-    goals: list[Goal] = []
-    for i, goal in enumerate(spec.goal):
-        for _, env in each(("goal", i), goal.foreach):
-            try:
-                goals.append(Goal(goal.object.format_map(env),
-                                  None if goal.at is None else goal.at.format_map(env),
-                                  tuple(goal.facts), goal.restored))
-            except (KeyError, ValueError) as error:
-                errors.append(loaded.diagnostic(("goal", i, "object"), _why(error)))
-    areas: dict[str, Area] = {}
-    for i, area in enumerate(spec.area):
-        for _, env in each(("area", i), area.foreach):
-            try:
-                if area.id.format_map(env) in areas:
-                    errors.append(loaded.diagnostic(("area", i, "id"), f"area "
-                                                    f"{area.id.format_map(env)!r}: another "
-                                                    "area has this id"))
-                areas[area.id.format_map(env)] = Area(
-                    _rectangle(area.region, {**names, **_numbers(env)}, env),
-                    _number(area.facing, names, env))
-            except (ExpressionError, KeyError, ValueError) as error:
-                errors.append(loaded.diagnostic(("area", i, "region"), _why(error)))
-    room = None
-    if spec.scene.room is not None:
-        try:
-            room = _rectangle(spec.scene.room, names, {})
-        except (ExpressionError, ValueError) as error:
-            errors.append(loaded.diagnostic(("scene", "room"), _why(error)))
-    if errors:
-        raise SpecError(errors)
-    return Scene(tuple(objects), tuple(facts), places,
-                 {k: v for k, v in names.items() if isinstance(v, float)}, areas, room,
-                 regions, capacities, tuple(goals), within)
+                room = _rectangle(self.spec.scene.room, self.names, {})
+            except (ExpressionError, ValueError) as error:
+                self.error(("scene", "room"), _why(error))
+        return room
+
 
 
 #: What a room holds, at most: a scene is a room of a building, a habitat's module or a
