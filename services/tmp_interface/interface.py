@@ -36,7 +36,6 @@ import numpy as np
 
 from eaog.graphs.scene import Scene
 from eaog.protocol.messages import (
-    MAX_NEXT,
     Action,
     ActionKind,
     ActionRequest,
@@ -78,7 +77,7 @@ from eaog.services.pr2.model import (
     prefix,
 )
 from eaog.services.pr2.scene import HanoiLayout, pose_from
-from eaog.services.tmp_interface import PlanAhead, looks, stops
+from eaog.services.tmp_interface import PlanAhead, looks, plan_ahead, stops
 from eaog.services.tmp_interface.journal import ActionJournal
 from eaog.services.tmp_interface.plan_ahead import MotionPlanning, SentAhead, question_of
 from eaog.services.tmp_interface.reach import Reach
@@ -257,7 +256,7 @@ class TmpInterface:
                                     source="tmp_interface", add_facts=facts))
 
     def close(self) -> None:
-        self._join_next(None, None)
+        plan_ahead.join_next(self, None, None)
         if self._ahead is not None:
             self._ahead.close()
         self.reach.close()
@@ -296,14 +295,14 @@ class TmpInterface:
         self._adopt_held(snapshot, state)
         if self._world is not None:
             state.take_round_off_from(self._world)
-        self._join_next(request, state)
+        plan_ahead.join_next(self, request, state)
         self.reach.mirror(snapshot)
         self.reach.forget()
         executed = state.copy()  # advanced step by step as the robot acknowledges them
         self._planning_s, self._attempts = 0.0, 0
         try:
             if self._ahead is not None:
-                self._send_ahead(request, state.copy(), snapshot.revision)
+                plan_ahead.send_ahead(self, request, state.copy(), snapshot.revision)
             steps = self._plan_from(request, 0, state, snapshot.revision, "")
         except _Failure as failure:
             return ActionResult(request.request_id, Outcome.INFEASIBLE, failure.refused.reason,
@@ -313,7 +312,7 @@ class TmpInterface:
             if self._ahead is not None:
                 self._ahead.settle(request.request_id)
         if self._next is not None:  # named after one this request follows: the world moves
-            self._forget_named()
+            plan_ahead.forget_named(self)
         if self._ahead is not None and request.next and self.config.plan_ahead == "next":
             # The world as executing every step will leave it (the skills' own view of a
             # placement may differ from it in the last bits).
@@ -322,7 +321,7 @@ class TmpInterface:
                 if isinstance(step, Motion):
                     self._advance(predicted, step)
             self._carry_held(predicted)
-            self._ground_next(request.next, predicted, snapshot.revision)
+            plan_ahead.ground_next(self, request.next, predicted, snapshot.revision)
         if self.journal is not None:
             self.journal.begin(request.request_id, executed, steps)
         return self._answer(self._execute(request, executed, steps))
@@ -379,7 +378,7 @@ class TmpInterface:
     def drop_ahead(self) -> None:
         """Stop grounding ahead and drop what was sent ahead: what comes next (a stop, the
         look at the goal) is none of the hyper-arcs it was for."""
-        self._join_next(None, None)
+        plan_ahead.join_next(self, None, None)
         if self._ahead is not None:
             self._ahead.drop()
 
@@ -485,7 +484,7 @@ class TmpInterface:
         for k, step in enumerate(steps):
             if isinstance(step, DeviceStep):
                 continue
-            plan_id = _plan_id(request.request_id, branch, index, trial_no, k)
+            plan_id = plan_ahead.plan_id(request.request_id, branch, index, trial_no, k)
             result = self._plan(plan_id, step, trial, revision, request.actions[index].label())
             self._attempts += result.attempts
             self._planning_s += result.planning_s
@@ -497,99 +496,6 @@ class TmpInterface:
         return None
 
     # --- planning and bookkeeping -----------------------------------------------------------
-
-    def _ground_next(self, following: Sequence[NextRequest], predicted: PlanState,
-                     revision: int) -> None:
-        """Ground and send ahead, in a thread, the hyper-arcs the Task Planner names next,
-        in the world this one's plan predicts (see the class docstring). A later one (asked
-        if the one before is infeasible) only when the one before could not be grounded
-        along its first choices: the place out of reach, then the handover; otherwise it
-        would mostly be planned for nothing (Hanoi N=8: 717 plans, 20 s of planning)."""
-        stop = threading.Event()
-        named = list(following[:MAX_NEXT])
-
-        def ground() -> None:
-            for hint in named:
-                request = ActionRequest(hint.request_id, hint.graph_index, hint.hyperarc,
-                                        hint.actions)
-                try:
-                    if self._send_ahead(request, predicted.copy(), revision, stop):
-                        return
-                except Exception:  # a hint gone wrong costs its planning, never the mission
-                    _log.exception("grounding %s ahead failed", hint.request_id)
-
-        thread = threading.Thread(target=ground, name="tmpi-next", daemon=True)
-        self._next = (thread, stop, named, predicted)
-        self.planned_while_executing += len(named)
-        thread.start()
-
-    def _join_next(self, request: ActionRequest | None, state: PlanState | None) -> None:
-        """Before ``request`` touches ``Reach``: wait for the grounding done ahead, stopped
-        first when ``request`` is none of those named, and drop what was sent ahead when
-        the world is not the one it was grounded in (those requests can no longer be
-        asked, and would only hold up the planners)."""
-        if self._next is None:
-            return
-        thread, stop, named, world = self._next
-        self._next = None
-        position = None if request is None else next(
-            (k for k, hint in enumerate(named) if (
-                hint.request_id, hint.graph_index, hint.hyperarc, hint.actions) == (
-                request.request_id, request.graph_index, request.hyperarc, request.actions)),
-            None)
-        if position is None:
-            stop.set()
-        thread.join()
-        if position is not None and state is not None:
-            state.take_round_off_from(world)  # e.g. a joint measured 1e-18 off its goal
-            if world.same_world(state):
-                self.taken_as_planned += 1
-                rest = named[position + 1:]  # asked if this one turns out infeasible
-                self._next = (thread, stop, rest, world) if rest else None
-                return
-        self._forget_named()
-
-    def _forget_named(self) -> None:
-        """Drop what was sent ahead for requests named earlier (they can no longer come in
-        the world they were planned for)."""
-        self._next = None
-        if self._ahead is not None:
-            self._ahead.drop()
-
-    def _send_ahead(self, request: ActionRequest, state: PlanState, revision: int,
-                    stop: threading.Event | None = None) -> bool:
-        """Ground the hyper-arc along its first choices and send each motion to its planner
-        as soon as its action is grounded (see the class docstring). Stops where a first
-        choice cannot be grounded, or when ``stop`` is set; what it grounds, ``Reach``
-        remembers. Whether every action was grounded."""
-        assert self._ahead is not None
-        for index, action in enumerate(request.actions):
-            if stop is not None and stop.is_set():
-                return False
-            try:
-                candidates = self._skill(action, state).candidates(
-                    action, state, request.actions[index + 1:])
-            except Refused:
-                return False
-            for build in candidates:
-                trial = state.copy()
-                try:
-                    steps = build(trial)
-                except Refused:
-                    continue  # the decided order tries the next candidate too
-                for k, step in enumerate(steps):
-                    if isinstance(step, DeviceStep):
-                        continue
-                    plan = self._plan_request(_plan_id(request.request_id, "", index, 1, k),
-                                              step, trial, revision)
-                    if isinstance(plan, PlanRequest):
-                        self._ahead.send(plan)
-                    self._advance(trial, step)
-                state = trial
-                break
-            else:
-                return False
-        return True
 
     def _plan(self, plan_id: str, motion: Motion, state: PlanState, revision: int,
               label: str) -> PlanResult:
@@ -755,13 +661,6 @@ class TmpInterface:
         self._world = world.copy()
         if look:
             self.look()
-
-
-def _plan_id(request_id: str, branch: str, index: int, candidate: int, motion: int) -> str:
-    """The id of a motion's plan request: grounding ahead and deciding must name the same
-    motion alike, or an answer sent ahead is never used. The motion's number also seeds its
-    planner (``_plan_request``)."""
-    return f"{request_id}{branch}/a{index}/c{candidate}/m{motion}"
 
 
 def _next_navigate(actions: Sequence[Action], index: int) -> int:
