@@ -23,7 +23,6 @@ Calls: ``eaog/kb/query``, ``eaog/kb/update``, ``eaog/mp/{agent}/plan``,
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import threading
 import time
@@ -32,7 +31,6 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import msgspec
-import numpy as np
 
 from eaog.graphs.scene import Scene
 from eaog.protocol.messages import (
@@ -40,7 +38,6 @@ from eaog.protocol.messages import (
     ActionKind,
     ActionRequest,
     ActionResult,
-    AttachedObject,
     DeviceAck,
     DeviceCommand,
     DeviceRequest,
@@ -51,7 +48,6 @@ from eaog.protocol.messages import (
     FailureReason,
     GoalVerification,
     GripperCommand,
-    JointGoal,
     KbSnapshot,
     KbUpdate,
     KbUpdateResult,
@@ -59,12 +55,10 @@ from eaog.protocol.messages import (
     ObjectState,
     Outcome,
     PerceiveResult,
-    PlanRequest,
     PlanResult,
     RobotState,
     SafeStopRequest,
     SafeStopResult,
-    Trajectory,
     VerifyRequest,
 )
 from eaog.services.failure import Refused
@@ -77,9 +71,9 @@ from eaog.services.pr2.model import (
     prefix,
 )
 from eaog.services.pr2.scene import HanoiLayout, pose_from
-from eaog.services.tmp_interface import PlanAhead, looks, plan_ahead, stops
+from eaog.services.tmp_interface import PlanAhead, looks, plan_ahead, questions, stops
 from eaog.services.tmp_interface.journal import ActionJournal
-from eaog.services.tmp_interface.plan_ahead import MotionPlanning, SentAhead, question_of
+from eaog.services.tmp_interface.plan_ahead import MotionPlanning, SentAhead
 from eaog.services.tmp_interface.reach import Reach
 from eaog.services.tmp_interface.skills import Skill
 from eaog.services.tmp_interface.skills.devices import DeviceSkill
@@ -499,58 +493,12 @@ class TmpInterface:
 
     def _plan(self, plan_id: str, motion: Motion, state: PlanState, revision: int,
               label: str) -> PlanResult:
-        plan = self._plan_request(plan_id, motion, state, revision)
+        plan = questions.plan_request(self, plan_id, motion, state, revision)
         if isinstance(plan, PlanResult):
             return plan
         if self._ahead is not None:
             return self._ahead.plan(plan)
         return self.planners[motion.agent].plan(plan)
-
-    def _plan_request(self, plan_id: str, motion: Motion, state: PlanState, revision: int
-                      ) -> PlanRequest | PlanResult:
-        """What ``motion``'s planner is asked from ``state``, or the answer when there is
-        nothing to ask (a gripper command in place, an agent without a planner)."""
-        agent = motion.agent
-        start = list(state.base) if agent == BASE_AGENT else list(state.arms[agent])
-        names = list(BASE_JOINTS) if agent == BASE_AGENT else self.joint_names[agent]
-        if np.allclose(start, motion.goal, atol=1e-9):  # a gripper command in place
-            return PlanResult(plan_id, agent, Outcome.SUCCEEDED, attempts=0,
-                              trajectory=Trajectory(names, [start, list(motion.goal)]))
-        if agent not in self.planners:
-            return PlanResult(plan_id, agent, Outcome.REJECTED, FailureReason.INVALID_REQUEST,
-                              attempts=0, detail=f"no motion planner for {agent} (is "
-                              f"'motion_planner --agent {agent}' in the stack?)")
-        joints, poses = state.overrides(agent)
-        attached, carried, other_held = None, [], None
-        if agent == BASE_AGENT:
-            for arm, in_hand in state.held.items():
-                tool = self.reach.tool(arm, state.arms[arm], state.base)
-                base_t_obj = compose(invert(_base_pose(state.base)),
-                                     compose(tool, in_hand.tool_t_object))
-                carried.append(AttachedObject(in_hand.object_id, pose_from(*base_t_obj)))
-                poses.pop(in_hand.object_id, None)
-        else:
-            held = state.held.get(agent)
-            if held is not None:
-                attached = AttachedObject(held.object_id, pose_from(*held.tool_t_object))
-                poses.pop(held.object_id, None)
-            other = state.held.get(next(a for a in ARM_AGENTS if a != agent))
-            other_held = None if other is None else other.object_id
-        request = PlanRequest(
-            request_id=plan_id, agent=agent, start=start, goal=JointGoal(list(motion.goal)),
-            planner=self.config.planner, time_limit_s=self.config.time_limit_s,
-            kb_revision=revision, attached=attached, carried=carried,
-            seed=self.config.seed + int(plan_id.rsplit("/m", 1)[1]),
-            object_poses=poses, joints=joints,
-            clearance_m=(self.config.transit_clearance_m if motion.transit or motion.clear_of
-                         else 0.0), keep_clear=list(motion.clear_of), other_held=other_held,
-            held_clearance_m=motion.held_clearance_m)
-        # The same motion asked from another world (after another candidate before it, or
-        # of a hyper-arc planned ahead in a world that did not come) is another question:
-        # its id must differ, or the planner's reply cache, which goes by id, would answer
-        # it with the first question's path.
-        question = hashlib.sha256(question_of(request))
-        return msgspec.structs.replace(request, request_id=f"{plan_id}#{question.hexdigest()[:16]}")
 
     def _advance(self, state: PlanState, motion: Motion) -> None:
         """The world after ``motion`` and its gripper command."""
@@ -667,12 +615,6 @@ def _next_navigate(actions: Sequence[Action], index: int) -> int:
     """The index of the first navigate after ``index`` (or past the end)."""
     return next((k for k in range(index + 1, len(actions))
                  if actions[k].kind is ActionKind.NAVIGATE), len(actions))
-
-
-def _base_pose(base: Sequence[float]) -> tuple[tuple[float, float, float],
-                                              tuple[float, float, float, float]]:
-    x, y, yaw = base
-    return (x, y, 0.0), (0.0, 0.0, float(np.sin(yaw / 2)), float(np.cos(yaw / 2)))
 
 
 def _replace(state: PlanState, trial: PlanState) -> None:

@@ -11,10 +11,9 @@ from collections.abc import Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor, wait
 from typing import TYPE_CHECKING, Protocol
 
-import msgspec
-
 from eaog.protocol.messages import MAX_NEXT, ActionRequest, NextRequest, PlanRequest, PlanResult
 from eaog.services.failure import Refused
+from eaog.services.tmp_interface import questions
 from eaog.services.tmp_interface.state import DeviceStep, PlanState
 
 if TYPE_CHECKING:
@@ -42,7 +41,7 @@ class SentAhead:
         self.used = 0  # ...and those whose answer was used
 
     def send(self, request: PlanRequest) -> None:
-        key = question_of(request)
+        key = questions.question_of(request)
         if key not in self._sent:
             self._sent[key] = (_hyperarc_of(request.request_id), self._pools[
                 request.agent].submit(self._planners[request.agent].plan, request))
@@ -51,7 +50,7 @@ class SentAhead:
     def plan(self, request: PlanRequest) -> PlanResult:
         """The answer to ``request``: the one sent ahead if it was, else asked now (after
         what is sent ahead to that agent, which its planner is busy with anyway)."""
-        sent = self._sent.pop(question_of(request), None)
+        sent = self._sent.pop(questions.question_of(request), None)
         if sent is not None:
             self.used += 1
             return sent[1].result()
@@ -77,13 +76,6 @@ class SentAhead:
     def close(self) -> None:
         for pool in self._pools.values():
             pool.shutdown(wait=True, cancel_futures=True)
-
-
-def question_of(request: PlanRequest) -> bytes:
-    """What makes two plan requests the same question: all but the KB revision they name,
-    which only says how recent a mirror the planner must have (every pose and joint the
-    motion depends on is in the request)."""
-    return msgspec.json.encode(msgspec.structs.replace(request, kb_revision=0))
 
 
 def _hyperarc_of(plan_id: str) -> str:
@@ -178,7 +170,7 @@ def send_ahead(tmpi: TmpInterface, request: ActionRequest, state: PlanState, rev
             for k, step in enumerate(steps):
                 if isinstance(step, DeviceStep):
                     continue
-                plan = tmpi._plan_request(plan_id(request.request_id, "", index, 1, k),
+                plan = questions.plan_request(tmpi, plan_id(request.request_id, "", index, 1, k),
                                           step, trial, revision)
                 if isinstance(plan, PlanRequest):
                     tmpi._ahead.send(plan)
