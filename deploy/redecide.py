@@ -29,13 +29,14 @@ import math
 import os
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, NamedTuple
 
 import msgspec
 from mcap.exceptions import McapError
 
-from eaog.graphs.spec import SpecError, load, loads, resolve_graph
+from eaog.graphs.spec import LoadedGraph, SpecError, load, loads, resolve_graph
 from eaog.protocol import keys
 from eaog.protocol.messages import (
     ActionRequest,
@@ -302,6 +303,78 @@ def _plural(count: int, word: str) -> str:
     return f"{count} {word}{'' if count == 1 else 's'}"
 
 
+@dataclass
+class _Compared:
+    """How the planner's decisions compared with the recorded ones."""
+
+    first_mismatch: str | None = None
+    mismatch_at: int | None = None
+    expected: ActionRequest | None = None
+    got: ActionRequest | None = None
+    differences: list[str] = field(default_factory=list)
+    complete: bool = False
+    replayed: MissionReport | None = None
+
+
+def _recorded_graph(decoded: Sequence[DecodedMessage], request: MissionRequest, path: Path
+                    ) -> LoadedGraph:
+    """The graph the mission ran by, as recorded (a task from a user's folder, or a graph
+    file edited since, re-decides the same); a recording without it: the task's file."""
+    graphs = [m.message for m in decoded if isinstance(m.message, MissionGraph)
+              and m.message.mission == request.mission]
+    try:
+        return (loads(graphs[-1].graph_text, graphs[-1].graph_file) if graphs
+                else load(resolve_graph(request.task)))
+    except FileNotFoundError as exc:
+        raise ValueError(f"{path}: the recorded mission's task {request.task!r} is unknown: "
+                         f"{exc}") from None
+    except SpecError as exc:
+        raise ValueError(f"{path}: the recorded mission's graph {request.task!r} does not "
+                         f"load: {exc}") from None
+
+
+def _compare(planner: TaskPlanner, feasibility: RecordedFeasibility, calls: Sequence[RecordedCall],
+             mission: _Mission, notes: list[str]) -> _Compared:
+    """Run the planner on the recorded answers and compare what it asks, and its report,
+    with the recording (what cannot be compared goes to ``notes``)."""
+    out = _Compared()
+    try:
+        out.replayed = planner.run()
+    except DecisionDiverged as diverged:
+        out.first_mismatch = str(diverged)
+    except ReplayStopped as stop:
+        out.got = stop.got
+        if stop.kind == "mismatch":
+            out.mismatch_at, out.expected = stop.index + 1, calls[stop.index].request
+            out.first_mismatch = (f"request {out.mismatch_at}: the recording has "
+                                  f"{describe(out.expected)}, the planner asked "
+                                  f"{describe(out.got)}")
+        elif stop.kind == "extra" and mission.result is not None:
+            out.mismatch_at = stop.index + 1
+            out.first_mismatch = (f"request {out.mismatch_at}: the planner asked "
+                                  f"{describe(out.got)}, but the recorded mission made only "
+                                  f"{_plural(len(calls), 'request')}")
+        elif stop.kind == "extra":
+            notes.append(f"recording ends before request {stop.index + 1}")
+        else:
+            notes.append(f"recording ends before reply to request {stop.index + 1}")
+    else:
+        recorded = mission.result.report if mission.result is not None else None
+        if feasibility.asked < len(calls):
+            out.mismatch_at = feasibility.asked + 1
+            out.expected = calls[feasibility.asked].request
+            out.first_mismatch = (f"the planner finished after "
+                                  f"{_plural(feasibility.asked, 'request')}; the recording "
+                                  f"has {len(calls)} (the next: {describe(out.expected)})")
+        elif recorded is not None:
+            out.differences = report_differences(recorded, out.replayed)
+            out.complete = True
+        else:
+            notes.append("recording ends before the mission's result: the report was not "
+                         "compared")
+    return out
+
+
 def redecide(path: str | os.PathLike[str], request_id: str | None = None) -> RedecideReport:
     """Re-decide the mission recorded in ``path`` (the one with ``request_id`` if given).
 
@@ -333,19 +406,7 @@ def redecide(path: str | os.PathLike[str], request_id: str | None = None) -> Red
     calls, timeouts = _recorded_calls(decoded, mission,
                                       min(mission.end_ns, next_mission_ns), next_mission_ns)
 
-    # The graph the mission ran by, as recorded (a task from a user's folder, or a graph
-    # file edited since, re-decides the same); a recording without it: the task's file.
-    graphs = [m.message for m in decoded if isinstance(m.message, MissionGraph)
-                and m.message.mission == request.mission]
-    try:
-        loaded = (loads(graphs[-1].graph_text, graphs[-1].graph_file) if graphs
-                  else load(resolve_graph(request.task)))
-    except FileNotFoundError as exc:
-        raise ValueError(f"{path}: the recorded mission's task {request.task!r} is unknown: "
-                         f"{exc}") from None
-    except SpecError as exc:
-        raise ValueError(f"{path}: the recorded mission's graph {request.task!r} does not "
-                         f"load: {exc}") from None
+    loaded = _recorded_graph(decoded, request, path)
     feasibility = RecordedFeasibility(calls)
     window = (mission.start_ns, min(mission.end_ns, next_mission_ns))
     taken = [m.message for m in decoded if isinstance(m.message, DecisionTaken)
@@ -384,54 +445,19 @@ def redecide(path: str | os.PathLike[str], request_id: str | None = None) -> Red
     if recording.invalid:
         notes.append("undecodable payloads: " + ", ".join(
             f"{k} x{n}" for k, n in sorted(recording.invalid.items())))
-    first_mismatch: str | None = None
-    mismatch_at: int | None = None
-    expected: ActionRequest | None = None
-    got: ActionRequest | None = None
-    differences: list[str] = []
-    complete = False
-    replayed: MissionReport | None = None
-    try:
-        replayed = planner.run()
-    except DecisionDiverged as diverged:
-        first_mismatch = str(diverged)
-    except ReplayStopped as stop:
-        got = stop.got
-        if stop.kind == "mismatch":
-            mismatch_at, expected = stop.index + 1, calls[stop.index].request
-            first_mismatch = (f"request {mismatch_at}: the recording has {describe(expected)}, "
-                              f"the planner asked {describe(got)}")
-        elif stop.kind == "extra" and mission.result is not None:
-            mismatch_at = stop.index + 1
-            first_mismatch = (f"request {mismatch_at}: the planner asked {describe(got)}, but "
-                              f"the recorded mission made only {_plural(len(calls), 'request')}")
-        elif stop.kind == "extra":
-            notes.append(f"recording ends before request {stop.index + 1}")
-        else:
-            notes.append(f"recording ends before reply to request {stop.index + 1}")
-    else:
-        recorded = mission.result.report if mission.result is not None else None
-        if feasibility.asked < len(calls):
-            mismatch_at, expected = feasibility.asked + 1, calls[feasibility.asked].request
-            first_mismatch = (f"the planner finished after "
-                              f"{_plural(feasibility.asked, 'request')}; the recording has "
-                              f"{len(calls)} (the next: {describe(expected)})")
-        elif recorded is not None:
-            differences = report_differences(recorded, replayed)
-            complete = True
-        else:
-            notes.append("recording ends before the mission's result: the report was not "
-                         "compared")
+    outcome = _compare(planner, feasibility, calls, mission, notes)
     if recording.truncated:
         notes.append(f"file was {recording.note}")
     return RedecideReport(
         path=str(path), mission=request.mission, mission_request_id=request.request_id,
         task=request.task, parameters=dict(planner.params), max_depth=request.max_depth,
         chosen=chosen, recorded_requests=len(calls), decisions=feasibility.answered,
-        matches=first_mismatch is None and not differences, complete=complete,
-        first_mismatch=first_mismatch, mismatch_request=mismatch_at, expected=expected,
-        got=got if first_mismatch is not None else None, report_differences=differences,
-        truncated=recording.truncated, note="; ".join(notes), replayed=replayed)
+        matches=outcome.first_mismatch is None and not outcome.differences,
+        complete=outcome.complete, first_mismatch=outcome.first_mismatch,
+        mismatch_request=outcome.mismatch_at, expected=outcome.expected,
+        got=outcome.got if outcome.first_mismatch is not None else None,
+        report_differences=outcome.differences, truncated=recording.truncated,
+        note="; ".join(notes), replayed=outcome.replayed)
 
 
 def format_redecide(report: RedecideReport) -> str:
