@@ -183,6 +183,30 @@ def _check_type(channel: Channel[Any], message: msgspec.Struct) -> None:
                         f"not {type(message).__name__}")
 
 
+class _ReplyCache:
+    """The replies a server sent, by request id, so a repeated id is answered again without
+    its handler: bounded in count, in bytes (camera frames are ~1 MB each) and in age."""
+
+    def __init__(self, size: int, max_bytes: int, max_age_s: float) -> None:
+        self._replies: OrderedDict[str, tuple[bytes, float]] = OrderedDict()
+        self._size, self._max_bytes, self._max_age_s = size, max_bytes, max_age_s
+        self._bytes = 0
+
+    def get(self, request_id: str) -> bytes | None:
+        cached = self._replies.get(request_id)
+        return None if cached is None else cached[0]
+
+    def put(self, request_id: str, payload: bytes) -> None:
+        now = time.monotonic()
+        self._replies[request_id] = (payload, now)
+        self._bytes += len(payload)
+        replies = self._replies
+        while len(replies) > self._size or (
+                self._bytes > self._max_bytes and len(replies) > 1) or (
+                len(replies) > 1 and now - next(iter(replies.values()))[1] > self._max_age_s):
+            self._bytes -= len(replies.popitem(last=False)[1][0])
+
+
 class Node:
     """One session with typed publish/subscribe, idempotent request/reply and liveliness.
     Use as a context manager: closing undeclares everything explicitly, because a process
@@ -340,11 +364,10 @@ class Node:
             if req_key in self._served:
                 raise ValueError(f"{req_key} is already served by this node")
             self._served.add(req_key)
-        cache: OrderedDict[str, tuple[bytes, float]] = OrderedDict()
-        cache_size = self.config.reply_cache_size
-        cache_bytes = [0]
         # Past twice the call's deadline no caller re-sends an id: its reply may go.
         cache_age_s = 2.0 * self.config.policy(rpc).deadline_s
+        cache = _ReplyCache(self.config.reply_cache_size, self.config.reply_cache_bytes,
+                            cache_age_s)
 
         def reject(sample: Sample, why: str) -> None:
             """Answer an unreadable request whose id can be read (the sample's attachment)."""
@@ -369,7 +392,7 @@ class Node:
             cached = cache.get(request_id)
             if cached is not None:
                 self._counters.bump("cached_replies")
-                self._put(rpc.replies, rep_key, cached[0], tag)
+                self._put(rpc.replies, rep_key, cached, tag)
                 return
             self._counters.bump("handler_calls")
             try:
@@ -397,14 +420,7 @@ class Node:
                           self.name, req_key, reply_type.__name__, request_id, reply)
                 return
             payload = codec.encode(reply)
-            now = time.monotonic()
-            cache[request_id] = (payload, now)
-            cache_bytes[0] += len(payload)
-            # Bounded in count, in bytes (camera frames are ~1 MB each) and in age.
-            while len(cache) > cache_size or (
-                    cache_bytes[0] > self.config.reply_cache_bytes and len(cache) > 1) or (
-                    len(cache) > 1 and now - next(iter(cache.values()))[1] > cache_age_s):
-                cache_bytes[0] -= len(cache.popitem(last=False)[1][0])
+            cache.put(request_id, payload)
             self._put(rpc.replies, rep_key, payload, tag)
 
         # A handler past twice the deadline answers no caller any more: stuck (its process
