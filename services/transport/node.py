@@ -312,7 +312,8 @@ class Node:
                 self._counters.bump("handler_errors")
                 log.exception("%s: callback for %s raised", self.name, key)
 
-        self._declare_worker_subscriber(key, channel.message, run)
+        replies = any(channel is rpc.replies for rpc in keys.RPCS)
+        self._declare_worker_subscriber(key, channel.message, run, replies=replies)
 
     def subscribe_raw(self, key_expr: str, callback: Callable[[Sample], None],
                       max_bytes: int | None = None, *, recover: bool = False) -> None:
@@ -674,15 +675,21 @@ class Node:
     def _declare_worker_subscriber(self, key: str, wire_type: type[msgspec.Struct],
                                    run: Callable[[Any], None],
                                    on_invalid: Callable[[Sample, str], None] | None = None,
-                                   limit_s: float | None = None) -> None:
+                                   limit_s: float | None = None, replies: bool = False
+                                   ) -> None:
+        """``replies``: the key carries an Rpc's replies, where a server's ``Rejected`` (it
+        could not read the request) is a reply like any other: passed by, not an error."""
         worker = Worker(f"{self.name}:{key}", self.config.queue_size, run, limit_s)
 
         def on_sample(sample: Sample) -> None:
             self._counters.received(key)
             try:
                 _check_size(sample, self.config.max_payload_bytes)
-                message = codec.decode(sample.payload, wire_type,
-                                       self.config.max_payload_bytes)
+                message = (codec.decode_reply if replies else codec.decode)(
+                    sample.payload, wire_type, self.config.max_payload_bytes)
+                if isinstance(message, m.Rejected):
+                    self._counters.bump("rejected_replies_seen")
+                    return
             except msgspec.DecodeError as exc:
                 self._counters.bump("decode_errors")
                 why = str(exc)[:200]

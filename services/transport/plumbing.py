@@ -68,6 +68,9 @@ class Counters(msgspec.Struct, frozen=True):
     duplicate_replies: int = 0
     #: Payloads that did not decode as the key's message type (and their samples dropped).
     decode_errors: int = 0
+    #: ``Rejected`` replies a subscriber to an Rpc's replies saw go by (not errors: a
+    #: server's answer to a request it could not read).
+    rejected_replies_seen: int = 0
     #: Handlers or callbacks that raised, or handlers that returned a wrong reply.
     handler_errors: int = 0
     #: Handler invocations (a retried request id served from the cache does not count).

@@ -190,7 +190,8 @@ class Viewer:
         while time.monotonic() < end:
             counters = self._node.counters()
             received = (sum(counters.received.get(key, 0) for key in self._followed)
-                        - counters.backlog_drops - counters.decode_errors)  # never handled
+                        - counters.backlog_drops - counters.decode_errors
+                        - counters.rejected_replies_seen)  # never handled
             with self._activity:
                 idle = (self._running == 0 and not self._truth_busy.is_set()
                         and not self._draw_due.is_set() and self._handled >= received

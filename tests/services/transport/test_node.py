@@ -29,6 +29,7 @@ from eaog.protocol.messages import (
     PlannerStatus,
     PlanRequest,
     PlanResult,
+    Rejected,
     RobotStateQuery,
     Stamp,
     StatsRequest,
@@ -333,6 +334,26 @@ def test_bad_payload_is_counted_not_raised(make_node: NodeFactory,
 
     assert got.get(timeout=WAIT_S) == status(1)
     assert listener.counters().decode_errors == 2
+    assert got.empty()
+    publisher.undeclare()
+
+
+@pytest.mark.parametrize("transport", ["zenoh"], indirect=True)
+def test_a_rejected_reply_goes_by_a_replies_subscriber_as_no_error(
+        make_node: NodeFactory, raw_session: zenoh.Session) -> None:
+    """A server answers a request it cannot read with ``Rejected``: the run's client, which
+    watches the replies go by, logged it as an undecodable sample."""
+    watcher = make_node("watcher")
+    got: queue.Queue[KbSnapshot] = queue.Queue()
+    watcher.subscribe(keys.KB_QUERY.replies, got.put)
+    publisher = wait_matching(raw_session, keys.KB_QUERY.replies.key())
+
+    publisher.put(codec.encode(Rejected("q-1", "unreadable")))
+    publisher.put(codec.encode(snapshot_for(KbQuery(request_id="q-2", min_revision=3))))
+
+    assert got.get(timeout=WAIT_S).revision == 3
+    counters = watcher.counters()
+    assert (counters.decode_errors, counters.rejected_replies_seen) == (0, 1)
     assert got.empty()
     publisher.undeclare()
 
