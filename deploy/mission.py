@@ -218,7 +218,8 @@ def _in_process(spec: ProfileSpec, variables: dict[str, str], task: Task, seed: 
     # kinematics and drawings): it is for watching a stack, and is left out here.
     leave_out = (VIEWER,) if record else (RECORDER, VIEWER)
     with Composition(spec, variables, leave_out=leave_out,
-                     extra_args={"robot": ["--gui"]} if gui else None) as stack:
+                     extra_args={keys.EXECUTE.owner_of(robot=task.robot.id): ["--gui"]}
+                     if gui else None) as stack:
         inproc = msgspec.structs.replace(transport or TransportConfig(),
                                          connect=(stack.endpoint,))
         return _on(inproc, stack.tokens, task, seed, progress, start,
@@ -322,13 +323,13 @@ def _run_mission(node: Node, services: Sequence[str], task: Task, seed: int | No
     check_start(node, task, ids)
     seed = check_seed(node, seed, ids)
     metrics = MissionMetrics()
-    truth_calls = listen(node, metrics, progress, ids,
-                             task.agents_of(AgentKind.ARM, AgentKind.BASE))
+    truth_calls = listen(node, metrics, progress, ids, task.robot.id,
+                         task.agents_of(AgentKind.ARM, AgentKind.BASE))
     sheet = Snapshots() if snapshots is not None else None
     if sheet is not None:
         node.subscribe(keys.ACTION.requests, sheet.add_request)
         node.subscribe(keys.ACTION.replies, sheet.add_result)
-        node.subscribe(keys.CAMERA_IMAGE, sheet.add_image)
+        node.subscribe(keys.CAMERA_IMAGE, sheet.add_image, robot=task.robot.id)
     request = MissionRequest(request_id=f"{ids}/mission", task=task.name,
                              parameters=dict(task.params),
                              mission=f"{mission_label(task, seed)}-{ids}",
@@ -344,7 +345,7 @@ def _run_mission(node: Node, services: Sequence[str], task: Task, seed: int | No
     except DeadlineExceeded as exc:
         result = MissionResult(request.request_id, Outcome.FAILED, detail=str(exc))
     metrics.add(result)
-    final = node.call(keys.TRUTH, TruthRequest(f"{ids}/final"))
+    final = node.call(keys.TRUTH, TruthRequest(f"{ids}/final"), robot=task.robot.id)
     metrics.add(final)
     if progress is not None:
         for applied in final.disturbances:

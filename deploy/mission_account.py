@@ -97,26 +97,27 @@ class TruthCalls:
 
 
 def listen(node: Node, metrics: MissionMetrics, progress: TextIO | None,
-           ids: str, agents: Sequence[str]) -> TruthCalls:
+           ids: str, robot: str, agents: Sequence[str]) -> TruthCalls:
     """Subscribe ``metrics`` to what the report is built from (``agents``' plans and
-    executions among it), and print the Task Planner's progress to ``progress``; the truth
-    calls are for the caller to drain before it takes the account."""
+    executions among it, of the robot ``robot``, which answers the truth), and print the
+    Task Planner's progress to ``progress``; the truth calls are for the caller to drain
+    before it takes the account."""
     truth = TruthCalls()
     frames = itertools.count(1)
 
     def on_frame(detections: Detections) -> None:
         metrics.add(detections)
         request = TruthRequest(f"{ids}/frame{next(frames)}", detections.stamp)
-        truth.ask(lambda: metrics.add(node.call(keys.TRUTH, request)))
+        truth.ask(lambda: metrics.add(node.call(keys.TRUTH, request, robot=robot)))
 
     node.subscribe(keys.KB_DETECT.requests, on_frame)
     node.subscribe(keys.KB_DETECT.replies, metrics.add)
     node.subscribe(keys.ACTION.requests, metrics.add)
     node.subscribe(keys.ACTION.replies, metrics.add)
     for agent in agents:
-        node.subscribe(keys.PLAN.replies, metrics.add, agent=agent)
-        node.subscribe(keys.EXECUTE.requests, metrics.add, agent=agent)
-        node.subscribe(keys.EXECUTE.replies, metrics.add, agent=agent)
+        node.subscribe(keys.PLAN.replies, metrics.add, robot=robot, agent=agent)
+        node.subscribe(keys.EXECUTE.requests, metrics.add, robot=robot, agent=agent)
+        node.subscribe(keys.EXECUTE.replies, metrics.add, robot=robot, agent=agent)
     if progress is not None:
         node.subscribe(keys.PLANNER_STATUS, _status_printer(progress))
     return truth

@@ -143,7 +143,8 @@ def _disturbance_file(plan: DisturbancePlan, task: Task, spec: ProfileSpec,
     perception read it (``{disturb}``); ValueError / StackError before anything starts."""
     plan.check(task.scene.objects, task.scene.fixtures)
     takes = {s.name for s in spec.services if any("{disturb}" in a for a in s.command)}
-    if connect is not None or "robot" not in takes:
+    drivers = {keys.EXECUTE.owner, keys.EXECUTE.owner_of(robot=task.robot.id)}  # as written
+    if connect is not None or not takes & drivers:
         raise StackError("--disturb needs a stack brought up for the run (or --in-process) "
                          "from a profile whose robot takes --disturb {disturb}")
     if not _PLANS:

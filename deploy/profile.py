@@ -16,12 +16,16 @@ import sys
 import time
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Final
+from typing import TYPE_CHECKING, Final
 
 import msgspec
 
 from eaog.protocol.messages import AgentKind
 from eaog.services.transport.config import DEFAULT_ENDPOINT
+
+if TYPE_CHECKING:
+    from eaog.graphs.scene import SceneRobot
+    from eaog.graphs.task import Task
 
 ROUTER: Final = "router"
 SUPERVISOR: Final = "supervisor"
@@ -85,7 +89,8 @@ class RouterSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
     #: first start and kept (other hosts hold copies); with ``external``, the copy.
     access: str | None = None
     #: Identities of processes this supervisor does not start but the router must admit:
-    #: another host's services (``robot``, ``perception``), or a tool that plays a service.
+    #: another host's services (``robot_{robot}``: one per robot of the task's scene,
+    #: ``perception``), or a tool that plays a service.
     identities: tuple[str, ...] = ()
     #: Off: the router authenticates every session but filters nothing (a ground
     #: station's, whose clients are one trust domain and whose link to the robot's router
@@ -143,6 +148,11 @@ class ServiceSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     #: agent, and for a device ``{action}`` what its cycles do and ``{effect}`` what they
     #: make true (both from the graph).
     for_agents: tuple[AgentKind, ...] = ()
+    #: A template for one service per robot of the task's scene (``[[robot]]``): ``{robot}``
+    #: in the name, the command and the token is the robot's id, ``{model}`` its model (a
+    #: shipped robot's name, else its robot file's absolute path). In a service for arm or
+    #: base agents, ``{robot}`` and ``{model}`` are those of the agent's robot.
+    for_robots: bool = False
     #: A slow link between this service and the router: the supervisor puts it behind a
     #: loopback delay proxy that holds every byte this long in each direction (seconds;
     #: ``eaog up --delay NAME=S`` sets it from the command line). 0: a direct link.
@@ -159,12 +169,15 @@ class ServiceSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
         if not 0 <= self.delay_s <= MAX_DELAY_S:
             raise ValueError(f"service {self.name!r}: delay_s must be between 0 and "
                              f"{MAX_DELAY_S:g} s, got {self.delay_s}")
+        if self.for_agents and self.for_robots:
+            raise ValueError(f"service {self.name!r}: for_agents or for_robots, not both (a "
+                             "service for arm or base agents is per robot already)")
         for what, value in (("name", self.name), ("ready_token", self.token)):
-            if self.for_agents:
-                if "{agent}" not in value:
-                    raise ValueError(f"service {what} {value!r}: a service for agents needs "
-                                     "{agent} in its name")
-                value = value.replace("{agent}", "agent")
+            for many, field in ((self.for_agents, "agent"), (self.for_robots, "robot")):
+                if many and "{" + field + "}" not in value:
+                    raise ValueError(f"service {what} {value!r}: a service for {field}s needs "
+                                     f"{{{field}}} in its name")
+            value = value.replace("{agent}", "agent").replace("{robot}", "robot")
             if not _NAME.match(value):
                 raise ValueError(f"service {what} {value!r}: use letters, digits, _ and -")
         if not self.command:
@@ -323,17 +336,18 @@ def switched(profile: ProfileSpec, values: Mapping[str, str]) -> ProfileSpec:
 
 
 def for_task(profile: ProfileSpec, values: Mapping[str, str]) -> ProfileSpec:
-    """``profile`` with each service for agents (``for_agents``) made one service per agent
-    of the task ``{task}`` with ``{params}`` (from ``values``), and ``{robot}`` in any
-    service's command the task's robot (its scene's ``[[robot]]`` model: a shipped robot's
-    name, else its file's absolute path); ProfileError when the task does not load.
-    Services switched off (``switch``) are left out first. A profile without either is
-    returned as it is."""
+    """``profile`` with each service for robots (``for_robots``) made one service per robot
+    of the task ``{task}``'s scene with ``{params}`` (from ``values``), each service for
+    agents (``for_agents``) one per agent of its graph, and ``{robot}``/``{model}`` in any
+    other service's command the task's robot; ProfileError when the task does not load.
+    Services switched off (``switch``) are left out first. A profile without any of these
+    is returned as it is."""
     profile = switched(profile, values)
-    if not any(s.for_agents or any("{robot}" in arg for arg in s.command)
-               for s in profile.services):
+    if not any(s.for_agents or s.for_robots
+               or any("{robot}" in arg or "{model}" in arg for arg in s.command)
+               for s in profile.services) and \
+            not any("{robot}" in i for i in profile.router.identities):
         return profile
-    from eaog.graphs.robot import ROBOTS_DIR
     from eaog.graphs.task import load_task, parse_params
 
     try:
@@ -343,32 +357,56 @@ def for_task(profile: ProfileSpec, values: Mapping[str, str]) -> ProfileSpec:
         raise ProfileError("services for agents need a {task} variable") from None
     except (OSError, ValueError) as exc:
         raise ProfileError(str(exc)) from exc
-    model = task.robot.model
-    robot = model.name if model.path.parent == ROBOTS_DIR else str(model.path.resolve())
     services: list[ServiceSpec] = []
     for service in profile.services:
-        if not service.for_agents:
-            services.append(msgspec.structs.replace(service, command=tuple(
-                arg.replace("{robot}", robot) for arg in service.command)))
-            continue
-        for agent in task.agents_of(*service.for_agents):
-            spec = task.agents[agent]
-            fill = {"agent": agent, "action": ",".join(task.actions.get(agent, ())),
-                    "effect": spec.effect or "", "robot": robot}
-
-            def put(text: str, fill: Mapping[str, str] = fill) -> str:
-                for name, value in fill.items():
-                    text = text.replace("{" + name + "}", value)
-                return text
-
-            services.append(msgspec.structs.replace(
-                service, name=put(service.name), command=tuple(map(put, service.command)),
-                ready_token=None if service.ready_token is None else put(service.ready_token),
-                for_agents=()))
+        if service.for_robots:
+            fills = [_robot_fill(robot) for robot in task.scene.robots]
+        elif service.for_agents:
+            fills = [_agent_fill(task, agent) for agent in task.agents_of(*service.for_agents)]
+        else:
+            fills = [_robot_fill(task.robot)]
+        services += [_filled(service, fill) for fill in fills]
+    identities = [i.replace("{robot}", robot.id) for i in profile.router.identities
+                  for robot in (task.scene.robots if "{robot}" in i else task.scene.robots[:1])]
+    router = msgspec.structs.replace(profile.router, identities=tuple(identities))
     try:
-        return msgspec.structs.replace(profile, services=tuple(services))
+        return msgspec.structs.replace(profile, router=router, services=tuple(services))
     except ValueError as exc:
         raise ProfileError(str(exc)) from exc
+
+
+def _robot_fill(robot: SceneRobot) -> dict[str, str]:
+    """``{robot}`` and ``{model}`` of a scene's robot."""
+    from eaog.graphs.robot import ROBOTS_DIR
+
+    model = robot.model
+    shipped = model.path.parent == ROBOTS_DIR
+    return {"robot": robot.id, "model": model.name if shipped else str(model.path.resolve())}
+
+
+def _agent_fill(task: Task, agent: str) -> dict[str, str]:
+    """The placeholders of ``agent``'s service: its name, for a device what its cycles do
+    (``{action}``) and make true (``{effect}``), for an arm or a base its robot's."""
+    spec = task.agents[agent]
+    fill = {"agent": agent, "action": ",".join(task.actions.get(agent, ())),
+            "effect": spec.effect or ""}
+    if spec.kind is not AgentKind.DEVICE:
+        fill.update(_robot_fill(task.robot_of(agent)))
+    return fill
+
+
+def _filled(service: ServiceSpec, fill: Mapping[str, str]) -> ServiceSpec:
+    """One service of a template: each ``{name}`` of ``fill`` replaced."""
+
+    def put(text: str) -> str:
+        for name, value in fill.items():
+            text = text.replace("{" + name + "}", value)
+        return text
+
+    return msgspec.structs.replace(
+        service, name=put(service.name), command=tuple(map(put, service.command)),
+        ready_token=None if service.ready_token is None else put(service.ready_token),
+        for_agents=(), for_robots=False)
 
 
 def expanded(profile: ProfileSpec, variables: Mapping[str, str] | None = None) -> ProfileSpec:

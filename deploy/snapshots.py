@@ -1,7 +1,7 @@
 """``eaog run ... --snapshots FILE.png``: a contact sheet of what the head camera saw after
 each executed hyper-arc, like the paper's Figure 3 panels (a)-(l).
 
-The robot publishes every frame it takes on ``eaog/robot/camera/image``: perception asks for
+The robot publishes every frame it takes on ``eaog/robot/pr2/camera/image``: perception asks for
 one after each executed hyper-arc, before the TMP Interface answers the Task Planner. So the
 run's client labels each frame with the hyper-arc in flight when it came (failed: the look
 after an execution that stopped short), and lays them out in rows of four with a caption.

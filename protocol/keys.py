@@ -39,6 +39,13 @@ Q = TypeVar("Q", bound=msgspec.Struct)
 R = TypeVar("R", bound=msgspec.Struct)
 
 _SEGMENT = re.compile(r"^[A-Za-z0-9_.-]+$")
+#: A robot's id (a scene's ``[[robot]] id``, the ``{robot}`` of a key): letters, digits and
+#: ``-``, no ``_`` nor ``.``, because identities join it to an agent's name
+#: (``motion_planner_{robot}_{agent}``: ``motion_planner_pr2_right_arm``) and must read back
+#: as one robot and one agent.
+ROBOT_ID = re.compile(r"^[A-Za-z0-9-]+$")
+#: What each placeholder of a key or an identity matches (any other: one key segment).
+FIELD_PATTERNS = {"robot": ROBOT_ID.pattern[1:-1]}
 
 
 class Pattern(enum.StrEnum):
@@ -75,6 +82,9 @@ def _build(name: str, template: str, fields: dict[str, str]) -> str:
     for f, value in fields.items():
         if not _SEGMENT.match(value):
             raise ValueError(f"key {name!r}: {f}={value!r} is not a plain key segment")
+        if f == "robot" and not ROBOT_ID.match(value):
+            raise ValueError(f"key {name!r}: robot={value!r} is not a robot id (letters, "
+                             f"digits and '-')")
     return template.format(**fields)
 
 
@@ -262,32 +272,34 @@ ACTION: Rpc[m.ActionRequest, m.ActionResult] = Rpc(
     owner="tmp_interface", callers=("task_planner",), deadline=_s(1800.0, 5),
     doc="the actions of one hyper-arc, to ground, plan and execute (feasibility, outcome)")
 PLAN: Rpc[m.PlanRequest, m.PlanResult] = Rpc(
-    "plan", "eaog/mp/{agent}/plan", m.PlanRequest, m.PlanResult,
-    owner="motion_planner_{agent}", callers=("tmp_interface",), deadline=_s(120.0, 11),
+    "plan", "eaog/mp/{robot}/{agent}/plan", m.PlanRequest, m.PlanResult,
+    owner="motion_planner_{robot}_{agent}", callers=("tmp_interface",), deadline=_s(120.0, 11),
     doc="a motion planning problem for one agent (the trajectory, or why there is none)")
 
-# --- the robot ------------------------------------------------------------------------------
+# --- the robots: one driver process per robot of the scene (``robot_{robot}``), which in this
+# version also runs the simulated world and answers its ground truth -----------------------
 EXECUTE: Rpc[m.ExecuteRequest, m.ExecuteAck] = Rpc(
-    "execute", "eaog/robot/{agent}/execute", m.ExecuteRequest, m.ExecuteAck,
-    owner="robot", callers=("tmp_interface",), deadline=_s(120.0, 5),
+    "execute", "eaog/robot/{robot}/{agent}/execute", m.ExecuteRequest, m.ExecuteAck,
+    owner="robot_{robot}", callers=("tmp_interface",), deadline=_s(120.0, 5),
     doc="run a trajectory on the robot, at most once per request id")
 CAMERA: Rpc[m.CameraRequest, m.CameraImage] = Rpc(
-    "camera", "eaog/robot/camera", m.CameraRequest, m.CameraImage,
-    owner="robot", callers=("perception",), deadline=_s(30.0, 2),
+    "camera", "eaog/robot/{robot}/camera", m.CameraRequest, m.CameraImage,
+    owner="robot_{robot}", callers=("perception",), deadline=_s(30.0, 2),
     doc="one head-camera RGB-D frame", history=64)
 ROBOT_STATE: Rpc[m.RobotStateQuery, m.JointStates] = Rpc(
-    "robot_state", "eaog/robot/state", m.RobotStateQuery, m.JointStates,
-    owner="robot", callers=("tmp_interface",), deadline=_s(20.0, 3),
+    "robot_state", "eaog/robot/{robot}/state", m.RobotStateQuery, m.JointStates,
+    owner="robot_{robot}", callers=("tmp_interface",), deadline=_s(20.0, 3),
     doc="the measured joints")
 TRUTH: Rpc[m.TruthRequest, m.GroundTruth] = Rpc(
-    "truth", "eaog/sim/truth", m.TruthRequest, m.GroundTruth,
-    owner="robot", callers=(OPERATOR, "viewer"), deadline=_s(20.0, 3),
+    "truth", "eaog/sim/{robot}/truth", m.TruthRequest, m.GroundTruth,
+    owner="robot_{robot}", callers=(OPERATOR, "viewer"), deadline=_s(20.0, 3),
     doc="evaluation only: where the objects really were at a frame (no deciding service)")
 CAMERA_IMAGE: Topic[m.CompressedImage] = Topic(
-    "camera_image", "eaog/robot/camera/image", m.CompressedImage, owner="robot",
+    "camera_image", "eaog/robot/{robot}/camera/image", m.CompressedImage,
+    owner="robot_{robot}",
     doc="each camera frame's colour image (PNG), for Foxglove's Image panel", history=64)
 JOINT_STATES: Topic[m.JointStates] = Topic(
-    "joint_states", "eaog/robot/joint_states", m.JointStates, owner="robot",
+    "joint_states", "eaog/robot/{robot}/joint_states", m.JointStates, owner="robot_{robot}",
     doc="the robot's measured joint positions after every executed trajectory")
 
 # --- the Task Planner -----------------------------------------------------------------------

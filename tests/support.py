@@ -195,7 +195,7 @@ class Eyes:
         catalogue = Perception(kb.snapshot().objects)
         self.service = PerceptionService(self, catalogue, 0)  # type: ignore[arg-type]
 
-    def call(self, key: Any, request: Any) -> Any:
+    def call(self, key: Any, request: Any, **fields: str) -> Any:
         from eaog.protocol import keys
         from eaog.protocol.messages import Stamp
         from eaog.services.pr2.camera import frame_to_image
@@ -210,7 +210,7 @@ class Eyes:
         from eaog.protocol.messages import PerceiveRequest
 
         self.looks += 1
-        return self.service.perceive(PerceiveRequest(f"look{self.looks}"))
+        return self.service.perceive(PerceiveRequest(f"look{self.looks}", "pr2"))
 
 
 @dataclass

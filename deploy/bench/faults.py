@@ -53,7 +53,9 @@ def hung_by_default(task: str, params: Mapping[str, int]) -> str:
     from eaog.graphs.task import load_task
     from eaog.protocol.messages import AgentKind
 
-    return f"motion_planner_{load_task(task, params).agents_of(AgentKind.ARM)[0]}"
+    loaded = load_task(task, params)
+    agent = loaded.agents_of(AgentKind.ARM)[0]
+    return keys.PLAN.owner_of(robot=loaded.robot_of(agent).id, agent=agent)
 #: Longest one mission may take, whatever happens to it.
 _MISSION_LIMIT_S: Final = 900.0
 _STATUS = re.compile(r"\[graph +\d+\] ")

@@ -32,24 +32,20 @@ COUNTED: Final = ("sent", "received", "decode_errors", "rejected_requests",
 
 
 def endpoints(tokens: Sequence[str]) -> list[tuple[Rpc[Any, Any], dict[str, str]]]:
-    """Every concrete request key of a stack whose services are ``tokens``: each agent's
-    planner, device and execute key, each service's stats key."""
-    served = set(tokens)
-    planners = [t.removeprefix("motion_planner_") for t in tokens
-                if t.startswith("motion_planner_")]
-    devices = [t.removeprefix("device_") for t in tokens if t.startswith("device_")]
+    """Every concrete request key of a stack whose services are ``tokens``: each key whose
+    owner is one of them (each planner's, device's, robot's, each service's stats key), and
+    an execute key per agent of each robot that has a planner."""
+    planners = [f for t in tokens if (f := template_fields(t, keys.PLAN.owner)) is not None]
     found: list[tuple[Rpc[Any, Any], dict[str, str]]] = []
     for rpc in keys.RPCS:
-        if rpc is keys.STATS:
-            found += [(rpc, {"service": t}) for t in tokens]
-        elif rpc is keys.PLAN:
-            found += [(rpc, {"agent": a}) for a in planners]
-        elif rpc is keys.DEVICE:
-            found += [(rpc, {"agent": a}) for a in devices]
-        elif rpc is keys.EXECUTE:
-            found += [(rpc, {"agent": a}) for a in planners if "robot" in served]
-        elif rpc.owner in served:
-            found.append((rpc, {}))
+        for token in tokens:
+            fields = template_fields(token, rpc.owner)
+            if fields is None:
+                continue
+            if rpc is keys.EXECUTE:
+                found += [(rpc, p) for p in planners if p["robot"] == fields["robot"]]
+            else:
+                found.append((rpc, fields))
     return found
 
 

@@ -228,7 +228,8 @@ def _check_world(stack: FuzzedStack) -> tuple[dict[str, list[str]], dict[str, An
                               credentials=str(stack.supervisor.credentials())),
               name="semantic-check") as check:
         believed = check.call(keys.KB_QUERY, KbQuery("semantic-check/kb"))
-        truth = check.call(keys.TRUTH, TruthRequest("semantic-check/truth"))
+        truth = check.call(keys.TRUTH, TruthRequest("semantic-check/truth"),
+                           robot=stack.task.robot.id)
         stats = {t: msgspec.to_builtins(check.call(
             keys.STATS, StatsRequest(f"semantic-check/{t}"), service=t)) for t in stack.tokens()}
         sent = sum(check.counters().sent.values())

@@ -37,6 +37,7 @@ class World:
     task: str
     params: Mapping[str, int]
     agent: str  # the key's agent, or the first arm
+    robot: str  # that agent's robot's id
     home: Sequence[float]  # that agent's configuration at start
     joint_names: Sequence[str]
     object_id: str  # an object the skills pick up
@@ -109,8 +110,9 @@ def _named(t: mi.Type, name: str, world: World) -> Any:
         kinds = [u for u in t.types if not isinstance(u, mi.NoneType)]
         t = kinds[0] if len(kinds) == 1 else t
     if isinstance(t, mi.StrType):
-        return {"agent": world.agent, "object_id": world.object_id, "object": world.object_id,
-                "task": world.task, "device": world.device, "camera": "head",
+        return {"agent": world.agent, "robot": world.robot, "object_id": world.object_id,
+                "object": world.object_id, "task": world.task, "device": world.device,
+                "camera": "head",
                 "graph_sha256": world.graph_sha256, "hyperarc": world.hyperarc,
                 "source": "fuzz", "mission": "fuzz-mission", "frame": "world"}.get(name)
     if isinstance(t, mi.ListType):
@@ -312,6 +314,7 @@ def task_world(task: Any, agent: str | None) -> World:
     agent = agent or arms[0]
     base = agent not in arms
     return World(task=task.name, params=dict(task.params), agent=agent,
+                 robot=task.robot_of(agent).id,
                  home=list(task.robot.pose) if base else list(task.model.arm(agent).home),
                  joint_names=(list(task.model.base_joints) if base
                               else list(task.model.arm(agent).joints)),

@@ -219,8 +219,9 @@ def _add_chaos(kinds: Any) -> None:
 def _add_delay(kinds: Any) -> None:
     delay = verb(kinds, "delay", "Hanoi missions on the stack with one service behind the "
                  "loopback delay proxy, per one-way delay")
-    delay.add_argument("--link", default="robot", metavar="SERVICE",
-                       help="the service behind the slow link")
+    delay.add_argument("--link", default="robot_pr2", metavar="SERVICE",
+                       help="the service behind the slow link (default: the driver of "
+                       "Hanoi's robot, pr2)")
     delay.add_argument("--delays", type=float, nargs="+", default=[0.0, 0.1, 0.5, 1.0],
                        metavar="S", help="one-way delays (each direction); the first is the "
                        "reference of the ratios")

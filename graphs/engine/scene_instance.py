@@ -26,6 +26,7 @@ from eaog.graphs.scene_model import (
     SceneRobot,
 )
 from eaog.graphs.spec import Diagnostic, ForEach, SpecError, Where, foreach_values
+from eaog.protocol.keys import ROBOT_ID
 from eaog.protocol.messages import (
     BoxShape,
     CylinderShape,
@@ -229,6 +230,10 @@ class _Instantiation:
         for i, spec in enumerate(self.spec.robot):
             if spec.id in seen:
                 self.error(("robot", i, "id"), f"robot {spec.id!r}: another robot has this id")
+            if not ROBOT_ID.match(spec.id):
+                self.error(("robot", i, "id"), f"robot id {spec.id!r}: letters, digits and "
+                           "'-' only (it names the robot's keys and processes, "
+                           "motion_planner_ID_AGENT, so no '_' nor '.')")
             seen.add(spec.id)
             try:
                 path = model_reference(spec.model, Path(self.loaded.path))

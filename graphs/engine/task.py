@@ -54,6 +54,22 @@ class Task:
         and where its base stands. Its agents are the graph's arm and base agents."""
         return self.scene.robots[0]
 
+    def robot_named(self, robot_id: str | None) -> SceneRobot:
+        """The scene's robot of this id (None: the task's robot); ValueError naming the
+        scene's robots for an id it does not place."""
+        if robot_id is None:
+            return self.robot
+        for robot in self.scene.robots:
+            if robot.id == robot_id:
+                return robot
+        raise ValueError(f"robot {robot_id!r}: the scene {self.scene_file} places no such "
+                         f"robot (its robots: {', '.join(r.id for r in self.scene.robots)})")
+
+    def robot_of(self, agent: str) -> SceneRobot:
+        """The robot whose agent ``agent`` (an arm or base agent of the graph) is: the
+        task's robot, whose agents the graph's bind to by name in this version."""
+        return self.robot
+
     @property
     def model(self) -> RobotModel:
         """The model of the task's robot (``robot.model``)."""

@@ -119,9 +119,12 @@ class CompressedImage(msgspec.Struct, frozen=True):
 
 
 class PerceiveRequest(msgspec.Struct, frozen=True, tag="perceive_request"):
-    """Look now (a camera frame), detect, and hand the detections to the KB."""
+    """Look now through ``robot``'s camera (a frame), detect, and hand the detections to
+    the KB."""
 
     request_id: str
+    #: The id of the robot whose camera looks (a scene's ``[[robot]] id``).
+    robot: str
 
 
 class PerceiveResult(msgspec.Struct, frozen=True, tag="perceive_result"):

@@ -5,15 +5,16 @@ the base's :class:`BasePlanner` (SE(2)), served over a Node.
   :meth:`MotionPlanner.update_world` for each newer revision.
 - Calls: ``keys.KB_QUERY`` once at start, so the planner has a world before it serves
   (snapshots are published only on change).
-- Serves: ``keys.PLAN`` (``eaog/mp/{agent}/plan/req`` -> ``…/rep``, ``PlanRequest`` ->
-  ``PlanResult``); a retried request id gets the cached result.
+- Serves: ``keys.PLAN`` (``eaog/mp/{robot}/{agent}/plan/req`` -> ``…/rep``, ``PlanRequest``
+  -> ``PlanResult``); a retried request id gets the cached result.
 - Publishes: only the replies above.
-- Liveliness: ``eaog/alive/motion_planner_{agent}``, once it has a world and serves.
+- Liveliness: ``eaog/alive/motion_planner_{robot}_{agent}``, once it has a world and serves.
 
-    eaog service motion_planner --robot pr2 --agent base
+    eaog service motion_planner --robot pr2 --model pr2 --agent base
 
-``--robot`` is the robot whose agent this is: a shipped robot's name or a robot file (the
-profiles pass the task's, ``{robot}``); ``--agent`` one of that robot's agents.
+``--robot`` is the id of the scene's robot whose agent this is (the profiles pass each
+robot's, ``{robot}``), ``--model`` its model: a shipped robot's name or a robot file
+(``{model}``); ``--agent`` one of that robot's agents.
 
 OMPL's ``solve`` holds the GIL (OMPL 2.0's Python bindings): while one request plans, this
 process's other Python threads wait. That is why each agent is its own process on the stack.
@@ -47,8 +48,10 @@ class MotionPlannerNodeConfig(msgspec.Struct, frozen=True, kw_only=True,
                               forbid_unknown_fields=True):
     """One planner process (a config file: unknown keys are errors)."""
 
-    #: The robot: a shipped robot's name (``pr2``) or a robot file's path.
+    #: The robot's id in its scene (``[[robot]] id``): the ``{robot}`` of its keys.
     robot: str
+    #: The robot's model: a shipped robot's name (``pr2``) or a robot file's path.
+    model: str
     #: One of the robot's agents (an arm, or its base).
     agent: str
     planner: MotionPlannerConfig = msgspec.field(default_factory=MotionPlannerConfig)
@@ -65,7 +68,10 @@ class MotionPlannerNodeConfig(msgspec.Struct, frozen=True, kw_only=True,
     revision_wait_s: float = 10.0
 
     def __post_init__(self) -> None:
-        model = self.model()
+        if not keys.ROBOT_ID.match(self.robot):
+            raise ValueError(f"--robot {self.robot!r} is not a robot id (letters, digits and "
+                             "'-')")
+        model = self.robot_model()
         if self.agent not in model.agents:
             raise ValueError(f"no motion planner for {self.agent!r}: the {model.name}'s "
                              f"agents are {', '.join(model.agents)}")
@@ -73,9 +79,14 @@ class MotionPlannerNodeConfig(msgspec.Struct, frozen=True, kw_only=True,
             raise ValueError("kb_deadline_s and start_timeout_s must be positive")
 
 
-    def model(self) -> RobotModel:
+    def robot_model(self) -> RobotModel:
         """The robot's checked model (ValueError with the robot file's problems)."""
-        return robot_model(self.robot)
+        return robot_model(self.model)
+
+    @property
+    def service(self) -> str:
+        """Its identity and liveliness name: ``motion_planner_{robot}_{agent}``."""
+        return keys.PLAN.owner_of(robot=self.robot, agent=self.agent)
 
 
 def robot_model(robot: str) -> RobotModel:
@@ -84,9 +95,9 @@ def robot_model(robot: str) -> RobotModel:
     try:
         model, problems = robot_at(robot_path(robot))
     except (FileNotFoundError, OSError) as error:
-        raise ValueError(f"--robot {robot}: {error}") from None
+        raise ValueError(f"--model {robot}: {error}") from None
     if model is None:
-        raise ValueError(f"--robot {robot}: " + "\n".join(str(d) for d in problems))
+        raise ValueError(f"--model {robot}: " + "\n".join(str(d) for d in problems))
     return model
 
 
@@ -147,8 +158,7 @@ def fetch_world(node: Node, service: MotionPlannerService, config: MotionPlanner
     """Query the KB until the planner has a world, ``stop`` is set, or the start-up timeout
     passes (NoWorld). The id is new per process: the KB caches replies by id, so a restarted
     planner reusing an old id would be handed an old snapshot."""
-    name = keys.PLAN.owner_of(agent=config.agent)
-    request = KbQuery(request_id=f"{name}-{secrets.token_hex(8)}")
+    request = KbQuery(request_id=f"{config.service}-{secrets.token_hex(8)}")
     end = time.monotonic() + config.start_timeout_s
     while not stop.is_set() and not service.wait_world(0):
         if time.monotonic() >= end:
@@ -164,8 +174,8 @@ def run(config: MotionPlannerNodeConfig, transport: TransportConfig, stop: threa
         ready: Callable[[MotionPlannerService], None] | None = None) -> bool:
     """Serve ``config.agent``'s plans until ``stop``; False if stopped before a world came.
     Node and pybullet client are closed on every way out."""
-    name = keys.PLAN.owner_of(agent=config.agent)
-    model = config.model()
+    name = config.service
+    model = config.robot_model()
     core: BasePlanner | MotionPlanner = (
         BasePlanner(model, config.base) if config.agent == BASE_AGENT
         else MotionPlanner(model, config.agent, config.planner))
@@ -176,7 +186,7 @@ def run(config: MotionPlannerNodeConfig, transport: TransportConfig, stop: threa
         fetch_world(node, service, config, stop)
         if stop.is_set():
             return False
-        node.serve(keys.PLAN, service.plan, agent=config.agent)
+        node.serve(keys.PLAN, service.plan, robot=config.robot, agent=config.agent)
         node.declare_alive(name)
         if ready is not None:
             ready(service)
@@ -185,9 +195,11 @@ def run(config: MotionPlannerNodeConfig, transport: TransportConfig, stop: threa
 
 
 def _arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--robot", required=True, metavar="ROBOT|FILE",
-                        help="the robot: a shipped robot's name (graphs/robots/NAME.toml) or "
-                        "a robot file")
+    parser.add_argument("--robot", required=True, metavar="ID",
+                        help="the robot's id in its scene ([[robot]] id): its keys' {robot}")
+    parser.add_argument("--model", required=True, metavar="ROBOT|FILE",
+                        help="the robot's model: a shipped robot's name "
+                        "(graphs/robots/NAME.toml) or a robot file")
     parser.add_argument("--agent", "--arm", required=True,
                         help="the robot's agent whose motions this process plans (an arm in "
                         "joint space, the base in SE(2)); one of the robot file's")
@@ -195,5 +207,6 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
 
 PROGRAM = Program(
     "motion_planner", "The motion planner of one agent (OMPL, collision checks in pybullet).",
-    _arguments, lambda args: MotionPlannerNodeConfig(robot=args.robot, agent=args.agent), run,
+    _arguments, lambda args: MotionPlannerNodeConfig(robot=args.robot, model=args.model,
+                                                    agent=args.agent), run,
     lambda config, service: f"{config.agent} at KB revision {service.revision}")

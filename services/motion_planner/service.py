@@ -2,7 +2,7 @@
 a collision world mirrored from the knowledge base (never from the simulator).
 
 Its node (``node.py``) mirrors ``eaog/kb/snapshot`` into :meth:`MotionPlanner.update_world`
-and serves ``eaog/mp/{agent}/plan`` with :meth:`MotionPlanner.plan`; a retried request id
+and serves ``eaog/mp/{robot}/{agent}/plan`` with :meth:`MotionPlanner.plan`; a retried request id
 is answered from the node's reply cache, so this core never sees it twice.
 
 Outcomes: SUCCEEDED with a trajectory; INFEASIBLE when the start or goal collides or no path

@@ -1,11 +1,12 @@
-"""The perception service: looks through the robot's head camera and tells the KB what it saw.
+"""The perception service: looks through a robot's camera and tells the KB what it saw.
 
 - Serves: ``keys.PERCEIVE`` (``PerceiveRequest`` -> ``PerceiveResult``): one frame,
   detections, through the KB's gate; the reply comes once the KB has applied them, so
   whoever asked (the TMP Interface, after each executed hyper-arc) reads a world model that
   includes what was just seen.
-- Calls: ``keys.CAMERA`` (robot), ``keys.KB_DETECT`` and, once at start, ``keys.KB_QUERY``
-  for the catalogue of rings and rods to look for (their shapes; poses are never read).
+- Calls: ``keys.CAMERA`` (of the robot the request names), ``keys.KB_DETECT`` and, once at
+  start, ``keys.KB_QUERY`` for the catalogue of rings and rods to look for (their shapes;
+  poses are never read).
 - Looks twice when the KB holds a sure detection outside its gate (``pending``): a second
   frame that agrees moves the belief (an object was moved), so the world model has it
   before the next hyper-arc is planned rather than after it.
@@ -48,8 +49,9 @@ from eaog.services.program import Program
 from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
 
 SERVICE: Final = "perception"
-#: Whom it calls, from the key table: the camera (the robot) and the KB.
-NEEDS: Final = (keys.CAMERA.owner_of(), keys.KB_DETECT.owner_of())
+#: Whom it waits for at start, from the key table: the KB (the camera it calls is the
+#: robot's that each request names).
+NEEDS: Final = (keys.KB_DETECT.owner_of(),)
 
 
 @dataclass(frozen=True)
@@ -71,9 +73,9 @@ class PerceptionService:
     def perceive(self, request: PerceiveRequest) -> PerceiveResult:
         rid = request.request_id
         try:
-            stamp, seen, gated = self._look(rid)
+            stamp, seen, gated = self._look(rid, request.robot)
             if gated.pending:  # a sure detection the gate holds: the second frame decides
-                stamp, seen, again = self._look(f"{rid}/again")
+                stamp, seen, again = self._look(f"{rid}/again", request.robot)
                 gated = msgspec.structs.replace(
                     again, accepted=sorted({*gated.accepted, *again.accepted}))
         except (DeadlineExceeded, ValueError) as exc:
@@ -85,8 +87,8 @@ class PerceptionService:
                               seen=seen, disputed=list(gated.disputed),
                               disputed_at={o: at[o] for o in gated.disputed if o in at})
 
-    def _look(self, rid: str) -> tuple[Stamp, list[str], KbDetectResult]:
-        image = self._node.call(keys.CAMERA, CameraRequest(f"{rid}/camera"))
+    def _look(self, rid: str, robot: str) -> tuple[Stamp, list[str], KbDetectResult]:
+        image = self._node.call(keys.CAMERA, CameraRequest(f"{rid}/camera"), robot=robot)
         frame = image_to_frame(image)
         detections = self._perception.detect(frame, image.stamp)
         found = detections.detections

@@ -1,7 +1,8 @@
-"""The robot service: the simulated PR2 (:class:`RobotSim`) served over a Node.
+"""The robot service: one simulated robot of the scene (:class:`RobotSim`, the robot in its
+task's world) served over a Node, as ``robot_{robot}`` on its robot's keys.
 
-- Serves: ``keys.EXECUTE`` for each arm (``eaog/robot/{agent}/execute``, ``ExecuteRequest`` ->
-  ``ExecuteAck``; at most once per request id, a retry gets the first ack),
+- Serves: ``keys.EXECUTE`` for each agent (``eaog/robot/{robot}/{agent}/execute``,
+  ``ExecuteRequest`` -> ``ExecuteAck``; at most once per request id, a retry gets the first ack),
   ``keys.ROBOT_STATE`` (measured joints), ``keys.CAMERA`` (one head-camera frame) and, for
   evaluation only, ``keys.TRUTH`` (where the objects really were when a frame was taken; no
   deciding service asks it).
@@ -13,8 +14,8 @@
 - Disturbances: with ``--disturb FILE`` (a ``DisturbancePlan``, ``services/disturb.py``)
   the simulator moves, misplaces and lets slip what the plan says, checked against the
   scene before anything is served; the ground-truth answers list what was applied.
-- Liveliness: ``eaog/alive/robot``.
-- State: with ``--state FILE`` (default ``$EAOG_STATE_DIR/robot.json``, a folder the
+- Liveliness: ``eaog/alive/robot_{robot}``.
+- State: with ``--state FILE`` (default ``$EAOG_STATE_DIR/robot_{robot}.json``, a folder the
   supervisor gives each stack) the world is saved atomically after every command and, when
   the file exists at start, resumed: a restarted robot is where the killed one was, holding
   what it held, and answers a retried command with its first ack instead of running it
@@ -24,7 +25,7 @@
 The simulator is one pybullet client, not thread-safe, and each served key has its own worker
 thread: one lock serialises every handler, so the two arms never move at the same time.
 
-    eaog service robot --task hanoi --params disks=3
+    eaog service robot --task hanoi --params disks=3 --robot pr2
 """
 
 from __future__ import annotations
@@ -66,8 +67,11 @@ SERVICE: Final = "robot"
 
 
 class RobotNodeConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """The task whose world the simulator is (its scene's objects at their start)."""
+    """The task whose world the simulator is (its scene's objects at their start), and the
+    scene's robot this process is."""
 
+    #: The scene's ``[[robot]] id`` (None: the task's robot).
+    robot: str | None = None
     #: Frames whose ground truth is kept for ground-truth requests.
     frames_remembered: int = 512
     #: Show the simulation in a window (needs a display).
@@ -82,12 +86,22 @@ class RobotNodeConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=
         super().__post_init__()
         if self.frames_remembered < 1:
             raise ValueError("frames_remembered must be at least 1")
+        self.load().robot_named(self.robot)
         plan = self.disturbance_plan()
         if plan is not None:  # an object the scene has not: refused before anything runs
             plan.check(self.load().scene.objects, self.load().scene.fixtures)
 
     def disturbance_plan(self) -> DisturbancePlan | None:
         return load_plan(self.disturb)
+
+    @property
+    def robot_id(self) -> str:
+        return self.load().robot_named(self.robot).id
+
+    @property
+    def service(self) -> str:
+        """Its identity and liveliness name: ``robot_{robot}``."""
+        return keys.EXECUTE.owner_of(robot=self.robot_id)
 
 
 class RobotService:
@@ -165,10 +179,12 @@ def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Eve
     """Serve the robot until ``stop``; node and physics client closed on every way out."""
     task = config.load()
     scene = task.scene
+    robot = task.robot_named(config.robot)
     plan = config.disturbance_plan()
-    with RobotSim(rod_layout(scene.objects), scene.objects, model=task.robot.model,
-                  pose=task.robot.pose, gui=config.gui, disturb=plan, room=scene.room,
-                  fixtures=scene.fixtures) as sim, Node(transport, name=SERVICE) as node:
+    ours = {"robot": robot.id}
+    with RobotSim(rod_layout(scene.objects), scene.objects, model=robot.model,
+                  pose=robot.pose, gui=config.gui, disturb=plan, room=scene.room,
+                  fixtures=scene.fixtures) as sim, Node(transport, name=config.service) as node:
         if plan is not None and not plan.empty:
             print("eaog robot: disturbances planned: " + "; ".join(plan.describe()), flush=True)
         saved = None if config.state_file is None else load_state(config.state_file)
@@ -176,15 +192,16 @@ def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Eve
             sim.restore(saved)
             print(f"eaog robot: resumed the world of {config.state_file} "
                   f"({sim.executed()} commands executed before)", flush=True)
-        service = RobotService(sim, lambda joints: node.publish(keys.JOINT_STATES, joints),
-                               lambda image: node.publish(keys.CAMERA_IMAGE, image),
-                               config.frames_remembered, config.state_file)
-        for agent in task.robot.model.agents:
-            node.serve(keys.EXECUTE, service.execute_on(agent), agent=agent)
-        node.serve(keys.ROBOT_STATE, service.state)
-        node.serve(keys.CAMERA, service.camera)
-        node.serve(keys.TRUTH, service.truth)
-        node.declare_alive(SERVICE, parameters=dict(config.load().params))
+        service = RobotService(
+            sim, lambda joints: node.publish(keys.JOINT_STATES, joints, **ours),
+            lambda image: node.publish(keys.CAMERA_IMAGE, image, **ours),
+            config.frames_remembered, config.state_file)
+        for agent in robot.model.agents:
+            node.serve(keys.EXECUTE, service.execute_on(agent), agent=agent, **ours)
+        node.serve(keys.ROBOT_STATE, service.state, **ours)
+        node.serve(keys.CAMERA, service.camera, **ours)
+        node.serve(keys.TRUTH, service.truth, **ours)
+        node.declare_alive(config.service, parameters=dict(config.load().params))
         if ready is not None:
             ready(service)
         stop.wait()
@@ -192,10 +209,13 @@ def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Eve
 
 def _arguments(parser: argparse.ArgumentParser) -> None:
     add_task_arguments(parser)
+    parser.add_argument("--robot", metavar="ID",
+                        help="the scene's robot ([[robot]] id) this process is (default: the "
+                        "task's robot)")
     parser.add_argument("--gui", action="store_true", help="show the simulation (a display)")
     parser.add_argument("--state", metavar="FILE",
                         help=f"save the world here after every command and resume it at start "
-                        f"(default ${STATE_DIR_ENV}/robot.json when that is set, as the "
+                        f"(default ${STATE_DIR_ENV}/robot_ID.json when that is set, as the "
                         "supervisor does)")
     parser.add_argument("--disturb", metavar="FILE", default=NONE,
                         help="a disturbance plan (TOML or JSON: objects moved, misplaced at "
@@ -204,9 +224,10 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _configure(args: argparse.Namespace) -> RobotNodeConfig:
-    return RobotNodeConfig(**task_choice(args), gui=args.gui,
-                           state_file=state_file(args.state, "robot.json"),
-                           disturb=None if args.disturb == NONE else args.disturb)
+    config = RobotNodeConfig(**task_choice(args), robot=args.robot, gui=args.gui,
+                             disturb=None if args.disturb == NONE else args.disturb)
+    return msgspec.structs.replace(config,
+                                   state_file=state_file(args.state, f"{config.service}.json"))
 
 
 PROGRAM = Program(

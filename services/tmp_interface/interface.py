@@ -17,8 +17,9 @@ KB's facts hold it at (``displaced``: a ring off its rod's axis, a box pushed of
 judged by the skill that moves it, for the Task Planner's recoveries; a pick "at" a place
 takes an object believed there from wherever it is seen.
 
-Calls: ``eaog/kb/query``, ``eaog/kb/update``, ``eaog/mp/{agent}/plan``,
-``eaog/robot/{agent}/execute``, ``eaog/device/{agent}/cycle``; serves ``eaog/tmpi/action``.
+Calls: ``eaog/kb/query``, ``eaog/kb/update``, ``eaog/mp/{robot}/{agent}/plan``,
+``eaog/robot/{robot}/{agent}/execute``, ``eaog/device/{agent}/cycle``; serves
+``eaog/tmpi/action``.
 """
 
 from __future__ import annotations

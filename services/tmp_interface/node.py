@@ -67,9 +67,9 @@ from eaog.services.transport import DeadlineExceeded, Node, RequestRejected, Tra
 SERVICE: Final = "tmp_interface"
 #: The hyper-arc under way, in the state folder (see ``journal``).
 JOURNAL: Final = "tmp_interface.journal.json"
-#: Whom it always calls, from the key table: the robot, the KB, perception; and per agent of
-#: the task (``needs``) its motion planner or its device.
-NEEDS: Final = (keys.EXECUTE.owner_of(), keys.KB_QUERY.owner_of(), keys.PERCEIVE.owner_of())
+#: Whom it always calls, from the key table: the KB, perception; and (``needs``) the task's
+#: robot, and per agent of the task its motion planner or its device.
+NEEDS: Final = (keys.KB_QUERY.owner_of(), keys.PERCEIVE.owner_of())
 
 
 class TmpNodeConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -86,7 +86,10 @@ class TmpNodeConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=Tr
         return self.load().agents_of(AgentKind.DEVICE)
 
     def needs(self) -> tuple[str, ...]:
-        return (*NEEDS, *(keys.PLAN.owner_of(agent=a) for a in self.moving_agents()),
+        task = self.load()
+        return (*NEEDS, keys.EXECUTE.owner_of(robot=task.robot.id),
+                *(keys.PLAN.owner_of(robot=task.robot_of(a).id, agent=a)
+                  for a in self.moving_agents()),
                 *(keys.DEVICE.owner_of(agent=d) for d in self.devices()))
 
 
@@ -116,18 +119,18 @@ class KbClient:
 
 
 class PlannerClient:
-    """One arm's motion planner over Zenoh. A planner that has not yet mirrored the
+    """One agent's motion planner over Zenoh. A planner that has not yet mirrored the
     request's KB revision after its own wait refuses with ``stale_revision``; that is asked
     once more under a new id (the old id's answer is cached as the refusal)."""
 
-    def __init__(self, node: Node, agent: str) -> None:
-        self._node, self._agent = node, agent
+    def __init__(self, node: Node, robot: str, agent: str) -> None:
+        self._node, self._robot, self._agent = node, robot, agent
 
     def plan(self, request: PlanRequest) -> PlanResult:
-        result = self._node.call(keys.PLAN, request, agent=self._agent)
+        result = self._node.call(keys.PLAN, request, robot=self._robot, agent=self._agent)
         if result.reason is FailureReason.STALE_REVISION:
             again = msgspec.structs.replace(request, request_id=f"{request.request_id}~2")
-            result = self._node.call(keys.PLAN, again, agent=self._agent)
+            result = self._node.call(keys.PLAN, again, robot=self._robot, agent=self._agent)
         return result
 
 
@@ -146,32 +149,33 @@ class RobotClient:
     state until the next command (only this service moves the robot), so asking for them
     costs a round trip only when no ack brought them: a slow link pays per round trip."""
 
-    def __init__(self, node: Node, ids: _Ids) -> None:
-        self._node, self._ids = node, ids
+    def __init__(self, node: Node, ids: _Ids, robot: str) -> None:
+        self._node, self._ids, self._robot = node, ids, robot
         self._joints: JointStates | None = None
 
     def execute(self, request: ExecuteRequest) -> ExecuteAck:
         self._joints = None
-        ack = self._node.call(keys.EXECUTE, request, agent=request.agent)
+        ack = self._node.call(keys.EXECUTE, request, robot=self._robot, agent=request.agent)
         self._joints = ack.joints
         return ack
 
     def measured_state(self) -> RobotState:
         joints = self._joints
         if joints is None:
-            joints = self._node.call(keys.ROBOT_STATE, RobotStateQuery(self._ids("s")))
+            joints = self._node.call(keys.ROBOT_STATE, RobotStateQuery(self._ids("s")),
+                                     robot=self._robot)
         return RobotState(joint_names=list(joints.names), joint_positions=list(joints.positions))
 
 
 class Look:
-    """Ask perception to look (after each executed hyper-arc); a failed look is logged by
-    perception and leaves the KB as the executed plan made it."""
+    """Ask perception to look through the robot's camera (after each executed hyper-arc); a
+    failed look is logged by perception and leaves the KB as the executed plan made it."""
 
-    def __init__(self, node: Node, ids: _Ids) -> None:
-        self._node, self._ids = node, ids
+    def __init__(self, node: Node, ids: _Ids, robot: str) -> None:
+        self._node, self._ids, self._robot = node, ids, robot
 
     def __call__(self) -> PerceiveResult:
-        return self._node.call(keys.PERCEIVE, PerceiveRequest(self._ids("look")))
+        return self._node.call(keys.PERCEIVE, PerceiveRequest(self._ids("look"), self._robot))
 
 
 class TmpInterfaceService:
@@ -231,11 +235,13 @@ def run(config: TmpNodeConfig, transport: TransportConfig, stop: threading.Event
         if not node.wait_for(config.needs(), start_timeout_s, stop):
             return
         ids = _Ids(SERVICE)
-        kb, robot, look = KbClient(node, ids), RobotClient(node, ids), Look(node, ids)
+        rid = task.robot.id
+        kb, robot, look = KbClient(node, ids), RobotClient(node, ids, rid), Look(node, ids, rid)
         kb.update(KbUpdate(request_id=ids("init"), source=SERVICE,
                            robot=robot.measured_state()))
         look()
-        planners = {a: PlannerClient(node, a) for a in config.moving_agents()}
+        planners = {a: PlannerClient(node, task.robot_of(a).id, a)
+                    for a in config.moving_agents()}
         journal = state_file(None, JOURNAL)
         tmpi = TmpInterface(kb, planners, robot, config.tmp, model=task.robot.model,
                             pose=task.robot.pose,

@@ -90,12 +90,13 @@ class Grants:
 
 def template_fields(identity: str, template: str) -> dict[str, str] | None:
     """The fields for which the owner/caller ``template`` names ``identity``
-    (``motion_planner_{agent}`` names ``motion_planner_arm`` with agent=arm)."""
+    (``motion_planner_{robot}_{agent}`` names ``motion_planner_pr2_right_arm`` with
+    robot=pr2, agent=right_arm: a robot id has no ``_``)."""
     pattern = ""
     for literal, name, _, _ in string.Formatter().parse(template):
         pattern += re.escape(literal)
         if name:
-            pattern += f"(?P<{name}>[A-Za-z0-9_.-]+)"
+            pattern += f"(?P<{name}>{keys.FIELD_PATTERNS.get(name, '[A-Za-z0-9_.-]+')})"
     found = re.fullmatch(pattern, identity)
     return None if found is None else found.groupdict()
 

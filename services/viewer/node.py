@@ -27,7 +27,7 @@ import secrets
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Final
 
 import msgspec
@@ -97,20 +97,21 @@ class Live:
     """Foxglove's WebSocket server with one channel per key, fed the bytes the stack carries;
     a late subscriber is sent the latest message of its channel."""
 
-    def __init__(self, host: str, port: int, channels: list[Channel[Any]]) -> None:
+    def __init__(self, host: str, port: int, channels: Mapping[str, Channel[Any]]) -> None:
+        """``channels``: each key it shows and the channel of its messages."""
         import foxglove
         from foxglove.websocket import ServerListener
 
         self._channels: dict[str, Any] = {}
         self._latest: dict[str, bytes] = {}
         self._lock = threading.Lock()
-        for channel in channels:
+        for key, channel in channels.items():
             schema = foxglove.Schema(name=codec.schema_name(channel.message),
                                      encoding="jsonschema",
                                      data=msgspec.json.encode(codec.json_schema(
                                          channel.message)))
-            self._channels[channel.template] = foxglove.Channel(
-                channel.template, schema=schema, message_encoding="json")
+            self._channels[key] = foxglove.Channel(key, schema=schema,
+                                                   message_encoding="json")
         live = self
 
         class Listener(ServerListener):
@@ -140,8 +141,10 @@ class Viewer:
     """Turns what the stack says into what people see (see the module docstring)."""
 
     def __init__(self, node: Node, live: Live | None, model: RobotModel,
-                 pose: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
+                 pose: Sequence[float] = (0.0, 0.0, 0.0), robot: str = "pr2") -> None:
+        """``robot``: the scene's id of the robot drawn (its keys)."""
         self._node = node
+        self.robot = robot
         self._live = live
         self._model = model
         self._kinematics = Kinematics(model, pose)
@@ -236,7 +239,7 @@ class Viewer:
         """After each camera frame (perception looks after every hyper-arc): the truth, and
         the frame passed on to the live view."""
         if self._live is not None:
-            self._live.log(keys.CAMERA_IMAGE.template, codec.encode(image))
+            self._live.log(keys.CAMERA_IMAGE.key(robot=self.robot), codec.encode(image))
         self._ask_truth()
 
     def _joints(self, names: list[str], positions: list[float], stamp: Stamp) -> None:
@@ -324,7 +327,7 @@ class Viewer:
                 self._truth_again.clear()
                 try:
                     truth = self._node.call(keys.TRUTH, TruthRequest(
-                        f"{self._ids}/t{next(self._count)}"))
+                        f"{self._ids}/t{next(self._count)}"), robot=self.robot)
                 except DeadlineExceeded:
                     return
                 except Exception:  # the node closing under us at the end
@@ -356,21 +359,24 @@ def run(config: ViewerConfig, transport: TransportConfig, stop: threading.Event,
         os.nice(config.nice)  # a process of its own (not a composed run's thread)
     task = config.load()
     agents = task.agents_of(AgentKind.ARM, AgentKind.BASE)
-    live = Live(config.host, config.port, [*OWN, *FORWARDED]) if config.live else None
+    robot = {"robot": task.robot.id}
+    shown = {c.key(**{f: robot[f] for f in c.fields}): c for c in (*OWN, *FORWARDED)}
+    live = Live(config.host, config.port, shown) if config.live else None
     try:
         with Node(transport, name=SERVICE) as node:
-            viewer = Viewer(node, live, task.robot.model, task.robot.pose)
+            viewer = Viewer(node, live, task.robot.model, task.robot.pose, task.robot.id)
             try:
                 follow = viewer.follow
-                follow(keys.JOINT_STATES, viewer.on_joints)
+                follow(keys.JOINT_STATES, viewer.on_joints, **robot)
                 follow(keys.KB_SNAPSHOT, viewer.on_snapshot)
                 for agent in agents:
-                    follow(keys.PLAN.requests, viewer.on_plan_request, agent=agent)
-                    follow(keys.PLAN.replies, viewer.on_plan_result, agent=agent)
+                    key = {"robot": task.robot_of(agent).id, "agent": agent}
+                    follow(keys.PLAN.requests, viewer.on_plan_request, **key)
+                    follow(keys.PLAN.replies, viewer.on_plan_result, **key)
                 follow(keys.PLANNER_STATUS, viewer.on_status)
                 follow(keys.PENDING_DECISION, viewer.on_pending)
                 follow(keys.DECISION_TAKEN, viewer.on_taken)
-                follow(keys.CAMERA_IMAGE, viewer.on_look)
+                follow(keys.CAMERA_IMAGE, viewer.on_look, **robot)
                 follow(keys.MISSION_GRAPH, viewer.forward(keys.MISSION_GRAPH))
                 viewer.start()
                 url = f"ws://{config.host}:{live.port}" if live is not None else "off"

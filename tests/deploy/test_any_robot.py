@@ -34,6 +34,6 @@ def test_a_fixed_panda_solves_hanoi_with_one_arm_on_the_stack(tmp_path: Path) ->
     assert report["perception_detections"] > 0
     # the stack it ran on: a motion planner for the Panda's one agent, no base, no PR2 arm
     services = {service["name"] for service in report["services"]}
-    assert "motion_planner_arm" in services
-    assert not services & {"motion_planner_base", "motion_planner_right_arm"}
+    assert "motion_planner_panda_arm" in services
+    assert not services & {"motion_planner_pr2_base", "motion_planner_pr2_right_arm"}
     assert report["messages"]["sent"] == report["messages"]["recorded"]

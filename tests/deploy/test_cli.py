@@ -233,7 +233,7 @@ def test_bench_faults_covers_every_process_of_the_tasks_profile(
     hanoi = targets_of("hanoi", {"disks": 3})
     habitat = targets_of("habitat", {})
     assert hanoi[0] == "router" and {"recorder", "viewer", "task_planner"} <= set(hanoi)
-    assert set(habitat) - set(hanoi) == {"motion_planner_base", "device_steriliser",
+    assert set(habitat) - set(hanoi) == {"motion_planner_pr2_base", "device_steriliser",
                                          "device_heater"}
     with pytest.raises(SystemExit) as stop:
         parse(["bench", "faults", "--kill", "device_heater"])

@@ -82,10 +82,10 @@ def test_the_default_profile_composes_every_service_and_refuses_a_bad_argument(
     profile = load_profile(DEFAULT_PROFILE)
     every = Composition(profile, {"disks": "2", "record": str(tmp_path / "run.mcap")})
     assert every.tokens == tuple(s.token for s in expanded(profile).services)
-    assert "motion_planner_right_arm" in every.tokens  # one per arm of the Hanoi graph
+    assert "motion_planner_pr2_right_arm" in every.tokens  # one per arm of the Hanoi graph
     habitat = Composition(profile, {"task": "habitat", "params": "samples=1"},
                           leave_out=("recorder",))
-    assert {"motion_planner_base", "device_steriliser", "device_heater"} <= set(habitat.tokens)
+    assert {"motion_planner_pr2_base", "device_steriliser", "device_heater"} <= set(habitat.tokens)
     assert every.endpoint.startswith("inproc/")
     without = Composition(profile, {"disks": "2"}, leave_out=("recorder",))
     assert "recorder" not in without.tokens

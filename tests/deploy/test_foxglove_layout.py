@@ -24,10 +24,11 @@ def test_the_layout_opens_3d_image_raw_messages_and_plot_on_the_stacks_topics() 
     panels = _panels(layout["layout"])
     assert sorted(panels) == sorted(layout["configById"])
     assert {p.split("!")[0] for p in panels} == {"3D", "Image", "RawMessages", "Plot"}
-    templates = {c.template for c in keys.CHANNELS}
     text = json.dumps(layout["configById"])
-    named = set(re.findall(r'"(eaog/[a-z_/]+)', text))
-    assert named and named <= templates, named - templates
+    named = set(re.findall(r'"(eaog/[a-z0-9_/]+)', text))
+    assert named and all(keys.channel_of(key) for key in named), named
+    # The camera's panel shows the shipped tasks' robot (another robot: pick its topic).
+    assert keys.CAMERA_IMAGE.key(robot="pr2") in named
     three_d = layout["configById"]["3D!eaog3d"]["topics"]
     assert set(three_d) == {keys.VIEW_ROBOT.template, keys.VIEW_TF.template,
                             keys.VIEW_BELIEF.template, keys.VIEW_TRUTH.template,

@@ -61,8 +61,8 @@ def test_habitat_with_one_sample_and_one_glass_on_the_stack(tmp_path: Path) -> N
     assert checks[("container1", "restored")]["error_mm"] < 10.0
     # One process per service: a motion planner for the base, a process per device.
     names = {s["name"] for s in r["services"]}
-    assert {"motion_planner_right_arm", "motion_planner_left_arm", "motion_planner_base",
-            "device_steriliser", "device_heater"} <= names
+    assert {"motion_planner_pr2_right_arm", "motion_planner_pr2_left_arm",
+            "motion_planner_pr2_base", "device_steriliser", "device_heater", "robot_pr2"} <= names
     assert len({s["pid"] for s in r["services"]}) == len(r["services"])
     assert r["agents"]["base"]["mp_attempts"] > 0 and r["navigations"] >= 6
     assert r["device_cycles"] == 3  # the sample sterilised and incubated, the glass cleaned

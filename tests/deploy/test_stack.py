@@ -213,13 +213,13 @@ def test_mission_on_the_stack_is_recorded_whole_and_redecided(tmp_path: Path) ->
     # Every frame's colour image also travels as foxglove.CompressedImage (the frame's own
     # PNG), for Foxglove's Image panel.
     channels = {c.topic: c for c in recording.channels}
-    image = channels["eaog/robot/camera/image"]
+    image = channels["eaog/robot/pr2/camera/image"]
     assert image.schema_name == "foxglove.CompressedImage"
-    assert image.count == channels["eaog/robot/camera/rep"].count > 0
+    assert image.count == channels["eaog/robot/pr2/camera/rep"].count > 0
     first = next(json.loads(m.payload) for m in recording.messages()
-                 if m.key == "eaog/robot/camera/image")
+                 if m.key == "eaog/robot/pr2/camera/image")
     reply = next(r for r in (json.loads(m.payload) for m in recording.messages()
-                             if m.key == "eaog/robot/camera/rep")
+                             if m.key == "eaog/robot/pr2/camera/rep")
                  if r["stamp"] == first["timestamp"])
     assert first["format"] == "png" and first["data"] == reply["rgb"]
     with PIL.Image.open(io.BytesIO(base64.b64decode(first["data"]))) as png:
@@ -288,11 +288,11 @@ def test_a_killed_robot_resumes_its_world_and_the_mission_succeeds(tmp_path: Pat
     saved world (not the scene's start, which made the mission fail), and no command runs
     twice: every execute request id has one answer, however often it was asked."""
     report, record, again, (resumed,) = _killed_midway(
-        tmp_path, "robot", r"\[graph +0\] pick_right",
-        r"\[robot\] eaog robot: resumed the world of \S+robot\.json"
+        tmp_path, "robot_pr2", r"\[graph +0\] pick_right",
+        r"\[robot_pr2\] eaog robot: resumed the world of \S+robot_pr2\.json"
         r" \((\d+) commands executed before\)")
     assert int(resumed.group(1)) >= 2  # at least the approach and the grasp
-    assert {s["name"]: s["pid"] for s in report["services"]}["robot"] == again
+    assert {s["name"]: s["pid"] for s in report["services"]}["robot_pr2"] == again
     acks: dict[str, set[bytes]] = {}
     for message in open_recording(record).messages():
         if message.key.startswith("eaog/robot/") and message.key.endswith("/execute/rep"):
@@ -401,13 +401,13 @@ def test_a_hung_motion_planner_is_noticed_killed_and_restarted(tmp_path: Path) -
     the TMP Interface asks the new one at once."""
     mission, _, report_path = _start(tmp_path, 2)
     try:
-        again = mission.stop_midway("motion_planner_right_arm", r"\[graph +0\] pick_right")
+        again = mission.stop_midway("motion_planner_pr2_right_arm", r"\[graph +0\] pick_right")
     except BaseException:
         mission.close()
         raise
     report = mission.succeeded(report_path)
     assert {s["name"]: s["pid"] for s in report["services"]}[
-        "motion_planner_right_arm"] == again
+        "motion_planner_pr2_right_arm"] == again
     _nothing_lost(report)
 
 
@@ -579,7 +579,7 @@ def test_a_run_ended_by_sigterm_takes_its_stack_down(tmp_path: Path) -> None:
     mission, _, _ = _start(tmp_path, 2)
     try:
         pids = [int(mission.wait_line(rf"\[supervisor\] started {name} \(pid (\d+)\)")
-                    .group(1)) for name in ("router", "robot", "task_planner")]
+                    .group(1)) for name in ("router", "robot_pr2", "task_planner")]
         mission.wait_line(r"\[graph +0\] ")
         mission.process.send_signal(signal.SIGTERM)
         assert mission.finish() == 128 + signal.SIGTERM

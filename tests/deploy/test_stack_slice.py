@@ -132,7 +132,7 @@ def test_stack_answers_and_records_everything(stack: Stack) -> None:
             ("on", "disk1", "rodA"), ("on", "disk2", "rodA")}
 
         free = plan_request(rid("near-home"), NEAR_HOME, snapshot.revision)
-        first = client.call(keys.PLAN, free, policy=CALL, agent=AGENT)
+        first = client.call(keys.PLAN, free, policy=CALL, robot="pr2", agent=AGENT)
         assert (first.outcome, first.reason) == (Outcome.SUCCEEDED, FailureReason.NONE), first
         assert first.trajectory is not None and len(first.trajectory.points) >= 2
         assert first.trajectory.points[0] == list(HOME[AGENT])
@@ -140,11 +140,11 @@ def test_stack_answers_and_records_everything(stack: Stack) -> None:
 
         # A retry of the same id is answered from the cache: the very same result, including
         # the time it took, so the planner did not plan again.
-        again = client.call(keys.PLAN, free, policy=CALL, agent=AGENT)
+        again = client.call(keys.PLAN, free, policy=CALL, robot="pr2", agent=AGENT)
         assert again == first
 
         sunk = client.call(keys.PLAN, plan_request(rid("in-table"), IN_TABLE, snapshot.revision),
-                           policy=CALL, agent=AGENT)
+                           policy=CALL, robot="pr2", agent=AGENT)
         assert (sunk.outcome, sunk.reason) == (Outcome.INFEASIBLE,
                                                FailureReason.GOAL_IN_COLLISION), sunk
         assert sunk.trajectory is None and "table" in sunk.detail
@@ -172,7 +172,7 @@ def test_stack_answers_and_records_everything(stack: Stack) -> None:
         for attempt in itertools.count():
             blocked = client.call(keys.PLAN, plan_request(rid(f"blocked-{attempt}"),
                                                           NEAR_HOME, added.revision),
-                                  policy=CALL, agent=AGENT)
+                                  policy=CALL, robot="pr2", agent=AGENT)
             if blocked.reason is not FailureReason.STALE_REVISION or time.monotonic() > end:
                 break
         assert (blocked.outcome, blocked.reason) == (Outcome.INFEASIBLE,
@@ -207,4 +207,4 @@ def test_stack_answers_and_records_everything(stack: Stack) -> None:
 
 
 def _fields(rpc: Rpc[Any, Any]) -> dict[str, str]:
-    return {"agent": AGENT} if rpc is keys.PLAN else {}
+    return {"robot": "pr2", "agent": AGENT} if rpc is keys.PLAN else {}

@@ -21,7 +21,7 @@ from typing import Any
 import pytest
 import zenoh
 
-from eaog.deploy.profile import ProfileError, load_profile
+from eaog.deploy.profile import ProfileError, expanded, load_profile
 from eaog.deploy.supervisor import ServiceGaveUp, StackFailed, Supervisor
 from eaog.protocol import keys
 from eaog.services.transport import TransportConfig, to_zenoh
@@ -379,8 +379,10 @@ def test_shipped_profiles_load() -> None:
     assert load_profile(profiles / "multihost.toml").router.connect == "tls/ROUTER_HOST:7447"
     planner = load_profile(profiles / "multihost-planner.toml")
     assert planner.router.listen == ("tls/ROUTER_HOST:7447",)
-    assert set(planner.router.identities) == {"robot", "perception"}
-    assert not {"robot", "perception"} & {s.name for s in planner.services}
+    assert set(planner.router.identities) == {"robot_{robot}", "perception"}
+    run = expanded(planner)  # the task's robots by their ids
+    assert set(run.router.identities) == {"robot_pr2", "perception"}
+    assert not {"robot_pr2", "perception"} & {s.name for s in run.services}
 
 
 def test_multihost_profile_runs_robot_side_services_against_an_external_router() -> None:
@@ -390,18 +392,18 @@ def test_multihost_profile_runs_robot_side_services_against_an_external_router()
     assert multihost.router.endpoint == "tls/ROUTER_HOST:7447"
     commands = {s.name: s.command for s in multihost.services}
     assert commands == {
-        "robot": ("{python}", "-m", "eaog.deploy.cli", "service", "robot",
-                  "--connect", "{connect}", "--task", "{task}", "--scene", "{scene}",
-                  "--params", "{params}"),
+        "robot_{robot}": ("{python}", "-m", "eaog.deploy.cli", "service", "robot",
+                          "--robot", "{robot}", "--connect", "{connect}", "--task", "{task}",
+                          "--scene", "{scene}", "--params", "{params}"),
         "perception": ("{python}", "-m", "eaog.deploy.cli", "service", "perception",
                        "--connect", "{connect}"),
     }
     # Expanded (constructing starts nothing): every service connects to the other host.
     supervisor = Supervisor(multihost, output=Lines(), variables={"disks": "4"})
     argv = {c.name: c.argv for c in supervisor._services}
-    assert argv["robot"][1:] == ["-m", "eaog.deploy.cli", "service", "robot",
-                                 "--connect", "tls/ROUTER_HOST:7447", "--task", "hanoi",
-                                 "--scene", "", "--params", "disks=4"]
+    assert argv["robot_pr2"][1:] == ["-m", "eaog.deploy.cli", "service", "robot", "--robot",
+                                     "pr2", "--connect", "tls/ROUTER_HOST:7447", "--task",
+                                     "hanoi", "--scene", "", "--params", "disks=4"]
     assert argv["perception"][-2:] == ["--connect", "tls/ROUTER_HOST:7447"]
     assert supervisor.pids() == {}
 

@@ -77,5 +77,5 @@ def test_the_two_host_profiles_run_a_mission_with_a_copied_access_folder(
         starting.join(120)
         planner.stop()
     assert run.success and run.final_state_ok, run
-    assert {s.name for s in run.services} >= {"robot", "perception", "tmp_interface"}
+    assert {s.name for s in run.services} >= {"robot_pr2", "perception", "tmp_interface"}
     assert run.messages is not None and run.messages.sent == run.messages.recorded

@@ -57,6 +57,8 @@ def test_a_scene_without_a_robot_says_what_to_write(tmp_path: Path) -> None:
      "robot 'pr2': another robot has this id"),
     ('[[robot]]\nid = "pr2"\nmodel = "pr2"\npose = [0, 0]\n', "pose = [0, 0]",
      "a robot's pose is [x, y, yaw], not 2 numbers"),
+    ('[[robot]]\nid = "pr2_a"\nmodel = "pr2"\n', 'id = "pr2_a"',
+     "robot id 'pr2_a': letters, digits and '-' only"),
 ])
 def test_a_bad_robot_table_is_an_error_at_its_line(tmp_path: Path, robot: str,
                                                     needle: str | tuple[str, int],

@@ -22,8 +22,9 @@ TEMPLATES: list[tuple[str, str]] = [
     *((c.name, c.wildcard()) for c in keys.CHANNELS), (keys.ALIVE.name, keys.ALIVE.wildcard())]
 
 
-def filled(channel: Channel[Any], value: str = "x") -> dict[str, str]:
-    return dict.fromkeys(channel.fields, value)
+def filled(channel: Channel[Any], value: str = "x", robot: str = "r2-b") -> dict[str, str]:
+    """Every field of ``channel`` set to ``value``, but a robot id to ``robot``."""
+    return {f: robot if f == "robot" else value for f in channel.fields}
 
 
 @pytest.mark.parametrize(("name", "wildcard"), TEMPLATES, ids=[n for n, _ in TEMPLATES])
@@ -68,7 +69,7 @@ def test_every_rpc_pairs_its_request_and_reply_channels(rpc: Rpc[Any, Any]) -> N
     assert not requests.droppable and not replies.droppable
     for caller in rpc.callers:
         assert caller in (keys.OPERATOR, keys.CONSOLE) or keys.is_service_name(
-            caller.format(agent="right_arm")), (
+            caller.format(agent="right_arm", robot="pr2")), (
             rpc.name, caller)
 
 
@@ -88,8 +89,11 @@ def test_no_channel_may_drop_what_the_recorder_counts() -> None:
 
 
 def test_key_builds_and_validates() -> None:
-    assert keys.PLAN.requests.key(agent="right_arm") == "eaog/mp/right_arm/plan/req"
-    assert keys.PLAN.replies.key(agent="left_arm") == "eaog/mp/left_arm/plan/rep"
+    assert keys.PLAN.requests.key(robot="pr2", agent="right_arm") == \
+        "eaog/mp/pr2/right_arm/plan/req"
+    assert keys.PLAN.replies.key(robot="pr2", agent="left_arm") == "eaog/mp/pr2/left_arm/plan/rep"
+    assert keys.EXECUTE.requests.key(robot="tiago-2", agent="arm") == \
+        "eaog/robot/tiago-2/arm/execute/req"
     assert keys.KB_SNAPSHOT.key() == "eaog/kb/snapshot"
     assert keys.STATS.requests.key(service="robot") == "eaog/stats/robot/req"
     assert keys.ALIVE.key(service="kb") == "eaog/alive/kb"
@@ -99,14 +103,18 @@ def test_key_builds_and_validates() -> None:
     with pytest.raises(ValueError, match="takes"):
         keys.KB_SNAPSHOT.key(agent="right_arm")  # extra field
     with pytest.raises(ValueError, match="takes"):
-        keys.PLAN.requests.key(agent="right_arm", service="robot")
+        keys.PLAN.requests.key(robot="pr2", agent="right_arm", service="robot")
     with pytest.raises(ValueError, match="takes"):
         keys.ALIVE.key()
     for bad in ("a/**", "**", "*", "", "a b", "right/arm"):
         with pytest.raises(ValueError, match="plain key segment"):
-            keys.PLAN.requests.key(agent=bad)
+            keys.PLAN.requests.key(robot="pr2", agent=bad)
         with pytest.raises(ValueError, match="plain key segment"):
             keys.ALIVE.key(service=bad)
+    # A robot id has no '_' nor '.': identities join it to an agent's name and split again.
+    for bad in ("pr2_a", "pr2.a"):
+        with pytest.raises(ValueError, match="not a robot id"):
+            keys.ROBOT_STATE.requests.key(robot=bad)
 
 
 def test_channel_of_finds_the_channel_of_every_key_it_builds() -> None:
@@ -114,12 +122,14 @@ def test_channel_of_finds_the_channel_of_every_key_it_builds() -> None:
         assert keys.channel_of(channel.key(**filled(channel))) is channel, channel
         assert keys.channel_of(channel.key(**filled(channel, "motion_planner_2.a-b"))) \
             is channel
-    assert keys.channel_of("eaog/mp/right_arm/plan/req") is keys.PLAN.requests
+    assert keys.channel_of("eaog/mp/pr2/right_arm/plan/req") is keys.PLAN.requests
+    assert keys.channel_of("eaog/robot/pr2/camera/image") is keys.CAMERA_IMAGE
     assert keys.channel_of("eaog/stats/kb/rep") is keys.STATS.replies
     assert keys.channel_of("eaog/tp/status") is keys.PLANNER_STATUS
     # A placeholder is exactly one segment; nothing outside the table matches.
-    assert keys.channel_of("eaog/mp/right/arm/plan/req") is None
-    assert keys.channel_of("eaog/mp//plan/req") is None
+    assert keys.channel_of("eaog/mp/pr2/right/arm/plan/req") is None
+    assert keys.channel_of("eaog/mp/pr2//plan/req") is None
+    assert keys.channel_of("eaog/mp/right_arm/plan/req") is None  # no robot: not a key
     assert keys.channel_of("eaog/kb/snapshot/extra") is None
     assert keys.channel_of("eaog/kb/query") is None
     assert keys.channel_of("eaog/alive/kb") is None  # a token, never a sample
@@ -128,10 +138,11 @@ def test_channel_of_finds_the_channel_of_every_key_it_builds() -> None:
 
 
 def test_every_channel_has_one_owning_service() -> None:
-    assert keys.PLAN.owner_of(agent="left_arm") == "motion_planner_left_arm"
-    assert keys.PLAN.requests.owner_of(agent="right_arm") == "motion_planner_right_arm"
-    assert keys.STATS.owner_of(service="robot") == "robot"
-    assert keys.EXECUTE.owner_of(agent="left_arm") == "robot"
+    assert keys.PLAN.owner_of(robot="pr2", agent="left_arm") == "motion_planner_pr2_left_arm"
+    assert keys.PLAN.requests.owner_of(robot="a-1", agent="arm") == "motion_planner_a-1_arm"
+    assert keys.STATS.owner_of(service="robot_pr2") == "robot_pr2"
+    assert keys.EXECUTE.owner_of(robot="pr2", agent="left_arm") == "robot_pr2"
+    assert keys.TRUTH.owner_of(robot="panda") == "robot_panda"
     assert keys.KB_SNAPSHOT.owner_of() == "knowledge_base"
     assert keys.KB_QUERY.owner_of() == "knowledge_base"
     assert keys.MISSION.owner_of() == "task_planner"
@@ -139,15 +150,16 @@ def test_every_channel_has_one_owning_service() -> None:
         # The owner is named by the key alone: its placeholders are the key's fields.
         owner_fields = {f for _, f, _, _ in string.Formatter().parse(channel.owner) if f}
         assert owner_fields <= set(channel.fields), channel
-        owner = channel.owner_of(**filled(channel, "right_arm"))
+        owner = channel.owner_of(**filled(channel, "right_arm", "pr2"))
         assert channel.owner == "{service}" or keys.is_service_name(owner), (channel, owner)
 
 
 def test_service_names() -> None:
-    for name in ("robot", "perception", "knowledge_base", "tmp_interface", "task_planner",
-                 "motion_planner_right_arm", "motion_planner_left_arm"):
+    for name in ("robot_pr2", "robot_tiago-2", "perception", "knowledge_base", "tmp_interface",
+                 "task_planner", "motion_planner_pr2_right_arm", "motion_planner_a_b_c"):
         assert keys.is_service_name(name), name
-    for name in ("kb", "robot2", "eaog-run", "motion_planner_", "client", "recorder", ""):
+    for name in ("kb", "robot", "robot2", "eaog-run", "motion_planner_", "motion_planner_arm",
+                 "client", "recorder", ""):
         assert not keys.is_service_name(name), name
 
 
@@ -190,4 +202,5 @@ def test_what_the_console_hears_covers_the_planners_keys_and_the_hyper_arcs() ->
     for key in (keys.ACTION.requests.template, keys.ACTION.replies.template,
                 keys.MISSION.requests.template):
         assert any(keys.includes(h, key) for h in heard), key
-    assert not any(keys.includes(h, keys.PLAN.requests.key(agent="base")) for h in heard)
+    assert not any(keys.includes(h, keys.PLAN.requests.key(robot="pr2", agent="base"))
+                   for h in heard)

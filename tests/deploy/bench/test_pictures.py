@@ -30,7 +30,7 @@ def _opens(path: Path) -> tuple[int, int]:
 
 def test_faults_draws_one_bar_per_mission(tmp_path: Path) -> None:
     rows = [_row("none", "", 9.0), _row("kill", "robot", 11.0),
-            _row("stop", "motion_planner_right_arm", 30.0, success=False)]
+            _row("stop", "motion_planner_pr2_right_arm", 30.0, success=False)]
     faults._plot_faults(tmp_path / "faults.png", rows, "hanoi disks=3", seed=0)
     assert _opens(tmp_path / "faults.png") == (935, 462)
 

@@ -110,16 +110,19 @@ def test_the_base_planner_serves_over_a_node_with_the_knowledge_bases_world() ->
     from tests.support import services_in_process
 
     with services_in_process(("knowledge_base", ["--params", "disks=1"]),
-                             ("motion_planner", ["--robot", "pr2", "--agent", "base"])
+                             ("motion_planner", ["--robot", "pr2", "--model", "pr2",
+                                                 "--agent", "base"])
                              ) as transport, \
             Node(transport, name="test") as client:
-        client.wait_for(["knowledge_base", "motion_planner_base"], 60)
+        client.wait_for(["knowledge_base", "motion_planner_pr2_base"], 60)
         back = client.call(keys.PLAN, request("back", [0.0, 0.0, 0.0],
-                                              [-1.0, 0.0, math.pi / 2], 0), agent="base")
+                                              [-1.0, 0.0, math.pi / 2], 0), robot="pr2",
+                            agent="base")
         assert back.outcome is Outcome.SUCCEEDED, back.detail
         assert back.trajectory is not None and back.trajectory.points[-1][0] == -1.0
         into = client.call(keys.PLAN, request("into", [0.0, 0.0, 0.0],
-                                              [0.66, 0.0, 0.0], 0), agent="base")
+                                              [0.66, 0.0, 0.0], 0), robot="pr2",
+                            agent="base")
         assert (into.outcome, into.reason) == (Outcome.INFEASIBLE,
                                                FailureReason.GOAL_IN_COLLISION)
         assert "table" in into.detail

@@ -35,11 +35,11 @@ def real_messages() -> list[tuple[keys.Channel[Any], str,
     """Messages as they travel: the channel, the concrete key, the message."""
     pose = m.Pose(m.Vec3(0.6, -0.45, 0.8))
     return [
-        (keys.PLAN.requests, keys.PLAN.requests.key(agent="right_arm"),
+        (keys.PLAN.requests, keys.PLAN.requests.key(robot="pr2", agent="right_arm"),
          m.PlanRequest("r1", "right_arm", [0.0] * 7, m.PoseGoal(pose), seed=3)),
-        (keys.PLAN.requests, keys.PLAN.requests.key(agent="left_arm"),
+        (keys.PLAN.requests, keys.PLAN.requests.key(robot="pr2", agent="left_arm"),
          m.PlanRequest("r2", "left_arm", [0.1] * 7, m.JointGoal([0.2] * 7))),
-        (keys.PLAN.replies, keys.PLAN.replies.key(agent="right_arm"),
+        (keys.PLAN.replies, keys.PLAN.replies.key(robot="pr2", agent="right_arm"),
          m.PlanResult("r1", "right_arm", m.Outcome.INFEASIBLE, m.FailureReason.NO_IK)),
         (keys.KB_QUERY.requests, keys.KB_QUERY.requests.key(), m.KbQuery("q1", min_revision=4)),
         (keys.KB_DETECT.requests, keys.KB_DETECT.requests.key(),

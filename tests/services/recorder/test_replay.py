@@ -66,12 +66,12 @@ def test_schedule_rate_scales_offsets() -> None:
 
 def test_schedule_topics_select_keys_and_keep_gaps() -> None:
     recorded = messages(8)  # keys cycle plan_req, plan_rep, joint_states, planner_status
-    got = plan(recorded, topics=["eaog/robot/joint_states"])
-    assert [p.key for p in got] == ["eaog/robot/joint_states"] * 2
+    got = plan(recorded, topics=["eaog/robot/pr2/joint_states"])
+    assert [p.key for p in got] == ["eaog/robot/pr2/joint_states"] * 2
     assert [p.offset_s for p in got] == pytest.approx([2 * GAP_S, 6 * GAP_S])
-    got = plan(recorded, topics=["eaog/mp/*/plan/**", "eaog/tp/*"])
-    assert {p.key for p in got} == {"eaog/mp/right_arm/plan/req", "eaog/mp/right_arm/plan/rep",
-                                    "eaog/tp/status"}
+    got = plan(recorded, topics=["eaog/mp/*/*/plan/**", "eaog/tp/*"])
+    assert {p.key for p in got} == {"eaog/mp/pr2/right_arm/plan/req",
+                                    "eaog/mp/pr2/right_arm/plan/rep", "eaog/tp/status"}
     assert len(got) == 6
     assert plan(recorded, topics=["eaog/nothing"]) == []
 

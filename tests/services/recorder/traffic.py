@@ -26,17 +26,17 @@ def sample(i: int) -> tuple[str, bytes]:
             message: m.PlanRequest | m.PlanResult | m.JointStates | m.PlannerStatus = (
                 m.PlanRequest(request_id, "right_arm", [_q(i, j) for j in range(7)],
                               m.PoseGoal(pose), kb_revision=i, seed=i))
-            key = keys.PLAN.requests.key(agent="right_arm")
+            key = keys.PLAN.requests.key(robot="pr2", agent="right_arm")
         case 1:
             trajectory = m.Trajectory([f"r_j{j}" for j in range(3)],
                                       [[_q(i, k + j) for j in range(3)] for k in range(6)])
             message = m.PlanResult(request_id, "right_arm", m.Outcome.SUCCEEDED,
                                    trajectory=trajectory, planning_s=0.008)
-            key = keys.PLAN.replies.key(agent="right_arm")
+            key = keys.PLAN.replies.key(robot="pr2", agent="right_arm")
         case 2:
             message = m.JointStates(stamp, [f"r_joint_{j}" for j in range(7)],
                                     [_q(i, j) for j in range(7)])
-            key = keys.JOINT_STATES.key()
+            key = keys.JOINT_STATES.key(robot="pr2")
         case _:
             message = m.PlannerStatus(stamp, "hanoi", i % 7, i % 3, hyperarc=f"h{i}",
                                       outcome=m.Outcome.SUCCEEDED, actions_executed=i,

@@ -32,8 +32,8 @@ from eaog.services.transport.config import to_zenoh
 from eaog.services.transport.node import CallPolicy
 from tests.support import RouterProcess, start_router
 
-IDENTITIES = ("robot", "perception", "tmp_interface", "task_planner", "recorder",
-              keys.OPERATOR, "motion_planner_right_arm", "viewer")
+IDENTITIES = ("robot_pr2", "perception", "tmp_interface", "task_planner", "recorder",
+              keys.OPERATOR, "motion_planner_pr2_right_arm", "viewer")
 SHORT = CallPolicy(deadline_s=1.5, retries=0)
 
 
@@ -41,19 +41,19 @@ SHORT = CallPolicy(deadline_s=1.5, retries=0)
 
 
 def test_the_robot_is_moved_by_the_tmp_interface_only() -> None:
-    execute = "eaog/robot/*/execute/req"
+    execute = "eaog/robot/*/*/execute/req"
     movers = [i for i in (*IDENTITIES, "knowledge_base", "device_heater", keys.SUPERVISOR)
               if execute in grants(i).publish]
     assert movers == ["tmp_interface"]
 
 
 def test_each_reply_and_topic_has_one_publisher() -> None:
-    everyone = (*IDENTITIES, "knowledge_base", "device_heater", "motion_planner_left_arm")
+    everyone = (*IDENTITIES, "knowledge_base", "device_heater", "motion_planner_pr2_left_arm")
     for channel in keys.CHANNELS:
         if channel.pattern is keys.Pattern.REQUEST or "{service}" in channel.owner:
             continue
         agent = "heater" if channel.owner.startswith("device") else "right_arm"
-        fields = {f: {"agent": agent}.get(f, "x") for f in channel.fields}
+        fields = {f: {"agent": agent, "robot": "pr2"}.get(f, "x") for f in channel.fields}
         key = channel.key(**fields)
         publishers = [i for i in everyone
                       if any(keys.includes(expr, key) for expr in grants(i).publish)]
@@ -61,10 +61,10 @@ def test_each_reply_and_topic_has_one_publisher() -> None:
 
 
 def test_an_agent_s_planner_reads_its_own_requests_only() -> None:
-    mine = grants("motion_planner_right_arm")
-    assert "eaog/mp/right_arm/plan/req" in mine.read
-    assert not any(keys.includes(expr, "eaog/mp/left_arm/plan/req") for expr in mine.read)
-    assert mine.token == "eaog/alive/motion_planner_right_arm"
+    mine = grants("motion_planner_pr2_right_arm")
+    assert "eaog/mp/pr2/right_arm/plan/req" in mine.read
+    assert not any(keys.includes(expr, "eaog/mp/pr2/left_arm/plan/req") for expr in mine.read)
+    assert mine.token == "eaog/alive/motion_planner_pr2_right_arm"
 
 
 def test_the_acl_denies_by_default_and_names_each_identity() -> None:
@@ -84,13 +84,13 @@ def test_an_access_folder_is_private(tmp_path: Path) -> None:
     assert stat.S_IMODE(folder.path.stat().st_mode) == 0o700
     files = [folder.users, folder.acl, *(folder.credentials(i) for i in IDENTITIES)]
     assert all(stat.S_IMODE(f.stat().st_mode) == 0o600 for f in files)
-    robot = read_credentials(folder.credentials("robot"))
-    assert robot.user == "robot" and len(robot.password) >= 24
+    robot = read_credentials(folder.credentials("robot_pr2"))
+    assert robot.user == "robot_pr2" and len(robot.password) >= 24
     assert robot.password not in repr(robot)
     users = folder.users.read_text().splitlines()
-    assert f"robot:{robot.password}" in users and len(users) == len(IDENTITIES)
+    assert f"robot_pr2:{robot.password}" in users and len(users) == len(IDENTITIES)
     again = AccessFolder.create(tmp_path / "access", IDENTITIES)  # new passwords each start
-    assert read_credentials(again.credentials("robot")).password != robot.password
+    assert read_credentials(again.credentials("robot_pr2")).password != robot.password
 
 
 def test_unsafe_or_malformed_credentials_are_refused(tmp_path: Path) -> None:
@@ -141,7 +141,7 @@ def test_a_session_without_credentials_cannot_connect(secured: tuple[RouterProce
 
 def test_a_wrong_password_cannot_connect(secured: tuple[RouterProcess, AccessFolder],
                                          tmp_path: Path) -> None:
-    forged = tmp_path / "robot"
+    forged = tmp_path / "robot_pr2"
     forged.write_text("robot:guessed-password\n")
     forged.chmod(0o600)
     config = msgspec.structs.replace(_as(secured, None), credentials=str(forged))
@@ -161,19 +161,20 @@ def test_only_the_tmp_interface_moves_the_robot(secured: tuple[RouterProcess,
 
     body = m.ExecuteRequest(request_id="forged-1", agent="right_arm",
                             trajectory=m.Trajectory(["r_shoulder_pan_joint"], [[-1.45]]))
-    with Node(_as(secured, "robot"), name="robot") as robot, \
+    with Node(_as(secured, "robot_pr2"), name="robot_pr2") as robot, \
             Node(_as(secured, "perception"), name="intruder") as rogue, \
             Node(_as(secured, "tmp_interface"), name="tmp_interface") as tmpi:
-        robot.serve(keys.EXECUTE, execute, agent="right_arm")
-        robot.declare_alive("robot")
-        tmpi.wait_for(["robot"], 10.0)
+        robot.serve(keys.EXECUTE, execute, robot="pr2", agent="right_arm")
+        robot.declare_alive("robot_pr2")
+        tmpi.wait_for(["robot_pr2"], 10.0)
         with pytest.raises(DeadlineExceeded):
-            rogue.call(keys.EXECUTE, body, agent="right_arm", policy=SHORT)
-        rogue.publish_raw("eaog/robot/right_arm/execute/req", codec.encode(body), b"forged-1")
+            rogue.call(keys.EXECUTE, body, robot="pr2", agent="right_arm", policy=SHORT)
+        rogue.publish_raw("eaog/robot/pr2/right_arm/execute/req", codec.encode(body), b"forged-1")
         # Key order is kept per publisher, not across two: the TMP Interface's own call
         # succeeding shows the router had delivered what it would deliver by then.
         ack = tmpi.call(keys.EXECUTE, msgspec.structs.replace(body, request_id="tmpi-1"),
-                        agent="right_arm", policy=CallPolicy(deadline_s=10.0, retries=2))
+                        robot="pr2", agent="right_arm",
+                        policy=CallPolicy(deadline_s=10.0, retries=2))
         time.sleep(0.5)
     assert ack.outcome is m.Outcome.SUCCEEDED
     assert executed == ["tmpi-1"]
@@ -186,18 +187,20 @@ def test_forged_replies_never_reach_the_caller(secured: tuple[RouterProcess,
     not delivered; the callers get the owners' answers."""
     forged: list[str] = []
     with Node(_as(secured, "tmp_interface"), name="tmp_interface") as tmpi, \
-            Node(_as(secured, "robot"), name="robot") as robot, \
+            Node(_as(secured, "robot_pr2"), name="robot_pr2") as robot, \
             Node(_as(secured, "perception"), name="intruder") as rogue, \
             Node(_as(secured, "task_planner"), name="task_planner") as planner, \
             Node(_as(secured, keys.OPERATOR), name="operator") as operator:
         rogue.subscribe(keys.ACTION.requests, lambda r: forged.append(r.request_id))
-        rogue.subscribe(keys.TRUTH.requests, lambda r: forged.append(r.request_id))
+        rogue.subscribe(keys.TRUTH.requests, lambda r: forged.append(r.request_id),
+                        robot="pr2")
         tmpi.serve(keys.ACTION, lambda r: m.ActionResult(r.request_id, m.Outcome.FAILED,
                                                          m.FailureReason.NO_IK))
-        robot.serve(keys.TRUTH, lambda r: m.GroundTruth(r.request_id, stamp=m.Stamp(0)))
+        robot.serve(keys.TRUTH, lambda r: m.GroundTruth(r.request_id, stamp=m.Stamp(0)),
+                    robot="pr2")
         tmpi.declare_alive("tmp_interface")
-        robot.declare_alive("robot")
-        operator.wait_for(["tmp_interface", "robot"], 10.0)
+        robot.declare_alive("robot_pr2")
+        operator.wait_for(["tmp_interface", "robot_pr2"], 10.0)
         got: list[m.ActionResult] = []
         caller = threading.Thread(target=lambda: got.append(planner.call(
             keys.ACTION, m.ActionRequest("a-1", 0, "arc", []),
@@ -207,10 +210,10 @@ def test_forged_replies_never_reach_the_caller(secured: tuple[RouterProcess,
             rogue.publish_raw("eaog/tmpi/action/rep",
                               codec.encode(m.ActionResult("a-1", m.Outcome.SUCCEEDED)),
                               b"a-1")
-            rogue.publish_raw("eaog/sim/truth/rep",
+            rogue.publish_raw("eaog/sim/pr2/truth/rep",
                               codec.encode(m.GroundTruth("t-1", stamp=m.Stamp(9))), b"t-1")
             time.sleep(0.01)
-        truth = operator.call(keys.TRUTH, m.TruthRequest("t-1"),
+        truth = operator.call(keys.TRUTH, m.TruthRequest("t-1"), robot="pr2",
                               policy=CallPolicy(deadline_s=10.0, retries=2))
         caller.join(15.0)
     assert got and got[0].outcome is m.Outcome.FAILED
@@ -222,11 +225,11 @@ def test_a_service_declares_its_own_token_only(secured: tuple[RouterProcess,
                                                              AccessFolder]) -> None:
     with Node(_as(secured, "perception"), name="intruder") as rogue, \
             Node(_as(secured, keys.OPERATOR), name="operator") as operator:
-        rogue.declare_alive("robot")  # pretend the robot is up
+        rogue.declare_alive("robot_pr2")  # pretend the robot is up
         rogue.declare_alive("perception")
         operator.wait_for(["perception"], 10.0)
-        with pytest.raises(Exception, match="robot"):
-            operator.wait_for(["robot"], 1.0)
+        with pytest.raises(Exception, match="robot_pr2"):
+            operator.wait_for(["robot_pr2"], 1.0)
 
 
 def test_the_router_refuses_to_start_on_an_unusable_acl(tmp_path: Path) -> None:
@@ -264,19 +267,19 @@ def test_over_tls_only_the_stack_s_ca_and_credentials_get_in(tmp_path: Path) -> 
     try:
         endpoint = router.endpoint.replace("tcp/", "tls/")
         base = TransportConfig(connect=(endpoint,), connect_timeout_ms=3000)
-        with Node(joining(base, folder, "robot"), name="robot") as robot, \
+        with Node(joining(base, folder, "robot_pr2"), name="robot_pr2") as robot, \
                 Node(joining(base, folder, keys.OPERATOR), name="operator") as operator:
-            robot.declare_alive("robot")
-            operator.wait_for(["robot"], 10.0)
+            robot.declare_alive("robot_pr2")
+            operator.wait_for(["robot_pr2"], 10.0)
         with pytest.raises(ConnectionError, match="tls_root_ca"):
-            Node(msgspec.structs.replace(base, credentials=str(folder.credentials("robot"))),
+            Node(msgspec.structs.replace(base, credentials=str(folder.credentials("robot_pr2"))),
                  name="no-ca")
-        wrong_ca = msgspec.structs.replace(joining(base, folder, "robot"),
+        wrong_ca = msgspec.structs.replace(joining(base, folder, "robot_pr2"),
                                            tls_root_ca=str(other.ca))
         with pytest.raises(ConnectionError, match="cannot open"):
             Node(wrong_ca, name="wrong-ca")
         plain_tcp = TransportConfig(connect=(router.endpoint,), connect_timeout_ms=2000,
-                                    credentials=str(folder.credentials("robot")))
+                                    credentials=str(folder.credentials("robot_pr2")))
         with pytest.raises(ConnectionError, match="cannot open"):
             Node(plain_tcp, name="plain-tcp")
     finally:

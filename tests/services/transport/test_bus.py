@@ -88,15 +88,16 @@ def nodes(endpoint: str) -> Iterator[NodeFactory]:
     ("eaog/*/snapshot", "eaog/kb/snapshot", True),
     ("eaog/*", "eaog/kb/snapshot", False),  # * is one chunk ...
     ("eaog/*", "eaog", False),  # ... never none
-    ("eaog/mp/*/plan/req", "eaog/mp/right_arm/plan/req", True),
+    ("eaog/mp/*/*/plan/req", "eaog/mp/pr2/right_arm/plan/req", True),
+    ("eaog/mp/*/plan/req", "eaog/mp/pr2/right_arm/plan/req", False),
     ("eaog/alive/*", "eaog/alive/kb", True),
     ("eaog/**", "eaog/kb/snapshot", True),  # ** is any number of chunks ...
     ("eaog/**", "eaog", True),  # ... zero too
-    ("**", "eaog/mp/right_arm/plan/rep", True),
+    ("**", "eaog/mp/pr2/right_arm/plan/rep", True),
     ("eaog/**/rep", "eaog/rep", True),
-    ("eaog/**/rep", "eaog/mp/right_arm/plan/rep", True),
-    ("eaog/**/rep", "eaog/mp/right_arm/plan/req", False),
-    ("eaog/**/plan/**", "eaog/mp/right_arm/plan/req", True),
+    ("eaog/**/rep", "eaog/mp/pr2/right_arm/plan/rep", True),
+    ("eaog/**/rep", "eaog/mp/pr2/right_arm/plan/req", False),
+    ("eaog/**/plan/**", "eaog/mp/pr2/right_arm/plan/req", True),
     ("eaog/**/kb/*", "eaog/kb", False),
     ("other/**", "eaog/kb/snapshot", False),
 ])
@@ -107,7 +108,7 @@ def test_matches_like_zenoh(expr: str, key: str, expected: bool) -> None:
 
 def test_each_channels_wildcard_matches_its_own_keys_only() -> None:
     for channel in keys.CHANNELS:
-        key = channel.key(**dict.fromkeys(channel.fields, "right_arm"))
+        key = channel.key(**{f: "pr2" if f == "robot" else "right_arm" for f in channel.fields})
         assert keys.includes(keys.EVERYTHING, key)
         assert [c for c in keys.CHANNELS if keys.includes(c.wildcard(), key)] == [channel], key
     assert keys.includes(keys.ALIVE.wildcard(), keys.ALIVE.key(service="kb"))

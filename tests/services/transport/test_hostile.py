@@ -191,19 +191,19 @@ def test_the_robot_moves_only_the_agent_its_key_names() -> None:
 
     with services_in_process(("robot", ["--params", "disks=1"])) as transport, \
             Node(transport, name="tmp_interface") as node:
-        node.wait_for(["robot"], WAIT_S)
-        before = node.call(keys.ROBOT_STATE, RobotStateQuery("s1"))
+        node.wait_for(["robot_pr2"], WAIT_S)
+        before = node.call(keys.ROBOT_STATE, RobotStateQuery("s1"), robot="pr2")
         left = [f"l_{j}" for j in ("shoulder_pan_joint", "shoulder_lift_joint",
                                    "upper_arm_roll_joint", "elbow_flex_joint",
                                    "forearm_roll_joint", "wrist_flex_joint", "wrist_roll_joint")]
         moved = [HOME["left_arm"][0] - 0.3, *HOME["left_arm"][1:]]
         ack = node.call(keys.EXECUTE, ExecuteRequest("x1", "left_arm", Trajectory(left, [moved])),
-                        agent="right_arm")
+                        robot="pr2", agent="right_arm")
         assert (ack.outcome, ack.reason) == (Outcome.REJECTED, FailureReason.INVALID_REQUEST), ack
         assert "right_arm's key" in ack.detail
-        after = node.call(keys.ROBOT_STATE, RobotStateQuery("s2"))
+        after = node.call(keys.ROBOT_STATE, RobotStateQuery("s2"), robot="pr2")
         assert after.positions == before.positions
         # On its own key the same body runs.
         ok = node.call(keys.EXECUTE, ExecuteRequest("x2", "left_arm", Trajectory(left, [moved])),
-                       agent="left_arm")
+                       robot="pr2", agent="left_arm")
         assert ok.outcome is Outcome.SUCCEEDED, ok.detail

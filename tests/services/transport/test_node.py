@@ -408,10 +408,12 @@ def test_wrong_types_and_keys_are_refused(make_node: NodeFactory) -> None:
     with pytest.raises(ValueError, match="takes"):
         node.publish(keys.PLANNER_STATUS, status(0), agent="right_arm")
     with pytest.raises(ValueError, match="takes"):  # the agent is missing
-        node.call(keys.PLAN, PlanRequest("p", "right_arm", [], JointGoal([])),
+        node.call(keys.PLAN, PlanRequest("p", "right_arm", [], JointGoal([])), robot="pr2",
                   policy=CallPolicy(deadline_s=1.0))
     with pytest.raises(ValueError, match="plain key segment"):
-        node.subscribe(keys.PLAN.replies, lambda message: None, agent="**")
+        node.subscribe(keys.PLAN.replies, lambda message: None, robot="pr2", agent="**")
+    with pytest.raises(ValueError, match="not a robot id"):
+        node.subscribe(keys.JOINT_STATES, lambda message: None, robot="pr2_b")
     node.serve(keys.KB_QUERY, snapshot_for)
     with pytest.raises(ValueError, match="already served"):
         node.serve(keys.KB_QUERY, snapshot_for)
@@ -457,20 +459,22 @@ def test_closing_a_node_ends_its_pending_call(make_node: NodeFactory) -> None:
 @BOTH
 def test_a_service_serves_and_publishes_only_what_the_table_gives_it(
         make_node: NodeFactory) -> None:
-    robot = make_node("robot")
-    with pytest.raises(ValueError, match="gives it to motion_planner_left_arm"):
-        robot.serve(keys.PLAN, plan_for, agent="left_arm")
+    robot = make_node("robot_pr2")
+    with pytest.raises(ValueError, match="gives it to motion_planner_pr2_left_arm"):
+        robot.serve(keys.PLAN, plan_for, robot="pr2", agent="left_arm")
     with pytest.raises(ValueError, match="gives it to knowledge_base"):
         robot.publish(keys.KB_SNAPSHOT, KbSnapshot(revision=1, stamp=Stamp(0)))
-    robot.serve(keys.ROBOT_STATE, joints_for)  # its own: accepted
-    robot.serve(keys.EXECUTE, ack_for, agent="left_arm")  # every agent's: the one robot
-    robot.publish(keys.JOINT_STATES, JointStates(Stamp(0), [], []))
-    planner = make_node("motion_planner_left_arm")
-    with pytest.raises(ValueError, match="gives it to motion_planner_right_arm"):
-        planner.serve(keys.PLAN, plan_for, agent="right_arm")
-    planner.serve(keys.PLAN, plan_for, agent="left_arm")
+    with pytest.raises(ValueError, match="gives it to robot_tiago"):  # another robot's
+        robot.serve(keys.ROBOT_STATE, joints_for, robot="tiago")
+    robot.serve(keys.ROBOT_STATE, joints_for, robot="pr2")  # its own: accepted
+    robot.serve(keys.EXECUTE, ack_for, robot="pr2", agent="left_arm")  # each of its agents'
+    robot.publish(keys.JOINT_STATES, JointStates(Stamp(0), [], []), robot="pr2")
+    planner = make_node("motion_planner_pr2_left_arm")
+    with pytest.raises(ValueError, match="gives it to motion_planner_pr2_right_arm"):
+        planner.serve(keys.PLAN, plan_for, robot="pr2", agent="right_arm")
+    planner.serve(keys.PLAN, plan_for, robot="pr2", agent="left_arm")
     tool = make_node("bench-tool")  # not a stack service: not held to the table
-    tool.serve(keys.PLAN, plan_for, agent="right_arm")
+    tool.serve(keys.PLAN, plan_for, robot="pr2", agent="right_arm")
     tool.publish(keys.KB_SNAPSHOT, KbSnapshot(revision=1, stamp=Stamp(0)))
 
 

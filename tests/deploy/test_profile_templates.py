@@ -1,0 +1,56 @@
+"""The stack's process list follows the task: one driver per robot of the scene
+(``for_robots``), one motion planner per arm and base agent named after its robot
+(``for_agents``), and the identities and access control that come with them."""
+
+from __future__ import annotations
+
+import pytest
+
+from eaog.deploy.profile import DEFAULT_PROFILE, ServiceSpec, expanded, load_profile
+from eaog.protocol import keys
+from eaog.services.transport.access import grants
+
+
+def _services(task: str, params: str) -> dict[str, tuple[str, ...]]:
+    profile = expanded(load_profile(DEFAULT_PROFILE), {"task": task, "params": params})
+    return {s.name: s.command for s in profile.services}
+
+
+def test_the_services_of_a_run_come_from_the_scenes_robots_and_the_graphs_agents() -> None:
+    pr2 = _services("hanoi", "disks=3")
+    assert {"robot_pr2", "motion_planner_pr2_right_arm", "motion_planner_pr2_left_arm"} \
+        <= set(pr2)
+    panda = _services("hanoi_one_arm", "disks=3")
+    assert {n for n in panda if n.startswith(("robot_", "motion_planner_"))} == {
+        "robot_panda", "motion_planner_panda_arm"}
+    command = panda["motion_planner_panda_arm"]
+    assert [command[command.index(o) + 1] for o in ("--robot", "--model", "--agent")] == [
+        "panda", "panda", "arm"]
+    habitat = _services("habitat", "samples=1")
+    assert {"robot_pr2", "motion_planner_pr2_base", "device_steriliser"} <= set(habitat)
+
+
+def test_each_robot_s_driver_owns_its_own_keys_only() -> None:
+    panda = grants("robot_panda")
+    mine = keys.EXECUTE.replies.key(robot="panda", agent="arm")
+    theirs = keys.EXECUTE.replies.key(robot="pr2", agent="right_arm")
+    assert any(keys.includes(e, mine) for e in panda.publish)
+    assert not any(keys.includes(e, theirs) for e in panda.publish)
+    assert any(keys.includes(e, keys.EXECUTE.requests.key(robot="panda", agent="arm"))
+               for e in panda.read)
+    assert not any(keys.includes(e, keys.CAMERA.requests.key(robot="pr2")) for e in panda.read)
+    planner = grants("motion_planner_panda_arm")
+    assert any(keys.includes(e, keys.PLAN.replies.key(robot="panda", agent="arm"))
+               for e in planner.publish)
+    assert not any(keys.includes(e, keys.PLAN.replies.key(robot="pr2", agent="arm"))
+                   for e in planner.publish)
+
+
+def test_a_template_service_must_name_what_it_is_made_per() -> None:
+    with pytest.raises(ValueError, match="needs {robot} in its name"):
+        ServiceSpec(name="driver", command=("x",), for_robots=True)
+    with pytest.raises(ValueError, match="needs {agent} in its name"):
+        ServiceSpec(name="planner_{robot}", command=("x",), for_agents=("arm",))
+    with pytest.raises(ValueError, match="for_agents or for_robots, not both"):
+        ServiceSpec(name="p_{robot}_{agent}", command=("x",), for_agents=("arm",),
+                    for_robots=True)
