@@ -47,9 +47,9 @@ def test_each_robot_s_driver_owns_its_own_keys_only() -> None:
 
 
 def test_a_template_service_must_name_what_it_is_made_per() -> None:
-    with pytest.raises(ValueError, match="needs {robot} in its name"):
+    with pytest.raises(ValueError, match=r"needs \{robot\} in its name"):
         ServiceSpec(name="driver", command=("x",), for_robots=True)
-    with pytest.raises(ValueError, match="needs {agent} in its name"):
+    with pytest.raises(ValueError, match=r"needs \{agent\} in its name"):
         ServiceSpec(name="planner_{robot}", command=("x",), for_agents=("arm",))
     with pytest.raises(ValueError, match="for_agents or for_robots, not both"):
         ServiceSpec(name="p_{robot}_{agent}", command=("x",), for_agents=("arm",),
