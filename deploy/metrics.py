@@ -214,13 +214,14 @@ class MissionMetrics:
                 if result.outcome is Outcome.SUCCEEDED and rid in self._actions
                 and any(a.kind is ActionKind.TAKE for a in self._actions[rid].actions))
 
-    def executed(self, *kinds: ActionKind) -> int:
-        """Actions of these kinds in executed hyper-arcs (navigations, device cycles)."""
+    def executed(self, kind: ActionKind | None) -> int:
+        """Actions of this skill in executed hyper-arcs (navigations); None: those that are
+        no skill, the device cycles."""
         with self._lock:
             return sum(
                 1 for rid, result in self._results.items()
                 if result.outcome is Outcome.SUCCEEDED and rid in self._actions
-                for a in self._actions[rid].actions if a.kind in kinds)
+                for a in self._actions[rid].actions if a.skill is kind)
 
     def perception(self) -> PerceptionMetrics:
         """Every detection's distance to where the object really was at its frame."""
@@ -305,7 +306,7 @@ def describe(metrics: MissionMetrics) -> str:
         stacks = " ".join(f"{k}:{v}" for k, v in metrics.final_truth.stacks.items())
         lines.append(f"  ground truth at the end: {stacks}")
     navigations = metrics.executed(ActionKind.NAVIGATE)
-    cycles = metrics.executed(ActionKind.STERILISE, ActionKind.INCUBATE)
+    cycles = metrics.executed(None)
     if navigations or cycles:
         lines.append(f"  navigations {navigations}, device cycles {cycles}")
     account = metrics.account()

@@ -367,7 +367,7 @@ def _run_mission(node: Node, services: Sequence[str], task: Task, seed: int | No
     if gave_up:
         message = f"{message}; {gave_up}" if message else gave_up
     counts = {"navigations": metrics.executed(ActionKind.NAVIGATE),
-              "device_cycles": metrics.executed(ActionKind.STERILISE, ActionKind.INCUBATE),
+              "device_cycles": metrics.executed(None),
               "handovers": metrics.handovers()}
     return _disturbed(task_run(
         task.name, dict(task.params), report, seed, wall_s,

@@ -385,11 +385,11 @@ def _robot_fill(robot: SceneRobot) -> dict[str, str]:
 
 
 def _agent_fill(task: Task, agent: str) -> dict[str, str]:
-    """The placeholders of ``agent``'s service: its name, for a device what its cycles do
-    (``{action}``) and make true (``{effect}``), for an arm or a base its robot's."""
+    """The placeholders of ``agent``'s service: its name, for a device the verb it declares
+    (``{action}``) and what its cycles make true (``{effect}``), for an arm or a base its
+    robot's."""
     spec = task.agents[agent]
-    fill = {"agent": agent, "action": ",".join(task.actions.get(agent, ())),
-            "effect": spec.effect or ""}
+    fill = {"agent": agent, "action": spec.does or "", "effect": spec.effect or ""}
     if spec.kind is not AgentKind.DEVICE:
         fill.update(_robot_fill(task.robot_of(agent)))
     return fill

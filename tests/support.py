@@ -192,7 +192,8 @@ class Eyes:
 
         self.sim, self.looks = sim, 0
         self.gate = KnowledgeBaseService(kb, lambda _: None)
-        catalogue = Perception(kb.snapshot().objects)
+        snapshot = kb.snapshot()
+        catalogue = Perception(snapshot.objects, frozenset(snapshot.fixed))
         self.service = PerceptionService(self, catalogue, 0)  # type: ignore[arg-type]
 
     def call(self, key: Any, request: Any, **fields: str) -> Any:
@@ -225,9 +226,9 @@ class TaskWorld:
 
 def act(kind: str, agent: str, **params: str) -> Any:
     """An ``Action`` of ``kind`` ("pick", "navigate", ...) for ``agent``."""
-    from eaog.protocol.messages import Action, ActionKind
+    from eaog.protocol.messages import Action
 
-    return Action(ActionKind(kind), agent, params)
+    return Action(kind, agent, params)
 
 
 @contextlib.contextmanager

@@ -230,7 +230,7 @@ def _eaog_habitat(size: int) -> dict[str, Any]:
     return {"plan_s": report.task_planning_s, "expansion_s": report.expansion_s,
             "search_s": report.search_s, "actions": report.actions_executed,
             "cost": sum(a.cost for a in arcs), "depth": report.depth,
-            "executed": [(a.name, [(x.kind.value, x.agent, dict(x.params)) for x in a.actions])
+            "executed": [(a.name, [(str(x.kind), x.agent, dict(x.params)) for x in a.actions])
                          for a in arcs]}
 
 

@@ -275,7 +275,7 @@ _UNIT, _RECORD = "\x1f", "\x1e"  # between actions; between an action's fields
 
 def _arc_text(hyperarc: str, actions: Sequence[Action]) -> str:
     return _UNIT.join([hyperarc, *(
-        _RECORD.join([a.kind.value, a.agent, *(f"{k}={v}" for k, v in sorted(a.params.items()))])
+        _RECORD.join([str(a.kind), a.agent, *(f"{k}={v}" for k, v in sorted(a.params.items()))])
         for a in actions)])
 
 

@@ -9,14 +9,15 @@ in which every node lies on some path to the root.
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from pathlib import Path
 
 from eaog.graphs.domains import DOMAINS
 from eaog.graphs.instance import Instance, Instantiator, placeholders
 from eaog.graphs.model import AndOrGraph, GraphError
-from eaog.graphs.spec import Diagnostic, LoadedGraph, SpecError, load
-from eaog.protocol.messages import AgentKind
+from eaog.graphs.spec import AgentSpec, Diagnostic, LoadedGraph, SpecError, load
+from eaog.protocol.messages import ActionKind, AgentKind
 
 
 def check_file(path: str | Path) -> list[Diagnostic]:
@@ -118,18 +119,41 @@ def _check_header(loaded: LoadedGraph) -> list[Diagnostic]:
     for name, agent in spec.agents.items():
         if not agent.doc.strip():
             problems.append(diag(("agents", name, "doc"), f"agent {name!r}: the doc is empty"))
-        if agent.kind is AgentKind.DEVICE and not agent.effect:
-            problems.append(diag(("agents", name), f"device {name!r} needs an `effect`: the "
-                                 "predicate its cycle makes true (e.g. \"sterilised\")"))
-        if agent.kind is not AgentKind.DEVICE and agent.effect is not None:
-            problems.append(diag(("agents", name, "effect"), f"only a device has an effect; "
-                                 f"{name!r} is a {agent.kind.value}"))
+        problems += _device_problems(loaded, name, agent)
     if spec.stage is not None:
         unknown = placeholders(spec.stage.doc) - set(spec.stage.bind) - set(spec.parameters)
         if unknown:
             problems.append(diag(("stage", "doc"), f"unknown placeholder(s) "
                                  f"{', '.join(sorted(unknown))} in the stage doc"))
     return problems
+
+
+def _device_problems(loaded: LoadedGraph, name: str, agent: AgentSpec) -> list[Diagnostic]:
+    """A device declares its verb (``does``, not a skill's name) and what a cycle makes
+    true (``effect``); no other agent has either."""
+    diag = loaded.diagnostic
+    if agent.kind is not AgentKind.DEVICE:
+        return [diag(("agents", name, field), f"only a device has {what}; {name!r} is a "
+                     f"{agent.kind.value}")
+                for field, what, value in (("does", "a verb", agent.does),
+                                           ("effect", "an effect", agent.effect))
+                if value is not None]
+    problems = []
+    if not agent.does:
+        problems.append(diag(("agents", name), f"device {name!r} needs `does`: the verb of its "
+                             "cycle, as its actions name it (e.g. \"sterilise\")"))
+    elif agent.does in {k.value for k in ActionKind} or not _VERB.match(agent.does):
+        problems.append(diag(("agents", name, "does"), f"device {name!r}: {agent.does!r} is "
+                             "not a device's verb (one lower-case word, not a skill of arms "
+                             f"and bases: {', '.join(k.value for k in ActionKind)})"))
+    if not agent.effect:
+        problems.append(diag(("agents", name), f"device {name!r} needs an `effect`: the "
+                             "predicate its cycle makes true (e.g. \"sterilised\")"))
+    return problems
+
+
+#: A device's verb: a lower-case word (it names the device's action in labels and keys).
+_VERB = re.compile(r"^[a-z][a-z0-9_]*$")
 
 
 def _check_structure(loaded: LoadedGraph, instance: Instance) -> list[Diagnostic]:

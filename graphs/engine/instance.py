@@ -18,6 +18,7 @@ from typing import Any
 from eaog.graphs.model import ArcData, NodeData
 from eaog.graphs.spec import (
     RECOVERY_BINDS,
+    AgentSpec,
     Diagnostic,
     ForEach,
     HyperArcSpec,
@@ -26,7 +27,14 @@ from eaog.graphs.spec import (
     Where,
     foreach_values,
 )
-from eaog.protocol.messages import ACTION_SIGNATURES, Action, ActionKind
+from eaog.protocol.messages import (
+    ACTION_SIGNATURES,
+    DEVICE_SIGNATURE,
+    Action,
+    ActionKind,
+    ActionSignature,
+    AgentKind,
+)
 
 
 class _Strict(dict[str, str]):
@@ -275,6 +283,30 @@ class Instantiator:
         return ArcData(name, parent, tuple(children), tuple(actions), arc.cost, doc,
                        tuple(consumes))
 
+    def _signature(self, kind: str, agent: str, spec: AgentSpec, where: Where,
+                   errors: list[Diagnostic]) -> ActionSignature | None:
+        """What ``agent`` doing ``kind`` takes: a skill of its kind, or the verb its device
+        declares (``does``); None, with the error, for anything else."""
+        diag = self.loaded.diagnostic
+        skills = ", ".join(k.value for k in ActionKind)
+        if kind in ACTION_SIGNATURES:
+            signature = ACTION_SIGNATURES[ActionKind(kind)]
+            if spec.kind not in signature.agent_kinds:
+                errors.append(diag((*where, "actions"), f"agent {agent!r} is a {spec.kind} "
+                                   f"and cannot {kind}"))
+            return signature
+        if spec.kind is AgentKind.DEVICE and kind == spec.does:
+            return DEVICE_SIGNATURE
+        if spec.kind is AgentKind.DEVICE:
+            does = f"does {spec.does!r}" if spec.does else "declares no verb (`does`)"
+            errors.append(diag((*where, "actions"), f"unknown action {kind!r}: device "
+                               f"{agent!r} {does}"))
+        else:
+            errors.append(diag((*where, "actions"), f"unknown action {kind!r} (the TMP "
+                               f"Interface grounds the skills {skills}, and each device the "
+                               "verb it declares)"))
+        return None
+
     def _build_action(self, raw: dict[str, str], env: dict[str, str], fill: Any, where: Where,
                       errors: list[Diagnostic]) -> Action | None:
         diag = self.loaded.diagnostic
@@ -283,30 +315,23 @@ class Instantiator:
         if kind_name is None or agent_t is None:
             errors.append(diag((*where, "actions"), f"action {raw} needs `do` and `agent`"))
             return None
-        try:
-            kind = ActionKind(kind_name)
-        except ValueError:
-            known = ", ".join(k.value for k in ActionKind)
-            errors.append(diag((*where, "actions"), f"unknown action {kind_name!r} (the TMP "
-                               f"Interface grounds: {known})"))
-            return None
         agent = fill(agent_t, env, (*where, "actions"))
         if agent is None:
             return None
         agent_spec = self.spec.agents.get(agent)
-        signature = ACTION_SIGNATURES[kind]
         if agent_spec is None:
             errors.append(diag((*where, "actions"), f"unknown agent {agent!r} (declared: "
                                f"{', '.join(sorted(self.spec.agents))})"))
             return None
-        if agent_spec.kind not in signature.agent_kinds:
-            errors.append(diag((*where, "actions"), f"agent {agent!r} is a {agent_spec.kind} "
-                               f"and cannot {kind.value}"))
+        signature = self._signature(kind_name, agent, agent_spec, where, errors)
+        if signature is None:
+            return None
         if set(fields) != set(signature.params):
-            errors.append(diag((*where, "actions"), f"{kind.value} takes "
+            errors.append(diag((*where, "actions"), f"{kind_name} takes "
                                f"{', '.join(signature.params)}; got {', '.join(sorted(fields))}"))
             return None
         params = {key: fill(value, env, (*where, "actions")) for key, value in fields.items()}
         if any(v is None for v in params.values()):
             return None
-        return Action(kind=kind, agent=agent, params={k: str(v) for k, v in params.items()})
+        return Action(kind=kind_name, agent=agent,
+                      params={k: str(v) for k, v in params.items()})

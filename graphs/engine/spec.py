@@ -89,6 +89,9 @@ class StageSpec(_Spec):
 class AgentSpec(_Spec):
     kind: AgentKind
     doc: str
+    #: A device's verb: the action its cycle is, as the graph's actions name it (``do =
+    #: "sterilise"``: a cycle on one object inside it).
+    does: str | None = None
     #: A device's: the predicate a cycle makes true of each object it ran on
     #: (``sterilised``); its process enters it into the KB when the cycle ends.
     effect: str | None = None

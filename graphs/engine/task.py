@@ -40,8 +40,6 @@ class Task:
     #: The graph's parameters: its defaults with the given ones applied, checked.
     params: Mapping[str, int]
     agents: Mapping[str, AgentSpec]
-    #: The graph's action kinds each agent performs (a device's: what its cycles do).
-    actions: Mapping[str, tuple[str, ...]]
     scene: Scene
     #: The scene file the world was built from (beside the graph, or the one chosen).
     scene_file: Path
@@ -121,13 +119,6 @@ def load_task(name: str, params: Mapping[str, int] | None = None,
         values = Instantiator(loaded).parameters(params)
     except ValueError as error:
         raise ValueError(f"{path}: {error}") from None
-    actions: dict[str, list[str]] = {agent: [] for agent in loaded.spec.agents}
-    for arc in loaded.spec.hyperarc:
-        for action in arc.actions:
-            agent = action.get("agent", "")
-            kind = action.get("do", "")
-            if agent in actions and kind not in actions[agent]:
-                actions[agent].append(kind)
     scene_file = scene_file_of(path, scene)
     if not scene_file.is_file():
         raise FileNotFoundError(f"task {name!r} has no scene: {scene_file} does not exist")
@@ -143,9 +134,8 @@ def load_task(name: str, params: Mapping[str, int] | None = None,
     if problems:
         raise ValueError("\n".join(str(d) for d in problems))
     return Task(name=loaded.spec.task.name, graph=path, params=values,
-                agents=dict(loaded.spec.agents),
-                actions={a: tuple(kinds) for a, kinds in actions.items()}, scene=built,
-                scene_file=scene_file, domain=loaded.spec.task.domain)
+                agents=dict(loaded.spec.agents), scene=built, scene_file=scene_file,
+                domain=loaded.spec.task.domain)
 
 
 @lru_cache(maxsize=32)

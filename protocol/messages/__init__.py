@@ -38,6 +38,7 @@ from eaog.protocol.messages.acting import (
 )
 from eaog.protocol.messages.core import (
     ACTION_SIGNATURES,
+    DEVICE_SIGNATURE,
     MAX_COORD_M,
     MAX_ID,
     MAX_ITEMS,
@@ -187,6 +188,7 @@ WIRE_TYPES: tuple[type[msgspec.Struct], ...] = (
 
 __all__ = [
     "ACTION_SIGNATURES",
+    "DEVICE_SIGNATURE",
     "MAX_COORD_M",
     "MAX_ID",
     "MAX_ITEMS",

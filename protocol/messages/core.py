@@ -122,15 +122,15 @@ class AgentKind(enum.StrEnum):
 
 
 class ActionKind(enum.StrEnum):
-    """Every symbolic action the TMP Interface can ground. Graph files may name only these."""
+    """The skills of arms and bases: the motions the TMP Interface grounds. A graph's other
+    actions are the verbs its device agents declare (``does = "sterilise"``), which run a
+    device's cycle: data of the task, not members here."""
 
     PICK = "pick"
     PLACE = "place"
     GIVE = "give"
     TAKE = "take"
     NAVIGATE = "navigate"
-    STERILISE = "sterilise"
-    INCUBATE = "incubate"
 
 
 class ActionSignature(msgspec.Struct, frozen=True):
@@ -146,9 +146,10 @@ ACTION_SIGNATURES: dict[ActionKind, ActionSignature] = {
     ActionKind.GIVE: ActionSignature(("object", "to"), (AgentKind.ARM,)),
     ActionKind.TAKE: ActionSignature(("object", "from"), (AgentKind.ARM,)),
     ActionKind.NAVIGATE: ActionSignature(("to",), (AgentKind.BASE,)),
-    ActionKind.STERILISE: ActionSignature(("object",), (AgentKind.DEVICE,)),
-    ActionKind.INCUBATE: ActionSignature(("object",), (AgentKind.DEVICE,)),
 }
+_SKILLS = frozenset(k.value for k in ActionKind)
+#: Every device verb's: a cycle on one object inside the device.
+DEVICE_SIGNATURE = ActionSignature(("object",), (AgentKind.DEVICE,))
 
 
 class Outcome(enum.StrEnum):
@@ -203,11 +204,22 @@ class Action(msgspec.Struct, frozen=True):
     gives them after instantiation; the TMP Interface resolves them against the KB.
     """
 
-    kind: ActionKind
+    #: A skill (an :class:`ActionKind`, which it is made on decoding: ``kind is
+    #: ActionKind.PICK`` holds), or the verb of a device agent (``sterilise``).
+    kind: Id
     agent: Id
     params: Annotated[dict[Id, Id], Meta(max_length=32)] = {}
+
+    def __post_init__(self) -> None:
+        if self.kind in _SKILLS and not isinstance(self.kind, ActionKind):
+            msgspec.structs.force_setattr(self, "kind", ActionKind(self.kind))
+
+    @property
+    def skill(self) -> ActionKind | None:
+        """The skill, or None for a device's verb."""
+        return self.kind if isinstance(self.kind, ActionKind) else None
 
     def label(self) -> str:
         """A stable, human-readable form, e.g. ``pick(at=rodA,object=disk1)@right_arm``."""
         args = ",".join(f"{k}={v}" for k, v in sorted(self.params.items()))
-        return f"{self.kind.value}({args})@{self.agent}"
+        return f"{self.kind}({args})@{self.agent}"

@@ -215,6 +215,9 @@ class KbSnapshot(msgspec.Struct, frozen=True, tag="kb_snapshot"):
     objects: list[ObjectState] = []
     robot: RobotState = RobotState()
     request_id: str = ""  # the KbQuery it answers; empty when published on change
+    #: The categories that never move (the scene's fixtures): the map, which perception
+    #: does not move and looks for only where it measures them (fixed posts such as rods).
+    fixed: Annotated[list[Id], Meta(max_length=MAX_ITEMS)] = []
 
 
 class KbQuery(msgspec.Struct, frozen=True, tag="kb_query"):

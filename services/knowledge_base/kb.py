@@ -145,7 +145,7 @@ class KnowledgeBase:
     def snapshot(self) -> KbSnapshot:
         return KbSnapshot(revision=self.revision, stamp=Stamp.from_ns(time.time_ns()),
                           facts=list(self._facts.values()), objects=list(self._objects.values()),
-                          robot=self._robot)
+                          robot=self._robot, fixed=sorted(self.fixed_categories))
 
     def query(self, request: KbQuery) -> KbSnapshot:
         """The current snapshot (the caller retries if it needs a later revision)."""

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass
 
 import msgspec
@@ -47,9 +48,6 @@ MIN_WALL_POINTS = 8
 WALL_BELOW_TOP_M = 0.003
 #: Half-width of the band of heights taken as the top face (m).
 TOP_BAND_M = 0.004
-#: What is not looked for: the furniture (tables, the devices' walls, fixed obstacles). Rods
-#: are fixed too, but measured: the figures compare them with the map.
-NOT_LOOKED_FOR = frozenset({"table", "device", "furniture", "obstacle"})
 #: A box's top face measured within this of its known size is taken as wholly seen (m),
 #: and one of which less than this fraction is seen counts as unseen.
 BOX_EDGE_M = 0.006
@@ -193,10 +191,13 @@ def _narrowest_heading(xy: Points) -> float:
 class Perception:
     """Finds the catalogue's rings, cylinders (rods, glassware) and boxes in camera frames;
     poses in the catalogue are never read, so the detections are measurements, not echoes
-    of the world model."""
+    of the world model. Of the ``fixed`` categories (the scene's fixtures) only posts are
+    looked for, measured for the figures against the map: a fixture's box (a table, a
+    device's walls, a shelf) is no object to find."""
 
-    def __init__(self, catalogue: Sequence[ObjectState]) -> None:
-        looked_for = [o for o in catalogue if o.category not in NOT_LOOKED_FOR]
+    def __init__(self, catalogue: Sequence[ObjectState], fixed: AbstractSet[str]) -> None:
+        looked_for = [o for o in catalogue
+                      if o.category not in fixed or isinstance(o.shape, CylinderShape)]
         self._rods = [o for o in looked_for if isinstance(o.shape, CylinderShape)]
         self._rings = [o for o in looked_for if isinstance(o.shape, RingShape)]
         self._boxes = [o for o in looked_for if isinstance(o.shape, BoxShape)]

@@ -117,7 +117,7 @@ def run(transport: TransportConfig, stop: threading.Event, start_timeout_s: floa
         if not node.wait_for(NEEDS, start_timeout_s, stop):
             return
         snapshot = node.call(keys.KB_QUERY, KbQuery(f"{SERVICE}-{secrets.token_hex(8)}"))
-        perception = Perception(snapshot.objects)
+        perception = Perception(snapshot.objects, frozenset(snapshot.fixed))
         service = PerceptionService(node, perception, perception.catalogued, noise)
         if noise:
             print(f"eaog perception: detections get {noise.sigma_m * 1e3:g} mm of noise "

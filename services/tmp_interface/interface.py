@@ -374,7 +374,7 @@ class TmpInterface:
                           f"no object {action.params['object']!r} in the KB")
         what = f" a {type(obj.shape).__name__}" if obj is not None and obj.shape else ""
         raise Refused(FailureReason.INVALID_REQUEST,
-                      f"no skill here can {action.kind.value}{what} with {action.agent}")
+                      f"no skill here can {action.kind}{what} with {action.agent}")
 
     def _plan_from(self, request: ActionRequest, index: int, state: PlanState, revision: int,
                    branch: str) -> list[Step]:

@@ -96,7 +96,7 @@ MUTATIONS = [
                  'id = "can{c}"', "a 'furniture' is fixed furniture",
                  id="furniture to pick up"),
     pytest.param("pantry.toml", 'do = "pick"', 'do = "grab"', "actions = [",
-                 "unknown action 'grab' (the TMP Interface grounds: pick, place",
+                 "unknown action 'grab' (the TMP Interface grounds the skills pick, place",
                  id="an action no skill grounds"),
 ]
 

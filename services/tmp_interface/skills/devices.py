@@ -1,4 +1,5 @@
-"""Device actions (``sterilise``, ``incubate``): no motion, a cycle of the device agent.
+"""Device actions (the verb each device agent of the graph declares: ``sterilise``,
+``incubate``): no motion, a cycle of the device agent.
 
 A device works on what is inside it: the scene's place named after the device (a
 receptacle). Grounding checks, in the world as the hyper-arc will have left it, that every
@@ -11,12 +12,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from eaog.graphs.scene import Scene, place_of
-from eaog.protocol.messages import Action, ActionKind, Fact, FailureReason, ObjectState
+from eaog.protocol.messages import Action, Fact, FailureReason, ObjectState
 from eaog.services.failure import Refused
 from eaog.services.tmp_interface.skills import Candidate
 from eaog.services.tmp_interface.state import DeviceStep, PlanState, Step
-
-DEVICE_ACTIONS = frozenset({ActionKind.STERILISE, ActionKind.INCUBATE})
 
 
 class DeviceSkill:
@@ -24,7 +23,7 @@ class DeviceSkill:
         self.scene = scene
 
     def handles(self, action: Action, state: PlanState) -> bool:
-        return action.kind in DEVICE_ACTIONS
+        return action.skill is None  # not a motion: a device's verb
 
     def covers(self, obj: ObjectState) -> bool:
         return False
@@ -50,6 +49,6 @@ class DeviceSkill:
                       and place_of(self.scene, trial.objects[oid], trial.poses[oid][0]) == device)
             if not inside:
                 raise Refused(FailureReason.NOT_INSIDE, f"{oid} is not inside the {device}")
-            return [DeviceStep(device, action.kind.value, [oid], f"{action.kind.value} {oid}")]
+            return [DeviceStep(device, action.kind, [oid], f"{action.kind} {oid}")]
 
         return [steps]

@@ -73,10 +73,10 @@ def test_habitat_action_costs_add_up_to_every_hyper_arcs_cost() -> None:
     params = {"samples": 6, "glassware": 6}
     instance = Instantiator(load(resolve_graph("habitat"))).instantiate(params)
     for arc in instance.arcs:
-        assert sum(pddl.ACTION_COSTS[a.kind.value] for a in arc.actions) == arc.cost, arc.name
+        assert sum(pddl.ACTION_COSTS[a.kind] for a in arc.actions) == arc.cost, arc.name
         base = None
         for action in arc.actions:
-            if action.kind.value == "navigate":
+            if action.kind == "navigate":
                 base = action.params["to"]
             elif "at" in action.params:
                 assert pddl.AREA_OF_PLACE[pddl._stem(action.params["at"])] == base, arc.name

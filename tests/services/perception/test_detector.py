@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from eaog.graphs.robot import shipped_robot
+from eaog.graphs.scene_model import STANDARD_FIXTURES
 from eaog.protocol.messages import Detection, ObjectState, Pose, Stamp, Vec3
 from eaog.services.perception.detector import Perception, deproject
 from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
@@ -48,7 +49,7 @@ def test_every_disk_and_rod_is_found_within_the_measured_error(
     layout = HanoiLayout(disks)
     with RobotSim(layout, hanoi_objects(layout, stacks), model=PR2_MODEL) as sim:
         frame = sim.camera_frame()
-        found = Perception(hanoi_objects(layout)).detect(frame, STAMP).detections
+        found = Perception(hanoi_objects(layout), STANDARD_FIXTURES).detect(frame, STAMP).detections
         err = errors(sim, found)
     assert sorted(err) == sorted([f"disk{i}" for i in range(1, disks + 1)] +
                                  ["rodA", "rodB", "rodC"])
@@ -71,7 +72,8 @@ def test_poses_in_the_catalogue_are_not_used() -> None:
     catalogue = [msgspec.structs.replace(o, pose=nowhere) for o in hanoi_objects(HanoiLayout(3))]
     with RobotSim(moved, hanoi_objects(moved, {"A": [3], "B": [2], "C": [1]}),
                   model=PR2_MODEL) as sim:
-        found = Perception(catalogue).detect(sim.camera_frame(), STAMP).detections
+        seen = Perception(catalogue, STANDARD_FIXTURES)
+        found = seen.detect(sim.camera_frame(), STAMP).detections
         err = errors(sim, found)
     assert len(found) == 6
     for d in found:
@@ -81,7 +83,7 @@ def test_poses_in_the_catalogue_are_not_used() -> None:
 def test_objects_not_in_view_are_omitted() -> None:
     catalogue: list[ObjectState] = hanoi_objects(HanoiLayout(5))  # disks 4, 5 do not exist
     with RobotSim(HanoiLayout(3), hanoi_objects(HanoiLayout(3)), model=PR2_MODEL) as sim:
-        detections = Perception(catalogue).detect(sim.camera_frame(), STAMP)
+        detections = Perception(catalogue, STANDARD_FIXTURES).detect(sim.camera_frame(), STAMP)
     assert detections.stamp == STAMP
     assert detections.camera == "wide_stereo_optical_frame"
     assert sorted(d.object_id for d in detections.detections) == [
@@ -122,7 +124,7 @@ def _habitat_view(base: list[float]) -> tuple[RobotSim, Perception]:
     drive = sim.execute(ExecuteRequest("there", "base", Trajectory(
         list(BASE_JOINTS), [[0.0, 0.0, base[2]], base])))
     assert drive.outcome == "succeeded", drive.detail
-    return sim, Perception([o for o in scene.objects if o.category not in ("table", "device")])
+    return sim, Perception(scene.objects, scene.fixtures)
 
 
 def test_boxes_are_found_by_their_top_face_with_their_heading() -> None:
@@ -170,3 +172,21 @@ def test_a_fit_that_places_a_ring_nowhere_is_no_detection_and_the_others_still_g
     assert decodable(found) and found.position_sigma_m == pytest.approx(0.0017, abs=1e-4)
     far = msgspec.structs.replace(found, pose=Pose(Vec3(5e3, 0.0, 0.6)))
     assert not decodable(far)  # a centre far outside any room: refused by the wire type too
+
+
+def test_the_scenes_fixtures_are_not_looked_for_but_its_posts_are_measured() -> None:
+    """A category the scene declares fixed (a shelf, here) is the map, not an object to
+    find; the same box of a movable category is looked for, and a fixed post (a rod) is
+    measured for the figures."""
+    from eaog.protocol.messages import BoxShape, CylinderShape
+
+    box = BoxShape(Vec3(0.1, 0.1, 0.1))
+    catalogue = [ObjectState("shelf1", "shelf", Pose(Vec3(1, 0, 0.1)), Vec3(0.2, 0.2, 0.2),
+                             shape=box),
+                 ObjectState("crate1", "crate", Pose(Vec3(1, 1, 0.1)), Vec3(0.2, 0.2, 0.2),
+                             shape=box),
+                 ObjectState("post1", "post", Pose(Vec3(0, 1, 0.3)), Vec3(0.02, 0.02, 0.6),
+                             shape=CylinderShape(0.01, 0.6))]
+    assert Perception(catalogue, frozenset()).catalogued == 3
+    assert Perception(catalogue, frozenset({"shelf", "post"})).catalogued == 2
+    assert Perception(catalogue, frozenset({"shelf", "crate", "post"})).catalogued == 1
