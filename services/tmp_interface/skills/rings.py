@@ -29,12 +29,12 @@ from eaog.services.pr2.grasp import (
     compose,
     invert,
     opening_for_wall,
-    rim_grasp,
 )
 from eaog.services.pr2.model import max_gripper_gap
 from eaog.services.pr2.scene import HanoiLayout
 from eaog.services.tmp_interface.reach import Reach
 from eaog.services.tmp_interface.skills import Candidate
+from eaog.services.tmp_interface.skills.ring_grasp import rim_grasp
 from eaog.services.tmp_interface.state import (
     Held,
     Motion,

@@ -31,6 +31,7 @@ from eaog.services.pr2 import grasp
 from eaog.services.pr2.collision import ArmChecker
 from eaog.services.pr2.ik import ArmIK, topdown_quat
 from eaog.services.pr2.scene import HanoiLayout, hanoi_objects, pose_from
+from eaog.services.tmp_interface.skills import ring_grasp
 from tests.pr2 import HOME
 
 PR2_MODEL = shipped_robot("pr2")
@@ -55,8 +56,8 @@ def joints(gap: float) -> dict[str, float]:
                                            "wrist_roll_joint")], HOME[AGENT], strict=True))}
 
 
-OPEN = joints(grasp.open_gap(OUTER, HOLE, 0.09))
-CLOSED = joints(grasp.closed_gap(OUTER, HOLE))
+OPEN = joints(ring_grasp.open_gap(OUTER, HOLE, 0.09))
+CLOSED = joints(ring_grasp.closed_gap(OUTER, HOLE))
 
 
 def snapshot(revision: int, objects: Sequence[ObjectState] = OBJECTS,
@@ -87,18 +88,18 @@ def poses(planner: MotionPlanner) -> dict[str, list[float]]:
     world = planner.world
     assert world is not None
     ik = ArmIK(world.robot, AGENT, seed=3)
-    quat = grasp.rim_grasp(TOP, OUTER, HOLE, THETA)[1]
+    quat = ring_grasp.rim_grasp(TOP, OUTER, HOLE, THETA)[1]
     found = {
-        "pregrasp": ik.solve(grasp.pregrasp(TOP, OUTER, HOLE, THETA)[0], quat,
+        "pregrasp": ik.solve(ring_grasp.pregrasp(TOP, OUTER, HOLE, THETA)[0], quat,
                              check=world.valid, best_of=3),
         "in_table": ik.solve((0.60, -0.15, LAYOUT.table_top - 0.02), topdown_quat(0.0)),
     }
-    found["grasp"] = ik.solve(grasp.rim_grasp(TOP, OUTER, HOLE, THETA)[0], quat,
+    found["grasp"] = ik.solve(ring_grasp.rim_grasp(TOP, OUTER, HOLE, THETA)[0], quat,
                               seeds=[found["pregrasp"] or []], check=world.valid)
     found["lift"] = ik.solve(
-        grasp.rim_grasp(TOP, OUTER, HOLE, THETA, dz=LAYOUT.clear_z - TOP[2])[0], quat,
+        ring_grasp.rim_grasp(TOP, OUTER, HOLE, THETA, dz=LAYOUT.clear_z - TOP[2])[0], quat,
         seeds=[found["grasp"] or []])
-    found["sunk"] = ik.solve(grasp.rim_grasp(TOP, OUTER, HOLE, THETA, dz=-0.04)[0], quat,
+    found["sunk"] = ik.solve(ring_grasp.rim_grasp(TOP, OUTER, HOLE, THETA, dz=-0.04)[0], quat,
                              seeds=[found["grasp"] or []])
     assert all(q is not None for q in found.values()), found
     return {k: v for k, v in found.items() if v is not None}
@@ -245,7 +246,7 @@ def test_the_request_says_what_the_other_hand_holds() -> None:
     the left gripper are collisions unless the request says the left hand holds it too
     (the KB has not seen that grasp when the motion is planned ahead)."""
     center = grasp.HANDOVER_CENTER
-    squeeze = grasp.closed_gap(OUTER, HOLE) - 0.004
+    squeeze = ring_grasp.closed_gap(OUTER, HOLE) - 0.004
     left_names = [f"l_{n}" for n in ("shoulder_pan_joint", "shoulder_lift_joint",
                                       "upper_arm_roll_joint", "elbow_flex_joint",
                                       "forearm_roll_joint", "wrist_flex_joint",
@@ -253,9 +254,9 @@ def test_the_request_says_what_the_other_hand_holds() -> None:
     with ArmChecker(PR2_MODEL, AGENT, OBJECTS) as ck:
         ck.set_object_pose("disk1", (center, (0.0, 0.0, 0.0, 1.0)))
         q_left = ArmIK(ck.robot, "left_arm", seed=9).solve(
-            *grasp.rim_grasp(center, OUTER, HOLE, HANDOVER_THETA["left_arm"]), best_of=3)
+            *ring_grasp.rim_grasp(center, OUTER, HOLE, HANDOVER_THETA["left_arm"]), best_of=3)
         q_right = ArmIK(ck.robot, AGENT, seed=10).solve(
-            *grasp.rim_grasp(center, OUTER, HOLE, HANDOVER_THETA[AGENT]), best_of=3)
+            *ring_grasp.rim_grasp(center, OUTER, HOLE, HANDOVER_THETA[AGENT]), best_of=3)
         assert q_left is not None and q_right is not None
         in_hand = ck.attach("disk1", q_right)
     fingers = {f"{side}_gripper_{f}_joint": PR2_MODEL.arms[0].gripper.command_for_gap(squeeze)

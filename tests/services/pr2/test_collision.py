@@ -17,6 +17,7 @@ from eaog.services.pr2.collision import ArmChecker
 from eaog.services.pr2.ik import ArmIK, quat_angle, topdown_quat
 from eaog.services.pr2.model import srdf_disabled_pairs
 from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
+from eaog.services.tmp_interface.skills import ring_grasp
 from tests.pr2 import HOME
 
 PR2_MODEL = shipped_robot("pr2")
@@ -39,9 +40,9 @@ def checker() -> Iterator[ArmChecker]:
 @pytest.fixture(scope="module")
 def q_grasp(checker: ArmChecker) -> list[float]:
     """The right arm pinching the top ring's wall (fingers closed on it)."""
-    checker.set_gripper_gap(grasp.open_gap(OUTER, HOLE, 0.09))
+    checker.set_gripper_gap(ring_grasp.open_gap(OUTER, HOLE, 0.09))
     ik = ArmIK(checker.robot, "right_arm", seed=4)
-    q = ik.solve(*grasp.rim_grasp(TOP, OUTER, HOLE, THETA), check=checker.valid, best_of=3)
+    q = ik.solve(*ring_grasp.rim_grasp(TOP, OUTER, HOLE, THETA), check=checker.valid, best_of=3)
     assert q is not None
     return q
 
@@ -108,7 +109,7 @@ def test_agrees_with_brute_force_on_random_configurations(checker: ArmChecker,
 def test_agrees_with_brute_force_while_holding_a_ring(checker: ArmChecker,
                                                       q_grasp: list[float]) -> None:
     rng = np.random.default_rng(8)
-    checker.set_gripper_gap(grasp.closed_gap(OUTER, HOLE))
+    checker.set_gripper_gap(ring_grasp.closed_gap(OUTER, HOLE))
     checker.attach("disk1", q_grasp)
     try:
         configurations = sample(checker, rng, 100, near=q_grasp)
@@ -117,7 +118,7 @@ def test_agrees_with_brute_force_while_holding_a_ring(checker: ArmChecker,
         assert 10 < sum(verdicts) < 90
     finally:
         checker.detach()
-        checker.set_gripper_gap(grasp.open_gap(OUTER, HOLE, 0.09))
+        checker.set_gripper_gap(ring_grasp.open_gap(OUTER, HOLE, 0.09))
 
 
 def test_hand_inside_the_table_is_invalid(checker: ArmChecker) -> None:
@@ -139,10 +140,10 @@ def test_an_attached_ring_moves_with_the_tool(checker: ArmChecker,
     ring_before = checker.object_pose("disk1")
     ik = ArmIK(checker.robot, "right_arm", seed=6)
     lift = LAYOUT.clear_z - TOP[2]
-    q_lift = ik.solve(grasp.rim_grasp(TOP, OUTER, HOLE, THETA, dz=lift)[0],
-                      grasp.rim_grasp(TOP, OUTER, HOLE, THETA)[1], seeds=[q_grasp])
+    q_lift = ik.solve(ring_grasp.rim_grasp(TOP, OUTER, HOLE, THETA, dz=lift)[0],
+                      ring_grasp.rim_grasp(TOP, OUTER, HOLE, THETA)[1], seeds=[q_grasp])
     assert q_lift is not None
-    checker.set_gripper_gap(grasp.closed_gap(OUTER, HOLE))
+    checker.set_gripper_gap(ring_grasp.closed_gap(OUTER, HOLE))
     tool_T_ring = checker.attach("disk1", q_grasp)
     assert (checker.held, checker.other_held) == ("disk1", None)
     try:
@@ -154,13 +155,13 @@ def test_an_attached_ring_moves_with_the_tool(checker: ArmChecker,
         assert ring[0][2] == pytest.approx(ring_before[0][2] + lift, abs=0.01)
         assert math.dist(ring[0][:2], ring_before[0][:2]) < 0.01
         # lowered 4 cm the held ring sinks into the ring below it
-        q_low = ik.solve(grasp.rim_grasp(TOP, OUTER, HOLE, THETA, dz=-0.04)[0],
-                         grasp.rim_grasp(TOP, OUTER, HOLE, THETA)[1], seeds=[q_grasp])
+        q_low = ik.solve(ring_grasp.rim_grasp(TOP, OUTER, HOLE, THETA, dz=-0.04)[0],
+                         ring_grasp.rim_grasp(TOP, OUTER, HOLE, THETA)[1], seeds=[q_grasp])
         assert q_low is not None and not checker.valid(q_low)
         assert any("disk2" in pair[:2] for pair in checker.colliding_pairs(q_low))
     finally:
         checker.detach()
-        checker.set_gripper_gap(grasp.open_gap(OUTER, HOLE, 0.09))
+        checker.set_gripper_gap(ring_grasp.open_gap(OUTER, HOLE, 0.09))
     assert checker.held is None
     after = checker.object_pose("disk1")
     assert after[0] == pytest.approx(ring_before[0]) and after[1] == pytest.approx(ring_before[1])
@@ -196,18 +197,18 @@ def test_handover_contacts_with_the_other_gripper_are_not_collisions() -> None:
     """Both hands pinch the same ring in front of the torso, squeezing its wall by 2 mm a
     side: that is a collision unless the checker knows the other arm holds the ring."""
     center = grasp.HANDOVER_CENTER
-    squeeze = grasp.closed_gap(OUTER, HOLE) - 0.004
+    squeeze = ring_grasp.closed_gap(OUTER, HOLE) - 0.004
     with ArmChecker(PR2_MODEL, "right_arm", hanoi_objects(LAYOUT)) as ck:
         ck.set_object_pose("disk1", (center, (0.0, 0.0, 0.0, 1.0)))
         left_ik = ArmIK(ck.robot, "left_arm", seed=9)
         right_ik = ArmIK(ck.robot, "right_arm", seed=10)
-        q_left = left_ik.solve(*grasp.rim_grasp(center, OUTER, HOLE,
+        q_left = left_ik.solve(*ring_grasp.rim_grasp(center, OUTER, HOLE,
                                                 HANDOVER_THETA["left_arm"]), best_of=3)
         assert q_left is not None
         ck.set_joints(dict(zip(ck.robot.arm_joint_names("left_arm"), q_left, strict=True)))
         ck.set_gripper_gap(squeeze, "left_arm")
         ck.set_gripper_gap(squeeze)
-        q_right = right_ik.solve(*grasp.rim_grasp(center, OUTER, HOLE,
+        q_right = right_ik.solve(*ring_grasp.rim_grasp(center, OUTER, HOLE,
                                                   HANDOVER_THETA["right_arm"]),
                                  best_of=3)
         assert q_right is not None
@@ -219,7 +220,7 @@ def test_handover_contacts_with_the_other_gripper_are_not_collisions() -> None:
         assert ck.valid(q_right) and brute_force_valid(ck, q_right)
         ck.detach()  # the right hand lets go; the left still holds it, right fingers squeeze
         assert not ck.valid(q_right) and not brute_force_valid(ck, q_right)
-        ck.set_gripper_gap(grasp.open_gap(OUTER, HOLE, 0.09))
+        ck.set_gripper_gap(ring_grasp.open_gap(OUTER, HOLE, 0.09))
         assert ck.valid(q_right) and brute_force_valid(ck, q_right)
         ck.set_other_held(None)
         assert ck.other_held is None

@@ -14,6 +14,7 @@ from eaog.services.pr2 import grasp
 from eaog.services.pr2.ik import ArmIK, quat_angle, topdown_quat
 from eaog.services.pr2.model import connect
 from eaog.services.pr2.scene import HanoiLayout
+from eaog.services.tmp_interface.skills import ring_grasp
 from tests.pr2 import HOME, Pr2
 
 LAYOUT = HanoiLayout(disks=3)
@@ -32,7 +33,7 @@ def top_ring_grasp(rod: str, theta: float) -> tuple[tuple[float, float, float],
                                                      tuple[float, float, float, float]]:
     """The rim grasp on the top ring of a full tower on ``rod``."""
     center = LAYOUT.disk_center_on_rod(rod, LAYOUT.disks - 1)
-    return grasp.rim_grasp(center, LAYOUT.outer_radius(1), LAYOUT.hole_radius, theta)
+    return ring_grasp.rim_grasp(center, LAYOUT.outer_radius(1), LAYOUT.hole_radius, theta)
 
 
 def fk(robot: Pr2, agent: str, q: list[float]) -> tuple[tuple[float, ...], tuple[float, ...]]:
@@ -104,8 +105,8 @@ def test_no_ik_for_a_rim_grasp_on_the_far_rod(robot: Pr2, agent: str, rod: str) 
     ik = ArmIK(robot, agent, seed=2)
     for level in (0, LAYOUT.disks - 1):
         center = LAYOUT.disk_center_on_rod(rod, level)
-        for theta in grasp.candidate_thetas():
-            position, orientation = grasp.rim_grasp(center, LAYOUT.outer_radius(1),
+        for theta in ring_grasp.candidate_thetas():
+            position, orientation = ring_grasp.rim_grasp(center, LAYOUT.outer_radius(1),
                                                     LAYOUT.hole_radius, theta)
             assert ik.solve(position, orientation, restarts=15) is None, (level, theta)
     assert ik.attempts == 2 * 12 * 15
@@ -126,17 +127,17 @@ def test_check_vetoes_solutions_and_seeds_come_first(robot: Pr2) -> None:
 
 def test_rim_grasp_geometry() -> None:
     center = (0.5, -0.4, 0.6)
-    position, orientation = grasp.rim_grasp(center, 0.12, 0.08, math.pi / 2, dz=0.1)
-    assert np.allclose(position, (0.5, -0.3, 0.6 + grasp.GRASP_DZ + 0.1))
+    position, orientation = ring_grasp.rim_grasp(center, 0.12, 0.08, math.pi / 2, dz=0.1)
+    assert np.allclose(position, (0.5, -0.3, 0.6 + ring_grasp.GRASP_DZ + 0.1))
     matrix = np.array(p.getMatrixFromQuaternion(orientation)).reshape(3, 3)
     assert np.allclose(matrix[:, 1], (0, 1, 0), atol=1e-6)  # fingers close radially (along y)
-    assert len(set(grasp.candidate_thetas(12))) == 12
-    facing = grasp.thetas_toward(center, (0.0, -0.19))
+    assert len(set(ring_grasp.candidate_thetas(12))) == 12
+    facing = ring_grasp.thetas_toward(center, (0.0, -0.19))
     assert abs(facing[0] - math.pi * 5 / 6) < 1e-9
-    assert grasp.open_gap(0.12, 0.08, 0.09) == pytest.approx(0.05)
-    assert grasp.closed_gap(0.12, 0.08) == pytest.approx(0.04)
+    assert ring_grasp.open_gap(0.12, 0.08, 0.09) == pytest.approx(0.05)
+    assert ring_grasp.closed_gap(0.12, 0.08) == pytest.approx(0.04)
     # the ring seen from the tool, composed back with the tool pose, is the ring
-    tool = grasp.rim_grasp(center, 0.12, 0.08, 1.0)
+    tool = ring_grasp.rim_grasp(center, 0.12, 0.08, 1.0)
     ring = (center, (0.0, 0.0, 0.0, 1.0))
     back = grasp.compose(tool, grasp.object_in_tool(tool, ring))
     assert np.allclose(back[0], center) and quat_angle(back[1], ring[1]) < 1e-6
@@ -147,8 +148,8 @@ def test_near_picks_the_answer_nearest_the_start_of_a_short_move(robot: Pr2) -> 
     from the limits (which may be the arm folded the other way round the target)."""
     ik = ArmIK(robot, "right_arm", seed=2)
     center = LAYOUT.disk_center_on_rod("A", LAYOUT.disks - 1)
-    pre = grasp.rim_grasp(center, LAYOUT.outer_radius(1), LAYOUT.hole_radius, math.pi, 0.05)
-    low = grasp.rim_grasp(center, LAYOUT.outer_radius(1), LAYOUT.hole_radius, math.pi)
+    pre = ring_grasp.rim_grasp(center, LAYOUT.outer_radius(1), LAYOUT.hole_radius, math.pi, 0.05)
+    low = ring_grasp.rim_grasp(center, LAYOUT.outer_radius(1), LAYOUT.hole_radius, math.pi)
     q_pre = ik.solve(*pre, restarts=20)
     assert q_pre is not None
     answers = [ik.solve(*low, seeds=[q_pre], restarts=40, best_of=b, near=q_pre)
