@@ -7,6 +7,7 @@ import dataclasses
 import importlib.metadata
 from pathlib import Path
 
+from eaog.graphs.robot_gripper import check_add_gripper, gripper_parts, part_names
 from eaog.graphs.robot_model import (
     BASE_AGENT,
     NAME,
@@ -24,7 +25,7 @@ from eaog.graphs.robot_model import (
     near,
 )
 from eaog.graphs.spec import Diagnostic
-from eaog.graphs.urdf import UNSUPPORTED, Urdf, UrdfJoint, derive
+from eaog.graphs.urdf import UNSUPPORTED, Part, Urdf, UrdfJoint, derive
 
 
 class RobotCheck:
@@ -37,6 +38,8 @@ class RobotCheck:
         self.problems: list[Diagnostic] = []
         #: Every arm's chain joints, once the arms are checked.
         self._arm_joints: set[str] = set()
+        #: The arms whose added gripper is built (``_add_grippers``).
+        self._built: set[str] = set()
 
     def error(self, where: tuple[str | int, ...], text: str) -> None:
         self.problems.append(self.loaded.diagnostic(where, text))
@@ -59,6 +62,7 @@ class RobotCheck:
         source_urdf = urdf_path
         self._base(urdf)
         self._hold(urdf)
+        grippers = self._add_grippers(urdf)
         arms = [arm for agent, spec in self.spec.arms.items()
                 if (arm := self._arm(urdf, agent, spec)) is not None]
         self._shared(arms)
@@ -68,7 +72,7 @@ class RobotCheck:
         if self.problems:
             return None, self.problems
         arms, kept, urdf_path = self._frames(urdf, arms, [c for c in cameras if c is not None],
-                                             urdf_path)
+                                             urdf_path, grippers)
         if self.problems:
             return None, self.problems
         base = self.spec.base
@@ -177,6 +181,8 @@ class RobotCheck:
             self.error((*where, "reach_z"), "reach_z is [lowest, highest] (m), lowest first")
         if not spec.step_rad > 0:
             self.error((*where, "step_rad"), "step_rad must be > 0")
+        if spec.add_gripper is not None and agent not in self._built:
+            return None  # its gripper's parts are refused (at their lines): none to check
         gripper = self._gripper(urdf, agent, spec, joints[-1].child if joints else None)
         if len(self.problems) > before or gripper is None:
             return None
@@ -185,31 +191,64 @@ class RobotCheck:
                    reach_z=(spec.reach_z[0], spec.reach_z[1]), gripper=gripper,
                    step_rad=spec.step_rad)
 
-    def _frames(self, model: Urdf, arms: list[Arm], cameras: list[Camera], urdf: Path
-                ) -> tuple[list[Arm], list[Camera], Path]:
+    def _add_grippers(self, urdf: Urdf) -> dict[str, list[Part]]:
+        """The parts of each arm's ``add_gripper`` (``robot_gripper.py``), by arm, taken into
+        ``urdf``: the arm's gripper table is then checked against them, as against a URDF's
+        own fingers."""
+        out: dict[str, list[Part]] = {}
+        for agent, spec in self.spec.arms.items():
+            add = spec.add_gripper
+            if add is None:
+                continue
+            where = ("arms", agent, "add_gripper")
+
+            def error(key: str, message: str, where: tuple[str, ...] = where) -> None:
+                self.error((*where, key), f"add_gripper: {message}")
+
+            ok = check_add_gripper(add, urdf.links | set(urdf.joints), agent, error)
+            if spec.tool is not None:
+                ok = False
+                self.error(("arms", agent, "tool"), "an added gripper sets the tool frame "
+                           "(between its pads): no `tool` beside `add_gripper`")
+            if ok and spec.tip in urdf.links:
+                out[agent] = gripper_parts(agent, spec.tip, add)
+                urdf.add(out[agent])
+                self._built.add(agent)
+        return out
+
+    def _frames(self, model: Urdf, arms: list[Arm], cameras: list[Camera], urdf: Path,
+                grippers: dict[str, list[Part]]) -> tuple[list[Arm], list[Camera], Path]:
         """Arms with a ``tool`` get a tool link of their own, ``AGENT_tool``, and cameras with
         a ``mount`` an optical frame link, ``camera_NAME``, in a derived copy of the URDF
         (``urdf.derive``), which everything then loads: IK, collision checks, the simulator
-        and the viewer see each frame as a link, as for any other robot."""
-        added: list[tuple[str, str, list[float], list[float]]] = []
+        and the viewer see each frame as a link, as for any other robot. An added gripper's
+        parts (``grippers``) are written there too, its arm's tool frame between its pads."""
+        added: list[Part] = [part for parts in grippers.values() for part in parts]
 
         def frame(where: tuple[str | int, ...], link: str, parent: str,
                   offset: ToolSpec) -> bool:
             if len(offset.xyz) != 3 or len(offset.rpy) != 3:
                 self.error(where, f"{where[-1]}: xyz and rpy are three numbers")
                 return False
+            part = Part(link, parent, offset.xyz, offset.rpy)
             if link in model.links:
                 self.error(where, f"the URDF has a link {link!r} already: eaog names the "
                            "frame link it adds so")
                 return False
-            added.append((link, parent, offset.xyz, offset.rpy))
+            if part.joint in model.joints:
+                self.error(where, f"the URDF has a joint {part.joint!r} already: eaog names "
+                           "the frame link's joint so")
+                return False
+            added.append(part)
             return True
 
         out_arms = []
         for arm in arms:
             tool = self.spec.arms[arm.agent].tool
             link = f"{arm.agent}_tool"
-            if tool is not None and frame(("arms", arm.agent, "tool"), link, arm.tip, tool):
+            if arm.agent in grippers:
+                arm = dataclasses.replace(arm, tip=part_names(arm.agent)["tool"])
+            elif tool is not None and frame(("arms", arm.agent, "tool"), link, arm.tip, tool):
                 arm = dataclasses.replace(arm, tip=link)
             out_arms.append(arm)
         out_cameras = []

@@ -72,6 +72,25 @@ class ToolSpec(_Spec):
     rpy: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])
 
 
+class AddGripperSpec(_Spec):
+    """A parallel gripper eaog adds to an arm whose URDF has none (or one eaog cannot use, a
+    five-finger hand): a palm box fixed to the arm's ``tip`` and two box fingers on prismatic
+    joints, URDF primitives written into the derived URDF (``robot_gripper.py``). Its frame
+    (``mount`` on ``tip``) is eaog's tool convention: x out of the hand, y the way the fingers
+    close; the tool frame is then between the pads, at their middle."""
+
+    #: The palm's box: depth along x (the approach), width along y, height along z (m).
+    palm: list[float]
+    #: Each finger's box: length along x, thickness along y, height along z (m).
+    finger: list[float]
+    #: How far each finger travels from closed (m): the gripper opens twice as far.
+    stroke: float
+    #: The pads: each finger's last ``pad`` metres, what holds an object (m). The tool frame
+    #: is at their middle, ``pad / 2`` short of the fingertips (the arm's fingertip reach).
+    pad: float = 0.03
+    mount: ToolSpec | None = None
+
+
 class ArmSpec(_Spec):
     doc: str
     root: str
@@ -83,6 +102,8 @@ class ArmSpec(_Spec):
     step_rad: float = 0.02
     #: A tool frame fixed to ``tip`` (none: ``tip`` is the tool frame).
     tool: ToolSpec | None = None
+    #: A parallel gripper added at ``tip`` (it sets the tool frame: no ``tool`` with it).
+    add_gripper: AddGripperSpec | None = None
 
 
 class CameraSpec(_Spec):

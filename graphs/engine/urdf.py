@@ -12,6 +12,7 @@ import hashlib
 import math
 import os
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -60,6 +61,17 @@ class Urdf:
         for link in self.parent_joint:
             self.lineage(link)  # a cycle is refused here, once, not met later in a walk
 
+    def add(self, parts: Sequence[Part]) -> None:
+        """Take in the links a robot file adds (see :class:`Part`), as ``derive`` writes
+        them, so the file's other tables are checked against the model every service loads."""
+        for part in parts:
+            joint = UrdfJoint(part.joint, part.kind, part.parent, part.link,
+                              0.0 if part.kind != "fixed" else -math.inf,
+                              part.upper if part.kind != "fixed" else math.inf)
+            self.links = self.links | {part.link}
+            self.joints[joint.name] = joint
+            self.parent_joint[part.link] = joint
+
     def lineage(self, link: str) -> list[str]:
         """``link`` and every link above it, up to the root. ValueError on a cycle."""
         seen = [link]
@@ -100,13 +112,66 @@ def _joint(element: ET.Element) -> UrdfJoint:
                      child.get("link", "") if child is not None else "", lower, upper)
 
 
-def derive(source: Path, tools: list[tuple[str, str, list[float], list[float]]],
-           package_root: Path, folder: Path) -> Path:
-    """A copy of the URDF ``source`` with a fixed tool link added per ``(link, parent,
-    xyz, rpy)``, written once into ``folder`` (named by its content, so each version is
-    written once and never changes under a reader). Mesh paths become absolute: a
-    ``package://`` one under ``package_root`` when the file is there, a relative one beside
-    ``source``; pybullet then finds them wherever the copy is."""
+@dataclass(frozen=True)
+class Part:
+    """A link eaog adds to a URDF and the joint it hangs from: a tool or camera frame (fixed,
+    no shape), or a part of a gripper a robot file adds (a box, maybe on a prismatic joint
+    from 0 to ``upper`` along ``axis``)."""
+
+    link: str
+    parent: str
+    xyz: Sequence[float]
+    rpy: Sequence[float]
+    kind: str = "fixed"
+    axis: Sequence[float] = (1.0, 0.0, 0.0)
+    upper: float = 0.0
+    #: A box's size and its centre in the link's frame (none: a frame without a shape).
+    box: Sequence[float] | None = None
+    box_at: Sequence[float] = (0.0, 0.0, 0.0)
+    mass_kg: float = 0.0
+
+    @property
+    def joint(self) -> str:
+        """``LINK_joint`` for a finger a file names in its gripper table, ``LINK_mount`` for a
+        fixed frame (so a tool link ``arm_tool`` does not take TIAGo's ``arm_tool_joint``)."""
+        return f"{self.link}_mount" if self.kind == "fixed" else f"{self.link}_joint"
+
+
+def _numbers(values: Sequence[float]) -> str:
+    return " ".join(f"{v:.9g}" for v in values)
+
+
+def _write_part(root: ET.Element, part: Part) -> None:
+    link = ET.SubElement(root, "link", name=part.link)
+    if part.box is not None:
+        inertial = ET.SubElement(link, "inertial")
+        ET.SubElement(inertial, "origin", xyz=_numbers(part.box_at))
+        ET.SubElement(inertial, "mass", value=f"{part.mass_kg:.9g}")
+        a, b, c = (float(v) for v in part.box)
+        k = part.mass_kg / 12
+        ET.SubElement(inertial, "inertia", ixx=f"{k * (b * b + c * c):.9g}", ixy="0",
+                      ixz="0", iyy=f"{k * (a * a + c * c):.9g}", iyz="0",
+                      izz=f"{k * (a * a + b * b):.9g}")
+        for tag in ("visual", "collision"):
+            shape = ET.SubElement(link, tag)
+            ET.SubElement(shape, "origin", xyz=_numbers(part.box_at))
+            ET.SubElement(ET.SubElement(shape, "geometry"), "box", size=_numbers(part.box))
+    joint = ET.SubElement(root, "joint", name=part.joint, type=part.kind)
+    ET.SubElement(joint, "parent", link=part.parent)
+    ET.SubElement(joint, "child", link=part.link)
+    ET.SubElement(joint, "origin", xyz=_numbers(part.xyz), rpy=_numbers(part.rpy))
+    if part.kind != "fixed":
+        ET.SubElement(joint, "axis", xyz=_numbers(part.axis))
+        ET.SubElement(joint, "limit", lower="0", upper=f"{part.upper:.9g}", effort="50",
+                      velocity="0.1")
+
+
+def derive(source: Path, parts: Sequence[Part], package_root: Path, folder: Path) -> Path:
+    """A copy of the URDF ``source`` with ``parts`` added, written once into ``folder``
+    (named by its content, so each version is written once and never changes under a
+    reader). Mesh paths become absolute: a ``package://`` one under ``package_root`` when the
+    file is there, a relative one beside ``source``; pybullet then finds them wherever the
+    copy is."""
     tree = ET.parse(source)
     root = tree.getroot()
     for mesh in root.iter("mesh"):
@@ -117,13 +182,8 @@ def derive(source: Path, tools: list[tuple[str, str, list[float], list[float]]],
                 mesh.set("filename", str(found))
         elif name and not Path(name).is_absolute():
             mesh.set("filename", str((source.parent / name).resolve()))
-    for link, parent, xyz, rpy in tools:
-        ET.SubElement(root, "link", name=link)
-        joint = ET.SubElement(root, "joint", name=f"{link}_joint", type="fixed")
-        ET.SubElement(joint, "parent", link=parent)
-        ET.SubElement(joint, "child", link=link)
-        ET.SubElement(joint, "origin", xyz=" ".join(f"{v:.9g}" for v in xyz),
-                      rpy=" ".join(f"{v:.9g}" for v in rpy))
+    for part in parts:
+        _write_part(root, part)
     text = ET.tostring(root, encoding="unicode")
     digest = hashlib.sha256(text.encode()).hexdigest()[:16]
     out = folder / f"{source.stem}-{digest}.urdf"
