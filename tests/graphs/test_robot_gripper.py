@@ -1,6 +1,7 @@
 """A parallel gripper a robot file adds to an arm (``[arms.NAME.add_gripper]``): its parts are
 links of the derived URDF every service loads, its fit holds for the fingers pybullet builds,
-a mistake in its table is an error at its line."""
+a mistake in its table is an error at its line; and the TIAGo, whose file adds one, is the
+robot its file says."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eaog.graphs.robot import check_robot_file, load_robot
+from eaog.graphs.robot import BASE_AGENT, check_robot_file, load_robot, shipped_robots
 from eaog.graphs.robot_model import RobotModel
 from eaog.graphs.spec import SpecError
 
@@ -173,3 +174,23 @@ def test_an_added_gripper_does_not_take_a_name_the_urdf_has(tmp_path: Path) -> N
                and p.line == _FILE[:_FILE.index("palm = ")].count("\n") + 1
                for p in problems), problems
 
+
+def test_the_tiago_file_describes_the_tiago_pybullet_loads() -> None:
+    """The TIAGo's chain is arm_1..arm_7 to the added gripper's tool frame; its fit, reach and
+    home (free of self-contact with its SRDF's pairs) hold for the model pybullet builds; the
+    torso is held where the file says, the head camera is the Xtion's."""
+    assert "tiago" in shipped_robots()
+    tiago = load_robot("tiago")
+    assert tiago.agents == ("arm", BASE_AGENT) and tiago.base_kind == "holonomic"
+    arm = tiago.arm("arm")
+    assert arm.joints == tuple(f"arm_{k}_joint" for k in range(1, 8))
+    assert arm.tip == "arm_tool" and tiago.source_urdf.name == "tiago_no_hand.urdf"
+    assert dict(tiago.hold) == {"torso_lift_joint": 0.2}
+    assert tiago.cameras[0].link == "xtion_rgb_optical_frame"
+    commands = (0.005, 0.02, 0.0425)
+    gaps, sides, reach, contact = _measure(tiago, "arm", commands)
+    assert gaps == pytest.approx([arm.gripper.gap_for_command(c) for c in commands], abs=0.003)
+    assert arm.gripper.gap_for_command(arm.gripper.max_command) == pytest.approx(0.087)
+    assert sides == pytest.approx([gaps[-1] / 2] * 2, abs=1e-6)
+    assert reach == pytest.approx(arm.gripper.fingertip_reach, abs=1e-6)
+    assert contact > -1e-3
