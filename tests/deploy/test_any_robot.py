@@ -1,7 +1,9 @@
-"""A robot that is not a PR2 runs a task on the full stack: the Franka Panda on a fixed mount
-(graphs/robots/panda.toml) solves Hanoi with its one arm (graphs/hanoi_one_arm.toml), every
-service taking the robot from the scene, one motion planner process for its one agent, its
-camera on a stand verifying the goal; judged by ground truth."""
+"""Robots that are not a PR2 run tasks on the full stack: the Franka Panda on a fixed mount
+(graphs/robots/panda.toml) solves Hanoi with its one arm (graphs/hanoi_one_arm.toml), and the
+TIAGo (graphs/robots/tiago.toml), its gripper one its file adds, tidies a table with its one
+arm (graphs/tidy_one_arm.toml); every service takes the robot from the scene, one motion
+planner process for the task's one agent, the robot's camera verifying the goal; judged by
+ground truth."""
 
 from __future__ import annotations
 
@@ -36,4 +38,23 @@ def test_a_fixed_panda_solves_hanoi_with_one_arm_on_the_stack(tmp_path: Path) ->
     services = {service["name"] for service in report["services"]}
     assert "motion_planner_panda_arm" in services
     assert not services & {"motion_planner_pr2_base", "motion_planner_pr2_right_arm"}
+    assert report["messages"]["sent"] == report["messages"]["recorded"]
+
+
+def test_a_tiago_tidies_the_table_with_the_gripper_its_file_adds_on_the_stack(
+        tmp_path: Path) -> None:
+    run = _eaog(tmp_path, "run", "tidy_one_arm", "--param", "boxes=2", "--port",
+                str(free_port()), "--json", "r.json", "--quiet")
+    assert run.returncode == 0, run.stderr[-3000:]
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["success"] and report["final_state_ok"] and report["failure"] is None
+    assert [check["ok"] for check in report["checks"]] == [True, True]  # both boxes in the bin
+    assert report["actions_executed"] == 4 and report["handovers"] == 0
+    assert set(report["agents"]) == {"arm"} and report["agents"]["arm"]["mp_failures"] == 0
+    assert report["verification"]["outcome"] == "succeeded", report["verification"]
+    assert report["perception_detections"] > 0
+    # the TIAGo's driver and one planner for its arm: the graph drives no base
+    services = {service["name"] for service in report["services"]}
+    assert {"robot_tiago", "motion_planner_tiago_arm"} <= services
+    assert not any(name.startswith("motion_planner_tiago_base") for name in services)
     assert report["messages"]["sent"] == report["messages"]["recorded"]
