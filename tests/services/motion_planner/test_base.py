@@ -147,3 +147,18 @@ def test_the_base_stands_free_in_every_habitat_area_and_drives_between_them() ->
                                   [lab.region[1], 0.0, lab.facing]))
         assert drive.outcome is Outcome.SUCCEEDED, drive.detail
         assert drive.trajectory is not None and len(drive.trajectory.points) > 30
+
+
+def test_the_tiagos_base_drives_around_the_bench_as_the_pr2s_does() -> None:
+    """The TIAGo's PMB-2, planned as holonomic SE(2) like the PR2's base (its robot file):
+    its drive goes around the bench, every waypoint clear of it."""
+    tiago = shipped_robot("tiago")
+    with BasePlanner(tiago, BasePlannerConfig(bounds=(-1.5, 3.5, -2.5, 2.5))) as planner:
+        planner.update_world(KbSnapshot(revision=1, stamp=Stamp(0), objects=[BENCH]))
+        result = planner.plan(request("around", [0.0, 0.0, 0.0], [2.4, 0.0, math.pi]))
+        assert result.outcome is Outcome.SUCCEEDED, result.detail
+        assert result.trajectory is not None
+        assert result.trajectory.joint_names == list(tiago.base_joints)
+        points = result.trajectory.points
+        assert points[-1][:2] == [2.4, 0.0] and max(abs(q[1]) for q in points) > 1.0
+        assert all(planner.in_the_way(q) is None for q in points)
