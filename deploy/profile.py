@@ -385,14 +385,14 @@ def _robot_fill(robot: SceneRobot) -> dict[str, str]:
 
 
 def _agent_fill(task: Task, agent: str) -> dict[str, str]:
-    """The placeholders of ``agent``'s service: its name, for a device the verb it declares
-    (``{action}``) and what its cycles make true (``{effect}``), for an arm or a base its
-    robot's."""
+    """The placeholders of ``agent``'s service: for a device its name, the verb it declares
+    (``{action}``) and what its cycles make true (``{effect}``); for an arm or a base its
+    robot's and the robot's own name of it (a graph's ``right_arm`` may be a TIAGo's
+    ``arm``: its planner is ``motion_planner_tiago_arm``)."""
     spec = task.agents[agent]
-    fill = {"agent": agent, "action": spec.does or "", "effect": spec.effect or ""}
-    if spec.kind is not AgentKind.DEVICE:
-        fill.update(_robot_fill(task.robot_of(agent)))
-    return fill
+    if spec.kind is AgentKind.DEVICE:
+        return {"agent": agent, "action": spec.does or "", "effect": spec.effect or ""}
+    return {"agent": task.robot_agent(agent), **_robot_fill(task.robot_of(agent))}
 
 
 def _filled(service: ServiceSpec, fill: Mapping[str, str]) -> ServiceSpec:

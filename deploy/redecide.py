@@ -382,6 +382,9 @@ def _replay_planner(decoded: Sequence[DecodedMessage], mission: _Mission, until_
     answers, and a budget clock reading when each request was sent (see ``redecide``)."""
     request = mission.request
     loaded = _recorded_graph(decoded, request, path)
+    absent = next((m.message.absent for m in reversed(decoded)
+                   if isinstance(m.message, MissionGraph)
+                   and m.message.mission == request.mission), [])
     taken = [m.message for m in decoded if isinstance(m.message, DecisionTaken)
              and m.message.mission == request.mission
              and mission.start_ns <= m.publish_time_ns <= until_ns]
@@ -406,7 +409,7 @@ def _replay_planner(decoded: Sequence[DecodedMessage], mission: _Mission, until_
                            decider=RecordedDecisions(taken) if request.operator else None,
                            stopper=(lambda _: stops[0]) if stops else None,
                            verifier=(lambda _: looks[0]) if looks else None,
-                           elapsed=recorded_clock)
+                           elapsed=recorded_clock, absent=frozenset(absent))
     except ValueError as exc:
         raise ValueError(f"{path}: the recorded mission {request.request_id!r} cannot be "
                          f"planned again: {exc}") from None

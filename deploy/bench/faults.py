@@ -55,7 +55,7 @@ def hung_by_default(task: str, params: Mapping[str, int]) -> str:
 
     loaded = load_task(task, params)
     agent = loaded.agents_of(AgentKind.ARM)[0]
-    return keys.PLAN.owner_of(robot=loaded.robot_of(agent).id, agent=agent)
+    return keys.PLAN.owner_of(robot=loaded.robot_of(agent).id, agent=loaded.robot_agent(agent))
 #: Longest one mission may take, whatever happens to it.
 _MISSION_LIMIT_S: Final = 900.0
 _STATUS = re.compile(r"\[graph +\d+\] ")

@@ -307,17 +307,18 @@ def task_world(task: Any, agent: str | None) -> World:
     arcs = graph.instantiate(task.params, binding).arcs
     first = arcs[0]
     picks = [a for arc in arcs for a in arc.actions if a.kind is ActionKind.PICK]
-    arms = task.agents_of(AgentKind.ARM)
+    arms = [task.robot_agent(a) for a in task.agents_of(AgentKind.ARM)]
     held = next((o for o in task.scene.objects if picks
                  and o.object_id == picks[0].params.get("object")), None)
     devices = task.agents_of(AgentKind.DEVICE)
-    agent = agent or arms[0]
+    agent = agent or arms[0]  # the robot's name: what its keys and planners answer to
     base = agent not in arms
+    model = task.robot.model
     return World(task=task.name, params=dict(task.params), agent=agent,
-                 robot=task.robot_of(agent).id,
-                 home=list(task.robot.pose) if base else list(task.model.arm(agent).home),
-                 joint_names=(list(task.model.base_joints) if base
-                              else list(task.model.arm(agent).joints)),
+                 robot=task.robot.id,
+                 home=list(task.robot.pose) if base else list(model.arm(agent).home),
+                 joint_names=(list(model.base_joints) if base
+                              else list(model.arm(agent).joints)),
                  object_id=picks[0].params.get("object", "x") if picks else "x",
                  place=picks[0].params.get("at", "x") if picks else "x",
                  device=devices[0] if devices else "none",

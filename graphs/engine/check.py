@@ -46,6 +46,14 @@ def check_file(path: str | Path) -> list[Diagnostic]:
         return problems
     instantiator = Instantiator(loaded)
     params = instantiator.parameters()
+    return (structure_problems(instantiator, params)
+            or _check_recoveries(loaded, instantiator, params))
+
+
+def structure_problems(instantiator: Instantiator, params: dict[str, int]) -> list[Diagnostic]:
+    """The graph's instances with ``params`` (each example stage of a staged domain's) as
+    AND/OR graphs: what keeps one from being one, or its root from being reached."""
+    loaded = instantiator.loaded
     bindings: list[dict[str, str]] = [{}]
     domain_name = loaded.spec.task.domain
     if domain_name is not None:
@@ -55,10 +63,10 @@ def check_file(path: str | Path) -> list[Diagnostic]:
             instance = instantiator.instantiate(params, binding)
         except SpecError as error:
             return error.diagnostics
-        problems.extend(_check_structure(loaded, instance))
+        problems = _check_structure(loaded, instance)
         if problems:
-            break
-    return problems or _check_recoveries(loaded, instantiator, params)
+            return problems
+    return []
 
 
 def is_robot_file(path: str | Path) -> bool:

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import math
 import string
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
@@ -69,9 +70,12 @@ class Instance:
 class Instantiator:
     """Fills a loaded template with parameters and a stage binding, reporting by line."""
 
-    def __init__(self, loaded: LoadedGraph) -> None:
+    def __init__(self, loaded: LoadedGraph, absent: AbstractSet[str] = frozenset()) -> None:
+        """``absent``: agents of the graph without a body in the scene (its binding leaves
+        them out): the hyper-arcs and recoveries that need one are left out."""
         self.loaded = loaded
         self.spec = loaded.spec
+        self.absent = frozenset(absent)
         self._cache: dict[tuple[Any, ...], Instance] = {}
 
     def parameters(self, overrides: Mapping[str, int] | None = None) -> dict[str, int]:
@@ -151,7 +155,7 @@ class Instantiator:
             for extra in self._domain_of(arc.foreach, base, ("hyperarc", k), errors):
                 env = base | extra
                 built = self._build_arc(k, arc, env, all_values, fill, errors, node_origin)
-                if built is None:
+                if built is None or self._needs_absent(built.actions):
                     continue
                 if built.name in arc_origin:
                     errors.append(diag(("hyperarc", k, "id"), f"duplicate hyper-arc id "
@@ -163,6 +167,9 @@ class Instantiator:
             raise SpecError(list(dict.fromkeys(errors)))
         return Instance(tuple(nodes), roots[0], tuple(arcs), MappingProxyType(node_origin),
                         MappingProxyType(arc_origin))
+
+    def _needs_absent(self, actions: Sequence[Action]) -> bool:
+        return any(action.agent in self.absent for action in actions)
 
     def _filler(self, errors: list[Diagnostic], known: str = ""
                 ) -> Callable[[str, Mapping[str, str], Where], str | None]:
@@ -216,7 +223,7 @@ class Instantiator:
                 name, doc = fill(spec.id, env, (*where, "id")), fill(spec.doc, env, (*where, "doc"))
                 actions = [a for raw in spec.actions
                            if (a := self._build_action(raw, env, fill, where, errors))]
-                if name is None or doc is None:
+                if name is None or doc is None or self._needs_absent(actions):
                     continue
                 if name in arc_origin:
                     errors.append(self.loaded.diagnostic((*where, "id"), f"duplicate recovery "

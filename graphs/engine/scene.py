@@ -25,12 +25,10 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from eaog.graphs.expression import ExpressionError, evaluate
-from eaog.graphs.robot import BASE_AGENT
 from eaog.graphs.scene_instance import instantiate
 from eaog.graphs.scene_model import Area, LoadedScene, Scene, SceneFile, SceneRobot
 from eaog.graphs.spec import GRAPHS_DIR, Diagnostic, LoadedGraph, read_spec
 from eaog.protocol.messages import (
-    AgentKind,
     BoxShape,
     CylinderShape,
     Fact,
@@ -108,26 +106,6 @@ def one_robot(loaded: LoadedScene, scene: Scene) -> list[Diagnostic]:
                               "this version")]
 
 
-def agent_problems(graph: LoadedGraph, robot: SceneRobot) -> list[Diagnostic]:
-    """The graph's arm and base agents are the scene robot's agents of the same name: each
-    one the robot lacks is a problem at the line of the graph's agent."""
-    model = robot.model
-    problems = []
-    for name, agent in graph.spec.agents.items():
-        if agent.kind is AgentKind.ARM:
-            ok = name in model.arm_agents
-        elif agent.kind is AgentKind.BASE:
-            ok = name == BASE_AGENT and BASE_AGENT in model.agents
-        else:
-            continue
-        if not ok:
-            problems.append(graph.diagnostic(
-                ("agents", name), f"agent {name!r} ({agent.kind.value}): the scene's robot "
-                f"{robot.id!r} (model {model.name}) has no {agent.kind.value} {name}; its "
-                f"agents: {', '.join(model.agents)}"))
-    return problems
-
-
 def graph_of(loaded: LoadedScene) -> Path:
     """The graph file the scene names: beside the scene file."""
     return Path(loaded.path).with_name(f"{loaded.spec.scene.task}.toml")
@@ -196,5 +174,5 @@ def goal_checks(scene: Scene, world: Sequence[ObjectState], facts: Sequence[Fact
 
 
 __all__ = ["Area", "ExpressionError", "LoadedGraph", "LoadedScene", "Scene", "SceneRobot",
-           "agent_problems", "evaluate", "goal_checks", "graph_of", "instantiate", "load_scene",
+           "evaluate", "goal_checks", "graph_of", "instantiate", "load_scene",
            "one_robot", "scene_of", "scene_path"]

@@ -13,17 +13,10 @@ import itertools
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
+from eaog.graphs.binding import bind_agents, leftover_problems
 from eaog.graphs.domains import DOMAINS
 from eaog.graphs.instance import Instantiator
-from eaog.graphs.scene import (
-    LoadedScene,
-    Scene,
-    agent_problems,
-    graph_of,
-    instantiate,
-    load_scene,
-    one_robot,
-)
+from eaog.graphs.scene import LoadedScene, Scene, graph_of, instantiate, load_scene, one_robot
 from eaog.graphs.spec import Diagnostic, SpecError, load
 from eaog.protocol.messages import (
     Action,
@@ -51,12 +44,13 @@ def check_scene(path: str | Path, params: Mapping[str, int] | None = None,
         loaded = load_scene(path)
     except SpecError as error:
         return error.diagnostics
-    named = Path(path).name.removesuffix(".scene.toml")
+    named = Path(path).name.removesuffix(".scene.toml").split(".")[0]
     if graph_file is None and loaded.spec.scene.task != named:
         return [loaded.diagnostic(("scene", "task"), f"the scene's task is "
                                   f"{loaded.spec.scene.task!r} but its file is "
-                                  f"{Path(path).name}: a task's scene is TASK.scene.toml, "
-                                  "beside TASK.toml (or name it with --scene)")]
+                                  f"{Path(path).name}: a task's scene is TASK.scene.toml, or "
+                                  "TASK.VARIANT.scene.toml for another world of it, beside "
+                                  "TASK.toml (or name it with --scene)")]
     graph_path = graph_file or graph_of(loaded)
     if not graph_path.exists():
         return [loaded.diagnostic(("scene", "task"), f"the scene's task "
@@ -79,7 +73,10 @@ def check_scene(path: str | Path, params: Mapping[str, int] | None = None,
         unknown = _unknown_objects(loaded, scene, graph, values)
     except SpecError:  # the graph's own check says what (eaog graph check GRAPH)
         return [_graph_broken(loaded, graph_path)]
-    robots = one_robot(loaded, scene) or agent_problems(graph.loaded, scene.robots[0])
+    robots = one_robot(loaded, scene)
+    if not robots:
+        binding, robots = bind_agents(graph.loaded, loaded, scene)
+        robots = robots or leftover_problems(graph.loaded, values, binding)
     problems = [*robots, *_outside(loaded, scene), *_overlaps(loaded, scene), *unknown,
                 *_goals(loaded, scene), *_devices(loaded, scene, graph)]
     return problems or (_recoveries(loaded, scene, graph) if recoveries else [])

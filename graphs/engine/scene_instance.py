@@ -246,7 +246,8 @@ class _Instantiation:
                            f"{problem}")
             pose = self._pose(i, spec.pose)
             if model is not None and pose is not None:
-                robots.append(SceneRobot(spec.id, model, pose))
+                robots.append(SceneRobot(spec.id, model, pose,
+                                         None if spec.agents is None else dict(spec.agents), i))
         return robots
 
     def _pose(self, i: int, values: list[Number]) -> tuple[float, float, float] | None:

@@ -43,6 +43,11 @@ class RobotSpec(_Spec):
     id: str
     model: str
     pose: list[Number] = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    #: Which of the graph's arm and base agents this robot's agents are: ``{ right_arm =
+    #: "arm" }`` (graph agent = robot agent). None: each graph agent named as one of the
+    #: robot's is that one. Given, it is the whole binding: a graph agent it leaves out has
+    #: no body here, and the hyper-arcs that need it are left out of the task.
+    agents: dict[str, str] | None = None
     doc: str = ""
 
 
@@ -169,6 +174,11 @@ class SceneRobot:
     model: RobotModel
     #: ``(x, y, yaw)`` on the floor (m, rad).
     pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: The scene's binding of graph agents to this robot's (``RobotSpec.agents``); None: by
+    #: name.
+    agents: Mapping[str, str] | None = None
+    #: The line of the robot's table in the scene file (for problems of its binding).
+    index: int = 0
 
 
 @dataclass(frozen=True)

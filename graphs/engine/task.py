@@ -12,23 +12,17 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 import msgspec
 
+from eaog.graphs.binding import Binding, bind_agents, bound_model, leftover_problems
 from eaog.graphs.instance import Instantiator
 from eaog.graphs.robot import RobotModel
-from eaog.graphs.scene import (
-    Scene,
-    SceneRobot,
-    agent_problems,
-    instantiate,
-    load_scene,
-    one_robot,
-)
+from eaog.graphs.scene import Scene, SceneRobot, instantiate, load_scene, one_robot
 from eaog.graphs.spec import AgentSpec, SpecError, load, resolve_graph
 from eaog.protocol.messages import AgentKind
 
@@ -45,11 +39,14 @@ class Task:
     scene_file: Path
     #: The staged domain the graph's stages come from (``[task] domain``; None: none).
     domain: str | None = None
+    #: Which robot's agent each arm and base agent of the graph is, and which have none
+    #: (their hyper-arcs left out).
+    binding: Binding = field(default_factory=Binding)
 
     @property
     def robot(self) -> SceneRobot:
         """The scene's one robot (a task runs on one in this version): its id, its model
-        and where its base stands. Its agents are the graph's arm and base agents."""
+        and where its base stands."""
         return self.scene.robots[0]
 
     def robot_named(self, robot_id: str | None) -> SceneRobot:
@@ -64,18 +61,25 @@ class Task:
                          f"robot (its robots: {', '.join(r.id for r in self.scene.robots)})")
 
     def robot_of(self, agent: str) -> SceneRobot:
-        """The robot whose agent ``agent`` (an arm or base agent of the graph) is: the
-        task's robot, whose agents the graph's bind to by name in this version."""
-        return self.robot
+        """The robot whose agent ``agent`` (an arm or base agent of the graph) is."""
+        body = self.binding.bodies.get(agent)
+        return self.robot if body is None else self.robot_named(body[0])
+
+    def robot_agent(self, agent: str) -> str:
+        """The robot's own name of the graph's agent ``agent`` (its keys', its planner's)."""
+        return self.binding.robot_agent(agent)
 
     @property
     def model(self) -> RobotModel:
-        """The model of the task's robot (``robot.model``)."""
-        return self.robot.model
+        """The task's robot as the graph sees it: its arms named by the graph's agents they
+        are (``robot.model`` is the robot file's, as its driver and planners see it)."""
+        return bound_model(self.robot.model, self.binding, self.robot.id)
 
     def agents_of(self, *kinds: AgentKind) -> list[str]:
-        """The agents of these kinds, in the graph's order."""
-        return [name for name, spec in self.agents.items() if spec.kind in kinds]
+        """The agents of these kinds that act in this scene, in the graph's order (an arm or
+        base agent the scene's binding gives no body is none of them)."""
+        return [name for name, spec in self.agents.items()
+                if spec.kind in kinds and name not in self.binding.absent]
 
 
 def parse_params(text: str) -> dict[str, int]:
@@ -130,12 +134,14 @@ def load_task(name: str, params: Mapping[str, int] | None = None,
     if spec.spec.scene.task != loaded.spec.task.name:
         raise ValueError(f"{scene_file}: a scene of task {spec.spec.scene.task!r}, not of "
                          f"{loaded.spec.task.name!r} ({path})")
-    problems = one_robot(spec, built) or agent_problems(loaded, built.robots[0])
+    problems = one_robot(spec, built)
+    binding, bound = bind_agents(loaded, spec, built)
+    problems = problems or bound or leftover_problems(loaded, values, binding)
     if problems:
         raise ValueError("\n".join(str(d) for d in problems))
     return Task(name=loaded.spec.task.name, graph=path, params=values,
                 agents=dict(loaded.spec.agents), scene=built, scene_file=scene_file,
-                domain=loaded.spec.task.domain)
+                domain=loaded.spec.task.domain, binding=binding)
 
 
 @lru_cache(maxsize=32)

@@ -31,6 +31,8 @@ class MissionGraph(msgspec.Struct, frozen=True, tag="mission_graph"):
     scene_file: str | None = None
     scene_sha256: str | None = None
     scene_text: str | None = None
+    #: The graph's agents the scene's binding gives no body: their hyper-arcs were left out.
+    absent: list[str] = []
 
 
 class PlannerStatus(msgspec.Struct, frozen=True, tag="planner_status"):

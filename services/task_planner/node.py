@@ -31,6 +31,7 @@ import hashlib
 import threading
 import time
 from collections.abc import Callable, Mapping
+from collections.abc import Set as AbstractSet
 from concurrent.futures import Future
 from pathlib import Path
 from typing import Final, Literal, get_args
@@ -40,6 +41,7 @@ import msgspec
 from eaog.graphs.approval import NotApproved, scene_of, verify
 from eaog.graphs.check import check_file
 from eaog.graphs.spec import SpecError, load, resolve_graph, served_tasks
+from eaog.graphs.task import load_task
 from eaog.protocol import keys
 from eaog.protocol.messages import (
     ActionRequest,
@@ -75,6 +77,15 @@ Approval = Literal["required", "unapproved"]
 #: Whom it calls, from the key table: the TMP Interface.
 NEEDS: Final = (keys.ACTION.owner_of(),)
 
+
+
+def _absent(path: Path, params: Mapping[str, int], scene: Path | None) -> frozenset[str]:
+    """The graph's agents its scene's binding leaves out (none without a scene: a graph
+    planned on its own, symbolically)."""
+    try:
+        return load_task(str(path), params, scene).binding.absent
+    except FileNotFoundError:
+        return frozenset()
 
 class TmpInterfaceClient:
     """The TMP Interface as the planner's ``Feasibility``, over Zenoh."""
@@ -269,7 +280,8 @@ class TaskPlannerService:
                 raise ValueError("; ".join(str(p) for p in problems))
             scene = self._scenes.get(request.task) or scene_of(path)
             approved = self._approved(path, scene)
-            rules = self._rules(request, path, scene, approved)
+            absent = _absent(path, request.parameters, scene)
+            rules = self._rules(request, path, scene, approved, absent)
             planner = TaskPlanner(load(path), feasibility, request.parameters,
                                   request.max_depth, mission=request.mission,
                                   graph_sha256=rules.graph_sha256, budgets=request.budgets,
@@ -277,7 +289,8 @@ class TaskPlannerService:
                                   decider=self._decider(replayed_decisions),
                                   stopper=self._stopper(request),
                                   verifier=self._verifier(rules.graph_sha256),
-                                  elapsed=lambda: (time.time_ns() - started_ns) / 1e9)
+                                  elapsed=lambda: (time.time_ns() - started_ns) / 1e9,
+                                  absent=absent)
         except (FileNotFoundError, ValueError, NotApproved) as exc:
             return MissionResult(request.request_id, Outcome.REJECTED, detail=str(exc))
         self._node.publish(keys.MISSION_GRAPH, rules)
@@ -333,8 +346,8 @@ class TaskPlannerService:
         return verify
 
     @staticmethod
-    def _rules(request: MissionRequest, path: Path, scene: Path | None, approval: str
-               ) -> MissionGraph:
+    def _rules(request: MissionRequest, path: Path, scene: Path | None, approval: str,
+               absent: AbstractSet[str] = frozenset()) -> MissionGraph:
         """The graph and scene the mission runs by, as they are now (for the recording)."""
         graph_bytes = path.read_bytes()
         scene_bytes = scene.read_bytes() if scene is not None else None
@@ -345,7 +358,8 @@ class TaskPlannerService:
             approved=not approval.startswith("UNAPPROVED"),
             scene_file=scene.name if scene is not None else None,
             scene_sha256=hashlib.sha256(scene_bytes).hexdigest() if scene_bytes else None,
-            scene_text=scene_bytes.decode("utf-8") if scene_bytes is not None else None)
+            scene_text=scene_bytes.decode("utf-8") if scene_bytes is not None else None,
+            absent=sorted(absent))
 
     def _approved(self, path: Path, scene: Path | None) -> str:
         """Who approved the graph and its scene as they are; raises NotApproved, unless

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping
+from collections.abc import Set as AbstractSet
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -88,11 +89,14 @@ class TaskPlanner:
                  graph_sha256: str = "", budgets: Budgets | None = None,
                  operator: OperatorMode | None = None, decider: Decider | None = None,
                  stopper: Stopper | None = None, verifier: Verifier | None = None,
-                 elapsed: Callable[[], float] | None = None) -> None:
+                 elapsed: Callable[[], float] | None = None,
+                 absent: AbstractSet[str] = frozenset()) -> None:
+        """``absent``: the graph's agents the scene gives no body (its binding leaves them
+        out): the hyper-arcs that need them are none of the mission's."""
         if operator is not None and decider is None:
             raise ValueError("an operator mode needs a decider (who asks the operator)")
         self.loaded = loaded
-        self.instantiator = Instantiator(loaded)
+        self.instantiator = Instantiator(loaded, absent)
         self.params = self.instantiator.parameters(parameters)
         self.feasibility = feasibility
         self.mission = mission

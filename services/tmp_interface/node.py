@@ -22,7 +22,7 @@ import argparse
 import itertools
 import secrets
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Final, Literal, get_args
 
 import msgspec
@@ -88,7 +88,7 @@ class TmpNodeConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=Tr
     def needs(self) -> tuple[str, ...]:
         task = self.load()
         return (*NEEDS, keys.EXECUTE.owner_of(robot=task.robot.id),
-                *(keys.PLAN.owner_of(robot=task.robot_of(a).id, agent=a)
+                *(keys.PLAN.owner_of(robot=task.robot_of(a).id, agent=task.robot_agent(a))
                   for a in self.moving_agents()),
                 *(keys.DEVICE.owner_of(agent=d) for d in self.devices()))
 
@@ -119,19 +119,23 @@ class KbClient:
 
 
 class PlannerClient:
-    """One agent's motion planner over Zenoh. A planner that has not yet mirrored the
-    request's KB revision after its own wait refuses with ``stale_revision``; that is asked
-    once more under a new id (the old id's answer is cached as the refusal)."""
+    """One agent's motion planner over Zenoh, asked in the robot's name of the agent
+    (``own``: a graph's ``right_arm`` may be a TIAGo's ``arm``) and answering in the graph's.
+    A planner that has not yet mirrored the request's KB revision after its own wait refuses
+    with ``stale_revision``; that is asked once more under a new id (the old id's answer is
+    cached as the refusal)."""
 
-    def __init__(self, node: Node, robot: str, agent: str) -> None:
+    def __init__(self, node: Node, robot: str, agent: str, own: str | None = None) -> None:
         self._node, self._robot, self._agent = node, robot, agent
+        self._own = own or agent
 
     def plan(self, request: PlanRequest) -> PlanResult:
-        result = self._node.call(keys.PLAN, request, robot=self._robot, agent=self._agent)
+        request = msgspec.structs.replace(request, agent=self._own)
+        result = self._node.call(keys.PLAN, request, robot=self._robot, agent=self._own)
         if result.reason is FailureReason.STALE_REVISION:
             again = msgspec.structs.replace(request, request_id=f"{request.request_id}~2")
-            result = self._node.call(keys.PLAN, again, robot=self._robot, agent=self._agent)
-        return result
+            result = self._node.call(keys.PLAN, again, robot=self._robot, agent=self._own)
+        return msgspec.structs.replace(result, agent=self._agent)
 
 
 class DeviceClient:
@@ -149,13 +153,18 @@ class RobotClient:
     state until the next command (only this service moves the robot), so asking for them
     costs a round trip only when no ack brought them: a slow link pays per round trip."""
 
-    def __init__(self, node: Node, ids: _Ids, robot: str) -> None:
+    def __init__(self, node: Node, ids: _Ids, robot: str,
+                 own: Mapping[str, str] | None = None) -> None:
+        """``own``: the robot's name of each graph agent whose name is not its own."""
         self._node, self._ids, self._robot = node, ids, robot
+        self._own = dict(own or {})
         self._joints: JointStates | None = None
 
     def execute(self, request: ExecuteRequest) -> ExecuteAck:
         self._joints = None
-        ack = self._node.call(keys.EXECUTE, request, robot=self._robot, agent=request.agent)
+        agent = self._own.get(request.agent, request.agent)
+        request = msgspec.structs.replace(request, agent=agent)
+        ack = self._node.call(keys.EXECUTE, request, robot=self._robot, agent=agent)
         self._joints = ack.joints
         return ack
 
@@ -236,14 +245,16 @@ def run(config: TmpNodeConfig, transport: TransportConfig, stop: threading.Event
             return
         ids = _Ids(SERVICE)
         rid = task.robot.id
-        kb, robot, look = KbClient(node, ids), RobotClient(node, ids, rid), Look(node, ids, rid)
+        own = {a: task.robot_agent(a) for a in config.moving_agents()}
+        kb, look = KbClient(node, ids), Look(node, ids, rid)
+        robot = RobotClient(node, ids, rid, own)
         kb.update(KbUpdate(request_id=ids("init"), source=SERVICE,
                            robot=robot.measured_state()))
         look()
-        planners = {a: PlannerClient(node, task.robot_of(a).id, a)
+        planners = {a: PlannerClient(node, task.robot_of(a).id, a, own[a])
                     for a in config.moving_agents()}
         journal = state_file(None, JOURNAL)
-        tmpi = TmpInterface(kb, planners, robot, config.tmp, model=task.robot.model,
+        tmpi = TmpInterface(kb, planners, robot, config.tmp, model=task.model,
                             pose=task.robot.pose,
                             layout=rod_layout(task.scene.objects), scene=task.scene,
                             devices=DeviceClient(node) if config.devices() else None,

@@ -13,6 +13,7 @@ from collections.abc import Mapping
 from collections.abc import Set as AbstractSet
 from pathlib import Path
 
+from eaog.graphs.binding import bind_agents
 from eaog.graphs.check import check_file
 from eaog.graphs.instance import Instantiator
 from eaog.graphs.robot import RobotModel
@@ -58,10 +59,11 @@ def unfit(scene_file: Path, params: Mapping[str, int] | None = None,
     ``graph_file``: the scene's graph (default: ``TASK.toml`` beside the scene)."""
     try:
         loaded = load_scene(scene_file)
-        graph = Instantiator(load(graph_file or graph_of(loaded)))
-        values = graph.parameters(params)
+        spec = load(graph_file or graph_of(loaded))
+        values = Instantiator(spec).parameters(params)
         scene = instantiate(loaded, values)
-        actions = list(graph_actions(graph, values))
+        binding, _ = bind_agents(spec, loaded, scene)  # its problems: check_scene's
+        actions = list(graph_actions(Instantiator(spec, binding.absent), values))
     except (SpecError, ValueError, OSError):
         return []
     if not scene.robots:

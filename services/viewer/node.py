@@ -370,7 +370,7 @@ def run(config: ViewerConfig, transport: TransportConfig, stop: threading.Event,
                 follow(keys.JOINT_STATES, viewer.on_joints, **robot)
                 follow(keys.KB_SNAPSHOT, viewer.on_snapshot)
                 for agent in agents:
-                    key = {"robot": task.robot_of(agent).id, "agent": agent}
+                    key = {"robot": task.robot_of(agent).id, "agent": task.robot_agent(agent)}
                     follow(keys.PLAN.requests, viewer.on_plan_request, **key)
                     follow(keys.PLAN.replies, viewer.on_plan_result, **key)
                 follow(keys.PLANNER_STATUS, viewer.on_status)

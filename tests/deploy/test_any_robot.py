@@ -1,9 +1,10 @@
 """Robots that are not a PR2 run tasks on the full stack: the Franka Panda on a fixed mount
 (graphs/robots/panda.toml) solves Hanoi with its one arm (graphs/hanoi_one_arm.toml), and the
 TIAGo (graphs/robots/tiago.toml), its gripper one its file adds, tidies a table with its one
-arm (graphs/tidy_one_arm.toml); every service takes the robot from the scene, one motion
-planner process for the task's one agent, the robot's camera verifying the goal; judged by
-ground truth."""
+arm (graphs/tidy.toml, either arm's task, in graphs/tidy.tiago.scene.toml, which binds the
+graph's right arm to the TIAGo's arm and so leaves the left arm's hyper-arcs out); every
+service takes the robot from the scene, one motion planner process for the task's one agent,
+the robot's camera verifying the goal; judged by ground truth."""
 
 from __future__ import annotations
 
@@ -43,8 +44,9 @@ def test_a_fixed_panda_solves_hanoi_with_one_arm_on_the_stack(tmp_path: Path) ->
 
 def test_a_tiago_tidies_the_table_with_the_gripper_its_file_adds_on_the_stack(
         tmp_path: Path) -> None:
-    run = _eaog(tmp_path, "run", "tidy_one_arm", "--param", "boxes=2", "--port",
-                str(free_port()), "--json", "r.json", "--quiet")
+    scene = Path(__file__).resolve().parents[2] / "graphs" / "tidy.tiago.scene.toml"
+    run = _eaog(tmp_path, "run", "tidy", "--scene", str(scene), "--param", "boxes=2",
+                "--port", str(free_port()), "--json", "r.json", "--quiet")
     assert run.returncode == 0, run.stderr[-3000:]
     report = json.loads((tmp_path / "r.json").read_text())
     assert report["success"] and report["final_state_ok"] and report["failure"] is None

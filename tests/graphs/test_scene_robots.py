@@ -90,8 +90,10 @@ def test_a_graph_agent_the_scene_robot_lacks_is_an_error_at_the_graphs_line(
     problems = [str(d) for d in check_file(path)]
     for agent in ("right_arm", "left_arm"):
         line = _line(graph, f"[agents.{agent}]")
-        assert f"{graph}:{line}: agent {agent!r} (arm): the scene's robot 'stick' (model " \
-               f"stick) has no arm {agent}; its agents: arm" in problems, problems
+        said = (f"{graph}:{line}: agent {agent!r} (arm): the scene's robot 'stick' (model "
+                f"stick) has no arm {agent}; its agents: arm; or bind the graph's agents in the "
+                f"scene: [[robot]] agents = {{ {agent} = \"AGENT\" }}")
+        assert said in problems, problems
     with pytest.raises(ValueError, match=r"hanoi.toml:\d+: agent 'right_arm'"):
         load_task(str(graph))
 
@@ -113,3 +115,66 @@ def test_two_robots_are_refused_for_now(tmp_path: Path) -> None:
         load_task(str(tmp_path / "hanoi.toml"))
     line = _line(path, 'id = "helper"')
     assert any(str(d).startswith(f"{path}:{line}: ") for d in check_file(path))
+
+
+# --- the scene's binding of graph agents to the robot's ---------------------------------------
+
+
+def test_a_one_armed_robot_plays_a_graphs_right_arm_and_its_left_arm_hyper_arcs_go() -> None:
+    """The tidy graph (either arm puts each box in the bin) on a robot whose only arm is
+    bound to its ``right_arm``: the ``left_arm`` alternatives are left out, and the TMP
+    Interface sees the arm under the graph's name."""
+    from eaog.graphs.instance import Instantiator
+    from eaog.graphs.spec import load
+    from eaog.protocol.messages import AgentKind
+
+    task = load_task("tidy", {"boxes": 2}, GRAPHS / "tidy.tiago.scene.toml")
+    assert task.binding.bodies == {"right_arm": ("tiago", "arm")}
+    assert task.binding.absent == {"left_arm"}
+    assert task.agents_of(AgentKind.ARM) == ["right_arm"]
+    assert task.robot_agent("right_arm") == "arm" and task.robot_of("right_arm").id == "tiago"
+    assert task.model.arm_agents == ("right_arm",)  # the graph's name ...
+    assert task.model.arm("right_arm").joints == task.robot.model.arm("arm").joints  # ... its arm
+    arcs = Instantiator(load(task.graph), task.binding.absent).instantiate(task.params).arcs
+    agents = {a.agent for arc in arcs for a in arc.actions}
+    assert agents == {"right_arm"} and len(arcs) == 3  # two boxes by the right arm, the AND
+    every = Instantiator(load(task.graph)).instantiate(task.params).arcs
+    assert len(every) == 5
+
+
+@pytest.mark.parametrize(("agents", "message"), [
+    ('{ middle_arm = "arm" }', "robot 'tiago': 'middle_arm' is no arm or base agent of the "
+     "graph (its: right_arm, left_arm)"),
+    ('{ right_arm = "left_arm" }', "robot 'tiago': right_arm = 'left_arm': no arm 'left_arm' "
+     "(the tiago's agents: arm, base)"),
+    ('{ right_arm = "arm", left_arm = "arm" }', "robot 'tiago': left_arm = 'arm': arm is "
+     "right_arm already"),
+    ("{}", "the scene's binding gives none of the graph's agents (right_arm, left_arm) a body"),
+])
+def test_a_bad_binding_is_an_error_at_its_line(tmp_path: Path, agents: str, message: str) -> None:
+    text = (GRAPHS / "tidy.tiago.scene.toml").read_text(encoding="utf-8")
+    bound = 'agents = { right_arm = "arm" }'
+    assert bound in text
+    (tmp_path / "tidy.toml").write_text((GRAPHS / "tidy.toml").read_text())
+    path = tmp_path / "tidy.scene.toml"
+    path.write_text(text.replace(bound, f"agents = {agents}"), encoding="utf-8")
+    problems = [str(d) for d in check_file(path)]
+    assert any(message in p and (p.startswith(f"{path}:{_line(path, 'agents = ')}: ")
+                                 or p.startswith(f"{path}:{_line(path, '[[robot]]')}: "))
+               for p in problems), problems
+    with pytest.raises(ValueError, match=r"robot|binding"):
+        load_task(str(tmp_path / "tidy.toml"))
+
+
+def test_a_binding_that_leaves_the_goal_out_of_reach_is_refused(tmp_path: Path) -> None:
+    """A graph whose boxes only the left arm bins, on a robot that plays its right arm:
+    without the left arm's hyper-arcs its root cannot be reached."""
+    graph = (GRAPHS / "tidy.toml").read_text().replace(
+        'arm = ["right_arm", "left_arm"] }', 'arm = ["left_arm"] }')
+    assert 'arm = ["left_arm"] }' in graph
+    (tmp_path / "tidy.toml").write_text(graph)
+    path = tmp_path / "tidy.scene.toml"
+    path.write_text((GRAPHS / "tidy.tiago.scene.toml").read_text())
+    problems = [str(d) for d in check_file(path)]
+    assert any("without left_arm (the scene's binding gives it no body): " in p
+               for p in problems), problems
