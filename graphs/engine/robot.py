@@ -27,6 +27,7 @@ from eaog.graphs.robot_model import (
     Camera,
     CameraSpec,
     Gripper,
+    JointSpec,
     LoadedRobot,
     RobotFile,
     RobotModel,
@@ -116,9 +117,9 @@ def check_robot_file(path: str | Path) -> list[Diagnostic]:
 
 
 def _read(path: str | Path) -> LoadedRobot:
-    """``read_spec`` for robot files, with a schema error inside one arm or camera put at
-    that arm's or camera's line: msgspec's path elides a table's key (``$.arms[...]``), so
-    each of them is converted on its own to find which one it is."""
+    """``read_spec`` for robot files, with a schema error inside one arm, camera or joint put
+    at its line: msgspec's path elides a table's key (``$.arms[...]``), so each of them is
+    converted on its own to find which one it is."""
     try:
         return read_spec(path, RobotFile)
     except SpecError as error:
@@ -127,7 +128,9 @@ def _read(path: str | Path) -> LoadedRobot:
         text = Path(path).read_text(encoding="utf-8")
         data = tomllib.loads(text)
         locator = Locator(text)
-        for table, kind in (("arms", ArmSpec), ("cameras", CameraSpec)):
+        kinds: tuple[tuple[str, type[msgspec.Struct]], ...] = (
+            ("arms", ArmSpec), ("cameras", CameraSpec), ("joints", JointSpec))
+        for table, kind in kinds:
             entries = data.get(table)
             for name, entry in (entries.items() if isinstance(entries, dict) else ()):
                 try:

@@ -1,5 +1,6 @@
 """The checks of a robot file against its URDF, each problem at its line; the derived URDF
-for the frames a file adds (tools, camera mounts). ``robot.load_robot`` runs them."""
+for the frames a file adds (tools, camera mounts, grippers) and the fixed joints it makes
+move. ``robot.load_robot`` runs them."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import importlib.metadata
 from pathlib import Path
 
 from eaog.graphs.robot_gripper import check_add_gripper, gripper_parts, part_names
+from eaog.graphs.robot_joints import check_moves
 from eaog.graphs.robot_model import (
     BASE_AGENT,
     NAME,
@@ -25,7 +27,7 @@ from eaog.graphs.robot_model import (
     near,
 )
 from eaog.graphs.spec import Diagnostic
-from eaog.graphs.urdf import UNSUPPORTED, Part, Urdf, UrdfJoint, derive
+from eaog.graphs.urdf import UNSUPPORTED, Move, Part, Urdf, UrdfJoint, derive
 
 
 class RobotCheck:
@@ -40,6 +42,8 @@ class RobotCheck:
         self._arm_joints: set[str] = set()
         #: The arms whose added gripper is built (``_add_grippers``).
         self._built: set[str] = set()
+        #: The fixed joints the file makes move (``[joints]``), taken into the URDF's tree.
+        self._moves: list[Move] = []
 
     def error(self, where: tuple[str | int, ...], text: str) -> None:
         self.problems.append(self.loaded.diagnostic(where, text))
@@ -60,6 +64,8 @@ class RobotCheck:
         if urdf is None or urdf_path is None:
             return None, self.problems
         source_urdf = urdf_path
+        self._moves = check_moves(urdf, self.spec.joints, self.error)
+        urdf.free(self._moves)
         self._base(urdf)
         self._hold(urdf)
         grippers = self._add_grippers(urdf)
@@ -113,6 +119,8 @@ class RobotCheck:
 
     def _joint(self, urdf: Urdf, where: tuple[str | int, ...], name: str) -> UrdfJoint | None:
         joint = urdf.joints.get(name)
+        if name in self.spec.joints and name not in {move.joint for move in self._moves}:
+            return None  # a joint its [joints] table refuses, at that table's line
         if joint is None:
             self.error(where, f"the URDF has no joint {name!r}{near(name, urdf.joints)}")
         elif joint.kind in UNSUPPORTED:
@@ -222,7 +230,8 @@ class RobotCheck:
         a ``mount`` an optical frame link, ``camera_NAME``, in a derived copy of the URDF
         (``urdf.derive``), which everything then loads: IK, collision checks, the simulator
         and the viewer see each frame as a link, as for any other robot. An added gripper's
-        parts (``grippers``) are written there too, its arm's tool frame between its pads."""
+        parts (``grippers``) are written there too, its arm's tool frame between its pads, and
+        the fixed joints ``[joints]`` makes move."""
         added: list[Part] = [part for parts in grippers.values() for part in parts]
 
         def frame(where: tuple[str | int, ...], link: str, parent: str,
@@ -259,9 +268,10 @@ class RobotCheck:
                                            camera.link, mount):
                 camera = dataclasses.replace(camera, link=link)
             out_cameras.append(camera)
-        if not added:
+        if not added and not self._moves:
             return out_arms, out_cameras, urdf
-        derived = derive(urdf, added, example_robot_data().parents[1], derived_folder())
+        derived = derive(urdf, added, example_robot_data().parents[1], derived_folder(),
+                         self._moves)
         return out_arms, out_cameras, derived
 
     def _shared(self, arms: list[Arm]) -> None:

@@ -91,6 +91,24 @@ class AddGripperSpec(_Spec):
     mount: ToolSpec | None = None
 
 
+class JointSpec(_Spec):
+    """A joint the URDF declares ``fixed`` that moves on the robot (example-robot-data's
+    Kinova Jaco2 declares its fingers so): the derived URDF makes it ``kind`` between
+    ``lower`` and ``upper``, so a gripper table may name it. Not a copy of the URDF to edit
+    by hand: the file says what changes, and every service loads the same derived model."""
+
+    kind: Literal["revolute", "prismatic"]
+    #: Its limits (rad for a revolute joint, m for a prismatic one), lower first.
+    lower: float
+    upper: float
+    #: The axis it turns about or slides along, in the joint's frame (none: the URDF's own
+    #: ``<axis>``, which a fixed joint may declare unused).
+    axis: list[float] | None = None
+    #: Its value where the URDF fixes it (within the limits): 0 may then be a closed hand
+    #: though the URDF's pose is open (the Jaco2's fingers, turned the other way).
+    fixed_at: float = 0.0
+
+
 class ArmSpec(_Spec):
     doc: str
     root: str
@@ -126,6 +144,8 @@ class RobotFile(_Spec):
     arms: dict[str, ArmSpec]
     hold: dict[str, float] = {}
     cameras: dict[str, CameraSpec] = {}
+    #: Fixed joints of the URDF that move (``[joints.NAME]``).
+    joints: dict[str, JointSpec] = {}
 
 
 LoadedRobot = Loaded[RobotFile]

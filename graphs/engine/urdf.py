@@ -29,6 +29,8 @@ class UrdfJoint:
     child: str
     lower: float
     upper: float
+    #: The ``<axis>`` the URDF declares (none: it declares none, or a zero one).
+    axis: tuple[float, ...] | None = None
 
     @property
     def movable(self) -> bool:
@@ -72,6 +74,16 @@ class Urdf:
             self.joints[joint.name] = joint
             self.parent_joint[part.link] = joint
 
+    def free(self, moves: Sequence[Move]) -> None:
+        """Take in the fixed joints a robot file makes move (see :class:`Move`), as
+        ``derive`` writes them, so its gripper table is checked against the joints that move."""
+        for move in moves:
+            old = self.joints[move.joint]
+            joint = UrdfJoint(old.name, move.kind, old.parent, old.child, move.lower,
+                              move.upper, tuple(move.axis))
+            self.joints[joint.name] = joint
+            self.parent_joint[joint.child] = joint
+
     def lineage(self, link: str) -> list[str]:
         """``link`` and every link above it, up to the root. ValueError on a cycle."""
         seen = [link]
@@ -109,7 +121,36 @@ def _joint(element: ET.Element) -> UrdfJoint:
     parent, child = element.find("parent"), element.find("child")
     return UrdfJoint(element.get("name", ""), kind,
                      parent.get("link", "") if parent is not None else "",
-                     child.get("link", "") if child is not None else "", lower, upper)
+                     child.get("link", "") if child is not None else "", lower, upper,
+                     _axis(element))
+
+
+def _axis(element: ET.Element) -> tuple[float, ...] | None:
+    """A joint's declared ``<axis>``, if it has a usable one (three numbers, not all 0)."""
+    axis = element.find("axis")
+    try:
+        values = tuple(float(v) for v in (axis.get("xyz", "") if axis is not None
+                                          else "").split())
+    except ValueError:
+        return None
+    return values if len(values) == 3 and any(values) else None
+
+
+@dataclass(frozen=True)
+class Move:
+    """A joint the URDF declares ``fixed`` that moves on the real robot, made ``kind``
+    (revolute or prismatic) between ``lower`` and ``upper`` about or along ``axis`` in the
+    derived URDF: example-robot-data's Kinova Jaco2 declares its fingers fixed, and a hand
+    whose fingers cannot move cannot grasp."""
+
+    joint: str
+    kind: str
+    lower: float
+    upper: float
+    axis: Sequence[float]
+    #: The joint's value where the URDF fixes it: the derived joint's origin is turned (or
+    #: shifted) back by it, so that its 0 may be a closed hand when the URDF's pose is open.
+    fixed_at: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -166,12 +207,90 @@ def _write_part(root: ET.Element, part: Part) -> None:
                       velocity="0.1")
 
 
-def derive(source: Path, parts: Sequence[Part], package_root: Path, folder: Path) -> Path:
-    """A copy of the URDF ``source`` with ``parts`` added, written once into ``folder``
-    (named by its content, so each version is written once and never changes under a
-    reader). Mesh paths become absolute: a ``package://`` one under ``package_root`` when the
-    file is there, a relative one beside ``source``; pybullet then finds them wherever the
-    copy is."""
+def _write_move(element: ET.Element, move: Move) -> None:
+    """Rewrite the fixed joint ``element`` as ``move`` says; its ``<limit>``'s effort and
+    velocity are kept when it has them (pybullet reads them as the motor's)."""
+    limit = element.find("limit")
+    effort = limit.get("effort", "0") if limit is not None else "0"
+    velocity = limit.get("velocity", "0") if limit is not None else "0"
+    element.set("type", move.kind)
+    for tag in ("axis", "limit"):
+        for old in element.findall(tag):
+            element.remove(old)
+    ET.SubElement(element, "axis", xyz=_numbers(move.axis))
+    if move.fixed_at:
+        origin = element.find("origin")
+        if origin is None:
+            origin = ET.SubElement(element, "origin")
+        xyz = [float(v) for v in origin.get("xyz", "0 0 0").split()]
+        rpy = [float(v) for v in origin.get("rpy", "0 0 0").split()]
+        xyz, rpy = _moved_origin(xyz, rpy, move)
+        origin.set("xyz", _numbers(xyz))
+        origin.set("rpy", _numbers(rpy))
+    ET.SubElement(element, "limit", lower=f"{move.lower:.9g}", upper=f"{move.upper:.9g}",
+                  effort=_positive(effort, "10"), velocity=_positive(velocity, "1"))
+
+
+Matrix = list[list[float]]
+
+
+def _moved_origin(xyz: Sequence[float], rpy: Sequence[float], move: Move
+                  ) -> tuple[list[float], list[float]]:
+    """A joint's origin moved by ``-move.fixed_at`` about (revolute) or along (prismatic)
+    its axis: at ``fixed_at`` the child stands where the URDF's fixed joint put it."""
+    norm = math.sqrt(sum(v * v for v in move.axis))
+    axis = [v / norm for v in move.axis]
+    frame = _matrix(rpy)
+    if move.kind == "prismatic":
+        shift = [-move.fixed_at * v for v in axis]
+        return [xyz[i] + sum(frame[i][k] * shift[k] for k in range(3)) for i in range(3)], \
+            list(rpy)
+    turn = _about(axis, -move.fixed_at)
+    turned = [[sum(frame[i][k] * turn[k][j] for k in range(3)) for j in range(3)]
+              for i in range(3)]
+    return list(xyz), _rpy(turned)
+
+
+def _matrix(rpy: Sequence[float]) -> Matrix:
+    """URDF's roll-pitch-yaw as a rotation matrix: Rz(yaw) Ry(pitch) Rx(roll)."""
+    (cr, sr), (cp, sp), (cy, sy) = ((math.cos(a), math.sin(a)) for a in rpy)
+    return [[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr]]
+
+
+def _about(axis: Sequence[float], angle: float) -> Matrix:
+    """The rotation by ``angle`` about the unit vector ``axis`` (Rodrigues)."""
+    x, y, z = axis
+    c, s, t = math.cos(angle), math.sin(angle), 1 - math.cos(angle)
+    return [[t * x * x + c, t * x * y - s * z, t * x * z + s * y],
+            [t * x * y + s * z, t * y * y + c, t * y * z - s * x],
+            [t * x * z - s * y, t * y * z + s * x, t * z * z + c]]
+
+
+def _rpy(m: Matrix) -> list[float]:
+    """A rotation matrix's roll, pitch and yaw (the inverse of ``_matrix``)."""
+    pitch = math.asin(max(-1.0, min(1.0, -m[2][0])))
+    if abs(m[2][0]) > 1 - 1e-12:  # gimbal lock: roll and yaw turn about one axis
+        return [0.0, pitch, math.atan2(-m[0][1], m[1][1])]
+    return [math.atan2(m[2][1], m[2][2]), pitch, math.atan2(m[1][0], m[0][0])]
+
+
+def _positive(text: str, default: str) -> str:
+    """``text`` if it is a number > 0 (a fixed joint's limit often says 0), else ``default``."""
+    try:
+        return text if float(text) > 0 else default
+    except ValueError:
+        return default
+
+
+def derive(source: Path, parts: Sequence[Part], package_root: Path, folder: Path,
+           moves: Sequence[Move] = ()) -> Path:
+    """A copy of the URDF ``source`` with ``parts`` added and the fixed joints ``moves``
+    names made to move, written once into ``folder`` (named by its content, so each version
+    is written once and never changes under a reader). Mesh paths become absolute: a
+    ``package://`` one under ``package_root`` when the file is there, a relative one beside
+    ``source``; pybullet then finds them wherever the copy is."""
     tree = ET.parse(source)
     root = tree.getroot()
     for mesh in root.iter("mesh"):
@@ -182,6 +301,10 @@ def derive(source: Path, parts: Sequence[Part], package_root: Path, folder: Path
                 mesh.set("filename", str(found))
         elif name and not Path(name).is_absolute():
             mesh.set("filename", str((source.parent / name).resolve()))
+    moved = {move.joint: move for move in moves}
+    for element in root.findall("joint"):
+        if element.get("name", "") in moved:
+            _write_move(element, moved[element.get("name", "")])
     for part in parts:
         _write_part(root, part)
     text = ET.tostring(root, encoding="unicode")
