@@ -1,15 +1,17 @@
 """Fixed joints a robot file makes move (``[joints.NAME]``): the derived URDF every service
 loads has them revolute or prismatic where the file says, ``fixed_at`` puts the URDF's pose
-at that value, the gripper table may name them, a mistake in a table is an error at its line."""
+at that value, the gripper table may name them, a mistake in a table is an error at its line;
+and the Kinova Jaco2, whose URDF declares its fingers fixed, is the robot its file says."""
 
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from eaog.graphs.robot import check_robot_file, load_robot
+from eaog.graphs.robot import check_robot_file, load_robot, shipped_robots
 from eaog.graphs.spec import SpecError
 
 # A two-joint arm whose fingers hang from fixed joints (as the Jaco2's in example-robot-data):
@@ -168,3 +170,49 @@ def test_a_gripper_on_fixed_joints_the_file_does_not_free_cannot_move(tmp_path: 
     path = _write(tmp_path, text)
     messages = [p.message for p in check_robot_file(path)]
     assert any("joint 'finger_a_joint' is fixed: it cannot move" in m for m in messages)
+
+
+def _closest_gap(body: object, a: int, b: int) -> float:
+    import pybullet as p
+
+    from eaog.services.pr2.model import RobotBody
+
+    assert isinstance(body, RobotBody)
+    return float(min(c[8] for c in p.getClosestPoints(body.body, body.body, 0.5, a, b,
+                                                      physicsClientId=body.client)))
+
+
+def test_the_kinova_file_describes_the_jaco2_pybullet_loads() -> None:
+    """The Jaco2's chain is its six joints to the tool frame between the fingertips; its
+    fingers, fixed in example-robot-data's URDF, move; the gap fit holds within 3 mm for the
+    distal links pybullet builds over the range Hanoi's rims use; home is free of
+    self-contact; the tool frame is between the fingertips, x out of the hand."""
+    import pybullet as p
+
+    from eaog.services.pr2.collision import ArmChecker
+
+    assert "kinova" in shipped_robots()
+    kinova = load_robot("kinova")
+    assert kinova.agents == ("arm",) and kinova.base_kind == "fixed"
+    arm = kinova.arm("arm")
+    assert arm.joints == tuple(f"j2s6s200_joint_{k}" for k in range(1, 7))
+    assert arm.tip == "arm_tool" and kinova.source_urdf.name == "kinova.urdf"
+    with ArmChecker(kinova, "arm", []) as checker:
+        assert checker.valid(arm.home), checker.colliding_pairs(arm.home)
+        body = checker.robot
+        tips = [body.link[f"j2s6s200_link_finger_tip_{k}"] for k in (1, 2)]
+        fingers = body.finger_joints("arm")
+        for command in (0.2, 0.4, 0.6):
+            body.set_joints(fingers, [command * f for _, f in arm.gripper.joints])
+            assert _closest_gap(body, *tips) == pytest.approx(
+                arm.gripper.gap_for_command(command), abs=0.003)
+        widest = arm.gripper.max_command
+        body.set_joints(fingers, [widest * f for _, f in arm.gripper.joints])
+        assert _closest_gap(body, *tips) >= arm.gripper.max_gap  # it opens as wide as it says
+        position, orientation = body.tool_pose("arm")
+        axes = np.array(p.getMatrixFromQuaternion(orientation)).reshape(3, 3)
+        wrist = body.link_pose(body.link["j2s6s200_link_6"])[0]
+        assert ((np.array(wrist) - position) @ axes)[0] < -0.15  # x points out of the hand
+        for tip in tips:  # the fingertips either side of the tool frame, across y
+            where = (np.array(body.link_pose(tip)[0]) - position) @ axes
+            assert abs(where[1]) > 0.005 and abs(where[2]) < 0.01
