@@ -1,10 +1,11 @@
 """Robots that are not a PR2 run tasks on the full stack: the Franka Panda on a fixed mount
-(graphs/robots/panda.toml) solves Hanoi with its one arm (graphs/hanoi_one_arm.toml), and the
+(graphs/robots/panda.toml) solves Hanoi with its one arm (graphs/hanoi_one_arm.toml), the
 TIAGo (graphs/robots/tiago.toml), its gripper one its file adds, tidies a table with its one
 arm (graphs/tidy.toml, either arm's task, in graphs/tidy.tiago.scene.toml, which binds the
-graph's right arm to the TIAGo's arm and so leaves the left arm's hyper-arcs out); every
-service takes the robot from the scene, one motion planner process for the task's one agent,
-the robot's camera verifying the goal; judged by ground truth."""
+graph's right arm to the TIAGo's arm and so leaves the left arm's hyper-arcs out), and the
+Kinova Jaco2 (graphs/robots/kinova.toml), whose fingers its file frees, solves the same Hanoi
+in its own scene; every service takes the robot from the scene, one motion planner process
+for the task's one agent, the robot's camera verifying the goal; judged by ground truth."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from tests.conftest import GRAPHS
 from tests.support import free_port
 
 
@@ -59,4 +61,21 @@ def test_a_tiago_tidies_the_table_with_the_gripper_its_file_adds_on_the_stack(
     services = {service["name"] for service in report["services"]}
     assert {"robot_tiago", "motion_planner_tiago_arm"} <= services
     assert not any(name.startswith("motion_planner_tiago_base") for name in services)
+    assert report["messages"]["sent"] == report["messages"]["recorded"]
+
+
+def test_a_kinova_jaco2_solves_hanoi_with_the_fingers_its_file_frees_on_the_stack(
+        tmp_path: Path) -> None:
+    run = _eaog(tmp_path, "run", "hanoi_one_arm", "--scene",
+                str(GRAPHS / "hanoi_one_arm.kinova.scene.toml"),
+                "--port", str(free_port()), "--json", "r.json", "--quiet")
+    assert run.returncode == 0, run.stderr[-3000:]
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["success"] and report["final_state_ok"] and report["failure"] is None
+    assert report["final_stacks"] == {"A": [], "B": [], "C": [3, 2, 1]}
+    assert report["depth"] == report["optimal_depth"] == 7 and report["handovers"] == 0
+    assert report["agents"]["arm"]["mp_failures"] == 0
+    assert report["verification"]["outcome"] == "succeeded", report["verification"]
+    services = {service["name"] for service in report["services"]}
+    assert {"robot_kinova", "motion_planner_kinova_arm"} <= services
     assert report["messages"]["sent"] == report["messages"]["recorded"]
