@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.metadata
+import math
 from pathlib import Path
 
 from eaog.graphs.robot_gripper import check_add_gripper, gripper_parts, part_names
@@ -55,6 +56,7 @@ class RobotCheck:
                        "digits and _ , starting with a letter")
         if not header.payload_kg > 0:
             self.error(("robot", "payload_kg"), "payload_kg must be > 0")
+        handover = self._handover(header.handover)
         urdf_path = self._model_file(("robot", "urdf"), header.urdf)
         urdf = self._urdf(urdf_path)
         srdf = (self._model_file(("robot", "srdf"), header.srdf) if header.srdf is not None
@@ -85,11 +87,25 @@ class RobotCheck:
         return RobotModel(
             name=header.name, title=header.title, path=self.path, urdf=urdf_path,
             source_urdf=source_urdf, srdf=srdf,
-            payload_kg=header.payload_kg, base_kind=base.kind, base_link=base.link,
+            payload_kg=header.payload_kg, handover=handover, base_kind=base.kind,
+            base_link=base.link,
             base_joints=tuple(base.joints), base_step_m=base.step_m,
             base_turn_rad=base.turn_rad, footprint=(base.footprint[0], base.footprint[1]),
             hold=tuple(self.spec.hold.items()),
             arms=tuple(arms), cameras=tuple(kept)), []
+
+    def _handover(self, at: list[float] | None) -> tuple[float, float, float] | None:
+        """The handover point: three finite numbers, for a robot with two arms or more."""
+        if at is None:
+            return None
+        if len(at) != 3 or not all(math.isfinite(v) and abs(v) <= 5.0 for v in at):
+            self.error(("robot", "handover"), f"handover = {at}: the point [x, y, z] (m) in "
+                       "the base's frame where two arms pass an object, each within 5 m")
+            return None
+        if len(self.spec.arms) < 2:
+            self.error(("robot", "handover"), "handover: a robot with one arm hands nothing "
+                       "over (leave it out)")
+        return (at[0], at[1], at[2])
 
     def _urdf(self, path: Path | None) -> Urdf | None:
         if path is None:

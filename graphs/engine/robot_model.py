@@ -37,6 +37,9 @@ class RobotHeader(_Spec):
     urdf: str
     payload_kg: float
     srdf: str | None = None
+    #: Where two of its arms pass an object between them: the held object's centre at a
+    #: handover, ``[x, y, z]`` (m) in the base's frame. None: its arms hand nothing over.
+    handover: list[float] | None = None
 
 
 class BaseSpec(_Spec):
@@ -209,6 +212,8 @@ class RobotModel:
     source_urdf: Path
     srdf: Path | None
     payload_kg: float
+    #: ``RobotHeader.handover``, or None.
+    handover: tuple[float, float, float] | None
     base_kind: str
     base_link: str
     base_joints: tuple[str, ...]

@@ -16,8 +16,6 @@ from eaog.services.pr2.ik import QuatT, Vec3T
 PREGRASP_DZ = 0.10
 #: Extra opening beyond the wall width when approaching or releasing (m).
 OPEN_MARGIN = 0.01
-#: Where the ring's centre is during a handover: in front of the torso, between the hands.
-HANDOVER_CENTER: Vec3T = (0.50, 0.0, 0.90)
 
 Pose = tuple[Vec3T, QuatT]
 

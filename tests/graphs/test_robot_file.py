@@ -17,6 +17,7 @@ from eaog.graphs.robot import (
     ROBOTS_DIR,
     check_robot_file,
     load_robot,
+    shipped_robot,
     shipped_robots,
 )
 from eaog.graphs.spec import SpecError
@@ -96,6 +97,9 @@ def _broken(tmp_path: Path, old: str, new: str) -> tuple[Path, int]:
     ("max_gap = 0.09", "max_gap = 0.12", "the fit opens only 0.0938"),
     ("aim = { head_pan_joint = 0.0,", "aim = { torso_lift_joint = 0.3,",
      "joint 'torso_lift_joint' is held or an arm's"),
+    ("handover = [0.50, 0.0, 0.90]", "handover = [0.50, 0.90]",
+     "handover = [0.5, 0.9]: the point [x, y, z] (m) in the base's frame"),
+    ("handover = [0.50, 0.0, 0.90]", "handover = [0.50, 0.0, 90.0]", "each within 5 m"),
     # a schema error inside one arm's table is at that arm's line, not the first `doc =`
     ('doc = "The left arm and its gripper."', 'wheels = 2\ndoc = "The left arm."',
      "arms.left_arm: Object contains unknown field `wheels`"),
@@ -177,6 +181,19 @@ def test_a_urdf_that_is_no_tree_is_an_error_not_a_hang(tmp_path: Path) -> None:
     (tmp_path / "models" / "stick.urdf").write_text(twice)
     problems = check_robot_file(tmp_path / "stick.toml")
     assert "link 'finger_a' hangs from two joints" in problems[0].message
+
+
+def test_the_handover_point_is_a_two_armed_robots(tmp_path: Path) -> None:
+    """The handover point is two arms' meeting place: the PR2's file names it, a one-armed
+    robot's naming one is an error at its line (the ring skill refuses a give without it)."""
+    path = write_stick(tmp_path)
+    path.write_text(_STICK.replace("payload_kg = 0.5",
+                                   "payload_kg = 0.5\nhandover = [0.4, 0, 0.5]"))
+    problems = check_robot_file(path)
+    assert [(p.line, p.message) for p in problems] == [
+        (6, "handover: a robot with one arm hands nothing over (leave it out)")]
+    assert shipped_robot("pr2").handover == (0.50, 0.0, 0.90)
+    assert shipped_robot("panda").handover is None
 
 
 def write_stick(folder: Path) -> Path:

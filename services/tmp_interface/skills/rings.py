@@ -24,7 +24,6 @@ from eaog.protocol.messages import (
 )
 from eaog.services.failure import Refused
 from eaog.services.pr2.grasp import (
-    HANDOVER_CENTER,
     PREGRASP_DZ,
     compose,
     invert,
@@ -243,9 +242,14 @@ class RingSkill:
         return opening_for_wall(wall, max_gripper_gap(self.reach.model))
 
     def _handover_center(self, state: PlanState) -> tuple[float, float, float]:
-        """The handover pose's centre, in front of the torso wherever the base stands."""
+        """The handover pose's centre: the robot file's ``handover``, wherever the base
+        stands; refused for a robot whose file names none."""
+        model = self.reach.model
+        if model.handover is None:
+            raise Refused(FailureReason.INVALID_REQUEST, f"the {model.name} hands nothing "
+                          "over: its robot file names no handover point ([robot] handover)")
         x, y, yaw = state.base
-        hx, hy, hz = HANDOVER_CENTER
+        hx, hy, hz = model.handover
         return (x + hx * math.cos(yaw) - hy * math.sin(yaw),
                 y + hx * math.sin(yaw) + hy * math.cos(yaw), hz)
 

@@ -245,7 +245,8 @@ def test_the_request_says_what_the_other_hand_holds() -> None:
     """Both hands pinch disk 1 in a handover, the right one holding it: its contacts with
     the left gripper are collisions unless the request says the left hand holds it too
     (the KB has not seen that grasp when the motion is planned ahead)."""
-    center = grasp.HANDOVER_CENTER
+    center = PR2_MODEL.handover
+    assert center is not None
     squeeze = ring_grasp.closed_gap(OUTER, HOLE) - 0.004
     left_names = [f"l_{n}" for n in ("shoulder_pan_joint", "shoulder_lift_joint",
                                       "upper_arm_roll_joint", "elbow_flex_joint",

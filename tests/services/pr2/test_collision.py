@@ -196,7 +196,8 @@ def test_obstacles_and_the_other_arm_are_mirrored(checker: ArmChecker,
 def test_handover_contacts_with_the_other_gripper_are_not_collisions() -> None:
     """Both hands pinch the same ring in front of the torso, squeezing its wall by 2 mm a
     side: that is a collision unless the checker knows the other arm holds the ring."""
-    center = grasp.HANDOVER_CENTER
+    center = PR2_MODEL.handover
+    assert center is not None
     squeeze = ring_grasp.closed_gap(OUTER, HOLE) - 0.004
     with ArmChecker(PR2_MODEL, "right_arm", hanoi_objects(LAYOUT)) as ck:
         ck.set_object_pose("disk1", (center, (0.0, 0.0, 0.0, 1.0)))
