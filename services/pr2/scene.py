@@ -59,15 +59,10 @@ class HanoiLayout:
     rest_m: float = 0.01
 
     def __post_init__(self) -> None:
+        # Whether the rings fit a gripper is the robot's to say (the preflight of a run
+        # holds each ring to the scene robot's max_gap at the object's line).
         if self.disks < 1:
             raise ValueError(f"need at least one disk, got {self.disks}")
-        widest = self.outer_radius(self.disks) - self.hole_radius
-        if widest + 0.01 > 0.09 + 1e-9:  # the gripper must open 1 cm wider than the wall
-            fits = int((0.08 - self.smallest_outer_radius + self.hole_radius)
-                       / self.radius_step + 1e-9) + 1
-            raise ValueError(f"{self.disks} disks do not fit the PR2's gripper: the largest "
-                             f"ring's wall would be {widest:.3f} m and the fingers open 0.09 m "
-                             f"(at most {fits} disks with these rings)")
 
     def outer_radius(self, disk: int) -> float:
         """Disk 1 is the smallest."""
