@@ -50,6 +50,9 @@ class AgentMetrics(msgspec.Struct):
     #: after a place that turned out feasible): not in the figures above.
     mp_unasked: int = 0
     mp_unasked_s: float = 0.0
+    #: How long those motions take on the robot at its speed limits (the robot file's):
+    #: what executing them costs a mission, whatever the simulator takes.
+    motion_s: float = 0.0
 
     @property
     def attempts_per_motion(self) -> float:
@@ -103,6 +106,7 @@ class MissionMetrics:
         self._plans: dict[str, dict[str, PlanResult]] = {}
         self._executions: dict[str, set[str]] = {}  # agent -> execute request ids
         self._refused: set[str] = set()  # execute request ids the robot refused (REJECTED)
+        self._motion_s: dict[str, float] = {}  # per execute request id: its motion's time
         #: Every mission asked; the one reported is the one the Task Planner ran (its
         #: ``MissionGraph``), not the first request anyone sent.
         self._requests: dict[str, MissionRequest] = {}
@@ -139,6 +143,8 @@ class MissionMetrics:
                 self._choose()
             case ExecuteAck() if message.outcome is Outcome.REJECTED:
                 self._refused.add(message.request_id)
+            case ExecuteAck():
+                self._motion_s[message.request_id] = message.motion_s
             case PlanResult():
                 self._plans.setdefault(message.agent, {})[message.request_id] = message
             case ExecuteRequest():
@@ -203,7 +209,9 @@ class MissionMetrics:
                     mp_failures=sum(r.outcome is not Outcome.SUCCEEDED for r in planned),
                     motions_executed=len(self._executions.get(agent, set())
                                          - self._refused),
-                    mp_unasked=len(unasked), mp_unasked_s=sum(r.planning_s for r in unasked))
+                    mp_unasked=len(unasked), mp_unasked_s=sum(r.planning_s for r in unasked),
+                    motion_s=sum(self._motion_s.get(rid, 0.0)
+                                 for rid in self._executions.get(agent, set())))
             return out
 
     def handovers(self) -> int:
@@ -293,7 +301,8 @@ def describe(metrics: MissionMetrics) -> str:
     for agent, m in metrics.agents().items():
         lines.append(f"  {agent}: motion planning {m.mp_time_s:.2f} s, {m.mp_attempts} "
                      f"attempts, {m.mp_failures} failures, {m.motions_executed} motions "
-                     f"executed ({m.attempts_per_motion:.2f} attempts a motion)"
+                     f"executed ({m.attempts_per_motion:.2f} attempts a motion, "
+                     f"{m.motion_s:.1f} s of motion at its speed limits)"
                      + (f"; {m.mp_unasked} planned ahead for hyper-arcs not asked after all "
                         f"({m.mp_unasked_s:.2f} s)" if m.mp_unasked else ""))
     seen = metrics.perception()

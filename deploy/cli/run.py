@@ -406,8 +406,9 @@ def _print_agents(r: dict[str, Any]) -> None:
         unasked = m.get("mp_unasked", 0)
         ahead = (f"; {unasked} planned ahead for hyper-arcs not asked after all "
                  f"({m.get('mp_unasked_s', 0.0):.2f} s)") if unasked else ""
+        moving = f", {m['motion_s']:.1f} s of motion at its speed limits" if motions else ""
         print(f"  {agent}: motion planning {m['mp_time_s']:.2f} s, {m['mp_attempts']} attempts, "
-              f"{m['mp_failures']} failures, {motions} motions executed{per}{ahead}")
+              f"{m['mp_failures']} failures, {motions} motions executed{per}{moving}{ahead}")
 
 
 def _print_stack(r: dict[str, Any]) -> None:

@@ -90,7 +90,8 @@ class RobotCheck:
             payload_kg=header.payload_kg, handover=handover, base_kind=base.kind,
             base_link=base.link,
             base_joints=tuple(base.joints), base_step_m=base.step_m,
-            base_turn_rad=base.turn_rad, footprint=(base.footprint[0], base.footprint[1]),
+            base_turn_rad=base.turn_rad, base_speed_m_s=base.speed_m_s,
+            base_turn_rad_s=base.turn_rad_s, footprint=(base.footprint[0], base.footprint[1]),
             hold=tuple(self.spec.hold.items()),
             arms=tuple(arms), cameras=tuple(kept)), []
 
@@ -167,6 +168,8 @@ class RobotCheck:
             self.error(("base", "footprint"), "footprint is [length, width] (m), each 0-10")
         if not (base.step_m > 0 and base.turn_rad > 0):
             self.error(("base", "step_m"), "step_m and turn_rad must be > 0")
+        if not (base.speed_m_s > 0 and base.turn_rad_s > 0):
+            self.error(("base", "speed_m_s"), "speed_m_s and turn_rad_s must be > 0")
 
     def _hold(self, urdf: Urdf) -> None:
         for name, value in self.spec.hold.items():
@@ -205,6 +208,7 @@ class RobotCheck:
             self.error((*where, "reach_z"), "reach_z is [lowest, highest] (m), lowest first")
         if not spec.step_rad > 0:
             self.error((*where, "step_rad"), "step_rad must be > 0")
+        speeds = self._speeds(where, spec.max_speed, joints)
         if spec.add_gripper is not None and agent not in self._built:
             return None  # its gripper's parts are refused (at their lines): none to check
         gripper = self._gripper(urdf, agent, spec, joints[-1].child if joints else None)
@@ -213,7 +217,23 @@ class RobotCheck:
         return Arm(agent=agent, doc=spec.doc, root=spec.root, tip=spec.tip,
                    joints=tuple(j.name for j in joints), home=tuple(spec.home),
                    reach_z=(spec.reach_z[0], spec.reach_z[1]), gripper=gripper,
-                   step_rad=spec.step_rad)
+                   step_rad=spec.step_rad, speeds=speeds)
+
+    def _speeds(self, where: tuple[str | int, ...], cap: float | None,
+                joints: list[UrdfJoint]) -> tuple[float, ...]:
+        """Each joint's top speed: the URDF's velocity limit, or ``cap`` when lower; a joint
+        with neither is an error (no motion could be timed)."""
+        if cap is not None and not (math.isfinite(cap) and cap > 0):
+            self.error((*where, "max_speed"), "max_speed must be > 0 (rad/s or m/s)")
+            cap = None
+        speeds = []
+        for joint in joints:
+            speed = min(joint.velocity or math.inf, cap or math.inf)
+            if not math.isfinite(speed):
+                self.error(where, f"joint {joint.name!r} has no velocity limit in the URDF: "
+                           "give the arm a max_speed (rad/s or m/s)")
+            speeds.append(speed)
+        return tuple(speeds)
 
     def _add_grippers(self, urdf: Urdf) -> dict[str, list[Part]]:
         """The parts of each arm's ``add_gripper`` (``robot_gripper.py``), by arm, taken into

@@ -6,9 +6,11 @@ from __future__ import annotations
 
 import difflib
 import importlib.metadata
+import itertools
+import math
 import os
 import re
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -50,6 +52,10 @@ class BaseSpec(_Spec):
     joints: list[str] = []
     step_m: float = 0.01
     turn_rad: float = 0.01
+    #: A holonomic base's top speed on the floor (m/s) and turning (rad/s): how long its
+    #: drives take.
+    speed_m_s: float = 0.5
+    turn_rad_s: float = 1.0
     #: The base's footprint on the floor, length (along its x) and width (m): what a scene's
     #: drawing shows (collisions use the URDF's shapes).
     footprint: list[float] = msgspec.field(default_factory=lambda: [0.3, 0.3])
@@ -121,6 +127,9 @@ class ArmSpec(_Spec):
     gripper: GripperSpec
     #: The largest joint step (rad) between two configurations the arm passes through.
     step_rad: float = 0.02
+    #: The fastest any joint of the arm moves (rad/s or m/s), below the URDF's own velocity
+    #: limits (none: those limits): how long its motions take.
+    max_speed: float | None = None
     #: A tool frame fixed to ``tip`` (none: ``tip`` is the tool frame).
     tool: ToolSpec | None = None
     #: A parallel gripper added at ``tip`` (it sets the tool frame: no ``tool`` with it).
@@ -185,6 +194,9 @@ class Arm:
     reach_z: tuple[float, float]
     gripper: Gripper
     step_rad: float
+    #: Each joint's top speed (rad/s or m/s), as ``joints``: the URDF's velocity limit, or
+    #: the arm's ``max_speed`` when lower.
+    speeds: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -219,6 +231,9 @@ class RobotModel:
     base_joints: tuple[str, ...]
     base_step_m: float
     base_turn_rad: float
+    #: A holonomic base's top speed (m/s) and turn rate (rad/s).
+    base_speed_m_s: float
+    base_turn_rad_s: float
     #: Length and width of the base on the floor (m).
     footprint: tuple[float, float]
     hold: tuple[tuple[str, float], ...]
@@ -233,6 +248,27 @@ class RobotModel:
     def agents(self) -> tuple[str, ...]:
         """Every agent the robot offers: its arms, then its base if it drives."""
         return (*self.arm_agents, *((BASE_AGENT,) if self.base_kind == "holonomic" else ()))
+
+    def motion_s(self, agent: str, names: Sequence[str],
+                 points: Sequence[Sequence[float]]) -> float:
+        """How long ``agent`` takes through ``points`` (of the joints ``names``; a base's:
+        x, y, heading) at its speed limits: each step as long as its slowest joint needs (a
+        base's: its drive or its turn), the steps added; a joint of no arm chain (a finger)
+        is not timed. What a mission's motions take on the robot, whatever the simulator
+        does."""
+        if agent == BASE_AGENT:
+            def step(a: Sequence[float], b: Sequence[float]) -> float:
+                turn = abs(math.remainder(b[2] - a[2], 2 * math.pi))
+                return max(math.hypot(b[0] - a[0], b[1] - a[1]) / self.base_speed_m_s,
+                           turn / self.base_turn_rad_s)
+        else:
+            arm = self.arm(agent)
+            speed = dict(zip(arm.joints, arm.speeds, strict=True))
+            timed = [(i, speed[n]) for i, n in enumerate(names) if n in speed]
+
+            def step(a: Sequence[float], b: Sequence[float]) -> float:
+                return max((abs(b[i] - a[i]) / v for i, v in timed), default=0.0)
+        return sum(step(a, b) for a, b in itertools.pairwise(points))
 
     def arm(self, agent: str) -> Arm:
         for arm in self.arms:

@@ -31,6 +31,8 @@ class UrdfJoint:
     upper: float
     #: The ``<axis>`` the URDF declares (none: it declares none, or a zero one).
     axis: tuple[float, ...] | None = None
+    #: Its ``<limit velocity>`` (rad/s or m/s; None: the URDF gives none, or 0).
+    velocity: float | None = None
 
     @property
     def movable(self) -> bool:
@@ -80,7 +82,7 @@ class Urdf:
         for move in moves:
             old = self.joints[move.joint]
             joint = UrdfJoint(old.name, move.kind, old.parent, old.child, move.lower,
-                              move.upper, tuple(move.axis))
+                              move.upper, tuple(move.axis), old.velocity)
             self.joints[joint.name] = joint
             self.parent_joint[joint.child] = joint
 
@@ -118,11 +120,12 @@ def _joint(element: ET.Element) -> UrdfJoint:
     if kind != "continuous" and limit is not None:
         lower = float(limit.get("lower", "0"))
         upper = float(limit.get("upper", "0"))
+    velocity = float(limit.get("velocity", "0")) if limit is not None else 0.0
     parent, child = element.find("parent"), element.find("child")
     return UrdfJoint(element.get("name", ""), kind,
                      parent.get("link", "") if parent is not None else "",
                      child.get("link", "") if child is not None else "", lower, upper,
-                     _axis(element))
+                     _axis(element), velocity if velocity > 0 else None)
 
 
 def _axis(element: ET.Element) -> tuple[float, ...] | None:

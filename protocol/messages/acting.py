@@ -216,6 +216,10 @@ class ExecuteAck(msgspec.Struct, frozen=True, tag="execute_ack"):
     #: What a motion stopped short hit: the two links or objects of its deepest contact
     #: (a finger and the object it was closing around: the belief of it is wrong).
     hit: Annotated[list[Id], Meta(max_length=2)] = []
+    #: How long the motion takes on the robot, at its speed limits (s): a simulator that
+    #: executes at once says how long the real one would take. 0: none done (or stopped
+    #: short, where the time to the stop is not counted).
+    motion_s: Annotated[float, Meta(ge=0.0)] = 0.0
 
 
 class RobotStateQuery(msgspec.Struct, frozen=True, tag="robot_state_query"):

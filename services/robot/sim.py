@@ -276,6 +276,9 @@ class RobotSim:
             return _ack(request, Outcome.REJECTED, FailureReason.DUPLICATE,
                         f"request id {request.request_id!r} was used for a different request")
         ack = self._execute(request)
+        if ack.outcome is Outcome.SUCCEEDED and len(request.trajectory.points) > 1:
+            ack = msgspec.structs.replace(ack, motion_s=self.model.motion_s(
+                request.agent, request.trajectory.joint_names, request.trajectory.points))
         self._acks[request.request_id] = (digest, ack)
         if len(self._acks) > ACK_MEMORY:
             self._acks.popitem(last=False)

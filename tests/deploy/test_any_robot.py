@@ -34,6 +34,7 @@ def test_a_fixed_panda_solves_hanoi_with_one_arm_on_the_stack(tmp_path: Path) ->
     assert report["final_stacks"] == {"A": [], "B": [], "C": [3, 2, 1]}
     assert report["depth"] == report["optimal_depth"] == 7 and report["handovers"] == 0
     assert set(report["agents"]) == {"arm"} and report["agents"]["arm"]["mp_failures"] == 0
+    assert report["agents"]["arm"]["motion_s"] > 0  # its motions timed at its speed limits
     assert report["verification"]["outcome"] == "succeeded", report["verification"]
     assert all(check["ok"] for check in report["verification"]["checks"])
     assert report["perception_detections"] > 0
@@ -55,6 +56,7 @@ def test_a_tiago_tidies_the_table_with_the_gripper_its_file_adds_on_the_stack(
     assert [check["ok"] for check in report["checks"]] == [True, True]  # both boxes in the bin
     assert report["actions_executed"] == 4 and report["handovers"] == 0
     assert set(report["agents"]) == {"arm"} and report["agents"]["arm"]["mp_failures"] == 0
+    assert report["agents"]["arm"]["motion_s"] > 0  # its motions timed at its speed limits
     assert report["verification"]["outcome"] == "succeeded", report["verification"]
     assert report["perception_detections"] > 0
     # the TIAGo's driver and one planner for its arm: the graph drives no base

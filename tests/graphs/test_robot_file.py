@@ -196,6 +196,36 @@ def test_the_handover_point_is_a_two_armed_robots(tmp_path: Path) -> None:
     assert shipped_robot("panda").handover is None
 
 
+def test_motions_are_timed_at_the_urdfs_velocity_limits_or_the_arms_max_speed(
+        tmp_path: Path) -> None:
+    """Each step of a trajectory takes what its slowest joint needs: the PR2's arm at its
+    URDF's limits, a base at its speed or turn rate; a URDF without velocity limits needs
+    its file to say the arm's max_speed, which caps them otherwise."""
+    import math
+
+    pr2 = shipped_robot("pr2")
+    arm = pr2.arm("right_arm")
+    assert arm.speeds[0] == pytest.approx(2.088)  # r_shoulder_pan_joint's velocity limit
+    moved = [arm.home, [arm.home[0] + 1.0, *arm.home[1:]]]
+    assert pr2.motion_s("right_arm", arm.joints, moved) == pytest.approx(1.0 / 2.088)
+    assert pr2.motion_s("right_arm", arm.joints, [*moved, arm.home]) == \
+        pytest.approx(2.0 / 2.088)
+    assert pr2.motion_s("base", pr2.base_joints, [[0, 0, 0], [1.0, 0, 0]]) == \
+        pytest.approx(1.0 / pr2.base_speed_m_s)
+    assert pr2.motion_s("base", pr2.base_joints, [[0, 0, 0], [0, 0, math.pi]]) == \
+        pytest.approx(math.pi / pr2.base_turn_rad_s)
+    path = write_stick(tmp_path)
+    assert load_robot(path).arm("arm").speeds == (1.0, 1.0)  # its URDF's
+    path.write_text(_STICK.replace("reach_z = [0.1, 0.6]",
+                                   "reach_z = [0.1, 0.6]\nmax_speed = 0.5"))
+    assert load_robot(path).arm("arm").speeds == (0.5, 0.5)
+    (tmp_path / "models" / "stick.urdf").write_text(_URDF.replace(' velocity="1"', ""))
+    path.write_text(_STICK)
+    problems = check_robot_file(path)
+    assert any("has no velocity limit in the URDF: give the arm a max_speed" in p.message
+               for p in problems), problems
+
+
 def write_stick(folder: Path) -> Path:
     """The ``stick`` robot (a fixed two-joint arm, its URDF in ``models/``) in ``folder``."""
     (folder / "models").mkdir(exist_ok=True)
