@@ -42,8 +42,15 @@ LOOK_SPOT = (0.65, 0.0)
 GRID_M = 0.05
 APART_M = 0.10
 #: Where a held object's tool goes for a drive, in the base's frame (m): high and close,
-#: on the arm's side.
+#: on the arm's side; no higher than ``CARRY_BELOW_TOP_M`` under the top of the arm's
+#: ``reach_z`` (``carry_height``).
 CARRY = (0.40, 0.30, 1.05)
+#: How far under the highest the tool reaches pointing down (``reach_z``) a held object is
+#: carried at most (m): the PR2 (up to 1.25 m) carries at 1.05 m, a TIAGo (up to 1.0 m,
+#: torso held at 0.2 m) at 0.9 m, where it had found no IK at all at 1.05 m (at 0.8 m a
+#: sample taken from the heater, the hand turned about half a turn, found none either:
+#: at 0.9 m every heading is reached, 0.4 m ahead and 0.3 m aside).
+CARRY_BELOW_TOP_M = 0.10
 #: A base within this of a pose (m, rad) is there already: no drive.
 THERE_M, THERE_RAD = 0.005, 0.01
 
@@ -132,7 +139,8 @@ class NavigateSkill:
                     out.append(Motion(arm, list(home), f"tuck the {arm}", transit=True))
                     ahead.arms[arm] = list(home)
                 continue
-            cx, cy, cz = CARRY[0], CARRY[1] * self.reach.side(arm), CARRY[2]
+            cx, cy = CARRY[0], CARRY[1] * self.reach.side(arm)
+            cz = carry_height(self.reach.model.arm(arm).reach_z)
             position = (x + cx * math.cos(yaw) - cy * math.sin(yaw),
                         y + cx * math.sin(yaw) + cy * math.cos(yaw), cz)
             _, orientation = self.reach.tool(arm, ahead.arms[arm], ahead.base)
@@ -185,6 +193,13 @@ class NavigateSkill:
         sx, sy = LOOK_SPOT if arm == HEAD else (SWEET_SPOT[0],
                                                 SWEET_SPOT[1] * self.reach.side(arm))
         return (ahead - sx) ** 2 + (left - sy) ** 2
+
+
+def carry_height(reach_z: Sequence[float]) -> float:
+    """The tool's height for carrying a held object on a drive (m): ``CARRY``'s, unless the
+    arm reaches less high, then ``CARRY_BELOW_TOP_M`` under the top of its reach, so that a
+    shorter arm than the PR2's holds its load close too instead of finding no IK."""
+    return min(CARRY[2], reach_z[1] - CARRY_BELOW_TOP_M)
 
 
 def stands_in(area: Area, base: Sequence[float]) -> bool:
