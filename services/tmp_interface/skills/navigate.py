@@ -12,9 +12,9 @@ to look (the TMP Interface's verification at the goal: ``look_at`` = object ids,
 separated) puts those objects at the head camera's ``LOOK_SPOT`` instead.
 
 Before a drive, an arm that holds nothing is tucked (its ``home``), as mobile manipulators
-drive, and an arm that holds something brings it close to the body (``CARRY``, the object
-kept upright as it was held); the base's planner checks the robot with its arms and their
-loads as they stand.
+drive, and an arm that holds something brings it close to the body (``CARRY``, else
+``CARRY_ALSO``, the object kept upright as it was held); the base's planner checks the robot
+with its arms and their loads as they stand.
 """
 
 from __future__ import annotations
@@ -45,6 +45,11 @@ APART_M = 0.10
 #: on the arm's side; no higher than ``CARRY_BELOW_TOP_M`` under the top of the arm's
 #: ``reach_z`` (``carry_height``).
 CARRY = (0.40, 0.30, 1.05)
+#: Where it goes instead (ahead, aside; m) when the arm finds no IK at ``CARRY``, in
+#: order: farther ahead and nearer the middle. A TIAGo holding a sample from the heater,
+#: its hand turned half a turn from the base's heading, found none 0.4 m ahead and 0.3 m
+#: aside at 0.9 m (seed 2); 0.5 m ahead and 0.2 m aside it reaches at 0.8-0.95 m.
+CARRY_ALSO = ((0.50, 0.20),)
 #: How far under the highest the tool reaches pointing down (``reach_z``) a held object is
 #: carried at most (m): the PR2 (up to 1.25 m) carries at 1.05 m, a TIAGo (up to 1.0 m,
 #: torso held at 0.2 m) at 0.9 m, where it had found no IK at all at 1.05 m (at 0.8 m a
@@ -139,13 +144,23 @@ class NavigateSkill:
                     out.append(Motion(arm, list(home), f"tuck the {arm}", transit=True))
                     ahead.arms[arm] = list(home)
                 continue
-            cx, cy = CARRY[0], CARRY[1] * self.reach.side(arm)
             cz = carry_height(self.reach.model.arm(arm).reach_z)
-            position = (x + cx * math.cos(yaw) - cy * math.sin(yaw),
-                        y + cx * math.sin(yaw) + cy * math.cos(yaw), cz)
             _, orientation = self.reach.tool(arm, ahead.arms[arm], ahead.base)
-            q = self.reach.solve(arm, (position, orientation), ahead, seeds=[ahead.arms[arm]],
-                                 holding=held, gap=ahead.gaps[arm], transit=True)
+            points = (CARRY[:2], *CARRY_ALSO)
+            q: list[float] | None = None
+            for index, (cx, aside) in enumerate(points):
+                cy = aside * self.reach.side(arm)
+                position = (x + cx * math.cos(yaw) - cy * math.sin(yaw),
+                            y + cx * math.sin(yaw) + cy * math.cos(yaw), cz)
+                try:
+                    q = self.reach.solve(arm, (position, orientation), ahead,
+                                         seeds=[ahead.arms[arm]], holding=held,
+                                         gap=ahead.gaps[arm], transit=True)
+                    break
+                except Refused as refused:
+                    if refused.reason is not FailureReason.NO_IK or index == len(points) - 1:
+                        raise
+            assert q is not None
             out.append(Motion(arm, q, f"hold {held.object_id} close for the drive",
                               transit=True, held_clearance_m=CARRY_CLEARANCE_M))
             ahead.arms[arm] = q
