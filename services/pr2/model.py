@@ -136,7 +136,11 @@ def connect(gui: bool = False) -> int:
 class RobotBody:
     """One body of a robot ``model`` in one client: its base where the scene stands it
     (``pose``, ``(x, y, yaw)``; a holonomic base then moves by ``model.base_joints``), its
-    held joints (a torso lift) set, its arms at home."""
+    held joints (a torso lift) set, each camera aimed (a head's pan and tilt, where the
+    simulated robot holds it all mission), its arms at home. The aim is set in every body,
+    not only the simulator's: the planners had checked a TIAGo's arm against a level head
+    while the robot's was tilted down, and a carry pose 4 cm clear of the one touched the
+    other (0.2 mm, Habitat lab, seed 3)."""
 
     def __init__(self, client: int, model: RobotModel, self_collision: bool = True,
                  pose: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
@@ -175,6 +179,9 @@ class RobotBody:
         self._place(pose)
         self.set_joints([self.joint[name] for name, _ in model.hold],
                         [value for _, value in model.hold])
+        for camera in model.cameras:
+            self.set_joints([self.joint[name] for name, _ in camera.aim],
+                            [value for _, value in camera.aim])
         for arm in model.arms:
             self.set_arm(arm.agent, arm.home)
 

@@ -50,10 +50,16 @@ class Contacts:
     def deepest(self, agent: str, held: Collection[int]) -> dict[tuple[str, str], float]:
         """How deep each pair that what moves (the arm, or for the base the whole robot) or
         what it carries (``held``: those bodies) takes part in penetrates. Contacts
-        elsewhere (resting disks, the other arm's own links) are not this motion's."""
+        elsewhere (resting disks, the other arm's own links) are not this motion's. A drive
+        moves the whole robot rigidly, so the contacts of its links with each other are not
+        the drive's either: the contact depth pybullet reports for two meshes touching
+        drifts from step to step (a TIAGo's arm touching its head, 0.2 mm deep when the
+        drive began and by closest points all along, was 1.2 mm at its 128th step and
+        stopped it)."""
         p.performCollisionDetection(physicsClientId=self.client)
         moving = self._moving[agent]
         robot = self.robot.body
+        rigid = agent == BASE_AGENT
         deepest: dict[tuple[str, str], float] = {}
         for body in [robot, *held]:
             for c in p.getContactPoints(bodyA=body, physicsClientId=self.client):
@@ -61,6 +67,8 @@ class Contacts:
                 if depth <= 0.0:
                     continue
                 a, b, la, lb = int(c[1]), int(c[2]), int(c[3]), int(c[4])
+                if rigid and a == b == robot:
+                    continue
                 if body in held or (a == robot and la in moving) or (b == robot and lb in moving):
                     pair = (self.name(a, la), self.name(b, lb))
                     deepest[pair] = max(depth, deepest.get(pair, 0.0))
