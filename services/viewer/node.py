@@ -141,8 +141,9 @@ class Viewer:
     """Turns what the stack says into what people see (see the module docstring)."""
 
     def __init__(self, node: Node, live: Live | None, model: RobotModel,
-                 pose: Sequence[float] = (0.0, 0.0, 0.0), robot: str = "pr2") -> None:
-        """``robot``: the scene's id of the robot drawn (its keys)."""
+                 pose: Sequence[float], robot: str) -> None:
+        """``model`` standing at ``pose``, the scene's robot ``robot`` (the id its keys
+        carry)."""
         self._node = node
         self.robot = robot
         self._live = live
