@@ -126,7 +126,8 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
              operator: OperatorMode | None = None,
              console: int | None = None,
              disturb: DisturbancePlan | None = None,
-             scene: Path | None = None, view: bool = False) -> TaskRun:
+             scene: Path | None = None, view: bool = False,
+             motion_time_scale: float | None = None) -> TaskRun:
     """Run one mission of the task (a graph and its scene: ``scene``, or the one beside the
     graph) and report it. Raises
     FileNotFoundError / ValueError for an unknown task or bad parameters, before anything
@@ -159,6 +160,9 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     ``view``: the viewer serves its live Foxglove WebSocket (the profile's ``{view}``
     variable; open to every user of the machine while on).
 
+    ``motion_time_scale``: each motion takes this multiple of its time at the robot's speed
+    limits (the profile's ``{motion_time_scale}``; None: the profile's, 0: at once).
+
     ``console``: also bring up the operator console on this loopback port (0: a free one;
     the profile's ``{console}`` variable; not with ``connect``); the run prints its URL.
 
@@ -178,7 +182,8 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     spec = profile if isinstance(profile, ProfileSpec) else load_profile(profile)
     variables = profile_variables(task, spec, seed, connect=connect, in_process=in_process,
                                   plan_ahead=plan_ahead, unapproved=unapproved, view=view,
-                                  console=console, disturb=disturb, scene=scene)
+                                  console=console, disturb=disturb, scene=scene,
+                                  motion_time_scale=motion_time_scale)
     spec = expanded(spec, variables)
     tokens = tuple(s.token for s in spec.services)
     optional = tuple(s.token for s in spec.services if s.optional)

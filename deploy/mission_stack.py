@@ -89,7 +89,8 @@ def router_answers(endpoint: str) -> bool:
 def profile_variables(task: Task, spec: ProfileSpec, seed: int | None, *,
                       connect: str | None, in_process: bool, plan_ahead: PlanAhead | None,
                       unapproved: bool, view: bool, console: int | None,
-                      disturb: DisturbancePlan | None, scene: Path | None) -> dict[str, str]:
+                      disturb: DisturbancePlan | None, scene: Path | None,
+                      motion_time_scale: float | None = None) -> dict[str, str]:
     """The profile's variables for this mission (see ``run_task``); StackError for an
     option the stack cannot take (one brought up for the run only, or a profile without
     the variable)."""
@@ -110,6 +111,14 @@ def profile_variables(task: Task, spec: ProfileSpec, seed: int | None, *,
             raise StackError("--unapproved applies to a stack brought up for the run; a "
                              "running stack's Task Planner decides for itself")
         variables["approval"] = "unapproved"
+    if motion_time_scale is not None:
+        if connect is not None or not any("{motion_time_scale}" in arg for s in spec.services
+                                          for arg in s.command):
+            raise StackError("--motion-time-scale applies to a stack brought up for the run "
+                             "from a profile whose robot takes --motion-time-scale "
+                             "{motion_time_scale} (a running stack: eaog up --set "
+                             "motion_time_scale=S)")
+        variables["motion_time_scale"] = f"{motion_time_scale:g}"
     if view:
         if connect is not None:
             raise StackError("--view applies to a stack brought up for the run; a running "

@@ -86,6 +86,20 @@ def probability(text: str) -> float:
     return value
 
 
+def motion_scale(text: str) -> float:
+    """A multiple of a motion's time at the robot's speed limits (0: at once)."""
+    from eaog.services.robot.node import MAX_MOTION_TIME_SCALE
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 <= value <= MAX_MOTION_TIME_SCALE:
+        raise argparse.ArgumentTypeError(f"{value:g} is not between 0 (at once) and "
+                                         f"{MAX_MOTION_TIME_SCALE:g}")
+    return value
+
+
 def shift(text: str) -> float:
     """A push in metres, as a disturbance plan allows one (0: none)."""
     from eaog.services.disturb import MAX_SHIFT_M

@@ -10,7 +10,7 @@ from typing import Any, get_args
 
 import msgspec
 
-from eaog.deploy.cli.args import budget, delay, disks, param, port, verb
+from eaog.deploy.cli.args import budget, delay, disks, motion_scale, param, port, verb
 from eaog.protocol.messages import GoalVerification, Outcome
 from eaog.services.tmp_interface import PlanAhead
 
@@ -75,6 +75,10 @@ def _where_arguments(group: argparse._ArgumentGroup) -> None:
                        "before deciding and plans the hyper-arcs named next while the robot "
                        "executes; hyperarc (the default in process) only the first; off asks "
                        "each motion when reached. The decisions are the same (for comparing)")
+    group.add_argument("--motion-time-scale", type=motion_scale, metavar="S",
+                       help="each motion takes S times its time at the robot's speed limits "
+                       "(default 0: at once; 1: as the robot would, so that planning ahead "
+                       "hides behind execution as it would on the robot)")
 
 
 def _rule_arguments(group: argparse._ArgumentGroup) -> None:
@@ -237,7 +241,8 @@ def execute(args: argparse.Namespace) -> int:
                           delays=dict(args.delay), plan_ahead=args.plan_ahead,
                           unapproved=args.unapproved, budgets=args.budgets,
                           console=args.console, operator=args.operator_mode,
-                          disturb=args.plan, scene=args.scene, view=args.view)
+                          disturb=args.plan, scene=args.scene, view=args.view,
+                          motion_time_scale=args.motion_time_scale)
         if args.plan is not None:
             result = msgspec.structs.replace(result, disturbance_plan=args.plan.describe())
     except (StackError, StackFailed, ConnectionError) as error:

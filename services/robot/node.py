@@ -64,6 +64,8 @@ from eaog.services.robot.sim import RobotSim, load_state, save_state
 from eaog.services.transport import Node, TransportConfig
 
 SERVICE: Final = "robot"
+#: The slowest a simulated motion may be made (``--motion-time-scale``): ten times the robot.
+MAX_MOTION_TIME_SCALE: Final = 10.0
 
 
 class RobotNodeConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -81,11 +83,18 @@ class RobotNodeConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=
     state_file: str | None = None
     #: A disturbance plan file (TOML or JSON; None: the world does only what it is told).
     disturb: str | None = None
+    #: How long a motion takes, as a multiple of its time at the robot's speed limits
+    #: (``ExecuteAck.motion_s``): 0, at once (the simulator's own pace); 1, as the robot
+    #: would, so that planning ahead hides behind execution as it would on the robot.
+    motion_time_scale: float = 0.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.frames_remembered < 1:
             raise ValueError("frames_remembered must be at least 1")
+        if not 0.0 <= self.motion_time_scale <= MAX_MOTION_TIME_SCALE:
+            raise ValueError(f"--motion-time-scale {self.motion_time_scale:g}: between 0 (at "
+                             f"once) and {MAX_MOTION_TIME_SCALE:g}")
         self.load().robot_named(self.robot)
         plan = self.disturbance_plan()
         if plan is not None:  # an object the scene has not: refused before anything runs
@@ -109,8 +118,9 @@ class RobotService:
 
     def __init__(self, sim: RobotSim, publish_joints: Callable[[JointStates], None],
                  publish_image: Callable[[CompressedImage], None], frames_remembered: int = 512,
-                 state_file: str | None = None) -> None:
+                 state_file: str | None = None, motion_time_scale: float = 0.0) -> None:
         self._sim = sim
+        self._motion_time_scale = motion_time_scale
         self._state_file = state_file
         self._publish_joints = publish_joints
         self._publish_image = publish_image
@@ -121,6 +131,9 @@ class RobotService:
     def execute(self, request: ExecuteRequest) -> ExecuteAck:
         with self._lock:
             ack = self._sim.execute(request)
+            # The motion under way: the robot is busy for its time (a kill meanwhile leaves
+            # the world unsaved, as before it: the retry runs it once).
+            time.sleep(ack.motion_s * self._motion_time_scale)
             if self._state_file is not None:  # before anyone hears of the command's end
                 save_state(self._state_file, self._sim.state())
             joints = self._sim.joint_states()
@@ -195,7 +208,7 @@ def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Eve
         service = RobotService(
             sim, lambda joints: node.publish(keys.JOINT_STATES, joints, **ours),
             lambda image: node.publish(keys.CAMERA_IMAGE, image, **ours),
-            config.frames_remembered, config.state_file)
+            config.frames_remembered, config.state_file, config.motion_time_scale)
         for agent in robot.model.agents:
             node.serve(keys.EXECUTE, service.execute_on(agent), agent=agent, **ours)
         node.serve(keys.ROBOT_STATE, service.state, **ours)
@@ -217,6 +230,9 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"save the world here after every command and resume it at start "
                         f"(default ${STATE_DIR_ENV}/robot_ID.json when that is set, as the "
                         "supervisor does)")
+    parser.add_argument("--motion-time-scale", type=float, default=0.0, metavar="S",
+                        help="each motion takes S times its time at the robot's speed limits "
+                        "(0, the default: at once; 1: as the robot would)")
     parser.add_argument("--disturb", metavar="FILE", default=NONE,
                         help="a disturbance plan (TOML or JSON: objects moved, misplaced at "
                         "the start, grasps that slip; see services/disturb.py), or "
@@ -225,7 +241,8 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
 
 def _configure(args: argparse.Namespace) -> RobotNodeConfig:
     config = RobotNodeConfig(**task_choice(args), robot=args.robot, gui=args.gui,
-                             disturb=None if args.disturb == NONE else args.disturb)
+                             disturb=None if args.disturb == NONE else args.disturb,
+                             motion_time_scale=args.motion_time_scale)
     return msgspec.structs.replace(config,
                                    state_file=state_file(args.state, f"{config.service}.json"))
 

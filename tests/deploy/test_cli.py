@@ -80,6 +80,8 @@ def test_graph_render_writes_a_file(tmp_path: Path) -> None:
     (["run", "hanoi", "--in-process", "--port", "9000"], "--port is the router"),
     (["run", "hanoi", "--credentials", "op"], "--credentials and --tls-root-ca are for"),
     (["run", "hanoi", "--port", "70000"], "not a TCP port"),
+    (["run", "hanoi", "--motion-time-scale", "-1"], "-1 is not between 0 (at once) and 10"),
+    (["run", "hanoi", "--motion-time-scale", "fast"], "'fast' is not a number"),
     (["bench", "hanoi", "--disks", "3", "13"], "disks=13 is outside 1..12"),
     (["bench", "stack", "--runs", "0"], "must be at least 1"),
     (["bench", "rpc", "--delays", "-1"], "--delays must be between 0 and 10 s"),

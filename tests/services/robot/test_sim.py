@@ -465,3 +465,27 @@ def test_a_state_of_another_world_is_refused(sim: RobotSim, tmp_path: Path) -> N
     (tmp_path / "bad.json").write_text("{")
     with pytest.raises(ValueError, match=r"bad\.json"):
         load_state(tmp_path / "bad.json")
+
+
+def test_a_motion_is_timed_at_the_robots_speed_limits_and_takes_that_time_when_scaled(
+        sim: RobotSim) -> None:
+    """The ack says how long the motion takes at the robot file's speed limits (the
+    slowest joint's share of each step); the robot service, told a time scale, is busy that
+    long (at least) before it answers, as the robot would be."""
+    import time
+
+    from eaog.services.robot.node import RobotService
+
+    home = list(HOME["right_arm"])
+    end = [home[0] + 0.5, home[1] - 0.2, *home[2:]]
+    names = sim.robot.arm_joint_names("right_arm")
+    ack = run(sim, "t1", "right_arm", [home, end])
+    assert_ok(ack)
+    expected = PR2_MODEL.motion_s("right_arm", names, [home, end])
+    assert ack.motion_s == pytest.approx(expected) and expected == pytest.approx(0.5 / 2.088)
+    service = RobotService(sim, lambda joints: None, lambda image: None,
+                           motion_time_scale=0.5)
+    started = time.monotonic()
+    back = service.execute(ExecuteRequest("t2", "right_arm", Trajectory(names, [end, home])))
+    assert back.outcome is Outcome.SUCCEEDED and back.motion_s == pytest.approx(expected)
+    assert time.monotonic() - started >= 0.5 * expected  # a sleep never ends early
