@@ -12,11 +12,13 @@ from __future__ import annotations
 import math
 import statistics
 import threading
+import time
 from collections.abc import Iterable
 from typing import Any
 
 import msgspec
 
+from eaog.deploy.time_split import TimeSplit
 from eaog.protocol import keys
 from eaog.protocol.messages import (
     ActionKind,
@@ -107,6 +109,9 @@ class MissionMetrics:
         self._executions: dict[str, set[str]] = {}  # agent -> execute request ids
         self._refused: set[str] = set()  # execute request ids the robot refused (REJECTED)
         self._motion_s: dict[str, float] = {}  # per execute request id: its motion's time
+        #: When the run's client heard each request and answer (live runs only: a recording
+        #: folded afterwards has no such times).
+        self.time = TimeSplit()
         #: Every mission asked; the one reported is the one the Task Planner ran (its
         #: ``MissionGraph``), not the first request anyone sent.
         self._requests: dict[str, MissionRequest] = {}
@@ -120,9 +125,11 @@ class MissionMetrics:
         self.stats: dict[str, NodeStats] = {}
         self._fences: dict[str, StatsRequest] = {}  # stats requests that ask the recorder to wait
 
-    def add(self, message: msgspec.Struct) -> None:
-        """One message as it travelled (each type the fold reads has one channel)."""
+    def add(self, message: msgspec.Struct, at: float | None = None) -> None:
+        """One message as it travelled (each type the fold reads has one channel), heard at
+        ``at`` (``time.monotonic()``; default: now) for the mission's time split."""
         with self._lock:
+            self.time.saw(message, time.monotonic() if at is None else at)
             self._add(message)
 
     def add_all(self, messages: Iterable[msgspec.Struct]) -> None:

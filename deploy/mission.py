@@ -391,6 +391,6 @@ def _disturbed(run: TaskRun, final: GroundTruth, metrics: MissionMetrics,
         failure_kind(result, run.final_state_ok, gave_up) or "final_state"
     return msgspec.structs.replace(run, disturbances=list(final.disturbances),
                                    relocated=seen.relocated, looks=seen.frames,
-                                   failure=failure)
+                                   failure=failure, time=metrics.time.split())
 __all__ = ["StackError", "StackFailed", "default_recording", "mission_label", "run_hanoi",
            "run_task"]

@@ -112,6 +112,8 @@ def listen(node: Node, metrics: MissionMetrics, progress: TextIO | None,
 
     node.subscribe(keys.KB_DETECT.requests, on_frame)
     node.subscribe(keys.KB_DETECT.replies, metrics.add)
+    node.subscribe(keys.PERCEIVE.requests, metrics.add)  # for the mission's time split
+    node.subscribe(keys.PERCEIVE.replies, metrics.add)
     node.subscribe(keys.ACTION.requests, metrics.add)
     node.subscribe(keys.ACTION.replies, metrics.add)
     for agent in agents:

@@ -9,6 +9,7 @@ from typing import Any
 import msgspec
 
 from eaog.deploy.metrics import AgentMetrics, PerceptionMetrics
+from eaog.deploy.time_split import MissionTime
 from eaog.graphs.domains import StagedDomain
 from eaog.protocol.messages import (
     AppliedDisturbance,
@@ -98,6 +99,8 @@ class RunReport(msgspec.Struct, kw_only=True):
     scene_sha256: str = ""
     budgets: Budgets | None = None  # the limits the mission ran under
     stopped: SafeStop | None = None  # why and how it stopped before its goal
+    #: Where the mission's time went, as the run's client heard it (``deploy/time_split``).
+    time: MissionTime | None = None
     decisions: list[DecisionTaken] = []  # the operator's (operator mode)
     #: The Task Planner's look at the goal once the graph reached it (its success needs it).
     verification: GoalVerification | None = None

@@ -11,6 +11,7 @@ from typing import Any, get_args
 import msgspec
 
 from eaog.deploy.cli.args import budget, delay, disks, motion_scale, param, port, verb
+from eaog.deploy.time_split import MissionTime
 from eaog.protocol.messages import GoalVerification, Outcome
 from eaog.services.tmp_interface import PlanAhead
 
@@ -296,6 +297,8 @@ def print_summary(r: dict[str, Any]) -> None:
     print(f"  expansion {r['expansion_s']:.3f} s, search {r['search_s']:.3f} s, task planning "
           f"{r['task_planning_s']:.3f} s; planning in all {r['planning_total_s']:.2f} s "
           f"({r['planning_per_action_s']:.3f} s per action), wall {r['wall_s']:.1f} s")
+    if r.get("time"):
+        print(f"  {msgspec.convert(r['time'], MissionTime).describe()}")
     _print_paper(r)
     if r["perception_detections"]:
         print(f"  perception: {r['perception_detections']} detections, error median "

@@ -15,6 +15,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from tests.conftest import GRAPHS
 from tests.support import free_port
 
@@ -32,6 +34,10 @@ def test_a_fixed_panda_solves_hanoi_with_one_arm_on_the_stack(tmp_path: Path) ->
     report = json.loads((tmp_path / "r.json").read_text())
     assert report["success"] and report["final_state_ok"] and report["failure"] is None
     assert report["final_stacks"] == {"A": [], "B": [], "C": [3, 2, 1]}
+    # where the mission's time went, as the client heard it: the parts add up to it
+    time = report["time"]
+    parts = [v for k, v in time.items() if k != "mission_s"]
+    assert time["executing_s"] > 0 and sum(parts) == pytest.approx(time["mission_s"])
     assert report["depth"] == report["optimal_depth"] == 7 and report["handovers"] == 0
     assert set(report["agents"]) == {"arm"} and report["agents"]["arm"]["mp_failures"] == 0
     assert report["agents"]["arm"]["motion_s"] > 0  # its motions timed at its speed limits

@@ -1,0 +1,60 @@
+"""A mission's time split: intervals merged, subtracted and shared as they should be, and a
+mission's requests and answers split into executing, planning not hidden, perceiving,
+grounding and waiting that add up to the mission."""
+
+from __future__ import annotations
+
+import pytest
+
+from eaog.deploy.time_split import TimeSplit, minus, union, within
+from eaog.protocol.messages import (
+    ActionRequest,
+    ActionResult,
+    ExecuteAck,
+    ExecuteRequest,
+    MissionRequest,
+    MissionResult,
+    Outcome,
+    PerceiveRequest,
+    PerceiveResult,
+    PlanResult,
+    Trajectory,
+)
+
+
+def test_intervals_merge_subtract_and_intersect() -> None:
+    assert union([(3, 4), (0, 1), (0.5, 2), (2, 2.5), (5, 5)]) == [(0, 2.5), (3, 4)]
+    assert minus([(0, 10)], [(1, 2), (4, 6), (9, 12)]) == [(0, 1), (2, 4), (6, 9)]
+    assert minus([(0, 1), (2, 3)], []) == [(0, 1), (2, 3)]
+    assert within([(0, 10)], [(-1, 1), (9, 11)]) == [(0, 1), (9, 10)]
+
+
+def test_a_missions_time_is_split_once_each_and_adds_up() -> None:
+    """Planning while a motion runs is hidden; a look after it is perceiving; what else
+    passes inside the hyper-arc is grounding; outside it, waiting."""
+    split = TimeSplit()
+    moving = Trajectory(["j"], [[0.0], [1.0]])
+    for at, message in [
+            (0.0, MissionRequest("m", "hanoi")),
+            (1.0, ActionRequest("a1", 0, "arc", [])),
+            (3.0, PlanResult("p1", "arm", Outcome.SUCCEEDED, planning_s=1.5)),  # 1.5-3.0
+            (3.0, ExecuteRequest("e1", "arm", moving)),
+            (6.0, PlanResult("p2", "arm", Outcome.SUCCEEDED, planning_s=2.0)),  # hidden
+            (7.0, ExecuteAck("e1", Outcome.SUCCEEDED)),
+            (7.0, PerceiveRequest("l1", "pr2")),
+            (8.0, PerceiveResult("l1", Outcome.SUCCEEDED)),
+            (8.5, ActionResult("a1", Outcome.SUCCEEDED)),
+            (8.5, ExecuteAck("e1", Outcome.SUCCEEDED)),  # a re-sent answer: the first counts
+            (10.0, MissionResult("m", Outcome.SUCCEEDED))]:
+        split.saw(message, at)
+    time = split.split()
+    assert time is not None
+    assert (time.mission_s, time.executing_s, time.planning_not_hidden_s, time.perceiving_s,
+            time.grounding_s, time.waiting_s) == pytest.approx((10, 4, 1.5, 1, 1, 2.5))
+    assert "planning not hidden and waiting: 40 %" in time.describe()
+
+
+def test_no_split_before_the_missions_answer() -> None:
+    split = TimeSplit()
+    split.saw(MissionRequest("m", "hanoi"), 0.0)
+    assert split.split() is None
