@@ -158,10 +158,8 @@ def run_task(task_name: str, params: dict[str, int] | None = None, seed: int | N
     (``eaog approve``, the console) or the timeout policy.
 
     ``view``: the viewer serves its live Foxglove WebSocket (the profile's ``{view}``
-    variable; open to every user of the machine while on).
-
-    ``motion_time_scale``: each motion takes this multiple of its time at the robot's speed
-    limits (the profile's ``{motion_time_scale}``; None: the profile's, 0: at once).
+    variable; open to every user of the machine while on). ``motion_time_scale``: each
+    motion takes this multiple of its time at the robot's speed limits (``{motion_time_scale}``).
 
     ``console``: also bring up the operator console on this loopback port (0: a free one;
     the profile's ``{console}`` variable; not with ``connect``); the run prints its URL.
