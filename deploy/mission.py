@@ -221,7 +221,7 @@ def _in_process(spec: ProfileSpec, variables: dict[str, str], task: Task, seed: 
     # kinematics and drawings): it is for watching a stack, and is left out here.
     leave_out = (VIEWER,) if record else (RECORDER, VIEWER)
     with Composition(spec, variables, leave_out=leave_out,
-                     extra_args={keys.EXECUTE.owner_of(robot=task.robot.id): ["--gui"]}
+                     extra_args={keys.WORLD_EXECUTE.owner: ["--gui"]}
                      if gui else None) as stack:
         inproc = msgspec.structs.replace(transport or TransportConfig(),
                                          connect=(stack.endpoint,))

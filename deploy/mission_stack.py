@@ -148,14 +148,13 @@ _PLANS: list[tempfile.TemporaryDirectory[str]] = []
 
 def _disturbance_file(plan: DisturbancePlan, task: Task, spec: ProfileSpec,
                       connect: str | None) -> str:
-    """Check ``plan`` against the task's scene, then write it where the profile's robot and
+    """Check ``plan`` against the task's scene, then write it where the profile's world and
     perception read it (``{disturb}``); ValueError / StackError before anything starts."""
     plan.check(task.scene.objects, task.scene.fixtures)
     takes = {s.name for s in spec.services if any("{disturb}" in a for a in s.command)}
-    drivers = {keys.EXECUTE.owner, keys.EXECUTE.owner_of(robot=task.robot.id)}  # as written
-    if connect is not None or not takes & drivers:
+    if connect is not None or keys.WORLD_EXECUTE.owner not in takes:
         raise StackError("--disturb needs a stack brought up for the run (or --in-process) "
-                         "from a profile whose robot takes --disturb {disturb}")
+                         "from a profile whose world takes --disturb {disturb}")
     if not _PLANS:
         _PLANS.append(tempfile.TemporaryDirectory(prefix="eaog-disturb-"))
     path = Path(_PLANS[0].name) / f"plan-{secrets.token_hex(4)}.json"

@@ -99,7 +99,7 @@ class Supervisor:
         #: The stack's credentials and the router's ACL: made at every start by a
         #: supervisor that runs the router; an external router's folder is copied here.
         self.access = self._stack_access.folder
-        #: What the services keep for their restarts (the robot's world): one folder per
+        #: What the services keep for their restarts (the world, the KB, ...): one folder per
         #: stack, made empty at the start, removed at the stop.
         self.state_dir = self._stack_access.state_dir
         #: None with an external router: nothing of ours to start, restart or stop.

@@ -276,8 +276,9 @@ PLAN: Rpc[m.PlanRequest, m.PlanResult] = Rpc(
     owner="motion_planner_{robot}_{agent}", callers=("tmp_interface",), deadline=_s(120.0, 11),
     doc="a motion planning problem for one agent (the trajectory, or why there is none)")
 
-# --- the robots: one driver process per robot of the scene (``robot_{robot}``), which in this
-# version also runs the simulated world and answers its ground truth -----------------------
+# --- the robots: one driver process per robot of the scene (``robot_{robot}``): its keys,
+# identity and liveness are that robot's alone, so a dead or frozen driver stops only its
+# robot's agents ------------------------------------------------------------------------------
 EXECUTE: Rpc[m.ExecuteRequest, m.ExecuteAck] = Rpc(
     "execute", "eaog/robot/{robot}/{agent}/execute", m.ExecuteRequest, m.ExecuteAck,
     owner="robot_{robot}", callers=("tmp_interface",), deadline=_s(120.0, 5),
@@ -290,10 +291,28 @@ ROBOT_STATE: Rpc[m.RobotStateQuery, m.JointStates] = Rpc(
     "robot_state", "eaog/robot/{robot}/state", m.RobotStateQuery, m.JointStates,
     owner="robot_{robot}", callers=("tmp_interface",), deadline=_s(20.0, 3),
     doc="the measured joints")
+
+# --- the simulated world (``world``): one for all robots, the physics a real deployment has
+# instead. Each robot's driver moves and senses its own robot through it (a driver may ask
+# only its robot's keys), and it answers the ground truth; no deciding service asks it. Its
+# attempts are short beside the driver's: a restarted world is asked again well within them.
+WORLD_EXECUTE: Rpc[m.ExecuteRequest, m.ExecuteAck] = Rpc(
+    "world_execute", "eaog/world/{robot}/{agent}/execute", m.ExecuteRequest, m.ExecuteAck,
+    owner="world", callers=("robot_{robot}",), deadline=_s(90.0, 8),
+    doc="move the robot's agent along a trajectory in the world, at most once per request id")
+WORLD_CAMERA: Rpc[m.CameraRequest, m.CameraImage] = Rpc(
+    "world_camera", "eaog/world/{robot}/camera", m.CameraRequest, m.CameraImage,
+    owner="world", callers=("robot_{robot}",), deadline=_s(20.0, 3),
+    doc="render the robot's camera in the world", history=64)
+WORLD_STATE: Rpc[m.RobotStateQuery, m.JointStates] = Rpc(
+    "world_state", "eaog/world/{robot}/state", m.RobotStateQuery, m.JointStates,
+    owner="world", callers=("robot_{robot}",), deadline=_s(15.0, 3),
+    doc="the robot's joints in the world")
 TRUTH: Rpc[m.TruthRequest, m.GroundTruth] = Rpc(
     "truth", "eaog/sim/{robot}/truth", m.TruthRequest, m.GroundTruth,
-    owner="robot_{robot}", callers=(OPERATOR, "viewer"), deadline=_s(20.0, 3),
-    doc="evaluation only: where the objects really were at a frame (no deciding service)")
+    owner="world", callers=(OPERATOR, "viewer"), deadline=_s(20.0, 3),
+    doc="evaluation only: where the objects really were at a frame of the robot's camera "
+    "(no deciding service)")
 CAMERA_IMAGE: Topic[m.CompressedImage] = Topic(
     "camera_image", "eaog/robot/{robot}/camera/image", m.CompressedImage,
     owner="robot_{robot}",
@@ -362,8 +381,9 @@ ALIVE = Liveliness("alive", "eaog/alive/{service}",
                    "liveliness token: the service is up and ready")
 
 RPCS: tuple[Rpc[Any, Any], ...] = (PERCEIVE, KB_DETECT, KB_QUERY, KB_UPDATE, ACTION, PLAN,
-                                   EXECUTE, CAMERA, ROBOT_STATE, TRUTH, MISSION, DEVICE,
-                                   STATS, SAFE_STOP, VERIFY, DECIDE)
+                                   EXECUTE, CAMERA, ROBOT_STATE, WORLD_EXECUTE, WORLD_CAMERA,
+                                   WORLD_STATE, TRUTH, MISSION, DEVICE, STATS, SAFE_STOP,
+                                   VERIFY, DECIDE)
 TOPICS: tuple[Topic[Any], ...] = (KB_SNAPSHOT, CAMERA_IMAGE, JOINT_STATES, PLANNER_STATUS,
                                    MISSION_GRAPH, PENDING_DECISION, DECISION_TAKEN,
                                    VIEW_ROBOT, VIEW_TF, VIEW_BELIEF, VIEW_TRUTH,

@@ -269,8 +269,8 @@ def task_world(task: str, params: dict[str, int], *, seed: int = 1,
     from eaog.services.knowledge_base.kb import KnowledgeBase
     from eaog.services.motion_planner.base import BasePlanner, BasePlannerConfig
     from eaog.services.motion_planner.service import MotionPlanner, MotionPlannerConfig
-    from eaog.services.robot.sim import RobotSim
     from eaog.services.tmp_interface.interface import TmpConfig, TmpInterface
+    from eaog.services.world.sim import RobotSim
     from tests.pr2 import ARM_AGENTS
 
     scene = scene_of(task, params)

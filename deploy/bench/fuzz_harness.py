@@ -33,17 +33,23 @@ COUNTED: Final = ("sent", "received", "decode_errors", "rejected_requests",
 
 def endpoints(tokens: Sequence[str]) -> list[tuple[Rpc[Any, Any], dict[str, str]]]:
     """Every concrete request key of a stack whose services are ``tokens``: each key whose
-    owner is one of them (each planner's, device's, robot's, each service's stats key), and
-    an execute key per agent of each robot that has a planner."""
+    owner is one of them (each planner's, device's, robot's, each service's stats key), an
+    execute key per agent of each robot that has a planner (the driver's and the world's),
+    and the world's other keys per robot that has a driver."""
     planners = [f for t in tokens if (f := template_fields(t, keys.PLAN.owner)) is not None]
+    robots = [f["robot"] for t in tokens
+              if (f := template_fields(t, keys.EXECUTE.owner)) is not None]
     found: list[tuple[Rpc[Any, Any], dict[str, str]]] = []
     for rpc in keys.RPCS:
         for token in tokens:
             fields = template_fields(token, rpc.owner)
             if fields is None:
                 continue
-            if rpc is keys.EXECUTE:
-                found += [(rpc, p) for p in planners if p["robot"] == fields["robot"]]
+            if "agent" in rpc.fields and "agent" not in fields:  # execute: per moving agent
+                found += [(rpc, p) for p in planners
+                          if fields.get("robot", p["robot"]) == p["robot"]]
+            elif "robot" in rpc.fields and "robot" not in fields:  # the world's, per robot
+                found += [(rpc, {"robot": robot}) for robot in robots]
             else:
                 found.append((rpc, fields))
     return found

@@ -1,2 +1,2 @@
-"""The Robot service: the stand-in for the real PR2. It owns the ground-truth pybullet world,
-executes each trajectory at most once, holds grasped objects and serves head-camera frames."""
+"""The robot service: one robot's driver, the stand-in for its controller. It has its
+trajectories carried out and its camera rendered in the shared world (``services/world``)."""

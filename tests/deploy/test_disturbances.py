@@ -16,7 +16,7 @@ from eaog.deploy.mission import StackError, run_hanoi, run_task
 from eaog.protocol.messages import Outcome
 from eaog.services.disturb import DisturbancePlan, Move, Slip
 from eaog.services.program import UsageError
-from eaog.services.robot.node import PROGRAM as ROBOT
+from eaog.services.world.node import PROGRAM as WORLD
 from tests.conftest import REPO
 
 
@@ -120,9 +120,9 @@ def test_a_plan_naming_an_unknown_object_is_refused_before_anything_runs(tmp_pat
                           capture_output=True, text=True, timeout=120, check=False)
     assert done.returncode == 2 and "'disk7' is not in the scene" in done.stderr
     assert "[graph" not in done.stderr  # no hyper-arc was tried
-    # The robot service refuses it too (what the supervisor checks before starting any).
+    # The world service refuses it too (what the supervisor checks before starting any).
     with pytest.raises(UsageError, match="'disk7' is not in the scene"):
-        ROBOT.check(["--task", "hanoi", "--params", "disks=3", "--disturb", str(bad)])
+        WORLD.check(["--task", "hanoi", "--params", "disks=3", "--disturb", str(bad)])
     # A running stack's robot was started as it was: a plan for it is refused, not ignored.
     with pytest.raises(StackError, match="--disturb needs a stack brought up"):
         run_hanoi(3, connect="tcp/127.0.0.1:9", progress=None,

@@ -283,22 +283,40 @@ def test_a_killed_router_is_restarted_and_nothing_is_lost(tmp_path: Path) -> Non
     assert report["messages"]["sent"] == report["messages"]["recorded"]
 
 
-def test_a_killed_robot_resumes_its_world_and_the_mission_succeeds(tmp_path: Path) -> None:
-    """SIGKILL of the simulator with a ring in its hand: the restarted one resumes the
+def _each_command_answered_once(record: Path) -> None:
+    """No command ran twice: every execute request id has one answer, the driver's and the
+    world's, however often it was asked."""
+    for prefix in ("eaog/robot/", "eaog/world/"):
+        acks: dict[str, set[bytes]] = {}
+        for message in open_recording(record).messages():
+            if message.key.startswith(prefix) and message.key.endswith("/execute/rep"):
+                request_id = json.loads(message.payload)["request_id"]
+                acks.setdefault(request_id, set()).add(message.payload)
+        assert acks and all(len(answers) == 1 for answers in acks.values()), prefix
+
+
+def test_a_killed_world_resumes_and_the_mission_succeeds(tmp_path: Path) -> None:
+    """SIGKILL of the simulated world with a ring in a hand: the restarted one resumes the
     saved world (not the scene's start, which made the mission fail), and no command runs
-    twice: every execute request id has one answer, however often it was asked."""
+    twice."""
     report, record, again, (resumed,) = _killed_midway(
-        tmp_path, "robot_pr2", r"\[graph +0\] pick_right",
-        r"\[robot_pr2\] eaog robot: resumed the world of \S+robot_pr2\.json"
+        tmp_path, "world", r"\[graph +0\] pick_right",
+        r"\[world\] eaog world: resumed the world of \S+world\.json"
         r" \((\d+) commands executed before\)")
     assert int(resumed.group(1)) >= 2  # at least the approach and the grasp
+    assert {s["name"]: s["pid"] for s in report["services"]}["world"] == again
+    _each_command_answered_once(record)
+    _nothing_lost(report)
+
+
+def test_a_killed_robot_driver_is_restarted_and_the_mission_succeeds(tmp_path: Path) -> None:
+    """SIGKILL of the robot's driver mid-mission: only its robot waits; the restarted
+    driver, holding nothing, is asked the commands again and gets the world's first answers:
+    nothing runs twice and the mission succeeds."""
+    report, record, again, _ = _killed_midway(tmp_path, "robot_pr2",
+                                              r"\[graph +0\] pick_right")
     assert {s["name"]: s["pid"] for s in report["services"]}["robot_pr2"] == again
-    acks: dict[str, set[bytes]] = {}
-    for message in open_recording(record).messages():
-        if message.key.startswith("eaog/robot/") and message.key.endswith("/execute/rep"):
-            request_id = json.loads(message.payload)["request_id"]
-            acks.setdefault(request_id, set()).add(message.payload)
-    assert acks and all(len(answers) == 1 for answers in acks.values())
+    _each_command_answered_once(record)
     _nothing_lost(report)
 
 

@@ -379,10 +379,10 @@ def test_shipped_profiles_load() -> None:
     assert load_profile(profiles / "multihost.toml").router.connect == "tls/ROUTER_HOST:7447"
     planner = load_profile(profiles / "multihost-planner.toml")
     assert planner.router.listen == ("tls/ROUTER_HOST:7447",)
-    assert set(planner.router.identities) == {"robot_{robot}", "perception"}
+    assert set(planner.router.identities) == {"world", "robot_{robot}", "perception"}
     run = expanded(planner)  # the task's robots by their ids
-    assert set(run.router.identities) == {"robot_pr2", "perception"}
-    assert not {"robot_pr2", "perception"} & {s.name for s in run.services}
+    assert set(run.router.identities) == {"world", "robot_pr2", "perception"}
+    assert not {"world", "robot_pr2", "perception"} & {s.name for s in run.services}
 
 
 def test_multihost_profile_runs_robot_side_services_against_an_external_router() -> None:
@@ -392,6 +392,8 @@ def test_multihost_profile_runs_robot_side_services_against_an_external_router()
     assert multihost.router.endpoint == "tls/ROUTER_HOST:7447"
     commands = {s.name: s.command for s in multihost.services}
     assert commands == {
+        "world": ("{python}", "-m", "eaog.deploy.cli", "service", "world", "--connect",
+                  "{connect}", "--task", "{task}", "--scene", "{scene}", "--params", "{params}"),
         "robot_{robot}": ("{python}", "-m", "eaog.deploy.cli", "service", "robot",
                           "--robot", "{robot}", "--connect", "{connect}", "--task", "{task}",
                           "--scene", "{scene}", "--params", "{params}"),
@@ -405,6 +407,7 @@ def test_multihost_profile_runs_robot_side_services_against_an_external_router()
                                      "pr2", "--connect", "tls/ROUTER_HOST:7447", "--task",
                                      "hanoi", "--scene", "", "--params", "disks=4"]
     assert argv["perception"][-2:] == ["--connect", "tls/ROUTER_HOST:7447"]
+    assert argv["world"][-2:] == ["--params", "disks=4"]
     assert supervisor.pids() == {}
 
 

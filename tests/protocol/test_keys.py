@@ -142,7 +142,8 @@ def test_every_channel_has_one_owning_service() -> None:
     assert keys.PLAN.requests.owner_of(robot="a-1", agent="arm") == "motion_planner_a-1_arm"
     assert keys.STATS.owner_of(service="robot_pr2") == "robot_pr2"
     assert keys.EXECUTE.owner_of(robot="pr2", agent="left_arm") == "robot_pr2"
-    assert keys.TRUTH.owner_of(robot="panda") == "robot_panda"
+    assert keys.TRUTH.owner_of(robot="panda") == "world"  # one world, every robot in it
+    assert keys.WORLD_EXECUTE.owner_of(robot="pr2", agent="base") == "world"
     assert keys.KB_SNAPSHOT.owner_of() == "knowledge_base"
     assert keys.KB_QUERY.owner_of() == "knowledge_base"
     assert keys.MISSION.owner_of() == "task_planner"
@@ -155,8 +156,9 @@ def test_every_channel_has_one_owning_service() -> None:
 
 
 def test_service_names() -> None:
-    for name in ("robot_pr2", "robot_tiago-2", "perception", "knowledge_base", "tmp_interface",
-                 "task_planner", "motion_planner_pr2_right_arm", "motion_planner_a_b_c"):
+    for name in ("world", "robot_pr2", "robot_tiago-2", "perception", "knowledge_base",
+                 "tmp_interface", "task_planner", "motion_planner_pr2_right_arm",
+                 "motion_planner_a_b_c"):
         assert keys.is_service_name(name), name
     for name in ("kb", "robot", "robot2", "eaog-run", "motion_planner_", "motion_planner_arm",
                  "client", "recorder", ""):

@@ -19,7 +19,7 @@ from eaog.services.disturb import (
     parse_plan,
 )
 from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
-from eaog.services.robot.sim import RobotSim
+from eaog.services.world.sim import RobotSim
 
 PR2_MODEL = shipped_robot("pr2")
 

@@ -7,7 +7,7 @@ from eaog.services.program import SERVICE_PROGRAMS, Program, program
 
 
 def test_every_service_package_that_runs_is_a_program_and_only_those() -> None:
-    assert {"knowledge_base", "robot", "motion_planner", "perception", "tmp_interface",
+    assert {"knowledge_base", "world", "robot", "motion_planner", "perception", "tmp_interface",
             "task_planner", "recorder", "device", "viewer", "console"} == set(SERVICE_PROGRAMS)
     for name in SERVICE_PROGRAMS:
         found = program(name)

@@ -30,17 +30,20 @@ def test_the_corpus_never_holds_a_request_that_decodes(rpc: Rpc[Any, Any]) -> No
 
 
 def test_every_request_key_of_a_stack_is_fuzzed_as_one_of_its_callers() -> None:
-    tokens = ["recorder", "knowledge_base", "robot_pr2", "motion_planner_pr2_right_arm",
+    tokens = ["recorder", "knowledge_base", "world", "robot_pr2", "motion_planner_pr2_right_arm",
               "motion_planner_pr2_base", "device_heater", "perception", "tmp_interface",
               "task_planner"]
     found = {rpc.requests.key(**fields) for rpc, fields in fuzz_harness.endpoints(tokens)}
     assert {"eaog/mp/pr2/base/plan/req", "eaog/robot/pr2/base/execute/req",
             "eaog/device/heater/cycle/req", "eaog/stats/device_heater/req",
-            "eaog/tp/mission/req", "eaog/robot/pr2/state/req", "eaog/sim/pr2/truth/req"} <= found
+            "eaog/tp/mission/req", "eaog/robot/pr2/state/req", "eaog/sim/pr2/truth/req",
+            "eaog/world/pr2/base/execute/req", "eaog/world/pr2/camera/req"} <= found
     assert "eaog/robot/pr2/left_arm/execute/req" not in found  # no planner: not on the stack
+    assert "eaog/world/pr2/left_arm/execute/req" not in found
     assert len(found) == len(fuzz_harness.endpoints(tokens))
     assert fuzz_harness.caller_of(keys.EXECUTE, tokens) == "tmp_interface"
     assert fuzz_harness.caller_of(keys.CAMERA, tokens) == "perception"
+    assert fuzz_harness.caller_of(keys.WORLD_CAMERA, tokens) == "robot_pr2"
     assert fuzz_harness.caller_of(keys.MISSION, tokens) == keys.OPERATOR
 
 
@@ -55,7 +58,11 @@ def test_a_fuzzed_stack_answers_everything_and_still_runs_a_mission(tmp_path: Pa
     assert summary["unanswered"] == 0 and summary["rejected_replies"] == summary["answerable"]
     assert summary["crashes_or_restarts"] == 0 and summary["tracebacks"] == 0
     assert summary["mission_success"] and summary["all_recorded"], json.dumps(summary)
-    robot = next(s for s in written["services"] if s["service"] == "robot_pr2")
-    assert robot["decode_errors"] >= 20 * 6 and robot["rejected_requests"] > 0
+    rows = {s["service"]: s for s in written["services"]}
+    # The driver's keys: each arm's execute, state, camera, stats; the world's: those of the
+    # robot and its ground truth.
+    robot, world = rows["robot_pr2"], rows["world"]
+    assert robot["decode_errors"] >= 20 * 5 and robot["rejected_requests"] > 0
+    assert world["decode_errors"] >= 20 * 6 and world["rejected_requests"] > 0
     assert "answered Rejected" in (tmp_path / "fuzz.md").read_text()
     assert summary["max_rss_growth_mb"] < 50 and code == 0, summary

@@ -21,7 +21,7 @@ from eaog.graphs.scene_model import STANDARD_FIXTURES
 from eaog.protocol.messages import Detection, ObjectState, Pose, Stamp, Vec3
 from eaog.services.perception.detector import Perception, deproject
 from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
-from eaog.services.robot.sim import RobotSim
+from eaog.services.world.sim import RobotSim
 
 PR2_MODEL = shipped_robot("pr2")
 

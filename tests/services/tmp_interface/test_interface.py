@@ -33,9 +33,9 @@ from eaog.protocol.messages import (
 from eaog.services.knowledge_base.kb import KnowledgeBase
 from eaog.services.motion_planner.service import MotionPlanner, MotionPlannerConfig
 from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
-from eaog.services.robot.sim import RobotSim
 from eaog.services.tmp_interface import PlanAhead
 from eaog.services.tmp_interface.interface import TmpConfig, TmpInterface
+from eaog.services.world.sim import RobotSim
 from tests.pr2 import ARM_AGENTS
 from tests.support import MirroredPlanner, RobotLink
 

@@ -33,7 +33,7 @@ from eaog.services.transport.node import CallPolicy
 from tests.support import RouterProcess, start_router
 
 IDENTITIES = ("robot_pr2", "perception", "tmp_interface", "task_planner", "recorder",
-              keys.OPERATOR, "motion_planner_pr2_right_arm", "viewer")
+              keys.OPERATOR, "motion_planner_pr2_right_arm", "viewer", "world")
 SHORT = CallPolicy(deadline_s=1.5, retries=0)
 
 
@@ -45,6 +45,18 @@ def test_the_robot_is_moved_by_the_tmp_interface_only() -> None:
     movers = [i for i in (*IDENTITIES, "knowledge_base", "device_heater", keys.SUPERVISOR)
               if execute in grants(i).publish]
     assert movers == ["tmp_interface"]
+
+
+def test_a_driver_moves_and_sees_its_own_robot_in_the_world_only() -> None:
+    """The world obeys each robot's driver on that robot's keys alone: robot_pr2 may ask
+    the world to move the pr2, never the tiago, and no other service may ask it at all."""
+    for key in ("eaog/world/pr2/right_arm/execute/req", "eaog/world/pr2/camera/req",
+                "eaog/world/pr2/state/req"):
+        askers = [i for i in (*IDENTITIES, "robot_tiago", "knowledge_base")
+                  if any(keys.includes(expr, key) for expr in grants(i).publish)]
+        assert askers == ["robot_pr2"], (key, askers)
+    assert not any(keys.includes(expr, "eaog/world/tiago/arm/execute/req")
+                   for expr in grants("robot_pr2").publish)
 
 
 def test_each_reply_and_topic_has_one_publisher() -> None:
@@ -187,7 +199,7 @@ def test_forged_replies_never_reach_the_caller(secured: tuple[RouterProcess,
     not delivered; the callers get the owners' answers."""
     forged: list[str] = []
     with Node(_as(secured, "tmp_interface"), name="tmp_interface") as tmpi, \
-            Node(_as(secured, "robot_pr2"), name="robot_pr2") as robot, \
+            Node(_as(secured, "world"), name="world") as world, \
             Node(_as(secured, "perception"), name="intruder") as rogue, \
             Node(_as(secured, "task_planner"), name="task_planner") as planner, \
             Node(_as(secured, keys.OPERATOR), name="operator") as operator:
@@ -196,11 +208,11 @@ def test_forged_replies_never_reach_the_caller(secured: tuple[RouterProcess,
                         robot="pr2")
         tmpi.serve(keys.ACTION, lambda r: m.ActionResult(r.request_id, m.Outcome.FAILED,
                                                          m.FailureReason.NO_IK))
-        robot.serve(keys.TRUTH, lambda r: m.GroundTruth(r.request_id, stamp=m.Stamp(0)),
+        world.serve(keys.TRUTH, lambda r: m.GroundTruth(r.request_id, stamp=m.Stamp(0)),
                     robot="pr2")
         tmpi.declare_alive("tmp_interface")
-        robot.declare_alive("robot_pr2")
-        operator.wait_for(["tmp_interface", "robot_pr2"], 10.0)
+        world.declare_alive("world")
+        operator.wait_for(["tmp_interface", "world"], 10.0)
         got: list[m.ActionResult] = []
         caller = threading.Thread(target=lambda: got.append(planner.call(
             keys.ACTION, m.ActionRequest("a-1", 0, "arc", []),

@@ -189,7 +189,8 @@ def test_the_robot_moves_only_the_agent_its_key_names() -> None:
     from tests.pr2 import HOME
     from tests.support import services_in_process
 
-    with services_in_process(("robot", ["--params", "disks=1"])) as transport, \
+    with services_in_process(("world", ["--params", "disks=1"]),
+                             ("robot", ["--params", "disks=1"])) as transport, \
             Node(transport, name="tmp_interface") as node:
         node.wait_for(["robot_pr2"], WAIT_S)
         before = node.call(keys.ROBOT_STATE, RobotStateQuery("s1"), robot="pr2")

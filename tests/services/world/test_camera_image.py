@@ -17,7 +17,7 @@ from eaog.protocol import codec
 from eaog.protocol.messages import CameraImage, Stamp
 from eaog.services.pr2.camera import DEPTH_UNIT_M, CameraFrame, frame_to_image, image_to_frame
 from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
-from eaog.services.robot.sim import RobotSim
+from eaog.services.world.sim import RobotSim
 
 PR2_MODEL = shipped_robot("pr2")
 

@@ -25,7 +25,7 @@ from eaog.protocol.messages import (
 )
 from eaog.services.pr2.model import connect
 from eaog.services.pr2.scene import HanoiLayout, hanoi_objects
-from eaog.services.robot.sim import RobotSim, load_state, save_state
+from eaog.services.world.sim import RobotSim, load_state, save_state
 from tests.pr2 import BASE_JOINTS, HOME, Pr2
 
 PR2_MODEL = shipped_robot("pr2")
@@ -184,8 +184,8 @@ def test_a_hand_that_starts_a_hair_in_the_table_leaves_along_it_but_not_into_it(
     for _ in range(30):  # the tool height at which the fingertips are 1.5 mm in the table
         z = 0.5 * (low + high)
         sim.robot.set_arm("right_arm", ik_right.solve(((0.5, -0.25, z), topdown(0.0))))
-        depth = max((d for pair, d in sim._contacts("right_arm").items() if "table" in pair),
-                    default=0.0)
+        deepest = sim.contacts.deepest("right_arm", set())
+        depth = max((d for pair, d in deepest.items() if "table" in pair), default=0.0)
         low, high = (z, high) if depth > 0.0015 else (low, z)
     start = sim.arm_positions("right_arm")
     assert 0.001 < depth < 0.002, depth  # beyond touching: any step from here was a hit
@@ -467,15 +467,10 @@ def test_a_state_of_another_world_is_refused(sim: RobotSim, tmp_path: Path) -> N
         load_state(tmp_path / "bad.json")
 
 
-def test_a_motion_is_timed_at_the_robots_speed_limits_and_takes_that_time_when_scaled(
-        sim: RobotSim) -> None:
+def test_a_motion_is_timed_at_the_robots_speed_limits(sim: RobotSim) -> None:
     """The ack says how long the motion takes at the robot file's speed limits (the
-    slowest joint's share of each step); the robot service, told a time scale, is busy that
-    long (at least) before it answers, as the robot would be."""
-    import time
-
-    from eaog.services.robot.node import RobotService
-
+    slowest joint's share of each step): what a driver told a time scale is busy for
+    (tests/services/robot/test_driver.py)."""
     home = list(HOME["right_arm"])
     end = [home[0] + 0.5, home[1] - 0.2, *home[2:]]
     names = sim.robot.arm_joint_names("right_arm")
@@ -483,9 +478,6 @@ def test_a_motion_is_timed_at_the_robots_speed_limits_and_takes_that_time_when_s
     assert_ok(ack)
     expected = PR2_MODEL.motion_s("right_arm", names, [home, end])
     assert ack.motion_s == pytest.approx(expected) and expected == pytest.approx(0.5 / 2.088)
-    service = RobotService(sim, lambda joints: None, lambda image: None,
-                           motion_time_scale=0.5)
-    started = time.monotonic()
-    back = service.execute(ExecuteRequest("t2", "right_arm", Trajectory(names, [end, home])))
-    assert back.outcome is Outcome.SUCCEEDED and back.motion_s == pytest.approx(expected)
-    assert time.monotonic() - started >= 0.5 * expected  # a sleep never ends early
+    back = run(sim, "t2", "right_arm", [end, home])
+    assert_ok(back)
+    assert back.motion_s == pytest.approx(expected)

@@ -15,7 +15,7 @@ from eaog.graphs.robot import load_robot
 from eaog.protocol.messages import ExecuteRequest, Outcome, Trajectory
 from eaog.services.pr2.collision import ArmChecker
 from eaog.services.pr2.model import BASE_AGENT
-from eaog.services.robot.sim import RobotSim
+from eaog.services.world.sim import RobotSim
 
 TIAGO = load_robot("tiago")
 #: The TIAGo's arm as it held a sample close for a drive (Habitat lab, seed 3): arm_3_link

@@ -13,7 +13,7 @@ import pytest
 from eaog.graphs.scene import scene_of
 from eaog.protocol.messages import ExecuteRequest, FailureReason, Outcome, Trajectory
 from eaog.services.pr2.model import RobotBody, connect
-from eaog.services.robot.sim import RobotSim
+from eaog.services.world.sim import RobotSim
 from tests.conftest import GRAPHS
 from tests.graphs.test_robot_file import write_stick
 

@@ -1,6 +1,7 @@
-"""What the simulated robot touches: the contacts of what moves (an arm and what it holds,
-for the base the whole robot and everything it carries) and of an object pushed by a
-disturbance, each named by link or object id. Apart from the simulator because the arm's
+"""What a simulated robot touches: the contacts of what moves (an arm and what it holds,
+for the base the whole robot and everything it carries) with the scene and the other robots,
+and of an object pushed by a disturbance, each named by link or object id (another robot's
+link as ``ROBOT:LINK``). Apart from the simulator because the arm's
 steps, the base's, the fingers' and a push are all judged by these same queries, and none of
 them owns them: which bodies are held is the simulator's to say (``held`` below).
 """
@@ -8,7 +9,7 @@ them owns them: which bodies are held is the simulator's to say (``held`` below)
 from __future__ import annotations
 
 from collections.abc import Collection, Mapping
-from typing import NamedTuple
+from typing import NamedTuple, TypeAlias
 
 import pybullet as p
 
@@ -16,6 +17,9 @@ from eaog.services.pr2.model import BASE_AGENT, RobotBody
 
 #: Contacts shallower than this are touching, not colliding (m).
 CONTACT_TOLERANCE_M = 1e-3
+
+#: The world's robots by body id: each one's scene id and body.
+RobotBodies: TypeAlias = Mapping[int, tuple[str, RobotBody]]
 
 
 class Contact(NamedTuple):
@@ -29,12 +33,16 @@ class Contact(NamedTuple):
 
 
 class Contacts:
-    """The contact queries of one physics client: the robot and the scene's bodies."""
+    """The contact queries of one robot in a physics client: against the scene's bodies
+    and the world's other robots (``robots``: the world's mapping, shared, so that a robot
+    placed after this one counts too)."""
 
-    def __init__(self, client: int, robot: RobotBody, bodies: Mapping[str, int]) -> None:
+    def __init__(self, client: int, robot: RobotBody, bodies: Mapping[str, int],
+                 robots: RobotBodies | None = None) -> None:
         self.client = client
         self.robot = robot
         self._bodies = bodies
+        self._robots: RobotBodies = robots if robots is not None else {}
         self._object_of = {b: o for o, b in bodies.items()}
         #: The links each agent moves: an arm's from its first joint down, the base all.
         self._moving = {a: frozenset(robot.descendants(robot.arm_joints(a)[0]))
@@ -45,7 +53,13 @@ class Contacts:
         """A robot link's name, an object's id, else the body's number."""
         if body == self.robot.body:
             return self.robot.link_name[link]
+        other = self._robots.get(body)
+        if other is not None:
+            return f"{other[0]}:{other[1].link_name[link]}"
         return self._object_of.get(body, f"body {body}")
+
+    def _others(self) -> list[int]:
+        return [b for b in self._robots if b != self.robot.body]
 
     def deepest(self, agent: str, held: Collection[int]) -> dict[tuple[str, str], float]:
         """How deep each pair that what moves (the arm, or for the base the whole robot) or
@@ -72,6 +86,15 @@ class Contacts:
                 if body in held or (a == robot and la in moving) or (b == robot and lb in moving):
                     pair = (self.name(a, la), self.name(b, lb))
                     deepest[pair] = max(depth, deepest.get(pair, 0.0))
+            # Another robot's links are static to Bullet (their masses aside, its base is
+            # fixed): its contacts are asked for directly, as points closer than zero.
+            for other in self._others():
+                for c in p.getClosestPoints(body, other, 0.0, physicsClientId=self.client):
+                    depth = -float(c[8])
+                    la = int(c[3])
+                    if depth > 0.0 and (body in held or la in moving):
+                        pair = (self.name(body, la), self.name(other, int(c[4])))
+                        deepest[pair] = max(depth, deepest.get(pair, 0.0))
         return deepest
 
     def collision(self, agent: str, held: Collection[int],
@@ -89,7 +112,7 @@ class Contacts:
 
     def penetrated(self, body: int) -> str | None:
         """What ``body`` penetrates deeper than the contact tolerance (static pairs too)."""
-        for other in [self.robot.body, *self._bodies.values()]:
+        for other in [self.robot.body, *self._others(), *self._bodies.values()]:
             if other == body:
                 continue
             for c in p.getClosestPoints(body, other, 0.0, physicsClientId=self.client):

@@ -19,7 +19,7 @@ import pybullet as p
 from eaog.protocol.messages import CylinderShape, ObjectState, RingShape, Shape
 from eaog.services.pr2.grasp import grip_width, opening_for_wall
 from eaog.services.pr2.model import BASE_AGENT, RobotBody, max_gripper_gap
-from eaog.services.robot.contact import Contact, Contacts
+from eaog.services.world.contact import Contact, Contacts
 
 #: A grasp needs the object's surface this close to the tool frame (m).
 GRASP_REACH_M = 0.02

@@ -27,14 +27,15 @@ def aim_head(robot: RobotBody) -> None:
 
 class HeadCamera:
     """The robot's (first) camera in one physics client; ``labels`` names each body id
-    that may show in the segmentation (objects by id, the robot by its model's name)."""
+    that may show in the segmentation (objects by id, robots by their model's name): the
+    world's own mapping, so that a robot placed after this one is named too."""
 
     def __init__(self, client: int, robot: RobotBody, labels: Mapping[int, str],
                  camera: Camera) -> None:
         self.client = client
         self.robot = robot
         self.camera = camera
-        self._labels = dict(labels)
+        self._labels = labels
         self._link = robot.link[camera.link]
 
     def frame(self) -> CameraFrame:
