@@ -117,6 +117,20 @@ def test_two_robots_are_refused_for_now(tmp_path: Path) -> None:
     assert any(str(d).startswith(f"{path}:{line}: ") for d in check_file(path))
 
 
+def test_two_robots_on_one_spot_are_an_error_at_the_second_ones_pose(tmp_path: Path) -> None:
+    """The PR2's footprint is 0.668 m square: a second one 0.5 m beside it, turned, stands
+    on it; 0.7 m away it does not (only the one-robot limit is said then)."""
+    path = _task(tmp_path, _ROBOT + '\n[[robot]]\nid = "helper"\nmodel = "pr2"\n'
+                 'pose = [0.5, 0.0, 0.785]\n')
+    line = _line(path, "pose = [0.5, 0.0, 0.785]")
+    problems = [str(d) for d in check_file(path)]
+    assert any(p.startswith(f"{path}:{line}: robot helper stands on robot pr2: their "
+                            "footprints overlap by") for p in problems), problems
+    apart = _task(tmp_path, _ROBOT + '\n[[robot]]\nid = "helper"\nmodel = "pr2"\n'
+                  'pose = [0.0, 0.7, 0.0]\n')
+    assert not any("stands on" in str(d) for d in check_file(apart))
+
+
 # --- the scene's binding of graph agents to the robot's ---------------------------------------
 
 
