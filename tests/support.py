@@ -154,6 +154,10 @@ class RobotLink:
         states = self.sim.joint_states()
         return RobotState(joint_names=list(states.names), joint_positions=list(states.positions))
 
+    def measured_states(self) -> dict[str, Any]:
+        """The KB's form: the robot's measured state by its id in the world."""
+        return {next(iter(self.sim.robots)): self.measured_state()}
+
 
 class DeviceLink:
     """Device cores answering the TMP Interface's commands with the KB as it is now; their
@@ -276,7 +280,7 @@ def task_world(task: str, params: dict[str, int], *, seed: int = 1,
     scene = scene_of(task, params)
     sim = RobotSim(None, scene.objects, model=PR2_MODEL)
     robot = RobotLink(sim)
-    kb = KnowledgeBase(list(scene.objects), scene.facts, robot.measured_state())
+    kb = KnowledgeBase(list(scene.objects), scene.facts, robot.measured_states())
     planners: dict[str, Any] = {a: MotionPlanner(PR2_MODEL, a, MotionPlannerConfig())
                                 for a in ARM_AGENTS}
     room = scene.room or (-3.0, 3.0, -3.0, 3.0)

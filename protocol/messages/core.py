@@ -29,6 +29,8 @@ MAX_ITEMS: Final = 10_000
 MAX_POINTS: Final = 20_000
 #: Joints of one configuration.
 MAX_JOINTS: Final = 256
+#: Robots of one world.
+MAX_ROBOTS: Final = 64
 #: Characters of an id (object, request, agent, frame...) and of a free text.
 MAX_ID: Final = 256
 MAX_TEXT: Final = 65_536

@@ -11,6 +11,7 @@ from msgspec import Meta
 from eaog.protocol.messages.core import (
     MAX_ITEMS,
     MAX_JOINTS,
+    MAX_ROBOTS,
     MAX_SIZE_M,
     Configuration,
     Count,
@@ -196,7 +197,7 @@ class ObjectState(msgspec.Struct, frozen=True):
 
 
 class RobotState(msgspec.Struct, frozen=True):
-    """The robot's configuration: its joints by name, the base's pose among them as the
+    """A robot's configuration: its joints by name, the base's pose among them as the
     virtual joints ``base_x``, ``base_y`` (m) and ``base_yaw`` (rad)."""
 
     joint_names: Annotated[list[Id], Meta(max_length=MAX_JOINTS)] = []
@@ -204,6 +205,14 @@ class RobotState(msgspec.Struct, frozen=True):
 
     def __post_init__(self) -> None:
         _named_positions(self.joint_names, self.joint_positions)
+
+    def joints(self) -> dict[str, float]:
+        """Each joint's position by name."""
+        return dict(zip(self.joint_names, self.joint_positions, strict=True))
+
+
+#: The world's robots' states, by the scene's robot id (``[[robot]] id``).
+RobotStates = Annotated[dict[Id, RobotState], Meta(max_length=MAX_ROBOTS)]
 
 
 class KbSnapshot(msgspec.Struct, frozen=True, tag="kb_snapshot"):
@@ -213,11 +222,19 @@ class KbSnapshot(msgspec.Struct, frozen=True, tag="kb_snapshot"):
     stamp: Stamp
     facts: list[Fact] = []
     objects: list[ObjectState] = []
-    robot: RobotState = RobotState()
+    #: Each robot's measured configuration, by its scene id (a robot not measured yet has
+    #: none).
+    robots: RobotStates = {}
     request_id: str = ""  # the KbQuery it answers; empty when published on change
     #: The categories that never move (the scene's fixtures): the map, which perception
     #: does not move and looks for only where it measures them (fixed posts such as rods).
     fixed: Annotated[list[Id], Meta(max_length=MAX_ITEMS)] = []
+
+    def joints(self, robot: str) -> dict[str, float]:
+        """Robot ``robot``'s joints by name, as last measured (none before its first
+        report)."""
+        state = self.robots.get(robot)
+        return {} if state is None else state.joints()
 
 
 class KbQuery(msgspec.Struct, frozen=True, tag="kb_query"):
@@ -235,7 +252,8 @@ class KbUpdate(msgspec.Struct, frozen=True, tag="kb_update"):
     add_facts: Annotated[list[Fact], Meta(max_length=MAX_ITEMS)] = []
     remove_facts: Annotated[list[Fact], Meta(max_length=MAX_ITEMS)] = []
     objects: Annotated[list[ObjectState], Meta(max_length=MAX_ITEMS)] = []
-    robot: RobotState | None = None
+    #: The robots whose measured configuration this update brings, by scene id.
+    robots: RobotStates = {}
     #: Objects an execution found not where the belief has them (the fingers closing
     #: around one hit it): a detection need not be as sharp to move them (``KnowledgeBase``).
     contradicted: Annotated[list[Id], Meta(max_length=MAX_ITEMS)] = []

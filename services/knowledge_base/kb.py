@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import time
 from collections import OrderedDict
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 
 import msgspec
 
@@ -50,12 +50,12 @@ SEEN_Z_M = (-0.1, 5.0)
 
 class KbState(msgspec.Struct, forbid_unknown_fields=True):
     """Everything a restarted KB must resume: its revision (mirrors and compare-and-set
-    writers go by it), facts, objects, the robot, and the answers to recent update ids."""
+    writers go by it), facts, objects, the robots, and the answers to recent update ids."""
 
     revision: int
     facts: list[Fact]
     objects: list[ObjectState]
-    robot: RobotState
+    robots: dict[str, RobotState]
     answers: list[KbUpdateResult]
     perception_updates: int = 0
     perception_rejected: int = 0
@@ -67,20 +67,23 @@ def _fact_key(fact: Fact) -> tuple[str, tuple[str, ...]]:
 
 
 class KnowledgeBase:
-    """World model: objects by id, a set of facts, the robot's joints; versioned."""
+    """World model: objects by id, a set of facts, each robot's joints; versioned."""
 
     def __init__(self, objects: Sequence[ObjectState] = (), facts: Iterable[Fact] = (),
-                 robot: RobotState | None = None,
+                 robots: Mapping[str, RobotState] | None = None,
                  fixed_categories: Iterable[str] = STANDARD_FIXTURES,
-                 room: Sequence[float] | None = None) -> None:
-        """``fixed_categories`` are the map: perception never moves them (a rod seen past an
-        arm is fitted centimetres off, and a gate relative to the last pose would let such
-        errors walk it away). ``room``: the floor ``[x_min, x_max, y_min, y_max]`` (m) no
-        detection outside of which is believed."""
+                 room: Sequence[float] | None = None,
+                 robot_ids: Iterable[str] | None = None) -> None:
+        """``robot_ids``: the world's robots (the scene's), the only ones a state is taken
+        for (None: any). ``fixed_categories`` are the map: perception never moves them (a
+        rod seen past an arm is fitted centimetres off, and a gate relative to the last pose
+        would let such errors walk it away). ``room``: the floor ``[x_min, x_max, y_min,
+        y_max]`` (m) no detection outside of which is believed."""
         self.revision = 0
         self._objects: dict[str, ObjectState] = {o.object_id: o for o in objects}
         self._facts: dict[tuple[str, tuple[str, ...]], Fact] = {_fact_key(f): f for f in facts}
-        self._robot = robot or RobotState()
+        self._robots: dict[str, RobotState] = dict(robots or {})
+        self.robot_ids = None if robot_ids is None else frozenset(robot_ids)
         self._answers: OrderedDict[str, KbUpdateResult] = OrderedDict()
         self.perception_updates = 0
         self.perception_rejected = 0
@@ -126,7 +129,8 @@ class KnowledgeBase:
 
     def state(self) -> KbState:
         return KbState(self.revision, list(self._facts.values()), list(self._objects.values()),
-                       self._robot, list(self._answers.values()), self.perception_updates,
+                       dict(self._robots), list(self._answers.values()),
+                       self.perception_updates,
                        self.perception_rejected, sorted(self._contradicted))
 
     def restore(self, state: KbState) -> None:
@@ -134,7 +138,7 @@ class KnowledgeBase:
         self.revision = state.revision
         self._facts = {_fact_key(f): f for f in state.facts}
         self._objects = {o.object_id: o for o in state.objects}
-        self._robot = state.robot
+        self._robots = dict(state.robots)
         self._answers = OrderedDict((a.request_id, a) for a in state.answers)
         self.perception_updates = state.perception_updates
         self.perception_rejected = state.perception_rejected
@@ -145,7 +149,7 @@ class KnowledgeBase:
     def snapshot(self) -> KbSnapshot:
         return KbSnapshot(revision=self.revision, stamp=Stamp.from_ns(time.time_ns()),
                           facts=list(self._facts.values()), objects=list(self._objects.values()),
-                          robot=self._robot, fixed=sorted(self.fixed_categories))
+                          robots=dict(self._robots), fixed=sorted(self.fixed_categories))
 
     def query(self, request: KbQuery) -> KbSnapshot:
         """The current snapshot (the caller retries if it needs a later revision)."""
@@ -169,7 +173,7 @@ class KnowledgeBase:
         """Apply a compare-and-set change; the same request id is applied at most once."""
         if request.request_id in self._answers:
             return self._answers[request.request_id]
-        wrong = self._unworldly(request.objects) or self._not_the_robot(request.robot)
+        wrong = self._unworldly(request.objects) or self._not_the_robots(request.robots)
         if request.expected_revision is not None and request.expected_revision != self.revision:
             result = KbUpdateResult(request.request_id, Outcome.REJECTED, self.revision,
                                     FailureReason.STALE_REVISION)
@@ -184,8 +188,7 @@ class KnowledgeBase:
             for obj in request.objects:
                 self._objects[obj.object_id] = obj
             self._contradicted.update(o for o in request.contradicted if o in self._objects)
-            if request.robot is not None:
-                self._robot = request.robot
+            self._robots.update(request.robots)
             self.revision += 1
             result = KbUpdateResult(request.request_id, Outcome.SUCCEEDED, self.revision)
         self._answers[request.request_id] = result
@@ -210,15 +213,19 @@ class KnowledgeBase:
                 return f"{obj.object_id}: {where}"
         return None
 
-    def _not_the_robot(self, robot: RobotState | None) -> str | None:
-        """Why a robot state is not this robot's, or None: once the KB knows the robot's
-        joints (its first report), every state names the same ones (a robot does not grow
-        a joint)."""
-        if robot is None or not self._robot.joint_names:
-            return None
-        if set(robot.joint_names) != set(self._robot.joint_names):
-            return (f"the robot's joints are {len(self._robot.joint_names)} known ones; this "
-                    f"state names {len(robot.joint_names)} others")
+    def _not_the_robots(self, robots: Mapping[str, RobotState]) -> str | None:
+        """Why robot states are not this world's robots', or None: each is of a robot of
+        the world, and once the KB knows a robot's joints (its first report), every state
+        of it names the same ones (a robot does not grow a joint)."""
+        for rid, robot in robots.items():
+            if self.robot_ids is not None and rid not in self.robot_ids:
+                return (f"no robot {rid[:80]!r} in this world (its robots: "
+                        f"{', '.join(sorted(self.robot_ids))})")
+            known = self._robots.get(rid)
+            if known is not None and known.joint_names and (
+                    set(robot.joint_names) != set(known.joint_names)):
+                return (f"robot {rid}'s joints are {len(known.joint_names)} known ones; this "
+                        f"state names {len(robot.joint_names)} others")
         return None
 
     def _outside(self, seen: Vec3) -> str | None:

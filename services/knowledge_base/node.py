@@ -51,11 +51,12 @@ class KnowledgeBaseConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fie
 
 def task_kb(config: PR2Task) -> KnowledgeBase:
     """The task's world at start, from its scene file (``graphs/TASK.scene.toml``): objects
-    and facts. Robot joints stay unknown until the robot reports them (mirrors keep the
-    scene robot at home where the scene stands it)."""
+    and facts, and the scene's robots, whose joints stay unknown until they are reported
+    (mirrors keep each robot at home where the scene stands it)."""
     scene = config.load().scene
     return KnowledgeBase(list(scene.objects), list(scene.facts), room=scene.room,
-                         fixed_categories=scene.fixtures)
+                         fixed_categories=scene.fixtures,
+                         robot_ids=[r.id for r in scene.robots])
 
 
 class KnowledgeBaseService:

@@ -71,10 +71,13 @@ def _unwrap(a: float, b: float) -> float:
 class BasePlanner:
     """Plans the base's drives in the world of the KB snapshots it is given."""
 
-    def __init__(self, model: RobotModel, config: BasePlannerConfig | None = None) -> None:
+    def __init__(self, model: RobotModel, config: BasePlannerConfig | None = None, *,
+                 robot_id: str | None = None) -> None:
+        """``robot_id``: the robot's id in the scene (default its model's name)."""
         if BASE_AGENT not in model.agents:
             raise ValueError(f"the {model.name}'s base is fixed: no base to plan for")
         self.model = model
+        self.robot_id = robot_id or model.name
         self.config = config or BasePlannerConfig()
         self.agent = BASE_AGENT
         self.revision = -1
@@ -92,7 +95,7 @@ class BasePlanner:
 
     def update_world(self, snapshot: KbSnapshot) -> None:
         """Mirror the snapshot: objects, and the arms' joints (the robot as it stands)."""
-        self._world.mirror(snapshot)
+        self._world.mirror(snapshot, self.robot_id)
         self.revision = snapshot.revision
 
     def in_the_way(self, pose: Sequence[float]) -> str | None:

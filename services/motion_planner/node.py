@@ -177,8 +177,8 @@ def run(config: MotionPlannerNodeConfig, transport: TransportConfig, stop: threa
     name = config.service
     model = config.robot_model()
     core: BasePlanner | MotionPlanner = (
-        BasePlanner(model, config.base) if config.agent == BASE_AGENT
-        else MotionPlanner(model, config.agent, config.planner))
+        BasePlanner(model, config.base, robot_id=config.robot) if config.agent == BASE_AGENT
+        else MotionPlanner(model, config.agent, config.planner, robot_id=config.robot))
     with core as planner, Node(transport, name=name) as node:
         service = MotionPlannerService(planner, config.revision_wait_s)
         # Subscribe before asking, so no revision published in between is missed.

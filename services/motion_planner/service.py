@@ -115,12 +115,15 @@ class MotionPlanner:
     """
 
     def __init__(self, model: RobotModel, agent: str,
-                 config: MotionPlannerConfig | None = None) -> None:
+                 config: MotionPlannerConfig | None = None, *,
+                 robot_id: str | None = None) -> None:
+        """``robot_id``: the robot's id in the scene (default its model's name)."""
         if agent not in model.arm_agents:
             raise ValueError(f"no motion planner for {agent!r}; the {model.name}'s arms: "
                              f"{', '.join(model.arm_agents)}")
         self.model = model
         self.agent = agent
+        self.robot_id = robot_id or model.name
         #: The arm's controller step (rad): what the robot passes through.
         self.step_rad = model.arm(agent).step_rad
         self.config = config or MotionPlannerConfig()
@@ -160,8 +163,7 @@ class MotionPlanner:
         only when the set of objects or their shapes changed; otherwise they are moved.
         Raises ValueError for joints the robot does not have."""
         layout = tuple((o.object_id, o.shape) for o in snapshot.objects if o.shape is not None)
-        joints = dict(zip(snapshot.robot.joint_names, snapshot.robot.joint_positions,
-                          strict=True))
+        joints = snapshot.joints(self.robot_id)
         world = self._world
         if world is None or layout != self._layout:
             self.close()

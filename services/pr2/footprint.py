@@ -53,7 +53,8 @@ class BaseChecker:
                  trace: TracebackType | None) -> None:
         self.close()
 
-    def mirror(self, snapshot: KbSnapshot) -> None:
+    def mirror(self, snapshot: KbSnapshot, robot: str) -> None:
+        """The KB's objects, and robot ``robot``'s joints as it stands."""
         layout = tuple((o.object_id, o.shape) for o in snapshot.objects if o.shape is not None)
         if layout != self._layout:
             for body in self._bodies.values():
@@ -66,9 +67,7 @@ class BaseChecker:
                 p.resetBasePositionAndOrientation(
                     self._bodies[obj.object_id], (t.x, t.y, t.z), (q.x, q.y, q.z, q.w),
                     physicsClientId=self._client)
-        joints = dict(zip(snapshot.robot.joint_names, snapshot.robot.joint_positions,
-                          strict=True))
-        self._robot.set_joint_positions(joints)
+        self._robot.set_joint_positions(snapshot.joints(robot))
         self._broad = None
 
     def has_joint(self, name: str) -> bool:

@@ -164,8 +164,9 @@ class TmpInterface:
                  pose: Sequence[float] = (0.0, 0.0, 0.0), layout: HanoiLayout | None = None,
                  scene: Scene | None = None, devices: Devices | None = None,
                  after_execution: Callable[[], PerceiveResult | None] | None = None,
-                 journal: ActionJournal | None = None) -> None:
-        """``model``: the robot (the task's scene robot), its base at ``pose``;
+                 journal: ActionJournal | None = None, robot_id: str | None = None) -> None:
+        """``model``: the robot (the task's scene robot, ``robot_id``: its id there, default
+        its model's name), its base at ``pose``;
         ``journal``: where the hyper-arc under way is kept for a restart (None: in
         process, where nothing restarts)."""
         self.kb = kb
@@ -177,6 +178,7 @@ class TmpInterface:
         self.config = config or TmpConfig()
         self.after_execution = after_execution
         self.reach = Reach(model, kb.snapshot(), seed=self.config.seed, pose=pose,
+                           robot_id=robot_id,
                            ik_restarts=self.config.ik_restarts,
                            tolerance_m=self.config.tolerance_m,
                            transit_clearance_m=self.config.transit_clearance_m)

@@ -45,7 +45,7 @@ def displaced(tmpi: TmpInterface, snapshot: KbSnapshot | None = None) -> list[Di
     judged by the skill that moves it): what the Task Planner's recoveries mend."""
     snapshot = snapshot or tmpi.kb.snapshot()
     world = PlanState.from_snapshot(snapshot, tmpi.joint_names, {}, tmpi.reach.model,
-                                    tmpi.reach.stand)
+                                    tmpi.reach.stand, robot=tmpi.reach.robot_id)
     out: list[Displaced] = []
     for oid, place in sorted(world.believed.items()):
         obj = world.objects.get(oid)
@@ -131,8 +131,7 @@ class _GoalLook:
             if area is not None:
                 self.objects.setdefault(area, []).append(goal.object)
         snapshot = tmpi.kb.snapshot()
-        joints = dict(zip(snapshot.robot.joint_names, snapshot.robot.joint_positions,
-                          strict=True))
+        joints = snapshot.joints(tmpi.reach.robot_id)
         base_joints = tmpi.reach.model.base_joints
         self.here = ([joints.get(n, v) for n, v in zip(base_joints, tmpi.reach.stand,
                                                        strict=True)]

@@ -249,13 +249,13 @@ def run(config: TmpNodeConfig, transport: TransportConfig, stop: threading.Event
         kb, look = KbClient(node, ids), Look(node, ids, rid)
         robot = RobotClient(node, ids, rid, own)
         kb.update(KbUpdate(request_id=ids("init"), source=SERVICE,
-                           robot=robot.measured_state()))
+                           robots={rid: robot.measured_state()}))
         look()
         planners = {a: PlannerClient(node, task.robot_of(a).id, a, own[a])
                     for a in config.moving_agents()}
         journal = state_file(None, JOURNAL)
         tmpi = TmpInterface(kb, planners, robot, config.tmp, model=task.model,
-                            pose=task.robot.pose,
+                            pose=task.robot.pose, robot_id=rid,
                             layout=rod_layout(task.scene.objects), scene=task.scene,
                             devices=DeviceClient(node) if config.devices() else None,
                             after_execution=look,

@@ -41,8 +41,10 @@ class Reach:
 
     def __init__(self, model: RobotModel, snapshot: KbSnapshot, *, seed: int,
                  ik_restarts: int, tolerance_m: float, transit_clearance_m: float,
-                 pose: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
+                 pose: Sequence[float] = (0.0, 0.0, 0.0), robot_id: str | None = None) -> None:
+        """``robot_id``: the robot's id in the scene (default its model's name)."""
         self.model = model
+        self.robot_id = robot_id or model.name
         #: Where the base stands at the start (a fixed base: always).
         self.stand = tuple(float(v) for v in pose)
         self.ik_restarts = ik_restarts

@@ -133,11 +133,11 @@ class PlanState:
     @classmethod
     def from_snapshot(cls, snapshot: KbSnapshot, joint_names: Mapping[str, list[str]],
                       gaps: Mapping[str, float], model: RobotModel,
-                      stand: Sequence[float] = (0.0, 0.0, 0.0)) -> PlanState:
-        """The world of ``snapshot`` for ``model`` (arms not measured at home; the base
-        where it is measured, else at ``stand``: a fixed base always)."""
-        joints = dict(zip(snapshot.robot.joint_names, snapshot.robot.joint_positions,
-                          strict=True))
+                      stand: Sequence[float] = (0.0, 0.0, 0.0), *, robot: str) -> PlanState:
+        """The world of ``snapshot`` for ``model``, the scene's robot ``robot`` (arms not
+        measured at home; the base where it is measured, else at ``stand``: a fixed base
+        always)."""
+        joints = snapshot.joints(robot)
         arms = {arm.agent: [joints.get(n, arm.home[i])
                             for i, n in enumerate(joint_names[arm.agent])]
                 for arm in model.arms}

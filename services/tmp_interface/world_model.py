@@ -40,10 +40,9 @@ if TYPE_CHECKING:
 PLACEMENT_PREDICATES = frozenset({"on", "in", "holding", TAKEN_FROM})
 
 
-def initial_gaps(snapshot: KbSnapshot, model: RobotModel) -> dict[str, float]:
-    """Finger gaps as measured (the inverse of each gripper's gap fit)."""
-    joints = dict(zip(snapshot.robot.joint_names, snapshot.robot.joint_positions,
-                      strict=True))
+def initial_gaps(snapshot: KbSnapshot, model: RobotModel, robot: str) -> dict[str, float]:
+    """Robot ``robot``'s finger gaps as measured (the inverse of each gripper's gap fit)."""
+    joints = snapshot.joints(robot)
     return {a: gap_of(model, a, joints) for a in model.arm_agents}
 
 
@@ -78,7 +77,8 @@ class WorldModel:
         world = PlanState.from_snapshot(
             msgspec.structs.replace(snapshot, objects=[start.get(o.object_id, o)
                                                        for o in snapshot.objects]),
-            self.joint_names, {}, self.reach.model, self.reach.stand)
+            self.joint_names, {}, self.reach.model, self.reach.stand,
+            robot=self.reach.robot_id)
         known = {f.args[0] for f in snapshot.facts
                  if f.predicate in PLACEMENT_PREDICATES and f.args}
         facts = [f for skill in self.skills for f in skill.facts(world)
@@ -91,8 +91,10 @@ class WorldModel:
         """The world a hyper-arc (or a safe stop) starts from: ``snapshot``'s, the fingers as
         measured, what the hands hold adopted, and the last world's values where they agree."""
         model = self.reach.model
+        robot = self.reach.robot_id
         state = PlanState.from_snapshot(snapshot, self.joint_names,
-                                        initial_gaps(snapshot, model), model, self.reach.stand)
+                                        initial_gaps(snapshot, model, robot), model,
+                                        self.reach.stand, robot=robot)
         self.adopt_held(snapshot, state)
         if self._last is not None:
             state.take_round_off_from(self._last)
@@ -198,6 +200,6 @@ class WorldModel:
                 new.append(Fact(TAKEN_FROM, [oid, place]))
         self.kb.update(KbUpdate(request_id=f"{request_id}/kb",
                                 source="tmp_interface", remove_facts=old, add_facts=new,
-                                objects=objects, robot=measured,
+                                objects=objects, robots={self.reach.robot_id: measured},
                                 contradicted=list(contradicted)))
         self._last = world.copy()

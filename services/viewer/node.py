@@ -228,9 +228,9 @@ class Viewer:
     def on_snapshot(self, snapshot: KbSnapshot) -> None:
         """A KB revision: the robot as the KB has it, and the objects if they moved (most
         revisions only confirm them: perception's deadband)."""
-        if snapshot.robot.joint_names:
-            self._joints(snapshot.robot.joint_names, snapshot.robot.joint_positions,
-                         snapshot.stamp)
+        measured = snapshot.robots.get(self.robot)
+        if measured is not None and measured.joint_names:
+            self._joints(measured.joint_names, measured.joint_positions, snapshot.stamp)
         if snapshot.objects != self._believed:
             self._believed = list(snapshot.objects)
             self._publish(keys.VIEW_BELIEF, objects_update(snapshot.stamp, snapshot.objects,

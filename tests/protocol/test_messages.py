@@ -134,7 +134,7 @@ def test_every_action_kind_has_a_signature() -> None:
     (m.KbUpdate("u", "tmp_interface", objects=[m.ObjectState(
         "box", "box", m.Pose(m.Vec3(0.5, 0.0, 0.5)), m.Vec3(0.1, 0.1, 0.1))]),
      '"w":1.0', '"w":-0.0'),
-    (m.KbUpdate("u", "tmp_interface", robot=m.RobotState(["a", "b"], [0.0, 1.0])),
+    (m.KbUpdate("u", "tmp_interface", robots={"pr2": m.RobotState(["a", "b"], [0.0, 1.0])}),
      '"joint_positions":[0.0,1.0]', '"joint_positions":[0.0]'),
     (m.JointStates(m.Stamp(1, 0), ["a", "b"], [0.0, 1.0]), '"names":["a","b"]',
      '"names":["a","a"]'),

@@ -263,10 +263,27 @@ def test_an_update_holds_this_worlds_objects_in_this_room_only() -> None:
 def test_a_robot_state_names_the_robots_own_joints() -> None:
     kb = _kb()
     first = RobotState(["r_a", "r_b"], [0.0, 0.1])
-    assert kb.update(KbUpdate("joints", "tmp_interface", robot=first)).outcome is \
+    assert kb.update(KbUpdate("joints", "tmp_interface", robots={"pr2": first})).outcome is \
         Outcome.SUCCEEDED
     ghost = RobotState(["r_a", "ghost"], [0.0, 0.1])
-    result = kb.update(KbUpdate("ghost", "tmp_interface", robot=ghost))
+    result = kb.update(KbUpdate("ghost", "tmp_interface", robots={"pr2": ghost}))
     assert (result.outcome, result.reason) == (Outcome.REJECTED, FailureReason.INVALID_REQUEST)
-    assert "the robot's joints are 2 known ones" in result.detail
-    assert kb.snapshot().robot == first
+    assert "robot pr2's joints are 2 known ones" in result.detail
+    assert kb.snapshot().robots == {"pr2": first}
+    assert kb.snapshot().joints("pr2") == {"r_a": 0.0, "r_b": 0.1}
+
+
+def test_each_robot_of_the_world_has_its_own_state_and_no_other_robot_has_one() -> None:
+    """Two robots of one model: each one's joints under its id, neither overwriting the
+    other's; a state of a robot the world does not hold is refused."""
+    kb = KnowledgeBase(hanoi_objects(HanoiLayout(2)), robot_ids=["a", "b"])
+    a, b = RobotState(["j"], [0.1]), RobotState(["j"], [0.2])
+    assert kb.update(KbUpdate("a", "tmp_interface", robots={"a": a})).outcome is \
+        Outcome.SUCCEEDED
+    assert kb.update(KbUpdate("b", "tmp_interface", robots={"b": b})).outcome is \
+        Outcome.SUCCEEDED
+    assert kb.snapshot().robots == {"a": a, "b": b}
+    stranger = kb.update(KbUpdate("c", "tmp_interface", robots={"c": a}))
+    assert (stranger.outcome, stranger.reason) == (Outcome.REJECTED,
+                                                    FailureReason.INVALID_REQUEST)
+    assert "no robot 'c' in this world (its robots: a, b)" in stranger.detail

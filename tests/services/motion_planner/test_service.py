@@ -63,8 +63,8 @@ CLOSED = joints(ring_grasp.closed_gap(OUTER, HOLE))
 def snapshot(revision: int, objects: Sequence[ObjectState] = OBJECTS,
              robot: Mapping[str, float] = OPEN) -> KbSnapshot:
     return KbSnapshot(revision=revision, stamp=Stamp(0), objects=list(objects),
-                      robot=RobotState(joint_names=list(robot),
-                                       joint_positions=list(robot.values())))
+                      robots={"pr2": RobotState(joint_names=list(robot),
+                                                joint_positions=list(robot.values()))})
 
 
 def request(request_id: str, start: Sequence[float], goal: Sequence[float],

@@ -24,7 +24,7 @@ def test_a_goal_object_the_first_look_missed_is_looked_at_from_in_front_of_it(
     sees container2 and container3 only: container1 was "not seen by the looks at the
     goal" and the mission stopped unverified (Habitat (3,2), a 5 cm push, seeds 2 and 6)."""
     lab.sim.robot.set_base((1.05, 0.35, 0.0))  # it holds nothing: no load to carry
-    lab.kb.update(KbUpdate("moved", "robot", robot=RobotLink(lab.sim).measured_state()))
+    lab.kb.update(KbUpdate("moved", "robot", robots=RobotLink(lab.sim).measured_states()))
     lab.tmpi.look()
     assert lab.tmpi.last_look is not None
     assert "container1" not in lab.tmpi.last_look.seen  # what makes this case

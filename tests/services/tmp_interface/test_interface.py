@@ -60,7 +60,7 @@ def _loop(obstacles: list[ObjectState], known: bool = True, disks: int = 1,
     robot = RobotLink(sim)
     kb = KnowledgeBase([*hanoi_objects(layout, stacks), *(obstacles if known else [])],
                        [Fact("on", [f"disk{d}", "rodA"]) for d in stacks["A"]],
-                       robot.measured_state())
+                       robot.measured_states())
     planners = {a: MotionPlanner(PR2_MODEL, a, MotionPlannerConfig()) for a in ARM_AGENTS}
     tmpi = TmpInterface(kb, {a: MirroredPlanner(p, kb) for a, p in planners.items()},
                         robot, TmpConfig(seed=1, plan_ahead=plan_ahead), model=PR2_MODEL,

@@ -26,7 +26,7 @@ def test_the_second_object_of_a_receptacle_goes_where_a_grasp_fits(lab: TaskWorl
     7 cm from two walls: a grasp closing along either axis meets a wall there. One on the
     middle line, with a hand's room along it, comes first."""
     world = PlanState.from_snapshot(lab.kb.snapshot(), lab.tmpi.joint_names, {},
-                                    lab.tmpi.reach.model)
+                                    lab.tmpi.reach.model, robot=lab.tmpi.reach.robot_id)
     x, y, z = lab.scene.places["heater"]
     world.poses["glass1"] = ((x, y, z + 0.03), world.poses["glass1"][1])
     skill = next(k for k in lab.tmpi.skills if isinstance(k, ObjectSkill))
@@ -51,7 +51,7 @@ def test_what_no_hand_took_keeps_its_place_wherever_it_is_seen(lab: TaskWorld) -
         obj, pose=Pose(Vec3(p.x + dx, p.y + dy, p.z), obj.pose.orientation))]))
     skill = next(k for k in lab.tmpi.skills if isinstance(k, ObjectSkill))
     world = PlanState.from_snapshot(lab.kb.snapshot(), lab.tmpi.joint_names, {},
-                                    lab.tmpi.reach.model)
+                                    lab.tmpi.reach.model, robot=lab.tmpi.reach.robot_id)
     assert skill.where(world, "container1") == "workbench_aside"  # what makes this case
 
     drive = lab.tmpi.attempt(ActionRequest("drive", 0, "drive",

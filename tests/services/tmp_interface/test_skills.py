@@ -169,7 +169,8 @@ def test_a_base_pose_is_chosen_for_a_pick_the_area_centre_cannot_reach() -> None
         drive = world.sim.execute(ExecuteRequest("to-centre", "base", Trajectory(
             list(BASE_JOINTS), [centre])))
         assert drive.outcome is Outcome.SUCCEEDED, drive.detail
-        world.kb.update(KbUpdate("at-centre", "test", robot=RobotLink(world.sim).measured_state()))
+        world.kb.update(KbUpdate("at-centre", "test",
+                                 robots=RobotLink(world.sim).measured_states()))
         # ... from where the container, at the bench's end, is out of reach: IK says so.
         outcome, reason, _, detail = attempt(
             world, "from-centre", act("pick", "right_arm", object="container1",

@@ -69,7 +69,7 @@ def test_a_hyper_arc_stopped_after_its_pick_is_resumed_from_its_place(lab: TaskW
     assert (seen["container1"].place, seen["container1"].seen_at) == ("container_home1",
                                                                       "container_home1")
     world = PlanState.from_snapshot(lab.kb.snapshot(), lab.tmpi.joint_names, {},
-                                    lab.tmpi.reach.model)
+                                    lab.tmpi.reach.model, robot=lab.tmpi.reach.robot_id)
     lab.tmpi.world_model.adopt_held(lab.kb.snapshot(), world)
     drive = next(k for k in lab.tmpi.skills if isinstance(k, NavigateSkill))
     assert drive._targets(aside("right_arm")[1:], world) == [
@@ -133,7 +133,7 @@ def test_what_a_stopped_motion_puts_in_doubt(lab: TaskWorld) -> None:
     """The movable object the hand or its load hit; the load only when what it hit cannot
     move (a partly hidden load's fit is often centimetres off: in doubt, it was taken in)."""
     world = PlanState.from_snapshot(lab.kb.snapshot(), lab.tmpi.joint_names, {},
-                                    lab.tmpi.reach.model)
+                                    lab.tmpi.reach.model, robot=lab.tmpi.reach.robot_id)
     world.held["right_arm"] = Held("container1", ((0.0, 0.0, 0.1), (0.0, 0.0, 0.0, 1.0)))
 
     def doubted(*hit: str, reason: FailureReason = FailureReason.EXECUTION_COLLISION
