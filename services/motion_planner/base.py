@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from itertools import pairwise
 from types import TracebackType
 
@@ -40,6 +40,7 @@ from eaog.services.failure import Refused
 from eaog.services.motion_planner.planning import planner_factory, seed_ompl, simplify_path
 from eaog.services.pr2.footprint import BaseChecker
 from eaog.services.pr2.model import BASE_AGENT
+from eaog.services.pr2.others import OtherRobot
 
 
 class BasePlannerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -72,8 +73,10 @@ class BasePlanner:
     """Plans the base's drives in the world of the KB snapshots it is given."""
 
     def __init__(self, model: RobotModel, config: BasePlannerConfig | None = None, *,
-                 robot_id: str | None = None) -> None:
-        """``robot_id``: the robot's id in the scene (default its model's name)."""
+                 robot_id: str | None = None,
+                 others: Mapping[str, OtherRobot] | None = None) -> None:
+        """``robot_id``: the robot's id in the scene (default its model's name); ``others``
+        the scene's other robots, driven around as the KB last measured them."""
         if BASE_AGENT not in model.agents:
             raise ValueError(f"the {model.name}'s base is fixed: no base to plan for")
         self.model = model
@@ -81,7 +84,7 @@ class BasePlanner:
         self.config = config or BasePlannerConfig()
         self.agent = BASE_AGENT
         self.revision = -1
-        self._world = BaseChecker(model, self.config.clearance_m)
+        self._world = BaseChecker(model, self.config.clearance_m, others)
 
     def close(self) -> None:
         self._world.close()

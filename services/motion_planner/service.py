@@ -17,7 +17,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from types import TracebackType
 
@@ -44,6 +44,7 @@ from eaog.services.motion_planner.planning import (
     plan_joint_path,
 )
 from eaog.services.pr2.collision import ArmChecker
+from eaog.services.pr2.others import OtherRobot
 from eaog.services.pr2.scene import pose_tuple
 
 _log = logging.getLogger(__name__)
@@ -116,14 +117,17 @@ class MotionPlanner:
 
     def __init__(self, model: RobotModel, agent: str,
                  config: MotionPlannerConfig | None = None, *,
-                 robot_id: str | None = None) -> None:
-        """``robot_id``: the robot's id in the scene (default its model's name)."""
+                 robot_id: str | None = None,
+                 others: Mapping[str, OtherRobot] | None = None) -> None:
+        """``robot_id``: the robot's id in the scene (default its model's name); ``others``
+        the scene's other robots, planned around as the KB last measured them."""
         if agent not in model.arm_agents:
             raise ValueError(f"no motion planner for {agent!r}; the {model.name}'s arms: "
                              f"{', '.join(model.arm_agents)}")
         self.model = model
         self.agent = agent
         self.robot_id = robot_id or model.name
+        self.others = dict(others or {})
         #: The arm's controller step (rad): what the robot passes through.
         self.step_rad = model.arm(agent).step_rad
         self.config = config or MotionPlannerConfig()
@@ -158,18 +162,19 @@ class MotionPlanner:
         return self._stats
 
     def update_world(self, snapshot: KbSnapshot) -> None:
-        """Mirror a KB snapshot: objects and robot joints (who holds what comes with each
-        request). Bodies are rebuilt
-        only when the set of objects or their shapes changed; otherwise they are moved.
-        Raises ValueError for joints the robot does not have."""
+        """Mirror a KB snapshot: objects, the robot's joints and the other robots' (who
+        holds what comes with each request). Bodies are rebuilt only when the set of
+        objects or their shapes changed; otherwise they are moved. Raises ValueError for
+        joints the robot does not have."""
         layout = tuple((o.object_id, o.shape) for o in snapshot.objects if o.shape is not None)
         joints = snapshot.joints(self.robot_id)
         world = self._world
         if world is None or layout != self._layout:
             self.close()
             world = ArmChecker(self.model, self.agent, snapshot.objects,
-                               tolerance=self.config.tolerance_m)
+                               tolerance=self.config.tolerance_m, others=self.others)
             self._world, self._layout = world, layout
+        world.set_other_robots({rid: snapshot.joints(rid) for rid in self.others})
         world.detach()
         world.set_other_held(None)
         for obj in snapshot.objects:

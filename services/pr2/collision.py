@@ -28,6 +28,7 @@ from eaog.graphs.robot import RobotModel
 from eaog.protocol.messages import ObjectState, Pose
 from eaog.services.pr2.grasp import compose, invert
 from eaog.services.pr2.model import RobotBody, connect, disable_srdf_pairs
+from eaog.services.pr2.others import OtherRobot, OtherRobots
 from eaog.services.pr2.scene import build_bodies, pose_tuple
 
 PoseT = tuple[tuple[float, float, float], tuple[float, float, float, float]]
@@ -47,11 +48,12 @@ def _as_tuple(pose: PoseLike) -> PoseT:
 class ArmChecker:
     """Is ``agent``'s arm of ``model`` at ``q`` free of collisions with itself, the rest of
     the robot and the world? ``objects`` are a KB snapshot's objects; ``joints`` set the
-    rest of the robot (torso, the other arms and their fingers). ``checks`` counts calls to
-    ``valid``."""
+    rest of the robot (torso, the other arms and their fingers); ``others`` the world's
+    other robots (``set_other_robots`` moves them). ``checks`` counts calls to ``valid``."""
 
     def __init__(self, model: RobotModel, agent: str, objects: Sequence[ObjectState],
-                 joints: Mapping[str, float] | None = None, tolerance: float = 1e-3) -> None:
+                 joints: Mapping[str, float] | None = None, tolerance: float = 1e-3,
+                 others: Mapping[str, OtherRobot] | None = None) -> None:
         if agent not in model.arm_agents:
             raise ValueError(f"{agent!r} is not an arm of the {model.name} "
                              f"({', '.join(model.arm_agents)})")
@@ -74,6 +76,7 @@ class ArmChecker:
             self.robot = RobotBody(self.client, model, self_collision=True)
             disable_srdf_pairs(self.robot)
             self.bodies: dict[str, int] = build_bodies(self.client, objects)
+            self.robots = OtherRobots(self.client, others or {}, _STATIC_GROUP, _STATIC_MASK)
         except Exception:
             p.disconnect(physicsClientId=self.client)
             raise
@@ -237,9 +240,14 @@ class ArmChecker:
             p.resetBasePositionAndOrientation(self._held_body, position, orientation,
                                               physicsClientId=self.client)
 
+    def set_other_robots(self, joints: Mapping[str, Mapping[str, float]]) -> None:
+        """The other robots as measured (joints by robot id; ``OtherRobots.place``)."""
+        self.robots.place(joints)
+
     def valid(self, q: Sequence[float]) -> bool:
         """True if the arm at ``q`` (and what it holds) penetrates nothing by more than the
-        tolerance. Joint limits are the planner's business."""
+        tolerance: itself, the rest of the robot, the objects or another robot. Joint
+        limits are the planner's business."""
         self.checks += 1
         self.set_arm(q)
         client = self.client
@@ -252,6 +260,8 @@ class ArmChecker:
             for contact in p.getContactPoints(bodyA=self._held_body, physicsClientId=client):
                 if contact[8] < depth:
                     return False
+            if self.robots.bodies and self.robots.near(self._held_body, depth) is not None:
+                return False  # a held object is static to Bullet as their roots are
         if self.clearance > 0:
             # The object in the other hand is known only as well as that grasp is (about a
             # millimetre), an object perception placed to a few: a motion that asks keeps
@@ -324,4 +334,7 @@ class ArmChecker:
     def _name(self, body: int, link: int) -> str:
         if body == self.robot.body:
             return self.robot.link_name.get(link, f"link{link}")
+        other = self.robots.name(body, link)
+        if other is not None:
+            return other
         return self._object_of.get(body, f"body{body}")

@@ -25,16 +25,21 @@ import pybullet as p
 from eaog.graphs.robot import RobotModel
 from eaog.protocol.messages import KbSnapshot, Pose
 from eaog.services.pr2.model import RobotBody, connect
+from eaog.services.pr2.others import OtherRobot, OtherRobots
 from eaog.services.pr2.scene import build_bodies, pose_tuple
 
 _Transform = tuple[tuple[float, float, float], tuple[float, float, float, float]]
 
 
 class BaseChecker:
-    def __init__(self, model: RobotModel, clearance_m: float) -> None:
+    def __init__(self, model: RobotModel, clearance_m: float,
+                 others: Mapping[str, OtherRobot] | None = None) -> None:
+        """``others``: the world's other robots, which the robot keeps ``clearance_m`` from
+        as it keeps it from objects (``mirror`` places them as the KB measured them)."""
         self.clearance_m = clearance_m
         self._client = connect()
         self._robot = RobotBody(self._client, model, self_collision=False)
+        self._others = OtherRobots(self._client, others or {})
         self._bodies: dict[str, int] = {}
         self._layout: tuple[tuple[str, object], ...] = ()
         #: Bodies carried with the base, and their poses in the base's frame.
@@ -68,6 +73,7 @@ class BaseChecker:
                     self._bodies[obj.object_id], (t.x, t.y, t.z), (q.x, q.y, q.z, q.w),
                     physicsClientId=self._client)
         self._robot.set_joint_positions(snapshot.joints(robot))
+        self._others.place({rid: snapshot.joints(rid) for rid in self._others.bodies})
         self._broad = None
 
     def has_joint(self, name: str) -> bool:
@@ -156,4 +162,12 @@ class BaseChecker:
             for held in self._carried:
                 if p.getClosestPoints(held, body, self.clearance_m, physicsClientId=client):
                     return f"{object_id} (with a carried object)"
+        if self._others.bodies:
+            other = self._others.near(self._robot.body, self.clearance_m)
+            if other is not None:
+                return f"robot {other}"
+            for held in self._carried:
+                other = self._others.near(held, self.clearance_m)
+                if other is not None:
+                    return f"robot {other} (with a carried object)"
         return None

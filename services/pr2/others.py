@@ -1,0 +1,78 @@
+"""The world's other robots in a planner's collision world: obstacles that move.
+
+A planner of one robot's agent checks its motions against the KB's objects and against the
+other robots of the scene as the KB last measured them (each robot's joints, its base's
+among them; a robot not measured yet stands at home where the scene puts it). Their bodies
+are loaded once per client and moved to each new measurement; each link is named
+``ROBOT:LINK`` in what a check reports.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import pybullet as p
+
+from eaog.graphs.robot import RobotModel
+from eaog.services.pr2.model import RobotBody
+
+
+@dataclass(frozen=True)
+class OtherRobot:
+    """Another robot of the scene: its model and where the scene stands it."""
+
+    model: RobotModel
+    pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+class OtherRobots:
+    """The other robots' bodies in one physics client, each in collision group ``group``
+    with mask ``mask`` (a checker's static group: they meet only what moves)."""
+
+    def __init__(self, client: int, robots: Mapping[str, OtherRobot], group: int = -1,
+                 mask: int = -1) -> None:
+        self.client = client
+        self.bodies: dict[str, RobotBody] = {}
+        for rid, robot in robots.items():
+            body = RobotBody(client, robot.model, self_collision=False, pose=robot.pose)
+            if group >= 0:
+                for link in range(-1, body.num_joints):
+                    p.setCollisionFilterGroupMask(body.body, link, group, mask,
+                                                  physicsClientId=client)
+            self.bodies[rid] = body
+        self._by_body = {b.body: (rid, b) for rid, b in self.bodies.items()}
+
+    def place(self, joints: Mapping[str, Mapping[str, float]]) -> None:
+        """Each robot as measured (``joints`` by robot id; a robot not in it stays as it
+        was)."""
+        for rid, positions in joints.items():
+            body = self.bodies.get(rid)
+            if body is not None and positions:
+                body.set_joint_positions(positions)
+
+    def ids(self) -> Sequence[int]:
+        """Their pybullet body ids."""
+        return list(self._by_body)
+
+    def name(self, body: int, link: int) -> str | None:
+        """``ROBOT:LINK`` of one of their links, None for another body."""
+        found = self._by_body.get(body)
+        if found is None:
+            return None
+        rid, robot = found
+        return f"{rid}:{robot.link_name.get(link, f'link{link}')}"
+
+    def near(self, body: int, distance: float) -> str | None:
+        """The first of their links that ``body`` comes closer to than ``distance`` (m; a
+        negative distance: penetrates deeper than it), named; None when it keeps away
+        from them all. Asked directly: two robots' fixed roots are static to Bullet, which
+        reports no contacts between static bodies."""
+        for other in self._by_body:
+            if other == body:
+                continue
+            for c in p.getClosestPoints(body, other, max(distance, 0.0),
+                                        physicsClientId=self.client):
+                if float(c[8]) < distance:
+                    return self.name(other, int(c[4]))
+        return None
