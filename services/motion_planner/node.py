@@ -10,11 +10,12 @@ the base's :class:`BasePlanner` (SE(2)), served over a Node.
 - Publishes: only the replies above.
 - Liveliness: ``eaog/alive/motion_planner_{robot}_{agent}``, once it has a world and serves.
 
-    eaog service motion_planner --robot pr2 --model pr2 --agent base
+    eaog service motion_planner --task habitat --robot pr2 --agent base
 
-``--robot`` is the id of the scene's robot whose agent this is (the profiles pass each
-robot's, ``{robot}``), ``--model`` its model: a shipped robot's name or a robot file
-(``{model}``); ``--agent`` one of that robot's agents.
+``--robot`` is the id of the task's scene's robot whose agent this is (the profiles pass each
+robot's, ``{robot}``), ``--agent`` one of that robot's agents (the robot file's name of it).
+The robot's model is the scene's; the scene's other robots are obstacles planned around as
+the KB measured them.
 
 OMPL's ``solve`` holds the GIL (OMPL 2.0's Python bindings): while one request plans, this
 process's other Python threads wait. That is why each agent is its own process on the stack.
@@ -32,26 +33,27 @@ from typing import Protocol
 
 import msgspec
 
-from eaog.graphs.robot import RobotModel, robot_at, robot_path
+from eaog.graphs.robot import RobotModel
+from eaog.graphs.task import TaskChoice, add_task_arguments, task_choice
 from eaog.protocol import keys
 from eaog.protocol.keys import CallPolicy
 from eaog.protocol.messages import KbQuery, KbSnapshot, PlanRequest, PlanResult
 from eaog.services.motion_planner.base import BasePlanner, BasePlannerConfig
 from eaog.services.motion_planner.service import MotionPlanner, MotionPlannerConfig
 from eaog.services.pr2.model import BASE_AGENT
+from eaog.services.pr2.others import OtherRobot
 from eaog.services.program import Program
 from eaog.services.transport import DeadlineExceeded, Node, TransportConfig
 
 log = logging.getLogger(__name__)
 
-class MotionPlannerNodeConfig(msgspec.Struct, frozen=True, kw_only=True,
+class MotionPlannerNodeConfig(TaskChoice, frozen=True, kw_only=True,
                               forbid_unknown_fields=True):
-    """One planner process (a config file: unknown keys are errors)."""
+    """One planner process (a config file: unknown keys are errors): the task whose world
+    it plans in, and which robot's agent it plans for."""
 
-    #: The robot's id in its scene (``[[robot]] id``): the ``{robot}`` of its keys.
+    #: The robot's id in the task's scene (``[[robot]] id``): the ``{robot}`` of its keys.
     robot: str
-    #: The robot's model: a shipped robot's name (``pr2``) or a robot file's path.
-    model: str
     #: One of the robot's agents (an arm, or its base).
     agent: str
     planner: MotionPlannerConfig = msgspec.field(default_factory=MotionPlannerConfig)
@@ -71,6 +73,7 @@ class MotionPlannerNodeConfig(msgspec.Struct, frozen=True, kw_only=True,
         if not keys.ROBOT_ID.match(self.robot):
             raise ValueError(f"--robot {self.robot!r} is not a robot id (letters, digits and "
                              "'-')")
+        super().__post_init__()
         model = self.robot_model()
         if self.agent not in model.agents:
             raise ValueError(f"no motion planner for {self.agent!r}: the {model.name}'s "
@@ -80,25 +83,19 @@ class MotionPlannerNodeConfig(msgspec.Struct, frozen=True, kw_only=True,
 
 
     def robot_model(self) -> RobotModel:
-        """The robot's checked model (ValueError with the robot file's problems)."""
-        return robot_model(self.model)
+        """The robot's model, the scene's (ValueError naming the scene's robots for an id
+        it does not place)."""
+        return self.load().robot_named(self.robot).model
+
+    def others(self) -> dict[str, OtherRobot]:
+        """The scene's other robots, where it stands them."""
+        return {r.id: OtherRobot(r.model, r.pose) for r in self.load().scene.robots
+                if r.id != self.robot}
 
     @property
     def service(self) -> str:
         """Its identity and liveliness name: ``motion_planner_{robot}_{agent}``."""
         return keys.PLAN.owner_of(robot=self.robot, agent=self.agent)
-
-
-def robot_model(robot: str) -> RobotModel:
-    """A shipped robot by name or a robot file, loaded once while the file is unchanged
-    (ValueError with its problems if it does not load)."""
-    try:
-        model, problems = robot_at(robot_path(robot))
-    except (FileNotFoundError, OSError) as error:
-        raise ValueError(f"--model {robot}: {error}") from None
-    if model is None:
-        raise ValueError(f"--model {robot}: " + "\n".join(str(d) for d in problems))
-    return model
 
 
 class NoWorld(TimeoutError):
@@ -177,8 +174,10 @@ def run(config: MotionPlannerNodeConfig, transport: TransportConfig, stop: threa
     name = config.service
     model = config.robot_model()
     core: BasePlanner | MotionPlanner = (
-        BasePlanner(model, config.base, robot_id=config.robot) if config.agent == BASE_AGENT
-        else MotionPlanner(model, config.agent, config.planner, robot_id=config.robot))
+        BasePlanner(model, config.base, robot_id=config.robot, others=config.others())
+        if config.agent == BASE_AGENT
+        else MotionPlanner(model, config.agent, config.planner, robot_id=config.robot,
+                           others=config.others()))
     with core as planner, Node(transport, name=name) as node:
         service = MotionPlannerService(planner, config.revision_wait_s)
         # Subscribe before asking, so no revision published in between is missed.
@@ -195,11 +194,10 @@ def run(config: MotionPlannerNodeConfig, transport: TransportConfig, stop: threa
 
 
 def _arguments(parser: argparse.ArgumentParser) -> None:
+    add_task_arguments(parser)
     parser.add_argument("--robot", required=True, metavar="ID",
-                        help="the robot's id in its scene ([[robot]] id): its keys' {robot}")
-    parser.add_argument("--model", required=True, metavar="ROBOT|FILE",
-                        help="the robot's model: a shipped robot's name "
-                        "(graphs/robots/NAME.toml) or a robot file")
+                        help="the id of the task's scene's robot ([[robot]] id) whose agent "
+                        "this plans for: its keys' {robot}")
     parser.add_argument("--agent", "--arm", required=True,
                         help="the robot's agent whose motions this process plans (an arm in "
                         "joint space, the base in SE(2)); one of the robot file's")
@@ -207,6 +205,6 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
 
 PROGRAM = Program(
     "motion_planner", "The motion planner of one agent (OMPL, collision checks in pybullet).",
-    _arguments, lambda args: MotionPlannerNodeConfig(robot=args.robot, model=args.model,
+    _arguments, lambda args: MotionPlannerNodeConfig(**task_choice(args), robot=args.robot,
                                                     agent=args.agent), run,
     lambda config, service: f"{config.agent} at KB revision {service.revision}")

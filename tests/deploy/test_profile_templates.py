@@ -24,8 +24,7 @@ def test_the_services_of_a_run_come_from_the_scenes_robots_and_the_graphs_agents
     assert {n for n in panda if n.startswith(("robot_", "motion_planner_"))} == {
         "robot_panda", "motion_planner_panda_arm"}
     command = panda["motion_planner_panda_arm"]
-    assert [command[command.index(o) + 1] for o in ("--robot", "--model", "--agent")] == [
-        "panda", "panda", "arm"]
+    assert [command[command.index(o) + 1] for o in ("--robot", "--agent")] == ["panda", "arm"]
     habitat = _services("habitat", "samples=1")
     assert {"robot_pr2", "motion_planner_pr2_base", "device_steriliser"} <= set(habitat)
 

@@ -110,7 +110,7 @@ def test_the_base_planner_serves_over_a_node_with_the_knowledge_bases_world() ->
     from tests.support import services_in_process
 
     with services_in_process(("knowledge_base", ["--params", "disks=1"]),
-                             ("motion_planner", ["--robot", "pr2", "--model", "pr2",
+                             ("motion_planner", ["--params", "disks=1", "--robot", "pr2",
                                                  "--agent", "base"])
                              ) as transport, \
             Node(transport, name="test") as client:
