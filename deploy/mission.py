@@ -327,8 +327,8 @@ def _run_mission(node: Node, services: Sequence[str], task: Task, seed: int | No
     seed = check_seed(node, seed, ids)
     metrics = MissionMetrics()
     truth_calls = listen(node, metrics, progress, ids, task.robot.id,
-                         [task.robot_agent(a) for a in task.agents_of(AgentKind.ARM,
-                                                                      AgentKind.BASE)])
+                         [(task.robot_of(a).id, task.robot_agent(a))
+                          for a in task.agents_of(AgentKind.ARM, AgentKind.BASE)])
     sheet = Snapshots() if snapshots is not None else None
     if sheet is not None:
         node.subscribe(keys.ACTION.requests, sheet.add_request)

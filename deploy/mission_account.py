@@ -17,12 +17,21 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Final, TextIO
 
+import msgspec
+
 from eaog.deploy.metrics import MissionMetrics
 from eaog.deploy.mission_stack import PROBE_S
 from eaog.deploy.report import MessageAccount, ServiceProcess, progress_line
 from eaog.protocol import keys
 from eaog.protocol.keys import OPERATOR, CallPolicy
-from eaog.protocol.messages import Detections, PlannerStatus, StatsRequest, TruthRequest
+from eaog.protocol.messages import (
+    Detections,
+    ExecuteRequest,
+    PlannerStatus,
+    PlanResult,
+    StatsRequest,
+    TruthRequest,
+)
 from eaog.services.persist import read_tally
 from eaog.services.transport import (
     INPROC,
@@ -97,11 +106,12 @@ class TruthCalls:
 
 
 def listen(node: Node, metrics: MissionMetrics, progress: TextIO | None,
-           ids: str, robot: str, agents: Sequence[str]) -> TruthCalls:
-    """Subscribe ``metrics`` to what the report is built from (``agents``' plans and
-    executions among it, of the robot ``robot``, which answers the truth), and print the
+           ids: str, robot: str, movers: Sequence[tuple[str, str]]) -> TruthCalls:
+    """Subscribe ``metrics`` to what the report is built from (the plans and executions of
+    ``movers``, each a robot's id and its agent; ``robot``'s frames' truth), and print the
     Task Planner's progress to ``progress``; the truth calls are for the caller to drain
-    before it takes the account."""
+    before it takes the account. Of several robots, each agent is reported as
+    ``ROBOT:AGENT``."""
     truth = TruthCalls()
     frames = itertools.count(1)
 
@@ -116,13 +126,24 @@ def listen(node: Node, metrics: MissionMetrics, progress: TextIO | None,
     node.subscribe(keys.PERCEIVE.replies, metrics.add)
     node.subscribe(keys.ACTION.requests, metrics.add)
     node.subscribe(keys.ACTION.replies, metrics.add)
-    for agent in agents:
-        node.subscribe(keys.PLAN.replies, metrics.add, robot=robot, agent=agent)
-        node.subscribe(keys.EXECUTE.requests, metrics.add, robot=robot, agent=agent)
-        node.subscribe(keys.EXECUTE.replies, metrics.add, robot=robot, agent=agent)
+    several = len({r for r, _ in movers}) > 1
+    for rid, agent in movers:
+        label = _labeller(metrics, f"{rid}:{agent}") if several else metrics.add
+        node.subscribe(keys.PLAN.replies, label, robot=rid, agent=agent)
+        node.subscribe(keys.EXECUTE.requests, label, robot=rid, agent=agent)
+        node.subscribe(keys.EXECUTE.replies, metrics.add, robot=rid, agent=agent)
     if progress is not None:
         node.subscribe(keys.PLANNER_STATUS, _status_printer(progress))
     return truth
+
+
+def _labeller(metrics: MissionMetrics, label: str) -> Callable[[PlanResult | ExecuteRequest],
+                                                                 None]:
+    """Add a plan or an execution to ``metrics`` as ``label``'s (one robot's agent among
+    several robots' agents of the same name)."""
+    def add(message: PlanResult | ExecuteRequest) -> None:
+        metrics.add(msgspec.structs.replace(message, agent=label))
+    return add
 
 
 def _status_printer(stream: TextIO) -> Callable[[PlannerStatus], None]:

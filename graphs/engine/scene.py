@@ -20,6 +20,7 @@ the expressions of :mod:`eaog.graphs.expression`.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -96,14 +97,45 @@ def scene_of(task: str | Path, params: Mapping[str, int]) -> Scene:
     return instantiate(load_scene(scene_path(str(task))), params)
 
 
-def one_robot(loaded: LoadedScene, scene: Scene) -> list[Diagnostic]:
-    """A task runs on one robot in this version: a scene placing more is refused (at its
-    second robot's line). The format allows more; the services do not yet."""
-    if len(scene.robots) <= 1:
-        return []
-    ids = ", ".join(r.id for r in scene.robots)
-    return [loaded.diagnostic(("robot", 1, "id"), f"robots {ids}: one robot per scene in "
-                              "this version")]
+def _corners(pose: Sequence[float], footprint: Sequence[float]) -> list[tuple[float, float]]:
+    """The four corners of a base's footprint (length along its heading, width across) on
+    the floor, centred at its pose."""
+    x, y, yaw = pose
+    c, s = math.cos(yaw), math.sin(yaw)
+    half_l, half_w = footprint[0] / 2, footprint[1] / 2
+    return [(x + c * u - s * v, y + s * u + c * v)
+            for u, v in ((half_l, half_w), (-half_l, half_w), (-half_l, -half_w),
+                         (half_l, -half_w))]
+
+
+def _footprint_overlap(a: list[tuple[float, float]], b: list[tuple[float, float]]) -> float:
+    """How far two convex footprints interpenetrate (m; 0 or less: apart), by separating
+    axes: the least overlap of their projections on each edge's normal."""
+    least = math.inf
+    for poly in (a, b):
+        for (x0, y0), (x1, y1) in zip(poly, poly[1:] + poly[:1], strict=True):
+            nx, ny = y0 - y1, x1 - x0
+            norm = math.hypot(nx, ny)
+            pa = [(px * nx + py * ny) / norm for px, py in a]
+            pb = [(px * nx + py * ny) / norm for px, py in b]
+            least = min(least, min(max(pa), max(pb)) - max(min(pa), min(pb)))
+    return least
+
+
+def robots_apart(loaded: LoadedScene, scene: Scene) -> list[Diagnostic]:
+    """No two robots start on one spot: their bases' footprints (the robot files') do not
+    overlap (touching is not overlapping). The simulated world also refuses robots whose
+    bodies start inside each other, arms included."""
+    problems = []
+    for a, b in itertools.combinations(scene.robots, 2):
+        depth = _footprint_overlap(_corners(a.pose, a.model.footprint),
+                                   _corners(b.pose, b.model.footprint))
+        if depth > 1e-6:  # touching is not overlapping
+            problems.append(loaded.diagnostic(
+                ("robot", b.index, "pose"),
+                f"robot {b.id} stands on robot {a.id}: their footprints overlap by "
+                f"{depth * 1000:.0f} mm at the start"))
+    return problems
 
 
 def graph_of(loaded: LoadedScene) -> Path:
@@ -175,4 +207,4 @@ def goal_checks(scene: Scene, world: Sequence[ObjectState], facts: Sequence[Fact
 
 __all__ = ["Area", "ExpressionError", "LoadedGraph", "LoadedScene", "Scene", "SceneRobot",
            "evaluate", "goal_checks", "graph_of", "instantiate", "load_scene",
-           "one_robot", "scene_of", "scene_path"]
+           "robots_apart", "scene_of", "scene_path"]

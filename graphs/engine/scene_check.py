@@ -10,14 +10,20 @@ not either) and no two robots' footprints on one spot, and has an object for eve
 from __future__ import annotations
 
 import itertools
-import math
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 from eaog.graphs.binding import bind_agents, leftover_problems
 from eaog.graphs.domains import DOMAINS
 from eaog.graphs.instance import Instantiator
-from eaog.graphs.scene import LoadedScene, Scene, graph_of, instantiate, load_scene, one_robot
+from eaog.graphs.scene import (
+    LoadedScene,
+    Scene,
+    graph_of,
+    instantiate,
+    load_scene,
+    robots_apart,
+)
 from eaog.graphs.spec import Diagnostic, SpecError, load
 from eaog.protocol.messages import (
     Action,
@@ -74,54 +80,13 @@ def check_scene(path: str | Path, params: Mapping[str, int] | None = None,
         unknown = _unknown_objects(loaded, scene, graph, values)
     except SpecError:  # the graph's own check says what (eaog graph check GRAPH)
         return [_graph_broken(loaded, graph_path)]
-    robots = [*_robots_apart(loaded, scene), *one_robot(loaded, scene)]
+    robots = robots_apart(loaded, scene)
     if not robots:
         binding, robots = bind_agents(graph.loaded, loaded, scene)
         robots = robots or leftover_problems(graph.loaded, values, binding)
     problems = [*robots, *_outside(loaded, scene), *_overlaps(loaded, scene), *unknown,
                 *_goals(loaded, scene), *_devices(loaded, scene, graph)]
     return problems or (_recoveries(loaded, scene, graph) if recoveries else [])
-
-
-def _corners(pose: Sequence[float], footprint: Sequence[float]) -> list[tuple[float, float]]:
-    """The four corners of a base's footprint (length along its heading, width across) on
-    the floor, centred at its pose."""
-    x, y, yaw = pose
-    c, s = math.cos(yaw), math.sin(yaw)
-    half_l, half_w = footprint[0] / 2, footprint[1] / 2
-    return [(x + c * u - s * v, y + s * u + c * v)
-            for u, v in ((half_l, half_w), (-half_l, half_w), (-half_l, -half_w),
-                         (half_l, -half_w))]
-
-
-def _footprint_overlap(a: list[tuple[float, float]], b: list[tuple[float, float]]) -> float:
-    """How far two convex footprints interpenetrate (m; 0 or less: apart), by separating
-    axes: the least overlap of their projections on each edge's normal."""
-    least = math.inf
-    for poly in (a, b):
-        for (x0, y0), (x1, y1) in zip(poly, poly[1:] + poly[:1], strict=True):
-            nx, ny = y0 - y1, x1 - x0
-            norm = math.hypot(nx, ny)
-            pa = [(px * nx + py * ny) / norm for px, py in a]
-            pb = [(px * nx + py * ny) / norm for px, py in b]
-            least = min(least, min(max(pa), max(pb)) - max(min(pa), min(pb)))
-    return least
-
-
-def _robots_apart(loaded: LoadedScene, scene: Scene) -> list[Diagnostic]:
-    """No two robots start on one spot: their bases' footprints (the robot files') do not
-    overlap (touching is not overlapping). The simulated world also refuses robots whose
-    bodies start inside each other, arms included."""
-    problems = []
-    for a, b in itertools.combinations(scene.robots, 2):
-        depth = _footprint_overlap(_corners(a.pose, a.model.footprint),
-                                   _corners(b.pose, b.model.footprint))
-        if depth > _TOUCH_M:
-            problems.append(loaded.diagnostic(
-                ("robot", b.index, "pose"),
-                f"robot {b.id} stands on robot {a.id}: their footprints overlap by "
-                f"{depth * 1000:.0f} mm at the start"))
-    return problems
 
 
 def _recoveries(loaded: LoadedScene, scene: Scene, graph: Instantiator) -> list[Diagnostic]:

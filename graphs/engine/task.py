@@ -22,7 +22,7 @@ import msgspec
 from eaog.graphs.binding import Binding, bind_agents, bound_model, leftover_problems
 from eaog.graphs.instance import Instantiator
 from eaog.graphs.robot import RobotModel
-from eaog.graphs.scene import Scene, SceneRobot, instantiate, load_scene, one_robot
+from eaog.graphs.scene import Scene, SceneRobot, instantiate, load_scene, robots_apart
 from eaog.graphs.spec import AgentSpec, SpecError, load, resolve_graph
 from eaog.protocol.messages import AgentKind
 
@@ -45,8 +45,8 @@ class Task:
 
     @property
     def robot(self) -> SceneRobot:
-        """The scene's one robot (a task runs on one in this version): its id, its model
-        and where its base stands."""
+        """The scene's first robot: its id, its model and where its base stands (of several,
+        the one that verifies the goal and whose camera a run's report shows)."""
         return self.scene.robots[0]
 
     def robot_named(self, robot_id: str | None) -> SceneRobot:
@@ -71,9 +71,19 @@ class Task:
 
     @property
     def model(self) -> RobotModel:
-        """The task's robot as the graph sees it: its arms named by the graph's agents they
+        """The first robot as the graph sees it (``model_of``)."""
+        return self.model_of(self.robot.id)
+
+    def model_of(self, robot_id: str) -> RobotModel:
+        """Robot ``robot_id`` as the graph sees it: its arms named by the graph's agents they
         are (``robot.model`` is the robot file's, as its driver and planners see it)."""
-        return bound_model(self.robot.model, self.binding, self.robot.id)
+        return bound_model(self.robot_named(robot_id).model, self.binding, robot_id)
+
+    def robots_acting(self) -> list[SceneRobot]:
+        """The scene's robots some arm or base agent of the graph is bound to, in the
+        scene's order."""
+        bound = {rid for rid, _ in self.binding.bodies.values()}
+        return [r for r in self.scene.robots if r.id in bound]
 
     def agents_of(self, *kinds: AgentKind) -> list[str]:
         """The agents of these kinds that act in this scene, in the graph's order (an arm or
@@ -134,7 +144,7 @@ def load_task(name: str, params: Mapping[str, int] | None = None,
     if spec.spec.scene.task != loaded.spec.task.name:
         raise ValueError(f"{scene_file}: a scene of task {spec.spec.scene.task!r}, not of "
                          f"{loaded.spec.task.name!r} ({path})")
-    problems = one_robot(spec, built)
+    problems = robots_apart(spec, built)
     binding, bound = bind_agents(loaded, spec, built)
     problems = problems or bound or leftover_problems(loaded, values, binding)
     if problems:

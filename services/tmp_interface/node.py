@@ -22,15 +22,17 @@ import argparse
 import itertools
 import secrets
 import threading
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Final, Literal, get_args
 
 import msgspec
 
 from eaog.graphs.approval import GraphRules
+from eaog.graphs.scene_model import SceneRobot
 from eaog.graphs.task import add_task_arguments, task_choice
 from eaog.protocol import keys
 from eaog.protocol.messages import (
+    Action,
     ActionRequest,
     ActionResult,
     AgentKind,
@@ -87,7 +89,7 @@ class TmpNodeConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=Tr
 
     def needs(self) -> tuple[str, ...]:
         task = self.load()
-        return (*NEEDS, keys.EXECUTE.owner_of(robot=task.robot.id),
+        return (*NEEDS, *(keys.EXECUTE.owner_of(robot=r.id) for r in task.robots_acting()),
                 *(keys.PLAN.owner_of(robot=task.robot_of(a).id, agent=task.robot_agent(a))
                   for a in self.moving_agents()),
                 *(keys.DEVICE.owner_of(agent=d) for d in self.devices()))
@@ -190,24 +192,50 @@ class Look:
 class TmpInterfaceService:
     """The handler: a request that names another graph than the task's approved one, or a
     hyper-arc that graph does not contain, is refused before anything moves; a peer silent
-    past its deadline fails the hyper-arc with ``timeout``."""
+    past its deadline fails the hyper-arc with ``timeout``. Each robot of the scene that
+    acts has its own interface (``cores``, by robot id; the first is the scene's first): a
+    hyper-arc goes to the one whose robot its arm and base agents are (a devices' hyper-arc
+    to the first), with the hints of what follows that concern that robot."""
 
-    def __init__(self, tmpi: TmpInterface, rules: GraphRules | None = None) -> None:
-        self.tmpi = tmpi
+    def __init__(self, cores: Mapping[str, TmpInterface], robot_of: Mapping[str, str],
+                 rules: GraphRules | None = None) -> None:
+        """``robot_of``: the robot id of each arm and base agent of the graph."""
+        self.cores = dict(cores)
+        #: The first robot's interface (of one robot, the interface).
+        self.tmpi = next(iter(self.cores.values()))
         self.rules = rules
+        self._robot_of = dict(robot_of)
         #: A hyper-arc and a safe stop never run at once (each key has its own worker).
         self._one_at_a_time = threading.Lock()
+
+    def _robot(self, actions: Sequence[Action]) -> str | None:
+        """The robot whose agents ``actions`` move (None: none of them moves one)."""
+        return next((self._robot_of[a.agent] for a in actions if a.agent in self._robot_of),
+                    None)
+
+    def core_of(self, request: ActionRequest) -> TmpInterface:
+        robot = self._robot(request.actions)
+        return self.tmpi if robot is None else self.cores[robot]
 
     def attempt(self, request: ActionRequest) -> ActionResult:
         with self._one_at_a_time:
             return self._attempt(request)
 
     def safe_stop(self, request: SafeStopRequest) -> SafeStopResult:
+        """Every robot stops safely; the result holds what each agent holds after, and is
+        the first that did not succeed, if one did not."""
         with self._one_at_a_time:
-            try:
-                return self.tmpi.safe_stop(request)
-            except DeadlineExceeded as exc:
-                return SafeStopResult(request.request_id, Outcome.FAILED, detail=str(exc))
+            results = []
+            for core in self.cores.values():
+                try:
+                    results.append(core.safe_stop(request))
+                except DeadlineExceeded as exc:
+                    results.append(SafeStopResult(request.request_id, Outcome.FAILED,
+                                                  detail=str(exc)))
+            held = {agent: oid for r in results for agent, oid in r.held.items()}
+            worst = next((r for r in results if r.outcome is not Outcome.SUCCEEDED),
+                         results[0])
+            return msgspec.structs.replace(worst, held=held)
 
     def verify(self, request: VerifyRequest) -> GoalVerification:
         with self._one_at_a_time:
@@ -225,8 +253,13 @@ class TmpInterfaceService:
                 return ActionResult(request.request_id, Outcome.REJECTED,
                                     FailureReason.INVALID_REQUEST,
                                     detail=f"outside the approved graph: {refused}")
+        core = self.core_of(request)
+        robot = self._robot(request.actions)
+        hints = [n for n in request.next if self._robot(n.actions) in (robot, None)]
+        if len(hints) != len(request.next):
+            request = msgspec.structs.replace(request, next=hints)
         try:
-            return self.tmpi.attempt(request)
+            return core.attempt(request)
         except DeadlineExceeded as exc:
             return ActionResult(request.request_id, Outcome.FAILED, FailureReason.TIMEOUT,
                                 detail=str(exc))
@@ -244,24 +277,15 @@ def run(config: TmpNodeConfig, transport: TransportConfig, stop: threading.Event
         if not node.wait_for(config.needs(), start_timeout_s, stop):
             return
         ids = _Ids(SERVICE)
-        rid = task.robot.id
-        own = {a: task.robot_agent(a) for a in config.moving_agents()}
-        kb, look = KbClient(node, ids), Look(node, ids, rid)
-        robot = RobotClient(node, ids, rid, own)
-        kb.update(KbUpdate(request_id=ids("init"), source=SERVICE,
-                           robots={rid: robot.measured_state()}))
-        look()
-        planners = {a: PlannerClient(node, task.robot_of(a).id, a, own[a])
-                    for a in config.moving_agents()}
-        journal = state_file(None, JOURNAL)
-        tmpi = TmpInterface(kb, planners, robot, config.tmp, model=task.model,
-                            pose=task.robot.pose, robot_id=rid,
-                            layout=rod_layout(task.scene.objects), scene=task.scene,
-                            devices=DeviceClient(node) if config.devices() else None,
-                            after_execution=look,
-                            journal=None if journal is None else ActionJournal(journal))
+        kb = KbClient(node, ids)
+        devices = DeviceClient(node) if config.devices() else None
+        cores: dict[str, TmpInterface] = {}
         try:
-            service = TmpInterfaceService(tmpi, rules)
+            for robot in task.robots_acting():
+                cores[robot.id] = _core(node, ids, config, robot, kb, devices,
+                                        first=not cores)
+            service = TmpInterfaceService(
+                cores, {a: task.robot_of(a).id for a in config.moving_agents()}, rules)
             node.serve(keys.ACTION, service.attempt)
             node.serve(keys.SAFE_STOP, service.safe_stop)
             node.serve(keys.VERIFY, service.verify)
@@ -270,7 +294,30 @@ def run(config: TmpNodeConfig, transport: TransportConfig, stop: threading.Event
                 ready(service)
             stop.wait()
         finally:
-            tmpi.close()
+            for core in cores.values():
+                core.close()
+
+
+def _core(node: Node, ids: _Ids, config: TmpNodeConfig, robot: SceneRobot, kb: KbClient,
+          devices: DeviceClient | None, first: bool) -> TmpInterface:
+    """The interface of one robot: its agents' planners, its driver, its camera, its
+    journal (the first robot's is ``JOURNAL``, another's carries its id), its measured
+    joints in the KB and a first look."""
+    task = config.load()
+    rid = robot.id
+    agents = [a for a in config.moving_agents() if task.robot_of(a).id == rid]
+    own = {a: task.robot_agent(a) for a in agents}
+    look = Look(node, ids, rid)
+    driver = RobotClient(node, ids, rid, own)
+    kb.update(KbUpdate(request_id=ids("init"), source=SERVICE,
+                       robots={rid: driver.measured_state()}))
+    look()
+    planners = {a: PlannerClient(node, rid, a, own[a]) for a in agents}
+    journal = state_file(None, JOURNAL if first else f"{SERVICE}.{rid}.journal.json")
+    return TmpInterface(kb, planners, driver, config.tmp, model=task.model_of(rid),
+                        pose=robot.pose, robot_id=rid, layout=rod_layout(task.scene.objects),
+                        scene=task.scene, devices=devices, after_execution=look,
+                        journal=None if journal is None else ActionJournal(journal))
 
 
 def _arguments(parser: argparse.ArgumentParser) -> None:

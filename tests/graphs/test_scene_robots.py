@@ -107,19 +107,28 @@ def test_a_fixed_robot_has_no_base_agent_for_the_graph(tmp_path: Path) -> None:
                for p in problems), problems
 
 
-def test_two_robots_are_refused_for_now(tmp_path: Path) -> None:
+def test_a_second_robot_plays_what_the_scene_binds_it_to(tmp_path: Path) -> None:
+    """By name, a graph agent is the first robot's that has it: a second PR2 beside the
+    first plays nothing (it stands there, an obstacle); bound, it plays its arm's part."""
     path = _task(tmp_path, _ROBOT + '\n[[robot]]\nid = "helper"\nmodel = "pr2"\n'
                  'pose = [0.0, 1.0, 0.0]\n')
     assert [r.id for r in scene_of(path, {"disks": 3}).robots] == ["pr2", "helper"]
-    with pytest.raises(ValueError, match="one robot per scene in this version"):
-        load_task(str(tmp_path / "hanoi.toml"))
-    line = _line(path, 'id = "helper"')
-    assert any(str(d).startswith(f"{path}:{line}: ") for d in check_file(path))
+    task = load_task(str(tmp_path / "hanoi.toml"))
+    assert [r.id for r in task.robots_acting()] == ["pr2"]
+    assert check_file(path) == []
+    bound = _task(tmp_path, '[[robot]]\nid = "pr2"\nmodel = "pr2"\npose = [0.0, 0.0, 0.0]\n'
+                  'agents = { right_arm = "right_arm" }\n\n[[robot]]\nid = "helper"\n'
+                  'model = "pr2"\npose = [0.0, 1.0, 0.0]\nagents = { left_arm = "left_arm" }\n')
+    task = load_task(str(tmp_path / "hanoi.toml"))
+    assert [r.id for r in task.robots_acting()] == ["pr2", "helper"]
+    assert task.robot_of("left_arm").id == "helper" and task.robot_agent("left_arm") == "left_arm"
+    assert [a.agent for a in task.model_of("helper").arms] == ["right_arm", "left_arm"]
+    assert check_file(bound) == []
 
 
 def test_two_robots_on_one_spot_are_an_error_at_the_second_ones_pose(tmp_path: Path) -> None:
     """The PR2's footprint is 0.668 m square: a second one 0.5 m beside it, turned, stands
-    on it; 0.7 m away it does not (only the one-robot limit is said then)."""
+    on it; 0.7 m away it does not."""
     path = _task(tmp_path, _ROBOT + '\n[[robot]]\nid = "helper"\nmodel = "pr2"\n'
                  'pose = [0.5, 0.0, 0.785]\n')
     line = _line(path, "pose = [0.5, 0.0, 0.785]")

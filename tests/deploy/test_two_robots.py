@@ -1,0 +1,62 @@
+"""Two robots, one network, on the full stack: two PR2s across a table (graphs/tidy.two.scene.toml)
+share the tidy task, each robot with its own driver, its own planners and its own keys, in
+one simulated world. The driver of one of them is SIGKILLed mid-mission: only that robot
+waits, the restarted driver gets the world's first answers, nothing runs twice and the
+mission succeeds on the ground truth."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from eaog.services.recorder import open_recording
+from tests.conftest import GRAPHS
+from tests.deploy.test_stack import Mission, _nothing_lost, _profile
+from tests.support import line_queue
+
+pytestmark = pytest.mark.integration
+
+
+def test_two_robots_share_the_table_and_a_killed_driver_stops_only_its_robot(
+        tmp_path: Path) -> None:
+    profile, _ = _profile(tmp_path)
+    record, report_path = tmp_path / "run.mcap", tmp_path / "report.json"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "eaog.deploy.cli", "run", "tidy", "--scene",
+         str(GRAPHS / "tidy.two.scene.toml"), "--profile", str(profile), "--record",
+         str(record), "--json", str(report_path), "--motion-time-scale", "1"],
+        cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    assert process.stderr is not None
+    mission = Mission(process, line_queue(process.stderr))
+    try:
+        # pr2 has put box 1 away; pr2-b's driver dies before its turn.
+        again = mission.kill_midway("robot_pr2-b", r"\[graph +0\] bin/1/right_arm +ok")
+    except BaseException:
+        mission.close()
+        raise
+    report = mission.succeeded(report_path)
+    pids = {s["name"]: s["pid"] for s in report["services"]}
+    assert pids["robot_pr2-b"] == again
+    assert {"world", "robot_pr2", "robot_pr2-b", "motion_planner_pr2_right_arm",
+            "motion_planner_pr2-b_left_arm"} <= set(pids)
+    # Each robot did its share (the box on its side), its figures under its own name.
+    agents = report["agents"]
+    assert set(agents) == {"pr2:right_arm", "pr2-b:left_arm"}
+    assert all(a["motions_executed"] > 0 and a["motion_s"] > 0 for a in agents.values()), agents
+    # Nothing ran twice: each execute id has one answer, the drivers' and the world's.
+    for prefix in ("eaog/robot/", "eaog/world/"):
+        acks: dict[str, set[bytes]] = {}
+        for message in open_recording(record).messages():
+            if message.key.startswith(prefix) and message.key.endswith("/execute/rep"):
+                acks.setdefault(json.loads(message.payload)["request_id"], set()).add(
+                    message.payload)
+        assert acks and all(len(answers) == 1 for answers in acks.values()), prefix
+    assert any(k.startswith("eaog/world/pr2-b/") for k in (
+        m.key for m in open_recording(record).messages()))
+    _nothing_lost(report)
