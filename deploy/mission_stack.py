@@ -115,7 +115,7 @@ def profile_variables(task: Task, spec: ProfileSpec, seed: int | None, *,
         if connect is not None or not any("{motion_time_scale}" in arg for s in spec.services
                                           for arg in s.command):
             raise StackError("--motion-time-scale applies to a stack brought up for the run "
-                             "from a profile whose robot takes --motion-time-scale "
+                             "from a profile whose world takes --motion-time-scale "
                              "{motion_time_scale} (a running stack: eaog up --set "
                              "motion_time_scale=S)")
         variables["motion_time_scale"] = f"{motion_time_scale:g}"

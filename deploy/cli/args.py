@@ -88,7 +88,7 @@ def probability(text: str) -> float:
 
 def motion_scale(text: str) -> float:
     """A multiple of a motion's time at the robot's speed limits (0: at once)."""
-    from eaog.services.robot.node import MAX_MOTION_TIME_SCALE
+    from eaog.services.world.node import MAX_MOTION_TIME_SCALE
 
     try:
         value = float(text)

@@ -2,8 +2,9 @@
 
 It stands where a real robot's controller would: it takes the TMP Interface's trajectories
 and perception's camera requests for its robot and has them carried out in the world (the
-``world`` service, ``services/world``: the simulated physics all robots share), and it is
-busy for as long as the motion takes. It holds no world state: a killed driver is restarted
+``world`` service, ``services/world``: the simulated physics all robots share, which also
+keeps time: a motion lasts as long as the world's ``--motion-time-scale`` says). It holds no
+world state: a killed driver is restarted
 and answers a retried command with the world's first ack (the world runs each request id
 once), and while it is down or frozen only its own robot's agents wait.
 
@@ -25,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import threading
-import time
 from collections.abc import Callable
 from typing import Final
 
@@ -38,7 +38,6 @@ from eaog.protocol.messages import (
     ExecuteAck,
     ExecuteRequest,
     JointStates,
-    Outcome,
     RobotStateQuery,
 )
 from eaog.services.pr2.scene import PR2Task
@@ -46,8 +45,6 @@ from eaog.services.program import Program
 from eaog.services.transport import Node, TransportConfig
 
 SERVICE: Final = "robot"
-#: The slowest a simulated motion may be made (``--motion-time-scale``): ten times the robot.
-MAX_MOTION_TIME_SCALE: Final = 10.0
 
 
 class RobotNodeConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -55,16 +52,9 @@ class RobotNodeConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=
 
     #: The scene's ``[[robot]] id`` (None: the task's robot).
     robot: str | None = None
-    #: How long a motion takes, as a multiple of its time at the robot's speed limits
-    #: (``ExecuteAck.motion_s``): 0, at once (the simulator's own pace); 1, as the robot
-    #: would, so that planning ahead hides behind execution as it would on the robot.
-    motion_time_scale: float = 0.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if not 0.0 <= self.motion_time_scale <= MAX_MOTION_TIME_SCALE:
-            raise ValueError(f"--motion-time-scale {self.motion_time_scale:g}: between 0 (at "
-                             f"once) and {MAX_MOTION_TIME_SCALE:g}")
         self.load().robot_named(self.robot)
 
     @property
@@ -80,22 +70,15 @@ class RobotNodeConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=
 class RobotDriver:
     """One robot's handlers: each asks the world, then says what happened."""
 
-    def __init__(self, node: Node, robot: str, motion_time_scale: float = 0.0,
-                 sleep: Callable[[float], object] = time.sleep) -> None:
+    def __init__(self, node: Node, robot: str) -> None:
         self._node = node
         self._robot = robot
-        self._motion_time_scale = motion_time_scale
-        self._sleep = sleep
 
     def execute_on(self, agent: str) -> Callable[[ExecuteRequest], ExecuteAck]:
         """The handler of ``agent``'s execute key. A request for another agent is passed on
         as it is, on this agent's world key, which refuses it: the key says who moves."""
         def execute(request: ExecuteRequest) -> ExecuteAck:
             ack = self._node.call(keys.WORLD_EXECUTE, request, robot=self._robot, agent=agent)
-            if ack.outcome is Outcome.SUCCEEDED:
-                # The motion under way: the robot is busy for its time (a kill meanwhile: the
-                # retry gets the world's first ack, the motion done).
-                self._sleep(ack.motion_s * self._motion_time_scale)
             if ack.joints is not None:
                 self._node.publish(keys.JOINT_STATES, ack.joints, robot=self._robot)
             return ack
@@ -118,7 +101,7 @@ def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Eve
     robot = config.load().robot_named(config.robot)
     ours = {"robot": robot.id}
     with Node(transport, name=config.service) as node:
-        driver = RobotDriver(node, robot.id, config.motion_time_scale)
+        driver = RobotDriver(node, robot.id)
         for agent in robot.model.agents:
             node.serve(keys.EXECUTE, driver.execute_on(agent), agent=agent, **ours)
         node.serve(keys.ROBOT_STATE, driver.state, **ours)
@@ -134,14 +117,10 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robot", metavar="ID",
                         help="the scene's robot ([[robot]] id) this process drives (default: "
                         "the task's robot)")
-    parser.add_argument("--motion-time-scale", type=float, default=0.0, metavar="S",
-                        help="each motion takes S times its time at the robot's speed limits "
-                        "(0, the default: at once; 1: as the robot would)")
 
 
 def _configure(args: argparse.Namespace) -> RobotNodeConfig:
-    return RobotNodeConfig(**task_choice(args), robot=args.robot,
-                           motion_time_scale=args.motion_time_scale)
+    return RobotNodeConfig(**task_choice(args), robot=args.robot)
 
 
 PROGRAM = Program(

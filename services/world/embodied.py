@@ -48,6 +48,14 @@ LIMIT_TOLERANCE_RAD = 1e-4
 #: Acks remembered for at-most-once execution; retries arrive long before this many others.
 ACK_MEMORY = 4096
 
+#: Told each step's time at the robot's speed limits (s) before the step is taken: the
+#: world's clock (``node.py``: it lets other motions go on while it waits).
+Pace = Callable[[float], None]
+
+
+def at_once(step_s: float) -> None:
+    """The simulator's own pace: no step waits."""
+
 
 def digest(request: ExecuteRequest) -> str:
     return hashlib.sha256(msgspec.json.encode(request)).hexdigest()
@@ -111,11 +119,12 @@ for the camera's segmentation (shared, by body id); ``room`` the floor ``[x_min,
 
     # --- execution ------------------------------------------------------------------------
 
-    def execute(self, request: ExecuteRequest) -> ExecuteAck:
-        """Run ``request`` once. Not a reply cache (the node's answers retries): the robot's
-        own ledger of what it executed, so that no id moves the arm twice even past the
-        node cache's reach, and an id reused for a different trajectory is refused as a
-        duplicate instead of being mistaken for a retry."""
+    def execute(self, request: ExecuteRequest, pace: Pace = at_once) -> ExecuteAck:
+        """Run ``request`` once, each step told to ``pace`` first. Not a reply cache (the
+        node's answers retries): the robot's own ledger of what it executed, so that no id
+        moves the arm twice even past the node cache's reach, and an id reused for a
+        different trajectory is refused as a duplicate instead of being mistaken for a
+        retry."""
         key = digest(request)
         seen = self.acks.get(request.request_id)
         if seen is not None:
@@ -125,7 +134,7 @@ for the camera's segmentation (shared, by body id); ``room`` the floor ``[x_min,
             return ack_of(request, Outcome.REJECTED, FailureReason.DUPLICATE,
                           f"request id {request.request_id!r} was used for a different "
                           "request")
-        ack = self._execute(request)
+        ack = self._execute(request, pace)
         if ack.outcome is Outcome.SUCCEEDED and len(request.trajectory.points) > 1:
             ack = msgspec.structs.replace(ack, motion_s=self.model.motion_s(
                 request.agent, request.trajectory.joint_names, request.trajectory.points))
@@ -134,10 +143,10 @@ for the camera's segmentation (shared, by body id); ``room`` the floor ``[x_min,
             self.acks.popitem(last=False)
         return ack
 
-    def _execute(self, request: ExecuteRequest) -> ExecuteAck:
+    def _execute(self, request: ExecuteRequest, pace: Pace) -> ExecuteAck:
         agent = request.agent
         if agent == BASE_AGENT and BASE_AGENT in self.model.agents:
-            return self._drive(request)
+            return self._drive(request, pace)
         if agent not in self.model.arm_agents:
             return ack_of(request, Outcome.REJECTED, FailureReason.INVALID_REQUEST,
                           f"{agent!r} is not an agent of the robot "
@@ -160,7 +169,7 @@ for the camera's segmentation (shared, by body id); ``room`` the floor ``[x_min,
             if collision is not None:
                 return ack_of(request, Outcome.FAILED, FailureReason.EXECUTION_COLLISION,
                               f"opening the gripper: {collision}", collision)
-        stopped = self._move(agent, path)
+        stopped = self._move(agent, path, pace)
         if stopped is not None:
             where, contact = stopped
             return ack_of(request, Outcome.FAILED, FailureReason.EXECUTION_COLLISION,
@@ -172,7 +181,7 @@ for the camera's segmentation (shared, by body id); ``room`` the floor ``[x_min,
             return self._release(request, agent)
         return ack_of(request, Outcome.SUCCEEDED)
 
-    def _drive(self, request: ExecuteRequest) -> ExecuteAck:
+    def _drive(self, request: ExecuteRequest, pace: Pace) -> ExecuteAck:
         """Drive the base along the trajectory, carrying whatever the grippers hold; stop
         before the first step that collides."""
         given = request.trajectory.joint_names
@@ -200,6 +209,7 @@ for the camera's segmentation (shared, by body id); ``room`` the floor ``[x_min,
         last = self.robot.base
         before = self._contacts(BASE_AGENT)
         for k, pose in enumerate(path):
+            pace(self.model.motion_s(BASE_AGENT, base_joints, [last, pose]))
             self._set_base(pose)
             hit = self._collision(BASE_AGENT, before)
             if hit is not None:
@@ -268,12 +278,15 @@ for the camera's segmentation (shared, by body id); ``room`` the floor ``[x_min,
         points = [[point[c] for c in order] for point in request.trajectory.points]
         return joint_steps(self.robot.get_arm(agent), points, self.model.arm(agent).step_rad)
 
-    def _move(self, agent: str, path: Sequence[Sequence[float]]) -> tuple[str, Contact] | None:
+    def _move(self, agent: str, path: Sequence[Sequence[float]], pace: Pace
+              ) -> tuple[str, Contact] | None:
         """Follow ``path``; on the first colliding step go back one step and say which step
         and what hit."""
         last = self.robot.get_arm(agent)
+        names = self.robot.arm_joint_names(agent)
         before = self._contacts(agent)
         for k, q in enumerate(path):
+            pace(self.model.motion_s(agent, names, [last, q]))
             self._set_arm(agent, q)
             hit = self._collision(agent, before)
             if hit is not None:

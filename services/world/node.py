@@ -23,7 +23,10 @@ Drivers hold no world state, so a killed or frozen driver stops its own robot on
   before it and its retry runs it once.
 
 The simulator is one pybullet client, not thread-safe, and each served key has its own worker
-thread: one lock serialises every handler.
+thread: one lock serialises every handler. With ``--motion-time-scale S`` a motion takes S
+times its time at the robot's speed limits, step by step, and the lock is let go while a
+step's time passes: motions of different robots (or of two arms) then go on at the same
+time, each step checked against the others where they are at that moment.
 
     eaog service world --task hanoi --params disks=3
 """
@@ -60,9 +63,12 @@ from eaog.services.pr2.camera import frame_to_image
 from eaog.services.pr2.scene import PR2Task, rod_layout
 from eaog.services.program import Program
 from eaog.services.transport import Node, TransportConfig
+from eaog.services.world.embodied import Pace, at_once
 from eaog.services.world.sim import RobotSim, load_state, save_state
 
 SERVICE: Final = "world"
+#: The slowest a simulated motion may be made (``--motion-time-scale``): ten times the robot.
+MAX_MOTION_TIME_SCALE: Final = 10.0
 
 
 class WorldNodeConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -77,11 +83,18 @@ class WorldNodeConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=
     state_file: str | None = None
     #: A disturbance plan file (TOML or JSON; None: the world does only what it is told).
     disturb: str | None = None
+    #: How long a motion takes, as a multiple of its time at the robot's speed limits
+    #: (``ExecuteAck.motion_s``): 0, at once (the simulator's own pace); 1, as the robot
+    #: would, so that planning ahead hides behind execution as it would on the robot.
+    motion_time_scale: float = 0.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.frames_remembered < 1:
             raise ValueError("frames_remembered must be at least 1")
+        if not 0.0 <= self.motion_time_scale <= MAX_MOTION_TIME_SCALE:
+            raise ValueError(f"--motion-time-scale {self.motion_time_scale:g}: between 0 (at "
+                             f"once) and {MAX_MOTION_TIME_SCALE:g}")
         plan = self.disturbance_plan()
         if plan is not None:  # an object the scene has not: refused before anything runs
             plan.check(self.load().scene.objects, self.load().scene.fixtures)
@@ -94,9 +107,10 @@ class WorldService:
     """The simulator behind one lock, with the handlers of every world key."""
 
     def __init__(self, sim: RobotSim, frames_remembered: int = 512,
-                 state_file: str | None = None) -> None:
+                 state_file: str | None = None, motion_time_scale: float = 0.0) -> None:
         self._sim = sim
         self._state_file = state_file
+        self._motion_time_scale = motion_time_scale
         self._lock = threading.Lock()
         self._truth: OrderedDict[int, GroundTruth] = OrderedDict()
         self._frames_remembered = frames_remembered
@@ -112,11 +126,32 @@ class WorldService:
                                   FailureReason.INVALID_REQUEST,
                                   f"a request for {request.agent!r} on {agent}'s key")
             with self._lock:
-                ack = self._sim.execute(request, robot)
+                ack = self._sim.execute(request, robot, self._pacer())
                 if self._state_file is not None:  # before anyone hears of the command's end
                     save_state(self._state_file, self._sim.state())
                 return msgspec.structs.replace(ack, joints=self._sim.joint_states(robot=robot))
         return execute
+
+    def _pacer(self) -> Pace:
+        """The clock of one motion: each step waits until its time since the motion began
+        (S times the steps' times at the robot's speed limits), the world's lock let go
+        meanwhile; at S = 0, at once."""
+        scale = self._motion_time_scale
+        if scale <= 0.0:
+            return at_once
+        due = time.monotonic()
+
+        def pace(step_s: float) -> None:
+            nonlocal due
+            due += step_s * scale
+            wait = due - time.monotonic()
+            if wait > 0.0:
+                self._lock.release()
+                try:
+                    time.sleep(wait)
+                finally:
+                    self._lock.acquire()
+        return pace
 
     def state_of(self, robot: str) -> Callable[[RobotStateQuery], JointStates]:
         def state(request: RobotStateQuery) -> JointStates:
@@ -181,7 +216,8 @@ def run(config: WorldNodeConfig, transport: TransportConfig, stop: threading.Eve
             sim.restore(saved)
             print(f"eaog world: resumed the world of {config.state_file} "
                   f"({sim.executed()} commands executed before)", flush=True)
-        service = WorldService(sim, config.frames_remembered, config.state_file)
+        service = WorldService(sim, config.frames_remembered, config.state_file,
+                               config.motion_time_scale)
         for robot in scene.robots:
             for agent in robot.model.agents:
                 node.serve(keys.WORLD_EXECUTE, service.execute_on(robot.id, agent),
@@ -202,6 +238,9 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"save the world here after every command and resume it at start "
                         f"(default ${STATE_DIR_ENV}/{SERVICE}.json when that is set, as the "
                         "supervisor does)")
+    parser.add_argument("--motion-time-scale", type=float, default=0.0, metavar="S",
+                        help="each motion takes S times its time at the robot's speed limits "
+                        "(0, the default: at once; 1: as the robot would)")
     parser.add_argument("--disturb", metavar="FILE", default=NONE,
                         help="a disturbance plan (TOML or JSON: objects moved, misplaced at "
                         "the start, grasps that slip; see services/disturb.py), or "
@@ -211,6 +250,7 @@ def _arguments(parser: argparse.ArgumentParser) -> None:
 def _configure(args: argparse.Namespace) -> WorldNodeConfig:
     return WorldNodeConfig(**task_choice(args), gui=args.gui,
                            disturb=None if args.disturb == NONE else args.disturb,
+                           motion_time_scale=args.motion_time_scale,
                            state_file=state_file(args.state, f"{SERVICE}.json"))
 
 

@@ -43,7 +43,7 @@ from eaog.services.pr2.camera import CameraFrame
 from eaog.services.pr2.model import RobotBody, connect
 from eaog.services.pr2.scene import HanoiLayout, build_bodies, pose_from
 from eaog.services.world.contact import CONTACT_TOLERANCE_M, Contacts
-from eaog.services.world.embodied import Embodied, ack_of
+from eaog.services.world.embodied import Embodied, Pace, ack_of, at_once
 from eaog.services.world.gripper import Grippers
 
 #: A disturbance's push advances in steps of this, stopping before the first that penetrates.
@@ -298,10 +298,11 @@ class RobotSim:
 
     # --- execution ------------------------------------------------------------------------
 
-    def execute(self, request: ExecuteRequest, robot: str | None = None) -> ExecuteAck:
-        """Run ``request`` on a robot (None: the first) once (``Embodied.execute``); a grasp
-        of what another robot holds is refused. A motion done counts for the disturbance
-        plan's ``trajectories``."""
+    def execute(self, request: ExecuteRequest, robot: str | None = None,
+                pace: Pace = at_once) -> ExecuteAck:
+        """Run ``request`` on a robot (None: the first) once (``Embodied.execute``, its
+        steps at ``pace``); a grasp of what another robot holds is refused. A motion done
+        counts for the disturbance plan's ``trajectories``."""
         embodied = self._robot(robot)
         oid = request.object_id
         if (request.gripper_after is GripperCommand.GRASP and oid is not None
@@ -312,7 +313,7 @@ class RobotSim:
                 return ack_of(request, Outcome.REJECTED, FailureReason.INVALID_REQUEST,
                               f"{oid} is held by robot {other}")
         known = request.request_id in embodied.acks
-        ack = embodied.execute(request)
+        ack = embodied.execute(request, pace)
         if ack.outcome is Outcome.SUCCEEDED and not known:
             self.disturber.event("trajectories", self._shift, self._is_held)
         return ack

@@ -1,8 +1,7 @@
 """A robot's driver moves and senses its robot in the shared world: each trajectory runs once
 in the world however often it is asked (by a retry, or by a restarted driver), the driver
 publishes the joints the world left and every frame it took, a request for another agent is
-refused where the key says who moves, and a motion time scale keeps the driver busy for the
-motion's time at the robot's speed limits."""
+refused where the key says who moves."""
 
 from __future__ import annotations
 
@@ -26,7 +25,6 @@ from eaog.protocol.messages import (
     TruthRequest,
 )
 from eaog.services.program import program
-from eaog.services.robot.node import RobotDriver
 from eaog.services.transport import INPROC, Node, TransportConfig
 from eaog.services.world.node import WorldService
 from tests.pr2 import HOME
@@ -155,15 +153,3 @@ def test_a_frame_is_published_and_its_ground_truth_kept(stack: Stack) -> None:
             break
         wait.wait(0.05)
     assert images and images[0].data == image.rgb and images[0].frame_id == image.camera
-
-
-def test_a_time_scale_keeps_the_driver_busy_for_the_motions_time(stack: Stack) -> None:
-    """Told 0.5, the driver is busy half the motion's time at the robot's speed limits
-    (``ExecuteAck.motion_s``) before it answers; a refused request keeps it busy for none."""
-    slept: list[float] = []
-    with Node(stack.transport, name="robot_pr2") as node:
-        driver = RobotDriver(node, "pr2", 0.5, sleep=slept.append)
-        ack = driver.execute_on("right_arm")(arm_request("d3"))
-        refused = driver.execute_on("right_arm")(arm_request("d4", "left_arm"))
-    assert ack.outcome is Outcome.SUCCEEDED and refused.outcome is Outcome.REJECTED
-    assert slept == [pytest.approx(0.5 * ack.motion_s)] and ack.motion_s > 0.1

@@ -135,3 +135,37 @@ def test_a_saved_world_resumes_both_robots(world: RobotSim, tmp_path: Path) -> N
     with RobotSim(None, [box("cube", 3.0, 3.0)], model=PR2) as alone, \
             pytest.raises(ValueError, match="its robots"):
         alone.restore(saved)
+
+
+def test_the_worlds_clock_lets_two_robots_move_at_the_same_time() -> None:
+    """Told a time scale, the world takes each motion's time at the robot's speed limits,
+    step by step (never less), and lets the other robot's motion go on meanwhile: the two
+    motions overlap in time, and each ends where it would have at once."""
+    import threading
+    import time
+
+    from eaog.services.world.node import WorldService
+
+    with RobotSim(None, [box("cube", 3.0, 3.0)], model=PR2, robot_id="a",
+                  more_robots=[SceneRobot("b", PR2, (2.0, 0.0, math.pi))]) as sim:
+        service = WorldService(sim, motion_time_scale=1.0)
+        requests = {r: arm(sim, r, f"{r}-slow", {0: -2.0}) for r in ("a", "b")}
+        spans: dict[str, tuple[float, float]] = {}
+        acks = {}
+
+        def move(robot: str) -> None:
+            began = time.monotonic()
+            acks[robot] = service.execute_on(robot, "right_arm")(requests[robot])
+            spans[robot] = (began, time.monotonic())
+
+        threads = [threading.Thread(target=move, args=(r,)) for r in ("a", "b")]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join(timeout=60.0)
+        assert all(acks[r].outcome is Outcome.SUCCEEDED for r in ("a", "b")), acks
+        for robot, (began, ended) in spans.items():
+            assert ended - began >= acks[robot].motion_s > 0.1  # the steps' times, never less
+        assert max(b for b, _ in spans.values()) < min(e for _, e in spans.values())
+        assert sim.arm_positions("right_arm", "a")[0] == pytest.approx(-2.0, abs=1e-6)
+        assert sim.arm_positions("right_arm", "b")[0] == pytest.approx(-2.0, abs=1e-6)
