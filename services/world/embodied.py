@@ -19,7 +19,6 @@ from collections.abc import Callable, Mapping, Sequence
 
 import msgspec
 
-from eaog.graphs.robot import RobotModel
 from eaog.protocol.messages import (
     ExecuteAck,
     ExecuteRequest,
@@ -69,26 +68,26 @@ def ack_of(request: ExecuteRequest, outcome: Outcome,
 
 
 class Embodied:
-    """A robot of the scene in the world's physics ``client``. ``bodies`` and ``objects``
-    are the world's (shared, by object id); ``robots`` the world's robot bodies (shared:
-    the others are what this one must not hit); ``labels`` names every body of the world
-for the camera's segmentation (shared, by body id); ``room`` the floor ``[x_min, x_max, y_min,
-    y_max]`` its base never leaves; ``fixtures`` the categories that never move; ``slips``
-    whether a grasp of an object slips (the world's disturbance plan)."""
+    """A robot of the scene, ``body`` (loaded in the world's physics ``client``).
+    ``bodies`` and ``objects`` are the world's (shared, by object id); ``robots`` the world's
+    robot bodies (shared: the others are what this one must not hit); ``labels`` names every
+    body of the world for the camera's segmentation (shared, by body id); ``room`` the floor
+    ``[x_min, x_max, y_min, y_max]`` its base never leaves; ``fixtures`` the categories that
+    never move; ``slips`` whether a grasp of an object slips (the world's disturbance
+    plan)."""
 
-    def __init__(self, client: int, robot_id: str, model: RobotModel,
-                 pose: Sequence[float], bodies: Mapping[str, int],
+    def __init__(self, client: int, robot_id: str, body: RobotBody, bodies: Mapping[str, int],
                  objects: Mapping[str, ObjectState], robots: RobotBodies,
                  labels: Mapping[int, str], fixtures: frozenset[str],
                  room: tuple[float, ...] | None, slips: Callable[[str], bool]) -> None:
         self.id = robot_id
         self.client = client
-        self.model = model
+        self.model = model = body.model
         self.room = room
         self.fixtures = fixtures
         self._objects = objects
         self._slips = slips
-        self.robot = RobotBody(client, model, self_collision=True, pose=pose)
+        self.robot = body
         disable_srdf_pairs(self.robot)
         aim_head(self.robot)
         #: Opening at start: wide enough for every graspable object.

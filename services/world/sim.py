@@ -120,12 +120,16 @@ class RobotSim:
         self.robots: dict[str, Embodied] = {}
         self._robot_bodies: dict[int, tuple[str, RobotBody]] = {}
         try:
-            self._bodies = build_bodies(self.client, list(self._objects.values()))
-            self._labels: dict[int, str] = {b: o for o, b in self._bodies.items()}
             x, y, yaw = pose
             placed = [SceneRobot(robot_id or model.name, model, (x, y, yaw)), *more_robots]
-            for robot in placed:
-                self._place(robot)
+            # The robots' bodies first, then the objects': the body ids a world of one robot
+            # has always had (pybullet's contact order, and so its decisions, go by them).
+            loaded = [RobotBody(self.client, r.model, self_collision=True, pose=r.pose)
+                      for r in placed]
+            self._bodies = build_bodies(self.client, list(self._objects.values()))
+            self._labels: dict[int, str] = {b: o for o, b in self._bodies.items()}
+            for robot, body in zip(placed, loaded, strict=True):
+                self._place(robot, body)
             self._apart()
         except BaseException:
             p.disconnect(physicsClientId=self.client)
@@ -139,10 +143,10 @@ class RobotSim:
         self._closed = False
         self.disturber.at_start(self._shift)
 
-    def _place(self, robot: SceneRobot) -> None:
+    def _place(self, robot: SceneRobot, body: RobotBody) -> None:
         if robot.id in self.robots:
             raise ValueError(f"robot {robot.id!r} placed twice")
-        embodied = Embodied(self.client, robot.id, robot.model, robot.pose, self._bodies,
+        embodied = Embodied(self.client, robot.id, body, self._bodies,
                             self._objects, self._robot_bodies, self._labels, self.fixtures,
                             self.room, self.disturber.slips)
         self.robots[robot.id] = embodied
