@@ -130,8 +130,9 @@ def _floats(text: str | None, n: int, default: float = 0.0) -> tuple[float, floa
     return (values[0], values[1], values[2])
 
 
-def robot_model(stamp: Stamp, model: RobotModel) -> SceneUpdate:
-    """The robot as entities in its link frames (each link's meshes), drawn where
+def robot_model(stamp: Stamp, model: RobotModel, prefix: str = "") -> SceneUpdate:
+    """The robot as entities in its link frames (each link's meshes; ``prefix`` before each
+    frame's name: one robot of several, ``ROBOT/``), drawn where
     :meth:`Kinematics.transforms` puts the frames."""
     by_link: dict[str, list[LinkVisual]] = {}
     for visual in robot_visuals(model):
@@ -148,7 +149,8 @@ def robot_model(stamp: Stamp, model: RobotModel) -> SceneUpdate:
                                              data=_mesh_bytes(v.mesh)))
             else:
                 cubes.append(CubePrimitive(pose, Vec3(*v.size), _link_colour(link)))
-        entities.append(SceneEntity(timestamp=stamp, frame_id=link, id=f"{model.name}/{link}",
+        entities.append(SceneEntity(timestamp=stamp, frame_id=f"{prefix}{link}",
+                                    id=f"{prefix or model.name + '/'}{link}",
                                     frame_locked=True, models=models, cubes=cubes))
     return SceneUpdate(deletions=[], entities=entities)
 
@@ -168,11 +170,14 @@ def _mesh_bytes(path: Path) -> bytes:
 
 class Kinematics:
     """The robot in a pybullet client of its own: every link frame from joint positions;
-    its base at ``pose`` until the joints say otherwise (a fixed base: always)."""
+    its base at ``pose`` until the joints say otherwise (a fixed base: always). Its frames are
+    named ``prefix`` and the link's name (one robot of several: its own tree, ``ROBOT/``)."""
 
-    def __init__(self, model: RobotModel, pose: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
+    def __init__(self, model: RobotModel, pose: Sequence[float] = (0.0, 0.0, 0.0),
+                 prefix: str = "") -> None:
         self.client = connect()
         self.model = model
+        self.prefix = prefix
         self.robot = RobotBody(self.client, model, self_collision=False, pose=pose)
         self.links = sorted({v.link for v in robot_visuals(model)} | {model.base_link})
 
@@ -193,7 +198,8 @@ class Kinematics:
             if index is None:
                 continue
             position, orientation = self.robot.link_pose(index)
-            out.append(FrameTransform(stamp, WORLD, link, Vec3(*position), Quat(*orientation)))
+            out.append(FrameTransform(stamp, WORLD, f"{self.prefix}{link}", Vec3(*position),
+                                      Quat(*orientation)))
         return FrameTransforms(out)
 
     def tool_point(self, agent: str, q: Sequence[float]) -> tuple[float, float, float]:

@@ -1,9 +1,11 @@
 """The viewer service: the mission drawn for people, live in Foxglove and in the recording.
 
-- Reads (an observer, like the recorder): ``keys.JOINT_STATES``, ``keys.KB_SNAPSHOT``, each
-  agent's ``keys.PLAN`` requests and replies, ``keys.PLANNER_STATUS`` and the operator
-  decisions. It only subscribes: no service waits for it, so it costs the mission nothing
-  but the machine's cycles, and its absence or crash changes nothing.
+- Reads (an observer, like the recorder): each robot's ``keys.JOINT_STATES`` and camera
+  frames, ``keys.KB_SNAPSHOT``, each agent's ``keys.PLAN`` requests and replies,
+  ``keys.PLANNER_STATUS`` and the operator decisions. Every robot of the scene is drawn in
+  frames of its own (of several, ``ROBOT/LINK``). It only subscribes: no service waits for
+  it, so it costs the mission nothing but the machine's cycles, and its absence or crash
+  changes nothing.
 - Calls: ``keys.TRUTH`` after each executed trajectory (evaluation only; at most one in
   flight), for the ground truth drawn beside the belief.
 - Publishes (``draw.py``): ``keys.VIEW_ROBOT`` once, then ``keys.VIEW_TF``,
@@ -28,11 +30,12 @@ import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any, Final
 
 import msgspec
 
-from eaog.graphs.robot import RobotModel
+from eaog.graphs.scene_model import SceneRobot
 from eaog.graphs.task import TaskChoice, add_task_arguments, task_choice
 from eaog.protocol import codec, keys
 from eaog.protocol.keys import Channel
@@ -140,15 +143,16 @@ class Live:
 class Viewer:
     """Turns what the stack says into what people see (see the module docstring)."""
 
-    def __init__(self, node: Node, live: Live | None, model: RobotModel,
-                 pose: Sequence[float], robot: str) -> None:
-        """``model`` standing at ``pose``, the scene's robot ``robot`` (the id its keys
-        carry)."""
+    def __init__(self, node: Node, live: Live | None, robots: Sequence[SceneRobot]) -> None:
+        """``robots``: the scene's, each its model standing at its pose, drawn in its own
+        frames (of several, each link's frame named ``ROBOT/LINK``)."""
         self._node = node
-        self.robot = robot
+        #: The first robot's id (its frames' ground truth is asked for).
+        self.robot = robots[0].id
         self._live = live
-        self._model = model
-        self._kinematics = Kinematics(model, pose)
+        prefix = len(robots) > 1
+        self._bodies = {r.id: _Body(Kinematics(r.model, r.pose, f"{r.id}/" if prefix else ""))
+                        for r in robots}
         self._lock = threading.Lock()  # one pybullet client, many subscriber threads
         self._plans: OrderedDict[str, PlanRequest] = OrderedDict()
         self._network = NetworkView()
@@ -156,10 +160,12 @@ class Viewer:
         self._truth_again = threading.Event()
         self._ids = f"{SERVICE}-{secrets.token_hex(8)}"
         self._count = itertools.count()
-        self._robot = robot_model(_now(), model)
+        now = _now()
+        self._robot = SceneUpdate(deletions=[], entities=[
+            e for b in self._bodies.values()
+            for e in robot_model(now, b.kinematics.model, b.kinematics.prefix).entities])
         self._believed: list[Any] = []
         self._truth: list[Any] = []
-        self._posed: dict[str, float] = {}
         self._drawn_at = 0.0
         self._draw_due = threading.Event()
         self._activity = threading.Lock()
@@ -169,7 +175,8 @@ class Viewer:
         self._last_done = time.monotonic()
 
     def close(self) -> None:
-        self._kinematics.close()
+        for body in self._bodies.values():
+            body.kinematics.close()
 
     def follow(self, channel: Channel[Any], handler: Callable[[Any], None],
                **fields: str) -> None:
@@ -222,35 +229,43 @@ class Viewer:
                 self._live.log(channel.template, codec.encode(message))
         return on
 
-    def on_joints(self, joints: JointStates) -> None:
-        self._joints(joints.names, joints.positions, joints.stamp)
+    def joints_of(self, robot: str) -> Callable[[JointStates], None]:
+        """The handler of ``robot``'s joint states."""
+        def on_joints(joints: JointStates) -> None:
+            self._joints(robot, joints.names, joints.positions, joints.stamp)
+        return on_joints
 
     def on_snapshot(self, snapshot: KbSnapshot) -> None:
-        """A KB revision: the robot as the KB has it, and the objects if they moved (most
+        """A KB revision: the robots as the KB has them, and the objects if they moved (most
         revisions only confirm them: perception's deadband)."""
-        measured = snapshot.robots.get(self.robot)
-        if measured is not None and measured.joint_names:
-            self._joints(measured.joint_names, measured.joint_positions, snapshot.stamp)
+        for rid, measured in snapshot.robots.items():
+            if rid in self._bodies and measured.joint_names:
+                self._joints(rid, measured.joint_names, measured.joint_positions,
+                             snapshot.stamp)
         if snapshot.objects != self._believed:
             self._believed = list(snapshot.objects)
             self._publish(keys.VIEW_BELIEF, objects_update(snapshot.stamp, snapshot.objects,
                                                            truth=False))
 
-    def on_look(self, image: CompressedImage) -> None:
-        """After each camera frame (perception looks after every hyper-arc): the truth, and
-        the frame passed on to the live view."""
-        if self._live is not None:
-            self._live.log(keys.CAMERA_IMAGE.key(robot=self.robot), codec.encode(image))
-        self._ask_truth()
+    def look_of(self, robot: str) -> Callable[[CompressedImage], None]:
+        """The handler of ``robot``'s camera frames (perception looks after every
+        hyper-arc): the truth asked for, and the frame passed on to the live view."""
+        def on_look(image: CompressedImage) -> None:
+            if self._live is not None:
+                self._live.log(keys.CAMERA_IMAGE.key(robot=robot), codec.encode(image))
+            self._ask_truth()
+        return on_look
 
-    def _joints(self, names: list[str], positions: list[float], stamp: Stamp) -> None:
+    def _joints(self, robot: str, names: list[str], positions: list[float],
+                stamp: Stamp) -> None:
+        body = self._bodies[robot]
         joints = dict(zip(names, positions, strict=True))
         with self._lock:
-            if joints.items() <= self._posed.items():
+            if joints.items() <= body.posed.items():
                 return  # nothing moved since the last frames sent
-            self._posed.update(joints)
-            self._kinematics.set(names, positions)
-            transforms = self._kinematics.transforms(stamp)
+            body.posed.update(joints)
+            body.kinematics.set(names, positions)
+            transforms = body.kinematics.transforms(stamp)
         self._publish(keys.VIEW_TF, transforms)
 
     def on_plan_request(self, request: PlanRequest) -> None:
@@ -259,13 +274,20 @@ class Viewer:
             while len(self._plans) > _PENDING_PLANS:
                 self._plans.popitem(last=False)
 
-    def on_plan_result(self, result: PlanResult) -> None:
-        with self._lock:
-            request = self._plans.pop(result.request_id, None)
-            if request is None or undrawable(request, result, self._model) is not None:
-                return
-            entity = motion_entity(_now(), request, result, self._kinematics)
-        self._publish(keys.VIEW_MOTIONS, SceneUpdate(deletions=[], entities=[entity]))
+    def plans_of(self, robot: str) -> Callable[[PlanResult], None]:
+        """The handler of ``robot``'s planners' results: each motion drawn as that robot's
+        tool would sweep it."""
+        kinematics = self._bodies[robot].kinematics
+
+        def on_plan_result(result: PlanResult) -> None:
+            with self._lock:
+                request = self._plans.pop(result.request_id, None)
+                if request is None or undrawable(request, result,
+                                                 kinematics.model) is not None:
+                    return
+                entity = motion_entity(_now(), request, result, kinematics)
+            self._publish(keys.VIEW_MOTIONS, SceneUpdate(deletions=[], entities=[entity]))
+        return on_plan_result
 
     def on_status(self, status: PlannerStatus) -> None:
         self._network.add(status)
@@ -343,6 +365,14 @@ class Viewer:
             self._truth_busy.clear()
 
 
+@dataclass
+class _Body:
+    """One robot as drawn: its kinematics, and the joints its frames were last sent at."""
+
+    kinematics: Kinematics
+    posed: dict[str, float] = field(default_factory=dict)
+
+
 def _now() -> Stamp:
     return Stamp.from_ns(time.time_ns())
 
@@ -360,24 +390,27 @@ def run(config: ViewerConfig, transport: TransportConfig, stop: threading.Event,
         os.nice(config.nice)  # a process of its own (not a composed run's thread)
     task = config.load()
     agents = task.agents_of(AgentKind.ARM, AgentKind.BASE)
-    robot = {"robot": task.robot.id}
-    shown = {c.key(**{f: robot[f] for f in c.fields}): c for c in (*OWN, *FORWARDED)}
+    robots = task.scene.robots
+    shown = {c.key(**{"robot": r.id}) if c.fields else c.key(): c
+             for c in (*OWN, *FORWARDED) for r in robots}
     live = Live(config.host, config.port, shown) if config.live else None
     try:
         with Node(transport, name=SERVICE) as node:
-            viewer = Viewer(node, live, task.robot.model, task.robot.pose, task.robot.id)
+            viewer = Viewer(node, live, robots)
             try:
                 follow = viewer.follow
-                follow(keys.JOINT_STATES, viewer.on_joints, **robot)
+                for r in robots:
+                    follow(keys.JOINT_STATES, viewer.joints_of(r.id), robot=r.id)
+                    follow(keys.CAMERA_IMAGE, viewer.look_of(r.id), robot=r.id)
                 follow(keys.KB_SNAPSHOT, viewer.on_snapshot)
                 for agent in agents:
-                    key = {"robot": task.robot_of(agent).id, "agent": task.robot_agent(agent)}
+                    rid = task.robot_of(agent).id
+                    key = {"robot": rid, "agent": task.robot_agent(agent)}
                     follow(keys.PLAN.requests, viewer.on_plan_request, **key)
-                    follow(keys.PLAN.replies, viewer.on_plan_result, **key)
+                    follow(keys.PLAN.replies, viewer.plans_of(rid), **key)
                 follow(keys.PLANNER_STATUS, viewer.on_status)
                 follow(keys.PENDING_DECISION, viewer.on_pending)
                 follow(keys.DECISION_TAKEN, viewer.on_taken)
-                follow(keys.CAMERA_IMAGE, viewer.on_look, **robot)
                 follow(keys.MISSION_GRAPH, viewer.forward(keys.MISSION_GRAPH))
                 viewer.start()
                 url = f"ws://{config.host}:{live.port}" if live is not None else "off"

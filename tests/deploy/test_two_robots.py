@@ -2,7 +2,8 @@
 share the tidy task, each robot with its own driver, its own planners and its own keys, in
 one simulated world. The driver of one of them is SIGKILLed mid-mission: only that robot
 waits, the restarted driver gets the world's first answers, nothing runs twice and the
-mission succeeds on the ground truth."""
+mission succeeds on the ground truth; the recording draws both robots, each in its own frame
+tree."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from eaog.protocol import keys
 from eaog.services.recorder import open_recording
 from tests.conftest import GRAPHS
 from tests.deploy.test_stack import Mission, _nothing_lost, _profile
@@ -59,4 +61,14 @@ def test_two_robots_share_the_table_and_a_killed_driver_stops_only_its_robot(
         assert acks and all(len(answers) == 1 for answers in acks.values()), prefix
     assert any(k.startswith("eaog/world/pr2-b/") for k in (
         m.key for m in open_recording(record).messages()))
+    # Watchable: the recording draws both robots, each in its own frame tree.
+    frames, drawn = set(), set()
+    for message in open_recording(record).messages():
+        if message.key == keys.VIEW_TF.template:
+            frames |= {t["child_frame_id"] for t in json.loads(message.payload)["transforms"]}
+        elif message.key == keys.VIEW_ROBOT.template:
+            drawn |= {e["frame_id"] for e in json.loads(message.payload)["entities"]}
+    for robot in ("pr2", "pr2-b"):
+        assert f"{robot}/base_link" in frames and f"{robot}/r_gripper_palm_link" in frames
+        assert f"{robot}/base_link" in drawn
     _nothing_lost(report)
