@@ -149,9 +149,9 @@ class ServiceSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     #: make true (both from the graph).
     for_agents: tuple[AgentKind, ...] = ()
     #: A template for one service per robot of the task's scene (``[[robot]]``): ``{robot}``
-    #: in the name, the command and the token is the robot's id, ``{model}`` its model (a
-    #: shipped robot's name, else its robot file's absolute path). In a service for arm or
-    #: base agents, ``{robot}`` and ``{model}`` are those of the agent's robot.
+    #: in the name, the command and the token is the robot's id (a service reads the
+    #: robot's model from the task's scene). In a service for arm or base agents,
+    #: ``{robot}`` is the agent's robot.
     for_robots: bool = False
     #: A slow link between this service and the router: the supervisor puts it behind a
     #: loopback delay proxy that holds every byte this long in each direction (seconds;
@@ -338,13 +338,13 @@ def switched(profile: ProfileSpec, values: Mapping[str, str]) -> ProfileSpec:
 def for_task(profile: ProfileSpec, values: Mapping[str, str]) -> ProfileSpec:
     """``profile`` with each service for robots (``for_robots``) made one service per robot
     of the task ``{task}``'s scene with ``{params}`` (from ``values``), each service for
-    agents (``for_agents``) one per agent of its graph, and ``{robot}``/``{model}`` in any
-    other service's command the task's robot; ProfileError when the task does not load.
+    agents (``for_agents``) one per agent of its graph, and ``{robot}`` in any other
+    service's command the task's (first) robot; ProfileError when the task does not load.
     Services switched off (``switch``) are left out first. A profile without any of these
     is returned as it is."""
     profile = switched(profile, values)
     if not any(s.for_agents or s.for_robots
-               or any("{robot}" in arg or "{model}" in arg for arg in s.command)
+               or any("{robot}" in arg for arg in s.command)
                for s in profile.services) and \
             not any("{robot}" in i for i in profile.router.identities):
         return profile
@@ -376,12 +376,8 @@ def for_task(profile: ProfileSpec, values: Mapping[str, str]) -> ProfileSpec:
 
 
 def _robot_fill(robot: SceneRobot) -> dict[str, str]:
-    """``{robot}`` and ``{model}`` of a scene's robot."""
-    from eaog.graphs.robot import ROBOTS_DIR
-
-    model = robot.model
-    shipped = model.path.parent == ROBOTS_DIR
-    return {"robot": robot.id, "model": model.name if shipped else str(model.path.resolve())}
+    """``{robot}`` of a scene's robot."""
+    return {"robot": robot.id}
 
 
 def _agent_fill(task: Task, agent: str) -> dict[str, str]:
