@@ -115,9 +115,14 @@ def _explicit(scene_file: LoadedScene, robot: SceneRobot, movers: Mapping[str, A
 
 
 def bound_model(model: RobotModel, binding: Binding, robot_id: str) -> RobotModel:
-    """``model`` as the graph sees it: each arm that plays a graph agent named by it (an arm
-    that plays none keeps its own name, and stays where it is)."""
+    """``model`` as the graph sees it: each arm that plays a graph agent named by it. An arm
+    that plays none keeps its own name, and stays where it is; where another robot's arm
+    plays the graph agent of that name, it is ``ROBOT:ARM`` instead (no graph agent has a
+    ``:``), so that what that agent holds is never taken for what this arm holds."""
     names = {own: agent for agent, (rid, own) in binding.bodies.items() if rid == robot_id}
+    for arm in model.arm_agents:
+        if arm not in names and arm in binding.bodies:
+            names[arm] = f"{robot_id}:{arm}"
     if all(own == agent for own, agent in names.items()):
         return model
     arms = tuple(dataclasses.replace(arm, agent=names.get(arm.agent, arm.agent))

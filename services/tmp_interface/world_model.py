@@ -40,6 +40,13 @@ if TYPE_CHECKING:
 PLACEMENT_PREDICATES = frozenset({"on", "in", "holding", TAKEN_FROM})
 
 
+def _about(fact: Fact) -> str | None:
+    """The object a placement fact is about (``holding(agent, object)``, ``on(object,
+    place)``...)."""
+    index = 1 if fact.predicate == "holding" else 0
+    return fact.args[index] if len(fact.args) > index else None
+
+
 def initial_gaps(snapshot: KbSnapshot, model: RobotModel, robot: str) -> dict[str, float]:
     """Robot ``robot``'s finger gaps as measured (the inverse of each gripper's gap fit)."""
     joints = snapshot.joints(robot)
@@ -168,7 +175,12 @@ class WorldModel:
             world.arms[agent] = [joints.get(n, v) for n, v in
                                  zip(self.joint_names[agent], world.arms[agent], strict=True)]
         self.carry_held(world)
-        movable = {o.object_id for o in snapshot.objects if self.covered(o)}
+        # What another robot's hand holds is that robot's to record: neither its pose nor
+        # its facts are this robot's to rewrite.
+        theirs = {f.args[1] for f in snapshot.facts if f.predicate == "holding"
+                  and len(f.args) == 2 and f.args[0] not in model.arm_agents}
+        movable = {o.object_id for o in snapshot.objects
+                   if self.covered(o) and o.object_id not in theirs}
         objects = [msgspec.structs.replace(obj, pose=pose_from(*world.poses[obj.object_id]),
                                            attached_to=world.holder_of(obj.object_id))
                    for obj in snapshot.objects
@@ -198,6 +210,7 @@ class WorldModel:
         for oid, place in {**(taken or {}), **still}.items():
             if world.holder_of(oid) is not None:
                 new.append(Fact(TAKEN_FROM, [oid, place]))
+        new = [f for f in new if _about(f) in movable]
         self.kb.update(KbUpdate(request_id=f"{request_id}/kb",
                                 source="tmp_interface", remove_facts=old, add_facts=new,
                                 objects=objects, robots={self.reach.robot_id: measured},

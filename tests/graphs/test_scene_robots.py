@@ -122,7 +122,10 @@ def test_a_second_robot_plays_what_the_scene_binds_it_to(tmp_path: Path) -> None
     task = load_task(str(tmp_path / "hanoi.toml"))
     assert [r.id for r in task.robots_acting()] == ["pr2", "helper"]
     assert task.robot_of("left_arm").id == "helper" and task.robot_agent("left_arm") == "left_arm"
-    assert [a.agent for a in task.model_of("helper").arms] == ["right_arm", "left_arm"]
+    # Each robot's idle arm is named by its robot: the graph's agent of its name is the
+    # other robot's.
+    assert [a.agent for a in task.model_of("helper").arms] == ["helper:right_arm", "left_arm"]
+    assert [a.agent for a in task.model_of("pr2").arms] == ["right_arm", "pr2:left_arm"]
     assert check_file(bound) == []
 
 

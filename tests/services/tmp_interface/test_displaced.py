@@ -62,3 +62,24 @@ def test_a_box_pushed_off_its_spot_is_reported_and_its_own_pick_takes_it_from_th
     result = table.tmpi.attempt(_bin(table, 1))
     assert result.outcome is Outcome.SUCCEEDED, result.detail
     assert result.displaced == [] and table.kb.holds("in", "box1", "bin")
+
+
+def test_what_another_robots_hand_holds_is_left_to_that_robot(table: TaskWorld) -> None:
+    """box2 in a hand of another robot (an agent this robot's part has no arm of, as the KB
+    has it from that robot's part): this robot's hyper-arc records box1 in the bin and
+    leaves box2's hold, pose and facts as they were (it wrote them as no hand's, before)."""
+    from eaog.protocol.messages import Fact
+
+    box2 = next(o for o in table.kb.snapshot().objects if o.object_id == "box2")
+    held = msgspec.structs.replace(box2, attached_to="helper_arm")
+    table.kb.update(KbUpdate("helper-takes-box2", "tmp_interface", objects=[held],
+                             remove_facts=[Fact("on", ["box2", "table_spot2"])],
+                             add_facts=[Fact("holding", ["helper_arm", "box2"])]))
+    result = table.tmpi.attempt(_bin(table, 1))
+    assert result.outcome is Outcome.SUCCEEDED, result.detail
+    after = table.kb.snapshot()
+    facts = {(f.predicate, tuple(f.args)) for f in after.facts}
+    assert ("holding", ("helper_arm", "box2")) in facts and ("in", ("box1", "bin")) in facts
+    assert not any(f.args and f.args[0] == "box2" for f in after.facts
+                   if f.predicate != "holding")
+    assert next(o for o in after.objects if o.object_id == "box2") == held
