@@ -326,6 +326,10 @@ def _run_mission(node: Node, services: Sequence[str], task: Task, seed: int | No
     check_start(node, task, ids)
     seed = check_seed(node, seed, ids)
     metrics = MissionMetrics()
+    acting = task.robots_acting()
+    if len(acting) > 1:  # each robot's time split too
+        metrics.time.robot_of = {a: task.robot_of(a).id
+                                 for a in task.agents_of(AgentKind.ARM, AgentKind.BASE)}
     truth_calls = listen(node, metrics, progress, ids, task.robot.id,
                          [(task.robot_of(a).id, task.robot_agent(a))
                           for a in task.agents_of(AgentKind.ARM, AgentKind.BASE)])

@@ -298,7 +298,8 @@ def print_summary(r: dict[str, Any]) -> None:
           f"{r['task_planning_s']:.3f} s; planning in all {r['planning_total_s']:.2f} s "
           f"({r['planning_per_action_s']:.3f} s per action), wall {r['wall_s']:.1f} s")
     if r.get("time"):
-        print(f"  {msgspec.convert(r['time'], MissionTime).describe()}")
+        for line in msgspec.convert(r["time"], MissionTime).describe_all():
+            print(f"  {line}")
     _print_paper(r)
     if r["perception_detections"]:
         print(f"  perception: {r['perception_detections']} detections, error median "

@@ -58,3 +58,40 @@ def test_no_split_before_the_missions_answer() -> None:
     split = TimeSplit()
     split.saw(MissionRequest("m", "hanoi"), 0.0)
     assert split.split() is None
+
+
+def test_two_robots_each_have_their_split_and_their_time_moving_together() -> None:
+    """Robot a moves 1-5, robot b 3-6 (its plan 2-3 not hidden by its own motion, though a
+    moves then); each robot's time is split from its own requests, and 3-5 they move
+    together. The mission's own split counts both motions once."""
+    from eaog.protocol.messages import Action, ActionKind
+
+    split = TimeSplit()
+    split.robot_of = {"right_arm": "a", "left_arm": "b"}
+    moving = Trajectory(["j"], [[0.0], [1.0]])
+    pick = Action(ActionKind.PICK, "left_arm", {"object": "box2", "at": "spot2"})
+    for at, message in [
+            (0.0, MissionRequest("m", "tidy")),
+            (1.0, ExecuteRequest("ea", "a:right_arm", moving)),
+            (2.0, ActionRequest("b1", 0, "bin/2/left_arm", [pick])),
+            (3.0, PlanResult("pb", "b:left_arm", Outcome.SUCCEEDED, planning_s=1.0)),
+            (3.0, ExecuteRequest("eb", "b:left_arm", moving)),
+            (5.0, ExecuteAck("ea", Outcome.SUCCEEDED)),
+            (6.0, ExecuteAck("eb", Outcome.SUCCEEDED)),
+            (6.0, PerceiveRequest("lb", "b")),
+            (6.5, PerceiveResult("lb", Outcome.SUCCEEDED)),
+            (7.0, ActionResult("b1", Outcome.SUCCEEDED)),
+            (8.0, MissionResult("m", Outcome.SUCCEEDED))]:
+        split.saw(message, at)
+    time = split.split()
+    assert time is not None
+    assert (time.mission_s, time.executing_s) == pytest.approx((8, 5))
+    a, b = time.by_robot["a"], time.by_robot["b"]
+    assert (a.executing_s, a.planning_not_hidden_s, a.perceiving_s, a.grounding_s,
+            a.waiting_s) == pytest.approx((4, 0, 0, 0, 4))
+    assert (b.executing_s, b.planning_not_hidden_s, b.perceiving_s, b.grounding_s,
+            b.waiting_s) == pytest.approx((3, 1, 0.5, 0.5, 3))
+    assert time.moving_together_s == pytest.approx(2.0)
+    assert [line.split(":")[0] for line in time.describe_all()] == [
+        "mission 8.0 s", "robot a 8.0 s", "robot b 8.0 s",
+        "robots executing at the same time"]
