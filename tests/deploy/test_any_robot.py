@@ -36,7 +36,9 @@ def test_a_fixed_panda_solves_hanoi_with_one_arm_on_the_stack(tmp_path: Path) ->
     assert report["final_stacks"] == {"A": [], "B": [], "C": [3, 2, 1]}
     # where the mission's time went, as the client heard it: the parts add up to it
     time = report["time"]
-    parts = [v for k, v in time.items() if k != "mission_s"]
+    parts = [time[k] for k in ("executing_s", "planning_not_hidden_s", "perceiving_s",
+                               "grounding_s", "waiting_s")]
+    assert time["by_robot"] == {}  # one robot: the mission's split is its own
     assert time["executing_s"] > 0 and sum(parts) == pytest.approx(time["mission_s"])
     assert report["depth"] == report["optimal_depth"] == 7 and report["handovers"] == 0
     assert set(report["agents"]) == {"arm"} and report["agents"]["arm"]["mp_failures"] == 0

@@ -51,6 +51,13 @@ def test_two_robots_share_the_table_and_a_killed_driver_stops_only_its_robot(
     agents = report["agents"]
     assert set(agents) == {"pr2:right_arm", "pr2-b:left_arm"}
     assert all(a["motions_executed"] > 0 and a["motion_s"] > 0 for a in agents.values()), agents
+    # Each robot's time, split from its own requests, adds up to the mission.
+    time = report["time"]
+    assert set(time["by_robot"]) == {"pr2", "pr2-b"} and time["moving_together_s"] >= 0.0
+    for parts in time["by_robot"].values():
+        assert parts["executing_s"] > 0 and sum(
+            parts[k] for k in ("executing_s", "planning_not_hidden_s", "perceiving_s",
+                               "grounding_s", "waiting_s")) == pytest.approx(parts["mission_s"])
     # Nothing ran twice: each execute id has one answer, the drivers' and the world's.
     for prefix in ("eaog/robot/", "eaog/world/"):
         acks: dict[str, set[bytes]] = {}
