@@ -7,8 +7,8 @@ import importlib
 from pathlib import Path
 from typing import Any
 
-from eaog.deploy.cli.args import disks, param, positive, shift, verb
-from eaog.graphs.spec import shipped_tasks
+from eaog.deploy.cli.args import disks, motion_scale, param, positive, shift, verb
+from eaog.graphs.spec import GRAPHS_DIR, shipped_tasks
 
 RESULTS = Path("bench-results")
 
@@ -18,7 +18,8 @@ def add_parser(verbs: Any) -> None:
     bench = verb(verbs, "bench", "measure, and write results to files")
     kinds = bench.add_subparsers(dest="bench_verb", required=True, metavar="BENCH")
     for add in (_add_task_planning, _add_hanoi, _add_habitat, _add_stack, _add_viewer,
-                _add_rpc, _add_fuzz, _add_robustness, _add_faults, _add_chaos, _add_delay):
+                _add_rpc, _add_fuzz, _add_robustness, _add_faults, _add_chaos, _add_delay,
+                _add_multi):
         add(kinds)
 
 
@@ -241,6 +242,26 @@ def _add_delay(kinds: Any) -> None:
         if args.profile == "local" else _bench("faults").two_host_delays(
             args.delays, args.disks, args.seed, args.blackout, args.out),
         check=lambda args: _check_delays(delay, args, most=5.0))
+
+
+def _add_multi(kinds: Any) -> None:
+    multi = verb(kinds, "multi", "the same task with one robot and with two, on the stack: "
+                 "makespan, time executing at once, collisions between robots")
+    multi.add_argument("--task", default="tidy", help="the task (a graph of graphs/ or a "
+                       "graph file)")
+    multi.add_argument("--one", type=Path, default=GRAPHS_DIR / "tidy.scene.toml",
+                       metavar="SCENE", help="its one-robot scene (default: tidy's)")
+    multi.add_argument("--two", type=Path, default=GRAPHS_DIR / "tidy.two.scene.toml",
+                       metavar="SCENE", help="its two-robot scene (default: tidy's two PR2s)")
+    multi.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], metavar="S",
+                       help="one mission per seed and scene")
+    multi.add_argument("--motion-time-scale", type=motion_scale, default=1.0, metavar="S",
+                       help="each motion takes S times its time at the speed limits (default "
+                       "1: as the robots would; 0: at once, and nothing overlaps)")
+    multi.add_argument("--out", type=Path, default=RESULTS,
+                       help="folder for multi.json and multi.md")
+    multi.set_defaults(func=lambda args: _bench("multi").multi(
+        args.task, args.one, args.two, args.seeds, args.motion_time_scale, args.out))
 
 
 def seed_range(text: str) -> list[int]:

@@ -1,0 +1,86 @@
+"""``eaog bench multi``: the same task with one robot and with two, on the stack, in one run.
+
+Each seed runs the task in the one-robot scene and in the two-robot scene, in turn, with
+motions taking their time at the robots' speed limits (``--motion-time-scale``, default 1,
+or nothing hides and no two motions overlap): success on the ground truth, the makespan (the
+mission's time), how long two robots were executing at once, each robot's share of the
+mission spent executing, and collisions between robots (an execution stopped by another
+robot's link, ``ROBOT:LINK`` in its reason). The ratio of the median makespans is the
+figure the two-robot issue sets a goal for (two robots in at most 0.6 of one's time). Writes
+``multi.json`` and ``multi.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from eaog.deploy.report import TaskRun
+
+
+def inter_robot_collisions(run: TaskRun | Any, robots: list[str]) -> int:
+    """Hyper-arcs an execution collision with another robot ended: a link of a scene robot
+    (``ROBOT:LINK``) named in the reason."""
+    return sum(1 for a in run.alternatives
+               if a.get("reason") == "execution_collision"
+               and any(f"{r}:" in str(a.get("detail", "")) for r in robots))
+
+
+def _row(label: str, seed: int, run: TaskRun, robots: list[str]) -> dict[str, Any]:
+    time = run.time
+    return {"robots": label, "seed": seed, "ok": run.success and run.final_state_ok,
+            "makespan_s": run.mission_s, "wall_s": run.wall_s,
+            "actions": run.actions_executed,
+            "moving_together_s": time.moving_together_s if time is not None else 0.0,
+            "executing_share": {rid: parts.executing_s / parts.mission_s
+                                for rid, parts in (time.by_robot.items() if time else ())
+                                if parts.mission_s > 0},
+            "inter_robot_collisions": inter_robot_collisions(run, robots)}
+
+
+def multi(task: str, one: Path, two: Path, seeds: list[int], scale: float, out: Path) -> int:
+    """Run the bench (see the module docstring); 0 when every mission succeeded with no
+    collision between robots, 1 otherwise."""
+    from eaog.deploy.mission import run_task
+    from eaog.graphs.task import load_task
+
+    scenes = {"one": one, "two": two}
+    robots = {label: [r.id for r in load_task(task, scene=scene).scene.robots]
+              for label, scene in scenes.items()}
+    rows: list[dict[str, Any]] = []
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as folder:
+        for seed in seeds:
+            for label, scene in scenes.items():
+                run = run_task(task, seed=seed, scene=scene, progress=None,
+                               motion_time_scale=scale,
+                               record=Path(folder) / f"{task}-{label}-{seed}.mcap")
+                rows.append(_row(label, seed, run, robots[label]))
+    median = {label: statistics.median(r["makespan_s"] for r in rows if r["robots"] == label)
+              for label in scenes}
+    summary = {"task": task, "scenes": {k: str(v) for k, v in scenes.items()},
+               "seeds": seeds, "motion_time_scale": scale, "median_makespan_s": median,
+               "makespan_ratio": median["two"] / median["one"] if median["one"] else None,
+               "all_ok": all(r["ok"] for r in rows),
+               "inter_robot_collisions": sum(r["inter_robot_collisions"] for r in rows)}
+    (out / "multi.json").write_text(json.dumps({"summary": summary, "runs": rows}, indent=1),
+                                    encoding="utf-8")
+    lines = [f"# {task}: one robot and two, motion time scale {scale:g}, seeds "
+             f"{', '.join(map(str, seeds))}", "",
+             "| robots | seed | ok | makespan [s] | executing at once [s] | executing share per "
+             "robot | collisions between robots |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        share = ", ".join(f"{k} {v:.0%}" for k, v in r["executing_share"].items()) or "—"
+        lines.append(f"| {r['robots']} | {r['seed']} | {'yes' if r['ok'] else 'NO'} | "
+                     f"{r['makespan_s']:.1f} | {r['moving_together_s']:.1f} | {share} | "
+                     f"{r['inter_robot_collisions']} |")
+    ratio = summary["makespan_ratio"]
+    lines += ["", f"Median makespan: one robot {median['one']:.1f} s, two {median['two']:.1f} s"
+              + (f" (ratio {ratio:.2f}; the goal: at most 0.6)" if ratio is not None else "")]
+    (out / "multi.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    print("\n".join(lines))
+    print(f"wrote {out / 'multi.json'} and {out / 'multi.md'}")
+    return 0 if summary["all_ok"] and summary["inter_robot_collisions"] == 0 else 1

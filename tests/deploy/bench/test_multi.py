@@ -1,0 +1,40 @@
+"""``eaog bench multi``: one robot and two on the same task, on the stack, judged on the
+ground truth; a collision between robots is one an execution stopped on another robot's
+link."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+from eaog.deploy.bench.multi import inter_robot_collisions
+
+
+def test_a_collision_between_robots_is_one_that_names_another_robots_link() -> None:
+    run = SimpleNamespace(alternatives=[
+        {"reason": "execution_collision", "detail": "step 4: r_forearm_link hit "
+         "pr2-b:l_forearm_link (5.2 mm deep)"},
+        {"reason": "execution_collision", "detail": "step 2: r_gripper hit table (2 mm)"},
+        {"reason": "no_ik", "detail": "pr2-b:left_arm out of reach"}])
+    assert inter_robot_collisions(run, ["pr2", "pr2-b"]) == 1
+    assert inter_robot_collisions(run, ["pr2"]) == 0
+
+
+@pytest.mark.slow
+def test_bench_multi_runs_one_and_two_robots_and_writes_its_files(tmp_path: Path) -> None:
+    done = subprocess.run([sys.executable, "-m", "eaog.deploy.cli", "bench", "multi",
+                           "--seeds", "0", "--out", str(tmp_path)], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=600, check=False)
+    assert done.returncode == 0, done.stderr[-3000:]
+    written = json.loads((tmp_path / "multi.json").read_text())
+    assert [r["robots"] for r in written["runs"]] == ["one", "two"]
+    assert written["summary"]["all_ok"] and written["summary"]["inter_robot_collisions"] == 0
+    two = written["runs"][1]
+    assert set(two["executing_share"]) == {"pr2", "pr2-b"}
+    assert written["summary"]["makespan_ratio"] > 0
+    assert "Median makespan" in (tmp_path / "multi.md").read_text()
