@@ -140,11 +140,11 @@ class Mission:
         return data
 
 
-def _popen(tmp_path: Path, args: list[str]
+def _popen(tmp_path: Path, args: list[str], task: str = "hanoi"
            ) -> tuple[subprocess.Popen[str], queue.Queue[str | None]]:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     process = subprocess.Popen(
-        [sys.executable, "-m", "eaog.deploy.cli", "run", "hanoi", *args],
+        [sys.executable, "-m", "eaog.deploy.cli", "run", task, *args],
         cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
     assert process.stderr is not None
     return process, line_queue(process.stderr)

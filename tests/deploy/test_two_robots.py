@@ -8,9 +8,6 @@ tree."""
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -18,8 +15,13 @@ import pytest
 from eaog.protocol import keys
 from eaog.services.recorder import open_recording
 from tests.conftest import GRAPHS
-from tests.deploy.test_stack import Mission, _nothing_lost, _profile
-from tests.support import line_queue
+from tests.deploy.test_stack import (
+    Mission,
+    _each_command_answered_once,
+    _nothing_lost,
+    _popen,
+    _profile,
+)
 
 pytestmark = pytest.mark.integration
 
@@ -28,14 +30,10 @@ def test_two_robots_share_the_table_and_a_killed_driver_stops_only_its_robot(
         tmp_path: Path) -> None:
     profile, _ = _profile(tmp_path)
     record, report_path = tmp_path / "run.mcap", tmp_path / "report.json"
-    process = subprocess.Popen(
-        [sys.executable, "-m", "eaog.deploy.cli", "run", "tidy", "--scene",
-         str(GRAPHS / "tidy.two.scene.toml"), "--profile", str(profile), "--record",
-         str(record), "--json", str(report_path), "--motion-time-scale", "1"],
-        cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    assert process.stderr is not None
-    mission = Mission(process, line_queue(process.stderr))
+    mission = Mission(*_popen(tmp_path, [
+        "--scene", str(GRAPHS / "tidy.two.scene.toml"), "--profile", str(profile),
+        "--record", str(record), "--json", str(report_path), "--motion-time-scale", "1"],
+        task="tidy"))
     try:
         # pr2 has put box 1 away; pr2-b's driver dies before its turn.
         again = mission.kill_midway("robot_pr2-b", r"\[graph +0\] bin/1/right_arm +ok")
@@ -58,19 +56,12 @@ def test_two_robots_share_the_table_and_a_killed_driver_stops_only_its_robot(
         assert parts["executing_s"] > 0 and sum(
             parts[k] for k in ("executing_s", "planning_not_hidden_s", "perceiving_s",
                                "grounding_s", "waiting_s")) == pytest.approx(parts["mission_s"])
-    # Nothing ran twice: each execute id has one answer, the drivers' and the world's.
-    for prefix in ("eaog/robot/", "eaog/world/"):
-        acks: dict[str, set[bytes]] = {}
-        for message in open_recording(record).messages():
-            if message.key.startswith(prefix) and message.key.endswith("/execute/rep"):
-                acks.setdefault(json.loads(message.payload)["request_id"], set()).add(
-                    message.payload)
-        assert acks and all(len(answers) == 1 for answers in acks.values()), prefix
-    assert any(k.startswith("eaog/world/pr2-b/") for k in (
-        m.key for m in open_recording(record).messages()))
-    # Watchable: the recording draws both robots, each in its own frame tree.
+    _each_command_answered_once(record)
+    # pr2-b moved in the world; the recording draws both robots, each in its own frame tree.
+    messages = list(open_recording(record).messages())
+    assert any(m.key.startswith("eaog/world/pr2-b/") for m in messages)
     frames, drawn = set(), set()
-    for message in open_recording(record).messages():
+    for message in messages:
         if message.key == keys.VIEW_TF.template:
             frames |= {t["child_frame_id"] for t in json.loads(message.payload)["transforms"]}
         elif message.key == keys.VIEW_ROBOT.template:
