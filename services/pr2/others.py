@@ -9,7 +9,7 @@ are loaded once per client and moved to each new measurement; each link is named
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import pybullet as p
@@ -50,10 +50,6 @@ class OtherRobots:
             body = self.bodies.get(rid)
             if body is not None and positions:
                 body.set_joint_positions(positions)
-
-    def ids(self) -> Sequence[int]:
-        """Their pybullet body ids."""
-        return list(self._by_body)
 
     def name(self, body: int, link: int) -> str | None:
         """``ROBOT:LINK`` of one of their links, None for another body."""

@@ -201,21 +201,19 @@ class TmpInterfaceService:
                  rules: GraphRules | None = None) -> None:
         """``robot_of``: the robot id of each arm and base agent of the graph."""
         self.cores = dict(cores)
-        #: The first robot's interface (of one robot, the interface).
-        self.tmpi = next(iter(self.cores.values()))
+        #: The first robot's id and interface (of one robot, the interface).
+        self._first = next(iter(self.cores))
+        self.tmpi = self.cores[self._first]
         self.rules = rules
         self._robot_of = dict(robot_of)
         #: A hyper-arc and a safe stop never run at once (each key has its own worker).
         self._one_at_a_time = threading.Lock()
 
-    def _robot(self, actions: Sequence[Action]) -> str | None:
-        """The robot whose agents ``actions`` move (None: none of them moves one)."""
+    def _robot(self, actions: Sequence[Action]) -> str:
+        """The robot whose part ``actions`` go to: the robot their agents move, else (a
+        devices' hyper-arc) the first."""
         return next((self._robot_of[a.agent] for a in actions if a.agent in self._robot_of),
-                    None)
-
-    def core_of(self, request: ActionRequest) -> TmpInterface:
-        robot = self._robot(request.actions)
-        return self.tmpi if robot is None else self.cores[robot]
+                    self._first)
 
     def attempt(self, request: ActionRequest) -> ActionResult:
         with self._one_at_a_time:
@@ -253,13 +251,12 @@ class TmpInterfaceService:
                 return ActionResult(request.request_id, Outcome.REJECTED,
                                     FailureReason.INVALID_REQUEST,
                                     detail=f"outside the approved graph: {refused}")
-        core = self.core_of(request)
         robot = self._robot(request.actions)
-        hints = [n for n in request.next if self._robot(n.actions) in (robot, None)]
+        hints = [n for n in request.next if self._robot(n.actions) == robot]
         if len(hints) != len(request.next):
             request = msgspec.structs.replace(request, next=hints)
         try:
-            return core.attempt(request)
+            return self.cores[robot].attempt(request)
         except DeadlineExceeded as exc:
             return ActionResult(request.request_id, Outcome.FAILED, FailureReason.TIMEOUT,
                                 detail=str(exc))

@@ -308,15 +308,14 @@ class RobotSim:
         steps at ``pace``); a grasp of what another robot holds is refused. A motion done
         counts for the disturbance plan's ``trajectories``."""
         embodied = self._robot(robot)
+        known = request.request_id in embodied.acks  # a retry: its first ack, nothing more
         oid = request.object_id
-        if (request.gripper_after is GripperCommand.GRASP and oid is not None
-                and request.request_id not in embodied.acks):
+        if request.gripper_after is GripperCommand.GRASP and oid is not None and not known:
             other = next((rid for rid, r in self.robots.items()
                           if r is not embodied and r.grippers.held(oid)), None)
             if other is not None:
                 return ack_of(request, Outcome.REJECTED, FailureReason.INVALID_REQUEST,
                               f"{oid} is held by robot {other}")
-        known = request.request_id in embodied.acks
         ack = embodied.execute(request, pace)
         if ack.outcome is Outcome.SUCCEEDED and not known:
             self.disturber.event("trajectories", self._shift, self._is_held)
@@ -332,10 +331,6 @@ class RobotSim:
         ``looks`` count one more, and the moves due after it happen now."""
         self.disturber.event("looks", self._shift, self._is_held)
 
-    def _penetrated(self, body: int) -> str | None:
-        """What ``body`` penetrates, a robot or an object (``Contacts.penetrated``)."""
-        return self.contacts.penetrated(body)
-
     def _shift(self, oid: str, dx: float, dy: float) -> str | None:
         """Push ``oid`` in the plane by (dx, dy) (a disturbance), in millimetre steps, as far
         as it goes without penetrating anything (a push stops at what it meets: a hand, a
@@ -349,7 +344,7 @@ class RobotSim:
             p.resetBasePositionAndOrientation(
                 body, (pos[0] + dx * k / steps, pos[1] + dy * k / steps, pos[2]), orn,
                 physicsClientId=self.client)
-            hit = self._penetrated(body)
+            hit = self.contacts.penetrated(body)  # any robot or object
             if hit is not None:
                 back = (pos[0] + dx * reached / steps, pos[1] + dy * reached / steps, pos[2])
                 p.resetBasePositionAndOrientation(body, back, orn, physicsClientId=self.client)
