@@ -53,6 +53,7 @@ from eaog.protocol.messages import (
     SafeStopResult,
 )
 from eaog.services.recorder.recording import DecodedMessage, open_recording
+from eaog.services.task_planner.dispatch import Dispatch, Lanes
 from eaog.services.task_planner.planner import TaskPlanner
 
 # What a fresh run must reproduce of the recorded report; timings are left out, they differ.
@@ -90,12 +91,15 @@ class RedecideReport(msgspec.Struct, frozen=True):
 class RecordedCall(NamedTuple):
     """One request as recorded, and the answer the planner got: ``None`` when the recording
     ends before it; ``inferred_timeout`` when no reply arrived in time (see the module doc).
-    ``sent_ns``: when it was first published."""
+    ``sent_ns``: when it was first published; ``taken_up``: where its answer came in the
+    order the planner took answers up (the index of the first later request sent after
+    it, then when the reply was published)."""
 
     request: ActionRequest
     result: ActionResult | None
     inferred_timeout: bool = False
     sent_ns: int = 0
+    taken_up: tuple[int, float] = (0, 0.0)
 
 
 StopKind = Literal["mismatch", "extra", "no_reply"]
@@ -112,15 +116,17 @@ class ReplayStopped(Exception):
 
 
 class RecordedFeasibility:
-    """The planner's ``Feasibility`` from a recording: the n-th request gets the n-th
-    recorded answer, provided it is the n-th recorded request."""
+    """The planner's requests checked against a recording: the n-th request must be the
+    n-th recorded request (:meth:`check`, as it is sent); the answers are the recorded
+    ones, taken up in the recorded order (:meth:`answers`); a request the recording holds
+    no answer to stops the replay (:meth:`attempt`)."""
 
     def __init__(self, calls: Sequence[RecordedCall]) -> None:
         self.calls = calls
         self.asked = 0  # requests the planner made
-        self.answered = 0  # ...that matched the recording and got its answer
+        self.answered = 0  # ...that matched the recording and have its answer
 
-    def attempt(self, request: ActionRequest) -> ActionResult:
+    def check(self, request: ActionRequest) -> None:
         index = self.asked
         self.asked += 1
         if index >= len(self.calls):
@@ -128,10 +134,32 @@ class RecordedFeasibility:
         call = self.calls[index]
         if not same_request(call.request, request):
             raise ReplayStopped("mismatch", index, request)
-        if call.result is None:
-            raise ReplayStopped("no_reply", index, request)
-        self.answered += 1
-        return call.result
+        if call.result is not None:
+            self.answered += 1
+
+    def answers(self) -> list[ActionResult]:
+        """The recorded answers in the order the planner took them up."""
+        answered = [c for c in self.calls if c.result is not None]
+        return [c.result for c in sorted(answered, key=lambda c: c.taken_up)
+                if c.result is not None]
+
+    def attempt(self, request: ActionRequest) -> ActionResult:
+        index = next((i for i, c in enumerate(self.calls)
+                      if c.request.request_id == request.request_id), self.asked - 1)
+        raise ReplayStopped("no_reply", index, request)
+
+
+class RecordedDispatch(Dispatch):
+    """The planner's dispatch from a recording: every request checked as it is sent, the
+    recorded answers taken up in their recorded order."""
+
+    def __init__(self, feasibility: RecordedFeasibility) -> None:
+        super().__init__(feasibility, replay=feasibility.answers())
+        self.feasibility = feasibility
+
+    def start(self, request: ActionRequest) -> None:
+        self.feasibility.check(request)
+        super().start(request)
 
 
 class DecisionDiverged(Exception):
@@ -238,26 +266,38 @@ def _recorded_calls(messages: Sequence[DecodedMessage], mission: _Mission, until
         elif isinstance(value, ActionResult):
             replies.setdefault(value.request_id, []).append((value, message.publish_time_ns))
     recorded = mission.result.report if mission.result is not None else None
-    failures = 0  # answers other than success so far: the index into recorded alternatives
     calls: list[RecordedCall] = []
     timeouts: list[int] = []
     for index, (request, sent_ns) in enumerate(requests):
-        last = index + 1 == len(requests)
-        moved_on = next_mission_ns if last else requests[index + 1][1]
-        in_time = [result for result, ns in replies.get(request.request_id, [])
+        # The planner took this answer up before the first later request that does not go
+        # alongside it (one robot: the next request).
+        later = next((k for k in range(index + 1, len(requests))
+                      if request.request_id not in requests[k][0].alongside), len(requests))
+        last = later == len(requests)
+        moved_on = next_mission_ns if last else requests[later][1]
+        in_time = [(result, ns) for result, ns in replies.get(request.request_id, [])
                    if sent_ns <= ns <= moved_on]
         if in_time:
-            result: ActionResult | None = in_time[0]
-            timeout = False
+            result: ActionResult | None = in_time[0][0]
+            timeout, at = False, float(in_time[0][1])
         elif not last or mission.result is not None:
-            result = _timeout(request, recorded, failures)
-            timeout = True
+            result = ActionResult(request.request_id, Outcome.FAILED, FailureReason.TIMEOUT)
+            timeout, at = True, float(moved_on)
             timeouts.append(index + 1)
         else:
-            result, timeout = None, False
-        if result is not None and result.outcome is not Outcome.SUCCEEDED:
-            failures += 1
-        calls.append(RecordedCall(request, result, timeout, sent_ns))
+            result, timeout, at = None, False, math.inf
+        calls.append(RecordedCall(request, result, timeout, sent_ns, (later, at)))
+    # A timeout's detail names the deadline, which only the recorded report still holds: as
+    # the alternative it led to, counted among the answers other than success in the order
+    # the planner took them up.
+    failures = 0
+    for index in sorted(range(len(calls)), key=lambda i: calls[i].taken_up):
+        call = calls[index]
+        if call.result is None or call.result.outcome is Outcome.SUCCEEDED:
+            continue
+        if call.inferred_timeout:
+            calls[index] = call._replace(result=_timeout(call.request, recorded, failures))
+        failures += 1
     return calls, timeouts
 
 
@@ -402,6 +442,9 @@ def _replay_planner(decoded: Sequence[DecodedMessage], mission: _Mission, until_
         the n-th request was sent (after the last one: when the mission ended)."""
         at = sent_ns[feasibility.asked] if feasibility.asked < len(sent_ns) else end_ns
         return (at - mission.start_ns) / 1e9
+    graphs = [m.message for m in decoded if isinstance(m.message, MissionGraph)
+              and m.message.mission == request.mission]
+    lanes = Lanes(graphs[-1].lanes, graphs[-1].robots) if graphs else None
     try:
         return TaskPlanner(loaded, feasibility, request.parameters, request.max_depth,
                            mission=request.mission, budgets=request.budgets,
@@ -409,7 +452,8 @@ def _replay_planner(decoded: Sequence[DecodedMessage], mission: _Mission, until_
                            decider=RecordedDecisions(taken) if request.operator else None,
                            stopper=(lambda _: stops[0]) if stops else None,
                            verifier=(lambda _: looks[0]) if looks else None,
-                           elapsed=recorded_clock, absent=frozenset(absent))
+                           elapsed=recorded_clock, absent=frozenset(absent), lanes=lanes,
+                           dispatch=RecordedDispatch(feasibility))
     except ValueError as exc:
         raise ValueError(f"{path}: the recorded mission {request.request_id!r} cannot be "
                          f"planned again: {exc}") from None

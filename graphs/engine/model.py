@@ -18,7 +18,7 @@ import copy
 import enum
 import heapq
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 from eaog.protocol.messages import Action, ActionKind
@@ -231,9 +231,12 @@ class AndOrGraph:
         """NextFeasibleStates: every hyper-arc that can run now, in any solution."""
         return [a for a in self.arcs if self.is_ready(a)]
 
-    def next_optimal(self) -> HyperArc | None:
+    def next_optimal(self, also: Callable[[HyperArc], bool] | None = None
+                     ) -> HyperArc | None:
         """NextOptimalState: the cheapest ready hyper-arc of the best solution graph below
-        the root, or None when the root holds or cannot be reached any more."""
+        the root, or None when the root holds or cannot be reached any more. ``also``: a
+        ready hyper-arc must meet it too (one to run beside others: ready in the graph as
+        it is, not only in this copy of it)."""
         if self.goal_reached or not self.solvable:
             return None
         best: HyperArc | None = None
@@ -249,6 +252,8 @@ class AndOrGraph:
                 continue
             arc = self.arcs[node.best]
             if self.is_ready(arc):
+                if also is not None and not also(arc):
+                    continue
                 if best is None or (arc.cost, arc.index) < (best.cost, best.index):
                     best = arc
             else:
@@ -281,6 +286,21 @@ class AndOrGraph:
         if ``arc`` succeeds, so the next request can be named before the answer comes."""
         after = copy.deepcopy(self)
         after.mark_done(after.arcs[arc.index])
+        return after
+
+    def without(self, running: Sequence[HyperArc], excluded: Callable[[HyperArc], bool]
+                ) -> AndOrGraph:
+        """A copy of this graph (this one unchanged) with ``running`` done and every other
+        pending hyper-arc ``excluded`` says cannot run beside them struck out: where search
+        goes for a hyper-arc to start while those run."""
+        after = copy.deepcopy(self)
+        for arc in running:
+            after.mark_done(after.arcs[arc.index])
+        struck = [a for a in after.arcs if a.status is ArcStatus.PENDING and excluded(a)]
+        for arc in struck:
+            arc.status = ArcStatus.INFEASIBLE
+        if struck:
+            after._recompute_all()
         return after
 
     def after_infeasible(self, arc: HyperArc) -> AndOrGraph:

@@ -62,6 +62,10 @@ class ActionRequest(msgspec.Struct, frozen=True, tag="action_request"):
     #: The SHA-256 of the graph file the hyper-arc comes from (its approval is on
     #: ``MissionGraph``).
     graph_sha256: str = ""
+    #: The requests still running when this one was sent: hyper-arcs of other robots the
+    #: planner dispatched before it and had no answer to yet (a re-decision replays the
+    #: answers in the order the planner took them up). At most one per robot.
+    alongside: Annotated[list[ActionId], Meta(max_length=16)] = []
 
 
 class Displaced(msgspec.Struct, frozen=True):

@@ -33,6 +33,11 @@ class MissionGraph(msgspec.Struct, frozen=True, tag="mission_graph"):
     scene_text: str | None = None
     #: The graph's agents the scene's binding gives no body: their hyper-arcs were left out.
     absent: list[str] = []
+    #: The robots the graph's agents move, in the scene's order, and the robot each arm and
+    #: base agent is (a devices' hyper-arc is the first robot's): hyper-arcs of different
+    #: robots may run at the same time. Empty: one robot, one hyper-arc at a time.
+    robots: list[str] = []
+    lanes: dict[str, str] = {}
 
 
 class PlannerStatus(msgspec.Struct, frozen=True, tag="planner_status"):

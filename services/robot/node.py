@@ -99,13 +99,12 @@ def run(config: RobotNodeConfig, transport: TransportConfig, stop: threading.Eve
         ready: Callable[[RobotDriver], None] | None = None) -> None:
     """Drive the robot until ``stop``; the node closed on every way out."""
     robot = config.load().robot_named(config.robot)
-    ours = {"robot": robot.id}
     with Node(transport, name=config.service) as node:
         driver = RobotDriver(node, robot.id)
         for agent in robot.model.agents:
-            node.serve(keys.EXECUTE, driver.execute_on(agent), agent=agent, **ours)
-        node.serve(keys.ROBOT_STATE, driver.state, **ours)
-        node.serve(keys.CAMERA, driver.camera, **ours)
+            node.serve(keys.EXECUTE, driver.execute_on(agent), agent=agent, robot=robot.id)
+        node.serve(keys.ROBOT_STATE, driver.state, robot=robot.id)
+        node.serve(keys.CAMERA, driver.camera, robot=robot.id)
         node.declare_alive(config.service, parameters=dict(config.load().params))
         if ready is not None:
             ready(driver)

@@ -6,9 +6,9 @@ checks), so the journal holds only those: the request that began the mission, ea
 request before it is sent, each result as it arrives, each decision taken, and the
 mission's result. A restarted planner builds the same graph
 network again by feeding the journaled results to a new planner in order
-(:class:`Replayed`); the request that was in flight is then sent again with its id, and the
-TMP Interface answers it from its reply cache (or, having never received it, runs it): no
-hyper-arc is executed twice.
+in the order it took them up (:func:`journaled`); the requests that were in flight are then
+sent again with their ids, and the TMP Interface answers each from its reply cache (or,
+having never received it, runs it): no hyper-arc is executed twice.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from eaog.protocol.messages import (
     MissionResult,
 )
 from eaog.services.persist import Journal
-from eaog.services.task_planner.planner import Feasibility
+from eaog.services.task_planner.dispatch import Dispatch, Feasibility
 
 
 class Began(msgspec.Struct, tag="began"):
@@ -60,7 +60,9 @@ class MissionLog:
 
     began: Began | None = None
     results: list[ActionResult] = field(default_factory=list)
-    pending: ActionRequest | None = None
+    #: Requests sent and not answered, in the order they were sent (several when
+    #: hyper-arcs of different robots ran at the same time).
+    pending: list[ActionRequest] = field(default_factory=list)
     ended: MissionResult | None = None
     decisions: list[DecisionTaken] = field(default_factory=list)
 
@@ -81,13 +83,14 @@ class MissionJournal:
             if isinstance(entry, Began):
                 log = MissionLog(began=entry)
             elif isinstance(entry, Sent):
-                log.pending = entry.request
+                log.pending.append(entry.request)
             elif isinstance(entry, Answered):
-                if log.pending is None or log.pending.request_id != entry.result.request_id:
+                answers = [r for r in log.pending if r.request_id == entry.result.request_id]
+                if not answers:
                     raise ValueError(f"journal {self.path}: result {entry.result.request_id!r} "
                                      "answers no pending request")
                 log.results.append(entry.result)
-                log.pending = None
+                log.pending.remove(answers[0])
             elif isinstance(entry, Decided):
                 log.decisions.append(entry.taken)
             else:
@@ -110,30 +113,10 @@ class MissionJournal:
         self._journal.append(Ended(result))
 
 
-class Journaled:
-    """A ``Feasibility`` that journals each request before it goes out and each result as
-    it comes back, answering the first ones from an earlier journal (a resumed mission)."""
-
-    def __init__(self, live: Feasibility, journal: MissionJournal,
-                 replay: list[ActionResult] | None = None) -> None:
-        self._live = live
-        self._journal = journal
-        self._replay = list(replay or [])
-        self._replayed = 0
-        #: Whether the last answer came from the journal (its status went out before).
-        self.last_replayed = False
-
-    def attempt(self, request: ActionRequest) -> ActionResult:
-        self.last_replayed = self._replayed < len(self._replay)
-        if self.last_replayed:
-            result = self._replay[self._replayed]
-            if result.request_id != request.request_id:
-                raise ValueError(f"journal {self._journal.path}: the resumed mission asked "
-                                 f"{request.request_id!r} where the journal has "
-                                 f"{result.request_id!r} (the graph changed since?)")
-            self._replayed += 1
-            return result
-        self._journal.sent(request)
-        result = self._live.attempt(request)
-        self._journal.answered(result)
-        return result
+def journaled(live: Feasibility, journal: MissionJournal, concurrent: bool = False,
+              replay: list[ActionResult] | None = None) -> Dispatch:
+    """The planner's dispatch through ``journal``: each request journaled before it goes
+    out and each answer as the planner takes it up; the answers of ``replay`` (an earlier
+    journal's, a resumed mission) taken up first, in their order, without asking again."""
+    return Dispatch(live, concurrent, replay or [], sending=journal.sent,
+                    taken_up=journal.answered)

@@ -66,8 +66,9 @@ from eaog.protocol.messages import (
 )
 from eaog.services.persist import STATE_DIR_ENV, state_file
 from eaog.services.program import Program
-from eaog.services.task_planner.journal import Journaled, MissionJournal
-from eaog.services.task_planner.planner import Feasibility, TaskPlanner
+from eaog.services.task_planner.dispatch import Dispatch, Lanes
+from eaog.services.task_planner.journal import MissionJournal, journaled
+from eaog.services.task_planner.planner import TaskPlanner
 from eaog.services.transport import DeadlineExceeded, Node, RequestRejected, TransportConfig
 
 SERVICE: Final = "task_planner"
@@ -79,13 +80,17 @@ NEEDS: Final = (keys.ACTION.owner_of(),)
 
 
 
-def _absent(path: Path, params: Mapping[str, int], scene: Path | None) -> frozenset[str]:
-    """The graph's agents its scene's binding leaves out (none without a scene: a graph
-    planned on its own, symbolically)."""
+def _bodies(path: Path, params: Mapping[str, int], scene: Path | None
+            ) -> tuple[frozenset[str], Lanes | None]:
+    """The graph's agents its scene's binding leaves out, and the lanes of a scene whose
+    robots are several (none without a scene: a graph planned on its own, symbolically)."""
     try:
-        return load_task(str(path), params, scene).binding.absent
+        task = load_task(str(path), params, scene)
     except FileNotFoundError:
-        return frozenset()
+        return frozenset(), None
+    robots = [r.id for r in task.robots_acting()]
+    lanes = Lanes({a: rid for a, (rid, _) in task.binding.bodies.items()}, robots)
+    return task.binding.absent, lanes if len(robots) > 1 else None
 
 class TmpInterfaceClient:
     """The TMP Interface as the planner's ``Feasibility``, over Zenoh."""
@@ -271,18 +276,18 @@ class TaskPlannerService:
             return MissionResult(request.request_id, Outcome.REJECTED,
                                  detail=f"unknown task {request.task[:80]!r} (this planner "
                                  f"serves: {', '.join(self._tasks)})")
-        feasibility: Feasibility = self._client
-        if self._journal is not None:
-            feasibility = Journaled(self._client, self._journal, done)
         try:
             problems = check_file(path)
             if problems:
                 raise ValueError("; ".join(str(p) for p in problems))
             scene = self._scenes.get(request.task) or scene_of(path)
             approved = self._approved(path, scene)
-            absent = _absent(path, request.parameters, scene)
-            rules = self._rules(request, path, scene, approved, absent)
-            planner = TaskPlanner(load(path), feasibility, request.parameters,
+            absent, lanes = _bodies(path, request.parameters, scene)
+            rules = self._rules(request, path, scene, approved, absent, lanes)
+            dispatch = (journaled(self._client, self._journal, lanes is not None, done)
+                        if self._journal is not None
+                        else Dispatch(self._client, lanes is not None))
+            planner = TaskPlanner(load(path), self._client, request.parameters,
                                   request.max_depth, mission=request.mission,
                                   graph_sha256=rules.graph_sha256, budgets=request.budgets,
                                   operator=request.operator,
@@ -290,11 +295,11 @@ class TaskPlannerService:
                                   stopper=self._stopper(request),
                                   verifier=self._verifier(rules.graph_sha256),
                                   elapsed=lambda: (time.time_ns() - started_ns) / 1e9,
-                                  absent=absent)
+                                  absent=absent, lanes=lanes, dispatch=dispatch)
         except (FileNotFoundError, ValueError, NotApproved) as exc:
             return MissionResult(request.request_id, Outcome.REJECTED, detail=str(exc))
         self._node.publish(keys.MISSION_GRAPH, rules)
-        planner.progress = self._status_publisher(planner, feasibility)
+        planner.progress = self._status_publisher(planner, dispatch)
         self.desk.mission_started(request.mission)
         try:
             report = planner.run()
@@ -347,7 +352,8 @@ class TaskPlannerService:
 
     @staticmethod
     def _rules(request: MissionRequest, path: Path, scene: Path | None, approval: str,
-               absent: AbstractSet[str] = frozenset()) -> MissionGraph:
+               absent: AbstractSet[str] = frozenset(), lanes: Lanes | None = None
+               ) -> MissionGraph:
         """The graph and scene the mission runs by, as they are now (for the recording)."""
         graph_bytes = path.read_bytes()
         scene_bytes = scene.read_bytes() if scene is not None else None
@@ -359,7 +365,8 @@ class TaskPlannerService:
             scene_file=scene.name if scene is not None else None,
             scene_sha256=hashlib.sha256(scene_bytes).hexdigest() if scene_bytes else None,
             scene_text=scene_bytes.decode("utf-8") if scene_bytes is not None else None,
-            absent=sorted(absent))
+            absent=sorted(absent), robots=lanes.robots if lanes is not None else [],
+            lanes=lanes.robot_of if lanes is not None else {})
 
     def _approved(self, path: Path, scene: Path | None) -> str:
         """Who approved the graph and its scene as they are; raises NotApproved, unless
@@ -371,10 +378,10 @@ class TaskPlannerService:
                 raise
             return f"UNAPPROVED (the Task Planner runs with --approval unapproved): {error}"
 
-    def _status_publisher(self, planner: TaskPlanner, feasibility: Feasibility
+    def _status_publisher(self, planner: TaskPlanner, dispatch: Dispatch
                           ) -> Callable[[ActionRequest, ActionResult], None]:
         def publish(request: ActionRequest, result: ActionResult) -> None:
-            if isinstance(feasibility, Journaled) and feasibility.last_replayed:
+            if dispatch.last_replayed:
                 return  # published by the planner that ran it
             self._node.publish(keys.PLANNER_STATUS, PlannerStatus(
                 stamp=Stamp.from_ns(time.time_ns()), mission=planner.mission,

@@ -29,7 +29,7 @@ import time
 from collections.abc import Callable, Mapping
 from collections.abc import Set as AbstractSet
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 from eaog.graphs.domains import DOMAINS, StagedDomain
 from eaog.graphs.instance import Instance, Instantiator
@@ -57,6 +57,7 @@ from eaog.protocol.messages import (
     Verdict,
 )
 from eaog.services.task_planner.bounds import Bounds, Clock, Decider, Stopped, Stopper
+from eaog.services.task_planner.dispatch import Dispatch, Feasibility, Lanes, beside
 from eaog.services.task_planner.stages import (
     describe_binding,
     partial_state,
@@ -67,12 +68,6 @@ from eaog.services.task_planner.stages import (
 #: Looks at the goal a mission takes at most: the first, and one after each round of
 #: recoveries of what a look saw off its place.
 GOAL_LOOKS = 3
-
-
-class Feasibility(Protocol):
-    """Grounds, plans and executes the actions of one hyper-arc, or says why not."""
-
-    def attempt(self, request: ActionRequest) -> ActionResult: ...
 
 
 #: Looks at the goal once the network reached it symbolically (the TMP Interface's
@@ -90,15 +85,21 @@ class TaskPlanner:
                  operator: OperatorMode | None = None, decider: Decider | None = None,
                  stopper: Stopper | None = None, verifier: Verifier | None = None,
                  elapsed: Callable[[], float] | None = None,
-                 absent: AbstractSet[str] = frozenset()) -> None:
+                 absent: AbstractSet[str] = frozenset(), lanes: Lanes | None = None,
+                 dispatch: Dispatch | None = None) -> None:
         """``absent``: the graph's agents the scene gives no body (its binding leaves them
-        out): the hyper-arcs that need them are none of the mission's."""
+        out): the hyper-arcs that need them are none of the mission's. ``lanes``: the
+        robots of a scene with several, whose hyper-arcs may run at the same time
+        (:mod:`eaog.services.task_planner.dispatch`); ``dispatch``: how requests go out
+        (default: ``feasibility``, at once, or on threads of their own with lanes)."""
         if operator is not None and decider is None:
             raise ValueError("an operator mode needs a decider (who asks the operator)")
         self.loaded = loaded
         self.instantiator = Instantiator(loaded, absent)
         self.params = self.instantiator.parameters(parameters)
         self.feasibility = feasibility
+        self.lanes = lanes if lanes is not None and len(lanes.robots) > 1 else None
+        self.dispatch = dispatch or Dispatch(feasibility, concurrent=self.lanes is not None)
         self.mission = mission
         self.graph_sha256 = graph_sha256  # named in every request (its approval is known)
         self.progress = progress
@@ -133,6 +134,9 @@ class TaskPlanner:
         #: What the last answer (a hyper-arc's, or the goal look's) saw off its place.
         self._displaced: list[Displaced] = []
         self._looks = 0  # looks at the goal so far
+        #: The requests sent and not answered yet, in the order they were sent.
+        self._running_ids: list[str] = []
+        self._failed = ""  # the hyper-arc last struck out of the graph being solved, and why
 
     def _default_max_depth(self) -> int:
         """A bound on the network's growth: ten times the failure-free depth, plus slack."""
@@ -383,55 +387,66 @@ class TaskPlanner:
     # --- one graph: NextOptimalState, ask, mark -----------------------------------------------
 
     def _solve(self, augmented: AugmentedGraph) -> bool:
-        """Drive one graph to its root (True) or to its failure node (False)."""
+        """Drive one graph to its root (True) or to its failure node (False): start what
+        may run (the next optimal hyper-arc, and beside it what other robots may do), take
+        up the next answer, and again until nothing runs and nothing can start."""
         graph = augmented.graph
         agents: list[str] = []
-        failed = ""  # the last hyper-arc struck out, and why: what follows is an alternative
-        while True:
-            t0 = time.perf_counter()
-            arc = graph.next_optimal()
-            if arc is None and graph.deferred:  # only what waits for room is left
-                if not graph.retry_stale():
-                    graph.fail_deferred()
-                arc = graph.next_optimal()
-            self.clock.search_s += time.perf_counter() - t0
-            if arc is None:
-                break
-            if failed and self.bounds.asks(DecisionKind.ALTERNATIVE):
-                taken = self.bounds.decide(DecisionKind.ALTERNATIVE, augmented.index, arc.name,
-                                           failed, _following(graph, arc))
-                if taken.verdict is Verdict.VETO:
-                    graph.mark_infeasible(arc, f"vetoed by {taken.by}")
-                    self.report.alternatives.append(Alternative(
-                        augmented.index, arc.name, "vetoed", taken.by))
-                    failed = f"{arc.name}: vetoed by {taken.by}"
-                    continue
-            result = self._ask(augmented, arc)
-            t0 = time.perf_counter()
-            if result.outcome is Outcome.SUCCEEDED:
-                graph.mark_done(arc)
-                for action in arc.actions:
-                    self.report.actions.append(ExecutedAction(
-                        augmented.index, arc.name, action.label(), action.agent))
-                agents.extend(a for a in arc.agents if a not in agents)
-                failed = ""
-            else:
-                reason = result.reason.value + (f" ({result.detail})" if result.detail else "")
-                if result.reason is FailureReason.NO_ROOM:  # full now; may not be later
-                    graph.defer(arc, reason, _place_of(arc, result.failed_action))
-                else:
-                    graph.mark_infeasible(arc, reason)
-                failed = f"{arc.name}: {reason}"
-                self.report.alternatives.append(Alternative(augmented.index, arc.name,
-                                                            result.reason.value, result.detail))
-            self.clock.search_s += time.perf_counter() - t0
+        running: dict[str, HyperArc] = {}  # by request id
+        self._failed = ""  # the last hyper-arc struck out, and why: what follows is an alternative
+        try:
+            while True:
+                while (arc := self._choose(augmented, list(running.values()))) is not None:
+                    running[self._start(augmented, arc, list(running.values()))] = arc
+                if not running:
+                    break
+                request, result = self._take_up()
+                self._answered(augmented, running.pop(request.request_id), request, result,
+                               agents)
+        except Stopped:  # a budget ran out between hyper-arcs: let the running ones end
+            while running:
+                request, result = self._take_up()
+                self._answered(augmented, running.pop(request.request_id), request, result,
+                               agents)
+            raise
         self.report.actions_executed = len(self.report.actions)
         if graph.goal_reached:
             self.report.stages.append(StageRecord(augmented.index, augmented.binding, agents))
             return True
         return False
 
-    def _ask(self, augmented: AugmentedGraph, arc: HyperArc) -> ActionResult:
+    def _choose(self, augmented: AugmentedGraph, running: list[HyperArc]) -> HyperArc | None:
+        """The hyper-arc to start now: with nothing running, the next optimal one (asking
+        the operator first if it is an alternative to one struck out); beside running ones,
+        what another robot may do at the same time (none after a failure: the alternative
+        waits for what runs, and for the operator)."""
+        graph = augmented.graph
+        while True:
+            t0 = time.perf_counter()
+            if running:
+                arc = (beside(graph, running, self.lanes)
+                       if self.lanes is not None and not self._failed else None)
+            else:
+                arc = graph.next_optimal()
+                if arc is None and graph.deferred:  # only what waits for room is left
+                    if not graph.retry_stale():
+                        graph.fail_deferred()
+                    arc = graph.next_optimal()
+            self.clock.search_s += time.perf_counter() - t0
+            if arc is None or not self._failed or not self.bounds.asks(DecisionKind.ALTERNATIVE):
+                return arc
+            taken = self.bounds.decide(DecisionKind.ALTERNATIVE, augmented.index, arc.name,
+                                       self._failed, _following(graph, arc))
+            if taken.verdict is not Verdict.VETO:
+                return arc
+            graph.mark_infeasible(arc, f"vetoed by {taken.by}")
+            self.report.alternatives.append(Alternative(augmented.index, arc.name, "vetoed",
+                                                        taken.by))
+            self._failed = f"{arc.name}: vetoed by {taken.by}"
+
+    def _start(self, augmented: AugmentedGraph, arc: HyperArc, running: list[HyperArc]) -> str:
+        """Send the request of ``arc`` (its id named ahead, if the last answer named it);
+        its id."""
         named = self._named[0] if self._named else None
         if named is not None and (named.graph_index, named.hyperarc) == (augmented.index,
                                                                            arc.name):
@@ -443,11 +458,25 @@ class TaskPlanner:
         self.bounds.within_budgets(augmented, arc)
         request = ActionRequest(request_id=request_id, graph_index=augmented.index,
                                 hyperarc=arc.name, actions=list(arc.actions),
-                                next=self._next_requests(augmented, arc),
-                                graph_sha256=self.graph_sha256)
+                                next=self._next_requests(augmented, [*running, arc]),
+                                graph_sha256=self.graph_sha256,
+                                alongside=list(self._running_ids))
         t0 = time.perf_counter()
-        result = self.feasibility.attempt(request)
+        self.dispatch.start(request)
         self.clock.feasibility_s += time.perf_counter() - t0
+        self._running_ids.append(request_id)
+        return request_id
+
+    def _take_up(self) -> tuple[ActionRequest, ActionResult]:
+        t0 = time.perf_counter()
+        request, result = self.dispatch.finished()
+        self.clock.feasibility_s += time.perf_counter() - t0
+        self._running_ids.remove(request.request_id)
+        return request, result
+
+    def _answered(self, augmented: AugmentedGraph, arc: HyperArc, request: ActionRequest,
+                  result: ActionResult, agents: list[str]) -> None:
+        """What an answer does to the graph: done, struck out, or put off for room."""
         if result.outcome is Outcome.SUCCEEDED:
             self._named = list(request.next)
         self._displaced = list(result.displaced)
@@ -455,15 +484,34 @@ class TaskPlanner:
         self.bounds.count(arc, result.motion_planning_s)
         if self.progress is not None:
             self.progress(request, result)
-        return result
-
-    def _next_requests(self, augmented: AugmentedGraph, arc: HyperArc) -> list[NextRequest]:
-        """The requests that follow if ``arc`` succeeds (the TMP Interface plans them while
-        the robot executes this one): the next optimal hyper-arc (of this graph, or of the
-        graph that follows when this one reaches its goal), then the one search turns to
-        should that one be infeasible."""
         t0 = time.perf_counter()
-        index, graph = augmented.index, augmented.graph.after_done(arc)
+        graph = augmented.graph
+        if result.outcome is Outcome.SUCCEEDED:
+            graph.mark_done(arc)
+            for action in arc.actions:
+                self.report.actions.append(ExecutedAction(
+                    augmented.index, arc.name, action.label(), action.agent))
+            agents.extend(a for a in arc.agents if a not in agents)
+            self._failed = ""
+        else:
+            reason = result.reason.value + (f" ({result.detail})" if result.detail else "")
+            if result.reason is FailureReason.NO_ROOM:  # full now; may not be later
+                graph.defer(arc, reason, _place_of(arc, result.failed_action))
+            else:
+                graph.mark_infeasible(arc, reason)
+            self._failed = f"{arc.name}: {reason}"
+            self.report.alternatives.append(Alternative(augmented.index, arc.name,
+                                                        result.reason.value, result.detail))
+        self.clock.search_s += time.perf_counter() - t0
+
+    def _next_requests(self, augmented: AugmentedGraph, arcs: list[HyperArc]
+                       ) -> list[NextRequest]:
+        """The requests that follow if ``arcs`` (the one sent and those running) succeed
+        (the TMP Interface plans them while the robot executes): the next optimal hyper-arc
+        (of this graph, or of the graph that follows when this one reaches its goal), then
+        the one search turns to should that one be infeasible."""
+        t0 = time.perf_counter()
+        index, graph = augmented.index, augmented.graph.without(arcs, lambda arc: False)
         if graph.goal_reached:
             index, graph = self._following() or (index, graph)
         named: list[NextRequest] = []

@@ -19,10 +19,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import secrets
 import threading
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Final, Literal, get_args
 
 import msgspec
@@ -206,8 +207,9 @@ class TmpInterfaceService:
         self.tmpi = self.cores[self._first]
         self.rules = rules
         self._robot_of = dict(robot_of)
-        #: A hyper-arc and a safe stop never run at once (each key has its own worker).
-        self._one_at_a_time = threading.Lock()
+        #: One hyper-arc at a time per robot (its lane); a safe stop or a look at the goal
+        #: takes every robot's, so neither runs beside a hyper-arc.
+        self._locks = {robot: threading.Lock() for robot in self.cores}
 
     def _robot(self, actions: Sequence[Action]) -> str:
         """The robot whose part ``actions`` go to: the robot their agents move, else (a
@@ -215,14 +217,28 @@ class TmpInterfaceService:
         return next((self._robot_of[a.agent] for a in actions if a.agent in self._robot_of),
                     self._first)
 
+    def lane(self, request: ActionRequest) -> str:
+        """The lane ``keys.ACTION`` serves ``request`` in: its robot's. Hyper-arcs of
+        different robots run at the same time; which may is the Task Planner's to decide
+        (different robots, no object or place in common)."""
+        return self._robot(request.actions)
+
     def attempt(self, request: ActionRequest) -> ActionResult:
-        with self._one_at_a_time:
+        with self._locks[self._robot(request.actions)]:
             return self._attempt(request)
+
+    @contextlib.contextmanager
+    def _all_robots(self) -> Iterator[None]:
+        """Every robot's lock, in the scene's order (so two holders never deadlock)."""
+        with contextlib.ExitStack() as stack:
+            for lock in self._locks.values():
+                stack.enter_context(lock)
+            yield
 
     def safe_stop(self, request: SafeStopRequest) -> SafeStopResult:
         """Every robot stops safely; the result holds what each agent holds after, and is
         the first that did not succeed, if one did not."""
-        with self._one_at_a_time:
+        with self._all_robots():
             results = []
             for core in self.cores.values():
                 try:
@@ -236,7 +252,7 @@ class TmpInterfaceService:
             return msgspec.structs.replace(worst, held=held)
 
     def verify(self, request: VerifyRequest) -> GoalVerification:
-        with self._one_at_a_time:
+        with self._all_robots():
             try:
                 return self.tmpi.verify(request)
             except DeadlineExceeded as exc:
@@ -283,7 +299,7 @@ def run(config: TmpNodeConfig, transport: TransportConfig, stop: threading.Event
                                         first=not cores)
             service = TmpInterfaceService(
                 cores, {a: task.robot_of(a).id for a in config.moving_agents()}, rules)
-            node.serve(keys.ACTION, service.attempt)
+            node.serve(keys.ACTION, service.attempt, lanes=service.lane)
             node.serve(keys.SAFE_STOP, service.safe_stop)
             node.serve(keys.VERIFY, service.verify)
             node.declare_alive(SERVICE, parameters={**task.params, "seed": config.tmp.seed})

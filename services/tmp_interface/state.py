@@ -129,6 +129,10 @@ class PlanState:
     #: "at" that place takes it from where it is seen (a recovery, or the task's own next
     #: pick).
     believed: dict[str, str] = field(default_factory=dict)
+    #: The objects a hand of this robot held, took or set down in this world: what its
+    #: record may rewrite (the others are perception's, or another robot's hyper-arc's,
+    #: running beside this one).
+    touched: set[str] = field(default_factory=set)
 
     @classmethod
     def from_snapshot(cls, snapshot: KbSnapshot, joint_names: Mapping[str, list[str]],

@@ -113,6 +113,7 @@ class WorldModel:
             if obj.attached_to in self.reach.model.arm_agents:
                 tool = self.reach.tool(obj.attached_to, state.arms[obj.attached_to],
                                        state.base)
+                state.touched.add(obj.object_id)
                 state.held[obj.attached_to] = Held(obj.object_id,
                                                    compose(invert(tool),
                                                            state.poses[obj.object_id]))
@@ -136,6 +137,7 @@ class WorldModel:
         if motion.gripper_after is GripperCommand.GRASP and motion.object_id is not None:
             obj = motion.object_id
             state.believed.pop(obj, None)  # taken: where it rests next is what counts
+            state.touched.add(obj)
             state.held[agent] = Held(obj, compose(invert(tool), state.poses[obj]))
             shape = state.objects[obj].shape
             if shape is not None:
@@ -144,6 +146,7 @@ class WorldModel:
             released = state.held.pop(agent, None)
             if released is not None:  # set down (taken by an earlier try, too): where it
                 state.believed.pop(released.object_id, None)  # rests is what counts
+                state.touched.add(released.object_id)
             if motion.gap is not None:
                 state.gaps[agent] = motion.gap
 
@@ -175,12 +178,13 @@ class WorldModel:
             world.arms[agent] = [joints.get(n, v) for n, v in
                                  zip(self.joint_names[agent], world.arms[agent], strict=True)]
         self.carry_held(world)
-        # What another robot's hand holds is that robot's to record: neither its pose nor
-        # its facts are this robot's to rewrite.
+        # Only what this robot's hands held, took or set down is its to rewrite: the rest
+        # stands where the KB has it, as perception saw it or as another robot's hyper-arc
+        # (running beside this one) recorded it; what another robot holds is that robot's.
         theirs = {f.args[1] for f in snapshot.facts if f.predicate == "holding"
                   and len(f.args) == 2 and f.args[0] not in model.arm_agents}
-        movable = {o.object_id for o in snapshot.objects
-                   if self.covered(o) and o.object_id not in theirs}
+        movable = {o.object_id for o in snapshot.objects if self.covered(o)
+                   and o.object_id in world.touched and o.object_id not in theirs}
         objects = [msgspec.structs.replace(obj, pose=pose_from(*world.poses[obj.object_id]),
                                            attached_to=world.holder_of(obj.object_id))
                    for obj in snapshot.objects

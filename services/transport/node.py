@@ -62,7 +62,7 @@ from eaog.services.transport.errors import (
 from eaog.services.transport.intake import Intake
 from eaog.services.transport.liveliness import Callees, wait_tokens
 from eaog.services.transport.plumbing import CounterBook, Counters, QuietLog, ReplyDemux, Worker
-from eaog.services.transport.serving import ReplyCache, Responder
+from eaog.services.transport.serving import Lanes, ReplyCache, Responder
 
 #: What callers of a node catch is exported here too, where it was defined before ``errors``.
 __all__ = ["CalleeGone", "DeadlineExceeded", "Node", "NodeClosed", "RequestRejected",
@@ -251,13 +251,16 @@ class Node:
 
     # --- request/reply --------------------------------------------------------------------
 
-    def serve(self, rpc: Rpc[Q, R], handler: Callable[[Q], R], **fields: str) -> None:
+    def serve(self, rpc: Rpc[Q, R], handler: Callable[[Q], R], *,
+              lanes: Callable[[Q], str] | None = None, **fields: str) -> None:
         """Answer requests of ``rpc`` with ``handler``'s reply on the reply channel.
 
         Idempotent per request id: a repeated id gets the cached reply again and the handler
         is not called twice (the last ``reply_cache_size`` ids). Requests are handled one at a
         time in arrival order, so a retry that arrives while the first copy is being handled
-        finds the cached reply when its turn comes.
+        finds the cached reply when its turn comes. ``lanes`` names each request's lane
+        instead (the same for every copy of an id): one at a time within a lane, lanes at
+        the same time (the TMP Interface: a lane per robot).
         """
         req_key = rpc.requests.key(**fields)
         rep_key = rpc.replies.key(**fields)
@@ -278,8 +281,15 @@ class Node:
                               self._quiet, send)
         # A handler past twice the deadline answers no caller any more: stuck (its process
         # stops beating, and a supervisor restarts it).
-        self._declare_worker_subscriber(req_key, rpc.request, responder.answer,
-                                        on_invalid=responder.reject, limit_s=cache_age_s)
+        answer: Callable[[Q], None] = responder.answer
+        if lanes is not None:
+            answer = Lanes(f"{self.name}:{req_key}", lanes,
+                           lambda lane: self._worker(f"{req_key}[{lane}]", responder.answer,
+                                                     cache_age_s),
+                           self._counters).submit
+        self._declare_worker_subscriber(req_key, rpc.request, answer,
+                                        on_invalid=responder.reject,
+                                        limit_s=None if lanes is not None else cache_age_s)
 
     def call(self, rpc: Rpc[Q, R], request: Q, *, policy: CallPolicy | None = None,
              **fields: str) -> R:
@@ -462,13 +472,20 @@ class Node:
                                    ) -> None:
         """``replies``: the key carries an Rpc's replies, where a server's ``Rejected`` (it
         could not read the request) is a reply like any other: passed by, not an error."""
-        worker = Worker(f"{self.name}:{key}", self.config.queue_size, run, limit_s)
+        worker = self._worker(key, run, limit_s)
         on_sample = self._intake.to_worker(key, wire_type, worker, on_invalid, replies)
         with self._lock:
             self._check_open()
-            self._workers.append(worker)
             self._declared.append(self._bus.subscribe(key, on_sample,
                                                       self.config.max_payload_bytes))
+
+    def _worker(self, name: str, run: Callable[[Any], None], limit_s: float | None) -> Worker:
+        """A worker this node stops when it closes."""
+        worker = Worker(f"{self.name}:{name}", self.config.queue_size, run, limit_s)
+        with self._lock:
+            self._check_open()
+            self._workers.append(worker)
+        return worker
 
     def _reply_demux(self, replies: Channel[Any], rep_key: str) -> ReplyDemux:
         """The demultiplexer of ``rep_key``, subscribing on first use (before the first

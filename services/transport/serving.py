@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable
@@ -23,7 +24,7 @@ from eaog.protocol.keys import Rpc
 from eaog.services.transport.bus import Sample
 from eaog.services.transport.errors import NodeClosed
 from eaog.services.transport.intake import carries_id
-from eaog.services.transport.plumbing import CounterBook, QuietLog
+from eaog.services.transport.plumbing import CounterBook, QuietLog, Worker
 
 log = logging.getLogger(__name__)
 
@@ -55,12 +56,18 @@ class ReplyCache:
         self._replies: OrderedDict[str, tuple[bytes, float]] = OrderedDict()
         self._size, self._max_bytes, self._max_age_s = size, max_bytes, max_age_s
         self._bytes = 0
+        self._lock = threading.Lock()  # a key served in lanes answers on several threads
 
     def get(self, request_id: str) -> bytes | None:
-        cached = self._replies.get(request_id)
+        with self._lock:
+            cached = self._replies.get(request_id)
         return None if cached is None else cached[0]
 
     def put(self, request_id: str, payload: bytes) -> None:
+        with self._lock:
+            self._put(request_id, payload)
+
+    def _put(self, request_id: str, payload: bytes) -> None:
         now = time.monotonic()
         self._replies[request_id] = (payload, now)
         self._bytes += len(payload)
@@ -140,3 +147,41 @@ class Responder(Generic[Q, R]):
         payload = codec.encode(reply)
         self._cache.put(request_id, payload)
         self._send(payload, tag)
+
+
+#: Lanes a key is served in at most: a lane per robot of a scene, with room to spare; a
+#: request in a lane beyond these waits in the last one.
+MAX_LANES = 16
+
+
+class Lanes(Generic[Q]):
+    """The requests of one served key in lanes (:meth:`Node.serve`'s ``lanes``): a worker
+    per lane, so requests of different lanes are handled at the same time and those of one
+    lane one at a time in arrival order. A retried id names the lane its first copy did,
+    so it waits behind that copy and finds its cached reply: the handler still runs once."""
+
+    def __init__(self, name: str, lane_of: Callable[[Q], str],
+                 worker: Callable[[str], Worker], counters: CounterBook) -> None:
+        """``worker``: a new worker for a lane's name (the node keeps it, to stop it)."""
+        self._name, self._lane_of, self._worker, self._counters = name, lane_of, worker, counters
+        self._workers: dict[str, Worker] = {}
+        self._lock = threading.Lock()
+
+    def submit(self, request: Q) -> None:
+        """On the key's worker: hand ``request`` to its lane's worker (a lane's name that
+        cannot be told, the handler's business, waits in lane "")."""
+        try:
+            lane = self._lane_of(request)
+        except Exception:
+            log.exception("%s: could not tell the lane of a request", self._name)
+            lane = ""
+        with self._lock:
+            worker = self._workers.get(lane)
+            if worker is None:
+                if len(self._workers) >= MAX_LANES:
+                    worker = next(reversed(self._workers.values()))
+                else:
+                    worker = self._workers[lane] = self._worker(lane)
+        if not worker.submit(request):
+            self._counters.bump("backlog_drops")
+            log.warning("%s: lane %r full; request dropped", self._name, lane)

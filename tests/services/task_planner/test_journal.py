@@ -9,7 +9,7 @@ import pytest
 
 from eaog.graphs.spec import load
 from eaog.protocol.messages import ActionRequest, ActionResult, MissionRequest
-from eaog.services.task_planner.journal import Journaled, MissionJournal
+from eaog.services.task_planner.journal import MissionJournal, journaled
 from eaog.services.task_planner.planner import TaskPlanner
 from eaog.services.task_planner.symbolic import FailRule, SymbolicFeasibility
 from tests.conftest import GRAPHS
@@ -43,7 +43,8 @@ def _mission(path: Path, feasibility: Recorder, done: list[ActionResult] | None 
     journal = MissionJournal(path)
     if not done:
         journal.begin(MissionRequest("run/mission", "hanoi", {"disks": 3}, mission="m"), 1)
-    return TaskPlanner(HANOI, Journaled(feasibility, journal, done), {"disks": 3}, mission="m")
+    return TaskPlanner(HANOI, feasibility, {"disks": 3}, mission="m",
+                       dispatch=journaled(feasibility, journal, replay=done))
 
 
 def test_a_resumed_mission_decides_as_the_uninterrupted_one(tmp_path: Path) -> None:
@@ -55,8 +56,8 @@ def test_a_resumed_mission_decides_as_the_uninterrupted_one(tmp_path: Path) -> N
         _mission(tmp_path / "cut.jsonl", first).run()
     log = MissionJournal(tmp_path / "cut.jsonl").read()
     assert log.began is not None and log.ended is None
-    assert len(log.results) == 8 and log.pending is not None
-    assert log.pending.request_id == first.asked[-1] == whole_asked[8]
+    assert len(log.results) == 8 and len(log.pending) == 1
+    assert log.pending[0].request_id == first.asked[-1] == whole_asked[8]
     second = Recorder()
     resumed = _mission(tmp_path / "cut.jsonl", second, log.results).run()
     # The new planner asked nothing already answered: the pending request (same id) first.
@@ -86,7 +87,7 @@ def test_a_journal_from_another_graph_is_refused_not_followed(tmp_path: Path) ->
     with pytest.raises(Killed):
         _mission(path, Recorder(die_at=4)).run()
     done = MissionJournal(path).read().results
-    other = TaskPlanner(HANOI, Journaled(Recorder(), MissionJournal(path), done[1:]),
-                        {"disks": 3}, mission="m")
+    other = TaskPlanner(HANOI, Recorder(), {"disks": 3}, mission="m",
+                        dispatch=journaled(Recorder(), MissionJournal(path), replay=done[1:]))
     with pytest.raises(ValueError, match="the graph changed since"):
         other.run()

@@ -394,6 +394,56 @@ def test_a_blocked_handler_does_not_block_other_keys(make_node: NodeFactory) -> 
         caller.join(WAIT_S)
 
 
+def test_a_key_served_in_lanes_handles_lanes_at_once_and_each_id_once(
+        make_node: NodeFactory) -> None:
+    """Lanes (the TMP Interface's robots): while lane a's handler is stuck, lane b's request
+    is answered; a second request of lane a waits behind the first; a retried id of the
+    stuck request waits in its lane too and gets the cached reply, the handler once."""
+    server, client, again = make_node("kb"), make_node("client"), make_node("again")
+    release, entered = threading.Event(), threading.Event()
+    calls: list[str] = []
+    lock = threading.Lock()
+
+    def apply(update: KbUpdate) -> KbUpdateResult:
+        with lock:
+            calls.append(update.request_id)
+            revision = len(calls)
+        if update.request_id == "a-1":
+            entered.set()
+            release.wait(WAIT_S)
+        return KbUpdateResult(update.request_id, Outcome.SUCCEEDED, revision=revision)
+
+    server.serve(keys.KB_UPDATE, apply, lanes=lambda update: update.source)
+    server.declare_alive("kb")
+    client.wait_for(["kb"], WAIT_S)
+    replies: queue.Queue[KbUpdateResult] = queue.Queue()
+
+    def call(request_id: str, lane: str, caller: Node | None = None) -> threading.Thread:
+        thread = threading.Thread(target=lambda: replies.put((caller or client).call(
+            keys.KB_UPDATE, KbUpdate(request_id=request_id, source=lane), policy=LONG)))
+        thread.start()
+        return thread
+
+    callers = [call("a-1", "a")]
+    try:
+        assert entered.wait(WAIT_S)
+        callers += [call("a-2", "a"), call("a-1", "a", again)]
+        other = client.call(keys.KB_UPDATE, KbUpdate(request_id="b-1", source="b"),
+                            policy=LONG)
+        assert other.outcome is Outcome.SUCCEEDED
+        with lock:
+            assert calls == ["a-1", "b-1"]  # a-2 waits behind a-1, in lane a
+    finally:
+        release.set()
+        for caller in callers:
+            caller.join(WAIT_S)
+    got = sorted((r.request_id, r.revision) for r in (replies.get(timeout=WAIT_S)
+                                                     for _ in callers))
+    assert calls == ["a-1", "b-1", "a-2"]
+    assert got == [("a-1", 1), ("a-1", 1), ("a-2", 3)]
+    assert server.counters().handler_calls == 3
+
+
 @BOTH
 def test_wrong_types_and_keys_are_refused(make_node: NodeFactory) -> None:
     """mypy refuses these; at run time the node still does, before anything is sent."""

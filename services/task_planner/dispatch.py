@@ -1,0 +1,145 @@
+"""Hyper-arcs at the same time: which may run beside the ones running, and how their
+requests go out and their answers come back in one order.
+
+Two hyper-arcs run at once only if they move different robots (a robot's *lane*; the
+TMP Interface serves each robot's requests one at a time) and name no object, place or
+agent in common, so no two agents ever claim the same object or place: their motions
+are then planned against each other's robot, and the one world refuses a contact between
+robots. What runs beside the running ones is the cheapest hyper-arc ready *now* (every child
+holds without waiting for a running one), in the solution search takes once the running
+ones are done and those of busy robots are struck out: an idle robot takes over a step
+another robot's arm was cheapest for, never a step a running one is still to make possible.
+One robot: nothing runs beside the running hyper-arc, and search is what it always was.
+
+The planner takes answers up one at a time, in the order they come (:class:`Dispatch`); a
+resumed mission (the journal) or a re-decision (a recording) takes them up in the order
+they were taken up then, so decisions are a function of the answers and their order.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Callable, Mapping, Sequence
+from typing import Protocol
+
+from eaog.graphs.model import AndOrGraph, HyperArc
+from eaog.protocol.messages import ActionRequest, ActionResult
+
+
+class Feasibility(Protocol):
+    """Grounds, plans and executes the actions of one hyper-arc, or says why not."""
+
+    def attempt(self, request: ActionRequest) -> ActionResult: ...
+
+
+class Lanes:
+    """The robot each arm and base agent of the graph moves; a hyper-arc of devices only is
+    the first robot's (the TMP Interface routes it there)."""
+
+    def __init__(self, robot_of: Mapping[str, str], robots: Sequence[str]) -> None:
+        """``robots``: the acting robots in the scene's order."""
+        self.robot_of = dict(robot_of)
+        self.robots = list(robots)
+
+    def of(self, arc: HyperArc) -> frozenset[str]:
+        robots = frozenset(self.robot_of[a.agent] for a in arc.actions
+                           if a.agent in self.robot_of)
+        return robots or frozenset(self.robots[:1])
+
+
+def claims(arc: HyperArc) -> frozenset[str]:
+    """What a hyper-arc's actions name (agents, objects, places): two hyper-arcs at once
+    never share one."""
+    return frozenset({a.agent for a in arc.actions}
+                     | {v for a in arc.actions for k, v in a.params.items()
+                        if k in ("object", "at")})
+
+
+def beside(graph: AndOrGraph, running: Sequence[HyperArc], lanes: Lanes) -> HyperArc | None:
+    """The hyper-arc to start beside ``running`` (see the module docstring), or None."""
+    busy = frozenset().union(*(lanes.of(arc) for arc in running))
+    if len(busy) >= len(lanes.robots):
+        return None
+    claimed = frozenset().union(*(claims(arc) for arc in running))
+    needed = {c for arc in running for c in arc.children}
+
+    def clashes(arc: HyperArc) -> bool:
+        return graph.is_ready(arc) and bool(lanes.of(arc) & busy or claims(arc) & claimed
+                                            or needed.intersection(arc.consumes))
+
+    view = graph.without(running, lambda arc: clashes(graph.arcs[arc.index]))
+    chosen = view.next_optimal(lambda arc: graph.is_ready(graph.arcs[arc.index]))
+    return None if chosen is None else graph.arcs[chosen.index]
+
+
+class Dispatch:
+    """Sends the planner's requests and hands back their answers one at a time.
+
+    Live, each request runs on a thread of its own when ``concurrent`` (else at once, on
+    the planner's), and answers are taken up as they come. ``replay``: the answers of a
+    mission's earlier run, in the order they were taken up then; while they last, a request
+    they answer is not sent again, and the next answer is theirs. ``sending`` sees each
+    request that goes out, ``taken_up`` each live answer as the planner takes it up (the
+    journal), both on the planner's thread."""
+
+    def __init__(self, feasibility: Feasibility, concurrent: bool = False,
+                 replay: Sequence[ActionResult] = (),
+                 sending: Callable[[ActionRequest], None] | None = None,
+                 taken_up: Callable[[ActionResult], None] | None = None) -> None:
+        self._live = feasibility
+        self._concurrent = concurrent
+        self._replay = list(replay)
+        self._replayed = 0
+        self._sending, self._taken_up = sending, taken_up
+        self._running: dict[str, ActionRequest] = {}
+        self._answers: queue.Queue[tuple[ActionRequest, ActionResult | BaseException]] = (
+            queue.Queue())
+        #: Whether the last answer came from the replay (its status went out before).
+        self.last_replayed = False
+
+    @property
+    def running(self) -> int:
+        return len(self._running)
+
+    def start(self, request: ActionRequest) -> None:
+        self._running[request.request_id] = request
+        if any(r.request_id == request.request_id for r in self._replay[self._replayed:]):
+            return
+        if self._sending is not None:
+            self._sending(request)
+        if not self._concurrent:
+            self._answers.put((request, self._live.attempt(request)))
+            return
+        threading.Thread(target=self._attempt, args=(request,), daemon=True,
+                         name=f"task_planner:{request.request_id}").start()
+
+    def _attempt(self, request: ActionRequest) -> None:
+        try:
+            answer: ActionResult | BaseException = self._live.attempt(request)
+        except BaseException as error:  # raised again on the planner's thread
+            answer = error
+        self._answers.put((request, answer))
+
+    def finished(self) -> tuple[ActionRequest, ActionResult]:
+        """The next answer to take up, with its request (waits for a live one: each
+        ``Feasibility`` answers by its own deadline)."""
+        if self._replayed < len(self._replay):
+            result = self._replay[self._replayed]
+            request = self._running.pop(result.request_id, None)
+            if request is None:
+                raise ValueError(f"the next answer replayed is to {result.request_id!r}, "
+                                 "which this run has not asked (it asked "
+                                 f"{', '.join(map(repr, self._running)) or 'nothing'}): "
+                                 "the graph changed since?")
+            self._replayed += 1
+            self.last_replayed = True
+            return request, result
+        request, answer = self._answers.get()
+        self._running.pop(request.request_id, None)
+        if isinstance(answer, BaseException):
+            raise answer
+        self.last_replayed = False
+        if self._taken_up is not None:
+            self._taken_up(answer)
+        return request, answer

@@ -1,0 +1,248 @@
+"""Hyper-arcs of different robots at the same time: what runs beside what (different
+robots, nothing claimed twice, nothing that waits for a running one), that a resumed
+mission and a re-decision take the answers up in the order they were taken up, and that
+one robot still runs one hyper-arc at a time."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from eaog.deploy.redecide import RecordedCall, RecordedDispatch, RecordedFeasibility
+from eaog.graphs.spec import LoadedGraph, loads
+from eaog.protocol.messages import ActionRequest, ActionResult, MissionRequest, Outcome
+from eaog.services.task_planner.dispatch import Dispatch, Lanes
+from eaog.services.task_planner.journal import MissionJournal, journaled
+from eaog.services.task_planner.planner import TaskPlanner
+
+# Two things to carry, each from its own spot to its own shelf, by either robot's arm (robot
+# a's is cheaper for both); then both shelves are checked by robot a. Carrying thing 2 to
+# the shared table claims a place thing 1 claims too.
+GRAPH = """
+[task]
+name = "carry"
+title = "Carry two things"
+description = "Each thing to its shelf."
+goal = "Both on their shelves."
+
+[parameters.things]
+default = 2
+min = 2
+max = 2
+doc = "Things to carry."
+
+[agents.a_arm]
+kind = "arm"
+doc = "Robot a's arm."
+
+[agents.b_arm]
+kind = "arm"
+doc = "Robot b's arm."
+
+[[node]]
+id = "at_spot/{t}"
+foreach = { t = "things" }
+leaf = true
+doc = "Thing {t} on its spot."
+
+[[node]]
+id = "shelved/{t}"
+foreach = { t = "things" }
+doc = "Thing {t} on its shelf."
+
+[[node]]
+id = "checked"
+doc = "Both checked."
+
+[[node]]
+id = "done"
+root = true
+doc = "Done."
+
+[[hyperarc]]
+id = "carry/{t}/a"
+foreach = { t = "things" }
+parent = "shelved/{t}"
+children = ["at_spot/{t}"]
+consumes = ["at_spot/{t}"]
+actions = [
+    { do = "pick", agent = "a_arm", object = "thing{t}", at = "spot{t}" },
+    { do = "place", agent = "a_arm", object = "thing{t}", at = "shelf{t}" },
+]
+cost = 2
+doc = "Robot a carries thing {t}."
+
+[[hyperarc]]
+id = "carry/{t}/b"
+foreach = { t = "things" }
+parent = "shelved/{t}"
+children = ["at_spot/{t}"]
+consumes = ["at_spot/{t}"]
+actions = [
+    { do = "pick", agent = "b_arm", object = "thing{t}", at = "spot{t}" },
+    { do = "place", agent = "b_arm", object = "thing{t}", at = "shelf{t}" },
+]
+cost = 3
+doc = "Robot b carries thing {t}."
+
+[[hyperarc]]
+id = "check"
+parent = "checked"
+children = ["shelved/1", "shelved/2"]
+actions = [{ do = "place", agent = "a_arm", object = "marker", at = "shelf1" }]
+cost = 1
+doc = "Robot a checks both shelves."
+
+[[hyperarc]]
+id = "finish"
+parent = "done"
+children = ["checked"]
+actions = []
+cost = 0
+doc = "Done."
+"""
+LANES = Lanes({"a_arm": "a", "b_arm": "b"}, ["a", "b"])
+
+
+def _graph(shared: bool = False) -> LoadedGraph:
+    text = GRAPH.replace('at = "shelf{t}"', 'at = "table"') if shared else GRAPH
+    return loads(text, "carry.toml")
+
+
+class Timed:
+    """Answers every request after ``hold_s`` (on the caller's thread), noting which ran at
+    the same time; ``fail`` names hyper-arcs that are infeasible."""
+
+    def __init__(self, hold_s: float = 0.2, fail: frozenset[str] = frozenset()) -> None:
+        self.hold_s, self.fail = hold_s, fail
+        self.lock = threading.Lock()
+        self.now: set[str] = set()
+        self.together: list[frozenset[str]] = []
+        self.asked: list[ActionRequest] = []
+        self.answered: list[ActionResult] = []
+
+    def attempt(self, request: ActionRequest) -> ActionResult:
+        with self.lock:
+            self.asked.append(request)
+            self.now.add(request.hyperarc)
+            self.together.append(frozenset(self.now))
+        time.sleep(self.hold_s)
+        with self.lock:
+            self.now.discard(request.hyperarc)
+        outcome = Outcome.FAILED if request.hyperarc in self.fail else Outcome.SUCCEEDED
+        result = ActionResult(request.request_id, outcome)
+        with self.lock:
+            self.answered.append(result)
+        return result
+
+
+def test_an_idle_robot_takes_over_a_step_and_both_run_at_once() -> None:
+    feasibility = Timed()
+    report = TaskPlanner(_graph(), feasibility, mission="m", lanes=LANES).run()
+    assert report.success
+    assert {a.hyperarc for a in report.actions} == {"carry/1/a", "carry/2/b", "check"}
+    assert frozenset({"carry/1/a", "carry/2/b"}) in feasibility.together
+    # Nothing that waits for a running hyper-arc ran beside it, and each request once.
+    assert all("check" not in t or t == {"check"} for t in feasibility.together)
+    assert len({r.request_id for r in feasibility.asked}) == len(feasibility.asked) == 4
+    second = next(r for r in feasibility.asked if r.hyperarc == "carry/2/b")
+    first = next(r for r in feasibility.asked if r.hyperarc == "carry/1/a")
+    assert second.alongside == [first.request_id] and first.alongside == []
+
+
+def test_one_robot_runs_one_hyper_arc_at_a_time_as_search_always_did() -> None:
+    alone = Timed(hold_s=0.01)
+    report = TaskPlanner(_graph(), alone, mission="m",
+                         lanes=Lanes({"a_arm": "a", "b_arm": "a"}, ["a"])).run()
+    assert report.success
+    assert [r.hyperarc for r in alone.asked] == ["carry/1/a", "carry/2/a", "check", "finish"]
+    assert all(len(t) == 1 for t in alone.together)
+    assert all(r.alongside == [] for r in alone.asked)
+
+
+def test_two_hyper_arcs_never_claim_one_place_at_once() -> None:
+    feasibility = Timed()
+    report = TaskPlanner(_graph(shared=True), feasibility, mission="m", lanes=LANES).run()
+    assert report.success
+    assert all(len(t) == 1 for t in feasibility.together)
+    assert [r.hyperarc for r in feasibility.asked] == ["carry/1/a", "carry/2/a", "check", "finish"]
+
+
+def test_a_failure_beside_a_running_hyper_arc_turns_to_its_alternative_after_it() -> None:
+    feasibility = Timed(fail=frozenset({"carry/2/b"}))
+    report = TaskPlanner(_graph(), feasibility, mission="m", lanes=LANES).run()
+    assert report.success
+    assert [a.hyperarc for a in report.alternatives] == ["carry/2/b"]
+    assert [r.hyperarc for r in feasibility.asked] == ["carry/1/a", "carry/2/b", "carry/2/a",
+                                                       "check", "finish"]
+
+
+def test_a_re_decision_takes_the_answers_up_in_their_recorded_order() -> None:
+    """The live run's requests and answers, as a recording holds them (each request with
+    those it went alongside), re-decide the same mission."""
+    feasibility = Timed()
+    live = TaskPlanner(_graph(), feasibility, mission="m", lanes=LANES).run()
+    order = {r.request_id: i for i, r in enumerate(feasibility.answered)}
+    results = {r.request_id: r for r in feasibility.answered}
+    asked = feasibility.asked
+
+    def calls(taken_up: dict[str, int]) -> list[RecordedCall]:
+        out = []
+        for index, request in enumerate(asked):
+            later = next((k for k in range(index + 1, len(asked))
+                          if request.request_id not in asked[k].alongside), len(asked))
+            out.append(RecordedCall(request, results[request.request_id], False, index,
+                                    (later, float(taken_up[request.request_id]))))
+        return out
+
+    recorded = RecordedFeasibility(calls(order))
+    again = TaskPlanner(_graph(), recorded, mission="m", lanes=LANES,
+                        dispatch=RecordedDispatch(recorded)).run()
+    assert again.actions == live.actions and again.attempts == live.attempts == 4
+    assert recorded.asked == recorded.answered == 4
+
+
+def test_a_resumed_mission_takes_up_the_journaled_answers_in_their_order(
+        tmp_path: Path) -> None:
+    """Killed while two hyper-arcs ran: the journal holds both requests, one answered; the
+    resumed planner asks again only the other, with its id, and decides as before."""
+    path = tmp_path / "m.jsonl"
+    journal = MissionJournal(path)
+    journal.begin(MissionRequest("run/m", "carry", {}, mission="m"), 1)
+    first = Timed()
+    whole = TaskPlanner(_graph(), first, mission="m", lanes=LANES,
+                        dispatch=journaled(first, journal, concurrent=True)).run()
+    log = MissionJournal(path).read()
+    assert whole.success and log.pending == [] and len(log.results) == 4
+    # Cut the journal after the first answer: the second request was in flight.
+    sent = [r.request_id for r in first.asked]
+    answered_first = log.results[0]
+    cut = tmp_path / "cut.jsonl"
+    kept, answers = [], 0
+    for line in path.read_text().splitlines():
+        if '"answered"' in line:
+            answers += 1
+            if answers > 1:
+                break
+        kept.append(line)
+    cut.write_text("\n".join(kept) + "\n")
+    cut_log = MissionJournal(cut).read()
+    assert [r.request_id for r in cut_log.results] == [answered_first.request_id]
+    assert [p.request_id for p in cut_log.pending] == [s for s in sent[:2]
+                                                       if s != answered_first.request_id]
+    second = Timed()
+    resumed = TaskPlanner(_graph(), second, mission="m", lanes=LANES,
+                          dispatch=journaled(second, MissionJournal(cut), True,
+                                             cut_log.results)).run()
+    assert resumed.success and resumed.actions == whole.actions
+    assert answered_first.request_id not in {r.request_id for r in second.asked}
+    assert cut_log.pending[0].request_id in {r.request_id for r in second.asked}
+
+
+def test_a_replayed_answer_to_a_request_not_asked_is_refused() -> None:
+    dispatch = Dispatch(Timed(), replay=[ActionResult("m-9", Outcome.SUCCEEDED)])
+    with pytest.raises(ValueError, match="the graph changed since"):
+        TaskPlanner(_graph(), Timed(), mission="m", lanes=LANES, dispatch=dispatch).run()
