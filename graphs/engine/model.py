@@ -18,7 +18,7 @@ import copy
 import enum
 import heapq
 import math
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 from eaog.protocol.messages import Action, ActionKind
@@ -231,12 +231,9 @@ class AndOrGraph:
         """NextFeasibleStates: every hyper-arc that can run now, in any solution."""
         return [a for a in self.arcs if self.is_ready(a)]
 
-    def next_optimal(self, also: Callable[[HyperArc], bool] | None = None
-                     ) -> HyperArc | None:
+    def next_optimal(self) -> HyperArc | None:
         """NextOptimalState: the cheapest ready hyper-arc of the best solution graph below
-        the root, or None when the root holds or cannot be reached any more. ``also``: a
-        ready hyper-arc must meet it too (one to run beside others: ready in the graph as
-        it is, not only in this copy of it)."""
+        the root, or None when the root holds or cannot be reached any more."""
         if self.goal_reached or not self.solvable:
             return None
         best: HyperArc | None = None
@@ -252,8 +249,6 @@ class AndOrGraph:
                 continue
             arc = self.arcs[node.best]
             if self.is_ready(arc):
-                if also is not None and not also(arc):
-                    continue
                 if best is None or (arc.cost, arc.index) < (best.cost, best.index):
                     best = arc
             else:
@@ -281,27 +276,33 @@ class AndOrGraph:
             self.nodes[consumed].holds = False
         return self._propagate([arc.parent, *arc.consumes, *waiting])
 
-    def after_done(self, arc: HyperArc) -> AndOrGraph:
-        """A copy of this graph with ``arc`` done (this one unchanged): where search goes
-        if ``arc`` succeeds, so the next request can be named before the answer comes."""
+    def after_done(self, *arcs: HyperArc) -> AndOrGraph:
+        """A copy of this graph with ``arcs`` done (this one unchanged): where search goes
+        if they succeed, so the next request can be named before the answer comes, and a
+        hyper-arc chosen to run beside running ones."""
         after = copy.deepcopy(self)
-        after.mark_done(after.arcs[arc.index])
+        for arc in arcs:
+            after.mark_done(after.arcs[arc.index])
         return after
 
-    def without(self, running: Sequence[HyperArc], excluded: Callable[[HyperArc], bool]
-                ) -> AndOrGraph:
-        """A copy of this graph (this one unchanged) with ``running`` done and every other
-        pending hyper-arc ``excluded`` says cannot run beside them struck out: where search
-        goes for a hyper-arc to start while those run."""
-        after = copy.deepcopy(self)
-        for arc in running:
-            after.mark_done(after.arcs[arc.index])
-        struck = [a for a in after.arcs if a.status is ArcStatus.PENDING and excluded(a)]
-        for arc in struck:
-            arc.status = ArcStatus.INFEASIBLE
-        if struck:
-            after._recompute_all()
-        return after
+    def arc_cost(self, arc: HyperArc) -> float:
+        """What reaching ``arc``'s parent through it costs from here (INF: not pending)."""
+        return self._arc_cost(arc)
+
+    def solution_nodes(self) -> list[Node]:
+        """The nodes of the best solution graph below the root that do not hold yet (those
+        :meth:`next_optimal` walks), the root first."""
+        nodes: list[Node] = []
+        stack, seen = [self.root], set()
+        while stack:
+            index = stack.pop()
+            node = self.nodes[index]
+            if index in seen or node.holds or node.best is None:
+                continue
+            seen.add(index)
+            nodes.append(node)
+            stack.extend(c for c in self.arcs[node.best].children if not self.nodes[c].holds)
+        return nodes
 
     def after_infeasible(self, arc: HyperArc) -> AndOrGraph:
         """A copy of this graph with ``arc`` struck out: where search turns if it is

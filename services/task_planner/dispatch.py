@@ -5,9 +5,9 @@ Two hyper-arcs run at once only if they move different robots (a robot's *lane*;
 TMP Interface serves each robot's requests one at a time) and name no object, place or
 agent in common, so no two agents ever claim the same object or place: their motions
 are then planned against each other's robot, and the one world refuses a contact between
-robots. What runs beside the running ones is the cheapest hyper-arc ready *now* (every child
-holds without waiting for a running one), in the solution search takes once the running
-ones are done and those of busy robots are struck out: an idle robot takes over a step
+robots. What runs beside the running ones is a hyper-arc ready *now* (every child holds without
+waiting for a running one) to a node the best solution still needs once the running ones
+are done, the one least costlier than that node's best: an idle robot takes over a step
 another robot's arm was cheapest for, never a step a running one is still to make possible.
 One robot: nothing runs beside the running hyper-arc, and search is what it always was.
 
@@ -57,20 +57,23 @@ def claims(arc: HyperArc) -> frozenset[str]:
 
 
 def beside(graph: AndOrGraph, running: Sequence[HyperArc], lanes: Lanes) -> HyperArc | None:
-    """The hyper-arc to start beside ``running`` (see the module docstring), or None."""
+    """The hyper-arc to start beside ``running`` (see the module docstring), or None: of
+    the nodes the best solution still needs once the running ones are done, a hyper-arc to
+    one that is ready now and clashes with none of them, the least costlier than that
+    node's best first (then the cheapest, then the first in the file)."""
     busy = frozenset().union(*(lanes.of(arc) for arc in running))
     if len(busy) >= len(lanes.robots):
         return None
     claimed = frozenset().union(*(claims(arc) for arc in running))
     needed = {c for arc in running for c in arc.children}
-
-    def clashes(arc: HyperArc) -> bool:
-        return graph.is_ready(arc) and bool(lanes.of(arc) & busy or claims(arc) & claimed
-                                            or needed.intersection(arc.consumes))
-
-    view = graph.without(running, lambda arc: clashes(graph.arcs[arc.index]))
-    chosen = view.next_optimal(lambda arc: graph.is_ready(graph.arcs[arc.index]))
-    return None if chosen is None else graph.arcs[chosen.index]
+    after = graph.after_done(*running)
+    options = [graph.arcs[a] for node in after.solution_nodes() for a in node.achieved_by]
+    options = [a for a in options if graph.is_ready(a) and not (
+        lanes.of(a) & busy or claims(a) & claimed or needed.intersection(a.consumes))]
+    if not options:
+        return None
+    return min(options, key=lambda a: (after.arc_cost(after.arcs[a.index])
+                                       - after.nodes[a.parent].cost, a.cost, a.index))
 
 
 class Dispatch:

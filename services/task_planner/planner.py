@@ -511,7 +511,7 @@ class TaskPlanner:
         (of this graph, or of the graph that follows when this one reaches its goal), then
         the one search turns to should that one be infeasible."""
         t0 = time.perf_counter()
-        index, graph = augmented.index, augmented.graph.without(arcs, lambda arc: False)
+        index, graph = augmented.index, augmented.graph.after_done(*arcs)
         if graph.goal_reached:
             index, graph = self._following() or (index, graph)
         named: list[NextRequest] = []

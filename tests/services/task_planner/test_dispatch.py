@@ -18,21 +18,15 @@ from eaog.services.task_planner.dispatch import Dispatch, Lanes
 from eaog.services.task_planner.journal import MissionJournal, journaled
 from eaog.services.task_planner.planner import TaskPlanner
 
-# Two things to carry, each from its own spot to its own shelf, by either robot's arm (robot
-# a's is cheaper for both); then both shelves are checked by robot a. Carrying thing 2 to
-# the shared table claims a place thing 1 claims too.
-GRAPH = """
+# Things to carry, each from its own spot to a shelf, by either robot's arm (robot a's
+# first, by the file's order); then robot a checks the shelves. ``shelves`` says which
+# shelf each thing goes to: two things to one shelf claim one place.
+HEAD = """
 [task]
 name = "carry"
-title = "Carry two things"
+title = "Carry things"
 description = "Each thing to its shelf."
-goal = "Both on their shelves."
-
-[parameters.things]
-default = 2
-min = 2
-max = 2
-doc = "Things to carry."
+goal = "All on their shelves."
 
 [agents.a_arm]
 kind = "arm"
@@ -43,58 +37,13 @@ kind = "arm"
 doc = "Robot b's arm."
 
 [[node]]
-id = "at_spot/{t}"
-foreach = { t = "things" }
-leaf = true
-doc = "Thing {t} on its spot."
-
-[[node]]
-id = "shelved/{t}"
-foreach = { t = "things" }
-doc = "Thing {t} on its shelf."
-
-[[node]]
 id = "checked"
-doc = "Both checked."
+doc = "All checked."
 
 [[node]]
 id = "done"
 root = true
 doc = "Done."
-
-[[hyperarc]]
-id = "carry/{t}/a"
-foreach = { t = "things" }
-parent = "shelved/{t}"
-children = ["at_spot/{t}"]
-consumes = ["at_spot/{t}"]
-actions = [
-    { do = "pick", agent = "a_arm", object = "thing{t}", at = "spot{t}" },
-    { do = "place", agent = "a_arm", object = "thing{t}", at = "shelf{t}" },
-]
-cost = 2
-doc = "Robot a carries thing {t}."
-
-[[hyperarc]]
-id = "carry/{t}/b"
-foreach = { t = "things" }
-parent = "shelved/{t}"
-children = ["at_spot/{t}"]
-consumes = ["at_spot/{t}"]
-actions = [
-    { do = "pick", agent = "b_arm", object = "thing{t}", at = "spot{t}" },
-    { do = "place", agent = "b_arm", object = "thing{t}", at = "shelf{t}" },
-]
-cost = 3
-doc = "Robot b carries thing {t}."
-
-[[hyperarc]]
-id = "check"
-parent = "checked"
-children = ["shelved/1", "shelved/2"]
-actions = [{ do = "place", agent = "a_arm", object = "marker", at = "shelf1" }]
-cost = 1
-doc = "Robot a checks both shelves."
 
 [[hyperarc]]
 id = "finish"
@@ -104,12 +53,47 @@ actions = []
 cost = 0
 doc = "Done."
 """
+THING = """
+[[node]]
+id = "at_spot/{t}"
+leaf = true
+doc = "Thing {t} on its spot."
+
+[[node]]
+id = "shelved/{t}"
+doc = "Thing {t} on its shelf."
+
+[[hyperarc]]
+id = "carry/{t}/{{r}}"
+foreach = {{ r = ["a", "b"] }}
+parent = "shelved/{t}"
+children = ["at_spot/{t}"]
+consumes = ["at_spot/{t}"]
+actions = [
+    {{ do = "pick", agent = "{{r}}_arm", object = "thing{t}", at = "spot{t}" }},
+    {{ do = "place", agent = "{{r}}_arm", object = "thing{t}", at = "{shelf}" }},
+]
+cost = 2
+doc = "A robot carries thing {t}."
+"""
+CHECK = """
+[[hyperarc]]
+id = "check"
+parent = "checked"
+children = [{children}]
+actions = [{{ do = "place", agent = "a_arm", object = "marker", at = "shelf1" }}]
+cost = 1
+doc = "Robot a checks the shelves."
+"""
 LANES = Lanes({"a_arm": "a", "b_arm": "b"}, ["a", "b"])
 
 
-def _graph(shared: bool = False) -> LoadedGraph:
-    text = GRAPH.replace('at = "shelf{t}"', 'at = "table"') if shared else GRAPH
-    return loads(text, "carry.toml")
+def _graph(*shelves: str) -> LoadedGraph:
+    """Thing t (1, 2...) goes to ``shelves[t - 1]``; default: each to its own shelf."""
+    shelves = shelves or ("shelf1", "shelf2")
+    text = HEAD + "".join(THING.format(t=t, shelf=shelf) for t, shelf in enumerate(shelves, 1))
+    children = ", ".join(f'"shelved/{t}"' for t in range(1, len(shelves) + 1))
+    return loads(text + CHECK.format(children=children), "carry.toml")
 
 
 class Timed:
@@ -165,10 +149,24 @@ def test_one_robot_runs_one_hyper_arc_at_a_time_as_search_always_did() -> None:
 
 def test_two_hyper_arcs_never_claim_one_place_at_once() -> None:
     feasibility = Timed()
-    report = TaskPlanner(_graph(shared=True), feasibility, mission="m", lanes=LANES).run()
+    report = TaskPlanner(_graph("table", "table"), feasibility, mission="m",
+                         lanes=LANES).run()
     assert report.success
     assert all(len(t) == 1 for t in feasibility.together)
     assert [r.hyperarc for r in feasibility.asked] == ["carry/1/a", "carry/2/a", "check", "finish"]
+
+
+def test_a_thing_whose_every_way_clashes_waits_and_a_later_one_runs_beside() -> None:
+    """Thing 2 goes to thing 1's shelf: while 1 is carried, neither robot may carry 2, and
+    robot b carries thing 3 instead (the one clashing node must not hide the others)."""
+    feasibility = Timed()
+    report = TaskPlanner(_graph("shelf1", "shelf1", "shelf3"), feasibility, mission="m",
+                         lanes=LANES).run()
+    assert report.success
+    assert [r.hyperarc for r in feasibility.asked][:2] == ["carry/1/a", "carry/3/b"]
+    assert frozenset({"carry/1/a", "carry/3/b"}) in feasibility.together
+    assert not any({"carry/1/a", "carry/2/a"} <= t or {"carry/1/a", "carry/2/b"} <= t
+                   for t in feasibility.together)
 
 
 def test_a_failure_beside_a_running_hyper_arc_turns_to_its_alternative_after_it() -> None:
