@@ -41,34 +41,40 @@ def _row(label: str, seed: int, run: TaskRun, robots: list[str]) -> dict[str, An
             "inter_robot_collisions": inter_robot_collisions(run, robots)}
 
 
-def multi(task: str, one: Path, two: Path, seeds: list[int], scale: float, out: Path) -> int:
+def multi(task: str, one: Path | None, two: Path | None, seeds: list[int], scale: float,
+          out: Path, params: dict[str, int] | None = None) -> int:
     """Run the bench (see the module docstring); 0 when every mission succeeded with no
-    collision between robots, 1 otherwise."""
+    collision between robots, 1 otherwise. ``one``/``two``: None for the graph's own
+    scene and the ``.two.scene.toml`` beside it."""
     from eaog.deploy.mission import run_task
     from eaog.graphs.task import load_task
 
-    scenes = {"one": one, "two": two}
-    robots = {label: [r.id for r in load_task(task, scene=scene).scene.robots]
+    own = load_task(task, params).scene_file
+    scenes = {"one": one or own,
+              "two": two or own.with_name(own.name.replace(".scene.toml", ".two.scene.toml"))}
+    robots = {label: [r.id for r in load_task(task, params, scene).scene.robots]
               for label, scene in scenes.items()}
     rows: list[dict[str, Any]] = []
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as folder:
         for seed in seeds:
             for label, scene in scenes.items():
-                run = run_task(task, seed=seed, scene=scene, progress=None,
+                run = run_task(task, params, seed=seed, scene=scene, progress=None,
                                motion_time_scale=scale,
                                record=Path(folder) / f"{task}-{label}-{seed}.mcap")
                 rows.append(_row(label, seed, run, robots[label]))
     median = {label: statistics.median(r["makespan_s"] for r in rows if r["robots"] == label)
               for label in scenes}
-    summary = {"task": task, "scenes": {k: str(v) for k, v in scenes.items()},
+    shown = ", ".join(f"{k}={v}" for k, v in load_task(task, params).params.items())
+    summary = {"task": task, "parameters": dict(load_task(task, params).params),
+               "scenes": {k: str(v) for k, v in scenes.items()},
                "seeds": seeds, "motion_time_scale": scale, "median_makespan_s": median,
                "makespan_ratio": median["two"] / median["one"] if median["one"] else None,
                "all_ok": all(r["ok"] for r in rows),
                "inter_robot_collisions": sum(r["inter_robot_collisions"] for r in rows)}
     (out / "multi.json").write_text(json.dumps({"summary": summary, "runs": rows}, indent=1),
                                     encoding="utf-8")
-    lines = [f"# {task}: one robot and two, motion time scale {scale:g}, seeds "
+    lines = [f"# {task} ({shown}): one robot and two, motion time scale {scale:g}, seeds "
              f"{', '.join(map(str, seeds))}", "",
              "| robots | seed | ok | makespan [s] | executing at once [s] | executing share per "
              "robot | collisions between robots |", "|---|---|---|---|---|---|---|"]

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from eaog.deploy.cli.args import disks, motion_scale, param, positive, shift, verb
-from eaog.graphs.spec import GRAPHS_DIR, shipped_tasks
+from eaog.graphs.spec import shipped_tasks
 
 RESULTS = Path("bench-results")
 
@@ -247,12 +247,14 @@ def _add_delay(kinds: Any) -> None:
 def _add_multi(kinds: Any) -> None:
     multi = verb(kinds, "multi", "the same task with one robot and with two, on the stack: "
                  "makespan, time executing at once, collisions between robots")
-    multi.add_argument("--task", default="tidy", help="the task (a graph of graphs/ or a "
-                       "graph file)")
-    multi.add_argument("--one", type=Path, default=GRAPHS_DIR / "tidy.scene.toml",
-                       metavar="SCENE", help="its one-robot scene (default: tidy's)")
-    multi.add_argument("--two", type=Path, default=GRAPHS_DIR / "tidy.two.scene.toml",
-                       metavar="SCENE", help="its two-robot scene (default: tidy's two PR2s)")
+    multi.add_argument("--task", default="sort", help="the task (a graph of graphs/ or a "
+                       "graph file; default: sort, whose boxes two robots can sort at once)")
+    multi.add_argument("--param", action="append", type=param, default=[],
+                       metavar="NAME=INT", help="a graph parameter (default: the graph's)")
+    multi.add_argument("--one", type=Path, default=None, metavar="SCENE",
+                       help="its one-robot scene (default: the graph's, TASK.scene.toml)")
+    multi.add_argument("--two", type=Path, default=None, metavar="SCENE",
+                       help="its two-robot scene (default: TASK.two.scene.toml beside it)")
     multi.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], metavar="S",
                        help="one mission per seed and scene")
     multi.add_argument("--motion-time-scale", type=motion_scale, default=1.0, metavar="S",
@@ -261,7 +263,8 @@ def _add_multi(kinds: Any) -> None:
     multi.add_argument("--out", type=Path, default=RESULTS,
                        help="folder for multi.json and multi.md")
     multi.set_defaults(func=lambda args: _bench("multi").multi(
-        args.task, args.one, args.two, args.seeds, args.motion_time_scale, args.out))
+        args.task, args.one, args.two, args.seeds, args.motion_time_scale, args.out,
+        dict(args.param)))
 
 
 def seed_range(text: str) -> list[int]:

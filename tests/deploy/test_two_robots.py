@@ -12,7 +12,9 @@ from pathlib import Path
 
 import pytest
 
+from eaog.deploy.redecide import redecide
 from eaog.protocol import keys
+from eaog.protocol.messages import ActionRequest
 from eaog.services.recorder import open_recording
 from tests.conftest import GRAPHS
 from tests.deploy.test_stack import (
@@ -70,3 +72,28 @@ def test_two_robots_share_the_table_and_a_killed_driver_stops_only_its_robot(
         assert f"{robot}/base_link" in frames and f"{robot}/r_gripper_palm_link" in frames
         assert f"{robot}/base_link" in drawn
     _nothing_lost(report)
+
+
+def test_two_robots_sort_their_halves_at_the_same_time_and_the_recording_redecides(
+        tmp_path: Path) -> None:
+    """graphs/sort.two.scene.toml: each PR2 has a box and a bin on its half of the table, so
+    the Task Planner starts the second robot's hyper-arc while the first robot's runs; both
+    execute at once, nothing runs twice, the one world saw no contact between them, and
+    the recording re-decides the mission, answers taken up in their recorded order."""
+    profile, _ = _profile(tmp_path)
+    record, report_path = tmp_path / "run.mcap", tmp_path / "report.json"
+    mission = Mission(*_popen(tmp_path, [
+        "--scene", str(GRAPHS / "sort.two.scene.toml"), "--profile", str(profile),
+        "--record", str(record), "--json", str(report_path), "--motion-time-scale", "1"],
+        task="sort"))
+    report = mission.succeeded(report_path)
+    assert report["time"]["moving_together_s"] > 0.0, report["time"]
+    assert not report["alternatives"], report["alternatives"]
+    requests = {m.message.request_id: m.message for m in open_recording(record).decoded(
+        (keys.ACTION.requests,)) if isinstance(m.message, ActionRequest)}
+    pairs = [(requests[a].hyperarc, r.hyperarc) for r in requests.values()
+             for a in r.alongside]
+    assert ("sort/a1/right_arm", "sort/b1/left_arm") in pairs, pairs
+    _each_command_answered_once(record)
+    again = redecide(record)
+    assert again.matches and again.complete, again.first_mismatch or again.report_differences
