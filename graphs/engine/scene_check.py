@@ -13,9 +13,10 @@ import itertools
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
-from eaog.graphs.binding import bind_agents, leftover_problems
+from eaog.graphs.binding import Binding, bind_agents, leftover_problems
 from eaog.graphs.domains import DOMAINS
 from eaog.graphs.instance import Instantiator
+from eaog.graphs.model import ArcData
 from eaog.graphs.scene import (
     LoadedScene,
     Scene,
@@ -83,7 +84,8 @@ def check_scene(path: str | Path, params: Mapping[str, int] | None = None,
     robots = robots_apart(loaded, scene)
     if not robots:
         binding, robots = bind_agents(graph.loaded, loaded, scene)
-        robots = robots or leftover_problems(graph.loaded, values, binding)
+        robots = (robots or leftover_problems(graph.loaded, values, binding)
+                  or _one_robot_each(loaded, scene, graph, values, binding))
     problems = [*robots, *_outside(loaded, scene), *_overlaps(loaded, scene), *unknown,
                 *_goals(loaded, scene), *_devices(loaded, scene, graph)]
     return problems or (_recoveries(loaded, scene, graph) if recoveries else [])
@@ -197,15 +199,47 @@ def _overlaps(loaded: LoadedScene, scene: Scene) -> list[Diagnostic]:
     return problems
 
 
-def graph_actions(graph: Instantiator, params: Mapping[str, int]) -> Iterator[Action]:
-    """Every action of the graph's hyper-arcs with ``params`` (a staged task's: in the
-    domain's example stages); SpecError when the graph does not instantiate."""
+def graph_arcs(graph: Instantiator, params: Mapping[str, int]) -> Iterator[ArcData]:
+    """The graph's hyper-arcs with ``params`` (a staged task's: in the domain's example
+    stages); SpecError when the graph does not instantiate."""
     domain = graph.spec.task.domain
     bindings = ([dict(s.binding) for s in DOMAINS[domain].example_stages(params)]
                 if domain is not None else [{}])
     for binding in bindings:
-        for arc in graph.instantiate(params, binding).arcs:
-            yield from arc.actions
+        yield from graph.instantiate(params, binding).arcs
+
+
+def graph_actions(graph: Instantiator, params: Mapping[str, int]) -> Iterator[Action]:
+    """Every action of the graph's hyper-arcs with ``params`` (see :func:`graph_arcs`)."""
+    for arc in graph_arcs(graph, params):
+        yield from arc.actions
+
+
+def _one_robot_each(loaded: LoadedScene, scene: Scene, graph: Instantiator,
+                    params: Mapping[str, int], binding: Binding) -> list[Diagnostic]:
+    """A hyper-arc runs on one robot (the TMP Interface's part for that robot drives its
+    agents): the scene must not bind its arm and base agents to two robots. Said at the
+    second robot's ``agents``, naming the first few such hyper-arcs."""
+    split: dict[str, list[str]] = {}  # the later robot (the scene's order) -> its hyper-arcs
+    order = [r.id for r in scene.robots]
+    for arc in graph_arcs(graph, params):
+        robots = sorted({binding.bodies[a.agent][0] for a in arc.actions
+                         if a.agent in binding.bodies}, key=order.index)
+        if len(robots) > 1:
+            arcs = split.setdefault(robots[-1], [])
+            if arc.name not in arcs:
+                arcs.append(arc.name)
+    problems = []
+    for robot in scene.robots:
+        arcs = split.get(robot.id)
+        if arcs:
+            shown = ", ".join(arcs[:3]) + (f" and {len(arcs) - 3} more" if len(arcs) > 3 else "")
+            problems.append(loaded.diagnostic(
+                ("robot", robot.index, "agents"),
+                f"robot {robot.id} plays agents of hyper-arcs that other robots' agents act "
+                f"in too ({shown}): a hyper-arc runs on one robot, so bind each hyper-arc's "
+                "arm and base agents to one robot (or split the hyper-arc in the graph)"))
+    return problems
 
 
 def _unknown_objects(loaded: LoadedScene, scene: Scene, graph: Instantiator,

@@ -126,7 +126,19 @@ def test_a_second_robot_plays_what_the_scene_binds_it_to(tmp_path: Path) -> None
     # other robot's.
     assert [a.agent for a in task.model_of("helper").arms] == ["helper:right_arm", "left_arm"]
     assert [a.agent for a in task.model_of("pr2").arms] == ["right_arm", "pr2:left_arm"]
-    assert check_file(bound) == []
+    # ...but a hand-over is one hyper-arc of both arms: with the arms on two robots, no
+    # robot can run it. Said before anything starts, at the second robot's binding.
+    line = _line(bound, 'agents = { left_arm = "left_arm" }')
+    problems = {str(d) for d in check_file(bound)}
+    assert problems and all(p.startswith(
+        f"{bound}:{line}: robot helper plays agents of hyper-arcs that other robots' agents "
+        "act in too (") and "handover" in p and "bind each hyper-arc's arm and base agents "
+        "to one robot" in p for p in problems), problems
+    tidy = _task(tmp_path, '[[robot]]\nid = "pr2"\nmodel = "pr2"\npose = [0.0, 0.0, 0.0]\n'
+                 'agents = { right_arm = "right_arm" }\n\n[[robot]]\nid = "helper"\n'
+                 'model = "pr2"\npose = [1.3, 0.0, 3.1416]\n'
+                 'agents = { left_arm = "left_arm" }\n', graph="tidy")
+    assert check_file(tidy) == []  # each of tidy's hyper-arcs is one arm's
 
 
 def test_two_robots_on_one_spot_are_an_error_at_the_second_ones_pose(tmp_path: Path) -> None:
