@@ -231,9 +231,10 @@ def _one_robot_each(loaded: LoadedScene, scene: Scene, graph: Instantiator,
                 arcs.append(arc.name)
     problems = []
     for robot in scene.robots:
-        arcs = split.get(robot.id)
-        if arcs:
-            shown = ", ".join(arcs[:3]) + (f" and {len(arcs) - 3} more" if len(arcs) > 3 else "")
+        shared = split.get(robot.id, [])
+        if shared:
+            shown = ", ".join(shared[:3]) + (f" and {len(shared) - 3} more"
+                                             if len(shared) > 3 else "")
             problems.append(loaded.diagnostic(
                 ("robot", robot.index, "agents"),
                 f"robot {robot.id} plays agents of hyper-arcs that other robots' agents act "
