@@ -55,6 +55,8 @@ class PlannerStatus(msgspec.Struct, frozen=True, tag="planner_status"):
     detail: str = ""
     motion_planning_s: float = 0.0
     attempts: int = 0
+    #: The hyper-arcs that ran at the same time as this one (other robots'), by name.
+    alongside: list[str] = []
 
 
 # --- missions -------------------------------------------------------------------------------

@@ -389,7 +389,7 @@ class TaskPlannerService:
                 hyperarc=request.hyperarc, outcome=result.outcome,
                 actions_executed=len(planner.report.actions), reason=result.reason,
                 detail=result.detail, motion_planning_s=result.motion_planning_s,
-                attempts=result.attempts))
+                attempts=result.attempts, alongside=planner.ran_beside(request.request_id)))
         return publish
 
 

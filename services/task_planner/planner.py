@@ -134,8 +134,11 @@ class TaskPlanner:
         #: What the last answer (a hyper-arc's, or the goal look's) saw off its place.
         self._displaced: list[Displaced] = []
         self._looks = 0  # looks at the goal so far
-        #: The requests sent and not answered yet, in the order they were sent.
+        #: The requests sent and not answered yet, in the order they were sent, and by
+        #: request id the hyper-arcs that ran beside each (a status names them).
         self._running_ids: list[str] = []
+        self._beside: dict[str, list[str]] = {}
+        self._names: dict[str, str] = {}
         self._failed = ""  # the hyper-arc last struck out of the graph being solved, and why
 
     def _default_max_depth(self) -> int:
@@ -464,8 +467,16 @@ class TaskPlanner:
         t0 = time.perf_counter()
         self.dispatch.start(request)
         self.clock.feasibility_s += time.perf_counter() - t0
+        for other in self._running_ids:
+            self._beside.setdefault(other, []).append(arc.name)
+            self._beside.setdefault(request_id, []).append(self._names[other])
+        self._names[request_id] = arc.name
         self._running_ids.append(request_id)
         return request_id
+
+    def ran_beside(self, request_id: str) -> list[str]:
+        """The hyper-arcs that ran at the same time as request ``request_id``'s, so far."""
+        return list(self._beside.get(request_id, []))
 
     def _take_up(self) -> tuple[ActionRequest, ActionResult]:
         t0 = time.perf_counter()

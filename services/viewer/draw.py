@@ -23,7 +23,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import msgspec
 from PIL import Image, ImageDraw, ImageFont
@@ -409,7 +409,9 @@ class NetworkView:
     """The mission's graphs as the Task Planner's status tells them, for the image."""
 
     mission: str = ""
-    graphs: dict[int, list[tuple[str, str]]] = field(default_factory=dict)
+    #: Each graph's hyper-arcs in the order answered: name, outcome, whether it ran at the
+    #: same time as another.
+    graphs: dict[int, list[tuple[str, str, bool]]] = field(default_factory=dict)
     depth: int = 0
     actions: int = 0
     current: tuple[int, str] | None = None
@@ -421,18 +423,22 @@ class NetworkView:
         self.depth, self.actions = status.depth, status.actions_executed
         if status.hyperarc is not None:
             outcome = status.outcome.value if status.outcome else "asked"
-            self.graphs.setdefault(status.graph_index, []).append((status.hyperarc, outcome))
+            self.graphs.setdefault(status.graph_index, []).append(
+                (status.hyperarc, outcome, bool(status.alongside)))
             self.current = (status.graph_index, status.hyperarc)
 
 
+#: The mark of a hyper-arc that ran at the same time as another.
+_TOGETHER: Final = (90, 190, 230)
 _OUTCOME_COLOURS: Mapping[str, tuple[int, int, int]] = {
     "succeeded": (40, 170, 60), "infeasible": (220, 60, 50), "failed": (220, 60, 50),
     "rejected": (220, 60, 50), "asked": (220, 180, 40)}
 
 
 def network_image(stamp: Stamp, view: NetworkView, rows: int = 14) -> CompressedImage:
-    """The last graphs of the network, one row each: its hyper-arcs in the order tried, green
-    done, red infeasible; the latest in bold, a pending decision at the bottom."""
+    """The last graphs of the network, one row each: its hyper-arcs in the order answered,
+    green done, red infeasible, ``‖`` after one that ran at the same time as another (another
+    robot's); the latest in bold, a pending decision at the bottom."""
     width, line = 960, 30
     image = Image.new("RGB", (width, line * (rows + 3)), (24, 26, 30))
     draw = ImageDraw.Draw(image)
@@ -445,17 +451,24 @@ def network_image(stamp: Stamp, view: NetworkView, rows: int = 14) -> Compressed
         y = line * (row + 1) + 14
         draw.text((12, y), f"graph {index:3d}", fill=(170, 170, 170), font=font)
         x = 110
-        for name, outcome in view.graphs[index]:
+        for name, outcome, together in view.graphs[index]:
             current = view.current == (index, name) and outcome == view.graphs[index][-1][1]
             text = name + ("  ✓" if outcome == "succeeded" else "  ✗")
             colour = _OUTCOME_COLOURS.get(outcome, (200, 200, 200))
             draw.text((x, y), text, fill=colour, font=bold if current else font)
-            x += int(draw.textlength(text, font=bold if current else font)) + 18
+            x += int(draw.textlength(text, font=bold if current else font)) + 4
+            if together:
+                draw.text((x, y), "‖", fill=_TOGETHER, font=bold)
+                x += int(draw.textlength("‖", font=bold))
+            x += 14
             if x > width - 60:
                 break
     if view.pending:
         draw.text((12, line * (rows + 2) + 4), f"waiting for an operator: {view.pending}",
                   fill=(240, 200, 60), font=bold)
+    elif any(t for arcs in view.graphs.values() for *_, t in arcs):
+        draw.text((12, line * (rows + 2) + 4), "‖ ran at the same time as another robot's",
+                  fill=_TOGETHER, font=font)
     out = io.BytesIO()
     image.save(out, format="PNG", optimize=False, compress_level=1)
     return CompressedImage(stamp, "network", out.getvalue(), "png")

@@ -3,17 +3,20 @@ they do not name) and against the geometry it stands for."""
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import struct
 
 import msgspec
 import pytest
+from PIL import Image as PILImage
 
 from eaog.graphs.robot import shipped_robot
 from eaog.graphs.task import load_task
 from eaog.protocol import codec
 from eaog.protocol.messages import (
+    CompressedImage,
     FailureReason,
     JointGoal,
     ObjectState,
@@ -165,12 +168,31 @@ def test_the_network_image_is_a_png_of_every_graph_tried() -> None:
                                 (1, "handover_right_to_left", Outcome.SUCCEEDED)]:
         view.add(PlannerStatus(stamp=STAMP, mission="m", depth=graph + 1, graph_index=graph,
                                hyperarc=arc, outcome=outcome))
-    assert view.graphs == {0: [("pick_right", "succeeded"), ("place_right", "infeasible")],
-                           1: [("handover_right_to_left", "succeeded")]}
+    assert view.graphs == {0: [("pick_right", "succeeded", False),
+                               ("place_right", "infeasible", False)],
+                           1: [("handover_right_to_left", "succeeded", False)]}
     image = _valid(network_image(STAMP, view))
     assert image["format"] == "png"
     png = msgspec.json.decode(codec.encode(network_image(STAMP, view)), type=dict)
     assert png["frame_id"] == "network"
+    assert (90, 190, 230) not in _colours(network_image(STAMP, view))
+
+
+def _colours(image: CompressedImage) -> set[tuple[int, int, int]]:
+    with PILImage.open(io.BytesIO(image.data)) as png:
+        rgb = png.convert("RGB")
+        return {rgb.getpixel((x, y)) for x in range(rgb.width)
+                for y in range(rgb.height)}
+
+
+def test_the_network_image_marks_hyper_arcs_that_ran_at_the_same_time() -> None:
+    view = NetworkView()
+    for arc, beside in [("sort/a1/right_arm", ["sort/b1/left_arm"]),
+                        ("sort/b1/left_arm", ["sort/a1/right_arm"]), ("done", [])]:
+        view.add(PlannerStatus(stamp=STAMP, mission="m", depth=1, graph_index=0, hyperarc=arc,
+                               outcome=Outcome.SUCCEEDED, alongside=beside))
+    assert [t for *_, t in view.graphs[0]] == [True, True, False]
+    assert (90, 190, 230) in _colours(network_image(STAMP, view))
 
 
 def test_an_object_without_a_shape_is_its_box() -> None:
