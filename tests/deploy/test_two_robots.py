@@ -97,3 +97,38 @@ def test_two_robots_sort_their_halves_at_the_same_time_and_the_recording_redecid
     _each_command_answered_once(record)
     again = redecide(record)
     assert again.matches and again.complete, again.first_mismatch or again.report_differences
+
+
+@pytest.mark.parametrize("service", ["task_planner", "tmp_interface"])
+def test_a_service_killed_while_two_robots_run_hyper_arcs_resumes_both(
+        tmp_path: Path, service: str) -> None:
+    """SIGKILL of the Task Planner (its journal holds two requests in flight) or of the TMP
+    Interface (both robots' parts mid-hyper-arc) once robot pr2's first box is in: the
+    restarted one takes both up again, the same request ids, and nothing runs twice."""
+    profile, _ = _profile(tmp_path)
+    record, report_path = tmp_path / "run.mcap", tmp_path / "report.json"
+    mission = Mission(*_popen(tmp_path, [
+        "--scene", str(GRAPHS / "sort.two.scene.toml"), "--param", "pairs=2",
+        "--profile", str(profile), "--record", str(record), "--json", str(report_path),
+        "--motion-time-scale", "1"], task="sort"))
+    try:
+        again = mission.kill_midway(service, r"\[graph +0\] sort/a1/right_arm +ok")
+    except BaseException:
+        mission.close()
+        raise
+    report = mission.succeeded(report_path)
+    assert {s["name"]: s["pid"] for s in report["services"]}[service] == again
+    # What was in flight (pr2-b's first box at least) was asked again with its id, and no
+    # hyper-arc was asked under two ids (the restarted one decided as the killed one)...
+    sent: dict[str, int] = {}
+    ids: dict[str, set[str]] = {}
+    for message in open_recording(record).decoded((keys.ACTION.requests,)):
+        request = message.message
+        sent[request.request_id] = sent.get(request.request_id, 0) + 1
+        ids.setdefault(request.hyperarc, set()).add(request.request_id)
+    assert any(n > 1 for n in sent.values()), sent
+    assert all(len(named) == 1 for named in ids.values()), ids
+    # ...and each box went in once: four hyper-arcs of two actions, each command once.
+    assert report["actions_executed"] == 8, report["actions_executed"]
+    _each_command_answered_once(record)
+    _nothing_lost(report)
