@@ -6,12 +6,13 @@ A mission on the distributed stack leaves in its MCAP recording the ``MissionReq
 safe stop's answer. :func:`redecide` runs a fresh :class:`TaskPlanner` on the same graph,
 parameters, budgets and operator mode, without simulator, TMP Interface, motion planners or
 operator: the recorded decisions answer its pending ones in order, a wall-time budget is
-read on the recorded clock (the time each request was sent), and a
-:class:`RecordedFeasibility` answers the planner's n-th request with the recorded reply to the
-n-th recorded request, and checks on the way that the planner asks exactly what it asked
-then. Since the planner is deterministic given its answers, any difference means that the
-decisions changed (a graph file edited, the planner or the engine changed) or that the file
-is not what it claims; the first diverging request says where.
+read on the recorded clock (the time each request was sent), the planner's n-th request
+must be the n-th recorded one, and the recorded replies are taken up in the order the
+planner took them up then (:class:`RecordedDispatch`: with two robots, a request names the
+ones it went alongside). Since the planner is deterministic given its answers and their
+order, any difference means that the decisions changed (a graph file edited, the planner
+or the engine changed) or that the file is not what it claims; the first diverging
+request says where.
 
 Transport details the planner never saw are undone first: a retried request (same id) and a
 reply recorded twice count once, and a request whose reply was not recorded before the
@@ -115,18 +116,19 @@ class ReplayStopped(Exception):
         self.got = got
 
 
-class RecordedFeasibility:
-    """The planner's requests checked against a recording: the n-th request must be the
-    n-th recorded request (:meth:`check`, as it is sent); the answers are the recorded
-    ones, taken up in the recorded order (:meth:`answers`); a request the recording holds
-    no answer to stops the replay (:meth:`attempt`)."""
+class RecordedDispatch(Dispatch):
+    """The planner's dispatch from a recording: the n-th request sent must be the n-th
+    recorded request; the recorded answers are taken up in the order the planner took them
+    up then; a request the recording holds no answer to stops the replay."""
 
     def __init__(self, calls: Sequence[RecordedCall]) -> None:
         self.calls = calls
         self.asked = 0  # requests the planner made
         self.answered = 0  # ...that matched the recording and have its answer
+        super().__init__(self, replay=[c.result for c in sorted(calls, key=lambda c: c.taken_up)
+                                       if c.result is not None])
 
-    def check(self, request: ActionRequest) -> None:
+    def start(self, request: ActionRequest) -> None:
         index = self.asked
         self.asked += 1
         if index >= len(self.calls):
@@ -136,30 +138,11 @@ class RecordedFeasibility:
             raise ReplayStopped("mismatch", index, request)
         if call.result is not None:
             self.answered += 1
-
-    def answers(self) -> list[ActionResult]:
-        """The recorded answers in the order the planner took them up."""
-        answered = [c for c in self.calls if c.result is not None]
-        return [c.result for c in sorted(answered, key=lambda c: c.taken_up)
-                if c.result is not None]
+        super().start(request)
 
     def attempt(self, request: ActionRequest) -> ActionResult:
-        index = next((i for i, c in enumerate(self.calls)
-                      if c.request.request_id == request.request_id), self.asked - 1)
-        raise ReplayStopped("no_reply", index, request)
-
-
-class RecordedDispatch(Dispatch):
-    """The planner's dispatch from a recording: every request checked as it is sent, the
-    recorded answers taken up in their recorded order."""
-
-    def __init__(self, feasibility: RecordedFeasibility) -> None:
-        super().__init__(feasibility, replay=feasibility.answers())
-        self.feasibility = feasibility
-
-    def start(self, request: ActionRequest) -> None:
-        self.feasibility.check(request)
-        super().start(request)
+        """What :class:`Dispatch` asks of a request the replay does not answer."""
+        raise ReplayStopped("no_reply", self.asked - 1, request)
 
 
 class DecisionDiverged(Exception):
@@ -193,8 +176,9 @@ class RecordedDecisions:
 
 def same_request(recorded: ActionRequest, asked: ActionRequest) -> bool:
     """Equal in what the planner decides (not in transport settings such as the deadline)."""
-    return (recorded.request_id, recorded.graph_index, recorded.hyperarc, recorded.actions) == (
-        asked.request_id, asked.graph_index, asked.hyperarc, asked.actions)
+    return (recorded.request_id, recorded.graph_index, recorded.hyperarc, recorded.actions,
+            recorded.alongside) == (asked.request_id, asked.graph_index, asked.hyperarc,
+                                    asked.actions, asked.alongside)
 
 
 def describe(request: ActionRequest) -> str:
@@ -373,7 +357,7 @@ def _recorded_graph(decoded: Sequence[DecodedMessage], request: MissionRequest, 
                          f"load: {exc}") from None
 
 
-def _compare(planner: TaskPlanner, feasibility: RecordedFeasibility, calls: Sequence[RecordedCall],
+def _compare(planner: TaskPlanner, feasibility: RecordedDispatch, calls: Sequence[RecordedCall],
              mission: _Mission, notes: list[str]) -> _Compared:
     """Run the planner on the recorded answers and compare what it asks, and its report,
     with the recording (what cannot be compared goes to ``notes``)."""
@@ -416,7 +400,7 @@ def _compare(planner: TaskPlanner, feasibility: RecordedFeasibility, calls: Sequ
 
 
 def _replay_planner(decoded: Sequence[DecodedMessage], mission: _Mission, until_ns: float,
-                    feasibility: RecordedFeasibility, path: Path) -> TaskPlanner:
+                    feasibility: RecordedDispatch, path: Path) -> TaskPlanner:
     """A fresh Task Planner on the recorded graph, all but the action replies answered from
     the recording too: the decisions taken (once each), the safe stop's and goal look's
     answers, and a budget clock reading when each request was sent (see ``redecide``)."""
@@ -453,7 +437,7 @@ def _replay_planner(decoded: Sequence[DecodedMessage], mission: _Mission, until_
                            stopper=(lambda _: stops[0]) if stops else None,
                            verifier=(lambda _: looks[0]) if looks else None,
                            elapsed=recorded_clock, absent=frozenset(absent), lanes=lanes,
-                           dispatch=RecordedDispatch(feasibility))
+                           dispatch=feasibility)
     except ValueError as exc:
         raise ValueError(f"{path}: the recorded mission {request.request_id!r} cannot be "
                          f"planned again: {exc}") from None
@@ -490,7 +474,7 @@ def redecide(path: str | os.PathLike[str], request_id: str | None = None) -> Red
     until_ns = min(mission.end_ns, next_mission_ns)
     calls, timeouts = _recorded_calls(decoded, mission, until_ns, next_mission_ns)
 
-    feasibility = RecordedFeasibility(calls)
+    feasibility = RecordedDispatch(calls)
     planner = _replay_planner(decoded, mission, until_ns, feasibility, path)
 
     notes = []

@@ -311,6 +311,16 @@ class AndOrGraph:
         after.mark_infeasible(after.arcs[arc.index], "named ahead")
         return after
 
+    def turns_to(self, arc: HyperArc) -> list[str]:
+        """The hyper-arcs search turns to, in order, should ``arc`` be struck out (what an
+        operator asked to veto it is told)."""
+        ahead = self.after_infeasible(arc)
+        names: list[str] = []
+        while (following := ahead.next_optimal()) is not None:
+            names.append(following.name)
+            ahead.mark_infeasible(following, "named ahead")
+        return names
+
     def defer(self, arc: HyperArc, reason: str, place: str | None = None) -> None:
         """``arc`` cannot run in the world as it is now, but may once another hyper-arc has
         changed it (``place`` full until something is taken out of it): it stays in the

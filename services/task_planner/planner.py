@@ -5,6 +5,8 @@ It never touches geometry: each hyper-arc it chooses goes, as an ``ActionRequest
 ``ActionResult`` decides what happens next: done -> the state holds and search goes on;
 infeasible -> the hyper-arc is struck out and search turns to the alternatives; no
 alternative left -> the failure node is reached and the network expands with a new graph.
+With several robots, a hyper-arc of another robot may run beside the one running, answers
+taken up one at a time (:mod:`eaog.services.task_planner.dispatch`).
 
 When the world moves: every answer says what the TMP Interface's looks saw off its place
 (``displaced``). A staged domain folds it into its state and offers the graph file's
@@ -134,11 +136,10 @@ class TaskPlanner:
         #: What the last answer (a hyper-arc's, or the goal look's) saw off its place.
         self._displaced: list[Displaced] = []
         self._looks = 0  # looks at the goal so far
-        #: The requests sent and not answered yet, in the order they were sent, and by
-        #: request id the hyper-arcs that ran beside each (a status names them).
-        self._running_ids: list[str] = []
+        #: The hyper-arcs sent and not answered yet, by request id in the order sent, and
+        #: by request id those that ran beside each (a status names them).
+        self._running: dict[str, HyperArc] = {}
         self._beside: dict[str, list[str]] = {}
-        self._names: dict[str, str] = {}
         self._failed = ""  # the hyper-arc last struck out of the graph being solved, and why
 
     def _default_max_depth(self) -> int:
@@ -395,22 +396,17 @@ class TaskPlanner:
         up the next answer, and again until nothing runs and nothing can start."""
         graph = augmented.graph
         agents: list[str] = []
-        running: dict[str, HyperArc] = {}  # by request id
         self._failed = ""  # the last hyper-arc struck out, and why: what follows is an alternative
         try:
             while True:
-                while (arc := self._choose(augmented, list(running.values()))) is not None:
-                    running[self._start(augmented, arc, list(running.values()))] = arc
-                if not running:
+                while (arc := self._choose(augmented)) is not None:
+                    self._start(augmented, arc)
+                if not self._running:
                     break
-                request, result = self._take_up()
-                self._answered(augmented, running.pop(request.request_id), request, result,
-                               agents)
+                self._take_up(augmented, agents)
         except Stopped:  # a budget ran out between hyper-arcs: let the running ones end
-            while running:
-                request, result = self._take_up()
-                self._answered(augmented, running.pop(request.request_id), request, result,
-                               agents)
+            while self._running:
+                self._take_up(augmented, agents)
             raise
         self.report.actions_executed = len(self.report.actions)
         if graph.goal_reached:
@@ -418,12 +414,12 @@ class TaskPlanner:
             return True
         return False
 
-    def _choose(self, augmented: AugmentedGraph, running: list[HyperArc]) -> HyperArc | None:
+    def _choose(self, augmented: AugmentedGraph) -> HyperArc | None:
         """The hyper-arc to start now: with nothing running, the next optimal one (asking
         the operator first if it is an alternative to one struck out); beside running ones,
         what another robot may do at the same time (none after a failure: the alternative
         waits for what runs, and for the operator)."""
-        graph = augmented.graph
+        graph, running = augmented.graph, list(self._running.values())
         while True:
             t0 = time.perf_counter()
             if running:
@@ -439,7 +435,7 @@ class TaskPlanner:
             if arc is None or not self._failed or not self.bounds.asks(DecisionKind.ALTERNATIVE):
                 return arc
             taken = self.bounds.decide(DecisionKind.ALTERNATIVE, augmented.index, arc.name,
-                                       self._failed, _following(graph, arc))
+                                       self._failed, graph.turns_to(arc))
             if taken.verdict is not Verdict.VETO:
                 return arc
             graph.mark_infeasible(arc, f"vetoed by {taken.by}")
@@ -447,9 +443,8 @@ class TaskPlanner:
                                                         taken.by))
             self._failed = f"{arc.name}: vetoed by {taken.by}"
 
-    def _start(self, augmented: AugmentedGraph, arc: HyperArc, running: list[HyperArc]) -> str:
-        """Send the request of ``arc`` (its id named ahead, if the last answer named it);
-        its id."""
+    def _start(self, augmented: AugmentedGraph, arc: HyperArc) -> None:
+        """Send the request of ``arc`` (its id named ahead, if the last answer named it)."""
         named = self._named[0] if self._named else None
         if named is not None and (named.graph_index, named.hyperarc) == (augmented.index,
                                                                            arc.name):
@@ -461,29 +456,28 @@ class TaskPlanner:
         self.bounds.within_budgets(augmented, arc)
         request = ActionRequest(request_id=request_id, graph_index=augmented.index,
                                 hyperarc=arc.name, actions=list(arc.actions),
-                                next=self._next_requests(augmented, [*running, arc]),
-                                graph_sha256=self.graph_sha256,
-                                alongside=list(self._running_ids))
+                                next=self._next_requests(augmented,
+                                                         [*self._running.values(), arc]),
+                                graph_sha256=self.graph_sha256, alongside=list(self._running))
         t0 = time.perf_counter()
         self.dispatch.start(request)
         self.clock.feasibility_s += time.perf_counter() - t0
-        for other in self._running_ids:
+        for other, running in self._running.items():
             self._beside.setdefault(other, []).append(arc.name)
-            self._beside.setdefault(request_id, []).append(self._names[other])
-        self._names[request_id] = arc.name
-        self._running_ids.append(request_id)
-        return request_id
+            self._beside.setdefault(request_id, []).append(running.name)
+        self._running[request_id] = arc
 
     def ran_beside(self, request_id: str) -> list[str]:
         """The hyper-arcs that ran at the same time as request ``request_id``'s, so far."""
         return list(self._beside.get(request_id, []))
 
-    def _take_up(self) -> tuple[ActionRequest, ActionResult]:
+    def _take_up(self, augmented: AugmentedGraph, agents: list[str]) -> None:
+        """Wait for the next answer and let it decide."""
         t0 = time.perf_counter()
         request, result = self.dispatch.finished()
         self.clock.feasibility_s += time.perf_counter() - t0
-        self._running_ids.remove(request.request_id)
-        return request, result
+        self._answered(augmented, self._running.pop(request.request_id), request, result,
+                       agents)
 
     def _answered(self, augmented: AugmentedGraph, arc: HyperArc, request: ActionRequest,
                   result: ActionResult, agents: list[str]) -> None:
@@ -546,15 +540,3 @@ def _place_of(arc: HyperArc, failed_action: int | None) -> str | None:
     if failed_action is None or not 0 <= failed_action < len(arc.actions):
         return None
     return arc.actions[failed_action].params.get("at")
-
-
-def _following(graph: AndOrGraph, arc: HyperArc) -> list[str]:
-    """The hyper-arcs search turns to, in order, should ``arc`` be vetoed too."""
-    ahead = graph.after_infeasible(arc)
-    names: list[str] = []
-    while (following := ahead.next_optimal()) is not None:
-        names.append(following.name)
-        ahead.mark_infeasible(following, "named ahead")
-    return names
-
-

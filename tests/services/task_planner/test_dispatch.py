@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from eaog.deploy.redecide import RecordedCall, RecordedDispatch, RecordedFeasibility
+from eaog.deploy.redecide import RecordedCall, RecordedDispatch
 from eaog.graphs.spec import LoadedGraph, loads
 from eaog.protocol.messages import ActionRequest, ActionResult, MissionRequest, Outcome
 from eaog.services.task_planner.dispatch import Dispatch, Lanes
@@ -196,9 +196,8 @@ def test_a_re_decision_takes_the_answers_up_in_their_recorded_order() -> None:
                                     (later, float(taken_up[request.request_id]))))
         return out
 
-    recorded = RecordedFeasibility(calls(order))
-    again = TaskPlanner(_graph(), recorded, mission="m", lanes=LANES,
-                        dispatch=RecordedDispatch(recorded)).run()
+    recorded = RecordedDispatch(calls(order))
+    again = TaskPlanner(_graph(), recorded, mission="m", lanes=LANES, dispatch=recorded).run()
     assert again.actions == live.actions and again.attempts == live.attempts == 4
     assert recorded.asked == recorded.answered == 4
 
