@@ -428,7 +428,7 @@ def _replay_planner(decoded: Sequence[DecodedMessage], mission: _Mission, until_
         return (at - mission.start_ns) / 1e9
     graphs = [m.message for m in decoded if isinstance(m.message, MissionGraph)
               and m.message.mission == request.mission]
-    lanes = Lanes(graphs[-1].lanes, graphs[-1].robots) if graphs else None
+    lanes = Lanes(graphs[-1].lanes, graphs[-1].robots, graphs[-1].near) if graphs else None
     try:
         return TaskPlanner(loaded, feasibility, request.parameters, request.max_depth,
                            mission=request.mission, budgets=request.budgets,

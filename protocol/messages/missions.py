@@ -38,6 +38,8 @@ class MissionGraph(msgspec.Struct, frozen=True, tag="mission_graph"):
     #: robots may run at the same time. Empty: one robot, one hyper-arc at a time.
     robots: list[str] = []
     lanes: dict[str, str] = {}
+    #: The places and objects near each (the space locked around what a hyper-arc names).
+    near: dict[str, list[str]] = {}
 
 
 class PlannerStatus(msgspec.Struct, frozen=True, tag="planner_status"):

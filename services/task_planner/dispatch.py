@@ -2,10 +2,14 @@
 requests go out and their answers come back in one order.
 
 Two hyper-arcs run at once only if they move different robots (a robot's *lane*; the
-TMP Interface serves each robot's requests one at a time) and name no object, place or
-agent in common, so no two agents ever claim the same object or place: their motions
-are then planned against each other's robot, and the one world refuses a contact between
-robots. What runs beside the running ones is a hyper-arc ready *now* (every child holds without
+TMP Interface serves each robot's requests one at a time) and name no object, place, area
+or agent in common, nor one within ``SPACE_LOCK_M`` of one the other names (a lock on the
+space around each place and object: two arms never reach for points that close at once).
+Their motions are then planned against each other's robot as last measured, and the one
+world refuses a contact between robots. A lock per region, not a reservation of each
+trajectory in time: the places a hyper-arc names are known before it is planned, so the
+planner decides what may run together without geometry, and a conflict is a wait, never a
+failed plan. What runs beside the running ones is a hyper-arc ready *now* (every child holds without
 waiting for a running one) to a node the best solution still needs once the running ones
 are done, the one least costlier than that node's best: an idle robot takes over a step
 another robot's arm was cheapest for, never a step a running one is still to make possible.
@@ -18,12 +22,16 @@ they were taken up then, so decisions are a function of the answers and their or
 
 from __future__ import annotations
 
+import itertools
+import math
 import queue
 import threading
 from collections.abc import Callable, Mapping, Sequence
-from typing import Protocol
+from collections.abc import Set as AbstractSet
+from typing import Final, Protocol
 
 from eaog.graphs.model import AndOrGraph, HyperArc
+from eaog.graphs.scene_model import Scene
 from eaog.protocol.messages import ActionRequest, ActionResult
 
 
@@ -33,14 +41,28 @@ class Feasibility(Protocol):
     def attempt(self, request: ActionRequest) -> ActionResult: ...
 
 
+#: How near two places or objects of the scene (their centres, at the start) may be and
+#: still be reached for at the same time by two robots (m): a PR2's hand and wrist are
+#: about 0.15 m across, so two hands 0.35 m apart keep a hand's width between them.
+SPACE_LOCK_M: Final = 0.35
+
+
 class Lanes:
     """The robot each arm and base agent of the graph moves; a hyper-arc of devices only is
     the first robot's (the TMP Interface routes it there)."""
 
-    def __init__(self, robot_of: Mapping[str, str], robots: Sequence[str]) -> None:
-        """``robots``: the acting robots in the scene's order."""
+    def __init__(self, robot_of: Mapping[str, str], robots: Sequence[str],
+                 near: Mapping[str, Sequence[str]] | None = None) -> None:
+        """``robots``: the acting robots in the scene's order; ``near``: for each place and
+        object, the others within ``SPACE_LOCK_M`` (:func:`near_names`)."""
         self.robot_of = dict(robot_of)
         self.robots = list(robots)
+        self.near = {name: sorted(others) for name, others in (near or {}).items()}
+
+    def space(self, arc: HyperArc) -> frozenset[str]:
+        """What ``arc`` claims and the places and objects near those."""
+        named = claims(arc)
+        return named.union(*(self.near.get(name, ()) for name in named))
 
     def of(self, arc: HyperArc) -> frozenset[str]:
         robots = frozenset(self.robot_of[a.agent] for a in arc.actions
@@ -49,11 +71,27 @@ class Lanes:
 
 
 def claims(arc: HyperArc) -> frozenset[str]:
-    """What a hyper-arc's actions name (agents, objects, places): two hyper-arcs at once
-    never share one."""
+    """What a hyper-arc's actions name (agents, objects, places, areas): two hyper-arcs at
+    once never share one."""
     return frozenset({a.agent for a in arc.actions}
                      | {v for a in arc.actions for k, v in a.params.items()
-                        if k in ("object", "at")})
+                        if k in ("object", "at", "to")})
+
+
+def near_names(scene: Scene, named: AbstractSet[str], within_m: float = SPACE_LOCK_M
+               ) -> dict[str, list[str]]:
+    """For each place and object of ``scene`` among ``named`` (those the graph's actions
+    name), the others whose centre (an object's at the start) lies within ``within_m`` of
+    its own; names without a neighbour are left out."""
+    points = {**{name: tuple(at) for name, at in scene.places.items() if name in named},
+              **{o.object_id: (o.pose.position.x, o.pose.position.y, o.pose.position.z)
+                 for o in scene.objects if o.object_id in named}}
+    near: dict[str, list[str]] = {}
+    for a, b in itertools.combinations(sorted(points), 2):
+        if math.dist(points[a], points[b]) < within_m:
+            near.setdefault(a, []).append(b)
+            near.setdefault(b, []).append(a)
+    return near
 
 
 def beside(graph: AndOrGraph, running: Sequence[HyperArc], lanes: Lanes) -> HyperArc | None:
@@ -64,7 +102,7 @@ def beside(graph: AndOrGraph, running: Sequence[HyperArc], lanes: Lanes) -> Hype
     busy = frozenset().union(*(lanes.of(arc) for arc in running))
     if len(busy) >= len(lanes.robots):
         return None
-    claimed = frozenset().union(*(claims(arc) for arc in running))
+    claimed = frozenset().union(*(lanes.space(arc) for arc in running))
     needed = {c for arc in running for c in arc.children}
     after = graph.after_done(*running)
     options = [graph.arcs[a] for node in after.solution_nodes() for a in node.achieved_by]

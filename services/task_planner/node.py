@@ -40,6 +40,8 @@ import msgspec
 
 from eaog.graphs.approval import NotApproved, scene_of, verify
 from eaog.graphs.check import check_file
+from eaog.graphs.instance import Instantiator
+from eaog.graphs.scene_check import graph_actions
 from eaog.graphs.spec import SpecError, load, resolve_graph, served_tasks
 from eaog.graphs.task import load_task
 from eaog.protocol import keys
@@ -66,7 +68,7 @@ from eaog.protocol.messages import (
 )
 from eaog.services.persist import STATE_DIR_ENV, state_file
 from eaog.services.program import Program
-from eaog.services.task_planner.dispatch import Dispatch, Lanes
+from eaog.services.task_planner.dispatch import Dispatch, Lanes, near_names
 from eaog.services.task_planner.journal import MissionJournal, journaled
 from eaog.services.task_planner.planner import TaskPlanner
 from eaog.services.transport import DeadlineExceeded, Node, RequestRejected, TransportConfig
@@ -89,7 +91,10 @@ def _bodies(path: Path, params: Mapping[str, int], scene: Path | None
     except FileNotFoundError:
         return frozenset(), None
     robots = [r.id for r in task.robots_acting()]
-    lanes = Lanes({a: rid for a, (rid, _) in task.binding.bodies.items()}, robots)
+    named = {v for action in graph_actions(Instantiator(load(path)), task.params)
+             for k, v in action.params.items() if k in ("object", "at")}
+    lanes = Lanes({a: rid for a, (rid, _) in task.binding.bodies.items()}, robots,
+                  near_names(task.scene, named))
     return task.binding.absent, lanes if len(robots) > 1 else None
 
 class TmpInterfaceClient:
@@ -366,7 +371,8 @@ class TaskPlannerService:
             scene_sha256=hashlib.sha256(scene_bytes).hexdigest() if scene_bytes else None,
             scene_text=scene_bytes.decode("utf-8") if scene_bytes is not None else None,
             absent=sorted(absent), robots=lanes.robots if lanes is not None else [],
-            lanes=lanes.robot_of if lanes is not None else {})
+            lanes=lanes.robot_of if lanes is not None else {},
+            near=lanes.near if lanes is not None else {})
 
     def _approved(self, path: Path, scene: Path | None) -> str:
         """Who approved the graph and its scene as they are; raises NotApproved, unless

@@ -13,10 +13,12 @@ import pytest
 
 from eaog.deploy.redecide import RecordedCall, RecordedDispatch
 from eaog.graphs.spec import LoadedGraph, loads
+from eaog.graphs.task import load_task
 from eaog.protocol.messages import ActionRequest, ActionResult, MissionRequest, Outcome
-from eaog.services.task_planner.dispatch import Dispatch, Lanes
+from eaog.services.task_planner.dispatch import SPACE_LOCK_M, Dispatch, Lanes, near_names
 from eaog.services.task_planner.journal import MissionJournal, journaled
 from eaog.services.task_planner.planner import TaskPlanner
+from tests.conftest import GRAPHS
 
 # Things to carry, each from its own spot to a shelf, by either robot's arm (robot a's
 # first, by the file's order); then robot a checks the shelves. ``shelves`` says which
@@ -154,6 +156,29 @@ def test_two_hyper_arcs_never_claim_one_place_at_once() -> None:
     assert report.success
     assert all(len(t) == 1 for t in feasibility.together)
     assert [r.hyperarc for r in feasibility.asked] == ["carry/1/a", "carry/2/a", "check", "finish"]
+
+
+def test_two_places_near_each_other_are_never_reached_for_at_once() -> None:
+    """Shelves 1 and 2 are apart by name but within the space lock of each other: the two
+    things are carried one after the other, as if they went to one shelf."""
+    feasibility = Timed()
+    near = Lanes(LANES.robot_of, LANES.robots, {"shelf1": ["shelf2"], "shelf2": ["shelf1"]})
+    report = TaskPlanner(_graph(), feasibility, mission="m", lanes=near).run()
+    assert report.success and all(len(t) == 1 for t in feasibility.together)
+
+
+def test_the_space_lock_joins_what_stands_within_it_in_the_scene() -> None:
+    """tidy.two's boxes stand 0.3 m apart, within the lock; sort.two's halves 0.42 m, not."""
+    tidy = load_task("tidy", scene=GRAPHS / "tidy.two.scene.toml").scene
+    near = near_names(tidy, {"box1", "box2", "bin"})
+    assert "box2" in near["box1"] and "table" not in near  # only what actions name
+    assert SPACE_LOCK_M > 0.3
+    sort = load_task("sort", {"pairs": 2}, GRAPHS / "sort.two.scene.toml").scene
+    named = {n for n in [o.object_id for o in sort.objects] + list(sort.places)
+             if n.startswith(("box_", "spot_")) or n in ("bin_a", "bin_b")}
+    near = near_names(sort, named)
+    assert near and all(n.split("_")[1][0] == name.split("_")[1][0]  # a with a, b with b
+                        for name, others in near.items() for n in others), near
 
 
 def test_a_thing_whose_every_way_clashes_waits_and_a_later_one_runs_beside() -> None:
