@@ -60,7 +60,7 @@ from eaog.services.task_planner.planner import TaskPlanner
 # What a fresh run must reproduce of the recorded report; timings are left out, they differ.
 COMPARED_FIELDS = ("task", "parameters", "success", "depth", "actions_executed", "attempts",
                    "stages", "actions", "alternatives", "expansions", "message", "stopped",
-                   "decisions", "verification")
+                   "decisions", "verification", "waited")
 
 
 class RedecideReport(msgspec.Struct, frozen=True):

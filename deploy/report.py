@@ -98,6 +98,8 @@ class RunReport(msgspec.Struct, kw_only=True):
     scene: str = ""  # the scene file run by, and its SHA-256
     scene_sha256: str = ""
     budgets: Budgets | None = None  # the limits the mission ran under
+    #: Hyper-arcs that waited for another robot's space (the report's ``waited``).
+    waited: list[str] = []
     stopped: SafeStop | None = None  # why and how it stopped before its goal
     #: Where the mission's time went, as the run's client heard it (``deploy/time_split``).
     time: MissionTime | None = None
@@ -158,14 +160,15 @@ def _decided(report: MissionReport | None) -> dict[str, Any]:
         return {"expansions": [], "alternatives": [], "approval": "", "graph_sha256": "",
                 "scene": "", "scene_sha256": "",
                 "budgets": None, "stopped": None, "decisions": [], "verification": None,
-                "recoveries": [], "mission_s": 0.0}
+                "recoveries": [], "mission_s": 0.0, "waited": []}
     return {"expansions": [msgspec.to_builtins(e) for e in report.expansions],
             "alternatives": [msgspec.to_builtins(a) for a in report.alternatives],
             "approval": report.approval, "graph_sha256": report.graph_sha256,
             "scene": report.scene, "scene_sha256": report.scene_sha256,
             "budgets": report.budgets, "stopped": report.stopped,
             "decisions": list(report.decisions), "verification": report.verification,
-            "recoveries": list(report.recoveries), "mission_s": report.wall_s}
+            "recoveries": list(report.recoveries), "mission_s": report.wall_s,
+            "waited": list(report.waited)}
 
 
 def _common(report: MissionReport | None, seed: int, wall_s: float,

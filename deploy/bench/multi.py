@@ -38,7 +38,8 @@ def _row(label: str, seed: int, run: TaskRun, robots: list[str]) -> dict[str, An
             "executing_share": {rid: parts.executing_s / parts.mission_s
                                 for rid, parts in (time.by_robot.items() if time else ())
                                 if parts.mission_s > 0},
-            "inter_robot_collisions": inter_robot_collisions(run, robots)}
+            "inter_robot_collisions": inter_robot_collisions(run, robots),
+            "waited": len(run.waited)}
 
 
 def multi(task: str, one: Path | None, two: Path | None, seeds: list[int], scale: float,
@@ -77,12 +78,13 @@ def multi(task: str, one: Path | None, two: Path | None, seeds: list[int], scale
     lines = [f"# {task} ({shown}): one robot and two, motion time scale {scale:g}, seeds "
              f"{', '.join(map(str, seeds))}", "",
              "| robots | seed | ok | makespan [s] | executing at once [s] | executing share per "
-             "robot | collisions between robots |", "|---|---|---|---|---|---|---|"]
+             "robot | conflicts (waited) | collisions between robots |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         share = ", ".join(f"{k} {v:.0%}" for k, v in r["executing_share"].items()) or "—"
         lines.append(f"| {r['robots']} | {r['seed']} | {'yes' if r['ok'] else 'NO'} | "
                      f"{r['makespan_s']:.1f} | {r['moving_together_s']:.1f} | {share} | "
-                     f"{r['inter_robot_collisions']} |")
+                     f"{r['waited']} | {r['inter_robot_collisions']} |")
     ratio = summary["makespan_ratio"]
     lines += ["", f"Median makespan: one robot {median['one']:.1f} s, two {median['two']:.1f} s"
               + (f" (ratio {ratio:.2f}; the goal: at most 0.6)" if ratio is not None else "")]

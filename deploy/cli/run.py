@@ -300,6 +300,9 @@ def print_summary(r: dict[str, Any]) -> None:
     if r.get("time"):
         for line in msgspec.convert(r["time"], MissionTime).describe_all():
             print(f"  {line}")
+    if r.get("waited"):
+        print(f"  conflicts between robots: {len(r['waited'])} hyper-arc(s) waited for the "
+              f"space another robot's held ({', '.join(r['waited'][:6])})")
     _print_paper(r)
     if r["perception_detections"]:
         print(f"  perception: {r['perception_detections']} detections, error median "

@@ -94,24 +94,28 @@ def near_names(scene: Scene, named: AbstractSet[str], within_m: float = SPACE_LO
     return near
 
 
-def beside(graph: AndOrGraph, running: Sequence[HyperArc], lanes: Lanes) -> HyperArc | None:
+def beside(graph: AndOrGraph, running: Sequence[HyperArc], lanes: Lanes
+           ) -> tuple[HyperArc | None, list[HyperArc]]:
     """The hyper-arc to start beside ``running`` (see the module docstring), or None: of
     the nodes the best solution still needs once the running ones are done, a hyper-arc to
     one that is ready now and clashes with none of them, the least costlier than that
-    node's best first (then the cheapest, then the first in the file)."""
+    node's best first (then the cheapest, then the first in the file). With it, those an
+    idle robot could have started but for the space a running one holds (conflicts)."""
     busy = frozenset().union(*(lanes.of(arc) for arc in running))
     if len(busy) >= len(lanes.robots):
-        return None
+        return None, []
     claimed = frozenset().union(*(lanes.space(arc) for arc in running))
     needed = {c for arc in running for c in arc.children}
     after = graph.after_done(*running)
-    options = [graph.arcs[a] for node in after.solution_nodes() for a in node.achieved_by]
-    options = [a for a in options if graph.is_ready(a) and not (
-        lanes.of(a) & busy or claims(a) & claimed or needed.intersection(a.consumes))]
+    ready = [graph.arcs[a] for node in after.solution_nodes() for a in node.achieved_by
+             if graph.is_ready(graph.arcs[a])]
+    idle = [a for a in ready if not lanes.of(a) & busy]
+    options = [a for a in idle if not (claims(a) & claimed or needed.intersection(a.consumes))]
+    held = [a for a in idle if claims(a) & claimed]
     if not options:
-        return None
+        return None, held
     return min(options, key=lambda a: (after.arc_cost(after.arcs[a.index])
-                                       - after.nodes[a.parent].cost, a.cost, a.index))
+                                       - after.nodes[a.parent].cost, a.cost, a.index)), held
 
 
 class Dispatch:

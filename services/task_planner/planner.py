@@ -423,8 +423,11 @@ class TaskPlanner:
         while True:
             t0 = time.perf_counter()
             if running:
-                arc = (beside(graph, running, self.lanes)
-                       if self.lanes is not None and not self._failed else None)
+                arc = None
+                if self.lanes is not None and not self._failed:
+                    arc, held = beside(graph, running, self.lanes)
+                    waited = self.report.waited
+                    waited.extend(a.name for a in held if a.name not in waited)
             else:
                 arc = graph.next_optimal()
                 if arc is None and graph.deferred:  # only what waits for room is left

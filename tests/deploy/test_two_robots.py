@@ -88,7 +88,7 @@ def test_two_robots_sort_their_halves_at_the_same_time_and_the_recording_redecid
         task="sort"))
     report = mission.succeeded(report_path)
     assert report["time"]["moving_together_s"] > 0.0, report["time"]
-    assert not report["alternatives"], report["alternatives"]
+    assert not report["alternatives"] and not report["waited"], report
     requests = {m.message.request_id: m.message for m in open_recording(record).decoded(
         (keys.ACTION.requests,)) if isinstance(m.message, ActionRequest)}
     pairs = [(requests[a].hyperarc, r.hyperarc) for r in requests.values()

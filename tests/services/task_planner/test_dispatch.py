@@ -137,6 +137,7 @@ def test_an_idle_robot_takes_over_a_step_and_both_run_at_once() -> None:
     second = next(r for r in feasibility.asked if r.hyperarc == "carry/2/b")
     first = next(r for r in feasibility.asked if r.hyperarc == "carry/1/a")
     assert second.alongside == [first.request_id] and first.alongside == []
+    assert report.waited == []
 
 
 def test_one_robot_runs_one_hyper_arc_at_a_time_as_search_always_did() -> None:
@@ -155,6 +156,7 @@ def test_two_hyper_arcs_never_claim_one_place_at_once() -> None:
                          lanes=LANES).run()
     assert report.success
     assert all(len(t) == 1 for t in feasibility.together)
+    assert report.waited == ["carry/2/b"]  # robot b was idle, the table taken: it waited
     assert [r.hyperarc for r in feasibility.asked] == ["carry/1/a", "carry/2/a", "check", "finish"]
 
 
