@@ -9,7 +9,9 @@ Their motions are then planned against each other's robot as last measured, and 
 world refuses a contact between robots. A lock per region, not a reservation of each
 trajectory in time: the places a hyper-arc names are known before it is planned, so the
 planner decides what may run together without geometry, and a conflict is a wait, never a
-failed plan. What runs beside the running ones is a hyper-arc ready *now* (every child holds without
+failed plan.
+
+What runs beside the running ones is a hyper-arc ready *now* (every child holds without
 waiting for a running one) to a node the best solution still needs once the running ones
 are done, the one least costlier than that node's best: an idle robot takes over a step
 another robot's arm was cheapest for, never a step a running one is still to make possible.
