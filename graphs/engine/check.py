@@ -11,13 +11,14 @@ from __future__ import annotations
 import math
 import re
 import tomllib
+from collections.abc import Sequence
 from pathlib import Path
 
 from eaog.graphs.domains import DOMAINS
 from eaog.graphs.instance import Instance, Instantiator, placeholders
 from eaog.graphs.model import AndOrGraph, GraphError
 from eaog.graphs.spec import AgentSpec, Diagnostic, LoadedGraph, SpecError, load
-from eaog.protocol.messages import ActionKind, AgentKind
+from eaog.protocol.messages import Action, ActionKind, AgentKind
 
 
 def check_file(path: str | Path) -> list[Diagnostic]:
@@ -182,6 +183,10 @@ def _check_structure(loaded: LoadedGraph, instance: Instance) -> list[Diagnostic
         if arc.parent in arc.children:
             problems.append(diag(at_arc(arc.name, "children"), f"hyper-arc {arc.name!r} "
                                  f"needs its own parent {arc.parent!r}"))
+        two = _two_at_once(arc.actions)
+        if two is not None:
+            problems.append(diag(at_arc(arc.name, "actions"), f"hyper-arc {arc.name!r}: "
+                                 f"{two}"))
     for node in instance.nodes:
         if node.leaf and achieved[node.name]:
             problems.append(diag(at_arc(achieved[node.name][0], "parent"), f"leaf "
@@ -219,6 +224,31 @@ def _check_structure(loaded: LoadedGraph, instance: Instance) -> list[Diagnostic
         problems.append(diag(at_node(instance.root), f"root {instance.root!r} cannot be "
                              "reached from the leaves"))
     return problems
+
+
+def _two_at_once(actions: Sequence[Action]) -> str | None:
+    """Why ``actions`` ask one hand for two things at once (a second pick before the
+    first is set down, a place of what another hand took), or None. What a hand holds
+    when the hyper-arc starts is not known here: only what the hyper-arc itself took."""
+    held: dict[str, str] = {}  # agent -> what it took in this hyper-arc
+    for n, action in enumerate(actions, 1):
+        obj = action.params.get("object")
+        if action.kind in (ActionKind.PICK, ActionKind.TAKE):
+            if action.agent in held:
+                return (f"action {n} has {action.agent} {action.kind} {obj} while it "
+                        f"holds {held[action.agent]} (taken earlier in the hyper-arc): a "
+                        "hand holds one thing at a time")
+            holder = next((a for a, o in held.items() if o == obj), None)
+            if holder is not None and action.kind is ActionKind.PICK:
+                return (f"action {n} has {action.agent} pick {obj}, which {holder} holds "
+                        "(taken earlier in the hyper-arc)")
+            held[action.agent] = str(obj)
+        elif action.kind in (ActionKind.PLACE, ActionKind.GIVE):
+            taken = held.pop(action.agent, None)
+            if taken is not None and taken != obj:
+                return (f"action {n} has {action.agent} {action.kind} {obj}, but it "
+                        f"holds {taken} (taken earlier in the hyper-arc)")
+    return None
 
 
 def _find_cycle(instance: Instance) -> list[str]:

@@ -105,6 +105,19 @@ BREAKAGES = [
              "cost nan is not a finite number"),
     Breakage("empty doc", "tidy", 'doc = "Box {b} is in the bin."', 'doc = ""', 'doc = ""',
              "the doc is empty"),
+    Breakage("one hand asked for two things at once", "tidy",
+             '    { do = "pick", agent = "{arm}", object = "box{b}", at = "table_spot{b}" },\n',
+             '    { do = "pick", agent = "{arm}", object = "box{b}", at = "table_spot{b}" },\n'
+             '    { do = "pick", agent = "{arm}", object = "bin", at = "bin" },\n',
+             'actions = [\n    { do = "pick", agent = "{arm}", object = "box{b}"',
+             "action 2 has right_arm pick bin while it holds box1 (taken earlier in the "
+             "hyper-arc): a hand holds one thing at a time"),
+    Breakage("a hand setting down what another took", "hanoi",
+             '{ do = "take", agent = "left_arm", object = "disk{disk}", from = "right_arm" },',
+             '{ do = "take", agent = "left_arm", object = "disk{disk}", from = "right_arm" },\n'
+             '    { do = "place", agent = "left_arm", object = "disk9", at = "rod1" },',
+             'actions = [\n    { do = "give", agent = "right_arm"',
+             "action 3 has left_arm place disk9, but it holds disk"),
     Breakage("recovery with an unknown placeholder", "hanoi",
              'at = "{place}" },\n]\ncost = 2', 'at = "{rod}" },\n]\ncost = 2', RECOVERY_ACTIONS,
              "unknown placeholder {rod}"),
