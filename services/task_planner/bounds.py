@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import msgspec
@@ -99,16 +99,18 @@ class Bounds:
                 graph=failed.index if failed else None, limit=limit,
                 used=len(self.report.expansions)))
 
-    def within_budgets(self, augmented: AugmentedGraph, arc: HyperArc) -> None:
-        """Before a request: stop if it would go past a limit (it is not sent)."""
+    def within_budgets(self, augmented: AugmentedGraph, arc: HyperArc,
+                       running: Sequence[HyperArc] = ()) -> None:
+        """Before a request: stop if it would go past a limit (it is not sent), counting
+        the requests still ``running`` (other robots') as if answered."""
         b, report = self.budgets, self.report
         where = f"before {arc.name} of graph {augmented.index}"
         checks: list[tuple[str, float | None, float, str]] = [
-            ("attempts", b.attempts, report.attempts, "hyper-arc requests"),
+            ("attempts", b.attempts, report.attempts + len(running), "hyper-arc requests"),
             ("attempts_per_action", b.attempts_per_action, self.asked[arc.name],
              f"requests of {arc.name}"),
-            ("actions", b.actions, len(report.actions) + len(arc.actions),
-             "actions with this hyper-arc's"),
+            ("actions", b.actions, len(report.actions) + len(arc.actions)
+             + sum(len(r.actions) for r in running), "actions with this hyper-arc's"),
             ("motion_planning_s", b.motion_planning_s, self.motion_planning_s,
              "s of motion planning"),
             ("wall_s", b.wall_s, self.elapsed(), "s of mission time"),

@@ -456,7 +456,7 @@ class TaskPlanner:
         else:
             request_id = self._new_id()
             self._named = []
-        self.bounds.within_budgets(augmented, arc)
+        self.bounds.within_budgets(augmented, arc, list(self._running.values()))
         request = ActionRequest(request_id=request_id, graph_index=augmented.index,
                                 hyperarc=arc.name, actions=list(arc.actions),
                                 next=self._next_requests(augmented,

@@ -14,7 +14,13 @@ import pytest
 from eaog.deploy.redecide import RecordedCall, RecordedDispatch
 from eaog.graphs.spec import LoadedGraph, loads
 from eaog.graphs.task import load_task
-from eaog.protocol.messages import ActionRequest, ActionResult, MissionRequest, Outcome
+from eaog.protocol.messages import (
+    ActionRequest,
+    ActionResult,
+    Budgets,
+    MissionRequest,
+    Outcome,
+)
 from eaog.services.task_planner.dispatch import SPACE_LOCK_M, Dispatch, Lanes, near_names
 from eaog.services.task_planner.journal import MissionJournal, journaled
 from eaog.services.task_planner.planner import TaskPlanner
@@ -203,6 +209,17 @@ def test_a_failure_beside_a_running_hyper_arc_turns_to_its_alternative_after_it(
     assert [a.hyperarc for a in report.alternatives] == ["carry/2/b"]
     assert [r.hyperarc for r in feasibility.asked] == ["carry/1/a", "carry/2/b", "carry/2/a",
                                                        "check", "finish"]
+
+
+def test_a_budget_counts_the_running_hyper_arcs_too() -> None:
+    """At most three actions: robot a's first carry (two) runs, and robot b's (two more)
+    would pass the limit with it, so it is not sent; the mission stops once a's ends."""
+    feasibility = Timed()
+    report = TaskPlanner(_graph(), feasibility, mission="m", lanes=LANES,
+                         budgets=Budgets(actions=3)).run()
+    assert not report.success and report.stopped is not None
+    assert report.stopped.cause == "actions" and report.actions_executed == 2
+    assert [r.hyperarc for r in feasibility.asked] == ["carry/1/a"]
 
 
 def test_a_re_decision_takes_the_answers_up_in_their_recorded_order() -> None:
