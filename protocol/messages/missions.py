@@ -372,9 +372,9 @@ class MissionReport(msgspec.Struct):
     verification: GoalVerification | None = None
     #: Recovery graphs attached for objects seen off their places, in order.
     recoveries: list[Recovery] = []
-    #: Hyper-arcs an idle robot could have started but that waited for a running one's
-    #: space (an object, place or area it named, or one near it): conflicts between robots,
-    #: each resolved by waiting. Each named once, in the order first held back.
+    #: Hyper-arcs an idle robot could have started, and nothing else, but that waited for
+    #: a running one's space (an object, place or area it named, or one near it): conflicts
+    #: between robots, each resolved by waiting. Each named once, in the order held back.
     waited: list[str] = []
 
 

@@ -426,8 +426,8 @@ class TaskPlanner:
                 arc = None
                 if self.lanes is not None and not self._failed:
                     arc, held = beside(graph, running, self.lanes)
-                    waited = self.report.waited
-                    waited.extend(a.name for a in held if a.name not in waited)
+                    waited = self.report.waited  # an idle robot with nothing else to do
+                    waited.extend(a.name for a in held if arc is None and a.name not in waited)
             else:
                 arc = graph.next_optimal()
                 if arc is None and graph.deferred:  # only what waits for room is left
