@@ -93,8 +93,10 @@ from eaog.services.transport.access import (
 
 #: The viewer's liveliness name: left out of a run in one process.
 VIEWER: Final = "viewer"
-#: How long the run waits for a running stack's services.
+#: How long the run waits for a running stack's services, and after how long it says which
+#: it still waits for (a stack's services are up in seconds; one that is not may never be).
 _SERVICES_S: Final = 180.0
+_NOTICE_S: Final = 15.0
 
 
 def mission_label(task: Task, seed: int) -> str:
@@ -282,15 +284,31 @@ def _on(config: TransportConfig, services: Sequence[str], task: Task, seed: int 
                         optional)
 
 
+def wait_for_stack(node: Node, services: Sequence[str], progress: TextIO | None,
+                   notice_s: float = _NOTICE_S, timeout_s: float = _SERVICES_S) -> None:
+    """Wait for every service of ``services`` to be alive; after ``notice_s`` say on
+    ``progress`` which ones are still missing (a robot's driver that is not running names
+    itself, ``robot_ID``); StackError naming them at ``timeout_s``."""
+    try:
+        node.wait_for(services, min(notice_s, timeout_s))
+        return
+    except ServicesMissing as first:
+        if progress is not None:
+            print(f"eaog run: waiting for {', '.join(first.missing)} (up to "
+                  f"{timeout_s:g} s in all)", file=progress, flush=True)
+    try:
+        node.wait_for(services, max(0.0, timeout_s - notice_s))
+    except ServicesMissing as exc:
+        raise StackError(f"the stack is incomplete: services not alive after {timeout_s:g} s: "
+                         f"{', '.join(exc.missing)}") from exc
+
+
 def _mission(node: Node, services: Sequence[str], task: Task, seed: int | None,
              progress: TextIO | None, start: float, mode: str,
              watching: Watch | None, snapshots: Path | None = None,
              foreign: int = 0, other_tools: Callable[[], int] = lambda: 0,
              ask: _Ask = _Ask(), optional: Sequence[str] = ()) -> TaskRun:
-    try:
-        node.wait_for([s for s in services if s not in optional], _SERVICES_S)
-    except ServicesMissing as exc:
-        raise StackError(f"the stack is incomplete: {exc}") from exc
+    wait_for_stack(node, [s for s in services if s not in optional], progress)
     ended = threading.Event()
     if keys.CONSOLE in optional and progress is not None:
         threading.Thread(target=_announce_console, args=(node, progress, ended),
