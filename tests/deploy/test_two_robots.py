@@ -99,12 +99,13 @@ def test_two_robots_sort_their_halves_at_the_same_time_and_the_recording_redecid
     assert again.matches and again.complete, again.first_mismatch or again.report_differences
 
 
-@pytest.mark.parametrize("service", ["task_planner", "tmp_interface"])
+@pytest.mark.parametrize("service", ["task_planner", "tmp_interface", "world", "robot_pr2-b"])
 def test_a_service_killed_while_two_robots_run_hyper_arcs_resumes_both(
         tmp_path: Path, service: str) -> None:
-    """SIGKILL of the Task Planner (its journal holds two requests in flight) or of the TMP
-    Interface (both robots' parts mid-hyper-arc) once robot pr2's first box is in: the
-    restarted one takes both up again, the same request ids, and nothing runs twice."""
+    """SIGKILL once robot pr2's first box is in, while pr2-b's first runs: of the Task
+    Planner (its journal holds what was in flight), of the TMP Interface (both robots'
+    parts mid-hyper-arc), of the world (both robots mid-motion) or of pr2-b's driver. The
+    restarted one takes up what was in flight under the same ids, and nothing runs twice."""
     profile, _ = _profile(tmp_path)
     record, report_path = tmp_path / "run.mcap", tmp_path / "report.json"
     mission = Mission(*_popen(tmp_path, [
@@ -126,7 +127,8 @@ def test_a_service_killed_while_two_robots_run_hyper_arcs_resumes_both(
         request = message.message
         sent[request.request_id] = sent.get(request.request_id, 0) + 1
         ids.setdefault(request.hyperarc, set()).add(request.request_id)
-    assert any(n > 1 for n in sent.values()), sent
+    if service in ("task_planner", "tmp_interface"):  # a driver's or world's caller retries
+        assert any(n > 1 for n in sent.values()), sent
     assert all(len(named) == 1 for named in ids.values()), ids
     # ...and each box went in once: four hyper-arcs of two actions, each command once.
     assert report["actions_executed"] == 8, report["actions_executed"]
