@@ -18,8 +18,14 @@ from eaog.protocol.messages import (
     ActionRequest,
     ActionResult,
     Budgets,
+    DecisionKind,
+    DecisionTaken,
     MissionRequest,
+    OperatorMode,
     Outcome,
+    PendingDecision,
+    Stamp,
+    Verdict,
 )
 from eaog.services.task_planner.dispatch import SPACE_LOCK_M, Dispatch, Lanes, near_names
 from eaog.services.task_planner.journal import MissionJournal, journaled
@@ -209,6 +215,28 @@ def test_a_failure_beside_a_running_hyper_arc_turns_to_its_alternative_after_it(
     assert [a.hyperarc for a in report.alternatives] == ["carry/2/b"]
     assert [r.hyperarc for r in feasibility.asked] == ["carry/1/a", "carry/2/b", "carry/2/a",
                                                        "check", "finish"]
+
+
+def test_the_alternative_to_a_failure_beside_a_running_one_waits_for_the_operator() -> None:
+    """Robot b's carry fails while robot a's runs: nothing else starts beside a's (the
+    alternative is not a companion), and once a's has ended the operator is asked about the
+    alternative before it is sent."""
+    asked: list[tuple[str, list[str]]] = []
+    feasibility = Timed(fail=frozenset({"carry/2/b"}))
+
+    def operator(pending: PendingDecision) -> DecisionTaken:
+        asked.append((pending.proposal, [r.hyperarc for r in feasibility.asked]))
+        return DecisionTaken(stamp=Stamp.from_ns(time.time_ns()), mission=pending.mission,
+                             decision_id=pending.decision_id, kind=pending.kind,
+                             proposal=pending.proposal, verdict=Verdict.APPROVE, by="test")
+
+    report = TaskPlanner(_graph(), feasibility, mission="m", lanes=LANES,
+                         operator=OperatorMode(kinds=[DecisionKind.ALTERNATIVE]),
+                         decider=operator).run()
+    assert report.success
+    assert asked == [("carry/2/a", ["carry/1/a", "carry/2/b"])]
+    assert [r.hyperarc for r in feasibility.asked][2] == "carry/2/a"
+    assert not any({"carry/1/a", "carry/2/a"} <= t for t in feasibility.together)
 
 
 def test_a_budget_counts_the_running_hyper_arcs_too() -> None:
