@@ -122,10 +122,16 @@ def _footprint_overlap(a: list[tuple[float, float]], b: list[tuple[float, float]
     return least
 
 
+#: An object whose bottom is this near the floor (m) stands on it: a base's footprint may not
+#: reach under it (a table, a bench), where a sample on a table is above any base.
+_ON_FLOOR_M = 0.05
+
+
 def robots_apart(loaded: LoadedScene, scene: Scene) -> list[Diagnostic]:
-    """No two robots start on one spot: their bases' footprints (the robot files') do not
-    overlap (touching is not overlapping). The simulated world also refuses robots whose
-    bodies start inside each other, arms included."""
+    """No two robots start on one spot, nor a robot inside furniture standing on the floor:
+    their bases' footprints (the robot files') and the objects' do not overlap (touching is
+    not overlapping). The simulated world also refuses robots whose bodies start inside
+    each other, arms included, and a motion from a start in collision."""
     problems = []
     for a, b in itertools.combinations(scene.robots, 2):
         depth = _footprint_overlap(_corners(a.pose, a.model.footprint),
@@ -135,6 +141,20 @@ def robots_apart(loaded: LoadedScene, scene: Scene) -> list[Diagnostic]:
                 ("robot", b.index, "pose"),
                 f"robot {b.id} stands on robot {a.id}: their footprints overlap by "
                 f"{depth * 1000:.0f} mm at the start"))
+    for robot in scene.robots:
+        for obj in scene.objects:
+            centre, size = obj.pose.position, obj.size
+            if centre.z - size.z / 2 > _ON_FLOOR_M:
+                continue
+            q = obj.pose.orientation
+            yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+            depth = _footprint_overlap(_corners(robot.pose, robot.model.footprint),
+                                       _corners((centre.x, centre.y, yaw), (size.x, size.y)))
+            if depth > 1e-6:
+                problems.append(loaded.diagnostic(
+                    ("robot", robot.index, "pose"),
+                    f"robot {robot.id} stands inside {obj.object_id}: its footprint reaches "
+                    f"{depth * 1000:.0f} mm into it at the start"))
     return problems
 
 

@@ -60,6 +60,7 @@ from eaog.protocol.messages import (
     VerifyRequest,
 )
 from eaog.services.persist import state_file
+from eaog.services.pr2.model import BASE_AGENT
 from eaog.services.pr2.scene import PR2Task, rod_layout
 from eaog.services.program import Program
 from eaog.services.tmp_interface import PlanAhead
@@ -199,14 +200,18 @@ class TmpInterfaceService:
     to the first), with the hints of what follows that concern that robot."""
 
     def __init__(self, cores: Mapping[str, TmpInterface], robot_of: Mapping[str, str],
-                 rules: GraphRules | None = None) -> None:
-        """``robot_of``: the robot id of each arm and base agent of the graph."""
+                 rules: GraphRules | None = None,
+                 base_names: Mapping[str, str] | None = None) -> None:
+        """``robot_of``: the robot id of each arm and base agent of the graph;
+        ``base_names``: the graph's base agents named otherwise than ``base`` (two robots'
+        ``a_base`` and ``b_base``), which each part knows as its robot's ``base``."""
         self.cores = dict(cores)
         #: The first robot's id and interface (of one robot, the interface).
         self._first = next(iter(self.cores))
         self.tmpi = self.cores[self._first]
         self.rules = rules
         self._robot_of = dict(robot_of)
+        self._bases = dict(base_names or {})
         #: One hyper-arc at a time per robot (its lane); a safe stop or a look at the goal
         #: takes every robot's, so neither runs beside a hyper-arc.
         self._locks = {robot: threading.Lock() for robot in self.cores}
@@ -216,6 +221,11 @@ class TmpInterfaceService:
         devices' hyper-arc) the first."""
         return next((self._robot_of[a.agent] for a in actions if a.agent in self._robot_of),
                     self._first)
+
+    def _as_parts_name(self, actions: Sequence[Action]) -> list[Action]:
+        """``actions`` with each base agent named as its robot's part knows it (``base``)."""
+        return [msgspec.structs.replace(a, agent=self._bases[a.agent])
+                if a.agent in self._bases else a for a in actions]
 
     def lane(self, request: ActionRequest) -> str:
         """The lane ``keys.ACTION`` serves ``request`` in: its robot's. Hyper-arcs of
@@ -268,9 +278,10 @@ class TmpInterfaceService:
                                     FailureReason.INVALID_REQUEST,
                                     detail=f"outside the approved graph: {refused}")
         robot = self._robot(request.actions)
-        hints = [n for n in request.next if self._robot(n.actions) == robot]
-        if len(hints) != len(request.next):
-            request = msgspec.structs.replace(request, next=hints)
+        hints = [msgspec.structs.replace(n, actions=self._as_parts_name(n.actions))
+                 for n in request.next if self._robot(n.actions) == robot]
+        request = msgspec.structs.replace(request, next=hints,
+                                          actions=self._as_parts_name(request.actions))
         try:
             return self.cores[robot].attempt(request)
         except DeadlineExceeded as exc:
@@ -298,7 +309,9 @@ def run(config: TmpNodeConfig, transport: TransportConfig, stop: threading.Event
                 cores[robot.id] = _core(node, ids, config, robot, kb, devices,
                                         first=not cores)
             service = TmpInterfaceService(
-                cores, {a: task.robot_of(a).id for a in config.moving_agents()}, rules)
+                cores, {a: task.robot_of(a).id for a in config.moving_agents()}, rules,
+                {a: BASE_AGENT for a in config.moving_agents()
+                 if a != BASE_AGENT and task.robot_agent(a) == BASE_AGENT})
             node.serve(keys.ACTION, service.attempt, lanes=service.lane)
             node.serve(keys.SAFE_STOP, service.safe_stop)
             node.serve(keys.VERIFY, service.verify)
@@ -319,13 +332,16 @@ def _core(node: Node, ids: _Ids, config: TmpNodeConfig, robot: SceneRobot, kb: K
     task = config.load()
     rid = robot.id
     agents = [a for a in config.moving_agents() if task.robot_of(a).id == rid]
-    own = {a: task.robot_agent(a) for a in agents}
+    # The part names the arms as the graph does (its bound model) and the base "base", as
+    # the robot does: the service renames a graph's other name for it (``base_names``).
+    core = {a: BASE_AGENT if task.robot_agent(a) == BASE_AGENT else a for a in agents}
+    own = {core[a]: task.robot_agent(a) for a in agents}
     look = Look(node, ids, rid)
     driver = RobotClient(node, ids, rid, own)
     kb.update(KbUpdate(request_id=ids("init"), source=SERVICE,
                        robots={rid: driver.measured_state()}))
     look()
-    planners = {a: PlannerClient(node, rid, a, own[a]) for a in agents}
+    planners = {core[a]: PlannerClient(node, rid, core[a], own[core[a]]) for a in agents}
     journal = state_file(None, JOURNAL if first else f"{SERVICE}.{rid}.journal.json")
     return TmpInterface(kb, planners, driver, config.tmp, model=task.model_of(rid),
                         pose=robot.pose, robot_id=rid, layout=rod_layout(task.scene.objects),

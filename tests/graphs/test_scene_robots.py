@@ -141,6 +141,21 @@ def test_a_second_robot_plays_what_the_scene_binds_it_to(tmp_path: Path) -> None
     assert check_file(tidy) == []  # each of tidy's hyper-arcs is one arm's
 
 
+def test_a_robot_inside_furniture_on_the_floor_is_an_error_at_its_pose(tmp_path: Path) -> None:
+    """tidy's table stands on the floor from x 0.45 to 0.95: a PR2 (0.668 m square) at x 0.3
+    reaches 0.18 m into it, one at the origin stands clear. The Hanoi table is a top above
+    the floor: a base may stand under its edge."""
+    path = _task(tmp_path, '[[robot]]\nid = "pr2"\nmodel = "pr2"\npose = [0.3, 0.0, 0.0]\n',
+                 graph="tidy")
+    line = _line(path, "pose = [0.3, 0.0, 0.0]")
+    problems = [str(d) for d in check_file(path)]
+    assert f"{path}:{line}: robot pr2 stands inside table: its footprint reaches 184 mm " \
+           "into it at the start" in problems, problems
+    assert check_file(GRAPHS / "tidy.scene.toml") == []
+    hanoi = _task(tmp_path, '[[robot]]\nid = "pr2"\nmodel = "pr2"\npose = [0.2, 0.0, 0.0]\n')
+    assert not any("stands inside" in str(d) for d in check_file(hanoi))
+
+
 def test_two_robots_on_one_spot_are_an_error_at_the_second_ones_pose(tmp_path: Path) -> None:
     """The PR2's footprint is 0.668 m square: a second one 0.5 m beside it, turned, stands
     on it; 0.7 m away it does not."""
