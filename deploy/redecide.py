@@ -249,6 +249,7 @@ def _recorded_calls(messages: Sequence[DecodedMessage], mission: _Mission, until
             requests.append((value, message.publish_time_ns))
         elif isinstance(value, ActionResult):
             replies.setdefault(value.request_id, []).append((value, message.publish_time_ns))
+    requests = in_sent_order(requests)
     recorded = mission.result.report if mission.result is not None else None
     calls: list[RecordedCall] = []
     timeouts: list[int] = []
@@ -283,6 +284,20 @@ def _recorded_calls(messages: Sequence[DecodedMessage], mission: _Mission, until
             calls[index] = call._replace(result=_timeout(call.request, recorded, failures))
         failures += 1
     return calls, timeouts
+
+
+def in_sent_order(requests: list[tuple[ActionRequest, int]]
+                   ) -> list[tuple[ActionRequest, int]]:
+    """``requests`` (in publish order) as the planner sent them: each after those it names
+    alongside (each went out on its own thread: two sent together publish in any order)."""
+    ids = {request.request_id for request, _ in requests}
+    placed: list[tuple[ActionRequest, int]] = []
+    waiting = list(requests)
+    while waiting:  # none ready (a forged file's cycle): the first as published
+        ready = next((i for i, (r, _) in enumerate(waiting) if all(
+            a not in ids or a in {p.request_id for p, _ in placed} for a in r.alongside)), 0)
+        placed.append(waiting.pop(ready))
+    return placed
 
 
 def _timeout(request: ActionRequest, recorded: MissionReport | None,

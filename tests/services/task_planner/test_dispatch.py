@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from eaog.deploy.redecide import RecordedCall, RecordedDispatch
+from eaog.deploy.redecide import RecordedCall, RecordedDispatch, in_sent_order
 from eaog.graphs.spec import LoadedGraph, loads
 from eaog.graphs.task import load_task
 from eaog.protocol.messages import (
@@ -272,6 +272,19 @@ def test_a_re_decision_takes_the_answers_up_in_their_recorded_order() -> None:
     again = TaskPlanner(_graph(), recorded, mission="m", lanes=LANES, dispatch=recorded).run()
     assert again.actions == live.actions and again.attempts == live.attempts == 4
     assert recorded.asked == recorded.answered == 4
+
+
+def test_a_recording_puts_requests_published_out_of_order_back_in_the_order_sent() -> None:
+    """Each request goes out on a thread of its own: robot b's, sent right after robot a's,
+    may be published first. A request goes after those it names alongside."""
+    a1 = ActionRequest("m-1", 0, "carry/1/a", [])
+    b1 = ActionRequest("m-4", 0, "carry/2/b", [], alongside=["m-1"])
+    a2 = ActionRequest("m-2", 0, "check", [], alongside=["m-4"])
+    assert [r.request_id for r, _ in in_sent_order([(b1, 10), (a2, 11), (a1, 12)])] == [
+        "m-1", "m-4", "m-2"]
+    cycle = [(ActionRequest("x", 0, "p", [], alongside=["y"]), 1),
+             (ActionRequest("y", 0, "q", [], alongside=["x"]), 2)]
+    assert [r.request_id for r, _ in in_sent_order(cycle)] == ["x", "y"]  # as published
 
 
 def test_a_resumed_mission_takes_up_the_journaled_answers_in_their_order(
