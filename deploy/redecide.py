@@ -54,7 +54,7 @@ from eaog.protocol.messages import (
     SafeStopResult,
 )
 from eaog.services.recorder.recording import DecodedMessage, open_recording
-from eaog.services.task_planner.dispatch import Dispatch, Lanes
+from eaog.services.task_planner.dispatch import Dispatch, Lanes, in_sent_order
 from eaog.services.task_planner.planner import TaskPlanner
 
 # What a fresh run must reproduce of the recorded report; timings are left out, they differ.
@@ -284,20 +284,6 @@ def _recorded_calls(messages: Sequence[DecodedMessage], mission: _Mission, until
             calls[index] = call._replace(result=_timeout(call.request, recorded, failures))
         failures += 1
     return calls, timeouts
-
-
-def in_sent_order(requests: list[tuple[ActionRequest, int]]
-                   ) -> list[tuple[ActionRequest, int]]:
-    """``requests`` (in publish order) as the planner sent them: each after those it names
-    alongside (each went out on its own thread: two sent together publish in any order)."""
-    ids = {request.request_id for request, _ in requests}
-    placed: list[tuple[ActionRequest, int]] = []
-    waiting = list(requests)
-    while waiting:  # none ready (a forged file's cycle): the first as published
-        ready = next((i for i, (r, _) in enumerate(waiting) if all(
-            a not in ids or a in {p.request_id for p, _ in placed} for a in r.alongside)), 0)
-        placed.append(waiting.pop(ready))
-    return placed
 
 
 def _timeout(request: ActionRequest, recorded: MissionReport | None,

@@ -112,12 +112,28 @@ def beside(graph: AndOrGraph, running: Sequence[HyperArc], lanes: Lanes
     ready = [graph.arcs[a] for node in after.solution_nodes() for a in node.achieved_by
              if graph.is_ready(graph.arcs[a])]
     idle = [a for a in ready if not lanes.of(a) & busy]
-    options = [a for a in idle if not (claims(a) & claimed or needed.intersection(a.consumes))]
     held = [a for a in idle if claims(a) & claimed]
+    options = [a for a in idle if a not in held and not needed.intersection(a.consumes)]
     if not options:
         return None, held
     return min(options, key=lambda a: (after.arc_cost(after.arcs[a.index])
                                        - after.nodes[a.parent].cost, a.cost, a.index)), held
+
+
+def in_sent_order(requests: Sequence[tuple[ActionRequest, int]]
+                   ) -> list[tuple[ActionRequest, int]]:
+    """``requests`` (in publish order) as the planner sent them: each after those it names
+    alongside (each went out on its own thread: two sent together publish in any order)."""
+    ids = {request.request_id for request, _ in requests}
+    placed: list[tuple[ActionRequest, int]] = []
+    done: set[str] = set()
+    waiting = list(requests)
+    while waiting:  # none ready (a forged file's cycle): the first as published
+        ready = next((i for i, (r, _) in enumerate(waiting)
+                      if all(a not in ids or a in done for a in r.alongside)), 0)
+        placed.append(waiting.pop(ready))
+        done.add(placed[-1][0].request_id)
+    return placed
 
 
 class Dispatch:
@@ -144,10 +160,6 @@ class Dispatch:
             queue.Queue())
         #: Whether the last answer came from the replay (its status went out before).
         self.last_replayed = False
-
-    @property
-    def running(self) -> int:
-        return len(self._running)
 
     def start(self, request: ActionRequest) -> None:
         self._running[request.request_id] = request

@@ -99,7 +99,6 @@ class TaskPlanner:
         self.loaded = loaded
         self.instantiator = Instantiator(loaded, absent)
         self.params = self.instantiator.parameters(parameters)
-        self.feasibility = feasibility
         self.lanes = lanes if lanes is not None and len(lanes.robots) > 1 else None
         self.dispatch = dispatch or Dispatch(feasibility, concurrent=self.lanes is not None)
         self.mission = mission

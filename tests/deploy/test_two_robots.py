@@ -28,14 +28,21 @@ from tests.deploy.test_stack import (
 pytestmark = pytest.mark.integration
 
 
-def test_two_robots_share_the_table_and_a_killed_driver_stops_only_its_robot(
-        tmp_path: Path) -> None:
+def _two_robots(tmp_path: Path, task: str, *params: str) -> tuple[Mission, Path, Path]:
+    """``task`` on the stack in its two-robot scene (``TASK.two.scene.toml``), motions at
+    the speed limits, recorded: the run, its recording and its report's path."""
     profile, _ = _profile(tmp_path)
     record, report_path = tmp_path / "run.mcap", tmp_path / "report.json"
     mission = Mission(*_popen(tmp_path, [
-        "--scene", str(GRAPHS / "tidy.two.scene.toml"), "--profile", str(profile),
+        "--scene", str(GRAPHS / f"{task}.two.scene.toml"), *params, "--profile", str(profile),
         "--record", str(record), "--json", str(report_path), "--motion-time-scale", "1"],
-        task="tidy"))
+        task=task))
+    return mission, record, report_path
+
+
+def test_two_robots_share_the_table_and_a_killed_driver_stops_only_its_robot(
+        tmp_path: Path) -> None:
+    mission, record, report_path = _two_robots(tmp_path, "tidy")
     try:
         # pr2 has put box 1 away; pr2-b's driver dies before its turn.
         again = mission.kill_midway("robot_pr2-b", r"\[graph +0\] bin/1/right_arm +ok")
@@ -80,12 +87,7 @@ def test_two_robots_sort_their_halves_at_the_same_time_and_the_recording_redecid
     the Task Planner starts the second robot's hyper-arc while the first robot's runs; both
     execute at once, nothing runs twice, the one world saw no contact between them, and
     the recording re-decides the mission, answers taken up in their recorded order."""
-    profile, _ = _profile(tmp_path)
-    record, report_path = tmp_path / "run.mcap", tmp_path / "report.json"
-    mission = Mission(*_popen(tmp_path, [
-        "--scene", str(GRAPHS / "sort.two.scene.toml"), "--profile", str(profile),
-        "--record", str(record), "--json", str(report_path), "--motion-time-scale", "1"],
-        task="sort"))
+    mission, record, report_path = _two_robots(tmp_path, "sort")
     report = mission.succeeded(report_path)
     assert report["time"]["moving_together_s"] > 0.0, report["time"]
     assert not report["alternatives"] and not report["waited"], report
@@ -106,12 +108,7 @@ def test_a_service_killed_while_two_robots_run_hyper_arcs_resumes_both(
     Planner (its journal holds what was in flight), of the TMP Interface (both robots'
     parts mid-hyper-arc), of the world (both robots mid-motion) or of pr2-b's driver. The
     restarted one takes up what was in flight under the same ids, and nothing runs twice."""
-    profile, _ = _profile(tmp_path)
-    record, report_path = tmp_path / "run.mcap", tmp_path / "report.json"
-    mission = Mission(*_popen(tmp_path, [
-        "--scene", str(GRAPHS / "sort.two.scene.toml"), "--param", "pairs=2",
-        "--profile", str(profile), "--record", str(record), "--json", str(report_path),
-        "--motion-time-scale", "1"], task="sort"))
+    mission, record, report_path = _two_robots(tmp_path, "sort", "--param", "pairs=2")
     try:
         again = mission.kill_midway(service, r"\[graph +0\] sort/a1/right_arm +ok")
     except BaseException:

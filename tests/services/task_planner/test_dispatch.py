@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from eaog.deploy.redecide import RecordedCall, RecordedDispatch, in_sent_order
+from eaog.deploy.redecide import RecordedCall, RecordedDispatch
 from eaog.graphs.spec import LoadedGraph, loads
 from eaog.graphs.task import load_task
 from eaog.protocol.messages import (
@@ -27,7 +27,13 @@ from eaog.protocol.messages import (
     Stamp,
     Verdict,
 )
-from eaog.services.task_planner.dispatch import SPACE_LOCK_M, Dispatch, Lanes, near_names
+from eaog.services.task_planner.dispatch import (
+    SPACE_LOCK_M,
+    Dispatch,
+    Lanes,
+    in_sent_order,
+    near_names,
+)
 from eaog.services.task_planner.journal import MissionJournal, journaled
 from eaog.services.task_planner.planner import TaskPlanner
 from tests.conftest import GRAPHS
