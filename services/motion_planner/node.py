@@ -87,6 +87,14 @@ class MotionPlannerNodeConfig(TaskChoice, frozen=True, kw_only=True,
         it does not place)."""
         return self.load().robot_named(self.robot).model
 
+    def base_config(self) -> BasePlannerConfig:
+        """The base's planner's: it drives within the scene's room where the scene has one
+        (the world refuses a drive point outside it; the default bounds are wider)."""
+        room = self.load().scene.room
+        if room is None:
+            return self.base
+        return msgspec.structs.replace(self.base, bounds=room)
+
     def others(self) -> dict[str, OtherRobot]:
         """The scene's other robots, where it stands them."""
         return {r.id: OtherRobot(r.model, r.pose) for r in self.load().scene.robots
@@ -174,7 +182,7 @@ def run(config: MotionPlannerNodeConfig, transport: TransportConfig, stop: threa
     name = config.service
     model = config.robot_model()
     core: BasePlanner | MotionPlanner = (
-        BasePlanner(model, config.base, robot_id=config.robot, others=config.others())
+        BasePlanner(model, config.base_config(), robot_id=config.robot, others=config.others())
         if config.agent == BASE_AGENT
         else MotionPlanner(model, config.agent, config.planner, robot_id=config.robot,
                            others=config.others()))

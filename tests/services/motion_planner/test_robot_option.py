@@ -63,3 +63,14 @@ def test_the_profile_passes_each_agents_robot() -> None:
     drivers = [s for s in profile.services if s.name.startswith("robot_")]
     assert [(s.name, s.command[s.command.index("--robot") + 1]) for s in drivers] == [
         ("robot_pr2", "pr2")]
+
+
+def test_the_base_drives_within_the_scenes_room() -> None:
+    """The world refuses a drive point outside the scene's room: the base's planner samples
+    inside it, not inside its wider default bounds (a drive past the side table of the
+    two-robot lab left the 5 m room at y = 2.52 and was refused)."""
+    config = MotionPlannerNodeConfig(
+        task="habitat2", scene=str(GRAPHS / "habitat2.two.scene.toml"), robot="pr2-b",
+        agent="base")
+    assert config.base_config().bounds == (-2.5, 2.5, -2.5, 2.5)
+    assert config.base.bounds == (-3.0, 3.0, -3.0, 3.0)  # the default, wider
