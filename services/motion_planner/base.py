@@ -38,7 +38,7 @@ from eaog.protocol.messages import (
 )
 from eaog.services.failure import Refused
 from eaog.services.motion_planner.planning import planner_factory, seed_ompl, simplify_path
-from eaog.services.pr2.footprint import BaseChecker
+from eaog.services.pr2.footprint import OTHER_ROBOT, BaseChecker
 from eaog.services.pr2.model import BASE_AGENT
 from eaog.services.pr2.others import OtherRobot
 
@@ -119,7 +119,11 @@ class BasePlanner:
                                        ("goal", goal, FailureReason.GOAL_IN_COLLISION)):
                 blocker = self.in_the_way(pose)
                 if blocker is not None:
-                    return self._result(request, Outcome.INFEASIBLE, reason,
+                    # A goal on another robot is free once that robot drives on: no room
+                    # there now, as at a full place (the Task Planner puts the drive off).
+                    on_robot = name == "goal" and blocker.startswith(OTHER_ROBOT)
+                    return self._result(request, Outcome.INFEASIBLE,
+                                        FailureReason.NO_ROOM if on_robot else reason,
                                         f"{name} {_fmt(pose)} is within "
                                         f"{self.config.clearance_m} m of {blocker}")
             if request.seed is not None:

@@ -29,6 +29,8 @@ from eaog.services.pr2.others import OtherRobot, OtherRobots
 from eaog.services.pr2.scene import build_bodies, pose_tuple
 
 _Transform = tuple[tuple[float, float, float], tuple[float, float, float, float]]
+#: How ``BaseChecker.in_the_way`` names another robot: ``robot ID:LINK``.
+OTHER_ROBOT = "robot "
 
 
 class BaseChecker:
@@ -163,11 +165,13 @@ class BaseChecker:
                 if p.getClosestPoints(held, body, self.clearance_m, physicsClientId=client):
                     return f"{object_id} (with a carried object)"
         if self._others.bodies:
-            other = self._others.near(self._robot.body, self.clearance_m)
+            other = self._others.near(self._robot.body, self.clearance_m,
+                                      around=(pose[0], pose[1], reach))
             if other is not None:
-                return f"robot {other}"
-            for held in self._carried:
-                other = self._others.near(held, self.clearance_m)
+                return f"{OTHER_ROBOT}{other}"
+            for held in self._carried:  # within the reach, which counts what is carried
+                other = self._others.near(held, self.clearance_m,
+                                          around=(pose[0], pose[1], reach))
                 if other is not None:
-                    return f"robot {other} (with a carried object)"
+                    return f"{OTHER_ROBOT}{other} (with a carried object)"
         return None

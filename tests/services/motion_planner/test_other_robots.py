@@ -98,3 +98,24 @@ def test_a_drive_goes_around_another_robot_and_never_ends_on_it(world: RobotSim)
         onto = planner.plan(PlanRequest(request_id="onto", agent="base", start=[0.0, 0.0, 0.0],
                                         goal=JointGoal([1.2, 0.1, 0.0]), seed=3, kb_revision=1))
         assert onto.outcome is Outcome.INFEASIBLE and "robot b:" in onto.detail, onto.detail
+
+
+def test_the_broad_phase_passes_over_a_robot_only_when_its_box_is_out_of_reach() -> None:
+    """``OtherRobots.near`` with a circle around the asking robot skips the closest-points
+    query for a robot whose box keeps out of it, and finds the same link as without it
+    for one within it (the base's planner asks it of every state)."""
+    from eaog.services.pr2.model import RobotBody, connect
+    from eaog.services.pr2.others import OtherRobots
+
+    client = connect()
+    mover = RobotBody(client, PR2, self_collision=False)
+    others = OtherRobots(client, {"b": OtherRobot(PR2, (2.0, 0.0, math.pi))})
+    for x, hit in ((0.0, False), (1.4, True)):
+        mover.set_base((x, 0.0, 0.0))
+        plain = others.near(mover.body, 0.02)
+        broad = others.near(mover.body, 0.02, around=(x, 0.0, 0.9))
+        assert broad == plain and (plain is not None) == hit, (x, plain)
+    # Moved, its box follows: the far robot, placed close, is found.
+    mover.set_base((0.0, 0.0, 0.0))
+    others.place({"b": {"base_x": 0.6, "base_y": 0.0, "base_yaw": math.pi}})
+    assert others.near(mover.body, 0.02, around=(0.0, 0.0, 0.9)) is not None
