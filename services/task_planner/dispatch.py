@@ -43,8 +43,8 @@ class Feasibility(Protocol):
     def attempt(self, request: ActionRequest) -> ActionResult: ...
 
 
-#: How near two places or objects of the scene (their centres, at the start) may be and
-#: still be reached for at the same time by two robots (m): a PR2's hand and wrist are
+#: How near two places of the scene may be and still be reached for at the same time by
+#: two robots (m): a PR2's hand and wrist are
 #: about 0.15 m across, so two hands 0.35 m apart keep a hand's width between them.
 SPACE_LOCK_M: Final = 0.35
 
@@ -55,14 +55,14 @@ class Lanes:
 
     def __init__(self, robot_of: Mapping[str, str], robots: Sequence[str],
                  near: Mapping[str, Sequence[str]] | None = None) -> None:
-        """``robots``: the acting robots in the scene's order; ``near``: for each place and
-        object, the others within ``SPACE_LOCK_M`` (:func:`near_names`)."""
+        """``robots``: the acting robots in the scene's order; ``near``: for each place, the
+        others within ``SPACE_LOCK_M`` (:func:`near_names`)."""
         self.robot_of = dict(robot_of)
         self.robots = list(robots)
         self.near = {name: sorted(others) for name, others in (near or {}).items()}
 
     def space(self, arc: HyperArc) -> frozenset[str]:
-        """What ``arc`` claims and the places and objects near those."""
+        """What ``arc`` claims and the places near those."""
         named = claims(arc)
         return named.union(*(self.near.get(name, ()) for name in named))
 
@@ -82,12 +82,12 @@ def claims(arc: HyperArc) -> frozenset[str]:
 
 def near_names(scene: Scene, named: AbstractSet[str], within_m: float = SPACE_LOCK_M
                ) -> dict[str, list[str]]:
-    """For each place and object of ``scene`` among ``named`` (those the graph's actions
-    name), the others whose centre (an object's at the start) lies within ``within_m`` of
-    its own; names without a neighbour are left out."""
-    points = {**{name: tuple(at) for name, at in scene.places.items() if name in named},
-              **{o.object_id: (o.pose.position.x, o.pose.position.y, o.pose.position.z)
-                 for o in scene.objects if o.object_id in named}}
+    """For each place of ``scene`` among ``named`` (those the graph's actions name), the
+    others whose point lies within ``within_m`` of its own; places without a neighbour are
+    left out. Places, not objects: an object moves (a sample taken from beside its
+    container goes on to the steriliser), and every pick and place names the place it
+    reaches for (``at``), so the lock follows the places."""
+    points = {name: tuple(at) for name, at in scene.places.items() if name in named}
     near: dict[str, list[str]] = {}
     for a, b in itertools.combinations(sorted(points), 2):
         if math.dist(points[a], points[b]) < within_m:

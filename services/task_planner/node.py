@@ -92,7 +92,7 @@ def _bodies(path: Path, params: Mapping[str, int], scene: Path | None
         return frozenset(), None
     robots = [r.id for r in task.robots_acting()]
     named = {v for action in graph_actions(Instantiator(load(path)), task.params)
-             for k, v in action.params.items() if k in ("object", "at")}
+             for k, v in action.params.items() if k == "at"}
     lanes = Lanes({a: rid for a, (rid, _) in task.binding.bodies.items()}, robots,
                   near_names(task.scene, named))
     return task.binding.absent, lanes if len(robots) > 1 else None

@@ -188,10 +188,11 @@ def test_two_places_near_each_other_are_never_reached_for_at_once() -> None:
 
 
 def test_the_space_lock_joins_what_stands_within_it_in_the_scene() -> None:
-    """tidy.two's boxes stand 0.3 m apart, within the lock; sort.two's halves 0.42 m, not."""
+    """tidy.two's boxes stand on spots 0.3 m apart, within the lock; sort.two's halves
+    0.42 m, not. Places only: an object moves on from where it stood."""
     tidy = load_task("tidy", scene=GRAPHS / "tidy.two.scene.toml").scene
-    near = near_names(tidy, {"box1", "box2", "bin"})
-    assert "box2" in near["box1"] and "table" not in near  # only what actions name
+    near = near_names(tidy, {"box1", "box2", "table_spot1", "table_spot2", "bin"})
+    assert "table_spot2" in near["table_spot1"] and not {"box1", "box2"} & set(near), near
     assert SPACE_LOCK_M > 0.3
     sort = load_task("sort", {"pairs": 2}, GRAPHS / "sort.two.scene.toml").scene
     named = {n for n in [o.object_id for o in sort.objects] + list(sort.places)
