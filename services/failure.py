@@ -9,7 +9,11 @@ from eaog.protocol.messages import FailureReason
 
 
 class Refused(Exception):
-    def __init__(self, reason: FailureReason, detail: str) -> None:
+    def __init__(self, reason: FailureReason, detail: str,
+                 in_the_way: tuple[str, ...] = ()) -> None:
+        """``in_the_way``: the other robots a ``no_room`` refusal waits for (their bases
+        stand where this robot's must stop)."""
         super().__init__(detail)
         self.reason = reason
         self.detail = detail
+        self.in_the_way = in_the_way

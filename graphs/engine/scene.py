@@ -108,6 +108,13 @@ def _corners(pose: Sequence[float], footprint: Sequence[float]) -> list[tuple[fl
                          (half_l, -half_w))]
 
 
+def footprints_overlap(pose_a: Sequence[float], size_a: Sequence[float],
+                       pose_b: Sequence[float], size_b: Sequence[float]) -> float:
+    """How far two footprints (``[length, width]`` centred at ``(x, y, yaw)``) reach into
+    each other on the floor (m; 0 or less: apart, by that much)."""
+    return _footprint_overlap(_corners(pose_a, size_a), _corners(pose_b, size_b))
+
+
 def _footprint_overlap(a: list[tuple[float, float]], b: list[tuple[float, float]]) -> float:
     """How far two convex footprints interpenetrate (m; 0 or less: apart), by separating
     axes: the least overlap of their projections on each edge's normal."""

@@ -25,6 +25,7 @@ Calls: ``eaog/kb/query``, ``eaog/kb/update``, ``eaog/mp/{robot}/{agent}/plan``,
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -67,11 +68,10 @@ from eaog.services.tmp_interface import PlanAhead, looks, plan_ahead, questions,
 from eaog.services.tmp_interface.journal import ActionJournal
 from eaog.services.tmp_interface.plan_ahead import MotionPlanning, SentAhead
 from eaog.services.tmp_interface.reach import Reach
+from eaog.services.tmp_interface.reserve import Boxes, Reservations, Sweeper
 from eaog.services.tmp_interface.skills import Skill
 from eaog.services.tmp_interface.skills.devices import DeviceSkill
-from eaog.services.tmp_interface.skills.navigate import (
-    NavigateSkill,
-)
+from eaog.services.tmp_interface.skills.navigate import START, NavigateSkill
 from eaog.services.tmp_interface.skills.objects import ObjectSkill
 from eaog.services.tmp_interface.skills.rings import RingSkill
 from eaog.services.tmp_interface.state import DeviceStep, Motion, PlanState, Step
@@ -207,6 +207,15 @@ class TmpInterface:
         self.back_offs = 0
         self.stopped_after_effect = 0  # hyper-arcs done though a retreat after them stopped
         self.navigations = 0
+        self.made_way = 0  # drives back to the start, out of another robot's way
+        #: With other robots in the world (``share_space``): the space claims, this robot's
+        #: sweeps, and the others' boxes where they stand.
+        self._reservations: Reservations | None = None
+        self._sweeper: Sweeper | None = None
+        self._others_standing: dict[str, Callable[[], Boxes]] = {}
+        #: The other robots the last attempt found standing where its base must stop
+        #: (its answer is ``no_room``): the service may have an idle one make way.
+        self.in_the_way: tuple[str, ...] = ()
         self.device_cycles = 0
         self.resumed = 0  # hyper-arcs a restarted process finished from the journal
         self.last_look: PerceiveResult | None = None  # what perception saw last
@@ -217,7 +226,26 @@ class TmpInterface:
         plan_ahead.join_next(self, None, None)
         if self._ahead is not None:
             self._ahead.close()
+        if self._sweeper is not None:
+            self._sweeper.close()
         self.reach.close()
+
+    def share_space(self, reservations: Reservations,
+                    others: Mapping[str, Callable[[], Boxes]]) -> None:
+        """Move only within space claimed in ``reservations``, shared with the robots of
+        ``others`` (each one's boxes where it stands now): several robots in one world."""
+        self._sweeper = self._sweeper or Sweeper(self.reach.model)
+        self._reservations, self._others_standing = reservations, dict(others)
+
+    def standing_boxes(self) -> Boxes:
+        """This robot's boxes where the KB last measured it, with what its hands hold."""
+        assert self._sweeper is not None
+        snapshot = self.kb.snapshot()
+        arms = self.reach.model.arm_agents
+        held = [((o.pose.position.x, o.pose.position.y, o.pose.position.z),
+                 (o.size.x, o.size.y, o.size.z))
+                for o in snapshot.objects if o.attached_to in arms]
+        return self._sweeper.standing(snapshot.joints(self.reach.robot_id), held)
 
     # --- the request ------------------------------------------------------------------------
 
@@ -226,9 +254,26 @@ class TmpInterface:
         request id is answered from the node's reply cache and never reaches this; one
         asked again of a restarted process is resumed or answered from the journal). The
         answer says what the looks then found off its place (``displaced``)."""
+        self.in_the_way = ()
         result = self._attempt(request)
         displaced = self.displaced()
         return msgspec.structs.replace(result, displaced=displaced) if displaced else result
+
+    def make_way(self, request_id: str) -> ActionResult:
+        """Drive the base back to where the scene stood it at the start, its arms stowed
+        as for any drive: out of another robot's way (that robot's request ``request_id``
+        found no room where this one stands; ``no_room`` if it stands at its start
+        already). Not a hyper-arc of the graph: a motion no task state depends on, like
+        tucking an arm before a drive; its id is derived from the waiting request's, so
+        the journal resumes it after a restart."""
+        drives = self.navigations
+        result = self.attempt(ActionRequest(f"{request_id}/way", 0, "make_way", [
+            Action(ActionKind.NAVIGATE, BASE_AGENT, {"to": START})]))
+        if result.outcome is Outcome.SUCCEEDED and self.navigations == drives:
+            return ActionResult(result.request_id, Outcome.INFEASIBLE, FailureReason.NO_ROOM,
+                                detail=f"{self.reach.robot_id} stands at its start already")
+        self.made_way += result.outcome is Outcome.SUCCEEDED
+        return result
 
     def displaced(self, snapshot: KbSnapshot | None = None) -> list[Displaced]:
         """What the KB now sees off the place its facts hold it at (``looks.displaced``)."""
@@ -247,7 +292,7 @@ class TmpInterface:
                 self.reach.mirror(self.kb.snapshot())
                 self.reach.forget()
                 self._planning_s, self._attempts = 0.0, 0
-                return self._answer(self._execute(request, *unfinished))
+                return self._run(request, *unfinished, begin=False)
         snapshot = self.kb.snapshot()
         state = self.world_model.start(snapshot)
         plan_ahead.join_next(self, request, state)
@@ -260,6 +305,7 @@ class TmpInterface:
                 plan_ahead.send_ahead(self, request, state.copy(), snapshot.revision)
             steps = self._plan_from(request, 0, state, snapshot.revision, "")
         except _Failure as failure:
+            self.in_the_way = failure.refused.in_the_way
             return ActionResult(request.request_id, Outcome.INFEASIBLE, failure.refused.reason,
                                 failure.index, failure.refused.detail, self._planning_s,
                                 self._attempts)
@@ -277,9 +323,46 @@ class TmpInterface:
                     self.world_model.advance(predicted, step)
             self.world_model.carry_held(predicted)
             plan_ahead.ground_next(self, request.next, predicted, snapshot.revision)
-        if self.journal is not None:
-            self.journal.begin(request.request_id, executed, steps)
-        return self._answer(self._execute(request, executed, steps))
+        return self._run(request, executed, steps, begin=True)
+
+    def _run(self, request: ActionRequest, executed: PlanState, steps: list[Step], *,
+             begin: bool) -> ActionResult:
+        """Claim the space the planned steps sweep, journal them (``begin``: a resumed
+        hyper-arc is in the journal already), execute them, release the space."""
+        try:
+            self._claim(executed, steps)
+        except Refused as refused:
+            self.in_the_way = refused.in_the_way
+            return ActionResult(request.request_id, Outcome.INFEASIBLE, refused.reason, None,
+                                refused.detail, self._planning_s, self._attempts)
+        try:
+            if begin and self.journal is not None:
+                self.journal.begin(request.request_id, executed, steps)
+            return self._answer(self._execute(request, executed, steps))
+        finally:
+            self._release()
+
+    def _claim(self, executed: PlanState, steps: list[Step]) -> None:
+        """Reserve the space ``steps`` sweep from ``executed`` (several robots: see
+        ``reserve``); raises :class:`Refused` (``no_room``) if another robot is in it."""
+        if self._reservations is None or self._sweeper is None:
+            return
+        model = self.reach.model
+        joints = dict(zip(model.base_joints, executed.base, strict=False))
+        for agent, q in executed.arms.items():
+            joints.update(zip(self.joint_names[agent], q, strict=True))
+        carried = {h.object_id for h in executed.held.values()} | {
+            s.object_id for s in steps if isinstance(s, Motion) and s.object_id is not None}
+        sizes = [executed.objects[o].size for o in carried if o in executed.objects]
+        load_m = max((0.5 * math.sqrt(z.x ** 2 + z.y ** 2 + z.z ** 2) for z in sizes),
+                     default=0.0)
+        sweep = self._sweeper.sweep(joints, steps, load_m)
+        self._reservations.claim(self.reach.robot_id, sweep, self._sweeper.links,
+                                 self._others_standing)
+
+    def _release(self) -> None:
+        if self._reservations is not None:
+            self._reservations.release(self.reach.robot_id)
 
     def _answer(self, result: ActionResult) -> ActionResult:
         if self.journal is not None:
@@ -407,13 +490,16 @@ class TmpInterface:
             try:
                 steps = build(trial)
             except Refused as refused:
-                self.ik_failures += 1
-                last = refused
+                if refused.reason is not FailureReason.NO_ROOM:  # else a pose taken (navigate)
+                    self.ik_failures += 1
+                if last.reason is not FailureReason.NO_ROOM:
+                    last = refused
                 continue
             tried += 1
             planned = self._plan_steps(request, index, tried, steps, trial, revision, branch)
             if isinstance(planned, Refused):
-                last = planned
+                if last.reason is not FailureReason.NO_ROOM:
+                    last = planned  # a pose another robot stands on is free later: kept
             else:
                 here = f"{branch}/n{index}.{tried}" if choice_point and tried > 1 else branch
                 try:
@@ -427,7 +513,7 @@ class TmpInterface:
                     return steps + rest
             if tried >= limit:
                 break
-        if first is not None:
+        if first is not None and last.reason is not FailureReason.NO_ROOM:
             raise first
         raise _Failure(index, last)
 
@@ -445,8 +531,13 @@ class TmpInterface:
             self._attempts += result.attempts
             self._planning_s += result.planning_s
             if result.outcome is not Outcome.SUCCEEDED or result.trajectory is None:
+                # A drive's goal on another robot (arms included; the base's planner says
+                # no room): any other robot may be the one in the way.
+                waits_for = tuple(r.id for r in self.scene.robots if r.id != self.reach.robot_id) \
+                    if result.reason is FailureReason.NO_ROOM and self.scene is not None else ()
                 return Refused(result.reason, f"{action.label()}: {step.label}: "
-                                              f"{result.detail or result.reason.value}")
+                                              f"{result.detail or result.reason.value}",
+                               waits_for)
             step.trajectory = result.trajectory
             self.world_model.advance(trial, step)
         return None

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import itertools
+import logging
 import secrets
 import threading
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -66,7 +67,10 @@ from eaog.services.program import Program
 from eaog.services.tmp_interface import PlanAhead
 from eaog.services.tmp_interface.interface import TmpConfig, TmpInterface
 from eaog.services.tmp_interface.journal import ActionJournal
+from eaog.services.tmp_interface.reserve import Reservations
 from eaog.services.transport import DeadlineExceeded, Node, RequestRejected, TransportConfig
+
+_log = logging.getLogger(__name__)
 
 SERVICE: Final = "tmp_interface"
 #: The hyper-arc under way, in the state folder (see ``journal``).
@@ -201,10 +205,15 @@ class TmpInterfaceService:
 
     def __init__(self, cores: Mapping[str, TmpInterface], robot_of: Mapping[str, str],
                  rules: GraphRules | None = None,
-                 base_names: Mapping[str, str] | None = None) -> None:
+                 base_names: Mapping[str, str] | None = None, *,
+                 alike: Mapping[str, str] | None = None,
+                 own_agents: Mapping[str, str] | None = None) -> None:
         """``robot_of``: the robot id of each arm and base agent of the graph;
         ``base_names``: the graph's base agents named otherwise than ``base`` (two robots'
-        ``a_base`` and ``b_base``), which each part knows as its robot's ``base``."""
+        ``a_base`` and ``b_base``), which each part knows as its robot's ``base``;
+        ``alike``: each robot's first robot of the same robot file (two PR2s: the first
+        PR2), and ``own_agents`` each graph agent's name on its robot, for geometric
+        verdicts shared between robots alike (``_same_as``)."""
         self.cores = dict(cores)
         #: The first robot's id and interface (of one robot, the interface).
         self._first = next(iter(self.cores))
@@ -215,6 +224,12 @@ class TmpInterfaceService:
         #: One hyper-arc at a time per robot (its lane); a safe stop or a look at the goal
         #: takes every robot's, so neither runs beside a hyper-arc.
         self._locks = {robot: threading.Lock() for robot in self.cores}
+        self._alike = dict(alike or {})
+        self._own = dict(own_agents or {})
+        #: Hyper-arcs found out of reach (``no_ik``), by what decided it (``_same_as``).
+        self._out_of_reach: dict[tuple[object, ...], ActionResult] = {}
+        self._verdicts_lock = threading.Lock()
+        self.shared_verdicts = 0  # answers a robot alike had found already
 
     def _robot(self, actions: Sequence[Action]) -> str:
         """The robot whose part ``actions`` go to: the robot their agents move, else (a
@@ -234,8 +249,34 @@ class TmpInterfaceService:
         return self._robot(request.actions)
 
     def attempt(self, request: ActionRequest) -> ActionResult:
-        with self._locks[self._robot(request.actions)]:
-            return self._attempt(request)
+        """Ground, plan and execute ``request`` on its robot. Refused for no room where
+        another robot stands that is idle (its lane free), that robot first drives back to
+        where the scene stood it (``make_way``) and the request is tried once more: two
+        robots each parked where the other must go would otherwise wait for each other."""
+        robot = self._robot(request.actions)
+        with self._locks[robot]:
+            result = self._attempt(request)
+            if result.reason is FailureReason.NO_ROOM and robot in self.cores:
+                waits_for = [r for r in self.cores[robot].in_the_way if r in self.cores]
+                if waits_for and all(self._make_way(r, request.request_id) for r in waits_for):
+                    result = self._attempt(request)
+            return result
+
+    def _make_way(self, robot: str, request_id: str) -> bool:
+        """Whether ``robot``, if idle now, drove back to its start for ``request_id``."""
+        lock = self._locks[robot]
+        if not lock.acquire(blocking=False):
+            return False  # busy: its hyper-arc takes it elsewhere, or the request waits
+        try:
+            made = self.cores[robot].make_way(request_id)
+        except (DeadlineExceeded, RequestRejected) as exc:
+            _log.warning("%s could not make way for %s: %s", robot, request_id, exc)
+            return False
+        finally:
+            lock.release()
+        _log.info("%s made way for %s: %s %s", robot, request_id, made.outcome.value,
+                  made.detail)
+        return made.outcome is Outcome.SUCCEEDED
 
     @contextlib.contextmanager
     def _all_robots(self) -> Iterator[None]:
@@ -283,13 +324,46 @@ class TmpInterfaceService:
         request = msgspec.structs.replace(request, next=hints,
                                           actions=self._as_parts_name(request.actions))
         try:
-            return self.cores[robot].attempt(request)
+            same = self._same_as(robot, request.actions)
+            with self._verdicts_lock:
+                known = self._out_of_reach.get(same) if same is not None else None
+            if known is not None:
+                self.shared_verdicts += 1
+                return ActionResult(request.request_id, known.outcome, known.reason,
+                                    known.failed_action, f"as for {known.request_id}, on a "
+                                    f"robot alike: {known.detail}")
+            result = self.cores[robot].attempt(request)
+            if (same is not None and result.reason is FailureReason.NO_IK
+                    and not any(f"{r}:" in result.detail or f"robot {r}" in result.detail
+                                for r in self.cores)):
+                with self._verdicts_lock:
+                    self._out_of_reach[same] = result
+            return result
         except DeadlineExceeded as exc:
             return ActionResult(request.request_id, Outcome.FAILED, FailureReason.TIMEOUT,
                                 detail=str(exc))
         except RequestRejected as exc:  # a peer refused what this asked (a bug here)
             return ActionResult(request.request_id, Outcome.FAILED, exc.reason,
                                 detail=str(exc))
+
+
+    def _same_as(self, robot: str, actions: Sequence[Action]) -> tuple[object, ...] | None:
+        """What decides whether ``actions`` are out of reach of ``robot``: its robot file,
+        the actions as its own agents name them, and every object and fact of the KB (None:
+        one robot, nothing to share). A robot alike (the same robot file) asked the same in
+        the same world finds the same: no collision-free IK where the same arm reaches
+        from the same area's base poses (a sample behind its container, for either PR2),
+        so the second is answered at once, not searched again. Only ``no_ik`` that names
+        no robot is shared: a robot in the way is not there for the other."""
+        if len(self.cores) < 2 or robot not in self._alike:
+            return None
+        snapshot = self.cores[robot].kb.snapshot()
+        world = (tuple(sorted((o.object_id, msgspec.json.encode(o.pose))
+                              for o in snapshot.objects)),
+                 tuple(sorted((f.predicate, *f.args) for f in snapshot.facts)))
+        named = tuple((str(a.kind), self._own.get(a.agent, a.agent),
+                       tuple(sorted(a.params.items()))) for a in actions)
+        return self._alike[robot], named, world
 
 
 def run(config: TmpNodeConfig, transport: TransportConfig, stop: threading.Event,
@@ -308,10 +382,18 @@ def run(config: TmpNodeConfig, transport: TransportConfig, stop: threading.Event
             for robot in task.robots_acting():
                 cores[robot.id] = _core(node, ids, config, robot, kb, devices,
                                         first=not cores)
+            if len(cores) > 1:  # one world: each robot moves only in space it claimed
+                reservations = Reservations()
+                for rid, core in cores.items():
+                    core.share_space(reservations, {other: cores[other].standing_boxes
+                                                    for other in cores if other != rid})
             service = TmpInterfaceService(
                 cores, {a: task.robot_of(a).id for a in config.moving_agents()}, rules,
                 {a: BASE_AGENT for a in config.moving_agents()
-                 if a != BASE_AGENT and task.robot_agent(a) == BASE_AGENT})
+                 if a != BASE_AGENT and task.robot_agent(a) == BASE_AGENT},
+                alike={r: next(o.id for o in task.scene.robots
+                               if o.model == task.robot_named(r).model) for r in cores},
+                own_agents={a: task.robot_agent(a) for a in config.moving_agents()})
             node.serve(keys.ACTION, service.attempt, lanes=service.lane)
             node.serve(keys.SAFE_STOP, service.safe_stop)
             node.serve(keys.VERIFY, service.verify)

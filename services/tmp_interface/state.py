@@ -133,6 +133,9 @@ class PlanState:
     #: record may rewrite (the others are perception's, or another robot's hyper-arc's,
     #: running beside this one).
     touched: set[str] = field(default_factory=set)
+    #: The other robots' joints as last measured, by robot id (their bases are where this
+    #: robot's base may not stand).
+    others: dict[str, dict[str, float]] = field(default_factory=dict)
 
     @classmethod
     def from_snapshot(cls, snapshot: KbSnapshot, joint_names: Mapping[str, list[str]],
@@ -153,7 +156,9 @@ class PlanState:
                    base=[joints.get(n, v) for n, v in zip(model.base_joints, stand,
                                                           strict=True)]
                    if model.base_joints else [float(v) for v in stand],
-                   believed=believed)
+                   believed=believed,
+                   others={rid: state.joints() for rid, state in snapshot.robots.items()
+                           if rid != robot})
 
     def copy(self) -> PlanState:
         return copy.deepcopy(self)

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 
-from eaog.graphs.scene import Area, Scene
+from eaog.graphs.scene import Area, Scene, footprints_overlap
 from eaog.protocol.messages import Action, ActionKind, Fact, FailureReason, ObjectState
 from eaog.services.failure import Refused
 from eaog.services.pr2.model import BASE_AGENT
@@ -56,6 +56,13 @@ CARRY_ALSO = ((0.50, 0.20),)
 #: sample taken from the heater, the hand turned about half a turn, found none either:
 #: at 0.9 m every heading is reached, 0.4 m ahead and 0.3 m aside).
 CARRY_BELOW_TOP_M = 0.10
+#: How far apart two robots' footprints stay where a base stops (m): arms tucked or
+#: holding their load close stay about within a PR2's footprint, and a parked robot's arm
+#: reaching to its table must not sweep the other's base.
+ROBOT_CLEARANCE_M = 0.10
+#: The ``navigate(to=...)`` of a robot that makes way for another (the TMP Interface's, never
+#: a graph's: not an area id): back to where the scene stood it at the start.
+START = "@start"
 #: A base within this of a pose (m, rad) is there already: no drive.
 THERE_M, THERE_RAD = 0.005, 0.01
 
@@ -90,7 +97,7 @@ class NavigateSkill:
         if action.agent != BASE_AGENT:
             raise Refused(FailureReason.INVALID_REQUEST, f"{action.agent} is not the base")
         to = action.params["to"]
-        area = self.scene.areas.get(to)
+        area = self.start_area() if to == START else self.scene.areas.get(to)
         if area is None:
             raise Refused(FailureReason.UNKNOWN_OBJECT,
                           f"no area {to!r} in the scene ({', '.join(sorted(self.scene.areas))})")
@@ -106,18 +113,79 @@ class NavigateSkill:
         facing = area.facing
         if stands_in(area, state.base):
             grid.append(here)
+        others = self._other_robots(state)
 
         def cost(xy: tuple[float, float]) -> tuple[float, float]:
             misfit = sum(self._misfit(xy, facing, arm, target) for arm, target in targets)
             return misfit, math.dist(xy, here)
 
+        ranked = sorted(grid, key=cost)
+        best = self._spread(ranked)
+        clear = self._spread([xy for xy in ranked if not self._robots_on(others, (*xy, facing))])
+        taken = sorted({rid for xy in best for rid in self._robots_on(others, (*xy, facing))})
+        out = [self._drive(to, (x, y, facing)) for x, y in clear]
+        if taken:
+            # Another robot stands on a pose that serves the work best: the drive may find
+            # none as good until it has driven away, so a drive that fails from the poses
+            # left is put off (no room, as at a full place), not given up (the TMP
+            # Interface prefers this reason; the Task Planner retries later).
+            refused = Refused(FailureReason.NO_ROOM,
+                              f"no room for the base in {to}: {', '.join(taken)} stands there",
+                              tuple(taken))
+            out.insert(0, _refused(refused))
+            if not clear:
+                raise refused
+        return out
+
+    def _spread(self, ranked: Sequence[tuple[float, float]]) -> list[tuple[float, float]]:
+        """The first ``poses`` of ``ranked`` at least ``APART_M`` from each other."""
         chosen: list[tuple[float, float]] = []
-        for xy in sorted(grid, key=cost):
+        for xy in ranked:
             if all(math.dist(xy, c) >= APART_M for c in chosen):
                 chosen.append(xy)
             if len(chosen) >= self.poses:
                 break
-        return [self._drive(to, (x, y, facing)) for x, y in chosen]
+        return chosen
+
+    def start_area(self) -> Area | None:
+        """Where the scene stands this robot at the start, as an area of one pose (None:
+        the scene does not place it)."""
+        robot = next((r for r in self.scene.robots if r.id == self.reach.robot_id), None)
+        if robot is None:
+            return None
+        x, y, yaw = robot.pose
+        return Area((x, x, y, y), yaw)
+
+    def _other_robots(self, state: PlanState
+                      ) -> list[tuple[str, tuple[float, float, float], tuple[float, float]]]:
+        """Each other robot of the scene: its id, where its base stands (as last measured,
+        else where the scene puts it) and its footprint."""
+        out = []
+        for robot in self.scene.robots:
+            model = robot.model
+            if robot.id == self.reach.robot_id:
+                continue
+            joints = state.others.get(robot.id, {})
+            x, y, yaw = (joints.get(n, v) for n, v in zip(model.base_joints, robot.pose,
+                                                          strict=False)) \
+                if len(model.base_joints) == 3 else robot.pose
+            out.append((robot.id, (x, y, yaw), model.footprint))
+        return out
+
+    def _robots_on(self, others: Sequence[tuple[str, tuple[float, float, float],
+                                                tuple[float, float]]],
+                   pose: tuple[float, float, float]) -> list[str]:
+        """The other robots this robot's base at ``pose`` would not keep
+        ``ROBOT_CLEARANCE_M`` from."""
+        mine = self._footprint()
+        return [] if mine is None else [
+            rid for rid, where, size in others
+            if footprints_overlap(pose, mine, where, size) > -ROBOT_CLEARANCE_M]
+
+    def _footprint(self) -> tuple[float, float] | None:
+        """This robot's footprint (None: the scene does not hold it, as in unit tests)."""
+        robot = next((r for r in self.scene.robots if r.id == self.reach.robot_id), None)
+        return None if robot is None else robot.model.footprint
 
     def _drive(self, to: str, pose: tuple[float, float, float]) -> Candidate:
         def steps(trial: PlanState) -> list[Step]:
@@ -208,6 +276,13 @@ class NavigateSkill:
         sx, sy = LOOK_SPOT if arm == HEAD else (SWEET_SPOT[0],
                                                 SWEET_SPOT[1] * self.reach.side(arm))
         return (ahead - sx) ** 2 + (left - sy) ** 2
+
+
+def _refused(refused: Refused) -> Candidate:
+    """A candidate that is refused when built."""
+    def steps(trial: PlanState) -> list[Step]:
+        raise refused
+    return steps
 
 
 def carry_height(reach_z: Sequence[float]) -> float:

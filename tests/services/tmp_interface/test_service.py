@@ -12,6 +12,9 @@ from eaog.protocol.messages import (
     ActionKind,
     ActionRequest,
     ActionResult,
+    Fact,
+    FailureReason,
+    KbSnapshot,
     NextRequest,
     Outcome,
 )
@@ -22,17 +25,29 @@ from eaog.services.tmp_interface.node import TmpInterfaceService
 class Part:
     """A robot's part that notes what it was asked (and may hold the caller a while)."""
 
-    def __init__(self) -> None:
+    def __init__(self, no_room_for: int = 0, in_the_way: tuple[str, ...] = ()) -> None:
         self.asked: list[ActionRequest] = []
         self.release = threading.Event()
         self.release.set()
         self.entered = threading.Event()
+        self.no_room_for = no_room_for  # the first this many attempts: no room
+        self.in_the_way: tuple[str, ...] = ()
+        self._blocked_by = in_the_way
+        self.made_way: list[str] = []
 
     def attempt(self, request: ActionRequest) -> ActionResult:
         self.asked.append(request)
         self.entered.set()
         self.release.wait(10.0)
+        if len(self.asked) <= self.no_room_for:
+            self.in_the_way = self._blocked_by
+            return ActionResult(request.request_id, Outcome.INFEASIBLE, FailureReason.NO_ROOM)
+        self.in_the_way = ()
         return ActionResult(request.request_id, Outcome.SUCCEEDED)
+
+    def make_way(self, request_id: str) -> ActionResult:
+        self.made_way.append(request_id)
+        return ActionResult(f"{request_id}/way", Outcome.SUCCEEDED)
 
 
 def _service(a: Part, b: Part) -> TmpInterfaceService:
@@ -80,3 +95,89 @@ def test_two_robots_parts_answer_at_the_same_time() -> None:
         a.release.set()
         busy.join(10.0)
     assert results and results[0].outcome is Outcome.SUCCEEDED
+
+
+def test_an_idle_robot_in_the_way_makes_way_and_the_request_is_tried_again() -> None:
+    """pr2's drive finds no room where pr2-b stands: pr2-b, idle, drives back to its start
+    (``make_way``) and pr2's request is tried once more; pr2-b busy with a hyper-arc of its
+    own, the no room is the answer (the Task Planner puts the request off)."""
+    a, b = Part(no_room_for=1, in_the_way=("pr2-b",)), Part()
+    service = _service(a, b)
+    result = service.attempt(ActionRequest("r-1", 0, "take/a", _drive("a_base", "a_arm", "w")))
+    assert result.outcome is Outcome.SUCCEEDED and len(a.asked) == 2
+    assert b.made_way == ["r-1"] and not b.asked
+
+    a, b = Part(no_room_for=2, in_the_way=("pr2-b",)), Part()
+    b.release.clear()
+    service = _service(a, b)
+    busy = threading.Thread(target=lambda: service.attempt(ActionRequest(
+        "r-2", 0, "take/b", _drive("b_base", "b_arm", "v"))))
+    busy.start()
+    try:
+        assert b.entered.wait(10.0)
+        result = service.attempt(ActionRequest("r-3", 0, "take/a",
+                                               _drive("a_base", "a_arm", "w")))
+        assert result.reason is FailureReason.NO_ROOM and len(a.asked) == 1
+        assert not b.made_way
+    finally:
+        b.release.set()
+        busy.join(10.0)
+
+
+class _Kb:
+    def __init__(self) -> None:
+        self.revision = 0
+        self.facts = [Fact("on", ["x", "w"])]
+
+    def snapshot(self) -> KbSnapshot:
+        return KbSnapshot(self.revision, [], list(self.facts))
+
+
+class OutOfReach(Part):
+    """A part whose every hyper-arc is out of reach (``no_ik``), the KB beside it."""
+
+    def __init__(self, kb: _Kb, detail: str = "no collision-free IK solution") -> None:
+        super().__init__()
+        self.kb, self.detail = kb, detail
+
+    def attempt(self, request: ActionRequest) -> ActionResult:
+        self.asked.append(request)
+        return ActionResult(request.request_id, Outcome.INFEASIBLE, FailureReason.NO_IK, 1,
+                            self.detail)
+
+
+def test_a_robot_alike_is_answered_out_of_reach_as_the_first_was_in_the_same_world() -> None:
+    """Two PR2s: pr2 found pr2's pick out of reach; pr2-b, the same robot file, asked the
+    same pick of its own arm in the same world, is answered at once, as for pr2's; once the
+    world changes, or when pr2's answer named a robot in the way, it is searched anew."""
+    kb = _Kb()
+
+    def service(detail: str = "no collision-free IK solution") -> tuple[
+            TmpInterfaceService, OutOfReach, OutOfReach]:
+        a, b = OutOfReach(kb, detail), OutOfReach(kb, detail)
+        cores = cast(dict[str, TmpInterface], {"pr2": a, "pr2-b": b})
+        robot_of = {"a_arm": "pr2", "a_base": "pr2", "b_arm": "pr2-b", "b_base": "pr2-b"}
+        return TmpInterfaceService(
+            cores, robot_of, None, {"a_base": "base", "b_base": "base"},
+            alike={"pr2": "pr2", "pr2-b": "pr2"},
+            own_agents={"a_arm": "arm", "b_arm": "arm", "a_base": "base",
+                        "b_base": "base"}), a, b
+
+    tmpi, _, b = service()
+    first = tmpi.attempt(ActionRequest("r-1", 0, "take/a", _drive("a_base", "a_arm", "w")))
+    again = tmpi.attempt(ActionRequest("r-2", 0, "take/b", _drive("b_base", "b_arm", "w")))
+    assert first.reason is again.reason is FailureReason.NO_IK and not b.asked
+    assert again.request_id == "r-2" and "as for r-1, on a robot alike" in again.detail
+    assert tmpi.shared_verdicts == 1
+    other = tmpi.attempt(ActionRequest("r-3", 0, "take/b", _drive("b_base", "b_arm", "v")))
+    assert other.reason is FailureReason.NO_IK and len(b.asked) == 1  # another place
+    kb.revision += 1  # the revision alone is not the world: still the same
+    tmpi.attempt(ActionRequest("r-4", 0, "take/b", _drive("b_base", "b_arm", "w")))
+    assert len(b.asked) == 1
+    kb.facts = [Fact("on", ["x", "v"])]  # x moved: searched anew
+    tmpi.attempt(ActionRequest("r-5", 0, "take/b", _drive("b_base", "b_arm", "w")))
+    assert len(b.asked) == 2
+    tmpi, _, b = service("where it reaches, pr2-b:r_forearm_link (4 mm)")
+    tmpi.attempt(ActionRequest("r-1", 0, "take/a", _drive("a_base", "a_arm", "w")))
+    tmpi.attempt(ActionRequest("r-2", 0, "take/b", _drive("b_base", "b_arm", "w")))
+    assert len(b.asked) == 1 and tmpi.shared_verdicts == 0

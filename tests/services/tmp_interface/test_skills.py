@@ -213,3 +213,32 @@ def test_every_container_is_set_aside_by_geometry() -> None:
                                  "workbench_aside")
             assert result[0] is Outcome.SUCCEEDED, result
             _aside_ok(world, f"container{s}")
+
+
+def test_a_base_stops_clear_of_another_robot_and_is_put_off_where_it_stands() -> None:
+    """Two PR2s (graphs/habitat2.two.scene.toml): the drive to the workbench stops where
+    this PR2's footprint keeps ``ROBOT_CLEARANCE_M`` from pr2-b's, as pr2-b is measured;
+    when pr2-b stands in the middle of the area, the drive is refused before anything
+    moves, as no room (the Task Planner puts it off until pr2-b has driven away)."""
+    from eaog.graphs.scene import GRAPHS_DIR, footprints_overlap
+    from eaog.protocol.messages import RobotState
+    from eaog.services.tmp_interface.skills.navigate import ROBOT_CLEARANCE_M
+
+    def stand_b(world: TaskWorld, rid: str, pose: tuple[float, float, float]) -> None:
+        world.kb.update(KbUpdate(rid, "test", robots={
+            "pr2-b": RobotState(list(BASE_JOINTS), list(pose))}))
+
+    size = (0.668, 0.668)
+    with task_world(str(GRAPHS_DIR / "habitat2.two.scene.toml"),
+                    {"samples": 1, "glassware": 1}) as world:
+        stand_b(world, "b-middle", (0.9, 0.0, 0.0))
+        outcome, reason, failed, detail = attempt(
+            world, "full", act("navigate", "base", to="workbench"))
+        assert (outcome, reason, failed) == (Outcome.INFEASIBLE, FailureReason.NO_ROOM, 0)
+        assert "pr2-b stands there" in detail and world.sim.base == (0.0, 0.0, 0.0)
+        b = (0.9, 0.42, 0.0)  # at the area's left end: room at its right end
+        stand_b(world, "b-left", b)
+        outcome, _, _, detail = attempt(world, "room", act("navigate", "base", to="workbench"))
+        assert outcome is Outcome.SUCCEEDED, detail
+        assert footprints_overlap(world.sim.base, size, b, size) <= -ROBOT_CLEARANCE_M + 1e-3
+        assert world.sim.base[1] < -0.3, world.sim.base
