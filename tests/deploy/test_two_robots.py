@@ -28,15 +28,17 @@ from tests.deploy.test_stack import (
 pytestmark = pytest.mark.integration
 
 
-def _two_robots(tmp_path: Path, task: str, *params: str) -> tuple[Mission, Path, Path]:
+def _two_robots(tmp_path: Path, task: str, *params: str, scale: float = 1.0
+                ) -> tuple[Mission, Path, Path]:
     """``task`` on the stack in its two-robot scene (``TASK.two.scene.toml``), motions at
-    the speed limits, recorded: the run, its recording and its report's path."""
+    ``scale`` times their time at the speed limits, recorded: the run, its recording and
+    its report's path."""
     profile, _ = _profile(tmp_path)
     record, report_path = tmp_path / "run.mcap", tmp_path / "report.json"
     mission = Mission(*_popen(tmp_path, [
         "--scene", str(GRAPHS / f"{task}.two.scene.toml"), *params, "--profile", str(profile),
-        "--record", str(record), "--json", str(report_path), "--motion-time-scale", "1"],
-        task=task))
+        "--record", str(record), "--json", str(report_path), "--motion-time-scale",
+        str(scale)], task=task))
     return mission, record, report_path
 
 
@@ -129,5 +131,24 @@ def test_a_service_killed_while_two_robots_run_hyper_arcs_resumes_both(
     assert all(len(named) == 1 for named in ids.values()), ids
     # ...and each box went in once: four hyper-arcs of two actions, each command once.
     assert report["actions_executed"] == 8, report["actions_executed"]
+    _each_command_answered_once(record)
+    _nothing_lost(report)
+
+
+def test_two_robots_share_the_habitat_lab_without_touching(tmp_path: Path) -> None:
+    """graphs/habitat2.two.scene.toml: two PR2s in one lab, every manipulation for either
+    arm of either robot, motions taking a fifth of their time. The mission succeeds on the
+    ground truth, each robot's time is reported under its own name, no execution was
+    stopped by the other robot (each claims the space it sweeps before it moves), and each
+    command ran once."""
+    mission, record, report_path = _two_robots(
+        tmp_path, "habitat2", "--param", "samples=2", "--param", "glassware=1", scale=0.2)
+    report = mission.succeeded(report_path)
+    assert set(report["time"]["by_robot"]) == {"pr2", "pr2-b"}
+    # Every execution, hyper-arcs' and drives out of the other's way alike, as the drivers
+    # answered it: none stopped at a link of the other robot (ROBOT:LINK).
+    acks = [m.message for m in open_recording(record).decoded((keys.EXECUTE.replies,))]
+    assert len(acks) > 20 and not [a for a in acks if "pr2:" in a.detail
+                                   or "pr2-b:" in a.detail], acks
     _each_command_answered_once(record)
     _nothing_lost(report)
