@@ -25,7 +25,6 @@ Calls: ``eaog/kb/query``, ``eaog/kb/update``, ``eaog/mp/{robot}/{agent}/plan``,
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -68,7 +67,7 @@ from eaog.services.tmp_interface import PlanAhead, looks, plan_ahead, questions,
 from eaog.services.tmp_interface.journal import ActionJournal
 from eaog.services.tmp_interface.plan_ahead import MotionPlanning, SentAhead
 from eaog.services.tmp_interface.reach import Reach
-from eaog.services.tmp_interface.reserve import Boxes, Reservations, Sweeper
+from eaog.services.tmp_interface.reserve import Boxes, Reservations, SharedSpace
 from eaog.services.tmp_interface.skills import Skill
 from eaog.services.tmp_interface.skills.devices import DeviceSkill
 from eaog.services.tmp_interface.skills.navigate import START, NavigateSkill
@@ -208,11 +207,8 @@ class TmpInterface:
         self.stopped_after_effect = 0  # hyper-arcs done though a retreat after them stopped
         self.navigations = 0
         self.made_way = 0  # drives back to the start, out of another robot's way
-        #: With other robots in the world (``share_space``): the space claims, this robot's
-        #: sweeps, and the others' boxes where they stand.
-        self._reservations: Reservations | None = None
-        self._sweeper: Sweeper | None = None
-        self._others_standing: dict[str, Callable[[], Boxes]] = {}
+        #: With other robots in the world (``share_space``): the space this one claims.
+        self.space: SharedSpace | None = None
         #: The other robots the last attempt found standing where its base must stop
         #: (its answer is ``no_room``): the service may have an idle one make way.
         self.in_the_way: tuple[str, ...] = ()
@@ -226,26 +222,21 @@ class TmpInterface:
         plan_ahead.join_next(self, None, None)
         if self._ahead is not None:
             self._ahead.close()
-        if self._sweeper is not None:
-            self._sweeper.close()
+        if self.space is not None:
+            self.space.close()
         self.reach.close()
 
     def share_space(self, reservations: Reservations,
                     others: Mapping[str, Callable[[], Boxes]]) -> None:
         """Move only within space claimed in ``reservations``, shared with the robots of
         ``others`` (each one's boxes where it stands now): several robots in one world."""
-        self._sweeper = self._sweeper or Sweeper(self.reach.model)
-        self._reservations, self._others_standing = reservations, dict(others)
+        self.space = SharedSpace(self.reach.robot_id, self.reach.model, self.joint_names,
+                                 reservations, others)
 
     def standing_boxes(self) -> Boxes:
         """This robot's boxes where the KB last measured it, with what its hands hold."""
-        assert self._sweeper is not None
-        snapshot = self.kb.snapshot()
-        arms = self.reach.model.arm_agents
-        held = [((o.pose.position.x, o.pose.position.y, o.pose.position.z),
-                 (o.size.x, o.size.y, o.size.z))
-                for o in snapshot.objects if o.attached_to in arms]
-        return self._sweeper.standing(snapshot.joints(self.reach.robot_id), held)
+        assert self.space is not None
+        return self.space.standing(self.kb.snapshot())
 
     # --- the request ------------------------------------------------------------------------
 
@@ -330,7 +321,8 @@ class TmpInterface:
         """Claim the space the planned steps sweep, journal them (``begin``: a resumed
         hyper-arc is in the journal already), execute them, release the space."""
         try:
-            self._claim(executed, steps)
+            if self.space is not None:
+                self.space.claim(executed, steps)
         except Refused as refused:
             self.in_the_way = refused.in_the_way
             return ActionResult(request.request_id, Outcome.INFEASIBLE, refused.reason, None,
@@ -340,29 +332,8 @@ class TmpInterface:
                 self.journal.begin(request.request_id, executed, steps)
             return self._answer(self._execute(request, executed, steps))
         finally:
-            self._release()
-
-    def _claim(self, executed: PlanState, steps: list[Step]) -> None:
-        """Reserve the space ``steps`` sweep from ``executed`` (several robots: see
-        ``reserve``); raises :class:`Refused` (``no_room``) if another robot is in it."""
-        if self._reservations is None or self._sweeper is None:
-            return
-        model = self.reach.model
-        joints = dict(zip(model.base_joints, executed.base, strict=False))
-        for agent, q in executed.arms.items():
-            joints.update(zip(self.joint_names[agent], q, strict=True))
-        carried = {h.object_id for h in executed.held.values()} | {
-            s.object_id for s in steps if isinstance(s, Motion) and s.object_id is not None}
-        sizes = [executed.objects[o].size for o in carried if o in executed.objects]
-        load_m = max((0.5 * math.sqrt(z.x ** 2 + z.y ** 2 + z.z ** 2) for z in sizes),
-                     default=0.0)
-        sweep = self._sweeper.sweep(joints, steps, load_m)
-        self._reservations.claim(self.reach.robot_id, sweep, self._sweeper.links,
-                                 self._others_standing)
-
-    def _release(self) -> None:
-        if self._reservations is not None:
-            self._reservations.release(self.reach.robot_id)
+            if self.space is not None:
+                self.space.release()
 
     def _answer(self, result: ActionResult) -> ActionResult:
         if self.journal is not None:

@@ -25,6 +25,7 @@ simpler to reason about, and conservative; two robots whose sweeps overlap take 
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -34,10 +35,10 @@ import numpy as np
 import pybullet as p
 
 from eaog.graphs.robot import RobotModel
-from eaog.protocol.messages import FailureReason
+from eaog.protocol.messages import FailureReason, KbSnapshot
 from eaog.services.failure import Refused
 from eaog.services.pr2.model import RobotBody, connect
-from eaog.services.tmp_interface.state import Motion, Step
+from eaog.services.tmp_interface.state import Motion, PlanState, Step
 
 _log = logging.getLogger("eaog.tmp_interface")
 
@@ -227,3 +228,45 @@ class Reservations:
         with self._changed:
             self._moving.pop(robot, None)
             self._changed.notify_all()
+
+
+class SharedSpace:
+    """One robot's side of the claims: its sweeps, the claims it shares with the robots of
+    ``others`` and their boxes where they stand (each asked when needed)."""
+
+    def __init__(self, robot_id: str, model: RobotModel,
+                 joint_names: Mapping[str, Sequence[str]], reservations: Reservations,
+                 others: Mapping[str, Callable[[], Boxes]]) -> None:
+        self.robot_id = robot_id
+        self._model, self._joint_names = model, joint_names
+        self._sweeper = Sweeper(model)
+        self._reservations, self._others = reservations, dict(others)
+
+    def close(self) -> None:
+        self._sweeper.close()
+
+    def claim(self, executed: PlanState, steps: Sequence[Step]) -> None:
+        """Reserve the space ``steps`` sweep from ``executed``, a hand's grown by the half
+        diagonal of the largest thing it holds or takes; raises :class:`Refused`
+        (``no_room``) for a robot in it."""
+        joints = dict(zip(self._model.base_joints, executed.base, strict=False))
+        for agent, q in executed.arms.items():
+            joints.update(zip(self._joint_names[agent], q, strict=True))
+        carried = {h.object_id for h in executed.held.values()} | {
+            s.object_id for s in steps if isinstance(s, Motion) and s.object_id is not None}
+        sizes = [executed.objects[o].size for o in carried if o in executed.objects]
+        load_m = max((0.5 * math.sqrt(z.x ** 2 + z.y ** 2 + z.z ** 2) for z in sizes),
+                     default=0.0)
+        self._reservations.claim(self.robot_id, self._sweeper.sweep(joints, steps, load_m),
+                                 self._sweeper.links, self._others)
+
+    def release(self) -> None:
+        self._reservations.release(self.robot_id)
+
+    def standing(self, snapshot: KbSnapshot) -> Boxes:
+        """This robot's boxes where ``snapshot`` measured it, with what its hands hold."""
+        arms = self._model.arm_agents
+        held = [((o.pose.position.x, o.pose.position.y, o.pose.position.z),
+                 (o.size.x, o.size.y, o.size.z))
+                for o in snapshot.objects if o.attached_to in arms]
+        return self._sweeper.standing(snapshot.joints(self.robot_id), held)
