@@ -4,8 +4,9 @@ Each seed runs the task in the one-robot scene and in the two-robot scene, in tu
 motions taking their time at the robots' speed limits (``--motion-time-scale``, default 1,
 or nothing hides and no two motions overlap): success on the ground truth, the makespan (the
 mission's time), how long two robots were executing at once, each robot's share of the
-mission spent executing, and collisions between robots (an execution stopped by another
-robot's link, ``ROBOT:LINK`` in its reason). The ratio of the median makespans is the
+mission spent executing, and collisions between robots (an execution the driver stopped at
+another robot's link, ``ROBOT:LINK`` in its answer, read from the recording: a drive out of
+the other's way counts too). The ratio of the median makespans is the
 figure the two-robot issue sets a goal for (two robots in at most 0.6 of one's time). Writes
 ``multi.json`` and ``multi.md``.
 """
@@ -15,21 +16,31 @@ from __future__ import annotations
 import json
 import statistics
 import tempfile
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 from eaog.deploy.report import TaskRun
+from eaog.protocol.messages import FailureReason
 
 
-def inter_robot_collisions(run: TaskRun | Any, robots: list[str]) -> int:
-    """Hyper-arcs an execution collision with another robot ended: a link of a scene robot
-    (``ROBOT:LINK``) named in the reason."""
-    return sum(1 for a in run.alternatives
-               if a.get("reason") == "execution_collision"
-               and any(f"{r}:" in str(a.get("detail", "")) for r in robots))
+def inter_robot_collisions(acks: Iterable[Any], robots: list[str]) -> int:
+    """Executions a driver stopped at another robot's link (``ROBOT:LINK`` in its answer):
+    every one, of a hyper-arc or of a drive out of the other's way, each id once."""
+    stopped = {a.request_id for a in acks if a.reason is FailureReason.EXECUTION_COLLISION
+               and any(f"{r}:" in a.detail for r in robots)}
+    return len(stopped)
 
 
-def _row(label: str, seed: int, run: TaskRun, robots: list[str]) -> dict[str, Any]:
+def recorded_acks(record: Path) -> list[Any]:
+    """Every driver's answer to an execution, as recorded."""
+    from eaog.protocol import keys
+    from eaog.services.recorder import open_recording
+    return [m.message for m in open_recording(record).decoded((keys.EXECUTE.replies,))]
+
+
+def _row(label: str, seed: int, run: TaskRun, robots: list[str], record: Path
+         ) -> dict[str, Any]:
     time = run.time
     return {"robots": label, "seed": seed, "ok": run.success and run.final_state_ok,
             "makespan_s": run.mission_s, "wall_s": run.wall_s,
@@ -38,7 +49,7 @@ def _row(label: str, seed: int, run: TaskRun, robots: list[str]) -> dict[str, An
             "executing_share": {rid: parts.executing_s / parts.mission_s
                                 for rid, parts in (time.by_robot.items() if time else ())
                                 if parts.mission_s > 0},
-            "inter_robot_collisions": inter_robot_collisions(run, robots),
+            "inter_robot_collisions": inter_robot_collisions(recorded_acks(record), robots),
             "waited": len(run.waited)}
 
 
@@ -60,10 +71,10 @@ def multi(task: str, one: Path | None, two: Path | None, seeds: list[int], scale
     with tempfile.TemporaryDirectory() as folder:
         for seed in seeds:
             for label, scene in scenes.items():
+                record = Path(folder) / f"{task}-{label}-{seed}.mcap"
                 run = run_task(task, params, seed=seed, scene=scene, progress=None,
-                               motion_time_scale=scale,
-                               record=Path(folder) / f"{task}-{label}-{seed}.mcap")
-                rows.append(_row(label, seed, run, robots[label]))
+                               motion_time_scale=scale, record=record)
+                rows.append(_row(label, seed, run, robots[label], record))
     median = {label: statistics.median(r["makespan_s"] for r in rows if r["robots"] == label)
               for label in scenes}
     shown = ", ".join(f"{k}={v}" for k, v in load_task(task, params).params.items())

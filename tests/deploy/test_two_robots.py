@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from eaog.deploy.bench.multi import inter_robot_collisions, recorded_acks
 from eaog.deploy.redecide import redecide
 from eaog.protocol import keys
 from eaog.protocol.messages import ActionRequest
@@ -147,8 +148,7 @@ def test_two_robots_share_the_habitat_lab_without_touching(tmp_path: Path) -> No
     assert set(report["time"]["by_robot"]) == {"pr2", "pr2-b"}
     # Every execution, hyper-arcs' and drives out of the other's way alike, as the drivers
     # answered it: none stopped at a link of the other robot (ROBOT:LINK).
-    acks = [m.message for m in open_recording(record).decoded((keys.EXECUTE.replies,))]
-    assert len(acks) > 20 and not [a for a in acks if "pr2:" in a.detail
-                                   or "pr2-b:" in a.detail], acks
+    acks = recorded_acks(record)
+    assert len(acks) > 20 and inter_robot_collisions(acks, ["pr2", "pr2-b"]) == 0
     _each_command_answered_once(record)
     _nothing_lost(report)

@@ -8,21 +8,27 @@ import json
 import subprocess
 import sys
 from pathlib import Path
-from types import SimpleNamespace
 
 import pytest
 
 from eaog.deploy.bench.multi import inter_robot_collisions
+from eaog.protocol.messages import ExecuteAck, FailureReason, Outcome
 
 
 def test_a_collision_between_robots_is_one_that_names_another_robots_link() -> None:
-    run = SimpleNamespace(alternatives=[
-        {"reason": "execution_collision", "detail": "step 4: r_forearm_link hit "
-         "pr2-b:l_forearm_link (5.2 mm deep)"},
-        {"reason": "execution_collision", "detail": "step 2: r_gripper hit table (2 mm)"},
-        {"reason": "no_ik", "detail": "pr2-b:left_arm out of reach"}])
-    assert inter_robot_collisions(run, ["pr2", "pr2-b"]) == 1
-    assert inter_robot_collisions(run, ["pr2"]) == 0
+    def ack(rid: str, reason: FailureReason, detail: str) -> ExecuteAck:
+        return ExecuteAck(rid, Outcome.FAILED, reason, detail=detail)
+
+    acks = [ack("m-1/x3", FailureReason.EXECUTION_COLLISION, "step 4: r_forearm_link hit "
+                "pr2-b:l_forearm_link (5.2 mm deep)"),
+            ack("m-1/x3", FailureReason.EXECUTION_COLLISION, "step 4: r_forearm_link hit "
+                "pr2-b:l_forearm_link (5.2 mm deep)"),  # the same answer, sent again
+            ack("m-2/way/x0", FailureReason.EXECUTION_COLLISION, "step 9: base_link hit "
+                "pr2:r_upper_arm_link (1 mm deep)"),  # a drive out of the other's way
+            ack("m-3/x1", FailureReason.EXECUTION_COLLISION, "step 2: r_gripper hit table"),
+            ack("m-4/x0", FailureReason.NO_PATH, "pr2-b:left_arm out of reach")]
+    assert inter_robot_collisions(acks, ["pr2", "pr2-b"]) == 2
+    assert inter_robot_collisions(acks, ["pr2-b"]) == 1
 
 
 @pytest.mark.slow
