@@ -22,13 +22,14 @@ from typing import Any
 
 from eaog.deploy.report import TaskRun
 from eaog.protocol.messages import FailureReason
+from eaog.services.pr2.others import names_a_robot
 
 
 def inter_robot_collisions(acks: Iterable[Any], robots: list[str]) -> int:
     """Executions a driver stopped at another robot's link (``ROBOT:LINK`` in its answer):
     every one, of a hyper-arc or of a drive out of the other's way, each id once."""
     stopped = {a.request_id for a in acks if a.reason is FailureReason.EXECUTION_COLLISION
-               and any(f"{r}:" in a.detail for r in robots)}
+               and names_a_robot(a.detail, robots)}
     return len(stopped)
 
 

@@ -9,13 +9,18 @@ are loaded once per client and moved to each new measurement; each link is named
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 import pybullet as p
 
 from eaog.graphs.robot import RobotModel
 from eaog.services.pr2.model import RobotBody
+
+
+def names_a_robot(text: str, robots: Iterable[str]) -> bool:
+    """Whether ``text`` names a link of one of ``robots`` as checks name it, ``ROBOT:LINK``."""
+    return any(f"{rid}:" in text for rid in robots)
 
 
 @dataclass(frozen=True)
@@ -67,7 +72,7 @@ class OtherRobots:
         return box
 
     def name(self, body: int, link: int) -> str | None:
-        """``ROBOT:LINK`` of one of their links, None for another body."""
+        """``ROBOT:LINK`` of one of their links (``names_a_robot``), None for another body."""
         found = self._by_body.get(body)
         if found is None:
             return None

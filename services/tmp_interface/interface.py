@@ -504,11 +504,10 @@ class TmpInterface:
             if result.outcome is not Outcome.SUCCEEDED or result.trajectory is None:
                 # A drive's goal on another robot (arms included; the base's planner says
                 # no room): any other robot may be the one in the way.
-                waits_for = tuple(r.id for r in self.scene.robots if r.id != self.reach.robot_id) \
-                    if result.reason is FailureReason.NO_ROOM and self.scene is not None else ()
+                others = () if self.scene is None or result.reason is not FailureReason.NO_ROOM \
+                    else tuple(r.id for r in self.scene.robots if r.id != self.reach.robot_id)
                 return Refused(result.reason, f"{action.label()}: {step.label}: "
-                                              f"{result.detail or result.reason.value}",
-                               waits_for)
+                                              f"{result.detail or result.reason.value}", others)
             step.trajectory = result.trajectory
             self.world_model.advance(trial, step)
         return None

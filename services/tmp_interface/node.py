@@ -62,6 +62,7 @@ from eaog.protocol.messages import (
 )
 from eaog.services.persist import state_file
 from eaog.services.pr2.model import BASE_AGENT
+from eaog.services.pr2.others import names_a_robot
 from eaog.services.pr2.scene import PR2Task, rod_layout
 from eaog.services.program import Program
 from eaog.services.tmp_interface import PlanAhead
@@ -334,8 +335,7 @@ class TmpInterfaceService:
                                     f"robot alike: {known.detail}")
             result = self.cores[robot].attempt(request)
             if (same is not None and result.reason is FailureReason.NO_IK
-                    and not any(f"{r}:" in result.detail or f"robot {r}" in result.detail
-                                for r in self.cores)):
+                    and not names_a_robot(result.detail, self.cores)):
                 with self._verdicts_lock:
                     self._out_of_reach[same] = result
             return result
@@ -345,7 +345,6 @@ class TmpInterfaceService:
         except RequestRejected as exc:  # a peer refused what this asked (a bug here)
             return ActionResult(request.request_id, Outcome.FAILED, exc.reason,
                                 detail=str(exc))
-
 
     def _same_as(self, robot: str, actions: Sequence[Action]) -> tuple[object, ...] | None:
         """What decides whether ``actions`` are out of reach of ``robot``: its robot file,

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 
-from eaog.graphs.scene import Area, Scene, footprints_overlap
+from eaog.graphs.scene import Area, Scene, SceneRobot, footprints_overlap
 from eaog.protocol.messages import Action, ActionKind, Fact, FailureReason, ObjectState
 from eaog.services.failure import Refused
 from eaog.services.pr2.model import BASE_AGENT
@@ -56,9 +56,9 @@ CARRY_ALSO = ((0.50, 0.20),)
 #: sample taken from the heater, the hand turned about half a turn, found none either:
 #: at 0.9 m every heading is reached, 0.4 m ahead and 0.3 m aside).
 CARRY_BELOW_TOP_M = 0.10
-#: How far apart two robots' footprints stay where a base stops (m): arms tucked or
-#: holding their load close stay about within a PR2's footprint, and a parked robot's arm
-#: reaching to its table must not sweep the other's base.
+#: How far apart two robots' footprints stay where a base stops (m): a first filter on the
+#: floor; the arms (a PR2's at home reach about 0.25 m past its footprint's sides) are the base
+#: planner's to check at the goal and the space claims' on the way (``reserve``).
 ROBOT_CLEARANCE_M = 0.10
 #: The ``navigate(to=...)`` of a robot that makes way for another (the TMP Interface's, never
 #: a graph's: not an area id): back to where the scene stood it at the start.
@@ -120,9 +120,11 @@ class NavigateSkill:
             return misfit, math.dist(xy, here)
 
         ranked = sorted(grid, key=cost)
-        best = self._spread(ranked)
-        clear = self._spread([xy for xy in ranked if not self._robots_on(others, (*xy, facing))])
-        taken = sorted({rid for xy in best for rid in self._robots_on(others, (*xy, facing))})
+        me = self._scene_robot()
+        on = {xy: [] if me is None else self._robots_on(others, me.model.footprint,
+                                                          (*xy, facing)) for xy in ranked}
+        clear = self._spread([xy for xy in ranked if not on[xy]])
+        taken = sorted({rid for xy in self._spread(ranked) for rid in on[xy]})
         out = [self._drive(to, (x, y, facing)) for x, y in clear]
         if taken:
             # Another robot stands on a pose that serves the work best: the drive may find
@@ -147,10 +149,14 @@ class NavigateSkill:
                 break
         return chosen
 
+    def _scene_robot(self) -> SceneRobot | None:
+        """This robot as the scene places it (None: the scene does not, as in unit tests)."""
+        return next((r for r in self.scene.robots if r.id == self.reach.robot_id), None)
+
     def start_area(self) -> Area | None:
         """Where the scene stands this robot at the start, as an area of one pose (None:
         the scene does not place it)."""
-        robot = next((r for r in self.scene.robots if r.id == self.reach.robot_id), None)
+        robot = self._scene_robot()
         if robot is None:
             return None
         x, y, yaw = robot.pose
@@ -172,20 +178,14 @@ class NavigateSkill:
             out.append((robot.id, (x, y, yaw), model.footprint))
         return out
 
-    def _robots_on(self, others: Sequence[tuple[str, tuple[float, float, float],
-                                                tuple[float, float]]],
-                   pose: tuple[float, float, float]) -> list[str]:
-        """The other robots this robot's base at ``pose`` would not keep
+    @staticmethod
+    def _robots_on(others: Sequence[tuple[str, tuple[float, float, float],
+                                          tuple[float, float]]],
+                   mine: Sequence[float], pose: tuple[float, float, float]) -> list[str]:
+        """The other robots a base of footprint ``mine`` at ``pose`` would not keep
         ``ROBOT_CLEARANCE_M`` from."""
-        mine = self._footprint()
-        return [] if mine is None else [
-            rid for rid, where, size in others
-            if footprints_overlap(pose, mine, where, size) > -ROBOT_CLEARANCE_M]
-
-    def _footprint(self) -> tuple[float, float] | None:
-        """This robot's footprint (None: the scene does not hold it, as in unit tests)."""
-        robot = next((r for r in self.scene.robots if r.id == self.reach.robot_id), None)
-        return None if robot is None else robot.model.footprint
+        return [rid for rid, where, size in others
+                if footprints_overlap(pose, mine, where, size) > -ROBOT_CLEARANCE_M]
 
     def _drive(self, to: str, pose: tuple[float, float, float]) -> Candidate:
         def steps(trial: PlanState) -> list[Step]:
