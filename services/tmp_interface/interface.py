@@ -246,9 +246,17 @@ class TmpInterface:
         asked again of a restarted process is resumed or answered from the journal). The
         answer says what the looks then found off its place (``displaced``)."""
         self.in_the_way = ()
+        for skill in self.skills:
+            if isinstance(skill, NavigateSkill):
+                skill.crowded = False
         result = self._attempt(request)
         displaced = self.displaced()
         return msgspec.structs.replace(result, displaced=displaced) if displaced else result
+
+    @property
+    def crowded(self) -> bool:
+        """Whether another robot stood on a base pose the last attempt's drives weighed."""
+        return any(isinstance(s, NavigateSkill) and s.crowded for s in self.skills)
 
     def make_way(self, request_id: str) -> ActionResult:
         """Drive the base back to where the scene stood it at the start, its arms stowed

@@ -25,6 +25,7 @@ import logging
 import secrets
 import threading
 from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Final, Literal, get_args
 
 import msgspec
@@ -196,6 +197,14 @@ class Look:
         return self._node.call(keys.PERCEIVE, PerceiveRequest(self._ids("look"), self._robot))
 
 
+@dataclass(frozen=True)
+class _Verdict:
+    """A hyper-arc found out of reach, and the robot that found it."""
+
+    robot: str
+    result: ActionResult
+
+
 class TmpInterfaceService:
     """The handler: a request that names another graph than the task's approved one, or a
     hyper-arc that graph does not contain, is refused before anything moves; a peer silent
@@ -227,8 +236,10 @@ class TmpInterfaceService:
         self._locks = {robot: threading.Lock() for robot in self.cores}
         self._alike = dict(alike or {})
         self._own = dict(own_agents or {})
-        #: Hyper-arcs found out of reach (``no_ik``), by what decided it (``_same_as``).
-        self._out_of_reach: dict[tuple[object, ...], ActionResult] = {}
+        #: Hyper-arcs found out of reach (``no_ik``), by what decided it (``_same_as``), and
+        #: the robot that found it (another robot alike takes the verdict; that one asks
+        #: again, as a new graph of the network asks).
+        self._out_of_reach: dict[tuple[object, ...], _Verdict] = {}
         self._verdicts_lock = threading.Lock()
         self.shared_verdicts = 0  # answers a robot alike had found already
 
@@ -328,16 +339,18 @@ class TmpInterfaceService:
             same = self._same_as(robot, request.actions)
             with self._verdicts_lock:
                 known = self._out_of_reach.get(same) if same is not None else None
-            if known is not None:
+            if known is not None and known.robot != robot:
                 self.shared_verdicts += 1
-                return ActionResult(request.request_id, known.outcome, known.reason,
-                                    known.failed_action, f"as for {known.request_id}, on a "
-                                    f"robot alike: {known.detail}")
+                found = known.result
+                return ActionResult(request.request_id, found.outcome, found.reason,
+                                    found.failed_action, f"as for {found.request_id}, on a "
+                                    f"robot alike: {found.detail}")
             result = self.cores[robot].attempt(request)
             if (same is not None and result.reason is FailureReason.NO_IK
-                    and not names_a_robot(result.detail, self.cores)):
+                    and not names_a_robot(result.detail, self.cores)
+                    and not self.cores[robot].crowded):
                 with self._verdicts_lock:
-                    self._out_of_reach[same] = result
+                    self._out_of_reach[same] = _Verdict(robot, result)
             return result
         except DeadlineExceeded as exc:
             return ActionResult(request.request_id, Outcome.FAILED, FailureReason.TIMEOUT,
@@ -352,8 +365,9 @@ class TmpInterfaceService:
         one robot, nothing to share). A robot alike (the same robot file) asked the same in
         the same world finds the same: no collision-free IK where the same arm reaches
         from the same area's base poses (a sample behind its container, for either PR2),
-        so the second is answered at once, not searched again. Only ``no_ik`` that names
-        no robot is shared: a robot in the way is not there for the other."""
+        so the second is answered at once, not searched again. Only a ``no_ik`` found with
+        no other robot in it is shared (none named, none standing on a base pose the drives
+        weighed): a robot in the way is not there for the other."""
         if len(self.cores) < 2 or robot not in self._alike:
             return None
         snapshot = self.cores[robot].kb.snapshot()

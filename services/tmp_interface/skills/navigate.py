@@ -79,6 +79,9 @@ class NavigateSkill:
         self.scene = scene
         self.poses = poses
         self.spot = spot
+        #: Whether another robot stood on a pose of a drive since the TMP Interface last
+        #: cleared this (its answer then depends on that robot, and is not shared).
+        self.crowded = False
 
     def handles(self, action: Action, state: PlanState) -> bool:
         return action.kind is ActionKind.NAVIGATE
@@ -123,6 +126,7 @@ class NavigateSkill:
         me = self._scene_robot()
         on = {xy: [] if me is None else self._robots_on(others, me.model.footprint,
                                                           (*xy, facing)) for xy in ranked}
+        self.crowded = self.crowded or any(on.values())
         clear = self._spread([xy for xy in ranked if not on[xy]])
         taken = sorted({rid for xy in self._spread(ranked) for rid in on[xy]})
         out = [self._drive(to, (x, y, facing)) for x, y in clear]

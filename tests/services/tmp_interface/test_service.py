@@ -34,6 +34,7 @@ class Part:
         self.in_the_way: tuple[str, ...] = ()
         self._blocked_by = in_the_way
         self.made_way: list[str] = []
+        self.crowded = False  # another robot stood on a base pose the attempt weighed
 
     def attempt(self, request: ActionRequest) -> ActionResult:
         self.asked.append(request)
@@ -149,7 +150,8 @@ class OutOfReach(Part):
 def test_a_robot_alike_is_answered_out_of_reach_as_the_first_was_in_the_same_world() -> None:
     """Two PR2s: pr2 found pr2's pick out of reach; pr2-b, the same robot file, asked the
     same pick of its own arm in the same world, is answered at once, as for pr2's; once the
-    world changes, or when pr2's answer named a robot in the way, it is searched anew."""
+    world changes, asked by the robot that found it, or when pr2's answer named a robot in
+    the way or another robot stood on its drive's poses, it is searched anew."""
     kb = _Kb()
 
     def service(detail: str = "no collision-free IK solution") -> tuple[
@@ -177,6 +179,15 @@ def test_a_robot_alike_is_answered_out_of_reach_as_the_first_was_in_the_same_wor
     kb.facts = [Fact("on", ["x", "v"])]  # x moved: searched anew
     tmpi.attempt(ActionRequest("r-5", 0, "take/b", _drive("b_base", "b_arm", "w")))
     assert len(b.asked) == 2
+    # The robot that found a verdict asks again itself (a new graph of the network asks).
+    tmpi.attempt(ActionRequest("r-6", 0, "take/b", _drive("b_base", "b_arm", "w")))
+    assert len(b.asked) == 3
+    # A verdict found with another robot on a pose the drive weighed is not shared.
+    tmpi, a, b = service()
+    a.crowded = True
+    tmpi.attempt(ActionRequest("r-1", 0, "take/a", _drive("a_base", "a_arm", "w")))
+    tmpi.attempt(ActionRequest("r-2", 0, "take/b", _drive("b_base", "b_arm", "w")))
+    assert len(b.asked) == 1 and tmpi.shared_verdicts == 0
     tmpi, _, b = service("where it reaches, pr2-b:r_forearm_link (4 mm)")
     tmpi.attempt(ActionRequest("r-1", 0, "take/a", _drive("a_base", "a_arm", "w")))
     tmpi.attempt(ActionRequest("r-2", 0, "take/b", _drive("b_base", "b_arm", "w")))

@@ -240,5 +240,6 @@ def test_a_base_stops_clear_of_another_robot_and_is_put_off_where_it_stands() ->
         stand_b(world, "b-left", b)
         outcome, _, _, detail = attempt(world, "room", act("navigate", "base", to="workbench"))
         assert outcome is Outcome.SUCCEEDED, detail
+        assert world.tmpi.crowded  # its answer depended on pr2-b: no verdict to share
         assert footprints_overlap(world.sim.base, size, b, size) <= -ROBOT_CLEARANCE_M + 1e-3
         assert world.sim.base[1] < -0.3, world.sim.base
