@@ -243,3 +243,33 @@ def test_a_base_stops_clear_of_another_robot_and_is_put_off_where_it_stands() ->
         assert world.tmpi.crowded  # its answer depended on pr2-b: no verdict to share
         assert footprints_overlap(world.sim.base, size, b, size) <= -ROBOT_CLEARANCE_M + 1e-3
         assert world.sim.base[1] < -0.3, world.sim.base
+
+
+def test_a_container_with_no_free_spot_within_reach_is_put_off_not_given_up() -> None:
+    """habitat2 at six samples (its workbench area as wide as the bench): with containers
+    1, 2, 4 and 5 aside, container 6's nearest free spot is across the bench. A base pose
+    between the two reaches neither (every one was found out of reach: ``no_ik``, final, and
+    the mission failed graph after graph); from a pose serving the pick, the place finds no
+    spot within reach: no room, put off. Once container 5 is home again, it goes aside."""
+    with task_world("habitat2", {"samples": 6, "glassware": 1}, seed=0) as world:
+        for s in (1, 2, 4, 5):
+            result = _either_arm(world, f"aside{s}", f"container{s}", f"container_home{s}",
+                                 "workbench_aside")
+            assert result[0] is Outcome.SUCCEEDED, result
+        result = _either_arm(world, "aside6", "container6", "container_home6",
+                             "workbench_aside")
+        assert result[:2] == (Outcome.INFEASIBLE, FailureReason.NO_ROOM), result
+        assert "no free spot of workbench_aside" in result[3]
+        # Sample 5 leaves its slot (as it does for the steriliser), and container 5 goes home.
+        outcome, _, _, detail = attempt(
+            world, "sample5-away", act("navigate", "base", to="workbench"),
+            act("pick", "right_arm", object="sample5", at="workbench_slot5"),
+            act("navigate", "base", to="side_table"),
+            act("place", "right_arm", object="sample5", at="side_table"))
+        assert outcome is Outcome.SUCCEEDED, detail
+        result = _either_arm(world, "back5", "container5", "workbench_aside", "container_home5")
+        assert result[0] is Outcome.SUCCEEDED, result
+        result = _either_arm(world, "aside6-again", "container6", "container_home6",
+                             "workbench_aside")
+        assert result[0] is Outcome.SUCCEEDED, result
+        _aside_ok(world, "container6")
