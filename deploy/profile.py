@@ -14,7 +14,7 @@ import re
 import socket
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Final
 
@@ -92,6 +92,11 @@ class RouterSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
     #: another host's services (``robot_{robot}``: one per robot of the task's scene,
     #: ``perception``), or a tool that plays a service.
     identities: tuple[str, ...] = ()
+    #: Other hosts' routers that join this one: the identity each presents, and the names of
+    #: the services behind it, admitted for what those may do together (``link_grants``).
+    #: ``robots`` (a variable) leaving a robot's services to the robot's own host adds its
+    #: ``link_ROBOT`` here.
+    links: dict[str, tuple[str, ...]] = msgspec.field(default_factory=dict)
     #: Off: the router authenticates every session but filters nothing (a ground
     #: station's, whose clients are one trust domain and whose link to the robot's router
     #: is filtered there, by that router's access control).
@@ -357,7 +362,9 @@ def for_task(profile: ProfileSpec, values: Mapping[str, str]) -> ProfileSpec:
         raise ProfileError("services for agents need a {task} variable") from None
     except (OSError, ValueError) as exc:
         raise ProfileError(str(exc)) from exc
+    here = robots_here(values, [r.id for r in task.scene.robots])
     services: list[ServiceSpec] = []
+    away: dict[str, list[str]] = {}  # a robot's services left to its own host
     for service in profile.services:
         if service.for_robots:
             fills = [_robot_fill(robot) for robot in task.scene.robots]
@@ -365,14 +372,47 @@ def for_task(profile: ProfileSpec, values: Mapping[str, str]) -> ProfileSpec:
             fills = [_agent_fill(task, agent) for agent in task.agents_of(*service.for_agents)]
         else:
             fills = [_robot_fill(task.robot)]
-        services += [_filled(service, fill) for fill in fills]
+        for fill in fills:
+            one = _filled(service, fill)
+            if here is not None and (service.for_robots or service.for_agents) and \
+                    "robot" in fill and fill["robot"] not in here:
+                away.setdefault(fill["robot"], []).append(one.token)
+            else:
+                services.append(one)
     identities = [i.replace("{robot}", robot.id) for i in profile.router.identities
                   for robot in (task.scene.robots if "{robot}" in i else task.scene.robots[:1])]
-    router = msgspec.structs.replace(profile.router, identities=tuple(identities))
+    links = dict(profile.router.links)
+    if profile.router.access_control and not profile.router.external:
+        links.update({link_identity(rid): tuple(tokens) for rid, tokens in away.items()})
+    router = msgspec.structs.replace(profile.router, identities=tuple(identities), links=links)
     try:
         return msgspec.structs.replace(profile, router=router, services=tuple(services))
     except ValueError as exc:
         raise ProfileError(str(exc)) from exc
+
+
+#: The variable naming the robots whose services a stack runs (``for_robots``, and the
+#: ``for_agents`` of their arms and bases): ``all`` (unset), ``none``, or their ids, comma
+#: separated. The others run on their own hosts, behind routers of their own.
+ROBOTS: Final = "robots"
+
+
+def robots_here(values: Mapping[str, str], scene_robots: Sequence[str]) -> set[str] | None:
+    """The robots whose services run here (``robots``; None: all of the scene's)."""
+    text = values.get(ROBOTS, "all").strip()
+    if text in ("", "all"):
+        return None
+    ids = set() if text == "none" else {r.strip() for r in text.split(",") if r.strip()}
+    unknown = sorted(ids - set(scene_robots))
+    if unknown:
+        raise ProfileError(f"robots={text}: the scene has no robot {', '.join(unknown)} (its "
+                           f"robots: {', '.join(scene_robots)}; or all, or none)")
+    return ids
+
+
+def link_identity(robot: str) -> str:
+    """The identity the router of ``robot``'s own host presents to the stack's router."""
+    return f"link_{robot}"
 
 
 def _robot_fill(robot: SceneRobot) -> dict[str, str]:

@@ -55,8 +55,18 @@ _STATUS = re.compile(r"\[graph +\d+\] ")
 _MISSING_NAMED: Final = 12
 
 
-def _ip(*args: str) -> None:
+def ip(*args: str) -> None:
     subprocess.run(["ip", *args], check=True, capture_output=True, text=True, timeout=30)
+
+
+def delete_namespace(ns: str) -> None:
+    """Kill everything in network namespace ``ns`` and delete it (its veth ends with it)."""
+    found = subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True,
+                           timeout=30, check=False)
+    for pid in found.stdout.split():
+        with contextlib.suppress(ProcessLookupError, ValueError):
+            os.kill(int(pid), signal.SIGKILL)
+    subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=30, check=False)
 
 
 def unavailable() -> str | None:
@@ -67,10 +77,10 @@ def unavailable() -> str | None:
         return "making network namespaces needs root"
     probe = f"eaog-probe-{secrets.token_hex(3)}"
     try:
-        _ip("netns", "add", probe)
+        ip("netns", "add", probe)
     except (subprocess.CalledProcessError, OSError) as exc:
         return f"cannot make a network namespace: {getattr(exc, 'stderr', '') or exc}"
-    _ip("netns", "del", probe)
+    ip("netns", "del", probe)
     return None
 
 
@@ -91,36 +101,26 @@ class Namespaces:
         made: list[str] = []
         try:
             for ns in (self.robot, self.ground):
-                _ip("netns", "add", ns)
+                ip("netns", "add", ns)
                 made.append(ns)
-                _ip("-n", ns, "link", "set", "lo", "up")
+                ip("-n", ns, "link", "set", "lo", "up")
             robot_end, ground_end = self._veth
-            _ip("link", "add", robot_end, "type", "veth", "peer", "name", ground_end)
+            ip("link", "add", robot_end, "type", "veth", "peer", "name", ground_end)
             for ns, end, address in ((self.robot, robot_end, self.robot_ip),
                                      (self.ground, ground_end, self.ground_ip)):
-                _ip("link", "set", end, "netns", ns)
-                _ip("-n", ns, "addr", "add", f"{address}/30", "dev", end)
-                _ip("-n", ns, "link", "set", end, "up")
+                ip("link", "set", end, "netns", ns)
+                ip("-n", ns, "addr", "add", f"{address}/30", "dev", end)
+                ip("-n", ns, "link", "set", end, "up")
         except BaseException:
             for ns in made:
-                self._delete(ns)
+                delete_namespace(ns)
             raise
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         for ns in (self.ground, self.robot):
-            self._delete(ns)
-
-    @staticmethod
-    def _delete(ns: str) -> None:
-        found = subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True,
-                               timeout=30, check=False)
-        for pid in found.stdout.split():
-            with contextlib.suppress(ProcessLookupError, ValueError):
-                os.kill(int(pid), signal.SIGKILL)
-        subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=30,
-                       check=False)  # the veth pair goes with it
+            delete_namespace(ns)
 
     def argv(self, side: str, argv: Sequence[str]) -> list[str]:
         return ["ip", "netns", "exec", self.robot if side == "robot" else self.ground, *argv]

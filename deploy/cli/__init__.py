@@ -11,6 +11,7 @@ import sys
 from collections.abc import Sequence
 
 from eaog.deploy.cli import (
+    apart,
     approve,
     bench,
     graph,
@@ -28,8 +29,8 @@ from eaog.deploy.cli import (
 )
 
 #: In the order ``eaog --help`` lists them.
-VERBS = (graph, scene, robot, plan, run, approve, up, reset, twohost, service, replay, inspect,
-         recover, bench)
+VERBS = (graph, scene, robot, plan, run, approve, up, reset, twohost, apart, service, replay,
+         inspect, recover, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -60,6 +60,8 @@ class StackAccess:
         self.state_dir = default_folder(self.endpoint, "state")
         self.identities = [keys.SUPERVISOR, keys.OPERATOR,
                            *(s.token for s in profile.services), *profile.router.identities]
+        #: Other hosts' routers joining this one, with the services behind each.
+        self.links = dict(profile.router.links)
         if profile.router.access is None and not profile.router.external and \
                 keys.CONSOLE not in self.identities:
             # Passwords new at every start: the operator may start a console by hand on a
@@ -118,12 +120,14 @@ class StackAccess:
         folder must hold ours already."""
         try:
             if self._router_ours and not self._folder_kept:
-                AccessFolder.create(self.folder.path, self.identities, self.tls_hosts)
+                AccessFolder.create(self.folder.path, self.identities, self.tls_hosts,
+                                    self.links)
                 self._made_access = True
-                say(f"credentials of {len(self.identities)} identities in "
+                say(f"credentials of {len(self.identities) + len(self.links)} identities in "
                     f"{self.folder.path} (operator: {self.credentials()})")
             elif self._router_ours:  # named in the profile: kept for other hosts
-                _, made = AccessFolder.kept(self.folder.path, self.identities, self.tls_hosts)
+                _, made = AccessFolder.kept(self.folder.path, self.identities, self.tls_hosts,
+                                            self.links)
                 say(f"{'made' if made else 'kept'} the access folder {self.folder.path} "
                     f"(operator: {self.credentials()})")
             else:

@@ -80,12 +80,12 @@ class AccessError(ValueError):
 @dataclass(frozen=True)
 class Grants:
     """What one identity may do: publish on ``publish``, read ``read`` (key expressions),
-    declare the liveliness token ``token``."""
+    declare the liveliness tokens ``tokens`` (a service its own; a link its services')."""
 
     identity: str
     publish: tuple[str, ...]
     read: tuple[str, ...]
-    token: str
+    tokens: tuple[str, ...]
 
 
 def template_fields(identity: str, template: str) -> dict[str, str] | None:
@@ -136,7 +136,18 @@ def grants(identity: str) -> Grants:
     if identity in keys.OBSERVERS:
         read = [_ALL]
     return Grants(identity, tuple(dict.fromkeys(publish)), tuple(dict.fromkeys(read)),
-                  keys.ALIVE.key(service=identity))
+                  (keys.ALIVE.key(service=identity),))
+
+
+def link_grants(link: str, members: Iterable[str]) -> Grants:
+    """What the router of another host, joined to this one as ``link``, may do: what the
+    services behind it (``members``) may, together. This router sees one session for all
+    of them (a robot's driver and motion planners behind the robot's own router), so what
+    each may publish and read is checked here as a whole, never beyond it."""
+    each = [grants(member) for member in members]
+    return Grants(link, tuple(dict.fromkeys(k for g in each for k in g.publish)),
+                  tuple(dict.fromkeys(k for g in each for k in g.read)),
+                  tuple(dict.fromkeys(t for g in each for t in g.tokens)))
 
 
 #: The key suffixes of zenoh.ext's advanced publishers (history, tokens, heartbeats).
@@ -144,8 +155,12 @@ _ADV = "@adv/**"
 _ADV_PUB = "@adv/pub/**"
 
 
-def access_control(identities: Iterable[str]) -> dict[str, Any]:
-    """Zenoh's ``access_control`` section for a stack of ``identities`` (default deny)."""
+def access_control(identities: Iterable[str],
+                   links: Mapping[str, Iterable[str]] | None = None) -> dict[str, Any]:
+    """Zenoh's ``access_control`` section for a stack of ``identities`` (default deny);
+    ``links``: the identities among them that are other routers' links, each with the
+    services behind it (:func:`link_grants`)."""
+    links = links or {}
     rules: list[dict[str, Any]] = [
         _rule("hear-subscriptions", "egress", ["declare_subscriber"], [_ALL]),
         _rule("watch-tokens", "ingress", ["declare_liveliness_subscriber", "liveliness_query"],
@@ -157,8 +172,9 @@ def access_control(identities: Iterable[str]) -> dict[str, Any]:
     policies: list[dict[str, Any]] = []
     for identity in dict.fromkeys(identities):
         _check_identity(identity)
-        grant = grants(identity)
-        own = [_rule(f"{identity}:token", "ingress", ["liveliness_token"], [grant.token])]
+        grant = link_grants(identity, links[identity]) if identity in links \
+            else grants(identity)
+        own = [_rule(f"{identity}:token", "ingress", ["liveliness_token"], list(grant.tokens))]
         if grant.publish:
             own += [_rule(f"{identity}:publish", "ingress", ["put"], list(grant.publish))]
         if grant.publish:
@@ -262,15 +278,16 @@ class AccessFolder:
 
     @classmethod
     def create(cls, path: str | os.PathLike[str], identities: Iterable[str],
-               tls_hosts: Iterable[str] = ()) -> AccessFolder:
-        """New passwords for ``identities`` (replacing a previous folder's); with
-        ``tls_hosts`` (the router's addresses) a new CA and the router's certificate for
-        them as well."""
+               tls_hosts: Iterable[str] = (),
+               links: Mapping[str, Iterable[str]] | None = None) -> AccessFolder:
+        """New passwords for ``identities`` and the ``links`` of other hosts' routers
+        (replacing a previous folder's); with ``tls_hosts`` (the router's addresses) a new
+        CA and the router's certificate for them as well."""
         folder = cls(path)
-        names = list(dict.fromkeys(identities))
+        names = list(dict.fromkeys([*identities, *(links or {})]))
         for name in names:
             _check_identity(name)
-        acl = access_control(names)
+        acl = access_control(names, links)
         folder.path.mkdir(mode=0o700, parents=True, exist_ok=True)
         os.chmod(folder.path, 0o700)  # mkdir's mode is masked by the umask
         mine = folder.path / _IDENTITIES
@@ -291,7 +308,8 @@ class AccessFolder:
 
     @classmethod
     def kept(cls, path: str | os.PathLike[str], identities: Iterable[str],
-             tls_hosts: Iterable[str] = ()) -> tuple[AccessFolder, bool]:
+             tls_hosts: Iterable[str] = (),
+             links: Mapping[str, Iterable[str]] | None = None) -> tuple[AccessFolder, bool]:
         """The folder at ``path`` as it is (its ACL made anew from the key table) when it
         admits every one of ``identities`` and, with ``tls_hosts``, holds the router's
         certificate; a new one when there is none. Returns the folder and whether it was
@@ -299,17 +317,17 @@ class AccessFolder:
         hosts hold copies of it."""
         folder = cls(path)
         if not folder.users.is_file():
-            return cls.create(path, identities, tls_hosts), True
+            return cls.create(path, identities, tls_hosts, links), True
         have = [line.partition(":")[0] for line in
                 folder.users.read_text(encoding="utf-8").splitlines() if line.strip()]
-        missing = sorted(set(identities) - set(have))
+        missing = sorted({*identities, *(links or {})} - set(have))
         if missing:
             raise AccessError(f"{folder.path} admits no {', '.join(missing)}: delete it to "
                               "make a new one (then copy it to the other hosts again)")
         if list(tls_hosts) and not folder.router_certificate.is_file():
             raise AccessError(f"{folder.path} holds no router certificate for TLS: delete it "
                               "to make a new one (then copy it to the other hosts again)")
-        _write_private(folder.acl, json.dumps(access_control(have), indent=1) + "\n")
+        _write_private(folder.acl, json.dumps(access_control(have, links), indent=1) + "\n")
         return folder, False
 
     @property

@@ -6,9 +6,16 @@ from __future__ import annotations
 
 import pytest
 
-from eaog.deploy.profile import DEFAULT_PROFILE, ServiceSpec, expanded, load_profile
+from eaog.deploy.profile import (
+    DEFAULT_PROFILE,
+    ProfileError,
+    ServiceSpec,
+    expanded,
+    load_profile,
+)
 from eaog.protocol import keys
 from eaog.services.transport.access import grants
+from tests.conftest import REPO
 
 
 def _services(task: str, params: str) -> dict[str, tuple[str, ...]]:
@@ -27,6 +34,30 @@ def test_the_services_of_a_run_come_from_the_scenes_robots_and_the_graphs_agents
     assert [command[command.index(o) + 1] for o in ("--robot", "--agent")] == ["panda", "arm"]
     habitat = _services("habitat", "samples=1")
     assert {"robot_pr2", "motion_planner_pr2_base", "device_steriliser"} <= set(habitat)
+
+
+TWO = {"task": "habitat2", "scene": str(REPO / "graphs" / "habitat2.two.scene.toml"),
+       "params": "samples=1,glassware=1"}
+
+
+def test_a_robot_s_services_may_be_left_to_its_own_host() -> None:
+    """``robots``: the stack's host runs no robot's services, admits each robot's router as
+    ``link_ROBOT`` for them; a robot's host (deploy/profiles/robot.toml) runs its own only."""
+    core = expanded(load_profile(DEFAULT_PROFILE), {**TWO, "robots": "none"})
+    names = {s.name for s in core.services}
+    assert not {n for n in names if n.startswith(("robot_", "motion_planner_"))}
+    assert {"tmp_interface", "knowledge_base", "world", "device_steriliser"} <= names
+    assert core.router.links == {
+        f"link_{r}": (f"robot_{r}", *(f"motion_planner_{r}_{a}"
+                                      for a in ("right_arm", "left_arm", "base")))
+        for r in ("pr2", "pr2-b")}
+    side = expanded(load_profile(DEFAULT_PROFILE.parent / "robot.toml"), {**TWO, "robots": "pr2-b"})
+    assert {s.name for s in side.services} == {
+        "robot_pr2-b", "motion_planner_pr2-b_right_arm", "motion_planner_pr2-b_left_arm",
+        "motion_planner_pr2-b_base"}
+    assert side.router.links == {}  # it filters nothing: the stack's router checks the link
+    with pytest.raises(ProfileError, match=r"no robot pr2-c .*pr2, pr2-b"):
+        expanded(load_profile(DEFAULT_PROFILE), {**TWO, "robots": "pr2,pr2-c"})
 
 
 def test_each_robot_s_driver_owns_its_own_keys_only() -> None:

@@ -26,6 +26,7 @@ from eaog.services.transport.access import (
     access_control,
     grants,
     joining,
+    link_grants,
     read_credentials,
 )
 from eaog.services.transport.config import to_zenoh
@@ -76,7 +77,29 @@ def test_an_agent_s_planner_reads_its_own_requests_only() -> None:
     mine = grants("motion_planner_pr2_right_arm")
     assert "eaog/mp/pr2/right_arm/plan/req" in mine.read
     assert not any(keys.includes(expr, "eaog/mp/pr2/left_arm/plan/req") for expr in mine.read)
-    assert mine.token == "eaog/alive/motion_planner_pr2_right_arm"
+    assert mine.tokens == ("eaog/alive/motion_planner_pr2_right_arm",)
+
+
+#: A robot's own host (deploy/profiles/robot.toml): its driver and planners behind its router,
+#: which joins the stack's as this link.
+LINK = "link_pr2"
+BEHIND = ("robot_pr2", "motion_planner_pr2_right_arm")
+
+
+def test_a_robot_s_link_may_do_what_its_services_may_together_and_no_more() -> None:
+    link = link_grants(LINK, BEHIND)
+    each = [grants(i) for i in BEHIND]
+    assert set(link.publish) == {k for g in each for k in g.publish}
+    assert set(link.read) == {k for g in each for k in g.read}
+    assert link.tokens == ("eaog/alive/robot_pr2", "eaog/alive/motion_planner_pr2_right_arm")
+    # Not the TMP Interface's answers, nor another robot's or planner's requests.
+    for key in ("eaog/tmpi/action/rep", "eaog/robot/pr2/right_arm/execute/req",
+                "eaog/mp/pr2/left_arm/plan/req"):
+        assert not any(keys.includes(expr, key) for expr in link.publish), key
+    acl = access_control([*IDENTITIES, LINK], {LINK: BEHIND})
+    policy = next(p for p in acl["policies"] if p["id"] == LINK)
+    token_rule = next(r for r in acl["rules"] if r["id"] == f"{LINK}:token")
+    assert token_rule["key_exprs"] == list(link.tokens) and f"{LINK}:token" in policy["rules"]
 
 
 def test_the_acl_denies_by_default_and_names_each_identity() -> None:
@@ -130,7 +153,8 @@ def test_unsafe_or_malformed_credentials_are_refused(tmp_path: Path) -> None:
 @pytest.fixture(scope="module")
 def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[RouterProcess,
                                                                        AccessFolder]]:
-    folder = AccessFolder.create(tmp_path_factory.mktemp("stack") / "access", IDENTITIES)
+    folder = AccessFolder.create(tmp_path_factory.mktemp("stack") / "access", IDENTITIES,
+                                 links={LINK: BEHIND})
     router = start_router("--users", str(folder.users), "--acl", str(folder.acl))
     try:
         yield router, folder
@@ -304,3 +328,35 @@ def start_tls_router(folder: AccessFolder) -> RouterProcess:
     return start_router("--users", str(folder.users), "--acl", str(folder.acl),
                         "--tls-certificate", str(folder.router_certificate),
                         "--tls-key", str(folder.router_key), scheme="tls")
+
+
+def test_a_robot_s_link_cannot_forge_what_its_services_may_not(
+        secured: tuple[RouterProcess, AccessFolder]) -> None:
+    """The router of a robot's own host, joined as ``link_pr2``: its robot's token and
+    replies get through, the TMP Interface's token and a forged action result do not."""
+    with Node(_as(secured, LINK), name="intruder") as link, \
+            Node(_as(secured, "task_planner"), name="task_planner") as planner, \
+            Node(_as(secured, keys.OPERATOR), name="operator") as operator:
+        link.declare_alive("robot_pr2")
+        link.declare_alive("tmp_interface")  # pretend the TMP Interface is up
+        operator.wait_for(["robot_pr2"], 10.0)
+        with pytest.raises(Exception, match="tmp_interface"):
+            operator.wait_for(["tmp_interface"], 1.0)
+        got: list[object] = []
+
+        def call() -> None:
+            try:
+                got.append(planner.call(keys.ACTION, m.ActionRequest("l-1", 0, "arc", []),
+                                        policy=SHORT))
+            except DeadlineExceeded as exc:
+                got.append(exc)
+
+        caller = threading.Thread(target=call)
+        caller.start()
+        for _ in range(20):
+            link.publish_raw("eaog/tmpi/action/rep",
+                             codec.encode(m.ActionResult("l-1", m.Outcome.SUCCEEDED)), b"l-1")
+            time.sleep(0.01)
+        caller.join(5.0)
+    # No answer at all: the forged one was dropped by the router.
+    assert len(got) == 1 and isinstance(got[0], DeadlineExceeded), got
