@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import logging
 import threading
-import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Protocol
@@ -40,9 +39,6 @@ from eaog.protocol.messages import (
     ActionKind,
     ActionRequest,
     ActionResult,
-    DeviceAck,
-    DeviceCommand,
-    DeviceRequest,
     Displaced,
     ExecuteAck,
     ExecuteRequest,
@@ -69,8 +65,13 @@ from eaog.services.tmp_interface.plan_ahead import MotionPlanning, SentAhead
 from eaog.services.tmp_interface.reach import Reach
 from eaog.services.tmp_interface.reserve import Boxes, Reservations, SharedSpace
 from eaog.services.tmp_interface.skills import Skill
-from eaog.services.tmp_interface.skills.devices import DeviceSkill
-from eaog.services.tmp_interface.skills.navigate import START, NavigateSkill
+from eaog.services.tmp_interface.skills.devices import Devices, DeviceSkill, run_cycle
+from eaog.services.tmp_interface.skills.navigate import (
+    START,
+    NavigateSkill,
+    next_navigate,
+    restand,
+)
 from eaog.services.tmp_interface.skills.objects import ObjectSkill
 from eaog.services.tmp_interface.skills.rings import RingSkill
 from eaog.services.tmp_interface.state import DeviceStep, Motion, PlanState, Step
@@ -87,10 +88,6 @@ class Robot(Protocol):
 class KnowledgeBase(Protocol):
     def snapshot(self) -> KbSnapshot: ...
     def update(self, request: KbUpdate) -> KbUpdateResult: ...
-
-
-class Devices(Protocol):
-    def command(self, request: DeviceRequest) -> DeviceAck: ...
 
 
 class TmpConfig(msgspec.Struct, forbid_unknown_fields=True):
@@ -409,22 +406,12 @@ class TmpInterface:
         """Start the device's cycle and wait for its end (its facts enter the KB then)."""
         if self.devices is None:
             return Refused(FailureReason.INVALID_REQUEST, f"no device {step.agent} here")
-        ack = self.devices.command(DeviceRequest(step_id, step.agent, DeviceCommand.START,
-                                                 step.action, step.objects))
-        if ack.outcome is not Outcome.SUCCEEDED:
-            return Refused(ack.reason, ack.detail)
-        self.device_cycles += 1
-        deadline = time.monotonic() + ack.remaining_s + self.config.device_grace_s
-        for n in range(1_000_000):
-            status = self.devices.command(DeviceRequest(f"{step_id}/s{n}", step.agent,
-                                                        DeviceCommand.STATUS))
-            if not status.running:
-                return None
-            if time.monotonic() > deadline:
-                return Refused(FailureReason.TIMEOUT, f"{step.agent}'s cycle still running "
-                               f"{self.config.device_grace_s:g} s after it was due to end")
-            time.sleep(min(self.config.device_poll_s, max(status.remaining_s, 0.001)))
-        return Refused(FailureReason.TIMEOUT, f"{step.agent} never finished")
+
+        def started() -> None:
+            self.device_cycles += 1
+
+        return run_cycle(self.devices, step_id, step, self.config.device_poll_s,
+                         self.config.device_grace_s, started)
 
     # --- grounding each action --------------------------------------------------------------
 
@@ -444,7 +431,29 @@ class TmpInterface:
                    branch: str) -> list[Step]:
         """The steps of actions ``index``... planned from ``state`` (advanced in place on
         success). Candidates of an action are tried best first until one plans; a
-        ``navigate``'s base poses are also retried when a later action fails from them."""
+        ``navigate``'s base poses are also retried when a later action fails from them.
+
+        An arm action after another in one area that no pose of the first choice serves
+        is tried once more after a drive within that area (the base stays where the graph
+        sent it): Habitat's incubate picks a sample at the steriliser's far end and places
+        it in the heater, 0.85 m away, beyond one stand's reach."""
+        try:
+            return self._plan_candidates(request, index, state, revision, branch)
+        except _Failure as failure:
+            drive = restand(request.actions, index) if failure.index == index and \
+                failure.refused.reason in (FailureReason.NO_IK, FailureReason.NO_ROOM) and \
+                "/" not in branch else None
+            if drive is None:
+                raise
+            again = msgspec.structs.replace(
+                request, actions=[*request.actions[:index], drive, *request.actions[index:]])
+            try:
+                return self._plan_candidates(again, index, state, revision, f"{branch}/re")
+            except _Failure:
+                raise failure from None  # the first stand's reason is the telling one
+
+    def _plan_candidates(self, request: ActionRequest, index: int, state: PlanState,
+                         revision: int, branch: str) -> list[Step]:
         actions = request.actions
         if index == len(actions):
             return []
@@ -484,7 +493,7 @@ class TmpInterface:
                 try:
                     rest = self._plan_from(request, index + 1, trial, revision, here)
                 except _Failure as failure:
-                    if not choice_point or failure.index >= _next_navigate(actions, index):
+                    if not choice_point or failure.index >= next_navigate(actions, index):
                         raise  # a base pose answers only for the actions it serves
                     first = first or failure  # the best base pose's reason is the telling one
                 else:
@@ -530,12 +539,6 @@ class TmpInterface:
         if self._ahead is not None:
             return self._ahead.plan(plan)
         return self.planners[motion.agent].plan(plan)
-
-
-def _next_navigate(actions: Sequence[Action], index: int) -> int:
-    """The index of the first navigate after ``index`` (or past the end)."""
-    return next((k for k in range(index + 1, len(actions))
-                 if actions[k].kind is ActionKind.NAVIGATE), len(actions))
 
 
 def _replace(state: PlanState, trial: PlanState) -> None:

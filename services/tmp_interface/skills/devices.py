@@ -9,10 +9,21 @@ runs; the device itself refuses what it cannot do when the step runs (busy, empt
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
+from typing import Protocol
 
 from eaog.graphs.scene import Scene, place_of
-from eaog.protocol.messages import Action, Fact, FailureReason, ObjectState
+from eaog.protocol.messages import (
+    Action,
+    DeviceAck,
+    DeviceCommand,
+    DeviceRequest,
+    Fact,
+    FailureReason,
+    ObjectState,
+    Outcome,
+)
 from eaog.services.failure import Refused
 from eaog.services.tmp_interface.skills import Candidate
 from eaog.services.tmp_interface.state import DeviceStep, PlanState, Step
@@ -52,3 +63,30 @@ class DeviceSkill:
             return [DeviceStep(device, action.kind, [oid], f"{action.kind} {oid}")]
 
         return [steps]
+
+
+class Devices(Protocol):
+    def command(self, request: DeviceRequest) -> DeviceAck: ...
+
+
+def run_cycle(devices: Devices, step_id: str, step: DeviceStep, poll_s: float, grace_s: float,
+              started: Callable[[], None]) -> Refused | None:
+    """Start ``step``'s cycle (``started`` is called once the device took it) and wait for
+    its end, asking every ``poll_s``; refused when the device will not, or is still running
+    ``grace_s`` after it said it would end."""
+    ack = devices.command(DeviceRequest(step_id, step.agent, DeviceCommand.START,
+                                        step.action, step.objects))
+    if ack.outcome is not Outcome.SUCCEEDED:
+        return Refused(ack.reason, ack.detail)
+    started()
+    deadline = time.monotonic() + ack.remaining_s + grace_s
+    for n in range(1_000_000):
+        status = devices.command(DeviceRequest(f"{step_id}/s{n}", step.agent,
+                                               DeviceCommand.STATUS))
+        if not status.running:
+            return None
+        if time.monotonic() > deadline:
+            return Refused(FailureReason.TIMEOUT, f"{step.agent}'s cycle still running "
+                           f"{grace_s:g} s after it was due to end")
+        time.sleep(min(poll_s, max(status.remaining_s, 0.001)))
+    return Refused(FailureReason.TIMEOUT, f"{step.agent} never finished")

@@ -68,7 +68,7 @@ START = "@start"
 #: a spot within the arm's reach from there, or answers no room: a pose between the two
 #: reaches neither (habitat2 at six samples, container 6's nearest free spot 1.5 m across the
 #: bench, was found out of reach from every such pose, graph after graph).
-ONE_STAND_M = 0.75
+ONE_STAND_M = 1.0
 #: A base within this of a pose (m, rad) is there already: no drive.
 THERE_M, THERE_RAD = 0.005, 0.01
 
@@ -326,3 +326,19 @@ def seen_from(scene: Scene, place: str) -> str | None:
         x0, x1, y0, y1 = scene.areas[name].region
         return math.hypot((x0 + x1) / 2 - px, (y0 + y1) / 2 - py)
     return min(sorted(scene.areas), key=distance)
+
+
+def restand(actions: Sequence[Action], index: int) -> Action | None:
+    """The drive to take again before action ``index``: the ``navigate`` it follows, when an
+    arm action came between them (the first one after a drive is what the drive served)."""
+    for k in range(index - 1, -1, -1):
+        if actions[k].kind is ActionKind.NAVIGATE:
+            return actions[k] if k < index - 1 and \
+                actions[index].kind in (ActionKind.PICK, ActionKind.PLACE) else None
+    return None
+
+
+def next_navigate(actions: Sequence[Action], index: int) -> int:
+    """The index of the first navigate after ``index`` (or past the end)."""
+    return next((k for k in range(index + 1, len(actions))
+                 if actions[k].kind is ActionKind.NAVIGATE), len(actions))

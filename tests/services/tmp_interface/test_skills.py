@@ -245,31 +245,53 @@ def test_a_base_stops_clear_of_another_robot_and_is_put_off_where_it_stands() ->
         assert world.sim.base[1] < -0.3, world.sim.base
 
 
-def test_a_container_with_no_free_spot_within_reach_is_put_off_not_given_up() -> None:
+def test_a_container_whose_free_spot_is_across_the_bench_goes_there() -> None:
     """habitat2 at six samples (its workbench area as wide as the bench): with containers
-    1, 2, 4 and 5 aside, container 6's nearest free spot is across the bench. A base pose
-    between the two reaches neither (every one was found out of reach: ``no_ik``, final, and
-    the mission failed graph after graph); from a pose serving the pick, the place finds no
-    spot within reach: no room, put off. Once container 5 is home again, it goes aside."""
+    1, 2, 4 and 5 aside, container 6's nearest free spot is across the bench, 1.5 m away. A
+    base pose between the two reaches neither (each was found out of reach, ``no_ik``, and
+    the mission failed graph after graph): the drive serves the pick (``ONE_STAND_M``), and
+    the base drives again within the workbench's area for the place."""
     with task_world("habitat2", {"samples": 6, "glassware": 1}, seed=0) as world:
         for s in (1, 2, 4, 5):
             result = _either_arm(world, f"aside{s}", f"container{s}", f"container_home{s}",
                                  "workbench_aside")
             assert result[0] is Outcome.SUCCEEDED, result
+        drives = world.tmpi.navigations
         result = _either_arm(world, "aside6", "container6", "container_home6",
                              "workbench_aside")
-        assert result[:2] == (Outcome.INFEASIBLE, FailureReason.NO_ROOM), result
-        assert "no free spot of workbench_aside" in result[3]
-        # Sample 5 leaves its slot (as it does for the steriliser), and container 5 goes home.
-        outcome, _, _, detail = attempt(
-            world, "sample5-away", act("navigate", "base", to="workbench"),
-            act("pick", "right_arm", object="sample5", at="workbench_slot5"),
-            act("navigate", "base", to="side_table"),
-            act("place", "right_arm", object="sample5", at="side_table"))
-        assert outcome is Outcome.SUCCEEDED, detail
-        result = _either_arm(world, "back5", "container5", "workbench_aside", "container_home5")
         assert result[0] is Outcome.SUCCEEDED, result
-        result = _either_arm(world, "aside6-again", "container6", "container_home6",
-                             "workbench_aside")
-        assert result[0] is Outcome.SUCCEEDED, result
+        assert world.tmpi.navigations == drives + 2
         _aside_ok(world, "container6")
+        assert abs(truth(world, "container6")[1] - 0.55) > 1.0  # across the bench
+
+
+def test_a_base_stands_again_within_its_area_for_a_place_its_pick_s_stand_cannot_reach(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A sample at the steriliser's far end and the heater, 0.85 m apart, from one stand in
+    the lab's area: no pose serves both the pick and the place (Habitat at six samples put
+    sample 6 there, and its incubation failed graph after graph). The base drives again
+    within the area the graph sent it to, between the two, and the hyper-arc succeeds."""
+    with task_world("habitat", {"samples": 1, "glassware": 1}, seed=1) as world:
+        result = _either_arm(world, "aside", "container1", "container_home1", "workbench_aside")
+        assert result[0] is Outcome.SUCCEEDED, result
+        x0, x1, _, y1 = world.scene.regions["steriliser"]
+        with monkeypatch.context() as far:  # the steriliser's far half only, for this load
+            far.setitem(world.scene.regions, "steriliser", (x0, x1, y1 - 0.12, y1))
+            outcome, _, _, detail = attempt(
+                world, "load", act("navigate", "base", to="workbench"),
+                act("pick", "right_arm", object="sample1", at="workbench_slot1"),
+                act("navigate", "base", to="lab"),
+                act("place", "right_arm", object="sample1", at="steriliser"))
+            assert outcome is Outcome.SUCCEEDED, detail
+        assert truth(world, "sample1")[1] > y1 - 0.13
+        drives = world.tmpi.navigations
+        outcome, _, _, detail = attempt(
+            world, "incubate", act("navigate", "base", to="lab"),
+            act("pick", "right_arm", object="sample1", at="steriliser"),
+            act("place", "right_arm", object="sample1", at="heater"))
+        assert outcome is Outcome.SUCCEEDED, detail
+        assert world.tmpi.navigations == drives + 2
+        assert world.kb.holds("in", "sample1", "heater")
+        area = world.scene.areas["lab"].region
+        bx, by, _ = world.sim.base
+        assert area[0] <= bx <= area[1] and area[2] <= by <= area[3]
