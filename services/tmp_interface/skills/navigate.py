@@ -63,11 +63,12 @@ ROBOT_CLEARANCE_M = 0.10
 #: The ``navigate(to=...)`` of a robot that makes way for another (the TMP Interface's, never
 #: a graph's: not an area id): back to where the scene stood it at the start.
 START = "@start"
-#: How far from where an object is picked a free spot of a rectangle place may be for one
-#: base pose to serve both (m). Farther, the drive serves the pick alone and the place finds
-#: a spot within the arm's reach from there, or answers no room: a pose between the two
-#: reaches neither (habitat2 at six samples, container 6's nearest free spot 1.5 m across the
-#: bench, was found out of reach from every such pose, graph after graph).
+#: How far from where an object is picked here the place it goes to may be for one base
+#: pose to weigh both (m). Farther, the drive serves the pick alone, and the place is the
+#: next stand's (the TMP Interface drives again within the area when the first cannot reach
+#: it): a pose between the two reaches neither (habitat2 at six samples: container 6's
+#: nearest free spot 1.5 m across the bench was found out of reach from every such pose,
+#: graph after graph, and so was container 5's home from where it stood aside, 1.3 m away).
 ONE_STAND_M = 1.0
 #: A base within this of a pose (m, rad) is there already: no drive.
 THERE_M, THERE_RAD = 0.005, 0.01
@@ -267,17 +268,15 @@ class NavigateSkill:
                 region = self.scene.regions.get(place)
                 if region is not None:
                     # Set down in a rectangle: at its free spot nearest where the object is
-                    # (a container beside its home, not across the bench), else its centre;
-                    # none if that is too far from where it is picked here (``ONE_STAND_M``).
+                    # (a container beside its home, not across the bench), else its centre.
                     near = state.poses[oid][0][:2] if oid in state.poses else None
                     spot = None if self.spot is None or near is None else \
                         self.spot(oid, place, state, near)
                     where = spot or ((region[0] + region[1]) / 2, (region[2] + region[3]) / 2)
-                    if oid in picked and near is not None and \
-                            math.dist(where, near) > ONE_STAND_M:
-                        where = None
                 else:
                     where = self.scene.places[place][:2]
+                if oid in picked and math.dist(where, state.poses[oid][0][:2]) > ONE_STAND_M:
+                    where = None  # the pick's stand first; the place's after a drive
             if where is not None:
                 out.append((action.agent, where))
         return out
