@@ -14,6 +14,11 @@ namespace, between its router and the stack's):
   robots=ROBOT``, its router joined to the stack's with the link's credentials;
 - the operator's ``eaog run --connect`` in the stack's namespace, and its report.
 
+The stack's router marks a delayed robot's veth a slow link (``--slow-link``: what it
+forwards there is dropped, not queued, when the link is congested). The robot's router
+reaches the stack through the delay proxy on its own loopback, which it does not mark:
+its own services' traffic goes over loopback too.
+
     sudo .venv/bin/eaog apart habitat2 --scene graphs/habitat2.two.scene.toml --delay pr2=0.5
 
 Root is needed to make the namespaces (``twohost.unavailable`` says why not).
@@ -143,7 +148,7 @@ def mission(task: str, scene: Path | None, params: Mapping[str, int], delays_s: 
             stack.wait_for(r"\[supervisor\] router ready", _UP_S)
             sides = []
             for k, robot in enumerate(robots):
-                ns, (_, (robot_end, _)) = star.robots[robot], star.links[robot]
+                ns = star.robots[robot]
                 target = f"{star.links[robot][0][1]}:{port}"
                 delay = delays_s.get(robot, 0.0)
                 link = f"tcp/{target}"
@@ -158,7 +163,7 @@ def mission(task: str, scene: Path | None, params: Mapping[str, int], delays_s: 
                 side = Child(robot, star.argv(ns, [
                     *cli, "up", "--profile", str(ROBOT_PROFILE),
                     "--listen", f"tcp/127.0.0.1:{port + 2 + 2 * k}",
-                    *(("--slow-link", robot_end) if delay > 0 else ()), *shared,
+                    *shared,
                     "--set", f"robots={robot}", "--set", f"link={link}",
                     "--set", f"link_credentials={access / 'identities' / link_identity(robot)}"
                     ]), log)

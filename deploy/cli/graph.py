@@ -42,7 +42,8 @@ def add_parser(verbs: Any) -> None:
 
 
 def run_check(args: argparse.Namespace) -> int:
-    from eaog.graphs.approval import APPROVALS_FILE, read_approvals
+    from eaog.graphs.approval import APPROVALS_FILE, read_approvals, scene_of
+    from eaog.graphs.check import is_robot_file
 
     files: list[Path] = []
     for raw in args.paths:
@@ -51,6 +52,12 @@ def run_check(args: argparse.Namespace) -> int:
             files.extend(sorted(path.rglob("*.toml")))
         else:
             files.append(path)
+            # A graph named alone is checked with the scene it runs in (NAME.scene.toml
+            # beside it): a scene's mistake would otherwise surface once the stack ran it.
+            scene = None if path.name.endswith(".scene.toml") or not path.is_file() or \
+                is_robot_file(path) else scene_of(path)
+            if scene is not None and scene not in files:
+                files.append(scene)
     if not files:
         print("eaog graph check: no graph files (*.toml) found in "
               + ", ".join(args.paths), file=sys.stderr)

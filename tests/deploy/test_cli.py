@@ -65,6 +65,20 @@ def test_graph_check_passes_the_shipped_graphs_and_fails_a_broken_copy(tmp_path:
     assert 'agent = "lefty"' in broken.read_text().splitlines()[int(line) - 1]
 
 
+def test_graph_check_of_a_graph_checks_the_scene_beside_it(tmp_path: Path) -> None:
+    """A user's task in a folder of its own: the graph named alone, its scene with a robot
+    standing on the other's place is found out too, at its line (not once the stack runs)."""
+    graph = tmp_path / "habitat2.toml"
+    graph.write_text((GRAPHS / "habitat2.toml").read_text())
+    (tmp_path / "habitat2.scene.toml").write_text(
+        (GRAPHS / "habitat2.two.scene.toml").read_text().replace(
+            "pose = [2.0, 2.0, 3.1416]", "pose = [-2.0, -2.0, 3.1416]", 1))
+    done = eaog("graph", "check", str(graph))
+    assert done.returncode == 1
+    assert f"{tmp_path / 'habitat2.scene.toml'}:" in done.stderr
+    assert "robot pr2-b stands on robot pr2" in done.stderr, done.stderr
+
+
 def test_graph_render_writes_a_file(tmp_path: Path) -> None:
     done = eaog("graph", "render", str(GRAPHS / "hanoi.toml"), "-o", str(tmp_path / "h.dot"))
     assert done.returncode == 0, done.stderr

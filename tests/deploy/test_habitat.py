@@ -88,6 +88,25 @@ def test_habitat_with_one_sample_and_one_glass_on_the_stack(tmp_path: Path) -> N
     assert "goal verified" in done.stdout
 
 
+@pytest.mark.integration
+@pytest.mark.parametrize(("task", "params"), [
+    ("habitat", {"samples": 6, "glassware": 1}),
+    ("habitat2", {"samples": 6, "glassware": 6}),
+])
+def test_habitat_at_the_top_of_its_declared_range(task: str, params: dict[str, int]) -> None:
+    """Six samples, the most either graph declares (in process: real IK, OMPL, simulator
+    and perception). The paper's Habitat failed here from 24 to 25 December unseen (sample
+    6 at the steriliser's far end, beyond one stand's reach of the heater), and habitat2
+    failed with its containers set aside across the bench: 28 of 32, and 38 of 42, checks."""
+    result = run_task(task, params, 0, in_process=True, progress=None)
+    assert isinstance(result, TaskRun)
+    assert result.success and result.final_state_ok, result.message
+    assert len(result.checks) == 5 * params["samples"] + 2 * params["glassware"]
+    assert all(c.ok for c in result.checks)
+    restored = [c for c in result.checks if c.check == "restored"]
+    assert len(restored) == params["samples"]
+
+
 def test_a_task_of_a_graph_and_a_scene_alone_runs(tmp_path: Path) -> None:
     """graphs/tidy.toml and graphs/tidy.scene.toml, nothing else: boxes into a bin."""
     result = run_task("tidy", {"boxes": 2}, 0, in_process=True, progress=None)
