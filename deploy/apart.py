@@ -186,6 +186,12 @@ def mission(task: str, scene: Path | None, params: Mapping[str, int], delays_s: 
             wall_s = 0.0 if start is None else time.monotonic() - start
             for child in reversed(children):
                 child.stop()
+    return _result(task, delays_s, out, report_path, wall_s, detail)
+
+
+def _result(task: str, delays_s: Mapping[str, float], out: Path, report_path: Path,
+            wall_s: float, detail: str) -> ApartRun:
+    """The run's figures from the operator's report, also written to ``apart.json``."""
     report: dict[str, object] = (json.loads(report_path.read_text(encoding="utf-8"))
                                  if report_path.exists() else {})
     messages = report.get("messages") or {}
