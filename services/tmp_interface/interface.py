@@ -370,6 +370,8 @@ class TmpInterface:
             if step.agent == BASE_AGENT and len(step.trajectory.points) > 1:
                 self.navigations += 1
             self.world_model.advance(executed, step)
+            if self.space is not None:
+                self.space.passed(k)
         if any(a.kind is ActionKind.TAKE for a in request.actions):
             self.handovers += 1
         self.world_model.record(request.request_id, executed)

@@ -13,12 +13,15 @@ the robot's own). Before it executes, a robot's part claims that sweep:
   planners last saw the other robot, which may have moved since (the TMP Interface's
   service then has an idle robot make way, or the Task Planner puts the hyper-arc off).
 
-A claim is released once the hyper-arc has ended and its robot's measured joints are in the
-KB. The boxes are conservative: axis-aligned, a moving robot's grown by ``CLEARANCE_M``
+As each motion ends, the claim shrinks to what is left: where the robot stands now and the
+sweeps of the motions still to come (a claim only ever shrinks, so what another robot was
+let into stays clear of it); a robot waiting on it is told. The claim is released once the
+hyper-arc has ended and its robot's measured joints are in the KB. The boxes are
+conservative: axis-aligned, a moving robot's grown by ``CLEARANCE_M``
 (its hands' by the half diagonal of what they hold or take too, which reaches beyond their
 links) and merged over ``SEGMENT`` samples for the first check between two moving robots; a
 standing robot's are its links' as they are, with a box around each object it holds. A
-reservation of space for the hyper-arc's whole duration, not of each motion in time:
+reservation of space for what is left of the hyper-arc, not of each motion in time:
 simpler to reason about, and conservative; two robots whose sweeps overlap take turns.
 """
 
@@ -96,17 +99,23 @@ class Sweeper:
         at ``start`` before the first, a hand's grown by ``load_m`` more (how far what it
         holds, or takes on the way, reaches beyond it: its half diagonal); one row per link
         and sample, in order."""
+        return _joined(self.sweeps(start, steps, load_m))
+
+    def sweeps(self, start: Mapping[str, float], steps: Sequence[Step], load_m: float = 0.0
+               ) -> list[Boxes]:
+        """:meth:`sweep` step by step (no rows for a step that is not a planned motion)."""
         out = []
         with self._lock:
             self._body.set_joint_positions(start)
             for step in steps:
-                if not isinstance(step, Motion) or step.trajectory is None:
-                    continue
-                names = step.trajectory.joint_names
-                for q in samples(names, step.trajectory.points, self._planar):
-                    self._body.set_joint_positions(dict(zip(names, q, strict=True)))
-                    out.append(self._boxes(0.0, load_m))
-        return np.concatenate(out) if out else np.empty((0, 6))
+                rows = []
+                if isinstance(step, Motion) and step.trajectory is not None:
+                    names = step.trajectory.joint_names
+                    for q in samples(names, step.trajectory.points, self._planar):
+                        self._body.set_joint_positions(dict(zip(names, q, strict=True)))
+                        rows.append(self._boxes(0.0, load_m))
+                out.append(_joined(rows))
+        return out
 
     def _boxes(self, extra_m: float, load_m: float) -> Boxes:
         """Each link's box, grown by ``CLEARANCE_M + extra_m``, a hand's by ``load_m``
@@ -122,6 +131,10 @@ class Sweeper:
     @property
     def links(self) -> int:
         return len(self._links)
+
+
+def _joined(boxes: Sequence[Boxes]) -> Boxes:
+    return np.concatenate(boxes) if len(boxes) else np.empty((0, 6))
 
 
 def samples(names: Sequence[str], points: Sequence[Sequence[float]],
@@ -223,6 +236,13 @@ class Reservations:
                               f"{robot}'s motions go", tuple(still))
             self._moving[robot] = (sweep, per)
 
+    def shrink(self, robot: str, left: Boxes) -> None:
+        """``robot`` has moved on: its claim is now ``left`` (a part of what it held)."""
+        with self._changed:
+            if robot in self._moving:
+                self._moving[robot] = (left, self._moving[robot][1])
+                self._changed.notify_all()
+
     def release(self, robot: str) -> None:
         """``robot``'s hyper-arc has ended: its claim goes."""
         with self._changed:
@@ -241,6 +261,8 @@ class SharedSpace:
         self._model, self._joint_names = model, joint_names
         self._sweeper = Sweeper(model)
         self._reservations, self._others = reservations, dict(others)
+        #: The claimed hyper-arc's sweep, step by step.
+        self._steps: list[Boxes] = []
 
     def close(self) -> None:
         self._sweeper.close()
@@ -257,11 +279,21 @@ class SharedSpace:
         sizes = [executed.objects[o].size for o in carried if o in executed.objects]
         load_m = max((0.5 * math.sqrt(z.x ** 2 + z.y ** 2 + z.z ** 2) for z in sizes),
                      default=0.0)
-        self._reservations.claim(self.robot_id, self._sweeper.sweep(joints, steps, load_m),
-                                 self._sweeper.links, self._others)
+        self._steps = self._sweeper.sweeps(joints, steps, load_m)
+        self._reservations.claim(self.robot_id, _joined(self._steps), self._sweeper.links,
+                                 self._others)
+
+    def passed(self, k: int) -> None:
+        """Step ``k`` has executed: the claim keeps where the robot stands now and the
+        sweeps of the steps after it."""
+        per = self._sweeper.links
+        here = next((b[-per:] for b in reversed(self._steps[:k + 1]) if len(b)), None)
+        left = ([] if here is None else [here]) + self._steps[k + 1:]
+        self._reservations.shrink(self.robot_id, _joined(left))
 
     def release(self) -> None:
         self._reservations.release(self.robot_id)
+        self._steps = []
 
     def standing(self, snapshot: KbSnapshot) -> Boxes:
         """This robot's boxes where ``snapshot`` measured it, with what its hands hold."""

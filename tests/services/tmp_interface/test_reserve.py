@@ -98,6 +98,31 @@ def test_a_claim_waits_for_a_moving_robot_and_is_refused_where_one_stands(
     assert refused.value.reason is FailureReason.NO_ROOM and refused.value.in_the_way == ("b",)
 
 
+def test_a_claim_shrinks_as_its_motions_end_and_lets_a_waiting_robot_in(
+        sweeper: Sweeper) -> None:
+    """a drives across b's path, then far from it: once the first drive has ended, a's claim
+    is where it stands and its second drive only, and b's crossing goes before a's
+    hyper-arc ends (a claim only ever shrinks: b was let into none of what a still holds)."""
+    reservations = Reservations(wait_s=30.0)
+    first, second = (_drive((0.0, 0.0, 0.0), (2.0, 0.0, 0.0)),
+                     _drive((2.0, 0.0, 0.0), (3.0, 0.0, 0.0)))
+    steps = sweeper.sweeps(_at(0.0, 0.0), [first, second])
+    assert len(steps) == 2 and all(len(b) % sweeper.links == 0 and len(b) for b in steps)
+    reservations.claim("a", np.concatenate(steps), sweeper.links, {})
+    crossing = sweeper.sweep(_at(1.0, 1.5), [_drive((1.0, 1.5, 0.0), (1.0, -1.5, 0.0))])
+    done = threading.Event()
+    waiter = threading.Thread(target=lambda: (
+        reservations.claim("b", crossing, sweeper.links, {}), done.set()))
+    waiter.start()
+    assert not done.wait(0.5)  # a's first drive crosses b's path
+    here = steps[0][-sweeper.links:]  # a at (2, 0), 1.5 m past b's path, and beyond
+    assert not overlap(crossing, np.concatenate([here, steps[1]]))
+    reservations.shrink("a", np.concatenate([here, steps[1]]))
+    assert done.wait(10.0)
+    waiter.join(10.0)
+    assert reservations.waits == 1
+
+
 def test_a_claim_still_blocked_after_its_wait_is_refused(sweeper: Sweeper) -> None:
     reservations = Reservations(wait_s=0.2)
     drive = sweeper.sweep(_at(0.0, 0.0), [_drive((0.0, 0.0, 0.0), (2.0, 0.0, 0.0))])
