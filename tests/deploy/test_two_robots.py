@@ -152,3 +152,25 @@ def test_two_robots_share_the_habitat_lab_without_touching(tmp_path: Path) -> No
     assert len(acks) > 20 and inter_robot_collisions(acks, ["pr2", "pr2-b"]) == 0
     _each_command_answered_once(record)
     _nothing_lost(report)
+
+
+@pytest.mark.slow
+def test_a_killed_driver_in_the_habitat_lab_stops_only_its_robot(tmp_path: Path) -> None:
+    """habitat2 with two PR2s: pr2-b's driver SIGKILLed once its first hyper-arc is done
+    (the space claims stay with the TMP Interface, not the driver). Only pr2-b waits; the
+    restarted driver answers, nothing runs twice, no execution stops at the other robot,
+    and the mission succeeds on the ground truth. (Where the kill falls is not steered: in
+    two runs here it fell between pr2-b's commands.)"""
+    mission, record, report_path = _two_robots(
+        tmp_path, "habitat2", "--param", "samples=2", "--param", "glassware=1", scale=0.2)
+    try:
+        again = mission.kill_midway("robot_pr2-b", r"\[graph +0\] \S+/b_\w+ +ok")
+    except BaseException:
+        mission.close()
+        raise
+    report = mission.succeeded(report_path)
+    assert {s["name"]: s["pid"] for s in report["services"]}["robot_pr2-b"] == again
+    acks = recorded_acks(record)
+    assert inter_robot_collisions(acks, ["pr2", "pr2-b"]) == 0
+    _each_command_answered_once(record)
+    _nothing_lost(report)

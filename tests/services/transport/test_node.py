@@ -294,13 +294,16 @@ def test_wait_for_sees_tokens_and_names_the_missing(make_node: NodeFactory,
 
     server.close()  # its token goes with its session, once the router has passed that on
     deadline = time.monotonic() + WAIT_S
-    for _ in range(100):  # bounded: the removal travels through the router (a loaded CI
-        try:               # machine once took longer than one 0.3 s look)
+    for _ in range(1000):  # bounded: the removal travels through the router (a loaded CI
+        try:                # machine once took longer than one 0.3 s look)
             client.wait_for(["kb"], 0.3)
         except ServicesMissing as gone:
             assert "kb" in str(gone)
             break
+        # Still there: a look returns at once, so look again a little later (100 quick
+        # looks had once passed in no time on a loaded machine, before the removal came).
         assert time.monotonic() < deadline, "the closed server's token never went away"
+        time.sleep(0.05)
     else:
         raise AssertionError("the closed server's token never went away")
 
