@@ -40,7 +40,7 @@ from typing import IO, Final
 
 from eaog.deploy.children import Child
 from eaog.deploy.profile import DEFAULT_PROFILE, link_identity
-from eaog.deploy.twohost import delete_namespace, ip
+from eaog.deploy.twohost import delete_namespace, make_namespaces
 
 ROBOT_PROFILE: Final = DEFAULT_PROFILE.parent / "robot.toml"
 #: The delay proxy's port in a robot's namespace (nothing else listens there).
@@ -65,23 +65,9 @@ class Star:
                       for k, r in enumerate(robots)}
 
     def __enter__(self) -> Star:
-        made: list[str] = []
-        try:
-            for ns in (self.stack, *self.robots.values()):
-                ip("netns", "add", ns)
-                made.append(ns)
-                ip("-n", ns, "link", "set", "lo", "up")
-            for robot, ((stack_end, stack_ip), (robot_end, robot_ip)) in self.links.items():
-                ip("link", "add", stack_end, "type", "veth", "peer", "name", robot_end)
-                for ns, end, address in ((self.stack, stack_end, stack_ip),
-                                         (self.robots[robot], robot_end, robot_ip)):
-                    ip("link", "set", end, "netns", ns)
-                    ip("-n", ns, "addr", "add", f"{address}/30", "dev", end)
-                    ip("-n", ns, "link", "set", end, "up")
-        except BaseException:
-            for ns in made:
-                delete_namespace(ns)
-            raise
+        make_namespaces((self.stack, *self.robots.values()), [
+            ((self.stack, *stack_end), (self.robots[robot], *robot_end))
+            for robot, (stack_end, robot_end) in self.links.items()])
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,

@@ -84,6 +84,31 @@ def unavailable() -> str | None:
     return None
 
 
+#: One end of a veth pair: its namespace, interface and address (a /30 with the other).
+End = tuple[str, str, str]
+
+
+def make_namespaces(names: Sequence[str], pairs: Sequence[tuple[End, End]]) -> None:
+    """Network namespaces ``names``, loopback up in each, and a veth pair for each of
+    ``pairs``; on a failure, the namespaces made so far are deleted."""
+    made: list[str] = []
+    try:
+        for ns in names:
+            ip("netns", "add", ns)
+            made.append(ns)
+            ip("-n", ns, "link", "set", "lo", "up")
+        for pair in pairs:
+            ip("link", "add", pair[0][1], "type", "veth", "peer", "name", pair[1][1])
+            for ns, end, address in pair:
+                ip("link", "set", end, "netns", ns)
+                ip("-n", ns, "addr", "add", f"{address}/30", "dev", end)
+                ip("-n", ns, "link", "set", end, "up")
+    except BaseException:
+        for ns in made:
+            delete_namespace(ns)
+        raise
+
+
 class Namespaces:
     """The robot's and the ground's network namespaces and the veth pair between them;
     everything in them is killed and they are deleted on exit."""
@@ -98,23 +123,9 @@ class Namespaces:
         self.robot_ip, self.ground_ip = f"10.77.{subnet}.1", f"10.77.{subnet}.2"
 
     def __enter__(self) -> Namespaces:
-        made: list[str] = []
-        try:
-            for ns in (self.robot, self.ground):
-                ip("netns", "add", ns)
-                made.append(ns)
-                ip("-n", ns, "link", "set", "lo", "up")
-            robot_end, ground_end = self._veth
-            ip("link", "add", robot_end, "type", "veth", "peer", "name", ground_end)
-            for ns, end, address in ((self.robot, robot_end, self.robot_ip),
-                                     (self.ground, ground_end, self.ground_ip)):
-                ip("link", "set", end, "netns", ns)
-                ip("-n", ns, "addr", "add", f"{address}/30", "dev", end)
-                ip("-n", ns, "link", "set", end, "up")
-        except BaseException:
-            for ns in made:
-                delete_namespace(ns)
-            raise
+        robot_end, ground_end = self._veth
+        make_namespaces((self.robot, self.ground), [((self.robot, robot_end, self.robot_ip),
+                                                     (self.ground, ground_end, self.ground_ip))])
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,

@@ -442,6 +442,7 @@ class TmpInterface:
         try:
             return self._plan_candidates(request, index, state, revision, branch)
         except _Failure as failure:
+            # Only along the first choices (a later base pose's branch has a "/"), and once.
             drive = restand(request.actions, index) if failure.index == index and \
                 failure.refused.reason in (FailureReason.NO_IK, FailureReason.NO_ROOM) and \
                 "/" not in branch else None
