@@ -41,7 +41,8 @@ Interval = tuple[float, float]
 
 class TimeParts(msgspec.Struct, frozen=True):
     """A mission's time (s), or one robot's of it, split: the parts add up to
-    ``mission_s``."""
+    ``mission_s``; ``for_space_s`` is the part of ``waiting_s`` a robot's planned hyper-arcs
+    waited for the space another robot's held (``ActionResult.waited_s``)."""
 
     mission_s: float
     executing_s: float
@@ -49,13 +50,16 @@ class TimeParts(msgspec.Struct, frozen=True):
     perceiving_s: float
     grounding_s: float
     waiting_s: float
+    for_space_s: float = 0.0
 
     def describe(self, what: str = "mission") -> str:
         share = (lambda s: f"{100 * s / self.mission_s:.0f} %") if self.mission_s else str
         return (f"{what} {self.mission_s:.1f} s: executing {self.executing_s:.1f} s, "
                 f"planning not hidden behind it {self.planning_not_hidden_s:.1f} s, "
                 f"perceiving {self.perceiving_s:.1f} s, grounding {self.grounding_s:.1f} s, "
-                f"waiting {self.waiting_s:.1f} s "
+                f"waiting {self.waiting_s:.1f} s"
+                + (f" ({self.for_space_s:.1f} s of it for another robot's space) "
+                   if self.for_space_s else " ") +
                 f"(planning not hidden and waiting: "
                 f"{share(self.planning_not_hidden_s + self.waiting_s)})")
 
@@ -126,6 +130,8 @@ class TimeSplit:
         self.robot_of: Mapping[str, str] = {}
         self._robot: dict[type, dict[str, str]] = {kind: {} for kind in kinds}
         self._plan_robot: dict[str, str] = {}
+        #: How long each hyper-arc's robot waited for another's space, by request id.
+        self._waited: dict[str, float] = {}
 
     def saw(self, message: msgspec.Struct, at: float) -> None:
         """``message`` heard at ``at`` (s, one clock for the whole run); a retry or a re-sent
@@ -138,6 +144,7 @@ class TimeSplit:
                     self._robot[type(message)].setdefault(message.request_id, robot)
             case ActionResult():
                 self._answered[ActionRequest].setdefault(message.request_id, at)
+                self._waited.setdefault(message.request_id, message.waited_s)
             case ExecuteAck():
                 self._answered[ExecuteRequest].setdefault(message.request_id, at)
             case PerceiveResult():
@@ -199,8 +206,15 @@ class TimeSplit:
         moving: list[list[Interval]] = []
         for robot in dict.fromkeys(self.robot_of.values()):
             own, executing = self._parts(window, robot)
+            # A claim's wait lies inside its hyper-arc's request, after its planning and
+            # before its first motion: grounding by the spans, waiting in truth.
+            for_space = min(own["grounding_s"], sum(
+                s for rid, s in self._waited.items()
+                if self._robot[ActionRequest].get(rid) == robot))
+            own["grounding_s"] -= for_space
             by_robot[robot] = TimeParts(mission_s=mission_s, **own,
-                                        waiting_s=max(0.0, mission_s - sum(own.values())))
+                                        waiting_s=max(0.0, mission_s - sum(own.values())),
+                                        for_space_s=for_space)
             moving.append(executing)
         together = union(i for a, b in itertools.combinations(moving, 2) for i in within(a, b))
         return MissionTime(mission_s=mission_s, **parts,

@@ -101,6 +101,9 @@ class ActionResult(msgspec.Struct, frozen=True, tag="action_result"):
     attempts: int = 0
     #: What the looks after the hyper-arc found off its place (see ``Displaced``).
     displaced: list[Displaced] = []
+    #: How long its robot waited, planned and still, for the space another robot's
+    #: hyper-arc held before it could move (s): a robot's waiting, not its grounding.
+    waited_s: Annotated[float, Meta(ge=0.0)] = 0.0
 
 
 # --- motion planning (one planner per agent) ------------------------------------------------

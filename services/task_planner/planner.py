@@ -416,14 +416,17 @@ class TaskPlanner:
     def _choose(self, augmented: AugmentedGraph) -> HyperArc | None:
         """The hyper-arc to start now: with nothing running, the next optimal one (asking
         the operator first if it is an alternative to one struck out); beside running ones,
-        what another robot may do at the same time (none after a failure: the alternative
-        waits for what runs, and for the operator)."""
+        what another robot may do at the same time. After a failure, an operator who
+        decides alternatives sees the alternative before anything more starts (none beside);
+        else an idle robot takes up what it may, as after a success: a refusal for room is a
+        put-off, and an infeasible hyper-arc of one robot says nothing of the other's work."""
         graph, running = augmented.graph, list(self._running.values())
         while True:
             t0 = time.perf_counter()
             if running:
                 arc = None
-                if self.lanes is not None and not self._failed:
+                asking = bool(self._failed) and self.bounds.asks(DecisionKind.ALTERNATIVE)
+                if self.lanes is not None and not asking:
                     arc, held = beside(graph, running, self.lanes)
                     waited = self.report.waited  # an idle robot with nothing else to do
                     waited.extend(a.name for a in held if arc is None and a.name not in waited)

@@ -325,9 +325,10 @@ class TmpInterface:
              begin: bool) -> ActionResult:
         """Claim the space the planned steps sweep, journal them (``begin``: a resumed
         hyper-arc is in the journal already), execute them, release the space."""
+        waited_s = 0.0
         try:
             if self.space is not None:
-                self.space.claim(executed, steps)
+                waited_s = self.space.claim(executed, steps)
         except Refused as refused:
             self.in_the_way = refused.in_the_way
             return ActionResult(request.request_id, Outcome.INFEASIBLE, refused.reason, None,
@@ -335,7 +336,9 @@ class TmpInterface:
         try:
             if begin and self.journal is not None:
                 self.journal.begin(request.request_id, executed, steps)
-            return self._answer(self._execute(request, executed, steps))
+            result = self._execute(request, executed, steps)
+            return self._answer(msgspec.structs.replace(result, waited_s=waited_s)
+                                if waited_s else result)
         finally:
             if self.space is not None:
                 self.space.release()

@@ -205,12 +205,14 @@ class Reservations:
         self.waits = 0  # claims that waited for another robot's hyper-arc to end
 
     def claim(self, robot: str, sweep: Boxes, per: int,
-              standing: Mapping[str, Callable[[], Boxes]]) -> None:
+              standing: Mapping[str, Callable[[], Boxes]]) -> float:
         """Reserve ``sweep`` (``per`` rows a sample) for ``robot``, once no moving robot's
         overlaps it; ``standing``: every other robot's boxes where it stands now, asked
-        when it is not moving. Raises :class:`Refused` (``no_room``, naming the robots in
-        the way) for a robot standing in it, or one still moving in it after ``wait_s``."""
-        deadline = time.monotonic() + self.wait_s
+        when it is not moving. How long it waited (s). Raises :class:`Refused`
+        (``no_room``, naming the robots in the way) for a robot standing in it, or one
+        still moving in it after ``wait_s``."""
+        began = time.monotonic()
+        deadline = began + self.wait_s
         with self._changed:
             waited = False
             while True:
@@ -235,6 +237,7 @@ class Reservations:
                 raise Refused(FailureReason.NO_ROOM, f"{', '.join(still)} stands where "
                               f"{robot}'s motions go", tuple(still))
             self._moving[robot] = (sweep, per)
+            return time.monotonic() - began if waited else 0.0
 
     def shrink(self, robot: str, left: Boxes) -> None:
         """``robot`` has moved on: its claim is now ``left`` (a part of what it held)."""
@@ -267,10 +270,10 @@ class SharedSpace:
     def close(self) -> None:
         self._sweeper.close()
 
-    def claim(self, executed: PlanState, steps: Sequence[Step]) -> None:
+    def claim(self, executed: PlanState, steps: Sequence[Step]) -> float:
         """Reserve the space ``steps`` sweep from ``executed``, a hand's grown by the half
-        diagonal of the largest thing it holds or takes; raises :class:`Refused`
-        (``no_room``) for a robot in it."""
+        diagonal of the largest thing it holds or takes: how long that waited for other
+        robots (s); raises :class:`Refused` (``no_room``) for a robot in it."""
         joints = dict(zip(self._model.base_joints, executed.base, strict=False))
         for agent, q in executed.arms.items():
             joints.update(zip(self._joint_names[agent], q, strict=True))
@@ -280,8 +283,8 @@ class SharedSpace:
         load_m = max((0.5 * math.sqrt(z.x ** 2 + z.y ** 2 + z.z ** 2) for z in sizes),
                      default=0.0)
         self._steps = self._sweeper.sweeps(joints, steps, load_m)
-        self._reservations.claim(self.robot_id, _joined(self._steps), self._sweeper.links,
-                                 self._others)
+        return self._reservations.claim(self.robot_id, _joined(self._steps),
+                                        self._sweeper.links, self._others)
 
     def passed(self, k: int) -> None:
         """Step ``k`` has executed: the claim keeps where the robot stands now and the

@@ -95,3 +95,34 @@ def test_two_robots_each_have_their_split_and_their_time_moving_together() -> No
     assert [line.split(":")[0] for line in time.describe_all()] == [
         "mission 8.0 s", "robot a 8.0 s", "robot b 8.0 s",
         "robots executing at the same time"]
+
+
+def test_a_claims_wait_for_another_robots_space_is_waiting_not_grounding() -> None:
+    """Robot b's hyper-arc (request 1-9) plans 1-2, waits 2-6 for robot a's space (its answer
+    says ``waited_s`` 4) and moves 6-8: of its 5 s of grounding by the spans, 4 s are
+    waiting, named as waiting for space; the mission's own split (a moves 2-6) does not
+    change."""
+    from eaog.protocol.messages import Action, ActionKind
+
+    split = TimeSplit()
+    split.robot_of = {"right_arm": "a", "left_arm": "b"}
+    moving = Trajectory(["j"], [[0.0], [1.0]])
+    pick = Action(ActionKind.PICK, "left_arm", {"object": "box2", "at": "spot2"})
+    for at, message in [
+            (0.0, MissionRequest("m", "tidy")),
+            (1.0, ActionRequest("b1", 0, "bin/2/left_arm", [pick])),
+            (2.0, PlanResult("pb", "b:left_arm", Outcome.SUCCEEDED, planning_s=1.0)),
+            (2.0, ExecuteRequest("ea", "a:right_arm", moving)),
+            (6.0, ExecuteAck("ea", Outcome.SUCCEEDED)),
+            (6.0, ExecuteRequest("eb", "b:left_arm", moving)),
+            (8.0, ExecuteAck("eb", Outcome.SUCCEEDED)),
+            (9.0, ActionResult("b1", Outcome.SUCCEEDED, waited_s=4.0)),
+            (10.0, MissionResult("m", Outcome.SUCCEEDED))]:
+        split.saw(message, at)
+    time = split.split()
+    assert time is not None
+    b = time.by_robot["b"]
+    assert (b.executing_s, b.planning_not_hidden_s, b.grounding_s, b.waiting_s,
+            b.for_space_s) == pytest.approx((2, 1, 1, 6, 4))
+    assert "4.0 s of it for another robot's space" in b.describe()
+    assert (time.executing_s, time.grounding_s, time.for_space_s) == pytest.approx((6, 1, 0))

@@ -11,8 +11,15 @@ from pathlib import Path
 
 import pytest
 
-from eaog.deploy.bench.multi import inter_robot_collisions
-from eaog.protocol.messages import ExecuteAck, FailureReason, Outcome
+from eaog.deploy.bench.multi import inter_robot_collisions, resolutions
+from eaog.protocol.messages import (
+    ActionResult,
+    ExecuteAck,
+    ExecuteRequest,
+    FailureReason,
+    Outcome,
+    Trajectory,
+)
 
 
 def test_a_collision_between_robots_is_one_that_names_another_robots_link() -> None:
@@ -31,6 +38,22 @@ def test_a_collision_between_robots_is_one_that_names_another_robots_link() -> N
     assert inter_robot_collisions(acks, ["pr2-b"]) == 1
 
 
+def test_conflicts_are_counted_by_how_they_were_resolved() -> None:
+    """Two claims waited (3.5 s in all; an answer sent again counts once), one hyper-arc was
+    put off for room, and one drive out of the way ran (two motions, one id)."""
+    move = Trajectory(["x"], [[0.0], [1.0]])
+    messages = [ActionResult("m-1", Outcome.SUCCEEDED, waited_s=1.5),
+                ActionResult("m-1", Outcome.SUCCEEDED, waited_s=1.5),
+                ActionResult("m-2", Outcome.SUCCEEDED, waited_s=2.0),
+                ActionResult("m-3", Outcome.SUCCEEDED),
+                ActionResult("m-4", Outcome.INFEASIBLE, FailureReason.NO_ROOM),
+                ExecuteRequest("m-4/way/x0", "pr2-b:base", move),
+                ExecuteRequest("m-4/way/x1", "pr2-b:base", move),
+                ExecuteRequest("m-5/x0", "pr2:base", move)]
+    assert resolutions(messages) == {"claims_waited": 2, "claims_waited_s": 3.5,
+                                     "put_off_for_room": 1, "made_way": 1}
+
+
 @pytest.mark.slow
 def test_bench_multi_runs_one_and_two_robots_and_writes_its_files(tmp_path: Path) -> None:
     done = subprocess.run([sys.executable, "-m", "eaog.deploy.cli", "bench", "multi",
@@ -42,5 +65,6 @@ def test_bench_multi_runs_one_and_two_robots_and_writes_its_files(tmp_path: Path
     assert written["summary"]["all_ok"] and written["summary"]["inter_robot_collisions"] == 0
     two = written["runs"][1]
     assert set(two["executing_share"]) == {"pr2", "pr2-b"}
+    assert {"claims_waited", "put_off_for_room", "made_way"} <= set(two)
     assert written["summary"]["makespan_ratio"] > 0
     assert "Median makespan" in (tmp_path / "multi.md").read_text()

@@ -69,17 +69,18 @@ def test_a_claim_waits_for_a_moving_robot_and_is_refused_where_one_stands(
     aside = sweeper.sweep(_at(1.0, 2.0), [_drive((1.0, 2.0, 0.0), (1.0, 1.8, 0.0))])
     crossing = sweeper.sweep(_at(1.0, 1.5), [_drive((1.0, 1.5, 0.0), (1.0, -1.5, 0.0))])
     standing_b = {"b": lambda: sweeper.standing(_at(1.0, 2.0))}
-    reservations.claim("a", across, sweeper.links, standing_b)
+    assert reservations.claim("a", across, sweeper.links, standing_b) == 0.0
     # b's small drive far from a's goes at once, beside a's.
-    reservations.claim("b", aside, sweeper.links, {"a": lambda: np.empty((0, 6))})
+    assert reservations.claim("b", aside, sweeper.links, {"a": lambda: np.empty((0, 6))}) == 0
     reservations.release("b")
-    # b's drive across a's path waits until a's hyper-arc has ended.
+    # b's drive across a's path waits until a's hyper-arc has ended, and says how long.
     done = threading.Event()
     began = time.monotonic()
+    waited: list[float] = []
 
     def claim_b() -> None:
-        reservations.claim("b", crossing, sweeper.links,
-                           {"a": lambda: sweeper.standing(_at(2.0, 0.0))})
+        waited.append(reservations.claim("b", crossing, sweeper.links,
+                                         {"a": lambda: sweeper.standing(_at(2.0, 0.0))}))
         done.set()
     waiter = threading.Thread(target=claim_b)
     waiter.start()
@@ -88,6 +89,7 @@ def test_a_claim_waits_for_a_moving_robot_and_is_refused_where_one_stands(
     assert done.wait(10.0) and time.monotonic() - began >= 0.5
     waiter.join(10.0)
     assert reservations.waits == 1
+    assert 0.5 <= waited[0] <= time.monotonic() - began
     reservations.release("b")
     # a, standing at its goal: b's crossing passes 2 m from it; a drive back through where b
     # stands now is refused, naming b.
