@@ -120,8 +120,10 @@ class Timed:
     """Answers every request after ``hold_s`` (on the caller's thread), noting which ran at
     the same time; ``fail`` names hyper-arcs that are infeasible."""
 
-    def __init__(self, hold_s: float = 0.2, fail: frozenset[str] = frozenset()) -> None:
-        self.hold_s, self.fail = hold_s, fail
+    def __init__(self, hold_s: float = 0.2, fail: frozenset[str] = frozenset(),
+                 holds: dict[str, float] | None = None) -> None:
+        """``holds``: how long some hyper-arcs take instead (s)."""
+        self.hold_s, self.fail, self.holds = hold_s, fail, holds or {}
         self.lock = threading.Lock()
         self.now: set[str] = set()
         self.together: list[frozenset[str]] = []
@@ -133,7 +135,7 @@ class Timed:
             self.asked.append(request)
             self.now.add(request.hyperarc)
             self.together.append(frozenset(self.now))
-        time.sleep(self.hold_s)
+        time.sleep(self.holds.get(request.hyperarc, self.hold_s))
         with self.lock:
             self.now.discard(request.hyperarc)
         outcome = Outcome.FAILED if request.hyperarc in self.fail else Outcome.SUCCEEDED
@@ -222,6 +224,21 @@ def test_a_failure_beside_a_running_hyper_arc_turns_to_its_alternative_after_it(
     assert [a.hyperarc for a in report.alternatives] == ["carry/2/b"]
     assert [r.hyperarc for r in feasibility.asked] == ["carry/1/a", "carry/2/b", "carry/2/a",
                                                        "check", "finish"]
+
+
+def test_a_robot_whose_hyper_arc_failed_takes_up_other_work_beside_the_running_one() -> None:
+    """Robot b's carry of thing 2 fails while robot a's long carry of thing 1 runs: with no
+    operator deciding alternatives, b, idle, carries thing 3 beside a's (a failure of one
+    robot says nothing of the other's work); thing 2 is carried after."""
+    feasibility = Timed(fail=frozenset({"carry/2/b"}), holds={"carry/1/a": 1.5,
+                                                              "carry/2/b": 0.05})
+    report = TaskPlanner(_graph("shelf1", "shelf2", "shelf3"), feasibility, mission="m",
+                         lanes=LANES).run()
+    assert report.success
+    assert [r.hyperarc for r in feasibility.asked][:3] == ["carry/1/a", "carry/2/b",
+                                                           "carry/3/b"]
+    assert frozenset({"carry/1/a", "carry/3/b"}) in feasibility.together
+    assert "carry/2/a" in [r.hyperarc for r in feasibility.asked]
 
 
 def test_the_alternative_to_a_failure_beside_a_running_one_waits_for_the_operator() -> None:
