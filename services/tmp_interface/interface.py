@@ -325,10 +325,8 @@ class TmpInterface:
              begin: bool) -> ActionResult:
         """Claim the space the planned steps sweep, journal them (``begin``: a resumed
         hyper-arc is in the journal already), execute them, release the space."""
-        waited_s = 0.0
         try:
-            if self.space is not None:
-                waited_s = self.space.claim(executed, steps)
+            waited_s = self.space.claim(executed, steps) if self.space is not None else 0.0
         except Refused as refused:
             self.in_the_way = refused.in_the_way
             return ActionResult(request.request_id, Outcome.INFEASIBLE, refused.reason, None,
@@ -336,9 +334,8 @@ class TmpInterface:
         try:
             if begin and self.journal is not None:
                 self.journal.begin(request.request_id, executed, steps)
-            result = self._execute(request, executed, steps)
-            return self._answer(msgspec.structs.replace(result, waited_s=waited_s)
-                                if waited_s else result)
+            return self._answer(msgspec.structs.replace(
+                self._execute(request, executed, steps), waited_s=waited_s))
         finally:
             if self.space is not None:
                 self.space.release()

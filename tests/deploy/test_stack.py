@@ -67,6 +67,7 @@ class Mission:
     process: subprocess.Popen[str]
     lines: queue.Queue[str | None]
     seen: list[str] = field(default_factory=list)
+    killed_ns: int = 0
 
     def wait_line(self, pattern: str, timeout_s: float = MISSION_S) -> re.Match[str]:
         regex = re.compile(pattern)
@@ -109,10 +110,13 @@ class Mission:
     def pid_of(self, service: str) -> int:
         return int(self.wait_line(rf"\[supervisor\] started {service} \(pid (\d+)\)").group(1))
 
-    def kill_midway(self, service: str, after: str) -> int:
-        """SIGKILL ``service`` once a line matching ``after`` appears; the restarted pid."""
+    def kill_midway(self, service: str, after: str, delay_s: float = 0.0) -> int:
+        """SIGKILL ``service`` ``delay_s`` after a line matching ``after`` appears (the
+        time in ``killed_ns``); the restarted pid."""
         first = self.pid_of(service)
         self.wait_line(after)
+        time.sleep(delay_s)
+        self.killed_ns = time.time_ns()
         os.kill(first, signal.SIGKILL)
         self.wait_line(rf"{service} was killed by SIGKILL; restart 1 of")
         return int(self.wait_line(rf"started {service} \(pid (?!{first}\))(\d+)\)").group(1))

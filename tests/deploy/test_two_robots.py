@@ -155,21 +155,34 @@ def test_two_robots_share_the_habitat_lab_without_touching(tmp_path: Path) -> No
 
 
 @pytest.mark.slow
-def test_a_killed_driver_in_the_habitat_lab_stops_only_its_robot(tmp_path: Path) -> None:
-    """habitat2 with two PR2s: pr2-b's driver SIGKILLed once its first hyper-arc is done
-    (the space claims stay with the TMP Interface, not the driver). Only pr2-b waits; the
-    restarted driver answers, nothing runs twice, no execution stops at the other robot,
-    and the mission succeeds on the ground truth. (Where the kill falls is not steered: in
-    two runs here it fell between pr2-b's commands.)"""
+def test_a_driver_killed_during_a_motion_in_the_habitat_lab_stops_only_its_robot(
+        tmp_path: Path) -> None:
+    """habitat2 with two PR2s, motions at the robots' speed limits: pr2's driver SIGKILLed
+    2 s after one of its hyper-arcs ends, when the next one's motion runs (pr2 is the
+    robot the Task Planner keeps busy; the recording shows an execute request to it
+    outstanding at the kill). Only pr2 waits; the restarted driver is asked again and
+    answers, nothing runs twice, no execution stops at the other robot, and the mission
+    succeeds on the ground truth. (Killed after a hyper-arc, the kill fell between pr2-b's
+    commands in both runs tried.)"""
     mission, record, report_path = _two_robots(
-        tmp_path, "habitat2", "--param", "samples=2", "--param", "glassware=1", scale=0.2)
+        tmp_path, "habitat2", "--param", "samples=2", "--param", "glassware=1")
     try:
-        again = mission.kill_midway("robot_pr2-b", r"\[graph +0\] \S+/b_\w+ +ok")
+        again = mission.kill_midway("robot_pr2", r"\[graph +0\] move_aside/\S+/a_\w+ +ok",
+                                    delay_s=2.0)
     except BaseException:
         mission.close()
         raise
     report = mission.succeeded(report_path)
-    assert {s["name"]: s["pid"] for s in report["services"]}["robot_pr2-b"] == again
+    assert {s["name"]: s["pid"] for s in report["services"]}["robot_pr2"] == again
+    asked: dict[str, int] = {}
+    answered: dict[str, int] = {}
+    for message in open_recording(record).messages():
+        if message.key.startswith("eaog/robot/pr2/") and "/execute/" in message.key:
+            rid = json.loads(message.payload)["request_id"]
+            into = asked if message.key.endswith("/req") else answered
+            into.setdefault(rid, message.publish_time_ns)
+    during = [r for r, t in asked.items() if t < mission.killed_ns < answered.get(r, 0)]
+    assert during, "the kill fell between pr2's commands"
     acks = recorded_acks(record)
     assert inter_robot_collisions(acks, ["pr2", "pr2-b"]) == 0
     _each_command_answered_once(record)
