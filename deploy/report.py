@@ -98,7 +98,8 @@ class RunReport(msgspec.Struct, kw_only=True):
     scene: str = ""  # the scene file run by, and its SHA-256
     scene_sha256: str = ""
     budgets: Budgets | None = None  # the limits the mission ran under
-    #: Hyper-arcs that waited for another robot's space (the report's ``waited``).
+    #: Hyper-arcs the Task Planner held back while a running one named their area, place or
+    #: object (the report's ``waited``; a claim's wait on space is in ``time``).
     waited: list[str] = []
     stopped: SafeStop | None = None  # why and how it stopped before its goal
     #: Where the mission's time went, as the run's client heard it (``deploy/time_split``).

@@ -301,8 +301,9 @@ def print_summary(r: dict[str, Any]) -> None:
         for line in msgspec.convert(r["time"], MissionTime).describe_all():
             print(f"  {line}")
     if r.get("waited"):
-        print(f"  conflicts between robots: {len(r['waited'])} hyper-arc(s) waited for the "
-              f"space another robot's held ({', '.join(r['waited'][:6])})")
+        print(f"  conflicts between robots: {len(r['waited'])} hyper-arc(s) held back while a "
+              f"running one named their area, place or object "
+              f"({', '.join(r['waited'][:6])}); claims on space: each robot's waiting above")
     _print_paper(r)
     if r["perception_detections"]:
         print(f"  perception: {r['perception_detections']} detections, error median "
