@@ -43,6 +43,7 @@ def resolutions(messages: Iterable[Any]) -> dict[str, float]:
     hyper-arcs put off for room, drives out of another robot's way (``ID/way/xK``)."""
     from eaog.protocol.messages import ActionResult, ExecuteRequest
 
+    messages = list(messages)  # read twice: a recording's messages come as a generator
     answers = {m.request_id: m for m in messages if isinstance(m, ActionResult)}
     ways = {m.request_id.rpartition("/way/")[0] for m in messages
             if isinstance(m, ExecuteRequest) and "/way/" in m.request_id}

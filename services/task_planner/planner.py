@@ -423,9 +423,9 @@ class TaskPlanner:
         graph, running = augmented.graph, list(self._running.values())
         while True:
             t0 = time.perf_counter()
+            asking = bool(self._failed) and self.bounds.asks(DecisionKind.ALTERNATIVE)
             if running:
                 arc = None
-                asking = bool(self._failed) and self.bounds.asks(DecisionKind.ALTERNATIVE)
                 if self.lanes is not None and not asking:
                     arc, held = beside(graph, running, self.lanes)
                     waited = self.report.waited  # an idle robot with nothing else to do
@@ -437,7 +437,7 @@ class TaskPlanner:
                         graph.fail_deferred()
                     arc = graph.next_optimal()
             self.clock.search_s += time.perf_counter() - t0
-            if arc is None or not self._failed or not self.bounds.asks(DecisionKind.ALTERNATIVE):
+            if arc is None or not asking:
                 return arc
             taken = self.bounds.decide(DecisionKind.ALTERNATIVE, augmented.index, arc.name,
                                        self._failed, graph.turns_to(arc))

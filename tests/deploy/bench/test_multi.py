@@ -52,6 +52,7 @@ def test_conflicts_are_counted_by_how_they_were_resolved() -> None:
                 ExecuteRequest("m-5/x0", "pr2:base", move)]
     assert resolutions(messages) == {"claims_waited": 2, "claims_waited_s": 3.5,
                                      "put_off_for_room": 1, "made_way": 1}
+    assert resolutions(iter(messages)) == resolutions(messages)  # as a recording gives them
 
 
 @pytest.mark.slow
