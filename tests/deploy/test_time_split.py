@@ -8,6 +8,8 @@ import pytest
 
 from eaog.deploy.time_split import TimeSplit, minus, union, within
 from eaog.protocol.messages import (
+    Action,
+    ActionKind,
     ActionRequest,
     ActionResult,
     ExecuteAck,
@@ -29,16 +31,18 @@ def test_intervals_merge_subtract_and_intersect() -> None:
     assert within([(0, 10)], [(-1, 1), (9, 11)]) == [(0, 1), (9, 10)]
 
 
+MOVING = Trajectory(["j"], [[0.0], [1.0]])
+
+
 def test_a_missions_time_is_split_once_each_and_adds_up() -> None:
     """Planning while a motion runs is hidden; a look after it is perceiving; what else
     passes inside the hyper-arc is grounding; outside it, waiting."""
     split = TimeSplit()
-    moving = Trajectory(["j"], [[0.0], [1.0]])
     for at, message in [
             (0.0, MissionRequest("m", "hanoi")),
             (1.0, ActionRequest("a1", 0, "arc", [])),
             (3.0, PlanResult("p1", "arm", Outcome.SUCCEEDED, planning_s=1.5)),  # 1.5-3.0
-            (3.0, ExecuteRequest("e1", "arm", moving)),
+            (3.0, ExecuteRequest("e1", "arm", MOVING)),
             (6.0, PlanResult("p2", "arm", Outcome.SUCCEEDED, planning_s=2.0)),  # hidden
             (7.0, ExecuteAck("e1", Outcome.SUCCEEDED)),
             (7.0, PerceiveRequest("l1", "pr2")),
@@ -60,22 +64,28 @@ def test_no_split_before_the_missions_answer() -> None:
     assert split.split() is None
 
 
+#: Robot b's left arm's pick, the hyper-arc both two-robot splits below hear.
+PICK = Action(ActionKind.PICK, "left_arm", {"object": "box2", "at": "spot2"})
+
+
+def _two_robots() -> TimeSplit:
+    """A split of two robots: a's right arm and b's left arm."""
+    split = TimeSplit()
+    split.robot_of = {"right_arm": "a", "left_arm": "b"}
+    return split
+
+
 def test_two_robots_each_have_their_split_and_their_time_moving_together() -> None:
     """Robot a moves 1-5, robot b 3-6 (its plan 2-3 not hidden by its own motion, though a
     moves then); each robot's time is split from its own requests, and 3-5 they move
     together. The mission's own split counts both motions once."""
-    from eaog.protocol.messages import Action, ActionKind
-
-    split = TimeSplit()
-    split.robot_of = {"right_arm": "a", "left_arm": "b"}
-    moving = Trajectory(["j"], [[0.0], [1.0]])
-    pick = Action(ActionKind.PICK, "left_arm", {"object": "box2", "at": "spot2"})
+    split = _two_robots()
     for at, message in [
             (0.0, MissionRequest("m", "tidy")),
-            (1.0, ExecuteRequest("ea", "a:right_arm", moving)),
-            (2.0, ActionRequest("b1", 0, "bin/2/left_arm", [pick])),
+            (1.0, ExecuteRequest("ea", "a:right_arm", MOVING)),
+            (2.0, ActionRequest("b1", 0, "bin/2/left_arm", [PICK])),
             (3.0, PlanResult("pb", "b:left_arm", Outcome.SUCCEEDED, planning_s=1.0)),
-            (3.0, ExecuteRequest("eb", "b:left_arm", moving)),
+            (3.0, ExecuteRequest("eb", "b:left_arm", MOVING)),
             (5.0, ExecuteAck("ea", Outcome.SUCCEEDED)),
             (6.0, ExecuteAck("eb", Outcome.SUCCEEDED)),
             (6.0, PerceiveRequest("lb", "b")),
@@ -102,19 +112,14 @@ def test_a_claims_wait_for_another_robots_space_is_waiting_not_grounding() -> No
     says ``waited_s`` 4) and moves 6-8: of its 5 s of grounding by the spans, 4 s are
     waiting, named as waiting for space; the mission's own split (a moves 2-6) does not
     change."""
-    from eaog.protocol.messages import Action, ActionKind
-
-    split = TimeSplit()
-    split.robot_of = {"right_arm": "a", "left_arm": "b"}
-    moving = Trajectory(["j"], [[0.0], [1.0]])
-    pick = Action(ActionKind.PICK, "left_arm", {"object": "box2", "at": "spot2"})
+    split = _two_robots()
     for at, message in [
             (0.0, MissionRequest("m", "tidy")),
-            (1.0, ActionRequest("b1", 0, "bin/2/left_arm", [pick])),
+            (1.0, ActionRequest("b1", 0, "bin/2/left_arm", [PICK])),
             (2.0, PlanResult("pb", "b:left_arm", Outcome.SUCCEEDED, planning_s=1.0)),
-            (2.0, ExecuteRequest("ea", "a:right_arm", moving)),
+            (2.0, ExecuteRequest("ea", "a:right_arm", MOVING)),
             (6.0, ExecuteAck("ea", Outcome.SUCCEEDED)),
-            (6.0, ExecuteRequest("eb", "b:left_arm", moving)),
+            (6.0, ExecuteRequest("eb", "b:left_arm", MOVING)),
             (8.0, ExecuteAck("eb", Outcome.SUCCEEDED)),
             (9.0, ActionResult("b1", Outcome.SUCCEEDED, waited_s=4.0)),
             (10.0, MissionResult("m", Outcome.SUCCEEDED))]:
