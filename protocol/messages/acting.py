@@ -13,6 +13,7 @@ from eaog.protocol.messages.core import (
     MAX_ITEMS,
     MAX_JOINTS,
     MAX_POINTS,
+    MAX_ROBOTS,
     Action,
     ActionId,
     Clearance,
@@ -91,6 +92,15 @@ class Displaced(msgspec.Struct, frozen=True):
         return f"{self.object} seen {self.off_m * 1000:.0f} mm off {self.place}{where}"
 
 
+class Alike(msgspec.Struct, frozen=True):
+    """Another robot for whom a hyper-arc's geometric verdict holds as well: a robot of the
+    same robot file, the same actions by its agents (``agents``: each agent of the request
+    that robot's of the same part), in the world as it is."""
+
+    robot: Id
+    agents: Annotated[dict[Id, Id], Meta(max_length=64)]
+
+
 class ActionResult(msgspec.Struct, frozen=True, tag="action_result"):
     request_id: str
     outcome: Outcome
@@ -104,6 +114,9 @@ class ActionResult(msgspec.Struct, frozen=True, tag="action_result"):
     #: How long its robot waited, planned and still, for the space another robot's
     #: hyper-arc held before it could move (s): a robot's waiting, not its grounding.
     waited_s: Annotated[float, Meta(ge=0.0)] = 0.0
+    #: The robots alike for whom a ``no_ik`` holds too (the TMP Interface would answer
+    #: their same request with it at once): the Task Planner strikes theirs out unasked.
+    alike: Annotated[list[Alike], Meta(max_length=MAX_ROBOTS)] = []
 
 
 # --- motion planning (one planner per agent) ------------------------------------------------

@@ -17,6 +17,11 @@ are done, the one least costlier than that node's best: an idle robot takes over
 another robot's arm was cheapest for, never a step a running one is still to make possible.
 One robot: nothing runs beside the running hyper-arc, and search is what it always was.
 
+An answer out of reach (``no_ik``) that the TMP Interface says holds for robots alike too
+(two PR2s reaching from the same area into the same world) strikes their same hyper-arc
+out with it (:func:`strike_twins`): asking it would only drive the other robot there to
+hear the same, while its work waits.
+
 The planner takes answers up one at a time, in the order they come (:class:`Dispatch`); a
 resumed mission (the journal) or a re-decision (a recording) takes them up in the order
 they were taken up then, so decisions are a function of the answers and their order.
@@ -28,13 +33,15 @@ import itertools
 import math
 import queue
 import threading
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from collections.abc import Set as AbstractSet
 from typing import Final, Protocol
 
-from eaog.graphs.model import AndOrGraph, HyperArc
+import msgspec
+
+from eaog.graphs.model import AndOrGraph, ArcStatus, HyperArc
 from eaog.graphs.scene_model import Scene
-from eaog.protocol.messages import ActionRequest, ActionResult
+from eaog.protocol.messages import ActionRequest, ActionResult, Alternative
 
 
 class Feasibility(Protocol):
@@ -118,6 +125,33 @@ def beside(graph: AndOrGraph, running: Sequence[HyperArc], lanes: Lanes
         return None, held
     return min(options, key=lambda a: (after.arc_cost(after.arcs[a.index])
                                        - after.nodes[a.parent].cost, a.cost, a.index)), held
+
+
+def place_of(arc: HyperArc, failed_action: int | None) -> str | None:
+    """The place a hyper-arc found no room at: its failed action's ``at`` (None: unknown)."""
+    if failed_action is None or not 0 <= failed_action < len(arc.actions):
+        return None
+    return arc.actions[failed_action].params.get("at")
+
+
+def strike_twins(index: int, graph: AndOrGraph, arc: HyperArc, answer: ActionResult,
+                 running: Iterable[HyperArc] = ()) -> list[Alternative]:
+    """Strike out of ``graph`` (graph ``index`` of the network) the pending hyper-arcs,
+    none of ``running``, whose actions are ``arc``'s by a robot alike, for whom the
+    answer's verdict on ``arc`` holds as well (``answer.alike``: each such robot with its
+    agents for ``arc``'s): they are never asked. What was struck, as alternatives."""
+    taken = {a.index for a in running}
+    struck: list[Alternative] = []
+    for other in answer.alike:
+        same = tuple(msgspec.structs.replace(a, agent=other.agents.get(a.agent, a.agent))
+                     for a in arc.actions)
+        for twin in graph.arcs:
+            if (twin.actions == same and twin.status is ArcStatus.PENDING
+                    and twin.index not in taken and twin.index != arc.index):
+                detail = f"as for {arc.name}, on a robot alike"
+                graph.mark_infeasible(twin, f"{answer.reason.value} ({detail})")
+                struck.append(Alternative(index, twin.name, answer.reason.value, detail))
+    return struck
 
 
 def in_sent_order(requests: Sequence[tuple[ActionRequest, int]]

@@ -59,7 +59,14 @@ from eaog.protocol.messages import (
     Verdict,
 )
 from eaog.services.task_planner.bounds import Bounds, Clock, Decider, Stopped, Stopper
-from eaog.services.task_planner.dispatch import Dispatch, Feasibility, Lanes, beside
+from eaog.services.task_planner.dispatch import (
+    Dispatch,
+    Feasibility,
+    Lanes,
+    beside,
+    place_of,
+    strike_twins,
+)
 from eaog.services.task_planner.stages import (
     describe_binding,
     partial_state,
@@ -506,12 +513,14 @@ class TaskPlanner:
         else:
             reason = result.reason.value + (f" ({result.detail})" if result.detail else "")
             if result.reason is FailureReason.NO_ROOM:  # full now; may not be later
-                graph.defer(arc, reason, _place_of(arc, result.failed_action))
+                graph.defer(arc, reason, place_of(arc, result.failed_action))
             else:
                 graph.mark_infeasible(arc, reason)
             self._failed = f"{arc.name}: {reason}"
             self.report.alternatives.append(Alternative(augmented.index, arc.name,
                                                         result.reason.value, result.detail))
+            self.report.alternatives.extend(strike_twins(
+                augmented.index, graph, arc, result, self._running.values()))
         self.clock.search_s += time.perf_counter() - t0
 
     def _next_requests(self, augmented: AugmentedGraph, arcs: list[HyperArc]
@@ -538,10 +547,3 @@ class TaskPlanner:
     def _new_id(self) -> str:
         self._ids += 1
         return f"{self.mission}-{self._ids}"
-
-
-def _place_of(arc: HyperArc, failed_action: int | None) -> str | None:
-    """The place a hyper-arc found no room at: its failed action's ``at`` (None: unknown)."""
-    if failed_action is None or not 0 <= failed_action < len(arc.actions):
-        return None
-    return arc.actions[failed_action].params.get("at")

@@ -39,6 +39,7 @@ from eaog.protocol.messages import (
     ActionRequest,
     ActionResult,
     AgentKind,
+    Alike,
     DeviceAck,
     DeviceRequest,
     ExecuteAck,
@@ -331,6 +332,7 @@ class TmpInterfaceService:
                                     FailureReason.INVALID_REQUEST,
                                     detail=f"outside the approved graph: {refused}")
         robot = self._robot(request.actions)
+        alike = self._alike_of(robot, request.actions)
         hints = [msgspec.structs.replace(n, actions=self._as_parts_name(n.actions))
                  for n in request.next if self._robot(n.actions) == robot]
         request = msgspec.structs.replace(request, next=hints,
@@ -344,13 +346,14 @@ class TmpInterfaceService:
                 found = known.result
                 return ActionResult(request.request_id, found.outcome, found.reason,
                                     found.failed_action, f"as for {found.request_id}, on a "
-                                    f"robot alike: {found.detail}")
+                                    f"robot alike: {found.detail}", alike=alike)
             result = self.cores[robot].attempt(request)
             if (same is not None and result.reason is FailureReason.NO_IK
                     and not names_a_robot(result.detail, self.cores)
                     and not self.cores[robot].crowded):
                 with self._verdicts_lock:
                     self._out_of_reach[same] = _Verdict(robot, result)
+                return msgspec.structs.replace(result, alike=alike)
             return result
         except DeadlineExceeded as exc:
             return ActionResult(request.request_id, Outcome.FAILED, FailureReason.TIMEOUT,
@@ -358,6 +361,21 @@ class TmpInterfaceService:
         except RequestRejected as exc:  # a peer refused what this asked (a bug here)
             return ActionResult(request.request_id, Outcome.FAILED, exc.reason,
                                 detail=str(exc))
+
+    def _alike_of(self, robot: str, actions: Sequence[Action]) -> list[Alike]:
+        """The other robots of ``robot``'s robot file, each with its agents of the same
+        parts as ``actions``' (the graph's names): for whom a verdict shared by
+        ``_same_as`` holds as well."""
+        twins: list[Alike] = []
+        for other in self.cores if robot in self._alike else ():
+            if other == robot or self._alike.get(other) != self._alike[robot]:
+                continue
+            parts = {self._own.get(g, g): g for g, r in self._robot_of.items() if r == other}
+            agents = {a.agent: parts.get(self._own.get(a.agent, a.agent), "")
+                      for a in actions if a.agent in self._robot_of}
+            if all(agents.values()):
+                twins.append(Alike(other, agents))
+        return twins
 
     def _same_as(self, robot: str, actions: Sequence[Action]) -> tuple[object, ...] | None:
         """What decides whether ``actions`` are out of reach of ``robot``: its robot file,

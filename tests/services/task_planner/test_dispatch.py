@@ -17,9 +17,11 @@ from eaog.graphs.task import load_task
 from eaog.protocol.messages import (
     ActionRequest,
     ActionResult,
+    Alike,
     Budgets,
     DecisionKind,
     DecisionTaken,
+    FailureReason,
     MissionRequest,
     OperatorMode,
     Outcome,
@@ -239,6 +241,34 @@ def test_a_robot_whose_hyper_arc_failed_takes_up_other_work_beside_the_running_o
                                                            "carry/3/b"]
     assert frozenset({"carry/1/a", "carry/3/b"}) in feasibility.together
     assert "carry/2/a" in [r.hyperarc for r in feasibility.asked]
+
+
+class OutOfReachAlike(Timed):
+    """Robot b's carry of thing 2 is out of reach, and the answer says so for robot a, a
+    robot alike, too (as the TMP Interface's does with two robots of one robot file)."""
+
+    def attempt(self, request: ActionRequest) -> ActionResult:
+        result = super().attempt(request)
+        if request.hyperarc != "carry/2/b":
+            return result
+        return ActionResult(request.request_id, Outcome.INFEASIBLE, FailureReason.NO_IK,
+                            detail="no collision-free IK", alike=[Alike("a", {"b_arm": "a_arm"})])
+
+
+def test_a_verdict_that_holds_for_a_robot_alike_strikes_its_hyper_arc_unasked() -> None:
+    """Robot b's carry of thing 2 is out of reach for robot a as well: a's carry of it is
+    struck out with b's, never asked in that graph, and the report says why; the graph the
+    network attaches for the failure asks anew (new initial conditions)."""
+    feasibility = OutOfReachAlike(holds={"carry/1/a": 0.5, "carry/2/b": 0.05})
+    report = TaskPlanner(_graph("shelf1", "shelf2", "shelf3"), feasibility, mission="m",
+                         lanes=LANES).run()
+    first = [r.hyperarc for r in feasibility.asked if r.graph_index == 0]
+    assert "carry/2/b" in first and "carry/2/a" not in first
+    assert [(a.graph, a.hyperarc, a.reason) for a in report.alternatives][:2] == [
+        (0, "carry/2/b", "no_ik"), (0, "carry/2/a", "no_ik")]
+    assert report.alternatives[1].detail == "as for carry/2/b, on a robot alike"
+    assert report.success and report.expansions
+    assert ("carry/2/a", 1) in [(r.hyperarc, r.graph_index) for r in feasibility.asked]
 
 
 def test_the_alternative_to_a_failure_beside_a_running_one_waits_for_the_operator() -> None:

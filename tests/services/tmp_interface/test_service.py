@@ -12,6 +12,7 @@ from eaog.protocol.messages import (
     ActionKind,
     ActionRequest,
     ActionResult,
+    Alike,
     Fact,
     FailureReason,
     KbSnapshot,
@@ -171,6 +172,9 @@ def test_a_robot_alike_is_answered_out_of_reach_as_the_first_was_in_the_same_wor
     assert first.reason is again.reason is FailureReason.NO_IK and not b.asked
     assert again.request_id == "r-2" and "as for r-1, on a robot alike" in again.detail
     assert tmpi.shared_verdicts == 1
+    # Each answer names the robot alike and its agents: the Task Planner strikes theirs.
+    assert first.alike == [Alike("pr2-b", {"a_base": "b_base", "a_arm": "b_arm"})]
+    assert again.alike == [Alike("pr2", {"b_base": "a_base", "b_arm": "a_arm"})]
     other = tmpi.attempt(ActionRequest("r-3", 0, "take/b", _drive("b_base", "b_arm", "v")))
     assert other.reason is FailureReason.NO_IK and len(b.asked) == 1  # another place
     kb.revision += 1  # the revision alone is not the world: still the same
@@ -185,9 +189,9 @@ def test_a_robot_alike_is_answered_out_of_reach_as_the_first_was_in_the_same_wor
     # A verdict found with another robot on a pose the drive weighed is not shared.
     tmpi, a, b = service()
     a.crowded = True
-    tmpi.attempt(ActionRequest("r-1", 0, "take/a", _drive("a_base", "a_arm", "w")))
+    crowded = tmpi.attempt(ActionRequest("r-1", 0, "take/a", _drive("a_base", "a_arm", "w")))
     tmpi.attempt(ActionRequest("r-2", 0, "take/b", _drive("b_base", "b_arm", "w")))
-    assert len(b.asked) == 1 and tmpi.shared_verdicts == 0
+    assert len(b.asked) == 1 and tmpi.shared_verdicts == 0 and not crowded.alike
     tmpi, _, b = service("where it reaches, pr2-b:r_forearm_link (4 mm)")
     tmpi.attempt(ActionRequest("r-1", 0, "take/a", _drive("a_base", "a_arm", "w")))
     tmpi.attempt(ActionRequest("r-2", 0, "take/b", _drive("b_base", "b_arm", "w")))
