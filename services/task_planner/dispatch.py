@@ -41,7 +41,14 @@ import msgspec
 
 from eaog.graphs.model import AndOrGraph, ArcStatus, HyperArc
 from eaog.graphs.scene_model import Scene
-from eaog.protocol.messages import ActionRequest, ActionResult, Alternative
+from eaog.protocol.messages import (
+    ActionKind,
+    ActionRequest,
+    ActionResult,
+    Alternative,
+    FailureReason,
+    Outcome,
+)
 
 
 class Feasibility(Protocol):
@@ -125,6 +132,54 @@ def beside(graph: AndOrGraph, running: Sequence[HyperArc], lanes: Lanes
         return None, held
     return min(options, key=lambda a: (after.arc_cost(after.arcs[a.index])
                                        - after.nodes[a.parent].cost, a.cost, a.index)), held
+
+
+#: Failures after which a robot may have moved (its motions had started): where it stands
+#: is unknown until it drives again. Every other failure comes before any motion runs.
+MOVED_THEN_FAILED: Final = frozenset({FailureReason.EXECUTION_COLLISION, FailureReason.TIMEOUT,
+                                      FailureReason.INJECTED, FailureReason.INTERNAL_ERROR})
+
+
+def track(stands: dict[str, str], arc: HyperArc, answer: ActionResult,
+          lanes: Lanes | None) -> None:
+    """Update ``stands`` (the area each robot stands in, as far as the answers say) with
+    ``answer`` to ``arc``: a robot that drove stands where its last drive went, and another
+    robot believed there has made way (the TMP Interface drove it off). One robot: none."""
+    if lanes is None:
+        return
+    if answer.outcome is Outcome.SUCCEEDED:
+        for action in arc.actions:
+            if action.kind is ActionKind.NAVIGATE and action.agent in lanes.robot_of:
+                robot, area = lanes.robot_of[action.agent], action.params["to"]
+                for other in [o for o, at in stands.items() if at == area and o != robot]:
+                    del stands[other]
+                stands[robot] = area
+    elif answer.reason in MOVED_THEN_FAILED:
+        for robot in lanes.of(arc):
+            stands.pop(robot, None)
+
+
+def standing_twin(graph: AndOrGraph, arc: HyperArc, lanes: Lanes, stands: Mapping[str, str],
+                  running: Sequence[HyperArc]) -> HyperArc:
+    """``arc``, or the same step by an idle robot that stands where ``arc``'s first drive
+    goes while ``arc``'s robot does not: ready, of the same parent, children and cost, the
+    same actions by that robot's agents. A robot sent where another stands waits for it to
+    make way, and both drive farther."""
+    area = next((a.params["to"] for a in arc.actions if a.kind is ActionKind.NAVIGATE), None)
+    robots = lanes.of(arc)
+    if area is None or any(stands.get(r) == area for r in robots):
+        return arc
+    busy = frozenset().union(robots, *(lanes.of(r) for r in running))
+    steps = [(a.kind, a.params) for a in arc.actions]
+    for index in graph.nodes[arc.parent].achieved_by:
+        twin = graph.arcs[index]
+        there = lanes.of(twin)
+        if (len(there) == 1 and not there & busy and stands.get(next(iter(there))) == area
+                and graph.is_ready(twin) and (twin.children, twin.consumes, twin.cost)
+                == (arc.children, arc.consumes, arc.cost)
+                and [(a.kind, a.params) for a in twin.actions] == steps):
+            return twin
+    return arc
 
 
 def place_of(arc: HyperArc, failed_action: int | None) -> str | None:

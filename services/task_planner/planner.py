@@ -15,14 +15,11 @@ the goal re-plans, attaching a recovery graph for what it saw and looking again 
 ``GOAL_LOOKS`` looks). Nothing is recovered that the file does not approve: an object of a
 category without a recovery ends the mission at the goal look, saying so.
 
-Bounded flexibility: a mission runs under ``Budgets`` (expansions, attempts, actions,
-motion planning time, wall time), checked before each request and each expansion, so one
-that runs out stops *between* hyper-arcs, never inside one; the ``Stopper`` then brings
-the robot to a safe pose and the report says what ran out, where, and what held. With an
-``OperatorMode``, each expansion (and, if asked, each turn to an alternative) first waits
-for a ``Decider``: approve, veto (the next candidate; none left: stop) or stop. These
-bounds are :mod:`eaog.services.task_planner.bounds`'s; what a staged network keeps
-between stages is :mod:`eaog.services.task_planner.stages`'s.
+Bounded flexibility (:mod:`eaog.services.task_planner.bounds`): ``Budgets`` checked before
+each request and expansion (a mission stops *between* hyper-arcs, the robot at rest), and
+with an ``OperatorMode`` a ``Decider`` who approves each expansion (and, if asked, each
+alternative) first. What a staged network keeps between stages is
+:mod:`eaog.services.task_planner.stages`'s.
 """
 
 from __future__ import annotations
@@ -65,7 +62,9 @@ from eaog.services.task_planner.dispatch import (
     Lanes,
     beside,
     place_of,
+    standing_twin,
     strike_twins,
+    track,
 )
 from eaog.services.task_planner.stages import (
     describe_binding,
@@ -147,6 +146,7 @@ class TaskPlanner:
         self._running: dict[str, HyperArc] = {}
         self._beside: dict[str, list[str]] = {}
         self._failed = ""  # the hyper-arc last struck out of the graph being solved, and why
+        self._stands: dict[str, str] = {}  # each robot's area, as the answers say (track)
 
     def _default_max_depth(self) -> int:
         """A bound on the network's growth: ten times the failure-free depth, plus slack."""
@@ -166,8 +166,7 @@ class TaskPlanner:
         report = self.report
         report.wall_s = time.perf_counter() - start
         report.depth = self.network.depth
-        report.expansion_s = self.clock.expansion_s
-        report.search_s = self.clock.search_s
+        report.expansion_s, report.search_s = self.clock.expansion_s, self.clock.search_s
         report.task_planning_s = report.wall_s - self.clock.feasibility_s
         return report
 
@@ -417,16 +416,15 @@ class TaskPlanner:
         self.report.actions_executed = len(self.report.actions)
         if graph.goal_reached:
             self.report.stages.append(StageRecord(augmented.index, augmented.binding, agents))
-            return True
-        return False
+        return graph.goal_reached
 
     def _choose(self, augmented: AugmentedGraph) -> HyperArc | None:
-        """The hyper-arc to start now: with nothing running, the next optimal one (asking
-        the operator first if it is an alternative to one struck out); beside running ones,
-        what another robot may do at the same time. After a failure, an operator who
-        decides alternatives sees the alternative before anything more starts (none beside);
-        else an idle robot takes up what it may, as after a success: a refusal for room is a
-        put-off, and an infeasible hyper-arc of one robot says nothing of the other's work."""
+        """The hyper-arc to start now: with nothing running, the next optimal one (the
+        operator asked first if it is an alternative to one struck out); beside running ones,
+        what another robot may do at once; of one step two robots may make, the one standing
+        there's. After a failure an operator deciding alternatives sees the alternative before
+        anything starts beside; else an idle robot takes up what it may (a put-off for room,
+        or one robot's infeasible hyper-arc, says nothing of the other's work)."""
         graph, running = augmented.graph, list(self._running.values())
         while True:
             t0 = time.perf_counter()
@@ -443,6 +441,8 @@ class TaskPlanner:
                     if not graph.retry_stale():
                         graph.fail_deferred()
                     arc = graph.next_optimal()
+            if arc is not None and self.lanes is not None:  # the robot already there
+                arc = standing_twin(graph, arc, self.lanes, self._stands, running)
             self.clock.search_s += time.perf_counter() - t0
             if arc is None or not asking:
                 return arc
@@ -499,6 +499,7 @@ class TaskPlanner:
         self._displaced = list(result.displaced)
         self.report.attempts += 1
         self.bounds.count(arc, result.motion_planning_s)
+        track(self._stands, arc, result, self.lanes)
         if self.progress is not None:
             self.progress(request, result)
         t0 = time.perf_counter()

@@ -12,6 +12,8 @@ from pathlib import Path
 import pytest
 
 from eaog.deploy.redecide import RecordedCall, RecordedDispatch
+from eaog.graphs.instance import Instantiator
+from eaog.graphs.model import AndOrGraph
 from eaog.graphs.spec import LoadedGraph, loads
 from eaog.graphs.task import load_task
 from eaog.protocol.messages import (
@@ -35,6 +37,8 @@ from eaog.services.task_planner.dispatch import (
     Lanes,
     in_sent_order,
     near_names,
+    standing_twin,
+    track,
 )
 from eaog.services.task_planner.journal import MissionJournal, journaled
 from eaog.services.task_planner.planner import TaskPlanner
@@ -269,6 +273,120 @@ def test_a_verdict_that_holds_for_a_robot_alike_strikes_its_hyper_arc_unasked() 
     assert report.alternatives[1].detail == "as for carry/2/b, on a robot alike"
     assert report.success and report.expansions
     assert ("carry/2/a", 1) in [(r.hyperarc, r.graph_index) for r in feasibility.asked]
+
+
+ROOMS = """
+[task]
+name = "fetch"
+title = "Fetch things"
+description = "Each thing from its room to the hall."
+goal = "All in the hall."
+
+[agents.a_arm]
+kind = "arm"
+doc = "Robot a's arm."
+
+[agents.a_base]
+kind = "base"
+doc = "Robot a's base."
+
+[agents.b_arm]
+kind = "arm"
+doc = "Robot b's arm."
+
+[agents.b_base]
+kind = "base"
+doc = "Robot b's base."
+
+[[node]]
+id = "in_room/{t}"
+foreach = { t = ["1", "2", "3"] }
+leaf = true
+doc = "Thing {t} in its room."
+
+[[node]]
+id = "in_hall/{t}"
+foreach = { t = ["1", "2", "3"] }
+doc = "Thing {t} in the hall."
+
+[[node]]
+id = "done"
+root = true
+doc = "All fetched."
+
+[[hyperarc]]
+id = "fetch/{t}/{r}"
+foreach = { t = ["1", "2"], r = ["a", "b"] }
+parent = "in_hall/{t}"
+children = ["in_room/{t}"]
+consumes = ["in_room/{t}"]
+actions = [
+    { do = "navigate", agent = "{r}_base", to = "room{t}" },
+    { do = "pick", agent = "{r}_arm", object = "thing{t}", at = "shelf{t}" },
+    { do = "navigate", agent = "{r}_base", to = "hall{t}" },
+]
+cost = 2
+doc = "A robot fetches thing {t}."
+
+[[hyperarc]]
+id = "fetch/3/{r}"
+foreach = { r = ["a", "b"] }
+parent = "in_hall/3"
+children = ["in_room/3"]
+consumes = ["in_room/3"]
+actions = [
+    { do = "navigate", agent = "{r}_base", to = "hall2" },
+    { do = "pick", agent = "{r}_arm", object = "thing3", at = "shelf3" },
+    { do = "navigate", agent = "{r}_base", to = "hall3" },
+]
+cost = 2
+doc = "A robot fetches thing 3, which stands in hall 2."
+
+[[hyperarc]]
+id = "finish"
+parent = "done"
+children = ["in_hall/1", "in_hall/2", "in_hall/3"]
+actions = []
+cost = 0
+doc = "Done."
+"""
+ROOM_LANES = Lanes({"a_arm": "a", "a_base": "a", "b_arm": "b", "b_base": "b"}, ["a", "b"])
+
+
+def test_of_one_step_two_robots_may_make_the_one_standing_where_it_starts_makes_it() -> None:
+    """Robot b stands in room 2 and robot a does not: b's fetch of thing 2 is chosen over
+    a's (the first in the file), unless b is busy or a stands there too; the answers say
+    where each robot stands (a drive's end; unknown after a failure during a motion; a
+    robot believed where another drove to has made way)."""
+    graph = loads(ROOMS, "fetch.toml")
+    instance = Instantiator(graph).instantiate({})
+    g = AndOrGraph(instance.nodes, instance.root, instance.arcs, instance.leaves)
+    a_fetch, b_fetch = g.arc("fetch/2/a"), g.arc("fetch/2/b")
+    assert standing_twin(g, a_fetch, ROOM_LANES, {"b": "room2"}, []) is b_fetch
+    assert standing_twin(g, a_fetch, ROOM_LANES, {"a": "room2"}, []) is a_fetch
+    assert standing_twin(g, a_fetch, ROOM_LANES, {}, []) is a_fetch
+    assert standing_twin(g, a_fetch, ROOM_LANES, {"b": "room2"}, [g.arc("fetch/3/b")]) is a_fetch
+    stands = {"a": "hall1", "b": "hall2"}
+    track(stands, g.arc("fetch/1/b"), ActionResult("r", Outcome.SUCCEEDED), ROOM_LANES)
+    assert stands == {"b": "hall1"}  # a made way for b
+    track(stands, b_fetch, ActionResult("r", Outcome.INFEASIBLE, FailureReason.NO_IK),
+          ROOM_LANES)
+    assert stands == {"b": "hall1"}  # nothing moved
+    track(stands, b_fetch, ActionResult("r", Outcome.FAILED,
+                                        FailureReason.EXECUTION_COLLISION), ROOM_LANES)
+    assert stands == {}
+
+
+def test_the_robot_that_stands_where_a_hyper_arc_starts_is_sent() -> None:
+    """Robot a fetches thing 1 and robot b thing 2 at once; thing 3 stands in hall 2, where
+    b's fetch ends: a's fetch of it, the file's first, waits for b's (hall 2 is claimed),
+    and then b, standing there, fetches it instead of a."""
+    feasibility = Timed(holds={"fetch/1/a": 0.1, "fetch/2/b": 0.6})
+    report = TaskPlanner(loads(ROOMS, "fetch.toml"), feasibility, mission="m",
+                         lanes=ROOM_LANES).run()
+    assert report.success
+    assert [r.hyperarc for r in feasibility.asked] == ["fetch/1/a", "fetch/2/b", "fetch/3/b",
+                                                       "finish"]
 
 
 def test_the_alternative_to_a_failure_beside_a_running_one_waits_for_the_operator() -> None:
