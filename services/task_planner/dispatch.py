@@ -192,16 +192,20 @@ def place_of(arc: HyperArc, failed_action: int | None) -> str | None:
 def strike_twins(index: int, graph: AndOrGraph, arc: HyperArc, answer: ActionResult,
                  running: Iterable[HyperArc] = ()) -> list[Alternative]:
     """Strike out of ``graph`` (graph ``index`` of the network) the pending hyper-arcs,
-    none of ``running``, whose actions are ``arc``'s by a robot alike, for whom the
-    answer's verdict on ``arc`` holds as well (``answer.alike``: each such robot with its
-    agents for ``arc``'s): they are never asked. What was struck, as alternatives."""
+    none of ``running``, that make ``arc``'s step (its parent, from its children) by the
+    same actions of a robot alike, for whom the answer's verdict on ``arc`` holds as well
+    (``answer.alike``: each such robot with its agents for ``arc``'s): they are never
+    asked. The same actions from other children are another step (a sample picked from
+    beside its container, or with the container set aside): asked as they come. What was
+    struck, as alternatives."""
     taken = {a.index for a in running}
     struck: list[Alternative] = []
     for other in answer.alike:
         same = tuple(msgspec.structs.replace(a, agent=other.agents.get(a.agent, a.agent))
                      for a in arc.actions)
-        for twin in graph.arcs:
+        for twin in (graph.arcs[a] for a in graph.nodes[arc.parent].achieved_by):
             if (twin.actions == same and twin.status is ArcStatus.PENDING
+                    and (twin.children, twin.consumes) == (arc.children, arc.consumes)
                     and twin.index not in taken and twin.index != arc.index):
                 detail = f"as for {arc.name}, on a robot alike"
                 graph.mark_infeasible(twin, f"{answer.reason.value} ({detail})")

@@ -13,8 +13,8 @@ import pytest
 
 from eaog.deploy.redecide import RecordedCall, RecordedDispatch
 from eaog.graphs.instance import Instantiator
-from eaog.graphs.model import AndOrGraph
-from eaog.graphs.spec import LoadedGraph, loads
+from eaog.graphs.model import AndOrGraph, ArcStatus
+from eaog.graphs.spec import LoadedGraph, load, loads
 from eaog.graphs.task import load_task
 from eaog.protocol.messages import (
     ActionRequest,
@@ -38,6 +38,7 @@ from eaog.services.task_planner.dispatch import (
     in_sent_order,
     near_names,
     standing_twin,
+    strike_twins,
     track,
 )
 from eaog.services.task_planner.journal import MissionJournal, journaled
@@ -387,6 +388,21 @@ def test_the_robot_that_stands_where_a_hyper_arc_starts_is_sent() -> None:
     assert report.success
     assert [r.hyperarc for r in feasibility.asked] == ["fetch/1/a", "fetch/2/b", "fetch/3/b",
                                                        "finish"]
+
+
+def test_a_verdict_for_a_robot_alike_strikes_only_its_same_step() -> None:
+    """Habitat: a sample out of reach past its container for robot a is for robot b too;
+    b's carry of it once the container is aside (the same actions, from other children) is
+    another step, not struck."""
+    loaded = load(GRAPHS / "habitat2.toml")
+    instance = Instantiator(loaded).instantiate({"samples": 1, "glassware": 1})
+    graph = AndOrGraph(instance.nodes, instance.root, instance.arcs, instance.leaves)
+    arc = graph.arc("take_sample/1/a_right_arm")
+    answer = ActionResult("r", Outcome.INFEASIBLE, FailureReason.NO_IK, alike=[
+        Alike("pr2-b", {"a_base": "b_base", "a_right_arm": "b_right_arm"})])
+    struck = strike_twins(0, graph, arc, answer)
+    assert [a.hyperarc for a in struck] == ["take_sample/1/b_right_arm"]
+    assert graph.arc("load_sample/1/b_right_arm").status is ArcStatus.PENDING
 
 
 def test_the_alternative_to_a_failure_beside_a_running_one_waits_for_the_operator() -> None:
