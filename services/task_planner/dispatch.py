@@ -2,9 +2,10 @@
 requests go out and their answers come back in one order.
 
 Two hyper-arcs run at once only if they move different robots (a robot's *lane*; the
-TMP Interface serves each robot's requests one at a time) and name no object, place, area
-or agent in common, nor one within ``SPACE_LOCK_M`` of one the other names (a lock on the
-space around each place and object: two arms never reach for points that close at once).
+TMP Interface serves each robot's requests one at a time; a device's moves none) and name
+no object, place, area or agent in common, nor one within ``SPACE_LOCK_M`` of one the other
+names (a lock on the space around each place and object: two arms never reach for points
+that close at once).
 Their motions are then planned against each other's robot as last measured, and the one
 world refuses a contact between robots. A lock per region, not a reservation of each
 trajectory in time: the places a hyper-arc names are known before it is planned, so the
@@ -64,8 +65,10 @@ SPACE_LOCK_M: Final = 0.35
 
 
 class Lanes:
-    """The robot each arm and base agent of the graph moves; a hyper-arc of devices only is
-    the first robot's (the TMP Interface routes it there)."""
+    """The robot each arm and base agent of the graph moves. A hyper-arc of devices only
+    goes in the first robot's lane (the TMP Interface serves it there, after what that lane
+    runs) but keeps no robot busy: it moves none, and the robot that loaded the device
+    takes up other work during the cycle (a steriliser's: under a second)."""
 
     def __init__(self, robot_of: Mapping[str, str], robots: Sequence[str],
                  near: Mapping[str, Sequence[str]] | None = None) -> None:
@@ -81,9 +84,11 @@ class Lanes:
         return named.union(*(self.near.get(name, ()) for name in named))
 
     def of(self, arc: HyperArc) -> frozenset[str]:
-        robots = frozenset(self.robot_of[a.agent] for a in arc.actions
-                           if a.agent in self.robot_of)
-        return robots or frozenset(self.robots[:1])
+        return self.moves(arc) or frozenset(self.robots[:1])
+
+    def moves(self, arc: HyperArc) -> frozenset[str]:
+        """The robots whose arms and bases ``arc`` moves (none: a hyper-arc of devices)."""
+        return frozenset(self.robot_of[a.agent] for a in arc.actions if a.agent in self.robot_of)
 
 
 def claims(arc: HyperArc) -> frozenset[str]:
@@ -117,7 +122,7 @@ def beside(graph: AndOrGraph, running: Sequence[HyperArc], lanes: Lanes
     one that is ready now and clashes with none of them, the least costlier than that
     node's best first (then the cheapest, then the first in the file). With it, those an
     idle robot could have started but for the space a running one holds (conflicts)."""
-    busy = frozenset().union(*(lanes.of(arc) for arc in running))
+    busy = frozenset().union(*(lanes.moves(arc) for arc in running))
     if len(busy) >= len(lanes.robots):
         return None, []
     claimed = frozenset().union(*(lanes.space(arc) for arc in running))
@@ -125,7 +130,7 @@ def beside(graph: AndOrGraph, running: Sequence[HyperArc], lanes: Lanes
     after = graph.after_done(*running)
     ready = [graph.arcs[a] for node in after.solution_nodes() for a in node.achieved_by
              if graph.is_ready(graph.arcs[a])]
-    idle = [a for a in ready if not lanes.of(a) & busy]
+    idle = [a for a in ready if not lanes.moves(a) & busy]
     held = [a for a in idle if claims(a) & claimed]
     options = [a for a in idle if a not in held and not needed.intersection(a.consumes)]
     if not options:
@@ -155,31 +160,44 @@ def track(stands: dict[str, str], arc: HyperArc, answer: ActionResult,
                     del stands[other]
                 stands[robot] = area
     elif answer.reason in MOVED_THEN_FAILED:
-        for robot in lanes.of(arc):
+        for robot in lanes.moves(arc):
             stands.pop(robot, None)
+
+
+def _starts_at(arc: HyperArc) -> str | None:
+    """The area ``arc``'s first drive goes to (None: it drives nowhere)."""
+    return next((a.params["to"] for a in arc.actions if a.kind is ActionKind.NAVIGATE), None)
 
 
 def standing_twin(graph: AndOrGraph, arc: HyperArc, lanes: Lanes, stands: Mapping[str, str],
                   running: Sequence[HyperArc]) -> HyperArc:
-    """``arc``, or the same step by an idle robot that stands where ``arc``'s first drive
-    goes while ``arc``'s robot does not: ready, of the same parent, children and cost, the
-    same actions by that robot's agents. A robot sent where another stands waits for it to
-    make way, and both drive farther."""
-    area = next((a.params["to"] for a in arc.actions if a.kind is ActionKind.NAVIGATE), None)
-    robots = lanes.of(arc)
-    if area is None or any(stands.get(r) == area for r in robots):
+    """``arc``, or the same step (ready, of the same parent, children and cost, the same
+    actions by its agents) by an idle robot better placed for it: one standing where
+    ``arc``'s first drive goes while ``arc``'s robot does not (a robot sent where another
+    stands waits for it to make way, and both drive farther); else, if ``arc``'s robot
+    stands where a step the running ones make ready starts, one that does not (the robot
+    already there stays for that step)."""
+    area, robots = _starts_at(arc), lanes.moves(arc)
+    if area is None or len(robots) != 1 or any(stands.get(r) == area for r in robots):
         return arc
-    busy = frozenset().union(robots, *(lanes.of(r) for r in running))
+    busy = frozenset().union(robots, *(lanes.moves(r) for r in running))
     steps = [(a.kind, a.params) for a in arc.actions]
-    for index in graph.nodes[arc.parent].achieved_by:
-        twin = graph.arcs[index]
-        there = lanes.of(twin)
-        if (len(there) == 1 and not there & busy and stands.get(next(iter(there))) == area
-                and graph.is_ready(twin) and (twin.children, twin.consumes, twin.cost)
-                == (arc.children, arc.consumes, arc.cost)
-                and [(a.kind, a.params) for a in twin.actions] == steps):
-            return twin
-    return arc
+    twins = [t for t in (graph.arcs[a] for a in graph.nodes[arc.parent].achieved_by)
+             if len(lanes.moves(t)) == 1 and not lanes.moves(t) & busy and graph.is_ready(t)
+             and (t.children, t.consumes, t.cost) == (arc.children, arc.consumes, arc.cost)
+             and [(a.kind, a.params) for a in t.actions] == steps]
+    at = {t.index: stands.get(next(iter(lanes.moves(t)))) for t in twins}
+    there = [t for t in twins if at[t.index] == area]
+    here = stands.get(next(iter(robots)))
+    if there or not twins or here is None:
+        return there[0] if there else arc
+    after = graph.after_done(*running)
+    coming = {_starts_at(after.arcs[a]) for node in after.solution_nodes()
+              for a in node.achieved_by if after.is_ready(after.arcs[a])
+              and not graph.is_ready(graph.arcs[a])}
+    if here not in coming:
+        return arc
+    return next((t for t in twins if at[t.index] not in coming), arc)
 
 
 def place_of(arc: HyperArc, failed_action: int | None) -> str | None:
