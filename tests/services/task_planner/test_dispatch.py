@@ -390,6 +390,169 @@ def test_the_robot_that_stands_where_a_hyper_arc_starts_is_sent() -> None:
                                                        "finish"]
 
 
+# Robot a or b loads the oven, the oven bakes, a robot takes the bread out to the table; once
+# the dough is in, a robot tidies the bench. ``{warmup}``: a long first job of robot b's.
+OVEN = """
+[task]
+name = "bake"
+title = "Bake"
+description = "Bake the bread and tidy the bench."
+goal = "Bread on the table, bench tidy."
+
+[agents.a_arm]
+kind = "arm"
+doc = "Robot a's arm."
+
+[agents.a_base]
+kind = "base"
+doc = "Robot a's base."
+
+[agents.b_arm]
+kind = "arm"
+doc = "Robot b's arm."
+
+[agents.b_base]
+kind = "base"
+doc = "Robot b's base."
+
+[agents.oven]
+kind = "device"
+does = "bake"
+effect = "baked"
+doc = "The oven."
+
+[[node]]
+id = "raw"
+leaf = true
+doc = "Dough on the counter."
+
+[[node]]
+id = "mess"
+leaf = true
+doc = "A cloth on the bench."
+
+[[node]]
+id = "in_oven"
+doc = "Dough in the oven."
+
+[[node]]
+id = "baked"
+doc = "Bread baked."
+
+[[node]]
+id = "out"
+doc = "Bread on the table."
+
+[[node]]
+id = "tidy"
+doc = "Bench tidy."
+
+[[node]]
+id = "cold"
+leaf = true
+doc = "Robot b not warmed up."
+
+[[node]]
+id = "warm"
+doc = "Robot b warmed up."
+
+[[node]]
+id = "done"
+root = true
+doc = "All done."
+
+[[hyperarc]]
+id = "load/{r}"
+foreach = { r = ["a", "b"] }
+parent = "in_oven"
+children = ["raw"]
+consumes = ["raw"]
+actions = [
+    { do = "navigate", agent = "{r}_base", to = "oven_area" },
+    { do = "place", agent = "{r}_arm", object = "dough", at = "oven" },
+]
+cost = 2
+doc = "Load the oven."
+
+[[hyperarc]]
+id = "bake"
+parent = "baked"
+children = ["in_oven"]
+actions = [{ do = "bake", agent = "oven", object = "dough" }]
+cost = 1
+doc = "Bake."
+
+[[hyperarc]]
+id = "unload/{r}"
+foreach = { r = ["a", "b"] }
+parent = "out"
+children = ["baked"]
+actions = [
+    { do = "navigate", agent = "{r}_base", to = "oven_area" },
+    { do = "pick", agent = "{r}_arm", object = "dough", at = "oven" },
+    { do = "navigate", agent = "{r}_base", to = "table_area" },
+    { do = "place", agent = "{r}_arm", object = "dough", at = "table" },
+]
+cost = 2
+doc = "Bread to the table."
+
+[[hyperarc]]
+id = "tidy/{r}"
+foreach = { r = ["a", "b"] }
+parent = "tidy"
+children = ["in_oven", "mess"]
+consumes = ["mess"]
+actions = [
+    { do = "navigate", agent = "{r}_base", to = "bench_area" },
+    { do = "pick", agent = "{r}_arm", object = "cloth", at = "bench" },
+    { do = "place", agent = "{r}_arm", object = "cloth", at = "hook" },
+]
+cost = 2
+doc = "Tidy the bench."
+
+[[hyperarc]]
+id = "warm_up"
+parent = "warm"
+children = ["cold"]
+actions = [{ do = "navigate", agent = "b_base", to = "yard" }]
+cost = {warmup}
+doc = "Robot b's first job."
+
+[[hyperarc]]
+id = "finish"
+parent = "done"
+children = ["out", "tidy"{warm}]
+actions = []
+cost = 0
+doc = "Done."
+"""
+OVEN_LANES = Lanes({"a_arm": "a", "a_base": "a", "b_arm": "b", "b_base": "b"}, ["a", "b"])
+
+
+def _oven(warmup: bool = False) -> LoadedGraph:
+    return loads(OVEN.replace("{warmup}", "1").replace("{warm}", ', "warm"' if warmup else ""),
+                 "bake.toml")
+
+
+def test_a_device_cycle_keeps_no_robot_busy() -> None:
+    """While the oven bakes (a hyper-arc of devices, in the first robot's lane), robot a,
+    which loaded it, tidies the bench beside it: robot b is busy with its first job."""
+    feasibility = Timed(hold_s=0.05, holds={"warm_up": 1.0, "bake": 0.4})
+    report = TaskPlanner(_oven(warmup=True), feasibility, mission="m", lanes=OVEN_LANES).run()
+    assert report.success
+    assert frozenset({"bake", "tidy/a", "warm_up"}) in feasibility.together
+
+
+def test_the_robot_standing_where_a_coming_step_starts_stays_for_it() -> None:
+    """Robot a loaded the oven and stands at it: while it bakes, robot b tidies the bench
+    (a's tidy is the file's first) and a, still there, takes the bread out after."""
+    feasibility = Timed(hold_s=0.05, holds={"bake": 0.3})
+    report = TaskPlanner(_oven(), feasibility, mission="m", lanes=OVEN_LANES).run()
+    assert report.success
+    assert [r.hyperarc for r in feasibility.asked] == ["load/a", "bake", "tidy/b", "unload/a",
+                                                       "finish"]
+
+
 def test_a_verdict_for_a_robot_alike_strikes_only_its_same_step() -> None:
     """Habitat: a sample out of reach past its container for robot a is for robot b too;
     b's carry of it once the container is aside (the same actions, from other children) is
