@@ -111,8 +111,9 @@ class ActionResult(msgspec.Struct, frozen=True, tag="action_result"):
     attempts: int = 0
     #: What the looks after the hyper-arc found off its place (see ``Displaced``).
     displaced: list[Displaced] = []
-    #: How long its robot waited, planned and still, for the space another robot's
-    #: hyper-arc held before it could move (s): a robot's waiting, not its grounding.
+    #: How long its robot waited for another robot's space (s): planned and still, for
+    #: the space another robot's hyper-arc held, or refused, for another robot to get out
+    #: of its way. A robot's waiting, not its grounding.
     waited_s: Annotated[float, Meta(ge=0.0)] = 0.0
     #: The robots alike for whom a ``no_ik`` holds too (the TMP Interface would answer
     #: their same request with it at once): the Task Planner strikes theirs out unasked.

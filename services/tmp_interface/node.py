@@ -24,6 +24,7 @@ import itertools
 import logging
 import secrets
 import threading
+import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Final, Literal, get_args
@@ -81,6 +82,11 @@ JOURNAL: Final = "tmp_interface.journal.json"
 #: Whom it always calls, from the key table: the KB, perception; and (``needs``) the task's
 #: robot, and per agent of the task its motion planner or its device.
 NEEDS: Final = (keys.KB_QUERY.owner_of(), keys.PERCEIVE.owner_of())
+#: How often a request refused for robots in its way is tried again once they got out of it,
+#: and how long it waits for a busy one's motion to end (s): its first drive takes it off in
+#: seconds; one that works where it stands is waited for no longer.
+OUT_OF_THE_WAY_TRIES: Final = 3
+MOVE_WAIT_S: Final = 15.0
 
 
 class TmpNodeConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -218,13 +224,15 @@ class TmpInterfaceService:
                  rules: GraphRules | None = None,
                  base_names: Mapping[str, str] | None = None, *,
                  alike: Mapping[str, str] | None = None,
-                 own_agents: Mapping[str, str] | None = None) -> None:
+                 own_agents: Mapping[str, str] | None = None,
+                 space: Reservations | None = None) -> None:
         """``robot_of``: the robot id of each arm and base agent of the graph;
         ``base_names``: the graph's base agents named otherwise than ``base`` (two robots'
         ``a_base`` and ``b_base``), which each part knows as its robot's ``base``;
         ``alike``: each robot's first robot of the same robot file (two PR2s: the first
         PR2), and ``own_agents`` each graph agent's name on its robot, for geometric
-        verdicts shared between robots alike (``_same_as``)."""
+        verdicts shared between robots alike (``_same_as``); ``space``: the robots' claims
+        (a busy robot in another's way is waited for until one of its motions ends)."""
         self.cores = dict(cores)
         #: The first robot's id and interface (of one robot, the interface).
         self._first = next(iter(self.cores))
@@ -237,6 +245,7 @@ class TmpInterfaceService:
         self._locks = {robot: threading.Lock() for robot in self.cores}
         self._alike = dict(alike or {})
         self._own = dict(own_agents or {})
+        self._space = space
         #: Hyper-arcs found out of reach (``no_ik``), by what decided it (``_same_as``), and
         #: the robot that found it (another robot alike takes the verdict; that one asks
         #: again, as a new graph of the network asks).
@@ -263,23 +272,37 @@ class TmpInterfaceService:
 
     def attempt(self, request: ActionRequest) -> ActionResult:
         """Ground, plan and execute ``request`` on its robot. Refused for no room where
-        another robot stands that is idle (its lane free), that robot first drives back to
-        where the scene stood it (``make_way``) and the request is tried once more: two
-        robots each parked where the other must go would otherwise wait for each other."""
+        other robots stand, each gets out of the way and the request is tried again (at
+        most ``OUT_OF_THE_WAY_TRIES`` times): an idle one (its lane free) drives back to
+        where the scene stood it (``make_way``: two robots each parked where the other must
+        go would otherwise wait for each other); a busy one is waited for until one of its
+        motions has ended (its hyper-arc takes it elsewhere, mostly with its first drive),
+        at most ``MOVE_WAIT_S``. The time spent so is the answer's ``waited_s``."""
         robot = self._robot(request.actions)
         with self._locks[robot]:
-            result = self._attempt(request)
-            if result.reason is FailureReason.NO_ROOM and robot in self.cores:
+            result, waited = self._attempt(request), 0.0
+            for _ in range(OUT_OF_THE_WAY_TRIES):
+                if result.reason is not FailureReason.NO_ROOM or robot not in self.cores:
+                    break
                 waits_for = [r for r in self.cores[robot].in_the_way if r in self.cores]
-                if waits_for and all(self._make_way(r, request.request_id) for r in waits_for):
-                    result = self._attempt(request)
+                began = time.monotonic()
+                if not waits_for or not all(self._out_of_the_way(r, request.request_id)
+                                            for r in waits_for):
+                    break
+                waited += time.monotonic() - began
+                result = self._attempt(request)
+            if waited:
+                result = msgspec.structs.replace(result, waited_s=result.waited_s + waited)
             return result
 
-    def _make_way(self, robot: str, request_id: str) -> bool:
-        """Whether ``robot``, if idle now, drove back to its start for ``request_id``."""
+    def _out_of_the_way(self, robot: str, request_id: str) -> bool:
+        """Whether ``robot`` got out of ``request_id``'s way: drove back to its start if idle,
+        or ended a motion if busy (within ``MOVE_WAIT_S``)."""
         lock = self._locks[robot]
-        if not lock.acquire(blocking=False):
-            return False  # busy: its hyper-arc takes it elsewhere, or the request waits
+        if not lock.acquire(blocking=False):  # busy: its hyper-arc takes it elsewhere
+            if self._space is None:
+                return False
+            return self._space.wait_moved(robot, self._space.moves(robot), MOVE_WAIT_S)
         try:
             made = self.cores[robot].make_way(request_id)
         except (DeadlineExceeded, RequestRejected) as exc:
@@ -413,6 +436,7 @@ def run(config: TmpNodeConfig, transport: TransportConfig, stop: threading.Event
             for robot in task.robots_acting():
                 cores[robot.id] = _core(node, ids, config, robot, kb, devices,
                                         first=not cores)
+            reservations = None
             if len(cores) > 1:  # one world: each robot moves only in space it claimed
                 reservations = Reservations()
                 for rid, core in cores.items():
@@ -424,7 +448,8 @@ def run(config: TmpNodeConfig, transport: TransportConfig, stop: threading.Event
                  if a != BASE_AGENT and task.robot_agent(a) == BASE_AGENT},
                 alike={r: next(o.id for o in task.scene.robots
                                if o.model == task.robot_named(r).model) for r in cores},
-                own_agents={a: task.robot_agent(a) for a in config.moving_agents()})
+                own_agents={a: task.robot_agent(a) for a in config.moving_agents()},
+                space=reservations)
             node.serve(keys.ACTION, service.attempt, lanes=service.lane)
             node.serve(keys.SAFE_STOP, service.safe_stop)
             node.serve(keys.VERIFY, service.verify)

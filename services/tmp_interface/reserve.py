@@ -202,6 +202,9 @@ class Reservations:
         self._changed = threading.Condition()
         #: Each moving robot's sweep and its rows a sample.
         self._moving: dict[str, tuple[Boxes, int]] = {}
+        #: Each robot's motions ended so far (its claim shrunk or released): what a robot
+        #: refused for another standing in its way waits on (:meth:`wait_moved`).
+        self._moves: dict[str, int] = {}
         self.waits = 0  # claims that waited for another robot's hyper-arc to end
 
     def claim(self, robot: str, sweep: Boxes, per: int,
@@ -244,13 +247,27 @@ class Reservations:
         with self._changed:
             if robot in self._moving:
                 self._moving[robot] = (left, self._moving[robot][1])
+                self._moves[robot] = self._moves.get(robot, 0) + 1
                 self._changed.notify_all()
 
     def release(self, robot: str) -> None:
         """``robot``'s hyper-arc has ended: its claim goes."""
         with self._changed:
             self._moving.pop(robot, None)
+            self._moves[robot] = self._moves.get(robot, 0) + 1
             self._changed.notify_all()
+
+    def moves(self, robot: str) -> int:
+        """How many motions of ``robot`` have ended (a count to wait on)."""
+        with self._changed:
+            return self._moves.get(robot, 0)
+
+    def wait_moved(self, robot: str, since: int, timeout_s: float) -> bool:
+        """Wait until a motion of ``robot`` has ended after ``since`` (:meth:`moves`), at
+        most ``timeout_s``: whether one did."""
+        with self._changed:
+            return self._changed.wait_for(lambda: self._moves.get(robot, 0) > since,
+                                          timeout_s)
 
 
 class SharedSpace:

@@ -7,6 +7,8 @@ from __future__ import annotations
 import threading
 from typing import Any, cast
 
+import pytest
+
 from eaog.protocol.messages import (
     Action,
     ActionKind,
@@ -19,8 +21,10 @@ from eaog.protocol.messages import (
     NextRequest,
     Outcome,
 )
+from eaog.services.tmp_interface import node
 from eaog.services.tmp_interface.interface import TmpInterface
 from eaog.services.tmp_interface.node import TmpInterfaceService
+from eaog.services.tmp_interface.reserve import Reservations
 
 
 class Part:
@@ -52,10 +56,11 @@ class Part:
         return ActionResult(f"{request_id}/way", Outcome.SUCCEEDED)
 
 
-def _service(a: Part, b: Part) -> TmpInterfaceService:
+def _service(a: Part, b: Part, space: Reservations | None = None) -> TmpInterfaceService:
     cores = cast(dict[str, TmpInterface], {"pr2": a, "pr2-b": b})
     robot_of = {"a_arm": "pr2", "a_base": "pr2", "b_arm": "pr2-b", "b_base": "pr2-b"}
-    return TmpInterfaceService(cores, robot_of, None, {"a_base": "base", "b_base": "base"})
+    return TmpInterfaceService(cores, robot_of, None, {"a_base": "base", "b_base": "base"},
+                               space=space)
 
 
 def _drive(base: str, arm: str, to: str) -> list[Action]:
@@ -121,6 +126,35 @@ def test_an_idle_robot_in_the_way_makes_way_and_the_request_is_tried_again() -> 
                                                _drive("a_base", "a_arm", "w")))
         assert result.reason is FailureReason.NO_ROOM and len(a.asked) == 1
         assert not b.made_way
+    finally:
+        b.release.set()
+        busy.join(10.0)
+
+
+def test_a_busy_robot_in_the_way_is_waited_for_until_a_motion_of_it_ends(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """pr2's drive finds no room where pr2-b stands, busy with a hyper-arc: pr2's request
+    waits until one of pr2-b's motions ends (its claim shrinks: it drives off) and is tried
+    again, the wait in its answer; pr2-b still in the way after ``MOVE_WAIT_S``: no room."""
+    space = Reservations()
+    a, b = Part(no_room_for=1, in_the_way=("pr2-b",)), Part()
+    b.release.clear()
+    service = _service(a, b, space)
+    busy = threading.Thread(target=lambda: service.attempt(ActionRequest(
+        "r-1", 0, "take/b", _drive("b_base", "b_arm", "v"))))
+    busy.start()
+    try:
+        assert b.entered.wait(10.0)
+        threading.Timer(0.5, lambda: space.release("pr2-b")).start()  # pr2-b drove off
+        result = service.attempt(ActionRequest("r-2", 0, "take/a",
+                                               _drive("a_base", "a_arm", "w")))
+        assert result.outcome is Outcome.SUCCEEDED and len(a.asked) == 2
+        assert 0.4 < result.waited_s < 10.0 and not b.made_way
+        monkeypatch.setattr(node, "MOVE_WAIT_S", 0.3)
+        a.asked.clear()
+        result = service.attempt(ActionRequest("r-3", 0, "take/a",
+                                               _drive("a_base", "a_arm", "w")))
+        assert result.reason is FailureReason.NO_ROOM and len(a.asked) == 1
     finally:
         b.release.set()
         busy.join(10.0)
