@@ -149,7 +149,9 @@ def track(stands: dict[str, str], arc: HyperArc, answer: ActionResult,
           lanes: Lanes | None) -> None:
     """Update ``stands`` (the area each robot stands in, as far as the answers say) with
     ``answer`` to ``arc``: a robot that drove stands where its last drive went, and another
-    robot believed there has made way (the TMP Interface drove it off). One robot: none."""
+    robot believed there has made way (the TMP Interface drove it off); after a failure
+    during a motion, a robot whose drives all went to the area it stood in stands there
+    still, another anywhere. One robot: none."""
     if lanes is None:
         return
     if answer.outcome is Outcome.SUCCEEDED:
@@ -159,9 +161,12 @@ def track(stands: dict[str, str], arc: HyperArc, answer: ActionResult,
                 for other in [o for o, at in stands.items() if at == area and o != robot]:
                     del stands[other]
                 stands[robot] = area
-    elif answer.reason in MOVED_THEN_FAILED:
+    elif answer.reason in MOVED_THEN_FAILED:  # a base moves in drives only, within the area
         for robot in lanes.moves(arc):
-            stands.pop(robot, None)
+            areas = {a.params["to"] for a in arc.actions if a.kind is ActionKind.NAVIGATE
+                     and lanes.robot_of.get(a.agent) == robot}
+            if areas - {stands.get(robot)}:
+                stands.pop(robot, None)
 
 
 def _starts_at(arc: HyperArc) -> str | None:

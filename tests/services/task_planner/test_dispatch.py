@@ -375,7 +375,19 @@ def test_of_one_step_two_robots_may_make_the_one_standing_where_it_starts_makes_
     assert stands == {"b": "hall1"}  # nothing moved
     track(stands, b_fetch, ActionResult("r", Outcome.FAILED,
                                         FailureReason.EXECUTION_COLLISION), ROOM_LANES)
-    assert stands == {}
+    assert stands == {}  # b may have driven on to room 2, or to hall 2
+    stands = {"b": "hall2"}
+    track(stands, g.arc("fetch/3/b"), ActionResult("r", Outcome.FAILED,
+                                                    FailureReason.EXECUTION_COLLISION),
+          ROOM_LANES)
+    assert stands == {}  # its drives go to hall 2, then to hall 3
+    oven = Instantiator(_oven()).instantiate({})
+    bench = AndOrGraph(oven.nodes, oven.root, oven.arcs, oven.leaves)
+    stands = {"a": "bench_area"}
+    track(stands, bench.arc("tidy/a"), ActionResult("r", Outcome.FAILED,
+                                                     FailureReason.EXECUTION_COLLISION),
+          OVEN_LANES)
+    assert stands == {"a": "bench_area"}  # its one drive goes where it stood
 
 
 def test_the_robot_that_stands_where_a_hyper_arc_starts_is_sent() -> None:
