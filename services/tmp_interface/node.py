@@ -83,9 +83,10 @@ JOURNAL: Final = "tmp_interface.journal.json"
 #: robot, and per agent of the task its motion planner or its device.
 NEEDS: Final = (keys.KB_QUERY.owner_of(), keys.PERCEIVE.owner_of())
 #: How often a request refused for robots in its way is tried again once they got out of it,
-#: and how long it waits for a busy one's motion to end (s): its first drive takes it off in
-#: seconds; one that works where it stands is waited for no longer.
-OUT_OF_THE_WAY_TRIES: Final = 3
+#: and how long in all it waits for busy ones' motions to end (s): a busy robot's hyper-arc
+#: mostly drives it off within seconds (after a tuck of its arms); one that works where it
+#: stands is waited for no longer.
+OUT_OF_THE_WAY_TRIES: Final = 8
 MOVE_WAIT_S: Final = 15.0
 
 
@@ -277,32 +278,35 @@ class TmpInterfaceService:
         where the scene stood it (``make_way``: two robots each parked where the other must
         go would otherwise wait for each other); a busy one is waited for until one of its
         motions has ended (its hyper-arc takes it elsewhere, mostly with its first drive),
-        at most ``MOVE_WAIT_S``. The time spent so is the answer's ``waited_s``."""
+        ``MOVE_WAIT_S`` in all. The time spent so is the answer's ``waited_s``."""
         robot = self._robot(request.actions)
         with self._locks[robot]:
             result, waited = self._attempt(request), 0.0
+            deadline = time.monotonic() + MOVE_WAIT_S
             for _ in range(OUT_OF_THE_WAY_TRIES):
                 if result.reason is not FailureReason.NO_ROOM or robot not in self.cores:
                     break
                 waits_for = [r for r in self.cores[robot].in_the_way if r in self.cores]
                 began = time.monotonic()
-                if not waits_for or not all(self._out_of_the_way(r, request.request_id)
-                                            for r in waits_for):
-                    break
+                out = bool(waits_for) and all(
+                    self._out_of_the_way(r, request.request_id, deadline) for r in waits_for)
                 waited += time.monotonic() - began
+                if not out:
+                    break
                 result = self._attempt(request)
-            if waited:
+            if waited >= 0.001:  # ms: not the checks that found nobody to wait for
                 result = msgspec.structs.replace(result, waited_s=result.waited_s + waited)
             return result
 
-    def _out_of_the_way(self, robot: str, request_id: str) -> bool:
+    def _out_of_the_way(self, robot: str, request_id: str, deadline: float) -> bool:
         """Whether ``robot`` got out of ``request_id``'s way: drove back to its start if idle,
-        or ended a motion if busy (within ``MOVE_WAIT_S``)."""
+        or ended a motion if busy (before ``deadline``, of ``time.monotonic``)."""
         lock = self._locks[robot]
         if not lock.acquire(blocking=False):  # busy: its hyper-arc takes it elsewhere
-            if self._space is None:
+            left = deadline - time.monotonic()
+            if self._space is None or left <= 0:
                 return False
-            return self._space.wait_moved(robot, self._space.moves(robot), MOVE_WAIT_S)
+            return self._space.wait_moved(robot, self._space.moves(robot), left)
         try:
             made = self.cores[robot].make_way(request_id)
         except (DeadlineExceeded, RequestRejected) as exc:
