@@ -205,6 +205,28 @@ def standing_twin(graph: AndOrGraph, arc: HyperArc, lanes: Lanes, stands: Mappin
     return next((t for t in twins if at[t.index] not in coming), arc)
 
 
+def placed(graph: AndOrGraph, arc: HyperArc, lanes: Lanes, stands: Mapping[str, str],
+           running: Sequence[HyperArc]) -> HyperArc:
+    """What to start for ``arc`` given where the robots stand: with nothing running, a
+    ready step of the best solution that a robot standing where it starts can make goes
+    first if ``arc``'s robot would have to drive (the solution's ready steps cost the same
+    in any order); then the robot best placed for it (:func:`standing_twin`)."""
+    if not running and not _in_place(arc, lanes, stands):
+        for node in graph.solution_nodes():
+            step = graph.arcs[node.best] if node.best is not None else None
+            if step is not None and step is not arc and graph.is_ready(step):
+                twin = standing_twin(graph, step, lanes, stands, running)
+                if _starts_at(twin) is not None and _in_place(twin, lanes, stands):
+                    return twin
+    return standing_twin(graph, arc, lanes, stands, running)
+
+
+def _in_place(arc: HyperArc, lanes: Lanes, stands: Mapping[str, str]) -> bool:
+    """Whether ``arc``'s robot stands where its first drive goes (or it drives nowhere)."""
+    area = _starts_at(arc)
+    return area is None or any(stands.get(r) == area for r in lanes.moves(arc))
+
+
 def place_of(arc: HyperArc, failed_action: int | None) -> str | None:
     """The place a hyper-arc found no room at: its failed action's ``at`` (None: unknown)."""
     if failed_action is None or not 0 <= failed_action < len(arc.actions):

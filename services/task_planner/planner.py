@@ -62,7 +62,7 @@ from eaog.services.task_planner.dispatch import (
     Lanes,
     beside,
     place_of,
-    standing_twin,
+    placed,
     strike_twins,
     track,
 )
@@ -442,7 +442,7 @@ class TaskPlanner:
                         graph.fail_deferred()
                     arc = graph.next_optimal()
             if arc is not None and self.lanes is not None:  # the robot already there
-                arc = standing_twin(graph, arc, self.lanes, self._stands, running)
+                arc = placed(graph, arc, self.lanes, self._stands, running)
             self.clock.search_s += time.perf_counter() - t0
             if arc is None or not asking:
                 return arc

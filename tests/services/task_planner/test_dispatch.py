@@ -37,6 +37,7 @@ from eaog.services.task_planner.dispatch import (
     Lanes,
     in_sent_order,
     near_names,
+    placed,
     standing_twin,
     strike_twins,
     track,
@@ -388,6 +389,21 @@ def test_of_one_step_two_robots_may_make_the_one_standing_where_it_starts_makes_
                                                      FailureReason.EXECUTION_COLLISION),
           OVEN_LANES)
     assert stands == {"a": "bench_area"}  # its one drive goes where it stood
+
+
+def test_with_nothing_running_a_step_a_robot_is_in_place_for_goes_first() -> None:
+    """Nothing runs; the next optimal step is fetching thing 1, and no robot stands in room
+    1, but robot b stands in room 2: b's fetch of thing 2 goes first (the solution's ready
+    steps cost the same in any order). A robot in room 1: thing 1 first, as search says."""
+    graph = loads(ROOMS, "fetch.toml")
+    instance = Instantiator(graph).instantiate({})
+    g = AndOrGraph(instance.nodes, instance.root, instance.arcs, instance.leaves)
+    first = g.next_optimal()
+    assert first is not None and first.name == "fetch/1/a"
+    assert placed(g, first, ROOM_LANES, {"b": "room2"}, []).name == "fetch/2/b"
+    assert placed(g, first, ROOM_LANES, {"a": "room1", "b": "room2"}, []) is first
+    assert placed(g, first, ROOM_LANES, {"b": "room1"}, []).name == "fetch/1/b"
+    assert placed(g, first, ROOM_LANES, {"b": "room2"}, [g.arc("fetch/2/b")]) is first
 
 
 def test_the_robot_that_stands_where_a_hyper_arc_starts_is_sent() -> None:
