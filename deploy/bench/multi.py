@@ -7,9 +7,10 @@ mission's time), how long two robots were executing at once, each robot's share 
 mission spent executing, and collisions between robots (an execution the driver stopped at
 another robot's link, ``ROBOT:LINK`` in its answer, read from the recording: a drive out of
 the other's way counts too). Conflicts and how they were resolved: hyper-arcs the Task
-Planner held back for the space a running one named, claims that waited for another robot's
-space (how many, how long), hyper-arcs put off for room (``no_room``: tried again later) and
-drives out of another robot's way (``make_way``), the last three read from the recording.
+Planner held back for the space a running one named, hyper-arcs whose robot waited for
+another robot's space (a claim's wait, or another robot getting out of its way: how many, how
+long), hyper-arcs put off for room (``no_room``: tried again later) and drives out of another
+robot's way (``make_way``), the last three read from the recording.
 The ratio of the median makespans is the
 figure the two-robot issue sets a goal for (two robots in at most 0.6 of one's time). Writes
 ``multi.json`` and ``multi.md``.
@@ -39,7 +40,8 @@ def inter_robot_collisions(acks: Iterable[Any], robots: list[str]) -> int:
 
 def resolutions(messages: Iterable[Any]) -> dict[str, float]:
     """How a mission's conflicts between robots were resolved, from its recorded hyper-arc
-    answers and execute requests (each id once): claims that waited and their seconds,
+    answers and execute requests (each id once): hyper-arcs whose robot waited for another
+    robot's space and their seconds,
     hyper-arcs put off for room, drives out of another robot's way (``ID/way/xK``)."""
     from eaog.protocol.messages import ActionResult, ExecuteRequest
 
@@ -47,8 +49,8 @@ def resolutions(messages: Iterable[Any]) -> dict[str, float]:
     answers = {m.request_id: m for m in messages if isinstance(m, ActionResult)}
     ways = {m.request_id.rpartition("/way/")[0] for m in messages
             if isinstance(m, ExecuteRequest) and "/way/" in m.request_id}
-    return {"claims_waited": sum(1 for a in answers.values() if a.waited_s > 0),
-            "claims_waited_s": sum(a.waited_s for a in answers.values()),
+    return {"waited_for_space": sum(1 for a in answers.values() if a.waited_s > 0),
+            "waited_for_space_s": sum(a.waited_s for a in answers.values()),
             "put_off_for_room": sum(1 for a in answers.values()
                                     if a.reason is FailureReason.NO_ROOM),
             "made_way": len(ways)}
@@ -119,14 +121,14 @@ def multi(task: str, one: Path | None, two: Path | None, seeds: list[int], scale
     lines = [f"# {task} ({shown}): one robot and two, motion time scale {scale:g}, seeds "
              f"{', '.join(map(str, seeds))}", "",
              "| robots | seed | ok | makespan [s] | executing at once [s] | executing share per "
-             "robot | held back | claims waited | put off for room | made way | collisions "
+             "robot | held back | waited for space | put off for room | made way | collisions "
              "between robots |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         share = ", ".join(f"{k} {v:.0%}" for k, v in r["executing_share"].items()) or "—"
         lines.append(f"| {r['robots']} | {r['seed']} | {'yes' if r['ok'] else 'NO'} | "
                      f"{r['makespan_s']:.1f} | {r['moving_together_s']:.1f} | {share} | "
-                     f"{r['waited']} | {r['claims_waited']} ({r['claims_waited_s']:.0f} s) | "
+                     f"{r['waited']} | {r['waited_for_space']} ({r['waited_for_space_s']:.0f} s) | "
                      f"{r['put_off_for_room']} | {r['made_way']} | "
                      f"{r['inter_robot_collisions']} |")
     ratio = summary["makespan_ratio"]

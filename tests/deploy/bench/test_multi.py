@@ -39,8 +39,8 @@ def test_a_collision_between_robots_is_one_that_names_another_robots_link() -> N
 
 
 def test_conflicts_are_counted_by_how_they_were_resolved() -> None:
-    """Two claims waited (3.5 s in all; an answer sent again counts once), one hyper-arc was
-    put off for room, and one drive out of the way ran (two motions, one id)."""
+    """Two hyper-arcs waited for space (3.5 s in all; an answer sent again counts once), one
+    was put off for room, and one drive out of the way ran (two motions, one id)."""
     move = Trajectory(["x"], [[0.0], [1.0]])
     messages = [ActionResult("m-1", Outcome.SUCCEEDED, waited_s=1.5),
                 ActionResult("m-1", Outcome.SUCCEEDED, waited_s=1.5),
@@ -50,7 +50,7 @@ def test_conflicts_are_counted_by_how_they_were_resolved() -> None:
                 ExecuteRequest("m-4/way/x0", "pr2-b:base", move),
                 ExecuteRequest("m-4/way/x1", "pr2-b:base", move),
                 ExecuteRequest("m-5/x0", "pr2:base", move)]
-    assert resolutions(messages) == {"claims_waited": 2, "claims_waited_s": 3.5,
+    assert resolutions(messages) == {"waited_for_space": 2, "waited_for_space_s": 3.5,
                                      "put_off_for_room": 1, "made_way": 1}
     assert resolutions(iter(messages)) == resolutions(messages)  # as a recording gives them
 
@@ -66,6 +66,6 @@ def test_bench_multi_runs_one_and_two_robots_and_writes_its_files(tmp_path: Path
     assert written["summary"]["all_ok"] and written["summary"]["inter_robot_collisions"] == 0
     two = written["runs"][1]
     assert set(two["executing_share"]) == {"pr2", "pr2-b"}
-    assert {"claims_waited", "put_off_for_room", "made_way"} <= set(two)
+    assert {"waited_for_space", "put_off_for_room", "made_way"} <= set(two)
     assert written["summary"]["makespan_ratio"] > 0
     assert "Median makespan" in (tmp_path / "multi.md").read_text()
