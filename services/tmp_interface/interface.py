@@ -59,7 +59,7 @@ from eaog.protocol.messages import (
 from eaog.services.failure import Refused
 from eaog.services.pr2.model import BASE_AGENT
 from eaog.services.pr2.scene import HanoiLayout
-from eaog.services.tmp_interface import PlanAhead, looks, plan_ahead, questions, stops
+from eaog.services.tmp_interface import PlanAhead, looks, plan_ahead, questions, stops, way
 from eaog.services.tmp_interface.journal import ActionJournal
 from eaog.services.tmp_interface.plan_ahead import MotionPlanning, SentAhead
 from eaog.services.tmp_interface.reach import Reach
@@ -67,7 +67,6 @@ from eaog.services.tmp_interface.reserve import Boxes, Reservations, SharedSpace
 from eaog.services.tmp_interface.skills import Skill
 from eaog.services.tmp_interface.skills.devices import Devices, DeviceSkill, run_cycle
 from eaog.services.tmp_interface.skills.navigate import (
-    START,
     NavigateSkill,
     next_navigate,
     restand,
@@ -255,21 +254,9 @@ class TmpInterface:
         """Whether another robot stood on a base pose the last attempt's drives weighed."""
         return any(isinstance(s, NavigateSkill) and s.crowded for s in self.skills)
 
-    def make_way(self, request_id: str) -> ActionResult:
-        """Drive the base back to where the scene stood it at the start, its arms stowed
-        as for any drive: out of another robot's way (that robot's request ``request_id``
-        found no room where this one stands; ``no_room`` if it stands at its start
-        already). Not a hyper-arc of the graph: a motion no task state depends on, like
-        tucking an arm before a drive; its id is derived from the waiting request's, so
-        the journal resumes it after a restart."""
-        drives = self.navigations
-        result = self.attempt(ActionRequest(f"{request_id}/way", 0, "make_way", [
-            Action(ActionKind.NAVIGATE, BASE_AGENT, {"to": START})]))
-        if result.outcome is Outcome.SUCCEEDED and self.navigations == drives:
-            return ActionResult(result.request_id, Outcome.INFEASIBLE, FailureReason.NO_ROOM,
-                                detail=f"{self.reach.robot_id} stands at its start already")
-        self.made_way += result.outcome is Outcome.SUCCEEDED
-        return result
+    def make_way(self, request_id: str, avoid: Sequence[str] = ()) -> ActionResult:
+        """Drive out of the way of another robot's request ``request_id`` (``way``)."""
+        return way.make_way(self, request_id, avoid)
 
     def displaced(self, snapshot: KbSnapshot | None = None) -> list[Displaced]:
         """What the KB now sees off the place its facts hold it at (``looks.displaced``)."""

@@ -37,6 +37,7 @@ from eaog.graphs.task import add_task_arguments, task_choice
 from eaog.protocol import keys
 from eaog.protocol.messages import (
     Action,
+    ActionKind,
     ActionRequest,
     ActionResult,
     AgentKind,
@@ -289,7 +290,7 @@ class TmpInterfaceService:
                 waits_for = [r for r in self.cores[robot].in_the_way if r in self.cores]
                 began = time.monotonic()
                 out = bool(waits_for) and all(
-                    self._out_of_the_way(r, request.request_id, deadline) for r in waits_for)
+                    self._out_of_the_way(r, request, deadline) for r in waits_for)
                 waited += time.monotonic() - began
                 if not out:
                     break
@@ -298,9 +299,10 @@ class TmpInterfaceService:
                 result = msgspec.structs.replace(result, waited_s=result.waited_s + waited)
             return result
 
-    def _out_of_the_way(self, robot: str, request_id: str, deadline: float) -> bool:
-        """Whether ``robot`` got out of ``request_id``'s way: drove back to its start if idle,
-        or ended a motion if busy (before ``deadline``, of ``time.monotonic``)."""
+    def _out_of_the_way(self, robot: str, request: ActionRequest, deadline: float) -> bool:
+        """Whether ``robot`` got out of ``request``'s way: drove off if idle (``way``: to
+        its start, or an area ``request`` does not drive to), or ended a motion if busy
+        (before ``deadline``, of ``time.monotonic``)."""
         lock = self._locks[robot]
         if not lock.acquire(blocking=False):  # busy: its hyper-arc takes it elsewhere
             left = deadline - time.monotonic()
@@ -308,13 +310,14 @@ class TmpInterfaceService:
                 return False
             return self._space.wait_moved(robot, self._space.moves(robot), left)
         try:
-            made = self.cores[robot].make_way(request_id)
+            made = self.cores[robot].make_way(request.request_id, [
+                a.params["to"] for a in request.actions if a.kind is ActionKind.NAVIGATE])
         except (DeadlineExceeded, RequestRejected) as exc:
-            _log.warning("%s could not make way for %s: %s", robot, request_id, exc)
+            _log.warning("%s could not make way for %s: %s", robot, request.request_id, exc)
             return False
         finally:
             lock.release()
-        _log.info("%s made way for %s: %s %s", robot, request_id, made.outcome.value,
+        _log.info("%s made way for %s: %s %s", robot, request.request_id, made.outcome.value,
                   made.detail)
         return made.outcome is Outcome.SUCCEEDED
 

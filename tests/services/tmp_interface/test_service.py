@@ -5,6 +5,7 @@ knows it."""
 from __future__ import annotations
 
 import threading
+from collections.abc import Sequence
 from typing import Any, cast
 
 import pytest
@@ -39,6 +40,7 @@ class Part:
         self.in_the_way: tuple[str, ...] = ()
         self._blocked_by = in_the_way
         self.made_way: list[str] = []
+        self.avoided: list[str] = []  # the areas the last make_way was to keep clear of
         self.crowded = False  # another robot stood on a base pose the attempt weighed
 
     def attempt(self, request: ActionRequest) -> ActionResult:
@@ -51,8 +53,9 @@ class Part:
         self.in_the_way = ()
         return ActionResult(request.request_id, Outcome.SUCCEEDED)
 
-    def make_way(self, request_id: str) -> ActionResult:
+    def make_way(self, request_id: str, avoid: Sequence[str] = ()) -> ActionResult:
         self.made_way.append(request_id)
+        self.avoided = list(avoid)
         return ActionResult(f"{request_id}/way", Outcome.SUCCEEDED)
 
 
@@ -113,6 +116,7 @@ def test_an_idle_robot_in_the_way_makes_way_and_the_request_is_tried_again() -> 
     result = service.attempt(ActionRequest("r-1", 0, "take/a", _drive("a_base", "a_arm", "w")))
     assert result.outcome is Outcome.SUCCEEDED and len(a.asked) == 2
     assert b.made_way == ["r-1"] and not b.asked
+    assert b.avoided == ["w"]  # the area pr2's request drives to
 
     a, b = Part(no_room_for=2, in_the_way=("pr2-b",)), Part()
     b.release.clear()
