@@ -275,11 +275,12 @@ class TmpInterfaceService:
     def attempt(self, request: ActionRequest) -> ActionResult:
         """Ground, plan and execute ``request`` on its robot. Refused for no room where
         other robots stand, each gets out of the way and the request is tried again (at
-        most ``OUT_OF_THE_WAY_TRIES`` times): an idle one (its lane free) drives back to
-        where the scene stood it (``make_way``: two robots each parked where the other must
-        go would otherwise wait for each other); a busy one is waited for until one of its
-        motions has ended (its hyper-arc takes it elsewhere, mostly with its first drive),
-        ``MOVE_WAIT_S`` in all. The time spent so is the answer's ``waited_s``."""
+        most ``OUT_OF_THE_WAY_TRIES`` times): an idle one (its lane free) drives off
+        (``make_way``: to where the scene stood it, or an area the request does not drive
+        to; two robots each parked where the other must go would otherwise wait for each
+        other); a busy one is waited for until one of its motions has ended (its hyper-arc
+        takes it elsewhere, mostly with its first drive), ``MOVE_WAIT_S`` in all. The time
+        spent so is the answer's ``waited_s``."""
         robot = self._robot(request.actions)
         with self._locks[robot]:
             result, waited = self._attempt(request), 0.0
