@@ -277,13 +277,8 @@ def test_a_verdict_that_holds_for_a_robot_alike_strikes_its_hyper_arc_unasked() 
     assert ("carry/2/a", 1) in [(r.hyperarc, r.graph_index) for r in feasibility.asked]
 
 
-ROOMS = """
-[task]
-name = "fetch"
-title = "Fetch things"
-description = "Each thing from its room to the hall."
-goal = "All in the hall."
-
+# Two robots' arms and bases, each robot's own (robot a's first, by the file's order).
+TWO_ROBOTS = """
 [agents.a_arm]
 kind = "arm"
 doc = "Robot a's arm."
@@ -299,7 +294,15 @@ doc = "Robot b's arm."
 [agents.b_base]
 kind = "base"
 doc = "Robot b's base."
-
+"""
+TWO_ROBOT_LANES = Lanes({"a_arm": "a", "a_base": "a", "b_arm": "b", "b_base": "b"}, ["a", "b"])
+ROOMS = """
+[task]
+name = "fetch"
+title = "Fetch things"
+description = "Each thing from its room to the hall."
+goal = "All in the hall."
+""" + TWO_ROBOTS + """
 [[node]]
 id = "in_room/{t}"
 foreach = { t = ["1", "2", "3"] }
@@ -352,7 +355,6 @@ actions = []
 cost = 0
 doc = "Done."
 """
-ROOM_LANES = Lanes({"a_arm": "a", "a_base": "a", "b_arm": "b", "b_base": "b"}, ["a", "b"])
 
 
 def test_of_one_step_two_robots_may_make_the_one_standing_where_it_starts_makes_it() -> None:
@@ -364,30 +366,31 @@ def test_of_one_step_two_robots_may_make_the_one_standing_where_it_starts_makes_
     instance = Instantiator(graph).instantiate({})
     g = AndOrGraph(instance.nodes, instance.root, instance.arcs, instance.leaves)
     a_fetch, b_fetch = g.arc("fetch/2/a"), g.arc("fetch/2/b")
-    assert standing_twin(g, a_fetch, ROOM_LANES, {"b": "room2"}, []) is b_fetch
-    assert standing_twin(g, a_fetch, ROOM_LANES, {"a": "room2"}, []) is a_fetch
-    assert standing_twin(g, a_fetch, ROOM_LANES, {}, []) is a_fetch
-    assert standing_twin(g, a_fetch, ROOM_LANES, {"b": "room2"}, [g.arc("fetch/3/b")]) is a_fetch
+    assert standing_twin(g, a_fetch, TWO_ROBOT_LANES, {"b": "room2"}, []) is b_fetch
+    assert standing_twin(g, a_fetch, TWO_ROBOT_LANES, {"a": "room2"}, []) is a_fetch
+    assert standing_twin(g, a_fetch, TWO_ROBOT_LANES, {}, []) is a_fetch
+    busy_b = [g.arc("fetch/3/b")]
+    assert standing_twin(g, a_fetch, TWO_ROBOT_LANES, {"b": "room2"}, busy_b) is a_fetch
     stands = {"a": "hall1", "b": "hall2"}
-    track(stands, g.arc("fetch/1/b"), ActionResult("r", Outcome.SUCCEEDED), ROOM_LANES)
+    track(stands, g.arc("fetch/1/b"), ActionResult("r", Outcome.SUCCEEDED), TWO_ROBOT_LANES)
     assert stands == {"b": "hall1"}  # a made way for b
     track(stands, b_fetch, ActionResult("r", Outcome.INFEASIBLE, FailureReason.NO_IK),
-          ROOM_LANES)
+          TWO_ROBOT_LANES)
     assert stands == {"b": "hall1"}  # nothing moved
     track(stands, b_fetch, ActionResult("r", Outcome.FAILED,
-                                        FailureReason.EXECUTION_COLLISION), ROOM_LANES)
+                                        FailureReason.EXECUTION_COLLISION), TWO_ROBOT_LANES)
     assert stands == {}  # b may have driven on to room 2, or to hall 2
     stands = {"b": "hall2"}
     track(stands, g.arc("fetch/3/b"), ActionResult("r", Outcome.FAILED,
                                                     FailureReason.EXECUTION_COLLISION),
-          ROOM_LANES)
+          TWO_ROBOT_LANES)
     assert stands == {}  # its drives go to hall 2, then to hall 3
     oven = Instantiator(_oven()).instantiate({})
     bench = AndOrGraph(oven.nodes, oven.root, oven.arcs, oven.leaves)
     stands = {"a": "bench_area"}
     track(stands, bench.arc("tidy/a"), ActionResult("r", Outcome.FAILED,
                                                      FailureReason.EXECUTION_COLLISION),
-          OVEN_LANES)
+          TWO_ROBOT_LANES)
     assert stands == {"a": "bench_area"}  # its one drive goes where it stood
 
 
@@ -400,10 +403,10 @@ def test_with_nothing_running_a_step_a_robot_is_in_place_for_goes_first() -> Non
     g = AndOrGraph(instance.nodes, instance.root, instance.arcs, instance.leaves)
     first = g.next_optimal()
     assert first is not None and first.name == "fetch/1/a"
-    assert placed(g, first, ROOM_LANES, {"b": "room2"}, []).name == "fetch/2/b"
-    assert placed(g, first, ROOM_LANES, {"a": "room1", "b": "room2"}, []) is first
-    assert placed(g, first, ROOM_LANES, {"b": "room1"}, []).name == "fetch/1/b"
-    assert placed(g, first, ROOM_LANES, {"b": "room2"}, [g.arc("fetch/2/b")]) is first
+    assert placed(g, first, TWO_ROBOT_LANES, {"b": "room2"}, []).name == "fetch/2/b"
+    assert placed(g, first, TWO_ROBOT_LANES, {"a": "room1", "b": "room2"}, []) is first
+    assert placed(g, first, TWO_ROBOT_LANES, {"b": "room1"}, []).name == "fetch/1/b"
+    assert placed(g, first, TWO_ROBOT_LANES, {"b": "room2"}, [g.arc("fetch/2/b")]) is first
 
 
 def test_the_robot_that_stands_where_a_hyper_arc_starts_is_sent() -> None:
@@ -412,7 +415,7 @@ def test_the_robot_that_stands_where_a_hyper_arc_starts_is_sent() -> None:
     and then b, standing there, fetches it instead of a."""
     feasibility = Timed(holds={"fetch/1/a": 0.1, "fetch/2/b": 0.6})
     report = TaskPlanner(loads(ROOMS, "fetch.toml"), feasibility, mission="m",
-                         lanes=ROOM_LANES).run()
+                         lanes=TWO_ROBOT_LANES).run()
     assert report.success
     assert [r.hyperarc for r in feasibility.asked] == ["fetch/1/a", "fetch/2/b", "fetch/3/b",
                                                        "finish"]
@@ -426,23 +429,7 @@ name = "bake"
 title = "Bake"
 description = "Bake the bread and tidy the bench."
 goal = "Bread on the table, bench tidy."
-
-[agents.a_arm]
-kind = "arm"
-doc = "Robot a's arm."
-
-[agents.a_base]
-kind = "base"
-doc = "Robot a's base."
-
-[agents.b_arm]
-kind = "arm"
-doc = "Robot b's arm."
-
-[agents.b_base]
-kind = "base"
-doc = "Robot b's base."
-
+""" + TWO_ROBOTS + """
 [agents.oven]
 kind = "device"
 does = "bake"
@@ -554,7 +541,6 @@ actions = []
 cost = 0
 doc = "Done."
 """
-OVEN_LANES = Lanes({"a_arm": "a", "a_base": "a", "b_arm": "b", "b_base": "b"}, ["a", "b"])
 
 
 def _oven(warmup: bool = False) -> LoadedGraph:
@@ -566,7 +552,7 @@ def test_a_device_cycle_keeps_no_robot_busy() -> None:
     """While the oven bakes (a hyper-arc of devices, in the first robot's lane), robot a,
     which loaded it, tidies the bench beside it: robot b is busy with its first job."""
     feasibility = Timed(hold_s=0.05, holds={"warm_up": 1.0, "bake": 0.4})
-    report = TaskPlanner(_oven(warmup=True), feasibility, mission="m", lanes=OVEN_LANES).run()
+    report = TaskPlanner(_oven(warmup=True), feasibility, mission="m", lanes=TWO_ROBOT_LANES).run()
     assert report.success
     assert frozenset({"bake", "tidy/a", "warm_up"}) in feasibility.together
 
@@ -575,7 +561,7 @@ def test_the_robot_standing_where_a_coming_step_starts_stays_for_it() -> None:
     """Robot a loaded the oven and stands at it: while it bakes, robot b tidies the bench
     (a's tidy is the file's first) and a, still there, takes the bread out after."""
     feasibility = Timed(hold_s=0.05, holds={"bake": 0.3})
-    report = TaskPlanner(_oven(), feasibility, mission="m", lanes=OVEN_LANES).run()
+    report = TaskPlanner(_oven(), feasibility, mission="m", lanes=TWO_ROBOT_LANES).run()
     assert report.success
     assert [r.hyperarc for r in feasibility.asked] == ["load/a", "bake", "tidy/b", "unload/a",
                                                        "finish"]
