@@ -12,7 +12,7 @@ Planner to mend and look again.
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING
 
 import msgspec
@@ -23,6 +23,7 @@ from eaog.protocol.messages import (
     ActionKind,
     ActionRequest,
     Displaced,
+    FailureReason,
     GoalCheck,
     GoalVerification,
     KbSnapshot,
@@ -38,6 +39,10 @@ from eaog.services.tmp_interface.state import PlanState, believed_places
 
 if TYPE_CHECKING:
     from eaog.services.tmp_interface.interface import TmpInterface
+
+#: Gets the other robots named out of the way of a look's drive: ``(robots, drive's request
+#: id, the areas it drives to)``, whether they all drove off.
+MakeRoom = Callable[[Sequence[str], str, Sequence[str]], bool]
 
 
 def displaced(tmpi: TmpInterface, snapshot: KbSnapshot | None = None) -> list[Displaced]:
@@ -74,7 +79,8 @@ def _standing_at(tmpi: TmpInterface, obj: ObjectState) -> str | None:
     return place_of(tmpi.scene, obj, (p.x, p.y, p.z))
 
 
-def verify(tmpi: TmpInterface, request: VerifyRequest) -> GoalVerification:
+def verify(tmpi: TmpInterface, request: VerifyRequest, make_room: MakeRoom | None = None
+           ) -> GoalVerification:
     """The graph reached its goal, but symbolically: every action succeeded as the KB
     saw the world after it, and the world may have changed since the last look at an
     object (pushed by someone, after the robot left its area). So each area whose
@@ -86,14 +92,16 @@ def verify(tmpi: TmpInterface, request: VerifyRequest) -> GoalVerification:
 
     A drive outside every hyper-arc, like the safe stop's retreat: the scene's areas
     are where the approved graph's own navigate actions go, and looking is not
-    acting."""
+    acting. With other robots, one standing where a drive must stop (the one that made
+    the last hyper-arc, at the experiment bench) is asked to drive off (``make_room``),
+    and the drive is tried once more."""
     started = time.perf_counter()
     scene = tmpi.scene
     if scene is None or not scene.goals:
         return GoalVerification(request.request_id, Outcome.SUCCEEDED,
                                 detail="the scene names no goals to look at")
     tmpi.drop_ahead()
-    goal_look = _GoalLook(tmpi, scene, request)
+    goal_look = _GoalLook(tmpi, scene, request, make_room)
     failed = goal_look.look_around()
     if failed is not None:
         return msgspec.structs.replace(failed, wall_s=time.perf_counter() - started)
@@ -123,8 +131,10 @@ class _GoalLook:
     """The looks at the goal's areas, and what they saw: each goal is judged on the last
     look that saw its object."""
 
-    def __init__(self, tmpi: TmpInterface, scene: Scene, request: VerifyRequest) -> None:
+    def __init__(self, tmpi: TmpInterface, scene: Scene, request: VerifyRequest,
+                 make_room: MakeRoom | None = None) -> None:
         self.tmpi, self.scene, self.request = tmpi, scene, request
+        self.make_room = make_room
         self.objects: dict[str, list[str]] = {}  # area -> the goal objects seen from it
         for goal in scene.goals:
             area = seen_from(scene, goal.at) if goal.at is not None else None
@@ -195,6 +205,11 @@ class _GoalLook:
         self.tmpi.last_look = None
         result = self.tmpi.attempt(drive)  # executes, records, then perception looks
         self.planning_s += result.motion_planning_s
+        in_the_way = self.tmpi.in_the_way
+        if (result.reason is FailureReason.NO_ROOM and in_the_way and self.make_room is not None
+                and self.make_room(in_the_way, drive.request_id, [area])):
+            result = self.tmpi.attempt(drive)  # refused before it began: not journaled
+            self.planning_s += result.motion_planning_s
         if result.outcome is not Outcome.SUCCEEDED:
             return GoalVerification(
                 rid, Outcome.FAILED, looked_from=self.looked,

@@ -347,12 +347,22 @@ class TmpInterfaceService:
             return msgspec.structs.replace(worst, held=held)
 
     def verify(self, request: VerifyRequest) -> GoalVerification:
+        """The first robot looks at the goal, every robot's lane held; another robot
+        standing where it must drive to look makes way (``make_way``)."""
         with self._all_robots():
             try:
-                return self.tmpi.verify(request)
+                return self.tmpi.verify(request, self._make_room)
             except DeadlineExceeded as exc:
                 return GoalVerification(request.request_id, Outcome.FAILED,
                                         detail=f"a peer did not answer: {exc}")
+
+    def _make_room(self, robots: Sequence[str], request_id: str, avoid: Sequence[str]) -> bool:
+        """Whether ``robots`` (idle: their lanes are held) all drove out of the way of
+        request ``request_id``, whose drives go to ``avoid``."""
+        others = [r for r in robots if r in self.cores and r != self._first]
+        return bool(others) and all(
+            self.cores[r].make_way(request_id, avoid).outcome is Outcome.SUCCEEDED
+            for r in others)
 
     def _attempt(self, request: ActionRequest) -> ActionResult:
         if self.rules is not None:

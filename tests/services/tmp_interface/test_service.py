@@ -18,12 +18,15 @@ from eaog.protocol.messages import (
     Alike,
     Fact,
     FailureReason,
+    GoalVerification,
     KbSnapshot,
     NextRequest,
     Outcome,
+    VerifyRequest,
 )
 from eaog.services.tmp_interface import node
 from eaog.services.tmp_interface.interface import TmpInterface
+from eaog.services.tmp_interface.looks import MakeRoom
 from eaog.services.tmp_interface.node import TmpInterfaceService
 from eaog.services.tmp_interface.reserve import Reservations
 
@@ -162,6 +165,40 @@ def test_a_busy_robot_in_the_way_is_waited_for_until_a_motion_of_it_ends(
     finally:
         b.release.set()
         busy.join(10.0)
+
+
+class Looker(Part):
+    """The first robot's part, whose look at the goal finds ``in_the_way`` standing where
+    its drive to the experiment bench must stop."""
+
+    def __init__(self, in_the_way: tuple[str, ...]) -> None:
+        super().__init__()
+        self.blocked_by = in_the_way
+        self.cleared: list[bool] = []
+
+    def verify(self, request: VerifyRequest, make_room: MakeRoom | None = None
+               ) -> GoalVerification:
+        assert make_room is not None
+        self.cleared.append(make_room(self.blocked_by, f"{request.request_id}/look0",
+                                      ["experiment_bench"]))
+        return GoalVerification(request.request_id, Outcome.SUCCEEDED)
+
+
+def test_a_robot_standing_where_the_look_at_the_goal_drives_makes_way() -> None:
+    """Habitat with two PR2s, samples=1: pr2-b made the last hyper-arc and stood at the
+    experiment bench, where pr2 must drive to look at the goal: the look failed "no room:
+    pr2-b stands there" and the mission ended unverified. Every lane held, pr2-b drives
+    off for the look; the looking robot itself is never asked to."""
+    a, b = Looker(("pr2-b",)), Part()
+    service = _service(a, b)
+    assert service.verify(VerifyRequest("goal")).outcome is Outcome.SUCCEEDED
+    assert a.cleared == [True] and b.made_way == ["goal/look0"]
+    assert b.avoided == ["experiment_bench"] and not a.made_way
+
+    a, b = Looker(("pr2",)), Part()
+    service = _service(a, b)
+    service.verify(VerifyRequest("goal"))
+    assert a.cleared == [False] and not a.made_way and not b.made_way
 
 
 class _Kb:
