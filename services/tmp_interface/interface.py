@@ -430,10 +430,11 @@ class TmpInterface:
         try:
             return self._plan_candidates(request, index, state, revision, branch)
         except _Failure as failure:
-            # Only along the first choices (a later base pose's branch has a "/"), and once.
+            # Once along each branch of base poses (``/re`` marks a stand taken again): the
+            # first pose may be one between a pick and its place, the next the pick's own.
             drive = restand(request.actions, index) if failure.index == index and \
                 failure.refused.reason in (FailureReason.NO_IK, FailureReason.NO_ROOM) and \
-                "/" not in branch else None
+                "/re" not in branch else None
             if drive is None:
                 raise
             again = msgspec.structs.replace(

@@ -4,7 +4,12 @@ The scene gives each area a region of floor for the base's centre and the headin
 there; the poses tried are sampled on a grid over that region and ordered by how well they
 serve the arm actions that follow in the same hyper-arc (until the next ``navigate``): each
 target (the object to pick, the place to put it) nearest to where that arm reaches best,
-``SWEET_SPOT`` in the base's frame. The loop plans the actions after the drive from each
+``SWEET_SPOT`` in the base's frame. Where one pose weighs a pick and the place its object
+goes to (within ``ONE_STAND_M``), the poses serving the pick alone take turns with them:
+a pose between the two may reach neither (habitat2 at six samples, two robots: container 3
+set aside 0.86 m from its home was out of reach of both arms from every pose weighing both,
+graph after graph), and from the pick's own stand the place is served after a drive within
+the area. The loop plans the actions after the drive from each
 pose in turn, so a pose from which the pick that follows is infeasible is replaced by the
 next; nothing is hand-placed per object. With no arm action to serve, the pose nearest to
 where the base stands comes first (the current one if it is already in the area). A drive
@@ -112,6 +117,7 @@ class NavigateSkill:
             raise Refused(FailureReason.UNKNOWN_OBJECT,
                           f"no area {to!r} in the scene ({', '.join(sorted(self.scene.areas))})")
         targets = self._targets(after, state)
+        alone = self._targets(after, state, one_stand_m=0.0)  # each pick, not its place
         for oid in filter(None, action.params.get("look_at", "").split(",")):
             if oid in state.poses:  # a drive to look: those objects centred before the head
                 targets.append((HEAD, state.poses[oid][0][:2]))
@@ -125,11 +131,16 @@ class NavigateSkill:
             grid.append(here)
         others = self._other_robots(state)
 
-        def cost(xy: tuple[float, float]) -> tuple[float, float]:
-            misfit = sum(self._misfit(xy, facing, arm, target) for arm, target in targets)
-            return misfit, math.dist(xy, here)
+        def by(serving: Sequence[tuple[str, tuple[float, float]]]
+               ) -> Callable[[tuple[float, float]], tuple[float, float]]:
+            def cost(xy: tuple[float, float]) -> tuple[float, float]:
+                misfit = sum(self._misfit(xy, facing, arm, target) for arm, target in serving)
+                return misfit, math.dist(xy, here)
+            return cost
 
-        ranked = sorted(grid, key=cost)
+        ranked = sorted(grid, key=by(targets))
+        if alone != targets:  # one pose weighs a pick and its place: or the pick's alone
+            ranked = _alternate(ranked, sorted(grid, key=by(alone)))
         me = self._scene_robot()
         on = {xy: [] if me is None else self._robots_on(others, me.model.footprint,
                                                           (*xy, facing)) for xy in ranked}
@@ -245,9 +256,10 @@ class NavigateSkill:
             ahead.arms[arm] = q
         return out
 
-    def _targets(self, after: Sequence[Action], state: PlanState
-                 ) -> list[tuple[str, tuple[float, float]]]:
-        """The arm actions the drive serves and where each works on the floor plane."""
+    def _targets(self, after: Sequence[Action], state: PlanState,
+                 one_stand_m: float = ONE_STAND_M) -> list[tuple[str, tuple[float, float]]]:
+        """The arm actions the drive serves and where each works on the floor plane: the
+        place of an object picked here only if within ``one_stand_m`` of it."""
         out = []
         picked: set[str] = set()  # picked from this stand
         for action in after:
@@ -275,7 +287,7 @@ class NavigateSkill:
                     where = spot or ((region[0] + region[1]) / 2, (region[2] + region[3]) / 2)
                 else:
                     where = self.scene.places[place][:2]
-                if oid in picked and math.dist(where, state.poses[oid][0][:2]) > ONE_STAND_M:
+                if oid in picked and math.dist(where, state.poses[oid][0][:2]) > one_stand_m:
                     where = None  # the pick's stand first; the place's after a drive
             if where is not None:
                 out.append((action.agent, where))
@@ -291,6 +303,15 @@ class NavigateSkill:
         sx, sy = LOOK_SPOT if arm == HEAD else (SWEET_SPOT[0],
                                                 SWEET_SPOT[1] * self.reach.side(arm))
         return (ahead - sx) ** 2 + (left - sy) ** 2
+
+
+def _alternate(first: Sequence[tuple[float, float]], second: Sequence[tuple[float, float]]
+               ) -> list[tuple[float, float]]:
+    """``first`` and ``second`` taken in turn, each pose once."""
+    out: dict[tuple[float, float], None] = {}
+    for pair in zip(first, second, strict=True):
+        out.update(dict.fromkeys(pair))
+    return list(out)
 
 
 def _refused(refused: Refused) -> Candidate:

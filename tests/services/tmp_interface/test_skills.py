@@ -295,3 +295,28 @@ def test_a_base_stands_again_within_its_area_for_a_place_its_pick_s_stand_cannot
         area = world.scene.areas["lab"].region
         bx, by, _ = world.sim.base
         assert area[0] <= bx <= area[1] and area[2] <= by <= area[3]
+
+
+def test_a_container_set_aside_far_from_its_home_is_taken_from_its_own_stand() -> None:
+    """habitat2 at six samples, containers 1-5 set aside in turn: container 3 stands aside
+    near the bench's end, over 0.8 m from its home, near enough for one base pose to weigh
+    both the pick and the place (``ONE_STAND_M``). Once sample 3 has left, every such pose
+    between the two reached neither (with two robots the mission failed graph after
+    graph): the poses serving the pick alone take turns with them, and the place is
+    served after a drive within the workbench's area."""
+    with task_world("habitat2", {"samples": 6, "glassware": 1}, seed=0) as world:
+        for s in range(1, 6):
+            result = _either_arm(world, f"aside{s}", f"container{s}", f"container_home{s}",
+                                 "workbench_aside")
+            assert result[0] is Outcome.SUCCEEDED, result
+        home = world.scene.places["container_home3"]
+        assert math.dist(truth(world, "container3")[:2], home[:2]) > 0.8
+        outcome, _, _, detail = attempt(
+            world, "load3", act("navigate", "base", to="workbench"),
+            act("pick", "right_arm", object="sample3", at="workbench_slot3"),
+            act("navigate", "base", to="steriliser_area"),
+            act("place", "right_arm", object="sample3", at="steriliser"))
+        assert outcome is Outcome.SUCCEEDED, detail
+        result = _either_arm(world, "back3", "container3", "workbench_aside", "container_home3")
+        assert result[0] is Outcome.SUCCEEDED, result
+        assert math.dist(truth(world, "container3")[:2], home[:2]) < 0.01
