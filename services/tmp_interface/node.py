@@ -89,6 +89,8 @@ NEEDS: Final = (keys.KB_QUERY.owner_of(), keys.PERCEIVE.owner_of())
 #: stands is waited for no longer.
 OUT_OF_THE_WAY_TRIES: Final = 8
 MOVE_WAIT_S: Final = 15.0
+#: How often a request waiting for a busy robot in its way looks whether it is idle (s).
+IDLE_POLL_S: Final = 0.5
 
 
 class TmpNodeConfig(PR2Task, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -301,15 +303,19 @@ class TmpInterfaceService:
             return result
 
     def _out_of_the_way(self, robot: str, request: ActionRequest, deadline: float) -> bool:
-        """Whether ``robot`` got out of ``request``'s way: drove off if idle (``way``: to
-        its start, or an area ``request`` does not drive to), or ended a motion if busy
-        (before ``deadline``, of ``time.monotonic``)."""
+        """Whether ``robot`` got out of ``request``'s way before ``deadline`` (of
+        ``time.monotonic``): drove off once idle (``way``: to its start, or an area
+        ``request`` does not drive to), or ended a motion while busy. Busy, it is looked at
+        again every ``IDLE_POLL_S``: a robot whose hyper-arcs fail before they move (out of
+        reach, one after the other) never ends a motion, and its lane is free between them
+        (habitat2 at six samples: the other robot waited 15 s for it, again and again)."""
         lock = self._locks[robot]
-        if not lock.acquire(blocking=False):  # busy: its hyper-arc takes it elsewhere
+        while not lock.acquire(blocking=False):  # busy: its hyper-arc takes it elsewhere
             left = deadline - time.monotonic()
             if self._space is None or left <= 0:
                 return False
-            return self._space.wait_moved(robot, self._space.moves(robot), left)
+            if self._space.wait_moved(robot, self._space.moves(robot), min(left, IDLE_POLL_S)):
+                return True
         try:
             made = self.cores[robot].make_way(request.request_id, [
                 a.params["to"] for a in request.actions if a.kind is ActionKind.NAVIGATE])

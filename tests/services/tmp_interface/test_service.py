@@ -167,6 +167,30 @@ def test_a_busy_robot_in_the_way_is_waited_for_until_a_motion_of_it_ends(
         busy.join(10.0)
 
 
+def test_a_busy_robot_in_the_way_that_never_moves_makes_way_once_its_lane_is_free() -> None:
+    """pr2-b, in pr2's way, is busy with a hyper-arc that fails before any motion (out of
+    reach): no motion of it ends to wait for, but its lane is free once that answer is in,
+    and it makes way then: pr2's request waits about as long as pr2-b's attempt took, not
+    ``MOVE_WAIT_S``."""
+    space = Reservations()
+    a, b = Part(no_room_for=1, in_the_way=("pr2-b",)), Part()
+    b.release.clear()
+    service = _service(a, b, space)
+    busy = threading.Thread(target=lambda: service.attempt(ActionRequest(
+        "r-1", 0, "take/b", _drive("b_base", "b_arm", "v"))))
+    busy.start()
+    try:
+        assert b.entered.wait(10.0)
+        threading.Timer(0.3, b.release.set).start()  # its answer, no motion ended
+        result = service.attempt(ActionRequest("r-2", 0, "take/a",
+                                               _drive("a_base", "a_arm", "w")))
+        assert result.outcome is Outcome.SUCCEEDED and len(a.asked) == 2
+        assert b.made_way == ["r-2"] and 0.2 < result.waited_s < 5.0
+    finally:
+        b.release.set()
+        busy.join(10.0)
+
+
 class Looker(Part):
     """The first robot's part, whose look at the goal finds ``in_the_way`` standing where
     its drive to the experiment bench must stop."""
