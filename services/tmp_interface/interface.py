@@ -370,10 +370,10 @@ class TmpInterface:
         """Stop between hyper-arcs, every arm tucked away (``stops.safe_stop``)."""
         return stops.safe_stop(self, request)
 
-    def verify(self, request: VerifyRequest, make_room: looks.MakeRoom | None = None
-               ) -> GoalVerification:
+    def verify(self, request: VerifyRequest, make_room: looks.MakeRoom | None = None,
+               lookers: Mapping[str, TmpInterface] | None = None) -> GoalVerification:
         """The look at the goal once the graph reached it (``looks.verify``)."""
-        return looks.verify(self, request, make_room)
+        return looks.verify(self, request, make_room, lookers)
 
     def look(self) -> None:
         """Let perception look (``after_execution``); what it saw is kept for ``verify``."""

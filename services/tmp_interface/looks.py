@@ -79,8 +79,8 @@ def _standing_at(tmpi: TmpInterface, obj: ObjectState) -> str | None:
     return place_of(tmpi.scene, obj, (p.x, p.y, p.z))
 
 
-def verify(tmpi: TmpInterface, request: VerifyRequest, make_room: MakeRoom | None = None
-           ) -> GoalVerification:
+def verify(tmpi: TmpInterface, request: VerifyRequest, make_room: MakeRoom | None = None,
+           lookers: Mapping[str, TmpInterface] | None = None) -> GoalVerification:
     """The graph reached its goal, but symbolically: every action succeeded as the KB
     saw the world after it, and the world may have changed since the last look at an
     object (pushed by someone, after the robot left its area). So each area whose
@@ -92,16 +92,18 @@ def verify(tmpi: TmpInterface, request: VerifyRequest, make_room: MakeRoom | Non
 
     A drive outside every hyper-arc, like the safe stop's retreat: the scene's areas
     are where the approved graph's own navigate actions go, and looking is not
-    acting. With other robots, one standing where a drive must stop (the one that made
-    the last hyper-arc, at the experiment bench) is asked to drive off (``make_room``),
-    and the drive is tried once more."""
+    acting. With other robots (``lookers``, by id), an area one of them stands in is
+    looked at through its camera, from where it put what is there (a TIAGo at the
+    experiment bench hid the samples it had set down from the PR2's camera beside it:
+    "not seen by the looks at the goal"); one standing where a drive must stop is asked to
+    drive off (``make_room``) and the drive is tried once more."""
     started = time.perf_counter()
     scene = tmpi.scene
     if scene is None or not scene.goals:
         return GoalVerification(request.request_id, Outcome.SUCCEEDED,
                                 detail="the scene names no goals to look at")
     tmpi.drop_ahead()
-    goal_look = _GoalLook(tmpi, scene, request, make_room)
+    goal_look = _GoalLook(tmpi, scene, request, make_room, lookers)
     failed = goal_look.look_around()
     if failed is not None:
         return msgspec.structs.replace(failed, wall_s=time.perf_counter() - started)
@@ -114,8 +116,8 @@ def verify(tmpi: TmpInterface, request: VerifyRequest, make_room: MakeRoom | Non
         # checked on, and what a recovery starts from (a ring under another is never sharp).
         tmpi.kb.update(KbUpdate(f"{request.request_id}/doubt", "tmp_interface",
                                 contradicted=doubted))
-        tmpi.look()
-        goal_look.saw(goal_look.looked[-1] if goal_look.looked else "")
+        goal_look.last_by.look()
+        goal_look.saw(goal_look.looked[-1] if goal_look.looked else "", goal_look.last_by)
         snapshot, checks = goal_look.judged()
     unseen = [a for a in goal_look.areas if a not in goal_look.looked]
     return GoalVerification(
@@ -132,9 +134,12 @@ class _GoalLook:
     look that saw its object."""
 
     def __init__(self, tmpi: TmpInterface, scene: Scene, request: VerifyRequest,
-                 make_room: MakeRoom | None = None) -> None:
+                 make_room: MakeRoom | None = None,
+                 lookers: Mapping[str, TmpInterface] | None = None) -> None:
         self.tmpi, self.scene, self.request = tmpi, scene, request
         self.make_room = make_room
+        self.lookers = dict(lookers or {})
+        self.last_by = tmpi  # whose camera looked last
         self.objects: dict[str, list[str]] = {}  # area -> the goal objects seen from it
         for goal in scene.goals:
             area = seen_from(scene, goal.at) if goal.at is not None else None
@@ -153,10 +158,11 @@ class _GoalLook:
         self.elsewhere: dict[str, Vec3] = {}  # ...and where that look saw it when not there
         self.planning_s = 0.0
 
-    def saw(self, where: str) -> None:
-        """Take in the last look, from ``where``."""
+    def saw(self, where: str, by: TmpInterface | None = None) -> None:
+        """Take in the last look of ``by`` (the first robot's, by default), from ``where``."""
         self.looked.append(where)
-        look = self.tmpi.last_look
+        self.last_by = by or self.tmpi
+        look = self.last_by.last_look
         if look is None or look.outcome is not Outcome.SUCCEEDED:
             return
         for oid in look.seen:
@@ -165,6 +171,20 @@ class _GoalLook:
                 self.elsewhere[oid] = look.disputed_at[oid]
             else:
                 self.elsewhere.pop(oid, None)
+
+    def standing_in(self, area: str) -> TmpInterface | None:
+        """Another robot's interface (``lookers``) whose base stands in ``area``, facing
+        its way, as last measured (None: none does)."""
+        snapshot = self.tmpi.kb.snapshot()
+        for robot in self.scene.robots:
+            base, core = robot.model.base_joints, self.lookers.get(robot.id)
+            if core is None or len(base) != 3:
+                continue
+            joints = snapshot.joints(robot.id)
+            pose = [joints.get(n, v) for n, v in zip(base, robot.pose, strict=True)]
+            if stands_in(self.scene.areas[area], pose):
+                return core
+        return None
 
     def look_around(self) -> GoalVerification | None:
         """Look at every area; the failed verification if a drive to one failed."""
@@ -186,6 +206,11 @@ class _GoalLook:
                 if not again and stands_in(self.scene.areas[area], self.here):
                     self.tmpi.look()
                     self.saw(area)
+                    continue
+                there = None if again else self.standing_in(area)
+                if there is not None:  # another robot's camera, where it put them
+                    there.look()
+                    self.saw(area, there)
                     continue
                 if not drives:
                     break  # no base to move: checked on the last look at it

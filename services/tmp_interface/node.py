@@ -353,11 +353,13 @@ class TmpInterfaceService:
             return msgspec.structs.replace(worst, held=held)
 
     def verify(self, request: VerifyRequest) -> GoalVerification:
-        """The first robot looks at the goal, every robot's lane held; another robot
-        standing where it must drive to look makes way (``make_way``)."""
+        """The first robot looks at the goal, every robot's lane held: an area another
+        robot stands in through that one's camera; another robot standing where the first
+        must drive to look makes way (``make_way``)."""
         with self._all_robots():
             try:
-                return self.tmpi.verify(request, self._make_room)
+                return self.tmpi.verify(request, self._make_room, {
+                    r: core for r, core in self.cores.items() if r != self._first})
             except DeadlineExceeded as exc:
                 return GoalVerification(request.request_id, Outcome.FAILED,
                                         detail=f"a peer did not answer: {exc}")

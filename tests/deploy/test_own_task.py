@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 
+from eaog.deploy.bench.multi import inter_robot_collisions, recorded_acks
 from eaog.deploy.cli import parse
 from tests.support import free_port
 
@@ -178,3 +179,32 @@ def test_a_second_scene_of_the_task_runs_with_scene_once_approved_with_the_graph
     assert report["scene_sha256"] != "" and report["approval"].startswith("approved by")
     by_arm = report["agents"]
     assert by_arm["left_arm"]["motions_executed"] > by_arm["right_arm"]["motions_executed"]
+
+
+def test_a_pr2_and_a_tiago_share_the_lab_from_a_folder_of_their_own(tmp_path: Path) -> None:
+    """A user's two robots of two kinds: the shipped two-robot lab (habitat2) copied into
+    their folder, its second PR2 made a TIAGo (one arm; the graph's b_left_arm unbound, so
+    its hyper-arcs drop). The mission succeeds on ground truth on the stack, with each
+    robot's time under its own name and no execution stopped at the other robot. The look
+    at the goal takes in an area through the camera of the robot standing in it: from
+    beside the TIAGo, the PR2's camera did not see the samples the TIAGo had set down on
+    the experiment bench, and the mission ended unverified."""
+    graphs = Path(__file__).resolve().parents[2] / "graphs"
+    shutil.copy(graphs / "habitat2.toml", tmp_path / "habitat2.toml")
+    two = (graphs / "habitat2.two.scene.toml").read_text(encoding="utf-8")
+    b = ('id = "pr2-b"\nmodel = "pr2"',
+         'agents = { b_right_arm = "right_arm", b_left_arm = "left_arm", b_base = "base" }')
+    assert all(text in two for text in b)
+    (tmp_path / "habitat2.scene.toml").write_text(
+        two.replace(b[0], 'id = "tiago"\nmodel = "tiago"')
+        .replace(b[1], 'agents = { b_right_arm = "arm", b_base = "base" }'), encoding="utf-8")
+    approved = _eaog(tmp_path, "graph", "approve", "habitat2.toml", "--by", "a tester")
+    assert approved.returncode == 0, approved.stderr
+    run = _eaog(tmp_path, "run", "./habitat2.toml", "--param", "samples=2", "--port",
+                str(free_port()), "--record", "run.mcap", "--json", "r.json", "--quiet")
+    assert run.returncode == 0, run.stderr[-3000:] + run.stdout[-3000:]
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["success"] and report["final_state_ok"], report["failure"]
+    assert set(report["time"]["by_robot"]) == {"pr2", "tiago"}
+    acks = recorded_acks(tmp_path / "run.mcap")
+    assert len(acks) > 20 and inter_robot_collisions(acks, ["pr2", "tiago"]) == 0

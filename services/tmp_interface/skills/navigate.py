@@ -329,9 +329,11 @@ def carry_height(reach_z: Sequence[float]) -> float:
 
 
 def stands_in(area: Area, base: Sequence[float]) -> bool:
-    """The base (x, y, yaw) is in the area's region, facing its way."""
+    """The base (x, y, yaw) is in the area's region, facing its way (within ``THERE_M``
+    of it: a base driven to the region's edge is measured a hair beyond it, y =
+    -1.0500000000000003 at the experiment bench's -1.05)."""
     x0, x1, y0, y1 = area.region
-    return (x0 <= base[0] <= x1 and y0 <= base[1] <= y1
+    return (x0 - THERE_M <= base[0] <= x1 + THERE_M and y0 - THERE_M <= base[1] <= y1 + THERE_M
             and abs(math.remainder(base[2] - area.facing, 2 * math.pi)) < THERE_RAD)
 
 

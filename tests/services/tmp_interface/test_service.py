@@ -5,7 +5,7 @@ knows it."""
 from __future__ import annotations
 
 import threading
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any, cast
 
 import pytest
@@ -199,10 +199,12 @@ class Looker(Part):
         super().__init__()
         self.blocked_by = in_the_way
         self.cleared: list[bool] = []
+        self.lookers: list[str] = []  # the other robots whose cameras it may look through
 
-    def verify(self, request: VerifyRequest, make_room: MakeRoom | None = None
-               ) -> GoalVerification:
+    def verify(self, request: VerifyRequest, make_room: MakeRoom | None = None,
+               lookers: Mapping[str, object] | None = None) -> GoalVerification:
         assert make_room is not None
+        self.lookers = sorted(lookers or {})
         self.cleared.append(make_room(self.blocked_by, f"{request.request_id}/look0",
                                       ["experiment_bench"]))
         return GoalVerification(request.request_id, Outcome.SUCCEEDED)
@@ -216,7 +218,7 @@ def test_a_robot_standing_where_the_look_at_the_goal_drives_makes_way() -> None:
     a, b = Looker(("pr2-b",)), Part()
     service = _service(a, b)
     assert service.verify(VerifyRequest("goal")).outcome is Outcome.SUCCEEDED
-    assert a.cleared == [True] and b.made_way == ["goal/look0"]
+    assert a.cleared == [True] and b.made_way == ["goal/look0"] and a.lookers == ["pr2-b"]
     assert b.avoided == ["experiment_bench"] and not a.made_way
 
     a, b = Looker(("pr2",)), Part()
