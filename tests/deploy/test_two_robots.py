@@ -136,14 +136,21 @@ def test_a_service_killed_while_two_robots_run_hyper_arcs_resumes_both(
     _nothing_lost(report)
 
 
-def test_two_robots_share_the_habitat_lab_without_touching(tmp_path: Path) -> None:
+@pytest.mark.parametrize("samples", [2, 6])
+def test_two_robots_share_the_habitat_lab_without_touching(tmp_path: Path, samples: int
+                                                          ) -> None:
     """graphs/habitat2.two.scene.toml: two PR2s in one lab, every manipulation for either
     arm of either robot, motions taking a fifth of their time. The mission succeeds on the
     ground truth, each robot's time is reported under its own name, no execution was
     stopped by the other robot (each claims the space it sweeps before it moves), and each
-    command ran once."""
+    command ran once. At the top of the samples' range too, where six containers fill the
+    aside row to its ends (one set aside far from its home, once out of reach of every
+    pose weighing both) and a robot whose hyper-arcs fail before they move stood in the
+    other's way (it was waited for, never made to make way): the mission failed, graph
+    after graph."""
     mission, record, report_path = _two_robots(
-        tmp_path, "habitat2", "--param", "samples=2", "--param", "glassware=1", scale=0.2)
+        tmp_path, "habitat2", "--param", f"samples={samples}", "--param", "glassware=1",
+        scale=0.2)
     report = mission.succeeded(report_path)
     assert set(report["time"]["by_robot"]) == {"pr2", "pr2-b"}
     # Every execution, hyper-arcs' and drives out of the other's way alike, as the drivers
