@@ -118,6 +118,9 @@ class ActionResult(msgspec.Struct, frozen=True, tag="action_result"):
     #: The robots alike for whom a ``no_ik`` holds too (the TMP Interface would answer
     #: their same request with it at once): the Task Planner strikes theirs out unasked.
     alike: Annotated[list[Alike], Meta(max_length=MAX_ROBOTS)] = []
+    #: How long the TMP Interface took over the request (s), its ``waited_s`` included: with
+    #: the actions it ran, its robot's pace (a robot behind a slow link is slower).
+    wall_s: Annotated[float, Meta(ge=0.0)] = 0.0
 
 
 # --- motion planning (one planner per agent) ------------------------------------------------

@@ -169,9 +169,70 @@ def track(stands: dict[str, str], arc: HyperArc, answer: ActionResult,
                 stands.pop(robot, None)
 
 
+#: A step goes to another robot alike in it and idle whose pace is under this fraction of its
+#: own robot's: a robot behind a slow link (``eaog apart``, 0.5 s each way) was given most of
+#: the work while the other stood idle. Robots near each other's pace keep the rules below.
+SWIFTER: Final = 0.5
+#: The answers a robot's pace is known from.
+PACE_ANSWERS: Final = 2
+
+
+class RobotLog:
+    """What the answers say of each robot: the area it stands in (:func:`track`) and its
+    pace: seconds per action of its hyper-arcs that succeeded (``wall_s``), the time it
+    waited for another robot's space left out."""
+
+    def __init__(self) -> None:
+        self.stands: dict[str, str] = {}
+        self._took: dict[str, tuple[float, int, int]] = {}  # robot: seconds, actions, answers
+
+    def took_up(self, arc: HyperArc, answer: ActionResult, lanes: Lanes | None) -> None:
+        track(self.stands, arc, answer, lanes)
+        robots = lanes.moves(arc) if lanes is not None else frozenset()
+        if answer.outcome is Outcome.SUCCEEDED and len(robots) == 1:
+            (robot,) = robots
+            s, actions, answers = self._took.get(robot, (0.0, 0, 0))
+            self._took[robot] = (s + max(0.0, answer.wall_s - answer.waited_s),
+                                 actions + len(arc.actions), answers + 1)
+
+    def paces(self) -> dict[str, float]:
+        """Each robot's pace (s an action) known from ``PACE_ANSWERS`` answers or more."""
+        return {r: s / actions for r, (s, actions, answers) in self._took.items()
+                if answers >= PACE_ANSWERS and actions}
+
+
+def swifter(graph: AndOrGraph, arc: HyperArc, lanes: Lanes, paces: Mapping[str, float],
+            running: Sequence[HyperArc]) -> HyperArc:
+    """``arc``, or its same step by the swiftest idle robot whose pace is under ``SWIFTER``
+    times that of ``arc``'s robot (both known)."""
+    robots = lanes.moves(arc)
+    mine = paces.get(next(iter(robots))) if len(robots) == 1 else None
+    known = [(paces[r], t) for t in _idle_twins(graph, arc, lanes, running)
+             for r in lanes.moves(t) if r in paces]
+    if mine is None or not known:
+        return arc
+    pace, twin = min(known, key=lambda k: (k[0], k[1].index))
+    return twin if pace < SWIFTER * mine else arc
+
+
 def _starts_at(arc: HyperArc) -> str | None:
     """The area ``arc``'s first drive goes to (None: it drives nowhere)."""
     return next((a.params["to"] for a in arc.actions if a.kind is ActionKind.NAVIGATE), None)
+
+
+def _idle_twins(graph: AndOrGraph, arc: HyperArc, lanes: Lanes, running: Sequence[HyperArc]
+                ) -> list[HyperArc]:
+    """The same step as ``arc`` (one robot's: ready, of the same parent, children and cost,
+    the same actions by its agents) by each other robot that is idle."""
+    robots = lanes.moves(arc)
+    if len(robots) != 1:
+        return []
+    busy = frozenset().union(robots, *(lanes.moves(r) for r in running))
+    steps = [(a.kind, a.params) for a in arc.actions]
+    return [t for t in (graph.arcs[a] for a in graph.nodes[arc.parent].achieved_by)
+            if len(lanes.moves(t)) == 1 and not lanes.moves(t) & busy and graph.is_ready(t)
+            and (t.children, t.consumes, t.cost) == (arc.children, arc.consumes, arc.cost)
+            and [(a.kind, a.params) for a in t.actions] == steps]
 
 
 def standing_twin(graph: AndOrGraph, arc: HyperArc, lanes: Lanes, stands: Mapping[str, str],
@@ -185,12 +246,7 @@ def standing_twin(graph: AndOrGraph, arc: HyperArc, lanes: Lanes, stands: Mappin
     area, robots = _starts_at(arc), lanes.moves(arc)
     if area is None or len(robots) != 1 or any(stands.get(r) == area for r in robots):
         return arc
-    busy = frozenset().union(robots, *(lanes.moves(r) for r in running))
-    steps = [(a.kind, a.params) for a in arc.actions]
-    twins = [t for t in (graph.arcs[a] for a in graph.nodes[arc.parent].achieved_by)
-             if len(lanes.moves(t)) == 1 and not lanes.moves(t) & busy and graph.is_ready(t)
-             and (t.children, t.consumes, t.cost) == (arc.children, arc.consumes, arc.cost)
-             and [(a.kind, a.params) for a in t.actions] == steps]
+    twins = _idle_twins(graph, arc, lanes, running)
     at = {t.index: stands.get(next(iter(lanes.moves(t)))) for t in twins}
     there = [t for t in twins if at[t.index] == area]
     here = stands.get(next(iter(robots)))
@@ -206,19 +262,30 @@ def standing_twin(graph: AndOrGraph, arc: HyperArc, lanes: Lanes, stands: Mappin
 
 
 def placed(graph: AndOrGraph, arc: HyperArc, lanes: Lanes, stands: Mapping[str, str],
-           running: Sequence[HyperArc]) -> HyperArc:
+           running: Sequence[HyperArc], paces: Mapping[str, float] | None = None) -> HyperArc:
     """What to start for ``arc`` given where the robots stand: with nothing running, a
     ready step of the best solution that a robot standing where it starts can make goes
     first if ``arc``'s robot would have to drive (the solution's ready steps cost the same
-    in any order); then the robot best placed for it (:func:`standing_twin`)."""
-    if not running and not _in_place(arc, lanes, stands):
-        for node in graph.solution_nodes():
-            step = graph.arcs[node.best] if node.best is not None else None
-            if step is not None and step is not arc and graph.is_ready(step):
-                twin = standing_twin(graph, step, lanes, stands, running)
-                if _starts_at(twin) is not None and _in_place(twin, lanes, stands):
-                    return twin
-    return standing_twin(graph, arc, lanes, stands, running)
+    in any order); then the robot best placed for it (:func:`standing_twin`), unless one
+    idle is much swifter (``paces``, :func:`swifter`)."""
+    chosen = (_ready_in_place(graph, arc, lanes, stands) if not running else None) \
+        or standing_twin(graph, arc, lanes, stands, running)
+    return swifter(graph, chosen, lanes, paces or {}, running)
+
+
+def _ready_in_place(graph: AndOrGraph, arc: HyperArc, lanes: Lanes, stands: Mapping[str, str]
+                    ) -> HyperArc | None:
+    """With nothing running, if ``arc``'s robot would have to drive: a ready step of the best
+    solution that a robot standing where it starts can make (None: none)."""
+    if _in_place(arc, lanes, stands):
+        return None
+    for node in graph.solution_nodes():
+        step = graph.arcs[node.best] if node.best is not None else None
+        if step is not None and step is not arc and graph.is_ready(step):
+            twin = standing_twin(graph, step, lanes, stands, [])
+            if _starts_at(twin) is not None and _in_place(twin, lanes, stands):
+                return twin
+    return None
 
 
 def _in_place(arc: HyperArc, lanes: Lanes, stands: Mapping[str, str]) -> bool:

@@ -60,11 +60,11 @@ from eaog.services.task_planner.dispatch import (
     Dispatch,
     Feasibility,
     Lanes,
+    RobotLog,
     beside,
     place_of,
     placed,
     strike_twins,
-    track,
 )
 from eaog.services.task_planner.stages import (
     describe_binding,
@@ -135,8 +135,7 @@ class TaskPlanner:
         self._ids = 0
         #: What the last successful request named, still to come in this order.
         self._named: list[NextRequest] = []
-        #: The graph that follows the active one when it reaches its goal, and its index
-        #: (set by the staged loop; None: nothing follows).
+        #: What follows the active graph at its goal, and its index (None: nothing follows).
         self._following: Callable[[], tuple[int, AndOrGraph] | None] = lambda: None
         #: What the last answer (a hyper-arc's, or the goal look's) saw off its place.
         self._displaced: list[Displaced] = []
@@ -146,7 +145,7 @@ class TaskPlanner:
         self._running: dict[str, HyperArc] = {}
         self._beside: dict[str, list[str]] = {}
         self._failed = ""  # the hyper-arc last struck out of the graph being solved, and why
-        self._stands: dict[str, str] = {}  # each robot's area, as the answers say (track)
+        self._heard = RobotLog()  # where each robot stands, its pace: as the answers say
 
     def _default_max_depth(self) -> int:
         """A bound on the network's growth: ten times the failure-free depth, plus slack."""
@@ -421,10 +420,10 @@ class TaskPlanner:
     def _choose(self, augmented: AugmentedGraph) -> HyperArc | None:
         """The hyper-arc to start now: with nothing running, the next optimal one (the
         operator asked first if it is an alternative to one struck out); beside running ones,
-        what another robot may do at once; of one step two robots may make, the one standing
-        there's. After a failure an operator deciding alternatives sees the alternative before
-        anything starts beside; else an idle robot takes up what it may (a put-off for room,
-        or one robot's infeasible hyper-arc, says nothing of the other's work)."""
+        what another robot may do at once; of one step two robots may make, the standing
+        one's or a much swifter one's (``placed``). After a failure an operator deciding
+        alternatives sees it before anything starts beside; else an idle robot takes up what
+        it may (a put-off, or one robot's infeasible hyper-arc, says nothing of the other's)."""
         graph, running = augmented.graph, list(self._running.values())
         while True:
             t0 = time.perf_counter()
@@ -442,7 +441,8 @@ class TaskPlanner:
                         graph.fail_deferred()
                     arc = graph.next_optimal()
             if arc is not None and self.lanes is not None:  # the robot already there
-                arc = placed(graph, arc, self.lanes, self._stands, running)
+                arc = placed(graph, arc, self.lanes, self._heard.stands, running,
+                             self._heard.paces())
             self.clock.search_s += time.perf_counter() - t0
             if arc is None or not asking:
                 return arc
@@ -499,7 +499,7 @@ class TaskPlanner:
         self._displaced = list(result.displaced)
         self.report.attempts += 1
         self.bounds.count(arc, result.motion_planning_s)
-        track(self._stands, arc, result, self.lanes)
+        self._heard.took_up(arc, result, self.lanes)
         if self.progress is not None:
             self.progress(request, result)
         t0 = time.perf_counter()

@@ -282,9 +282,10 @@ class TmpInterfaceService:
         to; two robots each parked where the other must go would otherwise wait for each
         other); a busy one is waited for until one of its motions has ended (its hyper-arc
         takes it elsewhere, mostly with its first drive), ``MOVE_WAIT_S`` in all. The time
-        spent so is the answer's ``waited_s``."""
+        spent so is the answer's ``waited_s``; the whole attempt's, its ``wall_s``."""
         robot = self._robot(request.actions)
         with self._locks[robot]:
+            started = time.monotonic()
             result, waited = self._attempt(request), 0.0
             deadline = time.monotonic() + MOVE_WAIT_S
             for _ in range(OUT_OF_THE_WAY_TRIES):
@@ -300,7 +301,7 @@ class TmpInterfaceService:
                 result = self._attempt(request)
             if waited >= 0.001:  # ms: not the checks that found nobody to wait for
                 result = msgspec.structs.replace(result, waited_s=result.waited_s + waited)
-            return result
+            return msgspec.structs.replace(result, wall_s=time.monotonic() - started)
 
     def _out_of_the_way(self, robot: str, request: ActionRequest, deadline: float) -> bool:
         """Whether ``robot`` got out of ``request``'s way before ``deadline`` (of

@@ -35,11 +35,13 @@ from eaog.services.task_planner.dispatch import (
     SPACE_LOCK_M,
     Dispatch,
     Lanes,
+    RobotLog,
     in_sent_order,
     near_names,
     placed,
     standing_twin,
     strike_twins,
+    swifter,
     track,
 )
 from eaog.services.task_planner.journal import MissionJournal, journaled
@@ -392,6 +394,36 @@ def test_of_one_step_two_robots_may_make_the_one_standing_where_it_starts_makes_
                                                      FailureReason.EXECUTION_COLLISION),
           TWO_ROBOT_LANES)
     assert stands == {"a": "bench_area"}  # its one drive goes where it stood
+
+
+def test_a_much_swifter_idle_robot_makes_the_step() -> None:
+    """Robot a behind a slow link (``eaog apart``, 0.5 s each way) made most of habitat2
+    while robot b stood idle. A robot's pace is the seconds an action its answers took,
+    its waits for the other's space left out, once two answers say; of one step both may
+    make, b's is chosen when its pace is under half a's, else a's: the robots' paces
+    unknown, near each other, or b busy."""
+    graph = loads(ROOMS, "fetch.toml")
+    instance = Instantiator(graph).instantiate({})
+    g = AndOrGraph(instance.nodes, instance.root, instance.arcs, instance.leaves)
+    a_fetch, b_fetch = g.arc("fetch/2/a"), g.arc("fetch/2/b")
+    heard = RobotLog()
+    for robot, wall_s, waited_s in (("a", 40.0, 0.0), ("a", 44.0, 4.0), ("b", 30.0, 25.0)):
+        arc = g.arc(f"fetch/1/{robot}")
+        heard.took_up(arc, ActionResult("r", Outcome.SUCCEEDED, wall_s=wall_s,
+                                        waited_s=waited_s), TWO_ROBOT_LANES)
+    heard.took_up(g.arc("fetch/3/b"), ActionResult("r", Outcome.INFEASIBLE, FailureReason.NO_IK,
+                                                   wall_s=90.0), TWO_ROBOT_LANES)
+    actions = len(g.arc("fetch/1/a").actions)
+    assert heard.paces() == {"a": 80.0 / (2 * actions)}  # b: one answer that counts
+    assert swifter(g, a_fetch, TWO_ROBOT_LANES, heard.paces(), []) is a_fetch
+    heard.took_up(g.arc("fetch/1/b"), ActionResult("r", Outcome.SUCCEEDED, wall_s=5.0),
+                  TWO_ROBOT_LANES)
+    assert heard.paces()["b"] == 10.0 / (2 * actions)
+    assert swifter(g, a_fetch, TWO_ROBOT_LANES, heard.paces(), []) is b_fetch
+    assert placed(g, a_fetch, TWO_ROBOT_LANES, {}, [], heard.paces()) is b_fetch
+    assert swifter(g, a_fetch, TWO_ROBOT_LANES, heard.paces(), [g.arc("fetch/3/b")]) is a_fetch
+    assert swifter(g, b_fetch, TWO_ROBOT_LANES, heard.paces(), []) is b_fetch
+    assert swifter(g, a_fetch, TWO_ROBOT_LANES, {"a": 2.0, "b": 1.5}, []) is a_fetch
 
 
 def test_with_nothing_running_a_step_a_robot_is_in_place_for_goes_first() -> None:
