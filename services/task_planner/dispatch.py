@@ -18,6 +18,9 @@ are done, the one least costlier than that node's best: an idle robot takes over
 another robot's arm was cheapest for, never a step a running one is still to make possible.
 One robot: nothing runs beside the running hyper-arc, and search is what it always was.
 
+Of one step two robots may make, the one standing where it starts makes it, or one much
+swifter by its answers (:func:`placed`, :class:`RobotLog`): decisions of the answers alone.
+
 An answer out of reach (``no_ik``) that the TMP Interface says holds for robots alike too
 (two PR2s reaching from the same area into the same world) strikes their same hyper-arc
 out with it (:func:`strike_twins`): asking it would only drive the other robot there to
