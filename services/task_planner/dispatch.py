@@ -227,10 +227,16 @@ def _idle_twins(graph: AndOrGraph, arc: HyperArc, lanes: Lanes, running: Sequenc
                 ) -> list[HyperArc]:
     """The same step as ``arc`` (one robot's: ready, of the same parent, children and cost,
     the same actions by its agents) by each other robot that is idle."""
+    return _twins(graph, arc, lanes, frozenset().union(*(lanes.moves(r) for r in running)))
+
+
+def _twins(graph: AndOrGraph, arc: HyperArc, lanes: Lanes, busy: AbstractSet[str]
+           ) -> list[HyperArc]:
+    """The same step as ``arc`` by each other robot, none of ``busy``."""
     robots = lanes.moves(arc)
     if len(robots) != 1:
         return []
-    busy = frozenset().union(robots, *(lanes.moves(r) for r in running))
+    busy = frozenset(busy) | robots
     steps = [(a.kind, a.params) for a in arc.actions]
     return [t for t in (graph.arcs[a] for a in graph.nodes[arc.parent].achieved_by)
             if len(lanes.moves(t)) == 1 and not lanes.moves(t) & busy and graph.is_ready(t)
@@ -265,15 +271,39 @@ def standing_twin(graph: AndOrGraph, arc: HyperArc, lanes: Lanes, stands: Mappin
 
 
 def placed(graph: AndOrGraph, arc: HyperArc, lanes: Lanes, stands: Mapping[str, str],
-           running: Sequence[HyperArc], paces: Mapping[str, float] | None = None) -> HyperArc:
+           running: Sequence[HyperArc], paces: Mapping[str, float] | None = None
+           ) -> HyperArc | None:
     """What to start for ``arc`` given where the robots stand: with nothing running, a
     ready step of the best solution that a robot standing where it starts can make goes
     first if ``arc``'s robot would have to drive (the solution's ready steps cost the same
     in any order); then the robot best placed for it (:func:`standing_twin`), unless one
-    idle is much swifter (``paces``, :func:`swifter`)."""
+    idle is much swifter (``paces``, :func:`swifter`). None: the step is left to a busy
+    robot that would make it sooner after its running hyper-arc (:func:`sooner_after`)."""
     chosen = (_ready_in_place(graph, arc, lanes, stands) if not running else None) \
         or standing_twin(graph, arc, lanes, stands, running)
-    return swifter(graph, chosen, lanes, paces or {}, running)
+    chosen = swifter(graph, chosen, lanes, paces or {}, running)
+    return None if sooner_after(graph, chosen, lanes, paces or {}, running) else chosen
+
+
+def sooner_after(graph: AndOrGraph, arc: HyperArc, lanes: Lanes, paces: Mapping[str, float],
+                 running: Sequence[HyperArc]) -> bool:
+    """Whether a robot running a hyper-arc would make ``arc``'s step after it sooner, by its
+    pace (its running hyper-arc's actions and the step's), than ``arc``'s robot would
+    now by its own: a robot five times slower (behind a slow link) holds what it starts
+    five times as long, the steriliser's chain with it."""
+    robots = lanes.moves(arc)
+    mine = paces.get(next(iter(robots))) if len(robots) == 1 else None
+    if mine is None:
+        return False
+    steps = len(arc.actions)
+    for other in running:
+        for robot in lanes.moves(other):
+            pace = paces.get(robot)
+            if (pace is not None and pace * (len(other.actions) + steps) < mine * steps
+                    and any(lanes.moves(t) == {robot}
+                            for t in _twins(graph, arc, lanes, set(lanes.robots) - {robot}))):
+                return True
+    return False
 
 
 def _ready_in_place(graph: AndOrGraph, arc: HyperArc, lanes: Lanes, stands: Mapping[str, str]

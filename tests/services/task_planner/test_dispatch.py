@@ -401,7 +401,8 @@ def test_a_much_swifter_idle_robot_makes_the_step() -> None:
     while robot b stood idle. A robot's pace is the seconds an action its answers took,
     its waits for the other's space left out, once two answers say; of one step both may
     make, b's is chosen when its pace is under half a's, else a's: the robots' paces
-    unknown, near each other, or b busy."""
+    unknown, near each other, or b busy (then left to b if b would make it sooner after its
+    own hyper-arc)."""
     graph = loads(ROOMS, "fetch.toml")
     instance = Instantiator(graph).instantiate({})
     g = AndOrGraph(instance.nodes, instance.root, instance.arcs, instance.leaves)
@@ -424,6 +425,13 @@ def test_a_much_swifter_idle_robot_makes_the_step() -> None:
     assert swifter(g, a_fetch, TWO_ROBOT_LANES, heard.paces(), [g.arc("fetch/3/b")]) is a_fetch
     assert swifter(g, b_fetch, TWO_ROBOT_LANES, heard.paces(), []) is b_fetch
     assert swifter(g, a_fetch, TWO_ROBOT_LANES, {"a": 2.0, "b": 1.5}, []) is a_fetch
+    # Beside b's running fetch of thing 3, a's fetch of thing 2 is left to b, who makes it
+    # sooner after its own (by their paces); not when a is near b's pace.
+    busy_b = [g.arc("fetch/3/b")]
+    assert placed(g, a_fetch, TWO_ROBOT_LANES, {}, busy_b, {"a": 10.0, "b": 1.0}) is None
+    assert placed(g, a_fetch, TWO_ROBOT_LANES, {}, busy_b, {"a": 2.0, "b": 1.5}) is a_fetch
+    assert placed(g, b_fetch, TWO_ROBOT_LANES, {}, [g.arc("fetch/3/a")],
+                  {"a": 10.0, "b": 1.0}) is b_fetch
 
 
 def test_with_nothing_running_a_step_a_robot_is_in_place_for_goes_first() -> None:
