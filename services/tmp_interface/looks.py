@@ -34,7 +34,7 @@ from eaog.protocol.messages import (
     VerifyRequest,
 )
 from eaog.services.pr2.model import BASE_AGENT
-from eaog.services.tmp_interface.skills.navigate import seen_from, stands_in
+from eaog.services.tmp_interface.skills.navigate import base_pose, seen_from, stands_in
 from eaog.services.tmp_interface.state import PlanState, believed_places
 
 if TYPE_CHECKING:
@@ -177,12 +177,10 @@ class _GoalLook:
         its way, as last measured (None: none does)."""
         snapshot = self.tmpi.kb.snapshot()
         for robot in self.scene.robots:
-            base, core = robot.model.base_joints, self.lookers.get(robot.id)
-            if core is None or len(base) != 3:
+            core = self.lookers.get(robot.id)
+            if core is None or len(robot.model.base_joints) != 3:
                 continue
-            joints = snapshot.joints(robot.id)
-            pose = [joints.get(n, v) for n, v in zip(base, robot.pose, strict=True)]
-            if stands_in(self.scene.areas[area], pose):
+            if stands_in(self.scene.areas[area], base_pose(robot, snapshot.joints(robot.id))):
                 return core
         return None
 

@@ -25,7 +25,7 @@ from eaog.protocol.messages import (
     Outcome,
 )
 from eaog.services.pr2.model import BASE_AGENT
-from eaog.services.tmp_interface.skills.navigate import START
+from eaog.services.tmp_interface.skills.navigate import START, middle
 
 if TYPE_CHECKING:
     from eaog.services.tmp_interface.interface import TmpInterface
@@ -42,7 +42,7 @@ def make_way(tmpi: TmpInterface, request_id: str, avoid: Sequence[str] = ()) -> 
     here = tmpi.world_model.start(tmpi.kb.snapshot()).base[:2]
     areas = tmpi.scene.areas if tmpi.scene is not None else {}
     nearest = sorted((a for a in areas if a not in avoid),
-                     key=lambda a: math.dist(here, _middle(areas[a].region)))
+                     key=lambda a: math.dist(here, middle(areas[a].region)))
     for k, goal in enumerate([START, *nearest][:MAKE_WAY_TRIES]):
         drives = tmpi.navigations
         result = tmpi.attempt(ActionRequest(
@@ -54,7 +54,3 @@ def make_way(tmpi: TmpInterface, request_id: str, avoid: Sequence[str] = ()) -> 
     return ActionResult(f"{request_id}/way", Outcome.INFEASIBLE, FailureReason.NO_ROOM,
                         detail=f"{tmpi.reach.robot_id} found no way out of the way")
 
-
-def _middle(region: Sequence[float]) -> tuple[float, float]:
-    """The middle of an area's region ``[x_min, x_max, y_min, y_max]``."""
-    return (region[0] + region[1]) / 2, (region[2] + region[3]) / 2

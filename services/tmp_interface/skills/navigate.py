@@ -25,7 +25,7 @@ with its arms and their loads as they stand.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 from eaog.graphs.scene import Area, Scene, SceneRobot, footprints_overlap
 from eaog.protocol.messages import Action, ActionKind, Fact, FailureReason, ObjectState
@@ -193,11 +193,8 @@ class NavigateSkill:
             model = robot.model
             if robot.id == self.reach.robot_id:
                 continue
-            joints = state.others.get(robot.id, {})
-            x, y, yaw = (joints.get(n, v) for n, v in zip(model.base_joints, robot.pose,
-                                                          strict=False)) \
-                if len(model.base_joints) == 3 else robot.pose
-            out.append((robot.id, (x, y, yaw), model.footprint))
+            out.append((robot.id, base_pose(robot, state.others.get(robot.id, {})),
+                        model.footprint))
         return out
 
     @staticmethod
@@ -284,7 +281,7 @@ class NavigateSkill:
                     near = state.poses[oid][0][:2] if oid in state.poses else None
                     spot = None if self.spot is None or near is None else \
                         self.spot(oid, place, state, near)
-                    where = spot or ((region[0] + region[1]) / 2, (region[2] + region[3]) / 2)
+                    where = spot or middle(region)
                 else:
                     where = self.scene.places[place][:2]
                 if oid in picked and math.dist(where, state.poses[oid][0][:2]) > one_stand_m:
@@ -345,9 +342,23 @@ def seen_from(scene: Scene, place: str) -> str | None:
     px, py, _ = scene.places[place]
 
     def distance(name: str) -> float:
-        x0, x1, y0, y1 = scene.areas[name].region
-        return math.hypot((x0 + x1) / 2 - px, (y0 + y1) / 2 - py)
+        return math.dist(middle(scene.areas[name].region), (px, py))
     return min(sorted(scene.areas), key=distance)
+
+
+def middle(region: Sequence[float]) -> tuple[float, float]:
+    """The middle of a region ``[x_min, x_max, y_min, y_max]`` (an area's, a place's)."""
+    return (region[0] + region[1]) / 2, (region[2] + region[3]) / 2
+
+
+def base_pose(robot: SceneRobot, joints: Mapping[str, float]) -> tuple[float, float, float]:
+    """Where ``robot``'s base stands by its ``joints`` (as measured), each one missing where
+    the scene puts it; the scene's pose for a robot without a mobile base."""
+    if len(robot.model.base_joints) != 3:
+        return robot.pose
+    x, y, yaw = (joints.get(n, v) for n, v in zip(robot.model.base_joints, robot.pose,
+                                                  strict=True))
+    return x, y, yaw
 
 
 def restand(actions: Sequence[Action], index: int) -> Action | None:
