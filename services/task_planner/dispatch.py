@@ -300,8 +300,7 @@ def sooner_after(graph: AndOrGraph, arc: HyperArc, lanes: Lanes, paces: Mapping[
         for robot in lanes.moves(other):
             pace = paces.get(robot)
             if (pace is not None and pace * (len(other.actions) + steps) < mine * steps
-                    and any(lanes.moves(t) == {robot}
-                            for t in _twins(graph, arc, lanes, set(lanes.robots) - {robot}))):
+                    and _twins(graph, arc, lanes, set(lanes.robots) - {robot})):
                 return True
     return False
 
