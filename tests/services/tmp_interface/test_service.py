@@ -4,8 +4,9 @@ knows it."""
 
 from __future__ import annotations
 
+import contextlib
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any, cast
 
 import pytest
@@ -74,6 +75,22 @@ def _drive(base: str, arm: str, to: str) -> list[Action]:
             Action(ActionKind.PICK, arm, {"object": "x", "at": to})]
 
 
+@contextlib.contextmanager
+def _busy(service: TmpInterfaceService, b: Part, request_id: str) -> Iterator[None]:
+    """pr2-b busy with a hyper-arc of its own (``request_id``), its part holding the call
+    until the block ends (or ``b.release`` is set)."""
+    b.release.clear()
+    busy = threading.Thread(target=lambda: service.attempt(ActionRequest(
+        request_id, 0, "take/b", _drive("b_base", "b_arm", "v"))))
+    busy.start()
+    try:
+        assert b.entered.wait(10.0)
+        yield
+    finally:
+        b.release.set()
+        busy.join(10.0)
+
+
 def test_a_renamed_base_reaches_its_robots_part_as_the_base() -> None:
     """A graph of two robots names their bases a_base and b_base; each robot's part knows its
     own as ``base`` (a part refused every drive as 'b_base is not the base')."""
@@ -122,20 +139,12 @@ def test_an_idle_robot_in_the_way_makes_way_and_the_request_is_tried_again() -> 
     assert b.avoided == ["w"]  # the area pr2's request drives to
 
     a, b = Part(no_room_for=2, in_the_way=("pr2-b",)), Part()
-    b.release.clear()
     service = _service(a, b)
-    busy = threading.Thread(target=lambda: service.attempt(ActionRequest(
-        "r-2", 0, "take/b", _drive("b_base", "b_arm", "v"))))
-    busy.start()
-    try:
-        assert b.entered.wait(10.0)
+    with _busy(service, b, "r-2"):
         result = service.attempt(ActionRequest("r-3", 0, "take/a",
                                                _drive("a_base", "a_arm", "w")))
         assert result.reason is FailureReason.NO_ROOM and len(a.asked) == 1
         assert not b.made_way
-    finally:
-        b.release.set()
-        busy.join(10.0)
 
 
 def test_a_busy_robot_in_the_way_is_waited_for_until_a_motion_of_it_ends(
@@ -145,13 +154,8 @@ def test_a_busy_robot_in_the_way_is_waited_for_until_a_motion_of_it_ends(
     again, the wait in its answer; pr2-b still in the way after ``MOVE_WAIT_S``: no room."""
     space = Reservations()
     a, b = Part(no_room_for=1, in_the_way=("pr2-b",)), Part()
-    b.release.clear()
     service = _service(a, b, space)
-    busy = threading.Thread(target=lambda: service.attempt(ActionRequest(
-        "r-1", 0, "take/b", _drive("b_base", "b_arm", "v"))))
-    busy.start()
-    try:
-        assert b.entered.wait(10.0)
+    with _busy(service, b, "r-1"):
         threading.Timer(0.5, lambda: space.release("pr2-b")).start()  # pr2-b drove off
         result = service.attempt(ActionRequest("r-2", 0, "take/a",
                                                _drive("a_base", "a_arm", "w")))
@@ -162,9 +166,6 @@ def test_a_busy_robot_in_the_way_is_waited_for_until_a_motion_of_it_ends(
         result = service.attempt(ActionRequest("r-3", 0, "take/a",
                                                _drive("a_base", "a_arm", "w")))
         assert result.reason is FailureReason.NO_ROOM and len(a.asked) == 1
-    finally:
-        b.release.set()
-        busy.join(10.0)
 
 
 def test_a_busy_robot_in_the_way_that_never_moves_makes_way_once_its_lane_is_free() -> None:
@@ -174,21 +175,13 @@ def test_a_busy_robot_in_the_way_that_never_moves_makes_way_once_its_lane_is_fre
     ``MOVE_WAIT_S``."""
     space = Reservations()
     a, b = Part(no_room_for=1, in_the_way=("pr2-b",)), Part()
-    b.release.clear()
     service = _service(a, b, space)
-    busy = threading.Thread(target=lambda: service.attempt(ActionRequest(
-        "r-1", 0, "take/b", _drive("b_base", "b_arm", "v"))))
-    busy.start()
-    try:
-        assert b.entered.wait(10.0)
+    with _busy(service, b, "r-1"):
         threading.Timer(0.3, b.release.set).start()  # its answer, no motion ended
         result = service.attempt(ActionRequest("r-2", 0, "take/a",
                                                _drive("a_base", "a_arm", "w")))
         assert result.outcome is Outcome.SUCCEEDED and len(a.asked) == 2
         assert b.made_way == ["r-2"] and 0.2 < result.waited_s < 5.0
-    finally:
-        b.release.set()
-        busy.join(10.0)
 
 
 class Looker(Part):

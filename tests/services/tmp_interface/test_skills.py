@@ -78,12 +78,18 @@ def test_the_container_set_aside_uncovers_the_sample(lab: TaskWorld) -> None:
     assert lab.sim.holding("right_arm") is None
 
 
+def _load(world: TaskWorld, rid: str, s: int, area: str
+          ) -> tuple[Outcome, FailureReason, int | None, str]:
+    """Carry sample ``s`` from its workbench slot into the steriliser with the right arm,
+    the steriliser worked from ``area`` (habitat's lab, habitat2's steriliser_area)."""
+    return attempt(world, rid, act("navigate", "base", to="workbench"),
+                   act("pick", "right_arm", object=f"sample{s}", at=f"workbench_slot{s}"),
+                   act("navigate", "base", to=area),
+                   act("place", "right_arm", object=f"sample{s}", at="steriliser"))
+
+
 def test_the_uncovered_sample_goes_into_the_steriliser_through_its_top(lab: TaskWorld) -> None:
-    outcome, _, _, detail = attempt(
-        lab, "load", act("navigate", "base", to="workbench"),
-        act("pick", "right_arm", object="sample1", at="workbench_slot1"),
-        act("navigate", "base", to="lab"),
-        act("place", "right_arm", object="sample1", at="steriliser"))
+    outcome, _, _, detail = _load(lab, "load", 1, "lab")
     assert outcome is Outcome.SUCCEEDED, detail
     x0, x1, y0, y1 = lab.scene.regions["steriliser"]
     x, y, z = truth(lab, "sample1")
@@ -277,11 +283,7 @@ def test_a_base_stands_again_within_its_area_for_a_place_its_pick_s_stand_cannot
         x0, x1, _, y1 = world.scene.regions["steriliser"]
         with monkeypatch.context() as far:  # the steriliser's far half only, for this load
             far.setitem(world.scene.regions, "steriliser", (x0, x1, y1 - 0.12, y1))
-            outcome, _, _, detail = attempt(
-                world, "load", act("navigate", "base", to="workbench"),
-                act("pick", "right_arm", object="sample1", at="workbench_slot1"),
-                act("navigate", "base", to="lab"),
-                act("place", "right_arm", object="sample1", at="steriliser"))
+            outcome, _, _, detail = _load(world, "load", 1, "lab")
             assert outcome is Outcome.SUCCEEDED, detail
         assert truth(world, "sample1")[1] > y1 - 0.13
         drives = world.tmpi.navigations
@@ -311,11 +313,7 @@ def test_a_container_set_aside_far_from_its_home_is_taken_from_its_own_stand() -
             assert result[0] is Outcome.SUCCEEDED, result
         home = world.scene.places["container_home3"]
         assert math.dist(truth(world, "container3")[:2], home[:2]) > 0.8
-        outcome, _, _, detail = attempt(
-            world, "load3", act("navigate", "base", to="workbench"),
-            act("pick", "right_arm", object="sample3", at="workbench_slot3"),
-            act("navigate", "base", to="steriliser_area"),
-            act("place", "right_arm", object="sample3", at="steriliser"))
+        outcome, _, _, detail = _load(world, "load3", 3, "steriliser_area")
         assert outcome is Outcome.SUCCEEDED, detail
         result = _either_arm(world, "back3", "container3", "workbench_aside", "container_home3")
         assert result[0] is Outcome.SUCCEEDED, result
